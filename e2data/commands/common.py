@@ -1,0 +1,49 @@
+"""Shared CLI pieces: the console, the --store option, and the one-line error handling."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+
+from ..errors import E2DataError
+
+console = Console(stderr=True)
+out = Console()
+
+StoreOpt = Annotated[Optional[str], typer.Option("--store", "-s", help="Store path or URL [default: $E2DATA_STORE, then ./store.zarr].", show_default=False)]
+
+
+def fail(message: str, code: int = 1) -> None:
+    console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def user_errors(fn):
+    """Turn E2DataError (user mistakes, bad input) into one line on stderr and exit code 1."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except E2DataError as exc:
+            fail(str(exc))
+        except KeyboardInterrupt:
+            console.print("interrupted")
+            raise typer.Exit(130)
+
+    return wrapper
+
+
+def progress_bar():
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    TimeRemainingColumn(), console=console, transient=False, disable=not sys.stderr.isatty() and False)
+
+
+def split_list(text: Optional[str]) -> list[str]:
+    return [x.strip() for x in (text or "").split(",") if x.strip()]

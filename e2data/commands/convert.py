@@ -1,0 +1,63 @@
+"""`e2data convert <source>`: the sub-app, the options every source shares, and the shared runner."""
+
+from __future__ import annotations
+
+from typing import Annotated, Optional
+
+import typer
+
+from .common import console, out, progress_bar
+
+app = typer.Typer(help="Convert a source dataset into an e2data store (one sub-command per source).",
+                  no_args_is_help=True, rich_markup_mode="rich")
+
+OutOpt = Annotated[str, typer.Option("--out", "-o", help="Store to write or append to (created if missing).")]
+EpisodesOpt = Annotated[Optional[str], typer.Option("--episodes", help="Select input items by position, e.g. 0:100.", show_default=False)]
+ShardOpt = Annotated[Optional[str], typer.Option("--shard", help="Convert only part i of n (i/n), e.g. 0/4; parts can run anywhere into one store.", show_default=False)]
+WorkersOpt = Annotated[int, typer.Option("--workers", help="Parallel worker processes (Dask); 1 = in this process.")]
+SchedulerOpt = Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address (tcp://host:8786) to shard the run across machines.", show_default=False)]
+StrictOpt = Annotated[bool, typer.Option("--strict", help="Stop at the first bad episode instead of reporting and skipping it.")]
+SuccessOnlyOpt = Annotated[bool, typer.Option("--success-only", help="Keep only successful episodes.")]
+FormatOpt = Annotated[str, typer.Option("--image-format", help="jpeg (lossy, small) or png (lossless).")]
+QualityOpt = Annotated[int, typer.Option("--jpeg-quality", min=1, max=100, help="JPEG quality when encoding frames.")]
+HorizonOpt = Annotated[int, typer.Option("--horizon", min=1, help="Target chunk length H (steps k = 1..H).")]
+StrideOpt = Annotated[int, typer.Option("--stride", min=1, help="Steps between consecutive targets.")]
+
+
+def run(source: str, options: dict, out_path: str, episodes, shard, workers, scheduler, strict, success_only,
+        image_format, jpeg_quality, horizon, stride) -> None:
+    """Run one conversion from the CLI: build the converter, run (locally or on Dask), print the report."""
+    from ..converters import make_converter
+    from ..errors import E2DataError
+    from ..pipeline import parse_range, parse_shard, run_conversion
+    from ..targets import TargetSpec
+
+    if image_format not in ("jpeg", "png"):
+        raise E2DataError(f"--image-format {image_format!r}: expected jpeg or png")
+    sel, shard_t = parse_range(episodes), parse_shard(shard)
+    kwargs = dict(episodes=sel, strict=strict, success_only=success_only, encoding=image_format,
+                  quality=jpeg_quality, targets=TargetSpec(horizon=horizon, stride=stride))
+    if workers > 1 or scheduler:
+        from ..parallel import run_distributed
+
+        if shard:
+            raise E2DataError("--shard and --workers/--scheduler are exclusive: the parallel run makes its own shards")
+        report = run_distributed(source, options, out_path, workers=workers, scheduler=scheduler, **kwargs)
+    else:
+        converter = make_converter(source, **options)
+        with progress_bar() as bar:
+            task = bar.add_task(source, total=None)
+
+            def progress(advance, description, total=None):
+                bar.update(task, advance=advance, description=description, **({"total": total} if total is not None else {}))
+
+            def on_error(key, msg):
+                console.print(f"[yellow]skipped[/] {msg}", highlight=False, soft_wrap=True)
+
+            report = run_conversion(converter, out_path, shard=shard_t, progress=progress, on_error=on_error, **kwargs)
+    for key, msg in report.failed:
+        console.print(f"[yellow]failed[/] {msg}", highlight=False, soft_wrap=True) if workers > 1 or scheduler else None
+    out.print(f"{out_path}: {report.summary()}", highlight=False)
+    if report.failed:
+        console.print(f"{len(report.failed)} episode(s) could not be converted (listed above); the rest were written.")
+        raise typer.Exit(3)

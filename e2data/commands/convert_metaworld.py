@@ -1,0 +1,43 @@
+"""`e2data convert metaworld`."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from . import convert as C
+from .common import split_list, user_errors
+
+
+@C.app.command("metaworld", epilog="Example: e2data convert metaworld --tasks pick-place-v3,drawer-open-v3 --episodes 10 --cameras corner,corner2,gripperPOV --size 224 --out store.zarr")
+@user_errors
+def metaworld(
+    out: C.OutOpt = "store.zarr",
+    tasks: Annotated[str, typer.Option("--tasks", help="Comma-separated Meta-world v3 task names.")] = "pick-place-v3",
+    episodes: Annotated[str, typer.Option("--episodes", help="Episodes per task: a count N (= 0:N) or a range a:b of episode indices.")] = "10",
+    cameras: Annotated[str, typer.Option("--cameras", help="Comma-separated camera names.")] = "corner,corner2,gripperPOV",
+    size: Annotated[int, typer.Option("--size", min=16, help="Render size in pixels (square).")] = 224,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the task variations and resets.")] = 0,
+    max_steps: Annotated[int, typer.Option("--max-steps", min=2, help="Stop an episode after this many steps.")] = 500,
+    steps_after_success: Annotated[int, typer.Option("--steps-after-success", min=0, help="Steps recorded after the first success.")] = 16,
+    shard: C.ShardOpt = None,
+    workers: C.WorkersOpt = 1,
+    scheduler: C.SchedulerOpt = None,
+    strict: C.StrictOpt = False,
+    success_only: C.SuccessOnlyOpt = False,
+    image_format: C.FormatOpt = "jpeg",
+    jpeg_quality: C.QualityOpt = 95,
+    horizon: C.HorizonOpt = 32,
+    stride: C.StrideOpt = 1,
+):
+    """Generate expert demonstrations in the Meta-world simulator (MuJoCo, headless) and store them.
+
+    Records every camera's frames, K (from fovy) and pose (OpenCV axes, per step), the end-effector pose at
+    tcp_center, gripper openness measured and commanded, the instruction, success and seeds. Episode i of
+    a task always uses the same seed, so ranges extend a store reproducibly.
+    """
+    options = dict(tasks=split_list(tasks), episodes=episodes, cameras=split_list(cameras), size=size,
+                   seed=seed, max_steps=max_steps, steps_after_success=steps_after_success)
+    C.run("metaworld", options, out, None, shard, workers, scheduler, strict, success_only, image_format,
+          jpeg_quality, horizon, stride)

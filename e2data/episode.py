@@ -1,0 +1,119 @@
+"""The common in-memory episode every converter produces and the store writer consumes.
+
+Frames and units: poses are ``T_base_*`` 4x4 (metres) in the source's base/world frame, cameras in OpenCV
+axes, intrinsics K in pixels at the stored resolution, gripper openness in [0 closed, 1 open],
+timestamps in seconds. Converters translate their source conventions into this once; nothing downstream
+knows where an episode came from.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import EpisodeError
+
+
+@dataclass
+class Camera:
+    """One camera stream of an episode.
+
+    Exactly one of ``rgb`` (T,H,W,3 uint8, RGB, row 0 = top of the image) or ``jpeg`` (T encoded frames
+    at the stored size, kept as-is) is given. ``K`` is (3,3) or (T,3,3); ``T_base_cam`` is (4,4) or
+    (T,4,4), camera -> base, OpenCV axes.
+    """
+
+    K: np.ndarray
+    T_base_cam: np.ndarray
+    rgb: np.ndarray | None = None
+    jpeg: list[bytes] | None = None
+    width: int | None = None
+    height: int | None = None
+    wrist: bool = False
+    calibrated: bool = True
+    calibration: dict[str, Any] = field(default_factory=dict)  # provenance: source of K and pose
+    depth: np.ndarray | None = None  # (T,H,W) float32 metres, 0 = invalid
+
+
+@dataclass
+class Episode:
+    """One demonstration: T steps, aligned across all fields."""
+
+    source: str
+    source_id: str
+    ee_pose: np.ndarray  # (T,4,4) T_base_ee
+    gripper: np.ndarray  # (T,) openness in [0,1], measured
+    timestamps: np.ndarray  # (T,) seconds
+    cameras: dict[str, Camera]
+    language: list[str] = field(default_factory=list)
+    task: str = ""
+    robot: str = ""
+    success: bool | None = None
+    gripper_cmd: np.ndarray | None = None  # (T,) commanded openness in [0,1]
+    ee_pose_cmd: np.ndarray | None = None  # (T,4,4) commanded T_base_ee
+    joints: np.ndarray | None = None  # (T,J) radians
+    metadata: dict[str, Any] = field(default_factory=dict)  # source-specific extras (seed, file path, ...)
+
+    def __len__(self) -> int:
+        return int(len(self.ee_pose))
+
+    def normalise(self) -> "Episode":
+        """Check shapes and finite values and broadcast per-episode K/poses to per-frame arrays.
+
+        Raises EpisodeError naming the field and what was expected.
+        """
+        T = len(self)
+        eid = f"{self.source}:{self.source_id}"
+        if T < 1:
+            raise EpisodeError(eid, "ee_pose", "at least one step")
+
+        def arr(name, value, shape, dtype=np.float64):
+            a = np.asarray(value, dtype=dtype)
+            if a.shape != shape:
+                raise EpisodeError(eid, name, f"shape {shape}, got {a.shape}")
+            if dtype is not np.uint8 and not np.all(np.isfinite(a)):
+                raise EpisodeError(eid, name, "finite values")
+            return a
+
+        self.ee_pose = arr("ee_pose", self.ee_pose, (T, 4, 4))
+        self.gripper = arr("gripper", self.gripper, (T,))
+        self.timestamps = arr("timestamps", self.timestamps, (T,))
+        if self.gripper_cmd is not None:
+            self.gripper_cmd = arr("gripper_cmd", self.gripper_cmd, (T,))
+        if self.ee_pose_cmd is not None:
+            self.ee_pose_cmd = arr("ee_pose_cmd", self.ee_pose_cmd, (T, 4, 4))
+        if self.joints is not None:
+            j = np.asarray(self.joints, dtype=np.float64)
+            self.joints = arr("joints", j, (T,) + j.shape[1:])
+        for g in ("gripper", "gripper_cmd"):
+            v = getattr(self, g)
+            if v is not None and (v.min() < -1e-3 or v.max() > 1 + 1e-3):
+                raise EpisodeError(eid, g, f"openness in [0, 1] (0 closed, 1 open), got [{v.min():.3f}, {v.max():.3f}]")
+            if v is not None:
+                setattr(self, g, np.clip(v, 0.0, 1.0))
+        if not self.cameras:
+            raise EpisodeError(eid, "cameras", "at least one camera")
+        for name, cam in self.cameras.items():
+            f = f"cameras/{name}"
+            if (cam.rgb is None) == (cam.jpeg is None):
+                raise EpisodeError(eid, f, "exactly one of rgb frames or jpeg bytes")
+            if cam.rgb is not None:
+                rgb = np.asarray(cam.rgb)
+                if rgb.dtype != np.uint8 or rgb.ndim != 4 or rgb.shape[0] != T or rgb.shape[3] != 3:
+                    raise EpisodeError(eid, f + "/rgb", f"uint8 (T={T},H,W,3), got {rgb.dtype} {rgb.shape}")
+                cam.rgb = rgb
+                cam.height, cam.width = rgb.shape[1:3]
+            else:
+                if len(cam.jpeg) != T:
+                    raise EpisodeError(eid, f + "/jpeg", f"{T} frames, got {len(cam.jpeg)}")
+                if not cam.width or not cam.height:
+                    raise EpisodeError(eid, f + "/width,height", "the stored image size for JPEG frames")
+            K = np.asarray(cam.K, dtype=np.float64)
+            cam.K = arr(f + "/K", np.broadcast_to(K, (T, 3, 3)) if K.shape == (3, 3) else K, (T, 3, 3)).copy()
+            P = np.asarray(cam.T_base_cam, dtype=np.float64)
+            cam.T_base_cam = arr(f + "/T_base_cam", np.broadcast_to(P, (T, 4, 4)) if P.shape == (4, 4) else P, (T, 4, 4)).copy()
+            if cam.depth is not None:
+                cam.depth = arr(f + "/depth", cam.depth, (T, cam.height, cam.width), np.float32)
+        return self

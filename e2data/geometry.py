@@ -1,0 +1,299 @@
+"""SE(3) geometry, source conventions and the seed paper's action spaces.
+
+Conventions used everywhere in e2data:
+
+* Poses are 4x4 homogeneous matrices ``T_a_b`` mapping coordinates in frame ``b`` to frame ``a``
+  (``p_a = T_a_b @ p_b``); ``T_base_cam`` is camera -> base, translation in metres.
+* Cameras use OpenCV axes: x right, y down, z forward (optical axis).
+* Quaternions are handled only through scipy's ``Rotation``; helpers name their order explicitly
+  (``wxyz`` or ``xyzw``). Euler angles name their scipy sequence (lowercase = extrinsic).
+* rot6d is the first two **rows** of a rotation matrix, flattened ``r00 r01 r02 r10 r11 r12``
+  (the convention of the paper's code, PyTorch3D's ``matrix_to_rotation_6d``).
+* Targets are ``[t(3), rot6d(6)]`` (+ gripper in [-1, 1] = 10 numbers in the store).
+
+Every function broadcasts over leading axes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+# OpenGL / MuJoCo camera (x right, y up, looking along -z) -> OpenCV camera (x right, y down, z forward).
+GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+# --------------------------------------------------------------------------- basic SE(3)
+def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Build (...,4,4) from rotations (...,3,3) and translations (...,3) in metres."""
+    R = np.asarray(R, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    shape = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
+    T = np.zeros(shape + (4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = t
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def inv(T: np.ndarray) -> np.ndarray:
+    """Inverse of rigid transforms (...,4,4), using R^T (no general matrix inverse)."""
+    T = np.asarray(T, dtype=np.float64)
+    R = T[..., :3, :3]
+    Rt = np.swapaxes(R, -1, -2)
+    return make_pose(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3]))
+
+
+def transform_points(T: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Apply (...,4,4) to points (...,3)."""
+    T = np.asarray(T, dtype=np.float64)
+    return np.einsum("...ij,...j->...i", T[..., :3, :3], p) + T[..., :3, 3]
+
+
+def as_4x4(T: np.ndarray) -> np.ndarray:
+    """Accept (...,3,4) or (...,4,4) and return (...,4,4)."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape[-2:] == (4, 4):
+        return T
+    if T.shape[-2:] == (3, 4):
+        return make_pose(T[..., :3, :3], T[..., :3, 3])
+    raise ValueError(f"expected (...,3,4) or (...,4,4) transforms, got shape {T.shape}")
+
+
+def _rot_flat(R: np.ndarray):
+    R = np.asarray(R, dtype=np.float64)
+    return R.reshape(-1, 3, 3), R.shape[:-2]
+
+
+# --------------------------------------------------------------------------- source conventions
+def pose_from_pos_quat_wxyz(pos: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
+    """Position (...,3) m + quaternion [w,x,y,z] (MuJoCo, SAPIEN/ManiSkill) -> (...,4,4)."""
+    q = np.asarray(quat_wxyz, dtype=np.float64)
+    R = Rotation.from_quat(q.reshape(-1, 4), scalar_first=True).as_matrix()
+    return make_pose(R.reshape(q.shape[:-1] + (3, 3)), pos)
+
+
+def pose_from_pos_quat_xyzw(pos: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
+    """Position (...,3) m + quaternion [x,y,z,w] (robosuite, ROS) -> (...,4,4)."""
+    q = np.asarray(quat_xyzw, dtype=np.float64)
+    R = Rotation.from_quat(q.reshape(-1, 4)).as_matrix()
+    return make_pose(R.reshape(q.shape[:-1] + (3, 3)), pos)
+
+
+def pose_from_pos_euler(pos: np.ndarray, euler: np.ndarray, seq: str = "xyz") -> np.ndarray:
+    """Position (...,3) m + Euler angles (...,3) rad in scipy sequence ``seq`` (lowercase = extrinsic).
+
+    DROID's ``cartesian_position`` and camera extrinsics are ``seq='xyz'`` (extrinsic x-y-z).
+    """
+    e = np.asarray(euler, dtype=np.float64)
+    R = Rotation.from_euler(seq, e.reshape(-1, 3)).as_matrix()
+    return make_pose(R.reshape(e.shape[:-1] + (3, 3)), pos)
+
+
+def pose_from_pos_rotvec(pos: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
+    """Position (...,3) m + rotation vector (axis * angle, rad), e.g. ur_rtde ``getActualTCPPose``."""
+    r = np.asarray(rotvec, dtype=np.float64)
+    R = Rotation.from_rotvec(r.reshape(-1, 3)).as_matrix()
+    return make_pose(R.reshape(r.shape[:-1] + (3, 3)), pos)
+
+
+def pose_to_pos_quat_xyzw(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    Rf, lead = _rot_flat(np.asarray(T)[..., :3, :3])
+    return np.asarray(T)[..., :3, 3], Rotation.from_matrix(Rf).as_quat().reshape(lead + (4,))
+
+
+def pose_to_pos_rotvec(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    Rf, lead = _rot_flat(np.asarray(T)[..., :3, :3])
+    return np.asarray(T)[..., :3, 3], Rotation.from_matrix(Rf).as_rotvec().reshape(lead + (3,))
+
+
+def mujoco_cam_to_opencv(cam_xpos: np.ndarray, cam_xmat: np.ndarray) -> np.ndarray:
+    """MuJoCo ``cam_xpos`` (...,3) and ``cam_xmat`` (...,9 row-major; columns = camera x,y,z in world,
+    camera looking along -z) -> ``T_world_cam`` (...,4,4) in OpenCV axes."""
+    R = np.asarray(cam_xmat, dtype=np.float64).reshape(np.shape(cam_xmat)[:-1] + (3, 3))
+    return opengl_to_opencv(make_pose(R, cam_xpos))
+
+
+def opengl_to_opencv(T_world_cam_gl: np.ndarray) -> np.ndarray:
+    """Camera->world pose with OpenGL camera axes -> same camera with OpenCV axes (right-multiply diag(1,-1,-1))."""
+    return as_4x4(T_world_cam_gl) @ GL_TO_CV
+
+
+def opencv_to_opengl(T_world_cam_cv: np.ndarray) -> np.ndarray:
+    return as_4x4(T_world_cam_cv) @ GL_TO_CV
+
+
+def world_to_cam_to_cam_to_world(T_cam_world: np.ndarray) -> np.ndarray:
+    """An extrinsic matrix (world -> camera, (...,3,4) or (...,4,4)) -> camera pose ``T_world_cam``."""
+    return inv(as_4x4(T_cam_world))
+
+
+def rotate_image_180(T_world_cam: np.ndarray) -> np.ndarray:
+    """Pose of the camera whose image is the original rotated by 180 degrees (``img[::-1, ::-1]``):
+    a rigid rotation of the camera about its optical axis. (A single flip is a mirror and has no pose.)"""
+    return as_4x4(T_world_cam) @ np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+def K_rotate_180(K: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Intrinsics after rotating the image 180 degrees (pixel-centre convention: u' = W-1-u)."""
+    K = np.array(K, dtype=np.float64, copy=True)
+    K[..., 0, 2] = (width - 1) - K[..., 0, 2]
+    K[..., 1, 2] = (height - 1) - K[..., 1, 2]
+    return K
+
+
+def K_from_fovy(fovy_deg: float, width: int, height: int) -> np.ndarray:
+    """Pinhole K from a vertical field of view in degrees (MuJoCo / robosuite): f = (H/2)/tan(fovy/2),
+    c = (W/2, H/2), square pixels."""
+    f = 0.5 * height / np.tan(np.deg2rad(fovy_deg) / 2.0)
+    return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
+
+
+def K_scale(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """Intrinsics of an image resized by (sx, sy), pixel-centre exact: c' = (c + 0.5) * s - 0.5."""
+    K = np.array(K, dtype=np.float64, copy=True)
+    K[..., 0, 0] *= sx
+    K[..., 1, 1] *= sy
+    K[..., 0, 1] *= sx
+    K[..., 0, 2] = (K[..., 0, 2] + 0.5) * sx - 0.5
+    K[..., 1, 2] = (K[..., 1, 2] + 0.5) * sy - 0.5
+    return K
+
+
+def project(K: np.ndarray, T_base_cam: np.ndarray, p_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Project base-frame points (...,3) into pixels (...,2); also returns depth z (metres, >0 in front)."""
+    p_cam = transform_points(inv(T_base_cam), p_base)
+    z = p_cam[..., 2]
+    uvw = np.einsum("...ij,...j->...i", np.asarray(K, dtype=np.float64), p_cam)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = uvw[..., :2] / uvw[..., 2:3]
+    return uv, z
+
+
+# --------------------------------------------------------------------------- rot6d
+def rot6d_from_matrix(R: np.ndarray) -> np.ndarray:
+    """(...,3,3) -> (...,6): the first two rows, flattened."""
+    R = np.asarray(R)
+    return R[..., :2, :].reshape(R.shape[:-2] + (6,))
+
+
+def matrix_from_rot6d(d6: np.ndarray) -> np.ndarray:
+    """(...,6) -> (...,3,3) by Gram-Schmidt on the two rows; third row = b1 x b2 (rows stacked)."""
+    d6 = np.asarray(d6, dtype=np.float64)
+    a1, a2 = d6[..., :3], d6[..., 3:6]
+    b1 = a1 / np.linalg.norm(a1, axis=-1, keepdims=True)
+    a2p = a2 - np.sum(b1 * a2, axis=-1, keepdims=True) * b1
+    b2 = a2p / np.linalg.norm(a2p, axis=-1, keepdims=True)
+    b3 = np.cross(b1, b2)
+    return np.stack([b1, b2, b3], axis=-2)
+
+
+# --------------------------------------------------------------------------- the paper's action spaces
+def encode(T_base_cam: np.ndarray, T_base_ee: np.ndarray, T_base_ee_future: np.ndarray) -> np.ndarray:
+    """Camera-relative target y_r of the paper's equation "D design stable" -> (...,9) = [t(3), rot6d(6)].
+
+    rotation    = R_{c<-e*} R_{e<-c}  = R_cb R*_be R_be^T R_bc   (world delta rotation in camera axes)
+    translation = R_{c<-e} t_{e<-e*}  = R_cb (p*_b - p_b)          (ee displacement in camera axes, metres)
+    Only the camera *rotation* enters; camera translation errors cannot corrupt the target.
+    """
+    R_bc = np.asarray(T_base_cam, dtype=np.float64)[..., :3, :3]
+    R_cb = np.swapaxes(R_bc, -1, -2)
+    Rb = np.asarray(T_base_ee, dtype=np.float64)[..., :3, :3]
+    Rf = np.asarray(T_base_ee_future, dtype=np.float64)[..., :3, :3]
+    dp = np.asarray(T_base_ee_future)[..., :3, 3] - np.asarray(T_base_ee)[..., :3, 3]
+    R_rel = R_cb @ Rf @ np.swapaxes(Rb, -1, -2) @ R_bc
+    t = np.einsum("...ij,...j->...i", R_cb, dp)
+    return np.concatenate([t, rot6d_from_matrix(R_rel)], axis=-1)
+
+
+def decode(T_base_cam: np.ndarray, T_base_ee: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The decoder D_r: (...,9) camera-relative target -> future end-effector pose ``T_base_ee*`` (...,4,4).
+
+    R* = R_bc R(y) R_bc^T R_be,  p* = R_bc t(y) + p_be.
+    """
+    y = np.asarray(y, dtype=np.float64)
+    R_bc = np.asarray(T_base_cam, dtype=np.float64)[..., :3, :3]
+    Rb = np.asarray(T_base_ee, dtype=np.float64)[..., :3, :3]
+    R = R_bc @ matrix_from_rot6d(y[..., 3:9]) @ np.swapaxes(R_bc, -1, -2) @ Rb
+    p = np.einsum("...ij,...j->...i", R_bc, y[..., :3]) + np.asarray(T_base_ee)[..., :3, 3]
+    return make_pose(R, p)
+
+
+def _pack(T: np.ndarray) -> np.ndarray:
+    return np.concatenate([T[..., :3, 3], rot6d_from_matrix(T[..., :3, :3])], axis=-1)
+
+
+def _unpack(y: np.ndarray) -> np.ndarray:
+    y = np.asarray(y, dtype=np.float64)
+    return make_pose(matrix_from_rot6d(y[..., 3:9]), y[..., :3])
+
+
+def encode_full(T_base_cam, T_base_ee, T_base_ee_future) -> np.ndarray:
+    """Fully equivariant target of equation "D design": y = T_c<-e* T_e<-c = T_bc^-1 T_be* T_be^-1 T_bc."""
+    T_bc = np.asarray(T_base_cam, dtype=np.float64)
+    return _pack(inv(T_bc) @ T_base_ee_future @ inv(T_base_ee) @ T_bc)
+
+
+def decode_full(T_base_cam, T_base_ee, y) -> np.ndarray:
+    """D(m, y) = T_bc y T_bc^-1 T_be."""
+    T_bc = np.asarray(T_base_cam, dtype=np.float64)
+    return T_bc @ _unpack(y) @ inv(T_bc) @ T_base_ee
+
+
+def encode_be(T_base_cam, T_base_ee, T_base_ee_future) -> np.ndarray:
+    """BE baseline: the absolute future pose in the base frame."""
+    return _pack(np.broadcast_to(T_base_ee_future, np.broadcast_shapes(np.shape(T_base_ee), np.shape(T_base_ee_future))))
+
+
+def decode_be(T_base_cam, T_base_ee, y) -> np.ndarray:
+    return _unpack(y)
+
+
+def encode_ee(T_base_cam, T_base_ee, T_base_ee_future) -> np.ndarray:
+    """EE baseline: the future pose relative to the current end-effector frame, T_e<-e*."""
+    return _pack(inv(T_base_ee) @ T_base_ee_future)
+
+
+def decode_ee(T_base_cam, T_base_ee, y) -> np.ndarray:
+    return np.asarray(T_base_ee, dtype=np.float64) @ _unpack(y)
+
+
+def encode_ce(T_base_cam, T_base_ee, T_base_ee_future) -> np.ndarray:
+    """CE baseline: the future pose in the camera frame, T_c<-e*."""
+    return _pack(inv(T_base_cam) @ T_base_ee_future)
+
+
+def decode_ce(T_base_cam, T_base_ee, y) -> np.ndarray:
+    return np.asarray(T_base_cam, dtype=np.float64) @ _unpack(y)
+
+
+ACTION_SPACES = {
+    "ours": (encode, decode),
+    "full": (encode_full, decode_full),
+    "be": (encode_be, decode_be),
+    "ee": (encode_ee, decode_ee),
+    "ce": (encode_ce, decode_ce),
+}
+
+
+def gripper_to_target(openness: np.ndarray) -> np.ndarray:
+    """Openness in [0 closed, 1 open] -> [-1, 1]."""
+    return (np.asarray(openness) - 0.5) * 2.0
+
+
+def gripper_from_target(g: np.ndarray) -> np.ndarray:
+    return np.asarray(g) / 2.0 + 0.5
+
+
+# --------------------------------------------------------------------------- checks
+def rotation_errors(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-rotation orthonormality error max|R R^T - I| and determinant."""
+    R = np.asarray(R, dtype=np.float64)
+    err = np.abs(R @ np.swapaxes(R, -1, -2) - np.eye(3)).max(axis=(-1, -2))
+    return err, np.linalg.det(R)
+
+
+def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
+    """Angle in radians between rotations (...,3,3)."""
+    Rf, lead = _rot_flat(np.swapaxes(R_a, -1, -2) @ R_b)
+    return Rotation.from_matrix(Rf).magnitude().reshape(lead)

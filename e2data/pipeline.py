@@ -1,0 +1,139 @@
+"""The shared conversion pipeline: select, shard, skip what is done, convert, write, report.
+
+Every source goes through ``run_conversion``; converters never touch the store directly.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+from .converters import Converter, Item, make_converter
+from .errors import E2DataError, EpisodeError
+from .store.layout import is_store
+from .store.reader import Store
+from .store.writer import RunInfo, StoreWriter
+from .targets import TargetSpec
+
+
+def parse_range(text: str | None) -> slice:
+    """'0:100', ':10', '10:' -> slice over item ordinals; a bare 'N' means the first N (':N')."""
+    if text is None or text == "":
+        return slice(None)
+    try:
+        if ":" in text:
+            a, b = text.split(":", 1)
+            return slice(int(a) if a else None, int(b) if b else None)
+        return slice(0, int(text))
+    except ValueError:
+        raise E2DataError(f"--episodes {text!r}: expected a range like 0:100, :10, 10: or a count N (= 0:N)") from None
+
+
+def parse_shard(text: str | None) -> tuple[int, int]:
+    """'i/n' with 0 <= i < n."""
+    if not text:
+        return (0, 1)
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise E2DataError(f"--shard {text!r}: expected i/n, e.g. 0/4") from None
+    if n < 1 or not 0 <= i < n:
+        raise E2DataError(f"--shard {text!r}: expected 0 <= i < n")
+    return (i, n)
+
+
+@dataclass
+class ConversionReport:
+    selected: int = 0
+    already_done: int = 0
+    written: int = 0
+    steps: int = 0
+    skipped_unsuccessful: int = 0
+    failed: list[tuple[str, str]] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def merge(self, other: "ConversionReport") -> "ConversionReport":
+        self.selected += other.selected
+        self.already_done += other.already_done
+        self.written += other.written
+        self.steps += other.steps
+        self.skipped_unsuccessful += other.skipped_unsuccessful
+        self.failed += other.failed
+        self.seconds = max(self.seconds, other.seconds)
+        return self
+
+    def summary(self) -> str:
+        rate = f", {self.steps / self.seconds:.1f} steps/s" if self.seconds > 0 and self.steps else ""
+        parts = [f"{self.written} episodes written ({self.steps} steps{rate})"]
+        if self.already_done:
+            parts.append(f"{self.already_done} already in the store")
+        if self.skipped_unsuccessful:
+            parts.append(f"{self.skipped_unsuccessful} unsuccessful skipped (--success-only)")
+        if self.failed:
+            parts.append(f"{len(self.failed)} failed")
+        return "; ".join(parts)
+
+
+def select(items: list[Item], episodes: slice = slice(None), shard: tuple[int, int] = (0, 1)) -> list[Item]:
+    chosen = items[episodes]
+    i, n = shard
+    return [it for it in chosen if it.ordinal % n == i]
+
+
+def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(None), shard: tuple[int, int] = (0, 1),
+                   strict: bool = False, success_only: bool = False, encoding: str = "jpeg", quality: int = 95,
+                   targets: TargetSpec = TargetSpec(), progress=None, on_error=None) -> ConversionReport:
+    """Convert the selected items of ``converter`` into the store at ``out``; resumable and shard-safe.
+
+    ``progress(advance_steps, description)`` and ``on_error(key, message)`` are optional callbacks.
+    """
+    t0 = time.perf_counter()
+    report = ConversionReport()
+    run = RunInfo(source=converter.name, input=converter.input_description(),
+                  options={**converter.run_options(), "encoding": encoding, "quality": quality,
+                           "horizon": targets.horizon, "stride": targets.stride, "success_only": success_only},
+                  shard=shard)
+    writer = StoreWriter(out, run, encoding=encoding, quality=quality, targets=targets)
+    done = Store(out).committed_keys(run.key) if is_store(out) else set()
+    chosen = select(converter.items(), episodes, shard)
+    report.selected = len(chosen)
+    todo = [it for it in chosen if it.key not in done]
+    report.already_done = len(chosen) - len(todo)
+    if progress:
+        progress(0, f"{converter.name}: {len(todo)} to convert", total=len(todo))
+    try:
+        for item, result in converter.episodes(todo):
+            if isinstance(result, Exception):
+                msg = str(result) if isinstance(result, E2DataError) else f"{type(result).__name__}: {result}"
+                if not isinstance(result, EpisodeError):
+                    msg = f"episode {item.key}: {msg}"
+                if strict:
+                    raise E2DataError(f"{msg} (stopped: --strict)")
+                report.failed.append((item.key, msg))
+                if on_error:
+                    on_error(item.key, msg)
+            elif success_only and result.success is False:
+                report.skipped_unsuccessful += 1
+            else:
+                try:
+                    writer.write(result, item.key, item.ordinal)
+                except EpisodeError as exc:
+                    if strict:
+                        raise E2DataError(f"{exc} (stopped: --strict)") from None
+                    report.failed.append((item.key, str(exc)))
+                    if on_error:
+                        on_error(item.key, str(exc))
+                else:
+                    report.written += 1
+                    report.steps += len(result)
+            if progress:
+                progress(1, f"{converter.name}: {item.key}")
+    finally:
+        converter.close()
+    report.seconds = time.perf_counter() - t0
+    return report
+
+
+def run_shard_by_name(source: str, options: dict, out: str, **kwargs) -> ConversionReport:
+    """Entry point for worker processes: rebuild the converter from its name and options."""
+    return run_conversion(make_converter(source, **options), out, **kwargs)

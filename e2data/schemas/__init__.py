@@ -1,0 +1,21 @@
+"""Versioned, language-neutral store schemas (JSON). The writer and `validate` both read them."""
+
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+from importlib import resources
+
+CURRENT = "e2data/v1"
+
+
+@lru_cache(maxsize=None)
+def load(name: str = CURRENT) -> dict:
+    """Return the schema description for ``name`` (e.g. 'e2data/v1')."""
+    version = name.split("/")[-1]
+    return json.loads(resources.files(__package__).joinpath(f"{version}.json").read_text())
+
+
+def chunks_for(spec: dict, **dims: int) -> tuple[int, ...]:
+    """Concrete chunk shape for an array spec, substituting symbolic dims (H, J, Hpx, Wpx)."""
+    return tuple(int(dims[c]) if isinstance(c, str) else int(c) for c in spec["chunks"])

@@ -1,0 +1,83 @@
+"""Opening, creating and recognising e2data stores on disk (zarr v3 local directories or fsspec URLs)."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+from pathlib import Path
+
+import zarr
+
+from .. import __version__
+from ..errors import E2DataError
+from ..schemas import CURRENT
+
+ROOT_ATTR = "e2data"
+SEGMENTS = "segments"
+
+
+def _is_url(path: str) -> bool:
+    return "://" in str(path)
+
+
+def is_store(path: str | os.PathLike) -> bool:
+    p = Path(path)
+    meta = p / "zarr.json"
+    if not meta.is_file():
+        return False
+    try:
+        return ROOT_ATTR in json.loads(meta.read_text()).get("attributes", {})
+    except (OSError, ValueError):
+        return False
+
+
+def open_root(path: str | os.PathLike, mode: str = "r") -> zarr.Group:
+    """Open an existing store's root group; clear one-line errors for missing or foreign paths."""
+    if not _is_url(path):
+        p = Path(path)
+        if not p.exists():
+            raise E2DataError(f"no store at {p}: the path does not exist (convert data first, or pass --store)")
+        if not is_store(p):
+            raise E2DataError(f"{p} is not an e2data store (no zarr.json with e2data attributes)")
+    try:
+        root = zarr.open_group(str(path), mode=mode, zarr_format=3)
+    except Exception as exc:  # corrupt metadata, unreachable URL, ...
+        raise E2DataError(f"cannot open store {path}: {exc}") from None
+    attrs = root.attrs.get(ROOT_ATTR)
+    if not attrs or attrs.get("schema") != CURRENT:
+        raise E2DataError(f"{path}: unsupported store schema {attrs and attrs.get('schema')!r}, expected {CURRENT!r}")
+    return root
+
+
+def create_or_open(path: str | os.PathLike) -> zarr.Group:
+    """Open ``path`` for appending, creating a new store there if it does not exist.
+
+    Refuses an existing directory that is not an e2data store, and paths that cannot be written."""
+    if not _is_url(path):
+        p = Path(path)
+        if p.exists() and not p.is_dir():
+            raise E2DataError(f"--out {p} exists and is a file, not an e2data store directory")
+        if p.exists() and any(p.iterdir()) and not is_store(p):
+            raise E2DataError(f"--out {p} is an existing directory that is not an e2data store; choose another path")
+        parent = p if p.exists() else p.parent
+        while not parent.exists():
+            parent = parent.parent
+        if not os.access(parent, os.W_OK):
+            raise E2DataError(f"--out {p} is not writable (no write permission on {parent})")
+        if is_store(p):
+            return open_root(p, mode="r+")
+        try:
+            p.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise E2DataError(f"--out {p}: cannot create directory: {exc.strerror}") from None
+    try:
+        root = zarr.open_group(str(path), mode="a", zarr_format=3)
+    except Exception as exc:
+        raise E2DataError(f"cannot create store {path}: {exc}") from None
+    if ROOT_ATTR not in root.attrs:
+        root.attrs[ROOT_ATTR] = {"schema": CURRENT, "version": __version__,
+                                 "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+    if SEGMENTS not in root:
+        root.create_group(SEGMENTS)
+    return root

@@ -1,0 +1,272 @@
+"""Reading a store: the merged episode index, lazy episode views, and a fast single-frame path.
+
+The per-call overhead of zarr (not I/O) dominates single-frame reads, so encoded frames of uncompressed
+local byte arrays are read with one ``os.pread`` at the offset that the zarr metadata implies; any other
+store (URLs, compressed arrays) goes through zarr itself.
+"""
+
+from __future__ import annotations
+
+import os
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import zarr
+from zarr.codecs import BytesCodec
+
+from .. import images as imgs
+from ..errors import E2DataError
+from .layout import SEGMENTS, open_root
+
+DEFAULT_STORE = "store.zarr"
+
+
+def default_store_path(path=None) -> str:
+    """--store, then $E2DATA_STORE, then ./store.zarr."""
+    return str(path or os.environ.get("E2DATA_STORE") or DEFAULT_STORE)
+
+
+class _ByteArray:
+    """Random byte-range reads from a 1-D uint8 zarr array."""
+
+    def __init__(self, arr: zarr.Array, root: Path | None):
+        self.arr = arr
+        self.chunk = int(arr.chunks[0])
+        codecs = arr.metadata.codecs
+        plain = len(codecs) == 1 and isinstance(codecs[0], BytesCodec)
+        self.dir = (root / arr.path) if (root is not None and plain) else None
+        self._fds: dict[int, int] = {}
+
+    def _chunk_path(self, i: int) -> Path:
+        return self.dir / self.arr.metadata.encode_chunk_key((i,))
+
+    def read(self, offset: int, length: int) -> bytes:
+        if self.dir is None:
+            return self.arr[offset:offset + length].tobytes()
+        out, pos, end = [], offset, offset + length
+        while pos < end:
+            ci, within = divmod(pos, self.chunk)
+            n = min(end - pos, self.chunk - within)
+            fd = self._fds.get(ci)
+            if fd is None:
+                try:
+                    fd = os.open(self._chunk_path(ci), os.O_RDONLY)
+                except FileNotFoundError:  # a chunk of fill values is not written
+                    return self.arr[offset:offset + length].tobytes()
+                if len(self._fds) > 64:
+                    os.close(self._fds.pop(next(iter(self._fds))))
+                self._fds[ci] = fd
+            out.append(os.pread(fd, n, within))
+            pos += n
+        return b"".join(out)
+
+    def __del__(self):
+        for fd in self._fds.values():
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+class _Segment:
+    def __init__(self, store: "Store", name: str, group: zarr.Group):
+        self.store, self.name, self.group = store, name, group
+        attrs = group.attrs.asdict()
+        self.records = attrs.get("episodes", [])
+        self.cameras = attrs.get("cameras", {})
+        self.targets = attrs.get("targets", {})
+        self.run = attrs.get("run", {})
+        self._arrays: dict[str, zarr.Array] = {}
+        self._frame_index: dict[str, np.ndarray] = {}
+        self._bytes: dict[str, _ByteArray] = {}
+
+    def array(self, path: str) -> zarr.Array | None:
+        a = self._arrays.get(path)
+        if a is None:
+            try:
+                a = self.group[path]
+            except KeyError:
+                return None
+            self._arrays[path] = a
+        return a
+
+    def frame_index(self, cam: str) -> np.ndarray:
+        fi = self._frame_index.get(cam)
+        if fi is None:
+            fi = self._frame_index[cam] = self.array(f"cameras/{cam}/frame_index")[:]
+        return fi
+
+    def frame_bytes(self, cam: str, row: int) -> bytes:
+        b = self._bytes.get(cam)
+        if b is None:
+            b = self._bytes[cam] = _ByteArray(self.array(f"cameras/{cam}/frames"), self.store.local_root)
+        off, n = self.frame_index(cam)[row]
+        return b.read(int(off), int(n))
+
+
+class CameraView:
+    """One camera of one episode. ``K`` (T,3,3) px, ``pose`` (T,4,4) T_base_cam in OpenCV axes."""
+
+    def __init__(self, ep: "EpisodeView", name: str):
+        self.episode, self.name = ep, name
+        self._seg, self._a, self._b = ep._seg, ep.record["start"], ep.record["stop"]
+        meta = self._seg.cameras[name]
+        self.width, self.height = meta["width"], meta["height"]
+        self.encoding, self.quality, self.wrist = meta["encoding"], meta.get("quality"), meta.get("wrist", False)
+        rec = ep.record["cameras"][name]
+        self.calibrated, self.calibration = rec.get("calibrated", True), rec.get("calibration", {})
+
+    def _rows(self, path):
+        return self._seg.array(f"cameras/{self.name}/{path}")[self._a:self._b]
+
+    @cached_property
+    def K(self) -> np.ndarray:
+        return self._rows("K")
+
+    @cached_property
+    def pose(self) -> np.ndarray:
+        return self._rows("pose")
+
+    @cached_property
+    def targets(self) -> np.ndarray:
+        return self._rows("targets")
+
+    @property
+    def depth(self) -> np.ndarray | None:
+        """(T,H,W) float32 metres, 0 = invalid; None if not recorded."""
+        a = self._seg.array(f"cameras/{self.name}/depth")
+        return None if a is None else a[self._a:self._b].astype(np.float32) / 1000.0
+
+    def encoded(self, t: int) -> bytes:
+        """The stored JPEG/PNG bytes of step t."""
+        return self._seg.frame_bytes(self.name, self._a + int(t))
+
+    def frame(self, t: int) -> np.ndarray:
+        """(H,W,3) uint8 RGB at step t."""
+        return imgs.decode(self.encoded(t))
+
+    @cached_property
+    def rgb(self) -> np.ndarray:
+        """(T,H,W,3) uint8 RGB, all frames decoded."""
+        return np.stack([self.frame(t) for t in range(self._b - self._a)])
+
+    def __len__(self) -> int:
+        return self._b - self._a
+
+
+class EpisodeView:
+    """A lazily loaded stored episode. Poses are T_base_ee (T,4,4), metres; gripper openness 0 closed..1 open."""
+
+    def __init__(self, store: "Store", index: int, seg: _Segment, record: dict):
+        self.store, self.index, self._seg, self.record = store, index, seg, record
+        self._a, self._b = record["start"], record["stop"]
+
+    def __len__(self) -> int:
+        return self._b - self._a
+
+    def _rows(self, path):
+        a = self._seg.array(path)
+        return None if a is None else a[self._a:self._b]
+
+    source = property(lambda self: self.record["source"])
+    source_id = property(lambda self: self.record["source_id"])
+    task = property(lambda self: self.record["task"])
+    robot = property(lambda self: self.record["robot"])
+    success = property(lambda self: self.record["success"])
+    language = property(lambda self: list(self.record["language"]))
+    metadata = property(lambda self: self.record.get("metadata", {}))
+    segment = property(lambda self: self._seg.name)
+    target_spec = property(lambda self: dict(self._seg.targets))
+    run = property(lambda self: dict(self._seg.run))
+
+    @cached_property
+    def ee_pose(self) -> np.ndarray:
+        return self._rows("ee_pose")
+
+    @cached_property
+    def gripper(self) -> np.ndarray:
+        return self._rows("gripper")
+
+    @cached_property
+    def gripper_cmd(self) -> np.ndarray | None:
+        return self._rows("gripper_cmd")
+
+    @cached_property
+    def ee_pose_cmd(self) -> np.ndarray | None:
+        return self._rows("ee_pose_cmd")
+
+    @cached_property
+    def joints(self) -> np.ndarray | None:
+        return self._rows("joints")
+
+    @cached_property
+    def timestamps(self) -> np.ndarray:
+        return self._rows("timestamp")
+
+    @cached_property
+    def targets_mask(self) -> np.ndarray:
+        return self._rows("targets_mask")
+
+    @cached_property
+    def cameras(self) -> dict[str, CameraView]:
+        return {n: CameraView(self, n) for n in self.record["cameras"]}
+
+    @property
+    def targets(self) -> dict[str, np.ndarray]:
+        """camera name -> (T,H,10) float32 targets."""
+        return {n: c.targets for n, c in self.cameras.items()}
+
+    def __repr__(self) -> str:
+        return (f"<Episode {self.index} {self.source}:{self.source_id} task={self.task!r} T={len(self)} "
+                f"cameras={list(self.record['cameras'])}>")
+
+
+class Store:
+    """An opened store: ``len(store)`` episodes in a stable global order, ``store.episode(i)``."""
+
+    def __init__(self, path):
+        self.path = str(path)
+        self.root = open_root(self.path, mode="r")
+        self.local_root = None if "://" in self.path else Path(self.path)
+        self.segments: list[_Segment] = []
+        self._refresh()
+
+    def _refresh(self) -> None:
+        segs = self.root[SEGMENTS]
+        self.segments = [_Segment(self, name, g) for name, g in sorted(segs.groups(), key=lambda x: x[0])]
+        entries = [(r["run"], r["ordinal"], s.name, r["key"], s, r) for s in self.segments for r in s.records]
+        entries.sort(key=lambda e: e[:4])
+        self._entries = [(s, r) for *_, s, r in entries]
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def episode(self, i: int) -> EpisodeView:
+        n = len(self)
+        if not -n <= i < n:
+            raise E2DataError(f"episode {i} does not exist: the store {self.path} has {n} episodes (0..{n - 1})")
+        i %= n
+        seg, rec = self._entries[i]
+        return EpisodeView(self, i, seg, rec)
+
+    def __iter__(self):
+        return (self.episode(i) for i in range(len(self)))
+
+    def __getitem__(self, i: int) -> EpisodeView:
+        return self.episode(i)
+
+    def records(self) -> list[dict]:
+        return [r for _, r in self._entries]
+
+    def committed_keys(self, run_key: str) -> set[str]:
+        return {r["key"] for _, r in self._entries if r["run"] == run_key}
+
+    def size_bytes(self) -> int | None:
+        if self.local_root is None:
+            return None
+        return sum(f.stat().st_size for f in self.local_root.rglob("*") if f.is_file())
+
+
+def open_store(path=None) -> Store:
+    return Store(default_store_path(path))
