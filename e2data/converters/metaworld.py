@@ -13,48 +13,17 @@ Conventions translated here (facts: shared/reference/sources.md, section Meta-Wo
 
 from __future__ import annotations
 
-import os
 import warnings
 from typing import Iterable, Iterator
 
 import numpy as np
 
-from .. import geometry as G
 from ..episode import Camera, Episode
 from ..errors import E2DataError
+from ..sim.metaworld import DEFAULT_CAMERAS, INSTRUCTIONS, TRACKING_CAMERAS, MetaworldSim, check_tasks, instruction
 from .base import Converter, Item
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
-
-DEFAULT_CAMERAS = ("corner", "corner2", "gripperPOV")
-TRACKING_CAMERAS = {"gripperPOV", "behindGripper"}  # attached to the hand: wrist cameras
-
-INSTRUCTIONS = {
-    "assembly-v3": "put the ring on the peg", "basketball-v3": "put the ball into the basket",
-    "bin-picking-v3": "move the block from one bin to the other", "box-close-v3": "put the lid on the box",
-    "button-press-topdown-v3": "press the button from the top", "button-press-topdown-wall-v3": "press the button from the top behind the wall",
-    "button-press-v3": "press the button", "button-press-wall-v3": "press the button behind the wall",
-    "coffee-button-v3": "press the button on the coffee machine", "coffee-pull-v3": "pull the mug away from the coffee machine",
-    "coffee-push-v3": "push the mug under the coffee machine", "dial-turn-v3": "turn the dial",
-    "disassemble-v3": "take the ring off the peg", "door-close-v3": "close the door", "door-lock-v3": "lock the door",
-    "door-open-v3": "open the door", "door-unlock-v3": "unlock the door", "drawer-close-v3": "close the drawer",
-    "drawer-open-v3": "open the drawer", "faucet-close-v3": "turn the faucet off", "faucet-open-v3": "turn the faucet on",
-    "hammer-v3": "hammer the nail into the wall", "hand-insert-v3": "move the block into the hole",
-    "handle-press-side-v3": "press the handle down from the side", "handle-press-v3": "press the handle down",
-    "handle-pull-side-v3": "pull the handle up from the side", "handle-pull-v3": "pull the handle up",
-    "lever-pull-v3": "pull the lever up", "peg-insert-side-v3": "insert the peg into the hole from the side",
-    "peg-unplug-side-v3": "unplug the peg from the side", "pick-out-of-hole-v3": "pick the block out of the hole",
-    "pick-place-v3": "pick up the block and place it at the goal", "pick-place-wall-v3": "pick up the block and place it behind the wall",
-    "plate-slide-back-side-v3": "slide the plate back into the cabinet from the side", "plate-slide-back-v3": "slide the plate back into the cabinet",
-    "plate-slide-side-v3": "slide the plate into the cabinet from the side", "plate-slide-v3": "slide the plate into the cabinet",
-    "push-back-v3": "push the block back to the goal", "push-v3": "push the block to the goal",
-    "push-wall-v3": "push the block past the wall to the goal", "reach-v3": "reach the goal position",
-    "reach-wall-v3": "reach the goal position behind the wall", "shelf-place-v3": "place the block on the shelf",
-    "soccer-v3": "kick the ball into the goal", "stick-pull-v3": "pull the box with the stick",
-    "stick-push-v3": "push the box with the stick", "sweep-into-v3": "sweep the block into the hole",
-    "sweep-v3": "sweep the block off the table", "window-close-v3": "close the window", "window-open-v3": "open the window",
-}
+__all__ = ["MetaworldConverter", "DEFAULT_CAMERAS", "TRACKING_CAMERAS", "INSTRUCTIONS"]
 
 
 class MetaworldConverter(Converter):
@@ -68,12 +37,8 @@ class MetaworldConverter(Converter):
 
     def __init__(self, tasks=("pick-place-v3",), episodes: int | str = 10, cameras=DEFAULT_CAMERAS, size: int = 224,
                  seed: int = 0, max_steps: int = 500, steps_after_success: int = 16, **kw):
-        from metaworld.policies import ENV_POLICY_MAP
-
         tasks, cameras = list(tasks), list(cameras)
-        unknown = [t for t in tasks if t not in ENV_POLICY_MAP]
-        if unknown:
-            raise E2DataError(f"unknown Meta-world task {unknown[0]!r}; known tasks: {', '.join(sorted(ENV_POLICY_MAP))}")
+        check_tasks(tasks)
         from ..pipeline import parse_range
 
         rng = parse_range(str(episodes))
@@ -104,27 +69,9 @@ class MetaworldConverter(Converter):
         return out
 
     # ------------------------------------------------------------------ simulation
-    def _make_env(self, task: str):
-        import metaworld
-        import mujoco
-
-        mt1 = metaworld.MT1(task, seed=self.options["seed"])
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            env = mt1.train_classes[task]()
-        model = env.model
-        ids = {}
-        for cam in self.options["cameras"]:
-            cid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cam)
-            if cid < 0:
-                names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
-                raise E2DataError(f"unknown Meta-world camera {cam!r}; cameras: {', '.join(names)}")
-            ids[cam] = cid
-        s = self.options["size"]
-        model.vis.global_.offwidth = max(model.vis.global_.offwidth, s)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, s)
-        renderer = mujoco.Renderer(model, height=s, width=s)
-        return mt1, env, ids, renderer
+    def _make_env(self, task: str) -> MetaworldSim:
+        o = self.options
+        return MetaworldSim(task, cameras=o["cameras"], size=o["size"], seed=o["seed"])
 
     def episodes(self, items: Iterable[Item]) -> Iterator[tuple[Item, Episode | Exception]]:
         current = None
@@ -133,38 +80,31 @@ class MetaworldConverter(Converter):
             try:
                 if current is None or current[0] != task:
                     self._close_env()
-                    current = (task,) + self._make_env(task)
+                    current = (task, self._make_env(task))
                     self._env = current
-                yield item, self._rollout(task, idx, *current[1:])
+                yield item, self._rollout(task, idx, current[1])
             except E2DataError:
                 raise  # bad options: stop the whole run
             except Exception as exc:
                 yield item, exc
 
-    def _rollout(self, task, idx, mt1, env, ids, renderer) -> Episode:
-        from metaworld.policies import ENV_POLICY_MAP
-
+    def _rollout(self, task, idx, sim: MetaworldSim) -> Episode:
         o = self.options
-        s = o["size"]
-        seed = o["seed"] * 100003 + idx
-        env.set_task(mt1.train_tasks[idx % len(mt1.train_tasks)])
-        obs, _ = env.reset(seed=seed)
-        policy = ENV_POLICY_MAP[task]()
-        model, data = env.model, env.data
-        K = {c: G.K_from_fovy(float(model.cam_fovy[i]), s, s) for c, i in ids.items()}
+        obs = sim.reset(idx)
+        policy = sim.expert()
+        ids = sim.camera_ids
         frames = {c: [] for c in ids}
         poses = {c: [] for c in ids}
         ee, grip, grip_cmd = [], [], []
         success, first_success, steps = False, None, 0
 
         def record(obs):
-            for c, i in ids.items():
-                renderer.update_scene(data, camera=i)
-                frames[c].append(renderer.render().copy())
-                poses[c].append(G.mujoco_cam_to_opencv(data.cam_xpos[i].copy(), data.cam_xmat[i].copy()))
-            R = data.body("hand").xmat.reshape(3, 3).copy()
-            ee.append(G.make_pose(R, np.array(env.tcp_center, dtype=np.float64)))
-            grip.append(float(np.clip(obs[3], 0.0, 1.0)))
+            ob = sim.observe(obs)
+            for c in ids:
+                frames[c].append(ob.rgb[c])
+                poses[c].append(ob.T_base_cam[c])
+            ee.append(ob.ee_pose)
+            grip.append(ob.gripper)
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -175,27 +115,21 @@ class MetaworldConverter(Converter):
                 steps += 1
                 if steps >= o["max_steps"] or (first_success is not None and steps - first_success >= o["steps_after_success"]):
                     break
-                obs, _, _, _, info = env.step(a)
+                obs, info = sim.step(a)
                 if info.get("success") and first_success is None:
                     first_success, success = steps, True
         T = len(ee)
-        cams = {c: Camera(K=K[c], T_base_cam=np.stack(poses[c]), rgb=np.stack(frames[c]), wrist=c in TRACKING_CAMERAS,
+        cams = {c: Camera(K=sim.K[c], T_base_cam=np.stack(poses[c]), rgb=np.stack(frames[c]), wrist=c in TRACKING_CAMERAS,
                           calibration={"K": "cam_fovy", "pose": "simulator cam_xpos/cam_xmat"}) for c in ids}
         return Episode(source="metaworld", source_id=f"{task}/{idx:05d}", ee_pose=np.stack(ee), gripper=np.array(grip),
-                       gripper_cmd=np.array(grip_cmd), timestamps=np.arange(T) * float(env.dt), cameras=cams,
-                       language=[INSTRUCTIONS.get(task, task.removesuffix("-v3").replace("-", " "))], task=task,
-                       robot="sawyer", success=success,
-                       metadata={"seed": seed, "task_variation": idx % len(mt1.train_tasks), "mt1_seed": o["seed"],
-                                 "first_success_step": first_success, "fps": 1.0 / float(env.dt)})
+                       gripper_cmd=np.array(grip_cmd), timestamps=np.arange(T) * sim.dt, cameras=cams,
+                       language=[instruction(task)], task=task, robot="sawyer", success=success,
+                       metadata={"seed": sim.episode_seed(idx), "task_variation": sim.variation(idx), "mt1_seed": o["seed"],
+                                 "first_success_step": first_success, "fps": 1.0 / sim.dt})
 
     def _close_env(self):
         if self._env is not None:
-            _, _, env, _, renderer = self._env
-            try:
-                renderer.close()
-                env.close()
-            except Exception:
-                pass
+            self._env[1].close()
             self._env = None
 
     def close(self) -> None:

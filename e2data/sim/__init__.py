@@ -1,0 +1,6 @@
+"""Simulators used to generate data and to evaluate policies in closed loop (MuJoCo, headless).
+
+Modules import their simulator lazily; ``e2data.sim.metaworld.MetaworldSim`` is the Meta-world wrapper
+shared by the converter (``e2data convert metaworld``) and the evaluator (``e2data eval metaworld``), so
+both see exactly the same cameras, intrinsics, poses and end-effector definition.
+"""

@@ -1,0 +1,186 @@
+"""Meta-world 3.x in MuJoCo: one task, its cameras and the observation conventions of the store.
+
+Conventions (facts: shared/reference/sources.md, section Meta-World), converted here once:
+* MuJoCo cameras look along -z with y up: ``T_base_cam`` = ``[cam_xmat | cam_xpos] @ diag(1,-1,-1,1)``
+  (OpenCV axes), read at every observation (tracking cameras move with the hand).
+* K from ``cam_fovy`` (vertical, degrees) at the render size; images come from ``mujoco.Renderer``,
+  row 0 = top, which agrees with that K and pose.
+* End-effector ``T_base_ee``: position ``tcp_center`` (between the fingertips, metres), rotation of the
+  ``hand`` body. The base frame is the MuJoCo world.
+* Gripper openness measured = obs[3] (finger distance / 0.1) clipped to [0, 1] (0 closed, 1 open).
+* Actions (4,) in [-1, 1]: xyz = mocap displacement / ``action_scale`` (0.01 m), a[3] = grip effort
+  (+1 close, -1 open). The hand orientation is fixed by the mocap weld.
+* Episode ``idx`` of a simulator with seed ``s`` uses task variation ``idx % 50`` of ``MT1(task, seed=s)``
+  and ``reset(seed=s * 100003 + idx)``: the same idx always gives the same initial state.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import geometry as G
+from ..errors import E2DataError
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
+DEFAULT_CAMERAS = ("corner", "corner2", "gripperPOV")
+TRACKING_CAMERAS = {"gripperPOV", "behindGripper"}  # attached to the hand: wrist cameras
+
+INSTRUCTIONS = {
+    "assembly-v3": "put the ring on the peg", "basketball-v3": "put the ball into the basket",
+    "bin-picking-v3": "move the block from one bin to the other", "box-close-v3": "put the lid on the box",
+    "button-press-topdown-v3": "press the button from the top", "button-press-topdown-wall-v3": "press the button from the top behind the wall",
+    "button-press-v3": "press the button", "button-press-wall-v3": "press the button behind the wall",
+    "coffee-button-v3": "press the button on the coffee machine", "coffee-pull-v3": "pull the mug away from the coffee machine",
+    "coffee-push-v3": "push the mug under the coffee machine", "dial-turn-v3": "turn the dial",
+    "disassemble-v3": "take the ring off the peg", "door-close-v3": "close the door", "door-lock-v3": "lock the door",
+    "door-open-v3": "open the door", "door-unlock-v3": "unlock the door", "drawer-close-v3": "close the drawer",
+    "drawer-open-v3": "open the drawer", "faucet-close-v3": "turn the faucet off", "faucet-open-v3": "turn the faucet on",
+    "hammer-v3": "hammer the nail into the wall", "hand-insert-v3": "move the block into the hole",
+    "handle-press-side-v3": "press the handle down from the side", "handle-press-v3": "press the handle down",
+    "handle-pull-side-v3": "pull the handle up from the side", "handle-pull-v3": "pull the handle up",
+    "lever-pull-v3": "pull the lever up", "peg-insert-side-v3": "insert the peg into the hole from the side",
+    "peg-unplug-side-v3": "unplug the peg from the side", "pick-out-of-hole-v3": "pick the block out of the hole",
+    "pick-place-v3": "pick up the block and place it at the goal", "pick-place-wall-v3": "pick up the block and place it behind the wall",
+    "plate-slide-back-side-v3": "slide the plate back into the cabinet from the side", "plate-slide-back-v3": "slide the plate back into the cabinet",
+    "plate-slide-side-v3": "slide the plate into the cabinet from the side", "plate-slide-v3": "slide the plate into the cabinet",
+    "push-back-v3": "push the block back to the goal", "push-v3": "push the block to the goal",
+    "push-wall-v3": "push the block past the wall to the goal", "reach-v3": "reach the goal position",
+    "reach-wall-v3": "reach the goal position behind the wall", "shelf-place-v3": "place the block on the shelf",
+    "soccer-v3": "kick the ball into the goal", "stick-pull-v3": "pull the box with the stick",
+    "stick-push-v3": "push the box with the stick", "sweep-into-v3": "sweep the block into the hole",
+    "sweep-v3": "sweep the block off the table", "window-close-v3": "close the window", "window-open-v3": "open the window",
+}
+
+
+def instruction(task: str) -> str:
+    """The natural-language instruction stored with (and given to policies for) a task."""
+    return INSTRUCTIONS.get(task, task.removesuffix("-v3").replace("-", " "))
+
+
+def known_tasks() -> list[str]:
+    from metaworld.policies import ENV_POLICY_MAP
+
+    return sorted(ENV_POLICY_MAP)
+
+
+def check_tasks(tasks) -> None:
+    """Raise E2DataError naming the first unknown task."""
+    from metaworld.policies import ENV_POLICY_MAP
+
+    unknown = [t for t in tasks if t not in ENV_POLICY_MAP]
+    if unknown:
+        raise E2DataError(f"unknown Meta-world task {unknown[0]!r}; known tasks: {', '.join(sorted(ENV_POLICY_MAP))}")
+
+
+@dataclass
+class Observation:
+    """What the store records at one step. ``rgb`` (H,W,3) uint8 row 0 = top; ``T_base_cam`` (4,4)
+    OpenCV axes; ``K`` (3,3) px; ``ee_pose`` T_base_ee (4,4) metres; ``gripper`` openness 0..1."""
+
+    rgb: dict[str, np.ndarray]
+    T_base_cam: dict[str, np.ndarray]
+    K: dict[str, np.ndarray]
+    ee_pose: np.ndarray
+    gripper: float
+
+
+class MetaworldSim:
+    """One Meta-world task with a headless renderer for ``cameras`` at ``size`` x ``size`` pixels."""
+
+    def __init__(self, task: str, cameras=DEFAULT_CAMERAS, size: int = 224, seed: int = 0):
+        import metaworld
+        import mujoco
+
+        check_tasks([task])
+        self.task, self.cameras, self.size, self.seed = task, list(cameras), int(size), int(seed)
+        self.mt1 = metaworld.MT1(task, seed=self.seed)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self.env = self.mt1.train_classes[task]()
+        model = self.env.model
+        self.camera_ids: dict[str, int] = {}
+        for cam in self.cameras:
+            cid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cam)
+            if cid < 0:
+                names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
+                self.env.close()
+                raise E2DataError(f"unknown Meta-world camera {cam!r}; cameras: {', '.join(names)}")
+            self.camera_ids[cam] = cid
+        s = self.size
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, s)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, s)
+        self.renderer = mujoco.Renderer(model, height=s, width=s)
+        self.K = {c: G.K_from_fovy(float(model.cam_fovy[i]), s, s) for c, i in self.camera_ids.items()}
+
+    # ------------------------------------------------------------------ properties
+    model = property(lambda self: self.env.model)
+    data = property(lambda self: self.env.data)
+    dt = property(lambda self: float(self.env.dt))
+    action_scale = property(lambda self: float(self.env.action_scale))
+    n_variations = property(lambda self: len(self.mt1.train_tasks))
+
+    def episode_seed(self, idx: int) -> int:
+        return self.seed * 100003 + int(idx)
+
+    def variation(self, idx: int) -> int:
+        return int(idx) % self.n_variations
+
+    # ------------------------------------------------------------------ control
+    def reset(self, idx: int) -> np.ndarray:
+        """Reset to episode ``idx`` (task variation idx % 50, reset seed from idx); returns the obs (39,)."""
+        self.env.set_task(self.mt1.train_tasks[self.variation(idx)])
+        obs, _ = self.env.reset(seed=self.episode_seed(idx))
+        return obs
+
+    def expert(self):
+        """A fresh scripted expert policy for the task (``get_action(obs)``)."""
+        from metaworld.policies import ENV_POLICY_MAP
+
+        return ENV_POLICY_MAP[self.task]()
+
+    def step(self, action) -> tuple[np.ndarray, dict]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            obs, _, _, _, info = self.env.step(action)
+        return obs, info
+
+    # ------------------------------------------------------------------ observation
+    def ee_pose(self) -> np.ndarray:
+        """T_base_ee (4,4): rotation of the ``hand`` body, position ``tcp_center`` (metres)."""
+        R = self.data.body("hand").xmat.reshape(3, 3).copy()
+        return G.make_pose(R, np.array(self.env.tcp_center, dtype=np.float64))
+
+    def render(self, cam: str) -> np.ndarray:
+        self.renderer.update_scene(self.data, camera=self.camera_ids[cam])
+        return self.renderer.render().copy()
+
+    def camera_pose(self, cam: str) -> np.ndarray:
+        i = self.camera_ids[cam]
+        return G.mujoco_cam_to_opencv(self.data.cam_xpos[i].copy(), self.data.cam_xmat[i].copy())
+
+    def observe(self, obs: np.ndarray) -> Observation:
+        rgb, poses = {}, {}
+        for c in self.camera_ids:
+            rgb[c] = self.render(c)
+            poses[c] = self.camera_pose(c)
+        return Observation(rgb=rgb, T_base_cam=poses, K=dict(self.K), ee_pose=self.ee_pose(),
+                           gripper=float(np.clip(obs[3], 0.0, 1.0)))
+
+    def close(self) -> None:
+        try:
+            self.renderer.close()
+            self.env.close()
+        except Exception:
+            pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
