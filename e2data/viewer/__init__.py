@@ -1,0 +1,10 @@
+"""Looking at stored episodes: rerun recordings (3D, per-camera 2D overlays, plots, text) and cv2 snapshots.
+
+* ``overlay``: where the end-effector and the decoded future targets land in each camera (pixels, OpenCV
+  convention: pixel centres at integers), and the cv2 drawing of one step (``--snapshot``).
+* ``recording``: builds a rerun recording of an episode (``log_episode``) or a whole store (``log_store``).
+* ``blueprint``: the default layouts, so a viewer opens arranged.
+* ``paths``: the entity paths, shared by the three and by tests.
+
+rerun is imported only by ``recording`` and ``blueprint``; ``overlay`` needs numpy and cv2 only.
+"""
