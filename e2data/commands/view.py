@@ -159,13 +159,13 @@ def episode(
         out.print(f"wrote {snapshot} (episode {ep.index}, step {frame % len(ep)})", highlight=False)
         if save is None and not serve:
             return
-    from ..viewer.blueprint import episode_blueprint
+    from ..viewer.blueprint import episode_blueprint, scene_eye
     from ..viewer.recording import log_episode, select_cameras, select_steps
 
     names = select_cameras(ep, cams)
     select_steps(len(ep), every)
     rec = _new_recording(f"episode{ep.index}")
-    url = _output(rec, episode_blueprint(names), save, serve, web_port, grpc_port, bind)
+    url = _output(rec, episode_blueprint(names, eye=scene_eye(ep, names)), save, serve, web_port, grpc_port, bind)
     with progress_bar() as bar:
         task = bar.add_task(f"episode {ep.index}: {len(ep)} steps", total=1 + len(names))
         log_episode(rec, ep, names, every, progress=lambda n: bar.advance(task, n))

@@ -7,12 +7,29 @@ tabs of plots (gripper, each camera's targets, how much of the horizon is in vie
 
 from __future__ import annotations
 
+import numpy as np
 import rerun.blueprint as rrb
 
 from . import paths as P
 
 
-def episode_blueprint(cameras: list[str], has_targets: bool = True) -> rrb.Blueprint:
+def scene_eye(ep, cameras) -> tuple[np.ndarray, np.ndarray]:
+    """A 3D eye (position, look target; base frame, metres) that sees the end-effector path and the fixed
+    cameras: it looks at their centre from behind the fixed cameras, raised, far enough for all of them."""
+    pos = np.asarray(ep.ee_pose)[:, :3, 3]
+    fixed = [np.asarray(ep.cameras[c].pose)[0, :3, 3] for c in cameras if not ep.cameras[c].wrist]
+    pts = np.concatenate([pos] + ([np.stack(fixed)] if fixed else []))
+    target = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    d = np.mean(np.stack(fixed), axis=0) - target if fixed else np.array([1.0, -1.0, 0.0])
+    d[2] = 0.0
+    d = d / np.linalg.norm(d) if np.linalg.norm(d) > 1e-6 else np.array([1.0, 0.0, 0.0])
+    d = d + np.array([0.0, 0.0, 0.6])
+    radius = max(float(np.max(np.linalg.norm(pts - target, axis=1))), 0.2)
+    return target + d / np.linalg.norm(d) * 2.2 * radius, target
+
+
+def episode_blueprint(cameras: list[str], has_targets: bool = True, eye=None) -> rrb.Blueprint:
+    """``eye``: (position, look target) of the 3D view, e.g. from ``scene_eye``; None lets rerun choose."""
     cams = [rrb.Spatial2DView(origin=P.camera(c), name=c) for c in cameras]
     plots = [rrb.TimeSeriesView(origin=f"{P.PLOTS}/gripper", name="gripper openness (0 closed, 1 open)")]
     if has_targets:
@@ -25,7 +42,9 @@ def episode_blueprint(cameras: list[str], has_targets: bool = True) -> rrb.Bluep
     plots.append(rrb.TimeSeriesView(origin=f"{P.PLOTS}/visible", name="in view (EE 0/1, fraction of targets)"))
     plots.append(rrb.TimeSeriesView(origin=f"{P.PLOTS}/checks", name="failing checks per step"))
     left = rrb.Vertical(
-        rrb.Spatial3DView(origin=P.WORLD, name="3D (base frame)"),
+        rrb.Spatial3DView(origin=P.WORLD, name="3D (base frame)",
+                          eye_controls=None if eye is None else rrb.EyeControls3D(
+                              position=[float(x) for x in eye[0]], look_target=[float(x) for x in eye[1]], eye_up=[0.0, 0.0, 1.0])),
         rrb.TextDocumentView(origin=P.INFO, name="episode"),
         row_shares=[3, 1])
     right = rrb.Vertical(
@@ -33,7 +52,7 @@ def episode_blueprint(cameras: list[str], has_targets: bool = True) -> rrb.Bluep
         rrb.Tabs(*plots, name="plots"),
         rrb.StateTimelineView(origin=P.CHECKS, name="checks (per step)"),
         row_shares=[3, 2, 1.2])
-    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[1, 1.2]), collapse_panels=False)
+    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[1, 1.2]), *_panels("step"))
 
 
 def store_blueprint(cameras: list[str]) -> rrb.Blueprint:
@@ -47,4 +66,11 @@ def store_blueprint(cameras: list[str]) -> rrb.Blueprint:
         rrb.TimeSeriesView(origin=P.STORE_PLOTS, name="per episode"),
         rrb.TextDocumentView(origin=P.INFO, name="episode"),
         row_shares=[3, 2, 1] if cams else [2, 1])
-    return rrb.Blueprint(rrb.Horizontal(left, right), collapse_panels=False)
+    return rrb.Blueprint(rrb.Horizontal(left, right), *_panels("episode"))
+
+
+def _panels(timeline: str) -> list:
+    """Room for the views: the blueprint tree and the selection panel start collapsed, the time panel shows
+    its play bar on ``timeline``."""
+    return [rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+            rrb.TimePanel(state="collapsed", timeline=timeline, play_state="paused")]

@@ -152,12 +152,13 @@ def _log_camera(rec, ep, cam, steps, idx, pos) -> None:
         rec.send_columns(path, idx, rr.Transform3D.columns(translation=pose[steps, :3, 3], mat3x3=pose[steps, :3, :3]))
     dist = np.linalg.norm(pos - pose[:, :3, 3], axis=-1)
     plane = float(np.clip(0.25 * np.median(dist), 0.03, 1.0))
-    rec.log(path, rr.Pinhole.from_fields(camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=plane,
-                                         resolution=[cam.width, cam.height]), static=True)
+    # (the viewer needs the resolution in the same row as image_from_camera)
+    rec.log(path, rr.Pinhole.from_fields(camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=plane), static=True)
+    res = [float(cam.width), float(cam.height)]
     if _constant(K):
-        rec.log(path, rr.Pinhole.from_fields(image_from_camera=K[0]), static=True)
+        rec.log(path, rr.Pinhole.from_fields(image_from_camera=K[0], resolution=res), static=True)
     else:
-        rec.send_columns(path, idx, rr.Pinhole.columns(image_from_camera=K[steps]))
+        rec.send_columns(path, idx, rr.Pinhole.columns(image_from_camera=K[steps], resolution=[res] * len(steps)))
 
     media = MEDIA_TYPES.get(cam.encoding, "image/jpeg")
     rec.send_columns(P.image(cam.name), idx, rr.EncodedImage.columns(
