@@ -1,0 +1,132 @@
+"""Meta-world source on the real simulator: images agree with K and poses, semantics, seeds, flags."""
+
+import numpy as np
+import pytest
+
+import e2data
+from e2data import geometry as G
+from e2data.converters import make_converter
+from e2data.errors import E2DataError
+from e2data.pipeline import run_conversion
+from e2data.sim.metaworld import MetaworldSim
+from e2data.validate import validate_episode
+
+from conftest import make_metaworld_store
+
+
+def _finger_geoms(model):
+    """Geoms of the finger claws and pads, between which tcp_center lies."""
+    import mujoco
+
+    bodies = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in ("rightclaw", "rightpad", "leftclaw", "leftpad")}
+    return [g for g in range(model.ngeom) if model.geom_bodyid[g] in bodies]
+
+
+def _distance_to(mask, u, v):
+    ys, xs = np.nonzero(mask)
+    return np.inf if len(xs) == 0 else float(np.min(np.hypot(xs - u, ys - v)))
+
+
+@pytest.mark.parametrize("camera", ["corner", "corner2"])
+def test_ee_projects_onto_the_gripper(metaworld_store, camera):
+    """Project the stored T_base_ee (tcp_center) with the stored K and pose: at every step it lands within a
+    few pixels of the fingers in the simulator's own segmentation render of the same state (image
+    orientation itself is checked against the stored frames below)."""
+    import warnings
+
+    from metaworld.policies import ENV_POLICY_MAP
+
+    ep = e2data.open_store(metaworld_store).episode(0)
+    cam = ep.cameras[camera]
+    S = 192  # check at a higher resolution than stored: K scales, the pose does not depend on the size
+    sim = MetaworldSim("reach-v3", cameras=[camera], size=S)
+    env, renderer, ids = sim.env, sim.renderer, sim.camera_ids
+    obs = sim.reset(0)
+    assert sim.episode_seed(0) == ep.metadata["seed"]
+    policy = ENV_POLICY_MAP["reach-v3"]()
+    fingers = _finger_geoms(env.model)
+    K = G.K_scale(cam.K[0], S / cam.width, S / cam.height)
+    hits = []
+    for t in range(len(ep)):
+        renderer.enable_segmentation_rendering()
+        renderer.update_scene(env.data, camera=ids[camera])
+        seg = renderer.render()[..., 0].copy()
+        renderer.disable_segmentation_rendering()
+        uv, z = G.project(K, cam.pose[t], ep.ee_pose[t, :3, 3])
+        assert z > 0
+        u, v = int(round(uv[0])), int(round(uv[1]))
+        mask = np.isin(seg, fingers)
+        hits.append(_distance_to(mask, uv[0], uv[1]))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            obs, *_ = env.step(np.clip(policy.get_action(obs), -1, 1))
+    hits = np.array(hits)
+    assert hits.max() <= 4.0, f"the end-effector projects {hits.max():.1f} px from the fingers (step {hits.argmax()})"
+    sim.close()
+
+
+def test_stored_frames_are_the_renders(metaworld_store):
+    ep = e2data.open_store(metaworld_store).episode(0)
+    sim = MetaworldSim("reach-v3", cameras=list(ep.cameras), size=64)
+    sim.reset(0)
+    for name in ep.cameras:
+        rgb = sim.render(name)
+        assert np.abs(rgb.astype(int) - ep.cameras[name].frame(0)).mean() < 6  # JPEG q95 of the same render
+        assert np.abs(rgb[::-1].astype(int) - ep.cameras[name].frame(0)).mean() > 6
+    sim.close()
+
+
+def test_store_validates_and_records(metaworld_store):
+    s = e2data.open_store(metaworld_store)
+    assert len(s) == 2
+    for ep in s:
+        assert validate_episode(ep, decode_frames="all") == []
+        assert ep.source == "metaworld" and ep.task == "reach-v3" and ep.robot == "sawyer"
+        assert ep.language == ["reach the goal position"]
+        assert ep.success is True
+        assert ep.cameras["gripperPOV"].wrist and not ep.cameras["corner"].wrist
+        # gripperPOV is a MuJoCo "track" camera on the hand body: it keeps a fixed world-frame offset from
+        # the hand and a fixed world orientation while the hand moves
+        wrist = ep.cameras["gripperPOV"].pose
+        assert np.ptp(wrist[:, :3, 3], axis=0).max() > 0.01  # it moves
+        np.testing.assert_allclose(wrist[:, :3, :3], np.broadcast_to(wrist[0, :3, :3], (len(ep), 3, 3)), atol=1e-6)
+        # fixed cameras do not move
+        np.testing.assert_allclose(ep.cameras["corner"].pose, np.broadcast_to(ep.cameras["corner"].pose[0], (len(ep), 4, 4)))
+        f = 0.5 * 64 / np.tan(np.deg2rad(45) / 2)
+        np.testing.assert_allclose(ep.cameras["corner"].K[0], [[f, 0, 32], [0, f, 32], [0, 0, 1]])
+        np.testing.assert_allclose(np.diff(ep.timestamps), 0.0125)
+        assert ep.metadata["first_success_step"] is not None
+
+
+def test_seeded_runs_reproduce(metaworld_store, tmp_path):
+    ref = e2data.open_store(metaworld_store).episode(1)
+    make_metaworld_store(tmp_path / "again.zarr", episodes="1:2", cameras=("corner",), max_steps=8)
+    ep = e2data.open_store(tmp_path / "again.zarr").episode(0)
+    assert ep.source_id == ref.source_id and len(ep) == 8
+    np.testing.assert_allclose(ep.ee_pose, ref.ee_pose[:8])
+
+
+def test_grasp_gripper_semantics_and_success_flags(tmp_path):
+    """pick-place: the expert closes the gripper (commanded openness -> 0) and the measured openness follows;
+    a run cut short is flagged unsuccessful and --success-only drops it."""
+    r = make_metaworld_store(tmp_path / "pp.zarr", tasks=("pick-place-v3",), episodes=1, cameras=("corner",), size=32,
+                             max_steps=45)
+    assert r.written == 1
+    ep = e2data.open_store(tmp_path / "pp.zarr").episode(0)
+    assert ep.gripper_cmd[0] >= 0.5 and ep.gripper_cmd.min() == 0.0
+    closed_at = int(np.argmax(ep.gripper_cmd < 0.5))
+    assert ep.gripper[-1] < ep.gripper[closed_at] - 0.05  # the fingers close after the close command
+    assert ep.success is False  # 45 steps are too few to place
+    conv = make_converter("metaworld", tasks=["pick-place-v3"], episodes=1, cameras=["corner"], size=32, max_steps=45)
+    rep = run_conversion(conv, str(tmp_path / "only.zarr"), success_only=True)
+    assert rep.written == 0 and rep.skipped_unsuccessful == 1
+
+
+def test_bad_names_are_clear():
+    with pytest.raises(E2DataError, match="unknown Meta-world task 'pick-plaec-v3'"):
+        make_converter("metaworld", tasks=["pick-plaec-v3"])
+    conv = make_converter("metaworld", tasks=["reach-v3"], cameras=["nocam"], size=32)
+    with pytest.raises(E2DataError, match="unknown Meta-world camera 'nocam'"):
+        list(conv.episodes(conv.items()[:1]))
+    with pytest.raises(E2DataError, match="--episodes"):
+        make_converter("metaworld", tasks=["reach-v3"], episodes="5:2")

@@ -1,0 +1,207 @@
+"""The store: layout readable with plain zarr, the public API, commits, resume, bad input."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+import e2data
+from e2data import geometry as G
+from e2data.errors import E2DataError, EpisodeError
+from e2data.schemas import load
+from e2data.store import RunInfo, StoreWriter
+from e2data.targets import TargetSpec, future_indices
+from e2data.validate import validate_episode
+
+from synthetic import synthetic_episode
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def write(path, eps, **kw):
+    w = StoreWriter(str(path), RunInfo(source="synthetic", input="test"), **kw)
+    for i, ep in enumerate(eps):
+        w.write(ep, key=ep.source_id, ordinal=i)
+    return w
+
+
+def test_roundtrip_api(tmp_path):
+    eps = [synthetic_episode(T=10 + i, seed=i) for i in range(3)]
+    ref = [synthetic_episode(T=10 + i, seed=i) for i in range(3)]
+    write(tmp_path / "s.zarr", eps)
+    s = e2data.open_store(tmp_path / "s.zarr")
+    assert len(s) == 3
+    for i, r in enumerate(ref):
+        ep = s.episode(i)
+        assert len(ep) == len(r) and ep.source_id == r.source_id
+        np.testing.assert_allclose(ep.ee_pose, r.ee_pose)
+        np.testing.assert_allclose(ep.gripper, r.gripper, atol=1e-6)
+        np.testing.assert_allclose(ep.gripper_cmd, r.gripper_cmd, atol=1e-6)
+        np.testing.assert_allclose(ep.joints, r.joints)
+        assert ep.language == ["do the thing"]  # empty strings dropped
+        assert set(ep.cameras) == {"front", "wrist"} and ep.cameras["wrist"].wrist
+        cam = ep.cameras["front"]
+        assert cam.rgb.shape == (len(r), 24, 32, 3) and cam.K.shape == (len(r), 3, 3) and cam.pose.shape == (len(r), 4, 4)
+        # JPEG is lossy but close on average; PNG is exact (below)
+        assert np.abs(cam.rgb.astype(int) - r.cameras["front"].rgb).mean() < 4
+        assert ep.targets["front"].shape == (len(r), 32, 10) and ep.targets_mask.shape == (len(r), 32)
+        assert validate_episode(ep) == []
+
+
+def test_png_is_lossless(tmp_path):
+    ep = synthetic_episode(T=5)
+    rgb = ep.cameras["front"].rgb.copy()
+    write(tmp_path / "s.zarr", [ep], encoding="png")
+    cam = e2data.open_store(tmp_path / "s.zarr").episode(0).cameras["front"]
+    assert cam.encoding == "png"
+    np.testing.assert_array_equal(cam.rgb, rgb)
+
+
+def test_jpeg_bytes_from_source_are_kept(tmp_path):
+    import cv2
+
+    ep = synthetic_episode(T=4, cams=("front",))
+    frames = [cv2.imencode(".jpg", f[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 70])[1].tobytes() for f in ep.cameras["front"].rgb]
+    ep.cameras["front"].rgb = None
+    ep.cameras["front"].jpeg, ep.cameras["front"].width, ep.cameras["front"].height = frames, 32, 24
+    write(tmp_path / "s.zarr", [ep])
+    cam = e2data.open_store(tmp_path / "s.zarr").episode(0).cameras["front"]
+    assert [cam.encoded(t) for t in range(4)] == frames
+
+
+def test_targets_clamp_and_mask(tmp_path):
+    ep = synthetic_episode(T=6, cams=("front",))
+    write(tmp_path / "s.zarr", [ep], targets=TargetSpec(horizon=4, stride=2))
+    e = e2data.open_store(tmp_path / "s.zarr").episode(0)
+    y, m = e.targets["front"], e.targets_mask
+    assert y.shape == (6, 4, 10)
+    np.testing.assert_array_equal(m[0], [True, True, False, False])  # t=0: steps 2, 4 exist; 6, 8 clamp to 5
+    np.testing.assert_array_equal(m[5], [False] * 4)
+    cam = e.cameras["front"]
+    # every target decodes (D_r) to the future pose it names, clamped at the last step
+    idx, _ = future_indices(6, TargetSpec(4, 2))
+    dec = G.decode(cam.pose[:, None], e.ee_pose[:, None], y[..., :9])
+    np.testing.assert_allclose(dec, e.ee_pose[idx], atol=1e-5)
+    # gripper target = commanded openness mapped to [-1, 1]
+    np.testing.assert_allclose(y[..., 9], (e.gripper_cmd[idx] - 0.5) * 2, atol=1e-6)
+
+
+def test_plain_zarr_layout_matches_schema(tmp_path):
+    write(tmp_path / "s.zarr", [synthetic_episode(T=7, seed=0), synthetic_episode(T=5, seed=1)])
+    schema = load()
+    root = zarr.open_group(str(tmp_path / "s.zarr"), mode="r")
+    assert root.attrs["e2data"]["schema"] == schema["schema"]
+    (name, seg), = root["segments"].groups()
+    recs = seg.attrs["episodes"]
+    assert [r["stop"] - r["start"] for r in recs] == [7, 5]
+    for key, spec in schema["segment"]["arrays"].items():
+        if key in seg:
+            assert str(seg[key].dtype) == spec["dtype"]
+    cam = seg["cameras/front"]
+    for key, spec in schema["camera"]["arrays"].items():
+        if key in cam:
+            assert str(cam[key].dtype) == spec["dtype"]
+    # read one frame with nothing but zarr + the description: frame_index -> byte range of 'frames'
+    off, n = cam["frame_index"][recs[1]["start"] + 2]
+    import cv2
+    img = cv2.imdecode(cam["frames"][off:off + n], cv2.IMREAD_COLOR)
+    assert img.shape == (24, 32, 3)
+    assert set(recs[0]) >= set(schema["episode_record"]["required"])
+
+
+def test_uncommitted_rows_are_invisible(tmp_path):
+    w = write(tmp_path / "s.zarr", [synthetic_episode(T=5, seed=0)])
+    seg = w._seg.group
+    # simulate a writer killed after writing rows but before its commit
+    seg["ee_pose"].resize((9, 4, 4))
+    s = e2data.open_store(tmp_path / "s.zarr")
+    assert len(s) == 1 and len(s.episode(0)) == 5
+
+
+def test_bad_episode_is_named(tmp_path):
+    ep = synthetic_episode(T=5, source_id="bad1")
+    ep.gripper = ep.gripper * 3
+    with pytest.raises(EpisodeError, match=r"episode synthetic:bad1: gripper: openness in \[0, 1\]"):
+        write(tmp_path / "s.zarr", [ep])
+    ep = synthetic_episode(T=5, source_id="bad2")
+    ep.ee_pose[2, 0, 0] = np.nan
+    with pytest.raises(EpisodeError, match="ee_pose: finite values"):
+        write(tmp_path / "s2.zarr", [ep])
+
+
+def test_open_errors(tmp_path):
+    with pytest.raises(E2DataError, match="does not exist"):
+        e2data.open_store(tmp_path / "nope.zarr")
+    (tmp_path / "foreign").mkdir()
+    (tmp_path / "foreign" / "x.txt").write_text("hi")
+    with pytest.raises(E2DataError, match="not an e2data store"):
+        e2data.open_store(tmp_path / "foreign")
+    with pytest.raises(E2DataError, match="not an e2data store"):
+        write(tmp_path / "foreign", [synthetic_episode(T=3)])
+    s = write(tmp_path / "ok.zarr", [synthetic_episode(T=3)])
+    with pytest.raises(E2DataError, match="has 1 episodes"):
+        e2data.open_store(tmp_path / "ok.zarr").episode(5)
+
+
+def test_corrupt_store_is_one_line(tmp_path):
+    write(tmp_path / "s.zarr", [synthetic_episode(T=3)])
+    (tmp_path / "s.zarr" / "zarr.json").write_text("{not json")
+    with pytest.raises(E2DataError):
+        e2data.open_store(tmp_path / "s.zarr")
+
+
+def test_segments_roll_and_order_is_stable(tmp_path):
+    eps = [synthetic_episode(T=4, seed=i) for i in range(5)]
+    write(tmp_path / "s.zarr", eps, max_episodes_per_segment=2)
+    s = e2data.open_store(tmp_path / "s.zarr")
+    assert len(s.segments) == 3
+    assert [e.source_id for e in s] == [f"ep{i}" for i in range(5)]
+
+
+def test_fast_frame_path_equals_zarr(tmp_path):
+    write(tmp_path / "s.zarr", [synthetic_episode(T=30, seed=0, size=(160, 120))])
+    s = e2data.open_store(tmp_path / "s.zarr")
+    seg = s.segments[0]
+    for t in (0, 7, 29):
+        off, n = seg.frame_index("front")[t]
+        assert seg.frame_bytes("front", t) == seg.array("cameras/front/frames")[off:off + n].tobytes()
+    assert seg._bytes["front"].dir is not None  # the pread path was used
+
+
+KILL_SCRIPT = """
+import sys
+from e2data.converters import make_converter
+from e2data.pipeline import run_conversion
+conv = make_converter("metaworld", tasks=["reach-v3"], episodes=3, cameras=["corner"], size=32, max_steps=25)
+run_conversion(conv, sys.argv[1])
+"""
+
+
+def test_sigkill_midway_then_resume(tmp_path):
+    out = tmp_path / "kill.zarr"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-c", KILL_SCRIPT, str(out)], env=env)
+    deadline = time.time() + 240
+    while time.time() < deadline:  # kill as soon as the first episode is committed
+        try:
+            if len(e2data.open_store(out)) >= 1:
+                break
+        except E2DataError:
+            pass
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    n_before = len(e2data.open_store(out))
+    assert 1 <= n_before < 3
+    subprocess.run([sys.executable, "-c", KILL_SCRIPT, str(out)], env=env, check=True)
+    s = e2data.open_store(out)
+    assert sorted(e.source_id for e in s) == [f"reach-v3/{i:05d}" for i in range(3)]
+    for ep in s:
+        assert validate_episode(ep, decode_frames="all") == []
