@@ -34,6 +34,7 @@ import os
 from typing import Any, Iterable, Iterator
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")  # no TF maths here (only tf.data parsing); silences its banner
 
 import numpy as np
 import tensorflow as tf

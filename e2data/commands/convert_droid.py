@@ -1,0 +1,83 @@
+"""`e2data convert droid`."""
+
+from __future__ import annotations
+
+import logging
+from typing import Annotated, Optional
+
+import typer
+
+from . import convert as C
+from .common import console, user_errors
+
+FileOpt = lambda flag, what: typer.Option(flag, help=f"{what} [default: from --calibration-dir].", show_default=False)  # noqa: E731
+MAX_WARNINGS_SHOWN = 20
+
+
+class _WarningLines(logging.Handler):
+    """Print the converter's per-episode warnings as one line each (the first few), then count the rest."""
+
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.count = 0
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.count += 1
+        if self.count <= MAX_WARNINGS_SHOWN:
+            console.print(f"[yellow]warning[/] {record.getMessage()}", highlight=False, soft_wrap=True)
+        elif self.count == MAX_WARNINGS_SHOWN + 1:
+            console.print("[yellow]warning[/] more warnings follow; they are recorded in each episode's metadata "
+                          "(metadata.warnings) and camera provenance", highlight=False)
+
+
+@C.app.command("droid", epilog="Example: e2data convert droid --input ~/tensorflow_datasets/droid/1.0.1 "
+               "--calibration-dir ~/droid_release --episodes 0:1000 --shard 0/4 --out droid.zarr")
+@user_errors
+def droid(
+    input: Annotated[str, typer.Option("--input", "-i", help="DROID RLDS directory (TFDS version dir, e.g. <data_dir>/droid/1.0.1 or droid_100/1.0.0), local or a URL tensorflow-datasets reads (gs://...).", show_default=False)],
+    out: C.OutOpt = "store.zarr",
+    episodes: C.EpisodesOpt = None,
+    shard: C.ShardOpt = None,
+    split: Annotated[str, typer.Option("--split", help="TFDS split to read.")] = "train",
+    calibration_dir: Annotated[Optional[str], typer.Option("--calibration-dir", help="Directory with (any of) the DROID calibration release files (HF KarlP/droid), standard names; see docs/droid.md.", show_default=False)] = None,
+    episode_paths_file: Annotated[Optional[str], FileOpt("--episode-paths-file", "episode_id_to_path.json (joins the release with RLDS episodes)")] = None,
+    camera_serials_file: Annotated[Optional[str], FileOpt("--camera-serials-file", "camera_serials.json")] = None,
+    extrinsics_file: Annotated[Optional[str], FileOpt("--extrinsics-file", "cam2base_extrinsics.json (improved exterior calibration)")] = None,
+    superset_file: Annotated[Optional[str], FileOpt("--superset-file", "cam2base_extrinsic_superset.json (improved, both exterior cameras)")] = None,
+    intrinsics_file: Annotated[Optional[str], FileOpt("--intrinsics-file", "intrinsics.json ([fx, cx, fy, cy] at 1280x720 per serial)")] = None,
+    language_file: Annotated[Optional[str], FileOpt("--language-file", "droid_language_annotations.json (extra instructions)")] = None,
+    keep_ranges: Annotated[Optional[str], FileOpt("--keep-ranges", "keep_ranges_1_0_1.json (drop idle steps)")] = None,
+    tcp_offset: Annotated[float, typer.Option("--tcp-offset", help="Move the end-effector this many metres along the flange +z axis (the seed paper's code uses 0.15; 0 keeps DROID's flange pose). Recorded in each episode.")] = 0.0,
+    workers: C.WorkersOpt = 1,
+    scheduler: C.SchedulerOpt = None,
+    strict: C.StrictOpt = False,
+    success_only: C.SuccessOnlyOpt = False,
+    image_format: C.FormatOpt = "jpeg",
+    jpeg_quality: C.QualityOpt = 95,
+    horizon: C.HorizonOpt = 32,
+    stride: C.StrideOpt = 1,
+):
+    """Convert DROID (RLDS read with tensorflow-datasets) into the store, joined with the calibration release.
+
+    Per step: end-effector pose (xyz + extrinsic Euler xyz, base frame) observed and commanded; gripper openness (1 - DROID closure); joints; 3 cameras.
+
+    Cameras: the source JPEG frames (320x180, byte-for-byte), K scaled from 1280x720, poses from the improved release, else the RLDS metadata, else uncalibrated; the wrist pose follows the hand. Provenance per camera.
+
+    Episodes are items train/<index> of the split: --episodes a:b and --shard i/n select by index, reruns skip what the store has.
+    """
+    options = dict(input=input, split=split, calibration_dir=calibration_dir, episode_paths_file=episode_paths_file,
+                   camera_serials_file=camera_serials_file, extrinsics_file=extrinsics_file, superset_file=superset_file,
+                   intrinsics_file=intrinsics_file, language_file=language_file, keep_ranges=keep_ranges,
+                   tcp_offset=tcp_offset)
+    handler = _WarningLines()
+    log = logging.getLogger("e2data.droid")
+    log.addHandler(handler)
+    log.propagate = False
+    try:
+        C.run("droid", options, out, episodes, shard, workers, scheduler, strict, success_only, image_format,
+              jpeg_quality, horizon, stride)
+    finally:
+        log.removeHandler(handler)
+        log.propagate = True
+        if handler.count > MAX_WARNINGS_SHOWN:
+            console.print(f"{handler.count} warnings in all", highlight=False)
