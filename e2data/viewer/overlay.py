@@ -87,12 +87,14 @@ def edge_point(p_cam: np.ndarray, uv: np.ndarray, width: int, height: int) -> np
     """
     c = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
     z = p_cam[..., 2]
+    half = np.array([max(c[0], 0.5), max(c[1], 0.5)])
     with np.errstate(invalid="ignore", divide="ignore"):
         d = np.where((z > 0)[..., None], uv - c, p_cam[..., :2])
         d = np.where(np.isfinite(d), d, 0.0)
-        half = np.array([max(c[0], 0.5), max(c[1], 0.5)])
         scale = np.max(np.abs(d) / half, axis=-1)
-        out = np.where((scale > 1)[..., None], c + d / np.maximum(scale, 1e-12)[..., None], np.where((z > 0)[..., None], uv, c))
+        d = np.where((scale > 1e-12)[..., None], d, np.array([0.0, half[1]]))  # straight behind: bottom edge
+        scale = np.max(np.abs(d) / half, axis=-1)
+        out = c + d / scale[..., None]
     keep = inside(uv, z, width, height)
     return np.where(keep[..., None], uv, out)
 
