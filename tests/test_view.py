@@ -453,3 +453,22 @@ def test_serve_starts_the_web_viewer(metaworld_store):
         except subprocess.TimeoutExpired:
             proc.kill()
     assert proc.returncode == 0
+
+
+@pytest.mark.skipif(not __import__("e2data.viewer.screenshot", fromlist=["x"]).vulkan_available(),
+                    reason="no Vulkan driver for the headless rerun viewer (apt-get install mesa-vulkan-drivers)")
+def test_the_viewer_shows_every_view_without_errors(saved, tmp_path):
+    """The real rerun viewer (headless) opens the saved recording with the blueprint's views and none of
+    them reports an error (a pinhole without resolution next to its K, for one, is reported)."""
+    from e2data.viewer.screenshot import open_headless
+
+    rec, ep = saved
+    path = tmp_path / "again.rrd"
+    assert _cli("view", "episode", 0, "--store", ep.store.path, "--save", path).exit_code == 0
+    png = tmp_path / "shot.png"
+    views = open_headless(path, png, time_value=20, settle_s=1.5)
+    kinds = [v.view_class for v in views]
+    assert kinds.count("2D") == 3 and "3D" in kinds and "StateTimeline" in kinds and "TextDocument" in kinds
+    assert [(v.name, r) for v in views for r in v.reports] == []
+    shot = cv2.imread(str(png))
+    assert shot is not None and shot.shape[0] >= 600 and shot.std() > 10
