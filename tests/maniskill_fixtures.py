@@ -110,12 +110,14 @@ def dot_centre(img: np.ndarray, color: str = "white") -> np.ndarray:
 
 # ----------------------------------------------------------------------------------------- ManiSkill3 h5
 def write_h5(path, episodes: int = 2, T: int = 6, env_id: str = "PickCube-v1", cv_as_4x4: bool = False,
-             corrupt_gl: set = frozenset(), successes=None, xyzw_quat: bool = False) -> list[Truth]:
+             corrupt_gl: set = frozenset(), successes=None, xyzw_quat: bool = False, maniskill2: bool = False) -> list[Truth]:
     """Write ``path`` (.h5) and its .json in the ManiSkill3 RecordEpisode layout; return the truths.
 
     ``corrupt_gl``: episode ids whose cam2world_gl is written without the OpenGL axis change (disagrees with
     extrinsic_cv). ``xyzw_quat``: write tcp_pose with the wrong quaternion order (a negative control).
+    ``maniskill2``: the older ManiSkill2 names (obs/image, obs/camera_param) with float32 depth in metres.
     """
+    data_grp, param_grp = ("image", "camera_param") if maniskill2 else ("sensor_data", "sensor_param")
     import h5py
 
     path = Path(path)
@@ -144,15 +146,18 @@ def write_h5(path, episodes: int = 2, T: int = 6, env_id: str = "PickCube-v1", c
                 extr = G.inv(c["pose"])
                 extr = extr if cv_as_4x4 else extr[:, :3, :]
                 gl = c["pose"] if i in corrupt_gl else G.opencv_to_opengl(c["pose"])
-                p = f"obs/sensor_param/{cam}"
+                p = f"obs/{param_grp}/{cam}"
                 g.create_dataset(f"{p}/extrinsic_cv", data=extr.astype(np.float32))
                 g.create_dataset(f"{p}/cam2world_gl", data=gl.astype(np.float32))
                 g.create_dataset(f"{p}/intrinsic_cv", data=np.broadcast_to(c["K"], (n, 3, 3)).astype(np.float32))
                 W, H = c["size"]
                 rgb = np.stack([render(tr, cam, t) for t in range(n)])
-                g.create_dataset(f"obs/sensor_data/{cam}/rgb", data=rgb, compression="gzip", compression_opts=5)
-                d = np.stack([np.full((H, W, 1), round(depth_m(tr, cam, t) * 1000.0)) for t in range(n)]).astype(np.int16)
-                g.create_dataset(f"obs/sensor_data/{cam}/depth", data=d, compression="gzip", compression_opts=5)
+                g.create_dataset(f"obs/{data_grp}/{cam}/rgb", data=rgb, compression="gzip", compression_opts=5)
+                if maniskill2:
+                    d = np.stack([np.full((H, W, 1), depth_m(tr, cam, t)) for t in range(n)]).astype(np.float32)
+                else:
+                    d = np.stack([np.full((H, W, 1), round(depth_m(tr, cam, t) * 1000.0)) for t in range(n)]).astype(np.int16)
+                g.create_dataset(f"obs/{data_grp}/{cam}/depth", data=d, compression="gzip", compression_opts=5)
             eps.append({"episode_id": i, "episode_seed": 100 + i, "control_mode": "pd_ee_delta_pose", "elapsed_steps": n - 1,
                         "reset_kwargs": {"seed": 100 + i, "options": {}},
                         "success": bool(successes[i]) if successes is not None else True, "fail": False})
@@ -204,7 +209,7 @@ def rlds_features(encoding: str = "png"):
     })
 
 
-def _rlds_episode(tr: Truth, name: str, instruction: str, jpeg: bool) -> dict:
+def _rlds_episode(tr: Truth, name: str, instruction: str) -> dict:
     steps = []
     n = len(tr.tcp)
     q = Rotation.from_matrix(tr.tcp[:, :3, :3]).as_quat(scalar_first=True)
@@ -258,7 +263,7 @@ def write_rlds(data_dir, episodes: int = 2, T: int = 4, encoding: str = "png") -
 
         def _generate_examples(self):
             for nm, tr in zip(names, truths):
-                yield nm, _rlds_episode(tr, nm, "Pick up the red cube and move it to a goal position.", encoding == "jpeg")
+                yield nm, _rlds_episode(tr, nm, "Pick up the red cube and move it to a goal position.")
 
     b = Builder(data_dir=str(data_dir))
     b.download_and_prepare(download_config=tfds.download.DownloadConfig(try_download_gcs=False))

@@ -30,7 +30,7 @@ def convert(tmp_path, name="store.zarr", **options):
     return run_conversion(conv, str(out)), open_store(str(out))
 
 
-def dot_errors(ep, truths_by_id=None):
+def dot_errors(ep):
     """Max pixel error per check: fixed camera TCP (white), TCP approach axis (green), hand camera cube."""
     errs = {"tcp": 0.0, "axis": 0.0, "cube": 0.0}
     for name, cam in ep.cameras.items():
@@ -124,6 +124,18 @@ def test_extrinsic_4x4_accepted(tmp_path):
     report, store = convert(tmp_path, input=str(tmp_path / "in" / "t.h5"))
     assert report.written == 1
     np.testing.assert_allclose(store.episode(0).cameras["base_camera"].pose, truths[0].cams["base_camera"]["pose"][:4], atol=1e-5)
+
+
+def test_maniskill2_layout_with_metre_depth(tmp_path):
+    src = tmp_path / "in" / "t.h5"
+    truths = F.write_h5(src, episodes=1, T=4, maniskill2=True)
+    report, store = convert(tmp_path, input=str(src))
+    assert report.written == 1, report.failed
+    ep = store.episode(0)
+    cam = ep.cameras["base_camera"]
+    np.testing.assert_allclose(cam.depth[:, 0, 0], [F.depth_m(truths[0], "base_camera", t) for t in range(4)], atol=1e-3)
+    assert cam.calibration["depth"].startswith("float metres")
+    assert max(dot_errors(ep).values()) < PX_TOL
 
 
 def test_disagreeing_camera_parameters(tmp_path):

@@ -224,3 +224,85 @@ def write_ur5_recordings(root, episodes: int = 2, steps: int = 20) -> dict:
 def load_truth(root, name: str) -> dict:
     with np.load(Path(root) / "truth" / f"{name}.npz") as z:
         return {k: z[k] for k in z.files}
+
+
+# ----------------------------------------------------------------------------------------- other layouts
+POSE_VARIANTS = ("quat_xyzw", "quat_wxyz", "euler_ZYX_deg", "matrix_mm")
+GRIPPER_WIDTH_MM = 85.0  # the variant logs the finger gap in mm: 85 = open, 0 = closed
+
+
+def encode_pose(T: np.ndarray, variant: str) -> np.ndarray:
+    """T_base_tcp (T,4,4) in metres -> the raw array a lab would log in ``variant``."""
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_matrix(T[:, :3, :3])
+    p = T[:, :3, 3]
+    if variant == "quat_xyzw":
+        return np.concatenate([p, R.as_quat()], axis=1)
+    if variant == "quat_wxyz":
+        return np.concatenate([p, R.as_quat(scalar_first=True)], axis=1)
+    if variant == "euler_ZYX_deg":
+        return np.concatenate([p, R.as_euler("ZYX", degrees=True)], axis=1)
+    if variant == "matrix_mm":
+        M = T.copy()
+        M[:, :3, 3] *= 1000.0
+        return M.reshape(-1, 16)
+    raise ValueError(variant)
+
+
+def variant_spec(variant: str) -> dict:
+    """The spec (as a mapping) that describes ``write_variant``'s layout for ``variant``."""
+    fmt = {"quat_xyzw": dict(format="quat_xyzw"), "quat_wxyz": dict(format="quat_wxyz"),
+           "euler_ZYX_deg": dict(format="euler", euler_order="ZYX", angle_unit="deg"),
+           "matrix_mm": dict(format="matrix", position_unit="mm")}[variant]
+    return {"spec_version": 1, "robot": "ur5e_variant",
+            "episodes": {"glob": "run_*", "data": "episode.npz"},
+            "timestamps": {"key": "t_ns", "unit": "ns"},
+            "ee_pose": {"key": "pose", **fmt, "tcp_offset": [0, 0, 0.145, 0, 0, -np.pi / 2]},
+            "gripper": {"key": "gap_mm", "open": GRIPPER_WIDTH_MM, "closed": 0},
+            "joints": {"key": "q_deg", "unit": "deg"},
+            "language": {"value": "pick up the red cube"}, "task": {"value": "lift_cube"},
+            "cameras": {"front": {"image": {"files": "front/*.png"}, "calibration": "calib/front.yaml", "mount": "fixed"},
+                        "wrist": {"image": {"video": "wrist.mp4"}, "calibration": "calib/wrist.yaml", "mount": "wrist"}}}
+
+
+def write_variant(src, dst, variant: str, front_scale: float = 0.5) -> Path:
+    """Re-log the recordings of ``src`` in another lab's layout: NPZ files, pose in ``variant``, timestamps in
+    int64 ns, gripper gap in mm (open high), joints in degrees, the front camera as PNG files resized by
+    ``front_scale`` (calibration stays at full size, with its extrinsic as a 4x4 T_base_cam) and the wrist
+    camera as an MP4 calibrated against the flange (tool0). Returns the spec file written beside it."""
+    import h5py
+    import imageio.v3 as iio
+
+    src, dst = Path(src), Path(dst)
+    (dst / "calib").mkdir(parents=True, exist_ok=True)
+    front = yaml.safe_load((src / "calibration" / "front.yaml").read_text())
+    wrist = yaml.safe_load((src / "calibration" / "wrist.yaml").read_text())
+    from scipy.spatial.transform import Rotation
+
+    e = front.pop("extrinsics")
+    T_bl_cam = G.pose_from_pos_quat_xyzw(np.array(e["translation"]), np.array(e["rotation_quat_xyzw"]))
+    front["T_base_cam"] = (T_BASE_BASELINK @ T_bl_cam).tolist()
+    T_ee_cam = np.array(wrist.pop("T_ee_cam"))
+    T_tool0_cam = T_FLANGE_TCP @ T_ee_cam
+    wrist["extrinsics"] = {"parent_frame": "tool0", "translation": T_tool0_cam[:3, 3].tolist(),
+                           "rotation_quat_xyzw": Rotation.from_matrix(T_tool0_cam[:3, :3]).as_quat().tolist()}
+    (dst / "calib" / "front.yaml").write_text(yaml.safe_dump(front, sort_keys=False))
+    (dst / "calib" / "wrist.yaml").write_text(yaml.safe_dump(wrist, sort_keys=False))
+    for ep in sorted(src.glob("episode_*")):
+        out = dst / ep.name.replace("episode_", "run_")
+        (out / "front").mkdir(parents=True, exist_ok=True)
+        with h5py.File(ep / "data.h5", "r") as f:
+            tcp = G.pose_from_pos_rotvec(f["tcp_pose"][:, :3], f["tcp_pose"][:, 3:])
+            ts_ns = np.round(f["timestamps"][()] * 1e9).astype(np.int64)
+            gap = (1.0 - f["gripper_position"][:, 0] / 255.0) * GRIPPER_WIDTH_MM
+            q = np.rad2deg(f["joint_positions"][()])
+            fr, wr = f["images/front"][()], f["images/wrist"][()]
+        np.savez(out / "episode.npz", t_ns=ts_ns, pose=encode_pose(tcp, variant), gap_mm=gap, q_deg=q)
+        W, H = int(round(fr.shape[2] * front_scale)), int(round(fr.shape[1] * front_scale))
+        for t, img in enumerate(fr):
+            cv2.imwrite(str(out / "front" / f"{t:04d}.png"), cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)[..., ::-1])
+        iio.imwrite(out / "wrist.mp4", wr, fps=HZ, codec="libx264", quality=9, macro_block_size=16)
+    spec_path = dst / "spec.yaml"
+    spec_path.write_text(yaml.safe_dump(variant_spec(variant), sort_keys=False))
+    return spec_path
