@@ -125,8 +125,7 @@ def test_grasp_gripper_semantics_and_success_flags(tmp_path):
 def test_bad_names_are_clear():
     with pytest.raises(E2DataError, match="unknown Meta-world task 'pick-plaec-v3'"):
         make_converter("metaworld", tasks=["pick-plaec-v3"])
-    conv = make_converter("metaworld", tasks=["reach-v3"], cameras=["nocam"], size=32)
     with pytest.raises(E2DataError, match="unknown Meta-world camera 'nocam'"):
-        list(conv.episodes(conv.items()[:1]))
+        make_converter("metaworld", tasks=["reach-v3"], cameras=["nocam"], size=32)
     with pytest.raises(E2DataError, match="--episodes"):
         make_converter("metaworld", tasks=["reach-v3"], episodes="5:2")

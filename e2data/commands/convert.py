@@ -44,7 +44,10 @@ def run(source: str, options: dict, out_path: str, episodes, shard, workers, sch
             raise E2DataError("--shard and --workers/--scheduler are exclusive: the parallel run makes its own shards")
         report = run_distributed(source, options, out_path, workers=workers, scheduler=scheduler, **kwargs)
     else:
-        converter = make_converter(source, **options)
+        from ..store.layout import create_or_open
+
+        converter = make_converter(source, **options)  # bad options fail here, before anything is written
+        create_or_open(out_path)
         with progress_bar() as bar:
             task = bar.add_task(source, total=None)
 

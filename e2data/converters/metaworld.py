@@ -23,6 +23,9 @@ from ..errors import E2DataError
 from ..sim.metaworld import DEFAULT_CAMERAS, INSTRUCTIONS, TRACKING_CAMERAS, MetaworldSim, check_tasks, instruction
 from .base import Converter, Item
 
+# Camera names of Meta-world 3.x scenes (xyz_base.xml); always addressed by name, never by id.
+CAMERAS = ("topview", "corner", "corner2", "corner3", "corner4", "behindGripper", "gripperPOV")
+
 __all__ = ["MetaworldConverter", "DEFAULT_CAMERAS", "TRACKING_CAMERAS", "INSTRUCTIONS"]
 
 
@@ -39,6 +42,9 @@ class MetaworldConverter(Converter):
                  seed: int = 0, max_steps: int = 500, steps_after_success: int = 16, **kw):
         tasks, cameras = list(tasks), list(cameras)
         check_tasks(tasks)
+        unknown = [c for c in cameras if c not in CAMERAS]
+        if unknown or not cameras:
+            raise E2DataError(f"unknown Meta-world camera {(unknown or [''])[0]!r}; cameras: {', '.join(CAMERAS)}")
         from ..pipeline import parse_range
 
         rng = parse_range(str(episodes))
@@ -61,12 +67,13 @@ class MetaworldConverter(Converter):
         return {k: v for k, v in self.options.items() if k not in ("episodes", "tasks")}
 
     def items(self) -> list[Item]:
-        o = self.options
-        out = []
-        for t in o["tasks"]:
-            for i in self.indices:
-                out.append(Item(key=f"{t}/{i:05d}", ordinal=len(out), payload=(t, i)))
-        return out
+        # The ordinal is stable whatever tasks and range are asked for (task in the sorted task list,
+        # then episode index), so stores grown over several runs list episodes in the same order.
+        from ..sim.metaworld import known_tasks
+
+        rank = {t: i for i, t in enumerate(known_tasks())}
+        return [Item(key=f"{t}/{i:05d}", ordinal=rank[t] * 1_000_000 + i, payload=(t, i))
+                for t in self.options["tasks"] for i in self.indices]
 
     # ------------------------------------------------------------------ simulation
     def _make_env(self, task: str) -> MetaworldSim:
