@@ -58,8 +58,9 @@ def run(source: str, options: dict, out_path: str, episodes, shard, workers, sch
                 console.print(f"[yellow]skipped[/] {msg}", highlight=False, soft_wrap=True)
 
             report = run_conversion(converter, out_path, shard=shard_t, progress=progress, on_error=on_error, **kwargs)
-    for key, msg in report.failed:
-        console.print(f"[yellow]failed[/] {msg}", highlight=False, soft_wrap=True) if workers > 1 or scheduler else None
+    if workers > 1 or scheduler:  # the local run printed its failures as they happened
+        for _key, msg in report.failed:
+            console.print(f"[yellow]skipped[/] {msg}", highlight=False, soft_wrap=True)
     out.print(f"{out_path}: {report.summary()}", highlight=False)
     if report.failed:
         console.print(f"{len(report.failed)} episode(s) could not be converted (listed above); the rest were written.")
