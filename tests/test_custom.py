@@ -8,7 +8,6 @@ placed through the converted TCP orientation). Each convention is then flipped i
 
 from __future__ import annotations
 
-import copy
 import shutil
 from pathlib import Path
 
