@@ -116,20 +116,33 @@ class CameraView:
         self.encoding, self.quality, self.wrist = meta["encoding"], meta.get("quality"), meta.get("wrist", False)
         rec = ep.record["cameras"][name]
         self.calibrated, self.calibration = rec.get("calibrated", True), rec.get("calibration", {})
+        # --- calibration overlay (e2data calibrate, see store/calibrations.py): the version in force
+        # replaces this camera's pose, K, targets and provenance for the episodes it calibrated.
+        ov = ep.store.calibration_overlay
+        self._overlay = ov.lookup(self._seg.name, name, ep.record) if ov is not None else None
+        if self._overlay is not None:
+            self.calibrated, self.calibration = True, self._overlay.calibration
+        # --- end of the calibration overlay
 
     def _rows(self, path):
         return self._seg.array(f"cameras/{self.name}/{path}")[self._a:self._b]
 
     @cached_property
     def K(self) -> np.ndarray:
+        if self._overlay is not None:  # calibration overlay
+            return self._overlay.rows("K", self._a, self._b)
         return self._rows("K")
 
     @cached_property
     def pose(self) -> np.ndarray:
+        if self._overlay is not None:  # calibration overlay
+            return self._overlay.rows("pose", self._a, self._b)
         return self._rows("pose")
 
     @cached_property
     def targets(self) -> np.ndarray:
+        if self._overlay is not None:  # calibration overlay
+            return self._overlay.rows("targets", self._a, self._b)
         return self._rows("targets")
 
     @property
@@ -229,6 +242,9 @@ class Store:
         self.path = str(path)
         self.root = open_root(self.path, mode="r")
         self.local_root = None if "://" in self.path else Path(self.path)
+        from .calibrations import load_overlay  # calibration overlay: the version in force, or None
+
+        self.calibration_overlay = load_overlay(self.root)
         self.segments: list[_Segment] = []
         self._refresh()
 

@@ -1,0 +1,198 @@
+"""`e2data calibrate`: metric camera extrinsics (and focal lengths) from the images and the robot's poses."""
+
+from __future__ import annotations
+
+from typing import Annotated, Optional
+
+import typer
+
+from .common import StoreOpt, console, fail, out, progress_bar, split_list, user_errors
+
+EPILOG = ("Example: e2data calibrate --store store.zarr --episode 12 --wrist wrist_cam --fixed front,side --write  "
+          "(then `e2data info` shows the calibration in force and `e2data validate` checks it)")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("calibrate", epilog=EPILOG)(calibrate)
+
+
+def _load_detections(path: str | None) -> dict:
+    """npz arrays named '<camera>' (every episode) or '<episode>/<camera>': (T,2) px, NaN = not detected."""
+    if not path:
+        return {}
+    import numpy as np
+
+    from ..errors import E2DataError
+
+    try:
+        with np.load(path) as z:
+            return {k: np.asarray(z[k], dtype=np.float64) for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise E2DataError(f"--detections {path}: cannot read an .npz of (T,2) pixel tracks ({exc})") from None
+
+
+def _compare(ep, res) -> dict | None:
+    """Error of the new result against the calibration in force in the store (median over steps)."""
+    import numpy as np
+
+    from .. import geometry as G
+
+    cam = ep.cameras[res.camera]
+    if not cam.calibrated or res.T is None:
+        return None
+    new = res.poses(ep.ee_pose)
+    old = np.asarray(cam.pose, dtype=np.float64)
+    rel = G.inv(old) @ new
+    ang = np.degrees(G.rotation_angle(np.broadcast_to(np.eye(3), rel[:, :3, :3].shape), rel[:, :3, :3]))
+    if res.wrist:  # compare mounts in the end-effector frame
+        d = np.linalg.norm((G.inv(ep.ee_pose) @ old)[:, :3, 3] - res.T[:3, 3], axis=1)
+    else:
+        d = np.linalg.norm(old[:, :3, 3] - new[:, :3, 3], axis=1)
+    f_old = float(np.median(cam.K[:, 0, 0]))
+    return {"rot_deg": float(np.median(ang)), "trans_mm": float(np.median(d) * 1000.0),
+            "focal_rel": float(res.K[0, 0] / f_old - 1.0) if res.K is not None else None,
+            "against": cam.calibration.get("version", "source")}
+
+
+@user_errors
+def calibrate(
+    store: StoreOpt = None,
+    episode: Annotated[Optional[int], typer.Option("--episode", help="Calibrate this episode (one scene).", show_default=False)] = None,
+    episodes: Annotated[Optional[str], typer.Option("--episodes", help="Calibrate each episode of a range separately, e.g. 0:100.", show_default=False)] = None,
+    wrist: Annotated[Optional[str], typer.Option("--wrist", help="The wrist camera (moves with the hand): its mount T_ee_cam is estimated.", show_default=False)] = None,
+    fixed: Annotated[Optional[str], typer.Option("--fixed", help="Fixed cameras, comma-separated: T_base_cam from the joint reconstruction with the wrist frames (or PnP of --detections).", show_default=False)] = None,
+    intrinsics: Annotated[str, typer.Option("--intrinsics", help="known: use the store's K; estimate: estimate focal lengths (principal point kept).")] = "known",
+    wrist_mount: Annotated[str, typer.Option("--wrist-mount", help="estimate: solve the wrist mount; known: trust the stored wrist poses and calibrate only --fixed cameras.")] = "estimate",
+    frames: Annotated[int, typer.Option("--frames", min=3, help="Wrist frames per episode, spaced along the motion (rotation weighted).")] = 40,
+    fixed_frames: Annotated[int, typer.Option("--fixed-frames", min=1, max=5, help="Frames of each fixed camera put into the reconstruction.")] = 2,
+    detections: Annotated[Optional[str], typer.Option("--detections", help="An .npz of 2D end-effector tracks, arrays '<camera>' or '<episode>/<camera>' of shape (T,2) px (NaN = unseen), for PnP of fixed cameras.", show_default=False)] = None,
+    write: Annotated[bool, typer.Option("--write", help="Store the result as a new calibration version (the previous one is kept) and recompute targets.")] = False,
+    compare: Annotated[bool, typer.Option("--compare", help="Report the error against the calibration in force in the store.")] = False,
+    seed: Annotated[int, typer.Option("--seed", help="Random seed of the reconstruction (retries use seed+1, seed+2).")] = 0,
+    max_residual_deg: Annotated[float, typer.Option("--max-residual-deg", help="Gate: hand-eye rotation residual RMS (degrees).")] = 0.3,
+    max_residual_mm: Annotated[float, typer.Option("--max-residual-mm", help="Gate: hand-eye translation residual RMS (millimetres).")] = 3.0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the results as JSON.")] = False,
+    list_versions: Annotated[bool, typer.Option("--list", help="List the store's calibration versions and exit.")] = False,
+    activate: Annotated[Optional[str], typer.Option("--activate", help="Put a stored calibration version (or 'source') in force and exit.", show_default=False)] = None,
+):
+    """Recover metric camera extrinsics from an episode's images and the end-effector poses: one COLMAP
+    reconstruction per episode (wrist frames plus a few frames of each fixed camera), then a scale-aware
+    hand-eye solve for the wrist mount T_ee_cam, the SfM-to-base transform and the metric scale; fixed
+    cameras follow as T_base_cam. Quality gates reject broken models, wrong focal lengths and degenerate
+    (pure translation) trajectories; rejected cameras are reported and never written.
+
+    Exit status: 0 all requested cameras calibrated; 3 some failed (the rest written with --write); 1 none.
+    """
+    import json
+    from dataclasses import replace
+
+    import numpy as np
+    from rich.table import Table
+
+    from ..calibration.episode import Options, calibrate_episode, provenance
+    from ..calibration.gates import Gates
+    from ..errors import E2DataError
+    from ..pipeline import parse_range
+    from ..store import calibrations as CAL
+    from ..store.layout import open_root
+    from ..store.reader import default_store_path, open_store
+
+    path = default_store_path(store)
+    if list_versions or activate:
+        if activate:
+            CAL.set_in_force(path, activate)
+            out.print(f"{path}: calibration in force: {activate}", highlight=False)
+            return
+        rows = CAL.list_versions(open_root(path))
+        if as_json:
+            print(json.dumps(rows, indent=2))
+            return
+        t = Table(title=f"calibration versions of {path}")
+        for col in ("version", "created", "parent", "episodes", "cameras", "in force"):
+            t.add_column(col)
+        for r in rows:
+            t.add_row(r["name"], str(r["created"]), str(r["parent"] or "source"), str(r["episodes"]), ", ".join(r["cameras"]), "yes" if r["in_force"] else "")
+        out.print(t if rows else f"{path}: no calibration versions (the source calibration is in force)")
+        return
+    if (episode is None) == (episodes is None):
+        raise E2DataError("give exactly one of --episode N or --episodes a:b")
+    fixed_cams = tuple(split_list(fixed))
+    if not wrist and not fixed_cams:
+        raise E2DataError("nothing to calibrate: give --wrist <camera> and/or --fixed <camera,...>")
+    if intrinsics not in ("known", "estimate"):
+        raise E2DataError(f"--intrinsics {intrinsics!r}: expected known or estimate")
+    if wrist_mount not in ("known", "estimate"):
+        raise E2DataError(f"--wrist-mount {wrist_mount!r}: expected known or estimate")
+    s = open_store(path)
+    idx = [s.episode(episode).index] if episode is not None else list(range(len(s))[parse_range(episodes)])
+    if not idx:
+        raise E2DataError(f"--episodes {episodes!r} selects no episode of the {len(s)} in {path}")
+    dets = _load_detections(detections)
+    gates = replace(Gates(), max_rot_deg=max_residual_deg, max_trans_mm=max_residual_mm)
+    base = Options(wrist=wrist, fixed=fixed_cams, intrinsics=intrinsics, wrist_mount=wrist_mount, frames=frames,
+                   fixed_frames=fixed_frames, seed=seed, gates=gates)
+    results, to_write, failures = [], [], []
+    with progress_bar() as bar:
+        task = bar.add_task("calibrating", total=len(idx))
+        for i in idx:
+            ep = s.episode(i)
+            ep_dets = {c: v for c, v in dets.items() if "/" not in c}
+            ep_dets.update({k.split("/", 1)[1]: v for k, v in dets.items() if k.split("/", 1)[0] == str(i)})
+            opts = replace(base, detections=ep_dets)
+
+            def log(msg, _i=i):
+                bar.update(task, description=f"episode {_i}: {msg}")
+
+            r = calibrate_episode(ep, opts, log=log)
+            results.append((ep, r))
+            failures += r.failures()
+            good = {c: {"poses": res.poses(ep.ee_pose), "K": np.broadcast_to(res.K, (len(ep), 3, 3)).copy(), "record": res.record()}
+                    for c, res in r.cameras.items() if res.ok}
+            if good:
+                to_write.append((ep, good))
+            bar.advance(task)
+    report = []
+    for ep, r in results:
+        cams = {}
+        for c, res in r.cameras.items():
+            d = res.record()
+            if compare and res.ok:
+                d["compare"] = _compare(ep, res)
+            cams[c] = d
+        report.append({"episode": ep.index, "source_id": ep.source_id, "seconds": round(r.seconds, 2),
+                       "scale_m_per_unit": r.scale, "timings": {k: round(v, 2) for k, v in r.timings.items()},
+                       "attempts": r.attempts, "cameras": cams})
+    version = None
+    if write and to_write:
+        prov = {**provenance(base), "method": "e2data calibrate (COLMAP SfM + scale-aware hand-eye; PnP fallback)",
+                "results": report}
+        version = CAL.write_version(path, to_write, prov)
+    if as_json:
+        print(json.dumps({"store": path, "written": version, "results": report}, indent=2, default=str))
+    else:
+        t = Table(title=f"calibration of {path}")
+        for col in ("episode", "camera", "result", "method", "residual", "focal px", "frames", "compare", "time"):
+            t.add_column(col)
+        for rep in report:
+            for c, d in rep["cameras"].items():
+                resid = (f"{d['residual_rot_deg']:.3f} deg / {d['residual_trans_mm']:.2f} mm"
+                         if d.get("residual_rot_deg") is not None else (f"{d['reproj_px']:.2f} px" if d.get("reproj_px") else "-"))
+                cmp = d.get("compare")
+                cmp_s = (f"{cmp['rot_deg']:.2f} deg / {cmp['trans_mm']:.1f} mm vs {cmp['against']}" if cmp else "-")
+                t.add_row(str(rep["episode"]), c, "ok" if d["ok"] else "[red]rejected[/]", d["method"] or "-", resid,
+                          f"{d['focal_px']:.1f}" if d.get("focal_px") else "-", str(len(d["frames"])), cmp_s, f"{rep['seconds']:.1f} s")
+        out.print(t)
+    for f in failures:
+        console.print(f"[yellow]rejected[/] {f}", highlight=False, soft_wrap=True)
+    if version:
+        out.print(f"{path}: wrote calibration {version} ({sum(len(g) for _, g in to_write)} camera(s) in "
+                  f"{len(to_write)} episode(s)); it is now in force", highlight=False)
+    elif write:
+        out.print(f"{path}: nothing written (no camera passed the quality gates)", highlight=False)
+    n_cams = sum(len(r.cameras) for _, r in results)
+    if failures and len(failures) == n_cams:
+        fail(f"no camera could be calibrated ({len(failures)} rejected, listed above)")
+    if failures:
+        console.print(f"{len(failures)} of {n_cams} camera calibrations rejected (listed above); the rest "
+                      + ("were written." if write else "passed."))
+        raise typer.Exit(3)
