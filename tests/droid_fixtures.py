@@ -73,9 +73,10 @@ def project_full(K, T_base_cam, p_base):
     return uvw[:2] / uvw[2], pc[2]
 
 
-def render(points_colors) -> bytes:
-    """Render 1280x720 discs at full-resolution pixel positions, resize to 320x180 like DROID (bicubic) and
-    JPEG-encode. Returns the JPEG bytes of the RGB image."""
+def render(points_colors, texture: np.ndarray | None = None) -> bytes:
+    """Render 1280x720 discs at full-resolution pixel positions, resize to 320x180 like DROID (which used
+    bicubic; an exact 4x box filter here) and JPEG-encode. ``texture`` (180,320,3 int16) is added after the
+    resize to give the frames natural-image JPEG sizes (benchmarks). Returns the JPEG bytes of the RGB image."""
     img = np.full((FULL_H, FULL_W, 3), 96, np.uint8)
     img[:, :, 2] = 110  # a slightly bluish grey, far from the marker colours
     shift = 4  # sub-pixel disc centres (1/16 px)
@@ -84,6 +85,8 @@ def render(points_colors) -> bytes:
             # OpenCV draws with integer pixel centres at integer coordinates, like the pinhole model here.
             cv2.circle(img, (int(round(u * 16)), int(round(v * 16))), 24 * 16, colour, -1, cv2.LINE_AA, shift)
     small = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)
+    if texture is not None:
+        small = np.clip(small.astype(np.int16) + texture, 0, 255).astype(np.uint8)
     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(small, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95])
     assert ok
     return buf.tobytes()
@@ -130,6 +133,7 @@ class FixtureEpisode:
     timestamp_dir: str = "Tue_Mar__7_16:19:59_2023"
     episode_id: str = ""
     collector_id: str = "ef107c48"
+    texture: bool = False  # textured frames with realistic JPEG sizes (benchmarks); markers stay exact
     # filled by build()
     cart: np.ndarray = field(default=None, repr=False)
     grip: np.ndarray = field(default=None, repr=False)
@@ -190,12 +194,17 @@ class FixtureEpisode:
     def _render(self) -> dict:
         ee = self.T_base_ee()
         out = {"ext1": [], "ext2": [], "wrist": []}
+        tex = None
+        if self.texture:
+            rng = np.random.default_rng(1000 + self.seed)
+            noise = rng.normal(0, 40, (H, W, 3)).astype(np.float32)
+            tex = (cv2.GaussianBlur(noise, (0, 0), 1.5) * 1.5 + rng.normal(0, 3, (H, W, 3))).astype(np.int16)
         for t in range(self.T):
             for cam, K4 in (("ext1", K_EXT_A), ("ext2", K_EXT_B)):
                 uv, z = project_full(K_full(*K4), self.ext_true[cam], ee[t, :3, 3])
-                out[cam].append(render([(uv, (230, 20, 20))] if z > 0 else []))
+                out[cam].append(render([(uv, (230, 20, 20))] if z > 0 else [], tex))
             uv, z = project_full(K_full(*K_WRIST), ee[t] @ T_EE_WRIST, self.wrist_target)
-            out["wrist"].append(render([(uv, (20, 230, 20))] if z > 0 else []))
+            out["wrist"].append(render([(uv, (20, 230, 20))] if z > 0 else [], tex))
         return out
 
     def steps(self) -> list[dict]:

@@ -198,6 +198,7 @@ class DroidConverter(Converter):
             return tf.data.Dataset.zip((tf.data.Dataset.range(start, start + n),
                                         tf.data.TFRecordDataset(path, buffer_size=8 << 20).take(n)))
 
+        @tf.autograph.experimental.do_not_convert  # plain graph code: skip autograph's source rewrite
         def parse(ordinal, serialized):
             ex = features.deserialize_example(serialized, decoders=decoders)
             steps = ex["steps"].batch(1 << 30).get_single_element()

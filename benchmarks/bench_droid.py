@@ -1,0 +1,110 @@
+"""Throughput of `e2data convert droid` against the bare cost of decoding and re-encoding its JPEG frames.
+
+Both are measured in this run on the same frames, in steps per CPU-second ("per core": process CPU time
+over all threads, so TF's parallel parsing is charged in full):
+
+* conversion: ``run_conversion`` with the DROID converter (tf.data read + parse, geometry, zarr writes of
+  the source JPEG bytes, targets), into a fresh store;
+* converter alone: ``DroidConverter.episodes`` into normalised Episodes, without the store writer;
+* read only: iterating the converter's tf.data pipeline (records parsed to numpy, nothing else);
+* baseline: for every step, cv2-decode the three 320x180 JPEG frames and re-encode them at quality 95,
+  which is what a converter that did not keep the source bytes would at least have to do.
+
+Without ``--input`` a DROID-format RLDS dataset is written first (tests/droid_fixtures.py, not timed).
+
+    .venv/bin/python benchmarks/bench_droid.py --episodes 6 --steps 100
+    .venv/bin/python benchmarks/bench_droid.py --input ~/tensorflow_datasets/droid_100/1.0.0 --limit 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
+
+
+def timed(fn):
+    w0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - w0, time.process_time() - c0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--input", help="an existing DROID RLDS directory (default: write a fixture dataset)")
+    ap.add_argument("--calibration-dir", help="calibration release directory for --input")
+    ap.add_argument("--episodes", type=int, default=12, help="fixture episodes")
+    ap.add_argument("--steps", type=int, default=150, help="steps per fixture episode")
+    ap.add_argument("--limit", type=int, default=None, help="convert only the first N episodes of --input")
+    args = ap.parse_args()
+
+    from e2data.converters import make_converter
+    from e2data.pipeline import run_conversion
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_droid_"))
+    if args.input:
+        data, calib = args.input, args.calibration_dir
+    else:
+        import droid_fixtures as F
+
+        eps = [F.FixtureEpisode(f"e{i}", T=args.steps, seed=i, texture=True,
+                                timestamp_dir=f"Mon_Jan__1_10:00:{i:02d}_2024").build() for i in range(args.episodes)]
+        data = str(F.write_droid_rlds(tmp / "tfds", eps, version="1.0.1", name="droid", num_shards=2))
+        calib = str(F.write_release(tmp / "release", eps))
+    opts = dict(input=data, calibration_dir=calib)
+    sel = slice(0, args.limit)
+
+    # Warm up TF (graph tracing, thread pools) on one episode so that neither measurement pays for it.
+    run_conversion(make_converter("droid", **opts), str(tmp / "warm.zarr"), episodes=slice(0, 1))
+
+    conv = make_converter("droid", **opts)
+    ordinals = [it.ordinal for it in conv.items()[sel]]
+    examples, w_read, c_read = timed(lambda: [ex for _, ex in conv._dataset(ordinals).as_numpy_iterator()])
+    steps = sum(len(ex["observation"]["cartesian_position"]) for ex in examples)
+    frames = [bytes(b) for ex in examples for k in ("exterior_image_1_left", "exterior_image_2_left", "wrist_image_left")
+              for b in ex["observation"][k]]
+
+    def translate():  # the converter alone: read, parse, geometry, Episode checks; no store
+        n = 0
+        for item, ep in make_converter("droid", **opts).episodes(conv.items()[sel]):
+            n += len(ep.normalise())
+        return n
+    n_tr, w_tr, c_tr = timed(translate)
+
+    report, w_conv, c_conv = timed(lambda: run_conversion(make_converter("droid", **opts), str(tmp / "store.zarr"),
+                                                          episodes=sel))
+    assert report.written == len(ordinals), report.failed
+
+    def recode():
+        for b in frames:
+            img = cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_COLOR)
+            ok, _ = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    _, w_base, c_base = timed(recode)
+
+    rows = [("conversion (e2data convert droid)", report.steps, w_conv, c_conv),
+            ("  converter alone (read + translate, no store)", n_tr, w_tr, c_tr),
+            ("  read + parse only (tf.data)", steps, w_read, c_read),
+            ("baseline: decode + re-encode 3 JPEGs/step", steps, w_base, c_base)]
+    kb = sum(map(len, frames)) / len(frames) / 1024
+    print(f"DROID benchmark: {len(ordinals)} episodes, {steps} steps, {len(frames)} frames of 320x180, "
+          f"{kb:.1f} KiB/frame ({data})")
+    print(f"{'':45s} {'steps/s/core':>13s} {'steps/s wall':>13s} {'cpu s':>8s}")
+    for name, n, w, c in rows:
+        print(f"{name:45s} {n / c:13.1f} {n / w:13.1f} {c:8.2f}")
+    ratio = (report.steps / c_conv) / (steps / c_base)
+    print(f"ratio conversion / baseline (steps per core-second): {ratio:.2f}x "
+          f"({'faster' if ratio >= 1 else 'slower'} than only decoding + re-encoding the frames)")
+
+
+if __name__ == "__main__":
+    main()
