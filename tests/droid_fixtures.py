@@ -12,8 +12,9 @@ Every episode comes from a known scene (``FixtureEpisode``): a flange trajectory
 with known camera->base poses (OpenCV axes) and intrinsics at 1280x720, and a wrist camera rigidly
 attached to the flange. The images are rendered the way DROID's were made: a 1280x720 frame (grey
 background, a red disc at the true projection of the flange origin in the exterior views, a green disc at
-the projection of a fixed base-frame point, ``FixtureEpisode.wrist_target``, in the wrist view) resized to 320x180 and JPEG-encoded. So the
-converter's geometry can be checked against the pixels, independently of its own formulas.
+the projection of a fixed base-frame point, ``FixtureEpisode.wrist_target``, in the wrist view) resized
+to 320x180 and JPEG-encoded. So the converter's geometry can be checked against the pixels, independently
+of its own formulas.
 """
 
 from __future__ import annotations
