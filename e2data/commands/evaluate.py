@@ -1,0 +1,87 @@
+"""`e2data eval metaworld`: closed-loop success rate of a trained policy, optionally on a changed embodiment."""
+
+from __future__ import annotations
+
+from typing import Annotated, Optional
+
+import typer
+
+from .common import out, split_list, user_errors
+
+EXAMPLE = ("Example: e2data eval metaworld --checkpoint runs/reach --task reach-v3 --episodes 20 "
+           "--base-shift 0.3,0,0 --base-rotate 0,0,45 --ee-rotate 0,0,90")
+
+eval_app = typer.Typer(name="eval", help="Evaluate a trained policy in closed loop.\n\n" + EXAMPLE, no_args_is_help=True)
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(eval_app, name="eval")
+
+
+def _vec3(text: Optional[str], flag: str) -> tuple[float, float, float]:
+    from ..errors import E2DataError
+
+    if not text:
+        return (0.0, 0.0, 0.0)
+    try:
+        v = tuple(float(x) for x in split_list(text))
+    except ValueError:
+        v = ()
+    if len(v) != 3:
+        raise E2DataError(f"{flag} {text!r}: expected three comma-separated numbers, e.g. 0.1,0,0")
+    return v
+
+
+@eval_app.command("metaworld", epilog=EXAMPLE)
+@user_errors
+def metaworld(
+    checkpoint: Annotated[str, typer.Option("--checkpoint", "-c", help="Run directory of `e2data train` (its last.pt) or a checkpoint file.")],
+    task: Annotated[str, typer.Option("--task", help="Meta-world v3 task name.")] = "pick-place-v3",
+    episodes: Annotated[int, typer.Option("--episodes", min=1, help="Closed-loop episodes.")] = 20,
+    seed: Annotated[int, typer.Option("--seed", help="Simulator seed (MT1 task variations and resets). 0 = the variations of a default `convert metaworld` store; others are unseen.")] = 1,
+    start: Annotated[int, typer.Option("--start", min=0, help="First episode index.")] = 0,
+    max_steps: Annotated[int, typer.Option("--max-steps", min=1, help="Steps per episode before it counts as a failure.")] = 200,
+    execute: Annotated[int, typer.Option("--execute", min=1, help="Steps of each predicted chunk executed before predicting again.")] = 8,
+    base_shift: Annotated[Optional[str], typer.Option("--base-shift", help="Move the base frame: x,y,z in metres.", show_default=False)] = None,
+    base_rotate: Annotated[Optional[str], typer.Option("--base-rotate", help="Rotate the base frame: x,y,z degrees (extrinsic xyz).", show_default=False)] = None,
+    ee_rotate: Annotated[Optional[str], typer.Option("--ee-rotate", help="Redefine the end-effector frame by a rotation: x,y,z degrees.", show_default=False)] = None,
+    videos: Annotated[int, typer.Option("--videos", min=0, help="Write an mp4 of the first N rollouts.")] = 2,
+    out_dir: Annotated[Optional[str], typer.Option("--out", "-o", help="Where videos and results.json go [default: <checkpoint>/eval-<task>].", show_default=False)] = None,
+    size: Annotated[Optional[int], typer.Option("--size", min=16, help="Render size in px [default: the training store's].", show_default=False)] = None,
+    cameras: Annotated[Optional[str], typer.Option("--cameras", help="Cameras to render [default: those the policy was trained with].", show_default=False)] = None,
+    instruction: Annotated[Optional[str], typer.Option("--instruction", help="Instruction given to the policy [default: the task's].", show_default=False)] = None,
+    device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
+    threads: Annotated[int, typer.Option("--threads", min=0, help="Torch CPU threads (0 = torch's default).")] = 0,
+):
+    """Run the policy in Meta-world: observe, predict a chunk, decode it to base-frame poses, execute the
+    first --execute steps, repeat. Prints the success rate; writes results.json and videos (cameras side by
+    side, planned EE positions in green). --base-shift/--base-rotate/--ee-rotate change the embodiment
+    configuration the policy sees: with the 'ours' action space the success rate must not change.
+    """
+    import json
+    from pathlib import Path
+
+    import torch
+
+    from ..learning.rollout import Embodiment, evaluate_metaworld
+    from ..learning.train import resolve_device
+    from ..sim.metaworld import check_tasks
+
+    check_tasks([task])
+    resolve_device(device)
+    if threads > 0:
+        torch.set_num_threads(threads)
+    emb = Embodiment(_vec3(base_shift, "--base-shift"), _vec3(base_rotate, "--base-rotate"), _vec3(ee_rotate, "--ee-rotate"))
+    ck = Path(checkpoint)
+    dest = Path(out_dir) if out_dir else (ck if ck.is_dir() else ck.parent) / f"eval-{task}"
+    r = evaluate_metaworld(checkpoint, task, episodes, seed=seed, start=start, max_steps=max_steps, execute=execute,
+                           embodiment=emb, out=str(dest), videos=videos, device=device, size=size,
+                           cameras=split_list(cameras) or None, instruction=instruction, progress=True)
+    dest.mkdir(parents=True, exist_ok=True)
+    (dest / "results.json").write_text(json.dumps(r.to_dict(), indent=2))
+    n_ok = sum(e.success for e in r.episodes)
+    out.print(f"{task}: success rate {r.success_rate:.1%} ({n_ok}/{len(r.episodes)}) in {r.seconds:.0f} s; {emb.describe()}", highlight=False)
+    vids = [e.video for e in r.episodes if e.video]
+    if vids:
+        out.print(f"videos: {', '.join(vids)}", highlight=False)
+    out.print(f"results: {dest / 'results.json'}", highlight=False)

@@ -1,0 +1,75 @@
+"""`e2data train`: train the camera-relative diffusion policy on one or more stores."""
+
+from __future__ import annotations
+
+from typing import Annotated, List, Optional
+
+import typer
+
+from .common import console, out, split_list, user_errors
+
+EXAMPLE = ("Example: e2data train --store store.zarr --out runs/reach --steps 3000 --batch-size 32 "
+           "--cameras corner,corner2,gripperPOV --action-space ours --workers 2")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("train", epilog=EXAMPLE)(train)
+
+
+@user_errors
+def train(
+    store: Annotated[List[str], typer.Option("--store", "-s", help="Store path (repeat, or comma-separate, for a mixture).")],
+    out_dir: Annotated[str, typer.Option("--out", "-o", help="Run directory (checkpoint last.pt, metrics.csv, config.json).")] = "runs/policy",
+    weights: Annotated[Optional[str], typer.Option("--weights", help="Mixture weights, one per store, e.g. 10,1,1 [default: equal].", show_default=False)] = None,
+    steps: Annotated[int, typer.Option("--steps", min=1, help="Total optimiser steps (with --resume: the new total).")] = 2000,
+    batch_size: Annotated[int, typer.Option("--batch-size", min=1, help="Samples per step.")] = 32,
+    lr: Annotated[float, typer.Option("--lr", min=0.0, help="AdamW learning rate (after warm-up).")] = 3e-4,
+    warmup: Annotated[int, typer.Option("--warmup", min=0, help="Linear learning-rate warm-up steps.")] = 200,
+    horizon: Annotated[int, typer.Option("--horizon", min=1, help="Future steps predicted per chunk.")] = 16,
+    cameras: Annotated[Optional[str], typer.Option("--cameras", help="Comma-separated camera names, in order [default: every camera of the first episode].", show_default=False)] = None,
+    max_cameras: Annotated[int, typer.Option("--max-cameras", min=1, help="Cameras per sample (padded with masks).")] = 3,
+    image_size: Annotated[int, typer.Option("--image-size", min=16, help="Images are resized (aspect kept, padded) to this square size.")] = 96,
+    action_space: Annotated[str, typer.Option("--action-space", help="ours (camera-relative, decoded with D_r) | ee | be | ce (the paper's baselines).")] = "ours",
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its last checkpoint.")] = False,
+    device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
+    workers: Annotated[int, typer.Option("--workers", min=0, help="Data-loading worker processes.")] = 0,
+    threads: Annotated[int, typer.Option("--threads", min=0, help="Torch CPU threads (0 = torch's default).")] = 0,
+    precision: Annotated[str, typer.Option("--precision", help="auto (bf16/fp16 on CUDA, fp32 on CPU) | fp32 | bf16 | fp16.")] = "auto",
+    hidden: Annotated[int, typer.Option("--hidden", min=8, help="Model width.")] = 128,
+    val_fraction: Annotated[float, typer.Option("--val-fraction", help="Fraction of episodes held out for validation.")] = 0.1,
+    val_every: Annotated[int, typer.Option("--val-every", min=1, help="Validate every N steps.")] = 250,
+    checkpoint_every: Annotated[int, typer.Option("--checkpoint-every", min=1, help="Write last.pt every N steps.")] = 500,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the split, the sampler and the noise.")] = 0,
+    encoder_checkpoint: Annotated[Optional[str], typer.Option("--encoder-checkpoint", help="Local file with pretrained image-encoder weights (an e2data checkpoint or a state dict).", show_default=False)] = None,
+    freeze_encoder: Annotated[bool, typer.Option("--freeze-encoder", help="Do not train the image encoder.")] = False,
+    success_only: Annotated[bool, typer.Option("--success-only", help="Train only on successful episodes.")] = False,
+):
+    """Train a small camera-relative diffusion policy (CNN + transformer, DDPM 100 / DDIM 20) on the store.
+
+    Targets are the store's camera-frame chunks ([t, rot6d, gripper], reference camera random per sample);
+    --action-space ee/be/ce trains the paper's baselines from the same poses. Writes runs/x/last.pt, which
+    `e2data eval metaworld --checkpoint runs/x` evaluates, and runs/x/metrics.csv for plots.
+    """
+    from ..learning.dataset import DataConfig
+    from ..learning.policy import PolicyConfig
+    from ..learning.train import TrainConfig, train as run
+
+    stores = [s for item in store for s in split_list(item)]
+    w = None
+    if weights:
+        try:
+            w = [float(x) for x in split_list(weights)]
+        except ValueError:
+            from ..errors import E2DataError
+
+            raise E2DataError(f"--weights {weights!r}: expected comma-separated numbers, e.g. 10,1,1") from None
+    data = DataConfig(stores=stores, weights=w, cameras=split_list(cameras) or None, max_cameras=max_cameras,
+                      image_size=image_size, horizon=horizon, action_space=action_space, val_fraction=val_fraction,
+                      seed=seed, success_only=success_only)
+    pol = PolicyConfig(hidden=hidden)
+    cfg = TrainConfig(out=out_dir, steps=steps, batch_size=batch_size, lr=lr, warmup=warmup, device=device,
+                      workers=workers, threads=threads, precision=precision, seed=seed, val_every=val_every,
+                      checkpoint_every=checkpoint_every, encoder_checkpoint=encoder_checkpoint, freeze_encoder=freeze_encoder)
+    r = run(data, pol, cfg, resume=resume, progress=True)
+    val = "" if r.val_loss is None else f", val loss {r.val_loss:.4f}"
+    out.print(f"trained to step {r.step}: loss {r.loss:.4f}{val} in {r.seconds:.0f} s -> {r.out}/last.pt", highlight=False)

@@ -1,0 +1,414 @@
+"""A torch ``Dataset`` over one or more stores: one sample = the cameras of one step and its target chunk.
+
+Frames and units (every sample, numpy arrays that the default collate turns into tensors):
+
+=============== ================ ======================================================================
+key             shape / dtype    meaning
+=============== ================ ======================================================================
+images          (N,3,S,S) uint8  RGB of up to N cameras, aspect kept, resized to fit S and centre-padded
+image_mask      (N,S,S) bool     True on real pixels (False on padding and on padded cameras)
+camera_mask     (N,) bool        True for real cameras; padded ones copy K and pose of the last real one
+K               (N,3,3) f32      intrinsics of the resized, padded images (px, pixel-centre convention)
+T_ref_cam       (N,4,4) f32      camera i -> reference camera (camera 0), metres, OpenCV axes
+T_ref_ee        (4,4) f32        end-effector pose in the reference camera frame
+gripper         () f32           measured openness mapped to [-1 closed, 1 open]
+target          (H,10) f32       [t(3), rot6d(6), gripper] of the chosen action space, ref camera
+target_mask     (H,) bool        False where the future step ran past the episode end (clamped)
+language        str              the instruction (random among an episode's prompts in training)
+T_base_ref      (4,4) f64        reference camera -> base (for decoding; the model never sees it)
+ee_pose         (4,4) f64        T_base_ee at the step (for decoding; the model never sees it)
+store/episode/t int              where the sample came from; ``ref_camera`` str: its camera name
+=============== ================ ======================================================================
+
+Only relative quantities (camera-to-camera poses, EE in the reference camera) reach the model, so
+everything it sees is unchanged when the base frame moves. Targets for ``action_space='ours'`` are the
+stored targets of the reference camera (``e2data.targets``); the baselines ``ee``/``be``/``ce`` (and
+``full``) are computed here from the stored poses with ``geometry.ACTION_SPACES``.
+
+Training draws samples through ``MixtureSampler``, which yields ``(index, sample_seed)`` pairs: the
+store is chosen with the mixture weights, the step uniformly within it, and the sample seed drives
+camera shuffling (the reference camera is random per sample) and prompt choice. An integer index gives
+the deterministic evaluation sample (cameras in configured order, reference = the first).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections import OrderedDict
+from dataclasses import asdict, dataclass, field
+from typing import Iterator, Sequence
+
+import cv2
+import numpy as np
+from torch.utils.data import Dataset
+
+from .. import geometry as G
+from .. import images as imgs
+from ..errors import E2DataError
+from ..targets import TargetSpec, future_indices, gripper_for_targets
+
+ACTION_SPACE_NAMES = ("ours", "ee", "be", "ce", "full")
+
+
+# --------------------------------------------------------------------------- image geometry
+def fit_image(rgb: np.ndarray | None, K: np.ndarray, size: int, src_hw: tuple[int, int] | None = None):
+    """Resize (H,W,3) uint8 RGB to fit ``size`` x ``size`` keeping the aspect ratio, centre-pad with zeros.
+
+    Returns ``(image (S,S,3) uint8, mask (S,S) bool, K' (3,3))``; K' maps camera points to pixels of the
+    padded image (pixel-centre convention, ``geometry.K_scale`` then the pad offset). ``rgb=None`` with
+    ``src_hw`` gives only the mask and K' (used for padded cameras).
+    """
+    H, W = rgb.shape[:2] if rgb is not None else src_hw
+    s = min(size / W, size / H)
+    nw, nh = max(1, int(round(W * s))), max(1, int(round(H * s)))
+    K2 = G.K_scale(K, nw / W, nh / H)
+    ox, oy = (size - nw) // 2, (size - nh) // 2
+    K2[0, 2] += ox
+    K2[1, 2] += oy
+    mask = np.zeros((size, size), dtype=bool)
+    mask[oy:oy + nh, ox:ox + nw] = True
+    out = np.zeros((size, size, 3), dtype=np.uint8)
+    if rgb is not None:
+        if (nw, nh) == (W, H):
+            small = rgb
+        else:
+            interp = cv2.INTER_AREA if nw < W else cv2.INTER_LINEAR
+            small = cv2.resize(rgb, (nw, nh), interpolation=interp)
+        out[oy:oy + nh, ox:ox + nw] = small
+    return out, mask, K2
+
+
+def build_observation(frames: Sequence[np.ndarray], K: Sequence[np.ndarray], T_base_cam: Sequence[np.ndarray],
+                      T_base_ee: np.ndarray, gripper: float, size: int, max_cameras: int) -> dict:
+    """The model's view of one step, from base-frame quantities. Camera 0 is the reference camera.
+
+    ``frames`` (H,W,3) uint8 RGB at the stored resolution, ``K`` (3,3) for those frames, ``T_base_cam``
+    (4,4) OpenCV axes, ``T_base_ee`` (4,4), ``gripper`` openness 0..1. Shared by the loader and the
+    closed-loop evaluator so that both preprocess identically.
+    """
+    n = len(frames)
+    if not 1 <= n <= max_cameras:
+        raise ValueError(f"expected 1..{max_cameras} cameras, got {n}")
+    N, S = max_cameras, size
+    images = np.zeros((N, 3, S, S), dtype=np.uint8)
+    image_mask = np.zeros((N, S, S), dtype=bool)
+    Ks = np.zeros((N, 3, 3), dtype=np.float32)
+    T_ref_cam = np.zeros((N, 4, 4), dtype=np.float32)
+    T_base_ref = np.asarray(T_base_cam[0], dtype=np.float64)
+    T_ref_base = G.inv(T_base_ref)
+    for i in range(N):
+        j = min(i, n - 1)
+        if i < n:
+            img, m, K2 = fit_image(frames[i], K[i], S)
+            images[i] = img.transpose(2, 0, 1)
+            image_mask[i] = m
+        else:  # padded camera: no pixels, geometry of the last real camera
+            _, _, K2 = fit_image(None, K[j], S, src_hw=frames[j].shape[:2])
+        Ks[i] = K2
+        T_ref_cam[i] = T_ref_base @ np.asarray(T_base_cam[j], dtype=np.float64)
+    camera_mask = np.arange(N) < n
+    return {"images": images, "image_mask": image_mask, "camera_mask": camera_mask, "K": Ks, "T_ref_cam": T_ref_cam,
+            "T_ref_ee": (T_ref_base @ np.asarray(T_base_ee, dtype=np.float64)).astype(np.float32),
+            "gripper": np.float32(G.gripper_to_target(float(gripper))),
+            "T_base_ref": T_base_ref, "ee_pose": np.asarray(T_base_ee, dtype=np.float64)}
+
+
+# --------------------------------------------------------------------------- configuration
+@dataclass
+class DataConfig:
+    """What to load. ``stores`` paths with mixture ``weights`` (default equal per store, not per step);
+    ``cameras`` names in order (None = each episode's cameras in stored order), at most ``max_cameras``;
+    images fit into ``image_size`` px squares; ``horizon`` future steps (stride = the store's)."""
+
+    stores: list[str]
+    weights: list[float] | None = None
+    cameras: list[str] | None = None
+    max_cameras: int = 3
+    image_size: int = 96
+    horizon: int = 16
+    action_space: str = "ours"
+    val_fraction: float = 0.1
+    seed: int = 0
+    shuffle_cameras: bool = True
+    success_only: bool = False
+    cache_episodes: int = 128
+
+    def __post_init__(self):
+        self.stores = [str(s) for s in self.stores]
+        if not self.stores:
+            raise E2DataError("no store given: pass --store PATH")
+        if self.weights is not None:
+            self.weights = [float(w) for w in self.weights]
+            if len(self.weights) != len(self.stores) or any(w < 0 for w in self.weights) or sum(self.weights) <= 0:
+                raise E2DataError(f"--weights {self.weights}: expected {len(self.stores)} non-negative numbers (one per store) with a positive sum")
+        if self.action_space not in ACTION_SPACE_NAMES:
+            raise E2DataError(f"--action-space {self.action_space!r}: expected one of {', '.join(ACTION_SPACE_NAMES)}")
+        if self.cameras is not None and not self.cameras:
+            self.cameras = None
+        if self.cameras is not None and len(self.cameras) > self.max_cameras:
+            self.max_cameras = len(self.cameras)
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise E2DataError(f"--val-fraction {self.val_fraction}: expected 0 <= f < 1")
+        if self.horizon < 1 or self.image_size < 16 or self.max_cameras < 1:
+            raise E2DataError("--horizon must be >= 1, --image-size >= 16 and at least one camera")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _split_value(seed: int, source: str, source_id: str) -> float:
+    """A uniform number in [0,1) that depends only on the seed and the episode's identity (stable when a
+    store grows or is merged with others)."""
+    h = hashlib.sha1(f"{seed}:{source}:{source_id}".encode()).digest()
+    return int.from_bytes(h[:8], "little") / 2.0**64
+
+
+@dataclass
+class _Episode:
+    store: int
+    episode: int
+    steps: int
+    cameras: list[str]
+    source_id: str
+
+
+@dataclass
+class _Index:
+    episodes: list[_Episode] = field(default_factory=list)
+    offsets: np.ndarray = field(default_factory=lambda: np.zeros(1, dtype=np.int64))  # sample offsets, len+1
+
+
+# --------------------------------------------------------------------------- dataset
+class StoreDataset(Dataset):
+    """Map-style dataset (``torch.utils.data.Dataset`` protocol) over the ``split`` ('train', 'val' or
+    'all') of the stores in ``config``. Samples are the steps t of an episode with at least one future
+    step (t < T-1). Workers open each store once (lazily, per process)."""
+
+    def __init__(self, config: DataConfig, split: str = "train"):
+        if split not in ("train", "val", "all"):
+            raise ValueError("split must be 'train', 'val' or 'all'")
+        self.config, self.split = config, split
+        self._pid = None
+        self._stores = None
+        self._cache: OrderedDict = OrderedDict()
+        self.open_count = 0
+        stores = self._open()
+        self.index, self.store_ranges, self.camera_sizes = self._build_index(stores)
+        if len(self) == 0:
+            raise E2DataError(f"no {split} samples in {', '.join(config.stores)} (episodes need >= 2 steps and the cameras {config.cameras})")
+
+    # ------------------------------------------------------------------ stores (opened once per process)
+    def _open(self):
+        from ..store.reader import open_store
+
+        if self._stores is None or self._pid != os.getpid():
+            self._stores = [open_store(p) for p in self.config.stores]
+            self._pid = os.getpid()
+            self._cache = OrderedDict()
+            self.open_count += 1
+        return self._stores
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_stores"], state["_pid"], state["_cache"], state["open_count"] = None, None, OrderedDict(), 0
+        return state
+
+    def _episode_view(self, d: int, e: int):
+        key = (d, e)
+        ep = self._cache.get(key)
+        if ep is None:
+            ep = self._open()[d].episode(e)
+            self._cache[key] = ep
+            if len(self._cache) > self.config.cache_episodes:
+                self._cache.popitem(last=False)
+        else:
+            self._cache.move_to_end(key)
+        return ep
+
+    def _build_index(self, stores):
+        c = self.config
+        per_store: list[list[_Episode]] = []
+        camera_sizes: dict[str, tuple[int, int]] = {}
+        for d, s in enumerate(stores):
+            eps, split_vals = [], []
+            for r_i, rec in enumerate(s.records()):
+                if c.success_only and not rec.get("success", True):
+                    continue
+                T = rec["stop"] - rec["start"]
+                avail = list(rec["cameras"])
+                cams = [n for n in (c.cameras or avail) if n in avail][: c.max_cameras]
+                if T < 2 or not cams:
+                    continue
+                eps.append(_Episode(d, r_i, T, cams, rec["source_id"]))
+                split_vals.append(_split_value(c.seed, rec["source"], rec["source_id"]))
+            if eps:
+                seg_cams = {}
+                for seg in s.segments:
+                    seg_cams.update(seg.cameras)
+                for n in {n for ep in eps for n in ep.cameras}:
+                    camera_sizes.setdefault(n, (int(seg_cams[n]["width"]), int(seg_cams[n]["height"])))
+            is_val = [v < c.val_fraction for v in split_vals]
+            if c.val_fraction > 0 and len(eps) >= 2 and not any(is_val):
+                is_val[int(np.argmin(split_vals))] = True
+            if is_val and all(is_val):
+                is_val[int(np.argmax(split_vals))] = False
+            keep = {"train": lambda v: not v, "val": lambda v: v, "all": lambda v: True}[self.split]
+            per_store.append([ep for ep, v in zip(eps, is_val) if keep(v)])
+        index = _Index()
+        counts, ranges = [0], []
+        for eps in per_store:
+            start = len(index.episodes)
+            index.episodes.extend(eps)
+            ranges.append((start, len(index.episodes)))
+        sizes = np.array([ep.steps - 1 for ep in index.episodes], dtype=np.int64)
+        index.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        store_ranges = [(int(index.offsets[a]), int(index.offsets[b])) for a, b in ranges]
+        return index, store_ranges, camera_sizes
+
+    # ------------------------------------------------------------------ protocol
+    def __len__(self) -> int:
+        return int(self.index.offsets[-1])
+
+    def locate(self, i: int) -> tuple[_Episode, int]:
+        """Global sample index -> (episode entry, step t)."""
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        k = int(np.searchsorted(self.index.offsets, i, side="right") - 1)
+        return self.index.episodes[k], int(i - self.index.offsets[k])
+
+    def episodes(self) -> list[tuple[int, int]]:
+        """(store, episode) pairs in this split."""
+        return [(e.store, e.episode) for e in self.index.episodes]
+
+    def __getitem__(self, item) -> dict:
+        if isinstance(item, (tuple, list)):
+            i, sample_seed = int(item[0]), int(item[1])
+            rng = np.random.default_rng([self.config.seed, sample_seed])
+        else:
+            i, rng = int(item), None
+        entry, t = self.locate(i)
+        cams = list(entry.cameras)
+        if rng is not None and self.config.shuffle_cameras:
+            cams = [cams[j] for j in rng.permutation(len(cams))]
+        return self.sample(entry, t, cams, rng, index=i)
+
+    def sample(self, entry: _Episode, t: int, cams: list[str], rng=None, index: int = -1) -> dict:
+        """Build the sample of step ``t`` with cameras ``cams`` (reference = cams[0])."""
+        ep = self._episode_view(entry.store, entry.episode)
+        views = ep.cameras
+        frames = [views[c].frame(t) for c in cams]
+        obs = build_observation(frames, [views[c].K[t] for c in cams], [views[c].pose[t] for c in cams],
+                                ep.ee_pose[t], float(ep.gripper[t]), self.config.image_size, self.config.max_cameras)
+        target, mask = self.target(ep, t, cams[0])
+        prompts = [p for p in ep.language if p] or [""]
+        lang = prompts[int(rng.integers(len(prompts)))] if rng is not None else prompts[0]
+        obs.update(target=target, target_mask=mask, language=lang, store=entry.store, episode=entry.episode, t=t,
+                   index=index, ref_camera=cams[0])
+        return obs
+
+    def target(self, ep, t: int, ref: str) -> tuple[np.ndarray, np.ndarray]:
+        """(H,10) float32 target of step t in camera ``ref`` and its (H,) mask."""
+        H = self.config.horizon
+        spec = ep.target_spec
+        stored_h, stride = int(spec.get("horizon", 0)), int(spec.get("stride", 1))
+        if self.config.action_space == "ours" and H <= stored_h:
+            return np.asarray(ep.cameras[ref].targets[t, :H], dtype=np.float32), np.asarray(ep.targets_mask[t, :H], dtype=bool)
+        T = len(ep)
+        k = np.arange(1, H + 1) * stride
+        fi = np.minimum(t + k, T - 1)
+        mask = t + k <= T - 1
+        enc, _ = G.ACTION_SPACES[self.config.action_space]
+        poses = ep.ee_pose
+        y = enc(ep.cameras[ref].pose[t], poses[t], poses[fi])
+        g = G.gripper_to_target(gripper_for_targets(ep.gripper, ep.gripper_cmd)[fi])[:, None]
+        return np.concatenate([y, g], axis=-1).astype(np.float32), mask
+
+    def target_only(self, i: int, sample_seed: int | None = None) -> np.ndarray:
+        """The (H,10) target of a sample without decoding images (for normalisation statistics)."""
+        entry, t = self.locate(i)
+        cams = list(entry.cameras)
+        if sample_seed is not None and self.config.shuffle_cameras:
+            rng = np.random.default_rng([self.config.seed, sample_seed])
+            cams = [cams[j] for j in rng.permutation(len(cams))]
+        return self.target(self._episode_view(entry.store, entry.episode), t, cams[0])[0]
+
+
+# --------------------------------------------------------------------------- sampling
+class MixtureSampler:
+    """Infinite (or ``num_samples``-long) deterministic stream of ``(index, sample_seed)`` pairs.
+
+    Each draw picks store d with probability w_d / sum(w) (the paper's DROID : ManiSkill : Meta-world =
+    10 : 1 : 1 mixing), then a step uniformly among that store's samples. Draw n depends only on
+    (seed, n), so ``start=n`` resumes the stream exactly.
+    """
+
+    BLOCK = 4096
+
+    def __init__(self, dataset: StoreDataset, seed: int = 0, start: int = 0, num_samples: int | None = None,
+                 weights: Sequence[float] | None = None):
+        self.ranges = [r for r in dataset.store_ranges]
+        w = np.array(weights if weights is not None else (dataset.config.weights or [1.0] * len(self.ranges)), dtype=np.float64)
+        w = np.where(np.array([b > a for a, b in self.ranges]), w, 0.0)
+        if w.sum() <= 0:
+            raise E2DataError("the mixture has no samples: every store with a positive weight is empty in this split")
+        self.p = w / w.sum()
+        self.seed, self.start, self.num_samples = int(seed), int(start), num_samples
+
+    def _block(self, b: int) -> tuple[np.ndarray, np.ndarray]:
+        rng = np.random.default_rng([self.seed, 7, b])
+        d = rng.choice(len(self.p), size=self.BLOCK, p=self.p)
+        lo = np.array([self.ranges[k][0] for k in d])
+        hi = np.array([self.ranges[k][1] for k in d])
+        idx = lo + (rng.random(self.BLOCK) * (hi - lo)).astype(np.int64)
+        return np.minimum(idx, hi - 1), d
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        n = self.start
+        stop = None if self.num_samples is None else self.start + self.num_samples
+        while stop is None or n < stop:
+            b, off = divmod(n, self.BLOCK)
+            idx, _ = self._block(b)
+            for j in range(off, self.BLOCK):
+                if stop is not None and n >= stop:
+                    return
+                yield int(idx[j]), n
+                n += 1
+
+    def __len__(self) -> int:
+        if self.num_samples is None:
+            raise TypeError("infinite sampler")
+        return self.num_samples
+
+
+def collate(batch: list[dict]) -> dict:
+    """Stack numpy fields into tensors; strings stay lists."""
+    import torch
+
+    out = {}
+    for k in batch[0]:
+        v = [b[k] for b in batch]
+        if isinstance(v[0], str):
+            out[k] = v
+        else:
+            out[k] = torch.as_tensor(np.stack([np.asarray(x) for x in v]))
+    return out
+
+
+def make_loader(dataset: StoreDataset, batch_size: int, workers: int = 0, seed: int = 0, start: int = 0,
+                num_samples: int | None = None, shuffle: bool = True):
+    """A DataLoader over ``dataset``: mixture sampling with camera shuffling (``shuffle``) or the
+    deterministic evaluation order (0, 1, 2, ... of ``num_samples``)."""
+    import torch
+    from torch.utils.data import DataLoader
+
+    if shuffle:
+        sampler = MixtureSampler(dataset, seed=seed, start=start, num_samples=num_samples)
+    else:
+        n = len(dataset) if num_samples is None else min(num_samples, len(dataset))
+        sampler = range(n)
+    kw = {}
+    if workers > 0:
+        kw = dict(persistent_workers=True, prefetch_factor=4)
+    return DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=workers, collate_fn=collate,
+                      pin_memory=torch.cuda.is_available(), **kw)

@@ -1,0 +1,290 @@
+"""Training loop: AdamW with linear warm-up, mixed precision on CUDA, checkpoints, resume, metrics CSV.
+
+A run directory holds ``last.pt`` (the checkpoint ``e2data eval`` reads: model, optimiser, schedule,
+step, the data/policy/training configuration and the target normalisation), ``config.json`` and
+``metrics.csv`` (step, loss, val_loss, lr, samples_per_s, elapsed_s). Everything random is derived from
+the seed and the step (sampler stream, diffusion noise), so ``resume`` continues the same run exactly.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..errors import E2DataError
+from .dataset import DataConfig, StoreDataset, make_loader
+from .policy import Policy, PolicyConfig, load_encoder_weights
+
+CHECKPOINT = "last.pt"
+FORMAT = "e2data-policy/1"
+METRICS = ["step", "loss", "val_loss", "lr", "samples_per_s", "elapsed_s"]
+
+
+@dataclass
+class TrainConfig:
+    out: str
+    steps: int = 2000
+    batch_size: int = 32
+    lr: float = 3e-4
+    weight_decay: float = 1e-2
+    warmup: int = 200
+    grad_clip: float = 1.0
+    device: str = "cpu"
+    workers: int = 0
+    threads: int = 0  # torch intra-op threads (0 = torch's default)
+    precision: str = "auto"  # auto | fp32 | bf16 | fp16
+    seed: int = 0
+    log_every: int = 10
+    val_every: int = 250
+    val_batches: int = 4
+    checkpoint_every: int = 500
+    stats_samples: int = 4096
+    encoder_checkpoint: str | None = None
+    freeze_encoder: bool = False
+
+
+@dataclass
+class TrainResult:
+    out: str
+    step: int
+    loss: float
+    val_loss: float | None
+    seconds: float
+    history: list[dict] = field(default_factory=list)
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "cuda" and not torch.cuda.is_available():
+        raise E2DataError("--device cuda: no CUDA device is available here (use --device cpu)")
+    if name not in ("cpu", "cuda"):
+        raise E2DataError(f"--device {name!r}: expected cpu or cuda")
+    return torch.device(name)
+
+
+def autocast_dtype(device: torch.device, precision: str):
+    """Mixed precision where the device supports it: bf16 (or fp16 + loss scaling) on CUDA, fp32 on CPU."""
+    if precision == "fp32" or (precision == "auto" and device.type != "cuda"):
+        return None
+    if precision == "bf16" or (precision == "auto" and torch.cuda.is_bf16_supported()):
+        return torch.bfloat16
+    if precision in ("fp16", "auto"):
+        if device.type != "cuda":
+            raise E2DataError("--precision fp16 needs --device cuda")
+        return torch.float16
+    raise E2DataError(f"--precision {precision!r}: expected auto, fp32, bf16 or fp16")
+
+
+def target_statistics(ds: StoreDataset, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-(step, dimension) mean and std of targets over up to n training draws (std floored at 1e-2
+    so constant dimensions, e.g. a fixed gripper orientation, are not blown up)."""
+    from .dataset import MixtureSampler
+
+    ys = [ds.target_only(i, s) for i, s in MixtureSampler(ds, seed=seed + 12345, num_samples=min(n, max(len(ds), 1) * 4))]
+    y = np.stack(ys).astype(np.float64)
+    return y.mean(0).astype(np.float32), np.maximum(y.std(0), 1e-2).astype(np.float32)
+
+
+def _lr_lambda(warmup: int):
+    return lambda step: min(1.0, (step + 1) / max(1, warmup))
+
+
+def _save(path: Path, obj: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    """A run directory (its ``last.pt``) or a checkpoint file -> the checkpoint dict."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / CHECKPOINT
+    if not p.is_file():
+        raise E2DataError(f"no checkpoint at {p} (train first: e2data train --out {Path(path)})")
+    try:
+        ck = torch.load(p, map_location="cpu", weights_only=False)
+    except Exception as exc:
+        raise E2DataError(f"{p}: not a readable checkpoint ({exc})") from None
+    if not isinstance(ck, dict) or ck.get("format") != FORMAT:
+        raise E2DataError(f"{p}: not an e2data policy checkpoint (format {ck.get('format') if isinstance(ck, dict) else None!r})")
+    return ck
+
+
+def policy_from_checkpoint(ck: dict, device: str | torch.device = "cpu") -> Policy:
+    pol = Policy(PolicyConfig.from_dict(ck["policy"]), np.asarray(ck["normalisation"]["mean"]), np.asarray(ck["normalisation"]["std"]))
+    pol.load_state_dict(ck["model"])
+    return pol.to(device).eval()
+
+
+class _Metrics:
+    def __init__(self, path: Path, resume_step: int | None):
+        self.path = path
+        rows = []
+        if resume_step is not None and path.exists():
+            with open(path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= resume_step]
+        with open(path, "w", newline="") as f:
+            w = csv.DictWriter(f, METRICS)
+            w.writeheader()
+            w.writerows(rows)
+
+    def write(self, row: dict) -> None:
+        with open(self.path, "a", newline="") as f:
+            csv.DictWriter(f, METRICS).writerow({k: row.get(k, "") for k in METRICS})
+
+
+def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: bool = False,
+          progress: bool = True) -> TrainResult:
+    """Train (or resume) a policy into ``cfg.out``. ``policy_cfg.horizon/image_size/max_cameras/action_space``
+    are taken from ``data``."""
+    out = Path(cfg.out)
+    ck = None
+    if resume:
+        ck = load_checkpoint(out)
+        data = DataConfig(**ck["data"])
+        policy_cfg = PolicyConfig.from_dict(ck["policy"])
+        keep = {k: getattr(cfg, k) for k in ("steps", "device", "workers", "threads", "out", "log_every", "val_every", "checkpoint_every")}
+        cfg = TrainConfig(**{**ck["train"], **keep})
+        if cfg.steps <= ck["step"]:
+            raise E2DataError(f"--resume: the run in {out} is already at step {ck['step']}; pass --steps > {ck['step']} to continue")
+    elif (out / CHECKPOINT).exists():
+        raise E2DataError(f"--out {out} already holds a run (last.pt); pass --resume to continue it or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    device = resolve_device(cfg.device)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    amp = autocast_dtype(device, cfg.precision)
+    torch.manual_seed(cfg.seed)
+
+    train_ds = StoreDataset(data, "train")
+    if data.cameras is None:  # freeze the camera list the model was trained with (eval renders these)
+        data.cameras = train_ds.index.episodes[0].cameras
+    try:
+        val_ds = StoreDataset(data, "val") if data.val_fraction > 0 else None
+    except E2DataError:
+        val_ds = None
+    policy_cfg.horizon, policy_cfg.image_size = data.horizon, data.image_size
+    policy_cfg.max_cameras, policy_cfg.action_space = data.max_cameras, data.action_space
+
+    if ck is None:
+        mean, std = target_statistics(train_ds, cfg.stats_samples, cfg.seed)
+    else:
+        mean, std = np.asarray(ck["normalisation"]["mean"]), np.asarray(ck["normalisation"]["std"])
+    policy = Policy(policy_cfg, mean, std).to(device)
+    if cfg.encoder_checkpoint and ck is None:
+        load_encoder_weights(policy, cfg.encoder_checkpoint)
+    if cfg.freeze_encoder:
+        policy.encoder.requires_grad_(False)
+    params = [p for p in policy.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(cfg.warmup))
+    scaler = torch.amp.GradScaler(device.type, enabled=amp is torch.float16)
+    start = 0
+    if ck is not None:
+        policy.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["lr_scheduler"])
+        start = int(ck["step"])
+
+    meta = {"format": FORMAT, "data": data.to_dict(), "policy": policy_cfg.to_dict(), "train": asdict(cfg),
+            "camera_sizes": {k: list(v) for k, v in train_ds.camera_sizes.items()},
+            "normalisation": {"mean": mean.tolist(), "std": std.tolist(), "kind": "per-step per-dimension standardisation"},
+            "samples": {"train": len(train_ds), "val": len(val_ds) if val_ds else 0,
+                        "train_episodes": len(train_ds.episodes()), "val_episodes": len(val_ds.episodes()) if val_ds else 0}}
+    (out / "config.json").write_text(json.dumps({k: v for k, v in meta.items() if k not in ("normalisation",)}, indent=2))
+    metrics = _Metrics(out / "metrics.csv", start if ck is not None else None)
+
+    def checkpoint(step: int) -> None:
+        _save(out / CHECKPOINT, {**meta, "step": step, "model": policy.state_dict(), "optimizer": opt.state_dict(),
+                                 "lr_scheduler": sched.state_dict()})
+
+    val_batches = None
+    if val_ds is not None:
+        vl = make_loader(val_ds, cfg.batch_size, workers=0, shuffle=False)
+        n = len(val_ds)
+        stride = max(1, n // max(1, cfg.batch_size * cfg.val_batches))
+        idx = list(range(0, n, stride))[: cfg.batch_size * cfg.val_batches]
+        from .dataset import collate
+
+        val_batches = [collate([val_ds[i] for i in idx[j:j + cfg.batch_size]]) for j in range(0, len(idx), cfg.batch_size)]
+
+    def validate(step: int) -> float | None:
+        if not val_batches:
+            return None
+        policy.eval()
+        with torch.no_grad():
+            losses = []
+            for j, b in enumerate(val_batches):
+                g = torch.Generator().manual_seed(cfg.seed * 7919 + j)  # same noise at every evaluation
+                with torch.autocast(device.type, dtype=amp, enabled=amp is not None):
+                    losses.append(float(policy.loss(b, g)))
+        policy.train()
+        return float(np.mean(losses))
+
+    loader = make_loader(train_ds, cfg.batch_size, workers=cfg.workers, seed=cfg.seed, start=start * cfg.batch_size)
+    it = iter(loader)
+    policy.train()
+    t0, last_t, last_step = time.time(), time.time(), start
+    history, loss_acc, n_acc, loss_val, done = [], 0.0, 0, None, start
+    bar = None
+    if progress:
+        from ..commands.common import progress_bar
+
+        bar = progress_bar()
+        bar.start()
+        task = bar.add_task("training", total=cfg.steps, completed=start)
+    try:
+        for step in range(start + 1, cfg.steps + 1):
+            batch = next(it)
+            g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
+            with torch.autocast(device.type, dtype=amp, enabled=amp is not None):
+                loss = policy.loss(batch, g)
+            opt.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            scaler.unscale_(opt)
+            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+            scaler.step(opt)
+            scaler.update()
+            sched.step()
+            done = step
+            lv = float(loss.detach())
+            if not math.isfinite(lv):
+                raise E2DataError(f"training diverged at step {step} (loss {lv}); lower --lr")
+            loss_acc, n_acc = loss_acc + lv, n_acc + 1
+            do_val = step % cfg.val_every == 0 or step == cfg.steps
+            if step % cfg.log_every == 0 or do_val:
+                now = time.time()
+                row = {"step": step, "loss": f"{loss_acc / n_acc:.6f}", "lr": f"{sched.get_last_lr()[0]:.3g}",
+                       "samples_per_s": f"{(step - last_step) * cfg.batch_size / max(now - last_t, 1e-9):.1f}",
+                       "elapsed_s": f"{now - t0:.1f}"}
+                if do_val:
+                    loss_val = validate(step)
+                    row["val_loss"] = "" if loss_val is None else f"{loss_val:.6f}"
+                metrics.write(row)
+                history.append(row)
+                if bar is not None:
+                    v = "" if loss_val is None else f" val {loss_val:.4f}"
+                    bar.update(task, completed=step, description=f"training  loss {loss_acc / n_acc:.4f}{v}")
+                last_t, last_step, loss_acc, n_acc = now, step, 0.0, 0
+            elif bar is not None:
+                bar.update(task, completed=step)
+            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                checkpoint(step)
+    except KeyboardInterrupt:
+        if done > start:
+            checkpoint(done)  # the last completed step: --resume continues from here
+        raise
+    finally:
+        if bar is not None:
+            bar.stop()
+        del it, loader
+    final = float(history[-1]["loss"]) if history else float("nan")
+    return TrainResult(out=str(out), step=cfg.steps, loss=final, val_loss=loss_val, seconds=time.time() - t0, history=history)

@@ -1,0 +1,234 @@
+"""The loader, the policy, training/resume and closed-loop evaluation, on the real Meta-world fixture store.
+
+Torch runs on one CPU thread (the tests share a small machine); models are tiny but the code paths are
+the ones `e2data train` / `e2data eval metaworld` use.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("diffusers")
+
+from typer.testing import CliRunner  # noqa: E402
+
+from e2data import geometry as G  # noqa: E402
+from e2data.cli import app  # noqa: E402
+from e2data.learning.dataset import DataConfig, MixtureSampler, StoreDataset, fit_image, make_loader  # noqa: E402
+from e2data.store.reader import open_store  # noqa: E402
+
+torch.set_num_threads(1)
+CAMS = ["corner", "corner2", "gripperPOV"]
+TINY = ["--hidden", "32", "--image-size", "32", "--horizon", "8", "--batch-size", "8", "--lr", "1e-3", "--warmup", "5",
+        "--threads", "1", "--val-every", "10", "--checkpoint-every", "10"]
+
+
+def _cfg(store, **kw):
+    base = dict(stores=[str(store)], image_size=32, horizon=8, val_fraction=0.0, cameras=CAMS)
+    base.update(kw)
+    return DataConfig(**base)
+
+
+# --------------------------------------------------------------------------- images and K
+def test_fit_image_keeps_projection_non_square():
+    """A point drawn at its projection in a 80x48 image lands where the adjusted K projects it after
+    the aspect-keeping resize to 40x40 (24 px of image, 8 px padding above and below)."""
+    H, W = 48, 80
+    K = np.array([[60.0, 0, 41.3], [0, 60.0, 22.7], [0, 0, 1]])
+    p = np.array([0.11, -0.05, 1.0])
+    uv = (K @ p)[:2] / p[2]
+    img = np.zeros((H, W, 3), np.uint8)
+    yy, xx = np.mgrid[0:H, 0:W]
+    blob = np.exp(-((xx - uv[0]) ** 2 + (yy - uv[1]) ** 2) / (2 * 2.0 ** 2))
+    img[..., 0] = np.round(255 * blob).astype(np.uint8)
+    out, mask, K2 = fit_image(img, K, 40)
+    assert mask.sum() == 40 * 24 and mask[8:32].all() and not mask[:8].any()
+    w = out[..., 0].astype(float)
+    yy, xx = np.mgrid[0:40, 0:40]
+    centroid = np.array([(w * xx).sum(), (w * yy).sum()]) / w.sum()
+    uv2 = (K2 @ p)[:2] / p[2]
+    assert np.abs(centroid - uv2).max() < 0.15, (centroid, uv2)
+
+
+# --------------------------------------------------------------------------- loader
+def test_loader_returns_exactly_the_stored_targets(metaworld_store):
+    ds = StoreDataset(_cfg(metaworld_store), "all")
+    s = open_store(metaworld_store)
+    entry, t = ds.locate(17)
+    sample = ds[17]  # evaluation sample: cameras in configured order, reference = corner
+    ep = s.episode(entry.episode)
+    assert sample["ref_camera"] == "corner" and sample["t"] == t
+    assert np.array_equal(sample["target"], ep.cameras["corner"].targets[t, :8])
+    assert np.array_equal(sample["target_mask"], ep.targets_mask[t, :8])
+    assert sample["language"] == ep.language[0]
+    # training samples shuffle the cameras: the target is the stored one of whichever camera is the reference
+    refs = set()
+    for seed in range(12):
+        sm = ds[(17, seed)]
+        refs.add(sm["ref_camera"])
+        assert np.array_equal(sm["target"], ep.cameras[sm["ref_camera"]].targets[t, :8])
+        np.testing.assert_allclose(sm["T_base_ref"], ep.cameras[sm["ref_camera"]].pose[t])
+    assert refs == set(CAMS)
+    # relative geometry: camera i in the reference frame, EE in the reference frame, K of the resized image
+    Tr = ep.cameras["corner"].pose[t]
+    for i, c in enumerate(CAMS):
+        np.testing.assert_allclose(sample["T_ref_cam"][i], G.inv(Tr) @ ep.cameras[c].pose[t], atol=1e-6)
+        uv, _ = G.project(ep.cameras[c].K[t], ep.cameras[c].pose[t], ep.ee_pose[t, :3, 3])  # 64 px store
+        T_c_ee = np.linalg.inv(sample["T_ref_cam"][i].astype(np.float64)) @ sample["T_ref_ee"]
+        uv2, _ = G.project(sample["K"][i], np.eye(4), T_c_ee[:3, 3])  # 32 px sample
+        np.testing.assert_allclose(uv2, (uv + 0.5) * 0.5 - 0.5, atol=1e-3)
+    assert sample["images"].shape == (3, 3, 32, 32) and sample["images"].dtype == np.uint8
+    assert sample["image_mask"].all() and sample["camera_mask"].all()
+
+
+@pytest.mark.parametrize("space", ["ours", "ee", "be", "ce", "full"])
+def test_decoded_targets_reproduce_future_ee_poses(metaworld_store, space):
+    ds = StoreDataset(_cfg(metaworld_store, action_space=space, horizon=12), "all")
+    ep = open_store(metaworld_store).episode(0)
+    decode = G.ACTION_SPACES[space][1]
+    for i, seed in [(3, 0), (20, 1), (len(ep) - 5, 2)]:
+        sm = ds[(i, seed)]
+        t = sm["t"]
+        fut = decode(sm["T_base_ref"], sm["ee_pose"], sm["target"][:, :9].astype(np.float64))
+        k = np.minimum(t + np.arange(1, 13), len(ep) - 1)
+        np.testing.assert_allclose(fut[:, :3, 3], ep.ee_pose[k, :3, 3], atol=2e-6)
+        assert G.rotation_angle(fut[:, :3, :3], ep.ee_pose[k, :3, :3]).max() < 1e-4
+        np.testing.assert_allclose(sm["target"][:, 9], G.gripper_to_target(ep.gripper_cmd[k]), atol=1e-6)
+        assert np.array_equal(sm["target_mask"], t + np.arange(1, 13) <= len(ep) - 1)
+        if space == "ours":  # the model's relative view decodes too: the target is invariant to the base frame
+            rel = decode(np.eye(4), sm["T_ref_ee"].astype(np.float64), sm["target"][:, :9].astype(np.float64))
+            np.testing.assert_allclose((sm["T_base_ref"] @ rel)[:, :3, 3], ep.ee_pose[k, :3, 3], atol=2e-5)
+
+
+def test_split_is_by_episode_and_deterministic(metaworld_store):
+    tr = StoreDataset(_cfg(metaworld_store, val_fraction=0.3), "train")
+    va = StoreDataset(_cfg(metaworld_store, val_fraction=0.3), "val")
+    assert set(tr.episodes()).isdisjoint(va.episodes())
+    assert sorted(tr.episodes() + va.episodes()) == [(0, 0), (0, 1)]
+    assert StoreDataset(_cfg(metaworld_store, val_fraction=0.3), "val").episodes() == va.episodes()
+
+
+def test_mixture_weights_and_resumable_stream(metaworld_store):
+    ds = StoreDataset(_cfg(metaworld_store, stores=[str(metaworld_store)] * 2, weights=[3.0, 1.0]), "all")
+    draws = list(MixtureSampler(ds, seed=5, num_samples=6000))
+    lo, hi = ds.store_ranges[1]
+    frac_second = np.mean([lo <= i < hi for i, _ in draws])
+    assert abs(frac_second - 0.25) < 0.03
+    assert draws == list(MixtureSampler(ds, seed=5, num_samples=6000))
+    assert draws[4500:] == list(MixtureSampler(ds, seed=5, start=4500, num_samples=1500))
+    assert draws != list(MixtureSampler(ds, seed=6, num_samples=6000))
+
+
+class _CountingDataset(StoreDataset):
+    def __getitem__(self, item):
+        s = super().__getitem__(item)
+        s["opens"] = self.open_count
+        import os
+
+        s["pid"] = os.getpid()
+        return s
+
+
+def test_workers_open_store_once_and_match_single_process(metaworld_store):
+    ds = _CountingDataset(_cfg(metaworld_store), "all")
+    single = list(make_loader(ds, 4, workers=0, seed=3, num_samples=16))
+    multi = list(make_loader(ds, 4, workers=2, seed=3, num_samples=16))
+    for a, b in zip(single, multi):
+        assert torch.equal(a["images"], b["images"]) and torch.equal(a["target"], b["target"])
+        assert a["ref_camera"] == b["ref_camera"]
+    assert len({int(p) for b in multi for p in b["pid"]}) == 2
+    assert all(int(o) == 1 for b in multi for o in b["opens"])
+
+
+# --------------------------------------------------------------------------- training
+def _metrics(run):
+    with open(run / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def trained_run(metaworld_store, tmp_path_factory):
+    run = tmp_path_factory.mktemp("runs") / "reach"
+    r = CliRunner().invoke(app, ["train", "--store", str(metaworld_store), "--out", str(run), "--steps", "30",
+                                 "--cameras", ",".join(CAMS), "--val-fraction", "0"] + TINY)
+    assert r.exit_code == 0, r.output
+    return run
+
+
+def test_training_reduces_loss_and_resume_continues_exactly(trained_run, metaworld_store, tmp_path):
+    from e2data.learning.train import load_checkpoint
+
+    rows = _metrics(trained_run)
+    assert [int(r["step"]) for r in rows][-1] == 30
+    first, last = float(rows[0]["loss"]), float(rows[-1]["loss"])
+    assert last < 0.8 * first, rows
+    ck = load_checkpoint(trained_run)
+    assert ck["step"] == 30 and ck["data"]["cameras"] == CAMS
+    assert np.asarray(ck["normalisation"]["mean"]).shape == (8, 10)
+
+    # the same run interrupted at 20 and resumed to 30 ends with identical weights
+    part = tmp_path / "part"
+    args = ["train", "--store", str(metaworld_store), "--cameras", ",".join(CAMS), "--val-fraction", "0"] + TINY
+    assert CliRunner().invoke(app, args + ["--out", str(part), "--steps", "20"]).exit_code == 0
+    r = CliRunner().invoke(app, ["train", "--store", str(metaworld_store), "--out", str(part), "--steps", "30", "--resume", "--threads", "1"])
+    assert r.exit_code == 0, r.output
+    ck2 = load_checkpoint(part)
+    assert ck2["step"] == 30
+    for k, v in ck["model"].items():
+        assert torch.allclose(v, ck2["model"][k], atol=1e-6), k
+    assert [int(x["step"]) for x in _metrics(part)] == [int(x["step"]) for x in rows]
+
+    again = CliRunner().invoke(app, args + ["--out", str(part), "--steps", "40"])
+    assert again.exit_code == 1 and "--resume" in again.output
+
+
+def test_train_bad_input_is_one_line(tmp_path):
+    r = CliRunner().invoke(app, ["train", "--store", str(tmp_path / "missing.zarr"), "--out", str(tmp_path / "r")])
+    assert r.exit_code == 1 and "no store at" in r.output and "Traceback" not in r.output
+    r = CliRunner().invoke(app, ["train", "--store", str(tmp_path), "--action-space", "xyz"])
+    assert r.exit_code == 1 and "--action-space" in r.output
+
+
+# --------------------------------------------------------------------------- evaluation
+def test_eval_runs_a_rollout_end_to_end(trained_run, tmp_path):
+    out = tmp_path / "ev"
+    r = CliRunner().invoke(app, ["eval", "metaworld", "--checkpoint", str(trained_run), "--task", "reach-v3",
+                                 "--episodes", "1", "--max-steps", "10", "--execute", "4", "--videos", "1",
+                                 "--out", str(out), "--threads", "1", "--base-shift", "0.1,0,0"])
+    assert r.exit_code == 0, r.output
+    assert "success rate" in r.output
+    res = json.loads((out / "results.json").read_text())
+    assert res["episodes"] == 1 and res["per_episode"][0]["steps"] <= 10
+    import imageio.v2 as imageio
+
+    frames = imageio.mimread(res["per_episode"][0]["video"])
+    assert len(frames) == res["per_episode"][0]["steps"] and frames[0].shape[1] == 3 * frames[0].shape[0]
+
+
+def test_policy_is_equivariant_with_ours_and_not_with_be(trained_run, metaworld_store, tmp_path):
+    """Same observation, changed base and EE definitions: 'ours' executes identical poses; 'be' does not."""
+    from e2data.learning.dataset import DataConfig as DC
+    from e2data.learning.policy import PolicyConfig
+    from e2data.learning.rollout import Embodiment, PolicyRunner
+    from e2data.learning.train import TrainConfig, train
+    from e2data.sim.metaworld import MetaworldSim
+
+    be_run = tmp_path / "be"
+    train(DC(stores=[str(metaworld_store)], cameras=CAMS, image_size=32, horizon=8, action_space="be", val_fraction=0),
+          PolicyConfig(hidden=32), TrainConfig(out=str(be_run), steps=2, batch_size=4, threads=1), progress=False)
+    g = Embodiment(base_shift=(0.3, -0.2, 0.1), base_rotate=(0, 0, 40), ee_rotate=(0, 0, 90))
+    with MetaworldSim("reach-v3", cameras=CAMS, size=64, seed=0) as sim:
+        obs = sim.observe(sim.reset(0))
+    for run, same in [(trained_run, True), (be_run, False)]:
+        pr = PolicyRunner(run)
+        a, ga, _ = pr.act(obs, "reach the goal position", Embodiment(), torch.Generator().manual_seed(0))
+        b, gb, _ = pr.act(obs, "reach the goal position", g, torch.Generator().manual_seed(0))
+        err = np.abs(a[:, :3, 3] - b[:, :3, 3]).max()
+        assert (err < 1e-5) == same, (run, err)
+        if same:
+            assert G.rotation_angle(a[:, :3, :3], b[:, :3, :3]).max() < 1e-4 and np.allclose(ga, gb)
