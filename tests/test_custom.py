@@ -420,3 +420,49 @@ def test_cli(ur5_root, tmp_path):
     assert r.exit_code == 1 and "bad.yaml: ee_pose.format: expected one of rotvec" in r.output and "Traceback" not in r.output
     r = CliRunner().invoke(app, ["convert", "custom", "--help"])
     assert r.exit_code == 0 and "Example:" in r.output
+
+
+def test_depth_bgr_frame_index_and_attr(ur5_root, variants, tmp_path):
+    """Less common spec paths: depth in mm (undistorted with the frames), BGR arrays, a frame_index into a video,
+    and the language from an HDF5 attribute."""
+    import h5py
+
+    root = tmp_path / "more"
+    shutil.copytree(ur5_root, root, ignore=shutil.ignore_patterns("truth"))
+    for ep in sorted(root.glob("episode_*")):
+        with h5py.File(ep / "data.h5", "a") as f:
+            T = len(f["tcp_pose"])
+            f["depth/front"] = np.full((T, 120, 160), 1234, np.uint16)
+            f["images/wrist_bgr"] = f["images/wrist"][()][..., ::-1]
+            f.attrs["instruction"] = "lift the cube from the table"
+    spec = _spec()
+    spec["cameras"]["front"]["depth"] = {"key": "depth/front", "unit": "mm"}
+    spec["cameras"]["wrist"]["image"] = {"key": "images/wrist_bgr"}
+    spec["cameras"]["wrist"]["color"] = "bgr"
+    spec["language"] = {"attr": "instruction"}
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump(spec))
+    report, store = convert(root, p, tmp_path / "d.zarr")
+    assert report.written == 2, report.failed
+    ep = store.episode(0)
+    d = ep.cameras["front"].depth
+    assert np.isclose(d[0, 60, 80], 1.234)  # mm -> metres
+    u = np.unique(d)
+    assert np.all(np.isclose(u, 1.234) | (u == 0)), u  # nearest-neighbour remap: no blended depths
+    with h5py.File(ur5_root / "episode_000000" / "data.h5") as f:
+        wrist = f["images/wrist"][()]
+    assert np.abs(ep.cameras["wrist"].frame(5).astype(int) - wrist[5]).mean() < 3  # BGR -> RGB (JPEG in the store)
+    assert ep.language == ["lift the cube from the table"]
+    # frame_index: the wrist video is read through a per-step index (here: every step shows frame 0)
+    vroot, vspec = variants["quat_wxyz"]
+    root2 = tmp_path / "idx"
+    shutil.copytree(vroot, root2, symlinks=True)
+    for ep_dir in sorted(root2.glob("run_*")):
+        z = dict(np.load(ep_dir / "episode.npz"))
+        z["wrist_idx"] = np.zeros(len(z["t_ns"]), np.int64)
+        np.savez(ep_dir / "episode.npz", **z)
+    p2 = _flip(vspec, tmp_path, lambda s: s["cameras"]["wrist"]["image"].update(frame_index="wrist_idx"))
+    report, store = convert(root2, p2, tmp_path / "i.zarr")
+    assert report.written == 2, report.failed
+    cam = store.episode(0).cameras["wrist"]
+    assert np.abs(cam.frame(0).astype(int) - cam.frame(len(cam) - 1).astype(int)).mean() < 1.0
