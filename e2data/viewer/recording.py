@@ -190,7 +190,10 @@ def _log_camera(rec, ep, cam, steps, idx, pos) -> None:
     for i in range(n):
         off = np.flatnonzero(valid[i] & ~t_in[i])
         p = [tgt_edge[i, off]]
-        lab = [f"target {k + 1}" + (" behind" if ov.tgt_z[i, k] <= 0 else "") for k in off]
+        behind = int((ov.tgt_z[i, off] <= 0).sum())
+        lab = [""] * len(off)  # one label for all the targets, on the first marker
+        if len(off):
+            lab[0] = f"{len(off)}/{int(valid[i].sum())} targets off-image" + (f" ({behind} behind)" if behind else "")
         if not ee_in[i]:
             p.insert(0, ee_edge[i:i + 1])
             lab.insert(0, "EE behind camera" if ov.ee_z[i] <= 0 else "EE off-image")
