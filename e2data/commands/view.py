@@ -72,30 +72,13 @@ def _output(rec, blueprint, save: Optional[Path], serve: bool, web_port: int, gr
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise E2DataError("no screen here (DISPLAY is not set) to open the rerun viewer: use --save FILE.rrd or --serve")
     try:
-        rec.spawn(default_blueprint=blueprint, executable_path=_viewer_executable())
+        from ..viewer.screenshot import viewer_executable
+
+        rec.spawn(default_blueprint=blueprint, executable_path=viewer_executable())
     except Exception as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise E2DataError(f"cannot start the rerun viewer ({first}); use --save FILE.rrd or --serve") from None
     return None
-
-
-def _viewer_executable() -> Optional[str]:
-    """The rerun viewer installed with rerun-sdk (next to this Python, or in the rerun_cli package), else PATH."""
-    import shutil
-    import sys
-
-    here = Path(sys.executable).parent / "rerun"
-    if here.is_file():
-        return str(here)
-    try:
-        import rerun_cli
-
-        packaged = Path(rerun_cli.__file__).parent / "rerun"
-        if packaged.is_file():
-            return str(packaged)
-    except ImportError:
-        pass
-    return shutil.which("rerun")
 
 
 def _finish(rec, url: Optional[str], save: Optional[Path], what: str, t0: float) -> None:

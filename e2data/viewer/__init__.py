@@ -5,6 +5,7 @@
 * ``recording``: builds a rerun recording of an episode (``log_episode``) or a whole store (``log_store``).
 * ``blueprint``: the default layouts, so a viewer opens arranged.
 * ``paths``: the entity paths, shared by the three and by tests.
+* ``screenshot``: the viewer executable, and a headless rerun viewer for screenshots and view error reports.
 
 rerun is imported only by ``recording`` and ``blueprint``; ``overlay`` needs numpy and cv2 only.
 """

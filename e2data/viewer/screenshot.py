@@ -27,6 +27,26 @@ def vulkan_available() -> bool:
     return bool(glob.glob("/usr/share/vulkan/icd.d/*.json") or glob.glob("/etc/vulkan/icd.d/*.json"))
 
 
+def viewer_executable() -> str | None:
+    """The rerun viewer installed with rerun-sdk (next to this Python, or in the rerun_cli package), else PATH."""
+    import shutil
+    import sys
+    from pathlib import Path
+
+    here = Path(sys.executable).parent / "rerun"
+    if here.is_file():
+        return str(here)
+    try:
+        import rerun_cli
+
+        packaged = Path(rerun_cli.__file__).parent / "rerun"
+        if packaged.is_file():
+            return str(packaged)
+    except ImportError:
+        pass
+    return shutil.which("rerun")
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -39,9 +59,7 @@ def open_headless(rrd_path, png_path=None, timeline: str = "step", time_value: i
     optionally save a screenshot to ``png_path``; return every view with its warnings and errors."""
     from rerun.experimental import ViewerClient
 
-    from ..commands.view import _viewer_executable
-
-    exe = _viewer_executable()
+    exe = viewer_executable()
     if exe is None:
         raise E2DataError("the rerun viewer executable is not installed (pip install rerun-sdk)")
     v = ViewerClient.spawn(headless=True, port=_free_port(), executable_path=exe, hide_welcome_screen=True)
