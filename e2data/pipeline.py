@@ -75,9 +75,13 @@ class ConversionReport:
 
 
 def select(items: list[Item], episodes: slice = slice(None), shard: tuple[int, int] = (0, 1)) -> list[Item]:
+    """Items in the ``episodes`` range (by position in the listing) that belong to shard i of n.
+
+    Items that name a ``group`` (their input file) are sharded by group, so no two shards read the same
+    file; others are dealt out by ordinal."""
     chosen = items[episodes]
     i, n = shard
-    return [it for it in chosen if it.ordinal % n == i]
+    return [it for it in chosen if (it.group if it.group is not None else it.ordinal) % n == i]
 
 
 def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(None), shard: tuple[int, int] = (0, 1),

@@ -205,3 +205,17 @@ def test_sigkill_midway_then_resume(tmp_path):
     assert sorted(e.source_id for e in s) == [f"reach-v3/{i:05d}" for i in range(3)]
     for ep in s:
         assert validate_episode(ep, decode_frames="all") == []
+
+
+def test_shards_partition_items_and_keep_groups_together():
+    from e2data.converters.base import Item
+    from e2data.pipeline import parse_range, select
+
+    items = [Item(key=str(i), ordinal=i, group=i // 3) for i in range(12)]
+    parts = [select(items, slice(None), (i, 3)) for i in range(3)]
+    assert sorted(it.key for p in parts for it in p) == sorted(it.key for it in items)  # disjoint and complete
+    for p in parts:  # each file (group) is read by exactly one shard
+        assert all(sum(it.group == g for it in p) in (0, 3) for g in range(4))
+    plain = [Item(key=str(i), ordinal=i) for i in range(10)]
+    assert [it.ordinal for it in select(plain, parse_range("2:8"), (1, 2))] == [3, 5, 7]
+    assert parse_range("5") == slice(0, 5)

@@ -15,11 +15,13 @@ from ..episode import Episode
 @dataclass(frozen=True)
 class Item:
     """One unit of input: ``key`` is stable across runs (used to resume and skip), ``ordinal`` is its
-    position in the full listing (used for ``--episodes a:b`` and ``--shard i/n``)."""
+    position in the full listing (orders the store). ``group`` (optional) names the input file that holds
+    the item: ``--shard i/n`` then deals out whole groups, so each shard reads only its own files."""
 
     key: str
     ordinal: int
     payload: Any = None
+    group: int | None = None
 
 
 class Converter:

@@ -172,7 +172,9 @@ class DroidConverter(Converter):
         return {"split": self.split, "tcp_offset_m": self.tcp_offset, "release": self.release.identity()}
 
     def items(self) -> list[Item]:
-        return [Item(key=f"{self.split}/{i:06d}", ordinal=i) for i in range(self.num_examples)]
+        # group = the tfrecord file holding the example: --shard i/n gives each process whole files
+        files = np.repeat(np.arange(len(self.shard_lengths)), self.shard_lengths)
+        return [Item(key=f"{self.split}/{i:06d}", ordinal=i, group=int(files[i])) for i in range(self.num_examples)]
 
     # ------------------------------------------------------------------ reading
     def _decoders(self) -> dict:

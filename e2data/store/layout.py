@@ -32,6 +32,15 @@ def is_store(path: str | os.PathLike) -> bool:
         return False
 
 
+def _is_bare_group(path: Path) -> bool:
+    """A zarr group without attributes: a store that another process is creating right now."""
+    try:
+        meta = json.loads((path / "zarr.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return meta.get("node_type") == "group" and not meta.get("attributes")
+
+
 def open_root(path: str | os.PathLike, mode: str = "r") -> zarr.Group:
     """Open an existing store's root group; clear one-line errors for missing or foreign paths."""
     if not _is_url(path):
@@ -58,7 +67,7 @@ def create_or_open(path: str | os.PathLike) -> zarr.Group:
         p = Path(path)
         if p.exists() and not p.is_dir():
             raise E2DataError(f"--out {p} exists and is a file, not an e2data store directory")
-        if p.exists() and any(p.iterdir()) and not is_store(p):
+        if p.exists() and any(p.iterdir()) and not is_store(p) and not _is_bare_group(p):
             raise E2DataError(f"--out {p} is an existing directory that is not an e2data store; choose another path")
         parent = p if p.exists() else p.parent
         while not parent.exists():
@@ -75,9 +84,13 @@ def create_or_open(path: str | os.PathLike) -> zarr.Group:
         root = zarr.open_group(str(path), mode="a", zarr_format=3)
     except Exception as exc:
         raise E2DataError(f"cannot create store {path}: {exc}") from None
-    if ROOT_ATTR not in root.attrs:
+    if SEGMENTS not in root:
+        try:
+            root.create_group(SEGMENTS)
+        except Exception:  # another process created it first: fine
+            if SEGMENTS not in root:
+                raise
+    if ROOT_ATTR not in root.attrs:  # written last: a directory becomes a store only once it is complete
         root.attrs[ROOT_ATTR] = {"schema": CURRENT, "version": __version__,
                                  "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
-    if SEGMENTS not in root:
-        root.create_group(SEGMENTS)
     return root

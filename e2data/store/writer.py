@@ -135,13 +135,16 @@ class StoreWriter:
         ep.normalise()
         seg = self._segment_for(ep)
         g, T, start = seg.group, len(ep), seg.rows
-        # Arrays may be longer than the committed rows after a crash of this very writer: write at `start`.
+        # Arrays grow geometrically (one metadata write per doubling, not per episode); rows past the
+        # committed `stop` of the last episode are invisible, so the spare capacity is harmless.
+        def grow(a: zarr.Array, need: int) -> None:
+            if a.shape[0] < need:
+                a.resize((max(need, 2 * a.shape[0], a.chunks[0]),) + a.shape[1:])
+
         def put(path: str, data: np.ndarray) -> None:
             a = g[path]
             need = start + len(data)
-            if a.shape[0] != start:
-                a.resize((start,) + a.shape[1:])
-            a.resize((need,) + a.shape[1:])
+            grow(a, need)
             a[start:need] = data
 
         put("timestamp", ep.timestamps)
@@ -172,7 +175,7 @@ class StoreWriter:
             offsets = byte0 + np.concatenate([[0], np.cumsum(lengths)[:-1]])
             put(f"{base}/frame_index", np.stack([offsets, lengths], axis=1))
             end = byte0 + int(lengths.sum())
-            fa.resize((end,))
+            grow(fa, end)
             fa[byte0:end] = np.frombuffer(b"".join(frames), dtype=np.uint8)
             cams_rec[cname] = {"calibrated": bool(cam.calibrated), "wrist": bool(cam.wrist),
                                "calibration": json.loads(json.dumps(cam.calibration, default=str))}
