@@ -50,6 +50,7 @@ class ConversionReport:
     steps: int = 0
     skipped_unsuccessful: int = 0
     failed: list[tuple[str, str]] = field(default_factory=list)
+    warnings: list[tuple[str, str]] = field(default_factory=list)  # (key, message) from metadata["warnings"]
     seconds: float = 0.0
 
     def merge(self, other: "ConversionReport") -> "ConversionReport":
@@ -59,6 +60,7 @@ class ConversionReport:
         self.steps += other.steps
         self.skipped_unsuccessful += other.skipped_unsuccessful
         self.failed += other.failed
+        self.warnings += other.warnings
         self.seconds = max(self.seconds, other.seconds)
         return self
 
@@ -71,6 +73,8 @@ class ConversionReport:
             parts.append(f"{self.skipped_unsuccessful} unsuccessful skipped (--success-only)")
         if self.failed:
             parts.append(f"{len(self.failed)} failed")
+        if self.warnings:
+            parts.append(f"{len(self.warnings)} warnings (kept in the episodes' metadata)")
         return "; ".join(parts)
 
 
@@ -86,10 +90,11 @@ def select(items: list[Item], episodes: slice = slice(None), shard: tuple[int, i
 
 def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(None), shard: tuple[int, int] = (0, 1),
                    strict: bool = False, success_only: bool = False, encoding: str = "jpeg", quality: int = 95,
-                   targets: TargetSpec = TargetSpec(), progress=None, on_error=None) -> ConversionReport:
+                   targets: TargetSpec = TargetSpec(), progress=None, on_error=None, on_warning=None) -> ConversionReport:
     """Convert the selected items of ``converter`` into the store at ``out``; resumable and shard-safe.
 
-    ``progress(advance_steps, description)`` and ``on_error(key, message)`` are optional callbacks.
+    ``progress(advance, description, total=None)``, ``on_error(key, message)`` and ``on_warning(key, message)``
+    are optional callbacks. Converters report non-fatal problems as ``episode.metadata["warnings"]``.
     """
     t0 = time.perf_counter()
     report = ConversionReport()
@@ -130,6 +135,10 @@ def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(No
                 else:
                     report.written += 1
                     report.steps += len(result)
+                    for w in result.metadata.get("warnings", []) or []:
+                        report.warnings.append((item.key, str(w)))
+                        if on_warning:
+                            on_warning(item.key, str(w))
             if progress:
                 progress(1, f"{converter.name}: {item.key}")
     finally:

@@ -57,10 +57,16 @@ def run(source: str, options: dict, out_path: str, episodes, shard, workers, sch
             def on_error(key, msg):
                 console.print(f"[yellow]skipped[/] {msg}", highlight=False, soft_wrap=True)
 
-            report = run_conversion(converter, out_path, shard=shard_t, progress=progress, on_error=on_error, **kwargs)
+            def on_warning(key, msg):
+                console.print(f"[yellow]warning[/] episode {key}: {msg}", highlight=False, soft_wrap=True)
+
+            report = run_conversion(converter, out_path, shard=shard_t, progress=progress, on_error=on_error,
+                                    on_warning=on_warning, **kwargs)
     if workers > 1 or scheduler:  # the local run printed its failures as they happened
         for _key, msg in report.failed:
             console.print(f"[yellow]skipped[/] {msg}", highlight=False, soft_wrap=True)
+        for key, msg in report.warnings:
+            console.print(f"[yellow]warning[/] episode {key}: {msg}", highlight=False, soft_wrap=True)
     out.print(f"{out_path}: {report.summary()}", highlight=False)
     if report.failed:
         console.print(f"{len(report.failed)} episode(s) could not be converted (listed above); the rest were written.")
