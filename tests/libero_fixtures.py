@@ -97,7 +97,9 @@ def record_demo(env, demo: Demo, seed: int = 0) -> dict:
     env.reset()
     env.set_init_state(demo.init_state)
     sim = env.env.sim
-    rec = {k: [] for k in ("states", "gripper_states", "joint_states", "ee_states", "robot_states", "agentview_rgb", "eye_in_hand_rgb")}
+    rec = {k: [] for k in ("states", "gripper_states", "joint_states", "ee_states", "robot_states", "agentview_rgb",
+                           "eye_in_hand_rgb", "site_pose")}
+    site = sim.model.site_name2id("gripper0_grip_site")
     for a in demo.actions:
         rec["states"].append(sim.get_state().flatten())  # before the action
         obs, _, _, _ = env.step(a)  # obs after it
@@ -107,6 +109,11 @@ def record_demo(env, demo: Demo, seed: int = 0) -> dict:
         rec["robot_states"].append(env.env.get_robot_state_vector(obs))
         rec["agentview_rgb"].append(obs["agentview_image"])
         rec["eye_in_hand_rgb"].append(obs["robot0_eye_in_hand_image"])
+        # not written to the file: ground truth for the tests (world frame, grip site, at the end of the step;
+        # robosuite samples obs a couple of substeps earlier, so obs/ee_pos differs from it by < 1 mm)
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = sim.data.site_xmat[site].reshape(3, 3), sim.data.site_xpos[site]
+        rec["site_pose"].append(pose)
     out = {k: np.stack(v)[CAP:] for k, v in rec.items()}
     out["actions"] = np.asarray(demo.actions, dtype=np.float64)[CAP:]
     out["success"] = bool(env.check_success())
@@ -184,8 +191,13 @@ def make_fixture(folder, size: int = 64) -> dict:
         rec_drift["states"][10:, adr] += 0.2
         path = Path(folder) / f"{task.name}_demo.hdf5"
         write_demo_file(path, [rec_ok, rec_fail, rec_drift], env, bddl, size)
+        base = sim.model.body_name2id("robot0_base")
+        T_world_base = np.eye(4)
+        T_world_base[:3, :3], T_world_base[:3, 3] = sim.data.body_xmat[base].reshape(3, 3), sim.data.body_xpos[base]
         return {"path": path, "task": task.name, "language": env.language_instruction, "size": size,
                 "success": [rec_ok["success"], rec_fail["success"], rec_drift["success"]],
-                "noops": list(SCRIPT_NOOPS), "stored_actions": len(SCRIPT), "bddl": bddl}
+                "noops": list(SCRIPT_NOOPS), "stored_actions": len(SCRIPT), "bddl": bddl,
+                "site_pose": [r["site_pose"] for r in (rec_ok, rec_fail, rec_drift)], "T_world_base": T_world_base,
+                "init_time": [float(on_plate[0]), float(inits[0][0]), float(on_plate[0])]}
     finally:
         env.close()

@@ -441,12 +441,19 @@ class LiberoConverter(Converter):
         if states.shape[1] != 1 + nq + nv:
             raise EpisodeError(eid, "states", f"flattened MuJoCo states of length 1+nq+nv = {1 + nq + nv} for task "
                                               f"{info.task}, got {states.shape[1]}")
+        import mujoco
+
         osc: OscMap = ctx["osc"]
+        S, cams = o["size"], list(o["cameras"])
         env.seed(o["seed"])
-        env.reset()  # a hard reset rebuilds the model: take sim and ids only after it
+        env.reset()  # a hard reset rebuilds the model and the observables: take sim and ids only after it
+        # robosuite samples its camera (and proprio) observables a couple of substeps before the end of a
+        # control step; this replay renders and reads everything itself at the end of each step instead, from
+        # one sim.data, so images, camera poses and the end-effector belong to the same instant.
+        for c in cams:
+            e.modify_observable(f"{c}_image", "enabled", False)
         env.set_init_state(states[0])
         sim = e.sim
-        S, cams = o["size"], list(o["cameras"])
         model = sim.model
         site = model.site_name2id(GRIP_SITE)
         base = model.body_name2id(BASE_BODY)
@@ -454,17 +461,9 @@ class LiberoConverter(Converter):
         fingers = [model.joint_name2id(j) for j in FINGER_JOINTS]
         ranges = tuple(tuple(float(x) for x in model.jnt_range[j]) for j in fingers)
         qadr = [int(model.jnt_qposadr[j]) for j in fingers]
-
-        img_obs = [f"{c}_image" for c in cams]
-        for name in img_obs:  # settling renders nothing
-            e.modify_observable(name, "enabled", False)
-        try:
-            for _ in range(o["settle_steps"]):
-                env.step(SETTLE_ACTION)
-        finally:
-            for name in img_obs:
-                e.modify_observable(name, "enabled", True)
-        obs = e._get_observations(force_update=True)
+        arm = list(e.robots[0]._ref_joint_pos_indexes)
+        for _ in range(o["settle_steps"]):
+            env.step(SETTLE_ACTION)
         T_base_world = G.inv(G.make_pose(sim.data.body_xmat[base].reshape(3, 3).copy(), sim.data.body_xpos[base].copy()))
 
         frames = {c: [] for c in cams}
@@ -472,18 +471,24 @@ class LiberoConverter(Converter):
         ee_world, grip, joints = [], [], []
         ee_cmd_world, grip_cmd = [], []
 
-        def record(obs):
+        def record():
+            # Poses of the current qpos (mj_step leaves xpos one integration behind). Position stages only: a full
+            # mj_forward would also touch the solver's warm start and change the replay in the last bits.
+            mujoco.mj_kinematics(model._model, sim.data._data)
+            mujoco.mj_comPos(model._model, sim.data._data)
+            mujoco.mj_camlight(model._model, sim.data._data)
+            d = sim.data
             for c in cams:
-                frames[c].append(np.ascontiguousarray(obs[f"{c}_image"][::-1]))
+                frames[c].append(np.ascontiguousarray(sim.render(camera_name=c, height=S, width=S)[::-1]))
                 i = cam_ids[c]
-                poses[c].append(G.mujoco_cam_to_opencv(sim.data.cam_xpos[i].copy(), sim.data.cam_xmat[i].copy()))
-            ee_world.append(G.make_pose(sim.data.site_xmat[site].reshape(3, 3).copy(), sim.data.site_xpos[site].copy()))
-            grip.append(float(finger_openness(np.array([sim.data.qpos[qadr[0]], sim.data.qpos[qadr[1]]]), ranges)))
-            joints.append(np.asarray(obs["robot0_joint_pos"], dtype=np.float64).copy())
+                poses[c].append(G.mujoco_cam_to_opencv(d.cam_xpos[i].copy(), d.cam_xmat[i].copy()))
+            ee_world.append(G.make_pose(d.site_xmat[site].reshape(3, 3).copy(), d.site_xpos[site].copy()))
+            grip.append(float(finger_openness(np.array([d.qpos[qadr[0]], d.qpos[qadr[1]]]), ranges)))
+            joints.append(np.array(d.qpos[arm], dtype=np.float64))
             if self.step_hook is not None:
                 self.step_hook(env, item.key, len(ee_world) - 1)
 
-        record(obs)
+        record()
         prev, kept, noops = None, [], 0
         err_q, err_v, err_step = 0.0, 0.0, None
         for j, a in enumerate(actions):
@@ -492,7 +497,7 @@ class LiberoConverter(Converter):
                 continue
             ee_cmd_world.append(osc.commanded_pose(ee_world[-1], a))
             grip_cmd.append(gripper_cmd_openness(a))
-            obs, _, _, _ = env.step(a)
+            env.step(a)
             prev = a
             kept.append(j)
             if j + 1 < len(states):
@@ -502,7 +507,7 @@ class LiberoConverter(Converter):
                 if dq > err_q:
                     err_q, err_step = dq, len(kept)
                 err_v = max(err_v, dv)
-            record(obs)
+            record()
         if not kept:
             raise EpisodeError(eid, "actions", f"at least one action that is not a no-op (all {len(actions)} are)")
         success = bool(env.check_success())
