@@ -326,12 +326,22 @@ def _fixed_from_pnp(c, cam, K_store, ee, uv, estimate, g: Gates, eid) -> CameraC
         fail = Q.pnp(0, n_det, float("inf"), pnp.track_spread(ee[np.isfinite(uv).all(axis=1), :3, 3]), g) \
             or "PnP found no pose consistent with the detections"
         return CameraCalibration(c, False, False, fail, method=METHOD_PNP)
-    fail = Q.pnp(r.inliers, r.detections, r.rms_px, r.track_spread_m, g)
+    fail = Q.pnp(r.inliers, r.detections, r.rms_px, r.track_spread_m, g, r.std_deg, r.std_mm)
+    if fail is None and estimate:
+        fail = _focal_sane(r.K, cam.width)
     if fail is None:
         fail = Q.visible(visible_fraction(r.K, r.T_base_cam, ee[:, :3, 3], cam.width, cam.height), g)
     return CameraCalibration(c, False, fail is None, fail or "", T=r.T_base_cam, K=r.K, focal_estimated=estimate,
                              method=METHOD_PNP, reproj_px=r.rms_px, frames=r.steps,
-                             extra={"inliers": r.inliers, "detections": r.detections, "track_spread_m": r.track_spread_m})
+                             extra={"inliers": r.inliers, "detections": r.detections, "track_spread_m": r.track_spread_m,
+                                    "std_deg": r.std_deg, "std_mm": r.std_mm})
+
+
+def _focal_sane(K, width: int) -> str | None:
+    hfov = float(np.degrees(2 * np.arctan2(width / 2.0, K[0, 0])))
+    if not 10.0 <= hfov <= 160.0:
+        return f"the estimated focal length {K[0, 0]:.3g} px means a {hfov:.1f} deg field of view, expected 10-160 deg"
+    return None
 
 
 def provenance(opts: Options) -> dict:

@@ -22,8 +22,8 @@ class Gates:
     loosen ``max_rot_deg``/``max_trans_mm`` for real data with timing jitter."""
 
     min_registered: float = 0.8  # fraction of selected wrist frames in the model
-    max_rot_deg: float = 0.3  # hand-eye residual RMS, degrees
-    max_trans_mm: float = 3.0  # hand-eye residual RMS, millimetres
+    max_rot_deg: float = 0.5  # hand-eye residual RMS, degrees
+    max_trans_mm: float = 5.0  # hand-eye residual RMS, millimetres
     min_rotation_deg: float = 3.0  # second-axis RMS spread of the end-effector orientation
     max_mount_std_mm: float = 5.0  # 1-sigma uncertainty of the mount translation
     min_fixed_points: int = 30  # 3D points a fixed view must see
@@ -33,6 +33,8 @@ class Gates:
     max_pnp_px: float = 3.0  # PnP reprojection RMS, pixels
     min_pnp_points: int = 12
     min_track_spread_m: float = 0.01  # second-axis RMS spread of the end-effector track for PnP
+    max_pnp_std_deg: float = 0.5  # 1-sigma PnP uncertainty of the camera rotation
+    max_pnp_std_mm: float = 10.0  # 1-sigma PnP uncertainty of the camera position
 
 
 def trajectory(rot_spread_deg: tuple[float, float], gates: Gates) -> str | None:
@@ -85,7 +87,8 @@ def visible(frac: float, gates: Gates) -> str | None:
     return None
 
 
-def pnp(n_inliers: int, n_detections: int, rms_px: float, track_spread_m: float, gates: Gates) -> str | None:
+def pnp(n_inliers: int, n_detections: int, rms_px: float, track_spread_m: float, gates: Gates,
+        std_deg: float = 0.0, std_mm: float = 0.0) -> str | None:
     if n_detections < gates.min_pnp_points:
         return f"only {n_detections} end-effector detections, expected >= {gates.min_pnp_points}"
     if track_spread_m < gates.min_track_spread_m:
@@ -95,4 +98,8 @@ def pnp(n_inliers: int, n_detections: int, rms_px: float, track_spread_m: float,
         return f"PnP kept {n_inliers} of {n_detections} detections as inliers, expected at least half"
     if rms_px > gates.max_pnp_px:
         return f"PnP reprojection error {rms_px:.2f} px RMS, expected <= {gates.max_pnp_px:g} px"
+    if not (std_deg <= gates.max_pnp_std_deg and std_mm <= gates.max_pnp_std_mm):
+        return (f"PnP is poorly conditioned: 1-sigma uncertainty {std_deg:.2f} deg / {std_mm:.0f} mm, expected <= "
+                f"{gates.max_pnp_std_deg:g} deg / {gates.max_pnp_std_mm:g} mm (the end-effector track covers too "
+                "little of the image or of the depth range: use a longer, wider track or a higher image resolution)")
     return None

@@ -28,6 +28,8 @@ class PnPResult:
     rms_px: float
     track_spread_m: float
     steps: list[int]
+    std_deg: float = float("inf")  # 1-sigma uncertainty of the camera's rotation
+    std_mm: float = float("inf")  # 1-sigma uncertainty of the camera's position
 
 
 def track_spread(points: np.ndarray) -> float:
@@ -37,6 +39,34 @@ def track_spread(points: np.ndarray) -> float:
         return 0.0
     sv = np.linalg.svd(p - p.mean(axis=0), compute_uv=False) / np.sqrt(len(p))
     return float(sv[1])
+
+
+def uncertainty(obj, img, K, rvec, tvec, rms_px: float) -> tuple[float, float]:
+    """1-sigma uncertainty of the camera rotation (degrees) and centre (mm) from the PnP Jacobian, with the
+    pixel noise taken as the reprojection RMS (at least 0.1 px)."""
+    import cv2
+
+    _, J = cv2.projectPoints(obj, rvec, tvec, K, None)
+    J = J[:, :6]
+    try:
+        cov = np.linalg.inv(J.T @ J) * max(rms_px, 0.1) ** 2
+    except np.linalg.LinAlgError:
+        return float("inf"), float("inf")
+
+    def centre(p):
+        R, _ = cv2.Rodrigues(p[:3])
+        return -R.T @ p[3:]
+
+    p0 = np.concatenate([rvec.ravel(), tvec.ravel()])
+    Jc = np.zeros((3, 6))
+    for k in range(6):
+        dp = np.zeros(6)
+        dp[k] = 1e-6
+        Jc[:, k] = (centre(p0 + dp) - centre(p0 - dp)) / 2e-6
+    cov_c = Jc @ cov @ Jc.T
+    std_r = np.sqrt(max(np.linalg.eigvalsh(cov[:3, :3]).max(), 0.0))
+    std_c = np.sqrt(max(np.linalg.eigvalsh(cov_c).max(), 0.0))
+    return float(np.degrees(std_r)), float(std_c * 1000.0)
 
 
 def _solve(obj, img, K, reproj_px):
@@ -98,5 +128,6 @@ def calibrate_fixed(p_base: np.ndarray, uv: np.ndarray, K: np.ndarray | None, wi
     rvec, tvec, inl, rms = sol
     R, _ = cv2.Rodrigues(rvec)
     T_cam_base = G.make_pose(R, tvec.ravel())
+    std_deg, std_mm = uncertainty(obj[inl], img[inl], K, rvec, tvec, rms) if len(inl) >= 6 else (float("inf"),) * 2
     return PnPResult(T_base_cam=G.inv(T_cam_base), K=K, inliers=int(len(inl)), detections=int(len(obj)),
-                     rms_px=rms, track_spread_m=spread, steps=[int(s) for s in steps])
+                     rms_px=rms, track_spread_m=spread, steps=[int(s) for s in steps], std_deg=std_deg, std_mm=std_mm)

@@ -189,3 +189,56 @@ def record(scene: Scene, poses: np.ndarray, fixed_frames: bool = True) -> tuple[
                  timestamps=np.arange(steps) * 0.1, cameras=cams, language=["move over the table"], task="scene",
                  robot="mocap-hand")
     return ep, {n: np.stack(p) for n, p in cam_poses.items()}
+
+
+def metaworld_rotating(steps: int = 30, size: int = 240, seed: int = 0, task: str = "reach-v3") -> tuple[Episode, np.ndarray]:
+    """An episode in a real Meta-world scene whose hand rotates, seen by a rigid wrist camera.
+
+    Meta-world's scripted experts never rotate the hand and its ``gripperPOV`` camera keeps a fixed
+    orientation in the world (MuJoCo camera mode 'track'), so converted Meta-world stores cannot
+    calibrate a wrist mount. Here the same camera is fixed rigidly to the ``hand`` body (mode 'fixed', as
+    a real wrist camera is) and the mocap target moves and tilts the hand (+-15 degrees, yaw +-30
+    degrees). Returns the episode (camera ``gripperPOV``, wrist, calibrated with its true poses; the end
+    effector as in the converter: tcp_center with the hand's orientation) and the true T_ee_cam."""
+    import mujoco
+
+    from ..sim.metaworld import MetaworldSim
+
+    sim = MetaworldSim(task, cameras=("gripperPOV",), size=size)
+    try:
+        sim.reset(0)
+        m, d = sim.model, sim.data
+        cid = sim.camera_ids["gripperPOV"]
+        mujoco.mj_forward(m, d)
+        R_hand, p_hand = d.body("hand").xmat.reshape(3, 3).copy(), d.body("hand").xpos.copy()
+        R_cam, p_cam = d.cam_xmat[cid].reshape(3, 3).copy(), d.cam_xpos[cid].copy()
+        # keep the camera where 'track' mode puts it at reset, but rigidly attached to the hand from now on
+        m.cam_mode[cid] = int(mujoco.mjtCamLight.mjCAMLIGHT_FIXED)
+        m.cam_pos[cid] = R_hand.T @ (p_cam - p_hand)
+        m.cam_quat[cid] = Rotation.from_matrix(R_hand.T @ R_cam).as_quat(scalar_first=True)
+        p0, R0 = d.mocap_pos[0].copy(), Rotation.from_quat(d.mocap_quat[0].copy(), scalar_first=True)
+        rng = np.random.default_rng(seed)
+        ph = rng.uniform(0, 2 * np.pi, 6)
+        u = np.linspace(0.0, 1.0, steps)
+        frames, poses, ee = [], [], []
+        for k in range(steps):
+            w = 2 * np.pi * u[k]
+            d.mocap_pos[0] = p0 + [0.08 * np.sin(w + ph[0]), 0.06 * np.sin(1.5 * w + ph[1]), 0.04 * np.sin(w + ph[2])]
+            tilt = [15 * np.sin(w + ph[3]), 15 * np.sin(1.3 * w + ph[4]), 30 * np.sin(0.8 * w + ph[5])]
+            d.mocap_quat[0] = (Rotation.from_euler("xyz", tilt, degrees=True) * R0).as_quat(scalar_first=True)
+            for _ in range(60):  # let the weld constraint pull the arm to the target
+                mujoco.mj_step(m, d)
+            mujoco.mj_forward(m, d)
+            frames.append(sim.render("gripperPOV"))
+            poses.append(sim.camera_pose("gripperPOV"))
+            ee.append(sim.ee_pose())
+        ee, poses = np.stack(ee), np.stack(poses)
+        X = G.inv(ee) @ poses
+        cam = Camera(K=sim.K["gripperPOV"], T_base_cam=poses, rgb=np.stack(frames), wrist=True,
+                     calibration={"K": "cam_fovy", "pose": "simulator cam_xpos/cam_xmat (camera fixed to the hand)"})
+        ep = Episode(source="metaworld", source_id=f"{task}/rotating-hand", ee_pose=ee, gripper=np.ones(steps),
+                     timestamps=np.arange(steps) * sim.dt, cameras={"gripperPOV": cam}, language=["move the hand around"],
+                     task=task, robot="sawyer")
+        return ep, X
+    finally:
+        sim.close()

@@ -69,8 +69,8 @@ def calibrate(
     write: Annotated[bool, typer.Option("--write", help="Store the result as a new calibration version (the previous one is kept) and recompute targets.")] = False,
     compare: Annotated[bool, typer.Option("--compare", help="Report the error against the calibration in force in the store.")] = False,
     seed: Annotated[int, typer.Option("--seed", help="Random seed of the reconstruction (retries use seed+1, seed+2).")] = 0,
-    max_residual_deg: Annotated[float, typer.Option("--max-residual-deg", help="Gate: hand-eye rotation residual RMS (degrees).")] = 0.3,
-    max_residual_mm: Annotated[float, typer.Option("--max-residual-mm", help="Gate: hand-eye translation residual RMS (millimetres).")] = 3.0,
+    max_residual_deg: Annotated[float, typer.Option("--max-residual-deg", help="Gate: hand-eye rotation residual RMS (degrees).")] = 0.5,
+    max_residual_mm: Annotated[float, typer.Option("--max-residual-mm", help="Gate: hand-eye translation residual RMS (millimetres).")] = 5.0,
     as_json: Annotated[bool, typer.Option("--json", help="Print the results as JSON.")] = False,
     list_versions: Annotated[bool, typer.Option("--list", help="List the store's calibration versions and exit.")] = False,
     activate: Annotated[Optional[str], typer.Option("--activate", help="Put a stored calibration version (or 'source') in force and exit.", show_default=False)] = None,
@@ -184,11 +184,12 @@ def calibrate(
         out.print(t)
     for f in failures:
         console.print(f"[yellow]rejected[/] {f}", highlight=False, soft_wrap=True)
+    say = console if as_json else out  # keep stdout pure JSON with --json
     if version:
-        out.print(f"{path}: wrote calibration {version} ({sum(len(g) for _, g in to_write)} camera(s) in "
+        say.print(f"{path}: wrote calibration {version} ({sum(len(g) for _, g in to_write)} camera(s) in "
                   f"{len(to_write)} episode(s)); it is now in force", highlight=False)
     elif write:
-        out.print(f"{path}: nothing written (no camera passed the quality gates)", highlight=False)
+        say.print(f"{path}: nothing written (no camera passed the quality gates)", highlight=False)
     n_cams = sum(len(r.cameras) for _, r in results)
     if failures and len(failures) == n_cams:
         fail(f"no camera could be calibrated ({len(failures)} rejected, listed above)")

@@ -42,6 +42,9 @@ def info(store: StoreOpt = None,
         for r in seg.records:
             for c, meta in r["cameras"].items():
                 m = seg.cameras[c]
+                ov = s.calibration_overlay and s.calibration_overlay.lookup(seg.name, c, r)  # e2data calibrate overlay
+                if ov:
+                    meta = {"calibrated": True, "calibration": ov.calibration}
                 cams.setdefault(c, Counter())[f"{m['width']}x{m['height']} {m['encoding']}"] += 1
                 calib[(c, meta.get("calibration", {}).get("version", "source") if meta.get("calibrated", True) else "uncalibrated")] += 1
     summary = {
@@ -51,6 +54,7 @@ def info(store: StoreOpt = None,
         "success": dict(Counter(str(r["success"]).lower() for r in recs)),
         "cameras": {c: dict(v) for c, v in cams.items()},
         "calibration": {f"{c}: {v}": n for (c, v), n in calib.items()},
+        "calibration_in_force": s.calibration_overlay.name if s.calibration_overlay else "source",  # e2data calibrate
         "segments": len(s.segments), "size_bytes": s.size_bytes(),
     }
     if as_json:
@@ -61,6 +65,7 @@ def info(store: StoreOpt = None,
     t.add_row("steps", str(steps))
     for key in ("sources", "robots", "tasks", "success", "calibration"):
         t.add_row(key, ", ".join(f"{k} ({v})" for k, v in summary[key].items()) or "-")
+    t.add_row("calibration in force", summary["calibration_in_force"])  # e2data calibrate
     t.add_row("cameras", "; ".join(f"{c}: " + ", ".join(f"{k} ({n})" for k, n in v.items()) for c, v in summary["cameras"].items()) or "-")
     t.add_row("segments", str(summary["segments"]))
     t.add_row("size on disk", _human(summary["size_bytes"]))
