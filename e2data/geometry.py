@@ -143,10 +143,14 @@ def K_rotate_180(K: np.ndarray, width: int, height: int) -> np.ndarray:
 
 
 def K_from_fovy(fovy_deg: float, width: int, height: int) -> np.ndarray:
-    """Pinhole K from a vertical field of view in degrees (MuJoCo / robosuite): f = (H/2)/tan(fovy/2),
-    c = (W/2, H/2), square pixels."""
+    """Pinhole K of an OpenGL/MuJoCo render from its vertical field of view in degrees:
+    f = (H/2)/tan(fovy/2), square pixels, principal point at the image centre in OpenCV's pixel
+    convention (pixel centres at integers): c = ((W-1)/2, (H-1)/2).
+
+    robosuite's ``get_camera_intrinsic_matrix`` says W/2, which is the centre in GL window coordinates
+    (pixel edges at integers) and 0.5 px off in OpenCV's; tests measure this on real MuJoCo renders."""
     f = 0.5 * height / np.tan(np.deg2rad(fovy_deg) / 2.0)
-    return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
+    return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
 
 
 def K_scale(K: np.ndarray, sx: float, sy: float) -> np.ndarray:

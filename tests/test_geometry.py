@@ -145,8 +145,8 @@ def test_opengl_to_opencv_and_projection():
     K = G.K_from_fovy(60, 64, 48)
     uv, z = G.project(K, T_cv, np.array([[0, 0, 0.0], [0, 0.2, 0.0], [0.2, 0, 0]]))
     assert (z > 0).all()
-    close(uv[0], [32, 24])
-    assert uv[1, 1] < 24 and uv[2, 0] > 32
+    close(uv[0], [31.5, 23.5])
+    assert uv[1, 1] < 23.5 and uv[2, 0] > 31.5
     uv_wrong, z_wrong = G.project(K, T_gl, np.zeros((1, 3)))
     assert z_wrong[0] < 0  # without the axis change the point would be behind the camera
     close(G.opencv_to_opengl(T_cv), T_gl)
@@ -179,3 +179,34 @@ def test_rotate_180_keeps_projection_consistent():
     uv, _ = G.project(K, T, p)
     uv2, _ = G.project(G.K_rotate_180(K, W, H), G.rotate_image_180(T), p)
     close(uv2, np.stack([W - 1 - uv[:, 0], H - 1 - uv[:, 1]], axis=1))
+
+
+@pytest.mark.parametrize("size", [(320, 240), (97, 61)])
+def test_K_from_fovy_matches_a_real_mujoco_render(size):
+    """A small emissive sphere rendered by MuJoCo: its pixel centroid equals its projection with
+    K_from_fovy and mujoco_cam_to_opencv to a small fraction of a pixel (W/2 would be 0.5 px off)."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import mujoco
+
+    W, H = size
+    p = np.array([0.131, 0.071, -1.0])
+    xml = f"""<mujoco><visual><global offwidth="400" offheight="400"/></visual>
+    <asset><material name="m" emission="1"/></asset><worldbody>
+    <camera name="c" pos="0 0 0" xyaxes="0.9950042 0.0998334 0 -0.0998334 0.9950042 0" fovy="50"/>
+    <geom type="sphere" size="{0.006 * 320 / W}" pos="{p[0]} {p[1]} {p[2]}" rgba="1 1 1 1" material="m"/>
+    </worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    r = mujoco.Renderer(m, H, W)
+    r.update_scene(d, camera="c")
+    img = r.render().astype(float)[..., 0]
+    r.close()
+    ys, xs = np.mgrid[0:H, 0:W]
+    w = img / img.sum()
+    centroid = np.array([(w * xs).sum(), (w * ys).sum()])
+    uv, z = G.project(G.K_from_fovy(50, W, H), G.mujoco_cam_to_opencv(d.cam_xpos[0], d.cam_xmat[0]), p)
+    assert z > 0
+    assert np.abs(centroid - uv).max() < 0.2, (centroid, uv)

@@ -93,7 +93,7 @@ def test_store_validates_and_records(metaworld_store):
         # fixed cameras do not move
         np.testing.assert_allclose(ep.cameras["corner"].pose, np.broadcast_to(ep.cameras["corner"].pose[0], (len(ep), 4, 4)))
         f = 0.5 * 64 / np.tan(np.deg2rad(45) / 2)
-        np.testing.assert_allclose(ep.cameras["corner"].K[0], [[f, 0, 32], [0, f, 32], [0, 0, 1]])
+        np.testing.assert_allclose(ep.cameras["corner"].K[0], [[f, 0, 31.5], [0, f, 31.5], [0, 0, 1]])
         np.testing.assert_allclose(np.diff(ep.timestamps), 0.0125)
         assert ep.metadata["first_success_step"] is not None
 

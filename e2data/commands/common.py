@@ -14,7 +14,7 @@ from ..errors import E2DataError
 console = Console(stderr=True)
 out = Console()
 
-StoreOpt = Annotated[Optional[str], typer.Option("--store", "-s", help="Store path or URL [default: $E2DATA_STORE, then ./store.zarr].", show_default=False)]
+StoreOpt = Annotated[Optional[str], typer.Option("--store", "-s", help="Store path or URL \\[default: $E2DATA_STORE, then ./store.zarr].", show_default=False)]
 
 
 def fail(message: str, code: int = 1) -> None:
