@@ -232,3 +232,39 @@ def test_policy_is_equivariant_with_ours_and_not_with_be(trained_run, metaworld_
         assert (err < 1e-5) == same, (run, err)
         if same:
             assert G.rotation_angle(a[:, :3, :3], b[:, :3, :3]).max() < 1e-4 and np.allclose(ga, gb)
+
+
+class _Replay:
+    """Plays back the stored targets of one episode as if a policy had predicted them (through the same
+    decoding, embodiment mapping and action conversion as a trained policy)."""
+
+    def __init__(self, ds):
+        from e2data.learning.rollout import decode_chunk, policy_view
+
+        self.ds, self.entry = ds, ds.index.episodes[0]
+        self.ep = ds._episode_view(self.entry.store, self.entry.episode)
+        self._view, self._decode = policy_view, decode_chunk
+
+    def act(self, obs, language, embodiment, generator, step=None):
+        y, _ = self.ds.target(self.ep, min(step, len(self.ep) - 2), self.entry.cameras[0])
+        v = self._view(obs, self.entry.cameras, embodiment, self.ds.config.image_size, self.ds.config.max_cameras)
+        fut, grip = self._decode(y, v, self.ds.config.action_space, embodiment)
+        return fut, grip, y
+
+
+def test_replayed_targets_succeed_in_closed_loop_and_only_ours_survives_a_new_base(metaworld_store):
+    """The expert's stored camera-frame targets, decoded with D_r and executed as Meta-world actions, solve
+    the episode, identically when the base and EE frames are redefined; base-frame targets ('be') do not."""
+    from e2data.learning.rollout import Embodiment, run_episode
+    from e2data.sim.metaworld import MetaworldSim
+
+    g = Embodiment(base_shift=(0.3, -0.2, 0.1), base_rotate=(0, 0, 40), ee_rotate=(0, 0, 90))
+    res = {}
+    with MetaworldSim("reach-v3", cameras=["corner"], size=64, seed=0) as sim:
+        for space, emb in [("ours", Embodiment()), ("ours", g), ("be", Embodiment()), ("be", g)]:
+            ds = StoreDataset(_cfg(metaworld_store, cameras=["corner"], action_space=space, horizon=16), "all")
+            r, _ = run_episode(sim, _Replay(ds), 0, "", max_steps=70, execute=8, embodiment=emb)
+            res[(space, emb.identity)] = (r.success, r.first_success_step, sim.ee_pose())
+    assert res[("ours", True)][0] and res[("ours", True)][:2] == res[("ours", False)][:2]
+    np.testing.assert_allclose(res[("ours", True)][2], res[("ours", False)][2], atol=1e-6)
+    assert res[("be", True)][0] and not res[("be", False)][0]

@@ -170,7 +170,11 @@ def run_episode(sim, actor, idx: int, language: str, *, max_steps: int, execute:
     steps = 0
     scale = max(1, 128 // sim.size)
     for steps in range(1, max_steps + 1):
-        obs = sim.observe(obs_vec)
+        if not queue or record:  # rendering is the expensive part: only when the policy or the video needs it
+            obs = sim.observe(obs_vec)
+            ee_now = obs.ee_pose
+        else:
+            ee_now = sim.ee_pose()
         if not queue:
             fut, grip, _ = actor.act(obs, language, embodiment, gen, step=steps - 1)
             plan = fut
@@ -178,7 +182,7 @@ def run_episode(sim, actor, idx: int, language: str, *, max_steps: int, execute:
         if record:
             frames.append(_draw(obs.rgb, obs, list(obs.rgb), plan, scale))
         target, g = queue.pop(0)
-        obs_vec, info = sim.step(metaworld_action(target, g, obs.ee_pose, sim.action_scale))
+        obs_vec, info = sim.step(metaworld_action(target, g, ee_now, sim.action_scale))
         if info.get("success") and first is None:
             first = steps
             if stop_on_success:

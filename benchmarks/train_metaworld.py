@@ -1,0 +1,114 @@
+"""End-to-end: expert demonstrations -> store -> `e2data train` -> closed-loop success in Meta-world.
+
+Generates --episodes expert episodes of one easy task (default button-press-topdown-v3, 2 fixed cameras),
+trains the camera-relative diffusion policy on CPU, then evaluates it in closed loop on unseen task
+variations (simulator seed 1; the store uses seed 0) and again with a changed embodiment (base frame
+shifted and rotated, EE frame rotated), which for the 'ours' action space must give the same success
+rate. Prints the time of each phase and writes summary.json into --work.
+
+    .venv/bin/python benchmarks/train_metaworld.py --work /tmp/bench_mw      # ~45 min on 2 CPU cores
+    .venv/bin/python benchmarks/train_metaworld.py --steps 200 --episodes 10 --eval-episodes 4   # smoke run
+
+Re-running with the same --work reuses the generated episodes (the conversion resumes) and, when the run
+directory holds a finished checkpoint, the trained policy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--work", default="/tmp/bench_train_metaworld")
+    ap.add_argument("--task", default="button-press-topdown-v3")
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--cameras", default="corner,corner2")
+    ap.add_argument("--size", type=int, default=96, help="render size of the store")
+    ap.add_argument("--image-size", type=int, default=64, help="model input size")
+    ap.add_argument("--steps", type=int, default=2500)
+    ap.add_argument("--batch-size", type=int, default=32)
+    ap.add_argument("--lr", type=float, default=5e-4)
+    ap.add_argument("--horizon", type=int, default=16)
+    ap.add_argument("--action-space", default="ours")
+    ap.add_argument("--eval-episodes", type=int, default=20)
+    ap.add_argument("--eval-seed", type=int, default=1)
+    ap.add_argument("--max-steps", type=int, default=150)
+    ap.add_argument("--execute", type=int, default=8)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=0)
+    ap.add_argument("--skip-changed", action="store_true", help="skip the changed-embodiment evaluation")
+    ap.add_argument("--phases", default="generate,train,eval", help="comma-separated subset to run")
+    args = ap.parse_args()
+
+    import torch
+
+    from e2data.converters import make_converter
+    from e2data.learning.dataset import DataConfig
+    from e2data.learning.policy import PolicyConfig
+    from e2data.learning.rollout import Embodiment, PolicyRunner, evaluate_metaworld
+    from e2data.learning.train import CHECKPOINT, TrainConfig, load_checkpoint, train
+    from e2data.pipeline import run_conversion
+
+    torch.set_num_threads(args.threads)
+    work = Path(args.work)
+    work.mkdir(parents=True, exist_ok=True)
+    store, run = work / "store.zarr", work / f"run-{args.action_space}"
+    cams = args.cameras.split(",")
+    summary: dict = {"task": args.task, "episodes": args.episodes, "cameras": cams, "action_space": args.action_space}
+
+    phases = set(args.phases.split(","))
+    t0 = time.time()
+    conv = make_converter("metaworld", tasks=[args.task], episodes=args.episodes, cameras=cams, size=args.size,
+                          max_steps=200, steps_after_success=8)
+    rep = run_conversion(conv, str(store))
+    summary["generate_s"] = round(time.time() - t0, 1)
+    print(f"[generate] {rep.summary()} in {summary['generate_s']} s", flush=True)
+    if "train" not in phases:
+        return
+
+    t0 = time.time()
+    done = (run / CHECKPOINT).exists() and load_checkpoint(run)["step"] >= args.steps
+    if not done:
+        resume = (run / CHECKPOINT).exists()
+        data = DataConfig(stores=[str(store)], cameras=cams, max_cameras=len(cams), image_size=args.image_size,
+                          horizon=args.horizon, action_space=args.action_space, val_fraction=0.1)
+        pol = PolicyConfig(hidden=96, channels=(16, 32, 64, 96), context_layers=2, head_layers=3)
+        cfg = TrainConfig(out=str(run), steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup=100,
+                          threads=args.threads, workers=args.workers, val_every=250, checkpoint_every=250)
+        r = train(data, pol, cfg, resume=resume, progress=sys.stderr.isatty())
+        print(f"[train] {r.step} steps, loss {r.loss:.4f}, val loss {r.val_loss}", flush=True)
+    summary["train_s"] = round(time.time() - t0, 1)
+    ck = load_checkpoint(run)
+    summary["train_steps"] = ck["step"]
+    print(f"[train] {summary['train_s']} s", flush=True)
+
+    if "eval" not in phases:
+        return
+    runner = PolicyRunner(ck)
+    conds = [("identity", Embodiment())]
+    if not args.skip_changed:
+        conds.append(("changed", Embodiment(base_shift=(0.3, -0.2, 0.1), base_rotate=(0.0, 0.0, 45.0), ee_rotate=(0.0, 0.0, 90.0))))
+    for name, emb in conds:
+        t0 = time.time()
+        res = evaluate_metaworld(None, args.task, args.eval_episodes, seed=args.eval_seed, max_steps=args.max_steps,
+                                 execute=args.execute, embodiment=emb, out=str(work / f"eval-{name}"),
+                                 videos=2 if name == "identity" else 0, runner=runner, size=args.size)
+        summary[f"eval_{name}"] = {**{k: v for k, v in res.to_dict().items() if k != "per_episode"},
+                                   "successes_by_episode": [e.success for e in res.episodes]}
+        print(f"[eval {name}] success rate {res.success_rate:.1%} ({sum(e.success for e in res.episodes)}/"
+              f"{len(res.episodes)}) in {time.time() - t0:.0f} s; {emb.describe()}", flush=True)
+    (work / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps(summary, indent=2))
+
+
+if __name__ == "__main__":
+    main()
