@@ -16,6 +16,9 @@ action j is ``obs[j-1]``; action 0 has none). No camera poses exist there: camer
 with an identity placeholder pose; K comes from the model file's fovy (nominal).
 
 Conventions translated here, once:
+* One instant per step: after each control step the replay renders the cameras itself and reads poses from the
+  same ``sim.data`` (positions recomputed for the current qpos). robosuite's own observations are sampled two
+  substeps before the end of the step and are not used.
 * Frames: every pose is in the robot base frame (body ``robot0_base``): ``T_base_x = T_world_base^-1 T_world_x``.
 * Images: robosuite renders OpenGL-style, bottom row first; ``img[::-1]`` (a vertical flip, not a 180 degree
   rotation, which would mirror the view) gives row 0 = top, matching K and the OpenCV pose.
@@ -42,7 +45,7 @@ import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Iterable, Iterator
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -81,7 +84,8 @@ def is_noop(action: np.ndarray, prev_kept: np.ndarray | None, threshold: float =
 
 
 def osc_scale(input_max, input_min, output_max, output_min) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """robosuite's linear action map: out = (clip(a) - in_mid) * scale + out_mid. Returns (scale, in_mid, out_mid)."""
+    """robosuite's linear action map: out = (clip(a, in_min, in_max) - in_mid) * scale + out_mid.
+    Returns (scale, in_mid, out_mid, in_min, in_max), each (6,)."""
     imax, imin = np.broadcast_to(np.asarray(input_max, float), (6,)), np.broadcast_to(np.asarray(input_min, float), (6,))
     omax, omin = np.broadcast_to(np.asarray(output_max, float), (6,)), np.broadcast_to(np.asarray(output_min, float), (6,))
     return np.abs(omax - omin) / np.abs(imax - imin), (imax + imin) / 2.0, (omax + omin) / 2.0, imin, imax
@@ -318,7 +322,8 @@ class LiberoConverter(Converter):
         self._files = list_demo_files(input)
         self._env = None  # (file path, env, context)
         self.stats = {"demos": 0, "kept": 0, "failed_replay": [], "drifted": [], "errors": 0, "noops_removed": 0,
-                      "actions": 0, "steps": 0, "seconds": 0.0, "max_state_error": 0.0}
+                      "actions": 0, "steps": 0, "seconds": 0.0, "max_state_error": 0.0,
+                      "reset_seconds": 0.0, "replay_seconds": 0.0, "replayed_steps": 0}
 
     def input_description(self) -> str:
         return ";".join(str(p.resolve()) for p in self._files)
@@ -445,6 +450,7 @@ class LiberoConverter(Converter):
 
         osc: OscMap = ctx["osc"]
         S, cams = o["size"], list(o["cameras"])
+        t_reset = time.perf_counter()
         env.seed(o["seed"])
         env.reset()  # a hard reset rebuilds the model and the observables: take sim and ids only after it
         # robosuite samples its camera (and proprio) observables a couple of substeps before the end of a
@@ -488,6 +494,8 @@ class LiberoConverter(Converter):
             if self.step_hook is not None:
                 self.step_hook(env, item.key, len(ee_world) - 1)
 
+        t_replay = time.perf_counter()
+        self.stats["reset_seconds"] += t_replay - t_reset
         record()
         prev, kept, noops = None, [], 0
         err_q, err_v, err_step = 0.0, 0.0, None
@@ -511,6 +519,8 @@ class LiberoConverter(Converter):
         if not kept:
             raise EpisodeError(eid, "actions", f"at least one action that is not a no-op (all {len(actions)} are)")
         success = bool(env.check_success())
+        self.stats["replay_seconds"] += time.perf_counter() - t_replay
+        self.stats["replayed_steps"] += len(kept)
         self.stats["noops_removed"] += noops
         self.stats["actions"] += len(actions)
         self.stats["max_state_error"] = max(self.stats["max_state_error"], err_q)
@@ -638,6 +648,10 @@ class LiberoConverter(Converter):
         parts = [f"libero ({self.options['mode']}): {s['demos']} demos in {s['seconds']:.1f} s "
                  f"({s['demos'] / sec:.2f} demos/s, {s['steps'] / sec:.1f} steps/s)"]
         if self.options["mode"] == "sim":
+            n = max(s["demos"], 1)
+            parts[0] += (f" = {s['reset_seconds'] / n:.1f} s/demo to reset, set and settle + replay at "
+                         f"{s['replayed_steps'] / max(s['replay_seconds'], 1e-9):.1f} steps/s with {len(self.options['cameras'])} "
+                         f"camera(s) at {self.options['size']} px")
             parts.append(f"{s['kept']} succeeded on replay")
             if s["failed_replay"]:
                 verb = "kept, flagged success=False (--keep-failures)" if self.options["keep_failures"] else "dropped"
