@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import functools
+import inspect
+import typing
+from dataclasses import dataclass, fields
 from typing import Annotated, Optional
 
 import typer
 
-from .common import console, out, progress_bar
+from .common import console, out, progress_bar, user_errors
 
 app = typer.Typer(help="Convert a source dataset into an e2data store (one sub-command per source).",
                   no_args_is_help=True, rich_markup_mode="rich")
@@ -22,6 +26,54 @@ FormatOpt = Annotated[str, typer.Option("--image-format", help="jpeg (lossy, sma
 QualityOpt = Annotated[int, typer.Option("--jpeg-quality", min=1, max=100, help="JPEG quality when encoding frames.")]
 HorizonOpt = Annotated[int, typer.Option("--horizon", min=1, help="Target chunk length H (steps k = 1..H).")]
 StrideOpt = Annotated[int, typer.Option("--stride", min=1, help="Steps between consecutive targets.")]
+
+
+@dataclass
+class Common:
+    """The options every conversion shares (added to each source's command by ``command``)."""
+
+    out: OutOpt = "store.zarr"
+    episodes: EpisodesOpt = None
+    shard: ShardOpt = None
+    workers: WorkersOpt = 1
+    scheduler: SchedulerOpt = None
+    strict: StrictOpt = False
+    success_only: SuccessOnlyOpt = False
+    image_format: FormatOpt = "jpeg"
+    jpeg_quality: QualityOpt = 95
+    horizon: HorizonOpt = 32
+    stride: StrideOpt = 1
+
+
+def command(name: str, example: str, target: typer.Typer | None = None, register_as=None, exclude=()):
+    """Register ``fn(common: Common, **source_options)`` as a command whose options are the source's own
+    followed by the shared ones (minus ``exclude``), so flags, defaults and help are the same everywhere."""
+
+    def deco(fn):
+        sig = inspect.signature(fn, eval_str=True)
+        hints = typing.get_type_hints(Common, include_extras=True)
+        own = [p for p in sig.parameters.values() if p.name != "common"]
+        shared = [inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default, annotation=hints[f.name])
+                  for f in fields(Common) if f.name not in exclude and f.name not in sig.parameters]
+        shared_names = [p.name for p in shared]
+
+        @functools.wraps(fn)
+        def wrapper(**kw):
+            common = Common(**{n: kw.pop(n) for n in shared_names})
+            return fn(common, **kw)
+
+        params = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own] + shared
+        wrapper.__signature__ = sig.replace(parameters=params)
+        wrapper.__annotations__ = {p.name: p.annotation for p in params}
+        (target or app).command(name, epilog=f"Example: {example}")(user_errors(wrapper))
+        return fn
+
+    return deco
+
+
+def run_common(source: str, options: dict, c: Common) -> None:
+    run(source, options, c.out, c.episodes, c.shard, c.workers, c.scheduler, c.strict, c.success_only,
+        c.image_format, c.jpeg_quality, c.horizon, c.stride)
 
 
 def run(source: str, options: dict, out_path: str, episodes, shard, workers, scheduler, strict, success_only,

@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from . import convert as C
-from .common import console, user_errors
+from .common import console
 
 FileOpt = lambda flag, what: typer.Option(flag, help=f"{what} [default: from --calibration-dir].", show_default=False)  # noqa: E731
 MAX_WARNINGS_SHOWN = 20
@@ -30,14 +30,11 @@ class _WarningLines(logging.Handler):
                           "(metadata.warnings) and camera provenance", highlight=False)
 
 
-@C.app.command("droid", epilog="Example: e2data convert droid --input ~/tensorflow_datasets/droid/1.0.1 "
+@C.command("droid", "e2data convert droid --input ~/tensorflow_datasets/droid/1.0.1 "
                "--calibration-dir ~/droid_release --episodes 0:1000 --shard 0/4 --out droid.zarr")
-@user_errors
 def droid(
+    common: C.Common,
     input: Annotated[str, typer.Option("--input", "-i", help="DROID RLDS directory (TFDS version dir, e.g. <data_dir>/droid/1.0.1 or droid_100/1.0.0), local or a URL tensorflow-datasets reads (gs://...).", show_default=False)],
-    out: C.OutOpt = "store.zarr",
-    episodes: C.EpisodesOpt = None,
-    shard: C.ShardOpt = None,
     split: Annotated[str, typer.Option("--split", help="TFDS split to read.")] = "train",
     calibration_dir: Annotated[Optional[str], typer.Option("--calibration-dir", help="Directory with (any of) the DROID calibration release files (HF KarlP/droid), standard names; see docs/droid.md.", show_default=False)] = None,
     episode_paths_file: Annotated[Optional[str], FileOpt("--episode-paths-file", "episode_id_to_path.json (joins the release with RLDS episodes)")] = None,
@@ -48,14 +45,6 @@ def droid(
     language_file: Annotated[Optional[str], FileOpt("--language-file", "droid_language_annotations.json (extra instructions)")] = None,
     keep_ranges: Annotated[Optional[str], FileOpt("--keep-ranges", "keep_ranges_1_0_1.json (drop idle steps)")] = None,
     tcp_offset: Annotated[float, typer.Option("--tcp-offset", help="Move the end-effector this many metres along the flange +z axis (the seed paper's code uses 0.15; 0 keeps DROID's flange pose). Recorded in each episode.")] = 0.0,
-    workers: C.WorkersOpt = 1,
-    scheduler: C.SchedulerOpt = None,
-    strict: C.StrictOpt = False,
-    success_only: C.SuccessOnlyOpt = False,
-    image_format: C.FormatOpt = "jpeg",
-    jpeg_quality: C.QualityOpt = 95,
-    horizon: C.HorizonOpt = 32,
-    stride: C.StrideOpt = 1,
 ):
     """Convert DROID (RLDS read with tensorflow-datasets) into the store, joined with the calibration release.
 
@@ -74,8 +63,7 @@ def droid(
     log.addHandler(handler)
     log.propagate = False
     try:
-        C.run("droid", options, out, episodes, shard, workers, scheduler, strict, success_only, image_format,
-              jpeg_quality, horizon, stride)
+        C.run_common("droid", options, common)
     finally:
         log.removeHandler(handler)
         log.propagate = True

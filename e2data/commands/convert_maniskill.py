@@ -7,16 +7,15 @@ from typing import Annotated, Optional
 import typer
 
 from . import convert as C
-from .common import split_list, user_errors
+from .common import split_list
 
 
-@C.app.command("maniskill", epilog="Example: e2data convert maniskill --input demos/PickCube-v1/motionplanning/"
+@C.command("maniskill", "e2data convert maniskill --input demos/PickCube-v1/motionplanning/"
                                    "trajectory.rgbd.pd_ee_delta_pose.physx_cpu.h5 --out store.zarr  |  "
                                    "e2data convert maniskill --input tensorflow_datasets/maniskill_dataset_converted_externally_to_rlds/0.1.0 --episodes 0:100 --out store.zarr")
-@user_errors
 def maniskill(
+    common: C.Common,
     input: Annotated[str, typer.Option("--input", "-i", help="A ManiSkill3 trajectory .h5 (its .json beside it), a folder searched for them, or the RLDS builder folder of maniskill_dataset_converted_externally_to_rlds.")],
-    out: C.OutOpt = "store.zarr",
     cameras: Annotated[Optional[str], typer.Option("--cameras", help="Comma-separated cameras to keep (h5: sensor names such as base_camera,hand_camera; RLDS: main_camera,wrist_camera) [default: all].", show_default=False)] = None,
     instruction: Annotated[Optional[str], typer.Option("--instruction", help="Use this instruction for every episode instead of the per-task table (h5) or the dataset's own (RLDS).", show_default=False)] = None,
     instructions: Annotated[Optional[str], typer.Option("--instructions", help="JSON or YAML file mapping env id (e.g. PickCube-v1) to an instruction; overrides the built-in table.", show_default=False)] = None,
@@ -27,16 +26,6 @@ def maniskill(
     gripper_max: Annotated[float, typer.Option("--gripper-max", min=1e-6, help="Sum of the two finger joints when fully open, metres (Panda: 0.08).")] = 0.08,
     gripper_cmd: Annotated[bool, typer.Option("--gripper-cmd/--no-gripper-cmd", help="Read the commanded openness from the last action dimension (-1 close .. +1 open).")] = True,
     depth: Annotated[bool, typer.Option("--depth/--no-depth", help="Store depth when the source has it.")] = True,
-    episodes: C.EpisodesOpt = None,
-    shard: C.ShardOpt = None,
-    workers: C.WorkersOpt = 1,
-    scheduler: C.SchedulerOpt = None,
-    strict: C.StrictOpt = False,
-    success_only: C.SuccessOnlyOpt = False,
-    image_format: C.FormatOpt = "jpeg",
-    jpeg_quality: C.QualityOpt = 95,
-    horizon: C.HorizonOpt = 32,
-    stride: C.StrideOpt = 1,
 ):
     """Convert ManiSkill demonstrations: ManiSkill3 RecordEpisode trajectories (h5 + json) or the Open-X RLDS form.
 
@@ -48,5 +37,4 @@ def maniskill(
     options = dict(input=input, cameras=split_list(cameras) or None, instruction=instruction, instructions=instructions,
                    fps=fps, pose_source=pose_source, pose_tol_m=pose_tol_m, pose_tol_rad=pose_tol_rad,
                    gripper_max=gripper_max, gripper_cmd=gripper_cmd, depth=depth)
-    C.run("maniskill", options, out, episodes, shard, workers, scheduler, strict, success_only, image_format,
-          jpeg_quality, horizon, stride)
+    C.run_common("maniskill", options, common)

@@ -7,13 +7,13 @@ from typing import Annotated
 import typer
 
 from . import convert as C
-from .common import split_list, user_errors
+from .common import split_list
 
 
-@C.app.command("metaworld", epilog="Example: e2data convert metaworld --tasks pick-place-v3,drawer-open-v3 --episodes 10 --cameras corner,corner2,gripperPOV --size 224 --out store.zarr")
-@user_errors
+@C.command("metaworld", "e2data convert metaworld --tasks pick-place-v3,drawer-open-v3 --episodes 10 --cameras corner,corner2,gripperPOV --size 224 --out store.zarr",
+           exclude=("episodes",))
 def metaworld(
-    out: C.OutOpt = "store.zarr",
+    common: C.Common,
     tasks: Annotated[str, typer.Option("--tasks", help="Comma-separated Meta-world v3 task names.")] = "pick-place-v3",
     episodes: Annotated[str, typer.Option("--episodes", help="Episodes per task: a count N (= 0:N) or a range a:b of episode indices.")] = "10",
     cameras: Annotated[str, typer.Option("--cameras", help="Comma-separated camera names.")] = "corner,corner2,gripperPOV",
@@ -21,15 +21,6 @@ def metaworld(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the task variations and resets.")] = 0,
     max_steps: Annotated[int, typer.Option("--max-steps", min=2, help="Stop an episode after this many steps.")] = 500,
     steps_after_success: Annotated[int, typer.Option("--steps-after-success", min=0, help="Steps recorded after the first success.")] = 16,
-    shard: C.ShardOpt = None,
-    workers: C.WorkersOpt = 1,
-    scheduler: C.SchedulerOpt = None,
-    strict: C.StrictOpt = False,
-    success_only: C.SuccessOnlyOpt = False,
-    image_format: C.FormatOpt = "jpeg",
-    jpeg_quality: C.QualityOpt = 95,
-    horizon: C.HorizonOpt = 32,
-    stride: C.StrideOpt = 1,
 ):
     """Generate expert demonstrations in the Meta-world simulator (MuJoCo, headless) and store them.
 
@@ -39,5 +30,4 @@ def metaworld(
     """
     options = dict(tasks=split_list(tasks), episodes=episodes, cameras=split_list(cameras), size=size,
                    seed=seed, max_steps=max_steps, steps_after_success=steps_after_success)
-    C.run("metaworld", options, out, None, shard, workers, scheduler, strict, success_only, image_format,
-          jpeg_quality, horizon, stride)
+    C.run_common("metaworld", options, common)

@@ -7,15 +7,16 @@ from typing import Annotated, Optional
 import typer
 
 from . import convert as C
-from .common import StoreOpt, split_list, user_errors
+from .common import StoreOpt, split_list
 
 
 def register(app: typer.Typer) -> None:
-    app.command("curate", epilog="Example: e2data curate --store store.zarr --out picks.zarr --tasks pick-place-v3 --success-only --min-steps 20")(curate)
+    C.command("curate", "e2data curate --store store.zarr --out picks.zarr --tasks pick-place-v3 --success-only --min-steps 20",
+              target=app)(curate)
 
 
-@user_errors
 def curate(
+    common: C.Common,
     out: Annotated[str, typer.Option("--out", "-o", help="Store to write the subset into (created if missing).")],
     store: StoreOpt = None,
     sources: Annotated[Optional[str], typer.Option("--sources", help="Keep these sources (comma-separated).", show_default=False)] = None,
@@ -24,16 +25,6 @@ def curate(
     cameras: Annotated[Optional[str], typer.Option("--cameras", help="Keep only these cameras; episodes lacking one are dropped.", show_default=False)] = None,
     min_steps: Annotated[int, typer.Option("--min-steps", min=1, help="Drop episodes shorter than this.")] = 1,
     calibrated_only: Annotated[bool, typer.Option("--calibrated-only", help="Drop episodes with an uncalibrated camera.")] = False,
-    select: C.EpisodesOpt = None,
-    shard: C.ShardOpt = None,
-    workers: C.WorkersOpt = 1,
-    scheduler: C.SchedulerOpt = None,
-    strict: C.StrictOpt = False,
-    success_only: C.SuccessOnlyOpt = False,
-    image_format: C.FormatOpt = "jpeg",
-    jpeg_quality: C.QualityOpt = 95,
-    horizon: C.HorizonOpt = 32,
-    stride: C.StrideOpt = 1,
 ):
     """Copy the episodes of a store that pass the filters into another store.
 
@@ -45,5 +36,5 @@ def curate(
     options = dict(input=default_store_path(store), sources=split_list(sources), tasks=split_list(tasks),
                    robots=split_list(robots), cameras=split_list(cameras), min_steps=min_steps,
                    calibrated_only=calibrated_only)
-    C.run("store", options, out, select, shard, workers, scheduler, strict, success_only, image_format,
-          jpeg_quality, horizon, stride)
+    common.out = out
+    C.run_common("store", options, common)

@@ -6,7 +6,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import StoreOpt, console, fail, out, progress_bar, user_errors
+from .common import StoreOpt, fail, out, progress_bar, user_errors
 
 
 def register(app: typer.Typer) -> None:
