@@ -68,7 +68,7 @@ def test_loader_returns_exactly_the_stored_targets(metaworld_store):
     assert sample["language"] == ep.language[0]
     # training samples shuffle the cameras: the target is the stored one of whichever camera is the reference
     refs = set()
-    for seed in range(12):
+    for seed in range(30):
         sm = ds[(17, seed)]
         refs.add(sm["ref_camera"])
         assert np.array_equal(sm["target"], ep.cameras[sm["ref_camera"]].targets[t, :8])
