@@ -268,3 +268,20 @@ def test_replayed_targets_succeed_in_closed_loop_and_only_ours_survives_a_new_ba
     assert res[("ours", True)][0] and res[("ours", True)][:2] == res[("ours", False)][:2]
     np.testing.assert_allclose(res[("ours", True)][2], res[("ours", False)][2], atol=1e-6)
     assert res[("be", True)][0] and not res[("be", False)][0]
+
+
+def test_encoder_checkpoint_initialises_and_freezes_the_image_encoder(trained_run, metaworld_store, tmp_path):
+    from e2data.learning.train import load_checkpoint
+
+    run = tmp_path / "ft"
+    r = CliRunner().invoke(app, ["train", "--store", str(metaworld_store), "--out", str(run), "--steps", "2",
+                                 "--cameras", ",".join(CAMS), "--val-fraction", "0", "--encoder-checkpoint",
+                                 str(trained_run / "last.pt"), "--freeze-encoder"] + TINY)
+    assert r.exit_code == 0, r.output
+    a, b = load_checkpoint(trained_run)["model"], load_checkpoint(run)["model"]
+    enc = [k for k in a if k.startswith("encoder.")]
+    assert enc and all(torch.equal(a[k], b[k]) for k in enc)
+    assert not all(torch.equal(a[k], b[k]) for k in a if k.startswith("head."))
+    bad = CliRunner().invoke(app, ["train", "--store", str(metaworld_store), "--out", str(tmp_path / "x"),
+                                   "--encoder-checkpoint", str(tmp_path / "nope.pt")] + TINY)
+    assert bad.exit_code == 1 and "--encoder-checkpoint" in bad.output and "Traceback" not in bad.output

@@ -6,7 +6,7 @@ from typing import Annotated, List, Optional
 
 import typer
 
-from .common import console, out, split_list, user_errors
+from .common import out, split_list, user_errors
 
 EXAMPLE = ("Example: e2data train --store store.zarr --out runs/reach --steps 3000 --batch-size 32 "
            "--cameras corner,corner2,gripperPOV --action-space ours --workers 2")
