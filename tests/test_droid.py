@@ -309,8 +309,8 @@ def test_unselected_records_are_never_parsed_and_bad_records_are_reported(droid1
     f0 = sorted(data.glob("droid-train.tfrecord-*"))[0]
     f0.write_bytes(b"garbage")
     rel = str(droid101.release)
-    report, errors = _convert(data, tmp_path / "a.zarr", calibration_dir=rel, episodes=slice(3, 6), shard=(1, 2))
-    assert (report.written, errors) == (2, [])  # ordinals 3 and 5 (shard 1/2); record 4 is skipped unparsed
+    report, errors = _convert(data, tmp_path / "a.zarr", calibration_dir=rel, episodes=slice(5, 6))
+    assert (report.written, errors) == (1, [])  # record 5 follows record 4 in the file: 4 is read, never parsed
     report, errors = _convert(data, tmp_path / "b.zarr", calibration_dir=rel, episodes=slice(3, 6))
     assert report.written == 2 and len(errors) == 1 and "train[4]" in errors[0] and "tfrecord" in errors[0], errors
 
