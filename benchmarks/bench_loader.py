@@ -154,7 +154,7 @@ def main() -> None:
         make_store(Path(store), args.episodes, args.size)
     s = open_store(store)
     cameras = [c for c in s.episode(0).cameras][:3]
-    cfg = DataConfig(stores=[store], cameras=cameras, image_size=args.image_size, horizon=args.horizon, val_fraction=0.0)
+    cfg = DataConfig(stores=[store], cameras=cameras, max_cameras=len(cameras), image_size=args.image_size, horizon=args.horizon, val_fraction=0.0)
     ds = StoreDataset(cfg, "all")
     rng = np.random.default_rng(0)
     idx = [int(i) for i in rng.integers(0, len(ds), args.samples)]

@@ -168,7 +168,7 @@ def run_episode(sim, actor, idx: int, language: str, *, max_steps: int, execute:
     frames = [] if record else None
     first, plan = None, None
     steps = 0
-    scale = max(1, 128 // sim.size)
+    scale = max(1, -(-192 // sim.size))  # videos at least 192 px high
     for steps in range(1, max_steps + 1):
         if not queue or record:  # rendering is the expensive part: only when the policy or the video needs it
             obs = sim.observe(obs_vec)
