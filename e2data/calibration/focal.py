@@ -7,10 +7,11 @@ instead: the hand-eye residual has a sharp minimum at the true focal length. So:
 1. a coarse sweep, horizontal field of view 45-115 degrees in steps of 25% in focal length, mapping
    about 15 of the wrist frames (no fixed camera) with the focal held fixed and scoring each model by
    its hand-eye residual;
-2. from the minimum of a parabola (in log focal) through the best point and its neighbours, and if that
-   does not clearly win, from the best grid point, a full mapping run with the focal length refined by
-   bundle adjustment; it converges to the true focal from within about 10%;
-3. the run with the lowest hand-eye residual wins.
+2. a golden-section search of the hand-eye score on all frames (focal held fixed) within +-10% of the
+   minimum of a parabola (in log focal) through the best sweep point and its neighbours;
+3. a polish by bundle adjustment with the focal length free, kept only when it lowers the hand-eye
+   score: on a textured scene it lands within 0.1% of the truth, but on weak or repetitive texture
+   (Meta-world's wood) BA drifts by several percent while the hand-eye minimum stays put.
 
 The principal point stays at the image centre (or where the store's K puts it); pixels are square.
 """
@@ -57,8 +58,9 @@ def v_fit(sweep: list[tuple[float, float]]) -> float | None:
 
 
 def estimate(db, camera: str, width: int, evaluate: Callable, seed: int = 0, refine_others: tuple[str, ...] = (),
-             progress: Callable[[str], None] | None = None, sweep_images: int = 15) -> FocalEstimate:
-    """Sweep, then refine. ``evaluate(model) -> HandEye | None`` scores a model (None = unusable)."""
+             progress: Callable[[str], None] | None = None, sweep_images: int = 15, bracket: float = 1.10,
+             evaluations: int = 6) -> FocalEstimate:
+    """Sweep, search, polish. ``evaluate(model) -> HandEye | None`` scores a model (None = unusable)."""
     sweep = []
     names = [v.name for v in db.views if v.camera == camera]
     subset = names[::max(1, int(np.ceil(len(names) / sweep_images)))]
@@ -69,21 +71,43 @@ def estimate(db, camera: str, width: int, evaluate: Callable, seed: int = 0, ref
         score = he.score() if he is not None else float("inf")
         sweep.append((float(f), float(score)))
         if progress:
-            progress(f"focal {f:.1f} px: score {score:.3g}")
-    starts = [f for f in (v_fit(sweep),) if f is not None]
-    starts += [sweep[i][0] for i in np.argsort([s for _, s in sweep]) if np.isfinite(sweep[i][1])][:1]
-    best = FocalEstimate(None, None, None, sweep)
-    best_score = float("inf")
-    for f0 in starts:
-        db.set_focal(camera, f0)
-        model = db.map(seed=seed, refine=(camera,) + tuple(refine_others))
+            progress(f"focal sweep {f:.1f} px: score {score:.3g}")
+    finite = [f for f, sc in sweep if np.isfinite(sc)]
+    if not finite:
+        return FocalEstimate(None, None, None, sweep)
+    f1 = v_fit(sweep) or min(sweep, key=lambda x: x[1])[0]
+    runs: dict[float, tuple] = {}
+
+    def full(f: float, refine: bool = False):
+        db.set_focal(camera, f)
+        model = db.map(seed=seed, refine=((camera,) if refine else ()) + tuple(refine_others))
         he = evaluate(model) if model is not None else None
-        if he is not None and he.score() < best_score and camera in model.K:
-            best = FocalEstimate(float(model.K[camera][0, 0]), model, he, sweep)
-            best_score = he.score()
+        score = he.score() if he is not None else float("inf")
+        if model is not None and camera in model.K:
+            runs[float(model.K[camera][0, 0]) if refine else float(f)] = (score, model, he)
         if progress:
-            progress(f"refined from {f0:.1f} px: "
-                     + (f"{model.K[camera][0, 0]:.1f} px, score {he.score():.3g}" if he is not None else "failed"))
-        if best.handeye is not None and best_score < 0.5 * min(s for _, s in sweep):
-            break  # the refinement clearly improved on the sweep: no need for another start
-    return best
+            progress(f"focal {f:.1f} px{' (refined)' if refine else ''}: score {score:.3g}")
+        return score
+
+    # golden-section search of the hand-eye score on all frames, focal held fixed, in [f1/b, f1*b] (log scale)
+    g = (np.sqrt(5.0) - 1.0) / 2.0
+    a, b = np.log(f1 / bracket), np.log(f1 * bracket)
+    c, d = b - g * (b - a), a + g * (b - a)
+    fc, fd = full(float(np.exp(c))), full(float(np.exp(d)))
+    for _ in range(max(evaluations - 2, 0)):
+        if fc <= fd:
+            b, d, fd = d, c, fc
+            c = b - g * (b - a)
+            fc = full(float(np.exp(c)))
+        else:
+            a, c, fc = c, d, fd
+            d = a + g * (b - a)
+            fd = full(float(np.exp(d)))
+    # polish: bundle adjustment with the focal length free, kept only if the robot agrees better
+    f_best = min(runs, key=lambda k: runs[k][0])
+    full(f_best, refine=True)
+    f_best = min(runs, key=lambda k: runs[k][0])
+    score, model, he = runs[f_best]
+    if not np.isfinite(score):
+        return FocalEstimate(None, None, None, sweep)
+    return FocalEstimate(float(model.K[camera][0, 0]), model, he, sweep + sorted((k, v[0]) for k, v in runs.items()))

@@ -31,6 +31,12 @@ def _load_detections(path: str | None) -> dict:
         raise E2DataError(f"--detections {path}: cannot read an .npz of (T,2) pixel tracks ({exc})") from None
 
 
+def _brief(record: dict) -> dict:
+    """The per-episode provenance kept with each calibrated camera (the full record stays in the version)."""
+    keep = ("method", "T_ee_cam", "T_base_cam", "focal_px", "focal_estimated", "residual_rot_deg", "residual_trans_mm", "reproj_px")
+    return {**{k: record[k] for k in keep if record.get(k) is not None}, "frames_used": len(record.get("frames", []))}
+
+
 def _compare(ep, res) -> dict | None:
     """Error of the new result against the calibration in force in the store (median over steps)."""
     import numpy as np
@@ -146,7 +152,7 @@ def calibrate(
             r = calibrate_episode(ep, opts, log=log)
             results.append((ep, r))
             failures += r.failures()
-            good = {c: {"poses": res.poses(ep.ee_pose), "K": np.broadcast_to(res.K, (len(ep), 3, 3)).copy(), "record": res.record()}
+            good = {c: {"poses": res.poses(ep.ee_pose), "K": np.broadcast_to(res.K, (len(ep), 3, 3)).copy(), "record": _brief(res.record())}
                     for c, res in r.cameras.items() if res.ok}
             if good:
                 to_write.append((ep, good))
