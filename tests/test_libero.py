@@ -282,8 +282,12 @@ def test_ee_pose_is_the_grip_site_and_projects_where_it_is(hooked):
                 c = gt["cams"][name]
                 uv, z = G.project(cam.K[t], cam.pose[t], e.ee_pose[t][:3, 3])
                 assert z > 0
-                if 0 <= uv[0] < SIZE - 0.5 and 0 <= uv[1] < SIZE - 0.5:  # robosuite clips to the image
-                    assert abs(uv[1] - c["robosuite_rowcol"][0]) <= 0.5 + 1e-6 and abs(uv[0] - c["robosuite_rowcol"][1]) <= 0.5 + 1e-6
+                # robosuite's projection rounds coordinates whose principal point is W/2 (pixel edges at integers);
+                # e2data's K is in OpenCV's pixel-centre convention, c = (W-1)/2: the same ray, 0.5 px apart
+                edge = uv + 0.5
+                if 0 <= edge[0] < SIZE - 0.5 and 0 <= edge[1] < SIZE - 0.5:  # robosuite clips to the image
+                    rc = c["robosuite_rowcol"]
+                    assert abs(edge[1] - rc[0]) <= 0.5 + 1e-6 and abs(edge[0] - rc[1]) <= 0.5 + 1e-6, (name, t, uv, rc)
                 if "rgb" in c:
                     frame = cam.frame(t).astype(int)
                     up = np.abs(frame - c["rgb"]).mean()

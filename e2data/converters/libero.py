@@ -22,7 +22,9 @@ Conventions translated here, once:
 * Frames: every pose is in the robot base frame (body ``robot0_base``): ``T_base_x = T_world_base^-1 T_world_x``.
 * Images: robosuite renders OpenGL-style, bottom row first; ``img[::-1]`` (a vertical flip, not a 180 degree
   rotation, which would mirror the view) gives row 0 = top, matching K and the OpenCV pose.
-* K from the camera's ``fovy`` at the render size: f = (H/2)/tan(fovy/2), c = (W/2, H/2).
+* K from the camera's ``fovy`` at the render size (``geometry.K_from_fovy``): f = (H/2)/tan(fovy/2), principal point
+  at the image centre in OpenCV's pixel-centre convention, ((W-1)/2, (H-1)/2); robosuite's
+  ``get_camera_intrinsic_matrix`` writes W/2, the same centre with pixel edges at integers.
 * Camera pose: ``cam_xpos``/``cam_xmat`` right-multiplied by diag(1,-1,-1) (robosuite's
   ``get_camera_extrinsic_matrix``): camera -> world, OpenCV axes; read every step (the wrist camera moves).
 * End-effector: site ``gripper0_grip_site`` (position and orientation). ``robot0_eef_quat`` (xyzw) is the
