@@ -126,6 +126,9 @@ def hooked(demo_file, tmp_path_factory):
             rgb = mujoco.Renderer(m, SIZE, SIZE)
             seg = mujoco.Renderer(m, SIZE, SIZE)
             seg.enable_segmentation_rendering()
+            for old in renderers.values():  # a hard reset built a new model: drop the old renderers
+                for x in old:
+                    x.close()
             renderers.clear()
             renderers[id(m)] = (rgb, seg)
         rgb, seg = renderers[id(m)]
