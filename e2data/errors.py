@@ -12,3 +12,8 @@ class EpisodeError(E2DataError):
     def __init__(self, episode: str, field: str, expected: str):
         self.episode, self.field, self.expected = episode, field, expected
         super().__init__(f"episode {episode}: {field}: {expected}")
+
+
+class Dropped(EpisodeError):
+    """An episode deliberately not kept by the source's own rule (e.g. a LIBERO demo that fails or drifts on
+    replay). Reported with its reason; not a failure of the run, even under ``--strict``."""

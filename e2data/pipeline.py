@@ -9,7 +9,7 @@ import time
 from dataclasses import dataclass, field
 
 from .converters import Converter, Item, make_converter
-from .errors import E2DataError, EpisodeError
+from .errors import Dropped, E2DataError, EpisodeError
 from .store.layout import is_store
 from .store.reader import Store
 from .store.writer import RunInfo, StoreWriter
@@ -51,6 +51,8 @@ class ConversionReport:
     skipped_unsuccessful: int = 0
     failed: list[tuple[str, str]] = field(default_factory=list)
     warnings: list[tuple[str, str]] = field(default_factory=list)  # (key, message) from metadata["warnings"]
+    dropped: list[tuple[str, str]] = field(default_factory=list)  # (key, reason): the source's own rules
+    notes: list[str] = field(default_factory=list)  # the converters' one-line summaries
     seconds: float = 0.0
 
     def merge(self, other: "ConversionReport") -> "ConversionReport":
@@ -61,6 +63,8 @@ class ConversionReport:
         self.skipped_unsuccessful += other.skipped_unsuccessful
         self.failed += other.failed
         self.warnings += other.warnings
+        self.dropped += other.dropped
+        self.notes += other.notes
         self.seconds = max(self.seconds, other.seconds)
         return self
 
@@ -71,6 +75,8 @@ class ConversionReport:
             parts.append(f"{self.already_done} already in the store")
         if self.skipped_unsuccessful:
             parts.append(f"{self.skipped_unsuccessful} unsuccessful skipped (--success-only)")
+        if self.dropped:
+            parts.append(f"{len(self.dropped)} dropped by the source's rules")
         if self.failed:
             parts.append(f"{len(self.failed)} failed")
         if self.warnings:
@@ -90,11 +96,13 @@ def select(items: list[Item], episodes: slice = slice(None), shard: tuple[int, i
 
 def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(None), shard: tuple[int, int] = (0, 1),
                    strict: bool = False, success_only: bool = False, encoding: str = "jpeg", quality: int = 95,
-                   targets: TargetSpec = TargetSpec(), progress=None, on_error=None, on_warning=None) -> ConversionReport:
+                   targets: TargetSpec = TargetSpec(), progress=None, on_error=None, on_warning=None,
+                   on_drop=None) -> ConversionReport:
     """Convert the selected items of ``converter`` into the store at ``out``; resumable and shard-safe.
 
-    ``progress(advance, description, total=None)``, ``on_error(key, message)`` and ``on_warning(key, message)``
-    are optional callbacks. Converters report non-fatal problems as ``episode.metadata["warnings"]``.
+    ``progress(advance, description, total=None)``, ``on_error(key, message)``, ``on_warning(key, message)`` and
+    ``on_drop(key, reason)`` are optional callbacks. Converters report non-fatal problems as
+    ``episode.metadata["warnings"]`` and deliberate drops by yielding ``errors.Dropped``.
     """
     t0 = time.perf_counter()
     report = ConversionReport()
@@ -112,7 +120,11 @@ def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(No
         progress(0, f"{converter.name}: {len(todo)} to convert", total=len(todo))
     try:
         for item, result in converter.episodes(todo):
-            if isinstance(result, Exception):
+            if isinstance(result, Dropped):
+                report.dropped.append((item.key, str(result)))
+                if on_drop:
+                    on_drop(item.key, str(result))
+            elif isinstance(result, Exception):
                 msg = str(result) if isinstance(result, E2DataError) else f"{type(result).__name__}: {result}"
                 if not isinstance(result, EpisodeError):
                     msg = f"episode {item.key}: {msg}"
@@ -143,6 +155,9 @@ def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(No
                 progress(1, f"{converter.name}: {item.key}")
     finally:
         converter.close()
+    note = converter.summary()
+    if note:
+        report.notes.append(note)
     report.seconds = time.perf_counter() - t0
     return report
 

@@ -199,10 +199,10 @@ def test_cli_keeps_the_success_drops_the_failure_and_the_drift(cli_store, demo_f
 
     res, out = cli_store
     text = " ".join(res.output.split())  # rich wraps long lines
-    assert res.exit_code == 3, text  # the drifting demo is an error the run reports
+    assert res.exit_code == 0, text  # dropping by LIBERO's rules is not a failure of the run
     assert "demo_2" in text and "states" in text and "--max-state-error" in text
     assert "failed on replay" in text and "demo_1" in text and "dropped" in text
-    assert "1 unsuccessful skipped" in text
+    assert "2 dropped by the source's rules" in text
     assert "demos/s" in text and "steps/s" in text
     s = e2data.open_store(out)
     eps = _by_demo(s)

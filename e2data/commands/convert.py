@@ -112,13 +112,20 @@ def run(source: str, options: dict, out_path: str, episodes, shard, workers, sch
             def on_warning(key, msg):
                 console.print(f"[yellow]warning[/] episode {key}: {msg}", highlight=False, soft_wrap=True)
 
+            def on_drop(key, reason):
+                console.print(f"[cyan]dropped[/] {reason}", highlight=False, soft_wrap=True)
+
             report = run_conversion(converter, out_path, shard=shard_t, progress=progress, on_error=on_error,
-                                    on_warning=on_warning, **kwargs)
+                                    on_warning=on_warning, on_drop=on_drop, **kwargs)
     if workers > 1 or scheduler:  # the local run printed its failures as they happened
         for _key, msg in report.failed:
             console.print(f"[yellow]skipped[/] {msg}", highlight=False, soft_wrap=True)
         for key, msg in report.warnings:
             console.print(f"[yellow]warning[/] episode {key}: {msg}", highlight=False, soft_wrap=True)
+        for _key, reason in report.dropped:
+            console.print(f"[cyan]dropped[/] {reason}", highlight=False, soft_wrap=True)
+    for note in report.notes:
+        console.print(note, highlight=False, soft_wrap=True)
     out.print(f"{out_path}: {report.summary()}", highlight=False)
     if report.failed:
         console.print(f"{len(report.failed)} episode(s) could not be converted (listed above); the rest were written.")

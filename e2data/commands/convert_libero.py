@@ -7,16 +7,14 @@ from typing import Annotated, Optional
 import typer
 
 from . import convert as C
-from .common import split_list, user_errors
+from .common import split_list
 
 
-@C.app.command("libero", epilog="Example: e2data convert libero --input libero_spatial/ --suite libero_spatial "
-                                "--out store.zarr --size 256 --cameras agentview,robot0_eye_in_hand  "
-                                "(no simulator: add --no-sim)")
-@user_errors
+@C.command("libero", "e2data convert libero --input libero_spatial/ --suite libero_spatial "
+                     "--out store.zarr --size 256 --cameras agentview,robot0_eye_in_hand  (no simulator: add --no-sim)")
 def libero(
+    common: C.Common,
     input: Annotated[str, typer.Option("--input", "-i", help="A LIBERO <TASK>_demo.hdf5 file or a folder of them.", show_default=False)] = "",
-    out: C.OutOpt = "store.zarr",
     suite: Annotated[Optional[str], typer.Option("--suite", help="libero_spatial, libero_object, libero_goal, libero_10 or libero_90 [default: search all].", show_default=False)] = None,
     size: Annotated[int, typer.Option("--size", min=16, help="Render size in pixels (square) for the replay.")] = 256,
     cameras: Annotated[str, typer.Option("--cameras", help="Comma-separated camera names.")] = "agentview,robot0_eye_in_hand",
@@ -27,16 +25,6 @@ def libero(
     max_state_error: Annotated[Optional[float], typer.Option("--max-state-error", help="Drop demos whose replayed qpos leaves the recorded states by more than this (m / rad) [default: report only].", show_default=False)] = None,
     seed: Annotated[int, typer.Option("--seed", help="env.seed() before every reset (fixes the fixture placements).")] = 0,
     settle_steps: Annotated[int, typer.Option("--settle-steps", min=0, help="No-op steps (gripper open) after setting the initial state.")] = 10,
-    episodes: C.EpisodesOpt = None,
-    shard: C.ShardOpt = None,
-    workers: C.WorkersOpt = 1,
-    scheduler: C.SchedulerOpt = None,
-    strict: C.StrictOpt = False,
-    success_only: C.SuccessOnlyOpt = False,
-    image_format: C.FormatOpt = "jpeg",
-    jpeg_quality: C.QualityOpt = 95,
-    horizon: C.HorizonOpt = 32,
-    stride: C.StrideOpt = 1,
 ):
     """Regenerate LIBERO demonstrations in the simulator and store them with camera calibration.
 
@@ -58,7 +46,5 @@ def libero(
     options = dict(input=input, suite=suite, size=size, cameras=split_list(cameras), mode=mode,
                    keep_noops=keep_noops, keep_failures=keep_failures, max_state_error=max_state_error,
                    seed=seed, settle_steps=settle_steps)
-    # Demos that fail on replay come back with success=False; unless kept they are skipped by the pipeline.
-    drop_failures = success_only or (mode == "sim" and not keep_failures)
-    C.run("libero", options, out, episodes, shard, workers, scheduler, strict, drop_failures, image_format,
-          jpeg_quality, horizon, stride)
+    # Demos that fail or drift on replay are dropped by the converter (reported with the reason).
+    C.run_common("libero", options, common)

@@ -55,5 +55,9 @@ class Converter:
             except Exception as exc:  # reported per episode, never silently dropped
                 yield item, exc
 
+    def summary(self) -> str:
+        """One line about the whole run (throughput, what the source's rules dropped); '' for none."""
+        return ""
+
     def close(self) -> None:
         pass

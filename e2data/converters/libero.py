@@ -42,7 +42,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import sys
 import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -54,7 +53,7 @@ from scipy.spatial.transform import Rotation
 
 from .. import geometry as G
 from ..episode import Camera, Episode
-from ..errors import E2DataError, EpisodeError
+from ..errors import Dropped, E2DataError, EpisodeError
 from .base import Converter, Item
 
 DEFAULT_CAMERAS = ("agentview", "robot0_eye_in_hand")
@@ -370,7 +369,8 @@ class LiberoConverter(Converter):
             except E2DataError as exc:
                 if not isinstance(exc, EpisodeError):
                     raise  # bad options or input: stop the run with one line
-                self.stats["errors"] += 1
+                if not isinstance(exc, Dropped):
+                    self.stats["errors"] += 1
                 yield item, exc
             except Exception as exc:
                 self.stats["errors"] += 1
@@ -529,10 +529,13 @@ class LiberoConverter(Converter):
         thr = o["max_state_error"]
         if thr is not None and err_q > thr:
             self.stats["drifted"].append(item.key)
-            raise EpisodeError(eid, "states", f"replayed qpos within {thr:g} of the recorded states (--max-state-error); "
+            raise Dropped(eid, "states", f"replayed qpos within {thr:g} of the recorded states (--max-state-error); "
                                               f"max deviation {err_q:.4g} at step {err_step}")
         if not success:
             self.stats["failed_replay"].append(item.key)
+            if not o["keep_failures"]:
+                raise Dropped(eid, "success", "the task done after the last replayed action (failed on replay; "
+                                             "--keep-failures keeps such demos, flagged success=false)")
         # the last step holds: commanded = measured
         ee_cmd_world.append(ee_world[-1])
         grip_cmd.append(grip_cmd[-1])
@@ -663,8 +666,8 @@ class LiberoConverter(Converter):
                 parts.append(f"{len(s['drifted'])} dropped for drift (replayed qpos off by > {self.options['max_state_error']:g}): "
                              + ", ".join(s["drifted"]))
             parts.append(f"max replay qpos error {s['max_state_error']:.3g}")
-        if s["errors"] - len(s["drifted"]):
-            parts.append(f"{s['errors'] - len(s['drifted'])} could not be converted (listed above)")
+        if s["errors"]:
+            parts.append(f"{s['errors']} could not be converted (listed above)")
         verb = "kept (--keep-noops)" if self.options["keep_noops"] else "removed"
         parts.append(f"{s['noops_removed']} of {s['actions']} actions were no-ops, {verb}")
         return "; ".join(parts)
@@ -679,6 +682,3 @@ class LiberoConverter(Converter):
 
     def close(self) -> None:
         self._close_env()
-        line = self.summary()
-        if line:
-            print(line, file=sys.stderr, flush=True)
