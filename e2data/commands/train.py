@@ -27,7 +27,7 @@ def train(
     warmup: Annotated[int, typer.Option("--warmup", min=0, help="Linear learning-rate warm-up steps.")] = 200,
     horizon: Annotated[int, typer.Option("--horizon", min=1, help="Future steps predicted per chunk.")] = 16,
     cameras: Annotated[Optional[str], typer.Option("--cameras", help="Comma-separated camera names, in order [default: every camera of the first episode].", show_default=False)] = None,
-    max_cameras: Annotated[int, typer.Option("--max-cameras", min=1, help="Cameras per sample (padded with masks).")] = 3,
+    max_cameras: Annotated[int, typer.Option("--max-cameras", min=1, help="Cameras per sample when --cameras is not given (padded with masks).")] = 3,
     image_size: Annotated[int, typer.Option("--image-size", min=16, help="Images are resized (aspect kept, padded) to this square size.")] = 96,
     action_space: Annotated[str, typer.Option("--action-space", help="ours (camera-relative, decoded with D_r) | ee | be | ce (the paper's baselines).")] = "ours",
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its last checkpoint.")] = False,

@@ -118,7 +118,8 @@ def build_observation(frames: Sequence[np.ndarray], K: Sequence[np.ndarray], T_b
 @dataclass
 class DataConfig:
     """What to load. ``stores`` paths with mixture ``weights`` (default equal per store, not per step);
-    ``cameras`` names in order (None = each episode's cameras in stored order), at most ``max_cameras``;
+    ``cameras`` names in order (then ``max_cameras`` = their number; None = each episode's cameras in
+    stored order, at most ``max_cameras``);
     images fit into ``image_size`` px squares; ``horizon`` future steps (stride = the store's)."""
 
     stores: list[str]
@@ -146,7 +147,7 @@ class DataConfig:
             raise E2DataError(f"--action-space {self.action_space!r}: expected one of {', '.join(ACTION_SPACE_NAMES)}")
         if self.cameras is not None and not self.cameras:
             self.cameras = None
-        if self.cameras is not None and len(self.cameras) > self.max_cameras:
+        if self.cameras is not None:  # named cameras: exactly that many slots
             self.max_cameras = len(self.cameras)
         if not 0.0 <= self.val_fraction < 1.0:
             raise E2DataError(f"--val-fraction {self.val_fraction}: expected 0 <= f < 1")
