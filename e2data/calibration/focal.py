@@ -7,10 +7,10 @@ instead: the hand-eye residual has a sharp minimum at the true focal length. So:
 1. a coarse sweep, horizontal field of view 45-115 degrees in steps of 25% in focal length, mapping
    about 15 of the wrist frames (no fixed camera) with the focal held fixed and scoring each model by
    its hand-eye residual;
-2. a golden-section search of the hand-eye score on all frames (focal held fixed) within +-10% of the
+2. a golden-section search of the hand-eye score on all wrist frames (focal held fixed) within +-8% of the
    minimum of a parabola (in log focal) through the best sweep point and its neighbours;
-3. a polish by bundle adjustment with the focal length free, kept only when it lowers the hand-eye
-   score: on a textured scene it lands within 0.1% of the truth, but on weak or repetitive texture
+3. on every image (fixed cameras too), a polish by bundle adjustment with the focal length free, kept
+   only when it lowers the hand-eye score (else the searched focal length is used): on a textured scene it lands within 0.1% of the truth, but on weak or repetitive texture
    (Meta-world's wood) BA drifts by several percent while the hand-eye minimum stays put.
 
 The principal point stays at the image centre (or where the store's K puts it); pixels are square.
@@ -58,8 +58,8 @@ def v_fit(sweep: list[tuple[float, float]]) -> float | None:
 
 
 def estimate(db, camera: str, width: int, evaluate: Callable, seed: int = 0, refine_others: tuple[str, ...] = (),
-             progress: Callable[[str], None] | None = None, sweep_images: int = 15, bracket: float = 1.10,
-             evaluations: int = 6) -> FocalEstimate:
+             progress: Callable[[str], None] | None = None, sweep_images: int = 15, bracket: float = 1.08,
+             evaluations: int = 5) -> FocalEstimate:
     """Sweep, search, polish. ``evaluate(model) -> HandEye | None`` scores a model (None = unusable)."""
     sweep = []
     names = [v.name for v in db.views if v.camera == camera]
@@ -78,36 +78,42 @@ def estimate(db, camera: str, width: int, evaluate: Callable, seed: int = 0, ref
     f1 = v_fit(sweep) or min(sweep, key=lambda x: x[1])[0]
     runs: dict[float, tuple] = {}
 
-    def full(f: float, refine: bool = False):
+    def run(f: float, refine: bool = False, images=names):
         db.set_focal(camera, f)
-        model = db.map(seed=seed, refine=((camera,) if refine else ()) + tuple(refine_others))
+        model = db.map(seed=seed, images=images, refine=((camera,) if refine else ()) + (tuple(refine_others) if images is None else ()))
         he = evaluate(model) if model is not None else None
         score = he.score() if he is not None else float("inf")
         if model is not None and camera in model.K:
-            runs[float(model.K[camera][0, 0]) if refine else float(f)] = (score, model, he)
+            runs[float(model.K[camera][0, 0]) if refine else float(f)] = (score, model, he, images is None)
         if progress:
             progress(f"focal {f:.1f} px{' (refined)' if refine else ''}: score {score:.3g}")
         return score
 
-    # golden-section search of the hand-eye score on all frames, focal held fixed, in [f1/b, f1*b] (log scale)
+    # golden-section search of the hand-eye score on all wrist frames, focal held fixed, in [f1/b, f1*b] (log)
     g = (np.sqrt(5.0) - 1.0) / 2.0
     a, b = np.log(f1 / bracket), np.log(f1 * bracket)
     c, d = b - g * (b - a), a + g * (b - a)
-    fc, fd = full(float(np.exp(c))), full(float(np.exp(d)))
+    fc, fd = run(float(np.exp(c))), run(float(np.exp(d)))
     for _ in range(max(evaluations - 2, 0)):
         if fc <= fd:
             b, d, fd = d, c, fc
             c = b - g * (b - a)
-            fc = full(float(np.exp(c)))
+            fc = run(float(np.exp(c)))
         else:
             a, c, fc = c, d, fd
             d = a + g * (b - a)
-            fd = full(float(np.exp(d)))
-    # polish: bundle adjustment with the focal length free, kept only if the robot agrees better
+            fd = run(float(np.exp(d)))
+    # polish on every image (fixed cameras too): bundle adjustment with the focal length free, kept only if
+    # the robot agrees better; otherwise every image at the searched focal length
     f_best = min(runs, key=lambda k: runs[k][0])
-    full(f_best, refine=True)
-    f_best = min(runs, key=lambda k: runs[k][0])
-    score, model, he = runs[f_best]
+    best_search = runs[f_best][0]
+    if run(f_best, refine=True, images=None) > best_search:
+        run(f_best, images=None)
+    finals = {k: v for k, v in runs.items() if v[3]}
+    if not finals:
+        return FocalEstimate(None, None, None, sweep)
+    f_best = min(finals, key=lambda k: finals[k][0])
+    score, model, he, _ = finals[f_best]
     if not np.isfinite(score):
         return FocalEstimate(None, None, None, sweep)
     return FocalEstimate(float(model.K[camera][0, 0]), model, he, sweep + sorted((k, v[0]) for k, v in runs.items()))
