@@ -139,21 +139,23 @@ def scene():
     return ep, truth, ep_t
 
 
-def write_store(path, ep, *, remove=True, focal_scale=None):
-    """Store of one episode with every camera's calibration removed (calibrated=False, identity pose) and
+def write_store(path, *episodes, remove=True, focal_scale=None):
+    """Store of the episodes with every camera's calibration removed (calibrated=False, identity pose) and
     optionally the wrist focal length scaled (a wrong K)."""
     import copy
 
-    ep = copy.deepcopy(ep)
-    for cam in ep.cameras.values():
-        if remove:
-            cam.calibrated, cam.T_base_cam, cam.calibration = False, np.eye(4), {"K": "cam_fovy", "pose": "unknown"}
-    if focal_scale:
-        K = np.array(ep.cameras["wrist"].K, dtype=np.float64)
-        K[..., 0, 0] *= focal_scale
-        K[..., 1, 1] *= focal_scale
-        ep.cameras["wrist"].K = K
-    StoreWriter(str(path), RunInfo("synthetic", "calibration-scene")).write(ep, "scene-0", 0)
+    w = StoreWriter(str(path), RunInfo("synthetic", "calibration-scene"))
+    for i, ep in enumerate(episodes):
+        ep = copy.deepcopy(ep)
+        for cam in ep.cameras.values():
+            if remove:
+                cam.calibrated, cam.T_base_cam, cam.calibration = False, np.eye(4), {"K": "cam_fovy", "pose": "unknown"}
+        if focal_scale:
+            K = np.array(ep.cameras["wrist"].K, dtype=np.float64)
+            K[..., 0, 0] *= focal_scale
+            K[..., 1, 1] *= focal_scale
+            ep.cameras["wrist"].K = K
+        w.write(ep, f"scene-{i}", i)
     return str(path)
 
 
@@ -164,10 +166,16 @@ def test_static_mask_covers_the_fingers(scene):
 
 
 def test_scene_calibration_removed_then_recovered(scene, tmp_path):
-    ep, truth, _ = scene
-    path = write_store(tmp_path / "scene.zarr", ep)
-    res, r = cli_json("--store", path, "--episode", 0, "--wrist", "wrist", "--fixed", "front,side", "--frames", 30, "--write")
-    assert res.exit_code == 0, res.output
+    ep, truth, ep_t = scene
+    path = write_store(tmp_path / "scene.zarr", ep, ep_t)
+    # episode 1 only translates: it is refused, episode 0 is written (exit 3: some cameras failed)
+    res = cli("--store", path, "--episodes", "0:2", "--wrist", "wrist", "--fixed", "front,side", "--frames", 30, "--write", "--json")
+    assert res.exit_code == 3, res.output
+    assert "episode 1 (scene): wrist: degenerate trajectory" in res.output
+    results = json.loads(res.stdout)["results"]
+    assert json.loads(res.stdout)["written"] == "v001" and [r["episode"] for r in results] == [0, 1]
+    r = results[0]
+    assert not e2data.open_store(path).episode(1).cameras["wrist"].calibrated
     cams = r["cameras"]
     assert all(c["ok"] for c in cams.values()), cams
     rot, tr = err(np.array(cams["wrist"]["T_ee_cam"]), S.WRIST_MOUNT)
@@ -179,6 +187,7 @@ def test_scene_calibration_removed_then_recovered(scene, tmp_path):
     # the store now serves the recovered calibration, with targets recomputed; the converted data is untouched
     s = e2data.open_store(path)
     e = s.episode(0)
+    assert len(s.episode(1).cameras["front"].pose) == len(ep_t)
     for c, cam in e.cameras.items():
         assert cam.calibrated and cam.calibration["version"] == "v001"
         rot = np.degrees(G.rotation_angle(cam.pose[:, :3, :3], truth[c][:, :3, :3])).max()
@@ -190,6 +199,7 @@ def test_scene_calibration_removed_then_recovered(scene, tmp_path):
     info = runner.invoke(app, ["info", "--store", path, "--json"])
     summary = json.loads(info.stdout)
     assert summary["calibration_in_force"] == "v001" and summary["calibration"]["wrist: v001"] == 1
+    assert summary["calibration"]["wrist: uncalibrated"] == 1
     assert runner.invoke(app, ["validate", "--store", path]).exit_code == 0
     # versions: listed, switchable, never destroyed
     lst = json.loads(cli("--store", path, "--list", "--json").stdout)

@@ -97,7 +97,7 @@ def calibrate(
 
     from ..calibration.episode import Options, calibrate_episode, provenance
     from ..calibration.gates import Gates
-    from ..errors import E2DataError
+    from ..errors import E2DataError, EpisodeError
     from ..pipeline import parse_range
     from ..store import calibrations as CAL
     from ..store.layout import open_root
@@ -137,7 +137,7 @@ def calibrate(
     gates = replace(Gates(), max_rot_deg=max_residual_deg, max_trans_mm=max_residual_mm)
     base = Options(wrist=wrist, fixed=fixed_cams, intrinsics=intrinsics, wrist_mount=wrist_mount, frames=frames,
                    fixed_frames=fixed_frames, seed=seed, gates=gates)
-    results, to_write, failures = [], [], []
+    results, to_write, failures, n_skipped = [], [], [], 0
     with progress_bar() as bar:
         task = bar.add_task("calibrating", total=len(idx))
         for i in idx:
@@ -149,7 +149,20 @@ def calibrate(
             def log(msg, _i=i):
                 bar.update(task, description=f"episode {_i}: {msg}")
 
-            r = calibrate_episode(ep, opts, log=log)
+            try:
+                r = calibrate_episode(ep, opts, log=log)
+            except E2DataError as exc:
+                if not isinstance(exc, EpisodeError):
+                    raise  # a user mistake (unknown camera, bad option): stop
+                failures.append(str(exc))
+                n_skipped += len(fixed_cams) + (1 if wrist else 0)
+                bar.advance(task)
+                continue
+            except Exception as exc:  # one episode's reconstruction crashed: report it and go on
+                failures.append(f"episode {i} ({ep.source_id}): {type(exc).__name__}: {exc}")
+                n_skipped += len(fixed_cams) + (1 if wrist else 0)
+                bar.advance(task)
+                continue
             results.append((ep, r))
             failures += r.failures()
             good = {c: {"poses": res.poses(ep.ee_pose), "K": np.broadcast_to(res.K, (len(ep), 3, 3)).copy(), "record": _brief(res.record())}
@@ -196,10 +209,11 @@ def calibrate(
                   f"{len(to_write)} episode(s)); it is now in force", highlight=False)
     elif write:
         say.print(f"{path}: nothing written (no camera passed the quality gates)", highlight=False)
-    n_cams = sum(len(r.cameras) for _, r in results)
-    if failures and len(failures) == n_cams:
-        fail(f"no camera could be calibrated ({len(failures)} rejected, listed above)")
+    n_cams = sum(len(r.cameras) for _, r in results) + n_skipped
+    n_ok = sum(c.ok for _, r in results for c in r.cameras.values())
+    if n_ok == 0:
+        fail(f"no camera could be calibrated ({n_cams} rejected, listed above)")
     if failures:
-        console.print(f"{len(failures)} of {n_cams} camera calibrations rejected (listed above); the rest "
+        console.print(f"{n_cams - n_ok} of {n_cams} camera calibrations rejected (listed above); the rest "
                       + ("were written." if write else "passed."))
         raise typer.Exit(3)
