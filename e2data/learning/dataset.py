@@ -44,9 +44,8 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from .. import geometry as G
-from .. import images as imgs
 from ..errors import E2DataError
-from ..targets import TargetSpec, future_indices, gripper_for_targets
+from ..targets import gripper_for_targets
 
 ACTION_SPACE_NAMES = ("ours", "ee", "be", "ce", "full")
 
@@ -257,7 +256,7 @@ class StoreDataset(Dataset):
             keep = {"train": lambda v: not v, "val": lambda v: v, "all": lambda v: True}[self.split]
             per_store.append([ep for ep, v in zip(eps, is_val) if keep(v)])
         index = _Index()
-        counts, ranges = [0], []
+        ranges = []
         for eps in per_store:
             start = len(index.episodes)
             index.episodes.extend(eps)

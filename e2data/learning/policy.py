@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import re
 import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
@@ -167,7 +167,6 @@ class Policy(nn.Module):
     # ------------------------------------------------------------------ conditioning
     def encode(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
         """-> context tokens (B,L,d) and their padding mask (B,L) (True = ignore)."""
-        c = self.config
         imgs = batch["images"]
         B, N, _, S, _ = imgs.shape
         dev = self.mean.device

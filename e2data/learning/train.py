@@ -208,7 +208,6 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
 
     val_batches = None
     if val_ds is not None:
-        vl = make_loader(val_ds, cfg.batch_size, workers=0, shuffle=False)
         n = len(val_ds)
         stride = max(1, n // max(1, cfg.batch_size * cfg.val_batches))
         idx = list(range(0, n, stride))[: cfg.batch_size * cfg.val_batches]
