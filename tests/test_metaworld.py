@@ -23,15 +23,20 @@ def _finger_geoms(model):
 
 
 def _distance_to(mask, u, v):
+    """Distance to the nearest pixel of ``mask`` (0 when (u, v) lies inside the mask's bounding box)."""
     ys, xs = np.nonzero(mask)
-    return np.inf if len(xs) == 0 else float(np.min(np.hypot(xs - u, ys - v)))
+    if len(xs) == 0:
+        return np.inf
+    if xs.min() - 0.5 <= u <= xs.max() + 0.5 and ys.min() - 0.5 <= v <= ys.max() + 0.5:
+        return 0.0  # tcp_center lies between the fingers, often over the gap: the box of the fingers is the target
+    return float(np.min(np.hypot(xs - u, ys - v)))
 
 
 @pytest.mark.parametrize("camera", ["corner", "corner2"])
 def test_ee_projects_onto_the_gripper(metaworld_store, camera):
-    """Project the stored T_base_ee (tcp_center) with the stored K and pose: at every step it lands within a
-    few pixels of the fingers in the simulator's own segmentation render of the same state (image
-    orientation itself is checked against the stored frames below)."""
+    """Project the stored T_base_ee (tcp_center) with the stored K and pose: at every step it lands between
+    the fingers (inside their pixel box) in the simulator's own segmentation render of the same state. Image
+    orientation itself is checked against the stored frames below."""
     import warnings
 
     from metaworld.policies import ENV_POLICY_MAP
@@ -61,7 +66,7 @@ def test_ee_projects_onto_the_gripper(metaworld_store, camera):
             warnings.simplefilter("ignore")
             obs, *_ = env.step(np.clip(policy.get_action(obs), -1, 1))
     hits = np.array(hits)
-    assert hits.max() <= 4.0, f"the end-effector projects {hits.max():.1f} px from the fingers (step {hits.argmax()})"
+    assert hits.max() == 0.0, f"the end-effector projects {hits.max():.1f} px outside the fingers (step {hits.argmax()})"
     sim.close()
 
 
