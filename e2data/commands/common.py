@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import sys
 from typing import Annotated, Optional
 
 import typer
@@ -42,7 +41,7 @@ def progress_bar():
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=console, transient=False, disable=not sys.stderr.isatty() and False)
+                    TimeRemainingColumn(), console=console, transient=False)
 
 
 def split_list(text: Optional[str]) -> list[str]:
