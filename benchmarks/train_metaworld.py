@@ -6,7 +6,7 @@ variations (simulator seed 1; the store uses seed 0) and again with a changed em
 shifted and rotated, EE frame rotated), which for the 'ours' action space must give the same success
 rate. Prints the time of each phase and writes summary.json into --work.
 
-    .venv/bin/python benchmarks/train_metaworld.py --work /tmp/bench_mw      # ~45 min on 2 CPU cores
+    .venv/bin/python benchmarks/train_metaworld.py --work /tmp/bench_mw      # ~40 min on 2 busy CPU cores
     .venv/bin/python benchmarks/train_metaworld.py --steps 200 --episodes 10 --eval-episodes 4   # smoke run
 
 Re-running with the same --work reuses the generated episodes (the conversion resumes) and, when the run
