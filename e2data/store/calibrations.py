@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import copy
 import datetime as _dt
-import json
 import re
 from dataclasses import dataclass
 
@@ -32,7 +31,7 @@ from .. import __version__
 from ..errors import E2DataError
 from ..schemas import CURRENT, chunks_for, load
 from ..targets import TargetSpec, compute_targets, gripper_for_targets
-from .layout import SEGMENTS, open_root
+from .layout import SEGMENTS, jsonable, open_root
 
 GROUP = "calibrations"
 IN_FORCE = "calibration"  # root attribute
@@ -173,22 +172,15 @@ def write_version(path: str, calibrated: list[tuple[object, dict[str, dict]]], p
             data["K"][a:b] = res["K"]
             data["targets"][a:b] = compute_targets(np.asarray(res["poses"]), np.asarray(ep.ee_pose, dtype=np.float64), g, spec)
             episodes[ep.record["key"]] = {"version": name, "source": "e2data calibrate", "created": created,
-                                          **json.loads(json.dumps(res["record"], default=_json_default))}
+                                          **jsonable(res["record"])}
         cg = vg.require_group(f"{seg_name}/{cam}")
         for arr in _ARRAYS:
             _create(cg, arr, data[arr], camera_spec[arr], H)
         segments.setdefault(seg_name, {})[cam] = {"arrays": f"{GROUP}/{name}/{seg_name}/{cam}", "rows": int(rows),
                                                   "episodes": episodes}
     attrs = {"name": name, "created": created, "e2data_version": __version__, "parent": parent,
-             **json.loads(json.dumps(provenance, default=_json_default)), "segments": segments}
+             **jsonable(provenance), "segments": segments}
     vg.attrs[IN_FORCE] = attrs
     root.attrs[IN_FORCE] = name  # the commit
     return name
 
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.integer, np.floating, np.bool_)):
-        return o.item()
-    return str(o)

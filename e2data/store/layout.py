@@ -14,6 +14,21 @@ from ..errors import E2DataError
 from ..schemas import CURRENT
 
 ROOT_ATTR = "e2data"
+
+
+def _json_default(o):
+    import numpy as np
+
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.integer, np.floating, np.bool_)):
+        return o.item()
+    return str(o)
+
+
+def jsonable(obj):
+    """``obj`` as plain JSON types (numpy arrays and scalars converted, anything else as str), for attributes."""
+    return json.loads(json.dumps(obj, default=_json_default))
 SEGMENTS = "segments"
 
 

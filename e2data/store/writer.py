@@ -22,7 +22,7 @@ from .. import images as imgs
 from ..episode import Episode
 from ..schemas import CURRENT, chunks_for, load
 from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
-from .layout import SEGMENTS, create_or_open
+from .layout import SEGMENTS, create_or_open, jsonable
 
 
 @dataclass
@@ -41,7 +41,7 @@ class RunInfo:
 
     def provenance(self) -> dict:
         return {"key": self.key, "converter": self.source, "e2data_version": __version__, "input": self.input,
-                "options": json.loads(json.dumps(self.options, default=str)), "shard": list(self.shard)}
+                "options": jsonable(self.options), "shard": list(self.shard)}
 
 
 def _signature(ep: Episode, spec: TargetSpec, encoding: str) -> tuple:
@@ -178,21 +178,14 @@ class StoreWriter:
             grow(fa, end)
             fa[byte0:end] = np.frombuffer(b"".join(frames), dtype=np.uint8)
             cams_rec[cname] = {"calibrated": bool(cam.calibrated), "wrist": bool(cam.wrist),
-                               "calibration": json.loads(json.dumps(cam.calibration, default=str))}
+                               "calibration": jsonable(cam.calibration)}
         record = {"run": self.run.key, "ordinal": int(ordinal), "key": str(key), "source": ep.source,
                   "source_id": str(ep.source_id), "start": int(start), "stop": int(start + T),
                   "cameras": cams_rec, "language": [s for s in ep.language if s and s.strip()],
                   "task": ep.task, "robot": ep.robot, "success": None if ep.success is None else bool(ep.success),
-                  "metadata": json.loads(json.dumps(ep.metadata, default=_json_default))}
+                  "metadata": jsonable(ep.metadata)}
         seg.records.append(record)
         seg.rows = start + T
         g.update_attributes({"episodes": seg.records})  # the commit: atomic metadata replace
         return record
 
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.integer, np.floating, np.bool_)):
-        return o.item()
-    return str(o)
