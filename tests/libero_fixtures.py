@@ -1,6 +1,6 @@
 """Write LIBERO demo HDF5 files in the exact released layout by running a real LIBERO environment.
 
-The layout follows LIBERO's ``scripts/create_dataset.py`` (shared/reference/libero.md): ``data`` attrs
+The layout follows LIBERO's ``scripts/create_dataset.py``: ``data`` attrs
 (``env_name``, JSON-string ``problem_info`` and ``env_args``, ``macros_image_convention``, ``bddl_file_name``,
 ``bddl_file_content``, ``num_demos``, ``total``) and per ``demo_<i>``: ``actions`` (T,7), ``states`` (T,1+nq+nv),
 ``robot_states`` (T,9) = gripper qpos, eef pos, eef quat xyzw, ``rewards``/``dones`` (uint8, 1 at the end),
@@ -91,7 +91,7 @@ def bowl_on_plate_state(env, init_state: np.ndarray) -> np.ndarray:
 
 def record_demo(env, demo: Demo, seed: int = 0) -> dict:
     """Run the raw actions like LIBERO's collection + create_dataset.py and return the stored arrays."""
-    import robosuite.utils.transform_utils as TU
+    from robosuite.utils import transform_utils
 
     env.seed(seed)
     env.reset()
@@ -105,7 +105,7 @@ def record_demo(env, demo: Demo, seed: int = 0) -> dict:
         obs, _, _, _ = env.step(a)  # obs after it
         rec["gripper_states"].append(obs["robot0_gripper_qpos"])
         rec["joint_states"].append(obs["robot0_joint_pos"])
-        rec["ee_states"].append(np.hstack([obs["robot0_eef_pos"], TU.quat2axisangle(obs["robot0_eef_quat"])]))
+        rec["ee_states"].append(np.hstack([obs["robot0_eef_pos"], transform_utils.quat2axisangle(obs["robot0_eef_quat"])]))
         rec["robot_states"].append(env.env.get_robot_state_vector(obs))
         rec["agentview_rgb"].append(obs["agentview_image"])
         rec["eye_in_hand_rgb"].append(obs["robot0_eye_in_hand_image"])

@@ -15,8 +15,10 @@ import sys
 import numpy as np
 import pytest
 
-from e2data import geometry as G
-from e2data.converters.libero import OscMap, finger_openness, gripper_cmd_openness, is_noop, language_from_name
+from e2data import geometry
+from e2data.converters.libero import is_noop
+from e2data.converters.libero_files import language_from_name
+from e2data.sim.robosuite_control import OscMap, finger_openness, gripper_cmd_openness
 from e2data.converters.libero_setup import available
 
 needs_libero = [pytest.mark.libero,
@@ -61,12 +63,12 @@ def test_noop_rule_compares_with_the_previous_kept_action():
 
 def test_command_conventions():
     osc = OscMap()  # robosuite 1.4 OSC_POSE defaults: 0.05 m, 0.5 rad per unit action
-    T = G.make_pose(G.pose_from_pos_rotvec(np.zeros(3), [0.3, -0.2, 0.1])[:3, :3], [0.1, 0.2, 0.3])
+    T = geometry.make_pose(geometry.pose_from_pos_rotvec(np.zeros(3), [0.3, -0.2, 0.1])[:3, :3], [0.1, 0.2, 0.3])
     a = np.array([1.0, -0.5, 2.0, 0, 0, 1.0, -1])  # 2.0 is clipped to 1
     Tc = osc.commanded_pose(T, a)
     np.testing.assert_allclose(Tc[:3, 3] - T[:3, 3], [0.05, -0.025, 0.05])
     # world-frame left multiplication: R* R^T is the commanded rotation about world z by 0.5 rad
-    np.testing.assert_allclose(G.pose_to_pos_rotvec(G.make_pose(Tc[:3, :3] @ T[:3, :3].T, np.zeros(3)))[1], [0, 0, 0.5], atol=1e-12)
+    np.testing.assert_allclose(geometry.pose_to_pos_rotvec(geometry.make_pose(Tc[:3, :3] @ T[:3, :3].T, np.zeros(3)))[1], [0, 0, 0.5], atol=1e-12)
     assert gripper_cmd_openness([0] * 6 + [-1]) == 1.0 and gripper_cmd_openness([0] * 6 + [1]) == 0.0
     np.testing.assert_allclose(finger_openness([[0.04, -0.04], [0.0, 0.0], [0.02, -0.02]]), [1.0, 0.0, 0.5])
     assert language_from_name("KITCHEN_SCENE3_turn_on_the_stove_demo") == "turn on the stove"
@@ -74,6 +76,7 @@ def test_command_conventions():
 
 def test_rest_of_e2data_does_not_import_libero():
     code = ("import sys, e2data.cli, e2data.converters.libero, e2data.converters.libero_setup, e2data.commands.convert_libero\n"
+            "import e2data.converters.libero_direct, e2data.sim.robosuite, e2data.sim.robosuite_control\n"
             "bad = [m for m in ('libero', 'robosuite', 'mujoco') if m in sys.modules]\n"
             "print(','.join(bad))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
@@ -86,10 +89,10 @@ def demo_file(tmp_path_factory):
     """A LIBERO demo file from a real env: demo_0 succeeds, demo_1 fails, demo_2 = demo_0 with drifted states."""
     if not available():
         pytest.skip("needs the LIBERO extra")
-    import libero_fixtures as LF
+    import libero_fixtures
 
     folder = tmp_path_factory.mktemp("libero_raw")
-    facts = LF.make_fixture(folder, size=SIZE)
+    facts = libero_fixtures.make_fixture(folder, size=SIZE)
     assert facts["success"] == [True, False, True], "the scripted fixture should succeed, fail, succeed"
     return facts
 
@@ -108,7 +111,7 @@ def hooked(demo_file, tmp_path_factory):
     """The converter API with --keep-failures on demos 0 and 1, recording ground truth at every stored step
     straight from the simulator (independent of the converter's geometry code)."""
     import mujoco
-    from robosuite.utils import camera_utils as CU
+    from robosuite.utils import camera_utils
 
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
@@ -136,8 +139,8 @@ def hooked(demo_file, tmp_path_factory):
         opt = mujoco.MjvOption()
         opt.geomgroup[0] = 0  # robosuite shows visual geoms only (collision meshes are group 0)
         for cam in ("agentview", "robot0_eye_in_hand"):
-            P = CU.get_camera_transform_matrix(sim, cam, SIZE, SIZE)
-            rc = CU.project_points_from_world_to_camera(d.site_xpos[site][None], P, SIZE, SIZE)[0]
+            P = camera_utils.get_camera_transform_matrix(sim, cam, SIZE, SIZE)
+            rc = camera_utils.project_points_from_world_to_camera(d.site_xpos[site][None], P, SIZE, SIZE)[0]
             c = {"robosuite_rowcol": rc}
             if t % 4 == 0:  # mujoco.Renderer images are upright (row 0 = top): an independent orientation check
                 rgb.update_scene(d, camera=cam, scene_option=opt)
@@ -169,7 +172,7 @@ def _by_demo(store):
 def test_fixture_has_the_libero_layout(demo_file):
     import h5py
 
-    import libero_fixtures as LF
+    import libero_fixtures
 
     with h5py.File(demo_file["path"], "r") as f:
         a = f["data"].attrs
@@ -177,10 +180,10 @@ def test_fixture_has_the_libero_layout(demo_file):
         env_args = json.loads(a["env_args"])
         assert env_args["type"] == 1 and env_args["env_kwargs"]["camera_names"] == ["robot0_eye_in_hand", "agentview"]
         assert a["macros_image_convention"] == "opengl" and a["num_demos"] == 3
-        assert "(:language" in a["bddl_file_content"] and a["total"] == 3 * len(LF.SCRIPT)
+        assert "(:language" in a["bddl_file_content"] and a["total"] == 3 * len(libero_fixtures.SCRIPT)
         for i in range(3):
             g = f[f"data/demo_{i}"]
-            T = len(LF.SCRIPT)  # the raw run had CAP more steps
+            T = len(libero_fixtures.SCRIPT)  # the raw run had CAP more steps
             assert g.attrs["num_samples"] == T and g["actions"].shape == (T, 7) and g["states"].shape == (T, 92)
             assert g["robot_states"].shape == (T, 9) and g["obs/agentview_rgb"].shape == (T, SIZE, SIZE, 3)
             assert list(g["dones"][()]) == [0] * (T - 1) + [1] and g["rewards"].dtype == np.uint8
@@ -190,7 +193,7 @@ def test_fixture_has_the_libero_layout(demo_file):
             np.testing.assert_allclose(g["obs/ee_pos"][()], demo_file["site_pose"][i][:, :3, 3], atol=1e-3)
             # ... while states[k] is the state before actions[k]: raw step CAP + k after the initial state
             t = g["states"][:, 0] - demo_file["init_time"][i]
-            np.testing.assert_allclose(t, (LF.CAP + np.arange(T)) * 0.05, atol=1e-9)
+            np.testing.assert_allclose(t, (libero_fixtures.CAP + np.arange(T)) * 0.05, atol=1e-9)
 
 
 @libero_test
@@ -218,19 +221,19 @@ def test_noops_are_skipped_and_commands_follow_the_osc_action(cli_store, demo_fi
     import h5py
 
     import e2data
-    import libero_fixtures as LF
+    import libero_fixtures
 
     s = e2data.open_store(cli_store[1])
     e = _by_demo(s)["demo_0"]
-    kept = [i for i in range(len(LF.SCRIPT)) if i not in LF.SCRIPT_NOOPS]
-    assert e.metadata["kept_action_indices"] == kept and e.metadata["noops_removed"] == len(LF.SCRIPT_NOOPS)
+    kept = [i for i in range(len(libero_fixtures.SCRIPT)) if i not in libero_fixtures.SCRIPT_NOOPS]
+    assert e.metadata["kept_action_indices"] == kept and e.metadata["noops_removed"] == len(libero_fixtures.SCRIPT_NOOPS)
     assert len(e.timestamps) == len(kept) + 1  # one step before each kept action + the final observation
     np.testing.assert_allclose(np.diff(e.timestamps), 0.05)
     with h5py.File(demo_file["path"], "r") as f:
         A = f["data/demo_0/actions"][()][kept]
     np.testing.assert_allclose(e.gripper_cmd[:-1], (1 - A[:, 6]) / 2)
     # commanded pose = measured + scaled delta (base frame has the world's axes here: rotate anyway)
-    R_bw = G.inv(np.array(e.metadata["T_world_base"]))[:3, :3]
+    R_bw = geometry.inv(np.array(e.metadata["T_world_base"]))[:3, :3]
     dp = e.ee_pose_cmd[:-1, :3, 3] - e.ee_pose[:-1, :3, 3]
     np.testing.assert_allclose(dp, (np.clip(A[:, :3], -1, 1) * 0.05) @ R_bw.T, atol=1e-12)
     # the controller moves towards the command: measured motion agrees in direction with every commanded move
@@ -280,10 +283,10 @@ def test_ee_pose_is_the_grip_site_and_projects_where_it_is(hooked):
             np.testing.assert_allclose(ee_world[:3, 3], gt["site_pos"], atol=1e-9)
             np.testing.assert_allclose(ee_world[:3, :3], gt["site_R"], atol=1e-9)
             # not the hand body: that one is 90 degrees about z away
-            assert abs(np.degrees(G.rotation_angle(ee_world[:3, :3], gt["hand_R"])) - 90) < 1e-6
+            assert abs(np.degrees(geometry.rotation_angle(ee_world[:3, :3], gt["hand_R"])) - 90) < 1e-6
             for name, cam in e.cameras.items():
                 c = gt["cams"][name]
-                uv, z = G.project(cam.K[t], cam.pose[t], e.ee_pose[t][:3, 3])
+                uv, z = geometry.project(cam.K[t], cam.pose[t], e.ee_pose[t][:3, 3])
                 assert z > 0
                 # robosuite's projection rounds coordinates whose principal point is W/2 (pixel edges at integers);
                 # e2data's K is in OpenCV's pixel-centre convention, c = (W-1)/2: the same ray, 0.5 px apart
@@ -341,7 +344,7 @@ def test_direct_mode_reads_the_file_without_the_simulator(demo_file, tmp_path):
             world = demo_file["T_world_base"] @ e.ee_pose
             truth = demo_file["site_pose"][k][idx]
             np.testing.assert_allclose(world[:, :3, 3], truth[:, :3, 3], atol=1e-3)
-            assert np.degrees(G.rotation_angle(world[:, :3, :3], truth[:, :3, :3])).max() < 1.0
+            assert np.degrees(geometry.rotation_angle(world[:, :3, :3], truth[:, :3, :3])).max() < 1.0
             np.testing.assert_allclose(e.joints, f[f"data/{d}/obs/joint_states"][()][idx])
     res = cli("validate", "--store", out)
     assert res.exit_code == 0, res.output
