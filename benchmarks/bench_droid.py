@@ -55,12 +55,12 @@ def main() -> None:
     if args.input:
         data, calib = args.input, args.calibration_dir
     else:
-        import droid_fixtures as F
+        import droid_fixtures
 
-        eps = [F.FixtureEpisode(f"e{i}", T=args.steps, seed=i, texture=True,
+        eps = [droid_fixtures.FixtureEpisode(f"e{i}", T=args.steps, seed=i, texture=True,
                                 timestamp_dir=f"Mon_Jan__1_10:00:{i:02d}_2024").build() for i in range(args.episodes)]
-        data = str(F.write_droid_rlds(tmp / "tfds", eps, version="1.0.1", name="droid", num_shards=2))
-        calib = str(F.write_release(tmp / "release", eps))
+        data = str(droid_fixtures.write_droid_rlds(tmp / "tfds", eps, version="1.0.1", name="droid", num_shards=2))
+        calib = str(droid_fixtures.write_release(tmp / "release", eps))
     opts = dict(input=data, calibration_dir=calib)
     sel = slice(0, args.limit)
 

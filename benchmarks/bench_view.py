@@ -44,7 +44,7 @@ def _images_only(path, ep, decoded: bool) -> float:
     """A recording of just the camera frames: stored bytes (EncodedImage) or decoded pixels (Image)."""
     import rerun as rr
 
-    from e2data.viewer import paths as P
+    from e2data.viewer import paths
 
     t0 = time.perf_counter()
     rec = rr.RecordingStream("e2data-bench", recording_id=f"images-{decoded}")
@@ -55,9 +55,9 @@ def _images_only(path, ep, decoded: bool) -> float:
         if decoded:
             for t in range(T):
                 rec.set_time("step", sequence=t)
-                rec.log(P.image(name), rr.Image(cam.frame(t)))
+                rec.log(paths.image(name), rr.Image(cam.frame(t)))
         else:
-            rec.send_columns(P.image(name), idx, rr.EncodedImage.columns(
+            rec.send_columns(paths.image(name), idx, rr.EncodedImage.columns(
                 blob=[cam.encoded(t) for t in range(T)], media_type=["image/jpeg"] * T))
     rec.flush()
     rec.disconnect()

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import geometry as G
+from . import geometry
 
 DEFAULT_HORIZON = 32
 DEFAULT_STRIDE = 1
@@ -40,8 +40,8 @@ def compute_targets(T_base_cam: np.ndarray, ee_pose: np.ndarray, gripper_target:
     """(T,4,4) camera poses, (T,4,4) ee poses, (T,) openness -> (T,H,10) float32 targets."""
     T = len(ee_pose)
     fi, _ = future_indices(T, spec)
-    y = G.encode(T_base_cam[:, None], ee_pose[:, None], ee_pose[fi])
-    g = G.gripper_to_target(gripper_target[fi])[..., None]
+    y = geometry.encode(T_base_cam[:, None], ee_pose[:, None], ee_pose[fi])
+    g = geometry.gripper_to_target(gripper_target[fi])[..., None]
     return np.concatenate([y, g], axis=-1).astype(np.float32)
 
 

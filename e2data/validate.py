@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import geometry as G
+from . import geometry
 from .schemas import CURRENT, load
 from .targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
 
@@ -32,7 +32,7 @@ class Failure:
 
 
 def _rigid_ok(T: np.ndarray) -> np.ndarray:
-    err, det = G.rotation_errors(T[..., :3, :3])
+    err, det = geometry.rotation_errors(T[..., :3, :3])
     bottom = np.abs(T[..., 3, :] - np.array([0, 0, 0, 1.0])).max(axis=-1) < 1e-9
     return (err < ROT_TOL) & (np.abs(det - 1) < ROT_TOL) & bottom & np.isfinite(T).all(axis=(-1, -2))
 
@@ -45,7 +45,7 @@ def _K_ok(K: np.ndarray, w: int, h: int) -> np.ndarray:
 
 def projection_flags(cam, ee_pose: np.ndarray) -> np.ndarray:
     """(T,) True where the end-effector is in front of the camera and inside the image."""
-    uv, z = G.project(cam.K, cam.pose, ee_pose[:, :3, 3])
+    uv, z = geometry.project(cam.K, cam.pose, ee_pose[:, :3, 3])
     return (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
 
 

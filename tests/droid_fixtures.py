@@ -257,23 +257,23 @@ def droid_features(version: str):
     """DROID's FeaturesDict (step features identical in 1.0.0 and 1.0.1; metadata differs)."""
     import tensorflow_datasets as tfds
 
-    F = tfds.features
-    img = lambda doc: F.Image(shape=(H, W, 3), dtype=np.uint8, encoding_format="jpeg", doc=doc)
-    t64 = lambda n, doc: F.Tensor(shape=(n,), dtype=np.float64, doc=doc)
-    meta = {"file_path": F.Text(doc="Path to the original data file."),
-            "recording_folderpath": F.Text(doc="Path to the folder of recordings.")}
+    tfds_features = tfds.features
+    img = lambda doc: tfds_features.Image(shape=(H, W, 3), dtype=np.uint8, encoding_format="jpeg", doc=doc)
+    t64 = lambda n, doc: tfds_features.Tensor(shape=(n,), dtype=np.float64, doc=doc)
+    meta = {"file_path": tfds_features.Text(doc="Path to the original data file."),
+            "recording_folderpath": tfds_features.Text(doc="Path to the folder of recordings.")}
     if version == "1.0.1":
         meta.update({
-            "building": F.Text(doc="Building name."), "collector_id": F.Text(doc="Collector ID."),
-            "date": F.Text(doc="Date."), "scene_id": F.Scalar(dtype=np.int64, doc="Scene ID."),
-            "task_category": F.Text(doc="Task category."),
+            "building": tfds_features.Text(doc="Building name."), "collector_id": tfds_features.Text(doc="Collector ID."),
+            "date": tfds_features.Text(doc="Date."), "scene_id": tfds_features.Scalar(dtype=np.int64, doc="Scene ID."),
+            "task_category": tfds_features.Text(doc="Task category."),
             "extrinsics_exterior_cam_1": t64(6, "Exterior camera 1 extrinsics."),
             "extrinsics_exterior_cam_2": t64(6, "Exterior camera 2 extrinsics."),
             "extrinsics_wrist_cam": t64(6, "Wrist camera extrinsics."),
         })
-    return F.FeaturesDict({
-        "steps": F.Dataset({
-            "observation": F.FeaturesDict({
+    return tfds_features.FeaturesDict({
+        "steps": tfds_features.Dataset({
+            "observation": tfds_features.FeaturesDict({
                 "exterior_image_1_left": img("Exterior camera 1 left viewpoint"),
                 "exterior_image_2_left": img("Exterior camera 2 left viewpoint"),
                 "wrist_image_left": img("Wrist camera RGB left viewpoint"),
@@ -281,7 +281,7 @@ def droid_features(version: str):
                 "gripper_position": t64(1, "Gripper position state"),
                 "joint_position": t64(7, "Joint position state"),
             }),
-            "action_dict": F.FeaturesDict({
+            "action_dict": tfds_features.FeaturesDict({
                 "cartesian_position": t64(6, "Commanded Cartesian position"),
                 "cartesian_velocity": t64(6, "Commanded Cartesian velocity"),
                 "gripper_position": t64(1, "Commanded gripper position"),
@@ -290,16 +290,16 @@ def droid_features(version: str):
                 "joint_velocity": t64(7, "Commanded joint velocity"),
             }),
             "action": t64(7, "Robot action, consists of [6x cartesian position, 1x gripper position]."),
-            "discount": F.Scalar(dtype=np.float32, doc="Discount if provided, default to 1."),
-            "reward": F.Scalar(dtype=np.float32, doc="Reward if provided, 1 on final step for demos."),
-            "is_first": F.Scalar(dtype=np.bool_, doc="True on first step of the episode."),
-            "is_last": F.Scalar(dtype=np.bool_, doc="True on last step of the episode."),
-            "is_terminal": F.Scalar(dtype=np.bool_, doc="True on last step of the episode if it is a terminal step."),
-            "language_instruction": F.Text(doc="Language Instruction."),
-            "language_instruction_2": F.Text(doc="Alternative Language Instruction."),
-            "language_instruction_3": F.Text(doc="Alternative Language Instruction."),
+            "discount": tfds_features.Scalar(dtype=np.float32, doc="Discount if provided, default to 1."),
+            "reward": tfds_features.Scalar(dtype=np.float32, doc="Reward if provided, 1 on final step for demos."),
+            "is_first": tfds_features.Scalar(dtype=np.bool_, doc="True on first step of the episode."),
+            "is_last": tfds_features.Scalar(dtype=np.bool_, doc="True on last step of the episode."),
+            "is_terminal": tfds_features.Scalar(dtype=np.bool_, doc="True on last step of the episode if it is a terminal step."),
+            "language_instruction": tfds_features.Text(doc="Language Instruction."),
+            "language_instruction_2": tfds_features.Text(doc="Alternative Language Instruction."),
+            "language_instruction_3": tfds_features.Text(doc="Alternative Language Instruction."),
         }),
-        "episode_metadata": F.FeaturesDict(meta),
+        "episode_metadata": tfds_features.FeaturesDict(meta),
     })
 
 

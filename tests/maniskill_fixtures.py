@@ -22,10 +22,10 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from e2data import geometry as G
+from e2data import geometry
 
 CUBE = np.array([0.0, 0.02, 0.02])  # a fixed world point seen by the hand camera
-T_TCP_HANDCAM = G.make_pose(np.eye(3), [0.0, 0.03, -0.12])  # hand camera 12 cm behind the TCP, looking along its z
+T_TCP_HANDCAM = geometry.make_pose(np.eye(3), [0.0, 0.03, -0.12])  # hand camera 12 cm behind the TCP, looking along its z
 AXIS_LEN = 0.1
 
 
@@ -36,7 +36,7 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     x = np.cross(z, up)
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
-    return G.make_pose(np.stack([x, y, z], axis=1), eye)
+    return geometry.make_pose(np.stack([x, y, z], axis=1), eye)
 
 
 @dataclass
@@ -56,11 +56,11 @@ def make_truth(T: int = 6, seed: int = 0, size=(128, 128), hand_size=(96, 96)) -
     # TCP z pointing down onto the table, with a yaw and a tilt that change over time (quaternion order matters)
     rot = (Rotation.from_euler("z", (0.3 + 0.8 * s)[:, None]) * Rotation.from_euler("x", (np.pi + 0.15 * s)[:, None])
            * Rotation.from_euler("y", (0.2 * s)[:, None]))
-    tcp = G.make_pose(rot.as_matrix(), pos)
+    tcp = geometry.make_pose(rot.as_matrix(), pos)
     fingers = np.stack([0.04 - 0.035 * s, 0.04 - 0.035 * s], axis=1)
     actions = np.concatenate([rng.uniform(-0.5, 0.5, (T, 6)), np.linspace(1, -1, T)[:, None]], axis=1)
     W, H = size
-    base_K = G.K_from_fovy(90.0, W, H)  # ManiSkill base_camera: fovy pi/2 -> f = H/2
+    base_K = geometry.K_from_fovy(90.0, W, H)  # ManiSkill base_camera: fovy pi/2 -> f = H/2
     base_pose = np.broadcast_to(look_at([0.3, 0.0, 0.6], [-0.1, 0.0, 0.1]), (T + 1, 4, 4)).copy()
     hw, hh = hand_size
     hand_K = np.array([[50.0, 0, hw / 2 - 0.5], [0, 52.0, hh / 2 + 1.0], [0, 0, 1]])
@@ -80,13 +80,13 @@ def render(truth: Truth, cam: str, t: int) -> np.ndarray:
     W, H = c["size"]
     img = np.full((H, W, 3), 30, np.uint8)
     if cam == "base_camera":
-        uv, _ = G.project(c["K"], c["pose"][t], truth.tcp[t, :3, 3])
-        tip = G.transform_points(truth.tcp[t], np.array([0, 0, AXIS_LEN]))
-        uv2, _ = G.project(c["K"], c["pose"][t], tip)
+        uv, _ = geometry.project(c["K"], c["pose"][t], truth.tcp[t, :3, 3])
+        tip = geometry.transform_points(truth.tcp[t], np.array([0, 0, AXIS_LEN]))
+        uv2, _ = geometry.project(c["K"], c["pose"][t], tip)
         _dot(img, uv2, (0, 255, 0))
         _dot(img, uv, (255, 255, 255))
     else:
-        uv, _ = G.project(c["K"], c["pose"][t], CUBE)
+        uv, _ = geometry.project(c["K"], c["pose"][t], CUBE)
         _dot(img, uv, (255, 255, 255))
     return img
 
@@ -94,7 +94,7 @@ def render(truth: Truth, cam: str, t: int) -> np.ndarray:
 def depth_m(truth: Truth, cam: str, t: int) -> float:
     """The fixture's depth value (the same at every pixel): the TCP's depth in that camera, metres."""
     c = truth.cams[cam]
-    return float(G.transform_points(G.inv(c["pose"][t]), truth.tcp[t, :3, 3])[2])
+    return float(geometry.transform_points(geometry.inv(c["pose"][t]), truth.tcp[t, :3, 3])[2])
 
 
 def dot_centre(img: np.ndarray, color: str = "white") -> np.ndarray:
@@ -143,9 +143,9 @@ def write_h5(path, episodes: int = 2, T: int = 6, env_id: str = "PickCube-v1", c
             g.create_dataset("obs/agent/qpos", data=qpos.astype(np.float32))
             g.create_dataset("obs/agent/qvel", data=np.zeros_like(qpos, dtype=np.float32))
             for cam, c in tr.cams.items():
-                extr = G.inv(c["pose"])
+                extr = geometry.inv(c["pose"])
                 extr = extr if cv_as_4x4 else extr[:, :3, :]
-                gl = c["pose"] if i in corrupt_gl else G.opencv_to_opengl(c["pose"])
+                gl = c["pose"] if i in corrupt_gl else geometry.opencv_to_opengl(c["pose"])
                 p = f"obs/{param_grp}/{cam}"
                 g.create_dataset(f"{p}/extrinsic_cv", data=extr.astype(np.float32))
                 g.create_dataset(f"{p}/cam2world_gl", data=gl.astype(np.float32))
@@ -178,34 +178,34 @@ def rlds_features(encoding: str = "png"):
     """The feature spec of maniskill_dataset_converted_externally_to_rlds 0.1.0 (TFDS catalogue)."""
     import tensorflow_datasets as tfds
 
-    F = tfds.features
+    tfds_features = tfds.features
     S = RLDS_SIZE
     f32 = np.float32
     obs = {
-        "base_pose": F.Tensor(shape=(7,), dtype=f32),
-        "depth": F.Image(shape=(S, S, 1), dtype=np.uint16, encoding_format="png"),
-        "image": F.Image(shape=(S, S, 3), dtype=np.uint8, encoding_format=encoding),
-        "main_camera_cam2world_gl": F.Tensor(shape=(4, 4), dtype=f32),
-        "main_camera_extrinsic_cv": F.Tensor(shape=(4, 4), dtype=f32),
-        "main_camera_intrinsic_cv": F.Tensor(shape=(3, 3), dtype=f32),
-        "state": F.Tensor(shape=(18,), dtype=f32),
-        "target_object_or_part_final_pose": F.Tensor(shape=(7,), dtype=f32),
-        "target_object_or_part_final_pose_valid": F.Tensor(shape=(7,), dtype=np.uint8),
-        "target_object_or_part_initial_pose": F.Tensor(shape=(7,), dtype=f32),
-        "target_object_or_part_initial_pose_valid": F.Tensor(shape=(7,), dtype=np.uint8),
-        "tcp_pose": F.Tensor(shape=(7,), dtype=f32),
-        "wrist_camera_cam2world_gl": F.Tensor(shape=(4, 4), dtype=f32),
-        "wrist_camera_extrinsic_cv": F.Tensor(shape=(4, 4), dtype=f32),
-        "wrist_camera_intrinsic_cv": F.Tensor(shape=(3, 3), dtype=f32),
-        "wrist_depth": F.Image(shape=(S, S, 1), dtype=np.uint16, encoding_format="png"),
-        "wrist_image": F.Image(shape=(S, S, 3), dtype=np.uint8, encoding_format=encoding),
+        "base_pose": tfds_features.Tensor(shape=(7,), dtype=f32),
+        "depth": tfds_features.Image(shape=(S, S, 1), dtype=np.uint16, encoding_format="png"),
+        "image": tfds_features.Image(shape=(S, S, 3), dtype=np.uint8, encoding_format=encoding),
+        "main_camera_cam2world_gl": tfds_features.Tensor(shape=(4, 4), dtype=f32),
+        "main_camera_extrinsic_cv": tfds_features.Tensor(shape=(4, 4), dtype=f32),
+        "main_camera_intrinsic_cv": tfds_features.Tensor(shape=(3, 3), dtype=f32),
+        "state": tfds_features.Tensor(shape=(18,), dtype=f32),
+        "target_object_or_part_final_pose": tfds_features.Tensor(shape=(7,), dtype=f32),
+        "target_object_or_part_final_pose_valid": tfds_features.Tensor(shape=(7,), dtype=np.uint8),
+        "target_object_or_part_initial_pose": tfds_features.Tensor(shape=(7,), dtype=f32),
+        "target_object_or_part_initial_pose_valid": tfds_features.Tensor(shape=(7,), dtype=np.uint8),
+        "tcp_pose": tfds_features.Tensor(shape=(7,), dtype=f32),
+        "wrist_camera_cam2world_gl": tfds_features.Tensor(shape=(4, 4), dtype=f32),
+        "wrist_camera_extrinsic_cv": tfds_features.Tensor(shape=(4, 4), dtype=f32),
+        "wrist_camera_intrinsic_cv": tfds_features.Tensor(shape=(3, 3), dtype=f32),
+        "wrist_depth": tfds_features.Image(shape=(S, S, 1), dtype=np.uint16, encoding_format="png"),
+        "wrist_image": tfds_features.Image(shape=(S, S, 3), dtype=np.uint8, encoding_format=encoding),
     }
-    return F.FeaturesDict({
-        "episode_metadata": F.FeaturesDict({"episode_id": F.Text(), "file_path": F.Text()}),
-        "steps": F.Dataset({
-            "action": F.Tensor(shape=(7,), dtype=f32), "discount": F.Scalar(dtype=f32), "is_first": np.bool_,
-            "is_last": np.bool_, "is_terminal": np.bool_, "language_embedding": F.Tensor(shape=(512,), dtype=f32),
-            "language_instruction": F.Text(), "observation": F.FeaturesDict(obs), "reward": F.Scalar(dtype=f32)}),
+    return tfds_features.FeaturesDict({
+        "episode_metadata": tfds_features.FeaturesDict({"episode_id": tfds_features.Text(), "file_path": tfds_features.Text()}),
+        "steps": tfds_features.Dataset({
+            "action": tfds_features.Tensor(shape=(7,), dtype=f32), "discount": tfds_features.Scalar(dtype=f32), "is_first": np.bool_,
+            "is_last": np.bool_, "is_terminal": np.bool_, "language_embedding": tfds_features.Tensor(shape=(512,), dtype=f32),
+            "language_instruction": tfds_features.Text(), "observation": tfds_features.FeaturesDict(obs), "reward": tfds_features.Scalar(dtype=f32)}),
     })
 
 
@@ -223,8 +223,8 @@ def _rlds_episode(tr: Truth, name: str, instruction: str) -> dict:
             o[f"target_object_or_part_{k}_pose_valid"] = np.zeros(7, np.uint8)
         for cam, c in tr.cams.items():
             pre = rename[cam]
-            o[f"{pre}_extrinsic_cv"] = G.inv(c["pose"][t]).astype(np.float32)
-            o[f"{pre}_cam2world_gl"] = G.opencv_to_opengl(c["pose"][t]).astype(np.float32)
+            o[f"{pre}_extrinsic_cv"] = geometry.inv(c["pose"][t]).astype(np.float32)
+            o[f"{pre}_cam2world_gl"] = geometry.opencv_to_opengl(c["pose"][t]).astype(np.float32)
             o[f"{pre}_intrinsic_cv"] = c["K"].astype(np.float32)
             img = render(tr, cam, t)
             o["image" if cam == "base_camera" else "wrist_image"] = img

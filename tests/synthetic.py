@@ -3,7 +3,7 @@
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from e2data import geometry as G
+from e2data import geometry
 from e2data.episode import Camera, Episode
 
 
@@ -13,18 +13,18 @@ def synthetic_episode(T=12, seed=0, cams=("front", "wrist"), size=(32, 24), sour
     t = np.linspace(0, 1, T)
     pos = np.stack([0.5 + 0.1 * t, 0.1 * np.sin(3 * t), 0.3 - 0.1 * t], axis=1)
     rot = Rotation.from_rotvec(np.stack([np.pi + 0 * t, 0.2 * t, 0.1 * t], axis=1)).as_matrix()
-    ee = G.make_pose(rot, pos)
-    K = G.K_from_fovy(60, W, H)
+    ee = geometry.make_pose(rot, pos)
+    K = geometry.K_from_fovy(60, W, H)
     cameras = {}
     for name in cams:
         if name == "wrist":
-            T_ee_cam = G.make_pose(np.eye(3), [0, 0.05, -0.05])
+            T_ee_cam = geometry.make_pose(np.eye(3), [0, 0.05, -0.05])
             pose = ee @ T_ee_cam
         else:  # looking at the workspace from 1.5 m in front, OpenCV axes
             z = np.array([-1.0, 0, -0.3]); z /= np.linalg.norm(z)
             x = np.cross(z, [0, 0, 1.0]); x /= np.linalg.norm(x)
             y = np.cross(z, x)
-            pose = G.make_pose(np.stack([x, y, z], axis=1), [2.0, 0, 0.75])
+            pose = geometry.make_pose(np.stack([x, y, z], axis=1), [2.0, 0, 0.75])
         yy, xx = np.mgrid[0:H, 0:W]
         base = np.stack([xx * 255 / W, yy * 255 / H, (xx + yy) * 127 / (W + H)], axis=-1)
         rgb = np.clip(base[None] + rng.integers(0, 40, size=(T, 1, 1, 3)), 0, 255).astype(np.uint8)

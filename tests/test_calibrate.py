@@ -15,14 +15,14 @@ from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
 
 import e2data
-from e2data import geometry as G
-from e2data.calibration import frames as F
-from e2data.calibration import gates as Q
-from e2data.calibration import handeye as HE
+from e2data import geometry
+from e2data.calibration import frames
+from e2data.calibration import gates
+from e2data.calibration import handeye
 from e2data.calibration import pnp, sfm
-from e2data.calibration import synthetic as S
+from e2data.calibration import synthetic
 from e2data.cli import app
-from e2data.store import calibrations as CAL
+from e2data.store import calibrations
 from e2data.store.writer import RunInfo, StoreWriter
 from e2data.validate import validate_store
 
@@ -32,7 +32,7 @@ ROT_TOL_DEG, TRANS_TOL_MM = 0.5, 10.0
 
 def err(T, T_true):
     """(rotation error deg, translation error mm) between two poses."""
-    return (float(np.degrees(G.rotation_angle(T[:3, :3], T_true[:3, :3]))),
+    return (float(np.degrees(geometry.rotation_angle(T[:3, :3], T_true[:3, :3]))),
             float(np.linalg.norm(T[:3, 3] - T_true[:3, 3]) * 1000.0))
 
 
@@ -50,63 +50,63 @@ def cli_json(*args):
 # ------------------------------------------------------------------ pure math
 def _poses(ee, X, Y, s):
     """SfM-frame T_cam_world consistent with T_base_ee X = Y S_s(T_world_cam)."""
-    T_wc = G.inv(Y) @ (ee @ X)
+    T_wc = geometry.inv(Y) @ (ee @ X)
     T_wc[:, :3, 3] /= s
-    return G.inv(T_wc)
+    return geometry.inv(T_wc)
 
 
 def test_handeye_recovers_mount_world_and_scale_from_noisy_poses():
-    ee = S.trajectory(40)
-    X = S.WRIST_MOUNT
-    Y = G.make_pose(Rotation.from_euler("xyz", [30, -70, 110], degrees=True).as_matrix(), [0.3, -0.2, 0.5])
+    ee = synthetic.trajectory(40)
+    X = synthetic.WRIST_MOUNT
+    Y = geometry.make_pose(Rotation.from_euler("xyz", [30, -70, 110], degrees=True).as_matrix(), [0.3, -0.2, 0.5])
     Tcw = _poses(ee, X, Y, 0.37)
-    he = HE.solve(ee, Tcw)
+    he = handeye.solve(ee, Tcw)
     assert he.scale == pytest.approx(0.37, rel=1e-9)
     assert max(err(he.X, X)) < 1e-6 and max(err(he.Y, Y)) < 1e-6
     # the robot's poses carry 0.5 mm / 0.05 deg noise per axis
     rng = np.random.default_rng(0)
-    noise = G.make_pose(Rotation.from_rotvec(rng.normal(0, np.radians(0.05), (40, 3))).as_matrix(), rng.normal(0, 5e-4, (40, 3)))
-    he = HE.solve(ee @ noise, Tcw)
+    noise = geometry.make_pose(Rotation.from_rotvec(rng.normal(0, np.radians(0.05), (40, 3))).as_matrix(), rng.normal(0, 5e-4, (40, 3)))
+    he = handeye.solve(ee @ noise, Tcw)
     r, t = err(he.X, X)
     assert r < 0.3 and t < 3.0
-    assert Q.handeye(he, Q.Gates()) is None
+    assert gates.handeye(he, gates.Gates()) is None
     # a mirrored model (negative scale) fails the gate
-    bad = HE.HandEye(he.X, he.Y, -0.3, he.rot_res_deg, he.trans_res_mm, 0.1, 0.1)
-    assert "broken" in Q.handeye(bad, Q.Gates())
+    bad = handeye.HandEye(he.X, he.Y, -0.3, he.rot_res_deg, he.trans_res_mm, 0.1, 0.1)
+    assert "broken" in gates.handeye(bad, gates.Gates())
 
 
 def test_pure_translation_leaves_the_mount_unobservable_but_known_mount_works():
-    ee = S.trajectory(30, rotate=False)
-    Y = G.make_pose(np.eye(3), [0.1, 0.2, 0.3])
-    Tcw = _poses(ee, S.WRIST_MOUNT, Y, 2.0)
-    assert HE.rotation_diversity_deg(ee)[1] < 1e-6
-    assert "degenerate trajectory" in Q.trajectory(HE.rotation_diversity_deg(ee), Q.Gates())
-    he = HE.solve(ee, Tcw)
+    ee = synthetic.trajectory(30, rotate=False)
+    Y = geometry.make_pose(np.eye(3), [0.1, 0.2, 0.3])
+    Tcw = _poses(ee, synthetic.WRIST_MOUNT, Y, 2.0)
+    assert handeye.rotation_diversity_deg(ee)[1] < 1e-6
+    assert "degenerate trajectory" in gates.trajectory(handeye.rotation_diversity_deg(ee), gates.Gates())
+    he = handeye.solve(ee, Tcw)
     assert he.score() == float("inf")  # nothing to rank: the gate message explains why
-    kn = HE.known_mount(ee @ S.WRIST_MOUNT, Tcw)
+    kn = handeye.known_mount(ee @ synthetic.WRIST_MOUNT, Tcw)
     assert kn.scale == pytest.approx(2.0, rel=1e-9) and max(err(kn.Y, Y)) < 1e-6
-    assert HE.rotation_diversity_deg(S.trajectory(30))[1] > 5.0
+    assert handeye.rotation_diversity_deg(synthetic.trajectory(30))[1] > 5.0
 
 
 def test_frame_selection_follows_motion_and_skips_standstill():
-    ee = S.trajectory(60)
+    ee = synthetic.trajectory(60)
     ee = np.concatenate([ee[:20], np.repeat(ee[20:21], 40, axis=0), ee[20:]])  # 40 steps standing still
-    sel = F.select_wrist(ee, 20)
+    sel = frames.select_wrist(ee, 20)
     assert len(sel) == 20 and np.all(np.diff(sel) > 0)
     assert np.sum((sel > 20) & (sel < 60)) <= 1  # the standstill gets (almost) nothing
-    assert list(F.select_fixed(100, 2)) == [25, 75]
+    assert list(frames.select_fixed(100, 2)) == [25, 75]
 
 
 def test_pnp_recovers_a_fixed_camera_from_an_end_effector_track():
-    ee = S.trajectory(150)
+    ee = synthetic.trajectory(150)
     p = ee[:, :3, 3]
-    K = S.K_centre(50.0, 320, 240)
-    pos, target, _ = S.FIXED_CAMERAS["front"]
+    K = synthetic.K_centre(50.0, 320, 240)
+    pos, target, _ = synthetic.FIXED_CAMERAS["front"]
     z = np.subtract(target, pos) / np.linalg.norm(np.subtract(target, pos))
     x = np.cross(z, [0, 0, 1.0])
     x /= np.linalg.norm(x)
-    T_true = G.make_pose(np.stack([x, np.cross(z, x), z], axis=1), pos)
-    uv, _ = G.project(K, T_true, p)
+    T_true = geometry.make_pose(np.stack([x, np.cross(z, x), z], axis=1), pos)
+    uv, _ = geometry.project(K, T_true, p)
     rng = np.random.default_rng(1)
     uv = uv + rng.normal(0, 0.5, uv.shape)
     uv[::10] += 40.0  # wrong detections
@@ -114,15 +114,15 @@ def test_pnp_recovers_a_fixed_camera_from_an_end_effector_track():
     r = pnp.calibrate_fixed(p, uv, K, 320, 240)
     rot, tr = err(r.T_base_cam, T_true)
     assert rot < ROT_TOL_DEG and tr < TRANS_TOL_MM
-    assert r.inliers >= 120 and Q.pnp(r.inliers, r.detections, r.rms_px, r.track_spread_m, Q.Gates(), r.std_deg, r.std_mm) is None
+    assert r.inliers >= 120 and gates.pnp(r.inliers, r.detections, r.rms_px, r.track_spread_m, gates.Gates(), r.std_deg, r.std_mm) is None
     # unknown focal length: sweep + calibrateCamera
     re = pnp.calibrate_fixed(p, uv, None, 320, 240)
     assert re.K[0, 0] == pytest.approx(K[0, 0], rel=0.03)
     # a straight-line track cannot fix the rotation about it
     line = np.linspace([0.0, -0.1, 0.3], [0.0, 0.1, 0.3], 50)
-    uvl, _ = G.project(K, T_true, line)
+    uvl, _ = geometry.project(K, T_true, line)
     rl = pnp.calibrate_fixed(line, uvl + rng.normal(0, 0.5, uvl.shape), K, 320, 240)
-    msg = Q.pnp(rl.inliers, rl.detections, rl.rms_px, rl.track_spread_m, Q.Gates(), rl.std_deg, rl.std_mm)
+    msg = gates.pnp(rl.inliers, rl.detections, rl.rms_px, rl.track_spread_m, gates.Gates(), rl.std_deg, rl.std_mm)
     assert "nearly a line" in msg
 
 
@@ -130,10 +130,10 @@ def test_pnp_recovers_a_fixed_camera_from_an_end_effector_track():
 @pytest.fixture(scope="module")
 def scene():
     """30 steps of a rotating hand and 12 steps of pure translation, rendered once."""
-    sc = S.make_scene(320, 240)
+    sc = synthetic.make_scene(320, 240)
     try:
-        ep, truth = S.record(sc, S.trajectory(30))
-        ep_t, _ = S.record(sc, S.trajectory(12, rotate=False))
+        ep, truth = synthetic.record(sc, synthetic.trajectory(30))
+        ep_t, _ = synthetic.record(sc, synthetic.trajectory(12, rotate=False))
     finally:
         sc.close()
     return ep, truth, ep_t
@@ -178,7 +178,7 @@ def test_scene_calibration_removed_then_recovered(scene, tmp_path):
     assert not e2data.open_store(path).episode(1).cameras["wrist"].calibrated
     cams = r["cameras"]
     assert all(c["ok"] for c in cams.values()), cams
-    rot, tr = err(np.array(cams["wrist"]["T_ee_cam"]), S.WRIST_MOUNT)
+    rot, tr = err(np.array(cams["wrist"]["T_ee_cam"]), synthetic.WRIST_MOUNT)
     assert rot < ROT_TOL_DEG and tr < TRANS_TOL_MM, (rot, tr)
     for c in ("front", "side"):
         rot, tr = err(np.array(cams[c]["T_base_cam"]), truth[c][0])
@@ -190,7 +190,7 @@ def test_scene_calibration_removed_then_recovered(scene, tmp_path):
     assert len(s.episode(1).cameras["front"].pose) == len(ep_t)
     for c, cam in e.cameras.items():
         assert cam.calibrated and cam.calibration["version"] == "v001"
-        rot = np.degrees(G.rotation_angle(cam.pose[:, :3, :3], truth[c][:, :3, :3])).max()
+        rot = np.degrees(geometry.rotation_angle(cam.pose[:, :3, :3], truth[c][:, :3, :3])).max()
         tr = np.linalg.norm(cam.pose[:, :3, 3] - truth[c][:, :3, 3], axis=1).max() * 1000
         assert rot < ROT_TOL_DEG and tr < TRANS_TOL_MM
         seg = s.root[f"segments/{e.segment}/cameras/{c}/pose"]
@@ -218,18 +218,18 @@ def test_wrong_focal_is_rejected_and_estimate_recovers_it(scene, tmp_path):
     res = cli("--store", path, "--episode", 0, "--wrist", "wrist", "--fixed", "front,side", "--frames", 30, "--write")
     assert res.exit_code == 1
     assert "wrist: hand-eye residual" in res.output and "nothing written" in res.output
-    assert CAL.list_versions(e2data.open_store(path).root) == []
+    assert calibrations.list_versions(e2data.open_store(path).root) == []
     # --intrinsics estimate: the focal sweep finds the true focal length (the wrong K only seeds nothing but cx, cy)
     res, r = cli_json("--store", path, "--episode", 0, "--wrist", "wrist", "--fixed", "front,side", "--frames", 30,
                       "--intrinsics", "estimate", "--write")
     assert res.exit_code == 0, res.output
     cams = r["cameras"]
-    f_true = {"wrist": S.K_centre(S.WRIST_FOVY, 320, 240)[0, 0], "front": S.K_centre(50, 320, 240)[0, 0]}
+    f_true = {"wrist": synthetic.K_centre(synthetic.WRIST_FOVY, 320, 240)[0, 0], "front": synthetic.K_centre(50, 320, 240)[0, 0]}
     f_true["side"] = f_true["front"]
     for c, d in cams.items():
         assert d["ok"] and d["focal_estimated"]
         assert d["focal_px"] == pytest.approx(f_true[c], rel=0.02), c
-    rot, tr = err(np.array(cams["wrist"]["T_ee_cam"]), S.WRIST_MOUNT)
+    rot, tr = err(np.array(cams["wrist"]["T_ee_cam"]), synthetic.WRIST_MOUNT)
     assert rot < ROT_TOL_DEG and tr < TRANS_TOL_MM
     for c in ("front", "side"):
         rot, tr = err(np.array(cams[c]["T_base_cam"]), truth[c][0])
@@ -245,7 +245,7 @@ def test_pure_translation_is_rejected_and_not_written(scene, tmp_path):
     res = cli("--store", path, "--episode", 0, "--wrist", "wrist", "--fixed", "front", "--write")
     assert res.exit_code == 1
     assert "wrist: degenerate trajectory" in res.output and "front: needs the wrist reconstruction" in res.output
-    assert CAL.list_versions(e2data.open_store(path).root) == []
+    assert calibrations.list_versions(e2data.open_store(path).root) == []
 
 
 def test_user_mistakes_are_one_line(scene, tmp_path):
@@ -268,22 +268,22 @@ def test_metaworld_converted_store_is_rejected_with_reasons(metaworld_store, tmp
     path = tmp_path / "mw.zarr"
     shutil.copytree(metaworld_store, path)
     ep = e2data.open_store(path).episode(0)
-    dets = {c: G.project(ep.cameras[c].K, ep.cameras[c].pose, ep.ee_pose[:, :3, 3])[0] for c in ("corner", "corner2")}
+    dets = {c: geometry.project(ep.cameras[c].K, ep.cameras[c].pose, ep.ee_pose[:, :3, 3])[0] for c in ("corner", "corner2")}
     np.savez(tmp_path / "det.npz", **{f"0/{c}": v for c, v in dets.items()})
     res = cli("--store", path, "--episode", 0, "--wrist", "gripperPOV", "--fixed", "corner,corner2",
               "--detections", tmp_path / "det.npz", "--write")
     assert res.exit_code == 1
     assert "gripperPOV: degenerate trajectory" in res.output
     assert "corner: the end-effector track is nearly a line" in res.output
-    assert CAL.list_versions(e2data.open_store(path).root) == []
+    assert calibrations.list_versions(e2data.open_store(path).root) == []
 
 
 def test_metaworld_scene_wrist_perturbed_then_recovered(tmp_path):
     """Real Meta-world renders with the hand rotating and the wrist camera rigidly on the hand: a store with
     a perturbed wrist calibration is recovered (--compare sees the perturbation, --write fixes it)."""
-    ep, X = S.metaworld_rotating(steps=30, size=240)
+    ep, X = synthetic.metaworld_rotating(steps=30, size=240)
     X_true = X[0]
-    dP = G.make_pose(Rotation.from_euler("xyz", [2.0, -1.5, 1.0], degrees=True).as_matrix(), [0.02, -0.015, 0.01])
+    dP = geometry.make_pose(Rotation.from_euler("xyz", [2.0, -1.5, 1.0], degrees=True).as_matrix(), [0.02, -0.015, 0.01])
     ep.cameras["gripperPOV"].T_base_cam = ep.ee_pose @ X_true @ dP  # a wrong mount
     path = str(tmp_path / "mwrot.zarr")
     StoreWriter(path, RunInfo("metaworld", "rotating-hand")).write(ep, "rot-0", 0)
@@ -297,7 +297,7 @@ def test_metaworld_scene_wrist_perturbed_then_recovered(tmp_path):
     assert abs(d["compare"]["rot_deg"] - p_rot) < ROT_TOL_DEG and abs(d["compare"]["trans_mm"] - p_tr) < TRANS_TOL_MM
     s = e2data.open_store(path)
     cam = s.episode(0).cameras["gripperPOV"]
-    X_rec = G.inv(s.episode(0).ee_pose) @ cam.pose
+    X_rec = geometry.inv(s.episode(0).ee_pose) @ cam.pose
     for k in (0, -1):
         rot, tr = err(X_rec[k], X_true)
         assert rot < ROT_TOL_DEG and tr < TRANS_TOL_MM

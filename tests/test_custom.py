@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import yaml
 
-from e2data import geometry as G
+from e2data import geometry
 from e2data import open_store
 from e2data.converters import make_converter
 from e2data.converters.custom import SPECS_DIR
@@ -32,10 +32,10 @@ CUBE_PX = 5.0  # cube centre projection vs the centroid of its visible pixels (w
 @pytest.fixture(scope="session")
 def ur5_root(tmp_path_factory):
     pytest.importorskip("robosuite", reason="the UR5e simulation needs robosuite (the libero extra)")
-    import ur5_fixtures as U
+    import ur5_fixtures
 
     root = tmp_path_factory.mktemp("ur5") / "recordings"
-    U.write_ur5_recordings(root, episodes=2, steps=20)
+    ur5_fixtures.write_ur5_recordings(root, episodes=2, steps=20)
     return root
 
 
@@ -47,32 +47,32 @@ def convert(root, spec, out, **kw):
 
 def checks(store, root) -> dict:
     """Worst values over all episodes: pose errors vs the simulator, EE-in-gripper fraction, cube pixel error."""
-    import ur5_fixtures as U
+    import ur5_fixtures
 
     out = {"ee_pos": 0.0, "ee_rot": 0.0, "front_pose": 0.0, "wrist_pose": 0.0, "front_in_gripper": 1.0, "cube_px": 0.0,
            "gripper": 0.0, "time": 0.0}
     for i in range(len(store)):
         ep = store.episode(i)
-        tr = U.load_truth(root, Path(ep.metadata["episode_dir"]).name.replace("run_", "episode_"))
+        tr = ur5_fixtures.load_truth(root, Path(ep.metadata["episode_dir"]).name.replace("run_", "episode_"))
         out["ee_pos"] = max(out["ee_pos"], float(np.abs(ep.ee_pose[:, :3, 3] - tr["T_base_tcp"][:, :3, 3]).max()))
-        out["ee_rot"] = max(out["ee_rot"], float(G.rotation_angle(ep.ee_pose[:, :3, :3], tr["T_base_tcp"][:, :3, :3]).max()))
+        out["ee_rot"] = max(out["ee_rot"], float(geometry.rotation_angle(ep.ee_pose[:, :3, :3], tr["T_base_tcp"][:, :3, :3]).max()))
         fc, wc = ep.cameras["front"], ep.cameras["wrist"]
         out["front_pose"] = max(out["front_pose"], float(np.abs(fc.pose - tr["T_base_front"]).max()))
         out["wrist_pose"] = max(out["wrist_pose"], float(np.abs(wc.pose - tr["T_base_wrist"]).max()))
         out["gripper"] = max(out["gripper"], float(np.abs(ep.gripper - tr["openness"]).max()))
-        out["time"] = max(out["time"], float(np.abs(ep.timestamps - np.arange(len(ep)) / U.HZ).max()))
+        out["time"] = max(out["time"], float(np.abs(ep.timestamps - np.arange(len(ep)) / ur5_fixtures.HZ).max()))
         mask_h, mask_w = tr["seg_front_gripper"].shape[1:]
         inside = []
         for t in range(len(ep)):
             m = tr["seg_front_gripper"][t]
             if m.sum() > 50:
-                uv, z = G.project(fc.K[t], fc.pose[t], ep.ee_pose[t, :3, 3])
+                uv, z = geometry.project(fc.K[t], fc.pose[t], ep.ee_pose[t, :3, 3])
                 uv = (uv + 0.5) * np.array([mask_w / fc.width, mask_h / fc.height]) - 0.5  # stored size -> mask size
                 ys, xs = np.nonzero(m)
                 inside.append(bool(z > 0 and xs.min() <= uv[0] <= xs.max() and ys.min() <= uv[1] <= ys.max()))
             c = tr["seg_wrist_cube"][t]
             if c.sum() > 100:
-                uv, z = G.project(wc.K[t], wc.pose[t], tr["cube"][t])
+                uv, z = geometry.project(wc.K[t], wc.pose[t], tr["cube"][t])
                 ys, xs = np.nonzero(c)
                 err = np.linalg.norm(uv - [xs.mean(), ys.mean()]) if z > 0 else np.inf
                 out["cube_px"] = max(out["cube_px"], float(err))
@@ -96,12 +96,12 @@ def ur5_store(ur5_root, tmp_path_factory):
 
 
 def test_shipped_spec_converts_the_ur5_layout(ur5_store, ur5_root):
-    import ur5_fixtures as U
+    import ur5_fixtures
 
     assert_good(checks(ur5_store, ur5_root), pose_tol=1e-9)
     for i in range(2):
         ep = ur5_store.episode(i)
-        tr = U.load_truth(ur5_root, f"episode_{i:06d}")
+        tr = ur5_fixtures.load_truth(ur5_root, f"episode_{i:06d}")
         assert ep.robot == "ur5e_robotiq_2f85" and ep.task == "lift_cube" and ep.language == ["pick up the red cube"]
         assert ep.success is True  # from meta.json: the scripted pick lifts the cube
         np.testing.assert_allclose(ep.cameras["front"].K[0], tr["K_front"])
@@ -120,12 +120,12 @@ def test_shipped_spec_converts_the_ur5_layout(ur5_store, ur5_root):
 
 def _edge_errors(store, root):
     """Mean |stored - pinhole| and |distorted - pinhole| on the pinhole image's edges (front camera)."""
-    import ur5_fixtures as U
+    import ur5_fixtures
 
     und, dist = [], []
     for i in range(len(store)):
         ep = store.episode(i)
-        tr = U.load_truth(root, f"episode_{i:06d}")
+        tr = ur5_fixtures.load_truth(root, f"episode_{i:06d}")
         frames = ep.cameras["front"].rgb.astype(float)
         for t in range(0, len(ep), 4):
             pin, d = tr["pin_front"][t].astype(float), tr["dist_front"][t].astype(float)
@@ -155,7 +155,7 @@ def test_distorted_camera_is_undistorted_to_the_pinhole(ur5_store, ur5_root, tmp
 def test_undistort_optimal_new_K(ur5_root, tmp_path):
     """undistort: optimal puts the frames on OpenCV's new K: the stored frame is then the pinhole render mapped
     by the pure intrinsic change K_new K^-1 (same camera pose)."""
-    import ur5_fixtures as U
+    import ur5_fixtures
 
     spec = yaml.safe_load(SHIPPED.read_text())
     spec["undistort"] = "optimal"
@@ -166,7 +166,7 @@ def test_undistort_optimal_new_K(ur5_root, tmp_path):
     cam = store.episode(0).cameras["front"]
     K = load_calibration(ur5_root / "calibration" / "front.yaml", "fixed", load_spec(SHIPPED).frames).K
     assert "optimal" in cam.calibration["new_K"] and not np.allclose(cam.K[0], K)
-    tr = U.load_truth(ur5_root, "episode_000000")
+    tr = ur5_fixtures.load_truth(ur5_root, "episode_000000")
     H = cam.K[0] @ np.linalg.inv(K)
     t = 10
     want = cv2.warpPerspective(tr["pin_front"][t], H, (cam.width, cam.height), flags=cv2.INTER_LINEAR)
@@ -179,12 +179,12 @@ def test_undistort_optimal_new_K(ur5_root, tmp_path):
 # ----------------------------------------------------------------------------------------- other conventions
 @pytest.fixture(scope="module")
 def variants(ur5_root, tmp_path_factory):
-    import ur5_fixtures as U
+    import ur5_fixtures
 
     base = tmp_path_factory.mktemp("variants")
     out = {}
-    for v in U.POSE_VARIANTS:
-        spec = U.write_variant(ur5_root, base / v, v)
+    for v in ur5_fixtures.POSE_VARIANTS:
+        spec = ur5_fixtures.write_variant(ur5_root, base / v, v)
         (base / v / "truth").symlink_to(ur5_root / "truth")
         out[v] = (base / v, spec)
     return out
@@ -239,8 +239,8 @@ def test_flipped_convention_fails_the_check(flip, variants, ur5_root, tmp_path):
         f = root / "calibration" / "front.yaml"
         cal = yaml.safe_load(f.read_text())
         e = cal.pop("extrinsics")
-        T = G.pose_from_pos_quat_xyzw(np.array(e["translation"]), np.array(e["rotation_quat_xyzw"]))
-        cal["extrinsics"] = {"parent_frame": "base_link", "T_parent_cam": G.inv(T).tolist()}
+        T = geometry.pose_from_pos_quat_xyzw(np.array(e["translation"]), np.array(e["rotation_quat_xyzw"]))
+        cal["extrinsics"] = {"parent_frame": "base_link", "T_parent_cam": geometry.inv(T).tolist()}
         f.write_text(yaml.safe_dump(cal))
         flipped = spec
     else:
@@ -305,9 +305,9 @@ def test_shipped_spec_is_valid_and_documented():
 
 
 def _camera_yaml(tmp_path, **extra):
-    import ur5_fixtures as U
+    import ur5_fixtures
 
-    d = U.camera_info("c", np.array([[100.0, 0, 31.5], [0, 101.0, 23.5], [0, 0, 1]]), (64, 48), [0.1, -0.02, 0, 0, 0], extra)
+    d = ur5_fixtures.camera_info("c", np.array([[100.0, 0, 31.5], [0, 101.0, 23.5], [0, 0, 1]]), (64, 48), [0.1, -0.02, 0, 0, 0], extra)
     p = tmp_path / "c.yaml"
     p.write_text(yaml.safe_dump(d))
     return p
@@ -316,7 +316,7 @@ def _camera_yaml(tmp_path, **extra):
 def test_calibration_formats(tmp_path):
     K = np.array([[100.0, 0, 31.5], [0, 101.0, 23.5], [0, 0, 1]])
     D = [0.1, -0.02, 0.0, 0.0, 0.0]
-    T = G.pose_from_pos_rotvec(np.array([0.5, 0.1, 0.6]), np.array([2.0, 0.3, 0.1]))
+    T = geometry.pose_from_pos_rotvec(np.array([0.5, 0.1, 0.6]), np.array([2.0, 0.3, 0.1]))
     ref = load_calibration(_camera_yaml(tmp_path, T_base_cam=T.tolist()), "fixed", {})
     np.testing.assert_allclose(ref.K, K)
     np.testing.assert_allclose(ref.D, D)
@@ -344,8 +344,8 @@ def test_calibration_formats(tmp_path):
     np.testing.assert_allclose(c.D, D)
     np.testing.assert_allclose(c.T_parent_cam, T)
     # extrinsics block with a quaternion and a named frame
-    q = G.pose_to_pos_quat_xyzw(T)[1]
-    frames = {"base_link": G.pose_from_pos_rotvec(np.zeros(3), np.array([0, 0, np.pi]))}
+    q = geometry.pose_to_pos_quat_xyzw(T)[1]
+    frames = {"base_link": geometry.pose_from_pos_rotvec(np.zeros(3), np.array([0, 0, np.pi]))}
     c = load_calibration(_camera_yaml(tmp_path, extrinsics={"parent_frame": "base_link", "translation": T[:3, 3].tolist(),
                                                              "rotation_quat_xyzw": q.tolist()}), "fixed", frames)
     assert c.parent == "base_link"

@@ -23,9 +23,9 @@ import pytest
 pytest.importorskip("tensorflow_datasets")
 
 sys.path.insert(0, str(Path(__file__).parent))
-import droid_fixtures as F  # noqa: E402
+import droid_fixtures  # noqa: E402
 
-from e2data import geometry as G  # noqa: E402
+from e2data import geometry  # noqa: E402
 from e2data import open_store  # noqa: E402
 from e2data.converters import make_converter  # noqa: E402
 from e2data.pipeline import run_conversion  # noqa: E402
@@ -53,9 +53,9 @@ def _by_source(store_path):
 @pytest.fixture(scope="module")
 def droid101(tmp_path_factory):
     root = tmp_path_factory.mktemp("droid101")
-    eps = [e.build() for e in F.standard_episodes()]
-    data = F.write_droid_rlds(root / "tfds", eps, version="1.0.1", name="droid", num_shards=2)
-    release = F.standard_release(root / "release", eps)
+    eps = [e.build() for e in droid_fixtures.standard_episodes()]
+    data = droid_fixtures.write_droid_rlds(root / "tfds", eps, version="1.0.1", name="droid", num_shards=2)
+    release = droid_fixtures.standard_release(root / "release", eps)
     store = root / "store.zarr"
     report, errors = _convert(data, store, calibration_dir=str(release))
     assert report.written == len(eps) and not errors, errors
@@ -67,7 +67,7 @@ def _view(d, name):
     return d.views[d.eps[name].rel_path]
 
 
-def _kept(ep: F.FixtureEpisode) -> np.ndarray:
+def _kept(ep: droid_fixtures.FixtureEpisode) -> np.ndarray:
     return np.array([t for t in range(ep.T) if not (ep.name == "idle" and 5 <= t < 9)])
 
 
@@ -118,10 +118,10 @@ def _centroid_errors(v, ep, cam_name, colour):
     errs = []
     for t in range(len(v)):
         target = v.ee_pose[t, :3, 3] if colour == "red" else ep.wrist_target
-        uv, z = G.project(cam.K[t], cam.pose[t], target)
-        if z <= 0 or not (8 < uv[0] < F.W - 8 and 8 < uv[1] < F.H - 8):
+        uv, z = geometry.project(cam.K[t], cam.pose[t], target)
+        if z <= 0 or not (8 < uv[0] < droid_fixtures.W - 8 and 8 < uv[1] < droid_fixtures.H - 8):
             continue
-        m = F.marker_centroid(cam.frame(t), colour)
+        m = droid_fixtures.marker_centroid(cam.frame(t), colour)
         assert m is not None, f"{ep.name}/{cam_name} step {t}: no marker where the end-effector projects"
         errs.append(float(np.hypot(m[0] - uv[0], m[1] - uv[1])))
     return np.array(errs)
@@ -151,11 +151,11 @@ def test_improved_calibration_wins_and_serials_sorted(droid101):
     assert c2.calibration["pose"].startswith("cam2base_extrinsic_superset.json")
     assert c1.calibration["quality"]["quality_metric"] == 0.93
     # camera_serials.json lists this episode's exterior cameras unsorted; RLDS image 1 is the lower serial.
-    assert c1.calibration["serial"] == F.SERIAL_EXT_A and c2.calibration["serial"] == F.SERIAL_EXT_B
+    assert c1.calibration["serial"] == droid_fixtures.SERIAL_EXT_A and c2.calibration["serial"] == droid_fixtures.SERIAL_EXT_B
     # The noisy metadata pose would not project onto the marker.
-    noisy = F.from6(ep.ext_meta["ext1"])
-    uv, _ = G.project(c1.K[0], noisy, v.ee_pose[0, :3, 3])
-    m = F.marker_centroid(c1.frame(0))
+    noisy = droid_fixtures.from6(ep.ext_meta["ext1"])
+    uv, _ = geometry.project(c1.K[0], noisy, v.ee_pose[0, :3, 3])
+    m = droid_fixtures.marker_centroid(c1.frame(0))
     assert np.hypot(*(np.array(m) - uv)) > 3.0
     plain = _view(droid101, "plain").cameras["exterior_image_1_left"]
     assert plain.calibration["pose"].startswith("rlds episode_metadata/extrinsics_exterior_cam_1")
@@ -166,9 +166,9 @@ def test_wrist_camera_follows_the_hand(droid101):
         v, ep = _view(droid101, name), droid101.eps[name]
         cam = v.cameras["wrist_image_left"]
         assert cam.wrist and cam.calibrated
-        truth = ep.T_base_ee()[_kept(ep)] @ F.T_EE_WRIST
+        truth = ep.T_base_ee()[_kept(ep)] @ droid_fixtures.T_EE_WRIST
         np.testing.assert_allclose(cam.pose, truth, atol=1e-5)
-        np.testing.assert_allclose(np.array(cam.calibration["T_flange_cam"]), F.T_EE_WRIST, atol=1e-5)
+        np.testing.assert_allclose(np.array(cam.calibration["T_flange_cam"]), droid_fixtures.T_EE_WRIST, atol=1e-5)
         errs = _centroid_errors(v, ep, "wrist_image_left", "green")
         assert len(errs) >= 0.8 * len(v) and errs.max() < 0.15, (name, errs)
 
@@ -176,8 +176,8 @@ def test_wrist_camera_follows_the_hand(droid101):
 def test_intrinsics_in_both_shapes_scaled_pixel_centre_exact(droid101):
     for name in ("plain", "improved"):  # list shape, dict shape with cameraMatrix/width/height
         v = _view(droid101, name)
-        for cam_name, (fx, cx, fy, cy) in (("exterior_image_1_left", F.K_EXT_A), ("exterior_image_2_left", F.K_EXT_B),
-                                            ("wrist_image_left", F.K_WRIST)):
+        for cam_name, (fx, cx, fy, cy) in (("exterior_image_1_left", droid_fixtures.K_EXT_A), ("exterior_image_2_left", droid_fixtures.K_EXT_B),
+                                            ("wrist_image_left", droid_fixtures.K_WRIST)):
             cam = v.cameras[cam_name]
             want = np.array([[fx / 4, 0, (cx + 0.5) / 4 - 0.5], [0, fy / 4, (cy + 0.5) / 4 - 0.5], [0, 0, 1]])
             np.testing.assert_allclose(cam.K[0], want, atol=1e-12)
@@ -262,11 +262,11 @@ def test_tcp_offset_moves_the_end_effector_along_flange_z(droid101, tmp_path):
 
 # --------------------------------------------------------------------------- 1.0.0 / droid_100 metadata
 def test_droid_100_metadata_without_extrinsics(tmp_path):
-    eps = [F.FixtureEpisode("a", T=10, seed=11, timestamp_dir="Mon_Jan__1_10:00:01_2024").build(),
-           F.FixtureEpisode("b", T=10, seed=12, language=("", "", ""), timestamp_dir="Mon_Jan__1_10:00:02_2024").build(),
-           F.FixtureEpisode("c", T=10, seed=13, timestamp_dir="Mon_Jan__1_10:00:03_2024").build()]
-    data = F.write_droid_rlds(tmp_path / "tfds", eps, version="1.0.0", name="droid_100", num_shards=1)
-    rel = F.write_release(tmp_path / "release", eps, improved={"c": "ext1"},
+    eps = [droid_fixtures.FixtureEpisode("a", T=10, seed=11, timestamp_dir="Mon_Jan__1_10:00:01_2024").build(),
+           droid_fixtures.FixtureEpisode("b", T=10, seed=12, language=("", "", ""), timestamp_dir="Mon_Jan__1_10:00:02_2024").build(),
+           droid_fixtures.FixtureEpisode("c", T=10, seed=13, timestamp_dir="Mon_Jan__1_10:00:03_2024").build()]
+    data = droid_fixtures.write_droid_rlds(tmp_path / "tfds", eps, version="1.0.0", name="droid_100", num_shards=1)
+    rel = droid_fixtures.write_release(tmp_path / "release", eps, improved={"c": "ext1"},
                           language={"b": ("put the cup away", "", "stow the cup")})
     out = tmp_path / "s.zarr"
     report, errors = _convert(data, out, calibration_dir=str(rel))

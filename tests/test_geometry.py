@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from e2data import geometry as G
+from e2data import geometry
 
 seeds = st.integers(0, 2**32 - 1)
 
@@ -14,7 +14,7 @@ seeds = st.integers(0, 2**32 - 1)
 def rand_pose(rng, n=None, scale=1.0):
     shape = () if n is None else (n,)
     R = Rotation.random(int(np.prod(shape)) or 1, random_state=rng).as_matrix().reshape(shape + (3, 3))
-    return G.make_pose(R, rng.normal(size=shape + (3,)) * scale)
+    return geometry.make_pose(R, rng.normal(size=shape + (3,)) * scale)
 
 
 def close(a, b, tol=1e-9):
@@ -26,10 +26,10 @@ def close(a, b, tol=1e-9):
 def test_decode_encode_roundtrip(seed):
     rng = np.random.default_rng(seed)
     cam, ee, fut = rand_pose(rng, 8), rand_pose(rng, 8), rand_pose(rng, 8)
-    y = G.encode(cam, ee, fut)
+    y = geometry.encode(cam, ee, fut)
     assert y.shape == (8, 9)
-    close(G.decode(cam, ee, y), fut)
-    for name, (enc, dec) in G.ACTION_SPACES.items():
+    close(geometry.decode(cam, ee, y), fut)
+    for name, (enc, dec) in geometry.ACTION_SPACES.items():
         close(dec(cam, ee, enc(cam, ee, fut)), fut)
 
 
@@ -39,11 +39,11 @@ def test_targets_invariant_to_base_frame_and_ee_rotation(seed):
     rng = np.random.default_rng(seed)
     cam, ee, fut = rand_pose(rng, 4), rand_pose(rng, 4), rand_pose(rng, 4)
     g = rand_pose(rng)  # change of base frame: T_b'b
-    y = G.encode(cam, ee, fut)
-    close(G.encode(g @ cam, g @ ee, g @ fut), y)
+    y = geometry.encode(cam, ee, fut)
+    close(geometry.encode(g @ cam, g @ ee, g @ fut), y)
     # rotate the end-effector frame definition: T_e e' = pure rotation, applied to current and future
-    h = G.make_pose(Rotation.random(random_state=rng).as_matrix(), np.zeros(3))
-    close(G.encode(cam, ee @ h, fut @ h), y)
+    h = geometry.make_pose(Rotation.random(random_state=rng).as_matrix(), np.zeros(3))
+    close(geometry.encode(cam, ee @ h, fut @ h), y)
 
 
 @settings(max_examples=50, deadline=None)
@@ -51,14 +51,14 @@ def test_targets_invariant_to_base_frame_and_ee_rotation(seed):
 def test_decoder_equivariance(seed):
     rng = np.random.default_rng(seed)
     cam, ee = rand_pose(rng, 4), rand_pose(rng, 4)
-    y = G.encode(cam, ee, rand_pose(rng, 4))
+    y = geometry.encode(cam, ee, rand_pose(rng, 4))
     g = rand_pose(rng)
-    close(G.decode(g @ cam, g @ ee, y), g @ G.decode(cam, ee, y))  # D_r(g.m, y) = g.D_r(m, y), base changes
-    h = G.make_pose(Rotation.random(random_state=rng).as_matrix(), np.zeros(3))
-    close(G.decode(cam, ee @ h, y), G.decode(cam, ee, y) @ h)  # ee frame rotations
+    close(geometry.decode(g @ cam, g @ ee, y), g @ geometry.decode(cam, ee, y))  # D_r(g.m, y) = g.D_r(m, y), base changes
+    h = geometry.make_pose(Rotation.random(random_state=rng).as_matrix(), np.zeros(3))
+    close(geometry.decode(cam, ee @ h, y), geometry.decode(cam, ee, y) @ h)  # ee frame rotations
     # the full variant is equivariant to both, including any rigid ee change
-    yf = G.encode_full(cam, ee, rand_pose(rng, 4))
-    close(G.decode_full(g @ cam, g @ ee, yf), g @ G.decode_full(cam, ee, yf))
+    yf = geometry.encode_full(cam, ee, rand_pose(rng, 4))
+    close(geometry.decode_full(g @ cam, g @ ee, yf), g @ geometry.decode_full(cam, ee, yf))
 
 
 @settings(max_examples=30, deadline=None)
@@ -66,14 +66,14 @@ def test_decoder_equivariance(seed):
 def test_pure_ee_translation_breaks_stable_decoder_but_not_full(seed):
     rng = np.random.default_rng(seed)
     cam, ee = rand_pose(rng), rand_pose(rng)
-    h = G.make_pose(np.eye(3), rng.normal(size=3) * 0.2 + 0.1)  # pure ee translation T_e e'
+    h = geometry.make_pose(np.eye(3), rng.normal(size=3) * 0.2 + 0.1)  # pure ee translation T_e e'
     # a target with a real rotation, so the lever arm matters
-    fut = ee @ G.make_pose(Rotation.from_rotvec(rng.normal(size=3) * 0.5 + 0.3).as_matrix(), rng.normal(size=3) * 0.05)
-    y = G.encode(cam, ee, fut)
-    lhs, rhs = G.decode(cam, ee @ h, y), G.decode(cam, ee, y) @ h
+    fut = ee @ geometry.make_pose(Rotation.from_rotvec(rng.normal(size=3) * 0.5 + 0.3).as_matrix(), rng.normal(size=3) * 0.05)
+    y = geometry.encode(cam, ee, fut)
+    lhs, rhs = geometry.decode(cam, ee @ h, y), geometry.decode(cam, ee, y) @ h
     assert np.abs(lhs - rhs).max() > 1e-4  # D_r is not equivariant to pure ee translations (the paper says so)
-    yf = G.encode_full(cam, ee, fut)
-    close(G.decode_full(cam, ee @ h, yf), G.decode_full(cam, ee, yf) @ h)
+    yf = geometry.encode_full(cam, ee, fut)
+    close(geometry.decode_full(cam, ee @ h, yf), geometry.decode_full(cam, ee, yf) @ h)
 
 
 def test_target_ignores_camera_translation():
@@ -81,18 +81,18 @@ def test_target_ignores_camera_translation():
     cam, ee, fut = rand_pose(rng, 3), rand_pose(rng, 3), rand_pose(rng, 3)
     moved = cam.copy()
     moved[:, :3, 3] += 5.0
-    close(G.encode(moved, ee, fut), G.encode(cam, ee, fut))
+    close(geometry.encode(moved, ee, fut), geometry.encode(cam, ee, fut))
 
 
 def test_target_matches_paper_formula():
     rng = np.random.default_rng(1)
     cam, ee, fut = rand_pose(rng), rand_pose(rng), rand_pose(rng)
-    T_ce, T_ee_fut = G.inv(cam) @ ee, G.inv(ee) @ fut
-    R_c_efut = (G.inv(cam) @ fut)[:3, :3]
-    R_e_c = (G.inv(ee) @ cam)[:3, :3]
-    y = G.encode(cam, ee, fut)
+    T_ce, T_ee_fut = geometry.inv(cam) @ ee, geometry.inv(ee) @ fut
+    R_c_efut = (geometry.inv(cam) @ fut)[:3, :3]
+    R_e_c = (geometry.inv(ee) @ cam)[:3, :3]
+    y = geometry.encode(cam, ee, fut)
     close(y[:3], T_ce[:3, :3] @ T_ee_fut[:3, 3])  # R_{c<-e} t_{e<-e*}
-    close(G.matrix_from_rot6d(y[3:]), R_c_efut @ R_e_c)  # R_{c<-e*} R_{e<-c}
+    close(geometry.matrix_from_rot6d(y[3:]), R_c_efut @ R_e_c)  # R_{c<-e*} R_{e<-c}
 
 
 @settings(max_examples=50, deadline=None)
@@ -100,12 +100,12 @@ def test_target_matches_paper_formula():
 def test_rot6d_rows_roundtrip_and_gram_schmidt(seed):
     rng = np.random.default_rng(seed)
     R = Rotation.random(5, random_state=rng).as_matrix()
-    d6 = G.rot6d_from_matrix(R)
+    d6 = geometry.rot6d_from_matrix(R)
     close(d6, R[:, :2, :].reshape(5, 6))  # first two ROWS
-    close(G.matrix_from_rot6d(d6), R)
+    close(geometry.matrix_from_rot6d(d6), R)
     noisy = d6 * rng.uniform(0.5, 2.0, size=(5, 1)) + rng.normal(size=(5, 6)) * 1e-3
-    M = G.matrix_from_rot6d(noisy)
-    err, det = G.rotation_errors(M)
+    M = geometry.matrix_from_rot6d(noisy)
+    err, det = geometry.rotation_errors(M)
     assert (err < 1e-12).all() and np.allclose(det, 1)
 
 
@@ -114,15 +114,15 @@ def test_quaternion_orders():
     r = Rotation.random(random_state=rng)
     x, y, z, w = r.as_quat()
     p = np.array([0.1, 0.2, 0.3])
-    close(G.pose_from_pos_quat_wxyz(p, [w, x, y, z])[:3, :3], r.as_matrix())
-    close(G.pose_from_pos_quat_xyzw(p, [x, y, z, w])[:3, :3], r.as_matrix())
+    close(geometry.pose_from_pos_quat_wxyz(p, [w, x, y, z])[:3, :3], r.as_matrix())
+    close(geometry.pose_from_pos_quat_xyzw(p, [x, y, z, w])[:3, :3], r.as_matrix())
     with pytest.raises(AssertionError):  # the wrong order would be caught
-        close(G.pose_from_pos_quat_wxyz(p, [x, y, z, w])[:3, :3], r.as_matrix())
+        close(geometry.pose_from_pos_quat_wxyz(p, [x, y, z, w])[:3, :3], r.as_matrix())
 
 
 def test_euler_xyz_is_extrinsic():
     a, b, c = 0.3, -0.4, 1.1
-    R = G.pose_from_pos_euler(np.zeros(3), [a, b, c], "xyz")[:3, :3]
+    R = geometry.pose_from_pos_euler(np.zeros(3), [a, b, c], "xyz")[:3, :3]
     Rx = Rotation.from_rotvec([a, 0, 0]).as_matrix()
     Ry = Rotation.from_rotvec([0, b, 0]).as_matrix()
     Rz = Rotation.from_rotvec([0, 0, c]).as_matrix()
@@ -131,38 +131,38 @@ def test_euler_xyz_is_extrinsic():
 
 def test_rotvec_and_inverse():
     rng = np.random.default_rng(3)
-    T = G.pose_from_pos_rotvec(rng.normal(size=(4, 3)), rng.normal(size=(4, 3)))
-    close(T @ G.inv(T), np.broadcast_to(np.eye(4), (4, 4, 4)))
-    p, rv = G.pose_to_pos_rotvec(T)
-    close(G.pose_from_pos_rotvec(p, rv), T)
+    T = geometry.pose_from_pos_rotvec(rng.normal(size=(4, 3)), rng.normal(size=(4, 3)))
+    close(T @ geometry.inv(T), np.broadcast_to(np.eye(4), (4, 4, 4)))
+    p, rv = geometry.pose_to_pos_rotvec(T)
+    close(geometry.pose_from_pos_rotvec(p, rv), T)
 
 
 def test_opengl_to_opencv_and_projection():
     # A GL camera at z=2 looking down -z at the origin; a point at the origin projects to the centre,
     # a point at +y (world up) projects above the centre (smaller v) in OpenCV pixels.
-    T_gl = G.make_pose(np.eye(3), [0, 0, 2.0])
-    T_cv = G.opengl_to_opencv(T_gl)
-    K = G.K_from_fovy(60, 64, 48)
-    uv, z = G.project(K, T_cv, np.array([[0, 0, 0.0], [0, 0.2, 0.0], [0.2, 0, 0]]))
+    T_gl = geometry.make_pose(np.eye(3), [0, 0, 2.0])
+    T_cv = geometry.opengl_to_opencv(T_gl)
+    K = geometry.K_from_fovy(60, 64, 48)
+    uv, z = geometry.project(K, T_cv, np.array([[0, 0, 0.0], [0, 0.2, 0.0], [0.2, 0, 0]]))
     assert (z > 0).all()
     close(uv[0], [31.5, 23.5])
     assert uv[1, 1] < 23.5 and uv[2, 0] > 31.5
-    uv_wrong, z_wrong = G.project(K, T_gl, np.zeros((1, 3)))
+    uv_wrong, z_wrong = geometry.project(K, T_gl, np.zeros((1, 3)))
     assert z_wrong[0] < 0  # without the axis change the point would be behind the camera
-    close(G.opencv_to_opengl(T_cv), T_gl)
+    close(geometry.opencv_to_opengl(T_cv), T_gl)
 
 
 def test_extrinsic_3x4_world_to_cam():
     rng = np.random.default_rng(4)
     T_wc = rand_pose(rng)
-    ext = G.inv(T_wc)[:3]
-    close(G.world_to_cam_to_cam_to_world(ext), T_wc)
-    close(G.world_to_cam_to_cam_to_world(G.inv(T_wc)), T_wc)
+    ext = geometry.inv(T_wc)[:3]
+    close(geometry.world_to_cam_to_cam_to_world(ext), T_wc)
+    close(geometry.world_to_cam_to_cam_to_world(geometry.inv(T_wc)), T_wc)
 
 
 def test_K_scale_pixel_centre_exact():
     K = np.array([[522.4, 0, 653.9], [0, 522.4, 358.8], [0, 0, 1]])
-    Ks = G.K_scale(K, 0.25, 0.25)
+    Ks = geometry.K_scale(K, 0.25, 0.25)
     # the pixel centre (u+0.5) scales exactly: the continuous point u=-0.5 (left image edge) stays the edge
     pt = np.array([100.0, 50.0, 1.0])
     u_big = K @ pt
@@ -173,11 +173,11 @@ def test_K_scale_pixel_centre_exact():
 def test_rotate_180_keeps_projection_consistent():
     rng = np.random.default_rng(5)
     W, H = 64, 48
-    K = G.K_from_fovy(50, W, H)
-    T = G.make_pose(np.eye(3), [0, 0, -2.0])
+    K = geometry.K_from_fovy(50, W, H)
+    T = geometry.make_pose(np.eye(3), [0, 0, -2.0])
     p = rng.uniform(-0.3, 0.3, size=(10, 3))
-    uv, _ = G.project(K, T, p)
-    uv2, _ = G.project(G.K_rotate_180(K, W, H), G.rotate_image_180(T), p)
+    uv, _ = geometry.project(K, T, p)
+    uv2, _ = geometry.project(geometry.K_rotate_180(K, W, H), geometry.rotate_image_180(T), p)
     close(uv2, np.stack([W - 1 - uv[:, 0], H - 1 - uv[:, 1]], axis=1))
 
 
@@ -207,6 +207,6 @@ def test_K_from_fovy_matches_a_real_mujoco_render(size):
     ys, xs = np.mgrid[0:H, 0:W]
     w = img / img.sum()
     centroid = np.array([(w * xs).sum(), (w * ys).sum()])
-    uv, z = G.project(G.K_from_fovy(50, W, H), G.mujoco_cam_to_opencv(d.cam_xpos[0], d.cam_xmat[0]), p)
+    uv, z = geometry.project(geometry.K_from_fovy(50, W, H), geometry.mujoco_cam_to_opencv(d.cam_xpos[0], d.cam_xmat[0]), p)
     assert z > 0
     assert np.abs(centroid - uv).max() < 0.2, (centroid, uv)

@@ -17,7 +17,7 @@ pytest.importorskip("diffusers")
 
 from typer.testing import CliRunner  # noqa: E402
 
-from e2data import geometry as G  # noqa: E402
+from e2data import geometry  # noqa: E402
 from e2data.cli import app  # noqa: E402
 from e2data.learning.dataset import DataConfig, MixtureSampler, StoreDataset, fit_image, make_loader  # noqa: E402
 from e2data.store.reader import open_store  # noqa: E402
@@ -77,10 +77,10 @@ def test_loader_returns_exactly_the_stored_targets(metaworld_store):
     # relative geometry: camera i in the reference frame, EE in the reference frame, K of the resized image
     Tr = ep.cameras["corner"].pose[t]
     for i, c in enumerate(CAMS):
-        np.testing.assert_allclose(sample["T_ref_cam"][i], G.inv(Tr) @ ep.cameras[c].pose[t], atol=1e-6)
-        uv, _ = G.project(ep.cameras[c].K[t], ep.cameras[c].pose[t], ep.ee_pose[t, :3, 3])  # 64 px store
+        np.testing.assert_allclose(sample["T_ref_cam"][i], geometry.inv(Tr) @ ep.cameras[c].pose[t], atol=1e-6)
+        uv, _ = geometry.project(ep.cameras[c].K[t], ep.cameras[c].pose[t], ep.ee_pose[t, :3, 3])  # 64 px store
         T_c_ee = np.linalg.inv(sample["T_ref_cam"][i].astype(np.float64)) @ sample["T_ref_ee"]
-        uv2, _ = G.project(sample["K"][i], np.eye(4), T_c_ee[:3, 3])  # 32 px sample
+        uv2, _ = geometry.project(sample["K"][i], np.eye(4), T_c_ee[:3, 3])  # 32 px sample
         np.testing.assert_allclose(uv2, (uv + 0.5) * 0.5 - 0.5, atol=1e-3)
     assert sample["images"].shape == (3, 3, 32, 32) and sample["images"].dtype == np.uint8
     assert sample["image_mask"].all() and sample["camera_mask"].all()
@@ -90,15 +90,15 @@ def test_loader_returns_exactly_the_stored_targets(metaworld_store):
 def test_decoded_targets_reproduce_future_ee_poses(metaworld_store, space):
     ds = StoreDataset(_cfg(metaworld_store, action_space=space, horizon=12), "all")
     ep = open_store(metaworld_store).episode(0)
-    decode = G.ACTION_SPACES[space][1]
+    decode = geometry.ACTION_SPACES[space][1]
     for i, seed in [(3, 0), (20, 1), (len(ep) - 5, 2)]:
         sm = ds[(i, seed)]
         t = sm["t"]
         fut = decode(sm["T_base_ref"], sm["ee_pose"], sm["target"][:, :9].astype(np.float64))
         k = np.minimum(t + np.arange(1, 13), len(ep) - 1)
         np.testing.assert_allclose(fut[:, :3, 3], ep.ee_pose[k, :3, 3], atol=2e-6)
-        assert G.rotation_angle(fut[:, :3, :3], ep.ee_pose[k, :3, :3]).max() < 1e-4
-        np.testing.assert_allclose(sm["target"][:, 9], G.gripper_to_target(ep.gripper_cmd[k]), atol=1e-6)
+        assert geometry.rotation_angle(fut[:, :3, :3], ep.ee_pose[k, :3, :3]).max() < 1e-4
+        np.testing.assert_allclose(sm["target"][:, 9], geometry.gripper_to_target(ep.gripper_cmd[k]), atol=1e-6)
         assert np.array_equal(sm["target_mask"], t + np.arange(1, 13) <= len(ep) - 1)
         if space == "ours":  # the model's relative view decodes too: the target is invariant to the base frame
             rel = decode(np.eye(4), sm["T_ref_ee"].astype(np.float64), sm["target"][:, :9].astype(np.float64))
@@ -231,7 +231,7 @@ def test_policy_is_equivariant_with_ours_and_not_with_be(trained_run, metaworld_
         err = np.abs(a[:, :3, 3] - b[:, :3, 3]).max()
         assert (err < 1e-5) == same, (run, err)
         if same:
-            assert G.rotation_angle(a[:, :3, :3], b[:, :3, :3]).max() < 1e-4 and np.allclose(ga, gb)
+            assert geometry.rotation_angle(a[:, :3, :3], b[:, :3, :3]).max() < 1e-4 and np.allclose(ga, gb)
 
 
 class _Replay:

@@ -12,8 +12,8 @@ import json
 import numpy as np
 import pytest
 
-import maniskill_fixtures as F
-from e2data import geometry as G
+import maniskill_fixtures
+from e2data import geometry
 from e2data import open_store
 from e2data.converters import make_converter
 from e2data.errors import E2DataError
@@ -37,14 +37,14 @@ def dot_errors(ep):
         for t in range(len(ep)):
             img = cam.frame(t)
             if not cam.wrist:
-                uv, _ = G.project(cam.K[t], cam.pose[t], ep.ee_pose[t, :3, 3])
-                tip = G.transform_points(ep.ee_pose[t], np.array([0, 0, F.AXIS_LEN]))
-                uv2, _ = G.project(cam.K[t], cam.pose[t], tip)
-                errs["tcp"] = max(errs["tcp"], float(np.linalg.norm(uv - F.dot_centre(img))))
-                errs["axis"] = max(errs["axis"], float(np.linalg.norm(uv2 - F.dot_centre(img, "green"))))
+                uv, _ = geometry.project(cam.K[t], cam.pose[t], ep.ee_pose[t, :3, 3])
+                tip = geometry.transform_points(ep.ee_pose[t], np.array([0, 0, maniskill_fixtures.AXIS_LEN]))
+                uv2, _ = geometry.project(cam.K[t], cam.pose[t], tip)
+                errs["tcp"] = max(errs["tcp"], float(np.linalg.norm(uv - maniskill_fixtures.dot_centre(img))))
+                errs["axis"] = max(errs["axis"], float(np.linalg.norm(uv2 - maniskill_fixtures.dot_centre(img, "green"))))
             else:
-                uv, _ = G.project(cam.K[t], cam.pose[t], F.CUBE)
-                errs["cube"] = max(errs["cube"], float(np.linalg.norm(uv - F.dot_centre(img))))
+                uv, _ = geometry.project(cam.K[t], cam.pose[t], maniskill_fixtures.CUBE)
+                errs["cube"] = max(errs["cube"], float(np.linalg.norm(uv - maniskill_fixtures.dot_centre(img))))
     return errs
 
 
@@ -53,7 +53,7 @@ def dot_errors(ep):
 def h5_data(tmp_path_factory):
     root = tmp_path_factory.mktemp("ms3")
     path = root / "PickCube-v1" / "motionplanning" / "trajectory.rgbd.pd_ee_delta_pose.physx_cpu.h5"
-    truths = F.write_h5(path, episodes=2, T=6, successes=[True, False])
+    truths = maniskill_fixtures.write_h5(path, episodes=2, T=6, successes=[True, False])
     return root, path, truths
 
 
@@ -76,7 +76,7 @@ def test_h5_poses_intrinsics_and_alignment(h5_store):
             np.testing.assert_allclose(cam.pose, tr.cams[name]["pose"][:T], atol=1e-5)
             np.testing.assert_allclose(cam.K, np.broadcast_to(tr.cams[name]["K"], (T, 3, 3)), atol=1e-4)
             assert (cam.width, cam.height) == tr.cams[name]["size"]
-            want = [F.depth_m(tr, name, t) for t in range(T)]
+            want = [maniskill_fixtures.depth_m(tr, name, t) for t in range(T)]
             np.testing.assert_allclose(cam.depth[:, 0, 0], want, atol=1e-3)  # int16 mm -> m
             assert "agree" in cam.calibration["pose_check"] and "DISAGREE" not in cam.calibration["pose_check"]
         assert ep.cameras["hand_camera"].wrist and not ep.cameras["base_camera"].wrist
@@ -98,7 +98,7 @@ def test_h5_alignment_off_by_one_would_miss(h5_store):
     store, truths = h5_store
     ep, tr = store.episode(0), truths[0]
     cam = ep.cameras["base_camera"]
-    shifted = [np.linalg.norm(G.project(cam.K[t], cam.pose[t], tr.tcp[t + 1, :3, 3])[0] - F.dot_centre(cam.frame(t)))
+    shifted = [np.linalg.norm(geometry.project(cam.K[t], cam.pose[t], tr.tcp[t + 1, :3, 3])[0] - maniskill_fixtures.dot_centre(cam.frame(t)))
                for t in range(len(ep))]
     assert max(shifted) > MISS
 
@@ -120,7 +120,7 @@ def test_h5_validates(h5_store):
 
 
 def test_extrinsic_4x4_accepted(tmp_path):
-    truths = F.write_h5(tmp_path / "in" / "t.h5", episodes=1, T=4, cv_as_4x4=True)
+    truths = maniskill_fixtures.write_h5(tmp_path / "in" / "t.h5", episodes=1, T=4, cv_as_4x4=True)
     report, store = convert(tmp_path, input=str(tmp_path / "in" / "t.h5"))
     assert report.written == 1
     np.testing.assert_allclose(store.episode(0).cameras["base_camera"].pose, truths[0].cams["base_camera"]["pose"][:4], atol=1e-5)
@@ -128,12 +128,12 @@ def test_extrinsic_4x4_accepted(tmp_path):
 
 def test_maniskill2_layout_with_metre_depth(tmp_path):
     src = tmp_path / "in" / "t.h5"
-    truths = F.write_h5(src, episodes=1, T=4, maniskill2=True)
+    truths = maniskill_fixtures.write_h5(src, episodes=1, T=4, maniskill2=True)
     report, store = convert(tmp_path, input=str(src))
     assert report.written == 1, report.failed
     ep = store.episode(0)
     cam = ep.cameras["base_camera"]
-    np.testing.assert_allclose(cam.depth[:, 0, 0], [F.depth_m(truths[0], "base_camera", t) for t in range(4)], atol=1e-3)
+    np.testing.assert_allclose(cam.depth[:, 0, 0], [maniskill_fixtures.depth_m(truths[0], "base_camera", t) for t in range(4)], atol=1e-3)
     assert cam.calibration["depth"].startswith("float metres")
     assert max(dot_errors(ep).values()) < PX_TOL
 
@@ -142,7 +142,7 @@ def test_disagreeing_camera_parameters(tmp_path):
     """cam2world_gl written without the OpenGL axis change: an error by default, a recorded warning when the
     user chooses extrinsic_cv, and a pose that misses the dots when cam2world_gl is chosen."""
     src = tmp_path / "in" / "t.h5"
-    F.write_h5(src, episodes=2, T=4, corrupt_gl={1})
+    maniskill_fixtures.write_h5(src, episodes=2, T=4, corrupt_gl={1})
     report, _ = convert(tmp_path, "a.zarr", input=str(src))
     assert report.written == 1 and len(report.failed) == 1
     key, msg = report.failed[0]
@@ -163,11 +163,9 @@ def test_disagreeing_camera_parameters(tmp_path):
 @pytest.mark.parametrize("flip", ["no_extrinsic_inverse", "no_opengl_axes", "quat_xyzw"])
 def test_flipped_conventions_fail_the_checks(tmp_path, monkeypatch, flip):
     src = tmp_path / "in" / "t.h5"
-    F.write_h5(src, episodes=1, T=5)
-    import e2data.converters.maniskill as M
-
+    maniskill_fixtures.write_h5(src, episodes=1, T=5)
     if flip == "no_extrinsic_inverse":
-        monkeypatch.setattr(M.G, "world_to_cam_to_cam_to_world", G.as_4x4)
+        monkeypatch.setattr(geometry, "world_to_cam_to_cam_to_world", geometry.as_4x4)
         report, _ = convert(tmp_path, "a.zarr", input=str(src))  # the cross-check catches it
         assert report.written == 0 and "cam2world_gl" in report.failed[0][1]
         with pytest.warns(UserWarning):
@@ -175,7 +173,7 @@ def test_flipped_conventions_fail_the_checks(tmp_path, monkeypatch, flip):
         errs = dot_errors(store.episode(0))
         assert errs["tcp"] > MISS and errs["cube"] > MISS
     elif flip == "no_opengl_axes":
-        monkeypatch.setattr(M.G, "opengl_to_opencv", G.as_4x4)
+        monkeypatch.setattr(geometry, "opengl_to_opencv", geometry.as_4x4)
         report, _ = convert(tmp_path, "a.zarr", input=str(src))
         assert report.written == 0 and "cam2world_gl" in report.failed[0][1]
         with pytest.warns(UserWarning):
@@ -183,7 +181,7 @@ def test_flipped_conventions_fail_the_checks(tmp_path, monkeypatch, flip):
         errs = dot_errors(store.episode(0))
         assert errs["tcp"] > MISS and errs["cube"] > MISS
     else:
-        monkeypatch.setattr(M.G, "pose_from_pos_quat_wxyz", G.pose_from_pos_quat_xyzw)
+        monkeypatch.setattr(geometry, "pose_from_pos_quat_wxyz", geometry.pose_from_pos_quat_xyzw)
         _, store = convert(tmp_path, "a.zarr", input=str(src))
         errs = dot_errors(store.episode(0))
         assert errs["tcp"] < PX_TOL and errs["axis"] > MISS  # position is right, the orientation is not
@@ -192,10 +190,10 @@ def test_flipped_conventions_fail_the_checks(tmp_path, monkeypatch, flip):
 def test_wrong_quaternion_order_in_the_file_is_visible(tmp_path):
     """A file written xyzw (not ManiSkill's wxyz) converts to orientations that miss the drawn approach axis."""
     src = tmp_path / "in" / "t.h5"
-    truths = F.write_h5(src, episodes=1, T=5, xyzw_quat=True)
+    truths = maniskill_fixtures.write_h5(src, episodes=1, T=5, xyzw_quat=True)
     _, store = convert(tmp_path, input=str(src))
     ep = store.episode(0)
-    assert G.rotation_angle(ep.ee_pose[:, :3, :3], truths[0].tcp[:5, :3, :3]).min() > 0.1
+    assert geometry.rotation_angle(ep.ee_pose[:, :3, :3], truths[0].tcp[:5, :3, :3]).min() > 0.1
     assert dot_errors(ep)["axis"] > MISS
 
 
@@ -218,7 +216,7 @@ def test_bad_inputs_name_the_field(tmp_path):
     import h5py
 
     src = tmp_path / "in" / "t.h5"
-    F.write_h5(src, episodes=2, T=4)
+    maniskill_fixtures.write_h5(src, episodes=2, T=4)
     with h5py.File(src, "a") as f:  # episode 1: observations without the extra (T+1-th) entry
         d = f["traj_1/obs/extra/tcp_pose"][:-1]
         del f["traj_1/obs/extra/tcp_pose"]
@@ -268,12 +266,12 @@ PUBLISHED_OBS_KEYS = {  # steps/observation of maniskill_dataset_converted_exter
 
 @pytest.fixture(scope="module")
 def rlds_png(tmp_path_factory):
-    return F.write_rlds(tmp_path_factory.mktemp("rlds_png"), episodes=2, T=4, encoding="png")
+    return maniskill_fixtures.write_rlds(tmp_path_factory.mktemp("rlds_png"), episodes=2, T=4, encoding="png")
 
 
 @pytest.fixture(scope="module")
 def rlds_jpeg(tmp_path_factory):
-    return F.write_rlds(tmp_path_factory.mktemp("rlds_jpeg"), episodes=1, T=3, encoding="jpeg")
+    return maniskill_fixtures.write_rlds(tmp_path_factory.mktemp("rlds_jpeg"), episodes=1, T=3, encoding="jpeg")
 
 
 def _truth_of(ep, truths):
@@ -307,7 +305,7 @@ def test_rlds_conversion(tmp_path, rlds_png):
             cam = ep.cameras[name]
             np.testing.assert_allclose(cam.pose, tr.cams[src]["pose"], atol=1e-5)
             np.testing.assert_allclose(cam.K[0], tr.cams[src]["K"], atol=1e-4)
-            np.testing.assert_allclose(cam.depth[:, 5, 7], [F.depth_m(tr, src, t) for t in range(n)], atol=1e-3)
+            np.testing.assert_allclose(cam.depth[:, 5, 7], [maniskill_fixtures.depth_m(tr, src, t) for t in range(n)], atol=1e-3)
             assert cam.calibration["frames"] == "source PNG decoded"
         assert ep.cameras["wrist_camera"].wrist and not ep.cameras["main_camera"].wrist
         np.testing.assert_allclose(ep.gripper, np.clip(tr.fingers.sum(1) / 0.08, 0, 1), atol=1e-6)

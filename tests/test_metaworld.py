@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import e2data
-from e2data import geometry as G
+from e2data import geometry
 from e2data.converters import make_converter
 from e2data.errors import E2DataError
 from e2data.pipeline import run_conversion
@@ -50,14 +50,14 @@ def test_ee_projects_onto_the_gripper(metaworld_store, camera):
     assert sim.episode_seed(0) == ep.metadata["seed"]
     policy = ENV_POLICY_MAP["reach-v3"]()
     fingers = _finger_geoms(env.model)
-    K = G.K_scale(cam.K[0], S / cam.width, S / cam.height)
+    K = geometry.K_scale(cam.K[0], S / cam.width, S / cam.height)
     hits = []
     for t in range(len(ep)):
         renderer.enable_segmentation_rendering()
         renderer.update_scene(env.data, camera=ids[camera])
         seg = renderer.render()[..., 0].copy()
         renderer.disable_segmentation_rendering()
-        uv, z = G.project(K, cam.pose[t], ep.ee_pose[t, :3, 3])
+        uv, z = geometry.project(K, cam.pose[t], ep.ee_pose[t, :3, 3])
         assert z > 0
         u, v = int(round(uv[0])), int(round(uv[1]))
         mask = np.isin(seg, fingers)

@@ -19,8 +19,8 @@ from typer.testing import CliRunner
 
 import e2data
 from e2data.cli import app
-from e2data.viewer import overlay as O
-from e2data.viewer import paths as P
+from e2data.viewer import overlay
+from e2data.viewer import paths
 
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
@@ -109,54 +109,54 @@ def test_saved_recording_has_the_entities_types_and_timelines(saved):
     assert len(rec.recordings) == 1 and rec.recordings[0].application_id == "e2data"
     ents = rec.entities()
     for c in ep.cameras:
-        for e in (P.camera(c), P.image(c), P.overlay(c, "ee"), P.overlay(c, "targets"), P.overlay(c, "target_path"),
-                  P.overlay(c, "off_image"), P.targets_plot(c, "translation"), P.targets_plot(c, "rotation"),
-                  P.targets_plot(c, "gripper"), P.visible_plot(c)):
+        for e in (paths.camera(c), paths.image(c), paths.overlay(c, "ee"), paths.overlay(c, "targets"), paths.overlay(c, "target_path"),
+                  paths.overlay(c, "off_image"), paths.targets_plot(c, "translation"), paths.targets_plot(c, "rotation"),
+                  paths.targets_plot(c, "gripper"), paths.visible_plot(c)):
             assert e in ents, e
-        assert {"rerun.archetypes.Pinhole", "rerun.archetypes.Transform3D"} <= rec.archetypes(P.camera(c))
-        assert rec.archetypes(P.image(c)) == {"rerun.archetypes.EncodedImage"}
-        assert "rerun.archetypes.Points2D" in rec.archetypes(P.overlay(c, "targets"))
-    for e in (P.EE, P.EE_GRIPPER, P.TRAJ_FULL, P.TRAJ_PAST, P.TRAJ_FUTURE, P.GRIPPER_MEASURED, P.GRIPPER_COMMANDED, P.FAILING, P.INFO):
+        assert {"rerun.archetypes.Pinhole", "rerun.archetypes.Transform3D"} <= rec.archetypes(paths.camera(c))
+        assert rec.archetypes(paths.image(c)) == {"rerun.archetypes.EncodedImage"}
+        assert "rerun.archetypes.Points2D" in rec.archetypes(paths.overlay(c, "targets"))
+    for e in (paths.EE, paths.EE_GRIPPER, paths.TRAJ_FULL, paths.TRAJ_PAST, paths.TRAJ_FUTURE, paths.GRIPPER_MEASURED, paths.GRIPPER_COMMANDED, paths.FAILING, paths.INFO):
         assert e in ents, e
-    assert "rerun.archetypes.TransformAxes3D" in rec.archetypes(P.EE)
-    assert "rerun.archetypes.Scalars" in rec.archetypes(P.GRIPPER_COMMANDED)
-    assert rec.archetypes(P.INFO) == {"rerun.archetypes.TextDocument"}
-    checks = [e for e in ents if e.startswith(P.CHECKS + "/")]
+    assert "rerun.archetypes.TransformAxes3D" in rec.archetypes(paths.EE)
+    assert "rerun.archetypes.Scalars" in rec.archetypes(paths.GRIPPER_COMMANDED)
+    assert rec.archetypes(paths.INFO) == {"rerun.archetypes.TextDocument"}
+    checks = [e for e in ents if e.startswith(paths.CHECKS + "/")]
     assert len(checks) >= 10 and all("rerun.archetypes.StateChange" in rec.archetypes(e) for e in checks)
 
     # timelines: steps and seconds, one row per step
     for c, cam in ep.cameras.items():
-        blobs, steps, times = rec.column(P.image(c), "EncodedImage:blob")
+        blobs, steps, times = rec.column(paths.image(c), "EncodedImage:blob")
         np.testing.assert_array_equal(steps, np.arange(T))
         np.testing.assert_allclose(times, ep.timestamps, atol=1e-9)
-        media, _, _ = rec.column(P.image(c), "EncodedImage:media_type")
+        media, _, _ = rec.column(paths.image(c), "EncodedImage:media_type")
         assert {m[0] for m in media} == {"image/jpeg"}
         for t in (0, T // 2, T - 1):  # the stored bytes, not re-encoded
             assert bytes(blobs[t][0]) == cam.encoded(t)
         assert sum(len(b[0]) for b in blobs) == sum(len(cam.encoded(t)) for t in range(T))
-    g, steps, _ = rec.column(P.GRIPPER_COMMANDED, "Scalars:scalars")
+    g, steps, _ = rec.column(paths.GRIPPER_COMMANDED, "Scalars:scalars")
     np.testing.assert_allclose([x[0] for x in g], ep.gripper_cmd, atol=1e-6)
 
     # the blueprint lays out 3D, one 2D view per camera, plots, checks and text
     views = rec.blueprint_views
     assert ("3D", "world") in views
-    assert {o for k, o in views if k == "2D"} == {P.camera(c) for c in ep.cameras}
+    assert {o for k, o in views if k == "2D"} == {paths.camera(c) for c in ep.cameras}
     assert {"TimeSeries", "StateTimeline", "TextDocument"} <= {k for k, _ in views}
 
 
 def test_pinholes_and_transforms_equal_the_store(saved):
     rec, ep = saved
     for c, cam in ep.cameras.items():
-        (K_col,), _, _ = rec.column(P.camera(c), "Pinhole:image_from_camera", static=True)
+        (K_col,), _, _ = rec.column(paths.camera(c), "Pinhole:image_from_camera", static=True)
         K = _mat(K_col[0])
         np.testing.assert_allclose(K[[0, 1], [0, 1]], cam.K[0][[0, 1], [0, 1]], rtol=1e-6)  # focal lengths
         np.testing.assert_allclose(K[:2, 2], cam.K[0][:2, 2] + 0.5, atol=1e-5)  # rerun: pixel centres at +0.5
-        (res,), _, _ = rec.column(P.camera(c), "Pinhole:resolution", static=True)
+        (res,), _, _ = rec.column(paths.camera(c), "Pinhole:resolution", static=True)
         assert res[0] == [cam.width, cam.height]
-        (xyz,), _, _ = rec.column(P.camera(c), "Pinhole:camera_xyz", static=True)
+        (xyz,), _, _ = rec.column(paths.camera(c), "Pinhole:camera_xyz", static=True)
         assert xyz[0] == [3, 2, 5]  # Right, Down, Forward: OpenCV axes
-        rows, steps, _ = rec.column(P.camera(c), "Transform3D:translation")
-        mats, _, _ = rec.column(P.camera(c), "Transform3D:mat3x3")
+        rows, steps, _ = rec.column(paths.camera(c), "Transform3D:translation")
+        mats, _, _ = rec.column(paths.camera(c), "Transform3D:mat3x3")
         if cam.wrist:  # moves with the hand: one transform per step
             np.testing.assert_array_equal(steps, np.arange(len(ep)))
             want = cam.pose
@@ -166,8 +166,8 @@ def test_pinholes_and_transforms_equal_the_store(saved):
             want = cam.pose[:1]
         np.testing.assert_allclose([r[0] for r in rows], want[:, :3, 3], atol=2e-6)
         np.testing.assert_allclose([_mat(m[0]) for m in mats], want[:, :3, :3], atol=2e-6)
-    rows, steps, _ = rec.column(P.EE, "Transform3D:translation")
-    mats, _, _ = rec.column(P.EE, "Transform3D:mat3x3")
+    rows, steps, _ = rec.column(paths.EE, "Transform3D:translation")
+    mats, _, _ = rec.column(paths.EE, "Transform3D:mat3x3")
     np.testing.assert_allclose([r[0] for r in rows], ep.ee_pose[:, :3, 3], atol=2e-6)
     np.testing.assert_allclose([_mat(m[0]) for m in mats], ep.ee_pose[:, :3, :3], atol=2e-6)
 
@@ -175,21 +175,21 @@ def test_pinholes_and_transforms_equal_the_store(saved):
 def test_2d_overlay_and_text_in_the_recording(saved):
     rec, ep = saved
     cam = ep.cameras["corner"]
-    pts, steps, _ = rec.column(P.overlay("corner", "ee"), "Points2D:positions")
+    pts, steps, _ = rec.column(paths.overlay("corner", "ee"), "Points2D:positions")
     want = _project_cv2(cam.K[0], cam.pose[0], ep.ee_pose[:, :3, 3]) + 0.5  # rerun pixel convention
     got = np.array([p[0] for p in pts])
     assert all(len(p) == 1 for p in pts)  # the EE is in the corner camera's image at every step
     np.testing.assert_allclose(got, want, atol=1e-3)
-    tg, _, _ = rec.column(P.overlay("corner", "targets"), "Points2D:positions")
+    tg, _, _ = rec.column(paths.overlay("corner", "targets"), "Points2D:positions")
     t = 5
     fut = [t + k for k in range(1, ep.target_spec["horizon"] + 1) if t + k < len(ep)]
     np.testing.assert_allclose(np.array(tg[t]), _project_cv2(cam.K[t], cam.pose[t], ep.ee_pose[fut, :3, 3]) + 0.5, atol=1e-2)
-    (text,), _, _ = rec.column(P.INFO, "TextDocument:text")
+    (text,), _, _ = rec.column(paths.INFO, "TextDocument:text")
     text = text[0]
     for needle in ("reach the goal position", "metaworld", "reach-v3", "| success | true |", "cam_fovy",
                    "simulator cam_xpos/cam_xmat", "calibrated", "gripperPOV | 64x64 | jpeg q95 | yes | yes"):
         assert needle in text, needle
-    states, steps, _ = rec.column(P.check("corner: targets match poses"), "StateChange:state")
+    states, steps, _ = rec.column(paths.check("corner: targets match poses"), "StateChange:state")
     assert [s[0] for s in states] == ["ok"] and list(steps) == [0]
 
 
@@ -199,13 +199,13 @@ def test_every_and_cameras(metaworld_store, tmp_path):
     assert res.exit_code == 0, res.output
     rec = Rec(out)
     ep = e2data.open_store(metaworld_store).episode(1)
-    blobs, steps, times = rec.column(P.image("corner"), "EncodedImage:blob")
+    blobs, steps, times = rec.column(paths.image("corner"), "EncodedImage:blob")
     np.testing.assert_array_equal(steps, np.arange(0, len(ep), 7))
     np.testing.assert_allclose(times, ep.timestamps[::7], atol=1e-9)
     assert bytes(blobs[2][0]) == ep.cameras["corner"].encoded(14)
-    assert not any(e.startswith(P.camera("corner2")) for e in rec.entities())
-    assert not any("corner2" in e for e in rec.entities() if e.startswith(P.CHECKS))
-    assert {o for k, o in rec.blueprint_views if k == "2D"} == {P.camera("corner"), P.camera("gripperPOV")}
+    assert not any(e.startswith(paths.camera("corner2")) for e in rec.entities())
+    assert not any("corner2" in e for e in rec.entities() if e.startswith(paths.CHECKS))
+    assert {o for k, o in rec.blueprint_views if k == "2D"} == {paths.camera("corner"), paths.camera("gripperPOV")}
 
 
 # --------------------------------------------------------------------------- the overlay
@@ -231,7 +231,7 @@ def test_snapshot_ee_lands_on_the_gripper(metaworld_store, tmp_path):
     assert res.exit_code == 0, res.output
     img = cv2.cvtColor(cv2.imread(str(png)), cv2.COLOR_BGR2RGB)
     ep = e2data.open_store(metaworld_store).episode(0)
-    tiles, (H, W) = O.snapshot_layout(ep, list(ep.cameras))
+    tiles, (H, W) = overlay.snapshot_layout(ep, list(ep.cameras))
     assert img.shape == (H, W, 3)
     fixed = [c for c in ep.cameras if not ep.cameras[c].wrist]
     sim = MetaworldSim("reach-v3", cameras=fixed, size=64)
@@ -245,7 +245,7 @@ def test_snapshot_ee_lands_on_the_gripper(metaworld_store, tmp_path):
     for tile in tiles:
         cam = ep.cameras[tile.camera]
         region = img[tile.y0:tile.y0 + tile.height, tile.x0:tile.x0 + tile.width]
-        ys, xs = np.nonzero(np.all(region == O.EE_COLOR, axis=-1))
+        ys, xs = np.nonzero(np.all(region == overlay.EE_COLOR, axis=-1))
         assert len(xs) > 10, f"{tile.camera}: no end-effector marker drawn"
         drawn = np.array([xs.mean(), ys.mean()])
         uv = _project_cv2(cam.K[t], cam.pose[t], ep.ee_pose[t, :3, 3])[0]
@@ -274,7 +274,7 @@ def test_overlay_decodes_the_stored_targets(metaworld_store, tmp_path):
     future poses, and perturbing a stored target (not the poses) moves exactly that point."""
     ep = e2data.open_store(metaworld_store).episode(0)
     cam = ep.cameras["corner"]
-    ov = O.camera_overlay(ep, cam)
+    ov = overlay.camera_overlay(ep, cam)
     H = ep.target_spec["horizon"]
     for t in (0, 10, len(ep) - 5):
         for k in range(H):
@@ -292,7 +292,7 @@ def test_overlay_decodes_the_stored_targets(metaworld_store, tmp_path):
     y[3, 0] += 0.05
     arr[row] = y
     ep2 = e2data.open_store(copy).episode(0)
-    ov2 = O.camera_overlay(ep2, ep2.cameras["corner"])
+    ov2 = overlay.camera_overlay(ep2, ep2.cameras["corner"])
     du = ov2.tgt_uv[10, 3] - ov.tgt_uv[10, 3]
     z = ov.tgt_z[10, 3]
     np.testing.assert_allclose(du, [cam.K[10][0, 0] * 0.05 / z, 0.0], atol=1e-3)
@@ -301,9 +301,9 @@ def test_overlay_decodes_the_stored_targets(metaworld_store, tmp_path):
     out = tmp_path / "p.rrd"
     assert _cli("view", "episode", 0, "--store", copy, "--save", out, "--cameras", "corner").exit_code == 0
     rec = Rec(out)
-    tg, _, _ = rec.column(P.overlay("corner", "targets"), "Points2D:positions")
+    tg, _, _ = rec.column(paths.overlay("corner", "targets"), "Points2D:positions")
     np.testing.assert_allclose(np.array(tg[10])[3], ov2.tgt_uv[10, 3] + 0.5, atol=1e-3)
-    states, steps, _ = rec.column(P.check("corner: targets match poses"), "StateChange:state")
+    states, steps, _ = rec.column(paths.check("corner: targets match poses"), "StateChange:state")
     assert [s[0] for s in states] == ["ok", "FAIL", "ok"] and list(steps) == [0, 10, 11]
 
 
@@ -311,7 +311,7 @@ def _offscreen_store(path):
     """A synthetic store whose fixed camera turns away: EE in view (steps 0-3), behind it (4-7), beside it (8-11)."""
     from scipy.spatial.transform import Rotation
 
-    from e2data import geometry as G
+    from e2data import geometry
     from e2data.store.writer import RunInfo, StoreWriter
 
     sys.path.insert(0, os.path.dirname(__file__))
@@ -324,7 +324,7 @@ def _offscreen_store(path):
     for t in range(12):
         yaw = 0.0 if t < 4 else (np.pi if t < 8 else np.deg2rad(60))
         R = Rotation.from_euler("z", yaw).as_matrix() @ pose0[:3, :3]
-        poses.append(G.make_pose(R, pose0[:3, 3]))
+        poses.append(geometry.make_pose(R, pose0[:3, 3]))
     front.T_base_cam = np.stack(poses)
     StoreWriter(path, RunInfo(source="synthetic", input="test_view")).write(ep, "ep0", 0)
     return e2data.open_store(path).episode(0)
@@ -333,7 +333,7 @@ def _offscreen_store(path):
 def test_markers_for_projections_behind_or_outside(tmp_path):
     ep = _offscreen_store(tmp_path / "off.zarr")
     cam = ep.cameras["front"]
-    ov = O.camera_overlay(ep, cam)
+    ov = overlay.camera_overlay(ep, cam)
     assert ov.ee_inside[:4].all() and not ov.ee_inside[4:].any()
     assert (ov.ee_z[4:8] < 0).all() and (ov.ee_z[8:] > 0).all()
     edge = ov.ee_edge()
@@ -344,9 +344,9 @@ def test_markers_for_projections_behind_or_outside(tmp_path):
     res = _cli("view", "episode", 0, "--store", tmp_path / "off.zarr", "--save", out)
     assert res.exit_code == 0, res.output
     rec = Rec(out)
-    labels, steps, _ = rec.column(P.overlay("front", "off_image"), "Points2D:labels")
-    pos, _, _ = rec.column(P.overlay("front", "off_image"), "Points2D:positions")
-    ee_pts, _, _ = rec.column(P.overlay("front", "ee"), "Points2D:positions")
+    labels, steps, _ = rec.column(paths.overlay("front", "off_image"), "Points2D:labels")
+    pos, _, _ = rec.column(paths.overlay("front", "off_image"), "Points2D:positions")
+    ee_pts, _, _ = rec.column(paths.overlay("front", "ee"), "Points2D:positions")
     for t in range(12):
         lab = labels[t] or []
         if t < 4:
@@ -354,16 +354,16 @@ def test_markers_for_projections_behind_or_outside(tmp_path):
         else:
             assert lab[0] == ("EE behind camera" if t < 8 else "EE off-image") and len(ee_pts[t]) == 0
             np.testing.assert_allclose(pos[t][0], edge[t] + 0.5, atol=1e-4)
-    states, steps, _ = rec.column(P.check("front: ee projects into image"), "StateChange:state")
+    states, steps, _ = rec.column(paths.check("front: ee projects into image"), "StateChange:state")
     assert [s[0] for s in states] == ["ok", "FAIL"] and list(steps) == [0, 4]
     # the snapshot marks it too: no end-effector cross, a red marker on the border
     for t, magenta in ((1, True), (5, False), (9, False)):
-        img, tiles = O.snapshot(ep, t, ["front"])
+        img, tiles = overlay.snapshot(ep, t, ["front"])
         tile = tiles[0]
         region = img[tile.y0:tile.y0 + tile.height, tile.x0:tile.x0 + tile.width]
-        assert np.all(region == O.EE_COLOR, axis=-1).any() == magenta
+        assert np.all(region == overlay.EE_COLOR, axis=-1).any() == magenta
         if not magenta:
-            assert np.all(region == O.OFF_COLOR, axis=-1).sum() > 10
+            assert np.all(region == overlay.OFF_COLOR, axis=-1).sum() > 10
 
 
 # --------------------------------------------------------------------------- store summary, CLI
@@ -373,16 +373,16 @@ def test_view_store(metaworld_store, tmp_path):
     assert res.exit_code == 0, res.output
     rec = Rec(out)
     s = e2data.open_store(metaworld_store)
-    paths, _, _ = rec.column(P.STORE_EPISODE_PATH, "LineStrips3D:strips")
-    assert len(paths) == 2
+    strips, _, _ = rec.column(paths.STORE_EPISODE_PATH, "LineStrips3D:strips")
+    assert len(strips) == 2
     for i, ep in enumerate(s):
-        np.testing.assert_allclose(np.array(paths[i][0]), ep.ee_pose[:, :3, 3], atol=2e-6)
-    rows, eps, _ = _episode_column(rec, P.camera("corner2"), "Transform3D:translation")
+        np.testing.assert_allclose(np.array(strips[i][0]), ep.ee_pose[:, :3, 3], atol=2e-6)
+    rows, eps, _ = _episode_column(rec, paths.camera("corner2"), "Transform3D:translation")
     np.testing.assert_array_equal(eps, [0, 1])
     np.testing.assert_allclose([r[0] for r in rows], [ep.cameras["corner2"].pose[0, :3, 3] for ep in s], atol=2e-6)
-    steps, _, _ = _episode_column(rec, f"{P.STORE_PLOTS}/steps", "Scalars:scalars")
+    steps, _, _ = _episode_column(rec, f"{paths.STORE_PLOTS}/steps", "Scalars:scalars")
     assert [x[0] for x in steps] == [len(ep) for ep in s]
-    fails, _, _ = _episode_column(rec, f"{P.STORE_PLOTS}/failed_checks", "Scalars:scalars")
+    fails, _, _ = _episode_column(rec, f"{paths.STORE_PLOTS}/failed_checks", "Scalars:scalars")
     assert [x[0] for x in fails] == [0.0, 0.0]
     (text,), _, _ = rec.column("store_info", "TextDocument:text")
     assert "2 episodes shown" in text[0] and "metaworld (2)" in text[0]

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 import yaml
 
-from e2data import geometry as G
+from e2data import geometry
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
@@ -33,12 +33,12 @@ WRIST_SIZE = (128, 96)
 FRONT_D = np.array([-0.28, 0.09, 0.0009, -0.0012, 0.0])  # plumb_bob k1 k2 p1 p2 k3
 HZ = 10
 FINGER_CLOSED = 0.8  # gripper0_finger_joint range: 0 open .. 0.8 closed
-T_BASE_BASELINK = G.pose_from_pos_rotvec(np.zeros(3), np.array([0, 0, np.pi]))  # ROS base_link vs UR base
-T_FLANGE_TCP = G.pose_from_pos_rotvec(np.array([0, 0, 0.145]), np.array([0, 0, -np.pi / 2]))  # right_hand -> grip_site
+T_BASE_BASELINK = geometry.pose_from_pos_rotvec(np.zeros(3), np.array([0, 0, np.pi]))  # ROS base_link vs UR base
+T_FLANGE_TCP = geometry.pose_from_pos_rotvec(np.array([0, 0, 0.145]), np.array([0, 0, -np.pi / 2]))  # right_hand -> grip_site
 
 
 def _pose(xpos, xmat) -> np.ndarray:
-    return G.make_pose(np.asarray(xmat).reshape(3, 3), np.asarray(xpos))
+    return geometry.make_pose(np.asarray(xmat).reshape(3, 3), np.asarray(xpos))
 
 
 def distort_image(img: np.ndarray, K: np.ndarray, D: np.ndarray, nearest: bool = False) -> np.ndarray:
@@ -104,18 +104,18 @@ class UR5Recorder:
         return np.array([g for g in range(m.ngeom) if m.body(m.geom_bodyid[g]).name.startswith(prefix)])
 
     def K(self, cam: str, size) -> np.ndarray:
-        return G.K_from_fovy(float(self.model.cam_fovy[self.model.cam(cam).id]), size[0], size[1])
+        return geometry.K_from_fovy(float(self.model.cam_fovy[self.model.cam(cam).id]), size[0], size[1])
 
     def state(self) -> dict:
         d = self.data
         T_world_base = _pose(d.body("robot0_base").xpos, d.body("robot0_base").xmat)
-        T_base_world = G.inv(T_world_base)
+        T_base_world = geometry.inv(T_world_base)
         out = {"T_base_tcp": T_base_world @ _pose(d.site("gripper0_grip_site").xpos, d.site("gripper0_grip_site").xmat),
                "T_base_flange": T_base_world @ _pose(d.body("robot0_right_hand").xpos, d.body("robot0_right_hand").xmat),
-               "cube_base": G.transform_points(T_base_world, d.body("cube_main").xpos.copy()),
+               "cube_base": geometry.transform_points(T_base_world, d.body("cube_main").xpos.copy()),
                "q": d.qpos[:6].copy(), "finger": float(d.qpos[6])}
         for cam in (FRONT, WRIST):
-            out[f"T_base_{cam}"] = T_base_world @ G.mujoco_cam_to_opencv(d.cam(cam).xpos.copy(), d.cam(cam).xmat.copy())
+            out[f"T_base_{cam}"] = T_base_world @ geometry.mujoco_cam_to_opencv(d.cam(cam).xpos.copy(), d.cam(cam).xmat.copy())
             self.rgb[cam].update_scene(d, camera=cam)
             out[f"rgb_{cam}"] = self.rgb[cam].render().copy()
             self.seg[cam].update_scene(d, camera=cam)
@@ -175,11 +175,11 @@ def write_ur5_recordings(root, episodes: int = 2, steps: int = 20) -> dict:
             flange = np.stack([s["T_base_flange"] for s in states])
             T_front = np.stack([s[f"T_base_{FRONT}"] for s in states])
             T_wrist = np.stack([s[f"T_base_{WRIST}"] for s in states])
-            T_ee_cam = G.inv(tcp) @ T_wrist
+            T_ee_cam = geometry.inv(tcp) @ T_wrist
             assert np.abs(T_ee_cam - T_ee_cam[:1]).max() < 1e-6, "the wrist camera must be rigid on the hand"
-            assert np.abs(G.inv(flange) @ tcp - T_FLANGE_TCP).max() < 1e-6
+            assert np.abs(geometry.inv(flange) @ tcp - T_FLANGE_TCP).max() < 1e-6
             if not calib_done:
-                T_baselink_front = G.inv(T_BASE_BASELINK) @ T_front[0]
+                T_baselink_front = geometry.inv(T_BASE_BASELINK) @ T_front[0]
                 q = Rotation.from_matrix(T_baselink_front[:3, :3]).as_quat()
                 front = camera_info("front", Kf, FRONT_SIZE, FRONT_D, {"extrinsics": {
                     "parent_frame": "base_link", "child_frame": "front_color_optical_frame", "eye_on_hand": False,
@@ -192,11 +192,11 @@ def write_ur5_recordings(root, episodes: int = 2, steps: int = 20) -> dict:
             dist_front = np.stack([distort_image(f, Kf, FRONT_D) for f in pin_front])
             wrist_rgb = np.stack([s[f"rgb_{WRIST}"] for s in states])
             raw_grip = np.round(255 * np.clip([s["finger"] / FINGER_CLOSED for s in states], 0, 1)).astype(np.uint8)
-            pos, rv = G.pose_to_pos_rotvec(tcp)
+            pos, rv = geometry.pose_to_pos_rotvec(tcp)
             ep = root / f"episode_{e:06d}"
             ep.mkdir(exist_ok=True)
             nxt = np.minimum(np.arange(T) + 1, T - 1)
-            cmd_pos, cmd_rv = G.pose_to_pos_rotvec(tcp[nxt])
+            cmd_pos, cmd_rv = geometry.pose_to_pos_rotvec(tcp[nxt])
             with h5py.File(ep / "data.h5", "w") as f:
                 f["timestamps"] = t0 + e * 100 + np.arange(T) / HZ
                 f["joint_positions"] = np.stack([s["q"] for s in states])
@@ -281,7 +281,7 @@ def write_variant(src, dst, variant: str, front_scale: float = 0.5) -> Path:
     from scipy.spatial.transform import Rotation
 
     e = front.pop("extrinsics")
-    T_bl_cam = G.pose_from_pos_quat_xyzw(np.array(e["translation"]), np.array(e["rotation_quat_xyzw"]))
+    T_bl_cam = geometry.pose_from_pos_quat_xyzw(np.array(e["translation"]), np.array(e["rotation_quat_xyzw"]))
     front["T_base_cam"] = (T_BASE_BASELINK @ T_bl_cam).tolist()
     T_ee_cam = np.array(wrist.pop("T_ee_cam"))
     T_tool0_cam = T_FLANGE_TCP @ T_ee_cam
@@ -293,7 +293,7 @@ def write_variant(src, dst, variant: str, front_scale: float = 0.5) -> Path:
         out = dst / ep.name.replace("episode_", "run_")
         (out / "front").mkdir(parents=True, exist_ok=True)
         with h5py.File(ep / "data.h5", "r") as f:
-            tcp = G.pose_from_pos_rotvec(f["tcp_pose"][:, :3], f["tcp_pose"][:, 3:])
+            tcp = geometry.pose_from_pos_rotvec(f["tcp_pose"][:, :3], f["tcp_pose"][:, 3:])
             ts_ns = np.round(f["timestamps"][()] * 1e9).astype(np.int64)
             gap = (1.0 - f["gripper_position"][:, 0] / 255.0) * GRIPPER_WIDTH_MM
             q = np.rad2deg(f["joint_positions"][()])

@@ -16,11 +16,11 @@ from typing import Callable
 import numpy as np
 
 from .. import __version__
-from .. import geometry as G
+from .. import geometry
 from ..errors import E2DataError, EpisodeError
-from . import frames as F
-from . import gates as Q
-from . import handeye as HE
+from . import frames
+from . import gates
+from . import handeye
 from .gates import Gates
 
 METHOD_SFM = "colmap-sfm + scale-aware hand-eye"
@@ -129,7 +129,7 @@ def _initial_K(K: np.ndarray, width: int, height: int) -> np.ndarray:
 
 
 def visible_fraction(K, T_base_cam, p_base, width, height) -> float:
-    uv, z = G.project(K, T_base_cam, p_base)
+    uv, z = geometry.project(K, T_base_cam, p_base)
     ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
     return float(ok.mean())
 
@@ -137,11 +137,11 @@ def visible_fraction(K, T_base_cam, p_base, width, height) -> float:
 def _mean_pose(Ts: list[np.ndarray]) -> tuple[np.ndarray, float, float]:
     """Chordal mean of rigid poses and the largest deviation from it (degrees, millimetres)."""
     Ts = np.stack(Ts)
-    R = HE.project_so3(Ts[:, :3, :3].sum(axis=0))
+    R = handeye.project_so3(Ts[:, :3, :3].sum(axis=0))
     t = Ts[:, :3, 3].mean(axis=0)
-    dev_deg = float(np.degrees(G.rotation_angle(np.broadcast_to(R, Ts[:, :3, :3].shape), Ts[:, :3, :3])).max())
+    dev_deg = float(np.degrees(geometry.rotation_angle(np.broadcast_to(R, Ts[:, :3, :3].shape), Ts[:, :3, :3])).max())
     dev_mm = float(np.linalg.norm(Ts[:, :3, 3] - t, axis=1).max() * 1000.0)
-    return G.make_pose(R, t), dev_deg, dev_mm
+    return geometry.make_pose(R, t), dev_deg, dev_mm
 
 
 def calibrate_episode(ep, opts: Options, log: Callable[[str], None] | None = None) -> EpisodeCalibration:
@@ -171,12 +171,12 @@ def calibrate_episode(ep, opts: Options, log: Callable[[str], None] | None = Non
     if opts.wrist:
         wcam = ep.cameras[opts.wrist]
         W, H = wcam.width, wcam.height
-        sel = F.select_wrist(ee, opts.frames)
+        sel = frames.select_wrist(ee, opts.frames)
         if mount_known and not wcam.calibrated:
             wrist_fail = "--wrist-mount known needs a calibrated wrist camera in the store (its calibrated flag is False)"
         elif not mount_known:
-            spread = HE.rotation_diversity_deg(ee[sel])
-            wrist_fail = Q.trajectory(spread, g)
+            spread = handeye.rotation_diversity_deg(ee[sel])
+            wrist_fail = gates.trajectory(spread, g)
         if wrist_fail is None:
             he, model, wrist_fail = _reconstruct(ep, opts, sel, Ks, out, say)
         if not mount_known:
@@ -231,7 +231,7 @@ def _reconstruct(ep, opts: Options, sel, Ks, out: EpisodeCalibration, say):
         cam = ep.cameras[c]
         Kc = _initial_K(Ks[c], cam.width, cam.height) if estimate else Ks[c]
         cameras[c] = sfm.SfmCamera(c, Kc, cam.width, cam.height, known=not estimate)
-        views += [sfm.SfmView(c, int(s), cam.frame(int(s))) for s in F.select_fixed(T, opts.fixed_frames)]
+        views += [sfm.SfmView(c, int(s), cam.frame(int(s))) for s in frames.select_fixed(T, opts.fixed_frames)]
     out.timings["read"] = time.perf_counter() - t0
 
     def evaluate(model):
@@ -242,14 +242,14 @@ def _reconstruct(ep, opts: Options, sel, Ks, out: EpisodeCalibration, say):
             return None
         Tcw = np.stack([model.T_cam_world[(wrist, s)] for s in steps])
         if mount_known:
-            return HE.known_mount(np.asarray(wcam.pose, dtype=np.float64)[steps], Tcw)
-        return HE.solve(ee[steps], Tcw)
+            return handeye.known_mount(np.asarray(wcam.pose, dtype=np.float64)[steps], Tcw)
+        return handeye.solve(ee[steps], Tcw)
 
     def judge(model, he):
         if model is None or he is None:
             return "SfM reconstructed nothing usable (too few matches between the wrist frames)"
         n_reg = sum(1 for c, _ in model.T_cam_world if c == wrist)
-        return Q.registered(n_reg, len(sel), g) or Q.handeye(he, g, mount_estimated=not mount_known)
+        return gates.registered(n_reg, len(sel), g) or gates.handeye(he, g, mount_estimated=not mount_known)
 
     with tempfile.TemporaryDirectory(prefix="e2data-calib-", dir=opts.workdir) as tmp:
         say(f"features and matches ({len(views)} images)")
@@ -298,15 +298,15 @@ def _broken(model, he, n_sel: int, wrist: str, g: Gates) -> bool:
 def _fixed_from_model(c, cam, model, he, K_store, ee, estimate, mount_known, opts: Options) -> CameraCalibration:
     g = opts.gates
     views = sorted((s, Tcw) for (cc, s), Tcw in model.T_cam_world.items() if cc == c)
-    n_frames = len(F.select_fixed(len(ee), opts.fixed_frames))
+    n_frames = len(frames.select_fixed(len(ee), opts.fixed_frames))
     if not views:
-        return CameraCalibration(c, False, False, Q.fixed_views(0, n_frames, 0, 0, 0, g))
+        return CameraCalibration(c, False, False, gates.fixed_views(0, n_frames, 0, 0, 0, g))
     T_mean, dev_deg, dev_mm = _mean_pose([he.T_base_cam(Tcw) for _, Tcw in views])
     points = min(model.observations[(c, s)] for s, _ in views)
-    fail = Q.fixed_views(len(views), n_frames, points, dev_deg, dev_mm, g)
+    fail = gates.fixed_views(len(views), n_frames, points, dev_deg, dev_mm, g)
     K = model.K.get(c, K_store)
     if fail is None:
-        fail = Q.visible(visible_fraction(K, T_mean, ee[:, :3, 3], cam.width, cam.height), g)
+        fail = gates.visible(visible_fraction(K, T_mean, ee[:, :3, 3], cam.width, cam.height), g)
     return CameraCalibration(c, False, fail is None, fail or "", T=T_mean, K=K, focal_estimated=estimate,
                              method=METHOD_SFM_KNOWN if mount_known else METHOD_SFM,
                              residual_rot_deg=he.rot_rms_deg, residual_trans_mm=he.trans_rms_mm,
@@ -323,14 +323,14 @@ def _fixed_from_pnp(c, cam, K_store, ee, uv, estimate, g: Gates, eid) -> CameraC
                             reproj_px=max(2.0, 2 * g.max_pnp_px))
     n_det = int(np.isfinite(uv).all(axis=1).sum())
     if r is None:
-        fail = Q.pnp(0, n_det, float("inf"), pnp.track_spread(ee[np.isfinite(uv).all(axis=1), :3, 3]), g) \
+        fail = gates.pnp(0, n_det, float("inf"), pnp.track_spread(ee[np.isfinite(uv).all(axis=1), :3, 3]), g) \
             or "PnP found no pose consistent with the detections"
         return CameraCalibration(c, False, False, fail, method=METHOD_PNP)
-    fail = Q.pnp(r.inliers, r.detections, r.rms_px, r.track_spread_m, g, r.std_deg, r.std_mm)
+    fail = gates.pnp(r.inliers, r.detections, r.rms_px, r.track_spread_m, g, r.std_deg, r.std_mm)
     if fail is None and estimate:
         fail = _focal_sane(r.K, cam.width)
     if fail is None:
-        fail = Q.visible(visible_fraction(r.K, r.T_base_cam, ee[:, :3, 3], cam.width, cam.height), g)
+        fail = gates.visible(visible_fraction(r.K, r.T_base_cam, ee[:, :3, 3], cam.width, cam.height), g)
     return CameraCalibration(c, False, fail is None, fail or "", T=r.T_base_cam, K=r.K, focal_estimated=estimate,
                              method=METHOD_PNP, reproj_px=r.rms_px, frames=r.steps,
                              extra={"inliers": r.inliers, "detections": r.detections, "track_spread_m": r.track_spread_m,

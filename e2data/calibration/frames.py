@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import geometry as G
+from .. import geometry
 
 ROT_UNIT_DEG = 5.0
 TRANS_UNIT_M = 0.05
@@ -22,7 +22,7 @@ def motion(T_base_ee: np.ndarray) -> np.ndarray:
     T_base_ee = np.asarray(T_base_ee, dtype=np.float64)
     if len(T_base_ee) < 2:
         return np.zeros(len(T_base_ee))
-    dth = np.degrees(G.rotation_angle(T_base_ee[:-1, :3, :3], T_base_ee[1:, :3, :3]))
+    dth = np.degrees(geometry.rotation_angle(T_base_ee[:-1, :3, :3], T_base_ee[1:, :3, :3]))
     dp = np.linalg.norm(np.diff(T_base_ee[:, :3, 3], axis=0), axis=1)
     return np.concatenate([[0.0], np.cumsum(dth / ROT_UNIT_DEG + dp / TRANS_UNIT_M)])
 

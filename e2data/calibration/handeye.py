@@ -26,7 +26,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from .. import geometry as G
+from .. import geometry
 
 ROT_WEIGHT_M = 0.1  # metres per radian: 1 degree of rotation residual weighs like 1.7 mm
 
@@ -61,7 +61,7 @@ class HandEye:
 
     def T_base_cam(self, T_cam_world: np.ndarray) -> np.ndarray:
         """SfM poses (...,4,4 world -> camera) -> metric camera poses in the base frame, T_base_cam."""
-        return self.Y @ scaled(G.inv(T_cam_world), self.scale)
+        return self.Y @ scaled(geometry.inv(T_cam_world), self.scale)
 
 
 def scaled(T: np.ndarray, s: float) -> np.ndarray:
@@ -105,7 +105,7 @@ def _residuals(T_base_ee, T_wc, X, Y, s):
     """Per-frame pose disagreement between T_base_ee X and Y S_s(T_wc): (angles rad, translation m)."""
     pred = Y @ scaled(T_wc, s)
     meas = T_base_ee @ X
-    E = G.inv(pred) @ meas
+    E = geometry.inv(pred) @ meas
     ang = Rotation.from_matrix(E[:, :3, :3]).magnitude()
     d = np.linalg.norm(meas[:, :3, 3] - pred[:, :3, 3], axis=1)
     return ang, d
@@ -122,8 +122,8 @@ def _unpack(p, fix_X, X0):
     if fix_X:
         X, q = X0, p
     else:
-        X, q = G.make_pose(Rotation.from_rotvec(p[0:3]).as_matrix(), p[3:6]), p[6:]
-    Y = G.make_pose(Rotation.from_rotvec(q[0:3]).as_matrix(), q[3:6])
+        X, q = geometry.make_pose(Rotation.from_rotvec(p[0:3]).as_matrix(), p[3:6]), p[6:]
+    Y = geometry.make_pose(Rotation.from_rotvec(q[0:3]).as_matrix(), q[3:6])
     return X, Y, float(q[6])
 
 
@@ -132,7 +132,7 @@ def _refine(T_base_ee, T_wc, X, Y, s, fix_X: bool, f_scale_m: float = 0.005):
         Xp, Yp, sp = _unpack(p, fix_X, X)
         pred = Yp @ scaled(T_wc, sp)
         meas = T_base_ee @ Xp
-        E = G.inv(pred) @ meas
+        E = geometry.inv(pred) @ meas
         r_rot = Rotation.from_matrix(E[:, :3, :3]).as_rotvec() * ROT_WEIGHT_M
         r_t = meas[:, :3, 3] - pred[:, :3, 3]
         return np.concatenate([r_rot.ravel(), r_t.ravel()])
@@ -165,7 +165,7 @@ def solve(T_base_ee: np.ndarray, T_cam_world: np.ndarray) -> HandEye:
     T_cam_world = np.asarray(T_cam_world, dtype=np.float64)
     if len(T_base_ee) != len(T_cam_world) or len(T_base_ee) < 3:
         raise ValueError("hand-eye needs at least 3 corresponding end-effector and camera poses")
-    T_wc = G.inv(T_cam_world)
+    T_wc = geometry.inv(T_cam_world)
     R_X = _rotation_park(T_base_ee, T_cam_world)
     if R_X is None:  # no rotation to speak of: the mount is unobservable
         nan = np.full((4, 4), np.nan)
@@ -173,7 +173,7 @@ def solve(T_base_ee: np.ndarray, T_cam_world: np.ndarray) -> HandEye:
         return HandEye(nan, nan, float("nan"), inf, inf)
     R_Y = project_so3(np.einsum("nij,jk,nlk->il", T_base_ee[:, :3, :3], R_X, T_wc[:, :3, :3]))
     t_X, s, t_Y = _linear(T_base_ee, T_wc, R_X, R_Y)
-    X0, Y0 = G.make_pose(R_X, t_X), G.make_pose(R_Y, t_Y)
+    X0, Y0 = geometry.make_pose(R_X, t_X), geometry.make_pose(R_Y, t_Y)
     candidates = [(X0, Y0, s)]
     if s < 0:  # a mirrored start; let the refinement try from |s| as well
         candidates.append((X0, Y0, -s))
@@ -190,7 +190,7 @@ def solve(T_base_ee: np.ndarray, T_cam_world: np.ndarray) -> HandEye:
 def known_mount(T_base_cam: np.ndarray, T_cam_world: np.ndarray) -> HandEye:
     """Y and s when the metric camera poses T_base_cam (N,4,4) of the SfM views are known (X = identity)."""
     T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
-    T_wc = G.inv(np.asarray(T_cam_world, dtype=np.float64))
+    T_wc = geometry.inv(np.asarray(T_cam_world, dtype=np.float64))
     if len(T_base_cam) < 2:
         raise ValueError("need at least 2 camera poses")
     R_Y = project_so3(np.einsum("nij,nkj->ik", T_base_cam[:, :3, :3], T_wc[:, :3, :3]))
@@ -203,7 +203,7 @@ def known_mount(T_base_cam: np.ndarray, T_cam_world: np.ndarray) -> HandEye:
         b[3 * i:3 * i + 3] = T_base_cam[i, :3, 3]
     x, *_ = np.linalg.lstsq(A, b, rcond=None)
     X = np.eye(4)
-    Y, s = G.make_pose(R_Y, x[1:4]), float(x[0])
+    Y, s = geometry.make_pose(R_Y, x[1:4]), float(x[0])
     X, Y, s, _, _ = _refine(T_base_cam, T_wc, X, Y, abs(s) if s < 0 else s, fix_X=True)
     ang, d = _residuals(T_base_cam, T_wc, X, Y, s)
     return HandEye(X, Y, s, np.degrees(ang), d * 1000.0, 0.0, 0.0)

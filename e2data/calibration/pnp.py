@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import geometry as G
+from .. import geometry
 
 
 @dataclass
@@ -127,7 +127,7 @@ def calibrate_fixed(p_base: np.ndarray, uv: np.ndarray, K: np.ndarray | None, wi
         return None
     rvec, tvec, inl, rms = sol
     R, _ = cv2.Rodrigues(rvec)
-    T_cam_base = G.make_pose(R, tvec.ravel())
+    T_cam_base = geometry.make_pose(R, tvec.ravel())
     std_deg, std_mm = uncertainty(obj[inl], img[inl], K, rvec, tvec, rms) if len(inl) >= 6 else (float("inf"),) * 2
-    return PnPResult(T_base_cam=G.inv(T_cam_base), K=K, inliers=int(len(inl)), detections=int(len(obj)),
+    return PnPResult(T_base_cam=geometry.inv(T_cam_base), K=K, inliers=int(len(inl)), detections=int(len(obj)),
                      rms_px=rms, track_spread_m=spread, steps=[int(s) for s in steps], std_deg=std_deg, std_mm=std_mm)

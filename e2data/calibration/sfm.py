@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import geometry as G
+from .. import geometry
 
 SIFT_MAX_FEATURES = 4096
 SEQUENTIAL_OVERLAP = 6
@@ -227,7 +227,7 @@ class Database:
                 continue
             cam, step = im.name.split("/")
             key = (cam, int(step.split(".")[0]))
-            poses[key] = G.as_4x4(im.cam_from_world().matrix())
+            poses[key] = geometry.as_4x4(im.cam_from_world().matrix())
             obs[key] = int(im.num_points3D)
         K = {by_id[cid]: _K_from_colmap(c) for cid, c in rec.cameras.items() if cid in by_id}
         return SfmModel(T_cam_world=poses, K=K, reproj_px=float(rec.compute_mean_reprojection_error()),

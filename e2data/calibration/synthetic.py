@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .. import geometry as G
+from .. import geometry
 from ..episode import Camera, Episode
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -33,7 +33,7 @@ FIXED_CAMERAS = {
 WRIST_FOVY = 65.0
 # Wrist mount, tcp -> camera (OpenCV axes): 9 cm behind the tcp along the approach axis, 6 cm off to the
 # side, tilted 25 degrees towards the fingers and rolled 90 degrees about its optical axis.
-WRIST_MOUNT = G.make_pose(Rotation.from_euler("XZ", [25.0, 90.0], degrees=True).as_matrix(), [0.0, 0.07, -0.10])
+WRIST_MOUNT = geometry.make_pose(Rotation.from_euler("XZ", [25.0, 90.0], degrees=True).as_matrix(), [0.0, 0.07, -0.10])
 
 
 def texture(seed: int, size: int = 1024) -> np.ndarray:
@@ -121,7 +121,7 @@ def trajectory(steps: int, rotate: bool = True, seed: int = 0) -> np.ndarray:
     else:
         tilt = np.zeros((steps, 3))
     R = (Rotation.from_euler("xyz", tilt, degrees=True) * down).as_matrix()
-    return G.make_pose(R, pos)
+    return geometry.make_pose(R, pos)
 
 
 @dataclass
@@ -153,7 +153,7 @@ def make_scene(width: int = 320, height: int = 240, seed: int = 0) -> Scene:
 def K_centre(fovy_deg: float, width: int, height: int) -> np.ndarray:
     """Pinhole K of a MuJoCo camera: f from the vertical fov, principal point at the image centre, which
     in e2data's integer pixel-centre convention is ((W-1)/2, (H-1)/2)."""
-    K = G.K_from_fovy(fovy_deg, width, height)
+    K = geometry.K_from_fovy(fovy_deg, width, height)
     K[0, 2], K[1, 2] = (width - 1) / 2.0, (height - 1) / 2.0
     return K
 
@@ -176,11 +176,11 @@ def record(scene: Scene, poses: np.ndarray, fixed_frames: bool = True) -> tuple[
         d.mocap_quat[0] = Rotation.from_matrix(R).as_quat(scalar_first=True)
         mujoco.mj_forward(m, d)
         sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tcp")
-        ee.append(G.make_pose(d.site_xmat[sid].reshape(3, 3).copy(), d.site_xpos[sid].copy()))
+        ee.append(geometry.make_pose(d.site_xmat[sid].reshape(3, 3).copy(), d.site_xpos[sid].copy()))
         for n, i in ids.items():
             scene.renderer.update_scene(d, camera=i)
             frames[n].append(scene.renderer.render().copy())
-            cam_poses[n].append(G.mujoco_cam_to_opencv(d.cam_xpos[i].copy(), d.cam_xmat[i].copy()))
+            cam_poses[n].append(geometry.mujoco_cam_to_opencv(d.cam_xpos[i].copy(), d.cam_xmat[i].copy()))
     W, H = scene.width, scene.height
     cams = {n: Camera(K=K_centre(float(m.cam_fovy[i]), W, H), T_base_cam=np.stack(cam_poses[n]), rgb=np.stack(frames[n]),
                       wrist=(n == "wrist"), calibration={"K": "cam_fovy", "pose": "simulator"}) for n, i in ids.items()}
@@ -233,7 +233,7 @@ def metaworld_rotating(steps: int = 30, size: int = 240, seed: int = 0, task: st
             poses.append(sim.camera_pose("gripperPOV"))
             ee.append(sim.ee_pose())
         ee, poses = np.stack(ee), np.stack(poses)
-        X = G.inv(ee) @ poses
+        X = geometry.inv(ee) @ poses
         cam = Camera(K=sim.K["gripperPOV"], T_base_cam=poses, rgb=np.stack(frames), wrist=True,
                      calibration={"K": "cam_fovy", "pose": "simulator cam_xpos/cam_xmat (camera fixed to the hand)"})
         ep = Episode(source="metaworld", source_id=f"{task}/rotating-hand", ee_pose=ee, gripper=np.ones(steps),

@@ -41,17 +41,17 @@ def _compare(ep, res) -> dict | None:
     """Error of the new result against the calibration in force in the store (median over steps)."""
     import numpy as np
 
-    from .. import geometry as G
+    from .. import geometry
 
     cam = ep.cameras[res.camera]
     if not cam.calibrated or res.T is None:
         return None
     new = res.poses(ep.ee_pose)
     old = np.asarray(cam.pose, dtype=np.float64)
-    rel = G.inv(old) @ new
-    ang = np.degrees(G.rotation_angle(np.broadcast_to(np.eye(3), rel[:, :3, :3].shape), rel[:, :3, :3]))
+    rel = geometry.inv(old) @ new
+    ang = np.degrees(geometry.rotation_angle(np.broadcast_to(np.eye(3), rel[:, :3, :3].shape), rel[:, :3, :3]))
     if res.wrist:  # compare mounts in the end-effector frame
-        d = np.linalg.norm((G.inv(ep.ee_pose) @ old)[:, :3, 3] - res.T[:3, 3], axis=1)
+        d = np.linalg.norm((geometry.inv(ep.ee_pose) @ old)[:, :3, 3] - res.T[:3, 3], axis=1)
     else:
         d = np.linalg.norm(old[:, :3, 3] - new[:, :3, 3], axis=1)
     f_old = float(np.median(cam.K[:, 0, 0]))
@@ -99,17 +99,17 @@ def calibrate(
     from ..calibration.gates import Gates
     from ..errors import E2DataError, EpisodeError
     from ..pipeline import parse_range
-    from ..store import calibrations as CAL
+    from ..store import calibrations
     from ..store.layout import open_root
     from ..store.reader import default_store_path, open_store
 
     path = default_store_path(store)
     if list_versions or activate:
         if activate:
-            CAL.set_in_force(path, activate)
+            calibrations.set_in_force(path, activate)
             out.print(f"{path}: calibration in force: {activate}", highlight=False)
             return
-        rows = CAL.list_versions(open_root(path))
+        rows = calibrations.list_versions(open_root(path))
         if as_json:
             print(json.dumps(rows, indent=2))
             return
@@ -185,7 +185,7 @@ def calibrate(
     if write and to_write:
         prov = {**provenance(base), "method": "e2data calibrate (COLMAP SfM + scale-aware hand-eye; PnP fallback)",
                 "results": report}
-        version = CAL.write_version(path, to_write, prov)
+        version = calibrations.write_version(path, to_write, prov)
     if as_json:
         print(json.dumps({"store": path, "written": version, "results": report}, indent=2, default=str))
     else:

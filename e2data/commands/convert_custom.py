@@ -6,13 +6,13 @@ from typing import Annotated, Optional
 
 import typer
 
-from . import convert as C
+from . import convert
 
 
-@C.command("custom", "e2data convert custom --input recordings/ --spec ur5_robotiq --out store.zarr  "
+@convert.command("custom", "e2data convert custom --input recordings/ --spec ur5_robotiq --out store.zarr  "
                                 "(ur5_robotiq is the shipped UR5 + Robotiq spec; pass your own robot.yaml for any other robot)")
 def custom(
-    common: C.Common,
+    common: convert.Common,
     input: Annotated[str, typer.Option("--input", "-i", help="Folder holding the episode folders (and the calibration files the spec names).")],
     spec: Annotated[str, typer.Option("--spec", help="Robot spec YAML mapping your files onto the store, or a shipped spec name (ur5_robotiq). See docs/custom.md.")],
     instruction: Annotated[Optional[str], typer.Option("--instruction", help="Use this instruction for every episode instead of the spec's language source.", show_default=False)] = None,
@@ -24,4 +24,4 @@ def custom(
 
     A wrong or incomplete spec stops with one line naming the key and what was expected.
     """
-    C.run_common("custom", dict(input=input, spec=spec, instruction=instruction), common)
+    convert.run_common("custom", dict(input=input, spec=spec, instruction=instruction), common)

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from . import convert as C
+from . import convert
 from .common import console
 
 FileOpt = lambda flag, what: typer.Option(flag, help=f"{what} [default: from --calibration-dir].", show_default=False)  # noqa: E731
@@ -30,10 +30,10 @@ class _WarningLines(logging.Handler):
                           "(metadata.warnings) and camera provenance", highlight=False)
 
 
-@C.command("droid", "e2data convert droid --input ~/tensorflow_datasets/droid/1.0.1 "
+@convert.command("droid", "e2data convert droid --input ~/tensorflow_datasets/droid/1.0.1 "
                "--calibration-dir ~/droid_release --episodes 0:1000 --shard 0/4 --out droid.zarr")
 def droid(
-    common: C.Common,
+    common: convert.Common,
     input: Annotated[str, typer.Option("--input", "-i", help="DROID RLDS directory (TFDS version dir, e.g. <data_dir>/droid/1.0.1 or droid_100/1.0.0), local or a URL tensorflow-datasets reads (gs://...).", show_default=False)],
     split: Annotated[str, typer.Option("--split", help="TFDS split to read.")] = "train",
     calibration_dir: Annotated[Optional[str], typer.Option("--calibration-dir", help="Directory with (any of) the DROID calibration release files (HF KarlP/droid), standard names; see docs/droid.md.", show_default=False)] = None,
@@ -63,7 +63,7 @@ def droid(
     log.addHandler(handler)
     log.propagate = False
     try:
-        C.run_common("droid", options, common)
+        convert.run_common("droid", options, common)
     finally:
         log.removeHandler(handler)
         log.propagate = True

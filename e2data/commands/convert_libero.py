@@ -6,14 +6,14 @@ from typing import Annotated, Optional
 
 import typer
 
-from . import convert as C
+from . import convert
 from .common import split_list
 
 
-@C.command("libero", "e2data convert libero --input libero_spatial/ --suite libero_spatial "
+@convert.command("libero", "e2data convert libero --input libero_spatial/ --suite libero_spatial "
                      "--out store.zarr --size 256 --cameras agentview,robot0_eye_in_hand  (no simulator: add --no-sim)")
 def libero(
-    common: C.Common,
+    common: convert.Common,
     input: Annotated[str, typer.Option("--input", "-i", help="A LIBERO <TASK>_demo.hdf5 file or a folder of them.", show_default=False)] = "",
     suite: Annotated[Optional[str], typer.Option("--suite", help="libero_spatial, libero_object, libero_goal, libero_10 or libero_90 [default: search all].", show_default=False)] = None,
     size: Annotated[int, typer.Option("--size", min=16, help="Render size in pixels (square) for the replay.")] = 256,
@@ -47,4 +47,4 @@ def libero(
                    keep_noops=keep_noops, keep_failures=keep_failures, max_state_error=max_state_error,
                    seed=seed, settle_steps=settle_steps)
     # Demos that fail or drift on replay are dropped by the converter (reported with the reason).
-    C.run_common("libero", options, common)
+    convert.run_common("libero", options, common)

@@ -6,15 +6,15 @@ from typing import Annotated, Optional
 
 import typer
 
-from . import convert as C
+from . import convert
 from .common import split_list
 
 
-@C.command("maniskill", "e2data convert maniskill --input demos/PickCube-v1/motionplanning/"
+@convert.command("maniskill", "e2data convert maniskill --input demos/PickCube-v1/motionplanning/"
                                    "trajectory.rgbd.pd_ee_delta_pose.physx_cpu.h5 --out store.zarr  |  "
                                    "e2data convert maniskill --input tensorflow_datasets/maniskill_dataset_converted_externally_to_rlds/0.1.0 --episodes 0:100 --out store.zarr")
 def maniskill(
-    common: C.Common,
+    common: convert.Common,
     input: Annotated[str, typer.Option("--input", "-i", help="A ManiSkill3 trajectory .h5 (its .json beside it), a folder searched for them, or the RLDS builder folder of maniskill_dataset_converted_externally_to_rlds.")],
     cameras: Annotated[Optional[str], typer.Option("--cameras", help="Comma-separated cameras to keep (h5: sensor names such as base_camera,hand_camera; RLDS: main_camera,wrist_camera) [default: all].", show_default=False)] = None,
     instruction: Annotated[Optional[str], typer.Option("--instruction", help="Use this instruction for every episode instead of the per-task table (h5) or the dataset's own (RLDS).", show_default=False)] = None,
@@ -37,4 +37,4 @@ def maniskill(
     options = dict(input=input, cameras=split_list(cameras) or None, instruction=instruction, instructions=instructions,
                    fps=fps, pose_source=pose_source, pose_tol_m=pose_tol_m, pose_tol_rad=pose_tol_rad,
                    gripper_max=gripper_max, gripper_cmd=gripper_cmd, depth=depth)
-    C.run_common("maniskill", options, common)
+    convert.run_common("maniskill", options, common)

@@ -6,14 +6,14 @@ from typing import Annotated
 
 import typer
 
-from . import convert as C
+from . import convert
 from .common import split_list
 
 
-@C.command("metaworld", "e2data convert metaworld --tasks pick-place-v3,drawer-open-v3 --episodes 10 --cameras corner,corner2,gripperPOV --size 224 --out store.zarr",
+@convert.command("metaworld", "e2data convert metaworld --tasks pick-place-v3,drawer-open-v3 --episodes 10 --cameras corner,corner2,gripperPOV --size 224 --out store.zarr",
            exclude=("episodes",))
 def metaworld(
-    common: C.Common,
+    common: convert.Common,
     tasks: Annotated[str, typer.Option("--tasks", help="Comma-separated Meta-world v3 task names.")] = "pick-place-v3",
     episodes: Annotated[str, typer.Option("--episodes", help="Episodes per task: a count N (= 0:N) or a range a:b of episode indices.")] = "10",
     cameras: Annotated[str, typer.Option("--cameras", help="Comma-separated camera names.")] = "corner,corner2,gripperPOV",
@@ -30,4 +30,4 @@ def metaworld(
     """
     options = dict(tasks=split_list(tasks), episodes=episodes, cameras=split_list(cameras), size=size,
                    seed=seed, max_steps=max_steps, steps_after_success=steps_after_success)
-    C.run_common("metaworld", options, common)
+    convert.run_common("metaworld", options, common)

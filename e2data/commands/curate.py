@@ -6,17 +6,17 @@ from typing import Annotated, Optional
 
 import typer
 
-from . import convert as C
+from . import convert
 from .common import StoreOpt, split_list
 
 
 def register(app: typer.Typer) -> None:
-    C.command("curate", "e2data curate --store store.zarr --out picks.zarr --tasks pick-place-v3 --success-only --min-steps 20",
+    convert.command("curate", "e2data curate --store store.zarr --out picks.zarr --tasks pick-place-v3 --success-only --min-steps 20",
               target=app)(curate)
 
 
 def curate(
-    common: C.Common,
+    common: convert.Common,
     out: Annotated[str, typer.Option("--out", "-o", help="Store to write the subset into (created if missing).")],
     store: StoreOpt = None,
     sources: Annotated[Optional[str], typer.Option("--sources", help="Keep these sources (comma-separated).", show_default=False)] = None,
@@ -37,4 +37,4 @@ def curate(
                    robots=split_list(robots), cameras=split_list(cameras), min_steps=min_steps,
                    calibrated_only=calibrated_only)
     common.out = out
-    C.run_common("store", options, common)
+    convert.run_common("store", options, common)

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import geometry as G
+from .. import geometry
 from ..episode import Camera, Episode
 from ..errors import E2DataError, EpisodeError
 from .base import Converter, Item
@@ -327,7 +327,7 @@ class CustomConverter(Converter):
                 if abs(W / H - cw / ch) > 0.01:
                     raise EpisodeError(eid, f"{name} images", f"the calibrated size {cw}x{ch} or a resize of it with the same "
                                                               f"aspect ratio ({calib.path}), got {W}x{H}")
-                K = G.K_scale(K, W / cw, H / ch)
+                K = geometry.K_scale(K, W / cw, H / ch)
                 prov["K"] += f", scaled to {W}x{H}"
             depth = None
             if cs.depth:
@@ -356,7 +356,7 @@ class CustomConverter(Converter):
                     if s.ee_pose.tcp_offset is None:
                         raise SpecError(f"{Path(s.path).name}: ee_pose.tcp_offset: expected T_flange_tcp [x, y, z, rx, ry, rz] "
                                         f"(missing; {calib.path} gives the wrist camera relative to {calib.parent!r})")
-                    T_ee_cam = G.inv(s.ee_pose.tcp_offset) @ calib.T_parent_cam
+                    T_ee_cam = geometry.inv(s.ee_pose.tcp_offset) @ calib.T_parent_cam
                     prov["pose"] = f"T_base_cam(t) = T_base_ee(t) @ inv(T_flange_tcp) @ T_{calib.parent}_cam (wrist)"
                 else:
                     T_ee_cam = calib.T_parent_cam

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import geometry as G
+from .. import geometry
 from ..errors import E2DataError
 
 POSE_FORMATS = {
@@ -132,7 +132,7 @@ class PoseSpec:
                 a = a.reshape(-1, 4, 4)
             if a.ndim != 3 or a.shape[1:] not in ((4, 4), (3, 4)):
                 raise ValueError(f"{POSE_FORMATS['matrix']}, got shape {a.shape}")
-            T = G.as_4x4(a).copy()
+            T = geometry.as_4x4(a).copy()
             T[:, :3, 3] *= s
             return T
         w = POSE_WIDTH[self.format]
@@ -143,16 +143,16 @@ class PoseSpec:
         if self.format in ("rotvec", "euler") and self.angle_unit == "deg":
             rot = np.deg2rad(rot)
         if self.format == "rotvec":
-            return G.pose_from_pos_rotvec(pos, rot)
+            return geometry.pose_from_pos_rotvec(pos, rot)
         if self.format == "euler":
-            return G.pose_from_pos_euler(pos, rot, seq=self.euler_order)
+            return geometry.pose_from_pos_euler(pos, rot, seq=self.euler_order)
         norm = np.linalg.norm(rot, axis=1)
         if np.any(np.abs(norm - 1.0) > 1e-2):
             i = int(np.argmax(np.abs(norm - 1.0)))
             raise ValueError(f"unit quaternions ({self.format}), got norm {norm[i]:.4f} at step {i}")
         if self.format == "quat_xyzw":
-            return G.pose_from_pos_quat_xyzw(pos, rot)
-        return G.pose_from_pos_quat_wxyz(pos, rot)
+            return geometry.pose_from_pos_quat_xyzw(pos, rot)
+        return geometry.pose_from_pos_quat_wxyz(pos, rot)
 
 
 @dataclass
@@ -249,7 +249,7 @@ def _pose_vec(v, src: str, key: str) -> np.ndarray:
     """[x,y,z,rx,ry,rz] (metres, rotation vector radians) or a 4x4 list -> 4x4."""
     a = np.asarray(v, dtype=np.float64) if isinstance(v, list) else None
     if a is not None and a.shape == (6,):
-        return G.pose_from_pos_rotvec(a[:3], a[3:])
+        return geometry.pose_from_pos_rotvec(a[:3], a[3:])
     if a is not None and a.shape == (4, 4):
         if not np.allclose(a[3], [0, 0, 0, 1]) or np.abs(a[:3, :3] @ a[:3, :3].T - np.eye(3)).max() > 1e-4:
             raise _err(src, key, "a rigid 4x4 transform (orthonormal rotation, last row 0 0 0 1)")
@@ -530,12 +530,12 @@ def _extrinsic(d: dict, src: str, mount: str, frames: dict) -> tuple[str, np.nda
                 q = np.asarray(e.get("rotation_quat_xyzw"), dtype=np.float64)
                 if q.shape != (4,) or abs(np.linalg.norm(q) - 1) > 1e-3:
                     raise _err(src, "extrinsics.rotation_quat_xyzw", "a unit quaternion [qx, qy, qz, qw]", e.get("rotation_quat_xyzw"))
-                T = G.pose_from_pos_quat_xyzw(t, q)
+                T = geometry.pose_from_pos_quat_xyzw(t, q)
             elif e.get("rotation_rotvec") is not None:
                 r = np.asarray(e.get("rotation_rotvec"), dtype=np.float64)
                 if r.shape != (3,):
                     raise _err(src, "extrinsics.rotation_rotvec", "[rx, ry, rz] radians", e.get("rotation_rotvec"))
-                T = G.pose_from_pos_rotvec(t, r)
+                T = geometry.pose_from_pos_rotvec(t, r)
             else:
                 raise _err(src, "extrinsics", "rotation_quat_xyzw [qx, qy, qz, qw] or rotation_rotvec [rx, ry, rz] (missing)")
     else:

@@ -40,7 +40,7 @@ import numpy as np
 import tensorflow as tf
 import tensorflow_datasets as tfds
 
-from .. import geometry as G
+from .. import geometry
 from ..episode import Camera, Episode
 from ..errors import E2DataError, EpisodeError
 from .base import Converter, Item
@@ -157,7 +157,7 @@ class DroidConverter(Converter):
         self.split = split
         self.version = str(info.version)
         self.tcp_offset = tcp_offset
-        self.T_flange_tcp = G.make_pose(np.eye(3), np.array([0.0, 0.0, tcp_offset]))
+        self.T_flange_tcp = geometry.make_pose(np.eye(3), np.array([0.0, 0.0, tcp_offset]))
         super().__init__(input=str(input), split=split, tcp_offset=tcp_offset, calibration_dir=calibration_dir,
                          episode_paths_file=episode_paths_file, camera_serials_file=camera_serials_file,
                          extrinsics_file=extrinsics_file, superset_file=superset_file, intrinsics_file=intrinsics_file,
@@ -257,9 +257,9 @@ class DroidConverter(Converter):
             raise EpisodeError(sid, "steps", "at least one step")
         if cart.shape != (T0, 6):
             raise EpisodeError(sid, "observation/cartesian_position", f"(T, 6) xyz + Euler xyz, got {cart.shape}")
-        flange = G.pose_from_pos_euler(cart[:, :3], cart[:, 3:], seq="xyz")
+        flange = geometry.pose_from_pos_euler(cart[:, :3], cart[:, 3:], seq="xyz")
         cmd = np.asarray(act["cartesian_position"], dtype=np.float64).reshape(T0, 6)
-        flange_cmd = G.pose_from_pos_euler(cmd[:, :3], cmd[:, 3:], seq="xyz")
+        flange_cmd = geometry.pose_from_pos_euler(cmd[:, :3], cmd[:, 3:], seq="xyz")
         closure = np.asarray(obs["gripper_position"], dtype=np.float64).reshape(T0)
         closure_cmd = np.asarray(act["gripper_position"], dtype=np.float64).reshape(T0)
         eid = self.release.episode_id(file_path) if file_path else None
@@ -391,7 +391,7 @@ class DroidConverter(Converter):
                 source = f"rlds episode_metadata/{md_key} (original DROID calibration)"
         calibrated = T_cam is not None
         if role == "wrist" and calibrated:
-            T_ee_cam = G.inv(flange[0]) @ T_cam  # flange -> camera, frozen at step 0
+            T_ee_cam = geometry.inv(flange[0]) @ T_cam  # flange -> camera, frozen at step 0
             pose = flange @ T_ee_cam
             calib["T_flange_cam"] = np.round(T_ee_cam, 9).tolist()
             calib["pose_rule"] = WRIST_RULE

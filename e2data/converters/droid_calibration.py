@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import geometry as G
+from .. import geometry
 from ..errors import E2DataError
 
 # role -> default file name in a release directory (first existing name wins)
@@ -61,7 +61,7 @@ class Intrinsics:
     def K_at(self, width: int, height: int) -> np.ndarray:
         """K for the image resized to ``width`` x ``height`` (pixel-centre exact, ``geometry.K_scale``)."""
         K = np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-        return G.K_scale(K, width / self.width, height / self.height)
+        return geometry.K_scale(K, width / self.width, height / self.height)
 
     def as_list(self) -> list[float]:
         return [self.fx, self.cx, self.fy, self.cy]
@@ -128,7 +128,7 @@ def parse_pose6(value: Any) -> np.ndarray | None:
         return None
     if v.shape != (6,) or not np.all(np.isfinite(v)) or not np.any(v != 0):
         return None
-    return G.pose_from_pos_euler(v[:3], v[3:], seq="xyz")
+    return geometry.pose_from_pos_euler(v[:3], v[3:], seq="xyz")
 
 
 def parse_extrinsics_entry(entry: Any) -> dict[str, tuple[list[float], dict]]:

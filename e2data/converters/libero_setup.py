@@ -127,10 +127,11 @@ def ensure_libero() -> LiberoPaths:
     if mod is not None and not Path(mod.config_file).is_file():
         raise E2DataError(f"libero.libero was imported before its config existed ({mod.config_file}); "
                           "call e2data.converters.libero_setup.ensure_libero() first")
-    import libero.libero as L
+    import libero.libero
 
-    L._assets_path_cache = str(assets)
-    return LiberoPaths(package=package, assets=assets, config_dir=config_dir, config_file=Path(L.config_file))
+    libero.libero._assets_path_cache = str(assets)
+    return LiberoPaths(package=package, assets=assets, config_dir=config_dir,
+                       config_file=Path(libero.libero.config_file))
 
 
 def available() -> bool:

@@ -35,7 +35,7 @@ from typing import Any, Iterable, Iterator
 
 import numpy as np
 
-from .. import geometry as G
+from .. import geometry
 from ..episode import Camera, Episode
 from ..errors import E2DataError, EpisodeError
 from .base import Converter, Item
@@ -88,7 +88,7 @@ def instruction_for(env_id: str) -> str:
 def tcp_to_pose(tcp: np.ndarray) -> np.ndarray:
     """(T,7) ``[x,y,z,qw,qx,qy,qz]`` (metres, wxyz) -> (T,4,4) ``T_world_tcp``."""
     tcp = np.asarray(tcp, dtype=np.float64)
-    return G.pose_from_pos_quat_wxyz(tcp[:, :3], tcp[:, 3:7])
+    return geometry.pose_from_pos_quat_wxyz(tcp[:, :3], tcp[:, 3:7])
 
 
 def finger_openness(fingers: np.ndarray, gripper_max: float) -> np.ndarray:
@@ -108,7 +108,7 @@ def gripper_action_openness(a: np.ndarray, eid: str, field: str) -> np.ndarray:
 def pose_disagreement(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     """Max translation (m) and rotation (rad) difference between two (T,4,4) pose sequences."""
     dt = float(np.abs(T_a[:, :3, 3] - T_b[:, :3, 3]).max()) if len(T_a) else 0.0
-    dr = float(G.rotation_angle(T_a[:, :3, :3], T_b[:, :3, :3]).max()) if len(T_a) else 0.0
+    dr = float(geometry.rotation_angle(T_a[:, :3, :3], T_b[:, :3, :3]).max()) if len(T_a) else 0.0
     return dt, dr
 
 
@@ -118,8 +118,8 @@ def camera_poses(eid: str, field: str, extrinsic_cv, cam2world_gl, pose_source: 
 
     ``extrinsic_cv`` (T,3,4)/(T,4,4) world -> camera OpenCV; ``cam2world_gl`` (T,4,4) camera -> world OpenGL.
     """
-    from_cv = None if extrinsic_cv is None else G.world_to_cam_to_cam_to_world(np.asarray(extrinsic_cv, dtype=np.float64))
-    from_gl = None if cam2world_gl is None else G.opengl_to_opencv(np.asarray(cam2world_gl, dtype=np.float64))
+    from_cv = None if extrinsic_cv is None else geometry.world_to_cam_to_cam_to_world(np.asarray(extrinsic_cv, dtype=np.float64))
+    from_gl = None if cam2world_gl is None else geometry.opengl_to_opencv(np.asarray(cam2world_gl, dtype=np.float64))
     warns: list[str] = []
     if from_cv is None and from_gl is None:
         raise EpisodeError(eid, f"{field}/extrinsic_cv", "a camera pose (extrinsic_cv or cam2world_gl)")

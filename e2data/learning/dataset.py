@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 from torch.utils.data import Dataset
 
-from .. import geometry as G
+from .. import geometry
 from ..errors import E2DataError
 from ..targets import gripper_for_targets
 
@@ -61,7 +61,7 @@ def fit_image(rgb: np.ndarray | None, K: np.ndarray, size: int, src_hw: tuple[in
     H, W = rgb.shape[:2] if rgb is not None else src_hw
     s = min(size / W, size / H)
     nw, nh = max(1, int(round(W * s))), max(1, int(round(H * s)))
-    K2 = G.K_scale(K, nw / W, nh / H)
+    K2 = geometry.K_scale(K, nw / W, nh / H)
     ox, oy = (size - nw) // 2, (size - nh) // 2
     K2[0, 2] += ox
     K2[1, 2] += oy
@@ -95,7 +95,7 @@ def build_observation(frames: Sequence[np.ndarray], K: Sequence[np.ndarray], T_b
     Ks = np.zeros((N, 3, 3), dtype=np.float32)
     T_ref_cam = np.zeros((N, 4, 4), dtype=np.float32)
     T_base_ref = np.asarray(T_base_cam[0], dtype=np.float64)
-    T_ref_base = G.inv(T_base_ref)
+    T_ref_base = geometry.inv(T_base_ref)
     for i in range(N):
         j = min(i, n - 1)
         if i < n:
@@ -109,7 +109,7 @@ def build_observation(frames: Sequence[np.ndarray], K: Sequence[np.ndarray], T_b
     camera_mask = np.arange(N) < n
     return {"images": images, "image_mask": image_mask, "camera_mask": camera_mask, "K": Ks, "T_ref_cam": T_ref_cam,
             "T_ref_ee": (T_ref_base @ np.asarray(T_base_ee, dtype=np.float64)).astype(np.float32),
-            "gripper": np.float32(G.gripper_to_target(float(gripper))),
+            "gripper": np.float32(geometry.gripper_to_target(float(gripper))),
             "T_base_ref": T_base_ref, "ee_pose": np.asarray(T_base_ee, dtype=np.float64)}
 
 
@@ -318,10 +318,10 @@ class StoreDataset(Dataset):
         k = np.arange(1, H + 1) * stride
         fi = np.minimum(t + k, T - 1)
         mask = t + k <= T - 1
-        enc, _ = G.ACTION_SPACES[self.config.action_space]
+        enc, _ = geometry.ACTION_SPACES[self.config.action_space]
         poses = ep.ee_pose
         y = enc(ep.cameras[ref].pose[t], poses[t], poses[fi])
-        g = G.gripper_to_target(gripper_for_targets(ep.gripper, ep.gripper_cmd)[fi])[:, None]
+        g = geometry.gripper_to_target(gripper_for_targets(ep.gripper, ep.gripper_cmd)[fi])[:, None]
         return np.concatenate([y, g], axis=-1).astype(np.float32), mask
 
     def target_only(self, i: int, sample_seed: int | None = None) -> np.ndarray:

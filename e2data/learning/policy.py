@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
+from torch.nn import functional
 
 ACTION_DIM = 10
 
@@ -177,8 +177,8 @@ class Policy(nn.Module):
         x = torch.cat([x * m, xy * m], dim=1)
         f = self.proj(self.encoder(x))  # (BN,d,s,s)
         s = f.shape[-1]
-        xy_tok = F.adaptive_avg_pool2d(xy, s)
-        m_tok = F.adaptive_avg_pool2d(m, s)
+        xy_tok = functional.adaptive_avg_pool2d(xy, s)
+        m_tok = functional.adaptive_avg_pool2d(m, s)
         tok = f.flatten(2).transpose(1, 2) + self.pix_pe(xy_tok.flatten(2).transpose(1, 2))  # (BN,s*s,d)
         cam = self.cam_pe(pose_features(batch["T_ref_cam"].to(dev).float()))  # (B,N,d)
         tok = tok.reshape(B, N, s * s, -1) + cam[:, :, None] + self.type_emb[0]

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .. import geometry as G
+from .. import geometry
 from .dataset import DataConfig, build_observation, collate
 from .train import load_checkpoint, policy_from_checkpoint
 
@@ -39,11 +39,11 @@ class Embodiment:
 
     @property
     def g_base(self) -> np.ndarray:
-        return G.pose_from_pos_euler(np.array(self.base_shift, float), np.deg2rad(self.base_rotate), "xyz")
+        return geometry.pose_from_pos_euler(np.array(self.base_shift, float), np.deg2rad(self.base_rotate), "xyz")
 
     @property
     def g_ee(self) -> np.ndarray:
-        return G.pose_from_pos_euler(np.zeros(3), np.deg2rad(self.ee_rotate), "xyz")
+        return geometry.pose_from_pos_euler(np.zeros(3), np.deg2rad(self.ee_rotate), "xyz")
 
     @property
     def identity(self) -> bool:
@@ -56,7 +56,7 @@ class Embodiment:
         return self.g_base @ T_base_ee @ self.g_ee
 
     def ee_back(self, T_newbase_newee: np.ndarray) -> np.ndarray:
-        return G.inv(self.g_base) @ T_newbase_newee @ G.inv(self.g_ee)
+        return geometry.inv(self.g_base) @ T_newbase_newee @ geometry.inv(self.g_ee)
 
     def describe(self) -> str:
         return (f"base shift {list(self.base_shift)} m, base rotate {list(self.base_rotate)} deg, "
@@ -100,9 +100,9 @@ def decode_chunk(y: np.ndarray, view: dict, action_space: str, embodiment: Embod
 
     Decodes with the poses the policy saw (``view['T_base_ref']``, ``view['ee_pose']``, both after the
     embodiment change) and maps the result back to the original base and EE definitions."""
-    decode = G.ACTION_SPACES[action_space][1]
+    decode = geometry.ACTION_SPACES[action_space][1]
     fut = embodiment.ee_back(decode(view["T_base_ref"], view["ee_pose"], np.asarray(y, np.float64)[:, :9]))
-    return fut, G.gripper_from_target(np.clip(np.asarray(y)[:, 9], -1.0, 1.0))
+    return fut, geometry.gripper_from_target(np.clip(np.asarray(y)[:, 9], -1.0, 1.0))
 
 
 def metaworld_action(target_pose: np.ndarray, openness: float, current_pose: np.ndarray, action_scale: float) -> np.ndarray:
@@ -150,7 +150,7 @@ def _draw(frame_rgb: dict, obs, cams, future: np.ndarray | None, scale: int) -> 
         if future is not None:
             pts += [(p, (0, 255, 0)) for p in future[:, :3, 3]]
         for p, col in pts:
-            uv, z = G.project(obs.K[c], obs.T_base_cam[c], p)
+            uv, z = geometry.project(obs.K[c], obs.T_base_cam[c], p)
             if z > 0 and np.all(np.isfinite(uv)):
                 cv2.circle(img, (int(round((uv[0] + 0.5) * scale - 0.5)), int(round((uv[1] + 0.5) * scale - 0.5))), max(1, scale), col, -1)
         tiles.append(img)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import geometry as G
+from .. import geometry
 from ..errors import E2DataError
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -119,7 +119,7 @@ class MetaworldSim:
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, s)
         model.vis.global_.offheight = max(model.vis.global_.offheight, s)
         self.renderer = mujoco.Renderer(model, height=s, width=s)
-        self.K = {c: G.K_from_fovy(float(model.cam_fovy[i]), s, s) for c, i in self.camera_ids.items()}
+        self.K = {c: geometry.K_from_fovy(float(model.cam_fovy[i]), s, s) for c, i in self.camera_ids.items()}
 
     # ------------------------------------------------------------------ properties
     model = property(lambda self: self.env.model)
@@ -157,7 +157,7 @@ class MetaworldSim:
     def ee_pose(self) -> np.ndarray:
         """T_base_ee (4,4): rotation of the ``hand`` body, position ``tcp_center`` (metres)."""
         R = self.data.body("hand").xmat.reshape(3, 3).copy()
-        return G.make_pose(R, np.array(self.env.tcp_center, dtype=np.float64))
+        return geometry.make_pose(R, np.array(self.env.tcp_center, dtype=np.float64))
 
     def render(self, cam: str) -> np.ndarray:
         self.renderer.update_scene(self.data, camera=self.camera_ids[cam])
@@ -165,7 +165,7 @@ class MetaworldSim:
 
     def camera_pose(self, cam: str) -> np.ndarray:
         i = self.camera_ids[cam]
-        return G.mujoco_cam_to_opencv(self.data.cam_xpos[i].copy(), self.data.cam_xmat[i].copy())
+        return geometry.mujoco_cam_to_opencv(self.data.cam_xpos[i].copy(), self.data.cam_xmat[i].copy())
 
     def observe(self, obs: np.ndarray) -> Observation:
         rgb, poses = {}, {}

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import rerun.blueprint as rrb
 
-from . import paths as P
+from . import paths
 
 
 def scene_eye(ep, cameras) -> tuple[np.ndarray, np.ndarray]:
@@ -30,41 +30,41 @@ def scene_eye(ep, cameras) -> tuple[np.ndarray, np.ndarray]:
 
 def episode_blueprint(cameras: list[str], has_targets: bool = True, eye=None) -> rrb.Blueprint:
     """``eye``: (position, look target) of the 3D view, e.g. from ``scene_eye``; None lets rerun choose."""
-    cams = [rrb.Spatial2DView(origin=P.camera(c), name=c) for c in cameras]
-    plots = [rrb.TimeSeriesView(origin=f"{P.PLOTS}/gripper", name="gripper openness (0 closed, 1 open)")]
+    cams = [rrb.Spatial2DView(origin=paths.camera(c), name=c) for c in cameras]
+    plots = [rrb.TimeSeriesView(origin=f"{paths.PLOTS}/gripper", name="gripper openness (0 closed, 1 open)")]
     if has_targets:
         for c in cameras:
             plots.append(rrb.Vertical(
-                rrb.TimeSeriesView(origin=P.targets_plot(c, "translation"), name=f"{c}: target t (m, camera axes)"),
-                rrb.TimeSeriesView(contents=[P.targets_plot(c, "rotation"), P.targets_plot(c, "gripper")],
+                rrb.TimeSeriesView(origin=paths.targets_plot(c, "translation"), name=f"{c}: target t (m, camera axes)"),
+                rrb.TimeSeriesView(contents=[paths.targets_plot(c, "rotation"), paths.targets_plot(c, "gripper")],
                                    name=f"{c}: target rot6d, gripper"),
                 name=f"targets {c}"))
-    plots.append(rrb.TimeSeriesView(origin=f"{P.PLOTS}/visible", name="in view (EE 0/1, fraction of targets)"))
-    plots.append(rrb.TimeSeriesView(origin=f"{P.PLOTS}/checks", name="failing checks per step"))
+    plots.append(rrb.TimeSeriesView(origin=f"{paths.PLOTS}/visible", name="in view (EE 0/1, fraction of targets)"))
+    plots.append(rrb.TimeSeriesView(origin=f"{paths.PLOTS}/checks", name="failing checks per step"))
     left = rrb.Vertical(
-        rrb.Spatial3DView(origin=P.WORLD, name="3D (base frame)",
+        rrb.Spatial3DView(origin=paths.WORLD, name="3D (base frame)",
                           eye_controls=None if eye is None else rrb.EyeControls3D(
                               position=[float(x) for x in eye[0]], look_target=[float(x) for x in eye[1]], eye_up=[0.0, 0.0, 1.0])),
-        rrb.TextDocumentView(origin=P.INFO, name="episode"),
+        rrb.TextDocumentView(origin=paths.INFO, name="episode"),
         row_shares=[3, 1])
     right = rrb.Vertical(
         rrb.Grid(*cams, name="cameras") if len(cams) > 1 else cams[0],
         rrb.Tabs(*plots, name="plots"),
-        rrb.StateTimelineView(origin=P.CHECKS, name="checks (per step)"),
+        rrb.StateTimelineView(origin=paths.CHECKS, name="checks (per step)"),
         row_shares=[3, 2, 1.2])
     return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[1, 1.2]), *_panels("step"))
 
 
 def store_blueprint(cameras: list[str]) -> rrb.Blueprint:
-    cams = [rrb.Spatial2DView(origin=P.camera(c), name=f"{c} (step 0)") for c in cameras]
+    cams = [rrb.Spatial2DView(origin=paths.camera(c), name=f"{c} (step 0)") for c in cameras]
     left = rrb.Vertical(
-        rrb.Spatial3DView(origin=P.WORLD, name="3D: cameras and paths per episode"),
+        rrb.Spatial3DView(origin=paths.WORLD, name="3D: cameras and paths per episode"),
         rrb.TextDocumentView(origin="store_info", name="store"),
         row_shares=[3, 1])
     right = rrb.Vertical(
         *([rrb.Grid(*cams, name="cameras")] if cams else []),
-        rrb.TimeSeriesView(origin=P.STORE_PLOTS, name="per episode"),
-        rrb.TextDocumentView(origin=P.INFO, name="episode"),
+        rrb.TimeSeriesView(origin=paths.STORE_PLOTS, name="per episode"),
+        rrb.TextDocumentView(origin=paths.INFO, name="episode"),
         row_shares=[3, 2, 1] if cams else [2, 1])
     return rrb.Blueprint(rrb.Horizontal(left, right), *_panels("episode"))
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .. import geometry as G
+from .. import geometry
 from ..errors import E2DataError
 
 EE_COLOR = (255, 0, 255)        # RGB; unique to the end-effector marker (drawn without anti-aliasing)
@@ -105,16 +105,16 @@ def camera_overlay(ep, cam, steps=None) -> CameraOverlay:
     steps = np.arange(T) if steps is None else np.asarray(steps, dtype=np.int64)
     K, P, E = cam.K[steps], cam.pose[steps], ep.ee_pose[steps]
     y = np.asarray(cam.targets[steps], dtype=np.float64)  # (n,H,10)
-    fut = G.decode(P[:, None], E[:, None], y[..., :9])     # (n,H,4,4) T_base_ee*
+    fut = geometry.decode(P[:, None], E[:, None], y[..., :9])     # (n,H,4,4) T_base_ee*
     tgt_pos = fut[..., :3, 3]
-    P_inv = G.inv(P)
-    ee_cam = G.transform_points(P_inv, E[:, :3, 3])
-    tgt_cam = G.transform_points(P_inv[:, None], tgt_pos)
-    ee_uv, ee_z = G.project(K, P, E[:, :3, 3])
-    tgt_uv, tgt_z = G.project(K[:, None], P[:, None], tgt_pos)
+    P_inv = geometry.inv(P)
+    ee_cam = geometry.transform_points(P_inv, E[:, :3, 3])
+    tgt_cam = geometry.transform_points(P_inv[:, None], tgt_pos)
+    ee_uv, ee_z = geometry.project(K, P, E[:, :3, 3])
+    tgt_uv, tgt_z = geometry.project(K[:, None], P[:, None], tgt_pos)
     return CameraOverlay(cam.name, int(cam.width), int(cam.height), steps, ee_uv, ee_z, ee_cam, tgt_pos, tgt_uv,
                          tgt_z, tgt_cam, np.asarray(ep.targets_mask[steps], dtype=bool),
-                         np.clip(G.gripper_from_target(y[..., 9]), 0.0, 1.0))
+                         np.clip(geometry.gripper_from_target(y[..., 9]), 0.0, 1.0))
 
 
 def openness_colors(openness: np.ndarray) -> np.ndarray:

@@ -26,7 +26,7 @@ import rerun as rr
 
 from ..errors import E2DataError
 from ..validate import step_flags, validate_episode
-from . import paths as P
+from . import paths
 from .overlay import EE_COLOR, OFF_COLOR, PATH_COLOR, camera_overlay, openness_colors
 
 MEDIA_TYPES = {"jpeg": "image/jpeg", "png": "image/png"}
@@ -102,34 +102,34 @@ def log_episode(rec: rr.RecordingStream, ep, cameras=None, every: int = 1, trail
     H, stride = int(spec.get("horizon", 32)), int(spec.get("stride", 1))
 
     flags = {k: v for k, v in step_flags(ep).items() if ":" not in k or k.split(":")[0] in cams}
-    rec.log(P.INFO, rr.TextDocument(_episode_markdown(ep, cams, flags, every), media_type=rr.MediaType.MARKDOWN), static=True)
-    rec.log(P.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    rec.log(paths.INFO, rr.TextDocument(_episode_markdown(ep, cams, flags, every), media_type=rr.MediaType.MARKDOWN), static=True)
+    rec.log(paths.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
     # end-effector, its commanded pose, gripper
-    rec.log(P.EE, rr.TransformAxes3D(AXIS_LENGTH), static=True)
-    rec.send_columns(P.EE, idx, rr.Transform3D.columns(translation=pos[steps], mat3x3=E[steps, :3, :3]))
+    rec.log(paths.EE, rr.TransformAxes3D(AXIS_LENGTH), static=True)
+    rec.send_columns(paths.EE, idx, rr.Transform3D.columns(translation=pos[steps], mat3x3=E[steps, :3, :3]))
     g = np.asarray(ep.gripper, dtype=np.float64)
-    rec.send_columns(P.EE_GRIPPER, idx, rr.Points3D.columns(
+    rec.send_columns(paths.EE_GRIPPER, idx, rr.Points3D.columns(
         positions=np.zeros((len(steps), 3)), radii=0.004 + 0.012 * g[steps], colors=openness_colors(g[steps]),
         labels=[f"gripper {x:.2f}" for x in g[steps]]))
     if ep.ee_pose_cmd is not None:
         Ec = np.asarray(ep.ee_pose_cmd, dtype=np.float64)
-        rec.log(P.EE_CMD, rr.TransformAxes3D(CMD_AXIS_LENGTH), static=True)
-        rec.send_columns(P.EE_CMD, idx, rr.Transform3D.columns(translation=Ec[steps, :3, 3], mat3x3=Ec[steps, :3, :3]))
+        rec.log(paths.EE_CMD, rr.TransformAxes3D(CMD_AXIS_LENGTH), static=True)
+        rec.send_columns(paths.EE_CMD, idx, rr.Transform3D.columns(translation=Ec[steps, :3, 3], mat3x3=Ec[steps, :3, :3]))
 
     # trajectories: the whole path faintly, the recent past and the measured future over the target horizon
-    rec.log(P.TRAJ_FULL, rr.LineStrips3D([pos], colors=[(150, 150, 150)], radii=0.001), static=True)
+    rec.log(paths.TRAJ_FULL, rr.LineStrips3D([pos], colors=[(150, 150, 150)], radii=0.001), static=True)
     past = [pos[max(0, t - trail):t + 1] for t in steps]
     future = [pos[t:min(T, t + H * stride + 1)] for t in steps]
-    rec.log(P.TRAJ_PAST, rr.LineStrips3D.from_fields(colors=[(90, 160, 255)], radii=0.002), static=True)
-    rec.send_columns(P.TRAJ_PAST, idx, rr.LineStrips3D.columns(strips=past))
-    rec.log(P.TRAJ_FUTURE, rr.LineStrips3D.from_fields(colors=[PATH_COLOR], radii=0.002), static=True)
-    rec.send_columns(P.TRAJ_FUTURE, idx, rr.LineStrips3D.columns(strips=future))
+    rec.log(paths.TRAJ_PAST, rr.LineStrips3D.from_fields(colors=[(90, 160, 255)], radii=0.002), static=True)
+    rec.send_columns(paths.TRAJ_PAST, idx, rr.LineStrips3D.columns(strips=past))
+    rec.log(paths.TRAJ_FUTURE, rr.LineStrips3D.from_fields(colors=[PATH_COLOR], radii=0.002), static=True)
+    rec.send_columns(paths.TRAJ_FUTURE, idx, rr.LineStrips3D.columns(strips=future))
 
     # gripper plots
-    _series(rec, P.GRIPPER_MEASURED, idx, g[steps], ["measured"], [(90, 160, 255)])
+    _series(rec, paths.GRIPPER_MEASURED, idx, g[steps], ["measured"], [(90, 160, 255)])
     if ep.gripper_cmd is not None:
-        _series(rec, P.GRIPPER_COMMANDED, idx, np.asarray(ep.gripper_cmd, dtype=np.float64)[steps], ["commanded"], [(255, 160, 40)])
+        _series(rec, paths.GRIPPER_COMMANDED, idx, np.asarray(ep.gripper_cmd, dtype=np.float64)[steps], ["commanded"], [(255, 160, 40)])
 
     _log_checks(rec, flags, ts)
     if progress:
@@ -142,7 +142,7 @@ def log_episode(rec: rr.RecordingStream, ep, cameras=None, every: int = 1, trail
 
 
 def _log_camera(rec, ep, cam, steps, idx, pos) -> None:
-    path = P.camera(cam.name)
+    path = paths.camera(cam.name)
     pose = np.asarray(cam.pose, dtype=np.float64)
     K = rerun_K(cam.K)
     # Transform T_base_cam: static when the camera does not move in this episode.
@@ -161,7 +161,7 @@ def _log_camera(rec, ep, cam, steps, idx, pos) -> None:
         rec.send_columns(path, idx, rr.Pinhole.columns(image_from_camera=K[steps], resolution=[res] * len(steps)))
 
     media = MEDIA_TYPES.get(cam.encoding, "image/jpeg")
-    rec.send_columns(P.image(cam.name), idx, rr.EncodedImage.columns(
+    rec.send_columns(paths.image(cam.name), idx, rr.EncodedImage.columns(
         blob=[cam.encoded(int(t)) for t in steps], media_type=[media] * len(steps)))
 
     # 2D overlay: measured EE + D_r-decoded stored targets, markers for what falls outside
@@ -169,20 +169,20 @@ def _log_camera(rec, ep, cam, steps, idx, pos) -> None:
     ee_in, t_in, valid = ov.ee_inside, ov.tgt_inside, ov.tgt_valid
     n = len(steps)
     flat, lens = _rows([rerun_px(ov.ee_uv[i:i + 1]) if ee_in[i] else np.zeros((0, 2)) for i in range(n)])
-    rec.log(P.overlay(cam.name, "ee"), rr.Points2D.from_fields(colors=[EE_COLOR], radii=rr.Radius.ui_points(5.0),
+    rec.log(paths.overlay(cam.name, "ee"), rr.Points2D.from_fields(colors=[EE_COLOR], radii=rr.Radius.ui_points(5.0),
                                                               draw_order=30.0), static=True)
-    rec.send_columns(P.overlay(cam.name, "ee"), idx, rr.Points2D.columns(positions=flat).partition(lens))
+    rec.send_columns(paths.overlay(cam.name, "ee"), idx, rr.Points2D.columns(positions=flat).partition(lens))
 
     sel = [np.flatnonzero(valid[i] & t_in[i]) for i in range(n)]
     flat, lens = _rows([rerun_px(ov.tgt_uv[i, s]) for i, s in enumerate(sel)])
     cols = np.concatenate([openness_colors(ov.tgt_open[i, s]) for i, s in enumerate(sel)]) if n else np.zeros((0, 3), np.uint8)
-    rec.log(P.overlay(cam.name, "targets"), rr.Points2D.from_fields(radii=rr.Radius.ui_points(3.0), draw_order=20.0), static=True)
-    rec.send_columns(P.overlay(cam.name, "targets"), idx,
+    rec.log(paths.overlay(cam.name, "targets"), rr.Points2D.from_fields(radii=rr.Radius.ui_points(3.0), draw_order=20.0), static=True)
+    rec.send_columns(paths.overlay(cam.name, "targets"), idx,
                      rr.Points2D.columns(positions=flat, colors=cols).partition(lens))
     strips = [rerun_px(np.concatenate([ov.ee_uv[i:i + 1] if ee_in[i] else np.zeros((0, 2)), ov.tgt_uv[i, s]])) for i, s in enumerate(sel)]
-    rec.log(P.overlay(cam.name, "target_path"), rr.LineStrips2D.from_fields(colors=[PATH_COLOR], radii=rr.Radius.ui_points(1.0),
+    rec.log(paths.overlay(cam.name, "target_path"), rr.LineStrips2D.from_fields(colors=[PATH_COLOR], radii=rr.Radius.ui_points(1.0),
                                                                            draw_order=10.0), static=True)
-    rec.send_columns(P.overlay(cam.name, "target_path"), idx, rr.LineStrips2D.columns(strips=strips))
+    rec.send_columns(paths.overlay(cam.name, "target_path"), idx, rr.LineStrips2D.columns(strips=strips))
 
     # off-image / behind-camera markers on the border, labelled for the end-effector
     ee_edge, tgt_edge = ov.ee_edge(), ov.tgt_edge()
@@ -200,20 +200,20 @@ def _log_camera(rec, ep, cam, steps, idx, pos) -> None:
         pts.append(rerun_px(np.concatenate(p)))
         labels.append(lab)
     flat, lens = _rows(pts)
-    rec.log(P.overlay(cam.name, "off_image"), rr.Points2D.from_fields(colors=[OFF_COLOR], radii=rr.Radius.ui_points(6.0),
+    rec.log(paths.overlay(cam.name, "off_image"), rr.Points2D.from_fields(colors=[OFF_COLOR], radii=rr.Radius.ui_points(6.0),
                                                                      draw_order=40.0), static=True)
-    rec.send_columns(P.overlay(cam.name, "off_image"), idx,
+    rec.send_columns(paths.overlay(cam.name, "off_image"), idx,
                      rr.Points2D.columns(positions=flat, labels=[x for lab in labels for x in lab]).partition(lens))
 
     frac = np.array([(valid[i] & t_in[i]).sum() / max(1, valid[i].sum()) for i in range(n)])
-    _series(rec, P.visible_plot(cam.name), idx, np.stack([ee_in.astype(np.float64), frac], axis=1),
+    _series(rec, paths.visible_plot(cam.name), idx, np.stack([ee_in.astype(np.float64), frac], axis=1),
             [f"{cam.name}: EE in image", f"{cam.name}: targets in image"])
 
     # the stored target components at the end of the horizon (k = H)
     y = np.asarray(cam.targets[steps][:, -1], dtype=np.float64)
-    _series(rec, P.targets_plot(cam.name, "translation"), idx, y[:, :3], TARGET_COMPONENTS[:3])
-    _series(rec, P.targets_plot(cam.name, "rotation"), idx, y[:, 3:9], TARGET_COMPONENTS[3:9])
-    _series(rec, P.targets_plot(cam.name, "gripper"), idx, y[:, 9:], ["gripper target"])
+    _series(rec, paths.targets_plot(cam.name, "translation"), idx, y[:, :3], TARGET_COMPONENTS[:3])
+    _series(rec, paths.targets_plot(cam.name, "rotation"), idx, y[:, 3:9], TARGET_COMPONENTS[3:9])
+    _series(rec, paths.targets_plot(cam.name, "gripper"), idx, y[:, 9:], ["gripper target"])
 
 
 def _log_checks(rec, flags: dict[str, np.ndarray], ts: np.ndarray) -> None:
@@ -222,12 +222,12 @@ def _log_checks(rec, flags: dict[str, np.ndarray], ts: np.ndarray) -> None:
     for name, ok in flags.items():
         ok = np.asarray(ok, dtype=bool)
         change = np.flatnonzero(np.concatenate([[True], ok[1:] != ok[:-1]]))
-        path = P.check(name)
+        path = paths.check(name)
         rec.log(path, rr.StateConfiguration(values=["ok", "FAIL"], labels=[f"{name}: ok", f"{name}: FAIL"],
                                             colors=[OK_COLOR, FAIL_COLOR]), static=True)
         rec.send_columns(path, _idx(change, ts), rr.StateChange.columns(state=["ok" if ok[i] else "FAIL" for i in change]))
     failing = np.zeros(T) if not flags else np.sum([~np.asarray(v, dtype=bool) for v in flags.values()], axis=0)
-    _series(rec, P.FAILING, _idx(np.arange(T), ts), failing.astype(np.float64), ["failing checks"], [(239, 83, 80)])
+    _series(rec, paths.FAILING, _idx(np.arange(T), ts), failing.astype(np.float64), ["failing checks"], [(239, 83, 80)])
 
 
 def _episode_markdown(ep, cams, flags, every) -> str:
@@ -271,14 +271,14 @@ def log_store(rec: rr.RecordingStream, store, indices, checks: bool = True, prog
     """Summary across episodes on an ``episode`` timeline: each episode's EE path, every camera's pose, K and
     first frame (calibration outliers jump out), per-episode plots (steps, success, failed checks) and
     text; static camera positions of all episodes. Returns the camera names seen."""
-    rec.log(P.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    rec.log(paths.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     cam_positions: dict[str, list] = {}
     seen: list[str] = []
     sources, tasks, success, steps_total, nfail = Counter(), Counter(), Counter(), 0, 0
-    rec.log(f"{P.STORE_PLOTS}/steps", rr.SeriesPoints(names=["steps"], markers="circle"), static=True)
-    rec.log(f"{P.STORE_PLOTS}/success", rr.SeriesPoints(names=["success (1/0)"], markers="diamond"), static=True)
+    rec.log(f"{paths.STORE_PLOTS}/steps", rr.SeriesPoints(names=["steps"], markers="circle"), static=True)
+    rec.log(f"{paths.STORE_PLOTS}/success", rr.SeriesPoints(names=["success (1/0)"], markers="diamond"), static=True)
     if checks:
-        rec.log(f"{P.STORE_PLOTS}/failed_checks", rr.SeriesPoints(names=["failed checks"], markers="cross"), static=True)
+        rec.log(f"{paths.STORE_PLOTS}/failed_checks", rr.SeriesPoints(names=["failed checks"], markers="cross"), static=True)
     for i in indices:
         ep = store.episode(i)
         rec.set_time("episode", sequence=int(i))
@@ -288,38 +288,38 @@ def log_store(rec: rr.RecordingStream, store, indices, checks: bool = True, prog
         tasks[ep.task] += 1
         success[str(ep.success).lower()] += 1
         E = np.asarray(ep.ee_pose, dtype=np.float64)
-        rec.log(P.STORE_EPISODE_PATH, rr.LineStrips3D([E[:, :3, 3]], colors=[PATH_COLOR], radii=0.002))
+        rec.log(paths.STORE_EPISODE_PATH, rr.LineStrips3D([E[:, :3, 3]], colors=[PATH_COLOR], radii=0.002))
         for c in seen:
             if c not in ep.cameras:
-                rec.log(P.camera(c), rr.Clear(recursive=True))
+                rec.log(paths.camera(c), rr.Clear(recursive=True))
         for c, cam in ep.cameras.items():
             if c not in seen:
                 seen.append(c)
             pose, K = np.asarray(cam.pose[0], dtype=np.float64), rerun_K(cam.K[0])
-            rec.log(P.camera(c), rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]))
-            rec.log(P.camera(c), rr.Pinhole(image_from_camera=K, resolution=[cam.width, cam.height],
+            rec.log(paths.camera(c), rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]))
+            rec.log(paths.camera(c), rr.Pinhole(image_from_camera=K, resolution=[cam.width, cam.height],
                                             camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.1))
-            rec.log(P.image(c), rr.EncodedImage(contents=cam.encoded(0), media_type=MEDIA_TYPES.get(cam.encoding, "image/jpeg")))
+            rec.log(paths.image(c), rr.EncodedImage(contents=cam.encoded(0), media_type=MEDIA_TYPES.get(cam.encoding, "image/jpeg")))
             if not cam.wrist:
                 cam_positions.setdefault(c, []).append((int(i), pose[:3, 3]))
-        rec.log(f"{P.STORE_PLOTS}/steps", rr.Scalars(float(T)))
+        rec.log(f"{paths.STORE_PLOTS}/steps", rr.Scalars(float(T)))
         if ep.success is not None:
-            rec.log(f"{P.STORE_PLOTS}/success", rr.Scalars(float(ep.success)))
+            rec.log(f"{paths.STORE_PLOTS}/success", rr.Scalars(float(ep.success)))
         fails = validate_episode(ep, decode_frames="none") if checks else []
         if checks:
             nfail += bool(fails)
-            rec.log(f"{P.STORE_PLOTS}/failed_checks", rr.Scalars(float(len(fails))))
+            rec.log(f"{paths.STORE_PLOTS}/failed_checks", rr.Scalars(float(len(fails))))
         text = [f"## Episode {i}: `{ep.source}:{ep.source_id}`", "", f"- task: {_md(ep.task)}",
                 f"- language: {_md('; '.join(ep.language))}", f"- steps: {T}",
                 f"- success: {'unknown' if ep.success is None else str(ep.success).lower()}",
                 "- cameras: " + ", ".join(f"{c} ({'calibrated' if cam.calibrated else 'UNCALIBRATED'})" for c, cam in ep.cameras.items())]
         if checks:
             text += ["", "### Failed checks" if fails else "All checks pass.", ""] + [f"- {_md(f.check)}: {_md(f.message)}" for f in fails]
-        rec.log(P.INFO, rr.TextDocument("\n".join(text), media_type=rr.MediaType.MARKDOWN))
+        rec.log(paths.INFO, rr.TextDocument("\n".join(text), media_type=rr.MediaType.MARKDOWN))
         if progress:
             progress(1)
     for c, items in cam_positions.items():
-        rec.log(f"{P.STORE_CAMERA_POSITIONS}/{P._part(c)}", rr.Points3D([p for _, p in items], labels=[f"{c} ep {i}" for i, _ in items],
+        rec.log(f"{paths.STORE_CAMERA_POSITIONS}/{paths._part(c)}", rr.Points3D([p for _, p in items], labels=[f"{c} ep {i}" for i, _ in items],
                                                                        radii=0.01), static=True)
     n = len(indices)
     summary = [f"## Store `{_md(store.path)}`", "", f"{n} episodes shown, {steps_total} steps.", "",
