@@ -1,0 +1,34 @@
+"""The episode-selection options every command that selects episodes shares: --where, --episodes, --split.
+
+Use them as parameters (``where: WhereOpt = None``) and resolve with ``selected(store, where, episodes, split)``
+(``e2data.curation.select.select_episodes``), so one vocabulary serves every command.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Optional
+
+import typer
+
+WhereOpt = Annotated[Optional[str], typer.Option(
+    "--where", help="SQL condition over the episode table (see `e2data episodes --help`), e.g. \"success AND length >= 40 AND task LIKE 'pick%'\".",
+    show_default=False)]
+EpisodeListOpt = Annotated[Optional[str], typer.Option(
+    "--episodes", help="Episode indices and ranges, e.g. 3,7,10:20.", show_default=False)]
+SplitOpt = Annotated[Optional[str], typer.Option(
+    "--split", help="Only this part of the store's split: train, val or test (see `e2data split`).", show_default=False)]
+
+TABLE_HELP = (
+    "Columns of `episodes`: index, key, run, uid, source, source_id, task, robot, language (list), instruction, "
+    "success, length, duration, fps, cameras (list), calibrated, calibration (per camera: "
+    "calibration.<camera>.calibrated / version / residual_rot_deg / residual_trans_mm / reproj_px / quality), "
+    "split, deleted, segment, store, metadata (JSON) and meta_<field> for every metadata field. "
+    "Other tables: cameras (one row per episode camera), geometry (index, camera, ee_in_front, ee_visible: "
+    "fraction of steps the end-effector projects in front of / inside the image).")
+
+
+def selected(store, where: Optional[str] = None, episodes: Optional[str] = None, split: Optional[str] = None) -> list[int]:
+    """Indices of the episodes of an opened store that pass --where, --episodes and --split."""
+    from ..curation.select import select_episodes
+
+    return select_episodes(store, where=where, episodes=episodes, split=split)

@@ -1,0 +1,119 @@
+"""Named train/val/test splits: a deterministic hash of each episode's identity, stable as a store grows.
+
+An episode's part is a pure function of its identity and the split's definition: u = the first 8 bytes
+(little-endian) of sha1("<seed>:<group>") / 2^64, uniform in [0, 1); ``val`` if u < val, ``test`` if
+u < val + test, else ``train``. The group is ``<source>:<source_id>`` (``--by episode``: the identity, so
+copies and merges of an episode land in the same part), ``task:<task>`` (``--by task``) or
+``scene:<scene>`` (``--by scene``: the metadata field ``scene_id`` or ``scene``, else the source and task).
+Adding episodes never moves an existing one; nothing but the definition is stored.
+
+Layout: group ``splits`` with attribute ``splits = {"default": name, "definitions": {name: {val, test,
+by, seed, where, created}}}``, written in one atomic metadata replace.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+
+from ..errors import E2DataError
+
+GROUP = "splits"
+PARTS = ("train", "val", "test")
+BY = ("episode", "task", "scene")
+DEFAULT_NAME = "default"
+
+
+def split_value(seed: int, group: str) -> float:
+    """A uniform number in [0, 1) that depends only on the seed and the group key."""
+    h = hashlib.sha1(f"{seed}:{group}".encode()).digest()
+    return int.from_bytes(h[:8], "little") / 2.0**64
+
+
+def group_key(record_like: dict, by: str) -> str:
+    """The hashed key of an episode (``source``, ``source_id``, ``task``, ``metadata``) for ``by``."""
+    if by == "episode":
+        return f"{record_like['source']}:{record_like['source_id']}"
+    if by == "task":
+        return f"task:{record_like.get('task', '')}"
+    if by == "scene":
+        meta = record_like.get("metadata") or {}
+        scene = meta.get("scene_id", meta.get("scene"))
+        return f"scene:{scene}" if scene is not None else f"scene:{record_like['source']}:{record_like.get('task', '')}"
+    raise E2DataError(f"--by {by!r}: expected one of {', '.join(BY)}")
+
+
+def part(value: float, val: float, test: float) -> str:
+    return "val" if value < val else "test" if value < val + test else "train"
+
+
+def part_of(record_like: dict, definition: dict) -> str:
+    """The part (train/val/test) of one episode under ``definition``."""
+    by, seed = definition.get("by", "episode"), int(definition.get("seed", 0))
+    return part(split_value(seed, group_key(record_like, by)), float(definition["val"]), float(definition.get("test", 0.0)))
+
+
+def check_fractions(val: float, test: float) -> None:
+    if not (0 <= val < 1 and 0 <= test < 1 and val + test < 1):
+        raise E2DataError(f"--val {val} --test {test}: expected fractions >= 0 with val + test < 1")
+
+
+def _attrs(root) -> dict:
+    if GROUP not in root:
+        return {}
+    return dict(root[GROUP].attrs.get("splits", {}))
+
+
+def definitions(root) -> tuple[str | None, dict]:
+    """(default split name, {name: definition}) stored in an opened root group."""
+    a = _attrs(root)
+    return a.get("default"), dict(a.get("definitions", {}))
+
+
+def definition(store, name: str | None = None) -> tuple[str, dict] | None:
+    """(name, definition) of the split ``name`` (default: the store's default split), or None."""
+    default, defs = definitions(store.root)
+    name = name or default
+    if name is None:
+        return None
+    if name not in defs:
+        raise E2DataError(f"no split named {name!r} in {store.path}; splits: {', '.join(sorted(defs)) or 'none'}")
+    return name, defs[name]
+
+
+def _record_like(ep) -> dict:
+    return {"source": ep.source, "source_id": ep.source_id, "task": ep.task, "metadata": ep.metadata}
+
+
+def assignment(store, name: str | None = None, episodes=None) -> dict[str, str] | None:
+    """uid (run/key) -> part for the live episodes under the split ``name`` (default split); None if the
+    store has no split. Episodes outside the split's ``where`` are absent."""
+    found = definition(store, name)
+    if found is None:
+        return None
+    _, d = found
+    eps = list(store) if episodes is None else list(episodes)
+    if d.get("where"):
+        from .sql import EpisodeSQL
+
+        inside = set(EpisodeSQL(store, splits={}).where(d["where"]))
+        eps = [ep for ep in eps if ep.index in inside]
+    return {f"{ep.record['run']}/{ep.record['key']}": part_of(_record_like(ep), d) for ep in eps}
+
+
+def write_split(path: str, val: float, test: float, by: str = "episode", seed: int = 0, name: str = DEFAULT_NAME,
+                where: str | None = None, make_default: bool = True) -> dict:
+    """Store the split definition ``name`` (replacing one of that name); returns the definition."""
+    from ..store.layout import open_root
+
+    check_fractions(val, test)
+    if by not in BY:
+        raise E2DataError(f"--by {by!r}: expected one of {', '.join(BY)}")
+    root = open_root(path, mode="r+")
+    group = root.require_group(GROUP)
+    default, defs = definitions(root)
+    d = {"val": float(val), "test": float(test), "by": by, "seed": int(seed), "where": where or None,
+         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "rule": "sha1(seed:group) < val | < val+test"}
+    defs[name] = d
+    group.attrs["splits"] = {"default": name if make_default or default is None else default, "definitions": defs}  # the commit
+    return d
