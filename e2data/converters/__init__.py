@@ -17,6 +17,7 @@ REGISTRY: dict[str, tuple[str, str, str]] = {
     "maniskill": ("e2data.converters.maniskill", "ManiskillConverter", "maniskill"),
     "libero": ("e2data.converters.libero", "LiberoConverter", "libero"),
     "custom": ("e2data.converters.custom", "CustomConverter", "custom"),
+    "lerobot": ("e2data.converters.lerobot", "LerobotConverter", "lerobot"),
     "store": ("e2data.converters.store", "StoreConverter", ""),
 }
 

@@ -1,0 +1,1 @@
+"""Exporters: a store -> another dataset format (``lerobot``: LeRobot v3.0)."""

@@ -1,0 +1,391 @@
+"""``e2data export lerobot``: a store -> a LeRobot v3.0 dataset that lerobot's ``LeRobotDataset`` loads, with the
+camera geometry LeRobot has no convention for carried in extra per-frame features.
+
+Features written (frames and units stated in each feature's ``description`` in ``meta/info.json`` too):
+
+* ``observation.images.<camera>``: video (one MP4 per camera and file, episodes back to back, codec and GOP
+  in ``e2data.formats.video``) or, with ``--video none``, an ``image`` feature holding the store's own
+  JPEG/PNG bytes unchanged.
+* ``observation.state`` float32 (10): end-effector position (m, base frame) + rot6d (first two rows of
+  R_base_ee) + gripper openness (0 closed .. 1 open, measured).
+* ``action`` float32 (10 x horizon): for k = 1..horizon, the chosen action space's encoding of the future
+  end-effector pose at step t+k (``geometry.ACTION_SPACES``; 'be' = absolute pose in the base frame) and the
+  gripper target in [-1, 1] (commanded if the store has it, else measured); past the end the last step
+  repeats, as for the store's targets.
+* ``observation.ee_pose`` float64 (16): T_base_ee, row-major 4x4, metres.
+* ``observation.cameras.<camera>.intrinsics`` float64 (9): K row-major, pixels at the exported resolution.
+* ``observation.cameras.<camera>.T_base_cam`` float64 (16): camera -> base, OpenCV axes, row-major 4x4.
+* ``observation.joints`` float64 (J), ``observation.ee_pose_cmd`` float64 (16), ``observation.gripper_cmd``
+  float32 (1), each where every exported episode has it; ``targets.<camera>`` float32 (H, 10) with ``--targets``
+  (the store's target layout, recomputed at the exported rate by ``e2data.targets``).
+
+Timestamps are ``frame_index / fps``. ``--fps`` lower than the store's rate keeps every n-th step (n must be
+a whole number). The episode table carries the store's identity of each episode (``e2data/source``,
+``e2data/source_id``, ``e2data/task``, ``e2data/robot``, ``e2data/success``, ``e2data/language``). The
+dataset is written to ``<out>.partial`` and renamed when complete: a killed export leaves no dataset.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .. import geometry
+from .. import images as imgs
+from ..errors import E2DataError
+from ..formats import lerobot_v3 as fmt
+from ..formats.video import CODEC_NAMES, CODECS, PIX_FMT, VideoWriter
+from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
+from .stats import ImageStats, RunningStats
+
+STATE_NAMES = ["x", "y", "z", "r00", "r01", "r02", "r10", "r11", "r12", "gripper"]
+MATRIX_NAMES = [f"m{i}{j}" for i in range(4) for j in range(4)]
+K_NAMES = [f"k{i}{j}" for i in range(3) for j in range(3)]
+ACTION_LAYOUT = ["tx", "ty", "tz", "r00", "r01", "r02", "r10", "r11", "r12", "gripper"]
+CAMERA_SPACES = ("ours", "full", "ce")  # action spaces that need a camera
+CONVENTIONS = {
+    "poses": "4x4 T_base_x (x -> base), metres, row-major flattened; the base is the source's robot base / world frame",
+    "cameras": "T_base_cam camera -> base, OpenCV axes (x right, y down, z forward), per frame",
+    "intrinsics": "K 3x3 row-major, pixels at the exported image size, image row 0 = top",
+    "gripper": "openness in [0, 1], 0 = closed, 1 = open; action/targets gripper in [-1, 1] = 2 * openness - 1",
+    "rot6d": "first two rows of the rotation matrix",
+    "timestamps": "frame_index / fps, seconds from the episode start",
+}
+
+
+@dataclass
+class ExportOptions:
+    video: str = "av1"  # av1 | h264 | none
+    fps: int | None = None  # None: the store's rate
+    action_space: str = "be"
+    action_horizon: int = 1
+    action_camera: str | None = None
+    targets: bool = False
+    cameras: list[str] | None = None
+    crf: int | None = None
+    data_file_mb: int = 100
+    video_file_mb: int = 200
+    image_stats_per_episode: int = 8
+    overwrite: bool = False
+
+
+@dataclass
+class ExportReport:
+    episodes: int = 0
+    frames: int = 0
+    skipped: list[tuple[int, str]] = field(default_factory=list)
+    seconds: float = 0.0
+    bytes: int = 0
+    fps: int = 0
+
+    def summary(self) -> str:
+        rate = f", {self.frames / self.seconds:.1f} frames/s" if self.seconds > 0 else ""
+        s = f"{self.episodes} episodes, {self.frames} frames at {self.fps} fps ({self.bytes / 1e6:.1f} MB{rate})"
+        return s + (f"; {len(self.skipped)} skipped" if self.skipped else "")
+
+
+def _rate(ts: np.ndarray) -> float | None:
+    d = np.diff(np.asarray(ts, dtype=np.float64))
+    d = d[d > 0]
+    return float(1.0 / np.median(d)) if len(d) else None
+
+
+def _step(rate: float | None, fps: int) -> int:
+    """Store steps per exported frame (a whole number >= 1), or raise ValueError."""
+    if rate is None:
+        return 1
+    n = rate / fps
+    if n < 0.95 or abs(n - round(n)) > 0.05:
+        raise ValueError(f"a recording rate that is a whole multiple of --fps {fps} (the store runs at {rate:.3g} Hz)")
+    return max(1, int(round(n)))
+
+
+class _Files:
+    """The current data parquet and per-camera MP4 files, rolled over at their size limits."""
+
+    def __init__(self, root: Path, schema, cameras: dict[str, tuple[int, int]], opts: ExportOptions, fps: int):
+        self.root, self.schema, self.cameras, self.opts, self.fps = root, schema, cameras, opts, fps
+        self.data_index, self.writer, self.data_path = -1, None, None
+        self.video_index = {c: -1 for c in cameras}
+        self.videos: dict[str, VideoWriter] = {}
+        self.video_paths: list[Path] = []
+
+    @staticmethod
+    def _chunk_file(i: int) -> dict:
+        return {"chunk_index": i // fmt.CHUNKS_SIZE, "file_index": i % fmt.CHUNKS_SIZE}
+
+    def write_rows(self, table) -> dict:
+        import pyarrow.parquet as pq
+
+        if self.writer is None or self.data_path.stat().st_size > self.opts.data_file_mb * 1e6:
+            if self.writer is not None:
+                self.writer.close()
+            self.data_index += 1
+            self.data_path = self.root / fmt.DATA_PATH.format(**self._chunk_file(self.data_index))
+            self.data_path.parent.mkdir(parents=True, exist_ok=True)
+            self.writer = pq.ParquetWriter(self.data_path, self.schema)
+        self.writer.write_table(table)
+        return self._chunk_file(self.data_index)
+
+    def append_video(self, cam: str, frames: np.ndarray) -> tuple[dict, float, float]:
+        w = self.videos.get(cam)
+        if w is None or w.bytes_written() > self.opts.video_file_mb * 1e6:
+            if w is not None:
+                w.close()
+            self.video_index[cam] += 1
+            path = self.root / fmt.VIDEO_PATH.format(video_key=f"observation.images.{cam}", **self._chunk_file(self.video_index[cam]))
+            W, H = self.cameras[cam]
+            w = self.videos[cam] = VideoWriter(path, self.opts.video, self.fps, W, H, crf=self.opts.crf)
+            self.video_paths.append(path)
+        first = w.append(frames)
+        return self._chunk_file(self.video_index[cam]), first / self.fps, (first + len(frames)) / self.fps
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+        for w in self.videos.values():
+            w.close()
+
+
+def _features(cams: dict[str, dict], opts: ExportOptions, J: int | None, has_cmd: tuple[bool, bool], horizon: int, fps: int) -> dict:
+    f: dict[str, dict] = {}
+    for c, meta in cams.items():
+        W, H = meta["size"]
+        ft = {"dtype": "video" if opts.video != "none" else "image", "shape": [H, W, 3], "names": ["height", "width", "channels"],
+              "description": f"camera {c}: RGB, row 0 = top" + (", wrist camera (moves with the hand)" if meta["wrist"] else "")}
+        if opts.video != "none":
+            ft["info"] = {"video.height": H, "video.width": W, "video.codec": CODEC_NAMES[CODECS[opts.video][0]],
+                          "video.pix_fmt": PIX_FMT, "video.is_depth_map": False, "video.fps": fps, "video.channels": 3,
+                          "has_audio": False, "video.g": int(CODECS[opts.video][1]["g"]),
+                          "video.crf": int(opts.crf if opts.crf is not None else CODECS[opts.video][1]["crf"])}
+        f[f"observation.images.{c}"] = ft
+    f["observation.state"] = {"dtype": "float32", "shape": [10], "names": STATE_NAMES,
+                              "description": "end-effector position (m, base frame), rot6d of R_base_ee (first two rows), "
+                                             "gripper openness (0 closed, 1 open), measured"}
+    n = opts.action_horizon
+    names = ACTION_LAYOUT if n == 1 else [f"k{k}.{x}" for k in range(1, n + 1) for x in ACTION_LAYOUT]
+    cam_txt = f" relative to camera {opts.action_camera}" if opts.action_space in CAMERA_SPACES else ""
+    f["action"] = {"dtype": "float32", "shape": [10 * n], "names": names,
+                   "description": f"for k = 1..{n}: action space {opts.action_space!r}{cam_txt} (e2data.geometry.ACTION_SPACES) of "
+                                  "the end-effector pose at step t+k (9), gripper target at t+k in [-1, 1] (1); past the end "
+                                  "the last step repeats"}
+    f["observation.ee_pose"] = {"dtype": "float64", "shape": [16], "names": MATRIX_NAMES,
+                                "description": "T_base_ee, end-effector -> base, metres, row-major 4x4"}
+    if has_cmd[0]:
+        f["observation.ee_pose_cmd"] = {"dtype": "float64", "shape": [16], "names": MATRIX_NAMES,
+                                        "description": "commanded T_base_ee, row-major 4x4, metres"}
+    if has_cmd[1]:
+        f["observation.gripper_cmd"] = {"dtype": "float32", "shape": [1], "names": ["gripper"],
+                                        "description": "commanded gripper openness (0 closed, 1 open)"}
+    if J:
+        f["observation.joints"] = {"dtype": "float64", "shape": [J], "names": [f"joint_{j}" for j in range(J)],
+                                   "description": "joint positions, radians"}
+    for c, meta in cams.items():
+        W, H = meta["size"]
+        f[f"observation.cameras.{c}.intrinsics"] = {"dtype": "float64", "shape": [9], "names": K_NAMES,
+                                                    "description": f"K of camera {c}, row-major 3x3, pixels at {W}x{H}"}
+        f[f"observation.cameras.{c}.T_base_cam"] = {"dtype": "float64", "shape": [16], "names": MATRIX_NAMES,
+                                                    "description": f"T_base_cam of camera {c}: camera -> base, OpenCV axes "
+                                                                   "(x right, y down, z forward), metres, row-major 4x4"}
+        if opts.targets:
+            f[f"targets.{c}"] = {"dtype": "float32", "shape": [horizon, 10], "names": ["k", "component"],
+                                 "description": f"e2data targets of camera {c} (e2data.targets): per k = 1..{horizon} "
+                                                "[R_c<-e t_e<-e* (3), rot6d(R_c<-e* R_e<-c) (6), gripper in [-1, 1] (1)]"}
+    f["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
+    for k in ("frame_index", "episode_index", "index", "task_index"):
+        f[k] = {"dtype": "int64", "shape": [1], "names": None}
+    return f
+
+
+def _episode_arrays(ep, rows: np.ndarray, cams: list[str], opts: ExportOptions, features: dict, horizon: int) -> dict:
+    """Per-frame arrays of one store episode at the exported rows, keyed by feature."""
+    ee = ep.ee_pose[rows]
+    grip = ep.gripper[rows].astype(np.float64)
+    grip_cmd = None if ep.gripper_cmd is None else ep.gripper_cmd[rows].astype(np.float64)
+    poses = {c: ep.cameras[c].pose[rows] for c in cams}
+    out = {"observation.state": np.concatenate([ee[:, :3, 3], geometry.rot6d_from_matrix(ee[:, :3, :3]), grip[:, None]], axis=1),
+           "observation.ee_pose": ee.reshape(len(rows), 16)}
+    fi, _ = future_indices(len(rows), TargetSpec(horizon=opts.action_horizon, stride=1))
+    enc = geometry.ACTION_SPACES[opts.action_space][0]
+    ref = poses[opts.action_camera] if opts.action_space in CAMERA_SPACES else ee
+    y = enc(ref[:, None], ee[:, None], ee[fi])
+    g = geometry.gripper_to_target(gripper_for_targets(grip, grip_cmd)[fi])[..., None]
+    out["action"] = np.concatenate([y, g], axis=-1).reshape(len(rows), -1)
+    if "observation.ee_pose_cmd" in features:
+        out["observation.ee_pose_cmd"] = ep.ee_pose_cmd[rows].reshape(len(rows), 16)
+    if "observation.gripper_cmd" in features:
+        out["observation.gripper_cmd"] = grip_cmd
+    if "observation.joints" in features:
+        out["observation.joints"] = ep.joints[rows]
+    for c in cams:
+        out[f"observation.cameras.{c}.intrinsics"] = ep.cameras[c].K[rows].reshape(len(rows), 9)
+        out[f"observation.cameras.{c}.T_base_cam"] = poses[c].reshape(len(rows), 16)
+        if opts.targets:
+            out[f"targets.{c}"] = compute_targets(poses[c], ee, gripper_for_targets(grip, grip_cmd), TargetSpec(horizon=horizon))
+    return out
+
+
+def export_lerobot(store, out: str | Path, opts: ExportOptions, episodes: list[int] | None = None, progress=None,
+                   on_skip=None) -> ExportReport:
+    """Write the store's ``episodes`` (indices; all when None) as a LeRobot v3.0 dataset at ``out``.
+
+    ``progress(advance, description, total=None)`` and ``on_skip(episode, reason)`` are optional callbacks.
+    A store episode that cannot be exported (missing camera, other image size, other rate) is reported
+    and skipped."""
+    import pyarrow as pa
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    if out.exists() and not opts.overwrite:
+        raise E2DataError(f"--out {out}: already exists (choose a new folder or pass --overwrite)")
+    if opts.video not in (*CODECS, "none"):
+        raise E2DataError(f"--video {opts.video!r}: expected one of {', '.join(CODECS)} or none")
+    if opts.action_space not in geometry.ACTION_SPACES:
+        raise E2DataError(f"--action-space {opts.action_space!r}: expected one of {', '.join(geometry.ACTION_SPACES)}")
+    idx = list(range(len(store))) if episodes is None else list(episodes)
+    if not idx:
+        raise E2DataError(f"--store {store.path}: no episodes selected")
+    first = store.episode(idx[0])
+    cam_names = opts.cameras or list(first.cameras)
+    missing = [c for c in cam_names if c not in first.cameras]
+    if missing:
+        raise E2DataError(f"--cameras: episode {idx[0]} has no camera {missing[0]!r} (it has {', '.join(first.cameras)})")
+    if opts.action_space in CAMERA_SPACES:
+        opts.action_camera = opts.action_camera or cam_names[0]
+        if opts.action_camera not in cam_names:
+            raise E2DataError(f"--action-camera {opts.action_camera!r}: expected one of the exported cameras {', '.join(cam_names)}")
+    cams = {c: {"size": (first.cameras[c].width, first.cameras[c].height), "wrist": bool(first.cameras[c].wrist)} for c in cam_names}
+    store_rate = _rate(first.timestamps)
+    fps = int(opts.fps or (round(store_rate) if store_rate else 10))
+    horizon = int(first.target_spec.get("horizon", 32))
+    eps = [store.episode(i) for i in idx]
+    J = {None if e.joints is None else e.joints.shape[1] for e in eps}
+    J = J.pop() if len(J) == 1 else None
+    has_cmd = (all(e.ee_pose_cmd is not None for e in eps), all(e.gripper_cmd is not None for e in eps))
+    features = _features(cams, opts, J, has_cmd, horizon, fps)
+    columns = [k for k, f in features.items() if f["dtype"] != "video"]
+    schema = pa.schema([(k, fmt.arrow_type(features[k])) for k in columns])
+
+    tmp = Path(f"{out}.partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    files = _Files(tmp, schema, {c: m["size"] for c, m in cams.items()}, opts, fps)
+    report = ExportReport(fps=fps)
+    stats = {k: RunningStats() for k in columns if features[k]["dtype"] not in ("image", "string")}
+    image_stats = {c: ImageStats() for c in cam_names}
+    tasks: dict[str, int] = {}
+    ep_rows: list[dict] = []
+    calibrated = {c: 0 for c in cam_names}
+    if progress:
+        progress(0, f"export lerobot: {len(idx)} episodes", total=len(idx))
+    try:
+        for ep in eps:
+            reason = None
+            for c in cam_names:
+                cv = ep.cameras.get(c)
+                if cv is None:
+                    reason = f"camera {c}: missing (the export's cameras are {', '.join(cam_names)})"
+                elif (cv.width, cv.height) != cams[c]["size"]:
+                    reason = f"camera {c}: {cv.width}x{cv.height} frames, expected {cams[c]['size'][0]}x{cams[c]['size'][1]}"
+            try:
+                step = _step(_rate(ep.timestamps), fps) if reason is None else 1
+            except ValueError as exc:
+                reason = f"timestamps: {exc}"
+            if reason is not None:
+                report.skipped.append((ep.index, reason))
+                if on_skip:
+                    on_skip(ep.index, reason)
+                if progress:
+                    progress(1, f"export lerobot: episode {ep.index} skipped")
+                continue
+            rows = np.arange(0, len(ep), step)
+            T, e_idx = len(rows), report.episodes
+            text = (ep.language or [ep.task])[0] or ep.task
+            task_index = tasks.setdefault(text, len(tasks))
+            arrays = _episode_arrays(ep, rows, cam_names, opts, features, horizon)
+            frame_index = np.arange(T)
+            arrays.update({"timestamp": frame_index / fps, "frame_index": frame_index, "episode_index": np.full(T, e_idx),
+                           "index": report.frames + frame_index, "task_index": np.full(T, task_index)})
+            record = {"episode_index": e_idx, "tasks": [text], "length": T, "dataset_from_index": report.frames,
+                      "dataset_to_index": report.frames + T}
+            sample_at = set(np.linspace(0, T - 1, min(T, opts.image_stats_per_episode)).astype(int).tolist())
+            for c in cam_names:
+                cv = ep.cameras[c]
+                calibrated[c] += bool(cv.calibrated)
+                if opts.video == "none":
+                    arrays[f"observation.images.{c}"] = [cv.encoded(int(r)) for r in rows]
+                    for t in sample_at:
+                        image_stats[c].add(imgs.decode(arrays[f"observation.images.{c}"][t]))
+                else:
+                    frames = np.stack([cv.frame(int(r)) for r in rows])
+                    where, t_from, t_to = files.append_video(c, frames)
+                    key = f"videos/observation.images.{c}"
+                    record.update({f"{key}/chunk_index": where["chunk_index"], f"{key}/file_index": where["file_index"],
+                                   f"{key}/from_timestamp": t_from, f"{key}/to_timestamp": t_to})
+                    for t in sample_at:
+                        image_stats[c].add(frames[t])
+            for k, s in stats.items():
+                s.add(arrays[k])
+            table = pa.table({k: fmt.column(arrays[k], features[k]) for k in columns}, schema=schema)
+            where = files.write_rows(table)
+            record.update({"data/chunk_index": where["chunk_index"], "data/file_index": where["file_index"],
+                           "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
+                           "e2data/store_episode": int(ep.index), "e2data/source": ep.source, "e2data/source_id": str(ep.source_id),
+                           "e2data/task": ep.task, "e2data/robot": ep.robot, "e2data/success": ep.success,
+                           "e2data/language": list(ep.language)})
+            ep_rows.append(record)
+            report.episodes += 1
+            report.frames += T
+            if progress:
+                progress(1, f"export lerobot: episode {ep.index}")
+    finally:
+        files.close()
+    if not ep_rows:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise E2DataError(f"--store {store.path}: no episode could be exported ({report.skipped[0][1]})")
+    _write_meta(tmp, ep_rows, tasks, features, fps, stats, image_stats, cams, calibrated, opts, first, store, report, horizon)
+    if out.exists():
+        shutil.rmtree(out)
+    os.replace(tmp, out)
+    report.bytes = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
+    report.seconds = time.perf_counter() - t0
+    return report
+
+
+def _write_meta(root: Path, ep_rows, tasks, features, fps, stats, image_stats, cams, calibrated, opts, first, store, report,
+                horizon) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    fmt.write_tasks(root, list(tasks))
+    table = pa.Table.from_pylist(ep_rows)
+    path = root / fmt.EPISODES_PATH.format(chunk_index=0, file_index=0)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(table, path)
+    out_stats = {k: s.result(tuple(features[k]["shape"])) for k, s in stats.items()}
+    for c, s in image_stats.items():
+        out_stats[f"observation.images.{c}"] = s.result()
+    (root / "meta" / "stats.json").write_text(json.dumps(out_stats, indent=2))
+    from .. import __version__
+
+    info = {
+        "codebase_version": fmt.CODEBASE_VERSION, "robot_type": first.robot or None, "total_episodes": report.episodes,
+        "total_frames": report.frames, "total_tasks": len(tasks), "chunks_size": fmt.CHUNKS_SIZE,
+        "data_files_size_in_mb": opts.data_file_mb, "video_files_size_in_mb": opts.video_file_mb, "fps": fps,
+        "splits": {"train": f"0:{report.episodes}"}, "data_path": fmt.DATA_PATH,
+        "video_path": fmt.VIDEO_PATH if opts.video != "none" else None, "features": features,
+        "e2data": {"version": __version__, "store": str(store.path), "conventions": CONVENTIONS,
+                   "cameras": {c: {"width": m["size"][0], "height": m["size"][1], "wrist": m["wrist"],
+                                   "calibrated_episodes": calibrated[c]} for c, m in cams.items()},
+                   "action": {"space": opts.action_space, "horizon": opts.action_horizon, "camera": opts.action_camera,
+                              "layout": ACTION_LAYOUT},
+                   "targets": {"horizon": horizon, "stride": 1, "layout": ACTION_LAYOUT} if opts.targets else None,
+                   "stats": "min/max/mean/std exact over all rows; quantiles over a 100,000-row reservoir sample per feature"},
+    }
+    (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
