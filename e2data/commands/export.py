@@ -8,6 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from .common import StoreOpt, console, out, progress_bar, split_list, user_errors
+from .selection import EpisodeListOpt, SplitOpt, WhereOpt
 
 app = typer.Typer(help="Export a store as another dataset format (one sub-command per format).", no_args_is_help=True,
                   rich_markup_mode="rich")
@@ -17,12 +18,14 @@ def register(root: typer.Typer) -> None:
     root.add_typer(app, name="export")
 
 
-@app.command("lerobot", epilog="Example: e2data export lerobot --store store.zarr --out lerobot/my_set --video av1 --fps 15")
+@app.command("lerobot", epilog="Example: e2data export lerobot --store store.zarr --out lerobot/my_set --split train --where \"success\" --video av1 --fps 15")
 @user_errors
 def lerobot(
     out_dir: Annotated[str, typer.Option("--out", "-o", help="Folder of the LeRobot v3.0 dataset to create (LeRobotDataset(repo_id, root=OUT)).")],
     store: StoreOpt = None,
-    episodes: Annotated[Optional[str], typer.Option("--episodes", help="Store episodes by position, e.g. 0:100.", show_default=False)] = None,
+    where: WhereOpt = None,
+    episodes: EpisodeListOpt = None,
+    split: SplitOpt = None,
     video: Annotated[str, typer.Option("--video", help="av1 (LeRobot's default), h264, or none (image features with the store's own JPEG/PNG bytes).")] = "av1",
     fps: Annotated[Optional[int], typer.Option("--fps", min=1, help="Frames per second; a whole fraction of the store's rate keeps every n-th step [default: the store's rate].", show_default=False)] = None,
     action_space: Annotated[str, typer.Option("--action-space", help="be (absolute pose in the base), ee, ours, full or ce (e2data.geometry.ACTION_SPACES).")] = "be",
@@ -43,11 +46,14 @@ def lerobot(
     from rich.markup import escape
 
     from ..export.lerobot import ExportOptions, export_lerobot
-    from ..pipeline import parse_range
+    from ..errors import E2DataError
     from ..store.reader import open_store
+    from .selection import selected as select
 
     s = open_store(store)
-    selected = list(range(len(s)))[parse_range(episodes)]
+    selected = select(s, where, episodes, split)
+    if not selected:
+        raise E2DataError(f"no episode of {s.path} matches the selection")
     opts = ExportOptions(video=video, fps=fps, action_space=action_space, action_horizon=action_horizon,
                          action_camera=action_camera, targets=targets, cameras=split_list(cameras) or None, crf=crf,
                          overwrite=overwrite)

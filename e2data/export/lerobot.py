@@ -42,7 +42,7 @@ from ..errors import E2DataError
 from ..formats import lerobot_v3 as fmt
 from ..formats.video import CODEC_NAMES, CODECS, PIX_FMT, VideoWriter
 from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
-from .stats import ImageStats, RunningStats
+from .stats import FeatureStats, ImageStats
 
 STATE_NAMES = ["x", "y", "z", "r00", "r01", "r02", "r10", "r11", "r12", "gripper"]
 MATRIX_NAMES = [f"m{i}{j}" for i in range(4) for j in range(4)]
@@ -277,7 +277,7 @@ def export_lerobot(store, out: str | Path, opts: ExportOptions, episodes: list[i
     tmp.mkdir(parents=True)
     files = _Files(tmp, schema, {c: m["size"] for c, m in cams.items()}, opts, fps)
     report = ExportReport(fps=fps)
-    stats = {k: RunningStats() for k in columns if features[k]["dtype"] not in ("image", "string")}
+    stats = {k: FeatureStats(tuple(features[k]["shape"])) for k in columns if features[k]["dtype"] not in ("image", "string")}
     image_stats = {c: ImageStats() for c in cam_names}
     tasks: dict[str, int] = {}
     ep_rows: list[dict] = []
@@ -368,7 +368,7 @@ def _write_meta(root: Path, ep_rows, tasks, features, fps, stats, image_stats, c
     path = root / fmt.EPISODES_PATH.format(chunk_index=0, file_index=0)
     path.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(table, path)
-    out_stats = {k: s.result(tuple(features[k]["shape"])) for k, s in stats.items()}
+    out_stats = {k: s.result() for k, s in stats.items()}
     for c, s in image_stats.items():
         out_stats[f"observation.images.{c}"] = s.result()
     (root / "meta" / "stats.json").write_text(json.dumps(out_stats, indent=2))
@@ -386,6 +386,6 @@ def _write_meta(root: Path, ep_rows, tasks, features, fps, stats, image_stats, c
                    "action": {"space": opts.action_space, "horizon": opts.action_horizon, "camera": opts.action_camera,
                               "layout": ACTION_LAYOUT},
                    "targets": {"horizon": horizon, "stride": 1, "layout": ACTION_LAYOUT} if opts.targets else None,
-                   "stats": "min/max/mean/std exact over all rows; quantiles over a 100,000-row reservoir sample per feature"},
+                   "stats": "e2data stats: exact min/max/mean/std; quantiles from KLL sketches (k = 400, rank error 0.68 %)"},
     }
     (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
