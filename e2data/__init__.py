@@ -3,7 +3,7 @@
 Importing e2data is cheap: it imports neither tensorflow, torch nor mujoco.
 """
 
-__version__ = "0.1.0"
+from ._version import __version__
 
 
 def open_store(path=None):

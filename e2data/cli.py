@@ -7,7 +7,7 @@ import importlib.util
 
 import typer
 
-from . import __version__
+from ._version import __version__
 
 app = typer.Typer(
     name="e2data",

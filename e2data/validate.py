@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import geometry
-from .schemas import CURRENT, load
+from .store.arrays import specs as array_specs
 from .targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
 
 ROT_TOL = 1e-4
@@ -75,28 +75,18 @@ def step_flags(ep) -> dict[str, np.ndarray]:
 
 
 def _schema_failures(ep) -> list[str]:
-    schema = load(CURRENT)
     out = []
     seg = ep._seg
-    for group, arrays, prefixes in (("segment", schema["segment"]["arrays"], [""]),
-                                    ("camera", schema["camera"]["arrays"], [f"cameras/{c}/" for c in ep.cameras])):
+    for kind, prefixes in (("segment", [""]), ("camera", [f"cameras/{c}/" for c in ep.cameras])):
         for prefix in prefixes:
-            for name, spec in arrays.items():
+            for name, spec in array_specs(kind).items():
                 a = seg.array(prefix + name)
                 if a is None:
-                    if not spec.get("optional"):
+                    if not spec.optional:
                         out.append(f"missing array {prefix + name}")
                     continue
-                if str(a.dtype) != spec["dtype"]:
-                    out.append(f"{prefix + name}: dtype {a.dtype}, expected {spec['dtype']}")
-                if len(a.shape) != len(spec["shape"]):
-                    out.append(f"{prefix + name}: {len(a.shape)} dims, expected {spec['shape']}")
-                for got, want in zip(a.shape[1:], spec["shape"][1:]):
-                    if isinstance(want, int) and got != want:
-                        out.append(f"{prefix + name}: shape {a.shape}, expected {spec['shape']}")
-                        break
-                if spec["shape"][0] == "N" and a.shape[0] < ep.record["stop"]:
-                    out.append(f"{prefix + name}: {a.shape[0]} rows, the index needs {ep.record['stop']}")
+                rows = ep.entry.stop if spec.shape[0] == "N" else 0
+                out += [f"{prefix + name}: {p}" for p in spec.problems(a, rows)]
     return out
 
 

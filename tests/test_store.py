@@ -219,3 +219,52 @@ def test_shards_partition_items_and_keep_groups_together():
     plain = [Item(key=str(i), ordinal=i) for i in range(10)]
     assert [it.ordinal for it in select(plain, parse_range("2:8"), (1, 2))] == [3, 5, 7]
     assert parse_range("5") == slice(0, 5)
+
+
+def test_index_holds_typed_records(tmp_path):
+    from e2data.store.index import EpisodeEntry, SegmentInfo
+
+    write(tmp_path / "s.zarr", [synthetic_episode(T=4, seed=i) for i in range(3)], max_episodes_per_segment=2)
+    s = e2data.open_store(tmp_path / "s.zarr")
+    idx = s.index
+    assert len(idx) == 3 and idx.steps == 12 and len(idx.segments) == 2
+    e = idx[1]
+    assert isinstance(e, EpisodeEntry) and isinstance(e.segment, SegmentInfo)
+    assert (e.index, e.source_id, e.steps, e.language) == (1, "ep1", 4, ("do the thing",))
+    assert e.cameras["wrist"].wrist and not e.cameras["front"].wrist and e.cameras["front"].calibrated
+    assert (idx.cameras["front"].width, idx.cameras["front"].height, idx.cameras["front"].encoding) == (32, 24, "jpeg")
+    assert idx.camera_names() == ["front", "wrist"]
+    assert sorted(seg.rows for seg in idx.segments.values()) == [4, 8]
+    assert s.episode(1).entry is e
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda recs: recs[0].pop("stop"), "episode record 0: missing stop"),
+    (lambda recs: recs[1].update(start=9, stop=3), "episode record 1: start/stop must be integers"),
+    (lambda recs: recs[0]["cameras"].update(side={}), "episode record 0: camera 'side' is not declared"),
+    (lambda recs: recs.__setitem__(1, "x"), "episode record 1 is not an object"),
+])
+def test_damaged_records_are_one_line(tmp_path, damage, message):
+    write(tmp_path / "s.zarr", [synthetic_episode(T=4, seed=i) for i in range(2)])
+    (seg_dir,) = [p for p in (tmp_path / "s.zarr" / "segments").iterdir() if p.is_dir()]
+    meta = json.loads((seg_dir / "zarr.json").read_text())
+    damage(meta["attributes"]["episodes"])
+    (seg_dir / "zarr.json").write_text(json.dumps(meta))
+    with pytest.raises(E2DataError, match=f"segment {seg_dir.name}: {message}"):
+        e2data.open_store(tmp_path / "s.zarr")
+
+
+def test_arrays_are_created_from_the_schema(tmp_path):
+    from e2data.store.arrays import specs
+
+    write(tmp_path / "s.zarr", [synthetic_episode(T=4)], targets=TargetSpec(horizon=5))
+    (seg_dir,) = [p for p in (tmp_path / "s.zarr" / "segments").iterdir() if p.is_dir()]
+    seg = zarr.open_group(str(seg_dir), mode="r")
+    for kind, group in (("segment", seg), ("camera", seg["cameras/front"])):
+        for name, spec in specs(kind).items():
+            if name in group:
+                a = group[name]
+                assert spec.problems(a, 4) == []
+                assert a.chunks == spec.chunk_shape(H=5, J=7, Hpx=24, Wpx=32)
+    assert seg["targets_mask"].shape[1:] == (5,) and seg["joints"].shape[1:] == (7,)
+    assert "depth" not in seg["cameras/front"]  # optional and not recorded

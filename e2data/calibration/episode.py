@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from .. import __version__
+from .._version import __version__
 from .. import geometry
 from ..errors import E2DataError, EpisodeError
 from . import frames

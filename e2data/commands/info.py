@@ -34,35 +34,35 @@ def info(store: StoreOpt = None,
     from ..store.reader import open_store
 
     s = open_store(store)
-    recs = s.records()
-    steps = sum(r["stop"] - r["start"] for r in recs)
+    eps = s.index.episodes
     cams: dict[str, Counter] = {}
     calib = Counter()
-    for seg in s.segments:
-        for r in seg.records:
-            for c, meta in r["cameras"].items():
-                m = seg.cameras[c]
-                ov = s.calibration_overlay and s.calibration_overlay.lookup(seg.name, c, r)  # e2data calibrate overlay
-                if ov:
-                    meta = {"calibrated": True, "calibration": ov.calibration}
-                cams.setdefault(c, Counter())[f"{m['width']}x{m['height']} {m['encoding']}"] += 1
-                calib[(c, meta.get("calibration", {}).get("version", "source") if meta.get("calibrated", True) else "uncalibrated")] += 1
+    overlay = s.calibration_overlay  # e2data calibrate
+    for e in eps:
+        for c, cam in e.cameras.items():
+            m = e.segment.cameras[c]
+            calibrated, calibration = cam.calibrated, cam.calibration
+            ov = overlay and overlay.lookup(e, c)
+            if ov:
+                calibrated, calibration = True, ov.calibration
+            cams.setdefault(c, Counter())[f"{m.width}x{m.height} {m.encoding}"] += 1
+            calib[(c, calibration.get("version", "source") if calibrated else "uncalibrated")] += 1
     summary = {
-        "store": s.path, "episodes": len(recs), "steps": steps,
-        "sources": dict(Counter(r["source"] for r in recs)), "tasks": dict(Counter(r["task"] for r in recs)),
-        "robots": dict(Counter(r["robot"] for r in recs)),
-        "success": dict(Counter(str(r["success"]).lower() for r in recs)),
+        "store": s.path, "episodes": len(eps), "steps": s.index.steps,
+        "sources": dict(Counter(e.source for e in eps)), "tasks": dict(Counter(e.task for e in eps)),
+        "robots": dict(Counter(e.robot for e in eps)),
+        "success": dict(Counter(str(e.success).lower() for e in eps)),
         "cameras": {c: dict(v) for c, v in cams.items()},
         "calibration": {f"{c}: {v}": n for (c, v), n in calib.items()},
-        "calibration_in_force": s.calibration_overlay.name if s.calibration_overlay else "source",  # e2data calibrate
-        "segments": len(s.segments), "size_bytes": s.size_bytes(),
+        "calibration_in_force": overlay.name if overlay else "source",  # e2data calibrate
+        "segments": len(s.index.segments), "size_bytes": s.size_bytes(),
     }
     if as_json:
         print(json.dumps(summary, indent=2))
         return
     t = Table(title=f"e2data store {s.path}", show_header=False)
     t.add_row("episodes", str(summary["episodes"]))
-    t.add_row("steps", str(steps))
+    t.add_row("steps", str(summary["steps"]))
     for key in ("sources", "robots", "tasks", "success", "calibration"):
         t.add_row(key, ", ".join(f"{k} ({v})" for k, v in summary[key].items()) or "-")
     t.add_row("calibration in force", summary["calibration_in_force"])  # e2data calibrate

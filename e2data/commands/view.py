@@ -183,9 +183,7 @@ def store_cmd(
     idx = list(range(len(s))[parse_range(episodes)])
     if not idx:
         raise E2DataError(f"--episodes {episodes!r}: selects no episode of the {len(s)} in {s.path}")
-    cams = []
-    for r in s.records():
-        cams += [c for c in r["cameras"] if c not in cams]
+    cams = s.index.camera_names()
     rec = _new_recording("store")
     url = _output(rec, store_blueprint(cams), save, serve, web_port, grpc_port, bind)
     with progress_bar() as bar:

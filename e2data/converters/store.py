@@ -25,28 +25,28 @@ class StoreConverter(Converter):
         super().__init__(input=str(input), sources=sorted(sources), tasks=sorted(tasks), robots=sorted(robots),
                          min_steps=int(min_steps), cameras=list(cameras), calibrated_only=bool(calibrated_only))
         self.store = Store(str(input))
-        self._items = [Item(key=f"{rec['run']}/{rec['key']}", ordinal=i, payload=i)
-                       for i, rec in enumerate(self.store.records()) if self._keep(rec)]
+        self._items = [Item(key=f"{e.run}/{e.key}", ordinal=e.index, payload=e.index)
+                       for e in self.store.index if self._keep(e)]
         if not self._items:
             raise E2DataError(f"no episode of {self.options['input']} matches the filters")
 
     def input_description(self) -> str:
         return f"store:{self.options['input']}"
 
-    def _keep(self, rec: dict) -> bool:
+    def _keep(self, e) -> bool:
         o = self.options
-        if o["sources"] and rec["source"] not in o["sources"]:
+        if o["sources"] and e.source not in o["sources"]:
             return False
-        if o["tasks"] and rec["task"] not in o["tasks"]:
+        if o["tasks"] and e.task not in o["tasks"]:
             return False
-        if o["robots"] and rec["robot"] not in o["robots"]:
+        if o["robots"] and e.robot not in o["robots"]:
             return False
-        if rec["stop"] - rec["start"] < o["min_steps"]:
+        if e.steps < o["min_steps"]:
             return False
-        cams = o["cameras"] or list(rec["cameras"])
-        if any(c not in rec["cameras"] for c in cams):
+        cams = o["cameras"] or list(e.cameras)
+        if any(c not in e.cameras for c in cams):
             return False
-        if o["calibrated_only"] and not all(rec["cameras"][c].get("calibrated", True) for c in cams):
+        if o["calibrated_only"] and not all(e.cameras[c].calibrated for c in cams):
             return False
         return True
 
@@ -64,7 +64,7 @@ class StoreConverter(Converter):
             cams[n] = Camera(K=c.K, T_base_cam=c.pose, width=c.width, height=c.height, wrist=c.wrist,
                              calibrated=c.calibrated, calibration=dict(c.calibration), depth=c.depth, **kw)
         meta = dict(ep.metadata)
-        meta["copied_from"] = {"store": self.options["input"], "episode": item.payload, "run": ep.record["run"]}
+        meta["copied_from"] = {"store": self.options["input"], "episode": item.payload, "run": ep.entry.run}
         return Episode(source=ep.source, source_id=ep.source_id, ee_pose=ep.ee_pose, gripper=ep.gripper,
                        timestamps=ep.timestamps, cameras=cams, language=ep.language, task=ep.task, robot=ep.robot,
                        success=ep.success, gripper_cmd=ep.gripper_cmd, ee_pose_cmd=ep.ee_pose_cmd, joints=ep.joints,

@@ -372,7 +372,7 @@ def _write_meta(root: Path, ep_rows, tasks, features, fps, stats, image_stats, c
     for c, s in image_stats.items():
         out_stats[f"observation.images.{c}"] = s.result()
     (root / "meta" / "stats.json").write_text(json.dumps(out_stats, indent=2))
-    from .. import __version__
+    from .._version import __version__
 
     info = {
         "codebase_version": fmt.CODEBASE_VERSION, "robot_type": first.robot or None, "total_episodes": report.episodes,

@@ -232,22 +232,19 @@ class StoreDataset(Dataset):
         camera_sizes: dict[str, tuple[int, int]] = {}
         for d, s in enumerate(stores):
             eps, split_vals = [], []
-            for r_i, rec in enumerate(s.records()):
-                if c.success_only and not rec.get("success", True):
+            for entry in s.index:
+                if c.success_only and not entry.success:
                     continue
-                T = rec["stop"] - rec["start"]
-                avail = list(rec["cameras"])
+                avail = list(entry.cameras)
                 cams = [n for n in (c.cameras or avail) if n in avail][: c.max_cameras]
-                if T < 2 or not cams:
+                if entry.steps < 2 or not cams:
                     continue
-                eps.append(_Episode(d, r_i, T, cams, rec["source_id"]))
-                split_vals.append(_split_value(c.seed, rec["source"], rec["source_id"]))
+                eps.append(_Episode(d, entry.index, entry.steps, cams, entry.source_id))
+                split_vals.append(_split_value(c.seed, entry.source, entry.source_id))
             if eps:
-                seg_cams = {}
-                for seg in s.segments:
-                    seg_cams.update(seg.cameras)
+                declared = s.index.cameras
                 for n in {n for ep in eps for n in ep.cameras}:
-                    camera_sizes.setdefault(n, (int(seg_cams[n]["width"]), int(seg_cams[n]["height"])))
+                    camera_sizes.setdefault(n, (declared[n].width, declared[n].height))
             is_val = [v < c.val_fraction for v in split_vals]
             if c.val_fraction > 0 and len(eps) >= 2 and not any(is_val):
                 is_val[int(np.argmin(split_vals))] = True

@@ -15,7 +15,3 @@ def load(name: str = CURRENT) -> dict:
     version = name.split("/")[-1]
     return json.loads(resources.files(__package__).joinpath(f"{version}.json").read_text())
 
-
-def chunks_for(spec: dict, **dims: int) -> tuple[int, ...]:
-    """Concrete chunk shape for an array spec, substituting symbolic dims (H, J, Hpx, Wpx)."""
-    return tuple(int(dims[c]) if isinstance(c, str) else int(c) for c in spec["chunks"])

@@ -25,12 +25,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import zarr
-from zarr.codecs import ZstdCodec
 
-from .. import __version__
+from .._version import __version__
 from ..errors import E2DataError
-from ..schemas import CURRENT, chunks_for, load
 from ..targets import TargetSpec, compute_targets, gripper_for_targets
+from .arrays import spec as array_spec
+from .index import EpisodeEntry
 from .layout import SEGMENTS, jsonable, open_root
 
 GROUP = "calibrations"
@@ -70,12 +70,12 @@ class Overlay:
             a = self._arrays[path] = self.root[path]
         return a
 
-    def lookup(self, segment: str, camera: str, record: dict) -> OverlayEntry | None:
+    def lookup(self, episode: EpisodeEntry, camera: str) -> OverlayEntry | None:
         """The overlay entry of this episode's camera, or None when the version does not cover it."""
-        e = self.segments.get(segment, {}).get(camera)
-        if not e or record["stop"] > e["rows"]:
+        e = self.segments.get(episode.segment.name, {}).get(camera)
+        if not e or episode.stop > e["rows"]:
             return None
-        cal = e["episodes"].get(record["key"])
+        cal = e["episodes"].get(episode.key)
         return None if cal is None else OverlayEntry(self, e["arrays"], cal)
 
 
@@ -122,14 +122,6 @@ def _next_name(root: zarr.Group) -> str:
     return f"v{n + 1:03d}"
 
 
-def _create(group: zarr.Group, name: str, data: np.ndarray, spec: dict, H: int) -> None:
-    compressors = [ZstdCodec(level=3)] if spec.get("codecs") == "zstd" else None
-    a = group.create_array(name, shape=data.shape, chunks=chunks_for(spec, H=H), dtype=spec["dtype"],
-                           compressors=compressors, fill_value=0)
-    if len(data):
-        a[:] = data
-
-
 def write_version(path: str, calibrated: list[tuple[object, dict[str, dict]]], provenance: dict) -> str:
     """Write a new calibration version and put it in force; returns its name.
 
@@ -144,7 +136,6 @@ def write_version(path: str, calibrated: list[tuple[object, dict[str, dict]]], p
         root.create_group(GROUP)
     vg = root[GROUP].create_group(name)
     segments = copy.deepcopy(parent_ov.segments) if parent_ov else {}
-    camera_spec = load(CURRENT)["camera"]["arrays"]
     by_seg: dict[tuple[str, str], list] = {}
     for ep, cams in calibrated:
         for cam, res in cams.items():
@@ -152,8 +143,8 @@ def write_version(path: str, calibrated: list[tuple[object, dict[str, dict]]], p
     created = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     for (seg_name, cam), items in sorted(by_seg.items(), key=lambda x: x[0]):
         seg = root[f"{SEGMENTS}/{seg_name}"]
-        rows = max(r["stop"] for r in seg.attrs["episodes"])
-        H = int(seg.attrs["targets"]["horizon"])
+        info = items[0][0].entry.segment
+        rows, H = info.rows, info.horizon
         data = {}
         prev = segments.get(seg_name, {}).get(cam)
         for arr in _ARRAYS:
@@ -164,18 +155,18 @@ def write_version(path: str, calibrated: list[tuple[object, dict[str, dict]]], p
             data[arr] = base
         episodes = dict(prev["episodes"]) if prev else {}
         for ep, res in items:
-            a, b = ep.record["start"], ep.record["stop"]
+            a, b = ep.entry.start, ep.entry.stop
             spec = TargetSpec(horizon=int(ep.target_spec["horizon"]), stride=int(ep.target_spec.get("stride", 1)))
             g = gripper_for_targets(np.asarray(ep.gripper, dtype=np.float64),
                                     None if ep.gripper_cmd is None else np.asarray(ep.gripper_cmd, dtype=np.float64))
             data["pose"][a:b] = res["poses"]
             data["K"][a:b] = res["K"]
             data["targets"][a:b] = compute_targets(np.asarray(res["poses"]), np.asarray(ep.ee_pose, dtype=np.float64), g, spec)
-            episodes[ep.record["key"]] = {"version": name, "source": "e2data calibrate", "created": created,
+            episodes[ep.entry.key] = {"version": name, "source": "e2data calibrate", "created": created,
                                           **jsonable(res["record"])}
         cg = vg.require_group(f"{seg_name}/{cam}")
         for arr in _ARRAYS:
-            _create(cg, arr, data[arr], camera_spec[arr], H)
+            array_spec("camera", arr).create(cg, data[arr], H=H)
         segments.setdefault(seg_name, {})[cam] = {"arrays": f"{GROUP}/{name}/{seg_name}/{cam}", "rows": int(rows),
                                                   "episodes": episodes}
     attrs = {"name": name, "created": created, "e2data_version": __version__, "parent": parent,

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import zarr
 
-from .. import __version__
+from .._version import __version__
 from ..errors import E2DataError
 from ..schemas import CURRENT
 

@@ -1,4 +1,4 @@
-"""Reading a store: the merged episode index, lazy episode views, and a fast single-frame path.
+"""Reading a store: the episode index (store.index), lazy episode views, and a fast single-frame path.
 
 The per-call overhead of zarr (not I/O) dominates single-frame reads, so encoded frames of uncompressed
 local byte arrays are read with one ``os.pread`` at the offset that the zarr metadata implies; any other
@@ -17,6 +17,7 @@ from zarr.codecs import BytesCodec
 
 from .. import images as imgs
 from ..errors import E2DataError
+from .index import EpisodeEntry, SegmentInfo, StoreIndex
 from .layout import SEGMENTS, open_root
 
 DEFAULT_STORE = "store.zarr"
@@ -70,16 +71,20 @@ class _ByteArray:
 
 
 class _Segment:
-    def __init__(self, store: "Store", name: str, group: zarr.Group):
-        self.store, self.name, self.group = store, name, group
-        attrs = group.attrs.asdict()
-        self.records = attrs.get("episodes", [])
-        self.cameras = attrs.get("cameras", {})
-        self.targets = attrs.get("targets", {})
-        self.run = attrs.get("run", {})
+    """Array handles of one segment (opened on first use); its metadata is ``info`` (index.SegmentInfo)."""
+
+    def __init__(self, store: "Store", info: SegmentInfo):
+        self.store, self.info, self.name = store, info, info.name
+        self._group: zarr.Group | None = None
         self._arrays: dict[str, zarr.Array] = {}
         self._frame_index: dict[str, np.ndarray] = {}
         self._bytes: dict[str, _ByteArray] = {}
+
+    @property
+    def group(self) -> zarr.Group:
+        if self._group is None:
+            self._group = self.store.root[f"{SEGMENTS}/{self.name}"]
+        return self._group
 
     def array(self, path: str) -> zarr.Array | None:
         a = self._arrays.get(path)
@@ -110,16 +115,16 @@ class CameraView:
 
     def __init__(self, ep: "EpisodeView", name: str):
         self.episode, self.name = ep, name
-        self._seg, self._a, self._b = ep._seg, ep.record["start"], ep.record["stop"]
-        meta = self._seg.cameras[name]
-        self.width, self.height = meta["width"], meta["height"]
-        self.encoding, self.quality, self.wrist = meta["encoding"], meta.get("quality"), meta.get("wrist", False)
-        rec = ep.record["cameras"][name]
-        self.calibrated, self.calibration = rec.get("calibrated", True), rec.get("calibration", {})
+        self._seg, self._a, self._b = ep._seg, ep.entry.start, ep.entry.stop
+        meta = self._seg.info.cameras[name]
+        self.width, self.height = meta.width, meta.height
+        self.encoding, self.quality, self.wrist = meta.encoding, meta.quality, meta.wrist
+        rec = ep.entry.cameras[name]
+        self.calibrated, self.calibration = rec.calibrated, rec.calibration
         # --- calibration overlay (e2data calibrate, see store/calibrations.py): the version in force
         # replaces this camera's pose, K, targets and provenance for the episodes it calibrated.
         ov = ep.store.calibration_overlay
-        self._overlay = ov.lookup(self._seg.name, name, ep.record) if ov is not None else None
+        self._overlay = ov.lookup(ep.entry, name) if ov is not None else None
         if self._overlay is not None:
             self.calibrated, self.calibration = True, self._overlay.calibration
         # --- end of the calibration overlay
@@ -171,9 +176,11 @@ class CameraView:
 class EpisodeView:
     """A lazily loaded stored episode. Poses are T_base_ee (T,4,4), metres; gripper openness 0 closed..1 open."""
 
-    def __init__(self, store: "Store", index: int, seg: _Segment, record: dict):
-        self.store, self.index, self._seg, self.record = store, index, seg, record
-        self._a, self._b = record["start"], record["stop"]
+    def __init__(self, store: "Store", entry: EpisodeEntry):
+        self.store, self.entry, self.index = store, entry, entry.index
+        self.record = entry.record  # the stored record (raw JSON), for source-specific extras
+        self._seg = store.segment(entry.segment.name)
+        self._a, self._b = entry.start, entry.stop
 
     def __len__(self) -> int:
         return self._b - self._a
@@ -182,16 +189,16 @@ class EpisodeView:
         a = self._seg.array(path)
         return None if a is None else a[self._a:self._b]
 
-    source = property(lambda self: self.record["source"])
-    source_id = property(lambda self: self.record["source_id"])
-    task = property(lambda self: self.record["task"])
-    robot = property(lambda self: self.record["robot"])
-    success = property(lambda self: self.record["success"])
-    language = property(lambda self: list(self.record["language"]))
-    metadata = property(lambda self: self.record.get("metadata", {}))
-    segment = property(lambda self: self._seg.name)
-    target_spec = property(lambda self: dict(self._seg.targets))
-    run = property(lambda self: dict(self._seg.run))
+    source = property(lambda self: self.entry.source)
+    source_id = property(lambda self: self.entry.source_id)
+    task = property(lambda self: self.entry.task)
+    robot = property(lambda self: self.entry.robot)
+    success = property(lambda self: self.entry.success)
+    language = property(lambda self: list(self.entry.language))
+    metadata = property(lambda self: self.entry.metadata)
+    segment = property(lambda self: self.entry.segment.name)
+    target_spec = property(lambda self: dict(self.entry.segment.targets))
+    run = property(lambda self: dict(self.entry.segment.run))
 
     @cached_property
     def ee_pose(self) -> np.ndarray:
@@ -223,7 +230,7 @@ class EpisodeView:
 
     @cached_property
     def cameras(self) -> dict[str, CameraView]:
-        return {n: CameraView(self, n) for n in self.record["cameras"]}
+        return {n: CameraView(self, n) for n in self.entry.cameras}
 
     @property
     def targets(self) -> dict[str, np.ndarray]:
@@ -232,11 +239,14 @@ class EpisodeView:
 
     def __repr__(self) -> str:
         return (f"<Episode {self.index} {self.source}:{self.source_id} task={self.task!r} T={len(self)} "
-                f"cameras={list(self.record['cameras'])}>")
+                f"cameras={list(self.entry.cameras)}>")
 
 
 class Store:
-    """An opened store: ``len(store)`` episodes in a stable global order, ``store.episode(i)``."""
+    """An opened store: ``len(store)`` episodes in a stable global order, ``store.episode(i)``.
+
+    ``store.index`` (:class:`~e2data.store.index.StoreIndex`) holds the committed episodes and cameras as
+    typed records, read once at open."""
 
     def __init__(self, path):
         self.path = str(path)
@@ -245,26 +255,27 @@ class Store:
         from .calibrations import load_overlay  # calibration overlay: the version in force, or None
 
         self.calibration_overlay = load_overlay(self.root)
-        self.segments: list[_Segment] = []
-        self._refresh()
+        self.index = StoreIndex.read(self.root)
+        self._segments: dict[str, _Segment] = {}
 
-    def _refresh(self) -> None:
-        segs = self.root[SEGMENTS]
-        self.segments = [_Segment(self, name, g) for name, g in sorted(segs.groups(), key=lambda x: x[0])]
-        entries = [(r["run"], r["ordinal"], s.name, r["key"], s, r) for s in self.segments for r in s.records]
-        entries.sort(key=lambda e: e[:4])
-        self._entries = [(s, r) for *_, s, r in entries]
+    def segment(self, name: str) -> _Segment:
+        seg = self._segments.get(name)
+        if seg is None:
+            seg = self._segments[name] = _Segment(self, self.index.segments[name])
+        return seg
+
+    @property
+    def segments(self) -> list[_Segment]:
+        return [self.segment(name) for name in self.index.segments]
 
     def __len__(self) -> int:
-        return len(self._entries)
+        return len(self.index)
 
     def episode(self, i: int) -> EpisodeView:
         n = len(self)
         if not -n <= i < n:
             raise E2DataError(f"episode {i} does not exist: the store {self.path} has {n} episodes (0..{n - 1})")
-        i %= n
-        seg, rec = self._entries[i]
-        return EpisodeView(self, i, seg, rec)
+        return EpisodeView(self, self.index[i])
 
     def __iter__(self):
         return (self.episode(i) for i in range(len(self)))
@@ -272,11 +283,8 @@ class Store:
     def __getitem__(self, i: int) -> EpisodeView:
         return self.episode(i)
 
-    def records(self) -> list[dict]:
-        return [r for _, r in self._entries]
-
     def committed_keys(self, run_key: str) -> set[str]:
-        return {r["key"] for _, r in self._entries if r["run"] == run_key}
+        return self.index.committed_keys(run_key)
 
     def size_bytes(self) -> int | None:
         if self.local_root is None:

@@ -15,13 +15,12 @@ from typing import Any
 
 import numpy as np
 import zarr
-from zarr.codecs import ZstdCodec
 
-from .. import __version__
 from .. import images as imgs
+from .._version import __version__
 from ..episode import Episode
-from ..schemas import CURRENT, chunks_for, load
 from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
+from .arrays import specs as array_specs
 from .layout import SEGMENTS, create_or_open, jsonable
 
 
@@ -56,9 +55,6 @@ class _Segment:
         self.records: list[dict] = []
         self.rows = 0
 
-    def array(self, path: str) -> zarr.Array:
-        return self.group[path]
-
 
 class StoreWriter:
     """Write normalised episodes into ``path`` (created if needed).
@@ -74,43 +70,26 @@ class StoreWriter:
         self.path, self.run, self.encoding, self.quality, self.spec = path, run, encoding, quality, targets
         self.max_eps = max_episodes_per_segment
         self.root = create_or_open(path)
-        self.schema = load(CURRENT)
         self._seg: _Segment | None = None
 
     # ------------------------------------------------------------------ creation
-    def _create(self, name: str, spec: dict, tail: tuple, dtype, group: zarr.Group, **dims) -> None:
-        chunks = chunks_for(spec, **dims)
-        compressors = [ZstdCodec(level=3)] if spec.get("codecs") == "zstd" else None
-        group.create_array(name, shape=(0,) + tuple(tail), chunks=chunks, dtype=dtype,
-                           compressors=compressors, fill_value=0)
-
     def _new_segment(self, ep: Episode, sig: tuple) -> _Segment:
         i, n = self.run.shard
         name = f"{self.run.key}-s{i:04d}of{n:04d}-{uuid.uuid4().hex[:8]}"
         g = self.root[SEGMENTS].create_group(name)
-        S, C = self.schema["segment"]["arrays"], self.schema["camera"]["arrays"]
         H = self.spec.horizon
-        self._create("timestamp", S["timestamp"], (), "float64", g)
-        self._create("ee_pose", S["ee_pose"], (4, 4), "float64", g)
-        self._create("gripper", S["gripper"], (), "float32", g)
-        if ep.gripper_cmd is not None:
-            self._create("gripper_cmd", S["gripper_cmd"], (), "float32", g)
-        if ep.ee_pose_cmd is not None:
-            self._create("ee_pose_cmd", S["ee_pose_cmd"], (4, 4), "float64", g)
-        if ep.joints is not None:
-            J = ep.joints.shape[1]
-            self._create("joints", S["joints"], (J,), "float64", g, J=J)
-        self._create("targets_mask", S["targets_mask"], (H,), "bool", g, H=H)
+        present = {"gripper_cmd": ep.gripper_cmd is not None, "ee_pose_cmd": ep.ee_pose_cmd is not None,
+                   "joints": ep.joints is not None}
+        dims = {"H": H, "J": 0 if ep.joints is None else ep.joints.shape[1]}
+        for array_name, spec in array_specs("segment").items():
+            if not spec.optional or present[array_name]:
+                spec.create(g, **dims)
         cams_attr = {}
         for cname, cam in ep.cameras.items():
             cg = g.create_group(f"cameras/{cname}")
-            self._create("K", C["K"], (3, 3), "float64", cg)
-            self._create("pose", C["pose"], (4, 4), "float64", cg)
-            self._create("frames", C["frames"], (), "uint8", cg)
-            self._create("frame_index", C["frame_index"], (2,), "int64", cg)
-            self._create("targets", C["targets"], (H, 10), "float32", cg, H=H)
-            if cam.depth is not None:
-                self._create("depth", C["depth"], (cam.height, cam.width), "uint16", cg, Hpx=cam.height, Wpx=cam.width)
+            for array_name, spec in array_specs("camera").items():
+                if not spec.optional or (array_name == "depth" and cam.depth is not None):
+                    spec.create(cg, H=H, Hpx=cam.height, Wpx=cam.width)
             cams_attr[cname] = {"width": int(cam.width), "height": int(cam.height), "encoding": self.encoding,
                                 "quality": int(self.quality) if self.encoding == "jpeg" else None, "wrist": bool(cam.wrist)}
         g.update_attributes({"run": self.run.provenance(), "cameras": cams_attr,
