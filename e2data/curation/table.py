@@ -95,7 +95,7 @@ class _Timestamps:
         seg = ep._seg
         arr = self._cache.get(id(seg))
         if arr is None:
-            stop = max(r["stop"] for r in seg.records)
+            stop = seg.info.rows
             arr = self._cache[id(seg)] = np.asarray(seg.array("timestamp")[:stop], dtype=np.float64)
         a, b = ep.record["start"], ep.record["stop"]
         return float(arr[b - 1] - arr[a]) if b > a else 0.0
