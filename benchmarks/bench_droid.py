@@ -49,6 +49,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from e2data.converters import make_converter
+    from e2data.converters.droid import CAMERAS as DROID_CAMERAS
     from e2data.pipeline import run_conversion
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_droid_"))
@@ -69,7 +70,8 @@ def main() -> None:
 
     conv = make_converter("droid", **opts)
     ordinals = [it.ordinal for it in conv.items()[sel]]
-    examples, w_read, c_read = timed(lambda: [ex for _, ex in conv._dataset(ordinals).as_numpy_iterator()])
+    examples, w_read, c_read = timed(lambda: [ex for _, ex in conv.rlds.examples(
+        ordinals, select=conv._select, skip_decoding=[f"steps/observation/{k}" for k in DROID_CAMERAS])])
     steps = sum(len(ex["observation"]["cartesian_position"]) for ex in examples)
     frames = [bytes(b) for ex in examples for k in ("exterior_image_1_left", "exterior_image_2_left", "wrist_image_left")
               for b in ex["observation"][k]]

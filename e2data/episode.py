@@ -59,6 +59,10 @@ class Episode:
     def __len__(self) -> int:
         return int(len(self.ee_pose))
 
+    def add_warning(self, message: str) -> None:
+        """Record a non-fatal problem. Stored in ``metadata["warnings"]``; the pipeline reports it once."""
+        self.metadata.setdefault("warnings", []).append(str(message))
+
     def normalise(self) -> "Episode":
         """Check shapes and finite values and broadcast per-episode K/poses to per-frame arrays.
 

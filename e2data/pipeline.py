@@ -1,6 +1,9 @@
 """The shared conversion pipeline: select, shard, skip what is done, convert, write, report.
 
-Every source goes through ``run_conversion``; converters never touch the store directly.
+Every source goes through ``run_conversion``; converters never touch the store directly. The pipeline
+applies the one error and warning rule of ``e2data.converters.base``: episode errors are reported and
+skipped (``--strict`` stops), drops are reported, other user errors stop the run, and each episode's
+warnings (``metadata["warnings"]``) are reported once through ``on_warning``.
 """
 
 from __future__ import annotations
@@ -9,37 +12,12 @@ import time
 from dataclasses import dataclass, field
 
 from .converters import Converter, Item, make_converter
+from .converters.base import stops_the_run
 from .errors import Dropped, E2DataError, EpisodeError
 from .store.layout import is_store
 from .store.reader import Store
 from .store.writer import RunInfo, StoreWriter
 from .targets import TargetSpec
-
-
-def parse_range(text: str | None) -> slice:
-    """'0:100', ':10', '10:' -> slice over item ordinals; a bare 'N' means the first N (':N')."""
-    if text is None or text == "":
-        return slice(None)
-    try:
-        if ":" in text:
-            a, b = text.split(":", 1)
-            return slice(int(a) if a else None, int(b) if b else None)
-        return slice(0, int(text))
-    except ValueError:
-        raise E2DataError(f"--episodes {text!r}: expected a range like 0:100, :10, 10: or a count N (= 0:N)") from None
-
-
-def parse_shard(text: str | None) -> tuple[int, int]:
-    """'i/n' with 0 <= i < n."""
-    if not text:
-        return (0, 1)
-    try:
-        i, n = (int(x) for x in text.split("/"))
-    except ValueError:
-        raise E2DataError(f"--shard {text!r}: expected i/n, e.g. 0/4") from None
-    if n < 1 or not 0 <= i < n:
-        raise E2DataError(f"--shard {text!r}: expected 0 <= i < n")
-    return (i, n)
 
 
 @dataclass
@@ -101,8 +79,9 @@ def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(No
     """Convert the selected items of ``converter`` into the store at ``out``; resumable and shard-safe.
 
     ``progress(advance, description, total=None)``, ``on_error(key, message)``, ``on_warning(key, message)`` and
-    ``on_drop(key, reason)`` are optional callbacks. Converters report non-fatal problems as
-    ``episode.metadata["warnings"]`` and deliberate drops by yielding ``errors.Dropped``.
+    ``on_drop(key, reason)`` are optional callbacks; each problem reaches exactly one of them, once.
+    Converters report non-fatal problems with ``episode.add_warning`` and deliberate drops by yielding
+    ``errors.Dropped`` (see ``e2data.converters.base`` for the whole rule).
     """
     t0 = time.perf_counter()
     report = ConversionReport()
@@ -125,6 +104,8 @@ def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(No
                 if on_drop:
                     on_drop(item.key, str(result))
             elif isinstance(result, Exception):
+                if stops_the_run(result):
+                    raise result
                 msg = str(result) if isinstance(result, E2DataError) else f"{type(result).__name__}: {result}"
                 if not isinstance(result, EpisodeError):
                     msg = f"episode {item.key}: {msg}"

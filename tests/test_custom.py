@@ -20,7 +20,9 @@ from e2data import geometry
 from e2data import open_store
 from e2data.converters import make_converter
 from e2data.converters.custom import SPECS_DIR
-from e2data.converters.custom_spec import SpecError, load_calibration, load_spec, parse_spec
+from e2data.converters.camera_info import load_calibration
+from e2data.converters.custom_spec import load_spec, parse_spec
+from e2data.converters.spec_vocabulary import SpecError
 from e2data.errors import E2DataError
 from e2data.pipeline import run_conversion
 from e2data.validate import validate_store

@@ -235,7 +235,7 @@ def test_validate_passes_and_cli(droid101, tmp_path):
     r = runner.invoke(app, ["convert", "droid", "--input", str(droid101.data), "--calibration-dir", str(droid101.release),
                             "--episodes", "2:4", "--success-only", "--out", str(out)])
     assert r.exit_code == 0, r.output
-    assert "rejected" in r.output  # the zero-intrinsics warning of episode 2 is shown as one line
+    assert r.output.count("rejected") == 1  # the zero-intrinsics warning of episode 2: one line, printed once
     s = open_store(out)
     assert [s.episode(i).source_id for i in range(len(s))] == [droid101.order[2].rel_path]  # 3 is a failure
     r = runner.invoke(app, ["convert", "droid", "--input", str(tmp_path / "nowhere"), "--out", str(out)])
@@ -243,6 +243,12 @@ def test_validate_passes_and_cli(droid101, tmp_path):
     r = runner.invoke(app, ["convert", "droid", "--input", str(droid101.data), "--out", str(out),
                             "--intrinsics-file", str(droid101.release / "intrinsics.json")])
     assert r.exit_code == 1 and "episode_id_to_path.json" in r.output
+    r = runner.invoke(app, ["convert", "droid", "--input", str(droid101.data), "--out", str(out), "--workers", "0"])
+    assert r.exit_code != 0 and "--workers" in r.output and "Traceback" not in r.output
+    r = runner.invoke(app, ["convert", "droid", "--input", str(droid101.data), "--out", str(tmp_path / "big.zarr"),
+                            "--episodes", "100000000"])  # more than there are: all of them, no huge allocation
+    assert r.exit_code == 0, r.output
+    assert len(open_store(tmp_path / "big.zarr")) == len(droid101.order)
 
 
 def test_tcp_offset_moves_the_end_effector_along_flange_z(droid101, tmp_path):

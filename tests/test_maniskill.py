@@ -147,15 +147,15 @@ def test_disagreeing_camera_parameters(tmp_path):
     assert report.written == 1 and len(report.failed) == 1
     key, msg = report.failed[0]
     assert key.endswith("traj_1") and "cam2world_gl" in msg and "--pose-source" in msg
-    with pytest.warns(UserWarning, match="disagree"):
-        report, store = convert(tmp_path, "b.zarr", input=str(src), pose_source="extrinsic_cv")
+    report, store = convert(tmp_path, "b.zarr", input=str(src), pose_source="extrinsic_cv")
+    assert any("disagree" in msg for _, msg in report.warnings)  # one channel: the report
     assert report.written == 2
     ep = store.episode(1)
     assert any("disagree" in w for w in ep.metadata["warnings"])
     assert "DISAGREE" in ep.cameras["base_camera"].calibration["pose_check"]
     assert max(dot_errors(ep).values()) < PX_TOL
-    with pytest.warns(UserWarning):
-        report, store = convert(tmp_path, "c.zarr", input=str(src), pose_source="cam2world_gl")
+    report, store = convert(tmp_path, "c.zarr", input=str(src), pose_source="cam2world_gl")
+    assert any("disagree" in msg for _, msg in report.warnings)  # one channel: the report
     assert max(dot_errors(store.episode(1)).values()) > MISS
     assert max(dot_errors(store.episode(0)).values()) < PX_TOL  # the correct episode still projects
 
@@ -168,16 +168,16 @@ def test_flipped_conventions_fail_the_checks(tmp_path, monkeypatch, flip):
         monkeypatch.setattr(geometry, "world_to_cam_to_cam_to_world", geometry.as_4x4)
         report, _ = convert(tmp_path, "a.zarr", input=str(src))  # the cross-check catches it
         assert report.written == 0 and "cam2world_gl" in report.failed[0][1]
-        with pytest.warns(UserWarning):
-            _, store = convert(tmp_path, "b.zarr", input=str(src), pose_source="extrinsic_cv")
+        report, store = convert(tmp_path, "b.zarr", input=str(src), pose_source="extrinsic_cv")
+        assert any("disagree" in msg for _, msg in report.warnings)  # one channel: the report
         errs = dot_errors(store.episode(0))
         assert errs["tcp"] > MISS and errs["cube"] > MISS
     elif flip == "no_opengl_axes":
         monkeypatch.setattr(geometry, "opengl_to_opencv", geometry.as_4x4)
         report, _ = convert(tmp_path, "a.zarr", input=str(src))
         assert report.written == 0 and "cam2world_gl" in report.failed[0][1]
-        with pytest.warns(UserWarning):
-            _, store = convert(tmp_path, "b.zarr", input=str(src), pose_source="cam2world_gl")
+        report, store = convert(tmp_path, "b.zarr", input=str(src), pose_source="cam2world_gl")
+        assert any("disagree" in msg for _, msg in report.warnings)  # one channel: the report
         errs = dot_errors(store.episode(0))
         assert errs["tcp"] > MISS and errs["cube"] > MISS
     else:
@@ -198,7 +198,7 @@ def test_wrong_quaternion_order_in_the_file_is_visible(tmp_path):
 
 
 def test_language_table_and_overrides(tmp_path, h5_data):
-    from e2data.converters.maniskill import instruction_for
+    from e2data.converters.maniskill_conventions import instruction_for
 
     root, path, _ = h5_data
     assert instruction_for("StackCube-v1") == "stack the red cube on top of the green cube"

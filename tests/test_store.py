@@ -209,7 +209,8 @@ def test_sigkill_midway_then_resume(tmp_path):
 
 def test_shards_partition_items_and_keep_groups_together():
     from e2data.converters.base import Item
-    from e2data.pipeline import parse_range, select
+    from e2data.pipeline import select
+    from e2data.selection import parse_range
 
     items = [Item(key=str(i), ordinal=i, group=i // 3) for i in range(12)]
     parts = [select(items, slice(None), (i, 3)) for i in range(3)]

@@ -98,7 +98,7 @@ def calibrate(
     from ..calibration.episode import Options, calibrate_episode, provenance
     from ..calibration.gates import Gates
     from ..errors import E2DataError, EpisodeError
-    from ..pipeline import parse_range
+    from ..selection import parse_range
     from ..store import calibrations
     from ..store.layout import open_root
     from ..store.reader import default_store_path, open_store

@@ -9,8 +9,11 @@ from dataclasses import dataclass, fields
 from typing import Annotated, Optional
 
 import typer
+from rich.markup import escape
 
 from .common import console, out, progress_bar, user_errors
+
+MAX_WARNINGS_SHOWN = 20  # per run; the rest are counted (every warning stays in its episode's metadata)
 
 app = typer.Typer(help="Convert a source dataset into an e2data store (one sub-command per source).",
                   no_args_is_help=True, rich_markup_mode="rich")
@@ -18,7 +21,7 @@ app = typer.Typer(help="Convert a source dataset into an e2data store (one sub-c
 OutOpt = Annotated[str, typer.Option("--out", "-o", help="Store to write or append to (created if missing).")]
 EpisodesOpt = Annotated[Optional[str], typer.Option("--episodes", help="Select input items by position, e.g. 0:100.", show_default=False)]
 ShardOpt = Annotated[Optional[str], typer.Option("--shard", help="Convert only part i of n (i/n), e.g. 0/4; parts can run anywhere into one store.", show_default=False)]
-WorkersOpt = Annotated[int, typer.Option("--workers", help="Parallel worker processes (Dask); 1 = in this process.")]
+WorkersOpt = Annotated[int, typer.Option("--workers", min=1, help="Parallel worker processes (Dask); 1 = in this process.")]
 SchedulerOpt = Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address (tcp://host:8786) to shard the run across machines.", show_default=False)]
 StrictOpt = Annotated[bool, typer.Option("--strict", help="Stop at the first bad episode instead of reporting and skipping it.")]
 SuccessOnlyOpt = Annotated[bool, typer.Option("--success-only", help="Keep only successful episodes.")]
@@ -45,7 +48,7 @@ class Common:
     stride: StrideOpt = 1
 
 
-def command(name: str, example: str, target: typer.Typer | None = None, register_as=None, exclude=()):
+def command(name: str, example: str, target: typer.Typer | None = None, exclude=()):
     """Register ``fn(common: Common, **source_options)`` as a command whose options are the source's own
     followed by the shared ones (minus ``exclude``), so flags, defaults and help are the same everywhere."""
 
@@ -81,52 +84,65 @@ def run(source: str, options: dict, out_path: str, episodes, shard, workers, sch
     """Run one conversion from the CLI: build the converter, run (locally or on Dask), print the report."""
     from ..converters import make_converter
     from ..errors import E2DataError
-    from ..pipeline import parse_range, parse_shard, run_conversion
+    from ..pipeline import run_conversion
+    from ..selection import parse_range, parse_shard
     from ..targets import TargetSpec
 
     if image_format not in ("jpeg", "png"):
         raise E2DataError(f"--image-format {image_format!r}: expected jpeg or png")
+    if workers < 1:
+        raise E2DataError(f"--workers {workers}: expected 1 (this process) or more worker processes")
     sel, shard_t = parse_range(episodes), parse_shard(shard)
     kwargs = dict(episodes=sel, strict=strict, success_only=success_only, encoding=image_format,
                   quality=jpeg_quality, targets=TargetSpec(horizon=horizon, stride=stride))
+    warnings_shown = 0
+
+    def on_error(key, msg):
+        console.print(f"[yellow]skipped[/] {escape(msg)}", highlight=False, soft_wrap=True)
+
+    def on_warning(key, msg):
+        nonlocal warnings_shown
+        warnings_shown += 1
+        if warnings_shown <= MAX_WARNINGS_SHOWN:
+            console.print(f"[yellow]warning[/] episode {escape(key)}: {escape(msg)}", highlight=False, soft_wrap=True)
+        elif warnings_shown == MAX_WARNINGS_SHOWN + 1:
+            console.print("[yellow]warning[/] more warnings follow; they are recorded in each episode's metadata "
+                          "(metadata.warnings)", highlight=False)
+
+    def on_drop(key, reason):
+        console.print(f"[cyan]dropped[/] {escape(reason)}", highlight=False, soft_wrap=True)
+
     if workers > 1 or scheduler:
         from ..parallel import run_distributed
 
         if shard:
             raise E2DataError("--shard and --workers/--scheduler are exclusive: the parallel run makes its own shards")
         report = run_distributed(source, options, out_path, workers=workers, scheduler=scheduler, **kwargs)
+        for key, msg in report.failed:  # the parallel run reports when its shards are done
+            on_error(key, msg)
+        for key, msg in report.warnings:
+            on_warning(key, msg)
+        for key, reason in report.dropped:
+            on_drop(key, reason)
     else:
         from ..store.layout import create_or_open
 
         converter = make_converter(source, **options)  # bad options fail here, before anything is written
         create_or_open(out_path)
         with progress_bar() as bar:
-            task = bar.add_task(source, total=None)
+            task = bar.add_task(escape(source), total=None)
 
             def progress(advance, description, total=None):
-                bar.update(task, advance=advance, description=description, **({"total": total} if total is not None else {}))
-
-            def on_error(key, msg):
-                console.print(f"[yellow]skipped[/] {msg}", highlight=False, soft_wrap=True)
-
-            def on_warning(key, msg):
-                console.print(f"[yellow]warning[/] episode {key}: {msg}", highlight=False, soft_wrap=True)
-
-            def on_drop(key, reason):
-                console.print(f"[cyan]dropped[/] {reason}", highlight=False, soft_wrap=True)
+                bar.update(task, advance=advance, description=escape(description),
+                           **({"total": total} if total is not None else {}))
 
             report = run_conversion(converter, out_path, shard=shard_t, progress=progress, on_error=on_error,
                                     on_warning=on_warning, on_drop=on_drop, **kwargs)
-    if workers > 1 or scheduler:  # the local run printed its failures as they happened
-        for _key, msg in report.failed:
-            console.print(f"[yellow]skipped[/] {msg}", highlight=False, soft_wrap=True)
-        for key, msg in report.warnings:
-            console.print(f"[yellow]warning[/] episode {key}: {msg}", highlight=False, soft_wrap=True)
-        for _key, reason in report.dropped:
-            console.print(f"[cyan]dropped[/] {reason}", highlight=False, soft_wrap=True)
     for note in report.notes:
-        console.print(note, highlight=False, soft_wrap=True)
-    out.print(f"{out_path}: {report.summary()}", highlight=False)
+        console.print(escape(note), highlight=False, soft_wrap=True)
+    if warnings_shown > MAX_WARNINGS_SHOWN:
+        console.print(f"{warnings_shown} warnings in all", highlight=False)
+    out.print(f"{escape(out_path)}: {escape(report.summary())}", highlight=False)
     if report.failed:
         console.print(f"{len(report.failed)} episode(s) could not be converted (listed above); the rest were written.")
         raise typer.Exit(3)

@@ -2,32 +2,13 @@
 
 from __future__ import annotations
 
-import logging
 from typing import Annotated, Optional
 
 import typer
 
 from . import convert
-from .common import console
 
 FileOpt = lambda flag, what: typer.Option(flag, help=f"{what} [default: from --calibration-dir].", show_default=False)  # noqa: E731
-MAX_WARNINGS_SHOWN = 20
-
-
-class _WarningLines(logging.Handler):
-    """Print the converter's per-episode warnings as one line each (the first few), then count the rest."""
-
-    def __init__(self):
-        super().__init__(logging.WARNING)
-        self.count = 0
-
-    def emit(self, record: logging.LogRecord) -> None:
-        self.count += 1
-        if self.count <= MAX_WARNINGS_SHOWN:
-            console.print(f"[yellow]warning[/] {record.getMessage()}", highlight=False, soft_wrap=True)
-        elif self.count == MAX_WARNINGS_SHOWN + 1:
-            console.print("[yellow]warning[/] more warnings follow; they are recorded in each episode's metadata "
-                          "(metadata.warnings) and camera provenance", highlight=False)
 
 
 @convert.command("droid", "e2data convert droid --input ~/tensorflow_datasets/droid/1.0.1 "
@@ -58,14 +39,4 @@ def droid(
                    camera_serials_file=camera_serials_file, extrinsics_file=extrinsics_file, superset_file=superset_file,
                    intrinsics_file=intrinsics_file, language_file=language_file, keep_ranges=keep_ranges,
                    tcp_offset=tcp_offset)
-    handler = _WarningLines()
-    log = logging.getLogger("e2data.droid")
-    log.addHandler(handler)
-    log.propagate = False
-    try:
-        convert.run_common("droid", options, common)
-    finally:
-        log.removeHandler(handler)
-        log.propagate = True
-        if handler.count > MAX_WARNINGS_SHOWN:
-            console.print(f"{handler.count} warnings in all", highlight=False)
+    convert.run_common("droid", options, common)

@@ -26,7 +26,7 @@ def validate(
     Prints one line per failing episode and check; exits 1 if anything fails.
     """
     from ..errors import E2DataError
-    from ..pipeline import parse_range
+    from ..selection import parse_range
     from ..store.reader import open_store
     from ..validate import validate_store
 

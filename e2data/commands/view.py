@@ -173,7 +173,7 @@ def store_cmd(
     at once, and per-episode steps, success and failed checks.
     """
     from ..errors import E2DataError
-    from ..pipeline import parse_range
+    from ..selection import parse_range
     from ..store.reader import open_store
     from ..viewer.blueprint import store_blueprint
     from ..viewer.recording import log_store

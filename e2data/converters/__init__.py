@@ -6,15 +6,16 @@ Modules are imported lazily by name so that heavy dependencies (tensorflow, mujo
 from __future__ import annotations
 
 import importlib
+from typing import Callable
 
 from ..errors import E2DataError
 from .base import Converter, Item
 
-# source name -> (module, class name, pip extra that provides its dependencies)
+# source name -> (module, converter class or factory function, pip extra that provides its dependencies)
 REGISTRY: dict[str, tuple[str, str, str]] = {
     "metaworld": ("e2data.converters.metaworld", "MetaworldConverter", "metaworld"),
     "droid": ("e2data.converters.droid", "DroidConverter", "droid"),
-    "maniskill": ("e2data.converters.maniskill", "ManiskillConverter", "maniskill"),
+    "maniskill": ("e2data.converters.maniskill", "maniskill_converter", "maniskill"),
     "libero": ("e2data.converters.libero", "LiberoConverter", "libero"),
     "custom": ("e2data.converters.custom", "CustomConverter", "custom"),
     "lerobot": ("e2data.converters.lerobot", "LerobotConverter", "lerobot"),
@@ -22,21 +23,30 @@ REGISTRY: dict[str, tuple[str, str, str]] = {
 }
 
 
-def get_converter_class(name: str) -> type[Converter]:
+def converter_factory(name: str) -> Callable[..., Converter]:
+    """The class (or factory function) that builds the converter of source ``name``."""
     if name not in REGISTRY:
         raise E2DataError(f"unknown source {name!r}; expected one of: {', '.join(sorted(REGISTRY))}")
-    module, cls, extra = REGISTRY[name]
+    module, attribute = REGISTRY[name][:2]
     try:
         mod = importlib.import_module(module)
     except ModuleNotFoundError as exc:
-        if exc.name and exc.name.startswith("e2data"):
-            raise E2DataError(f"the {name} converter is not available in this version of e2data") from None
-        raise E2DataError(f"the {name} converter needs the package {exc.name!r}: pip install 'e2data[{extra}]'") from None
-    return getattr(mod, cls)
+        raise _missing(name, exc) from None
+    return getattr(mod, attribute)
+
+
+def _missing(name: str, exc: ModuleNotFoundError) -> E2DataError:
+    if exc.name and exc.name.startswith("e2data"):
+        return E2DataError(f"the {name} converter is not available in this version of e2data")
+    return E2DataError(f"the {name} converter needs the package {exc.name!r}: pip install 'e2data[{REGISTRY[name][2]}]'")
 
 
 def make_converter(name: str, **options) -> Converter:
-    return get_converter_class(name)(**options)
+    factory = converter_factory(name)
+    try:
+        return factory(**options)
+    except ModuleNotFoundError as exc:  # a factory that imports its reader lazily (ManiSkill's RLDS form)
+        raise _missing(name, exc) from None
 
 
-__all__ = ["Converter", "Item", "REGISTRY", "get_converter_class", "make_converter"]
+__all__ = ["Converter", "Item", "REGISTRY", "converter_factory", "make_converter"]

@@ -1,7 +1,21 @@
-"""The converter interface. A converter lists its input items cheaply and turns items into Episodes.
+"""The converter interface and the one rule for errors and warnings.
 
-It only translates the source format; selection, sharding, resume, validation of shapes, targets, the
-store writer and parallelism are shared (``e2data.pipeline``, ``e2data.parallel``).
+A converter lists its input items cheaply and turns items into Episodes. It only translates the source
+format; selection, sharding, resume, validation of shapes, targets, the store writer and parallelism are
+shared (``e2data.pipeline``, ``e2data.parallel``).
+
+The rule (applied by ``e2data.pipeline.run_conversion``; converters never decide what stops a run):
+
+* a problem with one episode: raise (or yield) :class:`~e2data.errors.EpisodeError` naming the episode,
+  the field and the expectation. The run reports it and skips the episode; ``--strict`` stops the run.
+* an episode deliberately not kept by the source's own rule: yield :class:`~e2data.errors.Dropped`
+  (reported with its reason, never a failure, not even under ``--strict``).
+* a mistake that concerns every episode (bad options, a wrong spec or calibration file): raise any other
+  :class:`~e2data.errors.E2DataError`; the run stops with that one line.
+* any other exception while converting one item is that item's failure, reported with its type.
+* a non-fatal problem: ``episode.add_warning(message)``. Warnings are stored in the episode's
+  ``metadata["warnings"]`` and leave through the pipeline's report (``on_warning``), once; converters never
+  log or print them.
 """
 
 from __future__ import annotations
@@ -10,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Iterable, Iterator
 
 from ..episode import Episode
+from ..errors import E2DataError, EpisodeError
 
 
 @dataclass(frozen=True)
@@ -22,6 +37,11 @@ class Item:
     ordinal: int
     payload: Any = None
     group: int | None = None
+
+
+def stops_the_run(exc: BaseException) -> bool:
+    """True for errors that concern the whole run (not one episode): any E2DataError but an EpisodeError."""
+    return isinstance(exc, E2DataError) and not isinstance(exc, EpisodeError)
 
 
 class Converter:
@@ -48,11 +68,13 @@ class Converter:
         raise NotImplementedError
 
     def episodes(self, items: Iterable[Item]) -> Iterator[tuple[Item, Episode | Exception]]:
-        """Yield (item, episode) or (item, error) for each item; errors are reported by the pipeline."""
+        """Yield (item, episode) or (item, error) for each item, following the module's rule."""
         for item in items:
             try:
                 yield item, self.convert(item)
-            except Exception as exc:  # reported per episode, never silently dropped
+            except Exception as exc:
+                if stops_the_run(exc):
+                    raise
                 yield item, exc
 
     def summary(self) -> str:

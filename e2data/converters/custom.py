@@ -30,8 +30,9 @@ from .. import geometry
 from ..episode import Camera, Episode
 from ..errors import E2DataError, EpisodeError
 from .base import Converter, Item
-from .custom_spec import (FLANGE_FRAMES, LENGTH_UNITS, TIME_UNITS, Calibration, GripperSpec, Spec, SpecError, load_calibration,
-                          load_spec)
+from .camera_info import Calibration, load_calibration
+from .custom_spec import Spec, load_spec
+from .spec_vocabulary import FLANGE_FRAMES, LENGTH_UNITS, GripperSpec, SpecError
 
 GRIPPER_SLACK = 0.02  # raw gripper values may overshoot the declared range by 2 % before it is an error
 SPECS_DIR = Path(__file__).resolve().parent.parent / "specs"
@@ -163,16 +164,6 @@ class CustomConverter(Converter):
             raise E2DataError(f"--input {root}: no episode {kind} match the spec's episodes.glob {s.episode_glob!r}")
         return [Item(key=str(Path(f).relative_to(root)), ordinal=i, payload=f) for i, f in enumerate(found)]
 
-    def episodes(self, items):
-        """Per-episode problems are reported and skipped; a mistake in the spec or a calibration file stops the run."""
-        for item in items:
-            try:
-                yield item, self.convert(item)
-            except SpecError:
-                raise
-            except Exception as exc:
-                yield item, exc
-
     # ------------------------------------------------------------------ helpers
     def _calibration(self, cam, ep_dir: Path, eid: str) -> Calibration:
         rel = cam.calibration.replace("{episode}", ep_dir.name)
@@ -286,23 +277,14 @@ class CustomConverter(Converter):
         if ee_cmd is not None and s.ee_pose.recorded == "flange":
             ee_cmd = ee_cmd @ s.ee_pose.tcp_offset
         # ---- time
-        if s.timestamps_key:
-            ts = data.get(s.timestamps_key, f"({T},) timestamps in {s.time_unit} (spec timestamps.key)")
-            ts = ts.ravel()
-            if ts.shape != (T,):
-                raise EpisodeError(eid, f"{data.path.name}:{s.timestamps_key}", f"({T},) timestamps, got {ts.shape}")
-            start_raw = ts[0]
-            if np.issubdtype(ts.dtype, np.integer):  # ns counters: subtract in integers before going to float
-                rel = (ts - ts[0]).astype(np.float64) * TIME_UNITS[s.time_unit]
-                start = float(start_raw) * TIME_UNITS[s.time_unit]
-            else:
-                rel = (ts.astype(np.float64) - float(ts[0])) * TIME_UNITS[s.time_unit]
-                start = float(start_raw) * TIME_UNITS[s.time_unit]
-            if np.any(np.diff(rel) < 0):
-                raise EpisodeError(eid, f"{data.path.name}:{s.timestamps_key}", "non-decreasing timestamps")
-            timestamps = rel if s.start_at_zero else rel + start
-        else:
-            timestamps, start = np.arange(T) / s.rate_hz, 0.0
+        timing = s.timing
+        raw_ts = None
+        if timing.key:
+            raw_ts = data.get(timing.key, f"({T},) timestamps in {timing.unit} (spec timestamps.key)")
+        try:
+            timestamps, start = timing.seconds(raw_ts, T)
+        except ValueError as exc:
+            raise EpisodeError(eid, f"{data.path.name}:{timing.key}", f"{exc} (spec timestamps)") from None
         # ---- gripper, joints
         grip = self._gripper(s.gripper, data, T, eid, "gripper")
         grip_cmd = self._gripper(s.gripper_cmd, data, T, eid, "gripper_cmd") if s.gripper_cmd else None

@@ -1,6 +1,7 @@
 """DROID source: the RLDS release (TFDS ``droid`` 1.0.1, ``droid_100`` 1.0.0) plus the calibration release.
 
-Conventions translated here, once (facts: shared/reference/sources.md, section DROID):
+Conventions translated here, once (facts from the DROID paper and its RLDS feature descriptions, the
+calibration release's README; docs/sources.md lists them with their sources):
 
 * ``cartesian_position`` (observed and ``action_dict``) = flange position (m) + scipy extrinsic 'xyz'
   Euler angles (rad) in the robot base frame -> ``T_base_ee``; ``--tcp-offset`` moves it along the flange
@@ -21,33 +22,22 @@ Conventions translated here, once (facts: shared/reference/sources.md, section D
 * Success = ``/success/`` in ``file_path``; the three instructions (plus the annotation file's), empty ones
   dropped; timestamps = step / 15 Hz; ``keep_ranges_1_0_1.json`` drops idle steps (recorded in metadata).
 
-Reading: ``tfds.builder_from_directory`` gives the features and the split's files and shard lengths. Item
-``i`` is example ``i`` of the split in file order (the order of ``split='train[i:i+1]'``). Only files that
-hold selected items are opened, reading stops after the last selected record of a file, and unselected
-records are dropped by ``tf.data`` before they are parsed; parsing runs in parallel in ``tf.data``.
+Reading goes through the shared RLDS layer (``rlds_reader``): item ``i`` is example ``i`` of the split in file
+order, ``--shard`` deals out whole TFRecord files, and only the selected records are parsed.
 """
 
 from __future__ import annotations
 
-import logging
-import os
 from typing import Any, Iterable, Iterator
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")  # no TF maths here (only tf.data parsing); silences its banner
-
 import numpy as np
-import tensorflow as tf
-import tensorflow_datasets as tfds
 
 from .. import geometry
 from ..episode import Camera, Episode
 from ..errors import E2DataError, EpisodeError
 from .base import Converter, Item
 from .droid_calibration import DEFAULT_INTRINSICS, Release, keep_index, parse_intrinsics, parse_pose6, relative_episode_path
-
-log = logging.getLogger("e2data.droid")
-tfds.disable_progress_bar()
+from .rlds_reader import RldsDataset, camera_frames, python_value, text
 
 FPS = 15.0
 WIDTH, HEIGHT = 320, 180  # stored RLDS frame size
@@ -61,51 +51,7 @@ LANGUAGE_KEYS = ("language_instruction", "language_instruction_2", "language_ins
 REQUIRED = ["steps/observation/" + k for k in (*CAMERAS, "cartesian_position", "gripper_position")] + [
     "steps/action_dict/cartesian_position", "steps/action_dict/gripper_position", "episode_metadata/file_path"]
 WRIST_RULE = "T_base_ee(t) @ inv(T_base_ee(0)) @ T_base_cam(0)"
-
-
-def _resolve_dataset_dir(path: str) -> str:
-    """Accept the version directory itself, or a dataset / data directory holding exactly one version."""
-    path = str(path).rstrip("/")
-    if tf.io.gfile.exists(f"{path}/dataset_info.json"):
-        return path
-    found = sorted(set(tf.io.gfile.glob(f"{path}/*/dataset_info.json") + tf.io.gfile.glob(f"{path}/*/*/dataset_info.json")))
-    if len(found) == 1:
-        return found[0].rsplit("/", 1)[0]
-    if found:
-        raise E2DataError(f"--input {path}: several TFDS datasets below it ({', '.join(f.rsplit('/', 1)[0] for f in found)}); "
-                          "pass one version directory, e.g. <data_dir>/droid/1.0.1")
-    raise E2DataError(f"--input {path}: not a prepared TFDS dataset (no dataset_info.json); "
-                      "expected the RLDS directory, e.g. <data_dir>/droid/1.0.1 or gs://gresearch/robotics/droid_100/1.0.0")
-
-
-def _flat_keys(features, prefix: str = "") -> set[str]:
-    out = set()
-    for k, f in features.items():
-        inner = getattr(f, "feature", f)  # Dataset/Sequence -> element features
-        if isinstance(inner, tfds.features.FeaturesDict):
-            out |= _flat_keys(inner, f"{prefix}{k}/")
-        else:
-            out.add(prefix + k)
-    return out
-
-
-def _text(x) -> str:
-    if isinstance(x, (bytes, np.bytes_)):
-        return bytes(x).decode("utf-8", errors="replace")
-    if isinstance(x, np.ndarray) and x.shape == ():
-        return _text(x.item())
-    return str(x)
-
-
-def _py(x):
-    """A metadata value from tf.data: bytes -> str, numpy scalars -> Python, arrays kept."""
-    if isinstance(x, np.ndarray) and x.shape == ():
-        x = x.item()
-    if isinstance(x, (bytes, np.bytes_)):
-        return _text(x)
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
+EXAMPLE_DIR = "<data_dir>/droid/1.0.1 or gs://gresearch/robotics/droid_100/1.0.0"
 
 
 class DroidConverter(Converter):
@@ -130,32 +76,20 @@ class DroidConverter(Converter):
         tcp_offset = float(tcp_offset)
         if not np.isfinite(tcp_offset) or abs(tcp_offset) > 1.0:
             raise E2DataError(f"--tcp-offset {tcp_offset}: expected metres along the flange z axis, |offset| <= 1")
-        self.dataset_dir = _resolve_dataset_dir(input)
-        try:
-            self.builder = tfds.builder_from_directory(self.dataset_dir)
-        except Exception as exc:
-            raise E2DataError(f"--input {self.dataset_dir}: cannot open as a TFDS dataset ({exc})") from None
-        info = self.builder.info
-        if split not in info.splits:
-            raise E2DataError(f"--split {split!r}: the dataset has splits {', '.join(info.splits)}")
-        self.features = info.features
-        keys = _flat_keys(self.features)
+        self.rlds = RldsDataset(input, split, name="droid", example=EXAMPLE_DIR)
+        keys = set(self.rlds.leaves)
         missing = [k for k in REQUIRED if k not in keys]
         if missing:
-            raise E2DataError(f"--input {self.dataset_dir}: not a DROID RLDS dataset (missing feature {missing[0]})")
-        self.keys = keys
+            raise E2DataError(f"--input {self.rlds.dataset_dir}: not a DROID RLDS dataset (missing feature {missing[0]})")
         self.has_extrinsics = "episode_metadata/extrinsics_exterior_cam_1" in keys
+        self.has_joints = "steps/observation/joint_position" in keys
         self.language_keys = [k for k in LANGUAGE_KEYS if f"steps/{k}" in keys]
-        si = info.splits[split]
-        self.filepaths = [str(p) for p in si.filepaths]
-        self.shard_lengths = [int(n) for n in si.shard_lengths]
-        self.num_examples = int(sum(self.shard_lengths))
         self.release = Release.from_options(calibration_dir, episode_paths=episode_paths_file,
                                             camera_serials=camera_serials_file, extrinsics=extrinsics_file,
                                             superset=superset_file, intrinsics=intrinsics_file,
                                             language=language_file, keep_ranges=keep_ranges)
         self.split = split
-        self.version = str(info.version)
+        self.version = self.rlds.version
         self.tcp_offset = tcp_offset
         self.T_flange_tcp = geometry.make_pose(np.eye(3), np.array([0.0, 0.0, tcp_offset]))
         super().__init__(input=str(input), split=split, tcp_offset=tcp_offset, calibration_dir=calibration_dir,
@@ -166,86 +100,35 @@ class DroidConverter(Converter):
     # ------------------------------------------------------------------ identity
     def input_description(self) -> str:
         """The dataset's identity, not its path: shards run on machines that mount it elsewhere agree."""
-        return f"tfds:{self.builder.info.name}/{self.version}/{self.split} ({self.num_examples} episodes, {len(self.filepaths)} files)"
+        return self.rlds.identity()
 
     def run_options(self) -> dict:
         return {"split": self.split, "tcp_offset_m": self.tcp_offset, "release": self.release.identity()}
 
     def items(self) -> list[Item]:
-        # group = the tfrecord file holding the example: --shard i/n gives each process whole files
-        files = np.repeat(np.arange(len(self.shard_lengths)), self.shard_lengths)
-        return [Item(key=f"{self.split}/{i:06d}", ordinal=i, group=int(files[i])) for i in range(self.num_examples)]
+        return self.rlds.items()
 
     # ------------------------------------------------------------------ reading
-    def _decoders(self) -> dict:
-        return {"steps": {"observation": {k: tfds.decode.SkipDecoding() for k in CAMERAS}}}
-
-    def _dataset(self, ordinals: list[int]) -> tf.data.Dataset:
-        """(ordinal, example) for the sorted ``ordinals``, in that order; unselected records are never parsed."""
-        starts = np.concatenate([[0], np.cumsum(self.shard_lengths)[:-1]]).astype(np.int64)
-        keep = np.zeros(self.num_examples, dtype=bool)
-        keep[ordinals] = True
-        paths, first, count = [], [], []
-        for f, (s, n) in enumerate(zip(starts, self.shard_lengths)):
-            sel = np.flatnonzero(keep[s:s + n])
-            if len(sel):
-                paths.append(self.filepaths[f])
-                first.append(int(s))
-                count.append(int(sel[-1]) + 1)  # stop reading after the last selected record
-        keep_t = tf.constant(keep)
-        features, decoders = self.features, self._decoders()
-        lang_keys = self.language_keys
-
-        def records(path, start, n):
-            return tf.data.Dataset.zip((tf.data.Dataset.range(start, start + n),
-                                        tf.data.TFRecordDataset(path, buffer_size=8 << 20).take(n)))
-
-        @tf.autograph.experimental.do_not_convert  # plain graph code: skip autograph's source rewrite
-        def parse(ordinal, serialized):
-            ex = features.deserialize_example(serialized, decoders=decoders)
-            steps = ex["steps"].batch(1 << 30).get_single_element()
-            obs, act = steps["observation"], steps["action_dict"]
-            out = {"observation": {k: obs[k] for k in (*CAMERAS, "cartesian_position", "gripper_position")},
-                   "action_dict": {k: act[k] for k in ("cartesian_position", "gripper_position")},
-                   "language": {k: steps[k][:1] for k in lang_keys},
-                   "episode_metadata": ex["episode_metadata"]}
-            if "joint_position" in obs:
-                out["observation"]["joint_position"] = obs["joint_position"]
-            return ordinal, out
-
-        ds = tf.data.Dataset.from_tensor_slices((tf.constant(paths, tf.string), tf.constant(first, tf.int64),
-                                                 tf.constant(count, tf.int64))).flat_map(records)
-        ds = ds.filter(lambda o, _: tf.gather(keep_t, o))
-        ds = ds.map(parse, num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
-        return ds.prefetch(2)
+    def _select(self, ex: dict) -> dict:
+        """Graph code: the tensors of one example this converter reads (the rest is never decoded)."""
+        steps = ex["steps"]
+        obs, act = steps["observation"], steps["action_dict"]
+        out = {"observation": {k: obs[k] for k in (*CAMERAS, "cartesian_position", "gripper_position")},
+               "action_dict": {k: act[k] for k in ("cartesian_position", "gripper_position")},
+               "language": {k: steps[k][:1] for k in self.language_keys},
+               "episode_metadata": ex["episode_metadata"]}
+        if self.has_joints:
+            out["observation"]["joint_position"] = obs["joint_position"]
+        return out
 
     def episodes(self, items: Iterable[Item]) -> Iterator[tuple[Item, Episode | Exception]]:
-        by_ordinal = {it.ordinal: it for it in items}
-        pending = sorted(by_ordinal)
-        while pending:
-            done = 0
-            dataset = self._dataset(pending)  # errors building the pipeline are bugs or bad input: raise them
-            try:
-                for ordinal, ex in dataset.as_numpy_iterator():
-                    ordinal = int(ordinal)
-                    item = by_ordinal[ordinal]
-                    done = pending.index(ordinal, done) + 1
-                    try:
-                        yield item, self.convert_example(item, ex)
-                    except Exception as exc:  # reported per episode by the pipeline
-                        yield item, exc
-                pending = []
-            except tf.errors.OpError as exc:
-                # The record after the last good one could not be read or parsed: report it, go on after it.
-                bad = pending[done]
-                msg = getattr(exc, "message", str(exc)).strip().splitlines()[0]
-                yield by_ordinal[bad], EpisodeError(f"{self.split}[{bad}]", "tfrecord", f"a readable DROID record ({msg})")
-                pending = pending[done + 1:]
+        return self.rlds.episodes(items, self.convert_example, select=self._select,
+                                  skip_decoding=[f"steps/observation/{k}" for k in CAMERAS])
 
     # ------------------------------------------------------------------ one episode
     def convert_example(self, item: Item, ex: dict) -> Episode:
         """Translate one parsed RLDS example (numpy) into an Episode."""
-        md = {k: _py(v) for k, v in ex["episode_metadata"].items()}
+        md = {k: python_value(v) for k, v in ex["episode_metadata"].items()}
         file_path = str(md["file_path"])
         recording = str(md.get("recording_folderpath", ""))
         rel = relative_episode_path(file_path) if file_path else ""
@@ -263,11 +146,8 @@ class DroidConverter(Converter):
         closure = np.asarray(obs["gripper_position"], dtype=np.float64).reshape(T0)
         closure_cmd = np.asarray(act["gripper_position"], dtype=np.float64).reshape(T0)
         eid = self.release.episode_id(file_path) if file_path else None
-        warnings: list[str] = []
-
-        def warn(msg: str) -> None:
-            warnings.append(msg)
-            log.warning("episode %s: %s", sid, msg)
+        warnings: list[str] = []  # -> metadata["warnings"], reported once by the pipeline
+        warn = warnings.append
 
         serials = self._serials(eid, warn)
         cameras = {name: self._camera(name, ex, md, eid, serials, flange, warn, sid) for name in CAMERAS}
@@ -279,14 +159,17 @@ class DroidConverter(Converter):
             raise EpisodeError(sid, "keep_ranges", f"at least one non-idle step in {ranges} for {T0} steps")
         if len(idx) < T0:
             for cam in cameras.values():
-                cam.jpeg = [cam.jpeg[i] for i in idx]
+                if cam.jpeg is not None:
+                    cam.jpeg = [cam.jpeg[i] for i in idx]
+                else:
+                    cam.rgb = cam.rgb[idx]
                 if np.ndim(cam.T_base_cam) == 3:
                     cam.T_base_cam = cam.T_base_cam[idx]
 
         language, lang_sources = [], []
         for k in self.language_keys:
             vals = ex["language"][k]
-            s = _text(vals[0]).strip() if len(vals) else ""
+            s = text(vals[0]).strip() if len(vals) else ""
             if s and s not in language:
                 language.append(s)
                 lang_sources.append(f"rlds:{k}")
@@ -298,7 +181,7 @@ class DroidConverter(Converter):
         joints = obs.get("joint_position")
         meta: dict[str, Any] = {
             "file_path": file_path, "recording_folderpath": recording, "episode_id": eid,
-            "rlds": {"dataset": self.builder.info.name, "version": self.version, "split": self.split,
+            "rlds": {"dataset": self.rlds.name, "version": self.version, "split": self.split,
                      "index": int(item.ordinal)},
             "fps": FPS, "tcp_offset_m": self.tcp_offset,
             "ee_frame": "flange" if self.tcp_offset == 0 else f"flange translated {self.tcp_offset} m along its +z",
@@ -350,8 +233,8 @@ class DroidConverter(Converter):
                 warn, sid: str) -> Camera:
         role, md_key, model = CAMERAS[name]
         serial = serials.get(role)
-        frames = [bytes(b) for b in ex["observation"][name]]
-        calib: dict[str, Any] = {"camera_model": model, "serial": serial, "lens": "left"}
+        frame_kwargs, frames_note = camera_frames(ex["observation"][name], WIDTH, HEIGHT, sid, f"observation/{name}")
+        calib: dict[str, Any] = {"camera_model": model, "serial": serial, "lens": "left", "frames": frames_note}
         # ---- intrinsics
         K, entry = None, None
         table = self.release.intrinsics(eid)
@@ -401,8 +284,7 @@ class DroidConverter(Converter):
             pose = np.eye(4)
             source = "none: no extrinsics for this camera (identity placeholder, uncalibrated)"
         calib["pose"] = source
-        return Camera(K=K, T_base_cam=pose, jpeg=frames, width=WIDTH, height=HEIGHT, wrist=role == "wrist",
-                      calibrated=calibrated, calibration=calib)
+        return Camera(K=K, T_base_cam=pose, wrist=role == "wrist", calibrated=calibrated, calibration=calib, **frame_kwargs)
 
 
 def _runs(idx: np.ndarray) -> list[list[int]]:

@@ -1,7 +1,7 @@
 """The DROID calibration and annotation release (Hugging Face model repo ``KarlP/droid``): reading its JSON
 files and answering per-episode questions (serials, improved extrinsics, intrinsics, language, idle ranges).
 
-Facts (shared/reference/sources.md, section DROID):
+Facts (the README of the release and its calibration example; docs/sources.md, section DROID):
 
 * Episode id ``<LAB>+<collector 8 hex>+<YYYY-MM-DD-HHh-MMm-SSs>``; ``episode_id_to_path.json`` maps it to the
   relative episode path ``<LAB>/<success|failure>/<date>/<timestamp dir>``, which is the part of the RLDS

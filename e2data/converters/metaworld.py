@@ -45,7 +45,7 @@ class MetaworldConverter(Converter):
         unknown = [c for c in cameras if c not in CAMERAS]
         if unknown or not cameras:
             raise E2DataError(f"unknown Meta-world camera {(unknown or [''])[0]!r}; cameras: {', '.join(CAMERAS)}")
-        from ..pipeline import parse_range
+        from ..selection import parse_range
 
         rng = parse_range(str(episodes))
         start, stop = rng.start or 0, rng.stop

@@ -1,0 +1,180 @@
+"""Camera calibration files: OpenCV/ROS ``camera_info`` YAML (ROS ``camera_calibration`` format, a ``rostopic echo``
+of CameraInfo with K/D/width/height (ROS 1) or k/d (ROS 2), or an OpenCV FileStorage YAML), plus the camera's
+extrinsic (``T_base_cam``, ``T_ee_cam`` or ``extrinsics: {parent_frame, ...}``).
+
+Frames and units: K in pixels at the calibrated image size, camera axes OpenCV (x right, y down, z forward;
+the ROS optical frame), ``T_parent_cam`` camera -> parent in metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import geometry
+from .spec_vocabulary import BASE_FRAMES, EE_FRAMES, FLANGE_FRAMES, Section, SpecError, spec_error
+
+DISTORTION_MODELS = {"plumb_bob": (4, 5, 8, 12, 14), "rational_polynomial": (8, 12, 14), "equidistant": (4,), "fisheye": (4,), "none": (0,)}
+
+
+@dataclass
+class Calibration:
+    """One camera's calibration: K (3,3) px at ``size`` (W,H), distortion, and the extrinsic.
+
+    ``T_parent_cam`` maps camera (OpenCV axes) -> ``parent`` ('base', a named frame of the spec, 'ee' or 'flange').
+    """
+
+    path: str
+    K: np.ndarray
+    size: tuple[int, int]
+    distortion_model: str
+    D: np.ndarray
+    parent: str
+    T_parent_cam: np.ndarray
+
+    @property
+    def distorted(self) -> bool:
+        return bool(np.any(np.abs(self.D) > 0))
+
+
+def _matrix(v, src: str, key: str, shape: tuple[int, int]) -> np.ndarray:
+    """A {rows, cols, data} block, a flat list or nested lists -> array of ``shape``."""
+    if isinstance(v, dict):
+        if "data" not in v:
+            raise spec_error(src, key, "{rows, cols, data: [...]}")
+        v = v["data"]
+    try:
+        a = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise spec_error(src, key, f"numbers forming a {shape[0]}x{shape[1]} matrix") from None
+    if a.size != shape[0] * shape[1]:
+        raise spec_error(src, key, f"{shape[0] * shape[1]} numbers ({shape[0]}x{shape[1]}), got {a.size}")
+    return a.reshape(shape)
+
+
+def _load_yaml_like(p: Path) -> dict:
+    text = p.read_text()
+    if text.lstrip().startswith("%YAML:1.0") or "!!opencv-matrix" in text:
+        import cv2
+
+        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+        out: dict = {}
+        for k in fs.root().keys():
+            n = fs.getNode(k)
+            if n.isMap():  # !!opencv-matrix
+                m = n.mat()
+                out[k] = None if m is None else m.tolist()
+            elif n.isSeq():
+                out[k] = [n.at(i).real() for i in range(n.size())]
+            elif n.isInt():
+                out[k] = int(n.real())
+            elif n.isReal():
+                out[k] = n.real()
+            elif n.isString():
+                out[k] = n.string()
+        fs.release()
+        return out
+    import yaml
+
+    try:
+        d = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise SpecError(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(d, dict):
+        raise SpecError(f"{p}: expected a camera_info mapping (image_width, image_height, camera_matrix, ...)")
+    return d
+
+
+def load_calibration(path: str | Path, mount: str, frames: dict[str, np.ndarray]) -> Calibration:
+    """Read an OpenCV/ROS camera_info YAML (ROS camera_calibration format, a ``rostopic echo`` of CameraInfo
+    with K/D/width/height (ROS 1) or k/d (ROS 2), or an OpenCV FileStorage YAML) plus the extrinsic.
+
+    Extrinsic keys: ``T_base_cam`` (fixed cameras: camera -> robot base), ``T_ee_cam`` (wrist cameras: camera ->
+    the recorded end-effector frame), or ``extrinsics: {parent_frame, T_parent_cam | translation +
+    rotation_quat_xyzw | rotation_rotvec}``; camera axes are OpenCV (optical frame).
+    """
+    p = Path(path)
+    src = str(p)
+    if not p.is_file():
+        raise SpecError(f"{src}: calibration file not found (spec cameras.<name>.calibration, relative to --input)")
+    d = _load_yaml_like(p)
+
+    def first(*keys):
+        for k in keys:
+            if d.get(k) is not None:
+                return k, d[k]
+        return None, None
+
+    kk, Kv = first("camera_matrix", "K", "k")
+    if Kv is None:
+        raise spec_error(src, "camera_matrix", "the 3x3 intrinsics (camera_matrix: {rows: 3, cols: 3, data: [...]}, or K / k)")
+    K = _matrix(Kv, src, kk, (3, 3))
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]) or abs(K[1, 0]) > 1e-9:
+        raise spec_error(src, kk, "a pinhole K [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0", K.tolist())
+    wk, W = first("image_width", "width")
+    hk, H = first("image_height", "height")
+    if not isinstance(W, (int, float)) or not isinstance(H, (int, float)) or W <= 0 or H <= 0:
+        raise spec_error(src, "image_width, image_height", "the calibrated image size in pixels")
+    model = d.get("distortion_model") or "plumb_bob"
+    if model not in DISTORTION_MODELS:
+        raise spec_error(src, "distortion_model", f"one of {', '.join(DISTORTION_MODELS)}", model)
+    dk, Dv = first("distortion_coefficients", "D", "d")
+    if Dv is None:
+        D = np.zeros(0 if model == "none" else DISTORTION_MODELS[model][0])
+    else:
+        D = np.asarray(Dv["data"] if isinstance(Dv, dict) else Dv, dtype=np.float64).ravel()
+        if len(D) not in DISTORTION_MODELS[model] and not (len(D) == 0):
+            raise spec_error(src, dk, f"{' or '.join(map(str, DISTORTION_MODELS[model]))} coefficients for {model}", len(D))
+    parent, T = _extrinsic(d, src, mount, frames)
+    return Calibration(path=src, K=K, size=(int(W), int(H)), distortion_model=model, D=D, parent=parent, T_parent_cam=T)
+
+
+def _extrinsic(d: dict, src: str, mount: str, frames: dict) -> tuple[str, np.ndarray]:
+    fixed_names = BASE_FRAMES + tuple(frames)
+    wrist_names = EE_FRAMES + FLANGE_FRAMES
+    if d.get("T_base_cam") is not None:
+        parent, T = "base", _rigid(_matrix(d["T_base_cam"], src, "T_base_cam", (4, 4)), src, "T_base_cam")
+    elif d.get("T_ee_cam") is not None:
+        parent, T = "ee", _rigid(_matrix(d["T_ee_cam"], src, "T_ee_cam", (4, 4)), src, "T_ee_cam")
+    elif d.get("extrinsics") is not None:
+        e = Section(d["extrinsics"], src, "extrinsics", ("parent_frame", "child_frame", "T_parent_cam", "translation",
+                                                          "rotation_quat_xyzw", "rotation_rotvec", "eye_on_hand"))
+        parent = e.str_("parent_frame", "the frame the camera pose is given in", required=True)
+        if e.get("T_parent_cam") is not None:
+            T = _rigid(_matrix(e.get("T_parent_cam"), src, "extrinsics.T_parent_cam", (4, 4)), src, "extrinsics.T_parent_cam")
+        else:
+            t = np.asarray(e.req("translation", "[x, y, z] metres (or T_parent_cam)"), dtype=np.float64)
+            if t.shape != (3,):
+                raise spec_error(src, "extrinsics.translation", "[x, y, z] metres", e.get("translation"))
+            if e.get("rotation_quat_xyzw") is not None:
+                q = np.asarray(e.get("rotation_quat_xyzw"), dtype=np.float64)
+                if q.shape != (4,) or abs(np.linalg.norm(q) - 1) > 1e-3:
+                    raise spec_error(src, "extrinsics.rotation_quat_xyzw", "a unit quaternion [qx, qy, qz, qw]", e.get("rotation_quat_xyzw"))
+                T = geometry.pose_from_pos_quat_xyzw(t, q)
+            elif e.get("rotation_rotvec") is not None:
+                r = np.asarray(e.get("rotation_rotvec"), dtype=np.float64)
+                if r.shape != (3,):
+                    raise spec_error(src, "extrinsics.rotation_rotvec", "[rx, ry, rz] radians", e.get("rotation_rotvec"))
+                T = geometry.pose_from_pos_rotvec(t, r)
+            else:
+                raise spec_error(src, "extrinsics", "rotation_quat_xyzw [qx, qy, qz, qw] or rotation_rotvec [rx, ry, rz] (missing)")
+    else:
+        want = "T_base_cam (camera -> robot base)" if mount == "fixed" else "T_ee_cam (camera -> end-effector)"
+        raise spec_error(src, want.split()[0], f"the camera extrinsic: {want}, or extrinsics: {{parent_frame, ...}} (missing)")
+    if mount == "fixed" and parent not in fixed_names:
+        raise spec_error(src, "extrinsics.parent_frame" if parent not in ("ee",) else "T_ee_cam",
+                   f"a fixed camera's pose relative to the base ({', '.join(fixed_names)}); this one is relative to {parent!r} "
+                   f"(set mount: wrist for a camera on the hand)")
+    if mount == "wrist" and parent not in wrist_names:
+        raise spec_error(src, "T_base_cam" if parent == "base" else "extrinsics.parent_frame",
+                   f"a wrist camera's pose relative to the hand ({', '.join(wrist_names)}); this one is relative to {parent!r} "
+                   f"(set mount: fixed for a camera that does not move with the hand)")
+    return parent, T
+
+
+def _rigid(T: np.ndarray, src: str, key: str) -> np.ndarray:
+    if not np.allclose(T[3], [0, 0, 0, 1]) or np.abs(T[:3, :3] @ T[:3, :3].T - np.eye(3)).max() > 1e-4 or np.linalg.det(T[:3, :3]) < 0:
+        raise spec_error(src, key, "a rigid 4x4 transform (orthonormal rotation with det +1, last row 0 0 0 1), metres")
+    return T
