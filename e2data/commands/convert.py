@@ -9,7 +9,6 @@ from dataclasses import dataclass, fields
 from typing import Annotated, Optional
 
 import typer
-from rich.markup import escape
 
 from .common import console, out, progress_bar, user_errors
 
@@ -98,19 +97,19 @@ def run(source: str, options: dict, out_path: str, episodes, shard, workers, sch
     warnings_shown = 0
 
     def on_error(key, msg):
-        console.print(f"[yellow]skipped[/] {escape(msg)}", highlight=False, soft_wrap=True)
+        console.print(f"[yellow]skipped[/] {msg}", highlight=False, soft_wrap=True)
 
     def on_warning(key, msg):
         nonlocal warnings_shown
         warnings_shown += 1
         if warnings_shown <= MAX_WARNINGS_SHOWN:
-            console.print(f"[yellow]warning[/] episode {escape(key)}: {escape(msg)}", highlight=False, soft_wrap=True)
+            console.print(f"[yellow]warning[/] episode {key}: {msg}", highlight=False, soft_wrap=True)
         elif warnings_shown == MAX_WARNINGS_SHOWN + 1:
             console.print("[yellow]warning[/] more warnings follow; they are recorded in each episode's metadata "
                           "(metadata.warnings)", highlight=False)
 
     def on_drop(key, reason):
-        console.print(f"[cyan]dropped[/] {escape(reason)}", highlight=False, soft_wrap=True)
+        console.print(f"[cyan]dropped[/] {reason}", highlight=False, soft_wrap=True)
 
     if workers > 1 or scheduler:
         from ..parallel import run_distributed
@@ -130,19 +129,18 @@ def run(source: str, options: dict, out_path: str, episodes, shard, workers, sch
         converter = make_converter(source, **options)  # bad options fail here, before anything is written
         create_or_open(out_path)
         with progress_bar() as bar:
-            task = bar.add_task(escape(source), total=None)
+            task = bar.add_task(source, total=None)
 
             def progress(advance, description, total=None):
-                bar.update(task, advance=advance, description=escape(description),
-                           **({"total": total} if total is not None else {}))
+                bar.update(task, advance=advance, description=description, **({"total": total} if total is not None else {}))
 
             report = run_conversion(converter, out_path, shard=shard_t, progress=progress, on_error=on_error,
                                     on_warning=on_warning, on_drop=on_drop, **kwargs)
     for note in report.notes:
-        console.print(escape(note), highlight=False, soft_wrap=True)
+        console.print(note, highlight=False, soft_wrap=True)
     if warnings_shown > MAX_WARNINGS_SHOWN:
         console.print(f"{warnings_shown} warnings in all", highlight=False)
-    out.print(f"{escape(out_path)}: {escape(report.summary())}", highlight=False)
+    out.print(f"{out_path}: {report.summary()}", highlight=False)
     if report.failed:
         console.print(f"{len(report.failed)} episode(s) could not be converted (listed above); the rest were written.")
         raise typer.Exit(3)

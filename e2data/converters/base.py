@@ -23,8 +23,22 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, ClassVar, Iterable, Iterator
 
+import numpy as np
+
 from ..episode import Episode
 from ..errors import E2DataError, EpisodeError
+
+
+def as_text(value: Any) -> str | None:
+    """A ``str`` from what HDF5 attributes and tf.data give for text: ``bytes``/``np.bytes_`` (UTF-8,
+    undecodable bytes replaced), a 0-d array holding either, or anything else through ``str``; None stays None."""
+    if isinstance(value, np.ndarray) and value.shape == ():
+        value = value.item()
+    if value is None:
+        return None
+    if isinstance(value, (bytes, np.bytes_)):
+        return bytes(value).decode("utf-8", errors="replace")
+    return str(value)
 
 
 @dataclass(frozen=True)

@@ -35,9 +35,9 @@ import numpy as np
 from .. import geometry
 from ..episode import Camera, Episode
 from ..errors import E2DataError, EpisodeError
-from .base import Converter, Item
+from .base import Converter, Item, as_text
 from .droid_calibration import DEFAULT_INTRINSICS, Release, keep_index, parse_intrinsics, parse_pose6, relative_episode_path
-from .rlds_reader import RldsDataset, camera_frames, python_value, text
+from .rlds_reader import RldsDataset, camera_frames, python_value
 
 FPS = 15.0
 WIDTH, HEIGHT = 320, 180  # stored RLDS frame size
@@ -169,7 +169,7 @@ class DroidConverter(Converter):
         language, lang_sources = [], []
         for k in self.language_keys:
             vals = ex["language"][k]
-            s = text(vals[0]).strip() if len(vals) else ""
+            s = as_text(vals[0]).strip() if len(vals) else ""
             if s and s not in language:
                 language.append(s)
                 lang_sources.append(f"rlds:{k}")

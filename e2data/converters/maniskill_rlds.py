@@ -19,10 +19,10 @@ import numpy as np
 
 from ..episode import Camera, Episode
 from ..errors import EpisodeError
-from .base import Item
+from .base import Item, as_text
 from .maniskill_conventions import (DEFAULT_FPS, ManiskillBase, camera_poses, finger_openness, gripper_action_openness,
                                     is_moving, tcp_to_pose)
-from .rlds_reader import RldsDataset, camera_frames, text
+from .rlds_reader import RldsDataset, camera_frames
 
 RLDS_NAME = "maniskill_dataset_converted_externally_to_rlds"
 # RLDS camera -> (rgb feature, depth feature, prefix of its calibration features)
@@ -54,7 +54,7 @@ class ManiskillRldsConverter(ManiskillBase):
         eid = f"maniskill:{item.key}"
         steps = raw["steps"]
         md = raw.get("episode_metadata", {})
-        ep_name = text(md.get("episode_id", b"")) or item.key
+        ep_name = as_text(md.get("episode_id", b"")) or item.key
         env_id = ep_name.split("_traj_")[0] if "_traj_" in ep_name else ""
         obs = steps["observation"]
         T = len(steps["action"])
@@ -93,11 +93,11 @@ class ManiskillRldsConverter(ManiskillBase):
                 a = a.copy()
                 a[-1] = a[-2]  # the last RLDS step carries a zero placeholder action
             gripper_cmd = gripper_action_openness(a, eid, "steps/action[:, -1]")
-        lang_src_text = text(steps["language_instruction"][0]) if "language_instruction" in steps else ""
+        lang_src_text = as_text(steps["language_instruction"][0]) if "language_instruction" in steps else ""
         language, lang_src = self._language(env_id, lang_src_text)
         fps = o["fps"] or DEFAULT_FPS
         reward = np.asarray(steps.get("reward", np.zeros(T)))
-        meta = {"format": "rlds", "dataset": self.rlds.dataset_dir, "episode_id": ep_name, "file_path": text(md.get("file_path", b"")),
+        meta = {"format": "rlds", "dataset": self.rlds.dataset_dir, "episode_id": ep_name, "file_path": as_text(md.get("file_path", b"")) or "",
                 "env_id": env_id, "fps": fps, "frame": "ManiSkill world",
                 "alignment": "all RLDS steps kept (the last carries a zero action)",
                 "base_pose_step0": np.asarray(obs["base_pose"][0]).tolist() if "base_pose" in obs else None,

@@ -33,7 +33,7 @@ import tensorflow_datasets as tfds
 
 from ..episode import Episode
 from ..errors import E2DataError, EpisodeError
-from .base import Item, stops_the_run
+from .base import Item, as_text, stops_the_run
 
 tfds.disable_progress_bar()
 
@@ -90,21 +90,12 @@ def flat_features(features, prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def text(x) -> str:
-    """A tf.data string (bytes, numpy bytes or a 0-d array of them) -> str."""
-    if isinstance(x, (bytes, np.bytes_)):
-        return bytes(x).decode("utf-8", errors="replace")
-    if isinstance(x, np.ndarray) and x.shape == ():
-        return text(x.item())
-    return "" if x is None else str(x)
-
-
 def python_value(x):
     """A metadata value from tf.data: bytes -> str, numpy scalars -> Python, arrays kept."""
     if isinstance(x, np.ndarray) and x.shape == ():
         x = x.item()
     if isinstance(x, (bytes, np.bytes_)):
-        return text(x)
+        return as_text(x)
     if isinstance(x, np.generic):
         return x.item()
     return x
