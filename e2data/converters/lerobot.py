@@ -3,7 +3,7 @@ directly with pyarrow and PyAV (``e2data.formats``); the ``lerobot`` package is 
 
 Conversions done here, once:
 
-* poses from the spec's feature columns, format and units (``custom_spec.PoseSpec``) -> ``T_base_ee``;
+* poses from the spec's feature columns, format and units (``spec_vocabulary.PoseSpec``) -> ``T_base_ee``;
 * the gripper from its raw range and direction -> openness 0 closed .. 1 open;
 * timestamps = the dataset's ``timestamp`` (seconds from the episode start);
 * frames: video features decoded once with PyAV at ``from_timestamp + timestamp`` of each step (nearest
@@ -34,9 +34,10 @@ from ..errors import E2DataError, EpisodeError
 from ..formats import lerobot_v3 as fmt
 from ..formats.video import decode_range
 from .base import Converter, Item
+from .camera_info import load_calibration
 from .custom import GRIPPER_SLACK, undistort_frames, undistort_maps
-from .custom_spec import SpecError, load_calibration
 from .lerobot_spec import WILDCARD, CameraSpec, Columns, LerobotSpec, ValueSource, load_spec, resolve_spec
+from .spec_vocabulary import SpecError
 
 UNCALIBRATED_FOVY = 60.0  # placeholder K (degrees) for a camera with no intrinsics at all; the camera is flagged uncalibrated
 

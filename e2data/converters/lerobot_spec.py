@@ -1,6 +1,6 @@
 """The spec of ``e2data convert lerobot``: which LeRobot features are the end-effector pose, the gripper, the
 joints, the cameras and their geometry. Written in the vocabulary of ``convert custom`` (pose formats, units,
-Euler orders, gripper ranges, camera_info calibration files: ``custom_spec``), plus what LeRobot adds:
+Euler orders, gripper ranges: ``spec_vocabulary``; camera_info calibration files: ``camera_info``), plus what LeRobot adds:
 
 * ``columns: [a, b]`` picks elements ``a..b-1`` of a vector feature (LeRobot packs state into one vector);
 * per camera ``image`` (a video or image feature; ``{camera}`` is replaced by the camera name), ``transform``
@@ -24,11 +24,8 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import E2DataError
-from .custom_spec import ANGLE_UNITS, POSE_FORMATS, POSE_KEYS, GripperSpec, PoseSpec, SpecError
-from .custom_spec import _err as spec_error
-from .custom_spec import _gripper_spec as parse_gripper_spec
-from .custom_spec import _pose_spec as parse_pose_spec
-from .custom_spec import _Section as Section
+from .spec_vocabulary import (ANGLE_UNITS, POSE_FORMATS, POSE_KEYS, GripperSpec, PoseSpec, Section, SpecError,
+                              parse_gripper_spec, parse_pose_spec, spec_error)
 
 SPECS_DIR = Path(__file__).resolve().parent.parent / "specs"
 TRANSFORMS = ("none", "fliplr", "flipud", "rot180")
