@@ -28,7 +28,8 @@ from torch.utils.data import DataLoader, Dataset  # noqa: E402
 
 from e2data import geometry  # noqa: E402
 from e2data import images as imgs  # noqa: E402
-from e2data.learning.dataset import DataConfig, StoreDataset, build_observation, collate  # noqa: E402
+from e2data.learning.dataset import DataConfig, StoreDataset  # noqa: E402
+from e2data.learning.observation import build_observation  # noqa: E402
 from e2data.store.reader import open_store  # noqa: E402
 
 
@@ -127,7 +128,7 @@ class Indexed(Dataset):
 
 def rate(dataset, workers: int, batch: int) -> float:
     kw = dict(persistent_workers=False, prefetch_factor=4) if workers else {}
-    dl = DataLoader(dataset, batch_size=batch, shuffle=False, num_workers=workers, collate_fn=collate, **kw)
+    dl = DataLoader(dataset, batch_size=batch, shuffle=False, num_workers=workers, **kw)
     t0 = time.perf_counter()
     n = 0
     for b in dl:

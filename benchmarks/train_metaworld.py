@@ -84,7 +84,15 @@ def main() -> None:
         pol = PolicyConfig(hidden=96, channels=(16, 32, 64, 96), context_layers=2, head_layers=3)
         cfg = TrainConfig(out=str(run), steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup=100,
                           threads=args.threads, workers=args.workers, val_every=250, checkpoint_every=250)
-        r = train(data, pol, cfg, resume=resume, progress=sys.stderr.isatty())
+        if sys.stderr.isatty():
+            from e2data.commands.common import progress_bar
+
+            with progress_bar() as bar:
+                task = bar.add_task("training", total=None)
+                r = train(data, pol, cfg, resume=resume, progress=lambda advance, description, total=None: bar.update(
+                    task, advance=advance, description=description, **({"total": total} if total is not None else {})))
+        else:
+            r = train(data, pol, cfg, resume=resume)
         print(f"[train] {r.step} steps, loss {r.loss:.4f}, val loss {r.val_loss}", flush=True)
     summary["train_s"] = round(time.time() - t0, 1)
     ck = load_checkpoint(run)

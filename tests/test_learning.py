@@ -19,7 +19,9 @@ from typer.testing import CliRunner  # noqa: E402
 
 from e2data import geometry  # noqa: E402
 from e2data.cli import app  # noqa: E402
-from e2data.learning.dataset import DataConfig, MixtureSampler, StoreDataset, fit_image, make_loader  # noqa: E402
+from e2data.learning.dataset import DataConfig, StoreDataset  # noqa: E402
+from e2data.learning.observation import fit_image  # noqa: E402
+from e2data.learning.sampling import MixtureSampler, make_loader  # noqa: E402
 from e2data.store.reader import open_store  # noqa: E402
 
 torch.set_num_threads(1)
@@ -105,6 +107,30 @@ def test_decoded_targets_reproduce_future_ee_poses(metaworld_store, space):
             np.testing.assert_allclose((sm["T_base_ref"] @ rel)[:, :3, 3], ep.ee_pose[k, :3, 3], atol=2e-5)
 
 
+def test_targets_beyond_the_stored_horizon_come_from_the_same_function(metaworld_store):
+    """The stored targets are a cache of targets.chunk: a horizon longer than the stored one (32) is computed
+    from the poses and agrees with the cache where both exist; chunk of every step equals the stored array."""
+    from e2data import targets
+
+    ep = open_store(metaworld_store).episode(0)
+    ds = StoreDataset(_cfg(metaworld_store, horizon=40), "all")
+    cached = StoreDataset(_cfg(metaworld_store, horizon=32), "all")
+    for i in (0, 25, len(ep) - 3):
+        long, short = ds[i], cached[i]
+        assert long["target"].shape == (40, 10) and long["t"] == short["t"]
+        np.testing.assert_allclose(long["target"][:32], short["target"], atol=1e-6)
+        assert np.array_equal(long["target_mask"][:32], short["target_mask"])
+    spec = targets.TargetSpec.from_attrs(ep.target_spec)
+    g = targets.gripper_for_targets(ep.gripper, ep.gripper_cmd)
+    y, mask = targets.chunk(ep.cameras["corner2"].pose, ep.ee_pose, g, spec)
+    np.testing.assert_allclose(y, ep.cameras["corner2"].targets, atol=1e-6)
+    assert np.array_equal(mask, ep.targets_mask)
+    poses, openness = targets.decode(y[5], ep.cameras["corner2"].pose[5], ep.ee_pose[5])
+    future = np.minimum(5 + np.arange(1, 33), len(ep) - 1)
+    np.testing.assert_allclose(poses[:, :3, 3], ep.ee_pose[future, :3, 3], atol=2e-6)
+    np.testing.assert_allclose(openness, ep.gripper_cmd[future], atol=1e-6)
+
+
 def test_split_is_by_episode_and_deterministic(metaworld_store):
     tr = StoreDataset(_cfg(metaworld_store, val_fraction=0.3), "train")
     va = StoreDataset(_cfg(metaworld_store, val_fraction=0.3), "val")
@@ -175,8 +201,11 @@ def test_training_reduces_loss_and_resume_continues_exactly(trained_run, metawor
     part = tmp_path / "part"
     args = ["train", "--store", str(metaworld_store), "--cameras", ",".join(CAMS), "--val-fraction", "0"] + TINY
     assert CliRunner().invoke(app, args + ["--out", str(part), "--steps", "20"]).exit_code == 0
-    r = CliRunner().invoke(app, ["train", "--store", str(metaworld_store), "--out", str(part), "--steps", "30", "--resume", "--threads", "1"])
+    r = CliRunner().invoke(app, ["train", "--store", str(metaworld_store), "--out", str(part), "--steps", "30", "--resume",
+                                 "--threads", "1", "--json"])
     assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    assert summary["step"] == 30 and summary["checkpoint"] == f"{part}/last.pt" and summary["loss"] > 0
     ck2 = load_checkpoint(part)
     assert ck2["step"] == 30
     for k, v in ck["model"].items():
@@ -187,9 +216,12 @@ def test_training_reduces_loss_and_resume_continues_exactly(trained_run, metawor
     assert again.exit_code == 1 and "--resume" in again.output
 
 
-def test_train_bad_input_is_one_line(tmp_path):
+def test_train_bad_input_is_one_line(tmp_path, monkeypatch):
     r = CliRunner().invoke(app, ["train", "--store", str(tmp_path / "missing.zarr"), "--out", str(tmp_path / "r")])
     assert r.exit_code == 1 and "no store at" in r.output and "Traceback" not in r.output
+    monkeypatch.setenv("E2DATA_STORE", str(tmp_path / "from-env.zarr"))  # --store defaults like every command
+    r = CliRunner().invoke(app, ["train", "--out", str(tmp_path / "r")])
+    assert r.exit_code == 1 and "from-env.zarr" in r.output and "Traceback" not in r.output
     r = CliRunner().invoke(app, ["train", "--store", str(tmp_path), "--action-space", "xyz"])
     assert r.exit_code == 1 and "--action-space" in r.output
 
@@ -199,10 +231,10 @@ def test_eval_runs_a_rollout_end_to_end(trained_run, tmp_path):
     out = tmp_path / "ev"
     r = CliRunner().invoke(app, ["eval", "metaworld", "--checkpoint", str(trained_run), "--task", "reach-v3",
                                  "--episodes", "1", "--max-steps", "10", "--execute", "4", "--videos", "1",
-                                 "--out", str(out), "--threads", "1", "--base-shift", "0.1,0,0"])
+                                 "--out", str(out), "--threads", "1", "--base-shift", "0.1,0,0", "--json"])
     assert r.exit_code == 0, r.output
-    assert "success rate" in r.output
     res = json.loads((out / "results.json").read_text())
+    assert json.loads(r.stdout) == {**res, "results": str(out / "results.json")}
     assert res["episodes"] == 1 and res["per_episode"][0]["steps"] <= 10
     import imageio.v2 as imageio
 
@@ -212,15 +244,14 @@ def test_eval_runs_a_rollout_end_to_end(trained_run, tmp_path):
 
 def test_policy_is_equivariant_with_ours_and_not_with_be(trained_run, metaworld_store, tmp_path):
     """Same observation, changed base and EE definitions: 'ours' executes identical poses; 'be' does not."""
-    from e2data.learning.dataset import DataConfig as DC
     from e2data.learning.policy import PolicyConfig
     from e2data.learning.rollout import Embodiment, PolicyRunner
     from e2data.learning.train import TrainConfig, train
     from e2data.sim.metaworld import MetaworldSim
 
     be_run = tmp_path / "be"
-    train(DC(stores=[str(metaworld_store)], cameras=CAMS, image_size=32, horizon=8, action_space="be", val_fraction=0),
-          PolicyConfig(hidden=32), TrainConfig(out=str(be_run), steps=2, batch_size=4, threads=1), progress=False)
+    train(DataConfig(stores=[str(metaworld_store)], cameras=CAMS, image_size=32, horizon=8, action_space="be", val_fraction=0),
+          PolicyConfig(hidden=32), TrainConfig(out=str(be_run), steps=2, batch_size=4, threads=1))
     g = Embodiment(base_shift=(0.3, -0.2, 0.1), base_rotate=(0, 0, 40), ee_rotate=(0, 0, 90))
     with MetaworldSim("reach-v3", cameras=CAMS, size=64, seed=0) as sim:
         obs = sim.observe(sim.reset(0))
@@ -236,17 +267,18 @@ def test_policy_is_equivariant_with_ours_and_not_with_be(trained_run, metaworld_
 
 class _Replay:
     """Plays back the stored targets of one episode as if a policy had predicted them (through the same
-    decoding, embodiment mapping and action conversion as a trained policy)."""
+    decoding, embodiment mapping and action conversion as a trained policy). Asked every ``execute`` steps."""
 
-    def __init__(self, ds):
+    def __init__(self, ds, execute: int):
         from e2data.learning.rollout import decode_chunk, policy_view
 
-        self.ds, self.entry = ds, ds.index.episodes[0]
+        self.ds, self.entry, self.execute, self.step = ds, ds.index.episodes[0], execute, 0
         self.ep = ds._episode_view(self.entry.store, self.entry.episode)
         self._view, self._decode = policy_view, decode_chunk
 
-    def act(self, obs, language, embodiment, generator, step=None):
-        y, _ = self.ds.target(self.ep, min(step, len(self.ep) - 2), self.entry.cameras[0])
+    def act(self, obs, language, embodiment, generator):
+        y, _ = self.ds.target(self.ep, min(self.step, len(self.ep) - 2), self.entry.cameras[0])
+        self.step += self.execute
         v = self._view(obs, self.entry.cameras, embodiment, self.ds.config.image_size, self.ds.config.max_cameras)
         fut, grip = self._decode(y, v, self.ds.config.action_space, embodiment)
         return fut, grip, y
@@ -263,7 +295,7 @@ def test_replayed_targets_succeed_in_closed_loop_and_only_ours_survives_a_new_ba
     with MetaworldSim("reach-v3", cameras=["corner"], size=64, seed=0) as sim:
         for space, emb in [("ours", Embodiment()), ("ours", g), ("be", Embodiment()), ("be", g)]:
             ds = StoreDataset(_cfg(metaworld_store, cameras=["corner"], action_space=space, horizon=16), "all")
-            r, _ = run_episode(sim, _Replay(ds), 0, "", max_steps=70, execute=8, embodiment=emb)
+            r, _ = run_episode(sim, _Replay(ds, execute=8), 0, "", max_steps=70, execute=8, embodiment=emb)
             res[(space, emb.identity)] = (r.success, r.first_success_step, sim.ee_pose())
     assert res[("ours", True)][0] and res[("ours", True)][:2] == res[("ours", False)][:2]
     np.testing.assert_allclose(res[("ours", True)][2], res[("ours", False)][2], atol=1e-6)

@@ -134,3 +134,22 @@ def test_bad_names_are_clear():
         make_converter("metaworld", tasks=["reach-v3"], cameras=["nocam"], size=32)
     with pytest.raises(E2DataError, match="--episodes"):
         make_converter("metaworld", tasks=["reach-v3"], episodes="5:2")
+
+
+def test_gripper_effort_convention_round_trips_and_closes_the_fingers():
+    """The converter's openness = (1 - a[3]) / 2 and the evaluator's a[3] = 1 - 2 * openness are inverses, and
+    executing openness 0 (closed) through ``action_towards`` closes Meta-world's fingers, openness 1 keeps them open."""
+    from e2data.sim.metaworld import action_towards, effort_from_openness, openness_from_effort
+
+    for effort in (-1.0, -0.3, 0.0, 0.6, 1.0):
+        assert abs(effort_from_openness(openness_from_effort(effort)) - effort) < 1e-12
+    assert openness_from_effort(1.0) == 0.0 and openness_from_effort(-1.0) == 1.0  # +1 closes
+    measured = {}
+    with MetaworldSim("reach-v3", cameras=["corner"], size=16, seed=0) as sim:
+        for openness in (0.0, 1.0):
+            obs = sim.reset(0)
+            for _ in range(15):
+                pose = sim.ee_pose()
+                obs, _ = sim.step(action_towards(pose, openness, pose, sim.action_scale))
+            measured[openness] = sim.observe(obs).gripper
+    assert measured[0.0] < measured[1.0] - 0.3, measured

@@ -6,7 +6,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import out, split_list, user_errors
+from .common import out, progress_bar, split_list, user_errors
 
 EXAMPLE = ("Example: e2data eval metaworld --checkpoint runs/reach --task reach-v3 --episodes 20 "
            "--base-shift 0.3,0,0 --base-rotate 0,0,45 --ee-rotate 0,0,90")
@@ -52,6 +52,7 @@ def metaworld(
     instruction: Annotated[Optional[str], typer.Option("--instruction", help="Instruction given to the policy [default: the task's].", show_default=False)] = None,
     device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
     threads: Annotated[int, typer.Option("--threads", min=0, help="Torch CPU threads (0 = torch's default).")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the results (results.json) as JSON.")] = False,
 ):
     """Run the policy in Meta-world: observe, predict a chunk, decode it to base-frame poses, execute the
     first --execute steps, repeat. Prints the success rate; writes results.json and videos (cameras side by
@@ -74,14 +75,23 @@ def metaworld(
     emb = Embodiment(_vec3(base_shift, "--base-shift"), _vec3(base_rotate, "--base-rotate"), _vec3(ee_rotate, "--ee-rotate"))
     ck = Path(checkpoint)
     dest = Path(out_dir) if out_dir else (ck if ck.is_dir() else ck.parent) / f"eval-{task}"
-    r = evaluate_metaworld(checkpoint, task, episodes, seed=seed, start=start, max_steps=max_steps, execute=execute,
-                           embodiment=emb, out=str(dest), videos=videos, device=device, size=size,
-                           cameras=split_list(cameras) or None, instruction=instruction, progress=True)
+    with progress_bar() as bar:
+        bar_task = bar.add_task(f"eval {task}", total=None)
+
+        def progress(advance, description, total=None):
+            bar.update(bar_task, advance=advance, description=description, **({"total": total} if total is not None else {}))
+
+        r = evaluate_metaworld(checkpoint, task, episodes, seed=seed, start=start, max_steps=max_steps, execute=execute,
+                               embodiment=emb, out=str(dest), videos=videos, device=device, size=size,
+                               cameras=split_list(cameras) or None, instruction=instruction, progress=progress)
     dest.mkdir(parents=True, exist_ok=True)
     (dest / "results.json").write_text(json.dumps(r.to_dict(), indent=2))
+    if as_json:
+        print(json.dumps({**r.to_dict(), "results": str(dest / "results.json")}, indent=2))
+        return
     n_ok = sum(e.success for e in r.episodes)
-    out.print(f"{task}: success rate {r.success_rate:.1%} ({n_ok}/{len(r.episodes)}) in {r.seconds:.0f} s; {emb.describe()}", highlight=False)
+    out.print(f"{task}: success rate {r.success_rate:.1%} ({n_ok}/{len(r.episodes)}) in {r.seconds:.0f} s; {emb.describe()}", highlight=False, markup=False)
     vids = [e.video for e in r.episodes if e.video]
     if vids:
-        out.print(f"videos: {', '.join(vids)}", highlight=False)
-    out.print(f"results: {dest / 'results.json'}", highlight=False)
+        out.print(f"videos: {', '.join(vids)}", highlight=False, markup=False)
+    out.print(f"results: {dest / 'results.json'}", highlight=False, markup=False)

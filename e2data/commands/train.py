@@ -6,7 +6,7 @@ from typing import Annotated, List, Optional
 
 import typer
 
-from .common import out, split_list, user_errors
+from .common import out, progress_bar, split_list, user_errors
 
 EXAMPLE = ("Example: e2data train --store store.zarr --out runs/reach --steps 3000 --batch-size 32 "
            "--cameras corner,corner2,gripperPOV --action-space ours --workers 2")
@@ -18,7 +18,7 @@ def register(app: typer.Typer) -> None:
 
 @user_errors
 def train(
-    store: Annotated[List[str], typer.Option("--store", "-s", help="Store path (repeat, or comma-separate, for a mixture).")],
+    store: Annotated[Optional[List[str]], typer.Option("--store", "-s", help="Store path (repeat, or comma-separate, for a mixture) \\[default: $E2DATA_STORE, then ./store.zarr].", show_default=False)] = None,
     out_dir: Annotated[str, typer.Option("--out", "-o", help="Run directory (checkpoint last.pt, metrics.csv, config.json).")] = "runs/policy",
     weights: Annotated[Optional[str], typer.Option("--weights", help="Mixture weights, one per store, e.g. 10,1,1 [default: equal].", show_default=False)] = None,
     steps: Annotated[int, typer.Option("--steps", min=1, help="Total optimiser steps (with --resume: the new total).")] = 2000,
@@ -43,6 +43,7 @@ def train(
     encoder_checkpoint: Annotated[Optional[str], typer.Option("--encoder-checkpoint", help="Local file with pretrained image-encoder weights (an e2data checkpoint or a state dict).", show_default=False)] = None,
     freeze_encoder: Annotated[bool, typer.Option("--freeze-encoder", help="Do not train the image encoder.")] = False,
     success_only: Annotated[bool, typer.Option("--success-only", help="Train only on successful episodes.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ):
     """Train a small camera-relative diffusion policy (CNN + transformer, DDPM 100 / DDIM 20) on the store.
 
@@ -50,11 +51,15 @@ def train(
     --action-space ee/be/ce trains the paper's baselines from the same poses. Writes runs/x/last.pt, which
     `e2data eval metaworld --checkpoint runs/x` evaluates, and runs/x/metrics.csv for plots.
     """
+    import json
+    import math
+
     from ..learning.dataset import DataConfig
     from ..learning.policy import PolicyConfig
     from ..learning.train import TrainConfig, train as run
+    from ..store.reader import default_store_path
 
-    stores = [s for item in store for s in split_list(item)]
+    stores = [s for item in store for s in split_list(item)] if store else [default_store_path()]
     w = None
     if weights:
         try:
@@ -70,6 +75,20 @@ def train(
     cfg = TrainConfig(out=out_dir, steps=steps, batch_size=batch_size, lr=lr, warmup=warmup, device=device,
                       workers=workers, threads=threads, precision=precision, seed=seed, val_every=val_every,
                       checkpoint_every=checkpoint_every, encoder_checkpoint=encoder_checkpoint, freeze_encoder=freeze_encoder)
-    r = run(data, pol, cfg, resume=resume, progress=True)
+    with progress_bar() as bar:
+        task = bar.add_task("training", total=None)
+
+        def progress(advance, description, total=None):
+            bar.update(task, advance=advance, description=description, **({"total": total} if total is not None else {}))
+
+        r = run(data, pol, cfg, resume=resume, progress=progress)
+    checkpoint = f"{r.out}/last.pt"
+    if as_json:
+        def finite(x):  # strict JSON has no NaN
+            return x if x is not None and math.isfinite(x) else None
+
+        print(json.dumps({"step": r.step, "loss": finite(r.loss), "val_loss": finite(r.val_loss),
+                          "seconds": round(r.seconds, 2), "out": r.out, "checkpoint": checkpoint}, indent=2))
+        return
     val = "" if r.val_loss is None else f", val loss {r.val_loss:.4f}"
-    out.print(f"trained to step {r.step}: loss {r.loss:.4f}{val} in {r.seconds:.0f} s -> {r.out}/last.pt", highlight=False)
+    out.print(f"trained to step {r.step}: loss {r.loss:.4f}{val} in {r.seconds:.0f} s -> {checkpoint}", highlight=False, markup=False)

@@ -1,13 +1,13 @@
 """Meta-world 3.x source: run the scripted expert policies in MuJoCo and record what the store needs.
 
-Conventions translated here (facts: shared/reference/sources.md, section Meta-World):
+Conventions translated here (from Meta-world 3.x's source; ``sim.metaworld`` owns them):
 * MuJoCo cameras look along -z with y up: ``T_world_cam`` = ``[cam_xmat | cam_xpos] @ diag(1,-1,-1,1)``
   (OpenCV axes), read after every step (tracking cameras move).
 * K from ``cam_fovy`` (vertical, degrees) at the render size; images come from ``mujoco.Renderer``,
   row 0 = top, which agrees with that K and pose (tests project ``tcp_center`` onto the gripper).
 * End-effector: position ``tcp_center`` (between the fingertips), orientation of the ``hand`` body.
 * Gripper openness measured = obs[3] (finger distance / 0.1, clipped to [0,1]); commanded from the grip
-  effort a[3] in [-1 open, +1 close]: openness = (1 - a[3]) / 2.
+  effort a[3] in [-1 open, +1 close]: openness = (1 - a[3]) / 2 (``sim.metaworld.openness_from_effort``).
 * The world frame is the base frame (MuJoCo world); timestamps = step * env.dt (s).
 """
 
@@ -20,7 +20,8 @@ import numpy as np
 
 from ..episode import Camera, Episode
 from ..errors import E2DataError
-from ..sim.metaworld import DEFAULT_CAMERAS, INSTRUCTIONS, TRACKING_CAMERAS, MetaworldSim, check_tasks, instruction
+from ..sim.metaworld import (DEFAULT_CAMERAS, INSTRUCTIONS, TRACKING_CAMERAS, MetaworldSim, check_tasks, instruction,
+                             openness_from_effort)
 from .base import Converter, Item
 
 # Camera names of Meta-world 3.x scenes (xyz_base.xml); always addressed by name, never by id.
@@ -118,7 +119,7 @@ class MetaworldConverter(Converter):
             while True:
                 record(obs)
                 a = np.clip(policy.get_action(obs), -1.0, 1.0)
-                grip_cmd.append(float(np.clip((1.0 - a[3]) / 2.0, 0.0, 1.0)))
+                grip_cmd.append(openness_from_effort(a[3]))
                 steps += 1
                 if steps >= o["max_steps"] or (first_success is not None and steps - first_success >= o["steps_after_success"]):
                     break

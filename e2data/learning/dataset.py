@@ -21,14 +21,14 @@ store/episode/t int              where the sample came from; ``ref_camera`` str:
 =============== ================ ======================================================================
 
 Only relative quantities (camera-to-camera poses, EE in the reference camera) reach the model, so
-everything it sees is unchanged when the base frame moves. Targets for ``action_space='ours'`` are the
-stored targets of the reference camera (``e2data.targets``); the baselines ``ee``/``be``/``ce`` (and
-``full``) are computed here from the stored poses with ``geometry.ACTION_SPACES``.
+everything it sees is unchanged when the base frame moves (``observation.build_observation``, shared with
+closed-loop evaluation). Targets come from ``e2data.targets``: for ``action_space='ours'`` up to the
+stored horizon they are the stored cache of the reference camera; the baselines ``ee``/``be``/``ce``
+(and ``full``) and longer horizons are ``targets.chunk`` of the stored poses.
 
-Training draws samples through ``MixtureSampler``, which yields ``(index, sample_seed)`` pairs: the
-store is chosen with the mixture weights, the step uniformly within it, and the sample seed drives
-camera shuffling (the reference camera is random per sample) and prompt choice. An integer index gives
-the deterministic evaluation sample (cameras in configured order, reference = the first).
+An ``(index, sample_seed)`` pair (what ``sampling.MixtureSampler`` yields) gives a training sample: the
+sample seed drives camera shuffling (the reference camera is random per sample) and prompt choice. An
+integer index gives the deterministic evaluation sample (cameras in configured order, reference = the first).
 """
 
 from __future__ import annotations
@@ -37,80 +37,13 @@ import hashlib
 import os
 from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
-from typing import Iterator, Sequence
 
-import cv2
 import numpy as np
 from torch.utils.data import Dataset
 
-from .. import geometry
+from .. import targets
 from ..errors import E2DataError
-from ..targets import gripper_for_targets
-
-ACTION_SPACE_NAMES = ("ours", "ee", "be", "ce", "full")
-
-
-# --------------------------------------------------------------------------- image geometry
-def fit_image(rgb: np.ndarray | None, K: np.ndarray, size: int, src_hw: tuple[int, int] | None = None):
-    """Resize (H,W,3) uint8 RGB to fit ``size`` x ``size`` keeping the aspect ratio, centre-pad with zeros.
-
-    Returns ``(image (S,S,3) uint8, mask (S,S) bool, K' (3,3))``; K' maps camera points to pixels of the
-    padded image (pixel-centre convention, ``geometry.K_scale`` then the pad offset). ``rgb=None`` with
-    ``src_hw`` gives only the mask and K' (used for padded cameras).
-    """
-    H, W = rgb.shape[:2] if rgb is not None else src_hw
-    s = min(size / W, size / H)
-    nw, nh = max(1, int(round(W * s))), max(1, int(round(H * s)))
-    K2 = geometry.K_scale(K, nw / W, nh / H)
-    ox, oy = (size - nw) // 2, (size - nh) // 2
-    K2[0, 2] += ox
-    K2[1, 2] += oy
-    mask = np.zeros((size, size), dtype=bool)
-    mask[oy:oy + nh, ox:ox + nw] = True
-    out = np.zeros((size, size, 3), dtype=np.uint8)
-    if rgb is not None:
-        if (nw, nh) == (W, H):
-            small = rgb
-        else:
-            interp = cv2.INTER_AREA if nw < W else cv2.INTER_LINEAR
-            small = cv2.resize(rgb, (nw, nh), interpolation=interp)
-        out[oy:oy + nh, ox:ox + nw] = small
-    return out, mask, K2
-
-
-def build_observation(frames: Sequence[np.ndarray], K: Sequence[np.ndarray], T_base_cam: Sequence[np.ndarray],
-                      T_base_ee: np.ndarray, gripper: float, size: int, max_cameras: int) -> dict:
-    """The model's view of one step, from base-frame quantities. Camera 0 is the reference camera.
-
-    ``frames`` (H,W,3) uint8 RGB at the stored resolution, ``K`` (3,3) for those frames, ``T_base_cam``
-    (4,4) OpenCV axes, ``T_base_ee`` (4,4), ``gripper`` openness 0..1. Shared by the loader and the
-    closed-loop evaluator so that both preprocess identically.
-    """
-    n = len(frames)
-    if not 1 <= n <= max_cameras:
-        raise ValueError(f"expected 1..{max_cameras} cameras, got {n}")
-    N, S = max_cameras, size
-    images = np.zeros((N, 3, S, S), dtype=np.uint8)
-    image_mask = np.zeros((N, S, S), dtype=bool)
-    Ks = np.zeros((N, 3, 3), dtype=np.float32)
-    T_ref_cam = np.zeros((N, 4, 4), dtype=np.float32)
-    T_base_ref = np.asarray(T_base_cam[0], dtype=np.float64)
-    T_ref_base = geometry.inv(T_base_ref)
-    for i in range(N):
-        j = min(i, n - 1)
-        if i < n:
-            img, m, K2 = fit_image(frames[i], K[i], S)
-            images[i] = img.transpose(2, 0, 1)
-            image_mask[i] = m
-        else:  # padded camera: no pixels, geometry of the last real camera
-            _, _, K2 = fit_image(None, K[j], S, src_hw=frames[j].shape[:2])
-        Ks[i] = K2
-        T_ref_cam[i] = T_ref_base @ np.asarray(T_base_cam[j], dtype=np.float64)
-    camera_mask = np.arange(N) < n
-    return {"images": images, "image_mask": image_mask, "camera_mask": camera_mask, "K": Ks, "T_ref_cam": T_ref_cam,
-            "T_ref_ee": (T_ref_base @ np.asarray(T_base_ee, dtype=np.float64)).astype(np.float32),
-            "gripper": np.float32(geometry.gripper_to_target(float(gripper))),
-            "T_base_ref": T_base_ref, "ee_pose": np.asarray(T_base_ee, dtype=np.float64)}
+from .observation import build_observation
 
 
 # --------------------------------------------------------------------------- configuration
@@ -142,8 +75,8 @@ class DataConfig:
             self.weights = [float(w) for w in self.weights]
             if len(self.weights) != len(self.stores) or any(w < 0 for w in self.weights) or sum(self.weights) <= 0:
                 raise E2DataError(f"--weights {self.weights}: expected {len(self.stores)} non-negative numbers (one per store) with a positive sum")
-        if self.action_space not in ACTION_SPACE_NAMES:
-            raise E2DataError(f"--action-space {self.action_space!r}: expected one of {', '.join(ACTION_SPACE_NAMES)}")
+        if self.action_space not in targets.ACTION_SPACES:
+            raise E2DataError(f"--action-space {self.action_space!r}: expected one of {', '.join(targets.ACTION_SPACES)}")
         if self.cameras is not None and not self.cameras:
             self.cameras = None
         if self.cameras is not None:  # named cameras: exactly that many slots
@@ -306,20 +239,14 @@ class StoreDataset(Dataset):
 
     def target(self, ep, t: int, ref: str) -> tuple[np.ndarray, np.ndarray]:
         """(H,10) float32 target of step t in camera ``ref`` and its (H,) mask."""
-        H = self.config.horizon
-        spec = ep.target_spec
-        stored_h, stride = int(spec.get("horizon", 0)), int(spec.get("stride", 1))
-        if self.config.action_space == "ours" and H <= stored_h:
-            return np.asarray(ep.cameras[ref].targets[t, :H], dtype=np.float32), np.asarray(ep.targets_mask[t, :H], dtype=bool)
-        T = len(ep)
-        k = np.arange(1, H + 1) * stride
-        fi = np.minimum(t + k, T - 1)
-        mask = t + k <= T - 1
-        enc, _ = geometry.ACTION_SPACES[self.config.action_space]
-        poses = ep.ee_pose
-        y = enc(ep.cameras[ref].pose[t], poses[t], poses[fi])
-        g = geometry.gripper_to_target(gripper_for_targets(ep.gripper, ep.gripper_cmd)[fi])[:, None]
-        return np.concatenate([y, g], axis=-1).astype(np.float32), mask
+        horizon, space = self.config.horizon, self.config.action_space
+        if space == "ours" and horizon <= targets.TargetSpec.from_attrs(ep.target_spec).horizon:  # the stored cache
+            return (np.asarray(ep.cameras[ref].targets[t, :horizon], dtype=np.float32),
+                    np.asarray(ep.targets_mask[t, :horizon], dtype=bool))
+        spec = targets.TargetSpec.from_attrs(ep.target_spec, horizon=horizon)
+        y, mask = targets.chunk(ep.cameras[ref].pose, ep.ee_pose, targets.gripper_for_targets(ep.gripper, ep.gripper_cmd),
+                                spec, space, steps=[t])
+        return y[0], mask[0]
 
     def target_only(self, i: int, sample_seed: int | None = None) -> np.ndarray:
         """The (H,10) target of a sample without decoding images (for normalisation statistics)."""
@@ -329,83 +256,3 @@ class StoreDataset(Dataset):
             rng = np.random.default_rng([self.config.seed, sample_seed])
             cams = [cams[j] for j in rng.permutation(len(cams))]
         return self.target(self._episode_view(entry.store, entry.episode), t, cams[0])[0]
-
-
-# --------------------------------------------------------------------------- sampling
-class MixtureSampler:
-    """Infinite (or ``num_samples``-long) deterministic stream of ``(index, sample_seed)`` pairs.
-
-    Each draw picks store d with probability w_d / sum(w) (the paper's DROID : ManiSkill : Meta-world =
-    10 : 1 : 1 mixing), then a step uniformly among that store's samples. Draw n depends only on
-    (seed, n), so ``start=n`` resumes the stream exactly.
-    """
-
-    BLOCK = 4096
-
-    def __init__(self, dataset: StoreDataset, seed: int = 0, start: int = 0, num_samples: int | None = None,
-                 weights: Sequence[float] | None = None):
-        self.ranges = [r for r in dataset.store_ranges]
-        w = np.array(weights if weights is not None else (dataset.config.weights or [1.0] * len(self.ranges)), dtype=np.float64)
-        w = np.where(np.array([b > a for a, b in self.ranges]), w, 0.0)
-        if w.sum() <= 0:
-            raise E2DataError("the mixture has no samples: every store with a positive weight is empty in this split")
-        self.p = w / w.sum()
-        self.seed, self.start, self.num_samples = int(seed), int(start), num_samples
-
-    def _block(self, b: int) -> tuple[np.ndarray, np.ndarray]:
-        rng = np.random.default_rng([self.seed, 7, b])
-        d = rng.choice(len(self.p), size=self.BLOCK, p=self.p)
-        lo = np.array([self.ranges[k][0] for k in d])
-        hi = np.array([self.ranges[k][1] for k in d])
-        idx = lo + (rng.random(self.BLOCK) * (hi - lo)).astype(np.int64)
-        return np.minimum(idx, hi - 1), d
-
-    def __iter__(self) -> Iterator[tuple[int, int]]:
-        n = self.start
-        stop = None if self.num_samples is None else self.start + self.num_samples
-        while stop is None or n < stop:
-            b, off = divmod(n, self.BLOCK)
-            idx, _ = self._block(b)
-            for j in range(off, self.BLOCK):
-                if stop is not None and n >= stop:
-                    return
-                yield int(idx[j]), n
-                n += 1
-
-    def __len__(self) -> int:
-        if self.num_samples is None:
-            raise TypeError("infinite sampler")
-        return self.num_samples
-
-
-def collate(batch: list[dict]) -> dict:
-    """Stack numpy fields into tensors; strings stay lists."""
-    import torch
-
-    out = {}
-    for k in batch[0]:
-        v = [b[k] for b in batch]
-        if isinstance(v[0], str):
-            out[k] = v
-        else:
-            out[k] = torch.as_tensor(np.stack([np.asarray(x) for x in v]))
-    return out
-
-
-def make_loader(dataset: StoreDataset, batch_size: int, workers: int = 0, seed: int = 0, start: int = 0,
-                num_samples: int | None = None, shuffle: bool = True):
-    """A DataLoader over ``dataset``: mixture sampling with camera shuffling (``shuffle``) or the
-    deterministic evaluation order (0, 1, 2, ... of ``num_samples``)."""
-    import torch
-    from torch.utils.data import DataLoader
-
-    if shuffle:
-        sampler = MixtureSampler(dataset, seed=seed, start=start, num_samples=num_samples)
-    else:
-        n = len(dataset) if num_samples is None else min(num_samples, len(dataset))
-        sampler = range(n)
-    kw = {}
-    if workers > 0:
-        kw = dict(persistent_workers=True, prefetch_factor=4)
-    return DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=workers, collate_fn=collate,
-                      pin_memory=torch.cuda.is_available(), **kw)

@@ -28,9 +28,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 import torch.nn as nn
-from torch.nn import functional
+from torch.nn.functional import adaptive_avg_pool2d
 
-ACTION_DIM = 10
+from ..targets import GRIPPER, ROTATION, TARGET_DIM, TRANSLATION
 
 
 @dataclass
@@ -146,22 +146,23 @@ class Policy(nn.Module):
         self.type_emb = nn.Parameter(torch.zeros(3, d))  # image, text, state tokens
         enc_layer = nn.TransformerEncoderLayer(d, c.heads, 4 * d, dropout=0.0, batch_first=True, norm_first=True)
         self.context = nn.TransformerEncoder(enc_layer, c.context_layers, enable_nested_tensor=False)
-        self.act_in = nn.Linear(ACTION_DIM, d)
+        self.act_in = nn.Linear(TARGET_DIM, d)
         self.act_pos = nn.Parameter(torch.randn(H, d) * 0.02)
         self.act_pe = mlp(3, d, d)
         self.time = mlp(d, d, 2 * d)
         dec_layer = nn.TransformerDecoderLayer(d, c.heads, 4 * d, dropout=0.0, batch_first=True, norm_first=True)
         self.head = nn.TransformerDecoder(dec_layer, c.head_layers)
-        self.out = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, ACTION_DIM))
-        self.register_buffer("mean", torch.zeros(H, ACTION_DIM) if mean is None else torch.as_tensor(mean, dtype=torch.float32))
-        self.register_buffer("std", torch.ones(H, ACTION_DIM) if std is None else torch.as_tensor(std, dtype=torch.float32))
+        self.out = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, TARGET_DIM))
+        self.register_buffer("mean", torch.zeros(H, TARGET_DIM) if mean is None else torch.as_tensor(mean, dtype=torch.float32))
+        self.register_buffer("std", torch.ones(H, TARGET_DIM) if std is None else torch.as_tensor(std, dtype=torch.float32))
         from diffusers import DDIMScheduler, DDPMScheduler
 
         sched = dict(num_train_timesteps=c.diffusion_train_steps, beta_schedule="squaredcos_cap_v2",
                      prediction_type="epsilon", clip_sample=False)
         self.train_scheduler = DDPMScheduler(**sched)
         self.infer_scheduler = DDIMScheduler(**sched)
-        w = torch.tensor([c.loss_weights[0]] * 3 + [c.loss_weights[1]] * 6 + [c.loss_weights[2]])
+        w = torch.empty(TARGET_DIM)
+        w[TRANSLATION], w[ROTATION], w[GRIPPER] = c.loss_weights
         self.register_buffer("loss_w", w / w.mean())
 
     # ------------------------------------------------------------------ conditioning
@@ -177,8 +178,8 @@ class Policy(nn.Module):
         x = torch.cat([x * m, xy * m], dim=1)
         f = self.proj(self.encoder(x))  # (BN,d,s,s)
         s = f.shape[-1]
-        xy_tok = functional.adaptive_avg_pool2d(xy, s)
-        m_tok = functional.adaptive_avg_pool2d(m, s)
+        xy_tok = adaptive_avg_pool2d(xy, s)
+        m_tok = adaptive_avg_pool2d(m, s)
         tok = f.flatten(2).transpose(1, 2) + self.pix_pe(xy_tok.flatten(2).transpose(1, 2))  # (BN,s*s,d)
         cam = self.cam_pe(pose_features(batch["T_ref_cam"].to(dev).float()))  # (B,N,d)
         tok = tok.reshape(B, N, s * s, -1) + cam[:, :, None] + self.type_emb[0]
@@ -195,7 +196,7 @@ class Policy(nn.Module):
         "actions as positional embedding"; only for the camera-relative 'ours' space)."""
         y = y_norm * self.std + self.mean
         ee = batch["T_ref_ee"].to(y.device).float()[:, :3, 3].repeat_interleave(reps, 0)
-        p = ee[:, None] + y[..., :3]
+        p = ee[:, None] + y[..., TRANSLATION]
         z = p[..., 2:3].clamp(min=0.05)
         return self.act_pe(torch.cat([p[..., :2] / z, torch.log(z)], dim=-1))
 
@@ -237,7 +238,7 @@ class Policy(nn.Module):
         B = ctx.shape[0]
         sched = self.infer_scheduler
         sched.set_timesteps(steps or self.config.diffusion_inference_steps)
-        y = torch.randn((B, self.config.horizon, ACTION_DIM), generator=generator, device="cpu").to(dev)
+        y = torch.randn((B, self.config.horizon, TARGET_DIM), generator=generator, device="cpu").to(dev)
         for t in sched.timesteps:
             eps = self.denoise(y, t.expand(B).to(dev), ctx, pad, batch)
             y = sched.step(eps.float(), t, y).prev_sample

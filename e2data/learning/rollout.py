@@ -1,11 +1,11 @@
 """Closed-loop evaluation in Meta-world: observe, predict a target chunk, decode it to base-frame poses,
 execute the first steps as Meta-world actions, repeat.
 
-Decoding: the action space's decoder (``geometry.ACTION_SPACES``; for 'ours' the paper's D_r) maps the
-predicted (H,10) chunk, the reference camera pose and the EE pose to future ``T_base_ee*`` poses.
-Execution of a future pose: ``a[:3] = (p* - p_now) / action_scale`` (0.01 m) clipped to [-1, 1], with
-p_now the measured ``tcp_center``; ``a[3] = 1 - 2 * openness*`` (+1 close, -1 open), the inverse of how
-the converter stores the commanded openness.
+Decoding: ``targets.decode`` (the action space's decoder; for 'ours' the paper's D_r) maps the predicted
+(H,10) chunk, the reference camera pose and the EE pose to future ``T_base_ee*`` poses and openness.
+Execution of a future pose: ``sim.metaworld.action_towards`` (``a[:3] = (p* - p_now) / action_scale``
+clipped to [-1, 1], with p_now the measured ``tcp_center``; ``a[3]`` the grip effort of the openness, the
+inverse of how the converter stores the commanded openness).
 
 Embodiment changes (the paper's group G): a base-frame change ``g_b = T_b'_b`` (``base_shift`` metres,
 ``base_rotate`` degrees, scipy 'xyz' extrinsic) and an EE-frame redefinition ``g_e = T_e_e'``
@@ -23,9 +23,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.data import default_collate
 
-from .. import geometry
-from .dataset import DataConfig, build_observation, collate
+from .. import geometry, targets
+from .dataset import DataConfig
+from .observation import build_observation
 from .train import load_checkpoint, policy_from_checkpoint
 
 
@@ -76,12 +78,12 @@ class PolicyRunner:
         self.camera_sizes = {k: tuple(v) for k, v in ck.get("camera_sizes", {}).items()}
         self.action_space = self.data.action_space
 
-    def act(self, obs, language: str, embodiment: Embodiment = Embodiment(), generator=None, step: int | None = None):
+    def act(self, obs, language: str, embodiment: Embodiment = Embodiment(), generator=None):
         """``obs``: ``e2data.sim.metaworld.Observation`` (base frame). Returns (H,4,4) T_base_ee* in the
         original base/EE frames, (H,) openness and the raw (H,10) prediction."""
         o = policy_view(obs, self.cameras, embodiment, self.data.image_size, self.data.max_cameras)
         keys = ("images", "image_mask", "camera_mask", "K", "T_ref_cam", "T_ref_ee", "gripper")
-        batch = collate([{**{k: o[k] for k in keys}, "language": language}])
+        batch = default_collate([{**{k: o[k] for k in keys}, "language": language}])
         y = self.policy.predict(batch, generator)[0].cpu().numpy().astype(np.float64)
         fut, grip = decode_chunk(y, o, self.action_space, embodiment)
         return fut, grip, y
@@ -100,15 +102,8 @@ def decode_chunk(y: np.ndarray, view: dict, action_space: str, embodiment: Embod
 
     Decodes with the poses the policy saw (``view['T_base_ref']``, ``view['ee_pose']``, both after the
     embodiment change) and maps the result back to the original base and EE definitions."""
-    decode = geometry.ACTION_SPACES[action_space][1]
-    fut = embodiment.ee_back(decode(view["T_base_ref"], view["ee_pose"], np.asarray(y, np.float64)[:, :9]))
-    return fut, geometry.gripper_from_target(np.clip(np.asarray(y)[:, 9], -1.0, 1.0))
-
-
-def metaworld_action(target_pose: np.ndarray, openness: float, current_pose: np.ndarray, action_scale: float) -> np.ndarray:
-    """Meta-world action (4,) that moves the EE from ``current_pose`` towards ``target_pose`` (base frame)."""
-    xyz = np.clip((target_pose[:3, 3] - current_pose[:3, 3]) / action_scale, -1.0, 1.0)
-    return np.concatenate([xyz, [np.clip(1.0 - 2.0 * float(openness), -1.0, 1.0)]])
+    poses, openness = targets.decode(y, view["T_base_ref"], view["ee_pose"], action_space)
+    return embodiment.ee_back(poses), openness
 
 
 @dataclass
@@ -159,9 +154,11 @@ def _draw(frame_rgb: dict, obs, cams, future: np.ndarray | None, scale: int) -> 
 
 def run_episode(sim, actor, idx: int, language: str, *, max_steps: int, execute: int, embodiment: Embodiment,
                 seed: int = 0, record: bool = False, stop_on_success: bool = True):
-    """One closed-loop episode. ``actor.act(obs, language, embodiment, generator, step)`` -> (poses (H,4,4)
+    """One closed-loop episode. ``actor.act(obs, language, embodiment, generator)`` -> (poses (H,4,4)
     base frame, openness (H,), raw prediction); its first ``execute`` poses are executed, then it is asked again.
     Returns (EpisodeResult, video frames or None)."""
+    from ..sim.metaworld import action_towards
+
     obs_vec = sim.reset(idx)
     gen = torch.Generator().manual_seed(seed * 1_000_003 + idx)
     queue: list[tuple[np.ndarray, float]] = []
@@ -176,13 +173,13 @@ def run_episode(sim, actor, idx: int, language: str, *, max_steps: int, execute:
         else:
             ee_now = sim.ee_pose()
         if not queue:
-            fut, grip, _ = actor.act(obs, language, embodiment, gen, step=steps - 1)
+            fut, grip, _ = actor.act(obs, language, embodiment, gen)
             plan = fut
             queue = [(fut[k], float(grip[k])) for k in range(min(execute, len(fut)))]
         if record:
             frames.append(_draw(obs.rgb, obs, list(obs.rgb), plan, scale))
         target, g = queue.pop(0)
-        obs_vec, info = sim.step(metaworld_action(target, g, ee_now, sim.action_scale))
+        obs_vec, info = sim.step(action_towards(target, g, ee_now, sim.action_scale))
         if info.get("success") and first is None:
             first = steps
             if stop_on_success:
@@ -203,9 +200,10 @@ def write_video(frames: list[np.ndarray], path: Path, fps: int = 20) -> str:
 def evaluate_metaworld(checkpoint, task: str, episodes: int = 20, *, seed: int = 1, start: int = 0, max_steps: int = 200,
                        execute: int = 8, embodiment: Embodiment = Embodiment(), out: str | None = None, videos: int = 2,
                        device: str = "cpu", size: int | None = None, cameras: list[str] | None = None,
-                       instruction: str | None = None, progress: bool = False, runner: PolicyRunner | None = None) -> EvalResult:
+                       instruction: str | None = None, progress=None, runner: PolicyRunner | None = None) -> EvalResult:
     """Run ``episodes`` closed-loop episodes of ``task`` (episode idx = start..start+episodes-1 of the
-    simulator seeded with ``seed``: seed 0 reproduces the default training variations, others are unseen)."""
+    simulator seeded with ``seed``: seed 0 reproduces the default training variations, others are unseen).
+    ``progress(advance, description, total=None)`` is called once before the first episode and after each."""
     from ..sim.metaworld import MetaworldSim, instruction as task_instruction
 
     runner = runner or PolicyRunner(checkpoint, device, cameras)
@@ -215,27 +213,18 @@ def evaluate_metaworld(checkpoint, task: str, episodes: int = 20, *, seed: int =
     lang = instruction if instruction is not None else task_instruction(task)
     result = EvalResult(task=task, embodiment=embodiment.describe())
     t0 = time.time()
-    bar = None
     if progress:
-        from ..commands.common import progress_bar
-
-        bar = progress_bar()
-        bar.start()
-        bar_task = bar.add_task(f"eval {task}", total=episodes)
-    try:
-        with MetaworldSim(task, cameras=runner.cameras, size=size, seed=seed) as sim:
-            for n in range(episodes):
-                idx = start + n
-                rec = out is not None and n < videos
-                ep, frames = run_episode(sim, runner, idx, lang, max_steps=max_steps, execute=execute,
-                                         embodiment=embodiment, seed=seed, record=rec)
-                if rec and frames:
-                    ep.video = write_video(frames, Path(out) / f"episode_{idx:04d}.mp4")
-                result.episodes.append(ep)
-                if bar is not None:
-                    bar.update(bar_task, advance=1, description=f"eval {task}  success {result.success_rate:.0%}")
-    finally:
-        if bar is not None:
-            bar.stop()
+        progress(0, f"eval {task}", total=episodes)
+    with MetaworldSim(task, cameras=runner.cameras, size=size, seed=seed) as sim:
+        for n in range(episodes):
+            idx = start + n
+            rec = out is not None and n < videos
+            ep, frames = run_episode(sim, runner, idx, lang, max_steps=max_steps, execute=execute,
+                                     embodiment=embodiment, seed=seed, record=rec)
+            if rec and frames:
+                ep.video = write_video(frames, Path(out) / f"episode_{idx:04d}.mp4")
+            result.episodes.append(ep)
+            if progress:
+                progress(1, f"eval {task}  success {result.success_rate:.0%}")
     result.seconds = time.time() - t0
     return result

@@ -18,10 +18,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.data import default_collate
 
 from ..errors import E2DataError
-from .dataset import DataConfig, StoreDataset, make_loader
+from .dataset import DataConfig, StoreDataset
 from .policy import Policy, PolicyConfig, load_encoder_weights
+from .sampling import MixtureSampler, make_loader
 
 CHECKPOINT = "last.pt"
 FORMAT = "e2data-policy/1"
@@ -85,8 +87,6 @@ def autocast_dtype(device: torch.device, precision: str):
 def target_statistics(ds: StoreDataset, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Per-(step, dimension) mean and std of targets over up to n training draws (std floored at 1e-2
     so constant dimensions, e.g. a fixed gripper orientation, are not blown up)."""
-    from .dataset import MixtureSampler
-
     ys = [ds.target_only(i, s) for i, s in MixtureSampler(ds, seed=seed + 12345, num_samples=min(n, max(len(ds), 1) * 4))]
     y = np.stack(ys).astype(np.float64)
     return y.mean(0).astype(np.float32), np.maximum(y.std(0), 1e-2).astype(np.float32)
@@ -142,9 +142,10 @@ class _Metrics:
 
 
 def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: bool = False,
-          progress: bool = True) -> TrainResult:
+          progress=None) -> TrainResult:
     """Train (or resume) a policy into ``cfg.out``. ``policy_cfg.horizon/image_size/max_cameras/action_space``
-    are taken from ``data``."""
+    are taken from ``data``. ``progress(advance, description, total=None)`` (like ``run_conversion``'s) is
+    called once with the steps already done and the total, then after every step."""
     out = Path(cfg.out)
     ck = None
     if resume:
@@ -211,9 +212,7 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
         n = len(val_ds)
         stride = max(1, n // max(1, cfg.batch_size * cfg.val_batches))
         idx = list(range(0, n, stride))[: cfg.batch_size * cfg.val_batches]
-        from .dataset import collate
-
-        val_batches = [collate([val_ds[i] for i in idx[j:j + cfg.batch_size]]) for j in range(0, len(idx), cfg.batch_size)]
+        val_batches = [default_collate([val_ds[i] for i in idx[j:j + cfg.batch_size]]) for j in range(0, len(idx), cfg.batch_size)]
 
     def validate(step: int) -> float | None:
         if not val_batches:
@@ -233,13 +232,9 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
     policy.train()
     t0, last_t, last_step = time.time(), time.time(), start
     history, loss_acc, n_acc, loss_val, done = [], 0.0, 0, None, start
-    bar = None
     if progress:
-        from ..commands.common import progress_bar
-
-        bar = progress_bar()
-        bar.start()
-        task = bar.add_task("training", total=cfg.steps, completed=start)
+        progress(start, "training", total=cfg.steps)
+    description = "training"
     try:
         for step in range(start + 1, cfg.steps + 1):
             batch = next(it)
@@ -269,12 +264,11 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
                     row["val_loss"] = "" if loss_val is None else f"{loss_val:.6f}"
                 metrics.write(row)
                 history.append(row)
-                if bar is not None:
-                    v = "" if loss_val is None else f" val {loss_val:.4f}"
-                    bar.update(task, completed=step, description=f"training  loss {loss_acc / n_acc:.4f}{v}")
+                v = "" if loss_val is None else f" val {loss_val:.4f}"
+                description = f"training  loss {loss_acc / n_acc:.4f}{v}"
                 last_t, last_step, loss_acc, n_acc = now, step, 0.0, 0
-            elif bar is not None:
-                bar.update(task, completed=step)
+            if progress:
+                progress(1, description)
             if step % cfg.checkpoint_every == 0 or step == cfg.steps:
                 checkpoint(step)
     except KeyboardInterrupt:
@@ -282,8 +276,6 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
             checkpoint(done)  # the last completed step: --resume continues from here
         raise
     finally:
-        if bar is not None:
-            bar.stop()
         del it, loader
     final = float(history[-1]["loss"]) if history else float("nan")
     return TrainResult(out=str(out), step=cfg.steps, loss=final, val_loss=loss_val, seconds=time.time() - t0, history=history)

@@ -1,6 +1,7 @@
 """Meta-world 3.x in MuJoCo: one task, its cameras and the observation conventions of the store.
 
-Conventions (facts: shared/reference/sources.md, section Meta-World), converted here once:
+Conventions (from Meta-world 3.x's source: ``SawyerXYZEnv``, ``xyz_base.xml``, ``metaworld.policies``),
+converted here once:
 * MuJoCo cameras look along -z with y up: ``T_base_cam`` = ``[cam_xmat | cam_xpos] @ diag(1,-1,-1,1)``
   (OpenCV axes), read at every observation (tracking cameras move with the hand).
 * K from ``cam_fovy`` (vertical, degrees) at the render size; images come from ``mujoco.Renderer``,
@@ -9,7 +10,9 @@ Conventions (facts: shared/reference/sources.md, section Meta-World), converted 
   ``hand`` body. The base frame is the MuJoCo world.
 * Gripper openness measured = obs[3] (finger distance / 0.1) clipped to [0, 1] (0 closed, 1 open).
 * Actions (4,) in [-1, 1]: xyz = mocap displacement / ``action_scale`` (0.01 m), a[3] = grip effort
-  (+1 close, -1 open). The hand orientation is fixed by the mocap weld.
+  (+1 close, -1 open). The hand orientation is fixed by the mocap weld. The store records the commanded
+  openness ``(1 - a[3]) / 2`` (``openness_from_effort``); a policy's openness is executed as
+  ``a[3] = 1 - 2 * openness`` (``effort_from_openness``, its inverse) by ``action_towards``.
 * Episode ``idx`` of a simulator with seed ``s`` uses task variation ``idx % 50`` of ``MT1(task, seed=s)``
   and ``reset(seed=s * 100003 + idx)``: the same idx always gives the same initial state.
 """
@@ -76,6 +79,23 @@ def check_tasks(tasks) -> None:
     unknown = [t for t in tasks if t not in ENV_POLICY_MAP]
     if unknown:
         raise E2DataError(f"unknown Meta-world task {unknown[0]!r}; known tasks: {', '.join(sorted(ENV_POLICY_MAP))}")
+
+
+def openness_from_effort(effort: float) -> float:
+    """Grip effort a[3] (+1 close, -1 open) -> commanded openness in [0 closed, 1 open]."""
+    return float(np.clip((1.0 - float(effort)) / 2.0, 0.0, 1.0))
+
+
+def effort_from_openness(openness: float) -> float:
+    """Openness in [0 closed, 1 open] -> grip effort a[3] in [-1, 1] (the inverse of ``openness_from_effort``)."""
+    return float(np.clip(1.0 - 2.0 * float(openness), -1.0, 1.0))
+
+
+def action_towards(target_pose: np.ndarray, openness: float, current_pose: np.ndarray, action_scale: float) -> np.ndarray:
+    """Meta-world action (4,) that moves the EE from ``current_pose`` towards ``target_pose`` (T_base_ee,
+    metres): ``(p* - p_now) / action_scale`` clipped to [-1, 1], then the grip effort of ``openness``."""
+    xyz = np.clip((target_pose[:3, 3] - current_pose[:3, 3]) / action_scale, -1.0, 1.0)
+    return np.concatenate([xyz, [effort_from_openness(openness)]])
 
 
 @dataclass

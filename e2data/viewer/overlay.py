@@ -4,7 +4,7 @@ Pixel convention: OpenCV's, as everywhere in e2data (pixel centres at integer co
 [-0.5, W-0.5] x [-0.5, H-0.5]). rerun puts pixel centres at +0.5; ``recording`` shifts once when logging.
 
 The future positions are **decoded from the stored targets** with the paper's decoder D_r
-(``geometry.decode(T_base_cam(t), T_base_ee(t), y)``), not read from the future poses, so the picture shows
+(``targets.decode(y, T_base_cam(t), T_base_ee(t))``), not read from the future poses, so the picture shows
 what a policy is trained on: a target computed with a wrong camera rotation, a stale target array or a wrong
 stride lands visibly away from where the gripper goes. The current end-effector is the measured pose.
 """
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .. import geometry
+from .. import geometry, targets
 from ..errors import E2DataError
 
 EE_COLOR = (255, 0, 255)        # RGB; unique to the end-effector marker (drawn without anti-aliasing)
@@ -103,18 +103,16 @@ def camera_overlay(ep, cam, steps=None) -> CameraOverlay:
     """Project the measured end-effector and the D_r-decoded stored targets of ``cam`` at ``steps``."""
     T = len(ep)
     steps = np.arange(T) if steps is None else np.asarray(steps, dtype=np.int64)
-    K, P, E = cam.K[steps], cam.pose[steps], ep.ee_pose[steps]
-    y = np.asarray(cam.targets[steps], dtype=np.float64)  # (n,H,10)
-    fut = geometry.decode(P[:, None], E[:, None], y[..., :9])     # (n,H,4,4) T_base_ee*
-    tgt_pos = fut[..., :3, 3]
-    P_inv = geometry.inv(P)
-    ee_cam = geometry.transform_points(P_inv, E[:, :3, 3])
-    tgt_cam = geometry.transform_points(P_inv[:, None], tgt_pos)
-    ee_uv, ee_z = geometry.project(K, P, E[:, :3, 3])
-    tgt_uv, tgt_z = geometry.project(K[:, None], P[:, None], tgt_pos)
+    K, cam_pose, ee = cam.K[steps], cam.pose[steps], ep.ee_pose[steps]
+    future, openness = targets.decode(cam.targets[steps], cam_pose, ee)  # (n,H,4,4) T_base_ee*, (n,H)
+    tgt_pos = future[..., :3, 3]
+    cam_from_base = geometry.inv(cam_pose)
+    ee_cam = geometry.transform_points(cam_from_base, ee[:, :3, 3])
+    tgt_cam = geometry.transform_points(cam_from_base[:, None], tgt_pos)
+    ee_uv, ee_z = geometry.project(K, cam_pose, ee[:, :3, 3])
+    tgt_uv, tgt_z = geometry.project(K[:, None], cam_pose[:, None], tgt_pos)
     return CameraOverlay(cam.name, int(cam.width), int(cam.height), steps, ee_uv, ee_z, ee_cam, tgt_pos, tgt_uv,
-                         tgt_z, tgt_cam, np.asarray(ep.targets_mask[steps], dtype=bool),
-                         np.clip(geometry.gripper_from_target(y[..., 9]), 0.0, 1.0))
+                         tgt_z, tgt_cam, np.asarray(ep.targets_mask[steps], dtype=bool), openness)
 
 
 def openness_colors(openness: np.ndarray) -> np.ndarray:

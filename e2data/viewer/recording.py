@@ -24,6 +24,7 @@ from collections import Counter
 import numpy as np
 import rerun as rr
 
+from .. import targets
 from ..errors import E2DataError
 from ..validate import step_flags, validate_episode
 from . import paths
@@ -35,7 +36,6 @@ CMD_AXIS_LENGTH = 0.03   # m, commanded end-effector axes
 TRAIL = 100              # steps of past trajectory drawn at each step (the full path is drawn faintly)
 OK_COLOR = 0x4CAF50FF
 FAIL_COLOR = 0xEF5350FF
-TARGET_COMPONENTS = ["tx", "ty", "tz", "r00", "r01", "r02", "r10", "r11", "r12", "gripper"]
 
 
 def rerun_K(K: np.ndarray) -> np.ndarray:
@@ -98,8 +98,8 @@ def log_episode(rec: rr.RecordingStream, ep, cameras=None, every: int = 1, trail
     idx = _idx(steps, ts)
     E = np.asarray(ep.ee_pose, dtype=np.float64)
     pos = E[:, :3, 3]
-    spec = ep.target_spec
-    H, stride = int(spec.get("horizon", 32)), int(spec.get("stride", 1))
+    spec = targets.TargetSpec.from_attrs(ep.target_spec)
+    H, stride = spec.horizon, spec.stride
 
     flags = {k: v for k, v in step_flags(ep).items() if ":" not in k or k.split(":")[0] in cams}
     rec.log(paths.INFO, rr.TextDocument(_episode_markdown(ep, cams, flags, every), media_type=rr.MediaType.MARKDOWN), static=True)
@@ -211,9 +211,10 @@ def _log_camera(rec, ep, cam, steps, idx, pos) -> None:
 
     # the stored target components at the end of the horizon (k = H)
     y = np.asarray(cam.targets[steps][:, -1], dtype=np.float64)
-    _series(rec, paths.targets_plot(cam.name, "translation"), idx, y[:, :3], TARGET_COMPONENTS[:3])
-    _series(rec, paths.targets_plot(cam.name, "rotation"), idx, y[:, 3:9], TARGET_COMPONENTS[3:9])
-    _series(rec, paths.targets_plot(cam.name, "gripper"), idx, y[:, 9:], ["gripper target"])
+    names = list(targets.COMPONENTS)
+    _series(rec, paths.targets_plot(cam.name, "translation"), idx, y[:, targets.TRANSLATION], names[targets.TRANSLATION])
+    _series(rec, paths.targets_plot(cam.name, "rotation"), idx, y[:, targets.ROTATION], names[targets.ROTATION])
+    _series(rec, paths.targets_plot(cam.name, "gripper"), idx, y[:, targets.GRIPPER], ["gripper target"])
 
 
 def _log_checks(rec, flags: dict[str, np.ndarray], ts: np.ndarray) -> None:

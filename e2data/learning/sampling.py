@@ -1,0 +1,81 @@
+"""Drawing training samples: the mixture stream of ``(index, sample_seed)`` pairs and the DataLoader.
+
+``MixtureSampler`` chooses the store with the mixture weights and the step uniformly within it; the
+sample seed drives camera shuffling (the reference camera is random per sample) and prompt choice in
+``StoreDataset.__getitem__``. ``make_loader`` batches with torch's ``default_collate`` (arrays -> stacked
+tensors, strings -> lists).
+"""
+
+from __future__ import annotations
+
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from ..errors import E2DataError
+from .dataset import StoreDataset
+
+
+class MixtureSampler:
+    """Infinite (or ``num_samples``-long) deterministic stream of ``(index, sample_seed)`` pairs.
+
+    Each draw picks store d with probability w_d / sum(w) (the paper's DROID : ManiSkill : Meta-world =
+    10 : 1 : 1 mixing), then a step uniformly among that store's samples. Draw n depends only on
+    (seed, n), so ``start=n`` resumes the stream exactly.
+    """
+
+    BLOCK = 4096
+
+    def __init__(self, dataset: StoreDataset, seed: int = 0, start: int = 0, num_samples: int | None = None,
+                 weights: Sequence[float] | None = None):
+        self.ranges = [r for r in dataset.store_ranges]
+        w = np.array(weights if weights is not None else (dataset.config.weights or [1.0] * len(self.ranges)), dtype=np.float64)
+        w = np.where(np.array([b > a for a, b in self.ranges]), w, 0.0)
+        if w.sum() <= 0:
+            raise E2DataError("the mixture has no samples: every store with a positive weight is empty in this split")
+        self.p = w / w.sum()
+        self.seed, self.start, self.num_samples = int(seed), int(start), num_samples
+
+    def _block(self, b: int) -> tuple[np.ndarray, np.ndarray]:
+        rng = np.random.default_rng([self.seed, 7, b])
+        d = rng.choice(len(self.p), size=self.BLOCK, p=self.p)
+        lo = np.array([self.ranges[k][0] for k in d])
+        hi = np.array([self.ranges[k][1] for k in d])
+        idx = lo + (rng.random(self.BLOCK) * (hi - lo)).astype(np.int64)
+        return np.minimum(idx, hi - 1), d
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        n = self.start
+        stop = None if self.num_samples is None else self.start + self.num_samples
+        while stop is None or n < stop:
+            b, off = divmod(n, self.BLOCK)
+            idx, _ = self._block(b)
+            for j in range(off, self.BLOCK):
+                if stop is not None and n >= stop:
+                    return
+                yield int(idx[j]), n
+                n += 1
+
+    def __len__(self) -> int:
+        if self.num_samples is None:
+            raise TypeError("infinite sampler")
+        return self.num_samples
+
+
+def make_loader(dataset: StoreDataset, batch_size: int, workers: int = 0, seed: int = 0, start: int = 0,
+                num_samples: int | None = None, shuffle: bool = True):
+    """A DataLoader over ``dataset``: mixture sampling with camera shuffling (``shuffle``) or the
+    deterministic evaluation order (0, 1, 2, ... of ``num_samples``)."""
+    import torch
+    from torch.utils.data import DataLoader
+
+    if shuffle:
+        sampler = MixtureSampler(dataset, seed=seed, start=start, num_samples=num_samples)
+    else:
+        n = len(dataset) if num_samples is None else min(num_samples, len(dataset))
+        sampler = range(n)
+    kw = {}
+    if workers > 0:
+        kw = dict(persistent_workers=True, prefetch_factor=4)
+    return DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=workers,
+                      pin_memory=torch.cuda.is_available(), **kw)
