@@ -55,7 +55,8 @@ def main() -> None:
     from e2data.learning.dataset import DataConfig
     from e2data.learning.policy import PolicyConfig
     from e2data.learning.rollout import Embodiment, PolicyRunner, evaluate_metaworld
-    from e2data.learning.train import CHECKPOINT, TrainConfig, load_checkpoint, train
+    from e2data.learning.checkpoint import CHECKPOINT, load_checkpoint
+    from e2data.learning.train import TrainConfig, train
     from e2data.pipeline import run_conversion
 
     torch.set_num_threads(args.threads)
@@ -85,12 +86,10 @@ def main() -> None:
         cfg = TrainConfig(out=str(run), steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup=100,
                           threads=args.threads, workers=args.workers, val_every=250, checkpoint_every=250)
         if sys.stderr.isatty():
-            from e2data.commands.common import progress_bar
+            from e2data.commands.common import progress_callback
 
-            with progress_bar() as bar:
-                task = bar.add_task("training", total=None)
-                r = train(data, pol, cfg, resume=resume, progress=lambda advance, description, total=None: bar.update(
-                    task, advance=advance, description=description, **({"total": total} if total is not None else {})))
+            with progress_callback("training") as progress:
+                r = train(data, pol, cfg, resume=resume, progress=progress)
         else:
             r = train(data, pol, cfg, resume=resume)
         print(f"[train] {r.step} steps, loss {r.loss:.4f}, val loss {r.val_loss}", flush=True)

@@ -187,7 +187,7 @@ def trained_run(metaworld_store, tmp_path_factory):
 
 
 def test_training_reduces_loss_and_resume_continues_exactly(trained_run, metaworld_store, tmp_path):
-    from e2data.learning.train import load_checkpoint
+    from e2data.learning.checkpoint import load_checkpoint
 
     rows = _metrics(trained_run)
     assert [int(r["step"]) for r in rows][-1] == 30
@@ -302,8 +302,50 @@ def test_replayed_targets_succeed_in_closed_loop_and_only_ours_survives_a_new_ba
     assert res[("be", True)][0] and not res[("be", False)][0]
 
 
+class _Payload:
+    """Unpickling this opens ``path`` for writing, creating it (what a hostile checkpoint could do instead)."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def test_a_crafted_checkpoint_is_refused_before_its_payload_runs(metaworld_store, tmp_path):
+    """eval --checkpoint, train --encoder-checkpoint and train --resume read checkpoints with
+    torch.load(weights_only=True): a pickle payload never runs and the user gets one line."""
+    from e2data.errors import E2DataError
+    from e2data.learning.checkpoint import CHECKPOINT, FORMAT
+    from e2data.learning.rollout import PolicyRunner
+
+    probe = tmp_path / "probe-ran"  # the payload is live: an unsafe load runs it
+    torch.save({"x": _Payload(probe)}, tmp_path / "probe.pt")
+    torch.load(tmp_path / "probe.pt", weights_only=False)
+    assert probe.exists()
+
+    marker = tmp_path / "payload-ran"
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": FORMAT, "model": {}, "x": _Payload(marker)}, evil)
+    run = tmp_path / "run"
+    run.mkdir()
+    torch.save({"format": FORMAT, "step": 1, "x": _Payload(marker)}, run / CHECKPOINT)
+    store = ["--store", str(metaworld_store), "--cameras", ",".join(CAMS), "--val-fraction", "0"]
+    attempts = [["eval", "metaworld", "--checkpoint", str(evil), "--task", "reach-v3", "--episodes", "1"],
+                ["train", *store, "--out", str(tmp_path / "ft"), "--encoder-checkpoint", str(evil), "--steps", "1"] + TINY,
+                ["train", *store, "--out", str(run), "--resume", "--steps", "5"]]
+    for args in attempts:
+        r = CliRunner().invoke(app, args)
+        assert r.exit_code == 1, (args, r.output)
+        assert "refused" in r.output and "Traceback" not in r.output and len(r.output.strip().splitlines()) == 1, r.output
+        assert not marker.exists(), args
+    with pytest.raises(E2DataError, match="refused"):
+        PolicyRunner(evil)
+    assert not marker.exists() and not (tmp_path / "ft" / CHECKPOINT).exists()
+
+
 def test_encoder_checkpoint_initialises_and_freezes_the_image_encoder(trained_run, metaworld_store, tmp_path):
-    from e2data.learning.train import load_checkpoint
+    from e2data.learning.checkpoint import load_checkpoint
 
     run = tmp_path / "ft"
     r = CliRunner().invoke(app, ["train", "--store", str(metaworld_store), "--out", str(run), "--steps", "2",

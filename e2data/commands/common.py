@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from typing import Annotated, Optional
 
@@ -42,6 +43,27 @@ def progress_bar():
 
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                     TimeRemainingColumn(), console=console, transient=False)
+
+
+@contextlib.contextmanager
+def progress_callback(description: str):
+    """A ``progress(advance, description, total=None)`` callback (what ``run_conversion``, ``train`` and
+    ``evaluate_metaworld`` take) drawing a bar on stderr. The bar appears at the first call, so an error
+    raised before the work starts stays one line."""
+    bar = progress_bar()
+    task = None
+
+    def progress(advance, text, total=None):
+        nonlocal task
+        if task is None:
+            bar.start()
+            task = bar.add_task(description, total=None)
+        bar.update(task, advance=advance, description=text, **({"total": total} if total is not None else {}))
+
+    try:
+        yield progress
+    finally:
+        bar.stop()
 
 
 def split_list(text: Optional[str]) -> list[str]:

@@ -6,7 +6,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import out, progress_bar, split_list, user_errors
+from .common import out, progress_callback, split_list, user_errors
 
 EXAMPLE = ("Example: e2data eval metaworld --checkpoint runs/reach --task reach-v3 --episodes 20 "
            "--base-shift 0.3,0,0 --base-rotate 0,0,45 --ee-rotate 0,0,90")
@@ -75,12 +75,7 @@ def metaworld(
     emb = Embodiment(_vec3(base_shift, "--base-shift"), _vec3(base_rotate, "--base-rotate"), _vec3(ee_rotate, "--ee-rotate"))
     ck = Path(checkpoint)
     dest = Path(out_dir) if out_dir else (ck if ck.is_dir() else ck.parent) / f"eval-{task}"
-    with progress_bar() as bar:
-        bar_task = bar.add_task(f"eval {task}", total=None)
-
-        def progress(advance, description, total=None):
-            bar.update(bar_task, advance=advance, description=description, **({"total": total} if total is not None else {}))
-
+    with progress_callback(f"eval {task}") as progress:
         r = evaluate_metaworld(checkpoint, task, episodes, seed=seed, start=start, max_steps=max_steps, execute=execute,
                                embodiment=emb, out=str(dest), videos=videos, device=device, size=size,
                                cameras=split_list(cameras) or None, instruction=instruction, progress=progress)

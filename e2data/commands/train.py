@@ -6,7 +6,7 @@ from typing import Annotated, List, Optional
 
 import typer
 
-from .common import out, progress_bar, split_list, user_errors
+from .common import out, progress_callback, split_list, user_errors
 
 EXAMPLE = ("Example: e2data train --store store.zarr --out runs/reach --steps 3000 --batch-size 32 "
            "--cameras corner,corner2,gripperPOV --action-space ours --workers 2")
@@ -75,12 +75,7 @@ def train(
     cfg = TrainConfig(out=out_dir, steps=steps, batch_size=batch_size, lr=lr, warmup=warmup, device=device,
                       workers=workers, threads=threads, precision=precision, seed=seed, val_every=val_every,
                       checkpoint_every=checkpoint_every, encoder_checkpoint=encoder_checkpoint, freeze_encoder=freeze_encoder)
-    with progress_bar() as bar:
-        task = bar.add_task("training", total=None)
-
-        def progress(advance, description, total=None):
-            bar.update(task, advance=advance, description=description, **({"total": total} if total is not None else {}))
-
+    with progress_callback("training") as progress:
         r = run(data, pol, cfg, resume=resume, progress=progress)
     checkpoint = f"{r.out}/last.pt"
     if as_json:

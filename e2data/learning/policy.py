@@ -243,23 +243,3 @@ class Policy(nn.Module):
             eps = self.denoise(y, t.expand(B).to(dev), ctx, pad, batch)
             y = sched.step(eps.float(), t, y).prev_sample
         return y * self.std + self.mean
-
-
-def load_encoder_weights(policy: Policy, path: str) -> int:
-    """Initialise the image encoder from a local file: a policy checkpoint of ``e2data train`` or a plain
-    state dict of ``ImageEncoder`` (keys with or without the ``encoder.`` prefix). Returns tensors loaded."""
-    from ..errors import E2DataError
-
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=False)
-    except (OSError, RuntimeError) as exc:
-        raise E2DataError(f"--encoder-checkpoint {path}: cannot read a torch file ({exc})") from None
-    sd = obj.get("model", obj) if isinstance(obj, dict) else None
-    if not isinstance(sd, dict):
-        raise E2DataError(f"--encoder-checkpoint {path}: expected a state dict or an e2data checkpoint")
-    enc = {k.removeprefix("encoder."): v for k, v in sd.items() if k.startswith("encoder.") or k.startswith("net.")}
-    try:
-        policy.encoder.load_state_dict(enc, strict=True)
-    except RuntimeError as exc:
-        raise E2DataError(f"--encoder-checkpoint {path}: does not match the image encoder ({str(exc).splitlines()[0]})") from None
-    return len(enc)

@@ -28,7 +28,7 @@ from torch.utils.data import default_collate
 from .. import geometry, targets
 from .dataset import DataConfig
 from .observation import build_observation
-from .train import load_checkpoint, policy_from_checkpoint
+from .checkpoint import load_checkpoint, policy_from_checkpoint
 
 
 @dataclass

@@ -11,7 +11,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -21,12 +20,11 @@ import torch
 from torch.utils.data import default_collate
 
 from ..errors import E2DataError
+from .checkpoint import CHECKPOINT, FORMAT, load_checkpoint, load_encoder_weights, save_checkpoint
 from .dataset import DataConfig, StoreDataset
-from .policy import Policy, PolicyConfig, load_encoder_weights
+from .policy import Policy, PolicyConfig
 from .sampling import MixtureSampler, make_loader
 
-CHECKPOINT = "last.pt"
-FORMAT = "e2data-policy/1"
 METRICS = ["step", "loss", "val_loss", "lr", "samples_per_s", "elapsed_s"]
 
 
@@ -94,34 +92,6 @@ def target_statistics(ds: StoreDataset, n: int, seed: int) -> tuple[np.ndarray, 
 
 def _lr_lambda(warmup: int):
     return lambda step: min(1.0, (step + 1) / max(1, warmup))
-
-
-def _save(path: Path, obj: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
-def load_checkpoint(path: str | os.PathLike) -> dict:
-    """A run directory (its ``last.pt``) or a checkpoint file -> the checkpoint dict."""
-    p = Path(path)
-    if p.is_dir():
-        p = p / CHECKPOINT
-    if not p.is_file():
-        raise E2DataError(f"no checkpoint at {p} (train first: e2data train --out {Path(path)})")
-    try:
-        ck = torch.load(p, map_location="cpu", weights_only=False)
-    except Exception as exc:
-        raise E2DataError(f"{p}: not a readable checkpoint ({exc})") from None
-    if not isinstance(ck, dict) or ck.get("format") != FORMAT:
-        raise E2DataError(f"{p}: not an e2data policy checkpoint (format {ck.get('format') if isinstance(ck, dict) else None!r})")
-    return ck
-
-
-def policy_from_checkpoint(ck: dict, device: str | torch.device = "cpu") -> Policy:
-    pol = Policy(PolicyConfig.from_dict(ck["policy"]), np.asarray(ck["normalisation"]["mean"]), np.asarray(ck["normalisation"]["std"]))
-    pol.load_state_dict(ck["model"])
-    return pol.to(device).eval()
 
 
 class _Metrics:
@@ -204,7 +174,7 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
     metrics = _Metrics(out / "metrics.csv", start if ck is not None else None)
 
     def checkpoint(step: int) -> None:
-        _save(out / CHECKPOINT, {**meta, "step": step, "model": policy.state_dict(), "optimizer": opt.state_dict(),
+        save_checkpoint(out / CHECKPOINT, {**meta, "step": step, "model": policy.state_dict(), "optimizer": opt.state_dict(),
                                  "lr_scheduler": sched.state_dict()})
 
     val_batches = None
