@@ -41,6 +41,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from torch.utils.data import Dataset
 
+from .. import images as imgs
 from .. import targets
 from ..errors import E2DataError
 from .observation import build_observation
@@ -211,7 +212,8 @@ class StoreDataset(Dataset):
         """(store, episode) pairs in this split."""
         return [(e.store, e.episode) for e in self.index.episodes]
 
-    def __getitem__(self, item) -> dict:
+    def _plan(self, item) -> tuple:
+        """(entry, t, cams, rng, index) of a sample index or an (index, sample_seed) pair."""
         if isinstance(item, (tuple, list)):
             i, sample_seed = int(item[0]), int(item[1])
             rng = np.random.default_rng([self.config.seed, sample_seed])
@@ -221,13 +223,36 @@ class StoreDataset(Dataset):
         cams = list(entry.cameras)
         if rng is not None and self.config.shuffle_cameras:
             cams = [cams[j] for j in rng.permutation(len(cams))]
+        return entry, t, cams, rng, i
+
+    def __getitem__(self, item) -> dict:
+        entry, t, cams, rng, i = self._plan(item)
         return self.sample(entry, t, cams, rng, index=i)
 
-    def sample(self, entry: _Episode, t: int, cams: list[str], rng=None, index: int = -1) -> dict:
-        """Build the sample of step ``t`` with cameras ``cams`` (reference = cams[0])."""
+    def __getitems__(self, items: list) -> list[dict]:
+        """A batch (torch's batched fetch): the frames of all its samples are read together, one
+        ``Store.encoded_frames`` call per store (one round of concurrent ranged GETs on object stores)."""
+        plans = [self._plan(item) for item in items]
+        wanted: dict[int, list] = {}
+        for k, (entry, t, cams, _, _) in enumerate(plans):
+            views = self._episode_view(entry.store, entry.episode).cameras
+            wanted.setdefault(entry.store, []).extend((k, views[c], t) for c in cams)
+        encoded: list[list[bytes]] = [[] for _ in plans]
+        for d, frames in wanted.items():
+            for (k, _, _), data in zip(frames, self._open()[d].encoded_frames([(v, t) for _, v, t in frames])):
+                encoded[k].append(data)
+        return [self.sample(entry, t, cams, rng, index=i, encoded=enc)
+                for (entry, t, cams, rng, i), enc in zip(plans, encoded)]
+
+    def sample(self, entry: _Episode, t: int, cams: list[str], rng=None, index: int = -1,
+               encoded: list[bytes] | None = None) -> dict:
+        """Build the sample of step ``t`` with cameras ``cams`` (reference = cams[0]); ``encoded``: their
+        stored frame bytes when already read (``__getitems__``)."""
         ep = self._episode_view(entry.store, entry.episode)
         views = ep.cameras
-        frames = [views[c].frame(t) for c in cams]
+        if encoded is None:
+            encoded = self._open()[entry.store].encoded_frames([(views[c], t) for c in cams])
+        frames = [imgs.decode(b) for b in encoded]
         obs = build_observation(frames, [views[c].K[t] for c in cams], [views[c].pose[t] for c in cams],
                                 ep.ee_pose[t], float(ep.gripper[t]), self.config.image_size, self.config.max_cameras)
         target, mask = self.target(ep, t, cams[0])

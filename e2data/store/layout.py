@@ -37,6 +37,10 @@ def _is_url(path: str) -> bool:
 
 
 def is_store(path: str | os.PathLike) -> bool:
+    if _is_url(path):  # object stores: store/remote.py
+        from .remote import store_state
+
+        return store_state(str(path)) == "store"
     p = Path(path)
     meta = p / "zarr.json"
     if not meta.is_file():
@@ -58,7 +62,15 @@ def _is_bare_group(path: Path) -> bool:
 
 def open_root(path: str | os.PathLike, mode: str = "r") -> zarr.Group:
     """Open an existing store's root group; clear one-line errors for missing or foreign paths."""
-    if not _is_url(path):
+    if _is_url(path):  # object stores: store/remote.py
+        from .remote import store_state
+
+        state = store_state(str(path))
+        if state == "empty":
+            raise E2DataError(f"no store at {path}: nothing is stored there (convert data first, or pass --store)")
+        if state != "store":
+            raise E2DataError(f"{path} is not an e2data store (no zarr.json with e2data attributes)")
+    else:
         p = Path(path)
         if not p.exists():
             raise E2DataError(f"no store at {p}: the path does not exist (convert data first, or pass --store)")
@@ -68,6 +80,10 @@ def open_root(path: str | os.PathLike, mode: str = "r") -> zarr.Group:
         root = zarr.open_group(str(path), mode=mode, zarr_format=3)
     except Exception as exc:  # corrupt metadata, unreachable URL, ...
         raise E2DataError(f"cannot open store {path}: {exc}") from None
+    if _is_url(path):  # object stores: list segments as they are now, not as cached (store/remote.py)
+        from .remote import forget_listings
+
+        forget_listings(root)
     attrs = root.attrs.get(ROOT_ATTR)
     if not attrs or attrs.get("schema") != CURRENT:
         raise E2DataError(f"{path}: unsupported store schema {attrs and attrs.get('schema')!r}, expected {CURRENT!r}")
@@ -78,7 +94,16 @@ def create_or_open(path: str | os.PathLike) -> zarr.Group:
     """Open ``path`` for appending, creating a new store there if it does not exist.
 
     Refuses an existing directory that is not an e2data store, and paths that cannot be written."""
-    if not _is_url(path):
+    if _is_url(path):  # object stores: store/remote.py
+        from .remote import check_bucket, store_state
+
+        check_bucket(str(path))
+        state = store_state(str(path))
+        if state == "foreign":
+            raise E2DataError(f"--out {path} holds objects that are not an e2data store; choose another path")
+        if state == "store":
+            return open_root(path, mode="r+")
+    else:
         p = Path(path)
         if p.exists() and not p.is_dir():
             raise E2DataError(f"--out {p} exists and is a file, not an e2data store directory")

@@ -1,8 +1,8 @@
 """Reading a store: the episode index (store.index), lazy episode views, and a fast single-frame path.
 
 The per-call overhead of zarr (not I/O) dominates single-frame reads, so encoded frames of uncompressed
-local byte arrays are read with one ``os.pread`` at the offset that the zarr metadata implies; any other
-store (URLs, compressed arrays) goes through zarr itself.
+local byte arrays are read with one ``os.pread`` at the offset that the zarr metadata implies, and on object
+stores with one ranged GET (``store/remote.py``); compressed arrays go through zarr itself.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from .. import images as imgs
 from ..errors import E2DataError
 from .index import EpisodeEntry, SegmentInfo, StoreIndex
 from .layout import SEGMENTS, open_root
+from .remote import RangedBytes, RemoteRoot, is_url, read_ranges
 
 DEFAULT_STORE = "store.zarr"
 
@@ -102,12 +103,19 @@ class _Segment:
             fi = self._frame_index[cam] = self.array(f"cameras/{cam}/frame_index")[:]
         return fi
 
-    def frame_bytes(self, cam: str, row: int) -> bytes:
+    def frame_request(self, cam: str, row: int) -> tuple:
+        """(byte reader, offset, length) of the frame at ``row``; object stores read with ranged GETs."""
         b = self._bytes.get(cam)
         if b is None:
-            b = self._bytes[cam] = _ByteArray(self.array(f"cameras/{cam}/frames"), self.store.local_root)
+            arr = self.array(f"cameras/{cam}/frames")
+            ranged = self.store.remote.byte_array(arr) if self.store.remote is not None else None  # store/remote.py
+            b = self._bytes[cam] = ranged or _ByteArray(arr, self.store.local_root)
         off, n = self.frame_index(cam)[row]
-        return b.read(int(off), int(n))
+        return b, int(off), int(n)
+
+    def frame_bytes(self, cam: str, row: int) -> bytes:
+        b, off, n = self.frame_request(cam, row)
+        return b.read(off, n)
 
 
 class CameraView:
@@ -159,6 +167,9 @@ class CameraView:
     def encoded(self, t: int) -> bytes:
         """The stored JPEG/PNG bytes of step t."""
         return self._seg.frame_bytes(self.name, self._a + int(t))
+
+    def frame_request(self, t: int) -> tuple:
+        return self._seg.frame_request(self.name, self._a + int(t))
 
     def frame(self, t: int) -> np.ndarray:
         """(H,W,3) uint8 RGB at step t."""
@@ -252,6 +263,7 @@ class Store:
         self.path = str(path)
         self.root = open_root(self.path, mode="r")
         self.local_root = None if "://" in self.path else Path(self.path)
+        self.remote = RemoteRoot(self.path) if is_url(self.path) else None  # object stores: ranged frame reads
         from .calibrations import load_overlay  # calibration overlay: the version in force, or None
 
         self.calibration_overlay = load_overlay(self.root)
@@ -282,6 +294,14 @@ class Store:
 
     def __getitem__(self, i: int) -> EpisodeView:
         return self.episode(i)
+
+    def encoded_frames(self, frames: list[tuple[CameraView, int]]) -> list[bytes]:
+        """The stored bytes of many ``(camera, step)`` frames; on object stores one batch of concurrent
+        ranged GETs (``remote.read_ranges``), locally one pread each."""
+        requests = [cam.frame_request(t) for cam, t in frames]
+        if requests and all(isinstance(r[0], RangedBytes) for r in requests):
+            return read_ranges(requests)
+        return [b.read(off, n) for b, off, n in requests]
 
     def committed_keys(self, run_key: str) -> set[str]:
         return self.index.committed_keys(run_key)
