@@ -82,6 +82,11 @@ def test_commands_on_s3(s3_store, lab, tmp_path):
     rrd = tmp_path / "ep.rrd"
     res = runner.invoke(app, ["view", "episode", "2", "--store", url, "--save", str(rrd)])
     assert res.exit_code == 0 and rrd.stat().st_size > 10_000, res.output
+    for note in ("computed and stored", "up to date (reused)"):  # stored in the store, then found there
+        res = runner.invoke(app, ["stats", "--store", url, "--horizon", "8", "--json"])
+        assert res.exit_code == 0, res.output
+        entry = json.loads(res.stdout)
+        assert entry["descriptor"]["count"] == 6 and note in entry["note"], entry["note"]
     res = _convert(lab, url)  # a rerun into the same object store skips every committed episode
     assert res.exit_code == 0 and "6 already in the store" in res.output, res.output
 
@@ -146,6 +151,8 @@ def test_loader_reads_frames_from_s3(s3_store):
     for key in ("images", "target", "T_ref_cam"):
         np.testing.assert_array_equal(batch_r[key].numpy(), batch_l[key].numpy())
     assert [remote[i]["images"].tolist() for i in (0, 50)] == [here[i]["images"].tolist() for i in (0, 50)]
+    forked = next(iter(make_loader(remote, 8, workers=2, seed=1, num_samples=8)))  # workers open their own clients
+    np.testing.assert_array_equal(forked["images"].numpy(), batch_l["images"].numpy())
 
 
 # --------------------------------------------------------------------------- commits on the object store

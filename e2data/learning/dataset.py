@@ -126,6 +126,7 @@ class StoreDataset(Dataset):
         self._pid = None
         self._stores = None
         self._cache: OrderedDict = OrderedDict()
+        self._prefetched: dict[tuple, bytes] = {}
         self.open_count = 0
         stores = self._open()
         self.index, self.store_ranges, self.camera_sizes = self._build_index(stores)
@@ -137,6 +138,8 @@ class StoreDataset(Dataset):
         from ..store.reader import open_store
 
         if self._stores is None or self._pid != os.getpid():
+            if self._pid != os.getpid():  # a forked worker: never reuse the parent's handles (object-store
+                self.open_count = 0       # clients hold event loops and connections that do not survive a fork)
             self._stores = [open_store(p) for p in self.config.stores]
             self._pid = os.getpid()
             self._cache = OrderedDict()
@@ -149,10 +152,11 @@ class StoreDataset(Dataset):
         return state
 
     def _episode_view(self, d: int, e: int):
+        stores = self._open()  # first: a forked worker drops the parent's cached views
         key = (d, e)
         ep = self._cache.get(key)
         if ep is None:
-            ep = self._open()[d].episode(e)
+            ep = stores[d].episode(e)
             self._cache[key] = ep
             if len(self._cache) > self.config.cache_episodes:
                 self._cache.popitem(last=False)
@@ -230,27 +234,29 @@ class StoreDataset(Dataset):
         return self.sample(entry, t, cams, rng, index=i)
 
     def __getitems__(self, items: list) -> list[dict]:
-        """A batch (torch's batched fetch): the frames of all its samples are read together, one
+        """A batch (torch's batched fetch): the frames of all its samples are read first, together, one
         ``Store.encoded_frames`` call per store (one round of concurrent ranged GETs on object stores)."""
-        plans = [self._plan(item) for item in items]
         wanted: dict[int, list] = {}
-        for k, (entry, t, cams, _, _) in enumerate(plans):
+        for item in items:
+            entry, t, cams, _, _ = self._plan(item)
             views = self._episode_view(entry.store, entry.episode).cameras
-            wanted.setdefault(entry.store, []).extend((k, views[c], t) for c in cams)
-        encoded: list[list[bytes]] = [[] for _ in plans]
+            wanted.setdefault(entry.store, []).extend(((entry.store, entry.episode, c, t), views[c]) for c in cams)
         for d, frames in wanted.items():
-            for (k, _, _), data in zip(frames, self._open()[d].encoded_frames([(v, t) for _, v, t in frames])):
-                encoded[k].append(data)
-        return [self.sample(entry, t, cams, rng, index=i, encoded=enc)
-                for (entry, t, cams, rng, i), enc in zip(plans, encoded)]
+            got = self._open()[d].encoded_frames([(view, key[3]) for key, view in frames])
+            self._prefetched.update((key, data) for (key, _), data in zip(frames, got))
+        try:
+            return [self[item] for item in items]
+        finally:
+            self._prefetched.clear()
 
-    def sample(self, entry: _Episode, t: int, cams: list[str], rng=None, index: int = -1,
-               encoded: list[bytes] | None = None) -> dict:
-        """Build the sample of step ``t`` with cameras ``cams`` (reference = cams[0]); ``encoded``: their
-        stored frame bytes when already read (``__getitems__``)."""
+    def sample(self, entry: _Episode, t: int, cams: list[str], rng=None, index: int = -1) -> dict:
+        """Build the sample of step ``t`` with cameras ``cams`` (reference = cams[0])."""
         ep = self._episode_view(entry.store, entry.episode)
         views = ep.cameras
-        if encoded is None:
+        keys = [(entry.store, entry.episode, c, t) for c in cams]
+        if all(k in self._prefetched for k in keys):  # read by __getitems__ with the rest of the batch
+            encoded = [self._prefetched[k] for k in keys]
+        else:
             encoded = self._open()[entry.store].encoded_frames([(views[c], t) for c in cams])
         frames = [imgs.decode(b) for b in encoded]
         obs = build_observation(frames, [views[c].K[t] for c in cams], [views[c].pose[t] for c in cams],
