@@ -211,7 +211,7 @@ def test_killed_writer_leaves_no_half_written_episode_on_s3(s3, lab):
     store = e2data.open_store(url)
     assert len(store) == 2 and seen <= {0, 1, 2}
     seg = store.segments[0]
-    stop = max(r["stop"] for r in seg.records)
+    stop = seg.info.rows
     unseen = seg.array("cameras/front/frame_index")[stop:stop + 24]
     assert (unseen[:, 1] > 0).all()  # the third episode's rows were written, but nothing refers to them
     subprocess.run([sys.executable, "-c", KILL_AT_COMMIT, str(lab), url, "0"], env=env, check=True)
@@ -223,9 +223,9 @@ def test_killed_writer_leaves_no_half_written_episode_on_s3(s3, lab):
 def _shard_counts(url: str) -> dict[str, int]:
     """Committed episodes per shard (segment names carry ``-s<i>of<n>-``)."""
     counts: dict[str, int] = {}
-    for seg in e2data.open_store(url).segments:
-        shard = seg.name.split("-")[-2]
-        counts[shard] = counts.get(shard, 0) + len(seg.records)
+    for entry in e2data.open_store(url).index:
+        shard = entry.segment.name.split("-")[-2]
+        counts[shard] = counts.get(shard, 0) + 1
     return counts
 
 
