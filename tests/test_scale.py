@@ -139,7 +139,8 @@ def test_ranged_reads_across_chunks_and_unwritten_chunks(s3):
 
 
 def test_loader_reads_frames_from_s3(s3_store):
-    from e2data.learning.dataset import DataConfig, StoreDataset, make_loader
+    from e2data.learning.dataset import DataConfig, StoreDataset
+    from e2data.learning.sampling import make_loader
 
     url, local = s3_store
     config = dict(cameras=["front", "wrist"], image_size=32, horizon=8, val_fraction=0.0)
