@@ -141,6 +141,22 @@ def test_bad_spec_is_one_line(tmp_path):
         conv.convert(item)
 
 
+def test_shipped_specs_are_offered_to_their_own_command():
+    """convert lerobot offers (and parses) exactly the *_lerobot.yaml specs; convert custom offers the others,
+    and asking it for a LeRobot spec says which command it belongs to."""
+    from e2data.converters import custom, custom_spec, lerobot_spec
+
+    lerobot_names = lerobot_spec.shipped_specs()
+    assert {"libero", "droid", "e2data_export"} <= set(lerobot_names)
+    for name in lerobot_names:
+        lerobot_spec.load_spec(lerobot_spec.resolve_spec(name))
+    assert custom.shipped_specs() and not [n for n in custom.shipped_specs() if n.endswith("_lerobot")]
+    for name in custom.shipped_specs():
+        custom_spec.load_spec(custom.resolve_spec(name))
+    with pytest.raises(E2DataError, match="use e2data convert lerobot"):
+        custom.resolve_spec("libero_lerobot")
+
+
 def test_v2_layout(tmp_path):
     """A v2.1 dataset (one parquet and one MP4 per episode, jsonl tables), laid out from the v3 fixture."""
     import pyarrow.compute as pc

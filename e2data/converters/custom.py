@@ -39,8 +39,9 @@ SPECS_DIR = Path(__file__).resolve().parent.parent / "specs"
 
 
 def shipped_specs() -> list[str]:
-    """Names of the ready specs shipped in e2data/specs (usable as ``--spec <name>``)."""
-    return sorted(p.stem for p in SPECS_DIR.glob("*.yaml"))
+    """Names of the ready robot specs shipped in e2data/specs (usable as ``--spec <name>``); the
+    ``*_lerobot.yaml`` there are ``convert lerobot``'s."""
+    return sorted(p.stem for p in SPECS_DIR.glob("*.yaml") if not p.stem.endswith("_lerobot"))
 
 
 def resolve_spec(spec: str) -> Path:
@@ -48,10 +49,10 @@ def resolve_spec(spec: str) -> Path:
     p = Path(spec)
     if p.is_file():
         return p
-    shipped = SPECS_DIR / f"{p.stem}.yaml"
-    if p.parent == Path(".") and shipped.is_file():
-        return shipped
-    raise E2DataError(f"--spec {spec}: not a file, nor a shipped spec ({', '.join(shipped_specs())})")
+    if p.parent == Path(".") and p.stem in shipped_specs():
+        return SPECS_DIR / f"{p.stem}.yaml"
+    hint = " (a LeRobot spec: use e2data convert lerobot)" if (SPECS_DIR / f"{p.stem}.yaml").is_file() else ""
+    raise E2DataError(f"--spec {spec}: not a file, nor a shipped spec ({', '.join(shipped_specs())}){hint}")
 
 
 def _natural_key(s: str):
