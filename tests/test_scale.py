@@ -156,6 +156,30 @@ def test_loader_reads_frames_from_s3(s3_store):
     np.testing.assert_array_equal(forked["images"].numpy(), batch_l["images"].numpy())
 
 
+def test_calibration_versions_on_s3(s3, s3_store):
+    """What `calibrate --write` stores (a calibration version over the segments), `--list` and `--activate`,
+    on S3. The COLMAP solve itself is tested in test_calibrate.py; here the store side gets known poses."""
+    from e2data import geometry
+    from e2data.store import calibrations
+
+    url = f"s3://{BUCKET}/calibrated.zarr"
+    s3.filesystem().copy(f"{BUCKET}/s.zarr", f"{BUCKET}/calibrated.zarr", recursive=True)
+    ep = e2data.open_store(url).episode(1)
+    shift = geometry.make_pose(np.eye(3), [0.0, 0.01, 0.0])  # the fixed camera 1 cm to the side
+    poses = shift @ ep.cameras["front"].pose
+    name = calibrations.write_version(url, [(ep, {"front": {"poses": poses, "K": ep.cameras["front"].K,
+                                                           "record": {"method": "test"}}})], {"method": "test"})
+    again = e2data.open_store(url)
+    np.testing.assert_allclose(again.episode(1).cameras["front"].pose, poses)
+    np.testing.assert_allclose(again.episode(0).cameras["front"].pose, e2data.open_store(s3_store[0]).episode(0).cameras["front"].pose)
+    res = runner.invoke(app, ["validate", "--store", url])  # targets were recomputed from the new poses
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["calibrate", "--store", url, "--list", "--json"])
+    assert res.exit_code == 0 and [v["name"] for v in json.loads(res.stdout) if v["in_force"]] == [name], res.output
+    assert runner.invoke(app, ["calibrate", "--store", url, "--activate", "source"]).exit_code == 0
+    np.testing.assert_allclose(e2data.open_store(url).episode(1).cameras["front"].pose, ep.cameras["front"].pose)
+
+
 # --------------------------------------------------------------------------- commits on the object store
 KILL_AT_COMMIT = textwrap.dedent("""
     import os, signal, sys

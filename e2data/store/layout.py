@@ -36,6 +36,15 @@ def _is_url(path: str) -> bool:
     return "://" in str(path)
 
 
+def _options(path) -> dict | None:
+    """fsspec options for object stores (store/remote.py), None for local paths."""
+    if not _is_url(path):
+        return None
+    from .remote import storage_options
+
+    return storage_options(str(path)) or None
+
+
 def is_store(path: str | os.PathLike) -> bool:
     if _is_url(path):  # object stores: store/remote.py
         from .remote import store_state
@@ -77,7 +86,7 @@ def open_root(path: str | os.PathLike, mode: str = "r") -> zarr.Group:
         if not is_store(p):
             raise E2DataError(f"{p} is not an e2data store (no zarr.json with e2data attributes)")
     try:
-        root = zarr.open_group(str(path), mode=mode, zarr_format=3)
+        root = zarr.open_group(str(path), mode=mode, zarr_format=3, storage_options=_options(path))
     except Exception as exc:  # corrupt metadata, unreachable URL, ...
         raise E2DataError(f"cannot open store {path}: {exc}") from None
     if _is_url(path):  # object stores: list segments as they are now, not as cached (store/remote.py)
@@ -121,7 +130,7 @@ def create_or_open(path: str | os.PathLike) -> zarr.Group:
         except OSError as exc:
             raise E2DataError(f"--out {p}: cannot create directory: {exc.strerror}") from None
     try:
-        root = zarr.open_group(str(path), mode="a", zarr_format=3)
+        root = zarr.open_group(str(path), mode="a", zarr_format=3, storage_options=_options(path))
     except Exception as exc:
         raise E2DataError(f"cannot create store {path}: {exc}") from None
     if SEGMENTS not in root:

@@ -38,12 +38,26 @@ def is_url(path) -> bool:
     return "://" in str(path) and not str(path).startswith("file://")
 
 
+def storage_options(url: str) -> dict:
+    """The fsspec options e2data adds for ``url`` (passed to zarr and used for ranged reads).
+
+    For S3, ``max_concurrency=1`` unless configured otherwise: with more, s3fs sends a HEAD before every
+    whole-object GET to decide on a concurrent download, which objects of at most 1 MiB never need; the
+    HEADs were 38 of the 93 requests a writer sent per episode (two cameras, traced on moto)."""
+    import fsspec.config
+
+    protocol = str(url).split("://", 1)[0]
+    if protocol in ("s3", "s3a") and "max_concurrency" not in fsspec.config.conf.get("s3", {}):
+        return {"max_concurrency": 1}
+    return {}
+
+
 def filesystem(url: str):
     """(fsspec file system, path inside it) for ``url``; options from the environment (see the module doc)."""
     import fsspec
 
     try:
-        return fsspec.url_to_fs(url)
+        return fsspec.url_to_fs(url, **storage_options(url))
     except ImportError as exc:  # the protocol's package (s3fs, gcsfs, ...) is not installed
         raise E2DataError(f"{url}: {exc} (object stores need e.g. pip install 'e2data[scale]' for s3://)") from None
     except ValueError as exc:
