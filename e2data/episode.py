@@ -8,12 +8,46 @@ knows where an episode came from.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from . import geometry
 from .errors import EpisodeError
+
+# Positions beyond this are not a robot's workspace but a unit or parsing mistake (1e200 m would pass "finite").
+MAX_POSITION_M = 1000.0
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.integer, np.floating, np.bool_)):
+        return o.item()
+    return str(o)
+
+
+def json_problem(value: Any) -> str | None:
+    """None when ``value`` (metadata, provenance) is standard JSON once numpy is converted, else why not
+    (NaN and infinity are not JSON; the store's attributes must stay readable by any JSON parser)."""
+    try:
+        json.dumps(value, default=_json_default, allow_nan=False)
+    except ValueError as exc:
+        return f"standard JSON values, no NaN or infinity ({exc})"
+    return None
+
+
+def pose_problem(T: np.ndarray) -> str | None:
+    """None when (T,4,4) poses are rigid transforms with positions within MAX_POSITION_M, else what is wrong."""
+    problem = geometry.rigid_problem(T)
+    if problem:
+        return f"{geometry.RIGID_EXPECTED}; {problem}"
+    far = np.abs(np.asarray(T)[..., :3, 3]).max(initial=0.0)
+    if far > MAX_POSITION_M:
+        return f"positions within {MAX_POSITION_M:g} m of the base (metres), got {far:.3g}"
+    return None
 
 
 @dataclass
@@ -81,13 +115,19 @@ class Episode:
                 raise EpisodeError(eid, name, "finite values")
             return a
 
-        self.ee_pose = arr("ee_pose", self.ee_pose, (T, 4, 4))
+        def rigid(name, value):
+            problem = pose_problem(value)
+            if problem:
+                raise EpisodeError(eid, name, problem)
+            return value
+
+        self.ee_pose = rigid("ee_pose", arr("ee_pose", self.ee_pose, (T, 4, 4)))
         self.gripper = arr("gripper", self.gripper, (T,))
         self.timestamps = arr("timestamps", self.timestamps, (T,))
         if self.gripper_cmd is not None:
             self.gripper_cmd = arr("gripper_cmd", self.gripper_cmd, (T,))
         if self.ee_pose_cmd is not None:
-            self.ee_pose_cmd = arr("ee_pose_cmd", self.ee_pose_cmd, (T, 4, 4))
+            self.ee_pose_cmd = rigid("ee_pose_cmd", arr("ee_pose_cmd", self.ee_pose_cmd, (T, 4, 4)))
         if self.joints is not None:
             j = np.asarray(self.joints, dtype=np.float64)
             self.joints = arr("joints", j, (T,) + j.shape[1:])
@@ -116,8 +156,18 @@ class Episode:
                     raise EpisodeError(eid, f + "/width,height", "the stored image size for JPEG frames")
             K = np.asarray(cam.K, dtype=np.float64)
             cam.K = arr(f + "/K", np.broadcast_to(K, (T, 3, 3)) if K.shape == (3, 3) else K, (T, 3, 3)).copy()
+            problem = geometry.pinhole_problem(cam.K, cam.width, cam.height)
+            if problem:
+                raise EpisodeError(eid, f + "/K", f"{geometry.PINHOLE_EXPECTED} at {cam.width}x{cam.height}; {problem}")
             P = np.asarray(cam.T_base_cam, dtype=np.float64)
-            cam.T_base_cam = arr(f + "/T_base_cam", np.broadcast_to(P, (T, 4, 4)) if P.shape == (4, 4) else P, (T, 4, 4)).copy()
+            cam.T_base_cam = rigid(f + "/T_base_cam", arr(f + "/T_base_cam", np.broadcast_to(P, (T, 4, 4)) if P.shape == (4, 4)
+                                                          else P, (T, 4, 4)).copy())
             if cam.depth is not None:
                 cam.depth = arr(f + "/depth", cam.depth, (T, cam.height, cam.width), np.float32)
+            problem = json_problem(cam.calibration)
+            if problem:
+                raise EpisodeError(eid, f + "/calibration", problem)
+        problem = json_problem(self.metadata)
+        if problem:
+            raise EpisodeError(eid, "metadata", problem)
         return self

@@ -290,6 +290,45 @@ def gripper_from_target(g: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- checks
+RIGID_TOL = 1e-4  # max |R R^T - I|, |det R - 1| and |bottom row - [0 0 0 1]|; float32 storage is ~1e-7
+RIGID_EXPECTED = "a rigid 4x4 transform (finite, orthonormal rotation with det +1, bottom row 0 0 0 1)"
+
+
+def is_rigid(T: np.ndarray, tol: float = RIGID_TOL) -> np.ndarray:
+    """(...,) True where the (...,4,4) transform is rigid: finite, rotation orthonormal with det +1 and bottom
+    row [0, 0, 0, 1], each within ``tol``. Mirrors (det -1), scales, shears and projective rows fail.
+    The one rigidity check of e2data (conversion input checks and ``validate`` use it)."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape[-2:] != (4, 4):
+        raise ValueError(f"expected (...,4,4) transforms, got shape {T.shape}")
+    finite = np.isfinite(T).all(axis=(-1, -2))
+    T = np.where(finite[..., None, None], T, np.eye(4))  # keep NaN out of det/err; finite decides
+    err, det = rotation_errors(T[..., :3, :3])
+    bottom = np.abs(T[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=-1)
+    return finite & (err <= tol) & (np.abs(det - 1.0) <= tol) & (bottom <= tol)
+
+
+def rigid_problem(T: np.ndarray, tol: float = RIGID_TOL) -> str | None:
+    """None when every (...,4,4) transform is rigid (``is_rigid``), else what is wrong with the first one that
+    is not, for an error line: "not finite", "bottom row [...], expected [0 0 0 1]", "rotation det -1 (a
+    mirror)" or "rotation not orthonormal (max |R R^T - I| = ...)", prefixed with its index when T is a stack."""
+    T = np.asarray(T, dtype=np.float64)
+    ok = is_rigid(T, tol)
+    if ok.all():
+        return None
+    idx = np.unravel_index(int(np.flatnonzero(~ok.ravel())[0]), ok.shape) if ok.ndim else ()
+    M = T[idx]
+    where = f"at index {idx[0] if len(idx) == 1 else idx}: " if idx else ""
+    if not np.isfinite(M).all():
+        return where + "not finite"
+    if np.abs(M[3] - [0.0, 0.0, 0.0, 1.0]).max() > tol:
+        return where + f"bottom row {np.array2string(M[3], precision=4)}, expected [0 0 0 1]"
+    err, det = rotation_errors(M[:3, :3])
+    if det < 0:
+        return where + f"rotation det {float(det):.3g} (a mirror)"
+    return where + f"rotation not orthonormal (max |R R^T - I| = {float(err):.2g}, det {float(det):.4g})"
+
+
 def rotation_errors(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-rotation orthonormality error max|R R^T - I| and determinant."""
     R = np.asarray(R, dtype=np.float64)
@@ -301,3 +340,42 @@ def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
     """Angle in radians between rotations (...,3,3)."""
     Rf, lead = _rot_flat(np.swapaxes(R_a, -1, -2) @ R_b)
     return Rotation.from_matrix(Rf).magnitude().reshape(lead)
+
+
+PINHOLE_EXPECTED = "a pinhole K [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (finite, fx, fy > 0, no skew)"
+
+
+def is_pinhole(K: np.ndarray, width: int | None = None, height: int | None = None) -> np.ndarray:
+    """(...,) True where the (...,3,3) K is a pinhole without skew: finite, fx, fy > 0, ``K[0,1] = K[1,0] = 0``,
+    bottom row [0, 0, 1] and, given the image size, its principal point in [-0.5, W] x [-0.5, H]. The one
+    intrinsics check of e2data (conversion input checks and ``validate`` use it)."""
+    K = np.asarray(K, dtype=np.float64)
+    finite = np.isfinite(K).all(axis=(-1, -2))
+    K = np.where(finite[..., None, None], K, np.eye(3))
+    fx, fy = K[..., 0, 0], K[..., 1, 1]
+    ok = (finite & (fx > 0) & (fy > 0) & (np.abs(K[..., 2, :] - np.array([0.0, 0.0, 1.0])).max(axis=-1) <= 1e-9)
+          & (np.abs(K[..., 0, 1]) <= 1e-9 * np.abs(fx)) & (np.abs(K[..., 1, 0]) <= 1e-9 * np.abs(fy)))
+    if width is not None and height is not None:
+        ok &= (K[..., 0, 2] >= -0.5) & (K[..., 0, 2] <= width) & (K[..., 1, 2] >= -0.5) & (K[..., 1, 2] <= height)
+    return ok
+
+
+def pinhole_problem(K: np.ndarray, width: int | None = None, height: int | None = None) -> str | None:
+    """None when every (...,3,3) K passes ``is_pinhole``, else what is wrong with the first that does not,
+    prefixed with its index when K is a stack."""
+    K = np.asarray(K, dtype=np.float64)
+    ok = is_pinhole(K, width, height)
+    if ok.all():
+        return None
+    idx = np.unravel_index(int(np.flatnonzero(~ok.ravel())[0]), ok.shape) if ok.ndim else ()
+    M = K[idx]
+    where = f"at index {idx[0] if len(idx) == 1 else idx}: " if idx else ""
+    if not np.isfinite(M).all():
+        return where + "not finite"
+    if not (M[0, 0] > 0 and M[1, 1] > 0):
+        return where + f"focal lengths fx {M[0, 0]:.6g}, fy {M[1, 1]:.6g} (expected > 0)"
+    if np.abs(M[2] - [0.0, 0.0, 1.0]).max() > 1e-9:
+        return where + f"bottom row {np.array2string(M[2], precision=4)}, expected [0 0 1]"
+    if not (is_pinhole(M[None])[0]):
+        return where + f"skew K[0,1] = {M[0, 1]:.6g}, K[1,0] = {M[1, 0]:.6g} (expected 0)"
+    return where + f"principal point ({M[0, 2]:.6g}, {M[1, 2]:.6g}) outside the {width}x{height} image"

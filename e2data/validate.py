@@ -38,9 +38,7 @@ def _rigid_ok(T: np.ndarray) -> np.ndarray:
 
 
 def _K_ok(K: np.ndarray, w: int, h: int) -> np.ndarray:
-    return (np.isfinite(K).all(axis=(-1, -2)) & (K[:, 0, 0] > 0) & (K[:, 1, 1] > 0)
-            & (K[:, 0, 2] >= -0.5) & (K[:, 0, 2] <= w) & (K[:, 1, 2] >= -0.5) & (K[:, 1, 2] <= h)
-            & (np.abs(K[:, 2] - np.array([0, 0, 1.0])).max(axis=-1) < 1e-9) & (np.abs(K[:, 1, 0]) < 1e-9))
+    return geometry.is_pinhole(K, w, h)  # no skew: K[0,1] and K[1,0] both 0
 
 
 def projection_flags(cam, ee_pose: np.ndarray) -> np.ndarray:

@@ -14,8 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from .. import geometry
-from .spec_vocabulary import BASE_FRAMES, EE_FRAMES, FLANGE_FRAMES, Section, SpecError, spec_error
+from .spec_vocabulary import (BASE_FRAMES, EE_FRAMES, FLANGE_FRAMES, Section, SpecError, load_yaml, read_text, rigid_value,
+                              spec_error)
 
+MAX_IMAGE_SIDE = 1 << 15  # pixels; larger is not a camera image
 DISTORTION_MODELS = {"plumb_bob": (4, 5, 8, 12, 14), "rational_polynomial": (8, 12, 14), "equidistant": (4,), "fisheye": (4,), "none": (0,)}
 
 
@@ -55,7 +57,7 @@ def _matrix(v, src: str, key: str, shape: tuple[int, int]) -> np.ndarray:
 
 
 def _load_yaml_like(p: Path) -> dict:
-    text = p.read_text()
+    text = read_text(p, str(p))
     if text.lstrip().startswith("%YAML:1.0") or "!!opencv-matrix" in text:
         import cv2
 
@@ -76,12 +78,7 @@ def _load_yaml_like(p: Path) -> dict:
                 out[k] = n.string()
         fs.release()
         return out
-    import yaml
-
-    try:
-        d = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise SpecError(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    d = load_yaml(text, str(p))
     if not isinstance(d, dict):
         raise SpecError(f"{p}: expected a camera_info mapping (image_width, image_height, camera_matrix, ...)")
     return d
@@ -111,12 +108,14 @@ def load_calibration(path: str | Path, mount: str, frames: dict[str, np.ndarray]
     if Kv is None:
         raise spec_error(src, "camera_matrix", "the 3x3 intrinsics (camera_matrix: {rows: 3, cols: 3, data: [...]}, or K / k)")
     K = _matrix(Kv, src, kk, (3, 3))
-    if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]) or abs(K[1, 0]) > 1e-9:
-        raise spec_error(src, kk, "a pinhole K [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0", K.tolist())
     wk, W = first("image_width", "width")
     hk, H = first("image_height", "height")
-    if not isinstance(W, (int, float)) or not isinstance(H, (int, float)) or W <= 0 or H <= 0:
-        raise spec_error(src, "image_width, image_height", "the calibrated image size in pixels")
+    if isinstance(W, bool) or isinstance(H, bool) or not isinstance(W, (int, float)) or not isinstance(H, (int, float)) \
+            or not (0 < W <= MAX_IMAGE_SIDE and 0 < H <= MAX_IMAGE_SIDE) or W != int(W) or H != int(H):
+        raise spec_error(src, "image_width, image_height", f"the calibrated image size in whole pixels (1..{MAX_IMAGE_SIDE})")
+    problem = geometry.pinhole_problem(K, int(W), int(H))
+    if problem:
+        raise spec_error(src, kk, f"{geometry.PINHOLE_EXPECTED} for the {int(W)}x{int(H)} image; {problem}", K.tolist())
     model = d.get("distortion_model") or "plumb_bob"
     if model not in DISTORTION_MODELS:
         raise spec_error(src, "distortion_model", f"one of {', '.join(DISTORTION_MODELS)}", model)
@@ -124,9 +123,14 @@ def load_calibration(path: str | Path, mount: str, frames: dict[str, np.ndarray]
     if Dv is None:
         D = np.zeros(0 if model == "none" else DISTORTION_MODELS[model][0])
     else:
-        D = np.asarray(Dv["data"] if isinstance(Dv, dict) else Dv, dtype=np.float64).ravel()
+        try:
+            D = np.asarray(Dv["data"] if isinstance(Dv, dict) else Dv, dtype=np.float64).ravel()
+        except (TypeError, ValueError, KeyError):
+            raise spec_error(src, dk, f"a list of numbers (the {model} coefficients)", Dv) from None
         if len(D) not in DISTORTION_MODELS[model] and not (len(D) == 0):
             raise spec_error(src, dk, f"{' or '.join(map(str, DISTORTION_MODELS[model]))} coefficients for {model}", len(D))
+        if not np.all(np.isfinite(D)):
+            raise spec_error(src, dk, "finite distortion coefficients (no NaN or infinity)", D.tolist())
     parent, T = _extrinsic(d, src, mount, frames)
     return Calibration(path=src, K=K, size=(int(W), int(H)), distortion_model=model, D=D, parent=parent, T_parent_cam=T)
 
@@ -135,29 +139,25 @@ def _extrinsic(d: dict, src: str, mount: str, frames: dict) -> tuple[str, np.nda
     fixed_names = BASE_FRAMES + tuple(frames)
     wrist_names = EE_FRAMES + FLANGE_FRAMES
     if d.get("T_base_cam") is not None:
-        parent, T = "base", _rigid(_matrix(d["T_base_cam"], src, "T_base_cam", (4, 4)), src, "T_base_cam")
+        parent, T = "base", rigid_value(_matrix(d["T_base_cam"], src, "T_base_cam", (4, 4)), src, "T_base_cam")
     elif d.get("T_ee_cam") is not None:
-        parent, T = "ee", _rigid(_matrix(d["T_ee_cam"], src, "T_ee_cam", (4, 4)), src, "T_ee_cam")
+        parent, T = "ee", rigid_value(_matrix(d["T_ee_cam"], src, "T_ee_cam", (4, 4)), src, "T_ee_cam")
     elif d.get("extrinsics") is not None:
         e = Section(d["extrinsics"], src, "extrinsics", ("parent_frame", "child_frame", "T_parent_cam", "translation",
                                                           "rotation_quat_xyzw", "rotation_rotvec", "eye_on_hand"))
         parent = e.str_("parent_frame", "the frame the camera pose is given in", required=True)
         if e.get("T_parent_cam") is not None:
-            T = _rigid(_matrix(e.get("T_parent_cam"), src, "extrinsics.T_parent_cam", (4, 4)), src, "extrinsics.T_parent_cam")
+            T = rigid_value(_matrix(e.get("T_parent_cam"), src, "extrinsics.T_parent_cam", (4, 4)), src, "extrinsics.T_parent_cam")
         else:
-            t = np.asarray(e.req("translation", "[x, y, z] metres (or T_parent_cam)"), dtype=np.float64)
-            if t.shape != (3,):
-                raise spec_error(src, "extrinsics.translation", "[x, y, z] metres", e.get("translation"))
+            t = _matrix(e.req("translation", "[x, y, z] metres (or T_parent_cam)"), src, "extrinsics.translation", (1, 3))[0]
             if e.get("rotation_quat_xyzw") is not None:
-                q = np.asarray(e.get("rotation_quat_xyzw"), dtype=np.float64)
-                if q.shape != (4,) or abs(np.linalg.norm(q) - 1) > 1e-3:
+                q = _matrix(e.get("rotation_quat_xyzw"), src, "extrinsics.rotation_quat_xyzw", (1, 4))[0]
+                if not abs(np.linalg.norm(q) - 1) <= 1e-3:
                     raise spec_error(src, "extrinsics.rotation_quat_xyzw", "a unit quaternion [qx, qy, qz, qw]", e.get("rotation_quat_xyzw"))
-                T = geometry.pose_from_pos_quat_xyzw(t, q)
+                T = rigid_value(geometry.pose_from_pos_quat_xyzw(t, q), src, "extrinsics.translation")
             elif e.get("rotation_rotvec") is not None:
-                r = np.asarray(e.get("rotation_rotvec"), dtype=np.float64)
-                if r.shape != (3,):
-                    raise spec_error(src, "extrinsics.rotation_rotvec", "[rx, ry, rz] radians", e.get("rotation_rotvec"))
-                T = geometry.pose_from_pos_rotvec(t, r)
+                r = _matrix(e.get("rotation_rotvec"), src, "extrinsics.rotation_rotvec", (1, 3))[0]
+                T = rigid_value(geometry.pose_from_pos_rotvec(t, r), src, "extrinsics.translation")
             else:
                 raise spec_error(src, "extrinsics", "rotation_quat_xyzw [qx, qy, qz, qw] or rotation_rotvec [rx, ry, rz] (missing)")
     else:
@@ -172,9 +172,3 @@ def _extrinsic(d: dict, src: str, mount: str, frames: dict) -> tuple[str, np.nda
                    f"a wrist camera's pose relative to the hand ({', '.join(wrist_names)}); this one is relative to {parent!r} "
                    f"(set mount: fixed for a camera that does not move with the hand)")
     return parent, T
-
-
-def _rigid(T: np.ndarray, src: str, key: str) -> np.ndarray:
-    if not np.allclose(T[3], [0, 0, 0, 1]) or np.abs(T[:3, :3] @ T[:3, :3].T - np.eye(3)).max() > 1e-4 or np.linalg.det(T[:3, :3]) < 0:
-        raise spec_error(src, key, "a rigid 4x4 transform (orthonormal rotation with det +1, last row 0 0 0 1), metres")
-    return T

@@ -20,6 +20,7 @@ from __future__ import annotations
 import glob as globlib
 import hashlib
 import json
+import os
 import re
 from pathlib import Path
 from typing import Any
@@ -27,14 +28,13 @@ from typing import Any
 import numpy as np
 
 from .. import geometry
-from ..episode import Camera, Episode
+from ..episode import Camera, Episode, pose_problem
 from ..errors import E2DataError, EpisodeError
 from .base import Converter, Item
 from .camera_info import Calibration, load_calibration
 from .custom_spec import Spec, load_spec
-from .spec_vocabulary import FLANGE_FRAMES, LENGTH_UNITS, GripperSpec, SpecError
+from .spec_vocabulary import FLANGE_FRAMES, GRIPPER_SLACK, LENGTH_UNITS, GripperSpec, SpecError
 
-GRIPPER_SLACK = 0.02  # raw gripper values may overshoot the declared range by 2 % before it is an error
 SPECS_DIR = Path(__file__).resolve().parent.parent / "specs"
 
 
@@ -148,14 +148,44 @@ class CustomConverter(Converter):
         digest = hashlib.sha1(spec_path.read_bytes()).hexdigest()[:12]
         super().__init__(input=str(root.resolve()), spec=str(spec_path.resolve()), spec_sha1=digest, instruction=instruction or None)
         self._calib: dict[str, Calibration] = {}
+        self._roots = (Path(self.options["input"]), Path(self.options["spec"]).parent)
+        self._check_paths()
 
     def run_options(self) -> dict:
         return {"spec_sha1": self.options["spec_sha1"], "instruction": self.options["instruction"]}
 
+    # ------------------------------------------------------------------ paths
+    def _inside(self, base: Path, text: str, key: str, absolute_ok: bool = True) -> Path:
+        """``text`` (a path or glob from the spec, relative to ``base``) as a path that stays inside --input or
+        the spec's folder; an absolute path is taken as given (the user wrote it explicitly)."""
+        if Path(text).is_absolute():
+            if absolute_ok:
+                return Path(text)
+            raise SpecError(f"{Path(self.spec.path).name}: {key}: expected a pattern relative to --input, got {text!r}")
+        path = Path(os.path.normpath(base / text))
+        if any(path == root or root in path.parents for root in self._roots):
+            return path
+        raise SpecError(f"{Path(self.spec.path).name}: {key}: expected a path inside --input ({self._roots[0]}) or the "
+                        f"spec's folder ({self._roots[1]}), or an absolute path; got {text!r}")
+
+    def _check_paths(self) -> None:
+        """Every path of the spec, checked once before anything is read (an episode folder stands in for each)."""
+        s, root = self.spec, self._roots[0]
+        episode = self._inside(root, s.episode_glob, "episodes.glob", absolute_ok=False)
+        if s.data != "{episode}":
+            self._inside(episode, s.data, "episodes.data")
+        if s.meta:
+            self._inside(episode, s.meta, "episodes.meta")
+        for name, cam in s.cameras.items():
+            self._inside(root, cam.calibration.replace("{episode}", "episode"), f"cameras.{name}.calibration")
+            if cam.image.kind != "key":
+                self._inside(episode, cam.image.source, f"cameras.{name}.image.{cam.image.kind}")
+
     # ------------------------------------------------------------------ listing
     def items(self) -> list[Item]:
         root, s = Path(self.options["input"]), self.spec
-        found = sorted(globlib.glob(str(root / s.episode_glob)), key=_natural_key)
+        found = sorted(globlib.glob(str(self._inside(root, s.episode_glob, "episodes.glob", absolute_ok=False))),
+                       key=_natural_key)
         if s.data == "{episode}":
             found = [f for f in found if Path(f).is_file()]
         else:
@@ -167,8 +197,8 @@ class CustomConverter(Converter):
 
     # ------------------------------------------------------------------ helpers
     def _calibration(self, cam, ep_dir: Path, eid: str) -> Calibration:
-        rel = cam.calibration.replace("{episode}", ep_dir.name)
-        p = Path(rel) if Path(rel).is_absolute() else Path(self.options["input"]) / rel
+        p = self._inside(Path(self.options["input"]), cam.calibration.replace("{episode}", ep_dir.name),
+                         f"cameras.{cam.name}.calibration")
         key = str(p)
         if key not in self._calib:
             self._calib[key] = load_calibration(p, cam.mount, self.spec.frames)
@@ -206,12 +236,12 @@ class CustomConverter(Converter):
             frames = data.get(img.source, f"(T={T}, H, W, 3) uint8 images (spec {field}.key)")
         else:
             if img.kind == "files":
-                paths = sorted(globlib.glob(str(ep_dir / img.source)), key=_natural_key)
+                paths = sorted(globlib.glob(str(self._inside(ep_dir, img.source, f"{field}.files"))), key=_natural_key)
                 if not paths:
                     raise EpisodeError(eid, f"{ep_dir.name}/{img.source}", f"image files (spec {field}.files)")
                 frames = _read_image_files(paths, eid)
             else:
-                vp = ep_dir / img.source
+                vp = self._inside(ep_dir, img.source, f"{field}.video")
                 if not vp.is_file():
                     raise EpisodeError(eid, f"{ep_dir.name}/{img.source}", f"a video file (spec {field}.video)")
                 frames = _read_video(vp, eid)
@@ -237,11 +267,11 @@ class CustomConverter(Converter):
         s = self.spec
         path = Path(item.payload)
         ep_dir = path.parent if s.data == "{episode}" else path
-        data_path = path if s.data == "{episode}" else ep_dir / s.data
+        data_path = path if s.data == "{episode}" else self._inside(ep_dir, s.data, "episodes.data")
         eid = f"custom:{item.key}"
         meta: dict = {}
         if s.meta:
-            mp = ep_dir / s.meta
+            mp = self._inside(ep_dir, s.meta, "episodes.meta")
             if mp.is_file():
                 try:
                     meta = json.loads(mp.read_text())
@@ -263,8 +293,9 @@ class CustomConverter(Converter):
             raise EpisodeError(eid, f"{data.path.name}:{ps.key}", f"{exc} (spec {spec_key}: {ps.format})") from None
         if T is not None and len(P) != T:
             raise EpisodeError(eid, f"{data.path.name}:{ps.key}", f"{T} rows (one per step, like {self.spec.ee_pose.key}), got {len(P)}")
-        if not np.all(np.isfinite(P)):
-            raise EpisodeError(eid, f"{data.path.name}:{ps.key}", "finite values")
+        problem = pose_problem(P)
+        if problem:
+            raise EpisodeError(eid, f"{data.path.name}:{ps.key}", f"{problem} (spec {spec_key}: {ps.format}, {ps.position_unit})")
         return P
 
     def _convert(self, item: Item, s: Spec, ep_dir: Path, data: DataFile, meta: dict, eid: str) -> Episode:

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from .spec_vocabulary import (ANGLE_UNITS, LENGTH_UNITS, POSE_KEYS, TIMING_KEYS, GripperSpec, PoseSpec, Section, SpecError,
-                              TimingSpec, parse_frames, parse_gripper_spec, parse_pose_spec, parse_timing, spec_error)
+                              TimingSpec, load_yaml, parse_frames, parse_gripper_spec, parse_pose_spec, parse_timing, read_text, spec_error)
 
 MOUNTS = ("fixed", "wrist")
 COLORS = ("rgb", "bgr")
@@ -84,16 +84,11 @@ TOP_KEYS = ("spec_version", "robot", "episodes", "frames", "timestamps", "ee_pos
 
 
 def load_spec(path: str | Path) -> Spec:
-    """Read and validate a spec YAML file."""
-    import yaml
-
+    """Read and validate a spec YAML file (bounded: ``spec_vocabulary.load_yaml``)."""
     p = Path(path)
     if not p.is_file():
         raise SpecError(f"--spec {path}: file not found (a robot spec YAML, e.g. e2data/specs/ur5_robotiq.yaml)")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        raise SpecError(f"{p.name}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    data = load_yaml(read_text(p, p.name), p.name)
     return parse_spec(data, src=p.name, path=str(p.resolve()))
 
 

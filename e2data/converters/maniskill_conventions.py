@@ -32,6 +32,7 @@ import numpy as np
 from .. import geometry
 from ..errors import E2DataError, EpisodeError
 from .base import Converter
+from .spec_vocabulary import load_yaml, read_text
 
 DEFAULT_FPS = 20.0  # ManiSkill tabletop tasks control at 20 Hz
 POSE_SOURCES = ("check", "extrinsic_cv", "cam2world_gl")
@@ -144,15 +145,10 @@ def load_instruction_table(path: str | None) -> dict[str, str]:
     p = Path(path)
     if not p.is_file():
         raise E2DataError(f"--instructions {path}: file not found (expected JSON or YAML mapping env id -> instruction)")
-    text = p.read_text()
+    text = read_text(p, f"--instructions {path}")
     try:
-        if p.suffix in (".yaml", ".yml"):
-            import yaml
-
-            table = yaml.safe_load(text)
-        else:
-            table = json.loads(text)
-    except Exception as exc:
+        table = load_yaml(text, f"--instructions {path}") if p.suffix in (".yaml", ".yml") else json.loads(text)
+    except json.JSONDecodeError as exc:
         raise E2DataError(f"--instructions {path}: could not parse ({exc})") from None
     if not isinstance(table, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in table.items()):
         raise E2DataError(f"--instructions {path}: expected a mapping env id -> instruction text")

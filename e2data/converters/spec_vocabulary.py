@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from .. import geometry
+from ..episode import pose_problem
 from ..errors import E2DataError
 
 POSE_FORMATS = {
@@ -32,6 +33,10 @@ TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 EE_FRAMES = ("ee", "tcp")  # parent frames of a wrist camera meaning the recorded end-effector frame
 FLANGE_FRAMES = ("tool0", "flange")  # ... meaning the flange; needs ee_pose.tcp_offset (T_flange_tcp)
 BASE_FRAMES = ("base",)
+GRIPPER_SLACK = 0.02  # raw gripper values may overshoot the declared range by 2 % before it is an error
+MAX_VALUE_CHARS = 120  # a bad value is quoted in an error line up to this length
+MAX_YAML_BYTES = 1 << 20  # specs and calibration files are small; anything larger is not one
+MAX_YAML_NODES = 100_000
 POSE_KEYS = ("key", "format", "position_unit", "angle_unit", "euler_order", "tcp_offset", "recorded")
 
 
@@ -39,9 +44,69 @@ class SpecError(E2DataError):
     """A mistake in a spec or calibration file; the message names the file, the key and what was expected."""
 
 
+def short_repr(value: Any, limit: int = MAX_VALUE_CHARS) -> str:
+    """``repr(value)`` bounded in both the work done and the length (deep or aliased YAML values stay short)."""
+    import reprlib
+
+    r = reprlib.Repr()
+    r.maxlevel, r.maxlist, r.maxdict, r.maxtuple, r.maxstring, r.maxother = 3, 8, 6, 8, limit, limit
+    text = r.repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 def spec_error(src: str, key: str, expected: str, got: Any = None) -> SpecError:
-    tail = "" if got is None else f", got {got!r}"
+    tail = "" if got is None else f", got {short_repr(got)}"
     return SpecError(f"{src}: {key}: expected {expected}{tail}")
+
+
+# ----------------------------------------------------------------------------------------- YAML
+def read_text(path, src: str) -> str:
+    """A spec or calibration file's text, refusing files larger than MAX_YAML_BYTES before reading them."""
+    from pathlib import Path
+
+    size = Path(path).stat().st_size
+    if size > MAX_YAML_BYTES:
+        raise SpecError(f"{src}: expected a file of at most {MAX_YAML_BYTES // 1024} KiB, got {size // 1024} KiB")
+    try:
+        return Path(path).read_text()
+    except UnicodeDecodeError:
+        raise SpecError(f"{src}: expected a UTF-8 text file") from None
+
+
+def load_yaml(text: str, src: str) -> Any:
+    """``yaml.safe_load`` with bounds: at most MAX_YAML_BYTES of text and MAX_YAML_NODES values once aliases
+    are expanded (a "billion laughs" file of nested aliases fails at once with one line, before anything walks
+    the expanded value); errors are one short line naming ``src``."""
+    import yaml
+
+    if len(text) > MAX_YAML_BYTES:
+        raise SpecError(f"{src}: expected a YAML file of at most {MAX_YAML_BYTES // 1024} KiB, got {len(text) // 1024} KiB")
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        sizes: dict[int, int] = {}
+
+        def expanded(n) -> int:  # values in the document with every alias expanded (memoised: linear in the file)
+            if id(n) not in sizes:
+                sizes[id(n)] = 0  # a recursive alias counts once
+                children = [c for pair in n.value for c in pair] if isinstance(n, yaml.MappingNode) else (
+                    n.value if isinstance(n, yaml.SequenceNode) else [])
+                sizes[id(n)] = 1 + sum(expanded(c) for c in children)
+            return sizes[id(n)]
+
+        if expanded(node) > MAX_YAML_NODES:
+            raise SpecError(f"{src}: expected at most {MAX_YAML_NODES} values with aliases expanded, got "
+                            f"{expanded(node):.3g} (nested YAML aliases expand exponentially)")
+        return loader.construct_document(node)
+    except yaml.YAMLError as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise SpecError(f"{src}: not valid YAML ({first[:MAX_VALUE_CHARS]})") from None
+    except RecursionError:
+        raise SpecError(f"{src}: expected a YAML file nested less deeply") from None
+    finally:
+        loader.dispose()
 
 
 class Section:
@@ -161,16 +226,36 @@ class GripperSpec:
     def openness(self, raw: np.ndarray) -> np.ndarray:
         return (np.asarray(raw, dtype=np.float64) - self.closed) / (self.open - self.closed)
 
+    def checked_openness(self, raw: np.ndarray) -> np.ndarray:
+        """Openness clipped to [0, 1]; ValueError when a value is not finite or overshoots the declared range
+        by more than GRIPPER_SLACK (which would mean a wrong range or polarity in the spec)."""
+        raw = np.asarray(raw, dtype=np.float64)
+        o = self.openness(raw)
+        if o.size and (not np.all(np.isfinite(o)) or o.min() < -GRIPPER_SLACK or o.max() > 1 + GRIPPER_SLACK):
+            raise ValueError(f"values between open={self.open:g} and closed={self.closed:g}, got "
+                             f"[{np.nanmin(raw):g}, {np.nanmax(raw):g}]")
+        return np.clip(o, 0.0, 1.0)
+
+
+def rigid_value(T: np.ndarray, src: str, key: str) -> np.ndarray:
+    """A 4x4 from a spec or calibration file that must be a rigid transform in metres (``geometry.is_rigid``;
+    a scale, mirror or shear is refused) with a position within ``MAX_POSITION_M``."""
+    problem = pose_problem(T)
+    if problem:
+        raise spec_error(src, key, problem)
+    return T
+
 
 def pose_value(v, src: str, key: str) -> np.ndarray:
     """[x,y,z,rx,ry,rz] (metres, rotation vector radians) or a 4x4 list -> 4x4."""
-    a = np.asarray(v, dtype=np.float64) if isinstance(v, list) else None
+    try:
+        a = np.asarray(v, dtype=np.float64) if isinstance(v, list) else None
+    except (TypeError, ValueError):
+        a = None
     if a is not None and a.shape == (6,):
-        return geometry.pose_from_pos_rotvec(a[:3], a[3:])
+        return rigid_value(geometry.pose_from_pos_rotvec(a[:3], a[3:]), src, key)
     if a is not None and a.shape == (4, 4):
-        if not np.allclose(a[3], [0, 0, 0, 1]) or np.abs(a[:3, :3] @ a[:3, :3].T - np.eye(3)).max() > 1e-4:
-            raise spec_error(src, key, "a rigid 4x4 transform (orthonormal rotation, last row 0 0 0 1)")
-        return a
+        return rigid_value(a, src, key)
     raise spec_error(src, key, "[x, y, z, rx, ry, rz] (metres, rotation vector in radians) or a 4x4 matrix", v)
 
 
