@@ -18,6 +18,7 @@ REGISTRY: dict[str, tuple[str, str, str]] = {
     "maniskill": ("e2data.converters.maniskill", "maniskill_converter", "maniskill"),
     "libero": ("e2data.converters.libero", "LiberoConverter", "libero"),
     "custom": ("e2data.converters.custom", "CustomConverter", "custom"),
+    "rlds": ("e2data.converters.rlds", "RldsConverter", "rlds"),
     "lerobot": ("e2data.converters.lerobot", "LerobotConverter", "lerobot"),
     "store": ("e2data.converters.store", "StoreConverter", ""),
 }
