@@ -132,7 +132,10 @@ def create_or_open(path: str | os.PathLike) -> zarr.Group:
     try:
         root = zarr.open_group(str(path), mode="a", zarr_format=3, storage_options=_options(path))
     except Exception as exc:
-        raise E2DataError(f"cannot create store {path}: {exc}") from None
+        try:  # another process (a shard of the same run) created the group between our check and our create
+            root = zarr.open_group(str(path), mode="r+", zarr_format=3, storage_options=_options(path))
+        except Exception:
+            raise E2DataError(f"cannot create store {path}: {exc}") from None
     if SEGMENTS not in root:
         try:
             root.create_group(SEGMENTS)
