@@ -127,6 +127,7 @@ class Indexed(Dataset):
 
 
 def rate(dataset, workers: int, batch: int) -> float:
+    """Samples/s through a DataLoader (wall clock, including worker start-up)."""
     kw = dict(persistent_workers=False, prefetch_factor=4) if workers else {}
     dl = DataLoader(dataset, batch_size=batch, shuffle=False, num_workers=workers, **kw)
     t0 = time.perf_counter()
@@ -136,17 +137,28 @@ def rate(dataset, workers: int, batch: int) -> float:
     return n / (time.perf_counter() - t0)
 
 
+def cpu_per_sample(dataset, n: int) -> float:
+    """CPU seconds per sample in this process (``time.process_time``: what other processes on a shared
+    machine take does not count, unlike the wall clock)."""
+    t0 = time.process_time()
+    for i in range(n):
+        dataset[i]
+    return (time.process_time() - t0) / n
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--store", help="existing store (default: generate a Meta-world one in a temp dir)")
     ap.add_argument("--episodes", type=int, default=4, help="episodes to generate")
     ap.add_argument("--size", type=int, default=224, help="render size of the generated store")
-    ap.add_argument("--image-size", type=int, default=96)
+    ap.add_argument("--cameras", default="", help="comma-separated cameras [default: the first two of the store]")
+    ap.add_argument("--image-sizes", default="stored,64", help="model input sizes; 'stored' = the store's size")
     ap.add_argument("--horizon", type=int, default=16)
     ap.add_argument("--samples", type=int, default=600)
     ap.add_argument("--batch-size", type=int, default=32)
-    ap.add_argument("--workers", default="0,2")
-    ap.add_argument("--rounds", type=int, default=2, help="repeat and keep the best of each")
+    ap.add_argument("--workers", default="0,1,2")
+    ap.add_argument("--rounds", type=int, default=3, help="repeat (interleaved) and keep the best of each")
+    ap.add_argument("--no-h5", action="store_true", help="skip the HDF5-per-episode baseline")
     args = ap.parse_args()
     torch.set_num_threads(1)
     tmp = Path(tempfile.mkdtemp(prefix="bench_loader_"))
@@ -154,31 +166,54 @@ def main() -> None:
     if not args.store:
         make_store(Path(store), args.episodes, args.size)
     s = open_store(store)
-    cameras = [c for c in s.episode(0).cameras][:3]
-    cfg = DataConfig(stores=[store], cameras=cameras, max_cameras=len(cameras), image_size=args.image_size, horizon=args.horizon, val_fraction=0.0)
-    ds = StoreDataset(cfg, "all")
-    rng = np.random.default_rng(0)
-    idx = [int(i) for i in rng.integers(0, len(ds), args.samples)]
-    located = [ds.locate(i) for i in idx]
-    samples = [(e.episode, t) for e, t in located]
-    files = write_h5_baseline(store, tmp / "h5", cameras)
-    blobs = [[s.episode(e).cameras[c].encoded(t) for c in cameras] for e, t in samples]
-    # same samples: check one
-    a, b = ds[idx[0]], H5Baseline(files, samples, cameras, args.image_size, args.horizon, len(cameras))[0]
-    assert np.array_equal(a["images"], b["images"]) and np.allclose(a["target"], b["target"], atol=1e-5)
+    first = s.episode(0)
+    cameras = [c for c in args.cameras.split(",") if c] or list(first.cameras)[:2]
+    w, h = first.cameras[cameras[0]].width, first.cameras[cameras[0]].height
+    sizes = [max(w, h) if x == "stored" else int(x) for x in args.image_sizes.split(",")]
+    workers = [int(x) for x in args.workers.split(",")]
+    files = None if args.no_h5 else write_h5_baseline(store, tmp / "h5", cameras)
+    print(f"store {store}: {len(s)} episodes, cameras {cameras} at {w}x{h}, {args.samples} samples, horizon "
+          f"{args.horizon}, batch {args.batch_size}; samples/s, best of {args.rounds} interleaved rounds")
+    print(f"{'input':>6} {'workers':>7} {'bare decode':>11} {'e2data':>8} {'full-size decode':>16} {'h5/episode':>10} "
+          f"{'e2data/bare':>11} {'full/bare':>9} {'e2data/h5':>9}")
+    for size in sizes:
+        def config(reduced: bool) -> DataConfig:
+            return DataConfig(stores=[store], cameras=cameras, max_cameras=len(cameras), image_size=size,
+                              horizon=args.horizon, val_fraction=0.0, reduced_decode=reduced)
 
-    w, h = s.episode(0).cameras[cameras[0]].width, s.episode(0).cameras[cameras[0]].height
-    print(f"store {store}: {len(s)} episodes, cameras {cameras} at {w}x{h}, {args.samples} samples of "
-          f"{len(cameras)} frames -> {args.image_size}px, horizon {args.horizon}, batch {args.batch_size}")
-    print(f"{'workers':>7} {'bare decode':>12} {'e2data':>10} {'h5/episode':>11} {'e2data/h5':>10} {'e2data/bare':>12}   (samples/s)")
-    for wk in [int(x) for x in args.workers.split(",")]:
-        best = {"bare": 0.0, "ours": 0.0, "h5": 0.0}
+        ds = StoreDataset(config(True), "all")
+        idx = [int(i) for i in np.random.default_rng(0).integers(0, len(ds), args.samples)]
+        samples = [(e.episode, t) for e, t in (ds.locate(i) for i in idx)]
+        blobs = [[s.episode(e).cameras[c].encoded(t) for c in cameras] for e, t in samples]
+        full_ds = StoreDataset(config(False), "all")
+        if files:  # the same samples: check one
+            a, b = full_ds[idx[0]], H5Baseline(files, samples, cameras, size, args.horizon, len(cameras))[0]
+            assert np.array_equal(a["images"], b["images"]) and np.allclose(a["target"], b["target"], atol=1e-5)
+        makers = {"bare": lambda: BareDecode(blobs), "ours": lambda: Indexed(StoreDataset(config(True), "all"), idx),
+                  "full": lambda: Indexed(StoreDataset(config(False), "all"), idx)}
+        if files:
+            makers["h5"] = lambda: H5Baseline(files, samples, cameras, size, args.horizon, len(cameras))
+        best = {(k, wk): 0.0 for k in makers for wk in workers}
+        cpu = {k: 1e9 for k in makers}
         for _ in range(args.rounds):
-            best["bare"] = max(best["bare"], rate(BareDecode(blobs), wk, args.batch_size))
-            best["ours"] = max(best["ours"], rate(Indexed(StoreDataset(cfg, "all"), idx), wk, args.batch_size))
-            best["h5"] = max(best["h5"], rate(H5Baseline(files, samples, cameras, args.image_size, args.horizon, len(cameras)), wk, args.batch_size))
-        print(f"{wk:>7} {best['bare']:>12.1f} {best['ours']:>10.1f} {best['h5']:>11.1f} "
-              f"{best['ours'] / best['h5']:>10.2f} {best['ours'] / best['bare']:>12.2f}")
+            for wk in workers:
+                for k, make in makers.items():
+                    best[(k, wk)] = max(best[(k, wk)], rate(make(), wk, args.batch_size))
+            for k, make in makers.items():
+                d = make()
+                d[0]
+                cpu[k] = min(cpu[k], cpu_per_sample(d, min(300, args.samples)))
+        for wk in workers:
+            b = {k: best[(k, wk)] for k in makers}
+            h5 = b.get("h5", float("nan"))
+            print(f"{size:>6} {wk:>7} {b['bare']:>11.1f} {b['ours']:>8.1f} {b['full']:>16.1f} {h5:>10.1f} "
+                  f"{b['ours'] / b['bare']:>11.2f} {b['full'] / b['bare']:>9.2f} {b['ours'] / h5:>9.2f}")
+        if 1 in workers and 2 in workers:
+            print(f"{size:>6} 2 workers / 1 worker: e2data {best[('ours', 2)] / best[('ours', 1)]:.2f}x, "
+                  f"bare decode {best[('bare', 2)] / best[('bare', 1)]:.2f}x")
+        print(f"{size:>6} CPU per sample in one process: bare decode {cpu['bare'] * 1e3:.2f} ms, e2data "
+              f"{cpu['ours'] * 1e3:.2f} ms ({cpu['bare'] / cpu['ours']:.2f}x the bound), full-size decode "
+              f"{cpu['full'] * 1e3:.2f} ms ({cpu['bare'] / cpu['full']:.2f}x)")
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ from typer.testing import CliRunner  # noqa: E402
 from e2data import geometry  # noqa: E402
 from e2data.cli import app  # noqa: E402
 from e2data.learning.dataset import DataConfig, StoreDataset  # noqa: E402
-from e2data.learning.observation import fit_image  # noqa: E402
+from e2data.learning.observation import decode_fitted, fit_image, image_fit  # noqa: E402
 from e2data.learning.sampling import MixtureSampler, make_loader  # noqa: E402
 from e2data.store.reader import open_store  # noqa: E402
 
@@ -55,6 +55,34 @@ def test_fit_image_keeps_projection_non_square():
     centroid = np.array([(w * xx).sum(), (w * yy).sum()]) / w.sum()
     uv2 = (K2 @ p)[:2] / p[2]
     assert np.abs(centroid - uv2).max() < 0.15, (centroid, uv2)
+
+
+def test_reduced_jpeg_decode_keeps_the_projection():
+    """The loader decodes JPEG frames at a reduced DCT scale when the input is small: a blob drawn at a point's
+    projection in a 160x96 JPEG lands where the adjusted K projects it in the 32 px input (decoded at 1/4 =
+    40x24, then area-resized to 32x19), and the picture matches the full decode + resize to ~1 grey level."""
+    from e2data import images
+
+    H, W = 96, 160
+    K = np.array([[120.0, 0, 83.3], [0, 120.0, 45.1], [0, 0, 1]])
+    p = np.array([0.13, -0.06, 1.0])
+    uv = (K @ p)[:2] / p[2]
+    yy, xx = np.mgrid[0:H, 0:W]
+    img = np.zeros((H, W, 3), np.uint8)
+    img[..., 1] = np.round(255 * np.exp(-((xx - uv[0]) ** 2 + (yy - uv[1]) ** 2) / (2 * 5.0 ** 2))).astype(np.uint8)
+    data = images.encode(img, "jpeg", 95)
+    fit = image_fit(W, H, 32, reduced_decode=True)
+    assert fit.reduce == 4 and (fit.new_width, fit.new_height) == (32, 19)
+    small = decode_fitted(data, fit)
+    full, _, K2 = fit_image(images.decode(data), K, 32)
+    region = full[fit.top:fit.top + 19]
+    assert np.abs(small.astype(int) - region).mean() < 1.5
+    w = small[..., 1].astype(float)
+    yy, xx = np.mgrid[0:19, 0:32]
+    centroid = np.array([(w * xx).sum(), (w * yy).sum()]) / w.sum() + [0, fit.top]
+    np.testing.assert_allclose(K2, fit.K_map @ K)
+    assert np.abs(centroid - (K2 @ p)[:2] / p[2]).max() < 0.15
+    assert np.array_equal(decode_fitted(data, image_fit(W, H, 32)), region)  # without reduction: the full path
 
 
 # --------------------------------------------------------------------------- loader

@@ -21,8 +21,8 @@ store/episode/t int              where the sample came from; ``ref_camera`` str:
 =============== ================ ======================================================================
 
 Only relative quantities (camera-to-camera poses, EE in the reference camera) reach the model, so
-everything it sees is unchanged when the base frame moves (``observation.build_observation``, shared with
-closed-loop evaluation). Targets come from ``e2data.targets``: for ``action_space='ours'`` up to the
+everything it sees is unchanged when the base frame moves (``observation``, shared with closed-loop
+evaluation). Targets come from ``e2data.targets``: for ``action_space='ours'`` up to the
 stored horizon they are the stored cache of the reference camera; the baselines ``ee``/``be``/``ce``
 (and ``full``) and longer horizons are ``targets.chunk`` of the stored poses.
 
@@ -34,6 +34,7 @@ integer index gives the deterministic evaluation sample (cameras in configured o
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
@@ -41,10 +42,9 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from torch.utils.data import Dataset
 
-from .. import images as imgs
 from .. import targets
 from ..errors import E2DataError
-from .observation import build_observation
+from .observation import assemble, decode_fitted, image_fit
 
 
 # --------------------------------------------------------------------------- configuration
@@ -53,7 +53,9 @@ class DataConfig:
     """What to load. ``stores`` paths with mixture ``weights`` (default equal per store, not per step);
     ``cameras`` names in order (then ``max_cameras`` = their number; None = each episode's cameras in
     stored order, at most ``max_cameras``);
-    images fit into ``image_size`` px squares; ``horizon`` future steps (stride = the store's)."""
+    images fit into ``image_size`` px squares (JPEG frames decoded at a reduced DCT scale when that is at most
+    half the stored size, unless ``reduced_decode`` is False: ``observation.decode_fitted``); ``horizon``
+    future steps (stride = the store's)."""
 
     stores: list[str]
     weights: list[float] | None = None
@@ -67,6 +69,7 @@ class DataConfig:
     shuffle_cameras: bool = True
     success_only: bool = False
     cache_episodes: int = 128
+    reduced_decode: bool = True
 
     def __post_init__(self):
         self.stores = [str(s) for s in self.stores]
@@ -98,6 +101,28 @@ def _split_value(seed: int, source: str, source_id: str) -> float:
     return int.from_bytes(h[:8], "little") / 2.0**64
 
 
+class _SampleDraws:
+    """The random choices of one training sample, from (seed, sample_seed) alone: a camera order and a prompt.
+
+    Two 64-bit words of a BLAKE2b hash of the pair (about a microsecond; a numpy Generator per sample cost
+    as much as the rest of the sample's geometry): the first picks one of the n! camera orders (factorial
+    number system), the second the prompt."""
+
+    def __init__(self, seed: int, sample_seed: int):
+        digest = hashlib.blake2b(f"{seed}:{sample_seed}".encode(), digest_size=16).digest()
+        self.words = (int.from_bytes(digest[:8], "little"), int.from_bytes(digest[8:], "little"))
+
+    def order(self, n: int) -> list[int]:
+        code, pool, out = self.words[0] % math.factorial(n), list(range(n)), []
+        for k in range(n, 0, -1):
+            j, code = divmod(code, math.factorial(k - 1))
+            out.append(pool.pop(j))
+        return out
+
+    def choice(self, n: int) -> int:
+        return self.words[1] % n
+
+
 @dataclass
 class _Episode:
     store: int
@@ -105,6 +130,31 @@ class _Episode:
     steps: int
     cameras: list[str]
     source_id: str
+
+
+class _Loaded:
+    """One episode as samples read it, kept in the dataset's LRU cache (per process): the view, its prompts,
+    the stored target horizon and, per camera list, the cameras' K (C,T,3,3) and poses (C,T,4,4) stacked so
+    that a sample gathers its cameras' geometry in one indexing operation, and their image fits."""
+
+    def __init__(self, view, config: DataConfig):
+        self.view, self.config = view, config
+        self.prompts = [p for p in view.language if p] or [""]
+        self.stored_horizon = targets.TargetSpec.from_attrs(view.target_spec).horizon
+        self.ee_pose, self.gripper = view.ee_pose, view.gripper
+        self._stacks: dict[tuple[str, ...], tuple] = {}
+
+    def cameras(self, names: tuple[str, ...]):
+        """-> (camera views, image fits, K (C,T,3,3), poses (C,T,4,4), {name: slot}) for ``names``."""
+        stack = self._stacks.get(names)
+        if stack is None:
+            views = [self.view.cameras[n] for n in names]
+            size, reduced = self.config.image_size, self.config.reduced_decode
+            fits = [image_fit(v.width, v.height, size, reduced and v.encoding == "jpeg") for v in views]
+            stack = (views, fits, np.stack([v.K for v in views]).astype(np.float64),
+                     np.stack([v.pose for v in views]).astype(np.float64), {n: i for i, n in enumerate(names)})
+            self._stacks[names] = stack
+        return stack
 
 
 @dataclass
@@ -151,18 +201,21 @@ class StoreDataset(Dataset):
         state["_stores"], state["_pid"], state["_cache"], state["open_count"] = None, None, OrderedDict(), 0
         return state
 
-    def _episode_view(self, d: int, e: int):
-        stores = self._open()  # first: a forked worker drops the parent's cached views
+    def _loaded(self, d: int, e: int) -> _Loaded:
+        stores = self._open()  # first: a forked worker drops the parent's cached episodes
         key = (d, e)
-        ep = self._cache.get(key)
-        if ep is None:
-            ep = stores[d].episode(e)
-            self._cache[key] = ep
+        loaded = self._cache.get(key)
+        if loaded is None:
+            loaded = _Loaded(stores[d].episode(e), self.config)
+            self._cache[key] = loaded
             if len(self._cache) > self.config.cache_episodes:
                 self._cache.popitem(last=False)
         else:
             self._cache.move_to_end(key)
-        return ep
+        return loaded
+
+    def _episode_view(self, d: int, e: int):
+        return self._loaded(d, e).view
 
     def _build_index(self, stores):
         c = self.config
@@ -217,21 +270,20 @@ class StoreDataset(Dataset):
         return [(e.store, e.episode) for e in self.index.episodes]
 
     def _plan(self, item) -> tuple:
-        """(entry, t, cams, rng, index) of a sample index or an (index, sample_seed) pair."""
+        """(entry, t, cams, draws, index) of a sample index or an (index, sample_seed) pair."""
         if isinstance(item, (tuple, list)):
-            i, sample_seed = int(item[0]), int(item[1])
-            rng = np.random.default_rng([self.config.seed, sample_seed])
+            i, draws = int(item[0]), _SampleDraws(self.config.seed, int(item[1]))
         else:
-            i, rng = int(item), None
+            i, draws = int(item), None
         entry, t = self.locate(i)
         cams = list(entry.cameras)
-        if rng is not None and self.config.shuffle_cameras:
-            cams = [cams[j] for j in rng.permutation(len(cams))]
-        return entry, t, cams, rng, i
+        if draws is not None and self.config.shuffle_cameras:
+            cams = [cams[j] for j in draws.order(len(cams))]
+        return entry, t, cams, draws, i
 
     def __getitem__(self, item) -> dict:
-        entry, t, cams, rng, i = self._plan(item)
-        return self.sample(entry, t, cams, rng, index=i)
+        entry, t, cams, draws, i = self._plan(item)
+        return self.sample(entry, t, cams, draws, index=i)
 
     def __getitems__(self, items: list) -> list[dict]:
         """A batch (torch's batched fetch): the frames of all its samples are read first, together, one
@@ -249,21 +301,27 @@ class StoreDataset(Dataset):
         finally:
             self._prefetched.clear()
 
-    def sample(self, entry: _Episode, t: int, cams: list[str], rng=None, index: int = -1) -> dict:
+    def sample(self, entry: _Episode, t: int, cams: list[str], draws: _SampleDraws | None = None, index: int = -1) -> dict:
         """Build the sample of step ``t`` with cameras ``cams`` (reference = cams[0])."""
-        ep = self._episode_view(entry.store, entry.episode)
-        views = ep.cameras
+        loaded = self._loaded(entry.store, entry.episode)
+        views, fits, K, pose, slot = loaded.cameras(tuple(entry.cameras))
+        order = [slot[c] for c in cams]
         keys = [(entry.store, entry.episode, c, t) for c in cams]
         if all(k in self._prefetched for k in keys):  # read by __getitems__ with the rest of the batch
             encoded = [self._prefetched[k] for k in keys]
         else:
-            encoded = self._open()[entry.store].encoded_frames([(views[c], t) for c in cams])
-        frames = [imgs.decode(b) for b in encoded]
-        obs = build_observation(frames, [views[c].K[t] for c in cams], [views[c].pose[t] for c in cams],
-                                ep.ee_pose[t], float(ep.gripper[t]), self.config.image_size, self.config.max_cameras)
-        target, mask = self.target(ep, t, cams[0])
-        prompts = [p for p in ep.language if p] or [""]
-        lang = prompts[int(rng.integers(len(prompts)))] if rng is not None else prompts[0]
+            encoded = self._open()[entry.store].encoded_frames([(views[j], t) for j in order])
+        images = [decode_fitted(data, fits[j]) for data, j in zip(encoded, order)]
+        obs = assemble(images, [fits[j] for j in order], K[order, t], pose[order, t], loaded.ee_pose[t],
+                       float(loaded.gripper[t]), self.config.max_cameras)
+        horizon = self.config.horizon
+        if self.config.action_space == "ours" and horizon <= loaded.stored_horizon:  # the stored cache
+            target = np.asarray(views[order[0]].targets[t, :horizon], dtype=np.float32)
+            mask = np.asarray(loaded.view.targets_mask[t, :horizon], dtype=bool)
+        else:
+            target, mask = self.target(loaded.view, t, cams[0])
+        prompts = loaded.prompts
+        lang = prompts[draws.choice(len(prompts))] if draws is not None else prompts[0]
         obs.update(target=target, target_mask=mask, language=lang, store=entry.store, episode=entry.episode, t=t,
                    index=index, ref_camera=cams[0])
         return obs
@@ -284,6 +342,5 @@ class StoreDataset(Dataset):
         entry, t = self.locate(i)
         cams = list(entry.cameras)
         if sample_seed is not None and self.config.shuffle_cameras:
-            rng = np.random.default_rng([self.config.seed, sample_seed])
-            cams = [cams[j] for j in rng.permutation(len(cams))]
+            cams = [cams[j] for j in _SampleDraws(self.config.seed, sample_seed).order(len(cams))]
         return self.target(self._episode_view(entry.store, entry.episode), t, cams[0])[0]

@@ -3,10 +3,22 @@
 ``build_observation`` takes base-frame quantities (frames at the stored resolution, K, T_base_cam in OpenCV
 axes, T_base_ee, openness) and returns only relative ones (camera-to-reference poses, the end-effector in
 the reference camera) plus the resized, padded images and their K; see ``dataset`` for the keys and units.
+
+Images: a W x H camera image is resized to fit S x S keeping its aspect ratio (``ImageFit``: new size
+round(W*s) x round(H*s), s = min(S/W, S/H)), centre-padded with zeros, and K follows exactly in the
+pixel-centre convention, u' = (u + 0.5) * new_width / W - 0.5 + left (``geometry.K_scale`` then the pad
+offset). Shrinking uses ``cv2.INTER_AREA``, enlarging ``cv2.INTER_LINEAR``. The loader decodes stored JPEG
+frames straight to a reduced size when the input is at most half the stored size (``decode_fitted``:
+libjpeg's DCT scaling by 1/2, 1/4 or 1/8, then the area resize; only when W and H divide by the factor, so
+the reduced pixel grid is exactly the stored one averaged and K maps the same way). The result differs from
+the full-size decode + area resize by about 0.7 grey levels on average (the test checks projections stay
+within 0.15 px); ``benchmarks/bench_loader.py`` measures what it saves.
 """
 
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass
 from typing import Sequence
 
 import cv2
@@ -14,32 +26,145 @@ import numpy as np
 
 from .. import geometry
 
+# cv2's IMREAD_REDUCED_COLOR_k flags ask for BGR; the same DCT scaling with RGB output
+_REDUCED_RGB = {k: (flag & ~cv2.IMREAD_COLOR) | cv2.IMREAD_COLOR_RGB
+                for k, flag in ((2, cv2.IMREAD_REDUCED_COLOR_2), (4, cv2.IMREAD_REDUCED_COLOR_4), (8, cv2.IMREAD_REDUCED_COLOR_8))}
+
+
+@dataclass(frozen=True, eq=False)  # compared and hashed by identity: ``image_fit`` hands out one per geometry
+class ImageFit:
+    """Where a ``width`` x ``height`` image goes in the ``size`` x ``size`` input: resized to
+    ``new_width`` x ``new_height`` at (``left``, ``top``); ``reduce`` is the JPEG DCT scale to decode at
+    (1 = full size). ``K_map`` (3,3) maps K of the stored image to K of the input (K' = K_map @ K)."""
+
+    width: int
+    height: int
+    size: int
+    new_width: int
+    new_height: int
+    left: int
+    top: int
+    reduce: int
+    K_map: np.ndarray
+    mask: np.ndarray  # (S,S) bool, True on real pixels (read-only, shared)
+
+
+@functools.lru_cache(maxsize=256)
+def image_fit(width: int, height: int, size: int, reduced_decode: bool = False) -> ImageFit:
+    """The fit of a ``width`` x ``height`` image into ``size`` px (``reduced_decode``: the source is a JPEG
+    that may be decoded at a reduced DCT scale)."""
+    s = min(size / width, size / height)
+    nw, nh = max(1, int(round(width * s))), max(1, int(round(height * s)))
+    left, top = (size - nw) // 2, (size - nh) // 2
+    sx, sy = nw / width, nh / height
+    K_map = np.array([[sx, 0.0, 0.5 * sx - 0.5 + left], [0.0, sy, 0.5 * sy - 0.5 + top], [0.0, 0.0, 1.0]])
+    mask = np.zeros((size, size), dtype=bool)
+    mask[top:top + nh, left:left + nw] = True
+    mask.setflags(write=False)
+    K_map.setflags(write=False)
+    reduce = 1
+    if reduced_decode:
+        for k in (8, 4, 2):
+            if width % k == 0 and height % k == 0 and width // k >= nw and height // k >= nh:
+                reduce = k
+                break
+    return ImageFit(width, height, size, nw, nh, left, top, reduce, K_map, mask)
+
+
+def fit_pixels(rgb: np.ndarray, fit: ImageFit) -> np.ndarray:
+    """(h,w,3) RGB (the stored image, or the stored image decoded at 1/``fit.reduce``) -> (new_height, new_width, 3)."""
+    h, w = rgb.shape[:2]
+    if (w, h) == (fit.new_width, fit.new_height):
+        return rgb
+    interp = cv2.INTER_AREA if fit.new_width < w else cv2.INTER_LINEAR
+    return cv2.resize(rgb, (fit.new_width, fit.new_height), interpolation=interp)
+
+
+def decode_fitted(data: bytes, fit: ImageFit) -> np.ndarray:
+    """Encoded frame bytes -> (new_height, new_width, 3) RGB, decoded at 1/``fit.reduce`` scale when > 1."""
+    buf = np.frombuffer(data, dtype=np.uint8)
+    rgb = cv2.imdecode(buf, _REDUCED_RGB[fit.reduce] if fit.reduce > 1 else cv2.IMREAD_COLOR_RGB)
+    if rgb is None:
+        raise ValueError("could not decode image bytes")
+    expected = (fit.height // fit.reduce, fit.width // fit.reduce)
+    if rgb.shape[:2] != expected:
+        raise ValueError(f"decoded image is {rgb.shape[1]}x{rgb.shape[0]}, expected {expected[1]}x{expected[0]}")
+    return fit_pixels(rgb, fit)
+
 
 def fit_image(rgb: np.ndarray | None, K: np.ndarray, size: int, src_hw: tuple[int, int] | None = None):
     """Resize (H,W,3) uint8 RGB to fit ``size`` x ``size`` keeping the aspect ratio, centre-pad with zeros.
 
     Returns ``(image (S,S,3) uint8, mask (S,S) bool, K' (3,3))``; K' maps camera points to pixels of the
-    padded image (pixel-centre convention, ``geometry.K_scale`` then the pad offset). ``rgb=None`` with
-    ``src_hw`` gives only the mask and K' (used for padded cameras).
+    padded image (pixel-centre convention). ``rgb=None`` with ``src_hw`` gives only the mask and K'.
     """
     H, W = rgb.shape[:2] if rgb is not None else src_hw
-    s = min(size / W, size / H)
-    nw, nh = max(1, int(round(W * s))), max(1, int(round(H * s)))
-    K2 = geometry.K_scale(K, nw / W, nh / H)
-    ox, oy = (size - nw) // 2, (size - nh) // 2
-    K2[0, 2] += ox
-    K2[1, 2] += oy
-    mask = np.zeros((size, size), dtype=bool)
-    mask[oy:oy + nh, ox:ox + nw] = True
+    fit = image_fit(int(W), int(H), int(size))
     out = np.zeros((size, size, 3), dtype=np.uint8)
     if rgb is not None:
-        if (nw, nh) == (W, H):
-            small = rgb
-        else:
-            interp = cv2.INTER_AREA if nw < W else cv2.INTER_LINEAR
-            small = cv2.resize(rgb, (nw, nh), interpolation=interp)
-        out[oy:oy + nh, ox:ox + nw] = small
-    return out, mask, K2
+        out[fit.top:fit.top + fit.new_height, fit.left:fit.left + fit.new_width] = fit_pixels(rgb, fit)
+    return out, fit.mask.copy(), fit.K_map @ np.asarray(K, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """What stays the same for every sample with the same image fits: the (N,S,S) mask, the K maps of the
+    N slots (padded slots repeat the last real camera), the slots' camera indices and the camera mask."""
+
+    size: int
+    full: bool  # every real camera fills its S x S square (no padding pixels to zero)
+    mask: np.ndarray
+    K_maps: np.ndarray
+    slots: np.ndarray
+    camera_mask: np.ndarray
+
+
+@functools.lru_cache(maxsize=256)
+def _layout(fits: tuple[ImageFit, ...], max_cameras: int) -> _Layout:
+    n, N, S = len(fits), max_cameras, fits[0].size
+    slots = np.minimum(np.arange(N), n - 1)
+    mask = np.zeros((N, S, S), dtype=bool)
+    for i, fit in enumerate(fits):
+        mask[i] = fit.mask
+    full = all(fit.new_width == S and fit.new_height == S for fit in fits)
+    return _Layout(S, full, mask, np.stack([fits[j].K_map for j in slots]), slots, np.arange(N) < n)
+
+
+def assemble(images: Sequence[np.ndarray], fits: Sequence[ImageFit], K: np.ndarray, T_base_cam: np.ndarray,
+             T_base_ee: np.ndarray, gripper: float, max_cameras: int) -> dict:
+    """The observation from already fitted images (``fit_pixels``/``decode_fitted``) and their fits, K (n,3,3)
+    of the stored images, T_base_cam (n,4,4), T_base_ee (4,4), openness; camera 0 is the reference.
+    Cameras n..max_cameras-1 are padding: no pixels, the geometry of the last real camera.
+
+    Per-sample work is kept to a few array operations (the loader's budget is a fraction of a JPEG decode):
+    the masks and K maps of a camera layout are computed once (``_layout``), K and the poses of all
+    cameras are transformed in one matrix product each, and the images are split into planes in place."""
+    n, N = len(images), max_cameras
+    if not 1 <= n <= N:
+        raise ValueError(f"expected 1..{N} cameras, got {n}")
+    layout = _layout(tuple(fits), N)
+    S = layout.size
+    pixels = (np.empty if layout.full else np.zeros)((N, 3, S, S), dtype=np.uint8)
+    if layout.full and n < N:
+        pixels[n:] = 0
+    for i, (img, fit) in enumerate(zip(images, fits)):
+        region = (slice(fit.top, fit.top + fit.new_height), slice(fit.left, fit.left + fit.new_width))
+        planes = [pixels[(i, c) + region] for c in range(3)]
+        # HWC -> CHW: cv2.split writes the planes in place (6x faster than a strided numpy copy)
+        if any(a is not b for a, b in zip(cv2.split(img, planes), planes)):
+            pixels[(i, slice(None)) + region] = img.transpose(2, 0, 1)
+    T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
+    T_base_ref = T_base_cam[0]
+    T_ref_base = np.eye(4)  # the rigid inverse: R^T, -R^T t
+    T_ref_base[:3, :3] = T_base_ref[:3, :3].T
+    T_ref_base[:3, 3] = T_ref_base[:3, :3] @ -T_base_ref[:3, 3]
+    T_base_ee = np.asarray(T_base_ee, dtype=np.float64)
+    return {"images": pixels, "image_mask": layout.mask.copy(), "camera_mask": layout.camera_mask.copy(),
+            "K": (layout.K_maps @ np.asarray(K, dtype=np.float64)[layout.slots]).astype(np.float32),
+            "T_ref_cam": (T_ref_base @ T_base_cam[layout.slots]).astype(np.float32),
+            "T_ref_ee": (T_ref_base @ T_base_ee).astype(np.float32),
+            "gripper": np.float32(geometry.gripper_to_target(float(gripper))),
+            "T_base_ref": T_base_ref, "ee_pose": T_base_ee}
 
 
 def build_observation(frames: Sequence[np.ndarray], K: Sequence[np.ndarray], T_base_cam: Sequence[np.ndarray],
@@ -47,31 +172,11 @@ def build_observation(frames: Sequence[np.ndarray], K: Sequence[np.ndarray], T_b
     """The model's view of one step, from base-frame quantities. Camera 0 is the reference camera.
 
     ``frames`` (H,W,3) uint8 RGB at the stored resolution, ``K`` (3,3) for those frames, ``T_base_cam``
-    (4,4) OpenCV axes, ``T_base_ee`` (4,4), ``gripper`` openness 0..1. Shared by the loader and the
-    closed-loop evaluator so that both preprocess identically.
+    (4,4) OpenCV axes, ``T_base_ee`` (4,4), ``gripper`` openness 0..1. Shared by the loader (which decodes
+    straight to the fitted size, ``decode_fitted``, then calls ``assemble``) and the closed-loop evaluator.
     """
-    n = len(frames)
-    if not 1 <= n <= max_cameras:
-        raise ValueError(f"expected 1..{max_cameras} cameras, got {n}")
-    N, S = max_cameras, size
-    images = np.zeros((N, 3, S, S), dtype=np.uint8)
-    image_mask = np.zeros((N, S, S), dtype=bool)
-    Ks = np.zeros((N, 3, 3), dtype=np.float32)
-    T_ref_cam = np.zeros((N, 4, 4), dtype=np.float32)
-    T_base_ref = np.asarray(T_base_cam[0], dtype=np.float64)
-    T_ref_base = geometry.inv(T_base_ref)
-    for i in range(N):
-        j = min(i, n - 1)
-        if i < n:
-            img, m, K2 = fit_image(frames[i], K[i], S)
-            images[i] = img.transpose(2, 0, 1)
-            image_mask[i] = m
-        else:  # padded camera: no pixels, geometry of the last real camera
-            _, _, K2 = fit_image(None, K[j], S, src_hw=frames[j].shape[:2])
-        Ks[i] = K2
-        T_ref_cam[i] = T_ref_base @ np.asarray(T_base_cam[j], dtype=np.float64)
-    camera_mask = np.arange(N) < n
-    return {"images": images, "image_mask": image_mask, "camera_mask": camera_mask, "K": Ks, "T_ref_cam": T_ref_cam,
-            "T_ref_ee": (T_ref_base @ np.asarray(T_base_ee, dtype=np.float64)).astype(np.float32),
-            "gripper": np.float32(geometry.gripper_to_target(float(gripper))),
-            "T_base_ref": T_base_ref, "ee_pose": np.asarray(T_base_ee, dtype=np.float64)}
+    if not 1 <= len(frames) <= max_cameras:
+        raise ValueError(f"expected 1..{max_cameras} cameras, got {len(frames)}")
+    fits = [image_fit(f.shape[1], f.shape[0], size) for f in frames]
+    return assemble([fit_pixels(f, fit) for f, fit in zip(frames, fits)], fits, np.stack(K), np.stack(T_base_cam),
+                    T_base_ee, gripper, max_cameras)
