@@ -2,11 +2,37 @@
 storage of the paper's code (one HDF5 file per episode, JPEG rows in a vlen uint8 dataset, the file opened
 and the whole pose/gripper arrays read for every sample, targets computed at load time).
 
-All three produce the same samples (same episodes, steps, cameras; same resize to --image-size), measured
-in the same run with 0 and 2 DataLoader workers. Prints samples/s and the ratios.
+All produce the same samples (same episodes, steps, cameras; the same resize to the model input), measured
+in the same run, rounds interleaved, with 0, 1 and 2 DataLoader workers, at the stored size and at a smaller
+model input. "bare decode" is only ``cv2.imdecode`` of the sample's frames, already in memory (the bound);
+"e2data" is the loader as ``e2data train`` uses it, "full-size decode" the same with
+``reduced_decode=False``. Because the wall clock on a shared machine mostly measures the other processes,
+the last line of each size gives CPU time per sample in one process (``time.process_time``), the ratio the
+issue's goal is stated in.
 
     .venv/bin/python benchmarks/bench_loader.py                      # generates a small Meta-world store
-    .venv/bin/python benchmarks/bench_loader.py --store store.zarr --samples 2000
+    .venv/bin/python benchmarks/bench_loader.py --store store.zarr --image-sizes stored,96,64 --samples 2000
+
+Profile (cProfile with a CPU-time clock, 224 px store, 2 cameras; before the changes listed here a sample
+cost 2.0-2.4 ms of CPU against 0.9-1.0 ms for decoding its two frames, 0.42-0.48x the bound at both sizes):
+* JPEG decoding is the floor. At a 64 px input the area resize from 224 px cost as much as a third of a
+  decode (``cv2.INTER_AREA`` at a non-integer ratio: 250 us per frame; 85 us from 112 px). Decoding at DCT
+  scale 1/2 (``cv2.IMREAD_REDUCED_COLOR_2``) saves only ~16 % of the decode (entropy decoding dominates at
+  quality 95) but makes the resize 3x cheaper: together 1.5x less CPU per frame. It pays; it is used when
+  the input is at most half the stored size and the stored size divides by the factor (so K maps exactly);
+  images differ from the full-size path by ~0.7 grey levels on average.
+* The rest was ~1 ms of small numpy operations per sample, each cheap but many: fitting K and the mask per
+  camera, a strided HWC->CHW copy (130 us for 224 px; ``cv2.split`` into the output planes: 20 us), a rigid
+  inverse through ``einsum``, per-sample stacking of K and poses, a numpy ``Generator`` per sample for the
+  camera shuffle (25-100 us under load; a BLAKE2b hash of (seed, sample seed): 4 us). Now the image layouts
+  (mask, K maps) are computed once per camera geometry, an episode's K and poses are stacked once when it
+  enters the cache and gathered per sample with one indexing operation, and K and all poses are transformed
+  with one matrix product each.
+* Reading the bytes is one ``pread`` per frame (~25 us for two); a batch's frames are read together
+  (``StoreDataset.__getitems__``, which on object stores is one round of concurrent ranged GETs).
+After: 1.0-1.5 ms per sample, **0.70-0.76x the bound at 224 px and at 64 px** (CPU, same process, same
+run). Worker scaling needs free cores: on the shared 2-core machine the bare decode itself gained nothing
+from a second worker (0.9-1.07x), so 2 workers vs 1 could not be shown there.
 """
 
 from __future__ import annotations
