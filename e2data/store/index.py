@@ -13,6 +13,7 @@ segment and the record.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import zarr
@@ -161,32 +162,52 @@ class StoreIndex:
     segment name to its :class:`SegmentInfo`; ``cameras`` maps each camera name to its first declaration.
     """
 
-    def __init__(self, segments: dict[str, SegmentInfo], entries: list[EpisodeEntry]):
+    def __init__(self, segments: dict[str, SegmentInfo], entries: list[EpisodeEntry],
+                 hidden_segments: frozenset = frozenset(), deleted: frozenset = frozenset()):
         self.segments = segments
+        self.hidden_segments, self._deleted_ids = hidden_segments, deleted
+        self.deleted: tuple[EpisodeEntry, ...] = ()  # tombstoned episodes (e2data delete --undo lists them)
         visible = sorted(self._visible(entries), key=lambda e: (e.run, e.ordinal, e.segment.name, e.key))
         for i, e in enumerate(visible):
             e.index = i
         self.episodes: tuple[EpisodeEntry, ...] = tuple(visible)
 
     @classmethod
-    def read(cls, root: zarr.Group) -> "StoreIndex":
-        """Read the index of an opened store root (one pass over the segments' attributes)."""
+    def read(cls, root: zarr.Group, references=()) -> "StoreIndex":
+        """Read the index of an opened store root (one pass over the segments' attributes).
+
+        ``references``: [(StoreIndex of a referenced store, {segment: keys})] for merged stores."""
         try:
             group = root[SEGMENTS]
         except KeyError:
             raise E2DataError("damaged store: the 'segments' group is missing") from None
         if not isinstance(group, zarr.Group):
             raise E2DataError("damaged store: 'segments' is not a zarr group")
-        segments, entries = {}, []
+        segments, entries, attrs = {}, [], {}
         for name, g in sorted(group.groups(), key=lambda x: x[0]):
             seg, es = _read_segment(name, g)
             segments[name] = seg
             entries += es
-        return cls(segments, entries)
+            attrs[name] = g.attrs.asdict()
+        for source_index, wanted in references:  # merged stores: other stores' segments (store/merge.py)
+            for e in source_index:
+                if e.key in wanted.get(e.segment.name, ()):
+                    segments.setdefault(e.segment.name, e.segment)
+                    entries.append(dataclasses.replace(e))
+        from . import compact, tombstones  # curation: rewrites hide what they replace; deleted episodes
+
+        return cls(segments, entries, frozenset(compact.superseded(attrs)), frozenset(tombstones.read(root)))
 
     def _visible(self, entries: list[EpisodeEntry]) -> list[EpisodeEntry]:
-        """Which committed episodes the store shows (the hook for tombstones, splits, referenced stores)."""
-        return entries
+        """Which committed episodes the store shows: not in a segment that a compaction replaced, not
+        tombstoned (``e2data delete``; the tombstoned ones are kept in ``deleted``)."""
+        from .tombstones import tombstone_id
+
+        live = [e for e in entries if e.segment.name not in self.hidden_segments]
+        if not self._deleted_ids:
+            return live
+        self.deleted = tuple(e for e in live if tombstone_id(e.segment.name, e.key) in self._deleted_ids)
+        return [e for e in live if tombstone_id(e.segment.name, e.key) not in self._deleted_ids]
 
     # ------------------------------------------------------------------ queries
     def __len__(self) -> int:

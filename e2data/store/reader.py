@@ -131,7 +131,7 @@ class CameraView:
         self.calibrated, self.calibration = rec.calibrated, rec.calibration
         # --- calibration overlay (e2data calibrate, see store/calibrations.py): the version in force
         # replaces this camera's pose, K, targets and provenance for the episodes it calibrated.
-        ov = ep.store.calibration_overlay
+        ov = self._seg.store.calibration_overlay  # the segment's own store (a merged store's inputs)
         self._overlay = ov.lookup(ep.entry, name) if ov is not None else None
         if self._overlay is not None:
             self.calibrated, self.calibration = True, self._overlay.calibration
@@ -267,10 +267,16 @@ class Store:
         from .calibrations import load_overlay  # calibration overlay: the version in force, or None
 
         self.calibration_overlay = load_overlay(self.root)
-        self.index = StoreIndex.read(self.root)
+        from .merge import open_references  # merged stores: segments read from the stores they live in
+
+        references = open_references(self.root, self.path)
+        self._sources = {seg: src for src, wanted in references for seg in wanted}
+        self.index = StoreIndex.read(self.root, [(src.index, wanted) for src, wanted in references])
         self._segments: dict[str, _Segment] = {}
 
     def segment(self, name: str) -> _Segment:
+        if name in self._sources:
+            return self._sources[name].segment(name)
         seg = self._segments.get(name)
         if seg is None:
             seg = self._segments[name] = _Segment(self, self.index.segments[name])
