@@ -1,4 +1,5 @@
-"""Parsing of the selection options every conversion shares: ``--episodes a:b`` and ``--shard i/n``.
+"""Parsing of the selection options every conversion shares: ``--episodes a:b`` and ``--shard i/n``; and
+lists of store episode indices (``3,7,10:20``) for the commands that select stored episodes.
 
 A leaf module (it imports only ``errors``), so converters and commands can use it without importing the
 pipeline.
@@ -33,3 +34,27 @@ def parse_shard(text: str | None) -> tuple[int, int]:
     if n < 1 or not 0 <= i < n:
         raise E2DataError(f"--shard {text!r}: expected 0 <= i < n")
     return (i, n)
+
+
+def parse_indices(text: str | None, n: int) -> list[int] | None:
+    """'3,7,10:20' -> [3, 7, 10, ..., 19] (ranges half-open, ':5' and '5:' allowed; negative = from the end).
+
+    None for no selection. An index outside 0..n-1 is an error naming it."""
+    if text is None or not text.strip():
+        return None
+    out: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        try:
+            if ":" in part:
+                a, b = part.split(":", 1)
+                out.extend(range(n)[slice(int(a) if a.strip() else None, int(b) if b.strip() else None)])
+                continue
+            i = int(part)
+        except ValueError:
+            raise E2DataError(f"--episodes {text!r}: expected indices and ranges like 3,7,10:20") from None
+        if not -n <= i < n:
+            raise E2DataError(f"--episodes {text!r}: episode {i} does not exist (the store has {n} episodes, 0..{n - 1})")
+        out.append(i % n)
+    return sorted(set(out))

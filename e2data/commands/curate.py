@@ -8,11 +8,12 @@ import typer
 
 from . import convert
 from .common import StoreOpt, split_list
+from .selection import EpisodeListOpt, SplitOpt, WhereOpt
 
 
 def register(app: typer.Typer) -> None:
-    convert.command("curate", "e2data curate --store store.zarr --out picks.zarr --tasks pick-place-v3 --success-only --min-steps 20",
-              target=app)(curate)
+    convert.command("curate", "e2data curate --store s.zarr --out small.zarr --where \"success AND calibrated\" --trim-idle --resize 128 --horizon 16",
+                   target=app, exclude=("episodes",))(curate)
 
 
 def curate(
@@ -25,16 +26,34 @@ def curate(
     cameras: Annotated[Optional[str], typer.Option("--cameras", help="Keep only these cameras; episodes lacking one are dropped.", show_default=False)] = None,
     min_steps: Annotated[int, typer.Option("--min-steps", min=1, help="Drop episodes shorter than this.")] = 1,
     calibrated_only: Annotated[bool, typer.Option("--calibrated-only", help="Drop episodes with an uncalibrated camera.")] = False,
+    where: WhereOpt = None,
+    episodes: EpisodeListOpt = None,
+    split: SplitOpt = None,
+    trim_idle: Annotated[bool, typer.Option("--trim-idle", help="Drop idle steps (openpi's DROID rule: velocity change < 1e-3/s; idle runs >= 7 removed, kept runs >= 16; DROID's own keep ranges win).")] = False,
+    resize: Annotated[Optional[int], typer.Option("--resize", min=8, help="Re-encode frames to fit SxS px (aspect kept, K scaled exactly). The one place frames are re-encoded.", show_default=False)] = None,
+    upright: Annotated[bool, typer.Option("--upright", help="Rotate upside-down cameras (image down = world up, e.g. Meta-world corner/corner2) by 180 deg about the optical axis, K and pose adjusted exactly.")] = False,
 ):
     """Copy the episodes of a store that pass the filters into another store.
 
-    JPEG frames are copied byte for byte, poses and calibration as stored; targets are recomputed, so
-    --horizon/--stride re-target a copy. Resumable and shardable like every conversion.
+    JPEG frames are copied byte for byte, poses and calibration as stored, unless --resize or --upright
+    change them (then they are re-encoded, and the change is recorded per camera); targets are recomputed,
+    so --horizon/--stride re-target a copy and --trim-idle's cuts are respected. Resumable and shardable
+    like every conversion.
     """
-    from ..store.reader import default_store_path
+    from ..curation.select import format_indices, select_episodes
+    from ..store.reader import default_store_path, open_store
 
-    options = dict(input=default_store_path(store), sources=split_list(sources), tasks=split_list(tasks),
+    path = default_store_path(store)
+    select = None
+    if where or episodes or split:  # the shared selection, resolved here (the converter takes indices)
+        select = format_indices(select_episodes(open_store(path), where=where, episodes=episodes, split=split))
+        if not select:
+            from ..errors import E2DataError
+
+            raise E2DataError(f"no episode of {path} matches the selection")
+    options = dict(input=path, sources=split_list(sources), tasks=split_list(tasks),
                    robots=split_list(robots), cameras=split_list(cameras), min_steps=min_steps,
-                   calibrated_only=calibrated_only)
+                   calibrated_only=calibrated_only, where=where, split=split, episodes=episodes, select=select, trim_idle=trim_idle,
+                   resize=resize, upright=upright)
     common.out = out
     convert.run_common("store", options, common)

@@ -14,21 +14,33 @@ from .base import Converter, Item
 
 class StoreConverter(Converter):
     """Options: input (store path), sources, tasks, robots (lists; empty = all), min_steps, cameras (subset),
-    calibrated_only (drop episodes with an uncalibrated camera among those kept)."""
+    calibrated_only (drop episodes with an uncalibrated camera among those kept), select (indices like
+    3,7,10:20: what the command resolved --where/--split/--episodes to; ``where``/``split`` are kept as the
+    selection's text), trim_idle, resize (px) and upright (converters/transforms.py, in that order)."""
 
     name = "store"
 
     def __init__(self, input: str, sources=(), tasks=(), robots=(), min_steps: int = 1, cameras=(),
-                 calibrated_only: bool = False, **kw):
+                 calibrated_only: bool = False, where: str | None = None, split: str | None = None,
+                 episodes: str | None = None, select: str | None = None, trim_idle: bool = False, resize: int | None = None, upright: bool = False, **kw):
+        from ..selection import parse_indices
         from ..store.reader import Store
 
         super().__init__(input=str(input), sources=sorted(sources), tasks=sorted(tasks), robots=sorted(robots),
-                         min_steps=int(min_steps), cameras=list(cameras), calibrated_only=bool(calibrated_only))
+                         min_steps=int(min_steps), cameras=list(cameras), calibrated_only=bool(calibrated_only),
+                         where=where or None, split=split or None, episodes=episodes or None, select=select or None, trim_idle=bool(trim_idle),
+                         resize=None if resize is None else int(resize), upright=bool(upright))
         self.store = Store(str(input))
+        chosen = None if select is None else set(parse_indices(select, len(self.store)) or ())
         self._items = [Item(key=f"{e.run}/{e.key}", ordinal=e.index, payload=e.index)
-                       for e in self.store.index if self._keep(e)]
+                       for e in self.store.index if (chosen is None or e.index in chosen) and self._keep(e)]
         if not self._items:
             raise E2DataError(f"no episode of {self.options['input']} matches the filters")
+
+    def run_options(self) -> dict:
+        """``select`` (the indices that --where/--split/--episodes resolved to) is not part of the run key:
+        the selection's text is, so a rerun after the input grew resumes instead of copying again."""
+        return {k: v for k, v in super().run_options().items() if k != "select"}
 
     def input_description(self) -> str:
         return f"store:{self.options['input']}"
@@ -65,7 +77,23 @@ class StoreConverter(Converter):
                              calibrated=c.calibrated, calibration=dict(c.calibration), depth=c.depth, **kw)
         meta = dict(ep.metadata)
         meta["copied_from"] = {"store": self.options["input"], "episode": item.payload, "run": ep.entry.run}
-        return Episode(source=ep.source, source_id=ep.source_id, ee_pose=ep.ee_pose, gripper=ep.gripper,
-                       timestamps=ep.timestamps, cameras=cams, language=ep.language, task=ep.task, robot=ep.robot,
-                       success=ep.success, gripper_cmd=ep.gripper_cmd, ee_pose_cmd=ep.ee_pose_cmd, joints=ep.joints,
-                       metadata=meta)
+        out = Episode(source=ep.source, source_id=ep.source_id, ee_pose=ep.ee_pose, gripper=ep.gripper,
+                      timestamps=ep.timestamps, cameras=cams, language=ep.language, task=ep.task, robot=ep.robot,
+                      success=ep.success, gripper_cmd=ep.gripper_cmd, ee_pose_cmd=ep.ee_pose_cmd, joints=ep.joints,
+                      metadata=meta)
+        return self._transform(out)
+
+    def _transform(self, ep: Episode) -> Episode:
+        """The transforms (converters/transforms.py) the options ask for: trim idle, upright, resize."""
+        o = self.options
+        if not (o["trim_idle"] or o["upright"] or o["resize"]):
+            return ep
+        from . import transforms
+
+        if o["trim_idle"]:
+            ep = transforms.trim_idle(ep)
+        if o["upright"]:
+            ep = transforms.upright(ep)
+        if o["resize"]:
+            ep = transforms.resize(ep, o["resize"])
+        return ep

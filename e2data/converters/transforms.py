@@ -1,0 +1,157 @@
+"""Episode transforms shared by converters (``curate``'s store source; a converter's ``--upright``): trim
+idle steps, resize frames, turn upside-down cameras upright.
+
+Each takes and returns an in-memory ``e2data.episode.Episode`` (the writer recomputes the targets), and
+records what it did in the episode's metadata or the camera's calibration provenance.
+
+* ``trim_idle``: openpi's DROID rule. A step t >= 1 is idle when every component of the velocity change
+  |v(t) - v(t-1)| is below ``threshold``, with v the finite-difference velocity (units per second) of the
+  joints (else of the end-effector position); step 0 is never idle. Idle runs of ``min_idle`` (7) or more
+  steps are removed, then kept runs shorter than ``min_kept`` (16) are removed too. openpi applies this to
+  DROID's commanded joint velocities; the store keeps joint positions, so their differences stand in.
+  Episodes whose metadata carries DROID's own ``keep_ranges`` (applied at conversion) are left as they are.
+* ``resize``: frames scaled to fit ``size`` x ``size`` (aspect kept, INTER_AREA when shrinking) and
+  re-encoded: the one place e2data re-encodes frames. K is scaled exactly in the pixel-centre
+  convention (``geometry.K_scale``: c' = (c + 0.5) s - 0.5, the convention cv2.resize samples with);
+  depth is resized by nearest neighbour.
+* ``upright``: a camera whose image "down" axis (OpenCV +y) points up in the base frame (mean z > 0.5;
+  Meta-world's ``corner`` and ``corner2``) is rotated 180 degrees about its optical axis: the image becomes
+  ``img[::-1, ::-1]``, K's principal point c' = (W-1-cx, H-1-cy), ``T_base_cam`` is right-multiplied by
+  diag(-1,-1,1,1). A rotation, never a mirror: det R stays +1 and every point projects where the rotated
+  image shows it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+
+from .. import geometry as geom
+from .. import images as imgs
+from ..episode import Camera, Episode
+
+MIN_IDLE = 7
+MIN_KEPT = 16
+IDLE_THRESHOLD = 1e-3
+UPSIDE_DOWN_Z = 0.5
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) runs of True."""
+    padded = np.concatenate([[False], mask, [False]]).astype(int)
+    d = np.diff(padded)
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
+
+
+def idle_keep_mask(signal: np.ndarray, timestamps: np.ndarray, threshold: float = IDLE_THRESHOLD,
+                   min_idle: int = MIN_IDLE, min_kept: int = MIN_KEPT) -> np.ndarray:
+    """(T,) True for the steps the rule keeps; ``signal`` (T,D) positions (joints or EE translation)."""
+    T = len(signal)
+    if T < 3:
+        return np.ones(T, dtype=bool)
+    dt = np.diff(np.asarray(timestamps, dtype=np.float64))
+    dt = np.where(dt > 0, dt, np.median(dt[dt > 0]) if (dt > 0).any() else 1.0)
+    v = np.diff(np.asarray(signal, dtype=np.float64), axis=0) / dt[:, None]  # v[i]: velocity over steps i -> i+1
+    v = np.concatenate([v[:1], v])  # step t's velocity; step 0 has no change
+    idle = np.concatenate([[False], np.all(np.abs(np.diff(v, axis=0)) < threshold, axis=1)])
+    keep = np.ones(T, dtype=bool)
+    for a, b in _runs(idle):
+        if b - a >= min_idle:
+            keep[a:b] = False
+    for a, b in _runs(keep):
+        if b - a < min_kept:
+            keep[a:b] = False
+    return keep
+
+
+def _take(ep: Episode, idx: np.ndarray) -> Episode:
+    cams = {}
+    for n, c in ep.cameras.items():
+        kw = dict(jpeg=[c.jpeg[i] for i in idx]) if c.jpeg is not None else dict(rgb=c.rgb[idx])
+        cams[n] = dataclasses.replace(c, K=np.asarray(c.K)[idx] if np.ndim(c.K) == 3 else c.K,
+                                      T_base_cam=np.asarray(c.T_base_cam)[idx] if np.ndim(c.T_base_cam) == 3 else c.T_base_cam,
+                                      depth=None if c.depth is None else c.depth[idx], **kw)
+    opt = {k: (None if getattr(ep, k) is None else getattr(ep, k)[idx]) for k in ("gripper_cmd", "ee_pose_cmd", "joints")}
+    return dataclasses.replace(ep, ee_pose=ep.ee_pose[idx], gripper=ep.gripper[idx], timestamps=ep.timestamps[idx],
+                               cameras=cams, metadata=dict(ep.metadata), **opt)
+
+
+def trim_idle(ep: Episode, threshold: float = IDLE_THRESHOLD, min_idle: int = MIN_IDLE, min_kept: int = MIN_KEPT) -> Episode:
+    """The episode without its idle steps (see the module docstring); unchanged when DROID's own keep ranges
+    were applied at conversion. Raises ``EpisodeError`` when nothing is left."""
+    from ..errors import EpisodeError
+
+    if isinstance(ep.metadata.get("keep_ranges"), list):
+        ep.metadata["trim_idle"] = {"rule": "source keep_ranges (applied at conversion)", "removed": 0}
+        return ep
+    signal, name = (ep.joints, "joints") if ep.joints is not None else (ep.ee_pose[:, :3, 3], "ee translation")
+    keep = idle_keep_mask(signal, ep.timestamps, threshold, min_idle, min_kept)
+    if not keep.any():
+        raise EpisodeError(ep.source_id, "trim-idle", f"no run of >= {min_kept} non-idle steps (all {len(ep)} steps idle or short)")
+    out = _take(ep, np.flatnonzero(keep))
+    out.metadata["trim_idle"] = {"rule": f"openpi DROID rule on {name} velocity change < {threshold:g}/s; idle runs >= {min_idle} "
+                                         f"removed, kept runs >= {min_kept}", "kept_ranges": [list(r) for r in _runs(keep)],
+                                 "removed": int((~keep).sum()), "steps_before": len(ep)}
+    return out
+
+
+def _frames_rgb(c: Camera) -> np.ndarray:
+    return c.rgb if c.rgb is not None else np.stack([imgs.decode(b) for b in c.jpeg])
+
+
+def fitted_size(width: int, height: int, size: int) -> tuple[int, int]:
+    s = min(size / width, size / height)
+    return max(1, int(round(width * s))), max(1, int(round(height * s)))
+
+
+def resize(ep: Episode, size: int) -> Episode:
+    """Frames fit into ``size`` x ``size`` (aspect kept), K scaled exactly; re-encoded by the writer."""
+    cams = {}
+    for n, c in ep.cameras.items():
+        rgb = _frames_rgb(c)
+        H, W = rgb.shape[1:3]
+        nw, nh = fitted_size(W, H, size)
+        if (nw, nh) == (W, H):
+            cams[n] = c
+            continue
+        interp = cv2.INTER_AREA if nw < W else cv2.INTER_LINEAR
+        small = np.stack([cv2.resize(f, (nw, nh), interpolation=interp) for f in rgb])
+        depth = None if c.depth is None else np.stack([cv2.resize(d, (nw, nh), interpolation=cv2.INTER_NEAREST) for d in c.depth])
+        cal = dict(c.calibration)
+        cal["resized"] = {"from": [int(W), int(H)], "to": [int(nw), int(nh)], "K": "geometry.K_scale (pixel-centre exact)"}
+        cams[n] = dataclasses.replace(c, rgb=small, jpeg=None, width=nw, height=nh, depth=depth, calibration=cal,
+                                      K=geom.K_scale(c.K, nw / W, nh / H))
+    return dataclasses.replace(ep, cameras=cams)
+
+
+def upside_down(T_base_cam: np.ndarray) -> bool:
+    """True when the camera's image "down" axis points up in the base frame (mean over steps)."""
+    R = np.asarray(T_base_cam)[..., :3, :3]
+    return float(np.mean(R[..., 2, 1])) > UPSIDE_DOWN_Z
+
+
+def rotate_camera_180(c: Camera) -> Camera:
+    """The same camera rotated 180 degrees about its optical axis (image, K and pose exactly)."""
+    rgb = _frames_rgb(c)
+    H, W = rgb.shape[1:3]
+    cal = dict(c.calibration)
+    cal["upright"] = "rotated 180 deg about the optical axis: image[::-1, ::-1], c' = (W-1-cx, H-1-cy), T_base_cam @ diag(-1,-1,1,1)"
+    return dataclasses.replace(c, rgb=np.ascontiguousarray(rgb[:, ::-1, ::-1]), jpeg=None, calibration=cal,
+                               K=geom.K_rotate_180(c.K, W, H), T_base_cam=geom.rotate_image_180(c.T_base_cam),
+                               depth=None if c.depth is None else np.ascontiguousarray(c.depth[:, ::-1, ::-1]))
+
+
+def upright(ep: Episode, cameras=None) -> Episode:
+    """Rotate the upside-down cameras (or exactly ``cameras``) by 180 degrees; recorded per camera."""
+    cams = dict(ep.cameras)
+    turned = []
+    for n, c in ep.cameras.items():
+        if (n in cameras) if cameras is not None else upside_down(c.T_base_cam):
+            cams[n] = rotate_camera_180(c)
+            turned.append(n)
+    out = dataclasses.replace(ep, cameras=cams, metadata=dict(ep.metadata))
+    if turned:
+        out.metadata["upright"] = turned
+    return out
