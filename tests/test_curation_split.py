@@ -32,15 +32,16 @@ def test_hash_rule_and_fractions():
     assert splits.group_key(scene, "scene") == "scene:7"
 
 
-def test_the_loader_hash_is_the_split_hash():
+def test_the_loader_uses_the_split_hash():
+    pytest.importorskip("torch")
     from e2data.learning import dataset
 
-    value = getattr(dataset, "_split_value", None)
-    if value is None:  # the loader now imports the one definition
-        assert dataset.split_value is splits.split_value
-        return
-    for i in range(20):
-        assert value(3, "metaworld", f"s{i}") == splits.split_value(3, f"metaworld:s{i}")
+    assert dataset.split_value is splits.split_value  # one definition
+    # the value the loader has always used: sha1("<seed>:<source>:<source_id>")
+    import hashlib
+
+    h = hashlib.sha1(b"3:metaworld:s1").digest()
+    assert splits.split_value(3, "metaworld:s1") == int.from_bytes(h[:8], "little") / 2.0**64
 
 
 def test_stored_split_is_stable_when_the_store_grows(tmp_path):

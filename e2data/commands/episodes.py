@@ -87,9 +87,10 @@ def episodes(store: StoreOpt = None, where: WhereOpt = None, episode_list: Episo
 
     s = open_store(store)
     chosen = select_episodes(s, where=where, episodes=episode_list, split=split)
-    rows = sql.tables.episode_rows(s, [s.episode(i) for i in chosen], splits=assignment(s))
-    con = sql.EpisodeSQL(s, episode_rows=rows)
     columns = "*" if (as_json or as_csv) else ", ".join(LIST_COLUMNS)
+    rows = sql.tables.episode_columns(s, [s.index[i] for i in chosen], splits=assignment(s),
+                                   columns=sql.tables.optional_columns(columns))
+    con = sql.EpisodeSQL(s, episode_table=rows)
     cols, rows = con.query(f"SELECT {columns} FROM episodes ORDER BY index")
     print_rows(cols, rows, as_json, as_csv, title=f"{len(rows)} of {len(s)} episodes in {s.path}")
 

@@ -48,4 +48,4 @@ def split(store: StoreOpt = None,
         print(json.dumps(summary, indent=2))
         return
     parts = ", ".join(f"{p} {n}" for p, n in summary["episodes"].items())
-    out.print(f"{s.path}: split {name!r} by {by} (seed {seed}): {parts}", highlight=False, markup=False)
+    out.print(f"{s.path}: split {name!r} by {by} (seed {seed}): {parts}", highlight=False, markup=False, soft_wrap=True)

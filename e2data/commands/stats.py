@@ -9,7 +9,6 @@ import typer
 from .common import StoreOpt, out, progress_bar, split_list, user_errors
 from .selection import EpisodeListOpt, SplitOpt, WhereOpt
 
-COMPONENTS = ("tx", "ty", "tz", "r00", "r01", "r02", "r10", "r11", "r12", "gripper")
 SHOWN = ("targets/pooled", "ee_translation", "gripper", "gripper_cmd", "image")
 
 
@@ -19,6 +18,8 @@ def register(app: typer.Typer) -> None:
 
 def _dim_names(field: str, n: int) -> list[str]:
     if field.startswith("targets/pooled"):
+        from ..targets import COMPONENTS
+
         return list(COMPONENTS)
     if field == "ee_translation":
         return ["x", "y", "z"]
@@ -89,4 +90,4 @@ def stats(store: StoreOpt = None,
             t.add_row(Text(name), Text(dim), *(Text("-" if v is None else (str(v) if isinstance(v, int) else f"{v:.4g}")) for v in vals))
     out.print(t)
     out.print(f"{note}; quantiles: {entry['sketch']['kind']}, k={entry['sketch']['k']}, rank error <= "
-              f"{entry['sketch']['rank_error']:.2%} (99% confidence); per-step target statistics: --json", highlight=False, markup=False)
+              f"{entry['sketch']['rank_error']:.2%} (99% confidence); per-step target statistics: --json", highlight=False, markup=False, soft_wrap=True)

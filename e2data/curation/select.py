@@ -4,30 +4,20 @@
 from __future__ import annotations
 
 from ..errors import E2DataError
+from ..selection import parse_indices
 
 
-def parse_indices(text: str | None, n: int) -> list[int] | None:
-    """'3,7,10:20' -> [3, 7, 10, ..., 19] (ranges half-open, ':5' and '5:' allowed; negative = from the end).
-
-    None for no selection. An index outside 0..n-1 is an error naming it."""
-    if text is None or not text.strip():
-        return None
-    out: list[int] = []
-    for part in (p.strip() for p in text.split(",")):
-        if not part:
-            continue
-        try:
-            if ":" in part:
-                a, b = part.split(":", 1)
-                out.extend(range(n)[slice(int(a) if a.strip() else None, int(b) if b.strip() else None)])
-                continue
-            i = int(part)
-        except ValueError:
-            raise E2DataError(f"--episodes {text!r}: expected indices and ranges like 3,7,10:20") from None
-        if not -n <= i < n:
-            raise E2DataError(f"--episodes {text!r}: episode {i} does not exist (the store has {n} episodes, 0..{n - 1})")
-        out.append(i % n)
-    return sorted(set(out))
+def format_indices(indices: list[int]) -> str:
+    """[0, 1, 2, 5, 7, 8] -> '0:3,5,7:9' (the --episodes syntax, compact for long selections)."""
+    parts, idx = [], sorted(indices)
+    i = 0
+    while i < len(idx):
+        j = i
+        while j + 1 < len(idx) and idx[j + 1] == idx[j] + 1:
+            j += 1
+        parts.append(str(idx[i]) if j == i else f"{idx[i]}:{idx[j] + 1}")
+        i = j + 1
+    return ",".join(parts)
 
 
 def split_condition(split: str | None) -> str | None:
@@ -56,7 +46,8 @@ def select_episodes(store, where: str | None = None, episodes: str | None = None
         if split and splits is None:
             raise E2DataError(f"--split {split}: the store {store.path} has no split yet (run e2data split first)")
     expression = " AND ".join(conditions)
-    rows = None if chosen is None else sql.tables.episode_rows(store, [store.episode(i) for i in chosen], splits=splits)
+    columns = sql.tables.optional_columns(expression)
+    rows = None if chosen is None else sql.tables.episode_columns(store, [store.index[i] for i in chosen], splits=splits, columns=columns)
     what = f"--where {where!r}" if where else f"--split {split!r}"
-    con = sql.EpisodeSQL(store, episode_rows=rows, needed=sql.referenced_tables(expression), splits=splits)
+    con = sql.EpisodeSQL(store, episode_table=rows, needed=sql.referenced_tables(expression), columns=columns, splits=splits)
     return sorted(con.where(expression, what=what))

@@ -94,11 +94,13 @@ def assignment(store, name: str | None = None, episodes=None) -> dict[str, str] 
     _, d = found
     eps = list(store) if episodes is None else list(episodes)
     if d.get("where"):
-        from .sql import EpisodeSQL
+        from .sql import EpisodeSQL, referenced_tables
+        from .table import optional_columns
 
-        inside = set(EpisodeSQL(store, splits={}).where(d["where"]))
+        inside = set(EpisodeSQL(store, needed=referenced_tables(d["where"]), columns=optional_columns(d["where"]),
+                                splits={}).where(d["where"]))
         eps = [ep for ep in eps if ep.index in inside]
-    return {f"{ep.record['run']}/{ep.record['key']}": part_of(_record_like(ep), d) for ep in eps}
+    return {f"{ep.entry.run}/{ep.entry.key}": part_of(_record_like(ep), d) for ep in eps}
 
 
 def write_split(path: str, val: float, test: float, by: str = "episode", seed: int = 0, name: str = DEFAULT_NAME,

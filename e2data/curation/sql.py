@@ -74,15 +74,16 @@ def referenced_tables(sql: str) -> set[str]:
 class EpisodeSQL:
     """A locked-down DuckDB connection holding the store's tables (built on first use)."""
 
-    def __init__(self, store, episode_rows=None, needed: set[str] = frozenset(("episodes",)), **row_kw):
+    def __init__(self, store, episode_table=None, needed: set[str] = frozenset(("episodes",)),
+                 columns: set[str] = frozenset(("timing", "metadata")), **row_kw):
         duckdb = _duckdb()
         self.store = store
-        if episode_rows is None and "splits" not in row_kw:
+        if episode_table is None and "splits" not in row_kw:
             from .splits import assignment
 
             row_kw["splits"] = assignment(store)
         self.con = duckdb.connect(":memory:", config=CONFIG)
-        builders = {"episodes": (lambda: episode_rows if episode_rows is not None else tables.episode_rows(store, **row_kw), _empty_episodes),
+        builders = {"episodes": (lambda: episode_table if episode_table is not None else tables.episode_columns(store, columns=columns, **row_kw), _empty_episodes),
                     "cameras": (lambda: tables.camera_rows(store), _empty_cameras),
                     "geometry": (lambda: tables.geometry_rows(store), _empty_geometry)}
         for name in sorted(set(needed) | {"episodes"}):
@@ -110,9 +111,9 @@ class EpisodeSQL:
 
 def query(store, sql: str) -> tuple[list[str], list[tuple]]:
     """Run one SELECT over ``store``'s tables (episodes, cameras, geometry)."""
-    return EpisodeSQL(store, needed=referenced_tables(sql)).query(sql)
+    return EpisodeSQL(store, needed=referenced_tables(sql), columns=tables.optional_columns(sql)).query(sql)
 
 
 def where(store, expression: str, **row_kw) -> list[int]:
     """Indices of the episodes of ``store`` matching ``expression``."""
-    return EpisodeSQL(store, needed=referenced_tables(f"SELECT 1 FROM episodes WHERE {expression}"), **row_kw).where(expression)
+    return EpisodeSQL(store, needed=referenced_tables(expression), columns=tables.optional_columns(expression), **row_kw).where(expression)

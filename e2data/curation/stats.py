@@ -22,34 +22,25 @@ import json
 
 import numpy as np
 
-from .. import geometry as geom
+from .. import targets
 from ..errors import E2DataError
-from ..targets import future_indices, gripper_for_targets
 from . import sketch
 
 GROUP = "stats"
 VERSION = 1
-ACTION_SPACES = tuple(geom.ACTION_SPACES)
+ACTION_SPACES = targets.ACTION_SPACES
 PIXEL_STEP = 4
 
 
 def target_chunks(ep, camera: str, action_space: str, horizon: int) -> tuple[np.ndarray, np.ndarray]:
     """(T,H,10) targets of ``camera`` in ``action_space`` for k = 1..horizon at the episode's stride, and the
-    (T,H) mask. The stored targets when they are the ones asked for, else computed from the stored poses."""
-    spec = ep.target_spec
-    stored_h, stride = int(spec.get("horizon", 0)), int(spec.get("stride", 1))
+    (T,H) mask: the stored targets when they are the ones asked for, else ``targets.chunk`` of the poses."""
+    spec = targets.TargetSpec.from_attrs(ep.target_spec, horizon)
     cam = ep.cameras[camera]
-    if action_space == "ours" and horizon <= stored_h:
+    if action_space == "ours" and horizon <= int(ep.target_spec.get("horizon", 0)):
         return np.asarray(cam.targets[:, :horizon], dtype=np.float32), np.asarray(ep.targets_mask[:, :horizon], dtype=bool)
-    T = len(ep)
-    from ..targets import TargetSpec
-
-    fi, mask = future_indices(T, TargetSpec(horizon=horizon, stride=stride))
-    encode, _ = geom.ACTION_SPACES[action_space]
-    poses = np.asarray(ep.ee_pose, dtype=np.float64)
-    y = encode(np.asarray(cam.pose)[:, None], poses[:, None], poses[fi])
-    g = geom.gripper_to_target(gripper_for_targets(ep.gripper, ep.gripper_cmd)[fi])[..., None]
-    return np.concatenate([y, g], axis=-1).astype(np.float32), mask
+    gripper = targets.gripper_for_targets(ep.gripper, ep.gripper_cmd)
+    return targets.chunk(np.asarray(cam.pose), np.asarray(ep.ee_pose, dtype=np.float64), gripper, spec, action_space)
 
 
 def _image_sample(cam, frames: int) -> np.ndarray:
@@ -122,8 +113,9 @@ def descriptor(store, indices: list[int], action_space: str, horizon: int, camer
     from ..store.calibrations import in_force
     from .splits import definition
 
-    uids = sorted(f"{r['run']}/{r['key']}" for r in (store.episode(i).record for i in indices))
-    strides = sorted({int(store.episode(i).target_spec.get("stride", 1)) for i in indices})
+    entries = [store.index[i] for i in indices]
+    uids = sorted(f"{e.run}/{e.key}" for e in entries)
+    strides = sorted({int(e.segment.targets.get("stride", 1)) for e in entries})
     split_def = None
     if split:
         name, d = definition(store)

@@ -20,6 +20,7 @@ in front and inside the image (``e2data.validate.projection_flags``, the check `
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 
@@ -34,15 +35,40 @@ def _float(x):
         return None
 
 
-def camera_calibration(cam) -> dict:
-    """The calibration state of one ``CameraView`` (the version in force) as flat fields."""
-    c = cam.calibration or {}
+def calibration_fields(calibrated: bool, calibration: dict | None) -> dict:
+    """The calibration state of one camera (the version in force) as flat fields."""
+    c = calibration or {}
     quality = c.get("quality")
-    return {"calibrated": bool(cam.calibrated),
-            "version": str(c.get("version") or ("source" if cam.calibrated else "none")),
+    return {"calibrated": bool(calibrated),
+            "version": str(c.get("version") or ("source" if calibrated else "none")),
             "pose_source": None if c.get("pose") is None else str(c.get("pose")),
             "residual_rot_deg": _float(c.get("residual_rot_deg")), "residual_trans_mm": _float(c.get("residual_trans_mm")),
             "reproj_px": _float(c.get("reproj_px")), "quality": None if quality is None else str(quality)}
+
+
+def entry_cameras(store, entry) -> dict[str, dict]:
+    """camera -> calibration fields of an index entry, with the calibration version in force applied
+    (the one of the store the segment lives in: a merged store's inputs keep theirs)."""
+    overlay = store.segment(entry.segment.name).store.calibration_overlay
+    out = {}
+    for name, cam in entry.cameras.items():
+        found = overlay.lookup(entry, name) if overlay is not None else None
+        out[name] = calibration_fields(True, found.calibration) if found is not None else calibration_fields(cam.calibrated, cam.calibration)
+    return out
+
+
+def optional_columns(sql: str) -> set[str]:
+    """Which costly column groups a query may use: 'timing' (duration, fps: a read per segment) and
+    'metadata' (metadata, meta_*), 'calibration' (the per-camera struct); all of them for SELECT *."""
+    words = set(re.findall(r"[A-Za-z_][A-Za-z0-9_]*|\*", sql.lower()))
+    out = set()
+    if "*" in words or words & {"duration", "fps"}:
+        out.add("timing")
+    if "*" in words or "metadata" in words or any(w.startswith("meta_") for w in words):
+        out.add("metadata")
+    if "*" in words or "calibration" in words:
+        out.add("calibration")
+    return out
 
 
 def _flatten(d: dict, prefix: str, out: dict) -> None:
@@ -88,70 +114,76 @@ def _column_values(values: list):
 class _Timestamps:
     """Per-segment timestamp arrays, read once each (duration and fps without a read per episode)."""
 
-    def __init__(self):
-        self._cache: dict[int, np.ndarray] = {}
+    def __init__(self, store):
+        self.store = store
+        self._cache: dict[str, np.ndarray] = {}
 
-    def span(self, ep) -> float:
-        seg = ep._seg
-        arr = self._cache.get(id(seg))
+    def span(self, entry) -> float:
+        name = entry.segment.name
+        arr = self._cache.get(name)
         if arr is None:
-            stop = seg.info.rows
-            arr = self._cache[id(seg)] = np.asarray(seg.array("timestamp")[:stop], dtype=np.float64)
-        a, b = ep.record["start"], ep.record["stop"]
-        return float(arr[b - 1] - arr[a]) if b > a else 0.0
+            seg = self.store.segment(name)
+            arr = self._cache[name] = np.asarray(seg.array("timestamp")[: seg.info.rows], dtype=np.float64)
+        return float(arr[entry.stop - 1] - arr[entry.start]) if entry.stop > entry.start else 0.0
 
 
-def episode_rows(store, episodes=None, *, splits: dict | None = None, deleted: set | None = None,
-                 store_names: dict | None = None) -> list[dict]:
-    """Rows of the ``episodes`` table for ``episodes`` (EpisodeViews; default: every live episode).
+def episode_columns(store, entries=None, *, splits: dict | None = None, deleted: set | None = None,
+                    columns: set[str] = frozenset(("timing", "metadata", "calibration"))) -> dict[str, list]:
+    """The ``episodes`` table (column -> values) for index ``entries`` (default: every live episode).
 
-    ``splits``: uid -> split name; ``deleted``: uids of tombstoned episodes; ``store_names``: segment
-    name -> the store it lives in (merged stores)."""
-    eps = list(store) if episodes is None else list(episodes)
-    times = _Timestamps()
-    rows, metas = [], []
-    for ep in eps:
-        rec = ep.record
-        uid = f"{rec['run']}/{rec['key']}"
-        cams = ep.cameras
-        calib = {n: camera_calibration(c) for n, c in cams.items()}
-        T = len(ep)
-        duration = times.span(ep)
-        fps = (T - 1) / duration if duration > 0 else _float((ep.metadata or {}).get("fps"))
-        language = list(ep.language)
-        rows.append({
-            "index": ep.index, "key": str(rec["key"]), "run": str(rec["run"]), "uid": uid, "source": ep.source,
-            "source_id": ep.source_id, "task": ep.task, "robot": ep.robot, "language": language,
-            "instruction": language[0] if language else None, "success": ep.success, "length": T,
-            "duration": duration, "fps": fps, "cameras": list(cams), "calibrated": all(c["calibrated"] for c in calib.values()),
-            "calibration": calib, "split": (splits or {}).get(uid), "deleted": uid in (deleted or ()),
-            "segment": ep.segment, "store": (store_names or {}).get(ep.segment, store.path),
-            "metadata": json.dumps(ep.metadata or {}, sort_keys=True)})
-        flat: dict = {}
-        _flatten(ep.metadata or {}, "meta", flat)
-        metas.append(flat)
-    names = sorted({k for m in metas for k in m} - set(rows[0] if rows else ()))
-    for name in names:
-        for row, v in zip(rows, _column_values([m.get(name) for m in metas])):
-            row[name] = v
-    return rows
+    ``splits``: uid -> part; ``deleted``: uids of tombstoned episodes; ``columns``: the optional column
+    groups to fill ('timing', 'metadata', 'calibration'; see ``optional_columns``)."""
+    entries = list(store.index) if entries is None else list(entries)
+    uids = [f"{e.run}/{e.key}" for e in entries]
+    overlays = any(store.segment(n).store.calibration_overlay is not None for n in {e.segment.name for e in entries})
+    calib = [entry_cameras(store, e) for e in entries] if (overlays or "calibration" in columns) else None
+    splits, deleted = splits or {}, deleted or set()
+    cols: dict[str, list] = {
+        "index": [e.index if e.index >= 0 else None for e in entries], "key": [e.key for e in entries],
+        "run": [e.run for e in entries], "uid": uids, "source": [e.source for e in entries],
+        "source_id": [e.source_id for e in entries], "task": [e.task for e in entries], "robot": [e.robot for e in entries],
+        "language": [list(e.language) for e in entries], "instruction": [e.language[0] if e.language else None for e in entries],
+        "success": [e.success for e in entries], "length": [e.steps for e in entries],
+        "cameras": [list(e.cameras) for e in entries],
+        "calibrated": ([all(c["calibrated"] for c in cams.values()) for cams in calib] if calib is not None
+                       else [all(c.calibrated for c in e.cameras.values()) for e in entries]),
+        "split": [splits.get(u) for u in uids], "deleted": [u in deleted for u in uids],
+        "segment": [e.segment.name for e in entries],
+        "store": [store.segment(e.segment.name).store.path for e in entries]}
+    if "calibration" in columns:
+        cols["calibration"] = calib
+    if "timing" in columns:
+        times = _Timestamps(store)
+        cols["duration"] = [times.span(e) for e in entries]
+        cols["fps"] = [(e.steps - 1) / d if d > 0 else _float((e.metadata or {}).get("fps")) for e, d in zip(entries, cols["duration"])]
+    if "metadata" in columns:
+        cols["metadata"] = [json.dumps(e.metadata or {}, sort_keys=True) for e in entries]
+        metas = []
+        for e in entries:
+            flat: dict = {}
+            _flatten(e.metadata or {}, "meta", flat)
+            metas.append(flat)
+        for name in sorted({k for m in metas for k in m} - set(cols)):
+            cols[name] = _column_values([m.get(name) for m in metas])
+    return cols
 
 
-def camera_rows(store, episodes=None) -> list[dict]:
+def camera_rows(store) -> list[dict]:
     rows = []
-    for ep in (store if episodes is None else episodes):
-        for name, cam in ep.cameras.items():
-            rows.append({"index": ep.index, "camera": name, "width": int(cam.width), "height": int(cam.height),
-                         "encoding": cam.encoding, "wrist": bool(cam.wrist), **camera_calibration(cam)})
+    for e in store.index:
+        for name, fields in entry_cameras(store, e).items():
+            cam = e.segment.cameras[name]
+            rows.append({"index": e.index, "camera": name, "width": cam.width, "height": cam.height,
+                         "encoding": cam.encoding, "wrist": bool(e.cameras[name].wrist), **fields})
     return rows
 
 
-def geometry_rows(store, episodes=None) -> list[dict]:
+def geometry_rows(store) -> list[dict]:
     from ..validate import projection_flags
     from .. import geometry as geom
 
     rows = []
-    for ep in (store if episodes is None else episodes):
+    for ep in store:
         ee = np.asarray(ep.ee_pose, dtype=np.float64)
         for name, cam in ep.cameras.items():
             _, z = geom.project(cam.K, cam.pose, ee[:, :3, 3])
@@ -162,10 +194,11 @@ def geometry_rows(store, episodes=None) -> list[dict]:
     return rows
 
 
-def arrow_table(rows: list[dict], schema_hint: dict | None = None):
-    """Rows -> a pyarrow Table (an empty table keeps the columns of ``schema_hint``)."""
+def arrow_table(data: list[dict] | dict[str, list], schema_hint: dict | None = None):
+    """Rows (or columns) -> a pyarrow Table (an empty one keeps the columns of ``schema_hint``)."""
     import pyarrow as pa
 
-    if not rows and schema_hint:
+    empty = not data or (isinstance(data, dict) and not next(iter(data.values()), None))
+    if empty and schema_hint:
         return pa.table({k: pa.array([], type=t) for k, t in schema_hint.items()})
-    return pa.Table.from_pylist(rows)
+    return pa.table(data) if isinstance(data, dict) else pa.Table.from_pylist(data)

@@ -43,6 +43,7 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from .. import targets
+from ..curation.splits import split_value
 from ..errors import E2DataError
 from .observation import assemble, decode_fitted, image_fit
 
@@ -92,13 +93,6 @@ class DataConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-def _split_value(seed: int, source: str, source_id: str) -> float:
-    """A uniform number in [0,1) that depends only on the seed and the episode's identity (stable when a
-    store grows or is merged with others)."""
-    h = hashlib.sha1(f"{seed}:{source}:{source_id}".encode()).digest()
-    return int.from_bytes(h[:8], "little") / 2.0**64
 
 
 class _SampleDraws:
@@ -231,7 +225,7 @@ class StoreDataset(Dataset):
                 if entry.steps < 2 or not cams:
                     continue
                 eps.append(_Episode(d, entry.index, entry.steps, cams, entry.source_id))
-                split_vals.append(_split_value(c.seed, entry.source, entry.source_id))
+                split_vals.append(split_value(c.seed, f"{entry.source}:{entry.source_id}"))
             if eps:
                 declared = s.index.cameras
                 for n in {n for ep in eps for n in ep.cameras}:
