@@ -1,0 +1,147 @@
+"""`delete` and `merge` cost O(index), against LeRobot-style re-encoding of the kept frames (same run).
+
+    python benchmarks/bench_curation.py [--episodes 10000] [--steps 3] [--size 64]
+
+Builds a store with a synthesised index: one real segment written by the StoreWriter (one episode of
+250 x steps rows, one camera of size x size JPEG frames), whose committed record list is then split into
+250 episode records, and copied as --episodes / 250 segments (the real segment layout, tiny arrays).
+Measured, best of 3:
+  delete            : delete --where "index % 10 = 0" (open, episode table, SQL, one tombstone commit)
+  delete (commit)   : the tombstone commit alone for the same 1,000 episodes
+  undo              : the commit of delete --undo (restore all)
+  merge (reference) : merge of two halves of the store into a referencing store, then open it
+  merge --copy      : the same merge copying frames byte for byte (on a 1/20 sample, scaled)
+  re-encode kept    : LeRobot-style edit: decode and re-encode every kept frame (on a 1/20 sample, scaled);
+                      JPEG here, a lower bound for LeRobot's video re-encoding
+Finding (profile): delete is dominated by opening the store (reading every segment's zarr.json) and
+building the episode table for SQL; the commit itself is one JSON write of the tombstone set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
+PER_SEGMENT = 250
+
+
+def _template(path: str, steps: int, size: int) -> str:
+    from e2data.store import RunInfo, StoreWriter
+    from synthetic import synthetic_episode
+
+    T = PER_SEGMENT * steps
+    w = StoreWriter(path, RunInfo(source="bench", input="template"))
+    ep = synthetic_episode(T=T, seed=0, cams=("front",), size=(size, size))
+    w.write(ep, key="0", ordinal=0)
+    seg = os.listdir(os.path.join(path, "segments"))
+    return [s for s in seg if s != "zarr.json"][0]
+
+
+def build(path: str, episodes: int, steps: int, size: int, source: str = "bench", first: int = 0) -> None:
+    """A store of ``episodes`` tiny episodes in ``episodes / 250`` copies of one real segment."""
+    template = _template(path, steps, size)
+    seg_dir = os.path.join(path, "segments")
+    src = os.path.join(seg_dir, template)
+    meta = json.load(open(os.path.join(src, "zarr.json")))
+    record = meta["attributes"]["episodes"][0]
+    n_seg = -(-episodes // PER_SEGMENT)
+    for s in range(n_seg):
+        name = f"{record['run']}-s{s:04d}of{n_seg:04d}-{s:08x}"
+        shutil.copytree(src, os.path.join(seg_dir, name))
+        recs = []
+        for j in range(min(PER_SEGMENT, episodes - s * PER_SEGMENT)):
+            i = first + s * PER_SEGMENT + j
+            recs.append({**record, "ordinal": i, "key": str(i), "source": source, "source_id": f"{source}-{i}",
+                         "start": j * steps, "stop": (j + 1) * steps, "success": bool(i % 7), "task": f"task{i % 13}"})
+        m = dict(meta)
+        m["attributes"] = {**meta["attributes"], "episodes": recs}
+        with open(os.path.join(seg_dir, name, "zarr.json"), "w") as f:
+            json.dump(m, f)
+    shutil.rmtree(src)
+
+
+def best(fn, repeat=3):
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=10_000)
+    ap.add_argument("--steps", type=int, default=3)
+    ap.add_argument("--size", type=int, default=64)
+    args = ap.parse_args()
+    import e2data
+    from e2data import images
+    from e2data.curation.select import select_episodes
+    from e2data.store import merge, tombstones
+
+    tmp = tempfile.mkdtemp(prefix="bench_curation_")
+    try:
+        path, a, b = (os.path.join(tmp, n) for n in ("s.zarr", "a.zarr", "b.zarr"))
+        t0 = time.perf_counter()
+        build(path, args.episodes, args.steps, args.size)
+        build(a, args.episodes // 2, args.steps, args.size, source="a")
+        build(b, args.episodes - args.episodes // 2, args.steps, args.size, source="b", first=args.episodes // 2)
+        print(f"built 3 stores ({args.episodes} + 2 x {args.episodes // 2} episodes of {args.steps} steps) in {time.perf_counter() - t0:.1f} s")
+        s = e2data.open_store(path)
+        assert len(s) == args.episodes
+
+        chosen = select_episodes(s, where="index % 10 = 0")
+        ids = [tombstones.tombstone_id(s.episode(i).segment, s.episode(i).entry.key) for i in chosen]
+        t_open = best(lambda: e2data.open_store(path))
+        t_delete, t_commit, t_undo = [], [], []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            st = e2data.open_store(path)
+            picked = select_episodes(st, where="index % 10 = 0")
+            tombstones.add(path, [tombstones.tombstone_id(st.episode(i).segment, st.episode(i).entry.key) for i in picked], by="bench")
+            t_delete.append(time.perf_counter() - t0)
+            assert len(e2data.open_store(path)) == args.episodes - len(ids)
+            t0 = time.perf_counter()
+            tombstones.remove(path, None)
+            t_undo.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            tombstones.add(path, ids)
+            t_commit.append(time.perf_counter() - t0)
+            tombstones.remove(path, None)
+        t_delete, t_commit, t_undo = min(t_delete), min(t_commit), min(t_undo)
+
+        def do_merge():
+            out = os.path.join(tmp, f"m{time.perf_counter_ns()}.zarr")
+            merge.merge(out, [a, b])
+            assert len(e2data.open_store(out)) == args.episodes
+
+        t_merge = best(do_merge)
+        sample = max(1, args.episodes // 20)
+        sa = os.path.join(tmp, "sample.zarr")
+        build(sa, sample, args.steps, args.size, source="c")
+        t_copy = best(lambda: merge.merge(os.path.join(tmp, f"c{time.perf_counter_ns()}.zarr"), [sa], copy=True), repeat=1) * args.episodes / sample
+        ss = e2data.open_store(sa)
+        frames = [ss.episode(i).cameras["front"].encoded(t) for i in range(len(ss)) for t in range(args.steps)]
+        kept = int(len(frames) * 0.9)
+        t_reencode = best(lambda: [images.encode(images.decode(f)) for f in frames[:kept]], repeat=1) * args.episodes / sample
+        print(f"open_store ({args.episodes} episodes, {len(s.segments)} segments): {t_open * 1e3:8.1f} ms")
+        rows = [("delete --where (open + SQL + commit)", t_delete), ("delete: tombstone commit alone", t_commit),
+                ("delete --undo (commit)", t_undo), ("merge (reference) + open", t_merge),
+                ("merge --copy (byte copy, scaled)", t_copy), (f"re-encode kept frames (scaled, {kept * args.episodes // sample} frames)", t_reencode)]
+        for name, t in rows:
+            print(f"{name:<56} {t * 1e3:10.1f} ms   {t_reencode / t:8.1f}x faster than re-encoding")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
