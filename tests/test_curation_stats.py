@@ -120,3 +120,16 @@ def test_stored_keyed_and_stale(tmp_path):
     assert len(stats.stored(e2data.open_store(path))) == 2
     res = runner.invoke(app, ["stats", "--store", str(path), "--action-space", "nope"])
     assert res.exit_code == 1 and "--action-space 'nope'" in res.output
+
+
+def test_dask_workers_merge_to_the_same_statistics(tmp_path):
+    pytest.importorskip("dask.distributed")
+    s = e2data.open_store(synthetic_store(tmp_path / "s.zarr", n=6))
+    idx = list(range(len(s)))
+    local = stats.compute(s, idx, "ours", 4, image_frames=1)
+    sharded = stats.compute(s, idx, "ours", 4, image_frames=1, workers=2, shards=3)
+    for name in ("targets/step", "ee_translation", "image"):
+        a, b = local.fields[name].summary(), sharded.fields[name].summary()
+        assert a["count"] == b["count"]
+        np.testing.assert_allclose(a["mean"], b["mean"], rtol=1e-9)
+        np.testing.assert_allclose(a["std"], b["std"], rtol=1e-9)
