@@ -20,8 +20,8 @@ app = typer.Typer(
 
 # Modules that register commands on `app` (or on the convert sub-app). Missing ones are skipped.
 COMMAND_MODULES = [
-    "convert_metaworld", "convert_droid", "convert_maniskill", "convert_libero", "convert_custom", "convert_rlds", "convert_lerobot",
-    "info", "validate", "view", "train", "evaluate", "calibrate", "curate", "episodes", "split", "stats", "export",
+    "convert_metaworld", "convert_droid", "convert_maniskill", "convert_libero", "convert_robosuite", "convert_custom", "convert_rlds", "convert_lerobot",
+    "info", "validate", "view", "train", "evaluate", "evaluate_robosuite", "calibrate", "curate", "episodes", "split", "stats", "export",
 ]
 
 

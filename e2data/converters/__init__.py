@@ -17,6 +17,7 @@ REGISTRY: dict[str, tuple[str, str, str]] = {
     "droid": ("e2data.converters.droid", "DroidConverter", "droid"),
     "maniskill": ("e2data.converters.maniskill", "maniskill_converter", "maniskill"),
     "libero": ("e2data.converters.libero", "LiberoConverter", "libero"),
+    "robosuite": ("e2data.converters.robosuite", "RobosuiteConverter", "robosuite"),
     "custom": ("e2data.converters.custom", "CustomConverter", "custom"),
     "rlds": ("e2data.converters.rlds", "RldsConverter", "rlds"),
     "lerobot": ("e2data.converters.lerobot", "LerobotConverter", "lerobot"),

@@ -37,7 +37,7 @@ from ..sim.robosuite_control import OscMap, gripper_cmd_openness
 from .base import Converter, Item
 from .libero_direct import OBS_KEYS as DIRECT_OBS_KEYS, direct_episode
 from .libero_files import FileInfo, list_demo_files, read_file_info, task_name_of
-from .robosuite_hdf5 import demo_names, read_dataset
+from .robosuite_hdf5 import demo_items, read_dataset
 
 DEFAULT_CAMERAS = ("agentview", "robot0_eye_in_hand")
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")
@@ -104,21 +104,7 @@ class LiberoConverter(Converter):
         return o
 
     def items(self) -> list[Item]:
-        import h5py
-
-        out = []
-        for path in self._files:
-            try:
-                with h5py.File(path, "r") as f:
-                    if "data" not in f:
-                        raise E2DataError(f"{path}: expected a LIBERO demo file with a 'data' group")
-                    names = demo_names(f)
-            except OSError as exc:
-                raise E2DataError(f"{path}: not a readable HDF5 file ({exc})") from None
-            task = task_name_of(path)
-            for name in names:
-                out.append(Item(key=f"{task}/{name}", ordinal=len(out), payload=(str(path), name)))
-        return out
+        return demo_items(self._files, task_name_of, layout="LIBERO")
 
     # ------------------------------------------------------------------ sequential conversion
     def episodes(self, items: Iterable[Item]) -> Iterator[tuple[Item, Episode | Exception]]:

@@ -13,7 +13,8 @@ import re
 
 import numpy as np
 
-from ..errors import EpisodeError
+from ..errors import E2DataError, EpisodeError
+from .base import Item
 
 
 def demo_names(f) -> list[str]:
@@ -58,3 +59,22 @@ def read_dataset(group, name: str, episode: str, ndim: int, width: int | None = 
         if not np.all(np.isfinite(a)):
             raise EpisodeError(episode, name, "finite values")
     return a
+
+
+def demo_items(files, key_of, layout: str = "robosuite") -> list[Item]:
+    """One Item per ``demo_<N>`` of each file, in file then demo order: key ``key_of(path)/demo_<N>``,
+    payload (path, demo name), group = the file's position (``--shard`` deals out whole files)."""
+    import h5py
+
+    out = []
+    for group, path in enumerate(files):
+        try:
+            with h5py.File(path, "r") as f:
+                if "data" not in f:
+                    raise E2DataError(f"{path}: expected a {layout} demo file with a 'data' group")
+                names = demo_names(f)
+        except OSError as exc:
+            raise E2DataError(f"{path}: not a readable HDF5 file ({exc})") from None
+        out.extend(Item(key=f"{key_of(path)}/{name}", ordinal=len(out) + i, payload=(str(path), name), group=group)
+                   for i, name in enumerate(names))
+    return out

@@ -112,7 +112,7 @@ class SceneRecorder:
         self.fingers = fingers or FingerJoints.panda(model)
         self.finger_adr = [int(model.jnt_qposadr[model.joint_name2id(j)]) for j in self.fingers.names]
         self.arm = list(env.robots[robot]._ref_joint_pos_indexes)
-        self.recording = Recording(frames={c: [] for c in self.cameras}, T_world_cam={c: [] for c in self.cameras})
+        self.restart()
 
     def sync(self) -> None:
         """Poses of the current qpos (``mj_step`` leaves xpos one integration behind). Position stages only: a
@@ -145,16 +145,27 @@ class SceneRecorder:
         i, data = self.cam_ids[cam], self.sim.data
         return geometry.mujoco_cam_to_opencv(data.cam_xpos[i].copy(), data.cam_xmat[i].copy())
 
-    def record(self) -> None:
-        """Sync and append the current instant to ``recording``."""
+    def snapshot(self) -> dict:
+        """Sync and read the current instant (world frame): rgb, T_world_cam per camera, ee_world, gripper, joints."""
         self.sync()
-        rec = self.recording
+        return {"rgb": {c: self.render(c) for c in self.cameras},
+                "T_world_cam": {c: self.T_world_cam(c) for c in self.cameras},
+                "ee_world": self.ee_world(), "gripper": self.openness(),
+                "joints": np.array(self.sim.data.qpos[self.arm], dtype=np.float64)}
+
+    def record(self) -> None:
+        """Append the current instant to ``recording``."""
+        snap, rec = self.snapshot(), self.recording
         for c in self.cameras:
-            rec.frames[c].append(self.render(c))
-            rec.T_world_cam[c].append(self.T_world_cam(c))
-        rec.ee_world.append(self.ee_world())
-        rec.gripper.append(self.openness())
-        rec.joints.append(np.array(self.sim.data.qpos[self.arm], dtype=np.float64))
+            rec.frames[c].append(snap["rgb"][c])
+            rec.T_world_cam[c].append(snap["T_world_cam"][c])
+        rec.ee_world.append(snap["ee_world"])
+        rec.gripper.append(snap["gripper"])
+        rec.joints.append(snap["joints"])
+
+    def restart(self) -> None:
+        """Start a new, empty recording."""
+        self.recording = Recording(frames={c: [] for c in self.cameras}, T_world_cam={c: [] for c in self.cameras})
 
     def fovy(self, cam: str) -> float:
         return float(self.sim.model.cam_fovy[self.cam_ids[cam]])

@@ -1,0 +1,244 @@
+"""The seed paper's embodiment-transfer table in miniature, on robosuite, with e2data's own trainer.
+
+Paper (Table "Zero-shot and few-shot results on pick place task with a new embodiment", UR5 -> Fanuc): Ours 98 ->
+94 zero-shot while every other action space falls to 0; few-shot 98 against 50-92. Here:
+
+1. generate  --episodes scripted UR5e demonstrations of --task with the agentview camera randomised per episode
+             (store seed 0), and --fewshot-episodes of the new arm (--target, default Kinova3), also randomised;
+2. train     one policy per action space (ours, ee, be, ce): same store, network, steps, batch and seed;
+3. eval      each on UR5e (simulator seed 1: unseen scenes and camera draws);
+4. zero-shot each on the new arm with the base frame shifted and rotated and the EE frame redefined
+             (--base-shift/--base-rotate/--ee-rotate, as `e2data eval robosuite`);
+5. few-shot  each fine-tuned (resumed with the same optimiser, normalisation and learning rate) for
+             --finetune-steps on the new arm's demonstrations, evaluated as in 4.
+
+Prints a markdown table with episode counts and the wall and CPU seconds of every phase, writes summary.json
+into --work and, with --write-docs, the table into docs/train.md between the markers
+``<!-- embodiment-transfer:start -->`` and ``<!-- embodiment-transfer:end -->``. Re-running with the same --work
+reuses finished phases (stores resume, finished checkpoints and evaluations are kept).
+
+    .venv/bin/python benchmarks/embodiment_transfer.py --work /tmp/et                 # hours on 2 busy CPU cores
+    .venv/bin/python benchmarks/embodiment_transfer.py --work /tmp/et-smoke --episodes 2 --fewshot-episodes 1 \\
+        --steps 20 --finetune-steps 10 --eval-episodes 1 --max-steps 20                  # smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+SPACES = ("ours", "ee", "be", "ce")
+START, END = "<!-- embodiment-transfer:start -->", "<!-- embodiment-transfer:end -->"
+
+
+class Phase:
+    """Wall and process CPU time of one phase (CPU = this process and its finished children)."""
+
+    def __init__(self, summary: dict, name: str):
+        self.summary, self.name = summary, name
+
+    def __enter__(self):
+        self.wall, self.cpu = time.time(), _cpu()
+        return self
+
+    def __exit__(self, *exc):
+        self.summary.setdefault("phases", {})[self.name] = {"wall_s": round(time.time() - self.wall, 1),
+                                                             "cpu_s": round(_cpu() - self.cpu, 1)}
+        print(f"[{self.name}] {self.summary['phases'][self.name]}", flush=True)
+
+
+def _cpu() -> float:
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def generate(args, robot: str, episodes: int, store: Path) -> dict:
+    from e2data.converters import make_converter
+    from e2data.pipeline import run_conversion
+
+    conv = make_converter("robosuite", generate=True, robot=robot, task=args.task, episodes=episodes,
+                          randomize_camera=True, cameras=args.cameras.split(","), size=args.size, seed=0,
+                          control_freq=args.control_freq)
+    report = run_conversion(conv, str(store), success_only=True)
+    conv.close()
+    print(f"[generate {robot}] {report.summary()}", flush=True)
+    return {"robot": robot, "episodes": episodes, "written": report.written, "already_done": report.already_done,
+            "not_successful_skipped": report.skipped_unsuccessful, "steps": report.steps}
+
+
+def train_space(args, space: str, store: Path, run: Path) -> dict:
+    from e2data.learning.dataset import DataConfig
+    from e2data.learning.policy import PolicyConfig
+    from e2data.learning.train import CHECKPOINT, TrainConfig, load_checkpoint, train
+
+    if (run / CHECKPOINT).exists() and load_checkpoint(run)["step"] >= args.steps:
+        ck = load_checkpoint(run)
+        return {"steps": ck["step"], "reused": True}
+    data = DataConfig(stores=[str(store)], cameras=args.cameras.split(","), image_size=args.image_size,
+                      horizon=args.horizon, action_space=space, val_fraction=0.1)
+    policy = PolicyConfig(hidden=96, channels=(16, 32, 64, 96), context_layers=2, head_layers=3)
+    cfg = TrainConfig(out=str(run), steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup=100,
+                      threads=args.threads, val_every=max(50, args.steps // 4), checkpoint_every=max(50, args.steps // 4))
+    result = train(data, policy, cfg, resume=(run / CHECKPOINT).exists(), progress=sys.stderr.isatty())
+    return {"steps": result.step, "loss": round(result.loss, 4), "val_loss": result.val_loss}
+
+
+def finetune_space(args, source: Path, store: Path, run: Path) -> dict:
+    """Continue the source run on the new arm's store: same optimiser state, normalisation and schedule."""
+    import torch
+
+    from e2data.learning.train import CHECKPOINT, load_checkpoint, train, TrainConfig
+    from e2data.learning.dataset import DataConfig
+    from e2data.learning.policy import PolicyConfig
+
+    ck = load_checkpoint(source)
+    total = int(ck["step"]) + args.finetune_steps
+    if (run / CHECKPOINT).exists() and load_checkpoint(run)["step"] >= total:
+        return {"steps": args.finetune_steps, "reused": True}
+    if not (run / CHECKPOINT).exists():
+        run.mkdir(parents=True, exist_ok=True)
+        ck["data"] = {**ck["data"], "stores": [str(store)], "weights": None}
+        torch.save(ck, run / CHECKPOINT)
+    cfg = TrainConfig(out=str(run), steps=total, threads=args.threads, val_every=max(25, args.finetune_steps // 2),
+                      checkpoint_every=max(25, args.finetune_steps // 2))
+    result = train(DataConfig(**ck["data"]), PolicyConfig.from_dict(ck["policy"]), cfg, resume=True,
+                   progress=sys.stderr.isatty())
+    return {"steps": args.finetune_steps, "loss": round(result.loss, 4), "val_loss": result.val_loss}
+
+
+def evaluate(args, run: Path, robot: str, embodiment, out: Path) -> dict:
+    from e2data.learning.rollout_robosuite import evaluate_robosuite
+
+    done = out / "results.json"
+    if done.exists():
+        return json.loads(done.read_text())
+    result = evaluate_robosuite(str(run), robot, args.task, args.eval_episodes, seed=1, max_steps=args.max_steps,
+                                execute=args.execute, embodiment=embodiment, randomize_camera=True, size=args.size,
+                                control_freq=args.control_freq, out=str(out), videos=args.videos)
+    summary = {k: v for k, v in result.to_dict().items() if k != "per_episode"}
+    summary["successes_by_episode"] = [e.success for e in result.episodes]
+    out.mkdir(parents=True, exist_ok=True)
+    done.write_text(json.dumps(summary, indent=2))
+    print(f"[eval {run.name} on {robot}] {summary['successes']}/{summary['episodes']}; {result.embodiment}", flush=True)
+    return summary
+
+
+def table(summary: dict) -> str:
+    args = summary["args"]
+    rows = ["| action space | UR5e (own embodiment) | zero-shot: " + args["target"] + ", frames changed | few-shot: "
+            + args["target"] + " after fine-tuning |", "|---|---|---|---|"]
+
+    def cell(key, space):
+        r = summary.get(key, {}).get(space)
+        return f"{100 * r['success_rate']:.0f} % ({r['successes']}/{r['episodes']})" if r else "not run"
+
+    for space in SPACES:
+        rows.append(f"| {space} | {cell('eval_source', space)} | {cell('eval_zero_shot', space)} | {cell('eval_few_shot', space)} |")
+    phases = "; ".join(f"{name} {p['wall_s']:.0f} s wall / {p['cpu_s']:.0f} s CPU" for name, p in summary.get("phases", {}).items())
+    data = summary.get("data", {})
+    lines = [
+        f"Task {args['task']}; training data: {data.get('source', {}).get('written', '?')} successful UR5e episodes "
+        f"({data.get('source', {}).get('steps', '?')} steps), fine-tuning data: {data.get('target', {}).get('written', '?')} "
+        f"{args['target']} episodes ({data.get('target', {}).get('steps', '?')} steps); store seed 0, evaluation seed 1 "
+        f"(unseen scenes and camera draws), agentview randomised in both; cameras {args['cameras']} rendered at "
+        f"{args['size']} px, model input {args['image_size']} px, horizon {args['horizon']}; {args['steps']} training steps "
+        f"of batch {args['batch_size']} per action space, {args['finetune_steps']} fine-tuning steps; {args['eval_episodes']} "
+        f"evaluation episodes per cell (at most {args['max_steps']} steps, {args['execute']} executed per prediction); "
+        f"zero-shot and few-shot frames: base shifted {args['base_shift']} m, rotated {args['base_rotate']} deg, EE rotated "
+        f"{args['ee_rotate']} deg.", "", *rows, "", f"Time per phase: {phases}."]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--work", default="/tmp/bench_embodiment_transfer")
+    ap.add_argument("--task", default="Lift")
+    ap.add_argument("--target", default="Kinova3", help="the new arm")
+    ap.add_argument("--episodes", type=int, default=30, help="UR5e training episodes")
+    ap.add_argument("--fewshot-episodes", type=int, default=10)
+    ap.add_argument("--cameras", default="agentview,robot0_eye_in_hand")
+    ap.add_argument("--size", type=int, default=64, help="render size")
+    ap.add_argument("--image-size", type=int, default=64, help="model input size")
+    ap.add_argument("--control-freq", type=float, default=20)
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--finetune-steps", type=int, default=300)
+    ap.add_argument("--batch-size", type=int, default=32)
+    ap.add_argument("--lr", type=float, default=5e-4)
+    ap.add_argument("--horizon", type=int, default=16)
+    ap.add_argument("--eval-episodes", type=int, default=10)
+    ap.add_argument("--max-steps", type=int, default=120)
+    ap.add_argument("--execute", type=int, default=8)
+    ap.add_argument("--base-shift", default="0.2,-0.1,0")
+    ap.add_argument("--base-rotate", default="0,0,30")
+    ap.add_argument("--ee-rotate", default="0,0,90")
+    ap.add_argument("--spaces", default=",".join(SPACES))
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--videos", type=int, default=0)
+    ap.add_argument("--write-docs", action="store_true", help="write the table into docs/train.md")
+    args = ap.parse_args()
+
+    import torch
+
+    from e2data.learning.rollout import Embodiment
+
+    torch.set_num_threads(args.threads)
+    work = Path(args.work)
+    work.mkdir(parents=True, exist_ok=True)
+    path = work / "summary.json"
+    summary = json.loads(path.read_text()) if path.exists() else {}
+    summary["args"] = vars(args)
+    spaces = args.spaces.split(",")
+    vec = lambda text: tuple(float(x) for x in text.split(","))  # noqa: E731
+    changed = Embodiment(vec(args.base_shift), vec(args.base_rotate), vec(args.ee_rotate))
+    source_store, target_store = work / "ur5e.zarr", work / f"{args.target.lower()}.zarr"
+
+    def save():
+        path.write_text(json.dumps(summary, indent=2))
+
+    with Phase(summary, "generate UR5e"):
+        summary.setdefault("data", {})["source"] = generate(args, "UR5e", args.episodes, source_store)
+    with Phase(summary, f"generate {args.target}"):
+        summary["data"]["target"] = generate(args, args.target, args.fewshot_episodes, target_store)
+    save()
+    for space in spaces:
+        run = work / f"run-{space}"
+        with Phase(summary, f"train {space}"):
+            summary.setdefault("train", {})[space] = train_space(args, space, source_store, run)
+        save()
+        with Phase(summary, f"eval {space} on UR5e"):
+            summary.setdefault("eval_source", {})[space] = evaluate(args, run, "UR5e", Embodiment(), work / f"eval-{space}-ur5e")
+        save()
+        with Phase(summary, f"zero-shot {space} on {args.target}"):
+            summary.setdefault("eval_zero_shot", {})[space] = evaluate(args, run, args.target, changed, work / f"eval-{space}-zero-shot")
+        save()
+        fine = work / f"run-{space}-fewshot"
+        with Phase(summary, f"fine-tune {space}"):
+            summary.setdefault("finetune", {})[space] = finetune_space(args, run, target_store, fine)
+        save()
+        with Phase(summary, f"few-shot {space} on {args.target}"):
+            summary.setdefault("eval_few_shot", {})[space] = evaluate(args, fine, args.target, changed, work / f"eval-{space}-few-shot")
+        save()
+    text = table(summary)
+    print(text)
+    (work / "table.md").write_text(text + "\n")
+    if args.write_docs:
+        docs = Path(__file__).resolve().parents[1] / "docs" / "train.md"
+        content = docs.read_text()
+        if START in content and END in content:
+            head, rest = content.split(START, 1)
+            content = head + START + "\n" + text + "\n" + END + rest.split(END, 1)[1]
+            docs.write_text(content)
+            print(f"table written into {docs}")
+    shutil.copy(path, work / "summary.final.json")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,131 @@
+"""One robosuite task for one arm, as the generator and the closed-loop evaluator see it.
+
+The model is built after seeding robosuite's global NumPy generator with ``s`` (Lift draws its cube size
+then). Episode ``idx`` of a simulator with seed ``s`` seeds it with ``s * 100003 + idx`` before ``reset()`` (robosuite draws object placements and the arm's initial joint noise
+from it) and draws the camera pose from ``numpy.random.default_rng([s, idx])``: the same idx always gives the
+same scene and the same camera. Observations come from the replay core (``e2data.sim.robosuite``) in the robot
+base frame; actions are robosuite's (7,) OSC_POSE delta + gripper.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import geometry
+from ..errors import E2DataError
+from .robosuite import SceneRecorder, WRIST_CAMERAS, camera_names, hide_camera_observables
+from .robosuite_control import OscMap
+from .robosuite_env import ROBOTS, CameraRandomization, fingers_of, fresh_grippers, instruction, make_env, randomize_camera
+
+TASKS = ("Lift", "PickPlaceCan")
+RANDOMIZED_CAMERA = "agentview"
+DEFAULT_CAMERAS = ("agentview", "robot0_eye_in_hand")
+
+
+@dataclass
+class Observation:
+    """What the store records at one step (base frame): ``rgb`` (H,W,3) uint8 row 0 = top, ``T_base_cam``
+    (4,4) OpenCV axes, ``K`` (3,3) px, ``ee_pose`` T_base_ee (4,4) metres at the grip site, ``gripper``
+    openness 0..1, ``joints`` arm joint positions (rad)."""
+
+    rgb: dict[str, np.ndarray]
+    T_base_cam: dict[str, np.ndarray]
+    K: dict[str, np.ndarray]
+    ee_pose: np.ndarray
+    gripper: float
+    joints: np.ndarray
+
+
+def check(task: str, robot: str) -> None:
+    if task not in TASKS:
+        raise E2DataError(f"--task {task!r}: scripted experts exist for {', '.join(TASKS)}")
+    if robot not in ROBOTS:
+        raise E2DataError(f"--robot {robot!r}: expected one of {', '.join(ROBOTS)}")
+
+
+class RobosuiteSim:
+    """``task`` with ``robot``, rendering ``cameras`` at ``size`` px; ``randomize`` draws the third-person
+    camera per episode."""
+
+    def __init__(self, task: str, robot: str, cameras=DEFAULT_CAMERAS, size: int = 128, seed: int = 0,
+                 randomize: CameraRandomization | None = None, control_freq: float = 20):
+        check(task, robot)
+        self.task, self.robot, self.seed, self.randomize = task, robot, int(seed), randomize
+        np.random.seed(self.seed)  # robosuite draws some model parameters (Lift's cube size) when it builds the model
+        self.env = make_env(task, robot, control_freq=control_freq)
+        sim = self.env.sim
+        names = camera_names(sim)
+        missing = [c for c in cameras if c not in names]
+        if missing:
+            self.env.close()
+            raise E2DataError(f"--cameras {missing[0]!r}: unknown camera; this scene has {', '.join(names)}")
+        hide_camera_observables(self.env, cameras)
+        self.recorder = SceneRecorder(self.env, cameras, size, fingers=fingers_of(self.env))
+        i = sim.model.camera_name2id(RANDOMIZED_CAMERA) if RANDOMIZED_CAMERA in names else None
+        self.nominal = None if i is None else (sim.model.cam_pos[i].copy(), sim.model.cam_quat[i].copy())
+        self.table_z = float(getattr(self.env, "table_offset", np.array([0, 0, 0.8]))[2])
+        controller = self.env.robots[0].controller
+        self.osc = OscMap.from_limits(controller.input_max, controller.input_min, controller.output_max, controller.output_min)
+        self.controller = type(controller).__name__
+        self.camera_draw: dict | None = None
+
+    cameras = property(lambda self: self.recorder.cameras)
+    size = property(lambda self: self.recorder.size)
+    dt = property(lambda self: float(self.env.control_timestep))
+    language = property(lambda self: instruction(self.task))
+
+    def episode_seed(self, idx: int) -> int:
+        return self.seed * 100003 + int(idx)
+
+    def reset(self, idx: int) -> None:
+        np.random.seed(self.episode_seed(idx) % 2**32)
+        self.env.reset()
+        fresh_grippers(self.env)
+        self.camera_draw = None
+        if self.randomize is not None and self.nominal is not None:
+            rng = np.random.default_rng([self.seed, int(idx)])
+            self.camera_draw = randomize_camera(self.env.sim, RANDOMIZED_CAMERA, self.nominal, rng, self.randomize, self.table_z)
+        self.recorder.sync()
+        self.T_base_world = geometry.inv(self.recorder.T_world_base())
+
+    def expert(self, idx: int):
+        from .robosuite_experts import EXPERTS
+
+        return EXPERTS[self.task](self.env, self.osc, np.random.default_rng([self.seed, int(idx), 1]))
+
+    def step(self, action: np.ndarray) -> None:
+        self.env.step(np.asarray(action, dtype=np.float64))
+
+    def success(self) -> bool:
+        return bool(self.env._check_success())
+
+    def ee_world(self) -> np.ndarray:
+        self.recorder.sync()
+        return self.recorder.ee_world()
+
+    def observe(self) -> Observation:
+        snap = self.recorder.snapshot()
+        base = self.T_base_world
+        return Observation(rgb=snap["rgb"], T_base_cam={c: base @ T for c, T in snap["T_world_cam"].items()},
+                           K={c: self.recorder.K(c) for c in self.cameras}, ee_pose=base @ snap["ee_world"],
+                           gripper=snap["gripper"], joints=snap["joints"])
+
+    def ee_pose(self) -> np.ndarray:
+        return self.T_base_world @ self.ee_world()
+
+    def wrist(self) -> set[str]:
+        return WRIST_CAMERAS & set(self.cameras)
+
+    def close(self) -> None:
+        try:
+            self.env.close()
+        except Exception:
+            pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
