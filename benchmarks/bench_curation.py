@@ -128,7 +128,14 @@ def main() -> None:
         sample = max(1, args.episodes // 20)
         sa = os.path.join(tmp, "sample.zarr")
         build(sa, sample, args.steps, args.size, source="c")
-        t_copy = best(lambda: merge.merge(os.path.join(tmp, f"c{time.perf_counter_ns()}.zarr"), [sa], copy=True), repeat=1) * args.episodes / sample
+        from e2data.commands.merge import copy_episodes
+
+        def do_copy():
+            out = os.path.join(tmp, f"c{time.perf_counter_ns()}.zarr")
+            copy_episodes(out, merge.merge(out, [sa], copy=True).chosen)
+            assert len(e2data.open_store(out)) == sample
+
+        t_copy = best(do_copy, repeat=1) * args.episodes / sample
         ss = e2data.open_store(sa)
         frames = [ss.episode(i).cameras["front"].encoded(t) for i in range(len(ss)) for t in range(args.steps)]
         kept = int(len(frames) * 0.9)
