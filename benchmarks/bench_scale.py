@@ -1,0 +1,232 @@
+"""Conversion scaling: the same DROID conversion on 1 and on 2 Dask workers in one run, the projection
+for the whole of DROID on 128 cores, and what the store would hold.
+
+1. A DROID-format RLDS dataset is written with tensorflow-datasets (tests/droid_fixtures.py: DROID's
+   feature spec, textured 320x180 JPEG frames of realistic size, ``--files`` TFRecord files), not timed.
+2. ``run_distributed`` converts it on a Dask ``LocalCluster`` of 1 worker, then of 2 workers (separate
+   processes, one thread each, one shard per worker dealt out as whole TFRecord files), into fresh local
+   stores. Two times per run: cold (cluster start, imports and TensorFlow start-up in every worker
+   included: what one command costs) and warm (the workers had imported TensorFlow and the converter:
+   the part that grows with the data, and the one the projection scales).
+3. Per-core rate = steps / CPU-second of a single in-process conversion (process CPU time over all
+   threads, so TensorFlow's parallel parsing is charged in full, as in bench_droid.py).
+4. The same conversion of 5 episodes into a moto S3 server (tests/s3_server.py) counts the object-store
+   requests per episode (s3fs calls, by kind), apart from the first episode of a segment, which creates it.
+5. Projection for DROID 1.0.1 (76,000 episodes, 27,000,000 steps, 3 cameras): wall time on 128 cores from
+   the per-core rate times 128 times the measured 2-worker efficiency (speedup / 2); the store's bytes from
+   the measured bytes per step; its objects from the chunk layout of the written store (every array's
+   chunk rows, 1 MiB frame chunks) for 128 shards of 256-episode segments.
+
+The CPUs of this machine are shared with other work; the load average is printed before and after, and a
+speedup below the goal on a loaded machine says more about the neighbours than about the code. The worker
+CPU seconds are printed too: on idle cores a CPU-bound run's speedup is 2 x (CPU of 1 worker) / (CPU of 2).
+
+Findings (profiled; 2 CPUs at a load average of about 22 from other work): the 2-worker run was not faster
+in wall time (0.92x warm), but spent only 1.28x the CPU of the 1-worker run for the same episodes, the
+excess being each shard's TensorFlow set-up (about 2 CPU s), i.e. 1.56x on idle cores for this tiny
+dataset and ~2x for DROID-sized shards. On S3 the writer's requests per episode were 166 before this
+benchmark's first profile (s3fs sent a HEAD before every whole-object GET: ``store/remote.py
+storage_options``) and 93 after; most of the rest are one GET of each array's metadata and one GET + PUT
+of each partially filled chunk per episode.
+
+    .venv/bin/python benchmarks/bench_scale.py --episodes 16 --steps 120 --files 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
+
+DROID_EPISODES, DROID_STEPS, CORES, SEGMENT_EPISODES = 76_000, 27_000_000, 128, 256
+
+
+def human(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if n < 1024 or unit == "TiB":
+            return f"{n:.1f} {unit}"
+        n /= 1024
+
+
+def objects_per_segment(store_path: Path, rows: int, frame_bytes_per_step: dict[str, float]) -> int:
+    """Objects (chunks + zarr.json) one segment of ``rows`` steps would hold, from the written layout."""
+    import zarr
+
+    seg = next(iter(zarr.open_group(str(store_path / "segments"), mode="r").groups()))[1]
+    count = 1  # the segment group's zarr.json
+    groups = [("", seg)]
+    while groups:
+        prefix, group = groups.pop()
+        for name, arr in group.arrays():
+            if name == "frames":
+                camera = prefix.rstrip("/").split("/")[-1]
+                count += 1 + math.ceil(rows * frame_bytes_per_step[camera] / arr.chunks[0])
+            else:
+                count += 1 + math.ceil(rows / arr.chunks[0])
+        for name, sub in group.groups():
+            count += 1
+            groups.append((f"{prefix}{name}/", sub))
+    return count
+
+
+def warm_worker(options: dict, scratch: str) -> float:
+    """Convert one episode into a scratch store in this worker (imports, TensorFlow start-up and graph
+    tracing, as the in-process warm-up does); returns the worker's CPU seconds so far."""
+    from e2data.converters import make_converter
+    from e2data.pipeline import run_conversion
+
+    run_conversion(make_converter("droid", **options), f"{scratch}/warm-{os.getpid()}.zarr", episodes=slice(0, 1))
+    return time.process_time()
+
+
+def worker_cpu() -> float:
+    return time.process_time()
+
+
+def count_s3_requests():
+    """Patch s3fs to count its S3 calls by kind; returns the counter."""
+    import s3fs.core
+
+    counts: dict[str, int] = {}
+    original = s3fs.core.S3FileSystem._call_s3
+
+    async def counted(self, method, *args, **kwargs):
+        counts[method] = counts.get(method, 0) + 1
+        return await original(self, method, *args, **kwargs)
+
+    s3fs.core.S3FileSystem._call_s3 = counted
+    return counts
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=16, help="fixture episodes")
+    ap.add_argument("--steps", type=int, default=120, help="steps per fixture episode")
+    ap.add_argument("--files", type=int, default=4, help="TFRecord files of the fixture (the unit of sharding)")
+    args = ap.parse_args()
+
+    import droid_fixtures
+
+    from e2data.converters import make_converter
+    from e2data.parallel import run_distributed
+    from e2data.pipeline import run_conversion
+    from e2data.store.reader import open_store
+
+    load_before = os.getloadavg()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_scale_"))
+    episodes = [droid_fixtures.FixtureEpisode(f"e{i}", T=args.steps, seed=i, texture=True,
+                                              timestamp_dir=f"Mon_Jan__1_10:00:{i:02d}_2024").build()
+                for i in range(args.episodes)]
+    data = str(droid_fixtures.write_droid_rlds(tmp / "tfds", episodes, version="1.0.1", name="droid",
+                                               num_shards=args.files))
+    options = dict(input=data, calibration_dir=str(droid_fixtures.write_release(tmp / "release", episodes)))
+    steps_total = args.episodes * args.steps
+
+    # per-core rate: one in-process conversion after a warm-up episode (TF graph tracing, thread pools)
+    run_conversion(make_converter("droid", **options), str(tmp / "warm.zarr"), episodes=slice(0, 1))
+    w0, c0 = time.perf_counter(), time.process_time()
+    single = run_conversion(make_converter("droid", **options), str(tmp / "single.zarr"))
+    wall_single, cpu_single = time.perf_counter() - w0, time.process_time() - c0
+    assert single.written == args.episodes, single.failed
+
+    from dask.distributed import Client, LocalCluster
+
+    runs = {}
+    for workers in (1, 2):
+        out = tmp / f"dask{workers}.zarr"
+        t0 = time.perf_counter()
+        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+            with Client(cluster) as client:
+                cpu0 = client.run(warm_worker, options, str(tmp))
+                t1 = time.perf_counter()
+                report = run_distributed("droid", options, str(out), scheduler=cluster.scheduler_address, shards=workers)
+                t2 = time.perf_counter()
+                cpu = sum(client.run(worker_cpu)[w] - c for w, c in cpu0.items())
+        runs[workers] = (t2 - t0, t2 - t1, cpu)
+        assert report.written == args.episodes and len(open_store(out)) == args.episodes, report.failed
+
+    # object-store requests per episode, on a real S3 API
+    from s3_server import S3Server
+
+    server = S3Server()
+    old = server.apply_env()
+    try:
+        server.make_bucket("bench")
+        counts = count_s3_requests()
+        marks = []  # request counts after each episode: the first one also creates the segment
+
+        def progress(advance, description, total=None):
+            if advance:
+                marks.append(dict(counts))
+
+        run_conversion(make_converter("droid", **options), "s3://bench/droid.zarr", episodes=slice(0, 5),
+                       progress=progress)
+        first, last, n = marks[0], marks[-1], len(marks) - 1
+        steady = {k: (last.get(k, 0) - first.get(k, 0)) / n for k in last}
+        requests, creation = sum(steady.values()), sum(first.values())
+        by_kind = ", ".join(f"{k} {v:.0f}" for k, v in sorted(steady.items(), key=lambda kv: -kv[1]) if v)
+    finally:
+        server.stop()
+        S3Server.restore_env(old)
+    load_after = os.getloadavg()
+
+    # what the store holds per step, measured on the written store
+    store = open_store(tmp / "single.zarr")
+    files = [f for f in (tmp / "single.zarr").rglob("*") if f.is_file()]
+    bytes_per_step = sum(f.stat().st_size for f in files) / steps_total
+    frame_bytes = {}
+    for ep in store:
+        for name, cam in ep.cameras.items():
+            frame_bytes[name] = frame_bytes.get(name, 0) + sum(cam.frame_request(t)[2] for t in range(len(cam)))
+    frame_bytes = {k: v / steps_total for k, v in frame_bytes.items()}
+
+    (cold1, warm1, cpu1), (cold2, warm2, cpu2) = runs[1], runs[2]
+    speedup_cold, speedup_warm = cold1 / cold2, warm1 / warm2
+    rate = steps_total / cpu_single  # steps per CPU-second
+    efficiency = min(1.0, speedup_warm / 2)
+    droid_seconds = DROID_STEPS / (rate * CORES * efficiency)
+    droid_linear = DROID_STEPS / (rate * CORES)
+    steps_per_episode = DROID_STEPS / DROID_EPISODES
+    per_shard = DROID_EPISODES / CORES
+    full, rest = divmod(per_shard, SEGMENT_EPISODES)
+    segment_objects = (full * objects_per_segment(tmp / "single.zarr", int(SEGMENT_EPISODES * steps_per_episode), frame_bytes)
+                       + objects_per_segment(tmp / "single.zarr", int(rest * steps_per_episode), frame_bytes))
+    droid_objects = CORES * segment_objects + 3
+    droid_requests = DROID_EPISODES * requests + CORES * math.ceil(per_shard / SEGMENT_EPISODES) * creation
+
+    print(f"DROID conversion scaling: {args.episodes} episodes x {args.steps} steps, 3 cameras 320x180, "
+          f"{args.files} TFRecord files, one shard per worker; load average before {load_before[0]:.1f}, "
+          f"after {load_after[0]:.1f} on {os.cpu_count()} CPUs")
+    print(f"{'run':28s} {'cold wall s':>12s} {'warm wall s':>12s} {'warm steps/s':>13s} {'worker CPU s':>13s}")
+    print(f"{'in-process (no Dask)':28s} {wall_single:12.1f} {wall_single:12.1f} {steps_total / wall_single:13.1f} "
+          f"{cpu_single:13.1f}")
+    for workers, (cold, warm, cpu) in runs.items():
+        print(f"{f'Dask, {workers} worker(s)':28s} {cold:12.1f} {warm:12.1f} {steps_total / warm:13.1f} {cpu:13.1f}")
+    print("  cold: cluster start, imports and TensorFlow start-up in every worker included; warm: after each worker "
+          "converted one episode (as the in-process run)")
+    print(f"speedup with 2 workers: {speedup_warm:.2f}x warm, {speedup_cold:.2f}x cold (goal 1.8x on 2 otherwise idle "
+          f"cores); the 2 workers spent {cpu2 / cpu1:.2f}x the CPU of 1 for the same work, so on 2 idle cores the "
+          f"CPU-bound speedup would be {2 * cpu1 / cpu2:.2f}x (the excess is each shard's TensorFlow set-up, a few "
+          f"CPU seconds, which a DROID shard of ~600 episodes amortises)")
+    print(f"per-core rate: {rate:.0f} steps per CPU-second ({cpu_single:.1f} CPU s for {steps_total} steps, in-process)")
+    print(f"S3 (moto): {requests:.0f} requests per episode of {args.steps} steps ({by_kind}), plus {creation} for "
+          f"the first episode of a segment (creating its arrays)")
+    print(f"projection for DROID ({DROID_EPISODES:,} episodes, {DROID_STEPS:,} steps, 3 cameras) on {CORES} cores: "
+          f"{droid_seconds / 3600:.1f} h at the measured 2-worker efficiency {efficiency:.2f}, "
+          f"{droid_linear / 3600:.1f} h at linear scaling")
+    print(f"  store: {human(bytes_per_step * DROID_STEPS)} ({bytes_per_step / 1024:.1f} KiB/step) in "
+          f"{int(droid_objects):,} objects ({CORES} shards x {math.ceil(per_shard / SEGMENT_EPISODES)} segments of "
+          f"<= {SEGMENT_EPISODES} episodes); {droid_requests / 1e6:.1f} M S3 requests, "
+          f"{droid_requests / droid_linear:.0f}/s across the cluster at linear scaling")
+
+
+if __name__ == "__main__":
+    main()
