@@ -254,6 +254,50 @@ def test_train_bad_input_is_one_line(tmp_path, monkeypatch):
     assert r.exit_code == 1 and "--action-space" in r.output
 
 
+def test_train_takes_a_named_split_and_the_stores_own_statistics(metaworld_store, tmp_path):
+    """--split trains on a part of the store's named split and validates on its val part; the target
+    normalisation is the store's stored statistics (e2data stats) exactly when they describe the run's
+    training episodes, else computed, and the summary says which."""
+    import shutil
+
+    from e2data.curation.splits import part_of
+    from e2data.learning.checkpoint import load_checkpoint
+
+    store = tmp_path / "store.zarr"
+    shutil.copytree(metaworld_store, store)
+    eps = list(open_store(store))
+    seed = next(k for k in range(100) if sorted(part_of({"source": e.source, "source_id": e.source_id}, {"val": 0.5, "seed": k})
+                                                  for e in eps) == ["train", "val"])
+    train_ep = next(e.index for e in eps if part_of({"source": e.source, "source_id": e.source_id}, {"val": 0.5, "seed": seed}) == "train")
+    assert CliRunner().invoke(app, ["split", "--store", str(store), "--val", "0.5", "--test", "0", "--seed", str(seed)]).exit_code == 0
+    common = ["train", "--store", str(store), "--cameras", ",".join(CAMS), "--steps", "2", "--json"] + TINY
+    args = common + ["--split", "train"]
+
+    r = CliRunner().invoke(app, args + ["--out", str(tmp_path / "a")])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["normalisation"].startswith("computed from")
+    ck = load_checkpoint(tmp_path / "a")
+    assert ck["data"]["split"] == "train" and ck["samples"]["train_episodes"] == 1 and ck["samples"]["val_episodes"] == 1
+    ds = StoreDataset(DataConfig(**ck["data"]), "train")
+    assert ds.episodes() == [(0, train_ep)]
+
+    s = CliRunner().invoke(app, ["stats", "--store", str(store), "--horizon", "8", "--split", "train", "--cameras",
+                                 ",".join(CAMS), "--image-frames", "0", "--json"])
+    assert s.exit_code == 0, s.output
+    entry = json.loads(s.stdout)
+    r = CliRunner().invoke(app, args + ["--out", str(tmp_path / "b")])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["normalisation"].startswith(f"stored statistics {entry['id']}")
+    mean = np.array(entry["fields"]["targets/step"]["mean"]).reshape(8, 10)
+    np.testing.assert_allclose(np.asarray(load_checkpoint(tmp_path / "b")["normalisation"]["mean"]), mean, rtol=1e-6, atol=1e-7)
+    # the same stats do not describe a run on every episode: that run computes its own
+    r = CliRunner().invoke(app, common + ["--val-fraction", "0", "--out", str(tmp_path / "c")])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["normalisation"].startswith("computed from")
+    r = CliRunner().invoke(app, ["train", "--store", str(metaworld_store), "--split", "train", "--out", str(tmp_path / "d")])
+    assert r.exit_code == 1 and "has no split yet" in r.output
+
+
 # --------------------------------------------------------------------------- evaluation
 def test_eval_runs_a_rollout_end_to_end(trained_run, tmp_path):
     out = tmp_path / "ev"

@@ -71,6 +71,7 @@ class DataConfig:
     success_only: bool = False
     cache_episodes: int = 128
     reduced_decode: bool = True
+    split: str | None = None  # a part (train/val/test) of each store's default named split (``e2data split``)
 
     def __post_init__(self):
         self.stores = [str(s) for s in self.stores]
@@ -86,6 +87,8 @@ class DataConfig:
             self.cameras = None
         if self.cameras is not None:  # named cameras: exactly that many slots
             self.max_cameras = len(self.cameras)
+        if self.split is not None and self.split not in ("train", "val", "test"):
+            raise E2DataError(f"--split {self.split!r}: expected one of train, val, test")
         if not 0.0 <= self.val_fraction < 1.0:
             raise E2DataError(f"--val-fraction {self.val_fraction}: expected 0 <= f < 1")
         if self.horizon < 1 or self.image_size < 16 or self.max_cameras < 1:
@@ -216,10 +219,12 @@ class StoreDataset(Dataset):
         per_store: list[list[_Episode]] = []
         camera_sizes: dict[str, tuple[int, int]] = {}
         for d, s in enumerate(stores):
-            eps, split_vals = [], []
+            eps, split_vals, parts = [], [], self._named_split(s)
             for entry in s.index:
                 if c.success_only and not entry.success:
                     continue
+                if parts is not None and f"{entry.run}/{entry.key}" not in parts:
+                    continue  # outside the named split's --where
                 avail = list(entry.cameras)
                 cams = [n for n in (c.cameras or avail) if n in avail][: c.max_cameras]
                 if entry.steps < 2 or not cams:
@@ -230,13 +235,19 @@ class StoreDataset(Dataset):
                 declared = s.index.cameras
                 for n in {n for ep in eps for n in ep.cameras}:
                     camera_sizes.setdefault(n, (declared[n].width, declared[n].height))
-            is_val = [v < c.val_fraction for v in split_vals]
-            if c.val_fraction > 0 and len(eps) >= 2 and not any(is_val):
-                is_val[int(np.argmin(split_vals))] = True
-            if is_val and all(is_val):
-                is_val[int(np.argmax(split_vals))] = False
-            keep = {"train": lambda v: not v, "val": lambda v: v, "all": lambda v: True}[self.split]
-            per_store.append([ep for ep, v in zip(eps, is_val) if keep(v)])
+            if parts is not None:  # the store's named split: train on its part c.split, validate on 'val'
+                part = [parts[f"{s.index[ep.episode].run}/{s.index[ep.episode].key}"] for ep in eps]
+                is_val = [p == "val" for p in part]
+                keep = {"train": lambda k: part[k] == c.split, "val": lambda k: is_val[k] and c.split != "val",
+                        "all": lambda k: True}[self.split]
+            else:  # a hash split by episode identity with --val-fraction
+                is_val = [v < c.val_fraction for v in split_vals]
+                if c.val_fraction > 0 and len(eps) >= 2 and not any(is_val):
+                    is_val[int(np.argmin(split_vals))] = True
+                if is_val and all(is_val):
+                    is_val[int(np.argmax(split_vals))] = False
+                keep = {"train": lambda k: not is_val[k], "val": lambda k: is_val[k], "all": lambda k: True}[self.split]
+            per_store.append([ep for k, ep in enumerate(eps) if keep(k)])
         index = _Index()
         ranges = []
         for eps in per_store:
@@ -247,6 +258,17 @@ class StoreDataset(Dataset):
         index.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         store_ranges = [(int(index.offsets[a]), int(index.offsets[b])) for a, b in ranges]
         return index, store_ranges, camera_sizes
+
+    def _named_split(self, store) -> dict[str, str] | None:
+        """uid -> part of ``store``'s default named split when ``config.split`` asks for one."""
+        if self.config.split is None:
+            return None
+        from ..curation.splits import assignment
+
+        parts = assignment(store)
+        if parts is None:
+            raise E2DataError(f"--split {self.config.split}: the store {store.path} has no split yet (run e2data split first)")
+        return parts
 
     # ------------------------------------------------------------------ protocol
     def __len__(self) -> int:

@@ -59,6 +59,7 @@ class TrainResult:
     val_loss: float | None
     seconds: float
     history: list[dict] = field(default_factory=list)
+    normalisation: str = ""
 
 
 def resolve_device(name: str) -> torch.device:
@@ -88,6 +89,31 @@ def target_statistics(ds: StoreDataset, n: int, seed: int) -> tuple[np.ndarray, 
     ys = [ds.target_only(i, s) for i, s in MixtureSampler(ds, seed=seed + 12345, num_samples=min(n, max(len(ds), 1) * 4))]
     y = np.stack(ys).astype(np.float64)
     return y.mean(0).astype(np.float32), np.maximum(y.std(0), 1e-2).astype(np.float32)
+
+
+def stored_statistics(ds: StoreDataset, requested_cameras: list[str] | None) -> tuple[np.ndarray, np.ndarray, str] | None:
+    """The store's own statistics (``e2data stats``) when they describe exactly this run's training targets:
+    one store, the same episodes (hash of their identities), calibration, action space, horizon, cameras and
+    split, no other filter. Returns (mean, std floored at 1e-2, a description) or None."""
+    from ..curation import stats
+
+    c = ds.config
+    if len(c.stores) != 1 or c.success_only:
+        return None
+    store = ds._open()[0]
+    if requested_cameras is None and any(len(e.cameras) != len(store.index[e.episode].cameras) for e in ds.index.episodes):
+        return None  # the run uses a subset of some episodes' cameras: no stats entry describes that
+    indices = sorted(e.episode for e in ds.index.episodes)
+    entry, _ = stats.lookup(store, indices, c.action_space, c.horizon, requested_cameras, c.split, None, image_frames=None)
+    if entry is None:
+        return None
+    step_stats = entry["fields"]["targets/step"]
+    mean, std = (np.array([np.nan if v is None else v for v in step_stats[key]], dtype=np.float64).reshape(c.horizon, 10)
+                 for key in ("mean", "std"))
+    if not (np.isfinite(mean).all() and np.isfinite(std).all()):
+        return None
+    return (mean.astype(np.float32), np.maximum(std, 1e-2).astype(np.float32),
+            f"stored statistics {entry['id']} of {store.path} (e2data stats, {entry['descriptor']['count']} episodes)")
 
 
 def _lr_lambda(warmup: int):
@@ -136,19 +162,25 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
     torch.manual_seed(cfg.seed)
 
     train_ds = StoreDataset(data, "train")
+    requested_cameras = list(data.cameras) if data.cameras else None
     if data.cameras is None:  # freeze the camera list the model was trained with (eval renders these)
         data.cameras = train_ds.index.episodes[0].cameras
     try:
-        val_ds = StoreDataset(data, "val") if data.val_fraction > 0 else None
+        wants_val = data.split not in (None, "val") if data.split else data.val_fraction > 0
+        val_ds = StoreDataset(data, "val") if wants_val else None
     except E2DataError:
         val_ds = None
     policy_cfg.horizon, policy_cfg.image_size = data.horizon, data.image_size
     policy_cfg.max_cameras, policy_cfg.action_space = data.max_cameras, data.action_space
 
-    if ck is None:
-        mean, std = target_statistics(train_ds, cfg.stats_samples, cfg.seed)
-    else:
+    if ck is not None:
         mean, std = np.asarray(ck["normalisation"]["mean"]), np.asarray(ck["normalisation"]["std"])
+        source = ck["normalisation"].get("source", "the checkpoint's")
+    elif (found := stored_statistics(train_ds, requested_cameras)) is not None:
+        mean, std, source = found
+    else:
+        mean, std = target_statistics(train_ds, cfg.stats_samples, cfg.seed)
+        source = f"computed from {min(cfg.stats_samples, len(train_ds) * 4)} training draws (no stored statistics match this run)"
     policy = Policy(policy_cfg, mean, std).to(device)
     if cfg.encoder_checkpoint and ck is None:
         load_encoder_weights(policy, cfg.encoder_checkpoint)
@@ -167,7 +199,8 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
 
     meta = {"format": FORMAT, "data": data.to_dict(), "policy": policy_cfg.to_dict(), "train": asdict(cfg),
             "camera_sizes": {k: list(v) for k, v in train_ds.camera_sizes.items()},
-            "normalisation": {"mean": mean.tolist(), "std": std.tolist(), "kind": "per-step per-dimension standardisation"},
+            "normalisation": {"mean": mean.tolist(), "std": std.tolist(), "kind": "per-step per-dimension standardisation",
+                              "source": source},
             "samples": {"train": len(train_ds), "val": len(val_ds) if val_ds else 0,
                         "train_episodes": len(train_ds.episodes()), "val_episodes": len(val_ds.episodes()) if val_ds else 0}}
     (out / "config.json").write_text(json.dumps({k: v for k, v in meta.items() if k not in ("normalisation",)}, indent=2))
@@ -248,4 +281,5 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
     finally:
         del it, loader
     final = float(history[-1]["loss"]) if history else float("nan")
-    return TrainResult(out=str(out), step=cfg.steps, loss=final, val_loss=loss_val, seconds=time.time() - t0, history=history)
+    return TrainResult(out=str(out), step=cfg.steps, loss=final, val_loss=loss_val, seconds=time.time() - t0, history=history,
+                       normalisation=source)
