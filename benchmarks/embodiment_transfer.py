@@ -4,13 +4,19 @@ Paper (Table "Zero-shot and few-shot results on pick place task with a new embod
 94 zero-shot while every other action space falls to 0; few-shot 98 against 50-92. Here:
 
 1. generate  --episodes scripted UR5e demonstrations of --task with the agentview camera randomised per episode
-             (store seed 0), and --fewshot-episodes of the new arm (--target, default Kinova3), also randomised;
+             (store seed 0), and --fewshot-episodes of the new arm (--target, default Kinova3), also randomised
+             and recorded in the new embodiment's frames (base shifted and rotated, EE frame redefined, as in 4:
+             the few-shot data and the few-shot evaluation see the same embodiment);
 2. train     one policy per action space (ours, ee, be, ce): same store, network, steps, batch and seed;
 3. eval      each on UR5e (simulator seed 1: unseen scenes and camera draws);
 4. zero-shot each on the new arm with the base frame shifted and rotated and the EE frame redefined
              (--base-shift/--base-rotate/--ee-rotate, as `e2data eval robosuite`);
 5. few-shot  each fine-tuned (resumed with the same optimiser, normalisation and learning rate) for
              --finetune-steps on the new arm's demonstrations, evaluated as in 4.
+
+--jobs N runs the generation shards and the action spaces in N processes (spawned; each with --threads torch
+threads). Every phase's wall and CPU seconds are measured inside the process that ran it (CPU = process time of
+all its threads), so parallel phases overlap in wall time; the total wall time is reported apart.
 
 Prints a markdown table with episode counts and the wall and CPU seconds of every phase, writes summary.json
 into --work and, with --write-docs, the table into docs/train.md between the markers
@@ -27,8 +33,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import multiprocessing
 import shutil
-import sys
 import time
 from pathlib import Path
 
@@ -39,39 +45,72 @@ SPACES = ("ours", "ee", "be", "ce")
 START, END = "<!-- embodiment-transfer:start -->", "<!-- embodiment-transfer:end -->"
 
 
-class Phase:
-    """Wall and process CPU time of one phase (CPU = this process and its finished children)."""
-
-    def __init__(self, summary: dict, name: str):
-        self.summary, self.name = summary, name
+class Timer:
+    """Wall and CPU seconds of one phase in this process (CPU = process time of all its threads)."""
 
     def __enter__(self):
-        self.wall, self.cpu = time.time(), _cpu()
+        self.wall, self.cpu = time.time(), time.process_time()
         return self
 
     def __exit__(self, *exc):
-        self.summary.setdefault("phases", {})[self.name] = {"wall_s": round(time.time() - self.wall, 1),
-                                                             "cpu_s": round(_cpu() - self.cpu, 1)}
-        print(f"[{self.name}] {self.summary['phases'][self.name]}", flush=True)
+        self.seconds = {"wall_s": round(time.time() - self.wall, 1), "cpu_s": round(time.process_time() - self.cpu, 1)}
 
 
-def _cpu() -> float:
-    t = os.times()
-    return t.user + t.system + t.children_user + t.children_system
+def _init_worker(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
 
 
-def generate(args, robot: str, episodes: int, store: Path) -> dict:
+def reframe(episode, frames):
+    """The episode as the embodiment ``frames`` (a ``rollout.Embodiment``) records it: every camera pose
+    g_b T_base_cam, every EE pose g_b T_base_ee g_e (the transforms ``e2data eval`` applies to what the policy
+    sees), so that demonstrations of the new arm are in the same frames as its evaluation."""
+    import numpy as np
+
+    from e2data import geometry
+
+    episode.ee_pose = frames.ee(episode.ee_pose)
+    if episode.ee_pose_cmd is not None:
+        episode.ee_pose_cmd = frames.ee(episode.ee_pose_cmd)
+    for camera in episode.cameras.values():
+        camera.T_base_cam = frames.camera(camera.T_base_cam)
+    world_base = episode.metadata.get("T_world_base")
+    if world_base is not None:
+        episode.metadata["T_world_base"] = (np.asarray(world_base) @ geometry.inv(frames.g_base)).tolist()
+    episode.metadata["frames_redefined"] = frames.describe()
+    return episode
+
+
+def generate_shard(job) -> dict:
+    """One shard of one robot's store (``pipeline.run_conversion`` is shard-safe: shards write one store)."""
     from e2data.converters import make_converter
+    from e2data.episode import Episode
     from e2data.pipeline import run_conversion
 
-    conv = make_converter("robosuite", generate=True, robot=robot, task=args.task, episodes=episodes,
-                          randomize_camera=True, cameras=args.cameras.split(","), size=args.size, seed=0,
-                          control_freq=args.control_freq)
-    report = run_conversion(conv, str(store), success_only=True)
-    conv.close()
-    print(f"[generate {robot}] {report.summary()}", flush=True)
-    return {"robot": robot, "episodes": episodes, "written": report.written, "already_done": report.already_done,
-            "not_successful_skipped": report.skipped_unsuccessful, "steps": report.steps}
+    args, robot, episodes, store, shard, frames = job
+    with Timer() as timer:
+        conv = make_converter("robosuite", generate=True, robot=robot, task=args.task, episodes=episodes,
+                              randomize_camera=True, cameras=args.cameras.split(","), size=args.size, seed=0,
+                              control_freq=args.control_freq)
+        if not frames.identity:
+            episodes_of, run_options = conv.episodes, conv.run_options
+            conv.episodes = lambda items: ((item, reframe(ep, frames) if isinstance(ep, Episode) else ep)
+                                           for item, ep in episodes_of(items))
+            conv.run_options = lambda: {**run_options(), "frames": frames.describe()}
+        report = run_conversion(conv, str(store), shard=shard, success_only=True)
+        conv.close()
+    print(f"[generate {robot} shard {shard[0]}/{shard[1]}] {report.summary()} {timer.seconds}", flush=True)
+    return {"robot": robot, "written": report.written, "already_done": report.already_done,
+            "not_successful_skipped": report.skipped_unsuccessful, "steps": report.steps, **timer.seconds}
+
+
+def store_steps(store: Path) -> tuple[int, int]:
+    """(episodes, steps) in a store."""
+    from e2data.store.reader import Store
+
+    lengths = [len(episode) for episode in Store(str(store))]
+    return len(lengths), int(sum(lengths))
 
 
 def train_space(args, space: str, store: Path, run: Path) -> dict:
@@ -80,24 +119,23 @@ def train_space(args, space: str, store: Path, run: Path) -> dict:
     from e2data.learning.train import CHECKPOINT, TrainConfig, load_checkpoint, train
 
     if (run / CHECKPOINT).exists() and load_checkpoint(run)["step"] >= args.steps:
-        ck = load_checkpoint(run)
-        return {"steps": ck["step"], "reused": True}
+        return {"steps": int(load_checkpoint(run)["step"]), "reused": True}
     data = DataConfig(stores=[str(store)], cameras=args.cameras.split(","), image_size=args.image_size,
                       horizon=args.horizon, action_space=space, val_fraction=0.1)
     policy = PolicyConfig(hidden=96, channels=(16, 32, 64, 96), context_layers=2, head_layers=3)
     cfg = TrainConfig(out=str(run), steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup=100,
                       threads=args.threads, val_every=max(50, args.steps // 4), checkpoint_every=max(50, args.steps // 4))
-    result = train(data, policy, cfg, resume=(run / CHECKPOINT).exists(), progress=sys.stderr.isatty())
+    result = train(data, policy, cfg, resume=(run / CHECKPOINT).exists())
     return {"steps": result.step, "loss": round(result.loss, 4), "val_loss": result.val_loss}
 
 
 def finetune_space(args, source: Path, store: Path, run: Path) -> dict:
-    """Continue the source run on the new arm's store: same optimiser state, normalisation and schedule."""
+    """Continue the source run on the new arm's store: same optimiser state, normalisation and learning rate."""
     import torch
 
-    from e2data.learning.train import CHECKPOINT, load_checkpoint, train, TrainConfig
     from e2data.learning.dataset import DataConfig
     from e2data.learning.policy import PolicyConfig
+    from e2data.learning.train import CHECKPOINT, TrainConfig, load_checkpoint, train
 
     ck = load_checkpoint(source)
     total = int(ck["step"]) + args.finetune_steps
@@ -109,8 +147,7 @@ def finetune_space(args, source: Path, store: Path, run: Path) -> dict:
         torch.save(ck, run / CHECKPOINT)
     cfg = TrainConfig(out=str(run), steps=total, threads=args.threads, val_every=max(25, args.finetune_steps // 2),
                       checkpoint_every=max(25, args.finetune_steps // 2))
-    result = train(DataConfig(**ck["data"]), PolicyConfig.from_dict(ck["policy"]), cfg, resume=True,
-                   progress=sys.stderr.isatty())
+    result = train(DataConfig(**ck["data"]), PolicyConfig.from_dict(ck["policy"]), cfg, resume=True)
     return {"steps": args.finetune_steps, "loss": round(result.loss, 4), "val_loss": result.val_loss}
 
 
@@ -119,7 +156,7 @@ def evaluate(args, run: Path, robot: str, embodiment, out: Path) -> dict:
 
     done = out / "results.json"
     if done.exists():
-        return json.loads(done.read_text())
+        return {**json.loads(done.read_text()), "reused": True}
     result = evaluate_robosuite(str(run), robot, args.task, args.eval_episodes, seed=1, max_steps=args.max_steps,
                                 execute=args.execute, embodiment=embodiment, randomize_camera=True, size=args.size,
                                 control_freq=args.control_freq, out=str(out), videos=args.videos)
@@ -129,6 +166,33 @@ def evaluate(args, run: Path, robot: str, embodiment, out: Path) -> dict:
     done.write_text(json.dumps(summary, indent=2))
     print(f"[eval {run.name} on {robot}] {summary['successes']}/{summary['episodes']}; {result.embodiment}", flush=True)
     return summary
+
+
+def run_space(job) -> dict:
+    """Train, evaluate, zero-shot, fine-tune and few-shot one action space; results and phase timings
+    (phases whose result was reused from an earlier run report no timing)."""
+    from e2data.learning.rollout import Embodiment
+
+    args, space, changed = job
+    work = Path(args.work)
+    source_store, target_store = work / "ur5e.zarr", work / f"{args.target.lower()}.zarr"
+    run, fine = work / f"run-{space}", work / f"run-{space}-fewshot"
+    out: dict = {"phases": {}}
+    steps = [("train", f"train {space}", lambda: train_space(args, space, source_store, run)),
+             ("eval_source", f"eval {space} on UR5e",
+              lambda: evaluate(args, run, "UR5e", Embodiment(), work / f"eval-{space}-ur5e")),
+             ("eval_zero_shot", f"zero-shot {space} on {args.target}",
+              lambda: evaluate(args, run, args.target, changed, work / f"eval-{space}-zero-shot")),
+             ("finetune", f"fine-tune {space}", lambda: finetune_space(args, run, target_store, fine)),
+             ("eval_few_shot", f"few-shot {space} on {args.target}",
+              lambda: evaluate(args, fine, args.target, changed, work / f"eval-{space}-few-shot"))]
+    for key, phase, step in steps:
+        with Timer() as timer:
+            out[key] = step()
+        if not out[key].pop("reused", False):
+            out["phases"][phase] = timer.seconds
+            print(f"[{phase}] {timer.seconds}", flush=True)
+    return {"space": space, **out}
 
 
 def table(summary: dict) -> str:
@@ -145,15 +209,19 @@ def table(summary: dict) -> str:
     phases = "; ".join(f"{name} {p['wall_s']:.0f} s wall / {p['cpu_s']:.0f} s CPU" for name, p in summary.get("phases", {}).items())
     data = summary.get("data", {})
     lines = [
-        f"Task {args['task']}; training data: {data.get('source', {}).get('written', '?')} successful UR5e episodes "
-        f"({data.get('source', {}).get('steps', '?')} steps), fine-tuning data: {data.get('target', {}).get('written', '?')} "
-        f"{args['target']} episodes ({data.get('target', {}).get('steps', '?')} steps); store seed 0, evaluation seed 1 "
-        f"(unseen scenes and camera draws), agentview randomised in both; cameras {args['cameras']} rendered at "
-        f"{args['size']} px, model input {args['image_size']} px, horizon {args['horizon']}; {args['steps']} training steps "
-        f"of batch {args['batch_size']} per action space, {args['finetune_steps']} fine-tuning steps; {args['eval_episodes']} "
-        f"evaluation episodes per cell (at most {args['max_steps']} steps, {args['execute']} executed per prediction); "
-        f"zero-shot and few-shot frames: base shifted {args['base_shift']} m, rotated {args['base_rotate']} deg, EE rotated "
-        f"{args['ee_rotate']} deg.", "", *rows, "", f"Time per phase: {phases}."]
+        f"Task {args['task']}; training data: {data.get('source', {}).get('episodes', '?')} successful UR5e episodes of "
+        f"{data.get('source', {}).get('asked', '?')} generated "
+        f"({data.get('source', {}).get('steps', '?')} steps), fine-tuning data: {data.get('target', {}).get('episodes', '?')} "
+        f"of {data.get('target', {}).get('asked', '?')} {args['target']} episodes ({data.get('target', {}).get('steps', '?')} steps, recorded in the changed "
+        f"frames); store seed 0, evaluation seed 1 (unseen scenes and camera draws), agentview randomised in both; "
+        f"cameras {args['cameras']} rendered at {args['size']} px, model input {args['image_size']} px, horizon "
+        f"{args['horizon']}; {args['steps']} training steps of batch {args['batch_size']} (lr {args['lr']}, training "
+        f"seed 0) per action space, then {args['finetune_steps']} fine-tuning steps; {args['eval_episodes']} evaluation "
+        f"episodes per cell (at most {args['max_steps']} steps, {args['execute']} executed per prediction); zero-shot "
+        f"and few-shot frames: base shifted {args['base_shift']} m, rotated {args['base_rotate']} deg, EE rotated "
+        f"{args['ee_rotate']} deg.", "", *rows, "",
+        f"Time per phase ({args['jobs']} parallel jobs, {args['threads']} torch thread(s) each; wall times of parallel "
+        f"phases overlap): {phases}. Total wall time {summary.get('wall_s', 0):.0f} s."]
     return "\n".join(lines)
 
 
@@ -180,22 +248,21 @@ def main() -> None:
     ap.add_argument("--base-rotate", default="0,0,30")
     ap.add_argument("--ee-rotate", default="0,0,90")
     ap.add_argument("--spaces", default=",".join(SPACES))
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--jobs", type=int, default=1, help="processes for generation shards and action spaces")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads per process")
     ap.add_argument("--videos", type=int, default=0)
     ap.add_argument("--write-docs", action="store_true", help="write the table into docs/train.md")
     args = ap.parse_args()
 
-    import torch
-
     from e2data.learning.rollout import Embodiment
 
-    torch.set_num_threads(args.threads)
+    t0 = time.time()
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     path = work / "summary.json"
     summary = json.loads(path.read_text()) if path.exists() else {}
     summary["args"] = vars(args)
-    spaces = args.spaces.split(",")
+    spaces = [s for s in args.spaces.split(",") if s]
     vec = lambda text: tuple(float(x) for x in text.split(","))  # noqa: E731
     changed = Embodiment(vec(args.base_shift), vec(args.base_rotate), vec(args.ee_rotate))
     source_store, target_store = work / "ur5e.zarr", work / f"{args.target.lower()}.zarr"
@@ -203,29 +270,30 @@ def main() -> None:
     def save():
         path.write_text(json.dumps(summary, indent=2))
 
-    with Phase(summary, "generate UR5e"):
-        summary.setdefault("data", {})["source"] = generate(args, "UR5e", args.episodes, source_store)
-    with Phase(summary, f"generate {args.target}"):
-        summary["data"]["target"] = generate(args, args.target, args.fewshot_episodes, target_store)
+    jobs = max(1, args.jobs)
+    shards = [(args, "UR5e", args.episodes, source_store, (i, jobs), Embodiment()) for i in range(jobs)]
+    shards.append((args, args.target, args.fewshot_episodes, target_store, (0, 1), changed))
+    phases = summary.setdefault("phases", {})
+    context = multiprocessing.get_context("spawn")  # MuJoCo's EGL context and torch threads do not survive fork
+    with context.Pool(jobs, initializer=_init_worker, initargs=(args.threads,), maxtasksperchild=1) as pool:
+        reports = pool.map(generate_shard, shards, chunksize=1)
+        for robot, key in (("UR5e", "source"), (args.target, "target")):
+            mine = [r for r in reports if r["robot"] == robot]
+            if any(r["written"] for r in mine):
+                phases[f"generate {robot}"] = {"wall_s": max(r["wall_s"] for r in mine),
+                                               "cpu_s": round(sum(r["cpu_s"] for r in mine), 1)}
+            episodes, steps = store_steps(source_store if key == "source" else target_store)
+            summary.setdefault("data", {})[key] = {"robot": robot, "episodes": episodes, "steps": steps,
+                                                   "asked": args.episodes if key == "source" else args.fewshot_episodes}
+        save()
+        for result in pool.imap_unordered(run_space, [(args, space, changed) for space in spaces]):
+            space = result.pop("space")
+            phases.update(result.pop("phases"))
+            for key, value in result.items():
+                summary.setdefault(key, {})[space] = value
+            save()
+    summary["wall_s"] = round(time.time() - t0, 1)  # of this invocation (a resumed run reuses finished phases)
     save()
-    for space in spaces:
-        run = work / f"run-{space}"
-        with Phase(summary, f"train {space}"):
-            summary.setdefault("train", {})[space] = train_space(args, space, source_store, run)
-        save()
-        with Phase(summary, f"eval {space} on UR5e"):
-            summary.setdefault("eval_source", {})[space] = evaluate(args, run, "UR5e", Embodiment(), work / f"eval-{space}-ur5e")
-        save()
-        with Phase(summary, f"zero-shot {space} on {args.target}"):
-            summary.setdefault("eval_zero_shot", {})[space] = evaluate(args, run, args.target, changed, work / f"eval-{space}-zero-shot")
-        save()
-        fine = work / f"run-{space}-fewshot"
-        with Phase(summary, f"fine-tune {space}"):
-            summary.setdefault("finetune", {})[space] = finetune_space(args, run, target_store, fine)
-        save()
-        with Phase(summary, f"few-shot {space} on {args.target}"):
-            summary.setdefault("eval_few_shot", {})[space] = evaluate(args, fine, args.target, changed, work / f"eval-{space}-few-shot")
-        save()
     text = table(summary)
     print(text)
     (work / "table.md").write_text(text + "\n")
