@@ -99,6 +99,10 @@ def test_stored_keyed_and_stale(tmp_path):
     assert entry["note"].startswith("computed") and entry["descriptor"]["count"] == 5
     assert entry["sketch"]["rank_error"] == pytest.approx(sketch.rank_error())
     assert len(entry["fields"]["targets/step"]["q50"]) == 40 and entry["descriptor"]["calibration"] == "source"
+    from e2data.targets import COMPONENTS  # the dimensions are named by the target layout's one owner
+
+    assert entry["dims"]["targets/pooled"] == list(COMPONENTS)
+    assert entry["dims"]["targets/step"] == [f"k{k}.{c}" for k in range(1, 5) for c in COMPONENTS]
     res = runner.invoke(app, ["stats", "--store", str(path), "--horizon", "4", "--json"])
     assert json.loads(res.stdout)["note"].startswith("stored statistics are up to date")
     got = stats.for_training(str(path), "ours", 4, split=None)

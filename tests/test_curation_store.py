@@ -92,6 +92,26 @@ def test_the_loader_stops_seeing_deleted_episodes(tmp_path):
     assert len(ds.episodes()) == 4 and ds[0]["episode"] == 0
 
 
+def test_the_loader_trains_on_the_where_selection(tmp_path):
+    """`train --where` goes through the one selection path: the loader keeps exactly the matching episodes,
+    in each store of a mixture, and a bad expression is one line."""
+    pytest.importorskip("torch")
+    import dataclasses
+
+    from e2data.curation.select import select_episodes
+    from e2data.errors import E2DataError
+    from e2data.learning.dataset import DataConfig, StoreDataset
+
+    path = synthetic_store(tmp_path / "s.zarr", n=6)
+    where = "success AND task = 'pick'"
+    cfg = DataConfig(stores=[str(path)] * 2, val_fraction=0.0, horizon=4, image_size=16, where=where)
+    wanted = select_episodes(e2data.open_store(path), where=where)
+    assert wanted == [1, 5]
+    assert StoreDataset(cfg, "all").episodes() == [(d, i) for d in (0, 1) for i in wanted]
+    with pytest.raises(E2DataError, match="--where"):
+        StoreDataset(dataclasses.replace(cfg, where="nope > 1"), "all")
+
+
 def test_compact_rewrites_only_dead_segments_and_keeps_the_live_episodes(tmp_path):
     path = synthetic_store(tmp_path / "s.zarr", n=12, max_episodes_per_segment=4)  # 3 segments of 4
     s = e2data.open_store(path)

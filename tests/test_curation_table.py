@@ -100,3 +100,72 @@ def test_cli_lists_queries_and_fails_in_one_line(store):
     assert len(res.output.strip().splitlines()) == 1 and "Traceback" not in res.output
     res = runner.invoke(app, ["query", "--store", store.path, "SELECT * FROM read_csv('/etc/passwd')"])
     assert res.exit_code == 1 and "disabled by configuration" in res.output
+
+
+def _command_options():
+    """command path -> its option names, for every command of the CLI (groups walked)."""
+    import typer.main
+
+    def walk(cmd, path):
+        if hasattr(cmd, "commands"):
+            for name, sub in cmd.commands.items():
+                yield from walk(sub, path + (name,))
+        else:
+            yield " ".join(path), {o for p in cmd.params for o in getattr(p, "opts", [])}
+
+    return dict(walk(typer.main.get_command(app), ()))
+
+
+def test_every_command_that_selects_stored_episodes_takes_where():
+    """One vocabulary: a command that selects stored episodes (by --split or a list of --episodes) also
+    takes --where; the commands the issue names are among them."""
+    commands = _command_options()
+    # not stored episodes: a conversion's --episodes selects source items, eval's counts closed-loop runs
+    selecting = {c for c, opts in commands.items() if not c.startswith(("convert", "eval", "calibrate"))
+                 and ("--split" in opts or "--episodes" in opts)}
+    assert {"curate", "delete", "split", "stats", "view store", "train", "validate", "export lerobot", "episodes"} <= selecting | {"split"}
+    assert all("--where" in commands[c] for c in selecting | {"split"}), {c for c in selecting if "--where" not in commands[c]}
+
+
+def _geometry_store(path):
+    """The synthetic store plus one episode whose fixed camera looks away from the end-effector."""
+    import dataclasses
+
+    from e2data import geometry
+    from e2data.store import RunInfo, StoreWriter
+    from synthetic import synthetic_episode
+
+    synthetic_store(path, n=3)
+    ep = synthetic_episode(T=10, seed=7, source_id="away")
+    front = ep.cameras["front"]
+    turned = front.T_base_cam @ geometry.make_pose(np.diag([-1.0, 1.0, -1.0]), [0, 0, 0])  # 180 deg about y: looks backwards
+    ep.cameras["front"] = dataclasses.replace(front, T_base_cam=turned)
+    StoreWriter(str(path), RunInfo(source="synthetic", input="away")).write(ep, key="away", ordinal=0)
+    return path
+
+
+def test_ee_visible_fraction_is_the_validate_check_and_deletes_doubtful_geometry(tmp_path):
+    from e2data.validate import validate_store
+
+    path = _geometry_store(tmp_path / "g.zarr")
+    s = e2data.open_store(path)
+    cols, rows = sql.query(s, "SELECT index, ee_visible_fraction, ee_in_front_fraction FROM episodes ORDER BY index")
+    for i, visible, in_front in rows:
+        ep = s.episode(i)  # the fixed, calibrated cameras: 'front' (wrist cameras are not checked)
+        assert visible == pytest.approx(float(np.mean(projection_flags(ep.cameras["front"], ep.ee_pose))))
+        assert in_front <= 1.0 and visible <= in_front
+    fractions = {i: v for i, v, _ in rows}
+    away = next(ep.index for ep in s if ep.source_id == "away")
+    assert fractions.pop(away) == 0.0 and set(fractions.values()) == {1.0}
+    flagged = {f.episode for f in validate_store(s, min_visible=0.5) if f.check.endswith("ee projects into image")}
+    assert flagged == {away}
+    # an episode without a fixed, calibrated camera has NULL (kept by a comparison, found by IS NULL)
+    store6 = e2data.open_store(synthetic_store(tmp_path / "six.zarr", n=6))
+    assert select_episodes(store6, where="ee_visible_fraction IS NULL") == [4]
+    res = runner.invoke(app, ["delete", "--store", str(path), "--where", "ee_visible_fraction < 0.5"])
+    assert res.exit_code == 0, res.output
+    s = e2data.open_store(path)
+    assert sorted(ep.source_id for ep in s) == ["synthetic-0", "synthetic-1", "synthetic-2"]
+    assert validate_store(s) == []
+    res = runner.invoke(app, ["validate", "--store", str(path), "--where", "ee_visible_fraction >= 0.5 AND task = 'pick'"])
+    assert res.exit_code == 0 and ": 1 episodes valid" in " ".join(res.output.split()), res.output

@@ -387,6 +387,10 @@ def test_view_store(metaworld_store, tmp_path):
     (text,), _, _ = rec.column("store_info", "TextDocument:text")
     assert "2 episodes shown" in text[0] and "metaworld (2)" in text[0]
     assert ("3D", "world") in rec.blueprint_views
+    res = _cli("view", "store", "--store", metaworld_store, "--where", "source_id LIKE '%00001'", "--save", out)
+    assert res.exit_code == 0 and "1 episodes of" in res.output, res.output
+    strips, _, _ = Rec(out).column(paths.STORE_EPISODE_PATH, "LineStrips3D:strips")
+    np.testing.assert_allclose(np.array(strips[0][0]), s.episode(1).ee_pose[:, :3, 3], atol=2e-6)
 
 
 def _episode_column(rec, entity, name):
@@ -405,6 +409,7 @@ def _episode_column(rec, entity, name):
     (["episode", "0", "--snapshot", "x.png", "--frame", "500"], "--frame 500: expected a step in 0..58"),
     (["episode", "0", "--snapshot", "x.jpg"], "expected a .png file name"),
     (["store", "--episodes", "5:9"], "selects no episode"),
+    (["store", "--where", "NOT success"], "selects no episode"),
 ])
 def test_cli_errors_are_one_line(metaworld_store, tmp_path, args, message):
     res = _cli("view", *args, "--store", metaworld_store, "--save", tmp_path / "x.rrd")

@@ -22,7 +22,9 @@ TABLE_HELP = (
     "Columns of `episodes`: index, key, run, uid, source, source_id, task, robot, language (list), instruction, "
     "success, length, duration, fps, cameras (list), calibrated, calibration (per camera: "
     "calibration.<camera>.calibrated / version / residual_rot_deg / residual_trans_mm / reproj_px / quality), "
-    "split, deleted, segment, store, metadata (JSON) and meta_<field> for every metadata field. "
+    "split, deleted, segment, store, metadata (JSON), meta_<field> for every metadata field, and "
+    "ee_visible_fraction / ee_in_front_fraction (over the fixed, calibrated cameras, the smallest fraction of steps "
+    "the end-effector projects inside the image / in front: validate --min-visible's check). "
     "Other tables: cameras (one row per episode camera), geometry (index, camera, ee_in_front, ee_visible: "
     "fraction of steps the end-effector projects in front of / inside the image).")
 

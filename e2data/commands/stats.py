@@ -17,10 +17,13 @@ def register(app: typer.Typer) -> None:
 
 
 def _dim_names(field: str, n: int) -> list[str]:
-    if field.startswith("targets/pooled"):
-        from ..targets import COMPONENTS
+    """Names of a field's dimensions; the targets' come from their one owner, ``targets.COMPONENTS``."""
+    from ..targets import COMPONENTS
 
+    if field == "targets/pooled":
         return list(COMPONENTS)
+    if field == "targets/step":  # step k = 1..H, each in the layout of COMPONENTS
+        return [f"k{k + 1}.{c}" for k in range(n // len(COMPONENTS)) for c in COMPONENTS]
     if field == "ee_translation":
         return ["x", "y", "z"]
     if field == "image":
@@ -48,7 +51,7 @@ def stats(store: StoreOpt = None,
     import json
 
     from ..curation import stats as statistics
-    from ..curation.select import select_episodes
+    from ..curation.select import select_episodes, selection_key
     from ..errors import E2DataError
     from ..store.reader import open_store
 
@@ -57,7 +60,7 @@ def stats(store: StoreOpt = None,
     if not indices:
         raise E2DataError(f"no episode of {s.path} matches the selection")
     cams = split_list(cameras) or None
-    where_key = " AND ".join(x for x in (where and f"({where})", episodes and f"episodes {episodes}") if x) or None
+    where_key = selection_key(where, episodes)
     entry, state = statistics.lookup(s, indices, action_space, horizon, cams, split, where_key, image_frames)
     if entry is None or recompute:
         with progress_bar() as bar:
@@ -70,7 +73,8 @@ def stats(store: StoreOpt = None,
     else:
         note = "stored statistics are up to date (reused)"
     if as_json:
-        print(json.dumps({**entry, "note": note}, indent=2))
+        dims = {name: _dim_names(name, len(f["count"])) for name, f in entry["fields"].items()}
+        print(json.dumps({**entry, "dims": dims, "note": note}, indent=2))
         return
     from rich.table import Table
     from rich.text import Text

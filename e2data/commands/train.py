@@ -7,6 +7,7 @@ from typing import Annotated, List, Optional
 import typer
 
 from .common import out, progress_callback, split_list, user_errors
+from .selection import WhereOpt
 
 EXAMPLE = ("Example: e2data train --store store.zarr --out runs/reach --steps 3000 --batch-size 32 "
            "--cameras corner,corner2,gripperPOV --action-space ours --workers 2")
@@ -43,6 +44,7 @@ def train(
     encoder_checkpoint: Annotated[Optional[str], typer.Option("--encoder-checkpoint", help="Local file with pretrained image-encoder weights (an e2data checkpoint or a state dict).", show_default=False)] = None,
     freeze_encoder: Annotated[bool, typer.Option("--freeze-encoder", help="Do not train the image encoder.")] = False,
     success_only: Annotated[bool, typer.Option("--success-only", help="Train only on successful episodes.")] = False,
+    where: WhereOpt = None,
     split: Annotated[Optional[str], typer.Option("--split", help="Train on this part (train, val or test) of the store's named split (`e2data split`) and validate on its val part, instead of --val-fraction.", show_default=False)] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ):
@@ -73,7 +75,7 @@ def train(
             raise E2DataError(f"--weights {weights!r}: expected comma-separated numbers, e.g. 10,1,1") from None
     data = DataConfig(stores=stores, weights=w, cameras=split_list(cameras) or None, max_cameras=max_cameras,
                       image_size=image_size, horizon=horizon, action_space=action_space, val_fraction=val_fraction,
-                      seed=seed, success_only=success_only, split=split)
+                      seed=seed, success_only=success_only, split=split, where=where)
     pol = PolicyConfig(hidden=hidden)
     cfg = TrainConfig(out=out_dir, steps=steps, batch_size=batch_size, lr=lr, warmup=warmup, device=device,
                       workers=workers, threads=threads, precision=precision, seed=seed, val_every=val_every,

@@ -7,16 +7,17 @@ from typing import Annotated, Optional
 import typer
 
 from .common import StoreOpt, fail, out, progress_bar, user_errors
+from .selection import EpisodeListOpt, SplitOpt, WhereOpt, selected
 
 
 def register(app: typer.Typer) -> None:
-    app.command("validate", epilog="Example: e2data validate --store store.zarr --episodes 0:10")(validate)
+    app.command("validate", epilog="Example: e2data validate --store store.zarr --episodes 0:10 --where \"source = 'droid'\"")(validate)
 
 
 @user_errors
 def validate(
     store: StoreOpt = None,
-    episodes: Annotated[Optional[str], typer.Option("--episodes", help="Range of episodes to check, e.g. 0:10.", show_default=False)] = None,
+    episodes: EpisodeListOpt = None, where: WhereOpt = None, split: SplitOpt = None,
     min_visible: Annotated[float, typer.Option("--min-visible", min=0, max=1, help="Fraction of steps where the end-effector must project inside each fixed, calibrated camera.")] = 0.5,
     decode_frames: Annotated[str, typer.Option("--decode-frames", help="Decode 'ends' (first and last frame), 'all' or 'none'.")] = "ends",
 ):
@@ -26,14 +27,13 @@ def validate(
     Prints one line per failing episode and check; exits 1 if anything fails.
     """
     from ..errors import E2DataError
-    from ..selection import parse_range
     from ..store.reader import open_store
     from ..validate import validate_store
 
     if decode_frames not in ("ends", "all", "none"):
         raise E2DataError(f"--decode-frames {decode_frames!r}: expected ends, all or none")
     s = open_store(store)
-    idx = range(len(s))[parse_range(episodes)]
+    idx = selected(s, where, episodes, split)
     with progress_bar() as bar:
         task = bar.add_task("validating", total=len(idx))
         fails = validate_store(s, idx, min_visible, decode_frames, progress=lambda n: bar.advance(task, n))

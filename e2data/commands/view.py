@@ -9,6 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from .common import StoreOpt, console, out, progress_bar, split_list, user_errors
+from .selection import EpisodeListOpt, SplitOpt, WhereOpt, selected
 
 app = typer.Typer(
     name="view",
@@ -155,11 +156,14 @@ def episode(
     _finish(rec, url, save, f"episode {ep.index} ({ep.source}:{ep.source_id}, {len(ep)} steps, {len(names)} cameras)", t0)
 
 
-@app.command("store", epilog="Example: e2data view store --store store.zarr --episodes 0:50 --save store.rrd")
+@app.command("store", epilog="Example: e2data view store --store store.zarr --episodes 0:50 --save store.rrd   |   "
+                             "e2data view store --where \"ee_visible_fraction < 0.5\" --save doubtful.rrd")
 @user_errors
 def store_cmd(
     store: StoreOpt = None,
-    episodes: Annotated[Optional[str], typer.Option("--episodes", help="Range of episodes, e.g. 0:50 \\[default: all].", show_default=False)] = None,
+    episodes: EpisodeListOpt = None,
+    where: WhereOpt = None,
+    split: SplitOpt = None,
     save: SaveOpt = None,
     serve: ServeOpt = False,
     checks: Annotated[bool, typer.Option("--checks/--no-checks", help="Run the store checks per episode and plot the failures.")] = True,
@@ -173,16 +177,15 @@ def store_cmd(
     at once, and per-episode steps, success and failed checks.
     """
     from ..errors import E2DataError
-    from ..selection import parse_range
     from ..store.reader import open_store
     from ..viewer.blueprint import store_blueprint
     from ..viewer.recording import log_store
 
     t0 = time.perf_counter()
     s = open_store(store)
-    idx = list(range(len(s))[parse_range(episodes)])
+    idx = selected(s, where, episodes, split)
     if not idx:
-        raise E2DataError(f"--episodes {episodes!r}: selects no episode of the {len(s)} in {s.path}")
+        raise E2DataError(f"the selection (--episodes, --where, --split) selects no episode of the {len(s)} in {s.path}")
     cams = s.index.camera_names()
     rec = _new_recording("store")
     url = _output(rec, store_blueprint(cams), save, serve, web_port, grpc_port, bind)

@@ -20,6 +20,12 @@ def format_indices(indices: list[int]) -> str:
     return ",".join(parts)
 
 
+def selection_key(where: str | None = None, episodes: str | None = None) -> str | None:
+    """The text that names a --where/--episodes selection in stored statistics (``stats.descriptor``'s
+    ``where``): the same selection always gives the same key, so ``stats`` and ``train`` find each other's."""
+    return " AND ".join(x for x in (where and where.strip() and f"({where})", episodes and f"episodes {episodes}") if x) or None
+
+
 def split_condition(split: str | None) -> str | None:
     if not split:
         return None

@@ -31,7 +31,8 @@ def _empty_episodes():
             "source_id": pa.string(), "task": pa.string(), "robot": pa.string(), "language": pa.list_(pa.string()),
             "instruction": pa.string(), "success": pa.bool_(), "length": pa.int64(), "duration": pa.float64(),
             "fps": pa.float64(), "cameras": pa.list_(pa.string()), "calibrated": pa.bool_(), "split": pa.string(),
-            "deleted": pa.bool_(), "segment": pa.string(), "store": pa.string(), "metadata": pa.string()}
+            "deleted": pa.bool_(), "segment": pa.string(), "store": pa.string(), "metadata": pa.string(),
+            "ee_visible_fraction": pa.float64(), "ee_in_front_fraction": pa.float64()}
 
 
 def _empty_cameras():

@@ -1,7 +1,7 @@
 """Dataset statistics stored in the store, keyed to what they describe.
 
 Fields (each per dimension: count, mean, std, min, max, q01, q10, q50, q90, q99; see ``sketch``):
-``targets/step`` (H*10 dims: step k = 1..H by component [tx ty tz r00..r12 gripper] of the chosen action
+``targets/step`` (H*10 dims: step k = 1..H by component ``targets.COMPONENTS`` of the chosen action
 space, every camera's targets, masked steps excluded), ``targets/pooled`` (10 dims over all valid steps),
 ``ee_translation`` (3, metres, T_base_ee), ``gripper`` (1, openness), ``gripper_cmd``, ``joints/<J>``
 (J dims, radians) and ``image`` (3 RGB channels, 0..255, on a sample: ``image_frames`` evenly spaced
@@ -30,6 +30,7 @@ GROUP = "stats"
 VERSION = 1
 ACTION_SPACES = targets.ACTION_SPACES
 PIXEL_STEP = 4
+TARGET_DIMS = len(targets.COMPONENTS)  # the target layout's owner is ``targets``
 
 
 def target_chunks(ep, camera: str, action_space: str, horizon: int) -> tuple[np.ndarray, np.ndarray]:
@@ -62,8 +63,8 @@ def accumulate(episodes, action_space: str, horizon: int, cameras=None, image_fr
         for c in cams:
             y, mask = target_chunks(ep, c, action_space, horizon)
             y = np.where(mask[..., None], y, np.nan)
-            acc.update("targets/step", y.reshape(len(y), horizon * 10))
-            acc.update("targets/pooled", y.reshape(-1, 10))
+            acc.update("targets/step", y.reshape(len(y), horizon * TARGET_DIMS))
+            acc.update("targets/pooled", y.reshape(-1, TARGET_DIMS))
             if image_frames:
                 acc.update("image", _image_sample(ep.cameras[c], image_frames))
         acc.update("ee_translation", np.asarray(ep.ee_pose)[:, :3, 3])
@@ -203,6 +204,6 @@ def for_training(store_path: str, action_space: str, horizon: int, cameras=None,
     if entry is None:
         return None
     f = entry["fields"]["targets/step"]
-    mean, std = (np.array([np.nan if v is None else v for v in f[key]], dtype=np.float32).reshape(horizon, 10)
+    mean, std = (np.array([np.nan if v is None else v for v in f[key]], dtype=np.float32).reshape(horizon, TARGET_DIMS)
                  for key in ("mean", "std"))
     return mean, std, entry

@@ -7,7 +7,11 @@ cameras (list), calibrated (every camera calibrated), calibration (a struct per 
 calibrated, version, pose_source, residual_rot_deg, residual_trans_mm, reproj_px, quality), split
 (from the store's default split, else NULL), deleted, segment, store, metadata (JSON text) and every
 metadata field flattened as ``meta_<path>`` (nested keys joined by ``_``; a field whose type differs
-between episodes becomes JSON text).
+between episodes becomes JSON text); and, read from the poses only when a query names them,
+ee_visible_fraction / ee_in_front_fraction: over the fixed, calibrated cameras (the ones ``validate``'s
+--min-visible check applies to), the smallest fraction of steps where the end-effector projects inside
+the image / in front of the camera. ``validate`` fails an episode's check exactly when
+ee_visible_fraction < --min-visible; NULL when the episode has no fixed, calibrated camera.
 
 ``cameras``: index, camera, width, height, encoding, wrist, calibrated, version, pose_source,
 residual_rot_deg, residual_trans_mm, reproj_px, quality.
@@ -24,6 +28,7 @@ import re
 
 import numpy as np
 
+GEOMETRY_COLUMNS = ("ee_visible_fraction", "ee_in_front_fraction")
 CALIBRATION_FIELDS = ("calibrated", "version", "pose_source", "residual_rot_deg", "residual_trans_mm", "reproj_px", "quality")
 TABLES = ("episodes", "cameras", "geometry")
 
@@ -68,6 +73,8 @@ def optional_columns(sql: str) -> set[str]:
         out.add("metadata")
     if "*" in words or "calibration" in words:
         out.add("calibration")
+    if words & set(GEOMETRY_COLUMNS):  # reads every episode's poses: only when named, even for SELECT *
+        out.add("geometry")
     return out
 
 
@@ -165,7 +172,39 @@ def episode_columns(store, entries=None, *, splits: dict | None = None, deleted:
             metas.append(flat)
         for name in sorted({k for m in metas for k in m} - set(cols)):
             cols[name] = _column_values([m.get(name) for m in metas])
+    if "geometry" in columns:
+        summaries = [geometry_summary(_view(store, e)) for e in entries]
+        for name in GEOMETRY_COLUMNS:
+            cols[name] = [g[name] for g in summaries]
     return cols
+
+
+def _view(store, entry):
+    from ..store.reader import EpisodeView
+
+    return EpisodeView(store, entry)
+
+
+def camera_geometry(ep) -> dict[str, dict]:
+    """camera -> {ee_in_front, ee_visible}: the fractions of the episode's steps where the end-effector
+    is in front of the camera / in front and inside its image (``validate.projection_flags``)."""
+    from .. import geometry as geom
+    from ..validate import projection_flags
+
+    ee = np.asarray(ep.ee_pose, dtype=np.float64)
+    out = {}
+    for name, cam in ep.cameras.items():
+        _, z = geom.project(cam.K, cam.pose, ee[:, :3, 3])
+        out[name] = {"ee_in_front": float(np.mean(z > 0)) if len(ep) else 0.0,
+                     "ee_visible": float(np.mean(projection_flags(cam, ee))) if len(ep) else 0.0}
+    return out
+
+
+def geometry_summary(ep) -> dict[str, float | None]:
+    """The episode's ``GEOMETRY_COLUMNS``: the smallest fractions over its fixed, calibrated cameras."""
+    fixed = [g for name, g in camera_geometry(ep).items() if not ep.cameras[name].wrist and ep.cameras[name].calibrated]
+    return {"ee_visible_fraction": min((g["ee_visible"] for g in fixed), default=None),
+            "ee_in_front_fraction": min((g["ee_in_front"] for g in fixed), default=None)}
 
 
 def camera_rows(store) -> list[dict]:
@@ -179,19 +218,7 @@ def camera_rows(store) -> list[dict]:
 
 
 def geometry_rows(store) -> list[dict]:
-    from ..validate import projection_flags
-    from .. import geometry as geom
-
-    rows = []
-    for ep in store:
-        ee = np.asarray(ep.ee_pose, dtype=np.float64)
-        for name, cam in ep.cameras.items():
-            _, z = geom.project(cam.K, cam.pose, ee[:, :3, 3])
-            visible = projection_flags(cam, ee)
-            rows.append({"index": ep.index, "camera": name, "steps": len(ep),
-                         "ee_in_front": float(np.mean(z > 0)) if len(ep) else 0.0,
-                         "ee_visible": float(np.mean(visible)) if len(ep) else 0.0})
-    return rows
+    return [{"index": ep.index, "camera": name, "steps": len(ep), **g} for ep in store for name, g in camera_geometry(ep).items()]
 
 
 def arrow_table(data: list[dict] | dict[str, list], schema_hint: dict | None = None):

@@ -43,6 +43,7 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from .. import targets
+from ..curation.select import select_episodes
 from ..curation.splits import split_value
 from ..errors import E2DataError
 from .observation import assemble, decode_fitted, image_fit
@@ -72,6 +73,7 @@ class DataConfig:
     cache_episodes: int = 128
     reduced_decode: bool = True
     split: str | None = None  # a part (train/val/test) of each store's default named split (``e2data split``)
+    where: str | None = None  # SQL over each store's episode table (``e2data episodes --where``)
 
     def __post_init__(self):
         self.stores = [str(s) for s in self.stores]
@@ -220,7 +222,10 @@ class StoreDataset(Dataset):
         camera_sizes: dict[str, tuple[int, int]] = {}
         for d, s in enumerate(stores):
             eps, split_vals, parts = [], [], self._named_split(s)
+            chosen = set(select_episodes(s, where=c.where)) if c.where else None
             for entry in s.index:
+                if chosen is not None and entry.index not in chosen:
+                    continue
                 if c.success_only and not entry.success:
                     continue
                 if parts is not None and f"{entry.run}/{entry.key}" not in parts:

@@ -96,6 +96,7 @@ def stored_statistics(ds: StoreDataset, requested_cameras: list[str] | None) -> 
     one store, the same episodes (hash of their identities), calibration, action space, horizon, cameras and
     split, no other filter. Returns (mean, std floored at 1e-2, a description) or None."""
     from ..curation import stats
+    from ..curation.select import selection_key
 
     c = ds.config
     if len(c.stores) != 1 or c.success_only:
@@ -104,7 +105,8 @@ def stored_statistics(ds: StoreDataset, requested_cameras: list[str] | None) -> 
     if requested_cameras is None and any(len(e.cameras) != len(store.index[e.episode].cameras) for e in ds.index.episodes):
         return None  # the run uses a subset of some episodes' cameras: no stats entry describes that
     indices = sorted(e.episode for e in ds.index.episodes)
-    entry, _ = stats.lookup(store, indices, c.action_space, c.horizon, requested_cameras, c.split, None, image_frames=None)
+    entry, _ = stats.lookup(store, indices, c.action_space, c.horizon, requested_cameras, c.split, selection_key(c.where),
+                            image_frames=None)
     if entry is None:
         return None
     step_stats = entry["fields"]["targets/step"]
