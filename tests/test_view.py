@@ -388,7 +388,7 @@ def test_view_store(metaworld_store, tmp_path):
     assert "2 episodes shown" in text[0] and "metaworld (2)" in text[0]
     assert ("3D", "world") in rec.blueprint_views
     res = _cli("view", "store", "--store", metaworld_store, "--where", "source_id LIKE '%00001'", "--save", out)
-    assert res.exit_code == 0 and "1 episodes of" in res.output, res.output
+    assert res.exit_code == 0 and "with 1 episodes of" in " ".join(res.output.split()), res.output
     strips, _, _ = Rec(out).column(paths.STORE_EPISODE_PATH, "LineStrips3D:strips")
     np.testing.assert_allclose(np.array(strips[0][0]), s.episode(1).ee_pose[:, :3, 3], atol=2e-6)
 
