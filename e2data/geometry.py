@@ -134,6 +134,18 @@ def rotate_image_180(T_world_cam: np.ndarray) -> np.ndarray:
     return as_4x4(T_world_cam) @ np.diag([-1.0, -1.0, 1.0, 1.0])
 
 
+UPSIDE_DOWN_Z = 0.5
+UPRIGHT_NOTE = "rotated 180 deg about the optical axis: image[::-1, ::-1], c' = (W-1-cx, H-1-cy), T_base_cam @ diag(-1,-1,1,1)"
+
+
+def upside_down(T_base_cam: np.ndarray) -> bool:
+    """True when a camera's image "down" axis (OpenCV +y) points up in the base frame: mean z over the
+    poses (4,4) or (T,4,4) above ``UPSIDE_DOWN_Z``. Such a camera is turned upright by ``rotate_image_180``
+    and ``K_rotate_180`` (recorded as ``UPRIGHT_NOTE``)."""
+    R = np.asarray(T_base_cam)[..., :3, :3]
+    return float(np.mean(R[..., 2, 1])) > UPSIDE_DOWN_Z
+
+
 def K_rotate_180(K: np.ndarray, width: int, height: int) -> np.ndarray:
     """Intrinsics after rotating the image 180 degrees (pixel-centre convention: u' = W-1-u)."""
     K = np.array(K, dtype=np.float64, copy=True)

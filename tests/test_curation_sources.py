@@ -15,11 +15,11 @@ from typer.testing import CliRunner
 import e2data
 from e2data import geometry as geom
 from e2data.cli import app
-from e2data.converters import transforms
 from e2data.curation import sql, stats
 from e2data.curation.select import select_episodes
 from e2data.validate import validate_store
 
+from conftest import make_metaworld_store
 from curation_fixtures import droid_store
 
 runner = CliRunner()
@@ -74,12 +74,14 @@ def test_mixture_worked_example(metaworld_store, droid, tmp_path):
 
 
 def test_meta_world_corner_cameras_upright_and_resized(metaworld_store, tmp_path):
-    mw = e2data.open_store(metaworld_store)
-    ep = mw.episode(0)
-    assert transforms.upside_down(ep.cameras["corner"].pose) and transforms.upside_down(ep.cameras["corner2"].pose)
-    assert not transforms.upside_down(ep.cameras["gripperPOV"].pose)
+    """curate --upright turns a --no-upright Meta-world store's corner cameras like the converter's default does."""
+    raw = tmp_path / "raw.zarr"
+    make_metaworld_store(raw, episodes=1, cameras=("corner", "corner2", "gripperPOV"), max_steps=8, upright=False)
+    ep = e2data.open_store(raw).episode(0)
+    assert geom.upside_down(ep.cameras["corner"].pose) and geom.upside_down(ep.cameras["corner2"].pose)
+    assert not geom.upside_down(ep.cameras["gripperPOV"].pose)
     out = tmp_path / "upright.zarr"
-    res = runner.invoke(app, ["curate", "--store", str(metaworld_store), "--out", str(out), "--upright", "--resize", "48",
+    res = runner.invoke(app, ["curate", "--store", str(raw), "--out", str(out), "--upright", "--resize", "48",
                               "--where", "index = 0"])
     assert res.exit_code == 0, res.output
     new = e2data.open_store(out).episode(0)
@@ -87,7 +89,7 @@ def test_meta_world_corner_cameras_upright_and_resized(metaworld_store, tmp_path
     for name in ("corner", "corner2"):
         a, b = ep.cameras[name], new.cameras[name]
         assert (b.width, b.height) == (48, 48) and "upright" in b.calibration and b.calibration["resized"]["from"] == [64, 64]
-        assert not transforms.upside_down(b.pose) and np.linalg.det(b.pose[:, :3, :3]).min() > 0.999
+        assert not geom.upside_down(b.pose) and np.linalg.det(b.pose[:, :3, :3]).min() > 0.999
         uv_a, _ = geom.project(a.K, a.pose, ep.ee_pose[:, :3, 3])
         uv_b, _ = geom.project(b.K, b.pose, ep.ee_pose[:, :3, 3])
         s = 48 / 64  # rotated then scaled, pixel-centre exact
@@ -97,6 +99,10 @@ def test_meta_world_corner_cameras_upright_and_resized(metaworld_store, tmp_path
         ref = cv2.resize(a.frame(5)[::-1, ::-1], (48, 48), interpolation=cv2.INTER_AREA).astype(float)
         assert np.abs(b.frame(5).astype(float) - ref).mean() < 4.0  # the same image, turned (JPEG noise only)
     np.testing.assert_array_equal(new.cameras["gripperPOV"].pose, ep.cameras["gripperPOV"].pose)
+    # the converter's default already stores them upright: --upright finds nothing to turn there
+    default = e2data.open_store(metaworld_store).episode(0)
+    np.testing.assert_allclose(new.cameras["corner"].pose, default.cameras["corner"].pose[:8], atol=1e-12)
+    assert not any(geom.upside_down(c.pose) for c in default.cameras.values())
 
 
 def test_trim_idle_on_droid(droid, tmp_path):

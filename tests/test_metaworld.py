@@ -35,8 +35,9 @@ def _distance_to(mask, u, v):
 @pytest.mark.parametrize("camera", ["corner", "corner2"])
 def test_ee_projects_onto_the_gripper(metaworld_store, camera):
     """Project the stored T_base_ee (tcp_center) with the stored K and pose: at every step it lands between
-    the fingers (inside their pixel box) in the simulator's own segmentation render of the same state. Image
-    orientation itself is checked against the stored frames below."""
+    the fingers (inside their pixel box) in the simulator's own segmentation render of the same state, turned
+    upright like the stored frames (180 degrees: both axes). Image orientation itself (a rotation, never a
+    mirror) is checked against the stored frames and poses below."""
     import warnings
 
     from metaworld.policies import ENV_POLICY_MAP
@@ -51,17 +52,17 @@ def test_ee_projects_onto_the_gripper(metaworld_store, camera):
     policy = ENV_POLICY_MAP["reach-v3"]()
     fingers = _finger_geoms(env.model)
     K = geometry.K_scale(cam.K[0], S / cam.width, S / cam.height)
+    assert camera in sim.turned  # MuJoCo renders the corner cameras upside down
     hits = []
     for t in range(len(ep)):
         renderer.enable_segmentation_rendering()
         renderer.update_scene(env.data, camera=ids[camera])
-        seg = renderer.render()[..., 0].copy()
+        seg = renderer.render()[..., 0].copy()  # MuJoCo's raw view
         renderer.disable_segmentation_rendering()
         uv, z = geometry.project(K, cam.pose[t], ep.ee_pose[t, :3, 3])
         assert z > 0
-        u, v = int(round(uv[0])), int(round(uv[1]))
         mask = np.isin(seg, fingers)
-        hits.append(_distance_to(mask, uv[0], uv[1]))
+        hits.append(_distance_to(mask[::-1, ::-1], uv[0], uv[1]))  # turned upright: a 180 degree rotation
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             obs, *_ = env.step(np.clip(policy.get_action(obs), -1, 1))
@@ -70,15 +71,58 @@ def test_ee_projects_onto_the_gripper(metaworld_store, camera):
     sim.close()
 
 
+@pytest.mark.parametrize("camera", ["corner", "corner2"])
+def test_upright_is_a_rotation_about_the_optical_axis(metaworld_store, camera):
+    """The stored pose of a turned camera is MuJoCo's camera (OpenCV axes) rotated 180 degrees about its
+    optical axis: det +1, the same optical axis and centre, x and y reversed; its image "down" axis now
+    points down in the world. A mirror (det -1) or an unturned pose fails."""
+    ep = e2data.open_store(metaworld_store).episode(0)
+    with MetaworldSim("reach-v3", cameras=[camera], size=64, upright=False) as raw:
+        raw.reset(0)
+        T_raw = raw.camera_pose(camera)
+    T = ep.cameras[camera].pose[0]
+    assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0)
+    np.testing.assert_allclose(T[:3, 2], T_raw[:3, 2], atol=1e-9)  # optical axis
+    np.testing.assert_allclose(T[:3, 3], T_raw[:3, 3], atol=1e-9)  # centre
+    np.testing.assert_allclose(T[:3, :2], -T_raw[:3, :2], atol=1e-9)  # x and y reversed
+    assert T[2, 1] < -0.4 < 0.4 < T_raw[2, 1]  # image "down" points down in the world, was up
+    assert ep.cameras[camera].calibration["upright"] == geometry.UPRIGHT_NOTE
+
+
 def test_stored_frames_are_the_renders(metaworld_store):
+    """Stored frames are MuJoCo's renders, the turned cameras' rotated 180 degrees (never mirrored)."""
     ep = e2data.open_store(metaworld_store).episode(0)
     sim = MetaworldSim("reach-v3", cameras=list(ep.cameras), size=64)
     sim.reset(0)
+    assert sim.turned == ["corner", "corner2"] and ep.metadata["upright"] == ["corner", "corner2"]
     for name in ep.cameras:
-        rgb = sim.render(name)
-        assert np.abs(rgb.astype(int) - ep.cameras[name].frame(0)).mean() < 6  # JPEG q95 of the same render
-        assert np.abs(rgb[::-1].astype(int) - ep.cameras[name].frame(0)).mean() > 6
+        sim.renderer.update_scene(sim.data, camera=sim.camera_ids[name])
+        raw = sim.renderer.render().astype(int)
+        stored = ep.cameras[name].frame(0)
+        expected = raw[::-1, ::-1] if name in sim.turned else raw
+        assert np.abs(expected - stored).mean() < 6  # JPEG q95 of the same render
+        np.testing.assert_array_equal(sim.render(name), expected)
+        others = [raw[::-1], raw[:, ::-1]] + ([raw] if name in sim.turned else [raw[::-1, ::-1]])
+        assert all(np.abs(o - stored).mean() > 6 for o in others)  # not a mirror, not the other orientation
     sim.close()
+
+
+def test_no_upright_keeps_the_raw_view_and_both_project_alike(metaworld_store, tmp_path):
+    """--no-upright stores MuJoCo's raw view; the default store is the same episode turned: its frames are
+    the raw frames rotated 180 degrees and every point projects to (W-1-u, H-1-v)."""
+    up = e2data.open_store(metaworld_store).episode(0)
+    make_metaworld_store(tmp_path / "raw.zarr", episodes=1, cameras=("corner", "gripperPOV"), max_steps=6, upright=False)
+    raw = e2data.open_store(tmp_path / "raw.zarr").episode(0)
+    assert "upright" not in raw.metadata and "upright" not in raw.cameras["corner"].calibration
+    assert geometry.upside_down(raw.cameras["corner"].pose) and not geometry.upside_down(up.cameras["corner"].pose)
+    p = raw.ee_pose[:6, :3, 3]
+    uv_raw, z_raw = geometry.project(raw.cameras["corner"].K, raw.cameras["corner"].pose, p)
+    uv_up, z_up = geometry.project(up.cameras["corner"].K[:6], up.cameras["corner"].pose[:6], p)
+    np.testing.assert_allclose(z_up, z_raw, atol=1e-12)
+    np.testing.assert_allclose(uv_up, 63 - uv_raw, atol=1e-9)
+    for t in (0, 5):
+        assert np.abs(up.cameras["corner"].frame(t).astype(int) - raw.cameras["corner"].frame(t)[::-1, ::-1]).mean() < 6
+    np.testing.assert_allclose(raw.cameras["gripperPOV"].pose, up.cameras["gripperPOV"].pose[:6])  # never upside down
 
 
 def test_store_validates_and_records(metaworld_store):
@@ -90,6 +134,7 @@ def test_store_validates_and_records(metaworld_store):
         assert ep.language == ["reach the goal position"]
         assert ep.success is True
         assert ep.cameras["gripperPOV"].wrist and not ep.cameras["corner"].wrist
+        assert "upright" in ep.cameras["corner"].calibration and "upright" not in ep.cameras["gripperPOV"].calibration
         # gripperPOV is a MuJoCo "track" camera on the hand body: it keeps a fixed world-frame offset from
         # the hand and a fixed world orientation while the hand moves
         wrist = ep.cameras["gripperPOV"].pose

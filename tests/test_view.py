@@ -257,8 +257,10 @@ def test_snapshot_ee_lands_on_the_gripper(metaworld_store, tmp_path):
         assert np.abs(rgb.astype(int) - cam.frame(t)).mean() < 6  # the replay is the stored state
         sim.renderer.enable_segmentation_rendering()
         sim.renderer.update_scene(sim.data, camera=sim.camera_ids[tile.camera])
-        seg = sim.renderer.render()[..., 0].copy()
+        seg = sim.renderer.render()[..., 0].copy()  # MuJoCo's raw view: turned like the stored frames
         sim.renderer.disable_segmentation_rendering()
+        if tile.camera in sim.turned:
+            seg = np.ascontiguousarray(seg[::-1, ::-1])
         ys, xs = np.nonzero(_finger_mask(sim, tile.camera, seg))
         u, v = drawn_orig = (drawn + 0.5) / tile.scale - 0.5
         assert len(xs) and np.min(np.hypot(xs - u, ys - v)) <= 2.5, f"{tile.camera}: marker {drawn_orig} is not on the fingers"

@@ -21,13 +21,15 @@ def metaworld(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the task variations and resets.")] = 0,
     max_steps: Annotated[int, typer.Option("--max-steps", min=2, help="Stop an episode after this many steps.")] = 500,
     steps_after_success: Annotated[int, typer.Option("--steps-after-success", min=0, help="Steps recorded after the first success.")] = 16,
+    upright: Annotated[bool, typer.Option("--upright/--no-upright", help="Turn the cameras MuJoCo renders upside down (corner, corner2, ...) by 180 deg about the optical axis, K and pose adjusted exactly; --no-upright keeps the raw view.")] = True,
 ):
     """Generate expert demonstrations in the Meta-world simulator (MuJoCo, headless) and store them.
 
     Records every camera's frames, K (from fovy) and pose (OpenCV axes, per step), the end-effector pose at
     tcp_center, gripper openness measured and commanded, the instruction, success and seeds. Episode i of
-    a task always uses the same seed, so ranges extend a store reproducibly.
+    a task always uses the same seed, so ranges extend a store reproducibly. The corner cameras, upside down
+    in Meta-world's scene, are stored upright (recorded per camera) unless --no-upright.
     """
     options = dict(tasks=split_list(tasks), episodes=episodes, cameras=split_list(cameras), size=size,
-                   seed=seed, max_steps=max_steps, steps_after_success=steps_after_success)
+                   seed=seed, max_steps=max_steps, steps_after_success=steps_after_success, upright=upright)
     convert.run_common("metaworld", options, common)

@@ -5,6 +5,9 @@ Conventions translated here (from Meta-world 3.x's source; ``sim.metaworld`` own
   (OpenCV axes), read after every step (tracking cameras move).
 * K from ``cam_fovy`` (vertical, degrees) at the render size; images come from ``mujoco.Renderer``,
   row 0 = top, which agrees with that K and pose (tests project ``tcp_center`` onto the gripper).
+* ``upright`` (default on): the cameras MuJoCo renders upside down (``corner``, ``corner2``, ...) are
+  rotated 180 degrees about the optical axis with K and pose adjusted exactly (``sim.metaworld``); the
+  store records it per camera (calibration ``upright``) and per episode (metadata ``upright``).
 * End-effector: position ``tcp_center`` (between the fingertips), orientation of the ``hand`` body.
 * Gripper openness measured = obs[3] (finger distance / 0.1, clipped to [0,1]); commanded from the grip
   effort a[3] in [-1 open, +1 close]: openness = (1 - a[3]) / 2 (``sim.metaworld.openness_from_effort``).
@@ -20,6 +23,7 @@ import numpy as np
 
 from ..episode import Camera, Episode
 from ..errors import E2DataError
+from ..geometry import UPRIGHT_NOTE
 from ..sim.metaworld import (DEFAULT_CAMERAS, INSTRUCTIONS, TRACKING_CAMERAS, MetaworldSim, check_tasks, instruction,
                              openness_from_effort)
 from .base import Converter, Item
@@ -34,13 +38,14 @@ class MetaworldConverter(Converter):
     """Generate ``episodes`` expert demonstrations per task.
 
     Options: tasks (list of names), episodes (per task), cameras, size (px, square), seed, max_steps,
-    steps_after_success (keep recording this many steps after the first success).
+    steps_after_success (keep recording this many steps after the first success), upright (turn the
+    upside-down cameras; False keeps MuJoCo's raw view).
     """
 
     name = "metaworld"
 
     def __init__(self, tasks=("pick-place-v3",), episodes: int | str = 10, cameras=DEFAULT_CAMERAS, size: int = 224,
-                 seed: int = 0, max_steps: int = 500, steps_after_success: int = 16, **kw):
+                 seed: int = 0, max_steps: int = 500, steps_after_success: int = 16, upright: bool = True, **kw):
         tasks, cameras = list(tasks), list(cameras)
         check_tasks(tasks)
         unknown = [c for c in cameras if c not in CAMERAS]
@@ -56,7 +61,7 @@ class MetaworldConverter(Converter):
             raise E2DataError("--size must be >= 16 and --max-steps >= 2")
         self.indices = range(start, stop)
         super().__init__(tasks=tasks, episodes=f"{start}:{stop}", cameras=cameras, size=int(size), seed=int(seed),
-                         max_steps=int(max_steps), steps_after_success=int(steps_after_success))
+                         max_steps=int(max_steps), steps_after_success=int(steps_after_success), upright=bool(upright))
         self._env = None
 
     def input_description(self) -> str:
@@ -79,7 +84,7 @@ class MetaworldConverter(Converter):
     # ------------------------------------------------------------------ simulation
     def _make_env(self, task: str) -> MetaworldSim:
         o = self.options
-        return MetaworldSim(task, cameras=o["cameras"], size=o["size"], seed=o["seed"])
+        return MetaworldSim(task, cameras=o["cameras"], size=o["size"], seed=o["seed"], upright=o["upright"])
 
     def episodes(self, items: Iterable[Item]) -> Iterator[tuple[Item, Episode | Exception]]:
         current = None
@@ -127,13 +132,16 @@ class MetaworldConverter(Converter):
                 if info.get("success") and first_success is None:
                     first_success, success = steps, True
         T = len(ee)
+        provenance = {"K": "cam_fovy", "pose": "simulator cam_xpos/cam_xmat"}
         cams = {c: Camera(K=sim.K[c], T_base_cam=np.stack(poses[c]), rgb=np.stack(frames[c]), wrist=c in TRACKING_CAMERAS,
-                          calibration={"K": "cam_fovy", "pose": "simulator cam_xpos/cam_xmat"}) for c in ids}
+                          calibration={**provenance, "upright": UPRIGHT_NOTE} if c in sim.turned else dict(provenance))
+                for c in ids}
+        upright = {"upright": list(sim.turned)} if sim.turned else {}
         return Episode(source="metaworld", source_id=f"{task}/{idx:05d}", ee_pose=np.stack(ee), gripper=np.array(grip),
                        gripper_cmd=np.array(grip_cmd), timestamps=np.arange(T) * sim.dt, cameras=cams,
                        language=[instruction(task)], task=task, robot="sawyer", success=success,
                        metadata={"seed": sim.episode_seed(idx), "task_variation": sim.variation(idx), "mt1_seed": o["seed"],
-                                 "first_success_step": first_success, "fps": 1.0 / sim.dt})
+                                 "first_success_step": first_success, "fps": 1.0 / sim.dt, **upright})
 
     def _close_env(self):
         if self._env is not None:

@@ -14,8 +14,9 @@ records what it did in the episode's metadata or the camera's calibration proven
   re-encoded: the one place e2data re-encodes frames. K is scaled exactly in the pixel-centre
   convention (``geometry.K_scale``: c' = (c + 0.5) s - 0.5, the convention cv2.resize samples with);
   depth is resized by nearest neighbour.
-* ``upright``: a camera whose image "down" axis (OpenCV +y) points up in the base frame (mean z > 0.5;
-  Meta-world's ``corner`` and ``corner2``) is rotated 180 degrees about its optical axis: the image becomes
+* ``upright``: a camera whose image "down" axis (OpenCV +y) points up in the base frame
+  (``geometry.upside_down``: mean z > 0.5; Meta-world's ``corner`` cameras converted with ``--no-upright``)
+  is rotated 180 degrees about its optical axis: the image becomes
   ``img[::-1, ::-1]``, K's principal point c' = (W-1-cx, H-1-cy), ``T_base_cam`` is right-multiplied by
   diag(-1,-1,1,1). A rotation, never a mirror: det R stays +1 and every point projects where the rotated
   image shows it.
@@ -31,11 +32,11 @@ import numpy as np
 from .. import geometry as geom
 from .. import images as imgs
 from ..episode import Camera, Episode
+from ..geometry import upside_down
 
 MIN_IDLE = 7
 MIN_KEPT = 16
 IDLE_THRESHOLD = 1e-3
-UPSIDE_DOWN_Z = 0.5
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -126,18 +127,12 @@ def resize(ep: Episode, size: int) -> Episode:
     return dataclasses.replace(ep, cameras=cams)
 
 
-def upside_down(T_base_cam: np.ndarray) -> bool:
-    """True when the camera's image "down" axis points up in the base frame (mean over steps)."""
-    R = np.asarray(T_base_cam)[..., :3, :3]
-    return float(np.mean(R[..., 2, 1])) > UPSIDE_DOWN_Z
-
-
 def rotate_camera_180(c: Camera) -> Camera:
     """The same camera rotated 180 degrees about its optical axis (image, K and pose exactly)."""
     rgb = _frames_rgb(c)
     H, W = rgb.shape[1:3]
     cal = dict(c.calibration)
-    cal["upright"] = "rotated 180 deg about the optical axis: image[::-1, ::-1], c' = (W-1-cx, H-1-cy), T_base_cam @ diag(-1,-1,1,1)"
+    cal["upright"] = geom.UPRIGHT_NOTE
     return dataclasses.replace(c, rgb=np.ascontiguousarray(rgb[:, ::-1, ::-1]), jpeg=None, calibration=cal,
                                K=geom.K_rotate_180(c.K, W, H), T_base_cam=geom.rotate_image_180(c.T_base_cam),
                                depth=None if c.depth is None else np.ascontiguousarray(c.depth[:, ::-1, ::-1]))

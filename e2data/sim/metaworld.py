@@ -6,6 +6,12 @@ converted here once:
   (OpenCV axes), read at every observation (tracking cameras move with the hand).
 * K from ``cam_fovy`` (vertical, degrees) at the render size; images come from ``mujoco.Renderer``,
   row 0 = top, which agrees with that K and pose.
+* Upright views (``upright=True``, the default): the MJCF orientation of ``corner``, ``corner2``,
+  ``corner3`` and ``corner4`` renders them upside down (their image "down" axis points to world +z: 0.96,
+  0.87, 0.53, 0.87; ``geometry.upside_down``). Such a camera is rotated 180 degrees about its optical axis:
+  image ``[::-1, ::-1]``, ``geometry.K_rotate_180``, ``T_base_cam`` times diag(-1,-1,1,1)
+  (``geometry.rotate_image_180``): a rotation, never a mirror, so K and pose still project every point
+  where the image shows it. ``turned`` names those cameras; ``upright=False`` keeps MuJoCo's raw view.
 * End-effector ``T_base_ee``: position ``tcp_center`` (between the fingertips, metres), rotation of the
   ``hand`` body. The base frame is the MuJoCo world.
 * Gripper openness measured = obs[3] (finger distance / 0.1) clipped to [0, 1] (0 closed, 1 open).
@@ -113,12 +119,13 @@ class Observation:
 class MetaworldSim:
     """One Meta-world task with a headless renderer for ``cameras`` at ``size`` x ``size`` pixels."""
 
-    def __init__(self, task: str, cameras=DEFAULT_CAMERAS, size: int = 224, seed: int = 0):
+    def __init__(self, task: str, cameras=DEFAULT_CAMERAS, size: int = 224, seed: int = 0, upright: bool = True):
         import metaworld
         import mujoco
 
         check_tasks([task])
         self.task, self.cameras, self.size, self.seed = task, list(cameras), int(size), int(seed)
+        self.upright = bool(upright)
         self.mt1 = metaworld.MT1(task, seed=self.seed)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -139,7 +146,12 @@ class MetaworldSim:
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, s)
         model.vis.global_.offheight = max(model.vis.global_.offheight, s)
         self.renderer = mujoco.Renderer(model, height=s, width=s)
+        mujoco.mj_forward(model, self.env.data)  # camera poses of the initial state
+        # the cameras rendered upside down by their MJCF orientation, turned upright (module docstring)
+        self.turned = sorted(c for c in self.camera_ids if self.upright and geometry.upside_down(self._mujoco_pose(c)))
         self.K = {c: geometry.K_from_fovy(float(model.cam_fovy[i]), s, s) for c, i in self.camera_ids.items()}
+        for c in self.turned:
+            self.K[c] = geometry.K_rotate_180(self.K[c], s, s)
 
     # ------------------------------------------------------------------ properties
     model = property(lambda self: self.env.model)
@@ -180,12 +192,19 @@ class MetaworldSim:
         return geometry.make_pose(R, np.array(self.env.tcp_center, dtype=np.float64))
 
     def render(self, cam: str) -> np.ndarray:
+        """(H,W,3) uint8, row 0 = top; a ``turned`` camera's render rotated 180 degrees."""
         self.renderer.update_scene(self.data, camera=self.camera_ids[cam])
-        return self.renderer.render().copy()
+        rgb = self.renderer.render()
+        return np.ascontiguousarray(rgb[::-1, ::-1]) if cam in self.turned else rgb.copy()
 
-    def camera_pose(self, cam: str) -> np.ndarray:
+    def _mujoco_pose(self, cam: str) -> np.ndarray:
         i = self.camera_ids[cam]
         return geometry.mujoco_cam_to_opencv(self.data.cam_xpos[i].copy(), self.data.cam_xmat[i].copy())
+
+    def camera_pose(self, cam: str) -> np.ndarray:
+        """T_base_cam (4,4), OpenCV axes, of the image ``render`` returns."""
+        T = self._mujoco_pose(cam)
+        return geometry.rotate_image_180(T) if cam in self.turned else T
 
     def observe(self, obs: np.ndarray) -> Observation:
         rgb, poses = {}, {}
