@@ -10,6 +10,11 @@ Conventions used everywhere in e2data:
 * rot6d is the first two **rows** of a rotation matrix, flattened ``r00 r01 r02 r10 r11 r12``
   (the convention of the paper's code, PyTorch3D's ``matrix_to_rotation_6d``).
 * Targets are ``[t(3), rot6d(6)]`` (+ gripper in [-1, 1] = 10 numbers in the store).
+* Pixels follow OpenCV: pixel centres at integer coordinates, so pixel (0, 0) covers [-0.5, 0.5)^2, an image
+  of W x H pixels spans u in [-0.5, W-0.5), v in [-0.5, H-0.5) (``in_image``), and its centre is
+  ((W-1)/2, (H-1)/2) (``K_from_fovy``, ``K_scale``, ``K_rotate_180``).
+* A rigid transform (``is_rigid``, ``rigid_problem``) is finite, has an orthonormal rotation with det +1 and
+  the bottom row [0, 0, 0, 1], all within ``RIGID_TOL``.
 
 Every function broadcasts over leading axes.
 """
@@ -174,6 +179,22 @@ def K_scale(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
     K[..., 0, 2] = (K[..., 0, 2] + 0.5) * sx - 0.5
     K[..., 1, 2] = (K[..., 1, 2] + 0.5) * sy - 0.5
     return K
+
+
+def in_image(uv: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(...,) True where pixel coordinates (...,2) fall inside a ``width`` x ``height`` image: the one
+    definition of "inside" in e2data. Pixel centres are integers (OpenCV), so the image covers
+    u in [-0.5, W-0.5), v in [-0.5, H-0.5); NaN/inf coordinates are outside."""
+    uv = np.asarray(uv, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        return (np.isfinite(uv).all(axis=-1) & (uv[..., 0] >= -0.5) & (uv[..., 0] < width - 0.5)
+                & (uv[..., 1] >= -0.5) & (uv[..., 1] < height - 0.5))
+
+
+def visible(K: np.ndarray, T_base_cam: np.ndarray, p_base: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(...,) True where base-frame points (...,3) are in front of the camera (z > 0) and ``in_image``."""
+    uv, z = project(K, T_base_cam, p_base)
+    return (z > 0) & in_image(uv, width, height)
 
 
 def project(K: np.ndarray, T_base_cam: np.ndarray, p_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -359,8 +380,8 @@ PINHOLE_EXPECTED = "a pinhole K [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (finite, f
 
 def is_pinhole(K: np.ndarray, width: int | None = None, height: int | None = None) -> np.ndarray:
     """(...,) True where the (...,3,3) K is a pinhole without skew: finite, fx, fy > 0, ``K[0,1] = K[1,0] = 0``,
-    bottom row [0, 0, 1] and, given the image size, its principal point in [-0.5, W] x [-0.5, H]. The one
-    intrinsics check of e2data (conversion input checks and ``validate`` use it)."""
+    bottom row [0, 0, 1] and, given the image size, its principal point inside the image (``in_image``). The
+    one intrinsics check of e2data (conversion input checks and ``validate`` use it)."""
     K = np.asarray(K, dtype=np.float64)
     finite = np.isfinite(K).all(axis=(-1, -2))
     K = np.where(finite[..., None, None], K, np.eye(3))
@@ -368,7 +389,7 @@ def is_pinhole(K: np.ndarray, width: int | None = None, height: int | None = Non
     ok = (finite & (fx > 0) & (fy > 0) & (np.abs(K[..., 2, :] - np.array([0.0, 0.0, 1.0])).max(axis=-1) <= 1e-9)
           & (np.abs(K[..., 0, 1]) <= 1e-9 * np.abs(fx)) & (np.abs(K[..., 1, 0]) <= 1e-9 * np.abs(fy)))
     if width is not None and height is not None:
-        ok &= (K[..., 0, 2] >= -0.5) & (K[..., 0, 2] <= width) & (K[..., 1, 2] >= -0.5) & (K[..., 1, 2] <= height)
+        ok &= in_image(K[..., :2, 2], width, height)
     return ok
 
 

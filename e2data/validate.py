@@ -15,7 +15,7 @@ from . import geometry
 from .store.arrays import specs as array_specs
 from .targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
 
-ROT_TOL = 1e-4
+ROT_TOL = geometry.RIGID_TOL
 TARGET_TOL = 1e-4  # float32 storage
 DEFAULT_MIN_VISIBLE = 0.5
 
@@ -32,9 +32,7 @@ class Failure:
 
 
 def _rigid_ok(T: np.ndarray) -> np.ndarray:
-    err, det = geometry.rotation_errors(T[..., :3, :3])
-    bottom = np.abs(T[..., 3, :] - np.array([0, 0, 0, 1.0])).max(axis=-1) < 1e-9
-    return (err < ROT_TOL) & (np.abs(det - 1) < ROT_TOL) & bottom & np.isfinite(T).all(axis=(-1, -2))
+    return geometry.is_rigid(T, ROT_TOL)
 
 
 def _K_ok(K: np.ndarray, w: int, h: int) -> np.ndarray:
@@ -42,9 +40,8 @@ def _K_ok(K: np.ndarray, w: int, h: int) -> np.ndarray:
 
 
 def projection_flags(cam, ee_pose: np.ndarray) -> np.ndarray:
-    """(T,) True where the end-effector is in front of the camera and inside the image."""
-    uv, z = geometry.project(cam.K, cam.pose, ee_pose[:, :3, 3])
-    return (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+    """(T,) True where the end-effector is in front of the camera and inside the image (``geometry.visible``)."""
+    return geometry.visible(cam.K, cam.pose, ee_pose[:, :3, 3], cam.width, cam.height)
 
 
 def step_flags(ep) -> dict[str, np.ndarray]:

@@ -210,3 +210,50 @@ def test_K_from_fovy_matches_a_real_mujoco_render(size):
     uv, z = geometry.project(geometry.K_from_fovy(50, W, H), geometry.mujoco_cam_to_opencv(d.cam_xpos[0], d.cam_xmat[0]), p)
     assert z > 0
     assert np.abs(centroid - uv).max() < 0.2, (centroid, uv)
+
+
+@settings(max_examples=50, deadline=None)
+@given(seeds)
+def test_rigid_check_accepts_poses_and_rejects_each_defect(seed):
+    rng = np.random.default_rng(seed)
+    T = rand_pose(rng, 6, scale=2.0)
+    assert geometry.is_rigid(T).all() and geometry.rigid_problem(T) is None
+    assert geometry.is_rigid(T.astype(np.float32)).all()  # float32 storage passes
+    defects = {
+        "mirror": lambda M: M @ np.diag([1.0, 1.0, -1.0, 1.0]),
+        "scale": lambda M: M @ np.diag([1.01, 1.01, 1.01, 1.0]),
+        "shear": lambda M: M @ np.array([[1, 0.01, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]]),
+        "zero": lambda M: np.zeros((4, 4)),
+        "bottom row": lambda M: M + np.array([[0, 0, 0, 0]] * 3 + [[0, 0, 0.01, 0]]),
+        "nan": lambda M: np.where(np.eye(4, dtype=bool), np.nan, M),
+    }
+    words = {"mirror": "mirror", "scale": "orthonormal", "shear": "orthonormal", "zero": "bottom row",
+             "bottom row": "bottom row", "nan": "not finite"}
+    for name, bend in defects.items():
+        bad = T.copy()
+        bad[3] = bend(T[3])
+        ok = geometry.is_rigid(bad)
+        assert ok.tolist() == [True, True, True, False, True, True], name
+        problem = geometry.rigid_problem(bad)
+        assert problem.startswith("at index 3: ") and words[name] in problem, (name, problem)
+        assert geometry.rigid_problem(bad[3]) == problem[len("at index 3: "):]
+
+
+def test_in_image_is_the_pixel_centre_convention():
+    W, H = 64, 48
+    # pixel centres are integers: (0,0) and (W-1,H-1) are the corner pixels' centres, +-0.5 their edges
+    inside = np.array([[0, 0], [W - 1, H - 1], [-0.5, -0.5], [W - 0.5001, H - 0.5001], [(W - 1) / 2, (H - 1) / 2]])
+    outside = np.array([[-0.5001, 0], [0, -0.5001], [W - 0.5, 0], [0, H - 0.5], [np.nan, 1], [np.inf, 1]])
+    assert geometry.in_image(inside, W, H).all()
+    assert not geometry.in_image(outside, W, H).any()
+    # the image centre of K_from_fovy is the centre of that range, so a point on the optical axis is centred
+    K = geometry.K_from_fovy(60, W, H)
+    lo, hi = np.array([-0.5, -0.5]), np.array([W - 0.5, H - 0.5])
+    np.testing.assert_allclose(K[:2, 2], (lo + hi) / 2)
+
+
+def test_visible_needs_front_and_inside():
+    K = geometry.K_from_fovy(60, 64, 48)
+    cam = np.eye(4)  # camera at the base origin looking along +z (OpenCV axes)
+    pts = np.array([[0, 0, 1.0], [0, 0, -1.0], [10.0, 0, 1.0]])
+    assert geometry.visible(K, cam, pts, 64, 48).tolist() == [True, False, False]

@@ -122,16 +122,15 @@ def _constant_K(ep, cam: str) -> np.ndarray:
 def _initial_K(K: np.ndarray, width: int, height: int) -> np.ndarray:
     """Start for an unknown focal length: the store's K if sane, else f = 1.2 max(W, H) at the centre."""
     K = np.array(K, dtype=np.float64, copy=True)
-    if not (np.isfinite(K).all() and K[0, 0] > 0 and 0 <= K[0, 2] <= width and 0 <= K[1, 2] <= height):
+    if not (np.isfinite(K).all() and K[0, 0] > 0 and geometry.in_image(K[:2, 2], width, height)):
         K = np.array([[1.2 * max(width, height), 0, (width - 1) / 2.0], [0, 1.2 * max(width, height), (height - 1) / 2.0], [0, 0, 1.0]])
     K[1, 1] = K[0, 0]
     return K
 
 
 def visible_fraction(K, T_base_cam, p_base, width, height) -> float:
-    uv, z = geometry.project(K, T_base_cam, p_base)
-    ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
-    return float(ok.mean())
+    """Fraction of base-frame points (N,3) in front of the camera and inside the image (``geometry.visible``)."""
+    return float(geometry.visible(K, T_base_cam, p_base, width, height).mean())
 
 
 def _mean_pose(Ts: list[np.ndarray]) -> tuple[np.ndarray, float, float]:

@@ -72,10 +72,9 @@ class CameraOverlay:
 
 
 def inside(uv: np.ndarray, z: np.ndarray, width: int, height: int) -> np.ndarray:
-    """In front of the camera (z > 0) and within the image (pixel-centre convention)."""
+    """In front of the camera (z > 0) and within the image (``geometry.in_image``, pixel-centre convention)."""
     with np.errstate(invalid="ignore"):
-        return ((z > 0) & np.isfinite(uv).all(axis=-1)
-                & (uv[..., 0] >= -0.5) & (uv[..., 0] < width - 0.5) & (uv[..., 1] >= -0.5) & (uv[..., 1] < height - 0.5))
+        return (z > 0) & geometry.in_image(uv, width, height)
 
 
 def edge_point(p_cam: np.ndarray, uv: np.ndarray, width: int, height: int) -> np.ndarray:
