@@ -41,8 +41,3 @@ def decode(data: bytes | np.ndarray) -> np.ndarray:
         raise ValueError("could not decode image bytes")
     return img
 
-
-def image_size(data: bytes) -> tuple[int, int]:
-    """(width, height) of encoded bytes (decodes; used for checks, not on hot paths)."""
-    h, w = decode(data).shape[:2]
-    return w, h

@@ -22,8 +22,9 @@ from ..episode import Camera, Episode
 from ..errors import EpisodeError
 from ..sim.robosuite import BASE_BODY, GRIP_SITE, HAND_BODY, PANDA_FINGER_JOINTS, WRIST_CAMERAS
 from ..sim.robosuite_control import OscMap, PANDA_FINGER_RANGES, finger_openness, gripper_cmd_openness, panda_finger_ends
+from .base import as_text
 from .libero_files import FileInfo
-from .robosuite_hdf5 import attr_str, read_dataset
+from .robosuite_hdf5 import read_dataset
 
 OBS_KEYS = {"agentview": "agentview_rgb", "robot0_eye_in_hand": "eye_in_hand_rgb"}
 # Fallbacks when a file has no model XML (robosuite 1.4 Panda).
@@ -121,7 +122,7 @@ def direct_episode(key: str, info: FileInfo, demo: str, cameras, keep_noops: boo
             R_hand = Rotation.from_rotvec(read_dataset(ob, "ee_ori", eid, 2, 3, layout="LIBERO")).as_matrix()
         fingers = read_dataset(ob, "gripper_states", eid, 2, 2, layout="LIBERO")
         joints = read_dataset(ob, "joint_states", eid, 2, 7, layout="LIBERO")
-        model_xml = attr_str(g.attrs.get("model_file"))
+        model_xml = as_text(g.attrs.get("model_file"))
     for name, arr in (("obs/ee_pos", ee_pos), ("obs/gripper_states", fingers), ("obs/joint_states", joints)):
         if len(arr) != n_actions:
             raise EpisodeError(eid, name, f"{n_actions} rows (one per action), got {len(arr)}")

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import E2DataError
-from .robosuite_hdf5 import attr_json, attr_str
+from .base import as_text
+from .robosuite_hdf5 import attr_json
 
 
 def language_from_name(stem: str) -> str:
@@ -65,6 +66,6 @@ def read_file_info(path: Path) -> FileInfo:
         language = problem_info.get("language_instruction") or language_from_name(path.stem)
         kwargs = env_args.get("env_kwargs", {}) if isinstance(env_args.get("env_kwargs"), dict) else {}
         return FileInfo(path=path, task=task_name_of(path), language=str(language), problem_info=problem_info,
-                        env_args=env_args, bddl_content=attr_str(attrs.get("bddl_file_content")),
-                        image_convention=attr_str(attrs.get("macros_image_convention")) or "opengl",
+                        env_args=env_args, bddl_content=as_text(attrs.get("bddl_file_content")),
+                        image_convention=as_text(attrs.get("macros_image_convention")) or "opengl",
                         control_freq=float(kwargs.get("control_freq", 20) or 20))

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import E2DataError, EpisodeError
-from .robosuite_hdf5 import attr_json, attr_str
+from .base import as_text
+from .robosuite_hdf5 import attr_json
 
 LANGUAGE_ATTRS = ("language_instruction", "lang", "instruction")
 
@@ -66,20 +67,20 @@ def read_demo_file(path: Path) -> DemoFile:
             raise E2DataError(f"{path}: expected a robosuite demo file with a 'data' group")
         attrs = f["data"].attrs
         env_args, env_info = attr_json(attrs, "env_args"), attr_json(attrs, "env_info")
-        version = attr_str(attrs.get("repository_version"))
-        language = next((attr_str(attrs.get(a)) for a in LANGUAGE_ATTRS if attrs.get(a) is not None), None)
+        version = as_text(attrs.get("repository_version"))
+        language = next((as_text(attrs.get(a)) for a in LANGUAGE_ATTRS if attrs.get(a) is not None), None)
         if env_args:
             kwargs = env_args.get("env_kwargs") if isinstance(env_args.get("env_kwargs"), dict) else {}
             if env_args.get("type", 1) != 1:
                 raise E2DataError(f"{path}: env_args type {env_args.get('type')!r} is not a robosuite environment (type 1)")
             name, layout = env_args.get("env_name"), "robomimic"
-            version = version or attr_str(env_args.get("env_version"))
-            language = language or attr_str(env_args.get("env_lang"))
+            version = version or as_text(env_args.get("env_version"))
+            language = language or as_text(env_args.get("env_lang"))
         elif env_info:
             kwargs, layout = dict(env_info), "robosuite"
-            name = kwargs.get("env_name") or attr_str(attrs.get("env"))
+            name = kwargs.get("env_name") or as_text(attrs.get("env"))
         else:
-            env = attr_str(attrs.get("env"))
+            env = as_text(attrs.get("env"))
             if env:
                 raise E2DataError(f"{path}: a robosuite 0.x file (environment {env!r}, no env_info attribute); it needs "
                                   f"robosuite 0.x, the installed one is {_installed()}")
@@ -104,7 +105,7 @@ def _installed() -> str:
 
 def model_xml(file: DemoFile, group, episode: str) -> tuple[str, str]:
     """The demo's model XML and where it came from ('inline' or 'models/<name>')."""
-    value = attr_str(group.attrs.get("model_file"))
+    value = as_text(group.attrs.get("model_file"))
     if not value:
         raise EpisodeError(episode, "model_file", "a model_file attribute (the scene's MJCF XML or its file name)")
     if "<mujoco" in value:

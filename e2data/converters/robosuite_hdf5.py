@@ -14,7 +14,7 @@ import re
 import numpy as np
 
 from ..errors import E2DataError, EpisodeError
-from .base import Item
+from .base import Item, as_text
 
 
 def demo_names(f) -> list[str]:
@@ -23,18 +23,9 @@ def demo_names(f) -> list[str]:
     return sorted(names, key=lambda k: int(k[5:]))
 
 
-def attr_str(value) -> str | None:
-    """An HDF5 attribute as text (h5py returns bytes or str depending on how it was written)."""
-    if value is None:
-        return None
-    if isinstance(value, bytes):
-        return value.decode()
-    return str(value)
-
-
 def attr_json(attrs, name) -> dict:
     """A JSON-string attribute as a dict ({} when missing or not valid JSON)."""
-    text = attr_str(attrs.get(name))
+    text = as_text(attrs.get(name))  # h5py gives bytes or str, as it was written
     if not text:
         return {}
     try:
