@@ -1,4 +1,10 @@
-"""Shared CLI pieces: the console, the --store option, and the one-line error handling."""
+"""Shared CLI pieces: the consoles, the --store option, and the one-line error handling.
+
+Everything e2data prints goes through the two consoles here, and both have rich markup **off**: paths,
+episode keys and messages come from users and data, and ``[/]`` or ``[bold]`` in them must print as written
+(and never raise ``MarkupError``). e2data's own colours are added with ``tagged`` (a styled ``Text`` label),
+never by markup in a string; table cells that need a colour are ``Text`` objects.
+"""
 
 from __future__ import annotations
 
@@ -8,17 +14,31 @@ from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
+from rich.text import Text
 
 from ..errors import E2DataError
 
-console = Console(stderr=True)
-out = Console()
+console = Console(stderr=True, markup=False, highlight=False)  # progress, warnings, errors
+out = Console(markup=False, highlight=False)  # results (stdout)
 
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print the summary as JSON on stdout (messages stay on stderr).")]
 StoreOpt = Annotated[Optional[str], typer.Option("--store", "-s", help="Store path or URL \\[default: $E2DATA_STORE, then ./store.zarr].", show_default=False)]
 
 
+def print_json(data) -> None:
+    """The machine-readable summary of a command (``--json``): plain JSON on stdout, nothing else there."""
+    import json
+
+    print(json.dumps(data, indent=2, default=str))
+
+
+def tagged(label: str, style: str, message: str, to: Console = console) -> None:
+    """One line: a styled ``label`` (ours) followed by ``message`` printed verbatim (never parsed as markup)."""
+    to.print(Text.assemble((label, style), " ", str(message)), soft_wrap=True)
+
+
 def fail(message: str, code: int = 1) -> None:
-    console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    tagged("error:", "bold red", message)
     raise typer.Exit(code)
 
 
@@ -41,7 +61,7 @@ def user_errors(fn):
 def progress_bar():
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+    return Progress(TextColumn("{task.description}", markup=False), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                     TimeRemainingColumn(), console=console, transient=False)
 
 

@@ -10,7 +10,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import console, out, progress_bar, user_errors
+from .common import console, out, progress_bar, tagged, user_errors
 
 MAX_WARNINGS_SHOWN = 20  # per run; the rest are counted (every warning stays in its episode's metadata)
 
@@ -97,19 +97,19 @@ def run(source: str, options: dict, out_path: str, episodes, shard, workers, sch
     warnings_shown = 0
 
     def on_error(key, msg):
-        console.print(f"[yellow]skipped[/] {msg}", highlight=False, soft_wrap=True)
+        tagged("skipped", "yellow", msg)
 
     def on_warning(key, msg):
         nonlocal warnings_shown
         warnings_shown += 1
         if warnings_shown <= MAX_WARNINGS_SHOWN:
-            console.print(f"[yellow]warning[/] episode {key}: {msg}", highlight=False, soft_wrap=True)
+            tagged("warning", "yellow", f"episode {key}: {msg}")
         elif warnings_shown == MAX_WARNINGS_SHOWN + 1:
-            console.print("[yellow]warning[/] more warnings follow; they are recorded in each episode's metadata "
-                          "(metadata.warnings)", highlight=False)
+            tagged("warning", "yellow", "more warnings follow; they are recorded in each episode's metadata "
+                   "(metadata.warnings)")
 
     def on_drop(key, reason):
-        console.print(f"[cyan]dropped[/] {reason}", highlight=False, soft_wrap=True)
+        tagged("dropped", "cyan", reason)
 
     if workers > 1 or scheduler:
         from ..parallel import run_distributed

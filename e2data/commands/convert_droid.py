@@ -8,7 +8,7 @@ import typer
 
 from . import convert
 
-FileOpt = lambda flag, what: typer.Option(flag, help=f"{what} [default: from --calibration-dir].", show_default=False)  # noqa: E731
+FileOpt = lambda flag, what: typer.Option(flag, help=f"{what} \\[default: from --calibration-dir].", show_default=False)  # noqa: E731
 
 
 @convert.command("droid", "e2data convert droid --input ~/tensorflow_datasets/droid/1.0.1 "
@@ -22,7 +22,7 @@ def droid(
     camera_serials_file: Annotated[Optional[str], FileOpt("--camera-serials-file", "camera_serials.json")] = None,
     extrinsics_file: Annotated[Optional[str], FileOpt("--extrinsics-file", "cam2base_extrinsics.json (improved exterior calibration)")] = None,
     superset_file: Annotated[Optional[str], FileOpt("--superset-file", "cam2base_extrinsic_superset.json (improved, both exterior cameras)")] = None,
-    intrinsics_file: Annotated[Optional[str], FileOpt("--intrinsics-file", "intrinsics.json ([fx, cx, fy, cy] at 1280x720 per serial)")] = None,
+    intrinsics_file: Annotated[Optional[str], FileOpt("--intrinsics-file", "intrinsics.json (\\[fx, cx, fy, cy] at 1280x720 per serial)")] = None,
     language_file: Annotated[Optional[str], FileOpt("--language-file", "droid_language_annotations.json (extra instructions)")] = None,
     keep_ranges: Annotated[Optional[str], FileOpt("--keep-ranges", "keep_ranges_1_0_1.json (drop idle steps)")] = None,
     tcp_offset: Annotated[float, typer.Option("--tcp-offset", help="Move the end-effector this many metres along the flange +z axis (the seed paper's code uses 0.15; 0 keeps DROID's flange pose). Recorded in each episode.")] = 0.0,

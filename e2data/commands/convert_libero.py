@@ -15,14 +15,14 @@ from .common import split_list
 def libero(
     common: convert.Common,
     input: Annotated[str, typer.Option("--input", "-i", help="A LIBERO <TASK>_demo.hdf5 file or a folder of them.", show_default=False)] = "",
-    suite: Annotated[Optional[str], typer.Option("--suite", help="libero_spatial, libero_object, libero_goal, libero_10 or libero_90 [default: search all].", show_default=False)] = None,
+    suite: Annotated[Optional[str], typer.Option("--suite", help="libero_spatial, libero_object, libero_goal, libero_10 or libero_90 \\[default: search all].", show_default=False)] = None,
     size: Annotated[int, typer.Option("--size", min=16, help="Render size in pixels (square) for the replay.")] = 256,
     cameras: Annotated[str, typer.Option("--cameras", help="Comma-separated camera names.")] = "agentview,robot0_eye_in_hand",
     keep_noops: Annotated[bool, typer.Option("--keep-noops", help="Keep no-op actions (||a[:6]|| < 1e-4, gripper unchanged) instead of skipping them.")] = False,
     keep_failures: Annotated[bool, typer.Option("--keep-failures", help="Keep demos whose replay does not succeed (stored with success=false).")] = False,
     mode: Annotated[str, typer.Option("--mode", help="sim: replay in the LIBERO simulator (calibrated cameras); direct: read the HDF5 only (cameras uncalibrated).")] = "sim",
     no_sim: Annotated[bool, typer.Option("--no-sim", help="Same as --mode direct.")] = False,
-    max_state_error: Annotated[Optional[float], typer.Option("--max-state-error", help="Drop demos whose replayed qpos leaves the recorded states by more than this (m / rad) [default: report only].", show_default=False)] = None,
+    max_state_error: Annotated[Optional[float], typer.Option("--max-state-error", help="Drop demos whose replayed qpos leaves the recorded states by more than this (m / rad) \\[default: report only].", show_default=False)] = None,
     seed: Annotated[int, typer.Option("--seed", help="env.seed() before every reset (fixes the fixture placements).")] = 0,
     settle_steps: Annotated[int, typer.Option("--settle-steps", min=0, help="No-op steps (gripper open) after setting the initial state.")] = 10,
 ):

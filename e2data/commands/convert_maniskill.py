@@ -16,10 +16,10 @@ from .common import split_list
 def maniskill(
     common: convert.Common,
     input: Annotated[str, typer.Option("--input", "-i", help="A ManiSkill3 trajectory .h5 (its .json beside it), a folder searched for them, or the RLDS builder folder of maniskill_dataset_converted_externally_to_rlds.")],
-    cameras: Annotated[Optional[str], typer.Option("--cameras", help="Comma-separated cameras to keep (h5: sensor names such as base_camera,hand_camera; RLDS: main_camera,wrist_camera) [default: all].", show_default=False)] = None,
+    cameras: Annotated[Optional[str], typer.Option("--cameras", help="Comma-separated cameras to keep (h5: sensor names such as base_camera,hand_camera; RLDS: main_camera,wrist_camera) \\[default: all].", show_default=False)] = None,
     instruction: Annotated[Optional[str], typer.Option("--instruction", help="Use this instruction for every episode instead of the per-task table (h5) or the dataset's own (RLDS).", show_default=False)] = None,
     instructions: Annotated[Optional[str], typer.Option("--instructions", help="JSON or YAML file mapping env id (e.g. PickCube-v1) to an instruction; overrides the built-in table.", show_default=False)] = None,
-    fps: Annotated[Optional[float], typer.Option("--fps", help="Control rate for timestamps [default: the JSON's control_freq, else 20 Hz].", show_default=False)] = None,
+    fps: Annotated[Optional[float], typer.Option("--fps", help="Control rate for timestamps \\[default: the JSON's control_freq, else 20 Hz].", show_default=False)] = None,
     pose_source: Annotated[str, typer.Option("--pose-source", help="check: extrinsic_cv and cam2world_gl must agree (else the episode fails); extrinsic_cv or cam2world_gl: use that one and record any disagreement as a warning.")] = "check",
     pose_tol_m: Annotated[float, typer.Option("--pose-tol-m", min=0, help="Agreement tolerance for camera positions, metres.")] = 1e-3,
     pose_tol_rad: Annotated[float, typer.Option("--pose-tol-rad", min=0, help="Agreement tolerance for camera rotations, radians.")] = 1e-3,
