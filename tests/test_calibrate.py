@@ -36,8 +36,8 @@ def err(T, T_true):
             float(np.linalg.norm(T[:3, 3] - T_true[:3, 3]) * 1000.0))
 
 
-def cli(*args):
-    res = runner.invoke(app, ["calibrate", *map(str, args)])
+def cli(*args, command="run"):
+    res = runner.invoke(app, ["calibrate", command, *map(str, args)])
     return res
 
 
@@ -202,13 +202,16 @@ def test_scene_calibration_removed_then_recovered(scene, tmp_path):
     assert summary["calibration"]["wrist: uncalibrated"] == 1
     assert runner.invoke(app, ["validate", "--store", path]).exit_code == 0
     # versions: listed, switchable, never destroyed
-    lst = json.loads(cli("--store", path, "--list", "--json").stdout)
+    lst = json.loads(cli("--store", path, "--json", command="list").stdout)
     assert [v["name"] for v in lst] == ["v001"] and lst[0]["in_force"]
-    assert cli("--store", path, "--activate", "source").exit_code == 0
+    listed = cli("--store", path, command="list")
+    assert listed.exit_code == 0 and "v001" in listed.stdout
+    assert cli("source", "--store", path, command="activate").exit_code == 0
     assert not e2data.open_store(path).episode(0).cameras["front"].calibrated
-    assert cli("--store", path, "--activate", "v001").exit_code == 0
+    res = cli("v001", "--store", path, "--json", command="activate")
+    assert res.exit_code == 0 and json.loads(res.stdout) == {"store": path, "in_force": "v001"}
     assert e2data.open_store(path).episode(0).cameras["front"].calibrated
-    bad = cli("--store", path, "--activate", "v009")
+    bad = cli("v009", "--store", path, command="activate")
     assert bad.exit_code == 1 and "no calibration version 'v009'" in bad.output
 
 

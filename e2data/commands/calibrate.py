@@ -1,4 +1,5 @@
-"""`e2data calibrate`: metric camera extrinsics (and focal lengths) from the images and the robot's poses."""
+"""`e2data calibrate run|list|activate`: metric camera extrinsics (and focal lengths) from the images and the
+robot's poses, stored as calibration versions that can be listed and switched."""
 
 from __future__ import annotations
 
@@ -6,14 +7,20 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import StoreOpt, console, fail, out, progress_bar, split_list, user_errors
+from .common import JsonOpt, StoreOpt, console, fail, out, print_json, progress_bar, split_list, tagged, user_errors
 
-EPILOG = ("Example: e2data calibrate --store store.zarr --episode 12 --wrist wrist_cam --fixed front,side --write  "
-          "(then `e2data info` shows the calibration in force and `e2data validate` checks it)")
+app = typer.Typer(
+    name="calibrate",
+    help="Recover camera extrinsics (and focal lengths) from an episode's images and end-effector poses, and manage "
+         "the calibration versions a store keeps.\n\n"
+         "Example: e2data calibrate run --store store.zarr --episode 12 --wrist wrist_cam --fixed front,side --write",
+    no_args_is_help=True,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
 
 
-def register(app: typer.Typer) -> None:
-    app.command("calibrate", epilog=EPILOG)(calibrate)
+def register(root: typer.Typer) -> None:
+    root.add_typer(app, name="calibrate")
 
 
 def _load_detections(path: str | None) -> dict:
@@ -60,8 +67,10 @@ def _compare(ep, res) -> dict | None:
             "against": cam.calibration.get("version", "source")}
 
 
+@app.command("run", epilog="Example: e2data calibrate run --store store.zarr --episode 12 --wrist wrist_cam "
+             "--fixed front,side --write  (then `e2data info` shows the calibration in force and `e2data validate` checks it)")
 @user_errors
-def calibrate(
+def run(
     store: StoreOpt = None,
     episode: Annotated[Optional[int], typer.Option("--episode", help="Calibrate this episode (one scene).", show_default=False)] = None,
     episodes: Annotated[Optional[str], typer.Option("--episodes", help="Calibrate each episode of a range separately, e.g. 0:100.", show_default=False)] = None,
@@ -75,11 +84,9 @@ def calibrate(
     write: Annotated[bool, typer.Option("--write", help="Store the result as a new calibration version (the previous one is kept) and recompute targets.")] = False,
     compare: Annotated[bool, typer.Option("--compare", help="Report the error against the calibration in force in the store.")] = False,
     seed: Annotated[int, typer.Option("--seed", help="Random seed of the reconstruction (retries use seed+1, seed+2).")] = 0,
-    max_residual_deg: Annotated[float, typer.Option("--max-residual-deg", help="Gate: hand-eye rotation residual RMS (degrees).")] = 0.5,
-    max_residual_mm: Annotated[float, typer.Option("--max-residual-mm", help="Gate: hand-eye translation residual RMS (millimetres).")] = 5.0,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the results as JSON.")] = False,
-    list_versions: Annotated[bool, typer.Option("--list", help="List the store's calibration versions and exit.")] = False,
-    activate: Annotated[Optional[str], typer.Option("--activate", help="Put a stored calibration version (or 'source') in force and exit.", show_default=False)] = None,
+    max_residual_deg: Annotated[float, typer.Option("--max-residual-deg", min=0, help="Gate: hand-eye rotation residual RMS (degrees).")] = 0.5,
+    max_residual_mm: Annotated[float, typer.Option("--max-residual-mm", min=0, help="Gate: hand-eye translation residual RMS (millimetres).")] = 5.0,
+    as_json: JsonOpt = False,
 ):
     """Recover metric camera extrinsics from an episode's images and the end-effector poses: one COLMAP
     reconstruction per episode (wrist frames plus a few frames of each fixed camera), then a scale-aware
@@ -89,37 +96,16 @@ def calibrate(
 
     Exit status: 0 all requested cameras calibrated; 3 some failed (the rest written with --write); 1 none.
     """
-    import json
     from dataclasses import replace
 
-    import numpy as np
-    from rich.table import Table
-
-    from ..calibration.episode import Options, calibrate_episode, provenance
+    from ..calibration.episode import Options, provenance
     from ..calibration.gates import Gates
-    from ..errors import E2DataError, EpisodeError
+    from ..errors import E2DataError
     from ..selection import parse_range
     from ..store import calibrations
-    from ..store.layout import open_root
     from ..store.reader import default_store_path, open_store
 
     path = default_store_path(store)
-    if list_versions or activate:
-        if activate:
-            calibrations.set_in_force(path, activate)
-            out.print(f"{path}: calibration in force: {activate}", highlight=False)
-            return
-        rows = calibrations.list_versions(open_root(path))
-        if as_json:
-            print(json.dumps(rows, indent=2))
-            return
-        t = Table(title=f"calibration versions of {path}")
-        for col in ("version", "created", "parent", "episodes", "cameras", "in force"):
-            t.add_column(col)
-        for r in rows:
-            t.add_row(r["name"], str(r["created"]), str(r["parent"] or "source"), str(r["episodes"]), ", ".join(r["cameras"]), "yes" if r["in_force"] else "")
-        out.print(t if rows else f"{path}: no calibration versions (the source calibration is in force)")
-        return
     if (episode is None) == (episodes is None):
         raise E2DataError("give exactly one of --episode N or --episodes a:b")
     fixed_cams = tuple(split_list(fixed))
@@ -133,10 +119,49 @@ def calibrate(
     idx = [s.episode(episode).index] if episode is not None else list(range(len(s))[parse_range(episodes)])
     if not idx:
         raise E2DataError(f"--episodes {episodes!r} selects no episode of the {len(s)} in {path}")
-    dets = _load_detections(detections)
-    gates = replace(Gates(), max_rot_deg=max_residual_deg, max_trans_mm=max_residual_mm)
     base = Options(wrist=wrist, fixed=fixed_cams, intrinsics=intrinsics, wrist_mount=wrist_mount, frames=frames,
-                   fixed_frames=fixed_frames, seed=seed, gates=gates)
+                   fixed_frames=fixed_frames, seed=seed,
+                   gates=replace(Gates(), max_rot_deg=max_residual_deg, max_trans_mm=max_residual_mm))
+    results, to_write, failures, n_skipped = _calibrate_episodes(s, idx, base, _load_detections(detections))
+    report = _report(results, compare)
+    version = None
+    if write and to_write:
+        prov = {**provenance(base), "method": "e2data calibrate (COLMAP SfM + scale-aware hand-eye; PnP fallback)",
+                "results": report}
+        version = calibrations.write_version(path, to_write, prov)
+    if as_json:
+        print_json({"store": path, "written": version, "results": report})
+    else:
+        out.print(_table(path, report))
+    for f in failures:
+        tagged("rejected", "yellow", f)
+    say = console if as_json else out  # keep stdout pure JSON with --json
+    if version:
+        say.print(f"{path}: wrote calibration {version} ({sum(len(g) for _, g in to_write)} camera(s) in "
+                  f"{len(to_write)} episode(s)); it is now in force")
+    elif write:
+        say.print(f"{path}: nothing written (no camera passed the quality gates)")
+    n_cams = sum(len(r.cameras) for _, r in results) + n_skipped
+    n_ok = sum(c.ok for _, r in results for c in r.cameras.values())
+    if n_ok == 0:
+        fail(f"no camera could be calibrated ({n_cams} rejected, listed above)")
+    if failures:
+        console.print(f"{n_cams - n_ok} of {n_cams} camera calibrations rejected (listed above); the rest "
+                      + ("were written." if write else "passed."))
+        raise typer.Exit(3)
+
+
+def _calibrate_episodes(s, idx: list[int], base, dets: dict):
+    """Calibrate each episode of ``idx`` with the options ``base``. Returns (results [(episode, result)],
+    to_write [(episode, {camera: arrays})], failure lines, number of cameras of episodes that failed whole)."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from ..calibration.episode import calibrate_episode
+    from ..errors import E2DataError, EpisodeError
+
+    n_per_episode = len(base.fixed) + (1 if base.wrist else 0)
     results, to_write, failures, n_skipped = [], [], [], 0
     with progress_bar() as bar:
         task = bar.add_task("calibrating", total=len(idx))
@@ -144,32 +169,37 @@ def calibrate(
             ep = s.episode(i)
             ep_dets = {c: v for c, v in dets.items() if "/" not in c}
             ep_dets.update({k.split("/", 1)[1]: v for k, v in dets.items() if k.split("/", 1)[0] == str(i)})
-            opts = replace(base, detections=ep_dets)
 
             def log(msg, _i=i):
                 bar.update(task, description=f"episode {_i}: {msg}")
 
             try:
-                r = calibrate_episode(ep, opts, log=log)
+                r = calibrate_episode(ep, replace(base, detections=ep_dets), log=log)
             except E2DataError as exc:
                 if not isinstance(exc, EpisodeError):
                     raise  # a user mistake (unknown camera, bad option): stop
                 failures.append(str(exc))
-                n_skipped += len(fixed_cams) + (1 if wrist else 0)
+                n_skipped += n_per_episode
                 bar.advance(task)
                 continue
             except Exception as exc:  # one episode's reconstruction crashed: report it and go on
                 failures.append(f"episode {i} ({ep.source_id}): {type(exc).__name__}: {exc}")
-                n_skipped += len(fixed_cams) + (1 if wrist else 0)
+                n_skipped += n_per_episode
                 bar.advance(task)
                 continue
             results.append((ep, r))
             failures += r.failures()
-            good = {c: {"poses": res.poses(ep.ee_pose), "K": np.broadcast_to(res.K, (len(ep), 3, 3)).copy(), "record": _brief(res.record())}
+            good = {c: {"poses": res.poses(ep.ee_pose), "K": np.broadcast_to(res.K, (len(ep), 3, 3)).copy(),
+                        "record": _brief(res.record())}
                     for c, res in r.cameras.items() if res.ok}
             if good:
                 to_write.append((ep, good))
             bar.advance(task)
+    return results, to_write, failures, n_skipped
+
+
+def _report(results, compare: bool) -> list[dict]:
+    """The JSON-able per-episode report (also stored as provenance with a written version)."""
     report = []
     for ep, r in results:
         cams = {}
@@ -181,39 +211,69 @@ def calibrate(
         report.append({"episode": ep.index, "source_id": ep.source_id, "seconds": round(r.seconds, 2),
                        "scale_m_per_unit": r.scale, "timings": {k: round(v, 2) for k, v in r.timings.items()},
                        "attempts": r.attempts, "cameras": cams})
-    version = None
-    if write and to_write:
-        prov = {**provenance(base), "method": "e2data calibrate (COLMAP SfM + scale-aware hand-eye; PnP fallback)",
-                "results": report}
-        version = calibrations.write_version(path, to_write, prov)
+    return report
+
+
+def _table(path: str, report: list[dict]):
+    from rich.table import Table
+    from rich.text import Text
+
+    t = Table(title=f"calibration of {path}")
+    for col in ("episode", "camera", "result", "method", "residual", "focal px", "frames", "compare", "time"):
+        t.add_column(col)
+    for rep in report:
+        for c, d in rep["cameras"].items():
+            resid = (f"{d['residual_rot_deg']:.3f} deg / {d['residual_trans_mm']:.2f} mm"
+                     if d.get("residual_rot_deg") is not None else (f"{d['reproj_px']:.2f} px" if d.get("reproj_px") else "-"))
+            cmp = d.get("compare")
+            cmp_s = (f"{cmp['rot_deg']:.2f} deg / {cmp['trans_mm']:.1f} mm vs {cmp['against']}" if cmp else "-")
+            t.add_row(str(rep["episode"]), c, Text("ok") if d["ok"] else Text("rejected", style="red"), d["method"] or "-",
+                      resid, f"{d['focal_px']:.1f}" if d.get("focal_px") else "-", str(len(d["frames"])), cmp_s,
+                      f"{rep['seconds']:.1f} s")
+    return t
+
+
+@app.command("list", epilog="Example: e2data calibrate list --store store.zarr --json")
+@user_errors
+def list_versions(store: StoreOpt = None, as_json: JsonOpt = False):
+    """List the store's calibration versions (none is ever deleted) and which one is in force."""
+    from rich.table import Table
+
+    from ..store import calibrations
+    from ..store.layout import open_root
+    from ..store.reader import default_store_path
+
+    path = default_store_path(store)
+    rows = calibrations.list_versions(open_root(path))
     if as_json:
-        print(json.dumps({"store": path, "written": version, "results": report}, indent=2, default=str))
+        print_json(rows)
+        return
+    if not rows:
+        out.print(f"{path}: no calibration versions (the source calibration is in force)")
+        return
+    t = Table(title=f"calibration versions of {path}")
+    for col in ("version", "created", "parent", "episodes", "cameras", "in force"):
+        t.add_column(col)
+    for r in rows:
+        t.add_row(r["name"], str(r["created"]), str(r["parent"] or "source"), str(r["episodes"]), ", ".join(r["cameras"]),
+                  "yes" if r["in_force"] else "")
+    out.print(t)
+
+
+@app.command("activate", epilog="Example: e2data calibrate activate v001 --store store.zarr  (or `activate source`)")
+@user_errors
+def activate(
+    version: Annotated[str, typer.Argument(help="A version listed by `e2data calibrate list` (e.g. v001), or 'source' for the converter's calibration.", show_default=False)],
+    store: StoreOpt = None,
+    as_json: JsonOpt = False,
+):
+    """Put a stored calibration version (or 'source') in force; the store serves its poses, K and targets."""
+    from ..store import calibrations
+    from ..store.reader import default_store_path
+
+    path = default_store_path(store)
+    calibrations.set_in_force(path, version)
+    if as_json:
+        print_json({"store": path, "in_force": version})
     else:
-        t = Table(title=f"calibration of {path}")
-        for col in ("episode", "camera", "result", "method", "residual", "focal px", "frames", "compare", "time"):
-            t.add_column(col)
-        for rep in report:
-            for c, d in rep["cameras"].items():
-                resid = (f"{d['residual_rot_deg']:.3f} deg / {d['residual_trans_mm']:.2f} mm"
-                         if d.get("residual_rot_deg") is not None else (f"{d['reproj_px']:.2f} px" if d.get("reproj_px") else "-"))
-                cmp = d.get("compare")
-                cmp_s = (f"{cmp['rot_deg']:.2f} deg / {cmp['trans_mm']:.1f} mm vs {cmp['against']}" if cmp else "-")
-                t.add_row(str(rep["episode"]), c, "ok" if d["ok"] else "[red]rejected[/]", d["method"] or "-", resid,
-                          f"{d['focal_px']:.1f}" if d.get("focal_px") else "-", str(len(d["frames"])), cmp_s, f"{rep['seconds']:.1f} s")
-        out.print(t)
-    for f in failures:
-        console.print(f"[yellow]rejected[/] {f}", highlight=False, soft_wrap=True)
-    say = console if as_json else out  # keep stdout pure JSON with --json
-    if version:
-        say.print(f"{path}: wrote calibration {version} ({sum(len(g) for _, g in to_write)} camera(s) in "
-                  f"{len(to_write)} episode(s)); it is now in force", highlight=False)
-    elif write:
-        say.print(f"{path}: nothing written (no camera passed the quality gates)", highlight=False)
-    n_cams = sum(len(r.cameras) for _, r in results) + n_skipped
-    n_ok = sum(c.ok for _, r in results for c in r.cameras.values())
-    if n_ok == 0:
-        fail(f"no camera could be calibrated ({n_cams} rejected, listed above)")
-    if failures:
-        console.print(f"{n_cams - n_ok} of {n_cams} camera calibrations rejected (listed above); the rest "
-                      + ("were written." if write else "passed."))
-        raise typer.Exit(3)
+        out.print(f"{path}: calibration in force: {version}")
