@@ -11,16 +11,24 @@ from .errors import E2DataError
 
 
 def parse_range(text: str | None) -> slice:
-    """'0:100', ':10', '10:' -> slice over item ordinals; a bare 'N' means the first N (':N')."""
+    """'0:100', ':10', '10:' -> slice over item ordinals; a bare 'N' means the first N (':N').
+    Bounds are non-negative with start <= stop: Python's negative indices ('-2' = all but the last two)
+    are refused rather than silently meaning something else."""
     if text is None or text == "":
         return slice(None)
     try:
         if ":" in text:
             a, b = text.split(":", 1)
-            return slice(int(a) if a else None, int(b) if b else None)
-        return slice(0, int(text))
+            sel = slice(int(a) if a.strip() else None, int(b) if b.strip() else None)
+        else:
+            sel = slice(0, int(text))
     except ValueError:
         raise E2DataError(f"--episodes {text!r}: expected a range like 0:100, :10, 10: or a count N (= 0:N)") from None
+    if (sel.start or 0) < 0 or (sel.stop is not None and sel.stop < 0):
+        raise E2DataError(f"--episodes {text!r}: expected non-negative bounds (a range a:b, or a count N)")
+    if sel.stop is not None and (sel.start or 0) > sel.stop:
+        raise E2DataError(f"--episodes {text!r}: expected start <= stop")
+    return sel
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:

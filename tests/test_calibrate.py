@@ -100,7 +100,7 @@ def test_frame_selection_follows_motion_and_skips_standstill():
 def test_pnp_recovers_a_fixed_camera_from_an_end_effector_track():
     ee = synthetic.trajectory(150)
     p = ee[:, :3, 3]
-    K = synthetic.K_centre(50.0, 320, 240)
+    K = geometry.K_from_fovy(50.0, 320, 240)
     pos, target, _ = synthetic.FIXED_CAMERAS["front"]
     z = np.subtract(target, pos) / np.linalg.norm(np.subtract(target, pos))
     x = np.cross(z, [0, 0, 1.0])
@@ -227,7 +227,7 @@ def test_wrong_focal_is_rejected_and_estimate_recovers_it(scene, tmp_path):
                       "--intrinsics", "estimate", "--write")
     assert res.exit_code == 0, res.output
     cams = r["cameras"]
-    f_true = {"wrist": synthetic.K_centre(synthetic.WRIST_FOVY, 320, 240)[0, 0], "front": synthetic.K_centre(50, 320, 240)[0, 0]}
+    f_true = {"wrist": geometry.K_from_fovy(synthetic.WRIST_FOVY, 320, 240)[0, 0], "front": geometry.K_from_fovy(50, 320, 240)[0, 0]}
     f_true["side"] = f_true["front"]
     for c, d in cams.items():
         assert d["ok"] and d["focal_estimated"]

@@ -103,6 +103,54 @@ def test_bad_input_is_one_line_without_traceback(tmp_path, args, message):
         assert not (tmp_path / name).exists(), f"{name} was created by a failing command"
 
 
+@pytest.mark.parametrize("name", ["no[/]such.zarr", "a [[fx, s, cx]] [bold]b[/bold] [red].zarr"])
+def test_markup_in_user_text_prints_verbatim(tmp_path, name):
+    """Paths and messages are never parsed as rich markup: no MarkupError, no lost [bracketed] text."""
+    res = _run("info", "--store", str(tmp_path / name))
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 1 and len(lines) == 1, res.stderr
+    assert lines[0] == f"error: no store at {tmp_path / name}: the path does not exist (convert data first, or pass --store)"
+
+
+def test_help_texts_escape_their_brackets():
+    """Help goes through rich markup (ours); a bare [default: x] there would vanish from --help."""
+    import re
+
+    for path, cmd in all_commands():
+        for p in getattr(cmd, "params", []):
+            assert not re.search(r"(?<!\\)\[[a-z#/@]", getattr(p, "help", None) or ""), (path, p.name, p.help)
+    res = runner.invoke(app, ["convert", "maniskill", "--help"], env={"COLUMNS": "300"})
+    assert "[default: the JSON's control_freq, else 20 Hz]" in res.output
+
+
+@pytest.mark.parametrize("args, message", [
+    (["validate", "--store", "{store}", "--episodes", "-2"], "--episodes '-2': expected non-negative bounds"),
+    (["validate", "--store", "{store}", "--episodes", "3:1"], "--episodes '3:1': expected start <= stop"),
+    (["view", "store", "--store", "{store}", "--episodes", ":-1"], "--episodes ':-1': expected non-negative bounds"),
+    (["convert", "metaworld", "--tasks", "", "--out", "{tmp}/t.zarr"], "--tasks: expected at least one Meta-world task"),
+    (["convert", "metaworld", "--tasks", " , ", "--out", "{tmp}/t.zarr"], "--tasks: expected at least one Meta-world task"),
+    (["convert", "metaworld", "--size", "100000", "--out", "{tmp}/t.zarr"], "Invalid value for '--size': Input should be less than or equal to 4096"),
+    (["convert", "libero", "--input", "{tmp}", "--size", "100000", "--out", "{tmp}/t.zarr"], "Invalid value for '--size': Input should be less than or equal to 4096"),
+    (["eval", "metaworld", "--checkpoint", "{tmp}/x.pt", "--size", "100000"], "Invalid value for '--size': Input should be less than or equal to 4096"),
+    (["view", "episode", "7", "--store", "{store}"], "episode 7 does not exist: the store"),
+    (["view", "episode", "-7", "--store", "{store}"], "episode -7 does not exist: the store"),
+])
+def test_bad_options_are_refused_up_front_in_one_line(metaworld_store, tmp_path, args, message):
+    res = runner.invoke(app, [a.replace("{tmp}", str(tmp_path)).replace("{store}", str(metaworld_store)) for a in args])
+    text = " ".join(res.output.split())
+    assert res.exit_code in (1, 2) and message in text, res.output
+    assert "Traceback" not in res.output and not (tmp_path / "t.zarr").exists()
+
+
+def test_view_episode_accepts_a_negative_index(metaworld_store, tmp_path):
+    """`view episode -1` is the last episode (an index, not an unknown option)."""
+    png = tmp_path / "last.png"
+    res = runner.invoke(app, ["view", "episode", "-1", "--store", str(metaworld_store), "--snapshot", str(png)])
+    n = len(e2data.open_store(metaworld_store))
+    assert res.exit_code == 0 and f"(episode {n - 1}, step 0)" in " ".join(res.output.split()), res.output
+    assert png.stat().st_size > 0
+
+
 def test_unknown_source_is_rejected():
     res = _run("convert", "nosuchsource")
     assert res.returncode != 0 and "Traceback" not in res.stderr

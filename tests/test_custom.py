@@ -424,6 +424,28 @@ def test_cli(ur5_root, tmp_path):
     assert r.exit_code == 0 and "Example:" in r.output
 
 
+def test_markup_in_paths_and_messages_prints_verbatim(ur5_root, tmp_path):
+    """Folders and episodes named like rich markup ([/], [bold]) convert, and every line naming them is verbatim."""
+    from typer.testing import CliRunner
+
+    from e2data.cli import app
+
+    root = tmp_path / "in[/]put [bold]x"
+    shutil.copytree(ur5_root, root, ignore=shutil.ignore_patterns("truth"))
+    (root / "episode_000000").rename(root / "episode_000000[bold]")
+    import h5py
+
+    with h5py.File(root / "episode_000000[bold]" / "data.h5", "a") as f:
+        del f["tcp_pose"]  # this episode is skipped with a message naming it
+    out = tmp_path / "m[red]x[/red].zarr"
+    r = CliRunner().invoke(app, ["convert", "custom", "--input", str(root), "--spec", "ur5_robotiq", "--out", str(out)])
+    assert r.exit_code == 3, r.output  # the bad episode reported, the good one after it written
+    text = " ".join(r.output.split())
+    assert "episode_000000[bold]: data.h5:tcp_pose: (T,6) [x, y, z, rx, ry, rz]" in text, r.output
+    assert f"{out}:1episodeswritten" in "".join(r.output.split()) and "Traceback" not in r.output  # (lines wrap)
+    assert [e.source_id for e in open_store(str(out))] == ["episode_000001"]
+
+
 def test_depth_bgr_frame_index_and_attr(ur5_root, variants, tmp_path):
     """Less common spec paths: depth in mm (undistorted with the frames), BGR arrays, a frame_index into a video,
     and the language from an HDF5 attribute."""

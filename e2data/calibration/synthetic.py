@@ -150,14 +150,6 @@ def make_scene(width: int = 320, height: int = 240, seed: int = 0) -> Scene:
     return Scene(model, data, mujoco.Renderer(model, height=height, width=width), width, height)
 
 
-def K_centre(fovy_deg: float, width: int, height: int) -> np.ndarray:
-    """Pinhole K of a MuJoCo camera: f from the vertical fov, principal point at the image centre, which
-    in e2data's integer pixel-centre convention is ((W-1)/2, (H-1)/2)."""
-    K = geometry.K_from_fovy(fovy_deg, width, height)
-    K[0, 2], K[1, 2] = (width - 1) / 2.0, (height - 1) / 2.0
-    return K
-
-
 def record(scene: Scene, poses: np.ndarray, fixed_frames: bool = True) -> tuple[Episode, dict[str, np.ndarray]]:
     """Drive the hand along ``poses`` (T_base_tcp), render every camera; returns the Episode (all cameras
     calibrated with their true poses) and the true poses ``{camera: (T,4,4) T_base_cam}``."""
@@ -182,7 +174,7 @@ def record(scene: Scene, poses: np.ndarray, fixed_frames: bool = True) -> tuple[
             frames[n].append(scene.renderer.render().copy())
             cam_poses[n].append(geometry.mujoco_cam_to_opencv(d.cam_xpos[i].copy(), d.cam_xmat[i].copy()))
     W, H = scene.width, scene.height
-    cams = {n: Camera(K=K_centre(float(m.cam_fovy[i]), W, H), T_base_cam=np.stack(cam_poses[n]), rgb=np.stack(frames[n]),
+    cams = {n: Camera(K=geometry.K_from_fovy(float(m.cam_fovy[i]), W, H), T_base_cam=np.stack(cam_poses[n]), rgb=np.stack(frames[n]),
                       wrist=(n == "wrist"), calibration={"K": "cam_fovy", "pose": "simulator"}) for n, i in ids.items()}
     steps = len(poses)
     ep = Episode(source="synthetic", source_id="scene", ee_pose=np.stack(ee), gripper=np.ones(steps),

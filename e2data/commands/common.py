@@ -21,6 +21,10 @@ from ..errors import E2DataError
 console = Console(stderr=True, markup=False, highlight=False)  # progress, warnings, errors
 out = Console(markup=False, highlight=False)  # results (stdout)
 
+# Largest --size a renderer is asked for: MuJoCo's offscreen framebuffer fails past the GL renderbuffer limit
+# (8192-16384 px on common drivers, less on some), per episode; refusing up front gives one line instead.
+MAX_RENDER_SIZE = 4096
+
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the summary as JSON on stdout (messages stay on stderr).")]
 StoreOpt = Annotated[Optional[str], typer.Option("--store", "-s", help="Store path or URL \\[default: $E2DATA_STORE, then ./store.zarr].", show_default=False)]
 

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 import typer
 
 from . import convert
-from .common import split_list
+from .common import MAX_RENDER_SIZE, split_list
 
 
 @convert.command("libero", "e2data convert libero --input libero_spatial/ --suite libero_spatial "
@@ -16,7 +16,7 @@ def libero(
     common: convert.Common,
     input: Annotated[str, typer.Option("--input", "-i", help="A LIBERO <TASK>_demo.hdf5 file or a folder of them.", show_default=False)] = "",
     suite: Annotated[Optional[str], typer.Option("--suite", help="libero_spatial, libero_object, libero_goal, libero_10 or libero_90 \\[default: search all].", show_default=False)] = None,
-    size: Annotated[int, typer.Option("--size", min=16, help="Render size in pixels (square) for the replay.")] = 256,
+    size: Annotated[int, typer.Option("--size", min=16, max=MAX_RENDER_SIZE, help="Render size in pixels (square) for the replay.")] = 256,
     cameras: Annotated[str, typer.Option("--cameras", help="Comma-separated camera names.")] = "agentview,robot0_eye_in_hand",
     keep_noops: Annotated[bool, typer.Option("--keep-noops", help="Keep no-op actions (||a[:6]|| < 1e-4, gripper unchanged) instead of skipping them.")] = False,
     keep_failures: Annotated[bool, typer.Option("--keep-failures", help="Keep demos whose replay does not succeed (stored with success=false).")] = False,

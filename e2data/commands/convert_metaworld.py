@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from . import convert
-from .common import split_list
+from .common import MAX_RENDER_SIZE, split_list
 
 
 @convert.command("metaworld", "e2data convert metaworld --tasks pick-place-v3,drawer-open-v3 --episodes 10 --cameras corner,corner2,gripperPOV --size 224 --out store.zarr",
@@ -17,7 +17,7 @@ def metaworld(
     tasks: Annotated[str, typer.Option("--tasks", help="Comma-separated Meta-world v3 task names.")] = "pick-place-v3",
     episodes: Annotated[str, typer.Option("--episodes", help="Episodes per task: a count N (= 0:N) or a range a:b of episode indices.")] = "10",
     cameras: Annotated[str, typer.Option("--cameras", help="Comma-separated camera names.")] = "corner,corner2,gripperPOV",
-    size: Annotated[int, typer.Option("--size", min=16, help="Render size in pixels (square).")] = 224,
+    size: Annotated[int, typer.Option("--size", min=16, max=MAX_RENDER_SIZE, help="Render size in pixels (square).")] = 224,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the task variations and resets.")] = 0,
     max_steps: Annotated[int, typer.Option("--max-steps", min=2, help="Stop an episode after this many steps.")] = 500,
     steps_after_success: Annotated[int, typer.Option("--steps-after-success", min=0, help="Steps recorded after the first success.")] = 16,

@@ -6,7 +6,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import out, progress_callback, split_list, user_errors
+from .common import MAX_RENDER_SIZE, out, progress_callback, split_list, user_errors
 
 EXAMPLE = ("Example: e2data eval metaworld --checkpoint runs/reach --task reach-v3 --episodes 20 "
            "--base-shift 0.3,0,0 --base-rotate 0,0,45 --ee-rotate 0,0,90")
@@ -47,7 +47,7 @@ def metaworld(
     ee_rotate: Annotated[Optional[str], typer.Option("--ee-rotate", help="Redefine the end-effector frame by a rotation: x,y,z degrees.", show_default=False)] = None,
     videos: Annotated[int, typer.Option("--videos", min=0, help="Write an mp4 of the first N rollouts.")] = 2,
     out_dir: Annotated[Optional[str], typer.Option("--out", "-o", help="Where videos and results.json go \\[default: <checkpoint>/eval-<task>].", show_default=False)] = None,
-    size: Annotated[Optional[int], typer.Option("--size", min=16, help="Render size in px \\[default: the training store's].", show_default=False)] = None,
+    size: Annotated[Optional[int], typer.Option("--size", min=16, max=MAX_RENDER_SIZE, help="Render size in px \\[default: the training store's].", show_default=False)] = None,
     cameras: Annotated[Optional[str], typer.Option("--cameras", help="Cameras to render \\[default: those the policy was trained with].", show_default=False)] = None,
     instruction: Annotated[Optional[str], typer.Option("--instruction", help="Instruction given to the policy \\[default: the task's].", show_default=False)] = None,
     device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",

@@ -102,7 +102,8 @@ def _finish(rec, url: Optional[str], save: Optional[Path], what: str, t0: float)
 
 
 @app.command("episode", epilog="Example: e2data view episode 12 --store store.zarr --save ep12.rrd   |   "
-                               "e2data view episode 12 --snapshot frame.png --frame 40   |   e2data view episode 0 --serve")
+                               "e2data view episode 12 --snapshot frame.png --frame 40   |   e2data view episode -1 --serve",
+             context_settings={"ignore_unknown_options": True})  # so that `episode -1` is an index, not an option
 @user_errors
 def episode(
     index: Annotated[int, typer.Argument(help="Episode index in the store (see `e2data info`); negative counts from the end.")],

@@ -55,6 +55,15 @@ def resolve_spec(spec: str) -> Path:
     raise E2DataError(f"--spec {spec}: not a file, nor a shipped spec ({', '.join(shipped_specs())}){hint}")
 
 
+def _glob(pattern: Path, base: Path) -> list[str]:
+    """Paths matching ``pattern`` in natural order, the ``base`` folder part taken literally (a folder named
+    ``runs[1]`` or ``a*b`` is a name, not a pattern); only the spec's part is a glob."""
+    b, p = os.path.normpath(base), str(pattern)
+    if p == b or p.startswith(b + os.sep):
+        p = globlib.escape(b) + p[len(b):]
+    return sorted(globlib.glob(p), key=_natural_key)
+
+
 def _natural_key(s: str):
     return [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", s)]
 
@@ -184,8 +193,7 @@ class CustomConverter(Converter):
     # ------------------------------------------------------------------ listing
     def items(self) -> list[Item]:
         root, s = Path(self.options["input"]), self.spec
-        found = sorted(globlib.glob(str(self._inside(root, s.episode_glob, "episodes.glob", absolute_ok=False))),
-                       key=_natural_key)
+        found = _glob(self._inside(root, s.episode_glob, "episodes.glob", absolute_ok=False), root)
         if s.data == "{episode}":
             found = [f for f in found if Path(f).is_file()]
         else:
@@ -236,7 +244,7 @@ class CustomConverter(Converter):
             frames = data.get(img.source, f"(T={T}, H, W, 3) uint8 images (spec {field}.key)")
         else:
             if img.kind == "files":
-                paths = sorted(globlib.glob(str(self._inside(ep_dir, img.source, f"{field}.files"))), key=_natural_key)
+                paths = _glob(self._inside(ep_dir, img.source, f"{field}.files"), ep_dir)
                 if not paths:
                     raise EpisodeError(eid, f"{ep_dir.name}/{img.source}", f"image files (spec {field}.files)")
                 frames = _read_image_files(paths, eid)

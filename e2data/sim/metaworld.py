@@ -79,10 +79,12 @@ def known_tasks() -> list[str]:
 
 
 def check_tasks(tasks) -> None:
-    """Raise E2DataError naming the first unknown task."""
+    """Raise E2DataError when no task is given, or naming the first unknown task."""
     from metaworld.policies import ENV_POLICY_MAP
 
     unknown = [t for t in tasks if t not in ENV_POLICY_MAP]
+    if not tasks:
+        raise E2DataError(f"--tasks: expected at least one Meta-world task; known tasks: {', '.join(sorted(ENV_POLICY_MAP))}")
     if unknown:
         raise E2DataError(f"unknown Meta-world task {unknown[0]!r}; known tasks: {', '.join(sorted(ENV_POLICY_MAP))}")
 
