@@ -29,13 +29,13 @@ def synthetic_store(path, n=6, source="synthetic", run_input="t", seed0=0, max_e
 def droid_store(root):
     """The DROID converter's store of the standard 1.0.1 fixture (6 episodes; 'failure' fails, 'missing' has
     an uncalibrated exterior camera)."""
-    import droid_fixtures as F
+    import droid_fixtures
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
 
-    eps = [e.build() for e in F.standard_episodes()]
-    data = F.write_droid_rlds(root / "tfds", eps, version="1.0.1", name="droid", num_shards=1)
-    release = F.standard_release(root / "release", eps)
+    eps = [e.build() for e in droid_fixtures.standard_episodes()]
+    data = droid_fixtures.write_droid_rlds(root / "tfds", eps, version="1.0.1", name="droid", num_shards=1)
+    release = droid_fixtures.standard_release(root / "release", eps)
     out = root / "droid.zarr"
     report = run_conversion(make_converter("droid", input=str(data), calibration_dir=str(release)), str(out))
     assert report.written == len(eps), report.failed

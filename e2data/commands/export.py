@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import StoreOpt, console, out, progress_bar, split_list, user_errors
+from .common import StoreOpt, out, progress_bar, split_list, tagged, user_errors
 from .selection import EpisodeListOpt, SplitOpt, WhereOpt
 
 app = typer.Typer(help="Export a store as another dataset format (one sub-command per format).", no_args_is_help=True,
@@ -43,7 +43,6 @@ def lerobot(
     observation.state = end-effector position + rot6d + gripper openness. Conventions are written into
     meta/info.json; see docs/lerobot.md.
     """
-    from rich.markup import escape
 
     from ..export.lerobot import ExportOptions, export_lerobot
     from ..errors import E2DataError
@@ -64,7 +63,7 @@ def lerobot(
             bar.update(task, advance=advance, description=description, **({"total": total} if total is not None else {}))
 
         def on_skip(index, reason):
-            console.print(f"[yellow]skipped[/] episode {index}: {escape(reason)}", highlight=False, soft_wrap=True)
+            tagged("skipped", "yellow", f"episode {index}: {reason}")
 
         report = export_lerobot(s, out_dir, opts, selected, progress=progress, on_skip=on_skip)
     store_bytes = s.size_bytes()
