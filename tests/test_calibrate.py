@@ -75,6 +75,34 @@ def test_handeye_recovers_mount_world_and_scale_from_noisy_poses():
     assert "broken" in gates.handeye(bad, gates.Gates())
 
 
+def test_mount_rotation_is_as_good_as_the_rotation_only_solutions():
+    """SfM orientations are precise, SfM positions are not (noise, a 1 % scale drift): the recovered rotation must
+    not be tilted by the position errors. A joint rotation+translation refinement (rotation weighted 0.1 m/rad)
+    got 0.1-1.1 deg here, 20x worse than Park/Tsai on the same poses; the separable solve matches them."""
+    import cv2
+
+    X = synthetic.WRIST_MOUNT
+    Y = geometry.make_pose(Rotation.from_euler("xyz", [30, -70, 110], degrees=True).as_matrix(), [0.3, -0.2, 0.5])
+    ours, best_rotation_only = [], []
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        ee = synthetic.trajectory(40, seed=seed)
+        T_wc = geometry.inv(_poses(ee, X, Y, 0.37))
+        T_wc[:, :3, :3] = Rotation.from_rotvec(rng.normal(0, np.radians(0.02), (40, 3))).as_matrix() @ T_wc[:, :3, :3]
+        T_wc[:, :3, 3] *= 1 + 0.01 * np.linspace(-1, 1, 40)[:, None]
+        T_wc[:, :3, 3] += rng.normal(0, 0.0015 / 0.37, (40, 3))
+        Tcw = geometry.inv(T_wc)
+        he = handeye.solve(ee, Tcw)
+        ours.append(err(he.X, X)[0])
+        rot_only = []
+        for method in (cv2.CALIB_HAND_EYE_PARK, cv2.CALIB_HAND_EYE_TSAI, cv2.CALIB_HAND_EYE_HORAUD):
+            R, _ = cv2.calibrateHandEye(list(ee[:, :3, :3]), list(ee[:, :3, 3]), list(Tcw[:, :3, :3]), list(Tcw[:, :3, 3]), method=method)
+            rot_only.append(float(np.degrees(geometry.rotation_angle(R, X[:3, :3]))))
+        best_rotation_only.append(min(rot_only))
+        assert err(he.X, X)[1] < 12.0  # the translation still follows (1.5 mm position noise, 1 % drift)
+    assert np.mean(ours) <= 1.1 * np.mean(best_rotation_only) and max(ours) < 0.05, (ours, best_rotation_only)
+
+
 def test_pure_translation_leaves_the_mount_unobservable_but_known_mount_works():
     ee = synthetic.trajectory(30, rotate=False)
     Y = geometry.make_pose(np.eye(3), [0.1, 0.2, 0.3])

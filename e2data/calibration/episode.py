@@ -101,6 +101,8 @@ class EpisodeCalibration:
     attempts: list[dict] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
     seconds: float = 0.0
+    # the reconstruction the result came from: (camera, step) -> T_cam_world (SfM units), for measurements
+    sfm_poses: dict[tuple[str, int], np.ndarray] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -178,6 +180,7 @@ def calibrate_episode(ep, opts: Options, log: Callable[[str], None] | None = Non
             wrist_fail = gates.trajectory(spread, g)
         if wrist_fail is None:
             he, model, wrist_fail = _reconstruct(ep, opts, sel, Ks, out, say)
+            out.sfm_poses = {} if model is None else dict(model.T_cam_world)
         if not mount_known:
             if wrist_fail is None:
                 steps = sorted(s for c, s in model.T_cam_world if c == opts.wrist)

@@ -8,8 +8,17 @@ steps. Steps (Andreff, Horaud & Espiau, IJRR 2001, the structure-from-motion for
 1. ``R_X`` from ``cv2.calibrateHandEye`` with a separable method (Park; rotation is solved without the
    translations, so the unknown scale cannot bias it), projected to SO(3);
 2. ``R_Y`` as the chordal mean of ``R_ee,i R_X R_wc,i``;
-3. one linear least-squares for ``[t_X, s, t_Y]`` from ``R_ee,i t_X + p_ee,i = s R_Y c_i + t_Y``;
-4. a robust (soft-L1) nonlinear refinement of all seven-plus-six parameters with scipy.
+3. a robust (soft-L1) refinement of ``R_X, R_Y`` on the rotation equations ``R_ee,i R_X = R_Y R_wc,i`` of all
+   frames alone (absolute, not Park's relative motions);
+4. one linear least-squares for ``[t_X, s, t_Y]`` from ``R_ee,i t_X + p_ee,i = s R_Y c_i + t_Y`` with the
+   rotations fixed, then a robust (soft-L1) refinement of those seven numbers.
+
+The rotation stays separable on purpose. SfM camera orientations are far more precise than SfM camera
+positions (and those carry the scale), and the paper's stable target uses only the camera rotation: a joint
+refinement of rotation and translation, whatever the weights, lets position errors tilt the rotation through
+the lever arms. Measured (``benchmarks/bench_calibrate_rotation.py``): the joint refinement (rotation weighted
+0.1 m/rad) left R_X 1.1-1.3x (and in the case reported in the issue about 3x) worse than the rotation-only
+solutions of Park, Tsai and Horaud on the same reconstruction; the separable solve is at or below them.
 
 Never Sim(3)-align camera centres to end-effector positions directly: the lever arm between camera and
 end-effector biases that alignment by degrees and centimetres.
@@ -28,7 +37,9 @@ from scipy.spatial.transform import Rotation
 
 from .. import geometry
 
-ROT_WEIGHT_M = 0.1  # metres per radian: 1 degree of rotation residual weighs like 1.7 mm
+ROT_F_SCALE_RAD = np.radians(1.0)  # soft-L1: rotation residuals beyond ~1 deg count linearly (bad frames)
+TRANS_F_SCALE_M = 0.005  # soft-L1: translation residuals beyond ~5 mm count linearly
+STD_FLOOR_RAD, STD_FLOOR_M = np.radians(0.01), 1e-4  # noise floors of the 1-sigma estimates: 0.01 deg, 0.1 mm
 
 
 @dataclass
@@ -111,52 +122,56 @@ def _residuals(T_base_ee, T_wc, X, Y, s):
     return ang, d
 
 
-def _pack(X, Y, s, fix_X):
-    p = [Rotation.from_matrix(Y[:3, :3]).as_rotvec(), Y[:3, 3], [s]]
-    if not fix_X:
-        p = [Rotation.from_matrix(X[:3, :3]).as_rotvec(), X[:3, 3]] + p
-    return np.concatenate(p)
+def _covariance_std(sol, floor: float, sl: slice) -> float:
+    """1-sigma of the worst-determined parameter in ``sl`` from the Jacobian at the solution (inf = unobservable)."""
+    J = sol.jac
+    dof = max(J.shape[0] - J.shape[1], 1)
+    sigma2 = max(float(np.sum(sol.fun ** 2)) / dof, floor ** 2)
+    cond = np.linalg.cond(J)
+    if not np.isfinite(cond) or cond > 1e10:
+        return float("inf")
+    try:
+        d = np.diag(np.linalg.inv(J.T @ J) * sigma2)[sl]
+    except np.linalg.LinAlgError:
+        return float("inf")
+    return float(np.sqrt(d.max())) if np.all(np.isfinite(d)) and np.all(d >= 0) else float("inf")
 
 
-def _unpack(p, fix_X, X0):
-    if fix_X:
-        X, q = X0, p
-    else:
-        X, q = geometry.make_pose(Rotation.from_rotvec(p[0:3]).as_matrix(), p[3:6]), p[6:]
-    Y = geometry.make_pose(Rotation.from_rotvec(q[0:3]).as_matrix(), q[3:6])
-    return X, Y, float(q[6])
+def _refine_rotation(R_ee, R_wc, R_X, R_Y, fix_X: bool):
+    """R_X (unless ``fix_X``) and R_Y minimising the rotation residuals log((R_Y R_wc,i)^T R_ee,i R_X) of all
+    frames (robust). Returns (R_X, R_Y, 1-sigma of R_X in radians)."""
+    def unpack(p):
+        RX = R_X if fix_X else Rotation.from_rotvec(p[0:3]).as_matrix()
+        return RX, Rotation.from_rotvec(p[-3:]).as_matrix()
 
-
-def _refine(T_base_ee, T_wc, X, Y, s, fix_X: bool, f_scale_m: float = 0.005):
     def fun(p):
-        Xp, Yp, sp = _unpack(p, fix_X, X)
-        pred = Yp @ scaled(T_wc, sp)
-        meas = T_base_ee @ Xp
-        E = geometry.inv(pred) @ meas
-        r_rot = Rotation.from_matrix(E[:, :3, :3]).as_rotvec() * ROT_WEIGHT_M
-        r_t = meas[:, :3, 3] - pred[:, :3, 3]
-        return np.concatenate([r_rot.ravel(), r_t.ravel()])
+        RX, RY = unpack(p)
+        E = np.swapaxes(RY @ R_wc, -1, -2) @ R_ee @ RX
+        return Rotation.from_matrix(E).as_rotvec().ravel()
 
-    p0 = _pack(X, Y, s, fix_X)
-    sol = least_squares(fun, p0, loss="soft_l1", f_scale=f_scale_m, x_scale="jac", max_nfev=200)
-    Xr, Yr, sr = _unpack(sol.x, fix_X, X)
-    t_std, r_std = float("inf"), float("inf")
-    if not fix_X:
-        J = sol.jac
-        dof = max(J.shape[0] - J.shape[1], 1)
-        sigma2 = max(float(np.sum(sol.fun ** 2)) / dof, (1e-4) ** 2)  # floor: 0.1 mm of noise
-        try:
-            cov = np.linalg.inv(J.T @ J) * sigma2
-            d = np.diag(cov)
-            if np.all(np.isfinite(d)) and np.all(d >= 0):
-                r_std = float(np.degrees(np.sqrt(d[0:3].max())))
-                t_std = float(np.sqrt(d[3:6].max()) * 1000.0)
-        except np.linalg.LinAlgError:
-            pass
-        cond = np.linalg.cond(J)
-        if not np.isfinite(cond) or cond > 1e10:
-            t_std = r_std = float("inf")
-    return Xr, Yr, sr, t_std, r_std
+    p0 = np.concatenate(([] if fix_X else [Rotation.from_matrix(R_X).as_rotvec()]) + [Rotation.from_matrix(R_Y).as_rotvec()])
+    sol = least_squares(fun, p0, loss="soft_l1", f_scale=ROT_F_SCALE_RAD, x_scale="jac", max_nfev=200)
+    RX, RY = unpack(sol.x)
+    return RX, RY, (float("inf") if fix_X else _covariance_std(sol, STD_FLOOR_RAD, slice(0, 3)))
+
+
+def _refine_translation(T_base_ee, T_wc, R_X, R_Y, t_X, s, t_Y, fix_X: bool):
+    """[t_X (unless ``fix_X``), s, t_Y] with the rotations fixed, robust, from the position equations
+    R_ee,i t_X + p_ee,i = s R_Y c_i + t_Y. Returns (t_X, s, t_Y, 1-sigma of t_X in metres)."""
+    R_ee, p_ee, c = T_base_ee[:, :3, :3], T_base_ee[:, :3, 3], T_wc[:, :3, 3]
+    Rc = c @ R_Y.T  # R_Y c_i
+
+    def unpack(p):
+        return (t_X if fix_X else p[0:3]), float(p[-4]), p[-3:]
+
+    def fun(p):
+        tX, sp, tY = unpack(p)
+        return (np.einsum("nij,j->ni", R_ee, tX) + p_ee - sp * Rc - tY).ravel()
+
+    p0 = np.concatenate(([] if fix_X else [t_X]) + [[s], t_Y])
+    sol = least_squares(fun, p0, loss="soft_l1", f_scale=TRANS_F_SCALE_M, x_scale="jac", max_nfev=200)
+    tX, sr, tY = unpack(sol.x)
+    return tX, sr, tY, (float("inf") if fix_X else _covariance_std(sol, STD_FLOOR_M, slice(0, 3)))
 
 
 def solve(T_base_ee: np.ndarray, T_cam_world: np.ndarray) -> HandEye:
@@ -172,28 +187,30 @@ def solve(T_base_ee: np.ndarray, T_cam_world: np.ndarray) -> HandEye:
         inf = np.full(len(T_base_ee), np.inf)
         return HandEye(nan, nan, float("nan"), inf, inf)
     R_Y = project_so3(np.einsum("nij,jk,nlk->il", T_base_ee[:, :3, :3], R_X, T_wc[:, :3, :3]))
+    R_X, R_Y, r_std = _refine_rotation(T_base_ee[:, :3, :3], T_wc[:, :3, :3], R_X, R_Y, fix_X=False)
     t_X, s, t_Y = _linear(T_base_ee, T_wc, R_X, R_Y)
-    X0, Y0 = geometry.make_pose(R_X, t_X), geometry.make_pose(R_Y, t_Y)
-    candidates = [(X0, Y0, s)]
-    if s < 0:  # a mirrored start; let the refinement try from |s| as well
-        candidates.append((X0, Y0, -s))
+    candidates = [s, -s] if s < 0 else [s]  # a mirrored start: let the refinement try from |s| as well
     best = None
-    for X, Y, s0 in candidates:
-        X, Y, s1, t_std, r_std = _refine(T_base_ee, T_wc, X, Y, s0, fix_X=False)
+    for s0 in candidates:
+        tX, s1, tY, t_std = _refine_translation(T_base_ee, T_wc, R_X, R_Y, t_X, s0, t_Y, fix_X=False)
+        X, Y = geometry.make_pose(R_X, tX), geometry.make_pose(R_Y, tY)
         ang, d = _residuals(T_base_ee, T_wc, X, Y, s1)
-        he = HandEye(X, Y, s1, np.degrees(ang), d * 1000.0, t_std, r_std)
+        he = HandEye(X, Y, s1, np.degrees(ang), d * 1000.0, t_std * 1000.0, np.degrees(r_std))
         if best is None or he.score() < best.score():
             best = he
     return best
 
 
 def known_mount(T_base_cam: np.ndarray, T_cam_world: np.ndarray) -> HandEye:
-    """Y and s when the metric camera poses T_base_cam (N,4,4) of the SfM views are known (X = identity)."""
+    """Y and s when the metric camera poses T_base_cam (N,4,4) of the SfM views are known (X = identity);
+    rotation first, from the rotations alone, as in ``solve``."""
     T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
     T_wc = geometry.inv(np.asarray(T_cam_world, dtype=np.float64))
     if len(T_base_cam) < 2:
         raise ValueError("need at least 2 camera poses")
     R_Y = project_so3(np.einsum("nij,nkj->ik", T_base_cam[:, :3, :3], T_wc[:, :3, :3]))
+    X = np.eye(4)
+    _, R_Y, _ = _refine_rotation(T_base_cam[:, :3, :3], T_wc[:, :3, :3], X[:3, :3], R_Y, fix_X=True)
     N = len(T_base_cam)
     A = np.zeros((3 * N, 4))
     b = np.zeros(3 * N)
@@ -202,9 +219,8 @@ def known_mount(T_base_cam: np.ndarray, T_cam_world: np.ndarray) -> HandEye:
         A[3 * i:3 * i + 3, 1:4] = np.eye(3)
         b[3 * i:3 * i + 3] = T_base_cam[i, :3, 3]
     x, *_ = np.linalg.lstsq(A, b, rcond=None)
-    X = np.eye(4)
-    Y, s = geometry.make_pose(R_Y, x[1:4]), float(x[0])
-    X, Y, s, _, _ = _refine(T_base_cam, T_wc, X, Y, abs(s) if s < 0 else s, fix_X=True)
+    _, s, t_Y, _ = _refine_translation(T_base_cam, T_wc, X[:3, :3], R_Y, X[:3, 3], abs(float(x[0])), x[1:4], fix_X=True)
+    Y = geometry.make_pose(R_Y, t_Y)
     ang, d = _residuals(T_base_cam, T_wc, X, Y, s)
     return HandEye(X, Y, s, np.degrees(ang), d * 1000.0, 0.0, 0.0)
 
