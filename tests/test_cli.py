@@ -1,5 +1,6 @@
 """The command line: help with examples, kebab-case flags, defaults, one-line errors, exit codes."""
 
+import json
 import os
 import subprocess
 import sys
@@ -64,10 +65,16 @@ def test_convert_validate_info_end_to_end(tmp_path, monkeypatch):
     assert res.exit_code == 0, res.output
     res = runner.invoke(app, ["info", "--json"])
     assert res.exit_code == 0 and '"episodes": 1' in res.output
+    res = runner.invoke(app, ["validate", "--json"])
+    assert res.exit_code == 0 and json.loads(res.stdout) == {"store": str(store), "episodes": 1, "episodes_failed": 0, "failures": []}
     # rerunning the same command resumes: nothing new, nothing duplicated
     res = runner.invoke(app, ["convert", "metaworld", "--tasks", "reach-v3", "--episodes", "1", "--cameras", "corner",
                               "--size", "32", "--max-steps", "12", "--out", str(store)])
     assert res.exit_code == 0 and "1 already in the store" in " ".join(res.output.split())
+    res = runner.invoke(app, ["convert", "metaworld", "--tasks", "reach-v3", "--episodes", "1", "--cameras", "corner",
+                              "--size", "32", "--max-steps", "12", "--out", str(store), "--json"])
+    report = json.loads(res.stdout)
+    assert res.exit_code == 0 and report["store"] == str(store) and (report["written"], report["already_done"]) == (0, 1)
     assert len(e2data.open_store(store)) == 1
 
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 import functools
 import inspect
 import typing
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 from typing import Annotated, Optional
 
 import typer
 
-from .common import console, out, progress_bar, tagged, user_errors
+from .common import JsonOpt, console, out, print_json, progress_bar, tagged, user_errors
 
 MAX_WARNINGS_SHOWN = 20  # per run; the rest are counted (every warning stays in its episode's metadata)
 
@@ -45,6 +45,7 @@ class Common:
     jpeg_quality: QualityOpt = 95
     horizon: HorizonOpt = 32
     stride: StrideOpt = 1
+    as_json: JsonOpt = False
 
 
 def command(name: str, example: str, target: typer.Typer | None = None, exclude=()):
@@ -75,12 +76,13 @@ def command(name: str, example: str, target: typer.Typer | None = None, exclude=
 
 def run_common(source: str, options: dict, c: Common) -> None:
     run(source, options, c.out, c.episodes, c.shard, c.workers, c.scheduler, c.strict, c.success_only,
-        c.image_format, c.jpeg_quality, c.horizon, c.stride)
+        c.image_format, c.jpeg_quality, c.horizon, c.stride, as_json=c.as_json)
 
 
 def run(source: str, options: dict, out_path: str, episodes, shard, workers, scheduler, strict, success_only,
-        image_format, jpeg_quality, horizon, stride) -> None:
-    """Run one conversion from the CLI: build the converter, run (locally or on Dask), print the report."""
+        image_format, jpeg_quality, horizon, stride, as_json: bool = False) -> None:
+    """Run one conversion from the CLI: build the converter, run (locally or on Dask), print the report
+    (with ``as_json`` the report as JSON on stdout; the per-episode lines stay on stderr)."""
     from ..converters import make_converter
     from ..errors import E2DataError
     from ..pipeline import run_conversion
@@ -140,7 +142,10 @@ def run(source: str, options: dict, out_path: str, episodes, shard, workers, sch
         console.print(note, highlight=False, soft_wrap=True)
     if warnings_shown > MAX_WARNINGS_SHOWN:
         console.print(f"{warnings_shown} warnings in all", highlight=False)
-    out.print(f"{out_path}: {report.summary()}", highlight=False)
+    if as_json:
+        print_json({"store": out_path, **asdict(report)})
+    else:
+        out.print(f"{out_path}: {report.summary()}", highlight=False)
     if report.failed:
         console.print(f"{len(report.failed)} episode(s) could not be converted (listed above); the rest were written.")
         raise typer.Exit(3)

@@ -6,7 +6,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import StoreOpt, fail, out, progress_bar, user_errors
+from .common import JsonOpt, StoreOpt, fail, out, print_json, progress_bar, user_errors
 from .selection import EpisodeListOpt, SplitOpt, WhereOpt, selected
 
 
@@ -20,6 +20,7 @@ def validate(
     episodes: EpisodeListOpt = None, where: WhereOpt = None, split: SplitOpt = None,
     min_visible: Annotated[float, typer.Option("--min-visible", min=0, max=1, help="Fraction of steps where the end-effector must project inside each fixed, calibrated camera.")] = 0.5,
     decode_frames: Annotated[str, typer.Option("--decode-frames", help="Decode 'ends' (first and last frame), 'all' or 'none'.")] = "ends",
+    as_json: JsonOpt = False,
 ):
     """Check a store: schema, finite values, rigid rotations (det +1), sane K, stored targets equal to targets
     recomputed from the poses, and the end-effector projecting in front of and inside the fixed cameras.
@@ -37,9 +38,15 @@ def validate(
     with progress_bar() as bar:
         task = bar.add_task("validating", total=len(idx))
         fails = validate_store(s, idx, min_visible, decode_frames, progress=lambda n: bar.advance(task, n))
-    for f in fails:
-        out.print(str(f), highlight=False, soft_wrap=True)
     bad = len({f.episode for f in fails})
+    if as_json:
+        from dataclasses import asdict
+
+        print_json({"store": s.path, "episodes": len(idx), "episodes_failed": bad, "failures": [asdict(f) for f in fails]})
+    else:
+        for f in fails:
+            out.print(str(f), highlight=False, soft_wrap=True)
     if fails:
         fail(f"{bad} of {len(idx)} episodes failed validation ({len(fails)} failures)")
-    out.print(f"{s.path}: {len(idx)} episodes valid", highlight=False)
+    if not as_json:
+        out.print(f"{s.path}: {len(idx)} episodes valid", highlight=False)
