@@ -157,7 +157,7 @@ def test_loader_reads_frames_from_s3(s3_store):
 
 
 def test_calibration_versions_on_s3(s3, s3_store):
-    """What `calibrate --write` stores (a calibration version over the segments), `--list` and `--activate`,
+    """What `calibrate run --write` stores (a calibration version over the segments), `calibrate list` and `activate`,
     on S3. The COLMAP solve itself is tested in test_calibrate.py; here the store side gets known poses."""
     from e2data import geometry
     from e2data.store import calibrations
@@ -174,9 +174,9 @@ def test_calibration_versions_on_s3(s3, s3_store):
     np.testing.assert_allclose(again.episode(0).cameras["front"].pose, e2data.open_store(s3_store[0]).episode(0).cameras["front"].pose)
     res = runner.invoke(app, ["validate", "--store", url])  # targets were recomputed from the new poses
     assert res.exit_code == 0, res.output
-    res = runner.invoke(app, ["calibrate", "--store", url, "--list", "--json"])
+    res = runner.invoke(app, ["calibrate", "list", "--store", url, "--json"])
     assert res.exit_code == 0 and [v["name"] for v in json.loads(res.stdout) if v["in_force"]] == [name], res.output
-    assert runner.invoke(app, ["calibrate", "--store", url, "--activate", "source"]).exit_code == 0
+    assert runner.invoke(app, ["calibrate", "activate", "source", "--store", url]).exit_code == 0
     np.testing.assert_allclose(e2data.open_store(url).episode(1).cameras["front"].pose, ep.cameras["front"].pose)
 
 
