@@ -139,6 +139,8 @@ def test_help_texts_escape_their_brackets():
     (["convert", "metaworld", "--size", "100000", "--out", "{tmp}/t.zarr"], "Invalid value for '--size': Input should be less than or equal to 4096"),
     (["convert", "libero", "--input", "{tmp}", "--size", "100000", "--out", "{tmp}/t.zarr"], "Invalid value for '--size': Input should be less than or equal to 4096"),
     (["eval", "metaworld", "--checkpoint", "{tmp}/x.pt", "--size", "100000"], "Invalid value for '--size': Input should be less than or equal to 4096"),
+    (["eval", "robosuite", "--checkpoint", "{tmp}/x.pt", "--size", "100000"], "Invalid value for '--size': Input should be less than or equal to 4096"),
+    (["convert", "robosuite", "--size", "100000", "--out", "{tmp}/t.zarr"], "Invalid value for '--size': Input should be less than or equal to 4096"),
     (["view", "episode", "7", "--store", "{store}"], "episode 7 does not exist: the store"),
     (["view", "episode", "-7", "--store", "{store}"], "episode -7 does not exist: the store"),
 ])

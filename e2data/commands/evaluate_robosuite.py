@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import out, progress_bar, split_list, user_errors
+from .common import MAX_RENDER_SIZE, out, progress_bar, split_list, user_errors
 from .evaluate import _vec3, eval_app
 
 EXAMPLE = ("Example: e2data eval robosuite --checkpoint runs/x --robot Panda --task Lift --episodes 50 "
@@ -31,10 +31,10 @@ def robosuite(
     randomize_camera: Annotated[bool, typer.Option("--randomize-camera", help="Draw the agentview camera per episode (the ranges of `convert robosuite --randomize-camera`).")] = False,
     control_freq: Annotated[float, typer.Option("--control-freq", min=1, help="Control steps per second (as the training data).")] = 20,
     videos: Annotated[int, typer.Option("--videos", min=0, help="Write an mp4 of the first N rollouts.")] = 2,
-    out_dir: Annotated[Optional[str], typer.Option("--out", "-o", help="Where videos and results.json go [default: <checkpoint>/eval-robosuite-<task>-<robot>].", show_default=False)] = None,
-    size: Annotated[Optional[int], typer.Option("--size", min=16, help="Render size in px [default: the training store's].", show_default=False)] = None,
-    cameras: Annotated[Optional[str], typer.Option("--cameras", help="Cameras to render [default: those the policy was trained with].", show_default=False)] = None,
-    instruction: Annotated[Optional[str], typer.Option("--instruction", help="Instruction given to the policy [default: the task's].", show_default=False)] = None,
+    out_dir: Annotated[Optional[str], typer.Option("--out", "-o", help="Where videos and results.json go \\[default: <checkpoint>/eval-robosuite-<task>-<robot>].", show_default=False)] = None,
+    size: Annotated[Optional[int], typer.Option("--size", min=16, max=MAX_RENDER_SIZE, help="Render size in px \\[default: the training store's].", show_default=False)] = None,
+    cameras: Annotated[Optional[str], typer.Option("--cameras", help="Cameras to render \\[default: those the policy was trained with].", show_default=False)] = None,
+    instruction: Annotated[Optional[str], typer.Option("--instruction", help="Instruction given to the policy \\[default: the task's].", show_default=False)] = None,
     device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
     threads: Annotated[int, typer.Option("--threads", min=0, help="Torch CPU threads (0 = torch's default).")] = 0,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
