@@ -167,7 +167,7 @@ class LerobotConverter(Converter):
         else:
             data = fmt.image_bytes(rows[cs.image])
             if cs.transform == "none" and all(d[:2] == b"\xff\xd8" for d in data) and data:
-                W, H = imgs.image_size(data[0])
+                H, W = imgs.decode(data[0]).shape[:2]
                 return None, data, (W, H), "the dataset's JPEG bytes, kept"
             rgb = np.stack([imgs.decode(d) for d in data])
             how = "decoded from the image feature's bytes"
