@@ -45,7 +45,8 @@ def parse_shard(text: str | None) -> tuple[int, int]:
 
 
 def parse_indices(text: str | None, n: int) -> list[int] | None:
-    """'3,7,10:20' -> [3, 7, 10, ..., 19] (ranges half-open, ':5' and '5:' allowed; negative = from the end).
+    """'3,7,10:20' -> [3, 7, 10, ..., 19] (ranges half-open, ':5' and '5:' allowed, bounds non-negative with
+    start <= stop; a single negative index counts from the end: '-1' is the last episode).
 
     None for no selection. An index outside 0..n-1 is an error naming it."""
     if text is None or not text.strip():
@@ -57,11 +58,20 @@ def parse_indices(text: str | None, n: int) -> list[int] | None:
         try:
             if ":" in part:
                 a, b = part.split(":", 1)
-                out.extend(range(n)[slice(int(a) if a.strip() else None, int(b) if b.strip() else None)])
-                continue
-            i = int(part)
+                start, stop = int(a) if a.strip() else 0, int(b) if b.strip() else n
+            else:
+                i = int(part)
         except ValueError:
             raise E2DataError(f"--episodes {text!r}: expected indices and ranges like 3,7,10:20") from None
+        if ":" in part:
+            # Python's negative slice bounds (':-1' = all but the last) are refused rather than silently
+            # meaning something else; a single negative index counts from the end, like `view episode -1`.
+            if start < 0 or stop < 0:
+                raise E2DataError(f"--episodes {text!r}: expected non-negative range bounds in {part!r}")
+            if start > stop:
+                raise E2DataError(f"--episodes {text!r}: expected start <= stop in {part!r}")
+            out.extend(range(start, min(stop, n)))
+            continue
         if not -n <= i < n:
             raise E2DataError(f"--episodes {text!r}: episode {i} does not exist (the store has {n} episodes, 0..{n - 1})")
         out.append(i % n)

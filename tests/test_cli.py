@@ -131,9 +131,9 @@ def test_help_texts_escape_their_brackets():
 
 
 @pytest.mark.parametrize("args, message", [
-    (["validate", "--store", "{store}", "--episodes", "-2"], "--episodes '-2': expected non-negative bounds"),
+    (["validate", "--store", "{store}", "--episodes", "-2:"], "--episodes '-2:': expected non-negative range bounds"),
     (["validate", "--store", "{store}", "--episodes", "3:1"], "--episodes '3:1': expected start <= stop"),
-    (["view", "store", "--store", "{store}", "--episodes", ":-1"], "--episodes ':-1': expected non-negative bounds"),
+    (["view", "store", "--store", "{store}", "--episodes", ":-1"], "--episodes ':-1': expected non-negative range bounds"),
     (["convert", "metaworld", "--tasks", "", "--out", "{tmp}/t.zarr"], "--tasks: expected at least one Meta-world task"),
     (["convert", "metaworld", "--tasks", " , ", "--out", "{tmp}/t.zarr"], "--tasks: expected at least one Meta-world task"),
     (["convert", "metaworld", "--size", "100000", "--out", "{tmp}/t.zarr"], "Invalid value for '--size': Input should be less than or equal to 4096"),
