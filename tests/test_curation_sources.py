@@ -40,24 +40,45 @@ def test_table_on_meta_world(metaworld_store):
     assert [r[0] for r in rows] == ["corner", "corner2"] and all(r[1] > 0.9 for r in rows)
 
 
-def test_mixture_worked_example(metaworld_store, droid, tmp_path):
+@pytest.fixture(scope="module")
+def maniskill(tmp_path_factory):
+    """The ManiSkill converter's store of a ManiSkill3 RecordEpisode .h5 fixture (3 episodes, one failed)."""
+    import maniskill_fixtures
+    from e2data.converters import make_converter
+    from e2data.pipeline import run_conversion
+
+    root = tmp_path_factory.mktemp("maniskill")
+    maniskill_fixtures.write_h5(root / "in" / "PickCube-v1" / "motionplanning" / "trajectory.rgbd.pd_ee_delta_pose.physx_cpu.h5",
+                                episodes=3, T=12, successes=[True, False, True])
+    report = run_conversion(make_converter("maniskill", input=str(root / "in")), str(root / "maniskill.zarr"))
+    assert report.written == 3, report.failed
+    return root / "maniskill.zarr"
+
+
+def test_mixture_worked_example(metaworld_store, droid, maniskill, tmp_path):
+    """The README's worked example, command for command (a shorter horizon and a tiny training run)."""
     mix = tmp_path / "mix.zarr"
-    res = runner.invoke(app, ["merge", "--out", str(mix), str(droid), str(metaworld_store), "--json"])
+    res = runner.invoke(app, ["merge", "--out", str(mix), str(droid), str(maniskill), str(metaworld_store), "--json"])
     assert res.exit_code == 0, res.output
     m = e2data.open_store(mix)
-    d, mw = e2data.open_store(droid), e2data.open_store(metaworld_store)
-    assert len(m) == len(d) + len(mw)
-    assert len(validate_store(m)) == len(validate_store(d)) + len(validate_store(mw))
+    inputs = [e2data.open_store(p) for p in (droid, maniskill, metaworld_store)]
+    assert len(m) == sum(len(s) for s in inputs)
+    assert len(validate_store(m)) == sum(len(validate_store(s)) for s in inputs)
+    res = runner.invoke(app, ["query", "--store", str(mix), "--json",
+                              "SELECT source, count(*) AS n, avg(length) AS steps, bool_and(calibrated) AS calibrated FROM episodes GROUP BY ALL ORDER BY source"])
+    assert res.exit_code == 0, res.output
+    assert [(r["source"], r["n"], r["calibrated"]) for r in json.loads(res.stdout)] == [
+        ("droid", len(inputs[0]), False), ("maniskill", 3, True), ("metaworld", len(inputs[2]), True)]
     # the DROID fixture has a failed episode and one whose second exterior camera has no extrinsics
     bad = select_episodes(m, where="NOT calibrated OR success IS NOT TRUE")
-    assert {m.episode(i).source_id for i in bad} >= {e.source_id for e in d if e.success is False}
+    assert {m.episode(i).source_id for i in bad} >= {e.source_id for s in inputs[:2] for e in s if e.success is False}
     assert any(not c.calibrated for i in bad for c in m.episode(i).cameras.values())
     res = runner.invoke(app, ["delete", "--store", str(mix), "--where", "NOT calibrated OR success IS NOT TRUE", "--json"])
     assert res.exit_code == 0 and json.loads(res.stdout)["deleted"] == len(bad)
     m = e2data.open_store(mix)
     assert all(ep.success and all(c.calibrated for c in ep.cameras.values()) for ep in m)
-    assert {ep.source for ep in m} == {"droid", "metaworld"}
-    res = runner.invoke(app, ["split", "--store", str(mix), "--val", "0.25", "--test", "0", "--json"])
+    assert {ep.source for ep in m} == {"droid", "maniskill", "metaworld"}
+    res = runner.invoke(app, ["split", "--store", str(mix), "--val", "0.05", "--test", "0.05", "--by", "task", "--json"])
     assert res.exit_code == 0, res.output
     res = runner.invoke(app, ["stats", "--store", str(mix), "--split", "train", "--horizon", "4", "--json"])
     assert res.exit_code == 0, res.output
@@ -66,11 +87,12 @@ def test_mixture_worked_example(metaworld_store, droid, tmp_path):
     assert entry["descriptor"]["count"] == n_train and entry["fields"]["targets/pooled"]["count"][0] > 0
     got = stats.for_training(str(mix), "ours", 4, split="train")
     assert got is not None and np.isfinite(got[0]).all()
-    torch = pytest.importorskip("torch")
-    from e2data.learning.dataset import DataConfig, StoreDataset
-
-    ds = StoreDataset(DataConfig(stores=[str(mix)], val_fraction=0.0, horizon=4, image_size=32, max_cameras=2), "all")
-    assert len(ds.episodes()) == len(e2data.open_store(mix)) and torch.is_tensor(torch.as_tensor(ds[0]["target"]))
+    pytest.importorskip("torch")
+    res = runner.invoke(app, ["train", "--store", str(mix), "--split", "train", "--out", str(tmp_path / "run"), "--horizon", "4",
+                              "--steps", "2", "--batch-size", "2", "--image-size", "16", "--hidden", "16", "--threads", "1", "--json"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout[res.stdout.index("{"):])
+    assert summary["step"] == 2 and summary["normalisation"].startswith(f"stored statistics {entry['id']}")
 
 
 def test_meta_world_corner_cameras_upright_and_resized(metaworld_store, tmp_path):
