@@ -169,3 +169,6 @@ def test_ee_visible_fraction_is_the_validate_check_and_deletes_doubtful_geometry
     assert validate_store(s) == []
     res = runner.invoke(app, ["validate", "--store", str(path), "--where", "ee_visible_fraction >= 0.5 AND task = 'pick'"])
     assert res.exit_code == 0 and ": 1 episodes valid" in " ".join(res.output.split()), res.output
+    res = runner.invoke(app, ["delete", "--store", str(path), "--undo", "--where", "ee_visible_fraction < 0.5"])
+    assert res.exit_code == 0, res.output  # the deleted episodes' geometry is read from their rows too
+    assert sorted(ep.source_id for ep in e2data.open_store(path)) == ["away", "synthetic-0", "synthetic-1", "synthetic-2"]
