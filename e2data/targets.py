@@ -19,6 +19,12 @@ writer fills it, ``e2data calibrate`` rewrites it when it changes a pose, and ``
 recomputes it and fails every step where a stored target differs by more than 1e-4 (float32 storage)
 or the mask differs at all ("targets match poses", "targets_mask"). Readers may use either: the
 dataset reads the cache for 'ours' up to the stored horizon and calls ``chunk`` for anything else.
+
+Uncalibrated cameras: a camera stored ``calibrated: false`` (a source without its geometry) has a placeholder
+pose, so its camera-relative targets mean nothing. ``camera_mask`` is the validity of one camera's targets:
+the stored horizon mask where the camera is calibrated, all False where it is not. The reader serves it as
+``CameraView.targets_mask`` with the calibration in force, so the targets become valid as soon as
+``e2data calibrate`` writes a version covering the camera (the version recomputes them from its poses).
 """
 
 from __future__ import annotations
@@ -69,6 +75,13 @@ def future_indices(T: int, spec: TargetSpec, steps=None) -> tuple[np.ndarray, np
 def gripper_for_targets(gripper: np.ndarray, gripper_cmd: np.ndarray | None) -> np.ndarray:
     """The openness the gripper target follows: commanded when the source has it, else measured."""
     return gripper_cmd if gripper_cmd is not None else gripper
+
+
+def camera_mask(horizon_mask: np.ndarray, calibrated: bool) -> np.ndarray:
+    """(T,H) validity of one camera's targets: ``horizon_mask`` (the stored ``targets_mask``) where the camera is
+    calibrated, all False where it is not (its pose is a placeholder, so are its targets)."""
+    mask = np.asarray(horizon_mask, dtype=bool)
+    return mask if calibrated else np.zeros_like(mask)
 
 
 def chunk(T_base_cam: np.ndarray, ee_pose: np.ndarray, gripper_target: np.ndarray, spec: TargetSpec,

@@ -41,10 +41,7 @@ def info(store: StoreOpt = None,
     for e in eps:
         for c, cam in e.cameras.items():
             m = e.segment.cameras[c]
-            calibrated, calibration = cam.calibrated, cam.calibration
-            ov = overlay and overlay.lookup(e, c)
-            if ov:
-                calibrated, calibration = True, ov.calibration
+            calibrated, calibration = s.camera_calibrated(e, c)  # with the calibration in force
             cams.setdefault(c, Counter())[f"{m.width}x{m.height} {m.encoding}"] += 1
             calib[(c, calibration.get("version", "source") if calibrated else "uncalibrated")] += 1
     summary = {
@@ -55,6 +52,7 @@ def info(store: StoreOpt = None,
         "cameras": {c: dict(v) for c, v in cams.items()},
         "calibration": {f"{c}: {v}": n for (c, v), n in calib.items()},
         "calibration_in_force": overlay.name if overlay else "source",  # e2data calibrate
+        "uncalibrated": {c: n for (c, v), n in calib.items() if v == "uncalibrated"},  # episodes per camera
         "segments": len(s.index.segments), "size_bytes": s.size_bytes(),
     }
     if as_json:
@@ -66,6 +64,9 @@ def info(store: StoreOpt = None,
     for key in ("sources", "robots", "tasks", "success", "calibration"):
         t.add_row(key, ", ".join(f"{k} ({v})" for k, v in summary[key].items()) or "-")
     t.add_row("calibration in force", summary["calibration_in_force"])  # e2data calibrate
+    if summary["uncalibrated"]:  # targets masked until `e2data calibrate` covers them
+        t.add_row("uncalibrated", ", ".join(f"{c} ({n} of {sum(cams[c].values())} episodes)" for c, n in summary["uncalibrated"].items())
+                  + ": targets masked; see e2data calibrate")
     t.add_row("cameras", "; ".join(f"{c}: " + ", ".join(f"{k} ({n})" for k, n in v.items()) for c, v in summary["cameras"].items()) or "-")
     t.add_row("segments", str(summary["segments"]))
     t.add_row("size on disk", _human(summary["size_bytes"]))

@@ -45,13 +45,15 @@ def train(
     freeze_encoder: Annotated[bool, typer.Option("--freeze-encoder", help="Do not train the image encoder.")] = False,
     success_only: Annotated[bool, typer.Option("--success-only", help="Train only on successful episodes.")] = False,
     where: WhereOpt = None,
+    include_uncalibrated: Annotated[bool, typer.Option("--include-uncalibrated", help="Also train on uncalibrated cameras, with their placeholder poses (the identity: targets in the base frame, not the camera frame) \\[default: skip them].")] = False,
     split: Annotated[Optional[str], typer.Option("--split", help="Train on this part (train, val or test) of the store's named split (`e2data split`) and validate on its val part, instead of --val-fraction.", show_default=False)] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ):
     """Train a small camera-relative diffusion policy (CNN + transformer, DDPM 100 / DDIM 20) on the store.
 
     Targets are the store's camera-frame chunks ([t, rot6d, gripper], reference camera random per sample);
-    --action-space ee/be/ce trains the paper's baselines from the same poses. Targets are standardised with
+    --action-space ee/be/ce trains the paper's baselines from the same poses. Uncalibrated cameras are
+    skipped (the summary counts them) unless --include-uncalibrated. Targets are standardised with
     the store's stored statistics (`e2data stats`) when they describe exactly the training episodes and
     options (the summary says which), else with statistics computed from training draws. Writes runs/x/last.pt, which
     `e2data eval metaworld --checkpoint runs/x` evaluates, and runs/x/metrics.csv for plots.
@@ -75,7 +77,8 @@ def train(
             raise E2DataError(f"--weights {weights!r}: expected comma-separated numbers, e.g. 10,1,1") from None
     data = DataConfig(stores=stores, weights=w, cameras=split_list(cameras) or None, max_cameras=max_cameras,
                       image_size=image_size, horizon=horizon, action_space=action_space, val_fraction=val_fraction,
-                      seed=seed, success_only=success_only, split=split, where=where)
+                      seed=seed, success_only=success_only, split=split, where=where,
+                      include_uncalibrated=include_uncalibrated)
     pol = PolicyConfig(hidden=hidden)
     cfg = TrainConfig(out=out_dir, steps=steps, batch_size=batch_size, lr=lr, warmup=warmup, device=device,
                       workers=workers, threads=threads, precision=precision, seed=seed, val_every=val_every,
@@ -89,8 +92,13 @@ def train(
 
         print(json.dumps({"step": r.step, "loss": finite(r.loss), "val_loss": finite(r.val_loss),
                           "seconds": round(r.seconds, 2), "out": r.out, "checkpoint": checkpoint,
-                          "normalisation": r.normalisation}, indent=2))
+                          "normalisation": r.normalisation, "uncalibrated_skipped": r.uncalibrated}, indent=2))
         return
     val = "" if r.val_loss is None else f", val loss {r.val_loss:.4f}"
     out.print(f"trained to step {r.step}: loss {r.loss:.4f}{val} in {r.seconds:.0f} s -> {checkpoint}", highlight=False, markup=False)
     out.print(f"target normalisation: {r.normalisation}", highlight=False, markup=False)
+    skipped = r.uncalibrated
+    if skipped["cameras"]:  # uncalibrated cameras (calibration in force) are left out unless --include-uncalibrated
+        out.print("skipped uncalibrated cameras: " + ", ".join(f"{c} in {n} episodes" for c, n in skipped["cameras"].items())
+                  + f"; {skipped['episodes']} episodes ({skipped['samples']} samples) had no calibrated camera "
+                  "(e2data calibrate, or --include-uncalibrated)", highlight=False, markup=False)

@@ -28,6 +28,7 @@ def validate(
     Prints one line per failing episode and check; exits 1 if anything fails.
     """
     from ..errors import E2DataError
+    from ..store.calibrations import camera_counts
     from ..store.reader import open_store
     from ..validate import validate_store
 
@@ -39,13 +40,19 @@ def validate(
         task = bar.add_task("validating", total=len(idx))
         fails = validate_store(s, idx, min_visible, decode_frames, progress=lambda n: bar.advance(task, n))
     bad = len({f.episode for f in fails})
+    # uncalibrated cameras are not failures (their targets are masked): counted, per camera, in episodes
+    uncalibrated = {c: n["uncalibrated"] for c, n in camera_counts(s, idx).items() if n["uncalibrated"]}
     if as_json:
         from dataclasses import asdict
 
-        print_json({"store": s.path, "episodes": len(idx), "episodes_failed": bad, "failures": [asdict(f) for f in fails]})
+        print_json({"store": s.path, "episodes": len(idx), "episodes_failed": bad, "failures": [asdict(f) for f in fails],
+                    "uncalibrated": uncalibrated})
     else:
         for f in fails:
             out.print(str(f), highlight=False, soft_wrap=True)
+        if uncalibrated:
+            out.print("uncalibrated (targets masked until `e2data calibrate run ... --write`): "
+                      + ", ".join(f"{c} in {n} episodes" for c, n in uncalibrated.items()), highlight=False, soft_wrap=True)
     if fails:
         fail(f"{bad} of {len(idx)} episodes failed validation ({len(fails)} failures)")
     if not as_json:

@@ -2,7 +2,8 @@
 
 Fields (each per dimension: count, mean, std, min, max, q01, q10, q50, q90, q99; see ``sketch``):
 ``targets/step`` (H*10 dims: step k = 1..H by component ``targets.COMPONENTS`` of the chosen action
-space, every camera's targets, masked steps excluded), ``targets/pooled`` (10 dims over all valid steps),
+space, every camera's targets, masked steps and uncalibrated cameras excluded), ``targets/pooled`` (10 dims
+over all valid steps),
 ``ee_translation`` (3, metres, T_base_ee), ``gripper`` (1, openness), ``gripper_cmd``, ``joints/<J>``
 (J dims, radians) and ``image`` (3 RGB channels, 0..255, on a sample: ``image_frames`` evenly spaced
 frames per episode and camera, every 4th pixel in each direction).
@@ -39,9 +40,10 @@ def target_chunks(ep, camera: str, action_space: str, horizon: int) -> tuple[np.
     spec = targets.TargetSpec.from_attrs(ep.target_spec, horizon)
     cam = ep.cameras[camera]
     if action_space == "ours" and horizon <= int(ep.target_spec.get("horizon", 0)):
-        return np.asarray(cam.targets[:, :horizon], dtype=np.float32), np.asarray(ep.targets_mask[:, :horizon], dtype=bool)
+        return np.asarray(cam.targets[:, :horizon], dtype=np.float32), np.asarray(cam.targets_mask[:, :horizon], dtype=bool)
     gripper = targets.gripper_for_targets(ep.gripper, ep.gripper_cmd)
-    return targets.chunk(np.asarray(cam.pose), np.asarray(ep.ee_pose, dtype=np.float64), gripper, spec, action_space)
+    y, mask = targets.chunk(np.asarray(cam.pose), np.asarray(ep.ee_pose, dtype=np.float64), gripper, spec, action_space)
+    return y, targets.camera_mask(mask, cam.calibrated)  # an uncalibrated camera's targets are masked
 
 
 def _image_sample(cam, frames: int) -> np.ndarray:

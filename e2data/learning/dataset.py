@@ -14,6 +14,7 @@ T_ref_ee        (4,4) f32        end-effector pose in the reference camera frame
 gripper         () f32           measured openness mapped to [-1 closed, 1 open]
 target          (H,10) f32       [t(3), rot6d(6), gripper] of the chosen action space, ref camera
 target_mask     (H,) bool        False where the future step ran past the episode end (clamped)
+                                 (and everywhere for an uncalibrated camera: ``targets.camera_mask``)
 language        str              the instruction (random among an episode's prompts in training)
 T_base_ref      (4,4) f64        reference camera -> base (for decoding; the model never sees it)
 ee_pose         (4,4) f64        T_base_ee at the step (for decoding; the model never sees it)
@@ -25,6 +26,12 @@ everything it sees is unchanged when the base frame moves (``observation``, shar
 evaluation). Targets come from ``e2data.targets``: for ``action_space='ours'`` up to the
 stored horizon they are the stored cache of the reference camera; the baselines ``ee``/``be``/``ce``
 (and ``full``) and longer horizons are ``targets.chunk`` of the stored poses.
+
+Uncalibrated cameras (stored ``calibrated: false`` with a placeholder pose, under the calibration in force)
+are skipped: an episode keeps its calibrated cameras, one with none left gives no samples, and
+``StoreDataset.uncalibrated`` counts what was skipped. ``include_uncalibrated`` uses them as stored: with the
+placeholder pose (the identity for every converter here) the "camera" frame is the base frame, so their
+targets are the end-effector's motion expressed in the base frame, not camera-relative ones.
 
 An ``(index, sample_seed)`` pair (what ``sampling.MixtureSampler`` yields) gives a training sample: the
 sample seed drives camera shuffling (the reference camera is random per sample) and prompt choice. An
@@ -74,6 +81,7 @@ class DataConfig:
     reduced_decode: bool = True
     split: str | None = None  # a part (train/val/test) of each store's default named split (``e2data split``)
     where: str | None = None  # SQL over each store's episode table (``e2data episodes --where``)
+    include_uncalibrated: bool = False  # use uncalibrated cameras with their placeholder poses (module docstring)
 
     def __post_init__(self):
         self.stores = [str(s) for s in self.stores]
@@ -178,7 +186,15 @@ class StoreDataset(Dataset):
         self._prefetched: dict[tuple, bytes] = {}
         self.open_count = 0
         stores = self._open()
+        # {"cameras": {name: episodes}, "episodes": n, "samples": n}: uncalibrated cameras skipped, and the
+        # episodes (with their samples) left with no calibrated camera, over every store, before the split
+        self.uncalibrated = {"cameras": {}, "episodes": 0, "samples": 0}
         self.index, self.store_ranges, self.camera_sizes = self._build_index(stores)
+        if len(self) == 0 and self.uncalibrated["episodes"]:
+            cams = ", ".join(f"{n} ({k} episodes)" for n, k in self.uncalibrated["cameras"].items())
+            raise E2DataError(f"no calibrated camera in {', '.join(config.stores)}: {cams} uncalibrated (targets masked); "
+                              "calibrate them first (e2data calibrate run --episodes A:B --wrist CAMERA and/or --fixed CAMERAS "
+                              "--write; docs/calibrate.md) or pass --include-uncalibrated to train on their placeholder poses")
         if len(self) == 0:
             raise E2DataError(f"no {split} samples in {', '.join(config.stores)} (episodes need >= 2 steps and the cameras {config.cameras})")
 
@@ -231,7 +247,10 @@ class StoreDataset(Dataset):
                 if parts is not None and f"{entry.run}/{entry.key}" not in parts:
                     continue  # outside the named split's --where
                 avail = list(entry.cameras)
-                cams = [n for n in (c.cameras or avail) if n in avail][: c.max_cameras]
+                cams = [n for n in (c.cameras or avail) if n in avail]
+                if not c.include_uncalibrated and entry.steps >= 2:
+                    cams = self._calibrated_only(s, entry, cams)
+                cams = cams[: c.max_cameras]
                 if entry.steps < 2 or not cams:
                     continue
                 eps.append(_Episode(d, entry.index, entry.steps, cams, entry.source_id))
@@ -263,6 +282,18 @@ class StoreDataset(Dataset):
         index.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         store_ranges = [(int(index.offsets[a]), int(index.offsets[b])) for a, b in ranges]
         return index, store_ranges, camera_sizes
+
+    def _calibrated_only(self, store, entry, cams: list[str]) -> list[str]:
+        """The calibrated cameras of ``cams`` (calibration in force); the rest are counted in ``uncalibrated``."""
+        kept = [n for n in cams if store.camera_calibrated(entry, n)[0]]
+        skipped = self.uncalibrated
+        for n in cams:
+            if n not in kept:
+                skipped["cameras"][n] = skipped["cameras"].get(n, 0) + 1
+        if cams and not kept:
+            skipped["episodes"] += 1
+            skipped["samples"] += entry.steps - 1
+        return kept
 
     def _named_split(self, store) -> dict[str, str] | None:
         """uid -> part of ``store``'s default named split when ``config.split`` asks for one."""
@@ -338,7 +369,7 @@ class StoreDataset(Dataset):
         horizon = self.config.horizon
         if self.config.action_space == "ours" and horizon <= loaded.stored_horizon:  # the stored cache
             target = np.asarray(views[order[0]].targets[t, :horizon], dtype=np.float32)
-            mask = np.asarray(loaded.view.targets_mask[t, :horizon], dtype=bool)
+            mask = self._camera_mask(views[order[0]], loaded.view.targets_mask[t, :horizon])
         else:
             target, mask = self.target(loaded.view, t, cams[0])
         prompts = loaded.prompts
@@ -350,13 +381,18 @@ class StoreDataset(Dataset):
     def target(self, ep, t: int, ref: str) -> tuple[np.ndarray, np.ndarray]:
         """(H,10) float32 target of step t in camera ``ref`` and its (H,) mask."""
         horizon, space = self.config.horizon, self.config.action_space
+        cam = ep.cameras[ref]
         if space == "ours" and horizon <= targets.TargetSpec.from_attrs(ep.target_spec).horizon:  # the stored cache
-            return (np.asarray(ep.cameras[ref].targets[t, :horizon], dtype=np.float32),
-                    np.asarray(ep.targets_mask[t, :horizon], dtype=bool))
+            return np.asarray(cam.targets[t, :horizon], dtype=np.float32), self._camera_mask(cam, ep.targets_mask[t, :horizon])
         spec = targets.TargetSpec.from_attrs(ep.target_spec, horizon=horizon)
-        y, mask = targets.chunk(ep.cameras[ref].pose, ep.ee_pose, targets.gripper_for_targets(ep.gripper, ep.gripper_cmd),
+        y, mask = targets.chunk(cam.pose, ep.ee_pose, targets.gripper_for_targets(ep.gripper, ep.gripper_cmd),
                                 spec, space, steps=[t])
-        return y[0], mask[0]
+        return y[0], self._camera_mask(cam, mask[0])
+
+    def _camera_mask(self, cam, horizon_mask) -> np.ndarray:
+        """(H,) validity of the reference camera's targets (``targets.camera_mask``; with ``include_uncalibrated``
+        an uncalibrated camera's placeholder targets count as valid)."""
+        return targets.camera_mask(np.asarray(horizon_mask, dtype=bool), cam.calibrated or self.config.include_uncalibrated)
 
     def target_only(self, i: int, sample_seed: int | None = None) -> np.ndarray:
         """The (H,10) target of a sample without decoding images (for normalisation statistics)."""

@@ -60,6 +60,7 @@ class TrainResult:
     seconds: float
     history: list[dict] = field(default_factory=list)
     normalisation: str = ""
+    uncalibrated: dict = field(default_factory=dict)  # StoreDataset.uncalibrated of the training set
 
 
 def resolve_device(name: str) -> torch.device:
@@ -284,4 +285,4 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
         del it, loader
     final = float(history[-1]["loss"]) if history else float("nan")
     return TrainResult(out=str(out), step=cfg.steps, loss=final, val_loss=loss_val, seconds=time.time() - t0, history=history,
-                       normalisation=source)
+                       normalisation=source, uncalibrated=train_ds.uncalibrated)

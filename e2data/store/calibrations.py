@@ -103,6 +103,19 @@ def list_versions(root: zarr.Group) -> list[dict]:
     return outl
 
 
+def camera_counts(store, indices=None) -> dict[str, dict[str, int]]:
+    """camera -> {"calibrated": n, "uncalibrated": n} episodes among ``indices`` (default all) of an opened store
+    (``reader.Store``), under the calibration in force; from the index, no array read."""
+    counts: dict[str, dict[str, int]] = {}
+    for i in (range(len(store)) if indices is None else indices):
+        entry = store.index[i]
+        for camera in entry.cameras:
+            ok, _ = store.camera_calibrated(entry, camera)
+            c = counts.setdefault(camera, {"calibrated": 0, "uncalibrated": 0})
+            c["calibrated" if ok else "uncalibrated"] += 1
+    return counts
+
+
 def set_in_force(path: str, name: str | None) -> None:
     """Make ``name`` (or the source calibration, for None / 'source') the calibration in force."""
     root = open_root(path, mode="r+")

@@ -17,6 +17,7 @@ from zarr.codecs import BytesCodec
 
 from .. import images as imgs
 from ..errors import E2DataError
+from ..targets import camera_mask
 from .index import EpisodeEntry, SegmentInfo, StoreIndex
 from .layout import SEGMENTS, open_root
 from .remote import RangedBytes, RemoteRoot, is_url, read_ranges
@@ -158,6 +159,12 @@ class CameraView:
             return self._overlay.rows("targets", self._a, self._b)
         return self._rows("targets")
 
+    @cached_property
+    def targets_mask(self) -> np.ndarray:
+        """(T,H) bool validity of this camera's targets: the episode's ``targets_mask``, all False while the
+        camera is uncalibrated (``targets.camera_mask``; a calibration version in force makes them valid)."""
+        return camera_mask(self.episode.targets_mask, self.calibrated)
+
     @property
     def depth(self) -> np.ndarray | None:
         """(T,H,W) float32 metres, 0 = invalid; None if not recorded."""
@@ -273,6 +280,14 @@ class Store:
         self._sources = {seg: src for src, wanted in references for seg in wanted}
         self.index = StoreIndex.read(self.root, [(src.index, wanted) for src, wanted in references])
         self._segments: dict[str, _Segment] = {}
+
+    def camera_calibrated(self, entry: EpisodeEntry, camera: str) -> tuple[bool, dict]:
+        """(calibrated, provenance) of an episode's camera under the calibration in force, from the index and
+        the overlay alone (no array read): what ``CameraView.calibrated``/``.calibration`` return."""
+        overlay = self.segment(entry.segment.name).store.calibration_overlay
+        found = overlay.lookup(entry, camera) if overlay is not None else None
+        rec = entry.cameras[camera]
+        return (True, found.calibration) if found is not None else (rec.calibrated, rec.calibration)
 
     def segment(self, name: str) -> _Segment:
         if name in self._sources:

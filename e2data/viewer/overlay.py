@@ -36,8 +36,8 @@ GAP = 8                         # px around tiles
 class CameraOverlay:
     """Projections for one camera at the selected ``steps`` (n,). Pixels (OpenCV convention), depth z in metres.
 
-    ``tgt_*`` are (n,H,...) for the H future targets; ``tgt_valid`` is the store's targets_mask (False where
-    the horizon ran past the end of the episode and the target was clamped); ``tgt_open`` is the target
+    ``tgt_*`` are (n,H,...) for the H future targets; ``tgt_valid`` is the camera's targets_mask (False where
+    the horizon ran past the end of the episode and the target was clamped, everywhere while it is uncalibrated); ``tgt_open`` is the target
     gripper openness (0 closed .. 1 open); ``tgt_pos`` the decoded positions in the base frame (metres).
     """
 
@@ -111,7 +111,7 @@ def camera_overlay(ep, cam, steps=None) -> CameraOverlay:
     ee_uv, ee_z = geometry.project(K, cam_pose, ee[:, :3, 3])
     tgt_uv, tgt_z = geometry.project(K[:, None], cam_pose[:, None], tgt_pos)
     return CameraOverlay(cam.name, int(cam.width), int(cam.height), steps, ee_uv, ee_z, ee_cam, tgt_pos, tgt_uv,
-                         tgt_z, tgt_cam, np.asarray(ep.targets_mask[steps], dtype=bool), openness)
+                         tgt_z, tgt_cam, np.asarray(cam.targets_mask[steps], dtype=bool), openness)
 
 
 def openness_colors(openness: np.ndarray) -> np.ndarray:
