@@ -196,6 +196,8 @@ def test_static_mask_covers_the_fingers(scene):
 def test_scene_calibration_removed_then_recovered(scene, tmp_path):
     ep, truth, ep_t = scene
     path = write_store(tmp_path / "scene.zarr", ep, ep_t)
+    before = e2data.open_store(path)
+    assert all(not cam.targets_mask.any() for e in before for cam in e.cameras.values())  # uncalibrated: masked
     # episode 1 only translates: it is refused, episode 0 is written (exit 3: some cameras failed)
     res = cli("--store", path, "--episodes", "0:2", "--wrist", "wrist", "--fixed", "front,side", "--frames", 30, "--write", "--json")
     assert res.exit_code == 3, res.output
@@ -224,6 +226,13 @@ def test_scene_calibration_removed_then_recovered(scene, tmp_path):
         seg = s.root[f"segments/{e.segment}/cameras/{c}/pose"]
         assert np.allclose(seg[e.record["start"]:e.record["stop"]], np.eye(4))
     assert validate_store(s) == []
+    _targets_became_valid_and_true(s, truth)
+    # a training step runs on the calibrated episode; episode 1's cameras (still uncalibrated) are skipped and counted
+    res = runner.invoke(app, ["train", "--store", path, "--out", str(tmp_path / "run"), "--steps", "1", "--batch-size", "4",
+                              "--hidden", "16", "--image-size", "32", "--horizon", "8", "--threads", "1", "--json"])
+    assert res.exit_code == 0, res.output
+    skipped = json.loads(res.stdout)["uncalibrated_skipped"]
+    assert skipped == {"cameras": {"wrist": 1, "front": 1, "side": 1}, "episodes": 1, "samples": len(ep_t) - 1}
     info = runner.invoke(app, ["info", "--store", path, "--json"])
     summary = json.loads(info.stdout)
     assert summary["calibration_in_force"] == "v001" and summary["calibration"]["wrist: v001"] == 1
@@ -241,6 +250,26 @@ def test_scene_calibration_removed_then_recovered(scene, tmp_path):
     assert e2data.open_store(path).episode(0).cameras["front"].calibrated
     bad = cli("v009", "--store", path, command="activate")
     assert bad.exit_code == 1 and "no calibration version 'v009'" in bad.output
+
+
+def _targets_became_valid_and_true(s, truth):
+    """After `calibrate run --write`: episode 0's cameras have valid targets (the horizon mask) that match the
+    targets of the TRUE camera poses to the calibration's accuracy, where the placeholder's targets do not
+    (a version that kept or mis-oriented the placeholder would fail); episode 1 stays masked."""
+    from e2data import targets
+
+    e = s.episode(0)
+    g = targets.gripper_for_targets(e.gripper, e.gripper_cmd)
+    spec = targets.TargetSpec.from_attrs(e.target_spec)
+    for c, cam in e.cameras.items():
+        assert np.array_equal(cam.targets_mask, e.targets_mask) and cam.targets_mask.any()
+        true = targets.compute_targets(truth[c], e.ee_pose, g, spec)
+        got = np.asarray(cam.targets, dtype=np.float64)
+        assert np.abs(got - true)[..., targets.ROTATION].max() < 0.02, c   # ~1 deg
+        assert np.abs(got - true)[..., targets.TRANSLATION].max() < 0.002, c  # 2 mm
+        placeholder = s.root[f"segments/{e.segment}/cameras/{c}/targets"][e.entry.start:e.entry.stop]
+        assert np.abs(placeholder - true)[..., targets.ROTATION].max() > 0.1, c
+    assert all(not cam.targets_mask.any() for cam in s.episode(1).cameras.values())
 
 
 def test_wrong_focal_is_rejected_and_estimate_recovers_it(scene, tmp_path):

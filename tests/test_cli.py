@@ -66,7 +66,7 @@ def test_convert_validate_info_end_to_end(tmp_path, monkeypatch):
     res = runner.invoke(app, ["info", "--json"])
     assert res.exit_code == 0 and '"episodes": 1' in res.output
     res = runner.invoke(app, ["validate", "--json"])
-    assert res.exit_code == 0 and json.loads(res.stdout) == {"store": str(store), "episodes": 1, "episodes_failed": 0, "failures": []}
+    assert res.exit_code == 0 and json.loads(res.stdout) == {"store": str(store), "episodes": 1, "episodes_failed": 0, "failures": [], "uncalibrated": {}}
     # rerunning the same command resumes: nothing new, nothing duplicated
     res = runner.invoke(app, ["convert", "metaworld", "--tasks", "reach-v3", "--episodes", "1", "--cameras", "corner",
                               "--size", "32", "--max-steps", "12", "--out", str(store)])
