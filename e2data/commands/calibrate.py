@@ -92,7 +92,9 @@ def run(
     reconstruction per episode (wrist frames plus a few frames of each fixed camera), then a scale-aware
     hand-eye solve for the wrist mount T_ee_cam, the SfM-to-base transform and the metric scale; fixed
     cameras follow as T_base_cam. Quality gates reject broken models, wrong focal lengths and degenerate
-    (pure translation) trajectories; rejected cameras are reported and never written.
+    (pure translation) trajectories; rejected cameras are reported and never written. With --write the
+    calibrated cameras' targets are recomputed from the new poses and become valid (an uncalibrated camera's
+    targets are masked until then; `e2data validate` counts the cameras still uncalibrated).
 
     Exit status: 0 all requested cameras calibrated; 3 some failed (the rest written with --write); 1 none.
     """
