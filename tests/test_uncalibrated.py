@@ -1,6 +1,6 @@
 """Unknown camera geometry is first-class: the real BridgeData V2 copy (tests/data, no camera calibration
 published) converted with the shipped `bridge` spec. Its cameras' targets are masked, `info` and `validate`
-count them (not as failures), `train` skips them (and says so) unless --include-uncalibrated, and a
+count them (not as failures), `view` draws none of their targets, `train` skips them (and says so) unless --include-uncalibrated, and a
 calibration version in force makes exactly the cameras it covers valid. The SfM path (uncalibrated ->
 `e2data calibrate run` -> valid targets that match the true geometry -> a training step) runs on the
 rendered scene in test_calibrate.py."""
@@ -23,6 +23,7 @@ from e2data.curation import stats  # noqa: E402
 from e2data.errors import E2DataError  # noqa: E402
 from e2data.learning.dataset import DataConfig, StoreDataset  # noqa: E402
 from e2data.store import calibrations  # noqa: E402
+from e2data.viewer import overlay  # noqa: E402
 
 BRIDGE = Path(__file__).parent / "data" / "bridge_dataset" / "1.0.0"
 CAMERAS = ("image_0", "image_1", "image_2")
@@ -55,6 +56,7 @@ def test_uncalibrated_targets_are_masked_counted_and_not_failures(bridge_store):
             cam = ep.cameras[c]
             assert not cam.calibrated and cam.targets_mask.shape == ep.targets_mask.shape and not cam.targets_mask.any()
             assert not stats.target_chunks(ep, c, "ours", 8)[1].any() and not stats.target_chunks(ep, c, "be", 8)[1].any()
+            assert not overlay.camera_overlay(ep, cam).tgt_valid.any()  # `view` draws no targets for it
     info = runner.invoke(app, ["info", "--store", str(bridge_store), "--json"])
     assert info.exit_code == 0 and json.loads(info.stdout)["uncalibrated"] == {c: N for c in CAMERAS}
     text = runner.invoke(app, ["info", "--store", str(bridge_store)])
