@@ -226,6 +226,32 @@ def test_compact_leaves_active_segments_alone(tmp_path):
     assert rep.rewritten == [] and len(rep.skipped_active) == 1 and len(e2data.open_store(path)) == 3
 
 
+def test_merge_duplicates_are_one_identity_source_id_and_content_options(tmp_path):
+    """The same source + source id + content-changing options is one episode (kept once, from the first
+    input, wherever the inputs were converted from); other content options make another episode; a
+    selection option (success_only) changes nothing."""
+    from e2data.store import RunInfo, StoreWriter
+    from e2data.store.merge import identity
+    from synthetic import synthetic_episode
+
+    def store(name, input, options):
+        w = StoreWriter(str(tmp_path / name), RunInfo(source="alpha", input=input, options=options))
+        for i in range(2):
+            w.write(synthetic_episode(T=6, seed=i, source_id=f"alpha-{i}"), key=str(i), ordinal=i)
+        return tmp_path / name
+
+    first = store("a.zarr", "/data/one", {"upright": True, "horizon": 8, "success_only": False})
+    moved = store("b.zarr", "/elsewhere/two", {"upright": True, "horizon": 8, "success_only": True})
+    raw = store("c.zarr", "/data/one", {"upright": False, "horizon": 8, "success_only": False})
+    ids = {p.name: [identity(e) for e in e2data.open_store(p).index] for p in (first, moved, raw)}
+    assert ids["a.zarr"] == ids["b.zarr"] and not set(ids["a.zarr"]) & set(ids["c.zarr"])
+    res = runner.invoke(app, ["merge", "--out", str(tmp_path / "mix.zarr"), str(first), str(moved), str(raw), "--json"])
+    assert res.exit_code == 0, res.output
+    rep = json.loads(res.stdout)
+    assert rep["episodes"] == 4 and rep["per_input"] == {str(first): 2, str(moved): 0, str(raw): 2}
+    assert [(d["input"], d["episode"]) for d in rep["duplicates"]] == [(str(moved), "synthetic:alpha-0"), (str(moved), "synthetic:alpha-1")]
+
+
 def test_merge_references_detects_changes_and_keeps_duplicates_once(tmp_path):
     a = synthetic_store(tmp_path / "a.zarr", n=4, source="alpha")
     b = synthetic_store(tmp_path / "b.zarr", n=3, source="beta")

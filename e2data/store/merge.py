@@ -11,8 +11,8 @@ segment's declared cameras, targets and run plus the listed episodes' records: a
 changed, was compacted away or moved gives one line at open saying so (run ``merge`` again).
 Deletes, splits and stats of the merged store are its own (tombstones name the referenced segment).
 
-Episodes that are in two inputs — same source, source id and content (steps, cameras with their
-resolutions, target horizon and stride) — are reported and kept once (the first input wins).
+Episodes that are in two inputs — the same identity: source, source id and content-changing conversion
+options (``identity``) — are reported and kept once (the first input wins).
 ``--copy`` writes the episodes through the ordinary pipeline instead (``commands/merge.py``), byte for byte
 (frames are copied, never re-encoded; the calibration in force in the source is what is copied).
 """
@@ -30,12 +30,19 @@ GROUP = "references"
 ATTR = "references"
 
 
-def identity(entry) -> tuple:
-    """What makes two stored episodes (index entries) the same episode: source, source id and the options
-    that change its content (steps, cameras and their resolutions, target horizon and stride)."""
-    seg = entry.segment
-    cams = tuple(sorted((n, seg.cameras[n].width, seg.cameras[n].height) for n in entry.cameras))
-    return (entry.source, entry.source_id, entry.steps, cams, seg.horizon, int(seg.targets.get("stride", 1)))
+SELECTION_OPTIONS = ("success_only",)  # run options that choose episodes without changing any
+
+
+def identity(entry) -> str:
+    """What makes two stored episodes (index entries) the same episode, the episode identity of the store
+    (issue 16.2): its source, its source id and the options of its conversion run that change its content
+    (the run's recorded options except the selection ones; not the input's path): SHA-1 of that JSON. The
+    same episode converted the same way from two inputs is one episode; converted with other content
+    options (``--no-upright``, another ``--horizon``, ``--size``) it is another."""
+    options = dict((entry.segment.run or {}).get("options") or {})
+    content = {k: v for k, v in options.items() if k not in SELECTION_OPTIONS}
+    ident = json.dumps({"source": entry.source, "source_id": str(entry.source_id), "options": content}, sort_keys=True, default=str)
+    return hashlib.sha1(ident.encode()).hexdigest()
 
 
 def fingerprint(segment_attrs: dict, records: list[dict]) -> str:
