@@ -250,6 +250,8 @@ def test_merge_duplicates_are_one_identity_source_id_and_content_options(tmp_pat
     rep = json.loads(res.stdout)
     assert rep["episodes"] == 4 and rep["per_input"] == {str(first): 2, str(moved): 0, str(raw): 2}
     assert [(d["input"], d["episode"]) for d in rep["duplicates"]] == [(str(moved), "synthetic:alpha-0"), (str(moved), "synthetic:alpha-1")]
+    res = runner.invoke(app, ["merge", "--out", str(tmp_path / "twice.zarr"), str(first), str(first), "--json"])
+    assert res.exit_code == 0 and json.loads(res.stdout)["per_input"] == {str(first): 2}  # an input named twice: once
 
 
 def test_merge_references_detects_changes_and_keeps_duplicates_once(tmp_path):

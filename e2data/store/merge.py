@@ -122,7 +122,7 @@ def _select(inputs: list[str]):
             seen[ident] = path
             kept.append(e)
         chosen.append((path, s, kept))
-        report.per_input[path] = len(kept)
+        report.per_input[path] = report.per_input.get(path, 0) + len(kept)  # an input named twice adds up
         report.episodes += len(kept)
     return chosen, report
 
