@@ -121,9 +121,10 @@ def test_every_command_that_selects_stored_episodes_takes_where():
     takes --where; the commands the issue names are among them."""
     commands = _command_options()
     # not stored episodes: a conversion's --episodes selects source items, eval's counts closed-loop runs
-    selecting = {c for c, opts in commands.items() if not c.startswith(("convert", "eval", "calibrate"))
+    selecting = {c for c, opts in commands.items() if not c.startswith(("convert", "eval"))
                  and ("--split" in opts or "--episodes" in opts)}
-    assert {"curate", "delete", "split", "stats", "view store", "train", "validate", "export lerobot", "episodes"} <= selecting | {"split"}
+    assert {"curate", "delete", "split", "stats", "view store", "train", "validate", "export lerobot", "episodes",
+            "calibrate run"} <= selecting | {"split"}
     assert all("--where" in commands[c] for c in selecting | {"split"}), {c for c in selecting if "--where" not in commands[c]}
 
 
@@ -169,6 +170,8 @@ def test_ee_visible_fraction_is_the_validate_check_and_deletes_doubtful_geometry
     assert validate_store(s) == []
     res = runner.invoke(app, ["validate", "--store", str(path), "--where", "ee_visible_fraction >= 0.5 AND task = 'pick'"])
     assert res.exit_code == 0 and ": 1 episodes valid" in " ".join(res.output.split()), res.output
+    res = runner.invoke(app, ["calibrate", "run", "--store", str(path), "--where", "ee_visible_fraction < 0.5", "--fixed", "front"])
+    assert res.exit_code == 1 and "selects no episode" in res.output and "Traceback" not in res.output
     res = runner.invoke(app, ["delete", "--store", str(path), "--undo", "--where", "ee_visible_fraction < 0.5"])
     assert res.exit_code == 0, res.output  # the deleted episodes' geometry is read from their rows too
     assert sorted(ep.source_id for ep in e2data.open_store(path)) == ["away", "synthetic-0", "synthetic-1", "synthetic-2"]

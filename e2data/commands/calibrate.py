@@ -8,6 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from .common import JsonOpt, StoreOpt, console, fail, out, print_json, progress_bar, split_list, tagged, user_errors
+from .selection import WhereOpt, selected
 
 app = typer.Typer(
     name="calibrate",
@@ -74,6 +75,7 @@ def run(
     store: StoreOpt = None,
     episode: Annotated[Optional[int], typer.Option("--episode", help="Calibrate this episode (one scene).", show_default=False)] = None,
     episodes: Annotated[Optional[str], typer.Option("--episodes", help="Calibrate each episode of a range separately, e.g. 0:100.", show_default=False)] = None,
+    where: WhereOpt = None,
     wrist: Annotated[Optional[str], typer.Option("--wrist", help="The wrist camera (moves with the hand): its mount T_ee_cam is estimated.", show_default=False)] = None,
     fixed: Annotated[Optional[str], typer.Option("--fixed", help="Fixed cameras, comma-separated: T_base_cam from the joint reconstruction with the wrist frames (or PnP of --detections).", show_default=False)] = None,
     intrinsics: Annotated[str, typer.Option("--intrinsics", help="known: use the store's K; estimate: estimate focal lengths (principal point kept).")] = "known",
@@ -108,8 +110,8 @@ def run(
     from ..store.reader import default_store_path, open_store
 
     path = default_store_path(store)
-    if (episode is None) == (episodes is None):
-        raise E2DataError("give exactly one of --episode N or --episodes a:b")
+    if (episode is None) == (episodes is None and where is None):
+        raise E2DataError("give exactly one of --episode N or --episodes a:b / --where SQL")
     fixed_cams = tuple(split_list(fixed))
     if not wrist and not fixed_cams:
         raise E2DataError("nothing to calibrate: give --wrist <camera> and/or --fixed <camera,...>")
@@ -119,8 +121,10 @@ def run(
         raise E2DataError(f"--wrist-mount {wrist_mount!r}: expected known or estimate")
     s = open_store(path)
     idx = [s.episode(episode).index] if episode is not None else list(range(len(s))[parse_range(episodes)])
+    if where:  # the shared selection (e2data episodes --where), within the range
+        idx = sorted(set(idx) & set(selected(s, where)))
     if not idx:
-        raise E2DataError(f"--episodes {episodes!r} selects no episode of the {len(s)} in {path}")
+        raise E2DataError(f"--episodes {episodes!r} / --where {where!r} selects no episode of the {len(s)} in {path}")
     base = Options(wrist=wrist, fixed=fixed_cams, intrinsics=intrinsics, wrist_mount=wrist_mount, frames=frames,
                    fixed_frames=fixed_frames, seed=seed,
                    gates=replace(Gates(), max_rot_deg=max_residual_deg, max_trans_mm=max_residual_mm))
