@@ -123,3 +123,26 @@ def test_a_calibration_version_in_force_makes_exactly_its_cameras_valid(bridge_s
     assert all(ds[i]["target_mask"].any() for i in range(8))
     assert runner.invoke(app, ["calibrate", "activate", "source", "--store", str(path)]).exit_code == 0
     assert not e2data.open_store(path).episode(0).cameras["image_0"].targets_mask.any()
+
+
+def test_lerobot_export_never_passes_placeholder_targets_as_numbers(bridge_store, tmp_path):
+    """`export lerobot --targets` writes NaN targets for an uncalibrated camera (finite ones only for calibrated
+    cameras), keeps them out of meta/stats.json, and refuses an action relative to an uncalibrated camera."""
+    pq = pytest.importorskip("pyarrow.parquet")
+    out = tmp_path / "bridge_lerobot"
+    res = runner.invoke(app, ["export", "lerobot", "--store", str(bridge_store), "--out", str(out), "--video", "none",
+                              "--targets", "--json"])
+    assert res.exit_code == 0, res.output
+    data = pq.read_table(out / "data" / "chunk-000" / "file-000.parquet")
+    for c in CAMERAS:
+        values = np.array(data.column(f"targets.{c}").to_pylist(), dtype=np.float64)
+        assert values.size and np.isnan(values).all()
+    action = np.array(data.column("action").to_pylist(), dtype=np.float64)
+    assert np.isfinite(action).all()  # 'be' (the default) needs no camera
+    meta = json.loads((out / "meta" / "stats.json").read_text())
+    assert not any(k.startswith("targets.") for k in meta) and "action" in meta
+    ours = runner.invoke(app, ["export", "lerobot", "--store", str(bridge_store), "--out", str(tmp_path / "ours"),
+                               "--video", "none", "--action-space", "ours"])
+    text = " ".join(ours.output.split())
+    assert ours.exit_code != 0 and "camera image_0: uncalibrated" in text and "Traceback" not in ours.output
+    assert not (tmp_path / "ours").exists()

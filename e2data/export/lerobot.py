@@ -196,7 +196,8 @@ def _features(cams: dict[str, dict], opts: ExportOptions, J: int | None, has_cmd
         if opts.targets:
             f[f"targets.{c}"] = {"dtype": "float32", "shape": [horizon, 10], "names": ["k", "component"],
                                  "description": f"e2data targets of camera {c} (e2data.targets): per k = 1..{horizon} "
-                                                "[R_c<-e t_e<-e* (3), rot6d(R_c<-e* R_e<-c) (6), gripper in [-1, 1] (1)]"}
+                                                "[R_c<-e t_e<-e* (3), rot6d(R_c<-e* R_e<-c) (6), gripper in [-1, 1] (1)]; "
+                                                "NaN in episodes where the camera is uncalibrated"}
     f["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
     for k in ("frame_index", "episode_index", "index", "task_index"):
         f[k] = {"dtype": "int64", "shape": [1], "names": None}
@@ -227,7 +228,9 @@ def _episode_arrays(ep, rows: np.ndarray, cams: list[str], opts: ExportOptions, 
         out[f"observation.cameras.{c}.intrinsics"] = ep.cameras[c].K[rows].reshape(len(rows), 9)
         out[f"observation.cameras.{c}.T_base_cam"] = poses[c].reshape(len(rows), 16)
         if opts.targets:
-            out[f"targets.{c}"] = compute_targets(poses[c], ee, gripper_for_targets(grip, grip_cmd), TargetSpec(horizon=horizon))
+            # An uncalibrated camera's pose is a placeholder, so are its targets: NaN, never numbers that look valid.
+            out[f"targets.{c}"] = (compute_targets(poses[c], ee, gripper_for_targets(grip, grip_cmd), TargetSpec(horizon=horizon))
+                                   if ep.cameras[c].calibrated else np.full((len(rows), horizon, 10), np.nan, np.float32))
     return out
 
 
@@ -293,6 +296,9 @@ def export_lerobot(store, out: str | Path, opts: ExportOptions, episodes: list[i
                     reason = f"camera {c}: missing (the export's cameras are {', '.join(cam_names)})"
                 elif (cv.width, cv.height) != cams[c]["size"]:
                     reason = f"camera {c}: {cv.width}x{cv.height} frames, expected {cams[c]['size'][0]}x{cams[c]['size'][1]}"
+            if reason is None and opts.action_space in CAMERA_SPACES and not ep.cameras[opts.action_camera].calibrated:
+                reason = (f"camera {opts.action_camera}: uncalibrated, so an action relative to it would be relative to a "
+                          "placeholder pose (run e2data calibrate run --write, or export with --action-space ee)")
             try:
                 step = _step(_rate(ep.timestamps), fps) if reason is None else 1
             except ValueError as exc:
@@ -331,7 +337,8 @@ def export_lerobot(store, out: str | Path, opts: ExportOptions, episodes: list[i
                     for t in sample_at:
                         image_stats[c].add(frames[t])
             for k, s in stats.items():
-                s.add(arrays[k])
+                if not (k.startswith("targets.") and np.isnan(arrays[k]).all()):  # an uncalibrated camera's
+                    s.add(arrays[k])
             table = pa.table({k: fmt.column(arrays[k], features[k]) for k in columns}, schema=schema)
             where = files.write_rows(table)
             record.update({"data/chunk_index": where["chunk_index"], "data/file_index": where["file_index"],
@@ -368,7 +375,7 @@ def _write_meta(root: Path, ep_rows, tasks, features, fps, stats, image_stats, c
     path = root / fmt.EPISODES_PATH.format(chunk_index=0, file_index=0)
     path.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(table, path)
-    out_stats = {k: s.result() for k, s in stats.items()}
+    out_stats = {k: s.result() for k, s in stats.items() if s.count}  # targets of never-calibrated cameras: none
     for c, s in image_stats.items():
         out_stats[f"observation.images.{c}"] = s.result()
     (root / "meta" / "stats.json").write_text(json.dumps(out_stats, indent=2))

@@ -20,8 +20,10 @@ class FeatureStats:
     def __init__(self, shape: tuple[int, ...]):
         self.shape = tuple(shape)
         self.stats = FieldStats(int(np.prod(self.shape)))
+        self.count = 0  # rows added
 
     def add(self, rows: np.ndarray) -> None:
+        self.count += len(rows)
         self.stats.update(np.asarray(rows, dtype=np.float64).reshape(len(rows), -1))
 
     def result(self) -> dict:
