@@ -244,6 +244,34 @@ def test_killed_writer_leaves_no_half_written_episode_on_s3(s3, lab):
     assert sorted(ep.source_id for ep in e2data.open_store(url)) == [f"episode_{i:06d}" for i in range(6)]
 
 
+def test_delete_undo_and_compact_on_s3(s3, lab):
+    """Curation's store-level commands on an object store: delete is one atomic commit of tombstones, undo
+    restores, compact rewrites the segment without the dead rows and removes the old objects."""
+    url = f"s3://{BUCKET}/curate.zarr"
+    assert _convert(lab, url).exit_code == 0
+    before = [ep.source_id for ep in e2data.open_store(url)]
+    res = runner.invoke(app, ["delete", "--store", url, "--episodes", "1,4", "--json"])
+    assert res.exit_code == 0 and json.loads(res.stdout)["remaining"] == 4, res.output
+    assert len(e2data.open_store(url)) == 4
+    res = runner.invoke(app, ["delete", "--store", url, "--undo"])
+    assert res.exit_code == 0 and [ep.source_id for ep in e2data.open_store(url)] == before, res.output
+    assert runner.invoke(app, ["delete", "--store", url, "--episodes", "1,4"]).exit_code == 0
+    fs = s3.filesystem()
+    old_segments = [p for p in fs.ls(f"{BUCKET}/curate.zarr/segments", detail=False) if not p.endswith("zarr.json")]
+    res = runner.invoke(app, ["compact", "--store", url, "--min-age", "0", "--json"])
+    assert res.exit_code == 0, res.output
+    report = json.loads(res.stdout)
+    assert report["dead_episodes"] == 2 and len(report["rewritten"]) == 1, report
+    assert report["bytes_after"] < report["bytes_before"]
+    store = e2data.open_store(url)
+    assert [ep.source_id for ep in store] == [before[i] for i in (0, 2, 3, 5)]
+    assert all(validate_episode(ep, decode_frames="all") == [] for ep in store)
+    now = [p for p in fs.ls(f"{BUCKET}/curate.zarr/segments", detail=False, refresh=True) if not p.endswith("zarr.json")]
+    assert len(old_segments) == 1 and len(now) == 1 and not set(now) & set(old_segments)  # the old segment's objects are gone
+    res = runner.invoke(app, ["delete", "--store", url, "--undo", "--json"])
+    assert res.exit_code == 0 and json.loads(res.stdout)["restored"] == 0  # compacted: nothing to restore
+
+
 # --------------------------------------------------------------------------- a real Dask cluster
 def _shard_counts(url: str) -> dict[str, int]:
     """Committed episodes per shard (segment names carry ``-s<i>of<n>-``)."""

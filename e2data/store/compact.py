@@ -16,8 +16,6 @@ Segments are only touched when they are idle: nothing in them was written for ``
 
 from __future__ import annotations
 
-import os
-import shutil
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -26,7 +24,6 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from ..errors import E2DataError
 from . import tombstones
 from .layout import SEGMENTS, open_root
 
@@ -80,12 +77,63 @@ class CompactionReport:
         return "; ".join(parts)
 
 
-def _dir_size(p: Path) -> int:
-    return sum(f.stat().st_size for f in p.rglob("*") if f.is_file()) if p.exists() else 0
+class _Files:
+    """The store's files through fsspec, so compaction runs the same on a local directory and on an object
+    store (``s3://...``): sizes, modification times, listings and removals under ``<store>/segments``."""
 
+    def __init__(self, path: str):
+        from .remote import filesystem, is_url
 
-def _newest_write(p: Path) -> float:
-    return max((f.stat().st_mtime for f in p.rglob("*") if f.is_file()), default=0.0)
+        if is_url(path):
+            self.fs, root = filesystem(str(path))
+        else:
+            import fsspec
+
+            self.fs, root = fsspec.filesystem("file"), str(Path(path).resolve())
+        self.segments = f"{root.rstrip('/')}/{SEGMENTS}"
+        self.fs.invalidate_cache()
+
+    def _files(self, d: str) -> list[dict]:
+        try:
+            return [i for i in self.fs.find(d, detail=True).values() if i.get("type") == "file"]
+        except FileNotFoundError:
+            return []
+
+    def size(self, name: str | None = None) -> int:
+        return sum(int(i.get("size") or 0) for i in self._files(self._dir(name)))
+
+    def newest_write(self, name: str) -> float:
+        """Seconds since the epoch of the newest file of segment ``name`` (0 when it has none)."""
+        times = []
+        for i in self._files(self._dir(name)):
+            t = i.get("mtime", i.get("LastModified", i.get("last_modified")))
+            times.append(t.timestamp() if hasattr(t, "timestamp") else float(t or 0.0))
+        return max(times, default=0.0)
+
+    def unfinished(self) -> list[str]:
+        """Segment folders without a zarr.json: a removal (or a creation) that was interrupted."""
+        try:
+            entries = self.fs.ls(self.segments, detail=True)
+        except FileNotFoundError:
+            return []
+        names = [e["name"].rstrip("/").rsplit("/", 1)[-1] for e in entries if e.get("type") == "directory"]
+        return sorted(n for n in names if not self.fs.exists(f"{self._dir(n)}/zarr.json"))
+
+    def remove(self, name: str) -> None:
+        """Remove segment ``name``'s zarr.json first (a partial removal is never a segment), then its files."""
+        d = self._dir(name)
+        try:
+            self.fs.rm_file(f"{d}/zarr.json")
+        except FileNotFoundError:
+            pass
+        try:
+            self.fs.rm(d, recursive=True)
+        except FileNotFoundError:
+            pass
+        self.fs.invalidate_cache()
+
+    def _dir(self, name: str | None) -> str:
+        return self.segments if name is None else f"{self.segments}/{name}"
 
 
 def _arrays(group: zarr.Group) -> dict[str, zarr.Array]:
@@ -189,26 +237,20 @@ def rewrite(root: zarr.Group, name: str, live: list[dict], progress=None) -> str
     return new_name
 
 
-def remove_segment(root_path: Path, name: str, progress=None) -> None:
+def remove_segment(files: _Files, name: str, progress=None) -> None:
     """Remove a segment's files, its zarr.json first (so a partial removal is never a segment)."""
-    d = root_path / SEGMENTS / name
-    meta = d / "zarr.json"
-    if meta.exists():
-        meta.unlink()
     if progress:
         progress("removing", name)
-    shutil.rmtree(d, ignore_errors=True)
+    files.remove(name)
 
 
 def compact(path: str, min_age: float = DEFAULT_MIN_AGE, dry_run: bool = False, progress=None) -> CompactionReport:
-    """Compact the store at ``path`` (a local directory). ``progress(stage, segment)`` is called at each
-    stage: 'written', 'published', 'tombstones', 'removing', 'removed'."""
-    if "://" in str(path):
-        raise E2DataError(f"compact works on local stores; {path} is a URL (compact a local copy, or run it where the store is mounted)")
+    """Compact the store at ``path`` (a local directory or an object-store URL). ``progress(stage, segment)``
+    is called at each stage: 'written', 'published', 'tombstones', 'removing', 'removed'."""
     root = open_root(path, mode="r+")
-    root_path = Path(path)
+    files = _Files(path)
     report = CompactionReport()
-    report.bytes_before = _dir_size(root_path / SEGMENTS)
+    report.bytes_before = files.size()
     segments = dict(root[SEGMENTS].groups())
     attrs = {n: g.attrs.asdict() for n, g in segments.items()}
     hidden = superseded(attrs)
@@ -216,11 +258,10 @@ def compact(path: str, min_age: float = DEFAULT_MIN_AGE, dry_run: bool = False, 
     calibrated = _calibrated_segments(root)
     now = time.time()
     # leftovers: superseded segments and directories without zarr.json (a removal that was interrupted)
-    leftovers = sorted(hidden) + sorted(p.name for p in (root_path / SEGMENTS).iterdir()
-                                       if p.is_dir() and not (p / "zarr.json").exists())
+    leftovers = sorted(hidden) + files.unfinished()
     for name in dict.fromkeys(leftovers):
         if not dry_run:
-            remove_segment(root_path, name, progress)
+            remove_segment(files, name, progress)
         report.removed.append(name)
     rewritten, emptied = set(), set()
     for name in sorted(set(segments) - hidden):
@@ -232,7 +273,7 @@ def compact(path: str, min_age: float = DEFAULT_MIN_AGE, dry_run: bool = False, 
             candidate = bool(dead_here) or has_tail(segments[name], records)
         if not candidate:
             continue
-        if now - _newest_write(root_path / SEGMENTS / name) < min_age:
+        if now - files.newest_write(name) < min_age:
             report.skipped_active.append(name)
             continue
         if name in calibrated:
@@ -247,7 +288,7 @@ def compact(path: str, min_age: float = DEFAULT_MIN_AGE, dry_run: bool = False, 
             report.rewritten.append((name, rewrite(root, name, live, progress)))
             rewritten.add(name)
         else:  # nothing live: no replacement; its files go before its tombstones, so nothing reappears
-            remove_segment(root_path, name, progress)
+            remove_segment(files, name, progress)
             report.removed.append(name)
             emptied.add(name)
     if not dry_run:
@@ -256,9 +297,9 @@ def compact(path: str, min_age: float = DEFAULT_MIN_AGE, dry_run: bool = False, 
         if progress:
             progress("tombstones", "")
         for name in sorted(rewritten):
-            remove_segment(root_path, name, progress)
+            remove_segment(files, name, progress)
             report.removed.append(name)
             if progress:
                 progress("removed", name)
-    report.bytes_after = _dir_size(root_path / SEGMENTS)
+    report.bytes_after = files.size()
     return report
