@@ -89,8 +89,8 @@ def _finish(rec, url: Optional[str], save: Optional[Path], what: str, t0: float)
         rec.disconnect()
         out.print(f"wrote {save} ({save.stat().st_size / 1e6:.2f} MB) with {what} in {took:.2f} s", highlight=False)
     if url is not None:
-        out.print(f"{what} ready in {took:.2f} s; open {url}  (Ctrl-C to stop)", highlight=False, soft_wrap=True)
-        try:
+        try:  # entered before "ready" is printed: a Ctrl-C right after it still ends the serving cleanly
+            out.print(f"{what} ready in {took:.2f} s; open {url}  (Ctrl-C to stop)", highlight=False, soft_wrap=True)
             while True:
                 time.sleep(3600)
         except KeyboardInterrupt:
