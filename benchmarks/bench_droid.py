@@ -103,6 +103,9 @@ def main() -> None:
     print(f"{'':45s} {'steps/s/core':>13s} {'steps/s wall':>13s} {'cpu s':>8s}")
     for name, n, w, c in rows:
         print(f"{name:45s} {n / c:13.1f} {n / w:13.1f} {c:8.2f}")
+    per_ep = (c_conv - c_tr) / max(report.written, 1) * 1000
+    print(f"ratio conversion / converter alone (steps per core-second): {(report.steps / c_conv) / (n_tr / c_tr):.2f}x "
+          f"(the store writer: {per_ep:.0f} CPU ms per episode)")
     ratio = (report.steps / c_conv) / (steps / c_base)
     print(f"ratio conversion / baseline (steps per core-second): {ratio:.2f}x "
           f"({'faster' if ratio >= 1 else 'slower'} than only decoding + re-encoding the frames)")

@@ -90,7 +90,7 @@ def main() -> None:
     def zarr_bytes(i, c, t):
         ep = views[i]
         seg = ep._seg
-        off, n = seg.frame_index(c)[ep.record["start"] + t]
+        off, n, _ = seg.frame_index(c)[ep.record["start"] + t]
         return seg.array(f"cameras/{c}/frames")[off:off + n]
 
     methods = {

@@ -7,6 +7,8 @@ own (no locks), so the same mechanism runs on local processes (``workers=N``) or
 
 from __future__ import annotations
 
+import uuid
+
 from .errors import E2DataError
 from .pipeline import ConversionReport, run_shard_by_name
 
@@ -32,7 +34,8 @@ def run_distributed(source: str, options: dict, out: str, *, workers: int = 2, s
         client = Client(cluster)
         n = shards or workers
     try:
-        futures = [client.submit(run_shard_by_name, source, options, out, shard=(i, n), pure=False, **kwargs)
+        session = uuid.uuid4().hex[:16]  # one run: the store orders all shards' episodes by their input position
+        futures = [client.submit(run_shard_by_name, source, options, out, shard=(i, n), pure=False, session=session, **kwargs)
                    for i in range(n)]
         report = ConversionReport()
         for fut in as_completed(futures):

@@ -75,7 +75,7 @@ def select(items: list[Item], episodes: slice = slice(None), shard: tuple[int, i
 def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(None), shard: tuple[int, int] = (0, 1),
                    strict: bool = False, success_only: bool = False, encoding: str = "jpeg", quality: int = 95,
                    targets: TargetSpec = TargetSpec(), progress=None, on_error=None, on_warning=None,
-                   on_drop=None) -> ConversionReport:
+                   on_drop=None, session: str | None = None) -> ConversionReport:
     """Convert the selected items of ``converter`` into the store at ``out``; resumable and shard-safe.
 
     ``progress(advance, description, total=None)``, ``on_error(key, message)``, ``on_warning(key, message)`` and
@@ -89,6 +89,8 @@ def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(No
                   options={**converter.run_options(), "encoding": encoding, "quality": quality,
                            "horizon": targets.horizon, "stride": targets.stride, "success_only": success_only},
                   shard=shard)
+    if session:  # the shards of one distributed run share it: their episodes are ordered as one run's
+        run.session = session
     writer = StoreWriter(out, run, encoding=encoding, quality=quality, targets=targets)
     done = Store(out).committed_keys(run.key) if is_store(out) else set()
     chosen = select(converter.items(), episodes, shard)
@@ -118,7 +120,7 @@ def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(No
                 report.skipped_unsuccessful += 1
             else:
                 try:
-                    writer.write(result, item.key, item.ordinal)
+                    record = writer.write(result, item.key, item.ordinal)
                 except EpisodeError as exc:
                     if strict:
                         raise E2DataError(f"{exc} (stopped: --strict)") from None
@@ -126,12 +128,15 @@ def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(No
                     if on_error:
                         on_error(item.key, str(exc))
                 else:
-                    report.written += 1
-                    report.steps += len(result)
-                    for w in result.metadata.get("warnings", []) or []:
-                        report.warnings.append((item.key, str(w)))
-                        if on_warning:
-                            on_warning(item.key, str(w))
+                    if record is None:  # the same episode (identity) is already in the store
+                        report.already_done += 1
+                    else:
+                        report.written += 1
+                        report.steps += len(result)
+                        for w in result.metadata.get("warnings", []) or []:
+                            report.warnings.append((item.key, str(w)))
+                            if on_warning:
+                                on_warning(item.key, str(w))
             if progress:
                 progress(1, f"{converter.name}: {item.key}")
     finally:

@@ -7,11 +7,14 @@ failures that name the episode, the check and what was expected.
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
+from zarr.core.sync import sync
 
 from . import geometry
+from .errors import E2DataError
 from .store.arrays import specs as array_specs
 from .targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
 
@@ -22,13 +25,18 @@ DEFAULT_MIN_VISIBLE = 0.5
 
 @dataclass
 class Failure:
-    episode: int
+    """One failed check. ``episode`` is the store index (None for a record the index hides)."""
+
+    episode: int | None
     source_id: str
     check: str
     message: str
+    segment: str = ""
 
     def __str__(self) -> str:
-        return f"episode {self.episode} ({self.source_id}): {self.check}: {self.message}"
+        where = f" (segment {self.segment})" if self.segment else ""
+        who = f"episode {self.episode}" if self.episode is not None else "hidden record"
+        return f"{who} ({self.source_id}): {self.check}: {self.message}{where}"
 
 
 def _rigid_ok(T: np.ndarray) -> np.ndarray:
@@ -75,27 +83,112 @@ def _schema_failures(ep) -> list[str]:
     for kind, prefixes in (("segment", [""]), ("camera", [f"cameras/{c}/" for c in ep.cameras])):
         for prefix in prefixes:
             for name, spec in array_specs(kind).items():
-                a = seg.array(prefix + name)
-                if a is None:
+                try:
+                    a = seg.group[prefix + name]
+                except KeyError:
                     if not spec.optional:
                         out.append(f"missing array {prefix + name}")
                     continue
+                except Exception as exc:  # unreadable array metadata
+                    out.append(f"{prefix + name}: metadata cannot be read ({type(exc).__name__}: {exc})")
+                    continue
                 rows = ep.entry.stop if spec.shape[0] == "N" else 0
-                out += [f"{prefix + name}: {p}" for p in spec.problems(a, rows)]
+                out += [f"{prefix + name}: {p}" for p in spec.problems(a, rows, H=ep.entry.segment.horizon)]
     return out
 
 
-def validate_episode(ep, min_visible: float = DEFAULT_MIN_VISIBLE, decode_frames: str = "ends") -> list[Failure]:
-    """All failures of one episode. ``decode_frames``: 'ends' (first and last frame), 'all' or 'none'."""
+def _integrity_failures(ep, checksums: bool) -> list[tuple[str, str]]:
+    """(check, message) for missing chunks, a frame index that does not tile 'frames', and (``checksums``)
+    frames whose crc32 or an episode whose content digest disagrees with what the writer recorded."""
+    out = []
+    seg, a, b = ep._seg, ep.entry.start, ep.entry.stop
+    for path in chunk_paths(ep):
+        missing = missing_chunks(seg.group[path], a, b)
+        if missing:
+            out.append(("chunks", f"array {path}: {len(missing)} chunk(s) missing, first {missing[0]}"))
+    for name, cam in ep.cameras.items():
+        fi = seg.rows(f"cameras/{name}/frame_index", a, b, ep.index)
+        nbytes = seg.group[f"cameras/{name}/frames"].shape[0]
+        off, n = fi[:, 0], fi[:, 1]
+        bad = np.flatnonzero((n <= 0) | (off < 0) | (off + n > nbytes) | np.concatenate([off[1:] != off[:-1] + n[:-1], [False]]))
+        if len(bad):
+            out.append((f"{name}: frame_index", f"step {bad[0]}: offset {off[bad[0]]}, length {n[bad[0]]} does not follow "
+                                                f"the previous frame inside the {nbytes} bytes of 'frames'"))
+    if checksums and not out:
+        for name, cam in ep.cameras.items():
+            for t in range(len(cam)):
+                try:
+                    cam.encoded(t)
+                except E2DataError as exc:
+                    out.append((f"{name}: checksums", str(exc).split(": ", 2)[-1]))
+                    break
+        if not out and content_digest(ep) != ep.entry.digest:
+            out.append(("checksums", "the episode's content digest differs from the one recorded at commit"))
+    return out
+
+
+def chunk_paths(ep) -> list[str]:
+    """Every array of the episode that the schema names and the segment holds (frames excluded: frame crc32s
+    check them)."""
+    paths = []
+    for kind, prefixes in (("segment", [""]), ("camera", [f"cameras/{c}/" for c in ep.cameras])):
+        for prefix in prefixes:
+            for name in array_specs(kind):
+                if name != "frames" and ep._seg.array(prefix + name) is not None:
+                    paths.append(prefix + name)
+    return paths
+
+
+def missing_chunks(arr, a: int, b: int) -> list[str]:
+    """Keys of the chunks that rows [a, b) of ``arr`` need and the store does not hold."""
+    if b <= a:
+        return []
+    c = arr.chunks[0]
+    keys = [arr.metadata.encode_chunk_key((i,) + (0,) * (arr.ndim - 1)) for i in range(a // c, (b - 1) // c + 1)]
+    store, base = arr.store, arr.path
+    return [k for k in keys if not sync(store.exists(f"{base}/{k}"))]
+
+
+def content_digest(ep) -> int:
+    """The crc32 content digest the writer records (store.writer): timestamps, ee_pose, gripper, then per camera
+    K, pose and the frames' crc32s."""
+    digest = 0
+    for data in (ep.timestamps, ep.ee_pose, ep.gripper):
+        digest = zlib.crc32(np.ascontiguousarray(data).tobytes(), digest)
+    for name in ep.entry.cameras:
+        cam = ep._seg
+        for arr in ("K", "pose"):
+            digest = zlib.crc32(np.ascontiguousarray(cam.rows(f"cameras/{name}/{arr}", ep.entry.start, ep.entry.stop, ep.index)).tobytes(), digest)
+        crcs = cam.frame_index(name)[ep.entry.start:ep.entry.stop, 2].astype(np.int64)
+        digest = zlib.crc32(np.ascontiguousarray(crcs).tobytes(), digest)
+    return digest
+
+
+def validate_episode(ep, min_visible: float = DEFAULT_MIN_VISIBLE, decode_frames: str = "ends",
+                     checksums: bool = False) -> list[Failure]:
+    """All failures of one episode. ``decode_frames``: 'ends' (first and last frame), 'all' or 'none';
+    ``checksums``: verify every frame's crc32 and the episode's content digest."""
     fails = []
 
     def add(check, msg):
-        fails.append(Failure(ep.index, ep.source_id, check, msg))
+        fails.append(Failure(ep.index, ep.source_id, check, msg, ep.segment))
 
-    for msg in _schema_failures(ep):
-        add("schema", msg)
-    if fails:
-        return fails
+    try:
+        for msg in _schema_failures(ep):
+            add("schema", msg)
+        if fails:
+            return fails
+        for check, msg in _integrity_failures(ep, checksums or decode_frames == "all"):
+            add(check, msg)
+        if fails:
+            return fails
+        _value_checks(ep, add, min_visible, decode_frames)
+    except E2DataError as exc:  # a damaged chunk met while reading: the reader names segment, episode, array
+        add("read", str(exc).removeprefix(f"damaged store: segment {ep.segment}: "))
+    return fails
+
+
+def _value_checks(ep, add, min_visible: float, decode_frames: str) -> None:
     if not ep.language:
         add("language", "at least one non-empty instruction")
     for name, ok in step_flags(ep).items():
@@ -111,20 +204,33 @@ def validate_episode(ep, min_visible: float = DEFAULT_MIN_VISIBLE, decode_frames
         for t in steps:
             try:
                 img = cam.frame(t)
+            except E2DataError:
+                raise
             except Exception as exc:
                 add(f"{name}: frames", f"step {t} decodes ({exc})")
                 break
             if img.shape != (cam.height, cam.width, 3):
                 add(f"{name}: frames", f"step {t}: {cam.width}x{cam.height} RGB, got shape {img.shape}")
                 break
-    return fails
 
 
-def validate_store(store, episodes=None, min_visible: float = DEFAULT_MIN_VISIBLE, decode_frames: str = "ends", progress=None) -> list[Failure]:
-    fails = []
+def index_failures(store) -> list[Failure]:
+    """Store-level failures: committed records that the index hides as duplicates of an earlier one."""
+    out = []
+    for d in store.index.duplicates:
+        same = "identical content" if d.same_content else "DIFFERENT content (the source id is not unique, or the converter is not deterministic)"
+        out.append(Failure(None, d.hidden.source_id, "duplicate",
+                           f"{d.hidden.where} has the identity of episode {d.kept.index} ({same}); hidden; "
+                           "`e2data delete --duplicates` removes it", d.hidden.segment.name))
+    return out
+
+
+def validate_store(store, episodes=None, min_visible: float = DEFAULT_MIN_VISIBLE, decode_frames: str = "ends",
+                   progress=None, checksums: bool = False) -> list[Failure]:
+    fails = index_failures(store)
     idx = range(len(store)) if episodes is None else episodes
     for i in idx:
-        fails += validate_episode(store.episode(i), min_visible, decode_frames)
+        fails += validate_episode(store.episode(i), min_visible, decode_frames, checksums)
         if progress:
             progress(1)
     return fails

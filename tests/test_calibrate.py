@@ -175,6 +175,8 @@ def write_store(path, *episodes, remove=True, focal_scale=None):
     w = StoreWriter(str(path), RunInfo("synthetic", "calibration-scene"))
     for i, ep in enumerate(episodes):
         ep = copy.deepcopy(ep)
+        if len(episodes) > 1:  # one source id names one episode
+            ep.source_id = f"{ep.source_id}-{i}"
         for cam in ep.cameras.values():
             if remove:
                 cam.calibrated, cam.T_base_cam, cam.calibration = False, np.eye(4), {"K": "cam_fovy", "pose": "unknown"}
@@ -201,7 +203,7 @@ def test_scene_calibration_removed_then_recovered(scene, tmp_path):
     # episode 1 only translates: it is refused, episode 0 is written (exit 3: some cameras failed)
     res = cli("--store", path, "--episodes", "0:2", "--wrist", "wrist", "--fixed", "front,side", "--frames", 30, "--write", "--json")
     assert res.exit_code == 3, res.output
-    assert "episode 1 (scene): wrist: degenerate trajectory" in res.output
+    assert "episode 1 (scene-1): wrist: degenerate trajectory" in res.output
     results = json.loads(res.stdout)["results"]
     assert json.loads(res.stdout)["written"] == "v001" and [r["episode"] for r in results] == [0, 1]
     r = results[0]

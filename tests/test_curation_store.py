@@ -138,17 +138,16 @@ def test_compact_rewrites_only_dead_segments_and_keeps_the_live_episodes(tmp_pat
 
 KILLED_WRITER = """
     import os, signal, sys
-    import zarr
     from curation_fixtures import synthetic_store
-    original = zarr.Group.update_attributes
+    from e2data.store import writer
+    original = writer._Segment.commit
     calls = []
-    def commit_then_die(self, new_attributes):  # the harness: die at the 4th commit, after the rows were written
-        if "episodes" in new_attributes and new_attributes["episodes"]:
-            calls.append(1)
-            if len(calls) == 4:
-                os.kill(os.getpid(), signal.SIGKILL)
-        return original(self, new_attributes)
-    zarr.Group.update_attributes = commit_then_die
+    def commit_then_die(self, record):  # the harness: die at the 4th commit, after the rows were written
+        calls.append(1)
+        if len(calls) == 4:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return original(self, record)
+    writer._Segment.commit = commit_then_die
     synthetic_store(sys.argv[1], n=6, run_input="killed")
 """
 

@@ -324,15 +324,14 @@ def test_unselected_records_are_never_parsed_and_bad_records_are_reported(droid1
 # --------------------------------------------------------------------------- processes: kill + resume, shards
 KILLER = """
 import os, signal, sys
-import zarr
+from e2data.store import writer
 KILL_AT = int(os.environ["E2DATA_TEST_KILL_AT"])
-_orig = zarr.Group.update_attributes
-def _commit(self, new_attributes):
-    eps = new_attributes.get("episodes") if isinstance(new_attributes, dict) else None
-    if eps is not None and len(eps) == KILL_AT:  # rows of this episode written, commit not yet made
+_orig = writer._Segment.commit
+def _commit(self, record):
+    if len(self.records) + 1 == KILL_AT:  # rows of this episode written, commit not yet made
         os.kill(os.getpid(), signal.SIGKILL)
-    return _orig(self, new_attributes)
-zarr.Group.update_attributes = _commit
+    return _orig(self, record)
+writer._Segment.commit = _commit
 from e2data.cli import app
 app(sys.argv[1:], prog_name="e2data")
 """

@@ -108,10 +108,14 @@ def test_plain_zarr_layout_matches_schema(tmp_path):
     for key, spec in schema["camera"]["arrays"].items():
         if key in cam:
             assert str(cam[key].dtype) == spec["dtype"]
-    # read one frame with nothing but zarr + the description: frame_index -> byte range of 'frames'
-    off, n = cam["frame_index"][recs[1]["start"] + 2]
+    # read one frame with nothing but zarr + the description: frame_index -> byte range of 'frames' + crc32
+    import zlib
+
     import cv2
-    img = cv2.imdecode(cam["frames"][off:off + n], cv2.IMREAD_COLOR)
+    off, n, crc = cam["frame_index"][recs[1]["start"] + 2]
+    data = cam["frames"][off:off + n]
+    assert zlib.crc32(data.tobytes()) == crc
+    img = cv2.imdecode(data, cv2.IMREAD_COLOR)
     assert img.shape == (24, 32, 3)
     assert set(recs[0]) >= set(schema["episode_record"]["required"])
 
@@ -170,7 +174,7 @@ def test_fast_frame_path_equals_zarr(tmp_path):
     s = e2data.open_store(tmp_path / "s.zarr")
     seg = s.segments[0]
     for t in (0, 7, 29):
-        off, n = seg.frame_index("front")[t]
+        off, n, _ = seg.frame_index("front")[t]
         assert seg.frame_bytes("front", t) == seg.array("cameras/front/frames")[off:off + n].tobytes()
     assert seg._bytes["front"].dir is not None  # the pread path was used
 
@@ -239,22 +243,6 @@ def test_index_holds_typed_records(tmp_path):
     assert s.episode(1).entry is e
 
 
-@pytest.mark.parametrize("damage, message", [
-    (lambda recs: recs[0].pop("stop"), "episode record 0: missing stop"),
-    (lambda recs: recs[1].update(start=9, stop=3), "episode record 1: start/stop must be integers"),
-    (lambda recs: recs[0]["cameras"].update(side={}), "episode record 0: camera 'side' is not declared"),
-    (lambda recs: recs.__setitem__(1, "x"), "episode record 1 is not an object"),
-])
-def test_damaged_records_are_one_line(tmp_path, damage, message):
-    write(tmp_path / "s.zarr", [synthetic_episode(T=4, seed=i) for i in range(2)])
-    (seg_dir,) = [p for p in (tmp_path / "s.zarr" / "segments").iterdir() if p.is_dir()]
-    meta = json.loads((seg_dir / "zarr.json").read_text())
-    damage(meta["attributes"]["episodes"])
-    (seg_dir / "zarr.json").write_text(json.dumps(meta))
-    with pytest.raises(E2DataError, match=f"segment {seg_dir.name}: {message}"):
-        e2data.open_store(tmp_path / "s.zarr")
-
-
 def test_arrays_are_created_from_the_schema(tmp_path):
     from e2data.store.arrays import specs
 
@@ -269,3 +257,187 @@ def test_arrays_are_created_from_the_schema(tmp_path):
                 assert a.chunks == spec.chunk_shape(H=5, J=7, Hpx=24, Wpx=32)
     assert seg["targets_mask"].shape[1:] == (5,) and seg["joints"].shape[1:] == (7,)
     assert "depth" not in seg["cameras/front"]  # optional and not recorded
+
+
+CONCURRENT_SCRIPT = """
+import sys, time
+from pathlib import Path
+sys.path.insert(0, sys.argv[3])
+from synthetic import synthetic_episode
+from e2data.store import RunInfo, StoreWriter
+w = StoreWriter(sys.argv[1], RunInfo(source="synthetic", input="test"))
+Path(sys.argv[2] + ".ready").touch()
+while not Path(sys.argv[2] + ".go").exists():
+    time.sleep(0.01)
+for i in range(4):
+    w.write(synthetic_episode(T=5, seed=i), key=f"ep{i}", ordinal=i)
+"""
+
+
+def test_concurrent_identical_runs_resolve_to_one_copy(tmp_path):
+    """The same conversion run twice at once: both writers commit every episode (no locks), the index shows
+    one copy of each (the first committed), validate reports the rest and `e2data delete --duplicates` removes them."""
+    from typer.testing import CliRunner
+
+    from e2data.cli import app
+    from e2data.validate import validate_store
+
+    out = tmp_path / "s.zarr"
+    write(out, [])  # the store exists before both start
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    procs = [subprocess.Popen([sys.executable, "-c", CONCURRENT_SCRIPT, str(out), str(tmp_path / f"w{i}"), str(ROOT / "tests")], env=env)
+             for i in range(2)]
+    deadline = time.time() + 120
+    while not all((tmp_path / f"w{i}.ready").exists() for i in range(2)) and time.time() < deadline:
+        time.sleep(0.05)
+    (tmp_path / "w0.go").touch(), (tmp_path / "w1.go").touch()
+    assert [p.wait(timeout=180) for p in procs] == [0, 0]
+    s = e2data.open_store(out)
+    assert len(s.index.segments) == 2
+    assert sorted(e.source_id for e in s) == [f"ep{i}" for i in range(4)]
+    assert len(s.index.duplicates) == 4 and all(d.same_content for d in s.index.duplicates)
+    kept = {d.kept.session for d in s.index.duplicates}  # one session's copies win: the one that committed first
+    assert len(kept) == 1 and min(d.kept.committed for d in s.index.duplicates) < min(d.hidden.committed for d in s.index.duplicates)
+    ids = [e.id for e in s]
+    fails = validate_store(s)
+    assert [f.check for f in fails] == ["duplicate"] * 4 and all("identical content" in f.message for f in fails)
+    runner = CliRunner()
+    res = runner.invoke(app, ["validate", "--store", str(out)])
+    assert res.exit_code == 1 and "4 duplicate record(s)" in res.output
+    res = runner.invoke(app, ["delete", "--store", str(out), "--duplicates"])
+    assert res.exit_code == 0, res.output
+    assert "delete 4 episodes (4 remain)" in res.output
+    s = e2data.open_store(out)
+    assert [e.id for e in s] == ids and s.index.duplicates == [] and len(s.index.deleted) == 4
+    assert runner.invoke(app, ["validate", "--store", str(out)]).exit_code == 0
+    res = runner.invoke(app, ["compact", "--store", str(out), "--min-age", "0"])  # the copies' rows go
+    assert res.exit_code == 0, res.output
+    s = e2data.open_store(out)
+    assert [e.id for e in s] == ids and s.index.deleted == () and validate_store(s, decode_frames="all") == []
+    assert s.index.steps == sum(info.rows for info in s.index.segments.values())  # no dead rows left
+
+
+def test_episode_identity_ignores_the_run_key(tmp_path):
+    """A rerun whose run key differs (another input path, a selection option) but converts the same episodes
+    with the same content options adds nothing; a content option (horizon) makes new episodes."""
+    out = tmp_path / "s.zarr"
+    eps = lambda: [synthetic_episode(T=4, seed=i) for i in range(3)]  # noqa: E731
+    w = StoreWriter(str(out), RunInfo(source="synthetic", input="/mnt/a", options={"horizon": 32}))
+    assert all(w.write(ep, key=ep.source_id, ordinal=i) for i, ep in enumerate(eps()))
+    w = StoreWriter(str(out), RunInfo(source="synthetic", input="/mnt/elsewhere", options={"horizon": 32, "success_only": True}))
+    assert w.run.key != StoreWriter(str(out), RunInfo(source="synthetic", input="/mnt/a", options={"horizon": 32})).run.key
+    assert [w.write(ep, key=ep.source_id, ordinal=i) for i, ep in enumerate(eps())] == [None] * 3
+    assert len(e2data.open_store(out)) == 3
+    w = StoreWriter(str(out), RunInfo(source="synthetic", input="/mnt/a", options={"horizon": 8}), targets=TargetSpec(horizon=8))
+    assert all(w.write(ep, key=ep.source_id, ordinal=i) for i, ep in enumerate(eps()))
+    assert len(e2data.open_store(out)) == 6
+
+
+def test_indices_are_commit_order_and_ids_are_stable(tmp_path):
+    """Another run committing later (whatever its run key) appends: earlier episodes keep their index; within
+    one session (the shards of one run) episodes keep the input's order; the stable id is accepted wherever an
+    index is."""
+    out = tmp_path / "s.zarr"
+    a = StoreWriter(str(out), RunInfo(source="synthetic", input="aaa"))
+    for i in range(2):
+        a.write(synthetic_episode(T=4, seed=i, source_id=f"a{i}"), key=f"a{i}", ordinal=i)
+    before = [(e.index, e.source_id, e.id) for e in e2data.open_store(out).index]
+    b = StoreWriter(str(out), RunInfo(source="synthetic", input="zzz"))
+    assert b.run.key < a.run.key  # the old order (run key, ordinal) would have put b first
+    for i in range(2):
+        b.write(synthetic_episode(T=4, seed=i, source_id=f"b{i}"), key=f"b{i}", ordinal=i)
+    # run a resumed later (a new session, as every invocation is): appended, nothing moves
+    a = StoreWriter(str(out), RunInfo(source="synthetic", input="aaa"))
+    a.write(synthetic_episode(T=4, seed=5, source_id="a2"), key="a2", ordinal=2)
+    s = e2data.open_store(out)
+    assert [(e.index, e.source_id, e.id) for e in s.index][:2] == before
+    assert [e.source_id for e in s] == ["a0", "a1", "b0", "b1", "a2"]
+    # one session (the shards of one run share it) is ordered by input position, whatever the commit order
+    run = RunInfo(source="synthetic", input="ccc")
+    shards = [StoreWriter(str(out), RunInfo(source="synthetic", input="ccc", shard=(i, 2), session=run.session)) for i in range(2)]
+    for i in (3, 1, 2, 0):
+        shards[i % 2].write(synthetic_episode(T=4, seed=10 + i, source_id=f"c{i}"), key=f"c{i}", ordinal=i)
+    s = e2data.open_store(out)
+    assert [e.source_id for e in s] == ["a0", "a1", "b0", "b1", "a2", "c0", "c1", "c2", "c3"]
+    for e in s:
+        assert s.episode(e.id).source_id == e.source_id == s.episode(str(e.index)).source_id
+    with pytest.raises(E2DataError, match="no episode with id 'ffffffffffff'"):
+        s.episode("ffffffffffff")
+
+
+FULL_DISK_SCRIPT = """
+import resource, signal, sys
+sys.path.insert(0, sys.argv[2])
+from synthetic import synthetic_episode
+from e2data.errors import E2DataError
+from e2data.store import RunInfo, StoreWriter
+w = StoreWriter(sys.argv[1], RunInfo(source="synthetic", input="test"))
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG instead of killing us
+resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))  # no file may grow past 300 kB: the 1 MiB frame chunk fails
+try:
+    w.write(synthetic_episode(T=4, seed=9, source_id="big"), key="big", ordinal=9)
+except E2DataError as exc:
+    print(exc)
+    sys.exit(3)
+"""
+
+
+def test_full_disk_is_one_line_and_the_store_stays_valid(tmp_path):
+    """A real failing write (the OS refuses a file past RLIMIT_FSIZE, as it refuses one on a full disk) in the
+    middle of an episode: one line, and the store still holds exactly its committed episodes."""
+    from e2data.validate import validate_store
+
+    out = tmp_path / "s.zarr"
+    write(out, [synthetic_episode(T=4, seed=i) for i in range(2)])
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    res = subprocess.run([sys.executable, "-c", FULL_DISK_SCRIPT, str(out), str(ROOT / "tests")], env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 3, res.stderr
+    line = res.stdout.strip()
+    assert "\n" not in line and "Traceback" not in res.stderr
+    assert line.startswith(f"store {out}: cannot write episode big:") and "committed episodes are intact" in line
+    s = e2data.open_store(out)
+    assert [e.source_id for e in s] == ["ep0", "ep1"] and validate_store(s, decode_frames="all") == []
+
+
+def test_read_only_store_mid_run_is_one_line(tmp_path, monkeypatch):
+    """The file system turns read-only between two episodes (EROFS on zarr's atomic rename): one line; the
+    first episode stays committed and readable."""
+    import errno
+    from pathlib import Path as P
+
+    out = tmp_path / "s.zarr"
+    w = write(out, [synthetic_episode(T=4, seed=0)])
+
+    def refuse(self, target):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(P, "replace", refuse)
+    with pytest.raises(E2DataError, match=r"cannot write episode ep1: Read-only file system \(errno 30\)"):
+        w.write(synthetic_episode(T=4, seed=1), key="ep1", ordinal=1)
+    monkeypatch.undo()
+    assert [e.source_id for e in e2data.open_store(out)] == ["ep0"]
+
+
+def test_foreign_zarr_group_is_not_written_into(tmp_path):
+    foreign = tmp_path / "foreign.zarr"
+    g = zarr.open_group(str(foreign), mode="w")
+    g.create_array("data", shape=(4,), dtype="f4")
+    with pytest.raises(E2DataError, match="not an e2data store"):
+        write(foreign, [synthetic_episode(T=3)])
+    assert sorted(p.name for p in foreign.iterdir()) == ["data", "zarr.json"]
+
+
+def test_custom_spec_identity_is_its_content_not_its_text(tmp_path):
+    """A comment added to a custom spec changes no episode (same run options, so same identities and run key);
+    a changed value does."""
+    from e2data.converters import make_converter
+
+    text = (ROOT / "e2data" / "specs" / "ur5_robotiq.yaml").read_text()
+    variants = {"plain": text, "comment": "# recorded in lab 2\n" + text,
+                "changed": text.replace("robot: ", "robot: other-", 1)}
+    opts = {}
+    for name, t in variants.items():
+        (tmp_path / f"{name}.yaml").write_text(t)
+        opts[name] = make_converter("custom", input=str(tmp_path), spec=str(tmp_path / f"{name}.yaml")).run_options()
+    assert opts["plain"] == opts["comment"] != opts["changed"]

@@ -19,6 +19,7 @@ def register(app: typer.Typer) -> None:
 
 @user_errors
 def delete(store: StoreOpt = None, where: WhereOpt = None, episodes: EpisodeListOpt = None, split: SplitOpt = None,
+           duplicates: Annotated[bool, typer.Option("--duplicates", help="Delete the hidden duplicate copies that `e2data validate` reports (same identity as an earlier episode).")] = False,
            undo: Annotated[bool, typer.Option("--undo", help="Restore deleted episodes instead (all of them, or those matching --where).")] = False,
            dry_run: Annotated[bool, typer.Option("--dry-run", help="Only say what would be deleted.")] = False,
            as_json: JsonOpt = False):
@@ -51,14 +52,17 @@ def delete(store: StoreOpt = None, where: WhereOpt = None, episodes: EpisodeList
         n = 0 if dry_run else tombstones.remove(s.path, ids, by=f"--where {where}" if where else "all")
         summary = {"store": s.path, "restored": len(ids) if dry_run else n, "dry_run": dry_run}
     else:
-        if not (where or episodes or split):
-            raise E2DataError("say what to delete: --where, --episodes or --split (--where true deletes everything)")
-        chosen = select_episodes(s, where=where, episodes=episodes, split=split)
+        if not (where or episodes or split or duplicates):
+            raise E2DataError("say what to delete: --where, --episodes, --split or --duplicates (--where true deletes everything)")
+        chosen = select_episodes(s, where=where, episodes=episodes, split=split) if (where or episodes or split) else []
         ids = [tombstones.tombstone_id(s.index[i].segment.name, s.index[i].key) for i in chosen]
-        by = " ".join(x for x in (where and f"--where {where}", episodes and f"--episodes {episodes}", split and f"--split {split}") if x)
+        if duplicates:  # hidden copies have no index: named by segment and key (store/index.py)
+            ids += [tombstones.tombstone_id(d.hidden.segment.name, d.hidden.key) for d in s.index.duplicates]
+        by = " ".join(x for x in (where and f"--where {where}", episodes and f"--episodes {episodes}", split and f"--split {split}",
+                                  duplicates and "--duplicates") if x)
         n = 0 if dry_run or not ids else tombstones.add(s.path, ids, by=by)
         summary = {"store": s.path, "deleted": len(ids) if dry_run else n, "episodes": chosen, "dry_run": dry_run,
-                   "remaining": len(s) - (0 if dry_run else n)}
+                   "remaining": len(s) - (0 if dry_run else len(chosen))}
     if as_json:
         print(json.dumps(summary, indent=2))
         return

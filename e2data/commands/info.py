@@ -24,8 +24,10 @@ def _human(n: int | None) -> str:
 
 @user_errors
 def info(store: StoreOpt = None,
-         as_json: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False):
-    """Summarise a store: episodes, steps, sources, tasks, robots, cameras and resolutions, success, size on disk."""
+         as_json: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False,
+         disk_usage: Annotated[bool, typer.Option("--disk-usage", help="Also add up the size of every file (slow on large or remote stores).")] = False):
+    """Summarise a store: episodes, steps, sources, tasks, robots, cameras and resolutions, success, data size
+    (from the index; --disk-usage walks the files)."""
     import json
     from collections import Counter
 
@@ -53,8 +55,11 @@ def info(store: StoreOpt = None,
         "calibration": {f"{c}: {v}": n for (c, v), n in calib.items()},
         "calibration_in_force": overlay.name if overlay else "source",  # e2data calibrate
         "uncalibrated": {c: n for (c, v), n in calib.items() if v == "uncalibrated"},  # episodes per camera
-        "segments": len(s.index.segments), "size_bytes": s.size_bytes(),
+        "segments": len(s.index.segments), "duplicates_hidden": len(s.index.duplicates),
+        "data_bytes": s.index.bytes,
     }
+    if disk_usage:
+        summary["disk_bytes"] = s.size_bytes()
     if as_json:
         print(json.dumps(summary, indent=2))
         return
@@ -69,5 +74,9 @@ def info(store: StoreOpt = None,
                   + ": targets masked; see e2data calibrate")
     t.add_row("cameras", "; ".join(f"{c}: " + ", ".join(f"{k} ({n})" for k, n in v.items()) for c, v in summary["cameras"].items()) or "-")
     t.add_row("segments", str(summary["segments"]))
-    t.add_row("size on disk", _human(summary["size_bytes"]))
+    if summary["duplicates_hidden"]:
+        t.add_row("duplicates hidden", f"{summary['duplicates_hidden']} (see e2data validate)")
+    t.add_row("data size", _human(summary["data_bytes"]) + " (frames + arrays, from the index)")
+    if disk_usage:
+        t.add_row("size on disk", _human(summary["disk_bytes"]))
     out.print(t)

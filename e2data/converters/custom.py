@@ -17,6 +17,7 @@ the data file, image files or a video. Conversions done here, once:
 
 from __future__ import annotations
 
+import dataclasses
 import glob as globlib
 import hashlib
 import json
@@ -154,7 +155,9 @@ class CustomConverter(Converter):
             raise E2DataError(f"--input {input}: expected a folder of episodes (not found or not a folder)")
         spec_path = resolve_spec(spec)
         self.spec: Spec = load_spec(spec_path)
-        digest = hashlib.sha1(spec_path.read_bytes()).hexdigest()[:12]
+        # the parsed spec's content, not its text: a comment or a move of the file changes no episode
+        content = {k: v for k, v in dataclasses.asdict(self.spec).items() if k != "path"}
+        digest = hashlib.sha1(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()[:12]
         super().__init__(input=str(root.resolve()), spec=str(spec_path.resolve()), spec_sha1=digest, instruction=instruction or None)
         self._calib: dict[str, Calibration] = {}
         self._roots = (Path(self.options["input"]), Path(self.options["spec"]).parent)

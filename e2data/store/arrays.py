@@ -2,8 +2,12 @@
 
 ``e2data/schemas/<version>.json`` names every array of a segment (``segment``) and of a segment's camera
 (``camera``) with its dtype, symbolic shape (``N`` rows first, then fixed or named dims such as ``H``, ``J``,
-``Hpx``, ``Wpx``), chunks and codecs. The writer, the calibration overlay and ``validate`` all go through
-:class:`ArraySpec`; nothing else hard-codes a dtype or a shape.
+``Hpx``, ``Wpx``), chunks, codecs and fill value. The writer, the calibration overlay, the reader and
+``validate`` all go through :class:`ArraySpec`; nothing else hard-codes a dtype or a shape.
+
+Fill values are chosen so that a chunk that is missing reads back as something no writer stores (NaN for
+floats, -1 in ``frame_index``); ``crc32c`` in a codec chain makes zarr verify a checksum of every chunk it
+reads, so flipped or truncated chunks raise instead of returning wrong numbers.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from functools import lru_cache
 
 import numpy as np
 import zarr
-from zarr.codecs import ZstdCodec
+from zarr.codecs import Crc32cCodec, ZstdCodec
 
 from ..schemas import CURRENT, load
 
@@ -29,8 +33,9 @@ class ArraySpec:
     dtype: str
     shape: tuple
     chunks: tuple
-    codecs: str | None
+    codecs: tuple[str, ...]
     optional: bool
+    fill_value: float | int
 
     def _dims(self, spec: tuple, dims: dict[str, int]) -> tuple[int, ...]:
         try:
@@ -51,25 +56,35 @@ class ArraySpec:
         shape = (0,) + tail if data is None else data.shape
         if tuple(shape[1:]) != tail:
             raise ValueError(f"{self.kind} array {self.name!r}: shape {shape}, the schema says (N,) + {tail}")
-        compressors = [ZstdCodec(level=3)] if self.codecs == "zstd" else None
+        codecs = {"zstd": ZstdCodec(level=3), "crc32c": Crc32cCodec()}
         a = group.create_array(path or self.name, shape=shape, chunks=self.chunk_shape(**dims), dtype=self.dtype,
-                               compressors=compressors, fill_value=0)
+                               compressors=[codecs[c] for c in self.codecs] or None, fill_value=self.fill_value)
         if data is not None and len(data):
             a[:] = data
         return a
 
-    def problems(self, a: zarr.Array, rows: int) -> list[str]:
-        """What is wrong with the stored array ``a`` that must hold at least ``rows`` rows ([] when fine)."""
+    def problems(self, a: zarr.Array, rows: int, **dims: int) -> list[str]:
+        """What is wrong with the stored array ``a`` that must hold at least ``rows`` rows ([] when fine).
+        Symbolic dims given in ``dims`` (e.g. the segment's horizon ``H``) are checked too."""
         if str(a.dtype) != self.dtype:
             return [f"dtype {a.dtype}, expected {self.dtype}"]
         if len(a.shape) != len(self.shape):
             return [f"{len(a.shape)} dims {a.shape}, expected {list(self.shape)}"]
         for got, want in zip(a.shape[1:], self.shape[1:]):
+            want = dims.get(want, want) if isinstance(want, str) else want
             if isinstance(want, int) and got != want:
-                return [f"shape {a.shape}, expected {list(self.shape)}"]
+                named = {d: dims[d] for d in self.shape[1:] if isinstance(d, str) and d in dims}
+                return [f"shape {a.shape}, expected {list(self.shape)}" + (f" with {named}" if named else "")]
         if a.shape[0] < rows:
             return [f"{a.shape[0]} rows, the index needs {rows}"]
         return []
+
+    def is_fill(self, rows: np.ndarray) -> np.ndarray:
+        """Per row: True where every value equals the fill value (a missing chunk, never written data)."""
+        flat = rows.reshape(len(rows), -1)
+        if isinstance(self.fill_value, float) and np.isnan(self.fill_value):
+            return np.isnan(flat).any(axis=1)
+        return (flat == self.fill_value).all(axis=1) if self.fill_value != 0 else np.zeros(len(rows), bool)
 
 
 @lru_cache(maxsize=None)
@@ -77,8 +92,8 @@ def specs(kind: str, schema: str = CURRENT) -> dict[str, ArraySpec]:
     """name -> ArraySpec for ``kind`` 'segment' or 'camera'."""
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}")
-    return {name: ArraySpec(kind, name, s["dtype"], tuple(s["shape"]), tuple(s["chunks"]), s.get("codecs"),
-                            bool(s.get("optional", False)))
+    return {name: ArraySpec(kind, name, s["dtype"], tuple(s["shape"]), tuple(s["chunks"]), tuple(s.get("codecs", [])),
+                            bool(s.get("optional", False)), float(s["fill_value"]) if s["fill_value"] == "NaN" else s["fill_value"])
             for name, s in load(schema)[kind]["arrays"].items()}
 
 

@@ -1,6 +1,6 @@
 """Calibration versions: an overlay over the converted data that never rewrites it.
 
-Layout (schema v1, top-level key ``calibrations``)::
+Layout (schema v2, top-level key ``calibrations``)::
 
     calibrations/<version>/                          attrs "calibration": provenance + index (below)
     calibrations/<version>/<segment>/<camera>/pose     (N,4,4) T_base_cam, full segment length

@@ -146,7 +146,7 @@ def _committed_bytes(group: zarr.Group, records: list[dict], camera: str) -> int
     rows = max(r["stop"] for r in records)
     if rows == 0:
         return 0
-    off, n = group[f"cameras/{camera}/frame_index"][rows - 1]
+    off, n = group[f"cameras/{camera}/frame_index"][rows - 1][:2]  # [offset, length, crc32]
     return int(off + n)
 
 
@@ -162,8 +162,11 @@ def has_tail(group: zarr.Group, records: list[dict]) -> bool:
         if a.nchunks_initialized > expected:
             return True
         upper = min(a.shape[0], -(-extent // a.chunks[0]) * a.chunks[0])
-        if upper > extent and np.any(a[extent:upper] != a.fill_value):
-            return True
+        if upper > extent:
+            tail = a[extent:upper]
+            written = ~np.isnan(tail) if np.issubdtype(tail.dtype, np.floating) and np.isnan(a.fill_value) else tail != a.fill_value
+            if np.any(written):
+                return True
     return False
 
 

@@ -1,26 +1,49 @@
 """The store index: every committed episode and camera of an opened store as typed records.
 
-Built once per open from the segments' attributes (schema: ``segment.attributes`` and ``episode_record``).
-:class:`StoreIndex` is THE place that decides which committed episodes are visible and in which order;
-everything that lists episodes (``Store``, ``info``, ``validate``, the training dataset, ``view``) goes
-through it. Raw record dicts stay available as ``EpisodeEntry.record`` for source-specific extras only.
+Built once per open from the segments' metadata (schema: ``segment.attributes`` and ``episode_record``),
+read as raw ``zarr.json`` documents in one batch (no zarr group objects). :class:`StoreIndex` is THE place
+that decides which committed episodes are visible and in which order; everything that lists episodes
+(``Store``, ``info``, ``validate``, the training dataset, ``view``) goes through it. Raw record dicts stay
+available as ``EpisodeEntry.record`` for source-specific extras only.
 
-Visibility is decided in :meth:`StoreIndex._visible`, the hook for layers that hide episodes (tombstones,
-named splits, referenced stores). Damaged metadata (a record with missing keys or wrong types, rows out of
-order, cameras the segment does not declare) raises one :class:`~e2data.errors.E2DataError` line naming the
-segment and the record.
+Order and visibility (schema v2):
+
+* **Commit order of sessions, input order within one.** A *session* is one invocation of a conversion
+  (all its shards and Dask workers share it; a resumed run is a new one). Sessions are ordered by their
+  first commit, and a session's episodes by their position in the input listing (``ordinal``), so a run
+  converted by N workers has the order of one process, and an episode's index does not change when later
+  sessions commit: a store that grows by runs one after another only appends. While sessions write at the
+  same time, the episodes of the later-started ones move as the earlier ones commit more; once nothing
+  writes, every index is final. ``EpisodeEntry.id`` (the first 12 hex digits of the identity) never
+  changes and is accepted wherever an index is.
+* **One copy per identity.** A record's ``identity`` hashes its source, source id and the options that
+  change its content. Of several records with one identity only the first in the global order is visible; the
+  others are :attr:`StoreIndex.duplicates` (``validate`` reports them, ``e2data delete
+  --duplicates`` removes them).
+* :meth:`StoreIndex._visible` is the hook for layers that hide more (tombstones, named splits, stores
+  referenced by a merge).
+
+Damaged metadata (unreadable or non-group ``zarr.json``, records with missing keys or wrong types, rows
+that overlap, cameras the segment does not declare) raises one :class:`~e2data.errors.E2DataError` line
+naming the segment and the record.
 """
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
+import json
 from dataclasses import dataclass, field
 
 import zarr
+from zarr.core.buffer import default_buffer_prototype
+from zarr.core.sync import collect_aiterator, sync
 
 from ..errors import E2DataError
 from ..schemas import CURRENT, load
 from .layout import SEGMENTS
+
+ID_LENGTH = 12  # hex digits of the identity that make an episode's stable id
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,7 +60,7 @@ class SegmentCamera:
 
 @dataclass(slots=True)
 class SegmentInfo:
-    """One segment's metadata: its run, target spec, cameras and committed rows."""
+    """One segment's metadata: its run, target spec, cameras and committed rows. Read-only by convention."""
 
     name: str
     run: dict
@@ -80,6 +103,11 @@ class EpisodeEntry:
     task: str
     robot: str
     success: bool | None
+    identity: str
+    committed: float
+    session: str
+    digest: int
+    bytes: int
     metadata: dict = field(repr=False)
     record: dict = field(repr=False)
 
@@ -87,14 +115,34 @@ class EpisodeEntry:
     def steps(self) -> int:
         return self.stop - self.start
 
+    @property
+    def id(self) -> str:
+        """The stable id: never changes, whatever else is committed or deleted."""
+        return self.identity[:ID_LENGTH]
+
+    @property
+    def where(self) -> str:
+        """'segment S, record P' for messages."""
+        return f"segment {self.segment.name}, record {self.position}"
+
+
+@dataclass(frozen=True, slots=True)
+class Duplicate:
+    """A committed record hidden because an earlier record has its identity."""
+
+    hidden: EpisodeEntry
+    kept: EpisodeEntry
+
+    @property
+    def same_content(self) -> bool:
+        return self.hidden.digest == self.kept.digest
+
 
 def _fail(segment: str, what: str) -> E2DataError:
     return E2DataError(f"damaged store: segment {segment}: {what}")
 
 
 def _segment_info(name: str, attrs: dict) -> SegmentInfo:
-    if not isinstance(attrs, dict):
-        raise _fail(name, "attributes are not a JSON object")
     cams = attrs.get("cameras", {})
     if not isinstance(cams, dict):
         raise _fail(name, f"attribute 'cameras' must be an object, got {type(cams).__name__}")
@@ -113,6 +161,7 @@ def _segment_info(name: str, attrs: dict) -> SegmentInfo:
 
 
 _REQUIRED = tuple(load(CURRENT)["episode_record"]["required"])
+_INTS = ("start", "stop", "ordinal", "digest", "bytes")
 
 
 def _entry(seg: SegmentInfo, position: int, r) -> EpisodeEntry:
@@ -122,9 +171,13 @@ def _entry(seg: SegmentInfo, position: int, r) -> EpisodeEntry:
     missing = [k for k in _REQUIRED if k not in r]
     if missing:
         raise _fail(seg.name, f"{where}: missing {', '.join(missing)}")
+    bad = [k for k in _INTS if type(r[k]) is not int]
+    if bad or not isinstance(r["committed"], (int, float)) or not isinstance(r["identity"], str):
+        raise _fail(seg.name, f"{where}: {', '.join(bad) or 'committed/identity'}: wrong type "
+                              f"(integers, a number and a string expected)")
     start, stop = r["start"], r["stop"]
-    if not (type(start) is int and type(stop) is int and 0 <= start <= stop):
-        raise _fail(seg.name, f"{where}: start/stop must be integers with 0 <= start <= stop, got {start!r}, {stop!r}")
+    if not 0 <= start <= stop:
+        raise _fail(seg.name, f"{where}: rows start={start}, stop={stop}: expected 0 <= start <= stop")
     cams = r["cameras"]
     if not isinstance(cams, dict):
         raise _fail(seg.name, f"{where}: 'cameras' must be an object")
@@ -139,27 +192,84 @@ def _entry(seg: SegmentInfo, position: int, r) -> EpisodeEntry:
     lang = r["language"]
     if not isinstance(lang, list) or not all(isinstance(s, str) for s in lang):
         raise _fail(seg.name, f"{where}: 'language' must be a list of strings")
-    return EpisodeEntry(-1, seg, position, str(r["run"]), int(r["ordinal"]), str(r["key"]), str(r["source"]),
+    return EpisodeEntry(-1, seg, position, str(r["run"]), r["ordinal"], str(r["key"]), str(r["source"]),
                         str(r["source_id"]), start, stop, cameras, tuple(lang), str(r["task"]), str(r["robot"]),
-                        None if r["success"] is None else bool(r["success"]), r.get("metadata") or {}, r)
+                        None if r["success"] is None else bool(r["success"]), r["identity"], float(r["committed"]),
+                        str(r.get("session") or seg.name),
+                        r["digest"], r["bytes"], r.get("metadata") or {}, r)
 
 
-def _read_segment(name: str, group: zarr.Group) -> tuple[SegmentInfo, list[EpisodeEntry]]:
-    attrs = group.attrs.asdict()
+def parse_segment(name: str, meta) -> tuple[SegmentInfo, list[EpisodeEntry]]:
+    """A segment's info and entries from its parsed ``zarr.json``; raises one line on damage."""
+    if not isinstance(meta, dict) or meta.get("node_type") != "group":
+        raise _fail(name, "zarr.json is not a zarr group's metadata")
+    attrs = meta.get("attributes", {})
+    if not isinstance(attrs, dict):
+        raise _fail(name, "attributes are not a JSON object")
     seg = _segment_info(name, attrs)
     records = attrs.get("episodes", [])
     if not isinstance(records, list):
         raise _fail(name, f"attribute 'episodes' must be a list, got {type(records).__name__}")
     entries = [_entry(seg, i, r) for i, r in enumerate(records)]
+    prev = None
+    for e in sorted(entries, key=lambda e: e.start):
+        if prev is not None and e.start < prev.stop and e.stop > e.start:
+            raise _fail(name, f"episode record {e.position} rows {e.start}..{e.stop} overlap record {prev.position} "
+                              f"rows {prev.start}..{prev.stop}")
+        if e.stop > e.start:
+            prev = e
     seg.rows = max((e.stop for e in entries), default=0)
     return seg, entries
+
+
+# ---------------------------------------------------------------------- raw metadata
+def _read_json(store, key: str, what: str):
+    raw = sync(store.get(key, prototype=default_buffer_prototype()))
+    if raw is None:
+        return None
+    try:
+        return json.loads(raw.to_bytes())
+    except ValueError as exc:
+        raise E2DataError(f"damaged store: {what}: {key} is not valid JSON ({exc})") from None
+
+
+def _segment_metadata(root: zarr.Group) -> dict[str, object]:
+    """Segment name -> parsed zarr.json (None where the directory has none), all fetched in one batch."""
+    store, base = root.store, root.path
+    prefix = f"{base}/{SEGMENTS}" if base else SEGMENTS
+    meta = _read_json(store, f"{prefix}/zarr.json", "the 'segments' group")
+    if meta is None:
+        raise E2DataError("damaged store: the 'segments' group is missing (no segments/zarr.json)")
+    if not isinstance(meta, dict) or meta.get("node_type") != "group":
+        raise E2DataError("damaged store: 'segments' is not a zarr group")
+    names = sorted(n for n in collect_aiterator(store.list_dir(prefix))
+                   if n != "zarr.json" and not n.endswith(".partial"))  # zarr's atomic-write temporaries
+    if not names:
+        return {}
+    keys = [f"{prefix}/{n}/zarr.json" for n in names]
+    proto = default_buffer_prototype()
+
+    async def fetch():
+        return await asyncio.gather(*(store.get(k, prototype=proto) for k in keys))
+
+    out = {}
+    for name, raw in zip(names, sync(fetch())):
+        if raw is None:  # a removal by compact that was interrupted, or damage: StoreIndex.read decides
+            out[name] = None
+            continue
+        try:
+            out[name] = json.loads(raw.to_bytes())
+        except ValueError as exc:
+            raise _fail(name, f"zarr.json is not valid JSON ({exc})") from None
+    return out
 
 
 class StoreIndex:
     """The visible committed episodes of a store, in their global order, and the store's segments.
 
     ``len(index)``, ``index[i]`` and iteration give :class:`EpisodeEntry` records; ``segments`` maps a
-    segment name to its :class:`SegmentInfo`; ``cameras`` maps each camera name to its first declaration.
+    segment name to its :class:`SegmentInfo`; ``cameras`` maps each camera name to its first declaration;
+    ``duplicates`` lists the hidden copies.
     """
 
     def __init__(self, segments: dict[str, SegmentInfo], entries: list[EpisodeEntry],
@@ -167,47 +277,69 @@ class StoreIndex:
         self.segments = segments
         self.hidden_segments, self._deleted_ids = hidden_segments, deleted
         self.deleted: tuple[EpisodeEntry, ...] = ()  # tombstoned episodes (e2data delete --undo lists them)
-        visible = sorted(self._visible(entries), key=lambda e: (e.run, e.ordinal, e.segment.name, e.key))
+        self.duplicates: list[Duplicate] = []
+        first: dict[str, float] = {}  # session -> its first commit
+        for e in entries:
+            if first.get(e.session, float("inf")) > e.committed:
+                first[e.session] = e.committed
+        ordered = sorted(entries, key=lambda e: (first[e.session], e.session, e.ordinal, e.segment.name, e.position))
+        visible = self._visible(ordered)
         for i, e in enumerate(visible):
             e.index = i
         self.episodes: tuple[EpisodeEntry, ...] = tuple(visible)
+        self._by_id: dict[str, EpisodeEntry] | None = None
 
     @classmethod
     def read(cls, root: zarr.Group, references=()) -> "StoreIndex":
-        """Read the index of an opened store root (one pass over the segments' attributes).
+        """Read the index of an opened store root (one batch of metadata reads).
 
         ``references``: [(StoreIndex of a referenced store, {segment: keys})] for merged stores."""
-        try:
-            group = root[SEGMENTS]
-        except KeyError:
-            raise E2DataError("damaged store: the 'segments' group is missing") from None
-        if not isinstance(group, zarr.Group):
-            raise E2DataError("damaged store: 'segments' is not a zarr group")
+        from . import compact, tombstones  # curation: rewrites hide what they replace; deleted episodes
+
         segments, entries, attrs = {}, [], {}
-        for name, g in sorted(group.groups(), key=lambda x: x[0]):
-            seg, es = _read_segment(name, g)
+        metadata = _segment_metadata(root)
+        missing = [name for name, meta in metadata.items() if meta is None]
+        dead = tombstones.read(root)
+        if missing:  # tolerated only where compact was removing the segment (replaced, or all of it deleted)
+            attrs_all = {n: m.get("attributes") or {} for n, m in metadata.items() if isinstance(m, dict)}
+            removing = compact.superseded(attrs_all) | {tombstones.split_id(t)[0] for t in dead}
+            for name in missing:
+                if name not in removing:
+                    raise _fail(name, "zarr.json is missing (the segment's data is not referenced by any index)")
+        for name, meta in metadata.items():
+            if meta is None:
+                continue
+            seg, es = parse_segment(name, meta)
             segments[name] = seg
             entries += es
-            attrs[name] = g.attrs.asdict()
+            attrs[name] = meta["attributes"] if isinstance(meta.get("attributes"), dict) else {}
         for source_index, wanted in references:  # merged stores: other stores' segments (store/merge.py)
             for e in source_index:
                 if e.key in wanted.get(e.segment.name, ()):
                     segments.setdefault(e.segment.name, e.segment)
                     entries.append(dataclasses.replace(e))
-        from . import compact, tombstones  # curation: rewrites hide what they replace; deleted episodes
+        return cls(segments, entries, frozenset(compact.superseded(attrs)), frozenset(dead))
 
-        return cls(segments, entries, frozenset(compact.superseded(attrs)), frozenset(tombstones.read(root)))
-
-    def _visible(self, entries: list[EpisodeEntry]) -> list[EpisodeEntry]:
-        """Which committed episodes the store shows: not in a segment that a compaction replaced, not
-        tombstoned (``e2data delete``; the tombstoned ones are kept in ``deleted``)."""
+    def _visible(self, ordered: list[EpisodeEntry]) -> list[EpisodeEntry]:
+        """Which committed episodes the store shows, given all of them in the global order: not in a segment
+        that a compaction replaced, not tombstoned (``e2data delete``; the tombstoned ones are kept in
+        ``deleted``), and of the rest the first record of each identity (later ones go to ``duplicates``;
+        ``e2data delete --duplicates`` tombstones them)."""
         from .tombstones import tombstone_id
 
-        live = [e for e in entries if e.segment.name not in self.hidden_segments]
-        if not self._deleted_ids:
-            return live
-        self.deleted = tuple(e for e in live if tombstone_id(e.segment.name, e.key) in self._deleted_ids)
-        return [e for e in live if tombstone_id(e.segment.name, e.key) not in self._deleted_ids]
+        live = [e for e in ordered if e.segment.name not in self.hidden_segments]
+        if self._deleted_ids:
+            self.deleted = tuple(e for e in live if tombstone_id(e.segment.name, e.key) in self._deleted_ids)
+            live = [e for e in live if tombstone_id(e.segment.name, e.key) not in self._deleted_ids]
+        first: dict[str, EpisodeEntry] = {}
+        out = []
+        for e in live:
+            kept = first.setdefault(e.identity, e)
+            if kept is e:
+                out.append(e)
+            else:
+                self.duplicates.append(Duplicate(e, kept))
+        return out
 
     # ------------------------------------------------------------------ queries
     def __len__(self) -> int:
@@ -219,9 +351,34 @@ class StoreIndex:
     def __iter__(self):
         return iter(self.episodes)
 
+    def find(self, ref: int | str) -> EpisodeEntry:
+        """The episode with index ``ref`` (an int or its decimal text; negative counts from the end) or with the
+        stable id ``ref`` (12 hex digits)."""
+        n = len(self.episodes)
+        text = str(ref).strip().lower()
+        if len(text) == ID_LENGTH and all(c in "0123456789abcdef" for c in text):
+            if self._by_id is None:
+                self._by_id = {e.id: e for e in self.episodes}
+            e = self._by_id.get(text)
+            if e is None:
+                raise E2DataError(f"no episode with id {text!r} in the store ({n} episodes)")
+            return e
+        try:
+            i = int(text)
+        except ValueError:
+            raise E2DataError(f"episode {ref!r}: expected an index (0..{n - 1}) or a {ID_LENGTH}-digit episode id") from None
+        if not -n <= i < n:
+            raise E2DataError(f"episode {i} does not exist: the store has {n} episodes (0..{n - 1})")
+        return self.episodes[i]
+
     @property
     def steps(self) -> int:
         return sum(e.steps for e in self.episodes)
+
+    @property
+    def bytes(self) -> int:
+        """Bytes the visible episodes hold (encoded frames + array rows), from the records alone."""
+        return sum(e.bytes for e in self.episodes)
 
     @property
     def cameras(self) -> dict[str, SegmentCamera]:
@@ -241,3 +398,6 @@ class StoreIndex:
 
     def committed_keys(self, run_key: str) -> set[str]:
         return {e.key for e in self.episodes if e.run == run_key}
+
+    def identities(self) -> set[str]:
+        return {e.identity for e in self.episodes}

@@ -14,6 +14,7 @@ from ..errors import E2DataError
 from ..schemas import CURRENT
 
 ROOT_ATTR = "e2data"
+OLDER = ("e2data/v1",)  # schemas this version no longer reads (see the schema's "changes")
 
 
 def _json_default(o):
@@ -61,12 +62,16 @@ def is_store(path: str | os.PathLike) -> bool:
 
 
 def _is_bare_group(path: Path) -> bool:
-    """A zarr group without attributes: a store that another process is creating right now."""
+    """A store that another process is creating right now: a zarr group without attributes that holds
+    nothing but (possibly) the empty 'segments' group. A foreign zarr group with data is not one."""
     try:
         meta = json.loads((path / "zarr.json").read_text())
     except (OSError, ValueError):
         return False
-    return meta.get("node_type") == "group" and not meta.get("attributes")
+    if meta.get("node_type") != "group" or meta.get("attributes"):
+        return False
+    children = {p.name for p in path.iterdir()} - {"zarr.json"}
+    return children <= {SEGMENTS} and (not children or not any(p.is_dir() for p in (path / SEGMENTS).iterdir()))
 
 
 def open_root(path: str | os.PathLike, mode: str = "r") -> zarr.Group:
@@ -94,8 +99,10 @@ def open_root(path: str | os.PathLike, mode: str = "r") -> zarr.Group:
 
         forget_listings(root)
     attrs = root.attrs.get(ROOT_ATTR)
-    if not attrs or attrs.get("schema") != CURRENT:
-        raise E2DataError(f"{path}: unsupported store schema {attrs and attrs.get('schema')!r}, expected {CURRENT!r}")
+    schema = attrs.get("schema") if isinstance(attrs, dict) else None
+    if schema != CURRENT:
+        hint = " (written by an older e2data: convert it again)" if schema in OLDER else ""
+        raise E2DataError(f"{path}: unsupported store schema {schema!r}, expected {CURRENT!r}{hint}")
     return root
 
 

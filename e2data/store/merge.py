@@ -30,19 +30,12 @@ GROUP = "references"
 ATTR = "references"
 
 
-SELECTION_OPTIONS = ("success_only",)  # run options that choose episodes without changing any
-
-
 def identity(entry) -> str:
-    """What makes two stored episodes (index entries) the same episode, the episode identity of the store
-    (issue 16.2): its source, its source id and the options of its conversion run that change its content
-    (the run's recorded options except the selection ones; not the input's path): SHA-1 of that JSON. The
-    same episode converted the same way from two inputs is one episode; converted with other content
-    options (``--no-upright``, another ``--horizon``, ``--size``) it is another."""
-    options = dict((entry.segment.run or {}).get("options") or {})
-    content = {k: v for k, v in options.items() if k not in SELECTION_OPTIONS}
-    ident = json.dumps({"source": entry.source, "source_id": str(entry.source_id), "options": content}, sort_keys=True, default=str)
-    return hashlib.sha1(ident.encode()).hexdigest()
+    """What makes two stored episodes (index entries) the same episode: the identity the writer records
+    (``RunInfo.identity``: source, source id and the run options that change its content, not the input's
+    path). The same episode converted the same way from two inputs is one episode; converted with other
+    content options (``--no-upright``, another ``--horizon``, ``--size``) it is another."""
+    return entry.identity
 
 
 def fingerprint(segment_attrs: dict, records: list[dict]) -> str:

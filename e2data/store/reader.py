@@ -8,6 +8,7 @@ stores with one ranged GET (``store/remote.py``); compressed arrays go through z
 from __future__ import annotations
 
 import os
+import zlib
 from functools import cached_property
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from zarr.codecs import BytesCodec
 from .. import images as imgs
 from ..errors import E2DataError
 from ..targets import camera_mask
+from .arrays import specs as array_specs
 from .index import EpisodeEntry, SegmentInfo, StoreIndex
 from .layout import SEGMENTS, open_root
 from .remote import RangedBytes, RemoteRoot, is_url, read_ranges
@@ -72,51 +74,115 @@ class _ByteArray:
                 pass
 
 
+def _spec_of(path: str):
+    """The schema spec of a segment-relative array path, or None for arrays the schema does not name."""
+    parts = path.split("/")
+    if len(parts) == 3 and parts[0] == "cameras":
+        return array_specs("camera").get(parts[2])
+    return array_specs("segment").get(path) if len(parts) == 1 else None
+
+
 class _Segment:
-    """Array handles of one segment (opened on first use); its metadata is ``info`` (index.SegmentInfo)."""
+    """Array handles of one segment (opened on first use); its metadata is ``info`` (index.SegmentInfo).
+
+    Every array is checked against the schema and the segment's committed rows when first opened, and every
+    read is checked for fill values (a missing chunk) and wrapped so that a damaged chunk is one error line
+    naming the segment, the episode and the array."""
 
     def __init__(self, store: "Store", info: SegmentInfo):
         self.store, self.info, self.name = store, info, info.name
         self._group: zarr.Group | None = None
-        self._arrays: dict[str, zarr.Array] = {}
+        self._arrays: dict[str, zarr.Array | None] = {}
         self._frame_index: dict[str, np.ndarray] = {}
         self._bytes: dict[str, _ByteArray] = {}
+
+    def _damaged(self, what: str) -> E2DataError:
+        return E2DataError(f"damaged store: segment {self.name}: {what}")
 
     @property
     def group(self) -> zarr.Group:
         if self._group is None:
-            self._group = self.store.root[f"{SEGMENTS}/{self.name}"]
+            try:
+                self._group = self.store.root[f"{SEGMENTS}/{self.name}"]
+            except Exception as exc:
+                raise self._damaged(f"cannot open the group ({type(exc).__name__}: {exc})") from None
         return self._group
 
     def array(self, path: str) -> zarr.Array | None:
-        a = self._arrays.get(path)
-        if a is None:
-            try:
-                a = self.group[path]
-            except KeyError:
-                return None
-            self._arrays[path] = a
+        if path in self._arrays:
+            return self._arrays[path]
+        try:
+            a = self.group[path]
+        except KeyError:
+            a = None
+        except Exception as exc:  # unreadable array metadata
+            raise self._damaged(f"array {path}: {type(exc).__name__}: {exc}") from None
+        spec = _spec_of(path)
+        if a is not None and spec is not None:
+            problems = spec.problems(a, self.info.rows if spec.shape[0] == "N" else 0, H=self.info.horizon)
+            if problems:
+                raise self._damaged(f"array {path}: {problems[0]}")
+        self._arrays[path] = a
         return a
+
+    def rows(self, path: str, a: int, b: int, episode: int) -> np.ndarray | None:
+        """Rows [a, b) of array ``path`` for episode ``episode`` (None when the optional array is absent)."""
+        arr = self.array(path)
+        if arr is None:
+            return None
+        try:
+            data = arr[a:b]
+        except Exception as exc:  # a chunk whose checksum or size is wrong
+            why = ("a chunk fails its crc32c checksum (changed or truncated)" if "checksum" in str(exc)
+                   else f"{type(exc).__name__}: {exc}")
+            raise self._damaged(f"episode {episode}: array {path} rows {a}..{b}: {why}") from None
+        spec = _spec_of(path)
+        if spec is not None:
+            fill = spec.is_fill(data)
+            if fill.any():
+                raise self._damaged(f"episode {episode}: array {path}: row {a + int(np.argmax(fill))} holds the fill "
+                                    "value (a chunk is missing)")
+        return data
 
     def frame_index(self, cam: str) -> np.ndarray:
         fi = self._frame_index.get(cam)
         if fi is None:
-            fi = self._frame_index[cam] = self.array(f"cameras/{cam}/frame_index")[:]
+            path = f"cameras/{cam}/frame_index"
+            fi = self._frame_index[cam] = self.rows(path, 0, self.info.rows, -1) if self.info.rows else np.zeros((0, 3), np.int64)
         return fi
 
-    def frame_request(self, cam: str, row: int) -> tuple:
-        """(byte reader, offset, length) of the frame at ``row``; object stores read with ranged GETs."""
+    def frame_request(self, cam: str, row: int, episode: int = -1) -> tuple:
+        """(byte reader, offset, length) of the frame at ``row``, checked to lie inside 'frames'; object stores
+        read with ranged GETs."""
         b = self._bytes.get(cam)
+        arr = self.array(f"cameras/{cam}/frames")
         if b is None:
-            arr = self.array(f"cameras/{cam}/frames")
             ranged = self.store.remote.byte_array(arr) if self.store.remote is not None else None  # store/remote.py
             b = self._bytes[cam] = ranged or _ByteArray(arr, self.store.local_root)
-        off, n = self.frame_index(cam)[row]
-        return b, int(off), int(n)
+        off, n, _ = (int(v) for v in self.frame_index(cam)[row])
+        if off < 0 or n <= 0 or off + n > arr.shape[0]:
+            raise self._damaged(f"episode {episode}: camera {cam}: frame_index row {row} = offset {off}, length {n} "
+                                f"is outside the {arr.shape[0]} bytes of 'frames'")
+        return b, off, n
 
-    def frame_bytes(self, cam: str, row: int) -> bytes:
-        b, off, n = self.frame_request(cam, row)
-        return b.read(off, n)
+    def check_frame(self, cam: str, row: int, data: bytes, episode: int = -1) -> bytes:
+        """``data`` if it has the length and crc32 that frame_index records for ``row``; else one error line."""
+        _, n, crc = (int(v) for v in self.frame_index(cam)[row])
+        if len(data) != n or zlib.crc32(data) != crc:
+            raise self._damaged(f"episode {episode}: camera {cam}: frame at row {row} fails its crc32 check "
+                                "(the bytes were changed or truncated)")
+        return data
+
+    def frame_bytes(self, cam: str, row: int, episode: int = -1) -> bytes:
+        """The stored bytes of the frame at ``row``, checked against the length and crc32 in frame_index."""
+        b, off, n = self.frame_request(cam, row, episode)
+        try:
+            data = b.read(off, n)
+        except E2DataError:
+            raise
+        except Exception as exc:
+            raise self._damaged(f"episode {episode}: camera {cam}: frames bytes {off}..{off + n}: {type(exc).__name__}: {exc}") from None
+        return self.check_frame(cam, row, data, episode)
 
 
 class CameraView:
@@ -139,7 +205,7 @@ class CameraView:
         # --- end of the calibration overlay
 
     def _rows(self, path):
-        return self._seg.array(f"cameras/{self.name}/{path}")[self._a:self._b]
+        return self._seg.rows(f"cameras/{self.name}/{path}", self._a, self._b, self.episode.index)
 
     @cached_property
     def K(self) -> np.ndarray:
@@ -168,15 +234,19 @@ class CameraView:
     @property
     def depth(self) -> np.ndarray | None:
         """(T,H,W) float32 metres, 0 = invalid; None if not recorded."""
-        a = self._seg.array(f"cameras/{self.name}/depth")
-        return None if a is None else a[self._a:self._b].astype(np.float32) / 1000.0
+        d = self._rows("depth")
+        return None if d is None else d.astype(np.float32) / 1000.0
 
     def encoded(self, t: int) -> bytes:
         """The stored JPEG/PNG bytes of step t."""
-        return self._seg.frame_bytes(self.name, self._a + int(t))
+        return self._seg.frame_bytes(self.name, self._a + int(t), self.episode.index)
 
     def frame_request(self, t: int) -> tuple:
-        return self._seg.frame_request(self.name, self._a + int(t))
+        return self._seg.frame_request(self.name, self._a + int(t), self.episode.index)
+
+    def check(self, t: int, data: bytes) -> bytes:
+        """``data`` (the bytes read for step t) if its length and crc32 are the recorded ones."""
+        return self._seg.check_frame(self.name, self._a + int(t), data, self.episode.index)
 
     def frame(self, t: int) -> np.ndarray:
         """(H,W,3) uint8 RGB at step t."""
@@ -204,9 +274,9 @@ class EpisodeView:
         return self._b - self._a
 
     def _rows(self, path):
-        a = self._seg.array(path)
-        return None if a is None else a[self._a:self._b]
+        return self._seg.rows(path, self._a, self._b, self.index)
 
+    id = property(lambda self: self.entry.id)  # stable: never changes, whatever else is committed or deleted
     source = property(lambda self: self.entry.source)
     source_id = property(lambda self: self.entry.source_id)
     task = property(lambda self: self.entry.task)
@@ -304,11 +374,12 @@ class Store:
     def __len__(self) -> int:
         return len(self.index)
 
-    def episode(self, i: int) -> EpisodeView:
-        n = len(self)
-        if not -n <= i < n:
-            raise E2DataError(f"episode {i} does not exist: the store {self.path} has {n} episodes (0..{n - 1})")
-        return EpisodeView(self, self.index[i])
+    def episode(self, i: int | str) -> EpisodeView:
+        """Episode by index (negative counts from the end) or by its stable 12-digit id."""
+        try:
+            return EpisodeView(self, self.index.find(i))
+        except E2DataError as exc:
+            raise E2DataError(f"{self.path}: {exc}") from None
 
     def __iter__(self):
         return (self.episode(i) for i in range(len(self)))
@@ -321,13 +392,15 @@ class Store:
         ranged GETs (``remote.read_ranges``), locally one pread each."""
         requests = [cam.frame_request(t) for cam, t in frames]
         if requests and all(isinstance(r[0], RangedBytes) for r in requests):
-            return read_ranges(requests)
-        return [b.read(off, n) for b, off, n in requests]
+            return [cam.check(t, data) for (cam, t), data in zip(frames, read_ranges(requests))]
+        return [cam.encoded(t) for cam, t in frames]
 
     def committed_keys(self, run_key: str) -> set[str]:
         return self.index.committed_keys(run_key)
 
     def size_bytes(self) -> int | None:
+        """Bytes of every file under a local store (walks the tree; None for URLs). ``index.bytes`` is the
+        cheap figure from the records."""
         if self.local_root is None:
             return None
         return sum(f.stat().st_size for f in self.local_root.rglob("*") if f.is_file())

@@ -2,26 +2,38 @@
 
 A worker writes rows past the committed end of its segment, then commits by rewriting the segment's
 ``zarr.json`` attributes (an atomic replace on local disks, an atomic PUT on object stores) with the
-episode record appended. Killed workers leave only invisible rows; reruns skip committed keys.
+episode record appended. Killed workers leave only invisible rows; reruns skip committed keys, and an
+episode whose identity (source, source id, content options) is already committed is not written again.
 """
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import json
+import time
 import uuid
+import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import zarr
+from zarr.core.buffer import default_buffer_prototype
+from zarr.core.sync import sync
 
 from .. import images as imgs
 from .._version import __version__
 from ..episode import Episode
+from ..errors import E2DataError
 from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
 from .arrays import specs as array_specs
+from .index import StoreIndex
 from .layout import SEGMENTS, create_or_open, jsonable
+
+
+SELECTION_OPTIONS = ("success_only",)  # run options that choose episodes without changing any
+_RECORDS = "@@e2data-records@@"  # placeholder of the record list in a segment's serialised metadata
 
 
 @dataclass
@@ -32,11 +44,19 @@ class RunInfo:
     input: str
     options: dict[str, Any] = field(default_factory=dict)
     shard: tuple[int, int] = (0, 1)
+    session: str = field(default_factory=lambda: uuid.uuid4().hex[:16])  # one invocation (all its shards); not in the key
 
     @property
     def key(self) -> str:
         ident = json.dumps({"source": self.source, "input": self.input, "options": self.options}, sort_keys=True, default=str)
         return f"{self.source}-{hashlib.sha1(ident.encode()).hexdigest()[:10]}"
+
+    def identity(self, source: str, source_id: str) -> str:
+        """An episode's identity: its source, its source id and the options that change its content (not the
+        input's path or a hash of files, not selection options): equal wherever and whenever it is converted."""
+        content = {k: v for k, v in self.options.items() if k not in SELECTION_OPTIONS}
+        ident = json.dumps({"source": source, "source_id": source_id, "options": content}, sort_keys=True, default=str)
+        return hashlib.sha1(ident.encode()).hexdigest()
 
     def provenance(self) -> dict:
         return {"key": self.key, "converter": self.source, "e2data_version": __version__, "input": self.input,
@@ -50,10 +70,31 @@ def _signature(ep: Episode, spec: TargetSpec, encoding: str) -> tuple:
 
 
 class _Segment:
-    def __init__(self, group: zarr.Group, sig: tuple):
-        self.group, self.sig = group, sig
+    """The segment a writer appends to, with everything it needs kept in memory between commits: the array
+    handles (opened once, at creation), the committed records, the committed rows and, per camera, the end
+    of the committed frame bytes (nothing is read back from the store while writing)."""
+
+    def __init__(self, group: zarr.Group, sig: tuple, arrays: dict[str, zarr.Array]):
+        self.group, self.sig, self.arrays = group, sig, arrays
         self.records: list[dict] = []
         self.rows = 0
+        self.frame_end: dict[str, int] = {}
+        self._record_json: list[str] = []  # each committed record serialised once
+        head = group.metadata.to_dict()
+        head["attributes"] = {**head.get("attributes", {}), "episodes": _RECORDS}
+        self._head = json.dumps(head, allow_nan=False)
+        self._key = f"{group.path}/zarr.json"
+
+    def commit(self, record: dict) -> None:
+        """Commit ``record``: one write of the segment's ``zarr.json`` with the record added (an atomic replace
+        on local disks, one PUT on object stores). Only the new record is serialised; the others are
+        kept as JSON text, so a commit costs the file write, not re-encoding the whole list."""
+        text = json.dumps(record, allow_nan=False)
+        body = self._head.replace(f'"{_RECORDS}"', "[" + ",".join(self._record_json + [text]) + "]", 1)
+        store = self.group.store
+        sync(store.set(self._key, default_buffer_prototype().buffer.from_bytes(body.encode())))
+        self.records.append(record)
+        self._record_json.append(text)
 
 
 class StoreWriter:
@@ -69,7 +110,8 @@ class StoreWriter:
             raise ValueError(f"encoding must be one of {imgs.ENCODINGS}")
         self.path, self.run, self.encoding, self.quality, self.spec = path, run, encoding, quality, targets
         self.max_eps = max_episodes_per_segment
-        self.root = create_or_open(path)
+        self.root = _io(path, "open", lambda: create_or_open(path))
+        self._committed = StoreIndex.read(self.root).identities()  # identities already in the store
         self._seg: _Segment | None = None
 
     # ------------------------------------------------------------------ creation
@@ -81,20 +123,21 @@ class StoreWriter:
         present = {"gripper_cmd": ep.gripper_cmd is not None, "ee_pose_cmd": ep.ee_pose_cmd is not None,
                    "joints": ep.joints is not None}
         dims = {"H": H, "J": 0 if ep.joints is None else ep.joints.shape[1]}
+        arrays = {}
         for array_name, spec in array_specs("segment").items():
             if not spec.optional or present[array_name]:
-                spec.create(g, **dims)
+                arrays[array_name] = spec.create(g, **dims)
         cams_attr = {}
         for cname, cam in ep.cameras.items():
             cg = g.create_group(f"cameras/{cname}")
             for array_name, spec in array_specs("camera").items():
                 if not spec.optional or (array_name == "depth" and cam.depth is not None):
-                    spec.create(cg, H=H, Hpx=cam.height, Wpx=cam.width)
+                    arrays[f"cameras/{cname}/{array_name}"] = spec.create(cg, H=H, Hpx=cam.height, Wpx=cam.width)
             cams_attr[cname] = {"width": int(cam.width), "height": int(cam.height), "encoding": self.encoding,
                                 "quality": int(self.quality) if self.encoding == "jpeg" else None, "wrist": bool(cam.wrist)}
         g.update_attributes({"run": self.run.provenance(), "cameras": cams_attr,
                              "targets": self.spec.as_attrs(), "episodes": []})
-        return _Segment(g, sig)
+        return _Segment(g, sig, arrays)
 
     def _segment_for(self, ep: Episode) -> _Segment:
         sig = _signature(ep, self.spec, self.encoding)
@@ -109,28 +152,37 @@ class StoreWriter:
         rgb = cam.rgb if cam.rgb is not None else np.stack([imgs.decode(b) for b in cam.jpeg])
         return imgs.encode_many(rgb, self.encoding, self.quality)
 
-    def write(self, ep: Episode, key: str, ordinal: int) -> dict:
-        """Normalise, compute targets, append and commit one episode; returns its record."""
+    def write(self, ep: Episode, key: str, ordinal: int) -> dict | None:
+        """Normalise, compute targets, append and commit one episode; returns its record, or None when an
+        episode with the same identity is already committed (nothing is written then).
+
+        A full disk or a store that became read-only raises one E2DataError line; the store stays valid
+        (the rows written so far are past the committed end and invisible)."""
         ep.normalise()
+        identity = self.run.identity(ep.source, str(ep.source_id))
+        if identity in self._committed:
+            return None
+        record = _io(self.path, f"write episode {key}", lambda: self._append(ep, key, ordinal, identity))
+        self._committed.add(identity)
+        return record
+
+    def _append(self, ep: Episode, key: str, ordinal: int, identity: str) -> dict:
         seg = self._segment_for(ep)
-        g, T, start = seg.group, len(ep), seg.rows
-        # Arrays grow geometrically (one metadata write per doubling, not per episode); rows past the
-        # committed `stop` of the last episode are invisible, so the spare capacity is harmless.
-        def grow(a: zarr.Array, need: int) -> None:
-            if a.shape[0] < need:
-                a.resize((max(need, 2 * a.shape[0], a.chunks[0]),) + a.shape[1:])
+        T, start = len(ep), seg.rows
+        rows: dict[str, np.ndarray] = {}  # array path -> the episode's rows, written at `start`
+        digest = 0  # the content digest (validate.content_digest): crc32 over the stored bytes
 
-        def put(path: str, data: np.ndarray) -> None:
-            a = g[path]
-            need = start + len(data)
-            grow(a, need)
-            a[start:need] = data
+        def put(path: str, data: np.ndarray, fold: bool = False) -> None:
+            nonlocal digest
+            rows[path] = data = np.ascontiguousarray(data, dtype=seg.arrays[path].dtype)
+            if fold:
+                digest = zlib.crc32(data, digest)
 
-        put("timestamp", ep.timestamps)
-        put("ee_pose", ep.ee_pose)
-        put("gripper", ep.gripper.astype(np.float32))
+        put("timestamp", ep.timestamps, fold=True)
+        put("ee_pose", ep.ee_pose, fold=True)
+        put("gripper", ep.gripper, fold=True)
         if ep.gripper_cmd is not None:
-            put("gripper_cmd", ep.gripper_cmd.astype(np.float32))
+            put("gripper_cmd", ep.gripper_cmd)
         if ep.ee_pose_cmd is not None:
             put("ee_pose_cmd", ep.ee_pose_cmd)
         if ep.joints is not None:
@@ -138,33 +190,64 @@ class StoreWriter:
         _, mask = future_indices(T, self.spec)
         put("targets_mask", mask)
         g_target = gripper_for_targets(ep.gripper, ep.gripper_cmd)
-        cams_rec = {}
+        cams_rec, frame_bytes, frame_ends = {}, {}, {}
         for cname, cam in ep.cameras.items():
             base = f"cameras/{cname}"
-            put(f"{base}/K", cam.K)
-            put(f"{base}/pose", cam.T_base_cam)
+            put(f"{base}/K", cam.K, fold=True)
+            put(f"{base}/pose", cam.T_base_cam, fold=True)
             put(f"{base}/targets", compute_targets(cam.T_base_cam, ep.ee_pose, g_target, self.spec))
             if cam.depth is not None:
                 put(f"{base}/depth", np.clip(np.nan_to_num(cam.depth) * 1000.0, 0, 65535).astype(np.uint16))
             frames = self._encoded_frames(cam)
             lengths = np.array([len(b) for b in frames], dtype=np.int64)
-            fa = g[f"{base}/frames"]
-            fi = g[f"{base}/frame_index"]
-            byte0 = 0 if start == 0 else int(fi[start - 1, 0] + fi[start - 1, 1])
+            crcs = np.array([zlib.crc32(b) for b in frames], dtype=np.int64)
+            digest = zlib.crc32(crcs.tobytes(), digest)
+            byte0 = seg.frame_end.get(cname, 0)
             offsets = byte0 + np.concatenate([[0], np.cumsum(lengths)[:-1]])
-            put(f"{base}/frame_index", np.stack([offsets, lengths], axis=1))
-            end = byte0 + int(lengths.sum())
-            grow(fa, end)
-            fa[byte0:end] = np.frombuffer(b"".join(frames), dtype=np.uint8)
+            put(f"{base}/frame_index", np.stack([offsets, lengths, crcs], axis=1))
+            frame_bytes[cname] = (byte0, np.frombuffer(b"".join(frames), dtype=np.uint8))
+            frame_ends[cname] = byte0 + int(lengths.sum())
             cams_rec[cname] = {"calibrated": bool(cam.calibrated), "wrist": bool(cam.wrist),
                                "calibration": jsonable(cam.calibration)}
+        writes = [(seg.arrays[path], start, data) for path, data in rows.items()]
+        writes += [(seg.arrays[f"cameras/{c}/frames"], byte0, data) for c, (byte0, data) in frame_bytes.items()]
+        _write_all(writes)
+        nbytes = sum(data.nbytes for _, _, data in writes)
         record = {"run": self.run.key, "ordinal": int(ordinal), "key": str(key), "source": ep.source,
                   "source_id": str(ep.source_id), "start": int(start), "stop": int(start + T),
                   "cameras": cams_rec, "language": [s for s in ep.language if s and s.strip()],
                   "task": ep.task, "robot": ep.robot, "success": None if ep.success is None else bool(ep.success),
+                  "identity": identity, "session": self.run.session, "digest": int(digest), "bytes": int(nbytes), "committed": time.time(),
                   "metadata": jsonable(ep.metadata)}
-        seg.records.append(record)
+        seg.commit(record)
         seg.rows = start + T
-        g.update_attributes({"episodes": seg.records})  # the commit: atomic metadata replace
+        seg.frame_end.update(frame_ends)
         return record
 
+
+def _write_all(writes: list[tuple[zarr.Array, int, np.ndarray]]) -> None:
+    """Write each ``data`` at row ``at`` of its array, all arrays at once (one round trip through zarr's event
+    loop, the chunk writes overlapping). Arrays grow geometrically first (one metadata write per doubling,
+    not per episode); rows past the committed ``stop`` of the last episode are invisible, so the spare
+    capacity is harmless."""
+
+    async def run():
+        grow = []
+        for a, at, data in writes:
+            need = at + len(data)
+            if a.shape[0] < need:
+                grow.append(a._async_array.resize((max(need, 2 * a.shape[0], a.chunks[0]),) + a.shape[1:]))
+        await asyncio.gather(*grow)
+        await asyncio.gather(*(a._async_array.setitem(slice(at, at + len(data)), data) for a, at, data in writes if len(data)))
+
+    sync(run())
+
+
+def _io(path, what: str, fn):
+    """Run ``fn``; a failing file system (full disk, read-only store, lost permission) becomes one line."""
+    try:
+        return fn()
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise E2DataError(f"store {path}: cannot {what}: {reason} (errno {exc.errno}); committed episodes are "
+                          "intact, rerun the command to resume") from None
