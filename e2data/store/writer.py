@@ -237,8 +237,11 @@ def _write_all(writes: list[tuple[zarr.Array, int, np.ndarray]]) -> None:
             need = at + len(data)
             if a.shape[0] < need:
                 grow.append(a._async_array.resize((max(need, 2 * a.shape[0], a.chunks[0]),) + a.shape[1:]))
-        await asyncio.gather(*grow)
-        await asyncio.gather(*(a._async_array.setitem(slice(at, at + len(data)), data) for a, at, data in writes if len(data)))
+        for batch in (grow, [a._async_array.setitem(slice(at, at + len(data)), data) for a, at, data in writes if len(data)]):
+            # every write runs to its end (none is left failing in the background); the first error is raised
+            errors = [r for r in await asyncio.gather(*batch, return_exceptions=True) if isinstance(r, BaseException)]
+            if errors:
+                raise errors[0]
 
     sync(run())
 
