@@ -10,12 +10,15 @@ Paper (Table "Zero-shot and few-shot results on pick place task with a new embod
 2. train     one policy per action space (ours, ee, be, ce): same store, network, steps, batch and seed;
 3. eval      each on UR5e (simulator seed 1: unseen scenes and camera draws);
 4. zero-shot each on the new arm with the base frame shifted and rotated and the EE frame redefined
-             (--base-shift/--base-rotate/--ee-rotate, as `e2data eval robosuite`);
+             (--base-shift/--base-rotate/--ee-rotate, as `e2data eval robosuite`). The default EE redefinition
+             is 90 deg about y (a tool axis convention change, z-forward vs x-forward): a turn about the
+             approach axis z would be invisible to 'ce' on Lift, whose cube is square and whose gripper is a
+             parallel jaw, so it would not test the redefinition at all;
 5. few-shot  each fine-tuned (resumed with the same optimiser, normalisation and learning rate) for
              --finetune-steps on the new arm's demonstrations, evaluated as in 4.
 
 --jobs N runs the generation shards and the action spaces in N processes (spawned; each with --threads torch
-threads). Every phase's wall and CPU seconds are measured inside the process that ran it (CPU = process time of
+threads); training starts as soon as the UR5e store is complete, fine-tuning waits for the new arm's store. Every phase's wall and CPU seconds are measured inside the process that ran it (CPU = process time of
 all its threads), so parallel phases overlap in wall time; the total wall time is reported apart.
 
 Prints a markdown table with episode counts and the wall and CPU seconds of every phase, writes summary.json
@@ -100,9 +103,15 @@ def generate_shard(job) -> dict:
             conv.run_options = lambda: {**run_options(), "frames": frames.describe()}
         report = run_conversion(conv, str(store), shard=shard, success_only=True)
         conv.close()
+    done_marker(store, shard).write_text(report.summary() + "\n")
     print(f"[generate {robot} shard {shard[0]}/{shard[1]}] {report.summary()} {timer.seconds}", flush=True)
     return {"robot": robot, "written": report.written, "already_done": report.already_done,
             "not_successful_skipped": report.skipped_unsuccessful, "steps": report.steps, **timer.seconds}
+
+
+def done_marker(store: Path, shard: tuple[int, int]) -> Path:
+    """Written when a generation shard finished in this invocation (``main`` removes old ones first)."""
+    return Path(f"{store}.shard{shard[0]}of{shard[1]}.done")
 
 
 def store_steps(store: Path) -> tuple[int, int]:
@@ -168,6 +177,13 @@ def evaluate(args, run: Path, robot: str, embodiment, out: Path) -> dict:
     return summary
 
 
+def wait_for(store: Path) -> Path:
+    """The new arm's store once its generation (running in another worker) has finished."""
+    while not done_marker(store, (0, 1)).exists():
+        time.sleep(5)
+    return store
+
+
 def run_space(job) -> dict:
     """Train, evaluate, zero-shot, fine-tune and few-shot one action space; results and phase timings
     (phases whose result was reused from an earlier run report no timing)."""
@@ -183,7 +199,7 @@ def run_space(job) -> dict:
               lambda: evaluate(args, run, "UR5e", Embodiment(), work / f"eval-{space}-ur5e")),
              ("eval_zero_shot", f"zero-shot {space} on {args.target}",
               lambda: evaluate(args, run, args.target, changed, work / f"eval-{space}-zero-shot")),
-             ("finetune", f"fine-tune {space}", lambda: finetune_space(args, run, target_store, fine)),
+             ("finetune", f"fine-tune {space}", lambda: finetune_space(args, run, wait_for(target_store), fine)),
              ("eval_few_shot", f"few-shot {space} on {args.target}",
               lambda: evaluate(args, fine, args.target, changed, work / f"eval-{space}-few-shot"))]
     for key, phase, step in steps:
@@ -246,7 +262,7 @@ def main() -> None:
     ap.add_argument("--execute", type=int, default=8)
     ap.add_argument("--base-shift", default="0.2,-0.1,0")
     ap.add_argument("--base-rotate", default="0,0,30")
-    ap.add_argument("--ee-rotate", default="0,0,90")
+    ap.add_argument("--ee-rotate", default="0,90,0")
     ap.add_argument("--spaces", default=",".join(SPACES))
     ap.add_argument("--jobs", type=int, default=1, help="processes for generation shards and action spaces")
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process")
@@ -274,19 +290,26 @@ def main() -> None:
     shards = [(args, "UR5e", args.episodes, source_store, (i, jobs), Embodiment()) for i in range(jobs)]
     shards.append((args, args.target, args.fewshot_episodes, target_store, (0, 1), changed))
     phases = summary.setdefault("phases", {})
+    for marker in work.glob("*.done"):
+        marker.unlink()
+
+    def record(robot: str, key: str, reports: list[dict], store: Path) -> None:
+        if any(r["written"] for r in reports):  # else the phase was reused: keep its earlier timing
+            phases[f"generate {robot}"] = {"wall_s": max(r["wall_s"] for r in reports),
+                                           "cpu_s": round(sum(r["cpu_s"] for r in reports), 1)}
+        episodes, steps = store_steps(store)
+        summary.setdefault("data", {})[key] = {"robot": robot, "episodes": episodes, "steps": steps,
+                                               "asked": args.episodes if key == "source" else args.fewshot_episodes}
+        save()
+
     context = multiprocessing.get_context("spawn")  # MuJoCo's EGL context and torch threads do not survive fork
     with context.Pool(jobs, initializer=_init_worker, initargs=(args.threads,), maxtasksperchild=1) as pool:
-        reports = pool.map(generate_shard, shards, chunksize=1)
-        for robot, key in (("UR5e", "source"), (args.target, "target")):
-            mine = [r for r in reports if r["robot"] == robot]
-            if any(r["written"] for r in mine):
-                phases[f"generate {robot}"] = {"wall_s": max(r["wall_s"] for r in mine),
-                                               "cpu_s": round(sum(r["cpu_s"] for r in mine), 1)}
-            episodes, steps = store_steps(source_store if key == "source" else target_store)
-            summary.setdefault("data", {})[key] = {"robot": robot, "episodes": episodes, "steps": steps,
-                                                   "asked": args.episodes if key == "source" else args.fewshot_episodes}
-        save()
-        for result in pool.imap_unordered(run_space, [(args, space, changed) for space in spaces]):
+        source_jobs = [pool.apply_async(generate_shard, (shard,)) for shard in shards[:-1]]
+        target_job = pool.apply_async(generate_shard, (shards[-1],))  # the spaces wait for it before fine-tuning
+        record("UR5e", "source", [job.get() for job in source_jobs], source_store)
+        results = pool.imap_unordered(run_space, [(args, space, changed) for space in spaces])
+        record(args.target, "target", [target_job.get()], target_store)
+        for result in results:
             space = result.pop("space")
             phases.update(result.pop("phases"))
             for key, value in result.items():
