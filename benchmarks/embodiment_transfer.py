@@ -237,8 +237,23 @@ def table(summary: dict) -> str:
         f"and few-shot frames: base shifted {args['base_shift']} m, rotated {args['base_rotate']} deg, EE rotated "
         f"{args['ee_rotate']} deg.", "", *rows, "",
         f"Time per phase ({args['jobs']} parallel jobs, {args['threads']} torch thread(s) each; wall times of parallel "
-        f"phases overlap): {phases}. Total wall time {summary.get('wall_s', 0):.0f} s."]
+        f"phases overlap): {phases}. "
+        + (f"Total wall time {summary['wall_s']:.0f} s." if "wall_s" in summary else "The run had not finished.")]
     return "\n".join(lines)
+
+
+def report(summary: dict, write_docs: bool, work: Path) -> None:
+    text = table(summary)
+    print(text)
+    (work / "table.md").write_text(text + "\n")
+    if write_docs:
+        docs = Path(__file__).resolve().parents[1] / "docs" / "train.md"
+        content = docs.read_text()
+        if START in content and END in content:
+            head, rest = content.split(START, 1)
+            content = head + START + "\n" + text + "\n" + END + rest.split(END, 1)[1]
+            docs.write_text(content)
+            print(f"table written into {docs}")
 
 
 def main() -> None:
@@ -268,7 +283,12 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process")
     ap.add_argument("--videos", type=int, default=0)
     ap.add_argument("--write-docs", action="store_true", help="write the table into docs/train.md")
+    ap.add_argument("--report-only", action="store_true", help="run nothing: print (and --write-docs) the table of --work")
     args = ap.parse_args()
+    if args.report_only:
+        summary = json.loads((Path(args.work) / "summary.json").read_text())
+        report(summary, args.write_docs, Path(args.work))
+        return
 
     from e2data.learning.rollout import Embodiment
 
@@ -317,17 +337,7 @@ def main() -> None:
             save()
     summary["wall_s"] = round(time.time() - t0, 1)  # of this invocation (a resumed run reuses finished phases)
     save()
-    text = table(summary)
-    print(text)
-    (work / "table.md").write_text(text + "\n")
-    if args.write_docs:
-        docs = Path(__file__).resolve().parents[1] / "docs" / "train.md"
-        content = docs.read_text()
-        if START in content and END in content:
-            head, rest = content.split(START, 1)
-            content = head + START + "\n" + text + "\n" + END + rest.split(END, 1)[1]
-            docs.write_text(content)
-            print(f"table written into {docs}")
+    report(summary, args.write_docs, work)
     shutil.copy(path, work / "summary.final.json")
 
 
