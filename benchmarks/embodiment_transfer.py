@@ -127,15 +127,16 @@ def train_space(args, space: str, store: Path, run: Path) -> dict:
     from e2data.learning.policy import PolicyConfig
     from e2data.learning.train import CHECKPOINT, TrainConfig, load_checkpoint, train
 
-    if (run / CHECKPOINT).exists() and load_checkpoint(run)["step"] >= args.steps:
-        return {"steps": int(load_checkpoint(run)["step"]), "reused": True}
+    start = int(load_checkpoint(run)["step"]) if (run / CHECKPOINT).exists() else 0
+    if start >= args.steps:
+        return {"steps": start, "reused": True}
     data = DataConfig(stores=[str(store)], cameras=args.cameras.split(","), image_size=args.image_size,
                       horizon=args.horizon, action_space=space, val_fraction=0.1)
     policy = PolicyConfig(hidden=96, channels=(16, 32, 64, 96), context_layers=2, head_layers=3)
     cfg = TrainConfig(out=str(run), steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup=100,
                       threads=args.threads, val_every=max(50, args.steps // 4), checkpoint_every=max(50, args.steps // 4))
-    result = train(data, policy, cfg, resume=(run / CHECKPOINT).exists())
-    return {"steps": result.step, "loss": round(result.loss, 4), "val_loss": result.val_loss}
+    result = train(data, policy, cfg, resume=start > 0)
+    return {"steps": result.step, "resumed_from": start, "loss": round(result.loss, 4), "val_loss": result.val_loss}
 
 
 def finetune_space(args, source: Path, store: Path, run: Path) -> dict:
@@ -331,7 +332,11 @@ def main() -> None:
         record(args.target, "target", [target_job.get()], target_store)
         for result in results:
             space = result.pop("space")
-            phases.update(result.pop("phases"))
+            for phase, seconds in result.pop("phases").items():
+                earlier = phases.get(phase)
+                if phase.startswith("train ") and result["train"].get("resumed_from") and earlier:
+                    seconds = {k: round(seconds[k] + earlier[k], 1) for k in seconds}  # a resumed run adds up
+                phases[phase] = seconds
             for key, value in result.items():
                 summary.setdefault(key, {})[space] = value
             save()
