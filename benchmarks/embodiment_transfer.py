@@ -287,8 +287,14 @@ def main() -> None:
     ap.add_argument("--report-only", action="store_true", help="run nothing: print (and --write-docs) the table of --work")
     args = ap.parse_args()
     if args.report_only:
-        summary = json.loads((Path(args.work) / "summary.json").read_text())
-        report(summary, args.write_docs, Path(args.work))
+        work = Path(args.work)
+        summary = json.loads((work / "summary.json").read_text())
+        for key, suffix in (("eval_source", "ur5e"), ("eval_zero_shot", "zero-shot"), ("eval_few_shot", "few-shot")):
+            for space in SPACES:  # cells finished by a run still going (its summary has whole spaces only)
+                done = work / f"eval-{space}-{suffix}" / "results.json"
+                if space not in summary.get(key, {}) and done.exists():
+                    summary.setdefault(key, {})[space] = json.loads(done.read_text())
+        report(summary, args.write_docs, work)
         return
 
     from e2data.learning.rollout import Embodiment
