@@ -12,6 +12,19 @@ over all threads, so TF's parallel parsing is charged in full):
 
 Without ``--input`` a DROID-format RLDS dataset is written first (tests/droid_fixtures.py, not timed).
 
+Profile of the store writer (issue 15; cProfile of ``StoreWriter.write`` on 20-step synthetic episodes, then
+this benchmark): before, every episode made one zarr call per array (16-19 round trips through zarr's event
+loop thread, each a chunk read + decode + encode + atomic write), re-opened every array by path (a
+``zarr.json`` read each), read ``frame_index`` back to find where the frames end, and committed with
+``Group.update_attributes``, which re-encodes the segment's whole record list with Python's indenting JSON
+encoder (42 ms at 60 records, growing with the segment). Now the segment keeps its array handles and the
+frame end in memory, all of an episode's arrays are written in one batched zarr call, and the commit
+writes ``zarr.json`` itself with only the new record serialised (``writer._Segment.commit``): 3-camera
+synthetic episodes 122 -> 55 CPU ms each; here (12 x 30-step DROID episodes, same data, both runs on the
+same loaded machine) the writer's share fell from 144 to 81 CPU ms per episode and conversion / converter
+alone rose from 0.24x to 0.31x. The 0.7x goal is not met: what is left is zarr's per-array chunk
+round trip (read-modify-write of the partly filled chunk of each of the 4 + 5 per camera arrays).
+
     .venv/bin/python benchmarks/bench_droid.py --episodes 6 --steps 100
     .venv/bin/python benchmarks/bench_droid.py --input ~/tensorflow_datasets/droid_100/1.0.0 --limit 20
 """

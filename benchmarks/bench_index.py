@@ -12,7 +12,19 @@ default), 2 steps and one 32x24 camera per episode: what is measured is the inde
     .venv/bin/python benchmarks/bench_index.py                     # 100,000 episodes (~1 min to build)
     .venv/bin/python benchmarks/bench_index.py --episodes 20000 --s3   # also on a local S3 server (moto)
 
-Findings: see docs/scaling.md ("The index at DROID scale"), measured with this script.
+Findings (profiled with cProfile; numbers in docs/scaling.md, "The index at DROID scale"):
+
+* open_store is linear in the episodes: one batch of concurrent ``zarr.json`` reads, ``json.loads`` of the
+  records (~500 bytes each) and one ``EpisodeEntry`` per record. Python's cyclic garbage collector made it
+  superlinear: it re-walked the millions of freshly parsed objects every few thousand allocations (2/3 of an
+  open at 100k) and, in every later episode read, whenever it ran a full collection (0.37 s per
+  ``episode(i)`` at 100k). ``StoreIndex.read`` now pauses it and freezes what it built: open 6.6 -> 2.3-3.6 s
+  and episode(i) 0.37 -> 0.016 s on the contended machine.
+* ``e2data info`` reports the data size from the byte counts each record stores at commit (``bytes``) and
+  never walks the files (``--disk-usage`` does).
+* The loader's start-up is open plus one pass over the index (a split hash per episode): linear.
+* Remaining cost: ~20 us per record (parse + entry) on a contended core; 100k episodes is above the 1 s goal
+  here. Next step: a columnar summary of the records written at commit, read instead of every record.
 """
 
 from __future__ import annotations

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import gc
 import json
 from dataclasses import dataclass, field
 
@@ -293,7 +294,27 @@ class StoreIndex:
     def read(cls, root: zarr.Group, references=()) -> "StoreIndex":
         """Read the index of an opened store root (one batch of metadata reads).
 
-        ``references``: [(StoreIndex of a referenced store, {segment: keys})] for merged stores."""
+        ``references``: [(StoreIndex of a referenced store, {segment: keys})] for merged stores.
+
+        Python's cyclic garbage collector is paused meanwhile, and what was built is then moved out of its
+        view (``gc.freeze``): parsing builds millions of small objects (JSON values, entries), none of them
+        garbage, and the collector would otherwise walk them all again every few thousand allocations, here
+        and in every later read (at 100,000 episodes that was 2/3 of an open and ~0.1 s per episode read;
+        benchmarks/bench_index.py). The index holds no reference cycles, so it is still freed by reference
+        counting when the store is dropped."""
+        paused = gc.isenabled()
+        gc.disable()
+        try:
+            index = cls._read(root, references)
+            if paused and len(index.episodes) > 10_000:
+                gc.freeze()
+            return index
+        finally:
+            if paused:
+                gc.enable()
+
+    @classmethod
+    def _read(cls, root: zarr.Group, references=()) -> "StoreIndex":
         from . import compact, tombstones  # curation: rewrites hide what they replace; deleted episodes
 
         segments, entries, attrs = {}, [], {}
