@@ -66,7 +66,8 @@ def test_uncalibrated_targets_are_masked_counted_and_not_failures(bridge_store):
     summary = json.loads(val.stdout)
     assert summary["failures"] == [] and summary["uncalibrated"] == {c: N for c in CAMERAS}
     val = runner.invoke(app, ["validate", "--store", str(bridge_store)])
-    assert val.exit_code == 0 and f"image_0 in {N} episodes" in val.stdout and f"{N} episodes valid" in val.stdout
+    text = " ".join(val.stdout.split())
+    assert val.exit_code == 0 and f"image_0 in {N} episodes" in text and f"{N} episodes valid" in text, val.stdout
 
 
 def test_training_refuses_a_store_with_nothing_calibrated_unless_asked(bridge_store, tmp_path):

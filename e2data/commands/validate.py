@@ -62,4 +62,4 @@ def validate(
         extra = f", {hidden} duplicate record(s)" if hidden else ""
         fail(f"{bad} of {len(idx)} episodes failed validation{extra} ({len(fails)} failures)")
     if not as_json:
-        out.print(f"{s.path}: {len(idx)} episodes valid", highlight=False)
+        out.print(f"{s.path}: {len(idx)} episodes valid", highlight=False, soft_wrap=True)
