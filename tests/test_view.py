@@ -456,10 +456,11 @@ def test_serve_starts_the_web_viewer(metaworld_store):
     finally:
         proc.send_signal(2)  # Ctrl-C
         try:
-            proc.wait(timeout=20)
+            proc.wait(timeout=90)  # on a loaded CI machine the shutdown once took over 20 s
         except subprocess.TimeoutExpired:
             proc.kill()
-    assert proc.returncode == 0
+            proc.wait()
+    assert proc.returncode == 0, proc.stdout.read()[-2000:]
 
 
 @pytest.mark.skipif(not __import__("e2data.viewer.screenshot", fromlist=["x"]).vulkan_available(),

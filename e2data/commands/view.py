@@ -91,8 +91,8 @@ def _finish(rec, url: Optional[str], save: Optional[Path], what: str, t0: float)
     if url is not None:
         try:  # entered before "ready" is printed: a Ctrl-C right after it still ends the serving cleanly
             out.print(f"{what} ready in {took:.2f} s; open {url}  (Ctrl-C to stop)", highlight=False, soft_wrap=True)
-            while True:
-                time.sleep(3600)
+            while True:  # short sleeps: a Ctrl-C that the kernel delivers to one of rerun's threads only sets
+                time.sleep(0.25)  # Python's flag, which the main thread sees when it next wakes
         except KeyboardInterrupt:
             console.print("stopped")
         finally:
