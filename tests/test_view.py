@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -442,7 +443,10 @@ def test_serve_starts_the_web_viewer(metaworld_store):
     exe = [sys.executable, "-m", "e2data.cli"]
     proc = subprocess.Popen(exe + ["view", "episode", "0", "--store", str(metaworld_store), "--serve",
                                    "--web-port", str(web), "--grpc-port", str(grpc)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            # started with SIGINT ignored, as the children of some test runners' workers are:
+                            # Ctrl-C must still stop it
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         line, t0 = "", time.time()
         while "ready" not in line and time.time() - t0 < 90:

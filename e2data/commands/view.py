@@ -89,6 +89,11 @@ def _finish(rec, url: Optional[str], save: Optional[Path], what: str, t0: float)
         rec.disconnect()
         out.print(f"wrote {save} ({save.stat().st_size / 1e6:.2f} MB) with {what} in {took:.2f} s", highlight=False)
     if url is not None:
+        import signal
+
+        # Ctrl-C stops the serving even when this process was started with SIGINT ignored (a child of a
+        # process that ignores it, e.g. a test runner's worker, inherits that, and Python then installs no handler).
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         try:  # entered before "ready" is printed: a Ctrl-C right after it still ends the serving cleanly
             out.print(f"{what} ready in {took:.2f} s; open {url}  (Ctrl-C to stop)", highlight=False, soft_wrap=True)
             while True:  # short sleeps: a Ctrl-C that the kernel delivers to one of rerun's threads only sets
