@@ -28,6 +28,7 @@ import tempfile
 import time
 
 import numpy as np
+from timing import best  # noqa: E402  (benchmarks/timing.py)
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 PER_SEGMENT = 250
@@ -47,6 +48,8 @@ def _template(path: str, steps: int, size: int) -> str:
 
 def build(path: str, episodes: int, steps: int, size: int, source: str = "bench", first: int = 0) -> None:
     """A store of ``episodes`` tiny episodes in ``episodes / 250`` copies of one real segment."""
+    from e2data.store import RunInfo
+
     template = _template(path, steps, size)
     seg_dir = os.path.join(path, "segments")
     src = os.path.join(seg_dir, template)
@@ -60,21 +63,13 @@ def build(path: str, episodes: int, steps: int, size: int, source: str = "bench"
         for j in range(min(PER_SEGMENT, episodes - s * PER_SEGMENT)):
             i = first + s * PER_SEGMENT + j
             recs.append({**record, "ordinal": i, "key": str(i), "source": source, "source_id": f"{source}-{i}",
+                         "identity": RunInfo(source=source, input="template").identity(source, f"{source}-{i}"),
                          "start": j * steps, "stop": (j + 1) * steps, "success": bool(i % 7), "task": f"task{i % 13}"})
         m = dict(meta)
         m["attributes"] = {**meta["attributes"], "episodes": recs}
         with open(os.path.join(seg_dir, name, "zarr.json"), "w") as f:
             json.dump(m, f)
     shutil.rmtree(src)
-
-
-def best(fn, repeat=3):
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def main() -> None:
