@@ -32,6 +32,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from timing import best  # noqa: E402  (benchmarks/timing.py)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
@@ -46,15 +47,6 @@ def textured_episode(seed: int, steps: int):
         coarse = rng.integers(0, 255, size=(steps, 12, 20, 3), dtype=np.uint8)
         cam.rgb = np.stack([cv2.resize(c, (320, 180), interpolation=cv2.INTER_CUBIC) for c in coarse])
     return ep
-
-
-def best(fn, rounds: int = 3) -> float:
-    times = []
-    for _ in range(rounds):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def main() -> None:
