@@ -23,8 +23,11 @@ Findings (profiled with cProfile; numbers in docs/scaling.md, "The index at DROI
 * ``e2data info`` reports the data size from the byte counts each record stores at commit (``bytes``) and
   never walks the files (``--disk-usage`` does).
 * The loader's start-up is open plus one pass over the index (a split hash per episode): linear.
-* Remaining cost: ~20 us per record (parse + entry) on a contended core; 100k episodes is above the 1 s goal
-  here. Next step: a columnar summary of the records written at commit, read instead of every record.
+* Remaining cost (cProfile of open_store at 100k, load average ~5 on 2 cores): building and checking the
+  100,000 ``EpisodeEntry`` objects from record dicts (``index._entry``) 5.6 s of 8.1 s under the profiler,
+  ``json.loads`` of the 50 MB of record dicts 1.7 s. Same run, without the profiler: ``json.loads`` of those
+  393 ``zarr.json`` files 1.6 s; of the same fields as columns (one list per field, 9 MB) 0.17 s. Next step:
+  records stored as columns at commit, entries built from them, free-form metadata decoded lazily.
 """
 
 from __future__ import annotations
