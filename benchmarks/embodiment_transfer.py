@@ -131,16 +131,17 @@ def train_space(args, space: str, store: Path, run: Path) -> dict:
     if start >= args.steps:
         return {"steps": start, "reused": True}
     data = DataConfig(stores=[str(store)], cameras=args.cameras.split(","), image_size=args.image_size,
-                      horizon=args.horizon, action_space=space, val_fraction=0.1)
+                      horizon=args.horizon, action_space=space, val_fraction=0.1, shuffle_cameras=args.random_reference)
     policy = PolicyConfig(hidden=96, channels=(16, 32, 64, 96), context_layers=2, head_layers=3)
     cfg = TrainConfig(out=str(run), steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup=100,
-                      threads=args.threads, val_every=max(50, args.steps // 4), checkpoint_every=max(50, args.steps // 4))
+                      lr_schedule=args.lr_schedule, threads=args.threads, val_every=max(50, args.steps // 4), checkpoint_every=max(50, args.steps // 4))
     result = train(data, policy, cfg, resume=start > 0)
     return {"steps": result.step, "resumed_from": start, "loss": round(result.loss, 4), "val_loss": result.val_loss}
 
 
 def finetune_space(args, source: Path, store: Path, run: Path) -> dict:
-    """Continue the source run on the new arm's store: same optimiser state, normalisation and learning rate."""
+    """Continue the source run on the new arm's store: same optimiser state and normalisation, at the source
+    run's base learning rate held constant (the source's cosine decay has reached 0 at its last step)."""
     import torch
 
     from e2data.learning.dataset import DataConfig
@@ -154,6 +155,7 @@ def finetune_space(args, source: Path, store: Path, run: Path) -> dict:
     if not (run / CHECKPOINT).exists():
         run.mkdir(parents=True, exist_ok=True)
         ck["data"] = {**ck["data"], "stores": [str(store)], "weights": None}
+        ck["train"] = {**ck["train"], "lr_schedule": "constant"}  # a decayed source run would fine-tune at lr 0
         torch.save(ck, run / CHECKPOINT)
     cfg = TrainConfig(out=str(run), steps=total, threads=args.threads, val_every=max(25, args.finetune_steps // 2),
                       checkpoint_every=max(25, args.finetune_steps // 2))
@@ -203,6 +205,8 @@ def run_space(job) -> dict:
              ("finetune", f"fine-tune {space}", lambda: finetune_space(args, run, wait_for(target_store), fine)),
              ("eval_few_shot", f"few-shot {space} on {args.target}",
               lambda: evaluate(args, fine, args.target, changed, work / f"eval-{space}-few-shot"))]
+    if args.no_few_shot:
+        steps = steps[:3]
     for key, phase, step in steps:
         with Timer() as timer:
             out[key] = step()
@@ -228,12 +232,15 @@ def table(summary: dict) -> str:
     lines = [
         f"Task {args['task']}; training data: {data.get('source', {}).get('episodes', '?')} successful UR5e episodes of "
         f"{data.get('source', {}).get('asked', '?')} generated "
-        f"({data.get('source', {}).get('steps', '?')} steps), fine-tuning data: {data.get('target', {}).get('episodes', '?')} "
-        f"of {data.get('target', {}).get('asked', '?')} {args['target']} episodes ({data.get('target', {}).get('steps', '?')} steps, recorded in the changed "
-        f"frames); store seed 0, evaluation seed 1 (unseen scenes and camera draws), agentview randomised in both; "
+        f"({data.get('source', {}).get('steps', '?')} steps), "
+        + (f"fine-tuning data: {data['target']['episodes']} of {data['target']['asked']} {args['target']} episodes "
+           f"({data['target']['steps']} steps, recorded in the changed frames)" if "target" in data else "no fine-tuning data")
+        + f"; store seed 0, evaluation seed 1 (unseen scenes and camera draws), agentview randomised in both; "
         f"cameras {args['cameras']} rendered at {args['size']} px, model input {args['image_size']} px, horizon "
-        f"{args['horizon']}; {args['steps']} training steps of batch {args['batch_size']} (lr {args['lr']}, training "
-        f"seed 0) per action space, then {args['finetune_steps']} fine-tuning steps; {args['eval_episodes']} evaluation "
+        f"{args['horizon']}, reference camera "
+        f"{'random per sample' if args.get('random_reference', True) else args['cameras'].split(',')[0] + ' (as in evaluation)'}; "
+        f"{args['steps']} training steps of batch {args['batch_size']} (lr {args['lr']}, "
+        f"{args.get('lr_schedule', 'constant')} schedule, training seed 0) per action space, then {args['finetune_steps']} fine-tuning steps; {args['eval_episodes']} evaluation "
         f"episodes per cell (at most {args['max_steps']} steps, {args['execute']} executed per prediction); zero-shot "
         f"and few-shot frames: base shifted {args['base_shift']} m, rotated {args['base_rotate']} deg, EE rotated "
         f"{args['ee_rotate']} deg.", "", *rows, "",
@@ -272,6 +279,10 @@ def main() -> None:
     ap.add_argument("--finetune-steps", type=int, default=300)
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--lr", type=float, default=5e-4)
+    ap.add_argument("--lr-schedule", default="cosine", help="after warm-up: constant | cosine (to 0 at --steps)")
+    ap.add_argument("--random-reference", action="store_true",
+                    help="reference camera random per training sample (the trainer's default) instead of the first "
+                         "camera, the one the evaluation uses as reference")
     ap.add_argument("--horizon", type=int, default=16)
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--max-steps", type=int, default=120)
@@ -282,6 +293,9 @@ def main() -> None:
     ap.add_argument("--spaces", default=",".join(SPACES))
     ap.add_argument("--jobs", type=int, default=1, help="processes for generation shards and action spaces")
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process")
+    ap.add_argument("--no-few-shot", action="store_true",
+                    help="skip the new arm's demonstrations, fine-tuning and few-shot evaluation (a later run "
+                         "without it adds them and reuses everything finished)")
     ap.add_argument("--videos", type=int, default=0)
     ap.add_argument("--write-docs", action="store_true", help="write the table into docs/train.md")
     ap.add_argument("--report-only", action="store_true", help="run nothing: print (and --write-docs) the table of --work")
@@ -332,10 +346,12 @@ def main() -> None:
     context = multiprocessing.get_context("spawn")  # MuJoCo's EGL context and torch threads do not survive fork
     with context.Pool(jobs, initializer=_init_worker, initargs=(args.threads,), maxtasksperchild=1) as pool:
         source_jobs = [pool.apply_async(generate_shard, (shard,)) for shard in shards[:-1]]
-        target_job = pool.apply_async(generate_shard, (shards[-1],))  # the spaces wait for it before fine-tuning
+        # the spaces wait for the new arm's store before fine-tuning
+        target_job = None if args.no_few_shot else pool.apply_async(generate_shard, (shards[-1],))
         record("UR5e", "source", [job.get() for job in source_jobs], source_store)
         results = pool.imap_unordered(run_space, [(args, space, changed) for space in spaces])
-        record(args.target, "target", [target_job.get()], target_store)
+        if target_job is not None:
+            record(args.target, "target", [target_job.get()], target_store)
         for result in results:
             space = result.pop("space")
             for phase, seconds in result.pop("phases").items():

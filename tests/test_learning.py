@@ -244,6 +244,17 @@ def test_training_reduces_loss_and_resume_continues_exactly(trained_run, metawor
     assert again.exit_code == 1 and "--resume" in again.output
 
 
+def test_cosine_schedule_warms_up_then_decays_to_zero(metaworld_store, tmp_path):
+    args = ["train", "--store", str(metaworld_store), "--cameras", ",".join(CAMS), "--val-fraction", "0"] + TINY
+    r = CliRunner().invoke(app, args + ["--out", str(tmp_path / "cos"), "--steps", "20", "--lr-schedule", "cosine",
+                                        "--warmup", "4", "--val-every", "5"])
+    assert r.exit_code == 0, r.output
+    lrs = [float(row["lr"]) for row in _metrics(tmp_path / "cos")]
+    assert lrs[0] > lrs[1] > lrs[2] > lrs[-1] == 0.0 and lrs[0] <= 1e-3, lrs
+    bad = CliRunner().invoke(app, args + ["--out", str(tmp_path / "bad"), "--steps", "2", "--lr-schedule", "linear"])
+    assert bad.exit_code == 1 and "--lr-schedule" in bad.output and "Traceback" not in bad.output
+
+
 def test_train_bad_input_is_one_line(tmp_path, monkeypatch):
     r = CliRunner().invoke(app, ["train", "--store", str(tmp_path / "missing.zarr"), "--out", str(tmp_path / "r")])
     assert r.exit_code == 1 and "no store at" in r.output and "Traceback" not in r.output

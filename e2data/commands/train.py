@@ -26,6 +26,7 @@ def train(
     batch_size: Annotated[int, typer.Option("--batch-size", min=1, help="Samples per step.")] = 32,
     lr: Annotated[float, typer.Option("--lr", min=0.0, help="AdamW learning rate (after warm-up).")] = 3e-4,
     warmup: Annotated[int, typer.Option("--warmup", min=0, help="Linear learning-rate warm-up steps.")] = 200,
+    lr_schedule: Annotated[str, typer.Option("--lr-schedule", help="After warm-up: constant | cosine (down to 0 at --steps).")] = "constant",
     horizon: Annotated[int, typer.Option("--horizon", min=1, help="Future steps predicted per chunk.")] = 16,
     cameras: Annotated[Optional[str], typer.Option("--cameras", help="Comma-separated camera names, in order \\[default: every camera of the first episode].", show_default=False)] = None,
     max_cameras: Annotated[int, typer.Option("--max-cameras", min=1, help="Cameras per sample when --cameras is not given (padded with masks).")] = 3,
@@ -80,7 +81,7 @@ def train(
                       seed=seed, success_only=success_only, split=split, where=where,
                       include_uncalibrated=include_uncalibrated)
     pol = PolicyConfig(hidden=hidden)
-    cfg = TrainConfig(out=out_dir, steps=steps, batch_size=batch_size, lr=lr, warmup=warmup, device=device,
+    cfg = TrainConfig(out=out_dir, steps=steps, batch_size=batch_size, lr=lr, warmup=warmup, lr_schedule=lr_schedule, device=device,
                       workers=workers, threads=threads, precision=precision, seed=seed, val_every=val_every,
                       checkpoint_every=checkpoint_every, encoder_checkpoint=encoder_checkpoint, freeze_encoder=freeze_encoder)
     with progress_callback("training") as progress:

@@ -1,4 +1,4 @@
-"""Training loop: AdamW with linear warm-up, mixed precision on CUDA, checkpoints, resume, metrics CSV.
+"""Training loop: AdamW with linear warm-up (then constant or cosine decay), mixed precision on CUDA, checkpoints, resume, metrics CSV.
 
 A run directory holds ``last.pt`` (the checkpoint ``e2data eval`` reads: model, optimiser, schedule,
 step, the data/policy/training configuration and the target normalisation), ``config.json`` and
@@ -36,6 +36,7 @@ class TrainConfig:
     lr: float = 3e-4
     weight_decay: float = 1e-2
     warmup: int = 200
+    lr_schedule: str = "constant"  # constant | cosine (after warm-up, down to 0 at ``steps``)
     grad_clip: float = 1.0
     device: str = "cpu"
     workers: int = 0
@@ -119,8 +120,23 @@ def stored_statistics(ds: StoreDataset, requested_cameras: list[str] | None) -> 
             f"stored statistics {entry['id']} of {store.path} (e2data stats, {entry['descriptor']['count']} episodes)")
 
 
-def _lr_lambda(warmup: int):
-    return lambda step: min(1.0, (step + 1) / max(1, warmup))
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def _lr_lambda(warmup: int, schedule: str = "constant", steps: int = 0):
+    """Learning-rate factor of a step: linear warm-up over ``warmup`` steps, then constant or, for 'cosine',
+    half a cosine from 1 down to 0 at ``steps`` (the ``steps`` of the invocation: resuming to more steps stretches
+    the rest of the decay; 0 past ``steps``)."""
+    if schedule not in LR_SCHEDULES:
+        raise E2DataError(f"--lr-schedule {schedule!r}: expected one of {', '.join(LR_SCHEDULES)}")
+
+    def factor(step: int) -> float:
+        ramp = min(1.0, (step + 1) / max(1, warmup))
+        if schedule == "constant" or step < warmup:
+            return ramp
+        return 0.5 * (1.0 + math.cos(math.pi * min(1.0, (step - warmup) / max(1, steps - warmup))))
+
+    return factor
 
 
 class _Metrics:
@@ -191,7 +207,7 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
         policy.encoder.requires_grad_(False)
     params = [p for p in policy.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(cfg.warmup))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(cfg.warmup, cfg.lr_schedule, cfg.steps))
     scaler = torch.amp.GradScaler(device.type, enabled=amp is torch.float16)
     start = 0
     if ck is not None:
