@@ -22,8 +22,19 @@ frame end in memory, all of an episode's arrays are written in one batched zarr 
 writes ``zarr.json`` itself with only the new record serialised (``writer._Segment.commit``): 3-camera
 synthetic episodes 122 -> 55 CPU ms each; here (12 x 30-step DROID episodes, same data, both runs on the
 same loaded machine) the writer's share fell from 144 to 81 CPU ms per episode and conversion / converter
-alone rose from 0.24x to 0.31x. The 0.7x goal is not met: what is left is zarr's per-array chunk
-round trip (read-modify-write of the partly filled chunk of each of the 4 + 5 per camera arrays).
+alone rose from 0.24x to 0.31x.
+
+Second profile (py-spy --threads on ``StoreWriter.write`` alone, 12 x 30-step episodes held in memory): what
+was left ran in zarr's event loop thread, in ``Array.__setitem__``'s read-modify-write of every array's
+partly filled last chunk: read it back, decode, merge, compare the whole chunk with the fill value
+(``NDBuffer.all_equal``, 26 % of the writer, most of it on the 1 MiB frame chunks) and re-encode; then
+zstd level 3 on the 256 x 32 x 10 targets chunks (3.7 ms each, level 1: 1.3 ms for 2.5 % more bytes), and
+creating a segment's 22 arrays (each ``create_array`` checks and writes every parent group: 190 ms per
+segment). Now the writer owns its segments' chunks (``store.append.ChunkAppender``): it keeps each array's
+last chunk in memory and stores whole encoded chunks, byte for byte what zarr writes, without reading any
+back; targets use zstd level 1; a segment's documents are built by zarr in memory and written in two
+batches (``arrays.create_group``). Writer 81 -> 17 CPU ms per episode, conversion / converter alone 0.31x
+-> 0.67x (12 x 30 steps; see README for the spread of repeated runs).
 
     .venv/bin/python benchmarks/bench_droid.py --episodes 6 --steps 100
     .venv/bin/python benchmarks/bench_droid.py --input ~/tensorflow_datasets/droid_100/1.0.0 --limit 20

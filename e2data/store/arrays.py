@@ -12,16 +12,26 @@ reads, so flipped or truncated chunks raise instead of returning wrong numbers.
 
 from __future__ import annotations
 
+import asyncio
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 import zarr
+import zarr.api.asynchronous
 from zarr.codecs import Crc32cCodec, ZstdCodec
+from zarr.core.array import AsyncArray
+from zarr.core.group import AsyncGroup
+from zarr.core.sync import sync
+from zarr.storage import MemoryStore
 
 from ..schemas import CURRENT, load
 
 KINDS = ("segment", "camera")
+# zstd level of the arrays the schema compresses. The writer re-encodes an array's partly filled last chunk
+# with every episode; on the targets (256 x H x 10 float32 chunks) level 1 takes a third of level 3's CPU
+# for 2.5 % more bytes (0.405 vs 0.395 of the raw size; benchmarks/bench_droid.py). Readers decode any level.
+ZSTD_LEVEL = 1
 
 
 @dataclass(frozen=True)
@@ -50,15 +60,18 @@ class ArraySpec:
     def chunk_shape(self, **dims: int) -> tuple[int, ...]:
         return self._dims(self.chunks, dims)
 
-    def create(self, group: zarr.Group, data: np.ndarray | None = None, path: str | None = None, **dims: int) -> zarr.Array:
-        """Create the array in ``group`` (named ``path`` or its schema name), empty or holding ``data``."""
+    def _create_args(self, shape: tuple, dims: dict[str, int]) -> dict:
         tail = self.tail(**dims)
-        shape = (0,) + tail if data is None else data.shape
         if tuple(shape[1:]) != tail:
             raise ValueError(f"{self.kind} array {self.name!r}: shape {shape}, the schema says (N,) + {tail}")
-        codecs = {"zstd": ZstdCodec(level=3), "crc32c": Crc32cCodec()}
-        a = group.create_array(path or self.name, shape=shape, chunks=self.chunk_shape(**dims), dtype=self.dtype,
-                               compressors=[codecs[c] for c in self.codecs] or None, fill_value=self.fill_value)
+        codecs = {"zstd": ZstdCodec(level=ZSTD_LEVEL), "crc32c": Crc32cCodec()}
+        return {"shape": shape, "chunks": self.chunk_shape(**dims), "dtype": self.dtype,
+                "compressors": [codecs[c] for c in self.codecs] or None, "fill_value": self.fill_value}
+
+    def create(self, group: zarr.Group, data: np.ndarray | None = None, path: str | None = None, **dims: int) -> zarr.Array:
+        """Create the array in ``group`` (named ``path`` or its schema name), empty or holding ``data``."""
+        shape = (0,) + self.tail(**dims) if data is None else data.shape
+        a = group.create_array(path or self.name, **self._create_args(shape, dims))
         if data is not None and len(data):
             a[:] = data
         return a
@@ -85,6 +98,31 @@ class ArraySpec:
         if isinstance(self.fill_value, float) and np.isnan(self.fill_value):
             return np.isnan(flat).any(axis=1)
         return (flat == self.fill_value).all(axis=1) if self.fill_value != 0 else np.zeros(len(rows), bool)
+
+
+def create_group(parent: zarr.Group, name: str, attributes: dict,
+                 arrays: dict[str, tuple[ArraySpec, dict[str, int]]]) -> tuple[zarr.Group, dict[str, zarr.Array]]:
+    """A new group ``name`` in ``parent`` (with ``attributes``) holding the empty ``arrays``
+    (path inside the group -> (spec, dims); intermediate groups are made), with two batches of writes: the
+    group's ``zarr.json``, then every other document at once. zarr itself builds the documents, in memory;
+    nothing is read back. (``Group.create_array`` would check and write every parent group for each array:
+    a dozen store round trips per array, 0.2 s for a DROID segment.)"""
+    docs: dict = {}
+    where = parent.store_path / name
+
+    async def run():
+        built = await zarr.api.asynchronous.group(store=MemoryStore(docs), path=where.path, attributes=attributes)
+        made = await asyncio.gather(*(built.create_array(path, **spec._create_args((0,) + spec.tail(**dims), dims))
+                                      for path, (spec, dims) in arrays.items()))
+        ours = {key[len(where.path):].lstrip("/"): value for key, value in docs.items() if key.startswith(f"{where.path}/")}
+        await (where / "zarr.json").set(ours.pop("zarr.json"))  # the group first: nothing under it is orphaned
+        await asyncio.gather(*((where / key).set(value) for key, value in ours.items()))
+        return built, made
+
+    built, made = sync(run())
+    group = zarr.Group(AsyncGroup(metadata=built.metadata, store_path=where))
+    handles = {path: zarr.Array(AsyncArray(metadata=a.metadata, store_path=where / path)) for path, a in zip(arrays, made)}
+    return group, handles
 
 
 @lru_cache(maxsize=None)

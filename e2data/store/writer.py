@@ -27,7 +27,8 @@ from .._version import __version__
 from ..episode import Episode
 from ..errors import E2DataError
 from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
-from .arrays import specs as array_specs
+from .append import ChunkAppender
+from .arrays import create_group, specs as array_specs
 from .index import StoreIndex
 from .layout import SEGMENTS, create_or_open, jsonable
 
@@ -71,11 +72,13 @@ def _signature(ep: Episode, spec: TargetSpec, encoding: str) -> tuple:
 
 class _Segment:
     """The segment a writer appends to, with everything it needs kept in memory between commits: the array
-    handles (opened once, at creation), the committed records, the committed rows and, per camera, the end
-    of the committed frame bytes (nothing is read back from the store while writing)."""
+    handles (opened once, at creation) and their appenders (each array's partly filled last chunk), the
+    committed records, the committed rows and, per camera, the end of the committed frame bytes (nothing is
+    read back from the store while writing)."""
 
     def __init__(self, group: zarr.Group, sig: tuple, arrays: dict[str, zarr.Array]):
         self.group, self.sig, self.arrays = group, sig, arrays
+        self.appenders = {path: ChunkAppender(a) for path, a in arrays.items()}
         self.records: list[dict] = []
         self.rows = 0
         self.frame_end: dict[str, int] = {}
@@ -118,25 +121,23 @@ class StoreWriter:
     def _new_segment(self, ep: Episode, sig: tuple) -> _Segment:
         i, n = self.run.shard
         name = f"{self.run.key}-s{i:04d}of{n:04d}-{uuid.uuid4().hex[:8]}"
-        g = self.root[SEGMENTS].create_group(name)
         H = self.spec.horizon
         present = {"gripper_cmd": ep.gripper_cmd is not None, "ee_pose_cmd": ep.ee_pose_cmd is not None,
                    "joints": ep.joints is not None}
         dims = {"H": H, "J": 0 if ep.joints is None else ep.joints.shape[1]}
-        arrays = {}
+        wanted = {}  # array path in the segment -> (spec, dims)
         for array_name, spec in array_specs("segment").items():
             if not spec.optional or present[array_name]:
-                arrays[array_name] = spec.create(g, **dims)
+                wanted[array_name] = (spec, dims)
         cams_attr = {}
         for cname, cam in ep.cameras.items():
-            cg = g.create_group(f"cameras/{cname}")
             for array_name, spec in array_specs("camera").items():
                 if not spec.optional or (array_name == "depth" and cam.depth is not None):
-                    arrays[f"cameras/{cname}/{array_name}"] = spec.create(cg, H=H, Hpx=cam.height, Wpx=cam.width)
+                    wanted[f"cameras/{cname}/{array_name}"] = (spec, {"H": H, "Hpx": cam.height, "Wpx": cam.width})
             cams_attr[cname] = {"width": int(cam.width), "height": int(cam.height), "encoding": self.encoding,
                                 "quality": int(self.quality) if self.encoding == "jpeg" else None, "wrist": bool(cam.wrist)}
-        g.update_attributes({"run": self.run.provenance(), "cameras": cams_attr,
-                             "targets": self.spec.as_attrs(), "episodes": []})
+        attrs = {"run": self.run.provenance(), "cameras": cams_attr, "targets": self.spec.as_attrs(), "episodes": []}
+        g, arrays = create_group(self.root[SEGMENTS], name, attrs, wanted)
         return _Segment(g, sig, arrays)
 
     def _segment_for(self, ep: Episode) -> _Segment:
@@ -209,8 +210,8 @@ class StoreWriter:
             frame_ends[cname] = byte0 + int(lengths.sum())
             cams_rec[cname] = {"calibrated": bool(cam.calibrated), "wrist": bool(cam.wrist),
                                "calibration": jsonable(cam.calibration)}
-        writes = [(seg.arrays[path], start, data) for path, data in rows.items()]
-        writes += [(seg.arrays[f"cameras/{c}/frames"], byte0, data) for c, (byte0, data) in frame_bytes.items()]
+        writes = [(seg.appenders[path], start, data) for path, data in rows.items()]
+        writes += [(seg.appenders[f"cameras/{c}/frames"], byte0, data) for c, (byte0, data) in frame_bytes.items()]
         _write_all(writes)
         nbytes = sum(data.nbytes for _, _, data in writes)
         record = {"run": self.run.key, "ordinal": int(ordinal), "key": str(key), "source": ep.source,
@@ -225,25 +226,30 @@ class StoreWriter:
         return record
 
 
-def _write_all(writes: list[tuple[zarr.Array, int, np.ndarray]]) -> None:
-    """Write each ``data`` at row ``at`` of its array, all arrays at once (one round trip through zarr's event
-    loop, the chunk writes overlapping). Arrays grow geometrically first (one metadata write per doubling,
-    not per episode); rows past the committed ``stop`` of the last episode are invisible, so the spare
-    capacity is harmless."""
+def _write_all(writes: list[tuple[ChunkAppender, int, np.ndarray]]) -> None:
+    """Write each ``data`` at row ``at`` of its array, all arrays at once: the chunks are encoded here
+    (``ChunkAppender``: nothing is read back) and stored in one round trip through zarr's event loop, the
+    chunk writes overlapping. Arrays grow geometrically first (one metadata write per doubling, not per
+    episode); rows past the committed ``stop`` of the last episode are invisible, so the spare capacity is
+    harmless. The appenders move on only once every chunk is stored."""
+    staged = [appender.stage(at, data) for appender, at, data in writes]
 
     async def run():
         grow = []
-        for a, at, data in writes:
-            need = at + len(data)
-            if a.shape[0] < need:
-                grow.append(a._async_array.resize((max(need, 2 * a.shape[0], a.chunks[0]),) + a.shape[1:]))
-        for batch in (grow, [a._async_array.setitem(slice(at, at + len(data)), data) for a, at, data in writes if len(data)]):
+        for s in staged:
+            a = s.appender.array._async_array
+            if a.shape[0] < s.stop:
+                grow.append(a.resize((max(s.stop, 2 * a.shape[0], a.chunks[0]),) + a.shape[1:]))
+        buffer = default_buffer_prototype().buffer.from_bytes
+        for batch in (grow, [where.set(buffer(chunk)) for s in staged for where, chunk in s.chunks]):
             # every write runs to its end (none is left failing in the background); the first error is raised
             errors = [r for r in await asyncio.gather(*batch, return_exceptions=True) if isinstance(r, BaseException)]
             if errors:
                 raise errors[0]
 
     sync(run())
+    for s in staged:
+        s.appender.advance(s)
 
 
 def _io(path, what: str, fn):

@@ -1,0 +1,93 @@
+"""The writer's chunk appender (e2data.store.append) stores exactly the chunks zarr itself writes."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from e2data.store.append import ChunkAppender
+from e2data.store.arrays import specs
+from e2data.store.writer import _write_all
+
+DIMS = {"H": 4, "J": 7, "Hpx": 6, "Wpx": 5}
+
+
+def random_rows(spec, n, rng):
+    shape = (n,) + spec.tail(**DIMS)
+    dtype = np.dtype(spec.dtype)
+    if dtype == bool:
+        return rng.random(shape) < 0.5
+    if dtype.kind in "iu":
+        return rng.integers(0, min(np.iinfo(dtype).max, 1 << 20), size=shape).astype(dtype)
+    return rng.normal(size=shape).astype(dtype)
+
+
+def chunk_files(root: Path, array: str) -> dict[str, bytes]:
+    base = root / array
+    return {str(p.relative_to(base)): p.read_bytes() for p in sorted(base.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("kind,name", [(kind, name) for kind in ("segment", "camera") for name in specs(kind)])
+def test_appended_chunks_are_the_bytes_zarr_writes(tmp_path, kind, name):
+    """Every array of the schema, appended in pieces smaller than, across and exactly at chunk boundaries:
+    the chunk files (and metadata) equal those of zarr's own writes of the same rows, and read back equal."""
+    spec = specs(kind)[name]
+    rng = np.random.default_rng(7)
+    C = spec.chunk_shape(**DIMS)[0]
+    sizes = [1, C // 3 + 1, C - 1, C, 2 * C + 5, 3] if C <= 4096 else [1000, C // 2, C + 17, 2 * C]
+    pieces = [random_rows(spec, n, rng) for n in sizes]
+    ours, theirs = (zarr.open_group(str(tmp_path / side), mode="w") for side in ("ours", "theirs"))
+    a_ours, a_theirs = spec.create(ours, **DIMS), spec.create(theirs, **DIMS)
+    appender, at = ChunkAppender(a_ours), 0
+    for rows in pieces:
+        _write_all([(appender, at, rows)])
+        a_theirs.resize((max(a_ours.shape[0], at + len(rows)),) + a_theirs.shape[1:])
+        a_theirs[at:at + len(rows)] = rows
+        at += len(rows)
+    assert a_theirs.shape == zarr.open_array(str(tmp_path / "ours" / name), mode="r").shape
+    assert chunk_files(tmp_path / "ours", name) == chunk_files(tmp_path / "theirs", name)
+    np.testing.assert_array_equal(zarr.open_array(str(tmp_path / "ours" / name), mode="r")[:at], np.concatenate(pieces))
+
+
+def test_a_failed_append_leaves_the_appender_where_it_was(tmp_path):
+    """Staged chunks that were never stored do not move the appender: the next append at the same row
+    writes over them, and rows appended before keep their values (rows past the end, which no record
+    refers to, may hold what the failed append left: invisible, as after a killed writer)."""
+    spec = specs("segment")["timestamp"]
+    a = spec.create(zarr.open_group(str(tmp_path / "g"), mode="w"))
+    appender = ChunkAppender(a)
+    _write_all([(appender, 0, np.arange(10.0))])
+    appender.stage(10, np.full(5, 99.0))  # staged, never stored (as when the store refused the write)
+    with pytest.raises(ValueError, match="append at row 12, its end is 10"):
+        appender.stage(12, np.ones(2))
+    _write_all([(appender, 10, np.arange(10.0, 13.0))])
+    back = zarr.open_array(str(tmp_path / "g" / "timestamp"), mode="r")
+    np.testing.assert_array_equal(back[:13], np.arange(13.0))
+    assert np.isnan(back[15:a.chunks[0]]).all()  # never written: the fill value
+
+
+def test_arrays_chunked_along_two_dims_are_refused(tmp_path):
+    a = zarr.open_group(str(tmp_path / "g"), mode="w").create_array("x", shape=(8, 4), chunks=(4, 2), dtype="f8")
+    with pytest.raises(ValueError, match="chunked along more than its first dim"):
+        ChunkAppender(a)
+
+
+def test_a_segment_made_at_once_holds_the_documents_zarr_writes(tmp_path):
+    """create_group writes the group and its arrays in two batches; the documents equal those of zarr's own
+    Group.create_group + create_array, and plain zarr opens the arrays."""
+    from e2data.store.arrays import create_group
+
+    wanted = {name: (spec, {"H": 4, "J": 7}) for name, spec in specs("segment").items()}
+    wanted.update({f"cameras/front/{name}": (spec, {"H": 4, "Hpx": 6, "Wpx": 5}) for name, spec in specs("camera").items()})
+    attrs = {"episodes": [], "run": {"key": "k"}}
+    ours = zarr.open_group(str(tmp_path / "ours"), mode="w")
+    group, arrays = create_group(ours, "seg", attrs, wanted)
+    theirs = zarr.open_group(str(tmp_path / "theirs"), mode="w").create_group("seg", attributes=attrs)
+    for path, (spec, dims) in wanted.items():
+        spec.create(theirs, path=path, **dims)
+    assert chunk_files(tmp_path / "ours", "seg") == chunk_files(tmp_path / "theirs", "seg")
+    assert group.attrs["episodes"] == [] and set(arrays) == set(wanted)
+    reopened = zarr.open_group(str(tmp_path / "ours" / "seg"), mode="r")
+    for path, handle in arrays.items():
+        assert reopened[path].metadata.to_dict() == handle.metadata.to_dict()
