@@ -21,6 +21,11 @@ The CPUs of this machine are shared with other work; the load average is printed
 speedup below the goal on a loaded machine says more about the neighbours than about the code. The worker
 CPU seconds are printed too: on idle cores a CPU-bound run's speedup is 2 x (CPU of 1 worker) / (CPU of 2).
 
+Dask workers (not the in-process run) used 1.4-1.7x the CPU per step until ``e2data.parallel`` undid the fixed
+malloc thresholds Dask's nanny sets (``MALLOC_TRIM_THRESHOLD_``: every allocation >= 128 KiB was an mmap of
+fresh pages): minor page faults per step in the worker went from ~310 to ~20, and the worker's CPU for the
+fixture from 5.7-6.0 s to 4.2-5.0 s on a machine at load 8 (in-process, same variable set: 4.7-5.0 -> 2.9-3.1).
+
 Findings (profiled; 2 CPUs at a load average of about 22 from other work): the 2-worker run was not faster
 in wall time (0.92x warm), but spent only 1.28x the CPU of the 1-worker run for the same episodes, the
 excess being each shard's TensorFlow set-up (about 2 CPU s), i.e. 1.56x on idle cores for this tiny
@@ -37,6 +42,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -84,11 +90,12 @@ def warm_worker(options: dict, scratch: str) -> float:
     from e2data.pipeline import run_conversion
 
     run_conversion(make_converter("droid", **options), f"{scratch}/warm-{os.getpid()}.zarr", episodes=slice(0, 1))
-    return time.process_time()
+    return worker_cpu()
 
 
-def worker_cpu() -> float:
-    return time.process_time()
+def worker_cpu() -> tuple[float, int]:
+    """This process's CPU seconds and minor page faults so far."""
+    return time.process_time(), resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 
 
 def count_s3_requests():
@@ -132,9 +139,10 @@ def main() -> None:
 
     # per-core rate: one in-process conversion after a warm-up episode (TF graph tracing, thread pools)
     run_conversion(make_converter("droid", **options), str(tmp / "warm.zarr"), episodes=slice(0, 1))
-    w0, c0 = time.perf_counter(), time.process_time()
+    w0, (c0, f0) = time.perf_counter(), worker_cpu()
     single = run_conversion(make_converter("droid", **options), str(tmp / "single.zarr"))
-    wall_single, cpu_single = time.perf_counter() - w0, time.process_time() - c0
+    (c1, f1), wall_single = worker_cpu(), time.perf_counter() - w0
+    cpu_single, faults_single = c1 - c0, f1 - f0
     assert single.written == args.episodes, single.failed
 
     from dask.distributed import Client, LocalCluster
@@ -149,8 +157,10 @@ def main() -> None:
                 t1 = time.perf_counter()
                 report = run_distributed("droid", options, str(out), scheduler=cluster.scheduler_address, shards=workers)
                 t2 = time.perf_counter()
-                cpu = sum(client.run(worker_cpu)[w] - c for w, c in cpu0.items())
-        runs[workers] = (t2 - t0, t2 - t1, cpu)
+                cpu1 = client.run(worker_cpu)
+                cpu = sum(cpu1[w][0] - c for w, (c, _) in cpu0.items())
+                faults = sum(cpu1[w][1] - f for w, (_, f) in cpu0.items())
+        runs[workers] = (t2 - t0, t2 - t1, cpu, faults)
         assert report.written == args.episodes and len(open_store(out)) == args.episodes, report.failed
 
     # object-store requests per episode, on a real S3 API
@@ -188,7 +198,7 @@ def main() -> None:
             frame_bytes[name] = frame_bytes.get(name, 0) + sum(cam.frame_request(t)[2] for t in range(len(cam)))
     frame_bytes = {k: v / steps_total for k, v in frame_bytes.items()}
 
-    (cold1, warm1, cpu1), (cold2, warm2, cpu2) = runs[1], runs[2]
+    (cold1, warm1, cpu1, _), (cold2, warm2, cpu2, _) = runs[1], runs[2]
     speedup_cold, speedup_warm = cold1 / cold2, warm1 / warm2
     rate = steps_total / cpu_single  # steps per CPU-second
     efficiency = min(1.0, speedup_warm / 2)
@@ -205,11 +215,13 @@ def main() -> None:
     print(f"DROID conversion scaling: {args.episodes} episodes x {args.steps} steps, 3 cameras 320x180, "
           f"{args.files} TFRecord files, one shard per worker; load average before {load_before[0]:.1f}, "
           f"after {load_after[0]:.1f} on {os.cpu_count()} CPUs")
-    print(f"{'run':28s} {'cold wall s':>12s} {'warm wall s':>12s} {'warm steps/s':>13s} {'worker CPU s':>13s}")
+    print(f"{'run':28s} {'cold wall s':>12s} {'warm wall s':>12s} {'warm steps/s':>13s} {'worker CPU s':>13s} "
+          f"{'page faults/step':>17s}")
     print(f"{'in-process (no Dask)':28s} {wall_single:12.1f} {wall_single:12.1f} {steps_total / wall_single:13.1f} "
-          f"{cpu_single:13.1f}")
-    for workers, (cold, warm, cpu) in runs.items():
-        print(f"{f'Dask, {workers} worker(s)':28s} {cold:12.1f} {warm:12.1f} {steps_total / warm:13.1f} {cpu:13.1f}")
+          f"{cpu_single:13.1f} {faults_single / steps_total:17.0f}")
+    for workers, (cold, warm, cpu, faults) in runs.items():
+        print(f"{f'Dask, {workers} worker(s)':28s} {cold:12.1f} {warm:12.1f} {steps_total / warm:13.1f} {cpu:13.1f} "
+              f"{faults / steps_total:17.0f}")
     print("  cold: cluster start, imports and TensorFlow start-up in every worker included; warm: after each worker "
           "converted one episode (as the in-process run)")
     print(f"speedup with 2 workers: {speedup_warm:.2f}x warm, {speedup_cold:.2f}x cold (goal 1.8x on 2 otherwise idle "

@@ -3,14 +3,46 @@
 Workers share nothing but the store path: every shard writes its own segments and commits them on its
 own (no locks), so the same mechanism runs on local processes (``workers=N``) or on a cluster
 (``scheduler='tcp://host:8786'``, with the store on a shared file system or object store).
+
+Dask's nanny starts every worker with ``MALLOC_TRIM_THRESHOLD_=65536`` (``distributed.nanny.pre-spawn-environ``).
+Setting any glibc malloc tunable switches off glibc's dynamic mmap threshold, so every allocation of 128 KiB or
+more (decoded images, a step's parsed tensors, encoded chunks) became its own ``mmap`` + ``munmap`` with fresh
+zeroed pages. Measured on the DROID fixture of ``benchmarks/bench_scale.py`` (16 episodes x 120 steps, 3 cameras,
+same process, interleaved runs): 4.7-5.0 CPU-s with that variable against 2.6-3.5 without, and 2.9-3.1 with it
+once the worker raises the thresholds again (``_tune_allocator``), so each shard does that before converting.
 """
 
 from __future__ import annotations
 
+import ctypes
+import sys
 import uuid
 
 from .errors import E2DataError
 from .pipeline import ConversionReport, run_shard_by_name
+
+
+MMAP_THRESHOLD = 32 << 20  # glibc's largest dynamic mmap threshold on 64-bit (HEAP_MAX_SIZE / 2)
+TRIM_THRESHOLD = 2 * MMAP_THRESHOLD  # what glibc's dynamic threshold would move it to
+
+
+def _tune_allocator() -> None:
+    """Undo the worker's fixed malloc thresholds (see the module docstring); glibc on Linux only."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc (e.g. musl): nothing to undo
+        return
+    m_trim_threshold, m_mmap_threshold = -1, -3  # from glibc's malloc.h
+    libc.mallopt(m_mmap_threshold, MMAP_THRESHOLD)
+    libc.mallopt(m_trim_threshold, TRIM_THRESHOLD)
+
+
+def _convert_shard(source: str, options: dict, out: str, **kwargs) -> ConversionReport:
+    """One Dask task: convert a shard in this worker process."""
+    _tune_allocator()
+    return run_shard_by_name(source, options, out, **kwargs)
 
 
 def run_distributed(source: str, options: dict, out: str, *, workers: int = 2, scheduler: str | None = None,
@@ -35,7 +67,7 @@ def run_distributed(source: str, options: dict, out: str, *, workers: int = 2, s
         n = shards or workers
     try:
         session = uuid.uuid4().hex[:16]  # one run: the store orders all shards' episodes by their input position
-        futures = [client.submit(run_shard_by_name, source, options, out, shard=(i, n), pure=False, session=session, **kwargs)
+        futures = [client.submit(_convert_shard, source, options, out, shard=(i, n), pure=False, session=session, **kwargs)
                    for i in range(n)]
         report = ConversionReport()
         for fut in as_completed(futures):
