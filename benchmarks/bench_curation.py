@@ -49,12 +49,13 @@ def _template(path: str, steps: int, size: int) -> str:
 def build(path: str, episodes: int, steps: int, size: int, source: str = "bench", first: int = 0) -> None:
     """A store of ``episodes`` tiny episodes in ``episodes / 250`` copies of one real segment."""
     from e2data.store import RunInfo
+    from e2data.store.records import decode, encode
 
     template = _template(path, steps, size)
     seg_dir = os.path.join(path, "segments")
     src = os.path.join(seg_dir, template)
     meta = json.load(open(os.path.join(src, "zarr.json")))
-    record = meta["attributes"]["episodes"][0]
+    record = decode(meta["attributes"]["episodes"])[0]
     n_seg = -(-episodes // PER_SEGMENT)
     for s in range(n_seg):
         name = f"{record['run']}-s{s:04d}of{n_seg:04d}-{s:08x}"
@@ -66,7 +67,7 @@ def build(path: str, episodes: int, steps: int, size: int, source: str = "bench"
                          "identity": RunInfo(source=source, input="template").identity(source, f"{source}-{i}"),
                          "start": j * steps, "stop": (j + 1) * steps, "success": bool(i % 7), "task": f"task{i % 13}"})
         m = dict(meta)
-        m["attributes"] = {**meta["attributes"], "episodes": recs}
+        m["attributes"] = {**meta["attributes"], "episodes": encode(recs)}
         with open(os.path.join(seg_dir, name, "zarr.json"), "w") as f:
             json.dump(m, f)
     shutil.rmtree(src)

@@ -82,8 +82,8 @@ def synthesise(path: str, episodes: int, steps: int = 2) -> None:
         _write_all(writes)
         records = [dict(record, key=f"ep{i}", ordinal=i, source_id=f"ep{i}", start=k * steps, stop=(k + 1) * steps,
                         identity=f"{i:040x}", committed=t0 + i * 1e-3) for k, i in enumerate(range(done, done + n))]
-        seg.records += records[:-1]  # the writer's commit, once per segment: all records but the last are
-        seg._record_json += [json.dumps(r) for r in records[:-1]]  # already serialised, the last commits them
+        for r in records[:-1]:  # the writer's commit, once per segment: all records but the last are
+            seg.table.append(r)  # already in the table, the last commits them
         seg.commit(records[-1])
         done += n
 

@@ -101,6 +101,10 @@ def _integrity_failures(ep, checksums: bool) -> list[tuple[str, str]]:
     """(check, message) for missing chunks, a frame index that does not tile 'frames', and (``checksums``)
     frames whose crc32 or an episode whose content digest disagrees with what the writer recorded."""
     out = []
+    try:  # the record's metadata is JSON text, decoded only when read (store/records.py)
+        ep.entry.metadata
+    except E2DataError as exc:
+        out.append(("record", str(exc).split(": ", 3)[-1]))
     seg, a, b = ep._seg, ep.entry.start, ep.entry.stop
     for path in chunk_paths(ep):
         missing = missing_chunks(seg.group[path], a, b)

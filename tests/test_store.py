@@ -99,8 +99,9 @@ def test_plain_zarr_layout_matches_schema(tmp_path):
     root = zarr.open_group(str(tmp_path / "s.zarr"), mode="r")
     assert root.attrs["e2data"]["schema"] == schema["schema"]
     (name, seg), = root["segments"].groups()
-    recs = seg.attrs["episodes"]
-    assert [r["stop"] - r["start"] for r in recs] == [7, 5]
+    table = seg.attrs["episodes"]  # the columnar record table (schema: episode_record.table)
+    cols = table["columns"]
+    assert table["count"] == 2 and [b - a for a, b in zip(cols["start"], cols["stop"])] == [7, 5]
     for key, spec in schema["segment"]["arrays"].items():
         if key in seg:
             assert str(seg[key].dtype) == spec["dtype"]
@@ -112,12 +113,15 @@ def test_plain_zarr_layout_matches_schema(tmp_path):
     import zlib
 
     import cv2
-    off, n, crc = cam["frame_index"][recs[1]["start"] + 2]
+    off, n, crc = cam["frame_index"][cols["start"][1] + 2]
     data = cam["frames"][off:off + n]
     assert zlib.crc32(data.tobytes()) == crc
     img = cv2.imdecode(data, cv2.IMREAD_COLOR)
     assert img.shape == (24, 32, 3)
-    assert set(recs[0]) >= set(schema["episode_record"]["required"])
+    layout = schema["episode_record"]["table"]
+    assert set(cols) == set(layout["plain"]) | set(layout["coded"]) >= set(schema["episode_record"]["required"])
+    assert all(len(cols[f]) == 2 for f in layout["plain"]) and all(len(cols[f]["codes"]) == 2 for f in layout["coded"])
+    assert cols["task"]["values"][cols["task"]["codes"][1]] == "thing"
 
 
 def test_uncommitted_rows_are_invisible(tmp_path):

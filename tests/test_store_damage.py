@@ -41,7 +41,17 @@ def _edit_attrs(seg, fn):
 
 
 def _edit_records(seg, fn):
-    _edit_attrs(seg, lambda a: fn(a["episodes"]))
+    """Edit the columns of the segment's record table (store/records.py)."""
+    _edit_attrs(seg, lambda a: fn(a["episodes"]["columns"]))
+
+
+def _repeat_record(table, i):
+    """Append a copy of record ``i`` to every column (a record listed twice)."""
+    for col in table["columns"].values():
+        values = col.get("codes", []) if isinstance(col, dict) else col  # no codes: every record has the value
+        if values:
+            values.append(values[i])
+    table["count"] += 1
 
 
 def _chunk(seg, array, key="c/0"):
@@ -58,21 +68,27 @@ AT_OPEN = {
                             "is not a zarr group"),
     "segments/zarr.json invalid": (lambda p, s: (p / "segments" / "zarr.json").write_text("{"), "the 'segments' group"),
     "segments/ missing": (lambda p, s: shutil.rmtree(p / "segments"), "the 'segments' group is missing"),
-    "record missing a key": (lambda p, s: _edit_records(s, lambda r: r[0].pop("stop")), "episode record 0: missing stop"),
-    "record with a wrong type": (lambda p, s: _edit_records(s, lambda r: r[1].update(start="6")), "episode record 1: start: wrong type"),
-    "record start > stop": (lambda p, s: _edit_records(s, lambda r: r[1].update(start=9, stop=7)),
+    "record column missing": (lambda p, s: _edit_records(s, lambda c: c.pop("stop")), "episode records: missing stop"),
+    "record column too short": (lambda p, s: _edit_records(s, lambda c: c["key"].pop()), "column key must list 3 values"),
+    "record with a wrong type": (lambda p, s: _edit_records(s, lambda c: c["start"].__setitem__(1, "6")),
+                                 "episode record 1: start: wrong type"),
+    "record code out of range": (lambda p, s: _edit_records(s, lambda c: c["task"].update(codes=[0, 0, 5])),
+                                 "episode record 2: task: code 5 is not one of its 1 values"),
+    "record start > stop": (lambda p, s: _edit_records(s, lambda c: (c["start"].__setitem__(1, 9), c["stop"].__setitem__(1, 7))),
                             "episode record 1: rows start=9, stop=7"),
-    "record with an unknown camera": (lambda p, s: _edit_records(s, lambda r: r[0]["cameras"].update(side={})),
+    "record with an unknown camera": (lambda p, s: _edit_records(s, lambda c: c["cameras"]["values"][0].update(side={})),
                                       "camera 'side' is not declared"),
-    "record not an object": (lambda p, s: _edit_records(s, lambda r: r.__setitem__(1, "x")), "episode record 1 is not an object"),
-    "episodes not a list": (lambda p, s: _edit_attrs(s, lambda a: a.update(episodes={"0": 1})), "'episodes' must be a list"),
-    "overlapping records": (lambda p, s: _edit_records(s, lambda r: r[1].update(start=3)), "overlap record 0"),
-    "duplicated record": (lambda p, s: _edit_records(s, lambda r: r.append(dict(r[2]))), "overlap record 2"),
+    "language not strings": (lambda p, s: _edit_records(s, lambda c: c["language"]["values"].__setitem__(0, [3])),
+                             "episode record 0: 'language' must be a list of strings"),
+    "episodes not a table": (lambda p, s: _edit_attrs(s, lambda a: a.update(episodes=[{"start": 0}])),
+                             "'episodes' must be a record table"),
+    "overlapping records": (lambda p, s: _edit_records(s, lambda c: c["start"].__setitem__(1, 3)), "overlap record 0"),
+    "duplicated record": (lambda p, s: _edit_attrs(s, lambda a: _repeat_record(a["episodes"], 2)), "overlap record 2"),
 }
 
 # Damage found when the episode's data is read (the API raises; validate names segment, episode, array):
 AT_READ = {
-    "stop past the data": (lambda p, s: _edit_records(s, lambda r: r[2].update(stop=100_000)),
+    "stop past the data": (lambda p, s: _edit_records(s, lambda c: c["stop"].__setitem__(2, 100_000)),
                            "rows, the index needs 100000"),
     "horizon disagrees with the arrays": (lambda p, s: _edit_attrs(s, lambda a: a["targets"].update(horizon=16)),
                                           "expected ['N', 'H', 10] with {'H': 16}"),
@@ -169,14 +185,16 @@ def test_deleted_chunk_never_reads_back_as_zeros(store):
     assert any("chunks: array cameras/front/K" in m for m in msgs)
 
 
-def test_older_schema_is_one_line_everywhere(store):
-    """A store written by an older e2data (schema v1: 2-column frame index, records without identity) is
-    refused in one line by the API, `info`, `validate` and a conversion into it: nothing reads it half-right."""
+@pytest.mark.parametrize("older", ["e2data/v1", "e2data/v2"])
+def test_older_schema_is_one_line_everywhere(store, older):
+    """A store written by an older e2data (schema v1: 2-column frame index, records without identity; v2:
+    records as a list of objects) is refused in one line by the API, `info`, `validate` and a conversion
+    into it: nothing reads it half-right."""
     path, _ = store
     meta = json.loads((path / "zarr.json").read_text())
-    meta["attributes"]["e2data"]["schema"] = "e2data/v1"
+    meta["attributes"]["e2data"]["schema"] = older
     (path / "zarr.json").write_text(json.dumps(meta))
-    words = "unsupported store schema 'e2data/v1', expected 'e2data/v2' (written by an older e2data: convert it again)"
+    words = f"unsupported store schema '{older}', expected 'e2data/v3' (written by an older e2data: convert it again)"
     with pytest.raises(E2DataError) as exc:
         e2data.open_store(path)
     assert words in str(exc.value) and "\n" not in str(exc.value)

@@ -25,7 +25,8 @@ import numpy as np
 import zarr
 
 from . import tombstones
-from .layout import SEGMENTS, open_root
+from .records import count as record_count, decode as decode_records, encode as encode_records
+from .layout import SEGMENTS, open_root, write_attributes
 
 ATTR = "compaction"
 DEFAULT_MIN_AGE = 600.0
@@ -42,7 +43,7 @@ def superseded(segment_attrs: dict[str, dict]) -> set[str]:
     seen: dict[tuple, str] = {}
     for name in sorted(segment_attrs):
         a = segment_attrs[name]
-        if not a.get("episodes"):
+        if not record_count(a.get("episodes")):
             continue
         rep = tuple(sorted(replaces(a)))
         if not rep:
@@ -233,8 +234,8 @@ def rewrite(root: zarr.Group, name: str, live: list[dict], progress=None) -> str
         records.append({**r, "start": int(r0), "stop": int(r0 + b0 - a0)})
     meta = {k: v for k, v in attrs.items() if k not in ("episodes", ATTR)}
     meta[ATTR] = {"replaces": [name], "at": time.time()}
-    meta["episodes"] = records
-    dst.update_attributes(meta)  # the commit: the rewrite is visible and `name` hidden from now on
+    meta["episodes"] = encode_records(records)
+    write_attributes(dst, meta)  # the commit: the rewrite is visible and `name` hidden from now on
     if progress:
         progress("published", new_name)
     return new_name
@@ -268,7 +269,7 @@ def compact(path: str, min_age: float = DEFAULT_MIN_AGE, dry_run: bool = False, 
         report.removed.append(name)
     rewritten, emptied = set(), set()
     for name in sorted(set(segments) - hidden):
-        records = attrs[name].get("episodes", [])
+        records = decode_records(attrs[name].get("episodes"))
         dead_here = [r for r in records if tombstones.tombstone_id(name, r["key"]) in dead]
         if not records:  # a writer killed before its first commit, or a rewrite never published
             candidate = True

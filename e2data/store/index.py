@@ -1,10 +1,11 @@
 """The store index: every committed episode and camera of an opened store as typed records.
 
 Built once per open from the segments' metadata (schema: ``segment.attributes`` and ``episode_record``),
-read as raw ``zarr.json`` documents in one batch (no zarr group objects). :class:`StoreIndex` is THE place
+read as raw ``zarr.json`` documents in one batch (no zarr group objects); a segment's records are one
+columnar table (``store/records.py``), turned into entries column by column. :class:`StoreIndex` is THE place
 that decides which committed episodes are visible and in which order; everything that lists episodes
-(``Store``, ``info``, ``validate``, the training dataset, ``view``) goes through it. Raw record dicts stay
-available as ``EpisodeEntry.record`` for source-specific extras only.
+(``Store``, ``info``, ``validate``, the training dataset, ``view``) goes through it. Record dicts stay
+available as ``EpisodeEntry.record`` for source-specific extras only; ``metadata`` is decoded on first use.
 
 Order and visibility (schema v2):
 
@@ -35,13 +36,15 @@ import dataclasses
 import gc
 import json
 from dataclasses import dataclass, field
+from itertools import repeat
 
+import numpy as np
 import zarr
 from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import collect_aiterator, sync
 
 from ..errors import E2DataError
-from ..schemas import CURRENT, load
+from . import records
 from .layout import SEGMENTS
 
 ID_LENGTH = 12  # hex digits of the identity that make an episode's stable id
@@ -68,6 +71,7 @@ class SegmentInfo:
     targets: dict
     cameras: dict[str, SegmentCamera]
     rows: int
+    table: records.Columns | None = field(default=None, repr=False)  # its records, as stored
 
     @property
     def horizon(self) -> int:
@@ -109,8 +113,25 @@ class EpisodeEntry:
     session: str
     digest: int
     bytes: int
-    metadata: dict = field(repr=False)
-    record: dict = field(repr=False)
+    _metadata: dict | None = field(default=None, repr=False)
+
+    @property
+    def metadata(self) -> dict:
+        """The record's source-specific extras (decoded from the stored JSON text on first use)."""
+        if self._metadata is None:
+            try:
+                value = json.loads(self.segment.table.value(records.TEXT, self.position))
+            except ValueError as exc:
+                raise _fail(self.segment.name, f"episode record {self.position}: metadata is not valid JSON ({exc})") from None
+            if not isinstance(value, dict):
+                raise _fail(self.segment.name, f"episode record {self.position}: metadata is not a JSON object")
+            self._metadata = value
+        return self._metadata
+
+    @property
+    def record(self) -> dict:
+        """The stored record as a dict (the writer's record), for source-specific extras."""
+        return {**records.row_fields(self.segment.table, self.position), records.TEXT: self.metadata}
 
     @property
     def steps(self) -> int:
@@ -161,65 +182,76 @@ def _segment_info(name: str, attrs: dict) -> SegmentInfo:
     return SegmentInfo(name, run, targets, cameras, 0)
 
 
-_REQUIRED = tuple(load(CURRENT)["episode_record"]["required"])
-_INTS = ("start", "stop", "ordinal", "digest", "bytes")
-
-
-def _entry(seg: SegmentInfo, position: int, r) -> EpisodeEntry:
-    where = f"episode record {position}"
-    if not isinstance(r, dict):
-        raise _fail(seg.name, f"{where} is not an object")
-    missing = [k for k in _REQUIRED if k not in r]
-    if missing:
-        raise _fail(seg.name, f"{where}: missing {', '.join(missing)}")
-    bad = [k for k in _INTS if type(r[k]) is not int]
-    if bad or not isinstance(r["committed"], (int, float)) or not isinstance(r["identity"], str):
-        raise _fail(seg.name, f"{where}: {', '.join(bad) or 'committed/identity'}: wrong type "
-                              f"(integers, a number and a string expected)")
-    start, stop = r["start"], r["stop"]
-    if not 0 <= start <= stop:
-        raise _fail(seg.name, f"{where}: rows start={start}, stop={stop}: expected 0 <= start <= stop")
-    cams = r["cameras"]
-    if not isinstance(cams, dict):
-        raise _fail(seg.name, f"{where}: 'cameras' must be an object")
+def _cameras(seg: SegmentInfo, value) -> dict[str, EpisodeCamera]:
+    """A record's 'cameras' value as EpisodeCameras; ValueError for a camera the segment does not declare."""
     cameras = {}
-    for c, m in cams.items():
+    for c, m in value.items():
         declared = seg.cameras.get(c)
         if declared is None:
-            raise _fail(seg.name, f"{where}: camera {c!r} is not declared by the segment ({', '.join(seg.cameras) or 'none'})")
+            raise ValueError(f"camera {c!r} is not declared by the segment ({', '.join(seg.cameras) or 'none'})")
         m = m if isinstance(m, dict) else {}
         cameras[c] = EpisodeCamera(c, bool(m.get("calibrated", True)), bool(m.get("wrist", declared.wrist)),
                                    m.get("calibration") or {})
-    lang = r["language"]
-    if not isinstance(lang, list) or not all(isinstance(s, str) for s in lang):
-        raise _fail(seg.name, f"{where}: 'language' must be a list of strings")
-    return EpisodeEntry(-1, seg, position, str(r["run"]), r["ordinal"], str(r["key"]), str(r["source"]),
-                        str(r["source_id"]), start, stop, cameras, tuple(lang), str(r["task"]), str(r["robot"]),
-                        None if r["success"] is None else bool(r["success"]), r["identity"], float(r["committed"]),
-                        str(r.get("session") or seg.name),
-                        r["digest"], r["bytes"], r.get("metadata") or {}, r)
+    return cameras
+
+
+def _coded(seg: SegmentInfo, cols: records.Columns, field: str, convert=None):
+    """Column ``field`` of a checked table, each distinct value converted once (``convert`` raises ValueError
+    naming what is wrong): a list of n values, or one value repeated."""
+    values, codes = cols.coded[field]
+    converted = []
+    for code, value in enumerate(values):
+        try:
+            converted.append(convert(value) if convert is not None else value)
+        except ValueError as exc:
+            raise _fail(seg.name, f"episode record {codes.index(code) if codes and code in codes else 0}: {exc}") from None
+    return repeat(converted[0], cols.count) if codes is None else list(map(converted.__getitem__, codes))
+
+
+def _language(value) -> tuple[str, ...]:
+    if not all(isinstance(s, str) for s in value):
+        raise ValueError("'language' must be a list of strings")
+    return tuple(value)
+
+
+def _check_rows(name: str, starts: np.ndarray, stops: np.ndarray) -> None:
+    """Every record's rows ``0 <= start <= stop``, and no two non-empty records overlap."""
+    bad = np.flatnonzero((starts < 0) | (starts > stops))
+    if bad.size:
+        i = int(bad[0])
+        raise _fail(name, f"episode record {i}: rows start={starts[i]}, stop={stops[i]}: expected 0 <= start <= stop")
+    rows = np.flatnonzero(stops > starts)
+    rows = rows[np.argsort(starts[rows], kind="stable")]
+    overlap = np.flatnonzero(starts[rows[1:]] < stops[rows[:-1]])
+    if overlap.size:
+        e, prev = int(rows[overlap[0] + 1]), int(rows[overlap[0]])
+        raise _fail(name, f"episode record {e} rows {starts[e]}..{stops[e]} overlap record {prev} "
+                          f"rows {starts[prev]}..{stops[prev]}")
 
 
 def parse_segment(name: str, meta) -> tuple[SegmentInfo, list[EpisodeEntry]]:
-    """A segment's info and entries from its parsed ``zarr.json``; raises one line on damage."""
+    """A segment's info and entries from its parsed ``zarr.json`` (records: ``store/records.py``); raises one
+    line on damage."""
     if not isinstance(meta, dict) or meta.get("node_type") != "group":
         raise _fail(name, "zarr.json is not a zarr group's metadata")
     attrs = meta.get("attributes", {})
     if not isinstance(attrs, dict):
         raise _fail(name, "attributes are not a JSON object")
     seg = _segment_info(name, attrs)
-    records = attrs.get("episodes", [])
-    if not isinstance(records, list):
-        raise _fail(name, f"attribute 'episodes' must be a list, got {type(records).__name__}")
-    entries = [_entry(seg, i, r) for i, r in enumerate(records)]
-    prev = None
-    for e in sorted(entries, key=lambda e: e.start):
-        if prev is not None and e.start < prev.stop and e.stop > e.start:
-            raise _fail(name, f"episode record {e.position} rows {e.start}..{e.stop} overlap record {prev.position} "
-                              f"rows {prev.start}..{prev.stop}")
-        if e.stop > e.start:
-            prev = e
-    seg.rows = max((e.stop for e in entries), default=0)
+    try:
+        seg.table = cols = records.read(attrs["episodes"] if "episodes" in attrs else records.encode([]))
+    except ValueError as exc:
+        raise _fail(name, str(exc)) from None
+    plain = cols.plain
+    starts, stops = plain["start"], plain["stop"]
+    _check_rows(name, np.array(starts, dtype=np.int64), np.array(stops, dtype=np.int64))
+    entries = list(map(EpisodeEntry, repeat(-1, cols.count), repeat(seg), range(cols.count), _coded(seg, cols, "run"),
+                       plain["ordinal"], plain["key"], _coded(seg, cols, "source"), plain["source_id"], starts, stops,
+                       _coded(seg, cols, "cameras", lambda value: _cameras(seg, value)),
+                       _coded(seg, cols, "language", _language), _coded(seg, cols, "task"), _coded(seg, cols, "robot"),
+                       _coded(seg, cols, "success"),
+                       plain["identity"], plain["committed"], _coded(seg, cols, "session"), plain["digest"], plain["bytes"]))
+    seg.rows = max(stops, default=0)
     return seg, entries
 
 

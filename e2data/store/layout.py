@@ -8,13 +8,15 @@ import os
 from pathlib import Path
 
 import zarr
+from zarr.core.buffer import default_buffer_prototype
+from zarr.core.sync import sync
 
 from .._version import __version__
 from ..errors import E2DataError
 from ..schemas import CURRENT
 
 ROOT_ATTR = "e2data"
-OLDER = ("e2data/v1",)  # schemas this version no longer reads (see the schema's "changes")
+OLDER = ("e2data/v1", "e2data/v2")  # schemas this version no longer reads (see the schema's "changes")
 
 
 def _json_default(o):
@@ -31,6 +33,16 @@ def jsonable(obj):
     """``obj`` as plain JSON types (numpy arrays and scalars converted, anything else as str), for attributes."""
     return json.loads(json.dumps(obj, default=_json_default))
 SEGMENTS = "segments"
+
+
+def write_attributes(group: zarr.Group, attributes: dict) -> None:
+    """Replace ``group``'s attributes with one write of its ``zarr.json`` (an atomic replace on local disks, one
+    PUT on object stores), as compact JSON: zarr's own attribute update indents the file, which puts every
+    value of a segment's record table on a line of its own."""
+    meta = {**group.metadata.to_dict(), "attributes": attributes}
+    body = json.dumps(meta, allow_nan=False, separators=(",", ":")).encode()
+    key = f"{group.path}/zarr.json" if group.path else "zarr.json"
+    sync(group.store.set(key, default_buffer_prototype().buffer.from_bytes(body)))
 
 
 def _is_url(path: str) -> bool:

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import E2DataError
+from .records import decode as decode_records
 
 GROUP = "references"
 ATTR = "references"
@@ -74,7 +75,7 @@ def open_references(root, own_path: str):
             except KeyError:
                 raise E2DataError(f"{own_path}: segment {seg} of {location} is gone (compacted or removed): run e2data merge again") from None
             keys = list(info["episodes"])
-            by_key = {r["key"]: r for r in attrs.get("episodes", [])}
+            by_key = {r["key"]: r for r in decode_records(attrs.get("episodes"))}
             if any(k not in by_key for k in keys) or fingerprint(attrs, [by_key[k] for k in keys]) != info["fingerprint"]:
                 raise E2DataError(f"{own_path}: segment {seg} of {location} changed since the merge (fingerprint differs): run e2data merge again")
             wanted[seg] = set(keys)

@@ -266,7 +266,6 @@ class EpisodeView:
 
     def __init__(self, store: "Store", entry: EpisodeEntry):
         self.store, self.entry, self.index = store, entry, entry.index
-        self.record = entry.record  # the stored record (raw JSON), for source-specific extras
         self._seg = store.segment(entry.segment.name)
         self._a, self._b = entry.start, entry.stop
 
@@ -284,6 +283,7 @@ class EpisodeView:
     success = property(lambda self: self.entry.success)
     language = property(lambda self: list(self.entry.language))
     metadata = property(lambda self: self.entry.metadata)
+    record = property(lambda self: self.entry.record)  # the stored record, for source-specific extras
     segment = property(lambda self: self.entry.segment.name)
     target_spec = property(lambda self: dict(self.entry.segment.targets))
     run = property(lambda self: dict(self.entry.segment.run))

@@ -31,6 +31,7 @@ from .append import ChunkAppender
 from .arrays import create_group, specs as array_specs
 from .index import StoreIndex
 from .layout import SEGMENTS, create_or_open, jsonable
+from .records import RecordTable, encode as record_table
 
 
 SELECTION_OPTIONS = ("success_only",)  # run options that choose episodes without changing any
@@ -79,10 +80,10 @@ class _Segment:
     def __init__(self, group: zarr.Group, sig: tuple, arrays: dict[str, zarr.Array]):
         self.group, self.sig, self.arrays = group, sig, arrays
         self.appenders = {path: ChunkAppender(a) for path, a in arrays.items()}
-        self.records: list[dict] = []
+        self.table = RecordTable()  # the committed records, each serialised once (store/records.py)
+        self.records = self.table.records
         self.rows = 0
         self.frame_end: dict[str, int] = {}
-        self._record_json: list[str] = []  # each committed record serialised once
         head = group.metadata.to_dict()
         head["attributes"] = {**head.get("attributes", {}), "episodes": _RECORDS}
         self._head = json.dumps(head, allow_nan=False)
@@ -92,12 +93,13 @@ class _Segment:
         """Commit ``record``: one write of the segment's ``zarr.json`` with the record added (an atomic replace
         on local disks, one PUT on object stores). Only the new record is serialised; the others are
         kept as JSON text, so a commit costs the file write, not re-encoding the whole list."""
-        text = json.dumps(record, allow_nan=False)
-        body = self._head.replace(f'"{_RECORDS}"', "[" + ",".join(self._record_json + [text]) + "]", 1)
-        store = self.group.store
-        sync(store.set(self._key, default_buffer_prototype().buffer.from_bytes(body.encode())))
-        self.records.append(record)
-        self._record_json.append(text)
+        self.table.append(record)
+        body = self._head.replace(f'"{_RECORDS}"', self.table.json(), 1)
+        try:
+            sync(self.group.store.set(self._key, default_buffer_prototype().buffer.from_bytes(body.encode())))
+        except BaseException:
+            self.table.pop()
+            raise
 
 
 class StoreWriter:
@@ -136,7 +138,7 @@ class StoreWriter:
                     wanted[f"cameras/{cname}/{array_name}"] = (spec, {"H": H, "Hpx": cam.height, "Wpx": cam.width})
             cams_attr[cname] = {"width": int(cam.width), "height": int(cam.height), "encoding": self.encoding,
                                 "quality": int(self.quality) if self.encoding == "jpeg" else None, "wrist": bool(cam.wrist)}
-        attrs = {"run": self.run.provenance(), "cameras": cams_attr, "targets": self.spec.as_attrs(), "episodes": []}
+        attrs = {"run": self.run.provenance(), "cameras": cams_attr, "targets": self.spec.as_attrs(), "episodes": record_table([])}
         g, arrays = create_group(self.root[SEGMENTS], name, attrs, wanted)
         return _Segment(g, sig, arrays)
 
