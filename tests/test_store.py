@@ -120,8 +120,9 @@ def test_plain_zarr_layout_matches_schema(tmp_path):
     assert img.shape == (24, 32, 3)
     layout = schema["episode_record"]["table"]
     assert set(cols) == set(layout["plain"]) | set(layout["coded"]) >= set(schema["episode_record"]["required"])
-    assert all(len(cols[f]) == 2 for f in layout["plain"]) and all(len(cols[f]["codes"]) == 2 for f in layout["coded"])
-    assert cols["task"]["values"][cols["task"]["codes"][1]] == "thing"
+    assert all(len(cols[f]) == 2 for f in layout["plain"])
+    assert all(len(cols[f]["codes"]) == 2 if len(cols[f]["values"]) > 1 else "codes" not in cols[f] for f in layout["coded"])
+    assert cols["task"] == {"values": ["thing"]} and len(cols["identity"][0]) == 40  # every record: task "thing"
 
 
 def test_uncommitted_rows_are_invisible(tmp_path):
