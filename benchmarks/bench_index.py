@@ -78,7 +78,7 @@ def synthesise(path: str, episodes: int, steps: int = 2) -> None:
             if p.endswith("/frame_index"):  # offsets of the repeated frames
                 tiled = tiled.copy()
                 tiled[:, 0] = np.arange(n * steps) // steps * frame_len + np.tile(block[:, 0], n)
-            writes.append((a, 0, tiled))
+            writes.append((seg.appenders[p], 0, tiled))
         _write_all(writes)
         records = [dict(record, key=f"ep{i}", ordinal=i, source_id=f"ep{i}", start=k * steps, stop=(k + 1) * steps,
                         identity=f"{i:040x}", committed=t0 + i * 1e-3) for k, i in enumerate(range(done, done + n))]
