@@ -1,18 +1,25 @@
-"""Throughput of `e2data convert rlds` against the bare tf.data read of the same dataset, in the same run.
+"""Throughput of `e2data convert rlds` / `convert maniskill` (RLDS form) against the same dataset read without
+the store, in the same run.
 
 Steps per CPU-second ("per core": process CPU time over all threads, so tf.data's parallel parsing is charged
 in full), each measured after a warm-up on one episode:
 
 * baseline: ``tfds.builder_from_directory(...).as_dataset`` iterated to numpy with the camera images left
   encoded (``SkipDecoding``), every step of every episode: the least any RLDS reader does;
-* read through e2data's RLDS layer: the converter's own tf.data pipeline (only the spec's features);
-* conversion: ``run_conversion`` with the spec-driven converter into a fresh store (read, conventions,
-  checks, JPEG bytes kept, targets, zarr writes).
+* read through e2data's RLDS layer (``--source bridge``): the converter's own tf.data pipeline (only the
+  spec's features);
+* converter alone: the converter's ``episodes`` into normalised Episodes, without the store writer;
+* conversion: ``run_conversion`` with the converter into a fresh store (read, conventions, checks, JPEG bytes
+  kept, targets, zarr writes). Conversion / converter alone is what the store writer costs (issue 15: >= 0.7x).
 
-Without ``--input`` a dataset in bridge_dataset's exact feature layout is written first (tests/rlds_fixtures.py,
-``--episodes`` x ``--steps``, 64x64 JPEG cameras like the real test copy; not timed).
+Without ``--input`` a dataset is written first (not timed): ``--source bridge`` in bridge_dataset's exact
+feature layout (tests/rlds_fixtures.py, 64x64 JPEG cameras like the real test copy), ``--source maniskill``
+in ``maniskill_dataset_converted_externally_to_rlds``'s (tests/maniskill_fixtures.py: two 256x256 cameras
+with depth, JPEG frames so that they pass through; the published data holds PNG, which is decoded and
+encoded; the fixture's depth images are flat, so their zstd costs less than real depth would).
 
     .venv/bin/python benchmarks/bench_rlds.py --episodes 40 --steps 60
+    .venv/bin/python benchmarks/bench_rlds.py --source maniskill --episodes 12 --steps 60
     .venv/bin/python benchmarks/bench_rlds.py --input ~/tensorflow_datasets/bridge_dataset/1.0.0 --spec bridge --limit 50
 
 Measured here (2 shared cores, heavily loaded; 30 episodes x 50 steps): bare tfds read 1,192 steps/s/core;
@@ -39,8 +46,10 @@ from timing import timed  # noqa: E402
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--input", help="an existing RLDS dataset directory (default: write a bridge-layout fixture)")
-    ap.add_argument("--spec", default="bridge", help="the RLDS spec for --input (default: bridge)")
+    ap.add_argument("--source", choices=("bridge", "maniskill"), default="bridge",
+                    help="the converter (and fixture): the spec-driven RLDS one with bridge's layout, or ManiSkill's RLDS form")
+    ap.add_argument("--input", help="an existing RLDS dataset directory (default: write a fixture)")
+    ap.add_argument("--spec", default="bridge", help="the RLDS spec for --input with --source bridge (default: bridge)")
     ap.add_argument("--episodes", type=int, default=40, help="fixture episodes")
     ap.add_argument("--steps", type=int, default=60, help="steps per fixture episode")
     ap.add_argument("--limit", type=int, default=None, help="use only the first N episodes")
@@ -54,14 +63,20 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench_rlds_"))
     if args.input:
         data = args.input
+    elif args.source == "maniskill":
+        import maniskill_fixtures
+
+        data = str(maniskill_fixtures.write_rlds(tmp / "tfds", episodes=args.episodes, T=args.steps, encoding="jpeg")[0])
     else:
         import rlds_fixtures
 
         examples = [rlds_fixtures.bridge_example(rlds_fixtures.truth(i, T=args.steps)) for i in range(args.episodes)]
         data = str(rlds_fixtures.write_rlds(tmp / "tfds", "bridge_dataset", "1.0.0", rlds_fixtures.bridge_features(),
                                             examples, num_shards=2))
+    opts = {"input": data} if args.source == "maniskill" else {"input": data, "spec": args.spec}
+    name = "maniskill" if args.source == "maniskill" else "rlds"
     sel = slice(0, args.limit)
-    conv = make_converter("rlds", input=data, spec=args.spec)
+    conv = make_converter(name, **opts)
     items = conv.items()[sel]
     n_items = len(items)
     builder = tfds.builder_from_directory(conv.rlds.dataset_dir)
@@ -77,23 +92,32 @@ def main() -> None:
                    for _, ex in conv.rlds.examples([it.ordinal for it in items], select=conv._select,
                                                    skip_decoding=[c.image.path for c in conv.spec.cameras.values()]))
 
-    # warm-up: graph tracing and thread pools, paid by neither measurement
-    run_conversion(make_converter("rlds", input=data, spec=args.spec), str(tmp / "warm.zarr"), episodes=slice(0, 1))
+    def translate():  # the converter alone: read, conventions, Episode checks; no store
+        return sum(len(ep.normalise()) for _, ep in make_converter(name, **opts).episodes(items))
+
+    # warm-up: graph tracing and thread pools, paid by no measurement
+    run_conversion(make_converter(name, **opts), str(tmp / "warm.zarr"), episodes=slice(0, 1))
     bare()
     steps_bare, w_bare, c_bare = timed(bare)
-    steps_layer, w_layer, c_layer = timed(layer)
-    report, w_conv, c_conv = timed(lambda: run_conversion(make_converter("rlds", input=data, spec=args.spec),
-                                                          str(tmp / "store.zarr"), episodes=sel))
-    assert report.written == n_items and steps_layer == steps_bare == report.steps, (report.failed[:3], steps_layer, steps_bare)
-    rows = [("baseline: bare tfds read (images encoded)", steps_bare, w_bare, c_bare),
-            ("read through e2data's RLDS layer", steps_layer, w_layer, c_layer),
-            ("conversion (e2data convert rlds)", report.steps, w_conv, c_conv)]
-    print(f"RLDS benchmark: {n_items} episodes, {steps_bare} steps, spec {args.spec} ({data})")
+    rows = [("baseline: bare tfds read (images encoded)", steps_bare, w_bare, c_bare)]
+    if args.source == "bridge":
+        steps_layer, w_layer, c_layer = timed(layer)
+        rows.append(("read through e2data's RLDS layer", steps_layer, w_layer, c_layer))
+    steps_tr, w_tr, c_tr = timed(translate)
+    rows.append(("converter alone (read + translate, no store)", steps_tr, w_tr, c_tr))
+    report, w_conv, c_conv = timed(lambda: run_conversion(make_converter(name, **opts), str(tmp / "store.zarr"), episodes=sel))
+    rows.append((f"conversion (e2data convert {args.source if args.source == 'maniskill' else 'rlds'})",
+                 report.steps, w_conv, c_conv))
+    assert report.written == n_items and steps_tr == steps_bare == report.steps, (report.failed[:3], steps_tr, steps_bare)
+    print(f"RLDS benchmark ({args.source}): {n_items} episodes, {steps_bare} steps ({data})")
     print(f"{'':45s} {'steps/s/core':>13s} {'steps/s wall':>13s} {'cpu s':>8s}")
-    for name, n, w, c in rows:
-        print(f"{name:45s} {n / c:13.1f} {n / w:13.1f} {c:8.2f}")
-    print(f"ratio conversion / bare read (steps per core-second): {(report.steps / c_conv) / (steps_bare / c_bare):.2f}x; "
-          f"RLDS layer / bare read: {(steps_layer / c_layer) / (steps_bare / c_bare):.2f}x")
+    for label, n, w, c in rows:
+        print(f"{label:45s} {n / c:13.1f} {n / w:13.1f} {c:8.2f}")
+    per_ep = (c_conv - c_tr) / max(report.written, 1) * 1000
+    print(f"ratio conversion / converter alone (steps per core-second): {(report.steps / c_conv) / (steps_tr / c_tr):.2f}x "
+          f"(the store writer: {per_ep:.0f} CPU ms per episode)")
+    print(f"ratio conversion / bare read: {(report.steps / c_conv) / (steps_bare / c_bare):.2f}x"
+          + (f"; RLDS layer / bare read: {(steps_layer / c_layer) / (steps_bare / c_bare):.2f}x" if args.source == "bridge" else ""))
 
 
 if __name__ == "__main__":

@@ -17,15 +17,19 @@ regular chunk grid at full chunk shape (the rows past the end hold the fill valu
 
 from __future__ import annotations
 
+import asyncio
 import struct
+import uuid
 from dataclasses import dataclass
+from pathlib import Path
 
 import google_crc32c
 import numpy as np
 import zarr
 from numcodecs.zstd import Zstd
 from zarr.codecs import BytesCodec, Crc32cCodec, ZstdCodec
-from zarr.storage import StorePath
+from zarr.core.buffer import default_buffer_prototype
+from zarr.storage import LocalStore, StorePath
 
 
 @dataclass
@@ -98,6 +102,32 @@ class ChunkAppender:
     def advance(self, staged: Staged) -> None:
         """The staged chunks are stored: the next append starts after them."""
         self.end, self._tail = staged.stop, staged.tail
+
+
+def store_chunks(chunks: list[tuple[StorePath, bytes | memoryview]], threads: int = 4) -> list:
+    """Awaitables that store every ``(where, chunk)``. On an object store (fsspec), one ``store.set`` each,
+    all concurrent. On a local store, ``threads`` worker threads each write their share of the files the way
+    zarr's LocalStore does (a temporary file in the same folder, then an atomic rename over the chunk):
+    LocalStore's own ``set`` makes one thread hop per chunk, which cost as much CPU as writing a small
+    chunk (ManiSkill's depth makes 130 chunk files per episode)."""
+    local = [(Path(where.store.root) / where.path, chunk) for where, chunk in chunks if isinstance(where.store, LocalStore)]
+    buffer = default_buffer_prototype().buffer.from_bytes
+    tasks = [where.set(buffer(chunk)) for where, chunk in chunks if not isinstance(where.store, LocalStore)]
+    n = min(threads, len(local))
+    return tasks + [asyncio.to_thread(_write_files, local[i::n]) for i in range(n)]
+
+
+def _write_files(files: list[tuple[Path, bytes | memoryview]]) -> None:
+    for path, data in files:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{uuid.uuid4().hex}.partial")
+        try:
+            with tmp.open("wb") as f:
+                f.write(data)
+            tmp.replace(path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
 
 
 def _with_crc32c(data) -> bytes:

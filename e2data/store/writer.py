@@ -27,7 +27,7 @@ from .._version import __version__
 from ..episode import Episode
 from ..errors import E2DataError
 from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
-from .append import ChunkAppender
+from .append import ChunkAppender, store_chunks
 from .arrays import create_group, specs as array_specs
 from .index import StoreIndex
 from .layout import SEGMENTS, create_or_open, jsonable
@@ -200,7 +200,7 @@ class StoreWriter:
             put(f"{base}/pose", cam.T_base_cam, fold=True)
             put(f"{base}/targets", compute_targets(cam.T_base_cam, ep.ee_pose, g_target, self.spec))
             if cam.depth is not None:
-                put(f"{base}/depth", np.clip(np.nan_to_num(cam.depth) * 1000.0, 0, 65535).astype(np.uint16))
+                put(f"{base}/depth", _depth_mm(cam.depth))
             frames = self._encoded_frames(cam)
             lengths = np.array([len(b) for b in frames], dtype=np.int64)
             crcs = np.array([zlib.crc32(b) for b in frames], dtype=np.int64)
@@ -228,10 +228,20 @@ class StoreWriter:
         return record
 
 
+def _depth_mm(depth_m: np.ndarray) -> np.ndarray:
+    """Metres (finite: ``Episode.normalise`` checked them) -> the stored uint16 millimetres, clipped to
+    [0, 65535] (0 = invalid). In place on one float32 copy: ``np.clip`` and ``nan_to_num`` on a (T, H, W)
+    episode cost several passes each (42 % of the writer on ManiSkill's two 256x256 depth cameras)."""
+    mm = np.multiply(depth_m, 1000.0, dtype=np.float32)
+    np.maximum(mm, 0.0, out=mm)
+    np.minimum(mm, 65535.0, out=mm)
+    return mm.astype(np.uint16)
+
+
 def _write_all(writes: list[tuple[ChunkAppender, int, np.ndarray]]) -> None:
     """Write each ``data`` at row ``at`` of its array, all arrays at once: the chunks are encoded here
     (``ChunkAppender``: nothing is read back) and stored in one round trip through zarr's event loop, the
-    chunk writes overlapping. Arrays grow geometrically first (one metadata write per doubling, not per
+    chunk writes overlapping (``store_chunks``). Arrays grow geometrically first (one metadata write per doubling, not per
     episode); rows past the committed ``stop`` of the last episode are invisible, so the spare capacity is
     harmless. The appenders move on only once every chunk is stored."""
     staged = [appender.stage(at, data) for appender, at, data in writes]
@@ -242,8 +252,7 @@ def _write_all(writes: list[tuple[ChunkAppender, int, np.ndarray]]) -> None:
             a = s.appender.array._async_array
             if a.shape[0] < s.stop:
                 grow.append(a.resize((max(s.stop, 2 * a.shape[0], a.chunks[0]),) + a.shape[1:]))
-        buffer = default_buffer_prototype().buffer.from_bytes
-        for batch in (grow, [where.set(buffer(chunk)) for s in staged for where, chunk in s.chunks]):
+        for batch in (grow, store_chunks([chunk for s in staged for chunk in s.chunks])):
             # every write runs to its end (none is left failing in the background); the first error is raised
             errors = [r for r in await asyncio.gather(*batch, return_exceptions=True) if isinstance(r, BaseException)]
             if errors:
