@@ -33,8 +33,12 @@ creating a segment's 22 arrays (each ``create_array`` checks and writes every pa
 segment). Now the writer owns its segments' chunks (``store.append.ChunkAppender``): it keeps each array's
 last chunk in memory and stores whole encoded chunks, byte for byte what zarr writes, without reading any
 back; targets use zstd level 1; a segment's documents are built by zarr in memory and written in two
-batches (``arrays.create_group``). Writer 81 -> 17 CPU ms per episode, conversion / converter alone 0.31x
--> 0.67x (12 x 30 steps; see README for the spread of repeated runs).
+batches (``arrays.create_group``); a local store's chunk files are written by a few threads (zarr's
+LocalStore makes one thread hop per file). 12 x 30 steps, 3 runs on the loaded machine (load average ~8):
+conversion / converter alone 0.63x, 0.70x, 0.63x (was 0.31x), the writer 19-29 CPU ms per episode (was 81).
+12 x 150 steps, 2 runs: 0.58x and 0.60x (writer 49-60 ms per episode): what is left grows with the steps
+(py-spy: the targets 27 % of the writer, the frames' crc32 20 %, chunk encoding 17 %, joining frame bytes
+10 %), so the 0.7x goal is met only for short episodes.
 
     .venv/bin/python benchmarks/bench_droid.py --episodes 6 --steps 100
     .venv/bin/python benchmarks/bench_droid.py --input ~/tensorflow_datasets/droid_100/1.0.0 --limit 20

@@ -22,11 +22,18 @@ encoded; the fixture's depth images are flat, so their zstd costs less than real
     .venv/bin/python benchmarks/bench_rlds.py --source maniskill --episodes 12 --steps 60
     .venv/bin/python benchmarks/bench_rlds.py --input ~/tensorflow_datasets/bridge_dataset/1.0.0 --spec bridge --limit 50
 
-Measured here (2 shared cores, heavily loaded; 30 episodes x 50 steps): bare tfds read 1,192 steps/s/core;
+Measured before (2 shared cores, heavily loaded; 30 episodes x 50 steps): bare tfds read 1,192 steps/s/core;
 e2data's RLDS layer 3,125 (2.6x the bare read: all steps of an episode are parsed as one batch and only the
 spec's features are read); conversion 353 (0.30x the bare read). Profiled with cProfile (12 x 50 steps): the
-store writer is 71 % of the conversion (zarr appends, 10 of 23 s in ``Array.__setitem__``), the RLDS layer
-28 %, most of it building the tf.data graph once (4.9 s); the converter's own translation is under 2 %.
+store writer was 71 % of the conversion (zarr appends, 10 of 23 s in ``Array.__setitem__``), the RLDS layer
+28 %, most of it building the tf.data graph once (4.9 s); the converter's own translation under 2 %.
+
+Now (the writer stores whole chunks itself, store/append.py; load average ~8): bridge 40 x 60: bare read
+1,460, RLDS layer 4,245, converter alone 4,052, conversion 1,667 steps/s/core (0.41x the converter alone,
+1.14x the bare read). ManiSkill 12 x 60 (two 256 px JPEG cameras with depth), 2 runs: conversion / converter
+alone 0.58x and 0.59x, the writer 88-90 CPU ms per episode (py-spy: converting depth to millimetres with
+``nan_to_num`` + ``clip`` had been 42 % of it, now in place; one thread hop per depth chunk file, 130 per
+episode, was the next cost: a local store's files are now written by a few threads).
 """
 
 from __future__ import annotations
