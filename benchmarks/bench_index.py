@@ -9,25 +9,39 @@ that episode with its start, stop, key, source id, identity and commit time chan
 writer's own commit, once per segment instead of once per episode. 256 episodes per segment (the writer's
 default), 2 steps and one 32x24 camera per episode: what is measured is the index, not the data.
 
-    .venv/bin/python benchmarks/bench_index.py                     # 100,000 episodes (~1 min to build)
-    .venv/bin/python benchmarks/bench_index.py --episodes 20000 --s3   # also on a local S3 server (moto)
+    .venv/bin/python benchmarks/bench_index.py            # 100,000 episodes (~1 min to build), local disk
+    .venv/bin/python benchmarks/bench_index.py --s3       # also copied to a local S3 server (moto), same run
+
+"e2data info (new process)" is the command as a user runs it: a fresh interpreter, imports included (the
+other rows are timed inside one process, best of 3).
 
 Findings (profiled with cProfile; numbers in docs/scaling.md, "The index at DROID scale"):
 
-* open_store is linear in the episodes: one batch of concurrent ``zarr.json`` reads, ``json.loads`` of the
-  records (~500 bytes each) and one ``EpisodeEntry`` per record. Python's cyclic garbage collector made it
-  superlinear: it re-walked the millions of freshly parsed objects every few thousand allocations (2/3 of an
-  open at 100k) and, in every later episode read, whenever it ran a full collection (0.37 s per
-  ``episode(i)`` at 100k). ``StoreIndex.read`` now pauses it and freezes what it built: open 6.6 -> 2.3-3.6 s
-  and episode(i) 0.37 -> 0.016 s on the contended machine.
-* ``e2data info`` reports the data size from the byte counts each record stores at commit (``bytes``) and
-  never walks the files (``--disk-usage`` does).
-* The loader's start-up is open plus one pass over the index (a split hash per episode): linear.
-* Remaining cost (cProfile of open_store at 100k, load average ~5 on 2 cores): building and checking the
-  100,000 ``EpisodeEntry`` objects from record dicts (``index._entry``) 5.6 s of 8.1 s under the profiler,
-  ``json.loads`` of the 50 MB of record dicts 1.7 s. Same run, without the profiler: ``json.loads`` of those
-  393 ``zarr.json`` files 1.6 s; of the same fields as columns (one list per field, 9 MB) 0.17 s. Next step:
-  records stored as columns at commit, entries built from them, free-form metadata decoded lazily.
+* open_store is linear in the episodes: one batch of concurrent ``zarr.json`` reads, their parse, and one
+  ``EpisodeEntry`` per record. Python's cyclic garbage collector made it superlinear (it re-walked the
+  millions of freshly parsed objects every few thousand allocations, and again in every later episode read
+  when it ran a full collection: 0.37 s per ``episode(i)`` at 100k); ``StoreIndex.read`` pauses it and
+  freezes what it built.
+* Schema v2 stored a segment's records as a list of JSON objects (~500 bytes each). cProfile of open_store
+  at 100k (load average ~5 on 2 cores): checking and building the entries from record dicts 5.6 s of 8.1 s
+  under the profiler, ``json.loads`` of the 50 MB of record dicts 1.7 s; the same fields as columns parse in
+  0.17 s instead of 1.6 s (same run, no profiler). Schema v3 stores them as one columnar table per segment
+  (``store/records.py``: a list per field, values that repeat stored once, metadata as JSON text decoded on
+  use), and the index checks each column in one C-level pass (``set(map(type, column))``), checks rows with
+  numpy and builds the entries with ``map`` over the columns. The global order is one sort with a C key
+  (``attrgetter``) and sessions ordered as runs; duplicates are looked for with one set of the identities.
+  At 100k: 13 MB of metadata; read + parse ~0.3-0.5 s, entries ~0.2-0.5 s, order ~0.2 s (load average 7-8).
+* ``e2data info`` reports the data size from the byte counts each record stores at commit (``bytes``), never
+  walks the files (``--disk-usage`` does), and counts cameras per (segment, camera, calibration) instead of
+  per episode (a ``Counter()`` made per episode as a ``setdefault`` default was 1/4 of it).
+* A new process paid for scipy (imported by the target code, through ``e2data.store``'s import of the
+  writer) before reading anything: ``e2data.store`` now imports the writer on first use and the reader
+  imports ``targets`` only where targets are read.
+* The loader's start-up is open plus its own Python pass over the index (``learning/dataset.py``: cameras,
+  calibration in force, a SHA-1 split hash per episode): ~1.5-2.5 s beyond open at 100k on the contended
+  machine, the largest remaining cost.
+* On S3 (moto on the same 2 cores) open adds one LIST and 391 concurrent GETs of the segments' metadata plus
+  5 GETs of the store's own groups; a new process also pays ~3 s of importing s3fs/aiobotocore.
 """
 
 from __future__ import annotations
@@ -36,6 +50,7 @@ import argparse
 import copy
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -116,6 +131,13 @@ def measure(path: str) -> dict[str, float]:
 
     summary, out["e2data info"] = timed(info)
     assert summary["episodes"] == len(s) and summary["data_bytes"] > 0
+
+    def info_process():  # what a user waits for: a new process, imports included
+        res = subprocess.run([sys.executable, "-m", "e2data.cli", "info", "--store", path, "--json"], capture_output=True,
+                             text=True, env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])})
+        assert res.returncode == 0, res.stderr
+
+    _, out["e2data info (new process)"] = timed(info_process, repeat=2)
     rng = np.random.default_rng(0)
     picks = rng.integers(0, len(s), 20)
 

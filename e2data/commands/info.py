@@ -30,6 +30,7 @@ def info(store: StoreOpt = None,
     (from the index; --disk-usage walks the files)."""
     import json
     from collections import Counter
+    from operator import attrgetter
 
     from rich.table import Table
 
@@ -40,17 +41,20 @@ def info(store: StoreOpt = None,
     cams: dict[str, Counter] = {}
     calib = Counter()
     overlay = s.calibration_overlay  # e2data calibrate
+    seen = Counter()  # (segment, camera, calibration version) -> episodes: one pass, then per distinct key
     for e in eps:
-        for c, cam in e.cameras.items():
-            m = e.segment.cameras[c]
+        for c in e.cameras:
             calibrated, calibration = s.camera_calibrated(e, c)  # with the calibration in force
-            cams.setdefault(c, Counter())[f"{m.width}x{m.height} {m.encoding}"] += 1
-            calib[(c, calibration.get("version", "source") if calibrated else "uncalibrated")] += 1
+            seen[(e.segment.name, c, calibration.get("version", "source") if calibrated else "uncalibrated")] += 1
+    for (segment, c, version), n in seen.items():
+        m = s.index.segments[segment].cameras[c]
+        cams.setdefault(c, Counter())[f"{m.width}x{m.height} {m.encoding}"] += n
+        calib[(c, version)] += n
     summary = {
         "store": s.path, "episodes": len(eps), "steps": s.index.steps,
-        "sources": dict(Counter(e.source for e in eps)), "tasks": dict(Counter(e.task for e in eps)),
-        "robots": dict(Counter(e.robot for e in eps)),
-        "success": dict(Counter(str(e.success).lower() for e in eps)),
+        "sources": dict(Counter(map(attrgetter("source"), eps))), "tasks": dict(Counter(map(attrgetter("task"), eps))),
+        "robots": dict(Counter(map(attrgetter("robot"), eps))),
+        "success": {str(k).lower(): n for k, n in Counter(map(attrgetter("success"), eps)).items()},
         "cameras": {c: dict(v) for c, v in cams.items()},
         "calibration": {f"{c}: {v}": n for (c, v), n in calib.items()},
         "calibration_in_force": overlay.name if overlay else "source",  # e2data calibrate

@@ -36,7 +36,8 @@ import dataclasses
 import gc
 import json
 from dataclasses import dataclass, field
-from itertools import repeat
+from itertools import chain, groupby, repeat
+from operator import attrgetter, sub
 
 import numpy as np
 import zarr
@@ -113,6 +114,7 @@ class EpisodeEntry:
     session: str
     digest: int
     bytes: int
+    steps: int  # stop - start
     _metadata: dict | None = field(default=None, repr=False)
 
     @property
@@ -132,10 +134,6 @@ class EpisodeEntry:
     def record(self) -> dict:
         """The stored record as a dict (the writer's record), for source-specific extras."""
         return {**records.row_fields(self.segment.table, self.position), records.TEXT: self.metadata}
-
-    @property
-    def steps(self) -> int:
-        return self.stop - self.start
 
     @property
     def id(self) -> str:
@@ -250,7 +248,8 @@ def parse_segment(name: str, meta) -> tuple[SegmentInfo, list[EpisodeEntry]]:
                        _coded(seg, cols, "cameras", lambda value: _cameras(seg, value)),
                        _coded(seg, cols, "language", _language), _coded(seg, cols, "task"), _coded(seg, cols, "robot"),
                        _coded(seg, cols, "success"),
-                       plain["identity"], plain["committed"], _coded(seg, cols, "session"), plain["digest"], plain["bytes"]))
+                       plain["identity"], plain["committed"], _coded(seg, cols, "session"), plain["digest"], plain["bytes"],
+                       map(sub, stops, starts)))
     seg.rows = max(stops, default=0)
     return seg, entries
 
@@ -311,12 +310,12 @@ class StoreIndex:
         self.hidden_segments, self._deleted_ids = hidden_segments, deleted
         self.deleted: tuple[EpisodeEntry, ...] = ()  # tombstoned episodes (e2data delete --undo lists them)
         self.duplicates: list[Duplicate] = []
-        first: dict[str, float] = {}  # session -> its first commit
-        for e in entries:
-            if first.get(e.session, float("inf")) > e.committed:
-                first[e.session] = e.committed
-        ordered = sorted(entries, key=lambda e: (first[e.session], e.session, e.ordinal, e.segment.name, e.position))
-        visible = self._visible(ordered)
+        # the global order: sessions by their first commit, then (ordinal, segment, position) within one;
+        # sorted with keys built in C (attrgetter) and sessions as runs, not a Python key per entry
+        by_session = sorted(entries, key=attrgetter("session", "ordinal", "segment.name", "position"))
+        runs = [list(run) for _, run in groupby(by_session, key=attrgetter("session"))]
+        runs.sort(key=lambda run: (min(map(attrgetter("committed"), run)), run[0].session))
+        visible = self._visible(list(chain.from_iterable(runs)))
         for i, e in enumerate(visible):
             e.index = i
         self.episodes: tuple[EpisodeEntry, ...] = tuple(visible)
@@ -380,10 +379,13 @@ class StoreIndex:
         ``e2data delete --duplicates`` tombstones them)."""
         from .tombstones import tombstone_id
 
-        live = [e for e in ordered if e.segment.name not in self.hidden_segments]
+        live = [e for e in ordered if e.segment.name not in self.hidden_segments] if self.hidden_segments else ordered
         if self._deleted_ids:
             self.deleted = tuple(e for e in live if tombstone_id(e.segment.name, e.key) in self._deleted_ids)
             live = [e for e in live if tombstone_id(e.segment.name, e.key) not in self._deleted_ids]
+        identities = list(map(attrgetter("identity"), live))
+        if len(set(identities)) == len(live):  # no copies (one pass in C)
+            return live
         first: dict[str, EpisodeEntry] = {}
         out = []
         for e in live:
@@ -426,12 +428,12 @@ class StoreIndex:
 
     @property
     def steps(self) -> int:
-        return sum(e.steps for e in self.episodes)
+        return sum(map(attrgetter("steps"), self.episodes))
 
     @property
     def bytes(self) -> int:
         """Bytes the visible episodes hold (encoded frames + array rows), from the records alone."""
-        return sum(e.bytes for e in self.episodes)
+        return sum(map(attrgetter("bytes"), self.episodes))
 
     @property
     def cameras(self) -> dict[str, SegmentCamera]:

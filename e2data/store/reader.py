@@ -18,7 +18,6 @@ from zarr.codecs import BytesCodec
 
 from .. import images as imgs
 from ..errors import E2DataError
-from ..targets import camera_mask
 from .arrays import specs as array_specs
 from .index import EpisodeEntry, SegmentInfo, StoreIndex
 from .layout import SEGMENTS, open_root
@@ -229,6 +228,8 @@ class CameraView:
     def targets_mask(self) -> np.ndarray:
         """(T,H) bool validity of this camera's targets: the episode's ``targets_mask``, all False while the
         camera is uncalibrated (``targets.camera_mask``; a calibration version in force makes them valid)."""
+        from ..targets import camera_mask  # here, not at import: targets needs scipy, which opening a store does not
+
         return camera_mask(self.episode.targets_mask, self.calibrated)
 
     @property
@@ -354,7 +355,8 @@ class Store:
     def camera_calibrated(self, entry: EpisodeEntry, camera: str) -> tuple[bool, dict]:
         """(calibrated, provenance) of an episode's camera under the calibration in force, from the index and
         the overlay alone (no array read): what ``CameraView.calibrated``/``.calibration`` return."""
-        overlay = self.segment(entry.segment.name).store.calibration_overlay
+        name = entry.segment.name  # the overlay of the store the segment lives in (a merged store's input)
+        overlay = (self._sources[name] if name in self._sources else self).calibration_overlay
         found = overlay.lookup(entry, camera) if overlay is not None else None
         rec = entry.cameras[camera]
         return (True, found.calibration) if found is not None else (rec.calibrated, rec.calibration)
