@@ -35,13 +35,14 @@ Findings (profiled with cProfile; numbers in docs/scaling.md, "The index at DROI
   walks the files (``--disk-usage`` does), and counts cameras per (segment, camera, calibration) instead of
   per episode (a ``Counter()`` made per episode as a ``setdefault`` default was 1/4 of it).
 * A new process paid for scipy (imported by the target code, through ``e2data.store``'s import of the
-  writer) before reading anything: ``e2data.store`` now imports the writer on first use and the reader
-  imports ``targets`` only where targets are read.
+  writer and through ``store.calibrations``) before reading anything: ``e2data.store`` now imports the
+  writer on first use, and the reader and the calibration overlay import ``targets`` only where needed.
 * The loader's start-up is open plus its own Python pass over the index (``learning/dataset.py``: cameras,
-  calibration in force, a SHA-1 split hash per episode): ~1.5-2.5 s beyond open at 100k on the contended
-  machine, the largest remaining cost.
+  calibration in force, a SHA-1 split hash per episode): ~0.9-1.0 s beyond open at 100k (load average ~6),
+  the largest remaining cost.
 * On S3 (moto on the same 2 cores) open adds one LIST and 391 concurrent GETs of the segments' metadata plus
-  5 GETs of the store's own groups; a new process also pays ~3 s of importing s3fs/aiobotocore.
+  5 GETs of the store's own groups (moto's CPU per request, on the same 2 cores, is most of the time); a new
+  process also pays ~1-2 s more imports (s3fs/aiobotocore).
 """
 
 from __future__ import annotations

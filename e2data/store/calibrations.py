@@ -28,7 +28,6 @@ import zarr
 
 from .._version import __version__
 from ..errors import E2DataError
-from ..targets import TargetSpec, compute_targets, gripper_for_targets
 from .arrays import spec as array_spec
 from .index import EpisodeEntry
 from .layout import SEGMENTS, jsonable, open_root
@@ -141,6 +140,8 @@ def write_version(path: str, calibrated: list[tuple[object, dict[str, dict]]], p
     ``calibrated``: [(EpisodeView, {camera: {"poses": (T,4,4) T_base_cam, "K": (T,3,3), "record": dict}})].
     Targets of every affected camera are recomputed from the new poses (e2data.targets.compute_targets).
     """
+    from ..targets import TargetSpec, compute_targets, gripper_for_targets  # scipy: not when a store is opened
+
     root = open_root(path, mode="r+")
     parent = in_force(root)
     parent_ov = Overlay(root, parent) if parent else None
