@@ -8,7 +8,8 @@ Paper (Table "Zero-shot and few-shot results on pick place task with a new embod
              and recorded in the new embodiment's frames (base shifted and rotated, EE frame redefined, as in 4:
              the few-shot data and the few-shot evaluation see the same embodiment);
 2. train     one policy per action space (ours, ee, be, ce): same store, network, steps, batch and seed;
-3. eval      each on UR5e (simulator seed 1: unseen scenes and camera draws);
+3. eval      each on UR5e (simulator seed 1: unseen scenes and camera draws), once as trained and once with the
+             frames changed as in 4 (same arm: what the frame change alone does);
 4. zero-shot each on the new arm with the base frame shifted and rotated and the EE frame redefined
              (--base-shift/--base-rotate/--ee-rotate, as `e2data eval robosuite`). The default EE redefinition
              is 90 deg about y (a tool axis convention change, z-forward vs x-forward): a turn about the
@@ -26,7 +27,7 @@ into --work and, with --write-docs, the table into docs/train.md between the mar
 ``<!-- embodiment-transfer:start -->`` and ``<!-- embodiment-transfer:end -->``. Re-running with the same --work
 reuses finished phases (stores resume, finished checkpoints and evaluations are kept).
 
-    .venv/bin/python benchmarks/embodiment_transfer.py --work /tmp/et                 # hours on 2 busy CPU cores
+    .venv/bin/python benchmarks/embodiment_transfer.py --work /tmp/et --spaces ours,be --jobs 2   # ~1 CPU-hour
     .venv/bin/python benchmarks/embodiment_transfer.py --work /tmp/et-smoke --episodes 2 --fewshot-episodes 1 \\
         --steps 20 --finetune-steps 10 --eval-episodes 1 --max-steps 20                  # smoke run
 """
@@ -200,13 +201,15 @@ def run_space(job) -> dict:
     steps = [("train", f"train {space}", lambda: train_space(args, space, source_store, run)),
              ("eval_source", f"eval {space} on UR5e",
               lambda: evaluate(args, run, "UR5e", Embodiment(), work / f"eval-{space}-ur5e")),
+             ("eval_frames", f"frames changed {space} on UR5e",
+              lambda: evaluate(args, run, "UR5e", changed, work / f"eval-{space}-frames")),
              ("eval_zero_shot", f"zero-shot {space} on {args.target}",
               lambda: evaluate(args, run, args.target, changed, work / f"eval-{space}-zero-shot")),
              ("finetune", f"fine-tune {space}", lambda: finetune_space(args, run, wait_for(target_store), fine)),
              ("eval_few_shot", f"few-shot {space} on {args.target}",
               lambda: evaluate(args, fine, args.target, changed, work / f"eval-{space}-few-shot"))]
     if args.no_few_shot:
-        steps = steps[:3]
+        steps = steps[:4]
     for key, phase, step in steps:
         with Timer() as timer:
             out[key] = step()
@@ -218,15 +221,16 @@ def run_space(job) -> dict:
 
 def table(summary: dict) -> str:
     args = summary["args"]
-    rows = ["| action space | UR5e (own embodiment) | zero-shot: " + args["target"] + ", frames changed | few-shot: "
-            + args["target"] + " after fine-tuning |", "|---|---|---|---|"]
+    rows = ["| action space | UR5e (own embodiment) | UR5e, frames changed | zero-shot: " + args["target"]
+            + ", frames changed | few-shot: " + args["target"] + " after fine-tuning |", "|---|---|---|---|---|"]
 
     def cell(key, space):
         r = summary.get(key, {}).get(space)
         return f"{100 * r['success_rate']:.0f} % ({r['successes']}/{r['episodes']})" if r else "not run"
 
     for space in SPACES:
-        rows.append(f"| {space} | {cell('eval_source', space)} | {cell('eval_zero_shot', space)} | {cell('eval_few_shot', space)} |")
+        rows.append(f"| {space} | {cell('eval_source', space)} | {cell('eval_frames', space)} | {cell('eval_zero_shot', space)} "
+                    f"| {cell('eval_few_shot', space)} |")
     phases = "; ".join(f"{name} {p['wall_s']:.0f} s wall / {p['cpu_s']:.0f} s CPU" for name, p in summary.get("phases", {}).items())
     data = summary.get("data", {})
     lines = [
@@ -269,22 +273,22 @@ def main() -> None:
     ap.add_argument("--work", default="/tmp/bench_embodiment_transfer")
     ap.add_argument("--task", default="Lift")
     ap.add_argument("--target", default="Kinova3", help="the new arm")
-    ap.add_argument("--episodes", type=int, default=30, help="UR5e training episodes")
+    ap.add_argument("--episodes", type=int, default=40, help="UR5e training episodes")
     ap.add_argument("--fewshot-episodes", type=int, default=10)
     ap.add_argument("--cameras", default="agentview,robot0_eye_in_hand")
     ap.add_argument("--size", type=int, default=64, help="render size")
     ap.add_argument("--image-size", type=int, default=64, help="model input size")
     ap.add_argument("--control-freq", type=float, default=20)
-    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--steps", type=int, default=3200)
     ap.add_argument("--finetune-steps", type=int, default=300)
-    ap.add_argument("--batch-size", type=int, default=32)
-    ap.add_argument("--lr", type=float, default=5e-4)
+    ap.add_argument("--batch-size", type=int, default=24)
+    ap.add_argument("--lr", type=float, default=8e-4)
     ap.add_argument("--lr-schedule", default="cosine", help="after warm-up: constant | cosine (to 0 at --steps)")
     ap.add_argument("--random-reference", action="store_true",
                     help="reference camera random per training sample (the trainer's default) instead of the first "
                          "camera, the one the evaluation uses as reference")
     ap.add_argument("--horizon", type=int, default=16)
-    ap.add_argument("--eval-episodes", type=int, default=10)
+    ap.add_argument("--eval-episodes", type=int, default=20)
     ap.add_argument("--max-steps", type=int, default=120)
     ap.add_argument("--execute", type=int, default=8)
     ap.add_argument("--base-shift", default="0.2,-0.1,0")
@@ -303,7 +307,8 @@ def main() -> None:
     if args.report_only:
         work = Path(args.work)
         summary = json.loads((work / "summary.json").read_text())
-        for key, suffix in (("eval_source", "ur5e"), ("eval_zero_shot", "zero-shot"), ("eval_few_shot", "few-shot")):
+        for key, suffix in (("eval_source", "ur5e"), ("eval_frames", "frames"), ("eval_zero_shot", "zero-shot"),
+                            ("eval_few_shot", "few-shot")):
             for space in SPACES:  # cells finished by a run still going (its summary has whole spaces only)
                 done = work / f"eval-{space}-{suffix}" / "results.json"
                 if space not in summary.get(key, {}) and done.exists():
