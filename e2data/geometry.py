@@ -232,14 +232,19 @@ def encode(T_base_cam: np.ndarray, T_base_ee: np.ndarray, T_base_ee_future: np.n
     rotation    = R_{c<-e*} R_{e<-c}  = R_cb R*_be R_be^T R_bc   (world delta rotation in camera axes)
     translation = R_{c<-e} t_{e<-e*}  = R_cb (p*_b - p_b)          (ee displacement in camera axes, metres)
     Only the camera *rotation* enters; camera translation errors cannot corrupt the target.
+
+    Speed (the writer's targets, benchmarks/bench_droid.py): the world delta R*_be R_be^T does not depend on
+    the camera, so with cameras on a leading axis (C,T,1,4,4) against (T,1,4,4) / (T,H,4,4) it is
+    multiplied once for all of them; the small per-step factors are made contiguous first (numpy's matmul
+    takes a slow loop on transposed views), and the translation is a matmul, not an einsum.
     """
-    R_bc = np.asarray(T_base_cam, dtype=np.float64)[..., :3, :3]
-    R_cb = np.swapaxes(R_bc, -1, -2)
-    Rb = np.asarray(T_base_ee, dtype=np.float64)[..., :3, :3]
-    Rf = np.asarray(T_base_ee_future, dtype=np.float64)[..., :3, :3]
-    dp = np.asarray(T_base_ee_future)[..., :3, 3] - np.asarray(T_base_ee)[..., :3, 3]
-    R_rel = R_cb @ Rf @ np.swapaxes(Rb, -1, -2) @ R_bc
-    t = np.einsum("...ij,...j->...i", R_cb, dp)
+    R_bc = np.ascontiguousarray(np.asarray(T_base_cam, dtype=np.float64)[..., :3, :3])
+    R_cb = np.ascontiguousarray(np.swapaxes(R_bc, -1, -2))
+    Rb_t = np.ascontiguousarray(np.swapaxes(np.asarray(T_base_ee, dtype=np.float64)[..., :3, :3], -1, -2))
+    future = np.asarray(T_base_ee_future, dtype=np.float64)
+    dp = future[..., :3, 3] - np.asarray(T_base_ee, dtype=np.float64)[..., :3, 3]
+    R_rel = R_cb @ (future[..., :3, :3] @ Rb_t) @ R_bc
+    t = (R_cb @ dp[..., None])[..., 0]
     return np.concatenate([t, rot6d_from_matrix(R_rel)], axis=-1)
 
 

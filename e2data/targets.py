@@ -86,22 +86,28 @@ def camera_mask(horizon_mask: np.ndarray, calibrated: bool) -> np.ndarray:
 
 def chunk(T_base_cam: np.ndarray, ee_pose: np.ndarray, gripper_target: np.ndarray, spec: TargetSpec,
           action_space: str = "ours", steps=None) -> tuple[np.ndarray, np.ndarray]:
-    """Target chunks of any action space: ``(n,H,10)`` float32 and the ``(n,H)`` mask.
+    """Target chunks of any action space: ``(...,n,H,10)`` float32 and the ``(n,H)`` mask.
 
-    ``T_base_cam`` (T,4,4) the reference camera's pose at every step (OpenCV axes), ``ee_pose`` (T,4,4)
-    T_base_ee, ``gripper_target`` (T,) openness 0..1 (``gripper_for_targets``), for ``steps`` (default all T).
+    ``T_base_cam`` (...,T,4,4) the reference camera's pose at every step (OpenCV axes), with any leading
+    axes (e.g. (C,T,4,4): all of an episode's cameras in one call, the camera-independent work done once),
+    ``ee_pose`` (T,4,4) T_base_ee, ``gripper_target`` (T,) openness 0..1 (``gripper_for_targets``), for
+    ``steps`` (default all T).
     """
     encode = geometry.ACTION_SPACES[action_space][0]
+    ee_pose = np.asarray(ee_pose)
     T = len(ee_pose)
     steps = np.arange(T) if steps is None else np.asarray(steps, dtype=np.int64)
     future, mask = future_indices(T, spec, steps)
-    y = encode(np.asarray(T_base_cam)[steps][:, None], np.asarray(ee_pose)[steps][:, None], np.asarray(ee_pose)[future])
-    g = geometry.gripper_to_target(np.asarray(gripper_target)[future])[..., None]
-    return np.concatenate([y, g], axis=-1).astype(np.float32), mask
+    y = encode(np.asarray(T_base_cam)[..., steps, None, :, :], ee_pose[steps][:, None], ee_pose[future])
+    out = np.empty(np.shape(T_base_cam)[:-3] + mask.shape + (TARGET_DIM,), dtype=np.float32)
+    out[..., POSE] = y
+    out[..., GRIPPER.start] = geometry.gripper_to_target(np.asarray(gripper_target)[future])
+    return out, mask
 
 
 def compute_targets(T_base_cam: np.ndarray, ee_pose: np.ndarray, gripper_target: np.ndarray, spec: TargetSpec) -> np.ndarray:
-    """The stored cache: (T,4,4) camera poses, (T,4,4) ee poses, (T,) openness -> (T,H,10) float32 'ours' targets."""
+    """The stored cache: (...,T,4,4) camera poses (leading axes: cameras), (T,4,4) ee poses, (T,) openness
+    -> (...,T,H,10) float32 'ours' targets."""
     return chunk(T_base_cam, ee_pose, gripper_target, spec)[0]
 
 

@@ -13,12 +13,12 @@ import hashlib
 import json
 import time
 import uuid
-import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import zarr
+from isal.isal_zlib import crc32
 from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync
 
@@ -174,12 +174,14 @@ class StoreWriter:
         T, start = len(ep), seg.rows
         rows: dict[str, np.ndarray] = {}  # array path -> the episode's rows, written at `start`
         digest = 0  # the content digest (validate.content_digest): crc32 over the stored bytes
+        # crc32 is zlib's CRC-32 computed by ISA-L (same values, ~15x zlib 1.2's speed: the frames' crc32 was
+        # 20 % of the writer at 150 steps, benchmarks/bench_droid.py)
 
         def put(path: str, data: np.ndarray, fold: bool = False) -> None:
             nonlocal digest
             rows[path] = data = np.ascontiguousarray(data, dtype=seg.arrays[path].dtype)
             if fold:
-                digest = zlib.crc32(data, digest)
+                digest = crc32(data, digest)
 
         put("timestamp", ep.timestamps, fold=True)
         put("ee_pose", ep.ee_pose, fold=True)
@@ -194,17 +196,19 @@ class StoreWriter:
         put("targets_mask", mask)
         g_target = gripper_for_targets(ep.gripper, ep.gripper_cmd)
         cams_rec, frame_bytes, frame_ends = {}, {}, {}
-        for cname, cam in ep.cameras.items():
+        # every camera's targets in one call (the camera-independent part computed once)
+        cam_targets = compute_targets(np.stack([cam.T_base_cam for cam in ep.cameras.values()]), ep.ee_pose, g_target, self.spec)
+        for cname, cam, cam_target in zip(ep.cameras, ep.cameras.values(), cam_targets):
             base = f"cameras/{cname}"
             put(f"{base}/K", cam.K, fold=True)
             put(f"{base}/pose", cam.T_base_cam, fold=True)
-            put(f"{base}/targets", compute_targets(cam.T_base_cam, ep.ee_pose, g_target, self.spec))
+            put(f"{base}/targets", cam_target)
             if cam.depth is not None:
                 put(f"{base}/depth", _depth_mm(cam.depth))
             frames = self._encoded_frames(cam)
             lengths = np.array([len(b) for b in frames], dtype=np.int64)
-            crcs = np.array([zlib.crc32(b) for b in frames], dtype=np.int64)
-            digest = zlib.crc32(crcs.tobytes(), digest)
+            crcs = np.array([crc32(b) for b in frames], dtype=np.int64)
+            digest = crc32(crcs.tobytes(), digest)
             byte0 = seg.frame_end.get(cname, 0)
             offsets = byte0 + np.concatenate([[0], np.cumsum(lengths)[:-1]])
             put(f"{base}/frame_index", np.stack([offsets, lengths, crcs], axis=1))
