@@ -40,6 +40,21 @@ conversion / converter alone 0.63x, 0.70x, 0.63x (was 0.31x), the writer 19-29 C
 (py-spy: the targets 27 % of the writer, the frames' crc32 20 %, chunk encoding 17 %, joining frame bytes
 10 %), so the 0.7x goal is met only for short episodes.
 
+Third profile (cProfile of ``StoreWriter.write`` on the 12 x 150-step episodes held in memory, 56.7 CPU ms
+per episode under the profiler): ``geometry.encode`` 16 ms per episode (three 3x3 products per camera, one
+on a transposed view, which numpy's matmul runs in a slow loop, and an einsum), the frames' ``zlib.crc32``
+9.6 ms (zlib 1.2.13: 1.3 GB/s), chunk encoding 14 ms, the frame join 4-6 ms. Now every camera's targets are
+one call (``targets.chunk`` on (C,T,4,4) poses: the world delta R*_be R_be^T, camera-independent, is
+multiplied once; factors made contiguous; translation as a matmul; 3.5x faster, within 1e-15 of before) and
+the crc32 is ISA-L's (``isal``, the same CRC-32, 22 GB/s in cache): under the profiler 31.5 ms per episode,
+encode 5.5 ms, crc32 3.6 ms. Without the profiler, writer alone, 2 interleaved runs each of 3 x 12 episodes:
+39-45 CPU ms per episode (was 44-57). This benchmark on the shared 2-core machine (load average 3-5, other
+engineers' work) spreads more than that gain: 12 x 150 steps, 4 runs: 0.63x, 0.58x, 0.75x, 0.57x (the
+writer 24-50 ms per episode); the previous writer in the same sessions 0.52x, 0.53x, 0.66x (35-57 ms);
+12 x 30 steps: 0.66x, 0.47x, 0.61x, 0.61x (20-38 ms). What is left at 150 steps: writing the chunk files
+(the worker threads, ~13 ms per episode: each episode rewrites the partly filled 1 MiB frame chunk and
+256-row targets chunk it ends in), zstd of the targets chunks (~5 ms), the frame join.
+
     .venv/bin/python benchmarks/bench_droid.py --episodes 6 --steps 100
     .venv/bin/python benchmarks/bench_droid.py --input ~/tensorflow_datasets/droid_100/1.0.0 --limit 20
 """
