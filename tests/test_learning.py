@@ -253,6 +253,9 @@ def test_cosine_schedule_warms_up_then_decays_to_zero(metaworld_store, tmp_path)
     assert lrs[0] > lrs[1] > lrs[2] > lrs[-1] == 0.0 and lrs[0] <= 1e-3, lrs
     bad = CliRunner().invoke(app, args + ["--out", str(tmp_path / "bad"), "--steps", "2", "--lr-schedule", "linear"])
     assert bad.exit_code == 1 and "--lr-schedule" in bad.output and "Traceback" not in bad.output
+    early = CliRunner().invoke(app, ["train", "--store", str(tmp_path / "missing.zarr"), "--out", str(tmp_path / "early"),
+                                     "--lr-schedule", "linear"])  # refused before the store is opened
+    assert early.exit_code == 1 and "--lr-schedule 'linear'" in early.output and "missing.zarr" not in early.output
 
 
 def test_train_bad_input_is_one_line(tmp_path, monkeypatch):
@@ -442,3 +445,31 @@ def test_encoder_checkpoint_initialises_and_freezes_the_image_encoder(trained_ru
     bad = CliRunner().invoke(app, ["train", "--store", str(metaworld_store), "--out", str(tmp_path / "x"),
                                    "--encoder-checkpoint", str(tmp_path / "nope.pt")] + TINY)
     assert bad.exit_code == 1 and "--encoder-checkpoint" in bad.output and "Traceback" not in bad.output
+
+
+@pytest.mark.parametrize("upright", [True, False])
+def test_eval_renders_the_views_the_policy_was_trained_on(upright, tmp_path):
+    """A policy trained on a --no-upright Meta-world store is evaluated on raw (upside-down) corner views, one
+    trained on the default store on upright ones: the evaluation's first frame of episode 0 (seed 0, the
+    training variations) matches the stored frame and not its 180-degree rotation."""
+    import imageio.v2 as imageio
+
+    from conftest import make_metaworld_store
+    from e2data.learning.checkpoint import load_checkpoint
+
+    store, run, out = tmp_path / "s.zarr", tmp_path / "run", tmp_path / "ev"
+    assert make_metaworld_store(store, episodes=1, cameras=("corner", "gripperPOV"), max_steps=8, upright=upright).written == 1
+    r = CliRunner().invoke(app, ["train", "--store", str(store), "--out", str(run), "--steps", "2", "--cameras",
+                                 "corner,gripperPOV", "--val-fraction", "0"] + TINY)
+    assert r.exit_code == 0, r.output
+    assert load_checkpoint(run)["turned_cameras"] == (["corner"] if upright else [])
+    r = CliRunner().invoke(app, ["eval", "metaworld", "--checkpoint", str(run), "--task", "reach-v3", "--seed", "0",
+                                 "--episodes", "1", "--max-steps", "1", "--videos", "1", "--out", str(out), "--threads", "1"])
+    assert r.exit_code == 0, r.output
+    video = imageio.mimread(json.loads((out / "results.json").read_text())["per_episode"][0]["video"])[0]
+    stored = open_store(store).episode(0).cameras["corner"].frame(0).astype(np.float64)
+    n = stored.shape[0]
+    scale = video.shape[0] // n
+    tile = video[: n * scale, : n * scale].reshape(n, scale, n, scale, 3).mean(axis=(1, 3))
+    same, turned = np.abs(tile - stored).mean(), np.abs(tile - stored[::-1, ::-1]).mean()
+    assert same < 0.5 * turned, (same, turned)

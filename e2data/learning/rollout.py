@@ -76,6 +76,8 @@ class PolicyRunner:
         self.policy = policy_from_checkpoint(ck, device)
         self.cameras = list(cameras or self.data.cameras)
         self.camera_sizes = {k: tuple(v) for k, v in ck.get("camera_sizes", {}).items()}
+        # the cameras the training images had turned upright (train.turned_cameras); older checkpoints: all
+        self.turned_cameras = ck.get("turned_cameras")
         self.action_space = self.data.action_space
 
     def act(self, obs, language: str, embodiment: Embodiment = Embodiment(), generator=None):
@@ -215,7 +217,8 @@ def evaluate_metaworld(checkpoint, task: str, episodes: int = 20, *, seed: int =
     t0 = time.time()
     if progress:
         progress(0, f"eval {task}", total=episodes)
-    with MetaworldSim(task, cameras=runner.cameras, size=size, seed=seed) as sim:
+    upright = runner.turned_cameras is None or bool(runner.turned_cameras)  # the training images' views
+    with MetaworldSim(task, cameras=runner.cameras, size=size, seed=seed, upright=upright) as sim:
         for n in range(episodes):
             idx = start + n
             rec = out is not None and n < videos

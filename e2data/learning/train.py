@@ -51,6 +51,9 @@ class TrainConfig:
     encoder_checkpoint: str | None = None
     freeze_encoder: bool = False
 
+    def __post_init__(self):
+        _lr_lambda(self.warmup, self.lr_schedule, self.steps)  # a bad schedule is refused before any work
+
 
 @dataclass
 class TrainResult:
@@ -118,6 +121,28 @@ def stored_statistics(ds: StoreDataset, requested_cameras: list[str] | None) -> 
         return None
     return (mean.astype(np.float32), np.maximum(std, 1e-2).astype(np.float32),
             f"stored statistics {entry['id']} of {store.path} (e2data stats, {entry['descriptor']['count']} episodes)")
+
+
+def turned_cameras(ds: StoreDataset) -> list[str]:
+    """The training cameras stored turned upright (a calibration ``upright`` note: the Meta-world converter's
+    default, ``curate --upright``), read from the first training episode of each segment. An evaluation has
+    to render the same views: ``eval metaworld`` turns its upside-down cameras only when this list is not
+    empty. One line when some training episodes have a camera turned and others the same camera raw."""
+    stores, seen, views = ds._open(), set(), {}
+    for d, e in ds.episodes():
+        entry = stores[d].index[e]
+        if (d, entry.segment.name) in seen:
+            continue
+        seen.add((d, entry.segment.name))
+        for name in ds.config.cameras or list(entry.cameras):
+            camera = entry.cameras.get(name)
+            if camera is not None:
+                views.setdefault(name, set()).add("upright" in camera.calibration)
+    mixed = sorted(n for n, v in views.items() if len(v) > 1)
+    if mixed:
+        raise E2DataError(f"camera {', '.join(mixed)}: some training episodes store it turned upright and others raw "
+                          "(converted with --no-upright); train on one kind or turn them all with e2data curate --upright")
+    return sorted(n for n, v in views.items() if True in v)
 
 
 LR_SCHEDULES = ("constant", "cosine")
@@ -218,6 +243,7 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
 
     meta = {"format": FORMAT, "data": data.to_dict(), "policy": policy_cfg.to_dict(), "train": asdict(cfg),
             "camera_sizes": {k: list(v) for k, v in train_ds.camera_sizes.items()},
+            "turned_cameras": turned_cameras(train_ds),
             "normalisation": {"mean": mean.tolist(), "std": std.tolist(), "kind": "per-step per-dimension standardisation",
                               "source": source},
             "samples": {"train": len(train_ds), "val": len(val_ds) if val_ds else 0,
