@@ -406,18 +406,17 @@ def test_full_disk_is_one_line_and_the_store_stays_valid(tmp_path):
 
 
 def test_read_only_store_mid_run_is_one_line(tmp_path, monkeypatch):
-    """The file system turns read-only between two episodes (EROFS on zarr's atomic rename): one line; the
+    """The file system turns read-only between two episodes (EROFS on the atomic rename of a chunk): one line; the
     first episode stays committed and readable."""
     import errno
-    from pathlib import Path as P
 
     out = tmp_path / "s.zarr"
     w = write(out, [synthetic_episode(T=4, seed=0)])
 
-    def refuse(self, target):
+    def refuse(source, target):
         raise OSError(errno.EROFS, "Read-only file system")
 
-    monkeypatch.setattr(P, "replace", refuse)
+    monkeypatch.setattr(os, "replace", refuse)
     with pytest.raises(E2DataError, match=r"cannot write episode ep1: Read-only file system \(errno 30\)"):
         w.write(synthetic_episode(T=4, seed=1), key="ep1", ordinal=1)
     monkeypatch.undo()

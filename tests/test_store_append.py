@@ -1,16 +1,37 @@
 """The writer's chunk appender (e2data.store.append) stores exactly the chunks zarr itself writes."""
 
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import zarr
 
-from e2data.store.append import ChunkAppender
+from e2data.store.append import ByteAppender, ChunkAppender
 from e2data.store.arrays import specs
 from e2data.store.writer import _write_all
 
+sys.path.insert(0, str(Path(__file__).parent))
+from s3_server import S3Server  # noqa: E402
+
 DIMS = {"H": 4, "J": 7, "Hpx": 6, "Wpx": 5}
+
+
+@pytest.fixture(scope="module")
+def s3():
+    """A real S3 API (moto's server in its own process) with a bucket 'append'."""
+    import s3fs
+
+    server = S3Server()
+    old = server.apply_env()
+    s3fs.S3FileSystem.clear_instance_cache()
+    try:
+        server.make_bucket("append")
+        yield server
+    finally:
+        s3fs.S3FileSystem.clear_instance_cache()
+        server.stop()
+        S3Server.restore_env(old)
 
 
 def random_rows(spec, n, rng):
@@ -48,6 +69,40 @@ def test_appended_chunks_are_the_bytes_zarr_writes(tmp_path, kind, name):
     assert a_theirs.shape == zarr.open_array(str(tmp_path / "ours" / name), mode="r").shape
     assert chunk_files(tmp_path / "ours", name) == chunk_files(tmp_path / "theirs", name)
     np.testing.assert_array_equal(zarr.open_array(str(tmp_path / "ours" / name), mode="r")[:at], np.concatenate(pieces))
+
+
+@pytest.mark.parametrize("remote", [False, True])
+def test_frames_appended_as_buffers_are_the_bytes_zarr_writes(tmp_path, request, remote):
+    """Frames given as lists of encoded images (sizes that end inside, exactly at and across chunk boundaries,
+    a frame larger than a chunk): the chunk files equal zarr's own writes of the joined bytes. On a local
+    store the committed bytes of a chunk are never rewritten: a chunk file keeps its inode (patched in place),
+    and its committed prefix is unchanged; on S3 whole chunks are PUT."""
+    spec = specs("camera")["frames"]
+    rng = np.random.default_rng(3)
+    C = spec.chunk_shape()[0]
+    episodes = [[rng.integers(0, 256, n, dtype=np.uint8).tobytes() for n in sizes]
+                for sizes in ([1000, 24_000, 7], [C - 25_007], [C // 2, C // 2 + 9], [2 * C + 3], [5])]
+    if remote:
+        request.getfixturevalue("s3")
+        ours = zarr.open_group(f"s3://append/{tmp_path.name}.zarr", mode="w")
+    else:
+        ours = zarr.open_group(str(tmp_path / "ours"), mode="w")
+    theirs = zarr.open_group(str(tmp_path / "theirs"), mode="w")
+    a_ours, a_theirs = spec.create(ours), spec.create(theirs)
+    appender, at = ByteAppender(a_ours), 0
+    for frames in episodes:
+        before = {} if remote else {p: (p.stat().st_ino, p.read_bytes()) for p in (tmp_path / "ours" / "frames" / "c").glob("*")}
+        _write_all([(appender, at, frames)])
+        joined = np.frombuffer(b"".join(frames), dtype=np.uint8)
+        a_theirs.resize((max(a_ours.shape[0], at + len(joined)),))
+        a_theirs[at:at + len(joined)] = joined
+        for path, (inode, data) in before.items():
+            committed = min(C, at - int(path.name) * C)  # bytes of this chunk before the append
+            assert path.stat().st_ino == inode and path.read_bytes()[:committed] == data[:committed]
+        at += len(joined)
+    np.testing.assert_array_equal(ours["frames"][:at], np.frombuffer(b"".join(b"".join(f) for f in episodes), np.uint8))
+    if not remote:
+        assert chunk_files(tmp_path / "ours", "frames") == chunk_files(tmp_path / "theirs", "frames")
 
 
 def test_a_failed_append_leaves_the_appender_where_it_was(tmp_path):

@@ -3,7 +3,7 @@
 A segment's arrays are written by exactly one writer (layout: every writer creates its own segments), so
 the writer knows what every chunk holds without reading it back. :class:`ChunkAppender` keeps each array's
 last, partly filled chunk in memory; appending rows fills it (and any chunks after it) and returns the
-encoded chunks, which the writer stores with one ``store.set`` each, all of an episode's at once. zarr's
+encoded chunks, which the writer stores all of an episode's at once (:func:`store_writes`). zarr's
 ``Array.__setitem__`` would instead read the partly filled chunk back, decode, merge, compare it with the
 fill value and re-encode it, once per array per episode: most of the writer's time (benchmarks/bench_droid.py).
 
@@ -11,13 +11,16 @@ The chunks are the ones zarr writes, byte for byte (``tests/test_store_append.py
 regular chunk grid at full chunk shape (the rows past the end hold the fill value), the ``bytes`` codec
 (little endian, C order), then ``zstd`` (numcodecs' Zstd with the array's level and checksum flag) and
 ``crc32c`` (google-crc32c, 4 bytes little endian) where the schema declares them. So zarr, the reader and
-``validate`` read them as any other chunk. A chunk is written whole and replaced atomically by the store
-(temporary file + rename locally, one PUT on object stores), so committed rows never change under a reader.
+``validate`` read them as any other chunk. A chunk is written whole and replaced atomically (temporary
+file + rename locally, one PUT on object stores), so committed rows never change under a reader; a camera's
+frame bytes (no codec, no checksum) are written in place on a local store instead, past the committed bytes
+(:class:`ByteAppender`).
 """
 
 from __future__ import annotations
 
 import asyncio
+import os
 import struct
 import uuid
 from dataclasses import dataclass
@@ -29,17 +32,37 @@ import zarr
 from numcodecs.zstd import Zstd
 from zarr.codecs import BytesCodec, Crc32cCodec, ZstdCodec
 from zarr.core.buffer import default_buffer_prototype
+from zarr.core.sync import sync
 from zarr.storage import LocalStore, StorePath
 
 
 @dataclass
-class Staged:
-    """Encoded chunks of one append, stored before :meth:`ChunkAppender.advance` takes the new end."""
+class Put:
+    """A whole chunk (or document) that replaces the stored one atomically."""
 
-    appender: "ChunkAppender"
-    chunks: list[tuple[StorePath, bytes | memoryview]]  # (where, encoded chunk)
+    where: StorePath
+    data: bytes | memoryview
+
+
+@dataclass
+class Patch:
+    """Bytes written in place into a local chunk file of an uncompressed array, all of them past its committed
+    bytes, which stay as they are; a new file is extended to the chunk's ``size`` (zeros: the fill value)."""
+
+    path: Path
+    offset: int
+    buffers: list[memoryview]
+    size: int
+
+
+@dataclass
+class Staged:
+    """The writes of one append, stored before the appender's ``advance`` takes the new end."""
+
+    appender: "ChunkAppender | ByteAppender"
+    writes: list[Put | Patch]
     stop: int
-    tail: tuple[int, np.ndarray]  # (index, content) of the last chunk written
+    tail: tuple[int, np.ndarray | None]  # (index, content) of the last chunk written (ChunkAppender)
 
 
 class ChunkAppender:
@@ -95,7 +118,7 @@ class ChunkAppender:
             else:
                 chunk = tail[1] if tail[0] == i else self.fill.copy()  # the committed rows, then fill
                 chunk[lo - i * C:hi - i * C] = data[lo - at:hi - at]
-            chunks.append((self._where(i), self.encode(chunk)))
+            chunks.append(Put(self._where(i), self.encode(chunk)))
             tail = (i, chunk)
         return Staged(self, chunks, stop, tail)
 
@@ -104,30 +127,130 @@ class ChunkAppender:
         self.end, self._tail = staged.stop, staged.tail
 
 
-def store_chunks(chunks: list[tuple[StorePath, bytes | memoryview]], threads: int = 4) -> list:
-    """Awaitables that store every ``(where, chunk)``. On an object store (fsspec), one ``store.set`` each,
-    all concurrent. On a local store, ``threads`` worker threads each write their share of the files the way
-    zarr's LocalStore does (a temporary file in the same folder, then an atomic rename over the chunk):
-    LocalStore's own ``set`` makes one thread hop per chunk, which cost as much CPU as writing a small
-    chunk (ManiSkill's depth makes 130 chunk files per episode)."""
-    local = [(Path(where.store.root) / where.path, chunk) for where, chunk in chunks if isinstance(where.store, LocalStore)]
-    buffer = default_buffer_prototype().buffer.from_bytes
-    tasks = [where.set(buffer(chunk)) for where, chunk in chunks if not isinstance(where.store, LocalStore)]
-    n = min(threads, len(local))
-    return tasks + [asyncio.to_thread(_write_files, local[i::n]) for i in range(n)]
+class ByteAppender:
+    """Bytes appended to a 1-D uint8 array stored without codecs (a camera's ``frames``), given as a list of
+    buffers (an episode's encoded images) or an array. On a local store the new bytes go straight into the
+    chunk files, in place (:class:`Patch`: one ``pwritev`` per chunk file, no join, nothing kept in memory):
+    the bytes before them, committed, are never rewritten, so a reader sees them unchanged and a killed writer
+    leaves only bytes past the committed end. A file holds what zarr's chunk would (a new chunk file is
+    extended to the full chunk with zeros, the fill value). Rewriting the partly filled 1 MiB chunk at every
+    commit instead was a quarter of a DROID episode's chunk writes. On other stores: whole chunks
+    (:class:`ChunkAppender`), one PUT each."""
+
+    def __init__(self, array: zarr.Array):
+        if array.ndim != 1 or np.dtype(array.dtype) != np.uint8 or array.metadata.codecs[1:]:
+            raise ValueError(f"array {array.path}: not a 1-D uint8 array without codecs")
+        self.array, self.rows, self.end = array, int(array.chunks[0]), 0
+        self.local = isinstance(array.store, LocalStore)
+        self.chunks = None if self.local else ChunkAppender(array)
+        self._where = lambda i: Path(array.store.root) / array.path / array.metadata.encode_chunk_key((i,))
+
+    def stage(self, at: int, data: list | np.ndarray) -> Staged:
+        """The writes that put ``data`` (buffers, concatenated) at byte ``at``, the end of what was appended."""
+        if self.chunks is not None:
+            joined = data if isinstance(data, np.ndarray) else np.frombuffer(b"".join(data), dtype=np.uint8)
+            staged = self.chunks.stage(at, joined)
+            staged.appender = self
+            return staged
+        if at != self.end:
+            raise ValueError(f"array {self.array.path}: append at byte {at}, its end is {self.end}")
+        writes, pos, C, room = [], at, self.rows, 0  # room: bytes left in the last patch's chunk
+        for buffer in [data] if isinstance(data, np.ndarray) else data:
+            n = len(buffer) if isinstance(buffer, bytes) else memoryview(buffer).nbytes
+            if n <= room:  # most frames: whole, into the chunk the last one went to
+                writes[-1].buffers.append(buffer)
+                pos, room = pos + n, room - n
+                continue
+            view = memoryview(buffer).cast("B")  # split at chunk boundaries
+            while len(view):
+                if not room:
+                    i, within = divmod(pos, C)
+                    writes.append(Patch(self._where(i), within, [], C))
+                    room = C - within
+                k = min(len(view), room)
+                writes[-1].buffers.append(view[:k])
+                view, pos, room = view[k:], pos + k, room - k
+        return Staged(self, writes, pos, (-1, None))
+
+    def advance(self, staged: Staged) -> None:
+        if self.chunks is not None:
+            self.chunks.advance(staged)
+        self.end = staged.stop
 
 
-def _write_files(files: list[tuple[Path, bytes | memoryview]]) -> None:
-    for path, data in files:
+def store_writes(writes: list[Put | Patch]) -> None:
+    """Store every write; returns once all are stored. On an object store (fsspec) one ``store.set`` per
+    :class:`Put`, all concurrent through zarr's event loop (every one runs to its end; the first error is
+    raised). A local store's files are written here, in the calling thread, the way zarr's LocalStore writes
+    a chunk (a temporary file in the same folder, then an atomic rename over it), or patched in place: zarr's
+    LocalStore would make one thread hop per file, and the hops and the event loop cost more CPU than the
+    writes themselves (a page-cache copy; benchmarks/bench_droid.py)."""
+    remote = []
+    for write in writes:
+        if isinstance(write, Patch):
+            _patch(write)
+        elif isinstance(write.where.store, LocalStore):
+            _replace(Path(write.where.store.root) / write.where.path, write.data)
+        else:
+            remote.append(write)
+    if remote:
+        buffer = default_buffer_prototype().buffer.from_bytes
+
+        async def put_all():
+            done = await asyncio.gather(*(w.where.set(buffer(w.data)) for w in remote), return_exceptions=True)
+            errors = [r for r in done if isinstance(r, BaseException)]
+            if errors:
+                raise errors[0]
+        sync(put_all())
+
+
+def _open(path: Path, flags: int) -> int:
+    try:
+        return os.open(path, flags, 0o666)
+    except FileNotFoundError:  # the array's first chunk in a new folder
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{uuid.uuid4().hex}.partial")
+        return os.open(path, flags, 0o666)
+
+
+def _write(fd: int, buffers: list, offset: int) -> None:
+    """All of ``buffers`` at ``offset`` (``pwritev`` takes at most IOV_MAX buffers and may write less than asked)."""
+    for first in range(0, len(buffers), _IOV_MAX):
+        batch = buffers[first:first + _IOV_MAX]
+        want = sum(len(b) if isinstance(b, bytes) else memoryview(b).nbytes for b in batch)
+        done = os.pwritev(fd, batch, offset)
+        if done < want:  # rare: go on one buffer at a time
+            rest = memoryview(b"".join(batch))[done:]
+            while len(rest):
+                n = os.pwrite(fd, rest, offset + done)
+                rest, done = rest[n:], done + n
+        offset += want
+
+
+def _patch(patch: Patch) -> None:
+    fd = _open(patch.path, os.O_WRONLY | os.O_CREAT)
+    try:
+        _write(fd, patch.buffers, patch.offset)
+        if os.fstat(fd).st_size < patch.size:
+            os.ftruncate(fd, patch.size)  # the rest of a new chunk: zeros (a hole), zarr's fill value
+    finally:
+        os.close(fd)
+
+
+def _replace(path: Path, data: bytes | memoryview) -> None:
+    tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex}.partial")
+    try:
+        fd = _open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL)
         try:
-            with tmp.open("wb") as f:
-                f.write(data)
-            tmp.replace(path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
+            _write(fd, [data], 0)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+_IOV_MAX = os.sysconf("SC_IOV_MAX") if hasattr(os, "sysconf") else 1024
 
 
 def _with_crc32c(data) -> bytes:

@@ -19,7 +19,6 @@ from typing import Any
 import numpy as np
 import zarr
 from isal.isal_zlib import crc32
-from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync
 
 from .. import images as imgs
@@ -27,7 +26,7 @@ from .._version import __version__
 from ..episode import Episode
 from ..errors import E2DataError
 from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
-from .append import ChunkAppender, store_chunks
+from .append import ByteAppender, ChunkAppender, Put, store_writes
 from .arrays import create_group, specs as array_specs
 from .index import StoreIndex
 from .layout import SEGMENTS, create_or_open, jsonable
@@ -79,7 +78,7 @@ class _Segment:
 
     def __init__(self, group: zarr.Group, sig: tuple, arrays: dict[str, zarr.Array]):
         self.group, self.sig, self.arrays = group, sig, arrays
-        self.appenders = {path: ChunkAppender(a) for path, a in arrays.items()}
+        self.appenders = {path: ByteAppender(a) if path.endswith("/frames") else ChunkAppender(a) for path, a in arrays.items()}
         self.table = RecordTable()  # the committed records, each serialised once (store/records.py)
         self.records = self.table.records
         self.rows = 0
@@ -87,7 +86,7 @@ class _Segment:
         head = group.metadata.to_dict()
         head["attributes"] = {**head.get("attributes", {}), "episodes": _RECORDS}
         self._head = json.dumps(head, allow_nan=False)
-        self._key = f"{group.path}/zarr.json"
+        self._where = group.store_path / "zarr.json"
 
     def commit(self, record: dict) -> None:
         """Commit ``record``: one write of the segment's ``zarr.json`` with the record added (an atomic replace
@@ -96,7 +95,7 @@ class _Segment:
         self.table.append(record)
         body = self._head.replace(f'"{_RECORDS}"', self.table.json(), 1)
         try:
-            sync(self.group.store.set(self._key, default_buffer_prototype().buffer.from_bytes(body.encode())))
+            store_writes([Put(self._where, body.encode())])
         except BaseException:
             self.table.pop()
             raise
@@ -212,14 +211,14 @@ class StoreWriter:
             byte0 = seg.frame_end.get(cname, 0)
             offsets = byte0 + np.concatenate([[0], np.cumsum(lengths)[:-1]])
             put(f"{base}/frame_index", np.stack([offsets, lengths, crcs], axis=1))
-            frame_bytes[cname] = (byte0, np.frombuffer(b"".join(frames), dtype=np.uint8))
+            frame_bytes[cname] = (byte0, frames)
             frame_ends[cname] = byte0 + int(lengths.sum())
             cams_rec[cname] = {"calibrated": bool(cam.calibrated), "wrist": bool(cam.wrist),
                                "calibration": jsonable(cam.calibration)}
         writes = [(seg.appenders[path], start, data) for path, data in rows.items()]
         writes += [(seg.appenders[f"cameras/{c}/frames"], byte0, data) for c, (byte0, data) in frame_bytes.items()]
         _write_all(writes)
-        nbytes = sum(data.nbytes for _, _, data in writes)
+        nbytes = sum(data.nbytes for data in rows.values()) + sum(frame_ends[c] - byte0 for c, (byte0, _) in frame_bytes.items())
         record = {"run": self.run.key, "ordinal": int(ordinal), "key": str(key), "source": ep.source,
                   "source_id": str(ep.source_id), "start": int(start), "stop": int(start + T),
                   "cameras": cams_rec, "language": [s for s in ep.language if s and s.strip()],
@@ -242,27 +241,25 @@ def _depth_mm(depth_m: np.ndarray) -> np.ndarray:
     return mm.astype(np.uint16)
 
 
-def _write_all(writes: list[tuple[ChunkAppender, int, np.ndarray]]) -> None:
-    """Write each ``data`` at row ``at`` of its array, all arrays at once: the chunks are encoded here
-    (``ChunkAppender``: nothing is read back) and stored in one round trip through zarr's event loop, the
-    chunk writes overlapping (``store_chunks``). Arrays grow geometrically first (one metadata write per doubling, not per
-    episode); rows past the committed ``stop`` of the last episode are invisible, so the spare capacity is
-    harmless. The appenders move on only once every chunk is stored."""
+def _write_all(writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]]) -> None:
+    """Write each ``data`` at row (byte) ``at`` of its array, all arrays at once: the chunks are encoded here
+    (nothing is read back) and stored together (``store_writes``). Arrays grow geometrically first (one
+    metadata write per doubling, not per episode); rows past the committed ``stop`` of the last episode are
+    invisible, so the spare capacity is harmless. The appenders move on only once every chunk is stored."""
     staged = [appender.stage(at, data) for appender, at, data in writes]
-
-    async def run():
-        grow = []
-        for s in staged:
-            a = s.appender.array._async_array
-            if a.shape[0] < s.stop:
-                grow.append(a.resize((max(s.stop, 2 * a.shape[0], a.chunks[0]),) + a.shape[1:]))
-        for batch in (grow, store_chunks([chunk for s in staged for chunk in s.chunks])):
+    grow = []
+    for s in staged:
+        a = s.appender.array._async_array
+        if a.shape[0] < s.stop:
+            grow.append(a.resize((max(s.stop, 2 * a.shape[0], a.chunks[0]),) + a.shape[1:]))
+    if grow:
+        async def resize_all():
             # every write runs to its end (none is left failing in the background); the first error is raised
-            errors = [r for r in await asyncio.gather(*batch, return_exceptions=True) if isinstance(r, BaseException)]
+            errors = [r for r in await asyncio.gather(*grow, return_exceptions=True) if isinstance(r, BaseException)]
             if errors:
                 raise errors[0]
-
-    sync(run())
+        sync(resize_all())
+    store_writes([w for s in staged for w in s.writes])
     for s in staged:
         s.appender.advance(s)
 
