@@ -1,24 +1,23 @@
-"""The `e2data` command line (Typer). Each command lives in its own module under ``e2data/commands``."""
+"""The `e2data` command line (Typer). Each command lives in its own module under ``e2data/commands``.
+
+``e2data.cli.app`` is the whole command line, every command registered. A new process (``main``) that runs
+one command registers only the module of that name where there is one (``e2data info`` imports and
+registers ``commands/info.py`` alone): building the other commands' modules and Typer's parameter objects
+for all of them was ~0.1 s of every ``e2data info`` (benchmarks/bench_index.py). ``e2data --help`` and any
+command that is not a module's name (``e2data query``, ``e2data eval``...) get the whole app.
+"""
 
 from __future__ import annotations
 
 import importlib
 import importlib.util
+import sys
 
 import typer
 
 from ._version import __version__
 
-app = typer.Typer(
-    name="e2data",
-    help="Turn robot-manipulation datasets into one calibrated store for embodiment-equivariant VLA policies.\n\n"
-    "Example: e2data convert metaworld --tasks pick-place-v3 --episodes 5 --out store.zarr && e2data info --store store.zarr",
-    no_args_is_help=True,
-    rich_markup_mode="rich",
-    context_settings={"help_option_names": ["-h", "--help"]},
-)
-
-# Modules that register commands on `app` (or on the convert sub-app). Missing ones are skipped.
+# Modules that register commands on the app (or on the convert sub-app). Missing ones are skipped.
 COMMAND_MODULES = [
     "convert_metaworld", "convert_droid", "convert_maniskill", "convert_libero", "convert_robosuite", "convert_custom", "convert_rlds", "convert_lerobot",
     "info", "validate", "view", "train", "evaluate", "evaluate_robosuite", "calibrate", "curate", "episodes", "split", "stats", "export", "delete", "merge",
@@ -31,29 +30,50 @@ def _version(value: bool):
         raise typer.Exit()
 
 
-@app.callback()
 def _main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Show the version.")):
     pass
 
 
-def _register() -> None:
-    from .commands import convert
+def build_app(modules: list[str] | None = None) -> typer.Typer:
+    """The Typer app with the commands of ``modules`` (default: all of ``COMMAND_MODULES`` and ``convert``)."""
+    app = typer.Typer(
+        name="e2data",
+        help="Turn robot-manipulation datasets into one calibrated store for embodiment-equivariant VLA policies.\n\n"
+        "Example: e2data convert metaworld --tasks pick-place-v3 --episodes 5 --out store.zarr && e2data info --store store.zarr",
+        no_args_is_help=True,
+        rich_markup_mode="rich",
+        context_settings={"help_option_names": ["-h", "--help"]},
+    )
+    app.callback()(_main)
+    if modules is None:
+        from .commands import convert
 
-    app.add_typer(convert.app, name="convert")
-    for name in COMMAND_MODULES:
+        app.add_typer(convert.app, name="convert")
+    for name in COMMAND_MODULES if modules is None else modules:
         mod = f"e2data.commands.{name}"
         if importlib.util.find_spec(mod) is None:
             continue
         m = importlib.import_module(mod)
         if hasattr(m, "register"):
             m.register(app)
+    return app
 
 
-_register()
+def _command(argv: list[str]) -> str | None:
+    """The command a command line runs: its first word that is not an option."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
+def __getattr__(name: str):
+    if name == "app":  # the whole command line, built on first use (tests, docs)
+        app = globals()["app"] = build_app()
+        return app
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def main() -> None:
-    app()
+    command = _command(sys.argv[1:])
+    build_app([command] if command in COMMAND_MODULES else None)()
 
 
 if __name__ == "__main__":

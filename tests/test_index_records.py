@@ -79,3 +79,29 @@ def test_metadata_is_decoded_only_when_asked(tmp_path):
         s.episode(0).metadata
     (fail,) = validate_store(e2data.open_store(path))
     assert fail.check == "record" and fail.segment == seg.name and fail.message.startswith("metadata is not valid JSON")
+
+
+def test_info_as_a_command_reads_only_the_metadata(tmp_path):
+    """`e2data info` in a new process reads the index from the metadata documents: it imports neither zarr
+    nor OpenCV, and of the command modules only its own (what made it slow at 100,000 episodes; see
+    benchmarks/bench_index.py). Reading an episode's arrays afterwards still opens zarr."""
+    import os
+    import subprocess
+    import sys
+
+    path = tmp_path / "s.zarr"
+    w = StoreWriter(str(path), RunInfo(source="synthetic", input="test"))
+    for i in range(2):
+        w.write(synthetic_episode(T=3, seed=i, source_id=f"ep{i}"), key=f"ep{i}", ordinal=i)
+    code = ("import sys, json\n"
+            "sys.argv = ['e2data', 'info', '--store', sys.argv[1], '--json']\n"
+            "from e2data import cli\n"
+            "try:\n    cli.main()\nexcept SystemExit as exc:\n    assert not exc.code, exc.code\n"
+            "loaded = [m for m in sys.modules if m.split('.')[0] in ('zarr', 'cv2') or m.startswith('e2data.commands.')]\n"
+            "print('LOADED', json.dumps(sorted(loaded)))\n")
+    res = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, env=os.environ.copy())
+    assert res.returncode == 0, res.stderr
+    summary, loaded = res.stdout.rsplit("LOADED", 1)
+    assert json.loads(summary)["episodes"] == 2
+    assert json.loads(loaded) == ["e2data.commands.common", "e2data.commands.info"]
+    assert e2data.open_store(path).episode(1).ee_pose.shape == (3, 4, 4)

@@ -41,11 +41,19 @@ def info(store: StoreOpt = None,
     cams: dict[str, Counter] = {}
     calib = Counter()
     overlay = s.calibration_overlay  # e2data calibrate
-    seen = Counter()  # (segment, camera, calibration version) -> episodes: one pass, then per distinct key
-    for e in eps:
+    # episodes whose cameras are calibrated alike, grouped in C: those of one segment with one camera record
+    # (the index shares equal records), or each episode alone where a calibration version is in force
+    if s.calibrations_in_force:
+        groups = list(map(id, eps))
+    else:
+        groups = list(zip(map(attrgetter("segment.name"), eps), map(id, map(attrgetter("cameras"), eps))))
+    one_of = dict(zip(groups, eps))  # an episode of each group
+    seen = Counter()  # (segment, camera, calibration version) -> episodes
+    for group, n in Counter(groups).items():
+        e = one_of[group]
         for c in e.cameras:
             calibrated, calibration = s.camera_calibrated(e, c)  # with the calibration in force
-            seen[(e.segment.name, c, calibration.get("version", "source") if calibrated else "uncalibrated")] += 1
+            seen[(e.segment.name, c, calibration.get("version", "source") if calibrated else "uncalibrated")] += n
     for (segment, c, version), n in seen.items():
         m = s.index.segments[segment].cameras[c]
         cams.setdefault(c, Counter())[f"{m.width}x{m.height} {m.encoding}"] += n

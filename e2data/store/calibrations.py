@@ -23,16 +23,19 @@ import datetime as _dt
 import re
 from dataclasses import dataclass
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import zarr
 
 from .._version import __version__
 from ..errors import E2DataError
-from .arrays import spec as array_spec
 from .index import EpisodeEntry
 from .layout import SEGMENTS, jsonable, open_root
 
 GROUP = "calibrations"
+if TYPE_CHECKING:
+    import zarr
+
 IN_FORCE = "calibration"  # root attribute
 SOURCE = "source"  # name for "no overlay: the converter's calibration"
 _ARRAYS = ("pose", "K", "targets")
@@ -79,7 +82,12 @@ class Overlay:
 
 
 def in_force(root: zarr.Group) -> str | None:
-    name = root.attrs.get(IN_FORCE)
+    return name_in_force(root.attrs)
+
+
+def name_in_force(root_attributes) -> str | None:
+    """The calibration version in force, from the store's root attributes (None: the source's)."""
+    name = root_attributes.get(IN_FORCE)
     return None if name in (None, SOURCE) else str(name)
 
 
@@ -141,6 +149,7 @@ def write_version(path: str, calibrated: list[tuple[object, dict[str, dict]]], p
     Targets of every affected camera are recomputed from the new poses (e2data.targets.compute_targets).
     """
     from ..targets import TargetSpec, compute_targets, gripper_for_targets  # scipy: not when a store is opened
+    from .arrays import spec as array_spec  # zarr: not when a store is opened
 
     root = open_root(path, mode="r+")
     parent = in_force(root)

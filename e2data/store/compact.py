@@ -21,12 +21,16 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import zarr
 
 from . import tombstones
 from .records import count as record_count, decode as decode_records, encode as encode_records
 from .layout import SEGMENTS, open_root, write_attributes
+
+if TYPE_CHECKING:
+    import zarr
 
 ATTR = "compaction"
 DEFAULT_MIN_AGE = 600.0
@@ -138,6 +142,8 @@ class _Files:
 
 
 def _arrays(group: zarr.Group) -> dict[str, zarr.Array]:
+    import zarr  # not at import: opening a store uses this module's ``superseded`` only
+
     return {path: node for path, node in group.members(max_depth=None) if isinstance(node, zarr.Array)}
 
 

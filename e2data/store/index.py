@@ -31,7 +31,6 @@ naming the segment and the record.
 
 from __future__ import annotations
 
-import asyncio
 import dataclasses
 import gc
 import json
@@ -40,13 +39,10 @@ from itertools import chain, groupby, repeat
 from operator import attrgetter, sub
 
 import numpy as np
-import zarr
-from zarr.core.buffer import default_buffer_prototype
-from zarr.core.sync import collect_aiterator, sync
 
 from ..errors import E2DataError
 from . import records
-from .layout import SEGMENTS
+from .layout import SEGMENTS, documents_of
 
 ID_LENGTH = 12  # hex digits of the identity that make an episode's stable id
 
@@ -255,45 +251,33 @@ def parse_segment(name: str, meta) -> tuple[SegmentInfo, list[EpisodeEntry]]:
 
 
 # ---------------------------------------------------------------------- raw metadata
-def _read_json(store, key: str, what: str):
-    raw = sync(store.get(key, prototype=default_buffer_prototype()))
-    if raw is None:
-        return None
+def _parse(raw: bytes | None, what: str):
     try:
-        return json.loads(raw.to_bytes())
+        return None if raw is None else json.loads(raw)
     except ValueError as exc:
-        raise E2DataError(f"damaged store: {what}: {key} is not valid JSON ({exc})") from None
+        raise E2DataError(f"damaged store: {what} is not valid JSON ({exc})") from None
 
 
-def _segment_metadata(root: zarr.Group) -> dict[str, object]:
-    """Segment name -> parsed zarr.json (None where the directory has none), all fetched in one batch."""
-    store, base = root.store, root.path
-    prefix = f"{base}/{SEGMENTS}" if base else SEGMENTS
-    meta = _read_json(store, f"{prefix}/zarr.json", "the 'segments' group")
-    if meta is None:
+def _segment_metadata(docs) -> tuple[dict[str, object], dict]:
+    """(segment name -> parsed zarr.json or None where the directory has none, the tombstones group's
+    attributes): the groups' documents, one listing of ``segments`` and the segments' documents, each a
+    batch (``layout.LocalDocuments`` / ``remote.RemoteRoot``)."""
+    from .tombstones import GROUP as TOMBSTONES
+
+    segments, dead = (_parse(raw, f"the '{key}' group: {key}/zarr.json") for key, raw in
+                      zip((SEGMENTS, TOMBSTONES), docs.get([f"{SEGMENTS}/zarr.json", f"{TOMBSTONES}/zarr.json"])))
+    if segments is None:
         raise E2DataError("damaged store: the 'segments' group is missing (no segments/zarr.json)")
-    if not isinstance(meta, dict) or meta.get("node_type") != "group":
+    if not isinstance(segments, dict) or segments.get("node_type") != "group":
         raise E2DataError("damaged store: 'segments' is not a zarr group")
-    names = sorted(n for n in collect_aiterator(store.list_dir(prefix))
+    dead = (dead.get("attributes") if isinstance(dead, dict) else None) or {}
+    names = sorted(n for n in docs.list_dir(SEGMENTS)
                    if n != "zarr.json" and not n.endswith(".partial"))  # zarr's atomic-write temporaries
-    if not names:
-        return {}
-    keys = [f"{prefix}/{n}/zarr.json" for n in names]
-    proto = default_buffer_prototype()
-
-    async def fetch():
-        return await asyncio.gather(*(store.get(k, prototype=proto) for k in keys))
-
     out = {}
-    for name, raw in zip(names, sync(fetch())):
-        if raw is None:  # a removal by compact that was interrupted, or damage: StoreIndex.read decides
-            out[name] = None
-            continue
-        try:
-            out[name] = json.loads(raw.to_bytes())
-        except ValueError as exc:
-            raise _fail(name, f"zarr.json is not valid JSON ({exc})") from None
-    return out
+    for name, raw in zip(names, docs.get([f"{SEGMENTS}/{n}/zarr.json" for n in names])):
+        # None: a removal by compact that was interrupted, or damage: StoreIndex.read decides
+        out[name] = None if raw is None else _parse(raw, f"segment {name}: zarr.json")
+    return out, dead
 
 
 class StoreIndex:
@@ -322,8 +306,9 @@ class StoreIndex:
         self._by_id: dict[str, EpisodeEntry] | None = None
 
     @classmethod
-    def read(cls, root: zarr.Group, references=()) -> "StoreIndex":
-        """Read the index of an opened store root (one batch of metadata reads).
+    def read(cls, root, references=()) -> "StoreIndex":
+        """Read the index of a store from its metadata documents (``layout.LocalDocuments``,
+        ``remote.RemoteRoot``, or those below an opened zarr root group): one batch of reads.
 
         ``references``: [(StoreIndex of a referenced store, {segment: keys})] for merged stores.
 
@@ -345,13 +330,13 @@ class StoreIndex:
                 gc.enable()
 
     @classmethod
-    def _read(cls, root: zarr.Group, references=()) -> "StoreIndex":
+    def _read(cls, root, references=()) -> "StoreIndex":
         from . import compact, tombstones  # curation: rewrites hide what they replace; deleted episodes
 
         segments, entries, attrs = {}, [], {}
-        metadata = _segment_metadata(root)
+        metadata, dead_attrs = _segment_metadata(documents_of(root))
         missing = [name for name, meta in metadata.items() if meta is None]
-        dead = tombstones.read(root)
+        dead = tombstones.from_attributes(dead_attrs)
         if missing:  # tolerated only where compact was removing the segment (replaced, or all of it deleted)
             attrs_all = {n: m.get("attributes") or {} for n, m in metadata.items() if isinstance(m, dict)}
             removing = compact.superseded(attrs_all) | {tombstones.split_id(t)[0] for t in dead}

@@ -1,4 +1,10 @@
-"""Opening, creating and recognising e2data stores on disk (zarr v3 local directories or fsspec URLs)."""
+"""Opening, creating and recognising e2data stores on disk (zarr v3 local directories or fsspec URLs).
+
+Opening a store for reading needs only its metadata documents (the ``zarr.json`` files of the root, of
+``segments`` and of every segment), so they are read as raw JSON without zarr: :class:`LocalDocuments` with
+plain file reads, ``remote.RemoteRoot`` with one batch of concurrent GETs. zarr itself (an import of ~0.4 s)
+is loaded only when arrays are read or written.
+"""
 
 from __future__ import annotations
 
@@ -6,14 +12,14 @@ import datetime as _dt
 import json
 import os
 from pathlib import Path
-
-import zarr
-from zarr.core.buffer import default_buffer_prototype
-from zarr.core.sync import sync
+from typing import TYPE_CHECKING
 
 from .._version import __version__
 from ..errors import E2DataError
 from ..schemas import CURRENT
+
+if TYPE_CHECKING:
+    import zarr
 
 ROOT_ATTR = "e2data"
 OLDER = ("e2data/v1", "e2data/v2")  # schemas this version no longer reads (see the schema's "changes")
@@ -39,6 +45,9 @@ def write_attributes(group: zarr.Group, attributes: dict) -> None:
     """Replace ``group``'s attributes with one write of its ``zarr.json`` (an atomic replace on local disks, one
     PUT on object stores), as compact JSON: zarr's own attribute update indents the file, which puts every
     value of a segment's record table on a line of its own."""
+    from zarr.core.buffer import default_buffer_prototype
+    from zarr.core.sync import sync
+
     meta = {**group.metadata.to_dict(), "attributes": attributes}
     body = json.dumps(meta, allow_nan=False, separators=(",", ":")).encode()
     key = f"{group.path}/zarr.json" if group.path else "zarr.json"
@@ -86,22 +95,82 @@ def _is_bare_group(path: Path) -> bool:
     return children <= {SEGMENTS} and (not children or not any(p.is_dir() for p in (path / SEGMENTS).iterdir()))
 
 
-def open_root(path: str | os.PathLike, mode: str = "r") -> zarr.Group:
-    """Open an existing store's root group; clear one-line errors for missing or foreign paths."""
-    if _is_url(path):  # object stores: store/remote.py
-        from .remote import store_state
+class LocalDocuments:
+    """The metadata documents of a store on a local disk, read with plain file reads (no zarr). The remote
+    counterpart with the same two methods is ``remote.RemoteRoot``."""
 
-        state = store_state(str(path))
-        if state == "empty":
-            raise E2DataError(f"no store at {path}: nothing is stored there (convert data first, or pass --store)")
-        if state != "store":
+    def __init__(self, root: Path):
+        self.root = Path(root)
+
+    def get(self, keys: list[str]) -> list[bytes | None]:
+        """The bytes of each key (a path below the root), None where there is no such file."""
+        out = []
+        for key in keys:
+            try:
+                with open(self.root / key, "rb") as f:
+                    out.append(f.read())
+            except (FileNotFoundError, NotADirectoryError):
+                out.append(None)
+            except OSError as exc:
+                raise E2DataError(f"damaged store: cannot read {self.root / key}: {exc.strerror}") from None
+        return out
+
+    def list_dir(self, prefix: str) -> list[str]:
+        """Names of the entries directly below ``prefix`` ([] where it does not exist)."""
+        try:
+            return os.listdir(self.root / prefix)
+        except (FileNotFoundError, NotADirectoryError):
+            return []
+
+
+def documents_of(group):
+    """The metadata documents below an opened zarr group (its local directory or its fsspec path);
+    ``group`` itself where it is already documents (``LocalDocuments``, ``remote.RemoteRoot``)."""
+    store = getattr(group, "store", None)
+    if store is None:
+        return group
+    fs = getattr(store, "fs", None)  # zarr's FsspecStore
+    if fs is not None:
+        from .remote import RemoteRoot
+
+        # zarr's file system runs on zarr's event loop: the same URL with e2data's own file system instead
+        return RemoteRoot(fs.unstrip_protocol(f"{store.path.rstrip('/')}/{group.path}".rstrip("/")))
+    return LocalDocuments(Path(store.root) / group.path)
+
+
+def root_attributes(path: str | os.PathLike) -> dict:
+    """The root attributes of the store at ``path``, read without zarr and checked: one-line errors for a
+    missing path, something that is not an e2data store, and a schema this version does not read."""
+    if _is_url(path):  # object stores: store/remote.py
+        from .remote import holds_objects, root_metadata
+
+        meta = root_metadata(str(path))
+        if meta is None:
+            if not holds_objects(str(path)):
+                raise E2DataError(f"no store at {path}: nothing is stored there (convert data first, or pass --store)")
             raise E2DataError(f"{path} is not an e2data store (no zarr.json with e2data attributes)")
     else:
         p = Path(path)
         if not p.exists():
             raise E2DataError(f"no store at {p}: the path does not exist (convert data first, or pass --store)")
-        if not is_store(p):
-            raise E2DataError(f"{p} is not an e2data store (no zarr.json with e2data attributes)")
+        try:
+            meta = json.loads((p / "zarr.json").read_bytes())
+        except (OSError, ValueError):
+            meta = None
+    attrs = meta.get("attributes") if isinstance(meta, dict) else None
+    if not isinstance(attrs, dict) or ROOT_ATTR not in attrs:
+        raise E2DataError(f"{path} is not an e2data store (no zarr.json with e2data attributes)")
+    schema = attrs[ROOT_ATTR].get("schema") if isinstance(attrs[ROOT_ATTR], dict) else None
+    if schema != CURRENT:
+        hint = " (written by an older e2data: convert it again)" if schema in OLDER else ""
+        raise E2DataError(f"{path}: unsupported store schema {schema!r}, expected {CURRENT!r}{hint}")
+    return attrs
+
+
+def open_group(path: str | os.PathLike, mode: str = "r") -> zarr.Group:
+    """The zarr root group of a store that ``root_attributes`` has checked."""
+    import zarr
+
     try:
         root = zarr.open_group(str(path), mode=mode, zarr_format=3, storage_options=_options(path))
     except Exception as exc:  # corrupt metadata, unreachable URL, ...
@@ -110,18 +179,21 @@ def open_root(path: str | os.PathLike, mode: str = "r") -> zarr.Group:
         from .remote import forget_listings
 
         forget_listings(root)
-    attrs = root.attrs.get(ROOT_ATTR)
-    schema = attrs.get("schema") if isinstance(attrs, dict) else None
-    if schema != CURRENT:
-        hint = " (written by an older e2data: convert it again)" if schema in OLDER else ""
-        raise E2DataError(f"{path}: unsupported store schema {schema!r}, expected {CURRENT!r}{hint}")
     return root
+
+
+def open_root(path: str | os.PathLike, mode: str = "r") -> zarr.Group:
+    """Open an existing store's root group; clear one-line errors for missing or foreign paths."""
+    root_attributes(path)
+    return open_group(path, mode)
 
 
 def create_or_open(path: str | os.PathLike) -> zarr.Group:
     """Open ``path`` for appending, creating a new store there if it does not exist.
 
     Refuses an existing directory that is not an e2data store, and paths that cannot be written."""
+    import zarr
+
     if _is_url(path):  # object stores: store/remote.py
         from .remote import check_bucket, store_state
 

@@ -50,15 +50,21 @@ def _location(path: str) -> str:
 
 
 def read(root) -> list[dict]:
-    """The references of an opened root group ([] for an ordinary store)."""
-    try:
-        return list(root[GROUP].attrs.get(ATTR, []))
-    except KeyError:
+    """The references of an opened root group or of a store's metadata documents ([] for an ordinary store)."""
+    from .layout import documents_of
+
+    raw = documents_of(root).get([f"{GROUP}/zarr.json"])[0]
+    if raw is None:
         return []
+    try:
+        return list(json.loads(raw).get("attributes", {}).get(ATTR, []))
+    except (ValueError, AttributeError, TypeError):
+        raise E2DataError(f"damaged store: {GROUP}/zarr.json is not a zarr group's metadata") from None
 
 
 def open_references(root, own_path: str):
-    """[(Store, {segment: set(keys)})] of the referenced stores, fingerprints checked."""
+    """[(Store, {segment: set(keys)})] of the referenced stores (``root``: a root group or the store's metadata
+    documents), fingerprints checked."""
     from .reader import Store
 
     out = []

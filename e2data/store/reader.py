@@ -1,5 +1,8 @@
 """Reading a store: the episode index (store.index), lazy episode views, and a fast single-frame path.
 
+Opening a store reads its metadata documents only (``layout.LocalDocuments`` / ``remote.RemoteRoot``); the
+zarr root group (``Store.root``), zarr itself and the image codecs are loaded when arrays or frames are read.
+
 The per-call overhead of zarr (not I/O) dominates single-frame reads, so encoded frames of uncompressed
 local byte arrays are read with one ``os.pread`` at the offset that the zarr metadata implies, and on object
 stores with one ranged GET (``store/remote.py``); compressed arrays go through zarr itself.
@@ -11,17 +14,17 @@ import os
 import zlib
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import zarr
-from zarr.codecs import BytesCodec
 
-from .. import images as imgs
 from ..errors import E2DataError
-from .arrays import specs as array_specs
 from .index import EpisodeEntry, SegmentInfo, StoreIndex
-from .layout import SEGMENTS, open_root
+from .layout import SEGMENTS, LocalDocuments, open_group, root_attributes
 from .remote import RangedBytes, RemoteRoot, is_url, read_ranges
+
+if TYPE_CHECKING:
+    import zarr
 
 DEFAULT_STORE = "store.zarr"
 
@@ -35,6 +38,8 @@ class _ByteArray:
     """Random byte-range reads from a 1-D uint8 zarr array."""
 
     def __init__(self, arr: zarr.Array, root: Path | None):
+        from zarr.codecs import BytesCodec
+
         self.arr = arr
         self.chunk = int(arr.chunks[0])
         codecs = arr.metadata.codecs
@@ -75,6 +80,8 @@ class _ByteArray:
 
 def _spec_of(path: str):
     """The schema spec of a segment-relative array path, or None for arrays the schema does not name."""
+    from .arrays import specs as array_specs  # zarr: not when a store is opened
+
     parts = path.split("/")
     if len(parts) == 3 and parts[0] == "cameras":
         return array_specs("camera").get(parts[2])
@@ -251,7 +258,9 @@ class CameraView:
 
     def frame(self, t: int) -> np.ndarray:
         """(H,W,3) uint8 RGB at step t."""
-        return imgs.decode(self.encoded(t))
+        from ..images import decode  # OpenCV: not when a store is opened
+
+        return decode(self.encoded(t))
 
     @cached_property
     def rgb(self) -> np.ndarray:
@@ -339,18 +348,25 @@ class Store:
 
     def __init__(self, path):
         self.path = str(path)
-        self.root = open_root(self.path, mode="r")
+        attributes = root_attributes(self.path)  # checked: an e2data store of the current schema
         self.local_root = None if "://" in self.path else Path(self.path)
         self.remote = RemoteRoot(self.path) if is_url(self.path) else None  # object stores: ranged frame reads
-        from .calibrations import load_overlay  # calibration overlay: the version in force, or None
+        self.documents = self.remote or (LocalDocuments(self.local_root) if self.local_root else RemoteRoot(self.path))
+        from .calibrations import Overlay, name_in_force  # calibration overlay: the version in force, or None
 
-        self.calibration_overlay = load_overlay(self.root)
+        name = name_in_force(attributes)
+        self.calibration_overlay = None if name is None else Overlay(self.root, name)
         from .merge import open_references  # merged stores: segments read from the stores they live in
 
-        references = open_references(self.root, self.path)
+        references = open_references(self.documents, self.path)
         self._sources = {seg: src for src, wanted in references for seg in wanted}
-        self.index = StoreIndex.read(self.root, [(src.index, wanted) for src, wanted in references])
+        self.index = StoreIndex.read(self.documents, [(src.index, wanted) for src, wanted in references])
         self._segments: dict[str, _Segment] = {}
+
+    @cached_property
+    def root(self) -> zarr.Group:
+        """The store's zarr root group, opened on first use (arrays need it; the index does not)."""
+        return open_group(self.path, mode="r")
 
     def camera_calibrated(self, entry: EpisodeEntry, camera: str) -> tuple[bool, dict]:
         """(calibrated, provenance) of an episode's camera under the calibration in force, from the index and
@@ -360,6 +376,12 @@ class Store:
         found = overlay.lookup(entry, camera) if overlay is not None else None
         rec = entry.cameras[camera]
         return (True, found.calibration) if found is not None else (rec.calibrated, rec.calibration)
+
+    @property
+    def calibrations_in_force(self) -> bool:
+        """Whether a calibration version (``e2data calibrate``) is in force here or in a store this one
+        references (a merge): then an episode's cameras may be calibrated unlike its record says."""
+        return self.calibration_overlay is not None or any(src.calibrations_in_force for src in self._sources.values())
 
     def segment(self, name: str) -> _Segment:
         if name in self._sources:

@@ -26,11 +26,12 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-
-import zarr
-from zarr.codecs import BytesCodec
+from typing import TYPE_CHECKING
 
 from ..errors import E2DataError
+
+if TYPE_CHECKING:
+    import zarr
 
 
 def is_url(path) -> bool:
@@ -62,6 +63,14 @@ def filesystem(url: str):
         raise E2DataError(f"{url}: {exc} (object stores need e.g. pip install 'e2data[scale]' for s3://)") from None
     except ValueError as exc:
         raise E2DataError(f"{url}: {exc}") from None
+
+
+def _try(fn, *args):
+    """``fn(*args)``, or the exception it raised."""
+    try:
+        return fn(*args)
+    except Exception as exc:
+        return exc
 
 
 def _describe(exc: Exception) -> str:
@@ -134,6 +143,8 @@ class RangedBytes:
 
     @staticmethod
     def plain(arr: zarr.Array) -> bool:
+        from zarr.codecs import BytesCodec
+
         codecs = arr.metadata.codecs
         return len(codecs) == 1 and isinstance(codecs[0], BytesCodec)
 
@@ -177,11 +188,50 @@ def read_ranges(requests: list[tuple[RangedBytes, int, int]]) -> list[bytes]:
 
 
 class RemoteRoot:
-    """The object-store side of an opened store: its file system and root path, for ranged reads."""
+    """The object-store side of an opened store: its file system and root path, for ranged reads and for
+    the metadata documents that opening the store reads (``get``, ``list_dir``: the methods of
+    ``layout.LocalDocuments``)."""
 
     def __init__(self, url: str):
         self.url = url
         self.fs, self.path = filesystem(url)
+
+    def get(self, keys: list[str]) -> list[bytes | None]:
+        """The bytes of each key (a path below the root), None where there is no such object: one GET per
+        key, all at once on the file system's event loop where it has one (s3fs, gcsfs)."""
+        paths = [f"{self.path}/{key}" for key in keys]
+        if getattr(self.fs, "async_impl", False):
+            import asyncio
+
+            from fsspec.asyn import sync
+
+            async def fetch():
+                return await asyncio.gather(*map(self.fs._cat_file, paths), return_exceptions=True)
+
+            got = sync(self.fs.loop, fetch)
+        else:
+            got = [_try(self.fs.cat_file, p) for p in paths]
+        out = []
+        for path, data in zip(paths, got):
+            if isinstance(data, FileNotFoundError):
+                out.append(None)
+            elif isinstance(data, BaseException):
+                raise E2DataError(f"cannot read {self.url}: {path}: {_describe(data)}")
+            else:
+                out.append(data)
+        return out
+
+    def list_dir(self, prefix: str) -> list[str]:
+        """Names of the objects and prefixes directly below ``prefix``, as stored now (one LIST request per
+        1,000 names; the file system's cached listings are dropped first)."""
+        where = f"{self.path}/{prefix}".rstrip("/")
+        self.fs.invalidate_cache(where)
+        try:
+            return [p.rstrip("/").rsplit("/", 1)[-1] for p in self.fs.ls(where, detail=False)]
+        except FileNotFoundError:
+            return []
+        except Exception as exc:
+            raise E2DataError(f"cannot list {self.url}/{prefix}: {_describe(exc)}") from None
 
     def byte_array(self, arr: zarr.Array) -> RangedBytes | None:
         """A ranged reader for ``arr``, or None when its chunks are compressed (then zarr reads it)."""

@@ -14,8 +14,10 @@ Concurrent deletes are last-writer-wins; run one delete at a time.
 from __future__ import annotations
 
 import datetime as _dt
+from typing import TYPE_CHECKING
 
-import zarr
+if TYPE_CHECKING:
+    import zarr
 
 GROUP = "tombstones"
 ATTR = "tombstones"
@@ -37,7 +39,12 @@ def read(root: zarr.Group) -> dict[str, dict]:
         group = root[GROUP]
     except KeyError:
         return {}
-    return dict(group.attrs.get(ATTR, {}).get("episodes", {}))
+    return from_attributes(group.attrs.asdict())
+
+
+def from_attributes(attributes: dict) -> dict[str, dict]:
+    """{tombstone id: info} from the attributes of the ``tombstones`` group."""
+    return dict(attributes.get(ATTR, {}).get("episodes", {}))
 
 
 def _write(root: zarr.Group, episodes: dict, log_entry: dict) -> None:
