@@ -34,9 +34,11 @@ def test_hash_rule_and_fractions():
 
 def test_the_loader_uses_the_split_hash():
     pytest.importorskip("torch")
-    from e2data.learning import dataset
+    from e2data.learning import episodes
 
-    assert dataset.split_value is splits.split_value  # one definition
+    assert episodes.split_values is splits.split_values  # one definition
+    assert splits.split_values(3, ["metaworld:s1", "x:y"]).tolist() == [splits.split_value(3, "metaworld:s1"),
+                                                                       splits.split_value(3, "x:y")]
     # the value the loader has always used: sha1("<seed>:<source>:<source_id>")
     import hashlib
 

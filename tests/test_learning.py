@@ -358,7 +358,7 @@ class _Replay:
     def __init__(self, ds, execute: int):
         from e2data.learning.rollout import decode_chunk, policy_view
 
-        self.ds, self.entry, self.execute, self.step = ds, ds.index.episodes[0], execute, 0
+        self.ds, self.entry, self.execute, self.step = ds, ds.index[0], execute, 0
         self.ep = ds._episode_view(self.entry.store, self.entry.episode)
         self._view, self._decode = policy_view, decode_chunk
 

@@ -119,7 +119,7 @@ def test_a_calibration_version_in_force_makes_exactly_its_cameras_valid(bridge_s
     val = json.loads(runner.invoke(app, ["validate", "--store", str(path), "--json"]).stdout)
     assert val["failures"] == [] and val["uncalibrated"] == {"image_0": N - 1, "image_1": N, "image_2": N}
     ds = StoreDataset(DataConfig(stores=[str(path)], horizon=4, image_size=32, val_fraction=0.0))
-    assert len(ds) == 9 and ds.index.episodes[0].cameras == ["image_0"]  # episode 0, its calibrated camera only
+    assert len(ds) == 9 and ds.locate(0)[0].cameras == ["image_0"]  # episode 0, its calibrated camera only
     assert ds.uncalibrated == {"cameras": {"image_0": N - 1, "image_1": N, "image_2": N}, "episodes": N - 1, "samples": (N - 1) * 9}
     assert all(ds[i]["target_mask"].any() for i in range(8))
     assert runner.invoke(app, ["calibrate", "activate", "source", "--store", str(path)]).exit_code == 0

@@ -44,15 +44,14 @@ import hashlib
 import math
 import os
 from collections import OrderedDict
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 from torch.utils.data import Dataset
 
 from .. import targets
-from ..curation.select import select_episodes
-from ..curation.splits import split_value
 from ..errors import E2DataError
+from .episodes import Episode, build_index
 from .observation import assemble, decode_fitted, image_fit
 
 
@@ -130,15 +129,6 @@ class _SampleDraws:
         return self.words[1] % n
 
 
-@dataclass
-class _Episode:
-    store: int
-    episode: int
-    steps: int
-    cameras: list[str]
-    source_id: str
-
-
 class _Loaded:
     """One episode as samples read it, kept in the dataset's LRU cache (per process): the view, its prompts,
     the stored target horizon and, per camera list, the cameras' K (C,T,3,3) and poses (C,T,4,4) stacked so
@@ -164,12 +154,6 @@ class _Loaded:
         return stack
 
 
-@dataclass
-class _Index:
-    episodes: list[_Episode] = field(default_factory=list)
-    offsets: np.ndarray = field(default_factory=lambda: np.zeros(1, dtype=np.int64))  # sample offsets, len+1
-
-
 # --------------------------------------------------------------------------- dataset
 class StoreDataset(Dataset):
     """Map-style dataset (``torch.utils.data.Dataset`` protocol) over the ``split`` ('train', 'val' or
@@ -185,11 +169,12 @@ class StoreDataset(Dataset):
         self._cache: OrderedDict = OrderedDict()
         self._prefetched: dict[tuple, bytes] = {}
         self.open_count = 0
-        stores = self._open()
-        # {"cameras": {name: episodes}, "episodes": n, "samples": n}: uncalibrated cameras skipped, and the
-        # episodes (with their samples) left with no calibrated camera, over every store, before the split
-        self.uncalibrated = {"cameras": {}, "episodes": 0, "samples": 0}
-        self.index, self.store_ranges, self.camera_sizes = self._build_index(stores)
+        # which episodes and cameras (learning/episodes.py); ``uncalibrated``: {"cameras": {name: episodes},
+        # "episodes": n, "samples": n}, the uncalibrated cameras skipped and the episodes (with their samples)
+        # left with no calibrated camera, over every store, before the split
+        self.index = build_index(self._open(), config, split)
+        self.store_ranges, self.camera_sizes, self.uncalibrated = (self.index.store_ranges, self.index.camera_sizes,
+                                                                   self.index.uncalibrated)
         if len(self) == 0 and self.uncalibrated["episodes"]:
             cams = ", ".join(f"{n} ({k} episodes)" for n, k in self.uncalibrated["cameras"].items())
             raise E2DataError(f"no calibrated camera in {', '.join(config.stores)}: {cams} uncalibrated (targets masked); "
@@ -232,94 +217,20 @@ class StoreDataset(Dataset):
     def _episode_view(self, d: int, e: int):
         return self._loaded(d, e).view
 
-    def _build_index(self, stores):
-        c = self.config
-        per_store: list[list[_Episode]] = []
-        camera_sizes: dict[str, tuple[int, int]] = {}
-        for d, s in enumerate(stores):
-            eps, split_vals, parts = [], [], self._named_split(s)
-            chosen = set(select_episodes(s, where=c.where)) if c.where else None
-            for entry in s.index:
-                if chosen is not None and entry.index not in chosen:
-                    continue
-                if c.success_only and not entry.success:
-                    continue
-                if parts is not None and f"{entry.run}/{entry.key}" not in parts:
-                    continue  # outside the named split's --where
-                avail = list(entry.cameras)
-                cams = [n for n in (c.cameras or avail) if n in avail]
-                if not c.include_uncalibrated and entry.steps >= 2:
-                    cams = self._calibrated_only(s, entry, cams)
-                cams = cams[: c.max_cameras]
-                if entry.steps < 2 or not cams:
-                    continue
-                eps.append(_Episode(d, entry.index, entry.steps, cams, entry.source_id))
-                split_vals.append(split_value(c.seed, f"{entry.source}:{entry.source_id}"))
-            if eps:
-                declared = s.index.cameras
-                for n in {n for ep in eps for n in ep.cameras}:
-                    camera_sizes.setdefault(n, (declared[n].width, declared[n].height))
-            if parts is not None:  # the store's named split: train on its part c.split, validate on 'val'
-                part = [parts[f"{s.index[ep.episode].run}/{s.index[ep.episode].key}"] for ep in eps]
-                is_val = [p == "val" for p in part]
-                keep = {"train": lambda k: part[k] == c.split, "val": lambda k: is_val[k] and c.split != "val",
-                        "all": lambda k: True}[self.split]
-            else:  # a hash split by episode identity with --val-fraction
-                is_val = [v < c.val_fraction for v in split_vals]
-                if c.val_fraction > 0 and len(eps) >= 2 and not any(is_val):
-                    is_val[int(np.argmin(split_vals))] = True
-                if is_val and all(is_val):
-                    is_val[int(np.argmax(split_vals))] = False
-                keep = {"train": lambda k: not is_val[k], "val": lambda k: is_val[k], "all": lambda k: True}[self.split]
-            per_store.append([ep for k, ep in enumerate(eps) if keep(k)])
-        index = _Index()
-        ranges = []
-        for eps in per_store:
-            start = len(index.episodes)
-            index.episodes.extend(eps)
-            ranges.append((start, len(index.episodes)))
-        sizes = np.array([ep.steps - 1 for ep in index.episodes], dtype=np.int64)
-        index.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-        store_ranges = [(int(index.offsets[a]), int(index.offsets[b])) for a, b in ranges]
-        return index, store_ranges, camera_sizes
-
-    def _calibrated_only(self, store, entry, cams: list[str]) -> list[str]:
-        """The calibrated cameras of ``cams`` (calibration in force); the rest are counted in ``uncalibrated``."""
-        kept = [n for n in cams if store.camera_calibrated(entry, n)[0]]
-        skipped = self.uncalibrated
-        for n in cams:
-            if n not in kept:
-                skipped["cameras"][n] = skipped["cameras"].get(n, 0) + 1
-        if cams and not kept:
-            skipped["episodes"] += 1
-            skipped["samples"] += entry.steps - 1
-        return kept
-
-    def _named_split(self, store) -> dict[str, str] | None:
-        """uid -> part of ``store``'s default named split when ``config.split`` asks for one."""
-        if self.config.split is None:
-            return None
-        from ..curation.splits import assignment
-
-        parts = assignment(store)
-        if parts is None:
-            raise E2DataError(f"--split {self.config.split}: the store {store.path} has no split yet (run e2data split first)")
-        return parts
-
     # ------------------------------------------------------------------ protocol
     def __len__(self) -> int:
         return int(self.index.offsets[-1])
 
-    def locate(self, i: int) -> tuple[_Episode, int]:
+    def locate(self, i: int) -> tuple[Episode, int]:
         """Global sample index -> (episode entry, step t)."""
         if not 0 <= i < len(self):
             raise IndexError(i)
         k = int(np.searchsorted(self.index.offsets, i, side="right") - 1)
-        return self.index.episodes[k], int(i - self.index.offsets[k])
+        return self.index[k], int(i - self.index.offsets[k])
 
     def episodes(self) -> list[tuple[int, int]]:
         """(store, episode) pairs in this split."""
-        return [(e.store, e.episode) for e in self.index.episodes]
+        return self.index.pairs()
 
     def _plan(self, item) -> tuple:
         """(entry, t, cams, draws, index) of a sample index or an (index, sample_seed) pair."""
@@ -353,7 +264,7 @@ class StoreDataset(Dataset):
         finally:
             self._prefetched.clear()
 
-    def sample(self, entry: _Episode, t: int, cams: list[str], draws: _SampleDraws | None = None, index: int = -1) -> dict:
+    def sample(self, entry: Episode, t: int, cams: list[str], draws: _SampleDraws | None = None, index: int = -1) -> dict:
         """Build the sample of step ``t`` with cameras ``cams`` (reference = cams[0])."""
         loaded = self._loaded(entry.store, entry.episode)
         views, fits, K, pose, slot = loaded.cameras(tuple(entry.cameras))

@@ -107,9 +107,9 @@ def stored_statistics(ds: StoreDataset, requested_cameras: list[str] | None) -> 
     if len(c.stores) != 1 or c.success_only:
         return None
     store = ds._open()[0]
-    if requested_cameras is None and any(len(e.cameras) != len(store.index[e.episode].cameras) for e in ds.index.episodes):
+    if requested_cameras is None and any(len(e.cameras) != len(store.index[e.episode].cameras) for e in ds.index):
         return None  # the run uses a subset of some episodes' cameras: no stats entry describes that
-    indices = sorted(e.episode for e in ds.index.episodes)
+    indices = sorted(ds.index.episode.tolist())
     entry, _ = stats.lookup(store, indices, c.action_space, c.horizon, requested_cameras, c.split, selection_key(c.where),
                             image_frames=None)
     if entry is None:
@@ -208,7 +208,7 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
     train_ds = StoreDataset(data, "train")
     requested_cameras = list(data.cameras) if data.cameras else None
     if data.cameras is None:  # freeze the camera list the model was trained with (eval renders these)
-        data.cameras = train_ds.index.episodes[0].cameras
+        data.cameras = train_ds.index[0].cameras
     try:
         wants_val = data.split not in (None, "val") if data.split else data.val_fraction > 0
         val_ds = StoreDataset(data, "val") if wants_val else None

@@ -80,6 +80,16 @@ class Overlay:
         cal = e["episodes"].get(episode.key)
         return None if cal is None else OverlayEntry(self, e["arrays"], cal)
 
+    def covers(self, segment: str, camera: str, keys: list[str], stops: np.ndarray) -> np.ndarray | None:
+        """For many episodes of ``segment`` (their record keys and row stops): does the version cover their
+        ``camera`` (where ``lookup`` finds an entry)? None where it covers that camera of no episode there."""
+        e = self.segments.get(segment, {}).get(camera)
+        if not e:
+            return None
+        episodes = e["episodes"]
+        found = np.fromiter((episodes.get(k) is not None for k in keys), bool, len(keys))
+        return found & (np.asarray(stops) <= e["rows"])
+
 
 def in_force(root: zarr.Group) -> str | None:
     return name_in_force(root.attrs)

@@ -371,8 +371,7 @@ class Store:
     def camera_calibrated(self, entry: EpisodeEntry, camera: str) -> tuple[bool, dict]:
         """(calibrated, provenance) of an episode's camera under the calibration in force, from the index and
         the overlay alone (no array read): what ``CameraView.calibrated``/``.calibration`` return."""
-        name = entry.segment.name  # the overlay of the store the segment lives in (a merged store's input)
-        overlay = (self._sources[name] if name in self._sources else self).calibration_overlay
+        overlay = self.calibration_overlay_of(entry.segment.name)
         found = overlay.lookup(entry, camera) if overlay is not None else None
         rec = entry.cameras[camera]
         return (True, found.calibration) if found is not None else (rec.calibrated, rec.calibration)
@@ -382,6 +381,11 @@ class Store:
         """Whether a calibration version (``e2data calibrate``) is in force here or in a store this one
         references (a merge): then an episode's cameras may be calibrated unlike its record says."""
         return self.calibration_overlay is not None or any(src.calibrations_in_force for src in self._sources.values())
+
+    def calibration_overlay_of(self, segment: str):
+        """The calibration version in force over ``segment``: that of the store it lives in (a merged store's
+        input), or None."""
+        return (self._sources[segment] if segment in self._sources else self).calibration_overlay
 
     def segment(self, name: str) -> _Segment:
         if name in self._sources:
