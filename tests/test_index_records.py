@@ -82,8 +82,8 @@ def test_metadata_is_decoded_only_when_asked(tmp_path):
 
 
 def test_info_as_a_command_reads_only_the_metadata(tmp_path):
-    """`e2data info` in a new process reads the index from the metadata documents: it imports neither zarr
-    nor OpenCV, and of the command modules only its own (what made it slow at 100,000 episodes; see
+    """`e2data info` in a new process reads the index from the metadata documents: it imports neither zarr,
+    numpy nor OpenCV, and of the command modules only its own (what made it slow at 100,000 episodes; see
     benchmarks/bench_index.py). Reading an episode's arrays afterwards still opens zarr."""
     import os
     import subprocess
@@ -97,7 +97,7 @@ def test_info_as_a_command_reads_only_the_metadata(tmp_path):
             "sys.argv = ['e2data', 'info', '--store', sys.argv[1], '--json']\n"
             "from e2data import cli\n"
             "try:\n    cli.main()\nexcept SystemExit as exc:\n    assert not exc.code, exc.code\n"
-            "loaded = [m for m in sys.modules if m.split('.')[0] in ('zarr', 'cv2') or m.startswith('e2data.commands.')]\n"
+            "loaded = [m for m in sys.modules if m.split('.')[0] in ('zarr', 'numpy', 'cv2') or m.startswith('e2data.commands.')]\n"
             "print('LOADED', json.dumps(sorted(loaded)))\n")
     res = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, env=os.environ.copy())
     assert res.returncode == 0, res.stderr

@@ -25,8 +25,6 @@ from dataclasses import dataclass
 
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from .._version import __version__
 from ..errors import E2DataError
 from .index import EpisodeEntry
@@ -34,6 +32,7 @@ from .layout import SEGMENTS, jsonable, open_root
 
 GROUP = "calibrations"
 if TYPE_CHECKING:
+    import numpy as np
     import zarr
 
 IN_FORCE = "calibration"  # root attribute
@@ -159,6 +158,8 @@ def write_version(path: str, calibrated: list[tuple[object, dict[str, dict]]], p
     Targets of every affected camera are recomputed from the new poses (e2data.targets.compute_targets).
     """
     from ..targets import TargetSpec, compute_targets, gripper_for_targets  # scipy: not when a store is opened
+    import numpy as np
+
     from .arrays import spec as array_spec  # zarr: not when a store is opened
 
     root = open_root(path, mode="r+")

@@ -23,8 +23,6 @@ from pathlib import Path
 
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from . import tombstones
 from .records import count as record_count, decode as decode_records, encode as encode_records
 from .layout import SEGMENTS, open_root, write_attributes
@@ -142,7 +140,7 @@ class _Files:
 
 
 def _arrays(group: zarr.Group) -> dict[str, zarr.Array]:
-    import zarr  # not at import: opening a store uses this module's ``superseded`` only
+    import zarr
 
     return {path: node for path, node in group.members(max_depth=None) if isinstance(node, zarr.Array)}
 
@@ -161,6 +159,8 @@ def has_tail(group: zarr.Group, records: list[dict]) -> bool:
     """True when a writer stored rows (or frame bytes) past the last commit: chunks beyond the committed
     extent exist, or the chunk holding the end has non-fill values past it (the geometric growth of the
     arrays writes nothing by itself; an uncommitted episode's poses and K are never all zero)."""
+    import numpy as np  # not at import: opening a store uses this module's ``superseded`` only
+
     rows = max((r["stop"] for r in records), default=0)
     for path, a in _arrays(group).items():
         extent = _committed_bytes(group, records, path.split("/")[1]) if path.endswith("/frames") else rows

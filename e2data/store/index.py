@@ -35,10 +35,8 @@ import dataclasses
 import gc
 import json
 from dataclasses import dataclass, field
-from itertools import chain, groupby, repeat
-from operator import attrgetter, sub
-
-import numpy as np
+from itertools import chain, compress, groupby, repeat
+from operator import attrgetter, gt, itemgetter, lt, sub
 
 from ..errors import E2DataError
 from . import records
@@ -208,17 +206,16 @@ def _language(value) -> tuple[str, ...]:
     return tuple(value)
 
 
-def _check_rows(name: str, starts: np.ndarray, stops: np.ndarray) -> None:
-    """Every record's rows ``0 <= start <= stop``, and no two non-empty records overlap."""
-    bad = np.flatnonzero((starts < 0) | (starts > stops))
-    if bad.size:
-        i = int(bad[0])
+def _check_rows(name: str, starts: list[int], stops: list[int]) -> None:
+    """Every record's rows ``0 <= start <= stop``, and no two non-empty records overlap: checked with
+    builtins that loop in C (numpy, ~0.15 s to import, is not needed to open a store); the record is looked
+    for only when a check fails."""
+    if starts and (min(starts) < 0 or any(map(gt, starts, stops))):
+        i = next(i for i, (a, b) in enumerate(zip(starts, stops)) if not 0 <= a <= b)
         raise _fail(name, f"episode record {i}: rows start={starts[i]}, stop={stops[i]}: expected 0 <= start <= stop")
-    rows = np.flatnonzero(stops > starts)
-    rows = rows[np.argsort(starts[rows], kind="stable")]
-    overlap = np.flatnonzero(starts[rows[1:]] < stops[rows[:-1]])
-    if overlap.size:
-        e, prev = int(rows[overlap[0] + 1]), int(rows[overlap[0]])
+    rows = sorted(compress(zip(starts, stops, range(len(starts))), map(lt, starts, stops)))  # non-empty, by start
+    if any(map(lt, map(itemgetter(0), rows[1:]), map(itemgetter(1), rows))):
+        (_, _, prev), (_, _, e) = next((p, q) for p, q in zip(rows, rows[1:]) if q[0] < p[1])
         raise _fail(name, f"episode record {e} rows {starts[e]}..{stops[e]} overlap record {prev} "
                           f"rows {starts[prev]}..{stops[prev]}")
 
@@ -238,7 +235,7 @@ def parse_segment(name: str, meta) -> tuple[SegmentInfo, list[EpisodeEntry]]:
         raise _fail(name, str(exc)) from None
     plain = cols.plain
     starts, stops = plain["start"], plain["stop"]
-    _check_rows(name, np.array(starts, dtype=np.int64), np.array(stops, dtype=np.int64))
+    _check_rows(name, starts, stops)
     entries = list(map(EpisodeEntry, repeat(-1, cols.count), repeat(seg), range(cols.count), _coded(seg, cols, "run"),
                        plain["ordinal"], plain["key"], _coded(seg, cols, "source"), plain["source_id"], starts, stops,
                        _coded(seg, cols, "cameras", lambda value: _cameras(seg, value)),

@@ -1,7 +1,8 @@
 """Reading a store: the episode index (store.index), lazy episode views, and a fast single-frame path.
 
 Opening a store reads its metadata documents only (``layout.LocalDocuments`` / ``remote.RemoteRoot``); the
-zarr root group (``Store.root``), zarr itself and the image codecs are loaded when arrays or frames are read.
+zarr root group (``Store.root``), zarr, numpy and the image codecs are imported when arrays or frames are read
+(together ~0.6 s of every new process that only lists or summarises a store: benchmarks/bench_index.py).
 
 The per-call overhead of zarr (not I/O) dominates single-frame reads, so encoded frames of uncompressed
 local byte arrays are read with one ``os.pread`` at the offset that the zarr metadata implies, and on object
@@ -16,14 +17,13 @@ from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from ..errors import E2DataError
 from .index import EpisodeEntry, SegmentInfo, StoreIndex
 from .layout import SEGMENTS, LocalDocuments, open_group, root_attributes
 from .remote import RangedBytes, RemoteRoot, is_url, read_ranges
 
 if TYPE_CHECKING:
+    import numpy as np
     import zarr
 
 DEFAULT_STORE = "store.zarr"
@@ -146,13 +146,15 @@ class _Segment:
         if spec is not None:
             fill = spec.is_fill(data)
             if fill.any():
-                raise self._damaged(f"episode {episode}: array {path}: row {a + int(np.argmax(fill))} holds the fill "
+                raise self._damaged(f"episode {episode}: array {path}: row {a + int(fill.argmax())} holds the fill "
                                     "value (a chunk is missing)")
         return data
 
     def frame_index(self, cam: str) -> np.ndarray:
         fi = self._frame_index.get(cam)
         if fi is None:
+            import numpy as np
+
             path = f"cameras/{cam}/frame_index"
             fi = self._frame_index[cam] = self.rows(path, 0, self.info.rows, -1) if self.info.rows else np.zeros((0, 3), np.int64)
         return fi
@@ -243,7 +245,7 @@ class CameraView:
     def depth(self) -> np.ndarray | None:
         """(T,H,W) float32 metres, 0 = invalid; None if not recorded."""
         d = self._rows("depth")
-        return None if d is None else d.astype(np.float32) / 1000.0
+        return None if d is None else d.astype("float32") / 1000.0
 
     def encoded(self, t: int) -> bytes:
         """The stored JPEG/PNG bytes of step t."""
@@ -265,6 +267,8 @@ class CameraView:
     @cached_property
     def rgb(self) -> np.ndarray:
         """(T,H,W,3) uint8 RGB, all frames decoded."""
+        import numpy as np
+
         return np.stack([self.frame(t) for t in range(self._b - self._a)])
 
     def __len__(self) -> int:
