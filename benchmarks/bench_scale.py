@@ -43,6 +43,7 @@ import argparse
 import math
 import os
 import resource
+import shutil
 import sys
 import tempfile
 import time
@@ -83,13 +84,13 @@ def objects_per_segment(store_path: Path, rows: int, frame_bytes_per_step: dict[
     return count
 
 
-def warm_worker(options: dict, scratch: str) -> float:
-    """Convert one episode into a scratch store in this worker (imports, TensorFlow start-up and graph
-    tracing, as the in-process warm-up does); returns the worker's CPU seconds so far."""
-    from e2data.converters import make_converter
-    from e2data.pipeline import run_conversion
+def warm_worker(options: dict, scratch: str) -> tuple[float, int]:
+    """Convert one episode into a scratch store in this worker the way a shard runs (imports, TensorFlow
+    started with the worker's thread settings, graph tracing), as the in-process warm-up does; returns the
+    worker's CPU seconds and page faults so far."""
+    from e2data.parallel import _convert_shard
 
-    run_conversion(make_converter("droid", **options), f"{scratch}/warm-{os.getpid()}.zarr", episodes=slice(0, 1))
+    _convert_shard("droid", options, f"{scratch}/warm-{os.getpid()}.zarr", episodes=slice(0, 1))
     return worker_cpu()
 
 
@@ -118,8 +119,25 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=16, help="fixture episodes")
     ap.add_argument("--steps", type=int, default=120, help="steps per fixture episode")
     ap.add_argument("--files", type=int, default=4, help="TFRecord files of the fixture (the unit of sharding)")
+    ap.add_argument("--fixture-dir", help="keep the fixture here and reuse it in later runs (default: a temporary one)")
+    ap.add_argument("--threaded-workers", action="store_true",
+                    help="workers keep their libraries' default thread pools (as before e2data.parallel capped them)")
     args = ap.parse_args()
+    if args.threaded_workers:  # the workers inherit these; e2data.parallel only sets what is unset
+        from e2data.parallel import ONE_CORE
 
+        os.environ.update({name: "0" for name in ONE_CORE}, OMP_NUM_THREADS=str(os.cpu_count()),
+                          OPENCV_FOR_THREADS_NUM=str(os.cpu_count()))
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_scale_"))
+    try:
+        measure(args, tmp)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def measure(args: argparse.Namespace, tmp: Path) -> None:
+    """Build the fixture in ``tmp``, run every measurement and print the results."""
     import droid_fixtures
 
     from e2data.converters import make_converter
@@ -128,13 +146,14 @@ def main() -> None:
     from e2data.store.reader import open_store
 
     load_before = os.getloadavg()
-    tmp = Path(tempfile.mkdtemp(prefix="bench_scale_"))
-    episodes = [droid_fixtures.FixtureEpisode(f"e{i}", T=args.steps, seed=i, texture=True,
-                                              timestamp_dir=f"Mon_Jan__1_10:00:{i:02d}_2024").build()
-                for i in range(args.episodes)]
-    data = str(droid_fixtures.write_droid_rlds(tmp / "tfds", episodes, version="1.0.1", name="droid",
-                                               num_shards=args.files))
-    options = dict(input=data, calibration_dir=str(droid_fixtures.write_release(tmp / "release", episodes)))
+    fixture = Path(args.fixture_dir or tmp) / f"droid-{args.episodes}x{args.steps}-{args.files}"
+    if not (fixture / "release").is_dir():
+        episodes = [droid_fixtures.FixtureEpisode(f"e{i}", T=args.steps, seed=i, texture=True,
+                                                  timestamp_dir=f"Mon_Jan__1_10:00:{i:02d}_2024").build()
+                    for i in range(args.episodes)]
+        droid_fixtures.write_droid_rlds(fixture / "tfds", episodes, version="1.0.1", name="droid", num_shards=args.files)
+        droid_fixtures.write_release(fixture / "release", episodes)
+    options = dict(input=str(fixture / "tfds" / "droid" / "1.0.1"), calibration_dir=str(fixture / "release"))
     steps_total = args.episodes * args.steps
 
     # per-core rate: one in-process conversion after a warm-up episode (TF graph tracing, thread pools)
@@ -153,14 +172,14 @@ def main() -> None:
         t0 = time.perf_counter()
         with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
             with Client(cluster) as client:
-                cpu0 = client.run(warm_worker, options, str(tmp))
+                before = client.run(warm_worker, options, str(tmp))
                 t1 = time.perf_counter()
                 report = run_distributed("droid", options, str(out), scheduler=cluster.scheduler_address, shards=workers)
                 t2 = time.perf_counter()
-                cpu1 = client.run(worker_cpu)
-                cpu = sum(cpu1[w][0] - c for w, (c, _) in cpu0.items())
-                faults = sum(cpu1[w][1] - f for w, (_, f) in cpu0.items())
-        runs[workers] = (t2 - t0, t2 - t1, cpu, faults)
+                after = client.run(worker_cpu)
+                per_worker = sorted(after[w][0] - c for w, (c, _) in before.items())
+                faults = sum(after[w][1] - f for w, (_, f) in before.items())
+        runs[workers] = (t2 - t0, t2 - t1, per_worker, faults)
         assert report.written == args.episodes and len(open_store(out)) == args.episodes, report.failed
 
     # object-store requests per episode, on a real S3 API
@@ -198,7 +217,8 @@ def main() -> None:
             frame_bytes[name] = frame_bytes.get(name, 0) + sum(cam.frame_request(t)[2] for t in range(len(cam)))
     frame_bytes = {k: v / steps_total for k, v in frame_bytes.items()}
 
-    (cold1, warm1, cpu1, _), (cold2, warm2, cpu2, _) = runs[1], runs[2]
+    (cold1, warm1, per1, _), (cold2, warm2, per2, _) = runs[1], runs[2]
+    cpu1, cpu2 = sum(per1), sum(per2)
     speedup_cold, speedup_warm = cold1 / cold2, warm1 / warm2
     rate = steps_total / cpu_single  # steps per CPU-second
     efficiency = min(1.0, speedup_warm / 2)
@@ -213,21 +233,23 @@ def main() -> None:
     droid_requests = DROID_EPISODES * requests + CORES * math.ceil(per_shard / SEGMENT_EPISODES) * creation
 
     print(f"DROID conversion scaling: {args.episodes} episodes x {args.steps} steps, 3 cameras 320x180, "
-          f"{args.files} TFRecord files, one shard per worker; load average before {load_before[0]:.1f}, "
+          f"{args.files} TFRecord files, one shard per worker, "
+          f"{'threaded workers' if args.threaded_workers else 'one thread pool of one thread per worker'}; load average before {load_before[0]:.1f}, "
           f"after {load_after[0]:.1f} on {os.cpu_count()} CPUs")
-    print(f"{'run':28s} {'cold wall s':>12s} {'warm wall s':>12s} {'warm steps/s':>13s} {'worker CPU s':>13s} "
-          f"{'page faults/step':>17s}")
-    print(f"{'in-process (no Dask)':28s} {wall_single:12.1f} {wall_single:12.1f} {steps_total / wall_single:13.1f} "
-          f"{cpu_single:13.1f} {faults_single / steps_total:17.0f}")
-    for workers, (cold, warm, cpu, faults) in runs.items():
-        print(f"{f'Dask, {workers} worker(s)':28s} {cold:12.1f} {warm:12.1f} {steps_total / warm:13.1f} {cpu:13.1f} "
-              f"{faults / steps_total:17.0f}")
+    print(f"{'run':26s} {'cold wall s':>11s} {'warm wall s':>11s} {'steps/s':>8s} {'CPU s':>6s} "
+          f"{'CPU s per worker':>17s} {'cores used':>10s} {'faults/step':>11s}")
+    print(f"{'in-process (no Dask)':26s} {wall_single:11.1f} {wall_single:11.1f} {steps_total / wall_single:8.0f} "
+          f"{cpu_single:6.1f} {'-':>17s} {cpu_single / wall_single:10.2f} {faults_single / steps_total:11.0f}")
+    for workers, (cold, warm, per_worker, faults) in runs.items():
+        print(f"{f'Dask, {workers} worker(s)':26s} {cold:11.1f} {warm:11.1f} {steps_total / warm:8.0f} "
+              f"{sum(per_worker):6.1f} {' / '.join(f'{c:.1f}' for c in per_worker):>17s} "
+              f"{sum(per_worker) / warm:10.2f} {faults / steps_total:11.0f}")
     print("  cold: cluster start, imports and TensorFlow start-up in every worker included; warm: after each worker "
-          "converted one episode (as the in-process run)")
+          "converted one episode (as the in-process run); cores used: CPU s / warm wall s")
     print(f"speedup with 2 workers: {speedup_warm:.2f}x warm, {speedup_cold:.2f}x cold (goal 1.8x on 2 otherwise idle "
-          f"cores); the 2 workers spent {cpu2 / cpu1:.2f}x the CPU of 1 for the same work, so on 2 idle cores the "
-          f"CPU-bound speedup would be {2 * cpu1 / cpu2:.2f}x (the excess is each shard's TensorFlow set-up, a few "
-          f"CPU seconds, which a DROID shard of ~600 episodes amortises)")
+          f"cores); the 2 workers spent {cpu2 / cpu1:.2f}x the CPU of 1 for the same work, so on 2 idle cores, with "
+          f"each worker on one core, the CPU-bound speedup is {2 * cpu1 / cpu2:.2f}x (what is above 1x CPU: each "
+          f"shard's own set-up, which a DROID shard of ~600 episodes amortises)")
     print(f"per-core rate: {rate:.0f} steps per CPU-second ({cpu_single:.1f} CPU s for {steps_total} steps, in-process)")
     print(f"S3 (moto): {requests:.0f} requests per episode of {args.steps} steps ({by_kind}), plus {creation} for "
           f"the first episode of a segment (creating its arrays)")

@@ -10,11 +10,24 @@ more (decoded images, a step's parsed tensors, encoded chunks) became its own ``
 zeroed pages. Measured on the DROID fixture of ``benchmarks/bench_scale.py`` (16 episodes x 120 steps, 3 cameras,
 same process, interleaved runs): 4.7-5.0 CPU-s with that variable against 2.6-3.5 without, and 2.9-3.1 with it
 once the worker raises the thresholds again (``_tune_allocator``), so each shard does that before converting.
+
+A Dask worker is one core (``threads_per_worker=1``, one worker per core on a cluster), but a conversion process
+left to itself is not: tensorflow's tf.data parses records on an autotuned thread pool with prefetching, and
+OpenCV/OpenMP size their pools to the machine. Measured on that fixture (one shard of 16 episodes x 360 steps,
+per-thread CPU sampled from ``/proc/self/task``, when the writer still stored chunk files from 4 threads): 1.3
+CPU-s in the main thread, 1.3 in tensorflow's 5 threads and 0.5 in the chunk writers and zarr's I/O thread, so one
+worker used about 1.6 cores and a second worker on 2 cores had little left to use. ``_one_core`` caps every pool
+to one thread before the shard runs (``E2DATA_THREADS=1``, read by the RLDS reader: no parallel map, no prefetch;
+tensorflow's, OpenMP's and OpenCV's own variables), which also costs less CPU for the same work (no autotuning,
+no hand-offs): 2.9 instead of 3.3-3.5 CPU-s (load average 7-8).
+A variable the worker's environment already sets wins, so ``E2DATA_THREADS=4 dask worker ...`` gives threads back.
+A local conversion in one process keeps its threads.
 """
 
 from __future__ import annotations
 
 import ctypes
+import os
 import sys
 import uuid
 
@@ -39,9 +52,23 @@ def _tune_allocator() -> None:
     libc.mallopt(m_trim_threshold, TRIM_THRESHOLD)
 
 
+ONE_CORE = {"E2DATA_THREADS": "1", "TF_NUM_INTRAOP_THREADS": "1", "TF_NUM_INTEROP_THREADS": "1",
+            "OMP_NUM_THREADS": "1", "OPENCV_FOR_THREADS_NUM": "1"}
+
+
+def _one_core() -> None:
+    """Keep this worker process on one core (see the module docstring). Tensorflow, OpenMP and OpenCV read their
+    variables when they start, so a worker that already started them keeps what it had; OpenCV is also told."""
+    for name, value in ONE_CORE.items():
+        os.environ.setdefault(name, value)
+    if "cv2" in sys.modules:
+        sys.modules["cv2"].setNumThreads(int(os.environ["OPENCV_FOR_THREADS_NUM"]))
+
+
 def _convert_shard(source: str, options: dict, out: str, **kwargs) -> ConversionReport:
     """One Dask task: convert a shard in this worker process."""
     _tune_allocator()
+    _one_core()
     return run_shard_by_name(source, options, out, **kwargs)
 
 

@@ -296,10 +296,14 @@ def test_droid_100_metadata_without_extrinsics(tmp_path):
 
 
 # --------------------------------------------------------------------------- reading only what is selected
-def test_unselected_records_are_never_parsed_and_bad_records_are_reported(droid101, tmp_path):
+@pytest.mark.parametrize("threads", ["", "1"], ids=["threaded", "one-thread"])
+def test_unselected_records_are_never_parsed_and_bad_records_are_reported(droid101, tmp_path, monkeypatch, threads):
     """Replace the middle record of the second file (episodes 3..5) by bytes that are not an Example: a
-    selection without it converts (so it is never parsed), a full run reports exactly that episode."""
+    selection without it converts (so it is never parsed), a full run reports exactly that episode; the same
+    with the reader on one thread (``E2DATA_THREADS=1``, as in a Dask worker: no parallel map, no prefetch)."""
     import shutil
+
+    monkeypatch.setenv("E2DATA_THREADS", threads)
 
     import tensorflow as tf
 
@@ -385,7 +389,10 @@ def test_resume_after_sigkill_converts_every_episode_exactly_once(droid101, tmp_
 def test_two_shard_processes_into_one_store_equal_one_run(droid101, tmp_path):
     out = tmp_path / "sharded.zarr"
     base = ["convert", "droid", "--input", str(droid101.data), "--calibration-dir", str(droid101.release), "--out", str(out)]
-    procs = [_cli(base + ["--shard", f"{i}/2"]) for i in range(2)]
+    from e2data.parallel import ONE_CORE
+
+    # shard 0 with a Dask worker's settings (every thread pool of one thread), shard 1 with the local defaults
+    procs = [_cli(base + ["--shard", f"{i}/2"], ONE_CORE if i == 0 else None) for i in range(2)]
     logs = [p.communicate(timeout=180)[0] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], logs
     assert all("3 episodes written" in log for log in logs), logs

@@ -182,10 +182,18 @@ class RldsDataset:
         ds = tf.data.Dataset.from_tensor_slices((tf.constant(paths, tf.string), tf.constant(first, tf.int64),
                                                  tf.constant(count, tf.int64))).flat_map(records)
         ds = ds.filter(lambda o, _: tf.gather(keep_t, o))
-        ds = ds.map(parse, num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
+        # E2DATA_THREADS (e2data.parallel sets 1 in a Dask worker): at most that many parsing threads, and at 1 none
+        # beside the caller (no parallel map, no prefetch: records are parsed when asked for); unset: autotuned.
+        threads = int(os.environ.get("E2DATA_THREADS") or 0)
+        ds = ds.map(parse, num_parallel_calls=(threads if threads > 1 else None) if threads else tf.data.AUTOTUNE,
+                    deterministic=True)
         options = tf.data.Options()
         options.experimental_optimization.apply_default_optimizations = False  # grappler cannot rewrite batch(n)
-        return ds.prefetch(2).with_options(options)
+        if threads:
+            options.threading.private_threadpool_size = threads
+            options.threading.max_intra_op_parallelism = 1
+            options.autotune.enabled = False
+        return (ds if threads == 1 else ds.prefetch(2)).with_options(options)
 
     def examples(self, ordinals: Iterable[int], select: Callable | None = None, skip_decoding: Iterable[str] = ()
                  ) -> Iterator[tuple[int, dict | EpisodeError]]:
