@@ -248,6 +248,28 @@ def encode(T_base_cam: np.ndarray, T_base_ee: np.ndarray, T_base_ee_future: np.n
     return np.concatenate([t, rot6d_from_matrix(R_rel)], axis=-1)
 
 
+def encode_steps(T_base_cam: np.ndarray, T_base_ee: np.ndarray, T_base_ee_future: np.ndarray) -> np.ndarray:
+    """``encode`` of every step against each of its H future steps: ``T_base_cam`` (...,n,4,4) the camera at each
+    step (leading axes: cameras), ``T_base_ee`` (n,4,4) the end effector at each step, ``T_base_ee_future``
+    (n,H,4,4) its H future poses -> (...,n,H,9); equal (to rounding) to
+    ``encode(T_base_cam[..., None, :, :], T_base_ee[:, None], T_base_ee_future)``.
+
+    Speed (the writer's targets, benchmarks/bench_droid.py): the rotation's two stored rows
+    R_cb[:2] D R_bc, with D = R*_be R_be^T the camera-independent world delta, are linear in D: with
+    K[(i,l),(j,k)] = R_cb[i,j] R_bc[k,l] (6x9, one per camera and step) they are K vec(D), so a step's H deltas
+    take one (6x9)@(9xH) product instead of 2H 3x3 products (4x faster at 3 cameras x 150 steps x H = 32).
+    """
+    R_bc = np.asarray(T_base_cam, dtype=np.float64)[..., :3, :3]
+    R_cb = np.swapaxes(R_bc, -1, -2)
+    ee, future = np.asarray(T_base_ee, dtype=np.float64), np.asarray(T_base_ee_future, dtype=np.float64)
+    n, H = future.shape[:2]
+    D = future[..., :3, :3] @ np.ascontiguousarray(np.swapaxes(ee[:, None, :3, :3], -1, -2))  # (n,H,3,3)
+    K = np.einsum("...ij,...kl->...iljk", R_cb[..., :2, :], R_bc).reshape(R_bc.shape[:-2] + (6, 9))
+    rows = K @ np.ascontiguousarray(D.reshape(n, H, 9).transpose(0, 2, 1))  # (...,n,6,H)
+    t = R_cb @ np.ascontiguousarray(np.swapaxes(future[..., :3, 3] - ee[:, None, :3, 3], -1, -2))  # (...,n,3,H)
+    return np.swapaxes(np.concatenate([t, rows], axis=-2), -1, -2)
+
+
 def decode(T_base_cam: np.ndarray, T_base_ee: np.ndarray, y: np.ndarray) -> np.ndarray:
     """The decoder D_r: (...,9) camera-relative target -> future end-effector pose ``T_base_ee*`` (...,4,4).
 

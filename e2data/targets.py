@@ -93,12 +93,15 @@ def chunk(T_base_cam: np.ndarray, ee_pose: np.ndarray, gripper_target: np.ndarra
     ``ee_pose`` (T,4,4) T_base_ee, ``gripper_target`` (T,) openness 0..1 (``gripper_for_targets``), for
     ``steps`` (default all T).
     """
-    encode = geometry.ACTION_SPACES[action_space][0]
     ee_pose = np.asarray(ee_pose)
     T = len(ee_pose)
     steps = np.arange(T) if steps is None else np.asarray(steps, dtype=np.int64)
     future, mask = future_indices(T, spec, steps)
-    y = encode(np.asarray(T_base_cam)[..., steps, None, :, :], ee_pose[steps][:, None], ee_pose[future])
+    if action_space == "ours":  # the stored cache: the same numbers, computed per step (geometry.encode_steps)
+        y = geometry.encode_steps(np.asarray(T_base_cam)[..., steps, :, :], ee_pose[steps], ee_pose[future])
+    else:
+        encode = geometry.ACTION_SPACES[action_space][0]
+        y = encode(np.asarray(T_base_cam)[..., steps, None, :, :], ee_pose[steps][:, None], ee_pose[future])
     out = np.empty(np.shape(T_base_cam)[:-3] + mask.shape + (TARGET_DIM,), dtype=np.float32)
     out[..., POSE] = y
     out[..., GRIPPER.start] = geometry.gripper_to_target(np.asarray(gripper_target)[future])

@@ -63,7 +63,7 @@ def test_appended_chunks_are_the_bytes_zarr_writes(tmp_path, kind, name):
     appender, at = ChunkAppender(a_ours), 0
     for rows in pieces:
         _write_all([(appender, at, rows)])
-        a_theirs.resize((max(a_ours.shape[0], at + len(rows)),) + a_theirs.shape[1:])
+        a_theirs.resize((max(appender.array.shape[0], at + len(rows)),) + a_theirs.shape[1:])
         a_theirs[at:at + len(rows)] = rows
         at += len(rows)
     assert a_theirs.shape == zarr.open_array(str(tmp_path / "ours" / name), mode="r").shape
@@ -94,7 +94,7 @@ def test_frames_appended_as_buffers_are_the_bytes_zarr_writes(tmp_path, request,
         before = {} if remote else {p: (p.stat().st_ino, p.read_bytes()) for p in (tmp_path / "ours" / "frames" / "c").glob("*")}
         _write_all([(appender, at, frames)])
         joined = np.frombuffer(b"".join(frames), dtype=np.uint8)
-        a_theirs.resize((max(a_ours.shape[0], at + len(joined)),))
+        a_theirs.resize((max(appender.array.shape[0], at + len(joined)),))
         a_theirs[at:at + len(joined)] = joined
         for path, (inode, data) in before.items():
             committed = min(C, at - int(path.name) * C)  # bytes of this chunk before the append
@@ -129,8 +129,8 @@ def test_arrays_chunked_along_two_dims_are_refused(tmp_path):
 
 
 def test_a_segment_made_at_once_holds_the_documents_zarr_writes(tmp_path):
-    """create_group writes the group and its arrays in two batches; the documents equal those of zarr's own
-    Group.create_group + create_array, and plain zarr opens the arrays."""
+    """create_group writes the group and its arrays (one chunk long) in two batches; the documents equal those
+    of zarr's own Group.create_group + create_array, and plain zarr opens the arrays."""
     from e2data.store.arrays import create_group
 
     wanted = {name: (spec, {"H": 4, "J": 7}) for name, spec in specs("segment").items()}
@@ -139,8 +139,8 @@ def test_a_segment_made_at_once_holds_the_documents_zarr_writes(tmp_path):
     ours = zarr.open_group(str(tmp_path / "ours"), mode="w")
     group, arrays = create_group(ours, "seg", attrs, wanted)
     theirs = zarr.open_group(str(tmp_path / "theirs"), mode="w").create_group("seg", attributes=attrs)
-    for path, (spec, dims) in wanted.items():
-        spec.create(theirs, path=path, **dims)
+    for path, (spec, dims) in wanted.items():  # one chunk long, as the writer makes them
+        theirs.create_array(path, **spec._create_args(spec.chunk_shape(**dims)[:1] + spec.tail(**dims), dims))
     assert chunk_files(tmp_path / "ours", "seg") == chunk_files(tmp_path / "theirs", "seg")
     assert group.attrs["episodes"] == [] and set(arrays) == set(wanted)
     reopened = zarr.open_group(str(tmp_path / "ours" / "seg"), mode="r")

@@ -31,6 +31,7 @@ import numpy as np
 import zarr
 from numcodecs.zstd import Zstd
 from zarr.codecs import BytesCodec, Crc32cCodec, ZstdCodec
+from zarr.core.array import AsyncArray
 from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync
 from zarr.storage import LocalStore, StorePath
@@ -63,6 +64,7 @@ class Staged:
     writes: list[Put | Patch]
     stop: int
     tail: tuple[int, np.ndarray | None]  # (index, content) of the last chunk written (ChunkAppender)
+    array: zarr.Array  # the array's handle once the writes are stored (grown when they include its metadata)
 
 
 class ChunkAppender:
@@ -108,9 +110,8 @@ class ChunkAppender:
         if at != self.end:
             raise ValueError(f"array {self.array.path}: append at row {at}, its end is {self.end}")
         stop, C = at + len(data), self.rows
-        chunks, tail = [], self._tail
-        if not len(data):
-            return Staged(self, chunks, stop, tail)
+        array, chunks = grown(self.array, stop)
+        tail = self._tail
         for i in range(at // C, (stop - 1) // C + 1):
             lo, hi = max(at, i * C), min(stop, (i + 1) * C)
             if hi - lo == C:
@@ -120,11 +121,11 @@ class ChunkAppender:
                 chunk[lo - i * C:hi - i * C] = data[lo - at:hi - at]
             chunks.append(Put(self._where(i), self.encode(chunk)))
             tail = (i, chunk)
-        return Staged(self, chunks, stop, tail)
+        return Staged(self, chunks, stop, tail, array)
 
     def advance(self, staged: Staged) -> None:
         """The staged chunks are stored: the next append starts after them."""
-        self.end, self._tail = staged.stop, staged.tail
+        self.end, self._tail, self.array = staged.stop, staged.tail, staged.array
 
 
 class ByteAppender:
@@ -154,9 +155,11 @@ class ByteAppender:
             return staged
         if at != self.end:
             raise ValueError(f"array {self.array.path}: append at byte {at}, its end is {self.end}")
-        writes, pos, C, room = [], at, self.rows, 0  # room: bytes left in the last patch's chunk
-        for buffer in [data] if isinstance(data, np.ndarray) else data:
-            n = len(buffer) if isinstance(buffer, bytes) else memoryview(buffer).nbytes
+        buffers = [data] if isinstance(data, np.ndarray) else data
+        sizes = [len(b) if isinstance(b, bytes) else memoryview(b).nbytes for b in buffers]
+        array, writes = grown(self.array, at + sum(sizes))  # then the patches
+        pos, C, room = at, self.rows, 0  # room: bytes left in the chunk of the last patch
+        for buffer, n in zip(buffers, sizes):
             if n <= room:  # most frames: whole, into the chunk the last one went to
                 writes[-1].buffers.append(buffer)
                 pos, room = pos + n, room - n
@@ -170,12 +173,23 @@ class ByteAppender:
                 k = min(len(view), room)
                 writes[-1].buffers.append(view[:k])
                 view, pos, room = view[k:], pos + k, room - k
-        return Staged(self, writes, pos, (-1, None))
+        return Staged(self, writes, pos, (-1, None), array)
 
     def advance(self, staged: Staged) -> None:
         if self.chunks is not None:
             self.chunks.advance(staged)
-        self.end = staged.stop
+        self.end, self.array = staged.stop, staged.array
+
+
+def grown(array: zarr.Array, stop: int) -> tuple[zarr.Array, list[Put]]:
+    """``array`` with room for ``stop`` rows, and the write of its new metadata (none when it has room). It
+    grows geometrically: one metadata write per doubling, not per episode; rows past the committed end are
+    invisible, so the spare capacity is harmless. The document is the one zarr's ``resize`` writes."""
+    if array.shape[0] >= stop:
+        return array, []
+    md = array.metadata.update_shape((max(stop, 2 * array.shape[0], array.chunks[0]),) + array.shape[1:])
+    doc = md.to_buffer_dict(default_buffer_prototype())["zarr.json"].to_bytes()
+    return zarr.Array(AsyncArray(metadata=md, store_path=array.store_path)), [Put(array.store_path / "zarr.json", doc)]
 
 
 def store_writes(writes: list[Put | Patch]) -> None:

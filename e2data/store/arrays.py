@@ -29,9 +29,11 @@ from ..schemas import CURRENT, load
 
 KINDS = ("segment", "camera")
 # zstd level of the arrays the schema compresses. The writer re-encodes an array's partly filled last chunk
-# with every episode; on the targets (256 x H x 10 float32 chunks) level 1 takes a third of level 3's CPU
-# for 2.5 % more bytes (0.405 vs 0.395 of the raw size; benchmarks/bench_droid.py). Readers decode any level.
-ZSTD_LEVEL = 1
+# with every episode. The targets (256 x H x 10 float32 chunks) take level -3, zstd's fast mode: 256 rows of
+# real bridge targets 0.28 ms (level 1: 0.49 ms, level 3: 1.04 ms) for 0.135 of the raw size (level 1: 0.123);
+# the DROID fixture's noisy poses 0.89 ms (level 1: 1.97 ms), 0.85 of the raw size either way
+# (benchmarks/bench_droid.py). Depth keeps level 1. Readers decode any level.
+ZSTD_LEVEL = {"targets": -3}
 
 
 @dataclass(frozen=True)
@@ -64,7 +66,7 @@ class ArraySpec:
         tail = self.tail(**dims)
         if tuple(shape[1:]) != tail:
             raise ValueError(f"{self.kind} array {self.name!r}: shape {shape}, the schema says (N,) + {tail}")
-        codecs = {"zstd": ZstdCodec(level=ZSTD_LEVEL), "crc32c": Crc32cCodec()}
+        codecs = {"zstd": ZstdCodec(level=ZSTD_LEVEL.get(self.name, 1)), "crc32c": Crc32cCodec()}
         return {"shape": shape, "chunks": self.chunk_shape(**dims), "dtype": self.dtype,
                 "compressors": [codecs[c] for c in self.codecs] or None, "fill_value": self.fill_value}
 
@@ -102,24 +104,28 @@ class ArraySpec:
 
 def create_group(parent: zarr.Group, name: str, attributes: dict,
                  arrays: dict[str, tuple[ArraySpec, dict[str, int]]]) -> tuple[zarr.Group, dict[str, zarr.Array]]:
-    """A new group ``name`` in ``parent`` (with ``attributes``) holding the empty ``arrays``
-    (path inside the group -> (spec, dims); intermediate groups are made), with two batches of writes: the
-    group's ``zarr.json``, then every other document at once. zarr itself builds the documents, in memory;
-    nothing is read back. (``Group.create_array`` would check and write every parent group for each array:
+    """A new group ``name`` in ``parent`` (with ``attributes``) holding the ``arrays`` (path inside the group ->
+    (spec, dims); intermediate groups are made), each one chunk long and holding nothing (the room the
+    writer's first episodes fill without growing the array: rows past the committed end are invisible; one
+    metadata write per array spared, a fifth of writing a segment's first episode), with two batches of writes
+    (``append.store_writes``): the group's ``zarr.json``, then every other document. zarr itself builds the
+    documents, in memory; nothing is read back. (``Group.create_array`` would check and write every parent group for each array:
     a dozen store round trips per array, 0.2 s for a DROID segment.)"""
+    from .append import Put, store_writes  # the writer's; reading a store needs neither
+
     docs: dict = {}
     where = parent.store_path / name
 
-    async def run():
+    async def build():
         built = await zarr.api.asynchronous.group(store=MemoryStore(docs), path=where.path, attributes=attributes)
-        made = await asyncio.gather(*(built.create_array(path, **spec._create_args((0,) + spec.tail(**dims), dims))
+        made = await asyncio.gather(*(built.create_array(path, **spec._create_args(spec.chunk_shape(**dims)[:1] + spec.tail(**dims), dims))
                                       for path, (spec, dims) in arrays.items()))
-        ours = {key[len(where.path):].lstrip("/"): value for key, value in docs.items() if key.startswith(f"{where.path}/")}
-        await (where / "zarr.json").set(ours.pop("zarr.json"))  # the group first: nothing under it is orphaned
-        await asyncio.gather(*((where / key).set(value) for key, value in ours.items()))
         return built, made
 
-    built, made = sync(run())
+    built, made = sync(build())
+    ours = {key[len(where.path):].lstrip("/"): value.to_bytes() for key, value in docs.items() if key.startswith(f"{where.path}/")}
+    store_writes([Put(where / "zarr.json", ours.pop("zarr.json"))])  # the group first: nothing under it is orphaned
+    store_writes([Put(where / key, value) for key, value in ours.items()])
     group = zarr.Group(AsyncGroup(metadata=built.metadata, store_path=where))
     handles = {path: zarr.Array(AsyncArray(metadata=a.metadata, store_path=where / path)) for path, a in zip(arrays, made)}
     return group, handles

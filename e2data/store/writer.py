@@ -8,7 +8,6 @@ episode whose identity (source, source id, content options) is already committed
 
 from __future__ import annotations
 
-import asyncio
 import hashlib
 import json
 import time
@@ -19,7 +18,6 @@ from typing import Any
 import numpy as np
 import zarr
 from isal.isal_zlib import crc32
-from zarr.core.sync import sync
 
 from .. import images as imgs
 from .._version import __version__
@@ -243,22 +241,9 @@ def _depth_mm(depth_m: np.ndarray) -> np.ndarray:
 
 def _write_all(writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]]) -> None:
     """Write each ``data`` at row (byte) ``at`` of its array, all arrays at once: the chunks are encoded here
-    (nothing is read back) and stored together (``store_writes``). Arrays grow geometrically first (one
-    metadata write per doubling, not per episode); rows past the committed ``stop`` of the last episode are
-    invisible, so the spare capacity is harmless. The appenders move on only once every chunk is stored."""
+    (nothing is read back) and stored together, with the metadata of the arrays that grow (``store_writes``).
+    The appenders move on only once every write is stored."""
     staged = [appender.stage(at, data) for appender, at, data in writes]
-    grow = []
-    for s in staged:
-        a = s.appender.array._async_array
-        if a.shape[0] < s.stop:
-            grow.append(a.resize((max(s.stop, 2 * a.shape[0], a.chunks[0]),) + a.shape[1:]))
-    if grow:
-        async def resize_all():
-            # every write runs to its end (none is left failing in the background); the first error is raised
-            errors = [r for r in await asyncio.gather(*grow, return_exceptions=True) if isinstance(r, BaseException)]
-            if errors:
-                raise errors[0]
-        sync(resize_all())
     store_writes([w for s in staged for w in s.writes])
     for s in staged:
         s.appender.advance(s)
