@@ -37,12 +37,26 @@ Findings (profiled with cProfile; numbers in docs/scaling.md, "The index at DROI
 * A new process paid for scipy (imported by the target code, through ``e2data.store``'s import of the
   writer and through ``store.calibrations``) before reading anything: ``e2data.store`` now imports the
   writer on first use, and the reader and the calibration overlay import ``targets`` only where needed.
+* ``python -X importtime -m e2data.cli info`` and cProfile of the command (load average 5-7 on 2 cores):
+  of ~1.6 s CPU, zarr's import was ~0.4 s and numpy's ~0.15 s, though opening a store reads nothing but
+  ``zarr.json`` documents; Typer built the parameters of all 27 commands and imported their 23 modules
+  (~0.1 s); OpenCV came with the reader (~0.05 s). Opening now reads the documents as raw JSON
+  (``layout.LocalDocuments``: plain file reads; ``remote.RemoteRoot``: concurrent GETs on fsspec's loop),
+  checks rows with builtins instead of numpy, and opens the zarr root, zarr, numpy and OpenCV when arrays or
+  frames are read; a command run as a new process registers only its own module (``cli.main``). What is
+  left of the command's fixed cost is Python, Typer (which builds a pydantic ``TypeAdapter`` per parameter:
+  ~0.3 s CPU for a one-command app under that load) and rich; of the open, ``json.loads`` of the 13 MB of
+  record tables is the largest part, then the 100,000 entries.
+* On S3, opening sends one GET of the root ``zarr.json``, one of ``references``, two (``segments``,
+  ``tombstones``) at once, one LIST of ``segments/`` and one batch of concurrent GETs of the segments'
+  ``zarr.json`` (391): 395 GETs and 1 LIST (``count_s3_requests`` below), the least the layout allows
+  without an index object that independent writers would have to rewrite. The wall time there is the CPU
+  that botocore spends per request in the client and moto per request in the server, both on the same two
+  cores.
 * The loader's start-up is open plus its own Python pass over the index (``learning/dataset.py``: cameras,
   calibration in force, a SHA-1 split hash per episode): ~0.9-1.0 s beyond open at 100k (load average ~6),
   the largest remaining cost.
-* On S3 (moto on the same 2 cores) open adds one LIST and 391 concurrent GETs of the segments' metadata plus
-  5 GETs of the store's own groups (moto's CPU per request, on the same 2 cores, is most of the time); a new
-  process also pays ~1-2 s more imports (s3fs/aiobotocore).
+* A new process on S3 also pays ~1 s more imports (s3fs/aiobotocore/botocore).
 """
 
 from __future__ import annotations
@@ -139,6 +153,15 @@ def measure(path: str) -> dict[str, float]:
         assert res.returncode == 0, res.stderr
 
     _, out["e2data info (new process)"] = timed(info_process, repeat=2)
+    if "://" in path:  # object-store requests of one open and one `e2data info`, by kind (s3fs calls)
+        from bench_scale import count_s3_requests
+
+        counts = count_s3_requests()
+        e2data.open_store(path)
+        print(f"{path}: S3 requests of open_store: {dict(counts)}")
+        counts.clear()
+        info()
+        print(f"{path}: S3 requests of e2data info: {dict(counts)}")
     rng = np.random.default_rng(0)
     picks = rng.integers(0, len(s), 20)
 
