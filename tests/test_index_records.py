@@ -2,6 +2,7 @@
 
 import json
 import random
+import re
 
 import pytest
 
@@ -105,3 +106,31 @@ def test_info_as_a_command_reads_only_the_metadata(tmp_path):
     assert json.loads(summary)["episodes"] == 2
     assert json.loads(loaded) == ["e2data.commands.common", "e2data.commands.info"]
     assert e2data.open_store(path).episode(1).ee_pose.shape == (3, 4, 4)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_row_check_finds_exactly_the_overlaps(seed):
+    """The row check (builtins, with a fast path for records in row order) against a pairwise reference:
+    records in any order, empty records anywhere, and overlaps named by the records involved."""
+    from e2data.store.index import _check_rows
+
+    rng = random.Random(seed)
+    spans, row = [], 0
+    for _ in range(rng.randint(1, 30)):
+        n = rng.choice([0, 0, 1, 3])
+        spans.append((row, row + n) if n else (rng.randint(0, row + 2),) * 2)
+        row += n
+    if rng.random() < 0.5:
+        rng.shuffle(spans)
+    if rng.random() < 0.5 and row > 1:  # one record that overlaps another
+        a = rng.randint(0, row - 2)
+        spans.insert(rng.randint(0, len(spans)), (a, a + 2))
+    starts, stops = [a for a, _ in spans], [b for _, b in spans]
+    clash = [(i, j) for i in range(len(spans)) for j in range(i) if max(starts[i], starts[j]) < min(stops[i], stops[j])]
+    if not clash:
+        _check_rows("seg", starts, stops)
+        return
+    with pytest.raises(E2DataError, match="overlap") as exc:
+        _check_rows("seg", starts, stops)
+    named = {int(i) for i in re.findall(r"record (\d+)", str(exc.value))}
+    assert any(set(pair) == named for pair in clash), (str(exc.value), clash)

@@ -36,7 +36,7 @@ import gc
 import json
 from dataclasses import dataclass, field
 from itertools import chain, compress, groupby, repeat
-from operator import attrgetter, gt, itemgetter, lt, sub
+from operator import attrgetter, gt, itemgetter, le, lt, sub
 
 from ..errors import E2DataError
 from . import records
@@ -213,6 +213,8 @@ def _check_rows(name: str, starts: list[int], stops: list[int]) -> None:
     if starts and (min(starts) < 0 or any(map(gt, starts, stops))):
         i = next(i for i, (a, b) in enumerate(zip(starts, stops)) if not 0 <= a <= b)
         raise _fail(name, f"episode record {i}: rows start={starts[i]}, stop={stops[i]}: expected 0 <= start <= stop")
+    if all(map(le, stops[:-1], starts[1:])):  # the usual case: records in row order, none overlapping the next
+        return
     rows = sorted(compress(zip(starts, stops, range(len(starts))), map(lt, starts, stops)))  # non-empty, by start
     if any(map(lt, map(itemgetter(0), rows[1:]), map(itemgetter(1), rows))):
         (_, _, prev), (_, _, e) = next((p, q) for p, q in zip(rows, rows[1:]) if q[0] < p[1])
