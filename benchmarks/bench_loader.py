@@ -31,8 +31,32 @@ cost 2.0-2.4 ms of CPU against 0.9-1.0 ms for decoding its two frames, 0.42-0.48
 * Reading the bytes is one ``pread`` per frame (~25 us for two); a batch's frames are read together
   (``StoreDataset.__getitems__``, which on object stores is one round of concurrent ranged GETs).
 After: 1.0-1.5 ms per sample, **0.70-0.76x the bound at 224 px and at 64 px** (CPU, same process, same
-run). Worker scaling needs free cores: on the shared 2-core machine the bare decode itself gained nothing
-from a second worker (0.9-1.07x), so 2 workers vs 1 could not be shown there.
+run).
+
+Worker scaling (2 workers vs 1; the idle-machine run before this profile: e2data 1.50x at 224 px and 1.22x
+at 64 px, the bare decode 1.83x / 1.89x). Profiled per process (CPU clock of each worker stamped into its
+samples, the main process's ``process_time``, ``RUSAGE_CHILDREN`` for the workers, episode-cache misses
+counted per worker; the same 224 px store, 600 samples, batch 32, load average 10-12):
+* The per-sample work does not grow with a second worker beyond what it does for the bare decode (steady
+  CPU per sample in a worker 1.7-1.9 ms with one worker and 1.8-2.3 ms with two, the bare decode 1.2-1.4
+  / 1.2-1.5 ms, noisy at that load), and OpenCV's thread pool is not involved (``cv2.resize`` runs serially
+  below 65,536 output pixels; ``imdecode`` is serial), nor torch's (workers run one thread).
+* What a worker pays before its first sample and per new episode is the difference: every worker opens the
+  store itself (forked handles are never reused), opens the segment's zarr group and arrays, and loads each
+  episode it meets into its own cache (ee_pose, gripper, K and poses of the cameras, the reference camera's
+  targets: ~8 zarr reads): 33 ms of CPU for the first sample and 10-13 ms for each further episode, against
+  1.5 ms per steady sample; in wall time more (each zarr read waits on zarr's event-loop thread). With 2
+  workers each loads all 4 episodes (4 cache misses per worker), so the fixed cost is paid twice while the
+  samples are halved: on a 600-sample run (300 per worker, ~0.3 s of work at 1 ms a sample) a start-up of
+  0.1-0.2 s per worker caps the ratio near 1.5x, and lower at 64 px where samples are cheaper. The bare
+  decode has none of it (its bytes are in memory).
+* The main process unpickles each batch: e2data's has 15 tensors (each through its own shared-memory
+  segment and file descriptor) against the bare decode's one; 0.11-0.18 s of main-process CPU per 600
+  samples against 0.07 s, taken from the same 2 cores.
+So ``rate`` now reports the first pass (start-up included, as before) and a second pass through the same
+persistent workers (the steady state of a training run: ``make_loader`` keeps its workers), and the ratio
+is printed for both. On a store much larger than the episode cache (128 episodes per worker) the episode
+load would be paid per sample, not per worker: batching samples by episode would be the next step there.
 """
 
 from __future__ import annotations
@@ -152,15 +176,21 @@ class Indexed(Dataset):
         return self.ds[self.indices[i]]
 
 
-def rate(dataset, workers: int, batch: int) -> float:
-    """Samples/s through a DataLoader (wall clock, including worker start-up)."""
-    kw = dict(persistent_workers=False, prefetch_factor=4) if workers else {}
+def rate(dataset, workers: int, batch: int) -> tuple[float, float]:
+    """Samples/s through a DataLoader (wall clock): the first pass over the samples, worker start-up included
+    (fork, opening the store, each worker loading the episodes it meets), and a second pass through the same
+    persistent workers: the steady state of a training run (``make_loader`` keeps its workers)."""
+    kw = dict(persistent_workers=True, prefetch_factor=4) if workers else {}
     dl = DataLoader(dataset, batch_size=batch, shuffle=False, num_workers=workers, **kw)
-    t0 = time.perf_counter()
-    n = 0
-    for b in dl:
-        n += len(b["images"])
-    return n / (time.perf_counter() - t0)
+    rates = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        n = 0
+        for b in dl:
+            n += len(b["images"])
+        rates.append(n / (time.perf_counter() - t0))
+    del dl  # its workers exit
+    return rates[0], rates[1]
 
 
 def cpu_per_sample(dataset, n: int) -> float:
@@ -220,11 +250,13 @@ def main() -> None:
         if files:
             makers["h5"] = lambda: H5Baseline(files, samples, cameras, size, args.horizon, len(cameras))
         best = {(k, wk): 0.0 for k in makers for wk in workers}
+        steady = dict(best)
         cpu = {k: 1e9 for k in makers}
         for _ in range(args.rounds):
             for wk in workers:
                 for k, make in makers.items():
-                    best[(k, wk)] = max(best[(k, wk)], rate(make(), wk, args.batch_size))
+                    first, second = rate(make(), wk, args.batch_size)
+                    best[(k, wk)], steady[(k, wk)] = max(best[(k, wk)], first), max(steady[(k, wk)], second)
             for k, make in makers.items():
                 d = make()
                 d[0]
@@ -234,9 +266,15 @@ def main() -> None:
             h5 = b.get("h5", float("nan"))
             print(f"{size:>6} {wk:>7} {b['bare']:>11.1f} {b['ours']:>8.1f} {b['full']:>16.1f} {h5:>10.1f} "
                   f"{b['ours'] / b['bare']:>11.2f} {b['full'] / b['bare']:>9.2f} {b['ours'] / h5:>9.2f}")
+        for wk in workers:
+            b = {k: steady[(k, wk)] for k in makers}
+            print(f"{size:>6} {wk:>7} steady state (second pass, same workers): bare decode {b['bare']:.1f}, "
+                  f"e2data {b['ours']:.1f}, full-size decode {b['full']:.1f} ({b['ours'] / b['bare']:.2f}x bare)")
         if 1 in workers and 2 in workers:
-            print(f"{size:>6} 2 workers / 1 worker: e2data {best[('ours', 2)] / best[('ours', 1)]:.2f}x, "
-                  f"bare decode {best[('bare', 2)] / best[('bare', 1)]:.2f}x")
+            print(f"{size:>6} 2 workers / 1 worker, first pass (start-up included): e2data "
+                  f"{best[('ours', 2)] / best[('ours', 1)]:.2f}x, bare decode {best[('bare', 2)] / best[('bare', 1)]:.2f}x; "
+                  f"steady state: e2data {steady[('ours', 2)] / steady[('ours', 1)]:.2f}x, bare decode "
+                  f"{steady[('bare', 2)] / steady[('bare', 1)]:.2f}x (load average {os.getloadavg()[0]:.1f})")
         print(f"{size:>6} CPU per sample in one process: bare decode {cpu['bare'] * 1e3:.2f} ms, e2data "
               f"{cpu['ours'] * 1e3:.2f} ms ({cpu['bare'] / cpu['ours']:.2f}x the bound), full-size decode "
               f"{cpu['full'] * 1e3:.2f} ms ({cpu['bare'] / cpu['full']:.2f}x)")
