@@ -65,6 +65,7 @@ import argparse
 import copy
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -95,6 +96,7 @@ def synthesise(path: str, episodes: int, steps: int = 2) -> None:
     rows = {p: a[: a.shape[0] if p.endswith("/frames") else steps] for p, a in probe_arrays.items()}
     frame_len = int(rows["cameras/front/frame_index"][:, 1].sum())
     rows["cameras/front/frames"] = rows["cameras/front/frames"][:frame_len]
+    shutil.rmtree(probe)
     sig = _signature(template, w.spec, w.encoding)
     t0 = time.time()
     done = 0
@@ -185,27 +187,30 @@ def main() -> None:
     ap.add_argument("--s3", action="store_true", help="also copy both stores to a local S3 server (moto) and measure there")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_index_"))
-    stores = {}
-    for n in (args.baseline, args.episodes):
-        p = str(tmp / f"s{n}.zarr")
-        _, t = timed(lambda: synthesise(p, n), repeat=1)
-        print(f"synthesised {n} episodes in {t:.1f} s ({p})")
-        stores[n] = p
-    results = {n: measure(p) for n, p in stores.items()}
-    if args.s3:
-        from s3_server import S3Server
+    try:
+        stores = {}
+        for n in (args.baseline, args.episodes):
+            p = str(tmp / f"s{n}.zarr")
+            _, t = timed(lambda: synthesise(p, n), repeat=1)
+            print(f"synthesised {n} episodes in {t:.1f} s ({p})")
+            stores[n] = p
+        results = {n: measure(p) for n, p in stores.items()}
+        if args.s3:
+            from s3_server import S3Server
 
-        server = S3Server()
-        try:
-            os.environ.update(server.env)
-            fs = server.filesystem()
-            fs.mkdir("bench-index")
-            for n, p in list(stores.items()):
-                url = f"s3://bench-index/s{n}.zarr"
-                fs.put(p, url.removeprefix("s3://"), recursive=True)
-                results[f"{n} (S3)"] = measure(url)
-        finally:
-            server.stop()
+            server = S3Server()
+            try:
+                os.environ.update(server.env)
+                fs = server.filesystem()
+                fs.mkdir("bench-index")
+                for n, p in list(stores.items()):
+                    url = f"s3://bench-index/s{n}.zarr"
+                    fs.put(p, url.removeprefix("s3://"), recursive=True)
+                    results[f"{n} (S3)"] = measure(url)
+            finally:
+                server.stop()
+    finally:
+        shutil.rmtree(tmp)  # two stores of ~0.7 GB and 7 MB
     keys = list(results[args.episodes])
     cols = list(results)
     print(f"{'seconds':24s}" + "".join(f"{str(c) + ' eps':>18s}" for c in cols) + f"{'ratio':>9s}")
