@@ -55,6 +55,28 @@ writer 24-50 ms per episode); the previous writer in the same sessions 0.52x, 0.
 (the worker threads, ~13 ms per episode: each episode rewrites the partly filled 1 MiB frame chunk and
 256-row targets chunk it ends in), zstd of the targets chunks (~5 ms), the frame join.
 
+Fourth profile (the writer alone on the 12 x 150-step episodes held in memory; per-phase thread CPU time
+and cProfile with a CPU clock; load average 7-12): 40-45 CPU ms per episode, of which writing chunk files
+~11 ms (zarr's event loop thread and the worker threads ~5 ms more), encoding chunks ~6.5 ms (zstd of the
+targets: the fixture's noisy targets take 2 ms per 256-row chunk at level 1), the targets ~5.5 ms, and a
+segment's first episode 105 ms (40 ms being the 22 arrays' first growth). Measured on the file system
+(ext4): a chunk file replaced by rename costs ~0.2 ms of CPU whatever its size (``auto_da_alloc`` allocates
+the new file's blocks at the rename), a new file ~0.5 ms per MiB, bytes written over a file in place
+~0.1 ms per MiB; the partly filled 1 MiB frame chunk replaced at every commit was 3 of the 14 MiB written
+per episode. Now a local store's frame bytes go into their chunk files in place (``store.append.ByteAppender``:
+one ``pwritev`` of the episode's JPEG buffers per chunk file, past the committed bytes, which are never
+rewritten; no join; a new chunk file is extended with zeros to the full chunk, what zarr stores), every
+local file and commit is written in the calling thread (no event loop, no thread hops), arrays are created
+one chunk long and grown by the writer's own metadata writes, the targets are one (6x9)@(9xH) product per
+camera and step (``geometry.encode_steps``, 4x faster) and zstd's fast mode (-3) on the targets (on real
+bridge targets 0.28 instead of 0.49 ms per chunk, 0.135 instead of 0.123 of the raw size). Writer alone:
+44-49 -> 26-32 CPU ms per episode (old and new interleaved, same process set-up). This benchmark, before
+(the writer of 3a8d490 on the same main) and after in the same session, load average 8-12: 12 x 150 steps
+0.64x, 0.60x -> 0.71x, 0.70x (writer 46, 49 -> 31, 34 CPU ms per episode); 12 x 30 steps 0.68x -> 0.73x
+(24 -> 17 ms). What is left at 150 steps: writing 11 MB of new frame pages (~5 ms, the bytes themselves),
+19 chunk files replaced per episode (the partly filled chunk of every other array, ~0.2 ms each), zstd of
+the targets (~2-3 ms), the frames' crc32 and Python glue.
+
     .venv/bin/python benchmarks/bench_droid.py --episodes 6 --steps 100
     .venv/bin/python benchmarks/bench_droid.py --input ~/tensorflow_datasets/droid_100/1.0.0 --limit 20
 """

@@ -34,6 +34,9 @@ Now (the writer stores whole chunks itself, store/append.py; load average ~8): b
 alone 0.58x and 0.59x, the writer 88-90 CPU ms per episode (py-spy: converting depth to millimetres with
 ``nan_to_num`` + ``clip`` had been 42 % of it, now in place; one thread hop per depth chunk file, 130 per
 episode, was the next cost: a local store's files are now written by a few threads).
+Then the writer's local files written in the calling thread (no event loop or thread hops), frames in
+place, vectorised targets (bench_droid.py's fourth profile): ManiSkill 12 x 60, before and after in the same
+session (load average ~11): 0.58x -> 0.71x the converter alone, the writer 86 -> 47 CPU ms per episode.
 """
 
 from __future__ import annotations

@@ -268,4 +268,4 @@ _IOV_MAX = os.sysconf("SC_IOV_MAX") if hasattr(os, "sysconf") else 1024
 
 
 def _with_crc32c(data) -> bytes:
-    return bytes(data) + struct.pack("<I", google_crc32c.value(data))
+    return b"".join((data, struct.pack("<I", google_crc32c.value(data))))  # one copy of the chunk, not two
