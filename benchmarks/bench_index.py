@@ -53,9 +53,12 @@ Findings (profiled with cProfile; numbers in docs/scaling.md, "The index at DROI
   without an index object that independent writers would have to rewrite. The wall time there is the CPU
   that botocore spends per request in the client and moto per request in the server, both on the same two
   cores.
-* The loader's start-up is open plus its own Python pass over the index (``learning/dataset.py``: cameras,
-  calibration in force, a SHA-1 split hash per episode): ~0.9-1.0 s beyond open at 100k (load average ~6),
-  the largest remaining cost.
+* The loader's start-up is open plus its own pass over the index. That pass was a Python loop per episode
+  (cameras, the calibration in force per camera, a SHA-1 split hash, an object per episode): 0.65 s of CPU
+  beyond open at 100k. ``learning/episodes.py`` decides per (segment, camera record) group, with overlays
+  per episode only where a version covers the camera, the filters as arrays and the hashes in one C-level
+  pass: 0.25 s of CPU (~0.1 s of it the SHA-1s); the start-up 1.10-1.13 -> 0.69-0.75 s of CPU locally,
+  2.28-2.48 -> 1.83-1.99 s on S3 (old and new code alternating on the same stores, load average 9-12).
 * A new process on S3 also pays ~1 s more imports (s3fs/aiobotocore/botocore).
 """
 
