@@ -82,6 +82,8 @@ class Overlay:
     def covers(self, segment: str, camera: str, keys: list[str], stops: np.ndarray) -> np.ndarray | None:
         """For many episodes of ``segment`` (their record keys and row stops): does the version cover their
         ``camera`` (where ``lookup`` finds an entry)? None where it covers that camera of no episode there."""
+        import numpy as np  # not when a store is opened
+
         e = self.segments.get(segment, {}).get(camera)
         if not e:
             return None
