@@ -18,23 +18,33 @@ for the whole of DROID on 128 cores, and what the store would hold.
    chunk rows, 1 MiB frame chunks) for 128 shards of 256-episode segments.
 
 The CPUs of this machine are shared with other work; the load average is printed before and after, and a
-speedup below the goal on a loaded machine says more about the neighbours than about the code. The worker
-CPU seconds are printed too: on idle cores a CPU-bound run's speedup is 2 x (CPU of 1 worker) / (CPU of 2).
+speedup below the goal on a loaded machine says more about the neighbours than about the code. The CPU seconds
+per worker are printed too: on idle cores a CPU-bound run's speedup is 2 x (CPU of 1 worker) / (CPU of 2), when
+each worker uses one core (cores used = CPU / wall, meaningful on idle cores only). An idle Dask worker spends
+0.02-0.03 CPU-s per second (heartbeats, Dask's profiler); the workers' idle rate is measured for 3 s before each
+run and the CPU-bound speedup is also printed without it, since on a loaded machine the long wall time makes it
+a large share of the 2-worker excess. ``--threaded-workers`` runs the workers with their libraries' default
+thread pools (as before ``e2data.parallel`` capped them), for a comparison on the same machine.
 
-Dask workers (not the in-process run) used 1.4-1.7x the CPU per step until ``e2data.parallel`` undid the fixed
-malloc thresholds Dask's nanny sets (``MALLOC_TRIM_THRESHOLD_``: every allocation >= 128 KiB was an mmap of
-fresh pages): minor page faults per step in the worker went from ~310 to ~20, and the worker's CPU for the
-fixture from 5.7-6.0 s to 4.2-5.0 s on a machine at load 8 (in-process, same variable set: 4.7-5.0 -> 2.9-3.1).
+Findings (profiled with per-thread CPU sampled from ``/proc/self/task``; py-spy ``--threads`` sees only the
+Python threads, py-spy ``--native`` the tensorflow frames):
 
-Findings (profiled; 2 CPUs at a load average of about 22 from other work): the 2-worker run was not faster
-in wall time (0.92x warm), but spent only 1.28x the CPU of the 1-worker run for the same episodes, the
-excess being each shard's TensorFlow set-up (about 2 CPU s), i.e. 1.56x on idle cores for this tiny
-dataset and ~2x for DROID-sized shards. On S3 the writer's requests per episode were 166 before this
-benchmark's first profile (s3fs sent a HEAD before every whole-object GET: ``store/remote.py
-storage_options``) and 93 after; most of the rest are one GET of each array's metadata and one GET + PUT
-of each partially filled chunk per episode.
+- A "single-threaded" worker used ~1.6 cores: of one shard's 3.3-3.5 CPU-s (16 episodes x 360 steps), 1.3 in
+  the main thread, 1.3 in tensorflow's 5 threads (tf.data's autotuned parallel map and prefetch), 0.5 in the
+  writer's chunk threads and zarr's I/O thread. Every Dask task now keeps its worker on one core
+  (``e2data.parallel._one_core``: ``E2DATA_THREADS=1``, tensorflow's, OpenMP's and OpenCV's variables): 2.9
+  CPU-s for that shard; 32 x 360 at load 9-13: 1 worker 5.9 -> 5.0 CPU-s, 2 workers 7.3 -> 6.9.
+- Each shard pays ~0.3 CPU-s of set-up once the worker is warm (intercept of 1- and 3-episode runs): half is
+  tf.data tracing the parse function (tfds ``deserialize_example``), a fifth the iterator instantiating it
+  (grappler), the rest the store's new segment. Reusing a traced ``tf.function`` across shards saved only
+  0.05-0.1 of it and was not kept.
+- Dask workers (not the in-process run) used 1.4-1.7x the CPU per step until ``e2data.parallel`` undid the
+  fixed malloc thresholds Dask's nanny sets (``MALLOC_TRIM_THRESHOLD_``: every allocation >= 128 KiB was an
+  mmap of fresh pages): minor page faults per step in the worker ~310 -> ~20.
+- On S3 the writer's requests per episode were 166 before this benchmark's first profile (s3fs sent a HEAD
+  before every whole-object GET: ``store/remote.py storage_options``), 93 after, and now only PUTs.
 
-    .venv/bin/python benchmarks/bench_scale.py --episodes 16 --steps 120 --files 4
+    .venv/bin/python benchmarks/bench_scale.py --episodes 32 --steps 360 --files 8 --fixture-dir /tmp/bench_scale_fixtures
 """
 
 from __future__ import annotations
@@ -54,6 +64,7 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
 
 DROID_EPISODES, DROID_STEPS, CORES, SEGMENT_EPISODES = 76_000, 27_000_000, 128, 256
+IDLE_SECONDS = 3
 
 
 def human(n: float) -> str:
@@ -172,14 +183,18 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
         t0 = time.perf_counter()
         with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
             with Client(cluster) as client:
-                before = client.run(warm_worker, options, str(tmp))
+                client.run(warm_worker, options, str(tmp))
+                idle0, i0 = client.run(worker_cpu), time.perf_counter()
+                time.sleep(IDLE_SECONDS)  # what an idle worker spends per second (heartbeats, Dask's profiler)
+                before = client.run(worker_cpu)
                 t1 = time.perf_counter()
+                idle_rate = sum(before[w][0] - c for w, (c, _) in idle0.items()) / (t1 - i0)  # all workers
                 report = run_distributed("droid", options, str(out), scheduler=cluster.scheduler_address, shards=workers)
                 t2 = time.perf_counter()
                 after = client.run(worker_cpu)
                 per_worker = sorted(after[w][0] - c for w, (c, _) in before.items())
                 faults = sum(after[w][1] - f for w, (_, f) in before.items())
-        runs[workers] = (t2 - t0, t2 - t1, per_worker, faults)
+        runs[workers] = (t2 - t0 - (t1 - i0), t2 - t1, per_worker, faults, idle_rate)
         assert report.written == args.episodes and len(open_store(out)) == args.episodes, report.failed
 
     # object-store requests per episode, on a real S3 API
@@ -217,8 +232,10 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
             frame_bytes[name] = frame_bytes.get(name, 0) + sum(cam.frame_request(t)[2] for t in range(len(cam)))
     frame_bytes = {k: v / steps_total for k, v in frame_bytes.items()}
 
-    (cold1, warm1, per1, _), (cold2, warm2, per2, _) = runs[1], runs[2]
+    (cold1, warm1, per1, _, idle1), (cold2, warm2, per2, _, idle2) = runs[1], runs[2]
     cpu1, cpu2 = sum(per1), sum(per2)
+    # the same without the idle workers' own CPU over the wall time (it grows with the wall time, not the work)
+    work1, work2 = cpu1 - idle1 * warm1, cpu2 - idle2 * warm2
     speedup_cold, speedup_warm = cold1 / cold2, warm1 / warm2
     rate = steps_total / cpu_single  # steps per CPU-second
     efficiency = min(1.0, speedup_warm / 2)
@@ -240,7 +257,7 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
           f"{'CPU s per worker':>17s} {'cores used':>10s} {'faults/step':>11s}")
     print(f"{'in-process (no Dask)':26s} {wall_single:11.1f} {wall_single:11.1f} {steps_total / wall_single:8.0f} "
           f"{cpu_single:6.1f} {'-':>17s} {cpu_single / wall_single:10.2f} {faults_single / steps_total:11.0f}")
-    for workers, (cold, warm, per_worker, faults) in runs.items():
+    for workers, (cold, warm, per_worker, faults, _) in runs.items():
         print(f"{f'Dask, {workers} worker(s)':26s} {cold:11.1f} {warm:11.1f} {steps_total / warm:8.0f} "
               f"{sum(per_worker):6.1f} {' / '.join(f'{c:.1f}' for c in per_worker):>17s} "
               f"{sum(per_worker) / warm:10.2f} {faults / steps_total:11.0f}")
@@ -250,6 +267,9 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
           f"cores); the 2 workers spent {cpu2 / cpu1:.2f}x the CPU of 1 for the same work, so on 2 idle cores, with "
           f"each worker on one core, the CPU-bound speedup is {2 * cpu1 / cpu2:.2f}x (what is above 1x CPU: each "
           f"shard's own set-up, which a DROID shard of ~600 episodes amortises)")
+    print(f"  idle, the workers spent {idle1:.3f} / {idle2:.3f} CPU s per second (1 / 2 workers: heartbeats, Dask's "
+          f"profiler); without that over the warm wall time: {work1:.1f} and {work2:.1f} CPU s, "
+          f"{2 * work1 / work2:.2f}x CPU-bound speedup")
     print(f"per-core rate: {rate:.0f} steps per CPU-second ({cpu_single:.1f} CPU s for {steps_total} steps, in-process)")
     print(f"S3 (moto): {requests:.0f} requests per episode of {args.steps} steps ({by_kind}), plus {creation} for "
           f"the first episode of a segment (creating its arrays)")
