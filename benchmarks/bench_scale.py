@@ -33,7 +33,8 @@ Python threads, py-spy ``--native`` the tensorflow frames):
   the main thread, 1.3 in tensorflow's 5 threads (tf.data's autotuned parallel map and prefetch), 0.5 in the
   writer's chunk threads and zarr's I/O thread. Every Dask task now keeps its worker on one core
   (``e2data.parallel._one_core``: ``E2DATA_THREADS=1``, tensorflow's, OpenMP's and OpenCV's variables): 2.9
-  CPU-s for that shard; 32 x 360 at load 9-13: 1 worker 5.9 -> 5.0 CPU-s, 2 workers 7.3 -> 6.9.
+  CPU-s for that shard. 32 x 360, two back-to-back pairs (load 6-13): 2-worker CPU / 1-worker CPU 1.18-1.37x
+  capped against 1.23-1.66x threaded, CPU-bound speedup 1.46-1.77x against 1.20-1.63x.
 - Each shard pays ~0.3 CPU-s of set-up once the worker is warm (intercept of 1- and 3-episode runs): half is
   tf.data tracing the parse function (tfds ``deserialize_example``), a fifth the iterator instantiating it
   (grappler), the rest the store's new segment. Reusing a traced ``tf.function`` across shards saved only
