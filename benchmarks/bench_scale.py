@@ -275,8 +275,9 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     print(f"S3 (moto): {requests:.0f} requests per episode of {args.steps} steps ({by_kind}), plus {creation} for "
           f"the first episode of a segment (creating its arrays)")
     print(f"projection for DROID ({DROID_EPISODES:,} episodes, {DROID_STEPS:,} steps, 3 cameras) on {CORES} cores: "
-          f"{droid_seconds / 3600:.1f} h at the measured 2-worker efficiency {efficiency:.2f}, "
-          f"{droid_linear / 3600:.1f} h at linear scaling")
+          f"{droid_seconds / 60:.1f} min at the measured 2-worker efficiency {efficiency:.2f}, "
+          f"{droid_linear / 60:.1f} min at linear scaling ({DROID_STEPS / rate / 3600:.1f} CPU-hours; conversion only, "
+          f"no S3 or input waits)")
     print(f"  store: {human(bytes_per_step * DROID_STEPS)} ({bytes_per_step / 1024:.1f} KiB/step) in "
           f"{int(droid_objects):,} objects ({CORES} shards x {math.ceil(per_shard / SEGMENT_EPISODES)} segments of "
           f"<= {SEGMENT_EPISODES} episodes); {droid_requests / 1e6:.1f} M S3 requests, "
