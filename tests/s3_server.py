@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 import urllib.request
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -76,3 +77,21 @@ class S3Server:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+
+
+@contextmanager
+def serving(bucket: str):
+    """A server with ``bucket``, its variables in os.environ and s3fs's instance cache cleared around it (a
+    test fixture's body); stopped and the environment restored afterwards."""
+    import s3fs
+
+    server = S3Server()
+    old = server.apply_env()
+    s3fs.S3FileSystem.clear_instance_cache()
+    try:
+        server.make_bucket(bucket)
+        yield server
+    finally:
+        s3fs.S3FileSystem.clear_instance_cache()
+        server.stop()
+        S3Server.restore_env(old)

@@ -28,7 +28,7 @@ from e2data.validate import validate_episode
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from lab_recordings import SPEC, write_lab_recordings  # noqa: E402
-from s3_server import S3Server, free_port  # noqa: E402
+from s3_server import free_port, serving  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 runner = CliRunner()
@@ -37,18 +37,8 @@ BUCKET = "e2data-test"
 
 @pytest.fixture(scope="module")
 def s3():
-    import s3fs
-
-    server = S3Server()
-    old = server.apply_env()
-    s3fs.S3FileSystem.clear_instance_cache()
-    try:
-        server.make_bucket(BUCKET)
+    with serving(BUCKET) as server:
         yield server
-    finally:
-        s3fs.S3FileSystem.clear_instance_cache()
-        server.stop()
-        S3Server.restore_env(old)
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from e2data.store.arrays import specs
 from e2data.store.writer import _write_all
 
 sys.path.insert(0, str(Path(__file__).parent))
-from s3_server import S3Server  # noqa: E402
+from s3_server import serving  # noqa: E402
 
 DIMS = {"H": 4, "J": 7, "Hpx": 6, "Wpx": 5}
 
@@ -20,18 +20,8 @@ DIMS = {"H": 4, "J": 7, "Hpx": 6, "Wpx": 5}
 @pytest.fixture(scope="module")
 def s3():
     """A real S3 API (moto's server in its own process) with a bucket 'append'."""
-    import s3fs
-
-    server = S3Server()
-    old = server.apply_env()
-    s3fs.S3FileSystem.clear_instance_cache()
-    try:
-        server.make_bucket("append")
+    with serving("append") as server:
         yield server
-    finally:
-        s3fs.S3FileSystem.clear_instance_cache()
-        server.stop()
-        S3Server.restore_env(old)
 
 
 def random_rows(spec, n, rng):
