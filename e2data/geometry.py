@@ -21,6 +21,8 @@ Every function broadcasts over leading axes.
 
 from __future__ import annotations
 
+from typing import Callable, NamedTuple
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -331,12 +333,33 @@ def decode_ce(T_base_cam, T_base_ee, y) -> np.ndarray:
     return np.asarray(T_base_cam, dtype=np.float64) @ _unpack(y)
 
 
+class ActionSpace(NamedTuple):
+    """One action space's encoder, decoder and per-step encoder (all poses (...,4,4), metres).
+
+    ``encode(T_base_cam, T_base_ee, T_base_ee_future)`` (broadcast) -> (...,9); ``decode(T_base_cam,
+    T_base_ee, y)`` -> (...,4,4) ``T_base_ee*``; ``encode_steps(T_base_cam (...,n,4,4), T_base_ee (n,4,4),
+    T_base_ee_future (n,H,4,4))`` -> (...,n,H,9), every step against its H future steps: equal to ``encode``
+    broadcast over H (tests/test_targets.py), and for 'ours' the faster ``encode_steps`` above.
+    """
+
+    encode: Callable
+    decode: Callable
+    encode_steps: Callable
+
+
+def _broadcast_over_horizon(encode: Callable) -> Callable:
+    """The per-step form of ``encode``: each step's camera and end effector against its H future poses."""
+    def encode_each_step(T_base_cam, T_base_ee, T_base_ee_future):
+        return encode(np.asarray(T_base_cam)[..., None, :, :], np.asarray(T_base_ee)[:, None], T_base_ee_future)
+    return encode_each_step
+
+
 ACTION_SPACES = {
-    "ours": (encode, decode),
-    "full": (encode_full, decode_full),
-    "be": (encode_be, decode_be),
-    "ee": (encode_ee, decode_ee),
-    "ce": (encode_ce, decode_ce),
+    "ours": ActionSpace(encode, decode, encode_steps),
+    "full": ActionSpace(encode_full, decode_full, _broadcast_over_horizon(encode_full)),
+    "be": ActionSpace(encode_be, decode_be, _broadcast_over_horizon(encode_be)),
+    "ee": ActionSpace(encode_ee, decode_ee, _broadcast_over_horizon(encode_ee)),
+    "ce": ActionSpace(encode_ce, decode_ce, _broadcast_over_horizon(encode_ce)),
 }
 
 

@@ -97,11 +97,8 @@ def chunk(T_base_cam: np.ndarray, ee_pose: np.ndarray, gripper_target: np.ndarra
     T = len(ee_pose)
     steps = np.arange(T) if steps is None else np.asarray(steps, dtype=np.int64)
     future, mask = future_indices(T, spec, steps)
-    if action_space == "ours":  # the stored cache: the same numbers, computed per step (geometry.encode_steps)
-        y = geometry.encode_steps(np.asarray(T_base_cam)[..., steps, :, :], ee_pose[steps], ee_pose[future])
-    else:
-        encode = geometry.ACTION_SPACES[action_space][0]
-        y = encode(np.asarray(T_base_cam)[..., steps, None, :, :], ee_pose[steps][:, None], ee_pose[future])
+    encode_steps = geometry.ACTION_SPACES[action_space].encode_steps
+    y = encode_steps(np.asarray(T_base_cam)[..., steps, :, :], ee_pose[steps], ee_pose[future])
     out = np.empty(np.shape(T_base_cam)[:-3] + mask.shape + (TARGET_DIM,), dtype=np.float32)
     out[..., POSE] = y
     out[..., GRIPPER.start] = geometry.gripper_to_target(np.asarray(gripper_target)[future])
@@ -119,7 +116,7 @@ def decode(y: np.ndarray, T_base_cam: np.ndarray, ee_pose: np.ndarray, action_sp
 
     ``T_base_cam`` and ``ee_pose`` (...,4,4) are the reference camera and end-effector poses of the step the
     chunk belongs to (broadcast over H); for 'ours' this is the paper's decoder D_r."""
-    decoder = geometry.ACTION_SPACES[action_space][1]
+    decoder = geometry.ACTION_SPACES[action_space].decode
     y = np.asarray(y, dtype=np.float64)
     T_base_cam, ee_pose = np.asarray(T_base_cam, np.float64), np.asarray(ee_pose, np.float64)
     poses = decoder(T_base_cam[..., None, :, :], ee_pose[..., None, :, :], y[..., POSE])

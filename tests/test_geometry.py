@@ -29,8 +29,8 @@ def test_decode_encode_roundtrip(seed):
     y = geometry.encode(cam, ee, fut)
     assert y.shape == (8, 9)
     close(geometry.decode(cam, ee, y), fut)
-    for name, (enc, dec) in geometry.ACTION_SPACES.items():
-        close(dec(cam, ee, enc(cam, ee, fut)), fut)
+    for space in geometry.ACTION_SPACES.values():
+        close(space.decode(cam, ee, space.encode(cam, ee, fut)), fut)
 
 
 @settings(max_examples=50, deadline=None)

@@ -120,7 +120,7 @@ def test_loader_returns_exactly_the_stored_targets(metaworld_store):
 def test_decoded_targets_reproduce_future_ee_poses(metaworld_store, space):
     ds = StoreDataset(_cfg(metaworld_store, action_space=space, horizon=12), "all")
     ep = open_store(metaworld_store).episode(0)
-    decode = geometry.ACTION_SPACES[space][1]
+    decode = geometry.ACTION_SPACES[space].decode
     for i, seed in [(3, 0), (20, 1), (len(ep) - 5, 2)]:
         sm = ds[(i, seed)]
         t = sm["t"]

@@ -154,3 +154,23 @@ def test_bad_dataset_is_one_line(exports, tmp_path):
         make_converter("lerobot", input=str(broken), spec="e2data_export")
     with pytest.raises(E2DataError, match="not a file, nor a shipped LeRobot spec"):
         make_converter("lerobot", input=str(exports["none"]), spec="nope")
+
+
+def test_camera_relative_action_decodes_to_the_future_poses(metaworld_store, tmp_path):
+    """``--action-space ours``: each frame's k-th action, decoded with the exported camera and end-effector pose
+    (the paper's D_r), is the pose k steps later (clamped to the last step), and equals the store's target cache."""
+    from e2data import targets
+
+    store = e2data.open_store(metaworld_store)
+    ep, horizon = store[0], 3
+    report = export_lerobot(store, tmp_path / "ours", ExportOptions(video="none", action_space="ours", action_camera="corner",
+                                                                     action_horizon=horizon), episodes=[0])
+    assert report.episodes == 1 and not report.skipped
+    rows = pq.read_table(tmp_path / "ours" / "data" / "chunk-000" / "file-000.parquet")
+    action = np.asarray(rows.column("action").to_pylist(), dtype=np.float64).reshape(len(ep), horizon, 10)
+    cam = ep.cameras["corner"]
+    future, _ = targets.decode(action, cam.pose, ep.ee_pose)
+    later = np.minimum(np.arange(len(ep))[:, None] + np.arange(1, horizon + 1), len(ep) - 1)
+    np.testing.assert_allclose(future[..., :3, 3], ep.ee_pose[later][..., :3, 3], atol=2e-6)
+    assert geometry.rotation_angle(future[..., :3, :3], ep.ee_pose[later][..., :3, :3]).max() < 1e-4
+    np.testing.assert_allclose(action, cam.targets[:, :horizon], atol=1e-6)

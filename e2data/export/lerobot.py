@@ -41,7 +41,7 @@ from .. import images as imgs
 from ..errors import E2DataError
 from ..formats import lerobot_v3 as fmt
 from ..formats.video import CODEC_NAMES, CODECS, PIX_FMT, VideoWriter
-from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
+from ..targets import TargetSpec, chunk, compute_targets, gripper_for_targets
 from .stats import FeatureStats, ImageStats
 
 STATE_NAMES = ["x", "y", "z", "r00", "r01", "r02", "r10", "r11", "r12", "gripper"]
@@ -212,12 +212,10 @@ def _episode_arrays(ep, rows: np.ndarray, cams: list[str], opts: ExportOptions, 
     poses = {c: ep.cameras[c].pose[rows] for c in cams}
     out = {"observation.state": np.concatenate([ee[:, :3, 3], geometry.rot6d_from_matrix(ee[:, :3, :3]), grip[:, None]], axis=1),
            "observation.ee_pose": ee.reshape(len(rows), 16)}
-    fi, _ = future_indices(len(rows), TargetSpec(horizon=opts.action_horizon, stride=1))
-    enc = geometry.ACTION_SPACES[opts.action_space][0]
-    ref = poses[opts.action_camera] if opts.action_space in CAMERA_SPACES else ee
-    y = enc(ref[:, None], ee[:, None], ee[fi])
-    g = geometry.gripper_to_target(gripper_for_targets(grip, grip_cmd)[fi])[..., None]
-    out["action"] = np.concatenate([y, g], axis=-1).reshape(len(rows), -1)
+    ref = poses[opts.action_camera] if opts.action_space in CAMERA_SPACES else ee  # ignored by 'be'/'ee'
+    action, _ = chunk(ref, ee, gripper_for_targets(grip, grip_cmd), TargetSpec(horizon=opts.action_horizon),
+                      opts.action_space)  # future steps clamped to the episode's last, as in the stored targets
+    out["action"] = action.reshape(len(rows), -1)
     if "observation.ee_pose_cmd" in features:
         out["observation.ee_pose_cmd"] = ep.ee_pose_cmd[rows].reshape(len(rows), 16)
     if "observation.gripper_cmd" in features:
