@@ -473,3 +473,18 @@ def test_eval_renders_the_views_the_policy_was_trained_on(upright, tmp_path):
     tile = video[: n * scale, : n * scale].reshape(n, scale, n, scale, 3).mean(axis=(1, 3))
     same, turned = np.abs(tile - stored).mean(), np.abs(tile - stored[::-1, ::-1]).mean()
     assert same < 0.5 * turned, (same, turned)
+
+
+def test_training_refuses_a_camera_turned_in_some_stores_and_raw_in_others(tmp_path):
+    """A mixture of a default (upright) and a --no-upright Meta-world store shows one camera two ways: one line
+    naming the camera, before any training step."""
+    from conftest import make_metaworld_store
+
+    for name, upright in (("up", True), ("raw", False)):
+        assert make_metaworld_store(tmp_path / f"{name}.zarr", episodes=1, cameras=("corner",), max_steps=4,
+                                    upright=upright).written == 1
+    r = CliRunner().invoke(app, ["train", "--store", str(tmp_path / "up.zarr"), "--store", str(tmp_path / "raw.zarr"),
+                                 "--out", str(tmp_path / "run"), "--steps", "2", "--val-fraction", "0"] + TINY)
+    assert r.exit_code == 1 and "Traceback" not in r.output
+    assert "camera corner" in r.output and "--no-upright" in r.output and "curate --upright" in r.output
+    assert not (tmp_path / "run" / "last.pt").exists()
