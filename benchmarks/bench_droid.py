@@ -41,7 +41,7 @@ conversion / converter alone 0.63x, 0.70x, 0.63x (was 0.31x), the writer 19-29 C
 10 %), so the 0.7x goal is met only for short episodes.
 
 Third profile (cProfile of ``StoreWriter.write`` on the 12 x 150-step episodes held in memory, 56.7 CPU ms
-per episode under the profiler): ``geometry.encode`` 16 ms per episode (three 3x3 products per camera, one
+per episode under the profiler): ``action_spaces.encode`` 16 ms per episode (three 3x3 products per camera, one
 on a transposed view, which numpy's matmul runs in a slow loop, and an einsum), the frames' ``zlib.crc32``
 9.6 ms (zlib 1.2.13: 1.3 GB/s), chunk encoding 14 ms, the frame join 4-6 ms. Now every camera's targets are
 one call (``targets.chunk`` on (C,T,4,4) poses: the world delta R*_be R_be^T, camera-independent, is
@@ -68,7 +68,7 @@ one ``pwritev`` of the episode's JPEG buffers per chunk file, past the committed
 rewritten; no join; a new chunk file is extended with zeros to the full chunk, what zarr stores), every
 local file and commit is written in the calling thread (no event loop, no thread hops), arrays are created
 one chunk long and grown by the writer's own metadata writes, the targets are one (6x9)@(9xH) product per
-camera and step (``geometry.encode_steps``, 4x faster) and zstd's fast mode (-3) on the targets (on real
+camera and step (``action_spaces.encode_steps``, 4x faster) and zstd's fast mode (-3) on the targets (on real
 bridge targets 0.28 instead of 0.49 ms per chunk, 0.135 instead of 0.123 of the raw size). Writer alone:
 44-49 -> 26-32 CPU ms per episode (old and new interleaved, same process set-up). This benchmark, before
 (the writer of 3a8d490 on the same main) and after in the same session, load average 8-12: 12 x 150 steps

@@ -76,7 +76,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from torch.utils.data import DataLoader, Dataset  # noqa: E402
 
-from e2data import geometry  # noqa: E402
+from e2data import action_spaces, geometry  # noqa: E402
 from e2data import images as imgs  # noqa: E402
 from e2data.learning.dataset import DataConfig, StoreDataset  # noqa: E402
 from e2data.learning.observation import build_observation  # noqa: E402
@@ -144,7 +144,7 @@ class H5Baseline(Dataset):
         obs = build_observation(frames, K, poses, ee[t], g_now, self.size, self.N)
         T = len(ee)
         fi = np.minimum(t + np.arange(1, self.horizon + 1), T - 1)
-        y = geometry.encode(poses[0], ee[t], ee[fi])
+        y = action_spaces.encode(poses[0], ee[t], ee[fi])
         obs["target"] = np.concatenate([y, geometry.gripper_to_target(grip[fi])[:, None]], -1).astype(np.float32)
         obs["language"] = str(prompt)
         return obs

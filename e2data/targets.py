@@ -8,7 +8,7 @@ A target chunk of step t is H future steps f_k = t + k*stride (k = 1..H), clampe
 
 For the paper's camera-relative space ('ours', equation "D design stable") with camera c at step t:
 ``[R_{c<-e} t_{e<-e*} (metres), rot6d(R_{c<-e*} R_{e<-c}), gripper(f)]``. The baselines ('ee', 'be',
-'ce') and the fully equivariant 'full' put the pose part in their own frames (``geometry.ACTION_SPACES``);
+'ce') and the fully equivariant 'full' put the pose part in their own frames (``action_spaces.ACTION_SPACES``);
 the gripper number is the same everywhere: openness in [0 closed, 1 open] mapped to [-1, 1], the
 commanded openness when the source has it, else the measured one.
 
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import geometry
+from . import action_spaces, geometry
 
 DEFAULT_HORIZON = 32
 DEFAULT_STRIDE = 1
@@ -44,7 +44,7 @@ ROTATION = slice(3, 9)      # rot6d: the first two rows of the rotation matrix (
 POSE = slice(0, 9)          # what the action space's encoder/decoder handles
 GRIPPER = slice(9, 10)      # openness mapped to [-1 closed, 1 open]
 COMPONENTS = ("tx", "ty", "tz", "r00", "r01", "r02", "r10", "r11", "r12", "gripper")
-ACTION_SPACES = tuple(geometry.ACTION_SPACES)  # 'ours', 'full', 'be', 'ee', 'ce'
+ACTION_SPACES = tuple(action_spaces.ACTION_SPACES)  # 'ours', 'full', 'be', 'ee', 'ce'
 
 
 @dataclass(frozen=True)
@@ -97,7 +97,7 @@ def chunk(T_base_cam: np.ndarray, ee_pose: np.ndarray, gripper_target: np.ndarra
     T = len(ee_pose)
     steps = np.arange(T) if steps is None else np.asarray(steps, dtype=np.int64)
     future, mask = future_indices(T, spec, steps)
-    encode_steps = geometry.ACTION_SPACES[action_space].encode_steps
+    encode_steps = action_spaces.ACTION_SPACES[action_space].encode_steps
     y = encode_steps(np.asarray(T_base_cam)[..., steps, :, :], ee_pose[steps], ee_pose[future])
     out = np.empty(np.shape(T_base_cam)[:-3] + mask.shape + (TARGET_DIM,), dtype=np.float32)
     out[..., POSE] = y
@@ -116,7 +116,7 @@ def decode(y: np.ndarray, T_base_cam: np.ndarray, ee_pose: np.ndarray, action_sp
 
     ``T_base_cam`` and ``ee_pose`` (...,4,4) are the reference camera and end-effector poses of the step the
     chunk belongs to (broadcast over H); for 'ours' this is the paper's decoder D_r."""
-    decoder = geometry.ACTION_SPACES[action_space].decode
+    decoder = action_spaces.ACTION_SPACES[action_space].decode
     y = np.asarray(y, dtype=np.float64)
     T_base_cam, ee_pose = np.asarray(T_base_cam, np.float64), np.asarray(ee_pose, np.float64)
     poses = decoder(T_base_cam[..., None, :, :], ee_pose[..., None, :, :], y[..., POSE])

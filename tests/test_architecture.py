@@ -16,6 +16,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "e2data"
 LAYERS = [
     {"errors", "_version", "schemas"},  # leaves
     {"geometry", "images", "selection"},  # conventions, codecs, --episodes/--shard parsing
+    {"action_spaces"},  # the paper's action spaces (encoders/decoders of a future pose)
     {"episode", "targets"},  # the common Episode and the learning targets
     {"store", "formats", "sim"},  # the store; foreign on-disk formats; simulators
     {"validate"},  # checks of a stored episode

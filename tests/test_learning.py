@@ -17,7 +17,7 @@ pytest.importorskip("diffusers")
 
 from typer.testing import CliRunner  # noqa: E402
 
-from e2data import geometry  # noqa: E402
+from e2data import action_spaces, geometry  # noqa: E402
 from e2data.cli import app  # noqa: E402
 from e2data.learning.dataset import DataConfig, StoreDataset  # noqa: E402
 from e2data.learning.observation import decode_fitted, fit_image, image_fit  # noqa: E402
@@ -120,7 +120,7 @@ def test_loader_returns_exactly_the_stored_targets(metaworld_store):
 def test_decoded_targets_reproduce_future_ee_poses(metaworld_store, space):
     ds = StoreDataset(_cfg(metaworld_store, action_space=space, horizon=12), "all")
     ep = open_store(metaworld_store).episode(0)
-    decode = geometry.ACTION_SPACES[space].decode
+    decode = action_spaces.ACTION_SPACES[space].decode
     for i, seed in [(3, 0), (20, 1), (len(ep) - 5, 2)]:
         sm = ds[(i, seed)]
         t = sm["t"]

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from e2data import geometry
+from e2data import action_spaces, geometry
 
 DATA = Path(__file__).parent / "data" / "robosuite"
 SIZE = 32
@@ -363,7 +363,7 @@ class PerfectPolicy:
         e = self.episode
         steps = np.minimum(np.arange(self.calls * self.execute, self.calls * self.execute + self.horizon), len(e) - 1)
         self.calls += 1
-        encode = geometry.ACTION_SPACES[self.space].encode
+        encode = action_spaces.ACTION_SPACES[self.space].encode
         y = encode(obs.T_base_cam[self.cameras[0]], obs.ee_pose, e.ee_pose_cmd[steps])
         y = np.concatenate([y, geometry.gripper_to_target(e.gripper_cmd[steps])[:, None]], axis=1)
         view = policy_view(obs, self.cameras, embodiment, 32, len(self.cameras))

@@ -13,7 +13,7 @@ import pytest
 import zarr
 
 import e2data
-from e2data import geometry
+from e2data import action_spaces, geometry
 from e2data.errors import E2DataError, EpisodeError
 from e2data.schemas import load
 from e2data.store import RunInfo, StoreWriter
@@ -87,7 +87,7 @@ def test_targets_clamp_and_mask(tmp_path):
     cam = e.cameras["front"]
     # every target decodes (D_r) to the future pose it names, clamped at the last step
     idx, _ = future_indices(6, TargetSpec(4, 2))
-    dec = geometry.decode(cam.pose[:, None], e.ee_pose[:, None], y[..., :9])
+    dec = action_spaces.decode(cam.pose[:, None], e.ee_pose[:, None], y[..., :9])
     np.testing.assert_allclose(dec, e.ee_pose[idx], atol=1e-5)
     # gripper target = commanded openness mapped to [-1, 1]
     np.testing.assert_allclose(y[..., 9], (e.gripper_cmd[idx] - 0.5) * 2, atol=1e-6)

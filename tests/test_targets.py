@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from e2data import geometry, targets
+from e2data import action_spaces, geometry, targets
 
 
 def rand_poses(rng, n):
@@ -37,10 +37,10 @@ def test_all_cameras_at_once_match_the_step_by_step_reference(seed, C, T, H, str
     spec = targets.TargetSpec(horizon=H, stride=stride)
     ref = reference(cams, ee, grip, spec)
     future, mask = targets.future_indices(T, spec)
-    pose = geometry.encode(cams[:, :, None], ee[:, None], ee[future])  # float64, every camera at once
+    pose = action_spaces.encode(cams[:, :, None], ee[:, None], ee[future])  # float64, every camera at once
     np.testing.assert_allclose(pose, ref[..., :9], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(geometry.encode_steps(cams, ee, ee[future]), ref[..., :9], rtol=0, atol=1e-12)
-    for space in geometry.ACTION_SPACES.values():  # every space's per-step form is its encoder over H
+    np.testing.assert_allclose(action_spaces.encode_steps(cams, ee, ee[future]), ref[..., :9], rtol=0, atol=1e-12)
+    for space in action_spaces.ACTION_SPACES.values():  # every space's per-step form is its encoder over H
         np.testing.assert_allclose(space.encode_steps(cams, ee, ee[future]),
                                    space.encode(cams[:, :, None], ee[:, None], ee[future]), rtol=0, atol=1e-12)
     some = rng.permutation(T)[:max(1, T // 2)]  # a subset of steps, in any order (the loader's longer horizons)

@@ -28,7 +28,7 @@ def lerobot(
     split: SplitOpt = None,
     video: Annotated[str, typer.Option("--video", help="av1 (LeRobot's default), h264, or none (image features with the store's own JPEG/PNG bytes).")] = "av1",
     fps: Annotated[Optional[int], typer.Option("--fps", min=1, help="Frames per second; a whole fraction of the store's rate keeps every n-th step \\[default: the store's rate].", show_default=False)] = None,
-    action_space: Annotated[str, typer.Option("--action-space", help="be (absolute pose in the base), ee, ours, full or ce (e2data.geometry.ACTION_SPACES).")] = "be",
+    action_space: Annotated[str, typer.Option("--action-space", help="be (absolute pose in the base), ee, ours, full or ce (e2data.action_spaces.ACTION_SPACES).")] = "be",
     action_horizon: Annotated[int, typer.Option("--action-horizon", min=1, help="Future steps in `action` (1 = the next step; N = a chunk of N).")] = 1,
     action_camera: Annotated[Optional[str], typer.Option("--action-camera", help="Camera of the camera-relative action spaces \\[default: the first].", show_default=False)] = None,
     targets: Annotated[bool, typer.Option("--targets", help="Add targets.<camera> (H x 10) features.")] = False,

@@ -9,7 +9,7 @@ Features written (frames and units stated in each feature's ``description`` in `
 * ``observation.state`` float32 (10): end-effector position (m, base frame) + rot6d (first two rows of
   R_base_ee) + gripper openness (0 closed .. 1 open, measured).
 * ``action`` float32 (10 x horizon): for k = 1..horizon, the chosen action space's encoding of the future
-  end-effector pose at step t+k (``geometry.ACTION_SPACES``; 'be' = absolute pose in the base frame) and the
+  end-effector pose at step t+k (``action_spaces.ACTION_SPACES``; 'be' = absolute pose in the base frame) and the
   gripper target in [-1, 1] (commanded if the store has it, else measured); past the end the last step
   repeats, as for the store's targets.
 * ``observation.ee_pose`` float64 (16): T_base_ee, row-major 4x4, metres.
@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import geometry
+from .. import action_spaces, geometry
 from .. import images as imgs
 from ..errors import E2DataError
 from ..formats import lerobot_v3 as fmt
@@ -172,7 +172,7 @@ def _features(cams: dict[str, dict], opts: ExportOptions, J: int | None, has_cmd
     names = ACTION_LAYOUT if n == 1 else [f"k{k}.{x}" for k in range(1, n + 1) for x in ACTION_LAYOUT]
     cam_txt = f" relative to camera {opts.action_camera}" if opts.action_space in CAMERA_SPACES else ""
     f["action"] = {"dtype": "float32", "shape": [10 * n], "names": names,
-                   "description": f"for k = 1..{n}: action space {opts.action_space!r}{cam_txt} (e2data.geometry.ACTION_SPACES) of "
+                   "description": f"for k = 1..{n}: action space {opts.action_space!r}{cam_txt} (e2data.action_spaces.ACTION_SPACES) of "
                                   "the end-effector pose at step t+k (9), gripper target at t+k in [-1, 1] (1); past the end "
                                   "the last step repeats"}
     f["observation.ee_pose"] = {"dtype": "float64", "shape": [16], "names": MATRIX_NAMES,
@@ -247,8 +247,8 @@ def export_lerobot(store, out: str | Path, opts: ExportOptions, episodes: list[i
         raise E2DataError(f"--out {out}: already exists (choose a new folder or pass --overwrite)")
     if opts.video not in (*CODECS, "none"):
         raise E2DataError(f"--video {opts.video!r}: expected one of {', '.join(CODECS)} or none")
-    if opts.action_space not in geometry.ACTION_SPACES:
-        raise E2DataError(f"--action-space {opts.action_space!r}: expected one of {', '.join(geometry.ACTION_SPACES)}")
+    if opts.action_space not in action_spaces.ACTION_SPACES:
+        raise E2DataError(f"--action-space {opts.action_space!r}: expected one of {', '.join(action_spaces.ACTION_SPACES)}")
     idx = list(range(len(store))) if episodes is None else list(episodes)
     if not idx:
         raise E2DataError(f"--store {store.path}: no episodes selected")
