@@ -5,10 +5,13 @@ and the whole pose/gripper arrays read for every sample, targets computed at loa
 All produce the same samples (same episodes, steps, cameras; the same resize to the model input), measured
 in the same run, rounds interleaved, with 0, 1 and 2 DataLoader workers, at the stored size and at a smaller
 model input. "bare decode" is only ``cv2.imdecode`` of the sample's frames, already in memory (the bound);
-"e2data" is the loader as ``e2data train`` uses it, "full-size decode" the same with
+"e2data" is the loader as ``e2data train`` uses it (``make_loader``), "full-size decode" the same with
 ``reduced_decode=False``. Because the wall clock on a shared machine mostly measures the other processes,
-the last line of each size gives CPU time per sample in one process (``time.process_time``), the ratio the
-issue's goal is stated in.
+each size also prints what does not depend on the load: for the steady state the main process's CPU per
+batch and the workers' CPU per sample, the shared-memory segments and bytes per batch, and CPU time per
+sample in one process (``time.process_time``), the ratio the issue's goal is stated in. A closing summary
+has one line per size with what the goals are stated in: 2 workers / 1 in the steady state (e2data and the
+bare decode), CPU per sample against the bound, main-process CPU per batch.
 
     .venv/bin/python benchmarks/bench_loader.py                      # generates a small Meta-world store
     .venv/bin/python benchmarks/bench_loader.py --store store.zarr --image-sizes stored,96,64 --samples 2000
@@ -53,10 +56,37 @@ counted per worker; the same 224 px store, 600 samples, batch 32, load average 1
 * The main process unpickles each batch: e2data's has 15 tensors (each through its own shared-memory
   segment and file descriptor) against the bare decode's one; 0.11-0.18 s of main-process CPU per 600
   samples against 0.07 s, taken from the same 2 cores.
-So ``rate`` now reports the first pass (start-up included, as before) and a second pass through the same
+So ``rate`` reports the first pass (start-up included, as before) and a second pass through the same
 persistent workers (the steady state of a training run: ``make_loader`` keeps its workers), and the ratio
-is printed for both. On a store much larger than the episode cache (128 episodes per worker) the episode
-load would be paid per sample, not per worker: batching samples by episode would be the next step there.
+is printed for both.
+
+The steady state, profiled per process (``/proc/PID/stat`` of each worker around the second pass, the main
+process's ``process_time`` and the time it blocks in ``next``, the 224 px store, 640 samples, batch 32, load
+average 0.8-4.9; the same quantities the benchmark now prints):
+* The workers are the bottleneck and never wait on the main process: it blocks 50-165 ms per batch waiting
+  for them and spends 2-6 ms of CPU per batch. But that CPU comes from the same 2 cores: with torch's
+  ``default_collate`` e2data's main process spent 5.1-6.2 ms per batch against the bare decode's 1.7-1.9 ms,
+  and its workers 2.1-2.4 ms per sample against 1.5 ms. The difference is the 15 tensors: torch sends each
+  through its own shared-memory segment, whose file descriptor the main process fetches over a new
+  authenticated connection to the worker (``multiprocessing.resource_sharer``, an HMAC handshake per
+  tensor), ~0.25 ms of main-process CPU per tensor and as much in the worker. With 2 workers on 2 cores the
+  main process's extra ~4 ms per batch (~0.12 ms per sample) is taken from the workers: ~9 % of the
+  throughput, what separated e2data's 1.67x from the bare decode's 1.82x.
+* Now ``make_loader`` collates with ``learning/collate.py``: the same keys, dtypes, shapes and values, all
+  15 tensors views of one buffer, one shared-memory segment per batch. Main-process CPU per batch 2.6-2.8 ms
+  at 224 px and 1.2-1.4 ms at 64 px (the bare decode's one 9.6 MB tensor: 1.7-2.1 ms; what remains grows with
+  the bytes: e2data's 224 px batch is 12.9 MB, the images plus their 3.2 MB pixel mask), workers 1.95-2.14 ms
+  per sample at 224 px and 1.14-1.31 ms at 64 px (bare 1.42-1.52 ms), at load average 4.2-4.9.
+* What collating costs in a worker is mostly writing 12.9 MB per 224 px batch into fresh shared pages
+  (0.36-0.38 ms per sample; ``default_collate`` into shared memory 0.40-0.44 ms), 0.06-0.07 ms at 64 px.
+* Two measurement artefacts, fixed here: a pass of 600 samples is 19 batches, 10 for one worker and 9 for
+  the other, which caps 2 workers at 1.9x before anything else (the default is now 1280 samples: 40
+  batches, 20 per worker); and "CPU per sample in one process" timed a new dataset's first pass, which
+  includes loading each of the 4 episodes (~70 ms over 300 samples, ~0.2 ms per sample at 224 px: the
+  0.67x at 224 px), while the bare decode has nothing to load. Both are printed now: episodes cached (the
+  steady state, the goal's measure) and the first pass.
+On a store much larger than the episode cache (128 episodes per worker) the episode load would be paid per
+sample, not per worker: batching samples by episode would be the next step there.
 """
 
 from __future__ import annotations
@@ -80,6 +110,7 @@ from e2data import action_spaces, geometry  # noqa: E402
 from e2data import images as imgs  # noqa: E402
 from e2data.learning.dataset import DataConfig, StoreDataset  # noqa: E402
 from e2data.learning.observation import build_observation  # noqa: E402
+from e2data.learning.sampling import make_loader  # noqa: E402
 from e2data.store.reader import open_store  # noqa: E402
 
 
@@ -163,42 +194,62 @@ class BareDecode(Dataset):
         return {"images": np.stack([imgs.decode(b) for b in self.blobs[i]])}
 
 
-class Indexed(Dataset):
-    """StoreDataset evaluated at fixed global indices (camera order fixed: same frames as the others)."""
-
-    def __init__(self, ds, indices):
-        self.ds, self.indices = ds, indices
-
-    def __len__(self):
-        return len(self.indices)
-
-    def __getitem__(self, i):
-        return self.ds[self.indices[i]]
+def _process_cpu(pid: int) -> float:
+    """CPU seconds (user + system) of process ``pid`` so far (Linux /proc; NaN elsewhere)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return float("nan")
 
 
-def rate(dataset, workers: int, batch: int) -> tuple[float, float]:
-    """Samples/s through a DataLoader (wall clock): the first pass over the samples, worker start-up included
-    (fork, opening the store, each worker loading the episodes it meets), and a second pass through the same
-    persistent workers: the steady state of a training run (``make_loader`` keeps its workers)."""
-    kw = dict(persistent_workers=True, prefetch_factor=4) if workers else {}
-    dl = DataLoader(dataset, batch_size=batch, shuffle=False, num_workers=workers, **kw)
-    rates = []
-    for _ in range(2):
-        t0 = time.perf_counter()
-        n = 0
-        for b in dl:
-            n += len(b["images"])
-        rates.append(n / (time.perf_counter() - t0))
-    del dl  # its workers exit
-    return rates[0], rates[1]
+def rate(loader, workers: int) -> dict:
+    """Two passes of ``loader`` (persistent workers): the first with worker start-up (fork, opening the store,
+    each worker loading the episodes it meets), the second the steady state of a training run (``make_loader``
+    keeps its workers). Returns samples/s of both (wall clock) and, for the second: the main process's CPU
+    per batch (``time.process_time``: receiving and unpacking batches), the workers' CPU per sample
+    (``/proc/PID/stat``), the storages (shared-memory segments) per batch and the bytes per sample."""
+    out = {}
+    for name in ("first", "steady"):
+        it = iter(loader)
+        pids = [w.pid for w in getattr(it, "_workers", [])] if workers else []
+        cpu0 = [_process_cpu(p) for p in pids]
+        t0, m0 = time.perf_counter(), time.process_time()
+        n = batches = 0
+        for b in it:
+            n, batches = n + len(b["images"]), batches + 1
+        out[name] = n / (time.perf_counter() - t0)
+        tensors = [v for v in b.values() if isinstance(v, torch.Tensor)]
+        out.update(main_cpu=(time.process_time() - m0) / batches,
+                   worker_cpu=sum(_process_cpu(p) - c for p, c in zip(pids, cpu0)) / n if pids else float("nan"),
+                   storages=len({v.untyped_storage().data_ptr() for v in tensors}),
+                   bytes=sum(v.untyped_storage().nbytes() for v in {v.untyped_storage().data_ptr(): v for v in tensors}.values()) / len(b["images"]))
+        del it
+    del loader  # its workers exit
+    return out
 
 
-def cpu_per_sample(dataset, n: int) -> float:
+def cpu_per_sample(dataset, indices) -> tuple[float, float]:
     """CPU seconds per sample in this process (``time.process_time``: what other processes on a shared
-    machine take does not count, unlike the wall clock)."""
-    t0 = time.process_time()
-    for i in range(n):
-        dataset[i]
+    machine take does not count, unlike the wall clock): a first pass over ``indices`` (a fresh dataset
+    loads each episode it meets) and a second (episodes cached: the steady state)."""
+    out = []
+    for _ in range(2):
+        t0 = time.process_time()
+        for i in indices:
+            dataset[i]
+        out.append((time.process_time() - t0) / len(indices))
+    return out[0], out[1]
+
+
+def cpu_per_sample_batched(loader) -> float:
+    """CPU seconds per sample of a 0-worker DataLoader in this process, second pass (episodes cached): the
+    batch path (``__getitems__``, collate) as training runs it, without the transfer between processes."""
+    for _ in range(2):
+        t0, n = time.process_time(), 0
+        for b in loader:
+            n += len(b["images"])
     return (time.process_time() - t0) / n
 
 
@@ -210,7 +261,8 @@ def main() -> None:
     ap.add_argument("--cameras", default="", help="comma-separated cameras [default: the first two of the store]")
     ap.add_argument("--image-sizes", default="stored,64", help="model input sizes; 'stored' = the store's size")
     ap.add_argument("--horizon", type=int, default=16)
-    ap.add_argument("--samples", type=int, default=600)
+    ap.add_argument("--samples", type=int, default=1280,
+                    help="samples per pass (default 1280: 40 batches of 32, 20 per worker with 2 workers)")
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--workers", default="0,1,2")
     ap.add_argument("--rounds", type=int, default=3, help="repeat (interleaved) and keep the best of each")
@@ -232,6 +284,7 @@ def main() -> None:
           f"{args.horizon}, batch {args.batch_size}; samples/s, best of {args.rounds} interleaved rounds")
     print(f"{'input':>6} {'workers':>7} {'bare decode':>11} {'e2data':>8} {'full-size decode':>16} {'h5/episode':>10} "
           f"{'e2data/bare':>11} {'full/bare':>9} {'e2data/h5':>9}")
+    summary = []
     for size in sizes:
         def config(reduced: bool) -> DataConfig:
             return DataConfig(stores=[store], cameras=cameras, max_cameras=len(cameras), image_size=size,
@@ -245,22 +298,41 @@ def main() -> None:
         if files:  # the same samples: check one
             a, b = full_ds[idx[0]], H5Baseline(files, samples, cameras, size, args.horizon, len(cameras))[0]
             assert np.array_equal(a["images"], b["images"]) and np.allclose(a["target"], b["target"], atol=1e-5)
-        makers = {"bare": lambda: BareDecode(blobs), "ours": lambda: Indexed(StoreDataset(config(True), "all"), idx),
-                  "full": lambda: Indexed(StoreDataset(config(False), "all"), idx)}
+        def torch_loader(dataset, wk: int) -> DataLoader:
+            kw = dict(persistent_workers=True, prefetch_factor=4) if wk else {}
+            return DataLoader(dataset, batch_size=args.batch_size, shuffle=False, num_workers=wk, **kw)
+
+        n_cpu = min(300, args.samples)
+        # kind -> (dataset, the indices of the run's samples in it, a loader over those samples with N workers)
+        makers = {"bare": (lambda: BareDecode(blobs), range(len(idx)), lambda wk: torch_loader(BareDecode(blobs), wk)),
+                  "ours": (lambda: StoreDataset(config(True), "all"), idx,
+                           lambda wk: make_loader(StoreDataset(config(True), "all"), args.batch_size, workers=wk, indices=idx)),
+                  "full": (lambda: StoreDataset(config(False), "all"), idx,
+                           lambda wk: make_loader(StoreDataset(config(False), "all"), args.batch_size, workers=wk, indices=idx))}
         if files:
-            makers["h5"] = lambda: H5Baseline(files, samples, cameras, size, args.horizon, len(cameras))
+            def h5_dataset():
+                return H5Baseline(files, samples, cameras, size, args.horizon, len(cameras))
+            makers["h5"] = (h5_dataset, range(len(idx)), lambda wk: torch_loader(h5_dataset(), wk))
         best = {(k, wk): 0.0 for k in makers for wk in workers}
-        steady = dict(best)
-        cpu = {k: 1e9 for k in makers}
+        steady, main_cpu, worker_cpu = dict(best), {key: 1e9 for key in best}, {key: float("inf") for key in best}
+        transfer = {}
+        cpu, cpu_cold = {k: 1e9 for k in makers}, {k: 1e9 for k in makers}
+        cpu_batched = {"bare": 1e9, "ours": 1e9}
         for _ in range(args.rounds):
             for wk in workers:
-                for k, make in makers.items():
-                    first, second = rate(make(), wk, args.batch_size)
-                    best[(k, wk)], steady[(k, wk)] = max(best[(k, wk)], first), max(steady[(k, wk)], second)
-            for k, make in makers.items():
-                d = make()
-                d[0]
-                cpu[k] = min(cpu[k], cpu_per_sample(d, min(300, args.samples)))
+                for k, (_, _, loader) in makers.items():
+                    r = rate(loader(wk), wk)
+                    key = (k, wk)
+                    best[key], steady[key] = max(best[key], r["first"]), max(steady[key], r["steady"])
+                    main_cpu[key], worker_cpu[key] = min(main_cpu[key], r["main_cpu"]), min(worker_cpu[key], r["worker_cpu"])
+                    transfer[k] = (r["storages"], r["bytes"])
+            for k, (dataset, indices, _) in makers.items():
+                cold, warm = cpu_per_sample(dataset(), indices[:n_cpu])
+                cpu[k], cpu_cold[k] = min(cpu[k], warm), min(cpu_cold[k], cold)
+            cpu_batched["ours"] = min(cpu_batched["ours"], cpu_per_sample_batched(
+                make_loader(StoreDataset(config(True), "all"), args.batch_size, indices=idx[:n_cpu])))
+            cpu_batched["bare"] = min(cpu_batched["bare"], cpu_per_sample_batched(torch_loader(BareDecode(blobs[:n_cpu]), 0)))
+        load = os.getloadavg()[0]
         for wk in workers:
             b = {k: best[(k, wk)] for k in makers}
             h5 = b.get("h5", float("nan"))
@@ -269,16 +341,32 @@ def main() -> None:
         for wk in workers:
             b = {k: steady[(k, wk)] for k in makers}
             print(f"{size:>6} {wk:>7} steady state (second pass, same workers): bare decode {b['bare']:.1f}, "
-                  f"e2data {b['ours']:.1f}, full-size decode {b['full']:.1f} ({b['ours'] / b['bare']:.2f}x bare)")
+                  f"e2data {b['ours']:.1f}, full-size decode {b['full']:.1f} ({b['ours'] / b['bare']:.2f}x bare); "
+                  f"main-process CPU per batch: bare {main_cpu[('bare', wk)] * 1e3:.2f} ms, e2data "
+                  f"{main_cpu[('ours', wk)] * 1e3:.2f} ms" + (
+                      f"; worker CPU per sample: bare {worker_cpu[('bare', wk)] * 1e3:.2f} ms, e2data "
+                      f"{worker_cpu[('ours', wk)] * 1e3:.2f} ms" if wk else ""))
+        print(f"{size:>6} per batch: e2data {transfer['ours'][0]} shared segment(s), {transfer['ours'][1] / 1e3:.0f} kB per "
+              f"sample; bare decode {transfer['bare'][0]}, {transfer['bare'][1] / 1e3:.0f} kB")
         if 1 in workers and 2 in workers:
-            print(f"{size:>6} 2 workers / 1 worker, first pass (start-up included): e2data "
-                  f"{best[('ours', 2)] / best[('ours', 1)]:.2f}x, bare decode {best[('bare', 2)] / best[('bare', 1)]:.2f}x; "
-                  f"steady state: e2data {steady[('ours', 2)] / steady[('ours', 1)]:.2f}x, bare decode "
-                  f"{steady[('bare', 2)] / steady[('bare', 1)]:.2f}x (load average {os.getloadavg()[0]:.1f})")
-        print(f"{size:>6} CPU per sample in one process: bare decode {cpu['bare'] * 1e3:.2f} ms, e2data "
+            ratio = {k: (best[(k, 2)] / best[(k, 1)], steady[(k, 2)] / steady[(k, 1)]) for k in ("ours", "bare")}
+            print(f"{size:>6} 2 workers / 1 worker, first pass (start-up included): e2data {ratio['ours'][0]:.2f}x, bare "
+                  f"decode {ratio['bare'][0]:.2f}x; steady state: e2data {ratio['ours'][1]:.2f}x, bare decode "
+                  f"{ratio['bare'][1]:.2f}x (load average {load:.1f})")
+            summary.append(f"{size:>4} px: 2 workers / 1, steady state: e2data {ratio['ours'][1]:.2f}x (goal 1.8x), "
+                           f"bare decode {ratio['bare'][1]:.2f}x; CPU per sample {cpu['bare'] / cpu['ours']:.2f}x the "
+                           f"bound, episodes cached (goal 0.7x; {cpu_cold['bare'] / cpu_cold['ours']:.2f}x on a new "
+                           f"dataset's first pass); main-process CPU per batch with 2 workers {main_cpu[('ours', 2)] * 1e3:.2f} "
+                           f"ms (bare {main_cpu[('bare', 2)] * 1e3:.2f} ms)")
+        print(f"{size:>6} CPU per sample in one process, episodes cached: bare decode {cpu['bare'] * 1e3:.2f} ms, e2data "
               f"{cpu['ours'] * 1e3:.2f} ms ({cpu['bare'] / cpu['ours']:.2f}x the bound), full-size decode "
-              f"{cpu['full'] * 1e3:.2f} ms ({cpu['bare'] / cpu['full']:.2f}x)")
-
+              f"{cpu['full'] * 1e3:.2f} ms ({cpu['bare'] / cpu['full']:.2f}x); first pass of a new dataset (its "
+              f"episode loads included): e2data {cpu_cold['ours'] * 1e3:.2f} ms ({cpu_cold['bare'] / cpu_cold['ours']:.2f}x); "
+              f"as batches (0 workers, collate included): bare {cpu_batched['bare'] * 1e3:.2f} ms, e2data "
+              f"{cpu_batched['ours'] * 1e3:.2f} ms ({cpu_batched['bare'] / cpu_batched['ours']:.2f}x)")
+    if summary:
+        print(f"summary (load average {os.getloadavg()[0]:.1f}; on a shared machine read the CPU ratios, not the wall):")
+        print("\n".join(summary))
 
 if __name__ == "__main__":
     main()

@@ -2,8 +2,9 @@
 
 ``MixtureSampler`` chooses the store with the mixture weights and the step uniformly within it; the
 sample seed drives camera shuffling (the reference camera is random per sample) and prompt choice in
-``StoreDataset.__getitem__``. ``make_loader`` batches with torch's ``default_collate`` (arrays -> stacked
-tensors, strings -> lists).
+``StoreDataset.__getitem__``. ``make_loader`` batches with ``collate.collate``: ``default_collate``'s
+result (arrays -> stacked tensors, strings -> lists) with all of a batch's tensors in one buffer, so that a
+worker sends one shared-memory segment per batch.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from typing import Iterator, Sequence
 import numpy as np
 
 from ..errors import E2DataError
+from .collate import collate
 from .dataset import StoreDataset
 
 
@@ -63,13 +65,16 @@ class MixtureSampler:
 
 
 def make_loader(dataset: StoreDataset, batch_size: int, workers: int = 0, seed: int = 0, start: int = 0,
-                num_samples: int | None = None, shuffle: bool = True):
+                num_samples: int | None = None, shuffle: bool = True, indices: Sequence[int] | None = None):
     """A DataLoader over ``dataset``: mixture sampling with camera shuffling (``shuffle``) or the
-    deterministic evaluation order (0, 1, 2, ... of ``num_samples``)."""
+    deterministic evaluation samples: ``indices`` in that order, else 0, 1, 2, ... of ``num_samples``.
+    Workers persist across passes (each opens the stores and fills its episode cache once)."""
     import torch
     from torch.utils.data import DataLoader
 
-    if shuffle:
+    if indices is not None:
+        sampler = [int(i) for i in indices]
+    elif shuffle:
         sampler = MixtureSampler(dataset, seed=seed, start=start, num_samples=num_samples)
     else:
         n = len(dataset) if num_samples is None else min(num_samples, len(dataset))
@@ -77,5 +82,5 @@ def make_loader(dataset: StoreDataset, batch_size: int, workers: int = 0, seed: 
     kw = {}
     if workers > 0:
         kw = dict(persistent_workers=True, prefetch_factor=4)
-    return DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=workers,
+    return DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=workers, collate_fn=collate,
                       pin_memory=torch.cuda.is_available(), **kw)
