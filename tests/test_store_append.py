@@ -53,7 +53,7 @@ def test_appended_chunks_are_the_bytes_zarr_writes(tmp_path, kind, name):
     appender, at = ChunkAppender(a_ours), 0
     for rows in pieces:
         _write_all([(appender, at, rows)])
-        a_theirs.resize((max(appender.array.shape[0], at + len(rows)),) + a_theirs.shape[1:])
+        a_theirs.resize((max(appender.capacity, at + len(rows)),) + a_theirs.shape[1:])
         a_theirs[at:at + len(rows)] = rows
         at += len(rows)
     assert a_theirs.shape == zarr.open_array(str(tmp_path / "ours" / name), mode="r").shape
@@ -84,7 +84,7 @@ def test_frames_appended_as_buffers_are_the_bytes_zarr_writes(tmp_path, request,
         before = {} if remote else {p: (p.stat().st_ino, p.read_bytes()) for p in (tmp_path / "ours" / "frames" / "c").glob("*")}
         _write_all([(appender, at, frames)])
         joined = np.frombuffer(b"".join(frames), dtype=np.uint8)
-        a_theirs.resize((max(appender.array.shape[0], at + len(joined)),))
+        a_theirs.resize((max(appender.capacity, at + len(joined)),))
         a_theirs[at:at + len(joined)] = joined
         for path, (inode, data) in before.items():
             committed = min(C, at - int(path.name) * C)  # bytes of this chunk before the append

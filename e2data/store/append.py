@@ -11,27 +11,29 @@ The chunks are the ones zarr writes, byte for byte (``tests/test_store_append.py
 regular chunk grid at full chunk shape (the rows past the end hold the fill value), the ``bytes`` codec
 (little endian, C order), then ``zstd`` (numcodecs' Zstd with the array's level and checksum flag) and
 ``crc32c`` (google-crc32c, 4 bytes little endian) where the schema declares them. So zarr, the reader and
-``validate`` read them as any other chunk. A chunk is written whole and replaced atomically (temporary
-file + rename locally, one PUT on object stores), so committed rows never change under a reader; a camera's
-frame bytes (no codec, no checksum) are written in place on a local store instead, past the committed bytes
+``validate`` read them as any other chunk. A chunk that holds rows appended before is written whole and
+replaced atomically (temporary file + rename locally, one PUT on object stores), so committed rows never
+change under a reader; a chunk past every row appended before (a *fresh* chunk: no reader ever reads it
+before the commit that refers to its rows) is written at its key directly, without the temporary file and
+the rename (half of a chunk file's CPU on ext4; ManiSkill's depth is one fresh chunk per frame). A camera's
+frame bytes (no codec, no checksum) are written in place on a local store, past the committed bytes
 (:class:`ByteAppender`).
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
 import os
 import struct
 import uuid
 from dataclasses import dataclass
-from pathlib import Path
 
 import google_crc32c
 import numpy as np
 import zarr
 from numcodecs.zstd import Zstd
 from zarr.codecs import BytesCodec, Crc32cCodec, ZstdCodec
-from zarr.core.array import AsyncArray
 from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync
 from zarr.storage import LocalStore, StorePath
@@ -39,10 +41,13 @@ from zarr.storage import LocalStore, StorePath
 
 @dataclass
 class Put:
-    """A whole chunk (or document) that replaces the stored one atomically."""
+    """A whole chunk (or document) that replaces the stored one atomically: ``where`` is a local file's path
+    (a str) or a key of an object store. A ``fresh`` chunk holds no row appended before (nothing reads it
+    yet): a local one is written at its path directly."""
 
-    where: StorePath
+    where: StorePath | str
     data: bytes | memoryview
+    fresh: bool = False
 
 
 @dataclass
@@ -50,7 +55,7 @@ class Patch:
     """Bytes written in place into a local chunk file of an uncompressed array, all of them past its committed
     bytes, which stay as they are; a new file is extended to the chunk's ``size`` (zeros: the fill value)."""
 
-    path: Path
+    path: str
     offset: int
     buffers: list[memoryview]
     size: int
@@ -64,12 +69,13 @@ class Staged:
     writes: list[Put | Patch]
     stop: int
     tail: tuple[int, np.ndarray | None]  # (index, content) of the last chunk written (ChunkAppender)
-    array: zarr.Array  # the array's handle once the writes are stored (grown when they include its metadata)
+    capacity: int  # the array's rows once the writes are stored (more when they include its grown metadata)
 
 
 class ChunkAppender:
     """Rows appended to ``array`` at its end: the array must be chunked along its first dim only and
-    written by nobody else. ``end`` is the row the next append starts at (0 for a new array)."""
+    written by nobody else. ``end`` is the row the next append starts at (0 for a new array), ``capacity``
+    the rows its stored metadata declares."""
 
     def __init__(self, array: zarr.Array):
         md = array.metadata
@@ -80,6 +86,8 @@ class ChunkAppender:
         self.dtype = np.dtype(array.dtype).newbyteorder("<")
         self.fill = np.full(self.chunk_shape, array.fill_value, dtype=self.dtype)
         self.end = 0
+        self.capacity = int(array.shape[0])
+        self.growth = Growth(array)
         self._tail: tuple[int, np.ndarray | None] = (-1, None)  # (index, content) of the last chunk written
         self._steps = []
         for codec in md.codecs:
@@ -92,7 +100,12 @@ class ChunkAppender:
                 self._steps.append(_with_crc32c)
             else:
                 raise ValueError(f"array {array.path}: codec {type(codec).__name__} is not supported")
-        self._where = lambda i: array.store_path / md.encode_chunk_key((i,) + (0,) * (len(self.chunk_shape) - 1))
+        zeros = (0,) * (len(self.chunk_shape) - 1)
+        if isinstance(array.store, LocalStore):  # chunk files by path (str: pathlib costs more than the write)
+            base = os.path.join(str(array.store.root), array.path)
+            self._where = lambda i: os.path.join(base, md.encode_chunk_key((i,) + zeros))
+        else:
+            self._where = lambda i: array.store_path / md.encode_chunk_key((i,) + zeros)
 
     def encode(self, chunk: np.ndarray) -> bytes | memoryview:
         """One full-shape chunk as zarr stores it (a view of ``chunk`` itself when the array has no codec
@@ -110,7 +123,7 @@ class ChunkAppender:
         if at != self.end:
             raise ValueError(f"array {self.array.path}: append at row {at}, its end is {self.end}")
         stop, C = at + len(data), self.rows
-        array, chunks = grown(self.array, stop)
+        capacity, chunks = self.growth.writes(self.capacity, stop)
         tail = self._tail
         for i in range(at // C, (stop - 1) // C + 1):
             lo, hi = max(at, i * C), min(stop, (i + 1) * C)
@@ -119,13 +132,13 @@ class ChunkAppender:
             else:
                 chunk = tail[1] if tail[0] == i else self.fill.copy()  # the committed rows, then fill
                 chunk[lo - i * C:hi - i * C] = data[lo - at:hi - at]
-            chunks.append(Put(self._where(i), self.encode(chunk)))
+            chunks.append(Put(self._where(i), self.encode(chunk), fresh=i * C >= at))
             tail = (i, chunk)
-        return Staged(self, chunks, stop, tail, array)
+        return Staged(self, chunks, stop, tail, capacity)
 
     def advance(self, staged: Staged) -> None:
         """The staged chunks are stored: the next append starts after them."""
-        self.end, self._tail, self.array = staged.stop, staged.tail, staged.array
+        self.end, self._tail, self.capacity = staged.stop, staged.tail, staged.capacity
 
 
 class ByteAppender:
@@ -142,9 +155,12 @@ class ByteAppender:
         if array.ndim != 1 or np.dtype(array.dtype) != np.uint8 or array.metadata.codecs[1:]:
             raise ValueError(f"array {array.path}: not a 1-D uint8 array without codecs")
         self.array, self.rows, self.end = array, int(array.chunks[0]), 0
+        self.capacity = int(array.shape[0])
         self.local = isinstance(array.store, LocalStore)
         self.chunks = None if self.local else ChunkAppender(array)
-        self._where = lambda i: Path(array.store.root) / array.path / array.metadata.encode_chunk_key((i,))
+        self.growth = Growth(array)
+        base = os.path.join(str(array.store.root), array.path) if self.local else ""
+        self._where = lambda i: os.path.join(base, array.metadata.encode_chunk_key((i,)))
 
     def stage(self, at: int, data: list | np.ndarray) -> Staged:
         """The writes that put ``data`` (buffers, concatenated) at byte ``at``, the end of what was appended."""
@@ -157,7 +173,7 @@ class ByteAppender:
             raise ValueError(f"array {self.array.path}: append at byte {at}, its end is {self.end}")
         buffers = [data] if isinstance(data, np.ndarray) else data
         sizes = [len(b) if isinstance(b, bytes) else memoryview(b).nbytes for b in buffers]
-        array, writes = grown(self.array, at + sum(sizes))  # then the patches
+        capacity, writes = self.growth.writes(self.capacity, at + sum(sizes))  # then the patches
         pos, C, room = at, self.rows, 0  # room: bytes left in the chunk of the last patch
         for buffer, n in zip(buffers, sizes):
             if n <= room:  # most frames: whole, into the chunk the last one went to
@@ -173,23 +189,35 @@ class ByteAppender:
                 k = min(len(view), room)
                 writes[-1].buffers.append(view[:k])
                 view, pos, room = view[k:], pos + k, room - k
-        return Staged(self, writes, pos, (-1, None), array)
+        return Staged(self, writes, pos, (-1, None), capacity)
 
     def advance(self, staged: Staged) -> None:
         if self.chunks is not None:
             self.chunks.advance(staged)
-        self.end, self.array = staged.stop, staged.array
+        self.end, self.capacity = staged.stop, staged.capacity
 
 
-def grown(array: zarr.Array, stop: int) -> tuple[zarr.Array, list[Put]]:
-    """``array`` with room for ``stop`` rows, and the write of its new metadata (none when it has room). It
-    grows geometrically: one metadata write per doubling, not per episode; rows past the committed end are
-    invisible, so the spare capacity is harmless. The document is the one zarr's ``resize`` writes."""
-    if array.shape[0] >= stop:
-        return array, []
-    md = array.metadata.update_shape((max(stop, 2 * array.shape[0], array.chunks[0]),) + array.shape[1:])
-    doc = md.to_buffer_dict(default_buffer_prototype())["zarr.json"].to_bytes()
-    return zarr.Array(AsyncArray(metadata=md, store_path=array.store_path)), [Put(array.store_path / "zarr.json", doc)]
+class Growth:
+    """The metadata writes that give an array room for more rows. It grows geometrically: one metadata write
+    per doubling, not per episode; rows past the committed end are invisible, so the spare capacity is
+    harmless. The document is the one zarr's ``resize`` writes (zarr's own dict and JSON call, with the new
+    shape), made without building new zarr metadata objects."""
+
+    def __init__(self, array: zarr.Array):
+        self.doc = array.metadata.to_dict()
+        self.chunk = int(array.chunks[0])
+        self.indent = zarr.config.get("json_indent")
+        store = array.store
+        self.where = os.path.join(str(store.root), array.path, "zarr.json") if isinstance(store, LocalStore) else array.store_path / "zarr.json"
+
+    def writes(self, capacity: int, stop: int) -> tuple[int, list[Put]]:
+        """(the capacity for ``stop`` rows, the write of the metadata that declares it: none when ``capacity``
+        is enough)."""
+        if capacity >= stop:
+            return capacity, []
+        capacity = max(stop, 2 * capacity, self.chunk)
+        doc = {**self.doc, "shape": [capacity] + list(self.doc["shape"][1:])}
+        return capacity, [Put(self.where, json.dumps(doc, allow_nan=True, indent=self.indent).encode())]
 
 
 def store_writes(writes: list[Put | Patch]) -> None:
@@ -203,8 +231,8 @@ def store_writes(writes: list[Put | Patch]) -> None:
     for write in writes:
         if isinstance(write, Patch):
             _patch(write)
-        elif isinstance(write.where.store, LocalStore):
-            _replace(Path(write.where.store.root) / write.where.path, write.data)
+        elif isinstance(write.where, str):
+            (_create if write.fresh else _replace)(write.where, write.data)
         else:
             remote.append(write)
     if remote:
@@ -218,11 +246,11 @@ def store_writes(writes: list[Put | Patch]) -> None:
         sync(put_all())
 
 
-def _open(path: Path, flags: int) -> int:
+def _open(path: str, flags: int) -> int:
     try:
         return os.open(path, flags, 0o666)
     except FileNotFoundError:  # the array's first chunk in a new folder
-        path.parent.mkdir(parents=True, exist_ok=True)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
         return os.open(path, flags, 0o666)
 
 
@@ -250,8 +278,8 @@ def _patch(patch: Patch) -> None:
         os.close(fd)
 
 
-def _replace(path: Path, data: bytes | memoryview) -> None:
-    tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex}.partial")
+def _replace(path: str, data: bytes | memoryview) -> None:
+    tmp = f"{path}.{uuid.uuid4().hex}.partial"
     try:
         fd = _open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL)
         try:
@@ -260,8 +288,20 @@ def _replace(path: Path, data: bytes | memoryview) -> None:
             os.close(fd)
         os.replace(tmp, path)
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
         raise
+
+
+def _create(path: str, data: bytes | memoryview) -> None:
+    """A fresh chunk: written at its path (over what a failed or killed append may have left there)."""
+    fd = _open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+    try:
+        _write(fd, [data], 0)
+    finally:
+        os.close(fd)
 
 
 _IOV_MAX = os.sysconf("SC_IOV_MAX") if hasattr(os, "sysconf") else 1024

@@ -15,6 +15,7 @@ import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
 import zarr
 from isal.isal_zlib import crc32
@@ -115,6 +116,7 @@ class StoreWriter:
         self.root = _io(path, "open", lambda: create_or_open(path))
         self._committed = StoreIndex.read(self.root).identities()  # identities already in the store
         self._seg: _Segment | None = None
+        self.cpu = PhaseClock()  # CPU seconds per phase of ``write`` (printed by the benchmarks)
 
     # ------------------------------------------------------------------ creation
     def _new_segment(self, ep: Episode, sig: tuple) -> _Segment:
@@ -158,16 +160,21 @@ class StoreWriter:
 
         A full disk or a store that became read-only raises one E2DataError line; the store stays valid
         (the rows written so far are past the committed end and invisible)."""
+        self.cpu.start()
         ep.normalise()
+        self.cpu.lap("normalise")
         identity = self.run.identity(ep.source, str(ep.source_id))
         if identity in self._committed:
             return None
         record = _io(self.path, f"write episode {key}", lambda: self._append(ep, key, ordinal, identity))
         self._committed.add(identity)
+        self.cpu.episodes += 1
         return record
 
     def _append(self, ep: Episode, key: str, ordinal: int, identity: str) -> dict:
+        clock = self.cpu
         seg = self._segment_for(ep)
+        clock.lap("segment")
         T, start = len(ep), seg.rows
         rows: dict[str, np.ndarray] = {}  # array path -> the episode's rows, written at `start`
         digest = 0  # the content digest (validate.content_digest): crc32 over the stored bytes
@@ -193,15 +200,19 @@ class StoreWriter:
         put("targets_mask", mask)
         g_target = gripper_for_targets(ep.gripper, ep.gripper_cmd)
         cams_rec, frame_bytes, frame_ends = {}, {}, {}
+        clock.lap("rows")
         # every camera's targets in one call (the camera-independent part computed once)
         cam_targets = compute_targets(np.stack([cam.T_base_cam for cam in ep.cameras.values()]), ep.ee_pose, g_target, self.spec)
+        clock.lap("targets")
         for cname, cam, cam_target in zip(ep.cameras, ep.cameras.values(), cam_targets):
             base = f"cameras/{cname}"
             put(f"{base}/K", cam.K, fold=True)
             put(f"{base}/pose", cam.T_base_cam, fold=True)
             put(f"{base}/targets", cam_target)
             if cam.depth is not None:
+                clock.lap("rows")
                 put(f"{base}/depth", _depth_mm(cam.depth))
+                clock.lap("depth")
             frames = self._encoded_frames(cam)
             lengths = np.array([len(b) for b in frames], dtype=np.int64)
             crcs = np.array([crc32(b) for b in frames], dtype=np.int64)
@@ -213,9 +224,10 @@ class StoreWriter:
             frame_ends[cname] = byte0 + int(lengths.sum())
             cams_rec[cname] = {"calibrated": bool(cam.calibrated), "wrist": bool(cam.wrist),
                                "calibration": jsonable(cam.calibration)}
+        clock.lap("rows")
         writes = [(seg.appenders[path], start, data) for path, data in rows.items()]
         writes += [(seg.appenders[f"cameras/{c}/frames"], byte0, data) for c, (byte0, data) in frame_bytes.items()]
-        _write_all(writes)
+        _write_all(writes, clock)
         nbytes = sum(data.nbytes for data in rows.values()) + sum(frame_ends[c] - byte0 for c, (byte0, _) in frame_bytes.items())
         record = {"run": self.run.key, "ordinal": int(ordinal), "key": str(key), "source": ep.source,
                   "source_id": str(ep.source_id), "start": int(start), "stop": int(start + T),
@@ -226,27 +238,54 @@ class StoreWriter:
         seg.commit(record)
         seg.rows = start + T
         seg.frame_end.update(frame_ends)
+        clock.lap("commit")
         return record
 
 
 def _depth_mm(depth_m: np.ndarray) -> np.ndarray:
-    """Metres (finite: ``Episode.normalise`` checked them) -> the stored uint16 millimetres, clipped to
-    [0, 65535] (0 = invalid). In place on one float32 copy: ``np.clip`` and ``nan_to_num`` on a (T, H, W)
-    episode cost several passes each (42 % of the writer on ManiSkill's two 256x256 depth cameras)."""
-    mm = np.multiply(depth_m, 1000.0, dtype=np.float32)
-    np.maximum(mm, 0.0, out=mm)
-    np.minimum(mm, 65535.0, out=mm)
-    return mm.astype(np.uint16)
+    """Metres (finite: ``Episode.normalise`` checked them) -> the stored uint16 millimetres, rounded to the
+    nearest and saturated to [0, 65535] (0 = invalid), in one pass (OpenCV's saturating multiply). numpy's
+    multiply, clip and cast took four passes over the (T, H, W) episode: 4x the time, a third of the writer on
+    ManiSkill's two 256x256 depth cameras (benchmarks/bench_rlds.py)."""
+    flat = depth_m.reshape(-1, depth_m.shape[-1])  # 2-D: OpenCV would read a third dim as channels
+    return cv2.multiply(flat, 1000.0, dtype=cv2.CV_16U).reshape(depth_m.shape)
 
 
-def _write_all(writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]]) -> None:
+def _write_all(writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]], clock: PhaseClock | None = None) -> None:
     """Write each ``data`` at row (byte) ``at`` of its array, all arrays at once: the chunks are encoded here
     (nothing is read back) and stored together, with the metadata of the arrays that grow (``store_writes``).
     The appenders move on only once every write is stored."""
     staged = [appender.stage(at, data) for appender, at, data in writes]
+    if clock:
+        clock.lap("encode")
     store_writes([w for s in staged for w in s.writes])
+    if clock:
+        clock.lap("files")
     for s in staged:
         s.appender.advance(s)
+
+
+class PhaseClock:
+    """CPU seconds of the calling thread (the writer's only thread) spent in each phase of ``StoreWriter.write``
+    over all episodes written (``seconds``), and the count of episodes: what the benchmarks print per episode.
+    Phases: normalise (``Episode.normalise``: the episode's checks, which a converter measured alone pays too),
+    segment (a new segment's documents), rows (the arrays' rows in their dtypes, the frames' sizes, crc32s and
+    offsets, the content digest), targets, depth (metres -> uint16 mm), encode (chunks: zstd, crc32c), files
+    (chunk files, frame bytes, metadata growth), commit (the record and the segment's ``zarr.json``)."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+        self.episodes = 0
+        self._t = time.thread_time()
+
+    def start(self) -> None:
+        self._t = time.thread_time()
+
+    def lap(self, phase: str) -> None:
+        """Charge the CPU time since the last lap (or start) to ``phase``."""
+        now = time.thread_time()
+        self.seconds[phase] = self.seconds.get(phase, 0.0) + now - self._t
+        self._t = now
 
 
 def _io(path, what: str, fn):
