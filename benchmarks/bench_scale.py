@@ -7,7 +7,12 @@ for the whole of DROID on 128 cores, and what the store would hold.
    processes, one thread each, one shard per worker dealt out as whole TFRecord files), into fresh local
    stores. Two times per run: cold (cluster start, imports and TensorFlow start-up in every worker
    included: what one command costs) and warm (the workers had imported TensorFlow and the converter:
-   the part that grows with the data, and the one the projection scales).
+   the part that grows with the data, and the one the projection scales). Every timed run starts with no
+   dirty pages (``os.sync``), and each finished store is deleted before the next run (see the findings).
+   The warm run's timeline is printed per worker from the timings every task returns (``run_distributed(
+   timeline=...)``): when its task started and ended, its set-up (start to first episode, less one episode),
+   its busy fraction of the makespan and its idle time before, after and between tasks, and the CPU of the
+   client process (client, scheduler and the nannies of a ``LocalCluster`` all run in it).
 3. Per-core rate = steps / CPU-second of a single in-process conversion (process CPU time over all
    threads, so TensorFlow's parallel parsing is charged in full, as in bench_droid.py).
 4. The same conversion of 5 episodes into a moto S3 server (tests/s3_server.py) counts the object-store
@@ -21,13 +26,37 @@ The CPUs of this machine are shared with other work; the load average is printed
 speedup below the goal on a loaded machine says more about the neighbours than about the code. The CPU seconds
 per worker are printed too: on idle cores a CPU-bound run's speedup is 2 x (CPU of 1 worker) / (CPU of 2), when
 each worker uses one core (cores used = CPU / wall, meaningful on idle cores only). An idle Dask worker spends
-0.02-0.03 CPU-s per second (heartbeats, Dask's profiler); the workers' idle rate is measured for 3 s before each
+0.02-0.03 CPU-s per second (heartbeats, its event loop); the workers' idle rate is measured for 3 s before each
 run and the CPU-bound speedup is also printed without it, since on a loaded machine the long wall time makes it
 a large share of the 2-worker excess. ``--threaded-workers`` runs the workers with their libraries' default
 thread pools (as before ``e2data.parallel`` capped them), for a comparison on the same machine.
 
 Findings (profiled with per-thread CPU sampled from ``/proc/self/task``; py-spy ``--threads`` sees only the
 Python threads, py-spy ``--native`` the tensorflow frames):
+
+- Where the 2-worker run lost its idle cores (15 December 2026, 32 x 360, per-task timeline with each task
+  thread's run, run-queue wait and blocked time from ``/proc/thread-self/schedstat``, load average 2.4-4.9):
+  the client is not it: 0.05-0.07 s from the call to the first task's start (converter check, store, connect,
+  dispatch), 0.01-0.02 s after the last task, 0.17-0.36 CPU-s in the client process over the run. The tail is
+  short (the second worker ends 0.15-0.17 s after the first; both shards hold 4 equal files). What did differ
+  between the two runs was the kernel's writeback: the runs came one after the other into stores of ~850 MB
+  each, and Linux writes dirty pages back once they are 30 s old (``vm.dirty_expire_centisecs``) or above 10 %
+  of memory, so the 2-worker run, last, was the one that paid for the in-process and 1-worker stores: 601 MB
+  written back during it against 67 MB during the 1-worker run (``/proc/vmstat nr_written``), the writers'
+  blocked time in ``write`` 0.39-0.52 s per worker against 0.14 s for all of the 1-worker run, and the kernel's
+  flusher on the same 2 cores. With ``os.sync()`` before each run: 65 MB written back in either, blocked time in
+  writes 0.07-0.15 s per worker. A task thread is also "blocked" while tf.data computes the next record on its
+  private one-thread pool (``private_threadpool_size=1``: 0.9 CPU-s of 3.6 in that thread, which ends with the
+  iterator); that is a hand-off, the process still uses one core. Each shard's set-up before its first
+  episode is 0.25-0.47 CPU-s (tf.data build and trace 0.11-0.16, iterator 0.05-0.06, make_converter 0.015,
+  the new segment), paid once per worker in parallel, so it does not shrink with 2 workers: with ~0.3 s of
+  set-up and 3.4 CPU-s of work the CPU-bound ceiling is (0.3 + 3.4) / (0.3 + 1.7) = 1.85x. Dask's sampling
+  profiler cost a busy worker ~0.025 CPU-s per second (the worker's event-loop thread 0.13-0.18 CPU-s per run
+  with it, 0.08-0.15 without), and a worker with tensorflow took 1.7-2.4 s to exit (the interpreter's last
+  garbage collection), so the nanny killed it after 4 s with a warning: ``e2data.parallel`` now starts its
+  local cluster without the profiler and freezes a worker's objects out of the collector after its first shard
+  (exit 0.25 s). Dask's ~40 INFO lines per run reached the terminal because tensorflow-datasets (absl) had given
+  the root logger a handler before ``distributed`` was imported, so Dask did not install its own quiet one.
 
 - A "single-threaded" worker used ~1.6 cores: of one shard's 3.3-3.5 CPU-s (16 episodes x 360 steps), 1.3 in
   the main thread, 1.3 in tensorflow's 5 threads (tf.data's autotuned parallel map and prefetch), 0.5 in the
@@ -59,6 +88,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
@@ -94,6 +124,67 @@ def objects_per_segment(store_path: Path, rows: int, frame_bytes_per_step: dict[
             count += 1
             groups.append((f"{prefix}{name}/", sub))
     return count
+
+
+class Run(NamedTuple):
+    """One Dask run: cold and warm wall seconds, CPU seconds per worker, page faults, the workers' idle CPU per
+    second, the client process's CPU (client, scheduler and nannies), the tasks' timings (seconds from the start
+    of the warm run) and the warm run's length on the same clock."""
+
+    cold: float
+    warm: float
+    per_worker: list
+    faults: int
+    idle_rate: float
+    client_cpu: float
+    timeline: list
+    span: float
+
+
+def settle() -> None:
+    """Write back every dirty page now, so no timed run pays for an earlier one's writes (module docstring)."""
+    os.sync()
+
+
+def store_holdings(store_path: Path, steps_total: int) -> tuple[float, dict[str, float], float]:
+    """Bytes per step, frame bytes per step per camera, and objects per DROID shard's segments, of a written store."""
+    from e2data.store.reader import open_store
+
+    files = [f for f in store_path.rglob("*") if f.is_file()]
+    bytes_per_step = sum(f.stat().st_size for f in files) / steps_total
+    frame_bytes = {}
+    for ep in open_store(store_path):
+        for name, cam in ep.cameras.items():
+            frame_bytes[name] = frame_bytes.get(name, 0) + sum(cam.frame_request(t)[2] for t in range(len(cam)))
+    frame_bytes = {k: v / steps_total for k, v in frame_bytes.items()}
+    steps_per_episode = DROID_STEPS / DROID_EPISODES
+    full, rest = divmod(DROID_EPISODES / CORES, SEGMENT_EPISODES)
+    segment_objects = (full * objects_per_segment(store_path, int(SEGMENT_EPISODES * steps_per_episode), frame_bytes)
+                       + objects_per_segment(store_path, int(rest * steps_per_episode), frame_bytes))
+    return bytes_per_step, frame_bytes, segment_objects
+
+
+def print_timeline(run: Run) -> None:
+    """Each worker's part of the warm run: when its task started and ended, its set-up, busy fraction and idle time."""
+    workers = sorted({t["pid"] for t in run.timeline})
+    first_start = min(t["start"] for t in run.timeline)
+    last_end = max(t["end"] for t in run.timeline)
+    print(f"  makespan {run.span:.2f} s: client before the first task starts {first_start:.2f} s (converter check, "
+          f"store, connect, dispatch), after the last task ends {run.span - last_end:.2f} s; client process CPU "
+          f"{run.client_cpu:.2f} s (client, scheduler, nannies)")
+    for n, pid in enumerate(workers, 1):
+        tasks = [t for t in run.timeline if t["pid"] == pid]
+        busy = sum(t["end"] - t["start"] for t in tasks)
+        cpu = sum(t["cpu"] for t in tasks)
+        episodes = sum(t["episodes"] for t in tasks)
+        rest = sum(t["end"] - t["first"] for t in tasks)  # after each task's first episode
+        per_episode = rest / max(1, episodes - len(tasks))
+        setup = sum(t["first"] - t["start"] for t in tasks) - per_episode * len(tasks)
+        start, end = min(t["start"] for t in tasks), max(t["end"] for t in tasks)
+        print(f"  worker {n}: {len(tasks)} task(s), {episodes} episodes, {start:.2f} -> {end:.2f} s; busy {busy:.2f} s "
+              f"= {busy / run.span:.0%} of the makespan, idle {run.span - busy:.2f} s ({start:.2f} before, "
+              f"{run.span - end:.2f} after, {end - start - busy:.2f} between tasks); task CPU {cpu:.2f} s = "
+              f"{cpu / busy:.2f} of its wall; set-up {setup:.2f} s, then {per_episode:.3f} s per episode")
 
 
 def warm_worker(options: dict, scratch: str) -> tuple[float, int]:
@@ -153,7 +244,7 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     import droid_fixtures
 
     from e2data.converters import make_converter
-    from e2data.parallel import run_distributed
+    from e2data.parallel import local_cluster, run_distributed
     from e2data.pipeline import run_conversion
     from e2data.store.reader import open_store
 
@@ -170,33 +261,40 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
 
     # per-core rate: one in-process conversion after a warm-up episode (TF graph tracing, thread pools)
     run_conversion(make_converter("droid", **options), str(tmp / "warm.zarr"), episodes=slice(0, 1))
+    settle()
     w0, (c0, f0) = time.perf_counter(), worker_cpu()
     single = run_conversion(make_converter("droid", **options), str(tmp / "single.zarr"))
     (c1, f1), wall_single = worker_cpu(), time.perf_counter() - w0
     cpu_single, faults_single = c1 - c0, f1 - f0
     assert single.written == args.episodes, single.failed
+    held = store_holdings(tmp / "single.zarr", steps_total)
+    shutil.rmtree(tmp / "single.zarr")  # before its pages are written back (module docstring)
 
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
     runs = {}
     for workers in (1, 2):
         out = tmp / f"dask{workers}.zarr"
         t0 = time.perf_counter()
-        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-            with Client(cluster) as client:
-                client.run(warm_worker, options, str(tmp))
-                idle0, i0 = client.run(worker_cpu), time.perf_counter()
-                time.sleep(IDLE_SECONDS)  # what an idle worker spends per second (heartbeats, Dask's profiler)
-                before = client.run(worker_cpu)
-                t1 = time.perf_counter()
-                idle_rate = sum(before[w][0] - c for w, (c, _) in idle0.items()) / (t1 - i0)  # all workers
-                report = run_distributed("droid", options, str(out), scheduler=cluster.scheduler_address, shards=workers)
-                t2 = time.perf_counter()
-                after = client.run(worker_cpu)
-                per_worker = sorted(after[w][0] - c for w, (c, _) in before.items())
-                faults = sum(after[w][1] - f for w, (_, f) in before.items())
-        runs[workers] = (t2 - t0 - (t1 - i0), t2 - t1, per_worker, faults, idle_rate)
+        with local_cluster(workers) as cluster, Client(cluster) as client:
+            client.run(warm_worker, options, str(tmp))
+            settle()
+            idle0, i0 = client.run(worker_cpu), time.perf_counter()
+            time.sleep(IDLE_SECONDS)  # what an idle worker spends per second (heartbeats, Dask's own loop)
+            before = client.run(worker_cpu)
+            timeline, client_cpu0, epoch1, t1 = [], time.process_time(), time.time(), time.perf_counter()
+            idle_rate = sum(before[w][0] - c for w, (c, _) in idle0.items()) / (t1 - i0)  # all workers
+            report = run_distributed("droid", options, str(out), scheduler=cluster.scheduler_address, shards=workers,
+                                     timeline=timeline)
+            t2, epoch2, client_cpu = time.perf_counter(), time.time(), time.process_time() - client_cpu0
+            after = client.run(worker_cpu)
+            per_worker = sorted(after[w][0] - c for w, (c, _) in before.items())
+            faults = sum(after[w][1] - f for w, (_, f) in before.items())
+        runs[workers] = Run(t2 - t0 - (t1 - i0), t2 - t1, per_worker, faults, idle_rate, client_cpu,
+                            [{**t, "start": t["start"] - epoch1, "first": t["first"] - epoch1, "end": t["end"] - epoch1,
+                              "submitted": t["submitted"] - epoch1} for t in timeline], epoch2 - epoch1)
         assert report.written == args.episodes and len(open_store(out)) == args.episodes, report.failed
+        shutil.rmtree(out)
 
     # object-store requests per episode, on a real S3 API
     from s3_server import S3Server
@@ -223,17 +321,8 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
         S3Server.restore_env(old)
     load_after = os.getloadavg()
 
-    # what the store holds per step, measured on the written store
-    store = open_store(tmp / "single.zarr")
-    files = [f for f in (tmp / "single.zarr").rglob("*") if f.is_file()]
-    bytes_per_step = sum(f.stat().st_size for f in files) / steps_total
-    frame_bytes = {}
-    for ep in store:
-        for name, cam in ep.cameras.items():
-            frame_bytes[name] = frame_bytes.get(name, 0) + sum(cam.frame_request(t)[2] for t in range(len(cam)))
-    frame_bytes = {k: v / steps_total for k, v in frame_bytes.items()}
-
-    (cold1, warm1, per1, _, idle1), (cold2, warm2, per2, _, idle2) = runs[1], runs[2]
+    bytes_per_step, frame_bytes, segment_objects = held
+    (cold1, warm1, per1, _, idle1, *_), (cold2, warm2, per2, _, idle2, *_) = runs[1], runs[2]
     cpu1, cpu2 = sum(per1), sum(per2)
     # the same without the idle workers' own CPU over the wall time (it grows with the wall time, not the work)
     work1, work2 = cpu1 - idle1 * warm1, cpu2 - idle2 * warm2
@@ -242,11 +331,7 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     efficiency = min(1.0, speedup_warm / 2)
     droid_seconds = DROID_STEPS / (rate * CORES * efficiency)
     droid_linear = DROID_STEPS / (rate * CORES)
-    steps_per_episode = DROID_STEPS / DROID_EPISODES
     per_shard = DROID_EPISODES / CORES
-    full, rest = divmod(per_shard, SEGMENT_EPISODES)
-    segment_objects = (full * objects_per_segment(tmp / "single.zarr", int(SEGMENT_EPISODES * steps_per_episode), frame_bytes)
-                       + objects_per_segment(tmp / "single.zarr", int(rest * steps_per_episode), frame_bytes))
     droid_objects = CORES * segment_objects + 3
     droid_requests = DROID_EPISODES * requests + CORES * math.ceil(per_shard / SEGMENT_EPISODES) * creation
 
@@ -258,10 +343,10 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
           f"{'CPU s per worker':>17s} {'cores used':>10s} {'faults/step':>11s}")
     print(f"{'in-process (no Dask)':26s} {wall_single:11.1f} {wall_single:11.1f} {steps_total / wall_single:8.0f} "
           f"{cpu_single:6.1f} {'-':>17s} {cpu_single / wall_single:10.2f} {faults_single / steps_total:11.0f}")
-    for workers, (cold, warm, per_worker, faults, _) in runs.items():
-        print(f"{f'Dask, {workers} worker(s)':26s} {cold:11.1f} {warm:11.1f} {steps_total / warm:8.0f} "
-              f"{sum(per_worker):6.1f} {' / '.join(f'{c:.1f}' for c in per_worker):>17s} "
-              f"{sum(per_worker) / warm:10.2f} {faults / steps_total:11.0f}")
+    for workers, run in runs.items():
+        print(f"{f'Dask, {workers} worker(s)':26s} {run.cold:11.1f} {run.warm:11.1f} {steps_total / run.warm:8.0f} "
+              f"{sum(run.per_worker):6.1f} {' / '.join(f'{c:.1f}' for c in run.per_worker):>17s} "
+              f"{sum(run.per_worker) / run.warm:10.2f} {run.faults / steps_total:11.0f}")
     print("  cold: cluster start, imports and TensorFlow start-up in every worker included; warm: after each worker "
           "converted one episode (as the in-process run); cores used: CPU s / warm wall s")
     print(f"speedup with 2 workers: {speedup_warm:.2f}x warm, {speedup_cold:.2f}x cold (goal 1.8x on 2 otherwise idle "
@@ -269,8 +354,13 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
           f"each worker on one core, the CPU-bound speedup is {2 * cpu1 / cpu2:.2f}x (what is above 1x CPU: each "
           f"shard's own set-up, which a DROID shard of ~600 episodes amortises)")
     print(f"  idle, the workers spent {idle1:.3f} / {idle2:.3f} CPU s per second (1 / 2 workers: heartbeats, Dask's "
-          f"profiler); without that over the warm wall time: {work1:.1f} and {work2:.1f} CPU s, "
+          f"own loop); without that over the warm wall time: {work1:.1f} and {work2:.1f} CPU s, "
           f"{2 * work1 / work2:.2f}x CPU-bound speedup")
+    print(f"cores used over the warm wall time (meaningful on otherwise idle cores): {cpu1 / warm1:.2f} of 1 with 1 "
+          f"worker, {cpu2 / warm2:.2f} of 2 with 2 workers")
+    for workers, run in runs.items():
+        print(f"timeline of the warm run, {workers} worker(s) (seconds from its start; busy = inside a task):")
+        print_timeline(run)
     print(f"per-core rate: {rate:.0f} steps per CPU-second ({cpu_single:.1f} CPU s for {steps_total} steps, in-process)")
     print(f"S3 (moto): {requests:.0f} requests per episode of {args.steps} steps ({by_kind}), plus {creation} for "
           f"the first episode of a segment (creating its arrays)")

@@ -22,13 +22,27 @@ tensorflow's, OpenMP's and OpenCV's own variables), which also costs less CPU fo
 no hand-offs): 2.9 instead of 3.3-3.5 CPU-s (load average 7-8).
 A variable the worker's environment already sets wins, so ``E2DATA_THREADS=4 dask worker ...`` gives threads back.
 A local conversion in one process keeps its threads.
+
+A worker process that has imported tensorflow took 1.7-2.4 s to exit at a load average of 4 (after its atexit
+handlers: the interpreter's last garbage collection walking ~400,000 objects of tensorflow's modules), so Dask's
+nanny gave up after 4 s, killed it and logged a warning for each worker. After its first shard a worker collects
+once (~0.2 CPU-s) and moves what is left to the collector's permanent generation (``gc.freeze``): exit 0.25 s.
+The local cluster's workers run without Dask's sampling profiler (``distributed.worker.profile``), which cost a
+busy worker about 0.025 CPU-s per second, on the cores the conversion runs on.
+
+Every task returns its timing beside its report (``run_distributed(timeline=[])`` collects them): the worker, the
+wall-clock start, the end of its first episode and its end, its process CPU seconds and episodes; the client adds
+when it submitted. ``benchmarks/bench_scale.py`` prints each worker's busy fraction, set-up and tail from them.
 """
 
 from __future__ import annotations
 
 import ctypes
+import gc
+import logging
 import os
 import sys
+import time
 import uuid
 
 from .errors import E2DataError
@@ -65,18 +79,61 @@ def _one_core() -> None:
         sys.modules["cv2"].setNumThreads(int(os.environ["OPENCV_FOR_THREADS_NUM"]))
 
 
-def _convert_shard(source: str, options: dict, out: str, **kwargs) -> ConversionReport:
-    """One Dask task: convert a shard in this worker process."""
+_frozen = False  # this process has moved its modules' objects out of the collector's reach (module docstring)
+
+
+def _convert_shard(source: str, options: dict, out: str, **kwargs) -> tuple[ConversionReport, dict]:
+    """One Dask task: convert a shard in this worker process; returns its report and its timing (wall-clock
+    ``start``, ``first`` (its first episode done, None without one) and ``end`` in seconds since the epoch, ``cpu``
+    seconds of this process, ``episodes``, ``pid``)."""
+    global _frozen
+    start, cpu = time.time(), time.process_time()
     _tune_allocator()
     _one_core()
-    return run_shard_by_name(source, options, out, **kwargs)
+    timing = {"pid": os.getpid(), "start": start, "first": None, "episodes": 0}
+    given = kwargs.pop("progress", None)
+
+    def progress(advance, description, total=None):
+        if advance:
+            timing["episodes"] += advance
+            timing["first"] = timing["first"] or time.time()
+        if given:
+            given(advance, description, total)
+
+    report = run_shard_by_name(source, options, out, progress=progress, **kwargs)
+    timing.update(end=time.time(), cpu=time.process_time() - cpu)
+    if not _frozen:
+        gc.collect()
+        gc.freeze()
+        _frozen = True
+    return report, timing
+
+
+def local_cluster(workers: int):
+    """A quiet Dask ``LocalCluster`` of ``workers`` processes of one thread, without Dask's sampling profiler.
+
+    Dask logs its start and shutdown at INFO (~40 lines a run). It silences that with its own handler, which it
+    installs only when the root logger has none when ``distributed`` is imported; tensorflow-datasets (absl) adds
+    one, so in a process that opened a TFDS dataset first every line reached the terminal. Here Dask's loggers keep
+    their warnings only. The scheduler's HTTP server takes a free port (not 8787, with a warning when that is taken).
+    """
+    import dask
+    from dask.distributed import LocalCluster
+
+    logging.getLogger("distributed").setLevel(logging.WARNING)
+    with dask.config.set({"distributed.worker.profile.enabled": False}):  # the nannies hand it to their workers
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
 
 
 def run_distributed(source: str, options: dict, out: str, *, workers: int = 2, scheduler: str | None = None,
-                    shards: int | None = None, **kwargs) -> ConversionReport:
-    """Convert with ``shards`` tasks (default: one per worker) on a Dask cluster; returns the merged report."""
+                    shards: int | None = None, timeline: list | None = None, **kwargs) -> ConversionReport:
+    """Convert with ``shards`` tasks (default: one per worker) on a Dask cluster; returns the merged report.
+
+    ``timeline``, when given, receives each task's timing (``_convert_shard``) with ``submitted``, when the client
+    submitted it (seconds since the epoch)."""
     try:
-        from dask.distributed import Client, LocalCluster, as_completed
+        from dask.distributed import Client, as_completed
     except ImportError:
         raise E2DataError("parallel conversion needs Dask distributed: pip install 'e2data[scale]'") from None
     from .converters import make_converter
@@ -89,16 +146,20 @@ def run_distributed(source: str, options: dict, out: str, *, workers: int = 2, s
         client = Client(scheduler)
         n = shards or max(1, len(client.scheduler_info().get("workers", {})))
     else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        cluster = local_cluster(workers)
         client = Client(cluster)
         n = shards or workers
     try:
         session = uuid.uuid4().hex[:16]  # one run: the store orders all shards' episodes by their input position
+        submitted = time.time()
         futures = [client.submit(_convert_shard, source, options, out, shard=(i, n), pure=False, session=session, **kwargs)
                    for i in range(n)]
         report = ConversionReport()
         for fut in as_completed(futures):
-            report.merge(fut.result())
+            shard_report, timing = fut.result()
+            report.merge(shard_report)
+            if timeline is not None:
+                timeline.append({**timing, "submitted": submitted})
         return report
     finally:
         client.close()

@@ -185,8 +185,8 @@ class RldsDataset:
         # E2DATA_THREADS (e2data.parallel sets 1 in a Dask worker): at most that many parsing threads, and at 1 none
         # beside the caller (no parallel map, no prefetch: records are parsed when asked for); unset: autotuned.
         threads = int(os.environ.get("E2DATA_THREADS") or 0)
-        ds = ds.map(parse, num_parallel_calls=(threads if threads > 1 else None) if threads else tf.data.AUTOTUNE,
-                    deterministic=True)
+        parallel = (threads if threads > 1 else None) if threads else tf.data.AUTOTUNE
+        ds = ds.map(parse, **({"num_parallel_calls": parallel, "deterministic": True} if parallel else {}))
         options = tf.data.Options()
         options.experimental_optimization.apply_default_optimizations = False  # grappler cannot rewrite batch(n)
         if threads:
