@@ -59,6 +59,8 @@ def test_appended_chunks_are_the_bytes_zarr_writes(tmp_path, kind, name):
     assert a_theirs.shape == zarr.open_array(str(tmp_path / "ours" / name), mode="r").shape
     assert chunk_files(tmp_path / "ours", name) == chunk_files(tmp_path / "theirs", name)
     np.testing.assert_array_equal(zarr.open_array(str(tmp_path / "ours" / name), mode="r")[:at], np.concatenate(pieces))
+    if spec.separator == ".":  # depth: one chunk per frame, every chunk file directly in the array's folder
+        assert len(chunk_files(tmp_path / "ours", name)) > 2 and all("/" not in key for key in chunk_files(tmp_path / "ours", name))
 
 
 @pytest.mark.parametrize("remote", [False, True])

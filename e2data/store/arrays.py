@@ -2,7 +2,9 @@
 
 ``e2data/schemas/<version>.json`` names every array of a segment (``segment``) and of a segment's camera
 (``camera``) with its dtype, symbolic shape (``N`` rows first, then fixed or named dims such as ``H``, ``J``,
-``Hpx``, ``Wpx``), chunks, codecs and fill value. The writer, the calibration overlay, the reader and
+``Hpx``, ``Wpx``), chunks, codecs, fill value and, where it is not zarr's default '/', the separator of
+its chunk keys (depth: '.', one file per frame directly in the array's folder: a folder per chunk made
+the writer's depth files cost twice as much). The writer, the calibration overlay, the reader and
 ``validate`` all go through :class:`ArraySpec`; nothing else hard-codes a dtype or a shape.
 
 Fill values are chosen so that a chunk that is missing reads back as something no writer stores (NaN for
@@ -21,7 +23,9 @@ import zarr
 import zarr.api.asynchronous
 from zarr.codecs import Crc32cCodec, ZstdCodec
 from zarr.core.array import AsyncArray
-from zarr.core.group import AsyncGroup
+from zarr.core.buffer import default_buffer_prototype
+from zarr.core.group import AsyncGroup, GroupMetadata
+from zarr.core.metadata.v3 import ArrayV3Metadata
 from zarr.core.sync import sync
 from zarr.storage import MemoryStore
 
@@ -48,6 +52,7 @@ class ArraySpec:
     codecs: tuple[str, ...]
     optional: bool
     fill_value: float | int
+    separator: str = "/"  # of the chunk keys ('.': every chunk file in the array's folder, no folder per chunk)
 
     def _dims(self, spec: tuple, dims: dict[str, int]) -> tuple[int, ...]:
         try:
@@ -67,8 +72,9 @@ class ArraySpec:
         if tuple(shape[1:]) != tail:
             raise ValueError(f"{self.kind} array {self.name!r}: shape {shape}, the schema says (N,) + {tail}")
         codecs = {"zstd": ZstdCodec(level=ZSTD_LEVEL.get(self.name, 1)), "crc32c": Crc32cCodec()}
+        keys = {} if self.separator == "/" else {"chunk_key_encoding": {"name": "default", "separator": self.separator}}
         return {"shape": shape, "chunks": self.chunk_shape(**dims), "dtype": self.dtype,
-                "compressors": [codecs[c] for c in self.codecs] or None, "fill_value": self.fill_value}
+                "compressors": [codecs[c] for c in self.codecs] or None, "fill_value": self.fill_value, **keys}
 
     def create(self, group: zarr.Group, data: np.ndarray | None = None, path: str | None = None, **dims: int) -> zarr.Array:
         """Create the array in ``group`` (named ``path`` or its schema name), empty or holding ``data``."""
@@ -108,27 +114,48 @@ def create_group(parent: zarr.Group, name: str, attributes: dict,
     (spec, dims); intermediate groups are made), each one chunk long and holding nothing (the room the
     writer's first episodes fill without growing the array: rows past the committed end are invisible; one
     metadata write per array spared, a fifth of writing a segment's first episode), with two batches of writes
-    (``append.store_writes``): the group's ``zarr.json``, then every other document. zarr itself builds the
-    documents, in memory; nothing is read back. (``Group.create_array`` would check and write every parent group for each array:
-    a dozen store round trips per array, 0.2 s for a DROID segment.)"""
+    (``append.store_writes``): the group's ``zarr.json``, then every other document. The documents are
+    zarr's own, built in memory (nothing is read back): an array's by zarr's ``create_array`` once per
+    process and (spec, dims), a group's from zarr's ``GroupMetadata``. (``Group.create_array`` would check
+    and write every parent group for each array: a dozen store round trips per array, 0.2 s for a DROID
+    segment; building a DROID segment's 25 documents with zarr at every segment took 35 ms of CPU, most of
+    it in zarr's event loop thread.)"""
     from .append import Put, store_writes  # the writer's; reading a store needs neither
 
-    docs: dict = {}
     where = parent.store_path / name
-
-    async def build():
-        built = await zarr.api.asynchronous.group(store=MemoryStore(docs), path=where.path, attributes=attributes)
-        made = await asyncio.gather(*(built.create_array(path, **spec._create_args(spec.chunk_shape(**dims)[:1] + spec.tail(**dims), dims))
-                                      for path, (spec, dims) in arrays.items()))
-        return built, made
-
-    built, made = sync(build())
-    ours = {key[len(where.path):].lstrip("/"): value.to_bytes() for key, value in docs.items() if key.startswith(f"{where.path}/")}
-    store_writes([Put(where / "zarr.json", ours.pop("zarr.json"))])  # the group first: nothing under it is orphaned
-    store_writes([Put(where / key, value) for key, value in ours.items()])
-    group = zarr.Group(AsyncGroup(metadata=built.metadata, store_path=where))
-    handles = {path: zarr.Array(AsyncArray(metadata=a.metadata, store_path=where / path)) for path, a in zip(arrays, made)}
+    documents = _array_documents([(spec, dims) for spec, dims in arrays.values()])
+    prototype = default_buffer_prototype()
+    group_meta = GroupMetadata(attributes=attributes)
+    inner = GroupMetadata().to_buffer_dict(prototype)["zarr.json"].to_bytes()  # an intermediate group's
+    folders = sorted({"/".join(parts[:i]) for parts in (path.split("/") for path in arrays) for i in range(1, len(parts))})
+    store_writes([Put(where / "zarr.json", group_meta.to_buffer_dict(prototype)["zarr.json"].to_bytes())])  # first: nothing under it is orphaned
+    store_writes([Put(where / folder / "zarr.json", inner) for folder in folders]
+                 + [Put(where / path / "zarr.json", doc) for path, (doc, _) in zip(arrays, documents)])
+    group = zarr.Group(AsyncGroup(metadata=group_meta, store_path=where))
+    handles = {path: zarr.Array(AsyncArray(metadata=meta, store_path=where / path)) for path, (_, meta) in zip(arrays, documents)}
     return group, handles
+
+
+_DOCUMENTS: dict[tuple, tuple[bytes, ArrayV3Metadata]] = {}  # (spec, dims) -> zarr's document of the new array, its metadata
+
+
+def _array_documents(wanted: list[tuple[ArraySpec, dict[str, int]]]) -> list[tuple[bytes, ArrayV3Metadata]]:
+    """zarr's ``zarr.json`` (and metadata) of each new, one chunk long array; those not made before in this
+    process are made by zarr's ``create_array`` in memory, all at once."""
+    keys = [(spec, tuple(sorted(dims.items()))) for spec, dims in wanted]
+    missing = {key: (spec, dims) for key, (spec, dims) in zip(keys, wanted) if key not in _DOCUMENTS}
+    if missing:
+        docs: dict = {}
+
+        async def build():
+            scratch = await zarr.api.asynchronous.group(store=MemoryStore(docs))
+            return await asyncio.gather(*(scratch.create_array(str(i), **spec._create_args(spec.chunk_shape(**dims)[:1] + spec.tail(**dims), dims))
+                                          for i, (spec, dims) in enumerate(missing.values())))
+
+        made = sync(build())
+        for i, (key, array) in enumerate(zip(missing, made)):
+            _DOCUMENTS[key] = (docs[f"{i}/zarr.json"].to_bytes(), array.metadata)
+    return [_DOCUMENTS[key] for key in keys]
 
 
 @lru_cache(maxsize=None)
@@ -137,7 +164,8 @@ def specs(kind: str, schema: str = CURRENT) -> dict[str, ArraySpec]:
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}")
     return {name: ArraySpec(kind, name, s["dtype"], tuple(s["shape"]), tuple(s["chunks"]), tuple(s.get("codecs", [])),
-                            bool(s.get("optional", False)), float(s["fill_value"]) if s["fill_value"] == "NaN" else s["fill_value"])
+                            bool(s.get("optional", False)), float(s["fill_value"]) if s["fill_value"] == "NaN" else s["fill_value"],
+                            s.get("chunk_key_separator", "/"))
             for name, s in load(schema)[kind]["arrays"].items()}
 
 
