@@ -85,6 +85,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -96,7 +97,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
 
-from timing import timed  # noqa: E402
+from timing import load, print_rounds, timed  # noqa: E402
 
 
 def main() -> None:
@@ -106,6 +107,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=12, help="fixture episodes")
     ap.add_argument("--steps", type=int, default=150, help="steps per fixture episode")
     ap.add_argument("--limit", type=int, default=None, help="convert only the first N episodes of --input")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds of converter alone + conversion, alternating")
     args = ap.parse_args()
 
     from e2data.converters import make_converter
@@ -113,62 +115,67 @@ def main() -> None:
     from e2data.pipeline import run_conversion
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_droid_"))
-    if args.input:
-        data, calib = args.input, args.calibration_dir
-    else:
-        import droid_fixtures
+    try:
+        if args.input:
+            data, calib = args.input, args.calibration_dir
+        else:
+            import droid_fixtures
 
-        eps = [droid_fixtures.FixtureEpisode(f"e{i}", T=args.steps, seed=i, texture=True,
-                                timestamp_dir=f"Mon_Jan__1_10:00:{i:02d}_2024").build() for i in range(args.episodes)]
-        data = str(droid_fixtures.write_droid_rlds(tmp / "tfds", eps, version="1.0.1", name="droid", num_shards=2))
-        calib = str(droid_fixtures.write_release(tmp / "release", eps))
-    opts = dict(input=data, calibration_dir=calib)
-    sel = slice(0, args.limit)
+            eps = [droid_fixtures.FixtureEpisode(f"e{i}", T=args.steps, seed=i, texture=True,
+                                    timestamp_dir=f"Mon_Jan__1_10:00:{i:02d}_2024").build() for i in range(args.episodes)]
+            data = str(droid_fixtures.write_droid_rlds(tmp / "tfds", eps, version="1.0.1", name="droid", num_shards=2))
+            calib = str(droid_fixtures.write_release(tmp / "release", eps))
+        opts = dict(input=data, calibration_dir=calib)
+        sel = slice(0, args.limit)
 
-    # Warm up TF (graph tracing, thread pools) on one episode so that neither measurement pays for it.
-    run_conversion(make_converter("droid", **opts), str(tmp / "warm.zarr"), episodes=slice(0, 1))
+        # Warm up TF (graph tracing, thread pools) on one episode so that neither measurement pays for it.
+        run_conversion(make_converter("droid", **opts), str(tmp / "warm.zarr"), episodes=slice(0, 1))
 
-    conv = make_converter("droid", **opts)
-    ordinals = [it.ordinal for it in conv.items()[sel]]
-    examples, w_read, c_read = timed(lambda: [ex for _, ex in conv.rlds.examples(
-        ordinals, select=conv._select, skip_decoding=[f"steps/observation/{k}" for k in DROID_CAMERAS])])
-    steps = sum(len(ex["observation"]["cartesian_position"]) for ex in examples)
-    frames = [bytes(b) for ex in examples for k in ("exterior_image_1_left", "exterior_image_2_left", "wrist_image_left")
-              for b in ex["observation"][k]]
+        conv = make_converter("droid", **opts)
+        ordinals = [it.ordinal for it in conv.items()[sel]]
+        examples, w_read, c_read = timed(lambda: [ex for _, ex in conv.rlds.examples(
+            ordinals, select=conv._select, skip_decoding=[f"steps/observation/{k}" for k in DROID_CAMERAS])])
+        steps = sum(len(ex["observation"]["cartesian_position"]) for ex in examples)
+        frames = [bytes(b) for ex in examples for k in ("exterior_image_1_left", "exterior_image_2_left", "wrist_image_left")
+                  for b in ex["observation"][k]]
 
-    def translate():  # the converter alone: read, parse, geometry, Episode checks; no store
-        n = 0
-        for item, ep in make_converter("droid", **opts).episodes(conv.items()[sel]):
-            n += len(ep.normalise())
-        return n
-    n_tr, w_tr, c_tr = timed(translate)
+        def translate():  # the converter alone: read, parse, geometry, Episode checks; no store
+            n = 0
+            for item, ep in make_converter("droid", **opts).episodes(conv.items()[sel]):
+                n += len(ep.normalise())
+            return n
 
-    report, w_conv, c_conv = timed(lambda: run_conversion(make_converter("droid", **opts), str(tmp / "store.zarr"),
-                                                          episodes=sel))
-    assert report.written == len(ordinals), report.failed
+        rounds = []  # (converter alone (n, wall, cpu), conversion (report, wall, cpu), load)
+        for r in range(args.rounds):
+            alone = timed(translate)
+            converted = timed(lambda: run_conversion(make_converter("droid", **opts), str(tmp / f"store{r}.zarr"), episodes=sel))
+            assert converted[0].written == len(ordinals), converted[0].failed
+            rounds.append((alone, converted, load()))
+            shutil.rmtree(tmp / f"store{r}.zarr")
 
-    def recode():
-        for b in frames:
-            img = cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_COLOR)
-            ok, _ = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 95])
-    _, w_base, c_base = timed(recode)
+        def recode():
+            for b in frames:
+                img = cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_COLOR)
+                ok, _ = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+        _, w_base, c_base = timed(recode)
 
-    rows = [("conversion (e2data convert droid)", report.steps, w_conv, c_conv),
-            ("  converter alone (read + translate, no store)", n_tr, w_tr, c_tr),
-            ("  read + parse only (tf.data)", steps, w_read, c_read),
-            ("baseline: decode + re-encode 3 JPEGs/step", steps, w_base, c_base)]
-    kb = sum(map(len, frames)) / len(frames) / 1024
-    print(f"DROID benchmark: {len(ordinals)} episodes, {steps} steps, {len(frames)} frames of 320x180, "
-          f"{kb:.1f} KiB/frame ({data})")
-    print(f"{'':45s} {'steps/s/core':>13s} {'steps/s wall':>13s} {'cpu s':>8s}")
-    for name, n, w, c in rows:
-        print(f"{name:45s} {n / c:13.1f} {n / w:13.1f} {c:8.2f}")
-    per_ep = (c_conv - c_tr) / max(report.written, 1) * 1000
-    print(f"ratio conversion / converter alone (steps per core-second): {(report.steps / c_conv) / (n_tr / c_tr):.2f}x "
-          f"(the store writer: {per_ep:.0f} CPU ms per episode)")
-    ratio = (report.steps / c_conv) / (steps / c_base)
-    print(f"ratio conversion / baseline (steps per core-second): {ratio:.2f}x "
-          f"({'faster' if ratio >= 1 else 'slower'} than only decoding + re-encoding the frames)")
+        (n_tr, w_tr, c_tr), (report, w_conv, c_conv), _ = rounds[-1]
+        rows = [("conversion (e2data convert droid)", report.steps, w_conv, c_conv),
+                ("  converter alone (read + translate, no store)", n_tr, w_tr, c_tr),
+                ("  read + parse only (tf.data)", steps, w_read, c_read),
+                ("baseline: decode + re-encode 3 JPEGs/step", steps, w_base, c_base)]
+        kb = sum(map(len, frames)) / len(frames) / 1024
+        print(f"DROID benchmark: {len(ordinals)} episodes, {steps} steps, {len(frames)} frames of 320x180, "
+              f"{kb:.1f} KiB/frame ({data}); {load()}")
+        print(f"{'(last round)':45s} {'steps/s/core':>13s} {'steps/s wall':>13s} {'cpu s':>8s}")
+        for name, n, w, c in rows:
+            print(f"{name:45s} {n / c:13.1f} {n / w:13.1f} {c:8.2f}")
+        print_rounds(rounds, len(ordinals))
+        ratio = (report.steps / c_conv) / (steps / c_base)
+        print(f"ratio conversion / baseline (steps per core-second): {ratio:.2f}x "
+              f"({'faster' if ratio >= 1 else 'slower'} than only decoding + re-encoding the frames)")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -51,7 +52,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
 
-from timing import timed  # noqa: E402
+from timing import load, print_rounds, timed  # noqa: E402
 
 
 def main() -> None:
@@ -63,14 +64,22 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=40, help="fixture episodes")
     ap.add_argument("--steps", type=int, default=60, help="steps per fixture episode")
     ap.add_argument("--limit", type=int, default=None, help="use only the first N episodes")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds of converter alone + conversion, alternating")
     args = ap.parse_args()
 
+    tmp = Path(tempfile.mkdtemp(prefix="bench_rlds_"))
+    try:
+        measure(args, tmp)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def measure(args, tmp: Path) -> None:
     import tensorflow_datasets as tfds
 
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
 
-    tmp = Path(tempfile.mkdtemp(prefix="bench_rlds_"))
     if args.input:
         data = args.input
     elif args.source == "maniskill":
@@ -113,19 +122,23 @@ def main() -> None:
     if args.source == "bridge":
         steps_layer, w_layer, c_layer = timed(layer)
         rows.append(("read through e2data's RLDS layer", steps_layer, w_layer, c_layer))
-    steps_tr, w_tr, c_tr = timed(translate)
+    rounds = []  # (converter alone (steps, wall, cpu), conversion (report, wall, cpu), load)
+    for r in range(args.rounds):
+        alone = timed(translate)
+        converted = timed(lambda: run_conversion(make_converter(name, **opts), str(tmp / f"store{r}.zarr"), episodes=sel))
+        report = converted[0]
+        assert report.written == n_items and alone[0] == steps_bare == report.steps, (report.failed[:3], alone[0], steps_bare)
+        rounds.append((alone, converted, load()))
+        shutil.rmtree(tmp / f"store{r}.zarr")
+    (steps_tr, w_tr, c_tr), (report, w_conv, c_conv), _ = rounds[-1]
     rows.append(("converter alone (read + translate, no store)", steps_tr, w_tr, c_tr))
-    report, w_conv, c_conv = timed(lambda: run_conversion(make_converter(name, **opts), str(tmp / "store.zarr"), episodes=sel))
     rows.append((f"conversion (e2data convert {args.source if args.source == 'maniskill' else 'rlds'})",
                  report.steps, w_conv, c_conv))
-    assert report.written == n_items and steps_tr == steps_bare == report.steps, (report.failed[:3], steps_tr, steps_bare)
-    print(f"RLDS benchmark ({args.source}): {n_items} episodes, {steps_bare} steps ({data})")
-    print(f"{'':45s} {'steps/s/core':>13s} {'steps/s wall':>13s} {'cpu s':>8s}")
+    print(f"RLDS benchmark ({args.source}): {n_items} episodes, {steps_bare} steps ({data}); {load()}")
+    print(f"{'(last round)':45s} {'steps/s/core':>13s} {'steps/s wall':>13s} {'cpu s':>8s}")
     for label, n, w, c in rows:
         print(f"{label:45s} {n / c:13.1f} {n / w:13.1f} {c:8.2f}")
-    per_ep = (c_conv - c_tr) / max(report.written, 1) * 1000
-    print(f"ratio conversion / converter alone (steps per core-second): {(report.steps / c_conv) / (steps_tr / c_tr):.2f}x "
-          f"(the store writer: {per_ep:.0f} CPU ms per episode)")
+    print_rounds(rounds, n_items)
     print(f"ratio conversion / bare read: {(report.steps / c_conv) / (steps_bare / c_bare):.2f}x"
           + (f"; RLDS layer / bare read: {(steps_layer / c_layer) / (steps_bare / c_bare):.2f}x" if args.source == "bridge" else ""))
 

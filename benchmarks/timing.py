@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import statistics
 import time
 
 
@@ -20,3 +22,34 @@ def best(fn, repeat: int = 3) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return min(times)
+
+
+def load() -> str:
+    """The 1-minute load average, to print beside every number measured on a shared machine."""
+    return f"load {os.getloadavg()[0]:.1f}"
+
+
+def writer_phases(report, episodes: int) -> str:
+    """The store writer's CPU ms per episode by phase (``ConversionReport.writer_cpu``), largest first;
+    ``normalise`` (the episode's checks) is paid by the converter measured alone too."""
+    per = {phase: spent * 1000 / max(episodes, 1) for phase, spent in report.writer_cpu.items()}
+    inside = sum(ms for phase, ms in per.items() if phase != "normalise")
+    return f"in write() {inside:.1f} ms besides normalise: " + ", ".join(
+        f"{phase} {ms:.1f}" for phase, ms in sorted(per.items(), key=lambda kv: -kv[1]))
+
+
+def print_rounds(rounds, episodes: int) -> None:
+    """Per round: conversion / converter alone by CPU (steps per core-second) and by wall time, the writer's CPU
+    per episode (the conversion's CPU minus the converter's, all of it: store set-up, pipeline, writer) and its
+    phases inside ``StoreWriter.write``; then the median ratios (issue 15's goal: >= 0.7x)."""
+    cpu_ratios, wall_ratios = [], []
+    for i, ((n_tr, w_tr, c_tr), (report, w_conv, c_conv), at) in enumerate(rounds):
+        cpu_ratios.append((report.steps / c_conv) / (n_tr / c_tr))
+        wall_ratios.append((report.steps / w_conv) / (n_tr / w_tr))
+        per_ep = (c_conv - c_tr) / max(report.written, 1) * 1000
+        print(f"round {i + 1} ({at}): conversion / converter alone {cpu_ratios[-1]:.2f}x by CPU, {wall_ratios[-1]:.2f}x "
+              f"by wall; CPU ms per episode: the writer {per_ep:.1f} (converter alone {c_tr / episodes * 1000:.1f}); "
+              f"{writer_phases(report, report.written)}")
+    print(f"ratio conversion / converter alone (steps per core-second), median of {len(rounds)}: "
+          f"{statistics.median(cpu_ratios):.2f}x (by wall time {statistics.median(wall_ratios):.2f}x)")
+
