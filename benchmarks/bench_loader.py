@@ -79,6 +79,10 @@ average 0.8-4.9; the same quantities the benchmark now prints):
   per sample at 224 px and 1.14-1.31 ms at 64 px (bare 1.42-1.52 ms), at load average 4.2-4.9.
 * What collating costs in a worker is mostly writing 12.9 MB per 224 px batch into fresh shared pages
   (0.36-0.38 ms per sample; ``default_collate`` into shared memory 0.40-0.44 ms), 0.06-0.07 ms at 64 px.
+* Smaller per-sample savings: a batch plans each sample once and hands its frame bytes to ``sample``
+  (the samples were planned twice and the bytes looked up in a dict), a local store's frames are read
+  without first building the ranged-GET plan that only object stores use (``Store.encoded_frames``, which
+  located every frame twice), and ``assemble`` gathers padded slots only when there are any.
 * Two measurement artefacts, fixed here: a pass of 600 samples is 19 batches, 10 for one worker and 9 for
   the other, which caps 2 workers at 1.9x before anything else (the default is now 1280 samples: 40
   batches, 20 per worker); and "CPU per sample in one process" timed a new dataset's first pass, which

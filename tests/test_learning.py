@@ -179,8 +179,8 @@ def test_mixture_weights_and_resumable_stream(metaworld_store):
 
 
 class _CountingDataset(StoreDataset):
-    def __getitem__(self, item):
-        s = super().__getitem__(item)
+    def sample(self, *args, **kwargs):
+        s = super().sample(*args, **kwargs)
         s["opens"] = self.open_count
         import os
 

@@ -167,7 +167,6 @@ class StoreDataset(Dataset):
         self._pid = None
         self._stores = None
         self._cache: OrderedDict = OrderedDict()
-        self._prefetched: dict[tuple, bytes] = {}
         self.open_count = 0
         # which episodes and cameras (learning/episodes.py); ``uncalibrated``: {"cameras": {name: episodes},
         # "episodes": n, "samples": n}, the uncalibrated cameras skipped and the episodes (with their samples)
@@ -251,28 +250,26 @@ class StoreDataset(Dataset):
     def __getitems__(self, items: list) -> list[dict]:
         """A batch (torch's batched fetch): the frames of all its samples are read first, together, one
         ``Store.encoded_frames`` call per store (one round of concurrent ranged GETs on object stores)."""
+        plans = [self._plan(item) for item in items]
         wanted: dict[int, list] = {}
-        for item in items:
-            entry, t, cams, _, _ = self._plan(item)
+        for k, (entry, t, cams, _, _) in enumerate(plans):
             views = self._episode_view(entry.store, entry.episode).cameras
-            wanted.setdefault(entry.store, []).extend(((entry.store, entry.episode, c, t), views[c]) for c in cams)
+            wanted.setdefault(entry.store, []).extend((k, views[c], t) for c in cams)
+        encoded: list[list[bytes]] = [[] for _ in plans]
         for d, frames in wanted.items():
-            got = self._open()[d].encoded_frames([(view, key[3]) for key, view in frames])
-            self._prefetched.update((key, data) for (key, _), data in zip(frames, got))
-        try:
-            return [self[item] for item in items]
-        finally:
-            self._prefetched.clear()
+            for (k, _, _), data in zip(frames, self._open()[d].encoded_frames([(view, t) for _, view, t in frames])):
+                encoded[k].append(data)
+        return [self.sample(entry, t, cams, draws, index=i, encoded=frames)
+                for (entry, t, cams, draws, i), frames in zip(plans, encoded)]
 
-    def sample(self, entry: Episode, t: int, cams: list[str], draws: _SampleDraws | None = None, index: int = -1) -> dict:
-        """Build the sample of step ``t`` with cameras ``cams`` (reference = cams[0])."""
+    def sample(self, entry: Episode, t: int, cams: list[str], draws: _SampleDraws | None = None, index: int = -1,
+               encoded: list[bytes] | None = None) -> dict:
+        """Build the sample of step ``t`` with cameras ``cams`` (reference = cams[0]); ``encoded``: the
+        cameras' frame bytes when already read (``__getitems__``)."""
         loaded = self._loaded(entry.store, entry.episode)
         views, fits, K, pose, slot = loaded.cameras(tuple(entry.cameras))
         order = [slot[c] for c in cams]
-        keys = [(entry.store, entry.episode, c, t) for c in cams]
-        if all(k in self._prefetched for k in keys):  # read by __getitems__ with the rest of the batch
-            encoded = [self._prefetched[k] for k in keys]
-        else:
+        if encoded is None:
             encoded = self._open()[entry.store].encoded_frames([(views[j], t) for j in order])
         images = [decode_fitted(data, fits[j]) for data, j in zip(encoded, order)]
         obs = assemble(images, [fits[j] for j in order], K[order, t], pose[order, t], loaded.ee_pose[t],

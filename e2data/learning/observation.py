@@ -153,15 +153,18 @@ def assemble(images: Sequence[np.ndarray], fits: Sequence[ImageFit], K: np.ndarr
         # HWC -> CHW: cv2.split writes the planes in place (6x faster than a strided numpy copy)
         if any(a is not b for a, b in zip(cv2.split(img, planes), planes)):
             pixels[(i, slice(None)) + region] = img.transpose(2, 0, 1)
-    T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
+    T_base_cam, K = np.asarray(T_base_cam, dtype=np.float64), np.asarray(K, dtype=np.float64)
+    if n < N:  # padded slots repeat the last real camera
+        T_base_cam, K = T_base_cam[layout.slots], K[layout.slots]
     T_base_ref = T_base_cam[0]
-    T_ref_base = np.eye(4)  # the rigid inverse: R^T, -R^T t
+    T_ref_base = np.zeros((4, 4))  # the rigid inverse: R^T, -R^T t
     T_ref_base[:3, :3] = T_base_ref[:3, :3].T
     T_ref_base[:3, 3] = T_ref_base[:3, :3] @ -T_base_ref[:3, 3]
+    T_ref_base[3, 3] = 1.0
     T_base_ee = np.asarray(T_base_ee, dtype=np.float64)
     return {"images": pixels, "image_mask": layout.mask.copy(), "camera_mask": layout.camera_mask.copy(),
-            "K": (layout.K_maps @ np.asarray(K, dtype=np.float64)[layout.slots]).astype(np.float32),
-            "T_ref_cam": (T_ref_base @ T_base_cam[layout.slots]).astype(np.float32),
+            "K": (layout.K_maps @ K).astype(np.float32),
+            "T_ref_cam": (T_ref_base @ T_base_cam).astype(np.float32),
             "T_ref_ee": (T_ref_base @ T_base_ee).astype(np.float32),
             "gripper": np.float32(geometry.gripper_to_target(float(gripper))),
             "T_base_ref": T_base_ref, "ee_pose": T_base_ee}

@@ -422,6 +422,8 @@ class Store:
     def encoded_frames(self, frames: list[tuple[CameraView, int]]) -> list[bytes]:
         """The stored bytes of many ``(camera, step)`` frames; on object stores one batch of concurrent
         ranged GETs (``remote.read_ranges``), locally one pread each."""
+        if self.remote is None:
+            return [cam.encoded(t) for cam, t in frames]
         requests = [cam.frame_request(t) for cam, t in frames]
         if requests and all(isinstance(r[0], RangedBytes) for r in requests):
             return [cam.check(t, data) for (cam, t), data in zip(frames, read_ranges(requests))]
