@@ -74,7 +74,14 @@ Python threads, py-spy ``--native`` the tensorflow frames):
 - On S3 the writer's requests per episode were 166 before this benchmark's first profile (s3fs sent a HEAD
   before every whole-object GET: ``store/remote.py storage_options``), 93 after, and now only PUTs.
 
-    .venv/bin/python benchmarks/bench_scale.py --episodes 32 --steps 360 --files 8 --fixture-dir /tmp/bench_scale_fixtures
+    .venv/bin/python benchmarks/bench_scale.py --fixture-dir /tmp/bench_scale_fixtures    # 64 x 360 steps, 8 files
+
+The default workload is 64 episodes x 360 steps (it was 16 x 120, and the documented runs used 32 x 360): at 32
+episodes a warm 2-worker run lasted ~2 s on idle cores, so each worker's fixed part (set-up 0.2-0.4 s, 0.05 s of
+dispatch, the tail) was 15-20 % of it; a DROID shard (~600 episodes per worker on 128 cores) amortises it. Writing
+the 64 x 360 fixture takes ~4 minutes once (1.6 GB; keep it with ``--fixture-dir``); the benchmark then runs in
+about a minute. On this VM even CPU seconds depend on the neighbours' load (the same 1-worker run took 5.2 and 7.2
+CPU-s, 0.077 and 0.124 CPU-s per episode, at load 3 and 5), so compare the CPU columns within one run only.
 """
 
 from __future__ import annotations
@@ -219,9 +226,9 @@ def count_s3_requests():
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--episodes", type=int, default=16, help="fixture episodes")
-    ap.add_argument("--steps", type=int, default=120, help="steps per fixture episode")
-    ap.add_argument("--files", type=int, default=4, help="TFRecord files of the fixture (the unit of sharding)")
+    ap.add_argument("--episodes", type=int, default=64, help="fixture episodes")
+    ap.add_argument("--steps", type=int, default=360, help="steps per fixture episode")
+    ap.add_argument("--files", type=int, default=8, help="TFRecord files of the fixture (the unit of sharding)")
     ap.add_argument("--fixture-dir", help="keep the fixture here and reuse it in later runs (default: a temporary one)")
     ap.add_argument("--threaded-workers", action="store_true",
                     help="workers keep their libraries' default thread pools (as before e2data.parallel capped them)")
@@ -361,6 +368,11 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     for workers, run in runs.items():
         print(f"timeline of the warm run, {workers} worker(s) (seconds from its start; busy = inside a task):")
         print_timeline(run)
+    busy2 = [sum(t["end"] - t["start"] for t in run.timeline if t["pid"] == pid) / run.span
+             for run in [runs[2]] for pid in sorted({t["pid"] for t in run.timeline})]
+    print(f"summary (goal 1.8x): 2 workers vs 1: {speedup_warm:.2f}x warm wall, {speedup_cold:.2f}x cold wall, "
+          f"{2 * cpu1 / cpu2:.2f}x CPU-bound; cores used {cpu1 / warm1:.2f} / {cpu2 / warm2:.2f}; 2-worker busy "
+          f"{' / '.join(f'{b:.0%}' for b in busy2)}; load average {load_before[0]:.1f} -> {load_after[0]:.1f}")
     print(f"per-core rate: {rate:.0f} steps per CPU-second ({cpu_single:.1f} CPU s for {steps_total} steps, in-process)")
     print(f"S3 (moto): {requests:.0f} requests per episode of {args.steps} steps ({by_kind}), plus {creation} for "
           f"the first episode of a segment (creating its arrays)")
