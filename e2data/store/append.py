@@ -59,6 +59,7 @@ class Patch:
     offset: int
     buffers: list[memoryview]
     size: int
+    nbytes: int = 0  # of the buffers
 
 
 @dataclass
@@ -178,6 +179,7 @@ class ByteAppender:
         for buffer, n in zip(buffers, sizes):
             if n <= room:  # most frames: whole, into the chunk the last one went to
                 writes[-1].buffers.append(buffer)
+                writes[-1].nbytes += n
                 pos, room = pos + n, room - n
                 continue
             view = memoryview(buffer).cast("B")  # split at chunk boundaries
@@ -188,6 +190,7 @@ class ByteAppender:
                     room = C - within
                 k = min(len(view), room)
                 writes[-1].buffers.append(view[:k])
+                writes[-1].nbytes += k
                 view, pos, room = view[k:], pos + k, room - k
         return Staged(self, writes, pos, (-1, None), capacity)
 
@@ -204,9 +207,11 @@ class Growth:
     shape), made without building new zarr metadata objects."""
 
     def __init__(self, array: zarr.Array):
-        self.doc = array.metadata.to_dict()
+        doc = array.metadata.to_dict()
+        # zarr's indented JSON is Python's slow encoder: made once, with a number no document holds as the rows
+        doc["shape"] = [_ROWS] + list(doc["shape"][1:])
+        self.text = json.dumps(doc, allow_nan=True, indent=zarr.config.get("json_indent"))
         self.chunk = int(array.chunks[0])
-        self.indent = zarr.config.get("json_indent")
         store = array.store
         self.where = os.path.join(str(store.root), array.path, "zarr.json") if isinstance(store, LocalStore) else array.store_path / "zarr.json"
 
@@ -216,8 +221,10 @@ class Growth:
         if capacity >= stop:
             return capacity, []
         capacity = max(stop, 2 * capacity, self.chunk)
-        doc = {**self.doc, "shape": [capacity] + list(self.doc["shape"][1:])}
-        return capacity, [Put(self.where, json.dumps(doc, allow_nan=True, indent=self.indent).encode())]
+        return capacity, [Put(self.where, self.text.replace(str(_ROWS), str(capacity), 1).encode())]
+
+
+_ROWS = -7250319486  # the placeholder of the rows in a document's JSON text (Growth)
 
 
 def store_writes(writes: list[Put | Patch]) -> None:
@@ -254,24 +261,21 @@ def _open(path: str, flags: int) -> int:
         return os.open(path, flags, 0o666)
 
 
-def _write(fd: int, buffers: list, offset: int) -> None:
-    """All of ``buffers`` at ``offset`` (``pwritev`` takes at most IOV_MAX buffers and may write less than asked)."""
-    for first in range(0, len(buffers), _IOV_MAX):
-        batch = buffers[first:first + _IOV_MAX]
-        want = sum(len(b) if isinstance(b, bytes) else memoryview(b).nbytes for b in batch)
-        done = os.pwritev(fd, batch, offset)
-        if done < want:  # rare: go on one buffer at a time
-            rest = memoryview(b"".join(batch))[done:]
-            while len(rest):
-                n = os.pwrite(fd, rest, offset + done)
-                rest, done = rest[n:], done + n
-        offset += want
+def _write(fd: int, buffers: list, offset: int, nbytes: int) -> None:
+    """All of ``buffers`` (``nbytes`` in all) at ``offset``: one ``pwritev``, which takes at most IOV_MAX buffers
+    and may write less than asked; then (rare) the rest joined, in as many writes as it takes."""
+    done = os.pwritev(fd, buffers, offset) if len(buffers) <= _IOV_MAX else 0
+    if done < nbytes:
+        rest = memoryview(b"".join(buffers))[done:]
+        while len(rest):
+            n = os.pwrite(fd, rest, offset + done)
+            rest, done = rest[n:], done + n
 
 
 def _patch(patch: Patch) -> None:
     fd = _open(patch.path, os.O_WRONLY | os.O_CREAT)
     try:
-        _write(fd, patch.buffers, patch.offset)
+        _write(fd, patch.buffers, patch.offset, patch.nbytes)
         if os.fstat(fd).st_size < patch.size:
             os.ftruncate(fd, patch.size)  # the rest of a new chunk: zeros (a hole), zarr's fill value
     finally:
@@ -283,7 +287,7 @@ def _replace(path: str, data: bytes | memoryview) -> None:
     try:
         fd = _open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL)
         try:
-            _write(fd, [data], 0)
+            _write(fd, [data], 0, memoryview(data).nbytes)
         finally:
             os.close(fd)
         os.replace(tmp, path)
@@ -299,7 +303,7 @@ def _create(path: str, data: bytes | memoryview) -> None:
     """A fresh chunk: written at its path (over what a failed or killed append may have left there)."""
     fd = _open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
     try:
-        _write(fd, [data], 0)
+        _write(fd, [data], 0, memoryview(data).nbytes)
     finally:
         os.close(fd)
 
