@@ -251,7 +251,7 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     import droid_fixtures
 
     from e2data.converters import make_converter
-    from e2data.parallel import local_cluster, run_distributed
+    from e2data.parallel import local_cluster, run_distributed, silence_workers
     from e2data.pipeline import run_conversion
     from e2data.store.reader import open_store
 
@@ -297,6 +297,7 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
             after = client.run(worker_cpu)
             per_worker = sorted(after[w][0] - c for w, (c, _) in before.items())
             faults = sum(after[w][1] - f for w, (_, f) in before.items())
+            silence_workers(client)
         runs[workers] = Run(t2 - t0 - (t1 - i0), t2 - t1, per_worker, faults, idle_rate, client_cpu,
                             [{**t, "start": t["start"] - epoch1, "first": t["first"] - epoch1, "end": t["end"] - epoch1,
                               "submitted": t["submitted"] - epoch1} for t in timeline], epoch2 - epoch1)

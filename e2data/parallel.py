@@ -109,19 +109,34 @@ def _convert_shard(source: str, options: dict, out: str, **kwargs) -> tuple[Conv
     return report, timing
 
 
+def _silence_dask_logs() -> None:
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)
+
+
+def silence_workers(client) -> None:
+    """Before closing a local cluster: keep what its workers log while the scheduler goes away (a heartbeat that
+    finds it gone is an error with a traceback) off the terminal; the results are in by then."""
+    try:
+        client.run(_silence_dask_logs)
+    except Exception:  # a worker already gone: nothing to silence there
+        pass
+
+
 def local_cluster(workers: int):
     """A quiet Dask ``LocalCluster`` of ``workers`` processes of one thread, without Dask's sampling profiler.
 
     Dask logs its start and shutdown at INFO (~40 lines a run). It silences that with its own handler, which it
     installs only when the root logger has none when ``distributed`` is imported; tensorflow-datasets (absl) adds
     one, so in a process that opened a TFDS dataset first every line reached the terminal. Here Dask's loggers keep
-    their warnings only. The scheduler's HTTP server takes a free port (not 8787, with a warning when that is taken).
+    their warnings only, in this process and in the workers. The scheduler's HTTP server takes a free port (not 8787, with a warning when that is taken).
     """
     import dask
     from dask.distributed import LocalCluster
 
     logging.getLogger("distributed").setLevel(logging.WARNING)
-    with dask.config.set({"distributed.worker.profile.enabled": False}):  # the nannies hand it to their workers
+    # the workers: their environment at spawn (read when they import distributed) and their config (from the nannies)
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.DASK_LOGGING__DISTRIBUTED": "warning",
+                          "distributed.worker.profile.enabled": False}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                             scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
 
@@ -162,6 +177,8 @@ def run_distributed(source: str, options: dict, out: str, *, workers: int = 2, s
                 timeline.append({**timing, "submitted": submitted})
         return report
     finally:
+        if cluster is not None:
+            silence_workers(client)
         client.close()
         if cluster is not None:
             cluster.close()

@@ -323,3 +323,35 @@ def test_dask_cluster_with_a_killed_worker_converts_every_episode_once(s3, tmp_p
     assert sorted(ep.source_id for ep in store) == [f"episode_{i:06d}" for i in range(episodes)]  # each exactly once
     assert len(store.segments) == 3  # two shards plus the rescheduled remainder of the killed one
     assert _visible_episodes_are_whole(url) == episodes
+
+
+LOCAL_CLUSTER_RUN = textwrap.dedent("""
+    import json, logging, sys
+
+    logging.basicConfig()  # as tensorflow-datasets (absl) does: a root handler before distributed is imported
+    from e2data.parallel import run_distributed
+
+    if __name__ == "__main__":
+        timeline = []
+        report = run_distributed("custom", {"input": sys.argv[1], "spec": "ur5_robotiq"}, sys.argv[2], workers=2,
+                                 timeline=timeline)
+        print(json.dumps({"written": report.written, "timeline": timeline}))
+""")
+
+
+def test_local_cluster_run_is_quiet_and_reports_a_timeline_per_task(lab, tmp_path):
+    """``--workers N``: Dask's start/shutdown INFO lines and the nanny's kill warnings stay off the terminal even
+    when the root logger already has a handler, and every task returns its timing for the benchmark."""
+    script = tmp_path / "run.py"
+    script.write_text(LOCAL_CLUSTER_RUN)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    res = subprocess.run([sys.executable, str(script), str(lab), str(tmp_path / "s.zarr")], env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "distributed" not in res.stderr and "still alive" not in res.stderr, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    timeline = out["timeline"]
+    assert out["written"] == 6 and len(timeline) == 2 and len({t["pid"] for t in timeline}) == 2, out
+    assert sum(t["episodes"] for t in timeline) == 6
+    for t in timeline:
+        assert t["submitted"] <= t["start"] <= t["first"] <= t["end"] and t["cpu"] > 0, t
