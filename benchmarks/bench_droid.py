@@ -77,6 +77,34 @@ bridge targets 0.28 instead of 0.49 ms per chunk, 0.135 instead of 0.123 of the 
 19 chunk files replaced per episode (the partly filled chunk of every other array, ~0.2 ms each), zstd of
 the targets (~2-3 ms), the frames' crc32 and Python glue.
 
+Fifth profile (issue 15, this session; the writer alone on 12 x 150-step episodes held in memory, per-phase
+thread CPU time and cProfile, load average 2-5): ~20 CPU ms per episode in ``write`` (2 of them
+``Episode.normalise``, which the converter measured alone pays too): rewriting ~20 chunk files per episode
+~5-6 ms (each a temporary file + rename, ~0.1-0.15 ms: the partly filled chunk of every small array, and
+every fresh chunk too), the frame bytes in place ~4 ms (11 MB of new page-cache pages), zstd + crc32c of the
+chunks ~3.5 ms (the fixture's noisy targets), the targets ~2 ms, the frames' crc32 ~1.5 ms, metadata growth
+~1 ms (a new zarr metadata object and Python's indenting JSON encoder per doubling), and a segment's
+documents ~35 ms of CPU (zarr's ``create_array`` x 25 in its event loop thread), ~3 ms per episode here.
+Now a *fresh* chunk (past every row appended before: a new targets chunk, every depth frame) is written at
+its key directly, without temporary file and rename (no reader reads it before its commit;
+``store.append``); chunk paths are plain strings; a growth puts the rows into JSON text made once; a
+segment's array documents are zarr's own, built once per process and (spec, dims) (``arrays.create_group``:
+35 -> 8 ms per segment); ``StoreWriter.cpu`` times the phases. Writer alone, old (222415f) and new
+interleaved, same episodes, load 3.3: 17.3, 16.1, 20.5, 18.4 -> 16.3, 13.1, 14.1, 13.5 CPU ms per episode
+(a segment's first episode 30-54 -> 20-34 ms). What is left at 150 steps (ms per episode, this benchmark's
+phases): files ~6-7 (frame bytes ~3.5, ~20 chunk files replaced by rename ~2.5, fresh chunks and the commit),
+encode ~3.5-4, rows ~2 (the frames' crc32 and digest), targets ~2, commit ~0.7: the bytes and the atomic
+replace of one partly filled chunk per array, not Python. This benchmark (``--rounds 5``, medians, load
+average 3.3-3.6): 12 x 150 steps 0.82x (rounds 0.73-0.84x; the writer 12-23 CPU ms per episode, 13-18 ms in
+``write``), 12 x 30 steps 0.70x (rounds 0.51-0.83x; 5-10 ms in ``write``, half of it the ~20 chunk files
+replaced per episode, the same number whatever the episode's length). The rounds spread because the
+converter alone does (47-68 CPU ms per 150-step episode in one run: TF's threads), not the writer.
+
+Each round prints the ratio by CPU and by wall time, the writer's CPU per episode (the conversion's CPU minus
+the converter's) and its phases inside ``StoreWriter.write``; the median of the rounds is the figure.
+
+    .venv/bin/python benchmarks/bench_droid.py                      # 12 x 150 steps, 3 rounds
+    .venv/bin/python benchmarks/bench_droid.py --steps 30 --rounds 5
     .venv/bin/python benchmarks/bench_droid.py --episodes 6 --steps 100
     .venv/bin/python benchmarks/bench_droid.py --input ~/tensorflow_datasets/droid_100/1.0.0 --limit 20
 """

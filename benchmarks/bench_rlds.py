@@ -19,7 +19,7 @@ with depth, JPEG frames so that they pass through; the published data holds PNG,
 encoded; the fixture's depth images are flat, so their zstd costs less than real depth would).
 
     .venv/bin/python benchmarks/bench_rlds.py --episodes 40 --steps 60
-    .venv/bin/python benchmarks/bench_rlds.py --source maniskill --episodes 12 --steps 60
+    .venv/bin/python benchmarks/bench_rlds.py --source maniskill --episodes 12 --steps 60 --rounds 5
     .venv/bin/python benchmarks/bench_rlds.py --input ~/tensorflow_datasets/bridge_dataset/1.0.0 --spec bridge --limit 50
 
 Measured before (2 shared cores, heavily loaded; 30 episodes x 50 steps): bare tfds read 1,192 steps/s/core;
@@ -37,6 +37,25 @@ episode, was the next cost: a local store's files are now written by a few threa
 Then the writer's local files written in the calling thread (no event loop or thread hops), frames in
 place, vectorised targets (bench_droid.py's fourth profile): ManiSkill 12 x 60, before and after in the same
 session (load average ~11): 0.58x -> 0.71x the converter alone, the writer 86 -> 47 CPU ms per episode.
+
+Depth (issue 15, this session): a camera's depth is stored as uint16 millimetres, one zstd (level 1) +
+crc32c chunk per frame (the schema's ``depth``); the converter gives float32 metres. Profile of the writer
+alone (12 x 60-step ManiSkill episodes in memory, load average 4): ~60 CPU ms per episode in ``write`` besides
+``Episode.normalise`` (~7 ms, whose ``isfinite`` over the depth the converter measured alone pays too):
+metres -> mm ~22 ms (numpy's multiply, clip and cast: four passes), the 133 depth chunk files ~17 ms (each a
+temporary file, two new folders ``c/<t>/0/`` (zarr's '/' chunk keys) and a rename: ~0.13 ms), zstd + crc32c
+~10 ms (the fixture's flat depth: 0.03-0.07 ms per frame). Now metres -> mm is one saturating, rounding
+``cv2.multiply`` (~4-5 ms), depth chunk keys use '.' (one file per frame directly in the array's folder),
+and fresh chunks are written at their key without temporary file and rename (~5-6 ms for the files). Writer
+alone, old (222415f) and new interleaved, same episodes, load 3: 46.2, 41.1, 48.1, 68.4 -> 35.1, 34.7,
+31.1, 36.5 CPU ms per episode (normalise included). What is left (ms per episode): zstd + crc32c ~8-10,
+files ~5-7, depth -> mm ~4-5; real rendered depth compresses slower than the flat fixture: a 256x256
+Meta-world depth render (mm) takes 0.34 ms per frame at level 1 (0.165 of the raw size), level -1 0.23 ms
+(0.185), -3 0.17 ms (0.219); blosc lz4 + shuffle 0.11 ms (0.199): for 120 real frames ~40 ms per episode at
+level 1, kept (the bytes stored matter for depth; a faster codec is a schema change). This benchmark
+(``--rounds 5``, median, load average 3.2-3.9): 0.77x the converter alone (rounds 0.56-0.82x; 19-25 ms in
+``write`` besides normalise); 0.69x, 0.79x, 0.79x in a 3-round run at load 4. The rounds spread because the
+converter alone does (75-111 CPU ms per episode in one run).
 """
 
 from __future__ import annotations

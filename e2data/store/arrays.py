@@ -36,7 +36,8 @@ KINDS = ("segment", "camera")
 # with every episode. The targets (256 x H x 10 float32 chunks) take level -3, zstd's fast mode: 256 rows of
 # real bridge targets 0.28 ms (level 1: 0.49 ms, level 3: 1.04 ms) for 0.135 of the raw size (level 1: 0.123);
 # the DROID fixture's noisy poses 0.89 ms (level 1: 1.97 ms), 0.85 of the raw size either way
-# (benchmarks/bench_droid.py). Depth keeps level 1. Readers decode any level.
+# (benchmarks/bench_droid.py). Depth keeps level 1 (a rendered 256x256 depth frame in mm: 0.34 ms, 0.165 of the
+# raw size; level -1 0.23 ms for 0.185, -3 0.17 ms for 0.219: benchmarks/bench_rlds.py). Readers decode any level.
 ZSTD_LEVEL = {"targets": -3}
 
 
