@@ -41,7 +41,8 @@ def writer_phases(report, episodes: int) -> str:
 def print_rounds(rounds, episodes: int) -> None:
     """Per round: conversion / converter alone by CPU (steps per core-second) and by wall time, the writer's CPU
     per episode (the conversion's CPU minus the converter's, all of it: store set-up, pipeline, writer) and its
-    phases inside ``StoreWriter.write``; then the median ratios (issue 15's goal: >= 0.7x)."""
+    phases inside ``StoreWriter.write``; then the median ratios (issue 15's goal: >= 0.7x) and the ratio of the
+    least CPU each took in any round."""
     cpu_ratios, wall_ratios = [], []
     for i, ((n_tr, w_tr, c_tr), (report, w_conv, c_conv), at) in enumerate(rounds):
         cpu_ratios.append((report.steps / c_conv) / (n_tr / c_tr))
@@ -50,6 +51,9 @@ def print_rounds(rounds, episodes: int) -> None:
         print(f"round {i + 1} ({at}): conversion / converter alone {cpu_ratios[-1]:.2f}x by CPU, {wall_ratios[-1]:.2f}x "
               f"by wall; CPU ms per episode: the writer {per_ep:.1f} (converter alone {c_tr / episodes * 1000:.1f}); "
               f"{writer_phases(report, report.written)}")
+    # contention on a shared machine only adds CPU time: the least CPU of each over the rounds is the least disturbed
+    best = (rounds[0][1][0].steps / min(c for _, (_, _, c), _ in rounds)) / (rounds[0][0][0] / min(c for (_, _, c), _, _ in rounds))
     print(f"ratio conversion / converter alone (steps per core-second), median of {len(rounds)}: "
-          f"{statistics.median(cpu_ratios):.2f}x (by wall time {statistics.median(wall_ratios):.2f}x)")
+          f"{statistics.median(cpu_ratios):.2f}x (by wall time {statistics.median(wall_ratios):.2f}x; "
+          f"least CPU of each over the rounds: {best:.2f}x)")
 
