@@ -83,6 +83,11 @@ average 0.8-4.9; the same quantities the benchmark now prints):
   (the samples were planned twice and the bytes looked up in a dict), a local store's frames are read
   without first building the ranged-GET plan that only object stores use (``Store.encoded_frames``, which
   located every frame twice), and ``assemble`` gathers padded slots only when there are any.
+* Start-up (first pass, not the steady state): opening a store reads its metadata without zarr, so when
+  the training process had not read an array before ``make_loader`` (``e2data train`` has, for its target
+  statistics; the API example in docs/train.md has not) every forked worker imported zarr itself before its
+  first sample: 0.25 s of CPU per worker (first batch built in 0.25 s against 0.09-0.12 s). ``make_loader``
+  now imports it once before forking (``StoreDataset.before_fork``; ~0.13 s in the parent).
 * Two measurement artefacts, fixed here: a pass of 600 samples is 19 batches, 10 for one worker and 9 for
   the other, which caps 2 workers at 1.9x before anything else (the default is now 1280 samples: 40
   batches, 20 per worker); and "CPU per sample in one process" timed a new dataset's first pass, which

@@ -195,6 +195,13 @@ class StoreDataset(Dataset):
             self.open_count += 1
         return self._stores
 
+    def before_fork(self) -> None:
+        """Import here what every worker's first read needs, once, instead of in each forked worker: opening
+        a store reads its metadata without zarr, so a worker forked from a process that has not read an array
+        yet imported zarr itself (0.2-0.27 s of CPU and 0.3-0.5 s before its first sample, against ~40 ms
+        with zarr imported). No store handle is shared: each worker still opens its own (``_open``)."""
+        import zarr  # noqa: F401
+
     def __getstate__(self):
         state = dict(self.__dict__)
         state["_stores"], state["_pid"], state["_cache"], state["open_count"] = None, None, OrderedDict(), 0

@@ -82,5 +82,6 @@ def make_loader(dataset: StoreDataset, batch_size: int, workers: int = 0, seed: 
     kw = {}
     if workers > 0:
         kw = dict(persistent_workers=True, prefetch_factor=4)
+        dataset.before_fork()
     return DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=workers, collate_fn=collate,
                       pin_memory=torch.cuda.is_available(), **kw)
