@@ -114,6 +114,29 @@ def test_a_failed_append_leaves_the_appender_where_it_was(tmp_path):
     assert np.isnan(back[15:a.chunks[0]]).all()  # never written: the fill value
 
 
+def test_a_fresh_chunk_left_by_a_killed_writer_is_written_over(tmp_path):
+    """A chunk past every row appended before is written at its key directly (no temporary file): what a killed
+    writer left there (torn, or longer than the chunk) is replaced whole by the next append, and a chunk that
+    holds rows appended before is still replaced by rename (a reader sees the old or the new file)."""
+    spec = specs("camera")["targets"]
+    C = spec.chunk_shape(**DIMS)[0]
+    group = zarr.open_group(str(tmp_path / "g"), mode="w")
+    a = spec.create(group, **DIMS)
+    appender, rng = ChunkAppender(a), np.random.default_rng(5)
+    first = random_rows(spec, C - 3, rng)
+    _write_all([(appender, 0, first)])
+    fresh = tmp_path / "g" / "targets" / a.metadata.encode_chunk_key((1, 0, 0))
+    fresh.parent.mkdir(parents=True, exist_ok=True)
+    fresh.write_bytes(b"torn" * 100_000)  # longer than any encoded chunk
+    staged = appender.stage(C - 3, random_rows(spec, 10, rng))
+    assert [w.fresh for w in staged.writes if w.where.endswith(("/0/0/0", "/1/0/0"))] == [False, True]
+    second = random_rows(spec, 10, rng)
+    _write_all([(appender, C - 3, second)])
+    back = zarr.open_array(str(tmp_path / "g" / "targets"), mode="r")
+    np.testing.assert_array_equal(back[:C + 7], np.concatenate([first, second]))
+    assert fresh.stat().st_size < 400_000
+
+
 def test_arrays_chunked_along_two_dims_are_refused(tmp_path):
     a = zarr.open_group(str(tmp_path / "g"), mode="w").create_array("x", shape=(8, 4), chunks=(4, 2), dtype="f8")
     with pytest.raises(ValueError, match="chunked along more than its first dim"):
