@@ -7,8 +7,10 @@ for the whole of DROID on 128 cores, and what the store would hold.
    processes, one thread each, one shard per worker dealt out as whole TFRecord files), into fresh local
    stores. Two times per run: cold (cluster start, imports and TensorFlow start-up in every worker
    included: what one command costs) and warm (the workers had imported TensorFlow and the converter:
-   the part that grows with the data, and the one the projection scales). Every timed run starts with no
-   dirty pages (``os.sync``), and each finished store is deleted before the next run (see the findings).
+   the part that grows with the data, and the one the projection scales). The warm conversion runs
+   ``--rounds`` times (default 2) on each cluster, each into a fresh store; the fastest round of each worker
+   count is the table's and every round's ratio is printed. Every timed run starts with no dirty pages
+   (``os.sync``), and each finished store is deleted before the next run (see the findings).
    The warm run's timeline is printed per worker from the timings every task returns (``run_distributed(
    timeline=...)``): when its task started and ended, its set-up (start to first episode, less one episode),
    its busy fraction of the makespan and its idle time before, after and between tasks, and the CPU of the
@@ -229,6 +231,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=64, help="fixture episodes")
     ap.add_argument("--steps", type=int, default=360, help="steps per fixture episode")
     ap.add_argument("--files", type=int, default=8, help="TFRecord files of the fixture (the unit of sharding)")
+    ap.add_argument("--rounds", type=int, default=2, help="warm runs per worker count (the fastest is reported)")
     ap.add_argument("--fixture-dir", help="keep the fixture here and reuse it in later runs (default: a temporary one)")
     ap.add_argument("--threaded-workers", action="store_true",
                     help="workers keep their libraries' default thread pools (as before e2data.parallel capped them)")
@@ -279,30 +282,38 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
 
     from dask.distributed import Client
 
-    runs = {}
+    runs, rounds = {}, {}
     for workers in (1, 2):
-        out = tmp / f"dask{workers}.zarr"
         t0 = time.perf_counter()
         with local_cluster(workers) as cluster, Client(cluster) as client:
             client.run(warm_worker, options, str(tmp))
             settle()
             idle0, i0 = client.run(worker_cpu), time.perf_counter()
             time.sleep(IDLE_SECONDS)  # what an idle worker spends per second (heartbeats, Dask's own loop)
-            before = client.run(worker_cpu)
-            timeline, client_cpu0, epoch1, t1 = [], time.process_time(), time.time(), time.perf_counter()
-            idle_rate = sum(before[w][0] - c for w, (c, _) in idle0.items()) / (t1 - i0)  # all workers
-            report = run_distributed("droid", options, str(out), scheduler=cluster.scheduler_address, shards=workers,
-                                     timeline=timeline)
-            t2, epoch2, client_cpu = time.perf_counter(), time.time(), time.process_time() - client_cpu0
-            after = client.run(worker_cpu)
-            per_worker = sorted(after[w][0] - c for w, (c, _) in before.items())
-            faults = sum(after[w][1] - f for w, (_, f) in before.items())
+            idle_end = time.perf_counter()
+            idle_rate = sum(c - idle0[w][0] for w, (c, _) in client.run(worker_cpu).items()) / (idle_end - i0)
+            rounds[workers] = []
+            for r in range(args.rounds):  # the same conversion again into a fresh store, no dirty pages left
+                out = tmp / f"dask{workers}-{r}.zarr"
+                if r:
+                    settle()
+                before = client.run(worker_cpu)
+                timeline, client_cpu0, epoch1, t1 = [], time.process_time(), time.time(), time.perf_counter()
+                report = run_distributed("droid", options, str(out), scheduler=cluster.scheduler_address,
+                                         shards=workers, timeline=timeline)
+                t2, epoch2, client_cpu = time.perf_counter(), time.time(), time.process_time() - client_cpu0
+                after = client.run(worker_cpu)
+                per_worker = sorted(after[w][0] - c for w, (c, _) in before.items())
+                faults = sum(after[w][1] - f for w, (_, f) in before.items())
+                cold = t2 - t0 - (idle_end - i0)  # round 0 only: from the cluster's start
+                rounds[workers].append(Run(cold, t2 - t1, per_worker, faults, idle_rate, client_cpu,
+                                           [{**t, **{k: t[k] - epoch1 for k in ("start", "first", "end", "submitted")}}
+                                            for t in timeline], epoch2 - epoch1))
+                assert report.written == args.episodes and len(open_store(out)) == args.episodes, report.failed
+                shutil.rmtree(out)
             silence_workers(client)
-        runs[workers] = Run(t2 - t0 - (t1 - i0), t2 - t1, per_worker, faults, idle_rate, client_cpu,
-                            [{**t, "start": t["start"] - epoch1, "first": t["first"] - epoch1, "end": t["end"] - epoch1,
-                              "submitted": t["submitted"] - epoch1} for t in timeline], epoch2 - epoch1)
-        assert report.written == args.episodes and len(open_store(out)) == args.episodes, report.failed
-        shutil.rmtree(out)
+        best = min(rounds[workers], key=lambda run: run.warm)  # the least disturbed round (the table's numbers)
+        runs[workers] = best._replace(cold=rounds[workers][0].cold)
 
     # object-store requests per episode, on a real S3 API
     from s3_server import S3Server
@@ -369,6 +380,10 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     for workers, run in runs.items():
         print(f"timeline of the warm run, {workers} worker(s) (seconds from its start; busy = inside a task):")
         print_timeline(run)
+    if args.rounds > 1:
+        print("warm wall per round, 1 / 2 workers: " + ", ".join(
+            f"{a.warm:.2f} / {b.warm:.2f} s ({a.warm / b.warm:.2f}x)" for a, b in zip(rounds[1], rounds[2]))
+              + f"; the table and the timelines are each worker count's fastest round")
     busy2 = [sum(t["end"] - t["start"] for t in run.timeline if t["pid"] == pid) / run.span
              for run in [runs[2]] for pid in sorted({t["pid"] for t in run.timeline})]
     print(f"summary (goal 1.8x): 2 workers vs 1: {speedup_warm:.2f}x warm wall, {speedup_cold:.2f}x cold wall, "
