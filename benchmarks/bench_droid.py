@@ -94,16 +94,18 @@ interleaved, same episodes, load 3.3: 17.3, 16.1, 20.5, 18.4 -> 16.3, 13.1, 14.1
 (a segment's first episode 30-54 -> 20-34 ms). What is left at 150 steps (ms per episode, this benchmark's
 phases): files ~6-7 (frame bytes ~3.5, ~20 chunk files replaced by rename ~2.5, fresh chunks and the commit),
 encode ~3.5-4, rows ~2 (the frames' crc32 and digest), targets ~2, commit ~0.7: the bytes and the atomic
-replace of one partly filled chunk per array, not Python. This benchmark (``--rounds 5``, medians, load
-average 3.3-3.6): 12 x 150 steps 0.82x (rounds 0.73-0.84x; the writer 12-23 CPU ms per episode, 13-18 ms in
-``write``), 12 x 30 steps 0.70x (rounds 0.51-0.83x; 5-10 ms in ``write``, half of it the ~20 chunk files
-replaced per episode, the same number whatever the episode's length). The rounds spread because the
-converter alone does (47-68 CPU ms per 150-step episode in one run: TF's threads), not the writer.
+replace of one partly filled chunk per array, not Python. This benchmark (``--rounds 5``, medians, two runs
+each, load average 2.8-3.6): 12 x 150 steps 0.82x, 0.73x (rounds 0.55-0.86x; 13-21 ms in ``write``), 12 x 30
+steps 0.70x, 0.72x, 0.74x (rounds 0.51-0.85x; 5-10 ms in ``write``, half of it the ~20 chunk files replaced
+per episode, the same number whatever the episode's length). The rounds spread because the converter alone
+does (47-68 CPU ms per 150-step episode in one run: TF's threads on cores shared with other work), while the
+phases in ``write`` stay put; the ratio of the least CPU of each over the rounds: 0.71x (150 steps), 0.67-0.69x
+(30 steps).
 
 Each round prints the ratio by CPU and by wall time, the writer's CPU per episode (the conversion's CPU minus
 the converter's) and its phases inside ``StoreWriter.write``; the median of the rounds is the figure.
 
-    .venv/bin/python benchmarks/bench_droid.py                      # 12 x 150 steps, 3 rounds
+    .venv/bin/python benchmarks/bench_droid.py                      # 12 x 150 steps, 5 rounds
     .venv/bin/python benchmarks/bench_droid.py --steps 30 --rounds 5
     .venv/bin/python benchmarks/bench_droid.py --episodes 6 --steps 100
     .venv/bin/python benchmarks/bench_droid.py --input ~/tensorflow_datasets/droid_100/1.0.0 --limit 20
@@ -135,7 +137,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=12, help="fixture episodes")
     ap.add_argument("--steps", type=int, default=150, help="steps per fixture episode")
     ap.add_argument("--limit", type=int, default=None, help="convert only the first N episodes of --input")
-    ap.add_argument("--rounds", type=int, default=3, help="rounds of converter alone + conversion, alternating")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds of converter alone + conversion, alternating")
     args = ap.parse_args()
 
     from e2data.converters import make_converter

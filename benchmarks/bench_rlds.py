@@ -53,8 +53,8 @@ files ~5-7, depth -> mm ~4-5; real rendered depth compresses slower than the fla
 Meta-world depth render (mm) takes 0.34 ms per frame at level 1 (0.165 of the raw size), level -1 0.23 ms
 (0.185), -3 0.17 ms (0.219); blosc lz4 + shuffle 0.11 ms (0.199): for 120 real frames ~40 ms per episode at
 level 1, kept (the bytes stored matter for depth; a faster codec is a schema change). This benchmark
-(``--rounds 5``, median, load average 3.2-3.9): 0.77x the converter alone (rounds 0.56-0.82x; 19-25 ms in
-``write`` besides normalise); 0.69x, 0.79x, 0.79x in a 3-round run at load 4. The rounds spread because the
+(``--rounds 5``, medians of two runs, load average 2.9-3.9): 0.77x and 0.71x the converter alone (rounds
+0.56-0.84x; 19-28 ms in ``write`` besides normalise); 0.69x, 0.79x, 0.79x in a 3-round run at load 4. The rounds spread because the
 converter alone does (75-111 CPU ms per episode in one run).
 """
 
@@ -83,7 +83,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=40, help="fixture episodes")
     ap.add_argument("--steps", type=int, default=60, help="steps per fixture episode")
     ap.add_argument("--limit", type=int, default=None, help="use only the first N episodes")
-    ap.add_argument("--rounds", type=int, default=3, help="rounds of converter alone + conversion, alternating")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds of converter alone + conversion, alternating")
     args = ap.parse_args()
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_rlds_"))
