@@ -348,7 +348,8 @@ def test_local_cluster_run_is_quiet_and_reports_a_timeline_per_task(lab, tmp_pat
     res = subprocess.run([sys.executable, str(script), str(lab), str(tmp_path / "s.zarr")], env=env,
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
-    assert "distributed" not in res.stderr and "still alive" not in res.stderr, res.stderr
+    for noise in ("INFO", "still alive", "Traceback"):  # Dask's INFO lines, the nanny's kill, a shutdown race
+        assert noise not in res.stderr, res.stderr
     out = json.loads(res.stdout.strip().splitlines()[-1])
     timeline = out["timeline"]
     assert out["written"] == 6 and len(timeline) == 2 and len({t["pid"] for t in timeline}) == 2, out
