@@ -307,7 +307,7 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
                 faults = sum(after[w][1] - f for w, (_, f) in before.items())
                 cold = t2 - t0 - (idle_end - i0)  # round 0 only: from the cluster's start
                 rounds[workers].append(Run(cold, t2 - t1, per_worker, faults, idle_rate, client_cpu,
-                                           [{**t, **{k: t[k] - epoch1 for k in ("start", "first", "end", "submitted")}}
+                                           [{**t, **{k: (t[k] or t["end"]) - epoch1 for k in ("start", "first", "end", "submitted")}}
                                             for t in timeline], epoch2 - epoch1))
                 assert report.written == args.episodes and len(open_store(out)) == args.episodes, report.failed
                 shutil.rmtree(out)

@@ -128,7 +128,8 @@ def local_cluster(workers: int):
     Dask logs its start and shutdown at INFO (~40 lines a run). It silences that with its own handler, which it
     installs only when the root logger has none when ``distributed`` is imported; tensorflow-datasets (absl) adds
     one, so in a process that opened a TFDS dataset first every line reached the terminal. Here Dask's loggers keep
-    their warnings only, in this process and in the workers. The scheduler's HTTP server takes a free port (not 8787, with a warning when that is taken).
+    their warnings only, in this process and in the workers. The scheduler's HTTP server takes a free port (not
+    8787, with a warning when that is taken).
     """
     import dask
     from dask.distributed import LocalCluster
