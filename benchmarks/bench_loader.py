@@ -94,13 +94,22 @@ average 0.8-4.9; the same quantities the benchmark now prints):
   includes loading each of the 4 episodes (~70 ms over 300 samples, ~0.2 ms per sample at 224 px: the
   0.67x at 224 px), while the bare decode has nothing to load. Both are printed now: episodes cached (the
   steady state, the goal's measure) and the first pass.
-On a store much larger than the episode cache (128 episodes per worker) the episode load would be paid per
-sample, not per worker: batching samples by episode would be the next step there.
+On a store much larger than the episode cache (128 episodes per worker) the episode load is paid per sample,
+not per worker: 8 zarr reads (ee_pose, gripper, K and poses of the cameras, the reference camera's targets,
+the target mask; each decodes a whole crc32c-checked 1024-row chunk), ~1.4 ms of CPU each, about half in
+zarr's event-loop thread: 11 ms for a sample with its episode load against ~1 ms (load average 6.7). Now a
+batch holds the episodes it loads (each once per batch, whatever the cache size), and
+``--steps-per-episode k`` (``DataConfig.steps_per_episode``, default 1) draws k consecutive samples from
+one episode, each step still equally likely, so a worker loads one episode per k samples. The last line
+of each size simulates such a store (a cache of one episode, batches of one sample): at load average 4.2,
+8.1 ms per sample with independent draws (0.74 episode loads per sample) against 4.0 ms with k = 4 (0.19)
+at 224 px.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import tempfile
@@ -373,6 +382,16 @@ def main() -> None:
               f"episode loads included): e2data {cpu_cold['ours'] * 1e3:.2f} ms ({cpu_cold['bare'] / cpu_cold['ours']:.2f}x); "
               f"as batches (0 workers, collate included): bare {cpu_batched['bare'] * 1e3:.2f} ms, e2data "
               f"{cpu_batched['ours'] * 1e3:.2f} ms ({cpu_batched['bare'] / cpu_batched['ours']:.2f}x)")
+        # a store much larger than the episode cache, simulated with a cache of one episode and batches of one
+        # sample (a batch holds its episodes: each is loaded once per batch): the training stream
+        # (MixtureSampler) with independent draws and with draws grouped by episode
+        grouped = {}
+        for k in (1, 4):
+            d = StoreDataset(dataclasses.replace(config(True), cache_episodes=1, steps_per_episode=k), "all")
+            grouped[k] = (cpu_per_sample_batched(make_loader(d, 1, seed=0, num_samples=n_cpu)), d.episode_loads / (2 * n_cpu))
+        print(f"{size:>6} episode cache of 1, batches of 1 (as on a store much larger than the cache), CPU per sample: "
+              f"independent draws {grouped[1][0] * 1e3:.2f} ms ({grouped[1][1]:.2f} episode loads per sample), "
+              f"--steps-per-episode 4 {grouped[4][0] * 1e3:.2f} ms ({grouped[4][1]:.2f})")
     if summary:
         print(f"summary (load average {os.getloadavg()[0]:.1f}; on a shared machine read the CPU ratios, not the wall):")
         print("\n".join(summary))

@@ -63,3 +63,28 @@ def test_fixed_indices_give_those_evaluation_samples_in_order(metaworld_store):
     (batch,) = list(make_loader(ds, 5, indices=indices))
     _assert_same_batch(default_collate([ds[i] for i in indices]), batch)
     assert batch["index"].tolist() == indices and set(batch["ref_camera"]) == {"corner2"}
+
+
+def test_steps_per_episode_groups_draws_and_keeps_every_step_equally_likely(metaworld_store):
+    """Groups of k consecutive draws share an episode; every step of the store stays equally likely (the
+    episode is drawn in proportion to its samples); the stream is deterministic and resumes at any draw;
+    k = 1 is the independent stream."""
+    import numpy as np
+
+    ds = _dataset(metaworld_store, cameras=["corner"], steps_per_episode=4)
+    n = len(ds)
+    assert len(ds.index) == 2
+    draws = list(MixtureSampler(ds, seed=3, num_samples=40000))
+    episodes = np.searchsorted(ds.index.offsets, [i for i, _ in draws], side="right") - 1
+    assert all(len(set(episodes[g:g + 4].tolist())) == 1 for g in range(0, 40000, 4))
+    counts = np.bincount([i for i, _ in draws], minlength=n)
+    expected = 40000 / n
+    assert counts.min() > 0 and np.abs(counts - expected).max() < 5 * np.sqrt(expected)  # ~uniform over steps
+    frac_first = np.mean(episodes == 0)
+    assert abs(frac_first - (ds.index.offsets[1] / n)) < 0.02  # episodes in proportion to their samples
+    assert draws[4094:4200] == list(MixtureSampler(ds, seed=3, start=4094, num_samples=106))
+    assert [s for _, s in draws[:8]] == list(range(8))
+    independent = _dataset(metaworld_store, cameras=["corner"])
+    singles = np.searchsorted(ds.index.offsets, [i for i, _ in MixtureSampler(independent, seed=3, num_samples=400)],
+                              side="right") - 1
+    assert not all(len(set(singles[g:g + 4].tolist())) == 1 for g in range(0, 400, 4))

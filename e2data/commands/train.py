@@ -35,6 +35,7 @@ def train(
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its last checkpoint.")] = False,
     device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
     workers: Annotated[int, typer.Option("--workers", min=0, help="Data-loading worker processes.")] = 0,
+    steps_per_episode: Annotated[int, typer.Option("--steps-per-episode", min=1, help="Draw this many consecutive training samples from one episode (each step stays equally likely; a loader worker reads one episode per that many samples: for stores much larger than its 128-episode cache).")] = 1,
     threads: Annotated[int, typer.Option("--threads", min=0, help="Torch CPU threads (0 = torch's default).")] = 0,
     precision: Annotated[str, typer.Option("--precision", help="auto (bf16/fp16 on CUDA, fp32 on CPU) | fp32 | bf16 | fp16.")] = "auto",
     hidden: Annotated[int, typer.Option("--hidden", min=8, help="Model width.")] = 128,
@@ -79,7 +80,7 @@ def train(
     data = DataConfig(stores=stores, weights=w, cameras=split_list(cameras) or None, max_cameras=max_cameras,
                       image_size=image_size, horizon=horizon, action_space=action_space, val_fraction=val_fraction,
                       seed=seed, success_only=success_only, split=split, where=where,
-                      include_uncalibrated=include_uncalibrated)
+                      include_uncalibrated=include_uncalibrated, steps_per_episode=steps_per_episode)
     pol = PolicyConfig(hidden=hidden)
     cfg = TrainConfig(out=out_dir, steps=steps, batch_size=batch_size, lr=lr, warmup=warmup, lr_schedule=lr_schedule, device=device,
                       workers=workers, threads=threads, precision=precision, seed=seed, val_every=val_every,

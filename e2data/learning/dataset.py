@@ -63,7 +63,8 @@ class DataConfig:
     stored order, at most ``max_cameras``);
     images fit into ``image_size`` px squares (JPEG frames decoded at a reduced DCT scale when that is at most
     half the stored size, unless ``reduced_decode`` is False: ``observation.decode_fitted``); ``horizon``
-    future steps (stride = the store's)."""
+    future steps (stride = the store's); ``steps_per_episode`` consecutive training draws share an episode
+    (``sampling.MixtureSampler``; 1 = every draw independent)."""
 
     stores: list[str]
     weights: list[float] | None = None
@@ -77,6 +78,7 @@ class DataConfig:
     shuffle_cameras: bool = True
     success_only: bool = False
     cache_episodes: int = 128
+    steps_per_episode: int = 1
     reduced_decode: bool = True
     split: str | None = None  # a part (train/val/test) of each store's default named split (``e2data split``)
     where: str | None = None  # SQL over each store's episode table (``e2data episodes --where``)
@@ -100,6 +102,8 @@ class DataConfig:
             raise E2DataError(f"--split {self.split!r}: expected one of train, val, test")
         if not 0.0 <= self.val_fraction < 1.0:
             raise E2DataError(f"--val-fraction {self.val_fraction}: expected 0 <= f < 1")
+        if self.steps_per_episode < 1:
+            raise E2DataError(f"--steps-per-episode {self.steps_per_episode}: expected an integer >= 1")
         if self.horizon < 1 or self.image_size < 16 or self.max_cameras < 1:
             raise E2DataError("--horizon must be >= 1, --image-size >= 16 and at least one camera")
 
@@ -168,6 +172,7 @@ class StoreDataset(Dataset):
         self._stores = None
         self._cache: OrderedDict = OrderedDict()
         self.open_count = 0
+        self.episode_loads = 0  # episodes loaded into this process's cache (misses), counted per process
         # which episodes and cameras (learning/episodes.py); ``uncalibrated``: {"cameras": {name: episodes},
         # "episodes": n, "samples": n}, the uncalibrated cameras skipped and the episodes (with their samples)
         # left with no calibrated camera, over every store, before the split
@@ -188,7 +193,7 @@ class StoreDataset(Dataset):
 
         if self._stores is None or self._pid != os.getpid():
             if self._pid != os.getpid():  # a forked worker: never reuse the parent's handles (object-store
-                self.open_count = 0       # clients hold event loops and connections that do not survive a fork)
+                self.open_count = self.episode_loads = 0  # clients hold event loops and connections that do not survive a fork)
             self._stores = [open_store(p) for p in self.config.stores]
             self._pid = os.getpid()
             self._cache = OrderedDict()
@@ -205,6 +210,7 @@ class StoreDataset(Dataset):
     def __getstate__(self):
         state = dict(self.__dict__)
         state["_stores"], state["_pid"], state["_cache"], state["open_count"] = None, None, OrderedDict(), 0
+        state["episode_loads"] = 0
         return state
 
     def _loaded(self, d: int, e: int) -> _Loaded:
@@ -213,6 +219,7 @@ class StoreDataset(Dataset):
         loaded = self._cache.get(key)
         if loaded is None:
             loaded = _Loaded(stores[d].episode(e), self.config)
+            self.episode_loads += 1
             self._cache[key] = loaded
             if len(self._cache) > self.config.cache_episodes:
                 self._cache.popitem(last=False)
@@ -258,22 +265,26 @@ class StoreDataset(Dataset):
         """A batch (torch's batched fetch): the frames of all its samples are read first, together, one
         ``Store.encoded_frames`` call per store (one round of concurrent ranged GETs on object stores)."""
         plans = [self._plan(item) for item in items]
+        batch_episodes: dict[tuple[int, int], _Loaded] = {}  # held for the batch: each loaded once, whatever the cache size
         wanted: dict[int, list] = {}
         for k, (entry, t, cams, _, _) in enumerate(plans):
-            views = self._episode_view(entry.store, entry.episode).cameras
+            key = (entry.store, entry.episode)
+            if key not in batch_episodes:
+                batch_episodes[key] = self._loaded(*key)
+            views = batch_episodes[key].view.cameras
             wanted.setdefault(entry.store, []).extend((k, views[c], t) for c in cams)
         encoded: list[list[bytes]] = [[] for _ in plans]
         for d, frames in wanted.items():
             for (k, _, _), data in zip(frames, self._open()[d].encoded_frames([(view, t) for _, view, t in frames])):
                 encoded[k].append(data)
-        return [self.sample(entry, t, cams, draws, index=i, encoded=frames)
+        return [self.sample(entry, t, cams, draws, index=i, encoded=frames, loaded=batch_episodes[entry.store, entry.episode])
                 for (entry, t, cams, draws, i), frames in zip(plans, encoded)]
 
     def sample(self, entry: Episode, t: int, cams: list[str], draws: _SampleDraws | None = None, index: int = -1,
-               encoded: list[bytes] | None = None) -> dict:
+               encoded: list[bytes] | None = None, loaded: _Loaded | None = None) -> dict:
         """Build the sample of step ``t`` with cameras ``cams`` (reference = cams[0]); ``encoded``: the
-        cameras' frame bytes when already read (``__getitems__``)."""
-        loaded = self._loaded(entry.store, entry.episode)
+        cameras' frame bytes and ``loaded`` the episode when already read (``__getitems__``)."""
+        loaded = loaded or self._loaded(entry.store, entry.episode)
         views, fits, K, pose, slot = loaded.cameras(tuple(entry.cameras))
         order = [slot[c] for c in cams]
         if encoded is None:

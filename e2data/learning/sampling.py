@@ -24,6 +24,13 @@ class MixtureSampler:
     Each draw picks store d with probability w_d / sum(w) (the paper's DROID : ManiSkill : Meta-world =
     10 : 1 : 1 mixing), then a step uniformly among that store's samples. Draw n depends only on
     (seed, n), so ``start=n`` resumes the stream exactly.
+
+    With ``steps_per_episode`` k > 1 (``DataConfig.steps_per_episode``) the draws come in groups of k
+    consecutive ones from one episode: a group picks the store as above and an episode with probability
+    proportional to its samples (the episode of a uniformly drawn sample of that store), then k steps
+    uniformly within it, so every step of a store is still equally likely; a worker then loads one episode
+    per k samples, not one per sample, when the store is much larger than its episode cache
+    (``benchmarks/bench_loader.py``: an episode load is ~10 ms of CPU against ~1 ms for a sample).
     """
 
     BLOCK = 4096
@@ -37,22 +44,38 @@ class MixtureSampler:
             raise E2DataError("the mixture has no samples: every store with a positive weight is empty in this split")
         self.p = w / w.sum()
         self.seed, self.start, self.num_samples = int(seed), int(start), num_samples
+        self.steps_per_episode = k = int(dataset.config.steps_per_episode)
+        self.block_size = self.BLOCK if k == 1 else max(1, self.BLOCK // k) * k
+        self.offsets = dataset.index.offsets
 
     def _block(self, b: int) -> tuple[np.ndarray, np.ndarray]:
-        rng = np.random.default_rng([self.seed, 7, b])
-        d = rng.choice(len(self.p), size=self.BLOCK, p=self.p)
-        lo = np.array([self.ranges[k][0] for k in d])
-        hi = np.array([self.ranges[k][1] for k in d])
-        idx = lo + (rng.random(self.BLOCK) * (hi - lo)).astype(np.int64)
-        return np.minimum(idx, hi - 1), d
+        k = self.steps_per_episode
+        if k == 1:
+            rng = np.random.default_rng([self.seed, 7, b])
+            d = rng.choice(len(self.p), size=self.BLOCK, p=self.p)
+            lo = np.array([self.ranges[j][0] for j in d])
+            hi = np.array([self.ranges[j][1] for j in d])
+            idx = lo + (rng.random(self.BLOCK) * (hi - lo)).astype(np.int64)
+            return np.minimum(idx, hi - 1), d
+        # a block of whole groups of k draws from one episode each (block_size draws: BLOCK rounded to k)
+        rng = np.random.default_rng([self.seed, 11, k, b])
+        groups = self.block_size // k
+        d = rng.choice(len(self.p), size=groups, p=self.p)
+        lo = np.array([self.ranges[j][0] for j in d])
+        hi = np.array([self.ranges[j][1] for j in d])
+        sample = np.minimum(lo + (rng.random(groups) * (hi - lo)).astype(np.int64), hi - 1)
+        episode = np.searchsorted(self.offsets, sample, side="right") - 1
+        first, end = self.offsets[episode][:, None], self.offsets[episode + 1][:, None]
+        steps = np.minimum(first + (rng.random((groups, k)) * (end - first)).astype(np.int64), end - 1)
+        return steps.reshape(-1), np.repeat(d, k)
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
         n = self.start
         stop = None if self.num_samples is None else self.start + self.num_samples
         while stop is None or n < stop:
-            b, off = divmod(n, self.BLOCK)
+            b, off = divmod(n, self.block_size)
             idx, _ = self._block(b)
-            for j in range(off, self.BLOCK):
+            for j in range(off, self.block_size):
                 if stop is not None and n >= stop:
                     return
                 yield int(idx[j]), n
