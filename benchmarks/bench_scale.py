@@ -138,7 +138,7 @@ def objects_per_segment(store_path: Path, rows: int, frame_bytes_per_step: dict[
 class Run(NamedTuple):
     """One Dask run: cold and warm wall seconds, CPU seconds per worker, page faults, the workers' idle CPU per
     second, the client process's CPU (client, scheduler and nannies), the tasks' timings (seconds from the start
-    of the warm run) and the warm run's length on the same clock."""
+    of the warm run), the warm run's length on the same clock and the MB the kernel wrote back to disk during it."""
 
     cold: float
     warm: float
@@ -148,6 +148,16 @@ class Run(NamedTuple):
     client_cpu: float
     timeline: list
     span: float
+    disk_mb: float
+
+
+def written_back() -> float:
+    """MB the kernel has written back to disk since boot (``/proc/vmstat nr_written``, 4 KiB pages; 0 elsewhere)."""
+    try:
+        with open("/proc/vmstat") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("nr_written ")) * 4 / 1024
+    except (OSError, StopIteration):
+        return 0.0
 
 
 def settle() -> None:
@@ -180,7 +190,7 @@ def print_timeline(run: Run) -> None:
     last_end = max(t["end"] for t in run.timeline)
     print(f"  makespan {run.span:.2f} s: client before the first task starts {first_start:.2f} s (converter check, "
           f"store, connect, dispatch), after the last task ends {run.span - last_end:.2f} s; client process CPU "
-          f"{run.client_cpu:.2f} s (client, scheduler, nannies)")
+          f"{run.client_cpu:.2f} s (client, scheduler, nannies); the kernel wrote back {run.disk_mb:.0f} MB meanwhile")
     for n, pid in enumerate(workers, 1):
         tasks = [t for t in run.timeline if t["pid"] == pid]
         busy = sum(t["end"] - t["start"] for t in tasks)
@@ -298,6 +308,7 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
                 if r:
                     settle()
                 before = client.run(worker_cpu)
+                disk0 = written_back()
                 timeline, client_cpu0, epoch1, t1 = [], time.process_time(), time.time(), time.perf_counter()
                 report = run_distributed("droid", options, str(out), scheduler=cluster.scheduler_address,
                                          shards=workers, timeline=timeline)
@@ -308,7 +319,7 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
                 cold = t2 - t0 - (idle_end - i0)  # round 0 only: from the cluster's start
                 rounds[workers].append(Run(cold, t2 - t1, per_worker, faults, idle_rate, client_cpu,
                                            [{**t, **{k: (t[k] or t["end"]) - epoch1 for k in ("start", "first", "end", "submitted")}}
-                                            for t in timeline], epoch2 - epoch1))
+                                            for t in timeline], epoch2 - epoch1, written_back() - disk0))
                 assert report.written == args.episodes and len(open_store(out)) == args.episodes, report.failed
                 shutil.rmtree(out)
             silence_workers(client)
