@@ -264,6 +264,47 @@ def test_arrays_are_created_from_the_schema(tmp_path):
     assert "depth" not in seg["cameras/front"]  # optional and not recorded
 
 
+def test_depth_is_millimetres_in_one_file_per_frame_and_survives_compaction(tmp_path):
+    """Depth in metres is stored as uint16 millimetres (rounded, saturated to [0, 65535], 0 = invalid), one chunk
+    file per frame directly in the array's folder ('.' chunk keys); the reader and plain zarr read it back, and
+    a compaction keeps the values and the layout."""
+    from typer.testing import CliRunner
+
+    from e2data.cli import app
+
+    rng = np.random.default_rng(4)
+    eps = [synthetic_episode(T=5 + i, seed=i) for i in range(3)]
+    for ep in eps:
+        depth = rng.uniform(0.2, 3.0, size=(len(ep), 24, 32)).astype(np.float32)
+        depth[:, 0, :3] = [0.0, 0.0004, 70.0]  # invalid, rounds to 0 mm, beyond 65.535 m
+        ep.cameras["front"].depth = depth
+    want = [np.clip(np.rint(ep.cameras["front"].depth.astype(np.float64) * 1000), 0, 65535).astype(np.uint16) for ep in eps]
+    path = tmp_path / "s.zarr"
+    write(path, eps)
+    (seg_dir,) = [p for p in (path / "segments").iterdir() if p.is_dir()]
+    files = sorted(p.relative_to(seg_dir / "cameras/front/depth").as_posix() for p in (seg_dir / "cameras/front/depth").rglob("*") if p.is_file())
+    assert files == sorted(["zarr.json"] + [f"c.{t}.0.0" for t in range(sum(map(len, eps)))])
+    plain = zarr.open_array(str(seg_dir / "cameras/front/depth"), mode="r")  # mm, as stored
+    store, start = e2data.open_store(path), 0
+    for i, ep in enumerate(eps):
+        mm = plain[start:start + len(ep)]
+        start += len(ep)
+        assert mm.dtype == np.uint16 and np.abs(mm.astype(int) - want[i]).max() <= 1  # float32 products may round the other way
+        assert list(mm[0, 0, :3]) == [0, 0, 65535]
+        np.testing.assert_array_equal(store.episode(i).cameras["front"].depth, mm.astype(np.float32) / 1000.0)  # the reader: metres
+    kept = [store.episode(i).cameras["front"].depth for i in (1, 2)]
+    runner = CliRunner()
+    assert runner.invoke(app, ["delete", "--store", str(path), "--episodes", "0"]).exit_code == 0
+    res = runner.invoke(app, ["compact", "--store", str(path), "--min-age", "0"])
+    assert res.exit_code == 0, res.output
+    store = e2data.open_store(path)
+    assert len(store) == 2 and store.episode(0).segment != seg_dir.name
+    for i in (0, 1):
+        np.testing.assert_array_equal(store.episode(i).cameras["front"].depth, kept[i])
+    compacted = path / "segments" / store.episode(0).segment / "cameras/front/depth"
+    assert all("/" not in p.relative_to(compacted).as_posix() for p in compacted.rglob("*") if p.is_file())
+
+
 CONCURRENT_SCRIPT = """
 import sys, time
 from pathlib import Path

@@ -187,7 +187,8 @@ def _calibrated_segments(root: zarr.Group) -> set[str]:
 
 def _copy_array_like(dst: zarr.Group, path: str, a: zarr.Array, rows: int) -> zarr.Array:
     out = dst.create_array(path, shape=(rows,) + a.shape[1:], chunks=a.chunks, dtype=a.dtype, compressors=a.compressors,
-                           filters=a.filters, serializer=a.serializer, fill_value=a.fill_value)
+                           filters=a.filters, serializer=a.serializer, fill_value=a.fill_value,
+                           chunk_key_encoding=a.metadata.chunk_key_encoding)  # depth: '.' keys, one file per frame
     attrs = a.attrs.asdict()
     if attrs:
         out.update_attributes(attrs)

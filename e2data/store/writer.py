@@ -168,7 +168,6 @@ class StoreWriter:
             return None
         record = _io(self.path, f"write episode {key}", lambda: self._append(ep, key, ordinal, identity))
         self._committed.add(identity)
-        self.cpu.episodes += 1
         return record
 
     def _append(self, ep: Episode, key: str, ordinal: int, identity: str) -> dict:
@@ -267,7 +266,7 @@ def _write_all(writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray 
 
 class PhaseClock:
     """CPU seconds of the calling thread (the writer's only thread) spent in each phase of ``StoreWriter.write``
-    over all episodes written (``seconds``), and the count of episodes: what the benchmarks print per episode.
+    over all episodes written (``seconds``): what the benchmarks print per episode.
     Phases: normalise (``Episode.normalise``: the episode's checks, which a converter measured alone pays too),
     segment (a new segment's documents), rows (the arrays' rows in their dtypes, the frames' sizes, crc32s and
     offsets, the content digest), targets, depth (metres -> uint16 mm), encode (chunks: zstd, crc32c), files
@@ -275,7 +274,6 @@ class PhaseClock:
 
     def __init__(self):
         self.seconds: dict[str, float] = {}
-        self.episodes = 0
         self._t = time.thread_time()
 
     def start(self) -> None:
