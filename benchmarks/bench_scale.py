@@ -69,7 +69,11 @@ Python threads, py-spy ``--native`` the tensorflow frames):
 - Each shard pays ~0.3 CPU-s of set-up once the worker is warm (intercept of 1- and 3-episode runs): half is
   tf.data tracing the parse function (tfds ``deserialize_example``), a fifth the iterator instantiating it
   (grappler), the rest the store's new segment. Reusing a traced ``tf.function`` across shards saved only
-  0.05-0.1 of it and was not kept.
+  0.05-0.1 of it and was not kept then; measured again (15 December 2026, in process, cached and uncached
+  interleaved, load 2.5-3.7) it saves 0.09-0.2 CPU-s per shard at no cost per episode (12-episode shards 1.51-1.61
+  against 1.60-2.26 CPU-s, 1-episode shards 0.28-0.39 against 0.34-0.58), so the RLDS reader now keeps the traced
+  parse function per process (``rlds_reader._PARSERS``, for DROID) and a worker's later shards reuse it: here the
+  warm runs of both worker counts, whose workers traced it in their warm-up shard.
 - Dask workers (not the in-process run) used 1.4-1.7x the CPU per step until ``e2data.parallel`` undid the
   fixed malloc thresholds Dask's nanny sets (``MALLOC_TRIM_THRESHOLD_``: every allocation >= 128 KiB was an
   mmap of fresh pages): minor page faults per step in the worker ~310 -> ~20.

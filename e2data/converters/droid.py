@@ -123,7 +123,8 @@ class DroidConverter(Converter):
 
     def episodes(self, items: Iterable[Item]) -> Iterator[tuple[Item, Episode | Exception]]:
         return self.rlds.episodes(items, self.convert_example, select=self._select,
-                                  skip_decoding=[f"steps/observation/{k}" for k in CAMERAS])
+                                  skip_decoding=[f"steps/observation/{k}" for k in CAMERAS],
+                                  select_key=("droid", tuple(self.language_keys), self.has_joints))
 
     # ------------------------------------------------------------------ one episode
     def convert_example(self, item: Item, ex: dict) -> Episode:

@@ -11,7 +11,10 @@ form, the generic spec-driven ``convert rlds``).
 * ``RldsDataset.episodes``: reads the selected examples in order with ``tf.data``: only files that hold
   selected items are opened, reading stops after the last selected record of a file, unselected records are
   dropped before they are parsed, and parsing runs in parallel. A record that cannot be read or parsed is
-  reported as that episode's error and reading goes on after it. Image features named in ``skip_decoding``
+  reported as that episode's error and reading goes on after it. A converter that names what its selection
+  depends on (``select_key``; DROID does) gets its parse function traced once per process and dataset: tracing
+  tfds' ``deserialize_example`` was 0.09-0.2 CPU-s of every shard's set-up, paid again by each later shard of a
+  Dask worker. Image features named in ``skip_decoding``
   arrive as their encoded bytes (``tfds.decode.SkipDecoding``).
 * ``camera_frames``: JPEG pass-through. Encoded frames that are JPEG at the stored size are kept byte for
   byte; anything else (PNG, another size) is decoded to RGB for the writer to encode.
@@ -38,6 +41,7 @@ from .base import Item, as_text, stops_the_run
 tfds.disable_progress_bar()
 
 JPEG_MAGIC = b"\xff\xd8\xff"
+_PARSERS: dict[tuple, Callable] = {}  # traced parse functions of this process (RldsDataset._parser)
 PNG_MAGIC = b"\x89PNG"
 
 
@@ -149,7 +153,32 @@ class RldsDataset:
         return tuple(self.leaves[path].shape)
 
     # ------------------------------------------------------------------ reading
-    def _dataset(self, ordinals: list[int], select: Callable | None, skip_decoding: Iterable[str]) -> tf.data.Dataset:
+    def _parser(self, select: Callable | None, skip_decoding: tuple, select_key: tuple | None) -> Callable:
+        """The parse function of one record; with a ``select_key`` (what ``select`` depends on, from the
+        converter) traced once per process and dataset and reused by later shards (``_PARSERS``)."""
+        features = self.features
+        decoders = _nested(skip_decoding, tfds.decode.SkipDecoding())
+
+        @tf.autograph.experimental.do_not_convert  # plain graph code: skip autograph's source rewrite
+        def parse(ordinal, serialized):
+            ex = features.deserialize_example(serialized, decoders=decoders)
+            steps = ex["steps"]
+            # All steps stacked in one batch of exactly their number (a huge fixed batch size would make
+            # tf.data reserve memory for it); the steps dataset of an RLDS example knows its length.
+            n = tf.maximum(steps.cardinality(), 1)
+            ex = {**ex, "steps": steps.batch(n).get_single_element()}
+            return ordinal, (ex if select is None else select(ex))
+
+        if select_key is None:
+            return parse
+        key = (self.dataset_dir, self.split, repr(features), skip_decoding, select_key)
+        if key not in _PARSERS:
+            _PARSERS[key] = tf.function(parse, autograph=False, input_signature=(
+                tf.TensorSpec([], tf.int64), tf.TensorSpec([], tf.string)))
+        return _PARSERS[key]
+
+    def _dataset(self, ordinals: list[int], select: Callable | None, skip_decoding: Iterable[str],
+                 select_key: tuple | None = None) -> tf.data.Dataset:
         """(ordinal, example) for the sorted ``ordinals``, in that order; unselected records are never parsed."""
         starts = np.concatenate([[0], np.cumsum(self.shard_lengths)[:-1]]).astype(np.int64)
         keep = np.zeros(self.num_examples, dtype=bool)
@@ -162,22 +191,11 @@ class RldsDataset:
                 first.append(int(s))
                 count.append(int(sel[-1]) + 1)  # stop reading after the last selected record
         keep_t = tf.constant(keep)
-        features = self.features
-        decoders = _nested(skip_decoding, tfds.decode.SkipDecoding())
+        parse = self._parser(select, tuple(skip_decoding), select_key)
 
         def records(path, start, n):
             return tf.data.Dataset.zip((tf.data.Dataset.range(start, start + n),
                                         tf.data.TFRecordDataset(path, buffer_size=8 << 20).take(n)))
-
-        @tf.autograph.experimental.do_not_convert  # plain graph code: skip autograph's source rewrite
-        def parse(ordinal, serialized):
-            ex = features.deserialize_example(serialized, decoders=decoders)
-            steps = ex["steps"]
-            # All steps stacked in one batch of exactly their number (a huge fixed batch size would make
-            # tf.data reserve memory for it); the steps dataset of an RLDS example knows its length.
-            n = tf.maximum(steps.cardinality(), 1)
-            ex = {**ex, "steps": steps.batch(n).get_single_element()}
-            return ordinal, (ex if select is None else select(ex))
 
         ds = tf.data.Dataset.from_tensor_slices((tf.constant(paths, tf.string), tf.constant(first, tf.int64),
                                                  tf.constant(count, tf.int64))).flat_map(records)
@@ -195,8 +213,8 @@ class RldsDataset:
             options.autotune.enabled = False
         return (ds if threads == 1 else ds.prefetch(2)).with_options(options)
 
-    def examples(self, ordinals: Iterable[int], select: Callable | None = None, skip_decoding: Iterable[str] = ()
-                 ) -> Iterator[tuple[int, dict | EpisodeError]]:
+    def examples(self, ordinals: Iterable[int], select: Callable | None = None, skip_decoding: Iterable[str] = (),
+                 select_key: tuple | None = None) -> Iterator[tuple[int, dict | EpisodeError]]:
         """(ordinal, numpy example) in ordinal order, or (ordinal, EpisodeError) for an unreadable record.
 
         ``select(example)`` (graph code, optional) keeps only the tensors a converter needs; the example's
@@ -205,7 +223,7 @@ class RldsDataset:
         skip = tuple(skip_decoding)
         while pending:
             done = 0
-            dataset = self._dataset(pending, select, skip)  # errors building the pipeline are bugs or bad input
+            dataset = self._dataset(pending, select, skip, select_key)  # errors building it: bugs or bad input
             try:
                 for ordinal, ex in dataset.as_numpy_iterator():
                     ordinal = int(ordinal)
@@ -220,11 +238,12 @@ class RldsDataset:
                 pending = pending[done + 1:]
 
     def episodes(self, items: Iterable[Item], convert: Callable[[Item, dict], Episode], select: Callable | None = None,
-                 skip_decoding: Iterable[str] = ()) -> Iterator[tuple[Item, Episode | Exception]]:
+                 skip_decoding: Iterable[str] = (), select_key: tuple | None = None
+                 ) -> Iterator[tuple[Item, Episode | Exception]]:
         """``Converter.episodes`` for RLDS sources: each selected example through ``convert(item, example)``,
         following the error rule of ``e2data.converters.base``."""
         by_ordinal = {it.ordinal: it for it in items}
-        for ordinal, ex in self.examples(by_ordinal, select, skip_decoding):
+        for ordinal, ex in self.examples(by_ordinal, select, skip_decoding, select_key):
             item = by_ordinal[ordinal]
             if isinstance(ex, Exception):
                 yield item, ex
