@@ -111,6 +111,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -272,6 +273,14 @@ def cpu_per_sample_batched(loader) -> float:
 
 
 def main() -> None:
+    tmp = Path(tempfile.mkdtemp(prefix="bench_loader_"))
+    try:
+        run(tmp)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)  # the generated store and the HDF5 files
+
+
+def run(tmp: Path) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--store", help="existing store (default: generate a Meta-world one in a temp dir)")
     ap.add_argument("--episodes", type=int, default=4, help="episodes to generate")
@@ -287,7 +296,6 @@ def main() -> None:
     ap.add_argument("--no-h5", action="store_true", help="skip the HDF5-per-episode baseline")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    tmp = Path(tempfile.mkdtemp(prefix="bench_loader_"))
     store = args.store or str(tmp / "store.zarr")
     if not args.store:
         make_store(Path(store), args.episodes, args.size)
