@@ -79,6 +79,18 @@ Python threads, py-spy ``--native`` the tensorflow frames):
   mmap of fresh pages): minor page faults per step in the worker ~310 -> ~20.
 - On S3 the writer's requests per episode were 166 before this benchmark's first profile (s3fs sent a HEAD
   before every whole-object GET: ``store/remote.py storage_options``), 93 after, and now only PUTs.
+- The machine's own ceiling (``parallel_ceiling``, printed beside the speedup): the same JPEG decode loop in one
+  process, then in 2 processes at once, one OpenCV thread each, gives 2 x (alone) / (together) = 1.68-1.97x on
+  this VM's 2 vCPUs at load < 1 (15 December 2026, six measurements), not 2.0: each process runs 3-12 % slower
+  when the other vCPU is busy too (shared caches, memory bandwidth, the host). So a 2-worker speedup reads against
+  that ceiling, measured in the same run, before and after the Dask runs.
+- Where the rest of the 2 cores goes (``machine_cpu``, all CPUs from ``/proc/stat`` over each warm run; one idle-core
+  run, 64 x 360, 1.64x warm against a ceiling of 1.90x): of the 2-worker run's 15.5 CPU-s (7.74 s x 2), user 10.71,
+  system 2.90, idle + iowait 1.50, steal 0.25, interrupts 0.08. The workers' own CPU was 12.9 s (0.85 of their
+  wall each), the client process's (client, scheduler) 0.71 s: the 2 workers spent 1.06x the CPU of one for
+  the same episodes (0.23 against 0.19 s per episode), the client took 5 % of the 2 cores, and for 10 % of the
+  time a core sat idle while a worker was off CPU without using it (neither the tail, 0.02-0.25 s, nor fsync:
+  the writer calls none). What blocks the workers for that 1.5 CPU-s was not found.
 
     .venv/bin/python benchmarks/bench_scale.py --fixture-dir /tmp/bench_scale_fixtures    # 64 x 360 steps, 8 files
 
@@ -109,6 +121,7 @@ os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
 
 DROID_EPISODES, DROID_STEPS, CORES, SEGMENT_EPISODES = 76_000, 27_000_000, 128, 256
 IDLE_SECONDS = 3
+CEILING_DECODES = 5000  # ~2 s of one core per measurement (320x180 frames)
 
 
 def human(n: float) -> str:
@@ -142,7 +155,8 @@ def objects_per_segment(store_path: Path, rows: int, frame_bytes_per_step: dict[
 class Run(NamedTuple):
     """One Dask run: cold and warm wall seconds, CPU seconds per worker, page faults, the workers' idle CPU per
     second, the client process's CPU (client, scheduler and nannies), the tasks' timings (seconds from the start
-    of the warm run), the warm run's length on the same clock and the MB the kernel wrote back to disk during it."""
+    of the warm run), the warm run's length on the same clock, the MB the kernel wrote back to disk during it and
+    the whole machine's CPU seconds by kind meanwhile (``machine_cpu``)."""
 
     cold: float
     warm: float
@@ -153,6 +167,7 @@ class Run(NamedTuple):
     timeline: list
     span: float
     disk_mb: float
+    machine: dict
 
 
 def written_back() -> float:
@@ -162,6 +177,19 @@ def written_back() -> float:
             return next(int(line.split()[1]) for line in f if line.startswith("nr_written ")) * 4 / 1024
     except (OSError, StopIteration):
         return 0.0
+
+
+def machine_cpu() -> dict:
+    """CPU seconds of all CPUs since boot by kind (``/proc/stat``: user, system, iowait, irq + softirq, steal,
+    idle); empty where there is no /proc."""
+    try:
+        with open("/proc/stat") as f:
+            ticks = [int(v) for v in f.readline().split()[1:9]]
+    except OSError:
+        return {}
+    hz = os.sysconf("SC_CLK_TCK")
+    user, nice, system, idle, iowait, irq, softirq, steal = (t / hz for t in ticks)
+    return {"user": user + nice, "system": system, "iowait": iowait, "irq": irq + softirq, "steal": steal, "idle": idle}
 
 
 def settle() -> None:
@@ -195,6 +223,9 @@ def print_timeline(run: Run) -> None:
     print(f"  makespan {run.span:.2f} s: client before the first task starts {first_start:.2f} s (converter check, "
           f"store, connect, dispatch), after the last task ends {run.span - last_end:.2f} s; client process CPU "
           f"{run.client_cpu:.2f} s (client, scheduler, nannies); the kernel wrote back {run.disk_mb:.0f} MB meanwhile")
+    if run.machine:
+        print(f"  all {os.cpu_count()} CPUs meanwhile, CPU s: " + ", ".join(f"{k} {v:.2f}" for k, v in run.machine.items())
+              + " (user: the workers, client, scheduler; system: the kernel on their behalf, writes included)")
     for n, pid in enumerate(workers, 1):
         tasks = [t for t in run.timeline if t["pid"] == pid]
         busy = sum(t["end"] - t["start"] for t in tasks)
@@ -208,6 +239,41 @@ def print_timeline(run: Run) -> None:
               f"= {busy / run.span:.0%} of the makespan, idle {run.span - busy:.2f} s ({start:.2f} before, "
               f"{run.span - end:.2f} after, {end - start - busy:.2f} between tasks); task CPU {cpu:.2f} s = "
               f"{cpu / busy:.2f} of its wall; set-up {setup:.2f} s, then {per_episode:.3f} s per episode")
+
+
+CEILING_CODE = """
+import sys, time
+import cv2
+cv2.setNumThreads(1)
+data = open(sys.argv[1], "rb").read()
+import numpy as np
+buf = np.frombuffer(data, np.uint8)
+sys.stdin.readline()  # start together
+t = time.perf_counter()
+for _ in range(int(sys.argv[2])):
+    cv2.imdecode(buf, cv2.IMREAD_COLOR)
+print(time.perf_counter() - t)
+"""
+
+
+def parallel_ceiling(jpeg: Path, decodes: int) -> float:
+    """What this machine gives 2 processes of pure, independent CPU work at once: the same JPEG decoded
+    ``decodes`` times by one process, then by each of 2 processes started together (one OpenCV thread each);
+    returns 2 x (time alone) / (the slower of the two together). 2.0 on 2 ideal cores; less where the 2 vCPUs
+    share a physical core's caches, memory bandwidth or clock, or the host takes time from them."""
+    import subprocess
+
+    def run(n: int) -> list[float]:
+        procs = [subprocess.Popen([sys.executable, "-c", CEILING_CODE, str(jpeg), str(decodes)], stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, text=True) for _ in range(n)]
+        time.sleep(0.5)  # all interpreters started and waiting
+        for p in procs:
+            p.stdin.write("go\n")
+            p.stdin.flush()
+        return [float(p.communicate()[0]) for p in procs]
+
+    alone = run(1)[0]
+    return 2 * alone / max(run(2))
 
 
 def warm_worker(options: dict, scratch: str) -> tuple[float, int]:
@@ -294,6 +360,12 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     held = store_holdings(tmp / "single.zarr", steps_total)
     shutil.rmtree(tmp / "single.zarr")  # before its pages are written back (module docstring)
 
+    # the machine's own 2-process ceiling, before and after the Dask runs (the same decode of a fixture frame)
+    warm_episode = open_store(tmp / "warm.zarr").episode(0)
+    jpeg = tmp / "frame.jpg"
+    jpeg.write_bytes(next(iter(warm_episode.cameras.values())).encoded(0))
+    ceilings = [parallel_ceiling(jpeg, CEILING_DECODES)]
+
     from dask.distributed import Client
 
     runs, rounds = {}, {}
@@ -312,7 +384,7 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
                 if r:
                     settle()
                 before = client.run(worker_cpu)
-                disk0 = written_back()
+                disk0, machine0 = written_back(), machine_cpu()
                 timeline, client_cpu0, epoch1, t1 = [], time.process_time(), time.time(), time.perf_counter()
                 report = run_distributed("droid", options, str(out), scheduler=cluster.scheduler_address,
                                          shards=workers, timeline=timeline)
@@ -323,12 +395,16 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
                 cold = t2 - t0 - (idle_end - i0)  # round 0 only: from the cluster's start
                 rounds[workers].append(Run(cold, t2 - t1, per_worker, faults, idle_rate, client_cpu,
                                            [{**t, **{k: (t[k] or t["end"]) - epoch1 for k in ("start", "first", "end", "submitted")}}
-                                            for t in timeline], epoch2 - epoch1, written_back() - disk0))
+                                            for t in timeline], epoch2 - epoch1, written_back() - disk0,
+                                           {k: v - machine0[k] for k, v in machine_cpu().items()}))
                 assert report.written == args.episodes and len(open_store(out)) == args.episodes, report.failed
                 shutil.rmtree(out)
             silence_workers(client)
         best = min(rounds[workers], key=lambda run: run.warm)  # the least disturbed round (the table's numbers)
         runs[workers] = best._replace(cold=rounds[workers][0].cold)
+
+    ceilings.append(parallel_ceiling(jpeg, CEILING_DECODES))
+    ceiling = sum(ceilings) / len(ceilings)
 
     # object-store requests per episode, on a real S3 API
     from s3_server import S3Server
@@ -392,6 +468,9 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
           f"{2 * work1 / work2:.2f}x CPU-bound speedup")
     print(f"cores used over the warm wall time (meaningful on otherwise idle cores): {cpu1 / warm1:.2f} of 1 with 1 "
           f"worker, {cpu2 / warm2:.2f} of 2 with 2 workers")
+    print(f"this machine's ceiling for 2 processes of pure CPU work (one JPEG decode loop per process, alone and 2 "
+          f"at once): {' and '.join(f'{c:.2f}x' for c in ceilings)} (before / after the Dask runs); the 2-worker "
+          f"warm speedup is {speedup_warm / ceiling:.2f} of it")
     for workers, run in runs.items():
         print(f"timeline of the warm run, {workers} worker(s) (seconds from its start; busy = inside a task):")
         print_timeline(run)
@@ -402,7 +481,7 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     busy2 = [sum(t["end"] - t["start"] for t in run.timeline if t["pid"] == pid) / run.span
              for run in [runs[2]] for pid in sorted({t["pid"] for t in run.timeline})]
     print(f"summary (goal 1.8x): 2 workers vs 1: {speedup_warm:.2f}x warm wall, {speedup_cold:.2f}x cold wall, "
-          f"{2 * cpu1 / cpu2:.2f}x CPU-bound; cores used {cpu1 / warm1:.2f} / {cpu2 / warm2:.2f}; 2-worker busy "
+          f"{2 * cpu1 / cpu2:.2f}x CPU-bound; machine ceiling {ceiling:.2f}x (speedup / ceiling {speedup_warm / ceiling:.2f}); cores used {cpu1 / warm1:.2f} / {cpu2 / warm2:.2f}; 2-worker busy "
           f"{' / '.join(f'{b:.0%}' for b in busy2)}; load average {load_before[0]:.1f} -> {load_after[0]:.1f}")
     print(f"per-core rate: {rate:.0f} steps per CPU-second ({cpu_single:.1f} CPU s for {steps_total} steps, in-process)")
     print(f"S3 (moto): {requests:.0f} requests per episode of {args.steps} steps ({by_kind}), plus {creation} for "
