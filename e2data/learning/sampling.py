@@ -48,22 +48,23 @@ class MixtureSampler:
         self.block_size = self.BLOCK if k == 1 else max(1, self.BLOCK // k) * k
         self.offsets = dataset.index.offsets
 
+    def _draw(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` draws: a store by the mixture weights, then a sample uniformly among its samples -> (the
+        samples' indices, their stores)."""
+        d = rng.choice(len(self.p), size=n, p=self.p)
+        lo = np.array([self.ranges[j][0] for j in d])
+        hi = np.array([self.ranges[j][1] for j in d])
+        idx = lo + (rng.random(n) * (hi - lo)).astype(np.int64)
+        return np.minimum(idx, hi - 1), d
+
     def _block(self, b: int) -> tuple[np.ndarray, np.ndarray]:
         k = self.steps_per_episode
         if k == 1:
-            rng = np.random.default_rng([self.seed, 7, b])
-            d = rng.choice(len(self.p), size=self.BLOCK, p=self.p)
-            lo = np.array([self.ranges[j][0] for j in d])
-            hi = np.array([self.ranges[j][1] for j in d])
-            idx = lo + (rng.random(self.BLOCK) * (hi - lo)).astype(np.int64)
-            return np.minimum(idx, hi - 1), d
+            return self._draw(np.random.default_rng([self.seed, 7, b]), self.BLOCK)
         # a block of whole groups of k draws from one episode each (block_size draws: BLOCK rounded to k)
         rng = np.random.default_rng([self.seed, 11, k, b])
         groups = self.block_size // k
-        d = rng.choice(len(self.p), size=groups, p=self.p)
-        lo = np.array([self.ranges[j][0] for j in d])
-        hi = np.array([self.ranges[j][1] for j in d])
-        sample = np.minimum(lo + (rng.random(groups) * (hi - lo)).astype(np.int64), hi - 1)
+        sample, d = self._draw(rng, groups)
         episode = np.searchsorted(self.offsets, sample, side="right") - 1
         first, end = self.offsets[episode][:, None], self.offsets[episode + 1][:, None]
         steps = np.minimum(first + (rng.random((groups, k)) * (end - first)).astype(np.int64), end - 1)
