@@ -109,6 +109,7 @@ import math
 import os
 import resource
 import shutil
+import statistics
 import sys
 import tempfile
 import time
@@ -122,6 +123,9 @@ os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
 DROID_EPISODES, DROID_STEPS, CORES, SEGMENT_EPISODES = 76_000, 27_000_000, 128, 256
 IDLE_SECONDS = 3
 CEILING_DECODES = 5000  # ~2 s of one core per measurement (320x180 frames)
+UNPINNED = "2u"  # the runs' key of the 2 workers that e2data.parallel does not pin to a core each
+PINNED_ONE = "1p"  # the runs' key of one shard on the cluster of 2 pinned workers (the other idle)
+LABELS = {1: "1 worker", 2: "2 workers (pinned)", PINNED_ONE: "1 of 2 pinned workers", UNPINNED: "2 workers, unpinned"}
 
 
 def human(n: float) -> str:
@@ -192,6 +196,11 @@ def machine_cpu() -> dict:
     return {"user": user + nice, "system": system, "iowait": iowait, "irq": irq + softirq, "steal": steal, "idle": idle}
 
 
+def idle_cpu(run: Run) -> float:
+    """CPU seconds during a warm run in which a CPU ran nothing (idle and iowait)."""
+    return run.machine.get("idle", 0.0) + run.machine.get("iowait", 0.0)
+
+
 def settle() -> None:
     """Write back every dirty page now, so no timed run pays for an earlier one's writes (module docstring)."""
     os.sync()
@@ -242,8 +251,11 @@ def print_timeline(run: Run) -> None:
 
 
 CEILING_CODE = """
-import sys, time
+import os, sys, time
 import cv2
+if hasattr(os, "sched_setaffinity"):  # one core each, as the pinned workers
+    cores = sorted(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cores[int(sys.argv[3]) % len(cores)]})
 cv2.setNumThreads(1)
 data = open(sys.argv[1], "rb").read()
 import numpy as np
@@ -258,14 +270,15 @@ print(time.perf_counter() - t)
 
 def parallel_ceiling(jpeg: Path, decodes: int) -> float:
     """What this machine gives 2 processes of pure, independent CPU work at once: the same JPEG decoded
-    ``decodes`` times by one process, then by each of 2 processes started together (one OpenCV thread each);
+    ``decodes`` times by one process, then by each of 2 processes started together (one OpenCV thread and one core
+    each, as the pinned workers);
     returns 2 x (time alone) / (the slower of the two together). 2.0 on 2 ideal cores; less where the 2 vCPUs
     share a physical core's caches, memory bandwidth or clock, or the host takes time from them."""
     import subprocess
 
     def run(n: int) -> list[float]:
-        procs = [subprocess.Popen([sys.executable, "-c", CEILING_CODE, str(jpeg), str(decodes)], stdin=subprocess.PIPE,
-                                  stdout=subprocess.PIPE, text=True) for _ in range(n)]
+        procs = [subprocess.Popen([sys.executable, "-c", CEILING_CODE, str(jpeg), str(decodes), str(i)], stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, text=True) for i in range(n)]
         time.sleep(0.5)  # all interpreters started and waiting
         for p in procs:
             p.stdin.write("go\n")
@@ -311,7 +324,8 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=64, help="fixture episodes")
     ap.add_argument("--steps", type=int, default=360, help="steps per fixture episode")
     ap.add_argument("--files", type=int, default=8, help="TFRecord files of the fixture (the unit of sharding)")
-    ap.add_argument("--rounds", type=int, default=2, help="warm runs per worker count (the fastest is reported)")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="warm runs per configuration (the pinned cluster: pairs of 2 workers and 1)")
     ap.add_argument("--fixture-dir", help="keep the fixture here and reuse it in later runs (default: a temporary one)")
     ap.add_argument("--threaded-workers", action="store_true",
                     help="workers keep their libraries' default thread pools (as before e2data.parallel capped them)")
@@ -369,39 +383,45 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     from dask.distributed import Client
 
     runs, rounds = {}, {}
-    for workers in (1, 2):
+    # (workers, pinned, the shards of each warm run in turn, the key each run is filed under): the pinned cluster
+    # alternates its 2 workers with 1 (one shard of everything, the other worker idle) for the goal's pairs
+    clusters = [(1, False, [1] * args.rounds, [1] * args.rounds),
+                (2, True, [2, 1] * args.rounds, [2, PINNED_ONE] * args.rounds),
+                (2, False, [2] * args.rounds, [UNPINNED] * args.rounds)]
+    for workers, pin, schedule, keys in clusters:
         t0 = time.perf_counter()
-        with local_cluster(workers) as cluster, Client(cluster) as client:
+        with local_cluster(workers, pin=pin) as cluster, Client(cluster) as client:
             client.run(warm_worker, options, str(tmp))
             settle()
             idle0, i0 = client.run(worker_cpu), time.perf_counter()
             time.sleep(IDLE_SECONDS)  # what an idle worker spends per second (heartbeats, Dask's own loop)
             idle_end = time.perf_counter()
             idle_rate = sum(c - idle0[w][0] for w, (c, _) in client.run(worker_cpu).items()) / (idle_end - i0)
-            rounds[workers] = []
-            for r in range(args.rounds):  # the same conversion again into a fresh store, no dirty pages left
-                out = tmp / f"dask{workers}-{r}.zarr"
+            for r, (shards, key) in enumerate(zip(schedule, keys)):  # into a fresh store each, no dirty pages left
+                out = tmp / f"dask{key}-{r}.zarr"
                 if r:
                     settle()
                 before = client.run(worker_cpu)
                 disk0, machine0 = written_back(), machine_cpu()
                 timeline, client_cpu0, epoch1, t1 = [], time.process_time(), time.time(), time.perf_counter()
                 report = run_distributed("droid", options, str(out), scheduler=cluster.scheduler_address,
-                                         shards=workers, timeline=timeline)
+                                         shards=shards, timeline=timeline)
                 t2, epoch2, client_cpu = time.perf_counter(), time.time(), time.process_time() - client_cpu0
                 after = client.run(worker_cpu)
                 per_worker = sorted(after[w][0] - c for w, (c, _) in before.items())
                 faults = sum(after[w][1] - f for w, (_, f) in before.items())
-                cold = t2 - t0 - (idle_end - i0)  # round 0 only: from the cluster's start
-                rounds[workers].append(Run(cold, t2 - t1, per_worker, faults, idle_rate, client_cpu,
-                                           [{**t, **{k: (t[k] or t["end"]) - epoch1 for k in ("start", "first", "end", "submitted")}}
-                                            for t in timeline], epoch2 - epoch1, written_back() - disk0,
-                                           {k: v - machine0[k] for k, v in machine_cpu().items()}))
+                cold = t2 - t0 - (idle_end - i0)  # the cluster's first run only: from the cluster's start
+                rounds.setdefault(key, []).append(Run(
+                    cold, t2 - t1, per_worker, faults, idle_rate, client_cpu,
+                    [{**t, **{k: (t[k] or t["end"]) - epoch1 for k in ("start", "first", "end", "submitted")}}
+                     for t in timeline], epoch2 - epoch1, written_back() - disk0,
+                    {k: v - machine0[k] for k, v in machine_cpu().items()}))
                 assert report.written == args.episodes and len(open_store(out)) == args.episodes, report.failed
                 shutil.rmtree(out)
             silence_workers(client)
-        best = min(rounds[workers], key=lambda run: run.warm)  # the least disturbed round (the table's numbers)
-        runs[workers] = best._replace(cold=rounds[workers][0].cold)
+    for key, done in rounds.items():
+        best = min(done, key=lambda run: run.warm)  # the least disturbed round (the table's numbers)
+        runs[key] = best._replace(cold=done[0].cold)
 
     ceilings.append(parallel_ceiling(jpeg, CEILING_DECODES))
     ceiling = sum(ceilings) / len(ceilings)
@@ -437,8 +457,12 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     # the same without the idle workers' own CPU over the wall time (it grows with the wall time, not the work)
     work1, work2 = cpu1 - idle1 * warm1, cpu2 - idle2 * warm2
     speedup_cold, speedup_warm = cold1 / cold2, warm1 / warm2
+    speedup_unpinned = warm1 / runs[UNPINNED].warm
+    # the goal's number: each 2-worker run against the 1-shard run right after it on the same pinned cluster
+    pairs = [one.warm / two.warm for two, one in zip(rounds[2], rounds[PINNED_ONE])]
+    speedup_paired = statistics.median(pairs)
     rate = steps_total / cpu_single  # steps per CPU-second
-    efficiency = min(1.0, speedup_warm / 2)
+    efficiency = min(1.0, speedup_paired / 2)
     droid_seconds = DROID_STEPS / (rate * CORES * efficiency)
     droid_linear = DROID_STEPS / (rate * CORES)
     per_shard = DROID_EPISODES / CORES
@@ -453,8 +477,8 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
           f"{'CPU s per worker':>17s} {'cores used':>10s} {'faults/step':>11s}")
     print(f"{'in-process (no Dask)':26s} {wall_single:11.1f} {wall_single:11.1f} {steps_total / wall_single:8.0f} "
           f"{cpu_single:6.1f} {'-':>17s} {cpu_single / wall_single:10.2f} {faults_single / steps_total:11.0f}")
-    for workers, run in runs.items():
-        print(f"{f'Dask, {workers} worker(s)':26s} {run.cold:11.1f} {run.warm:11.1f} {steps_total / run.warm:8.0f} "
+    for key, run in runs.items():
+        print(f"{f'Dask, {LABELS[key]}':26s} {run.cold:11.1f} {run.warm:11.1f} {steps_total / run.warm:8.0f} "
               f"{sum(run.per_worker):6.1f} {' / '.join(f'{c:.1f}' for c in run.per_worker):>17s} "
               f"{sum(run.per_worker) / run.warm:10.2f} {run.faults / steps_total:11.0f}")
     print("  cold: cluster start, imports and TensorFlow start-up in every worker included; warm: after each worker "
@@ -471,18 +495,24 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     print(f"this machine's ceiling for 2 processes of pure CPU work (one JPEG decode loop per process, alone and 2 "
           f"at once): {' and '.join(f'{c:.2f}x' for c in ceilings)} (before / after the Dask runs); the 2-worker "
           f"warm speedup is {speedup_warm / ceiling:.2f} of it")
-    for workers, run in runs.items():
-        print(f"timeline of the warm run, {workers} worker(s) (seconds from its start; busy = inside a task):")
+    for key, run in runs.items():
+        print(f"timeline of the warm run, {LABELS[key]} (seconds from its start; busy = inside a task):")
         print_timeline(run)
-    if args.rounds > 1:
-        print("warm wall per round, 1 / 2 workers: " + ", ".join(
-            f"{a.warm:.2f} / {b.warm:.2f} s ({a.warm / b.warm:.2f}x)" for a, b in zip(rounds[1], rounds[2]))
-              + f"; the table and the timelines are each worker count's fastest round")
+    print("warm wall per round: 1 worker " + ", ".join(f"{run.warm:.2f}" for run in rounds[1])
+          + " s; 2 unpinned workers " + ", ".join(f"{run.warm:.2f}" for run in rounds[UNPINNED])
+          + " s; the pinned cluster, 2 workers then 1 of them: " + ", ".join(
+              f"{two.warm:.2f} / {one.warm:.2f} s ({one.warm / two.warm:.2f}x)"
+              for two, one in zip(rounds[2], rounds[PINNED_ONE]))
+          + "; the table and the timelines are each configuration's fastest round")
     busy2 = [sum(t["end"] - t["start"] for t in run.timeline if t["pid"] == pid) / run.span
              for run in [runs[2]] for pid in sorted({t["pid"] for t in run.timeline})]
-    print(f"summary (goal 1.8x): 2 workers vs 1: {speedup_warm:.2f}x warm wall, {speedup_cold:.2f}x cold wall, "
+    print(f"summary (goal 1.8x): 2 workers vs 1: {speedup_paired:.2f}x warm wall (median of {len(pairs)} pairs on "
+          f"the pinned cluster: {', '.join(f'{x:.2f}' for x in pairs)}), {speedup_warm:.2f}x fastest against fastest "
+          f"1-worker cluster, {speedup_cold:.2f}x cold wall, "
           f"{2 * cpu1 / cpu2:.2f}x CPU-bound; machine ceiling {ceiling:.2f}x (speedup / ceiling {speedup_warm / ceiling:.2f}); cores used {cpu1 / warm1:.2f} / {cpu2 / warm2:.2f}; 2-worker busy "
-          f"{' / '.join(f'{b:.0%}' for b in busy2)}; load average {load_before[0]:.1f} -> {load_after[0]:.1f}")
+          f"{' / '.join(f'{b:.0%}' for b in busy2)}; unpinned {speedup_unpinned:.2f}x; CPUs idle during the 2-worker "
+          f"run {idle_cpu(runs[2]):.2f} CPU s pinned, {idle_cpu(runs[UNPINNED]):.2f} unpinned; load average "
+          f"{load_before[0]:.1f} -> {load_after[0]:.1f}")
     print(f"per-core rate: {rate:.0f} steps per CPU-second ({cpu_single:.1f} CPU s for {steps_total} steps, in-process)")
     print(f"S3 (moto): {requests:.0f} requests per episode of {args.steps} steps ({by_kind}), plus {creation} for "
           f"the first episode of a segment (creating its arrays)")

@@ -30,8 +30,22 @@ once (~0.2 CPU-s) and moves what is left to the collector's permanent generation
 The local cluster's workers run without Dask's sampling profiler (``distributed.worker.profile``), which cost a
 busy worker about 0.025 CPU-s per second, on the cores the conversion runs on.
 
+On a local cluster of one worker per core (``--workers`` equal to the cores this process may use, 2 or more), each
+worker runs on a core of its own (``_pin_to_core``: worker ``i`` on core ``i``, all its threads). Unpinned, the
+kernel put a thread that a worker's other thread woke (tf.data's runner thread, a lock's holder) on the CPU of the
+other worker, already busy, and left its own CPU idle until it balanced them: profiled with ``perf record -e
+sched:sched_switch`` (64 episodes x 360 steps, 2 workers, idle cores), a core was idle for 0.6-0.9 of the 8-9.6
+CPU-s of each 2-worker run with both workers runnable, and the tasks ran on 0.87 of their wall; pinned, idle
+0.06-0.35 CPU-s and 0.93-0.95, and ``benchmarks/bench_scale.py``'s 2-worker speedup went from 1.48-1.64x to 1.79-1.82x
+(in the same session). With fewer workers than cores nothing is pinned (the kernel may move a worker to a free core,
+and two conversions side by side would share the first cores). Dask's own monitors (the system monitor of every
+server, the nanny's memory monitor) run every second instead of every 100-500 ms on a local cluster: idle, the
+client process (scheduler, nannies) spent 48 ms per second and each worker 20 at Dask's defaults, 29 and 13 with
+that (cores the conversion runs on).
+
 Every task returns its timing beside its report (``run_distributed(timeline=[])`` collects them): the worker, the
-wall-clock start, the end of its first episode and its end, its process CPU seconds and episodes; the client adds
+wall-clock start, the end of its first episode and its end, its process CPU seconds and episodes, the cores its
+threads may run on; the client adds
 when it submitted. ``benchmarks/bench_scale.py`` prints each worker's busy fraction, set-up and tail from them.
 """
 
@@ -79,17 +93,68 @@ def _one_core() -> None:
         sys.modules["cv2"].setNumThreads(int(os.environ["OPENCV_FOR_THREADS_NUM"]))
 
 
+PIN_CONFIG = "e2data.pin-cores"  # set by local_cluster in its workers' Dask config: pin worker i to core i
+_pinned = False  # this process runs on one core (_pin_to_core)
+
+
+def pins_workers(workers: int) -> bool:
+    """Whether a local cluster of ``workers`` pins each to a core: one worker per core this process may use, 2 or
+    more (Linux)."""
+    return hasattr(os, "sched_getaffinity") and 2 <= workers == len(os.sched_getaffinity(0))
+
+
+def _pin_to_core() -> None:
+    """On a local cluster of one worker per core (``local_cluster`` sets ``e2data.pin-cores`` in its workers' Dask
+    config), worker ``i`` (its Dask name) moves itself and every thread it has to core ``i`` of those it may use;
+    threads it starts later inherit that. Linux only; at a process's first task (module docstring)."""
+    global _pinned
+    import dask
+
+    if _pinned or not dask.config.get(PIN_CONFIG, False) or not hasattr(os, "sched_setaffinity"):
+        return
+    from distributed import get_worker
+
+    try:
+        name = get_worker().name
+    except ValueError:  # not inside a task (Client.run): the worker's next task pins it
+        return
+    _pinned = True
+    if not isinstance(name, int):  # not one of a LocalCluster's workers
+        return
+    cores = sorted(os.sched_getaffinity(0))
+    core = {cores[name % len(cores)]}
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), core)
+        except OSError:  # a thread that ended meanwhile
+            pass
+
+
+def _process_cores() -> list[int]:
+    """The cores any thread of this process may run on (Linux; empty elsewhere)."""
+    if not hasattr(os, "sched_getaffinity"):
+        return []
+    cores: set[int] = set()
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            cores |= os.sched_getaffinity(int(tid))
+        except OSError:  # a thread that ended meanwhile
+            pass
+    return sorted(cores)
+
+
 _frozen = False  # this process has moved its modules' objects out of the collector's reach (module docstring)
 
 
 def _convert_shard(source: str, options: dict, out: str, **kwargs) -> tuple[ConversionReport, dict]:
     """One Dask task: convert a shard in this worker process; returns its report and its timing (wall-clock
     ``start``, ``first`` (its first episode done, None without one) and ``end`` in seconds since the epoch, ``cpu``
-    seconds of this process, ``episodes``, ``pid``)."""
+    seconds of this process, ``episodes``, ``pid``, ``cores``)."""
     global _frozen
     start, cpu = time.time(), time.process_time()
     _tune_allocator()
     _one_core()
+    _pin_to_core()
     timing = {"pid": os.getpid(), "start": start, "first": None, "episodes": 0}
     given = kwargs.pop("progress", None)
 
@@ -101,7 +166,7 @@ def _convert_shard(source: str, options: dict, out: str, **kwargs) -> tuple[Conv
             given(advance, description, total)
 
     report = run_shard_by_name(source, options, out, progress=progress, **kwargs)
-    timing.update(end=time.time(), cpu=time.process_time() - cpu)
+    timing.update(end=time.time(), cpu=time.process_time() - cpu, cores=_process_cores())
     if not _frozen:
         gc.collect()
         gc.freeze()
@@ -122,8 +187,10 @@ def silence_workers(client) -> None:
         pass
 
 
-def local_cluster(workers: int):
-    """A quiet Dask ``LocalCluster`` of ``workers`` processes of one thread, without Dask's sampling profiler.
+def local_cluster(workers: int, pin: bool = True):
+    """A quiet Dask ``LocalCluster`` of ``workers`` processes of one thread, without Dask's sampling profiler and
+    with Dask's monitors every second; with one worker per core (2 or more), each on a core of its own unless
+    ``pin`` is false (module docstring).
 
     Dask logs its start and shutdown at INFO (~40 lines a run). It silences that with its own handler, which it
     installs only when the root logger has none when ``distributed`` is imported; tensorflow-datasets (absl) adds
@@ -137,6 +204,9 @@ def local_cluster(workers: int):
     logging.getLogger("distributed").setLevel(logging.WARNING)
     # the workers: their environment at spawn (read when they import distributed) and their config (from the nannies)
     with dask.config.set({"distributed.nanny.pre-spawn-environ.DASK_LOGGING__DISTRIBUTED": "warning",
+                          "distributed.admin.system-monitor.interval": "1s",
+                          "distributed.worker.memory.monitor-interval": "1s",
+                          PIN_CONFIG: pin and pins_workers(workers),
                           "distributed.worker.profile.enabled": False}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                             scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})

@@ -24,6 +24,7 @@ from typer.testing import CliRunner
 import e2data
 from e2data.cli import app
 from e2data.errors import E2DataError
+from e2data.parallel import pins_workers
 from e2data.validate import validate_episode
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -356,3 +357,18 @@ def test_local_cluster_run_is_quiet_and_reports_a_timeline_per_task(lab, tmp_pat
     assert sum(t["episodes"] for t in timeline) == 6
     for t in timeline:
         assert t["submitted"] <= t["start"] <= t["first"] <= t["end"] and t["cpu"] > 0, t
+    available, cores = sorted(os.sched_getaffinity(0)), [t["cores"] for t in timeline]
+    if pins_workers(2):  # one worker per core: each worker, every thread of it, on a core of its own
+        assert all(len(c) == 1 for c in cores) and sorted(c[0] for c in cores) == available, cores
+    else:
+        assert all(c == available for c in cores), cores
+
+
+def test_local_cluster_pins_one_worker_per_core_only():
+    """Pinning is for a local cluster that has a worker for every core: fewer workers (or one) may move to a free
+    core, and more would share cores the kernel could not rebalance."""
+    cores = len(os.sched_getaffinity(0))
+    assert not pins_workers(1) and not pins_workers(cores + 1)
+    assert pins_workers(cores) == (cores >= 2)
+    if cores > 2:
+        assert not pins_workers(cores - 1)
