@@ -3,13 +3,15 @@ for the whole of DROID on 128 cores, and what the store would hold.
 
 1. A DROID-format RLDS dataset is written with tensorflow-datasets (tests/droid_fixtures.py: DROID's
    feature spec, textured 320x180 JPEG frames of realistic size, ``--files`` TFRecord files), not timed.
-2. ``run_distributed`` converts it on a Dask ``LocalCluster`` of 1 worker, then of 2 workers (separate
-   processes, one thread each, one shard per worker dealt out as whole TFRecord files), into fresh local
-   stores. Two times per run: cold (cluster start, imports and TensorFlow start-up in every worker
-   included: what one command costs) and warm (the workers had imported TensorFlow and the converter:
-   the part that grows with the data, and the one the projection scales). The warm conversion runs
-   ``--rounds`` times (default 2) on each cluster, each into a fresh store; the fastest round of each worker
-   count is the table's and every round's ratio is printed. Every timed run starts with no dirty pages
+2. ``run_distributed`` converts it on three Dask ``LocalCluster`` s in turn (separate processes, one thread
+   each, one shard per worker dealt out as whole TFRecord files), into fresh local stores: 1 worker; 2 workers
+   pinned to a core each (what ``--workers 2`` runs on 2 cores), which alternate with one shard of everything
+   on 1 of them (the other idle): the goal's pairs, the median pair its number; and the same 2 workers
+   unpinned, the comparison for the pinning. Two times per run: cold (cluster start, imports and TensorFlow
+   start-up in every worker included: what one command costs) and warm (the workers had imported TensorFlow
+   and the converter: the part that grows with the data, and the one the projection scales). The warm
+   conversion runs ``--rounds`` times (default 3; pairs on the pinned cluster), each into a fresh store; the
+   fastest round of each configuration is the table's and every round is printed. Every timed run starts with no dirty pages
    (``os.sync``), and each finished store is deleted before the next run (see the findings).
    The warm run's timeline is printed per worker from the timings every task returns (``run_distributed(
    timeline=...)``): when its task started and ended, its set-up (start to first episode, less one episode),
@@ -34,7 +36,23 @@ a large share of the 2-worker excess. ``--threaded-workers`` runs the workers wi
 thread pools (as before ``e2data.parallel`` capped them), for a comparison on the same machine.
 
 Findings (profiled with per-thread CPU sampled from ``/proc/self/task``; py-spy ``--threads`` sees only the
-Python threads, py-spy ``--native`` the tensorflow frames):
+Python threads, py-spy ``--native`` the tensorflow frames; off-CPU time with ``perf record -a -g -e
+sched:sched_switch -e sched:sched_wakeup``):
+
+- What left a core idle in the 2-worker run (15 December 2026, evening, idle cores, 64 x 360; the perf trace's
+  idle intervals of each CPU against the workers' threads at that moment): of 0.81 idle CPU-s in a 4.6 s run,
+  none was a worker fully blocked. One always had a thread runnable, queued on the other worker's busy CPU: the
+  kernel had put the thread it woke (tf.data's runner thread, a lock's holder; ~3,000 hand-offs per run) on the
+  waker's CPU and left its own idle. Pinning each worker to a core (``taskset -a -cp`` on the live workers, then
+  ``e2data.parallel._pin_to_core``): idle 0.06-0.35 CPU-s against 0.64-0.89, the tasks on CPU 0.92-0.95 of
+  their wall against 0.87; in this benchmark 1.79x and 1.89x against the 1-worker cluster, 1.50x and 1.61x
+  unpinned in the same runs. What is left: ~0.14 CPU-s of synchronous discards in ``rename`` (the writer's
+  replace of a partly filled chunk frees the old file's blocks, and this VM's ext4 root is mounted with
+  ``discard``, no journal; the 1-worker run pays the same per episode), the tail (0.02-0.2 s), the client
+  process (~0.2 CPU-s), and the VM itself: each vCPU does 5-8 % less per CPU-second while the other is busy
+  (a pinned worker with a JPEG decode loop pinned on the other core: 3-8 % slower; the ceiling below). A pinned
+  single worker is 5-10 % faster than an unpinned one (no migrations), so the pairs on the pinned cluster
+  (1.55x and 1.74x, medians) are stricter than the ratio to the 1-worker cluster.
 
 - Where the 2-worker run lost its idle cores (15 December 2026, 32 x 360, per-task timeline with each task
   thread's run, run-queue wait and blocked time from ``/proc/thread-self/schedstat``, load average 2.4-4.9):
@@ -90,7 +108,7 @@ Python threads, py-spy ``--native`` the tensorflow frames):
   wall each), the client process's (client, scheduler) 0.71 s: the 2 workers spent 1.06x the CPU of one for
   the same episodes (0.23 against 0.19 s per episode), the client took 5 % of the 2 cores, and for 10 % of the
   time a core sat idle while a worker was off CPU without using it (neither the tail, 0.02-0.25 s, nor fsync:
-  the writer calls none). What blocks the workers for that 1.5 CPU-s was not found.
+  the writer calls none): the kernel's placement of woken threads (first finding).
 
     .venv/bin/python benchmarks/bench_scale.py --fixture-dir /tmp/bench_scale_fixtures    # 64 x 360 steps, 8 files
 
@@ -98,7 +116,7 @@ The default workload is 64 episodes x 360 steps (it was 16 x 120, and the docume
 episodes a warm 2-worker run lasted ~2 s on idle cores, so each worker's fixed part (set-up 0.2-0.4 s, 0.05 s of
 dispatch, the tail) was 15-20 % of it; a DROID shard (~600 episodes per worker on 128 cores) amortises it. Writing
 the 64 x 360 fixture takes ~4 minutes once (1.6 GB; keep it with ``--fixture-dir``); the benchmark then runs in
-about a minute. On this VM even CPU seconds depend on the neighbours' load (the same 1-worker run took 5.2 and 7.2
+about 3 minutes. On this VM even CPU seconds depend on the neighbours' load (the same 1-worker run took 5.2 and 7.2
 CPU-s, 0.077 and 0.124 CPU-s per episode, at load 3 and 5), so compare the CPU columns within one run only.
 """
 

@@ -36,8 +36,8 @@ kernel put a thread that a worker's other thread woke (tf.data's runner thread, 
 other worker, already busy, and left its own CPU idle until it balanced them: profiled with ``perf record -e
 sched:sched_switch`` (64 episodes x 360 steps, 2 workers, idle cores), a core was idle for 0.6-0.9 of the 8-9.6
 CPU-s of each 2-worker run with both workers runnable, and the tasks ran on 0.87 of their wall; pinned, idle
-0.06-0.35 CPU-s and 0.93-0.95, and ``benchmarks/bench_scale.py``'s 2-worker speedup went from 1.48-1.64x to 1.79-1.82x
-(in the same session). With fewer workers than cores nothing is pinned (the kernel may move a worker to a free core,
+0.06-0.35 CPU-s and 0.92-0.95; ``benchmarks/bench_scale.py``'s 2 workers against its 1-worker cluster, in the same
+runs: 1.79x and 1.89x pinned, 1.50x and 1.61x unpinned (docs/scaling.md). With fewer workers than cores nothing is pinned (the kernel may move a worker to a free core,
 and two conversions side by side would share the first cores). Dask's own monitors (the system monitor of every
 server, the nanny's memory monitor) run every second instead of every 100-500 ms on a local cluster: idle, the
 client process (scheduler, nannies) spent 48 ms per second and each worker 20 at Dask's defaults, 29 and 13 with
