@@ -43,6 +43,11 @@ server, the nanny's memory monitor) run every second instead of every 100-500 ms
 client process (scheduler, nannies) spent 48 ms per second and each worker 20 at Dask's defaults, 29 and 13 with
 that (cores the conversion runs on).
 
+The client imports no converter: each worker builds it first (``_check_options``), which is where a bad option
+fails (one line, before the store is created) and where the source's libraries load anyway. A task returns such a
+user error instead of raising it, since Dask's worker logs a raised exception with its traceback. Every shard
+logs a Dask event per episode under the run's topic, and ``run_distributed(progress=...)`` draws them.
+
 Every task returns its timing beside its report (``run_distributed(timeline=[])`` collects them): the worker, the
 wall-clock start, the end of its first episode and its end, its process CPU seconds and episodes, the cores its
 threads may run on; the client adds
@@ -59,6 +64,7 @@ import sys
 import time
 import uuid
 
+from .converters import make_converter
 from .errors import E2DataError
 from .pipeline import ConversionReport, run_shard_by_name
 
@@ -146,26 +152,50 @@ def _process_cores() -> list[int]:
 _frozen = False  # this process has moved its modules' objects out of the collector's reach (module docstring)
 
 
-def _convert_shard(source: str, options: dict, out: str, **kwargs) -> tuple[ConversionReport, dict]:
+def _check_options(source: str, options: dict) -> str | None:
+    """A Dask task: build the converter in a worker, which imports the source's libraries there once, as its shard
+    would; returns the one-line error of bad options (returned, not raised: Dask's worker would log a raised one
+    with its traceback), or None."""
+    _one_core()
+    try:
+        make_converter(source, **options)
+    except E2DataError as exc:
+        return str(exc)
+    return None
+
+
+def _convert_shard(source: str, options: dict, out: str, *, progress_topic: str | None = None,
+                   **kwargs) -> tuple[ConversionReport | None, dict]:
     """One Dask task: convert a shard in this worker process; returns its report and its timing (wall-clock
     ``start``, ``first`` (its first episode done, None without one) and ``end`` in seconds since the epoch, ``cpu``
-    seconds of this process, ``episodes``, ``pid``, ``cores``)."""
+    seconds of this process, ``episodes``, ``pid``, ``cores``); a user error that stops the shard (``--strict``)
+    comes back as the timing's ``error`` and no report, as in ``_check_options``. With a ``progress_topic`` it logs a Dask event there
+    at its start and after every episode: ``[shard index, episodes done since the last, the shard's total or None,
+    description]``."""
     global _frozen
     start, cpu = time.time(), time.process_time()
     _tune_allocator()
     _one_core()
     _pin_to_core()
     timing = {"pid": os.getpid(), "start": start, "first": None, "episodes": 0}
-    given = kwargs.pop("progress", None)
+    index = kwargs.get("shard", (0, 1))[0]
+    worker = None
+    if progress_topic:
+        from distributed import get_worker
+
+        worker = get_worker()
 
     def progress(advance, description, total=None):
         if advance:
             timing["episodes"] += advance
             timing["first"] = timing["first"] or time.time()
-        if given:
-            given(advance, description, total)
+        if worker is not None:
+            worker.log_event(progress_topic, [index, advance, total, description])
 
-    report = run_shard_by_name(source, options, out, progress=progress, **kwargs)
+    try:
+        report = run_shard_by_name(source, options, out, progress=progress, **kwargs)
+    except E2DataError as exc:
+        report, timing["error"] = None, str(exc)
     timing.update(end=time.time(), cpu=time.process_time() - cpu, cores=_process_cores())
     if not _frozen:
         gc.collect()
@@ -185,6 +215,22 @@ def silence_workers(client) -> None:
         client.run(_silence_dask_logs)
     except Exception:  # a worker already gone: nothing to silence there
         pass
+
+
+def _progress_handler(progress, shards: int):
+    """The client's handler of the shards' progress events (``_convert_shard``): one ``progress`` call per event,
+    the total summed over the shards (a shard that runs again after its worker died reports its remaining part,
+    on top of what it had done)."""
+    done, totals = [0] * shards, [None] * shards
+
+    def handle(event):
+        index, advance, total, description = event[1]
+        if total is not None:
+            totals[index] = done[index] + total
+        done[index] += advance
+        known = [t for t in totals if t is not None]
+        progress(advance, description, sum(known) if len(known) == shards else None)
+    return handle
 
 
 def local_cluster(workers: int, pin: bool = True):
@@ -213,20 +259,21 @@ def local_cluster(workers: int, pin: bool = True):
 
 
 def run_distributed(source: str, options: dict, out: str, *, workers: int = 2, scheduler: str | None = None,
-                    shards: int | None = None, timeline: list | None = None, **kwargs) -> ConversionReport:
+                    shards: int | None = None, timeline: list | None = None, progress=None, **kwargs) -> ConversionReport:
     """Convert with ``shards`` tasks (default: one per worker) on a Dask cluster; returns the merged report.
 
-    ``timeline``, when given, receives each task's timing (``_convert_shard``) with ``submitted``, when the client
-    submitted it (seconds since the epoch)."""
+    Every worker first builds the converter (``_check_options``: bad options fail there, in one line, before the
+    store is created; the client itself never imports the source's libraries, so it needs only ``e2data[scale]``
+    on a cluster, and a local run does not import TensorFlow three times over on the same cores). ``progress``
+    (``progress(advance, description, total=None)``, as ``run_conversion``'s) follows every shard's episodes
+    through Dask events. ``timeline``, when given, receives each task's timing (``_convert_shard``) with
+    ``submitted``, when the client submitted it (seconds since the epoch)."""
     try:
         from dask.distributed import Client, as_completed
     except ImportError:
         raise E2DataError("parallel conversion needs Dask distributed: pip install 'e2data[scale]'") from None
-    from .converters import make_converter
     from .store.layout import create_or_open
 
-    make_converter(source, **options)  # fail fast on bad options, before starting a cluster
-    create_or_open(out)  # create the store once, so shards only add segments
     cluster = None
     if scheduler:
         client = Client(scheduler)
@@ -235,19 +282,34 @@ def run_distributed(source: str, options: dict, out: str, *, workers: int = 2, s
         cluster = local_cluster(workers)
         client = Client(cluster)
         n = shards or workers
+    session = uuid.uuid4().hex[:16]  # one run: the store orders all shards' episodes by their input position
+    topic, subscribed = f"e2data-progress-{session}" if progress else None, False
     try:
-        session = uuid.uuid4().hex[:16]  # one run: the store orders all shards' episodes by their input position
+        checks = [client.submit(_check_options, source, options, workers=[address], allow_other_workers=True,
+                                pure=False) for address in client.scheduler_info().get("workers", {})]
+        for error in client.gather(checks):
+            if error:
+                raise E2DataError(error)
+        create_or_open(out)  # create the store once, so shards only add segments
+        if progress:
+            client.subscribe_topic(topic, _progress_handler(progress, n))
+            subscribed = True
         submitted = time.time()
-        futures = [client.submit(_convert_shard, source, options, out, shard=(i, n), pure=False, session=session, **kwargs)
+        futures = [client.submit(_convert_shard, source, options, out, shard=(i, n), pure=False, session=session,
+                                 progress_topic=topic, **kwargs)
                    for i in range(n)]
         report = ConversionReport()
         for fut in as_completed(futures):
             shard_report, timing = fut.result()
+            if timing.get("error"):
+                raise E2DataError(timing["error"])
             report.merge(shard_report)
             if timeline is not None:
                 timeline.append({**timing, "submitted": submitted})
         return report
     finally:
+        if subscribed:
+            client.unsubscribe_topic(topic)
         if cluster is not None:
             silence_workers(client)
         client.close()

@@ -246,3 +246,16 @@ def test_cli_inspect_convert_and_one_line_errors(tmp_path):
     assert r.exit_code == 1 and "shipped RLDS spec (berkeley_autolab_ur5, bridge, fractal)" in r.output
     r = runner.invoke(app, ["convert", "rlds", "--help"])
     assert r.exit_code == 0 and "Example:" in r.output
+
+
+def test_the_reader_imports_tensorflow_without_keras_and_keras_still_loads():
+    """TensorFlow's eager Keras import (1.5-2 s per process) is skipped; ``tf.keras`` and ``import keras`` work."""
+    import subprocess
+
+    code = ("import sys; import e2data.converters.rlds_reader as r; assert 'keras' not in sys.modules; "
+            "assert 'keras.src.optimizers' not in sys.modules; import tensorflow as tf; "
+            "assert r.tf is tf and tf.keras.layers.Dense(2)(tf.zeros((1, 3))).shape == (1, 2); "
+            "import keras.src.optimizers; print('ok')")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr

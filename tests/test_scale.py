@@ -333,10 +333,11 @@ LOCAL_CLUSTER_RUN = textwrap.dedent("""
     from e2data.parallel import run_distributed
 
     if __name__ == "__main__":
-        timeline = []
+        timeline, events = [], []
         report = run_distributed("custom", {"input": sys.argv[1], "spec": "ur5_robotiq"}, sys.argv[2], workers=2,
-                                 timeline=timeline)
-        print(json.dumps({"written": report.written, "timeline": timeline}))
+                                 timeline=timeline, progress=lambda advance, text, total=None: events.append(
+                                     [advance, text, total]))
+        print(json.dumps({"written": report.written, "timeline": timeline, "events": events}))
 """)
 
 
@@ -357,6 +358,10 @@ def test_local_cluster_run_is_quiet_and_reports_a_timeline_per_task(lab, tmp_pat
     assert sum(t["episodes"] for t in timeline) == 6
     for t in timeline:
         assert t["submitted"] <= t["start"] <= t["first"] <= t["end"] and t["cpu"] > 0, t
+    # the progress bar's feed: every shard's events reach the client, the total once both shards have told theirs
+    events = out["events"]
+    assert sum(advance for advance, _, _ in events) == 6 and events[-1][2] == 6, events
+    assert all(total in (None, 6) for _, _, total in events) and any(text.startswith("custom") for _, text, _ in events)
     available, cores = sorted(os.sched_getaffinity(0)), [t["cores"] for t in timeline]
     if pins_workers(2):  # one worker per core: each worker, every thread of it, on a core of its own
         assert all(len(c) == 1 for c in cores) and sorted(c[0] for c in cores) == available, cores
@@ -372,3 +377,16 @@ def test_local_cluster_pins_one_worker_per_core_only():
     assert pins_workers(cores) == (cores >= 2)
     if cores > 2:
         assert not pins_workers(cores - 1)
+
+
+def test_bad_options_on_dask_workers_fail_in_one_line_before_the_store_exists(tmp_path):
+    """``--workers N``: the converter is built on the workers (the client never imports the source's libraries);
+    a bad option is still one line, with no worker traceback ("Compute Failed"), and no store is created."""
+    out = tmp_path / "s.zarr"
+    res = subprocess.run([sys.executable, "-m", "e2data.cli", "convert", "custom", "--input", str(tmp_path / "missing"),
+                          "--spec", "ur5_robotiq", "--out", str(out), "--workers", "2"], capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200"}, timeout=300)
+    assert res.returncode == 1, res.stderr
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and str(tmp_path / "missing") in lines[0], res.stderr
+    assert not out.exists()

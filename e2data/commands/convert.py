@@ -10,7 +10,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import JsonOpt, console, out, print_json, progress_bar, tagged, user_errors
+from .common import JsonOpt, console, out, print_json, progress_bar, progress_callback, tagged, user_errors
 
 MAX_WARNINGS_SHOWN = 20  # per run; the rest are counted (every warning stays in its episode's metadata)
 
@@ -118,7 +118,9 @@ def run(source: str, options: dict, out_path: str, episodes, shard, workers, sch
 
         if shard:
             raise E2DataError("--shard and --workers/--scheduler are exclusive: the parallel run makes its own shards")
-        report = run_distributed(source, options, out_path, workers=workers, scheduler=scheduler, **kwargs)
+        with progress_callback(source) as progress:  # fed by the workers' Dask events, in the client's thread
+            report = run_distributed(source, options, out_path, workers=workers, scheduler=scheduler,
+                                     progress=progress, **kwargs)
         for key, msg in report.failed:  # the parallel run reports when its shards are done
             on_error(key, msg)
         for key, msg in report.warnings:

@@ -25,14 +25,36 @@ Nothing here knows a source's conventions: converters turn the numpy examples in
 from __future__ import annotations
 
 import os
+import sys
 from typing import Any, Callable, Iterable, Iterator
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")  # no TF maths here (only tf.data parsing); silences its banner
 
-import numpy as np
-import tensorflow as tf
-import tensorflow_datasets as tfds
+
+def _import_tensorflow():
+    """``import tensorflow`` without the Keras it loads eagerly. TensorFlow's ``__init__`` imports
+    ``keras.src.optimizers`` (for the SavedModel registry, its comment says) and skips it on ImportError; nothing
+    here uses Keras or SavedModel, and that import was 1.5-2 s of TensorFlow's 4.5-5.2 s (tensorflow + tensorflow-
+    datasets 4.5 -> 3.0 s wall on this machine), paid by every conversion process and Dask worker. Only when
+    neither is imported yet; ``tf.keras`` and ``import keras`` load Keras normally later (it stays lazy)."""
+    if "tensorflow" in sys.modules or "keras" in sys.modules:
+        import tensorflow
+        return tensorflow
+    blocked = "keras.src.optimizers"
+    sys.modules[blocked] = None  # an import of it raises ImportError, which TensorFlow's __init__ passes over
+    try:
+        import tensorflow
+    finally:
+        if sys.modules.get(blocked, False) is None:
+            del sys.modules[blocked]
+    return tensorflow
+
+
+tf = _import_tensorflow()
+
+import numpy as np  # noqa: E402
+import tensorflow_datasets as tfds  # noqa: E402
 
 from ..episode import Episode
 from ..errors import E2DataError, EpisodeError
