@@ -214,6 +214,12 @@ def machine_cpu() -> dict:
     return {"user": user + nice, "system": system, "iowait": iowait, "irq": irq + softirq, "steal": steal, "idle": idle}
 
 
+def busy_cpu(run: Run) -> float:
+    """CPU seconds all CPUs spent on anything during a warm run (user, system, interrupts, steal): the work's whole
+    cost, the workers' and the kernel's and Dask's together."""
+    return sum(run.machine.get(kind, 0.0) for kind in ("user", "system", "irq", "steal"))
+
+
 def idle_cpu(run: Run) -> float:
     """CPU seconds during a warm run in which a CPU ran nothing (idle and iowait)."""
     return run.machine.get("idle", 0.0) + run.machine.get("iowait", 0.0)
@@ -479,6 +485,10 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     # the goal's number: each 2-worker run against the 1-shard run right after it on the same pinned cluster
     pairs = [one.warm / two.warm for two, one in zip(rounds[2], rounds[PINNED_ONE])]
     speedup_paired = statistics.median(pairs)
+    # what the pair could reach with both cores busy all the time: the whole cost of the 2-worker run (all CPUs'
+    # busy time) in half the 1-worker wall; above the 1 worker's own CPU by the part the idle core took for it
+    bounds = [2 * one.warm / busy_cpu(two) for two, one in zip(rounds[2], rounds[PINNED_ONE]) if busy_cpu(two)]
+    helped = [busy_cpu(one) / one.warm for one in rounds[PINNED_ONE]]
     rate = steps_total / cpu_single  # steps per CPU-second
     efficiency = min(1.0, speedup_paired / 2)
     droid_seconds = DROID_STEPS / (rate * CORES * efficiency)
@@ -527,7 +537,8 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     print(f"summary (goal 1.8x): 2 workers vs 1: {speedup_paired:.2f}x warm wall (median of {len(pairs)} pairs on "
           f"the pinned cluster: {', '.join(f'{x:.2f}' for x in pairs)}), {speedup_warm:.2f}x fastest against fastest "
           f"1-worker cluster, {speedup_cold:.2f}x cold wall, "
-          f"{2 * cpu1 / cpu2:.2f}x CPU-bound; machine ceiling {ceiling:.2f}x (speedup / ceiling {speedup_warm / ceiling:.2f}); cores used {cpu1 / warm1:.2f} / {cpu2 / warm2:.2f}; 2-worker busy "
+          f"{2 * cpu1 / cpu2:.2f}x CPU-bound; bound from the pairs' own CPU {statistics.median(bounds):.2f}x (one worker "
+          f"kept {statistics.median(helped):.2f} cores busy: the idle core took the kernel's and Dask's share); machine ceiling {ceiling:.2f}x (speedup / ceiling {speedup_warm / ceiling:.2f}); cores used {cpu1 / warm1:.2f} / {cpu2 / warm2:.2f}; 2-worker busy "
           f"{' / '.join(f'{b:.0%}' for b in busy2)}; unpinned {speedup_unpinned:.2f}x; CPUs idle during the 2-worker "
           f"run {idle_cpu(runs[2]):.2f} CPU s pinned, {idle_cpu(runs[UNPINNED]):.2f} unpinned; load average "
           f"{load_before[0]:.1f} -> {load_after[0]:.1f}")
