@@ -37,8 +37,9 @@ other worker, already busy, and left its own CPU idle until it balanced them: pr
 sched:sched_switch`` (64 episodes x 360 steps, 2 workers, idle cores), a core was idle for 0.6-0.9 of the 8-9.6
 CPU-s of each 2-worker run with both workers runnable, and the tasks ran on 0.87 of their wall; pinned, idle
 0.06-0.35 CPU-s and 0.92-0.95; ``benchmarks/bench_scale.py``'s 2 workers against its 1-worker cluster, in the same
-runs: 1.79x and 1.89x pinned, 1.50x and 1.61x unpinned (docs/scaling.md). With fewer workers than cores nothing is pinned (the kernel may move a worker to a free core,
-and two conversions side by side would share the first cores). Dask's own monitors (the system monitor of every
+runs: 1.79x and 1.89x pinned, 1.50x and 1.61x unpinned (docs/scaling.md). With fewer workers than cores nothing is
+pinned (the kernel may move a worker to a free core, and two conversions side by side would share the first
+cores). Dask's own monitors (the system monitor of every
 server, the nanny's memory monitor) run every second instead of every 100-500 ms on a local cluster: idle, the
 client process (scheduler, nannies) spent 48 ms per second and each worker 20 at Dask's defaults, 29 and 13 with
 that (cores the conversion runs on).
@@ -169,8 +170,8 @@ def _convert_shard(source: str, options: dict, out: str, *, progress_topic: str 
     """One Dask task: convert a shard in this worker process; returns its report and its timing (wall-clock
     ``start``, ``first`` (its first episode done, None without one) and ``end`` in seconds since the epoch, ``cpu``
     seconds of this process, ``episodes``, ``pid``, ``cores``); a user error that stops the shard (``--strict``)
-    comes back as the timing's ``error`` and no report, as in ``_check_options``. With a ``progress_topic`` it logs a Dask event there
-    at its start and after every episode: ``[shard index, episodes done since the last, the shard's total or None,
+    comes back as the timing's ``error`` and no report, as in ``_check_options``. With a ``progress_topic`` it logs
+    a Dask event there at its start and after every episode: ``[shard index, episodes done since the last, the shard's total or None,
     description]``."""
     global _frozen
     start, cpu = time.time(), time.process_time()
@@ -259,7 +260,8 @@ def local_cluster(workers: int, pin: bool = True):
 
 
 def run_distributed(source: str, options: dict, out: str, *, workers: int = 2, scheduler: str | None = None,
-                    shards: int | None = None, timeline: list | None = None, progress=None, **kwargs) -> ConversionReport:
+                    shards: int | None = None, timeline: list | None = None, progress=None,
+                    **kwargs) -> ConversionReport:
     """Convert with ``shards`` tasks (default: one per worker) on a Dask cluster; returns the merged report.
 
     Every worker first builds the converter (``_check_options``: bad options fail there, in one line, before the
