@@ -171,8 +171,8 @@ def _convert_shard(source: str, options: dict, out: str, *, progress_topic: str 
     ``start``, ``first`` (its first episode done, None without one) and ``end`` in seconds since the epoch, ``cpu``
     seconds of this process, ``episodes``, ``pid``, ``cores``); a user error that stops the shard (``--strict``)
     comes back as the timing's ``error`` and no report, as in ``_check_options``. With a ``progress_topic`` it logs
-    a Dask event there at its start and after every episode: ``[shard index, episodes done since the last, the shard's total or None,
-    description]``."""
+    a Dask event there at its start and after every episode: ``[shard index, episodes done since the last, the
+    shard's total or None, description]``."""
     global _frozen
     start, cpu = time.time(), time.process_time()
     _tune_allocator()
