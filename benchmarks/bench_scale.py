@@ -51,8 +51,10 @@ sched:sched_switch -e sched:sched_wakeup``):
   ``discard``, no journal; the 1-worker run pays the same per episode), the tail (0.02-0.2 s), the client
   process (~0.2 CPU-s), and the VM itself: each vCPU does 5-8 % less per CPU-second while the other is busy
   (a pinned worker with a JPEG decode loop pinned on the other core: 3-8 % slower; the ceiling below). A pinned
-  single worker is 5-10 % faster than an unpinned one (no migrations), so the pairs on the pinned cluster
-  (1.55x and 1.74x, medians) are stricter than the ratio to the 1-worker cluster.
+  single worker is often 5-10 % faster than an unpinned one (no migrations), so the pairs on the pinned cluster
+  are the stricter comparison: medians 1.55x, 1.74x, 1.70x, 1.81x, 1.83x, 1.82x in six runs (the first three in a
+  slow phase of the VM), 95-97 % of the bound the runs' own CPU sets (``bounds``: a lone worker keeps 1.05-1.15
+  cores busy, its own plus the kernel's and Dask's work on the idle core).
 
 - Where the 2-worker run lost its idle cores (15 December 2026, 32 x 360, per-task timeline with each task
   thread's run, run-queue wait and blocked time from ``/proc/thread-self/schedstat``, load average 2.4-4.9):
