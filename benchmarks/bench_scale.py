@@ -508,7 +508,8 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     print(f"{'in-process (no Dask)':26s} {wall_single:11.1f} {wall_single:11.1f} {steps_total / wall_single:8.0f} "
           f"{cpu_single:6.1f} {'-':>17s} {cpu_single / wall_single:10.2f} {faults_single / steps_total:11.0f}")
     for key, run in runs.items():
-        print(f"{f'Dask, {LABELS[key]}':26s} {run.cold:11.1f} {run.warm:11.1f} {steps_total / run.warm:8.0f} "
+        cold = f"{'-':>11s}" if key == PINNED_ONE else f"{run.cold:11.1f}"  # its cluster's cold run is the 2 workers'
+        print(f"{f'Dask, {LABELS[key]}':26s} {cold} {run.warm:11.1f} {steps_total / run.warm:8.0f} "
               f"{sum(run.per_worker):6.1f} {' / '.join(f'{c:.1f}' for c in run.per_worker):>17s} "
               f"{sum(run.per_worker) / run.warm:10.2f} {run.faults / steps_total:11.0f}")
     print("  cold: cluster start, imports and TensorFlow start-up in every worker included; warm: after each worker "

@@ -67,7 +67,7 @@ import uuid
 
 from .converters import make_converter
 from .errors import E2DataError
-from .pipeline import ConversionReport, run_shard_by_name
+from .pipeline import ConversionReport, run_conversion
 
 
 MMAP_THRESHOLD = 32 << 20  # glibc's largest dynamic mmap threshold on 64-bit (HEAP_MAX_SIZE / 2)
@@ -130,39 +130,49 @@ def _pin_to_core() -> None:
         return
     cores = sorted(os.sched_getaffinity(0))
     core = {cores[name % len(cores)]}
+    _each_thread(lambda tid: os.sched_setaffinity(tid, core))
+
+
+def _each_thread(call) -> list:
+    """``call(tid)`` for every thread of this process (Linux), skipping threads that end meanwhile."""
+    results = []
     for tid in os.listdir("/proc/self/task"):
         try:
-            os.sched_setaffinity(int(tid), core)
+            results.append(call(int(tid)))
         except OSError:  # a thread that ended meanwhile
             pass
+    return results
 
 
 def _process_cores() -> list[int]:
     """The cores any thread of this process may run on (Linux; empty elsewhere)."""
     if not hasattr(os, "sched_getaffinity"):
         return []
-    cores: set[int] = set()
-    for tid in os.listdir("/proc/self/task"):
-        try:
-            cores |= os.sched_getaffinity(int(tid))
-        except OSError:  # a thread that ended meanwhile
-            pass
-    return sorted(cores)
+    return sorted(set().union(*_each_thread(os.sched_getaffinity)))
 
 
 _frozen = False  # this process has moved its modules' objects out of the collector's reach (module docstring)
 
 
-def _check_options(source: str, options: dict) -> str | None:
-    """A Dask task: build the converter in a worker, which imports the source's libraries there once, as its shard
-    would; returns the one-line error of bad options (returned, not raised: Dask's worker would log a raised one
-    with its traceback), or None."""
+_checked: dict = {}  # the converter this process's last _check_options built, for its run's shard to use
+
+
+def _check_options(source: str, options: dict, session: str) -> str | None:
+    """A Dask task: build the converter in a worker (which imports the source's libraries there) and keep it for
+    the run's shard on this worker; returns the one-line error of bad options (returned, not raised: Dask's worker
+    would log a raised one with its traceback), or None."""
     _one_core()
+    _checked.clear()
     try:
-        make_converter(source, **options)
+        _checked[(session, source, repr(options))] = make_converter(source, **options)
     except E2DataError as exc:
         return str(exc)
     return None
+
+
+def _converter(source: str, options: dict, session: str | None):
+    """The converter ``_check_options`` built here for this run (once: a later shard builds its own), or a new one."""
+    return _checked.pop((session, source, repr(options)), None) or make_converter(source, **options)
 
 
 def _convert_shard(source: str, options: dict, out: str, *, progress_topic: str | None = None,
@@ -194,7 +204,8 @@ def _convert_shard(source: str, options: dict, out: str, *, progress_topic: str 
             worker.log_event(progress_topic, [index, advance, total, description])
 
     try:
-        report = run_shard_by_name(source, options, out, progress=progress, **kwargs)
+        converter = _converter(source, options, kwargs.get("session"))
+        report = run_conversion(converter, out, progress=progress, **kwargs)
     except E2DataError as exc:
         report, timing["error"] = None, str(exc)
     timing.update(end=time.time(), cpu=time.process_time() - cpu, cores=_process_cores())
@@ -287,8 +298,9 @@ def run_distributed(source: str, options: dict, out: str, *, workers: int = 2, s
     session = uuid.uuid4().hex[:16]  # one run: the store orders all shards' episodes by their input position
     topic, subscribed = f"e2data-progress-{session}" if progress else None, False
     try:
-        checks = [client.submit(_check_options, source, options, workers=[address], allow_other_workers=True,
-                                pure=False) for address in client.scheduler_info().get("workers", {})]
+        checks = [client.submit(_check_options, source, options, session, workers=[address],
+                                allow_other_workers=True, pure=False)
+                  for address in client.scheduler_info().get("workers", {})]
         for error in client.gather(checks):
             if error:
                 raise E2DataError(error)

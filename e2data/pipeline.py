@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-from .converters import Converter, Item, make_converter
+from .converters import Converter, Item
 from .converters.base import stops_the_run
 from .errors import Dropped, E2DataError, EpisodeError
 from .store.layout import is_store
@@ -150,8 +150,3 @@ def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(No
         report.notes.append(note)
     report.seconds = time.perf_counter() - t0
     return report
-
-
-def run_shard_by_name(source: str, options: dict, out: str, **kwargs) -> ConversionReport:
-    """Entry point for worker processes: rebuild the converter from its name and options."""
-    return run_conversion(make_converter(source, **options), out, **kwargs)
