@@ -29,8 +29,10 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 def err(T, T_true) -> tuple[float, float]:
     from e2data import geometry
 
-    return (float(np.degrees(geometry.rotation_angle(T[:3, :3], T_true[:3, :3]))),
-            float(np.linalg.norm(T[:3, 3] - T_true[:3, 3]) * 1000.0))
+    return (
+        float(np.degrees(geometry.rotation_angle(T[:3, :3], T_true[:3, :3]))),
+        float(np.linalg.norm(T[:3, 3] - T_true[:3, 3]) * 1000.0),
+    )
 
 
 def rotation_only(ee: np.ndarray, T_cam_world: np.ndarray) -> dict[str, np.ndarray]:
@@ -38,10 +40,18 @@ def rotation_only(ee: np.ndarray, T_cam_world: np.ndarray) -> dict[str, np.ndarr
     import cv2
 
     out = {}
-    for name, method in (("park", cv2.CALIB_HAND_EYE_PARK), ("tsai", cv2.CALIB_HAND_EYE_TSAI),
-                         ("horaud", cv2.CALIB_HAND_EYE_HORAUD)):
-        R, _ = cv2.calibrateHandEye(list(ee[:, :3, :3]), list(ee[:, :3, 3]), list(T_cam_world[:, :3, :3]),
-                                    list(T_cam_world[:, :3, 3]), method=method)
+    for name, method in (
+        ("park", cv2.CALIB_HAND_EYE_PARK),
+        ("tsai", cv2.CALIB_HAND_EYE_TSAI),
+        ("horaud", cv2.CALIB_HAND_EYE_HORAUD),
+    ):
+        R, _ = cv2.calibrateHandEye(
+            list(ee[:, :3, :3]),
+            list(ee[:, :3, 3]),
+            list(T_cam_world[:, :3, :3]),
+            list(T_cam_world[:, :3, 3]),
+            method=method,
+        )
         out[name] = np.asarray(R, dtype=np.float64)
     return out
 
@@ -57,8 +67,9 @@ def run_once(scene, traj_seed: int, steps: int, frames: int, workdir: str) -> di
     ep, truth = synthetic.record(scene, poses)
     del ep.cameras["side"]  # one fixed camera
     X_true = geometry.inv(ep.ee_pose) @ truth["wrist"]
-    dP = geometry.make_pose(Rotation.from_rotvec(np.radians(8.0) * np.array([0.6, -0.64, 0.48])).as_matrix(),
-                            [0.012, -0.012, 0.0105])  # 8.0 deg, 20 mm
+    dP = geometry.make_pose(
+        Rotation.from_rotvec(np.radians(8.0) * np.array([0.6, -0.64, 0.48])).as_matrix(), [0.012, -0.012, 0.0105]
+    )  # 8.0 deg, 20 mm
     ep.cameras["wrist"].T_base_cam = ep.ee_pose @ X_true[0] @ dP
     path = os.path.join(workdir, f"rot{traj_seed}.zarr")
     StoreWriter(path, RunInfo("synthetic", f"rotation-bench-{traj_seed}")).write(ep, "e0", 0)
@@ -71,9 +82,16 @@ def run_once(scene, traj_seed: int, steps: int, frames: int, workdir: str) -> di
     steps_reg = sorted(s for c, s in r.sfm_poses if c == "wrist")
     Tcw = np.stack([r.sfm_poses[("wrist", s)] for s in steps_reg])
     ro = rotation_only(np.asarray(ep.ee_pose)[steps_reg], Tcw)
-    res = {"seed": traj_seed, "mount": err(w.T, X_true[0]), "front": err(f.T, truth["front"][0]) if f.ok else None,
-           "residual": (w.residual_rot_deg, w.residual_trans_mm), "seconds": took,
-           "rotation_only_deg": {k: float(np.degrees(geometry.rotation_angle(R, X_true[0][:3, :3]))) for k, R in ro.items()}}
+    res = {
+        "seed": traj_seed,
+        "mount": err(w.T, X_true[0]),
+        "front": err(f.T, truth["front"][0]) if f.ok else None,
+        "residual": (w.residual_rot_deg, w.residual_trans_mm),
+        "seconds": took,
+        "rotation_only_deg": {
+            k: float(np.degrees(geometry.rotation_angle(R, X_true[0][:3, :3]))) for k, R in ro.items()
+        },
+    }
     return res
 
 
@@ -93,17 +111,21 @@ def main() -> None:
                 rows.append(run_once(scene, 11 + k, args.steps, args.frames, tmp))
     finally:
         scene.close()
-    print(f"{'traj':>4}  {'mount (deg / mm)':>18}  {'front (deg / mm)':>18}  {'Park':>6} {'Tsai':>6} {'Horaud':>6}  "
-          f"{'e2data/best':>11}  {'residual':>16}  {'time':>6}")
+    print(
+        f"{'traj':>4}  {'mount (deg / mm)':>18}  {'front (deg / mm)':>18}  {'Park':>6} {'Tsai':>6} {'Horaud':>6}  "
+        f"{'e2data/best':>11}  {'residual':>16}  {'time':>6}"
+    )
     for r in rows:
         if "failed" in r:
             print(f"{r['seed']:>4}  failed: {r['failed']}")
             continue
         ro = r["rotation_only_deg"]
         fr = f"{r['front'][0]:.3f} / {r['front'][1]:.2f}" if r["front"] else "rejected"
-        print(f"{r['seed']:>4}  {r['mount'][0]:>8.3f} / {r['mount'][1]:>6.2f}  {fr:>18}  {ro['park']:>6.3f} {ro['tsai']:>6.3f} "
-              f"{ro['horaud']:>6.3f}  {r['mount'][0] / min(ro.values()):>11.2f}  "
-              f"{r['residual'][0]:.3f} / {r['residual'][1]:.2f}  {r['seconds']:>5.1f}s")
+        print(
+            f"{r['seed']:>4}  {r['mount'][0]:>8.3f} / {r['mount'][1]:>6.2f}  {fr:>18}  {ro['park']:>6.3f} {ro['tsai']:>6.3f} "
+            f"{ro['horaud']:>6.3f}  {r['mount'][0] / min(ro.values()):>11.2f}  "
+            f"{r['residual'][0]:.3f} / {r['residual'][1]:.2f}  {r['seconds']:>5.1f}s"
+        )
 
 
 if __name__ == "__main__":

@@ -27,7 +27,6 @@ import sys
 import tempfile
 import time
 
-import numpy as np
 from timing import best  # noqa: E402  (benchmarks/timing.py)
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
@@ -35,8 +34,9 @@ PER_SEGMENT = 250
 
 
 def _template(path: str, steps: int, size: int) -> str:
-    from e2data.store import RunInfo, StoreWriter
     from synthetic import synthetic_episode
+
+    from e2data.store import RunInfo, StoreWriter
 
     T = PER_SEGMENT * steps
     w = StoreWriter(path, RunInfo(source="bench", input="template"))
@@ -63,9 +63,20 @@ def build(path: str, episodes: int, steps: int, size: int, source: str = "bench"
         recs = []
         for j in range(min(PER_SEGMENT, episodes - s * PER_SEGMENT)):
             i = first + s * PER_SEGMENT + j
-            recs.append({**record, "ordinal": i, "key": str(i), "source": source, "source_id": f"{source}-{i}",
-                         "identity": RunInfo(source=source, input="template").identity(source, f"{source}-{i}"),
-                         "start": j * steps, "stop": (j + 1) * steps, "success": bool(i % 7), "task": f"task{i % 13}"})
+            recs.append(
+                {
+                    **record,
+                    "ordinal": i,
+                    "key": str(i),
+                    "source": source,
+                    "source_id": f"{source}-{i}",
+                    "identity": RunInfo(source=source, input="template").identity(source, f"{source}-{i}"),
+                    "start": j * steps,
+                    "stop": (j + 1) * steps,
+                    "success": bool(i % 7),
+                    "task": f"task{i % 13}",
+                }
+            )
         m = dict(meta)
         m["attributes"] = {**meta["attributes"], "episodes": encode(recs)}
         with open(os.path.join(seg_dir, name, "zarr.json"), "w") as f:
@@ -91,7 +102,9 @@ def main() -> None:
         build(path, args.episodes, args.steps, args.size)
         build(a, args.episodes // 2, args.steps, args.size, source="a")
         build(b, args.episodes - args.episodes // 2, args.steps, args.size, source="b", first=args.episodes // 2)
-        print(f"built 3 stores ({args.episodes} + 2 x {args.episodes // 2} episodes of {args.steps} steps) in {time.perf_counter() - t0:.1f} s")
+        print(
+            f"built 3 stores ({args.episodes} + 2 x {args.episodes // 2} episodes of {args.steps} steps) in {time.perf_counter() - t0:.1f} s"
+        )
         s = e2data.open_store(path)
         assert len(s) == args.episodes
 
@@ -103,7 +116,11 @@ def main() -> None:
             t0 = time.perf_counter()
             st = e2data.open_store(path)
             picked = select_episodes(st, where="index % 10 = 0")
-            tombstones.add(path, [tombstones.tombstone_id(st.episode(i).segment, st.episode(i).entry.key) for i in picked], by="bench")
+            tombstones.add(
+                path,
+                [tombstones.tombstone_id(st.episode(i).segment, st.episode(i).entry.key) for i in picked],
+                by="bench",
+            )
             t_delete.append(time.perf_counter() - t0)
             assert len(e2data.open_store(path)) == args.episodes - len(ids)
             t0 = time.perf_counter()
@@ -135,11 +152,18 @@ def main() -> None:
         ss = e2data.open_store(sa)
         frames = [ss.episode(i).cameras["front"].encoded(t) for i in range(len(ss)) for t in range(args.steps)]
         kept = int(len(frames) * 0.9)
-        t_reencode = best(lambda: [images.encode(images.decode(f)) for f in frames[:kept]], repeat=1) * args.episodes / sample
+        t_reencode = (
+            best(lambda: [images.encode(images.decode(f)) for f in frames[:kept]], repeat=1) * args.episodes / sample
+        )
         print(f"open_store ({args.episodes} episodes, {len(s.segments)} segments): {t_open * 1e3:8.1f} ms")
-        rows = [("delete --where (open + SQL + commit)", t_delete), ("delete: tombstone commit alone", t_commit),
-                ("delete --undo (commit)", t_undo), ("merge (reference) + open", t_merge),
-                ("merge --copy (byte copy, scaled)", t_copy), (f"re-encode kept frames (scaled, {kept * args.episodes // sample} frames)", t_reencode)]
+        rows = [
+            ("delete --where (open + SQL + commit)", t_delete),
+            ("delete: tombstone commit alone", t_commit),
+            ("delete --undo (commit)", t_undo),
+            ("merge (reference) + open", t_merge),
+            ("merge --copy (byte copy, scaled)", t_copy),
+            (f"re-encode kept frames (scaled, {kept * args.episodes // sample} frames)", t_reencode),
+        ]
         for name, t in rows:
             print(f"{name:<56} {t * 1e3:10.1f} ms   {t_reencode / t:8.1f}x faster than re-encoding")
     finally:

@@ -151,8 +151,12 @@ def main() -> None:
         else:
             import droid_fixtures
 
-            eps = [droid_fixtures.FixtureEpisode(f"e{i}", T=args.steps, seed=i, texture=True,
-                                    timestamp_dir=f"Mon_Jan__1_10:00:{i:02d}_2024").build() for i in range(args.episodes)]
+            eps = [
+                droid_fixtures.FixtureEpisode(
+                    f"e{i}", T=args.steps, seed=i, texture=True, timestamp_dir=f"Mon_Jan__1_10:00:{i:02d}_2024"
+                ).build()
+                for i in range(args.episodes)
+            ]
             data = str(droid_fixtures.write_droid_rlds(tmp / "tfds", eps, version="1.0.1", name="droid", num_shards=2))
             calib = str(droid_fixtures.write_release(tmp / "release", eps))
         opts = dict(input=data, calibration_dir=calib)
@@ -163,11 +167,21 @@ def main() -> None:
 
         conv = make_converter("droid", **opts)
         ordinals = [it.ordinal for it in conv.items()[sel]]
-        examples, w_read, c_read = timed(lambda: [ex for _, ex in conv.rlds.examples(
-            ordinals, select=conv._select, skip_decoding=[f"steps/observation/{k}" for k in DROID_CAMERAS])])
+        examples, w_read, c_read = timed(
+            lambda: [
+                ex
+                for _, ex in conv.rlds.examples(
+                    ordinals, select=conv._select, skip_decoding=[f"steps/observation/{k}" for k in DROID_CAMERAS]
+                )
+            ]
+        )
         steps = sum(len(ex["observation"]["cartesian_position"]) for ex in examples)
-        frames = [bytes(b) for ex in examples for k in ("exterior_image_1_left", "exterior_image_2_left", "wrist_image_left")
-                  for b in ex["observation"][k]]
+        frames = [
+            bytes(b)
+            for ex in examples
+            for k in ("exterior_image_1_left", "exterior_image_2_left", "wrist_image_left")
+            for b in ex["observation"][k]
+        ]
 
         def translate():  # the converter alone: read, parse, geometry, Episode checks; no store
             n = 0
@@ -178,7 +192,9 @@ def main() -> None:
         rounds = []  # (converter alone (n, wall, cpu), conversion (report, wall, cpu), load)
         for r in range(args.rounds):
             alone = timed(translate)
-            converted = timed(lambda: run_conversion(make_converter("droid", **opts), str(tmp / f"store{r}.zarr"), episodes=sel))
+            converted = timed(
+                lambda: run_conversion(make_converter("droid", **opts), str(tmp / f"store{r}.zarr"), episodes=sel)
+            )
             assert converted[0].written == len(ordinals), converted[0].failed
             rounds.append((alone, converted, load()))
             shutil.rmtree(tmp / f"store{r}.zarr")
@@ -187,23 +203,30 @@ def main() -> None:
             for b in frames:
                 img = cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_COLOR)
                 ok, _ = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+
         _, w_base, c_base = timed(recode)
 
         (n_tr, w_tr, c_tr), (report, w_conv, c_conv), _ = rounds[-1]
-        rows = [("conversion (e2data convert droid)", report.steps, w_conv, c_conv),
-                ("  converter alone (read + translate, no store)", n_tr, w_tr, c_tr),
-                ("  read + parse only (tf.data)", steps, w_read, c_read),
-                ("baseline: decode + re-encode 3 JPEGs/step", steps, w_base, c_base)]
+        rows = [
+            ("conversion (e2data convert droid)", report.steps, w_conv, c_conv),
+            ("  converter alone (read + translate, no store)", n_tr, w_tr, c_tr),
+            ("  read + parse only (tf.data)", steps, w_read, c_read),
+            ("baseline: decode + re-encode 3 JPEGs/step", steps, w_base, c_base),
+        ]
         kb = sum(map(len, frames)) / len(frames) / 1024
-        print(f"DROID benchmark: {len(ordinals)} episodes, {steps} steps, {len(frames)} frames of 320x180, "
-              f"{kb:.1f} KiB/frame ({data}); {load()}")
+        print(
+            f"DROID benchmark: {len(ordinals)} episodes, {steps} steps, {len(frames)} frames of 320x180, "
+            f"{kb:.1f} KiB/frame ({data}); {load()}"
+        )
         print(f"{'(last round)':45s} {'steps/s/core':>13s} {'steps/s wall':>13s} {'cpu s':>8s}")
         for name, n, w, c in rows:
             print(f"{name:45s} {n / c:13.1f} {n / w:13.1f} {c:8.2f}")
         print_rounds(rounds, len(ordinals))
         ratio = (report.steps / c_conv) / (steps / c_base)
-        print(f"ratio conversion / baseline (steps per core-second): {ratio:.2f}x "
-              f"({'faster' if ratio >= 1 else 'slower'} than only decoding + re-encoding the frames)")
+        print(
+            f"ratio conversion / baseline (steps per core-second): {ratio:.2f}x "
+            f"({'faster' if ratio >= 1 else 'slower'} than only decoding + re-encoding the frames)"
+        )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -115,8 +115,19 @@ def synthesise(path: str, episodes: int, steps: int = 2) -> None:
                 tiled[:, 0] = np.arange(n * steps) // steps * frame_len + np.tile(block[:, 0], n)
             writes.append((seg.appenders[p], 0, tiled))
         _write_all(writes)
-        records = [dict(record, key=f"ep{i}", ordinal=i, source_id=f"ep{i}", start=k * steps, stop=(k + 1) * steps,
-                        identity=f"{i:040x}", committed=t0 + i * 1e-3) for k, i in enumerate(range(done, done + n))]
+        records = [
+            dict(
+                record,
+                key=f"ep{i}",
+                ordinal=i,
+                source_id=f"ep{i}",
+                start=k * steps,
+                stop=(k + 1) * steps,
+                identity=f"{i:040x}",
+                committed=t0 + i * 1e-3,
+            )
+            for k, i in enumerate(range(done, done + n))
+        ]
         for r in records[:-1]:  # the writer's commit, once per segment: all records but the last are
             seg.table.append(r)  # already in the table, the last commits them
         seg.commit(records[-1])
@@ -153,8 +164,12 @@ def measure(path: str) -> dict[str, float]:
     assert summary["episodes"] == len(s) and summary["data_bytes"] > 0
 
     def info_process():  # what a user waits for: a new process, imports included
-        res = subprocess.run([sys.executable, "-m", "e2data.cli", "info", "--store", path, "--json"], capture_output=True,
-                             text=True, env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])})
+        res = subprocess.run(
+            [sys.executable, "-m", "e2data.cli", "info", "--store", path, "--json"],
+            capture_output=True,
+            text=True,
+            env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])},
+        )
         assert res.returncode == 0, res.stderr
 
     _, out["e2data info (new process)"] = timed(info_process, repeat=2)
@@ -187,7 +202,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=100_000)
     ap.add_argument("--baseline", type=int, default=1_000)
-    ap.add_argument("--s3", action="store_true", help="also copy both stores to a local S3 server (moto) and measure there")
+    ap.add_argument(
+        "--s3", action="store_true", help="also copy both stores to a local S3 server (moto) and measure there"
+    )
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_index_"))
     try:
@@ -218,8 +235,11 @@ def main() -> None:
     cols = list(results)
     print(f"{'seconds':24s}" + "".join(f"{str(c) + ' eps':>18s}" for c in cols) + f"{'ratio':>9s}")
     for k in keys:
-        print(f"{k:24s}" + "".join(f"{results[c][k]:18.4f}" for c in cols)
-              + f"{results[args.episodes][k] / max(results[args.baseline][k], 1e-9):9.1f}")
+        print(
+            f"{k:24s}"
+            + "".join(f"{results[c][k]:18.4f}" for c in cols)
+            + f"{results[args.episodes][k] / max(results[args.baseline][k], 1e-9):9.1f}"
+        )
 
 
 if __name__ == "__main__":

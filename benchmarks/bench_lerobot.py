@@ -19,7 +19,7 @@ own JPEG bytes as image features):
             LeRobot's first sample has the store's end-effector pose (within float32).
 
 Findings (profiled with cProfile; 2 cores shared with ~6 busy engineers, load ~18, so absolute rates are low and
-noisy, ratios within a run are what to read; 3 episodes x 60 steps x 3 cameras at 128x128, numbers in docs/lerobot.md):
+noisy, ratios within a run are what to read; 3 episodes x 60 steps x 3 cameras at 128x128, numbers in docs/sources/lerobot.md):
 - Export: with av1 the time goes to SVT-AV1's encoder (~25% of the main thread, more in its own threads),
   e2data stats' sketches for meta/stats.json (~20%) and decoding the store's JPEGs (~8%); h264 encodes ~1.8x
   more steps per core than av1 at these settings. With `--video none` the bytes are copied (no decode) and
@@ -81,8 +81,15 @@ def make_store(path: Path, episodes: int, size: int, steps: int) -> None:
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
 
-    conv = make_converter("metaworld", tasks=["button-press-topdown-v3"], episodes=episodes,
-                          cameras=["corner", "corner2", "gripperPOV"], size=size, max_steps=steps, steps_after_success=8)
+    conv = make_converter(
+        "metaworld",
+        tasks=["button-press-topdown-v3"],
+        episodes=episodes,
+        cameras=["corner", "corner2", "gripperPOV"],
+        size=size,
+        max_steps=steps,
+        steps_after_success=8,
+    )
     report = run_conversion(conv, str(path))
     print(f"generated {path}: {report.summary()}", file=sys.stderr)
 
@@ -105,16 +112,29 @@ def export(store, out: Path, video: str, episodes: list[int]) -> dict:
     report = export_lerobot(store, out, ExportOptions(video=video), episodes=episodes)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     assert report.episodes == len(episodes) and not report.skipped, report.skipped
-    return {"steps": report.frames, "steps_per_s": report.frames / wall, "steps_per_cpu_s": report.frames / cpu,
-            "bytes": disk_bytes(out)}
+    return {
+        "steps": report.frames,
+        "steps_per_s": report.frames / wall,
+        "steps_per_cpu_s": report.frames / cpu,
+        "bytes": disk_bytes(out),
+    }
 
 
 def lerobot_rate(python: str, root: Path, indices: list[int], rounds: int, tmp: Path) -> dict:
     out = tmp / f"probe-{root.name}.json"
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "SVT_LOG": "1", "HF_DATASETS_CACHE": str(tmp / "hf-cache"),
-           "OMP_NUM_THREADS": "1"}
-    subprocess.run([python, "-c", LEROBOT_PROBE, str(root), str(out), ",".join(map(str, indices)), str(rounds)],
-                   check=True, env=env, stdout=sys.stderr)
+    env = {
+        **os.environ,
+        "HF_HUB_OFFLINE": "1",
+        "SVT_LOG": "1",
+        "HF_DATASETS_CACHE": str(tmp / "hf-cache"),
+        "OMP_NUM_THREADS": "1",
+    }
+    subprocess.run(
+        [python, "-c", LEROBOT_PROBE, str(root), str(out), ",".join(map(str, indices)), str(rounds)],
+        check=True,
+        env=env,
+        stdout=sys.stderr,
+    )
     return json.loads(out.read_text())
 
 
@@ -137,7 +157,9 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=200, help="random samples timed per loader")
     ap.add_argument("--rounds", type=int, default=2, help="repeat the loading loops and keep the best")
     ap.add_argument("--videos", default="av1,h264,none", help="export modes to measure")
-    ap.add_argument("--lerobot-python", help="python of a venv with lerobot (default: .venv-lerobot, $E2DATA_LEROBOT_PYTHON)")
+    ap.add_argument(
+        "--lerobot-python", help="python of a venv with lerobot (default: .venv-lerobot, $E2DATA_LEROBOT_PYTHON)"
+    )
     args = ap.parse_args()
 
     import torch
@@ -155,8 +177,12 @@ def main() -> None:
     first = store.episode(0)
     cameras = list(first.cameras)
     size = max(first.cameras[c].width for c in cameras)
-    dataset = StoreDataset(DataConfig(stores=[str(store_path)], cameras=cameras, max_cameras=len(cameras), image_size=size,
-                                      val_fraction=0.0), "all")
+    dataset = StoreDataset(
+        DataConfig(
+            stores=[str(store_path)], cameras=cameras, max_cameras=len(cameras), image_size=size, val_fraction=0.0
+        ),
+        "all",
+    )
     episodes = [e for _, e in dataset.episodes()]
     offsets = dict(zip(episodes, np.cumsum([0] + [len(store.episode(e)) for e in episodes[:-1]])))
     rng = np.random.default_rng(0)
@@ -166,20 +192,30 @@ def main() -> None:
         entry, t = dataset.locate(i)
         theirs.append(int(offsets[entry.episode] + t))
     store_bytes = disk_bytes(store_path)
-    jpeg_bytes = sum(len(view.encoded(t)) for e in episodes for view in store.episode(e).cameras.values()
-                     for t in range(len(view.pose)))
+    jpeg_bytes = sum(
+        len(view.encoded(t))
+        for e in episodes
+        for view in store.episode(e).cameras.values()
+        for t in range(len(view.pose))
+    )
     python = lerobot_python(args.lerobot_python)
     steps = sum(len(store.episode(e)) for e in episodes)
-    print(f"store {store_path}: {len(episodes)} episodes, {steps} steps, cameras {cameras} at {size}px, "
-          f"{store_bytes / 1e6:.2f} MB ({jpeg_bytes / 1e6:.2f} MB of it JPEG); {args.samples} samples, best of {args.rounds}; "
-          f"lerobot: {python or 'no venv (make venv-lerobot): loading not measured'}")
+    print(
+        f"store {store_path}: {len(episodes)} episodes, {steps} steps, cameras {cameras} at {size}px, "
+        f"{store_bytes / 1e6:.2f} MB ({jpeg_bytes / 1e6:.2f} MB of it JPEG); {args.samples} samples, best of {args.rounds}; "
+        f"lerobot: {python or 'no venv (make venv-lerobot): loading not measured'}"
+    )
 
-    print(f"{'video':>5} {'export st/s':>11} {'st/cpu-s':>9} {'MB':>7} {'/store':>7} {'/JPEG':>6} {'LeRobot s/s':>11} {'e2data s/s':>10} {'e2data/LeRobot':>14}")
+    print(
+        f"{'video':>5} {'export st/s':>11} {'st/cpu-s':>9} {'MB':>7} {'/store':>7} {'/JPEG':>6} {'LeRobot s/s':>11} {'e2data s/s':>10} {'e2data/LeRobot':>14}"
+    )
     for video in args.videos.split(","):
         out = tmp / f"export-{video}"
         e = export(store, out, video, episodes)
-        line = (f"{video:>5} {e['steps_per_s']:>11.1f} {e['steps_per_cpu_s']:>9.1f} {e['bytes'] / 1e6:>7.2f} "
-                f"{e['bytes'] / store_bytes:>7.2f} {e['bytes'] / jpeg_bytes:>6.2f}")
+        line = (
+            f"{video:>5} {e['steps_per_s']:>11.1f} {e['steps_per_cpu_s']:>9.1f} {e['bytes'] / 1e6:>7.2f} "
+            f"{e['bytes'] / store_bytes:>7.2f} {e['bytes'] / jpeg_bytes:>6.2f}"
+        )
         if python:
             got = lerobot_rate(python, out, theirs, args.rounds, tmp)
             entry, t = dataset.locate(ours[0])

@@ -137,8 +137,15 @@ def make_store(path: Path, episodes: int, size: int) -> None:
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
 
-    conv = make_converter("metaworld", tasks=["button-press-topdown-v3"], episodes=episodes,
-                          cameras=["corner", "corner2", "gripperPOV"], size=size, max_steps=80, steps_after_success=8)
+    conv = make_converter(
+        "metaworld",
+        tasks=["button-press-topdown-v3"],
+        episodes=episodes,
+        cameras=["corner", "corner2", "gripperPOV"],
+        size=size,
+        max_steps=80,
+        steps_after_success=8,
+    )
     r = run_conversion(conv, str(path))
     print(f"generated {path}: {r.summary()}", file=sys.stderr)
 
@@ -240,10 +247,15 @@ def rate(loader, workers: int) -> dict:
             n, batches = n + len(b["images"]), batches + 1
         out[name] = n / (time.perf_counter() - t0)
         tensors = [v for v in b.values() if isinstance(v, torch.Tensor)]
-        out.update(main_cpu=(time.process_time() - m0) / batches,
-                   worker_cpu=sum(_process_cpu(p) - c for p, c in zip(pids, cpu0)) / n if pids else float("nan"),
-                   storages=len({v.untyped_storage().data_ptr() for v in tensors}),
-                   bytes=sum(v.untyped_storage().nbytes() for v in {v.untyped_storage().data_ptr(): v for v in tensors}.values()) / len(b["images"]))
+        out.update(
+            main_cpu=(time.process_time() - m0) / batches,
+            worker_cpu=sum(_process_cpu(p) - c for p, c in zip(pids, cpu0)) / n if pids else float("nan"),
+            storages=len({v.untyped_storage().data_ptr() for v in tensors}),
+            bytes=sum(
+                v.untyped_storage().nbytes() for v in {v.untyped_storage().data_ptr(): v for v in tensors}.values()
+            )
+            / len(b["images"]),
+        )
         del it
     del loader  # its workers exit
     return out
@@ -288,8 +300,12 @@ def run(tmp: Path) -> None:
     ap.add_argument("--cameras", default="", help="comma-separated cameras [default: the first two of the store]")
     ap.add_argument("--image-sizes", default="stored,64", help="model input sizes; 'stored' = the store's size")
     ap.add_argument("--horizon", type=int, default=16)
-    ap.add_argument("--samples", type=int, default=1280,
-                    help="samples per pass (default 1280: 40 batches of 32, 20 per worker with 2 workers)")
+    ap.add_argument(
+        "--samples",
+        type=int,
+        default=1280,
+        help="samples per pass (default 1280: 40 batches of 32, 20 per worker with 2 workers)",
+    )
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--workers", default="0,1,2")
     ap.add_argument("--rounds", type=int, default=3, help="repeat (interleaved) and keep the best of each")
@@ -306,15 +322,27 @@ def run(tmp: Path) -> None:
     sizes = [max(w, h) if x == "stored" else int(x) for x in args.image_sizes.split(",")]
     workers = [int(x) for x in args.workers.split(",")]
     files = None if args.no_h5 else write_h5_baseline(store, tmp / "h5", cameras)
-    print(f"store {store}: {len(s)} episodes, cameras {cameras} at {w}x{h}, {args.samples} samples, horizon "
-          f"{args.horizon}, batch {args.batch_size}; samples/s, best of {args.rounds} interleaved rounds")
-    print(f"{'input':>6} {'workers':>7} {'bare decode':>11} {'e2data':>8} {'full-size decode':>16} {'h5/episode':>10} "
-          f"{'e2data/bare':>11} {'full/bare':>9} {'e2data/h5':>9}")
+    print(
+        f"store {store}: {len(s)} episodes, cameras {cameras} at {w}x{h}, {args.samples} samples, horizon "
+        f"{args.horizon}, batch {args.batch_size}; samples/s, best of {args.rounds} interleaved rounds"
+    )
+    print(
+        f"{'input':>6} {'workers':>7} {'bare decode':>11} {'e2data':>8} {'full-size decode':>16} {'h5/episode':>10} "
+        f"{'e2data/bare':>11} {'full/bare':>9} {'e2data/h5':>9}"
+    )
     summary = []
     for size in sizes:
+
         def config(reduced: bool) -> DataConfig:
-            return DataConfig(stores=[store], cameras=cameras, max_cameras=len(cameras), image_size=size,
-                              horizon=args.horizon, val_fraction=0.0, reduced_decode=reduced)
+            return DataConfig(
+                stores=[store],
+                cameras=cameras,
+                max_cameras=len(cameras),
+                image_size=size,
+                horizon=args.horizon,
+                val_fraction=0.0,
+                reduced_decode=reduced,
+            )
 
         ds = StoreDataset(config(True), "all")
         idx = [int(i) for i in np.random.default_rng(0).integers(0, len(ds), args.samples)]
@@ -324,20 +352,31 @@ def run(tmp: Path) -> None:
         if files:  # the same samples: check one
             a, b = full_ds[idx[0]], H5Baseline(files, samples, cameras, size, args.horizon, len(cameras))[0]
             assert np.array_equal(a["images"], b["images"]) and np.allclose(a["target"], b["target"], atol=1e-5)
+
         def torch_loader(dataset, wk: int) -> DataLoader:
             kw = dict(persistent_workers=True, prefetch_factor=4) if wk else {}
             return DataLoader(dataset, batch_size=args.batch_size, shuffle=False, num_workers=wk, **kw)
 
         n_cpu = min(300, args.samples)
         # kind -> (dataset, the indices of the run's samples in it, a loader over those samples with N workers)
-        makers = {"bare": (lambda: BareDecode(blobs), range(len(idx)), lambda wk: torch_loader(BareDecode(blobs), wk)),
-                  "ours": (lambda: StoreDataset(config(True), "all"), idx,
-                           lambda wk: make_loader(StoreDataset(config(True), "all"), args.batch_size, workers=wk, indices=idx)),
-                  "full": (lambda: StoreDataset(config(False), "all"), idx,
-                           lambda wk: make_loader(StoreDataset(config(False), "all"), args.batch_size, workers=wk, indices=idx))}
+        makers = {
+            "bare": (lambda: BareDecode(blobs), range(len(idx)), lambda wk: torch_loader(BareDecode(blobs), wk)),
+            "ours": (
+                lambda: StoreDataset(config(True), "all"),
+                idx,
+                lambda wk: make_loader(StoreDataset(config(True), "all"), args.batch_size, workers=wk, indices=idx),
+            ),
+            "full": (
+                lambda: StoreDataset(config(False), "all"),
+                idx,
+                lambda wk: make_loader(StoreDataset(config(False), "all"), args.batch_size, workers=wk, indices=idx),
+            ),
+        }
         if files:
+
             def h5_dataset():
                 return H5Baseline(files, samples, cameras, size, args.horizon, len(cameras))
+
             makers["h5"] = (h5_dataset, range(len(idx)), lambda wk: torch_loader(h5_dataset(), wk))
         best = {(k, wk): 0.0 for k in makers for wk in workers}
         steady, main_cpu, worker_cpu = dict(best), {key: 1e9 for key in best}, {key: float("inf") for key in best}
@@ -350,59 +389,92 @@ def run(tmp: Path) -> None:
                     r = rate(loader(wk), wk)
                     key = (k, wk)
                     best[key], steady[key] = max(best[key], r["first"]), max(steady[key], r["steady"])
-                    main_cpu[key], worker_cpu[key] = min(main_cpu[key], r["main_cpu"]), min(worker_cpu[key], r["worker_cpu"])
+                    main_cpu[key], worker_cpu[key] = (
+                        min(main_cpu[key], r["main_cpu"]),
+                        min(worker_cpu[key], r["worker_cpu"]),
+                    )
                     transfer[k] = (r["storages"], r["bytes"])
             for k, (dataset, indices, _) in makers.items():
                 cold, warm = cpu_per_sample(dataset(), indices[:n_cpu])
                 cpu[k], cpu_cold[k] = min(cpu[k], warm), min(cpu_cold[k], cold)
-            cpu_batched["ours"] = min(cpu_batched["ours"], cpu_per_sample_batched(
-                make_loader(StoreDataset(config(True), "all"), args.batch_size, indices=idx[:n_cpu])))
-            cpu_batched["bare"] = min(cpu_batched["bare"], cpu_per_sample_batched(torch_loader(BareDecode(blobs[:n_cpu]), 0)))
+            cpu_batched["ours"] = min(
+                cpu_batched["ours"],
+                cpu_per_sample_batched(
+                    make_loader(StoreDataset(config(True), "all"), args.batch_size, indices=idx[:n_cpu])
+                ),
+            )
+            cpu_batched["bare"] = min(
+                cpu_batched["bare"], cpu_per_sample_batched(torch_loader(BareDecode(blobs[:n_cpu]), 0))
+            )
         load = os.getloadavg()[0]
         for wk in workers:
             b = {k: best[(k, wk)] for k in makers}
             h5 = b.get("h5", float("nan"))
-            print(f"{size:>6} {wk:>7} {b['bare']:>11.1f} {b['ours']:>8.1f} {b['full']:>16.1f} {h5:>10.1f} "
-                  f"{b['ours'] / b['bare']:>11.2f} {b['full'] / b['bare']:>9.2f} {b['ours'] / h5:>9.2f}")
+            print(
+                f"{size:>6} {wk:>7} {b['bare']:>11.1f} {b['ours']:>8.1f} {b['full']:>16.1f} {h5:>10.1f} "
+                f"{b['ours'] / b['bare']:>11.2f} {b['full'] / b['bare']:>9.2f} {b['ours'] / h5:>9.2f}"
+            )
         for wk in workers:
             b = {k: steady[(k, wk)] for k in makers}
-            print(f"{size:>6} {wk:>7} steady state (second pass, same workers): bare decode {b['bare']:.1f}, "
-                  f"e2data {b['ours']:.1f}, full-size decode {b['full']:.1f} ({b['ours'] / b['bare']:.2f}x bare); "
-                  f"main-process CPU per batch: bare {main_cpu[('bare', wk)] * 1e3:.2f} ms, e2data "
-                  f"{main_cpu[('ours', wk)] * 1e3:.2f} ms" + (
-                      f"; worker CPU per sample: bare {worker_cpu[('bare', wk)] * 1e3:.2f} ms, e2data "
-                      f"{worker_cpu[('ours', wk)] * 1e3:.2f} ms" if wk else ""))
-        print(f"{size:>6} per batch: e2data {transfer['ours'][0]} shared segment(s), {transfer['ours'][1] / 1e3:.0f} kB per "
-              f"sample; bare decode {transfer['bare'][0]}, {transfer['bare'][1] / 1e3:.0f} kB")
+            print(
+                f"{size:>6} {wk:>7} steady state (second pass, same workers): bare decode {b['bare']:.1f}, "
+                f"e2data {b['ours']:.1f}, full-size decode {b['full']:.1f} ({b['ours'] / b['bare']:.2f}x bare); "
+                f"main-process CPU per batch: bare {main_cpu[('bare', wk)] * 1e3:.2f} ms, e2data "
+                f"{main_cpu[('ours', wk)] * 1e3:.2f} ms"
+                + (
+                    f"; worker CPU per sample: bare {worker_cpu[('bare', wk)] * 1e3:.2f} ms, e2data "
+                    f"{worker_cpu[('ours', wk)] * 1e3:.2f} ms"
+                    if wk
+                    else ""
+                )
+            )
+        print(
+            f"{size:>6} per batch: e2data {transfer['ours'][0]} shared segment(s), {transfer['ours'][1] / 1e3:.0f} kB per "
+            f"sample; bare decode {transfer['bare'][0]}, {transfer['bare'][1] / 1e3:.0f} kB"
+        )
         if 1 in workers and 2 in workers:
             ratio = {k: (best[(k, 2)] / best[(k, 1)], steady[(k, 2)] / steady[(k, 1)]) for k in ("ours", "bare")}
-            print(f"{size:>6} 2 workers / 1 worker, first pass (start-up included): e2data {ratio['ours'][0]:.2f}x, bare "
-                  f"decode {ratio['bare'][0]:.2f}x; steady state: e2data {ratio['ours'][1]:.2f}x, bare decode "
-                  f"{ratio['bare'][1]:.2f}x (load average {load:.1f})")
-            summary.append(f"{size:>4} px: 2 workers / 1, steady state: e2data {ratio['ours'][1]:.2f}x (goal 1.8x), "
-                           f"bare decode {ratio['bare'][1]:.2f}x; CPU per sample {cpu['bare'] / cpu['ours']:.2f}x the "
-                           f"bound, episodes cached (goal 0.7x; {cpu_cold['bare'] / cpu_cold['ours']:.2f}x on a new "
-                           f"dataset's first pass); main-process CPU per batch with 2 workers {main_cpu[('ours', 2)] * 1e3:.2f} "
-                           f"ms (bare {main_cpu[('bare', 2)] * 1e3:.2f} ms)")
-        print(f"{size:>6} CPU per sample in one process, episodes cached: bare decode {cpu['bare'] * 1e3:.2f} ms, e2data "
-              f"{cpu['ours'] * 1e3:.2f} ms ({cpu['bare'] / cpu['ours']:.2f}x the bound), full-size decode "
-              f"{cpu['full'] * 1e3:.2f} ms ({cpu['bare'] / cpu['full']:.2f}x); first pass of a new dataset (its "
-              f"episode loads included): e2data {cpu_cold['ours'] * 1e3:.2f} ms ({cpu_cold['bare'] / cpu_cold['ours']:.2f}x); "
-              f"as batches (0 workers, collate included): bare {cpu_batched['bare'] * 1e3:.2f} ms, e2data "
-              f"{cpu_batched['ours'] * 1e3:.2f} ms ({cpu_batched['bare'] / cpu_batched['ours']:.2f}x)")
+            print(
+                f"{size:>6} 2 workers / 1 worker, first pass (start-up included): e2data {ratio['ours'][0]:.2f}x, bare "
+                f"decode {ratio['bare'][0]:.2f}x; steady state: e2data {ratio['ours'][1]:.2f}x, bare decode "
+                f"{ratio['bare'][1]:.2f}x (load average {load:.1f})"
+            )
+            summary.append(
+                f"{size:>4} px: 2 workers / 1, steady state: e2data {ratio['ours'][1]:.2f}x (goal 1.8x), "
+                f"bare decode {ratio['bare'][1]:.2f}x; CPU per sample {cpu['bare'] / cpu['ours']:.2f}x the "
+                f"bound, episodes cached (goal 0.7x; {cpu_cold['bare'] / cpu_cold['ours']:.2f}x on a new "
+                f"dataset's first pass); main-process CPU per batch with 2 workers {main_cpu[('ours', 2)] * 1e3:.2f} "
+                f"ms (bare {main_cpu[('bare', 2)] * 1e3:.2f} ms)"
+            )
+        print(
+            f"{size:>6} CPU per sample in one process, episodes cached: bare decode {cpu['bare'] * 1e3:.2f} ms, e2data "
+            f"{cpu['ours'] * 1e3:.2f} ms ({cpu['bare'] / cpu['ours']:.2f}x the bound), full-size decode "
+            f"{cpu['full'] * 1e3:.2f} ms ({cpu['bare'] / cpu['full']:.2f}x); first pass of a new dataset (its "
+            f"episode loads included): e2data {cpu_cold['ours'] * 1e3:.2f} ms ({cpu_cold['bare'] / cpu_cold['ours']:.2f}x); "
+            f"as batches (0 workers, collate included): bare {cpu_batched['bare'] * 1e3:.2f} ms, e2data "
+            f"{cpu_batched['ours'] * 1e3:.2f} ms ({cpu_batched['bare'] / cpu_batched['ours']:.2f}x)"
+        )
         # a store much larger than the episode cache, simulated with a cache of one episode and batches of one
         # sample (a batch holds its episodes: each is loaded once per batch): the training stream
         # (MixtureSampler) with independent draws and with draws grouped by episode
         grouped = {}
         for k in (1, 4):
             d = StoreDataset(dataclasses.replace(config(True), cache_episodes=1, steps_per_episode=k), "all")
-            grouped[k] = (cpu_per_sample_batched(make_loader(d, 1, seed=0, num_samples=n_cpu)), d.episode_loads / (2 * n_cpu))
-        print(f"{size:>6} episode cache of 1, batches of 1 (as on a store much larger than the cache), CPU per sample: "
-              f"independent draws {grouped[1][0] * 1e3:.2f} ms ({grouped[1][1]:.2f} episode loads per sample), "
-              f"--steps-per-episode 4 {grouped[4][0] * 1e3:.2f} ms ({grouped[4][1]:.2f})")
+            grouped[k] = (
+                cpu_per_sample_batched(make_loader(d, 1, seed=0, num_samples=n_cpu)),
+                d.episode_loads / (2 * n_cpu),
+            )
+        print(
+            f"{size:>6} episode cache of 1, batches of 1 (as on a store much larger than the cache), CPU per sample: "
+            f"independent draws {grouped[1][0] * 1e3:.2f} ms ({grouped[1][1]:.2f} episode loads per sample), "
+            f"--steps-per-episode 4 {grouped[4][0] * 1e3:.2f} ms ({grouped[4][1]:.2f})"
+        )
     if summary:
-        print(f"summary (load average {os.getloadavg()[0]:.1f}; on a shared machine read the CPU ratios, not the wall):")
+        print(
+            f"summary (load average {os.getloadavg()[0]:.1f}; on a shared machine read the CPU ratios, not the wall):"
+        )
         print("\n".join(summary))
+
 
 if __name__ == "__main__":
     main()

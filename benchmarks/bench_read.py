@@ -47,8 +47,19 @@ def build_store(path: str) -> None:
         T = 200
         idx = rng.integers(0, len(rgb), size=T)
         cams = {c: Camera(K=K, T_base_cam=poses[idx], rgb=rgb[idx]) for c in ("a", "b", "c")}
-        w.write(Episode(source="bench", source_id=str(i), ee_pose=ee[idx], gripper=np.ones(T), timestamps=np.arange(T) * 0.05,
-                        cameras=cams, language=["x"]), key=str(i), ordinal=i)
+        w.write(
+            Episode(
+                source="bench",
+                source_id=str(i),
+                ee_pose=ee[idx],
+                gripper=np.ones(T),
+                timestamps=np.arange(T) * 0.05,
+                cameras=cams,
+                language=["x"],
+            ),
+            key=str(i),
+            ordinal=i,
+        )
 
 
 def main() -> None:
@@ -91,7 +102,7 @@ def main() -> None:
         ep = views[i]
         seg = ep._seg
         off, n, _ = seg.frame_index(c)[ep.record["start"] + t]
-        return seg.array(f"cameras/{c}/frames")[off:off + n]
+        return seg.array(f"cameras/{c}/frames")[off : off + n]
 
     methods = {
         "decode": lambda i, c, t: images.decode(blobs[(i, c, t)]),
@@ -105,10 +116,16 @@ def main() -> None:
         for k, fn in methods.items():
             best[k] = min(best[k], timeit(fn))
     t_decode, t_bytes, t_read, t_open_read, t_zarr = (best[k] for k in ("decode", "bytes", "read", "open_read", "zarr"))
-    print(f"{len(picks)} random frames, {np.mean([len(b) for b in blobs.values()]) / 1024:.1f} KiB JPEG each (best of 3 interleaved rounds)")
-    rows = [("bare JPEG decode (baseline)", t_decode), ("store read, bytes only", t_bytes),
-            ("store read + decode (CameraView.frame)", t_read), ("open episode + read + decode", t_open_read),
-            ("plain zarr slice, bytes only", t_zarr)]
+    print(
+        f"{len(picks)} random frames, {np.mean([len(b) for b in blobs.values()]) / 1024:.1f} KiB JPEG each (best of 3 interleaved rounds)"
+    )
+    rows = [
+        ("bare JPEG decode (baseline)", t_decode),
+        ("store read, bytes only", t_bytes),
+        ("store read + decode (CameraView.frame)", t_read),
+        ("open episode + read + decode", t_open_read),
+        ("plain zarr slice, bytes only", t_zarr),
+    ]
     for name, t in rows:
         print(f"  {name:40s} {t:7.3f} ms/frame   {t / t_decode:5.2f} x decode")
     print(f"read+decode / bare decode = {t_read / t_decode:.2f}; plain-zarr bytes / our bytes = {t_zarr / t_bytes:.1f}")

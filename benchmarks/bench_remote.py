@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import cv2
@@ -57,10 +56,11 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=32, help="frames per batched read / samples per loader batch")
     args = ap.parse_args()
 
+    from s3_server import S3Server
+
     import e2data
     from e2data.learning.dataset import DataConfig, StoreDataset
     from e2data.store.writer import RunInfo, StoreWriter
-    from s3_server import S3Server
 
     server = S3Server()
     old = server.apply_env()
@@ -103,11 +103,11 @@ def main() -> None:
 
         def zarr_slice():
             for (e, c, t), (_, off, n) in zip(picks, requests):
-                frames[c][off:off + n].tobytes()
+                frames[c][off : off + n].tobytes()
 
         def batched():
             for i in range(0, len(picks), args.batch):
-                remote.encoded_frames([(remote_cams[e, c], t) for e, c, t in picks[i:i + args.batch]])
+                remote.encoded_frames([(remote_cams[e, c], t) for e, c, t in picks[i : i + args.batch]])
 
         config = dict(cameras=["front", "wrist"], image_size=96, horizon=16, val_fraction=0.0)
         dataset = StoreDataset(DataConfig(stores=[url], **config), split="all")
@@ -116,7 +116,7 @@ def main() -> None:
 
         def loader_batched():
             for i in range(0, len(samples), args.batch):
-                dataset.__getitems__(samples[i:i + args.batch])
+                dataset.__getitems__(samples[i : i + args.batch])
 
         def loader_one_by_one():
             for i in samples:
@@ -129,19 +129,25 @@ def main() -> None:
             for name, fn in methods.items():
                 results[name].append(best(fn, 1))
         per = {name: min(ts) / len(picks) * 1e3 for name, ts in results.items()}
-        loader = {"loader, batch via __getitems__": best(loader_batched) / len(samples) * 1e3,
-                  "loader, one sample after another": best(loader_one_by_one) / len(samples) * 1e3}
+        loader = {
+            "loader, batch via __getitems__": best(loader_batched) / len(samples) * 1e3,
+            "loader, one sample after another": best(loader_one_by_one) / len(samples) * 1e3,
+        }
 
         kib = np.mean(sizes) / 1024
-        print(f"remote frame reads: {len(picks)} random frames of {len(here)} episodes, 320x180 JPEG, "
-              f"{kib:.1f} KiB/frame, {chunk // 1024} KiB chunks, moto S3 on 127.0.0.1")
+        print(
+            f"remote frame reads: {len(picks)} random frames of {len(here)} episodes, 320x180 JPEG, "
+            f"{kib:.1f} KiB/frame, {chunk // 1024} KiB chunks, moto S3 on 127.0.0.1"
+        )
         print(f"{'method':38s} {'ms/frame':>9s} {'vs ranged':>10s} {'bytes moved/frame':>18s}")
         moved = {"local pread": kib, "S3 ranged GET": kib, "S3 zarr slice": chunk / 1024, batch_name: kib}
         for name, ms in per.items():
             print(f"{name:38s} {ms:9.3f} {ms / per['S3 ranged GET']:9.2f}x {moved[name]:14.1f} KiB")
-        print(f"ranged GET vs zarr slice: {per['S3 zarr slice'] / per['S3 ranged GET']:.1f}x faster, "
-              f"{chunk / 1024 / kib:.0f}x fewer bytes; batching: {per['S3 ranged GET'] / per[batch_name]:.1f}x "
-              f"faster than one GET after another")
+        print(
+            f"ranged GET vs zarr slice: {per['S3 zarr slice'] / per['S3 ranged GET']:.1f}x faster, "
+            f"{chunk / 1024 / kib:.0f}x fewer bytes; batching: {per['S3 ranged GET'] / per[batch_name]:.1f}x "
+            f"faster than one GET after another"
+        )
         print(f"{'loader (2 cameras, decode + resize)':38s} {'ms/sample':>9s}")
         for name, ms in loader.items():
             print(f"{name:38s} {ms:9.3f}")

@@ -76,8 +76,12 @@ from timing import load, print_rounds, timed  # noqa: E402
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--source", choices=("bridge", "maniskill"), default="bridge",
-                    help="the converter (and fixture): the spec-driven RLDS one with bridge's layout, or ManiSkill's RLDS form")
+    ap.add_argument(
+        "--source",
+        choices=("bridge", "maniskill"),
+        default="bridge",
+        help="the converter (and fixture): the spec-driven RLDS one with bridge's layout, or ManiSkill's RLDS form",
+    )
     ap.add_argument("--input", help="an existing RLDS dataset directory (default: write a fixture)")
     ap.add_argument("--spec", default="bridge", help="the RLDS spec for --input with --source bridge (default: bridge)")
     ap.add_argument("--episodes", type=int, default=40, help="fixture episodes")
@@ -104,13 +108,18 @@ def measure(args, tmp: Path) -> None:
     elif args.source == "maniskill":
         import maniskill_fixtures
 
-        data = str(maniskill_fixtures.write_rlds(tmp / "tfds", episodes=args.episodes, T=args.steps, encoding="jpeg")[0])
+        data = str(
+            maniskill_fixtures.write_rlds(tmp / "tfds", episodes=args.episodes, T=args.steps, encoding="jpeg")[0]
+        )
     else:
         import rlds_fixtures
 
         examples = [rlds_fixtures.bridge_example(rlds_fixtures.truth(i, T=args.steps)) for i in range(args.episodes)]
-        data = str(rlds_fixtures.write_rlds(tmp / "tfds", "bridge_dataset", "1.0.0", rlds_fixtures.bridge_features(),
-                                            examples, num_shards=2))
+        data = str(
+            rlds_fixtures.write_rlds(
+                tmp / "tfds", "bridge_dataset", "1.0.0", rlds_fixtures.bridge_features(), examples, num_shards=2
+            )
+        )
     opts = {"input": data} if args.source == "maniskill" else {"input": data, "spec": args.spec}
     name = "maniskill" if args.source == "maniskill" else "rlds"
     sel = slice(0, args.limit)
@@ -119,16 +128,29 @@ def measure(args, tmp: Path) -> None:
     n_items = len(items)
     builder = tfds.builder_from_directory(conv.rlds.dataset_dir)
     obs = builder.info.features["steps"]["observation"]
-    skip = {"steps": {"observation": {k: tfds.decode.SkipDecoding() for k in obs.keys() if type(obs[k]).__name__ == "Image"}}}
+    skip = {
+        "steps": {
+            "observation": {k: tfds.decode.SkipDecoding() for k in obs.keys() if type(obs[k]).__name__ == "Image"}
+        }
+    }
 
     def bare():
         ds = builder.as_dataset(split=f"{conv.rlds.split}[:{n_items}]", decoders=skip, shuffle_files=False)
         return sum(sum(1 for _ in ex["steps"]) for ex in tfds.as_numpy(ds))
 
     def layer():
-        return sum(len(ex["steps"]["observation"][conv.spec.cameras[next(iter(conv.spec.cameras))].image.path.rsplit("/", 1)[-1]])
-                   for _, ex in conv.rlds.examples([it.ordinal for it in items], select=conv._select,
-                                                   skip_decoding=[c.image.path for c in conv.spec.cameras.values()]))
+        return sum(
+            len(
+                ex["steps"]["observation"][
+                    conv.spec.cameras[next(iter(conv.spec.cameras))].image.path.rsplit("/", 1)[-1]
+                ]
+            )
+            for _, ex in conv.rlds.examples(
+                [it.ordinal for it in items],
+                select=conv._select,
+                skip_decoding=[c.image.path for c in conv.spec.cameras.values()],
+            )
+        )
 
     def translate():  # the converter alone: read, conventions, Episode checks; no store
         return sum(len(ep.normalise()) for _, ep in make_converter(name, **opts).episodes(items))
@@ -144,22 +166,40 @@ def measure(args, tmp: Path) -> None:
     rounds = []  # (converter alone (steps, wall, cpu), conversion (report, wall, cpu), load)
     for r in range(args.rounds):
         alone = timed(translate)
-        converted = timed(lambda: run_conversion(make_converter(name, **opts), str(tmp / f"store{r}.zarr"), episodes=sel))
+        converted = timed(
+            lambda: run_conversion(make_converter(name, **opts), str(tmp / f"store{r}.zarr"), episodes=sel)
+        )
         report = converted[0]
-        assert report.written == n_items and alone[0] == steps_bare == report.steps, (report.failed[:3], alone[0], steps_bare)
+        assert report.written == n_items and alone[0] == steps_bare == report.steps, (
+            report.failed[:3],
+            alone[0],
+            steps_bare,
+        )
         rounds.append((alone, converted, load()))
         shutil.rmtree(tmp / f"store{r}.zarr")
     (steps_tr, w_tr, c_tr), (report, w_conv, c_conv), _ = rounds[-1]
     rows.append(("converter alone (read + translate, no store)", steps_tr, w_tr, c_tr))
-    rows.append((f"conversion (e2data convert {args.source if args.source == 'maniskill' else 'rlds'})",
-                 report.steps, w_conv, c_conv))
+    rows.append(
+        (
+            f"conversion (e2data convert {args.source if args.source == 'maniskill' else 'rlds'})",
+            report.steps,
+            w_conv,
+            c_conv,
+        )
+    )
     print(f"RLDS benchmark ({args.source}): {n_items} episodes, {steps_bare} steps ({data}); {load()}")
     print(f"{'(last round)':45s} {'steps/s/core':>13s} {'steps/s wall':>13s} {'cpu s':>8s}")
     for label, n, w, c in rows:
         print(f"{label:45s} {n / c:13.1f} {n / w:13.1f} {c:8.2f}")
     print_rounds(rounds, n_items)
-    print(f"ratio conversion / bare read: {(report.steps / c_conv) / (steps_bare / c_bare):.2f}x"
-          + (f"; RLDS layer / bare read: {(steps_layer / c_layer) / (steps_bare / c_bare):.2f}x" if args.source == "bridge" else ""))
+    print(
+        f"ratio conversion / bare read: {(report.steps / c_conv) / (steps_bare / c_bare):.2f}x"
+        + (
+            f"; RLDS layer / bare read: {(steps_layer / c_layer) / (steps_bare / c_bare):.2f}x"
+            if args.source == "bridge"
+            else ""
+        )
+    )
 
 
 if __name__ == "__main__":

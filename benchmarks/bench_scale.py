@@ -245,8 +245,9 @@ def store_holdings(store_path: Path, steps_total: int) -> tuple[float, dict[str,
     frame_bytes = {k: v / steps_total for k, v in frame_bytes.items()}
     steps_per_episode = DROID_STEPS / DROID_EPISODES
     full, rest = divmod(DROID_EPISODES / CORES, SEGMENT_EPISODES)
-    segment_objects = (full * objects_per_segment(store_path, int(SEGMENT_EPISODES * steps_per_episode), frame_bytes)
-                       + objects_per_segment(store_path, int(rest * steps_per_episode), frame_bytes))
+    segment_objects = full * objects_per_segment(
+        store_path, int(SEGMENT_EPISODES * steps_per_episode), frame_bytes
+    ) + objects_per_segment(store_path, int(rest * steps_per_episode), frame_bytes)
     return bytes_per_step, frame_bytes, segment_objects
 
 
@@ -255,12 +256,17 @@ def print_timeline(run: Run) -> None:
     workers = sorted({t["pid"] for t in run.timeline})
     first_start = min(t["start"] for t in run.timeline)
     last_end = max(t["end"] for t in run.timeline)
-    print(f"  makespan {run.span:.2f} s: client before the first task starts {first_start:.2f} s (converter check, "
-          f"store, connect, dispatch), after the last task ends {run.span - last_end:.2f} s; client process CPU "
-          f"{run.client_cpu:.2f} s (client, scheduler, nannies); the kernel wrote back {run.disk_mb:.0f} MB meanwhile")
+    print(
+        f"  makespan {run.span:.2f} s: client before the first task starts {first_start:.2f} s (converter check, "
+        f"store, connect, dispatch), after the last task ends {run.span - last_end:.2f} s; client process CPU "
+        f"{run.client_cpu:.2f} s (client, scheduler, nannies); the kernel wrote back {run.disk_mb:.0f} MB meanwhile"
+    )
     if run.machine:
-        print(f"  all {os.cpu_count()} CPUs meanwhile, CPU s: " + ", ".join(f"{k} {v:.2f}" for k, v in run.machine.items())
-              + " (user: the workers, client, scheduler; system: the kernel on their behalf, writes included)")
+        print(
+            f"  all {os.cpu_count()} CPUs meanwhile, CPU s: "
+            + ", ".join(f"{k} {v:.2f}" for k, v in run.machine.items())
+            + " (user: the workers, client, scheduler; system: the kernel on their behalf, writes included)"
+        )
     for n, pid in enumerate(workers, 1):
         tasks = [t for t in run.timeline if t["pid"] == pid]
         busy = sum(t["end"] - t["start"] for t in tasks)
@@ -270,10 +276,12 @@ def print_timeline(run: Run) -> None:
         per_episode = rest / max(1, episodes - len(tasks))
         setup = sum(t["first"] - t["start"] for t in tasks) - per_episode * len(tasks)
         start, end = min(t["start"] for t in tasks), max(t["end"] for t in tasks)
-        print(f"  worker {n}: {len(tasks)} task(s), {episodes} episodes, {start:.2f} -> {end:.2f} s; busy {busy:.2f} s "
-              f"= {busy / run.span:.0%} of the makespan, idle {run.span - busy:.2f} s ({start:.2f} before, "
-              f"{run.span - end:.2f} after, {end - start - busy:.2f} between tasks); task CPU {cpu:.2f} s = "
-              f"{cpu / busy:.2f} of its wall; set-up {setup:.2f} s, then {per_episode:.3f} s per episode")
+        print(
+            f"  worker {n}: {len(tasks)} task(s), {episodes} episodes, {start:.2f} -> {end:.2f} s; busy {busy:.2f} s "
+            f"= {busy / run.span:.0%} of the makespan, idle {run.span - busy:.2f} s ({start:.2f} before, "
+            f"{run.span - end:.2f} after, {end - start - busy:.2f} between tasks); task CPU {cpu:.2f} s = "
+            f"{cpu / busy:.2f} of its wall; set-up {setup:.2f} s, then {per_episode:.3f} s per episode"
+        )
 
 
 CEILING_CODE = """
@@ -303,8 +311,15 @@ def parallel_ceiling(jpeg: Path, decodes: int) -> float:
     import subprocess
 
     def run(n: int) -> list[float]:
-        procs = [subprocess.Popen([sys.executable, "-c", CEILING_CODE, str(jpeg), str(decodes), str(i)], stdin=subprocess.PIPE,
-                                  stdout=subprocess.PIPE, text=True) for i in range(n)]
+        procs = [
+            subprocess.Popen(
+                [sys.executable, "-c", CEILING_CODE, str(jpeg), str(decodes), str(i)],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            for i in range(n)
+        ]
         time.sleep(0.5)  # all interpreters started and waiting
         for p in procs:
             p.stdin.write("go\n")
@@ -350,17 +365,27 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=64, help="fixture episodes")
     ap.add_argument("--steps", type=int, default=360, help="steps per fixture episode")
     ap.add_argument("--files", type=int, default=8, help="TFRecord files of the fixture (the unit of sharding)")
-    ap.add_argument("--rounds", type=int, default=3,
-                    help="warm runs per configuration (the pinned cluster: pairs of 2 workers and 1)")
+    ap.add_argument(
+        "--rounds",
+        type=int,
+        default=3,
+        help="warm runs per configuration (the pinned cluster: pairs of 2 workers and 1)",
+    )
     ap.add_argument("--fixture-dir", help="keep the fixture here and reuse it in later runs (default: a temporary one)")
-    ap.add_argument("--threaded-workers", action="store_true",
-                    help="workers keep their libraries' default thread pools (as before e2data.parallel capped them)")
+    ap.add_argument(
+        "--threaded-workers",
+        action="store_true",
+        help="workers keep their libraries' default thread pools (as before e2data.parallel capped them)",
+    )
     args = ap.parse_args()
     if args.threaded_workers:  # the workers inherit these; e2data.parallel only sets what is unset
         from e2data.parallel import ONE_CORE
 
-        os.environ.update({name: "0" for name in ONE_CORE}, OMP_NUM_THREADS=str(os.cpu_count()),
-                          OPENCV_FOR_THREADS_NUM=str(os.cpu_count()))
+        os.environ.update(
+            {name: "0" for name in ONE_CORE},
+            OMP_NUM_THREADS=str(os.cpu_count()),
+            OPENCV_FOR_THREADS_NUM=str(os.cpu_count()),
+        )
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_scale_"))
     try:
@@ -381,10 +406,15 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     load_before = os.getloadavg()
     fixture = Path(args.fixture_dir or tmp) / f"droid-{args.episodes}x{args.steps}-{args.files}"
     if not (fixture / "release").is_dir():
-        episodes = [droid_fixtures.FixtureEpisode(f"e{i}", T=args.steps, seed=i, texture=True,
-                                                  timestamp_dir=f"Mon_Jan__1_10:00:{i:02d}_2024").build()
-                    for i in range(args.episodes)]
-        droid_fixtures.write_droid_rlds(fixture / "tfds", episodes, version="1.0.1", name="droid", num_shards=args.files)
+        episodes = [
+            droid_fixtures.FixtureEpisode(
+                f"e{i}", T=args.steps, seed=i, texture=True, timestamp_dir=f"Mon_Jan__1_10:00:{i:02d}_2024"
+            ).build()
+            for i in range(args.episodes)
+        ]
+        droid_fixtures.write_droid_rlds(
+            fixture / "tfds", episodes, version="1.0.1", name="droid", num_shards=args.files
+        )
         droid_fixtures.write_release(fixture / "release", episodes)
     options = dict(input=str(fixture / "tfds" / "droid" / "1.0.1"), calibration_dir=str(fixture / "release"))
     steps_total = args.episodes * args.steps
@@ -411,9 +441,11 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     runs, rounds = {}, {}
     # (workers, pinned, the shards of each warm run in turn, the key each run is filed under): the pinned cluster
     # alternates its 2 workers with 1 (one shard of everything, the other worker idle) for the goal's pairs
-    clusters = [(1, False, [1] * args.rounds, [1] * args.rounds),
-                (2, True, [2, 1] * args.rounds, [2, PINNED_ONE] * args.rounds),
-                (2, False, [2] * args.rounds, [UNPINNED] * args.rounds)]
+    clusters = [
+        (1, False, [1] * args.rounds, [1] * args.rounds),
+        (2, True, [2, 1] * args.rounds, [2, PINNED_ONE] * args.rounds),
+        (2, False, [2] * args.rounds, [UNPINNED] * args.rounds),
+    ]
     for workers, pin, schedule, keys in clusters:
         t0 = time.perf_counter()
         with local_cluster(workers, pin=pin) as cluster, Client(cluster) as client:
@@ -430,18 +462,31 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
                 before = client.run(worker_cpu)
                 disk0, machine0 = written_back(), machine_cpu()
                 timeline, client_cpu0, epoch1, t1 = [], time.process_time(), time.time(), time.perf_counter()
-                report = run_distributed("droid", options, str(out), scheduler=cluster.scheduler_address,
-                                         shards=shards, timeline=timeline)
+                report = run_distributed(
+                    "droid", options, str(out), scheduler=cluster.scheduler_address, shards=shards, timeline=timeline
+                )
                 t2, epoch2, client_cpu = time.perf_counter(), time.time(), time.process_time() - client_cpu0
                 after = client.run(worker_cpu)
                 per_worker = sorted(after[w][0] - c for w, (c, _) in before.items())
                 faults = sum(after[w][1] - f for w, (_, f) in before.items())
                 cold = t2 - t0 - (idle_end - i0)  # the cluster's first run only: from the cluster's start
-                rounds.setdefault(key, []).append(Run(
-                    cold, t2 - t1, per_worker, faults, idle_rate, client_cpu,
-                    [{**t, **{k: (t[k] or t["end"]) - epoch1 for k in ("start", "first", "end", "submitted")}}
-                     for t in timeline], epoch2 - epoch1, written_back() - disk0,
-                    {k: v - machine0[k] for k, v in machine_cpu().items()}))
+                rounds.setdefault(key, []).append(
+                    Run(
+                        cold,
+                        t2 - t1,
+                        per_worker,
+                        faults,
+                        idle_rate,
+                        client_cpu,
+                        [
+                            {**t, **{k: (t[k] or t["end"]) - epoch1 for k in ("start", "first", "end", "submitted")}}
+                            for t in timeline
+                        ],
+                        epoch2 - epoch1,
+                        written_back() - disk0,
+                        {k: v - machine0[k] for k, v in machine_cpu().items()},
+                    )
+                )
                 assert report.written == args.episodes and len(open_store(out)) == args.episodes, report.failed
                 shutil.rmtree(out)
             silence_workers(client)
@@ -466,8 +511,9 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
             if advance:
                 marks.append(dict(counts))
 
-        run_conversion(make_converter("droid", **options), "s3://bench/droid.zarr", episodes=slice(0, 5),
-                       progress=progress)
+        run_conversion(
+            make_converter("droid", **options), "s3://bench/droid.zarr", episodes=slice(0, 5), progress=progress
+        )
         first, last, n = marks[0], marks[-1], len(marks) - 1
         steady = {k: (last.get(k, 0) - first.get(k, 0)) / n for k in last}
         requests, creation = sum(steady.values()), sum(first.values())
@@ -499,63 +545,100 @@ def measure(args: argparse.Namespace, tmp: Path) -> None:
     droid_objects = CORES * segment_objects + 3
     droid_requests = DROID_EPISODES * requests + CORES * math.ceil(per_shard / SEGMENT_EPISODES) * creation
 
-    print(f"DROID conversion scaling: {args.episodes} episodes x {args.steps} steps, 3 cameras 320x180, "
-          f"{args.files} TFRecord files, one shard per worker, "
-          f"{'threaded workers' if args.threaded_workers else 'one thread pool of one thread per worker'}; load average before {load_before[0]:.1f}, "
-          f"after {load_after[0]:.1f} on {os.cpu_count()} CPUs")
-    print(f"{'run':26s} {'cold wall s':>11s} {'warm wall s':>11s} {'steps/s':>8s} {'CPU s':>6s} "
-          f"{'CPU s per worker':>17s} {'cores used':>10s} {'faults/step':>11s}")
-    print(f"{'in-process (no Dask)':26s} {wall_single:11.1f} {wall_single:11.1f} {steps_total / wall_single:8.0f} "
-          f"{cpu_single:6.1f} {'-':>17s} {cpu_single / wall_single:10.2f} {faults_single / steps_total:11.0f}")
+    print(
+        f"DROID conversion scaling: {args.episodes} episodes x {args.steps} steps, 3 cameras 320x180, "
+        f"{args.files} TFRecord files, one shard per worker, "
+        f"{'threaded workers' if args.threaded_workers else 'one thread pool of one thread per worker'}; load average before {load_before[0]:.1f}, "
+        f"after {load_after[0]:.1f} on {os.cpu_count()} CPUs"
+    )
+    print(
+        f"{'run':26s} {'cold wall s':>11s} {'warm wall s':>11s} {'steps/s':>8s} {'CPU s':>6s} "
+        f"{'CPU s per worker':>17s} {'cores used':>10s} {'faults/step':>11s}"
+    )
+    print(
+        f"{'in-process (no Dask)':26s} {wall_single:11.1f} {wall_single:11.1f} {steps_total / wall_single:8.0f} "
+        f"{cpu_single:6.1f} {'-':>17s} {cpu_single / wall_single:10.2f} {faults_single / steps_total:11.0f}"
+    )
     for key, run in runs.items():
         cold = f"{'-':>11s}" if key == PINNED_ONE else f"{run.cold:11.1f}"  # its cluster's cold run is the 2 workers'
-        print(f"{f'Dask, {LABELS[key]}':26s} {cold} {run.warm:11.1f} {steps_total / run.warm:8.0f} "
-              f"{sum(run.per_worker):6.1f} {' / '.join(f'{c:.1f}' for c in run.per_worker):>17s} "
-              f"{sum(run.per_worker) / run.warm:10.2f} {run.faults / steps_total:11.0f}")
-    print("  cold: cluster start, imports and TensorFlow start-up in every worker included; warm: after each worker "
-          "converted one episode (as the in-process run); cores used: CPU s / warm wall s")
-    print(f"speedup with 2 workers: {speedup_warm:.2f}x warm, {speedup_cold:.2f}x cold (goal 1.8x on 2 otherwise idle "
-          f"cores); the 2 workers spent {cpu2 / cpu1:.2f}x the CPU of 1 for the same work, so on 2 idle cores, with "
-          f"each worker on one core, the CPU-bound speedup is {2 * cpu1 / cpu2:.2f}x (what is above 1x CPU: each "
-          f"shard's own set-up, which a DROID shard of ~600 episodes amortises)")
-    print(f"  idle, the workers spent {idle1:.3f} / {idle2:.3f} CPU s per second (1 / 2 workers: heartbeats, Dask's "
-          f"own loop); without that over the warm wall time: {work1:.1f} and {work2:.1f} CPU s, "
-          f"{2 * work1 / work2:.2f}x CPU-bound speedup")
-    print(f"cores used over the warm wall time (meaningful on otherwise idle cores): {cpu1 / warm1:.2f} of 1 with 1 "
-          f"worker, {cpu2 / warm2:.2f} of 2 with 2 workers")
-    print(f"this machine's ceiling for 2 processes of pure CPU work (one JPEG decode loop per process, alone and 2 "
-          f"at once): {' and '.join(f'{c:.2f}x' for c in ceilings)} (before / after the Dask runs); the 2-worker "
-          f"warm speedup is {speedup_warm / ceiling:.2f} of it")
+        print(
+            f"{f'Dask, {LABELS[key]}':26s} {cold} {run.warm:11.1f} {steps_total / run.warm:8.0f} "
+            f"{sum(run.per_worker):6.1f} {' / '.join(f'{c:.1f}' for c in run.per_worker):>17s} "
+            f"{sum(run.per_worker) / run.warm:10.2f} {run.faults / steps_total:11.0f}"
+        )
+    print(
+        "  cold: cluster start, imports and TensorFlow start-up in every worker included; warm: after each worker "
+        "converted one episode (as the in-process run); cores used: CPU s / warm wall s"
+    )
+    print(
+        f"speedup with 2 workers: {speedup_warm:.2f}x warm, {speedup_cold:.2f}x cold (goal 1.8x on 2 otherwise idle "
+        f"cores); the 2 workers spent {cpu2 / cpu1:.2f}x the CPU of 1 for the same work, so on 2 idle cores, with "
+        f"each worker on one core, the CPU-bound speedup is {2 * cpu1 / cpu2:.2f}x (what is above 1x CPU: each "
+        f"shard's own set-up, which a DROID shard of ~600 episodes amortises)"
+    )
+    print(
+        f"  idle, the workers spent {idle1:.3f} / {idle2:.3f} CPU s per second (1 / 2 workers: heartbeats, Dask's "
+        f"own loop); without that over the warm wall time: {work1:.1f} and {work2:.1f} CPU s, "
+        f"{2 * work1 / work2:.2f}x CPU-bound speedup"
+    )
+    print(
+        f"cores used over the warm wall time (meaningful on otherwise idle cores): {cpu1 / warm1:.2f} of 1 with 1 "
+        f"worker, {cpu2 / warm2:.2f} of 2 with 2 workers"
+    )
+    print(
+        f"this machine's ceiling for 2 processes of pure CPU work (one JPEG decode loop per process, alone and 2 "
+        f"at once): {' and '.join(f'{c:.2f}x' for c in ceilings)} (before / after the Dask runs); the 2-worker "
+        f"warm speedup is {speedup_warm / ceiling:.2f} of it"
+    )
     for key, run in runs.items():
         print(f"timeline of the warm run, {LABELS[key]} (seconds from its start; busy = inside a task):")
         print_timeline(run)
-    print("warm wall per round: 1 worker " + ", ".join(f"{run.warm:.2f}" for run in rounds[1])
-          + " s; 2 unpinned workers " + ", ".join(f"{run.warm:.2f}" for run in rounds[UNPINNED])
-          + " s; the pinned cluster, 2 workers then 1 of them: " + ", ".join(
-              f"{two.warm:.2f} / {one.warm:.2f} s ({one.warm / two.warm:.2f}x)"
-              for two, one in zip(rounds[2], rounds[PINNED_ONE]))
-          + "; the table and the timelines are each configuration's fastest round")
-    busy2 = [sum(t["end"] - t["start"] for t in run.timeline if t["pid"] == pid) / run.span
-             for run in [runs[2]] for pid in sorted({t["pid"] for t in run.timeline})]
-    print(f"summary (goal 1.8x): 2 workers vs 1: {speedup_paired:.2f}x warm wall (median of {len(pairs)} pairs on "
-          f"the pinned cluster: {', '.join(f'{x:.2f}' for x in pairs)}), {speedup_warm:.2f}x fastest against fastest "
-          f"1-worker cluster, {speedup_cold:.2f}x cold wall, "
-          f"{2 * cpu1 / cpu2:.2f}x CPU-bound; bound from the pairs' own CPU {statistics.median(bounds):.2f}x (one worker "
-          f"kept {statistics.median(helped):.2f} cores busy: the idle core took the kernel's and Dask's share); machine ceiling {ceiling:.2f}x (speedup / ceiling {speedup_warm / ceiling:.2f}); cores used {cpu1 / warm1:.2f} / {cpu2 / warm2:.2f}; 2-worker busy "
-          f"{' / '.join(f'{b:.0%}' for b in busy2)}; unpinned {speedup_unpinned:.2f}x; CPUs idle during the 2-worker "
-          f"run {idle_cpu(runs[2]):.2f} CPU s pinned, {idle_cpu(runs[UNPINNED]):.2f} unpinned; load average "
-          f"{load_before[0]:.1f} -> {load_after[0]:.1f}")
-    print(f"per-core rate: {rate:.0f} steps per CPU-second ({cpu_single:.1f} CPU s for {steps_total} steps, in-process)")
-    print(f"S3 (moto): {requests:.0f} requests per episode of {args.steps} steps ({by_kind}), plus {creation} for "
-          f"the first episode of a segment (creating its arrays)")
-    print(f"projection for DROID ({DROID_EPISODES:,} episodes, {DROID_STEPS:,} steps, 3 cameras) on {CORES} cores: "
-          f"{droid_seconds / 60:.1f} min at the measured 2-worker efficiency {efficiency:.2f}, "
-          f"{droid_linear / 60:.1f} min at linear scaling ({DROID_STEPS / rate / 3600:.1f} CPU-hours; conversion only, "
-          f"no S3 or input waits)")
-    print(f"  store: {human(bytes_per_step * DROID_STEPS)} ({bytes_per_step / 1024:.1f} KiB/step) in "
-          f"{int(droid_objects):,} objects ({CORES} shards x {math.ceil(per_shard / SEGMENT_EPISODES)} segments of "
-          f"<= {SEGMENT_EPISODES} episodes); {droid_requests / 1e6:.1f} M S3 requests, "
-          f"{droid_requests / droid_linear:.0f}/s across the cluster at linear scaling")
+    print(
+        "warm wall per round: 1 worker "
+        + ", ".join(f"{run.warm:.2f}" for run in rounds[1])
+        + " s; 2 unpinned workers "
+        + ", ".join(f"{run.warm:.2f}" for run in rounds[UNPINNED])
+        + " s; the pinned cluster, 2 workers then 1 of them: "
+        + ", ".join(
+            f"{two.warm:.2f} / {one.warm:.2f} s ({one.warm / two.warm:.2f}x)"
+            for two, one in zip(rounds[2], rounds[PINNED_ONE])
+        )
+        + "; the table and the timelines are each configuration's fastest round"
+    )
+    busy2 = [
+        sum(t["end"] - t["start"] for t in run.timeline if t["pid"] == pid) / run.span
+        for run in [runs[2]]
+        for pid in sorted({t["pid"] for t in run.timeline})
+    ]
+    print(
+        f"summary (goal 1.8x): 2 workers vs 1: {speedup_paired:.2f}x warm wall (median of {len(pairs)} pairs on "
+        f"the pinned cluster: {', '.join(f'{x:.2f}' for x in pairs)}), {speedup_warm:.2f}x fastest against fastest "
+        f"1-worker cluster, {speedup_cold:.2f}x cold wall, "
+        f"{2 * cpu1 / cpu2:.2f}x CPU-bound; bound from the pairs' own CPU {statistics.median(bounds):.2f}x (one worker "
+        f"kept {statistics.median(helped):.2f} cores busy: the idle core took the kernel's and Dask's share); machine ceiling {ceiling:.2f}x (speedup / ceiling {speedup_warm / ceiling:.2f}); cores used {cpu1 / warm1:.2f} / {cpu2 / warm2:.2f}; 2-worker busy "
+        f"{' / '.join(f'{b:.0%}' for b in busy2)}; unpinned {speedup_unpinned:.2f}x; CPUs idle during the 2-worker "
+        f"run {idle_cpu(runs[2]):.2f} CPU s pinned, {idle_cpu(runs[UNPINNED]):.2f} unpinned; load average "
+        f"{load_before[0]:.1f} -> {load_after[0]:.1f}"
+    )
+    print(
+        f"per-core rate: {rate:.0f} steps per CPU-second ({cpu_single:.1f} CPU s for {steps_total} steps, in-process)"
+    )
+    print(
+        f"S3 (moto): {requests:.0f} requests per episode of {args.steps} steps ({by_kind}), plus {creation} for "
+        f"the first episode of a segment (creating its arrays)"
+    )
+    print(
+        f"projection for DROID ({DROID_EPISODES:,} episodes, {DROID_STEPS:,} steps, 3 cameras) on {CORES} cores: "
+        f"{droid_seconds / 60:.1f} min at the measured 2-worker efficiency {efficiency:.2f}, "
+        f"{droid_linear / 60:.1f} min at linear scaling ({DROID_STEPS / rate / 3600:.1f} CPU-hours; conversion only, "
+        f"no S3 or input waits)"
+    )
+    print(
+        f"  store: {human(bytes_per_step * DROID_STEPS)} ({bytes_per_step / 1024:.1f} KiB/step) in "
+        f"{int(droid_objects):,} objects ({CORES} shards x {math.ceil(per_shard / SEGMENT_EPISODES)} segments of "
+        f"<= {SEGMENT_EPISODES} episodes); {droid_requests / 1e6:.1f} M S3 requests, "
+        f"{droid_requests / droid_linear:.0f}/s across the cluster at linear scaling"
+    )
 
 
 if __name__ == "__main__":

@@ -78,12 +78,20 @@ def metaworld_bare(task: str, episodes: int, cameras, size: int, seed: int, max_
     return steps_total
 
 
-def metaworld_convert(task: str, episodes: int, cameras, size: int, seed: int, max_steps: int, after: int,
-                      out: str) -> int:
+def metaworld_convert(
+    task: str, episodes: int, cameras, size: int, seed: int, max_steps: int, after: int, out: str
+) -> int:
     from e2data.converters.metaworld import MetaworldConverter
 
-    converter = MetaworldConverter(tasks=[task], episodes=episodes, cameras=cameras, size=size, seed=seed,
-                                   max_steps=max_steps, steps_after_success=after)
+    converter = MetaworldConverter(
+        tasks=[task],
+        episodes=episodes,
+        cameras=cameras,
+        size=size,
+        seed=seed,
+        max_steps=max_steps,
+        steps_after_success=after,
+    )
     try:
         report = run_conversion(converter, out)
     finally:
@@ -129,10 +137,13 @@ def run_libero(args) -> None:
                 t0 = time.perf_counter()
                 try:
                     if name == "bare":
-                        steps[name] = sum(len(ep) for _, ep in converter.episodes(items) if not isinstance(ep, Exception))
+                        steps[name] = sum(
+                            len(ep) for _, ep in converter.episodes(items) if not isinstance(ep, Exception)
+                        )
                     else:
-                        steps[name] = run_conversion(converter, str(Path(tmp) / f"s{rep}.zarr"),
-                                                     episodes=slice(0, args.episodes)).steps
+                        steps[name] = run_conversion(
+                            converter, str(Path(tmp) / f"s{rep}.zarr"), episodes=slice(0, args.episodes)
+                        ).steps
                 finally:
                     converter.close()
                 best[name] = min(best[name], time.perf_counter() - t0)
@@ -143,8 +154,10 @@ def report(source: str, args, steps: dict, best: dict) -> None:
     if steps["bare"] != steps["convert"]:
         print(f"warning: the bare loop ran {steps['bare']} steps, the conversion {steps['convert']}")
     rate = {k: steps[k] / best[k] for k in best}
-    print(f"{source}: {args.episodes} episodes, {steps['convert']} steps, cameras {args.cameras}, {args.size} px, "
-          f"best of {args.repeats}; load average {os.getloadavg()[0]:.1f}")
+    print(
+        f"{source}: {args.episodes} episodes, {steps['convert']} steps, cameras {args.cameras}, {args.size} px, "
+        f"best of {args.repeats}; load average {os.getloadavg()[0]:.1f}"
+    )
     print(f"  bare simulator loop : {rate['bare']:8.1f} steps/s ({best['bare']:.2f} s)")
     print(f"  e2data convert      : {rate['convert']:8.1f} steps/s ({best['convert']:.2f} s)")
     print(f"  convert / bare      : {rate['convert'] / rate['bare']:.2f}x  (goal >= 0.9x)")
@@ -155,7 +168,9 @@ def main() -> None:
     p.add_argument("--source", choices=("metaworld", "libero"), default="metaworld")
     p.add_argument("--task", default="pick-place-v3")
     p.add_argument("--episodes", type=int, default=3)
-    p.add_argument("--cameras", default=None, help="default: corner,gripperPOV (metaworld), agentview,robot0_eye_in_hand")
+    p.add_argument(
+        "--cameras", default=None, help="default: corner,gripperPOV (metaworld), agentview,robot0_eye_in_hand"
+    )
     p.add_argument("--size", type=int, default=128)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-steps", type=int, default=200)

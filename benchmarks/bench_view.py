@@ -34,8 +34,15 @@ def build_store(path: str, steps: int, size: int) -> None:
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
 
-    conv = make_converter("metaworld", tasks=["pick-place-v3"], episodes=1, cameras=["corner", "corner2", "gripperPOV"],
-                          size=size, max_steps=steps, steps_after_success=steps)
+    conv = make_converter(
+        "metaworld",
+        tasks=["pick-place-v3"],
+        episodes=1,
+        cameras=["corner", "corner2", "gripperPOV"],
+        size=size,
+        max_steps=steps,
+        steps_after_success=steps,
+    )
     report = run_conversion(conv, path)
     assert report.written == 1, report.failed
 
@@ -57,8 +64,11 @@ def _images_only(path, ep, decoded: bool) -> float:
                 rec.set_time("step", sequence=t)
                 rec.log(paths.image(name), rr.Image(cam.frame(t)))
         else:
-            rec.send_columns(paths.image(name), idx, rr.EncodedImage.columns(
-                blob=[cam.encoded(t) for t in range(T)], media_type=["image/jpeg"] * T))
+            rec.send_columns(
+                paths.image(name),
+                idx,
+                rr.EncodedImage.columns(blob=[cam.encoded(t) for t in range(T)], media_type=["image/jpeg"] * T),
+            )
     rec.flush()
     rec.disconnect()
     return time.perf_counter() - t0
@@ -83,11 +93,13 @@ def main() -> None:
     if not args.store:
         t0 = time.perf_counter()
         build_store(store, args.steps, args.size)
-        print(f"built a {args.steps}-step Meta-world store ({args.size}px, 3 cameras) in {time.perf_counter() - t0:.1f} s")
+        print(
+            f"built a {args.steps}-step Meta-world store ({args.size}px, 3 cameras) in {time.perf_counter() - t0:.1f} s"
+        )
     s = e2data.open_store(store)
     ep = s.episode(0)
     T, cams = len(ep), list(ep.cameras)
-    jpeg = sum(int(ep.cameras[c]._seg.frame_index(c)[ep.record["start"]:ep.record["stop"], 1].sum()) for c in cams)
+    jpeg = sum(int(ep.cameras[c]._seg.frame_index(c)[ep.record["start"] : ep.record["stop"], 1].sum()) for c in cams)
     disk = s.size_bytes() if len(s) == 1 else None
     print(f"episode: {T} steps, cameras {', '.join(f'{c} {ep.cameras[c].width}x{ep.cameras[c].height}' for c in cams)}")
     if disk:
@@ -99,8 +111,11 @@ def main() -> None:
     # 1. the command as a user runs it (fresh process: imports, store open, recording, file)
     out = tmp / "ep.rrd"
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "e2data.cli", "view", "episode", "0", "--store", store, "--save", str(out)],
-                   check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "e2data.cli", "view", "episode", "0", "--store", store, "--save", str(out)],
+        check=True,
+        capture_output=True,
+    )
     cli = time.perf_counter() - t0
     print(f"e2data view --save        : {cli:8.2f} s wall (fresh process)")
 
@@ -134,8 +149,10 @@ def main() -> None:
         else:
             t0 = time.perf_counter()
             views = open_headless(out2, settle_s=0.0)
-            print(f"headless viewer loaded    : {time.perf_counter() - t0:8.2f} s (spawn + load, {len(views)} views, "
-                  f"{sum(len(v.reports) for v in views)} reports)")
+            print(
+                f"headless viewer loaded    : {time.perf_counter() - t0:8.2f} s (spawn + load, {len(views)} views, "
+                f"{sum(len(v.reports) for v in views)} reports)"
+            )
 
 
 if __name__ == "__main__":

@@ -36,8 +36,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import multiprocessing
+import os
 import shutil
 import time
 from pathlib import Path
@@ -94,20 +94,36 @@ def generate_shard(job) -> dict:
 
     args, robot, episodes, store, shard, frames = job
     with Timer() as timer:
-        conv = make_converter("robosuite", generate=True, robot=robot, task=args.task, episodes=episodes,
-                              randomize_camera=True, cameras=args.cameras.split(","), size=args.size, seed=0,
-                              control_freq=args.control_freq)
+        conv = make_converter(
+            "robosuite",
+            generate=True,
+            robot=robot,
+            task=args.task,
+            episodes=episodes,
+            randomize_camera=True,
+            cameras=args.cameras.split(","),
+            size=args.size,
+            seed=0,
+            control_freq=args.control_freq,
+        )
         if not frames.identity:
             episodes_of, run_options = conv.episodes, conv.run_options
-            conv.episodes = lambda items: ((item, reframe(ep, frames) if isinstance(ep, Episode) else ep)
-                                           for item, ep in episodes_of(items))
+            conv.episodes = lambda items: (
+                (item, reframe(ep, frames) if isinstance(ep, Episode) else ep) for item, ep in episodes_of(items)
+            )
             conv.run_options = lambda: {**run_options(), "frames": frames.describe()}
         report = run_conversion(conv, str(store), shard=shard, success_only=True)
         conv.close()
     done_marker(store, shard).write_text(report.summary() + "\n")
     print(f"[generate {robot} shard {shard[0]}/{shard[1]}] {report.summary()} {timer.seconds}", flush=True)
-    return {"robot": robot, "written": report.written, "already_done": report.already_done,
-            "not_successful_skipped": report.skipped_unsuccessful, "steps": report.steps, **timer.seconds}
+    return {
+        "robot": robot,
+        "written": report.written,
+        "already_done": report.already_done,
+        "not_successful_skipped": report.skipped_unsuccessful,
+        "steps": report.steps,
+        **timer.seconds,
+    }
 
 
 def done_marker(store: Path, shard: tuple[int, int]) -> Path:
@@ -131,11 +147,27 @@ def train_space(args, space: str, store: Path, run: Path) -> dict:
     start = int(load_checkpoint(run)["step"]) if (run / CHECKPOINT).exists() else 0
     if start >= args.steps:
         return {"steps": start, "reused": True}
-    data = DataConfig(stores=[str(store)], cameras=args.cameras.split(","), image_size=args.image_size,
-                      horizon=args.horizon, action_space=space, val_fraction=0.1, shuffle_cameras=args.random_reference)
+    data = DataConfig(
+        stores=[str(store)],
+        cameras=args.cameras.split(","),
+        image_size=args.image_size,
+        horizon=args.horizon,
+        action_space=space,
+        val_fraction=0.1,
+        shuffle_cameras=args.random_reference,
+    )
     policy = PolicyConfig(hidden=96, channels=(16, 32, 64, 96), context_layers=2, head_layers=3)
-    cfg = TrainConfig(out=str(run), steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup=100,
-                      lr_schedule=args.lr_schedule, threads=args.threads, val_every=max(50, args.steps // 4), checkpoint_every=max(50, args.steps // 4))
+    cfg = TrainConfig(
+        out=str(run),
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        warmup=100,
+        lr_schedule=args.lr_schedule,
+        threads=args.threads,
+        val_every=max(50, args.steps // 4),
+        checkpoint_every=max(50, args.steps // 4),
+    )
     result = train(data, policy, cfg, resume=start > 0)
     return {"steps": result.step, "resumed_from": start, "loss": round(result.loss, 4), "val_loss": result.val_loss}
 
@@ -158,8 +190,13 @@ def finetune_space(args, source: Path, store: Path, run: Path) -> dict:
         ck["data"] = {**ck["data"], "stores": [str(store)], "weights": None}
         ck["train"] = {**ck["train"], "lr_schedule": "constant"}  # a decayed source run would fine-tune at lr 0
         torch.save(ck, run / CHECKPOINT)
-    cfg = TrainConfig(out=str(run), steps=total, threads=args.threads, val_every=max(25, args.finetune_steps // 2),
-                      checkpoint_every=max(25, args.finetune_steps // 2))
+    cfg = TrainConfig(
+        out=str(run),
+        steps=total,
+        threads=args.threads,
+        val_every=max(25, args.finetune_steps // 2),
+        checkpoint_every=max(25, args.finetune_steps // 2),
+    )
     result = train(DataConfig(**ck["data"]), PolicyConfig.from_dict(ck["policy"]), cfg, resume=True)
     return {"steps": args.finetune_steps, "loss": round(result.loss, 4), "val_loss": result.val_loss}
 
@@ -170,9 +207,21 @@ def evaluate(args, run: Path, robot: str, embodiment, out: Path) -> dict:
     done = out / "results.json"
     if done.exists():
         return {**json.loads(done.read_text()), "reused": True}
-    result = evaluate_robosuite(str(run), robot, args.task, args.eval_episodes, seed=1, max_steps=args.max_steps,
-                                execute=args.execute, embodiment=embodiment, randomize_camera=True, size=args.size,
-                                control_freq=args.control_freq, out=str(out), videos=args.videos)
+    result = evaluate_robosuite(
+        str(run),
+        robot,
+        args.task,
+        args.eval_episodes,
+        seed=1,
+        max_steps=args.max_steps,
+        execute=args.execute,
+        embodiment=embodiment,
+        randomize_camera=True,
+        size=args.size,
+        control_freq=args.control_freq,
+        out=str(out),
+        videos=args.videos,
+    )
     summary = {k: v for k, v in result.to_dict().items() if k != "per_episode"}
     summary["successes_by_episode"] = [e.success for e in result.episodes]
     out.mkdir(parents=True, exist_ok=True)
@@ -198,16 +247,30 @@ def run_space(job) -> dict:
     source_store, target_store = work / "ur5e.zarr", work / f"{args.target.lower()}.zarr"
     run, fine = work / f"run-{space}", work / f"run-{space}-fewshot"
     out: dict = {"phases": {}}
-    steps = [("train", f"train {space}", lambda: train_space(args, space, source_store, run)),
-             ("eval_source", f"eval {space} on UR5e",
-              lambda: evaluate(args, run, "UR5e", Embodiment(), work / f"eval-{space}-ur5e")),
-             ("eval_frames", f"frames changed {space} on UR5e",
-              lambda: evaluate(args, run, "UR5e", changed, work / f"eval-{space}-frames")),
-             ("eval_zero_shot", f"zero-shot {space} on {args.target}",
-              lambda: evaluate(args, run, args.target, changed, work / f"eval-{space}-zero-shot")),
-             ("finetune", f"fine-tune {space}", lambda: finetune_space(args, run, wait_for(target_store), fine)),
-             ("eval_few_shot", f"few-shot {space} on {args.target}",
-              lambda: evaluate(args, fine, args.target, changed, work / f"eval-{space}-few-shot"))]
+    steps = [
+        ("train", f"train {space}", lambda: train_space(args, space, source_store, run)),
+        (
+            "eval_source",
+            f"eval {space} on UR5e",
+            lambda: evaluate(args, run, "UR5e", Embodiment(), work / f"eval-{space}-ur5e"),
+        ),
+        (
+            "eval_frames",
+            f"frames changed {space} on UR5e",
+            lambda: evaluate(args, run, "UR5e", changed, work / f"eval-{space}-frames"),
+        ),
+        (
+            "eval_zero_shot",
+            f"zero-shot {space} on {args.target}",
+            lambda: evaluate(args, run, args.target, changed, work / f"eval-{space}-zero-shot"),
+        ),
+        ("finetune", f"fine-tune {space}", lambda: finetune_space(args, run, wait_for(target_store), fine)),
+        (
+            "eval_few_shot",
+            f"few-shot {space} on {args.target}",
+            lambda: evaluate(args, fine, args.target, changed, work / f"eval-{space}-few-shot"),
+        ),
+    ]
     if args.no_few_shot:
         steps = steps[:4]
     for key, phase, step in steps:
@@ -221,24 +284,38 @@ def run_space(job) -> dict:
 
 def table(summary: dict) -> str:
     args = summary["args"]
-    rows = ["| action space | UR5e (own embodiment) | UR5e, frames changed | zero-shot: " + args["target"]
-            + ", frames changed | few-shot: " + args["target"] + " after fine-tuning |", "|---|---|---|---|---|"]
+    rows = [
+        "| action space | UR5e (own embodiment) | UR5e, frames changed | zero-shot: "
+        + args["target"]
+        + ", frames changed | few-shot: "
+        + args["target"]
+        + " after fine-tuning |",
+        "|---|---|---|---|---|",
+    ]
 
     def cell(key, space):
         r = summary.get(key, {}).get(space)
         return f"{100 * r['success_rate']:.0f} % ({r['successes']}/{r['episodes']})" if r else "not run"
 
     for space in SPACES:
-        rows.append(f"| {space} | {cell('eval_source', space)} | {cell('eval_frames', space)} | {cell('eval_zero_shot', space)} "
-                    f"| {cell('eval_few_shot', space)} |")
-    phases = "; ".join(f"{name} {p['wall_s']:.0f} s wall / {p['cpu_s']:.0f} s CPU" for name, p in summary.get("phases", {}).items())
+        rows.append(
+            f"| {space} | {cell('eval_source', space)} | {cell('eval_frames', space)} | {cell('eval_zero_shot', space)} "
+            f"| {cell('eval_few_shot', space)} |"
+        )
+    phases = "; ".join(
+        f"{name} {p['wall_s']:.0f} s wall / {p['cpu_s']:.0f} s CPU" for name, p in summary.get("phases", {}).items()
+    )
     data = summary.get("data", {})
     lines = [
         f"Task {args['task']}; training data: {data.get('source', {}).get('episodes', '?')} successful UR5e episodes of "
         f"{data.get('source', {}).get('asked', '?')} generated "
         f"({data.get('source', {}).get('steps', '?')} steps), "
-        + (f"fine-tuning data: {data['target']['episodes']} of {data['target']['asked']} {args['target']} episodes "
-           f"({data['target']['steps']} steps, recorded in the changed frames)" if "target" in data else "no fine-tuning data")
+        + (
+            f"fine-tuning data: {data['target']['episodes']} of {data['target']['asked']} {args['target']} episodes "
+            f"({data['target']['steps']} steps, recorded in the changed frames)"
+            if "target" in data
+            else "no fine-tuning data"
+        )
         + f"; store seed 0, evaluation seed 1 (unseen scenes and camera draws), agentview randomised in both; "
         f"cameras {args['cameras']} rendered at {args['size']} px, model input {args['image_size']} px, horizon "
         f"{args['horizon']}, reference camera "
@@ -247,10 +324,14 @@ def table(summary: dict) -> str:
         f"{args.get('lr_schedule', 'constant')} schedule, training seed 0) per action space, then {args['finetune_steps']} fine-tuning steps; {args['eval_episodes']} evaluation "
         f"episodes per cell (at most {args['max_steps']} steps, {args['execute']} executed per prediction); zero-shot "
         f"and few-shot frames: base shifted {args['base_shift']} m, rotated {args['base_rotate']} deg, EE rotated "
-        f"{args['ee_rotate']} deg.", "", *rows, "",
+        f"{args['ee_rotate']} deg.",
+        "",
+        *rows,
+        "",
         f"Time per phase ({args['jobs']} parallel jobs, {args['threads']} torch thread(s) each; wall times of parallel "
         f"phases overlap): {phases}. "
-        + (f"Total wall time {summary['wall_s']:.0f} s." if "wall_s" in summary else "The run had not finished.")]
+        + (f"Total wall time {summary['wall_s']:.0f} s." if "wall_s" in summary else "The run had not finished."),
+    ]
     return "\n".join(lines)
 
 
@@ -284,9 +365,12 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=24)
     ap.add_argument("--lr", type=float, default=8e-4)
     ap.add_argument("--lr-schedule", default="cosine", help="after warm-up: constant | cosine (to 0 at --steps)")
-    ap.add_argument("--random-reference", action="store_true",
-                    help="reference camera random per training sample (the trainer's default) instead of the first "
-                         "camera, the one the evaluation uses as reference")
+    ap.add_argument(
+        "--random-reference",
+        action="store_true",
+        help="reference camera random per training sample (the trainer's default) instead of the first "
+        "camera, the one the evaluation uses as reference",
+    )
     ap.add_argument("--horizon", type=int, default=16)
     ap.add_argument("--eval-episodes", type=int, default=20)
     ap.add_argument("--max-steps", type=int, default=120)
@@ -297,18 +381,27 @@ def main() -> None:
     ap.add_argument("--spaces", default=",".join(SPACES))
     ap.add_argument("--jobs", type=int, default=1, help="processes for generation shards and action spaces")
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process")
-    ap.add_argument("--no-few-shot", action="store_true",
-                    help="skip the new arm's demonstrations, fine-tuning and few-shot evaluation (a later run "
-                         "without it adds them and reuses everything finished)")
+    ap.add_argument(
+        "--no-few-shot",
+        action="store_true",
+        help="skip the new arm's demonstrations, fine-tuning and few-shot evaluation (a later run "
+        "without it adds them and reuses everything finished)",
+    )
     ap.add_argument("--videos", type=int, default=0)
     ap.add_argument("--write-docs", action="store_true", help="write the table into docs/train.md")
-    ap.add_argument("--report-only", action="store_true", help="run nothing: print (and --write-docs) the table of --work")
+    ap.add_argument(
+        "--report-only", action="store_true", help="run nothing: print (and --write-docs) the table of --work"
+    )
     args = ap.parse_args()
     if args.report_only:
         work = Path(args.work)
         summary = json.loads((work / "summary.json").read_text())
-        for key, suffix in (("eval_source", "ur5e"), ("eval_frames", "frames"), ("eval_zero_shot", "zero-shot"),
-                            ("eval_few_shot", "few-shot")):
+        for key, suffix in (
+            ("eval_source", "ur5e"),
+            ("eval_frames", "frames"),
+            ("eval_zero_shot", "zero-shot"),
+            ("eval_few_shot", "few-shot"),
+        ):
             for space in SPACES:  # cells finished by a run still going (its summary has whole spaces only)
                 done = work / f"eval-{space}-{suffix}" / "results.json"
                 if space not in summary.get(key, {}) and done.exists():
@@ -341,11 +434,17 @@ def main() -> None:
 
     def record(robot: str, key: str, reports: list[dict], store: Path) -> None:
         if any(r["written"] for r in reports):  # else the phase was reused: keep its earlier timing
-            phases[f"generate {robot}"] = {"wall_s": max(r["wall_s"] for r in reports),
-                                           "cpu_s": round(sum(r["cpu_s"] for r in reports), 1)}
+            phases[f"generate {robot}"] = {
+                "wall_s": max(r["wall_s"] for r in reports),
+                "cpu_s": round(sum(r["cpu_s"] for r in reports), 1),
+            }
         episodes, steps = store_steps(store)
-        summary.setdefault("data", {})[key] = {"robot": robot, "episodes": episodes, "steps": steps,
-                                               "asked": args.episodes if key == "source" else args.fewshot_episodes}
+        summary.setdefault("data", {})[key] = {
+            "robot": robot,
+            "episodes": episodes,
+            "steps": steps,
+            "asked": args.episodes if key == "source" else args.fewshot_episodes,
+        }
         save()
 
     context = multiprocessing.get_context("spawn")  # MuJoCo's EGL context and torch threads do not survive fork

@@ -35,7 +35,8 @@ def writer_phases(report, episodes: int) -> str:
     per = {phase: spent * 1000 / max(episodes, 1) for phase, spent in report.writer_cpu.items()}
     inside = sum(ms for phase, ms in per.items() if phase != "normalise")
     return f"in write() {inside:.1f} ms besides normalise: " + ", ".join(
-        f"{phase} {ms:.1f}" for phase, ms in sorted(per.items(), key=lambda kv: -kv[1]))
+        f"{phase} {ms:.1f}" for phase, ms in sorted(per.items(), key=lambda kv: -kv[1])
+    )
 
 
 def print_rounds(rounds, episodes: int) -> None:
@@ -48,12 +49,17 @@ def print_rounds(rounds, episodes: int) -> None:
         cpu_ratios.append((report.steps / c_conv) / (n_tr / c_tr))
         wall_ratios.append((report.steps / w_conv) / (n_tr / w_tr))
         per_ep = (c_conv - c_tr) / max(report.written, 1) * 1000
-        print(f"round {i + 1} ({at}): conversion / converter alone {cpu_ratios[-1]:.2f}x by CPU, {wall_ratios[-1]:.2f}x "
-              f"by wall; CPU ms per episode: the writer {per_ep:.1f} (converter alone {c_tr / episodes * 1000:.1f}); "
-              f"{writer_phases(report, report.written)}")
+        print(
+            f"round {i + 1} ({at}): conversion / converter alone {cpu_ratios[-1]:.2f}x by CPU, {wall_ratios[-1]:.2f}x "
+            f"by wall; CPU ms per episode: the writer {per_ep:.1f} (converter alone {c_tr / episodes * 1000:.1f}); "
+            f"{writer_phases(report, report.written)}"
+        )
     # contention on a shared machine only adds CPU time: the least CPU of each over the rounds is the least disturbed
-    best = (rounds[0][1][0].steps / min(c for _, (_, _, c), _ in rounds)) / (rounds[0][0][0] / min(c for (_, _, c), _, _ in rounds))
-    print(f"ratio conversion / converter alone (steps per core-second), median of {len(rounds)}: "
-          f"{statistics.median(cpu_ratios):.2f}x (by wall time {statistics.median(wall_ratios):.2f}x; "
-          f"least CPU of each over the rounds: {best:.2f}x)")
-
+    best = (rounds[0][1][0].steps / min(c for _, (_, _, c), _ in rounds)) / (
+        rounds[0][0][0] / min(c for (_, _, c), _, _ in rounds)
+    )
+    print(
+        f"ratio conversion / converter alone (steps per core-second), median of {len(rounds)}: "
+        f"{statistics.median(cpu_ratios):.2f}x (by wall time {statistics.median(wall_ratios):.2f}x; "
+        f"least CPU of each over the rounds: {best:.2f}x)"
+    )

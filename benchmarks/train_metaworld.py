@@ -52,10 +52,10 @@ def main() -> None:
     import torch
 
     from e2data.converters import make_converter
+    from e2data.learning.checkpoint import CHECKPOINT, load_checkpoint
     from e2data.learning.dataset import DataConfig
     from e2data.learning.policy import PolicyConfig
     from e2data.learning.rollout import Embodiment, PolicyRunner, evaluate_metaworld
-    from e2data.learning.checkpoint import CHECKPOINT, load_checkpoint
     from e2data.learning.train import TrainConfig, train
     from e2data.pipeline import run_conversion
 
@@ -68,8 +68,15 @@ def main() -> None:
 
     phases = set(args.phases.split(","))
     t0 = time.time()
-    conv = make_converter("metaworld", tasks=[args.task], episodes=args.episodes, cameras=cams, size=args.size,
-                          max_steps=200, steps_after_success=8)
+    conv = make_converter(
+        "metaworld",
+        tasks=[args.task],
+        episodes=args.episodes,
+        cameras=cams,
+        size=args.size,
+        max_steps=200,
+        steps_after_success=8,
+    )
     rep = run_conversion(conv, str(store))
     summary["generate_s"] = round(time.time() - t0, 1)
     print(f"[generate] {rep.summary()} in {summary['generate_s']} s", flush=True)
@@ -80,11 +87,27 @@ def main() -> None:
     done = (run / CHECKPOINT).exists() and load_checkpoint(run)["step"] >= args.steps
     if not done:
         resume = (run / CHECKPOINT).exists()
-        data = DataConfig(stores=[str(store)], cameras=cams, max_cameras=len(cams), image_size=args.image_size,
-                          horizon=args.horizon, action_space=args.action_space, val_fraction=0.1)
+        data = DataConfig(
+            stores=[str(store)],
+            cameras=cams,
+            max_cameras=len(cams),
+            image_size=args.image_size,
+            horizon=args.horizon,
+            action_space=args.action_space,
+            val_fraction=0.1,
+        )
         pol = PolicyConfig(hidden=96, channels=(16, 32, 64, 96), context_layers=2, head_layers=3)
-        cfg = TrainConfig(out=str(run), steps=args.steps, batch_size=args.batch_size, lr=args.lr, warmup=100,
-                          threads=args.threads, workers=args.workers, val_every=250, checkpoint_every=250)
+        cfg = TrainConfig(
+            out=str(run),
+            steps=args.steps,
+            batch_size=args.batch_size,
+            lr=args.lr,
+            warmup=100,
+            threads=args.threads,
+            workers=args.workers,
+            val_every=250,
+            checkpoint_every=250,
+        )
         if sys.stderr.isatty():
             from e2data.commands.common import progress_callback
 
@@ -103,16 +126,36 @@ def main() -> None:
     runner = PolicyRunner(ck)
     conds = [("identity", Embodiment())]
     if not args.skip_changed:
-        conds.append(("changed", Embodiment(base_shift=(0.3, -0.2, 0.1), base_rotate=(0.0, 0.0, 45.0), ee_rotate=(0.0, 0.0, 90.0))))
+        conds.append(
+            (
+                "changed",
+                Embodiment(base_shift=(0.3, -0.2, 0.1), base_rotate=(0.0, 0.0, 45.0), ee_rotate=(0.0, 0.0, 90.0)),
+            )
+        )
     for name, emb in conds:
         t0 = time.time()
-        res = evaluate_metaworld(None, args.task, args.eval_episodes, seed=args.eval_seed, max_steps=args.max_steps,
-                                 execute=args.execute, embodiment=emb, out=str(work / f"eval-{name}"),
-                                 videos=2 if name == "identity" else 0, runner=runner, size=args.size)
-        summary[f"eval_{name}"] = {**{k: v for k, v in res.to_dict().items() if k != "per_episode"},
-                                   "successes_by_episode": [e.success for e in res.episodes]}
-        print(f"[eval {name}] success rate {res.success_rate:.1%} ({sum(e.success for e in res.episodes)}/"
-              f"{len(res.episodes)}) in {time.time() - t0:.0f} s; {emb.describe()}", flush=True)
+        res = evaluate_metaworld(
+            None,
+            args.task,
+            args.eval_episodes,
+            seed=args.eval_seed,
+            max_steps=args.max_steps,
+            execute=args.execute,
+            embodiment=emb,
+            out=str(work / f"eval-{name}"),
+            videos=2 if name == "identity" else 0,
+            runner=runner,
+            size=args.size,
+        )
+        summary[f"eval_{name}"] = {
+            **{k: v for k, v in res.to_dict().items() if k != "per_episode"},
+            "successes_by_episode": [e.success for e in res.episodes],
+        }
+        print(
+            f"[eval {name}] success rate {res.success_rate:.1%} ({sum(e.success for e in res.episodes)}/"
+            f"{len(res.episodes)}) in {time.time() - t0:.0f} s; {emb.describe()}",
+            flush=True,
+        )
     (work / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))
 

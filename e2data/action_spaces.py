@@ -14,7 +14,8 @@ Every encoder maps the reference camera ``T_base_cam``, the current end effector
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
@@ -101,7 +102,9 @@ def decode_full(T_base_cam, T_base_ee, y) -> np.ndarray:
 
 def encode_be(T_base_cam, T_base_ee, T_base_ee_future) -> np.ndarray:
     """BE baseline: the absolute future pose in the base frame."""
-    return _pack(np.broadcast_to(T_base_ee_future, np.broadcast_shapes(np.shape(T_base_ee), np.shape(T_base_ee_future))))
+    return _pack(
+        np.broadcast_to(T_base_ee_future, np.broadcast_shapes(np.shape(T_base_ee), np.shape(T_base_ee_future)))
+    )
 
 
 def decode_be(T_base_cam, T_base_ee, y) -> np.ndarray:
@@ -142,8 +145,10 @@ class ActionSpace(NamedTuple):
 
 def _broadcast_over_horizon(encode: Callable) -> Callable:
     """The per-step form of ``encode``: each step's camera and end effector against its H future poses."""
+
     def encode_each_step(T_base_cam, T_base_ee, T_base_ee_future):
         return encode(np.asarray(T_base_cam)[..., None, :, :], np.asarray(T_base_ee)[:, None], T_base_ee_future)
+
     return encode_each_step
 
 

@@ -19,8 +19,28 @@ from ._version import __version__
 
 # Modules that register commands on the app (or on the convert sub-app). Missing ones are skipped.
 COMMAND_MODULES = [
-    "convert_metaworld", "convert_droid", "convert_maniskill", "convert_libero", "convert_robosuite", "convert_custom", "convert_rlds", "convert_lerobot",
-    "info", "validate", "view", "train", "evaluate", "evaluate_robosuite", "calibrate", "curate", "episodes", "split", "stats", "export", "delete", "merge",
+    "convert_metaworld",
+    "convert_droid",
+    "convert_maniskill",
+    "convert_libero",
+    "convert_robosuite",
+    "convert_custom",
+    "convert_rlds",
+    "convert_lerobot",
+    "info",
+    "validate",
+    "view",
+    "train",
+    "evaluate",
+    "evaluate_robosuite",
+    "calibrate",
+    "curate",
+    "episodes",
+    "split",
+    "stats",
+    "export",
+    "delete",
+    "merge",
 ]
 
 

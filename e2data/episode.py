@@ -97,7 +97,7 @@ class Episode:
         """Record a non-fatal problem. Stored in ``metadata["warnings"]``; the pipeline reports it once."""
         self.metadata.setdefault("warnings", []).append(str(message))
 
-    def normalise(self) -> "Episode":
+    def normalise(self) -> Episode:
         """Check shapes and finite values and broadcast per-episode K/poses to per-frame arrays.
 
         Raises EpisodeError naming the field and what was expected.
@@ -160,8 +160,10 @@ class Episode:
             if problem:
                 raise EpisodeError(eid, f + "/K", f"{geometry.PINHOLE_EXPECTED} at {cam.width}x{cam.height}; {problem}")
             P = np.asarray(cam.T_base_cam, dtype=np.float64)
-            cam.T_base_cam = rigid(f + "/T_base_cam", arr(f + "/T_base_cam", np.broadcast_to(P, (T, 4, 4)) if P.shape == (4, 4)
-                                                          else P, (T, 4, 4)).copy())
+            cam.T_base_cam = rigid(
+                f + "/T_base_cam",
+                arr(f + "/T_base_cam", np.broadcast_to(P, (T, 4, 4)) if P.shape == (4, 4) else P, (T, 4, 4)).copy(),
+            )
             if cam.depth is not None:
                 cam.depth = arr(f + "/depth", cam.depth, (T, cam.height, cam.width), np.float32)
             problem = json_problem(cam.calibration)

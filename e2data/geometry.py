@@ -140,7 +140,9 @@ def rotate_image_180(T_world_cam: np.ndarray) -> np.ndarray:
 
 
 UPSIDE_DOWN_Z = 0.5
-UPRIGHT_NOTE = "rotated 180 deg about the optical axis: image[::-1, ::-1], c' = (W-1-cx, H-1-cy), T_base_cam @ diag(-1,-1,1,1)"
+UPRIGHT_NOTE = (
+    "rotated 180 deg about the optical axis: image[::-1, ::-1], c' = (W-1-cx, H-1-cy), T_base_cam @ diag(-1,-1,1,1)"
+)
 
 
 def upside_down(T_base_cam: np.ndarray) -> bool:
@@ -187,8 +189,13 @@ def in_image(uv: np.ndarray, width: int, height: int) -> np.ndarray:
     u in [-0.5, W-0.5), v in [-0.5, H-0.5); NaN/inf coordinates are outside."""
     uv = np.asarray(uv, dtype=np.float64)
     with np.errstate(invalid="ignore"):
-        return (np.isfinite(uv).all(axis=-1) & (uv[..., 0] >= -0.5) & (uv[..., 0] < width - 0.5)
-                & (uv[..., 1] >= -0.5) & (uv[..., 1] < height - 0.5))
+        return (
+            np.isfinite(uv).all(axis=-1)
+            & (uv[..., 0] >= -0.5)
+            & (uv[..., 0] < width - 0.5)
+            & (uv[..., 1] >= -0.5)
+            & (uv[..., 1] < height - 0.5)
+        )
 
 
 def visible(K: np.ndarray, T_base_cam: np.ndarray, p_base: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -299,8 +306,14 @@ def is_pinhole(K: np.ndarray, width: int | None = None, height: int | None = Non
     finite = np.isfinite(K).all(axis=(-1, -2))
     K = np.where(finite[..., None, None], K, np.eye(3))
     fx, fy = K[..., 0, 0], K[..., 1, 1]
-    ok = (finite & (fx > 0) & (fy > 0) & (np.abs(K[..., 2, :] - np.array([0.0, 0.0, 1.0])).max(axis=-1) <= 1e-9)
-          & (np.abs(K[..., 0, 1]) <= 1e-9 * np.abs(fx)) & (np.abs(K[..., 1, 0]) <= 1e-9 * np.abs(fy)))
+    ok = (
+        finite
+        & (fx > 0)
+        & (fy > 0)
+        & (np.abs(K[..., 2, :] - np.array([0.0, 0.0, 1.0])).max(axis=-1) <= 1e-9)
+        & (np.abs(K[..., 0, 1]) <= 1e-9 * np.abs(fx))
+        & (np.abs(K[..., 1, 0]) <= 1e-9 * np.abs(fy))
+    )
     if width is not None and height is not None:
         ok &= in_image(K[..., :2, 2], width, height)
     return ok

@@ -40,4 +40,3 @@ def decode(data: bytes | np.ndarray) -> np.ndarray:
     if img is None:
         raise ValueError("could not decode image bytes")
     return img
-

@@ -69,7 +69,6 @@ from .converters import make_converter
 from .errors import E2DataError
 from .pipeline import ConversionReport, run_conversion
 
-
 MMAP_THRESHOLD = 32 << 20  # glibc's largest dynamic mmap threshold on 64-bit (HEAP_MAX_SIZE / 2)
 TRIM_THRESHOLD = 2 * MMAP_THRESHOLD  # what glibc's dynamic threshold would move it to
 
@@ -87,8 +86,13 @@ def _tune_allocator() -> None:
     libc.mallopt(m_trim_threshold, TRIM_THRESHOLD)
 
 
-ONE_CORE = {"E2DATA_THREADS": "1", "TF_NUM_INTRAOP_THREADS": "1", "TF_NUM_INTEROP_THREADS": "1",
-            "OMP_NUM_THREADS": "1", "OPENCV_FOR_THREADS_NUM": "1"}
+ONE_CORE = {
+    "E2DATA_THREADS": "1",
+    "TF_NUM_INTRAOP_THREADS": "1",
+    "TF_NUM_INTEROP_THREADS": "1",
+    "OMP_NUM_THREADS": "1",
+    "OPENCV_FOR_THREADS_NUM": "1",
+}
 
 
 def _one_core() -> None:
@@ -175,8 +179,9 @@ def _converter(source: str, options: dict, session: str | None):
     return _checked.pop((session, source, repr(options)), None) or make_converter(source, **options)
 
 
-def _convert_shard(source: str, options: dict, out: str, *, progress_topic: str | None = None,
-                   **kwargs) -> tuple[ConversionReport | None, dict]:
+def _convert_shard(
+    source: str, options: dict, out: str, *, progress_topic: str | None = None, **kwargs
+) -> tuple[ConversionReport | None, dict]:
     """One Dask task: convert a shard in this worker process; returns its report and its timing (wall-clock
     ``start``, ``first`` (its first episode done, None without one) and ``end`` in seconds since the epoch, ``cpu``
     seconds of this process, ``episodes``, ``pid``, ``cores``); a user error that stops the shard (``--strict``)
@@ -242,6 +247,7 @@ def _progress_handler(progress, shards: int):
         done[index] += advance
         known = [t for t in totals if t is not None]
         progress(advance, description, sum(known) if len(known) == shards else None)
+
     return handle
 
 
@@ -261,18 +267,36 @@ def local_cluster(workers: int, pin: bool = True):
 
     logging.getLogger("distributed").setLevel(logging.WARNING)
     # the workers: their environment at spawn (read when they import distributed) and their config (from the nannies)
-    with dask.config.set({"distributed.nanny.pre-spawn-environ.DASK_LOGGING__DISTRIBUTED": "warning",
-                          "distributed.admin.system-monitor.interval": "1s",
-                          "distributed.worker.memory.monitor-interval": "1s",
-                          PIN_CONFIG: pin and pins_workers(workers),
-                          "distributed.worker.profile.enabled": False}):
-        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+    with dask.config.set(
+        {
+            "distributed.nanny.pre-spawn-environ.DASK_LOGGING__DISTRIBUTED": "warning",
+            "distributed.admin.system-monitor.interval": "1s",
+            "distributed.worker.memory.monitor-interval": "1s",
+            PIN_CONFIG: pin and pins_workers(workers),
+            "distributed.worker.profile.enabled": False,
+        }
+    ):
+        return LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+        )
 
 
-def run_distributed(source: str, options: dict, out: str, *, workers: int = 2, scheduler: str | None = None,
-                    shards: int | None = None, timeline: list | None = None, progress=None,
-                    **kwargs) -> ConversionReport:
+def run_distributed(
+    source: str,
+    options: dict,
+    out: str,
+    *,
+    workers: int = 2,
+    scheduler: str | None = None,
+    shards: int | None = None,
+    timeline: list | None = None,
+    progress=None,
+    **kwargs,
+) -> ConversionReport:
     """Convert with ``shards`` tasks (default: one per worker) on a Dask cluster; returns the merged report.
 
     Every worker first builds the converter (``_check_options``: bad options fail there, in one line, before the
@@ -298,9 +322,12 @@ def run_distributed(source: str, options: dict, out: str, *, workers: int = 2, s
     session = uuid.uuid4().hex[:16]  # one run: the store orders all shards' episodes by their input position
     topic, subscribed = f"e2data-progress-{session}" if progress else None, False
     try:
-        checks = [client.submit(_check_options, source, options, session, workers=[address],
-                                allow_other_workers=True, pure=False)
-                  for address in client.scheduler_info().get("workers", {})]
+        checks = [
+            client.submit(
+                _check_options, source, options, session, workers=[address], allow_other_workers=True, pure=False
+            )
+            for address in client.scheduler_info().get("workers", {})
+        ]
         for error in client.gather(checks):
             if error:
                 raise E2DataError(error)
@@ -309,9 +336,20 @@ def run_distributed(source: str, options: dict, out: str, *, workers: int = 2, s
             client.subscribe_topic(topic, _progress_handler(progress, n))
             subscribed = True
         submitted = time.time()
-        futures = [client.submit(_convert_shard, source, options, out, shard=(i, n), pure=False, session=session,
-                                 progress_topic=topic, **kwargs)
-                   for i in range(n)]
+        futures = [
+            client.submit(
+                _convert_shard,
+                source,
+                options,
+                out,
+                shard=(i, n),
+                pure=False,
+                session=session,
+                progress_topic=topic,
+                **kwargs,
+            )
+            for i in range(n)
+        ]
         report = ConversionReport()
         for fut in as_completed(futures):
             shard_report, timing = fut.result()

@@ -32,9 +32,11 @@ class ConversionReport:
     dropped: list[tuple[str, str]] = field(default_factory=list)  # (key, reason): the source's own rules
     notes: list[str] = field(default_factory=list)  # the converters' one-line summaries
     seconds: float = 0.0
-    writer_cpu: dict[str, float] = field(default_factory=dict)  # CPU seconds per phase of the store writer (StoreWriter.cpu)
+    writer_cpu: dict[str, float] = field(
+        default_factory=dict
+    )  # CPU seconds per phase of the store writer (StoreWriter.cpu)
 
-    def merge(self, other: "ConversionReport") -> "ConversionReport":
+    def merge(self, other: ConversionReport) -> ConversionReport:
         self.selected += other.selected
         self.already_done += other.already_done
         self.written += other.written
@@ -75,10 +77,23 @@ def select(items: list[Item], episodes: slice = slice(None), shard: tuple[int, i
     return [it for it in chosen if (it.group if it.group is not None else it.ordinal) % n == i]
 
 
-def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(None), shard: tuple[int, int] = (0, 1),
-                   strict: bool = False, success_only: bool = False, encoding: str = "jpeg", quality: int = 95,
-                   targets: TargetSpec = TargetSpec(), progress=None, on_error=None, on_warning=None,
-                   on_drop=None, session: str | None = None) -> ConversionReport:
+def run_conversion(
+    converter: Converter,
+    out: str,
+    *,
+    episodes: slice = slice(None),
+    shard: tuple[int, int] = (0, 1),
+    strict: bool = False,
+    success_only: bool = False,
+    encoding: str = "jpeg",
+    quality: int = 95,
+    targets: TargetSpec = TargetSpec(),
+    progress=None,
+    on_error=None,
+    on_warning=None,
+    on_drop=None,
+    session: str | None = None,
+) -> ConversionReport:
     """Convert the selected items of ``converter`` into the store at ``out``; resumable and shard-safe.
 
     ``progress(advance, description, total=None)``, ``on_error(key, message)``, ``on_warning(key, message)`` and
@@ -88,10 +103,19 @@ def run_conversion(converter: Converter, out: str, *, episodes: slice = slice(No
     """
     t0 = time.perf_counter()
     report = ConversionReport()
-    run = RunInfo(source=converter.name, input=converter.input_description(),
-                  options={**converter.run_options(), "encoding": encoding, "quality": quality,
-                           "horizon": targets.horizon, "stride": targets.stride, "success_only": success_only},
-                  shard=shard)
+    run = RunInfo(
+        source=converter.name,
+        input=converter.input_description(),
+        options={
+            **converter.run_options(),
+            "encoding": encoding,
+            "quality": quality,
+            "horizon": targets.horizon,
+            "stride": targets.stride,
+            "success_only": success_only,
+        },
+        shard=shard,
+    )
     if session:  # the shards of one distributed run share it: their episodes are ordered as one run's
         run.session = session
     writer = StoreWriter(out, run, encoding=encoding, quality=quality, targets=targets)

@@ -73,6 +73,8 @@ def parse_indices(text: str | None, n: int) -> list[int] | None:
             out.extend(range(start, min(stop, n)))
             continue
         if not -n <= i < n:
-            raise E2DataError(f"--episodes {text!r}: episode {i} does not exist (the store has {n} episodes, 0..{n - 1})")
+            raise E2DataError(
+                f"--episodes {text!r}: episode {i} does not exist (the store has {n} episodes, 0..{n - 1})"
+            )
         out.append(i % n)
     return sorted(set(out))

@@ -39,10 +39,10 @@ DEFAULT_HORIZON = 32
 DEFAULT_STRIDE = 1
 
 TARGET_DIM = 10
-TRANSLATION = slice(0, 3)   # metres, in the action space's frame
-ROTATION = slice(3, 9)      # rot6d: the first two rows of the rotation matrix (geometry.rot6d_from_matrix)
-POSE = slice(0, 9)          # what the action space's encoder/decoder handles
-GRIPPER = slice(9, 10)      # openness mapped to [-1 closed, 1 open]
+TRANSLATION = slice(0, 3)  # metres, in the action space's frame
+ROTATION = slice(3, 9)  # rot6d: the first two rows of the rotation matrix (geometry.rot6d_from_matrix)
+POSE = slice(0, 9)  # what the action space's encoder/decoder handles
+GRIPPER = slice(9, 10)  # openness mapped to [-1 closed, 1 open]
 COMPONENTS = ("tx", "ty", "tz", "r00", "r01", "r02", "r10", "r11", "r12", "gripper")
 ACTION_SPACES = tuple(action_spaces.ACTION_SPACES)  # 'ours', 'full', 'be', 'ee', 'ce'
 
@@ -55,14 +55,21 @@ class TargetSpec:
     stride: int = DEFAULT_STRIDE
 
     def as_attrs(self) -> dict:
-        return {"horizon": self.horizon, "stride": self.stride, "layout": list(COMPONENTS),
-                "pose_source": "measured", "gripper_source": "commanded if present else measured"}
+        return {
+            "horizon": self.horizon,
+            "stride": self.stride,
+            "layout": list(COMPONENTS),
+            "pose_source": "measured",
+            "gripper_source": "commanded if present else measured",
+        }
 
     @classmethod
-    def from_attrs(cls, attrs: dict, horizon: int | None = None) -> "TargetSpec":
+    def from_attrs(cls, attrs: dict, horizon: int | None = None) -> TargetSpec:
         """The spec a segment was written with (its ``targets`` attributes); ``horizon`` overrides H."""
-        return cls(horizon=int(horizon if horizon is not None else attrs.get("horizon", DEFAULT_HORIZON)),
-                   stride=int(attrs.get("stride", DEFAULT_STRIDE)))
+        return cls(
+            horizon=int(horizon if horizon is not None else attrs.get("horizon", DEFAULT_HORIZON)),
+            stride=int(attrs.get("stride", DEFAULT_STRIDE)),
+        )
 
 
 def future_indices(T: int, spec: TargetSpec, steps=None) -> tuple[np.ndarray, np.ndarray]:
@@ -84,8 +91,14 @@ def camera_mask(horizon_mask: np.ndarray, calibrated: bool) -> np.ndarray:
     return mask if calibrated else np.zeros_like(mask)
 
 
-def chunk(T_base_cam: np.ndarray, ee_pose: np.ndarray, gripper_target: np.ndarray, spec: TargetSpec,
-          action_space: str = "ours", steps=None) -> tuple[np.ndarray, np.ndarray]:
+def chunk(
+    T_base_cam: np.ndarray,
+    ee_pose: np.ndarray,
+    gripper_target: np.ndarray,
+    spec: TargetSpec,
+    action_space: str = "ours",
+    steps=None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Target chunks of any action space: ``(...,n,H,10)`` float32 and the ``(n,H)`` mask.
 
     ``T_base_cam`` (...,T,4,4) the reference camera's pose at every step (OpenCV axes), with any leading
@@ -105,13 +118,17 @@ def chunk(T_base_cam: np.ndarray, ee_pose: np.ndarray, gripper_target: np.ndarra
     return out, mask
 
 
-def compute_targets(T_base_cam: np.ndarray, ee_pose: np.ndarray, gripper_target: np.ndarray, spec: TargetSpec) -> np.ndarray:
+def compute_targets(
+    T_base_cam: np.ndarray, ee_pose: np.ndarray, gripper_target: np.ndarray, spec: TargetSpec
+) -> np.ndarray:
     """The stored cache: (...,T,4,4) camera poses (leading axes: cameras), (T,4,4) ee poses, (T,) openness
     -> (...,T,H,10) float32 'ours' targets."""
     return chunk(T_base_cam, ee_pose, gripper_target, spec)[0]
 
 
-def decode(y: np.ndarray, T_base_cam: np.ndarray, ee_pose: np.ndarray, action_space: str = "ours") -> tuple[np.ndarray, np.ndarray]:
+def decode(
+    y: np.ndarray, T_base_cam: np.ndarray, ee_pose: np.ndarray, action_space: str = "ours"
+) -> tuple[np.ndarray, np.ndarray]:
     """(...,H,10) targets -> future ``T_base_ee*`` (...,H,4,4) and openness (...,H) in [0, 1].
 
     ``T_base_cam`` and ``ee_pose`` (...,4,4) are the reference camera and end-effector poses of the step the

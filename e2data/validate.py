@@ -55,8 +55,10 @@ def projection_flags(cam, ee_pose: np.ndarray) -> np.ndarray:
 def step_flags(ep) -> dict[str, np.ndarray]:
     """Per-step checks of one episode view: name -> (T,) bool (True = ok)."""
     T = len(ep)
-    flags = {"ee_pose rigid": _rigid_ok(ep.ee_pose),
-             "gripper in [0,1]": np.isfinite(ep.gripper) & (ep.gripper >= 0) & (ep.gripper <= 1)}
+    flags = {
+        "ee_pose rigid": _rigid_ok(ep.ee_pose),
+        "gripper in [0,1]": np.isfinite(ep.gripper) & (ep.gripper >= 0) & (ep.gripper <= 1),
+    }
     if ep.ee_pose_cmd is not None:
         flags["ee_pose_cmd rigid"] = _rigid_ok(ep.ee_pose_cmd)
     ts = ep.timestamps
@@ -64,14 +66,17 @@ def step_flags(ep) -> dict[str, np.ndarray]:
     spec = TargetSpec(horizon=int(ep.target_spec.get("horizon", 32)), stride=int(ep.target_spec.get("stride", 1)))
     _, mask = future_indices(T, spec)
     flags["targets_mask"] = (ep.targets_mask == mask).all(axis=1)
-    g = gripper_for_targets(ep.gripper.astype(np.float64), None if ep.gripper_cmd is None else ep.gripper_cmd.astype(np.float64))
+    g = gripper_for_targets(
+        ep.gripper.astype(np.float64), None if ep.gripper_cmd is None else ep.gripper_cmd.astype(np.float64)
+    )
     for name, cam in ep.cameras.items():
         flags[f"{name}: pose rigid"] = _rigid_ok(cam.pose)
         flags[f"{name}: K sane"] = _K_ok(cam.K, cam.width, cam.height)
         ref = compute_targets(cam.pose, ep.ee_pose, g, spec)
         stored = cam.targets
-        flags[f"{name}: targets match poses"] = (np.isfinite(stored).all(axis=(1, 2))
-                                                 & (np.abs(stored - ref).max(axis=(1, 2)) < TARGET_TOL))
+        flags[f"{name}: targets match poses"] = np.isfinite(stored).all(axis=(1, 2)) & (
+            np.abs(stored - ref).max(axis=(1, 2)) < TARGET_TOL
+        )
         if not cam.wrist and cam.calibrated:
             flags[f"{name}: ee projects into image"] = projection_flags(cam, ep.ee_pose)
     return flags
@@ -102,7 +107,7 @@ def _integrity_failures(ep, checksums: bool) -> list[tuple[str, str]]:
     frames whose crc32 or an episode whose content digest disagrees with what the writer recorded."""
     out = []
     try:  # the record's metadata is JSON text, decoded only when read (store/records.py)
-        ep.entry.metadata
+        _ = ep.entry.metadata
     except E2DataError as exc:
         out.append(("record", str(exc).split(": ", 3)[-1]))
     seg, a, b = ep._seg, ep.entry.start, ep.entry.stop
@@ -110,14 +115,21 @@ def _integrity_failures(ep, checksums: bool) -> list[tuple[str, str]]:
         missing = missing_chunks(seg.group[path], a, b)
         if missing:
             out.append(("chunks", f"array {path}: {len(missing)} chunk(s) missing, first {missing[0]}"))
-    for name, cam in ep.cameras.items():
+    for name in ep.cameras:
         fi = seg.rows(f"cameras/{name}/frame_index", a, b, ep.index)
         nbytes = seg.group[f"cameras/{name}/frames"].shape[0]
         off, n = fi[:, 0], fi[:, 1]
-        bad = np.flatnonzero((n <= 0) | (off < 0) | (off + n > nbytes) | np.concatenate([off[1:] != off[:-1] + n[:-1], [False]]))
+        bad = np.flatnonzero(
+            (n <= 0) | (off < 0) | (off + n > nbytes) | np.concatenate([off[1:] != off[:-1] + n[:-1], [False]])
+        )
         if len(bad):
-            out.append((f"{name}: frame_index", f"step {bad[0]}: offset {off[bad[0]]}, length {n[bad[0]]} does not follow "
-                                                f"the previous frame inside the {nbytes} bytes of 'frames'"))
+            out.append(
+                (
+                    f"{name}: frame_index",
+                    f"step {bad[0]}: offset {off[bad[0]]}, length {n[bad[0]]} does not follow "
+                    f"the previous frame inside the {nbytes} bytes of 'frames'",
+                )
+            )
     if checksums and not out:
         for name, cam in ep.cameras.items():
             for t in range(len(cam)):
@@ -162,14 +174,20 @@ def content_digest(ep) -> int:
     for name in ep.entry.cameras:
         cam = ep._seg
         for arr in ("K", "pose"):
-            digest = zlib.crc32(np.ascontiguousarray(cam.rows(f"cameras/{name}/{arr}", ep.entry.start, ep.entry.stop, ep.index)).tobytes(), digest)
-        crcs = cam.frame_index(name)[ep.entry.start:ep.entry.stop, 2].astype(np.int64)
+            digest = zlib.crc32(
+                np.ascontiguousarray(
+                    cam.rows(f"cameras/{name}/{arr}", ep.entry.start, ep.entry.stop, ep.index)
+                ).tobytes(),
+                digest,
+            )
+        crcs = cam.frame_index(name)[ep.entry.start : ep.entry.stop, 2].astype(np.int64)
         digest = zlib.crc32(np.ascontiguousarray(crcs).tobytes(), digest)
     return digest
 
 
-def validate_episode(ep, min_visible: float = DEFAULT_MIN_VISIBLE, decode_frames: str = "ends",
-                     checksums: bool = False) -> list[Failure]:
+def validate_episode(
+    ep, min_visible: float = DEFAULT_MIN_VISIBLE, decode_frames: str = "ends", checksums: bool = False
+) -> list[Failure]:
     """All failures of one episode. ``decode_frames``: 'ends' (first and last frame), 'all' or 'none';
     ``checksums``: verify every frame's crc32 and the episode's content digest."""
     fails = []
@@ -222,15 +240,32 @@ def index_failures(store) -> list[Failure]:
     """Store-level failures: committed records that the index hides as duplicates of an earlier one."""
     out = []
     for d in store.index.duplicates:
-        same = "identical content" if d.same_content else "DIFFERENT content (the source id is not unique, or the converter is not deterministic)"
-        out.append(Failure(None, d.hidden.source_id, "duplicate",
-                           f"{d.hidden.where} has the identity of episode {d.kept.index} ({same}); hidden; "
-                           "`e2data delete --duplicates` removes it", d.hidden.segment.name))
+        same = (
+            "identical content"
+            if d.same_content
+            else "DIFFERENT content (the source id is not unique, or the converter is not deterministic)"
+        )
+        out.append(
+            Failure(
+                None,
+                d.hidden.source_id,
+                "duplicate",
+                f"{d.hidden.where} has the identity of episode {d.kept.index} ({same}); hidden; "
+                "`e2data delete --duplicates` removes it",
+                d.hidden.segment.name,
+            )
+        )
     return out
 
 
-def validate_store(store, episodes=None, min_visible: float = DEFAULT_MIN_VISIBLE, decode_frames: str = "ends",
-                   progress=None, checksums: bool = False) -> list[Failure]:
+def validate_store(
+    store,
+    episodes=None,
+    min_visible: float = DEFAULT_MIN_VISIBLE,
+    decode_frames: str = "ends",
+    progress=None,
+    checksums: bool = False,
+) -> list[Failure]:
     fails = index_failures(store)
     idx = range(len(store)) if episodes is None else episodes
     for i in idx:

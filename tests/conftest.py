@@ -16,8 +16,16 @@ def make_metaworld_store(path, tasks=("reach-v3",), episodes=2, size=64, max_ste
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
 
-    conv = make_converter("metaworld", tasks=list(tasks), episodes=episodes, cameras=list(cameras), size=size,
-                          max_steps=max_steps, steps_after_success=kw.pop("steps_after_success", 8), **kw)
+    conv = make_converter(
+        "metaworld",
+        tasks=list(tasks),
+        episodes=episodes,
+        cameras=list(cameras),
+        size=size,
+        max_steps=max_steps,
+        steps_after_success=kw.pop("steps_after_success", 8),
+        **kw,
+    )
     return run_conversion(conv, str(path))
 
 

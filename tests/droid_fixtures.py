@@ -103,7 +103,7 @@ def marker_centroid(rgb: np.ndarray, colour: str = "red") -> tuple[float, float]
     w = np.clip(w - 20.0, 0, None)
     if w.sum() < 50:
         return None
-    vs, us = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    vs, us = np.mgrid[0 : img.shape[0], 0 : img.shape[1]]
     return float((w * us).sum() / w.sum()), float((w * vs).sum() / w.sum())
 
 
@@ -159,7 +159,7 @@ class FixtureEpisode:
     def T_base_ee(self) -> np.ndarray:
         return np.stack([from6(c) for c in self.cart])
 
-    def build(self) -> "FixtureEpisode":
+    def build(self) -> FixtureEpisode:
         rng = np.random.default_rng(self.seed)
         t = np.arange(self.T, dtype=float)
         if self.idle:
@@ -167,16 +167,19 @@ class FixtureEpisode:
             s = np.where(t < a, t, np.where(t < b, a - 1 if a > 0 else 0, t - (b - a)))
         else:
             s = t
-        pos = np.stack([0.48 + 0.012 * s, -0.06 + 0.01 * s + 0.01 * rng.standard_normal(),
-                        0.24 + 0.02 * np.sin(0.4 * s)], axis=1)
+        pos = np.stack(
+            [0.48 + 0.012 * s, -0.06 + 0.01 * s + 0.01 * rng.standard_normal(), 0.24 + 0.02 * np.sin(0.4 * s)], axis=1
+        )
         eul = np.stack([np.pi - 0.04 * s, 0.08 + 0.01 * s, 0.3 + 0.05 * s], axis=1)
         self.cart = np.concatenate([pos, eul], axis=1)
         self.grip = np.clip(0.07 * s, 0, 1)[:, None]  # DROID closure: 0 open .. 1 closed
         self.joints = 0.1 * np.stack([np.sin(s + j) for j in range(7)], axis=1)
         jitter = rng.uniform(-0.05, 0.05, size=(2, 3))
-        self.ext_true = {"ext1": look_at([0.45, -0.80, 0.55] + jitter[0], [0.52, 0.0, 0.2], 0.1),
-                         "ext2": look_at([0.40, 0.78, 0.58] + jitter[1], [0.52, 0.0, 0.2], -0.08),
-                         "wrist": self.T_base_ee()[0] @ T_EE_WRIST}
+        self.ext_true = {
+            "ext1": look_at([0.45, -0.80, 0.55] + jitter[0], [0.52, 0.0, 0.2], 0.1),
+            "ext2": look_at([0.40, 0.78, 0.58] + jitter[1], [0.52, 0.0, 0.2], -0.08),
+            "wrist": self.T_base_ee()[0] @ T_EE_WRIST,
+        }
         self.ext_meta = {}
         for cam, T0 in self.ext_true.items():
             v = pose6(T0)
@@ -214,41 +217,50 @@ class FixtureEpisode:
         lang = self.language
         out = []
         for t in range(T):
-            out.append({
-                "observation": {
-                    "exterior_image_1_left": self.frames["ext1"][t],
-                    "exterior_image_2_left": self.frames["ext2"][t],
-                    "wrist_image_left": self.frames["wrist"][t],
-                    "cartesian_position": self.cart[t],
-                    "gripper_position": self.grip[t],
-                    "joint_position": self.joints[t],
-                },
-                "action_dict": {
-                    "cartesian_position": self.cart[nxt[t]],
-                    "cartesian_velocity": np.zeros(6),
-                    "gripper_position": self.grip[nxt[t]],
-                    "gripper_velocity": np.zeros(1),
-                    "joint_position": self.joints[nxt[t]],
-                    "joint_velocity": np.zeros(7),
-                },
-                "action": np.concatenate([self.cart[nxt[t]], self.grip[nxt[t]]]),
-                "discount": 1.0,
-                "reward": float(t == T - 1 and self.success),
-                "is_first": t == 0,
-                "is_last": t == T - 1,
-                "is_terminal": t == T - 1,
-                "language_instruction": lang[0],
-                "language_instruction_2": lang[1],
-                "language_instruction_3": lang[2],
-            })
+            out.append(
+                {
+                    "observation": {
+                        "exterior_image_1_left": self.frames["ext1"][t],
+                        "exterior_image_2_left": self.frames["ext2"][t],
+                        "wrist_image_left": self.frames["wrist"][t],
+                        "cartesian_position": self.cart[t],
+                        "gripper_position": self.grip[t],
+                        "joint_position": self.joints[t],
+                    },
+                    "action_dict": {
+                        "cartesian_position": self.cart[nxt[t]],
+                        "cartesian_velocity": np.zeros(6),
+                        "gripper_position": self.grip[nxt[t]],
+                        "gripper_velocity": np.zeros(1),
+                        "joint_position": self.joints[nxt[t]],
+                        "joint_velocity": np.zeros(7),
+                    },
+                    "action": np.concatenate([self.cart[nxt[t]], self.grip[nxt[t]]]),
+                    "discount": 1.0,
+                    "reward": float(t == T - 1 and self.success),
+                    "is_first": t == 0,
+                    "is_last": t == T - 1,
+                    "is_terminal": t == T - 1,
+                    "language_instruction": lang[0],
+                    "language_instruction_2": lang[1],
+                    "language_instruction_3": lang[2],
+                }
+            )
         return out
 
     def metadata(self, version: str) -> dict:
         m = {"file_path": self.file_path, "recording_folderpath": self.recording_folderpath}
         if version == "1.0.1":
-            m.update(building="Building 1", collector_id=self.collector_id, date=self.date, scene_id=7,
-                     task_category="pick", extrinsics_exterior_cam_1=self.ext_meta["ext1"],
-                     extrinsics_exterior_cam_2=self.ext_meta["ext2"], extrinsics_wrist_cam=self.ext_meta["wrist"])
+            m.update(
+                building="Building 1",
+                collector_id=self.collector_id,
+                date=self.date,
+                scene_id=7,
+                task_category="pick",
+                extrinsics_exterior_cam_1=self.ext_meta["ext1"],
+                extrinsics_exterior_cam_2=self.ext_meta["ext2"],
+                extrinsics_wrist_cam=self.ext_meta["wrist"],
+            )
         return m
 
 
@@ -260,51 +272,70 @@ def droid_features(version: str):
     tfds_features = tfds.features
     img = lambda doc: tfds_features.Image(shape=(H, W, 3), dtype=np.uint8, encoding_format="jpeg", doc=doc)
     t64 = lambda n, doc: tfds_features.Tensor(shape=(n,), dtype=np.float64, doc=doc)
-    meta = {"file_path": tfds_features.Text(doc="Path to the original data file."),
-            "recording_folderpath": tfds_features.Text(doc="Path to the folder of recordings.")}
+    meta = {
+        "file_path": tfds_features.Text(doc="Path to the original data file."),
+        "recording_folderpath": tfds_features.Text(doc="Path to the folder of recordings."),
+    }
     if version == "1.0.1":
-        meta.update({
-            "building": tfds_features.Text(doc="Building name."), "collector_id": tfds_features.Text(doc="Collector ID."),
-            "date": tfds_features.Text(doc="Date."), "scene_id": tfds_features.Scalar(dtype=np.int64, doc="Scene ID."),
-            "task_category": tfds_features.Text(doc="Task category."),
-            "extrinsics_exterior_cam_1": t64(6, "Exterior camera 1 extrinsics."),
-            "extrinsics_exterior_cam_2": t64(6, "Exterior camera 2 extrinsics."),
-            "extrinsics_wrist_cam": t64(6, "Wrist camera extrinsics."),
-        })
-    return tfds_features.FeaturesDict({
-        "steps": tfds_features.Dataset({
-            "observation": tfds_features.FeaturesDict({
-                "exterior_image_1_left": img("Exterior camera 1 left viewpoint"),
-                "exterior_image_2_left": img("Exterior camera 2 left viewpoint"),
-                "wrist_image_left": img("Wrist camera RGB left viewpoint"),
-                "cartesian_position": t64(6, "Robot Cartesian state"),
-                "gripper_position": t64(1, "Gripper position state"),
-                "joint_position": t64(7, "Joint position state"),
-            }),
-            "action_dict": tfds_features.FeaturesDict({
-                "cartesian_position": t64(6, "Commanded Cartesian position"),
-                "cartesian_velocity": t64(6, "Commanded Cartesian velocity"),
-                "gripper_position": t64(1, "Commanded gripper position"),
-                "gripper_velocity": t64(1, "Commanded gripper velocity"),
-                "joint_position": t64(7, "Commanded joint position"),
-                "joint_velocity": t64(7, "Commanded joint velocity"),
-            }),
-            "action": t64(7, "Robot action, consists of [6x cartesian position, 1x gripper position]."),
-            "discount": tfds_features.Scalar(dtype=np.float32, doc="Discount if provided, default to 1."),
-            "reward": tfds_features.Scalar(dtype=np.float32, doc="Reward if provided, 1 on final step for demos."),
-            "is_first": tfds_features.Scalar(dtype=np.bool_, doc="True on first step of the episode."),
-            "is_last": tfds_features.Scalar(dtype=np.bool_, doc="True on last step of the episode."),
-            "is_terminal": tfds_features.Scalar(dtype=np.bool_, doc="True on last step of the episode if it is a terminal step."),
-            "language_instruction": tfds_features.Text(doc="Language Instruction."),
-            "language_instruction_2": tfds_features.Text(doc="Alternative Language Instruction."),
-            "language_instruction_3": tfds_features.Text(doc="Alternative Language Instruction."),
-        }),
-        "episode_metadata": tfds_features.FeaturesDict(meta),
-    })
+        meta.update(
+            {
+                "building": tfds_features.Text(doc="Building name."),
+                "collector_id": tfds_features.Text(doc="Collector ID."),
+                "date": tfds_features.Text(doc="Date."),
+                "scene_id": tfds_features.Scalar(dtype=np.int64, doc="Scene ID."),
+                "task_category": tfds_features.Text(doc="Task category."),
+                "extrinsics_exterior_cam_1": t64(6, "Exterior camera 1 extrinsics."),
+                "extrinsics_exterior_cam_2": t64(6, "Exterior camera 2 extrinsics."),
+                "extrinsics_wrist_cam": t64(6, "Wrist camera extrinsics."),
+            }
+        )
+    return tfds_features.FeaturesDict(
+        {
+            "steps": tfds_features.Dataset(
+                {
+                    "observation": tfds_features.FeaturesDict(
+                        {
+                            "exterior_image_1_left": img("Exterior camera 1 left viewpoint"),
+                            "exterior_image_2_left": img("Exterior camera 2 left viewpoint"),
+                            "wrist_image_left": img("Wrist camera RGB left viewpoint"),
+                            "cartesian_position": t64(6, "Robot Cartesian state"),
+                            "gripper_position": t64(1, "Gripper position state"),
+                            "joint_position": t64(7, "Joint position state"),
+                        }
+                    ),
+                    "action_dict": tfds_features.FeaturesDict(
+                        {
+                            "cartesian_position": t64(6, "Commanded Cartesian position"),
+                            "cartesian_velocity": t64(6, "Commanded Cartesian velocity"),
+                            "gripper_position": t64(1, "Commanded gripper position"),
+                            "gripper_velocity": t64(1, "Commanded gripper velocity"),
+                            "joint_position": t64(7, "Commanded joint position"),
+                            "joint_velocity": t64(7, "Commanded joint velocity"),
+                        }
+                    ),
+                    "action": t64(7, "Robot action, consists of [6x cartesian position, 1x gripper position]."),
+                    "discount": tfds_features.Scalar(dtype=np.float32, doc="Discount if provided, default to 1."),
+                    "reward": tfds_features.Scalar(
+                        dtype=np.float32, doc="Reward if provided, 1 on final step for demos."
+                    ),
+                    "is_first": tfds_features.Scalar(dtype=np.bool_, doc="True on first step of the episode."),
+                    "is_last": tfds_features.Scalar(dtype=np.bool_, doc="True on last step of the episode."),
+                    "is_terminal": tfds_features.Scalar(
+                        dtype=np.bool_, doc="True on last step of the episode if it is a terminal step."
+                    ),
+                    "language_instruction": tfds_features.Text(doc="Language Instruction."),
+                    "language_instruction_2": tfds_features.Text(doc="Alternative Language Instruction."),
+                    "language_instruction_3": tfds_features.Text(doc="Alternative Language Instruction."),
+                }
+            ),
+            "episode_metadata": tfds_features.FeaturesDict(meta),
+        }
+    )
 
 
-def write_droid_rlds(root, episodes: list[FixtureEpisode], version: str = "1.0.1", name: str = "droid",
-                     num_shards: int = 2) -> Path:
+def write_droid_rlds(
+    root, episodes: list[FixtureEpisode], version: str = "1.0.1", name: str = "droid", num_shards: int = 2
+) -> Path:
     """Write a prepared TFDS dataset of ``episodes`` (in this order) and return its version directory."""
     import tensorflow_datasets as tfds
 
@@ -315,9 +346,13 @@ def write_droid_rlds(root, episodes: list[FixtureEpisode], version: str = "1.0.1
         RELEASE_NOTES = {version: "e2data test fixture in the DROID feature spec."}
 
         def _info(self):
-            return tfds.core.DatasetInfo(builder=self, description="DROID test fixture",
-                                         features=droid_features(version), supervised_keys=None,
-                                         disable_shuffling=True)
+            return tfds.core.DatasetInfo(
+                builder=self,
+                description="DROID test fixture",
+                features=droid_features(version),
+                supervised_keys=None,
+                disable_shuffling=True,
+            )
 
         def _split_generators(self, dl_manager):
             return {"train": self._generate_examples()}
@@ -329,17 +364,24 @@ def write_droid_rlds(root, episodes: list[FixtureEpisode], version: str = "1.0.1
     _Builder.name = name
     b = _Builder(data_dir=str(root))
     # Keep the generation order (no shuffling by key), so example i of the split is eps[i].
-    b.download_and_prepare(download_config=tfds.download.DownloadConfig(num_shards=num_shards),
-                           file_format="tfrecord")
+    b.download_and_prepare(download_config=tfds.download.DownloadConfig(num_shards=num_shards), file_format="tfrecord")
     return Path(b.data_dir)
 
 
 # --------------------------------------------------------------------------- the calibration release
-def write_release(directory, episodes: list[FixtureEpisode], *, improved: dict | None = None,
-                  superset: dict | None = None, intrinsics_shape: dict | None = None,
-                  zero_intrinsics: dict | None = None, no_intrinsics: tuple[str, ...] = (),
-                  swap_serial_labels: tuple[str, ...] = (), language: dict | None = None,
-                  keep_ranges: dict | None = None) -> Path:
+def write_release(
+    directory,
+    episodes: list[FixtureEpisode],
+    *,
+    improved: dict | None = None,
+    superset: dict | None = None,
+    intrinsics_shape: dict | None = None,
+    zero_intrinsics: dict | None = None,
+    no_intrinsics: tuple[str, ...] = (),
+    swap_serial_labels: tuple[str, ...] = (),
+    language: dict | None = None,
+    keep_ranges: dict | None = None,
+) -> Path:
     """Write the KarlP/droid release files for ``episodes``.
 
     improved: episode name -> camera (ext1/ext2) in cam2base_extrinsics.json (true pose);
@@ -362,8 +404,11 @@ def write_release(directory, episodes: list[FixtureEpisode], *, improved: dict |
         serials[eid] = {"ext1_cam_serial": a, "ext2_cam_serial": b, "wrist_cam_serial": SERIAL_WRIST}
         if ep.name in improved:
             cam = improved[ep.name]
-            cam2base[eid] = {serial[cam]: pose6(ep.ext_true[cam]).tolist(), "quality_metric": 0.93,
-                             "metric_type": "iou"}
+            cam2base[eid] = {
+                serial[cam]: pose6(ep.ext_true[cam]).tolist(),
+                "quality_metric": 0.93,
+                "metric_type": "iou",
+            }
         if ep.name in superset:
             entry = {}
             for cam in superset[ep.name]:
@@ -383,9 +428,15 @@ def write_release(directory, episodes: list[FixtureEpisode], *, improved: dict |
             lang[eid] = {"language_instruction1": l1, "language_instruction2": l2, "language_instruction3": l3}
         if keep_ranges and ep.name in keep_ranges:
             keep[f"{ep.recording_folderpath}--{ep.file_path}"] = keep_ranges[ep.name]
-    files = {"episode_id_to_path.json": id2path, "camera_serials.json": serials,
-             "cam2base_extrinsics.json": cam2base, "cam2base_extrinsic_superset.json": sup,
-             "intrinsics.json": intr, "droid_language_annotations.json": lang, "keep_ranges_1_0_1.json": keep}
+    files = {
+        "episode_id_to_path.json": id2path,
+        "camera_serials.json": serials,
+        "cam2base_extrinsics.json": cam2base,
+        "cam2base_extrinsic_superset.json": sup,
+        "intrinsics.json": intr,
+        "droid_language_annotations.json": lang,
+        "keep_ranges_1_0_1.json": keep,
+    }
     for fname, content in files.items():
         (d / fname).write_text(json.dumps(content))
     return d
@@ -397,8 +448,14 @@ def standard_episodes() -> list[FixtureEpisode]:
         FixtureEpisode("plain", T=12, seed=1, timestamp_dir="Tue_Mar__7_16:19:01_2023"),
         FixtureEpisode("improved", T=14, seed=2, ext_meta_noise=True, timestamp_dir="Tue_Mar__7_16:19:02_2023"),
         FixtureEpisode("zero_k", T=10, seed=3, timestamp_dir="Tue_Mar__7_16:19:03_2023"),
-        FixtureEpisode("failure", T=11, seed=4, success=False, language=("wipe the table", "", ""),
-                       timestamp_dir="Tue_Mar__7_16:19:04_2023"),
+        FixtureEpisode(
+            "failure",
+            T=11,
+            seed=4,
+            success=False,
+            language=("wipe the table", "", ""),
+            timestamp_dir="Tue_Mar__7_16:19:04_2023",
+        ),
         FixtureEpisode("missing", T=10, seed=5, ext_meta_missing=("ext2",), timestamp_dir="Tue_Mar__7_16:19:05_2023"),
         FixtureEpisode("idle", T=16, seed=6, idle=(5, 9), timestamp_dir="Tue_Mar__7_16:19:06_2023"),
     ]
@@ -407,7 +464,14 @@ def standard_episodes() -> list[FixtureEpisode]:
 def standard_release(directory, episodes: list[FixtureEpisode]) -> Path:
     by = {e.name: e for e in episodes}
     assert set(by) >= {"plain", "improved", "zero_k", "missing", "idle"}
-    return write_release(directory, episodes, improved={"improved": "ext1"}, superset={"improved": ["ext1", "ext2"]},
-                         intrinsics_shape={"improved": "dict", "idle": "dict"}, zero_intrinsics={"zero_k": "ext2"},
-                         no_intrinsics=("missing",), swap_serial_labels=("improved",),
-                         keep_ranges={"idle": [[0, 5], [9, 16]]})
+    return write_release(
+        directory,
+        episodes,
+        improved={"improved": "ext1"},
+        superset={"improved": ["ext1", "ext2"]},
+        intrinsics_shape={"improved": "dict", "idle": "dict"},
+        zero_intrinsics={"zero_k": "ext2"},
+        no_intrinsics=("missing",),
+        swap_serial_labels=("improved",),
+        keep_ranges={"idle": [[0, 5], [9, 16]]},
+    )

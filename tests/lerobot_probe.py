@@ -1,6 +1,6 @@
 """Runs in the lerobot venv: loads a dataset with lerobot's own LeRobotDataset and dumps what it returns.
 
-    .venv-lerobot/bin/python tests/lerobot_probe.py DATASET_DIR OUT.npz i,j,k
+.venv-lerobot/bin/python tests/lerobot_probe.py DATASET_DIR OUT.npz i,j,k
 """
 
 import sys
@@ -11,8 +11,13 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 root, out, which = sys.argv[1], sys.argv[2], [int(x) for x in sys.argv[3].split(",")]
 ds = LeRobotDataset("e2data/export", root=root, video_backend="torchcodec")
-result = {"len": np.array(len(ds)), "episodes": np.array(ds.num_episodes), "fps": np.array(ds.fps),
-          "features": np.array(sorted(ds.features)), "cameras": np.array(ds.meta.camera_keys)}
+result = {
+    "len": np.array(len(ds)),
+    "episodes": np.array(ds.num_episodes),
+    "fps": np.array(ds.fps),
+    "features": np.array(sorted(ds.features)),
+    "cameras": np.array(ds.meta.camera_keys),
+}
 t0 = time.perf_counter()
 for i in which:
     s = ds[i]

@@ -21,7 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 
 CAP = 5  # create_dataset.py's cap_index
-SUITE, TASK_ID = "libero_spatial", 0  # "pick up the black bowl between the plate and the ramekin and place it on the plate"
+SUITE, TASK_ID = (
+    "libero_spatial",
+    0,
+)  # "pick up the black bowl between the plate and the ramekin and place it on the plate"
 BOWL, PLATE = "akita_black_bowl_1", "plate_1"
 
 OPEN, CLOSE = -1.0, 1.0
@@ -37,15 +40,15 @@ def move(dx=0.0, dy=0.0, dz=0.0, rz=0.0, g=OPEN):
 
 # Stored actions (after the cap). No-ops under OpenVLA's rule are marked "noop".
 SCRIPT = (
-    [still()] * 3                     # 0-2 noop (nothing kept yet, then same gripper)
-    + [move(dz=0.4, rz=0.3)] * 5      # 3-7 up and yaw
-    + [still()]                       # 8 noop
-    + [still(CLOSE)]                  # 9 kept: the gripper command changes
-    + [still(CLOSE)]                  # 10 noop
+    [still()] * 3  # 0-2 noop (nothing kept yet, then same gripper)
+    + [move(dz=0.4, rz=0.3)] * 5  # 3-7 up and yaw
+    + [still()]  # 8 noop
+    + [still(CLOSE)]  # 9 kept: the gripper command changes
+    + [still(CLOSE)]  # 10 noop
     + [move(dy=0.3, dz=0.2, g=CLOSE)] * 5  # 11-15
-    + [still(OPEN)]                   # 16 kept: gripper opens
-    + [[5e-5, 0, 0, 0, 0, 0, OPEN]]   # 17 noop: movement below 1e-4
-    + [move(dz=0.3)] * 2              # 18-19
+    + [still(OPEN)]  # 16 kept: gripper opens
+    + [[5e-5, 0, 0, 0, 0, 0, OPEN]]  # 17 noop: movement below 1e-4
+    + [move(dz=0.3)] * 2  # 18-19
 )
 SCRIPT_NOOPS = [0, 1, 2, 8, 10, 17]
 
@@ -73,8 +76,13 @@ def task_paths():
 def make_env(bddl: str, size: int):
     from libero.libero.envs import OffScreenRenderEnv
 
-    return OffScreenRenderEnv(bddl_file_name=bddl, camera_heights=size, camera_widths=size,
-                              camera_names=["robot0_eye_in_hand", "agentview"], ignore_done=True)
+    return OffScreenRenderEnv(
+        bddl_file_name=bddl,
+        camera_heights=size,
+        camera_widths=size,
+        camera_names=["robot0_eye_in_hand", "agentview"],
+        ignore_done=True,
+    )
 
 
 def bowl_on_plate_state(env, init_state: np.ndarray) -> np.ndarray:
@@ -83,7 +91,7 @@ def bowl_on_plate_state(env, init_state: np.ndarray) -> np.ndarray:
     sim = env.env.sim
     plate = sim.data.body_xpos[env.env.obj_body_id[PLATE]].copy()
     adr = sim.model.jnt_qposadr[sim.model.joint_name2id(f"{BOWL}_joint0")]
-    sim.data.qpos[adr:adr + 3] = plate + np.array([0.0, 0.0, 0.03])
+    sim.data.qpos[adr : adr + 3] = plate + np.array([0.0, 0.0, 0.03])
     sim.data.qvel[:] = 0.0
     sim.forward()
     return sim.get_state().flatten()
@@ -97,15 +105,28 @@ def record_demo(env, demo: Demo, seed: int = 0) -> dict:
     env.reset()
     env.set_init_state(demo.init_state)
     sim = env.env.sim
-    rec = {k: [] for k in ("states", "gripper_states", "joint_states", "ee_states", "robot_states", "agentview_rgb",
-                           "eye_in_hand_rgb", "site_pose")}
+    rec = {
+        k: []
+        for k in (
+            "states",
+            "gripper_states",
+            "joint_states",
+            "ee_states",
+            "robot_states",
+            "agentview_rgb",
+            "eye_in_hand_rgb",
+            "site_pose",
+        )
+    }
     site = sim.model.site_name2id("gripper0_grip_site")
     for a in demo.actions:
         rec["states"].append(sim.get_state().flatten())  # before the action
         obs, _, _, _ = env.step(a)  # obs after it
         rec["gripper_states"].append(obs["robot0_gripper_qpos"])
         rec["joint_states"].append(obs["robot0_joint_pos"])
-        rec["ee_states"].append(np.hstack([obs["robot0_eef_pos"], transform_utils.quat2axisangle(obs["robot0_eef_quat"])]))
+        rec["ee_states"].append(
+            np.hstack([obs["robot0_eef_pos"], transform_utils.quat2axisangle(obs["robot0_eef_quat"])])
+        )
         rec["robot_states"].append(env.env.get_robot_state_vector(obs))
         rec["agentview_rgb"].append(obs["agentview_image"])
         rec["eye_in_hand_rgb"].append(obs["robot0_eye_in_hand_image"])
@@ -127,15 +148,34 @@ def write_demo_file(path, recorded: list[dict], env, bddl: str, size: int) -> No
     import robosuite.macros as macros
     from robosuite import load_controller_config
 
-    problem_info = {"problem_name": env.problem_name, "domain_name": env.domain_name,
-                    "language_instruction": env.language_instruction}
-    env_kwargs = {"robots": ["Panda"], "controller_configs": load_controller_config(default_controller="OSC_POSE"),
-                  "bddl_file_name": bddl, "has_renderer": False, "has_offscreen_renderer": True, "ignore_done": True,
-                  "use_camera_obs": True, "camera_depths": False, "camera_names": ["robot0_eye_in_hand", "agentview"],
-                  "reward_shaping": True, "control_freq": 20, "camera_heights": size, "camera_widths": size,
-                  "camera_segmentations": None}
-    env_args = {"type": 1, "env_name": type(env.env).__name__, "problem_name": env.problem_name,
-                "bddl_file": bddl, "env_kwargs": env_kwargs}
+    problem_info = {
+        "problem_name": env.problem_name,
+        "domain_name": env.domain_name,
+        "language_instruction": env.language_instruction,
+    }
+    env_kwargs = {
+        "robots": ["Panda"],
+        "controller_configs": load_controller_config(default_controller="OSC_POSE"),
+        "bddl_file_name": bddl,
+        "has_renderer": False,
+        "has_offscreen_renderer": True,
+        "ignore_done": True,
+        "use_camera_obs": True,
+        "camera_depths": False,
+        "camera_names": ["robot0_eye_in_hand", "agentview"],
+        "reward_shaping": True,
+        "control_freq": 20,
+        "camera_heights": size,
+        "camera_widths": size,
+        "camera_segmentations": None,
+    }
+    env_args = {
+        "type": 1,
+        "env_name": type(env.env).__name__,
+        "problem_name": env.problem_name,
+        "bddl_file": bddl,
+        "env_kwargs": env_kwargs,
+    }
     with h5py.File(path, "w") as f:
         grp = f.create_group("data")
         grp.attrs["env_name"] = type(env.env).__name__
@@ -194,10 +234,18 @@ def make_fixture(folder, size: int = 64) -> dict:
         base = sim.model.body_name2id("robot0_base")
         T_world_base = np.eye(4)
         T_world_base[:3, :3], T_world_base[:3, 3] = sim.data.body_xmat[base].reshape(3, 3), sim.data.body_xpos[base]
-        return {"path": path, "task": task.name, "language": env.language_instruction, "size": size,
-                "success": [rec_ok["success"], rec_fail["success"], rec_drift["success"]],
-                "noops": list(SCRIPT_NOOPS), "stored_actions": len(SCRIPT), "bddl": bddl,
-                "site_pose": [r["site_pose"] for r in (rec_ok, rec_fail, rec_drift)], "T_world_base": T_world_base,
-                "init_time": [float(on_plate[0]), float(inits[0][0]), float(on_plate[0])]}
+        return {
+            "path": path,
+            "task": task.name,
+            "language": env.language_instruction,
+            "size": size,
+            "success": [rec_ok["success"], rec_fail["success"], rec_drift["success"]],
+            "noops": list(SCRIPT_NOOPS),
+            "stored_actions": len(SCRIPT),
+            "bddl": bddl,
+            "site_pose": [r["site_pose"] for r in (rec_ok, rec_fail, rec_drift)],
+            "T_world_base": T_world_base,
+            "init_time": [float(on_plate[0]), float(inits[0][0]), float(on_plate[0])],
+        }
     finally:
         env.close()

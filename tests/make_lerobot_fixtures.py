@@ -20,9 +20,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
-
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from scipy.spatial.transform import Rotation
 
 
 def look_at(eye, target):
@@ -59,15 +58,26 @@ def libero_like(root: Path):
     fovy = 45.0
     f = 0.5 * H / np.tan(np.deg2rad(fovy) / 2)
     K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
-    cam = look_at(np.array([1.3, 0.3, 0.9]), np.array([0.5, 0.12, 0.25]))  # aimed beside the path: mirroring moves the dot
+    cam = look_at(
+        np.array([1.3, 0.3, 0.9]), np.array([0.5, 0.12, 0.25])
+    )  # aimed beside the path: mirroring moves the dot
     features = {
         "observation.images.image": {"dtype": "video", "shape": (H, W, 3), "names": ["height", "width", "channel"]},
         "observation.images.image2": {"dtype": "video", "shape": (H, W, 3), "names": ["height", "width", "channel"]},
-        "observation.state": {"dtype": "float32", "shape": (8,), "names": {"motors": ["x", "y", "z", "axis_angle1",
-                              "axis_angle2", "axis_angle3", "gripper", "gripper"]}},
-        "action": {"dtype": "float32", "shape": (7,), "names": {"motors": ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]}},
+        "observation.state": {
+            "dtype": "float32",
+            "shape": (8,),
+            "names": {"motors": ["x", "y", "z", "axis_angle1", "axis_angle2", "axis_angle3", "gripper", "gripper"]},
+        },
+        "action": {
+            "dtype": "float32",
+            "shape": (7,),
+            "names": {"motors": ["x", "y", "z", "roll", "pitch", "yaw", "gripper"]},
+        },
     }
-    ds = LeRobotDataset.create("e2data/libero_like", fps=10, features=features, root=root, robot_type="panda", use_videos=True)
+    ds = LeRobotDataset.create(
+        "e2data/libero_like", fps=10, features=features, root=root, robot_type="panda", use_videos=True
+    )
     truth = []
     for e in range(2):
         T = 8
@@ -77,10 +87,15 @@ def libero_like(root: Path):
         for t in range(T):
             img, uv = draw(K, cam, pos[t], W, H, e)
             pixels.append(uv)
-            ds.add_frame({"observation.images.image": img[:, ::-1].copy(),  # stored = true image mirrored left-right
-                          "observation.images.image2": np.full((H, W, 3), 90, np.uint8),
-                          "observation.state": np.concatenate([pos[t], rot[t].as_rotvec(), [q[t], -q[t]]]).astype(np.float32),
-                          "action": np.zeros(7, np.float32), "task": f"put the bowl on plate {e}"})
+            ds.add_frame(
+                {
+                    "observation.images.image": img[:, ::-1].copy(),  # stored = true image mirrored left-right
+                    "observation.images.image2": np.full((H, W, 3), 90, np.uint8),
+                    "observation.state": np.concatenate([pos[t], rot[t].as_rotvec(), [q[t], -q[t]]]).astype(np.float32),
+                    "action": np.zeros(7, np.float32),
+                    "task": f"put the bowl on plate {e}",
+                }
+            )
         ds.save_episode()
         truth.append({"pixels_true_image": pixels})
     ds.finalize()
@@ -95,23 +110,34 @@ def droid_like(root: Path):
     K_small[1] *= H / 720
     K_small[0, 2] = (K[0, 2] + 0.5) * W / 1280 - 0.5  # pixel-centre exact resize
     K_small[1, 2] = (K[1, 2] + 0.5) * H / 720 - 0.5
-    cams = {"exterior_1_left": look_at(np.array([0.55, 0.7, 0.6]), np.array([0.5, -0.1, 0.25])),
-            "exterior_2_left": look_at(np.array([0.6, -0.8, 0.55]), np.array([0.5, -0.1, 0.25]))}
+    cams = {
+        "exterior_1_left": look_at(np.array([0.55, 0.7, 0.6]), np.array([0.5, -0.1, 0.25])),
+        "exterior_2_left": look_at(np.array([0.6, -0.8, 0.55]), np.array([0.5, -0.1, 0.25])),
+    }
     vec6 = {"dtype": "float32", "shape": (6,), "names": {"axes": ["x", "y", "z", "roll", "pitch", "yaw"]}}
     video = {"dtype": "video", "shape": (H, W, 3), "names": ["height", "width", "channels"]}
     features = {
         "language_instruction": {"dtype": "string", "shape": (1,), "names": None},
         "observation.state.gripper_position": {"dtype": "float32", "shape": (1,), "names": {"axes": ["gripper"]}},
         "observation.state.cartesian_position": vec6,
-        "observation.state.joint_position": {"dtype": "float32", "shape": (7,), "names": {"axes": [f"joint_{i}" for i in range(7)]}},
-        "observation.images.wrist_left": video, "observation.images.exterior_1_left": video,
+        "observation.state.joint_position": {
+            "dtype": "float32",
+            "shape": (7,),
+            "names": {"axes": [f"joint_{i}" for i in range(7)]},
+        },
+        "observation.images.wrist_left": video,
+        "observation.images.exterior_1_left": video,
         "observation.images.exterior_2_left": video,
         "action.gripper_position": {"dtype": "float32", "shape": (1,), "names": {"axes": ["gripper"]}},
         "action.cartesian_position": vec6,
-        "camera_extrinsics.wrist_left": vec6, "camera_extrinsics.exterior_1_left": vec6, "camera_extrinsics.exterior_2_left": vec6,
+        "camera_extrinsics.wrist_left": vec6,
+        "camera_extrinsics.exterior_1_left": vec6,
+        "camera_extrinsics.exterior_2_left": vec6,
         "is_episode_successful": {"dtype": "bool", "shape": (1,), "names": None},
     }
-    ds = LeRobotDataset.create("e2data/droid_like", fps=15, features=features, root=root, robot_type="Franka", use_videos=True)
+    ds = LeRobotDataset.create(
+        "e2data/droid_like", fps=15, features=features, root=root, robot_type="Franka", use_videos=True
+    )
     truth = []
     for e in range(2):
         T = 6
@@ -122,20 +148,31 @@ def droid_like(root: Path):
         closure = np.linspace(0.0, 0.8, T)
         pixels = {c: [] for c in cams}
         for t in range(T):
-            frame = {"language_instruction": f"pick up the marker {e}", "task": f"pick up the marker {e}",
-                     "observation.state.gripper_position": np.array([closure[t]], np.float32),
-                     "observation.state.cartesian_position": np.concatenate([pos[t], rot[t].as_euler("xyz")]).astype(np.float32),
-                     "observation.state.joint_position": np.zeros(7, np.float32),
-                     "observation.images.wrist_left": np.full((H, W, 3), 70, np.uint8),
-                     "action.gripper_position": np.array([min(closure[t] + 0.1, 1.0)], np.float32),
-                     "action.cartesian_position": np.concatenate([pos[min(t + 1, T - 1)], rot[min(t + 1, T - 1)].as_euler("xyz")]).astype(np.float32),
-                     "camera_extrinsics.wrist_left": np.concatenate([wrist0[:3, 3], Rotation.from_matrix(wrist0[:3, :3]).as_euler("xyz")]).astype(np.float32),
-                     "is_episode_successful": np.array([e == 0])}
+            frame = {
+                "language_instruction": f"pick up the marker {e}",
+                "task": f"pick up the marker {e}",
+                "observation.state.gripper_position": np.array([closure[t]], np.float32),
+                "observation.state.cartesian_position": np.concatenate([pos[t], rot[t].as_euler("xyz")]).astype(
+                    np.float32
+                ),
+                "observation.state.joint_position": np.zeros(7, np.float32),
+                "observation.images.wrist_left": np.full((H, W, 3), 70, np.uint8),
+                "action.gripper_position": np.array([min(closure[t] + 0.1, 1.0)], np.float32),
+                "action.cartesian_position": np.concatenate(
+                    [pos[min(t + 1, T - 1)], rot[min(t + 1, T - 1)].as_euler("xyz")]
+                ).astype(np.float32),
+                "camera_extrinsics.wrist_left": np.concatenate(
+                    [wrist0[:3, 3], Rotation.from_matrix(wrist0[:3, :3]).as_euler("xyz")]
+                ).astype(np.float32),
+                "is_episode_successful": np.array([e == 0]),
+            }
             for c, T_cam in cams.items():
                 img, uv = draw(K_small, T_cam, pos[t], W, H, e)
                 pixels[c].append(uv)
                 frame[f"observation.images.{c}"] = img
-                frame[f"camera_extrinsics.{c}"] = np.concatenate([T_cam[:3, 3], Rotation.from_matrix(T_cam[:3, :3]).as_euler("xyz")]).astype(np.float32)
+                frame[f"camera_extrinsics.{c}"] = np.concatenate(
+                    [T_cam[:3, 3], Rotation.from_matrix(T_cam[:3, :3]).as_euler("xyz")]
+                ).astype(np.float32)
             ds.add_frame(frame)
         ds.save_episode()
         truth.append({"pixels": pixels})

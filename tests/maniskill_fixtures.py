@@ -25,7 +25,9 @@ from scipy.spatial.transform import Rotation
 from e2data import geometry
 
 CUBE = np.array([0.0, 0.02, 0.02])  # a fixed world point seen by the hand camera
-T_TCP_HANDCAM = geometry.make_pose(np.eye(3), [0.0, 0.03, -0.12])  # hand camera 12 cm behind the TCP, looking along its z
+T_TCP_HANDCAM = geometry.make_pose(
+    np.eye(3), [0.0, 0.03, -0.12]
+)  # hand camera 12 cm behind the TCP, looking along its z
 AXIS_LEN = 0.1
 
 
@@ -54,8 +56,11 @@ def make_truth(T: int = 6, seed: int = 0, size=(128, 128), hand_size=(96, 96)) -
     s = np.linspace(0.0, 1.0, T + 1)
     pos = np.stack([0.06 - 0.12 * s, -0.05 + 0.1 * s, 0.26 - 0.12 * s], axis=1) + rng.normal(0, 0.005, (T + 1, 3))
     # TCP z pointing down onto the table, with a yaw and a tilt that change over time (quaternion order matters)
-    rot = (Rotation.from_euler("z", (0.3 + 0.8 * s)[:, None]) * Rotation.from_euler("x", (np.pi + 0.15 * s)[:, None])
-           * Rotation.from_euler("y", (0.2 * s)[:, None]))
+    rot = (
+        Rotation.from_euler("z", (0.3 + 0.8 * s)[:, None])
+        * Rotation.from_euler("x", (np.pi + 0.15 * s)[:, None])
+        * Rotation.from_euler("y", (0.2 * s)[:, None])
+    )
     tcp = geometry.make_pose(rot.as_matrix(), pos)
     fingers = np.stack([0.04 - 0.035 * s, 0.04 - 0.035 * s], axis=1)
     actions = np.concatenate([rng.uniform(-0.5, 0.5, (T, 6)), np.linspace(1, -1, T)[:, None]], axis=1)
@@ -65,7 +70,10 @@ def make_truth(T: int = 6, seed: int = 0, size=(128, 128), hand_size=(96, 96)) -
     hw, hh = hand_size
     hand_K = np.array([[50.0, 0, hw / 2 - 0.5], [0, 52.0, hh / 2 + 1.0], [0, 0, 1]])
     hand_pose = tcp @ T_TCP_HANDCAM
-    cams = {"base_camera": dict(K=base_K, pose=base_pose, size=size), "hand_camera": dict(K=hand_K, pose=hand_pose, size=hand_size)}
+    cams = {
+        "base_camera": dict(K=base_K, pose=base_pose, size=size),
+        "hand_camera": dict(K=hand_K, pose=hand_pose, size=hand_size),
+    }
     return Truth(tcp=tcp, fingers=fingers, actions=actions.astype(np.float32), cams=cams)
 
 
@@ -104,13 +112,22 @@ def dot_centre(img: np.ndarray, color: str = "white") -> np.ndarray:
         w = np.clip(img.min(axis=-1) - 30, 0, None).astype(float)
     else:
         w = np.clip(img[..., 1] - np.maximum(img[..., 0], img[..., 2]), 0, None).astype(float)
-    yy, xx = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    yy, xx = np.mgrid[0 : img.shape[0], 0 : img.shape[1]]
     return np.array([(w * xx).sum() / w.sum(), (w * yy).sum() / w.sum()])
 
 
 # ----------------------------------------------------------------------------------------- ManiSkill3 h5
-def write_h5(path, episodes: int = 2, T: int = 6, env_id: str = "PickCube-v1", cv_as_4x4: bool = False,
-             corrupt_gl: set = frozenset(), successes=None, xyzw_quat: bool = False, maniskill2: bool = False) -> list[Truth]:
+def write_h5(
+    path,
+    episodes: int = 2,
+    T: int = 6,
+    env_id: str = "PickCube-v1",
+    cv_as_4x4: bool = False,
+    corrupt_gl: set = frozenset(),
+    successes=None,
+    xyzw_quat: bool = False,
+    maniskill2: bool = False,
+) -> list[Truth]:
     """Write ``path`` (.h5) and its .json in the ManiSkill3 RecordEpisode layout; return the truths.
 
     ``corrupt_gl``: episode ids whose cam2world_gl is written without the OpenGL axis change (disagrees with
@@ -156,16 +173,38 @@ def write_h5(path, episodes: int = 2, T: int = 6, env_id: str = "PickCube-v1", c
                 if maniskill2:
                     d = np.stack([np.full((H, W, 1), depth_m(tr, cam, t)) for t in range(n)]).astype(np.float32)
                 else:
-                    d = np.stack([np.full((H, W, 1), round(depth_m(tr, cam, t) * 1000.0)) for t in range(n)]).astype(np.int16)
+                    d = np.stack([np.full((H, W, 1), round(depth_m(tr, cam, t) * 1000.0)) for t in range(n)]).astype(
+                        np.int16
+                    )
                 g.create_dataset(f"obs/{data_grp}/{cam}/depth", data=d, compression="gzip", compression_opts=5)
-            eps.append({"episode_id": i, "episode_seed": 100 + i, "control_mode": "pd_ee_delta_pose", "elapsed_steps": n - 1,
-                        "reset_kwargs": {"seed": 100 + i, "options": {}},
-                        "success": bool(successes[i]) if successes is not None else True, "fail": False})
-    meta = {"env_info": {"env_id": env_id, "max_episode_steps": 50,
-                         "env_kwargs": {"obs_mode": "rgbd", "control_mode": "pd_ee_delta_pose", "sim_backend": "physx_cpu",
-                                        "render_mode": "rgb_array", "reward_mode": "dense"}},
-            "commit_info": {"commit": "0" * 40}, "source_type": "motionplanning", "source_desc": "e2data test fixture",
-            "episodes": eps}
+            eps.append(
+                {
+                    "episode_id": i,
+                    "episode_seed": 100 + i,
+                    "control_mode": "pd_ee_delta_pose",
+                    "elapsed_steps": n - 1,
+                    "reset_kwargs": {"seed": 100 + i, "options": {}},
+                    "success": bool(successes[i]) if successes is not None else True,
+                    "fail": False,
+                }
+            )
+    meta = {
+        "env_info": {
+            "env_id": env_id,
+            "max_episode_steps": 50,
+            "env_kwargs": {
+                "obs_mode": "rgbd",
+                "control_mode": "pd_ee_delta_pose",
+                "sim_backend": "physx_cpu",
+                "render_mode": "rgb_array",
+                "reward_mode": "dense",
+            },
+        },
+        "commit_info": {"commit": "0" * 40},
+        "source_type": "motionplanning",
+        "source_desc": "e2data test fixture",
+        "episodes": eps,
+    }
     path.with_suffix(".json").write_text(json.dumps(meta, indent=1))
     return truths
 
@@ -200,13 +239,26 @@ def rlds_features(encoding: str = "png"):
         "wrist_depth": tfds_features.Image(shape=(S, S, 1), dtype=np.uint16, encoding_format="png"),
         "wrist_image": tfds_features.Image(shape=(S, S, 3), dtype=np.uint8, encoding_format=encoding),
     }
-    return tfds_features.FeaturesDict({
-        "episode_metadata": tfds_features.FeaturesDict({"episode_id": tfds_features.Text(), "file_path": tfds_features.Text()}),
-        "steps": tfds_features.Dataset({
-            "action": tfds_features.Tensor(shape=(7,), dtype=f32), "discount": tfds_features.Scalar(dtype=f32), "is_first": np.bool_,
-            "is_last": np.bool_, "is_terminal": np.bool_, "language_embedding": tfds_features.Tensor(shape=(512,), dtype=f32),
-            "language_instruction": tfds_features.Text(), "observation": tfds_features.FeaturesDict(obs), "reward": tfds_features.Scalar(dtype=f32)}),
-    })
+    return tfds_features.FeaturesDict(
+        {
+            "episode_metadata": tfds_features.FeaturesDict(
+                {"episode_id": tfds_features.Text(), "file_path": tfds_features.Text()}
+            ),
+            "steps": tfds_features.Dataset(
+                {
+                    "action": tfds_features.Tensor(shape=(7,), dtype=f32),
+                    "discount": tfds_features.Scalar(dtype=f32),
+                    "is_first": np.bool_,
+                    "is_last": np.bool_,
+                    "is_terminal": np.bool_,
+                    "language_embedding": tfds_features.Tensor(shape=(512,), dtype=f32),
+                    "language_instruction": tfds_features.Text(),
+                    "observation": tfds_features.FeaturesDict(obs),
+                    "reward": tfds_features.Scalar(dtype=f32),
+                }
+            ),
+        }
+    )
 
 
 def _rlds_episode(tr: Truth, name: str, instruction: str) -> dict:
@@ -215,9 +267,11 @@ def _rlds_episode(tr: Truth, name: str, instruction: str) -> dict:
     q = Rotation.from_matrix(tr.tcp[:, :3, :3]).as_quat(scalar_first=True)
     rename = {"base_camera": "main_camera", "hand_camera": "wrist_camera"}
     for t in range(n):
-        o = {"base_pose": np.array([-0.615, 0, 0, 1, 0, 0, 0], np.float32),
-             "state": np.concatenate([np.linspace(-0.5, 0.5, 7), tr.fingers[t], np.zeros(9)]).astype(np.float32),
-             "tcp_pose": np.concatenate([tr.tcp[t, :3, 3], q[t]]).astype(np.float32)}
+        o = {
+            "base_pose": np.array([-0.615, 0, 0, 1, 0, 0, 0], np.float32),
+            "state": np.concatenate([np.linspace(-0.5, 0.5, 7), tr.fingers[t], np.zeros(9)]).astype(np.float32),
+            "tcp_pose": np.concatenate([tr.tcp[t, :3, 3], q[t]]).astype(np.float32),
+        }
         for k in ("final", "initial"):
             o[f"target_object_or_part_{k}_pose"] = np.zeros(7, np.float32)
             o[f"target_object_or_part_{k}_pose_valid"] = np.zeros(7, np.uint8)
@@ -228,13 +282,25 @@ def _rlds_episode(tr: Truth, name: str, instruction: str) -> dict:
             o[f"{pre}_intrinsic_cv"] = c["K"].astype(np.float32)
             img = render(tr, cam, t)
             o["image" if cam == "base_camera" else "wrist_image"] = img
-            dval = int(round(depth_m(tr, cam, t) * 2 ** 10))
+            dval = int(round(depth_m(tr, cam, t) * 2**10))
             o["depth" if cam == "base_camera" else "wrist_depth"] = np.full((RLDS_SIZE, RLDS_SIZE, 1), dval, np.uint16)
-        steps.append({"observation": o, "action": tr.actions[t] if t < n - 1 else np.zeros(7, np.float32),
-                      "discount": 1.0, "reward": float(t == n - 1), "is_first": t == 0, "is_last": t == n - 1,
-                      "is_terminal": t == n - 1, "language_instruction": instruction,
-                      "language_embedding": np.zeros(512, np.float32)})
-    return {"steps": steps, "episode_metadata": {"episode_id": name, "file_path": f"/demos/{name.split('_traj_')[0]}/trajectory.h5"}}
+        steps.append(
+            {
+                "observation": o,
+                "action": tr.actions[t] if t < n - 1 else np.zeros(7, np.float32),
+                "discount": 1.0,
+                "reward": float(t == n - 1),
+                "is_first": t == 0,
+                "is_last": t == n - 1,
+                "is_terminal": t == n - 1,
+                "language_instruction": instruction,
+                "language_embedding": np.zeros(512, np.float32),
+            }
+        )
+    return {
+        "steps": steps,
+        "episode_metadata": {"episode_id": name, "file_path": f"/demos/{name.split('_traj_')[0]}/trajectory.h5"},
+    }
 
 
 def write_rlds(data_dir, episodes: int = 2, T: int = 4, encoding: str = "png") -> tuple[Path, list[Truth]]:

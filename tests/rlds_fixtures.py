@@ -66,8 +66,9 @@ def write_rlds(root, name: str, version: str, features, examples: list[dict], nu
         RELEASE_NOTES = {version: "e2data test fixture."}
 
         def _info(self):
-            return tfds.core.DatasetInfo(builder=self, description=f"{name} test fixture", features=features,
-                                         disable_shuffling=True)
+            return tfds.core.DatasetInfo(
+                builder=self, description=f"{name} test fixture", features=features, disable_shuffling=True
+            )
 
         def _split_generators(self, dl_manager):
             return {"train": self._generate_examples()}
@@ -78,8 +79,9 @@ def write_rlds(root, name: str, version: str, features, examples: list[dict], nu
 
     _Builder.name = name
     builder = _Builder(data_dir=str(root))
-    builder.download_and_prepare(download_config=tfds.download.DownloadConfig(num_shards=num_shards),
-                                 file_format="tfrecord")
+    builder.download_and_prepare(
+        download_config=tfds.download.DownloadConfig(num_shards=num_shards), file_format="tfrecord"
+    )
     return Path(builder.data_dir)
 
 
@@ -94,11 +96,23 @@ def bridge_example(tr: Truth, euler_order: str = "xyz") -> dict:
     T = len(tr.position)
     euler = tr.rotation.as_euler(euler_order)
     img = frame(64, 64)
-    steps = [{"action": np.r_[np.zeros(6), tr.openness[t] > 0.5].astype(np.float32),
-              "language_embedding": np.zeros(512, np.float32), "is_terminal": False, "is_last": t == T - 1,
-              "language_instruction": tr.language, "is_first": t == 0, "discount": 1.0, "reward": 0.0,
-              "observation": {"state": np.r_[tr.position[t], euler[t], tr.openness[t]].astype(np.float32),
-                              **{f"image_{k}": img for k in range(4)}}} for t in range(T)]
+    steps = [
+        {
+            "action": np.r_[np.zeros(6), tr.openness[t] > 0.5].astype(np.float32),
+            "language_embedding": np.zeros(512, np.float32),
+            "is_terminal": False,
+            "is_last": t == T - 1,
+            "language_instruction": tr.language,
+            "is_first": t == 0,
+            "discount": 1.0,
+            "reward": 0.0,
+            "observation": {
+                "state": np.r_[tr.position[t], euler[t], tr.openness[t]].astype(np.float32),
+                **{f"image_{k}": img for k in range(4)},
+            },
+        }
+        for t in range(T)
+    ]
     meta = {"episode_id": 0, "file_path": "fixture", "has_language": True, **{f"has_image_{k}": True for k in range(4)}}
     return {"steps": steps, "episode_metadata": meta}
 
@@ -109,18 +123,46 @@ def fractal_features():
 
     f = tfds.features
     t = lambda *shape, dtype=np.float32: f.Tensor(shape=shape, dtype=dtype)  # noqa: E731
-    return f.FeaturesDict({"steps": f.Dataset({
-        "action": f.FeaturesDict({"base_displacement_vector": t(2), "base_displacement_vertical_rotation": t(1),
-                                  "gripper_closedness_action": t(1), "rotation_delta": t(3),
-                                  "terminate_episode": t(3, dtype=np.int32), "world_vector": t(3)}),
-        "is_first": f.Scalar(dtype=np.bool_), "is_last": f.Scalar(dtype=np.bool_), "is_terminal": f.Scalar(dtype=np.bool_),
-        "observation": f.FeaturesDict({
-            "base_pose_tool_reached": t(7), "gripper_closed": t(1), "gripper_closedness_commanded": t(1),
-            "height_to_bottom": t(1), "image": f.Image(shape=(256, 320, 3), dtype=np.uint8, encoding_format="jpeg"),
-            "natural_language_embedding": t(512), "natural_language_instruction": f.Text(), "orientation_box": t(2, 3),
-            "orientation_start": t(4), "robot_orientation_positions_box": t(3, 3), "rotation_delta_to_go": t(3),
-            "src_rotation": t(4), "vector_to_go": t(3), "workspace_bounds": t(3, 3)}),
-        "reward": f.Scalar(dtype=np.float32)})})
+    return f.FeaturesDict(
+        {
+            "steps": f.Dataset(
+                {
+                    "action": f.FeaturesDict(
+                        {
+                            "base_displacement_vector": t(2),
+                            "base_displacement_vertical_rotation": t(1),
+                            "gripper_closedness_action": t(1),
+                            "rotation_delta": t(3),
+                            "terminate_episode": t(3, dtype=np.int32),
+                            "world_vector": t(3),
+                        }
+                    ),
+                    "is_first": f.Scalar(dtype=np.bool_),
+                    "is_last": f.Scalar(dtype=np.bool_),
+                    "is_terminal": f.Scalar(dtype=np.bool_),
+                    "observation": f.FeaturesDict(
+                        {
+                            "base_pose_tool_reached": t(7),
+                            "gripper_closed": t(1),
+                            "gripper_closedness_commanded": t(1),
+                            "height_to_bottom": t(1),
+                            "image": f.Image(shape=(256, 320, 3), dtype=np.uint8, encoding_format="jpeg"),
+                            "natural_language_embedding": t(512),
+                            "natural_language_instruction": f.Text(),
+                            "orientation_box": t(2, 3),
+                            "orientation_start": t(4),
+                            "robot_orientation_positions_box": t(3, 3),
+                            "rotation_delta_to_go": t(3),
+                            "src_rotation": t(4),
+                            "vector_to_go": t(3),
+                            "workspace_bounds": t(3, 3),
+                        }
+                    ),
+                    "reward": f.Scalar(dtype=np.float32),
+                }
+            )
+        }
+    )
 
 
 def fractal_example(tr: Truth, zero_quaternion_at: int | None = None) -> dict:
@@ -130,17 +172,39 @@ def fractal_example(tr: Truth, zero_quaternion_at: int | None = None) -> dict:
         q[zero_quaternion_at] = 0.0
     img = frame(256, 320)
     z = lambda *shape: np.zeros(shape, np.float32)  # noqa: E731
-    steps = [{"action": {"base_displacement_vector": z(2), "base_displacement_vertical_rotation": z(1),
-                         "gripper_closedness_action": z(1), "rotation_delta": z(3),
-                         "terminate_episode": np.array([0, 1, 0], np.int32), "world_vector": z(3)},
-              "is_first": t == 0, "is_last": t == T - 1, "is_terminal": t == T - 1, "reward": float(t == T - 1),
-              "observation": {"base_pose_tool_reached": np.r_[tr.position[t], q[t]].astype(np.float32),
-                              "gripper_closed": np.array([1.0 - tr.openness[t]], np.float32),
-                              "gripper_closedness_commanded": z(1), "height_to_bottom": z(1), "image": img,
-                              "natural_language_embedding": z(512), "natural_language_instruction": tr.language,
-                              "orientation_box": z(2, 3), "orientation_start": z(4), "robot_orientation_positions_box": z(3, 3),
-                              "rotation_delta_to_go": z(3), "src_rotation": z(4), "vector_to_go": z(3),
-                              "workspace_bounds": z(3, 3)}} for t in range(T)]
+    steps = [
+        {
+            "action": {
+                "base_displacement_vector": z(2),
+                "base_displacement_vertical_rotation": z(1),
+                "gripper_closedness_action": z(1),
+                "rotation_delta": z(3),
+                "terminate_episode": np.array([0, 1, 0], np.int32),
+                "world_vector": z(3),
+            },
+            "is_first": t == 0,
+            "is_last": t == T - 1,
+            "is_terminal": t == T - 1,
+            "reward": float(t == T - 1),
+            "observation": {
+                "base_pose_tool_reached": np.r_[tr.position[t], q[t]].astype(np.float32),
+                "gripper_closed": np.array([1.0 - tr.openness[t]], np.float32),
+                "gripper_closedness_commanded": z(1),
+                "height_to_bottom": z(1),
+                "image": img,
+                "natural_language_embedding": z(512),
+                "natural_language_instruction": tr.language,
+                "orientation_box": z(2, 3),
+                "orientation_start": z(4),
+                "robot_orientation_positions_box": z(3, 3),
+                "rotation_delta_to_go": z(3),
+                "src_rotation": z(4),
+                "vector_to_go": z(3),
+                "workspace_bounds": z(3, 3),
+            },
+        }
+        for t in range(T)
+    ]
     return {"steps": steps}
 
 
@@ -150,16 +214,36 @@ def autolab_features():
 
     f = tfds.features
     t = lambda *shape: f.Tensor(shape=shape, dtype=np.float32)  # noqa: E731
-    return f.FeaturesDict({"steps": f.Dataset({
-        "action": f.FeaturesDict({"gripper_closedness_action": f.Scalar(dtype=np.float32), "rotation_delta": t(3),
-                                  "terminate_episode": f.Scalar(dtype=np.float32), "world_vector": t(3)}),
-        "is_first": f.Scalar(dtype=np.bool_), "is_last": f.Scalar(dtype=np.bool_), "is_terminal": f.Scalar(dtype=np.bool_),
-        "observation": f.FeaturesDict({
-            "hand_image": f.Image(shape=(480, 640, 3), dtype=np.uint8, encoding_format="jpeg"),
-            "image": f.Image(shape=(480, 640, 3), dtype=np.uint8, encoding_format="jpeg"),
-            "image_with_depth": f.Image(shape=(480, 640, 1), dtype=np.float32),
-            "natural_language_embedding": t(512), "natural_language_instruction": f.Text(), "robot_state": t(15)}),
-        "reward": f.Scalar(dtype=np.float32)})})
+    return f.FeaturesDict(
+        {
+            "steps": f.Dataset(
+                {
+                    "action": f.FeaturesDict(
+                        {
+                            "gripper_closedness_action": f.Scalar(dtype=np.float32),
+                            "rotation_delta": t(3),
+                            "terminate_episode": f.Scalar(dtype=np.float32),
+                            "world_vector": t(3),
+                        }
+                    ),
+                    "is_first": f.Scalar(dtype=np.bool_),
+                    "is_last": f.Scalar(dtype=np.bool_),
+                    "is_terminal": f.Scalar(dtype=np.bool_),
+                    "observation": f.FeaturesDict(
+                        {
+                            "hand_image": f.Image(shape=(480, 640, 3), dtype=np.uint8, encoding_format="jpeg"),
+                            "image": f.Image(shape=(480, 640, 3), dtype=np.uint8, encoding_format="jpeg"),
+                            "image_with_depth": f.Image(shape=(480, 640, 1), dtype=np.float32),
+                            "natural_language_embedding": t(512),
+                            "natural_language_instruction": f.Text(),
+                            "robot_state": t(15),
+                        }
+                    ),
+                    "reward": f.Scalar(dtype=np.float32),
+                }
+            )
+        }
+    )
 
 
 def autolab_example(tr: Truth, joints: np.ndarray, closed_override: float | None = None) -> dict:
@@ -171,10 +255,26 @@ def autolab_example(tr: Truth, joints: np.ndarray, closed_override: float | None
     for t in range(T):
         closed = float(tr.openness[t] < 0.5) if closed_override is None else closed_override
         state = np.r_[joints[t], tr.position[t], q[t], closed, 0.0].astype(np.float32)
-        steps.append({"action": {"gripper_closedness_action": 0.0, "rotation_delta": np.zeros(3, np.float32),
-                                 "terminate_episode": float(t == T - 1), "world_vector": np.zeros(3, np.float32)},
-                      "is_first": t == 0, "is_last": t == T - 1, "is_terminal": t == T - 1, "reward": 0.0,
-                      "observation": {"hand_image": img, "image": img, "image_with_depth": depth,
-                                      "natural_language_embedding": np.zeros(512, np.float32),
-                                      "natural_language_instruction": tr.language, "robot_state": state}})
+        steps.append(
+            {
+                "action": {
+                    "gripper_closedness_action": 0.0,
+                    "rotation_delta": np.zeros(3, np.float32),
+                    "terminate_episode": float(t == T - 1),
+                    "world_vector": np.zeros(3, np.float32),
+                },
+                "is_first": t == 0,
+                "is_last": t == T - 1,
+                "is_terminal": t == T - 1,
+                "reward": 0.0,
+                "observation": {
+                    "hand_image": img,
+                    "image": img,
+                    "image_with_depth": depth,
+                    "natural_language_embedding": np.zeros(512, np.float32),
+                    "natural_language_instruction": tr.language,
+                    "robot_state": state,
+                },
+            }
+        )
     return {"steps": steps}

@@ -21,15 +21,28 @@ def synthetic_episode(T=12, seed=0, cams=("front", "wrist"), size=(32, 24), sour
             T_ee_cam = geometry.make_pose(np.eye(3), [0, 0.05, -0.05])
             pose = ee @ T_ee_cam
         else:  # looking at the workspace from 1.5 m in front, OpenCV axes
-            z = np.array([-1.0, 0, -0.3]); z /= np.linalg.norm(z)
-            x = np.cross(z, [0, 0, 1.0]); x /= np.linalg.norm(x)
+            z = np.array([-1.0, 0, -0.3])
+            z /= np.linalg.norm(z)
+            x = np.cross(z, [0, 0, 1.0])
+            x /= np.linalg.norm(x)
             y = np.cross(z, x)
             pose = geometry.make_pose(np.stack([x, y, z], axis=1), [2.0, 0, 0.75])
         yy, xx = np.mgrid[0:H, 0:W]
         base = np.stack([xx * 255 / W, yy * 255 / H, (xx + yy) * 127 / (W + H)], axis=-1)
         rgb = np.clip(base[None] + rng.integers(0, 40, size=(T, 1, 1, 3)), 0, 255).astype(np.uint8)
         cameras[name] = Camera(K=K, T_base_cam=pose, rgb=rgb, wrist=name == "wrist", calibration={"pose": "synthetic"})
-    return Episode(source="synthetic", source_id=source_id or f"ep{seed}", ee_pose=ee, gripper=np.linspace(1, 0, T),
-                   gripper_cmd=np.linspace(1, 0, T) ** 2, timestamps=np.arange(T) * 0.1, cameras=cameras,
-                   language=["do the thing", ""], task="thing", robot="synthetic-arm", success=True,
-                   joints=rng.normal(size=(T, 7)), **kw)
+    return Episode(
+        source="synthetic",
+        source_id=source_id or f"ep{seed}",
+        ee_pose=ee,
+        gripper=np.linspace(1, 0, T),
+        gripper_cmd=np.linspace(1, 0, T) ** 2,
+        timestamps=np.arange(T) * 0.1,
+        cameras=cameras,
+        language=["do the thing", ""],
+        task="thing",
+        robot="synthetic-arm",
+        success=True,
+        joints=rng.normal(size=(T, 7)),
+        **kw,
+    )

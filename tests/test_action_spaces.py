@@ -5,9 +5,9 @@ decoders, and the paper's formula."""
 import numpy as np
 from hypothesis import given, settings
 from scipy.spatial.transform import Rotation
+from test_geometry import close, rand_pose, seeds
 
 from e2data import action_spaces, geometry
-from test_geometry import close, rand_pose, seeds
 
 
 @settings(max_examples=50, deadline=None)
@@ -42,7 +42,9 @@ def test_decoder_equivariance(seed):
     cam, ee = rand_pose(rng, 4), rand_pose(rng, 4)
     y = action_spaces.encode(cam, ee, rand_pose(rng, 4))
     g = rand_pose(rng)
-    close(action_spaces.decode(g @ cam, g @ ee, y), g @ action_spaces.decode(cam, ee, y))  # D_r(g.m, y) = g.D_r(m, y), base changes
+    close(
+        action_spaces.decode(g @ cam, g @ ee, y), g @ action_spaces.decode(cam, ee, y)
+    )  # D_r(g.m, y) = g.D_r(m, y), base changes
     h = geometry.make_pose(Rotation.random(random_state=rng).as_matrix(), np.zeros(3))
     close(action_spaces.decode(cam, ee @ h, y), action_spaces.decode(cam, ee, y) @ h)  # ee frame rotations
     # the full variant is equivariant to both, including any rigid ee change
@@ -57,7 +59,9 @@ def test_pure_ee_translation_breaks_stable_decoder_but_not_full(seed):
     cam, ee = rand_pose(rng), rand_pose(rng)
     h = geometry.make_pose(np.eye(3), rng.normal(size=3) * 0.2 + 0.1)  # pure ee translation T_e e'
     # a target with a real rotation, so the lever arm matters
-    fut = ee @ geometry.make_pose(Rotation.from_rotvec(rng.normal(size=3) * 0.5 + 0.3).as_matrix(), rng.normal(size=3) * 0.05)
+    fut = ee @ geometry.make_pose(
+        Rotation.from_rotvec(rng.normal(size=3) * 0.5 + 0.3).as_matrix(), rng.normal(size=3) * 0.05
+    )
     y = action_spaces.encode(cam, ee, fut)
     lhs, rhs = action_spaces.decode(cam, ee @ h, y), action_spaces.decode(cam, ee, y) @ h
     assert np.abs(lhs - rhs).max() > 1e-4  # D_r is not equivariant to pure ee translations (the paper says so)

@@ -14,7 +14,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "e2data"
 
 # Lowest first. A name is a top-level module or subpackage of e2data.
 LAYERS = [
-    {"errors", "_version", "schemas"},  # leaves
+    {"errors", "_version", "schemas", "profiling"},  # leaves (profiling: the opt-in observer)
     {"geometry", "images", "selection"},  # conventions, codecs, --episodes/--shard parsing
     {"action_spaces"},  # the paper's action spaces (encoders/decoders of a future pose)
     {"episode", "targets"},  # the common Episode and the learning targets
@@ -60,8 +60,11 @@ def _top(module: str) -> str:
 
 
 def test_every_package_has_a_layer():
-    names = {p.stem if p.is_file() else p.name for p in PACKAGE.iterdir()
-             if (p.suffix == ".py" and p.stem != "__init__") or (p.is_dir() and (p / "__init__.py").exists())}
+    names = {
+        p.stem if p.is_file() else p.name
+        for p in PACKAGE.iterdir()
+        if (p.suffix == ".py" and p.stem != "__init__") or (p.is_dir() and (p / "__init__.py").exists())
+    }
     assert names - set(LAYER_OF) == set(), "new top-level modules need a layer here and in docs/architecture.md"
 
 

@@ -16,11 +16,7 @@ from typer.testing import CliRunner
 
 import e2data
 from e2data import geometry
-from e2data.calibration import frames
-from e2data.calibration import gates
-from e2data.calibration import handeye
-from e2data.calibration import pnp, sfm
-from e2data.calibration import synthetic
+from e2data.calibration import frames, gates, handeye, pnp, sfm, synthetic
 from e2data.cli import app
 from e2data.store import calibrations
 from e2data.store.writer import RunInfo, StoreWriter
@@ -32,8 +28,10 @@ ROT_TOL_DEG, TRANS_TOL_MM = 0.5, 10.0
 
 def err(T, T_true):
     """(rotation error deg, translation error mm) between two poses."""
-    return (float(np.degrees(geometry.rotation_angle(T[:3, :3], T_true[:3, :3]))),
-            float(np.linalg.norm(T[:3, 3] - T_true[:3, 3]) * 1000.0))
+    return (
+        float(np.degrees(geometry.rotation_angle(T[:3, :3], T_true[:3, :3]))),
+        float(np.linalg.norm(T[:3, 3] - T_true[:3, 3]) * 1000.0),
+    )
 
 
 def cli(*args, command="run"):
@@ -65,7 +63,9 @@ def test_handeye_recovers_mount_world_and_scale_from_noisy_poses():
     assert max(err(he.X, X)) < 1e-6 and max(err(he.Y, Y)) < 1e-6
     # the robot's poses carry 0.5 mm / 0.05 deg noise per axis
     rng = np.random.default_rng(0)
-    noise = geometry.make_pose(Rotation.from_rotvec(rng.normal(0, np.radians(0.05), (40, 3))).as_matrix(), rng.normal(0, 5e-4, (40, 3)))
+    noise = geometry.make_pose(
+        Rotation.from_rotvec(rng.normal(0, np.radians(0.05), (40, 3))).as_matrix(), rng.normal(0, 5e-4, (40, 3))
+    )
     he = handeye.solve(ee @ noise, Tcw)
     r, t = err(he.X, X)
     assert r < 0.3 and t < 3.0
@@ -96,7 +96,9 @@ def test_mount_rotation_is_as_good_as_the_rotation_only_solutions():
         ours.append(err(he.X, X)[0])
         rot_only = []
         for method in (cv2.CALIB_HAND_EYE_PARK, cv2.CALIB_HAND_EYE_TSAI, cv2.CALIB_HAND_EYE_HORAUD):
-            R, _ = cv2.calibrateHandEye(list(ee[:, :3, :3]), list(ee[:, :3, 3]), list(Tcw[:, :3, :3]), list(Tcw[:, :3, 3]), method=method)
+            R, _ = cv2.calibrateHandEye(
+                list(ee[:, :3, :3]), list(ee[:, :3, 3]), list(Tcw[:, :3, :3]), list(Tcw[:, :3, 3]), method=method
+            )
             rot_only.append(float(np.degrees(geometry.rotation_angle(R, X[:3, :3]))))
         best_rotation_only.append(min(rot_only))
         assert err(he.X, X)[1] < 12.0  # the translation still follows (1.5 mm position noise, 1 % drift)
@@ -142,7 +144,10 @@ def test_pnp_recovers_a_fixed_camera_from_an_end_effector_track():
     r = pnp.calibrate_fixed(p, uv, K, 320, 240)
     rot, tr = err(r.T_base_cam, T_true)
     assert rot < ROT_TOL_DEG and tr < TRANS_TOL_MM
-    assert r.inliers >= 120 and gates.pnp(r.inliers, r.detections, r.rms_px, r.track_spread_m, gates.Gates(), r.std_deg, r.std_mm) is None
+    assert (
+        r.inliers >= 120
+        and gates.pnp(r.inliers, r.detections, r.rms_px, r.track_spread_m, gates.Gates(), r.std_deg, r.std_mm) is None
+    )
     # unknown focal length: sweep + calibrateCamera
     re = pnp.calibrate_fixed(p, uv, None, 320, 240)
     assert re.K[0, 0] == pytest.approx(K[0, 0], rel=0.03)
@@ -201,7 +206,20 @@ def test_scene_calibration_removed_then_recovered(scene, tmp_path):
     before = e2data.open_store(path)
     assert all(not cam.targets_mask.any() for e in before for cam in e.cameras.values())  # uncalibrated: masked
     # episode 1 only translates: it is refused, episode 0 is written (exit 3: some cameras failed)
-    res = cli("--store", path, "--episodes", "0:2", "--wrist", "wrist", "--fixed", "front,side", "--frames", 30, "--write", "--json")
+    res = cli(
+        "--store",
+        path,
+        "--episodes",
+        "0:2",
+        "--wrist",
+        "wrist",
+        "--fixed",
+        "front,side",
+        "--frames",
+        30,
+        "--write",
+        "--json",
+    )
     assert res.exit_code == 3, res.output
     assert "episode 1 (scene-1): wrist: degenerate trajectory" in res.output
     results = json.loads(res.stdout)["results"]
@@ -226,12 +244,33 @@ def test_scene_calibration_removed_then_recovered(scene, tmp_path):
         tr = np.linalg.norm(cam.pose[:, :3, 3] - truth[c][:, :3, 3], axis=1).max() * 1000
         assert rot < ROT_TOL_DEG and tr < TRANS_TOL_MM
         seg = s.root[f"segments/{e.segment}/cameras/{c}/pose"]
-        assert np.allclose(seg[e.record["start"]:e.record["stop"]], np.eye(4))
+        assert np.allclose(seg[e.record["start"] : e.record["stop"]], np.eye(4))
     assert validate_store(s) == []
     _targets_became_valid_and_true(s, truth)
     # a training step runs on the calibrated episode; episode 1's cameras (still uncalibrated) are skipped and counted
-    res = runner.invoke(app, ["train", "--store", path, "--out", str(tmp_path / "run"), "--steps", "1", "--batch-size", "4",
-                              "--hidden", "16", "--image-size", "32", "--horizon", "8", "--threads", "1", "--json"])
+    res = runner.invoke(
+        app,
+        [
+            "train",
+            "--store",
+            path,
+            "--out",
+            str(tmp_path / "run"),
+            "--steps",
+            "1",
+            "--batch-size",
+            "4",
+            "--hidden",
+            "16",
+            "--image-size",
+            "32",
+            "--horizon",
+            "8",
+            "--threads",
+            "1",
+            "--json",
+        ],
+    )
     assert res.exit_code == 0, res.output
     skipped = json.loads(res.stdout)["uncalibrated_skipped"]
     assert skipped == {"cameras": {"wrist": 1, "front": 1, "side": 1}, "episodes": 1, "samples": len(ep_t) - 1}
@@ -267,9 +306,9 @@ def _targets_became_valid_and_true(s, truth):
         assert np.array_equal(cam.targets_mask, e.targets_mask) and cam.targets_mask.any()
         true = targets.compute_targets(truth[c], e.ee_pose, g, spec)
         got = np.asarray(cam.targets, dtype=np.float64)
-        assert np.abs(got - true)[..., targets.ROTATION].max() < 0.02, c   # ~1 deg
+        assert np.abs(got - true)[..., targets.ROTATION].max() < 0.02, c  # ~1 deg
         assert np.abs(got - true)[..., targets.TRANSLATION].max() < 0.002, c  # 2 mm
-        placeholder = s.root[f"segments/{e.segment}/cameras/{c}/targets"][e.entry.start:e.entry.stop]
+        placeholder = s.root[f"segments/{e.segment}/cameras/{c}/targets"][e.entry.start : e.entry.stop]
         assert np.abs(placeholder - true)[..., targets.ROTATION].max() > 0.1, c
     assert all(not cam.targets_mask.any() for cam in s.episode(1).cameras.values())
 
@@ -282,11 +321,27 @@ def test_wrong_focal_is_rejected_and_estimate_recovers_it(scene, tmp_path):
     assert "wrist: hand-eye residual" in res.output and "nothing written" in res.output
     assert calibrations.list_versions(e2data.open_store(path).root) == []
     # --intrinsics estimate: the focal sweep finds the true focal length (the wrong K only seeds nothing but cx, cy)
-    res, r = cli_json("--store", path, "--episode", 0, "--wrist", "wrist", "--fixed", "front,side", "--frames", 30,
-                      "--intrinsics", "estimate", "--write")
+    res, r = cli_json(
+        "--store",
+        path,
+        "--episode",
+        0,
+        "--wrist",
+        "wrist",
+        "--fixed",
+        "front,side",
+        "--frames",
+        30,
+        "--intrinsics",
+        "estimate",
+        "--write",
+    )
     assert res.exit_code == 0, res.output
     cams = r["cameras"]
-    f_true = {"wrist": geometry.K_from_fovy(synthetic.WRIST_FOVY, 320, 240)[0, 0], "front": geometry.K_from_fovy(50, 320, 240)[0, 0]}
+    f_true = {
+        "wrist": geometry.K_from_fovy(synthetic.WRIST_FOVY, 320, 240)[0, 0],
+        "front": geometry.K_from_fovy(50, 320, 240)[0, 0],
+    }
     f_true["side"] = f_true["front"]
     for c, d in cams.items():
         assert d["ok"] and d["focal_estimated"]
@@ -313,11 +368,13 @@ def test_pure_translation_is_rejected_and_not_written(scene, tmp_path):
 def test_user_mistakes_are_one_line(scene, tmp_path):
     _, _, ep_t = scene
     path = write_store(tmp_path / "m.zarr", ep_t)
-    for args, text in ((["--episode", 0, "--wrist", "nope"], "no camera 'nope'"),
-                       (["--episode", 0], "nothing to calibrate"),
-                       (["--wrist", "wrist"], "exactly one of --episode"),
-                       (["--episode", 0, "--wrist", "wrist", "--intrinsics", "guess"], "expected known or estimate"),
-                       (["--episode", 5, "--wrist", "wrist"], "episode 5 does not exist")):
+    for args, text in (
+        (["--episode", 0, "--wrist", "nope"], "no camera 'nope'"),
+        (["--episode", 0], "nothing to calibrate"),
+        (["--wrist", "wrist"], "exactly one of --episode"),
+        (["--episode", 0, "--wrist", "wrist", "--intrinsics", "guess"], "expected known or estimate"),
+        (["--episode", 5, "--wrist", "wrist"], "episode 5 does not exist"),
+    ):
         res = cli("--store", path, *args)
         assert res.exit_code == 1 and text in res.output and "Traceback" not in res.output, (args, res.output)
 
@@ -330,10 +387,23 @@ def test_metaworld_converted_store_is_rejected_with_reasons(metaworld_store, tmp
     path = tmp_path / "mw.zarr"
     shutil.copytree(metaworld_store, path)
     ep = e2data.open_store(path).episode(0)
-    dets = {c: geometry.project(ep.cameras[c].K, ep.cameras[c].pose, ep.ee_pose[:, :3, 3])[0] for c in ("corner", "corner2")}
+    dets = {
+        c: geometry.project(ep.cameras[c].K, ep.cameras[c].pose, ep.ee_pose[:, :3, 3])[0] for c in ("corner", "corner2")
+    }
     np.savez(tmp_path / "det.npz", **{f"0/{c}": v for c, v in dets.items()})
-    res = cli("--store", path, "--episode", 0, "--wrist", "gripperPOV", "--fixed", "corner,corner2",
-              "--detections", tmp_path / "det.npz", "--write")
+    res = cli(
+        "--store",
+        path,
+        "--episode",
+        0,
+        "--wrist",
+        "gripperPOV",
+        "--fixed",
+        "corner,corner2",
+        "--detections",
+        tmp_path / "det.npz",
+        "--write",
+    )
     assert res.exit_code == 1
     assert "gripperPOV: degenerate trajectory" in res.output
     assert "corner: the end-effector track is nearly a line" in res.output
@@ -345,7 +415,9 @@ def test_metaworld_scene_wrist_perturbed_then_recovered(tmp_path):
     a perturbed wrist calibration is recovered (--compare sees the perturbation, --write fixes it)."""
     ep, X = synthetic.metaworld_rotating(steps=30, size=240)
     X_true = X[0]
-    dP = geometry.make_pose(Rotation.from_euler("xyz", [2.0, -1.5, 1.0], degrees=True).as_matrix(), [0.02, -0.015, 0.01])
+    dP = geometry.make_pose(
+        Rotation.from_euler("xyz", [2.0, -1.5, 1.0], degrees=True).as_matrix(), [0.02, -0.015, 0.01]
+    )
     ep.cameras["gripperPOV"].T_base_cam = ep.ee_pose @ X_true @ dP  # a wrong mount
     path = str(tmp_path / "mwrot.zarr")
     StoreWriter(path, RunInfo("metaworld", "rotating-hand")).write(ep, "rot-0", 0)

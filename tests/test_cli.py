@@ -45,19 +45,38 @@ def test_every_command_has_help_with_an_example_and_kebab_flags():
 
 
 def test_import_and_help_stay_light():
-    code = ("import sys, e2data, e2data.cli\n"
-            "from typer.testing import CliRunner\n"
-            "CliRunner().invoke(e2data.cli.app, ['--help'])\n"
-            "heavy = [m for m in ('tensorflow', 'torch', 'mujoco', 'metaworld', 'rerun', 'pycolmap', 'tensorflow_datasets') if m in sys.modules]\n"
-            "print(','.join(heavy))")
+    code = (
+        "import sys, e2data, e2data.cli\n"
+        "from typer.testing import CliRunner\n"
+        "CliRunner().invoke(e2data.cli.app, ['--help'])\n"
+        "heavy = [m for m in ('tensorflow', 'torch', 'mujoco', 'metaworld', 'rerun', 'pycolmap', 'tensorflow_datasets') if m in sys.modules]\n"
+        "print(','.join(heavy))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "", f"importing e2data / --help imported {out}"
 
 
 def test_convert_validate_info_end_to_end(tmp_path, monkeypatch):
     store = tmp_path / "cli.zarr"
-    res = runner.invoke(app, ["convert", "metaworld", "--tasks", "reach-v3", "--episodes", "1", "--cameras", "corner",
-                              "--size", "32", "--max-steps", "12", "--out", str(store)])
+    res = runner.invoke(
+        app,
+        [
+            "convert",
+            "metaworld",
+            "--tasks",
+            "reach-v3",
+            "--episodes",
+            "1",
+            "--cameras",
+            "corner",
+            "--size",
+            "32",
+            "--max-steps",
+            "12",
+            "--out",
+            str(store),
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert "1 episodes written" in " ".join(res.output.split())
     monkeypatch.setenv("E2DATA_STORE", str(store))  # --store defaults to $E2DATA_STORE
@@ -66,15 +85,58 @@ def test_convert_validate_info_end_to_end(tmp_path, monkeypatch):
     res = runner.invoke(app, ["info", "--json"])
     assert res.exit_code == 0 and '"episodes": 1' in res.output
     res = runner.invoke(app, ["validate", "--json"])
-    assert res.exit_code == 0 and json.loads(res.stdout) == {"store": str(store), "episodes": 1, "episodes_failed": 0, "failures": [], "uncalibrated": {}}
+    assert res.exit_code == 0 and json.loads(res.stdout) == {
+        "store": str(store),
+        "episodes": 1,
+        "episodes_failed": 0,
+        "failures": [],
+        "uncalibrated": {},
+    }
     # rerunning the same command resumes: nothing new, nothing duplicated
-    res = runner.invoke(app, ["convert", "metaworld", "--tasks", "reach-v3", "--episodes", "1", "--cameras", "corner",
-                              "--size", "32", "--max-steps", "12", "--out", str(store)])
+    res = runner.invoke(
+        app,
+        [
+            "convert",
+            "metaworld",
+            "--tasks",
+            "reach-v3",
+            "--episodes",
+            "1",
+            "--cameras",
+            "corner",
+            "--size",
+            "32",
+            "--max-steps",
+            "12",
+            "--out",
+            str(store),
+        ],
+    )
     assert res.exit_code == 0 and "1 already in the store" in " ".join(res.output.split())
-    res = runner.invoke(app, ["convert", "metaworld", "--tasks", "reach-v3", "--episodes", "1", "--cameras", "corner",
-                              "--size", "32", "--max-steps", "12", "--out", str(store), "--json"])
+    res = runner.invoke(
+        app,
+        [
+            "convert",
+            "metaworld",
+            "--tasks",
+            "reach-v3",
+            "--episodes",
+            "1",
+            "--cameras",
+            "corner",
+            "--size",
+            "32",
+            "--max-steps",
+            "12",
+            "--out",
+            str(store),
+            "--json",
+        ],
+    )
     report = json.loads(res.stdout)
-    assert res.exit_code == 0 and report["store"] == str(store) and (report["written"], report["already_done"]) == (0, 1)
+    assert (
+        res.exit_code == 0 and report["store"] == str(store) and (report["written"], report["already_done"]) == (0, 1)
+    )
     assert len(e2data.open_store(store)) == 1
 
 
@@ -90,15 +152,35 @@ def _run(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "e2data.cli", *args], capture_output=True, text=True, env=env, cwd=cwd)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["info", "--store", "/nonexistent/x.zarr"], "no store at /nonexistent/x.zarr"),
-    (["convert", "metaworld", "--tasks", "pick-plaec-v3", "--out", "{tmp}/a.zarr"], "unknown Meta-world task 'pick-plaec-v3'"),
-    (["convert", "metaworld", "--tasks", "reach-v3", "--cameras", "nocam", "--size", "32", "--out", "{tmp}/b.zarr"], "unknown Meta-world camera 'nocam'"),
-    (["convert", "metaworld", "--out", "{tmp}/foreign"], "is an existing directory that is not an e2data store"),
-    (["convert", "metaworld", "--out", "/proc/x.zarr"], "--out /proc/x.zarr: cannot create directory"),
-    (["convert", "metaworld", "--shard", "3/2", "--out", "{tmp}/c.zarr"], "--shard '3/2'"),
-    (["validate", "--store", "{tmp}/foreign"], "is not an e2data store"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["info", "--store", "/nonexistent/x.zarr"], "no store at /nonexistent/x.zarr"),
+        (
+            ["convert", "metaworld", "--tasks", "pick-plaec-v3", "--out", "{tmp}/a.zarr"],
+            "unknown Meta-world task 'pick-plaec-v3'",
+        ),
+        (
+            [
+                "convert",
+                "metaworld",
+                "--tasks",
+                "reach-v3",
+                "--cameras",
+                "nocam",
+                "--size",
+                "32",
+                "--out",
+                "{tmp}/b.zarr",
+            ],
+            "unknown Meta-world camera 'nocam'",
+        ),
+        (["convert", "metaworld", "--out", "{tmp}/foreign"], "is an existing directory that is not an e2data store"),
+        (["convert", "metaworld", "--out", "/proc/x.zarr"], "--out /proc/x.zarr: cannot create directory"),
+        (["convert", "metaworld", "--shard", "3/2", "--out", "{tmp}/c.zarr"], "--shard '3/2'"),
+        (["validate", "--store", "{tmp}/foreign"], "is not an e2data store"),
+    ],
+)
 def test_bad_input_is_one_line_without_traceback(tmp_path, args, message):
     (tmp_path / "foreign").mkdir()
     (tmp_path / "foreign" / "data.bin").write_bytes(b"x")
@@ -116,7 +198,10 @@ def test_markup_in_user_text_prints_verbatim(tmp_path, name):
     res = _run("info", "--store", str(tmp_path / name))
     lines = res.stderr.strip().splitlines()
     assert res.returncode == 1 and len(lines) == 1, res.stderr
-    assert lines[0] == f"error: no store at {tmp_path / name}: the path does not exist (convert data first, or pass --store)"
+    assert (
+        lines[0]
+        == f"error: no store at {tmp_path / name}: the path does not exist (convert data first, or pass --store)"
+    )
 
 
 def test_help_texts_escape_their_brackets():
@@ -130,20 +215,50 @@ def test_help_texts_escape_their_brackets():
     assert "[default: the JSON's control_freq, else 20 Hz]" in res.output
 
 
-@pytest.mark.parametrize("args, message", [
-    (["validate", "--store", "{store}", "--episodes", "-2:"], "--episodes '-2:': expected non-negative range bounds"),
-    (["validate", "--store", "{store}", "--episodes", "3:1"], "--episodes '3:1': expected start <= stop"),
-    (["view", "store", "--store", "{store}", "--episodes", ":-1"], "--episodes ':-1': expected non-negative range bounds"),
-    (["convert", "metaworld", "--tasks", "", "--out", "{tmp}/t.zarr"], "--tasks: expected at least one Meta-world task"),
-    (["convert", "metaworld", "--tasks", " , ", "--out", "{tmp}/t.zarr"], "--tasks: expected at least one Meta-world task"),
-    (["convert", "metaworld", "--size", "100000", "--out", "{tmp}/t.zarr"], "Invalid value for '--size': Input should be less than or equal to 4096"),
-    (["convert", "libero", "--input", "{tmp}", "--size", "100000", "--out", "{tmp}/t.zarr"], "Invalid value for '--size': Input should be less than or equal to 4096"),
-    (["eval", "metaworld", "--checkpoint", "{tmp}/x.pt", "--size", "100000"], "Invalid value for '--size': Input should be less than or equal to 4096"),
-    (["eval", "robosuite", "--checkpoint", "{tmp}/x.pt", "--size", "100000"], "Invalid value for '--size': Input should be less than or equal to 4096"),
-    (["convert", "robosuite", "--size", "100000", "--out", "{tmp}/t.zarr"], "Invalid value for '--size': Input should be less than or equal to 4096"),
-    (["view", "episode", "7", "--store", "{store}"], "episode 7 does not exist: the store"),
-    (["view", "episode", "-7", "--store", "{store}"], "episode -7 does not exist: the store"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (
+            ["validate", "--store", "{store}", "--episodes", "-2:"],
+            "--episodes '-2:': expected non-negative range bounds",
+        ),
+        (["validate", "--store", "{store}", "--episodes", "3:1"], "--episodes '3:1': expected start <= stop"),
+        (
+            ["view", "store", "--store", "{store}", "--episodes", ":-1"],
+            "--episodes ':-1': expected non-negative range bounds",
+        ),
+        (
+            ["convert", "metaworld", "--tasks", "", "--out", "{tmp}/t.zarr"],
+            "--tasks: expected at least one Meta-world task",
+        ),
+        (
+            ["convert", "metaworld", "--tasks", " , ", "--out", "{tmp}/t.zarr"],
+            "--tasks: expected at least one Meta-world task",
+        ),
+        (
+            ["convert", "metaworld", "--size", "100000", "--out", "{tmp}/t.zarr"],
+            "Invalid value for '--size': Input should be less than or equal to 4096",
+        ),
+        (
+            ["convert", "libero", "--input", "{tmp}", "--size", "100000", "--out", "{tmp}/t.zarr"],
+            "Invalid value for '--size': Input should be less than or equal to 4096",
+        ),
+        (
+            ["eval", "metaworld", "--checkpoint", "{tmp}/x.pt", "--size", "100000"],
+            "Invalid value for '--size': Input should be less than or equal to 4096",
+        ),
+        (
+            ["eval", "robosuite", "--checkpoint", "{tmp}/x.pt", "--size", "100000"],
+            "Invalid value for '--size': Input should be less than or equal to 4096",
+        ),
+        (
+            ["convert", "robosuite", "--size", "100000", "--out", "{tmp}/t.zarr"],
+            "Invalid value for '--size': Input should be less than or equal to 4096",
+        ),
+        (["view", "episode", "7", "--store", "{store}"], "episode 7 does not exist: the store"),
+        (["view", "episode", "-7", "--store", "{store}"], "episode -7 does not exist: the store"),
+    ],
+)
 def test_bad_options_are_refused_up_front_in_one_line(metaworld_store, tmp_path, args, message):
     res = runner.invoke(app, [a.replace("{tmp}", str(tmp_path)).replace("{store}", str(metaworld_store)) for a in args])
     text = " ".join(res.output.split())
@@ -167,8 +282,20 @@ def test_unknown_source_is_rejected():
 
 
 def test_dask_workers_give_the_same_episodes_as_one_process(tmp_path):
-    args = ["convert", "metaworld", "--tasks", "reach-v3", "--episodes", "3", "--cameras", "corner", "--size", "32",
-            "--max-steps", "6"]
+    args = [
+        "convert",
+        "metaworld",
+        "--tasks",
+        "reach-v3",
+        "--episodes",
+        "3",
+        "--cameras",
+        "corner",
+        "--size",
+        "32",
+        "--max-steps",
+        "6",
+    ]
     one = _run(*args, "--out", str(tmp_path / "one.zarr"))
     assert one.returncode == 0, one.stderr
     par = _run(*args, "--workers", "2", "--out", str(tmp_path / "par.zarr"))
@@ -177,5 +304,6 @@ def test_dask_workers_give_the_same_episodes_as_one_process(tmp_path):
     assert [e.source_id for e in a] == [e.source_id for e in b] == [f"reach-v3/{i:05d}" for i in range(3)]
     assert len(b.segments) == 2  # each worker wrote its own segment
     import numpy as np
+
     for ea, eb in zip(a, b):
         np.testing.assert_allclose(ea.ee_pose, eb.ee_pose)

@@ -10,6 +10,8 @@ import json
 
 import numpy as np
 import pytest
+from conftest import make_metaworld_store
+from curation_fixtures import droid_store
 from typer.testing import CliRunner
 
 import e2data
@@ -19,24 +21,28 @@ from e2data.curation import sql, stats
 from e2data.curation.select import select_episodes
 from e2data.validate import validate_store
 
-from conftest import make_metaworld_store
-from curation_fixtures import droid_store
-
 runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
 def droid(tmp_path_factory):
-    pytest.importorskip("tensorflow_datasets", reason="the DROID fixture is written by tensorflow-datasets (the droid extra)")
+    pytest.importorskip(
+        "tensorflow_datasets", reason="the DROID fixture is written by tensorflow-datasets (the droid extra)"
+    )
     return droid_store(tmp_path_factory.mktemp("droid"))
 
 
 def test_table_on_meta_world(metaworld_store):
     mw = e2data.open_store(metaworld_store)
-    cols, rows = sql.query(mw, "SELECT source, robot, count(*), bool_and(calibrated), min(length) FROM episodes GROUP BY ALL")
+    cols, rows = sql.query(
+        mw, "SELECT source, robot, count(*), bool_and(calibrated), min(length) FROM episodes GROUP BY ALL"
+    )
     assert rows == [("metaworld", mw.episode(0).robot, len(mw), True, min(len(e) for e in mw))]
     assert select_episodes(mw, where="task = 'reach-v3' AND meta_seed IS NOT NULL") == list(range(len(mw)))
-    cols, rows = sql.query(mw, "SELECT camera, min(ee_visible) FROM geometry WHERE camera IN ('corner', 'corner2') GROUP BY ALL ORDER BY camera")
+    cols, rows = sql.query(
+        mw,
+        "SELECT camera, min(ee_visible) FROM geometry WHERE camera IN ('corner', 'corner2') GROUP BY ALL ORDER BY camera",
+    )
     assert [r[0] for r in rows] == ["corner", "corner2"] and all(r[1] > 0.9 for r in rows)
 
 
@@ -44,12 +50,17 @@ def test_table_on_meta_world(metaworld_store):
 def maniskill(tmp_path_factory):
     """The ManiSkill converter's store of a ManiSkill3 RecordEpisode .h5 fixture (3 episodes, one failed)."""
     import maniskill_fixtures
+
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
 
     root = tmp_path_factory.mktemp("maniskill")
-    maniskill_fixtures.write_h5(root / "in" / "PickCube-v1" / "motionplanning" / "trajectory.rgbd.pd_ee_delta_pose.physx_cpu.h5",
-                                episodes=3, T=12, successes=[True, False, True])
+    maniskill_fixtures.write_h5(
+        root / "in" / "PickCube-v1" / "motionplanning" / "trajectory.rgbd.pd_ee_delta_pose.physx_cpu.h5",
+        episodes=3,
+        T=12,
+        successes=[True, False, True],
+    )
     report = run_conversion(make_converter("maniskill", input=str(root / "in")), str(root / "maniskill.zarr"))
     assert report.written == 3, report.failed
     return root / "maniskill.zarr"
@@ -64,21 +75,36 @@ def test_mixture_worked_example(metaworld_store, droid, maniskill, tmp_path):
     inputs = [e2data.open_store(p) for p in (droid, maniskill, metaworld_store)]
     assert len(m) == sum(len(s) for s in inputs)
     assert len(validate_store(m)) == sum(len(validate_store(s)) for s in inputs)
-    res = runner.invoke(app, ["query", "--store", str(mix), "--json",
-                              "SELECT source, count(*) AS n, avg(length) AS steps, bool_and(calibrated) AS calibrated FROM episodes GROUP BY ALL ORDER BY source"])
+    res = runner.invoke(
+        app,
+        [
+            "query",
+            "--store",
+            str(mix),
+            "--json",
+            "SELECT source, count(*) AS n, avg(length) AS steps, bool_and(calibrated) AS calibrated FROM episodes GROUP BY ALL ORDER BY source",
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert [(r["source"], r["n"], r["calibrated"]) for r in json.loads(res.stdout)] == [
-        ("droid", len(inputs[0]), False), ("maniskill", 3, True), ("metaworld", len(inputs[2]), True)]
+        ("droid", len(inputs[0]), False),
+        ("maniskill", 3, True),
+        ("metaworld", len(inputs[2]), True),
+    ]
     # the DROID fixture has a failed episode and one whose second exterior camera has no extrinsics
     bad = select_episodes(m, where="NOT calibrated OR success IS NOT TRUE")
     assert {m.episode(i).source_id for i in bad} >= {e.source_id for s in inputs[:2] for e in s if e.success is False}
     assert any(not c.calibrated for i in bad for c in m.episode(i).cameras.values())
-    res = runner.invoke(app, ["delete", "--store", str(mix), "--where", "NOT calibrated OR success IS NOT TRUE", "--json"])
+    res = runner.invoke(
+        app, ["delete", "--store", str(mix), "--where", "NOT calibrated OR success IS NOT TRUE", "--json"]
+    )
     assert res.exit_code == 0 and json.loads(res.stdout)["deleted"] == len(bad)
     m = e2data.open_store(mix)
     assert all(ep.success and all(c.calibrated for c in ep.cameras.values()) for ep in m)
     assert {ep.source for ep in m} == {"droid", "maniskill", "metaworld"}
-    res = runner.invoke(app, ["split", "--store", str(mix), "--val", "0.05", "--test", "0.05", "--by", "task", "--json"])
+    res = runner.invoke(
+        app, ["split", "--store", str(mix), "--val", "0.05", "--test", "0.05", "--by", "task", "--json"]
+    )
     assert res.exit_code == 0, res.output
     res = runner.invoke(app, ["stats", "--store", str(mix), "--split", "train", "--horizon", "4", "--json"])
     assert res.exit_code == 0, res.output
@@ -88,10 +114,33 @@ def test_mixture_worked_example(metaworld_store, droid, maniskill, tmp_path):
     got = stats.for_training(str(mix), "ours", 4, split="train")
     assert got is not None and np.isfinite(got[0]).all()
     pytest.importorskip("torch")
-    res = runner.invoke(app, ["train", "--store", str(mix), "--split", "train", "--out", str(tmp_path / "run"), "--horizon", "4",
-                              "--steps", "2", "--batch-size", "2", "--image-size", "16", "--hidden", "16", "--threads", "1", "--json"])
+    res = runner.invoke(
+        app,
+        [
+            "train",
+            "--store",
+            str(mix),
+            "--split",
+            "train",
+            "--out",
+            str(tmp_path / "run"),
+            "--horizon",
+            "4",
+            "--steps",
+            "2",
+            "--batch-size",
+            "2",
+            "--image-size",
+            "16",
+            "--hidden",
+            "16",
+            "--threads",
+            "1",
+            "--json",
+        ],
+    )
     assert res.exit_code == 0, res.output
-    summary = json.loads(res.stdout[res.stdout.index("{"):])
+    summary = json.loads(res.stdout[res.stdout.index("{") :])
     assert summary["step"] == 2 and summary["normalisation"].startswith(f"stored statistics {entry['id']}")
 
 
@@ -103,14 +152,19 @@ def test_meta_world_corner_cameras_upright_and_resized(metaworld_store, tmp_path
     assert geom.upside_down(ep.cameras["corner"].pose) and geom.upside_down(ep.cameras["corner2"].pose)
     assert not geom.upside_down(ep.cameras["gripperPOV"].pose)
     out = tmp_path / "upright.zarr"
-    res = runner.invoke(app, ["curate", "--store", str(raw), "--out", str(out), "--upright", "--resize", "48",
-                              "--where", "index = 0"])
+    res = runner.invoke(
+        app, ["curate", "--store", str(raw), "--out", str(out), "--upright", "--resize", "48", "--where", "index = 0"]
+    )
     assert res.exit_code == 0, res.output
     new = e2data.open_store(out).episode(0)
     assert new.metadata["upright"] == ["corner", "corner2"] and validate_store(e2data.open_store(out)) == []
     for name in ("corner", "corner2"):
         a, b = ep.cameras[name], new.cameras[name]
-        assert (b.width, b.height) == (48, 48) and "upright" in b.calibration and b.calibration["resized"]["from"] == [64, 64]
+        assert (
+            (b.width, b.height) == (48, 48)
+            and "upright" in b.calibration
+            and b.calibration["resized"]["from"] == [64, 64]
+        )
         assert not geom.upside_down(b.pose) and np.linalg.det(b.pose[:, :3, :3]).min() > 0.999
         uv_a, _ = geom.project(a.K, a.pose, ep.ee_pose[:, :3, 3])
         uv_b, _ = geom.project(b.K, b.pose, ep.ee_pose[:, :3, 3])

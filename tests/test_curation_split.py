@@ -5,14 +5,13 @@ from __future__ import annotations
 import json
 
 import pytest
+from curation_fixtures import synthetic_store
 from typer.testing import CliRunner
 
 import e2data
 from e2data.cli import app
 from e2data.curation import splits
 from e2data.curation.select import select_episodes
-
-from curation_fixtures import synthetic_store
 
 runner = CliRunner()
 
@@ -37,8 +36,10 @@ def test_the_loader_uses_the_split_hash():
     from e2data.learning import episodes
 
     assert episodes.split_values is splits.split_values  # one definition
-    assert splits.split_values(3, ["metaworld:s1", "x:y"]).tolist() == [splits.split_value(3, "metaworld:s1"),
-                                                                       splits.split_value(3, "x:y")]
+    assert splits.split_values(3, ["metaworld:s1", "x:y"]).tolist() == [
+        splits.split_value(3, "metaworld:s1"),
+        splits.split_value(3, "x:y"),
+    ]
     # the value the loader has always used: sha1("<seed>:<source>:<source_id>")
     import hashlib
 
@@ -63,8 +64,24 @@ def test_stored_split_is_stable_when_the_store_grows(tmp_path):
     res = runner.invoke(app, ["episodes", "--store", str(path), "--split", "test", "--json"])
     assert {r["split"] for r in json.loads(res.stdout)} == {"test"}
     # a second named split (by task, only successful episodes) becomes the default
-    res = runner.invoke(app, ["split", "--store", str(path), "--val", "0.5", "--test", "0", "--by", "task",
-                              "--name", "tasks", "--where", "success"])
+    res = runner.invoke(
+        app,
+        [
+            "split",
+            "--store",
+            str(path),
+            "--val",
+            "0.5",
+            "--test",
+            "0",
+            "--by",
+            "task",
+            "--name",
+            "tasks",
+            "--where",
+            "success",
+        ],
+    )
     assert res.exit_code == 0, res.output
     s = e2data.open_store(path)
     a = splits.assignment(s)
@@ -76,8 +93,11 @@ def test_stored_split_is_stable_when_the_store_grows(tmp_path):
 
 def test_bad_options_are_one_line(tmp_path):
     path = synthetic_store(tmp_path / "s.zarr", n=3)
-    for args, msg in ((["--val", "0.6", "--test", "0.5"], "val + test < 1"), (["--by", "robot"], "--by 'robot'"),
-                      (["--where", "nope = 1"], "--where 'nope = 1'")):
+    for args, msg in (
+        (["--val", "0.6", "--test", "0.5"], "val + test < 1"),
+        (["--by", "robot"], "--by 'robot'"),
+        (["--where", "nope = 1"], "--where 'nope = 1'"),
+    ):
         res = runner.invoke(app, ["split", "--store", str(path), *args])
         assert res.exit_code == 1 and msg in res.output and len(res.output.strip().splitlines()) == 1, res.output
     s = e2data.open_store(path)

@@ -7,14 +7,13 @@ import json
 
 import numpy as np
 import pytest
+from curation_fixtures import synthetic_store
 from typer.testing import CliRunner
 
 import e2data
 from e2data.cli import app
 from e2data.curation import sketch, stats
 from e2data.curation.select import select_episodes
-
-from curation_fixtures import synthetic_store
 
 runner = CliRunner()
 
@@ -78,7 +77,9 @@ def test_store_statistics_match_the_targets(tmp_path):
     y = np.concatenate(ys)
     for acc in (whole, halves):
         f = acc.fields["targets/step"].summary()
-        np.testing.assert_allclose(np.array(f["mean"]), np.nanmean(y.reshape(len(y), 40).astype(np.float64), axis=0), rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(
+            np.array(f["mean"]), np.nanmean(y.reshape(len(y), 40).astype(np.float64), axis=0), rtol=1e-6, atol=1e-9
+        )
         pooled = acc.fields["targets/pooled"].summary()
         assert pooled["count"] == [int(np.isfinite(y[..., j]).sum()) for j in range(10)]
         e = acc.fields["ee_translation"].summary()

@@ -12,15 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from curation_fixtures import all_bytes, synthetic_store
 from typer.testing import CliRunner
 
 import e2data
 from e2data.cli import app
 from e2data.store import compact, tombstones
-from e2data.store.merge import merge
 from e2data.validate import validate_store
-
-from curation_fixtures import all_bytes, synthetic_store
 
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,8 +46,13 @@ def assert_same(a: dict, b: dict) -> None:
 
 def _run(script: str, *args) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{ROOT / 'tests'}"}
-    return subprocess.run([sys.executable, "-c", textwrap.dedent(script), *map(str, args)], env=env,
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(script), *map(str, args)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def test_delete_is_one_commit_hidden_at_once_and_undone(tmp_path):
@@ -87,7 +90,9 @@ def test_the_loader_stops_seeing_deleted_episodes(tmp_path):
     path = synthetic_store(tmp_path / "s.zarr", n=6)
     cfg = DataConfig(stores=[str(path)], val_fraction=0.0, horizon=4, image_size=16)
     assert len(StoreDataset(cfg, "all").episodes()) == 6
-    tombstones.add(str(path), [tombstones.tombstone_id(e.segment, e.record["key"]) for e in list(e2data.open_store(path))[:2]])
+    tombstones.add(
+        str(path), [tombstones.tombstone_id(e.segment, e.record["key"]) for e in list(e2data.open_store(path))[:2]]
+    )
     ds = StoreDataset(cfg, "all")
     assert len(ds.episodes()) == 4 and ds[0]["episode"] == 0
 
@@ -117,7 +122,9 @@ def test_compact_rewrites_only_dead_segments_and_keeps_the_live_episodes(tmp_pat
     s = e2data.open_store(path)
     segs = [s.episode(i).segment for i in (0, 4, 8)]
     assert len(set(segs)) == 3
-    res = runner.invoke(app, ["delete", "--store", str(path), "--episodes", "1,2,8:12"])  # 2 from the first, all of the last
+    res = runner.invoke(
+        app, ["delete", "--store", str(path), "--episodes", "1,2,8:12"]
+    )  # 2 from the first, all of the last
     live = snapshot(path)
     size = sum(f.stat().st_size for f in Path(path, "segments").rglob("*") if f.is_file())
     res = runner.invoke(app, ["compact", "--store", str(path), "--min-age", "0", "--json"])
@@ -183,12 +190,28 @@ COMPACT_AND_DIE = """
 """
 
 
-@pytest.mark.parametrize("stage,nth", [("written", 1), ("published", 1), ("written", 2), ("tombstones", 1),
-                                       ("removing", 1), ("removing", 2), ("removed", 1)])
+@pytest.mark.parametrize(
+    "stage,nth",
+    [
+        ("written", 1),
+        ("published", 1),
+        ("written", 2),
+        ("tombstones", 1),
+        ("removing", 1),
+        ("removing", 2),
+        ("removed", 1),
+    ],
+)
 def test_kill_9_during_compaction_leaves_the_same_live_episodes(tmp_path, stage, nth):
     path = synthetic_store(tmp_path / "s.zarr", n=12, max_episodes_per_segment=4)
-    tombstones.add(str(path), [tombstones.tombstone_id(e.segment, e.record["key"]) for e in e2data.open_store(path)
-                               if e.index in (0, 5, 9, 10)])
+    tombstones.add(
+        str(path),
+        [
+            tombstones.tombstone_id(e.segment, e.record["key"])
+            for e in e2data.open_store(path)
+            if e.index in (0, 5, 9, 10)
+        ],
+    )
     live = snapshot(path)
     r = _run(COMPACT_AND_DIE, path, stage, nth)
     assert r.returncode == -signal.SIGKILL, (r.stdout, r.stderr)
@@ -202,7 +225,10 @@ def test_kill_9_during_compaction_leaves_the_same_live_episodes(tmp_path, stage,
 
 def test_a_reader_open_during_compaction_keeps_a_consistent_view(tmp_path):
     path = synthetic_store(tmp_path / "s.zarr", n=8, max_episodes_per_segment=4)
-    tombstones.add(str(path), [tombstones.tombstone_id(e.segment, e.record["key"]) for e in e2data.open_store(path) if e.index == 2])
+    tombstones.add(
+        str(path),
+        [tombstones.tombstone_id(e.segment, e.record["key"]) for e in e2data.open_store(path) if e.index == 2],
+    )
     live = snapshot(path)
     early = e2data.open_store(path)
     checked = []
@@ -220,7 +246,10 @@ def test_a_reader_open_during_compaction_keeps_a_consistent_view(tmp_path):
 
 def test_compact_leaves_active_segments_alone(tmp_path):
     path = synthetic_store(tmp_path / "s.zarr", n=4)
-    tombstones.add(str(path), [tombstones.tombstone_id(e.segment, e.record["key"]) for e in e2data.open_store(path) if e.index == 0])
+    tombstones.add(
+        str(path),
+        [tombstones.tombstone_id(e.segment, e.record["key"]) for e in e2data.open_store(path) if e.index == 0],
+    )
     rep = compact.compact(str(path))  # just written: a writer may still be appending
     assert rep.rewritten == [] and len(rep.skipped_active) == 1 and len(e2data.open_store(path)) == 3
 
@@ -229,9 +258,10 @@ def test_merge_duplicates_are_one_identity_source_id_and_content_options(tmp_pat
     """The same source + source id + content-changing options is one episode (kept once, from the first
     input, wherever the inputs were converted from); other content options make another episode; a
     selection option (success_only) changes nothing."""
+    from synthetic import synthetic_episode
+
     from e2data.store import RunInfo, StoreWriter
     from e2data.store.merge import identity
-    from synthetic import synthetic_episode
 
     def store(name, input, options):
         w = StoreWriter(str(tmp_path / name), RunInfo(source="alpha", input=input, options=options))
@@ -248,7 +278,10 @@ def test_merge_duplicates_are_one_identity_source_id_and_content_options(tmp_pat
     assert res.exit_code == 0, res.output
     rep = json.loads(res.stdout)
     assert rep["episodes"] == 4 and rep["per_input"] == {str(first): 2, str(moved): 0, str(raw): 2}
-    assert [(d["input"], d["episode"]) for d in rep["duplicates"]] == [(str(moved), "synthetic:alpha-0"), (str(moved), "synthetic:alpha-1")]
+    assert [(d["input"], d["episode"]) for d in rep["duplicates"]] == [
+        (str(moved), "synthetic:alpha-0"),
+        (str(moved), "synthetic:alpha-1"),
+    ]
     res = runner.invoke(app, ["merge", "--out", str(tmp_path / "twice.zarr"), str(first), str(first), "--json"])
     assert res.exit_code == 0 and json.loads(res.stdout)["per_input"] == {str(first): 2}  # an input named twice: once
 
@@ -267,7 +300,9 @@ def test_merge_references_detects_changes_and_keeps_duplicates_once(tmp_path):
     got = snapshot(tmp_path / "mix.zarr")
     assert_same({u: v for u, v in {**sa, **sb}.items() if u in got}, got)
     assert validate_store(mix) == []
-    assert sum(f.stat().st_size for f in Path(tmp_path, "mix.zarr").rglob("*") if f.is_file()) < 10_000  # nothing copied
+    assert (
+        sum(f.stat().st_size for f in Path(tmp_path, "mix.zarr").rglob("*") if f.is_file()) < 10_000
+    )  # nothing copied
     # the merged store's own delete; the inputs are untouched
     res = runner.invoke(app, ["delete", "--store", str(tmp_path / "mix.zarr"), "--where", "source = 'beta'"])
     assert res.exit_code == 0 and len(e2data.open_store(tmp_path / "mix.zarr")) == 4 and len(e2data.open_store(b)) == 5
@@ -279,9 +314,14 @@ def test_merge_references_detects_changes_and_keeps_duplicates_once(tmp_path):
     by_id = {(e.source, e.source_id): all_bytes(e) for e in e2data.open_store(tmp_path / "copy.zarr")}
     for e in e2data.open_store(a):
         assert by_id[(e.source, e.source_id)]["front/frames"] == all_bytes(e)["front/frames"]
-        np.testing.assert_allclose(by_id[(e.source, e.source_id)]["front/targets"], e.cameras["front"].targets, atol=1e-6)
+        np.testing.assert_allclose(
+            by_id[(e.source, e.source_id)]["front/targets"], e.cameras["front"].targets, atol=1e-6
+        )
     # a changed input is detected: compacting b away from the referenced segment
-    tombstones.add(str(b), [tombstones.tombstone_id(e.segment, e.record["key"]) for e in e2data.open_store(b) if e.source_id == "beta-0"])
+    tombstones.add(
+        str(b),
+        [tombstones.tombstone_id(e.segment, e.record["key"]) for e in e2data.open_store(b) if e.source_id == "beta-0"],
+    )
     compact.compact(str(b), min_age=0)
     with pytest.raises(e2data.errors.E2DataError, match="run e2data merge again"):
         e2data.open_store(tmp_path / "mix.zarr")

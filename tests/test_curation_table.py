@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from curation_fixtures import synthetic_store
 from typer.testing import CliRunner
 
 import e2data
@@ -14,8 +15,6 @@ from e2data.curation import sql
 from e2data.curation.select import parse_indices, select_episodes
 from e2data.errors import E2DataError
 from e2data.validate import projection_flags
-
-from curation_fixtures import synthetic_store
 
 runner = CliRunner()
 
@@ -47,7 +46,9 @@ def test_where_selects(store):
     assert select_episodes(store, where="NOT calibration.front.calibrated") == [4]
     assert select_episodes(store, where="list_contains(cameras, 'wrist') AND meta_scene_id = 1") == [2, 3]
     assert select_episodes(store, where="success", episodes="0,3:6") == [0, 4, 5]
-    assert select_episodes(store, where="index IN (SELECT index FROM cameras WHERE camera = 'front' AND NOT calibrated)") == [4]
+    assert select_episodes(
+        store, where="index IN (SELECT index FROM cameras WHERE camera = 'front' AND NOT calibrated)"
+    ) == [4]
     assert select_episodes(store) == list(range(6))
     assert parse_indices("3,7,10:12,-1", 20) == [3, 7, 10, 11, 19]
     with pytest.raises(E2DataError, match="episode 30 does not exist"):
@@ -59,22 +60,27 @@ def test_geometry_table_is_the_validate_check(store):
     for i, cam, frac in rows:
         ep = store.episode(i)
         assert frac == pytest.approx(float(np.mean(projection_flags(ep.cameras[cam], ep.ee_pose))))
-    assert select_episodes(store, where="index IN (SELECT index FROM geometry WHERE camera = 'front' AND ee_visible >= 0.5)") == list(range(6))
+    assert select_episodes(
+        store, where="index IN (SELECT index FROM geometry WHERE camera = 'front' AND ee_visible >= 0.5)"
+    ) == list(range(6))
 
 
-@pytest.mark.parametrize("text", [
-    "SELECT * FROM read_csv('/etc/passwd')",
-    "SELECT * FROM read_text('/etc/hostname')",
-    "COPY episodes TO '/tmp/e2data-leak.csv'",
-    "ATTACH '/tmp/e2data-leak.db'",
-    "SET enable_external_access = true",
-    "INSTALL httpfs",
-    "LOAD httpfs",
-    "SELECT * FROM 'https://example.com/x.parquet'",
-    "DROP TABLE episodes",
-    "CREATE TABLE x AS SELECT 1",
-    "SELECT 1; SELECT 2",
-])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "SELECT * FROM read_csv('/etc/passwd')",
+        "SELECT * FROM read_text('/etc/hostname')",
+        "COPY episodes TO '/tmp/e2data-leak.csv'",
+        "ATTACH '/tmp/e2data-leak.db'",
+        "SET enable_external_access = true",
+        "INSTALL httpfs",
+        "LOAD httpfs",
+        "SELECT * FROM 'https://example.com/x.parquet'",
+        "DROP TABLE episodes",
+        "CREATE TABLE x AS SELECT 1",
+        "SELECT 1; SELECT 2",
+    ],
+)
 def test_sql_is_locked_down(store, text, tmp_path):
     with pytest.raises(E2DataError) as err:
         sql.query(store, text)
@@ -93,7 +99,16 @@ def test_cli_lists_queries_and_fails_in_one_line(store):
     assert len(res.stdout.strip().splitlines()) == 4
     res = runner.invoke(app, ["episodes", "--store", store.path])
     assert res.exit_code == 0 and "6 of 6 episodes" in res.output
-    res = runner.invoke(app, ["query", "--store", store.path, "SELECT task, count(*) AS n FROM episodes GROUP BY ALL ORDER BY task", "--json"])
+    res = runner.invoke(
+        app,
+        [
+            "query",
+            "--store",
+            store.path,
+            "SELECT task, count(*) AS n FROM episodes GROUP BY ALL ORDER BY task",
+            "--json",
+        ],
+    )
     assert res.exit_code == 0 and json.loads(res.stdout) == [{"task": "pick", "n": 3}, {"task": "place", "n": 3}]
     res = runner.invoke(app, ["episodes", "--store", store.path, "--where", "lenght > 3"])
     assert res.exit_code == 1 and "--where 'lenght > 3'" in res.output and "lenght" in res.output
@@ -121,25 +136,43 @@ def test_every_command_that_selects_stored_episodes_takes_where():
     takes --where; the commands the issue names are among them."""
     commands = _command_options()
     # not stored episodes: a conversion's --episodes selects source items, eval's counts closed-loop runs
-    selecting = {c for c, opts in commands.items() if not c.startswith(("convert", "eval"))
-                 and ("--split" in opts or "--episodes" in opts)}
-    assert {"curate", "delete", "split", "stats", "view store", "train", "validate", "export lerobot", "episodes",
-            "calibrate run"} <= selecting | {"split"}
-    assert all("--where" in commands[c] for c in selecting | {"split"}), {c for c in selecting if "--where" not in commands[c]}
+    selecting = {
+        c
+        for c, opts in commands.items()
+        if not c.startswith(("convert", "eval")) and ("--split" in opts or "--episodes" in opts)
+    }
+    assert {
+        "curate",
+        "delete",
+        "split",
+        "stats",
+        "view store",
+        "train",
+        "validate",
+        "export lerobot",
+        "episodes",
+        "calibrate run",
+    } <= selecting | {"split"}
+    assert all("--where" in commands[c] for c in selecting | {"split"}), {
+        c for c in selecting if "--where" not in commands[c]
+    }
 
 
 def _geometry_store(path):
     """The synthetic store plus one episode whose fixed camera looks away from the end-effector."""
     import dataclasses
 
+    from synthetic import synthetic_episode
+
     from e2data import geometry
     from e2data.store import RunInfo, StoreWriter
-    from synthetic import synthetic_episode
 
     synthetic_store(path, n=3)
     ep = synthetic_episode(T=10, seed=7, source_id="away")
     front = ep.cameras["front"]
-    turned = front.T_base_cam @ geometry.make_pose(np.diag([-1.0, 1.0, -1.0]), [0, 0, 0])  # 180 deg about y: looks backwards
+    turned = front.T_base_cam @ geometry.make_pose(
+        np.diag([-1.0, 1.0, -1.0]), [0, 0, 0]
+    )  # 180 deg about y: looks backwards
     ep.cameras["front"] = dataclasses.replace(front, T_base_cam=turned)
     StoreWriter(str(path), RunInfo(source="synthetic", input="away")).write(ep, key="away", ordinal=0)
     return path
@@ -168,10 +201,19 @@ def test_ee_visible_fraction_is_the_validate_check_and_deletes_doubtful_geometry
     s = e2data.open_store(path)
     assert sorted(ep.source_id for ep in s) == ["synthetic-0", "synthetic-1", "synthetic-2"]
     assert validate_store(s) == []
-    res = runner.invoke(app, ["validate", "--store", str(path), "--where", "ee_visible_fraction >= 0.5 AND task = 'pick'"])
+    res = runner.invoke(
+        app, ["validate", "--store", str(path), "--where", "ee_visible_fraction >= 0.5 AND task = 'pick'"]
+    )
     assert res.exit_code == 0 and ": 1 episodes valid" in " ".join(res.output.split()), res.output
-    res = runner.invoke(app, ["calibrate", "run", "--store", str(path), "--where", "ee_visible_fraction < 0.5", "--fixed", "front"])
+    res = runner.invoke(
+        app, ["calibrate", "run", "--store", str(path), "--where", "ee_visible_fraction < 0.5", "--fixed", "front"]
+    )
     assert res.exit_code == 1 and "selects no episode" in res.output and "Traceback" not in res.output
     res = runner.invoke(app, ["delete", "--store", str(path), "--undo", "--where", "ee_visible_fraction < 0.5"])
     assert res.exit_code == 0, res.output  # the deleted episodes' geometry is read from their rows too
-    assert sorted(ep.source_id for ep in e2data.open_store(path)) == ["away", "synthetic-0", "synthetic-1", "synthetic-2"]
+    assert sorted(ep.source_id for ep in e2data.open_store(path)) == [
+        "away",
+        "synthetic-0",
+        "synthetic-1",
+        "synthetic-2",
+    ]

@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from synthetic import synthetic_episode
 
 from e2data import geometry as geom
 from e2data.converters import transforms
-
-from synthetic import synthetic_episode
 
 
 def _dot_image(W, H, u, v):
@@ -37,8 +36,16 @@ def test_idle_rule_removes_long_idle_runs_and_short_kept_runs():
     assert keep[:19].all() and not keep[22:49].any() and keep[52:].all()
     # a still robot with 6 idle steps (below the run length) keeps them
     q2 = q.copy()
-    short = transforms.idle_keep_mask(np.concatenate([q2[:20], np.repeat(q2[19:20], 6, 0), q2[19:20] + np.cumsum(np.ones((20, 2)) * 0.1 * (1 + np.arange(20)[:, None] % 3), 0)]),
-                                     np.arange(46) * 0.1)
+    short = transforms.idle_keep_mask(
+        np.concatenate(
+            [
+                q2[:20],
+                np.repeat(q2[19:20], 6, 0),
+                q2[19:20] + np.cumsum(np.ones((20, 2)) * 0.1 * (1 + np.arange(20)[:, None] % 3), 0),
+            ]
+        ),
+        np.arange(46) * 0.1,
+    )
     assert short.all()
 
 

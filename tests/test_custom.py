@@ -16,11 +16,10 @@ import numpy as np
 import pytest
 import yaml
 
-from e2data import geometry
-from e2data import open_store
+from e2data import geometry, open_store
 from e2data.converters import make_converter
-from e2data.converters.custom import SPECS_DIR
 from e2data.converters.camera_info import load_calibration
+from e2data.converters.custom import SPECS_DIR
 from e2data.converters.custom_spec import load_spec, parse_spec
 from e2data.converters.spec_vocabulary import SpecError
 from e2data.errors import E2DataError
@@ -51,13 +50,23 @@ def checks(store, root) -> dict:
     """Worst values over all episodes: pose errors vs the simulator, EE-in-gripper fraction, cube pixel error."""
     import ur5_fixtures
 
-    out = {"ee_pos": 0.0, "ee_rot": 0.0, "front_pose": 0.0, "wrist_pose": 0.0, "front_in_gripper": 1.0, "cube_px": 0.0,
-           "gripper": 0.0, "time": 0.0}
+    out = {
+        "ee_pos": 0.0,
+        "ee_rot": 0.0,
+        "front_pose": 0.0,
+        "wrist_pose": 0.0,
+        "front_in_gripper": 1.0,
+        "cube_px": 0.0,
+        "gripper": 0.0,
+        "time": 0.0,
+    }
     for i in range(len(store)):
         ep = store.episode(i)
         tr = ur5_fixtures.load_truth(root, Path(ep.metadata["episode_dir"]).name.replace("run_", "episode_"))
         out["ee_pos"] = max(out["ee_pos"], float(np.abs(ep.ee_pose[:, :3, 3] - tr["T_base_tcp"][:, :3, 3]).max()))
-        out["ee_rot"] = max(out["ee_rot"], float(geometry.rotation_angle(ep.ee_pose[:, :3, :3], tr["T_base_tcp"][:, :3, :3]).max()))
+        out["ee_rot"] = max(
+            out["ee_rot"], float(geometry.rotation_angle(ep.ee_pose[:, :3, :3], tr["T_base_tcp"][:, :3, :3]).max())
+        )
         fc, wc = ep.cameras["front"], ep.cameras["wrist"]
         out["front_pose"] = max(out["front_pose"], float(np.abs(fc.pose - tr["T_base_front"]).max()))
         out["wrist_pose"] = max(out["wrist_pose"], float(np.abs(wc.pose - tr["T_base_wrist"]).max()))
@@ -131,7 +140,10 @@ def _edge_errors(store, root):
         frames = ep.cameras["front"].rgb.astype(float)
         for t in range(0, len(ep), 4):
             pin, d = tr["pin_front"][t].astype(float), tr["dist_front"][t].astype(float)
-            edges = cv2.dilate(cv2.Canny(tr["pin_front"][t].mean(-1).astype(np.uint8), 40, 120), np.ones((3, 3), np.uint8)) > 0
+            edges = (
+                cv2.dilate(cv2.Canny(tr["pin_front"][t].mean(-1).astype(np.uint8), 40, 120), np.ones((3, 3), np.uint8))
+                > 0
+            )
             m = edges & (frames[t].sum(-1) > 0) & (d.sum(-1) > 0)
             und.append(np.abs(frames[t] - pin)[m].mean())
             dist.append(np.abs(d - pin)[m].mean())
@@ -203,7 +215,9 @@ def test_other_layouts_and_conventions_convert_to_the_same_geometry(variants, va
     cam = store.episode(0).cameras["front"]
     assert (cam.width, cam.height) == (80, 60) and "scaled to 80x60" in cam.calibration["K"]
     assert "inv(T_flange_tcp)" in store.episode(0).cameras["wrist"].calibration["pose"]
-    np.testing.assert_allclose(np.rad2deg(store.episode(0).joints), np.load(root / "run_000000" / "episode.npz")["q_deg"])
+    np.testing.assert_allclose(
+        np.rad2deg(store.episode(0).joints), np.load(root / "run_000000" / "episode.npz")["q_deg"]
+    )
     assert validate_store(store) == []
 
 
@@ -221,9 +235,17 @@ FLIPS = {  # name: (variant, spec edit, the check that must fail)
     "euler intrinsic vs extrinsic": ("euler_ZYX_deg", lambda s: s["ee_pose"].update(euler_order="zyx"), "cube_px"),
     "angle unit": ("euler_ZYX_deg", lambda s: s["ee_pose"].update(angle_unit="rad"), "cube_px"),
     "position unit": ("matrix_mm", lambda s: s["ee_pose"].update(position_unit="m"), "front_in_gripper"),
-    "rotation vector read as euler": ("shipped", lambda s: s["ee_pose"].update(format="euler", euler_order="xyz"), "cube_px"),
+    "rotation vector read as euler": (
+        "shipped",
+        lambda s: s["ee_pose"].update(format="euler", euler_order="xyz"),
+        "cube_px",
+    ),
     "tcp offset ignored": ("quat_wxyz", lambda s: s["ee_pose"].update(tcp_offset=[0, 0, 0, 0, 0, 0]), "cube_px"),
-    "ROS base_link taken as the UR base": ("shipped", lambda s: s["frames"]["base_link"].update(pose=[0, 0, 0, 0, 0, 0]), "front_in_gripper"),
+    "ROS base_link taken as the UR base": (
+        "shipped",
+        lambda s: s["frames"]["base_link"].update(pose=[0, 0, 0, 0, 0, 0]),
+        "front_in_gripper",
+    ),
     "fixed camera pose inverted": ("shipped", "invert_front", "front_in_gripper"),
     "gripper direction": ("shipped", lambda s: s["gripper"].update(open=255, closed=0), "gripper"),
     "time unit": ("quat_wxyz", lambda s: s["timestamps"].update(unit="us"), "time"),
@@ -250,8 +272,12 @@ def test_flipped_convention_fails_the_check(flip, variants, ur5_root, tmp_path):
     report, store = convert(root, flipped, tmp_path / "f.zarr")
     assert report.written == 2, report.failed
     c = checks(store, root)
-    bad = {"cube_px": c["cube_px"] > 3 * CUBE_PX, "front_in_gripper": c["front_in_gripper"] < 0.5,
-           "gripper": c["gripper"] > 0.5, "time": c["time"] > 1.0}
+    bad = {
+        "cube_px": c["cube_px"] > 3 * CUBE_PX,
+        "front_in_gripper": c["front_in_gripper"] < 0.5,
+        "gripper": c["gripper"] > 0.5,
+        "time": c["time"] > 1.0,
+    }
     assert bad[check], (flip, c)
 
 
@@ -261,13 +287,19 @@ def _spec():
 
 
 SPEC_ERRORS = [
-    (lambda s: s["ee_pose"].pop("format"), "ee_pose.format: expected one of rotvec, quat_xyzw, quat_wxyz, euler, matrix (missing)"),
+    (
+        lambda s: s["ee_pose"].pop("format"),
+        "ee_pose.format: expected one of rotvec, quat_xyzw, quat_wxyz, euler, matrix (missing)",
+    ),
     (lambda s: s["ee_pose"].update(format="quat"), "ee_pose.format: expected one of rotvec"),
     (lambda s: s["ee_pose"].update(format="euler"), "ee_pose.euler_order: expected a scipy Euler sequence"),
     (lambda s: s["ee_pose"].update(format="euler", euler_order="xyx"), None),
     (lambda s: s["ee_pose"].update(format="euler", euler_order="xYz"), "ee_pose.euler_order: expected 3 letters"),
     (lambda s: s["ee_pose"].update(position_unit="inch"), "ee_pose.position_unit: expected one of m, cm, mm"),
-    (lambda s: s["ee_pose"].update(format="quat_xyzw"), "ee_pose.angle_unit: expected no angle_unit for format quat_xyzw"),
+    (
+        lambda s: s["ee_pose"].update(format="quat_xyzw"),
+        "ee_pose.angle_unit: expected no angle_unit for format quat_xyzw",
+    ),
     (lambda s: s["ee_pose"].update(pos_key="x"), "ee_pose.pos_key: expected one of the keys"),
     (lambda s: s.pop("gripper"), "gripper: expected a mapping with key, open, closed (missing)"),
     (lambda s: s["gripper"].update(closed=0), "gripper.closed: expected a value different from open"),
@@ -275,12 +307,27 @@ SPEC_ERRORS = [
     (lambda s: s["timestamps"].update(unit="min"), "timestamps.unit: expected one of s, ms, us, ns"),
     (lambda s: s["timestamps"].update(rate_hz=10), "timestamps: expected exactly one of key"),
     (lambda s: s["cameras"]["front"].pop("mount"), "cameras.front.mount: expected one of fixed, wrist (missing)"),
-    (lambda s: s["cameras"]["front"].update(image={"key": "a", "video": "b.mp4"}), "cameras.front.image: expected exactly one of key"),
-    (lambda s: s["cameras"]["front"].pop("calibration"), "cameras.front.calibration: expected the camera's calibration YAML"),
+    (
+        lambda s: s["cameras"]["front"].update(image={"key": "a", "video": "b.mp4"}),
+        "cameras.front.image: expected exactly one of key",
+    ),
+    (
+        lambda s: s["cameras"]["front"].pop("calibration"),
+        "cameras.front.calibration: expected the camera's calibration YAML",
+    ),
     (lambda s: s.update(cameras={}), "cameras: expected a non-empty mapping"),
-    (lambda s: s["episodes"].update(data="data.csv"), "episodes.data: expected an HDF5 (.h5, .hdf5) or NPZ (.npz) file"),
-    (lambda s: s["frames"].update(base={"pose": [0] * 6}), "frames.base: expected a name other than the built-in frames"),
-    (lambda s: s["frames"]["base_link"].update(pose=[0, 0, 0]), "frames.base_link.pose: expected [x, y, z, rx, ry, rz]"),
+    (
+        lambda s: s["episodes"].update(data="data.csv"),
+        "episodes.data: expected an HDF5 (.h5, .hdf5) or NPZ (.npz) file",
+    ),
+    (
+        lambda s: s["frames"].update(base={"pose": [0] * 6}),
+        "frames.base: expected a name other than the built-in frames",
+    ),
+    (
+        lambda s: s["frames"]["base_link"].update(pose=[0, 0, 0]),
+        "frames.base_link.pose: expected [x, y, z, rx, ry, rz]",
+    ),
     (lambda s: s["ee_pose"].update(recorded="flange", tcp_offset=None), "ee_pose.tcp_offset: expected T_flange_tcp"),
     (lambda s: s.update(spec_version=2), "spec_version: expected 1"),
     (lambda s: s.update(robots="x"), "robots: expected one of the keys"),
@@ -309,7 +356,9 @@ def test_shipped_spec_is_valid_and_documented():
 def _camera_yaml(tmp_path, **extra):
     import ur5_fixtures
 
-    d = ur5_fixtures.camera_info("c", np.array([[100.0, 0, 31.5], [0, 101.0, 23.5], [0, 0, 1]]), (64, 48), [0.1, -0.02, 0, 0, 0], extra)
+    d = ur5_fixtures.camera_info(
+        "c", np.array([[100.0, 0, 31.5], [0, 101.0, 23.5], [0, 0, 1]]), (64, 48), [0.1, -0.02, 0, 0, 0], extra
+    )
     p = tmp_path / "c.yaml"
     p.write_text(yaml.safe_dump(d))
     return p
@@ -327,8 +376,18 @@ def test_calibration_formats(tmp_path):
     # ROS 1 `rostopic echo` of CameraInfo, and ROS 2 lowercase fields
     for k, d in (("K", "D"), ("k", "d")):
         p = tmp_path / f"ros_{k}.yaml"
-        p.write_text(yaml.safe_dump({"width": 64, "height": 48, "distortion_model": "plumb_bob", d: D, k: K.ravel().tolist(),
-                                     "T_base_cam": T.tolist()}))
+        p.write_text(
+            yaml.safe_dump(
+                {
+                    "width": 64,
+                    "height": 48,
+                    "distortion_model": "plumb_bob",
+                    d: D,
+                    k: K.ravel().tolist(),
+                    "T_base_cam": T.tolist(),
+                }
+            )
+        )
         c = load_calibration(p, "fixed", {})
         np.testing.assert_allclose(c.K, K)
         np.testing.assert_allclose(c.D, D)
@@ -348,23 +407,51 @@ def test_calibration_formats(tmp_path):
     # extrinsics block with a quaternion and a named frame
     q = geometry.pose_to_pos_quat_xyzw(T)[1]
     frames = {"base_link": geometry.pose_from_pos_rotvec(np.zeros(3), np.array([0, 0, np.pi]))}
-    c = load_calibration(_camera_yaml(tmp_path, extrinsics={"parent_frame": "base_link", "translation": T[:3, 3].tolist(),
-                                                             "rotation_quat_xyzw": q.tolist()}), "fixed", frames)
+    c = load_calibration(
+        _camera_yaml(
+            tmp_path,
+            extrinsics={
+                "parent_frame": "base_link",
+                "translation": T[:3, 3].tolist(),
+                "rotation_quat_xyzw": q.tolist(),
+            },
+        ),
+        "fixed",
+        frames,
+    )
     assert c.parent == "base_link"
     np.testing.assert_allclose(c.T_parent_cam, T, atol=1e-12)
 
 
-@pytest.mark.parametrize("extra,mount,message", [
-    ({}, "fixed", "T_base_cam: expected the camera extrinsic: T_base_cam (camera -> robot base)"),
-    ({"T_base_cam": np.eye(4).tolist()}, "wrist", "T_base_cam: expected a wrist camera's pose relative to the hand"),
-    ({"T_ee_cam": np.eye(4).tolist()}, "fixed", "T_ee_cam: expected a fixed camera's pose relative to the base"),
-    ({"T_base_cam": (2 * np.eye(4)).tolist()}, "fixed", "T_base_cam: expected a rigid 4x4 transform"),
-    ({"extrinsics": {"parent_frame": "world", "T_parent_cam": np.eye(4).tolist()}}, "fixed", "relative to 'world'"),
-    ({"extrinsics": {"parent_frame": "base", "translation": [0, 0, 1]}}, "fixed", "extrinsics: expected rotation_quat_xyzw"),
-    ({"T_base_cam": np.eye(4).tolist(), "camera_matrix": {"rows": 3, "cols": 3, "data": [1, 2, 3]}}, "fixed",
-     "camera_matrix: expected 9 numbers (3x3), got 3"),
-    ({"T_base_cam": np.eye(4).tolist(), "distortion_model": "kannala"}, "fixed", "distortion_model: expected one of plumb_bob"),
-])
+@pytest.mark.parametrize(
+    "extra,mount,message",
+    [
+        ({}, "fixed", "T_base_cam: expected the camera extrinsic: T_base_cam (camera -> robot base)"),
+        (
+            {"T_base_cam": np.eye(4).tolist()},
+            "wrist",
+            "T_base_cam: expected a wrist camera's pose relative to the hand",
+        ),
+        ({"T_ee_cam": np.eye(4).tolist()}, "fixed", "T_ee_cam: expected a fixed camera's pose relative to the base"),
+        ({"T_base_cam": (2 * np.eye(4)).tolist()}, "fixed", "T_base_cam: expected a rigid 4x4 transform"),
+        ({"extrinsics": {"parent_frame": "world", "T_parent_cam": np.eye(4).tolist()}}, "fixed", "relative to 'world'"),
+        (
+            {"extrinsics": {"parent_frame": "base", "translation": [0, 0, 1]}},
+            "fixed",
+            "extrinsics: expected rotation_quat_xyzw",
+        ),
+        (
+            {"T_base_cam": np.eye(4).tolist(), "camera_matrix": {"rows": 3, "cols": 3, "data": [1, 2, 3]}},
+            "fixed",
+            "camera_matrix: expected 9 numbers (3x3), got 3",
+        ),
+        (
+            {"T_base_cam": np.eye(4).tolist(), "distortion_model": "kannala"},
+            "fixed",
+            "distortion_model: expected one of plumb_bob",
+        ),
+    ],
+)
 def test_calibration_errors_name_the_key(tmp_path, extra, mount, message):
     p = _camera_yaml(tmp_path, **extra)
     with pytest.raises(SpecError) as exc:
@@ -392,7 +479,9 @@ def test_bad_episodes_are_reported_with_the_field(ur5_root, tmp_path):
     assert "data.h5:gripper_position" in msgs["episode_000000"] and "open=0 and closed=255" in msgs["episode_000000"]
     assert "data.h5:tcp_pose" in msgs["episode_000001"] and "[x, y, z, rx, ry, rz]" in msgs["episode_000001"]
     with pytest.raises(E2DataError, match="stopped: --strict"):
-        run_conversion(make_converter("custom", input=str(root), spec=str(SHIPPED)), str(tmp_path / "c.zarr"), strict=True)
+        run_conversion(
+            make_converter("custom", input=str(root), spec=str(SHIPPED)), str(tmp_path / "c.zarr"), strict=True
+        )
 
 
 def test_missing_tcp_offset_stops_the_run(variants, tmp_path):
@@ -408,8 +497,21 @@ def test_cli(ur5_root, tmp_path):
     from e2data.cli import app
 
     out = tmp_path / "cli.zarr"
-    r = CliRunner().invoke(app, ["convert", "custom", "--input", str(ur5_root), "--spec", "ur5_robotiq", "--out", str(out),
-                                 "--instruction", "lift the red cube"])
+    r = CliRunner().invoke(
+        app,
+        [
+            "convert",
+            "custom",
+            "--input",
+            str(ur5_root),
+            "--spec",
+            "ur5_robotiq",
+            "--out",
+            str(out),
+            "--instruction",
+            "lift the red cube",
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert open_store(str(out)).episode(1).language == ["lift the red cube"]
     r = CliRunner().invoke(app, ["validate", "--store", str(out), "--decode-frames", "all"])
@@ -418,8 +520,14 @@ def test_cli(ur5_root, tmp_path):
     s = _spec()
     s["ee_pose"]["format"] = "axis_angle"
     bad.write_text(yaml.safe_dump(s))
-    r = CliRunner().invoke(app, ["convert", "custom", "--input", str(ur5_root), "--spec", str(bad), "--out", str(tmp_path / "x.zarr")])
-    assert r.exit_code == 1 and "bad.yaml: ee_pose.format: expected one of rotvec" in r.output and "Traceback" not in r.output
+    r = CliRunner().invoke(
+        app, ["convert", "custom", "--input", str(ur5_root), "--spec", str(bad), "--out", str(tmp_path / "x.zarr")]
+    )
+    assert (
+        r.exit_code == 1
+        and "bad.yaml: ee_pose.format: expected one of rotvec" in r.output
+        and "Traceback" not in r.output
+    )
     r = CliRunner().invoke(app, ["convert", "custom", "--help"])
     assert r.exit_code == 0 and "Example:" in r.output
 

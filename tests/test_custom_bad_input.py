@@ -2,7 +2,7 @@
 expectation: non-rigid poses, mirrored TCP offsets, NaN distortion, skewed K, absurd positions, text
 timestamps, non-standard JSON, YAML alias bombs and paths that leave --input.
 
-The recordings are small NPZ episodes written here in the layout docs/custom.md describes (a camera looking
+The recordings are small NPZ episodes written here in the layout docs/sources/custom.md describes (a camera looking
 at the workspace, a UR-style rotation-vector TCP pose); nothing is simulated, so every case runs in seconds.
 """
 
@@ -33,12 +33,16 @@ def _look_at(eye, target) -> np.ndarray:
 
 
 def _spec(**changes) -> dict:
-    spec = {"spec_version": 1, "robot": "test_arm", "episodes": {"glob": "episode_*", "data": "data.npz", "meta": "meta.json"},
-            "timestamps": {"key": "timestamps", "unit": "s"},
-            "ee_pose": {"key": "tcp_pose", "format": "rotvec"},
-            "gripper": {"key": "gripper", "open": 0, "closed": 1},
-            "language": {"value": "pick up the block"},
-            "cameras": {"front": {"image": {"key": "front"}, "calibration": "calibration/front.yaml", "mount": "fixed"}}}
+    spec = {
+        "spec_version": 1,
+        "robot": "test_arm",
+        "episodes": {"glob": "episode_*", "data": "data.npz", "meta": "meta.json"},
+        "timestamps": {"key": "timestamps", "unit": "s"},
+        "ee_pose": {"key": "tcp_pose", "format": "rotvec"},
+        "gripper": {"key": "gripper", "open": 0, "closed": 1},
+        "language": {"value": "pick up the block"},
+        "cameras": {"front": {"image": {"key": "front"}, "calibration": "calibration/front.yaml", "mount": "fixed"}},
+    }
     for path, value in changes.items():
         d = spec
         *parents, last = path.split(".")
@@ -49,9 +53,14 @@ def _spec(**changes) -> dict:
 
 
 def _camera(root: Path, **changes) -> None:
-    cam = {"image_width": W, "image_height": H, "camera_matrix": {"rows": 3, "cols": 3, "data": sum(K, [])},
-           "distortion_model": "plumb_bob", "distortion_coefficients": {"rows": 1, "cols": 5, "data": [0.0] * 5},
-           "T_base_cam": _look_at([1.2, 0.0, 0.6], [0.4, 0.0, 0.1]).tolist()}
+    cam = {
+        "image_width": W,
+        "image_height": H,
+        "camera_matrix": {"rows": 3, "cols": 3, "data": sum(K, [])},
+        "distortion_model": "plumb_bob",
+        "distortion_coefficients": {"rows": 1, "cols": 5, "data": [0.0] * 5},
+        "T_base_cam": _look_at([1.2, 0.0, 0.6], [0.4, 0.0, 0.1]).tolist(),
+    }
     cam.update(changes)
     (root / "calibration").mkdir(parents=True, exist_ok=True)
     (root / "calibration" / "front.yaml").write_text(yaml.safe_dump(cam))
@@ -60,10 +69,14 @@ def _camera(root: Path, **changes) -> None:
 def _episode(root: Path, name: str = "episode_000", meta: str = '{"task": "pick"}', **arrays) -> None:
     d = root / name
     d.mkdir(parents=True)
-    data = {"tcp_pose": np.column_stack([np.linspace(0.35, 0.45, T), np.zeros(T), np.full(T, 0.2),
-                                         np.tile([np.pi, 0.0, 0.0], (T, 1))]),
-            "gripper": np.linspace(0.0, 1.0, T), "timestamps": np.arange(T) / 10.0,
-            "front": np.full((T, H, W, 3), 128, np.uint8)}
+    data = {
+        "tcp_pose": np.column_stack(
+            [np.linspace(0.35, 0.45, T), np.zeros(T), np.full(T, 0.2), np.tile([np.pi, 0.0, 0.0], (T, 1))]
+        ),
+        "gripper": np.linspace(0.0, 1.0, T),
+        "timestamps": np.arange(T) / 10.0,
+        "front": np.full((T, H, W, 3), 128, np.uint8),
+    }
     data.update(arrays)
     np.savez(d / "data.npz", **data)
     (d / "meta.json").write_text(meta)
@@ -110,7 +123,7 @@ def test_non_rigid_poses_in_the_data_are_refused(tmp_path, kind):
     root, spec_path = _write(tmp_path, spec, pose=_matrix_poses(NON_RIGID[kind]))
     report = _convert(root, spec_path, tmp_path / "s.zarr")
     assert report.written == 0
-    (key, msg), = report.failed
+    ((key, msg),) = report.failed
     assert "data.npz:pose" in msg and "rigid 4x4" in msg and "at index 2" in msg, msg
 
 
@@ -143,12 +156,15 @@ def test_nan_distortion_is_refused_and_no_store_json_holds_nan(tmp_path):
         json.loads(f.read_text(), parse_constant=lambda c: pytest.fail(f"{f} holds {c}"))
 
 
-@pytest.mark.parametrize("K_bad,message", [
-    ([[60.0, 2.0, 31.5], [0, 60, 23.5], [0, 0, 1]], "skew K[0,1] = 2"),
-    ([[60.0, 0, 31.5], [1.5, 60, 23.5], [0, 0, 1]], "skew K[0,1] = 0, K[1,0] = 1.5"),
-    ([[60.0, 0, 31.5], [0, -60, 23.5], [0, 0, 1]], "focal lengths"),
-    ([[60.0, 0, 310.0], [0, 60, 23.5], [0, 0, 1]], "principal point (310, 23.5) outside the 64x48 image"),
-])
+@pytest.mark.parametrize(
+    "K_bad,message",
+    [
+        ([[60.0, 2.0, 31.5], [0, 60, 23.5], [0, 0, 1]], "skew K[0,1] = 2"),
+        ([[60.0, 0, 31.5], [1.5, 60, 23.5], [0, 0, 1]], "skew K[0,1] = 0, K[1,0] = 1.5"),
+        ([[60.0, 0, 31.5], [0, -60, 23.5], [0, 0, 1]], "focal lengths"),
+        ([[60.0, 0, 310.0], [0, 60, 23.5], [0, 0, 1]], "principal point (310, 23.5) outside the 64x48 image"),
+    ],
+)
 def test_skewed_or_broken_K_is_refused(tmp_path, K_bad, message):
     root, spec = _write(tmp_path, camera={"camera_matrix": sum(K_bad, [])})
     with pytest.raises(SpecError) as exc:
@@ -171,8 +187,13 @@ def test_text_timestamps_name_the_key(tmp_path):
     assert "data.npz:timestamps" in msg and "numeric timestamps in s" in msg, msg
 
 
-BOMB = "\n".join(["a: &a [lol, lol, lol, lol, lol, lol, lol, lol, lol]"]
-                 + [f"{c}: &{c} [{', '.join([f'*{p}'] * 9)}]" for p, c in zip("abcdefgh", "bcdefghi")]) + "\n"
+BOMB = (
+    "\n".join(
+        ["a: &a [lol, lol, lol, lol, lol, lol, lol, lol, lol]"]
+        + [f"{c}: &{c} [{', '.join([f'*{p}'] * 9)}]" for p, c in zip("abcdefgh", "bcdefghi")]
+    )
+    + "\n"
+)
 
 
 def test_a_billion_laughs_spec_fails_fast_with_a_short_line(tmp_path):
@@ -188,13 +209,16 @@ def test_a_billion_laughs_spec_fails_fast_with_a_short_line(tmp_path):
         _convert(root, spec, tmp_path / "s.zarr")
 
 
-@pytest.mark.parametrize("key,value", [
-    ("cameras.front.calibration", "../../../../../../etc/passwd"),
-    ("episodes.glob", "../*"),
-    ("episodes.data", "../../outside.npz"),
-    ("episodes.meta", "../../../meta.json"),
-    ("cameras.front.image", {"files": "../../*.png"}),
-])
+@pytest.mark.parametrize(
+    "key,value",
+    [
+        ("cameras.front.calibration", "../../../../../../etc/passwd"),
+        ("episodes.glob", "../*"),
+        ("episodes.data", "../../outside.npz"),
+        ("episodes.meta", "../../../meta.json"),
+        ("cameras.front.image", {"files": "../../*.png"}),
+    ],
+)
 def test_spec_paths_stay_inside_the_input_and_spec_folders(tmp_path, key, value):
     root, spec = _write(tmp_path, _spec(**{key: value}))
     with pytest.raises(SpecError) as exc:
@@ -209,4 +233,6 @@ def test_an_explicit_absolute_calibration_path_is_allowed(tmp_path):
     root, spec = _write(tmp_path, _spec(**{"cameras.front.calibration": str(elsewhere / "calibration" / "front.yaml")}))
     report = _convert(root, spec, tmp_path / "s.zarr")
     assert report.written == 1, report.failed
-    assert open_store(str(tmp_path / "s.zarr")).episode(0).cameras["front"].calibration["file"].startswith(str(elsewhere))
+    assert (
+        open_store(str(tmp_path / "s.zarr")).episode(0).cameras["front"].calibration["file"].startswith(str(elsewhere))
+    )

@@ -25,8 +25,10 @@ pytest.importorskip("tensorflow_datasets")
 sys.path.insert(0, str(Path(__file__).parent))
 import droid_fixtures  # noqa: E402
 
-from e2data import geometry  # noqa: E402
-from e2data import open_store  # noqa: E402
+from e2data import (
+    geometry,  # noqa: E402
+    open_store,  # noqa: E402
+)
 from e2data.converters import make_converter  # noqa: E402
 from e2data.pipeline import run_conversion  # noqa: E402
 
@@ -40,8 +42,9 @@ def _convert(data, out, **kw):
     success_only = kw.pop("success_only", False)
     errors = []
     conv = make_converter("droid", input=str(data), **kw)
-    report = run_conversion(conv, str(out), episodes=sel, shard=shard, success_only=success_only,
-                            on_error=lambda k, m: errors.append(m))
+    report = run_conversion(
+        conv, str(out), episodes=sel, shard=shard, success_only=success_only, on_error=lambda k, m: errors.append(m)
+    )
     return report, errors
 
 
@@ -59,8 +62,15 @@ def droid101(tmp_path_factory):
     store = root / "store.zarr"
     report, errors = _convert(data, store, calibration_dir=str(release))
     assert report.written == len(eps) and not errors, errors
-    return SimpleNamespace(root=root, data=data, release=release, eps={e.name: e for e in eps}, order=eps,
-                           store=store, views=_by_source(store))
+    return SimpleNamespace(
+        root=root,
+        data=data,
+        release=release,
+        eps={e.name: e for e in eps},
+        order=eps,
+        store=store,
+        views=_by_source(store),
+    )
 
 
 def _view(d, name):
@@ -151,7 +161,10 @@ def test_improved_calibration_wins_and_serials_sorted(droid101):
     assert c2.calibration["pose"].startswith("cam2base_extrinsic_superset.json")
     assert c1.calibration["quality"]["quality_metric"] == 0.93
     # camera_serials.json lists this episode's exterior cameras unsorted; RLDS image 1 is the lower serial.
-    assert c1.calibration["serial"] == droid_fixtures.SERIAL_EXT_A and c2.calibration["serial"] == droid_fixtures.SERIAL_EXT_B
+    assert (
+        c1.calibration["serial"] == droid_fixtures.SERIAL_EXT_A
+        and c2.calibration["serial"] == droid_fixtures.SERIAL_EXT_B
+    )
     # The noisy metadata pose would not project onto the marker.
     noisy = droid_fixtures.from6(ep.ext_meta["ext1"])
     uv, _ = geometry.project(c1.K[0], noisy, v.ee_pose[0, :3, 3])
@@ -176,8 +189,11 @@ def test_wrist_camera_follows_the_hand(droid101):
 def test_intrinsics_in_both_shapes_scaled_pixel_centre_exact(droid101):
     for name in ("plain", "improved"):  # list shape, dict shape with cameraMatrix/width/height
         v = _view(droid101, name)
-        for cam_name, (fx, cx, fy, cy) in (("exterior_image_1_left", droid_fixtures.K_EXT_A), ("exterior_image_2_left", droid_fixtures.K_EXT_B),
-                                            ("wrist_image_left", droid_fixtures.K_WRIST)):
+        for cam_name, (fx, cx, fy, cy) in (
+            ("exterior_image_1_left", droid_fixtures.K_EXT_A),
+            ("exterior_image_2_left", droid_fixtures.K_EXT_B),
+            ("wrist_image_left", droid_fixtures.K_WRIST),
+        ):
             cam = v.cameras[cam_name]
             want = np.array([[fx / 4, 0, (cx + 0.5) / 4 - 0.5], [0, fy / 4, (cy + 0.5) / 4 - 0.5], [0, 0, 1]])
             np.testing.assert_allclose(cam.K[0], want, atol=1e-12)
@@ -232,29 +248,66 @@ def test_validate_passes_and_cli(droid101, tmp_path):
     r = runner.invoke(app, ["validate", "--store", str(droid101.store)])
     assert r.exit_code == 0, r.output
     out = tmp_path / "cli.zarr"
-    r = runner.invoke(app, ["convert", "droid", "--input", str(droid101.data), "--calibration-dir", str(droid101.release),
-                            "--episodes", "2:4", "--success-only", "--out", str(out)])
+    r = runner.invoke(
+        app,
+        [
+            "convert",
+            "droid",
+            "--input",
+            str(droid101.data),
+            "--calibration-dir",
+            str(droid101.release),
+            "--episodes",
+            "2:4",
+            "--success-only",
+            "--out",
+            str(out),
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert r.output.count("rejected") == 1  # the zero-intrinsics warning of episode 2: one line, printed once
     s = open_store(out)
     assert [s.episode(i).source_id for i in range(len(s))] == [droid101.order[2].rel_path]  # 3 is a failure
     r = runner.invoke(app, ["convert", "droid", "--input", str(tmp_path / "nowhere"), "--out", str(out)])
     assert r.exit_code == 1 and "not a prepared TFDS dataset" in r.output and "Traceback" not in r.output
-    r = runner.invoke(app, ["convert", "droid", "--input", str(droid101.data), "--out", str(out),
-                            "--intrinsics-file", str(droid101.release / "intrinsics.json")])
+    r = runner.invoke(
+        app,
+        [
+            "convert",
+            "droid",
+            "--input",
+            str(droid101.data),
+            "--out",
+            str(out),
+            "--intrinsics-file",
+            str(droid101.release / "intrinsics.json"),
+        ],
+    )
     assert r.exit_code == 1 and "episode_id_to_path.json" in r.output
     r = runner.invoke(app, ["convert", "droid", "--input", str(droid101.data), "--out", str(out), "--workers", "0"])
     assert r.exit_code != 0 and "--workers" in r.output and "Traceback" not in r.output
-    r = runner.invoke(app, ["convert", "droid", "--input", str(droid101.data), "--out", str(tmp_path / "big.zarr"),
-                            "--episodes", "100000000"])  # more than there are: all of them, no huge allocation
+    r = runner.invoke(
+        app,
+        [
+            "convert",
+            "droid",
+            "--input",
+            str(droid101.data),
+            "--out",
+            str(tmp_path / "big.zarr"),
+            "--episodes",
+            "100000000",
+        ],
+    )  # more than there are: all of them, no huge allocation
     assert r.exit_code == 0, r.output
     assert len(open_store(tmp_path / "big.zarr")) == len(droid101.order)
 
 
 def test_tcp_offset_moves_the_end_effector_along_flange_z(droid101, tmp_path):
     out = tmp_path / "tcp.zarr"
-    report, errors = _convert(droid101.data, out, calibration_dir=str(droid101.release), tcp_offset=0.15,
-                              episodes=slice(0, 1))
+    report, errors = _convert(
+        droid101.data, out, calibration_dir=str(droid101.release), tcp_offset=0.15, episodes=slice(0, 1)
+    )
     assert report.written == 1, errors
     v = open_store(out).episode(0)
     flange = droid101.eps["plain"].T_base_ee()
@@ -268,12 +321,17 @@ def test_tcp_offset_moves_the_end_effector_along_flange_z(droid101, tmp_path):
 
 # --------------------------------------------------------------------------- 1.0.0 / droid_100 metadata
 def test_droid_100_metadata_without_extrinsics(tmp_path):
-    eps = [droid_fixtures.FixtureEpisode("a", T=10, seed=11, timestamp_dir="Mon_Jan__1_10:00:01_2024").build(),
-           droid_fixtures.FixtureEpisode("b", T=10, seed=12, language=("", "", ""), timestamp_dir="Mon_Jan__1_10:00:02_2024").build(),
-           droid_fixtures.FixtureEpisode("c", T=10, seed=13, timestamp_dir="Mon_Jan__1_10:00:03_2024").build()]
+    eps = [
+        droid_fixtures.FixtureEpisode("a", T=10, seed=11, timestamp_dir="Mon_Jan__1_10:00:01_2024").build(),
+        droid_fixtures.FixtureEpisode(
+            "b", T=10, seed=12, language=("", "", ""), timestamp_dir="Mon_Jan__1_10:00:02_2024"
+        ).build(),
+        droid_fixtures.FixtureEpisode("c", T=10, seed=13, timestamp_dir="Mon_Jan__1_10:00:03_2024").build(),
+    ]
     data = droid_fixtures.write_droid_rlds(tmp_path / "tfds", eps, version="1.0.0", name="droid_100", num_shards=1)
-    rel = droid_fixtures.write_release(tmp_path / "release", eps, improved={"c": "ext1"},
-                          language={"b": ("put the cup away", "", "stow the cup")})
+    rel = droid_fixtures.write_release(
+        tmp_path / "release", eps, improved={"c": "ext1"}, language={"b": ("put the cup away", "", "stow the cup")}
+    )
     out = tmp_path / "s.zarr"
     report, errors = _convert(data, out, calibration_dir=str(rel))
     assert report.written == 3 and not errors, errors
@@ -369,7 +427,16 @@ def test_resume_after_sigkill_converts_every_episode_exactly_once(droid101, tmp_
     from e2data.cli import app
 
     out = tmp_path / "resume.zarr"
-    args = ["convert", "droid", "--input", str(droid101.data), "--calibration-dir", str(droid101.release), "--out", str(out)]
+    args = [
+        "convert",
+        "droid",
+        "--input",
+        str(droid101.data),
+        "--calibration-dir",
+        str(droid101.release),
+        "--out",
+        str(out),
+    ]
     p = _cli(args, {"E2DATA_TEST_KILL_AT": "3"}, script=textwrap.dedent(KILLER))
     log = p.communicate(timeout=120)[0]
     assert p.returncode == -signal.SIGKILL, log
@@ -388,7 +455,16 @@ def test_resume_after_sigkill_converts_every_episode_exactly_once(droid101, tmp_
 
 def test_two_shard_processes_into_one_store_equal_one_run(droid101, tmp_path):
     out = tmp_path / "sharded.zarr"
-    base = ["convert", "droid", "--input", str(droid101.data), "--calibration-dir", str(droid101.release), "--out", str(out)]
+    base = [
+        "convert",
+        "droid",
+        "--input",
+        str(droid101.data),
+        "--calibration-dir",
+        str(droid101.release),
+        "--out",
+        str(out),
+    ]
     from e2data.parallel import ONE_CORE
 
     # shard 0 with a Dask worker's settings (every thread pool of one thread), shard 1 with the local defaults

@@ -133,7 +133,9 @@ def test_K_from_fovy_matches_a_real_mujoco_render(size):
     ys, xs = np.mgrid[0:H, 0:W]
     w = img / img.sum()
     centroid = np.array([(w * xs).sum(), (w * ys).sum()])
-    uv, z = geometry.project(geometry.K_from_fovy(50, W, H), geometry.mujoco_cam_to_opencv(d.cam_xpos[0], d.cam_xmat[0]), p)
+    uv, z = geometry.project(
+        geometry.K_from_fovy(50, W, H), geometry.mujoco_cam_to_opencv(d.cam_xpos[0], d.cam_xmat[0]), p
+    )
     assert z > 0
     assert np.abs(centroid - uv).max() < 0.2, (centroid, uv)
 
@@ -153,8 +155,14 @@ def test_rigid_check_accepts_poses_and_rejects_each_defect(seed):
         "bottom row": lambda M: M + np.array([[0, 0, 0, 0]] * 3 + [[0, 0, 0.01, 0]]),
         "nan": lambda M: np.where(np.eye(4, dtype=bool), np.nan, M),
     }
-    words = {"mirror": "mirror", "scale": "orthonormal", "shear": "orthonormal", "zero": "bottom row",
-             "bottom row": "bottom row", "nan": "not finite"}
+    words = {
+        "mirror": "mirror",
+        "scale": "orthonormal",
+        "shear": "orthonormal",
+        "zero": "bottom row",
+        "bottom row": "bottom row",
+        "nan": "not finite",
+    }
     for name, bend in defects.items():
         bad = T.copy()
         bad[3] = bend(T[3])
@@ -162,7 +170,7 @@ def test_rigid_check_accepts_poses_and_rejects_each_defect(seed):
         assert ok.tolist() == [True, True, True, False, True, True], name
         problem = geometry.rigid_problem(bad)
         assert problem.startswith("at index 3: ") and words[name] in problem, (name, problem)
-        assert geometry.rigid_problem(bad[3]) == problem[len("at index 3: "):]
+        assert geometry.rigid_problem(bad[3]) == problem[len("at index 3: ") :]
 
 
 def test_in_image_is_the_pixel_centre_convention():

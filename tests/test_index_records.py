@@ -5,23 +5,35 @@ import random
 import re
 
 import pytest
+from synthetic import synthetic_episode
 
 import e2data
 from e2data.errors import E2DataError
 from e2data.store import RunInfo, StoreWriter, records
 from e2data.validate import validate_store
 
-from synthetic import synthetic_episode
-
 
 def _record(i: int, rng: random.Random) -> dict:
-    return {"run": rng.choice(["run-a", "run-b"]), "ordinal": i, "key": f"k{i}", "source": "synthetic",
-            "source_id": f"id-{i}", "start": 3 * i, "stop": 3 * i + rng.randint(0, 3),
-            "cameras": {"front": {"calibrated": rng.random() < 0.5, "wrist": False, "calibration": {"pose": "x"}}},
-            "language": rng.choice([[], ["pick"], ["pick", "lift it"]]), "task": f"t{rng.randint(0, 2)}",
-            "robot": "arm", "success": rng.choice([True, False, None]), "identity": f"{i:040x}",
-            "session": "s1", "digest": rng.getrandbits(32), "bytes": rng.randint(0, 10**9),
-            "committed": 1.7e9 + i / 7, "metadata": rng.choice([{}, {"seed": i, "path": f"a/{i}.h5"}])}
+    return {
+        "run": rng.choice(["run-a", "run-b"]),
+        "ordinal": i,
+        "key": f"k{i}",
+        "source": "synthetic",
+        "source_id": f"id-{i}",
+        "start": 3 * i,
+        "stop": 3 * i + rng.randint(0, 3),
+        "cameras": {"front": {"calibrated": rng.random() < 0.5, "wrist": False, "calibration": {"pose": "x"}}},
+        "language": rng.choice([[], ["pick"], ["pick", "lift it"]]),
+        "task": f"t{rng.randint(0, 2)}",
+        "robot": "arm",
+        "success": rng.choice([True, False, None]),
+        "identity": f"{i:040x}",
+        "session": "s1",
+        "digest": rng.getrandbits(32),
+        "bytes": rng.randint(0, 10**9),
+        "committed": 1.7e9 + i / 7,
+        "metadata": rng.choice([{}, {"seed": i, "path": f"a/{i}.h5"}]),
+    }
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -94,12 +106,14 @@ def test_info_as_a_command_reads_only_the_metadata(tmp_path):
     w = StoreWriter(str(path), RunInfo(source="synthetic", input="test"))
     for i in range(2):
         w.write(synthetic_episode(T=3, seed=i, source_id=f"ep{i}"), key=f"ep{i}", ordinal=i)
-    code = ("import sys, json\n"
-            "sys.argv = ['e2data', 'info', '--store', sys.argv[1], '--json']\n"
-            "from e2data import cli\n"
-            "try:\n    cli.main()\nexcept SystemExit as exc:\n    assert not exc.code, exc.code\n"
-            "loaded = [m for m in sys.modules if m.split('.')[0] in ('zarr', 'numpy', 'cv2') or m.startswith('e2data.commands.')]\n"
-            "print('LOADED', json.dumps(sorted(loaded)))\n")
+    code = (
+        "import sys, json\n"
+        "sys.argv = ['e2data', 'info', '--store', sys.argv[1], '--json']\n"
+        "from e2data import cli\n"
+        "try:\n    cli.main()\nexcept SystemExit as exc:\n    assert not exc.code, exc.code\n"
+        "loaded = [m for m in sys.modules if m.split('.')[0] in ('zarr', 'numpy', 'cv2') or m.startswith('e2data.commands.')]\n"
+        "print('LOADED', json.dumps(sorted(loaded)))\n"
+    )
     res = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, env=os.environ.copy())
     assert res.returncode == 0, res.stderr
     summary, loaded = res.stdout.rsplit("LOADED", 1)

@@ -26,8 +26,26 @@ from e2data.store.reader import open_store  # noqa: E402
 
 torch.set_num_threads(1)
 CAMS = ["corner", "corner2", "gripperPOV"]
-TINY = ["--hidden", "32", "--image-size", "32", "--horizon", "8", "--batch-size", "8", "--lr", "1e-3", "--warmup", "5",
-        "--threads", "1", "--val-every", "10", "--checkpoint-every", "10"]
+TINY = [
+    "--hidden",
+    "32",
+    "--image-size",
+    "32",
+    "--horizon",
+    "8",
+    "--batch-size",
+    "8",
+    "--lr",
+    "1e-3",
+    "--warmup",
+    "5",
+    "--threads",
+    "1",
+    "--val-every",
+    "10",
+    "--checkpoint-every",
+    "10",
+]
 
 
 def _cfg(store, **kw):
@@ -46,7 +64,7 @@ def test_fit_image_keeps_projection_non_square():
     uv = (K @ p)[:2] / p[2]
     img = np.zeros((H, W, 3), np.uint8)
     yy, xx = np.mgrid[0:H, 0:W]
-    blob = np.exp(-((xx - uv[0]) ** 2 + (yy - uv[1]) ** 2) / (2 * 2.0 ** 2))
+    blob = np.exp(-((xx - uv[0]) ** 2 + (yy - uv[1]) ** 2) / (2 * 2.0**2))
     img[..., 0] = np.round(255 * blob).astype(np.uint8)
     out, mask, K2 = fit_image(img, K, 40)
     assert mask.sum() == 40 * 24 and mask[8:32].all() and not mask[:8].any()
@@ -69,13 +87,13 @@ def test_reduced_jpeg_decode_keeps_the_projection():
     uv = (K @ p)[:2] / p[2]
     yy, xx = np.mgrid[0:H, 0:W]
     img = np.zeros((H, W, 3), np.uint8)
-    img[..., 1] = np.round(255 * np.exp(-((xx - uv[0]) ** 2 + (yy - uv[1]) ** 2) / (2 * 5.0 ** 2))).astype(np.uint8)
+    img[..., 1] = np.round(255 * np.exp(-((xx - uv[0]) ** 2 + (yy - uv[1]) ** 2) / (2 * 5.0**2))).astype(np.uint8)
     data = images.encode(img, "jpeg", 95)
     fit = image_fit(W, H, 32, reduced_decode=True)
     assert fit.reduce == 4 and (fit.new_width, fit.new_height) == (32, 19)
     small = decode_fitted(data, fit)
     full, _, K2 = fit_image(images.decode(data), K, 32)
-    region = full[fit.top:fit.top + 19]
+    region = full[fit.top : fit.top + 19]
     assert np.abs(small.astype(int) - region).mean() < 1.5
     w = small[..., 1].astype(float)
     yy, xx = np.mgrid[0:19, 0:32]
@@ -208,8 +226,23 @@ def _metrics(run):
 @pytest.fixture(scope="module")
 def trained_run(metaworld_store, tmp_path_factory):
     run = tmp_path_factory.mktemp("runs") / "reach"
-    r = CliRunner().invoke(app, ["train", "--store", str(metaworld_store), "--out", str(run), "--steps", "30",
-                                 "--cameras", ",".join(CAMS), "--val-fraction", "0"] + TINY)
+    r = CliRunner().invoke(
+        app,
+        [
+            "train",
+            "--store",
+            str(metaworld_store),
+            "--out",
+            str(run),
+            "--steps",
+            "30",
+            "--cameras",
+            ",".join(CAMS),
+            "--val-fraction",
+            "0",
+        ]
+        + TINY,
+    )
     assert r.exit_code == 0, r.output
     return run
 
@@ -229,8 +262,22 @@ def test_training_reduces_loss_and_resume_continues_exactly(trained_run, metawor
     part = tmp_path / "part"
     args = ["train", "--store", str(metaworld_store), "--cameras", ",".join(CAMS), "--val-fraction", "0"] + TINY
     assert CliRunner().invoke(app, args + ["--out", str(part), "--steps", "20"]).exit_code == 0
-    r = CliRunner().invoke(app, ["train", "--store", str(metaworld_store), "--out", str(part), "--steps", "30", "--resume",
-                                 "--threads", "1", "--json"])
+    r = CliRunner().invoke(
+        app,
+        [
+            "train",
+            "--store",
+            str(metaworld_store),
+            "--out",
+            str(part),
+            "--steps",
+            "30",
+            "--resume",
+            "--threads",
+            "1",
+            "--json",
+        ],
+    )
     assert r.exit_code == 0, r.output
     summary = json.loads(r.stdout)
     assert summary["step"] == 30 and summary["checkpoint"] == f"{part}/last.pt" and summary["loss"] > 0
@@ -246,15 +293,39 @@ def test_training_reduces_loss_and_resume_continues_exactly(trained_run, metawor
 
 def test_cosine_schedule_warms_up_then_decays_to_zero(metaworld_store, tmp_path):
     args = ["train", "--store", str(metaworld_store), "--cameras", ",".join(CAMS), "--val-fraction", "0"] + TINY
-    r = CliRunner().invoke(app, args + ["--out", str(tmp_path / "cos"), "--steps", "20", "--lr-schedule", "cosine",
-                                        "--warmup", "4", "--val-every", "5"])
+    r = CliRunner().invoke(
+        app,
+        args
+        + [
+            "--out",
+            str(tmp_path / "cos"),
+            "--steps",
+            "20",
+            "--lr-schedule",
+            "cosine",
+            "--warmup",
+            "4",
+            "--val-every",
+            "5",
+        ],
+    )
     assert r.exit_code == 0, r.output
     lrs = [float(row["lr"]) for row in _metrics(tmp_path / "cos")]
     assert lrs[0] > lrs[1] > lrs[2] > lrs[-1] == 0.0 and lrs[0] <= 1e-3, lrs
     bad = CliRunner().invoke(app, args + ["--out", str(tmp_path / "bad"), "--steps", "2", "--lr-schedule", "linear"])
     assert bad.exit_code == 1 and "--lr-schedule" in bad.output and "Traceback" not in bad.output
-    early = CliRunner().invoke(app, ["train", "--store", str(tmp_path / "missing.zarr"), "--out", str(tmp_path / "early"),
-                                     "--lr-schedule", "linear"])  # refused before the store is opened
+    early = CliRunner().invoke(
+        app,
+        [
+            "train",
+            "--store",
+            str(tmp_path / "missing.zarr"),
+            "--out",
+            str(tmp_path / "early"),
+            "--lr-schedule",
+            "linear",
+        ],
+    )  # refused before the store is opened
     assert early.exit_code == 1 and "--lr-schedule 'linear'" in early.output and "missing.zarr" not in early.output
 
 
@@ -280,10 +351,23 @@ def test_train_takes_a_named_split_and_the_stores_own_statistics(metaworld_store
     store = tmp_path / "store.zarr"
     shutil.copytree(metaworld_store, store)
     eps = list(open_store(store))
-    seed = next(k for k in range(100) if sorted(part_of({"source": e.source, "source_id": e.source_id}, {"val": 0.5, "seed": k})
-                                                  for e in eps) == ["train", "val"])
-    train_ep = next(e.index for e in eps if part_of({"source": e.source, "source_id": e.source_id}, {"val": 0.5, "seed": seed}) == "train")
-    assert CliRunner().invoke(app, ["split", "--store", str(store), "--val", "0.5", "--test", "0", "--seed", str(seed)]).exit_code == 0
+    seed = next(
+        k
+        for k in range(100)
+        if sorted(part_of({"source": e.source, "source_id": e.source_id}, {"val": 0.5, "seed": k}) for e in eps)
+        == ["train", "val"]
+    )
+    train_ep = next(
+        e.index
+        for e in eps
+        if part_of({"source": e.source, "source_id": e.source_id}, {"val": 0.5, "seed": seed}) == "train"
+    )
+    assert (
+        CliRunner()
+        .invoke(app, ["split", "--store", str(store), "--val", "0.5", "--test", "0", "--seed", str(seed)])
+        .exit_code
+        == 0
+    )
     common = ["train", "--store", str(store), "--cameras", ",".join(CAMS), "--steps", "2", "--json"] + TINY
     args = common + ["--split", "train"]
 
@@ -291,33 +375,77 @@ def test_train_takes_a_named_split_and_the_stores_own_statistics(metaworld_store
     assert r.exit_code == 0, r.output
     assert json.loads(r.stdout)["normalisation"].startswith("computed from")
     ck = load_checkpoint(tmp_path / "a")
-    assert ck["data"]["split"] == "train" and ck["samples"]["train_episodes"] == 1 and ck["samples"]["val_episodes"] == 1
+    assert (
+        ck["data"]["split"] == "train" and ck["samples"]["train_episodes"] == 1 and ck["samples"]["val_episodes"] == 1
+    )
     ds = StoreDataset(DataConfig(**ck["data"]), "train")
     assert ds.episodes() == [(0, train_ep)]
 
-    s = CliRunner().invoke(app, ["stats", "--store", str(store), "--horizon", "8", "--split", "train", "--cameras",
-                                 ",".join(CAMS), "--image-frames", "0", "--json"])
+    s = CliRunner().invoke(
+        app,
+        [
+            "stats",
+            "--store",
+            str(store),
+            "--horizon",
+            "8",
+            "--split",
+            "train",
+            "--cameras",
+            ",".join(CAMS),
+            "--image-frames",
+            "0",
+            "--json",
+        ],
+    )
     assert s.exit_code == 0, s.output
     entry = json.loads(s.stdout)
     r = CliRunner().invoke(app, args + ["--out", str(tmp_path / "b")])
     assert r.exit_code == 0, r.output
     assert json.loads(r.stdout)["normalisation"].startswith(f"stored statistics {entry['id']}")
     mean = np.array(entry["fields"]["targets/step"]["mean"]).reshape(8, 10)
-    np.testing.assert_allclose(np.asarray(load_checkpoint(tmp_path / "b")["normalisation"]["mean"]), mean, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(
+        np.asarray(load_checkpoint(tmp_path / "b")["normalisation"]["mean"]), mean, rtol=1e-6, atol=1e-7
+    )
     # the same stats do not describe a run on every episode: that run computes its own
     r = CliRunner().invoke(app, common + ["--val-fraction", "0", "--out", str(tmp_path / "c")])
     assert r.exit_code == 0, r.output
     assert json.loads(r.stdout)["normalisation"].startswith("computed from")
-    r = CliRunner().invoke(app, ["train", "--store", str(metaworld_store), "--split", "train", "--out", str(tmp_path / "d")])
+    r = CliRunner().invoke(
+        app, ["train", "--store", str(metaworld_store), "--split", "train", "--out", str(tmp_path / "d")]
+    )
     assert r.exit_code == 1 and "has no split yet" in r.output
 
 
 # --------------------------------------------------------------------------- evaluation
 def test_eval_runs_a_rollout_end_to_end(trained_run, tmp_path):
     out = tmp_path / "ev"
-    r = CliRunner().invoke(app, ["eval", "metaworld", "--checkpoint", str(trained_run), "--task", "reach-v3",
-                                 "--episodes", "1", "--max-steps", "10", "--execute", "4", "--videos", "1",
-                                 "--out", str(out), "--threads", "1", "--base-shift", "0.1,0,0", "--json"])
+    r = CliRunner().invoke(
+        app,
+        [
+            "eval",
+            "metaworld",
+            "--checkpoint",
+            str(trained_run),
+            "--task",
+            "reach-v3",
+            "--episodes",
+            "1",
+            "--max-steps",
+            "10",
+            "--execute",
+            "4",
+            "--videos",
+            "1",
+            "--out",
+            str(out),
+            "--threads",
+            "1",
+            "--base-shift",
+            "0.1,0,0",
+            "--json",
+        ],
+    )
     assert r.exit_code == 0, r.output
     res = json.loads((out / "results.json").read_text())
     assert json.loads(r.stdout) == {**res, "results": str(out / "results.json")}
@@ -336,8 +464,13 @@ def test_policy_is_equivariant_with_ours_and_not_with_be(trained_run, metaworld_
     from e2data.sim.metaworld import MetaworldSim
 
     be_run = tmp_path / "be"
-    train(DataConfig(stores=[str(metaworld_store)], cameras=CAMS, image_size=32, horizon=8, action_space="be", val_fraction=0),
-          PolicyConfig(hidden=32), TrainConfig(out=str(be_run), steps=2, batch_size=4, threads=1))
+    train(
+        DataConfig(
+            stores=[str(metaworld_store)], cameras=CAMS, image_size=32, horizon=8, action_space="be", val_fraction=0
+        ),
+        PolicyConfig(hidden=32),
+        TrainConfig(out=str(be_run), steps=2, batch_size=4, threads=1),
+    )
     g = Embodiment(base_shift=(0.3, -0.2, 0.1), base_rotate=(0, 0, 40), ee_rotate=(0, 0, 90))
     with MetaworldSim("reach-v3", cameras=CAMS, size=64, seed=0) as sim:
         obs = sim.observe(sim.reset(0))
@@ -417,13 +550,17 @@ def test_a_crafted_checkpoint_is_refused_before_its_payload_runs(metaworld_store
     run.mkdir()
     torch.save({"format": FORMAT, "step": 1, "x": _Payload(marker)}, run / CHECKPOINT)
     store = ["--store", str(metaworld_store), "--cameras", ",".join(CAMS), "--val-fraction", "0"]
-    attempts = [["eval", "metaworld", "--checkpoint", str(evil), "--task", "reach-v3", "--episodes", "1"],
-                ["train", *store, "--out", str(tmp_path / "ft"), "--encoder-checkpoint", str(evil), "--steps", "1"] + TINY,
-                ["train", *store, "--out", str(run), "--resume", "--steps", "5"]]
+    attempts = [
+        ["eval", "metaworld", "--checkpoint", str(evil), "--task", "reach-v3", "--episodes", "1"],
+        ["train", *store, "--out", str(tmp_path / "ft"), "--encoder-checkpoint", str(evil), "--steps", "1"] + TINY,
+        ["train", *store, "--out", str(run), "--resume", "--steps", "5"],
+    ]
     for args in attempts:
         r = CliRunner().invoke(app, args)
         assert r.exit_code == 1, (args, r.output)
-        assert "refused" in r.output and "Traceback" not in r.output and len(r.output.strip().splitlines()) == 1, r.output
+        assert "refused" in r.output and "Traceback" not in r.output and len(r.output.strip().splitlines()) == 1, (
+            r.output
+        )
         assert not marker.exists(), args
     with pytest.raises(E2DataError, match="refused"):
         PolicyRunner(evil)
@@ -434,16 +571,44 @@ def test_encoder_checkpoint_initialises_and_freezes_the_image_encoder(trained_ru
     from e2data.learning.checkpoint import load_checkpoint
 
     run = tmp_path / "ft"
-    r = CliRunner().invoke(app, ["train", "--store", str(metaworld_store), "--out", str(run), "--steps", "2",
-                                 "--cameras", ",".join(CAMS), "--val-fraction", "0", "--encoder-checkpoint",
-                                 str(trained_run / "last.pt"), "--freeze-encoder"] + TINY)
+    r = CliRunner().invoke(
+        app,
+        [
+            "train",
+            "--store",
+            str(metaworld_store),
+            "--out",
+            str(run),
+            "--steps",
+            "2",
+            "--cameras",
+            ",".join(CAMS),
+            "--val-fraction",
+            "0",
+            "--encoder-checkpoint",
+            str(trained_run / "last.pt"),
+            "--freeze-encoder",
+        ]
+        + TINY,
+    )
     assert r.exit_code == 0, r.output
     a, b = load_checkpoint(trained_run)["model"], load_checkpoint(run)["model"]
     enc = [k for k in a if k.startswith("encoder.")]
     assert enc and all(torch.equal(a[k], b[k]) for k in enc)
     assert not all(torch.equal(a[k], b[k]) for k in a if k.startswith("head."))
-    bad = CliRunner().invoke(app, ["train", "--store", str(metaworld_store), "--out", str(tmp_path / "x"),
-                                   "--encoder-checkpoint", str(tmp_path / "nope.pt")] + TINY)
+    bad = CliRunner().invoke(
+        app,
+        [
+            "train",
+            "--store",
+            str(metaworld_store),
+            "--out",
+            str(tmp_path / "x"),
+            "--encoder-checkpoint",
+            str(tmp_path / "nope.pt"),
+        ]
+        + TINY,
+    )
     assert bad.exit_code == 1 and "--encoder-checkpoint" in bad.output and "Traceback" not in bad.output
 
 
@@ -453,18 +618,57 @@ def test_eval_renders_the_views_the_policy_was_trained_on(upright, tmp_path):
     trained on the default store on upright ones: the evaluation's first frame of episode 0 (seed 0, the
     training variations) matches the stored frame and not its 180-degree rotation."""
     import imageio.v2 as imageio
-
     from conftest import make_metaworld_store
+
     from e2data.learning.checkpoint import load_checkpoint
 
     store, run, out = tmp_path / "s.zarr", tmp_path / "run", tmp_path / "ev"
-    assert make_metaworld_store(store, episodes=1, cameras=("corner", "gripperPOV"), max_steps=8, upright=upright).written == 1
-    r = CliRunner().invoke(app, ["train", "--store", str(store), "--out", str(run), "--steps", "2", "--cameras",
-                                 "corner,gripperPOV", "--val-fraction", "0"] + TINY)
+    assert (
+        make_metaworld_store(store, episodes=1, cameras=("corner", "gripperPOV"), max_steps=8, upright=upright).written
+        == 1
+    )
+    r = CliRunner().invoke(
+        app,
+        [
+            "train",
+            "--store",
+            str(store),
+            "--out",
+            str(run),
+            "--steps",
+            "2",
+            "--cameras",
+            "corner,gripperPOV",
+            "--val-fraction",
+            "0",
+        ]
+        + TINY,
+    )
     assert r.exit_code == 0, r.output
     assert load_checkpoint(run)["turned_cameras"] == (["corner"] if upright else [])
-    r = CliRunner().invoke(app, ["eval", "metaworld", "--checkpoint", str(run), "--task", "reach-v3", "--seed", "0",
-                                 "--episodes", "1", "--max-steps", "1", "--videos", "1", "--out", str(out), "--threads", "1"])
+    r = CliRunner().invoke(
+        app,
+        [
+            "eval",
+            "metaworld",
+            "--checkpoint",
+            str(run),
+            "--task",
+            "reach-v3",
+            "--seed",
+            "0",
+            "--episodes",
+            "1",
+            "--max-steps",
+            "1",
+            "--videos",
+            "1",
+            "--out",
+            str(out),
+            "--threads",
+            "1",
+        ],
+    )
     assert r.exit_code == 0, r.output
     video = imageio.mimread(json.loads((out / "results.json").read_text())["per_episode"][0]["video"])[0]
     stored = open_store(store).episode(0).cameras["corner"].frame(0).astype(np.float64)
@@ -481,10 +685,29 @@ def test_training_refuses_a_camera_turned_in_some_stores_and_raw_in_others(tmp_p
     from conftest import make_metaworld_store
 
     for name, upright in (("up", True), ("raw", False)):
-        assert make_metaworld_store(tmp_path / f"{name}.zarr", episodes=1, cameras=("corner",), max_steps=4,
-                                    upright=upright).written == 1
-    r = CliRunner().invoke(app, ["train", "--store", str(tmp_path / "up.zarr"), "--store", str(tmp_path / "raw.zarr"),
-                                 "--out", str(tmp_path / "run"), "--steps", "2", "--val-fraction", "0"] + TINY)
+        assert (
+            make_metaworld_store(
+                tmp_path / f"{name}.zarr", episodes=1, cameras=("corner",), max_steps=4, upright=upright
+            ).written
+            == 1
+        )
+    r = CliRunner().invoke(
+        app,
+        [
+            "train",
+            "--store",
+            str(tmp_path / "up.zarr"),
+            "--store",
+            str(tmp_path / "raw.zarr"),
+            "--out",
+            str(tmp_path / "run"),
+            "--steps",
+            "2",
+            "--val-fraction",
+            "0",
+        ]
+        + TINY,
+    )
     assert r.exit_code == 1 and "Traceback" not in r.output
     assert "camera corner" in r.output and "--no-upright" in r.output and "curate --upright" in r.output
     assert not (tmp_path / "run" / "last.pt").exists()

@@ -12,8 +12,9 @@ import pytest
 
 pytest.importorskip("torch")
 
-import e2data  # noqa: E402
 from curation_fixtures import synthetic_store  # noqa: E402
+
+import e2data  # noqa: E402
 from e2data.curation.select import select_episodes  # noqa: E402
 from e2data.curation.splits import assignment, split_value, split_values, write_split  # noqa: E402
 from e2data.learning.dataset import DataConfig, StoreDataset  # noqa: E402
@@ -56,8 +57,11 @@ def reference(stores, c: DataConfig, split: str) -> dict:
             sizes.setdefault(n, (s.index.cameras[n].width, s.index.cameras[n].height))
         if parts is not None:
             part = [parts[f"{s.index[ep[1]].run}/{s.index[ep[1]].key}"] for ep in eps]
-            keep = {"train": lambda k: part[k] == c.split, "val": lambda k: part[k] == "val" and c.split != "val",
-                    "all": lambda k: True}[split]
+            keep = {
+                "train": lambda k: part[k] == c.split,
+                "val": lambda k: part[k] == "val" and c.split != "val",
+                "all": lambda k: True,
+            }[split]
         else:
             is_val = [v < c.val_fraction for v in split_vals]
             if c.val_fraction > 0 and len(eps) >= 2 and not any(is_val):
@@ -86,18 +90,29 @@ def stores(tmp_path_factory):
     for i, cam in ((10, "front"), (1, "wrist")):
         ep = s.episode(i)
         view = ep.cameras[cam]
-        covered.append((ep, {cam: {"poses": np.asarray(view.pose), "K": np.asarray(view.K), "record": {"method": "test"}}}))
+        covered.append(
+            (ep, {cam: {"poses": np.asarray(view.pose), "K": np.asarray(view.K), "record": {"method": "test"}}})
+        )
     calibrations.write_version(str(a), covered, {"method": "test"})
     write_split(str(a), val=0.4, test=0.2, seed=3, where="task = 'pick'")
     write_split(str(b), val=0.3, test=0.0, seed=1)
     return [str(a), str(b)]
 
 
-CONFIGS = [dict(), dict(cameras=["front"]), dict(cameras=["wrist", "front"], max_cameras=1), dict(max_cameras=1),
-           dict(include_uncalibrated=True, cameras=["front"]), dict(success_only=True, val_fraction=0.0),
-           dict(where="task = 'pick' OR NOT success", val_fraction=0.5, seed=7), dict(split="train"),
-           dict(split="val", cameras=["front", "wrist"]), dict(split="test", success_only=True, where="task = 'place'"),
-           dict(val_fraction=0.0, cameras=["front"]), dict(val_fraction=0.9, cameras=["nope", "front"])]
+CONFIGS = [
+    dict(),
+    dict(cameras=["front"]),
+    dict(cameras=["wrist", "front"], max_cameras=1),
+    dict(max_cameras=1),
+    dict(include_uncalibrated=True, cameras=["front"]),
+    dict(success_only=True, val_fraction=0.0),
+    dict(where="task = 'pick' OR NOT success", val_fraction=0.5, seed=7),
+    dict(split="train"),
+    dict(split="val", cameras=["front", "wrist"]),
+    dict(split="test", success_only=True, where="task = 'place'"),
+    dict(val_fraction=0.0, cameras=["front"]),
+    dict(val_fraction=0.9, cameras=["nope", "front"]),
+]
 
 
 @pytest.mark.parametrize("kw", CONFIGS, ids=lambda kw: ",".join(f"{k}={v}" for k, v in kw.items()) or "default")
@@ -106,8 +121,10 @@ def test_the_columnar_index_equals_the_per_episode_rules(stores, kw):
     assert opened[0].calibration_overlay is not None
     for order, split in itertools.product((stores, stores[::-1]), ("train", "val", "all")):
         config = DataConfig(stores=list(order), image_size=16, horizon=4, **kw)
-        got, want = build_index(opened if order is stores else opened[::-1], config, split), reference(
-            opened if order is stores else opened[::-1], config, split)
+        got, want = (
+            build_index(opened if order is stores else opened[::-1], config, split),
+            reference(opened if order is stores else opened[::-1], config, split),
+        )
         episodes = [(e.store, e.episode, e.steps, e.cameras) for e in map(got.__getitem__, range(len(got)))]
         assert episodes == want["episodes"], (kw, split)
         assert got.store_ranges == want["ranges"] and got.camera_sizes == want["sizes"]

@@ -50,8 +50,15 @@ def test_layout_is_lerobot_v3(exports, metaworld_store):
     assert info["total_episodes"] == len(store) and info["total_frames"] == sum(len(e) for e in store)
     f = info["features"]
     for c, cam in store[0].cameras.items():
-        assert f[f"observation.images.{c}"]["dtype"] == "image" and f[f"observation.images.{c}"]["shape"] == [cam.height, cam.width, 3]
-        assert f[f"observation.cameras.{c}.T_base_cam"]["shape"] == [16] and "OpenCV" in f[f"observation.cameras.{c}.T_base_cam"]["description"]
+        assert f[f"observation.images.{c}"]["dtype"] == "image" and f[f"observation.images.{c}"]["shape"] == [
+            cam.height,
+            cam.width,
+            3,
+        ]
+        assert (
+            f[f"observation.cameras.{c}.T_base_cam"]["shape"] == [16]
+            and "OpenCV" in f[f"observation.cameras.{c}.T_base_cam"]["description"]
+        )
         assert f[f"observation.cameras.{c}.intrinsics"]["shape"] == [9]
         assert f[f"targets.{c}"]["shape"] == [32, 10]
     assert f["observation.state"]["names"][:3] == ["x", "y", "z"] and f["observation.state"]["shape"] == [10]
@@ -163,8 +170,12 @@ def test_camera_relative_action_decodes_to_the_future_poses(metaworld_store, tmp
 
     store = e2data.open_store(metaworld_store)
     ep, horizon = store[0], 3
-    report = export_lerobot(store, tmp_path / "ours", ExportOptions(video="none", action_space="ours", action_camera="corner",
-                                                                     action_horizon=horizon), episodes=[0])
+    report = export_lerobot(
+        store,
+        tmp_path / "ours",
+        ExportOptions(video="none", action_space="ours", action_camera="corner", action_horizon=horizon),
+        episodes=[0],
+    )
     assert report.episodes == 1 and not report.skipped
     rows = pq.read_table(tmp_path / "ours" / "data" / "chunk-000" / "file-000.parquet")
     action = np.asarray(rows.column("action").to_pylist(), dtype=np.float64).reshape(len(ep), horizon, 10)

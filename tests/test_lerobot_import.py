@@ -4,7 +4,6 @@ geometry.json, so the stored K, pose and pixels must agree; every convention fli
 
 from __future__ import annotations
 
-import copy
 import json
 import shutil
 from pathlib import Path
@@ -57,8 +56,17 @@ def libero_calibration(tmp_path):
     g = json.loads((DATA / "libero_like" / "geometry.json").read_text())["image"]
     d = tmp_path / "calib"
     d.mkdir()
-    (d / "agentview.yaml").write_text(yaml.safe_dump({"image_width": 64, "image_height": 64, "camera_matrix": {"rows": 3, "cols": 3,
-                                      "data": np.ravel(g["K"]).tolist()}, "distortion_model": "none", "T_base_cam": g["T_base_cam"]}))
+    (d / "agentview.yaml").write_text(
+        yaml.safe_dump(
+            {
+                "image_width": 64,
+                "image_height": 64,
+                "camera_matrix": {"rows": 3, "cols": 3, "data": np.ravel(g["K"]).tolist()},
+                "distortion_model": "none",
+                "T_base_cam": g["T_base_cam"],
+            }
+        )
+    )
     return d
 
 
@@ -85,11 +93,20 @@ def test_libero_flips_and_rotations_are_caught(tmp_path, libero_calibration):
         s["ee_pose"]["format"] = "euler"
         s["ee_pose"]["euler_order"] = "xyz"
 
-    bad = _convert(tmp_path, "libero_like", _spec_variant(tmp_path, "libero_lerobot", no_flip), calibration=str(libero_calibration))
+    bad = _convert(
+        tmp_path, "libero_like", _spec_variant(tmp_path, "libero_lerobot", no_flip), calibration=str(libero_calibration)
+    )
     assert _reprojection_px(bad[0].cameras["agentview"], bad[0].ee_pose) > 5
-    good = _convert(tmp_path, "libero_like", resolve_spec("libero_lerobot"), "good", calibration=str(libero_calibration))
-    euler = _convert(tmp_path, "libero_like", _spec_variant(tmp_path, "libero_lerobot", quat_order), "euler",
-                     calibration=str(libero_calibration))
+    good = _convert(
+        tmp_path, "libero_like", resolve_spec("libero_lerobot"), "good", calibration=str(libero_calibration)
+    )
+    euler = _convert(
+        tmp_path,
+        "libero_like",
+        _spec_variant(tmp_path, "libero_lerobot", quat_order),
+        "euler",
+        calibration=str(libero_calibration),
+    )
     angle = geometry.rotation_angle(good[0].ee_pose[:, :3, :3], euler[0].ee_pose[:, :3, :3])
     assert angle.max() > 0.1  # the orientation convention matters
 
@@ -134,8 +151,12 @@ def test_bad_spec_is_one_line(tmp_path):
         s["gripper"]["columns"] = [3, 1]
 
     with pytest.raises(E2DataError, match="columns: expected \\[start, stop\\]"):
-        make_converter("lerobot", input=str(DATA / "libero_like"), spec=str(_spec_variant(tmp_path, "libero_lerobot", bad_columns)))
-    conv = make_converter("lerobot", input=str(DATA / "droid_like"), spec=str(_spec_variant(tmp_path, "droid_lerobot", wrong_feature)))
+        make_converter(
+            "lerobot", input=str(DATA / "libero_like"), spec=str(_spec_variant(tmp_path, "libero_lerobot", bad_columns))
+        )
+    conv = make_converter(
+        "lerobot", input=str(DATA / "droid_like"), spec=str(_spec_variant(tmp_path, "droid_lerobot", wrong_feature))
+    )
     item = conv.items()[0]
     with pytest.raises(E2DataError, match="expected a feature 'observation.state.nope'"):
         conv.convert(item)
@@ -164,26 +185,41 @@ def test_v2_layout(tmp_path):
 
     src, dst = DATA / "droid_like", tmp_path / "droid_v21"
     info = json.loads((src / "meta" / "info.json").read_text())
-    info.update(codebase_version="v2.1", data_path="data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
-                video_path="videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4")
+    info.update(
+        codebase_version="v2.1",
+        data_path="data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
+        video_path="videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4",
+    )
     (dst / "meta").mkdir(parents=True)
     (dst / "meta" / "info.json").write_text(json.dumps(info))
     eps = pq.read_table(src / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pylist()
     tasks = pq.read_table(src / "meta" / "tasks.parquet").to_pylist()
-    (dst / "meta" / "tasks.jsonl").write_text("".join(json.dumps({"task_index": t["task_index"], "task": t["__index_level_0__"]}) + "\n"
-                                                      for t in tasks))
-    (dst / "meta" / "episodes.jsonl").write_text("".join(json.dumps({"episode_index": e["episode_index"], "tasks": e["tasks"],
-                                                                     "length": e["length"]}) + "\n" for e in eps))
+    (dst / "meta" / "tasks.jsonl").write_text(
+        "".join(json.dumps({"task_index": t["task_index"], "task": t["__index_level_0__"]}) + "\n" for t in tasks)
+    )
+    (dst / "meta" / "episodes.jsonl").write_text(
+        "".join(
+            json.dumps({"episode_index": e["episode_index"], "tasks": e["tasks"], "length": e["length"]}) + "\n"
+            for e in eps
+        )
+    )
     data = pq.read_table(src / "data" / "chunk-000" / "file-000.parquet")
     from e2data.formats.video import VideoWriter, decode_range
 
     for e in eps:
         i = e["episode_index"]
         (dst / "data" / "chunk-000").mkdir(parents=True, exist_ok=True)
-        pq.write_table(data.filter(pc.equal(data.column("episode_index"), i)), dst / "data" / "chunk-000" / f"episode_{i:06d}.parquet")
+        pq.write_table(
+            data.filter(pc.equal(data.column("episode_index"), i)),
+            dst / "data" / "chunk-000" / f"episode_{i:06d}.parquet",
+        )
         for key in (k for k, f in info["features"].items() if f["dtype"] == "video"):
-            frames = decode_range(src / "videos" / key / "chunk-000" / "file-000.mp4", e[f"videos/{key}/from_timestamp"],
-                                  np.arange(e["length"]) / 15, 1e-3)
+            frames = decode_range(
+                src / "videos" / key / "chunk-000" / "file-000.mp4",
+                e[f"videos/{key}/from_timestamp"],
+                np.arange(e["length"]) / 15,
+                1e-3,
+            )
             w = VideoWriter(dst / "videos" / "chunk-000" / key / f"episode_{i:06d}.mp4", "h264", 15, 320, 180, crf=10)
             w.append(frames)
             w.close()

@@ -24,8 +24,12 @@ PROBE = Path(__file__).parent / "lerobot_probe.py"
 
 def _load(root, out, which):
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "SVT_LOG": "1"}
-    subprocess.run([LEROBOT_PYTHON, str(PROBE), str(root), str(out), ",".join(map(str, which))], check=True, env=env,
-                   stdout=sys.stderr)
+    subprocess.run(
+        [LEROBOT_PYTHON, str(PROBE), str(root), str(out), ",".join(map(str, which))],
+        check=True,
+        env=env,
+        stdout=sys.stderr,
+    )
     return dict(np.load(out))
 
 
@@ -47,7 +51,9 @@ def test_lerobot_dataset_loads_the_export(metaworld_store, tmp_path, video, min_
         assert np.allclose(got[f"{i}/observation.ee_pose"].reshape(4, 4), ep.ee_pose[t])
         assert int(got[f"{i}/episode_index"]) == e and int(got[f"{i}/frame_index"]) == t
         for c, cam in ep.cameras.items():  # the parquet holds float64; LeRobotDataset hands out float32 tensors
-            assert np.allclose(got[f"{i}/observation.cameras.{c}.T_base_cam"].reshape(4, 4), cam.pose[t], rtol=1e-6, atol=1e-6)
+            assert np.allclose(
+                got[f"{i}/observation.cameras.{c}.T_base_cam"].reshape(4, 4), cam.pose[t], rtol=1e-6, atol=1e-6
+            )
             assert np.allclose(got[f"{i}/observation.cameras.{c}.intrinsics"].reshape(3, 3), cam.K[t], rtol=1e-6)
             frame = np.round(np.transpose(got[f"{i}/observation.images.{c}"], (1, 2, 0)) * 255).astype(np.uint8)
             assert frame.shape == (cam.height, cam.width, 3)

@@ -18,11 +18,13 @@ import pytest
 from e2data import geometry
 from e2data.converters.libero import is_noop
 from e2data.converters.libero_files import language_from_name
-from e2data.sim.robosuite_control import OscMap, finger_openness, gripper_cmd_openness
 from e2data.converters.libero_setup import available
+from e2data.sim.robosuite_control import OscMap, finger_openness, gripper_cmd_openness
 
-needs_libero = [pytest.mark.libero,
-                pytest.mark.skipif(not available(), reason="needs the LIBERO extra: pip install 'e2data[libero]'")]
+needs_libero = [
+    pytest.mark.libero,
+    pytest.mark.skipif(not available(), reason="needs the LIBERO extra: pip install 'e2data[libero]'"),
+]
 
 SIZE = 64
 
@@ -68,17 +70,23 @@ def test_command_conventions():
     Tc = osc.commanded_pose(T, a)
     np.testing.assert_allclose(Tc[:3, 3] - T[:3, 3], [0.05, -0.025, 0.05])
     # world-frame left multiplication: R* R^T is the commanded rotation about world z by 0.5 rad
-    np.testing.assert_allclose(geometry.pose_to_pos_rotvec(geometry.make_pose(Tc[:3, :3] @ T[:3, :3].T, np.zeros(3)))[1], [0, 0, 0.5], atol=1e-12)
+    np.testing.assert_allclose(
+        geometry.pose_to_pos_rotvec(geometry.make_pose(Tc[:3, :3] @ T[:3, :3].T, np.zeros(3)))[1],
+        [0, 0, 0.5],
+        atol=1e-12,
+    )
     assert gripper_cmd_openness([0] * 6 + [-1]) == 1.0 and gripper_cmd_openness([0] * 6 + [1]) == 0.0
     np.testing.assert_allclose(finger_openness([[0.04, -0.04], [0.0, 0.0], [0.02, -0.02]]), [1.0, 0.0, 0.5])
     assert language_from_name("KITCHEN_SCENE3_turn_on_the_stove_demo") == "turn on the stove"
 
 
 def test_rest_of_e2data_does_not_import_libero():
-    code = ("import sys, e2data.cli, e2data.converters.libero, e2data.converters.libero_setup, e2data.commands.convert_libero\n"
-            "import e2data.converters.libero_direct, e2data.sim.robosuite, e2data.sim.robosuite_control\n"
-            "bad = [m for m in ('libero', 'robosuite', 'mujoco') if m in sys.modules]\n"
-            "print(','.join(bad))")
+    code = (
+        "import sys, e2data.cli, e2data.converters.libero, e2data.converters.libero_setup, e2data.commands.convert_libero\n"
+        "import e2data.converters.libero_direct, e2data.sim.robosuite, e2data.sim.robosuite_control\n"
+        "bad = [m for m in ('libero', 'robosuite', 'mujoco') if m in sys.modules]\n"
+        "print(','.join(bad))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == ""
 
@@ -101,8 +109,22 @@ def demo_file(tmp_path_factory):
 def cli_store(demo_file, tmp_path_factory):
     """`e2data convert libero` (simulator) over all three demos, dropping failures and drifting demos."""
     out = tmp_path_factory.mktemp("libero_sim") / "store.zarr"
-    res = cli("convert", "libero", "--input", demo_file["path"].parent, "--suite", "libero_spatial", "--out", out,
-              "--size", SIZE, "--max-state-error", 0.1, "--image-format", "png")
+    res = cli(
+        "convert",
+        "libero",
+        "--input",
+        demo_file["path"].parent,
+        "--suite",
+        "libero_spatial",
+        "--out",
+        out,
+        "--size",
+        SIZE,
+        "--max-state-error",
+        0.1,
+        "--image-format",
+        "png",
+    )
     return res, out
 
 
@@ -123,8 +145,12 @@ def hooked(demo_file, tmp_path_factory):
         m, d = sim.model._model, sim.data._data
         site = m.site("gripper0_grip_site").id
         hand = m.body("robot0_right_hand").id
-        rec = {"site_pos": d.site_xpos[site].copy(), "site_R": d.site_xmat[site].reshape(3, 3).copy(),
-               "hand_R": d.xmat[hand].reshape(3, 3).copy(), "cams": {}}
+        rec = {
+            "site_pos": d.site_xpos[site].copy(),
+            "site_R": d.site_xmat[site].reshape(3, 3).copy(),
+            "hand_R": d.xmat[hand].reshape(3, 3).copy(),
+            "cams": {},
+        }
         if id(m) not in renderers:
             rgb = mujoco.Renderer(m, SIZE, SIZE)
             seg = mujoco.Renderer(m, SIZE, SIZE)
@@ -149,12 +175,15 @@ def hooked(demo_file, tmp_path_factory):
                 s = seg.render()
                 ids, types = s[..., 0], s[..., 1]
                 geom_body = m.geom_bodyid[np.clip(ids, 0, m.ngeom - 1)]
-                c["gripper_mask"] = (types == int(mujoco.mjtObj.mjOBJ_GEOM)) & (ids >= 0) & np.isin(geom_body, list(grip_bodies))
+                c["gripper_mask"] = (
+                    (types == int(mujoco.mjtObj.mjOBJ_GEOM)) & (ids >= 0) & np.isin(geom_body, list(grip_bodies))
+                )
             rec["cams"][cam] = c
         truth[(key, t)] = rec
 
-    conv = make_converter("libero", input=str(demo_file["path"]), suite="libero_spatial", size=SIZE, keep_failures=True,
-                          step_hook=hook)
+    conv = make_converter(
+        "libero", input=str(demo_file["path"]), suite="libero_spatial", size=SIZE, keep_failures=True, step_hook=hook
+    )
     out = tmp_path_factory.mktemp("libero_hook") / "store.zarr"
     report = run_conversion(conv, str(out), episodes=slice(0, 2), encoding="png")
     for r in renderers.values():
@@ -171,7 +200,6 @@ def _by_demo(store):
 @libero_test
 def test_fixture_has_the_libero_layout(demo_file):
     import h5py
-
     import libero_fixtures
 
     with h5py.File(demo_file["path"], "r") as f:
@@ -219,14 +247,16 @@ def test_cli_keeps_the_success_drops_the_failure_and_the_drift(cli_store, demo_f
 @libero_test
 def test_noops_are_skipped_and_commands_follow_the_osc_action(cli_store, demo_file):
     import h5py
+    import libero_fixtures
 
     import e2data
-    import libero_fixtures
 
     s = e2data.open_store(cli_store[1])
     e = _by_demo(s)["demo_0"]
     kept = [i for i in range(len(libero_fixtures.SCRIPT)) if i not in libero_fixtures.SCRIPT_NOOPS]
-    assert e.metadata["kept_action_indices"] == kept and e.metadata["noops_removed"] == len(libero_fixtures.SCRIPT_NOOPS)
+    assert e.metadata["kept_action_indices"] == kept and e.metadata["noops_removed"] == len(
+        libero_fixtures.SCRIPT_NOOPS
+    )
     assert len(e.timestamps) == len(kept) + 1  # one step before each kept action + the final observation
     np.testing.assert_allclose(np.diff(e.timestamps), 0.05)
     with h5py.File(demo_file["path"], "r") as f:
@@ -239,7 +269,9 @@ def test_noops_are_skipped_and_commands_follow_the_osc_action(cli_store, demo_fi
     # the controller moves towards the command: measured motion agrees in direction with every commanded move
     moving = np.linalg.norm(A[:, :3], axis=1) > 0.1
     real = e.ee_pose[1:, :3, 3] - e.ee_pose[:-1, :3, 3]
-    cos = np.sum(real[moving] * dp[moving], axis=1) / (np.linalg.norm(real[moving], axis=1) * np.linalg.norm(dp[moving], axis=1))
+    cos = np.sum(real[moving] * dp[moving], axis=1) / (
+        np.linalg.norm(real[moving], axis=1) * np.linalg.norm(dp[moving], axis=1)
+    )
     assert cos.min() > 0.5, cos
     # the gripper follows its command: closing commanded -> openness falls afterwards
     close = np.where(e.gripper_cmd[:-1] == 0)[0]
@@ -304,7 +336,11 @@ def test_ee_pose_is_the_grip_site_and_projects_where_it_is(hooked):
                     assert m.any(), (name, t)
                     rows, cols = np.nonzero(m)
                     u, v = uv
-                    assert cols.min() - 2 <= u <= cols.max() + 2 and rows.min() - 2 <= v <= rows.max() + 2, (name, t, uv)
+                    assert cols.min() - 2 <= u <= cols.max() + 2 and rows.min() - 2 <= v <= rows.max() + 2, (
+                        name,
+                        t,
+                        uv,
+                    )
                     checked_rgb += 1
     assert checked_rgb >= 8
 
@@ -317,13 +353,31 @@ def test_direct_mode_reads_the_file_without_the_simulator(demo_file, tmp_path):
     import e2data
 
     out = tmp_path / "direct.zarr"
-    code = ("import sys\n"
-            "for m in ('libero', 'robosuite', 'mujoco'): sys.modules[m] = None\n"
-            "from e2data.cli import main\n"
-            "sys.argv = ['e2data'] + sys.argv[1:]\n"
-            "main()\n")
-    r = subprocess.run([sys.executable, "-c", code, "convert", "libero", "--input", str(demo_file["path"]), "--out", str(out),
-                        "--no-sim", "--image-format", "png"], capture_output=True, text=True)
+    code = (
+        "import sys\n"
+        "for m in ('libero', 'robosuite', 'mujoco'): sys.modules[m] = None\n"
+        "from e2data.cli import main\n"
+        "sys.argv = ['e2data'] + sys.argv[1:]\n"
+        "main()\n"
+    )
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            code,
+            "convert",
+            "libero",
+            "--input",
+            str(demo_file["path"]),
+            "--out",
+            str(out),
+            "--no-sim",
+            "--image-format",
+            "png",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     assert "demos/s" in r.stderr
     s = e2data.open_store(out)
@@ -375,13 +429,15 @@ def test_bad_input_is_one_line(demo_file, tmp_path):
 def test_setup_writes_a_config_and_never_prompts(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("LIBERO_CONFIG_PATH", "E2DATA_LIBERO_HOME")}
     env["HOME"] = str(tmp_path)
-    code = ("from e2data.converters.libero_setup import ensure_libero\n"
-            "p = ensure_libero()\n"
-            "from libero.libero import get_libero_path, get_assets_path\n"
-            "import os\n"
-            "print(p.config_file)\n"
-            "print(get_assets_path())\n"
-            "print(os.path.isdir(get_libero_path('bddl_files')), os.path.isdir(os.path.join(get_assets_path(), 'scenes')))\n")
+    code = (
+        "from e2data.converters.libero_setup import ensure_libero\n"
+        "p = ensure_libero()\n"
+        "from libero.libero import get_libero_path, get_assets_path\n"
+        "import os\n"
+        "print(p.config_file)\n"
+        "print(get_assets_path())\n"
+        "print(os.path.isdir(get_libero_path('bddl_files')), os.path.isdir(os.path.join(get_assets_path(), 'scenes')))\n"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, stdin=subprocess.DEVNULL)
     assert r.returncode == 0, r.stderr
     cfg, assets, ok = r.stdout.strip().splitlines()[-3:]

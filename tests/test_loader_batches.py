@@ -32,8 +32,13 @@ def _assert_same_batch(a: dict, b: dict):
             assert value == b[key], key
 
 
-@pytest.mark.parametrize("config", [dict(cameras=["corner", "corner2", "gripperPOV"]),
-                                    dict(cameras=None, max_cameras=4, image_size=24, action_space="ee", horizon=40)])
+@pytest.mark.parametrize(
+    "config",
+    [
+        dict(cameras=["corner", "corner2", "gripperPOV"]),
+        dict(cameras=None, max_cameras=4, image_size=24, action_space="ee", horizon=40),
+    ],
+)
 def test_collate_is_default_collate_in_one_buffer(metaworld_store, config):
     """Same keys, order, dtypes, shapes and values as default_collate, with padded cameras and computed
     (not cached) targets too; every tensor of the batch is a view of one storage."""
@@ -76,7 +81,7 @@ def test_steps_per_episode_groups_draws_and_keeps_every_step_equally_likely(meta
     assert len(ds.index) == 2
     draws = list(MixtureSampler(ds, seed=3, num_samples=40000))
     episodes = np.searchsorted(ds.index.offsets, [i for i, _ in draws], side="right") - 1
-    assert all(len(set(episodes[g:g + 4].tolist())) == 1 for g in range(0, 40000, 4))
+    assert all(len(set(episodes[g : g + 4].tolist())) == 1 for g in range(0, 40000, 4))
     counts = np.bincount([i for i, _ in draws], minlength=n)
     expected = 40000 / n
     assert counts.min() > 0 and np.abs(counts - expected).max() < 5 * np.sqrt(expected)  # ~uniform over steps
@@ -85,6 +90,10 @@ def test_steps_per_episode_groups_draws_and_keeps_every_step_equally_likely(meta
     assert draws[4094:4200] == list(MixtureSampler(ds, seed=3, start=4094, num_samples=106))
     assert [s for _, s in draws[:8]] == list(range(8))
     independent = _dataset(metaworld_store, cameras=["corner"])
-    singles = np.searchsorted(ds.index.offsets, [i for i, _ in MixtureSampler(independent, seed=3, num_samples=400)],
-                              side="right") - 1
-    assert not all(len(set(singles[g:g + 4].tolist())) == 1 for g in range(0, 400, 4))
+    singles = (
+        np.searchsorted(
+            ds.index.offsets, [i for i, _ in MixtureSampler(independent, seed=3, num_samples=400)], side="right"
+        )
+        - 1
+    )
+    assert not all(len(set(singles[g : g + 4].tolist())) == 1 for g in range(0, 400, 4))

@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import json
 
+import maniskill_fixtures
 import numpy as np
 import pytest
 
-import maniskill_fixtures
-from e2data import geometry
-from e2data import open_store
+from e2data import geometry, open_store
 from e2data.converters import make_converter
 from e2data.errors import E2DataError
 from e2data.pipeline import run_conversion
@@ -41,7 +40,9 @@ def dot_errors(ep):
                 tip = geometry.transform_points(ep.ee_pose[t], np.array([0, 0, maniskill_fixtures.AXIS_LEN]))
                 uv2, _ = geometry.project(cam.K[t], cam.pose[t], tip)
                 errs["tcp"] = max(errs["tcp"], float(np.linalg.norm(uv - maniskill_fixtures.dot_centre(img))))
-                errs["axis"] = max(errs["axis"], float(np.linalg.norm(uv2 - maniskill_fixtures.dot_centre(img, "green"))))
+                errs["axis"] = max(
+                    errs["axis"], float(np.linalg.norm(uv2 - maniskill_fixtures.dot_centre(img, "green")))
+                )
             else:
                 uv, _ = geometry.project(cam.K[t], cam.pose[t], maniskill_fixtures.CUBE)
                 errs["cube"] = max(errs["cube"], float(np.linalg.norm(uv - maniskill_fixtures.dot_centre(img))))
@@ -98,8 +99,13 @@ def test_h5_alignment_off_by_one_would_miss(h5_store):
     store, truths = h5_store
     ep, tr = store.episode(0), truths[0]
     cam = ep.cameras["base_camera"]
-    shifted = [np.linalg.norm(geometry.project(cam.K[t], cam.pose[t], tr.tcp[t + 1, :3, 3])[0] - maniskill_fixtures.dot_centre(cam.frame(t)))
-               for t in range(len(ep))]
+    shifted = [
+        np.linalg.norm(
+            geometry.project(cam.K[t], cam.pose[t], tr.tcp[t + 1, :3, 3])[0]
+            - maniskill_fixtures.dot_centre(cam.frame(t))
+        )
+        for t in range(len(ep))
+    ]
     assert max(shifted) > MISS
 
 
@@ -123,7 +129,9 @@ def test_extrinsic_4x4_accepted(tmp_path):
     truths = maniskill_fixtures.write_h5(tmp_path / "in" / "t.h5", episodes=1, T=4, cv_as_4x4=True)
     report, store = convert(tmp_path, input=str(tmp_path / "in" / "t.h5"))
     assert report.written == 1
-    np.testing.assert_allclose(store.episode(0).cameras["base_camera"].pose, truths[0].cams["base_camera"]["pose"][:4], atol=1e-5)
+    np.testing.assert_allclose(
+        store.episode(0).cameras["base_camera"].pose, truths[0].cams["base_camera"]["pose"][:4], atol=1e-5
+    )
 
 
 def test_maniskill2_layout_with_metre_depth(tmp_path):
@@ -133,7 +141,9 @@ def test_maniskill2_layout_with_metre_depth(tmp_path):
     assert report.written == 1, report.failed
     ep = store.episode(0)
     cam = ep.cameras["base_camera"]
-    np.testing.assert_allclose(cam.depth[:, 0, 0], [maniskill_fixtures.depth_m(truths[0], "base_camera", t) for t in range(4)], atol=1e-3)
+    np.testing.assert_allclose(
+        cam.depth[:, 0, 0], [maniskill_fixtures.depth_m(truths[0], "base_camera", t) for t in range(4)], atol=1e-3
+    )
     assert cam.calibration["depth"].startswith("float metres")
     assert max(dot_errors(ep).values()) < PX_TOL
 
@@ -245,7 +255,9 @@ def test_cli_convert_and_validate(tmp_path, h5_data):
 
     root, _, _ = h5_data
     out = tmp_path / "cli.zarr"
-    r = CliRunner().invoke(app, ["convert", "maniskill", "--input", str(root), "--out", str(out), "--cameras", "base_camera"])
+    r = CliRunner().invoke(
+        app, ["convert", "maniskill", "--input", str(root), "--out", str(out), "--cameras", "base_camera"]
+    )
     assert r.exit_code == 0, r.output
     assert list(open_store(str(out)).episode(0).cameras) == ["base_camera"]
     r = CliRunner().invoke(app, ["validate", "--store", str(out)])
@@ -258,10 +270,24 @@ def test_cli_convert_and_validate(tmp_path, h5_data):
 
 # ----------------------------------------------------------------------------------------- RLDS
 PUBLISHED_OBS_KEYS = {  # steps/observation of maniskill_dataset_converted_externally_to_rlds 0.1.0 (TFDS catalogue)
-    "base_pose", "depth", "image", "main_camera_cam2world_gl", "main_camera_extrinsic_cv", "main_camera_intrinsic_cv",
-    "state", "target_object_or_part_final_pose", "target_object_or_part_final_pose_valid",
-    "target_object_or_part_initial_pose", "target_object_or_part_initial_pose_valid", "tcp_pose",
-    "wrist_camera_cam2world_gl", "wrist_camera_extrinsic_cv", "wrist_camera_intrinsic_cv", "wrist_depth", "wrist_image"}
+    "base_pose",
+    "depth",
+    "image",
+    "main_camera_cam2world_gl",
+    "main_camera_extrinsic_cv",
+    "main_camera_intrinsic_cv",
+    "state",
+    "target_object_or_part_final_pose",
+    "target_object_or_part_final_pose_valid",
+    "target_object_or_part_initial_pose",
+    "target_object_or_part_initial_pose_valid",
+    "tcp_pose",
+    "wrist_camera_cam2world_gl",
+    "wrist_camera_extrinsic_cv",
+    "wrist_camera_intrinsic_cv",
+    "wrist_depth",
+    "wrist_image",
+}
 
 
 @pytest.fixture(scope="module")
@@ -286,8 +312,17 @@ def test_rlds_fixture_has_the_published_features(rlds_png):
     assert b.name == "maniskill_dataset_converted_externally_to_rlds" and str(b.version) == "0.1.0"
     steps = b.info.features["steps"]
     assert set(steps["observation"].keys()) == PUBLISHED_OBS_KEYS
-    assert set(steps.keys()) == {"action", "discount", "is_first", "is_last", "is_terminal", "language_embedding",
-                                 "language_instruction", "observation", "reward"}
+    assert set(steps.keys()) == {
+        "action",
+        "discount",
+        "is_first",
+        "is_last",
+        "is_terminal",
+        "language_embedding",
+        "language_instruction",
+        "observation",
+        "reward",
+    }
     assert steps["observation"]["image"].shape == (256, 256, 3) and steps["observation"]["depth"].dtype == np.uint16
 
 
@@ -305,7 +340,9 @@ def test_rlds_conversion(tmp_path, rlds_png):
             cam = ep.cameras[name]
             np.testing.assert_allclose(cam.pose, tr.cams[src]["pose"], atol=1e-5)
             np.testing.assert_allclose(cam.K[0], tr.cams[src]["K"], atol=1e-4)
-            np.testing.assert_allclose(cam.depth[:, 5, 7], [maniskill_fixtures.depth_m(tr, src, t) for t in range(n)], atol=1e-3)
+            np.testing.assert_allclose(
+                cam.depth[:, 5, 7], [maniskill_fixtures.depth_m(tr, src, t) for t in range(n)], atol=1e-3
+            )
             assert cam.calibration["frames"] == "source PNG decoded"
         assert ep.cameras["wrist_camera"].wrist and not ep.cameras["main_camera"].wrist
         np.testing.assert_allclose(ep.gripper, np.clip(tr.fingers.sum(1) / 0.08, 0, 1), atol=1e-6)

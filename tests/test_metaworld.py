@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import make_metaworld_store
 
 import e2data
 from e2data import geometry
@@ -11,14 +12,14 @@ from e2data.pipeline import run_conversion
 from e2data.sim.metaworld import MetaworldSim
 from e2data.validate import validate_episode
 
-from conftest import make_metaworld_store
-
 
 def _finger_geoms(model):
     """Geoms of the finger claws and pads, between which tcp_center lies."""
     import mujoco
 
-    bodies = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in ("rightclaw", "rightpad", "leftclaw", "leftpad")}
+    bodies = {
+        mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in ("rightclaw", "rightpad", "leftclaw", "leftpad")
+    }
     return [g for g in range(model.ngeom) if model.geom_bodyid[g] in bodies]
 
 
@@ -67,7 +68,9 @@ def test_ee_projects_onto_the_gripper(metaworld_store, camera):
             warnings.simplefilter("ignore")
             obs, *_ = env.step(np.clip(policy.get_action(obs), -1, 1))
     hits = np.array(hits)
-    assert hits.max() == 0.0, f"the end-effector projects {hits.max():.1f} px outside the fingers (step {hits.argmax()})"
+    assert hits.max() == 0.0, (
+        f"the end-effector projects {hits.max():.1f} px outside the fingers (step {hits.argmax()})"
+    )
     sim.close()
 
 
@@ -111,7 +114,9 @@ def test_no_upright_keeps_the_raw_view_and_both_project_alike(metaworld_store, t
     """--no-upright stores MuJoCo's raw view; the default store is the same episode turned: its frames are
     the raw frames rotated 180 degrees and every point projects to (W-1-u, H-1-v)."""
     up = e2data.open_store(metaworld_store).episode(0)
-    make_metaworld_store(tmp_path / "raw.zarr", episodes=1, cameras=("corner", "gripperPOV"), max_steps=6, upright=False)
+    make_metaworld_store(
+        tmp_path / "raw.zarr", episodes=1, cameras=("corner", "gripperPOV"), max_steps=6, upright=False
+    )
     raw = e2data.open_store(tmp_path / "raw.zarr").episode(0)
     assert "upright" not in raw.metadata and "upright" not in raw.cameras["corner"].calibration
     assert geometry.upside_down(raw.cameras["corner"].pose) and not geometry.upside_down(up.cameras["corner"].pose)
@@ -141,7 +146,9 @@ def test_store_validates_and_records(metaworld_store):
         assert np.ptp(wrist[:, :3, 3], axis=0).max() > 0.01  # it moves
         np.testing.assert_allclose(wrist[:, :3, :3], np.broadcast_to(wrist[0, :3, :3], (len(ep), 3, 3)), atol=1e-6)
         # fixed cameras do not move
-        np.testing.assert_allclose(ep.cameras["corner"].pose, np.broadcast_to(ep.cameras["corner"].pose[0], (len(ep), 4, 4)))
+        np.testing.assert_allclose(
+            ep.cameras["corner"].pose, np.broadcast_to(ep.cameras["corner"].pose[0], (len(ep), 4, 4))
+        )
         f = 0.5 * 64 / np.tan(np.deg2rad(45) / 2)
         np.testing.assert_allclose(ep.cameras["corner"].K[0], [[f, 0, 31.5], [0, f, 31.5], [0, 0, 1]])
         np.testing.assert_allclose(np.diff(ep.timestamps), 0.0125)
@@ -159,8 +166,9 @@ def test_seeded_runs_reproduce(metaworld_store, tmp_path):
 def test_grasp_gripper_semantics_and_success_flags(tmp_path):
     """pick-place: the expert closes the gripper (commanded openness -> 0) and the measured openness follows;
     a run cut short is flagged unsuccessful and --success-only drops it."""
-    r = make_metaworld_store(tmp_path / "pp.zarr", tasks=("pick-place-v3",), episodes=1, cameras=("corner",), size=32,
-                             max_steps=45)
+    r = make_metaworld_store(
+        tmp_path / "pp.zarr", tasks=("pick-place-v3",), episodes=1, cameras=("corner",), size=32, max_steps=45
+    )
     assert r.written == 1
     ep = e2data.open_store(tmp_path / "pp.zarr").episode(0)
     assert ep.gripper_cmd[0] >= 0.5 and ep.gripper_cmd.min() == 0.0

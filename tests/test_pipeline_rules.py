@@ -18,8 +18,15 @@ def _episode(key: str) -> Episode:
     cam_pose[2, 3] = -1.0
     K = np.array([[50.0, 0, 16], [0, 50, 16], [0, 0, 1]])
     rgb = np.zeros((T, 32, 32, 3), np.uint8)
-    return Episode(source="rules", source_id=key, ee_pose=ee, gripper=np.ones(T), timestamps=np.arange(T) / 10,
-                   cameras={"c": Camera(K=K, T_base_cam=cam_pose, rgb=rgb)}, language=["do it"])
+    return Episode(
+        source="rules",
+        source_id=key,
+        ee_pose=ee,
+        gripper=np.ones(T),
+        timestamps=np.arange(T) / 10,
+        cameras={"c": Camera(K=K, T_base_cam=cam_pose, rgb=rgb)},
+        language=["do it"],
+    )
 
 
 class Scripted(Converter):
@@ -47,9 +54,13 @@ class Scripted(Converter):
 
 def test_episode_errors_drops_and_warnings_are_reported_once(tmp_path):
     seen = {"error": [], "warning": [], "drop": []}
-    report = run_conversion(Scripted(keys=["ok", "bad", "drop", "bug", "warn"]), str(tmp_path / "s.zarr"),
-                            on_error=lambda k, m: seen["error"].append(k), on_warning=lambda k, m: seen["warning"].append(m),
-                            on_drop=lambda k, m: seen["drop"].append(k))
+    report = run_conversion(
+        Scripted(keys=["ok", "bad", "drop", "bug", "warn"]),
+        str(tmp_path / "s.zarr"),
+        on_error=lambda k, m: seen["error"].append(k),
+        on_warning=lambda k, m: seen["warning"].append(m),
+        on_drop=lambda k, m: seen["drop"].append(k),
+    )
     assert report.written == 2
     assert [k for k, _ in report.failed] == ["bad", "bug"] == seen["error"]
     assert "ValueError: boom" in report.failed[1][1] and "what was expected" in report.failed[0][1]

@@ -48,7 +48,10 @@ def read_source(path: Path) -> list[dict]:
     b = tfds.builder_from_directory(str(path))
     obs = b.info.features["steps"]["observation"]
     skip = {k: tfds.decode.SkipDecoding() for k in obs.keys() if type(obs[k]).__name__ == "Image"}
-    return [{"steps": list(ex["steps"])} for ex in tfds.as_numpy(b.as_dataset(split="train", decoders={"steps": {"observation": skip}}))]
+    return [
+        {"steps": list(ex["steps"])}
+        for ex in tfds.as_numpy(b.as_dataset(split="train", decoders={"steps": {"observation": skip}}))
+    ]
 
 
 # ----------------------------------------------------------------------------------------- real data
@@ -90,9 +93,14 @@ def test_real_bridge_store_validates_with_uncalibrated_cameras(bridge):
 @pytest.fixture(scope="module")
 def fractal(tmp_path_factory):
     truths = [rlds_fixtures.truth(seed) for seed in range(3)]
-    path = rlds_fixtures.write_rlds(tmp_path_factory.mktemp("fractal"), "fractal20220817_data", "0.1.0",
-                                    rlds_fixtures.fractal_features(), [rlds_fixtures.fractal_example(t) for t in truths],
-                                    num_shards=2)
+    path = rlds_fixtures.write_rlds(
+        tmp_path_factory.mktemp("fractal"),
+        "fractal20220817_data",
+        "0.1.0",
+        rlds_fixtures.fractal_features(),
+        [rlds_fixtures.fractal_example(t) for t in truths],
+        num_shards=2,
+    )
     return path, truths
 
 
@@ -100,17 +108,26 @@ def fractal(tmp_path_factory):
 def autolab(tmp_path_factory):
     truths = [rlds_fixtures.truth(seed, T=4) for seed in (10, 11)]
     joints = np.linspace(-1, 1, 24).reshape(4, 6)
-    path = rlds_fixtures.write_rlds(tmp_path_factory.mktemp("autolab"), "berkeley_autolab_ur5", "0.1.0",
-                                    rlds_fixtures.autolab_features(),
-                                    [rlds_fixtures.autolab_example(t, joints) for t in truths])
+    path = rlds_fixtures.write_rlds(
+        tmp_path_factory.mktemp("autolab"),
+        "berkeley_autolab_ur5",
+        "0.1.0",
+        rlds_fixtures.autolab_features(),
+        [rlds_fixtures.autolab_example(t, joints) for t in truths],
+    )
     return path, truths, joints
 
 
 @pytest.fixture(scope="module")
 def bridge_layout(tmp_path_factory):
     truths = [rlds_fixtures.truth(seed) for seed in (20, 21)]
-    path = rlds_fixtures.write_rlds(tmp_path_factory.mktemp("bridge_layout"), "bridge_dataset", "1.0.0",
-                                    rlds_fixtures.bridge_features(), [rlds_fixtures.bridge_example(t) for t in truths])
+    path = rlds_fixtures.write_rlds(
+        tmp_path_factory.mktemp("bridge_layout"),
+        "bridge_dataset",
+        "1.0.0",
+        rlds_fixtures.bridge_features(),
+        [rlds_fixtures.bridge_example(t) for t in truths],
+    )
     return path, truths
 
 
@@ -119,7 +136,9 @@ def _errors(store, truths) -> dict:
     for ep in store:
         tr = truths[ep.metadata["rlds"]["index"]]
         out["pos"] = max(out["pos"], float(np.abs(ep.ee_pose[:, :3, 3] - tr.position).max()))
-        out["rot"] = max(out["rot"], float(geometry.rotation_angle(ep.ee_pose[:, :3, :3], tr.rotation.as_matrix()).max()))
+        out["rot"] = max(
+            out["rot"], float(geometry.rotation_angle(ep.ee_pose[:, :3, :3], tr.rotation.as_matrix()).max())
+        )
         out["gripper"] = max(out["gripper"], float(np.abs(ep.gripper - tr.openness).max()))
     return out
 
@@ -152,7 +171,9 @@ def test_autolab_spec_recovers_the_truth_and_its_flips_fail(autolab, tmp_path):
     np.testing.assert_allclose(ep.joints, joints, atol=1e-6)
     assert ep.cameras["hand_image"].wrist and not ep.cameras["image"].wrist
     assert not any(c.calibrated for c in ep.cameras.values())
-    shifted = edited_spec(tmp_path, "berkeley_autolab_ur5", lambda s: s["ee_pose"].update(key="steps/observation/robot_state[5:12]"))
+    shifted = edited_spec(
+        tmp_path, "berkeley_autolab_ur5", lambda s: s["ee_pose"].update(key="steps/observation/robot_state[5:12]")
+    )
     report, _ = convert(tmp_path, path, shifted, "shifted.zarr")
     assert report.written == 0 and "unit quaternions" in report.failed[0][1]  # joint 5 + xyz + 3 of 4 is no quaternion
 
@@ -178,8 +199,13 @@ def test_colour_order_flip_fails(bridge_layout, tmp_path):
 def test_known_camera_geometry_is_stored_calibrated(bridge_layout, tmp_path):
     path, truths = bridge_layout
     T_base_cam = geometry.pose_from_pos_rotvec(np.array([0.8, 0.0, 0.5]), np.array([2.2, 0.0, 0.0]))
-    spec = edited_spec(tmp_path, "bridge", lambda s: s["cameras"]["image_0"].update(
-        intrinsics={"fx": 60.0, "fy": 60.0, "cx": 31.5, "cy": 31.5}, extrinsics={"T_base_cam": T_base_cam.tolist()}))
+    spec = edited_spec(
+        tmp_path,
+        "bridge",
+        lambda s: s["cameras"]["image_0"].update(
+            intrinsics={"fx": 60.0, "fy": 60.0, "cx": 31.5, "cy": 31.5}, extrinsics={"T_base_cam": T_base_cam.tolist()}
+        ),
+    )
     store = convert(tmp_path, path, spec)[1]
     cam = store.episode(0).cameras["image_0"]
     assert cam.calibrated and not store.episode(0).cameras["image_1"].calibrated
@@ -204,8 +230,12 @@ def test_missing_feature_and_bad_slice_stop_with_one_line(fractal, tmp_path):
     with pytest.raises(SpecError) as exc:
         make_converter("rlds", input=str(path), spec=str(spec))
     msg = str(exc.value)
-    assert msg.startswith("fractal20220817_data: spec fractal_edited: steps/observation/gripper_state: expected a feature"), msg
-    spec = edited_spec(tmp_path, "fractal", lambda s: s["ee_pose"].update(key="steps/observation/base_pose_tool_reached[7:14]"))
+    assert msg.startswith(
+        "fractal20220817_data: spec fractal_edited: steps/observation/gripper_state: expected a feature"
+    ), msg
+    spec = edited_spec(
+        tmp_path, "fractal", lambda s: s["ee_pose"].update(key="steps/observation/base_pose_tool_reached[7:14]")
+    )
     with pytest.raises(SpecError, match=r"\[7:14\]: expected a slice inside the feature's last axis of 7"):
         make_converter("rlds", input=str(path), spec=str(spec))
     with pytest.raises(SpecError, match="dataset: written for bridge_dataset, the input is fractal20220817_data"):
@@ -214,15 +244,21 @@ def test_missing_feature_and_bad_slice_stop_with_one_line(fractal, tmp_path):
 
 def test_bad_episodes_are_skipped_with_dataset_episode_key_and_expectation(tmp_path):
     truths = [rlds_fixtures.truth(seed, T=4) for seed in (30, 31, 32)]
-    examples = [rlds_fixtures.fractal_example(truths[0]), rlds_fixtures.fractal_example(truths[1], zero_quaternion_at=2),
-                rlds_fixtures.fractal_example(truths[2])]
+    examples = [
+        rlds_fixtures.fractal_example(truths[0]),
+        rlds_fixtures.fractal_example(truths[1], zero_quaternion_at=2),
+        rlds_fixtures.fractal_example(truths[2]),
+    ]
     examples[2]["steps"][1]["observation"]["gripper_closed"][:] = 3.0  # outside the declared 0 .. 1
-    path = rlds_fixtures.write_rlds(tmp_path / "bad", "fractal20220817_data", "0.1.0", rlds_fixtures.fractal_features(), examples)
+    path = rlds_fixtures.write_rlds(
+        tmp_path / "bad", "fractal20220817_data", "0.1.0", rlds_fixtures.fractal_features(), examples
+    )
     report, store = convert(tmp_path, path, "fractal")
     assert report.written == 1 and len(store) == 1
     failed = dict(report.failed)
-    assert failed["train/000001"].startswith("episode fractal20220817_data:train[1]: steps/observation/base_pose_tool_reached: "
-                                             "unit quaternions"), failed
+    assert failed["train/000001"].startswith(
+        "episode fractal20220817_data:train[1]: steps/observation/base_pose_tool_reached: unit quaternions"
+    ), failed
     assert "steps/observation/gripper_closed: values between open=0 and closed=1" in failed["train/000002"], failed
 
 
@@ -238,7 +274,9 @@ def test_cli_inspect_convert_and_one_line_errors(tmp_path):
     assert skeleton["dataset"] == "bridge_dataset" and set(skeleton["cameras"]) == {f"image_{k}" for k in range(4)}
     assert skeleton["language"]["keys"] == ["steps/language_instruction"] and "steps/observation/state" in r.output
     out = tmp_path / "cli.zarr"
-    r = runner.invoke(app, ["convert", "rlds", "--input", str(BRIDGE), "--spec", "bridge", "--episodes", "0:3", "--out", str(out)])
+    r = runner.invoke(
+        app, ["convert", "rlds", "--input", str(BRIDGE), "--spec", "bridge", "--episodes", "0:3", "--out", str(out)]
+    )
     assert r.exit_code == 0 and len(open_store(str(out))) == 3, r.output
     r = runner.invoke(app, ["convert", "rlds", "--input", str(BRIDGE), "--out", str(out)])
     assert r.exit_code == 1 and "--spec" in r.output and "Traceback" not in r.output
@@ -252,10 +290,17 @@ def test_the_reader_imports_tensorflow_without_keras_and_keras_still_loads():
     """TensorFlow's eager Keras import (1.5-2 s per process) is skipped; ``tf.keras`` and ``import keras`` work."""
     import subprocess
 
-    code = ("import sys; import e2data.converters.rlds_reader as r; assert 'keras' not in sys.modules; "
-            "assert 'keras.src.optimizers' not in sys.modules; import tensorflow as tf; "
-            "assert r.tf is tf and tf.keras.layers.Dense(2)(tf.zeros((1, 3))).shape == (1, 2); "
-            "import keras.src.optimizers; print('ok')")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
-                         cwd=Path(__file__).resolve().parents[1])
+    code = (
+        "import sys; import e2data.converters.rlds_reader as r; assert 'keras' not in sys.modules; "
+        "assert 'keras.src.optimizers' not in sys.modules; import tensorflow as tf; "
+        "assert r.tf is tf and tf.keras.layers.Dense(2)(tf.zeros((1, 3))).shape == (1, 2); "
+        "import keras.src.optimizers; print('ok')"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=Path(__file__).resolve().parents[1],
+    )
     assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr

@@ -23,8 +23,10 @@ from e2data import action_spaces, geometry
 DATA = Path(__file__).parent / "data" / "robosuite"
 SIZE = 32
 
-pytestmark = [pytest.mark.robosuite,
-              pytest.mark.skipif(importlib.util.find_spec("robosuite") is None, reason="needs the robosuite extra")]
+pytestmark = [
+    pytest.mark.robosuite,
+    pytest.mark.skipif(importlib.util.find_spec("robosuite") is None, reason="needs the robosuite extra"),
+]
 
 
 def cli(*args):
@@ -40,10 +42,12 @@ def by_key(store):
 
 
 def test_nothing_imports_robosuite_before_it_runs():
-    code = ("import sys, e2data.cli, e2data.converters.robosuite, e2data.converters.robosuite_files, "
-            "e2data.converters.robosuite_generate, e2data.commands.convert_robosuite, e2data.sim.robosuite, "
-            "e2data.sim.robosuite_env, e2data.sim.robosuite_sim, e2data.sim.robosuite_experts\n"
-            "print(','.join(m for m in ('robosuite', 'mujoco') if m in sys.modules))")
+    code = (
+        "import sys, e2data.cli, e2data.converters.robosuite, e2data.converters.robosuite_files, "
+        "e2data.converters.robosuite_generate, e2data.commands.convert_robosuite, e2data.sim.robosuite, "
+        "e2data.sim.robosuite_env, e2data.sim.robosuite_sim, e2data.sim.robosuite_experts\n"
+        "print(','.join(m for m in ('robosuite', 'mujoco') if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == ""
 
@@ -52,8 +56,20 @@ def test_nothing_imports_robosuite_before_it_runs():
 @pytest.fixture(scope="module")
 def real_store(tmp_path_factory):
     out = tmp_path_factory.mktemp("robosuite_real") / "store.zarr"
-    res = cli("convert", "robosuite", "--input", DATA, "--cameras", "agentview", "--size", SIZE, "--out", out,
-              "--image-format", "png")
+    res = cli(
+        "convert",
+        "robosuite",
+        "--input",
+        DATA,
+        "--cameras",
+        "agentview",
+        "--size",
+        SIZE,
+        "--out",
+        out,
+        "--image-format",
+        "png",
+    )
     return res, out
 
 
@@ -65,8 +81,10 @@ def test_real_files_replay_or_say_why_in_one_line(real_store):
     assert res.exit_code == 3, text  # two demos cannot be converted: reported, the rest written
     assert "Traceback" not in res.output
     for name, missing in (("lift_panda", "cube_g0_vis"), ("stack_panda", "cubeA_g0_vis")):
-        assert (f"{name}/demo/demo_1: model_file: a model that the installed robosuite 1.4.0 loads (file from robosuite "
-                f"1.0.0): the installed robosuite 1.4.0") in text and f"no geom named '{missing}'" in text
+        assert (
+            f"{name}/demo/demo_1: model_file: a model that the installed robosuite 1.4.0 loads (file from robosuite "
+            f"1.0.0): the installed robosuite 1.4.0"
+        ) in text and f"no geom named '{missing}'" in text
     assert "3 episodes written" in text and "one-step replay qpos error lift_v14_2022/demo/demo_1" in text
     eps = by_key(e2data.open_store(out))
     assert sorted(eps) == [f"lift_v14_2022/demo/demo_{i}" for i in (1, 2, 3)]
@@ -106,7 +124,9 @@ def test_real_file_poses_match_robosuite_on_the_recorded_states(real_store):
         np.testing.assert_allclose(ee[:3, 3], sim.data.site_xpos[site], atol=1e-9)
         np.testing.assert_allclose(ee[:3, :3], sim.data.site_xmat[site].reshape(3, 3), atol=1e-9)
         # camera -> world from robosuite's own utility; K in OpenCV's pixel-centre convention = robosuite's - 0.5
-        np.testing.assert_allclose(T_world_base @ cam.pose[t], camera_utils.get_camera_extrinsic_matrix(sim, "agentview"), atol=1e-9)
+        np.testing.assert_allclose(
+            T_world_base @ cam.pose[t], camera_utils.get_camera_extrinsic_matrix(sim, "agentview"), atol=1e-9
+        )
         K_robosuite = camera_utils.get_camera_intrinsic_matrix(sim, "agentview", SIZE, SIZE)
         np.testing.assert_allclose(cam.K[t], K_robosuite - np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]]), atol=1e-9)
         q1, q2 = sim.data.qpos[fingers[0]], sim.data.qpos[fingers[1]]
@@ -133,7 +153,9 @@ def robosuite_gatherer():
 
     path = Path(robosuite.__file__).parent / "scripts" / "collect_human_demonstrations.py"
     tree = ast.parse(path.read_text())
-    function = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "gather_demonstrations_as_hdf5")
+    function = next(
+        n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "gather_demonstrations_as_hdf5"
+    )
     namespace = {"os": os, "glob": glob.glob, "h5py": h5py, "np": np, "datetime": datetime, "suite": robosuite}
     exec(compile(ast.Module([function], type_ignores=[]), str(path), "exec"), namespace)
     return namespace["gather_demonstrations_as_hdf5"]
@@ -150,16 +172,30 @@ def test_data_collection_wrapper_file_replays(tmp_path):
     from e2data.sim.robosuite_control import OscMap
     from e2data.sim.robosuite_experts import LiftExpert
 
-    config = {"env_name": "Lift", "robots": "Panda", "controller_configs": load_controller_config(default_controller="OSC_POSE")}
-    env = robosuite.make(**config, has_renderer=False, has_offscreen_renderer=False, ignore_done=True,
-                         use_camera_obs=False, reward_shaping=True, control_freq=20)
+    config = {
+        "env_name": "Lift",
+        "robots": "Panda",
+        "controller_configs": load_controller_config(default_controller="OSC_POSE"),
+    }
+    env = robosuite.make(
+        **config,
+        has_renderer=False,
+        has_offscreen_renderer=False,
+        ignore_done=True,
+        use_camera_obs=False,
+        reward_shaping=True,
+        control_freq=20,
+    )
     raw = tmp_path / "raw"
     env = DataCollectionWrapper(env, str(raw))
     np.random.seed(3)
     env.reset()
     controller = env.robots[0].controller
-    expert = LiftExpert(env.env, OscMap.from_limits(controller.input_max, controller.input_min, controller.output_max,
-                                                    controller.output_min), np.random.default_rng(3))
+    expert = LiftExpert(
+        env.env,
+        OscMap.from_limits(controller.input_max, controller.input_min, controller.output_max, controller.output_min),
+        np.random.default_rng(3),
+    )
     site = env.sim.model.site_name2id("gripper0_grip_site")
     for _ in range(120):
         T = geometry.make_pose(env.sim.data.site_xmat[site].reshape(3, 3), env.sim.data.site_xpos[site])
@@ -171,8 +207,20 @@ def test_data_collection_wrapper_file_replays(tmp_path):
     demo_dir.mkdir()
     robosuite_gatherer()(str(raw), str(demo_dir), json.dumps(config))
     out = tmp_path / "s.zarr"
-    res = cli("convert", "robosuite", "--input", demo_dir / "demo.hdf5", "--cameras", "agentview,robot0_eye_in_hand",
-              "--size", SIZE, "--out", out, "--instruction", "pick the red cube up")
+    res = cli(
+        "convert",
+        "robosuite",
+        "--input",
+        demo_dir / "demo.hdf5",
+        "--cameras",
+        "agentview,robot0_eye_in_hand",
+        "--size",
+        SIZE,
+        "--out",
+        out,
+        "--instruction",
+        "pick the red cube up",
+    )
     assert res.exit_code == 0, res.output
     (e,) = by_key(e2data.open_store(out)).values()
     assert e.success is True and e.language == ["pick the red cube up"] and e.metadata["layout"] == "robosuite"
@@ -203,10 +251,24 @@ def test_version_mismatch_and_rejected_models_are_one_line(tmp_path):
         g = f["data/demo_1"]
         # an MJCF attribute of the 0.x/1.0 era that MuJoCo >= 2.3.3 removed
         g.attrs["model_file"] = g.attrs["model_file"].replace("<compiler ", '<compiler coordinate="global" ', 1)
-    res = cli("convert", "robosuite", "--input", legacy, "--out", tmp_path / "b.zarr", "--size", SIZE, "--cameras", "agentview")
+    res = cli(
+        "convert",
+        "robosuite",
+        "--input",
+        legacy,
+        "--out",
+        tmp_path / "b.zarr",
+        "--size",
+        SIZE,
+        "--cameras",
+        "agentview",
+    )
     text = " ".join(res.output.split())
     assert res.exit_code == 3, text
-    assert "demo_1: model_file: a model that the installed robosuite 1.4.0 loads (file from robosuite 1.4.0): MuJoCo 3.3.0 rejects the model XML" in text
+    assert (
+        "demo_1: model_file: a model that the installed robosuite 1.4.0 loads (file from robosuite 1.4.0): MuJoCo 3.3.0 rejects the model XML"
+        in text
+    )
     assert "coordinate" in text and "Traceback" not in res.output
 
     res = cli("convert", "robosuite", "--input", tmp_path / "missing.hdf5", "--out", tmp_path / "c.zarr")
@@ -254,8 +316,11 @@ def generated(tmp_path_factory):
         site = model.site_name2id("gripper0_grip_site")
         base = model.body_name2id("robot0_base")
         body_names = np.array([model.body_id2name(b) or "" for b in range(model.nbody)])
-        rec = {"T_world_base": geometry.make_pose(sim.data.body_xmat[base].reshape(3, 3), sim.data.body_xpos[base]),
-               "site": geometry.make_pose(sim.data.site_xmat[site].reshape(3, 3), sim.data.site_xpos[site]), "cams": {}}
+        rec = {
+            "T_world_base": geometry.make_pose(sim.data.body_xmat[base].reshape(3, 3), sim.data.body_xpos[base]),
+            "site": geometry.make_pose(sim.data.site_xmat[site].reshape(3, 3), sim.data.site_xpos[site]),
+            "cams": {},
+        }
         for cam in ("agentview", "robot0_eye_in_hand"):
             c = {"T_world_cam": camera_utils.get_camera_extrinsic_matrix(sim, cam)}
             if t % 10 == 0:
@@ -266,8 +331,16 @@ def generated(tmp_path_factory):
             rec["cams"][cam] = c
         truth[(key, t)] = rec
 
-    conv = make_converter("robosuite", generate=True, robot="Panda", task="Lift", episodes=2, randomize_camera=True,
-                          size=SIZE, step_hook=hook)
+    conv = make_converter(
+        "robosuite",
+        generate=True,
+        robot="Panda",
+        task="Lift",
+        episodes=2,
+        randomize_camera=True,
+        size=SIZE,
+        step_hook=hook,
+    )
     out = tmp_path_factory.mktemp("robosuite_gen") / "store.zarr"
     report = run_conversion(conv, str(out), encoding="png")
     conv.close()
@@ -294,7 +367,9 @@ def test_generated_poses_and_projection_agree_with_robosuite(generated):
                     uv, z = geometry.project(cam.K[t], cam.pose[t], e.ee_pose[t][:3, 3])
                     rows, cols = np.nonzero(c["gripper_mask"])
                     assert z > 0 and len(rows), (name, t)
-                    assert cols.min() - 1.5 <= uv[0] <= cols.max() + 1.5 and rows.min() - 1.5 <= uv[1] <= rows.max() + 1.5, (name, t, uv)
+                    assert (
+                        cols.min() - 1.5 <= uv[0] <= cols.max() + 1.5 and rows.min() - 1.5 <= uv[1] <= rows.max() + 1.5
+                    ), (name, t, uv)
                     checked += 1
     assert checked >= 8
     assert cli("validate", "--store", out, "--decode-frames", "all").exit_code == 0
@@ -315,20 +390,54 @@ def test_camera_randomisation_is_seeded_within_its_range(generated, tmp_path):
         T = np.array(e.metadata["T_world_base"]) @ e.cameras["agentview"].pose[0]
         poses.append(T)
         # fixed during the episode
-        np.testing.assert_allclose(e.cameras["agentview"].pose, e.cameras["agentview"].pose[:1].repeat(len(e), 0), atol=1e-12)
+        np.testing.assert_allclose(
+            e.cameras["agentview"].pose, e.cameras["agentview"].pose[:1].repeat(len(e), 0), atol=1e-12
+        )
     assert np.linalg.norm(poses[0][:3, 3] - poses[1][:3, 3]) > 0.01  # a new camera per episode
     # episode 1 alone, in another store: the same scene, camera and expert
     out = tmp_path / "again.zarr"
-    res = cli("convert", "robosuite", "--generate", "--robot", "Panda", "--task", "Lift", "--episodes", "1:2",
-              "--randomize-camera", "--size", SIZE, "--out", out, "--image-format", "png")
+    res = cli(
+        "convert",
+        "robosuite",
+        "--generate",
+        "--robot",
+        "Panda",
+        "--task",
+        "Lift",
+        "--episodes",
+        "1:2",
+        "--randomize-camera",
+        "--size",
+        SIZE,
+        "--out",
+        out,
+        "--image-format",
+        "png",
+    )
     assert res.exit_code == 0, res.output
     (again,) = by_key(e2data.open_store(out)).values()
     first = eps["Lift/Panda/00001"]
     np.testing.assert_allclose(again.cameras["agentview"].pose, first.cameras["agentview"].pose, atol=1e-12)
     np.testing.assert_allclose(again.ee_pose, first.ee_pose, atol=1e-9)
     # resumable: asking for 0:2 afterwards adds only episode 0
-    res = cli("convert", "robosuite", "--generate", "--robot", "Panda", "--task", "Lift", "--episodes", "2",
-              "--randomize-camera", "--size", SIZE, "--out", out, "--image-format", "png")
+    res = cli(
+        "convert",
+        "robosuite",
+        "--generate",
+        "--robot",
+        "Panda",
+        "--task",
+        "Lift",
+        "--episodes",
+        "2",
+        "--randomize-camera",
+        "--size",
+        SIZE,
+        "--out",
+        out,
+        "--image-format",
+        "png",
+    )
     assert res.exit_code == 0 and "1 episodes written" in " ".join(res.output.split()), res.output
     assert len(e2data.open_store(out)) == 2
 
@@ -338,8 +447,23 @@ def test_scripted_experts_succeed_on_other_arms(robot, task, tmp_path):
     import e2data
 
     out = tmp_path / "s.zarr"
-    res = cli("convert", "robosuite", "--generate", "--robot", robot, "--task", task, "--episodes", "1",
-              "--cameras", "agentview", "--size", 16, "--out", out)
+    res = cli(
+        "convert",
+        "robosuite",
+        "--generate",
+        "--robot",
+        robot,
+        "--task",
+        task,
+        "--episodes",
+        "1",
+        "--cameras",
+        "agentview",
+        "--size",
+        16,
+        "--out",
+        out,
+    )
     assert res.exit_code == 0, res.output
     (e,) = by_key(e2data.open_store(out)).values()
     assert e.success is True and e.robot == robot.lower() and e.task == task
@@ -384,10 +508,19 @@ def test_stored_commands_replayed_in_closed_loop_reproduce_the_episode(generated
     episode = by_key(e2data.open_store(generated[1]))["Lift/Panda/00000"]
     g = Embodiment(base_shift=(0.2, -0.1, 0.0), base_rotate=(0, 0, 30), ee_rotate=(0, 0, 90))
     results = {}
-    with RobosuiteSim("Lift", "Panda", cameras=list(episode.cameras), size=SIZE, seed=0, randomize=CameraRandomization()) as sim:
+    with RobosuiteSim(
+        "Lift", "Panda", cameras=list(episode.cameras), size=SIZE, seed=0, randomize=CameraRandomization()
+    ) as sim:
         for space, embodiment in [("ours", Embodiment()), ("ours", g), ("be", g)]:
-            r, _ = run_episode(sim, PerfectPolicy(episode, space, execute=8), 0, "lift the cube", max_steps=80,
-                               execute=8, embodiment=embodiment)
+            r, _ = run_episode(
+                sim,
+                PerfectPolicy(episode, space, execute=8),
+                0,
+                "lift the cube",
+                max_steps=80,
+                execute=8,
+                embodiment=embodiment,
+            )
             results[(space, embodiment.identity)] = (r.success, r.first_success_step, sim.ee_pose())
     ours, ours_changed = results[("ours", True)], results[("ours", False)]
     assert ours[0] and ours[1] == episode.metadata["first_success_step"] + 1
@@ -402,13 +535,46 @@ def test_eval_robosuite_runs_a_trained_policy_on_another_arm(generated, tmp_path
     from e2data.learning.train import TrainConfig, train
 
     run = tmp_path / "run"
-    train(DataConfig(stores=[str(generated[1])], cameras=["agentview", "robot0_eye_in_hand"], image_size=32, horizon=8,
-                     val_fraction=0), PolicyConfig(hidden=32), TrainConfig(out=str(run), steps=2, batch_size=4, threads=1),
-          progress=False)
+    train(
+        DataConfig(
+            stores=[str(generated[1])],
+            cameras=["agentview", "robot0_eye_in_hand"],
+            image_size=32,
+            horizon=8,
+            val_fraction=0,
+        ),
+        PolicyConfig(hidden=32),
+        TrainConfig(out=str(run), steps=2, batch_size=4, threads=1),
+        progress=False,
+    )
     out = tmp_path / "ev"
-    res = cli("eval", "robosuite", "--checkpoint", run, "--robot", "UR5e", "--task", "Lift", "--episodes", 1,
-              "--max-steps", 6, "--execute", 3, "--videos", 1, "--out", out, "--threads", 1, "--randomize-camera",
-              "--base-shift", "0.2,-0.1,0", "--ee-rotate", "0,0,90")
+    res = cli(
+        "eval",
+        "robosuite",
+        "--checkpoint",
+        run,
+        "--robot",
+        "UR5e",
+        "--task",
+        "Lift",
+        "--episodes",
+        1,
+        "--max-steps",
+        6,
+        "--execute",
+        3,
+        "--videos",
+        1,
+        "--out",
+        out,
+        "--threads",
+        1,
+        "--randomize-camera",
+        "--base-shift",
+        "0.2,-0.1,0",
+        "--ee-rotate",
+        "0,0,90",
+    )
     assert res.exit_code == 0, res.output
     assert "Lift on UR5e: success rate" in " ".join(res.output.split())
     result = json.loads((out / "results.json").read_text())

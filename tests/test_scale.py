@@ -106,7 +106,7 @@ def test_frames_are_ranged_reads_equal_to_zarr_and_local(s3_store):
             reader, offset, length = cam.frame_request(3)
             assert isinstance(reader, RangedBytes) and len(reader.ranges(offset, length)) == 1  # one ranged GET
             frames = cam._seg.array(f"cameras/{name}/frames")
-            assert cam.encoded(3) == frames[offset:offset + length].tobytes() == el.cameras[name].encoded(3)
+            assert cam.encoded(3) == frames[offset : offset + length].tobytes() == el.cameras[name].encoded(3)
             wanted += [(cam, t) for t in (0, len(cam) - 1)]
     batch = remote.encoded_frames(wanted)  # one cat_ranges call for every camera of every episode
     assert batch == [cam.encoded(t) for cam, t in wanted]
@@ -126,7 +126,7 @@ def test_ranged_reads_across_chunks_and_unwritten_chunks(s3):
     reader = RemoteRoot(url).byte_array(zarr.open_array(url, mode="r"))
     cases = [(0, 64), (60, 10), (100, 300), (630, 20), (700, 10), (990, 10)]
     assert [len(reader.ranges(o, n)) for o, n in cases] == [1, 2, 6, 2, 2, 1]
-    assert read_ranges([(reader, o, n) for o, n in cases]) == [data[o:o + n].tobytes() for o, n in cases]
+    assert read_ranges([(reader, o, n) for o, n in cases]) == [data[o : o + n].tobytes() for o, n in cases]
 
 
 def test_loader_reads_frames_from_s3(s3_store):
@@ -158,11 +158,16 @@ def test_calibration_versions_on_s3(s3, s3_store):
     ep = e2data.open_store(url).episode(1)
     shift = geometry.make_pose(np.eye(3), [0.0, 0.01, 0.0])  # the fixed camera 1 cm to the side
     poses = shift @ ep.cameras["front"].pose
-    name = calibrations.write_version(url, [(ep, {"front": {"poses": poses, "K": ep.cameras["front"].K,
-                                                           "record": {"method": "test"}}})], {"method": "test"})
+    name = calibrations.write_version(
+        url,
+        [(ep, {"front": {"poses": poses, "K": ep.cameras["front"].K, "record": {"method": "test"}}})],
+        {"method": "test"},
+    )
     again = e2data.open_store(url)
     np.testing.assert_allclose(again.episode(1).cameras["front"].pose, poses)
-    np.testing.assert_allclose(again.episode(0).cameras["front"].pose, e2data.open_store(s3_store[0]).episode(0).cameras["front"].pose)
+    np.testing.assert_allclose(
+        again.episode(0).cameras["front"].pose, e2data.open_store(s3_store[0]).episode(0).cameras["front"].pose
+    )
     res = runner.invoke(app, ["validate", "--store", url])  # targets were recomputed from the new poses
     assert res.exit_code == 0, res.output
     res = runner.invoke(app, ["calibrate", "list", "--store", url, "--json"])
@@ -228,7 +233,7 @@ def test_killed_writer_leaves_no_half_written_episode_on_s3(s3, lab):
     assert len(store) == 2 and seen <= {0, 1, 2}
     seg = store.segments[0]
     stop = seg.info.rows
-    unseen = seg.array("cameras/front/frame_index")[stop:stop + 24]
+    unseen = seg.array("cameras/front/frame_index")[stop : stop + 24]
     assert (unseen[:, 1] > 0).all()  # the third episode's rows were written, but nothing refers to them
     subprocess.run([sys.executable, "-c", KILL_AT_COMMIT, str(lab), url, "0"], env=env, check=True)
     assert _visible_episodes_are_whole(url) == 6
@@ -257,8 +262,12 @@ def test_delete_undo_and_compact_on_s3(s3, lab):
     store = e2data.open_store(url)
     assert [ep.source_id for ep in store] == [before[i] for i in (0, 2, 3, 5)]
     assert all(validate_episode(ep, decode_frames="all") == [] for ep in store)
-    now = [p for p in fs.ls(f"{BUCKET}/curate.zarr/segments", detail=False, refresh=True) if not p.endswith("zarr.json")]
-    assert len(old_segments) == 1 and len(now) == 1 and not set(now) & set(old_segments)  # the old segment's objects are gone
+    now = [
+        p for p in fs.ls(f"{BUCKET}/curate.zarr/segments", detail=False, refresh=True) if not p.endswith("zarr.json")
+    ]
+    assert (
+        len(old_segments) == 1 and len(now) == 1 and not set(now) & set(old_segments)
+    )  # the old segment's objects are gone
     res = runner.invoke(app, ["delete", "--store", url, "--undo", "--json"])
     assert res.exit_code == 0 and json.loads(res.stdout)["restored"] == 0  # compacted: nothing to restore
 
@@ -276,25 +285,58 @@ def _shard_counts(url: str) -> dict[str, int]:
 def test_dask_cluster_with_a_killed_worker_converts_every_episode_once(s3, tmp_path_factory):
     from dask.distributed import Client
 
-    episodes, per_shard = 24, 12  # shards long enough that the kill lands mid-shard with the faster writer (16 raced it)
+    episodes, per_shard = (
+        24,
+        12,
+    )  # shards long enough that the kill lands mid-shard with the faster writer (16 raced it)
     lab = write_lab_recordings(tmp_path_factory.mktemp("lab10"), episodes=episodes, steps=24)
     url, port = f"s3://{BUCKET}/dask.zarr", free_port()
     address = f"tcp://127.0.0.1:{port}"
     bin_dir = Path(sys.executable).parent
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]), "COLUMNS": "200"}
     quiet = dict(env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    procs = [subprocess.Popen([bin_dir / "dask", "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                               "--no-dashboard"], **quiet)]
+    procs = [
+        subprocess.Popen(
+            [bin_dir / "dask", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"], **quiet
+        )
+    ]
     client = None
     try:
-        workers = {f"w{i}": subprocess.Popen([bin_dir / "dask", "worker", address, "--name", f"w{i}", "--nthreads", "1",
-                                              "--no-nanny", "--no-dashboard", "--host", "127.0.0.1"], **quiet)
-                   for i in range(2)}
+        workers = {
+            f"w{i}": subprocess.Popen(
+                [
+                    bin_dir / "dask",
+                    "worker",
+                    address,
+                    "--name",
+                    f"w{i}",
+                    "--nthreads",
+                    "1",
+                    "--no-nanny",
+                    "--no-dashboard",
+                    "--host",
+                    "127.0.0.1",
+                ],
+                **quiet,
+            )
+            for i in range(2)
+        }
         procs += workers.values()
         client = Client(address, timeout=60)
         client.wait_for_workers(2, timeout=120)
-        command = [bin_dir / "e2data", "convert", "custom", "--input", str(lab), "--spec", SPEC, "--out", url,
-                   "--scheduler", address]
+        command = [
+            bin_dir / "e2data",
+            "convert",
+            "custom",
+            "--input",
+            str(lab),
+            "--spec",
+            SPEC,
+            "--out",
+            url,
+            "--scheduler",
+            address,
+        ]
         convert = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         procs.append(convert)
         killed = None
@@ -304,7 +346,9 @@ def test_dask_cluster_with_a_killed_worker_converts_every_episode_once(s3, tmp_p
             except E2DataError:
                 counts = {}
             if len(counts) == 2 and all(1 <= n <= per_shard - 2 for n in counts.values()):
-                busy = [w["name"] for addr, w in client.scheduler_info()["workers"].items() if client.processing()[addr]]
+                busy = [
+                    w["name"] for addr, w in client.scheduler_info()["workers"].items() if client.processing()[addr]
+                ]
                 killed = busy[0]
                 workers[killed].send_signal(signal.SIGKILL)
             time.sleep(0.1)
@@ -347,8 +391,13 @@ def test_local_cluster_run_is_quiet_and_reports_a_timeline_per_task(lab, tmp_pat
     script = tmp_path / "run.py"
     script.write_text(LOCAL_CLUSTER_RUN)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    res = subprocess.run([sys.executable, str(script), str(lab), str(tmp_path / "s.zarr")], env=env,
-                         capture_output=True, text=True, timeout=300)
+    res = subprocess.run(
+        [sys.executable, str(script), str(lab), str(tmp_path / "s.zarr")],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr
     for noise in ("INFO", "still alive", "Traceback"):  # Dask's INFO lines, the nanny's kill, a shutdown race
         assert noise not in res.stderr, res.stderr
@@ -383,9 +432,27 @@ def test_bad_options_on_dask_workers_fail_in_one_line_before_the_store_exists(tm
     """``--workers N``: the converter is built on the workers (the client never imports the source's libraries);
     a bad option is still one line, with no worker traceback ("Compute Failed"), and no store is created."""
     out = tmp_path / "s.zarr"
-    res = subprocess.run([sys.executable, "-m", "e2data.cli", "convert", "custom", "--input", str(tmp_path / "missing"),
-                          "--spec", "ur5_robotiq", "--out", str(out), "--workers", "2"], capture_output=True, text=True,
-                         env={**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200"}, timeout=300)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "e2data.cli",
+            "convert",
+            "custom",
+            "--input",
+            str(tmp_path / "missing"),
+            "--spec",
+            "ur5_robotiq",
+            "--out",
+            str(out),
+            "--workers",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200"},
+        timeout=300,
+    )
     assert res.returncode == 1, res.stderr
     lines = [line for line in res.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and str(tmp_path / "missing") in lines[0], res.stderr

@@ -1,6 +1,5 @@
 """The store: layout readable with plain zarr, the public API, commits, resume, bad input."""
 
-import json
 import os
 import signal
 import subprocess
@@ -11,16 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
+from synthetic import synthetic_episode
 
 import e2data
-from e2data import action_spaces, geometry
+from e2data import action_spaces
 from e2data.errors import E2DataError, EpisodeError
 from e2data.schemas import load
 from e2data.store import RunInfo, StoreWriter
 from e2data.targets import TargetSpec, future_indices
 from e2data.validate import validate_episode
-
-from synthetic import synthetic_episode
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -48,7 +46,9 @@ def test_roundtrip_api(tmp_path):
         assert ep.language == ["do the thing"]  # empty strings dropped
         assert set(ep.cameras) == {"front", "wrist"} and ep.cameras["wrist"].wrist
         cam = ep.cameras["front"]
-        assert cam.rgb.shape == (len(r), 24, 32, 3) and cam.K.shape == (len(r), 3, 3) and cam.pose.shape == (len(r), 4, 4)
+        assert (
+            cam.rgb.shape == (len(r), 24, 32, 3) and cam.K.shape == (len(r), 3, 3) and cam.pose.shape == (len(r), 4, 4)
+        )
         # JPEG is lossy but close on average; PNG is exact (below)
         assert np.abs(cam.rgb.astype(int) - r.cameras["front"].rgb).mean() < 4
         assert ep.targets["front"].shape == (len(r), 32, 10) and ep.targets_mask.shape == (len(r), 32)
@@ -68,7 +68,9 @@ def test_jpeg_bytes_from_source_are_kept(tmp_path):
     import cv2
 
     ep = synthetic_episode(T=4, cams=("front",))
-    frames = [cv2.imencode(".jpg", f[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 70])[1].tobytes() for f in ep.cameras["front"].rgb]
+    frames = [
+        cv2.imencode(".jpg", f[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 70])[1].tobytes() for f in ep.cameras["front"].rgb
+    ]
     ep.cameras["front"].rgb = None
     ep.cameras["front"].jpeg, ep.cameras["front"].width, ep.cameras["front"].height = frames, 32, 24
     write(tmp_path / "s.zarr", [ep])
@@ -98,7 +100,7 @@ def test_plain_zarr_layout_matches_schema(tmp_path):
     schema = load()
     root = zarr.open_group(str(tmp_path / "s.zarr"), mode="r")
     assert root.attrs["e2data"]["schema"] == schema["schema"]
-    (name, seg), = root["segments"].groups()
+    ((name, seg),) = root["segments"].groups()
     table = seg.attrs["episodes"]  # the columnar record table (schema: episode_record.table)
     cols = table["columns"]
     assert table["count"] == 2 and [b - a for a, b in zip(cols["start"], cols["stop"])] == [7, 5]
@@ -113,15 +115,18 @@ def test_plain_zarr_layout_matches_schema(tmp_path):
     import zlib
 
     import cv2
+
     off, n, crc = cam["frame_index"][cols["start"][1] + 2]
-    data = cam["frames"][off:off + n]
+    data = cam["frames"][off : off + n]
     assert zlib.crc32(data.tobytes()) == crc
     img = cv2.imdecode(data, cv2.IMREAD_COLOR)
     assert img.shape == (24, 32, 3)
     layout = schema["episode_record"]["table"]
     assert set(cols) == set(layout["plain"]) | set(layout["coded"]) >= set(schema["episode_record"]["required"])
     assert all(len(cols[f]) == 2 for f in layout["plain"])
-    assert all(len(cols[f]["codes"]) == 2 if len(cols[f]["values"]) > 1 else "codes" not in cols[f] for f in layout["coded"])
+    assert all(
+        len(cols[f]["codes"]) == 2 if len(cols[f]["values"]) > 1 else "codes" not in cols[f] for f in layout["coded"]
+    )
     assert cols["task"] == {"values": ["thing"]} and len(cols["identity"][0]) == 40  # every record: task "thing"
 
 
@@ -180,7 +185,7 @@ def test_fast_frame_path_equals_zarr(tmp_path):
     seg = s.segments[0]
     for t in (0, 7, 29):
         off, n, _ = seg.frame_index("front")[t]
-        assert seg.frame_bytes("front", t) == seg.array("cameras/front/frames")[off:off + n].tobytes()
+        assert seg.frame_bytes("front", t) == seg.array("cameras/front/frames")[off : off + n].tobytes()
     assert seg._bytes["front"].dir is not None  # the pread path was used
 
 
@@ -278,20 +283,30 @@ def test_depth_is_millimetres_in_one_file_per_frame_and_survives_compaction(tmp_
         depth = rng.uniform(0.2, 3.0, size=(len(ep), 24, 32)).astype(np.float32)
         depth[:, 0, :3] = [0.0, 0.0004, 70.0]  # invalid, rounds to 0 mm, beyond 65.535 m
         ep.cameras["front"].depth = depth
-    want = [np.clip(np.rint(ep.cameras["front"].depth.astype(np.float64) * 1000), 0, 65535).astype(np.uint16) for ep in eps]
+    want = [
+        np.clip(np.rint(ep.cameras["front"].depth.astype(np.float64) * 1000), 0, 65535).astype(np.uint16) for ep in eps
+    ]
     path = tmp_path / "s.zarr"
     write(path, eps)
     (seg_dir,) = [p for p in (path / "segments").iterdir() if p.is_dir()]
-    files = sorted(p.relative_to(seg_dir / "cameras/front/depth").as_posix() for p in (seg_dir / "cameras/front/depth").rglob("*") if p.is_file())
+    files = sorted(
+        p.relative_to(seg_dir / "cameras/front/depth").as_posix()
+        for p in (seg_dir / "cameras/front/depth").rglob("*")
+        if p.is_file()
+    )
     assert files == sorted(["zarr.json"] + [f"c.{t}.0.0" for t in range(sum(map(len, eps)))])
     plain = zarr.open_array(str(seg_dir / "cameras/front/depth"), mode="r")  # mm, as stored
     store, start = e2data.open_store(path), 0
     for i, ep in enumerate(eps):
-        mm = plain[start:start + len(ep)]
+        mm = plain[start : start + len(ep)]
         start += len(ep)
-        assert mm.dtype == np.uint16 and np.abs(mm.astype(int) - want[i]).max() <= 1  # float32 products may round the other way
+        assert (
+            mm.dtype == np.uint16 and np.abs(mm.astype(int) - want[i]).max() <= 1
+        )  # float32 products may round the other way
         assert list(mm[0, 0, :3]) == [0, 0, 65535]
-        np.testing.assert_array_equal(store.episode(i).cameras["front"].depth, mm.astype(np.float32) / 1000.0)  # the reader: metres
+        np.testing.assert_array_equal(
+            store.episode(i).cameras["front"].depth, mm.astype(np.float32) / 1000.0
+        )  # the reader: metres
     kept = [store.episode(i).cameras["front"].depth for i in (1, 2)]
     runner = CliRunner()
     assert runner.invoke(app, ["delete", "--store", str(path), "--episodes", "0"]).exit_code == 0
@@ -331,8 +346,12 @@ def test_concurrent_identical_runs_resolve_to_one_copy(tmp_path):
     out = tmp_path / "s.zarr"
     write(out, [])  # the store exists before both start
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    procs = [subprocess.Popen([sys.executable, "-c", CONCURRENT_SCRIPT, str(out), str(tmp_path / f"w{i}"), str(ROOT / "tests")], env=env)
-             for i in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", CONCURRENT_SCRIPT, str(out), str(tmp_path / f"w{i}"), str(ROOT / "tests")], env=env
+        )
+        for i in range(2)
+    ]
     deadline = time.time() + 120
     while not all((tmp_path / f"w{i}.ready").exists() for i in range(2)) and time.time() < deadline:
         time.sleep(0.05)
@@ -343,7 +362,9 @@ def test_concurrent_identical_runs_resolve_to_one_copy(tmp_path):
     assert sorted(e.source_id for e in s) == [f"ep{i}" for i in range(4)]
     assert len(s.index.duplicates) == 4 and all(d.same_content for d in s.index.duplicates)
     kept = {d.kept.session for d in s.index.duplicates}  # one session's copies win: the one that committed first
-    assert len(kept) == 1 and min(d.kept.committed for d in s.index.duplicates) < min(d.hidden.committed for d in s.index.duplicates)
+    assert len(kept) == 1 and min(d.kept.committed for d in s.index.duplicates) < min(
+        d.hidden.committed for d in s.index.duplicates
+    )
     ids = [e.id for e in s]
     fails = validate_store(s)
     assert [f.check for f in fails] == ["duplicate"] * 4 and all("identical content" in f.message for f in fails)
@@ -370,11 +391,17 @@ def test_episode_identity_ignores_the_run_key(tmp_path):
     eps = lambda: [synthetic_episode(T=4, seed=i) for i in range(3)]  # noqa: E731
     w = StoreWriter(str(out), RunInfo(source="synthetic", input="/mnt/a", options={"horizon": 32}))
     assert all(w.write(ep, key=ep.source_id, ordinal=i) for i, ep in enumerate(eps()))
-    w = StoreWriter(str(out), RunInfo(source="synthetic", input="/mnt/elsewhere", options={"horizon": 32, "success_only": True}))
-    assert w.run.key != StoreWriter(str(out), RunInfo(source="synthetic", input="/mnt/a", options={"horizon": 32})).run.key
+    w = StoreWriter(
+        str(out), RunInfo(source="synthetic", input="/mnt/elsewhere", options={"horizon": 32, "success_only": True})
+    )
+    assert (
+        w.run.key != StoreWriter(str(out), RunInfo(source="synthetic", input="/mnt/a", options={"horizon": 32})).run.key
+    )
     assert [w.write(ep, key=ep.source_id, ordinal=i) for i, ep in enumerate(eps())] == [None] * 3
     assert len(e2data.open_store(out)) == 3
-    w = StoreWriter(str(out), RunInfo(source="synthetic", input="/mnt/a", options={"horizon": 8}), targets=TargetSpec(horizon=8))
+    w = StoreWriter(
+        str(out), RunInfo(source="synthetic", input="/mnt/a", options={"horizon": 8}), targets=TargetSpec(horizon=8)
+    )
     assert all(w.write(ep, key=ep.source_id, ordinal=i) for i, ep in enumerate(eps()))
     assert len(e2data.open_store(out)) == 6
 
@@ -400,7 +427,10 @@ def test_indices_are_commit_order_and_ids_are_stable(tmp_path):
     assert [e.source_id for e in s] == ["a0", "a1", "b0", "b1", "a2"]
     # one session (the shards of one run share it) is ordered by input position, whatever the commit order
     run = RunInfo(source="synthetic", input="ccc")
-    shards = [StoreWriter(str(out), RunInfo(source="synthetic", input="ccc", shard=(i, 2), session=run.session)) for i in range(2)]
+    shards = [
+        StoreWriter(str(out), RunInfo(source="synthetic", input="ccc", shard=(i, 2), session=run.session))
+        for i in range(2)
+    ]
     for i in (3, 1, 2, 0):
         shards[i % 2].write(synthetic_episode(T=4, seed=10 + i, source_id=f"c{i}"), key=f"c{i}", ordinal=i)
     s = e2data.open_store(out)
@@ -436,8 +466,13 @@ def test_full_disk_is_one_line_and_the_store_stays_valid(tmp_path):
     out = tmp_path / "s.zarr"
     write(out, [synthetic_episode(T=4, seed=i) for i in range(2)])
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    res = subprocess.run([sys.executable, "-c", FULL_DISK_SCRIPT, str(out), str(ROOT / "tests")], env=env,
-                         capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [sys.executable, "-c", FULL_DISK_SCRIPT, str(out), str(ROOT / "tests")],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert res.returncode == 3, res.stderr
     line = res.stdout.strip()
     assert "\n" not in line and "Traceback" not in res.stderr
@@ -479,8 +514,11 @@ def test_custom_spec_identity_is_its_content_not_its_text(tmp_path):
     from e2data.converters import make_converter
 
     text = (ROOT / "e2data" / "specs" / "ur5_robotiq.yaml").read_text()
-    variants = {"plain": text, "comment": "# recorded in lab 2\n" + text,
-                "changed": text.replace("robot: ", "robot: other-", 1)}
+    variants = {
+        "plain": text,
+        "comment": "# recorded in lab 2\n" + text,
+        "changed": text.replace("robot: ", "robot: other-", 1),
+    }
     opts = {}
     for name, t in variants.items():
         (tmp_path / f"{name}.yaml").write_text(t)

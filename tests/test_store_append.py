@@ -54,13 +54,15 @@ def test_appended_chunks_are_the_bytes_zarr_writes(tmp_path, kind, name):
     for rows in pieces:
         _write_all([(appender, at, rows)])
         a_theirs.resize((max(appender.capacity, at + len(rows)),) + a_theirs.shape[1:])
-        a_theirs[at:at + len(rows)] = rows
+        a_theirs[at : at + len(rows)] = rows
         at += len(rows)
     assert a_theirs.shape == zarr.open_array(str(tmp_path / "ours" / name), mode="r").shape
     assert chunk_files(tmp_path / "ours", name) == chunk_files(tmp_path / "theirs", name)
     np.testing.assert_array_equal(zarr.open_array(str(tmp_path / "ours" / name), mode="r")[:at], np.concatenate(pieces))
     if spec.separator == ".":  # depth: one chunk per frame, every chunk file directly in the array's folder
-        assert len(chunk_files(tmp_path / "ours", name)) > 2 and all("/" not in key for key in chunk_files(tmp_path / "ours", name))
+        assert len(chunk_files(tmp_path / "ours", name)) > 2 and all(
+            "/" not in key for key in chunk_files(tmp_path / "ours", name)
+        )
 
 
 @pytest.mark.parametrize("remote", [False, True])
@@ -72,8 +74,10 @@ def test_frames_appended_as_buffers_are_the_bytes_zarr_writes(tmp_path, request,
     spec = specs("camera")["frames"]
     rng = np.random.default_rng(3)
     C = spec.chunk_shape()[0]
-    episodes = [[rng.integers(0, 256, n, dtype=np.uint8).tobytes() for n in sizes]
-                for sizes in ([1000, 24_000, 7], [C - 25_007], [C // 2, C // 2 + 9], [2 * C + 3], [5])]
+    episodes = [
+        [rng.integers(0, 256, n, dtype=np.uint8).tobytes() for n in sizes]
+        for sizes in ([1000, 24_000, 7], [C - 25_007], [C // 2, C // 2 + 9], [2 * C + 3], [5])
+    ]
     if remote:
         request.getfixturevalue("s3")
         ours = zarr.open_group(f"s3://append/{tmp_path.name}.zarr", mode="w")
@@ -83,11 +87,15 @@ def test_frames_appended_as_buffers_are_the_bytes_zarr_writes(tmp_path, request,
     a_ours, a_theirs = spec.create(ours), spec.create(theirs)
     appender, at = ByteAppender(a_ours), 0
     for frames in episodes:
-        before = {} if remote else {p: (p.stat().st_ino, p.read_bytes()) for p in (tmp_path / "ours" / "frames" / "c").glob("*")}
+        before = (
+            {}
+            if remote
+            else {p: (p.stat().st_ino, p.read_bytes()) for p in (tmp_path / "ours" / "frames" / "c").glob("*")}
+        )
         _write_all([(appender, at, frames)])
         joined = np.frombuffer(b"".join(frames), dtype=np.uint8)
         a_theirs.resize((max(appender.capacity, at + len(joined)),))
-        a_theirs[at:at + len(joined)] = joined
+        a_theirs[at : at + len(joined)] = joined
         for path, (inode, data) in before.items():
             committed = min(C, at - int(path.name) * C)  # bytes of this chunk before the append
             assert path.stat().st_ino == inode and path.read_bytes()[:committed] == data[:committed]
@@ -111,7 +119,7 @@ def test_a_failed_append_leaves_the_appender_where_it_was(tmp_path):
     _write_all([(appender, 10, np.arange(10.0, 13.0))])
     back = zarr.open_array(str(tmp_path / "g" / "timestamp"), mode="r")
     np.testing.assert_array_equal(back[:13], np.arange(13.0))
-    assert np.isnan(back[15:a.chunks[0]]).all()  # never written: the fill value
+    assert np.isnan(back[15 : a.chunks[0]]).all()  # never written: the fill value
 
 
 def test_a_fresh_chunk_left_by_a_killed_writer_is_written_over(tmp_path):
@@ -133,7 +141,7 @@ def test_a_fresh_chunk_left_by_a_killed_writer_is_written_over(tmp_path):
     second = random_rows(spec, 10, rng)
     _write_all([(appender, C - 3, second)])
     back = zarr.open_array(str(tmp_path / "g" / "targets"), mode="r")
-    np.testing.assert_array_equal(back[:C + 7], np.concatenate([first, second]))
+    np.testing.assert_array_equal(back[: C + 7], np.concatenate([first, second]))
     assert fresh.stat().st_size < 400_000
 
 
@@ -149,7 +157,9 @@ def test_a_segment_made_at_once_holds_the_documents_zarr_writes(tmp_path):
     from e2data.store.arrays import create_group
 
     wanted = {name: (spec, {"H": 4, "J": 7}) for name, spec in specs("segment").items()}
-    wanted.update({f"cameras/front/{name}": (spec, {"H": 4, "Hpx": 6, "Wpx": 5}) for name, spec in specs("camera").items()})
+    wanted.update(
+        {f"cameras/front/{name}": (spec, {"H": 4, "Hpx": 6, "Wpx": 5}) for name, spec in specs("camera").items()}
+    )
     attrs = {"episodes": [], "run": {"key": "k"}}
     ours = zarr.open_group(str(tmp_path / "ours"), mode="w")
     group, arrays = create_group(ours, "seg", attrs, wanted)

@@ -11,6 +11,7 @@ import shutil
 import numpy as np
 import pytest
 import zarr
+from synthetic import synthetic_episode
 from typer.testing import CliRunner
 
 import e2data
@@ -18,8 +19,6 @@ from e2data.cli import app
 from e2data.errors import E2DataError
 from e2data.store import RunInfo, StoreWriter
 from e2data.validate import validate_store
-
-from synthetic import synthetic_episode
 
 runner = CliRunner()
 
@@ -63,35 +62,59 @@ AT_OPEN = {
     "segment zarr.json deleted": (lambda p, s: (s / "zarr.json").unlink(), "zarr.json is missing"),
     "segment zarr.json renamed": (lambda p, s: (s / "zarr.json").rename(s / "zarr.json.bak"), "zarr.json is missing"),
     "segment zarr.json empty": (lambda p, s: (s / "zarr.json").write_text(""), "zarr.json is not valid JSON"),
-    "segment zarr.json invalid": (lambda p, s: (s / "zarr.json").write_text("{not json"), "zarr.json is not valid JSON"),
-    "segment is an array": (lambda p, s: (s / "zarr.json").write_text(json.dumps({"zarr_format": 3, "node_type": "array"})),
-                            "is not a zarr group"),
+    "segment zarr.json invalid": (
+        lambda p, s: (s / "zarr.json").write_text("{not json"),
+        "zarr.json is not valid JSON",
+    ),
+    "segment is an array": (
+        lambda p, s: (s / "zarr.json").write_text(json.dumps({"zarr_format": 3, "node_type": "array"})),
+        "is not a zarr group",
+    ),
     "segments/zarr.json invalid": (lambda p, s: (p / "segments" / "zarr.json").write_text("{"), "the 'segments' group"),
     "segments/ missing": (lambda p, s: shutil.rmtree(p / "segments"), "the 'segments' group is missing"),
     "record column missing": (lambda p, s: _edit_records(s, lambda c: c.pop("stop")), "episode records: missing stop"),
-    "record column too short": (lambda p, s: _edit_records(s, lambda c: c["key"].pop()), "column key must list 3 values"),
-    "record with a wrong type": (lambda p, s: _edit_records(s, lambda c: c["start"].__setitem__(1, "6")),
-                                 "episode record 1: start: wrong type"),
-    "record code out of range": (lambda p, s: _edit_records(s, lambda c: c["task"].update(codes=[0, 0, 5])),
-                                 "episode record 2: task: code 5 is not one of its 1 values"),
-    "record start > stop": (lambda p, s: _edit_records(s, lambda c: (c["start"].__setitem__(1, 9), c["stop"].__setitem__(1, 7))),
-                            "episode record 1: rows start=9, stop=7"),
-    "record with an unknown camera": (lambda p, s: _edit_records(s, lambda c: c["cameras"]["values"][0].update(side={})),
-                                      "camera 'side' is not declared"),
-    "language not strings": (lambda p, s: _edit_records(s, lambda c: c["language"]["values"].__setitem__(0, [3])),
-                             "episode record 0: 'language' must be a list of strings"),
-    "episodes not a table": (lambda p, s: _edit_attrs(s, lambda a: a.update(episodes=[{"start": 0}])),
-                             "'episodes' must be a record table"),
+    "record column too short": (
+        lambda p, s: _edit_records(s, lambda c: c["key"].pop()),
+        "column key must list 3 values",
+    ),
+    "record with a wrong type": (
+        lambda p, s: _edit_records(s, lambda c: c["start"].__setitem__(1, "6")),
+        "episode record 1: start: wrong type",
+    ),
+    "record code out of range": (
+        lambda p, s: _edit_records(s, lambda c: c["task"].update(codes=[0, 0, 5])),
+        "episode record 2: task: code 5 is not one of its 1 values",
+    ),
+    "record start > stop": (
+        lambda p, s: _edit_records(s, lambda c: (c["start"].__setitem__(1, 9), c["stop"].__setitem__(1, 7))),
+        "episode record 1: rows start=9, stop=7",
+    ),
+    "record with an unknown camera": (
+        lambda p, s: _edit_records(s, lambda c: c["cameras"]["values"][0].update(side={})),
+        "camera 'side' is not declared",
+    ),
+    "language not strings": (
+        lambda p, s: _edit_records(s, lambda c: c["language"]["values"].__setitem__(0, [3])),
+        "episode record 0: 'language' must be a list of strings",
+    ),
+    "episodes not a table": (
+        lambda p, s: _edit_attrs(s, lambda a: a.update(episodes=[{"start": 0}])),
+        "'episodes' must be a record table",
+    ),
     "overlapping records": (lambda p, s: _edit_records(s, lambda c: c["start"].__setitem__(1, 3)), "overlap record 0"),
     "duplicated record": (lambda p, s: _edit_attrs(s, lambda a: _repeat_record(a["episodes"], 2)), "overlap record 2"),
 }
 
 # Damage found when the episode's data is read (the API raises; validate names segment, episode, array):
 AT_READ = {
-    "stop past the data": (lambda p, s: _edit_records(s, lambda c: c["stop"].__setitem__(2, 100_000)),
-                           "rows, the index needs 100000"),
-    "horizon disagrees with the arrays": (lambda p, s: _edit_attrs(s, lambda a: a["targets"].update(horizon=16)),
-                                          "expected ['N', 'H', 10] with {'H': 16}"),
+    "stop past the data": (
+        lambda p, s: _edit_records(s, lambda c: c["stop"].__setitem__(2, 100_000)),
+        "rows, the index needs 100000",
+    ),
+    "horizon disagrees with the arrays": (
+        lambda p, s: _edit_attrs(s, lambda a: a["targets"].update(horizon=16)),
+        "expected ['N', 'H', 10] with {'H': 16}",
+    ),
     "pose chunk deleted": (lambda p, s: _chunk(s, "cameras/front/pose", "c/0/0/0").unlink(), "cameras/front/pose"),
     "ee_pose chunk truncated": (lambda p, s: _truncate(_chunk(s, "ee_pose", "c/0/0/0")), "ee_pose"),
     "bytes flipped in ee_pose": (lambda p, s: _flip(_chunk(s, "ee_pose", "c/0/0/0"), 200, 8), "ee_pose"),

@@ -41,9 +41,13 @@ def test_all_cameras_at_once_match_the_step_by_step_reference(seed, C, T, H, str
     np.testing.assert_allclose(pose, ref[..., :9], rtol=0, atol=1e-12)
     np.testing.assert_allclose(action_spaces.encode_steps(cams, ee, ee[future]), ref[..., :9], rtol=0, atol=1e-12)
     for space in action_spaces.ACTION_SPACES.values():  # every space's per-step form is its encoder over H
-        np.testing.assert_allclose(space.encode_steps(cams, ee, ee[future]),
-                                   space.encode(cams[:, :, None], ee[:, None], ee[future]), rtol=0, atol=1e-12)
-    some = rng.permutation(T)[:max(1, T // 2)]  # a subset of steps, in any order (the loader's longer horizons)
+        np.testing.assert_allclose(
+            space.encode_steps(cams, ee, ee[future]),
+            space.encode(cams[:, :, None], ee[:, None], ee[future]),
+            rtol=0,
+            atol=1e-12,
+        )
+    some = rng.permutation(T)[: max(1, T // 2)]  # a subset of steps, in any order (the loader's longer horizons)
     np.testing.assert_allclose(targets.chunk(cams, ee, grip, spec, steps=some)[0], ref[:, some], rtol=0, atol=1e-6)
     y, m = targets.chunk(cams, ee, grip, spec)
     assert y.shape == (C, T, H, 10) and y.dtype == np.float32 and (m == mask).all()

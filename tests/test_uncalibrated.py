@@ -34,8 +34,9 @@ runner = CliRunner()
 @pytest.fixture(scope="module")
 def bridge_store(tmp_path_factory):
     path = tmp_path_factory.mktemp("uncalibrated") / "bridge.zarr"
-    res = runner.invoke(app, ["convert", "rlds", "--input", str(BRIDGE), "--spec", "bridge", "--episodes", f"0:{N}",
-                              "--out", str(path)])
+    res = runner.invoke(
+        app, ["convert", "rlds", "--input", str(BRIDGE), "--spec", "bridge", "--episodes", f"0:{N}", "--out", str(path)]
+    )
     assert res.exit_code == 0, res.output
     return path
 
@@ -55,7 +56,9 @@ def test_uncalibrated_targets_are_masked_counted_and_not_failures(bridge_store):
         for c in CAMERAS:
             cam = ep.cameras[c]
             assert not cam.calibrated and cam.targets_mask.shape == ep.targets_mask.shape and not cam.targets_mask.any()
-            assert not stats.target_chunks(ep, c, "ours", 8)[1].any() and not stats.target_chunks(ep, c, "be", 8)[1].any()
+            assert (
+                not stats.target_chunks(ep, c, "ours", 8)[1].any() and not stats.target_chunks(ep, c, "be", 8)[1].any()
+            )
             assert not overlay.camera_overlay(ep, cam).tgt_valid.any()  # `view` draws no targets for it
     info = runner.invoke(app, ["info", "--store", str(bridge_store), "--json"])
     assert info.exit_code == 0 and json.loads(info.stdout)["uncalibrated"] == {c: N for c in CAMERAS}
@@ -86,7 +89,9 @@ def test_training_refuses_a_store_with_nothing_calibrated_unless_asked(bridge_st
     # target is the end-effector's displacement in the base frame, p(t+k) - p(t)
     assert np.array_equal(sample["target_mask"], ep.targets_mask[sample["t"], :4])
     t, future = sample["t"], targets.future_indices(len(ep), targets.TargetSpec(horizon=4), [sample["t"]])[0][0]
-    np.testing.assert_allclose(sample["target"][:, targets.TRANSLATION], ep.ee_pose[future, :3, 3] - ep.ee_pose[t, :3, 3], atol=1e-5)
+    np.testing.assert_allclose(
+        sample["target"][:, targets.TRANSLATION], ep.ee_pose[future, :3, 3] - ep.ee_pose[t, :3, 3], atol=1e-5
+    )
 
 
 def test_a_calibration_version_in_force_makes_exactly_its_cameras_valid(bridge_store, tmp_path):
@@ -99,28 +104,50 @@ def test_a_calibration_version_in_force_makes_exactly_its_cameras_valid(bridge_s
     path = tmp_path / "b.zarr"
     shutil.copytree(bridge_store, path)
     ep = e2data.open_store(path).episode(0)
-    T_base_cam = geometry.make_pose(np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0.0]]).T, [-1.0, 0.0, 0.3])  # looks along +x
+    T_base_cam = geometry.make_pose(
+        np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0.0]]).T, [-1.0, 0.0, 0.3]
+    )  # looks along +x
     poses = np.repeat(T_base_cam[None], len(ep), axis=0)
     K = np.repeat(ep.cameras["image_0"].K[:1], len(ep), axis=0)
-    assert calibrations.write_version(str(path), [(ep, {"image_0": {"poses": poses, "K": K, "record": {"method": "test"}}})],
-                                      {"method": "test"}) == "v001"
+    assert (
+        calibrations.write_version(
+            str(path), [(ep, {"image_0": {"poses": poses, "K": K, "record": {"method": "test"}}})], {"method": "test"}
+        )
+        == "v001"
+    )
     s = e2data.open_store(path)
     cam = s.episode(0).cameras["image_0"]
     assert cam.calibrated and np.array_equal(cam.targets_mask, s.episode(0).targets_mask)
     ep0 = s.episode(0)
-    want = targets.compute_targets(poses, ep0.ee_pose, targets.gripper_for_targets(ep0.gripper, ep0.gripper_cmd),
-                                   targets.TargetSpec.from_attrs(ep0.target_spec))
+    want = targets.compute_targets(
+        poses,
+        ep0.ee_pose,
+        targets.gripper_for_targets(ep0.gripper, ep0.gripper_cmd),
+        targets.TargetSpec.from_attrs(ep0.target_spec),
+    )
     np.testing.assert_allclose(cam.targets, want, atol=1e-5)
     # the placeholder's targets are different numbers: masking them was not cosmetic
-    assert np.abs(s.root[f"segments/{ep0.segment}/cameras/image_0/targets"][ep0.entry.start:ep0.entry.stop] - want).max() > 0.1
-    assert not s.episode(0).cameras["image_1"].targets_mask.any() and not s.episode(1).cameras["image_0"].targets_mask.any()
-    assert calibrations.camera_counts(s) == {"image_0": {"calibrated": 1, "uncalibrated": N - 1},
-                                             **{c: {"calibrated": 0, "uncalibrated": N} for c in CAMERAS[1:]}}
+    assert (
+        np.abs(s.root[f"segments/{ep0.segment}/cameras/image_0/targets"][ep0.entry.start : ep0.entry.stop] - want).max()
+        > 0.1
+    )
+    assert (
+        not s.episode(0).cameras["image_1"].targets_mask.any()
+        and not s.episode(1).cameras["image_0"].targets_mask.any()
+    )
+    assert calibrations.camera_counts(s) == {
+        "image_0": {"calibrated": 1, "uncalibrated": N - 1},
+        **{c: {"calibrated": 0, "uncalibrated": N} for c in CAMERAS[1:]},
+    }
     val = json.loads(runner.invoke(app, ["validate", "--store", str(path), "--json"]).stdout)
     assert val["failures"] == [] and val["uncalibrated"] == {"image_0": N - 1, "image_1": N, "image_2": N}
     ds = StoreDataset(DataConfig(stores=[str(path)], horizon=4, image_size=32, val_fraction=0.0))
     assert len(ds) == 9 and ds.locate(0)[0].cameras == ["image_0"]  # episode 0, its calibrated camera only
-    assert ds.uncalibrated == {"cameras": {"image_0": N - 1, "image_1": N, "image_2": N}, "episodes": N - 1, "samples": (N - 1) * 9}
+    assert ds.uncalibrated == {
+        "cameras": {"image_0": N - 1, "image_1": N, "image_2": N},
+        "episodes": N - 1,
+        "samples": (N - 1) * 9,
+    }
     assert all(ds[i]["target_mask"].any() for i in range(8))
     assert runner.invoke(app, ["calibrate", "activate", "source", "--store", str(path)]).exit_code == 0
     assert not e2data.open_store(path).episode(0).cameras["image_0"].targets_mask.any()
@@ -131,8 +158,21 @@ def test_lerobot_export_never_passes_placeholder_targets_as_numbers(bridge_store
     cameras), keeps them out of meta/stats.json, and refuses an action relative to an uncalibrated camera."""
     pq = pytest.importorskip("pyarrow.parquet")
     out = tmp_path / "bridge_lerobot"
-    res = runner.invoke(app, ["export", "lerobot", "--store", str(bridge_store), "--out", str(out), "--video", "none",
-                              "--targets", "--json"])
+    res = runner.invoke(
+        app,
+        [
+            "export",
+            "lerobot",
+            "--store",
+            str(bridge_store),
+            "--out",
+            str(out),
+            "--video",
+            "none",
+            "--targets",
+            "--json",
+        ],
+    )
     assert res.exit_code == 0, res.output
     data = pq.read_table(out / "data" / "chunk-000" / "file-000.parquet")
     for c in CAMERAS:
@@ -142,8 +182,21 @@ def test_lerobot_export_never_passes_placeholder_targets_as_numbers(bridge_store
     assert np.isfinite(action).all()  # 'be' (the default) needs no camera
     meta = json.loads((out / "meta" / "stats.json").read_text())
     assert not any(k.startswith("targets.") for k in meta) and "action" in meta
-    ours = runner.invoke(app, ["export", "lerobot", "--store", str(bridge_store), "--out", str(tmp_path / "ours"),
-                               "--video", "none", "--action-space", "ours"])
+    ours = runner.invoke(
+        app,
+        [
+            "export",
+            "lerobot",
+            "--store",
+            str(bridge_store),
+            "--out",
+            str(tmp_path / "ours"),
+            "--video",
+            "none",
+            "--action-space",
+            "ours",
+        ],
+    )
     text = " ".join(ours.output.split())
     assert ours.exit_code != 0 and "camera image_0: uncalibrated" in text and "Traceback" not in ours.output
     assert not (tmp_path / "ours").exists()

@@ -20,8 +20,7 @@ from typer.testing import CliRunner
 
 import e2data
 from e2data.cli import app
-from e2data.viewer import overlay
-from e2data.viewer import paths
+from e2data.viewer import overlay, paths
 
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
@@ -50,7 +49,11 @@ class Rec:
             for ch in reader.stream(store=self.blueprints[0]).collect().stream():
                 rb = ch.to_record_batch()
                 if "ViewBlueprint:class_identifier" in rb.schema.names:
-                    origin = rb.column("ViewBlueprint:space_origin").to_pylist()[0][0] if "ViewBlueprint:space_origin" in rb.schema.names else None
+                    origin = (
+                        rb.column("ViewBlueprint:space_origin").to_pylist()[0][0]
+                        if "ViewBlueprint:space_origin" in rb.schema.names
+                        else None
+                    )
                     self.blueprint_views.append((rb.column("ViewBlueprint:class_identifier").to_pylist()[0][0], origin))
 
     def entities(self) -> set[str]:
@@ -110,14 +113,33 @@ def test_saved_recording_has_the_entities_types_and_timelines(saved):
     assert len(rec.recordings) == 1 and rec.recordings[0].application_id == "e2data"
     ents = rec.entities()
     for c in ep.cameras:
-        for e in (paths.camera(c), paths.image(c), paths.overlay(c, "ee"), paths.overlay(c, "targets"), paths.overlay(c, "target_path"),
-                  paths.overlay(c, "off_image"), paths.targets_plot(c, "translation"), paths.targets_plot(c, "rotation"),
-                  paths.targets_plot(c, "gripper"), paths.visible_plot(c)):
+        for e in (
+            paths.camera(c),
+            paths.image(c),
+            paths.overlay(c, "ee"),
+            paths.overlay(c, "targets"),
+            paths.overlay(c, "target_path"),
+            paths.overlay(c, "off_image"),
+            paths.targets_plot(c, "translation"),
+            paths.targets_plot(c, "rotation"),
+            paths.targets_plot(c, "gripper"),
+            paths.visible_plot(c),
+        ):
             assert e in ents, e
         assert {"rerun.archetypes.Pinhole", "rerun.archetypes.Transform3D"} <= rec.archetypes(paths.camera(c))
         assert rec.archetypes(paths.image(c)) == {"rerun.archetypes.EncodedImage"}
         assert "rerun.archetypes.Points2D" in rec.archetypes(paths.overlay(c, "targets"))
-    for e in (paths.EE, paths.EE_GRIPPER, paths.TRAJ_FULL, paths.TRAJ_PAST, paths.TRAJ_FUTURE, paths.GRIPPER_MEASURED, paths.GRIPPER_COMMANDED, paths.FAILING, paths.INFO):
+    for e in (
+        paths.EE,
+        paths.EE_GRIPPER,
+        paths.TRAJ_FULL,
+        paths.TRAJ_PAST,
+        paths.TRAJ_FUTURE,
+        paths.GRIPPER_MEASURED,
+        paths.GRIPPER_COMMANDED,
+        paths.FAILING,
+        paths.INFO,
+    ):
         assert e in ents, e
     assert "rerun.archetypes.TransformAxes3D" in rec.archetypes(paths.EE)
     assert "rerun.archetypes.Scalars" in rec.archetypes(paths.GRIPPER_COMMANDED)
@@ -184,11 +206,21 @@ def test_2d_overlay_and_text_in_the_recording(saved):
     tg, _, _ = rec.column(paths.overlay("corner", "targets"), "Points2D:positions")
     t = 5
     fut = [t + k for k in range(1, ep.target_spec["horizon"] + 1) if t + k < len(ep)]
-    np.testing.assert_allclose(np.array(tg[t]), _project_cv2(cam.K[t], cam.pose[t], ep.ee_pose[fut, :3, 3]) + 0.5, atol=1e-2)
+    np.testing.assert_allclose(
+        np.array(tg[t]), _project_cv2(cam.K[t], cam.pose[t], ep.ee_pose[fut, :3, 3]) + 0.5, atol=1e-2
+    )
     (text,), _, _ = rec.column(paths.INFO, "TextDocument:text")
     text = text[0]
-    for needle in ("reach the goal position", "metaworld", "reach-v3", "| success | true |", "cam_fovy",
-                   "simulator cam_xpos/cam_xmat", "calibrated", "gripperPOV | 64x64 | jpeg q95 | yes | yes"):
+    for needle in (
+        "reach the goal position",
+        "metaworld",
+        "reach-v3",
+        "| success | true |",
+        "cam_fovy",
+        "simulator cam_xpos/cam_xmat",
+        "calibrated",
+        "gripperPOV | 64x64 | jpeg q95 | yes | yes",
+    ):
         assert needle in text, needle
     states, steps, _ = rec.column(paths.check("corner: targets match poses"), "StateChange:state")
     assert [s[0] for s in states] == ["ok"] and list(steps) == [0]
@@ -196,7 +228,9 @@ def test_2d_overlay_and_text_in_the_recording(saved):
 
 def test_every_and_cameras(metaworld_store, tmp_path):
     out = tmp_path / "sub.rrd"
-    res = _cli("view", "episode", 1, "--store", metaworld_store, "--save", out, "--every", 7, "--cameras", "corner,gripperPOV")
+    res = _cli(
+        "view", "episode", 1, "--store", metaworld_store, "--save", out, "--every", 7, "--cameras", "corner,gripperPOV"
+    )
     assert res.exit_code == 0, res.output
     rec = Rec(out)
     ep = e2data.open_store(metaworld_store).episode(1)
@@ -245,7 +279,7 @@ def test_snapshot_ee_lands_on_the_gripper(metaworld_store, tmp_path):
             obs, _ = sim.step(np.clip(policy.get_action(obs), -1, 1))
     for tile in tiles:
         cam = ep.cameras[tile.camera]
-        region = img[tile.y0:tile.y0 + tile.height, tile.x0:tile.x0 + tile.width]
+        region = img[tile.y0 : tile.y0 + tile.height, tile.x0 : tile.x0 + tile.width]
         ys, xs = np.nonzero(np.all(region == overlay.EE_COLOR, axis=-1))
         assert len(xs) > 10, f"{tile.camera}: no end-effector marker drawn"
         drawn = np.array([xs.mean(), ys.mean()])
@@ -264,9 +298,11 @@ def test_snapshot_ee_lands_on_the_gripper(metaworld_store, tmp_path):
             seg = np.ascontiguousarray(seg[::-1, ::-1])
         ys, xs = np.nonzero(_finger_mask(sim, tile.camera, seg))
         u, v = drawn_orig = (drawn + 0.5) / tile.scale - 0.5
-        assert len(xs) and np.min(np.hypot(xs - u, ys - v)) <= 2.5, f"{tile.camera}: marker {drawn_orig} is not on the fingers"
+        assert len(xs) and np.min(np.hypot(xs - u, ys - v)) <= 2.5, (
+            f"{tile.camera}: marker {drawn_orig} is not on the fingers"
+        )
         # ...which is a strong test: few pixels of the image lie that close to the fingers
-        yy, xx = np.mgrid[0:seg.shape[0], 0:seg.shape[1]]
+        yy, xx = np.mgrid[0 : seg.shape[0], 0 : seg.shape[1]]
         near = np.min(np.hypot(xx[..., None] - xs, yy[..., None] - ys), axis=-1) <= 2.5
         assert near.mean() < 0.1, near.mean()
     sim.close()
@@ -284,7 +320,9 @@ def test_overlay_decodes_the_stored_targets(metaworld_store, tmp_path):
             f = t + k + 1
             assert ov.tgt_valid[t, k] == (f < len(ep))
             if f < len(ep):
-                np.testing.assert_allclose(ov.tgt_uv[t, k], _project_cv2(cam.K[t], cam.pose[t], ep.ee_pose[f, :3, 3])[0], atol=1e-2)
+                np.testing.assert_allclose(
+                    ov.tgt_uv[t, k], _project_cv2(cam.K[t], cam.pose[t], ep.ee_pose[f, :3, 3])[0], atol=1e-2
+                )
     # a copy of the store with target k=3 of step 10 moved 5 cm along the camera's x axis (image right)
     copy = tmp_path / "perturbed.zarr"
     shutil.copytree(metaworld_store, copy)
@@ -340,8 +378,12 @@ def test_markers_for_projections_behind_or_outside(tmp_path):
     assert ov.ee_inside[:4].all() and not ov.ee_inside[4:].any()
     assert (ov.ee_z[4:8] < 0).all() and (ov.ee_z[8:] > 0).all()
     edge = ov.ee_edge()
-    on_border = (np.isclose(edge[:, 0], 0) | np.isclose(edge[:, 0], cam.width - 1)
-                 | np.isclose(edge[:, 1], 0) | np.isclose(edge[:, 1], cam.height - 1))
+    on_border = (
+        np.isclose(edge[:, 0], 0)
+        | np.isclose(edge[:, 0], cam.width - 1)
+        | np.isclose(edge[:, 1], 0)
+        | np.isclose(edge[:, 1], cam.height - 1)
+    )
     assert on_border[4:].all()
     out = tmp_path / "off.rrd"
     res = _cli("view", "episode", 0, "--store", tmp_path / "off.zarr", "--save", out)
@@ -363,7 +405,7 @@ def test_markers_for_projections_behind_or_outside(tmp_path):
     for t, magenta in ((1, True), (5, False), (9, False)):
         img, tiles = overlay.snapshot(ep, t, ["front"])
         tile = tiles[0]
-        region = img[tile.y0:tile.y0 + tile.height, tile.x0:tile.x0 + tile.width]
+        region = img[tile.y0 : tile.y0 + tile.height, tile.x0 : tile.x0 + tile.width]
         assert np.all(region == overlay.EE_COLOR, axis=-1).any() == magenta
         if not magenta:
             assert np.all(region == overlay.OFF_COLOR, axis=-1).sum() > 10
@@ -406,14 +448,17 @@ def _episode_column(rec, entity, name):
     return [rows[i] for i in order], np.array(eps)[order], None
 
 
-@pytest.mark.parametrize("args,message", [
-    (["episode", "7"], "episode 7 does not exist: the store"),
-    (["episode", "0", "--cameras", "nope"], "--cameras 'nope': expected one of corner, corner2, gripperPOV"),
-    (["episode", "0", "--snapshot", "x.png", "--frame", "500"], "--frame 500: expected a step in 0..58"),
-    (["episode", "0", "--snapshot", "x.jpg"], "expected a .png file name"),
-    (["store", "--episodes", "5:9"], "selects no episode"),
-    (["store", "--where", "NOT success"], "selects no episode"),
-])
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["episode", "7"], "episode 7 does not exist: the store"),
+        (["episode", "0", "--cameras", "nope"], "--cameras 'nope': expected one of corner, corner2, gripperPOV"),
+        (["episode", "0", "--snapshot", "x.png", "--frame", "500"], "--frame 500: expected a step in 0..58"),
+        (["episode", "0", "--snapshot", "x.jpg"], "expected a .png file name"),
+        (["store", "--episodes", "5:9"], "selects no episode"),
+        (["store", "--where", "NOT success"], "selects no episode"),
+    ],
+)
 def test_cli_errors_are_one_line(metaworld_store, tmp_path, args, message):
     res = _cli("view", *args, "--store", metaworld_store, "--save", tmp_path / "x.rrd")
     assert res.exit_code == 1
@@ -441,12 +486,27 @@ def _free_port() -> int:
 def test_serve_starts_the_web_viewer(metaworld_store):
     web, grpc = _free_port(), _free_port()
     exe = [sys.executable, "-m", "e2data.cli"]
-    proc = subprocess.Popen(exe + ["view", "episode", "0", "--store", str(metaworld_store), "--serve",
-                                   "--web-port", str(web), "--grpc-port", str(grpc)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            # started with SIGINT ignored, as the children of some test runners' workers are:
-                            # Ctrl-C must still stop it
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    proc = subprocess.Popen(
+        exe
+        + [
+            "view",
+            "episode",
+            "0",
+            "--store",
+            str(metaworld_store),
+            "--serve",
+            "--web-port",
+            str(web),
+            "--grpc-port",
+            str(grpc),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        # started with SIGINT ignored, as the children of some test runners' workers are:
+        # Ctrl-C must still stop it
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
     try:
         line, t0 = "", time.time()
         while "ready" not in line and time.time() - t0 < 90:
@@ -467,8 +527,10 @@ def test_serve_starts_the_web_viewer(metaworld_store):
     assert proc.returncode == 0, proc.stdout.read()[-2000:]
 
 
-@pytest.mark.skipif(not __import__("e2data.viewer.screenshot", fromlist=["x"]).vulkan_available(),
-                    reason="no Vulkan driver for the headless rerun viewer (apt-get install mesa-vulkan-drivers)")
+@pytest.mark.skipif(
+    not __import__("e2data.viewer.screenshot", fromlist=["x"]).vulkan_available(),
+    reason="no Vulkan driver for the headless rerun viewer (apt-get install mesa-vulkan-drivers)",
+)
 def test_the_viewer_shows_every_view_without_errors(saved, tmp_path):
     """The real rerun viewer (headless) opens the saved recording with the blueprint's views and none of
     them reports an error (a pinhole without resolution next to its K, for one, is reported)."""

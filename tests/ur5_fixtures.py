@@ -34,7 +34,9 @@ FRONT_D = np.array([-0.28, 0.09, 0.0009, -0.0012, 0.0])  # plumb_bob k1 k2 p1 p2
 HZ = 10
 FINGER_CLOSED = 0.8  # gripper0_finger_joint range: 0 open .. 0.8 closed
 T_BASE_BASELINK = geometry.pose_from_pos_rotvec(np.zeros(3), np.array([0, 0, np.pi]))  # ROS base_link vs UR base
-T_FLANGE_TCP = geometry.pose_from_pos_rotvec(np.array([0, 0, 0.145]), np.array([0, 0, -np.pi / 2]))  # right_hand -> grip_site
+T_FLANGE_TCP = geometry.pose_from_pos_rotvec(
+    np.array([0, 0, 0.145]), np.array([0, 0, -np.pi / 2])
+)  # right_hand -> grip_site
 
 
 def _pose(xpos, xmat) -> np.ndarray:
@@ -56,12 +58,20 @@ def camera_info(name, K, size, D=None, extrinsics=None) -> dict:
     """A ROS camera_calibration YAML (camera_info_manager format) plus the hand-eye result."""
     W, H = size
     D = np.zeros(5) if D is None else np.asarray(D)
-    d = {"image_width": int(W), "image_height": int(H), "camera_name": name,
-         "camera_matrix": {"rows": 3, "cols": 3, "data": [float(x) for x in np.asarray(K).ravel()]},
-         "distortion_model": "plumb_bob",
-         "distortion_coefficients": {"rows": 1, "cols": 5, "data": [float(x) for x in D]},
-         "rectification_matrix": {"rows": 3, "cols": 3, "data": [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0]},
-         "projection_matrix": {"rows": 3, "cols": 4, "data": [float(x) for x in np.concatenate([K, np.zeros((3, 1))], 1).ravel()]}}
+    d = {
+        "image_width": int(W),
+        "image_height": int(H),
+        "camera_name": name,
+        "camera_matrix": {"rows": 3, "cols": 3, "data": [float(x) for x in np.asarray(K).ravel()]},
+        "distortion_model": "plumb_bob",
+        "distortion_coefficients": {"rows": 1, "cols": 5, "data": [float(x) for x in D]},
+        "rectification_matrix": {"rows": 3, "cols": 3, "data": [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0]},
+        "projection_matrix": {
+            "rows": 3,
+            "cols": 4,
+            "data": [float(x) for x in np.concatenate([K, np.zeros((3, 1))], 1).ravel()],
+        },
+    }
     d.update(extrinsics or {})
     return d
 
@@ -75,9 +85,18 @@ class UR5Recorder:
         from robosuite import load_controller_config
 
         self.mujoco = mujoco
-        self.env = suite.make("Lift", robots="UR5e", controller_configs=load_controller_config(default_controller="OSC_POSE"),
-                              has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False, control_freq=HZ,
-                              horizon=1000, ignore_done=True, hard_reset=False)
+        self.env = suite.make(
+            "Lift",
+            robots="UR5e",
+            controller_configs=load_controller_config(default_controller="OSC_POSE"),
+            has_renderer=False,
+            has_offscreen_renderer=False,
+            use_camera_obs=False,
+            control_freq=HZ,
+            horizon=1000,
+            ignore_done=True,
+            hard_reset=False,
+        )
         self.env.reset()
         m = self.model
         for size in (FRONT_SIZE, WRIST_SIZE):
@@ -88,7 +107,11 @@ class UR5Recorder:
         for r in self.seg.values():
             r.enable_segmentation_rendering()
         for r in self.rgb.values():  # software rendering on CI: skip the expensive effects
-            for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
+            for flag in (
+                mujoco.mjtRndFlag.mjRND_SHADOW,
+                mujoco.mjtRndFlag.mjRND_REFLECTION,
+                mujoco.mjtRndFlag.mjRND_SKYBOX,
+            ):
                 r.scene.flags[flag] = False
 
     @property
@@ -110,12 +133,17 @@ class UR5Recorder:
         d = self.data
         T_world_base = _pose(d.body("robot0_base").xpos, d.body("robot0_base").xmat)
         T_base_world = geometry.inv(T_world_base)
-        out = {"T_base_tcp": T_base_world @ _pose(d.site("gripper0_grip_site").xpos, d.site("gripper0_grip_site").xmat),
-               "T_base_flange": T_base_world @ _pose(d.body("robot0_right_hand").xpos, d.body("robot0_right_hand").xmat),
-               "cube_base": geometry.transform_points(T_base_world, d.body("cube_main").xpos.copy()),
-               "q": d.qpos[:6].copy(), "finger": float(d.qpos[6])}
+        out = {
+            "T_base_tcp": T_base_world @ _pose(d.site("gripper0_grip_site").xpos, d.site("gripper0_grip_site").xmat),
+            "T_base_flange": T_base_world @ _pose(d.body("robot0_right_hand").xpos, d.body("robot0_right_hand").xmat),
+            "cube_base": geometry.transform_points(T_base_world, d.body("cube_main").xpos.copy()),
+            "q": d.qpos[:6].copy(),
+            "finger": float(d.qpos[6]),
+        }
         for cam in (FRONT, WRIST):
-            out[f"T_base_{cam}"] = T_base_world @ geometry.mujoco_cam_to_opencv(d.cam(cam).xpos.copy(), d.cam(cam).xmat.copy())
+            out[f"T_base_{cam}"] = T_base_world @ geometry.mujoco_cam_to_opencv(
+                d.cam(cam).xpos.copy(), d.cam(cam).xmat.copy()
+            )
             self.rgb[cam].update_scene(d, camera=cam)
             out[f"rgb_{cam}"] = self.rgb[cam].render().copy()
             self.seg[cam].update_scene(d, camera=cam)
@@ -181,9 +209,21 @@ def write_ur5_recordings(root, episodes: int = 2, steps: int = 20) -> dict:
             if not calib_done:
                 T_baselink_front = geometry.inv(T_BASE_BASELINK) @ T_front[0]
                 q = Rotation.from_matrix(T_baselink_front[:3, :3]).as_quat()
-                front = camera_info("front", Kf, FRONT_SIZE, FRONT_D, {"extrinsics": {
-                    "parent_frame": "base_link", "child_frame": "front_color_optical_frame", "eye_on_hand": False,
-                    "translation": T_baselink_front[:3, 3].tolist(), "rotation_quat_xyzw": q.tolist()}})
+                front = camera_info(
+                    "front",
+                    Kf,
+                    FRONT_SIZE,
+                    FRONT_D,
+                    {
+                        "extrinsics": {
+                            "parent_frame": "base_link",
+                            "child_frame": "front_color_optical_frame",
+                            "eye_on_hand": False,
+                            "translation": T_baselink_front[:3, 3].tolist(),
+                            "rotation_quat_xyzw": q.tolist(),
+                        }
+                    },
+                )
                 wrist = camera_info("wrist", Kw, WRIST_SIZE, None, {"T_ee_cam": T_ee_cam[0].tolist()})
                 (root / "calibration" / "front.yaml").write_text(yaml.safe_dump(front, sort_keys=False))
                 (root / "calibration" / "wrist.yaml").write_text(yaml.safe_dump(wrist, sort_keys=False))
@@ -207,15 +247,36 @@ def write_ur5_recordings(root, episodes: int = 2, steps: int = 20) -> dict:
                 f.create_dataset("images/front", data=dist_front, compression="gzip")
                 f.create_dataset("images/wrist", data=wrist_rgb, compression="gzip")
             lifted = bool(states[-1]["cube_base"][2] - states[0]["cube_base"][2] > 0.03)
-            (ep / "meta.json").write_text(json.dumps({
-                "episode_id": e, "language_instruction": "pick up the red cube", "task": "lift_cube", "success": lifted,
-                "robot": "ur5e", "control_hz": HZ, "gripper": "robotiq_2f85", "cameras": ["front", "wrist"],
-                "start_time_unix_ns": int((t0 + e * 100) * 1e9)}))
-            np.savez_compressed(root / "truth" / f"{ep.name}.npz", T_base_tcp=tcp, T_base_flange=flange, T_base_front=T_front,
-                                T_base_wrist=T_wrist, K_front=Kf, K_wrist=Kw, openness=1 - raw_grip / 255.0,
-                                pin_front=pin_front, dist_front=dist_front, cube=np.stack([s["cube_base"] for s in states]),
-                                seg_front_gripper=np.isin(np.stack([s[f"seg_{FRONT}"] for s in states]), gripper_geoms),
-                                seg_wrist_cube=np.isin(np.stack([s[f"seg_{WRIST}"] for s in states]), cube_geoms))
+            (ep / "meta.json").write_text(
+                json.dumps(
+                    {
+                        "episode_id": e,
+                        "language_instruction": "pick up the red cube",
+                        "task": "lift_cube",
+                        "success": lifted,
+                        "robot": "ur5e",
+                        "control_hz": HZ,
+                        "gripper": "robotiq_2f85",
+                        "cameras": ["front", "wrist"],
+                        "start_time_unix_ns": int((t0 + e * 100) * 1e9),
+                    }
+                )
+            )
+            np.savez_compressed(
+                root / "truth" / f"{ep.name}.npz",
+                T_base_tcp=tcp,
+                T_base_flange=flange,
+                T_base_front=T_front,
+                T_base_wrist=T_wrist,
+                K_front=Kf,
+                K_wrist=Kw,
+                openness=1 - raw_grip / 255.0,
+                pin_front=pin_front,
+                dist_front=dist_front,
+                cube=np.stack([s["cube_base"] for s in states]),
+                seg_front_gripper=np.isin(np.stack([s[f"seg_{FRONT}"] for s in states]), gripper_geoms),
+                seg_wrist_cube=np.isin(np.stack([s[f"seg_{WRIST}"] for s in states]), cube_geoms),
+            )
     finally:
         rec.close()
     return {"root": root, "episodes": episodes, "steps": steps}
@@ -252,18 +313,27 @@ def encode_pose(T: np.ndarray, variant: str) -> np.ndarray:
 
 def variant_spec(variant: str) -> dict:
     """The spec (as a mapping) that describes ``write_variant``'s layout for ``variant``."""
-    fmt = {"quat_xyzw": dict(format="quat_xyzw"), "quat_wxyz": dict(format="quat_wxyz"),
-           "euler_ZYX_deg": dict(format="euler", euler_order="ZYX", angle_unit="deg"),
-           "matrix_mm": dict(format="matrix", position_unit="mm")}[variant]
-    return {"spec_version": 1, "robot": "ur5e_variant",
-            "episodes": {"glob": "run_*", "data": "episode.npz"},
-            "timestamps": {"key": "t_ns", "unit": "ns"},
-            "ee_pose": {"key": "pose", **fmt, "tcp_offset": [0, 0, 0.145, 0, 0, -np.pi / 2]},
-            "gripper": {"key": "gap_mm", "open": GRIPPER_WIDTH_MM, "closed": 0},
-            "joints": {"key": "q_deg", "unit": "deg"},
-            "language": {"value": "pick up the red cube"}, "task": {"value": "lift_cube"},
-            "cameras": {"front": {"image": {"files": "front/*.png"}, "calibration": "calib/front.yaml", "mount": "fixed"},
-                        "wrist": {"image": {"video": "wrist.mp4"}, "calibration": "calib/wrist.yaml", "mount": "wrist"}}}
+    fmt = {
+        "quat_xyzw": dict(format="quat_xyzw"),
+        "quat_wxyz": dict(format="quat_wxyz"),
+        "euler_ZYX_deg": dict(format="euler", euler_order="ZYX", angle_unit="deg"),
+        "matrix_mm": dict(format="matrix", position_unit="mm"),
+    }[variant]
+    return {
+        "spec_version": 1,
+        "robot": "ur5e_variant",
+        "episodes": {"glob": "run_*", "data": "episode.npz"},
+        "timestamps": {"key": "t_ns", "unit": "ns"},
+        "ee_pose": {"key": "pose", **fmt, "tcp_offset": [0, 0, 0.145, 0, 0, -np.pi / 2]},
+        "gripper": {"key": "gap_mm", "open": GRIPPER_WIDTH_MM, "closed": 0},
+        "joints": {"key": "q_deg", "unit": "deg"},
+        "language": {"value": "pick up the red cube"},
+        "task": {"value": "lift_cube"},
+        "cameras": {
+            "front": {"image": {"files": "front/*.png"}, "calibration": "calib/front.yaml", "mount": "fixed"},
+            "wrist": {"image": {"video": "wrist.mp4"}, "calibration": "calib/wrist.yaml", "mount": "wrist"},
+        },
+    }
 
 
 def write_variant(src, dst, variant: str, front_scale: float = 0.5) -> Path:
@@ -285,8 +355,11 @@ def write_variant(src, dst, variant: str, front_scale: float = 0.5) -> Path:
     front["T_base_cam"] = (T_BASE_BASELINK @ T_bl_cam).tolist()
     T_ee_cam = np.array(wrist.pop("T_ee_cam"))
     T_tool0_cam = T_FLANGE_TCP @ T_ee_cam
-    wrist["extrinsics"] = {"parent_frame": "tool0", "translation": T_tool0_cam[:3, 3].tolist(),
-                           "rotation_quat_xyzw": Rotation.from_matrix(T_tool0_cam[:3, :3]).as_quat().tolist()}
+    wrist["extrinsics"] = {
+        "parent_frame": "tool0",
+        "translation": T_tool0_cam[:3, 3].tolist(),
+        "rotation_quat_xyzw": Rotation.from_matrix(T_tool0_cam[:3, :3]).as_quat().tolist(),
+    }
     (dst / "calib" / "front.yaml").write_text(yaml.safe_dump(front, sort_keys=False))
     (dst / "calib" / "wrist.yaml").write_text(yaml.safe_dump(wrist, sort_keys=False))
     for ep in sorted(src.glob("episode_*")):
@@ -301,7 +374,9 @@ def write_variant(src, dst, variant: str, front_scale: float = 0.5) -> Path:
         np.savez(out / "episode.npz", t_ns=ts_ns, pose=encode_pose(tcp, variant), gap_mm=gap, q_deg=q)
         W, H = int(round(fr.shape[2] * front_scale)), int(round(fr.shape[1] * front_scale))
         for t, img in enumerate(fr):
-            cv2.imwrite(str(out / "front" / f"{t:04d}.png"), cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)[..., ::-1])
+            cv2.imwrite(
+                str(out / "front" / f"{t:04d}.png"), cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)[..., ::-1]
+            )
         iio.imwrite(out / "wrist.mp4", wr, fps=HZ, codec="libx264", quality=9, macro_block_size=16)
     spec_path = dst / "spec.yaml"
     spec_path.write_text(yaml.safe_dump(variant_spec(variant), sort_keys=False))

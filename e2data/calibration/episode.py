@@ -10,17 +10,15 @@ from __future__ import annotations
 
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
-from .._version import __version__
 from .. import geometry
+from .._version import __version__
 from ..errors import E2DataError, EpisodeError
-from . import frames
-from . import gates
-from . import handeye
+from . import frames, gates, handeye
 from .gates import Gates
 
 METHOD_SFM = "colmap-sfm + scale-aware hand-eye"
@@ -48,9 +46,17 @@ class Options:
     workdir: str | None = None
 
     def as_dict(self) -> dict:
-        return {"wrist": self.wrist, "fixed": list(self.fixed), "intrinsics": self.intrinsics,
-                "wrist_mount": self.wrist_mount, "frames": self.frames, "fixed_frames": self.fixed_frames,
-                "seed": self.seed, "gates": dict(self.gates.__dict__), "detections": sorted(self.detections)}
+        return {
+            "wrist": self.wrist,
+            "fixed": list(self.fixed),
+            "intrinsics": self.intrinsics,
+            "wrist_mount": self.wrist_mount,
+            "frames": self.frames,
+            "fixed_frames": self.fixed_frames,
+            "seed": self.seed,
+            "gates": dict(self.gates.__dict__),
+            "detections": sorted(self.detections),
+        }
 
 
 @dataclass
@@ -79,9 +85,17 @@ class CameraCalibration:
 
     def record(self) -> dict:
         """JSON provenance stored with the calibration."""
-        r = {"ok": self.ok, "method": self.method, "wrist": self.wrist, "focal_estimated": self.focal_estimated,
-             "residual_rot_deg": self.residual_rot_deg, "residual_trans_mm": self.residual_trans_mm,
-             "reproj_px": self.reproj_px, "frames": [int(f) for f in self.frames], **self.extra}
+        r = {
+            "ok": self.ok,
+            "method": self.method,
+            "wrist": self.wrist,
+            "focal_estimated": self.focal_estimated,
+            "residual_rot_deg": self.residual_rot_deg,
+            "residual_trans_mm": self.residual_trans_mm,
+            "reproj_px": self.reproj_px,
+            "frames": [int(f) for f in self.frames],
+            **self.extra,
+        }
         if self.T is not None:
             r["T_ee_cam" if self.wrist else "T_base_cam"] = np.round(self.T, 10).tolist()
         if self.K is not None:
@@ -109,15 +123,21 @@ class EpisodeCalibration:
         return all(c.ok for c in self.cameras.values())
 
     def failures(self) -> list[str]:
-        return [str(EpisodeError(f"{self.episode} ({self.source_id})", n, c.message))
-                for n, c in self.cameras.items() if not c.ok]
+        return [
+            str(EpisodeError(f"{self.episode} ({self.source_id})", n, c.message))
+            for n, c in self.cameras.items()
+            if not c.ok
+        ]
 
 
 def _constant_K(ep, cam: str) -> np.ndarray:
     K = np.asarray(ep.cameras[cam].K, dtype=np.float64)
     if np.abs(K - K[0]).max() > 1e-6:
-        raise EpisodeError(f"{ep.index} ({ep.source_id})", f"cameras/{cam}/K",
-                           "constant intrinsics over the episode (a zooming camera cannot be calibrated here)")
+        raise EpisodeError(
+            f"{ep.index} ({ep.source_id})",
+            f"cameras/{cam}/K",
+            "constant intrinsics over the episode (a zooming camera cannot be calibrated here)",
+        )
     return K[0]
 
 
@@ -125,7 +145,13 @@ def _initial_K(K: np.ndarray, width: int, height: int) -> np.ndarray:
     """Start for an unknown focal length: the store's K if sane, else f = 1.2 max(W, H) at the centre."""
     K = np.array(K, dtype=np.float64, copy=True)
     if not (np.isfinite(K).all() and K[0, 0] > 0 and geometry.in_image(K[:2, 2], width, height)):
-        K = np.array([[1.2 * max(width, height), 0, (width - 1) / 2.0], [0, 1.2 * max(width, height), (height - 1) / 2.0], [0, 0, 1.0]])
+        K = np.array(
+            [
+                [1.2 * max(width, height), 0, (width - 1) / 2.0],
+                [0, 1.2 * max(width, height), (height - 1) / 2.0],
+                [0, 0, 1.0],
+            ]
+        )
     K[1, 1] = K[0, 0]
     return K
 
@@ -162,7 +188,6 @@ def calibrate_episode(ep, opts: Options, log: Callable[[str], None] | None = Non
         raise E2DataError(f"--wrist-mount {opts.wrist_mount!r}: expected known or estimate")
     g = opts.gates
     ee = np.asarray(ep.ee_pose, dtype=np.float64)
-    T = len(ee)
     estimate = opts.intrinsics == "estimate"
     out = EpisodeCalibration(ep.index, ep.source_id, {})
     Ks = {c: _constant_K(ep, c) for c in ([opts.wrist] if opts.wrist else []) + list(opts.fixed)}
@@ -171,10 +196,11 @@ def calibrate_episode(ep, opts: Options, log: Callable[[str], None] | None = Non
 
     if opts.wrist:
         wcam = ep.cameras[opts.wrist]
-        W, H = wcam.width, wcam.height
         sel = frames.select_wrist(ee, opts.frames)
         if mount_known and not wcam.calibrated:
-            wrist_fail = "--wrist-mount known needs a calibrated wrist camera in the store (its calibrated flag is False)"
+            wrist_fail = (
+                "--wrist-mount known needs a calibrated wrist camera in the store (its calibrated flag is False)"
+            )
         elif not mount_known:
             spread = handeye.rotation_diversity_deg(ee[sel])
             wrist_fail = gates.trajectory(spread, g)
@@ -185,10 +211,24 @@ def calibrate_episode(ep, opts: Options, log: Callable[[str], None] | None = Non
             if wrist_fail is None:
                 steps = sorted(s for c, s in model.T_cam_world if c == opts.wrist)
                 out.cameras[opts.wrist] = CameraCalibration(
-                    opts.wrist, True, True, T=he.X, K=model.K[opts.wrist], focal_estimated=estimate, method=METHOD_SFM,
-                    residual_rot_deg=he.rot_rms_deg, residual_trans_mm=he.trans_rms_mm, reproj_px=model.reproj_px,
-                    frames=steps, extra={"scale_m_per_unit": he.scale, "mount_std_mm": he.t_X_std_mm,
-                                         "registered": f"{len(steps)}/{len(sel)}", "seed": model.seed})
+                    opts.wrist,
+                    True,
+                    True,
+                    T=he.X,
+                    K=model.K[opts.wrist],
+                    focal_estimated=estimate,
+                    method=METHOD_SFM,
+                    residual_rot_deg=he.rot_rms_deg,
+                    residual_trans_mm=he.trans_rms_mm,
+                    reproj_px=model.reproj_px,
+                    frames=steps,
+                    extra={
+                        "scale_m_per_unit": he.scale,
+                        "mount_std_mm": he.t_X_std_mm,
+                        "registered": f"{len(steps)}/{len(sel)}",
+                        "seed": model.seed,
+                    },
+                )
             else:
                 out.cameras[opts.wrist] = CameraCalibration(opts.wrist, True, False, wrist_fail, method=METHOD_SFM)
         out.scale = None if he is None else he.scale
@@ -205,8 +245,13 @@ def calibrate_episode(ep, opts: Options, log: Callable[[str], None] | None = Non
             say(f"{c}: PnP of the end-effector detections")
             res = _fixed_from_pnp(c, cam, Ks[c], ee, np.asarray(opts.detections[c], dtype=np.float64), estimate, g, eid)
         if res is None:
-            res = CameraCalibration(c, False, False, "a fixed camera needs --wrist (joint reconstruction) or "
-                                    "2D end-effector detections (--detections) to be calibrated")
+            res = CameraCalibration(
+                c,
+                False,
+                False,
+                "a fixed camera needs --wrist (joint reconstruction) or "
+                "2D end-effector detections (--detections) to be calibrated",
+            )
         out.cameras[c] = res
     out.seconds = time.perf_counter() - t_start
     return out
@@ -262,10 +307,18 @@ def _reconstruct(ep, opts: Options, sel, Ks, out: EpisodeCalibration, say):
         refine_fixed = tuple(opts.fixed) if estimate else ()
         if estimate:
             say("focal sweep")
-            fe = focal.estimate(db, wrist, wcam.width, evaluate, seed=opts.seed, refine_others=refine_fixed, progress=say)
+            fe = focal.estimate(
+                db, wrist, wcam.width, evaluate, seed=opts.seed, refine_others=refine_fixed, progress=say
+            )
             fail = judge(fe.model, fe.handeye)
-            out.attempts.append({"seed": opts.seed, "focal_sweep": [[round(f, 2), s] for f, s in fe.sweep],
-                                 "focal_px": fe.focal, "failure": fail})
+            out.attempts.append(
+                {
+                    "seed": opts.seed,
+                    "focal_sweep": [[round(f, 2), s] for f, s in fe.sweep],
+                    "focal_px": fe.focal,
+                    "failure": fail,
+                }
+            )
             best = (fe.model, fe.handeye, fail)
         else:
             for seed, angle in ((opts.seed, 16.0), (opts.seed + 1, 16.0), (opts.seed + 2, 8.0)):
@@ -273,9 +326,15 @@ def _reconstruct(ep, opts: Options, sel, Ks, out: EpisodeCalibration, say):
                 model = db.map(seed=seed, init_min_tri_angle=angle, refine=refine_fixed)
                 he = evaluate(model)
                 fail = judge(model, he)
-                out.attempts.append({"seed": seed, "init_min_tri_angle": angle, "failure": fail,
-                                     "score": None if he is None else he.score(),
-                                     "registered": 0 if model is None else len(model.T_cam_world)})
+                out.attempts.append(
+                    {
+                        "seed": seed,
+                        "init_min_tri_angle": angle,
+                        "failure": fail,
+                        "score": None if he is None else he.score(),
+                        "registered": 0 if model is None else len(model.T_cam_world),
+                    }
+                )
                 if best is None or (he is not None and (best[1] is None or he.score() < best[1].score())):
                     best = (model, he, fail)
                 if fail is None:
@@ -309,34 +368,64 @@ def _fixed_from_model(c, cam, model, he, K_store, ee, estimate, mount_known, opt
     K = model.K.get(c, K_store)
     if fail is None:
         fail = gates.visible(visible_fraction(K, T_mean, ee[:, :3, 3], cam.width, cam.height), g)
-    return CameraCalibration(c, False, fail is None, fail or "", T=T_mean, K=K, focal_estimated=estimate,
-                             method=METHOD_SFM_KNOWN if mount_known else METHOD_SFM,
-                             residual_rot_deg=he.rot_rms_deg, residual_trans_mm=he.trans_rms_mm,
-                             reproj_px=model.reproj_px, frames=[s for s, _ in views],
-                             extra={"frame_spread_deg": dev_deg, "frame_spread_mm": dev_mm, "points": points})
+    return CameraCalibration(
+        c,
+        False,
+        fail is None,
+        fail or "",
+        T=T_mean,
+        K=K,
+        focal_estimated=estimate,
+        method=METHOD_SFM_KNOWN if mount_known else METHOD_SFM,
+        residual_rot_deg=he.rot_rms_deg,
+        residual_trans_mm=he.trans_rms_mm,
+        reproj_px=model.reproj_px,
+        frames=[s for s, _ in views],
+        extra={"frame_spread_deg": dev_deg, "frame_spread_mm": dev_mm, "points": points},
+    )
 
 
 def _fixed_from_pnp(c, cam, K_store, ee, uv, estimate, g: Gates, eid) -> CameraCalibration:
     from . import pnp
 
     if uv.shape != (len(ee), 2):
-        raise EpisodeError(eid, f"detections/{c}", f"shape ({len(ee)}, 2) (one end-effector pixel per step), got {uv.shape}")
-    r = pnp.calibrate_fixed(ee[:, :3, 3], uv, None if estimate else K_store, cam.width, cam.height,
-                            reproj_px=max(2.0, 2 * g.max_pnp_px))
+        raise EpisodeError(
+            eid, f"detections/{c}", f"shape ({len(ee)}, 2) (one end-effector pixel per step), got {uv.shape}"
+        )
+    r = pnp.calibrate_fixed(
+        ee[:, :3, 3], uv, None if estimate else K_store, cam.width, cam.height, reproj_px=max(2.0, 2 * g.max_pnp_px)
+    )
     n_det = int(np.isfinite(uv).all(axis=1).sum())
     if r is None:
-        fail = gates.pnp(0, n_det, float("inf"), pnp.track_spread(ee[np.isfinite(uv).all(axis=1), :3, 3]), g) \
+        fail = (
+            gates.pnp(0, n_det, float("inf"), pnp.track_spread(ee[np.isfinite(uv).all(axis=1), :3, 3]), g)
             or "PnP found no pose consistent with the detections"
+        )
         return CameraCalibration(c, False, False, fail, method=METHOD_PNP)
     fail = gates.pnp(r.inliers, r.detections, r.rms_px, r.track_spread_m, g, r.std_deg, r.std_mm)
     if fail is None and estimate:
         fail = _focal_sane(r.K, cam.width)
     if fail is None:
         fail = gates.visible(visible_fraction(r.K, r.T_base_cam, ee[:, :3, 3], cam.width, cam.height), g)
-    return CameraCalibration(c, False, fail is None, fail or "", T=r.T_base_cam, K=r.K, focal_estimated=estimate,
-                             method=METHOD_PNP, reproj_px=r.rms_px, frames=r.steps,
-                             extra={"inliers": r.inliers, "detections": r.detections, "track_spread_m": r.track_spread_m,
-                                    "std_deg": r.std_deg, "std_mm": r.std_mm})
+    return CameraCalibration(
+        c,
+        False,
+        fail is None,
+        fail or "",
+        T=r.T_base_cam,
+        K=r.K,
+        focal_estimated=estimate,
+        method=METHOD_PNP,
+        reproj_px=r.rms_px,
+        frames=r.steps,
+        extra={
+            "inliers": r.inliers,
+            "detections": r.detections,
+            "track_spread_m": r.track_spread_m,
+            "std_deg": r.std_deg,
+            "std_mm": r.std_mm,
+        },
+    )
 
 
 def _focal_sane(K, width: int) -> str | None:

@@ -18,8 +18,8 @@ The principal point stays at the image centre (or where the store's K puts it); 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -48,22 +48,31 @@ def v_fit(sweep: list[tuple[float, float]]) -> float | None:
     f = np.array([x for x, _ in sweep])
     y = np.array([v for _, v in sweep])
     i = int(np.argmin(y))
-    if not np.isfinite(y[i]) or i == 0 or i == len(y) - 1 or not np.isfinite(y[i - 1:i + 2]).all():
+    if not np.isfinite(y[i]) or i == 0 or i == len(y) - 1 or not np.isfinite(y[i - 1 : i + 2]).all():
         return None
-    x = np.log(f[i - 1:i + 2])
-    a, b, _ = np.polyfit(x, y[i - 1:i + 2], 2)
+    x = np.log(f[i - 1 : i + 2])
+    a, b, _ = np.polyfit(x, y[i - 1 : i + 2], 2)
     if a <= 0:
         return None
     return float(np.exp(np.clip(-b / (2 * a), x[0], x[2])))
 
 
-def estimate(db, camera: str, width: int, evaluate: Callable, seed: int = 0, refine_others: tuple[str, ...] = (),
-             progress: Callable[[str], None] | None = None, sweep_images: int = 15, bracket: float = 1.08,
-             evaluations: int = 5) -> FocalEstimate:
+def estimate(
+    db,
+    camera: str,
+    width: int,
+    evaluate: Callable,
+    seed: int = 0,
+    refine_others: tuple[str, ...] = (),
+    progress: Callable[[str], None] | None = None,
+    sweep_images: int = 15,
+    bracket: float = 1.08,
+    evaluations: int = 5,
+) -> FocalEstimate:
     """Sweep, search, polish. ``evaluate(model) -> HandEye | None`` scores a model (None = unusable)."""
     sweep = []
     names = [v.name for v in db.views if v.camera == camera]
-    subset = names[::max(1, int(np.ceil(len(names) / sweep_images)))]
+    subset = names[:: max(1, int(np.ceil(len(names) / sweep_images)))]
     for f in focal_grid(width):
         db.set_focal(camera, f)
         model = db.map(seed=seed, images=subset)
@@ -80,7 +89,11 @@ def estimate(db, camera: str, width: int, evaluate: Callable, seed: int = 0, ref
 
     def run(f: float, refine: bool = False, images=names):
         db.set_focal(camera, f)
-        model = db.map(seed=seed, images=images, refine=((camera,) if refine else ()) + (tuple(refine_others) if images is None else ()))
+        model = db.map(
+            seed=seed,
+            images=images,
+            refine=((camera,) if refine else ()) + (tuple(refine_others) if images is None else ()),
+        )
         he = evaluate(model) if model is not None else None
         score = he.score() if he is not None else float("inf")
         if model is not None and camera in model.K:

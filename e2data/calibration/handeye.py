@@ -58,11 +58,11 @@ class HandEye:
 
     @property
     def rot_rms_deg(self) -> float:
-        return float(np.sqrt(np.mean(self.rot_res_deg ** 2)))
+        return float(np.sqrt(np.mean(self.rot_res_deg**2)))
 
     @property
     def trans_rms_mm(self) -> float:
-        return float(np.sqrt(np.mean(self.trans_res_mm ** 2)))
+        return float(np.sqrt(np.mean(self.trans_res_mm**2)))
 
     def score(self) -> float:
         """One number to rank candidate solutions (lower is better): degrees + centimetres; inf when s <= 0."""
@@ -91,9 +91,13 @@ def project_so3(M: np.ndarray) -> np.ndarray:
 def _rotation_park(T_base_ee: np.ndarray, T_cam_world: np.ndarray) -> np.ndarray | None:
     import cv2
 
-    R, _ = cv2.calibrateHandEye(list(T_base_ee[:, :3, :3]), list(T_base_ee[:, :3, 3]),
-                                list(T_cam_world[:, :3, :3]), list(T_cam_world[:, :3, 3]),
-                                method=cv2.CALIB_HAND_EYE_PARK)
+    R, _ = cv2.calibrateHandEye(
+        list(T_base_ee[:, :3, :3]),
+        list(T_base_ee[:, :3, 3]),
+        list(T_cam_world[:, :3, :3]),
+        list(T_cam_world[:, :3, 3]),
+        method=cv2.CALIB_HAND_EYE_PARK,
+    )
     R = np.asarray(R, dtype=np.float64)
     return project_so3(R) if np.all(np.isfinite(R)) else None
 
@@ -104,10 +108,10 @@ def _linear(T_base_ee, T_wc, R_X, R_Y):
     A = np.zeros((3 * N, 7))
     b = np.zeros(3 * N)
     for i in range(N):
-        A[3 * i:3 * i + 3, 0:3] = T_base_ee[i, :3, :3]
-        A[3 * i:3 * i + 3, 3] = -R_Y @ T_wc[i, :3, 3]
-        A[3 * i:3 * i + 3, 4:7] = -np.eye(3)
-        b[3 * i:3 * i + 3] = -T_base_ee[i, :3, 3]
+        A[3 * i : 3 * i + 3, 0:3] = T_base_ee[i, :3, :3]
+        A[3 * i : 3 * i + 3, 3] = -R_Y @ T_wc[i, :3, 3]
+        A[3 * i : 3 * i + 3, 4:7] = -np.eye(3)
+        b[3 * i : 3 * i + 3] = -T_base_ee[i, :3, 3]
     x, *_ = np.linalg.lstsq(A, b, rcond=None)
     return x[0:3], float(x[3]), x[4:7]
 
@@ -126,7 +130,7 @@ def _covariance_std(sol, floor: float, sl: slice) -> float:
     """1-sigma of the worst-determined parameter in ``sl`` from the Jacobian at the solution (inf = unobservable)."""
     J = sol.jac
     dof = max(J.shape[0] - J.shape[1], 1)
-    sigma2 = max(float(np.sum(sol.fun ** 2)) / dof, floor ** 2)
+    sigma2 = max(float(np.sum(sol.fun**2)) / dof, floor**2)
     cond = np.linalg.cond(J)
     if not np.isfinite(cond) or cond > 1e10:
         return float("inf")
@@ -140,6 +144,7 @@ def _covariance_std(sol, floor: float, sl: slice) -> float:
 def _refine_rotation(R_ee, R_wc, R_X, R_Y, fix_X: bool):
     """R_X (unless ``fix_X``) and R_Y minimising the rotation residuals log((R_Y R_wc,i)^T R_ee,i R_X) of all
     frames (robust). Returns (R_X, R_Y, 1-sigma of R_X in radians)."""
+
     def unpack(p):
         RX = R_X if fix_X else Rotation.from_rotvec(p[0:3]).as_matrix()
         return RX, Rotation.from_rotvec(p[-3:]).as_matrix()
@@ -149,7 +154,9 @@ def _refine_rotation(R_ee, R_wc, R_X, R_Y, fix_X: bool):
         E = np.swapaxes(RY @ R_wc, -1, -2) @ R_ee @ RX
         return Rotation.from_matrix(E).as_rotvec().ravel()
 
-    p0 = np.concatenate(([] if fix_X else [Rotation.from_matrix(R_X).as_rotvec()]) + [Rotation.from_matrix(R_Y).as_rotvec()])
+    p0 = np.concatenate(
+        ([] if fix_X else [Rotation.from_matrix(R_X).as_rotvec()]) + [Rotation.from_matrix(R_Y).as_rotvec()]
+    )
     sol = least_squares(fun, p0, loss="soft_l1", f_scale=ROT_F_SCALE_RAD, x_scale="jac", max_nfev=200)
     RX, RY = unpack(sol.x)
     return RX, RY, (float("inf") if fix_X else _covariance_std(sol, STD_FLOOR_RAD, slice(0, 3)))
@@ -215,9 +222,9 @@ def known_mount(T_base_cam: np.ndarray, T_cam_world: np.ndarray) -> HandEye:
     A = np.zeros((3 * N, 4))
     b = np.zeros(3 * N)
     for i in range(N):
-        A[3 * i:3 * i + 3, 0] = R_Y @ T_wc[i, :3, 3]
-        A[3 * i:3 * i + 3, 1:4] = np.eye(3)
-        b[3 * i:3 * i + 3] = T_base_cam[i, :3, 3]
+        A[3 * i : 3 * i + 3, 0] = R_Y @ T_wc[i, :3, 3]
+        A[3 * i : 3 * i + 3, 1:4] = np.eye(3)
+        b[3 * i : 3 * i + 3] = T_base_cam[i, :3, 3]
     x, *_ = np.linalg.lstsq(A, b, rcond=None)
     _, s, t_Y, _ = _refine_translation(T_base_cam, T_wc, X[:3, :3], R_Y, X[:3, 3], abs(float(x[0])), x[1:4], fix_X=True)
     Y = geometry.make_pose(R_Y, t_Y)

@@ -72,8 +72,16 @@ def uncertainty(obj, img, K, rvec, tvec, rms_px: float) -> tuple[float, float]:
 def _solve(obj, img, K, reproj_px):
     import cv2
 
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(obj, img, K, None, reprojectionError=float(reproj_px),
-                                             iterationsCount=500, confidence=0.999, flags=cv2.SOLVEPNP_EPNP)
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(
+        obj,
+        img,
+        K,
+        None,
+        reprojectionError=float(reproj_px),
+        iterationsCount=500,
+        confidence=0.999,
+        flags=cv2.SOLVEPNP_EPNP,
+    )
     if not ok or inl is None or len(inl) < 4:
         return None
     inl = inl.ravel()
@@ -90,8 +98,9 @@ def _solve(obj, img, K, reproj_px):
     return rvec, tvec, inl, rms
 
 
-def calibrate_fixed(p_base: np.ndarray, uv: np.ndarray, K: np.ndarray | None, width: int, height: int,
-                    reproj_px: float = 4.0) -> PnPResult | None:
+def calibrate_fixed(
+    p_base: np.ndarray, uv: np.ndarray, K: np.ndarray | None, width: int, height: int, reproj_px: float = 4.0
+) -> PnPResult | None:
     """PnP of the end-effector track. ``K`` None = estimate the focal length (principal point at the image
     centre). Returns None when no pose is found."""
     import cv2
@@ -116,10 +125,23 @@ def calibrate_fixed(p_base: np.ndarray, uv: np.ndarray, K: np.ndarray | None, wi
         if best is None:
             return None
         Kf, (rvec, tvec, inl, _) = best
-        flags = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_FIX_ASPECT_RATIO
-                 | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3)
-        _, Kc, _, rv, tv = cv2.calibrateCamera([obj[inl].astype(np.float32)], [img[inl].astype(np.float32)],
-                                               (int(width), int(height)), Kf.copy(), np.zeros(5), flags=flags)
+        flags = (
+            cv2.CALIB_USE_INTRINSIC_GUESS
+            | cv2.CALIB_FIX_PRINCIPAL_POINT
+            | cv2.CALIB_FIX_ASPECT_RATIO
+            | cv2.CALIB_ZERO_TANGENT_DIST
+            | cv2.CALIB_FIX_K1
+            | cv2.CALIB_FIX_K2
+            | cv2.CALIB_FIX_K3
+        )
+        _, Kc, _, rv, tv = cv2.calibrateCamera(
+            [obj[inl].astype(np.float32)],
+            [img[inl].astype(np.float32)],
+            (int(width), int(height)),
+            Kf.copy(),
+            np.zeros(5),
+            flags=flags,
+        )
         K = np.asarray(Kc, dtype=np.float64)
     K = np.asarray(K, dtype=np.float64)
     sol = _solve(obj, img, K, reproj_px)
@@ -129,5 +151,14 @@ def calibrate_fixed(p_base: np.ndarray, uv: np.ndarray, K: np.ndarray | None, wi
     R, _ = cv2.Rodrigues(rvec)
     T_cam_base = geometry.make_pose(R, tvec.ravel())
     std_deg, std_mm = uncertainty(obj[inl], img[inl], K, rvec, tvec, rms) if len(inl) >= 6 else (float("inf"),) * 2
-    return PnPResult(T_base_cam=geometry.inv(T_cam_base), K=K, inliers=int(len(inl)), detections=int(len(obj)),
-                     rms_px=rms, track_spread_m=spread, steps=[int(s) for s in steps], std_deg=std_deg, std_mm=std_mm)
+    return PnPResult(
+        T_base_cam=geometry.inv(T_cam_base),
+        K=K,
+        inliers=int(len(inl)),
+        detections=int(len(obj)),
+        rms_px=rms,
+        track_spread_m=spread,
+        steps=[int(s) for s in steps],
+        std_deg=std_deg,
+        std_mm=std_mm,
+    )

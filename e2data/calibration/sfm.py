@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -87,10 +87,14 @@ def _colmap_camera(cam: SfmCamera, camera_id: int):
 
     K = np.asarray(cam.K, dtype=np.float64)
     if cam.known:  # PINHOLE fx, fy, cx, cy
-        c = pycolmap.Camera.create_from_model_name(camera_id, "PINHOLE", float(K[0, 0]), int(cam.width), int(cam.height))
+        c = pycolmap.Camera.create_from_model_name(
+            camera_id, "PINHOLE", float(K[0, 0]), int(cam.width), int(cam.height)
+        )
         c.params = [K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5]
     else:  # SIMPLE_PINHOLE f, cx, cy: one focal length (square pixels) to estimate
-        c = pycolmap.Camera.create_from_model_name(camera_id, "SIMPLE_PINHOLE", float(K[0, 0]), int(cam.width), int(cam.height))
+        c = pycolmap.Camera.create_from_model_name(
+            camera_id, "SIMPLE_PINHOLE", float(K[0, 0]), int(cam.width), int(cam.height)
+        )
         c.params = [K[0, 0], K[0, 2] + 0.5, K[1, 2] + 0.5]
     c.has_prior_focal_length = bool(cam.known or cam.wrist)
     return c
@@ -112,8 +116,14 @@ def _quiet() -> None:
 class Database:
     """The COLMAP database of one episode in ``workdir``: images, features and verified matches."""
 
-    def __init__(self, workdir: str | os.PathLike, cameras: dict[str, SfmCamera], views: list[SfmView],
-                 overlap: int = SEQUENTIAL_OVERLAP, max_features: int = SIFT_MAX_FEATURES):
+    def __init__(
+        self,
+        workdir: str | os.PathLike,
+        cameras: dict[str, SfmCamera],
+        views: list[SfmView],
+        overlap: int = SEQUENTIAL_OVERLAP,
+        max_features: int = SIFT_MAX_FEATURES,
+    ):
         import cv2
         import pycolmap
 
@@ -145,9 +155,15 @@ class Database:
                 mpath = self.dir / f"mask-{name}.png"
                 cv2.imwrite(str(mpath), cam.mask.astype(np.uint8) * 255)
                 reader.camera_mask_path = str(mpath)
-            pycolmap.extract_features(str(self.path), str(self.images), image_names=names,
-                                      camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
-                                      extraction_options=extraction, device=pycolmap.Device.cpu)
+            pycolmap.extract_features(
+                str(self.path),
+                str(self.images),
+                image_names=names,
+                camera_mode=pycolmap.CameraMode.SINGLE,
+                reader_options=reader,
+                extraction_options=extraction,
+                device=pycolmap.Device.cpu,
+            )
         self.timings["extract"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         pairs = self.pairs(overlap)
@@ -157,8 +173,9 @@ class Database:
         pairing.match_list_path = str(pairs_file)
         matching = pycolmap.FeatureMatchingOptions()
         matching.use_gpu = False
-        pycolmap.match_image_pairs(str(self.path), matching_options=matching, pairing_options=pairing,
-                                   device=pycolmap.Device.cpu)
+        pycolmap.match_image_pairs(
+            str(self.path), matching_options=matching, pairing_options=pairing, device=pycolmap.Device.cpu
+        )
         self.timings["match"] = time.perf_counter() - t0
         self.num_pairs = len(pairs)
 
@@ -170,7 +187,7 @@ class Database:
         out = set()
         n = len(wrist)
         for i in range(n):
-            for k in list(range(1, overlap + 1)) + [2 ** j for j in range(int(np.log2(max(overlap, 1))) + 1, 12)]:
+            for k in list(range(1, overlap + 1)) + [2**j for j in range(int(np.log2(max(overlap, 1))) + 1, 12)]:
                 if i + k < n:
                     out.add((wrist[i], wrist[i + k]))
         out.update((f, w) for f in fixed for w in wrist[::2])
@@ -189,8 +206,14 @@ class Database:
             c.params = p
             db.update_camera(c)
 
-    def map(self, seed: int = 0, init_min_tri_angle: float = 16.0, refine: tuple[str, ...] = (),
-            images: list[str] | None = None, out_name: str = "sparse") -> SfmModel | None:
+    def map(
+        self,
+        seed: int = 0,
+        init_min_tri_angle: float = 16.0,
+        refine: tuple[str, ...] = (),
+        images: list[str] | None = None,
+        out_name: str = "sparse",
+    ) -> SfmModel | None:
         """Incremental mapping; intrinsics of cameras not in ``refine`` stay fixed; ``images`` limits the
         reconstruction to those image names (None = all). Returns the largest model, or None when nothing
         was reconstructed."""
@@ -230,6 +253,13 @@ class Database:
             poses[key] = geometry.as_4x4(im.cam_from_world().matrix())
             obs[key] = int(im.num_points3D)
         K = {by_id[cid]: _K_from_colmap(c) for cid, c in rec.cameras.items() if cid in by_id}
-        return SfmModel(T_cam_world=poses, K=K, reproj_px=float(rec.compute_mean_reprojection_error()),
-                        num_points=int(rec.num_points3D()), observations=obs, seed=int(seed),
-                        init_min_tri_angle=float(init_min_tri_angle), seconds=time.perf_counter() - t0)
+        return SfmModel(
+            T_cam_world=poses,
+            K=K,
+            reproj_px=float(rec.compute_mean_reprojection_error()),
+            num_points=int(rec.num_points3D()),
+            observations=obs,
+            seed=int(seed),
+            init_min_tri_angle=float(init_min_tri_angle),
+            seconds=time.perf_counter() - t0,
+        )

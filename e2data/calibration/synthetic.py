@@ -76,11 +76,15 @@ def scene_xml(tex_dir: str, width: int, height: int) -> str:
     q = Rotation.from_matrix(R_mj).as_quat(scalar_first=True)
     # the tcp site sits 0.1 m along the hand's z; the camera is given in the hand frame
     cam_pos = WRIST_MOUNT[:3, 3] + np.array([0.0, 0.0, 0.10])
-    fixed = "\n".join(f'<camera name="{n}" pos="{" ".join(map(str, p))}" xyaxes="{_look_at_xyaxes(p, t)}" fovy="{fov}"/>'
-                      for n, (p, t, fov) in FIXED_CAMERAS.items())
-    mats = "\n".join(f'<texture name="t{i}" type="2d" file="{tex_dir}/tex{i}.png"/>'
-                     f'<material name="m{i}" texture="t{i}" texrepeat="1 1" texuniform="false" specular="0.1"/>'
-                     for i in range(6))
+    fixed = "\n".join(
+        f'<camera name="{n}" pos="{" ".join(map(str, p))}" xyaxes="{_look_at_xyaxes(p, t)}" fovy="{fov}"/>'
+        for n, (p, t, fov) in FIXED_CAMERAS.items()
+    )
+    mats = "\n".join(
+        f'<texture name="t{i}" type="2d" file="{tex_dir}/tex{i}.png"/>'
+        f'<material name="m{i}" texture="t{i}" texrepeat="1 1" texuniform="false" specular="0.1"/>'
+        for i in range(6)
+    )
     return f"""
 <mujoco model="e2data-calibration-scene">
   <visual><global offwidth="{max(width, 640)}" offheight="{max(height, 480)}"/>
@@ -99,7 +103,7 @@ def scene_xml(tex_dir: str, width: int, height: int) -> str:
       <geom type="box" pos="0.025 0 0.09" size="0.005 0.01 0.025" rgba="0.85 0.85 0.9 1" contype="0" conaffinity="0"/>
       <geom type="box" pos="-0.025 0 0.09" size="0.005 0.01 0.025" rgba="0.85 0.85 0.9 1" contype="0" conaffinity="0"/>
       <site name="tcp" pos="0 0 0.10"/>
-      <camera name="wrist" pos="{' '.join(f'{v:.6f}' for v in cam_pos)}" quat="{' '.join(f'{v:.8f}' for v in q)}" fovy="{WRIST_FOVY}"/>
+      <camera name="wrist" pos="{" ".join(f"{v:.6f}" for v in cam_pos)}" quat="{" ".join(f"{v:.8f}" for v in q)}" fovy="{WRIST_FOVY}"/>
     </body>
   </worldbody>
 </mujoco>"""
@@ -112,12 +116,24 @@ def trajectory(steps: int, rotate: bool = True, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     u = np.linspace(0.0, 1.0, steps)
     ph = rng.uniform(0, 2 * np.pi, 6)
-    pos = np.stack([0.13 * np.sin(2 * np.pi * u + ph[0]), 0.10 * np.sin(2 * np.pi * 1.5 * u + ph[1]) - 0.02,
-                    0.30 + 0.05 * np.sin(2 * np.pi * u + ph[2])], axis=1)
+    pos = np.stack(
+        [
+            0.13 * np.sin(2 * np.pi * u + ph[0]),
+            0.10 * np.sin(2 * np.pi * 1.5 * u + ph[1]) - 0.02,
+            0.30 + 0.05 * np.sin(2 * np.pi * u + ph[2]),
+        ],
+        axis=1,
+    )
     down = Rotation.from_euler("x", 180.0, degrees=True)  # tcp z pointing at the table
     if rotate:
-        tilt = np.stack([18 * np.sin(2 * np.pi * u + ph[3]), 18 * np.sin(2 * np.pi * 1.3 * u + ph[4]),
-                         40 * np.sin(2 * np.pi * 0.8 * u + ph[5])], axis=1)
+        tilt = np.stack(
+            [
+                18 * np.sin(2 * np.pi * u + ph[3]),
+                18 * np.sin(2 * np.pi * 1.3 * u + ph[4]),
+                40 * np.sin(2 * np.pi * 0.8 * u + ph[5]),
+            ],
+            axis=1,
+        )
     else:
         tilt = np.zeros((steps, 3))
     R = (Rotation.from_euler("xyz", tilt, degrees=True) * down).as_matrix()
@@ -174,16 +190,34 @@ def record(scene: Scene, poses: np.ndarray, fixed_frames: bool = True) -> tuple[
             frames[n].append(scene.renderer.render().copy())
             cam_poses[n].append(geometry.mujoco_cam_to_opencv(d.cam_xpos[i].copy(), d.cam_xmat[i].copy()))
     W, H = scene.width, scene.height
-    cams = {n: Camera(K=geometry.K_from_fovy(float(m.cam_fovy[i]), W, H), T_base_cam=np.stack(cam_poses[n]), rgb=np.stack(frames[n]),
-                      wrist=(n == "wrist"), calibration={"K": "cam_fovy", "pose": "simulator"}) for n, i in ids.items()}
+    cams = {
+        n: Camera(
+            K=geometry.K_from_fovy(float(m.cam_fovy[i]), W, H),
+            T_base_cam=np.stack(cam_poses[n]),
+            rgb=np.stack(frames[n]),
+            wrist=(n == "wrist"),
+            calibration={"K": "cam_fovy", "pose": "simulator"},
+        )
+        for n, i in ids.items()
+    }
     steps = len(poses)
-    ep = Episode(source="synthetic", source_id="scene", ee_pose=np.stack(ee), gripper=np.ones(steps),
-                 timestamps=np.arange(steps) * 0.1, cameras=cams, language=["move over the table"], task="scene",
-                 robot="mocap-hand")
+    ep = Episode(
+        source="synthetic",
+        source_id="scene",
+        ee_pose=np.stack(ee),
+        gripper=np.ones(steps),
+        timestamps=np.arange(steps) * 0.1,
+        cameras=cams,
+        language=["move over the table"],
+        task="scene",
+        robot="mocap-hand",
+    )
     return ep, {n: np.stack(p) for n, p in cam_poses.items()}
 
 
-def metaworld_rotating(steps: int = 30, size: int = 240, seed: int = 0, task: str = "reach-v3") -> tuple[Episode, np.ndarray]:
+def metaworld_rotating(
+    steps: int = 30, size: int = 240, seed: int = 0, task: str = "reach-v3"
+) -> tuple[Episode, np.ndarray]:
     """An episode in a real Meta-world scene whose hand rotates, seen by a rigid wrist camera.
 
     Meta-world's scripted experts never rotate the hand and its ``gripperPOV`` camera keeps a fixed
@@ -226,11 +260,24 @@ def metaworld_rotating(steps: int = 30, size: int = 240, seed: int = 0, task: st
             ee.append(sim.ee_pose())
         ee, poses = np.stack(ee), np.stack(poses)
         X = geometry.inv(ee) @ poses
-        cam = Camera(K=sim.K["gripperPOV"], T_base_cam=poses, rgb=np.stack(frames), wrist=True,
-                     calibration={"K": "cam_fovy", "pose": "simulator cam_xpos/cam_xmat (camera fixed to the hand)"})
-        ep = Episode(source="metaworld", source_id=f"{task}/rotating-hand", ee_pose=ee, gripper=np.ones(steps),
-                     timestamps=np.arange(steps) * sim.dt, cameras={"gripperPOV": cam}, language=["move the hand around"],
-                     task=task, robot="sawyer")
+        cam = Camera(
+            K=sim.K["gripperPOV"],
+            T_base_cam=poses,
+            rgb=np.stack(frames),
+            wrist=True,
+            calibration={"K": "cam_fovy", "pose": "simulator cam_xpos/cam_xmat (camera fixed to the hand)"},
+        )
+        ep = Episode(
+            source="metaworld",
+            source_id=f"{task}/rotating-hand",
+            ee_pose=ee,
+            gripper=np.ones(steps),
+            timestamps=np.arange(steps) * sim.dt,
+            cameras={"gripperPOV": cam},
+            language=["move the hand around"],
+            task=task,
+            robot="sawyer",
+        )
         return ep, X
     finally:
         sim.close()

@@ -3,7 +3,7 @@ robot's poses, stored as calibration versions that can be listed and switched.""
 
 from __future__ import annotations
 
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -13,8 +13,8 @@ from .selection import WhereOpt, selected
 app = typer.Typer(
     name="calibrate",
     help="Recover camera extrinsics (and focal lengths) from an episode's images and end-effector poses, and manage "
-         "the calibration versions a store keeps.\n\n"
-         "Example: e2data calibrate run --store store.zarr --episode 12 --wrist wrist_cam --fixed front,side --write",
+    "the calibration versions a store keeps.\n\n"
+    "Example: e2data calibrate run --store store.zarr --episode 12 --wrist wrist_cam --fixed front,side --write",
     no_args_is_help=True,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
@@ -41,7 +41,16 @@ def _load_detections(path: str | None) -> dict:
 
 def _brief(record: dict) -> dict:
     """The per-episode provenance kept with each calibrated camera (the full record stays in the version)."""
-    keep = ("method", "T_ee_cam", "T_base_cam", "focal_px", "focal_estimated", "residual_rot_deg", "residual_trans_mm", "reproj_px")
+    keep = (
+        "method",
+        "T_ee_cam",
+        "T_base_cam",
+        "focal_px",
+        "focal_estimated",
+        "residual_rot_deg",
+        "residual_trans_mm",
+        "reproj_px",
+    )
     return {**{k: record[k] for k in keep if record.get(k) is not None}, "frames_used": len(record.get("frames", []))}
 
 
@@ -63,31 +72,96 @@ def _compare(ep, res) -> dict | None:
     else:
         d = np.linalg.norm(old[:, :3, 3] - new[:, :3, 3], axis=1)
     f_old = float(np.median(cam.K[:, 0, 0]))
-    return {"rot_deg": float(np.median(ang)), "trans_mm": float(np.median(d) * 1000.0),
-            "focal_rel": float(res.K[0, 0] / f_old - 1.0) if res.K is not None else None,
-            "against": cam.calibration.get("version", "source")}
+    return {
+        "rot_deg": float(np.median(ang)),
+        "trans_mm": float(np.median(d) * 1000.0),
+        "focal_rel": float(res.K[0, 0] / f_old - 1.0) if res.K is not None else None,
+        "against": cam.calibration.get("version", "source"),
+    }
 
 
-@app.command("run", epilog="Example: e2data calibrate run --store store.zarr --episode 12 --wrist wrist_cam "
-             "--fixed front,side --write  (then `e2data info` shows the calibration in force and `e2data validate` checks it)")
+@app.command(
+    "run",
+    epilog="Example: e2data calibrate run --store store.zarr --episode 12 --wrist wrist_cam "
+    "--fixed front,side --write  (then `e2data info` shows the calibration in force and `e2data validate` checks it)",
+)
 @user_errors
 def run(
     store: StoreOpt = None,
-    episode: Annotated[Optional[int], typer.Option("--episode", help="Calibrate this episode (one scene).", show_default=False)] = None,
-    episodes: Annotated[Optional[str], typer.Option("--episodes", help="Calibrate each episode of a range separately, e.g. 0:100.", show_default=False)] = None,
+    episode: Annotated[
+        int | None, typer.Option("--episode", help="Calibrate this episode (one scene).", show_default=False)
+    ] = None,
+    episodes: Annotated[
+        str | None,
+        typer.Option(
+            "--episodes", help="Calibrate each episode of a range separately, e.g. 0:100.", show_default=False
+        ),
+    ] = None,
     where: WhereOpt = None,
-    wrist: Annotated[Optional[str], typer.Option("--wrist", help="The wrist camera (moves with the hand): its mount T_ee_cam is estimated.", show_default=False)] = None,
-    fixed: Annotated[Optional[str], typer.Option("--fixed", help="Fixed cameras, comma-separated: T_base_cam from the joint reconstruction with the wrist frames (or PnP of --detections).", show_default=False)] = None,
-    intrinsics: Annotated[str, typer.Option("--intrinsics", help="known: use the store's K; estimate: estimate focal lengths (principal point kept).")] = "known",
-    wrist_mount: Annotated[str, typer.Option("--wrist-mount", help="estimate: solve the wrist mount; known: trust the stored wrist poses and calibrate only --fixed cameras.")] = "estimate",
-    frames: Annotated[int, typer.Option("--frames", min=3, help="Wrist frames per episode, spaced along the motion (rotation weighted).")] = 40,
-    fixed_frames: Annotated[int, typer.Option("--fixed-frames", min=1, max=5, help="Frames of each fixed camera put into the reconstruction.")] = 2,
-    detections: Annotated[Optional[str], typer.Option("--detections", help="An .npz of 2D end-effector tracks, arrays '<camera>' or '<episode>/<camera>' of shape (T,2) px (NaN = unseen), for PnP of fixed cameras.", show_default=False)] = None,
-    write: Annotated[bool, typer.Option("--write", help="Store the result as a new calibration version (the previous one is kept) and recompute targets.")] = False,
-    compare: Annotated[bool, typer.Option("--compare", help="Report the error against the calibration in force in the store.")] = False,
-    seed: Annotated[int, typer.Option("--seed", help="Random seed of the reconstruction (retries use seed+1, seed+2).")] = 0,
-    max_residual_deg: Annotated[float, typer.Option("--max-residual-deg", min=0, help="Gate: hand-eye rotation residual RMS (degrees).")] = 0.5,
-    max_residual_mm: Annotated[float, typer.Option("--max-residual-mm", min=0, help="Gate: hand-eye translation residual RMS (millimetres).")] = 5.0,
+    wrist: Annotated[
+        str | None,
+        typer.Option(
+            "--wrist",
+            help="The wrist camera (moves with the hand): its mount T_ee_cam is estimated.",
+            show_default=False,
+        ),
+    ] = None,
+    fixed: Annotated[
+        str | None,
+        typer.Option(
+            "--fixed",
+            help="Fixed cameras, comma-separated: T_base_cam from the joint reconstruction with the wrist frames (or PnP of --detections).",
+            show_default=False,
+        ),
+    ] = None,
+    intrinsics: Annotated[
+        str,
+        typer.Option(
+            "--intrinsics", help="known: use the store's K; estimate: estimate focal lengths (principal point kept)."
+        ),
+    ] = "known",
+    wrist_mount: Annotated[
+        str,
+        typer.Option(
+            "--wrist-mount",
+            help="estimate: solve the wrist mount; known: trust the stored wrist poses and calibrate only --fixed cameras.",
+        ),
+    ] = "estimate",
+    frames: Annotated[
+        int,
+        typer.Option("--frames", min=3, help="Wrist frames per episode, spaced along the motion (rotation weighted)."),
+    ] = 40,
+    fixed_frames: Annotated[
+        int,
+        typer.Option("--fixed-frames", min=1, max=5, help="Frames of each fixed camera put into the reconstruction."),
+    ] = 2,
+    detections: Annotated[
+        str | None,
+        typer.Option(
+            "--detections",
+            help="An .npz of 2D end-effector tracks, arrays '<camera>' or '<episode>/<camera>' of shape (T,2) px (NaN = unseen), for PnP of fixed cameras.",
+            show_default=False,
+        ),
+    ] = None,
+    write: Annotated[
+        bool,
+        typer.Option(
+            "--write",
+            help="Store the result as a new calibration version (the previous one is kept) and recompute targets.",
+        ),
+    ] = False,
+    compare: Annotated[
+        bool, typer.Option("--compare", help="Report the error against the calibration in force in the store.")
+    ] = False,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Random seed of the reconstruction (retries use seed+1, seed+2).")
+    ] = 0,
+    max_residual_deg: Annotated[
+        float, typer.Option("--max-residual-deg", min=0, help="Gate: hand-eye rotation residual RMS (degrees).")
+    ] = 0.5,
+    max_residual_mm: Annotated[
+        float, typer.Option("--max-residual-mm", min=0, help="Gate: hand-eye translation residual RMS (millimetres).")
+    ] = 5.0,
     as_json: JsonOpt = False,
 ):
     """Recover metric camera extrinsics from an episode's images and the end-effector poses: one COLMAP
@@ -125,15 +199,25 @@ def run(
         idx = sorted(set(idx) & set(selected(s, where)))
     if not idx:
         raise E2DataError(f"--episodes {episodes!r} / --where {where!r} selects no episode of the {len(s)} in {path}")
-    base = Options(wrist=wrist, fixed=fixed_cams, intrinsics=intrinsics, wrist_mount=wrist_mount, frames=frames,
-                   fixed_frames=fixed_frames, seed=seed,
-                   gates=replace(Gates(), max_rot_deg=max_residual_deg, max_trans_mm=max_residual_mm))
+    base = Options(
+        wrist=wrist,
+        fixed=fixed_cams,
+        intrinsics=intrinsics,
+        wrist_mount=wrist_mount,
+        frames=frames,
+        fixed_frames=fixed_frames,
+        seed=seed,
+        gates=replace(Gates(), max_rot_deg=max_residual_deg, max_trans_mm=max_residual_mm),
+    )
     results, to_write, failures, n_skipped = _calibrate_episodes(s, idx, base, _load_detections(detections))
     report = _report(results, compare)
     version = None
     if write and to_write:
-        prov = {**provenance(base), "method": "e2data calibrate (COLMAP SfM + scale-aware hand-eye; PnP fallback)",
-                "results": report}
+        prov = {
+            **provenance(base),
+            "method": "e2data calibrate (COLMAP SfM + scale-aware hand-eye; PnP fallback)",
+            "results": report,
+        }
         version = calibrations.write_version(path, to_write, prov)
     if as_json:
         print_json({"store": path, "written": version, "results": report})
@@ -143,8 +227,10 @@ def run(
         tagged("rejected", "yellow", f)
     say = console if as_json else out  # keep stdout pure JSON with --json
     if version:
-        say.print(f"{path}: wrote calibration {version} ({sum(len(g) for _, g in to_write)} camera(s) in "
-                  f"{len(to_write)} episode(s)); it is now in force")
+        say.print(
+            f"{path}: wrote calibration {version} ({sum(len(g) for _, g in to_write)} camera(s) in "
+            f"{len(to_write)} episode(s)); it is now in force"
+        )
     elif write:
         say.print(f"{path}: nothing written (no camera passed the quality gates)")
     n_cams = sum(len(r.cameras) for _, r in results) + n_skipped
@@ -152,8 +238,10 @@ def run(
     if n_ok == 0:
         fail(f"no camera could be calibrated ({n_cams} rejected, listed above)")
     if failures:
-        console.print(f"{n_cams - n_ok} of {n_cams} camera calibrations rejected (listed above); the rest "
-                      + ("were written." if write else "passed."))
+        console.print(
+            f"{n_cams - n_ok} of {n_cams} camera calibrations rejected (listed above); the rest "
+            + ("were written." if write else "passed.")
+        )
         raise typer.Exit(3)
 
 
@@ -195,9 +283,15 @@ def _calibrate_episodes(s, idx: list[int], base, dets: dict):
                 continue
             results.append((ep, r))
             failures += r.failures()
-            good = {c: {"poses": res.poses(ep.ee_pose), "K": np.broadcast_to(res.K, (len(ep), 3, 3)).copy(),
-                        "record": _brief(res.record())}
-                    for c, res in r.cameras.items() if res.ok}
+            good = {
+                c: {
+                    "poses": res.poses(ep.ee_pose),
+                    "K": np.broadcast_to(res.K, (len(ep), 3, 3)).copy(),
+                    "record": _brief(res.record()),
+                }
+                for c, res in r.cameras.items()
+                if res.ok
+            }
             if good:
                 to_write.append((ep, good))
             bar.advance(task)
@@ -214,9 +308,17 @@ def _report(results, compare: bool) -> list[dict]:
             if compare and res.ok:
                 d["compare"] = _compare(ep, res)
             cams[c] = d
-        report.append({"episode": ep.index, "source_id": ep.source_id, "seconds": round(r.seconds, 2),
-                       "scale_m_per_unit": r.scale, "timings": {k: round(v, 2) for k, v in r.timings.items()},
-                       "attempts": r.attempts, "cameras": cams})
+        report.append(
+            {
+                "episode": ep.index,
+                "source_id": ep.source_id,
+                "seconds": round(r.seconds, 2),
+                "scale_m_per_unit": r.scale,
+                "timings": {k: round(v, 2) for k, v in r.timings.items()},
+                "attempts": r.attempts,
+                "cameras": cams,
+            }
+        )
     return report
 
 
@@ -229,13 +331,24 @@ def _table(path: str, report: list[dict]):
         t.add_column(col)
     for rep in report:
         for c, d in rep["cameras"].items():
-            resid = (f"{d['residual_rot_deg']:.3f} deg / {d['residual_trans_mm']:.2f} mm"
-                     if d.get("residual_rot_deg") is not None else (f"{d['reproj_px']:.2f} px" if d.get("reproj_px") else "-"))
+            resid = (
+                f"{d['residual_rot_deg']:.3f} deg / {d['residual_trans_mm']:.2f} mm"
+                if d.get("residual_rot_deg") is not None
+                else (f"{d['reproj_px']:.2f} px" if d.get("reproj_px") else "-")
+            )
             cmp = d.get("compare")
-            cmp_s = (f"{cmp['rot_deg']:.2f} deg / {cmp['trans_mm']:.1f} mm vs {cmp['against']}" if cmp else "-")
-            t.add_row(str(rep["episode"]), c, Text("ok") if d["ok"] else Text("rejected", style="red"), d["method"] or "-",
-                      resid, f"{d['focal_px']:.1f}" if d.get("focal_px") else "-", str(len(d["frames"])), cmp_s,
-                      f"{rep['seconds']:.1f} s")
+            cmp_s = f"{cmp['rot_deg']:.2f} deg / {cmp['trans_mm']:.1f} mm vs {cmp['against']}" if cmp else "-"
+            t.add_row(
+                str(rep["episode"]),
+                c,
+                Text("ok") if d["ok"] else Text("rejected", style="red"),
+                d["method"] or "-",
+                resid,
+                f"{d['focal_px']:.1f}" if d.get("focal_px") else "-",
+                str(len(d["frames"])),
+                cmp_s,
+                f"{rep['seconds']:.1f} s",
+            )
     return t
 
 
@@ -261,15 +374,27 @@ def list_versions(store: StoreOpt = None, as_json: JsonOpt = False):
     for col in ("version", "created", "parent", "episodes", "cameras", "in force"):
         t.add_column(col)
     for r in rows:
-        t.add_row(r["name"], str(r["created"]), str(r["parent"] or "source"), str(r["episodes"]), ", ".join(r["cameras"]),
-                  "yes" if r["in_force"] else "")
+        t.add_row(
+            r["name"],
+            str(r["created"]),
+            str(r["parent"] or "source"),
+            str(r["episodes"]),
+            ", ".join(r["cameras"]),
+            "yes" if r["in_force"] else "",
+        )
     out.print(t)
 
 
 @app.command("activate", epilog="Example: e2data calibrate activate v001 --store store.zarr  (or `activate source`)")
 @user_errors
 def activate(
-    version: Annotated[str, typer.Argument(help="A version listed by `e2data calibrate list` (e.g. v001), or 'source' for the converter's calibration.", show_default=False)],
+    version: Annotated[
+        str,
+        typer.Argument(
+            help="A version listed by `e2data calibrate list` (e.g. v001), or 'source' for the converter's calibration.",
+            show_default=False,
+        ),
+    ],
     store: StoreOpt = None,
     as_json: JsonOpt = False,
 ):

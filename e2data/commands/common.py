@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 from rich.console import Console
@@ -26,7 +26,12 @@ out = Console(markup=False, highlight=False)  # results (stdout)
 MAX_RENDER_SIZE = 4096
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the summary as JSON on stdout (messages stay on stderr).")]
-StoreOpt = Annotated[Optional[str], typer.Option("--store", "-s", help="Store path or URL \\[default: $E2DATA_STORE, then ./store.zarr].", show_default=False)]
+StoreOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--store", "-s", help="Store path or URL \\[default: $E2DATA_STORE, then ./store.zarr].", show_default=False
+    ),
+]
 
 
 def print_json(data) -> None:
@@ -57,16 +62,30 @@ def user_errors(fn):
             fail(str(exc))
         except KeyboardInterrupt:
             console.print("interrupted")
-            raise typer.Exit(130)
+            raise typer.Exit(130) from None
 
     return wrapper
 
 
 def progress_bar():
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
-    return Progress(TextColumn("{task.description}", markup=False), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=console, transient=False)
+    return Progress(
+        TextColumn("{task.description}", markup=False),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+    )
 
 
 @contextlib.contextmanager
@@ -90,5 +109,5 @@ def progress_callback(description: str):
         bar.stop()
 
 
-def split_list(text: Optional[str]) -> list[str]:
+def split_list(text: str | None) -> list[str]:
     return [x.strip() for x in (text or "").split(",") if x.strip()]

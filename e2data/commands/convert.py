@@ -6,7 +6,7 @@ import functools
 import inspect
 import typing
 from dataclasses import asdict, dataclass, fields
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -14,15 +14,38 @@ from .common import JsonOpt, console, out, print_json, progress_bar, progress_ca
 
 MAX_WARNINGS_SHOWN = 20  # per run; the rest are counted (every warning stays in its episode's metadata)
 
-app = typer.Typer(help="Convert a source dataset into an e2data store (one sub-command per source).",
-                  no_args_is_help=True, rich_markup_mode="rich")
+app = typer.Typer(
+    help="Convert a source dataset into an e2data store (one sub-command per source).",
+    no_args_is_help=True,
+    rich_markup_mode="rich",
+)
 
 OutOpt = Annotated[str, typer.Option("--out", "-o", help="Store to write or append to (created if missing).")]
-EpisodesOpt = Annotated[Optional[str], typer.Option("--episodes", help="Select input items by position, e.g. 0:100.", show_default=False)]
-ShardOpt = Annotated[Optional[str], typer.Option("--shard", help="Convert only part i of n (i/n), e.g. 0/4; parts can run anywhere into one store.", show_default=False)]
-WorkersOpt = Annotated[int, typer.Option("--workers", min=1, help="Parallel worker processes (Dask); 1 = in this process.")]
-SchedulerOpt = Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address (tcp://host:8786) to shard the run across machines.", show_default=False)]
-StrictOpt = Annotated[bool, typer.Option("--strict", help="Stop at the first bad episode instead of reporting and skipping it.")]
+EpisodesOpt = Annotated[
+    str | None, typer.Option("--episodes", help="Select input items by position, e.g. 0:100.", show_default=False)
+]
+ShardOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--shard",
+        help="Convert only part i of n (i/n), e.g. 0/4; parts can run anywhere into one store.",
+        show_default=False,
+    ),
+]
+WorkersOpt = Annotated[
+    int, typer.Option("--workers", min=1, help="Parallel worker processes (Dask); 1 = in this process.")
+]
+SchedulerOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--scheduler",
+        help="Dask scheduler address (tcp://host:8786) to shard the run across machines.",
+        show_default=False,
+    ),
+]
+StrictOpt = Annotated[
+    bool, typer.Option("--strict", help="Stop at the first bad episode instead of reporting and skipping it.")
+]
 SuccessOnlyOpt = Annotated[bool, typer.Option("--success-only", help="Keep only successful episodes.")]
 FormatOpt = Annotated[str, typer.Option("--image-format", help="jpeg (lossy, small) or png (lossless).")]
 QualityOpt = Annotated[int, typer.Option("--jpeg-quality", min=1, max=100, help="JPEG quality when encoding frames.")]
@@ -56,8 +79,11 @@ def command(name: str, example: str, target: typer.Typer | None = None, exclude=
         sig = inspect.signature(fn, eval_str=True)
         hints = typing.get_type_hints(Common, include_extras=True)
         own = [p for p in sig.parameters.values() if p.name != "common"]
-        shared = [inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default, annotation=hints[f.name])
-                  for f in fields(Common) if f.name not in exclude and f.name not in sig.parameters]
+        shared = [
+            inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default, annotation=hints[f.name])
+            for f in fields(Common)
+            if f.name not in exclude and f.name not in sig.parameters
+        ]
         shared_names = [p.name for p in shared]
 
         @functools.wraps(fn)
@@ -75,12 +101,40 @@ def command(name: str, example: str, target: typer.Typer | None = None, exclude=
 
 
 def run_common(source: str, options: dict, c: Common) -> None:
-    run(source, options, c.out, c.episodes, c.shard, c.workers, c.scheduler, c.strict, c.success_only,
-        c.image_format, c.jpeg_quality, c.horizon, c.stride, as_json=c.as_json)
+    run(
+        source,
+        options,
+        c.out,
+        c.episodes,
+        c.shard,
+        c.workers,
+        c.scheduler,
+        c.strict,
+        c.success_only,
+        c.image_format,
+        c.jpeg_quality,
+        c.horizon,
+        c.stride,
+        as_json=c.as_json,
+    )
 
 
-def run(source: str, options: dict, out_path: str, episodes, shard, workers, scheduler, strict, success_only,
-        image_format, jpeg_quality, horizon, stride, as_json: bool = False) -> None:
+def run(
+    source: str,
+    options: dict,
+    out_path: str,
+    episodes,
+    shard,
+    workers,
+    scheduler,
+    strict,
+    success_only,
+    image_format,
+    jpeg_quality,
+    horizon,
+    stride,
+    as_json: bool = False,
+) -> None:
     """Run one conversion from the CLI: build the converter, run (locally or on Dask), print the report
     (with ``as_json`` the report as JSON on stdout; the per-episode lines stay on stderr)."""
     from ..converters import make_converter
@@ -94,8 +148,14 @@ def run(source: str, options: dict, out_path: str, episodes, shard, workers, sch
     if workers < 1:
         raise E2DataError(f"--workers {workers}: expected 1 (this process) or more worker processes")
     sel, shard_t = parse_range(episodes), parse_shard(shard)
-    kwargs = dict(episodes=sel, strict=strict, success_only=success_only, encoding=image_format,
-                  quality=jpeg_quality, targets=TargetSpec(horizon=horizon, stride=stride))
+    kwargs = dict(
+        episodes=sel,
+        strict=strict,
+        success_only=success_only,
+        encoding=image_format,
+        quality=jpeg_quality,
+        targets=TargetSpec(horizon=horizon, stride=stride),
+    )
     warnings_shown = 0
 
     def on_error(key, msg):
@@ -107,8 +167,11 @@ def run(source: str, options: dict, out_path: str, episodes, shard, workers, sch
         if warnings_shown <= MAX_WARNINGS_SHOWN:
             tagged("warning", "yellow", f"episode {key}: {msg}")
         elif warnings_shown == MAX_WARNINGS_SHOWN + 1:
-            tagged("warning", "yellow", "more warnings follow; they are recorded in each episode's metadata "
-                   "(metadata.warnings)")
+            tagged(
+                "warning",
+                "yellow",
+                "more warnings follow; they are recorded in each episode's metadata (metadata.warnings)",
+            )
 
     def on_drop(key, reason):
         tagged("dropped", "cyan", reason)
@@ -119,8 +182,9 @@ def run(source: str, options: dict, out_path: str, episodes, shard, workers, sch
         if shard:
             raise E2DataError("--shard and --workers/--scheduler are exclusive: the parallel run makes its own shards")
         with progress_callback(source) as progress:  # fed by the workers' Dask events, in the client's thread
-            report = run_distributed(source, options, out_path, workers=workers, scheduler=scheduler,
-                                     progress=progress, **kwargs)
+            report = run_distributed(
+                source, options, out_path, workers=workers, scheduler=scheduler, progress=progress, **kwargs
+            )
         for key, msg in report.failed:  # the parallel run reports when its shards are done
             on_error(key, msg)
         for key, msg in report.warnings:
@@ -136,10 +200,20 @@ def run(source: str, options: dict, out_path: str, episodes, shard, workers, sch
             task = bar.add_task(source, total=None)
 
             def progress(advance, description, total=None):
-                bar.update(task, advance=advance, description=description, **({"total": total} if total is not None else {}))
+                bar.update(
+                    task, advance=advance, description=description, **({"total": total} if total is not None else {})
+                )
 
-            report = run_conversion(converter, out_path, shard=shard_t, progress=progress, on_error=on_error,
-                                    on_warning=on_warning, on_drop=on_drop, **kwargs)
+            report = run_conversion(
+                converter,
+                out_path,
+                shard=shard_t,
+                progress=progress,
+                on_error=on_error,
+                on_warning=on_warning,
+                on_drop=on_drop,
+                **kwargs,
+            )
     for note in report.notes:
         console.print(note, highlight=False, soft_wrap=True)
     if warnings_shown > MAX_WARNINGS_SHOWN:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -12,26 +12,63 @@ from .selection import EpisodeListOpt, SplitOpt, WhereOpt
 
 
 def register(app: typer.Typer) -> None:
-    convert.command("curate", "e2data curate --store s.zarr --out small.zarr --where \"success AND calibrated\" --trim-idle --resize 128 --horizon 16",
-                   target=app, exclude=("episodes",))(curate)
+    convert.command(
+        "curate",
+        'e2data curate --store s.zarr --out small.zarr --where "success AND calibrated" --trim-idle --resize 128 --horizon 16',
+        target=app,
+        exclude=("episodes",),
+    )(curate)
 
 
 def curate(
     common: convert.Common,
     out: Annotated[str, typer.Option("--out", "-o", help="Store to write the subset into (created if missing).")],
     store: StoreOpt = None,
-    sources: Annotated[Optional[str], typer.Option("--sources", help="Keep these sources (comma-separated).", show_default=False)] = None,
-    tasks: Annotated[Optional[str], typer.Option("--tasks", help="Keep these tasks (comma-separated).", show_default=False)] = None,
-    robots: Annotated[Optional[str], typer.Option("--robots", help="Keep these robots (comma-separated).", show_default=False)] = None,
-    cameras: Annotated[Optional[str], typer.Option("--cameras", help="Keep only these cameras; episodes lacking one are dropped.", show_default=False)] = None,
+    sources: Annotated[
+        str | None, typer.Option("--sources", help="Keep these sources (comma-separated).", show_default=False)
+    ] = None,
+    tasks: Annotated[
+        str | None, typer.Option("--tasks", help="Keep these tasks (comma-separated).", show_default=False)
+    ] = None,
+    robots: Annotated[
+        str | None, typer.Option("--robots", help="Keep these robots (comma-separated).", show_default=False)
+    ] = None,
+    cameras: Annotated[
+        str | None,
+        typer.Option(
+            "--cameras", help="Keep only these cameras; episodes lacking one are dropped.", show_default=False
+        ),
+    ] = None,
     min_steps: Annotated[int, typer.Option("--min-steps", min=1, help="Drop episodes shorter than this.")] = 1,
-    calibrated_only: Annotated[bool, typer.Option("--calibrated-only", help="Drop episodes with an uncalibrated camera.")] = False,
+    calibrated_only: Annotated[
+        bool, typer.Option("--calibrated-only", help="Drop episodes with an uncalibrated camera.")
+    ] = False,
     where: WhereOpt = None,
     episodes: EpisodeListOpt = None,
     split: SplitOpt = None,
-    trim_idle: Annotated[bool, typer.Option("--trim-idle", help="Drop idle steps (openpi's DROID rule: velocity change < 1e-3/s; idle runs >= 7 removed, kept runs >= 16; DROID's own keep ranges win).")] = False,
-    resize: Annotated[Optional[int], typer.Option("--resize", min=8, help="Re-encode frames to fit SxS px (aspect kept, K scaled exactly). The one place frames are re-encoded.", show_default=False)] = None,
-    upright: Annotated[bool, typer.Option("--upright", help="Rotate upside-down cameras (image down = world up, e.g. Meta-world corner/corner2) by 180 deg about the optical axis, K and pose adjusted exactly.")] = False,
+    trim_idle: Annotated[
+        bool,
+        typer.Option(
+            "--trim-idle",
+            help="Drop idle steps (openpi's DROID rule: velocity change < 1e-3/s; idle runs >= 7 removed, kept runs >= 16; DROID's own keep ranges win).",
+        ),
+    ] = False,
+    resize: Annotated[
+        int | None,
+        typer.Option(
+            "--resize",
+            min=8,
+            help="Re-encode frames to fit SxS px (aspect kept, K scaled exactly). The one place frames are re-encoded.",
+            show_default=False,
+        ),
+    ] = None,
+    upright: Annotated[
+        bool,
+        typer.Option(
+            "--upright",
+            help="Rotate upside-down cameras (image down = world up, e.g. Meta-world corner/corner2) by 180 deg about the optical axis, K and pose adjusted exactly.",
+        ),
+    ] = False,
 ):
     """Copy the episodes of a store that pass the filters into another store.
 
@@ -51,9 +88,21 @@ def curate(
             from ..errors import E2DataError
 
             raise E2DataError(f"no episode of {path} matches the selection")
-    options = dict(input=path, sources=split_list(sources), tasks=split_list(tasks),
-                   robots=split_list(robots), cameras=split_list(cameras), min_steps=min_steps,
-                   calibrated_only=calibrated_only, where=where, split=split, episodes=episodes, select=select, trim_idle=trim_idle,
-                   resize=resize, upright=upright)
+    options = dict(
+        input=path,
+        sources=split_list(sources),
+        tasks=split_list(tasks),
+        robots=split_list(robots),
+        cameras=split_list(cameras),
+        min_steps=min_steps,
+        calibrated_only=calibrated_only,
+        where=where,
+        split=split,
+        episodes=episodes,
+        select=select,
+        trim_idle=trim_idle,
+        resize=resize,
+        upright=upright,
+    )
     common.out = out
     convert.run_common("store", options, common)

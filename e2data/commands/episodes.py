@@ -15,10 +15,16 @@ CsvOpt = Annotated[bool, typer.Option("--csv", help="Print the rows as CSV (ever
 
 
 def register(app: typer.Typer) -> None:
-    app.command("episodes", help=f"List the episodes that match the selection.\n\n{TABLE_HELP}",
-                epilog="Example: e2data episodes --store s.zarr --where \"success AND length >= 40 AND task LIKE 'pick%'\"")(episodes)
-    app.command("query", help=f"Run one read-only SQL SELECT over the store's tables (DuckDB; no file or network access).\n\n{TABLE_HELP}",
-                epilog="Example: e2data query --store s.zarr \"SELECT robot, task, count(*), avg(length) FROM episodes GROUP BY ALL\"")(query)
+    app.command(
+        "episodes",
+        help=f"List the episodes that match the selection.\n\n{TABLE_HELP}",
+        epilog="Example: e2data episodes --store s.zarr --where \"success AND length >= 40 AND task LIKE 'pick%'\"",
+    )(episodes)
+    app.command(
+        "query",
+        help=f"Run one read-only SQL SELECT over the store's tables (DuckDB; no file or network access).\n\n{TABLE_HELP}",
+        epilog='Example: e2data query --store s.zarr "SELECT robot, task, count(*), avg(length) FROM episodes GROUP BY ALL"',
+    )(query)
 
 
 def _jsonable(v):
@@ -42,14 +48,19 @@ def _cell(v) -> str:
     if v is None:
         return ""
     if isinstance(v, (list, dict)):
-        return ", ".join(map(str, v)) if isinstance(v, list) and all(not isinstance(x, (list, dict)) for x in v) \
+        return (
+            ", ".join(map(str, v))
+            if isinstance(v, list) and all(not isinstance(x, (list, dict)) for x in v)
             else json.dumps(_jsonable(v))
+        )
     if isinstance(v, float):
         return f"{v:.6g}"
     return str(v)
 
 
-def print_rows(columns: list[str], rows: list[tuple], as_json: bool = False, as_csv: bool = False, title: str | None = None) -> None:
+def print_rows(
+    columns: list[str], rows: list[tuple], as_json: bool = False, as_csv: bool = False, title: str | None = None
+) -> None:
     import csv
     import json
     import sys
@@ -64,7 +75,9 @@ def print_rows(columns: list[str], rows: list[tuple], as_json: bool = False, as_
         w = csv.writer(sys.stdout)
         w.writerow(columns)
         for r in rows:
-            w.writerow([json.dumps(_jsonable(v)) if isinstance(v, (list, dict)) else ("" if v is None else v) for v in r])
+            w.writerow(
+                [json.dumps(_jsonable(v)) if isinstance(v, (list, dict)) else ("" if v is None else v) for v in r]
+            )
     else:
         from rich.table import Table
         from rich.text import Text
@@ -78,8 +91,14 @@ def print_rows(columns: list[str], rows: list[tuple], as_json: bool = False, as_
 
 
 @user_errors
-def episodes(store: StoreOpt = None, where: WhereOpt = None, episode_list: EpisodeListOpt = None, split: SplitOpt = None,
-             as_json: JsonOpt = False, as_csv: CsvOpt = False):
+def episodes(
+    store: StoreOpt = None,
+    where: WhereOpt = None,
+    episode_list: EpisodeListOpt = None,
+    split: SplitOpt = None,
+    as_json: JsonOpt = False,
+    as_csv: CsvOpt = False,
+):
     from ..curation import sql
     from ..curation.select import select_episodes
     from ..curation.splits import assignment
@@ -88,16 +107,21 @@ def episodes(store: StoreOpt = None, where: WhereOpt = None, episode_list: Episo
     s = open_store(store)
     chosen = select_episodes(s, where=where, episodes=episode_list, split=split)
     columns = "*" if (as_json or as_csv) else ", ".join(LIST_COLUMNS)
-    rows = sql.tables.episode_columns(s, [s.index[i] for i in chosen], splits=assignment(s),
-                                   columns=sql.tables.optional_columns(columns))
+    rows = sql.tables.episode_columns(
+        s, [s.index[i] for i in chosen], splits=assignment(s), columns=sql.tables.optional_columns(columns)
+    )
     con = sql.EpisodeSQL(s, episode_table=rows)
     cols, rows = con.query(f"SELECT {columns} FROM episodes ORDER BY index")
     print_rows(cols, rows, as_json, as_csv, title=f"{len(rows)} of {len(s)} episodes in {s.path}")
 
 
 @user_errors
-def query(sql_text: Annotated[str, typer.Argument(metavar="SQL", help="One SELECT over episodes, cameras, geometry.")],
-          store: StoreOpt = None, as_json: JsonOpt = False, as_csv: CsvOpt = False):
+def query(
+    sql_text: Annotated[str, typer.Argument(metavar="SQL", help="One SELECT over episodes, cameras, geometry.")],
+    store: StoreOpt = None,
+    as_json: JsonOpt = False,
+    as_csv: CsvOpt = False,
+):
     from ..curation import sql
     from ..store.reader import open_store
 

@@ -2,23 +2,27 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from .common import MAX_RENDER_SIZE, out, progress_callback, split_list, user_errors
 
-EXAMPLE = ("Example: e2data eval metaworld --checkpoint runs/reach --task reach-v3 --episodes 20 "
-           "--base-shift 0.3,0,0 --base-rotate 0,0,45 --ee-rotate 0,0,90")
+EXAMPLE = (
+    "Example: e2data eval metaworld --checkpoint runs/reach --task reach-v3 --episodes 20 "
+    "--base-shift 0.3,0,0 --base-rotate 0,0,45 --ee-rotate 0,0,90"
+)
 
-eval_app = typer.Typer(name="eval", help="Evaluate a trained policy in closed loop.\n\n" + EXAMPLE, no_args_is_help=True)
+eval_app = typer.Typer(
+    name="eval", help="Evaluate a trained policy in closed loop.\n\n" + EXAMPLE, no_args_is_help=True
+)
 
 
 def register(app: typer.Typer) -> None:
     app.add_typer(eval_app, name="eval")
 
 
-def _vec3(text: Optional[str], flag: str) -> tuple[float, float, float]:
+def _vec3(text: str | None, flag: str) -> tuple[float, float, float]:
     from ..errors import E2DataError
 
     if not text:
@@ -35,21 +39,71 @@ def _vec3(text: Optional[str], flag: str) -> tuple[float, float, float]:
 @eval_app.command("metaworld", epilog=EXAMPLE)
 @user_errors
 def metaworld(
-    checkpoint: Annotated[str, typer.Option("--checkpoint", "-c", help="Run directory of `e2data train` (its last.pt) or a checkpoint file.")],
+    checkpoint: Annotated[
+        str,
+        typer.Option("--checkpoint", "-c", help="Run directory of `e2data train` (its last.pt) or a checkpoint file."),
+    ],
     task: Annotated[str, typer.Option("--task", help="Meta-world v3 task name.")] = "pick-place-v3",
     episodes: Annotated[int, typer.Option("--episodes", min=1, help="Closed-loop episodes.")] = 20,
-    seed: Annotated[int, typer.Option("--seed", help="Simulator seed (MT1 task variations and resets). 0 = the variations of a default `convert metaworld` store; others are unseen.")] = 1,
+    seed: Annotated[
+        int,
+        typer.Option(
+            "--seed",
+            help="Simulator seed (MT1 task variations and resets). 0 = the variations of a default `convert metaworld` store; others are unseen.",
+        ),
+    ] = 1,
     start: Annotated[int, typer.Option("--start", min=0, help="First episode index.")] = 0,
-    max_steps: Annotated[int, typer.Option("--max-steps", min=1, help="Steps per episode before it counts as a failure.")] = 200,
-    execute: Annotated[int, typer.Option("--execute", min=1, help="Steps of each predicted chunk executed before predicting again.")] = 8,
-    base_shift: Annotated[Optional[str], typer.Option("--base-shift", help="Move the base frame: x,y,z in metres.", show_default=False)] = None,
-    base_rotate: Annotated[Optional[str], typer.Option("--base-rotate", help="Rotate the base frame: x,y,z degrees (extrinsic xyz).", show_default=False)] = None,
-    ee_rotate: Annotated[Optional[str], typer.Option("--ee-rotate", help="Redefine the end-effector frame by a rotation: x,y,z degrees.", show_default=False)] = None,
+    max_steps: Annotated[
+        int, typer.Option("--max-steps", min=1, help="Steps per episode before it counts as a failure.")
+    ] = 200,
+    execute: Annotated[
+        int, typer.Option("--execute", min=1, help="Steps of each predicted chunk executed before predicting again.")
+    ] = 8,
+    base_shift: Annotated[
+        str | None, typer.Option("--base-shift", help="Move the base frame: x,y,z in metres.", show_default=False)
+    ] = None,
+    base_rotate: Annotated[
+        str | None,
+        typer.Option("--base-rotate", help="Rotate the base frame: x,y,z degrees (extrinsic xyz).", show_default=False),
+    ] = None,
+    ee_rotate: Annotated[
+        str | None,
+        typer.Option(
+            "--ee-rotate", help="Redefine the end-effector frame by a rotation: x,y,z degrees.", show_default=False
+        ),
+    ] = None,
     videos: Annotated[int, typer.Option("--videos", min=0, help="Write an mp4 of the first N rollouts.")] = 2,
-    out_dir: Annotated[Optional[str], typer.Option("--out", "-o", help="Where videos and results.json go \\[default: <checkpoint>/eval-<task>].", show_default=False)] = None,
-    size: Annotated[Optional[int], typer.Option("--size", min=16, max=MAX_RENDER_SIZE, help="Render size in px \\[default: the training store's].", show_default=False)] = None,
-    cameras: Annotated[Optional[str], typer.Option("--cameras", help="Cameras to render \\[default: those the policy was trained with].", show_default=False)] = None,
-    instruction: Annotated[Optional[str], typer.Option("--instruction", help="Instruction given to the policy \\[default: the task's].", show_default=False)] = None,
+    out_dir: Annotated[
+        str | None,
+        typer.Option(
+            "--out",
+            "-o",
+            help="Where videos and results.json go \\[default: <checkpoint>/eval-<task>].",
+            show_default=False,
+        ),
+    ] = None,
+    size: Annotated[
+        int | None,
+        typer.Option(
+            "--size",
+            min=16,
+            max=MAX_RENDER_SIZE,
+            help="Render size in px \\[default: the training store's].",
+            show_default=False,
+        ),
+    ] = None,
+    cameras: Annotated[
+        str | None,
+        typer.Option(
+            "--cameras", help="Cameras to render \\[default: those the policy was trained with].", show_default=False
+        ),
+    ] = None,
+    instruction: Annotated[
+        str | None,
+        typer.Option(
+            "--instruction", help="Instruction given to the policy \\[default: the task's].", show_default=False
+        ),
+    ] = None,
     device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
     threads: Annotated[int, typer.Option("--threads", min=0, help="Torch CPU threads (0 = torch's default).")] = 0,
     as_json: Annotated[bool, typer.Option("--json", help="Print the results (results.json) as JSON.")] = False,
@@ -72,20 +126,40 @@ def metaworld(
     resolve_device(device)
     if threads > 0:
         torch.set_num_threads(threads)
-    emb = Embodiment(_vec3(base_shift, "--base-shift"), _vec3(base_rotate, "--base-rotate"), _vec3(ee_rotate, "--ee-rotate"))
+    emb = Embodiment(
+        _vec3(base_shift, "--base-shift"), _vec3(base_rotate, "--base-rotate"), _vec3(ee_rotate, "--ee-rotate")
+    )
     ck = Path(checkpoint)
     dest = Path(out_dir) if out_dir else (ck if ck.is_dir() else ck.parent) / f"eval-{task}"
     with progress_callback(f"eval {task}") as progress:
-        r = evaluate_metaworld(checkpoint, task, episodes, seed=seed, start=start, max_steps=max_steps, execute=execute,
-                               embodiment=emb, out=str(dest), videos=videos, device=device, size=size,
-                               cameras=split_list(cameras) or None, instruction=instruction, progress=progress)
+        r = evaluate_metaworld(
+            checkpoint,
+            task,
+            episodes,
+            seed=seed,
+            start=start,
+            max_steps=max_steps,
+            execute=execute,
+            embodiment=emb,
+            out=str(dest),
+            videos=videos,
+            device=device,
+            size=size,
+            cameras=split_list(cameras) or None,
+            instruction=instruction,
+            progress=progress,
+        )
     dest.mkdir(parents=True, exist_ok=True)
     (dest / "results.json").write_text(json.dumps(r.to_dict(), indent=2))
     if as_json:
         print(json.dumps({**r.to_dict(), "results": str(dest / "results.json")}, indent=2))
         return
     n_ok = sum(e.success for e in r.episodes)
-    out.print(f"{task}: success rate {r.success_rate:.1%} ({n_ok}/{len(r.episodes)}) in {r.seconds:.0f} s; {emb.describe()}", highlight=False, markup=False)
+    out.print(
+        f"{task}: success rate {r.success_rate:.1%} ({n_ok}/{len(r.episodes)}) in {r.seconds:.0f} s; {emb.describe()}",
+        highlight=False,
+        markup=False,
+    )
     vids = [e.video for e in r.episodes if e.video]
     if vids:
         out.print(f"videos: {', '.join(vids)}", highlight=False, markup=False)

@@ -3,38 +3,106 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from .common import MAX_RENDER_SIZE, out, progress_bar, split_list, user_errors
 from .evaluate import _vec3, eval_app
 
-EXAMPLE = ("Example: e2data eval robosuite --checkpoint runs/x --robot Panda --task Lift --episodes 50 "
-           "--base-shift 0.2,-0.1,0 --base-rotate 0,0,30 --ee-rotate 0,0,90 --randomize-camera")
+EXAMPLE = (
+    "Example: e2data eval robosuite --checkpoint runs/x --robot Panda --task Lift --episodes 50 "
+    "--base-shift 0.2,-0.1,0 --base-rotate 0,0,30 --ee-rotate 0,0,90 --randomize-camera"
+)
 
 
 @eval_app.command("robosuite", epilog=EXAMPLE)
 @user_errors
 def robosuite(
-    checkpoint: Annotated[str, typer.Option("--checkpoint", "-c", help="Run directory of `e2data train` (its last.pt) or a checkpoint file.")],
-    robot: Annotated[str, typer.Option("--robot", help="Panda, UR5e, Kinova3, IIWA, Jaco or Sawyer: any arm, not only the one trained on.")] = "Panda",
+    checkpoint: Annotated[
+        str,
+        typer.Option("--checkpoint", "-c", help="Run directory of `e2data train` (its last.pt) or a checkpoint file."),
+    ],
+    robot: Annotated[
+        str,
+        typer.Option(
+            "--robot", help="Panda, UR5e, Kinova3, IIWA, Jaco or Sawyer: any arm, not only the one trained on."
+        ),
+    ] = "Panda",
     task: Annotated[str, typer.Option("--task", help="Lift or PickPlaceCan.")] = "Lift",
     episodes: Annotated[int, typer.Option("--episodes", min=1, help="Closed-loop episodes.")] = 20,
-    seed: Annotated[int, typer.Option("--seed", help="Simulator seed (scenes, camera draws). 0 = those of a default `convert robosuite --generate` store; others are unseen.")] = 1,
+    seed: Annotated[
+        int,
+        typer.Option(
+            "--seed",
+            help="Simulator seed (scenes, camera draws). 0 = those of a default `convert robosuite --generate` store; others are unseen.",
+        ),
+    ] = 1,
     start: Annotated[int, typer.Option("--start", min=0, help="First episode index.")] = 0,
-    max_steps: Annotated[int, typer.Option("--max-steps", min=1, help="Steps per episode before it counts as a failure.")] = 150,
-    execute: Annotated[int, typer.Option("--execute", min=1, help="Steps of each predicted chunk executed before predicting again.")] = 8,
-    base_shift: Annotated[Optional[str], typer.Option("--base-shift", help="Redefine the base frame: shift x,y,z in metres.", show_default=False)] = None,
-    base_rotate: Annotated[Optional[str], typer.Option("--base-rotate", help="Redefine the base frame: rotate x,y,z degrees (extrinsic xyz).", show_default=False)] = None,
-    ee_rotate: Annotated[Optional[str], typer.Option("--ee-rotate", help="Redefine the end-effector frame by a rotation: x,y,z degrees.", show_default=False)] = None,
-    randomize_camera: Annotated[bool, typer.Option("--randomize-camera", help="Draw the agentview camera per episode (the ranges of `convert robosuite --randomize-camera`).")] = False,
-    control_freq: Annotated[float, typer.Option("--control-freq", min=1, help="Control steps per second (as the training data).")] = 20,
+    max_steps: Annotated[
+        int, typer.Option("--max-steps", min=1, help="Steps per episode before it counts as a failure.")
+    ] = 150,
+    execute: Annotated[
+        int, typer.Option("--execute", min=1, help="Steps of each predicted chunk executed before predicting again.")
+    ] = 8,
+    base_shift: Annotated[
+        str | None,
+        typer.Option("--base-shift", help="Redefine the base frame: shift x,y,z in metres.", show_default=False),
+    ] = None,
+    base_rotate: Annotated[
+        str | None,
+        typer.Option(
+            "--base-rotate", help="Redefine the base frame: rotate x,y,z degrees (extrinsic xyz).", show_default=False
+        ),
+    ] = None,
+    ee_rotate: Annotated[
+        str | None,
+        typer.Option(
+            "--ee-rotate", help="Redefine the end-effector frame by a rotation: x,y,z degrees.", show_default=False
+        ),
+    ] = None,
+    randomize_camera: Annotated[
+        bool,
+        typer.Option(
+            "--randomize-camera",
+            help="Draw the agentview camera per episode (the ranges of `convert robosuite --randomize-camera`).",
+        ),
+    ] = False,
+    control_freq: Annotated[
+        float, typer.Option("--control-freq", min=1, help="Control steps per second (as the training data).")
+    ] = 20,
     videos: Annotated[int, typer.Option("--videos", min=0, help="Write an mp4 of the first N rollouts.")] = 2,
-    out_dir: Annotated[Optional[str], typer.Option("--out", "-o", help="Where videos and results.json go \\[default: <checkpoint>/eval-robosuite-<task>-<robot>].", show_default=False)] = None,
-    size: Annotated[Optional[int], typer.Option("--size", min=16, max=MAX_RENDER_SIZE, help="Render size in px \\[default: the training store's].", show_default=False)] = None,
-    cameras: Annotated[Optional[str], typer.Option("--cameras", help="Cameras to render \\[default: those the policy was trained with].", show_default=False)] = None,
-    instruction: Annotated[Optional[str], typer.Option("--instruction", help="Instruction given to the policy \\[default: the task's].", show_default=False)] = None,
+    out_dir: Annotated[
+        str | None,
+        typer.Option(
+            "--out",
+            "-o",
+            help="Where videos and results.json go \\[default: <checkpoint>/eval-robosuite-<task>-<robot>].",
+            show_default=False,
+        ),
+    ] = None,
+    size: Annotated[
+        int | None,
+        typer.Option(
+            "--size",
+            min=16,
+            max=MAX_RENDER_SIZE,
+            help="Render size in px \\[default: the training store's].",
+            show_default=False,
+        ),
+    ] = None,
+    cameras: Annotated[
+        str | None,
+        typer.Option(
+            "--cameras", help="Cameras to render \\[default: those the policy was trained with].", show_default=False
+        ),
+    ] = None,
+    instruction: Annotated[
+        str | None,
+        typer.Option(
+            "--instruction", help="Instruction given to the policy \\[default: the task's].", show_default=False
+        ),
+    ] = None,
     device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
     threads: Annotated[int, typer.Option("--threads", min=0, help="Torch CPU threads (0 = torch's default).")] = 0,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
@@ -58,7 +126,9 @@ def robosuite(
     resolve_device(device)
     if threads > 0:
         torch.set_num_threads(threads)
-    embodiment = Embodiment(_vec3(base_shift, "--base-shift"), _vec3(base_rotate, "--base-rotate"), _vec3(ee_rotate, "--ee-rotate"))
+    embodiment = Embodiment(
+        _vec3(base_shift, "--base-shift"), _vec3(base_rotate, "--base-rotate"), _vec3(ee_rotate, "--ee-rotate")
+    )
     path = Path(checkpoint)
     dest = Path(out_dir) if out_dir else (path if path.is_dir() else path.parent) / f"eval-robosuite-{task}-{robot}"
     with progress_bar() as bar:
@@ -67,10 +137,26 @@ def robosuite(
         def progress(done, rate):
             bar.update(bar_task, completed=done, description=f"eval {task} {robot}  success {rate:.0%}")
 
-        result = evaluate_robosuite(checkpoint, robot, task, episodes, seed=seed, start=start, max_steps=max_steps,
-                                    execute=execute, embodiment=embodiment, randomize_camera=randomize_camera, out=str(dest),
-                                    videos=videos, device=device, size=size, cameras=split_list(cameras) or None,
-                                    instruction=instruction, control_freq=control_freq, progress=progress)
+        result = evaluate_robosuite(
+            checkpoint,
+            robot,
+            task,
+            episodes,
+            seed=seed,
+            start=start,
+            max_steps=max_steps,
+            execute=execute,
+            embodiment=embodiment,
+            randomize_camera=randomize_camera,
+            out=str(dest),
+            videos=videos,
+            device=device,
+            size=size,
+            cameras=split_list(cameras) or None,
+            instruction=instruction,
+            control_freq=control_freq,
+            progress=progress,
+        )
     dest.mkdir(parents=True, exist_ok=True)
     summary = {**result.to_dict(), "robot": robot, "randomize_camera": randomize_camera, "seed": seed}
     (dest / "results.json").write_text(json.dumps(summary, indent=2))
@@ -78,6 +164,9 @@ def robosuite(
         out.print_json(json.dumps({k: v for k, v in summary.items() if k != "per_episode"}))
         return
     n_ok = sum(e.success for e in result.episodes)
-    out.print(f"{task} on {robot}: success rate {result.success_rate:.1%} ({n_ok}/{len(result.episodes)}) in "
-              f"{result.seconds:.0f} s; {embodiment.describe()}", highlight=False)
+    out.print(
+        f"{task} on {robot}: success rate {result.success_rate:.1%} ({n_ok}/{len(result.episodes)}) in "
+        f"{result.seconds:.0f} s; {embodiment.describe()}",
+        highlight=False,
+    )
     out.print(f"results: {dest / 'results.json'}", highlight=False)

@@ -23,9 +23,13 @@ def _human(n: int | None) -> str:
 
 
 @user_errors
-def info(store: StoreOpt = None,
-         as_json: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False,
-         disk_usage: Annotated[bool, typer.Option("--disk-usage", help="Also add up the size of every file (slow on large or remote stores).")] = False):
+def info(
+    store: StoreOpt = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False,
+    disk_usage: Annotated[
+        bool, typer.Option("--disk-usage", help="Also add up the size of every file (slow on large or remote stores).")
+    ] = False,
+):
     """Summarise a store: episodes, steps, sources, tasks, robots, cameras and resolutions, success, data size
     (from the index; --disk-usage walks the files)."""
     import json
@@ -59,15 +63,19 @@ def info(store: StoreOpt = None,
         cams.setdefault(c, Counter())[f"{m.width}x{m.height} {m.encoding}"] += n
         calib[(c, version)] += n
     summary = {
-        "store": s.path, "episodes": len(eps), "steps": s.index.steps,
-        "sources": dict(Counter(map(attrgetter("source"), eps))), "tasks": dict(Counter(map(attrgetter("task"), eps))),
+        "store": s.path,
+        "episodes": len(eps),
+        "steps": s.index.steps,
+        "sources": dict(Counter(map(attrgetter("source"), eps))),
+        "tasks": dict(Counter(map(attrgetter("task"), eps))),
         "robots": dict(Counter(map(attrgetter("robot"), eps))),
         "success": {str(k).lower(): n for k, n in Counter(map(attrgetter("success"), eps)).items()},
         "cameras": {c: dict(v) for c, v in cams.items()},
         "calibration": {f"{c}: {v}": n for (c, v), n in calib.items()},
         "calibration_in_force": overlay.name if overlay else "source",  # e2data calibrate
         "uncalibrated": {c: n for (c, v), n in calib.items() if v == "uncalibrated"},  # episodes per camera
-        "segments": len(s.index.segments), "duplicates_hidden": len(s.index.duplicates),
+        "segments": len(s.index.segments),
+        "duplicates_hidden": len(s.index.duplicates),
         "data_bytes": s.index.bytes,
     }
     if disk_usage:
@@ -82,9 +90,16 @@ def info(store: StoreOpt = None,
         t.add_row(key, ", ".join(f"{k} ({v})" for k, v in summary[key].items()) or "-")
     t.add_row("calibration in force", summary["calibration_in_force"])  # e2data calibrate
     if summary["uncalibrated"]:  # targets masked until `e2data calibrate` covers them
-        t.add_row("uncalibrated", ", ".join(f"{c} ({n} of {sum(cams[c].values())} episodes)" for c, n in summary["uncalibrated"].items())
-                  + ": targets masked; see e2data calibrate")
-    t.add_row("cameras", "; ".join(f"{c}: " + ", ".join(f"{k} ({n})" for k, n in v.items()) for c, v in summary["cameras"].items()) or "-")
+        t.add_row(
+            "uncalibrated",
+            ", ".join(f"{c} ({n} of {sum(cams[c].values())} episodes)" for c, n in summary["uncalibrated"].items())
+            + ": targets masked; see e2data calibrate",
+        )
+    t.add_row(
+        "cameras",
+        "; ".join(f"{c}: " + ", ".join(f"{k} ({n})" for k, n in v.items()) for c, v in summary["cameras"].items())
+        or "-",
+    )
     t.add_row("segments", str(summary["segments"]))
     if summary["duplicates_hidden"]:
         t.add_row("duplicates hidden", f"{summary['duplicates_hidden']} (see e2data validate)")

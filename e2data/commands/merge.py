@@ -14,10 +14,18 @@ def register(app: typer.Typer) -> None:
 
 
 @user_errors
-def merge(inputs: Annotated[list[str], typer.Argument(metavar="STORES...", help="Input stores (paths or URLs).")],
-          out_path: Annotated[str, typer.Option("--out", "-o", help="The merged store to create.")],
-          copy: Annotated[bool, typer.Option("--copy", help="Copy the episodes (frames byte for byte, never re-encoded) instead of referencing the inputs' segments.")] = False,
-          as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False):
+def merge(
+    inputs: Annotated[list[str], typer.Argument(metavar="STORES...", help="Input stores (paths or URLs).")],
+    out_path: Annotated[str, typer.Option("--out", "-o", help="The merged store to create.")],
+    copy: Annotated[
+        bool,
+        typer.Option(
+            "--copy",
+            help="Copy the episodes (frames byte for byte, never re-encoded) instead of referencing the inputs' segments.",
+        ),
+    ] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+):
     """Create a store holding the episodes of the inputs. By default nothing is copied: the new store
     references the inputs' segments (recorded with a content fingerprint, so a changed input is detected)
     and is read like any store by `info`, `validate`, `view`, `stats`, the loader. Episodes present in two
@@ -34,20 +42,37 @@ def merge(inputs: Annotated[list[str], typer.Argument(metavar="STORES...", help=
         if copy:
             copy_episodes(out_path, report.chosen, progress=lambda n: bar.advance(task, n))
     if as_json:
-        print(json.dumps({"out": out_path, "copy": copy, "episodes": report.episodes, "per_input": report.per_input,
-                          "duplicates": [{"input": i, "episode": e, "kept_from": k} for i, e, k in report.duplicates]}, indent=2))
+        print(
+            json.dumps(
+                {
+                    "out": out_path,
+                    "copy": copy,
+                    "episodes": report.episodes,
+                    "per_input": report.per_input,
+                    "duplicates": [{"input": i, "episode": e, "kept_from": k} for i, e, k in report.duplicates],
+                },
+                indent=2,
+            )
+        )
         return
     for path, ep, kept in report.duplicates:
-        console.print(f"duplicate: {ep} in {path} is already in {kept}; kept once", highlight=False, markup=False, soft_wrap=True)
-    out.print(f"{out_path}: {report.summary()}{' (copied)' if copy else ' (referenced, nothing copied)'}", highlight=False, markup=False, soft_wrap=True)
+        console.print(
+            f"duplicate: {ep} in {path} is already in {kept}; kept once", highlight=False, markup=False, soft_wrap=True
+        )
+    out.print(
+        f"{out_path}: {report.summary()}{' (copied)' if copy else ' (referenced, nothing copied)'}",
+        highlight=False,
+        markup=False,
+        soft_wrap=True,
+    )
 
 
 def copy_episodes(out_path: str, chosen: list[tuple[str, list[int]]], progress=None) -> None:
     """Byte copies through the conversion pipeline: one run per input and target spec / encoding, so both
     stay as stored (frames copied, never re-encoded)."""
+    from ..converters.store import StoreConverter
     from ..curation.select import format_indices
     from ..pipeline import run_conversion
-    from ..converters.store import StoreConverter
     from ..store.reader import open_store
     from ..targets import TargetSpec
 
@@ -58,11 +83,20 @@ def copy_episodes(out_path: str, chosen: list[tuple[str, list[int]]], progress=N
             e = s.index[i]
             seg = e.segment
             cam = seg.cameras[next(iter(e.cameras))] if e.cameras else None
-            key = (seg.horizon or 32, int(seg.targets.get("stride", 1)), cam.encoding if cam else "jpeg",
-                   (cam.quality if cam else None) or 95)
+            key = (
+                seg.horizon or 32,
+                int(seg.targets.get("stride", 1)),
+                cam.encoding if cam else "jpeg",
+                (cam.quality if cam else None) or 95,
+            )
             groups.setdefault(key, []).append(i)
         for (horizon, stride, encoding, quality), group in groups.items():
-            run_conversion(StoreConverter(path, select=format_indices(group)), out_path, encoding=encoding, quality=quality,
-                           targets=TargetSpec(horizon, stride))
+            run_conversion(
+                StoreConverter(path, select=format_indices(group)),
+                out_path,
+                encoding=encoding,
+                quality=quality,
+                targets=TargetSpec(horizon, stride),
+            )
             if progress:
                 progress(len(group))

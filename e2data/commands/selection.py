@@ -6,17 +6,29 @@ Use them as parameters (``where: WhereOpt = None``) and resolve with ``selected(
 
 from __future__ import annotations
 
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
-WhereOpt = Annotated[Optional[str], typer.Option(
-    "--where", help="SQL condition over the episode table (see `e2data episodes --help`), e.g. \"success AND length >= 40 AND task LIKE 'pick%'\".",
-    show_default=False)]
-EpisodeListOpt = Annotated[Optional[str], typer.Option(
-    "--episodes", help="Episode indices and ranges, e.g. 3,7,10:20.", show_default=False)]
-SplitOpt = Annotated[Optional[str], typer.Option(
-    "--split", help="Only this part of the store's split: train, val or test (see `e2data split`).", show_default=False)]
+WhereOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--where",
+        help="SQL condition over the episode table (see `e2data episodes --help`), e.g. \"success AND length >= 40 AND task LIKE 'pick%'\".",
+        show_default=False,
+    ),
+]
+EpisodeListOpt = Annotated[
+    str | None, typer.Option("--episodes", help="Episode indices and ranges, e.g. 3,7,10:20.", show_default=False)
+]
+SplitOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--split",
+        help="Only this part of the store's split: train, val or test (see `e2data split`).",
+        show_default=False,
+    ),
+]
 
 TABLE_HELP = (
     "Columns of `episodes`: index, key, run, uid, source, source_id, task, robot, language (list), instruction, "
@@ -26,10 +38,13 @@ TABLE_HELP = (
     "ee_visible_fraction / ee_in_front_fraction (over the fixed, calibrated cameras, the smallest fraction of steps "
     "the end-effector projects inside the image / in front: validate --min-visible's check). "
     "Other tables: cameras (one row per episode camera), geometry (index, camera, ee_in_front, ee_visible: "
-    "fraction of steps the end-effector projects in front of / inside the image).")
+    "fraction of steps the end-effector projects in front of / inside the image)."
+)
 
 
-def selected(store, where: Optional[str] = None, episodes: Optional[str] = None, split: Optional[str] = None) -> list[int]:
+def selected(
+    store, where: str | None = None, episodes: str | None = None, split: str | None = None
+) -> list[int]:
     """Indices of the episodes of an opened store that pass --where, --episodes and --split."""
     from ..curation.select import select_episodes
 

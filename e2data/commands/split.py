@@ -15,14 +15,20 @@ def register(app: typer.Typer) -> None:
 
 
 @user_errors
-def split(store: StoreOpt = None,
-          val: Annotated[float, typer.Option("--val", help="Fraction of episodes (or tasks/scenes) for validation.")] = 0.05,
-          test: Annotated[float, typer.Option("--test", help="Fraction for the test part.")] = 0.05,
-          by: Annotated[str, typer.Option("--by", help="Hash unit: episode (source + source id), task or scene.")] = "episode",
-          seed: Annotated[int, typer.Option("--seed", help="Seed of the hash.")] = 0,
-          name: Annotated[str, typer.Option("--name", help="Name of the split (several can be stored; the last written is the default).")] = "default",
-          where: WhereOpt = None,
-          as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False):
+def split(
+    store: StoreOpt = None,
+    val: Annotated[float, typer.Option("--val", help="Fraction of episodes (or tasks/scenes) for validation.")] = 0.05,
+    test: Annotated[float, typer.Option("--test", help="Fraction for the test part.")] = 0.05,
+    by: Annotated[
+        str, typer.Option("--by", help="Hash unit: episode (source + source id), task or scene.")
+    ] = "episode",
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the hash.")] = 0,
+    name: Annotated[
+        str, typer.Option("--name", help="Name of the split (several can be stored; the last written is the default).")
+    ] = "default",
+    where: WhereOpt = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+):
     """Store a train/val/test split: a hash of each episode's identity (or task / scene with --by) decides its
     part, so the split is deterministic and an episode never changes part when the store grows.
 
@@ -42,8 +48,12 @@ def split(store: StoreOpt = None,
         EpisodeSQL(s, splits={}).where(where)
     d = write_split(s.path, val, test, by=by, seed=seed, name=name, where=where)
     counts = Counter(assignment(open_store(s.path), name).values())
-    summary = {"store": s.path, "split": name, **{k: d[k] for k in ("val", "test", "by", "seed", "where")},
-               "episodes": {p: counts.get(p, 0) for p in ("train", "val", "test")}}
+    summary = {
+        "store": s.path,
+        "split": name,
+        **{k: d[k] for k in ("val", "test", "by", "seed", "where")},
+        "episodes": {p: counts.get(p, 0) for p in ("train", "val", "test")},
+    }
     if as_json:
         print(json.dumps(summary, indent=2))
         return

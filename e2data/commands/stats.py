@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -13,7 +13,9 @@ SHOWN = ("targets/pooled", "ee_translation", "gripper", "gripper_cmd", "image")
 
 
 def register(app: typer.Typer) -> None:
-    app.command("stats", epilog="Example: e2data stats --store s.zarr --action-space ours --horizon 16 --split train")(stats)
+    app.command("stats", epilog="Example: e2data stats --store s.zarr --action-space ours --horizon 16 --split train")(
+        stats
+    )
 
 
 def _dim_names(field: str, n: int) -> list[str]:
@@ -32,15 +34,41 @@ def _dim_names(field: str, n: int) -> list[str]:
 
 
 @user_errors
-def stats(store: StoreOpt = None,
-          action_space: Annotated[str, typer.Option("--action-space", help="Targets of this action space: ours, full, ee, be, ce.")] = "ours",
-          horizon: Annotated[int, typer.Option("--horizon", min=1, help="Target steps k = 1..H (at the store's stride).")] = 16,
-          cameras: Annotated[Optional[str], typer.Option("--cameras", help="Targets and images of these cameras only (comma-separated).", show_default=False)] = None,
-          image_frames: Annotated[int, typer.Option("--image-frames", min=0, help="Frames per episode and camera sampled for the image channel statistics (0: none).")] = 2,
-          where: WhereOpt = None, episodes: EpisodeListOpt = None, split: SplitOpt = None,
-          workers: Annotated[int, typer.Option("--workers", min=1, help="Dask worker processes; partial sketches are merged.")] = 1,
-          recompute: Annotated[bool, typer.Option("--recompute", help="Compute again even when stored statistics match.")] = False,
-          as_json: Annotated[bool, typer.Option("--json", help="Print the whole entry (every field, per-step targets included) as JSON.")] = False):
+def stats(
+    store: StoreOpt = None,
+    action_space: Annotated[
+        str, typer.Option("--action-space", help="Targets of this action space: ours, full, ee, be, ce.")
+    ] = "ours",
+    horizon: Annotated[
+        int, typer.Option("--horizon", min=1, help="Target steps k = 1..H (at the store's stride).")
+    ] = 16,
+    cameras: Annotated[
+        str | None,
+        typer.Option(
+            "--cameras", help="Targets and images of these cameras only (comma-separated).", show_default=False
+        ),
+    ] = None,
+    image_frames: Annotated[
+        int,
+        typer.Option(
+            "--image-frames",
+            min=0,
+            help="Frames per episode and camera sampled for the image channel statistics (0: none).",
+        ),
+    ] = 2,
+    where: WhereOpt = None,
+    episodes: EpisodeListOpt = None,
+    split: SplitOpt = None,
+    workers: Annotated[
+        int, typer.Option("--workers", min=1, help="Dask worker processes; partial sketches are merged.")
+    ] = 1,
+    recompute: Annotated[
+        bool, typer.Option("--recompute", help="Compute again even when stored statistics match.")
+    ] = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the whole entry (every field, per-step targets included) as JSON.")
+    ] = False,
+):
     """Per-dimension count, mean, std, min, max and q01/q10/q50/q90/q99 of the targets (per horizon step and
     pooled), the end-effector translation, the gripper, the joints and the image channels (on a sample).
 
@@ -65,11 +93,21 @@ def stats(store: StoreOpt = None,
     if entry is None or recompute:
         with progress_bar() as bar:
             task = bar.add_task("statistics", total=len(indices))
-            acc = statistics.compute(s, indices, action_space, horizon, cams, image_frames, workers=workers,
-                                     progress=lambda n: bar.advance(task, n))
+            acc = statistics.compute(
+                s,
+                indices,
+                action_space,
+                horizon,
+                cams,
+                image_frames,
+                workers=workers,
+                progress=lambda n: bar.advance(task, n),
+            )
         d = statistics.descriptor(s, indices, action_space, horizon, cams, split, where_key, image_frames)
         entry = statistics.write(s.path, d, acc)
-        note = "computed and stored" + (" (the stored statistics were stale: other episodes or calibration)" if state == "stale" else "")
+        note = "computed and stored" + (
+            " (the stored statistics were stale: other episodes or calibration)" if state == "stale" else ""
+        )
     else:
         note = "stored statistics are up to date (reused)"
     if as_json:
@@ -80,8 +118,10 @@ def stats(store: StoreOpt = None,
     from rich.text import Text
 
     d = entry["descriptor"]
-    title = (f"{s.path}: {d['count']} episodes, action space {d['action_space']}, H={d['horizon']}, stride {d['stride']}, "
-             f"calibration {d['calibration']}" + (f", split {split}" if split else ""))
+    title = (
+        f"{s.path}: {d['count']} episodes, action space {d['action_space']}, H={d['horizon']}, stride {d['stride']}, "
+        f"calibration {d['calibration']}" + (f", split {split}" if split else "")
+    )
     t = Table(title=Text(title))
     cols = ("field", "dim", "count", "mean", "std", "min", "q01", "q10", "q50", "q90", "q99", "max")
     for c in cols:
@@ -91,7 +131,16 @@ def stats(store: StoreOpt = None,
         f = fields[name]
         for i, dim in enumerate(_dim_names(name, len(f["count"]))):
             vals = [f[k][i] for k in cols[2:]]
-            t.add_row(Text(name), Text(dim), *(Text("-" if v is None else (str(v) if isinstance(v, int) else f"{v:.4g}")) for v in vals))
+            t.add_row(
+                Text(name),
+                Text(dim),
+                *(Text("-" if v is None else (str(v) if isinstance(v, int) else f"{v:.4g}")) for v in vals),
+            )
     out.print(t)
-    out.print(f"{note}; quantiles: {entry['sketch']['kind']}, k={entry['sketch']['k']}, rank error <= "
-              f"{entry['sketch']['rank_error']:.2%} (99% confidence); per-step target statistics: --json", highlight=False, markup=False, soft_wrap=True)
+    out.print(
+        f"{note}; quantiles: {entry['sketch']['kind']}, k={entry['sketch']['k']}, rank error <= "
+        f"{entry['sketch']['rank_error']:.2%} (99% confidence); per-step target statistics: --json",
+        highlight=False,
+        markup=False,
+        soft_wrap=True,
+    )

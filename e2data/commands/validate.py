@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -11,16 +11,40 @@ from .selection import EpisodeListOpt, SplitOpt, WhereOpt, selected
 
 
 def register(app: typer.Typer) -> None:
-    app.command("validate", epilog="Example: e2data validate --store store.zarr --episodes 0:10 --where \"source = 'droid'\"")(validate)
+    app.command(
+        "validate", epilog="Example: e2data validate --store store.zarr --episodes 0:10 --where \"source = 'droid'\""
+    )(validate)
 
 
 @user_errors
 def validate(
     store: StoreOpt = None,
-    episodes: EpisodeListOpt = None, where: WhereOpt = None, split: SplitOpt = None,
-    min_visible: Annotated[float, typer.Option("--min-visible", min=0, max=1, help="Fraction of steps where the end-effector must project inside each fixed, calibrated camera.")] = 0.5,
-    decode_frames: Annotated[str, typer.Option("--decode-frames", help="Decode 'ends' (first and last frame), 'all' or 'none'; 'all' also verifies checksums.")] = "ends",
-    checksums: Annotated[bool, typer.Option("--checksums", help="Verify every frame's crc32 and each episode's content digest (reads every frame's bytes).")] = False,
+    episodes: EpisodeListOpt = None,
+    where: WhereOpt = None,
+    split: SplitOpt = None,
+    min_visible: Annotated[
+        float,
+        typer.Option(
+            "--min-visible",
+            min=0,
+            max=1,
+            help="Fraction of steps where the end-effector must project inside each fixed, calibrated camera.",
+        ),
+    ] = 0.5,
+    decode_frames: Annotated[
+        str,
+        typer.Option(
+            "--decode-frames",
+            help="Decode 'ends' (first and last frame), 'all' or 'none'; 'all' also verifies checksums.",
+        ),
+    ] = "ends",
+    checksums: Annotated[
+        bool,
+        typer.Option(
+            "--checksums",
+            help="Verify every frame's crc32 and each episode's content digest (reads every frame's bytes).",
+        ),
+    ] = False,
     as_json: JsonOpt = False,
 ):
     """Check a store: its index (damaged metadata, overlapping rows, duplicate episodes), every array against
@@ -41,8 +65,9 @@ def validate(
     idx = selected(s, where, episodes, split)
     with progress_bar() as bar:
         task = bar.add_task("validating", total=len(idx))
-        fails = validate_store(s, idx, min_visible, decode_frames, progress=lambda n: bar.advance(task, n),
-                               checksums=checksums)
+        fails = validate_store(
+            s, idx, min_visible, decode_frames, progress=lambda n: bar.advance(task, n), checksums=checksums
+        )
     bad = len({f.episode for f in fails if f.episode is not None})
     hidden = sum(f.episode is None for f in fails)  # duplicate records: hidden, so without an index
     # uncalibrated cameras are not failures (their targets are masked): counted, per camera, in episodes
@@ -50,14 +75,25 @@ def validate(
     if as_json:
         from dataclasses import asdict
 
-        print_json({"store": s.path, "episodes": len(idx), "episodes_failed": bad, "failures": [asdict(f) for f in fails],
-                    "uncalibrated": uncalibrated})
+        print_json(
+            {
+                "store": s.path,
+                "episodes": len(idx),
+                "episodes_failed": bad,
+                "failures": [asdict(f) for f in fails],
+                "uncalibrated": uncalibrated,
+            }
+        )
     else:
         for f in fails:
             out.print(str(f), highlight=False, soft_wrap=True)
         if uncalibrated:
-            out.print("uncalibrated (targets masked until `e2data calibrate run ... --write`): "
-                      + ", ".join(f"{c} in {n} episodes" for c, n in uncalibrated.items()), highlight=False, soft_wrap=True)
+            out.print(
+                "uncalibrated (targets masked until `e2data calibrate run ... --write`): "
+                + ", ".join(f"{c} in {n} episodes" for c, n in uncalibrated.items()),
+                highlight=False,
+                soft_wrap=True,
+            )
     if fails:
         extra = f", {hidden} duplicate record(s)" if hidden else ""
         fail(f"{bad} of {len(idx)} episodes failed validation{extra} ({len(fails)} failures)")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -14,17 +14,43 @@ from .selection import EpisodeListOpt, SplitOpt, WhereOpt, selected
 app = typer.Typer(
     name="view",
     help="See stored episodes in rerun: cameras as frustums with their images in the base frame, the end-effector "
-         "and its decoded targets projected into every camera, plots and checks.\n\n"
-         "Example: e2data view episode 12 --store store.zarr --save ep12.rrd",
+    "and its decoded targets projected into every camera, plots and checks.\n\n"
+    "Example: e2data view episode 12 --store store.zarr --save ep12.rrd",
     no_args_is_help=True,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
-SaveOpt = Annotated[Optional[Path], typer.Option("--save", help="Write the recording to this .rrd file instead of opening a viewer (open it later with `rerun FILE`).", show_default=False, dir_okay=False)]
-ServeOpt = Annotated[bool, typer.Option("--serve", help="Serve rerun's web viewer on a local port (for machines without a screen) and wait; Ctrl-C stops.")]
-WebPortOpt = Annotated[int, typer.Option("--web-port", min=1, max=65535, help="HTTP port of the web viewer (with --serve).")]
-GrpcPortOpt = Annotated[int, typer.Option("--grpc-port", min=1, max=65535, help="Port of the rerun data server the web viewer reads from (with --serve).")]
-BindOpt = Annotated[str, typer.Option("--bind", help="Address the data server listens on (with --serve); 0.0.0.0 to reach it from other machines.")]
+SaveOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--save",
+        help="Write the recording to this .rrd file instead of opening a viewer (open it later with `rerun FILE`).",
+        show_default=False,
+        dir_okay=False,
+    ),
+]
+ServeOpt = Annotated[
+    bool,
+    typer.Option(
+        "--serve",
+        help="Serve rerun's web viewer on a local port (for machines without a screen) and wait; Ctrl-C stops.",
+    ),
+]
+WebPortOpt = Annotated[
+    int, typer.Option("--web-port", min=1, max=65535, help="HTTP port of the web viewer (with --serve).")
+]
+GrpcPortOpt = Annotated[
+    int,
+    typer.Option(
+        "--grpc-port", min=1, max=65535, help="Port of the rerun data server the web viewer reads from (with --serve)."
+    ),
+]
+BindOpt = Annotated[
+    str,
+    typer.Option(
+        "--bind", help="Address the data server listens on (with --serve); 0.0.0.0 to reach it from other machines."
+    ),
+]
 
 
 def register(root: typer.Typer) -> None:
@@ -39,7 +65,9 @@ def _new_recording(name: str):
     return rr.RecordingStream("e2data", recording_id=f"{name}-{uuid.uuid4().hex[:8]}")
 
 
-def _output(rec, blueprint, save: Optional[Path], serve: bool, web_port: int, grpc_port: int, bind: str) -> Optional[str]:
+def _output(
+    rec, blueprint, save: Path | None, serve: bool, web_port: int, grpc_port: int, bind: str
+) -> str | None:
     """Attach the sinks before anything is logged. Returns the web viewer URL when serving."""
     import rerun as rr
 
@@ -54,13 +82,17 @@ def _output(rec, blueprint, save: Optional[Path], serve: bool, web_port: int, gr
         try:
             server = rr.GrpcServerSink(bind_ip=bind, port=grpc_port)
         except Exception as exc:
-            raise E2DataError(f"--serve: cannot listen on {bind}:{grpc_port} ({exc}); pick another --grpc-port") from None
+            raise E2DataError(
+                f"--serve: cannot listen on {bind}:{grpc_port} ({exc}); pick another --grpc-port"
+            ) from None
         sinks = [server] + ([rr.FileSink(str(save))] if save is not None else [])
         rec.set_sinks(*sinks, default_blueprint=blueprint)
         try:
             rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=server.uri)
         except Exception as exc:
-            raise E2DataError(f"--serve: cannot serve the web viewer on port {web_port} ({exc}); pick another --web-port") from None
+            raise E2DataError(
+                f"--serve: cannot serve the web viewer on port {web_port} ({exc}); pick another --web-port"
+            ) from None
         from urllib.parse import quote
 
         return f"http://127.0.0.1:{web_port}/?url={quote(server.uri, safe='')}"
@@ -71,7 +103,9 @@ def _output(rec, blueprint, save: Optional[Path], serve: bool, web_port: int, gr
     import sys
 
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise E2DataError("no screen here (DISPLAY is not set) to open the rerun viewer: use --save FILE.rrd or --serve")
+        raise E2DataError(
+            "no screen here (DISPLAY is not set) to open the rerun viewer: use --save FILE.rrd or --serve"
+        )
     try:
         from ..viewer.screenshot import viewer_executable
 
@@ -82,7 +116,7 @@ def _output(rec, blueprint, save: Optional[Path], serve: bool, web_port: int, gr
     return None
 
 
-def _finish(rec, url: Optional[str], save: Optional[Path], what: str, t0: float) -> None:
+def _finish(rec, url: str | None, save: Path | None, what: str, t0: float) -> None:
     rec.flush()
     took = time.perf_counter() - t0
     if save is not None and url is None:
@@ -106,18 +140,34 @@ def _finish(rec, url: Optional[str], save: Optional[Path], what: str, t0: float)
                 out.print(f"wrote {save}", highlight=False)
 
 
-@app.command("episode", epilog="Example: e2data view episode 12 --store store.zarr --save ep12.rrd   |   "
-                               "e2data view episode 12 --snapshot frame.png --frame 40   |   e2data view episode -1 --serve",
-             context_settings={"ignore_unknown_options": True})  # so that `episode -1` is an index, not an option
+@app.command(
+    "episode",
+    epilog="Example: e2data view episode 12 --store store.zarr --save ep12.rrd   |   "
+    "e2data view episode 12 --snapshot frame.png --frame 40   |   e2data view episode -1 --serve",
+    context_settings={"ignore_unknown_options": True},
+)  # so that `episode -1` is an index, not an option
 @user_errors
 def episode(
-    index: Annotated[int, typer.Argument(help="Episode index in the store (see `e2data info`); negative counts from the end.")],
+    index: Annotated[
+        int, typer.Argument(help="Episode index in the store (see `e2data info`); negative counts from the end.")
+    ],
     store: StoreOpt = None,
     save: SaveOpt = None,
     serve: ServeOpt = False,
-    cameras: Annotated[Optional[str], typer.Option("--cameras", help="Comma-separated cameras to show \\[default: all].", show_default=False)] = None,
+    cameras: Annotated[
+        str | None,
+        typer.Option("--cameras", help="Comma-separated cameras to show \\[default: all].", show_default=False),
+    ] = None,
     every: Annotated[int, typer.Option("--every", min=1, help="Log every N-th step only (long episodes).")] = 1,
-    snapshot: Annotated[Optional[Path], typer.Option("--snapshot", help="Also draw step --frame of every camera with the projections into this PNG (alone, it opens no viewer).", show_default=False, dir_okay=False)] = None,
+    snapshot: Annotated[
+        Path | None,
+        typer.Option(
+            "--snapshot",
+            help="Also draw step --frame of every camera with the projections into this PNG (alone, it opens no viewer).",
+            show_default=False,
+            dir_okay=False,
+        ),
+    ] = None,
     frame: Annotated[int, typer.Option("--frame", help="Step drawn by --snapshot.")] = 0,
     web_port: WebPortOpt = 9090,
     grpc_port: GrpcPortOpt = 9876,
@@ -159,11 +209,16 @@ def episode(
     with progress_bar() as bar:
         task = bar.add_task(f"episode {ep.index}: {len(ep)} steps", total=1 + len(names))
         log_episode(rec, ep, names, every, progress=lambda n: bar.advance(task, n))
-    _finish(rec, url, save, f"episode {ep.index} ({ep.source}:{ep.source_id}, {len(ep)} steps, {len(names)} cameras)", t0)
+    _finish(
+        rec, url, save, f"episode {ep.index} ({ep.source}:{ep.source_id}, {len(ep)} steps, {len(names)} cameras)", t0
+    )
 
 
-@app.command("store", epilog="Example: e2data view store --store store.zarr --episodes 0:50 --save store.rrd   |   "
-                             "e2data view store --where \"ee_visible_fraction < 0.5\" --save doubtful.rrd")
+@app.command(
+    "store",
+    epilog="Example: e2data view store --store store.zarr --episodes 0:50 --save store.rrd   |   "
+    'e2data view store --where "ee_visible_fraction < 0.5" --save doubtful.rrd',
+)
 @user_errors
 def store_cmd(
     store: StoreOpt = None,
@@ -172,7 +227,9 @@ def store_cmd(
     split: SplitOpt = None,
     save: SaveOpt = None,
     serve: ServeOpt = False,
-    checks: Annotated[bool, typer.Option("--checks/--no-checks", help="Run the store checks per episode and plot the failures.")] = True,
+    checks: Annotated[
+        bool, typer.Option("--checks/--no-checks", help="Run the store checks per episode and plot the failures.")
+    ] = True,
     web_port: WebPortOpt = 9090,
     grpc_port: GrpcPortOpt = 9876,
     bind: BindOpt = "127.0.0.1",
@@ -191,7 +248,9 @@ def store_cmd(
     s = open_store(store)
     idx = selected(s, where, episodes, split)
     if not idx:
-        raise E2DataError(f"the selection (--episodes, --where, --split) selects no episode of the {len(s)} in {s.path}")
+        raise E2DataError(
+            f"the selection (--episodes, --where, --split) selects no episode of the {len(s)} in {s.path}"
+        )
     cams = s.index.camera_names()
     rec = _new_recording("store")
     url = _output(rec, store_blueprint(cams), save, serve, web_port, grpc_port, bind)

@@ -6,7 +6,7 @@ Modules are imported lazily by name so that heavy dependencies (tensorflow, mujo
 from __future__ import annotations
 
 import importlib
-from typing import Callable
+from collections.abc import Callable
 
 from ..errors import E2DataError
 from .base import Converter, Item
@@ -40,7 +40,9 @@ def converter_factory(name: str) -> Callable[..., Converter]:
 def _missing(name: str, exc: ModuleNotFoundError) -> E2DataError:
     if exc.name and exc.name.startswith("e2data"):
         return E2DataError(f"the {name} converter is not available in this version of e2data")
-    return E2DataError(f"the {name} converter needs the package {exc.name!r}: pip install 'e2data[{REGISTRY[name][2]}]'")
+    return E2DataError(
+        f"the {name} converter needs the package {exc.name!r}: pip install 'e2data[{REGISTRY[name][2]}]'"
+    )
 
 
 def make_converter(name: str, **options) -> Converter:

@@ -20,8 +20,9 @@ The rule (applied by ``e2data.pipeline.run_conversion``; converters never decide
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any, ClassVar, Iterable, Iterator
+from typing import Any, ClassVar
 
 import numpy as np
 

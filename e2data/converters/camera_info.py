@@ -14,11 +14,26 @@ from pathlib import Path
 import numpy as np
 
 from .. import geometry
-from .spec_vocabulary import (BASE_FRAMES, EE_FRAMES, FLANGE_FRAMES, Section, SpecError, load_yaml, read_text, rigid_value,
-                              spec_error)
+from .spec_vocabulary import (
+    BASE_FRAMES,
+    EE_FRAMES,
+    FLANGE_FRAMES,
+    Section,
+    SpecError,
+    load_yaml,
+    read_text,
+    rigid_value,
+    spec_error,
+)
 
 MAX_IMAGE_SIDE = 1 << 15  # pixels; larger is not a camera image
-DISTORTION_MODELS = {"plumb_bob": (4, 5, 8, 12, 14), "rational_polynomial": (8, 12, 14), "equidistant": (4,), "fisheye": (4,), "none": (0,)}
+DISTORTION_MODELS = {
+    "plumb_bob": (4, 5, 8, 12, 14),
+    "rational_polynomial": (8, 12, 14),
+    "equidistant": (4,),
+    "fisheye": (4,),
+    "none": (0,),
+}
 
 
 @dataclass
@@ -106,13 +121,24 @@ def load_calibration(path: str | Path, mount: str, frames: dict[str, np.ndarray]
 
     kk, Kv = first("camera_matrix", "K", "k")
     if Kv is None:
-        raise spec_error(src, "camera_matrix", "the 3x3 intrinsics (camera_matrix: {rows: 3, cols: 3, data: [...]}, or K / k)")
+        raise spec_error(
+            src, "camera_matrix", "the 3x3 intrinsics (camera_matrix: {rows: 3, cols: 3, data: [...]}, or K / k)"
+        )
     K = _matrix(Kv, src, kk, (3, 3))
     wk, W = first("image_width", "width")
     hk, H = first("image_height", "height")
-    if isinstance(W, bool) or isinstance(H, bool) or not isinstance(W, (int, float)) or not isinstance(H, (int, float)) \
-            or not (0 < W <= MAX_IMAGE_SIDE and 0 < H <= MAX_IMAGE_SIDE) or W != int(W) or H != int(H):
-        raise spec_error(src, "image_width, image_height", f"the calibrated image size in whole pixels (1..{MAX_IMAGE_SIDE})")
+    if (
+        isinstance(W, bool)
+        or isinstance(H, bool)
+        or not isinstance(W, (int, float))
+        or not isinstance(H, (int, float))
+        or not (0 < W <= MAX_IMAGE_SIDE and 0 < H <= MAX_IMAGE_SIDE)
+        or W != int(W)
+        or H != int(H)
+    ):
+        raise spec_error(
+            src, "image_width, image_height", f"the calibrated image size in whole pixels (1..{MAX_IMAGE_SIDE})"
+        )
     problem = geometry.pinhole_problem(K, int(W), int(H))
     if problem:
         raise spec_error(src, kk, f"{geometry.PINHOLE_EXPECTED} for the {int(W)}x{int(H)} image; {problem}", K.tolist())
@@ -128,7 +154,9 @@ def load_calibration(path: str | Path, mount: str, frames: dict[str, np.ndarray]
         except (TypeError, ValueError, KeyError):
             raise spec_error(src, dk, f"a list of numbers (the {model} coefficients)", Dv) from None
         if len(D) not in DISTORTION_MODELS[model] and not (len(D) == 0):
-            raise spec_error(src, dk, f"{' or '.join(map(str, DISTORTION_MODELS[model]))} coefficients for {model}", len(D))
+            raise spec_error(
+                src, dk, f"{' or '.join(map(str, DISTORTION_MODELS[model]))} coefficients for {model}", len(D)
+            )
         if not np.all(np.isfinite(D)):
             raise spec_error(src, dk, "finite distortion coefficients (no NaN or infinity)", D.tolist())
     parent, T = _extrinsic(d, src, mount, frames)
@@ -143,32 +171,63 @@ def _extrinsic(d: dict, src: str, mount: str, frames: dict) -> tuple[str, np.nda
     elif d.get("T_ee_cam") is not None:
         parent, T = "ee", rigid_value(_matrix(d["T_ee_cam"], src, "T_ee_cam", (4, 4)), src, "T_ee_cam")
     elif d.get("extrinsics") is not None:
-        e = Section(d["extrinsics"], src, "extrinsics", ("parent_frame", "child_frame", "T_parent_cam", "translation",
-                                                          "rotation_quat_xyzw", "rotation_rotvec", "eye_on_hand"))
+        e = Section(
+            d["extrinsics"],
+            src,
+            "extrinsics",
+            (
+                "parent_frame",
+                "child_frame",
+                "T_parent_cam",
+                "translation",
+                "rotation_quat_xyzw",
+                "rotation_rotvec",
+                "eye_on_hand",
+            ),
+        )
         parent = e.str_("parent_frame", "the frame the camera pose is given in", required=True)
         if e.get("T_parent_cam") is not None:
-            T = rigid_value(_matrix(e.get("T_parent_cam"), src, "extrinsics.T_parent_cam", (4, 4)), src, "extrinsics.T_parent_cam")
+            T = rigid_value(
+                _matrix(e.get("T_parent_cam"), src, "extrinsics.T_parent_cam", (4, 4)), src, "extrinsics.T_parent_cam"
+            )
         else:
-            t = _matrix(e.req("translation", "[x, y, z] metres (or T_parent_cam)"), src, "extrinsics.translation", (1, 3))[0]
+            t = _matrix(
+                e.req("translation", "[x, y, z] metres (or T_parent_cam)"), src, "extrinsics.translation", (1, 3)
+            )[0]
             if e.get("rotation_quat_xyzw") is not None:
                 q = _matrix(e.get("rotation_quat_xyzw"), src, "extrinsics.rotation_quat_xyzw", (1, 4))[0]
                 if not abs(np.linalg.norm(q) - 1) <= 1e-3:
-                    raise spec_error(src, "extrinsics.rotation_quat_xyzw", "a unit quaternion [qx, qy, qz, qw]", e.get("rotation_quat_xyzw"))
+                    raise spec_error(
+                        src,
+                        "extrinsics.rotation_quat_xyzw",
+                        "a unit quaternion [qx, qy, qz, qw]",
+                        e.get("rotation_quat_xyzw"),
+                    )
                 T = rigid_value(geometry.pose_from_pos_quat_xyzw(t, q), src, "extrinsics.translation")
             elif e.get("rotation_rotvec") is not None:
                 r = _matrix(e.get("rotation_rotvec"), src, "extrinsics.rotation_rotvec", (1, 3))[0]
                 T = rigid_value(geometry.pose_from_pos_rotvec(t, r), src, "extrinsics.translation")
             else:
-                raise spec_error(src, "extrinsics", "rotation_quat_xyzw [qx, qy, qz, qw] or rotation_rotvec [rx, ry, rz] (missing)")
+                raise spec_error(
+                    src, "extrinsics", "rotation_quat_xyzw [qx, qy, qz, qw] or rotation_rotvec [rx, ry, rz] (missing)"
+                )
     else:
         want = "T_base_cam (camera -> robot base)" if mount == "fixed" else "T_ee_cam (camera -> end-effector)"
-        raise spec_error(src, want.split()[0], f"the camera extrinsic: {want}, or extrinsics: {{parent_frame, ...}} (missing)")
+        raise spec_error(
+            src, want.split()[0], f"the camera extrinsic: {want}, or extrinsics: {{parent_frame, ...}} (missing)"
+        )
     if mount == "fixed" and parent not in fixed_names:
-        raise spec_error(src, "extrinsics.parent_frame" if parent not in ("ee",) else "T_ee_cam",
-                   f"a fixed camera's pose relative to the base ({', '.join(fixed_names)}); this one is relative to {parent!r} "
-                   f"(set mount: wrist for a camera on the hand)")
+        raise spec_error(
+            src,
+            "extrinsics.parent_frame" if parent not in ("ee",) else "T_ee_cam",
+            f"a fixed camera's pose relative to the base ({', '.join(fixed_names)}); this one is relative to {parent!r} "
+            f"(set mount: wrist for a camera on the hand)",
+        )
     if mount == "wrist" and parent not in wrist_names:
-        raise spec_error(src, "T_base_cam" if parent == "base" else "extrinsics.parent_frame",
-                   f"a wrist camera's pose relative to the hand ({', '.join(wrist_names)}); this one is relative to {parent!r} "
-                   f"(set mount: fixed for a camera that does not move with the hand)")
+        raise spec_error(
+            src,
+            "T_base_cam" if parent == "base" else "extrinsics.parent_frame",
+            f"a wrist camera's pose relative to the hand ({', '.join(wrist_names)}); this one is relative to {parent!r} "
+            f"(set mount: fixed for a camera that does not move with the hand)",
+        )
     return parent, T

@@ -61,7 +61,7 @@ def _glob(pattern: Path, base: Path) -> list[str]:
     ``runs[1]`` or ``a*b`` is a name, not a pattern); only the spec's part is a glob."""
     b, p = os.path.normpath(base), str(pattern)
     if p == b or p.startswith(b + os.sep):
-        p = globlib.escape(b) + p[len(b):]
+        p = globlib.escape(b) + p[len(b) :]
     return sorted(globlib.glob(p), key=_natural_key)
 
 
@@ -94,7 +94,9 @@ class DataFile:
 
     def get(self, key: str, expected: str) -> np.ndarray:
         if not self.has(key):
-            raise EpisodeError(self.eid, f"{self.path.name}:{key}", f"{expected} (key missing; keys: {', '.join(self.keys()[:12])})")
+            raise EpisodeError(
+                self.eid, f"{self.path.name}:{key}", f"{expected} (key missing; keys: {', '.join(self.keys()[:12])})"
+            )
         return np.asarray(self._npz[key] if self._npz is not None else self._h5[key][()])
 
     def attr(self, name: str):
@@ -123,8 +125,11 @@ def undistort_maps(calib: Calibration, size: tuple[int, int], K: np.ndarray, mod
     W, H = size
     D = calib.D.astype(np.float64)
     if calib.distortion_model in ("equidistant", "fisheye"):
-        newK = K.copy() if mode == "same_K" else cv2.fisheye.estimateNewCameraMatrixForUndistortRectify(
-            K, D[:4], (W, H), np.eye(3), balance=0.0)
+        newK = (
+            K.copy()
+            if mode == "same_K"
+            else cv2.fisheye.estimateNewCameraMatrixForUndistortRectify(K, D[:4], (W, H), np.eye(3), balance=0.0)
+        )
         mx, my = cv2.fisheye.initUndistortRectifyMap(K, D[:4], np.eye(3), newK, (W, H), cv2.CV_32FC1)
     else:
         newK = K.copy() if mode == "same_K" else cv2.getOptimalNewCameraMatrix(K, D, (W, H), 0.0, (W, H))[0]
@@ -147,7 +152,9 @@ class CustomConverter(Converter):
 
     def __init__(self, input: str = "", spec: str = "", instruction: str | None = None, **kw):
         if not spec:
-            raise E2DataError("--spec: expected a robot spec YAML (e.g. e2data/specs/ur5_robotiq.yaml; see docs/custom.md)")
+            raise E2DataError(
+                "--spec: expected a robot spec YAML (e.g. e2data/specs/ur5_robotiq.yaml; see docs/sources/custom.md)"
+            )
         if not input:
             raise E2DataError("--input: expected the folder holding the episodes")
         root = Path(input)
@@ -158,7 +165,9 @@ class CustomConverter(Converter):
         # the parsed spec's content, not its text: a comment or a move of the file changes no episode
         content = {k: v for k, v in dataclasses.asdict(self.spec).items() if k != "path"}
         digest = hashlib.sha1(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()[:12]
-        super().__init__(input=str(root.resolve()), spec=str(spec_path.resolve()), spec_sha1=digest, instruction=instruction or None)
+        super().__init__(
+            input=str(root.resolve()), spec=str(spec_path.resolve()), spec_sha1=digest, instruction=instruction or None
+        )
         self._calib: dict[str, Calibration] = {}
         self._roots = (Path(self.options["input"]), Path(self.options["spec"]).parent)
         self._check_paths()
@@ -177,8 +186,10 @@ class CustomConverter(Converter):
         path = Path(os.path.normpath(base / text))
         if any(path == root or root in path.parents for root in self._roots):
             return path
-        raise SpecError(f"{Path(self.spec.path).name}: {key}: expected a path inside --input ({self._roots[0]}) or the "
-                        f"spec's folder ({self._roots[1]}), or an absolute path; got {text!r}")
+        raise SpecError(
+            f"{Path(self.spec.path).name}: {key}: expected a path inside --input ({self._roots[0]}) or the "
+            f"spec's folder ({self._roots[1]}), or an absolute path; got {text!r}"
+        )
 
     def _check_paths(self) -> None:
         """Every path of the spec, checked once before anything is read (an episode folder stands in for each)."""
@@ -208,8 +219,11 @@ class CustomConverter(Converter):
 
     # ------------------------------------------------------------------ helpers
     def _calibration(self, cam, ep_dir: Path, eid: str) -> Calibration:
-        p = self._inside(Path(self.options["input"]), cam.calibration.replace("{episode}", ep_dir.name),
-                         f"cameras.{cam.name}.calibration")
+        p = self._inside(
+            Path(self.options["input"]),
+            cam.calibration.replace("{episode}", ep_dir.name),
+            f"cameras.{cam.name}.calibration",
+        )
         key = str(p)
         if key not in self._calib:
             self._calib[key] = load_calibration(p, cam.mount, self.spec.frames)
@@ -227,7 +241,9 @@ class CustomConverter(Converter):
         return None, None
 
     def _gripper(self, gs: GripperSpec, data: DataFile, T: int, eid: str, spec_key: str) -> np.ndarray:
-        raw = data.get(gs.key, f"({T},) gripper values from {gs.open:g} (open) to {gs.closed:g} (closed) (spec {spec_key}.key)")
+        raw = data.get(
+            gs.key, f"({T},) gripper values from {gs.open:g} (open) to {gs.closed:g} (closed) (spec {spec_key}.key)"
+        )
         raw = raw.reshape(len(raw), -1) if raw.ndim > 1 else raw
         if raw.ndim == 2 and raw.shape[1] == 1:
             raw = raw[:, 0]
@@ -236,8 +252,12 @@ class CustomConverter(Converter):
         o = gs.openness(raw)
         lo, hi = float(np.nanmin(o)), float(np.nanmax(o))
         if not np.all(np.isfinite(o)) or lo < -GRIPPER_SLACK or hi > 1 + GRIPPER_SLACK:
-            raise EpisodeError(eid, f"{data.path.name}:{gs.key}", f"values between open={gs.open:g} and closed={gs.closed:g} "
-                                                                  f"(spec {spec_key}), got [{np.nanmin(raw):g}, {np.nanmax(raw):g}]")
+            raise EpisodeError(
+                eid,
+                f"{data.path.name}:{gs.key}",
+                f"values between open={gs.open:g} and closed={gs.closed:g} "
+                f"(spec {spec_key}), got [{np.nanmin(raw):g}, {np.nanmax(raw):g}]",
+            )
         return np.clip(o, 0.0, 1.0)
 
     def _frames(self, cam, data: DataFile, ep_dir: Path, T: int, eid: str) -> np.ndarray:
@@ -257,15 +277,24 @@ class CustomConverter(Converter):
                     raise EpisodeError(eid, f"{ep_dir.name}/{img.source}", f"a video file (spec {field}.video)")
                 frames = _read_video(vp, eid)
             if img.frame_index:
-                idx = data.get(img.frame_index, f"({T},) integer frame indices (spec {field}.frame_index)").astype(np.int64).ravel()
+                idx = (
+                    data.get(img.frame_index, f"({T},) integer frame indices (spec {field}.frame_index)")
+                    .astype(np.int64)
+                    .ravel()
+                )
                 if idx.shape != (T,) or idx.min() < 0 or idx.max() >= len(frames):
-                    raise EpisodeError(eid, f"{data.path.name}:{img.frame_index}", f"({T},) indices in [0, {len(frames)}), got shape "
-                                                                                   f"{idx.shape} range [{idx.min()}, {idx.max()}]")
+                    raise EpisodeError(
+                        eid,
+                        f"{data.path.name}:{img.frame_index}",
+                        f"({T},) indices in [0, {len(frames)}), got shape {idx.shape} range [{idx.min()}, {idx.max()}]",
+                    )
                 frames = frames[idx]
         if frames.ndim == 3:  # grayscale
             frames = np.repeat(frames[..., None], 3, axis=-1)
         if frames.ndim != 4 or frames.shape[-1] not in (3, 4) or len(frames) != T:
-            raise EpisodeError(eid, f"{cam.name} images ({field})", f"{T} frames of (H, W, 3), got shape {frames.shape}")
+            raise EpisodeError(
+                eid, f"{cam.name} images ({field})", f"{T} frames of (H, W, 3), got shape {frames.shape}"
+            )
         if frames.dtype != np.uint8:
             raise EpisodeError(eid, f"{cam.name} images ({field})", f"uint8 pixels, got {frames.dtype}")
         frames = frames[..., :3]
@@ -303,10 +332,16 @@ class CustomConverter(Converter):
         except ValueError as exc:
             raise EpisodeError(eid, f"{data.path.name}:{ps.key}", f"{exc} (spec {spec_key}: {ps.format})") from None
         if T is not None and len(P) != T:
-            raise EpisodeError(eid, f"{data.path.name}:{ps.key}", f"{T} rows (one per step, like {self.spec.ee_pose.key}), got {len(P)}")
+            raise EpisodeError(
+                eid,
+                f"{data.path.name}:{ps.key}",
+                f"{T} rows (one per step, like {self.spec.ee_pose.key}), got {len(P)}",
+            )
         problem = pose_problem(P)
         if problem:
-            raise EpisodeError(eid, f"{data.path.name}:{ps.key}", f"{problem} (spec {spec_key}: {ps.format}, {ps.position_unit})")
+            raise EpisodeError(
+                eid, f"{data.path.name}:{ps.key}", f"{problem} (spec {spec_key}: {ps.format}, {ps.position_unit})"
+            )
         return P
 
     def _convert(self, item: Item, s: Spec, ep_dir: Path, data: DataFile, meta: dict, eid: str) -> Episode:
@@ -333,7 +368,9 @@ class CustomConverter(Converter):
         grip_cmd = self._gripper(s.gripper_cmd, data, T, eid, "gripper_cmd") if s.gripper_cmd else None
         joints = None
         if s.joints_key:
-            joints = data.get(s.joints_key, f"(T={T}, J) joint positions in {s.joints_unit} (spec joints.key)").astype(np.float64)
+            joints = data.get(s.joints_key, f"(T={T}, J) joint positions in {s.joints_unit} (spec joints.key)").astype(
+                np.float64
+            )
             joints = joints.reshape(len(joints), -1)
             if len(joints) != T:
                 raise EpisodeError(eid, f"{data.path.name}:{s.joints_key}", f"{T} rows, got {len(joints)}")
@@ -350,8 +387,12 @@ class CustomConverter(Converter):
             prov: dict[str, Any] = {"file": calib.path, "K": f"camera_matrix of {Path(calib.path).name} at {cw}x{ch}"}
             if (W, H) != (cw, ch):
                 if abs(W / H - cw / ch) > 0.01:
-                    raise EpisodeError(eid, f"{name} images", f"the calibrated size {cw}x{ch} or a resize of it with the same "
-                                                              f"aspect ratio ({calib.path}), got {W}x{H}")
+                    raise EpisodeError(
+                        eid,
+                        f"{name} images",
+                        f"the calibrated size {cw}x{ch} or a resize of it with the same "
+                        f"aspect ratio ({calib.path}), got {W}x{H}",
+                    )
                 K = geometry.K_scale(K, W / cw, H / ch)
                 prov["K"] += f", scaled to {W}x{H}"
             depth = None
@@ -366,9 +407,17 @@ class CustomConverter(Converter):
                 frames = undistort_frames(frames, mx, my)
                 if depth is not None:
                     depth = undistort_frames(depth, mx, my, nearest=True)
-                prov.update({"undistorted": True, "distortion_model": calib.distortion_model, "distortion": calib.D.tolist(),
-                             "new_K": "the calibrated K" if s.undistort == "same_K" else "OpenCV optimal new camera matrix (alpha 0)",
-                             "method": "cv2.initUndistortRectifyMap + remap (bilinear)"})
+                prov.update(
+                    {
+                        "undistorted": True,
+                        "distortion_model": calib.distortion_model,
+                        "distortion": calib.D.tolist(),
+                        "new_K": "the calibrated K"
+                        if s.undistort == "same_K"
+                        else "OpenCV optimal new camera matrix (alpha 0)",
+                        "method": "cv2.initUndistortRectifyMap + remap (bilinear)",
+                    }
+                )
                 K = K_new
             else:
                 prov["undistorted"] = False
@@ -379,15 +428,19 @@ class CustomConverter(Converter):
             else:
                 if calib.parent in FLANGE_FRAMES:
                     if s.ee_pose.tcp_offset is None:
-                        raise SpecError(f"{Path(s.path).name}: ee_pose.tcp_offset: expected T_flange_tcp [x, y, z, rx, ry, rz] "
-                                        f"(missing; {calib.path} gives the wrist camera relative to {calib.parent!r})")
+                        raise SpecError(
+                            f"{Path(s.path).name}: ee_pose.tcp_offset: expected T_flange_tcp [x, y, z, rx, ry, rz] "
+                            f"(missing; {calib.path} gives the wrist camera relative to {calib.parent!r})"
+                        )
                     T_ee_cam = geometry.inv(s.ee_pose.tcp_offset) @ calib.T_parent_cam
                     prov["pose"] = f"T_base_cam(t) = T_base_ee(t) @ inv(T_flange_tcp) @ T_{calib.parent}_cam (wrist)"
                 else:
                     T_ee_cam = calib.T_parent_cam
                     prov["pose"] = "T_base_cam(t) = T_base_ee(t) @ T_ee_cam (wrist)"
                 pose = ee @ T_ee_cam
-            cams[name] = Camera(K=K, T_base_cam=pose, rgb=frames, wrist=cs.mount == "wrist", depth=depth, calibration=prov)
+            cams[name] = Camera(
+                K=K, T_base_cam=pose, rgb=frames, wrist=cs.mount == "wrist", depth=depth, calibration=prov
+            )
         # ---- language, task, success
         lang_src = "option --instruction"
         if self.options["instruction"]:
@@ -397,19 +450,43 @@ class CustomConverter(Converter):
             language = [v] if isinstance(v, str) else list(v or [])
             language = [x for x in language if isinstance(x, str) and x.strip()]
             if not language:
-                raise EpisodeError(eid, "language", "an instruction: spec language.meta_key in the meta JSON, language.attr, "
-                                                    "language.value, or --instruction")
+                raise EpisodeError(
+                    eid,
+                    "language",
+                    "an instruction: spec language.meta_key in the meta JSON, language.attr, "
+                    "language.value, or --instruction",
+                )
         task, _ = self._value(s.task, meta, data, s.meta)
         success, _ = self._value(s.success, meta, data, s.meta)
         if success is not None and not isinstance(success, (bool, np.bool_)):
             raise EpisodeError(eid, "success", f"true or false (spec success), got {success!r}")
-        metadata = {"spec": s.path, "spec_sha1": self.options["spec_sha1"], "episode_dir": str(ep_dir), "data_file": data.path.name,
-                    "ee_pose_convention": s.ee_pose.describe(), "gripper": f"openness = (raw - {s.gripper.closed:g}) / "
-                    f"({s.gripper.open:g} - {s.gripper.closed:g})", "start_time_s": start, "language_source": lang_src,
-                    "meta": meta}
-        return Episode(source="custom", source_id=item.key, ee_pose=ee, ee_pose_cmd=ee_cmd, gripper=grip, gripper_cmd=grip_cmd,
-                       timestamps=timestamps, cameras=cams, language=language, task=str(task or language[0]),
-                       robot=s.robot, success=None if success is None else bool(success), joints=joints, metadata=metadata)
+        metadata = {
+            "spec": s.path,
+            "spec_sha1": self.options["spec_sha1"],
+            "episode_dir": str(ep_dir),
+            "data_file": data.path.name,
+            "ee_pose_convention": s.ee_pose.describe(),
+            "gripper": f"openness = (raw - {s.gripper.closed:g}) / ({s.gripper.open:g} - {s.gripper.closed:g})",
+            "start_time_s": start,
+            "language_source": lang_src,
+            "meta": meta,
+        }
+        return Episode(
+            source="custom",
+            source_id=item.key,
+            ee_pose=ee,
+            ee_pose_cmd=ee_cmd,
+            gripper=grip,
+            gripper_cmd=grip_cmd,
+            timestamps=timestamps,
+            cameras=cams,
+            language=language,
+            task=str(task or language[0]),
+            robot=s.robot,
+            success=None if success is None else bool(success),
+            joints=joints,
+            metadata=metadata,
+        )
 
 
 def _read_image_files(paths: list[str], eid: str) -> np.ndarray:

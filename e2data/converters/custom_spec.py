@@ -3,7 +3,7 @@ folders, data file, meta JSON, images as arrays, files or video, cameras with th
 of the shared spec vocabulary (``spec_vocabulary``: poses, frames, gripper, timestamps).
 
 A spec maps a lab's per-episode files onto the store. Every mistake raises :class:`SpecError` naming the
-spec key and what was expected. The format is documented in docs/custom.md; ``e2data/specs/ur5_robotiq.yaml``
+spec key and what was expected. The format is documented in docs/sources/custom.md; ``e2data/specs/ur5_robotiq.yaml``
 is a complete example.
 """
 
@@ -15,8 +15,24 @@ from typing import Any
 
 import numpy as np
 
-from .spec_vocabulary import (ANGLE_UNITS, LENGTH_UNITS, POSE_KEYS, TIMING_KEYS, GripperSpec, PoseSpec, Section, SpecError,
-                              TimingSpec, load_yaml, parse_frames, parse_gripper_spec, parse_pose_spec, parse_timing, read_text, spec_error)
+from .spec_vocabulary import (
+    ANGLE_UNITS,
+    LENGTH_UNITS,
+    POSE_KEYS,
+    TIMING_KEYS,
+    GripperSpec,
+    PoseSpec,
+    Section,
+    SpecError,
+    TimingSpec,
+    load_yaml,
+    parse_frames,
+    parse_gripper_spec,
+    parse_pose_spec,
+    parse_timing,
+    read_text,
+    spec_error,
+)
 
 MOUNTS = ("fixed", "wrist")
 COLORS = ("rgb", "bgr")
@@ -79,8 +95,23 @@ class Spec:
 
 
 # ----------------------------------------------------------------------------------------- parsing
-TOP_KEYS = ("spec_version", "robot", "episodes", "frames", "timestamps", "ee_pose", "ee_pose_cmd", "gripper", "gripper_cmd",
-            "joints", "language", "task", "success", "cameras", "undistort")
+TOP_KEYS = (
+    "spec_version",
+    "robot",
+    "episodes",
+    "frames",
+    "timestamps",
+    "ee_pose",
+    "ee_pose_cmd",
+    "gripper",
+    "gripper_cmd",
+    "joints",
+    "language",
+    "task",
+    "success",
+    "cameras",
+    "undistort",
+)
 
 
 def load_spec(path: str | Path) -> Spec:
@@ -96,17 +127,28 @@ def _value_spec(sec: Section | None, kind: type | tuple) -> ValueSpec:
     if sec is None:
         return ValueSpec()
     v = sec.get("value")
-    if v is not None and not isinstance(v, kind) and not (isinstance(v, list) and all(isinstance(x, str) for x in v) and kind is str):
+    if (
+        v is not None
+        and not isinstance(v, kind)
+        and not (isinstance(v, list) and all(isinstance(x, str) for x in v) and kind is str)
+    ):
         raise spec_error(sec.src, sec.key("value"), f"a {getattr(kind, '__name__', kind)}", v)
-    return ValueSpec(meta_key=sec.str_("meta_key", "a key of the per-episode meta JSON"),
-                     attr=sec.str_("attr", "an HDF5 root attribute name"), value=v)
+    return ValueSpec(
+        meta_key=sec.str_("meta_key", "a key of the per-episode meta JSON"),
+        attr=sec.str_("attr", "an HDF5 root attribute name"),
+        value=v,
+    )
 
 
 def _image_spec(sec: Section) -> ImageSpec:
     kinds = [k for k in ("key", "files", "video") if sec.get(k) is not None]
     if len(kinds) != 1:
-        raise spec_error(sec.src, sec.path, "exactly one of key (array (T,H,W,3) uint8 in the data file), files (a glob of image "
-                                      "files in the episode folder) or video (a video file in the episode folder)")
+        raise spec_error(
+            sec.src,
+            sec.path,
+            "exactly one of key (array (T,H,W,3) uint8 in the data file), files (a glob of image "
+            "files in the episode folder) or video (a video file in the episode folder)",
+        )
     kind = kinds[0]
     src = sec.str_(kind, "a string")
     fi = sec.str_("frame_index", "the key of a (T,) integer array giving the frame of each step")
@@ -124,8 +166,12 @@ def parse_spec(data: Any, src: str = "spec", path: str = "") -> Spec:
     robot = top.str_("robot", "the robot's name (text)", default="custom")
     ep = top.sub("episodes", ("glob", "data", "meta"), required=True)
     glob = ep.str_("glob", "a glob of episode folders (or files) under --input, e.g. episode_*", default="episode_*")
-    data_file = ep.str_("data", "the per-episode data file inside each episode folder (.h5/.hdf5/.npz), or {episode} "
-                                "when the glob matches the data files themselves", required=True)
+    data_file = ep.str_(
+        "data",
+        "the per-episode data file inside each episode folder (.h5/.hdf5/.npz), or {episode} "
+        "when the glob matches the data files themselves",
+        required=True,
+    )
     suffix = Path(glob if data_file == "{episode}" else data_file).suffix.lower()
     if suffix not in (".h5", ".hdf5", ".npz", ""):
         raise spec_error(src, "episodes.data", "an HDF5 (.h5, .hdf5) or NPZ (.npz) file", data_file)
@@ -160,16 +206,44 @@ def parse_spec(data: Any, src: str = "spec", path: str = "") -> Spec:
     for name, v in cams_raw.items():
         c = Section(v, src, f"cameras.{name}", ("image", "calibration", "mount", "color", "depth"))
         img = _image_spec(c.sub("image", ("key", "files", "video", "frame_index"), required=True))
-        calib = c.str_("calibration", "the camera's calibration YAML (OpenCV/ROS camera_info with T_base_cam or T_ee_cam), "
-                                      "relative to --input", required=True)
+        calib = c.str_(
+            "calibration",
+            "the camera's calibration YAML (OpenCV/ROS camera_info with T_base_cam or T_ee_cam), relative to --input",
+            required=True,
+        )
         mount = c.choice("mount", MOUNTS, required=True)
         color = c.choice("color", COLORS, default="rgb")
         ds = c.sub("depth", ("key", "unit"))
-        depth = DepthSpec(key=ds.str_("key", "the array key of (T,H,W) depth", required=True),
-                          unit=ds.choice("unit", tuple(LENGTH_UNITS), default="mm")) if ds else None
-        cams[str(name)] = CameraSpec(name=str(name), image=img, calibration=calib, mount=mount, color=color, depth=depth)
+        depth = (
+            DepthSpec(
+                key=ds.str_("key", "the array key of (T,H,W) depth", required=True),
+                unit=ds.choice("unit", tuple(LENGTH_UNITS), default="mm"),
+            )
+            if ds
+            else None
+        )
+        cams[str(name)] = CameraSpec(
+            name=str(name), image=img, calibration=calib, mount=mount, color=color, depth=depth
+        )
     und = top.choice("undistort", UNDISTORT, default="same_K")
-    return Spec(path=path, robot=robot, episode_glob=glob, data=data_file, meta=meta, timing=timing, ee_pose=ee,
-                ee_pose_cmd=ee_cmd, gripper=grip, gripper_cmd=grip_cmd,
-                joints_key=jkey, joints_unit=junit, language=lang, task=task, success=succ, cameras=cams, frames=frames,
-                undistort=und, raw=data)
+    return Spec(
+        path=path,
+        robot=robot,
+        episode_glob=glob,
+        data=data_file,
+        meta=meta,
+        timing=timing,
+        ee_pose=ee,
+        ee_pose_cmd=ee_cmd,
+        gripper=grip,
+        gripper_cmd=grip_cmd,
+        joints_key=jkey,
+        joints_unit=junit,
+        language=lang,
+        task=task,
+        success=succ,
+        cameras=cams,
+        frames=frames,
+        undistort=und,
+        raw=data,
+    )

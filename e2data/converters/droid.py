@@ -28,7 +28,8 @@ order, ``--shard`` deals out whole TFRecord files, and only the selected records
 
 from __future__ import annotations
 
-from typing import Any, Iterable, Iterator
+from collections.abc import Iterable, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -36,7 +37,14 @@ from .. import geometry
 from ..episode import Camera, Episode
 from ..errors import E2DataError, EpisodeError
 from .base import Converter, Item, as_text
-from .droid_calibration import DEFAULT_INTRINSICS, Release, keep_index, parse_intrinsics, parse_pose6, relative_episode_path
+from .droid_calibration import (
+    DEFAULT_INTRINSICS,
+    Release,
+    keep_index,
+    parse_intrinsics,
+    parse_pose6,
+    relative_episode_path,
+)
 from .rlds_reader import RldsDataset, camera_frames, python_value
 
 FPS = 15.0
@@ -49,7 +57,10 @@ CAMERAS = {
 }
 LANGUAGE_KEYS = ("language_instruction", "language_instruction_2", "language_instruction_3")
 REQUIRED = ["steps/observation/" + k for k in (*CAMERAS, "cartesian_position", "gripper_position")] + [
-    "steps/action_dict/cartesian_position", "steps/action_dict/gripper_position", "episode_metadata/file_path"]
+    "steps/action_dict/cartesian_position",
+    "steps/action_dict/gripper_position",
+    "episode_metadata/file_path",
+]
 WRIST_RULE = "T_base_ee(t) @ inv(T_base_ee(0)) @ T_base_cam(0)"
 EXAMPLE_DIR = "<data_dir>/droid/1.0.1 or gs://gresearch/robotics/droid_100/1.0.0"
 
@@ -64,11 +75,21 @@ class DroidConverter(Converter):
 
     name = "droid"
 
-    def __init__(self, input: str, split: str = "train", calibration_dir: str | None = None,
-                 episode_paths_file: str | None = None, camera_serials_file: str | None = None,
-                 extrinsics_file: str | None = None, superset_file: str | None = None,
-                 intrinsics_file: str | None = None, language_file: str | None = None,
-                 keep_ranges: str | None = None, tcp_offset: float = 0.0, **kw):
+    def __init__(
+        self,
+        input: str,
+        split: str = "train",
+        calibration_dir: str | None = None,
+        episode_paths_file: str | None = None,
+        camera_serials_file: str | None = None,
+        extrinsics_file: str | None = None,
+        superset_file: str | None = None,
+        intrinsics_file: str | None = None,
+        language_file: str | None = None,
+        keep_ranges: str | None = None,
+        tcp_offset: float = 0.0,
+        **kw,
+    ):
         if kw:
             raise E2DataError(f"unknown DROID converter options: {', '.join(sorted(kw))}")
         if not input:
@@ -80,22 +101,39 @@ class DroidConverter(Converter):
         keys = set(self.rlds.leaves)
         missing = [k for k in REQUIRED if k not in keys]
         if missing:
-            raise E2DataError(f"--input {self.rlds.dataset_dir}: not a DROID RLDS dataset (missing feature {missing[0]})")
+            raise E2DataError(
+                f"--input {self.rlds.dataset_dir}: not a DROID RLDS dataset (missing feature {missing[0]})"
+            )
         self.has_extrinsics = "episode_metadata/extrinsics_exterior_cam_1" in keys
         self.has_joints = "steps/observation/joint_position" in keys
         self.language_keys = [k for k in LANGUAGE_KEYS if f"steps/{k}" in keys]
-        self.release = Release.from_options(calibration_dir, episode_paths=episode_paths_file,
-                                            camera_serials=camera_serials_file, extrinsics=extrinsics_file,
-                                            superset=superset_file, intrinsics=intrinsics_file,
-                                            language=language_file, keep_ranges=keep_ranges)
+        self.release = Release.from_options(
+            calibration_dir,
+            episode_paths=episode_paths_file,
+            camera_serials=camera_serials_file,
+            extrinsics=extrinsics_file,
+            superset=superset_file,
+            intrinsics=intrinsics_file,
+            language=language_file,
+            keep_ranges=keep_ranges,
+        )
         self.split = split
         self.version = self.rlds.version
         self.tcp_offset = tcp_offset
         self.T_flange_tcp = geometry.make_pose(np.eye(3), np.array([0.0, 0.0, tcp_offset]))
-        super().__init__(input=str(input), split=split, tcp_offset=tcp_offset, calibration_dir=calibration_dir,
-                         episode_paths_file=episode_paths_file, camera_serials_file=camera_serials_file,
-                         extrinsics_file=extrinsics_file, superset_file=superset_file, intrinsics_file=intrinsics_file,
-                         language_file=language_file, keep_ranges=keep_ranges)
+        super().__init__(
+            input=str(input),
+            split=split,
+            tcp_offset=tcp_offset,
+            calibration_dir=calibration_dir,
+            episode_paths_file=episode_paths_file,
+            camera_serials_file=camera_serials_file,
+            extrinsics_file=extrinsics_file,
+            superset_file=superset_file,
+            intrinsics_file=intrinsics_file,
+            language_file=language_file,
+            keep_ranges=keep_ranges,
+        )
 
     # ------------------------------------------------------------------ identity
     def input_description(self) -> str:
@@ -113,18 +151,24 @@ class DroidConverter(Converter):
         """Graph code: the tensors of one example this converter reads (the rest is never decoded)."""
         steps = ex["steps"]
         obs, act = steps["observation"], steps["action_dict"]
-        out = {"observation": {k: obs[k] for k in (*CAMERAS, "cartesian_position", "gripper_position")},
-               "action_dict": {k: act[k] for k in ("cartesian_position", "gripper_position")},
-               "language": {k: steps[k][:1] for k in self.language_keys},
-               "episode_metadata": ex["episode_metadata"]}
+        out = {
+            "observation": {k: obs[k] for k in (*CAMERAS, "cartesian_position", "gripper_position")},
+            "action_dict": {k: act[k] for k in ("cartesian_position", "gripper_position")},
+            "language": {k: steps[k][:1] for k in self.language_keys},
+            "episode_metadata": ex["episode_metadata"],
+        }
         if self.has_joints:
             out["observation"]["joint_position"] = obs["joint_position"]
         return out
 
     def episodes(self, items: Iterable[Item]) -> Iterator[tuple[Item, Episode | Exception]]:
-        return self.rlds.episodes(items, self.convert_example, select=self._select,
-                                  skip_decoding=[f"steps/observation/{k}" for k in CAMERAS],
-                                  select_key=("droid", tuple(self.language_keys), self.has_joints))
+        return self.rlds.episodes(
+            items,
+            self.convert_example,
+            select=self._select,
+            skip_decoding=[f"steps/observation/{k}" for k in CAMERAS],
+            select_key=("droid", tuple(self.language_keys), self.has_joints),
+        )
 
     # ------------------------------------------------------------------ one episode
     def convert_example(self, item: Item, ex: dict) -> Episode:
@@ -181,13 +225,21 @@ class DroidConverter(Converter):
         success = True if "/success/" in file_path else (False if "/failure/" in file_path else None)
         joints = obs.get("joint_position")
         meta: dict[str, Any] = {
-            "file_path": file_path, "recording_folderpath": recording, "episode_id": eid,
-            "rlds": {"dataset": self.rlds.name, "version": self.version, "split": self.split,
-                     "index": int(item.ordinal)},
-            "fps": FPS, "tcp_offset_m": self.tcp_offset,
+            "file_path": file_path,
+            "recording_folderpath": recording,
+            "episode_id": eid,
+            "rlds": {
+                "dataset": self.rlds.name,
+                "version": self.version,
+                "split": self.split,
+                "index": int(item.ordinal),
+            },
+            "fps": FPS,
+            "tcp_offset_m": self.tcp_offset,
             "ee_frame": "flange" if self.tcp_offset == 0 else f"flange translated {self.tcp_offset} m along its +z",
             "serials": {n: serials.get(CAMERAS[n][0]) for n in CAMERAS},
-            "steps_in_source": int(T0), "language_sources": lang_sources,
+            "steps_in_source": int(T0),
+            "language_sources": lang_sources,
         }
         for k in ("building", "collector_id", "date", "scene_id", "task_category"):
             if k in md:
@@ -205,11 +257,21 @@ class DroidConverter(Converter):
             meta["warnings"] = warnings
         task = str(md.get("task_category", ""))
         return Episode(
-            source="droid", source_id=sid, robot="franka", task=task, success=success, language=language,
-            ee_pose=(flange @ self.T_flange_tcp)[idx], ee_pose_cmd=(flange_cmd @ self.T_flange_tcp)[idx],
-            gripper=(1.0 - closure)[idx], gripper_cmd=(1.0 - closure_cmd)[idx],
+            source="droid",
+            source_id=sid,
+            robot="franka",
+            task=task,
+            success=success,
+            language=language,
+            ee_pose=(flange @ self.T_flange_tcp)[idx],
+            ee_pose_cmd=(flange_cmd @ self.T_flange_tcp)[idx],
+            gripper=(1.0 - closure)[idx],
+            gripper_cmd=(1.0 - closure_cmd)[idx],
             joints=None if joints is None else np.asarray(joints, dtype=np.float64)[idx],
-            timestamps=idx / FPS, cameras=cameras, metadata=meta)
+            timestamps=idx / FPS,
+            cameras=cameras,
+            metadata=meta,
+        )
 
     def _serials(self, eid: str | None, warn) -> dict[str, str]:
         """role (ext1/ext2/wrist) -> serial. RLDS exterior_image_1/2 are the two non-wrist serials sorted."""
@@ -226,12 +288,15 @@ class DroidConverter(Converter):
         if len(improved) == 2:  # the superset lists both exterior cameras: sorted, they are ext1 and ext2
             out["ext1"], out["ext2"] = sorted(improved)
         elif improved:
-            warn(f"the release has extrinsics for serial {', '.join(improved)} but camera_serials.json has no "
-                 "entry for this episode, so the camera cannot be identified; not used")
+            warn(
+                f"the release has extrinsics for serial {', '.join(improved)} but camera_serials.json has no "
+                "entry for this episode, so the camera cannot be identified; not used"
+            )
         return out
 
-    def _camera(self, name: str, ex: dict, md: dict, eid: str | None, serials: dict, flange: np.ndarray,
-                warn, sid: str) -> Camera:
+    def _camera(
+        self, name: str, ex: dict, md: dict, eid: str | None, serials: dict, flange: np.ndarray, warn, sid: str
+    ) -> Camera:
         role, md_key, model = CAMERAS[name]
         serial = serials.get(role)
         frame_kwargs, frames_note = camera_frames(ex["observation"][name], WIDTH, HEIGHT, sid, f"observation/{name}")
@@ -244,8 +309,10 @@ class DroidConverter(Converter):
         if entry is not None:
             parsed = parse_intrinsics(entry)
             if isinstance(parsed, str):
-                warn(f"{name} (serial {serial}): intrinsics.json entry rejected ({parsed}); "
-                     f"using the default {model} intrinsics")
+                warn(
+                    f"{name} (serial {serial}): intrinsics.json entry rejected ({parsed}); "
+                    f"using the default {model} intrinsics"
+                )
                 calib["K_rejected"] = f"{self.release.files['intrinsics'].name}: {parsed}"
             else:
                 K = parsed.K_at(WIDTH, HEIGHT)
@@ -254,9 +321,15 @@ class DroidConverter(Converter):
         if K is None:
             d = DEFAULT_INTRINSICS[model]
             K = d.K_at(WIDTH, HEIGHT)
-            why = ("no intrinsics file given" if "intrinsics" not in self.release
-                   else "rejected entry" if entry is not None
-                   else "camera serial unknown" if serial is None else "episode/serial not in intrinsics.json")
+            why = (
+                "no intrinsics file given"
+                if "intrinsics" not in self.release
+                else "rejected entry"
+                if entry is not None
+                else "camera serial unknown"
+                if serial is None
+                else "episode/serial not in intrinsics.json"
+            )
             calib["K"] = f"default {model} ({why})"
             calib["K_default"] = True
             calib["K_source"] = {"fx_cx_fy_cy": d.as_list(), "width": d.width, "height": d.height}
@@ -285,7 +358,9 @@ class DroidConverter(Converter):
             pose = np.eye(4)
             source = "none: no extrinsics for this camera (identity placeholder, uncalibrated)"
         calib["pose"] = source
-        return Camera(K=K, T_base_cam=pose, wrist=role == "wrist", calibrated=calibrated, calibration=calib, **frame_kwargs)
+        return Camera(
+            K=K, T_base_cam=pose, wrist=role == "wrist", calibrated=calibrated, calibration=calib, **frame_kwargs
+        )
 
 
 def _runs(idx: np.ndarray) -> list[list[int]]:

@@ -145,7 +145,7 @@ def parse_extrinsics_entry(entry: Any) -> dict[str, tuple[list[float], dict]]:
             if k.isdigit():
                 continue
             if k.startswith(f"{s}_"):
-                meta[k[len(s) + 1:]] = v
+                meta[k[len(s) + 1 :]] = v
             elif len(serials) == 1 and not k[:1].isdigit():
                 meta[k] = v
         out[str(s)] = (entry[s], meta)
@@ -191,12 +191,14 @@ class Release:
                 if isinstance(rel, str):
                     self.path_to_id[rel.strip("/")] = eid
         elif per_episode:
-            raise E2DataError(f"the release files {', '.join(sorted(per_episode))} are keyed by episode id and need "
-                              "episode_id_to_path.json to be joined with the RLDS episodes "
-                              "(pass --calibration-dir or --episode-paths-file)")
+            raise E2DataError(
+                f"the release files {', '.join(sorted(per_episode))} are keyed by episode id and need "
+                "episode_id_to_path.json to be joined with the RLDS episodes "
+                "(pass --calibration-dir or --episode-paths-file)"
+            )
 
     @classmethod
-    def from_options(cls, calibration_dir: str | None = None, **files: str | None) -> "Release":
+    def from_options(cls, calibration_dir: str | None = None, **files: str | None) -> Release:
         """Files from a release directory (standard names), overridden by explicitly given files."""
         chosen: dict[str, Path] = {}
         if calibration_dir:
@@ -209,8 +211,10 @@ class Release:
                         chosen[role] = d / n
                         break
             if not chosen:
-                raise E2DataError(f"--calibration-dir {d}: none of the release files "
-                                  f"({', '.join(n for ns in RELEASE_FILES.values() for n in ns)}) are there")
+                raise E2DataError(
+                    f"--calibration-dir {d}: none of the release files "
+                    f"({', '.join(n for ns in RELEASE_FILES.values() for n in ns)}) are there"
+                )
         for role, path in files.items():
             if path:
                 p = Path(path)
@@ -286,9 +290,21 @@ def keep_index(ranges: list[list[int]], T: int) -> np.ndarray:
     """Sorted unique step indices covered by ``ranges`` ([start, end) each), clipped to [0, T)."""
     mask = np.zeros(T, dtype=bool)
     for a, b in ranges:
-        mask[max(0, a):max(0, min(T, b))] = True
+        mask[max(0, a) : max(0, min(T, b))] = True
     return np.flatnonzero(mask)
 
 
-__all__ = ["DEFAULT_INTRINSICS", "FULL_HEIGHT", "FULL_WIDTH", "Intrinsics", "RELEASE_FILES", "Release", "file_identity",
-           "keep_index", "parse_extrinsics_entry", "parse_intrinsics", "parse_pose6", "relative_episode_path"]
+__all__ = [
+    "DEFAULT_INTRINSICS",
+    "FULL_HEIGHT",
+    "FULL_WIDTH",
+    "Intrinsics",
+    "RELEASE_FILES",
+    "Release",
+    "file_identity",
+    "keep_index",
+    "parse_extrinsics_entry",
+    "parse_intrinsics",
+    "parse_pose6",
+    "relative_episode_path",
+]

@@ -39,7 +39,9 @@ from .custom import GRIPPER_SLACK, undistort_frames, undistort_maps
 from .lerobot_spec import WILDCARD, CameraSpec, Columns, LerobotSpec, ValueSource, load_spec, resolve_spec
 from .spec_vocabulary import SpecError
 
-UNCALIBRATED_FOVY = 60.0  # placeholder K (degrees) for a camera with no intrinsics at all; the camera is flagged uncalibrated
+UNCALIBRATED_FOVY = (
+    60.0  # placeholder K (degrees) for a camera with no intrinsics at all; the camera is flagged uncalibrated
+)
 
 
 class LerobotConverter(Converter):
@@ -47,8 +49,13 @@ class LerobotConverter(Converter):
 
     def __init__(self, input: str, spec: str, calibration: str | None = None, instruction: str | None = None):
         path = resolve_spec(spec)
-        super().__init__(input=str(input), spec=str(path), calibration=calibration, instruction=instruction,
-                         spec_sha1=hashlib.sha1(path.read_bytes()).hexdigest()[:12])
+        super().__init__(
+            input=str(input),
+            spec=str(path),
+            calibration=calibration,
+            instruction=instruction,
+            spec_sha1=hashlib.sha1(path.read_bytes()).hexdigest()[:12],
+        )
         self.spec: LerobotSpec = load_spec(path)
         self.data = fmt.LeRobotDir(input)
         sp = self.spec  # optional sources the dataset lacks are dropped once, here
@@ -65,8 +72,11 @@ class LerobotConverter(Converter):
         self._calibs: dict[str, Any] = {}
 
     def run_options(self) -> dict:
-        return {"spec_sha1": self.options["spec_sha1"], "calibration": self.options["calibration"],
-                "instruction": self.options["instruction"]}
+        return {
+            "spec_sha1": self.options["spec_sha1"],
+            "calibration": self.options["calibration"],
+            "instruction": self.options["instruction"],
+        }
 
     def _cameras(self) -> dict[str, CameraSpec]:
         s = self.spec
@@ -75,17 +85,24 @@ class LerobotConverter(Converter):
         else:
             w = s.cameras[WILDCARD]
             prefix, suffix = w.image.split("{camera}", 1) if "{camera}" in w.image else (w.image, "")
-            names = [k[len(prefix):len(k) - len(suffix)] for k in self.data.video_keys + self.data.image_keys
-                     if k.startswith(prefix) and k.endswith(suffix)]
+            names = [
+                k[len(prefix) : len(k) - len(suffix)]
+                for k in self.data.video_keys + self.data.image_keys
+                if k.startswith(prefix) and k.endswith(suffix)
+            ]
             if not names:
-                raise SpecError(f"{Path(s.path).name}: cameras.{WILDCARD}.image: expected features named {w.image!r}; the dataset "
-                                f"has {', '.join(self.data.video_keys + self.data.image_keys) or 'no image features'}")
+                raise SpecError(
+                    f"{Path(s.path).name}: cameras.{WILDCARD}.image: expected features named {w.image!r}; the dataset "
+                    f"has {', '.join(self.data.video_keys + self.data.image_keys) or 'no image features'}"
+                )
             out = {n: _substitute(w, n) for n in names}
         for c in out.values():
             self.data.feature(c.image, f"spec cameras.{c.name}.image")
             if self.data.features[c.image]["dtype"] not in fmt.IMAGE_DTYPES:
-                raise SpecError(f"{Path(s.path).name}: cameras.{c.name}.image: expected a video or image feature, "
-                                f"{c.image!r} is {self.data.features[c.image]['dtype']}")
+                raise SpecError(
+                    f"{Path(s.path).name}: cameras.{c.name}.image: expected a video or image feature, "
+                    f"{c.image!r} is {self.data.features[c.image]['dtype']}"
+                )
         return out
 
     # ------------------------------------------------------------------ listing
@@ -113,9 +130,13 @@ class LerobotConverter(Converter):
         a = a.reshape(len(a), -1)
         if cols.start is not None:
             if a.shape[1] < cols.stop:
-                raise EpisodeError(eid, cols.key, f"at least {cols.stop} elements per row ({what}, spec columns "
-                                                  f"[{cols.start}, {cols.stop}]), got {a.shape[1]}")
-            a = a[:, cols.start:cols.stop]
+                raise EpisodeError(
+                    eid,
+                    cols.key,
+                    f"at least {cols.stop} elements per row ({what}, spec columns "
+                    f"[{cols.start}, {cols.stop}]), got {a.shape[1]}",
+                )
+            a = a[:, cols.start : cols.stop]
         return a
 
     def _pose(self, rows, src, eid: str, what: str) -> np.ndarray:
@@ -131,12 +152,19 @@ class LerobotConverter(Converter):
     def _gripper(self, rows, src, eid: str, what: str) -> np.ndarray:
         raw = self._vector(rows, src.columns, eid, what)
         if raw.shape[1] != 1:
-            raise EpisodeError(eid, src.columns.key, f"one gripper value per step ({what}; pick it with columns: [i, i+1]), "
-                                                     f"got {raw.shape[1]}")
+            raise EpisodeError(
+                eid,
+                src.columns.key,
+                f"one gripper value per step ({what}; pick it with columns: [i, i+1]), got {raw.shape[1]}",
+            )
         o = src.gripper.openness(raw[:, 0])
         if not np.all(np.isfinite(o)) or o.min() < -GRIPPER_SLACK or o.max() > 1 + GRIPPER_SLACK:
-            raise EpisodeError(eid, src.columns.key, f"values between open={src.gripper.open:g} and closed={src.gripper.closed:g} "
-                                                     f"(spec {what}), got [{raw.min():g}, {raw.max():g}]")
+            raise EpisodeError(
+                eid,
+                src.columns.key,
+                f"values between open={src.gripper.open:g} and closed={src.gripper.closed:g} "
+                f"(spec {what}), got [{raw.min():g}, {raw.max():g}]",
+            )
         return np.clip(o, 0.0, 1.0)
 
     def _value(self, vs: ValueSource, rows: dict, ep: fmt.EpisodeEntry):
@@ -187,8 +215,10 @@ class LerobotConverter(Converter):
             name = cs.calibration
             if name is None:
                 return None
-            raise SpecError(f"{Path(self.spec.path).name}: cameras.{cs.name}.calibration: {name!r} needs --calibration DIR "
-                            "(the folder holding the camera_info YAML files)")
+            raise SpecError(
+                f"{Path(self.spec.path).name}: cameras.{cs.name}.calibration: {name!r} needs --calibration DIR "
+                "(the folder holding the camera_info YAML files)"
+            )
         name = (cs.calibration or "{camera}.yaml").replace("{camera}", cs.name)
         p = self.calib_dir / name
         if not p.is_file():
@@ -200,12 +230,24 @@ class LerobotConverter(Converter):
             self._calibs[key] = load_calibration(p, mount, {})
         return self._calibs[key]
 
-    def _camera(self, cs: CameraSpec, rows: dict, ep: fmt.EpisodeEntry, ts: np.ndarray, ee: np.ndarray, eid: str,
-                warnings: list[str]) -> Camera:
+    def _camera(
+        self,
+        cs: CameraSpec,
+        rows: dict,
+        ep: fmt.EpisodeEntry,
+        ts: np.ndarray,
+        ee: np.ndarray,
+        eid: str,
+        warnings: list[str],
+    ) -> Camera:
         T = len(ee)
         mount = cs.mount
         if mount == "auto":
-            mount = "wrist" if (self.data.info.get("e2data") or {}).get("cameras", {}).get(cs.name, {}).get("wrist") else "fixed"
+            mount = (
+                "wrist"
+                if (self.data.info.get("e2data") or {}).get("cameras", {}).get(cs.name, {}).get("wrist")
+                else "fixed"
+            )
         rgb, jpeg, (W, H), how = self._frames(cs, rows, ep, ts, eid)
         prov: dict[str, Any] = {"image": how}
         calib = self._calibration(cs, mount)
@@ -216,29 +258,41 @@ class LerobotConverter(Converter):
             K = geometry.K_from_fovy(ks.fovy_deg, W, H)
             prov["K"] = f"nominal: fovy {ks.fovy_deg:g} deg at {W}x{H} (spec)"
         elif ks is not None:
-            vals = self._vector(rows, ks.columns, eid, f"cameras.{cs.name}.intrinsics") if ks.kind == "key" \
+            vals = (
+                self._vector(rows, ks.columns, eid, f"cameras.{cs.name}.intrinsics")
+                if ks.kind == "key"
                 else np.tile(np.asarray(ks.values), (T, 1))
+            )
             K = _k_from(vals, ks.layout)
             sw, sh = ks.size or (W, H)
             if (sw, sh) != (W, H):
                 K = geometry.K_scale(K, W / sw, H / sh)
-            prov["K"] = (f"feature {ks.columns.key}" if ks.kind == "key" else "spec values") + (f" at {sw}x{sh}, scaled to {W}x{H}"
-                                                                                                  if (sw, sh) != (W, H) else "")
+            prov["K"] = (f"feature {ks.columns.key}" if ks.kind == "key" else "spec values") + (
+                f" at {sw}x{sh}, scaled to {W}x{H}" if (sw, sh) != (W, H) else ""
+            )
         elif calib is not None:
             K = calib.K.copy()
             cw, ch = calib.size
             if (cw, ch) != (W, H):
                 if abs(W / H - cw / ch) > 0.01:
-                    raise EpisodeError(eid, f"{cs.name} images", f"the calibrated size {cw}x{ch} or a resize of it ({calib.path}), got {W}x{H}")
+                    raise EpisodeError(
+                        eid,
+                        f"{cs.name} images",
+                        f"the calibrated size {cw}x{ch} or a resize of it ({calib.path}), got {W}x{H}",
+                    )
                 K = geometry.K_scale(K, W / cw, H / ch)
-            prov["K"] = f"camera_matrix of {calib.path} at {cw}x{ch}" + (f", scaled to {W}x{H}" if (cw, ch) != (W, H) else "")
+            prov["K"] = f"camera_matrix of {calib.path} at {cw}x{ch}" + (
+                f", scaled to {W}x{H}" if (cw, ch) != (W, H) else ""
+            )
             if calib.distorted:
                 if rgb is None:
                     rgb = np.stack([imgs.decode(b) for b in jpeg])
                     jpeg = None
                 mx, my, K = undistort_maps(calib, (W, H), K, "same_K")
                 rgb = undistort_frames(rgb, mx, my)
-                prov.update({"undistorted": True, "distortion_model": calib.distortion_model, "distortion": calib.D.tolist()})
+                prov.update(
+                    {"undistorted": True, "distortion_model": calib.distortion_model, "distortion": calib.D.tolist()}
+                )
         else:
             K, k_known = geometry.K_from_fovy(UNCALIBRATED_FOVY, W, H), False
             prov["K"] = f"unknown: placeholder fovy {UNCALIBRATED_FOVY:g} deg at {W}x{H}"
@@ -249,26 +303,48 @@ class LerobotConverter(Converter):
             P = self._pose(rows, ex.pose, eid, f"cameras.{cs.name}.extrinsics")
             raw = self._vector(rows, ex.pose.columns, eid, f"cameras.{cs.name}.extrinsics")
             if not np.any(raw[0] != 0):
-                warnings.append(f"camera {cs.name}: all-zero extrinsics in {ex.pose.columns.key} (no calibration): uncalibrated")
+                warnings.append(
+                    f"camera {cs.name}: all-zero extrinsics in {ex.pose.columns.key} (no calibration): uncalibrated"
+                )
                 pose_known = False
             elif ex.frame == "base":
-                pose, prov["pose"] = P, f"feature {ex.pose.columns.key} (T_base_cam per frame, {ex.pose.pose.describe()})"
+                pose, prov["pose"] = (
+                    P,
+                    f"feature {ex.pose.columns.key} (T_base_cam per frame, {ex.pose.pose.describe()})",
+                )
             elif ex.frame == "base_first_step":
                 pose = ee @ geometry.inv(ee[0]) @ P[0]
-                prov["pose"] = f"T_base_ee(t) @ inv(T_base_ee(0)) @ T_base_cam(0), T_base_cam(0) from {ex.pose.columns.key} (wrist)"
+                prov["pose"] = (
+                    f"T_base_ee(t) @ inv(T_base_ee(0)) @ T_base_cam(0), T_base_cam(0) from {ex.pose.columns.key} (wrist)"
+                )
             else:
                 pose, prov["pose"] = ee @ P, f"T_base_ee(t) @ T_ee_cam, T_ee_cam from {ex.pose.columns.key} (wrist)"
         elif calib is not None:
             if mount == "wrist":
                 pose, prov["pose"] = ee @ calib.T_parent_cam, f"T_base_ee(t) @ T_ee_cam of {calib.path} (wrist)"
             else:
-                pose, prov["pose"] = np.broadcast_to(calib.T_parent_cam, (T, 4, 4)), f"T_base_cam of {calib.path} (fixed)"
+                pose, prov["pose"] = (
+                    np.broadcast_to(calib.T_parent_cam, (T, 4, 4)),
+                    f"T_base_cam of {calib.path} (fixed)",
+                )
         else:
             pose_known = False
         if not pose_known:
-            pose, prov["pose"] = np.broadcast_to(np.eye(4), (T, 4, 4)), "unknown: identity placeholder (e2data calibrate fills it in)"
-        return Camera(K=K, T_base_cam=np.asarray(pose), rgb=rgb, jpeg=jpeg, width=W, height=H, wrist=mount == "wrist",
-                      calibrated=k_known and pose_known, calibration=prov)
+            pose, prov["pose"] = (
+                np.broadcast_to(np.eye(4), (T, 4, 4)),
+                "unknown: identity placeholder (e2data calibrate fills it in)",
+            )
+        return Camera(
+            K=K,
+            T_base_cam=np.asarray(pose),
+            rgb=rgb,
+            jpeg=jpeg,
+            width=W,
+            height=H,
+            wrist=mount == "wrist",
+            calibrated=k_known and pose_known,
+            calibration=prov,
+        )
 
     # ------------------------------------------------------------------ converting
     def convert(self, item: Item) -> Episode:
@@ -322,15 +398,34 @@ class LerobotConverter(Converter):
         success = self._value(s.success, rows, ep)
         if success is not None and not isinstance(success, (bool, np.bool_)):
             raise EpisodeError(eid, "success", f"true or false (spec success), got {success!r}")
-        metadata = {"lerobot_episode": ep.index, "dataset": str(self.data.root), "codebase_version": self.data.version,
-                    "fps": self.data.fps, "spec": s.path, "spec_sha1": self.options["spec_sha1"],
-                    "ee_pose_convention": s.ee_pose.pose.describe(), "tasks": ep.tasks}
+        metadata = {
+            "lerobot_episode": ep.index,
+            "dataset": str(self.data.root),
+            "codebase_version": self.data.version,
+            "fps": self.data.fps,
+            "spec": s.path,
+            "spec_sha1": self.options["spec_sha1"],
+            "ee_pose_convention": s.ee_pose.pose.describe(),
+            "tasks": ep.tasks,
+        }
         if warnings:
             metadata["warnings"] = warnings
-        return Episode(source="lerobot", source_id=item.key, ee_pose=ee, ee_pose_cmd=ee_cmd, gripper=grip, gripper_cmd=grip_cmd,
-                       timestamps=ts - ts[0], cameras=cameras, language=language, task=str(task or language[0]),
-                       robot=s.robot or str(self.data.info.get("robot_type") or ""), joints=joints,
-                       success=None if success is None else bool(success), metadata=metadata)
+        return Episode(
+            source="lerobot",
+            source_id=item.key,
+            ee_pose=ee,
+            ee_pose_cmd=ee_cmd,
+            gripper=grip,
+            gripper_cmd=grip_cmd,
+            timestamps=ts - ts[0],
+            cameras=cameras,
+            language=language,
+            task=str(task or language[0]),
+            robot=s.robot or str(self.data.info.get("robot_type") or ""),
+            joints=joints,
+            success=None if success is None else bool(success),
+            metadata=metadata,
+        )
 
 
 def _k_from(vals: np.ndarray, layout: str) -> np.ndarray:
@@ -356,4 +451,3 @@ def _substitute(w: CameraSpec, name: str) -> CameraSpec:
         c.extrinsics.pose.columns.key = c.extrinsics.pose.columns.key.replace("{camera}", name)
         c.extrinsics.pose.pose.key = c.extrinsics.pose.columns.key
     return c
-

@@ -14,7 +14,7 @@ Euler orders, gripper ranges: ``spec_vocabulary``; camera_info calibration files
   feature (``key``), a column of the episode table (``episode_column``), or a fixed ``value``.
 
 Shipped specs (``e2data/specs/*_lerobot.yaml``) state the facts they rely on and their sources in comments.
-Every mistake raises :class:`SpecError` naming the spec key and what was expected. Reference: docs/lerobot.md.
+Every mistake raises :class:`SpecError` naming the spec key and what was expected. Reference: docs/sources/lerobot.md.
 """
 
 from __future__ import annotations
@@ -24,8 +24,18 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import E2DataError
-from .spec_vocabulary import (ANGLE_UNITS, POSE_FORMATS, POSE_KEYS, GripperSpec, PoseSpec, Section, SpecError,
-                              parse_gripper_spec, parse_pose_spec, spec_error)
+from .spec_vocabulary import (
+    ANGLE_UNITS,
+    POSE_FORMATS,
+    POSE_KEYS,
+    GripperSpec,
+    PoseSpec,
+    Section,
+    SpecError,
+    parse_gripper_spec,
+    parse_pose_spec,
+    spec_error,
+)
 
 SPECS_DIR = Path(__file__).resolve().parent.parent / "specs"
 TRANSFORMS = ("none", "fliplr", "flipud", "rot180")
@@ -110,8 +120,19 @@ class LerobotSpec:
     cameras: dict[str, CameraSpec] = field(default_factory=dict)
 
 
-TOP_KEYS = ("spec_version", "robot", "ee_pose", "ee_pose_cmd", "gripper", "gripper_cmd", "joints", "language", "task",
-            "success", "cameras")
+TOP_KEYS = (
+    "spec_version",
+    "robot",
+    "ee_pose",
+    "ee_pose_cmd",
+    "gripper",
+    "gripper_cmd",
+    "joints",
+    "language",
+    "task",
+    "success",
+    "cameras",
+)
 
 
 def shipped_specs() -> list[str]:
@@ -145,9 +166,15 @@ def _columns(sec: Section, key: str) -> Columns:
     cols = sec.get("columns")
     if cols is None:
         return Columns(key)
-    if not (isinstance(cols, list) and len(cols) == 2 and all(isinstance(c, int) and not isinstance(c, bool) for c in cols)
-            and 0 <= cols[0] < cols[1]):
-        raise spec_error(sec.src, sec.key("columns"), "[start, stop]: elements start..stop-1 of the feature's vector", cols)
+    if not (
+        isinstance(cols, list)
+        and len(cols) == 2
+        and all(isinstance(c, int) and not isinstance(c, bool) for c in cols)
+        and 0 <= cols[0] < cols[1]
+    ):
+        raise spec_error(
+            sec.src, sec.key("columns"), "[start, stop]: elements start..stop-1 of the feature's vector", cols
+        )
     return Columns(key, cols[0], cols[1])
 
 
@@ -171,7 +198,9 @@ def _value_source(sec: Section | None, default: str) -> ValueSource:
         return ValueSource(default)
     given = [k for k in VALUE_KEYS if sec.get(k) is not None]
     if len(given) != 1:
-        raise spec_error(sec.src, sec.path, "exactly one of from: task, key: <feature>, episode_column: <column> or value: ...")
+        raise spec_error(
+            sec.src, sec.path, "exactly one of from: task, key: <feature>, episode_column: <column> or value: ..."
+        )
     k = given[0]
     if k == "from":
         if sec.get("from") != "task":
@@ -187,10 +216,16 @@ def _intrinsics(sec: Section | None) -> IntrinsicsSpec | None:
         return None
     given = [k for k in ("key", "value", "fovy_deg") if sec.get(k) is not None]
     if len(given) != 1:
-        raise spec_error(sec.src, sec.path, "exactly one of key (a per-frame feature), value (fixed numbers) or fovy_deg "
-                                            "(nominal K from the vertical field of view)")
+        raise spec_error(
+            sec.src,
+            sec.path,
+            "exactly one of key (a per-frame feature), value (fixed numbers) or fovy_deg "
+            "(nominal K from the vertical field of view)",
+        )
     size = sec.get("size")
-    if size is not None and not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and v > 0 for v in size)):
+    if size is not None and not (
+        isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and v > 0 for v in size)
+    ):
         raise spec_error(sec.src, sec.key("size"), "[width, height] in pixels that the values refer to", size)
     layout = sec.choice("layout", tuple(K_LAYOUTS), default="matrix")
     if given[0] == "fovy_deg":
@@ -214,16 +249,26 @@ def _camera(name: str, v: Any, src: str) -> CameraSpec:
     ext = c.sub("extrinsics", POSE_KEYS + ("columns", "frame"))
     extr = None
     if ext is not None:
-        extr = ExtrinsicsSpec(_pose_source(ext, allow_offset=False), ext.choice("frame", EXTRINSIC_FRAMES, default="base"))
+        extr = ExtrinsicsSpec(
+            _pose_source(ext, allow_offset=False), ext.choice("frame", EXTRINSIC_FRAMES, default="base")
+        )
     calib = c.str_("calibration", "a camera_info YAML under --calibration (may contain {camera}) or uncalibrated")
     mount = c.choice("mount", MOUNTS, default="auto" if name == WILDCARD else "fixed")
     if extr is not None and extr.frame in ("base_first_step", "ee") and mount == "fixed":
-        raise spec_error(src, f"cameras.{name}.extrinsics.frame", f"base for a fixed camera ({extr.frame} is for a wrist camera; "
-                                                                  "set mount: wrist)")
-    return CameraSpec(name=name, image=image, transform=c.choice("transform", TRANSFORMS, default="none"), mount=mount,
-                      calibration=None if calib in (None, "uncalibrated") else calib,
-                      intrinsics=_intrinsics(c.sub("intrinsics", ("key", "value", "fovy_deg", "layout", "size", "columns"))),
-                      extrinsics=extr)
+        raise spec_error(
+            src,
+            f"cameras.{name}.extrinsics.frame",
+            f"base for a fixed camera ({extr.frame} is for a wrist camera; set mount: wrist)",
+        )
+    return CameraSpec(
+        name=name,
+        image=image,
+        transform=c.choice("transform", TRANSFORMS, default="none"),
+        mount=mount,
+        calibration=None if calib in (None, "uncalibrated") else calib,
+        intrinsics=_intrinsics(c.sub("intrinsics", ("key", "value", "fovy_deg", "layout", "size", "columns"))),
+        extrinsics=extr,
+    )
 
 
 def parse_spec(data: Any, src: str = "spec", path: str = "") -> LerobotSpec:
@@ -249,14 +294,19 @@ def parse_spec(data: Any, src: str = "spec", path: str = "") -> LerobotSpec:
     if WILDCARD in cams_raw and len(cams_raw) > 1:
         raise spec_error(src, "cameras", f"either named cameras or the single wildcard {WILDCARD!r}")
     return LerobotSpec(
-        path=path, robot=top.str_("robot", "the robot's name (text)"), ee_pose=ee, gripper=grip, ee_pose_cmd=ee_cmd,
+        path=path,
+        robot=top.str_("robot", "the robot's name (text)"),
+        ee_pose=ee,
+        gripper=grip,
+        ee_pose_cmd=ee_cmd,
         gripper_cmd=_gripper_source(gc) if gc else None,
         joints=joints,
         joints_unit=js.choice("unit", ANGLE_UNITS, default="rad") if js else "rad",
         language=_value_source(top.sub("language", VALUE_KEYS), "task"),
         task=_value_source(top.sub("task", VALUE_KEYS), "none"),
         success=_value_source(top.sub("success", VALUE_KEYS), "none"),
-        cameras={str(n): _camera(str(n), v, src) for n, v in cams_raw.items()})
+        cameras={str(n): _camera(str(n), v, src) for n, v in cams_raw.items()},
+    )
 
 
 __all__ = ["POSE_FORMATS", "LerobotSpec", "SpecError", "load_spec", "parse_spec", "resolve_spec", "shipped_specs"]

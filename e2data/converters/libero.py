@@ -25,8 +25,8 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -35,7 +35,8 @@ from ..episode import Episode
 from ..errors import Dropped, E2DataError, EpisodeError
 from ..sim.robosuite_control import OscMap, gripper_cmd_openness
 from .base import Converter, Item
-from .libero_direct import OBS_KEYS as DIRECT_OBS_KEYS, direct_episode
+from .libero_direct import OBS_KEYS as DIRECT_OBS_KEYS
+from .libero_direct import direct_episode
 from .libero_files import FileInfo, list_demo_files, read_file_info, task_name_of
 from .robosuite_hdf5 import demo_items, read_dataset
 
@@ -62,9 +63,21 @@ class LiberoConverter(Converter):
 
     name = "libero"
 
-    def __init__(self, input: str = "", suite: str | None = None, size: int = 256, cameras=DEFAULT_CAMERAS,
-                 mode: str = "sim", keep_noops: bool = False, keep_failures: bool = False,
-                 max_state_error: float | None = None, seed: int = 0, settle_steps: int = 10, step_hook=None, **kw):
+    def __init__(
+        self,
+        input: str = "",
+        suite: str | None = None,
+        size: int = 256,
+        cameras=DEFAULT_CAMERAS,
+        mode: str = "sim",
+        keep_noops: bool = False,
+        keep_failures: bool = False,
+        max_state_error: float | None = None,
+        seed: int = 0,
+        settle_steps: int = 10,
+        step_hook=None,
+        **kw,
+    ):
         if not input:
             raise E2DataError("--input is required: a LIBERO *_demo.hdf5 file or a folder of them")
         if mode not in MODES:
@@ -82,16 +95,36 @@ class LiberoConverter(Converter):
             raise E2DataError("--size must be >= 16 and --settle-steps >= 0")
         if max_state_error is not None and not max_state_error > 0:
             raise E2DataError("--max-state-error must be > 0")
-        super().__init__(input=str(input), suite=suite, size=int(size), cameras=cameras, mode=mode,
-                         keep_noops=bool(keep_noops), keep_failures=bool(keep_failures),
-                         max_state_error=None if max_state_error is None else float(max_state_error),
-                         seed=int(seed), settle_steps=int(settle_steps))
+        super().__init__(
+            input=str(input),
+            suite=suite,
+            size=int(size),
+            cameras=cameras,
+            mode=mode,
+            keep_noops=bool(keep_noops),
+            keep_failures=bool(keep_failures),
+            max_state_error=None if max_state_error is None else float(max_state_error),
+            seed=int(seed),
+            settle_steps=int(settle_steps),
+        )
         self.step_hook = step_hook
         self._files = list_demo_files(input)
         self._env = None  # (file path, env, context)
-        self.stats = {"demos": 0, "kept": 0, "failed_replay": [], "drifted": [], "errors": 0, "noops_removed": 0,
-                      "actions": 0, "steps": 0, "seconds": 0.0, "max_state_error": 0.0,
-                      "reset_seconds": 0.0, "replay_seconds": 0.0, "replayed_steps": 0}
+        self.stats = {
+            "demos": 0,
+            "kept": 0,
+            "failed_replay": [],
+            "drifted": [],
+            "errors": 0,
+            "noops_removed": 0,
+            "actions": 0,
+            "steps": 0,
+            "seconds": 0.0,
+            "max_state_error": 0.0,
+            "reset_seconds": 0.0,
+            "replay_seconds": 0.0,
+            "replayed_steps": 0,
+        }
 
     def input_description(self) -> str:
         return ";".join(str(p.resolve()) for p in self._files)
@@ -118,8 +151,9 @@ class LiberoConverter(Converter):
                 if self.options["mode"] == "sim":
                     ep = self._replay(item, info, demo)
                 else:
-                    ep = direct_episode(item.key, info, demo, self.options["cameras"], self.options["keep_noops"], is_noop,
-                                        self.stats)
+                    ep = direct_episode(
+                        item.key, info, demo, self.options["cameras"], self.options["keep_noops"], is_noop, self.stats
+                    )
             except E2DataError as exc:
                 if not isinstance(exc, EpisodeError):
                     raise  # bad options or input: stop the run with one line
@@ -158,8 +192,10 @@ class LiberoConverter(Converter):
             p.write_text(info.bddl_content)
             return str(p)
         where = f"suite {self.options['suite']}" if self.options["suite"] else "any LIBERO suite"
-        raise E2DataError(f"{info.path}: task {info.task!r} (from the file name) is not in {where} and the file "
-                          "has no bddl_file_content attribute; pass the right --suite")
+        raise E2DataError(
+            f"{info.path}: task {info.task!r} (from the file name) is not in {where} and the file "
+            "has no bddl_file_content attribute; pass the right --suite"
+        )
 
     def _env_for(self, info: FileInfo):
         if self._env is not None and self._env[0] == str(info.path):
@@ -174,8 +210,13 @@ class LiberoConverter(Converter):
         from ..sim.robosuite import camera_names
 
         o = self.options
-        env = OffScreenRenderEnv(bddl_file_name=bddl, camera_heights=o["size"], camera_widths=o["size"],
-                                 camera_names=list(o["cameras"]), ignore_done=True)
+        env = OffScreenRenderEnv(
+            bddl_file_name=bddl,
+            camera_heights=o["size"],
+            camera_widths=o["size"],
+            camera_names=list(o["cameras"]),
+            ignore_done=True,
+        )
         names = camera_names(env.env.sim)
         missing = [c for c in o["cameras"] if c not in names]
         if missing:
@@ -203,8 +244,12 @@ class LiberoConverter(Converter):
         o, scene = self.options, env.env
         nq, nv = scene.sim.model.nq, scene.sim.model.nv
         if states.shape[1] != 1 + nq + nv:
-            raise EpisodeError(eid, "states", f"flattened MuJoCo states of length 1+nq+nv = {1 + nq + nv} for task "
-                                              f"{info.task}, got {states.shape[1]}")
+            raise EpisodeError(
+                eid,
+                "states",
+                f"flattened MuJoCo states of length 1+nq+nv = {1 + nq + nv} for task "
+                f"{info.task}, got {states.shape[1]}",
+            )
         osc: OscMap = ctx["osc"]
         t_reset = time.perf_counter()
         env.seed(o["seed"])
@@ -255,30 +300,63 @@ class LiberoConverter(Converter):
         threshold = o["max_state_error"]
         if threshold is not None and err_q > threshold:
             self.stats["drifted"].append(item.key)
-            raise Dropped(eid, "states", f"replayed qpos within {threshold:g} of the recorded states (--max-state-error); "
-                                         f"max deviation {err_q:.4g} at step {err_step}")
+            raise Dropped(
+                eid,
+                "states",
+                f"replayed qpos within {threshold:g} of the recorded states (--max-state-error); "
+                f"max deviation {err_q:.4g} at step {err_step}",
+            )
         if not success:
             self.stats["failed_replay"].append(item.key)
             if not o["keep_failures"]:
-                raise Dropped(eid, "success", "the task done after the last replayed action (failed on replay; "
-                                             "--keep-failures keeps such demos, flagged success=false)")
+                raise Dropped(
+                    eid,
+                    "success",
+                    "the task done after the last replayed action (failed on replay; "
+                    "--keep-failures keeps such demos, flagged success=false)",
+                )
         # the last step holds: commanded = measured
         ee_cmd_world.append(rec.ee_world[-1])
         grip_cmd.append(grip_cmd[-1])
         T = len(rec)
         return Episode(
-            source="libero", source_id=item.key, ee_pose=T_base_world @ np.stack(rec.ee_world), gripper=np.array(rec.gripper),
-            gripper_cmd=np.array(grip_cmd), ee_pose_cmd=T_base_world @ np.stack(ee_cmd_world),
-            timestamps=np.arange(T) * ctx["dt"], cameras=recorder.episode_cameras(T_base_world), language=[info.language],
-            task=info.task, robot="panda", success=success, joints=np.stack(rec.joints),
-            metadata={"mode": "sim", "file": info.path.name, "demo": demo, "seed": o["seed"],
-                      "settle_steps": o["settle_steps"], "replay_success": success, "actions": int(len(actions)),
-                      "noops_removed": noops, "kept_action_indices": kept, "max_qpos_error": err_q,
-                      "max_qpos_error_step": err_step, "max_qvel_error": err_v, "fps": 1.0 / ctx["dt"],
-                      "base_frame": BASE_BODY, "T_world_base": geometry.inv(T_base_world).tolist(),
-                      "ee_frame": GRIP_SITE, "controller": ctx["controller"], "osc": osc.as_dict(),
-                      "bddl": os.path.basename(ctx["bddl"]), "problem_info": info.problem_info,
-                      "last_step": "observation after the last action; its command holds the measured pose"})
+            source="libero",
+            source_id=item.key,
+            ee_pose=T_base_world @ np.stack(rec.ee_world),
+            gripper=np.array(rec.gripper),
+            gripper_cmd=np.array(grip_cmd),
+            ee_pose_cmd=T_base_world @ np.stack(ee_cmd_world),
+            timestamps=np.arange(T) * ctx["dt"],
+            cameras=recorder.episode_cameras(T_base_world),
+            language=[info.language],
+            task=info.task,
+            robot="panda",
+            success=success,
+            joints=np.stack(rec.joints),
+            metadata={
+                "mode": "sim",
+                "file": info.path.name,
+                "demo": demo,
+                "seed": o["seed"],
+                "settle_steps": o["settle_steps"],
+                "replay_success": success,
+                "actions": int(len(actions)),
+                "noops_removed": noops,
+                "kept_action_indices": kept,
+                "max_qpos_error": err_q,
+                "max_qpos_error_step": err_step,
+                "max_qvel_error": err_v,
+                "fps": 1.0 / ctx["dt"],
+                "base_frame": BASE_BODY,
+                "T_world_base": geometry.inv(T_base_world).tolist(),
+                "ee_frame": GRIP_SITE,
+                "controller": ctx["controller"],
+                "osc": osc.as_dict(),
+                "bddl": os.path.basename(ctx["bddl"]),
+                "problem_info": info.problem_info,
+                "last_step": "observation after the last action; its command holds the measured pose",
+            },
+        )
 
     # ------------------------------------------------------------------ teardown and report
     def summary(self) -> str:
@@ -286,21 +364,29 @@ class LiberoConverter(Converter):
         if not s["demos"]:
             return ""
         sec = max(s["seconds"], 1e-9)
-        parts = [f"libero ({self.options['mode']}): {s['demos']} demos in {s['seconds']:.1f} s "
-                 f"({s['demos'] / sec:.2f} demos/s, {s['steps'] / sec:.1f} steps/s)"]
+        parts = [
+            f"libero ({self.options['mode']}): {s['demos']} demos in {s['seconds']:.1f} s "
+            f"({s['demos'] / sec:.2f} demos/s, {s['steps'] / sec:.1f} steps/s)"
+        ]
         if self.options["mode"] == "sim":
             n = max(s["demos"], 1)
-            parts[0] += (f" = {s['reset_seconds'] / n:.1f} s/demo to reset, set and settle + replay at "
-                         f"{s['replayed_steps'] / max(s['replay_seconds'], 1e-9):.1f} steps/s with {len(self.options['cameras'])} "
-                         f"camera(s) at {self.options['size']} px")
+            parts[0] += (
+                f" = {s['reset_seconds'] / n:.1f} s/demo to reset, set and settle + replay at "
+                f"{s['replayed_steps'] / max(s['replay_seconds'], 1e-9):.1f} steps/s with {len(self.options['cameras'])} "
+                f"camera(s) at {self.options['size']} px"
+            )
             parts.append(f"{s['kept']} succeeded on replay")
             if s["failed_replay"]:
                 verb = "kept, flagged success=False (--keep-failures)" if self.options["keep_failures"] else "dropped"
-                parts.append(f"{len(s['failed_replay'])} failed on replay (task not done after the last action), {verb}: "
-                             + ", ".join(s["failed_replay"]))
+                parts.append(
+                    f"{len(s['failed_replay'])} failed on replay (task not done after the last action), {verb}: "
+                    + ", ".join(s["failed_replay"])
+                )
             if s["drifted"]:
-                parts.append(f"{len(s['drifted'])} dropped for drift (replayed qpos off by > {self.options['max_state_error']:g}): "
-                             + ", ".join(s["drifted"]))
+                parts.append(
+                    f"{len(s['drifted'])} dropped for drift (replayed qpos off by > {self.options['max_state_error']:g}): "
+                    + ", ".join(s["drifted"])
+                )
             parts.append(f"max replay qpos error {s['max_state_error']:.3g}")
         if s["errors"]:
             parts.append(f"{s['errors']} could not be converted (listed above)")

@@ -21,7 +21,13 @@ from .. import geometry
 from ..episode import Camera, Episode
 from ..errors import EpisodeError
 from ..sim.robosuite import BASE_BODY, GRIP_SITE, HAND_BODY, PANDA_FINGER_JOINTS, WRIST_CAMERAS
-from ..sim.robosuite_control import OscMap, PANDA_FINGER_RANGES, finger_openness, gripper_cmd_openness, panda_finger_ends
+from ..sim.robosuite_control import (
+    PANDA_FINGER_RANGES,
+    OscMap,
+    finger_openness,
+    gripper_cmd_openness,
+    panda_finger_ends,
+)
 from .base import as_text
 from .libero_files import FileInfo
 from .robosuite_hdf5 import read_dataset
@@ -53,7 +59,7 @@ class ModelFacts:
     fovy: dict = field(default_factory=lambda: dict(DEFAULT_FOVY))
 
     @classmethod
-    def parse(cls, xml: str | None) -> "ModelFacts":
+    def parse(cls, xml: str | None) -> ModelFacts:
         facts = cls()
         if not xml:
             return facts
@@ -152,24 +158,48 @@ def direct_episode(key: str, info: FileInfo, demo: str, cameras, keep_noops: boo
         frames = im[idx][:, ::-1] if flip else im[idx]
         fovy = facts.fovy.get(c, DEFAULT_FOVY[c])
         episode_cameras[c] = Camera(
-            K=geometry.K_from_fovy(fovy, W, H), T_base_cam=np.eye(4), rgb=np.ascontiguousarray(frames),
-            wrist=c in WRIST_CAMERAS, calibrated=False,
-            calibration={"K": f"nominal: model fovy {fovy:g} deg at {W}x{H}",
-                         "pose": "unknown (direct HDF5 mode, no simulator): identity placeholder",
-                         "image": "file frames flipped vertically" if flip else "file frames as stored"})
+            K=geometry.K_from_fovy(fovy, W, H),
+            T_base_cam=np.eye(4),
+            rgb=np.ascontiguousarray(frames),
+            wrist=c in WRIST_CAMERAS,
+            calibrated=False,
+            calibration={
+                "K": f"nominal: model fovy {fovy:g} deg at {W}x{H}",
+                "pose": "unknown (direct HDF5 mode, no simulator): identity placeholder",
+                "image": "file frames flipped vertically" if flip else "file frames as stored",
+            },
+        )
     dt = 1.0 / info.control_freq
     stats["noops_removed"] += noops
     stats["actions"] += n_actions
     open_q, closed_q = panda_finger_ends(facts.finger_ranges)
     return Episode(
-        source="libero", source_id=key, ee_pose=T_base_world @ ee_world,
-        gripper=finger_openness(fingers[idx], open_q, closed_q), gripper_cmd=np.array(grip_cmd),
-        ee_pose_cmd=T_base_world @ np.stack(ee_cmd), timestamps=np.arange(len(idx)) * dt, cameras=episode_cameras,
-        language=[info.language], task=info.task, robot="panda", success=None, joints=joints[idx],
-        metadata={"mode": "direct", "file": info.path.name, "demo": demo, "actions": n_actions, "noops_removed": noops,
-                  "obs_indices": steps, "fps": info.control_freq,
-                  "base_frame": BASE_BODY if facts.base_known else "world (no robot0_base in the model file)",
-                  "ee_frame": GRIP_SITE + " (hand quaternion corrected by the model's hand->site rotation)",
-                  "osc": osc.as_dict(), "problem_info": info.problem_info,
-                  "success_source": "not checked (direct mode: no replay)",
-                  "last_step": "final recorded observation; its command holds the measured pose"})
+        source="libero",
+        source_id=key,
+        ee_pose=T_base_world @ ee_world,
+        gripper=finger_openness(fingers[idx], open_q, closed_q),
+        gripper_cmd=np.array(grip_cmd),
+        ee_pose_cmd=T_base_world @ np.stack(ee_cmd),
+        timestamps=np.arange(len(idx)) * dt,
+        cameras=episode_cameras,
+        language=[info.language],
+        task=info.task,
+        robot="panda",
+        success=None,
+        joints=joints[idx],
+        metadata={
+            "mode": "direct",
+            "file": info.path.name,
+            "demo": demo,
+            "actions": n_actions,
+            "noops_removed": noops,
+            "obs_indices": steps,
+            "fps": info.control_freq,
+            "base_frame": BASE_BODY if facts.base_known else "world (no robot0_base in the model file)",
+            "ee_frame": GRIP_SITE + " (hand quaternion corrected by the model's hand->site rotation)",
+            "osc": osc.as_dict(),
+            "problem_info": info.problem_info,
+            "success_source": "not checked (direct mode: no replay)",
+            "last_step": "final recorded observation; its command holds the measured pose",
+        },
+    )

@@ -37,7 +37,9 @@ def list_demo_files(path: str) -> list[Path]:
         if not files:
             raise E2DataError(f"--input {path}: no *_demo.hdf5 files in this folder")
         return files
-    raise E2DataError(f"--input {path}: no such file or folder (expected a LIBERO *_demo.hdf5 file or a folder of them)")
+    raise E2DataError(
+        f"--input {path}: no such file or folder (expected a LIBERO *_demo.hdf5 file or a folder of them)"
+    )
 
 
 @dataclass
@@ -65,7 +67,13 @@ def read_file_info(path: Path) -> FileInfo:
         problem_info, env_args = attr_json(attrs, "problem_info"), attr_json(attrs, "env_args")
         language = problem_info.get("language_instruction") or language_from_name(path.stem)
         kwargs = env_args.get("env_kwargs", {}) if isinstance(env_args.get("env_kwargs"), dict) else {}
-        return FileInfo(path=path, task=task_name_of(path), language=str(language), problem_info=problem_info,
-                        env_args=env_args, bddl_content=as_text(attrs.get("bddl_file_content")),
-                        image_convention=as_text(attrs.get("macros_image_convention")) or "opengl",
-                        control_freq=float(kwargs.get("control_freq", 20) or 20))
+        return FileInfo(
+            path=path,
+            task=task_name_of(path),
+            language=str(language),
+            problem_info=problem_info,
+            env_args=env_args,
+            bddl_content=as_text(attrs.get("bddl_file_content")),
+            image_convention=as_text(attrs.get("macros_image_convention")) or "opengl",
+            control_freq=float(kwargs.get("control_freq", 20) or 20),
+        )

@@ -15,8 +15,9 @@ from .maniskill_conventions import ManiskillBase
 
 
 def _holds_tfds_dataset(path: Path) -> bool:
-    return path.is_dir() and any(any(path.glob(pattern)) for pattern in
-                                 ("dataset_info.json", "*/dataset_info.json", "*/*/dataset_info.json"))
+    return path.is_dir() and any(
+        any(path.glob(pattern)) for pattern in ("dataset_info.json", "*/dataset_info.json", "*/*/dataset_info.json")
+    )
 
 
 def maniskill_converter(input: str = "", **options) -> ManiskillBase:

@@ -2,7 +2,7 @@
 ``maniskill_rlds``: the Open-X RLDS form), and the options both forms take.
 
 Facts (ManiSkill3's ``RecordEpisode`` and sensor documentation, the ManiSkill2 RLDS builder of
-``maniskill_dataset_converted_externally_to_rlds`` and its TFDS catalogue page; docs/maniskill.md and
+``maniskill_dataset_converted_externally_to_rlds`` and its TFDS catalogue page; docs/sources/maniskill.md and
 docs/sources.md list them with their sources):
 
 * Frame: the simulator world is the base frame (as in the seed paper's own conversion). ``tcp_pose`` is
@@ -89,8 +89,12 @@ def gripper_action_openness(a: np.ndarray, eid: str, field: str) -> np.ndarray:
     """Normalised gripper action (-1 close .. +1 open) -> commanded openness (a + 1) / 2."""
     a = np.asarray(a, dtype=np.float64)
     if a.size and (not np.all(np.isfinite(a)) or a.min() < -1.001 or a.max() > 1.001):
-        raise EpisodeError(eid, field, f"a normalised gripper action in [-1 close, +1 open] (or disable the commanded "
-                                       f"gripper with --no-gripper-cmd), got [{np.nanmin(a):.3f}, {np.nanmax(a):.3f}]")
+        raise EpisodeError(
+            eid,
+            field,
+            f"a normalised gripper action in [-1 close, +1 open] (or disable the commanded "
+            f"gripper with --no-gripper-cmd), got [{np.nanmin(a):.3f}, {np.nanmax(a):.3f}]",
+        )
     return np.clip((a + 1.0) / 2.0, 0.0, 1.0)
 
 
@@ -101,13 +105,18 @@ def pose_disagreement(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     return dt, dr
 
 
-def camera_poses(eid: str, field: str, extrinsic_cv, cam2world_gl, pose_source: str, tol_m: float, tol_rad: float
-                 ) -> tuple[np.ndarray, dict, list[str]]:
+def camera_poses(
+    eid: str, field: str, extrinsic_cv, cam2world_gl, pose_source: str, tol_m: float, tol_rad: float
+) -> tuple[np.ndarray, dict, list[str]]:
     """``T_world_cam`` (T,4,4) OpenCV axes from ManiSkill's camera parameters, its provenance and warnings.
 
     ``extrinsic_cv`` (T,3,4)/(T,4,4) world -> camera OpenCV; ``cam2world_gl`` (T,4,4) camera -> world OpenGL.
     """
-    from_cv = None if extrinsic_cv is None else geometry.world_to_cam_to_cam_to_world(np.asarray(extrinsic_cv, dtype=np.float64))
+    from_cv = (
+        None
+        if extrinsic_cv is None
+        else geometry.world_to_cam_to_cam_to_world(np.asarray(extrinsic_cv, dtype=np.float64))
+    )
     from_gl = None if cam2world_gl is None else geometry.opengl_to_opencv(np.asarray(cam2world_gl, dtype=np.float64))
     warns: list[str] = []
     if from_cv is None and from_gl is None:
@@ -115,24 +124,38 @@ def camera_poses(eid: str, field: str, extrinsic_cv, cam2world_gl, pose_source: 
     if from_cv is not None and from_gl is not None:
         dt, dr = pose_disagreement(from_cv, from_gl)
         agree = dt <= tol_m and dr <= tol_rad
-        calib = {"pose": "inverse of extrinsic_cv (world->camera, OpenCV)" if pose_source != "cam2world_gl"
-                 else "cam2world_gl (camera->world, OpenGL) @ diag(1,-1,-1,1)",
-                 "pose_check": f"extrinsic_cv and cam2world_gl {'agree' if agree else 'DISAGREE'}: "
-                               f"max {dt:.2e} m, {dr:.2e} rad (tolerance {tol_m:g} m, {tol_rad:g} rad)"}
+        calib = {
+            "pose": "inverse of extrinsic_cv (world->camera, OpenCV)"
+            if pose_source != "cam2world_gl"
+            else "cam2world_gl (camera->world, OpenGL) @ diag(1,-1,-1,1)",
+            "pose_check": f"extrinsic_cv and cam2world_gl {'agree' if agree else 'DISAGREE'}: "
+            f"max {dt:.2e} m, {dr:.2e} rad (tolerance {tol_m:g} m, {tol_rad:g} rad)",
+        }
         if not agree:
             if pose_source == "check":
-                raise EpisodeError(eid, f"{field}/cam2world_gl",
-                                   f"to agree with inv(extrinsic_cv) after the OpenGL->OpenCV axis change within {tol_m:g} m "
-                                   f"and {tol_rad:g} rad, got {dt:.3g} m, {dr:.3g} rad (pass --pose-source extrinsic_cv "
-                                   f"or cam2world_gl to choose one)")
+                raise EpisodeError(
+                    eid,
+                    f"{field}/cam2world_gl",
+                    f"to agree with inv(extrinsic_cv) after the OpenGL->OpenCV axis change within {tol_m:g} m "
+                    f"and {tol_rad:g} rad, got {dt:.3g} m, {dr:.3g} rad (pass --pose-source extrinsic_cv "
+                    f"or cam2world_gl to choose one)",
+                )
             msg = f"{field}: extrinsic_cv and cam2world_gl disagree by {dt:.3g} m, {dr:.3g} rad; used {pose_source}"
             warns.append(msg)
             calib["warning"] = msg
         T = from_gl if pose_source == "cam2world_gl" else from_cv
         return T, calib, warns
     if from_cv is not None:
-        return from_cv, {"pose": "inverse of extrinsic_cv (world->camera, OpenCV); no cam2world_gl to cross-check"}, warns
-    return from_gl, {"pose": "cam2world_gl (camera->world, OpenGL) @ diag(1,-1,-1,1); no extrinsic_cv to cross-check"}, warns
+        return (
+            from_cv,
+            {"pose": "inverse of extrinsic_cv (world->camera, OpenCV); no cam2world_gl to cross-check"},
+            warns,
+        )
+    return (
+        from_gl,
+        {"pose": "cam2world_gl (camera->world, OpenGL) @ diag(1,-1,-1,1); no extrinsic_cv to cross-check"},
+        warns,
+    )
 
 
 def is_moving(T: np.ndarray, tol: float = 1e-5) -> bool:
@@ -144,7 +167,9 @@ def load_instruction_table(path: str | None) -> dict[str, str]:
         return {}
     p = Path(path)
     if not p.is_file():
-        raise E2DataError(f"--instructions {path}: file not found (expected JSON or YAML mapping env id -> instruction)")
+        raise E2DataError(
+            f"--instructions {path}: file not found (expected JSON or YAML mapping env id -> instruction)"
+        )
     text = read_text(p, f"--instructions {path}")
     try:
         table = load_yaml(text, f"--instructions {path}") if p.suffix in (".yaml", ".yml") else json.loads(text)
@@ -167,11 +192,26 @@ class ManiskillBase(Converter):
 
     name = "maniskill"
 
-    def __init__(self, input: str = "", cameras=None, instruction: str | None = None, instructions: str | None = None,
-                 fps: float | None = None, pose_source: str = "check", pose_tol_m: float = 1e-3, pose_tol_rad: float = 1e-3,
-                 gripper_max: float = 0.08, gripper_cmd: bool = True, depth: bool = True, split: str = "train", **kw):
+    def __init__(
+        self,
+        input: str = "",
+        cameras=None,
+        instruction: str | None = None,
+        instructions: str | None = None,
+        fps: float | None = None,
+        pose_source: str = "check",
+        pose_tol_m: float = 1e-3,
+        pose_tol_rad: float = 1e-3,
+        gripper_max: float = 0.08,
+        gripper_cmd: bool = True,
+        depth: bool = True,
+        split: str = "train",
+        **kw,
+    ):
         if not input:
-            raise E2DataError("--input: expected a ManiSkill trajectory .h5, a folder of them, or the RLDS builder folder")
+            raise E2DataError(
+                "--input: expected a ManiSkill trajectory .h5, a folder of them, or the RLDS builder folder"
+            )
         path = Path(input)
         if not path.exists():
             raise E2DataError(f"--input {input}: not found")
@@ -180,11 +220,20 @@ class ManiskillBase(Converter):
         if gripper_max <= 0 or (fps is not None and fps <= 0) or pose_tol_m < 0 or pose_tol_rad < 0:
             raise E2DataError("--gripper-max and --fps must be > 0, tolerances >= 0")
         cams = list(cameras) if cameras else None
-        super().__init__(input=str(path.resolve()), cameras=cams, instruction=instruction or None,
-                         instructions=str(Path(instructions).resolve()) if instructions else None,
-                         fps=None if fps is None else float(fps), pose_source=pose_source, pose_tol_m=float(pose_tol_m),
-                         pose_tol_rad=float(pose_tol_rad), gripper_max=float(gripper_max), gripper_cmd=bool(gripper_cmd),
-                         depth=bool(depth), split=split)
+        super().__init__(
+            input=str(path.resolve()),
+            cameras=cams,
+            instruction=instruction or None,
+            instructions=str(Path(instructions).resolve()) if instructions else None,
+            fps=None if fps is None else float(fps),
+            pose_source=pose_source,
+            pose_tol_m=float(pose_tol_m),
+            pose_tol_rad=float(pose_tol_rad),
+            gripper_max=float(gripper_max),
+            gripper_cmd=bool(gripper_cmd),
+            depth=bool(depth),
+            split=split,
+        )
         self._table = load_instruction_table(instructions)
 
     def _language(self, env_id: str, source_text: str | None = None) -> tuple[list[str], str]:

@@ -22,8 +22,15 @@ import numpy as np
 from ..episode import Camera, Episode
 from ..errors import E2DataError, EpisodeError
 from .base import Item
-from .maniskill_conventions import (DEFAULT_FPS, ManiskillBase, camera_poses, finger_openness, gripper_action_openness,
-                                    is_moving, tcp_to_pose)
+from .maniskill_conventions import (
+    DEFAULT_FPS,
+    ManiskillBase,
+    camera_poses,
+    finger_openness,
+    gripper_action_openness,
+    is_moving,
+    tcp_to_pose,
+)
 
 
 class ManiskillH5Converter(ManiskillBase):
@@ -62,8 +69,12 @@ class ManiskillH5Converter(ManiskillBase):
                 raise EpisodeError(eid, gname, f"a trajectory group {gname} in {Path(path).name} (listed in the .json)")
             g = f[gname]
             if "obs" not in g:
-                raise EpisodeError(eid, f"{gname}/obs", "recorded observations (obs_mode rgb / rgbd / sensor_data; "
-                                                        "obs_mode 'none' has no images: replay with -o rgbd)")
+                raise EpisodeError(
+                    eid,
+                    f"{gname}/obs",
+                    "recorded observations (obs_mode rgb / rgbd / sensor_data; "
+                    "obs_mode 'none' has no images: replay with -o rgbd)",
+                )
             obs = g["obs"]
             T = _num_actions(g, eid, gname)
             need = T + 1
@@ -73,8 +84,11 @@ class ManiskillH5Converter(ManiskillBase):
                     raise EpisodeError(eid, f"{gname}/obs/{name}", "present (ManiSkill3 RecordEpisode layout)")
                 a = obs[name]
                 if a.shape[0] != need:
-                    raise EpisodeError(eid, f"{gname}/obs/{name}", f"T+1 = {need} rows (one observation more than the "
-                                                                   f"{T} actions), got {a.shape[0]}")
+                    raise EpisodeError(
+                        eid,
+                        f"{gname}/obs/{name}",
+                        f"T+1 = {need} rows (one observation more than the {T} actions), got {a.shape[0]}",
+                    )
                 return np.asarray(a[:T])  # drop the observation after the last action
 
             tcp = read("extra/tcp_pose")
@@ -83,11 +97,18 @@ class ManiskillH5Converter(ManiskillBase):
             ee = tcp_to_pose(tcp)
             qpos = read("agent/qpos")
             if qpos.ndim != 2 or qpos.shape[1] < 2:
-                raise EpisodeError(eid, f"{gname}/obs/agent/qpos", f"(T+1, nq) with the two finger joints last, got {qpos.shape}")
+                raise EpisodeError(
+                    eid, f"{gname}/obs/agent/qpos", f"(T+1, nq) with the two finger joints last, got {qpos.shape}"
+                )
             gripper = finger_openness(qpos[:, -2:], o["gripper_max"])
-            data_grp, param_grp = _first_present(obs, ("sensor_data", "image")), _first_present(obs, ("sensor_param", "camera_param"))
+            data_grp, param_grp = (
+                _first_present(obs, ("sensor_data", "image")),
+                _first_present(obs, ("sensor_param", "camera_param")),
+            )
             if data_grp is None or param_grp is None:
-                raise EpisodeError(eid, f"{gname}/obs/sensor_data", "camera images and sensor_param (record with obs_mode rgb or rgbd)")
+                raise EpisodeError(
+                    eid, f"{gname}/obs/sensor_data", "camera images and sensor_param (record with obs_mode rgb or rgbd)"
+                )
             names = [c for c in obs[data_grp].keys() if c in obs[param_grp]]
             names = self._select_cameras(names, eid, f"{gname}/obs/{data_grp}")
             cams, warns = {}, []
@@ -97,13 +118,17 @@ class ManiskillH5Converter(ManiskillBase):
                     raise EpisodeError(eid, f"{gname}/obs/{dpath}/rgb", "RGB frames (T+1, H, W, 3) uint8")
                 rgb = read(f"{dpath}/rgb")
                 if rgb.ndim != 4 or rgb.shape[-1] not in (3, 4) or rgb.dtype != np.uint8:
-                    raise EpisodeError(eid, f"{gname}/obs/{dpath}/rgb", f"(T+1, H, W, 3) uint8, got {rgb.dtype} {rgb.shape}")
+                    raise EpisodeError(
+                        eid, f"{gname}/obs/{dpath}/rgb", f"(T+1, H, W, 3) uint8, got {rgb.dtype} {rgb.shape}"
+                    )
                 rgb = np.ascontiguousarray(rgb[..., :3])
                 H, W = rgb.shape[1:3]
                 K = _read_K(obs, f"{ppath}/intrinsic_cv", need, T, eid, gname)
                 extr = read(f"{ppath}/extrinsic_cv") if "extrinsic_cv" in obs[ppath] else None
                 c2w = read(f"{ppath}/cam2world_gl") if "cam2world_gl" in obs[ppath] else None
-                pose, calib, w = camera_poses(eid, f"{gname}/obs/{ppath}", extr, c2w, o["pose_source"], o["pose_tol_m"], o["pose_tol_rad"])
+                pose, calib, w = camera_poses(
+                    eid, f"{gname}/obs/{ppath}", extr, c2w, o["pose_source"], o["pose_tol_m"], o["pose_tol_rad"]
+                )
                 warns += w
                 calib["K"] = "intrinsic_cv per step"
                 depth = None
@@ -132,18 +157,40 @@ class ManiskillH5Converter(ManiskillBase):
         fps = o["fps"] or float((kwargs.get("sim_config") or {}).get("control_freq") or DEFAULT_FPS)
         language, lang_src = self._language(env_id)
         reset = ep_meta.get("reset_kwargs") or {}
-        meta = {"format": "maniskill3-h5", "file": path, "trajectory": f"traj_{ep_meta['episode_id']}", "env_id": env_id,
-                "control_mode": ep_meta.get("control_mode") or kwargs.get("control_mode"), "obs_mode": kwargs.get("obs_mode"),
-                "sim_backend": kwargs.get("sim_backend"), "episode_seed": ep_meta.get("episode_seed", reset.get("seed")),
-                "reset_kwargs": reset, "elapsed_steps": ep_meta.get("elapsed_steps"), "source_type": source_type,
-                "fps": fps, "frame": "ManiSkill world", "alignment": "obs[t] with actions[t]; the last of T+1 observations dropped",
-                "gripper": f"clip((qpos[-2] + qpos[-1]) / {o['gripper_max']:g} m)", "language_source": lang_src,
-                "warnings": warns}
-        return Episode(source="maniskill", source_id=f"{Path(path).stem}/traj_{ep_meta['episode_id']}", ee_pose=ee,
-                       gripper=gripper, gripper_cmd=gripper_cmd, timestamps=np.arange(T) / fps, cameras=cams,
-                       language=language, task=env_id, robot=str(kwargs.get("robot_uids", "panda")),
-                       success=None if success is None else bool(success),
-                       joints=qpos[:, :-2].astype(np.float64) if qpos.shape[1] > 2 else None, metadata=meta)
+        meta = {
+            "format": "maniskill3-h5",
+            "file": path,
+            "trajectory": f"traj_{ep_meta['episode_id']}",
+            "env_id": env_id,
+            "control_mode": ep_meta.get("control_mode") or kwargs.get("control_mode"),
+            "obs_mode": kwargs.get("obs_mode"),
+            "sim_backend": kwargs.get("sim_backend"),
+            "episode_seed": ep_meta.get("episode_seed", reset.get("seed")),
+            "reset_kwargs": reset,
+            "elapsed_steps": ep_meta.get("elapsed_steps"),
+            "source_type": source_type,
+            "fps": fps,
+            "frame": "ManiSkill world",
+            "alignment": "obs[t] with actions[t]; the last of T+1 observations dropped",
+            "gripper": f"clip((qpos[-2] + qpos[-1]) / {o['gripper_max']:g} m)",
+            "language_source": lang_src,
+            "warnings": warns,
+        }
+        return Episode(
+            source="maniskill",
+            source_id=f"{Path(path).stem}/traj_{ep_meta['episode_id']}",
+            ee_pose=ee,
+            gripper=gripper,
+            gripper_cmd=gripper_cmd,
+            timestamps=np.arange(T) / fps,
+            cameras=cams,
+            language=language,
+            task=env_id,
+            robot=str(kwargs.get("robot_uids", "panda")),
+            success=None if success is None else bool(success),
+            joints=qpos[:, :-2].astype(np.float64) if qpos.shape[1] > 2 else None,
+            metadata=meta,
+        )
 
 
 # ----------------------------------------------------------------------------------------- helpers

@@ -17,15 +17,22 @@ Conventions translated here (from Meta-world 3.x's source; ``sim.metaworld`` own
 from __future__ import annotations
 
 import warnings
-from typing import Iterable, Iterator
+from collections.abc import Iterable, Iterator
 
 import numpy as np
 
 from ..episode import Camera, Episode
 from ..errors import E2DataError
 from ..geometry import UPRIGHT_NOTE
-from ..sim.metaworld import (DEFAULT_CAMERAS, INSTRUCTIONS, TRACKING_CAMERAS, MetaworldSim, check_tasks, instruction,
-                             openness_from_effort)
+from ..sim.metaworld import (
+    DEFAULT_CAMERAS,
+    INSTRUCTIONS,
+    TRACKING_CAMERAS,
+    MetaworldSim,
+    check_tasks,
+    instruction,
+    openness_from_effort,
+)
 from .base import Converter, Item
 
 # Camera names of Meta-world 3.x scenes (xyz_base.xml); always addressed by name, never by id.
@@ -44,8 +51,18 @@ class MetaworldConverter(Converter):
 
     name = "metaworld"
 
-    def __init__(self, tasks=("pick-place-v3",), episodes: int | str = 10, cameras=DEFAULT_CAMERAS, size: int = 224,
-                 seed: int = 0, max_steps: int = 500, steps_after_success: int = 16, upright: bool = True, **kw):
+    def __init__(
+        self,
+        tasks=("pick-place-v3",),
+        episodes: int | str = 10,
+        cameras=DEFAULT_CAMERAS,
+        size: int = 224,
+        seed: int = 0,
+        max_steps: int = 500,
+        steps_after_success: int = 16,
+        upright: bool = True,
+        **kw,
+    ):
         tasks, cameras = list(tasks), list(cameras)
         check_tasks(tasks)
         unknown = [c for c in cameras if c not in CAMERAS]
@@ -60,8 +77,16 @@ class MetaworldConverter(Converter):
         if size < 16 or max_steps < 2:
             raise E2DataError("--size must be >= 16 and --max-steps >= 2")
         self.indices = range(start, stop)
-        super().__init__(tasks=tasks, episodes=f"{start}:{stop}", cameras=cameras, size=int(size), seed=int(seed),
-                         max_steps=int(max_steps), steps_after_success=int(steps_after_success), upright=bool(upright))
+        super().__init__(
+            tasks=tasks,
+            episodes=f"{start}:{stop}",
+            cameras=cameras,
+            size=int(size),
+            seed=int(seed),
+            max_steps=int(max_steps),
+            steps_after_success=int(steps_after_success),
+            upright=bool(upright),
+        )
         self._env = None
 
     def input_description(self) -> str:
@@ -78,8 +103,11 @@ class MetaworldConverter(Converter):
         from ..sim.metaworld import known_tasks
 
         rank = {t: i for i, t in enumerate(known_tasks())}
-        return [Item(key=f"{t}/{i:05d}", ordinal=rank[t] * 1_000_000 + i, payload=(t, i))
-                for t in self.options["tasks"] for i in self.indices]
+        return [
+            Item(key=f"{t}/{i:05d}", ordinal=rank[t] * 1_000_000 + i, payload=(t, i))
+            for t in self.options["tasks"]
+            for i in self.indices
+        ]
 
     # ------------------------------------------------------------------ simulation
     def _make_env(self, task: str) -> MetaworldSim:
@@ -126,22 +154,47 @@ class MetaworldConverter(Converter):
                 a = np.clip(policy.get_action(obs), -1.0, 1.0)
                 grip_cmd.append(openness_from_effort(a[3]))
                 steps += 1
-                if steps >= o["max_steps"] or (first_success is not None and steps - first_success >= o["steps_after_success"]):
+                if steps >= o["max_steps"] or (
+                    first_success is not None and steps - first_success >= o["steps_after_success"]
+                ):
                     break
                 obs, info = sim.step(a)
                 if info.get("success") and first_success is None:
                     first_success, success = steps, True
         T = len(ee)
         provenance = {"K": "cam_fovy", "pose": "simulator cam_xpos/cam_xmat"}
-        cams = {c: Camera(K=sim.K[c], T_base_cam=np.stack(poses[c]), rgb=np.stack(frames[c]), wrist=c in TRACKING_CAMERAS,
-                          calibration={**provenance, "upright": UPRIGHT_NOTE} if c in sim.turned else dict(provenance))
-                for c in ids}
+        cams = {
+            c: Camera(
+                K=sim.K[c],
+                T_base_cam=np.stack(poses[c]),
+                rgb=np.stack(frames[c]),
+                wrist=c in TRACKING_CAMERAS,
+                calibration={**provenance, "upright": UPRIGHT_NOTE} if c in sim.turned else dict(provenance),
+            )
+            for c in ids
+        }
         upright = {"upright": list(sim.turned)} if sim.turned else {}
-        return Episode(source="metaworld", source_id=f"{task}/{idx:05d}", ee_pose=np.stack(ee), gripper=np.array(grip),
-                       gripper_cmd=np.array(grip_cmd), timestamps=np.arange(T) * sim.dt, cameras=cams,
-                       language=[instruction(task)], task=task, robot="sawyer", success=success,
-                       metadata={"seed": sim.episode_seed(idx), "task_variation": sim.variation(idx), "mt1_seed": o["seed"],
-                                 "first_success_step": first_success, "fps": 1.0 / sim.dt, **upright})
+        return Episode(
+            source="metaworld",
+            source_id=f"{task}/{idx:05d}",
+            ee_pose=np.stack(ee),
+            gripper=np.array(grip),
+            gripper_cmd=np.array(grip_cmd),
+            timestamps=np.arange(T) * sim.dt,
+            cameras=cams,
+            language=[instruction(task)],
+            task=task,
+            robot="sawyer",
+            success=success,
+            metadata={
+                "seed": sim.episode_seed(idx),
+                "task_variation": sim.variation(idx),
+                "mt1_seed": o["seed"],
+                "first_success_step": first_success,
+                "fps": 1.0 / sim.dt,
+                **upright,
+            },
+        )
 
     def _close_env(self):
         if self._env is not None:

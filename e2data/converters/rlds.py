@@ -25,7 +25,8 @@ skips that episode with one line naming the dataset, episode, feature and expect
 from __future__ import annotations
 
 import hashlib
-from typing import Any, Iterable, Iterator
+from collections.abc import Iterable, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -64,16 +65,20 @@ class RldsConverter(Converter):
         if kw:
             raise E2DataError(f"unknown RLDS converter options: {', '.join(sorted(kw))}")
         if not spec:
-            raise E2DataError("--spec: expected an RLDS spec (a shipped name such as bridge, or a YAML file; "
-                              "--inspect prints a skeleton)")
+            raise E2DataError(
+                "--spec: expected an RLDS spec (a shipped name such as bridge, or a YAML file; "
+                "--inspect prints a skeleton)"
+            )
         if not input:
             raise E2DataError("--input: expected the RLDS dataset directory (e.g. <data_dir>/bridge_dataset/1.0.0)")
         spec_path = resolve_spec(spec)
         self.spec: RldsSpec = load_spec(spec_path)
         self.rlds = RldsDataset(input, split, name=self.spec.dataset)
         if self.spec.dataset and self.spec.dataset != self.rlds.name:
-            raise SpecError(f"{spec_path.name}: dataset: written for {self.spec.dataset}, the input is {self.rlds.name} "
-                            f"({self.rlds.dataset_dir}); use a spec for it (--inspect prints a skeleton)")
+            raise SpecError(
+                f"{spec_path.name}: dataset: written for {self.spec.dataset}, the input is {self.rlds.name} "
+                f"({self.rlds.dataset_dir}); use a spec for it (--inspect prints a skeleton)"
+            )
         self._check_features()
         digest = hashlib.sha1(spec_path.read_bytes()).hexdigest()[:12]
         super().__init__(input=str(input), spec=str(spec_path.resolve()), spec_sha1=digest, split=split)
@@ -100,7 +105,9 @@ class RldsConverter(Converter):
             shape = tuple(leaves[ref.path].shape)
             if ref.index is not None:
                 if not shape or shape[-1] is None:
-                    raise SpecError(f"{src}: {ref.text}: expected a feature with a last axis to slice, its shape is {shape}")
+                    raise SpecError(
+                        f"{src}: {ref.text}: expected a feature with a last axis to slice, its shape is {shape}"
+                    )
                 n = shape[-1]
                 picked = range(n)[ref.index] if isinstance(ref.index, slice) else None
                 if (picked is not None and len(picked) == 0) or (picked is None and not -n <= ref.index < n):
@@ -108,8 +115,10 @@ class RldsConverter(Converter):
         for cam in self.spec.cameras.values():
             feature = leaves[cam.image.path]
             if type(feature).__name__ != "Image":
-                raise SpecError(f"{src}: cameras.{cam.name}.image: expected an image feature, {cam.image.path} is "
-                                f"{type(feature).__name__}")
+                raise SpecError(
+                    f"{src}: cameras.{cam.name}.image: expected an image feature, {cam.image.path} is "
+                    f"{type(feature).__name__}"
+                )
 
     # ------------------------------------------------------------------ reading
     def _select(self, example: dict) -> dict:
@@ -123,8 +132,12 @@ class RldsConverter(Converter):
         return out
 
     def episodes(self, items: Iterable[Item]) -> Iterator[tuple[Item, Episode | Exception]]:
-        return self.rlds.episodes(items, self.convert_example, select=self._select,
-                                  skip_decoding=[c.image.path for c in self.spec.cameras.values()])
+        return self.rlds.episodes(
+            items,
+            self.convert_example,
+            select=self._select,
+            skip_decoding=[c.image.path for c in self.spec.cameras.values()],
+        )
 
     # ------------------------------------------------------------------ one episode
     def _value(self, ex: dict, ref: FeatureRef, T: int | None, eid: str) -> np.ndarray:
@@ -149,7 +162,9 @@ class RldsConverter(Converter):
     def _gripper(self, gs, ref: FeatureRef, ex: dict, T: int, eid: str) -> np.ndarray:
         raw = self._value(ex, ref, T, eid).reshape(T, -1)
         if raw.shape[1] != 1:
-            raise EpisodeError(eid, ref.text, f"one gripper value per step, got shape {raw.shape} (slice it: {ref.path}[i])")
+            raise EpisodeError(
+                eid, ref.text, f"one gripper value per step, got shape {raw.shape} (slice it: {ref.path}[i])"
+            )
         try:
             return gs.checked_openness(raw[:, 0])
         except ValueError as exc:
@@ -192,17 +207,40 @@ class RldsConverter(Converter):
             v = self._value(ex, s.task_ref, T, eid)
             task = (as_text(v[0]) if s.task_ref.per_step and len(v) else as_text(v)) or ""
         episode_metadata = {k: python_value(v) for k, v in (ex.get("episode_metadata") or {}).items()}
-        meta = {"rlds": {"dataset": self.rlds.name, "version": self.rlds.version, "split": split, "index": int(item.ordinal)},
-                "spec": s.name, "spec_sha1": self.options["spec_sha1"], "spec_notes": s.notes,
-                "ee_pose_convention": f"{s.ee_ref.text}: {s.ee_pose.describe()}",
-                "gripper": f"{s.gripper_ref.text}: openness = (raw - {s.gripper.closed:g}) / "
-                           f"({s.gripper.open:g} - {s.gripper.closed:g})",
-                "start_time_s": start, "language_sources": lang_sources, "success_source": success_source,
-                "episode_metadata": {k: v for k, v in episode_metadata.items() if not isinstance(v, np.ndarray)}}
-        return Episode(source="rlds", source_id=f"{self.rlds.name}/{split}[{item.ordinal}]", ee_pose=ee,
-                       ee_pose_cmd=ee_cmd, gripper=gripper, gripper_cmd=gripper_cmd, timestamps=timestamps,
-                       cameras=cameras, language=language, task=task or (language[0] if language else ""),
-                       robot=s.robot, success=success, joints=joints, metadata=meta)
+        meta = {
+            "rlds": {
+                "dataset": self.rlds.name,
+                "version": self.rlds.version,
+                "split": split,
+                "index": int(item.ordinal),
+            },
+            "spec": s.name,
+            "spec_sha1": self.options["spec_sha1"],
+            "spec_notes": s.notes,
+            "ee_pose_convention": f"{s.ee_ref.text}: {s.ee_pose.describe()}",
+            "gripper": f"{s.gripper_ref.text}: openness = (raw - {s.gripper.closed:g}) / "
+            f"({s.gripper.open:g} - {s.gripper.closed:g})",
+            "start_time_s": start,
+            "language_sources": lang_sources,
+            "success_source": success_source,
+            "episode_metadata": {k: v for k, v in episode_metadata.items() if not isinstance(v, np.ndarray)},
+        }
+        return Episode(
+            source="rlds",
+            source_id=f"{self.rlds.name}/{split}[{item.ordinal}]",
+            ee_pose=ee,
+            ee_pose_cmd=ee_cmd,
+            gripper=gripper,
+            gripper_cmd=gripper_cmd,
+            timestamps=timestamps,
+            cameras=cameras,
+            language=language,
+            task=task or (language[0] if language else ""),
+            robot=s.robot,
+            success=success,
+            joints=joints,
+            metadata=meta,
+        )
 
     def _success(self, ex: dict, T: int, eid: str) -> tuple[bool | None, str]:
         s = self.spec
@@ -259,9 +297,12 @@ class RldsConverter(Converter):
             calib["pose"] = cam.extrinsics_source
         elif T_fixed is not None and calibrated:
             pose = ee @ T_fixed if cam.mount == "wrist" else T_fixed
-            calib["pose"] = ("T_base_cam(t) = T_base_ee(t) @ T_ee_cam" if cam.mount == "wrist" else "T_base_cam") + \
-                f" ({cam.extrinsics_source})"
+            calib["pose"] = (
+                "T_base_cam(t) = T_base_ee(t) @ T_ee_cam" if cam.mount == "wrist" else "T_base_cam"
+            ) + f" ({cam.extrinsics_source})"
         else:
             pose, calibrated = np.eye(4), False
             calib["pose"] = PLACEHOLDER_POSE
-        return Camera(K=K, T_base_cam=pose, wrist=cam.mount == "wrist", calibrated=calibrated, calibration=calib, **kwargs)
+        return Camera(
+            K=K, T_base_cam=pose, wrist=cam.mount == "wrist", calibrated=calibrated, calibration=calib, **kwargs
+        )

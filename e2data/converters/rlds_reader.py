@@ -26,7 +26,8 @@ from __future__ import annotations
 
 import os
 import sys
-from typing import Any, Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")  # no TF maths here (only tf.data parsing); silences its banner
@@ -40,6 +41,7 @@ def _import_tensorflow():
     neither is imported yet; ``tf.keras`` and ``import keras`` load Keras normally later (it stays lazy)."""
     if "tensorflow" in sys.modules or "keras" in sys.modules:
         import tensorflow
+
         return tensorflow
     blocked = "keras.src.optimizers"
     sys.modules[blocked] = None  # an import of it raises ImportError, which TensorFlow's __init__ passes over
@@ -81,16 +83,22 @@ def find_dataset_dir(path: str, name: str | None = None) -> str | None:
     path = str(path).rstrip("/")
     if tf.io.gfile.exists(f"{path}/dataset_info.json"):
         return path
-    found = sorted({f.rsplit("/", 1)[0] for f in tf.io.gfile.glob(f"{path}/*/dataset_info.json")
-                    + tf.io.gfile.glob(f"{path}/*/*/dataset_info.json")})
+    found = sorted(
+        {
+            f.rsplit("/", 1)[0]
+            for f in tf.io.gfile.glob(f"{path}/*/dataset_info.json") + tf.io.gfile.glob(f"{path}/*/*/dataset_info.json")
+        }
+    )
     if name and any(f.rsplit("/", 2)[-2] == name for f in found):
         found = [f for f in found if f.rsplit("/", 2)[-2] == name]
     if not found:
         return None
     datasets = {f.rsplit("/", 1)[0] for f in found}  # the parent of each version directory
     if len(datasets) > 1:
-        raise E2DataError(f"--input {path}: several TFDS datasets below it ({', '.join(found)}); "
-                          "pass one version directory, e.g. <data_dir>/<dataset>/<version>")
+        raise E2DataError(
+            f"--input {path}: several TFDS datasets below it ({', '.join(found)}); "
+            "pass one version directory, e.g. <data_dir>/<dataset>/<version>"
+        )
     return max(found, key=_version_key)
 
 
@@ -98,8 +106,10 @@ def resolve_dataset_dir(path: str, name: str | None = None, example: str = "<dat
     """Like ``find_dataset_dir`` but a missing dataset is an E2DataError that shows ``example``."""
     found = find_dataset_dir(path, name)
     if found is None:
-        raise E2DataError(f"--input {str(path).rstrip('/')}: not a prepared TFDS dataset (no dataset_info.json); "
-                          f"expected the RLDS directory, e.g. {example}")
+        raise E2DataError(
+            f"--input {str(path).rstrip('/')}: not a prepared TFDS dataset (no dataset_info.json); "
+            f"expected the RLDS directory, e.g. {example}"
+        )
     return found
 
 
@@ -143,8 +153,9 @@ def _nested(paths: Iterable[str], leaf) -> dict:
 class RldsDataset:
     """One split of a prepared RLDS (TFDS) dataset: its features, files and items, and the reader."""
 
-    def __init__(self, path: str, split: str = "train", name: str | None = None,
-                 example: str = "<data_dir>/<dataset>/<version>"):
+    def __init__(
+        self, path: str, split: str = "train", name: str | None = None, example: str = "<data_dir>/<dataset>/<version>"
+    ):
         self.dataset_dir = resolve_dataset_dir(path, name, example)
         try:
             self.builder = tfds.builder_from_directory(self.dataset_dir)
@@ -163,7 +174,9 @@ class RldsDataset:
 
     def identity(self) -> str:
         """The dataset's identity, not its path: shards run on machines that mount it elsewhere agree."""
-        return f"tfds:{self.name}/{self.version}/{self.split} ({self.num_examples} episodes, {len(self.filepaths)} files)"
+        return (
+            f"tfds:{self.name}/{self.version}/{self.split} ({self.num_examples} episodes, {len(self.filepaths)} files)"
+        )
 
     def items(self) -> list[Item]:
         """``<split>/<index>`` for every example; group = the TFRecord file holding it."""
@@ -195,19 +208,25 @@ class RldsDataset:
             return parse
         key = (self.dataset_dir, self.split, repr(features), skip_decoding, select_key)
         if key not in _PARSERS:
-            _PARSERS[key] = tf.function(parse, autograph=False, input_signature=(
-                tf.TensorSpec([], tf.int64), tf.TensorSpec([], tf.string)))
+            _PARSERS[key] = tf.function(
+                parse, autograph=False, input_signature=(tf.TensorSpec([], tf.int64), tf.TensorSpec([], tf.string))
+            )
         return _PARSERS[key]
 
-    def _dataset(self, ordinals: list[int], select: Callable | None, skip_decoding: Iterable[str],
-                 select_key: tuple | None = None) -> tf.data.Dataset:
+    def _dataset(
+        self,
+        ordinals: list[int],
+        select: Callable | None,
+        skip_decoding: Iterable[str],
+        select_key: tuple | None = None,
+    ) -> tf.data.Dataset:
         """(ordinal, example) for the sorted ``ordinals``, in that order; unselected records are never parsed."""
         starts = np.concatenate([[0], np.cumsum(self.shard_lengths)[:-1]]).astype(np.int64)
         keep = np.zeros(self.num_examples, dtype=bool)
         keep[ordinals] = True
         paths, first, count = [], [], []
         for f, (s, n) in enumerate(zip(starts, self.shard_lengths)):
-            sel = np.flatnonzero(keep[s:s + n])
+            sel = np.flatnonzero(keep[s : s + n])
             if len(sel):
                 paths.append(self.filepaths[f])
                 first.append(int(s))
@@ -216,11 +235,13 @@ class RldsDataset:
         parse = self._parser(select, tuple(skip_decoding), select_key)
 
         def records(path, start, n):
-            return tf.data.Dataset.zip((tf.data.Dataset.range(start, start + n),
-                                        tf.data.TFRecordDataset(path, buffer_size=8 << 20).take(n)))
+            return tf.data.Dataset.zip(
+                (tf.data.Dataset.range(start, start + n), tf.data.TFRecordDataset(path, buffer_size=8 << 20).take(n))
+            )
 
-        ds = tf.data.Dataset.from_tensor_slices((tf.constant(paths, tf.string), tf.constant(first, tf.int64),
-                                                 tf.constant(count, tf.int64))).flat_map(records)
+        ds = tf.data.Dataset.from_tensor_slices(
+            (tf.constant(paths, tf.string), tf.constant(first, tf.int64), tf.constant(count, tf.int64))
+        ).flat_map(records)
         ds = ds.filter(lambda o, _: tf.gather(keep_t, o))
         # E2DATA_THREADS (e2data.parallel sets 1 in a Dask worker): at most that many parsing threads, and at 1 none
         # beside the caller (no parallel map, no prefetch: records are parsed when asked for); unset: autotuned.
@@ -235,8 +256,13 @@ class RldsDataset:
             options.autotune.enabled = False
         return (ds if threads == 1 else ds.prefetch(2)).with_options(options)
 
-    def examples(self, ordinals: Iterable[int], select: Callable | None = None, skip_decoding: Iterable[str] = (),
-                 select_key: tuple | None = None) -> Iterator[tuple[int, dict | EpisodeError]]:
+    def examples(
+        self,
+        ordinals: Iterable[int],
+        select: Callable | None = None,
+        skip_decoding: Iterable[str] = (),
+        select_key: tuple | None = None,
+    ) -> Iterator[tuple[int, dict | EpisodeError]]:
         """(ordinal, numpy example) in ordinal order, or (ordinal, EpisodeError) for an unreadable record.
 
         ``select(example)`` (graph code, optional) keeps only the tensors a converter needs; the example's
@@ -257,11 +283,16 @@ class RldsDataset:
                 bad = pending[done]
                 msg = getattr(exc, "message", str(exc)).strip().splitlines()[0]
                 yield bad, EpisodeError(f"{self.split}[{bad}]", "tfrecord", f"a readable {self.name} record ({msg})")
-                pending = pending[done + 1:]
+                pending = pending[done + 1 :]
 
-    def episodes(self, items: Iterable[Item], convert: Callable[[Item, dict], Episode], select: Callable | None = None,
-                 skip_decoding: Iterable[str] = (), select_key: tuple | None = None
-                 ) -> Iterator[tuple[Item, Episode | Exception]]:
+    def episodes(
+        self,
+        items: Iterable[Item],
+        convert: Callable[[Item, dict], Episode],
+        select: Callable | None = None,
+        skip_decoding: Iterable[str] = (),
+        select_key: tuple | None = None,
+    ) -> Iterator[tuple[Item, Episode | Exception]]:
         """``Converter.episodes`` for RLDS sources: each selected example through ``convert(item, example)``,
         following the error rule of ``e2data.converters.base``."""
         by_ordinal = {it.ordinal: it for it in items}

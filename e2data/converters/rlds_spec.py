@@ -30,15 +30,44 @@ from typing import Any
 import numpy as np
 
 from .. import geometry
-from .spec_vocabulary import (ANGLE_UNITS, POSE_KEYS, TIMING_KEYS, GripperSpec, PoseSpec, Section, SpecError, TimingSpec,
-                              load_yaml, parse_gripper_spec, parse_pose_spec, parse_timing, read_text, rigid_value, spec_error)
+from .spec_vocabulary import (
+    ANGLE_UNITS,
+    POSE_KEYS,
+    TIMING_KEYS,
+    GripperSpec,
+    PoseSpec,
+    Section,
+    SpecError,
+    TimingSpec,
+    load_yaml,
+    parse_gripper_spec,
+    parse_pose_spec,
+    parse_timing,
+    read_text,
+    rigid_value,
+    spec_error,
+)
 
 SPECS_DIR = Path(__file__).resolve().parent.parent / "specs" / "rlds"
 SUCCESS_RULES = ("unknown", "last_reward", "feature", "value")
 MOUNTS = ("fixed", "wrist")
 COLORS = ("rgb", "bgr")
-TOP_KEYS = ("spec_version", "dataset", "robot", "notes", "timestamps", "ee_pose", "ee_pose_cmd", "gripper", "gripper_cmd",
-            "joints", "language", "task", "success", "cameras")
+TOP_KEYS = (
+    "spec_version",
+    "dataset",
+    "robot",
+    "notes",
+    "timestamps",
+    "ee_pose",
+    "ee_pose_cmd",
+    "gripper",
+    "gripper_cmd",
+    "joints",
+    "language",
+    "task",
+    "success",
+    "cameras",
+)
 _KEY = re.compile(r"^(?P<path>[A-Za-z0-9_/.-]+?)(\[(?P<a>-?\d*)(?P<colon>:)?(?P<b>-?\d*)\])?$")
 
 
@@ -66,8 +95,13 @@ def feature_ref(text: Any, src: str, key: str) -> FeatureRef:
         raise spec_error(src, key, "an RLDS feature path such as steps/observation/state[0:6]", text)
     m = _KEY.match(text.strip())
     if not m or not (m["path"].startswith("steps/") or m["path"].startswith("episode_metadata/")):
-        raise spec_error(src, key, "an RLDS feature path under steps/ or episode_metadata/, optionally sliced: "
-                                   "steps/observation/state[0:6] or steps/observation/state[6]", text)
+        raise spec_error(
+            src,
+            key,
+            "an RLDS feature path under steps/ or episode_metadata/, optionally sliced: "
+            "steps/observation/state[0:6] or steps/observation/state[6]",
+            text,
+        )
     if m["colon"]:
         index: int | slice | None = slice(int(m["a"]) if m["a"] else None, int(m["b"]) if m["b"] else None)
     elif m["a"]:
@@ -127,8 +161,17 @@ class RldsSpec:
 
     def feature_refs(self) -> list[FeatureRef]:
         """Every feature the spec reads (the converter parses only these)."""
-        refs = [self.ee_ref, self.gripper_ref, self.timing_ref, self.ee_cmd_ref, self.gripper_cmd_ref, self.joints_ref,
-                self.task_ref, self.success_ref, *self.language_refs]
+        refs = [
+            self.ee_ref,
+            self.gripper_ref,
+            self.timing_ref,
+            self.ee_cmd_ref,
+            self.gripper_cmd_ref,
+            self.joints_ref,
+            self.task_ref,
+            self.success_ref,
+            *self.language_refs,
+        ]
         refs += [c.image for c in self.cameras.values()] + [c.pose_ref for c in self.cameras.values()]
         if self.success_rule == "last_reward":
             refs.append(FeatureRef("steps/reward", "steps/reward"))
@@ -173,9 +216,12 @@ def _gripper(top: Section, name: str, required: bool) -> tuple[GripperSpec | Non
 
 def _camera(name: str, value: Any, src: str) -> RldsCameraSpec:
     c = Section(value, src, f"cameras.{name}", ("image", "mount", "color", "intrinsics", "extrinsics"))
-    cam = RldsCameraSpec(name=name, image=feature_ref(c.req("image", "the image feature, e.g. steps/observation/image"),
-                                                      src, c.key("image")),
-                         mount=c.choice("mount", MOUNTS, required=True), color=c.choice("color", COLORS, default="rgb"))
+    cam = RldsCameraSpec(
+        name=name,
+        image=feature_ref(c.req("image", "the image feature, e.g. steps/observation/image"), src, c.key("image")),
+        mount=c.choice("mount", MOUNTS, required=True),
+        color=c.choice("color", COLORS, default="rgb"),
+    )
     intr = c.req("intrinsics", "unknown, {K: 3x3}, {fx, fy, cx, cy} or {file: camera_info.yaml}")
     if intr != "unknown":
         s = Section(intr, src, c.key("intrinsics"), ("K", "fx", "fy", "cx", "cy", "width", "height", "file"))
@@ -194,7 +240,9 @@ def _camera(name: str, value: Any, src: str) -> RldsCameraSpec:
                 raise spec_error(src, s.key("K"), f"{geometry.PINHOLE_EXPECTED}; {problem}")
             w, h = s.number("width", "the image width K is given at (pixels)"), s.number("height", "pixels")
             cam.K, cam.K_size, cam.K_source = K, (None if w is None or h is None else (int(w), int(h))), "spec"
-    extr = c.req("extrinsics", "unknown, {T_base_cam: 4x4}, {T_ee_cam: 4x4}, {key: a pose feature, format} or {file: ...}")
+    extr = c.req(
+        "extrinsics", "unknown, {T_base_cam: 4x4}, {T_ee_cam: 4x4}, {key: a pose feature, format} or {file: ...}"
+    )
     if extr != "unknown":
         s = Section(extr, src, c.key("extrinsics"), ("T_base_cam", "T_ee_cam", "file") + POSE_KEYS)
         want = "T_base_cam" if cam.mount == "fixed" else "T_ee_cam"
@@ -252,16 +300,28 @@ def parse_spec(data: Any, src: str = "spec", path: str = "") -> RldsSpec:
     if not isinstance(notes, str):
         raise spec_error(src, "notes", "text", notes)
     return RldsSpec(
-        path=path, name=Path(path or src).stem, dataset=top.str_("dataset", "the TFDS dataset name"),
-        robot=top.str_("robot", "the robot's name", default="unknown"), notes=" ".join(notes.split()), timing=timing,
+        path=path,
+        name=Path(path or src).stem,
+        dataset=top.str_("dataset", "the TFDS dataset name"),
+        robot=top.str_("robot", "the robot's name", default="unknown"),
+        notes=" ".join(notes.split()),
+        timing=timing,
         timing_ref=feature_ref(timing.key, src, "timestamps.key") if timing.key else None,
-        ee_pose=ee, ee_ref=ee_ref, gripper=grip, gripper_ref=grip_ref, ee_pose_cmd=ee_cmd, ee_cmd_ref=ee_cmd_ref,
-        gripper_cmd=grip_cmd, gripper_cmd_ref=grip_cmd_ref,
+        ee_pose=ee,
+        ee_ref=ee_ref,
+        gripper=grip,
+        gripper_ref=grip_ref,
+        ee_pose_cmd=ee_cmd,
+        ee_cmd_ref=ee_cmd_ref,
+        gripper_cmd=grip_cmd,
+        gripper_cmd_ref=grip_cmd_ref,
         joints_ref=feature_ref(js.req("key", "the joint positions feature"), src, "joints.key") if js else None,
         joints_unit=js.choice("unit", ANGLE_UNITS, default="rad") if js else "rad",
         language_refs=[feature_ref(k, src, f"language.keys[{i}]") for i, k in enumerate(lang_keys)],
         language_value=list(lang_value),
         task_ref=feature_ref(task.req("key", "a text feature"), src, "task.key") if task else None,
-        success_rule=rule, success_ref=feature_ref(succ.get("key"), src, "success.key") if succ.get("key") else None,
+        success_rule=rule,
+        success_ref=feature_ref(succ.get("key"), src, "success.key") if succ.get("key") else None,
         success_value=succ.get("value") if rule == "value" else None,
-        cameras={str(n): _camera(str(n), v, src) for n, v in cams_raw.items()})
+        cameras={str(n): _camera(str(n), v, src) for n, v in cams_raw.items()},
+    )

@@ -20,7 +20,7 @@ Timestamps: step * control period.
 from __future__ import annotations
 
 import time
-from typing import Iterable, Iterator
+from collections.abc import Iterable, Iterator
 
 import numpy as np
 
@@ -42,10 +42,24 @@ class RobosuiteConverter(Converter):
 
     name = "robosuite"
 
-    def __init__(self, input: str = "", generate: bool = False, robot: str = "Panda", task: str = "Lift",
-                 episodes: int | str = 10, randomize_camera: bool = False, cameras=DEFAULT_CAMERAS, size: int = 128,
-                 instruction: str | None = None, seed: int = 0, max_steps: int | None = None,
-                 steps_after_success: int = 10, control_freq: float = 20, step_hook=None, **kw):
+    def __init__(
+        self,
+        input: str = "",
+        generate: bool = False,
+        robot: str = "Panda",
+        task: str = "Lift",
+        episodes: int | str = 10,
+        randomize_camera: bool = False,
+        cameras=DEFAULT_CAMERAS,
+        size: int = 128,
+        instruction: str | None = None,
+        seed: int = 0,
+        max_steps: int | None = None,
+        steps_after_success: int = 10,
+        control_freq: float = 20,
+        step_hook=None,
+        **kw,
+    ):
         cameras = list(cameras)
         if not cameras:
             raise E2DataError("--cameras: name at least one camera (e.g. agentview,robot0_eye_in_hand)")
@@ -53,8 +67,16 @@ class RobosuiteConverter(Converter):
             raise E2DataError("--size must be >= 16")
         self.step_hook = step_hook
         self._env = None  # replay: (env key, env, context); generation: the RobosuiteSim
-        self.stats = {"demos": 0, "steps": 0, "seconds": 0.0, "errors": 0, "max_state_error": 0.0, "failed": [],
-                      "succeeded": 0, "per_demo": []}
+        self.stats = {
+            "demos": 0,
+            "steps": 0,
+            "seconds": 0.0,
+            "errors": 0,
+            "max_state_error": 0.0,
+            "failed": [],
+            "succeeded": 0,
+            "per_demo": [],
+        }
         common = dict(cameras=cameras, size=int(size), instruction=instruction)
         if generate:
             from ..sim.robosuite_sim import check
@@ -64,13 +86,24 @@ class RobosuiteConverter(Converter):
                 raise E2DataError("--input and --generate are exclusive: replay files or generate episodes")
             check(task, robot)
             self.indices = parse_episodes(episodes)
-            super().__init__(generate=True, robot=robot, task=task, episodes=f"{self.indices.start}:{self.indices.stop}",
-                             randomize_camera=bool(randomize_camera), seed=int(seed), max_steps=max_steps,
-                             steps_after_success=int(steps_after_success), control_freq=float(control_freq), **common)
+            super().__init__(
+                generate=True,
+                robot=robot,
+                task=task,
+                episodes=f"{self.indices.start}:{self.indices.stop}",
+                randomize_camera=bool(randomize_camera),
+                seed=int(seed),
+                max_steps=max_steps,
+                steps_after_success=int(steps_after_success),
+                control_freq=float(control_freq),
+                **common,
+            )
             self._files = []
         else:
             if not input:
-                raise E2DataError("--input is required (a robosuite/robomimic demo.hdf5 or a folder of them), or --generate")
+                raise E2DataError(
+                    "--input is required (a robosuite/robomimic demo.hdf5 or a folder of them), or --generate"
+                )
             super().__init__(input=str(input), generate=False, **common)
             self._files = list_files(input)
 
@@ -132,9 +165,15 @@ class RobosuiteConverter(Converter):
 
         if self._env is None:
             o = self.options
-            self._env = RobosuiteSim(o["task"], o["robot"], cameras=o["cameras"], size=o["size"], seed=o["seed"],
-                                     randomize=CameraRandomization() if o["randomize_camera"] else None,
-                                     control_freq=o["control_freq"])
+            self._env = RobosuiteSim(
+                o["task"],
+                o["robot"],
+                cameras=o["cameras"],
+                size=o["size"],
+                seed=o["seed"],
+                randomize=CameraRandomization() if o["randomize_camera"] else None,
+                control_freq=o["control_freq"],
+            )
         return self._env
 
     def _env_for(self, demo_file: DemoFile):
@@ -149,19 +188,36 @@ class RobosuiteConverter(Converter):
             return self._env[1], self._env[2]
         self.close()
         extra = {k: v for k, v in kwargs.items() if k not in ("robots", "controller_configs", "control_freq")}
-        env = make_env(demo_file.env_name, kwargs.get("robots", "Panda"), kwargs.get("controller_configs"),
-                       control_freq=demo_file.control_freq, **extra)
+        env = make_env(
+            demo_file.env_name,
+            kwargs.get("robots", "Panda"),
+            kwargs.get("controller_configs"),
+            control_freq=demo_file.control_freq,
+            **extra,
+        )
         controller = env.robots[0].controller
-        ctx = {"osc": OscMap.from_limits(controller.input_max, controller.input_min, controller.output_max,
-                                         controller.output_min),
-               "controller": type(controller).__name__, "dt": float(env.control_timestep)}
+        ctx = {
+            "osc": OscMap.from_limits(
+                controller.input_max, controller.input_min, controller.output_max, controller.output_min
+            ),
+            "controller": type(controller).__name__,
+            "dt": float(env.control_timestep),
+        }
         self._env = (key, env, ctx)
         return env, ctx
 
     def _replay(self, item: Item, demo_file: DemoFile, demo: str) -> Episode:
         import h5py
 
-        from ..sim.robosuite import BASE_BODY, GRIP_SITE, SceneRecorder, camera_names, hide_camera_observables, set_state, state_error
+        from ..sim.robosuite import (
+            BASE_BODY,
+            GRIP_SITE,
+            SceneRecorder,
+            camera_names,
+            hide_camera_observables,
+            set_state,
+            state_error,
+        )
         from ..sim.robosuite_env import fingers_of, installed_version, instruction, load_model
 
         eid = f"robosuite:{item.key}"
@@ -177,19 +233,32 @@ class RobosuiteConverter(Converter):
             moved = load_model(env, xml)
         except E2DataError as exc:
             self.close()  # the environment may be half rebuilt: make a fresh one for the next demo
-            raise EpisodeError(eid, "model_file", f"a model that the installed robosuite {installed_version()} loads "
-                                                  f"(file from {demo_file.describe_version()}): {exc}") from None
+            raise EpisodeError(
+                eid,
+                "model_file",
+                f"a model that the installed robosuite {installed_version()} loads "
+                f"(file from {demo_file.describe_version()}): {exc}",
+            ) from None
         o, sim = self.options, env.sim
         nq, nv = sim.model.nq, sim.model.nv
         if states.shape[1] != 1 + nq + nv:
-            raise EpisodeError(eid, "states", f"flattened MuJoCo states of length 1+nq+nv = {1 + nq + nv} for this "
-                                              f"model, got {states.shape[1]}")
+            raise EpisodeError(
+                eid,
+                "states",
+                f"flattened MuJoCo states of length 1+nq+nv = {1 + nq + nv} for this model, got {states.shape[1]}",
+            )
         if actions.shape[1] != env.action_dim:
-            raise EpisodeError(eid, "actions", f"{env.action_dim} numbers per action for {demo_file.env_name} with "
-                                               f"{ctx['controller']}, got {actions.shape[1]}")
+            raise EpisodeError(
+                eid,
+                "actions",
+                f"{env.action_dim} numbers per action for {demo_file.env_name} with "
+                f"{ctx['controller']}, got {actions.shape[1]}",
+            )
         missing = [c for c in o["cameras"] if c not in camera_names(sim)]
         if missing:
-            raise E2DataError(f"--cameras {missing[0]!r}: unknown camera; this scene has {', '.join(camera_names(sim))}")
+            raise E2DataError(
+                f"--cameras {missing[0]!r}: unknown camera; this scene has {', '.join(camera_names(sim))}"
+            )
         hide_camera_observables(env, o["cameras"])
         recorder = SceneRecorder(env, o["cameras"], o["size"], fingers=fingers_of(env))
         set_state(sim, states[0])
@@ -217,17 +286,42 @@ class RobosuiteConverter(Converter):
         T = len(rec)
         language = o["instruction"] or demo_file.language or instruction(demo_file.env_name)
         return Episode(
-            source="robosuite", source_id=item.key, ee_pose=T_base_world @ np.stack(rec.ee_world), gripper=np.array(rec.gripper),
-            gripper_cmd=np.array(grip_cmd), ee_pose_cmd=T_base_world @ np.stack(ee_cmd_world),
-            timestamps=np.arange(T) * ctx["dt"], cameras=recorder.episode_cameras(T_base_world), language=[language],
-            task=demo_file.env_name, robot=env.robots[0].name.lower(), success=success, joints=np.stack(rec.joints),
-            metadata={"mode": "replay", "file": demo_file.path.name, "demo": demo, "layout": demo_file.layout,
-                      "file_robosuite_version": demo_file.version, "robosuite_version": installed_version(),
-                      "model_file": xml_source, "assets_moved": moved, "max_qpos_error": err_q, "max_qpos_error_step": err_step,
-                      "max_qvel_error": err_v, "state_error": "one-step: actions[j] stepped from states[j] vs states[j+1]",
-                      "fps": 1.0 / ctx["dt"], "base_frame": BASE_BODY, "T_world_base": geometry.inv(T_base_world).tolist(),
-                      "ee_frame": GRIP_SITE, "controller": ctx["controller"], "osc": osc.as_dict(),
-                      "gripper_joints": list(recorder.fingers.names), "success_source": "env._check_success() after the last action"})
+            source="robosuite",
+            source_id=item.key,
+            ee_pose=T_base_world @ np.stack(rec.ee_world),
+            gripper=np.array(rec.gripper),
+            gripper_cmd=np.array(grip_cmd),
+            ee_pose_cmd=T_base_world @ np.stack(ee_cmd_world),
+            timestamps=np.arange(T) * ctx["dt"],
+            cameras=recorder.episode_cameras(T_base_world),
+            language=[language],
+            task=demo_file.env_name,
+            robot=env.robots[0].name.lower(),
+            success=success,
+            joints=np.stack(rec.joints),
+            metadata={
+                "mode": "replay",
+                "file": demo_file.path.name,
+                "demo": demo,
+                "layout": demo_file.layout,
+                "file_robosuite_version": demo_file.version,
+                "robosuite_version": installed_version(),
+                "model_file": xml_source,
+                "assets_moved": moved,
+                "max_qpos_error": err_q,
+                "max_qpos_error_step": err_step,
+                "max_qvel_error": err_v,
+                "state_error": "one-step: actions[j] stepped from states[j] vs states[j+1]",
+                "fps": 1.0 / ctx["dt"],
+                "base_frame": BASE_BODY,
+                "T_world_base": geometry.inv(T_base_world).tolist(),
+                "ee_frame": GRIP_SITE,
+                "controller": ctx["controller"],
+                "osc": osc.as_dict(),
+                "gripper_joints": list(recorder.fingers.names),
+                "success_source": "env._check_success() after the last action",
+            },
+        )
 
     # ------------------------------------------------------------------ report and teardown
     def summary(self) -> str:
@@ -236,9 +330,11 @@ class RobosuiteConverter(Converter):
             return ""
         sec = max(s["seconds"], 1e-9)
         mode = "generate" if self.options["generate"] else "replay"
-        parts = [f"robosuite ({mode}): {s['demos']} episodes in {s['seconds']:.1f} s ({s['steps'] / sec:.1f} steps/s with "
-                 f"{len(self.options['cameras'])} camera(s) at {self.options['size']} px)",
-                 f"{s['succeeded']} successful"]
+        parts = [
+            f"robosuite ({mode}): {s['demos']} episodes in {s['seconds']:.1f} s ({s['steps'] / sec:.1f} steps/s with "
+            f"{len(self.options['cameras'])} camera(s) at {self.options['size']} px)",
+            f"{s['succeeded']} successful",
+        ]
         if s["failed"]:
             parts.append(f"{len(s['failed'])} not successful (stored with success=false): " + ", ".join(s["failed"]))
         if s["per_demo"]:

@@ -32,7 +32,9 @@ def list_files(path: str) -> list[Path]:
         if not files:
             raise E2DataError(f"--input {path}: no .hdf5 files in this folder (or its sub-folders)")
         return files
-    raise E2DataError(f"--input {path}: no such file or folder (expected a robosuite or robomimic demo.hdf5 or a folder of them)")
+    raise E2DataError(
+        f"--input {path}: no such file or folder (expected a robosuite or robomimic demo.hdf5 or a folder of them)"
+    )
 
 
 @dataclass
@@ -72,7 +74,9 @@ def read_demo_file(path: Path) -> DemoFile:
         if env_args:
             kwargs = env_args.get("env_kwargs") if isinstance(env_args.get("env_kwargs"), dict) else {}
             if env_args.get("type", 1) != 1:
-                raise E2DataError(f"{path}: env_args type {env_args.get('type')!r} is not a robosuite environment (type 1)")
+                raise E2DataError(
+                    f"{path}: env_args type {env_args.get('type')!r} is not a robosuite environment (type 1)"
+                )
             name, layout = env_args.get("env_name"), "robomimic"
             version = version or as_text(env_args.get("env_version"))
             language = language or as_text(env_args.get("env_lang"))
@@ -82,16 +86,24 @@ def read_demo_file(path: Path) -> DemoFile:
         else:
             env = as_text(attrs.get("env"))
             if env:
-                raise E2DataError(f"{path}: a robosuite 0.x file (environment {env!r}, no env_info attribute); it needs "
-                                  f"robosuite 0.x, the installed one is {_installed()}")
-            raise E2DataError(f"{path}: no env_info or env_args attribute in 'data' (not a robosuite or robomimic demo file)")
+                raise E2DataError(
+                    f"{path}: a robosuite 0.x file (environment {env!r}, no env_info attribute); it needs "
+                    f"robosuite 0.x, the installed one is {_installed()}"
+                )
+            raise E2DataError(
+                f"{path}: no env_info or env_args attribute in 'data' (not a robosuite or robomimic demo file)"
+            )
         if not name:
             raise E2DataError(f"{path}: the file does not name its environment (env_info.env_name / env)")
         if version and version.split(".")[0] == "0":
-            raise E2DataError(f"{path}: written by robosuite {version}; 0.x environments do not exist in the installed "
-                              f"robosuite {_installed()}")
+            raise E2DataError(
+                f"{path}: written by robosuite {version}; 0.x environments do not exist in the installed "
+                f"robosuite {_installed()}"
+            )
         kwargs.pop("env_name", None)
-        return DemoFile(path=path, env_name=str(name), env_kwargs=kwargs, version=version, language=language, layout=layout)
+        return DemoFile(
+            path=path, env_name=str(name), env_kwargs=kwargs, version=version, language=language, layout=layout
+        )
 
 
 def _installed() -> str:
@@ -112,6 +124,9 @@ def model_xml(file: DemoFile, group, episode: str) -> tuple[str, str]:
         return value, "inline"
     beside = file.path.parent / "models" / Path(value).name
     if not beside.is_file():
-        raise EpisodeError(episode, "model_file", f"the model XML {value!r} in models/ beside the file "
-                                                  f"(robosuite 1.0 layout): {beside} not found")
+        raise EpisodeError(
+            episode,
+            "model_file",
+            f"the model XML {value!r} in models/ beside the file (robosuite 1.0 layout): {beside} not found",
+        )
     return beside.read_text(), f"models/{beside.name}"

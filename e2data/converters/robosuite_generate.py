@@ -75,16 +75,41 @@ def generate_episode(sim, item: Item, options: dict, step_hook=None) -> Episode:
     success = sim.success()
     T_base_world = sim.T_base_world
     T = len(rec)
-    metadata = {"mode": "generate", "seed": sim.episode_seed(idx), "generator_seed": options["seed"], "index": idx,
-                "expert": type(expert).__name__, "first_success_step": first_success, "fps": 1.0 / sim.dt,
-                "controller": sim.controller, "osc": sim.osc.as_dict(), "T_world_base": geometry.inv(T_base_world).tolist(),
-                "base_frame": "robot0_base", "ee_frame": "gripper0_grip_site", "gripper_joints": list(recorder.fingers.names),
-                "success_source": "env._check_success() after the last action"}
+    metadata = {
+        "mode": "generate",
+        "seed": sim.episode_seed(idx),
+        "generator_seed": options["seed"],
+        "index": idx,
+        "expert": type(expert).__name__,
+        "first_success_step": first_success,
+        "fps": 1.0 / sim.dt,
+        "controller": sim.controller,
+        "osc": sim.osc.as_dict(),
+        "T_world_base": geometry.inv(T_base_world).tolist(),
+        "base_frame": "robot0_base",
+        "ee_frame": "gripper0_grip_site",
+        "gripper_joints": list(recorder.fingers.names),
+        "success_source": "env._check_success() after the last action",
+    }
     if sim.camera_draw is not None:
-        metadata["camera_randomization"] = {"camera": "agentview", "ranges": sim.randomize.as_dict(),
-                                            "draw": {k: v for k, v in sim.camera_draw.items() if k != "T_world_cam"}}
+        metadata["camera_randomization"] = {
+            "camera": "agentview",
+            "ranges": sim.randomize.as_dict(),
+            "draw": {k: v for k, v in sim.camera_draw.items() if k != "T_world_cam"},
+        }
     return Episode(
-        source="robosuite", source_id=item.key, ee_pose=T_base_world @ np.stack(rec.ee_world), gripper=np.array(rec.gripper),
-        gripper_cmd=np.array(grip_cmd), ee_pose_cmd=T_base_world @ np.stack(ee_cmd_world), timestamps=np.arange(T) * sim.dt,
-        cameras=recorder.episode_cameras(T_base_world), language=[options.get("instruction") or sim.language], task=sim.task,
-        robot=sim.robot.lower(), success=success, joints=np.stack(rec.joints), metadata=metadata)
+        source="robosuite",
+        source_id=item.key,
+        ee_pose=T_base_world @ np.stack(rec.ee_world),
+        gripper=np.array(rec.gripper),
+        gripper_cmd=np.array(grip_cmd),
+        ee_pose_cmd=T_base_world @ np.stack(ee_cmd_world),
+        timestamps=np.arange(T) * sim.dt,
+        cameras=recorder.episode_cameras(T_base_world),
+        language=[options.get("instruction") or sim.language],
+        task=sim.task,
+        robot=sim.robot.lower(),
+        success=success,
+        joints=np.stack(rec.joints),
+        metadata=metadata,
+    )

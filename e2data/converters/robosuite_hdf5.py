@@ -35,8 +35,9 @@ def attr_json(attrs, name) -> dict:
     return value if isinstance(value, dict) else {}
 
 
-def read_dataset(group, name: str, episode: str, ndim: int, width: int | None = None, dtype=np.float64,
-                 layout: str = "robosuite") -> np.ndarray:
+def read_dataset(
+    group, name: str, episode: str, ndim: int, width: int | None = None, dtype=np.float64, layout: str = "robosuite"
+) -> np.ndarray:
     """A non-empty dataset of ``group`` with ``ndim`` dimensions (and last dimension ``width``), finite when
     converted to ``dtype`` (uint8 arrays are kept as they are); else EpisodeError naming it."""
     if name not in group:
@@ -66,6 +67,8 @@ def demo_items(files, key_of, layout: str = "robosuite") -> list[Item]:
                 names = demo_names(f)
         except OSError as exc:
             raise E2DataError(f"{path}: not a readable HDF5 file ({exc})") from None
-        out.extend(Item(key=f"{key_of(path)}/{name}", ordinal=len(out) + i, payload=(str(path), name), group=group)
-                   for i, name in enumerate(names))
+        out.extend(
+            Item(key=f"{key_of(path)}/{name}", ordinal=len(out) + i, payload=(str(path), name), group=group)
+            for i, name in enumerate(names)
+        )
     return out

@@ -5,7 +5,7 @@ the file, the dotted key and what was expected.
 
 Frames and units after parsing: poses ``T_a_b`` 4x4 in metres (``p_a = T_a_b p_b``), rotations from scipy
 (quaternions in the named order, Euler in the named scipy sequence: lowercase extrinsic, uppercase
-intrinsic), gripper openness 0 closed .. 1 open, timestamps in seconds. docs/custom.md documents every key.
+intrinsic), gripper openness 0 closed .. 1 open, timestamps in seconds. docs/sources/custom.md documents every key.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def short_repr(value: Any, limit: int = MAX_VALUE_CHARS) -> str:
     r = reprlib.Repr()
     r.maxlevel, r.maxlist, r.maxdict, r.maxtuple, r.maxstring, r.maxother = 3, 8, 6, 8, limit, limit
     text = r.repr(value)
-    return text if len(text) <= limit else text[:limit - 3] + "..."
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def spec_error(src: str, key: str, expected: str, got: Any = None) -> SpecError:
@@ -80,7 +80,9 @@ def load_yaml(text: str, src: str) -> Any:
     import yaml
 
     if len(text) > MAX_YAML_BYTES:
-        raise SpecError(f"{src}: expected a YAML file of at most {MAX_YAML_BYTES // 1024} KiB, got {len(text) // 1024} KiB")
+        raise SpecError(
+            f"{src}: expected a YAML file of at most {MAX_YAML_BYTES // 1024} KiB, got {len(text) // 1024} KiB"
+        )
     loader = yaml.SafeLoader(text)
     try:
         node = loader.get_single_node()
@@ -91,14 +93,19 @@ def load_yaml(text: str, src: str) -> Any:
         def expanded(n) -> int:  # values in the document with every alias expanded (memoised: linear in the file)
             if id(n) not in sizes:
                 sizes[id(n)] = 0  # a recursive alias counts once
-                children = [c for pair in n.value for c in pair] if isinstance(n, yaml.MappingNode) else (
-                    n.value if isinstance(n, yaml.SequenceNode) else [])
+                children = (
+                    [c for pair in n.value for c in pair]
+                    if isinstance(n, yaml.MappingNode)
+                    else (n.value if isinstance(n, yaml.SequenceNode) else [])
+                )
                 sizes[id(n)] = 1 + sum(expanded(c) for c in children)
             return sizes[id(n)]
 
         if expanded(node) > MAX_YAML_NODES:
-            raise SpecError(f"{src}: expected at most {MAX_YAML_NODES} values with aliases expanded, got "
-                            f"{expanded(node):.3g} (nested YAML aliases expand exponentially)")
+            raise SpecError(
+                f"{src}: expected at most {MAX_YAML_NODES} values with aliases expanded, got "
+                f"{expanded(node):.3g} (nested YAML aliases expand exponentially)"
+            )
         return loader.construct_document(node)
     except yaml.YAMLError as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
@@ -117,7 +124,11 @@ class Section:
             raise spec_error(src, path, "a mapping", type(data).__name__)
         unknown = [k for k in data if k not in allowed]
         if unknown:
-            raise spec_error(src, f"{path}.{unknown[0]}" if path else unknown[0], f"one of the keys {', '.join(allowed)} (unknown key)")
+            raise spec_error(
+                src,
+                f"{path}.{unknown[0]}" if path else unknown[0],
+                f"one of the keys {', '.join(allowed)} (unknown key)",
+            )
         self.d, self.src, self.path = data, src, path
 
     def key(self, k: str) -> str:
@@ -157,7 +168,7 @@ class Section:
             raise spec_error(self.src, self.key(k), "true or false", v)
         return v
 
-    def sub(self, k: str, allowed: tuple[str, ...], required=False) -> "Section | None":
+    def sub(self, k: str, allowed: tuple[str, ...], required=False) -> Section | None:
         v = self.d.get(k)
         if v is None:
             if required:
@@ -232,8 +243,10 @@ class GripperSpec:
         raw = np.asarray(raw, dtype=np.float64)
         o = self.openness(raw)
         if o.size and (not np.all(np.isfinite(o)) or o.min() < -GRIPPER_SLACK or o.max() > 1 + GRIPPER_SLACK):
-            raise ValueError(f"values between open={self.open:g} and closed={self.closed:g}, got "
-                             f"[{np.nanmin(raw):g}, {np.nanmax(raw):g}]")
+            raise ValueError(
+                f"values between open={self.open:g} and closed={self.closed:g}, got "
+                f"[{np.nanmin(raw):g}, {np.nanmax(raw):g}]"
+            )
         return np.clip(o, 0.0, 1.0)
 
 
@@ -262,20 +275,31 @@ def pose_value(v, src: str, key: str) -> np.ndarray:
 def parse_pose_spec(sec: Section, inherit: PoseSpec | None = None, allow_offset: bool = True) -> PoseSpec:
     src = sec.src
     key = sec.str_("key", "the array key holding the pose (HDF5 path or NPZ name)", required=True)
-    fmt = sec.choice("format", tuple(POSE_FORMATS), default=inherit.format if inherit else None, required=inherit is None)
+    fmt = sec.choice(
+        "format", tuple(POSE_FORMATS), default=inherit.format if inherit else None, required=inherit is None
+    )
     pu = sec.choice("position_unit", tuple(LENGTH_UNITS), default=inherit.position_unit if inherit else "m")
     au = sec.choice("angle_unit", ANGLE_UNITS, default=inherit.angle_unit if inherit else "rad")
-    order = sec.str_("euler_order", "a scipy Euler sequence such as xyz (extrinsic) or XYZ (intrinsic)",
-                     default=inherit.euler_order if inherit else None)
+    order = sec.str_(
+        "euler_order",
+        "a scipy Euler sequence such as xyz (extrinsic) or XYZ (intrinsic)",
+        default=inherit.euler_order if inherit else None,
+    )
     if fmt == "euler":
         if order is None:
-            raise spec_error(src, sec.key("euler_order"), "a scipy Euler sequence such as xyz (extrinsic) or ZYX (intrinsic) (missing; needed for format euler)")
+            raise spec_error(
+                src,
+                sec.key("euler_order"),
+                "a scipy Euler sequence such as xyz (extrinsic) or ZYX (intrinsic) (missing; needed for format euler)",
+            )
         if len(order) != 3 or not (set(order) <= set("xyz") or set(order) <= set("XYZ")):
             raise spec_error(src, sec.key("euler_order"), "3 letters from xyz (extrinsic) or XYZ (intrinsic)", order)
     elif sec.get("euler_order") is not None:
         raise spec_error(src, sec.key("euler_order"), f"no euler_order for format {fmt} (only for euler)")
     if fmt in ("quat_xyzw", "quat_wxyz", "matrix") and sec.get("angle_unit") is not None:
-        raise spec_error(src, sec.key("angle_unit"), f"no angle_unit for format {fmt} (only rotvec and euler have angles)")
+        raise spec_error(
+            src, sec.key("angle_unit"), f"no angle_unit for format {fmt} (only rotvec and euler have angles)"
+        )
     off = None
     for k in ("tcp_offset", "recorded"):
         if sec.get(k) is not None and not allow_offset:
@@ -284,9 +308,18 @@ def parse_pose_spec(sec: Section, inherit: PoseSpec | None = None, allow_offset:
         off = pose_value(sec.get("tcp_offset"), src, sec.key("tcp_offset"))
     recorded = sec.choice("recorded", ("tcp", "flange"), default="tcp")
     if recorded == "flange" and off is None:
-        raise spec_error(src, sec.key("tcp_offset"), "T_flange_tcp as [x, y, z, rx, ry, rz] (missing; needed when recorded: flange)")
-    return PoseSpec(key=key, format=fmt, position_unit=pu, angle_unit=au, euler_order=order if fmt == "euler" else None,
-                    tcp_offset=off, recorded=recorded)
+        raise spec_error(
+            src, sec.key("tcp_offset"), "T_flange_tcp as [x, y, z, rx, ry, rz] (missing; needed when recorded: flange)"
+        )
+    return PoseSpec(
+        key=key,
+        format=fmt,
+        position_unit=pu,
+        angle_unit=au,
+        euler_order=order if fmt == "euler" else None,
+        tcp_offset=off,
+        recorded=recorded,
+    )
 
 
 def parse_gripper_spec(sec: Section) -> GripperSpec:
@@ -341,8 +374,12 @@ def parse_timing(ts: Section) -> TimingSpec:
         raise spec_error(ts.src, ts.path, "exactly one of key (an array of timestamps) or rate_hz (a fixed rate)")
     if rate is not None and (rate <= 0 or not np.isfinite(rate)):
         raise spec_error(ts.src, ts.key("rate_hz"), "a rate > 0", rate)
-    return TimingSpec(key=tkey, unit=ts.choice("unit", tuple(TIME_UNITS), default="s"), rate_hz=rate,
-                      start_at_zero=ts.bool_("start_at_zero", True))
+    return TimingSpec(
+        key=tkey,
+        unit=ts.choice("unit", tuple(TIME_UNITS), default="s"),
+        rate_hz=rate,
+        start_at_zero=ts.bool_("start_at_zero", True),
+    )
 
 
 # ----------------------------------------------------------------------------------------- frames
@@ -351,15 +388,17 @@ def parse_frames(value, src: str) -> dict[str, np.ndarray]:
     if value is None:
         return {}
     if not isinstance(value, dict):
-        raise spec_error(src, "frames", "a mapping frame name -> {pose: [x, y, z, rx, ry, rz]} relative to the robot base")
+        raise spec_error(
+            src, "frames", "a mapping frame name -> {pose: [x, y, z, rx, ry, rz]} relative to the robot base"
+        )
     frames = {}
     for name, v in value.items():
         section = Section(v, src, f"frames.{name}", ("pose",))
-        frames[str(name)] = pose_value(section.req("pose", "[x, y, z, rx, ry, rz] or 4x4: T_base_<frame>"), src,
-                                       f"frames.{name}.pose")
+        frames[str(name)] = pose_value(
+            section.req("pose", "[x, y, z, rx, ry, rz] or 4x4: T_base_<frame>"), src, f"frames.{name}.pose"
+        )
     builtin = BASE_FRAMES + EE_FRAMES + FLANGE_FRAMES
     for reserved in builtin:
         if reserved in frames:
             raise spec_error(src, f"frames.{reserved}", f"a name other than the built-in frames {', '.join(builtin)}")
     return frames
-

@@ -20,20 +20,50 @@ class StoreConverter(Converter):
 
     name = "store"
 
-    def __init__(self, input: str, sources=(), tasks=(), robots=(), min_steps: int = 1, cameras=(),
-                 calibrated_only: bool = False, where: str | None = None, split: str | None = None,
-                 episodes: str | None = None, select: str | None = None, trim_idle: bool = False, resize: int | None = None, upright: bool = False, **kw):
+    def __init__(
+        self,
+        input: str,
+        sources=(),
+        tasks=(),
+        robots=(),
+        min_steps: int = 1,
+        cameras=(),
+        calibrated_only: bool = False,
+        where: str | None = None,
+        split: str | None = None,
+        episodes: str | None = None,
+        select: str | None = None,
+        trim_idle: bool = False,
+        resize: int | None = None,
+        upright: bool = False,
+        **kw,
+    ):
         from ..selection import parse_indices
         from ..store.reader import Store
 
-        super().__init__(input=str(input), sources=sorted(sources), tasks=sorted(tasks), robots=sorted(robots),
-                         min_steps=int(min_steps), cameras=list(cameras), calibrated_only=bool(calibrated_only),
-                         where=where or None, split=split or None, episodes=episodes or None, select=select or None, trim_idle=bool(trim_idle),
-                         resize=None if resize is None else int(resize), upright=bool(upright))
+        super().__init__(
+            input=str(input),
+            sources=sorted(sources),
+            tasks=sorted(tasks),
+            robots=sorted(robots),
+            min_steps=int(min_steps),
+            cameras=list(cameras),
+            calibrated_only=bool(calibrated_only),
+            where=where or None,
+            split=split or None,
+            episodes=episodes or None,
+            select=select or None,
+            trim_idle=bool(trim_idle),
+            resize=None if resize is None else int(resize),
+            upright=bool(upright),
+        )
         self.store = Store(str(input))
         chosen = None if select is None else set(parse_indices(select, len(self.store)) or ())
-        self._items = [Item(key=f"{e.run}/{e.key}", ordinal=e.index, payload=e.index)
-                       for e in self.store.index if (chosen is None or e.index in chosen) and self._keep(e)]
+        self._items = [
+            Item(key=f"{e.run}/{e.key}", ordinal=e.index, payload=e.index)
+            for e in self.store.index
+            if (chosen is None or e.index in chosen) and self._keep(e)
+        ]
         if not self._items:
             raise E2DataError(f"no episode of {self.options['input']} matches the filters")
 
@@ -73,14 +103,35 @@ class StoreConverter(Converter):
             c = ep.cameras[n]
             frames = [c.encoded(t) for t in range(len(c))]
             kw = dict(jpeg=frames) if c.encoding == "jpeg" else dict(rgb=c.rgb)
-            cams[n] = Camera(K=c.K, T_base_cam=c.pose, width=c.width, height=c.height, wrist=c.wrist,
-                             calibrated=c.calibrated, calibration=dict(c.calibration), depth=c.depth, **kw)
+            cams[n] = Camera(
+                K=c.K,
+                T_base_cam=c.pose,
+                width=c.width,
+                height=c.height,
+                wrist=c.wrist,
+                calibrated=c.calibrated,
+                calibration=dict(c.calibration),
+                depth=c.depth,
+                **kw,
+            )
         meta = dict(ep.metadata)
         meta["copied_from"] = {"store": self.options["input"], "episode": item.payload, "run": ep.entry.run}
-        out = Episode(source=ep.source, source_id=ep.source_id, ee_pose=ep.ee_pose, gripper=ep.gripper,
-                      timestamps=ep.timestamps, cameras=cams, language=ep.language, task=ep.task, robot=ep.robot,
-                      success=ep.success, gripper_cmd=ep.gripper_cmd, ee_pose_cmd=ep.ee_pose_cmd, joints=ep.joints,
-                      metadata=meta)
+        out = Episode(
+            source=ep.source,
+            source_id=ep.source_id,
+            ee_pose=ep.ee_pose,
+            gripper=ep.gripper,
+            timestamps=ep.timestamps,
+            cameras=cams,
+            language=ep.language,
+            task=ep.task,
+            robot=ep.robot,
+            success=ep.success,
+            gripper_cmd=ep.gripper_cmd,
+            ee_pose_cmd=ep.ee_pose_cmd,
+            joints=ep.joints,
+            metadata=meta,
+        )
         return self._transform(out)
 
     def _transform(self, ep: Episode) -> Episode:

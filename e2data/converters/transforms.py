@@ -46,8 +46,13 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
 
 
-def idle_keep_mask(signal: np.ndarray, timestamps: np.ndarray, threshold: float = IDLE_THRESHOLD,
-                   min_idle: int = MIN_IDLE, min_kept: int = MIN_KEPT) -> np.ndarray:
+def idle_keep_mask(
+    signal: np.ndarray,
+    timestamps: np.ndarray,
+    threshold: float = IDLE_THRESHOLD,
+    min_idle: int = MIN_IDLE,
+    min_kept: int = MIN_KEPT,
+) -> np.ndarray:
     """(T,) True for the steps the rule keeps; ``signal`` (T,D) positions (joints or EE translation)."""
     T = len(signal)
     if T < 3:
@@ -71,15 +76,30 @@ def _take(ep: Episode, idx: np.ndarray) -> Episode:
     cams = {}
     for n, c in ep.cameras.items():
         kw = dict(jpeg=[c.jpeg[i] for i in idx]) if c.jpeg is not None else dict(rgb=c.rgb[idx])
-        cams[n] = dataclasses.replace(c, K=np.asarray(c.K)[idx] if np.ndim(c.K) == 3 else c.K,
-                                      T_base_cam=np.asarray(c.T_base_cam)[idx] if np.ndim(c.T_base_cam) == 3 else c.T_base_cam,
-                                      depth=None if c.depth is None else c.depth[idx], **kw)
-    opt = {k: (None if getattr(ep, k) is None else getattr(ep, k)[idx]) for k in ("gripper_cmd", "ee_pose_cmd", "joints")}
-    return dataclasses.replace(ep, ee_pose=ep.ee_pose[idx], gripper=ep.gripper[idx], timestamps=ep.timestamps[idx],
-                               cameras=cams, metadata=dict(ep.metadata), **opt)
+        cams[n] = dataclasses.replace(
+            c,
+            K=np.asarray(c.K)[idx] if np.ndim(c.K) == 3 else c.K,
+            T_base_cam=np.asarray(c.T_base_cam)[idx] if np.ndim(c.T_base_cam) == 3 else c.T_base_cam,
+            depth=None if c.depth is None else c.depth[idx],
+            **kw,
+        )
+    opt = {
+        k: (None if getattr(ep, k) is None else getattr(ep, k)[idx]) for k in ("gripper_cmd", "ee_pose_cmd", "joints")
+    }
+    return dataclasses.replace(
+        ep,
+        ee_pose=ep.ee_pose[idx],
+        gripper=ep.gripper[idx],
+        timestamps=ep.timestamps[idx],
+        cameras=cams,
+        metadata=dict(ep.metadata),
+        **opt,
+    )
 
 
-def trim_idle(ep: Episode, threshold: float = IDLE_THRESHOLD, min_idle: int = MIN_IDLE, min_kept: int = MIN_KEPT) -> Episode:
+def trim_idle(
+    ep: Episode, threshold: float = IDLE_THRESHOLD, min_idle: int = MIN_IDLE, min_kept: int = MIN_KEPT
+) -> Episode:
     """The episode without its idle steps (see the module docstring); unchanged when DROID's own keep ranges
     were applied at conversion. Raises ``EpisodeError`` when nothing is left."""
     from ..errors import EpisodeError
@@ -90,11 +110,17 @@ def trim_idle(ep: Episode, threshold: float = IDLE_THRESHOLD, min_idle: int = MI
     signal, name = (ep.joints, "joints") if ep.joints is not None else (ep.ee_pose[:, :3, 3], "ee translation")
     keep = idle_keep_mask(signal, ep.timestamps, threshold, min_idle, min_kept)
     if not keep.any():
-        raise EpisodeError(ep.source_id, "trim-idle", f"no run of >= {min_kept} non-idle steps (all {len(ep)} steps idle or short)")
+        raise EpisodeError(
+            ep.source_id, "trim-idle", f"no run of >= {min_kept} non-idle steps (all {len(ep)} steps idle or short)"
+        )
     out = _take(ep, np.flatnonzero(keep))
-    out.metadata["trim_idle"] = {"rule": f"openpi DROID rule on {name} velocity change < {threshold:g}/s; idle runs >= {min_idle} "
-                                         f"removed, kept runs >= {min_kept}", "kept_ranges": [list(r) for r in _runs(keep)],
-                                 "removed": int((~keep).sum()), "steps_before": len(ep)}
+    out.metadata["trim_idle"] = {
+        "rule": f"openpi DROID rule on {name} velocity change < {threshold:g}/s; idle runs >= {min_idle} "
+        f"removed, kept runs >= {min_kept}",
+        "kept_ranges": [list(r) for r in _runs(keep)],
+        "removed": int((~keep).sum()),
+        "steps_before": len(ep),
+    }
     return out
 
 
@@ -119,11 +145,27 @@ def resize(ep: Episode, size: int) -> Episode:
             continue
         interp = cv2.INTER_AREA if nw < W else cv2.INTER_LINEAR
         small = np.stack([cv2.resize(f, (nw, nh), interpolation=interp) for f in rgb])
-        depth = None if c.depth is None else np.stack([cv2.resize(d, (nw, nh), interpolation=cv2.INTER_NEAREST) for d in c.depth])
+        depth = (
+            None
+            if c.depth is None
+            else np.stack([cv2.resize(d, (nw, nh), interpolation=cv2.INTER_NEAREST) for d in c.depth])
+        )
         cal = dict(c.calibration)
-        cal["resized"] = {"from": [int(W), int(H)], "to": [int(nw), int(nh)], "K": "geometry.K_scale (pixel-centre exact)"}
-        cams[n] = dataclasses.replace(c, rgb=small, jpeg=None, width=nw, height=nh, depth=depth, calibration=cal,
-                                      K=geom.K_scale(c.K, nw / W, nh / H))
+        cal["resized"] = {
+            "from": [int(W), int(H)],
+            "to": [int(nw), int(nh)],
+            "K": "geometry.K_scale (pixel-centre exact)",
+        }
+        cams[n] = dataclasses.replace(
+            c,
+            rgb=small,
+            jpeg=None,
+            width=nw,
+            height=nh,
+            depth=depth,
+            calibration=cal,
+            K=geom.K_scale(c.K, nw / W, nh / H),
+        )
     return dataclasses.replace(ep, cameras=cams)
 
 
@@ -133,9 +175,15 @@ def rotate_camera_180(c: Camera) -> Camera:
     H, W = rgb.shape[1:3]
     cal = dict(c.calibration)
     cal["upright"] = geom.UPRIGHT_NOTE
-    return dataclasses.replace(c, rgb=np.ascontiguousarray(rgb[:, ::-1, ::-1]), jpeg=None, calibration=cal,
-                               K=geom.K_rotate_180(c.K, W, H), T_base_cam=geom.rotate_image_180(c.T_base_cam),
-                               depth=None if c.depth is None else np.ascontiguousarray(c.depth[:, ::-1, ::-1]))
+    return dataclasses.replace(
+        c,
+        rgb=np.ascontiguousarray(rgb[:, ::-1, ::-1]),
+        jpeg=None,
+        calibration=cal,
+        K=geom.K_rotate_180(c.K, W, H),
+        T_base_cam=geom.rotate_image_180(c.T_base_cam),
+        depth=None if c.depth is None else np.ascontiguousarray(c.depth[:, ::-1, ::-1]),
+    )
 
 
 def upright(ep: Episode, cameras=None) -> Episode:

@@ -23,7 +23,10 @@ def format_indices(indices: list[int]) -> str:
 def selection_key(where: str | None = None, episodes: str | None = None) -> str | None:
     """The text that names a --where/--episodes selection in stored statistics (``stats.descriptor``'s
     ``where``): the same selection always gives the same key, so ``stats`` and ``train`` find each other's."""
-    return " AND ".join(x for x in (where and where.strip() and f"({where})", episodes and f"episodes {episodes}") if x) or None
+    return (
+        " AND ".join(x for x in (where and where.strip() and f"({where})", episodes and f"episodes {episodes}") if x)
+        or None
+    )
 
 
 def split_condition(split: str | None) -> str | None:
@@ -36,8 +39,13 @@ def split_condition(split: str | None) -> str | None:
     return f"split = '{split}'"
 
 
-def select_episodes(store, where: str | None = None, episodes: str | None = None, split: str | None = None,
-                    split_name: str | None = None) -> list[int]:
+def select_episodes(
+    store,
+    where: str | None = None,
+    episodes: str | None = None,
+    split: str | None = None,
+    split_name: str | None = None,
+) -> list[int]:
     """Indices (ascending) of the live episodes of ``store`` that pass every given selection."""
     chosen = parse_indices(episodes, len(store))
     conditions = [c for c in (where and where.strip() and f"({where})", split_condition(split)) if c]
@@ -53,7 +61,13 @@ def select_episodes(store, where: str | None = None, episodes: str | None = None
             raise E2DataError(f"--split {split}: the store {store.path} has no split yet (run e2data split first)")
     expression = " AND ".join(conditions)
     columns = sql.tables.optional_columns(expression)
-    rows = None if chosen is None else sql.tables.episode_columns(store, [store.index[i] for i in chosen], splits=splits, columns=columns)
+    rows = (
+        None
+        if chosen is None
+        else sql.tables.episode_columns(store, [store.index[i] for i in chosen], splits=splits, columns=columns)
+    )
     what = f"--where {where!r}" if where else f"--split {split!r}"
-    con = sql.EpisodeSQL(store, episode_table=rows, needed=sql.referenced_tables(expression), columns=columns, splits=splits)
+    con = sql.EpisodeSQL(
+        store, episode_table=rows, needed=sql.referenced_tables(expression), columns=columns, splits=splits
+    )
     return sorted(con.where(expression, what=what))

@@ -67,12 +67,14 @@ class FieldStats:
         safe = np.maximum(n, 1)
         delta = mean_b - self.mean
         self.mean = np.where(n > 0, self.mean + delta * n_b / safe, 0.0)
-        self.m2 = self.m2 + m2_b + delta ** 2 * n_a * n_b / safe
+        self.m2 = self.m2 + m2_b + delta**2 * n_a * n_b / safe
         self.count = n
 
-    def merge(self, other: "FieldStats") -> "FieldStats":
+    def merge(self, other: FieldStats) -> FieldStats:
         if other.dims != self.dims or other.k != self.k:
-            raise ValueError(f"cannot merge statistics of {other.dims} dims (k={other.k}) into {self.dims} (k={self.k})")
+            raise ValueError(
+                f"cannot merge statistics of {other.dims} dims (k={other.k}) into {self.dims} (k={self.k})"
+            )
         self._combine(other.count, other.mean, other.m2)
         self.min, self.max = np.minimum(self.min, other.min), np.maximum(self.max, other.max)
         self.sketch.merge(other.sketch)
@@ -91,18 +93,28 @@ class FieldStats:
         qs = np.zeros((self.dims, len(QUANTILES)))
         if has.any():  # DataSketches refuses to query an empty sketch
             nonempty = np.flatnonzero(has)
-            qs[nonempty] = np.asarray(self.sketch.get_quantiles(list(QUANTILES), nonempty.tolist())).reshape(len(nonempty), len(QUANTILES))
+            qs[nonempty] = np.asarray(self.sketch.get_quantiles(list(QUANTILES), nonempty.tolist())).reshape(
+                len(nonempty), len(QUANTILES)
+            )
         for j, name in enumerate(QUANTILE_NAMES):
             out[name] = col(qs[:, j])
         return out
 
     # ------------------------------------------------------------------ transport (no pickle of sketches)
     def to_state(self) -> dict:
-        return {"dims": self.dims, "k": self.k, "count": self.count, "mean": self.mean, "m2": self.m2,
-                "min": self.min, "max": self.max, "sketches": list(self.sketch.serialize())}
+        return {
+            "dims": self.dims,
+            "k": self.k,
+            "count": self.count,
+            "mean": self.mean,
+            "m2": self.m2,
+            "min": self.min,
+            "max": self.max,
+            "sketches": list(self.sketch.serialize()),
+        }
 
     @classmethod
-    def from_state(cls, state: dict) -> "FieldStats":
+    def from_state(cls, state: dict) -> FieldStats:
         f = cls(state["dims"], state["k"])
         f.count, f.mean, f.m2 = np.asarray(state["count"]), np.asarray(state["mean"]), np.asarray(state["m2"])
         f.min, f.max = np.asarray(state["min"]), np.asarray(state["max"])
@@ -126,7 +138,7 @@ class Accumulator:
             f = self.fields[name] = FieldStats(dims, self.k)
         f.update(x.reshape(len(x), dims))
 
-    def merge(self, other: "Accumulator") -> "Accumulator":
+    def merge(self, other: Accumulator) -> Accumulator:
         for name, f in other.fields.items():
             if name in self.fields:
                 self.fields[name].merge(f)
@@ -138,7 +150,7 @@ class Accumulator:
         return {"k": self.k, "fields": {n: f.to_state() for n, f in self.fields.items()}}
 
     @classmethod
-    def from_state(cls, state: dict) -> "Accumulator":
+    def from_state(cls, state: dict) -> Accumulator:
         a = cls(state["k"])
         a.fields = {n: FieldStats.from_state(s) for n, s in state["fields"].items()}
         return a

@@ -61,7 +61,9 @@ def part(value: float, val: float, test: float) -> str:
 def part_of(record_like: dict, definition: dict) -> str:
     """The part (train/val/test) of one episode under ``definition``."""
     by, seed = definition.get("by", "episode"), int(definition.get("seed", 0))
-    return part(split_value(seed, group_key(record_like, by)), float(definition["val"]), float(definition.get("test", 0.0)))
+    return part(
+        split_value(seed, group_key(record_like, by)), float(definition["val"]), float(definition.get("test", 0.0))
+    )
 
 
 def check_fractions(val: float, test: float) -> None:
@@ -108,14 +110,25 @@ def assignment(store, name: str | None = None, episodes=None) -> dict[str, str] 
         from .sql import EpisodeSQL, referenced_tables
         from .table import optional_columns
 
-        inside = set(EpisodeSQL(store, needed=referenced_tables(d["where"]), columns=optional_columns(d["where"]),
-                                splits={}).where(d["where"]))
+        inside = set(
+            EpisodeSQL(
+                store, needed=referenced_tables(d["where"]), columns=optional_columns(d["where"]), splits={}
+            ).where(d["where"])
+        )
         eps = [ep for ep in eps if ep.index in inside]
     return {f"{ep.entry.run}/{ep.entry.key}": part_of(_record_like(ep), d) for ep in eps}
 
 
-def write_split(path: str, val: float, test: float, by: str = "episode", seed: int = 0, name: str = DEFAULT_NAME,
-                where: str | None = None, make_default: bool = True) -> dict:
+def write_split(
+    path: str,
+    val: float,
+    test: float,
+    by: str = "episode",
+    seed: int = 0,
+    name: str = DEFAULT_NAME,
+    where: str | None = None,
+    make_default: bool = True,
+) -> dict:
     """Store the split definition ``name`` (replacing one of that name); returns the definition."""
     from ..store.layout import open_root
 
@@ -125,8 +138,18 @@ def write_split(path: str, val: float, test: float, by: str = "episode", seed: i
     root = open_root(path, mode="r+")
     group = root.require_group(GROUP)
     default, defs = definitions(root)
-    d = {"val": float(val), "test": float(test), "by": by, "seed": int(seed), "where": where or None,
-         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "rule": "sha1(seed:group) < val | < val+test"}
+    d = {
+        "val": float(val),
+        "test": float(test),
+        "by": by,
+        "seed": int(seed),
+        "where": where or None,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "rule": "sha1(seed:group) < val | < val+test",
+    }
     defs[name] = d
-    group.attrs["splits"] = {"default": name if make_default or default is None else default, "definitions": defs}  # the commit
+    group.attrs["splits"] = {
+        "default": name if make_default or default is None else default,
+        "definitions": defs,
+    }  # the commit
     return d

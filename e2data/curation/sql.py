@@ -12,8 +12,15 @@ import re
 from ..errors import E2DataError
 from . import table as tables
 
-CONFIG = {"enable_external_access": False, "autoinstall_known_extensions": False, "autoload_known_extensions": False,
-          "allow_community_extensions": False, "allow_unsigned_extensions": False, "threads": 1, "max_memory": "2GB"}
+CONFIG = {
+    "enable_external_access": False,
+    "autoinstall_known_extensions": False,
+    "autoload_known_extensions": False,
+    "allow_community_extensions": False,
+    "allow_unsigned_extensions": False,
+    "threads": 1,
+    "max_memory": "2GB",
+}
 
 
 def _duckdb():
@@ -27,28 +34,63 @@ def _duckdb():
 def _empty_episodes():
     import pyarrow as pa
 
-    return {"index": pa.int64(), "key": pa.string(), "run": pa.string(), "uid": pa.string(), "source": pa.string(),
-            "source_id": pa.string(), "task": pa.string(), "robot": pa.string(), "language": pa.list_(pa.string()),
-            "instruction": pa.string(), "success": pa.bool_(), "length": pa.int64(), "duration": pa.float64(),
-            "fps": pa.float64(), "cameras": pa.list_(pa.string()), "calibrated": pa.bool_(), "split": pa.string(),
-            "deleted": pa.bool_(), "segment": pa.string(), "store": pa.string(), "metadata": pa.string(),
-            "ee_visible_fraction": pa.float64(), "ee_in_front_fraction": pa.float64()}
+    return {
+        "index": pa.int64(),
+        "key": pa.string(),
+        "run": pa.string(),
+        "uid": pa.string(),
+        "source": pa.string(),
+        "source_id": pa.string(),
+        "task": pa.string(),
+        "robot": pa.string(),
+        "language": pa.list_(pa.string()),
+        "instruction": pa.string(),
+        "success": pa.bool_(),
+        "length": pa.int64(),
+        "duration": pa.float64(),
+        "fps": pa.float64(),
+        "cameras": pa.list_(pa.string()),
+        "calibrated": pa.bool_(),
+        "split": pa.string(),
+        "deleted": pa.bool_(),
+        "segment": pa.string(),
+        "store": pa.string(),
+        "metadata": pa.string(),
+        "ee_visible_fraction": pa.float64(),
+        "ee_in_front_fraction": pa.float64(),
+    }
 
 
 def _empty_cameras():
     import pyarrow as pa
 
-    return {"index": pa.int64(), "camera": pa.string(), "width": pa.int64(), "height": pa.int64(),
-            "encoding": pa.string(), "wrist": pa.bool_(), "calibrated": pa.bool_(), "version": pa.string(),
-            "pose_source": pa.string(), "residual_rot_deg": pa.float64(), "residual_trans_mm": pa.float64(),
-            "reproj_px": pa.float64(), "quality": pa.string()}
+    return {
+        "index": pa.int64(),
+        "camera": pa.string(),
+        "width": pa.int64(),
+        "height": pa.int64(),
+        "encoding": pa.string(),
+        "wrist": pa.bool_(),
+        "calibrated": pa.bool_(),
+        "version": pa.string(),
+        "pose_source": pa.string(),
+        "residual_rot_deg": pa.float64(),
+        "residual_trans_mm": pa.float64(),
+        "reproj_px": pa.float64(),
+        "quality": pa.string(),
+    }
 
 
 def _empty_geometry():
     import pyarrow as pa
 
-    return {"index": pa.int64(), "camera": pa.string(), "steps": pa.int64(), "ee_in_front": pa.float64(),
-            "ee_visible": pa.float64()}
+    return {
+        "index": pa.int64(),
+        "camera": pa.string(),
+        "steps": pa.int64(),
+        "ee_in_front": pa.float64(),
+        "ee_visible": pa.float64(),
+    }
 
 
 def _first_line(exc: Exception) -> str:
@@ -75,8 +117,14 @@ def referenced_tables(sql: str) -> set[str]:
 class EpisodeSQL:
     """A locked-down DuckDB connection holding the store's tables (built on first use)."""
 
-    def __init__(self, store, episode_table=None, needed: set[str] = frozenset(("episodes",)),
-                 columns: set[str] = frozenset(("timing", "metadata")), **row_kw):
+    def __init__(
+        self,
+        store,
+        episode_table=None,
+        needed: set[str] = frozenset(("episodes",)),
+        columns: set[str] = frozenset(("timing", "metadata")),
+        **row_kw,
+    ):
         duckdb = _duckdb()
         self.store = store
         if episode_table is None and "splits" not in row_kw:
@@ -84,9 +132,18 @@ class EpisodeSQL:
 
             row_kw["splits"] = assignment(store)
         self.con = duckdb.connect(":memory:", config=CONFIG)
-        builders = {"episodes": (lambda: episode_table if episode_table is not None else tables.episode_columns(store, columns=columns, **row_kw), _empty_episodes),
-                    "cameras": (lambda: tables.camera_rows(store), _empty_cameras),
-                    "geometry": (lambda: tables.geometry_rows(store), _empty_geometry)}
+        builders = {
+            "episodes": (
+                lambda: (
+                    episode_table
+                    if episode_table is not None
+                    else tables.episode_columns(store, columns=columns, **row_kw)
+                ),
+                _empty_episodes,
+            ),
+            "cameras": (lambda: tables.camera_rows(store), _empty_cameras),
+            "geometry": (lambda: tables.geometry_rows(store), _empty_geometry),
+        }
         for name in sorted(set(needed) | {"episodes"}):
             build, empty = builders[name]
             self.con.register(name, tables.arrow_table(build(), empty()))
@@ -117,4 +174,6 @@ def query(store, sql: str) -> tuple[list[str], list[tuple]]:
 
 def where(store, expression: str, **row_kw) -> list[int]:
     """Indices of the episodes of ``store`` matching ``expression``."""
-    return EpisodeSQL(store, needed=referenced_tables(expression), columns=tables.optional_columns(expression), **row_kw).where(expression)
+    return EpisodeSQL(
+        store, needed=referenced_tables(expression), columns=tables.optional_columns(expression), **row_kw
+    ).where(expression)

@@ -40,7 +40,9 @@ def target_chunks(ep, camera: str, action_space: str, horizon: int) -> tuple[np.
     spec = targets.TargetSpec.from_attrs(ep.target_spec, horizon)
     cam = ep.cameras[camera]
     if action_space == "ours" and horizon <= int(ep.target_spec.get("horizon", 0)):
-        return np.asarray(cam.targets[:, :horizon], dtype=np.float32), np.asarray(cam.targets_mask[:, :horizon], dtype=bool)
+        return np.asarray(cam.targets[:, :horizon], dtype=np.float32), np.asarray(
+            cam.targets_mask[:, :horizon], dtype=bool
+        )
     gripper = targets.gripper_for_targets(ep.gripper, ep.gripper_cmd)
     y, mask = targets.chunk(np.asarray(cam.pose), np.asarray(ep.ee_pose, dtype=np.float64), gripper, spec, action_space)
     return y, targets.camera_mask(mask, cam.calibrated)  # an uncalibrated camera's targets are masked
@@ -51,11 +53,20 @@ def _image_sample(cam, frames: int) -> np.ndarray:
     if frames <= 0 or T == 0:
         return np.zeros((0, 3))
     steps = np.unique(np.linspace(0, T - 1, min(frames, T)).round().astype(int))
-    return np.concatenate([cam.frame(int(t))[::PIXEL_STEP, ::PIXEL_STEP].reshape(-1, 3) for t in steps]).astype(np.float64)
+    return np.concatenate([cam.frame(int(t))[::PIXEL_STEP, ::PIXEL_STEP].reshape(-1, 3) for t in steps]).astype(
+        np.float64
+    )
 
 
-def accumulate(episodes, action_space: str, horizon: int, cameras=None, image_frames: int = 2,
-               k: int = sketch.SKETCH_K, progress=None) -> sketch.Accumulator:
+def accumulate(
+    episodes,
+    action_space: str,
+    horizon: int,
+    cameras=None,
+    image_frames: int = 2,
+    k: int = sketch.SKETCH_K,
+    progress=None,
+) -> sketch.Accumulator:
     """The partial statistics of ``episodes`` (EpisodeViews): one shard's work, mergeable with others'."""
     if action_space not in ACTION_SPACES:
         raise E2DataError(f"--action-space {action_space!r}: expected one of {', '.join(ACTION_SPACES)}")
@@ -87,8 +98,17 @@ def _shard(store_path: str, indices: list[int], kw: dict) -> dict:
     return accumulate([s.episode(i) for i in indices], **kw).to_state()
 
 
-def compute(store, indices: list[int], action_space: str, horizon: int, cameras=None, image_frames: int = 2,
-            workers: int = 1, shards: int | None = None, progress=None) -> sketch.Accumulator:
+def compute(
+    store,
+    indices: list[int],
+    action_space: str,
+    horizon: int,
+    cameras=None,
+    image_frames: int = 2,
+    workers: int = 1,
+    shards: int | None = None,
+    progress=None,
+) -> sketch.Accumulator:
     """Statistics of the episodes ``indices`` of ``store``: in this process, or in ``shards`` parts on
     ``workers`` Dask worker processes, merged."""
     kw = dict(action_space=action_space, horizon=horizon, cameras=cameras, image_frames=image_frames)
@@ -100,8 +120,10 @@ def compute(store, indices: list[int], action_space: str, horizon: int, cameras=
         raise E2DataError("--workers needs Dask distributed: pip install 'e2data[scale]'") from None
     n = shards or workers
     parts = [indices[i::n] for i in range(n)]
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
-            Client(cluster) as client:
+    with (
+        LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):
         total = sketch.Accumulator()
         for fut in as_completed([client.submit(_shard, store.path, p, kw, pure=False) for p in parts if p]):
             total.merge(sketch.Accumulator.from_state(fut.result()))
@@ -111,8 +133,16 @@ def compute(store, indices: list[int], action_space: str, horizon: int, cameras=
 
 
 # --------------------------------------------------------------------------- what the stats describe
-def descriptor(store, indices: list[int], action_space: str, horizon: int, cameras=None, split=None, where=None,
-               image_frames: int = 2) -> dict:
+def descriptor(
+    store,
+    indices: list[int],
+    action_space: str,
+    horizon: int,
+    cameras=None,
+    split=None,
+    where=None,
+    image_frames: int = 2,
+) -> dict:
     from ..store.calibrations import in_force
     from .splits import definition
 
@@ -123,10 +153,19 @@ def descriptor(store, indices: list[int], action_space: str, horizon: int, camer
     if split:
         name, d = definition(store)
         split_def = {"name": name, "part": split, **{k: d.get(k) for k in ("val", "test", "by", "seed", "where")}}
-    return {"version": VERSION, "episodes": hashlib.sha1("\n".join(uids).encode()).hexdigest(), "count": len(uids),
-            "calibration": in_force(store.root) or "source", "action_space": action_space, "horizon": int(horizon),
-            "stride": strides, "cameras": sorted(cameras) if cameras else None, "split": split_def, "where": where or None,
-            "image_frames": int(image_frames)}
+    return {
+        "version": VERSION,
+        "episodes": hashlib.sha1("\n".join(uids).encode()).hexdigest(),
+        "count": len(uids),
+        "calibration": in_force(store.root) or "source",
+        "action_space": action_space,
+        "horizon": int(horizon),
+        "stride": strides,
+        "cameras": sorted(cameras) if cameras else None,
+        "split": split_def,
+        "where": where or None,
+        "image_frames": int(image_frames),
+    }
 
 
 def _params(d: dict) -> dict:
@@ -143,9 +182,13 @@ def write(path: str, d: dict, acc: sketch.Accumulator) -> dict:
 
     root = open_root(path, mode="r+")
     group = root.require_group(GROUP)
-    entry = {"id": entry_id(d), "descriptor": d, "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-             "sketch": {"kind": "Apache DataSketches KLL (floats)", "k": acc.k, "rank_error": sketch.rank_error(acc.k)},
-             "fields": {n: f.summary() for n, f in sorted(acc.fields.items())}}
+    entry = {
+        "id": entry_id(d),
+        "descriptor": d,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "sketch": {"kind": "Apache DataSketches KLL (floats)", "k": acc.k, "rank_error": sketch.rank_error(acc.k)},
+        "fields": {n: f.summary() for n, f in sorted(acc.fields.items())},
+    }
     g = group.require_group(entry["id"])
     g.attrs["stats"] = entry  # the commit of this entry: one atomic metadata replace
     for name, old in list(group.groups()):
@@ -167,8 +210,16 @@ def stored(store) -> list[dict]:
     return out
 
 
-def lookup(store, indices: list[int], action_space: str, horizon: int, cameras=None, split=None, where=None,
-           image_frames: int | None = 2) -> tuple[dict | None, str]:
+def lookup(
+    store,
+    indices: list[int],
+    action_space: str,
+    horizon: int,
+    cameras=None,
+    split=None,
+    where=None,
+    image_frames: int | None = 2,
+) -> tuple[dict | None, str]:
     """(entry, state) for the statistics of exactly this selection: state is 'current' (entry returned),
     'stale' (stored for other episodes or another calibration; None returned) or 'missing'.
     ``image_frames=None`` accepts any image sample (for users of the target statistics only)."""
@@ -189,8 +240,14 @@ def lookup(store, indices: list[int], action_space: str, horizon: int, cameras=N
     return None, "missing"
 
 
-def for_training(store_path: str, action_space: str, horizon: int, cameras=None, split: str | None = "train",
-                 where: str | None = None) -> tuple[np.ndarray, np.ndarray, dict] | None:
+def for_training(
+    store_path: str,
+    action_space: str,
+    horizon: int,
+    cameras=None,
+    split: str | None = "train",
+    where: str | None = None,
+) -> tuple[np.ndarray, np.ndarray, dict] | None:
     """Per-step mean and std ((H,10) float32) of the stored statistics that match a training run's data
     exactly, with the entry; None when the store has none for it (then the trainer computes its own).
     ``split`` is the part of the store's default split the run trains on (None: every episode)."""
@@ -206,6 +263,8 @@ def for_training(store_path: str, action_space: str, horizon: int, cameras=None,
     if entry is None:
         return None
     f = entry["fields"]["targets/step"]
-    mean, std = (np.array([np.nan if v is None else v for v in f[key]], dtype=np.float32).reshape(horizon, TARGET_DIMS)
-                 for key in ("mean", "std"))
+    mean, std = (
+        np.array([np.nan if v is None else v for v in f[key]], dtype=np.float32).reshape(horizon, TARGET_DIMS)
+        for key in ("mean", "std")
+    )
     return mean, std, entry

@@ -29,7 +29,15 @@ import re
 import numpy as np
 
 GEOMETRY_COLUMNS = ("ee_visible_fraction", "ee_in_front_fraction")
-CALIBRATION_FIELDS = ("calibrated", "version", "pose_source", "residual_rot_deg", "residual_trans_mm", "reproj_px", "quality")
+CALIBRATION_FIELDS = (
+    "calibrated",
+    "version",
+    "pose_source",
+    "residual_rot_deg",
+    "residual_trans_mm",
+    "reproj_px",
+    "quality",
+)
 TABLES = ("episodes", "cameras", "geometry")
 
 
@@ -44,11 +52,15 @@ def calibration_fields(calibrated: bool, calibration: dict | None) -> dict:
     """The calibration state of one camera (the version in force) as flat fields."""
     c = calibration or {}
     quality = c.get("quality")
-    return {"calibrated": bool(calibrated),
-            "version": str(c.get("version") or ("source" if calibrated else "none")),
-            "pose_source": None if c.get("pose") is None else str(c.get("pose")),
-            "residual_rot_deg": _float(c.get("residual_rot_deg")), "residual_trans_mm": _float(c.get("residual_trans_mm")),
-            "reproj_px": _float(c.get("reproj_px")), "quality": None if quality is None else str(quality)}
+    return {
+        "calibrated": bool(calibrated),
+        "version": str(c.get("version") or ("source" if calibrated else "none")),
+        "pose_source": None if c.get("pose") is None else str(c.get("pose")),
+        "residual_rot_deg": _float(c.get("residual_rot_deg")),
+        "residual_trans_mm": _float(c.get("residual_trans_mm")),
+        "reproj_px": _float(c.get("reproj_px")),
+        "quality": None if quality is None else str(quality),
+    }
 
 
 def entry_cameras(store, entry) -> dict[str, dict]:
@@ -58,7 +70,11 @@ def entry_cameras(store, entry) -> dict[str, dict]:
     out = {}
     for name, cam in entry.cameras.items():
         found = overlay.lookup(entry, name) if overlay is not None else None
-        out[name] = calibration_fields(True, found.calibration) if found is not None else calibration_fields(cam.calibrated, cam.calibration)
+        out[name] = (
+            calibration_fields(True, found.calibration)
+            if found is not None
+            else calibration_fields(cam.calibrated, cam.calibration)
+        )
     return out
 
 
@@ -134,8 +150,14 @@ class _Timestamps:
         return float(arr[entry.stop - 1] - arr[entry.start]) if entry.stop > entry.start else 0.0
 
 
-def episode_columns(store, entries=None, *, splits: dict | None = None, deleted: set | None = None,
-                    columns: set[str] = frozenset(("timing", "metadata", "calibration"))) -> dict[str, list]:
+def episode_columns(
+    store,
+    entries=None,
+    *,
+    splits: dict | None = None,
+    deleted: set | None = None,
+    columns: set[str] = frozenset(("timing", "metadata", "calibration")),
+) -> dict[str, list]:
     """The ``episodes`` table (column -> values) for index ``entries`` (default: every live episode).
 
     ``splits``: uid -> part; ``deleted``: uids of tombstoned episodes; ``columns``: the optional column
@@ -146,23 +168,38 @@ def episode_columns(store, entries=None, *, splits: dict | None = None, deleted:
     calib = [entry_cameras(store, e) for e in entries] if (overlays or "calibration" in columns) else None
     splits, deleted = splits or {}, deleted or set()
     cols: dict[str, list] = {
-        "index": [e.index if e.index >= 0 else None for e in entries], "key": [e.key for e in entries],
-        "run": [e.run for e in entries], "uid": uids, "source": [e.source for e in entries],
-        "source_id": [e.source_id for e in entries], "task": [e.task for e in entries], "robot": [e.robot for e in entries],
-        "language": [list(e.language) for e in entries], "instruction": [e.language[0] if e.language else None for e in entries],
-        "success": [e.success for e in entries], "length": [e.steps for e in entries],
+        "index": [e.index if e.index >= 0 else None for e in entries],
+        "key": [e.key for e in entries],
+        "run": [e.run for e in entries],
+        "uid": uids,
+        "source": [e.source for e in entries],
+        "source_id": [e.source_id for e in entries],
+        "task": [e.task for e in entries],
+        "robot": [e.robot for e in entries],
+        "language": [list(e.language) for e in entries],
+        "instruction": [e.language[0] if e.language else None for e in entries],
+        "success": [e.success for e in entries],
+        "length": [e.steps for e in entries],
         "cameras": [list(e.cameras) for e in entries],
-        "calibrated": ([all(c["calibrated"] for c in cams.values()) for cams in calib] if calib is not None
-                       else [all(c.calibrated for c in e.cameras.values()) for e in entries]),
-        "split": [splits.get(u) for u in uids], "deleted": [u in deleted for u in uids],
+        "calibrated": (
+            [all(c["calibrated"] for c in cams.values()) for cams in calib]
+            if calib is not None
+            else [all(c.calibrated for c in e.cameras.values()) for e in entries]
+        ),
+        "split": [splits.get(u) for u in uids],
+        "deleted": [u in deleted for u in uids],
         "segment": [e.segment.name for e in entries],
-        "store": [store.segment(e.segment.name).store.path for e in entries]}
+        "store": [store.segment(e.segment.name).store.path for e in entries],
+    }
     if "calibration" in columns:
         cols["calibration"] = calib
     if "timing" in columns:
         times = _Timestamps(store)
         cols["duration"] = [times.span(e) for e in entries]
-        cols["fps"] = [(e.steps - 1) / d if d > 0 else _float((e.metadata or {}).get("fps")) for e, d in zip(entries, cols["duration"])]
+        cols["fps"] = [
+            (e.steps - 1) / d if d > 0 else _float((e.metadata or {}).get("fps"))
+            for e, d in zip(entries, cols["duration"])
+        ]
     if "metadata" in columns:
         cols["metadata"] = [json.dumps(e.metadata or {}, sort_keys=True) for e in entries]
         metas = []
@@ -195,16 +232,20 @@ def camera_geometry(ep) -> dict[str, dict]:
     out = {}
     for name, cam in ep.cameras.items():
         _, z = geom.project(cam.K, cam.pose, ee[:, :3, 3])
-        out[name] = {"ee_in_front": float(np.mean(z > 0)) if len(ep) else 0.0,
-                     "ee_visible": float(np.mean(projection_flags(cam, ee))) if len(ep) else 0.0}
+        out[name] = {
+            "ee_in_front": float(np.mean(z > 0)) if len(ep) else 0.0,
+            "ee_visible": float(np.mean(projection_flags(cam, ee))) if len(ep) else 0.0,
+        }
     return out
 
 
 def geometry_summary(ep) -> dict[str, float | None]:
     """The episode's ``GEOMETRY_COLUMNS``: the smallest fractions over its fixed, calibrated cameras."""
     fixed = [g for name, g in camera_geometry(ep).items() if not ep.cameras[name].wrist and ep.cameras[name].calibrated]
-    return {"ee_visible_fraction": min((g["ee_visible"] for g in fixed), default=None),
-            "ee_in_front_fraction": min((g["ee_in_front"] for g in fixed), default=None)}
+    return {
+        "ee_visible_fraction": min((g["ee_visible"] for g in fixed), default=None),
+        "ee_in_front_fraction": min((g["ee_in_front"] for g in fixed), default=None),
+    }
 
 
 def camera_rows(store) -> list[dict]:
@@ -212,13 +253,26 @@ def camera_rows(store) -> list[dict]:
     for e in store.index:
         for name, fields in entry_cameras(store, e).items():
             cam = e.segment.cameras[name]
-            rows.append({"index": e.index, "camera": name, "width": cam.width, "height": cam.height,
-                         "encoding": cam.encoding, "wrist": bool(e.cameras[name].wrist), **fields})
+            rows.append(
+                {
+                    "index": e.index,
+                    "camera": name,
+                    "width": cam.width,
+                    "height": cam.height,
+                    "encoding": cam.encoding,
+                    "wrist": bool(e.cameras[name].wrist),
+                    **fields,
+                }
+            )
     return rows
 
 
 def geometry_rows(store) -> list[dict]:
-    return [{"index": ep.index, "camera": name, "steps": len(ep), **g} for ep in store for name, g in camera_geometry(ep).items()]
+    return [
+        {"index": ep.index, "camera": name, "steps": len(ep), **g}
+        for ep in store
+        for name, g in camera_geometry(ep).items()
+    ]
 
 
 def arrow_table(data: list[dict] | dict[str, list], schema_hint: dict | None = None):

@@ -139,7 +139,9 @@ class _Files:
             if w is not None:
                 w.close()
             self.video_index[cam] += 1
-            path = self.root / fmt.VIDEO_PATH.format(video_key=f"observation.images.{cam}", **self._chunk_file(self.video_index[cam]))
+            path = self.root / fmt.VIDEO_PATH.format(
+                video_key=f"observation.images.{cam}", **self._chunk_file(self.video_index[cam])
+            )
             W, H = self.cameras[cam]
             w = self.videos[cam] = VideoWriter(path, self.opts.video, self.fps, W, H, crf=self.opts.crf)
             self.video_paths.append(path)
@@ -153,51 +155,102 @@ class _Files:
             w.close()
 
 
-def _features(cams: dict[str, dict], opts: ExportOptions, J: int | None, has_cmd: tuple[bool, bool], horizon: int, fps: int) -> dict:
+def _features(
+    cams: dict[str, dict], opts: ExportOptions, J: int | None, has_cmd: tuple[bool, bool], horizon: int, fps: int
+) -> dict:
     f: dict[str, dict] = {}
     for c, meta in cams.items():
         W, H = meta["size"]
-        ft = {"dtype": "video" if opts.video != "none" else "image", "shape": [H, W, 3], "names": ["height", "width", "channels"],
-              "description": f"camera {c}: RGB, row 0 = top" + (", wrist camera (moves with the hand)" if meta["wrist"] else "")}
+        ft = {
+            "dtype": "video" if opts.video != "none" else "image",
+            "shape": [H, W, 3],
+            "names": ["height", "width", "channels"],
+            "description": f"camera {c}: RGB, row 0 = top"
+            + (", wrist camera (moves with the hand)" if meta["wrist"] else ""),
+        }
         if opts.video != "none":
-            ft["info"] = {"video.height": H, "video.width": W, "video.codec": CODEC_NAMES[CODECS[opts.video][0]],
-                          "video.pix_fmt": PIX_FMT, "video.is_depth_map": False, "video.fps": fps, "video.channels": 3,
-                          "has_audio": False, "video.g": int(CODECS[opts.video][1]["g"]),
-                          "video.crf": int(opts.crf if opts.crf is not None else CODECS[opts.video][1]["crf"])}
+            ft["info"] = {
+                "video.height": H,
+                "video.width": W,
+                "video.codec": CODEC_NAMES[CODECS[opts.video][0]],
+                "video.pix_fmt": PIX_FMT,
+                "video.is_depth_map": False,
+                "video.fps": fps,
+                "video.channels": 3,
+                "has_audio": False,
+                "video.g": int(CODECS[opts.video][1]["g"]),
+                "video.crf": int(opts.crf if opts.crf is not None else CODECS[opts.video][1]["crf"]),
+            }
         f[f"observation.images.{c}"] = ft
-    f["observation.state"] = {"dtype": "float32", "shape": [10], "names": STATE_NAMES,
-                              "description": "end-effector position (m, base frame), rot6d of R_base_ee (first two rows), "
-                                             "gripper openness (0 closed, 1 open), measured"}
+    f["observation.state"] = {
+        "dtype": "float32",
+        "shape": [10],
+        "names": STATE_NAMES,
+        "description": "end-effector position (m, base frame), rot6d of R_base_ee (first two rows), "
+        "gripper openness (0 closed, 1 open), measured",
+    }
     n = opts.action_horizon
     names = ACTION_LAYOUT if n == 1 else [f"k{k}.{x}" for k in range(1, n + 1) for x in ACTION_LAYOUT]
     cam_txt = f" relative to camera {opts.action_camera}" if opts.action_space in CAMERA_SPACES else ""
-    f["action"] = {"dtype": "float32", "shape": [10 * n], "names": names,
-                   "description": f"for k = 1..{n}: action space {opts.action_space!r}{cam_txt} (e2data.action_spaces.ACTION_SPACES) of "
-                                  "the end-effector pose at step t+k (9), gripper target at t+k in [-1, 1] (1); past the end "
-                                  "the last step repeats"}
-    f["observation.ee_pose"] = {"dtype": "float64", "shape": [16], "names": MATRIX_NAMES,
-                                "description": "T_base_ee, end-effector -> base, metres, row-major 4x4"}
+    f["action"] = {
+        "dtype": "float32",
+        "shape": [10 * n],
+        "names": names,
+        "description": f"for k = 1..{n}: action space {opts.action_space!r}{cam_txt} (e2data.action_spaces.ACTION_SPACES) of "
+        "the end-effector pose at step t+k (9), gripper target at t+k in [-1, 1] (1); past the end "
+        "the last step repeats",
+    }
+    f["observation.ee_pose"] = {
+        "dtype": "float64",
+        "shape": [16],
+        "names": MATRIX_NAMES,
+        "description": "T_base_ee, end-effector -> base, metres, row-major 4x4",
+    }
     if has_cmd[0]:
-        f["observation.ee_pose_cmd"] = {"dtype": "float64", "shape": [16], "names": MATRIX_NAMES,
-                                        "description": "commanded T_base_ee, row-major 4x4, metres"}
+        f["observation.ee_pose_cmd"] = {
+            "dtype": "float64",
+            "shape": [16],
+            "names": MATRIX_NAMES,
+            "description": "commanded T_base_ee, row-major 4x4, metres",
+        }
     if has_cmd[1]:
-        f["observation.gripper_cmd"] = {"dtype": "float32", "shape": [1], "names": ["gripper"],
-                                        "description": "commanded gripper openness (0 closed, 1 open)"}
+        f["observation.gripper_cmd"] = {
+            "dtype": "float32",
+            "shape": [1],
+            "names": ["gripper"],
+            "description": "commanded gripper openness (0 closed, 1 open)",
+        }
     if J:
-        f["observation.joints"] = {"dtype": "float64", "shape": [J], "names": [f"joint_{j}" for j in range(J)],
-                                   "description": "joint positions, radians"}
+        f["observation.joints"] = {
+            "dtype": "float64",
+            "shape": [J],
+            "names": [f"joint_{j}" for j in range(J)],
+            "description": "joint positions, radians",
+        }
     for c, meta in cams.items():
         W, H = meta["size"]
-        f[f"observation.cameras.{c}.intrinsics"] = {"dtype": "float64", "shape": [9], "names": K_NAMES,
-                                                    "description": f"K of camera {c}, row-major 3x3, pixels at {W}x{H}"}
-        f[f"observation.cameras.{c}.T_base_cam"] = {"dtype": "float64", "shape": [16], "names": MATRIX_NAMES,
-                                                    "description": f"T_base_cam of camera {c}: camera -> base, OpenCV axes "
-                                                                   "(x right, y down, z forward), metres, row-major 4x4"}
+        f[f"observation.cameras.{c}.intrinsics"] = {
+            "dtype": "float64",
+            "shape": [9],
+            "names": K_NAMES,
+            "description": f"K of camera {c}, row-major 3x3, pixels at {W}x{H}",
+        }
+        f[f"observation.cameras.{c}.T_base_cam"] = {
+            "dtype": "float64",
+            "shape": [16],
+            "names": MATRIX_NAMES,
+            "description": f"T_base_cam of camera {c}: camera -> base, OpenCV axes "
+            "(x right, y down, z forward), metres, row-major 4x4",
+        }
         if opts.targets:
-            f[f"targets.{c}"] = {"dtype": "float32", "shape": [horizon, 10], "names": ["k", "component"],
-                                 "description": f"e2data targets of camera {c} (e2data.targets): per k = 1..{horizon} "
-                                                "[R_c<-e t_e<-e* (3), rot6d(R_c<-e* R_e<-c) (6), gripper in [-1, 1] (1)]; "
-                                                "NaN in episodes where the camera is uncalibrated"}
+            f[f"targets.{c}"] = {
+                "dtype": "float32",
+                "shape": [horizon, 10],
+                "names": ["k", "component"],
+                "description": f"e2data targets of camera {c} (e2data.targets): per k = 1..{horizon} "
+                "[R_c<-e t_e<-e* (3), rot6d(R_c<-e* R_e<-c) (6), gripper in [-1, 1] (1)]; "
+                "NaN in episodes where the camera is uncalibrated",
+            }
     f["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
     for k in ("frame_index", "episode_index", "index", "task_index"):
         f[k] = {"dtype": "int64", "shape": [1], "names": None}
@@ -210,11 +263,16 @@ def _episode_arrays(ep, rows: np.ndarray, cams: list[str], opts: ExportOptions, 
     grip = ep.gripper[rows].astype(np.float64)
     grip_cmd = None if ep.gripper_cmd is None else ep.gripper_cmd[rows].astype(np.float64)
     poses = {c: ep.cameras[c].pose[rows] for c in cams}
-    out = {"observation.state": np.concatenate([ee[:, :3, 3], geometry.rot6d_from_matrix(ee[:, :3, :3]), grip[:, None]], axis=1),
-           "observation.ee_pose": ee.reshape(len(rows), 16)}
+    out = {
+        "observation.state": np.concatenate(
+            [ee[:, :3, 3], geometry.rot6d_from_matrix(ee[:, :3, :3]), grip[:, None]], axis=1
+        ),
+        "observation.ee_pose": ee.reshape(len(rows), 16),
+    }
     ref = poses[opts.action_camera] if opts.action_space in CAMERA_SPACES else ee  # ignored by 'be'/'ee'
-    action, _ = chunk(ref, ee, gripper_for_targets(grip, grip_cmd), TargetSpec(horizon=opts.action_horizon),
-                      opts.action_space)  # future steps clamped to the episode's last, as in the stored targets
+    action, _ = chunk(
+        ref, ee, gripper_for_targets(grip, grip_cmd), TargetSpec(horizon=opts.action_horizon), opts.action_space
+    )  # future steps clamped to the episode's last, as in the stored targets
     out["action"] = action.reshape(len(rows), -1)
     if "observation.ee_pose_cmd" in features:
         out["observation.ee_pose_cmd"] = ep.ee_pose_cmd[rows].reshape(len(rows), 16)
@@ -227,13 +285,17 @@ def _episode_arrays(ep, rows: np.ndarray, cams: list[str], opts: ExportOptions, 
         out[f"observation.cameras.{c}.T_base_cam"] = poses[c].reshape(len(rows), 16)
         if opts.targets:
             # An uncalibrated camera's pose is a placeholder, so are its targets: NaN, never numbers that look valid.
-            out[f"targets.{c}"] = (compute_targets(poses[c], ee, gripper_for_targets(grip, grip_cmd), TargetSpec(horizon=horizon))
-                                   if ep.cameras[c].calibrated else np.full((len(rows), horizon, 10), np.nan, np.float32))
+            out[f"targets.{c}"] = (
+                compute_targets(poses[c], ee, gripper_for_targets(grip, grip_cmd), TargetSpec(horizon=horizon))
+                if ep.cameras[c].calibrated
+                else np.full((len(rows), horizon, 10), np.nan, np.float32)
+            )
     return out
 
 
-def export_lerobot(store, out: str | Path, opts: ExportOptions, episodes: list[int] | None = None, progress=None,
-                   on_skip=None) -> ExportReport:
+def export_lerobot(
+    store, out: str | Path, opts: ExportOptions, episodes: list[int] | None = None, progress=None, on_skip=None
+) -> ExportReport:
     """Write the store's ``episodes`` (indices; all when None) as a LeRobot v3.0 dataset at ``out``.
 
     ``progress(advance, description, total=None)`` and ``on_skip(episode, reason)`` are optional callbacks.
@@ -248,7 +310,9 @@ def export_lerobot(store, out: str | Path, opts: ExportOptions, episodes: list[i
     if opts.video not in (*CODECS, "none"):
         raise E2DataError(f"--video {opts.video!r}: expected one of {', '.join(CODECS)} or none")
     if opts.action_space not in action_spaces.ACTION_SPACES:
-        raise E2DataError(f"--action-space {opts.action_space!r}: expected one of {', '.join(action_spaces.ACTION_SPACES)}")
+        raise E2DataError(
+            f"--action-space {opts.action_space!r}: expected one of {', '.join(action_spaces.ACTION_SPACES)}"
+        )
     idx = list(range(len(store))) if episodes is None else list(episodes)
     if not idx:
         raise E2DataError(f"--store {store.path}: no episodes selected")
@@ -256,12 +320,19 @@ def export_lerobot(store, out: str | Path, opts: ExportOptions, episodes: list[i
     cam_names = opts.cameras or list(first.cameras)
     missing = [c for c in cam_names if c not in first.cameras]
     if missing:
-        raise E2DataError(f"--cameras: episode {idx[0]} has no camera {missing[0]!r} (it has {', '.join(first.cameras)})")
+        raise E2DataError(
+            f"--cameras: episode {idx[0]} has no camera {missing[0]!r} (it has {', '.join(first.cameras)})"
+        )
     if opts.action_space in CAMERA_SPACES:
         opts.action_camera = opts.action_camera or cam_names[0]
         if opts.action_camera not in cam_names:
-            raise E2DataError(f"--action-camera {opts.action_camera!r}: expected one of the exported cameras {', '.join(cam_names)}")
-    cams = {c: {"size": (first.cameras[c].width, first.cameras[c].height), "wrist": bool(first.cameras[c].wrist)} for c in cam_names}
+            raise E2DataError(
+                f"--action-camera {opts.action_camera!r}: expected one of the exported cameras {', '.join(cam_names)}"
+            )
+    cams = {
+        c: {"size": (first.cameras[c].width, first.cameras[c].height), "wrist": bool(first.cameras[c].wrist)}
+        for c in cam_names
+    }
     store_rate = _rate(first.timestamps)
     fps = int(opts.fps or (round(store_rate) if store_rate else 10))
     horizon = int(first.target_spec.get("horizon", 32))
@@ -278,7 +349,9 @@ def export_lerobot(store, out: str | Path, opts: ExportOptions, episodes: list[i
     tmp.mkdir(parents=True)
     files = _Files(tmp, schema, {c: m["size"] for c, m in cams.items()}, opts, fps)
     report = ExportReport(fps=fps)
-    stats = {k: FeatureStats(tuple(features[k]["shape"])) for k in columns if features[k]["dtype"] not in ("image", "string")}
+    stats = {
+        k: FeatureStats(tuple(features[k]["shape"])) for k in columns if features[k]["dtype"] not in ("image", "string")
+    }
     image_stats = {c: ImageStats() for c in cam_names}
     tasks: dict[str, int] = {}
     ep_rows: list[dict] = []
@@ -293,10 +366,14 @@ def export_lerobot(store, out: str | Path, opts: ExportOptions, episodes: list[i
                 if cv is None:
                     reason = f"camera {c}: missing (the export's cameras are {', '.join(cam_names)})"
                 elif (cv.width, cv.height) != cams[c]["size"]:
-                    reason = f"camera {c}: {cv.width}x{cv.height} frames, expected {cams[c]['size'][0]}x{cams[c]['size'][1]}"
+                    reason = (
+                        f"camera {c}: {cv.width}x{cv.height} frames, expected {cams[c]['size'][0]}x{cams[c]['size'][1]}"
+                    )
             if reason is None and opts.action_space in CAMERA_SPACES and not ep.cameras[opts.action_camera].calibrated:
-                reason = (f"camera {opts.action_camera}: uncalibrated, so an action relative to it would be relative to a "
-                          "placeholder pose (run e2data calibrate run --write, or export with --action-space ee)")
+                reason = (
+                    f"camera {opts.action_camera}: uncalibrated, so an action relative to it would be relative to a "
+                    "placeholder pose (run e2data calibrate run --write, or export with --action-space ee)"
+                )
             try:
                 step = _step(_rate(ep.timestamps), fps) if reason is None else 1
             except ValueError as exc:
@@ -314,10 +391,22 @@ def export_lerobot(store, out: str | Path, opts: ExportOptions, episodes: list[i
             task_index = tasks.setdefault(text, len(tasks))
             arrays = _episode_arrays(ep, rows, cam_names, opts, features, horizon)
             frame_index = np.arange(T)
-            arrays.update({"timestamp": frame_index / fps, "frame_index": frame_index, "episode_index": np.full(T, e_idx),
-                           "index": report.frames + frame_index, "task_index": np.full(T, task_index)})
-            record = {"episode_index": e_idx, "tasks": [text], "length": T, "dataset_from_index": report.frames,
-                      "dataset_to_index": report.frames + T}
+            arrays.update(
+                {
+                    "timestamp": frame_index / fps,
+                    "frame_index": frame_index,
+                    "episode_index": np.full(T, e_idx),
+                    "index": report.frames + frame_index,
+                    "task_index": np.full(T, task_index),
+                }
+            )
+            record = {
+                "episode_index": e_idx,
+                "tasks": [text],
+                "length": T,
+                "dataset_from_index": report.frames,
+                "dataset_to_index": report.frames + T,
+            }
             sample_at = set(np.linspace(0, T - 1, min(T, opts.image_stats_per_episode)).astype(int).tolist())
             for c in cam_names:
                 cv = ep.cameras[c]
@@ -330,8 +419,14 @@ def export_lerobot(store, out: str | Path, opts: ExportOptions, episodes: list[i
                     frames = np.stack([cv.frame(int(r)) for r in rows])
                     where, t_from, t_to = files.append_video(c, frames)
                     key = f"videos/observation.images.{c}"
-                    record.update({f"{key}/chunk_index": where["chunk_index"], f"{key}/file_index": where["file_index"],
-                                   f"{key}/from_timestamp": t_from, f"{key}/to_timestamp": t_to})
+                    record.update(
+                        {
+                            f"{key}/chunk_index": where["chunk_index"],
+                            f"{key}/file_index": where["file_index"],
+                            f"{key}/from_timestamp": t_from,
+                            f"{key}/to_timestamp": t_to,
+                        }
+                    )
                     for t in sample_at:
                         image_stats[c].add(frames[t])
             for k, s in stats.items():
@@ -339,11 +434,21 @@ def export_lerobot(store, out: str | Path, opts: ExportOptions, episodes: list[i
                     s.add(arrays[k])
             table = pa.table({k: fmt.column(arrays[k], features[k]) for k in columns}, schema=schema)
             where = files.write_rows(table)
-            record.update({"data/chunk_index": where["chunk_index"], "data/file_index": where["file_index"],
-                           "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
-                           "e2data/store_episode": int(ep.index), "e2data/source": ep.source, "e2data/source_id": str(ep.source_id),
-                           "e2data/task": ep.task, "e2data/robot": ep.robot, "e2data/success": ep.success,
-                           "e2data/language": list(ep.language)})
+            record.update(
+                {
+                    "data/chunk_index": where["chunk_index"],
+                    "data/file_index": where["file_index"],
+                    "meta/episodes/chunk_index": 0,
+                    "meta/episodes/file_index": 0,
+                    "e2data/store_episode": int(ep.index),
+                    "e2data/source": ep.source,
+                    "e2data/source_id": str(ep.source_id),
+                    "e2data/task": ep.task,
+                    "e2data/robot": ep.robot,
+                    "e2data/success": ep.success,
+                    "e2data/language": list(ep.language),
+                }
+            )
             ep_rows.append(record)
             report.episodes += 1
             report.frames += T
@@ -354,7 +459,9 @@ def export_lerobot(store, out: str | Path, opts: ExportOptions, episodes: list[i
     if not ep_rows:
         shutil.rmtree(tmp, ignore_errors=True)
         raise E2DataError(f"--store {store.path}: no episode could be exported ({report.skipped[0][1]})")
-    _write_meta(tmp, ep_rows, tasks, features, fps, stats, image_stats, cams, calibrated, opts, first, store, report, horizon)
+    _write_meta(
+        tmp, ep_rows, tasks, features, fps, stats, image_stats, cams, calibrated, opts, first, store, report, horizon
+    )
     if out.exists():
         shutil.rmtree(out)
     os.replace(tmp, out)
@@ -363,8 +470,9 @@ def export_lerobot(store, out: str | Path, opts: ExportOptions, episodes: list[i
     return report
 
 
-def _write_meta(root: Path, ep_rows, tasks, features, fps, stats, image_stats, cams, calibrated, opts, first, store, report,
-                horizon) -> None:
+def _write_meta(
+    root: Path, ep_rows, tasks, features, fps, stats, image_stats, cams, calibrated, opts, first, store, report, horizon
+) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -380,17 +488,40 @@ def _write_meta(root: Path, ep_rows, tasks, features, fps, stats, image_stats, c
     from .._version import __version__
 
     info = {
-        "codebase_version": fmt.CODEBASE_VERSION, "robot_type": first.robot or None, "total_episodes": report.episodes,
-        "total_frames": report.frames, "total_tasks": len(tasks), "chunks_size": fmt.CHUNKS_SIZE,
-        "data_files_size_in_mb": opts.data_file_mb, "video_files_size_in_mb": opts.video_file_mb, "fps": fps,
-        "splits": {"train": f"0:{report.episodes}"}, "data_path": fmt.DATA_PATH,
-        "video_path": fmt.VIDEO_PATH if opts.video != "none" else None, "features": features,
-        "e2data": {"version": __version__, "store": str(store.path), "conventions": CONVENTIONS,
-                   "cameras": {c: {"width": m["size"][0], "height": m["size"][1], "wrist": m["wrist"],
-                                   "calibrated_episodes": calibrated[c]} for c, m in cams.items()},
-                   "action": {"space": opts.action_space, "horizon": opts.action_horizon, "camera": opts.action_camera,
-                              "layout": ACTION_LAYOUT},
-                   "targets": {"horizon": horizon, "stride": 1, "layout": ACTION_LAYOUT} if opts.targets else None,
-                   "stats": "e2data stats: exact min/max/mean/std; quantiles from KLL sketches (k = 400, rank error 0.68 %)"},
+        "codebase_version": fmt.CODEBASE_VERSION,
+        "robot_type": first.robot or None,
+        "total_episodes": report.episodes,
+        "total_frames": report.frames,
+        "total_tasks": len(tasks),
+        "chunks_size": fmt.CHUNKS_SIZE,
+        "data_files_size_in_mb": opts.data_file_mb,
+        "video_files_size_in_mb": opts.video_file_mb,
+        "fps": fps,
+        "splits": {"train": f"0:{report.episodes}"},
+        "data_path": fmt.DATA_PATH,
+        "video_path": fmt.VIDEO_PATH if opts.video != "none" else None,
+        "features": features,
+        "e2data": {
+            "version": __version__,
+            "store": str(store.path),
+            "conventions": CONVENTIONS,
+            "cameras": {
+                c: {
+                    "width": m["size"][0],
+                    "height": m["size"][1],
+                    "wrist": m["wrist"],
+                    "calibrated_episodes": calibrated[c],
+                }
+                for c, m in cams.items()
+            },
+            "action": {
+                "space": opts.action_space,
+                "horizon": opts.action_horizon,
+                "camera": opts.action_camera,
+                "layout": ACTION_LAYOUT,
+            },
+            "targets": {"horizon": horizon, "stride": 1, "layout": ACTION_LAYOUT} if opts.targets else None,
+            "stats": "e2data stats: exact min/max/mean/std; quantiles from KLL sketches (k = 400, rank error 0.68 %)",
+        },
     }
     (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))

@@ -67,15 +67,19 @@ class LeRobotDir:
         self.root = Path(root)
         info_path = self.root / "meta" / "info.json"
         if not info_path.is_file():
-            raise FormatError(f"--input {self.root}: meta/info.json not found (a LeRobot dataset folder, e.g. "
-                              "~/.cache/huggingface/lerobot/<org>/<name>)")
+            raise FormatError(
+                f"--input {self.root}: meta/info.json not found (a LeRobot dataset folder, e.g. "
+                "~/.cache/huggingface/lerobot/<org>/<name>)"
+            )
         try:
             self.info = json.loads(info_path.read_text())
         except json.JSONDecodeError as exc:
             raise FormatError(f"{info_path}: not valid JSON ({exc})") from None
         self.version = str(self.info.get("codebase_version", ""))
         if self.version not in READABLE_VERSIONS:
-            raise FormatError(f"{info_path}: codebase_version: expected one of {', '.join(READABLE_VERSIONS)}, got {self.version!r}")
+            raise FormatError(
+                f"{info_path}: codebase_version: expected one of {', '.join(READABLE_VERSIONS)}, got {self.version!r}"
+            )
         fps = self.info.get("fps")
         if not isinstance(fps, (int, float)) or fps <= 0:
             raise FormatError(f"{info_path}: fps: expected a number > 0, got {fps!r}")
@@ -93,8 +97,10 @@ class LeRobotDir:
 
     def feature(self, key: str, where: str) -> dict:
         if key not in self.features:
-            raise FormatError(f"{self.root.name}/meta/info.json: features: expected a feature {key!r} ({where}); the dataset has "
-                              f"{', '.join(sorted(self.features))}")
+            raise FormatError(
+                f"{self.root.name}/meta/info.json: features: expected a feature {key!r} ({where}); the dataset has "
+                f"{', '.join(sorted(self.features))}"
+            )
         return self.features[key]
 
     # ------------------------------------------------------------------ metadata
@@ -109,7 +115,9 @@ class LeRobotDir:
             t = pq.read_table(path)
             index_col = next((c for c in t.column_names if c != "task_index"), None)
             if "task_index" not in t.column_names or index_col is None:
-                raise FormatError(f"{path}: expected columns task_index and the task text (pandas index), got {t.column_names}")
+                raise FormatError(
+                    f"{path}: expected columns task_index and the task text (pandas index), got {t.column_names}"
+                )
             return {int(i): str(s) for i, s in zip(t.column("task_index").to_pylist(), t.column(index_col).to_pylist())}
         return {int(r["task_index"]): str(r["task"]) for r in _jsonl(self.root / "meta" / "tasks.jsonl")}
 
@@ -124,43 +132,83 @@ class LeRobotDir:
             raise FormatError(f"{self.root}/meta/episodes: no chunk-*/file-*.parquet (the episode table)")
         data_tpl = self.info.get("data_path") or DATA_PATH
         video_tpl = self.info.get("video_path") or VIDEO_PATH
-        need = ["episode_index", "length", "data/chunk_index", "data/file_index", "dataset_from_index", "dataset_to_index"]
+        need = [
+            "episode_index",
+            "length",
+            "data/chunk_index",
+            "data/file_index",
+            "dataset_from_index",
+            "dataset_to_index",
+        ]
         out = []
         for f in files:
             names = pq.read_schema(f).names
             cols = [c for c in names if not c.startswith("stats/")]
             missing = [c for c in need + [f"videos/{k}/from_timestamp" for k in self.video_keys] if c not in cols]
             if missing:
-                raise FormatError(f"{f.relative_to(self.root)}: expected the column {missing[0]!r} (LeRobot v3 episode table)")
+                raise FormatError(
+                    f"{f.relative_to(self.root)}: expected the column {missing[0]!r} (LeRobot v3 episode table)"
+                )
             rows = pq.read_table(f, columns=cols).to_pylist()
             for r in rows:
                 chunk, file = int(r["data/chunk_index"]), int(r["data/file_index"])
                 videos = {}
                 for k in self.video_keys:
                     vc, vf = int(r[f"videos/{k}/chunk_index"]), int(r[f"videos/{k}/file_index"])
-                    videos[k] = (self.root / video_tpl.format(video_key=k, chunk_index=vc, file_index=vf),
-                                 float(r[f"videos/{k}/from_timestamp"]))
-                extra = {c: v for c, v in r.items() if c not in need and c != "tasks" and not c.startswith(("videos/", "meta/"))}
-                out.append(EpisodeEntry(index=int(r["episode_index"]), length=int(r["length"]), tasks=list(r.get("tasks") or []),
-                                        data_file=self.root / data_tpl.format(chunk_index=chunk, file_index=file),
-                                        row_from=int(r["dataset_from_index"]), row_to=int(r["dataset_to_index"]),
-                                        videos=videos, extra=extra, group=chunk * CHUNKS_SIZE + file))
+                    videos[k] = (
+                        self.root / video_tpl.format(video_key=k, chunk_index=vc, file_index=vf),
+                        float(r[f"videos/{k}/from_timestamp"]),
+                    )
+                extra = {
+                    c: v
+                    for c, v in r.items()
+                    if c not in need and c != "tasks" and not c.startswith(("videos/", "meta/"))
+                }
+                out.append(
+                    EpisodeEntry(
+                        index=int(r["episode_index"]),
+                        length=int(r["length"]),
+                        tasks=list(r.get("tasks") or []),
+                        data_file=self.root / data_tpl.format(chunk_index=chunk, file_index=file),
+                        row_from=int(r["dataset_from_index"]),
+                        row_to=int(r["dataset_to_index"]),
+                        videos=videos,
+                        extra=extra,
+                        group=chunk * CHUNKS_SIZE + file,
+                    )
+                )
         out.sort(key=lambda e: e.index)
         return out
 
     def _episodes_v2(self) -> list[EpisodeEntry]:
         chunks = int(self.info.get("chunks_size") or CHUNKS_SIZE)
         data_tpl = self.info.get("data_path") or "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
-        video_tpl = self.info.get("video_path") or "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
+        video_tpl = (
+            self.info.get("video_path")
+            or "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
+        )
         out = []
         for r in _jsonl(self.root / "meta" / "episodes.jsonl"):
             i = int(r["episode_index"])
             ch = i // chunks
-            videos = {k: (self.root / video_tpl.format(episode_chunk=ch, video_key=k, episode_index=i), 0.0) for k in self.video_keys}
+            videos = {
+                k: (self.root / video_tpl.format(episode_chunk=ch, video_key=k, episode_index=i), 0.0)
+                for k in self.video_keys
+            }
             extra = {c: v for c, v in r.items() if c not in ("episode_index", "tasks", "length")}
-            out.append(EpisodeEntry(index=i, length=int(r["length"]), tasks=list(r.get("tasks") or []),
-                                    data_file=self.root / data_tpl.format(episode_chunk=ch, episode_index=i), row_from=None,
-                                    row_to=None, videos=videos, extra=extra, group=i))
+            out.append(
+                EpisodeEntry(
+                    index=i,
+                    length=int(r["length"]),
+                    tasks=list(r.get("tasks") or []),
+                    data_file=self.root / data_tpl.format(episode_chunk=ch, episode_index=i),
+                    row_from=None,
+                    row_to=None,
+                    videos=videos,
+                    extra=extra,
+                    group=i,
+                )
+            )
         out.sort(key=lambda e: e.index)
         return out
 
@@ -173,7 +221,11 @@ class LeRobotDir:
         if not ep.data_file.is_file():
             raise FormatError(f"{ep.data_file}: not found (data of episode {ep.index})")
         cols = sorted(set(columns) | {"episode_index", "frame_index"})
-        if self._table_cache is None or self._table_cache[0] != ep.data_file or not set(cols) <= set(self._table_cache[1].column_names):
+        if (
+            self._table_cache is None
+            or self._table_cache[0] != ep.data_file
+            or not set(cols) <= set(self._table_cache[1].column_names)
+        ):
             names = pq.read_schema(ep.data_file).names
             missing = [c for c in cols if c not in names]
             if missing:
@@ -183,8 +235,10 @@ class LeRobotDir:
         t = table.filter(pc.equal(table.column("episode_index"), ep.index))
         t = t.take(pc.sort_indices(t.column("frame_index")))
         if t.num_rows != ep.length:
-            raise FormatError(f"{ep.data_file.relative_to(self.root)}: episode {ep.index}: expected {ep.length} rows (its length in the "
-                              f"episode table), got {t.num_rows}")
+            raise FormatError(
+                f"{ep.data_file.relative_to(self.root)}: episode {ep.index}: expected {ep.length} rows (its length in the "
+                f"episode table), got {t.num_rows}"
+            )
         return {c: t.column(c) for c in columns}
 
     def close(self) -> None:
@@ -264,17 +318,44 @@ def write_tasks(root: Path, tasks: list[str]) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    pandas_meta = {"index_columns": ["__index_level_0__"],
-                   "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
-                                       "metadata": {"encoding": "UTF-8"}}],
-                   "columns": [{"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64",
-                                "metadata": None},
-                               {"name": None, "field_name": "__index_level_0__", "pandas_type": "unicode", "numpy_type": "object",
-                                "metadata": None}],
-                   "attributes": {}, "creator": {"library": "pyarrow", "version": pa.__version__}, "pandas_version": "2.2.0"}
-    schema = pa.schema([("task_index", pa.int64()), ("__index_level_0__", pa.string())],
-                       metadata={b"pandas": json.dumps(pandas_meta).encode()})
-    table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()), "__index_level_0__": pa.array(tasks, pa.string())},
-                     schema=schema)
+    pandas_meta = {
+        "index_columns": ["__index_level_0__"],
+        "column_indexes": [
+            {
+                "name": None,
+                "field_name": None,
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": {"encoding": "UTF-8"},
+            }
+        ],
+        "columns": [
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
+            {
+                "name": None,
+                "field_name": "__index_level_0__",
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": None,
+            },
+        ],
+        "attributes": {},
+        "creator": {"library": "pyarrow", "version": pa.__version__},
+        "pandas_version": "2.2.0",
+    }
+    schema = pa.schema(
+        [("task_index", pa.int64()), ("__index_level_0__", pa.string())],
+        metadata={b"pandas": json.dumps(pandas_meta).encode()},
+    )
+    table = pa.table(
+        {"task_index": pa.array(range(len(tasks)), pa.int64()), "__index_level_0__": pa.array(tasks, pa.string())},
+        schema=schema,
+    )
     (root / "meta").mkdir(parents=True, exist_ok=True)
     pq.write_table(table, root / "meta" / "tasks.parquet")

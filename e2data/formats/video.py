@@ -39,8 +39,10 @@ class VideoWriter:
         if codec not in CODECS:
             raise E2DataError(f"--video {codec!r}: expected one of {', '.join(CODECS)} or none")
         if width % 2 or height % 2:
-            raise E2DataError(f"{Path(path).parent.name}: {width}x{height} frames: {codec} video (yuv420p) needs an even width "
-                              "and height (use --video none for image features)")
+            raise E2DataError(
+                f"{Path(path).parent.name}: {width}x{height} frames: {codec} video (yuv420p) needs an even width "
+                "and height (use --video none for image features)"
+            )
         encoder, options = CODECS[codec]
         options = dict(options)
         if crf is not None:
@@ -81,8 +83,13 @@ def probe(path: str | Path) -> dict:
 
     with av.open(str(path)) as c:
         s = c.streams.video[0]
-        return {"codec": s.codec_context.name, "width": s.codec_context.width, "height": s.codec_context.height,
-                "pix_fmt": s.codec_context.pix_fmt, "fps": float(s.average_rate) if s.average_rate else None}
+        return {
+            "codec": s.codec_context.name,
+            "width": s.codec_context.width,
+            "height": s.codec_context.height,
+            "pix_fmt": s.codec_context.pix_fmt,
+            "fps": float(s.average_rate) if s.average_rate else None,
+        }
 
 
 def decode_range(path: str | Path, start_s: float, timestamps: np.ndarray, tolerance_s: float) -> np.ndarray:
@@ -125,11 +132,13 @@ def decode_range(path: str | Path, start_s: float, timestamps: np.ndarray, toler
                 k += 1
     missing = [i for i, f in enumerate(out) if f is None]
     if missing:
-        raise ValueError(f"a frame at {want[missing[0]]:.4f} s within {tolerance_s:g} s ({len(missing)} of {len(want)} missing)")
+        raise ValueError(
+            f"a frame at {want[missing[0]]:.4f} s within {tolerance_s:g} s ({len(missing)} of {len(want)} missing)"
+        )
     return np.stack(out)
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
     """Peak signal-to-noise ratio in dB of two uint8 images or stacks (inf when identical)."""
     mse = float(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2))
-    return float("inf") if mse == 0 else 10.0 * np.log10(255.0 ** 2 / mse)
+    return float("inf") if mse == 0 else 10.0 * np.log10(255.0**2 / mse)

@@ -31,8 +31,10 @@ def read_torch_file(path: str | os.PathLike, what: str):
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:
-        raise E2DataError(f"{what} {path}: holds objects other than tensors and plain data; refused without "
-                          "loading them (unpickling them could run code)") from None
+        raise E2DataError(
+            f"{what} {path}: holds objects other than tensors and plain data; refused without "
+            "loading them (unpickling them could run code)"
+        ) from None
     except Exception as exc:  # torch raises RuntimeError, EOFError, ValueError... on files that are not its own
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise E2DataError(f"{what} {path}: not a readable torch file ({first})") from None
@@ -56,7 +58,9 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
         raise E2DataError(f"no checkpoint at {p} (train first: e2data train --out {Path(path)})")
     ck = read_torch_file(p, "checkpoint")
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:
-        raise E2DataError(f"{p}: not an e2data policy checkpoint (format {ck.get('format') if isinstance(ck, dict) else None!r})")
+        raise E2DataError(
+            f"{p}: not an e2data policy checkpoint (format {ck.get('format') if isinstance(ck, dict) else None!r})"
+        )
     return ck
 
 
@@ -74,9 +78,13 @@ def load_encoder_weights(policy: Policy, path: str) -> int:
     state = obj.get("model", obj) if isinstance(obj, dict) else None
     if not isinstance(state, dict):
         raise E2DataError(f"--encoder-checkpoint {path}: expected a state dict or an e2data checkpoint")
-    encoder = {k.removeprefix("encoder."): v for k, v in state.items() if k.startswith("encoder.") or k.startswith("net.")}
+    encoder = {
+        k.removeprefix("encoder."): v for k, v in state.items() if k.startswith("encoder.") or k.startswith("net.")
+    }
     try:
         policy.encoder.load_state_dict(encoder, strict=True)
     except RuntimeError as exc:
-        raise E2DataError(f"--encoder-checkpoint {path}: does not match the image encoder ({str(exc).splitlines()[0]})") from None
+        raise E2DataError(
+            f"--encoder-checkpoint {path}: does not match the image encoder ({str(exc).splitlines()[0]})"
+        ) from None
     return len(encoder)

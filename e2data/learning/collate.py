@@ -35,7 +35,7 @@ def _unpack(buffer: torch.Tensor, fields: list, others: dict, order: list) -> di
     """The batch as a dict in ``order``: packed fields as views of ``buffer``, the others as they are."""
     out = dict(others)
     for key, dtype, shape, offset, nbytes in fields:
-        out[key] = buffer[offset:offset + nbytes].view(dtype).view(shape)
+        out[key] = buffer[offset : offset + nbytes].view(dtype).view(shape)
     return {key: out[key] for key in order}
 
 
@@ -79,7 +79,7 @@ def collate(samples: list[dict]) -> dict:
         buffer = torch.empty(max(offset, 1), dtype=torch.uint8)
     raw = buffer.numpy()
     for (key, _, shape, start, nbytes), dtype in zip(fields, columns):
-        np.stack([s[key] for s in samples], out=raw[start:start + nbytes].view(dtype).reshape(shape))
+        np.stack([s[key] for s in samples], out=raw[start : start + nbytes].view(dtype).reshape(shape))
     order = list(first)
     if in_worker:
         return _Packed(buffer, fields, others, order)

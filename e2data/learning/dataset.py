@@ -91,9 +91,13 @@ class DataConfig:
         if self.weights is not None:
             self.weights = [float(w) for w in self.weights]
             if len(self.weights) != len(self.stores) or any(w < 0 for w in self.weights) or sum(self.weights) <= 0:
-                raise E2DataError(f"--weights {self.weights}: expected {len(self.stores)} non-negative numbers (one per store) with a positive sum")
+                raise E2DataError(
+                    f"--weights {self.weights}: expected {len(self.stores)} non-negative numbers (one per store) with a positive sum"
+                )
         if self.action_space not in targets.ACTION_SPACES:
-            raise E2DataError(f"--action-space {self.action_space!r}: expected one of {', '.join(targets.ACTION_SPACES)}")
+            raise E2DataError(
+                f"--action-space {self.action_space!r}: expected one of {', '.join(targets.ACTION_SPACES)}"
+            )
         if self.cameras is not None and not self.cameras:
             self.cameras = None
         if self.cameras is not None:  # named cameras: exactly that many slots
@@ -152,8 +156,13 @@ class _Loaded:
             views = [self.view.cameras[n] for n in names]
             size, reduced = self.config.image_size, self.config.reduced_decode
             fits = [image_fit(v.width, v.height, size, reduced and v.encoding == "jpeg") for v in views]
-            stack = (views, fits, np.stack([v.K for v in views]).astype(np.float64),
-                     np.stack([v.pose for v in views]).astype(np.float64), {n: i for i, n in enumerate(names)})
+            stack = (
+                views,
+                fits,
+                np.stack([v.K for v in views]).astype(np.float64),
+                np.stack([v.pose for v in views]).astype(np.float64),
+                {n: i for i, n in enumerate(names)},
+            )
             self._stacks[names] = stack
         return stack
 
@@ -177,15 +186,22 @@ class StoreDataset(Dataset):
         # "episodes": n, "samples": n}, the uncalibrated cameras skipped and the episodes (with their samples)
         # left with no calibrated camera, over every store, before the split
         self.index = build_index(self._open(), config, split)
-        self.store_ranges, self.camera_sizes, self.uncalibrated = (self.index.store_ranges, self.index.camera_sizes,
-                                                                   self.index.uncalibrated)
+        self.store_ranges, self.camera_sizes, self.uncalibrated = (
+            self.index.store_ranges,
+            self.index.camera_sizes,
+            self.index.uncalibrated,
+        )
         if len(self) == 0 and self.uncalibrated["episodes"]:
             cams = ", ".join(f"{n} ({k} episodes)" for n, k in self.uncalibrated["cameras"].items())
-            raise E2DataError(f"no calibrated camera in {', '.join(config.stores)}: {cams} uncalibrated (targets masked); "
-                              "calibrate them first (e2data calibrate run --episodes A:B --wrist CAMERA and/or --fixed CAMERAS "
-                              "--write; docs/calibrate.md) or pass --include-uncalibrated to train on their placeholder poses")
+            raise E2DataError(
+                f"no calibrated camera in {', '.join(config.stores)}: {cams} uncalibrated (targets masked); "
+                "calibrate them first (e2data calibrate run --episodes A:B --wrist CAMERA and/or --fixed CAMERAS "
+                "--write; docs/calibrate.md) or pass --include-uncalibrated to train on their placeholder poses"
+            )
         if len(self) == 0:
-            raise E2DataError(f"no {split} samples in {', '.join(config.stores)} (episodes need >= 2 steps and the cameras {config.cameras})")
+            raise E2DataError(
+                f"no {split} samples in {', '.join(config.stores)} (episodes need >= 2 steps and the cameras {config.cameras})"
+            )
 
     # ------------------------------------------------------------------ stores (opened once per process)
     def _open(self):
@@ -193,7 +209,9 @@ class StoreDataset(Dataset):
 
         if self._stores is None or self._pid != os.getpid():
             if self._pid != os.getpid():  # a forked worker: never reuse the parent's handles (object-store
-                self.open_count = self.episode_loads = 0  # clients hold event loops and connections that do not survive a fork)
+                self.open_count = self.episode_loads = (
+                    0  # clients hold event loops and connections that do not survive a fork)
+                )
             self._stores = [open_store(p) for p in self.config.stores]
             self._pid = os.getpid()
             self._cache = OrderedDict()
@@ -265,7 +283,9 @@ class StoreDataset(Dataset):
         """A batch (torch's batched fetch): the frames of all its samples are read first, together, one
         ``Store.encoded_frames`` call per store (one round of concurrent ranged GETs on object stores)."""
         plans = [self._plan(item) for item in items]
-        batch_episodes: dict[tuple[int, int], _Loaded] = {}  # held for the batch: each loaded once, whatever the cache size
+        batch_episodes: dict[
+            tuple[int, int], _Loaded
+        ] = {}  # held for the batch: each loaded once, whatever the cache size
         wanted: dict[int, list] = {}
         for k, (entry, t, cams, _, _) in enumerate(plans):
             key = (entry.store, entry.episode)
@@ -277,11 +297,23 @@ class StoreDataset(Dataset):
         for d, frames in wanted.items():
             for (k, _, _), data in zip(frames, self._open()[d].encoded_frames([(view, t) for _, view, t in frames])):
                 encoded[k].append(data)
-        return [self.sample(entry, t, cams, draws, index=i, encoded=frames, loaded=batch_episodes[entry.store, entry.episode])
-                for (entry, t, cams, draws, i), frames in zip(plans, encoded)]
+        return [
+            self.sample(
+                entry, t, cams, draws, index=i, encoded=frames, loaded=batch_episodes[entry.store, entry.episode]
+            )
+            for (entry, t, cams, draws, i), frames in zip(plans, encoded)
+        ]
 
-    def sample(self, entry: Episode, t: int, cams: list[str], draws: _SampleDraws | None = None, index: int = -1,
-               encoded: list[bytes] | None = None, loaded: _Loaded | None = None) -> dict:
+    def sample(
+        self,
+        entry: Episode,
+        t: int,
+        cams: list[str],
+        draws: _SampleDraws | None = None,
+        index: int = -1,
+        encoded: list[bytes] | None = None,
+        loaded: _Loaded | None = None,
+    ) -> dict:
         """Build the sample of step ``t`` with cameras ``cams`` (reference = cams[0]); ``encoded``: the
         cameras' frame bytes and ``loaded`` the episode when already read (``__getitems__``)."""
         loaded = loaded or self._loaded(entry.store, entry.episode)
@@ -290,8 +322,15 @@ class StoreDataset(Dataset):
         if encoded is None:
             encoded = self._open()[entry.store].encoded_frames([(views[j], t) for j in order])
         images = [decode_fitted(data, fits[j]) for data, j in zip(encoded, order)]
-        obs = assemble(images, [fits[j] for j in order], K[order, t], pose[order, t], loaded.ee_pose[t],
-                       float(loaded.gripper[t]), self.config.max_cameras)
+        obs = assemble(
+            images,
+            [fits[j] for j in order],
+            K[order, t],
+            pose[order, t],
+            loaded.ee_pose[t],
+            float(loaded.gripper[t]),
+            self.config.max_cameras,
+        )
         horizon = self.config.horizon
         if self.config.action_space == "ours" and horizon <= loaded.stored_horizon:  # the stored cache
             target = np.asarray(views[order[0]].targets[t, :horizon], dtype=np.float32)
@@ -300,8 +339,16 @@ class StoreDataset(Dataset):
             target, mask = self.target(loaded.view, t, cams[0])
         prompts = loaded.prompts
         lang = prompts[draws.choice(len(prompts))] if draws is not None else prompts[0]
-        obs.update(target=target, target_mask=mask, language=lang, store=entry.store, episode=entry.episode, t=t,
-                   index=index, ref_camera=cams[0])
+        obs.update(
+            target=target,
+            target_mask=mask,
+            language=lang,
+            store=entry.store,
+            episode=entry.episode,
+            t=t,
+            index=index,
+            ref_camera=cams[0],
+        )
         return obs
 
     def target(self, ep, t: int, ref: str) -> tuple[np.ndarray, np.ndarray]:
@@ -309,16 +356,21 @@ class StoreDataset(Dataset):
         horizon, space = self.config.horizon, self.config.action_space
         cam = ep.cameras[ref]
         if space == "ours" and horizon <= targets.TargetSpec.from_attrs(ep.target_spec).horizon:  # the stored cache
-            return np.asarray(cam.targets[t, :horizon], dtype=np.float32), self._camera_mask(cam, ep.targets_mask[t, :horizon])
+            return np.asarray(cam.targets[t, :horizon], dtype=np.float32), self._camera_mask(
+                cam, ep.targets_mask[t, :horizon]
+            )
         spec = targets.TargetSpec.from_attrs(ep.target_spec, horizon=horizon)
-        y, mask = targets.chunk(cam.pose, ep.ee_pose, targets.gripper_for_targets(ep.gripper, ep.gripper_cmd),
-                                spec, space, steps=[t])
+        y, mask = targets.chunk(
+            cam.pose, ep.ee_pose, targets.gripper_for_targets(ep.gripper, ep.gripper_cmd), spec, space, steps=[t]
+        )
         return y[0], self._camera_mask(cam, mask[0])
 
     def _camera_mask(self, cam, horizon_mask) -> np.ndarray:
         """(H,) validity of the reference camera's targets (``targets.camera_mask``; with ``include_uncalibrated``
         an uncalibrated camera's placeholder targets count as valid)."""
-        return targets.camera_mask(np.asarray(horizon_mask, dtype=bool), cam.calibrated or self.config.include_uncalibrated)
+        return targets.camera_mask(
+            np.asarray(horizon_mask, dtype=bool), cam.calibrated or self.config.include_uncalibrated
+        )
 
     def target_only(self, i: int, sample_seed: int | None = None) -> np.ndarray:
         """The (H,10) target of a sample without decoding images (for normalisation statistics)."""

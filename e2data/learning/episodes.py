@@ -63,8 +63,9 @@ class EpisodeIndex:
         return len(self.episode)
 
     def __getitem__(self, k: int) -> Episode:
-        return Episode(int(self.store[k]), int(self.episode[k]), int(self.steps[k]),
-                       list(self.camera_lists[self.camera_code[k]]))
+        return Episode(
+            int(self.store[k]), int(self.episode[k]), int(self.steps[k]), list(self.camera_lists[self.camera_code[k]])
+        )
 
     def __iter__(self):
         return map(self.__getitem__, range(len(self)))
@@ -192,8 +193,12 @@ def _calibrated(store, segment: str, names: list[str], available: dict, entries,
             continue
         if chosen is None:
             chosen = _take(entries, positions)
-        covered = overlay.covers(segment, c, list(map(attrgetter("key"), chosen)),
-                                 np.fromiter(map(attrgetter("stop"), chosen), np.int64, len(chosen)))
+        covered = overlay.covers(
+            segment,
+            c,
+            list(map(attrgetter("key"), chosen)),
+            np.fromiter(map(attrgetter("stop"), chosen), np.int64, len(chosen)),
+        )
         if covered is not None:
             out[:, j] = covered
     return out

@@ -18,8 +18,8 @@ within 0.15 px); ``benchmarks/bench_loader.py`` measures what it saves.
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import cv2
 import numpy as np
@@ -27,8 +27,10 @@ import numpy as np
 from .. import geometry
 
 # cv2's IMREAD_REDUCED_COLOR_k flags ask for BGR; the same DCT scaling with RGB output
-_REDUCED_RGB = {k: (flag & ~cv2.IMREAD_COLOR) | cv2.IMREAD_COLOR_RGB
-                for k, flag in ((2, cv2.IMREAD_REDUCED_COLOR_2), (4, cv2.IMREAD_REDUCED_COLOR_4), (8, cv2.IMREAD_REDUCED_COLOR_8))}
+_REDUCED_RGB = {
+    k: (flag & ~cv2.IMREAD_COLOR) | cv2.IMREAD_COLOR_RGB
+    for k, flag in ((2, cv2.IMREAD_REDUCED_COLOR_2), (4, cv2.IMREAD_REDUCED_COLOR_4), (8, cv2.IMREAD_REDUCED_COLOR_8))
+}
 
 
 @dataclass(frozen=True, eq=False)  # compared and hashed by identity: ``image_fit`` hands out one per geometry
@@ -59,7 +61,7 @@ def image_fit(width: int, height: int, size: int, reduced_decode: bool = False) 
     sx, sy = nw / width, nh / height
     K_map = np.array([[sx, 0.0, 0.5 * sx - 0.5 + left], [0.0, sy, 0.5 * sy - 0.5 + top], [0.0, 0.0, 1.0]])
     mask = np.zeros((size, size), dtype=bool)
-    mask[top:top + nh, left:left + nw] = True
+    mask[top : top + nh, left : left + nw] = True
     mask.setflags(write=False)
     K_map.setflags(write=False)
     reduce = 1
@@ -102,7 +104,7 @@ def fit_image(rgb: np.ndarray | None, K: np.ndarray, size: int, src_hw: tuple[in
     fit = image_fit(int(W), int(H), int(size))
     out = np.zeros((size, size, 3), dtype=np.uint8)
     if rgb is not None:
-        out[fit.top:fit.top + fit.new_height, fit.left:fit.left + fit.new_width] = fit_pixels(rgb, fit)
+        out[fit.top : fit.top + fit.new_height, fit.left : fit.left + fit.new_width] = fit_pixels(rgb, fit)
     return out, fit.mask.copy(), fit.K_map @ np.asarray(K, dtype=np.float64)
 
 
@@ -130,8 +132,15 @@ def _layout(fits: tuple[ImageFit, ...], max_cameras: int) -> _Layout:
     return _Layout(S, full, mask, np.stack([fits[j].K_map for j in slots]), slots, np.arange(N) < n)
 
 
-def assemble(images: Sequence[np.ndarray], fits: Sequence[ImageFit], K: np.ndarray, T_base_cam: np.ndarray,
-             T_base_ee: np.ndarray, gripper: float, max_cameras: int) -> dict:
+def assemble(
+    images: Sequence[np.ndarray],
+    fits: Sequence[ImageFit],
+    K: np.ndarray,
+    T_base_cam: np.ndarray,
+    T_base_ee: np.ndarray,
+    gripper: float,
+    max_cameras: int,
+) -> dict:
     """The observation from already fitted images (``fit_pixels``/``decode_fitted``) and their fits, K (n,3,3)
     of the stored images, T_base_cam (n,4,4), T_base_ee (4,4), openness; camera 0 is the reference.
     Cameras n..max_cameras-1 are padding: no pixels, the geometry of the last real camera.
@@ -162,16 +171,28 @@ def assemble(images: Sequence[np.ndarray], fits: Sequence[ImageFit], K: np.ndarr
     T_ref_base[:3, 3] = T_ref_base[:3, :3] @ -T_base_ref[:3, 3]
     T_ref_base[3, 3] = 1.0
     T_base_ee = np.asarray(T_base_ee, dtype=np.float64)
-    return {"images": pixels, "image_mask": layout.mask.copy(), "camera_mask": layout.camera_mask.copy(),
-            "K": (layout.K_maps @ K).astype(np.float32),
-            "T_ref_cam": (T_ref_base @ T_base_cam).astype(np.float32),
-            "T_ref_ee": (T_ref_base @ T_base_ee).astype(np.float32),
-            "gripper": np.float32(geometry.gripper_to_target(float(gripper))),
-            "T_base_ref": T_base_ref, "ee_pose": T_base_ee}
+    return {
+        "images": pixels,
+        "image_mask": layout.mask.copy(),
+        "camera_mask": layout.camera_mask.copy(),
+        "K": (layout.K_maps @ K).astype(np.float32),
+        "T_ref_cam": (T_ref_base @ T_base_cam).astype(np.float32),
+        "T_ref_ee": (T_ref_base @ T_base_ee).astype(np.float32),
+        "gripper": np.float32(geometry.gripper_to_target(float(gripper))),
+        "T_base_ref": T_base_ref,
+        "ee_pose": T_base_ee,
+    }
 
 
-def build_observation(frames: Sequence[np.ndarray], K: Sequence[np.ndarray], T_base_cam: Sequence[np.ndarray],
-                      T_base_ee: np.ndarray, gripper: float, size: int, max_cameras: int) -> dict:
+def build_observation(
+    frames: Sequence[np.ndarray],
+    K: Sequence[np.ndarray],
+    T_base_cam: Sequence[np.ndarray],
+    T_base_ee: np.ndarray,
+    gripper: float,
+    size: int,
+    max_cameras: int,
+) -> dict:
     """The model's view of one step, from base-frame quantities. Camera 0 is the reference camera.
 
     ``frames`` (H,W,3) uint8 RGB at the stored resolution, ``K`` (3,3) for those frames, ``T_base_cam``
@@ -181,5 +202,12 @@ def build_observation(frames: Sequence[np.ndarray], K: Sequence[np.ndarray], T_b
     if not 1 <= len(frames) <= max_cameras:
         raise ValueError(f"expected 1..{max_cameras} cameras, got {len(frames)}")
     fits = [image_fit(f.shape[1], f.shape[0], size) for f in frames]
-    return assemble([fit_pixels(f, fit) for f, fit in zip(frames, fits)], fits, np.stack(K), np.stack(T_base_cam),
-                    T_base_ee, gripper, max_cameras)
+    return assemble(
+        [fit_pixels(f, fit) for f, fit in zip(frames, fits)],
+        fits,
+        np.stack(K),
+        np.stack(T_base_cam),
+        T_base_ee,
+        gripper,
+        max_cameras,
+    )

@@ -57,7 +57,7 @@ class PolicyConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "PolicyConfig":
+    def from_dict(cls, d: dict) -> PolicyConfig:
         d = dict(d)
         d["channels"], d["loss_weights"] = tuple(d["channels"]), tuple(d["loss_weights"])
         return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
@@ -85,7 +85,9 @@ class HashedText(nn.Module):
             toks = _tokens(t)
             ids.extend([zlib.crc32(w.encode()) % self.buckets for w in toks] or [self.buckets])
         dev = self.bag.weight.device
-        return self.bag(torch.tensor(ids, dtype=torch.long, device=dev), torch.tensor(offsets, dtype=torch.long, device=dev))
+        return self.bag(
+            torch.tensor(ids, dtype=torch.long, device=dev), torch.tensor(offsets, dtype=torch.long, device=dev)
+        )
 
 
 class ImageEncoder(nn.Module):
@@ -96,8 +98,14 @@ class ImageEncoder(nn.Module):
         layers, c_in = [], in_channels
         for i, c in enumerate(channels):
             k = 5 if i == 0 else 3
-            layers += [nn.Conv2d(c_in, c, k, stride=2, padding=k // 2), nn.GroupNorm(min(8, c), c), nn.SiLU(),
-                       nn.Conv2d(c, c, 3, padding=1), nn.GroupNorm(min(8, c), c), nn.SiLU()]
+            layers += [
+                nn.Conv2d(c_in, c, k, stride=2, padding=k // 2),
+                nn.GroupNorm(min(8, c), c),
+                nn.SiLU(),
+                nn.Conv2d(c, c, 3, padding=1),
+                nn.GroupNorm(min(8, c), c),
+                nn.SiLU(),
+            ]
             c_in = c
         self.net = nn.Sequential(*layers)
         self.out_channels = c_in
@@ -153,12 +161,20 @@ class Policy(nn.Module):
         dec_layer = nn.TransformerDecoderLayer(d, c.heads, 4 * d, dropout=0.0, batch_first=True, norm_first=True)
         self.head = nn.TransformerDecoder(dec_layer, c.head_layers)
         self.out = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, TARGET_DIM))
-        self.register_buffer("mean", torch.zeros(H, TARGET_DIM) if mean is None else torch.as_tensor(mean, dtype=torch.float32))
-        self.register_buffer("std", torch.ones(H, TARGET_DIM) if std is None else torch.as_tensor(std, dtype=torch.float32))
+        self.register_buffer(
+            "mean", torch.zeros(H, TARGET_DIM) if mean is None else torch.as_tensor(mean, dtype=torch.float32)
+        )
+        self.register_buffer(
+            "std", torch.ones(H, TARGET_DIM) if std is None else torch.as_tensor(std, dtype=torch.float32)
+        )
         from diffusers import DDIMScheduler, DDPMScheduler
 
-        sched = dict(num_train_timesteps=c.diffusion_train_steps, beta_schedule="squaredcos_cap_v2",
-                     prediction_type="epsilon", clip_sample=False)
+        sched = dict(
+            num_train_timesteps=c.diffusion_train_steps,
+            beta_schedule="squaredcos_cap_v2",
+            prediction_type="epsilon",
+            clip_sample=False,
+        )
         self.train_scheduler = DDPMScheduler(**sched)
         self.infer_scheduler = DDIMScheduler(**sched)
         w = torch.empty(TARGET_DIM)
@@ -186,7 +202,9 @@ class Policy(nn.Module):
         pad = (m_tok.reshape(B, N, s * s) < 0.25) | ~batch["camera_mask"].to(dev)[:, :, None]
         text = self.text(list(batch["language"]))[:, None] + self.type_emb[1]
         ee = batch["T_ref_ee"].to(dev).float()[:, :3, 3]
-        state = self.state(torch.cat([ee, batch["gripper"].to(dev).float()[:, None]], dim=-1))[:, None] + self.type_emb[2]
+        state = (
+            self.state(torch.cat([ee, batch["gripper"].to(dev).float()[:, None]], dim=-1))[:, None] + self.type_emb[2]
+        )
         tokens = torch.cat([tok.reshape(B, N * s * s, -1), text, state], dim=1)
         pad = torch.cat([pad.reshape(B, -1), torch.zeros(B, 2, dtype=torch.bool, device=dev)], dim=1)
         return self.context(tokens, src_key_padding_mask=pad), pad
@@ -223,7 +241,9 @@ class Policy(nn.Module):
         mask = batch["target_mask"].to(dev).float().repeat_interleave(R, 0)
         B = y0.shape[0]
         noise = torch.randn(y0.shape, generator=generator, device="cpu").to(dev)
-        t = torch.randint(0, self.train_scheduler.config.num_train_timesteps, (B,), generator=generator, device="cpu").to(dev)
+        t = torch.randint(
+            0, self.train_scheduler.config.num_train_timesteps, (B,), generator=generator, device="cpu"
+        ).to(dev)
         noisy = self.train_scheduler.add_noise(y0, noise, t)
         ctx, pad = self.encode(batch)
         eps = self.denoise(noisy, t, ctx, pad, batch, reps=R)

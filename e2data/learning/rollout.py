@@ -26,9 +26,9 @@ import torch
 from torch.utils.data import default_collate
 
 from .. import geometry, targets
+from .checkpoint import load_checkpoint, policy_from_checkpoint
 from .dataset import DataConfig
 from .observation import build_observation
-from .checkpoint import load_checkpoint, policy_from_checkpoint
 
 
 @dataclass
@@ -61,8 +61,10 @@ class Embodiment:
         return geometry.inv(self.g_base) @ T_newbase_newee @ geometry.inv(self.g_ee)
 
     def describe(self) -> str:
-        return (f"base shift {list(self.base_shift)} m, base rotate {list(self.base_rotate)} deg, "
-                f"ee rotate {list(self.ee_rotate)} deg")
+        return (
+            f"base shift {list(self.base_shift)} m, base rotate {list(self.base_rotate)} deg, "
+            f"ee rotate {list(self.ee_rotate)} deg"
+        )
 
 
 class PolicyRunner:
@@ -95,8 +97,15 @@ def policy_view(obs, cameras: list[str], embodiment: Embodiment, image_size: int
     """What the policy sees of a simulator observation after the embodiment change (``build_observation``
     of the transformed camera and EE poses; camera 0 = reference)."""
     T_cams = [embodiment.camera(obs.T_base_cam[c]) for c in cameras]
-    return build_observation([obs.rgb[c] for c in cameras], [obs.K[c] for c in cameras], T_cams,
-                             embodiment.ee(obs.ee_pose), obs.gripper, image_size, max_cameras)
+    return build_observation(
+        [obs.rgb[c] for c in cameras],
+        [obs.K[c] for c in cameras],
+        T_cams,
+        embodiment.ee(obs.ee_pose),
+        obs.gripper,
+        image_size,
+        max_cameras,
+    )
 
 
 def decode_chunk(y: np.ndarray, view: dict, action_space: str, embodiment: Embodiment) -> tuple[np.ndarray, np.ndarray]:
@@ -129,11 +138,24 @@ class EvalResult:
         return float(np.mean([e.success for e in self.episodes])) if self.episodes else 0.0
 
     def to_dict(self) -> dict:
-        return {"task": self.task, "success_rate": self.success_rate, "episodes": len(self.episodes),
-                "successes": int(sum(e.success for e in self.episodes)), "seconds": round(self.seconds, 2),
-                "embodiment": self.embodiment,
-                "per_episode": [{"index": e.index, "success": e.success, "steps": e.steps,
-                                 "first_success_step": e.first_success_step, "video": e.video} for e in self.episodes]}
+        return {
+            "task": self.task,
+            "success_rate": self.success_rate,
+            "episodes": len(self.episodes),
+            "successes": int(sum(e.success for e in self.episodes)),
+            "seconds": round(self.seconds, 2),
+            "embodiment": self.embodiment,
+            "per_episode": [
+                {
+                    "index": e.index,
+                    "success": e.success,
+                    "steps": e.steps,
+                    "first_success_step": e.first_success_step,
+                    "video": e.video,
+                }
+                for e in self.episodes
+            ],
+        }
 
 
 def _draw(frame_rgb: dict, obs, cams, future: np.ndarray | None, scale: int) -> np.ndarray:
@@ -149,13 +171,30 @@ def _draw(frame_rgb: dict, obs, cams, future: np.ndarray | None, scale: int) -> 
         for p, col in pts:
             uv, z = geometry.project(obs.K[c], obs.T_base_cam[c], p)
             if z > 0 and np.all(np.isfinite(uv)):
-                cv2.circle(img, (int(round((uv[0] + 0.5) * scale - 0.5)), int(round((uv[1] + 0.5) * scale - 0.5))), max(1, scale), col, -1)
+                cv2.circle(
+                    img,
+                    (int(round((uv[0] + 0.5) * scale - 0.5)), int(round((uv[1] + 0.5) * scale - 0.5))),
+                    max(1, scale),
+                    col,
+                    -1,
+                )
         tiles.append(img)
     return np.concatenate(tiles, axis=1)
 
 
-def run_episode(sim, actor, idx: int, language: str, *, max_steps: int, execute: int, embodiment: Embodiment,
-                seed: int = 0, record: bool = False, stop_on_success: bool = True):
+def run_episode(
+    sim,
+    actor,
+    idx: int,
+    language: str,
+    *,
+    max_steps: int,
+    execute: int,
+    embodiment: Embodiment,
+    seed: int = 0,
+    record: bool = False,
+    stop_on_success: bool = True,
+):
     """One closed-loop episode. ``actor.act(obs, language, embodiment, generator)`` -> (poses (H,4,4)
     base frame, openness (H,), raw prediction); its first ``execute`` poses are executed, then it is asked again.
     Returns (EpisodeResult, video frames or None)."""
@@ -199,14 +238,30 @@ def write_video(frames: list[np.ndarray], path: Path, fps: int = 20) -> str:
     return str(path)
 
 
-def evaluate_metaworld(checkpoint, task: str, episodes: int = 20, *, seed: int = 1, start: int = 0, max_steps: int = 200,
-                       execute: int = 8, embodiment: Embodiment = Embodiment(), out: str | None = None, videos: int = 2,
-                       device: str = "cpu", size: int | None = None, cameras: list[str] | None = None,
-                       instruction: str | None = None, progress=None, runner: PolicyRunner | None = None) -> EvalResult:
+def evaluate_metaworld(
+    checkpoint,
+    task: str,
+    episodes: int = 20,
+    *,
+    seed: int = 1,
+    start: int = 0,
+    max_steps: int = 200,
+    execute: int = 8,
+    embodiment: Embodiment = Embodiment(),
+    out: str | None = None,
+    videos: int = 2,
+    device: str = "cpu",
+    size: int | None = None,
+    cameras: list[str] | None = None,
+    instruction: str | None = None,
+    progress=None,
+    runner: PolicyRunner | None = None,
+) -> EvalResult:
     """Run ``episodes`` closed-loop episodes of ``task`` (episode idx = start..start+episodes-1 of the
     simulator seeded with ``seed``: seed 0 reproduces the default training variations, others are unseen).
     ``progress(advance, description, total=None)`` is called once before the first episode and after each."""
-    from ..sim.metaworld import MetaworldSim, instruction as task_instruction
+    from ..sim.metaworld import MetaworldSim
+    from ..sim.metaworld import instruction as task_instruction
 
     runner = runner or PolicyRunner(checkpoint, device, cameras)
     if size is None:
@@ -222,8 +277,17 @@ def evaluate_metaworld(checkpoint, task: str, episodes: int = 20, *, seed: int =
         for n in range(episodes):
             idx = start + n
             rec = out is not None and n < videos
-            ep, frames = run_episode(sim, runner, idx, lang, max_steps=max_steps, execute=execute,
-                                     embodiment=embodiment, seed=seed, record=rec)
+            ep, frames = run_episode(
+                sim,
+                runner,
+                idx,
+                lang,
+                max_steps=max_steps,
+                execute=execute,
+                embodiment=embodiment,
+                seed=seed,
+                record=rec,
+            )
             if rec and frames:
                 ep.video = write_video(frames, Path(out) / f"episode_{idx:04d}.mp4")
             result.episodes.append(ep)

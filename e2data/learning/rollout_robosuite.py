@@ -22,8 +22,17 @@ import torch
 from .rollout import Embodiment, EpisodeResult, EvalResult, PolicyRunner, _draw, write_video
 
 
-def run_episode(sim, runner: PolicyRunner, idx: int, language: str, *, max_steps: int, execute: int,
-                embodiment: Embodiment, record: bool = False) -> tuple[EpisodeResult, list | None]:
+def run_episode(
+    sim,
+    runner: PolicyRunner,
+    idx: int,
+    language: str,
+    *,
+    max_steps: int,
+    execute: int,
+    embodiment: Embodiment,
+    record: bool = False,
+) -> tuple[EpisodeResult, list | None]:
     """One closed-loop episode of ``sim`` (a ``RobosuiteSim``); stops at the first success."""
     from ..sim.robosuite_control import openness_to_gripper_action
 
@@ -53,11 +62,28 @@ def run_episode(sim, runner: PolicyRunner, idx: int, language: str, *, max_steps
     return EpisodeResult(index=idx, success=first is not None, steps=steps, first_success_step=first), frames
 
 
-def evaluate_robosuite(checkpoint, robot: str, task: str, episodes: int = 20, *, seed: int = 1, start: int = 0,
-                       max_steps: int = 150, execute: int = 8, embodiment: Embodiment = Embodiment(),
-                       randomize_camera: bool = False, out: str | None = None, videos: int = 0, device: str = "cpu",
-                       size: int | None = None, cameras: list[str] | None = None, instruction: str | None = None,
-                       control_freq: float = 20, progress=None, runner: PolicyRunner | None = None) -> EvalResult:
+def evaluate_robosuite(
+    checkpoint,
+    robot: str,
+    task: str,
+    episodes: int = 20,
+    *,
+    seed: int = 1,
+    start: int = 0,
+    max_steps: int = 150,
+    execute: int = 8,
+    embodiment: Embodiment = Embodiment(),
+    randomize_camera: bool = False,
+    out: str | None = None,
+    videos: int = 0,
+    device: str = "cpu",
+    size: int | None = None,
+    cameras: list[str] | None = None,
+    instruction: str | None = None,
+    control_freq: float = 20,
+    progress=None,
+    runner: PolicyRunner | None = None,
+) -> EvalResult:
     """Run ``episodes`` closed-loop episodes (idx = start..start+episodes-1) of ``task`` with ``robot``;
     ``progress(done, success_rate)`` is called after each episode."""
     from ..sim.robosuite_env import CameraRandomization
@@ -69,14 +95,22 @@ def evaluate_robosuite(checkpoint, robot: str, task: str, episodes: int = 20, *,
         size = int(sizes[0][0]) if sizes and sizes[0] else 128
     result = EvalResult(task=f"{task}/{robot}", embodiment=embodiment.describe())
     t0 = time.time()
-    with RobosuiteSim(task, robot, cameras=runner.cameras, size=size, seed=seed, control_freq=control_freq,
-                      randomize=CameraRandomization() if randomize_camera else None) as sim:
+    with RobosuiteSim(
+        task,
+        robot,
+        cameras=runner.cameras,
+        size=size,
+        seed=seed,
+        control_freq=control_freq,
+        randomize=CameraRandomization() if randomize_camera else None,
+    ) as sim:
         language = instruction if instruction is not None else sim.language
         for n in range(episodes):
             idx = start + n
             record = out is not None and n < videos
-            episode, frames = run_episode(sim, runner, idx, language, max_steps=max_steps, execute=execute,
-                                          embodiment=embodiment, record=record)
+            episode, frames = run_episode(
+                sim, runner, idx, language, max_steps=max_steps, execute=execute, embodiment=embodiment, record=record
+            )
             if record and frames:
                 episode.video = write_video(frames, Path(out) / f"episode_{idx:04d}.mp4", fps=int(round(control_freq)))
             result.episodes.append(episode)

@@ -9,7 +9,7 @@ worker sends one shared-memory segment per batch.
 
 from __future__ import annotations
 
-from typing import Iterator, Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 
@@ -35,10 +35,18 @@ class MixtureSampler:
 
     BLOCK = 4096
 
-    def __init__(self, dataset: StoreDataset, seed: int = 0, start: int = 0, num_samples: int | None = None,
-                 weights: Sequence[float] | None = None):
+    def __init__(
+        self,
+        dataset: StoreDataset,
+        seed: int = 0,
+        start: int = 0,
+        num_samples: int | None = None,
+        weights: Sequence[float] | None = None,
+    ):
         self.ranges = [r for r in dataset.store_ranges]
-        w = np.array(weights if weights is not None else (dataset.config.weights or [1.0] * len(self.ranges)), dtype=np.float64)
+        w = np.array(
+            weights if weights is not None else (dataset.config.weights or [1.0] * len(self.ranges)), dtype=np.float64
+        )
         w = np.where(np.array([b > a for a, b in self.ranges]), w, 0.0)
         if w.sum() <= 0:
             raise E2DataError("the mixture has no samples: every store with a positive weight is empty in this split")
@@ -88,8 +96,16 @@ class MixtureSampler:
         return self.num_samples
 
 
-def make_loader(dataset: StoreDataset, batch_size: int, workers: int = 0, seed: int = 0, start: int = 0,
-                num_samples: int | None = None, shuffle: bool = True, indices: Sequence[int] | None = None):
+def make_loader(
+    dataset: StoreDataset,
+    batch_size: int,
+    workers: int = 0,
+    seed: int = 0,
+    start: int = 0,
+    num_samples: int | None = None,
+    shuffle: bool = True,
+    indices: Sequence[int] | None = None,
+):
     """A DataLoader over ``dataset``: mixture sampling with camera shuffling (``shuffle``) or the
     deterministic evaluation samples: ``indices`` in that order, else 0, 1, 2, ... of ``num_samples``.
     Workers persist across passes (each opens the stores and fills its episode cache once)."""
@@ -107,5 +123,12 @@ def make_loader(dataset: StoreDataset, batch_size: int, workers: int = 0, seed: 
     if workers > 0:
         kw = dict(persistent_workers=True, prefetch_factor=4)
         dataset.before_fork()
-    return DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=workers, collate_fn=collate,
-                      pin_memory=torch.cuda.is_available(), **kw)
+    return DataLoader(
+        dataset,
+        batch_size=batch_size,
+        sampler=sampler,
+        num_workers=workers,
+        collate_fn=collate,
+        pin_memory=torch.cuda.is_available(),
+        **kw,
+    )

@@ -91,12 +91,16 @@ def autocast_dtype(device: torch.device, precision: str):
 def target_statistics(ds: StoreDataset, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Per-(step, dimension) mean and std of targets over up to n training draws (std floored at 1e-2
     so constant dimensions, e.g. a fixed gripper orientation, are not blown up)."""
-    ys = [ds.target_only(i, s) for i, s in MixtureSampler(ds, seed=seed + 12345, num_samples=min(n, max(len(ds), 1) * 4))]
+    ys = [
+        ds.target_only(i, s) for i, s in MixtureSampler(ds, seed=seed + 12345, num_samples=min(n, max(len(ds), 1) * 4))
+    ]
     y = np.stack(ys).astype(np.float64)
     return y.mean(0).astype(np.float32), np.maximum(y.std(0), 1e-2).astype(np.float32)
 
 
-def stored_statistics(ds: StoreDataset, requested_cameras: list[str] | None) -> tuple[np.ndarray, np.ndarray, str] | None:
+def stored_statistics(
+    ds: StoreDataset, requested_cameras: list[str] | None
+) -> tuple[np.ndarray, np.ndarray, str] | None:
     """The store's own statistics (``e2data stats``) when they describe exactly this run's training targets:
     one store, the same episodes (hash of their identities), calibration, action space, horizon, cameras and
     split, no other filter. Returns (mean, std floored at 1e-2, a description) or None."""
@@ -110,17 +114,23 @@ def stored_statistics(ds: StoreDataset, requested_cameras: list[str] | None) -> 
     if requested_cameras is None and any(len(e.cameras) != len(store.index[e.episode].cameras) for e in ds.index):
         return None  # the run uses a subset of some episodes' cameras: no stats entry describes that
     indices = sorted(ds.index.episode.tolist())
-    entry, _ = stats.lookup(store, indices, c.action_space, c.horizon, requested_cameras, c.split, selection_key(c.where),
-                            image_frames=None)
+    entry, _ = stats.lookup(
+        store, indices, c.action_space, c.horizon, requested_cameras, c.split, selection_key(c.where), image_frames=None
+    )
     if entry is None:
         return None
     step_stats = entry["fields"]["targets/step"]
-    mean, std = (np.array([np.nan if v is None else v for v in step_stats[key]], dtype=np.float64).reshape(c.horizon, 10)
-                 for key in ("mean", "std"))
+    mean, std = (
+        np.array([np.nan if v is None else v for v in step_stats[key]], dtype=np.float64).reshape(c.horizon, 10)
+        for key in ("mean", "std")
+    )
     if not (np.isfinite(mean).all() and np.isfinite(std).all()):
         return None
-    return (mean.astype(np.float32), np.maximum(std, 1e-2).astype(np.float32),
-            f"stored statistics {entry['id']} of {store.path} (e2data stats, {entry['descriptor']['count']} episodes)")
+    return (
+        mean.astype(np.float32),
+        np.maximum(std, 1e-2).astype(np.float32),
+        f"stored statistics {entry['id']} of {store.path} (e2data stats, {entry['descriptor']['count']} episodes)",
+    )
 
 
 def turned_cameras(ds: StoreDataset) -> list[str]:
@@ -140,8 +150,10 @@ def turned_cameras(ds: StoreDataset) -> list[str]:
                 views.setdefault(name, set()).add("upright" in camera.calibration)
     mixed = sorted(n for n, v in views.items() if len(v) > 1)
     if mixed:
-        raise E2DataError(f"camera {', '.join(mixed)}: some training episodes store it turned upright and others raw "
-                          "(converted with --no-upright); train on one kind or turn them all with e2data curate --upright")
+        raise E2DataError(
+            f"camera {', '.join(mixed)}: some training episodes store it turned upright and others raw "
+            "(converted with --no-upright); train on one kind or turn them all with e2data curate --upright"
+        )
     return sorted(n for n, v in views.items() if True in v)
 
 
@@ -181,8 +193,9 @@ class _Metrics:
             csv.DictWriter(f, METRICS).writerow({k: row.get(k, "") for k in METRICS})
 
 
-def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: bool = False,
-          progress=None) -> TrainResult:
+def train(
+    data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: bool = False, progress=None
+) -> TrainResult:
     """Train (or resume) a policy into ``cfg.out``. ``policy_cfg.horizon/image_size/max_cameras/action_space``
     are taken from ``data``. ``progress(advance, description, total=None)`` (like ``run_conversion``'s) is
     called once with the steps already done and the total, then after every step."""
@@ -192,12 +205,19 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
         ck = load_checkpoint(out)
         data = DataConfig(**ck["data"])
         policy_cfg = PolicyConfig.from_dict(ck["policy"])
-        keep = {k: getattr(cfg, k) for k in ("steps", "device", "workers", "threads", "out", "log_every", "val_every", "checkpoint_every")}
+        keep = {
+            k: getattr(cfg, k)
+            for k in ("steps", "device", "workers", "threads", "out", "log_every", "val_every", "checkpoint_every")
+        }
         cfg = TrainConfig(**{**ck["train"], **keep})
         if cfg.steps <= ck["step"]:
-            raise E2DataError(f"--resume: the run in {out} is already at step {ck['step']}; pass --steps > {ck['step']} to continue")
+            raise E2DataError(
+                f"--resume: the run in {out} is already at step {ck['step']}; pass --steps > {ck['step']} to continue"
+            )
     elif (out / CHECKPOINT).exists():
-        raise E2DataError(f"--out {out} already holds a run (last.pt); pass --resume to continue it or choose another --out")
+        raise E2DataError(
+            f"--out {out} already holds a run (last.pt); pass --resume to continue it or choose another --out"
+        )
     out.mkdir(parents=True, exist_ok=True)
     device = resolve_device(cfg.device)
     if cfg.threads > 0:
@@ -241,26 +261,52 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
         sched.load_state_dict(ck["lr_scheduler"])
         start = int(ck["step"])
 
-    meta = {"format": FORMAT, "data": data.to_dict(), "policy": policy_cfg.to_dict(), "train": asdict(cfg),
-            "camera_sizes": {k: list(v) for k, v in train_ds.camera_sizes.items()},
-            "turned_cameras": turned_cameras(train_ds),
-            "normalisation": {"mean": mean.tolist(), "std": std.tolist(), "kind": "per-step per-dimension standardisation",
-                              "source": source},
-            "samples": {"train": len(train_ds), "val": len(val_ds) if val_ds else 0,
-                        "train_episodes": len(train_ds.episodes()), "val_episodes": len(val_ds.episodes()) if val_ds else 0}}
-    (out / "config.json").write_text(json.dumps({k: v for k, v in meta.items() if k not in ("normalisation",)}, indent=2))
+    meta = {
+        "format": FORMAT,
+        "data": data.to_dict(),
+        "policy": policy_cfg.to_dict(),
+        "train": asdict(cfg),
+        "camera_sizes": {k: list(v) for k, v in train_ds.camera_sizes.items()},
+        "turned_cameras": turned_cameras(train_ds),
+        "normalisation": {
+            "mean": mean.tolist(),
+            "std": std.tolist(),
+            "kind": "per-step per-dimension standardisation",
+            "source": source,
+        },
+        "samples": {
+            "train": len(train_ds),
+            "val": len(val_ds) if val_ds else 0,
+            "train_episodes": len(train_ds.episodes()),
+            "val_episodes": len(val_ds.episodes()) if val_ds else 0,
+        },
+    }
+    (out / "config.json").write_text(
+        json.dumps({k: v for k, v in meta.items() if k not in ("normalisation",)}, indent=2)
+    )
     metrics = _Metrics(out / "metrics.csv", start if ck is not None else None)
 
     def checkpoint(step: int) -> None:
-        save_checkpoint(out / CHECKPOINT, {**meta, "step": step, "model": policy.state_dict(), "optimizer": opt.state_dict(),
-                                 "lr_scheduler": sched.state_dict()})
+        save_checkpoint(
+            out / CHECKPOINT,
+            {
+                **meta,
+                "step": step,
+                "model": policy.state_dict(),
+                "optimizer": opt.state_dict(),
+                "lr_scheduler": sched.state_dict(),
+            },
+        )
 
     val_batches = None
     if val_ds is not None:
         n = len(val_ds)
         stride = max(1, n // max(1, cfg.batch_size * cfg.val_batches))
         idx = list(range(0, n, stride))[: cfg.batch_size * cfg.val_batches]
-        val_batches = [default_collate([val_ds[i] for i in idx[j:j + cfg.batch_size]]) for j in range(0, len(idx), cfg.batch_size)]
+        val_batches = [
+            default_collate([val_ds[i] for i in idx[j : j + cfg.batch_size]])
+            for j in range(0, len(idx), cfg.batch_size)
+        ]
 
     def validate(step: int) -> float | None:
         if not val_batches:
@@ -304,9 +350,13 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
             do_val = step % cfg.val_every == 0 or step == cfg.steps
             if step % cfg.log_every == 0 or do_val:
                 now = time.time()
-                row = {"step": step, "loss": f"{loss_acc / n_acc:.6f}", "lr": f"{sched.get_last_lr()[0]:.3g}",
-                       "samples_per_s": f"{(step - last_step) * cfg.batch_size / max(now - last_t, 1e-9):.1f}",
-                       "elapsed_s": f"{now - t0:.1f}"}
+                row = {
+                    "step": step,
+                    "loss": f"{loss_acc / n_acc:.6f}",
+                    "lr": f"{sched.get_last_lr()[0]:.3g}",
+                    "samples_per_s": f"{(step - last_step) * cfg.batch_size / max(now - last_t, 1e-9):.1f}",
+                    "elapsed_s": f"{now - t0:.1f}",
+                }
                 if do_val:
                     loss_val = validate(step)
                     row["val_loss"] = "" if loss_val is None else f"{loss_val:.6f}"
@@ -326,5 +376,13 @@ def train(data: DataConfig, policy_cfg: PolicyConfig, cfg: TrainConfig, resume: 
     finally:
         del it, loader
     final = float(history[-1]["loss"]) if history else float("nan")
-    return TrainResult(out=str(out), step=cfg.steps, loss=final, val_loss=loss_val, seconds=time.time() - t0, history=history,
-                       normalisation=source, uncalibrated=train_ds.uncalibrated)
+    return TrainResult(
+        out=str(out),
+        step=cfg.steps,
+        loss=final,
+        val_loss=loss_val,
+        seconds=time.time() - t0,
+        history=history,
+        normalisation=source,
+        uncalibrated=train_ds.uncalibrated,
+    )

@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import json
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 
 CURRENT = "e2data/v3"
 
 
-@lru_cache(maxsize=None)
+@cache
 def load(name: str = CURRENT) -> dict:
     """Return the schema description for ``name`` (e.g. 'e2data/v3')."""
     version = name.split("/")[-1]
     return json.loads(resources.files(__package__).joinpath(f"{version}.json").read_text())
-

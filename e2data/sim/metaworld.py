@@ -41,29 +41,56 @@ DEFAULT_CAMERAS = ("corner", "corner2", "gripperPOV")
 TRACKING_CAMERAS = {"gripperPOV", "behindGripper"}  # attached to the hand: wrist cameras
 
 INSTRUCTIONS = {
-    "assembly-v3": "put the ring on the peg", "basketball-v3": "put the ball into the basket",
-    "bin-picking-v3": "move the block from one bin to the other", "box-close-v3": "put the lid on the box",
-    "button-press-topdown-v3": "press the button from the top", "button-press-topdown-wall-v3": "press the button from the top behind the wall",
-    "button-press-v3": "press the button", "button-press-wall-v3": "press the button behind the wall",
-    "coffee-button-v3": "press the button on the coffee machine", "coffee-pull-v3": "pull the mug away from the coffee machine",
-    "coffee-push-v3": "push the mug under the coffee machine", "dial-turn-v3": "turn the dial",
-    "disassemble-v3": "take the ring off the peg", "door-close-v3": "close the door", "door-lock-v3": "lock the door",
-    "door-open-v3": "open the door", "door-unlock-v3": "unlock the door", "drawer-close-v3": "close the drawer",
-    "drawer-open-v3": "open the drawer", "faucet-close-v3": "turn the faucet off", "faucet-open-v3": "turn the faucet on",
-    "hammer-v3": "hammer the nail into the wall", "hand-insert-v3": "move the block into the hole",
-    "handle-press-side-v3": "press the handle down from the side", "handle-press-v3": "press the handle down",
-    "handle-pull-side-v3": "pull the handle up from the side", "handle-pull-v3": "pull the handle up",
-    "lever-pull-v3": "pull the lever up", "peg-insert-side-v3": "insert the peg into the hole from the side",
-    "peg-unplug-side-v3": "unplug the peg from the side", "pick-out-of-hole-v3": "pick the block out of the hole",
-    "pick-place-v3": "pick up the block and place it at the goal", "pick-place-wall-v3": "pick up the block and place it behind the wall",
-    "plate-slide-back-side-v3": "slide the plate back into the cabinet from the side", "plate-slide-back-v3": "slide the plate back into the cabinet",
-    "plate-slide-side-v3": "slide the plate into the cabinet from the side", "plate-slide-v3": "slide the plate into the cabinet",
-    "push-back-v3": "push the block back to the goal", "push-v3": "push the block to the goal",
-    "push-wall-v3": "push the block past the wall to the goal", "reach-v3": "reach the goal position",
-    "reach-wall-v3": "reach the goal position behind the wall", "shelf-place-v3": "place the block on the shelf",
-    "soccer-v3": "kick the ball into the goal", "stick-pull-v3": "pull the box with the stick",
-    "stick-push-v3": "push the box with the stick", "sweep-into-v3": "sweep the block into the hole",
-    "sweep-v3": "sweep the block off the table", "window-close-v3": "close the window", "window-open-v3": "open the window",
+    "assembly-v3": "put the ring on the peg",
+    "basketball-v3": "put the ball into the basket",
+    "bin-picking-v3": "move the block from one bin to the other",
+    "box-close-v3": "put the lid on the box",
+    "button-press-topdown-v3": "press the button from the top",
+    "button-press-topdown-wall-v3": "press the button from the top behind the wall",
+    "button-press-v3": "press the button",
+    "button-press-wall-v3": "press the button behind the wall",
+    "coffee-button-v3": "press the button on the coffee machine",
+    "coffee-pull-v3": "pull the mug away from the coffee machine",
+    "coffee-push-v3": "push the mug under the coffee machine",
+    "dial-turn-v3": "turn the dial",
+    "disassemble-v3": "take the ring off the peg",
+    "door-close-v3": "close the door",
+    "door-lock-v3": "lock the door",
+    "door-open-v3": "open the door",
+    "door-unlock-v3": "unlock the door",
+    "drawer-close-v3": "close the drawer",
+    "drawer-open-v3": "open the drawer",
+    "faucet-close-v3": "turn the faucet off",
+    "faucet-open-v3": "turn the faucet on",
+    "hammer-v3": "hammer the nail into the wall",
+    "hand-insert-v3": "move the block into the hole",
+    "handle-press-side-v3": "press the handle down from the side",
+    "handle-press-v3": "press the handle down",
+    "handle-pull-side-v3": "pull the handle up from the side",
+    "handle-pull-v3": "pull the handle up",
+    "lever-pull-v3": "pull the lever up",
+    "peg-insert-side-v3": "insert the peg into the hole from the side",
+    "peg-unplug-side-v3": "unplug the peg from the side",
+    "pick-out-of-hole-v3": "pick the block out of the hole",
+    "pick-place-v3": "pick up the block and place it at the goal",
+    "pick-place-wall-v3": "pick up the block and place it behind the wall",
+    "plate-slide-back-side-v3": "slide the plate back into the cabinet from the side",
+    "plate-slide-back-v3": "slide the plate back into the cabinet",
+    "plate-slide-side-v3": "slide the plate into the cabinet from the side",
+    "plate-slide-v3": "slide the plate into the cabinet",
+    "push-back-v3": "push the block back to the goal",
+    "push-v3": "push the block to the goal",
+    "push-wall-v3": "push the block past the wall to the goal",
+    "reach-v3": "reach the goal position",
+    "reach-wall-v3": "reach the goal position behind the wall",
+    "shelf-place-v3": "place the block on the shelf",
+    "soccer-v3": "kick the ball into the goal",
+    "stick-pull-v3": "pull the box with the stick",
+    "stick-push-v3": "push the box with the stick",
+    "sweep-into-v3": "sweep the block into the hole",
+    "sweep-v3": "sweep the block off the table",
+    "window-close-v3": "close the window",
+    "window-open-v3": "open the window",
 }
 
 
@@ -84,7 +111,9 @@ def check_tasks(tasks) -> None:
 
     unknown = [t for t in tasks if t not in ENV_POLICY_MAP]
     if not tasks:
-        raise E2DataError(f"--tasks: expected at least one Meta-world task; known tasks: {', '.join(sorted(ENV_POLICY_MAP))}")
+        raise E2DataError(
+            f"--tasks: expected at least one Meta-world task; known tasks: {', '.join(sorted(ENV_POLICY_MAP))}"
+        )
     if unknown:
         raise E2DataError(f"unknown Meta-world task {unknown[0]!r}; known tasks: {', '.join(sorted(ENV_POLICY_MAP))}")
 
@@ -99,7 +128,9 @@ def effort_from_openness(openness: float) -> float:
     return float(np.clip(1.0 - 2.0 * float(openness), -1.0, 1.0))
 
 
-def action_towards(target_pose: np.ndarray, openness: float, current_pose: np.ndarray, action_scale: float) -> np.ndarray:
+def action_towards(
+    target_pose: np.ndarray, openness: float, current_pose: np.ndarray, action_scale: float
+) -> np.ndarray:
     """Meta-world action (4,) that moves the EE from ``current_pose`` towards ``target_pose`` (T_base_ee,
     metres): ``(p* - p_now) / action_scale`` clipped to [-1, 1], then the grip effort of ``openness``."""
     xyz = np.clip((target_pose[:3, 3] - current_pose[:3, 3]) / action_scale, -1.0, 1.0)
@@ -213,8 +244,9 @@ class MetaworldSim:
         for c in self.camera_ids:
             rgb[c] = self.render(c)
             poses[c] = self.camera_pose(c)
-        return Observation(rgb=rgb, T_base_cam=poses, K=dict(self.K), ee_pose=self.ee_pose(),
-                           gripper=float(np.clip(obs[3], 0.0, 1.0)))
+        return Observation(
+            rgb=rgb, T_base_cam=poses, K=dict(self.K), ee_pose=self.ee_pose(), gripper=float(np.clip(obs[3], 0.0, 1.0))
+        )
 
     def close(self) -> None:
         try:

@@ -50,7 +50,7 @@ class FingerJoints:
     closed_q: np.ndarray
 
     @classmethod
-    def panda(cls, model) -> "FingerJoints":
+    def panda(cls, model) -> FingerJoints:
         """The Panda gripper's two fingers, their ends read from the model's joint ranges."""
         ranges = tuple(tuple(float(x) for x in model.jnt_range[model.joint_name2id(j)]) for j in PANDA_FINGER_JOINTS)
         open_q, closed_q = panda_finger_ends(ranges)
@@ -80,7 +80,9 @@ def state_error(sim, state: np.ndarray) -> tuple[float, float]:
     nq = sim.model.nq
     now = sim.get_state().flatten()
     state = np.asarray(state, dtype=np.float64)
-    return float(np.abs(now[1:1 + nq] - state[1:1 + nq]).max()), float(np.abs(now[1 + nq:] - state[1 + nq:]).max())
+    return float(np.abs(now[1 : 1 + nq] - state[1 : 1 + nq]).max()), float(
+        np.abs(now[1 + nq :] - state[1 + nq :]).max()
+    )
 
 
 @dataclass
@@ -148,10 +150,13 @@ class SceneRecorder:
     def snapshot(self) -> dict:
         """Sync and read the current instant (world frame): rgb, T_world_cam per camera, ee_world, gripper, joints."""
         self.sync()
-        return {"rgb": {c: self.render(c) for c in self.cameras},
-                "T_world_cam": {c: self.T_world_cam(c) for c in self.cameras},
-                "ee_world": self.ee_world(), "gripper": self.openness(),
-                "joints": np.array(self.sim.data.qpos[self.arm], dtype=np.float64)}
+        return {
+            "rgb": {c: self.render(c) for c in self.cameras},
+            "T_world_cam": {c: self.T_world_cam(c) for c in self.cameras},
+            "ee_world": self.ee_world(),
+            "gripper": self.openness(),
+            "joints": np.array(self.sim.data.qpos[self.arm], dtype=np.float64),
+        }
 
     def record(self) -> None:
         """Append the current instant to ``recording``."""
@@ -176,9 +181,17 @@ class SceneRecorder:
     def episode_cameras(self, T_base_world: np.ndarray, wrist=WRIST_CAMERAS) -> dict[str, Camera]:
         """The recorded cameras as store cameras in the base frame."""
         rec, size = self.recording, self.size
-        return {c: Camera(K=self.K(c), T_base_cam=T_base_world @ np.stack(rec.T_world_cam[c]), rgb=np.stack(rec.frames[c]),
-                          wrist=c in wrist,
-                          calibration={"K": f"cam_fovy {self.fovy(c):g} deg at {size}x{size}",
-                                       "pose": "simulator cam_xpos/cam_xmat, OpenCV axes, every step",
-                                       "image": "robosuite render flipped vertically (img[::-1])"})
-                for c in self.cameras}
+        return {
+            c: Camera(
+                K=self.K(c),
+                T_base_cam=T_base_world @ np.stack(rec.T_world_cam[c]),
+                rgb=np.stack(rec.frames[c]),
+                wrist=c in wrist,
+                calibration={
+                    "K": f"cam_fovy {self.fovy(c):g} deg at {size}x{size}",
+                    "pose": "simulator cam_xpos/cam_xmat, OpenCV axes, every step",
+                    "image": "robosuite render flipped vertically (img[::-1])",
+                },
+            )
+            for c in self.cameras
+        }

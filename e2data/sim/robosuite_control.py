@@ -52,12 +52,12 @@ class OscMap:
     in_max: np.ndarray = field(default_factory=lambda: np.ones(6))
 
     @classmethod
-    def from_limits(cls, input_max, input_min, output_max, output_min) -> "OscMap":
+    def from_limits(cls, input_max, input_min, output_max, output_min) -> OscMap:
         scale, in_mid, out_mid, low, high = osc_scale(input_max, input_min, output_max, output_min)
         return cls(scale, in_mid, out_mid, np.array(low), np.array(high))
 
     @classmethod
-    def from_config(cls, config: dict | None) -> "OscMap":
+    def from_config(cls, config: dict | None) -> OscMap:
         """From a controller config dict (``input_max`` ...); the robosuite 1.4 defaults where keys are missing."""
         try:
             return cls.from_limits(config["input_max"], config["input_min"], config["output_max"], config["output_min"])

@@ -33,17 +33,42 @@ from .robosuite import FingerJoints
 
 ROBOTS = ("Panda", "UR5e", "Kinova3", "IIWA", "Jaco", "Sawyer")
 INSTRUCTIONS = {
-    "Lift": "lift the cube", "Stack": "stack the red cube on the green cube",
-    "PickPlaceCan": "pick up the can and put it in its bin", "PickPlaceMilk": "pick up the milk and put it in its bin",
-    "PickPlaceBread": "pick up the bread and put it in its bin", "PickPlaceCereal": "pick up the cereal and put it in its bin",
-    "NutAssemblySquare": "put the square nut on the square peg", "NutAssemblyRound": "put the round nut on the round peg",
-    "Door": "open the door", "Wipe": "wipe the table", "ToolHang": "hang the tool on the frame",
+    "Lift": "lift the cube",
+    "Stack": "stack the red cube on the green cube",
+    "PickPlaceCan": "pick up the can and put it in its bin",
+    "PickPlaceMilk": "pick up the milk and put it in its bin",
+    "PickPlaceBread": "pick up the bread and put it in its bin",
+    "PickPlaceCereal": "pick up the cereal and put it in its bin",
+    "NutAssemblySquare": "put the square nut on the square peg",
+    "NutAssemblyRound": "put the round nut on the round peg",
+    "Door": "open the door",
+    "Wipe": "wipe the table",
+    "ToolHang": "hang the tool on the frame",
 }
 # Arguments e2data sets itself (rendering is done by the recorder, episodes never end on their own).
-OWN_KWARGS = {"has_renderer", "has_offscreen_renderer", "use_camera_obs", "camera_names", "camera_heights",
-              "camera_widths", "camera_depths", "camera_segmentations", "render_camera", "render_collision_mesh",
-              "render_visual_mesh", "render_gpu_device_id", "ignore_done", "hard_reset", "renderer", "renderer_config",
-              "env_name", "type", "env_version", "env_lang", "lang"}
+OWN_KWARGS = {
+    "has_renderer",
+    "has_offscreen_renderer",
+    "use_camera_obs",
+    "camera_names",
+    "camera_heights",
+    "camera_widths",
+    "camera_depths",
+    "camera_segmentations",
+    "render_camera",
+    "render_collision_mesh",
+    "render_visual_mesh",
+    "render_gpu_device_id",
+    "ignore_done",
+    "hard_reset",
+    "renderer",
+    "renderer_config",
+    "env_name",
+    "type",
+    "env_version",
+    "env_lang",
+    "lang",
+}
 # A smaller shadow map renders the same pixels at small sizes (identical at 64 px) about 1.6x faster on a
 # CPU renderer (Mesa llvmpipe) than robosuite's 4096.
 SHADOW_SIZE = 1024
@@ -70,27 +95,45 @@ def arm_controller_config(config: dict | None) -> dict:
         parts = config["body_parts"] or {}
         arm = parts.get("right") or parts.get("arms", {}).get("right") or next(iter(parts.values()), None)
         if not isinstance(arm, dict) or "type" not in arm:
-            raise E2DataError(f"controller_configs: a robosuite 1.5 composite config with an arm part, got {sorted(parts)}")
+            raise E2DataError(
+                f"controller_configs: a robosuite 1.5 composite config with an arm part, got {sorted(parts)}"
+            )
         config = {k: v for k, v in arm.items() if k not in ("gripper",)}
     return dict(config)
 
 
-def make_env(env_name: str, robots, controller_config: dict | None = None, control_freq: float = 20,
-             **kwargs):
+def make_env(env_name: str, robots, controller_config: dict | None = None, control_freq: float = 20, **kwargs):
     """A headless robosuite env that renders nothing itself, computes no observables, never ends an
     episode and keeps its model across resets. ``kwargs`` (e.g. from a file's env_info) pass through, minus the ones e2data sets."""
     import robosuite
 
-    own = {k: v for k, v in kwargs.items() if k not in OWN_KWARGS and k not in ("robots", "controller_configs", "control_freq")}
+    own = {
+        k: v
+        for k, v in kwargs.items()
+        if k not in OWN_KWARGS and k not in ("robots", "controller_configs", "control_freq")
+    }
     try:
-        env = robosuite.make(env_name, robots=robots, controller_configs=arm_controller_config(controller_config),
-                             has_renderer=False, has_offscreen_renderer=True, use_camera_obs=False, ignore_done=True,
-                             hard_reset=False, control_freq=control_freq, **own)
+        env = robosuite.make(
+            env_name,
+            robots=robots,
+            controller_configs=arm_controller_config(controller_config),
+            has_renderer=False,
+            has_offscreen_renderer=True,
+            use_camera_obs=False,
+            ignore_done=True,
+            hard_reset=False,
+            control_freq=control_freq,
+            **own,
+        )
     except TypeError as exc:
-        raise E2DataError(f"robosuite {installed_version()} cannot make {env_name!r} with these arguments: {exc}") from None
+        raise E2DataError(
+            f"robosuite {installed_version()} cannot make {env_name!r} with these arguments: {exc}"
+        ) from None
     except Exception as exc:  # robosuite raises bare Exceptions for unknown env/robot names
-        raise E2DataError(f"robosuite {installed_version()} cannot make {env_name!r} with robots {robots}: "
-                          f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        raise E2DataError(
+            f"robosuite {installed_version()} cannot make {env_name!r} with robots {robots}: "
+            f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+        ) from None
     env.sim.model.vis.quality.shadowsize = min(int(env.sim.model.vis.quality.shadowsize), SHADOW_SIZE)
     # e2data reads the simulator itself; robosuite's observables would be computed at every substep for nothing
     for name in env._observables:
@@ -109,14 +152,14 @@ def resolve_assets(xml: str) -> tuple[str, list[str]]:
     root = ElementTree.fromstring(xml)
     moved, index = [], None
     asset = root.find("asset")
-    for elem in ([] if asset is None else asset.findall("mesh") + asset.findall("texture")):
+    for elem in [] if asset is None else asset.findall("mesh") + asset.findall("texture"):
         old = elem.get("file")
         if old is None:
             continue
         parts = old.split("/")
         if "robosuite" in parts:
             last = max(i for i, p in enumerate(parts) if p == "robosuite")
-            path = package.joinpath(*parts[last + 1:])
+            path = package.joinpath(*parts[last + 1 :])
             elem.set("file", str(path))
         else:
             path = Path(old)
@@ -129,8 +172,10 @@ def resolve_assets(xml: str) -> tuple[str, list[str]]:
         found = index.get(path.name, [])
         if len(found) == 1:
             elem.set("file", str(found[0]))
-            moved.append(f"{os.path.relpath(path, assets) if path.is_relative_to(assets) else old} -> "
-                         f"{found[0].relative_to(assets)}")
+            moved.append(
+                f"{os.path.relpath(path, assets) if path.is_relative_to(assets) else old} -> "
+                f"{found[0].relative_to(assets)}"
+            )
     return ElementTree.tostring(root, encoding="unicode"), moved
 
 
@@ -149,9 +194,11 @@ def load_model(env, xml: str) -> list[str]:
         text = " ".join(str(exc).split())
         name = re.match(r'No "(\w+)" with name (\S+) exists', text)
         if name:
-            raise E2DataError(f"the installed robosuite {installed_version()} {type(env).__name__} cannot bind this model: "
-                              f"it has no {name.group(1)} named {name.group(2)!r} (element names changed between "
-                              "robosuite versions)") from None
+            raise E2DataError(
+                f"the installed robosuite {installed_version()} {type(env).__name__} cannot bind this model: "
+                f"it has no {name.group(1)} named {name.group(2)!r} (element names changed between "
+                "robosuite versions)"
+            ) from None
         raise E2DataError(f"MuJoCo {mujoco.__version__} rejects the model XML: {text[:300]}") from None
     env.sim.reset()
     env.sim.model.vis.quality.shadowsize = min(int(env.sim.model.vis.quality.shadowsize), SHADOW_SIZE)
@@ -206,8 +253,10 @@ class CameraRandomization:
     roll_deg: float = 3.0
 
     def describe(self) -> str:
-        return (f"yaw +-{self.yaw_deg:g} deg about the look-at point, pitch +-{self.pitch_deg:g} deg, distance "
-                f"+-{self.distance_frac:.0%}, look-at point +-{self.target_m:g} m in x/y, roll +-{self.roll_deg:g} deg")
+        return (
+            f"yaw +-{self.yaw_deg:g} deg about the look-at point, pitch +-{self.pitch_deg:g} deg, distance "
+            f"+-{self.distance_frac:.0%}, look-at point +-{self.target_m:g} m in x/y, roll +-{self.roll_deg:g} deg"
+        )
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -225,24 +274,36 @@ def look_at(eye: np.ndarray, target: np.ndarray, roll_rad: float = 0.0) -> np.nd
     return geometry.make_pose(R, eye)
 
 
-def randomize_camera(sim, camera: str, nominal: tuple[np.ndarray, np.ndarray], rng: np.random.Generator,
-                     ranges: CameraRandomization, table_z: float) -> dict:
+def randomize_camera(
+    sim,
+    camera: str,
+    nominal: tuple[np.ndarray, np.ndarray],
+    rng: np.random.Generator,
+    ranges: CameraRandomization,
+    table_z: float,
+) -> dict:
     """Set ``camera`` (a camera fixed in the world) to a pose drawn around ``nominal`` = (cam_pos, cam_quat
     wxyz of the model); returns what was drawn and the resulting T_world_cam (OpenCV)."""
     pos, quat = nominal
     T_nominal = geometry.mujoco_cam_to_opencv(pos, Rotation.from_quat(np.r_[quat[1:], quat[0]]).as_matrix().reshape(9))
     axis = T_nominal[:3, 2]
     target = pos + axis * (table_z - pos[2]) / axis[2] if abs(axis[2]) > 1e-6 else pos + axis
-    draw = {"yaw_deg": rng.uniform(-1, 1) * ranges.yaw_deg, "pitch_deg": rng.uniform(-1, 1) * ranges.pitch_deg,
-            "distance_scale": 1.0 + rng.uniform(-1, 1) * ranges.distance_frac,
-            "target_shift_m": (rng.uniform(-1, 1, 2) * ranges.target_m).tolist(), "roll_deg": rng.uniform(-1, 1) * ranges.roll_deg}
+    draw = {
+        "yaw_deg": rng.uniform(-1, 1) * ranges.yaw_deg,
+        "pitch_deg": rng.uniform(-1, 1) * ranges.pitch_deg,
+        "distance_scale": 1.0 + rng.uniform(-1, 1) * ranges.distance_frac,
+        "target_shift_m": (rng.uniform(-1, 1, 2) * ranges.target_m).tolist(),
+        "roll_deg": rng.uniform(-1, 1) * ranges.roll_deg,
+    }
     offset = pos - target
     horizontal = np.hypot(offset[0], offset[1])
     elevation = np.arctan2(offset[2], horizontal) + np.deg2rad(draw["pitch_deg"])
     azimuth = np.arctan2(offset[1], offset[0]) + np.deg2rad(draw["yaw_deg"])
     distance = np.linalg.norm(offset) * draw["distance_scale"]
     new_target = target + np.r_[draw["target_shift_m"], 0.0]
-    eye = new_target + distance * np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+    eye = new_target + distance * np.array(
+        [np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)]
+    )
     T = look_at(eye, new_target, np.deg2rad(draw["roll_deg"]))
     R_mujoco = T[:3, :3] @ np.diag([1.0, -1.0, -1.0])  # OpenCV -> MuJoCo camera axes (looks along -z, y up)
     q = Rotation.from_matrix(R_mujoco).as_quat()

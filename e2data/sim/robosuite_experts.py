@@ -77,8 +77,11 @@ class WaypointExpert:
         goal = geometry.make_pose(Rotation.from_rotvec(turn).as_matrix() @ T_world_ee[:3, :3], p + move)
         action = np.r_[self.osc.action_towards(T_world_ee, goal), grip]
         self.count += 1
-        reached = (np.linalg.norm(error) < self.tolerance or self.count >= self.phase_timeout) if steps is None \
+        reached = (
+            (np.linalg.norm(error) < self.tolerance or self.count >= self.phase_timeout)
+            if steps is None
             else self.count >= steps
+        )
         if self.phase < len(phases) and reached:
             self.phase, self.count = self.phase + 1, 0
         return action
@@ -104,8 +107,12 @@ class LiftExpert(WaypointExpert):
         cube = self.cube()
         if self.phase <= 1:
             self.grasp = cube + np.array([0.0, 0.0, -0.003])
-        return [("above", cube + [0, 0, self.above], OPEN, None), ("down", self.grasp, OPEN, None),
-                ("close", None, CLOSE, 12), ("lift", self.grasp + [0, 0, 0.2], CLOSE, None)]
+        return [
+            ("above", cube + [0, 0, self.above], OPEN, None),
+            ("down", self.grasp, OPEN, None),
+            ("close", None, CLOSE, 12),
+            ("lift", self.grasp + [0, 0, 0.2], CLOSE, None),
+        ]
 
 
 class PickPlaceExpert(WaypointExpert):
@@ -127,10 +134,16 @@ class PickPlaceExpert(WaypointExpert):
         if self.phase <= 1:
             self.grasp = obj + np.array([0.0, 0.0, 0.01])
         over_bin = np.array([self.bin[0], self.bin[1], self.carry_z])
-        return [("above", obj + [0, 0, 0.12], OPEN, None), ("down", self.grasp, OPEN, None),
-                ("close", None, CLOSE, 12), ("up", np.array([self.grasp[0], self.grasp[1], self.carry_z]), CLOSE, None),
-                ("over bin", over_bin, CLOSE, None), ("lower", over_bin - [0, 0, 0.08], CLOSE, None),
-                ("open", None, OPEN, 8), ("retreat", over_bin + [0, 0, 0.02], OPEN, None)]
+        return [
+            ("above", obj + [0, 0, 0.12], OPEN, None),
+            ("down", self.grasp, OPEN, None),
+            ("close", None, CLOSE, 12),
+            ("up", np.array([self.grasp[0], self.grasp[1], self.carry_z]), CLOSE, None),
+            ("over bin", over_bin, CLOSE, None),
+            ("lower", over_bin - [0, 0, 0.08], CLOSE, None),
+            ("open", None, OPEN, 8),
+            ("retreat", over_bin + [0, 0, 0.02], OPEN, None),
+        ]
 
 
 EXPERTS = {"Lift": LiftExpert, "PickPlaceCan": PickPlaceExpert}

@@ -15,9 +15,17 @@ import numpy as np
 
 from .. import geometry
 from ..errors import E2DataError
-from .robosuite import SceneRecorder, WRIST_CAMERAS, camera_names, hide_camera_observables
+from .robosuite import WRIST_CAMERAS, SceneRecorder, camera_names, hide_camera_observables
 from .robosuite_control import OscMap
-from .robosuite_env import ROBOTS, CameraRandomization, fingers_of, fresh_grippers, instruction, make_env, randomize_camera
+from .robosuite_env import (
+    ROBOTS,
+    CameraRandomization,
+    fingers_of,
+    fresh_grippers,
+    instruction,
+    make_env,
+    randomize_camera,
+)
 
 TASKS = ("Lift", "PickPlaceCan")
 RANDOMIZED_CAMERA = "agentview"
@@ -49,8 +57,16 @@ class RobosuiteSim:
     """``task`` with ``robot``, rendering ``cameras`` at ``size`` px; ``randomize`` draws the third-person
     camera per episode."""
 
-    def __init__(self, task: str, robot: str, cameras=DEFAULT_CAMERAS, size: int = 128, seed: int = 0,
-                 randomize: CameraRandomization | None = None, control_freq: float = 20):
+    def __init__(
+        self,
+        task: str,
+        robot: str,
+        cameras=DEFAULT_CAMERAS,
+        size: int = 128,
+        seed: int = 0,
+        randomize: CameraRandomization | None = None,
+        control_freq: float = 20,
+    ):
         check(task, robot)
         self.task, self.robot, self.seed, self.randomize = task, robot, int(seed), randomize
         np.random.seed(self.seed)  # robosuite draws some model parameters (Lift's cube size) when it builds the model
@@ -67,7 +83,9 @@ class RobosuiteSim:
         self.nominal = None if i is None else (sim.model.cam_pos[i].copy(), sim.model.cam_quat[i].copy())
         self.table_z = float(getattr(self.env, "table_offset", np.array([0, 0, 0.8]))[2])
         controller = self.env.robots[0].controller
-        self.osc = OscMap.from_limits(controller.input_max, controller.input_min, controller.output_max, controller.output_min)
+        self.osc = OscMap.from_limits(
+            controller.input_max, controller.input_min, controller.output_max, controller.output_min
+        )
         self.controller = type(controller).__name__
         self.camera_draw: dict | None = None
 
@@ -86,7 +104,9 @@ class RobosuiteSim:
         self.camera_draw = None
         if self.randomize is not None and self.nominal is not None:
             rng = np.random.default_rng([self.seed, int(idx)])
-            self.camera_draw = randomize_camera(self.env.sim, RANDOMIZED_CAMERA, self.nominal, rng, self.randomize, self.table_z)
+            self.camera_draw = randomize_camera(
+                self.env.sim, RANDOMIZED_CAMERA, self.nominal, rng, self.randomize, self.table_z
+            )
         self.recorder.sync()
         self.T_base_world = geometry.inv(self.recorder.T_world_base())
 
@@ -108,9 +128,14 @@ class RobosuiteSim:
     def observe(self) -> Observation:
         snap = self.recorder.snapshot()
         base = self.T_base_world
-        return Observation(rgb=snap["rgb"], T_base_cam={c: base @ T for c, T in snap["T_world_cam"].items()},
-                           K={c: self.recorder.K(c) for c in self.cameras}, ee_pose=base @ snap["ee_world"],
-                           gripper=snap["gripper"], joints=snap["joints"])
+        return Observation(
+            rgb=snap["rgb"],
+            T_base_cam={c: base @ T for c, T in snap["T_world_cam"].items()},
+            K={c: self.recorder.K(c) for c in self.cameras},
+            ee_pose=base @ snap["ee_world"],
+            gripper=snap["gripper"],
+            joints=snap["joints"],
+        )
 
     def ee_pose(self) -> np.ndarray:
         return self.T_base_world @ self.ee_world()

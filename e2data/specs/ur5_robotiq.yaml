@@ -1,6 +1,6 @@
 # e2data robot spec: UR5 / UR5e (ur_rtde) with a Robotiq 2F gripper, one fixed camera and one wrist camera.
 # Use:  e2data convert custom --input <recordings> --spec ur5_robotiq.yaml --out store.zarr
-# Copy this file and edit the keys to match your own files; docs/custom.md explains every key.
+# Copy this file and edit the keys to match your own files; docs/sources/custom.md explains every key.
 #
 # Expected layout under --input:
 #   calibration/front.yaml      camera_info YAML of the fixed camera + T_base_cam (or extrinsics, parent base_link)

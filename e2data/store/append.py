@@ -66,7 +66,7 @@ class Patch:
 class Staged:
     """The writes of one append, stored before the appender's ``advance`` takes the new end."""
 
-    appender: "ChunkAppender | ByteAppender"
+    appender: ChunkAppender | ByteAppender
     writes: list[Put | Patch]
     stop: int
     tail: tuple[int, np.ndarray | None]  # (index, content) of the last chunk written (ChunkAppender)
@@ -129,10 +129,10 @@ class ChunkAppender:
         for i in range(at // C, (stop - 1) // C + 1):
             lo, hi = max(at, i * C), min(stop, (i + 1) * C)
             if hi - lo == C:
-                chunk = data[lo - at:hi - at]  # a whole chunk of new rows
+                chunk = data[lo - at : hi - at]  # a whole chunk of new rows
             else:
                 chunk = tail[1] if tail[0] == i else self.fill.copy()  # the committed rows, then fill
-                chunk[lo - i * C:hi - i * C] = data[lo - at:hi - at]
+                chunk[lo - i * C : hi - i * C] = data[lo - at : hi - at]
             chunks.append(Put(self._where(i), self.encode(chunk), fresh=i * C >= at))
             tail = (i, chunk)
         return Staged(self, chunks, stop, tail, capacity)
@@ -213,7 +213,11 @@ class Growth:
         self.text = json.dumps(doc, allow_nan=True, indent=zarr.config.get("json_indent"))
         self.chunk = int(array.chunks[0])
         store = array.store
-        self.where = os.path.join(str(store.root), array.path, "zarr.json") if isinstance(store, LocalStore) else array.store_path / "zarr.json"
+        self.where = (
+            os.path.join(str(store.root), array.path, "zarr.json")
+            if isinstance(store, LocalStore)
+            else array.store_path / "zarr.json"
+        )
 
     def writes(self, capacity: int, stop: int) -> tuple[int, list[Put]]:
         """(the capacity for ``stop`` rows, the write of the metadata that declares it: none when ``capacity``
@@ -250,6 +254,7 @@ def store_writes(writes: list[Put | Patch]) -> None:
             errors = [r for r in done if isinstance(r, BaseException)]
             if errors:
                 raise errors[0]
+
         sync(put_all())
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import asyncio
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import zarr
@@ -74,10 +74,18 @@ class ArraySpec:
             raise ValueError(f"{self.kind} array {self.name!r}: shape {shape}, the schema says (N,) + {tail}")
         codecs = {"zstd": ZstdCodec(level=ZSTD_LEVEL.get(self.name, 1)), "crc32c": Crc32cCodec()}
         keys = {} if self.separator == "/" else {"chunk_key_encoding": {"name": "default", "separator": self.separator}}
-        return {"shape": shape, "chunks": self.chunk_shape(**dims), "dtype": self.dtype,
-                "compressors": [codecs[c] for c in self.codecs] or None, "fill_value": self.fill_value, **keys}
+        return {
+            "shape": shape,
+            "chunks": self.chunk_shape(**dims),
+            "dtype": self.dtype,
+            "compressors": [codecs[c] for c in self.codecs] or None,
+            "fill_value": self.fill_value,
+            **keys,
+        }
 
-    def create(self, group: zarr.Group, data: np.ndarray | None = None, path: str | None = None, **dims: int) -> zarr.Array:
+    def create(
+        self, group: zarr.Group, data: np.ndarray | None = None, path: str | None = None, **dims: int
+    ) -> zarr.Array:
         """Create the array in ``group`` (named ``path`` or its schema name), empty or holding ``data``."""
         shape = (0,) + self.tail(**dims) if data is None else data.shape
         a = group.create_array(path or self.name, **self._create_args(shape, dims))
@@ -109,8 +117,9 @@ class ArraySpec:
         return (flat == self.fill_value).all(axis=1) if self.fill_value != 0 else np.zeros(len(rows), bool)
 
 
-def create_group(parent: zarr.Group, name: str, attributes: dict,
-                 arrays: dict[str, tuple[ArraySpec, dict[str, int]]]) -> tuple[zarr.Group, dict[str, zarr.Array]]:
+def create_group(
+    parent: zarr.Group, name: str, attributes: dict, arrays: dict[str, tuple[ArraySpec, dict[str, int]]]
+) -> tuple[zarr.Group, dict[str, zarr.Array]]:
     """A new group ``name`` in ``parent`` (with ``attributes``) holding the ``arrays`` (path inside the group ->
     (spec, dims); intermediate groups are made), each one chunk long and holding nothing (the room the
     writer's first episodes fill without growing the array: rows past the committed end are invisible; one
@@ -128,16 +137,27 @@ def create_group(parent: zarr.Group, name: str, attributes: dict,
     prototype = default_buffer_prototype()
     group_meta = GroupMetadata(attributes=attributes)
     inner = GroupMetadata().to_buffer_dict(prototype)["zarr.json"].to_bytes()  # an intermediate group's
-    folders = sorted({"/".join(parts[:i]) for parts in (path.split("/") for path in arrays) for i in range(1, len(parts))})
-    store_writes([Put(where / "zarr.json", group_meta.to_buffer_dict(prototype)["zarr.json"].to_bytes())])  # first: nothing under it is orphaned
-    store_writes([Put(where / folder / "zarr.json", inner) for folder in folders]
-                 + [Put(where / path / "zarr.json", doc) for path, (doc, _) in zip(arrays, documents)])
+    folders = sorted(
+        {"/".join(parts[:i]) for parts in (path.split("/") for path in arrays) for i in range(1, len(parts))}
+    )
+    store_writes(
+        [Put(where / "zarr.json", group_meta.to_buffer_dict(prototype)["zarr.json"].to_bytes())]
+    )  # first: nothing under it is orphaned
+    store_writes(
+        [Put(where / folder / "zarr.json", inner) for folder in folders]
+        + [Put(where / path / "zarr.json", doc) for path, (doc, _) in zip(arrays, documents)]
+    )
     group = zarr.Group(AsyncGroup(metadata=group_meta, store_path=where))
-    handles = {path: zarr.Array(AsyncArray(metadata=meta, store_path=where / path)) for path, (_, meta) in zip(arrays, documents)}
+    handles = {
+        path: zarr.Array(AsyncArray(metadata=meta, store_path=where / path))
+        for path, (_, meta) in zip(arrays, documents)
+    }
     return group, handles
 
 
-_DOCUMENTS: dict[tuple, tuple[bytes, ArrayV3Metadata]] = {}  # (spec, dims) -> zarr's document of the new array, its metadata
+_DOCUMENTS: dict[
+    tuple, tuple[bytes, ArrayV3Metadata]
+] = {}  # (spec, dims) -> zarr's document of the new array, its metadata
 
 
 def _array_documents(wanted: list[tuple[ArraySpec, dict[str, int]]]) -> list[tuple[bytes, ArrayV3Metadata]]:
@@ -150,8 +170,14 @@ def _array_documents(wanted: list[tuple[ArraySpec, dict[str, int]]]) -> list[tup
 
         async def build():
             scratch = await zarr.api.asynchronous.group(store=MemoryStore(docs))
-            return await asyncio.gather(*(scratch.create_array(str(i), **spec._create_args(spec.chunk_shape(**dims)[:1] + spec.tail(**dims), dims))
-                                          for i, (spec, dims) in enumerate(missing.values())))
+            return await asyncio.gather(
+                *(
+                    scratch.create_array(
+                        str(i), **spec._create_args(spec.chunk_shape(**dims)[:1] + spec.tail(**dims), dims)
+                    )
+                    for i, (spec, dims) in enumerate(missing.values())
+                )
+            )
 
         made = sync(build())
         for i, (key, array) in enumerate(zip(missing, made)):
@@ -159,15 +185,25 @@ def _array_documents(wanted: list[tuple[ArraySpec, dict[str, int]]]) -> list[tup
     return [_DOCUMENTS[key] for key in keys]
 
 
-@lru_cache(maxsize=None)
+@cache
 def specs(kind: str, schema: str = CURRENT) -> dict[str, ArraySpec]:
     """name -> ArraySpec for ``kind`` 'segment' or 'camera'."""
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}")
-    return {name: ArraySpec(kind, name, s["dtype"], tuple(s["shape"]), tuple(s["chunks"]), tuple(s.get("codecs", [])),
-                            bool(s.get("optional", False)), float(s["fill_value"]) if s["fill_value"] == "NaN" else s["fill_value"],
-                            s.get("chunk_key_separator", "/"))
-            for name, s in load(schema)[kind]["arrays"].items()}
+    return {
+        name: ArraySpec(
+            kind,
+            name,
+            s["dtype"],
+            tuple(s["shape"]),
+            tuple(s["chunks"]),
+            tuple(s.get("codecs", [])),
+            bool(s.get("optional", False)),
+            float(s["fill_value"]) if s["fill_value"] == "NaN" else s["fill_value"],
+            s.get("chunk_key_separator", "/"),
+        )
+        for name, s in load(schema)[kind]["arrays"].items()
+    }
 
 
 def spec(kind: str, name: str) -> ArraySpec:

@@ -22,7 +22,6 @@ import copy
 import datetime as _dt
 import re
 from dataclasses import dataclass
-
 from typing import TYPE_CHECKING
 
 from .._version import __version__
@@ -44,7 +43,7 @@ _ARRAYS = ("pose", "K", "targets")
 class OverlayEntry:
     """The overlay of one camera of one episode: its rows in the version's arrays and its provenance."""
 
-    overlay: "Overlay"
+    overlay: Overlay
     path: str
     calibration: dict
 
@@ -59,7 +58,9 @@ class Overlay:
         try:
             g = root[f"{GROUP}/{name}"]
         except KeyError:
-            raise E2DataError(f"the store names calibration {name!r} as in force, but calibrations/{name} is missing") from None
+            raise E2DataError(
+                f"the store names calibration {name!r} as in force, but calibrations/{name} is missing"
+            ) from None
         self.root, self.name = root, name
         self.attrs = g.attrs.get(IN_FORCE, {})
         self.segments = self.attrs.get("segments", {})
@@ -115,9 +116,17 @@ def list_versions(root: zarr.Group) -> list[dict]:
     outl = []
     for name, g in sorted(root[GROUP].groups(), key=lambda x: x[0]):
         a = g.attrs.get(IN_FORCE, {})
-        outl.append({"name": name, "created": a.get("created"), "parent": a.get("parent"), "method": a.get("method"),
-                     "episodes": len(a.get("results", [])), "cameras": sorted({c for r in a.get("results", []) for c in r.get("cameras", {})}),
-                     "in_force": name == cur})
+        outl.append(
+            {
+                "name": name,
+                "created": a.get("created"),
+                "parent": a.get("parent"),
+                "method": a.get("method"),
+                "episodes": len(a.get("results", [])),
+                "cameras": sorted({c for r in a.get("results", []) for c in r.get("cameras", {})}),
+                "in_force": name == cur,
+            }
+        )
     return outl
 
 
@@ -125,7 +134,7 @@ def camera_counts(store, indices=None) -> dict[str, dict[str, int]]:
     """camera -> {"calibrated": n, "uncalibrated": n} episodes among ``indices`` (default all) of an opened store
     (``reader.Store``), under the calibration in force; from the index, no array read."""
     counts: dict[str, dict[str, int]] = {}
-    for i in (range(len(store)) if indices is None else indices):
+    for i in range(len(store)) if indices is None else indices:
         entry = store.index[i]
         for camera in entry.cameras:
             ok, _ = store.camera_calibrated(entry, camera)
@@ -159,9 +168,9 @@ def write_version(path: str, calibrated: list[tuple[object, dict[str, dict]]], p
     ``calibrated``: [(EpisodeView, {camera: {"poses": (T,4,4) T_base_cam, "K": (T,3,3), "record": dict}})].
     Targets of every affected camera are recomputed from the new poses (e2data.targets.compute_targets).
     """
-    from ..targets import TargetSpec, compute_targets, gripper_for_targets  # scipy: not when a store is opened
     import numpy as np
 
+    from ..targets import TargetSpec, compute_targets, gripper_for_targets  # scipy: not when a store is opened
     from .arrays import spec as array_spec  # zarr: not when a store is opened
 
     root = open_root(path, mode="r+")
@@ -193,21 +202,37 @@ def write_version(path: str, calibrated: list[tuple[object, dict[str, dict]]], p
         for ep, res in items:
             a, b = ep.entry.start, ep.entry.stop
             spec = TargetSpec(horizon=int(ep.target_spec["horizon"]), stride=int(ep.target_spec.get("stride", 1)))
-            g = gripper_for_targets(np.asarray(ep.gripper, dtype=np.float64),
-                                    None if ep.gripper_cmd is None else np.asarray(ep.gripper_cmd, dtype=np.float64))
+            g = gripper_for_targets(
+                np.asarray(ep.gripper, dtype=np.float64),
+                None if ep.gripper_cmd is None else np.asarray(ep.gripper_cmd, dtype=np.float64),
+            )
             data["pose"][a:b] = res["poses"]
             data["K"][a:b] = res["K"]
-            data["targets"][a:b] = compute_targets(np.asarray(res["poses"]), np.asarray(ep.ee_pose, dtype=np.float64), g, spec)
-            episodes[ep.entry.key] = {"version": name, "source": "e2data calibrate", "created": created,
-                                          **jsonable(res["record"])}
+            data["targets"][a:b] = compute_targets(
+                np.asarray(res["poses"]), np.asarray(ep.ee_pose, dtype=np.float64), g, spec
+            )
+            episodes[ep.entry.key] = {
+                "version": name,
+                "source": "e2data calibrate",
+                "created": created,
+                **jsonable(res["record"]),
+            }
         cg = vg.require_group(f"{seg_name}/{cam}")
         for arr in _ARRAYS:
             array_spec("camera", arr).create(cg, data[arr], H=H)
-        segments.setdefault(seg_name, {})[cam] = {"arrays": f"{GROUP}/{name}/{seg_name}/{cam}", "rows": int(rows),
-                                                  "episodes": episodes}
-    attrs = {"name": name, "created": created, "e2data_version": __version__, "parent": parent,
-             **jsonable(provenance), "segments": segments}
+        segments.setdefault(seg_name, {})[cam] = {
+            "arrays": f"{GROUP}/{name}/{seg_name}/{cam}",
+            "rows": int(rows),
+            "episodes": episodes,
+        }
+    attrs = {
+        "name": name,
+        "created": created,
+        "e2data_version": __version__,
+        "parent": parent,
+        **jsonable(provenance),
+        "segments": segments,
+    }
     vg.attrs[IN_FORCE] = attrs
     root.attrs[IN_FORCE] = name  # the commit
     return name
-

@@ -20,12 +20,13 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-
 from typing import TYPE_CHECKING
 
 from . import tombstones
-from .records import count as record_count, decode as decode_records, encode as encode_records
 from .layout import SEGMENTS, open_root, write_attributes
+from .records import count as record_count
+from .records import decode as decode_records
+from .records import encode as encode_records
 
 if TYPE_CHECKING:
     import zarr
@@ -69,12 +70,17 @@ class CompactionReport:
     bytes_after: int = 0
 
     def summary(self) -> str:
-        parts = [f"{len(self.rewritten)} segments rewritten", f"{self.dead_episodes} deleted episodes dropped",
-                 f"{len(self.removed)} old segments removed"]
+        parts = [
+            f"{len(self.rewritten)} segments rewritten",
+            f"{self.dead_episodes} deleted episodes dropped",
+            f"{len(self.removed)} old segments removed",
+        ]
         if self.bytes_before:
             parts.append(f"{(self.bytes_before - self.bytes_after) / 2**20:.1f} MiB reclaimed")
         if self.skipped_active:
-            parts.append(f"{len(self.skipped_active)} active segments left alone (written in the last --min-age seconds)")
+            parts.append(
+                f"{len(self.skipped_active)} active segments left alone (written in the last --min-age seconds)"
+            )
         if self.kept_calibrated:
             parts.append(f"{len(self.kept_calibrated)} kept: a calibration version refers to their rows")
         return "; ".join(parts)
@@ -171,7 +177,11 @@ def has_tail(group: zarr.Group, records: list[dict]) -> bool:
         upper = min(a.shape[0], -(-extent // a.chunks[0]) * a.chunks[0])
         if upper > extent:
             tail = a[extent:upper]
-            written = ~np.isnan(tail) if np.issubdtype(tail.dtype, np.floating) and np.isnan(a.fill_value) else tail != a.fill_value
+            written = (
+                ~np.isnan(tail)
+                if np.issubdtype(tail.dtype, np.floating) and np.isnan(a.fill_value)
+                else tail != a.fill_value
+            )
             if np.any(written):
                 return True
     return False
@@ -186,9 +196,17 @@ def _calibrated_segments(root: zarr.Group) -> set[str]:
 
 
 def _copy_array_like(dst: zarr.Group, path: str, a: zarr.Array, rows: int) -> zarr.Array:
-    out = dst.create_array(path, shape=(rows,) + a.shape[1:], chunks=a.chunks, dtype=a.dtype, compressors=a.compressors,
-                           filters=a.filters, serializer=a.serializer, fill_value=a.fill_value,
-                           chunk_key_encoding=a.metadata.chunk_key_encoding)  # depth: '.' keys, one file per frame
+    out = dst.create_array(
+        path,
+        shape=(rows,) + a.shape[1:],
+        chunks=a.chunks,
+        dtype=a.dtype,
+        compressors=a.compressors,
+        filters=a.filters,
+        serializer=a.serializer,
+        fill_value=a.fill_value,
+        chunk_key_encoding=a.metadata.chunk_key_encoding,
+    )  # depth: '.' keys, one file per frame
     attrs = a.attrs.asdict()
     if attrs:
         out.update_attributes(attrs)
@@ -216,11 +234,11 @@ def rewrite(root: zarr.Group, name: str, live: list[dict], progress=None) -> str
         out = _copy_array_like(dst, path, a, row0)
         for a0, b0, r0 in new_rows:
             if b0 > a0:
-                out[r0:r0 + b0 - a0] = a[a0:b0]
+                out[r0 : r0 + b0 - a0] = a[a0:b0]
     for path in sorted(p for p in arrays if p.endswith("/frame_index")):
         base = path[: -len("/frame_index")]
         fi_src, fr_src = arrays[path], arrays[f"{base}/frames"]
-        fi = fi_src[:max((b for _, b, _ in new_rows), default=0)]
+        fi = fi_src[: max((b for _, b, _ in new_rows), default=0)]
         total = int(sum(fi[a0:b0, 1].sum() for a0, b0, _ in new_rows))
         fi_out = _copy_array_like(dst, path, fi_src, row0)
         fr_out = _copy_array_like(dst, f"{base}/frames", fr_src, total)
@@ -229,10 +247,10 @@ def rewrite(root: zarr.Group, name: str, live: list[dict], progress=None) -> str
             if b0 == a0:
                 continue
             first, last = int(fi[a0, 0]), int(fi[b0 - 1, 0] + fi[b0 - 1, 1])
-            fr_out[pos:pos + last - first] = fr_src[first:last]
+            fr_out[pos : pos + last - first] = fr_src[first:last]
             block = fi[a0:b0].copy()
             block[:, 0] += pos - first
-            fi_out[r0:r0 + b0 - a0] = block
+            fi_out[r0 : r0 + b0 - a0] = block
             pos += last - first
     if progress:
         progress("written", new_name)

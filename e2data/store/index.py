@@ -118,7 +118,9 @@ class EpisodeEntry:
             try:
                 value = json.loads(self.segment.table.value(records.TEXT, self.position))
             except ValueError as exc:
-                raise _fail(self.segment.name, f"episode record {self.position}: metadata is not valid JSON ({exc})") from None
+                raise _fail(
+                    self.segment.name, f"episode record {self.position}: metadata is not valid JSON ({exc})"
+                ) from None
             if not isinstance(value, dict):
                 raise _fail(self.segment.name, f"episode record {self.position}: metadata is not a JSON object")
             self._metadata = value
@@ -163,8 +165,14 @@ def _segment_info(name: str, attrs: dict) -> SegmentInfo:
     cameras = {}
     for c, m in cams.items():
         try:
-            cameras[c] = SegmentCamera(c, int(m["width"]), int(m["height"]), str(m["encoding"]),
-                                       None if m.get("quality") is None else int(m["quality"]), bool(m.get("wrist", False)))
+            cameras[c] = SegmentCamera(
+                c,
+                int(m["width"]),
+                int(m["height"]),
+                str(m["encoding"]),
+                None if m.get("quality") is None else int(m["quality"]),
+                bool(m.get("wrist", False)),
+            )
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise _fail(name, f"camera {c!r}: needs width, height and encoding ({type(exc).__name__}: {exc})") from None
     targets = attrs.get("targets", {})
@@ -182,8 +190,9 @@ def _cameras(seg: SegmentInfo, value) -> dict[str, EpisodeCamera]:
         if declared is None:
             raise ValueError(f"camera {c!r} is not declared by the segment ({', '.join(seg.cameras) or 'none'})")
         m = m if isinstance(m, dict) else {}
-        cameras[c] = EpisodeCamera(c, bool(m.get("calibrated", True)), bool(m.get("wrist", declared.wrist)),
-                                   m.get("calibration") or {})
+        cameras[c] = EpisodeCamera(
+            c, bool(m.get("calibrated", True)), bool(m.get("wrist", declared.wrist)), m.get("calibration") or {}
+        )
     return cameras
 
 
@@ -196,7 +205,9 @@ def _coded(seg: SegmentInfo, cols: records.Columns, field: str, convert=None):
         try:
             converted.append(convert(value) if convert is not None else value)
         except ValueError as exc:
-            raise _fail(seg.name, f"episode record {codes.index(code) if codes and code in codes else 0}: {exc}") from None
+            raise _fail(
+                seg.name, f"episode record {codes.index(code) if codes and code in codes else 0}: {exc}"
+            ) from None
     return repeat(converted[0], cols.count) if codes is None else list(map(converted.__getitem__, codes))
 
 
@@ -218,8 +229,10 @@ def _check_rows(name: str, starts: list[int], stops: list[int]) -> None:
     rows = sorted(compress(zip(starts, stops, range(len(starts))), map(lt, starts, stops)))  # non-empty, by start
     if any(map(lt, map(itemgetter(0), rows[1:]), map(itemgetter(1), rows))):
         (_, _, prev), (_, _, e) = next((p, q) for p, q in zip(rows, rows[1:]) if q[0] < p[1])
-        raise _fail(name, f"episode record {e} rows {starts[e]}..{stops[e]} overlap record {prev} "
-                          f"rows {starts[prev]}..{stops[prev]}")
+        raise _fail(
+            name,
+            f"episode record {e} rows {starts[e]}..{stops[e]} overlap record {prev} rows {starts[prev]}..{stops[prev]}",
+        )
 
 
 def parse_segment(name: str, meta) -> tuple[SegmentInfo, list[EpisodeEntry]]:
@@ -238,13 +251,32 @@ def parse_segment(name: str, meta) -> tuple[SegmentInfo, list[EpisodeEntry]]:
     plain = cols.plain
     starts, stops = plain["start"], plain["stop"]
     _check_rows(name, starts, stops)
-    entries = list(map(EpisodeEntry, repeat(-1, cols.count), repeat(seg), range(cols.count), _coded(seg, cols, "run"),
-                       plain["ordinal"], plain["key"], _coded(seg, cols, "source"), plain["source_id"], starts, stops,
-                       _coded(seg, cols, "cameras", lambda value: _cameras(seg, value)),
-                       _coded(seg, cols, "language", _language), _coded(seg, cols, "task"), _coded(seg, cols, "robot"),
-                       _coded(seg, cols, "success"),
-                       plain["identity"], plain["committed"], _coded(seg, cols, "session"), plain["digest"], plain["bytes"],
-                       map(sub, stops, starts)))
+    entries = list(
+        map(
+            EpisodeEntry,
+            repeat(-1, cols.count),
+            repeat(seg),
+            range(cols.count),
+            _coded(seg, cols, "run"),
+            plain["ordinal"],
+            plain["key"],
+            _coded(seg, cols, "source"),
+            plain["source_id"],
+            starts,
+            stops,
+            _coded(seg, cols, "cameras", lambda value: _cameras(seg, value)),
+            _coded(seg, cols, "language", _language),
+            _coded(seg, cols, "task"),
+            _coded(seg, cols, "robot"),
+            _coded(seg, cols, "success"),
+            plain["identity"],
+            plain["committed"],
+            _coded(seg, cols, "session"),
+            plain["digest"],
+            plain["bytes"],
+            map(sub, stops, starts),
+        )
+    )
     seg.rows = max(stops, default=0)
     return seg, entries
 
@@ -263,15 +295,18 @@ def _segment_metadata(docs) -> tuple[dict[str, object], dict]:
     batch (``layout.LocalDocuments`` / ``remote.RemoteRoot``)."""
     from .tombstones import GROUP as TOMBSTONES
 
-    segments, dead = (_parse(raw, f"the '{key}' group: {key}/zarr.json") for key, raw in
-                      zip((SEGMENTS, TOMBSTONES), docs.get([f"{SEGMENTS}/zarr.json", f"{TOMBSTONES}/zarr.json"])))
+    segments, dead = (
+        _parse(raw, f"the '{key}' group: {key}/zarr.json")
+        for key, raw in zip((SEGMENTS, TOMBSTONES), docs.get([f"{SEGMENTS}/zarr.json", f"{TOMBSTONES}/zarr.json"]))
+    )
     if segments is None:
         raise E2DataError("damaged store: the 'segments' group is missing (no segments/zarr.json)")
     if not isinstance(segments, dict) or segments.get("node_type") != "group":
         raise E2DataError("damaged store: 'segments' is not a zarr group")
     dead = (dead.get("attributes") if isinstance(dead, dict) else None) or {}
-    names = sorted(n for n in docs.list_dir(SEGMENTS)
-                   if n != "zarr.json" and not n.endswith(".partial"))  # zarr's atomic-write temporaries
+    names = sorted(
+        n for n in docs.list_dir(SEGMENTS) if n != "zarr.json" and not n.endswith(".partial")
+    )  # zarr's atomic-write temporaries
     out = {}
     for name, raw in zip(names, docs.get([f"{SEGMENTS}/{n}/zarr.json" for n in names])):
         # None: a removal by compact that was interrupted, or damage: StoreIndex.read decides
@@ -287,8 +322,13 @@ class StoreIndex:
     ``duplicates`` lists the hidden copies.
     """
 
-    def __init__(self, segments: dict[str, SegmentInfo], entries: list[EpisodeEntry],
-                 hidden_segments: frozenset = frozenset(), deleted: frozenset = frozenset()):
+    def __init__(
+        self,
+        segments: dict[str, SegmentInfo],
+        entries: list[EpisodeEntry],
+        hidden_segments: frozenset = frozenset(),
+        deleted: frozenset = frozenset(),
+    ):
         self.segments = segments
         self.hidden_segments, self._deleted_ids = hidden_segments, deleted
         self.deleted: tuple[EpisodeEntry, ...] = ()  # tombstoned episodes (e2data delete --undo lists them)
@@ -305,7 +345,7 @@ class StoreIndex:
         self._by_id: dict[str, EpisodeEntry] | None = None
 
     @classmethod
-    def read(cls, root, references=()) -> "StoreIndex":
+    def read(cls, root, references=()) -> StoreIndex:
         """Read the index of a store from its metadata documents (``layout.LocalDocuments``,
         ``remote.RemoteRoot``, or those below an opened zarr root group): one batch of reads.
 
@@ -329,7 +369,7 @@ class StoreIndex:
                 gc.enable()
 
     @classmethod
-    def _read(cls, root, references=()) -> "StoreIndex":
+    def _read(cls, root, references=()) -> StoreIndex:
         from . import compact, tombstones  # curation: rewrites hide what they replace; deleted episodes
 
         segments, entries, attrs = {}, [], {}
@@ -405,7 +445,9 @@ class StoreIndex:
         try:
             i = int(text)
         except ValueError:
-            raise E2DataError(f"episode {ref!r}: expected an index (0..{n - 1}) or a {ID_LENGTH}-digit episode id") from None
+            raise E2DataError(
+                f"episode {ref!r}: expected an index (0..{n - 1}) or a {ID_LENGTH}-digit episode id"
+            ) from None
         if not -n <= i < n:
             raise E2DataError(f"episode {i} does not exist: the store has {n} episodes (0..{n - 1})")
         return self.episodes[i]

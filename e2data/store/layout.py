@@ -38,6 +38,8 @@ def _json_default(o):
 def jsonable(obj):
     """``obj`` as plain JSON types (numpy arrays and scalars converted, anything else as str), for attributes."""
     return json.loads(json.dumps(obj, default=_json_default))
+
+
 SEGMENTS = "segments"
 
 
@@ -234,6 +236,9 @@ def create_or_open(path: str | os.PathLike) -> zarr.Group:
             if SEGMENTS not in root:
                 raise
     if ROOT_ATTR not in root.attrs:  # written last: a directory becomes a store only once it is complete
-        root.attrs[ROOT_ATTR] = {"schema": CURRENT, "version": __version__,
-                                 "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+        root.attrs[ROOT_ATTR] = {
+            "schema": CURRENT,
+            "version": __version__,
+            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        }
     return root

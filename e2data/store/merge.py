@@ -79,11 +79,18 @@ def open_references(root, own_path: str):
             try:
                 attrs = src.root[f"segments/{seg}"].attrs.asdict()
             except KeyError:
-                raise E2DataError(f"{own_path}: segment {seg} of {location} is gone (compacted or removed): run e2data merge again") from None
+                raise E2DataError(
+                    f"{own_path}: segment {seg} of {location} is gone (compacted or removed): run e2data merge again"
+                ) from None
             keys = list(info["episodes"])
             by_key = {r["key"]: r for r in decode_records(attrs.get("episodes"))}
-            if any(k not in by_key for k in keys) or fingerprint(attrs, [by_key[k] for k in keys]) != info["fingerprint"]:
-                raise E2DataError(f"{own_path}: segment {seg} of {location} changed since the merge (fingerprint differs): run e2data merge again")
+            if (
+                any(k not in by_key for k in keys)
+                or fingerprint(attrs, [by_key[k] for k in keys]) != info["fingerprint"]
+            ):
+                raise E2DataError(
+                    f"{own_path}: segment {seg} of {location} changed since the merge (fingerprint differs): run e2data merge again"
+                )
             wanted[seg] = set(keys)
         out.append((src, wanted))
     return out
@@ -98,7 +105,11 @@ class MergeReport:
     chosen: list[tuple[str, list[int]]] = field(default_factory=list)  # (input, episode indices kept)
 
     def summary(self) -> str:
-        s = f"{self.episodes} episodes from {len(self.inputs)} stores (" + ", ".join(f"{k}: {v}" for k, v in self.per_input.items()) + ")"
+        s = (
+            f"{self.episodes} episodes from {len(self.inputs)} stores ("
+            + ", ".join(f"{k}: {v}" for k, v in self.per_input.items())
+            + ")"
+        )
         if self.duplicates:
             s += f"; {len(self.duplicates)} duplicate episodes kept once"
         return s

@@ -52,7 +52,7 @@ class _ByteArray:
 
     def read(self, offset: int, length: int) -> bytes:
         if self.dir is None:
-            return self.arr[offset:offset + length].tobytes()
+            return self.arr[offset : offset + length].tobytes()
         out, pos, end = [], offset, offset + length
         while pos < end:
             ci, within = divmod(pos, self.chunk)
@@ -62,7 +62,7 @@ class _ByteArray:
                 try:
                     fd = os.open(self._chunk_path(ci), os.O_RDONLY)
                 except FileNotFoundError:  # a chunk of fill values is not written
-                    return self.arr[offset:offset + length].tobytes()
+                    return self.arr[offset : offset + length].tobytes()
                 if len(self._fds) > 64:
                     os.close(self._fds.pop(next(iter(self._fds))))
                 self._fds[ci] = fd
@@ -95,7 +95,7 @@ class _Segment:
     read is checked for fill values (a missing chunk) and wrapped so that a damaged chunk is one error line
     naming the segment, the episode and the array."""
 
-    def __init__(self, store: "Store", info: SegmentInfo):
+    def __init__(self, store: Store, info: SegmentInfo):
         self.store, self.info, self.name = store, info, info.name
         self._group: zarr.Group | None = None
         self._arrays: dict[str, zarr.Array | None] = {}
@@ -139,15 +139,20 @@ class _Segment:
         try:
             data = arr[a:b]
         except Exception as exc:  # a chunk whose checksum or size is wrong
-            why = ("a chunk fails its crc32c checksum (changed or truncated)" if "checksum" in str(exc)
-                   else f"{type(exc).__name__}: {exc}")
+            why = (
+                "a chunk fails its crc32c checksum (changed or truncated)"
+                if "checksum" in str(exc)
+                else f"{type(exc).__name__}: {exc}"
+            )
             raise self._damaged(f"episode {episode}: array {path} rows {a}..{b}: {why}") from None
         spec = _spec_of(path)
         if spec is not None:
             fill = spec.is_fill(data)
             if fill.any():
-                raise self._damaged(f"episode {episode}: array {path}: row {a + int(fill.argmax())} holds the fill "
-                                    "value (a chunk is missing)")
+                raise self._damaged(
+                    f"episode {episode}: array {path}: row {a + int(fill.argmax())} holds the fill "
+                    "value (a chunk is missing)"
+                )
         return data
 
     def frame_index(self, cam: str) -> np.ndarray:
@@ -156,7 +161,9 @@ class _Segment:
             import numpy as np
 
             path = f"cameras/{cam}/frame_index"
-            fi = self._frame_index[cam] = self.rows(path, 0, self.info.rows, -1) if self.info.rows else np.zeros((0, 3), np.int64)
+            fi = self._frame_index[cam] = (
+                self.rows(path, 0, self.info.rows, -1) if self.info.rows else np.zeros((0, 3), np.int64)
+            )
         return fi
 
     def frame_request(self, cam: str, row: int, episode: int = -1) -> tuple:
@@ -169,16 +176,20 @@ class _Segment:
             b = self._bytes[cam] = ranged or _ByteArray(arr, self.store.local_root)
         off, n, _ = (int(v) for v in self.frame_index(cam)[row])
         if off < 0 or n <= 0 or off + n > arr.shape[0]:
-            raise self._damaged(f"episode {episode}: camera {cam}: frame_index row {row} = offset {off}, length {n} "
-                                f"is outside the {arr.shape[0]} bytes of 'frames'")
+            raise self._damaged(
+                f"episode {episode}: camera {cam}: frame_index row {row} = offset {off}, length {n} "
+                f"is outside the {arr.shape[0]} bytes of 'frames'"
+            )
         return b, off, n
 
     def check_frame(self, cam: str, row: int, data: bytes, episode: int = -1) -> bytes:
         """``data`` if it has the length and crc32 that frame_index records for ``row``; else one error line."""
         _, n, crc = (int(v) for v in self.frame_index(cam)[row])
         if len(data) != n or zlib.crc32(data) != crc:
-            raise self._damaged(f"episode {episode}: camera {cam}: frame at row {row} fails its crc32 check "
-                                "(the bytes were changed or truncated)")
+            raise self._damaged(
+                f"episode {episode}: camera {cam}: frame at row {row} fails its crc32 check "
+                "(the bytes were changed or truncated)"
+            )
         return data
 
     def frame_bytes(self, cam: str, row: int, episode: int = -1) -> bytes:
@@ -189,14 +200,16 @@ class _Segment:
         except E2DataError:
             raise
         except Exception as exc:
-            raise self._damaged(f"episode {episode}: camera {cam}: frames bytes {off}..{off + n}: {type(exc).__name__}: {exc}") from None
+            raise self._damaged(
+                f"episode {episode}: camera {cam}: frames bytes {off}..{off + n}: {type(exc).__name__}: {exc}"
+            ) from None
         return self.check_frame(cam, row, data, episode)
 
 
 class CameraView:
     """One camera of one episode. ``K`` (T,3,3) px, ``pose`` (T,4,4) T_base_cam in OpenCV axes."""
 
-    def __init__(self, ep: "EpisodeView", name: str):
+    def __init__(self, ep: EpisodeView, name: str):
         self.episode, self.name = ep, name
         self._seg, self._a, self._b = ep._seg, ep.entry.start, ep.entry.stop
         meta = self._seg.info.cameras[name]
@@ -278,7 +291,7 @@ class CameraView:
 class EpisodeView:
     """A lazily loaded stored episode. Poses are T_base_ee (T,4,4), metres; gripper openness 0 closed..1 open."""
 
-    def __init__(self, store: "Store", entry: EpisodeEntry):
+    def __init__(self, store: Store, entry: EpisodeEntry):
         self.store, self.entry, self.index = store, entry, entry.index
         self._seg = store.segment(entry.segment.name)
         self._a, self._b = entry.start, entry.stop
@@ -340,8 +353,10 @@ class EpisodeView:
         return {n: c.targets for n, c in self.cameras.items()}
 
     def __repr__(self) -> str:
-        return (f"<Episode {self.index} {self.source}:{self.source_id} task={self.task!r} T={len(self)} "
-                f"cameras={list(self.entry.cameras)}>")
+        return (
+            f"<Episode {self.index} {self.source}:{self.source_id} task={self.task!r} T={len(self)} "
+            f"cameras={list(self.entry.cameras)}>"
+        )
 
 
 class Store:

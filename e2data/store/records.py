@@ -32,10 +32,26 @@ TEXT = "metadata"  # a coded field whose values are stored as JSON text
 FIELDS = PLAIN + CODED
 
 _STRING, _INTEGER = (str,), (int,)
-_TYPES = {"key": _STRING, "source_id": _STRING, "identity": _STRING, "ordinal": _INTEGER, "start": _INTEGER,
-          "stop": _INTEGER, "digest": _INTEGER, "bytes": _INTEGER, "committed": (int, float),
-          "run": _STRING, "source": _STRING, "session": _STRING, "task": _STRING, "robot": _STRING,
-          "success": (bool, type(None)), "language": (list,), "cameras": (dict,), "metadata": _STRING}
+_TYPES = {
+    "key": _STRING,
+    "source_id": _STRING,
+    "identity": _STRING,
+    "ordinal": _INTEGER,
+    "start": _INTEGER,
+    "stop": _INTEGER,
+    "digest": _INTEGER,
+    "bytes": _INTEGER,
+    "committed": (int, float),
+    "run": _STRING,
+    "source": _STRING,
+    "session": _STRING,
+    "task": _STRING,
+    "robot": _STRING,
+    "success": (bool, type(None)),
+    "language": (list,),
+    "cameras": (dict,),
+    "metadata": _STRING,
+}
 _WHAT = {_STRING: "a string", _INTEGER: "an integer"}
 
 

@@ -158,7 +158,7 @@ class RangedBytes:
         return out
 
     def zarr_read(self, offset: int, length: int) -> bytes:
-        return self.arr[offset:offset + length].tobytes()
+        return self.arr[offset : offset + length].tobytes()
 
     def read(self, offset: int, length: int) -> bytes:
         return read_ranges([(self, offset, length)])[0]
@@ -172,8 +172,9 @@ def read_ranges(requests: list[tuple[RangedBytes, int, int]]) -> list[bytes]:
         return []
     fs = requests[0][0].fs
     pieces = [(i, r) for i, (arr, off, n) in enumerate(requests) for r in arr.ranges(off, n)]
-    got = fs.cat_ranges([r.path for _, r in pieces], [r.start for _, r in pieces], [r.end for _, r in pieces],
-                        on_error="return")
+    got = fs.cat_ranges(
+        [r.path for _, r in pieces], [r.start for _, r in pieces], [r.end for _, r in pieces], on_error="return"
+    )
     parts: list[list[bytes]] = [[] for _ in requests]
     failed: set[int] = set()
     for (i, _), data in zip(pieces, got):
@@ -183,8 +184,10 @@ def read_ranges(requests: list[tuple[RangedBytes, int, int]]) -> list[bytes]:
             raise E2DataError(f"cannot read frame bytes from {requests[i][0].base}: {_describe(data)}")
         else:
             parts[i].append(data)
-    return [requests[i][0].zarr_read(requests[i][1], requests[i][2]) if i in failed else b"".join(p)
-            for i, p in enumerate(parts)]
+    return [
+        requests[i][0].zarr_read(requests[i][1], requests[i][2]) if i in failed else b"".join(p)
+        for i, p in enumerate(parts)
+    ]
 
 
 class RemoteRoot:

@@ -26,11 +26,12 @@ from ..episode import Episode
 from ..errors import E2DataError
 from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
 from .append import ByteAppender, ChunkAppender, Put, store_writes
-from .arrays import create_group, specs as array_specs
+from .arrays import create_group
+from .arrays import specs as array_specs
 from .index import StoreIndex
 from .layout import SEGMENTS, create_or_open, jsonable
-from .records import RecordTable, encode as record_table
-
+from .records import RecordTable
+from .records import encode as record_table
 
 SELECTION_OPTIONS = ("success_only",)  # run options that choose episodes without changing any
 _RECORDS = "@@e2data-records@@"  # placeholder of the record list in a segment's serialised metadata
@@ -44,11 +45,15 @@ class RunInfo:
     input: str
     options: dict[str, Any] = field(default_factory=dict)
     shard: tuple[int, int] = (0, 1)
-    session: str = field(default_factory=lambda: uuid.uuid4().hex[:16])  # one invocation (all its shards); not in the key
+    session: str = field(
+        default_factory=lambda: uuid.uuid4().hex[:16]
+    )  # one invocation (all its shards); not in the key
 
     @property
     def key(self) -> str:
-        ident = json.dumps({"source": self.source, "input": self.input, "options": self.options}, sort_keys=True, default=str)
+        ident = json.dumps(
+            {"source": self.source, "input": self.input, "options": self.options}, sort_keys=True, default=str
+        )
         return f"{self.source}-{hashlib.sha1(ident.encode()).hexdigest()[:10]}"
 
     def identity(self, source: str, source_id: str) -> str:
@@ -59,14 +64,26 @@ class RunInfo:
         return hashlib.sha1(ident.encode()).hexdigest()
 
     def provenance(self) -> dict:
-        return {"key": self.key, "converter": self.source, "e2data_version": __version__, "input": self.input,
-                "options": jsonable(self.options), "shard": list(self.shard)}
+        return {
+            "key": self.key,
+            "converter": self.source,
+            "e2data_version": __version__,
+            "input": self.input,
+            "options": jsonable(self.options),
+            "shard": list(self.shard),
+        }
 
 
 def _signature(ep: Episode, spec: TargetSpec, encoding: str) -> tuple:
     cams = tuple(sorted((n, c.width, c.height, c.depth is not None) for n, c in ep.cameras.items()))
-    return (cams, ep.gripper_cmd is not None, ep.ee_pose_cmd is not None,
-            None if ep.joints is None else ep.joints.shape[1:], spec.horizon, encoding)
+    return (
+        cams,
+        ep.gripper_cmd is not None,
+        ep.ee_pose_cmd is not None,
+        None if ep.joints is None else ep.joints.shape[1:],
+        spec.horizon,
+        encoding,
+    )
 
 
 class _Segment:
@@ -77,7 +94,9 @@ class _Segment:
 
     def __init__(self, group: zarr.Group, sig: tuple, arrays: dict[str, zarr.Array]):
         self.group, self.sig, self.arrays = group, sig, arrays
-        self.appenders = {path: ByteAppender(a) if path.endswith("/frames") else ChunkAppender(a) for path, a in arrays.items()}
+        self.appenders = {
+            path: ByteAppender(a) if path.endswith("/frames") else ChunkAppender(a) for path, a in arrays.items()
+        }
         self.table = RecordTable()  # the committed records, each serialised once (store/records.py)
         self.records = self.table.records
         self.rows = 0
@@ -107,8 +126,16 @@ class StoreWriter:
     holds at the stored size are kept unchanged.
     """
 
-    def __init__(self, path, run: RunInfo, *, encoding: str = "jpeg", quality: int = 95,
-                 targets: TargetSpec = TargetSpec(), max_episodes_per_segment: int = 256):
+    def __init__(
+        self,
+        path,
+        run: RunInfo,
+        *,
+        encoding: str = "jpeg",
+        quality: int = 95,
+        targets: TargetSpec = TargetSpec(),
+        max_episodes_per_segment: int = 256,
+    ):
         if encoding not in imgs.ENCODINGS:
             raise ValueError(f"encoding must be one of {imgs.ENCODINGS}")
         self.path, self.run, self.encoding, self.quality, self.spec = path, run, encoding, quality, targets
@@ -123,8 +150,11 @@ class StoreWriter:
         i, n = self.run.shard
         name = f"{self.run.key}-s{i:04d}of{n:04d}-{uuid.uuid4().hex[:8]}"
         H = self.spec.horizon
-        present = {"gripper_cmd": ep.gripper_cmd is not None, "ee_pose_cmd": ep.ee_pose_cmd is not None,
-                   "joints": ep.joints is not None}
+        present = {
+            "gripper_cmd": ep.gripper_cmd is not None,
+            "ee_pose_cmd": ep.ee_pose_cmd is not None,
+            "joints": ep.joints is not None,
+        }
         dims = {"H": H, "J": 0 if ep.joints is None else ep.joints.shape[1]}
         wanted = {}  # array path in the segment -> (spec, dims)
         for array_name, spec in array_specs("segment").items():
@@ -135,9 +165,19 @@ class StoreWriter:
             for array_name, spec in array_specs("camera").items():
                 if not spec.optional or (array_name == "depth" and cam.depth is not None):
                     wanted[f"cameras/{cname}/{array_name}"] = (spec, {"H": H, "Hpx": cam.height, "Wpx": cam.width})
-            cams_attr[cname] = {"width": int(cam.width), "height": int(cam.height), "encoding": self.encoding,
-                                "quality": int(self.quality) if self.encoding == "jpeg" else None, "wrist": bool(cam.wrist)}
-        attrs = {"run": self.run.provenance(), "cameras": cams_attr, "targets": self.spec.as_attrs(), "episodes": record_table([])}
+            cams_attr[cname] = {
+                "width": int(cam.width),
+                "height": int(cam.height),
+                "encoding": self.encoding,
+                "quality": int(self.quality) if self.encoding == "jpeg" else None,
+                "wrist": bool(cam.wrist),
+            }
+        attrs = {
+            "run": self.run.provenance(),
+            "cameras": cams_attr,
+            "targets": self.spec.as_attrs(),
+            "episodes": record_table([]),
+        }
         g, arrays = create_group(self.root[SEGMENTS], name, attrs, wanted)
         return _Segment(g, sig, arrays)
 
@@ -201,7 +241,9 @@ class StoreWriter:
         cams_rec, frame_bytes, frame_ends = {}, {}, {}
         clock.lap("rows")
         # every camera's targets in one call (the camera-independent part computed once)
-        cam_targets = compute_targets(np.stack([cam.T_base_cam for cam in ep.cameras.values()]), ep.ee_pose, g_target, self.spec)
+        cam_targets = compute_targets(
+            np.stack([cam.T_base_cam for cam in ep.cameras.values()]), ep.ee_pose, g_target, self.spec
+        )
         clock.lap("targets")
         for cname, cam, cam_target in zip(ep.cameras, ep.cameras.values(), cam_targets):
             base = f"cameras/{cname}"
@@ -221,19 +263,38 @@ class StoreWriter:
             put(f"{base}/frame_index", np.stack([offsets, lengths, crcs], axis=1))
             frame_bytes[cname] = (byte0, frames)
             frame_ends[cname] = byte0 + int(lengths.sum())
-            cams_rec[cname] = {"calibrated": bool(cam.calibrated), "wrist": bool(cam.wrist),
-                               "calibration": jsonable(cam.calibration)}
+            cams_rec[cname] = {
+                "calibrated": bool(cam.calibrated),
+                "wrist": bool(cam.wrist),
+                "calibration": jsonable(cam.calibration),
+            }
         clock.lap("rows")
         writes = [(seg.appenders[path], start, data) for path, data in rows.items()]
         writes += [(seg.appenders[f"cameras/{c}/frames"], byte0, data) for c, (byte0, data) in frame_bytes.items()]
         _write_all(writes, clock)
-        nbytes = sum(data.nbytes for data in rows.values()) + sum(frame_ends[c] - byte0 for c, (byte0, _) in frame_bytes.items())
-        record = {"run": self.run.key, "ordinal": int(ordinal), "key": str(key), "source": ep.source,
-                  "source_id": str(ep.source_id), "start": int(start), "stop": int(start + T),
-                  "cameras": cams_rec, "language": [s for s in ep.language if s and s.strip()],
-                  "task": ep.task, "robot": ep.robot, "success": None if ep.success is None else bool(ep.success),
-                  "identity": identity, "session": self.run.session, "digest": int(digest), "bytes": int(nbytes), "committed": time.time(),
-                  "metadata": jsonable(ep.metadata)}
+        nbytes = sum(data.nbytes for data in rows.values()) + sum(
+            frame_ends[c] - byte0 for c, (byte0, _) in frame_bytes.items()
+        )
+        record = {
+            "run": self.run.key,
+            "ordinal": int(ordinal),
+            "key": str(key),
+            "source": ep.source,
+            "source_id": str(ep.source_id),
+            "start": int(start),
+            "stop": int(start + T),
+            "cameras": cams_rec,
+            "language": [s for s in ep.language if s and s.strip()],
+            "task": ep.task,
+            "robot": ep.robot,
+            "success": None if ep.success is None else bool(ep.success),
+            "identity": identity,
+            "session": self.run.session,
+            "digest": int(digest),
+            "bytes": int(nbytes),
+            "committed": time.time(),
+            "metadata": jsonable(ep.metadata),
+        }
         seg.commit(record)
         seg.rows = start + T
         seg.frame_end.update(frame_ends)
@@ -250,7 +311,9 @@ def _depth_mm(depth_m: np.ndarray) -> np.ndarray:
     return cv2.multiply(flat, 1000.0, dtype=cv2.CV_16U).reshape(depth_m.shape)
 
 
-def _write_all(writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]], clock: PhaseClock | None = None) -> None:
+def _write_all(
+    writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]], clock: PhaseClock | None = None
+) -> None:
     """Write each ``data`` at row (byte) ``at`` of its array, all arrays at once: the chunks are encoded here
     (nothing is read back) and stored together, with the metadata of the arrays that grow (``store_writes``).
     The appenders move on only once every write is stored."""
@@ -292,5 +355,7 @@ def _io(path, what: str, fn):
         return fn()
     except OSError as exc:
         reason = exc.strerror or str(exc)
-        raise E2DataError(f"store {path}: cannot {what}: {reason} (errno {exc.errno}); committed episodes are "
-                          "intact, rerun the command to resume") from None
+        raise E2DataError(
+            f"store {path}: cannot {what}: {reason} (errno {exc.errno}); committed episodes are "
+            "intact, rerun the command to resume"
+        ) from None

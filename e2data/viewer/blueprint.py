@@ -34,24 +34,39 @@ def episode_blueprint(cameras: list[str], has_targets: bool = True, eye=None) ->
     plots = [rrb.TimeSeriesView(origin=f"{paths.PLOTS}/gripper", name="gripper openness (0 closed, 1 open)")]
     if has_targets:
         for c in cameras:
-            plots.append(rrb.Vertical(
-                rrb.TimeSeriesView(origin=paths.targets_plot(c, "translation"), name=f"{c}: target t (m, camera axes)"),
-                rrb.TimeSeriesView(contents=[paths.targets_plot(c, "rotation"), paths.targets_plot(c, "gripper")],
-                                   name=f"{c}: target rot6d, gripper"),
-                name=f"targets {c}"))
+            plots.append(
+                rrb.Vertical(
+                    rrb.TimeSeriesView(
+                        origin=paths.targets_plot(c, "translation"), name=f"{c}: target t (m, camera axes)"
+                    ),
+                    rrb.TimeSeriesView(
+                        contents=[paths.targets_plot(c, "rotation"), paths.targets_plot(c, "gripper")],
+                        name=f"{c}: target rot6d, gripper",
+                    ),
+                    name=f"targets {c}",
+                )
+            )
     plots.append(rrb.TimeSeriesView(origin=f"{paths.PLOTS}/visible", name="in view (EE 0/1, fraction of targets)"))
     plots.append(rrb.TimeSeriesView(origin=f"{paths.PLOTS}/checks", name="failing checks per step"))
     left = rrb.Vertical(
-        rrb.Spatial3DView(origin=paths.WORLD, name="3D (base frame)",
-                          eye_controls=None if eye is None else rrb.EyeControls3D(
-                              position=[float(x) for x in eye[0]], look_target=[float(x) for x in eye[1]], eye_up=[0.0, 0.0, 1.0])),
+        rrb.Spatial3DView(
+            origin=paths.WORLD,
+            name="3D (base frame)",
+            eye_controls=None
+            if eye is None
+            else rrb.EyeControls3D(
+                position=[float(x) for x in eye[0]], look_target=[float(x) for x in eye[1]], eye_up=[0.0, 0.0, 1.0]
+            ),
+        ),
         rrb.TextDocumentView(origin=paths.INFO, name="episode"),
-        row_shares=[3, 1])
+        row_shares=[3, 1],
+    )
     right = rrb.Vertical(
         rrb.Grid(*cams, name="cameras") if len(cams) > 1 else cams[0],
         rrb.Tabs(*plots, name="plots"),
         rrb.StateTimelineView(origin=paths.CHECKS, name="checks (per step)"),
-        row_shares=[3, 2, 1.2])
+        row_shares=[3, 2, 1.2],
+    )
     return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[1, 1.2]), *_panels("step"))
 
 
@@ -60,17 +75,22 @@ def store_blueprint(cameras: list[str]) -> rrb.Blueprint:
     left = rrb.Vertical(
         rrb.Spatial3DView(origin=paths.WORLD, name="3D: cameras and paths per episode"),
         rrb.TextDocumentView(origin="store_info", name="store"),
-        row_shares=[3, 1])
+        row_shares=[3, 1],
+    )
     right = rrb.Vertical(
         *([rrb.Grid(*cams, name="cameras")] if cams else []),
         rrb.TimeSeriesView(origin=paths.STORE_PLOTS, name="per episode"),
         rrb.TextDocumentView(origin=paths.INFO, name="episode"),
-        row_shares=[3, 2, 1] if cams else [2, 1])
+        row_shares=[3, 2, 1] if cams else [2, 1],
+    )
     return rrb.Blueprint(rrb.Horizontal(left, right), *_panels("episode"))
 
 
 def _panels(timeline: str) -> list:
     """Room for the views: the blueprint tree and the selection panel start collapsed, the time panel shows
     its play bar on ``timeline``."""
-    return [rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-            rrb.TimePanel(state="collapsed", timeline=timeline, play_state="paused")]
+    return [
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline=timeline, play_state="paused"),
+    ]

@@ -19,17 +19,17 @@ import numpy as np
 from .. import geometry, targets
 from ..errors import E2DataError
 
-EE_COLOR = (255, 0, 255)        # RGB; unique to the end-effector marker (drawn without anti-aliasing)
+EE_COLOR = (255, 0, 255)  # RGB; unique to the end-effector marker (drawn without anti-aliasing)
 PATH_COLOR = (255, 220, 0)
 OFF_COLOR = (255, 40, 40)
 OPEN_COLOR = np.array([60, 220, 60])
 CLOSED_COLOR = np.array([255, 140, 0])
 TEXT_COLOR = (235, 235, 235)
 BG_COLOR = (32, 32, 32)
-SNAPSHOT_MIN_HEIGHT = 256       # images smaller than this are enlarged by an integer factor
-HEADER = 44                     # px of episode text above the tiles
-CAPTION = 20                    # px of camera text above each image
-GAP = 8                         # px around tiles
+SNAPSHOT_MIN_HEIGHT = 256  # images smaller than this are enlarged by an integer factor
+HEADER = 44  # px of episode text above the tiles
+CAPTION = 20  # px of camera text above each image
+GAP = 8  # px around tiles
 
 
 @dataclass
@@ -110,8 +110,21 @@ def camera_overlay(ep, cam, steps=None) -> CameraOverlay:
     tgt_cam = geometry.transform_points(cam_from_base[:, None], tgt_pos)
     ee_uv, ee_z = geometry.project(K, cam_pose, ee[:, :3, 3])
     tgt_uv, tgt_z = geometry.project(K[:, None], cam_pose[:, None], tgt_pos)
-    return CameraOverlay(cam.name, int(cam.width), int(cam.height), steps, ee_uv, ee_z, ee_cam, tgt_pos, tgt_uv,
-                         tgt_z, tgt_cam, np.asarray(cam.targets_mask[steps], dtype=bool), openness)
+    return CameraOverlay(
+        cam.name,
+        int(cam.width),
+        int(cam.height),
+        steps,
+        ee_uv,
+        ee_z,
+        ee_cam,
+        tgt_pos,
+        tgt_uv,
+        tgt_z,
+        tgt_cam,
+        np.asarray(cam.targets_mask[steps], dtype=bool),
+        openness,
+    )
 
 
 def openness_colors(openness: np.ndarray) -> np.ndarray:
@@ -144,7 +157,11 @@ def draw_camera(rgb: np.ndarray, ov: CameraOverlay, i: int, scale: int) -> np.nd
     at its projection. Red triangles on the border point at projections outside the image or behind
     the camera, with a count.
     """
-    img = cv2.resize(rgb, (rgb.shape[1] * scale, rgb.shape[0] * scale), interpolation=cv2.INTER_NEAREST) if scale > 1 else rgb.copy()
+    img = (
+        cv2.resize(rgb, (rgb.shape[1] * scale, rgb.shape[0] * scale), interpolation=cv2.INTER_NEAREST)
+        if scale > 1
+        else rgb.copy()
+    )
     img = np.ascontiguousarray(img)
     valid = ov.tgt_valid[i]
     ins = ov.tgt_inside[i] & valid
@@ -167,7 +184,9 @@ def draw_camera(rgb: np.ndarray, ov: CameraOverlay, i: int, scale: int) -> np.nd
     notes = []
     if off_t.any():
         behind = int((off_t & (ov.tgt_z[i] <= 0)).sum())
-        notes.append(f"{int(off_t.sum())}/{int(valid.sum())} targets off-image" + (f" ({behind} behind)" if behind else ""))
+        notes.append(
+            f"{int(off_t.sum())}/{int(valid.sum())} targets off-image" + (f" ({behind} behind)" if behind else "")
+        )
     if ov.ee_inside[i]:
         c = to_canvas(ov.ee_uv[i], scale)
         arm = max(4, 2 * scale)
@@ -245,13 +264,18 @@ def snapshot(ep, t: int, cameras=None) -> tuple[np.ndarray, list[Tile]]:
     canvas[:] = BG_COLOR
     lang = ep.language[0] if ep.language else ""
     succ = {True: "success", False: "failure", None: "success unknown"}[ep.success]
-    _text(canvas, f"episode {ep.index}  {ep.source}:{ep.source_id}  step {t}/{T - 1}  t={float(ep.timestamps[t]):.3f}s  {succ}", (GAP, 17), size=0.45)
+    _text(
+        canvas,
+        f"episode {ep.index}  {ep.source}:{ep.source_id}  step {t}/{T - 1}  t={float(ep.timestamps[t]):.3f}s  {succ}",
+        (GAP, 17),
+        size=0.45,
+    )
     _text(canvas, f'"{lang}"', (GAP, 36), size=0.45)
     for tile in tiles:
         cam = ep.cameras[tile.camera]
         ov = camera_overlay(ep, cam, [t])
         img = draw_camera(cam.frame(t), ov, 0, tile.scale)
-        canvas[tile.y0:tile.y0 + img.shape[0], tile.x0:tile.x0 + img.shape[1]] = img
+        canvas[tile.y0 : tile.y0 + img.shape[0], tile.x0 : tile.x0 + img.shape[1]] = img
         tags = [tile.camera] + (["wrist"] if cam.wrist else []) + ([] if cam.calibrated else ["UNCALIBRATED"])
         _text(canvas, " ".join(tags), (tile.x0, tile.y0 - 6), TEXT_COLOR if cam.calibrated else OFF_COLOR)
     return canvas, tiles

@@ -8,9 +8,9 @@ children of it, so they are drawn both in the camera's 2D view and inside its fr
 from __future__ import annotations
 
 WORLD = "world"
-EE = "world/ee"                      # Transform3D T_base_ee + axes
-EE_GRIPPER = "world/ee/gripper"      # a point at the EE whose size and colour show the openness
-EE_CMD = "world/ee_cmd"              # commanded T_base_ee (when the source has it)
+EE = "world/ee"  # Transform3D T_base_ee + axes
+EE_GRIPPER = "world/ee/gripper"  # a point at the EE whose size and colour show the openness
+EE_CMD = "world/ee_cmd"  # commanded T_base_ee (when the source has it)
 TRAJ_FULL = "world/trajectory/full"  # the whole end-effector path (static)
 TRAJ_PAST = "world/trajectory/past"  # the last `trail` steps up to now
 TRAJ_FUTURE = "world/trajectory/future"  # the next horizon*stride steps (measured poses)

@@ -31,9 +31,9 @@ from . import paths
 from .overlay import EE_COLOR, OFF_COLOR, PATH_COLOR, camera_overlay, openness_colors
 
 MEDIA_TYPES = {"jpeg": "image/jpeg", "png": "image/png"}
-AXIS_LENGTH = 0.05       # m, end-effector axes
-CMD_AXIS_LENGTH = 0.03   # m, commanded end-effector axes
-TRAIL = 100              # steps of past trajectory drawn at each step (the full path is drawn faintly)
+AXIS_LENGTH = 0.05  # m, end-effector axes
+CMD_AXIS_LENGTH = 0.03  # m, commanded end-effector axes
+TRAIL = 100  # steps of past trajectory drawn at each step (the full path is drawn faintly)
 OK_COLOR = 0x4CAF50FF
 FAIL_COLOR = 0xEF5350FF
 
@@ -72,13 +72,20 @@ def _constant(a: np.ndarray) -> bool:
 
 
 def _idx(steps: np.ndarray, ts: np.ndarray) -> list:
-    return [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("time", duration=np.asarray(ts[steps], dtype=np.float64))]
+    return [
+        rr.TimeColumn("step", sequence=steps),
+        rr.TimeColumn("time", duration=np.asarray(ts[steps], dtype=np.float64)),
+    ]
 
 
 def _rows(arrays: list[np.ndarray]) -> tuple[np.ndarray, list[int]]:
     """Ragged rows -> (concatenated, lengths) for ``.partition``."""
     lengths = [len(a) for a in arrays]
-    flat = np.concatenate(arrays) if arrays and sum(lengths) else np.zeros((0,) + (arrays[0].shape[1:] if arrays else (2,)))
+    flat = (
+        np.concatenate(arrays)
+        if arrays and sum(lengths)
+        else np.zeros((0,) + (arrays[0].shape[1:] if arrays else (2,)))
+    )
     return flat, lengths
 
 
@@ -88,7 +95,9 @@ def _series(rec, path: str, idx, values: np.ndarray, names: list[str], colors=No
 
 
 # --------------------------------------------------------------------------- one episode
-def log_episode(rec: rr.RecordingStream, ep, cameras=None, every: int = 1, trail: int = TRAIL, progress=None) -> list[str]:
+def log_episode(
+    rec: rr.RecordingStream, ep, cameras=None, every: int = 1, trail: int = TRAIL, progress=None
+) -> list[str]:
     """Log episode view ``ep`` into ``rec``; returns the cameras logged. ``progress(n)`` is called once for
     the episode-wide entities and once per camera."""
     cams = select_cameras(ep, cameras)
@@ -102,25 +111,38 @@ def log_episode(rec: rr.RecordingStream, ep, cameras=None, every: int = 1, trail
     H, stride = spec.horizon, spec.stride
 
     flags = {k: v for k, v in step_flags(ep).items() if ":" not in k or k.split(":")[0] in cams}
-    rec.log(paths.INFO, rr.TextDocument(_episode_markdown(ep, cams, flags, every), media_type=rr.MediaType.MARKDOWN), static=True)
+    rec.log(
+        paths.INFO,
+        rr.TextDocument(_episode_markdown(ep, cams, flags, every), media_type=rr.MediaType.MARKDOWN),
+        static=True,
+    )
     rec.log(paths.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
     # end-effector, its commanded pose, gripper
     rec.log(paths.EE, rr.TransformAxes3D(AXIS_LENGTH), static=True)
     rec.send_columns(paths.EE, idx, rr.Transform3D.columns(translation=pos[steps], mat3x3=E[steps, :3, :3]))
     g = np.asarray(ep.gripper, dtype=np.float64)
-    rec.send_columns(paths.EE_GRIPPER, idx, rr.Points3D.columns(
-        positions=np.zeros((len(steps), 3)), radii=0.004 + 0.012 * g[steps], colors=openness_colors(g[steps]),
-        labels=[f"gripper {x:.2f}" for x in g[steps]]))
+    rec.send_columns(
+        paths.EE_GRIPPER,
+        idx,
+        rr.Points3D.columns(
+            positions=np.zeros((len(steps), 3)),
+            radii=0.004 + 0.012 * g[steps],
+            colors=openness_colors(g[steps]),
+            labels=[f"gripper {x:.2f}" for x in g[steps]],
+        ),
+    )
     if ep.ee_pose_cmd is not None:
         Ec = np.asarray(ep.ee_pose_cmd, dtype=np.float64)
         rec.log(paths.EE_CMD, rr.TransformAxes3D(CMD_AXIS_LENGTH), static=True)
-        rec.send_columns(paths.EE_CMD, idx, rr.Transform3D.columns(translation=Ec[steps, :3, 3], mat3x3=Ec[steps, :3, :3]))
+        rec.send_columns(
+            paths.EE_CMD, idx, rr.Transform3D.columns(translation=Ec[steps, :3, 3], mat3x3=Ec[steps, :3, :3])
+        )
 
     # trajectories: the whole path faintly, the recent past and the measured future over the target horizon
     rec.log(paths.TRAJ_FULL, rr.LineStrips3D([pos], colors=[(150, 150, 150)], radii=0.001), static=True)
-    past = [pos[max(0, t - trail):t + 1] for t in steps]
-    future = [pos[t:min(T, t + H * stride + 1)] for t in steps]
+    past = [pos[max(0, t - trail) : t + 1] for t in steps]
+    future = [pos[t : min(T, t + H * stride + 1)] for t in steps]
     rec.log(paths.TRAJ_PAST, rr.LineStrips3D.from_fields(colors=[(90, 160, 255)], radii=0.002), static=True)
     rec.send_columns(paths.TRAJ_PAST, idx, rr.LineStrips3D.columns(strips=past))
     rec.log(paths.TRAJ_FUTURE, rr.LineStrips3D.from_fields(colors=[PATH_COLOR], radii=0.002), static=True)
@@ -129,7 +151,14 @@ def log_episode(rec: rr.RecordingStream, ep, cameras=None, every: int = 1, trail
     # gripper plots
     _series(rec, paths.GRIPPER_MEASURED, idx, g[steps], ["measured"], [(90, 160, 255)])
     if ep.gripper_cmd is not None:
-        _series(rec, paths.GRIPPER_COMMANDED, idx, np.asarray(ep.gripper_cmd, dtype=np.float64)[steps], ["commanded"], [(255, 160, 40)])
+        _series(
+            rec,
+            paths.GRIPPER_COMMANDED,
+            idx,
+            np.asarray(ep.gripper_cmd, dtype=np.float64)[steps],
+            ["commanded"],
+            [(255, 160, 40)],
+        )
 
     _log_checks(rec, flags, ts)
     if progress:
@@ -161,27 +190,48 @@ def _log_camera(rec, ep, cam, steps, idx, pos) -> None:
         rec.send_columns(path, idx, rr.Pinhole.columns(image_from_camera=K[steps], resolution=[res] * len(steps)))
 
     media = MEDIA_TYPES.get(cam.encoding, "image/jpeg")
-    rec.send_columns(paths.image(cam.name), idx, rr.EncodedImage.columns(
-        blob=[cam.encoded(int(t)) for t in steps], media_type=[media] * len(steps)))
+    rec.send_columns(
+        paths.image(cam.name),
+        idx,
+        rr.EncodedImage.columns(blob=[cam.encoded(int(t)) for t in steps], media_type=[media] * len(steps)),
+    )
 
     # 2D overlay: measured EE + D_r-decoded stored targets, markers for what falls outside
     ov = camera_overlay(ep, cam, steps)
     ee_in, t_in, valid = ov.ee_inside, ov.tgt_inside, ov.tgt_valid
     n = len(steps)
-    flat, lens = _rows([rerun_px(ov.ee_uv[i:i + 1]) if ee_in[i] else np.zeros((0, 2)) for i in range(n)])
-    rec.log(paths.overlay(cam.name, "ee"), rr.Points2D.from_fields(colors=[EE_COLOR], radii=rr.Radius.ui_points(5.0),
-                                                              draw_order=30.0), static=True)
+    flat, lens = _rows([rerun_px(ov.ee_uv[i : i + 1]) if ee_in[i] else np.zeros((0, 2)) for i in range(n)])
+    rec.log(
+        paths.overlay(cam.name, "ee"),
+        rr.Points2D.from_fields(colors=[EE_COLOR], radii=rr.Radius.ui_points(5.0), draw_order=30.0),
+        static=True,
+    )
     rec.send_columns(paths.overlay(cam.name, "ee"), idx, rr.Points2D.columns(positions=flat).partition(lens))
 
     sel = [np.flatnonzero(valid[i] & t_in[i]) for i in range(n)]
     flat, lens = _rows([rerun_px(ov.tgt_uv[i, s]) for i, s in enumerate(sel)])
-    cols = np.concatenate([openness_colors(ov.tgt_open[i, s]) for i, s in enumerate(sel)]) if n else np.zeros((0, 3), np.uint8)
-    rec.log(paths.overlay(cam.name, "targets"), rr.Points2D.from_fields(radii=rr.Radius.ui_points(3.0), draw_order=20.0), static=True)
-    rec.send_columns(paths.overlay(cam.name, "targets"), idx,
-                     rr.Points2D.columns(positions=flat, colors=cols).partition(lens))
-    strips = [rerun_px(np.concatenate([ov.ee_uv[i:i + 1] if ee_in[i] else np.zeros((0, 2)), ov.tgt_uv[i, s]])) for i, s in enumerate(sel)]
-    rec.log(paths.overlay(cam.name, "target_path"), rr.LineStrips2D.from_fields(colors=[PATH_COLOR], radii=rr.Radius.ui_points(1.0),
-                                                                           draw_order=10.0), static=True)
+    cols = (
+        np.concatenate([openness_colors(ov.tgt_open[i, s]) for i, s in enumerate(sel)])
+        if n
+        else np.zeros((0, 3), np.uint8)
+    )
+    rec.log(
+        paths.overlay(cam.name, "targets"),
+        rr.Points2D.from_fields(radii=rr.Radius.ui_points(3.0), draw_order=20.0),
+        static=True,
+    )
+    rec.send_columns(
+        paths.overlay(cam.name, "targets"), idx, rr.Points2D.columns(positions=flat, colors=cols).partition(lens)
+    )
+    strips = [
+        rerun_px(np.concatenate([ov.ee_uv[i : i + 1] if ee_in[i] else np.zeros((0, 2)), ov.tgt_uv[i, s]]))
+        for i, s in enumerate(sel)
+    ]
+    rec.log(
+        paths.overlay(cam.name, "target_path"),
+        rr.LineStrips2D.from_fields(colors=[PATH_COLOR], radii=rr.Radius.ui_points(1.0), draw_order=10.0),
+        static=True,
+    )
     rec.send_columns(paths.overlay(cam.name, "target_path"), idx, rr.LineStrips2D.columns(strips=strips))
 
     # off-image / behind-camera markers on the border, labelled for the end-effector
@@ -195,24 +245,37 @@ def _log_camera(rec, ep, cam, steps, idx, pos) -> None:
         if len(off):
             lab[0] = f"{len(off)}/{int(valid[i].sum())} targets off-image" + (f" ({behind} behind)" if behind else "")
         if not ee_in[i]:
-            p.insert(0, ee_edge[i:i + 1])
+            p.insert(0, ee_edge[i : i + 1])
             lab.insert(0, "EE behind camera" if ov.ee_z[i] <= 0 else "EE off-image")
         pts.append(rerun_px(np.concatenate(p)))
         labels.append(lab)
     flat, lens = _rows(pts)
-    rec.log(paths.overlay(cam.name, "off_image"), rr.Points2D.from_fields(colors=[OFF_COLOR], radii=rr.Radius.ui_points(6.0),
-                                                                     draw_order=40.0), static=True)
-    rec.send_columns(paths.overlay(cam.name, "off_image"), idx,
-                     rr.Points2D.columns(positions=flat, labels=[x for lab in labels for x in lab]).partition(lens))
+    rec.log(
+        paths.overlay(cam.name, "off_image"),
+        rr.Points2D.from_fields(colors=[OFF_COLOR], radii=rr.Radius.ui_points(6.0), draw_order=40.0),
+        static=True,
+    )
+    rec.send_columns(
+        paths.overlay(cam.name, "off_image"),
+        idx,
+        rr.Points2D.columns(positions=flat, labels=[x for lab in labels for x in lab]).partition(lens),
+    )
 
     frac = np.array([(valid[i] & t_in[i]).sum() / max(1, valid[i].sum()) for i in range(n)])
-    _series(rec, paths.visible_plot(cam.name), idx, np.stack([ee_in.astype(np.float64), frac], axis=1),
-            [f"{cam.name}: EE in image", f"{cam.name}: targets in image"])
+    _series(
+        rec,
+        paths.visible_plot(cam.name),
+        idx,
+        np.stack([ee_in.astype(np.float64), frac], axis=1),
+        [f"{cam.name}: EE in image", f"{cam.name}: targets in image"],
+    )
 
     # the stored target components at the end of the horizon (k = H)
     y = np.asarray(cam.targets[steps][:, -1], dtype=np.float64)
     names = list(targets.COMPONENTS)
-    _series(rec, paths.targets_plot(cam.name, "translation"), idx, y[:, targets.TRANSLATION], names[targets.TRANSLATION])
+    _series(
+        rec, paths.targets_plot(cam.name, "translation"), idx, y[:, targets.TRANSLATION], names[targets.TRANSLATION]
+    )
     _series(rec, paths.targets_plot(cam.name, "rotation"), idx, y[:, targets.ROTATION], names[targets.ROTATION])
     _series(rec, paths.targets_plot(cam.name, "gripper"), idx, y[:, targets.GRIPPER], ["gripper target"])
 
@@ -224,9 +287,16 @@ def _log_checks(rec, flags: dict[str, np.ndarray], ts: np.ndarray) -> None:
         ok = np.asarray(ok, dtype=bool)
         change = np.flatnonzero(np.concatenate([[True], ok[1:] != ok[:-1]]))
         path = paths.check(name)
-        rec.log(path, rr.StateConfiguration(values=["ok", "FAIL"], labels=[f"{name}: ok", f"{name}: FAIL"],
-                                            colors=[OK_COLOR, FAIL_COLOR]), static=True)
-        rec.send_columns(path, _idx(change, ts), rr.StateChange.columns(state=["ok" if ok[i] else "FAIL" for i in change]))
+        rec.log(
+            path,
+            rr.StateConfiguration(
+                values=["ok", "FAIL"], labels=[f"{name}: ok", f"{name}: FAIL"], colors=[OK_COLOR, FAIL_COLOR]
+            ),
+            static=True,
+        )
+        rec.send_columns(
+            path, _idx(change, ts), rr.StateChange.columns(state=["ok" if ok[i] else "FAIL" for i in change])
+        )
     failing = np.zeros(T) if not flags else np.sum([~np.asarray(v, dtype=bool) for v in flags.values()], axis=0)
     _series(rec, paths.FAILING, _idx(np.arange(T), ts), failing.astype(np.float64), ["failing checks"], [(239, 83, 80)])
 
@@ -239,18 +309,28 @@ def _episode_markdown(ep, cams, flags, every) -> str:
     lines = [f"## Episode {ep.index}: `{ep.source}:{ep.source_id}`", "", "| | |", "|---|---|"]
     for lang in ep.language or [""]:
         lines.append(f"| language | {_md(lang)} |")
-    lines += [f"| source | {_md(ep.source)} |", f"| task | {_md(ep.task)} |", f"| robot | {_md(ep.robot)} |",
-              f"| success | {'unknown' if ep.success is None else str(ep.success).lower()} |",
-              f"| steps | {T} ({dur:.2f} s){'' if every == 1 else f', every {every}th logged'} |",
-              f"| targets | horizon {spec.get('horizon')}, stride {spec.get('stride')}; 2D points decoded from the stored targets with D_r |",
-              f"| store | `{_md(ep.store.path)}` segment `{ep.segment}` |", "",
-              "### Cameras", "", "| camera | size | frames | wrist | calibrated | calibration |", "|---|---|---|---|---|---|"]
+    lines += [
+        f"| source | {_md(ep.source)} |",
+        f"| task | {_md(ep.task)} |",
+        f"| robot | {_md(ep.robot)} |",
+        f"| success | {'unknown' if ep.success is None else str(ep.success).lower()} |",
+        f"| steps | {T} ({dur:.2f} s){'' if every == 1 else f', every {every}th logged'} |",
+        f"| targets | horizon {spec.get('horizon')}, stride {spec.get('stride')}; 2D points decoded from the stored targets with D_r |",
+        f"| store | `{_md(ep.store.path)}` segment `{ep.segment}` |",
+        "",
+        "### Cameras",
+        "",
+        "| camera | size | frames | wrist | calibrated | calibration |",
+        "|---|---|---|---|---|---|",
+    ]
     for c in cams:
         cam = ep.cameras[c]
         enc = cam.encoding + (f" q{cam.quality}" if cam.quality else "")
         cal = "; ".join(f"{k}: {v}" for k, v in (cam.calibration or {}).items()) or "-"
-        lines.append(f"| {c} | {cam.width}x{cam.height} | {enc} | {'yes' if cam.wrist else 'no'} | "
-                     f"{'yes' if cam.calibrated else '**NO**'} | {_md(cal)} |")
+        lines.append(
+            f"| {c} | {cam.width}x{cam.height} | {enc} | {'yes' if cam.wrist else 'no'} | "
+            f"{'yes' if cam.calibrated else '**NO**'} | {_md(cal)} |"
+        )
     lines += ["", "### Checks", ""]
     bad = {k: int((~np.asarray(v, dtype=bool)).sum()) for k, v in flags.items()}
     if not any(bad.values()):
@@ -279,7 +359,9 @@ def log_store(rec: rr.RecordingStream, store, indices, checks: bool = True, prog
     rec.log(f"{paths.STORE_PLOTS}/steps", rr.SeriesPoints(names=["steps"], markers="circle"), static=True)
     rec.log(f"{paths.STORE_PLOTS}/success", rr.SeriesPoints(names=["success (1/0)"], markers="diamond"), static=True)
     if checks:
-        rec.log(f"{paths.STORE_PLOTS}/failed_checks", rr.SeriesPoints(names=["failed checks"], markers="cross"), static=True)
+        rec.log(
+            f"{paths.STORE_PLOTS}/failed_checks", rr.SeriesPoints(names=["failed checks"], markers="cross"), static=True
+        )
     for i in indices:
         ep = store.episode(i)
         rec.set_time("episode", sequence=int(i))
@@ -298,9 +380,19 @@ def log_store(rec: rr.RecordingStream, store, indices, checks: bool = True, prog
                 seen.append(c)
             pose, K = np.asarray(cam.pose[0], dtype=np.float64), rerun_K(cam.K[0])
             rec.log(paths.camera(c), rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]))
-            rec.log(paths.camera(c), rr.Pinhole(image_from_camera=K, resolution=[cam.width, cam.height],
-                                            camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.1))
-            rec.log(paths.image(c), rr.EncodedImage(contents=cam.encoded(0), media_type=MEDIA_TYPES.get(cam.encoding, "image/jpeg")))
+            rec.log(
+                paths.camera(c),
+                rr.Pinhole(
+                    image_from_camera=K,
+                    resolution=[cam.width, cam.height],
+                    camera_xyz=rr.ViewCoordinates.RDF,
+                    image_plane_distance=0.1,
+                ),
+            )
+            rec.log(
+                paths.image(c),
+                rr.EncodedImage(contents=cam.encoded(0), media_type=MEDIA_TYPES.get(cam.encoding, "image/jpeg")),
+            )
             if not cam.wrist:
                 cam_positions.setdefault(c, []).append((int(i), pose[:3, 3]))
         rec.log(f"{paths.STORE_PLOTS}/steps", rr.Scalars(float(T)))
@@ -310,25 +402,42 @@ def log_store(rec: rr.RecordingStream, store, indices, checks: bool = True, prog
         if checks:
             nfail += bool(fails)
             rec.log(f"{paths.STORE_PLOTS}/failed_checks", rr.Scalars(float(len(fails))))
-        text = [f"## Episode {i}: `{ep.source}:{ep.source_id}`", "", f"- task: {_md(ep.task)}",
-                f"- language: {_md('; '.join(ep.language))}", f"- steps: {T}",
-                f"- success: {'unknown' if ep.success is None else str(ep.success).lower()}",
-                "- cameras: " + ", ".join(f"{c} ({'calibrated' if cam.calibrated else 'UNCALIBRATED'})" for c, cam in ep.cameras.items())]
+        text = [
+            f"## Episode {i}: `{ep.source}:{ep.source_id}`",
+            "",
+            f"- task: {_md(ep.task)}",
+            f"- language: {_md('; '.join(ep.language))}",
+            f"- steps: {T}",
+            f"- success: {'unknown' if ep.success is None else str(ep.success).lower()}",
+            "- cameras: "
+            + ", ".join(f"{c} ({'calibrated' if cam.calibrated else 'UNCALIBRATED'})" for c, cam in ep.cameras.items()),
+        ]
         if checks:
-            text += ["", "### Failed checks" if fails else "All checks pass.", ""] + [f"- {_md(f.check)}: {_md(f.message)}" for f in fails]
+            text += ["", "### Failed checks" if fails else "All checks pass.", ""] + [
+                f"- {_md(f.check)}: {_md(f.message)}" for f in fails
+            ]
         rec.log(paths.INFO, rr.TextDocument("\n".join(text), media_type=rr.MediaType.MARKDOWN))
         if progress:
             progress(1)
     for c, items in cam_positions.items():
-        rec.log(f"{paths.STORE_CAMERA_POSITIONS}/{paths._part(c)}", rr.Points3D([p for _, p in items], labels=[f"{c} ep {i}" for i, _ in items],
-                                                                       radii=0.01), static=True)
+        rec.log(
+            f"{paths.STORE_CAMERA_POSITIONS}/{paths._part(c)}",
+            rr.Points3D([p for _, p in items], labels=[f"{c} ep {i}" for i, _ in items], radii=0.01),
+            static=True,
+        )
     n = len(indices)
-    summary = [f"## Store `{_md(store.path)}`", "", f"{n} episodes shown, {steps_total} steps.", "",
-               "| | |", "|---|---|",
-               "| sources | " + ", ".join(f"{k} ({v})" for k, v in sources.items()) + " |",
-               "| tasks | " + ", ".join(f"{_md(k)} ({v})" for k, v in tasks.items()) + " |",
-               "| success | " + ", ".join(f"{k} ({v})" for k, v in success.items()) + " |",
-               "| cameras | " + ", ".join(seen) + " |"]
+    summary = [
+        f"## Store `{_md(store.path)}`",
+        "",
+        f"{n} episodes shown, {steps_total} steps.",
+        "",
+        "| | |",
+        "|---|---|",
+        "| sources | " + ", ".join(f"{k} ({v})" for k, v in sources.items()) + " |",
+        "| tasks | " + ", ".join(f"{_md(k)} ({v})" for k, v in tasks.items()) + " |",
+        "| success | " + ", ".join(f"{k} ({v})" for k, v in success.items()) + " |",
+        "| cameras | " + ", ".join(seen) + " |",
+    ]
     if checks:
         summary.append(f"| episodes failing a check | {nfail} of {n} |")
     rec.log("store_info", rr.TextDocument("\n".join(summary), media_type=rr.MediaType.MARKDOWN), static=True)

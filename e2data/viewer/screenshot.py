@@ -53,8 +53,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def open_headless(rrd_path, png_path=None, timeline: str = "step", time_value: int | None = None,
-                  settle_s: float = 2.0, timeout_s: float = 60.0) -> list[ViewState]:
+def open_headless(
+    rrd_path,
+    png_path=None,
+    timeline: str = "step",
+    time_value: int | None = None,
+    settle_s: float = 2.0,
+    timeout_s: float = 60.0,
+) -> list[ViewState]:
     """Load ``rrd_path`` in a headless viewer, put the cursor at ``time_value`` on ``timeline`` (paused),
     optionally save a screenshot to ``png_path``; return every view with its warnings and errors."""
     from rerun.experimental import ViewerClient
@@ -77,7 +83,9 @@ def open_headless(rrd_path, png_path=None, timeline: str = "step", time_value: i
             v.set_time(timeline, sequence=int(time_value), play_state="paused")
         time.sleep(settle_s)  # frames decode and views lay out over a few UI passes
         st = v.get_state()
-        views = [ViewState(x.view_class, x.name, x.origin, [(r.severity, r.summary) for r in x.reports]) for x in st.views]
+        views = [
+            ViewState(x.view_class, x.name, x.origin, [(r.severity, r.summary) for r in x.reports]) for x in st.views
+        ]
         if png_path is not None:
             v.save_screenshot(str(png_path))
         return views
