@@ -51,7 +51,8 @@ def section(name: str, title: str, body: str, command: str | None = None) -> str
     command = command or "python " + " ".join([Path(sys.argv[0]).as_posix().split("/work/")[-1], *sys.argv[1:]])
     command = command.replace(" --write-docs", "")
     when = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d")
-    return f"<!-- bench:{name} -->\n## {title}\n\n`{command}` ({when}; {machine()})\n\n{body.rstrip()}\n<!-- /bench:{name} -->"
+    head = f"<!-- bench:{name} -->\n## {title}\n\n`{command}` ({when}; {machine()})"
+    return f"{head}\n\n{body.rstrip()}\n<!-- /bench:{name} -->"
 
 
 def write_docs(name: str, title: str, body: str, command: str | None = None, path: Path = DOCS) -> Path:
