@@ -1,58 +1,34 @@
-"""Sharded conversion on Dask distributed: each task converts shard i/n into its own segments.
+"""Sharded conversion on Dask distributed: ``run_distributed`` runs shard ``i`` of ``n`` as one Dask task each.
 
-Workers share nothing but the store path: every shard writes its own segments and commits them on its
-own (no locks), so the same mechanism runs on local processes (``workers=N``) or on a cluster
-(``scheduler='tcp://host:8786'``, with the store on a shared file system or object store).
+Where it runs: a local cluster of ``workers`` single-thread processes (``local_cluster``, ``--workers N``) or any
+Dask cluster (``scheduler=``: an address such as ``tcp://host:8786`` or a cluster object, ``--scheduler``), with
+the store where every worker reaches it (a local directory for a local cluster; a shared file system or an
+object store for a cluster of machines).
 
-Dask's nanny starts every worker with ``MALLOC_TRIM_THRESHOLD_=65536`` (``distributed.nanny.pre-spawn-environ``).
-Setting any glibc malloc tunable switches off glibc's dynamic mmap threshold, so every allocation of 128 KiB or
-more (decoded images, a step's parsed tensors, encoded chunks) became its own ``mmap`` + ``munmap`` with fresh
-zeroed pages. Measured on the DROID fixture of ``benchmarks/bench_scale.py`` (16 episodes x 120 steps, 3 cameras,
-same process, interleaved runs): 4.7-5.0 CPU-s with that variable against 2.6-3.5 without, and 2.9-3.1 with it
-once the worker raises the thresholds again (``_tune_allocator``), so each shard does that before converting.
+What it guarantees:
 
-A Dask worker is one core (``threads_per_worker=1``, one worker per core on a cluster), but a conversion process
-left to itself is not: tensorflow's tf.data parses records on an autotuned thread pool with prefetching, and
-OpenCV/OpenMP size their pools to the machine. Measured on that fixture (one shard of 16 episodes x 360 steps,
-per-thread CPU sampled from ``/proc/self/task``, when the writer still stored chunk files from 4 threads): 1.3
-CPU-s in the main thread, 1.3 in tensorflow's 5 threads and 0.5 in the chunk writers and zarr's I/O thread, so one
-worker used about 1.6 cores and a second worker on 2 cores had little left to use. ``_one_core`` caps every pool
-to one thread before the shard runs (``E2DATA_THREADS=1``, read by the RLDS reader: no parallel map, no prefetch;
-tensorflow's, OpenMP's and OpenCV's own variables), which also costs less CPU for the same work (no autotuning,
-no hand-offs): 2.9 instead of 3.3-3.5 CPU-s (load average 7-8).
-A variable the worker's environment already sets wins, so ``E2DATA_THREADS=4 dask worker ...`` gives threads back.
-A local conversion in one process keeps its threads.
+- No locks and no coordinator: the shards share nothing but the store path. Each shard writes its own segments
+  and commits each episode on its own (``pipeline.run_conversion``), so a worker that dies loses only its
+  uncommitted episode; Dask reruns its task on another worker, which skips the episodes already committed.
+- Bad options fail once, in one line, before the store exists: every worker first builds the converter
+  (``_check_options``); the client never imports a source's libraries. A user error in a worker
+  (:class:`~e2data.errors.E2DataError`) comes back as a return value, not a raised exception (Dask's worker would
+  log that with its traceback), and the client raises it as the same one line.
+- Progress: every shard logs a Dask event per episode under the run's topic; ``progress(advance, description,
+  total=None)`` is called in the client for each, with the total once every shard has reported its own.
+- Every task runs in a tuned worker process (``tuned_worker``: one core per worker, the allocator, the exit); on
+  a local cluster of one worker per core (2 or more, ``pins_workers``) worker ``i`` runs pinned to core ``i``.
+- Profiling (:mod:`e2data.profiling`, off unless ``E2DATA_PROFILE=1`` or ``profiling.enable()`` before the
+  workers start): each shard records a ``shard`` event (``worker`` = its process id, ``shard`` = its index,
+  ``start``, ``first_episode`` (None without an episode) and ``end`` in seconds since the epoch, ``cpu`` = its
+  process CPU seconds, ``episodes``, ``cores`` = the CPUs its threads may use) and returns what its process
+  recorded since its last task; the client merges it into its own profile.
 
-A worker process that has imported tensorflow took 1.7-2.4 s to exit at a load average of 4 (after its atexit
-handlers: the interpreter's last garbage collection walking ~400,000 objects of tensorflow's modules), so Dask's
-nanny gave up after 4 s, killed it and logged a warning for each worker. After its first shard a worker collects
-once (~0.2 CPU-s) and moves what is left to the collector's permanent generation (``gc.freeze``): exit 0.25 s.
-The local cluster's workers run without Dask's sampling profiler (``distributed.worker.profile``), which cost a
-busy worker about 0.025 CPU-s per second, on the cores the conversion runs on.
+Dask configuration read here (``dask.config.set(...)``, a Dask YAML file or ``DASK_E2DATA__SHARDS=8``):
 
-On a local cluster of one worker per core (``--workers`` equal to the cores this process may use, 2 or more), each
-worker runs on a core of its own (``_pin_to_core``: worker ``i`` on core ``i``, all its threads). Unpinned, the
-kernel put a thread that a worker's other thread woke (tf.data's runner thread, a lock's holder) on the CPU of the
-other worker, already busy, and left its own CPU idle until it balanced them: profiled with ``perf record -e
-sched:sched_switch`` (64 episodes x 360 steps, 2 workers, idle cores), a core was idle for 0.6-0.9 of the 8-9.6
-CPU-s of each 2-worker run with both workers runnable, and the tasks ran on 0.87 of their wall; pinned, idle
-0.06-0.35 CPU-s and 0.92-0.95; ``benchmarks/bench_scale.py``'s 2 workers against its 1-worker cluster, in the same
-runs: 1.79x and 1.89x pinned, 1.50x and 1.61x unpinned (docs/scaling.md). With fewer workers than cores nothing is
-pinned (the kernel may move a worker to a free core, and two conversions side by side would share the first
-cores). Dask's own monitors (the system monitor of every
-server, the nanny's memory monitor) run every second instead of every 100-500 ms on a local cluster: idle, the
-client process (scheduler, nannies) spent 48 ms per second and each worker 20 at Dask's defaults, 29 and 13 with
-that (cores the conversion runs on).
-
-The client imports no converter: each worker builds it first (``_check_options``), which is where a bad option
-fails (one line, before the store is created) and where the source's libraries load anyway. A task returns such a
-user error instead of raising it, since Dask's worker logs a raised exception with its traceback. Every shard
-logs a Dask event per episode under the run's topic, and ``run_distributed(progress=...)`` draws them.
-
-Every task returns its timing beside its report (``run_distributed(timeline=[])`` collects them): the worker, the
-wall-clock start, the end of its first episode and its end, its process CPU seconds and episodes, the cores its
-threads may run on; the client adds
-when it submitted. ``benchmarks/bench_scale.py`` prints each worker's busy fraction, set-up and tail from them.
+- ``e2data.shards``: tasks per run (default: one per worker). Each task pays the source's set-up once, so more
+  tasks than workers only help when shards differ in length.
+- ``e2data.pin-cores``: ``False`` leaves a local cluster of one worker per core unpinned (default ``True``).
 """
 
 from __future__ import annotations
@@ -64,64 +40,102 @@ import os
 import sys
 import time
 import uuid
+from contextlib import contextmanager
 
+from . import profiling
 from .converters import make_converter
 from .errors import E2DataError
 from .pipeline import ConversionReport, run_conversion
 
+SHARDS_CONFIG = "e2data.shards"  # tasks per run (module docstring)
+PIN_CONFIG = "e2data.pin-cores"  # pin a local cluster of one worker per core (module docstring)
+_PINNING = "e2data.local-cluster-pins"  # local_cluster's decision, in its workers' config (_pin_to_core)
+
 MMAP_THRESHOLD = 32 << 20  # glibc's largest dynamic mmap threshold on 64-bit (HEAP_MAX_SIZE / 2)
 TRIM_THRESHOLD = 2 * MMAP_THRESHOLD  # what glibc's dynamic threshold would move it to
 
-
-def _tune_allocator() -> None:
-    """Undo the worker's fixed malloc thresholds (see the module docstring); glibc on Linux only."""
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-    except OSError:  # not glibc (e.g. musl): nothing to undo
-        return
-    m_trim_threshold, m_mmap_threshold = -1, -3  # from glibc's malloc.h
-    libc.mallopt(m_mmap_threshold, MMAP_THRESHOLD)
-    libc.mallopt(m_trim_threshold, TRIM_THRESHOLD)
-
-
+# a worker's thread pools, one thread each (tuned_worker); a variable the worker's environment sets wins
 ONE_CORE = {
-    "E2DATA_THREADS": "1",
+    "E2DATA_THREADS": "1",  # the RLDS reader: tf.data parses on the calling thread, no parallel map or prefetch
     "TF_NUM_INTRAOP_THREADS": "1",
     "TF_NUM_INTEROP_THREADS": "1",
     "OMP_NUM_THREADS": "1",
     "OPENCV_FOR_THREADS_NUM": "1",
 }
 
+# the Dask configuration of a local cluster's workers and nannies (tuned_worker says why)
+QUIET_MONITORS = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
 
-def _one_core() -> None:
-    """Keep this worker process on one core (see the module docstring). Tensorflow, OpenMP and OpenCV read their
-    variables when they start, so a worker that already started them keeps what it had; OpenCV is also told."""
-    for name, value in ONE_CORE.items():
+_pinned = False  # this process has decided its core (_pin_to_core)
+_frozen = False  # this process has moved its objects out of the collector's reach (tuned_worker)
+
+
+@contextmanager
+def tuned_worker(*, shard: bool):
+    """Run a task's body (a shard, or with ``shard=False`` the option check) in a worker process tuned for one
+    conversion per core; idempotent, Linux/glibc parts skipped elsewhere.
+
+    Why each knob: Dask's nanny starts every worker with ``MALLOC_TRIM_THRESHOLD_`` set, and setting any glibc
+    malloc tunable switches off glibc's dynamic mmap threshold, so every allocation of 128 KiB or more (decoded
+    images, parsed tensors, encoded chunks) would be its own ``mmap`` of fresh zeroed pages: the worker sets the
+    mmap and trim thresholds back to where the dynamic threshold would take them (``mallopt``). A Dask worker is
+    one core (one thread, one worker per core), but tf.data's autotuned parallel map and prefetch, OpenMP and
+    OpenCV size their thread pools to the machine, so one worker would keep more than one core busy and the
+    workers would contend: every pool is capped to one thread (``ONE_CORE``, unless the worker's environment sets
+    the variable, e.g. ``E2DATA_THREADS=4 dask worker ...``; a conversion in one process keeps its threads). On a
+    local cluster of one worker per core, the kernel puts a thread that a worker's other thread wakes (tf.data's
+    runner, a lock's holder) on the waker's CPU, busy with the other worker, and leaves a core idle until it
+    rebalances: worker ``i`` moves itself and all its threads to core ``i`` (``sched_setaffinity``; later threads
+    inherit it), and with fewer workers than cores nothing is pinned, so a worker may still move to a free core.
+    A worker that imported TensorFlow spends its exit in the interpreter's last garbage collection over
+    TensorFlow's module objects, longer than the nanny waits before it kills the worker with a warning: after its
+    first shard the worker collects once and moves what is left out of the collector's reach (``gc.freeze``).
+    Dask's sampling profiler and its monitors (every 100-500 ms by default) take CPU from the cores the
+    conversion runs on: a local cluster runs without the profiler and with its monitors every second
+    (``QUIET_MONITORS``, set by ``local_cluster``). docs/scaling.md has the measurements."""
+    global _frozen
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL("libc.so.6")
+        except OSError:  # not glibc (e.g. musl): no fixed thresholds to undo
+            libc = None
+        if libc is not None:
+            m_trim_threshold, m_mmap_threshold = -1, -3  # from glibc's malloc.h
+            libc.mallopt(m_mmap_threshold, MMAP_THRESHOLD)
+            libc.mallopt(m_trim_threshold, TRIM_THRESHOLD)
+    for name, value in ONE_CORE.items():  # read by the libraries when they start: before any import of them
         os.environ.setdefault(name, value)
-    if "cv2" in sys.modules:
+    if "cv2" in sys.modules:  # already started: told directly
         sys.modules["cv2"].setNumThreads(int(os.environ["OPENCV_FOR_THREADS_NUM"]))
-
-
-PIN_CONFIG = "e2data.pin-cores"  # set by local_cluster in its workers' Dask config: pin worker i to core i
-_pinned = False  # this process runs on one core (_pin_to_core)
+    _pin_to_core()
+    yield
+    if shard and not _frozen:
+        gc.collect()
+        gc.freeze()
+        _frozen = True
 
 
 def pins_workers(workers: int) -> bool:
     """Whether a local cluster of ``workers`` pins each to a core: one worker per core this process may use, 2 or
-    more (Linux)."""
+    more (Linux), unless ``e2data.pin-cores`` is false."""
+    import dask
+
+    if not dask.config.get(PIN_CONFIG, True):
+        return False
     return hasattr(os, "sched_getaffinity") and 2 <= workers == len(os.sched_getaffinity(0))
 
 
 def _pin_to_core() -> None:
-    """On a local cluster of one worker per core (``local_cluster`` sets ``e2data.pin-cores`` in its workers' Dask
-    config), worker ``i`` (its Dask name) moves itself and every thread it has to core ``i`` of those it may use;
-    threads it starts later inherit that. Linux only; at a process's first task (module docstring)."""
+    """In a worker of a ``local_cluster`` that pins (``pins_workers``), worker ``i`` (its Dask name) moves itself and
+    every thread it has to core ``i`` of those it may use, once, at its first task."""
     global _pinned
     import dask
 
-    if _pinned or not dask.config.get(PIN_CONFIG, False) or not hasattr(os, "sched_setaffinity"):
+    if _pinned or not dask.config.get(_PINNING, False) or not hasattr(os, "sched_setaffinity"):
         return
     from distributed import get_worker
 
@@ -155,7 +169,16 @@ def _process_cores() -> list[int]:
     return sorted(set().union(*_each_thread(os.sched_getaffinity)))
 
 
-_frozen = False  # this process has moved its modules' objects out of the collector's reach (module docstring)
+def _take_profile() -> dict | None:
+    """What this process's profile recorded since the last call (None while profiling is off), then cleared: a
+    worker's tasks each return their own part, so the client merges nothing twice."""
+    profile = profiling.active()
+    if profile is None:
+        return None
+    taken = profile.snapshot()
+    profile.phases.clear()
+    profile.events.clear()
+    return taken
 
 
 _checked: dict = {}  # the converter this process's last _check_options built, for its run's shard to use
@@ -163,14 +186,13 @@ _checked: dict = {}  # the converter this process's last _check_options built, f
 
 def _check_options(source: str, options: dict, session: str) -> str | None:
     """A Dask task: build the converter in a worker (which imports the source's libraries there) and keep it for
-    the run's shard on this worker; returns the one-line error of bad options (returned, not raised: Dask's worker
-    would log a raised one with its traceback), or None."""
-    _one_core()
-    _checked.clear()
-    try:
-        _checked[(session, source, repr(options))] = make_converter(source, **options)
-    except E2DataError as exc:
-        return str(exc)
+    the run's shard on this worker; returns the one-line error of bad options, or None."""
+    with tuned_worker(shard=False):
+        _checked.clear()
+        try:
+            _checked[(session, source, repr(options))] = make_converter(source, **options)
+        except E2DataError as exc:
+            return str(exc)
     return None
 
 
@@ -181,20 +203,15 @@ def _converter(source: str, options: dict, session: str | None):
 
 def _convert_shard(
     source: str, options: dict, out: str, *, progress_topic: str | None = None, **kwargs
-) -> tuple[ConversionReport | None, dict]:
-    """One Dask task: convert a shard in this worker process; returns its report and its timing (wall-clock
-    ``start``, ``first`` (its first episode done, None without one) and ``end`` in seconds since the epoch, ``cpu``
-    seconds of this process, ``episodes``, ``pid``, ``cores``); a user error that stops the shard (``--strict``)
-    comes back as the timing's ``error`` and no report, as in ``_check_options``. With a ``progress_topic`` it logs
-    a Dask event there at its start and after every episode: ``[shard index, episodes done since the last, the
-    shard's total or None, description]``."""
-    global _frozen
+) -> tuple[ConversionReport | None, str | None, dict | None]:
+    """One Dask task: convert a shard (``kwargs`` as ``run_conversion``'s) in this worker process; returns its
+    report, the one-line user error that stopped it (``--strict``; then no report) or None, and its profile
+    (module docstring; None while profiling is off). With a ``progress_topic`` it logs a Dask event there at
+    its start and after every episode: ``[shard index, episodes done since the last, the shard's total or None,
+    description]``."""
     start, cpu = time.time(), time.process_time()
-    _tune_allocator()
-    _one_core()
-    _pin_to_core()
-    timing = {"pid": os.getpid(), "start": start, "first": None, "episodes": 0}
     index = kwargs.get("shard", (0, 1))[0]
+    done = {"episodes": 0, "first": None}
     worker = None
     if progress_topic:
         from distributed import get_worker
@@ -203,22 +220,31 @@ def _convert_shard(
 
     def progress(advance, description, total=None):
         if advance:
-            timing["episodes"] += advance
-            timing["first"] = timing["first"] or time.time()
+            done["episodes"] += advance
+            done["first"] = done["first"] or time.time()
         if worker is not None:
             worker.log_event(progress_topic, [index, advance, total, description])
 
-    try:
-        converter = _converter(source, options, kwargs.get("session"))
-        report = run_conversion(converter, out, progress=progress, **kwargs)
-    except E2DataError as exc:
-        report, timing["error"] = None, str(exc)
-    timing.update(end=time.time(), cpu=time.process_time() - cpu, cores=_process_cores())
-    if not _frozen:
-        gc.collect()
-        gc.freeze()
-        _frozen = True
-    return report, timing
+    report, error = None, None
+    with tuned_worker(shard=True):
+        try:
+            converter = _converter(source, options, kwargs.get("session"))
+            report = run_conversion(converter, out, progress=progress, **kwargs)
+        except E2DataError as exc:
+            error = str(exc)
+        if profiling.active() is not None:
+            profiling.event(
+                "shard",
+                worker=os.getpid(),
+                shard=index,
+                start=start,
+                first_episode=done["first"],
+                end=time.time(),
+                cpu=time.process_time() - cpu,
+                episodes=done["episodes"],
+                cores=_process_cores(),
+            )
+    return report, error, _take_profile()
 
 
 def _silence_dask_logs() -> None:
@@ -251,10 +277,9 @@ def _progress_handler(progress, shards: int):
     return handle
 
 
-def local_cluster(workers: int, pin: bool = True):
-    """A quiet Dask ``LocalCluster`` of ``workers`` processes of one thread, without Dask's sampling profiler and
-    with Dask's monitors every second; with one worker per core (2 or more), each on a core of its own unless
-    ``pin`` is false (module docstring).
+def local_cluster(workers: int):
+    """A quiet Dask ``LocalCluster`` of ``workers`` processes of one thread, with ``QUIET_MONITORS``; with one
+    worker per core (``pins_workers``), each on a core of its own (``tuned_worker``).
 
     Dask logs its start and shutdown at INFO (~40 lines a run). It silences that with its own handler, which it
     installs only when the root logger has none when ``distributed`` is imported; tensorflow-datasets (absl) adds
@@ -270,10 +295,8 @@ def local_cluster(workers: int, pin: bool = True):
     with dask.config.set(
         {
             "distributed.nanny.pre-spawn-environ.DASK_LOGGING__DISTRIBUTED": "warning",
-            "distributed.admin.system-monitor.interval": "1s",
-            "distributed.worker.memory.monitor-interval": "1s",
-            PIN_CONFIG: pin and pins_workers(workers),
-            "distributed.worker.profile.enabled": False,
+            _PINNING: pins_workers(workers),
+            **QUIET_MONITORS,
         }
     ):
         return LocalCluster(
@@ -291,21 +314,16 @@ def run_distributed(
     out: str,
     *,
     workers: int = 2,
-    scheduler: str | None = None,
-    shards: int | None = None,
-    timeline: list | None = None,
+    scheduler=None,
     progress=None,
     **kwargs,
 ) -> ConversionReport:
-    """Convert with ``shards`` tasks (default: one per worker) on a Dask cluster; returns the merged report.
-
-    Every worker first builds the converter (``_check_options``: bad options fail there, in one line, before the
-    store is created; the client itself never imports the source's libraries, so it needs only ``e2data[scale]``
-    on a cluster, and a local run does not import TensorFlow three times over on the same cores). ``progress``
-    (``progress(advance, description, total=None)``, as ``run_conversion``'s) follows every shard's episodes
-    through Dask events. ``timeline``, when given, receives each task's timing (``_convert_shard``) with
-    ``submitted``, when the client submitted it (seconds since the epoch)."""
+    """Convert ``source`` (``options`` as ``make_converter``'s) into the store ``out`` with one task per worker
+    (``e2data.shards`` to change that) on a local cluster of ``workers`` or on ``scheduler``; returns the merged
+    report. ``progress`` is ``run_conversion``'s, fed by the shards' Dask events; ``kwargs`` go to every shard's
+    ``run_conversion``. Needs ``e2data[scale]`` on the client and the source's extra on the workers."""
     try:
+        import dask
         from dask.distributed import Client, as_completed
     except ImportError:
         raise E2DataError("parallel conversion needs Dask distributed: pip install 'e2data[scale]'") from None
@@ -314,11 +332,12 @@ def run_distributed(
     cluster = None
     if scheduler:
         client = Client(scheduler)
-        n = shards or max(1, len(client.scheduler_info().get("workers", {})))
+        n = max(1, len(client.scheduler_info().get("workers", {})))
     else:
         cluster = local_cluster(workers)
         client = Client(cluster)
-        n = shards or workers
+        n = workers
+    n = int(dask.config.get(SHARDS_CONFIG, None) or n)
     session = uuid.uuid4().hex[:16]  # one run: the store orders all shards' episodes by their input position
     topic, subscribed = f"e2data-progress-{session}" if progress else None, False
     try:
@@ -335,7 +354,6 @@ def run_distributed(
         if progress:
             client.subscribe_topic(topic, _progress_handler(progress, n))
             subscribed = True
-        submitted = time.time()
         futures = [
             client.submit(
                 _convert_shard,
@@ -352,12 +370,11 @@ def run_distributed(
         ]
         report = ConversionReport()
         for fut in as_completed(futures):
-            shard_report, timing = fut.result()
-            if timing.get("error"):
-                raise E2DataError(timing["error"])
+            shard_report, error, profile = fut.result()
+            profiling.merge(profile)
+            if error:
+                raise E2DataError(error)
             report.merge(shard_report)
-            if timeline is not None:
-                timeline.append({**timing, "submitted": submitted})
         return report
     finally:
         if subscribed:

@@ -371,28 +371,39 @@ def test_dask_cluster_with_a_killed_worker_converts_every_episode_once(s3, tmp_p
 
 
 LOCAL_CLUSTER_RUN = textwrap.dedent("""
-    import json, logging, sys
+    import json, logging, sys, time
 
     logging.basicConfig()  # as tensorflow-datasets (absl) does: a root handler before distributed is imported
+    import dask
+    from e2data import profiling
     from e2data.parallel import run_distributed
 
+    def run(out, config):
+        profile, events = profiling.enable(), []  # before the cluster starts: its workers profile too
+        with dask.config.set(config):
+            report = run_distributed("custom", {"input": sys.argv[1], "spec": "ur5_robotiq"}, out, workers=2,
+                                     progress=lambda advance, text, total=None: events.append([advance, text, total]))
+        shards = [e for e in profile.events if e["name"] == "shard"]
+        return {"written": report.written, "shards": shards, "events": events}
+
     if __name__ == "__main__":
-        timeline, events = [], []
-        report = run_distributed("custom", {"input": sys.argv[1], "spec": "ur5_robotiq"}, sys.argv[2], workers=2,
-                                 timeline=timeline, progress=lambda advance, text, total=None: events.append(
-                                     [advance, text, total]))
-        print(json.dumps({"written": report.written, "timeline": timeline, "events": events}))
+        called = time.time()
+        default = run(sys.argv[2], {})
+        more = run(sys.argv[3], {"e2data.shards": 3, "e2data.pin-cores": False})
+        print(json.dumps({"called": called, "default": default, "more": more}))
 """)
 
 
-def test_local_cluster_run_is_quiet_and_reports_a_timeline_per_task(lab, tmp_path):
+def test_local_cluster_run_is_quiet_and_profiles_every_shard(lab, tmp_path):
     """``--workers N``: Dask's start/shutdown INFO lines and the nanny's kill warnings stay off the terminal even
-    when the root logger already has a handler, and every task returns its timing for the benchmark."""
+    when the root logger already has a handler; with profiling on, every task returns its shard's event to the
+    client; the progress events add up; ``e2data.shards`` and ``e2data.pin-cores`` change the tasks and the
+    pinning."""
     script = tmp_path / "run.py"
     script.write_text(LOCAL_CLUSTER_RUN)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     res = subprocess.run(
-        [sys.executable, str(script), str(lab), str(tmp_path / "s.zarr")],
+        [sys.executable, str(script), str(lab), str(tmp_path / "s.zarr"), str(tmp_path / "more.zarr")],
         env=env,
         capture_output=True,
         text=True,
@@ -402,30 +413,38 @@ def test_local_cluster_run_is_quiet_and_reports_a_timeline_per_task(lab, tmp_pat
     for noise in ("INFO", "still alive", "Traceback"):  # Dask's INFO lines, the nanny's kill, a shutdown race
         assert noise not in res.stderr, res.stderr
     out = json.loads(res.stdout.strip().splitlines()[-1])
-    timeline = out["timeline"]
-    assert out["written"] == 6 and len(timeline) == 2 and len({t["pid"] for t in timeline}) == 2, out
-    assert sum(t["episodes"] for t in timeline) == 6
-    for t in timeline:
-        assert t["submitted"] <= t["start"] <= t["first"] <= t["end"] and t["cpu"] > 0, t
-    # the progress bar's feed: every shard's events reach the client, the total once both shards have told theirs
-    events = out["events"]
-    assert sum(advance for advance, _, _ in events) == 6 and events[-1][2] == 6, events
-    assert all(total in (None, 6) for _, _, total in events) and any(text.startswith("custom") for _, text, _ in events)
-    available, cores = sorted(os.sched_getaffinity(0)), [t["cores"] for t in timeline]
+    available = sorted(os.sched_getaffinity(0))
+    for run, shards in ((out["default"], 2), (out["more"], 3)):
+        events = run["shards"]
+        assert run["written"] == 6 and len(events) == shards and len({e["worker"] for e in events}) == 2, run
+        assert sorted(e["shard"] for e in events) == list(range(shards)) and sum(e["episodes"] for e in events) == 6
+        for e in events:
+            assert out["called"] <= e["start"] <= e["first_episode"] <= e["end"] <= e["time"] and e["cpu"] > 0, e
+        # the progress bar's feed: every shard's events reach the client, the total once every shard told its own
+        progress = run["events"]
+        assert sum(advance for advance, _, _ in progress) == 6 and progress[-1][2] == 6, progress
+        assert all(total in (None, 6) for _, _, total in progress)
+        assert any(text.startswith("custom") for _, text, _ in progress)
+    cores = [e["cores"] for e in out["default"]["shards"]]
     if pins_workers(2):  # one worker per core: each worker, every thread of it, on a core of its own
         assert all(len(c) == 1 for c in cores) and sorted(c[0] for c in cores) == available, cores
     else:
         assert all(c == available for c in cores), cores
+    assert all(e["cores"] == available for e in out["more"]["shards"])  # e2data.pin-cores false: not pinned
 
 
 def test_local_cluster_pins_one_worker_per_core_only():
     """Pinning is for a local cluster that has a worker for every core: fewer workers (or one) may move to a free
-    core, and more would share cores the kernel could not rebalance."""
+    core, and more would share cores the kernel could not rebalance; ``e2data.pin-cores`` false turns it off."""
+    import dask
+
     cores = len(os.sched_getaffinity(0))
     assert not pins_workers(1) and not pins_workers(cores + 1)
     assert pins_workers(cores) == (cores >= 2)
     if cores > 2:
         assert not pins_workers(cores - 1)
+    with dask.config.set({"e2data.pin-cores": False}):
+        assert not pins_workers(cores)
 
 
 def test_bad_options_on_dask_workers_fail_in_one_line_before_the_store_exists(tmp_path):
