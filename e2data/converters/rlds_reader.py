@@ -12,10 +12,10 @@ form, the generic spec-driven ``convert rlds``).
   selected items are opened, reading stops after the last selected record of a file, unselected records are
   dropped before they are parsed, and parsing runs in parallel. A record that cannot be read or parsed is
   reported as that episode's error and reading goes on after it. A converter that names what its selection
-  depends on (``select_key``; DROID does) gets its parse function traced once per process and dataset: tracing
-  tfds' ``deserialize_example`` was 0.09-0.2 CPU-s of every shard's set-up, paid again by each later shard of a
-  Dask worker. Image features named in ``skip_decoding``
-  arrive as their encoded bytes (``tfds.decode.SkipDecoding``).
+  depends on (``select_key``; DROID does) gets its parse function traced once per process and dataset
+  (``_PARSERS``): tracing tfds' ``deserialize_example`` is a large part of a shard's set-up, and a Dask worker's
+  later shards reuse the trace. Image features named in ``skip_decoding`` arrive as their encoded bytes
+  (``tfds.decode.SkipDecoding``).
 * ``camera_frames``: JPEG pass-through. Encoded frames that are JPEG at the stored size are kept byte for
   byte; anything else (PNG, another size) is decoded to RGB for the writer to encode.
 
@@ -29,40 +29,42 @@ import sys
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")  # no TF maths here (only tf.data parsing); silences its banner
-
-
-def _import_tensorflow():
-    """``import tensorflow`` without the Keras it loads eagerly. TensorFlow's ``__init__`` imports
-    ``keras.src.optimizers`` (for the SavedModel registry, its comment says) and skips it on ImportError; nothing
-    here uses Keras or SavedModel, and that import was 1.5-2 s of TensorFlow's 4.5-5.2 s (tensorflow + tensorflow-
-    datasets 4.5 -> 3.0 s wall on this machine), paid by every conversion process and Dask worker. Only when
-    neither is imported yet; ``tf.keras`` and ``import keras`` load Keras normally later (it stays lazy)."""
-    if "tensorflow" in sys.modules or "keras" in sys.modules:
-        import tensorflow
-
-        return tensorflow
-    blocked = "keras.src.optimizers"
-    sys.modules[blocked] = None  # an import of it raises ImportError, which TensorFlow's __init__ passes over
-    try:
-        import tensorflow
-    finally:
-        if sys.modules.get(blocked, False) is None:
-            del sys.modules[blocked]
-    return tensorflow
-
-
-tf = _import_tensorflow()
-
-import numpy as np  # noqa: E402
-import tensorflow_datasets as tfds  # noqa: E402
+import numpy as np
 
 from ..episode import Episode
 from ..errors import E2DataError, EpisodeError
 from .base import Item, as_text, stops_the_run
 
-tfds.disable_progress_bar()
+
+def import_tensorflow():
+    """``(tensorflow, tensorflow_datasets)``, imported without the Keras that TensorFlow loads eagerly.
+
+    TensorFlow's ``__init__`` imports ``keras.src.optimizers`` (to register Keras' optimizers for SavedModel) and
+    passes over an ImportError; nothing in e2data uses Keras or SavedModel, and Keras is a large part of
+    TensorFlow's import, which every conversion process and every Dask worker pays. So, while neither TensorFlow
+    nor Keras is imported yet, that one module is made unimportable (``sys.modules[name] = None``) for the
+    duration of ``import tensorflow`` and then released: Keras stays lazy, and ``tf.keras`` or ``import keras``
+    (``keras.src.optimizers`` included) load it normally later. Unless already set, TensorFlow's C++ logging
+    keeps errors only (``TF_CPP_MIN_LOG_LEVEL=2``) and oneDNN's banner stays off (``TF_ENABLE_ONEDNN_OPTS=0``:
+    this module runs no TensorFlow maths, only tf.data parsing). tensorflow-datasets draws no progress bars."""
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
+    blocked = "keras.src.optimizers"
+    block = "tensorflow" not in sys.modules and "keras" not in sys.modules
+    if block:
+        sys.modules[blocked] = None  # an import of it raises ImportError, which TensorFlow's __init__ passes over
+    try:
+        import tensorflow
+    finally:
+        if block and sys.modules.get(blocked, False) is None:
+            del sys.modules[blocked]
+    import tensorflow_datasets
+
+    tensorflow_datasets.disable_progress_bar()
+    return tensorflow, tensorflow_datasets
+
+
+tf, tfds = import_tensorflow()
 
 JPEG_MAGIC = b"\xff\xd8\xff"
 _PARSERS: dict[tuple, Callable] = {}  # traced parse functions of this process (RldsDataset._parser)
