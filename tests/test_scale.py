@@ -92,6 +92,31 @@ def test_one_line_errors_on_s3(s3, lab):
     assert res.exit_code == 1 and "holds objects that are not an e2data store" in res.output, res.output
 
 
+def test_one_rule_says_which_store_paths_are_urls(lab, tmp_path):
+    """``store.remote.is_url`` is the one rule: ``<protocol>://`` is a URL (fsspec), anything else a local path;
+    ``file://`` is a URL like any other, so a local store opened by its ``file://`` URL reads through fsspec's
+    local file system and gives the same episodes and frame bytes as by its path."""
+    from e2data.store.remote import RangedBytes, is_url
+
+    for url in ("s3://bucket/s.zarr", "gs://bucket/s.zarr", "memory://s.zarr", "file:///data/s.zarr"):
+        assert is_url(url), url
+    for path in ("s.zarr", "out/s.zarr", "/data/s.zarr", Path("/data/s.zarr"), "~/s.zarr", "C:\\data\\s.zarr"):
+        assert not is_url(path), path
+    local = tmp_path / "s.zarr"
+    assert _convert(lab, str(local)).exit_code == 0
+    by_path, by_url = e2data.open_store(local), e2data.open_store(f"file://{local}")
+    assert by_path.local_root == local and by_path.remote is None
+    assert by_url.local_root is None and by_url.remote is not None
+    assert len(by_url) == len(by_path) == 6
+    ep_url, ep_path = by_url.episode(2), by_path.episode(2)
+    assert ep_url.source_id == ep_path.source_id
+    wanted = [(cam, t) for cam in ep_url.cameras.values() for t in (0, len(cam) - 1)]
+    assert all(isinstance(cam.frame_request(t)[0], RangedBytes) for cam, t in wanted)
+    assert by_url.encoded_frames(wanted) == [ep_path.cameras[cam.name].encoded(t) for cam, t in wanted]
+    res = runner.invoke(app, ["info", "--store", f"file://{local}", "--json"])
+    assert res.exit_code == 0 and json.loads(res.output)["episodes"] == 6, res.output
+
+
 def test_frames_are_ranged_reads_equal_to_zarr_and_local(s3_store):
     from e2data.store.remote import RangedBytes
 

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 from .._version import __version__
 from ..errors import E2DataError
 from ..schemas import CURRENT
+from .remote import is_url
 
 if TYPE_CHECKING:
     import zarr
@@ -56,13 +57,9 @@ def write_attributes(group: zarr.Group, attributes: dict) -> None:
     sync(group.store.set(key, default_buffer_prototype().buffer.from_bytes(body)))
 
 
-def _is_url(path: str) -> bool:
-    return "://" in str(path)
-
-
 def _options(path) -> dict | None:
     """fsspec options for object stores (store/remote.py), None for local paths."""
-    if not _is_url(path):
+    if not is_url(path):
         return None
     from .remote import storage_options
 
@@ -70,7 +67,7 @@ def _options(path) -> dict | None:
 
 
 def is_store(path: str | os.PathLike) -> bool:
-    if _is_url(path):  # object stores: store/remote.py
+    if is_url(path):  # object stores: store/remote.py
         from .remote import store_state
 
         return store_state(str(path)) == "store"
@@ -143,7 +140,7 @@ def documents_of(group):
 def root_attributes(path: str | os.PathLike) -> dict:
     """The root attributes of the store at ``path``, read without zarr and checked: one-line errors for a
     missing path, something that is not an e2data store, and a schema this version does not read."""
-    if _is_url(path):  # object stores: store/remote.py
+    if is_url(path):  # object stores: store/remote.py
         from .remote import holds_objects, root_metadata
 
         meta = root_metadata(str(path))
@@ -177,7 +174,7 @@ def open_group(path: str | os.PathLike, mode: str = "r") -> zarr.Group:
         root = zarr.open_group(str(path), mode=mode, zarr_format=3, storage_options=_options(path))
     except Exception as exc:  # corrupt metadata, unreachable URL, ...
         raise E2DataError(f"cannot open store {path}: {exc}") from None
-    if _is_url(path):  # object stores: list segments as they are now, not as cached (store/remote.py)
+    if is_url(path):  # object stores: list segments as they are now, not as cached (store/remote.py)
         from .remote import forget_listings
 
         forget_listings(root)
@@ -196,7 +193,7 @@ def create_or_open(path: str | os.PathLike) -> zarr.Group:
     Refuses an existing directory that is not an e2data store, and paths that cannot be written."""
     import zarr
 
-    if _is_url(path):  # object stores: store/remote.py
+    if is_url(path):  # object stores: store/remote.py
         from .remote import check_bucket, store_state
 
         check_bucket(str(path))

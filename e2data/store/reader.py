@@ -368,9 +368,10 @@ class Store:
     def __init__(self, path):
         self.path = str(path)
         attributes = root_attributes(self.path)  # checked: an e2data store of the current schema
-        self.local_root = None if "://" in self.path else Path(self.path)
-        self.remote = RemoteRoot(self.path) if is_url(self.path) else None  # object stores: ranged frame reads
-        self.documents = self.remote or (LocalDocuments(self.local_root) if self.local_root else RemoteRoot(self.path))
+        url = is_url(self.path)  # the one rule (store/remote.py): a URL goes through fsspec, a path through files
+        self.local_root = None if url else Path(self.path)
+        self.remote = RemoteRoot(self.path) if url else None  # object stores: ranged frame reads
+        self.documents = self.remote or LocalDocuments(self.local_root)
         from .calibrations import Overlay, name_in_force  # calibration overlay: the version in force, or None
 
         name = name_in_force(attributes)

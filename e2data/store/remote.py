@@ -35,16 +35,21 @@ if TYPE_CHECKING:
 
 
 def is_url(path) -> bool:
-    """True for fsspec URLs (``s3://bucket/s.zarr``, ``gs://...``, ``memory://...``), False for local paths."""
-    return "://" in str(path) and not str(path).startswith("file://")
+    """Whether a store path is a URL: the one rule of ``e2data.store`` (``layout``, ``reader``, ``compact`` ask here).
+
+    A URL (``<protocol>://...``: ``s3://bucket/s.zarr``, ``gs://...``, ``memory://...``, and ``file:///data/s.zarr``,
+    which goes through fsspec's local file system like any other URL) is opened, created and read through fsspec
+    (this module). Anything else is a local path, read with plain file I/O: relative or absolute, a
+    ``pathlib.Path``, a Windows path (``C:\\data\\s.zarr``)."""
+    return "://" in str(path)
 
 
 def storage_options(url: str) -> dict:
     """The fsspec options e2data adds for ``url`` (passed to zarr and used for ranged reads).
 
     For S3, ``max_concurrency=1`` unless configured otherwise: with more, s3fs sends a HEAD before every
-    whole-object GET to decide on a concurrent download, which objects of at most 1 MiB never need; the
-    HEADs were 38 of the 93 requests a writer sent per episode (two cameras, traced on moto)."""
+    whole-object GET to decide on a concurrent download, which objects of at most 1 MiB (every chunk of a store)
+    never need."""
     import fsspec.config
 
     protocol = str(url).split("://", 1)[0]
