@@ -140,6 +140,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5, help="rounds of converter alone + conversion, alternating")
     args = ap.parse_args()
 
+    from e2data import profiling
     from e2data.converters import make_converter
     from e2data.converters.droid import CAMERAS as DROID_CAMERAS
     from e2data.pipeline import run_conversion
@@ -189,14 +190,15 @@ def main() -> None:
                 n += len(ep.normalise())
             return n
 
-        rounds = []  # (converter alone (n, wall, cpu), conversion (report, wall, cpu), load)
+        rounds = []  # (converter alone (n, wall, cpu), conversion (report, wall, cpu), load, writer phases)
         for r in range(args.rounds):
             alone = timed(translate)
+            profile = profiling.enable(children=False)  # the writer's phases of this conversion
             converted = timed(
                 lambda: run_conversion(make_converter("droid", **opts), str(tmp / f"store{r}.zarr"), episodes=sel)
             )
             assert converted[0].written == len(ordinals), converted[0].failed
-            rounds.append((alone, converted, load()))
+            rounds.append((alone, converted, load(), dict(profile.phases)))
             shutil.rmtree(tmp / f"store{r}.zarr")
 
         def recode():
@@ -206,7 +208,7 @@ def main() -> None:
 
         _, w_base, c_base = timed(recode)
 
-        (n_tr, w_tr, c_tr), (report, w_conv, c_conv), _ = rounds[-1]
+        (n_tr, w_tr, c_tr), (report, w_conv, c_conv), _, _ = rounds[-1]
         rows = [
             ("conversion (e2data convert droid)", report.steps, w_conv, c_conv),
             ("  converter alone (read + translate, no store)", n_tr, w_tr, c_tr),

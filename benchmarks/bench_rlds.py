@@ -100,6 +100,7 @@ def main() -> None:
 def measure(args, tmp: Path) -> None:
     import tensorflow_datasets as tfds
 
+    from e2data import profiling
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
 
@@ -163,9 +164,10 @@ def measure(args, tmp: Path) -> None:
     if args.source == "bridge":
         steps_layer, w_layer, c_layer = timed(layer)
         rows.append(("read through e2data's RLDS layer", steps_layer, w_layer, c_layer))
-    rounds = []  # (converter alone (steps, wall, cpu), conversion (report, wall, cpu), load)
+    rounds = []  # (converter alone (steps, wall, cpu), conversion (report, wall, cpu), load, writer phases)
     for r in range(args.rounds):
         alone = timed(translate)
+        profile = profiling.enable(children=False)  # the writer's phases of this conversion
         converted = timed(
             lambda: run_conversion(make_converter(name, **opts), str(tmp / f"store{r}.zarr"), episodes=sel)
         )
@@ -175,9 +177,9 @@ def measure(args, tmp: Path) -> None:
             alone[0],
             steps_bare,
         )
-        rounds.append((alone, converted, load()))
+        rounds.append((alone, converted, load(), dict(profile.phases)))
         shutil.rmtree(tmp / f"store{r}.zarr")
-    (steps_tr, w_tr, c_tr), (report, w_conv, c_conv), _ = rounds[-1]
+    (steps_tr, w_tr, c_tr), (report, w_conv, c_conv), _, _ = rounds[-1]
     rows.append(("converter alone (read + translate, no store)", steps_tr, w_tr, c_tr))
     rows.append(
         (

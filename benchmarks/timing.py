@@ -29,10 +29,17 @@ def load() -> str:
     return f"load {os.getloadavg()[0]:.1f}"
 
 
-def writer_phases(report, episodes: int) -> str:
-    """The store writer's CPU ms per episode by phase (``ConversionReport.writer_cpu``), largest first;
-    ``normalise`` (the episode's checks) is paid by the converter measured alone too."""
-    per = {phase: spent * 1000 / max(episodes, 1) for phase, spent in report.writer_cpu.items()}
+def writer_phases(episodes: int, phases: dict[str, float] | None = None) -> str:
+    """The store writer's CPU ms per episode by phase, largest first: ``phases`` (CPU seconds per phase), by
+    default those of the active profile (``e2data.profiling.active()``: the benchmark calls
+    ``profiling.enable()`` before converting); ``normalise`` (the episode's checks) is paid by the converter
+    measured alone too."""
+    if phases is None:
+        from e2data import profiling
+
+        profile = profiling.active()
+        phases = {} if profile is None else profile.phases
+    per = {phase: spent * 1000 / max(episodes, 1) for phase, spent in phases.items()}
     inside = sum(ms for phase, ms in per.items() if phase != "normalise")
     return f"in write() {inside:.1f} ms besides normalise: " + ", ".join(
         f"{phase} {ms:.1f}" for phase, ms in sorted(per.items(), key=lambda kv: -kv[1])
@@ -40,23 +47,24 @@ def writer_phases(report, episodes: int) -> str:
 
 
 def print_rounds(rounds, episodes: int) -> None:
-    """Per round: conversion / converter alone by CPU (steps per core-second) and by wall time, the writer's CPU
-    per episode (the conversion's CPU minus the converter's, all of it: store set-up, pipeline, writer) and its
-    phases inside ``StoreWriter.write``; then the median ratios (issue 15's goal: >= 0.7x) and the ratio of the
-    least CPU each took in any round."""
+    """``rounds``: (converter alone (n, wall, cpu), conversion (report, wall, cpu), load, the writer's CPU seconds
+    per phase in that conversion). Per round: conversion / converter alone by CPU (steps per core-second) and by
+    wall time, the writer's CPU per episode (the conversion's CPU minus the converter's, all of it: store set-up,
+    pipeline, writer) and its phases inside ``StoreWriter.write``; then the median ratios (issue 15's goal:
+    >= 0.7x) and the ratio of the least CPU each took in any round."""
     cpu_ratios, wall_ratios = [], []
-    for i, ((n_tr, w_tr, c_tr), (report, w_conv, c_conv), at) in enumerate(rounds):
+    for i, ((n_tr, w_tr, c_tr), (report, w_conv, c_conv), at, phases) in enumerate(rounds):
         cpu_ratios.append((report.steps / c_conv) / (n_tr / c_tr))
         wall_ratios.append((report.steps / w_conv) / (n_tr / w_tr))
         per_ep = (c_conv - c_tr) / max(report.written, 1) * 1000
         print(
             f"round {i + 1} ({at}): conversion / converter alone {cpu_ratios[-1]:.2f}x by CPU, {wall_ratios[-1]:.2f}x "
             f"by wall; CPU ms per episode: the writer {per_ep:.1f} (converter alone {c_tr / episodes * 1000:.1f}); "
-            f"{writer_phases(report, report.written)}"
+            f"{writer_phases(report.written, phases)}"
         )
     # contention on a shared machine only adds CPU time: the least CPU of each over the rounds is the least disturbed
-    best = (rounds[0][1][0].steps / min(c for _, (_, _, c), _ in rounds)) / (
-        rounds[0][0][0] / min(c for (_, _, c), _, _ in rounds)
+    best = (rounds[0][1][0].steps / min(c for _, (_, _, c), _, _ in rounds)) / (
+        rounds[0][0][0] / min(c for (_, _, c), _, _, _ in rounds)
     )
     print(
         f"ratio conversion / converter alone (steps per core-second), median of {len(rounds)}: "

@@ -4,6 +4,13 @@ Frames and units: poses are ``T_base_*`` 4x4 (metres) in the source's base/world
 axes, intrinsics K in pixels at the stored resolution, gripper openness in [0 closed, 1 open],
 timestamps in seconds. Converters translate their source conventions into this once; nothing downstream
 knows where an episode came from.
+
+Every per-step array of the store comes from an attribute of ``Episode`` (segment arrays) or ``Camera``
+(camera arrays) that the schema names (``schemas/v3.json``: the array's name, or its ``episode_field``).
+The optional ones (``gripper_cmd``, ``ee_pose_cmd``, ``joints``, a camera's ``depth``) are generic: a new
+one is its schema entry plus its field here; ``normalise`` checks it from the schema (shape, finite floats,
+its declared check), the writer stores it, the reader, the store copy, the transforms and the exports
+carry it.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import numpy as np
 
 from . import geometry
 from .errors import EpisodeError
+from .schemas import optional_fields
 
 # Positions beyond this are not a robot's workspace but a unit or parsing mistake (1e200 m would pass "finite").
 MAX_POSITION_M = 1000.0
@@ -68,6 +76,7 @@ class Camera:
     wrist: bool = False
     calibrated: bool = True
     calibration: dict[str, Any] = field(default_factory=dict)  # provenance: source of K and pose
+    # optional per-step arrays: the schema's (schemas.optional_fields("camera")); None = not recorded
     depth: np.ndarray | None = None  # (T,H,W) float32 metres, 0 = invalid
 
 
@@ -85,6 +94,7 @@ class Episode:
     task: str = ""
     robot: str = ""
     success: bool | None = None
+    # optional per-step arrays: the schema's (schemas.optional_fields("segment")); None = not recorded
     gripper_cmd: np.ndarray | None = None  # (T,) commanded openness in [0,1]
     ee_pose_cmd: np.ndarray | None = None  # (T,4,4) commanded T_base_ee
     joints: np.ndarray | None = None  # (T,J) radians
@@ -111,7 +121,7 @@ class Episode:
             a = np.asarray(value, dtype=dtype)
             if a.shape != shape:
                 raise EpisodeError(eid, name, f"shape {shape}, got {a.shape}")
-            if dtype is not np.uint8 and not np.all(np.isfinite(a)):
+            if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
                 raise EpisodeError(eid, name, "finite values")
             return a
 
@@ -121,18 +131,28 @@ class Episode:
                 raise EpisodeError(eid, name, problem)
             return value
 
+        def optional(obj, kind: str, prefix: str = "", **dims: int) -> None:
+            """The schema's optional arrays that ``obj`` (this episode, a camera) records: shape (symbolic dims
+            N = T, Hpx/Wpx = the camera's size, other names free), finite floats, their declared 'rigid' check."""
+            for f in optional_fields(kind):
+                value = getattr(obj, f.attribute, None)
+                if value is None:
+                    continue
+                name, got, known = prefix + f.attribute, np.shape(value), {"N": T, **dims}
+                want = tuple(
+                    known.get(d, got[i] if i < len(got) else d) if isinstance(d, str) else d
+                    for i, d in enumerate(f.shape)
+                )
+                value = arr(name, value, want, f.episode_dtype)
+                setattr(obj, f.attribute, rigid(name, value) if f.check == "rigid" else value)
+
         self.ee_pose = rigid("ee_pose", arr("ee_pose", self.ee_pose, (T, 4, 4)))
         self.gripper = arr("gripper", self.gripper, (T,))
         self.timestamps = arr("timestamps", self.timestamps, (T,))
-        if self.gripper_cmd is not None:
-            self.gripper_cmd = arr("gripper_cmd", self.gripper_cmd, (T,))
-        if self.ee_pose_cmd is not None:
-            self.ee_pose_cmd = rigid("ee_pose_cmd", arr("ee_pose_cmd", self.ee_pose_cmd, (T, 4, 4)))
-        if self.joints is not None:
-            j = np.asarray(self.joints, dtype=np.float64)
-            self.joints = arr("joints", j, (T,) + j.shape[1:])
-        for g in ("gripper", "gripper_cmd"):
-            v = getattr(self, g)
+        optional(self, "segment")
+        openness = ["gripper"] + [f.attribute for f in optional_fields("segment") if f.check == "openness"]
+        for g in openness:
+            v = getattr(self, g, None)
             if v is not None and (v.min() < -1e-3 or v.max() > 1 + 1e-3):
                 raise EpisodeError(eid, g, f"openness in [0, 1] (0 closed, 1 open), got [{v.min():.3f}, {v.max():.3f}]")
             if v is not None:
@@ -164,8 +184,7 @@ class Episode:
                 f + "/T_base_cam",
                 arr(f + "/T_base_cam", np.broadcast_to(P, (T, 4, 4)) if P.shape == (4, 4) else P, (T, 4, 4)).copy(),
             )
-            if cam.depth is not None:
-                cam.depth = arr(f + "/depth", cam.depth, (T, cam.height, cam.width), np.float32)
+            optional(cam, "camera", f + "/", Hpx=cam.height, Wpx=cam.width)
             problem = json_problem(cam.calibration)
             if problem:
                 raise EpisodeError(eid, f + "/calibration", problem)

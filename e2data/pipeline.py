@@ -32,9 +32,6 @@ class ConversionReport:
     dropped: list[tuple[str, str]] = field(default_factory=list)  # (key, reason): the source's own rules
     notes: list[str] = field(default_factory=list)  # the converters' one-line summaries
     seconds: float = 0.0
-    writer_cpu: dict[str, float] = field(
-        default_factory=dict
-    )  # CPU seconds per phase of the store writer (StoreWriter.cpu)
 
     def merge(self, other: ConversionReport) -> ConversionReport:
         self.selected += other.selected
@@ -47,8 +44,6 @@ class ConversionReport:
         self.dropped += other.dropped
         self.notes += other.notes
         self.seconds = max(self.seconds, other.seconds)
-        for phase, spent in other.writer_cpu.items():
-            self.writer_cpu[phase] = self.writer_cpu.get(phase, 0.0) + spent
         return self
 
     def summary(self) -> str:
@@ -168,7 +163,6 @@ def run_conversion(
                 progress(1, f"{converter.name}: {item.key}")
     finally:
         converter.close()
-        report.writer_cpu = dict(writer.cpu.seconds)
     note = converter.summary()
     if note:
         report.notes.append(note)

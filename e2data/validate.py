@@ -15,6 +15,7 @@ from zarr.core.sync import sync
 
 from . import geometry
 from .errors import E2DataError
+from .schemas import optional_fields
 from .store.arrays import specs as array_specs
 from .targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
 
@@ -59,8 +60,10 @@ def step_flags(ep) -> dict[str, np.ndarray]:
         "ee_pose rigid": _rigid_ok(ep.ee_pose),
         "gripper in [0,1]": np.isfinite(ep.gripper) & (ep.gripper >= 0) & (ep.gripper <= 1),
     }
-    if ep.ee_pose_cmd is not None:
-        flags["ee_pose_cmd rigid"] = _rigid_ok(ep.ee_pose_cmd)
+    for f in optional_fields("segment"):  # optional poses the schema declares 'rigid'
+        value = getattr(ep, f.attribute) if f.check == "rigid" else None
+        if value is not None:
+            flags[f"{f.name} rigid"] = _rigid_ok(value)
     ts = ep.timestamps
     flags["timestamps increasing"] = np.concatenate([[True], np.diff(ts) >= 0]) & np.isfinite(ts)
     spec = TargetSpec(horizon=int(ep.target_spec.get("horizon", 32)), stride=int(ep.target_spec.get("stride", 1)))
@@ -166,21 +169,19 @@ def missing_chunks(arr, a: int, b: int) -> list[str]:
 
 
 def content_digest(ep) -> int:
-    """The crc32 content digest the writer records (store.writer): timestamps, ee_pose, gripper, then per camera
-    K, pose and the frames' crc32s."""
+    """The crc32 content digest the writer records (store.writer): the rows of the segment arrays the schema
+    marks 'digest' (timestamp, ee_pose, gripper), then per camera those of its 'digest' arrays (K, pose) and
+    the frames' crc32s, in the schema's and the record's order."""
     digest = 0
-    for data in (ep.timestamps, ep.ee_pose, ep.gripper):
-        digest = zlib.crc32(np.ascontiguousarray(data).tobytes(), digest)
-    for name in ep.entry.cameras:
-        cam = ep._seg
-        for arr in ("K", "pose"):
-            digest = zlib.crc32(
-                np.ascontiguousarray(
-                    cam.rows(f"cameras/{name}/{arr}", ep.entry.start, ep.entry.stop, ep.index)
-                ).tobytes(),
-                digest,
-            )
-        crcs = cam.frame_index(name)[ep.entry.start : ep.entry.stop, 2].astype(np.int64)
+    seg, a, b = ep._seg, ep.entry.start, ep.entry.stop
+    folded = {kind: [name for name, spec in array_specs(kind).items() if spec.digest] for kind in ("segment", "camera")}
+    for name in folded["segment"]:
+        digest = zlib.crc32(np.ascontiguousarray(seg.rows(name, a, b, ep.index)).tobytes(), digest)
+    for cam in ep.entry.cameras:
+        for name in folded["camera"]:
+            rows = seg.rows(f"cameras/{cam}/{name}", a, b, ep.index)
+            digest = zlib.crc32(np.ascontiguousarray(rows).tobytes(), digest)
+        crcs = seg.frame_index(cam)[a:b, 2].astype(np.int64)
         digest = zlib.crc32(np.ascontiguousarray(crcs).tobytes(), digest)
     return digest
 

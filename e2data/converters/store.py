@@ -1,15 +1,27 @@
 """An e2data store as a source: copy a filtered subset into another store (curation, re-targeting).
 
-Frames are copied as stored bytes (no re-encoding when the output encoding matches); poses, K and
-calibration provenance are copied as they are; targets are recomputed by the writer, so a copy can change
-the horizon or stride.
+Frames are copied as stored bytes (no re-encoding when the output encoding matches); poses, K,
+calibration provenance and every optional array of the schema (``schemas.optional_fields``: gripper_cmd,
+ee_pose_cmd, joints, depth, any other) are copied as the reader returns them; targets are recomputed by the
+writer, so a copy can change the horizon or stride.
 """
 
 from __future__ import annotations
 
 from ..episode import Camera, Episode
 from ..errors import E2DataError
+from ..schemas import optional_fields
 from .base import Converter, Item
+
+
+def _with_optional(target, view, kind: str):
+    """``target`` (an Episode or Camera) with every optional array of the schema that ``view`` (the stored
+    episode or camera) records, as the reader returns it (``schemas.optional_fields``)."""
+    for f in optional_fields(kind):
+        value = getattr(view, f.attribute)
+        if value is not None:
+            setattr(target, f.attribute, value)
+    return target
 
 
 class StoreConverter(Converter):
@@ -103,16 +115,19 @@ class StoreConverter(Converter):
             c = ep.cameras[n]
             frames = [c.encoded(t) for t in range(len(c))]
             kw = dict(jpeg=frames) if c.encoding == "jpeg" else dict(rgb=c.rgb)
-            cams[n] = Camera(
-                K=c.K,
-                T_base_cam=c.pose,
-                width=c.width,
-                height=c.height,
-                wrist=c.wrist,
-                calibrated=c.calibrated,
-                calibration=dict(c.calibration),
-                depth=c.depth,
-                **kw,
+            cams[n] = _with_optional(
+                Camera(
+                    K=c.K,
+                    T_base_cam=c.pose,
+                    width=c.width,
+                    height=c.height,
+                    wrist=c.wrist,
+                    calibrated=c.calibrated,
+                    calibration=dict(c.calibration),
+                    **kw,
+                ),
+                c,
+                "camera",
             )
         meta = dict(ep.metadata)
         meta["copied_from"] = {"store": self.options["input"], "episode": item.payload, "run": ep.entry.run}
@@ -127,12 +142,9 @@ class StoreConverter(Converter):
             task=ep.task,
             robot=ep.robot,
             success=ep.success,
-            gripper_cmd=ep.gripper_cmd,
-            ee_pose_cmd=ep.ee_pose_cmd,
-            joints=ep.joints,
             metadata=meta,
         )
-        return self._transform(out)
+        return self._transform(_with_optional(out, ep, "segment"))
 
     def _transform(self, ep: Episode) -> Episode:
         """The transforms (converters/transforms.py) the options ask for: trim idle, upright, resize."""

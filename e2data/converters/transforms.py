@@ -2,7 +2,10 @@
 idle steps, resize frames, turn upside-down cameras upright.
 
 Each takes and returns an in-memory ``e2data.episode.Episode`` (the writer recomputes the targets), and
-records what it did in the episode's metadata or the camera's calibration provenance.
+records what it did in the episode's metadata or the camera's calibration provenance. The schema's optional
+arrays (``schemas.optional_fields``) follow from their declaration alone: every per-step one (first dim N) is
+cut with the steps, and a camera array marked ``image`` (shaped like the frames) is resized with its declared
+interpolation and turned with the frame; the others are kept as they are.
 
 * ``trim_idle``: openpi's DROID rule. A step t >= 1 is idle when every component of the velocity change
   |v(t) - v(t-1)| is below ``threshold``, with v the finite-difference velocity (units per second) of the
@@ -13,7 +16,7 @@ records what it did in the episode's metadata or the camera's calibration proven
 * ``resize``: frames scaled to fit ``size`` x ``size`` (aspect kept, INTER_AREA when shrinking) and
   re-encoded: the one place e2data re-encodes frames. K is scaled exactly in the pixel-centre
   convention (``geometry.K_scale``: c' = (c + 0.5) s - 0.5, the convention cv2.resize samples with);
-  depth is resized by nearest neighbour.
+  image-shaped arrays with their schema's interpolation (depth: nearest neighbour, no mixed depths).
 * ``upright``: a camera whose image "down" axis (OpenCV +y) points up in the base frame
   (``geometry.upside_down``: mean z > 0.5; Meta-world's ``corner`` cameras converted with ``--no-upright``)
   is rotated 180 degrees about its optical axis: the image becomes
@@ -24,7 +27,7 @@ records what it did in the episode's metadata or the camera's calibration proven
 
 from __future__ import annotations
 
-import dataclasses
+import copy
 
 import cv2
 import numpy as np
@@ -33,6 +36,7 @@ from .. import geometry as geom
 from .. import images as imgs
 from ..episode import Camera, Episode
 from ..geometry import upside_down
+from ..schemas import optional_fields
 
 MIN_IDLE = 7
 MIN_KEPT = 16
@@ -72,28 +76,49 @@ def idle_keep_mask(
     return keep
 
 
+def _replace(obj, **changes):
+    """A shallow copy of ``obj`` (an Episode or Camera) with ``changes``: every other attribute, the optional
+    arrays included, is kept as it is."""
+    out = copy.copy(obj)
+    out.__dict__.update(changes)
+    return out
+
+
+def _optional(obj, kind: str, fn, images_only: bool = False) -> dict:
+    """attribute -> ``fn(field, values)`` for every optional array of the schema that ``obj`` records (with
+    ``images_only``, those the schema marks 'image': shaped like the camera's frames)."""
+    out = {}
+    for f in optional_fields(kind):
+        values = getattr(obj, f.attribute, None)
+        if values is not None and (f.image is not None or not images_only):
+            out[f.attribute] = fn(f, values)
+    return out
+
+
 def _take(ep: Episode, idx: np.ndarray) -> Episode:
+    """The steps ``idx`` of ``ep``: every per-step array (the schema's first dim N) sliced on its step axis."""
+
+    def rows(f, values):
+        return np.asarray(values)[idx] if f.per_step else values
+
     cams = {}
     for n, c in ep.cameras.items():
         kw = dict(jpeg=[c.jpeg[i] for i in idx]) if c.jpeg is not None else dict(rgb=c.rgb[idx])
-        cams[n] = dataclasses.replace(
+        cams[n] = _replace(
             c,
             K=np.asarray(c.K)[idx] if np.ndim(c.K) == 3 else c.K,
             T_base_cam=np.asarray(c.T_base_cam)[idx] if np.ndim(c.T_base_cam) == 3 else c.T_base_cam,
-            depth=None if c.depth is None else c.depth[idx],
             **kw,
+            **_optional(c, "camera", rows),
         )
-    opt = {
-        k: (None if getattr(ep, k) is None else getattr(ep, k)[idx]) for k in ("gripper_cmd", "ee_pose_cmd", "joints")
-    }
-    return dataclasses.replace(
+    return _replace(
         ep,
         ee_pose=ep.ee_pose[idx],
         gripper=ep.gripper[idx],
         timestamps=ep.timestamps[idx],
         cameras=cams,
         metadata=dict(ep.metadata),
-        **opt,
+        **_optional(ep, "segment", rows),
     )
 
 
@@ -145,28 +170,36 @@ def resize(ep: Episode, size: int) -> Episode:
             continue
         interp = cv2.INTER_AREA if nw < W else cv2.INTER_LINEAR
         small = np.stack([cv2.resize(f, (nw, nh), interpolation=interp) for f in rgb])
-        depth = (
-            None
-            if c.depth is None
-            else np.stack([cv2.resize(d, (nw, nh), interpolation=cv2.INTER_NEAREST) for d in c.depth])
-        )
+        images = _optional(c, "camera", lambda f, v, w=nw, h=nh: _resized(v, w, h, f.image), images_only=True)
         cal = dict(c.calibration)
         cal["resized"] = {
             "from": [int(W), int(H)],
             "to": [int(nw), int(nh)],
             "K": "geometry.K_scale (pixel-centre exact)",
         }
-        cams[n] = dataclasses.replace(
+        cams[n] = _replace(
             c,
             rgb=small,
             jpeg=None,
             width=nw,
             height=nh,
-            depth=depth,
             calibration=cal,
             K=geom.K_scale(c.K, nw / W, nh / H),
+            **images,
         )
-    return dataclasses.replace(ep, cameras=cams)
+    return _replace(ep, cameras=cams)
+
+
+INTERPOLATION = {"nearest": cv2.INTER_NEAREST, "linear": cv2.INTER_LINEAR, "area": cv2.INTER_AREA}
+
+
+def _resized(values: np.ndarray, width: int, height: int, how: str) -> np.ndarray:
+    """(T, H, W, ...) image-shaped per-step values resized to (T, height, width, ...) with the schema's
+    interpolation ('nearest' keeps only values that were there)."""
+    values = np.asarray(values)
+    return np.stack([cv2.resize(v, (width, height), interpolation=INTERPOLATION[how]) for v in values]).reshape(
+        (len(values), height, width) + values.shape[3:]
+    )
 
 
 def rotate_camera_180(c: Camera) -> Camera:
@@ -175,14 +208,14 @@ def rotate_camera_180(c: Camera) -> Camera:
     H, W = rgb.shape[1:3]
     cal = dict(c.calibration)
     cal["upright"] = geom.UPRIGHT_NOTE
-    return dataclasses.replace(
+    return _replace(
         c,
         rgb=np.ascontiguousarray(rgb[:, ::-1, ::-1]),
         jpeg=None,
         calibration=cal,
         K=geom.K_rotate_180(c.K, W, H),
         T_base_cam=geom.rotate_image_180(c.T_base_cam),
-        depth=None if c.depth is None else np.ascontiguousarray(c.depth[:, ::-1, ::-1]),
+        **_optional(c, "camera", lambda f, v: np.ascontiguousarray(np.asarray(v)[:, ::-1, ::-1]), images_only=True),
     )
 
 
@@ -194,7 +227,7 @@ def upright(ep: Episode, cameras=None) -> Episode:
         if (n in cameras) if cameras is not None else upside_down(c.T_base_cam):
             cams[n] = rotate_camera_180(c)
             turned.append(n)
-    out = dataclasses.replace(ep, cameras=cams, metadata=dict(ep.metadata))
+    out = _replace(ep, cameras=cams, metadata=dict(ep.metadata))
     if turned:
         out.metadata["upright"] = turned
     return out

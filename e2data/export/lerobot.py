@@ -15,9 +15,11 @@ Features written (frames and units stated in each feature's ``description`` in `
 * ``observation.ee_pose`` float64 (16): T_base_ee, row-major 4x4, metres.
 * ``observation.cameras.<camera>.intrinsics`` float64 (9): K row-major, pixels at the exported resolution.
 * ``observation.cameras.<camera>.T_base_cam`` float64 (16): camera -> base, OpenCV axes, row-major 4x4.
-* ``observation.joints`` float64 (J), ``observation.ee_pose_cmd`` float64 (16), ``observation.gripper_cmd``
-  float32 (1), each where every exported episode has it; ``targets.<camera>`` float32 (H, 10) with ``--targets``
-  (the store's target layout, recomputed at the exported rate by ``e2data.targets``).
+* ``targets.<camera>`` float32 (H, 10) with ``--targets`` (the store's target layout, recomputed at the
+  exported rate by ``e2data.targets``).
+* the schema's optional arrays that declare a LeRobot feature, where every exported episode has them
+  (``export/extras.py``): ``observation.gripper_cmd`` float32 (1), ``observation.ee_pose_cmd`` float64 (16),
+  ``observation.joints`` float64 (J); a camera's as ``observation.cameras.<camera>.<name>``.
 
 Timestamps are ``frame_index / fps``. ``--fps`` lower than the store's rate keeps every n-th step (n must be
 a whole number). The episode table carries the store's identity of each episode (``e2data/source``,
@@ -42,6 +44,7 @@ from ..errors import E2DataError
 from ..formats import lerobot_v3 as fmt
 from ..formats.video import CODEC_NAMES, CODECS, PIX_FMT, VideoWriter
 from ..targets import TargetSpec, chunk, compute_targets, gripper_for_targets
+from .extras import Extra, extras
 from .stats import FeatureStats, ImageStats
 
 STATE_NAMES = ["x", "y", "z", "r00", "r01", "r02", "r10", "r11", "r12", "gripper"]
@@ -155,9 +158,7 @@ class _Files:
             w.close()
 
 
-def _features(
-    cams: dict[str, dict], opts: ExportOptions, J: int | None, has_cmd: tuple[bool, bool], horizon: int, fps: int
-) -> dict:
+def _features(cams: dict[str, dict], opts: ExportOptions, extras: list[Extra], horizon: int, fps: int) -> dict:
     f: dict[str, dict] = {}
     for c, meta in cams.items():
         W, H = meta["size"]
@@ -196,9 +197,9 @@ def _features(
         "dtype": "float32",
         "shape": [10 * n],
         "names": names,
-        "description": f"for k = 1..{n}: action space {opts.action_space!r}{cam_txt} (e2data.action_spaces.ACTION_SPACES) of "
-        "the end-effector pose at step t+k (9), gripper target at t+k in [-1, 1] (1); past the end "
-        "the last step repeats",
+        "description": f"for k = 1..{n}: action space {opts.action_space!r}{cam_txt} "
+        "(e2data.action_spaces.ACTION_SPACES) of the end-effector pose at step t+k (9), gripper target at t+k "
+        "in [-1, 1] (1); past the end the last step repeats",
     }
     f["observation.ee_pose"] = {
         "dtype": "float64",
@@ -206,27 +207,9 @@ def _features(
         "names": MATRIX_NAMES,
         "description": "T_base_ee, end-effector -> base, metres, row-major 4x4",
     }
-    if has_cmd[0]:
-        f["observation.ee_pose_cmd"] = {
-            "dtype": "float64",
-            "shape": [16],
-            "names": MATRIX_NAMES,
-            "description": "commanded T_base_ee, row-major 4x4, metres",
-        }
-    if has_cmd[1]:
-        f["observation.gripper_cmd"] = {
-            "dtype": "float32",
-            "shape": [1],
-            "names": ["gripper"],
-            "description": "commanded gripper openness (0 closed, 1 open)",
-        }
-    if J:
-        f["observation.joints"] = {
-            "dtype": "float64",
-            "shape": [J],
-            "names": [f"joint_{j}" for j in range(J)],
-            "description": "joint positions, radians",
-        }
+    for x in extras:
+        if x.camera is None:
+            f[x.key] = x.feature()
     for c, meta in cams.items():
         W, H = meta["size"]
         f[f"observation.cameras.{c}.intrinsics"] = {
@@ -251,13 +234,18 @@ def _features(
                 "[R_c<-e t_e<-e* (3), rot6d(R_c<-e* R_e<-c) (6), gripper in [-1, 1] (1)]; "
                 "NaN in episodes where the camera is uncalibrated",
             }
+        for x in extras:
+            if x.camera == c:
+                f[x.key] = x.feature()
     f["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
     for k in ("frame_index", "episode_index", "index", "task_index"):
         f[k] = {"dtype": "int64", "shape": [1], "names": None}
     return f
 
 
-def _episode_arrays(ep, rows: np.ndarray, cams: list[str], opts: ExportOptions, features: dict, horizon: int) -> dict:
+def _episode_arrays(
+    ep, rows: np.ndarray, cams: list[str], opts: ExportOptions, extras: list[Extra], horizon: int
+) -> dict:
     """Per-frame arrays of one store episode at the exported rows, keyed by feature."""
     ee = ep.ee_pose[rows]
     grip = ep.gripper[rows].astype(np.float64)
@@ -274,12 +262,8 @@ def _episode_arrays(ep, rows: np.ndarray, cams: list[str], opts: ExportOptions, 
         ref, ee, gripper_for_targets(grip, grip_cmd), TargetSpec(horizon=opts.action_horizon), opts.action_space
     )  # future steps clamped to the episode's last, as in the stored targets
     out["action"] = action.reshape(len(rows), -1)
-    if "observation.ee_pose_cmd" in features:
-        out["observation.ee_pose_cmd"] = ep.ee_pose_cmd[rows].reshape(len(rows), 16)
-    if "observation.gripper_cmd" in features:
-        out["observation.gripper_cmd"] = grip_cmd
-    if "observation.joints" in features:
-        out["observation.joints"] = ep.joints[rows]
+    for x in extras:
+        out[x.key] = x.rows(ep, rows)
     for c in cams:
         out[f"observation.cameras.{c}.intrinsics"] = ep.cameras[c].K[rows].reshape(len(rows), 9)
         out[f"observation.cameras.{c}.T_base_cam"] = poses[c].reshape(len(rows), 16)
@@ -337,10 +321,8 @@ def export_lerobot(
     fps = int(opts.fps or (round(store_rate) if store_rate else 10))
     horizon = int(first.target_spec.get("horizon", 32))
     eps = [store.episode(i) for i in idx]
-    J = {None if e.joints is None else e.joints.shape[1] for e in eps}
-    J = J.pop() if len(J) == 1 else None
-    has_cmd = (all(e.ee_pose_cmd is not None for e in eps), all(e.gripper_cmd is not None for e in eps))
-    features = _features(cams, opts, J, has_cmd, horizon, fps)
+    optional = extras(eps, cam_names)  # the schema's optional arrays every episode records (export/extras.py)
+    features = _features(cams, opts, optional, horizon, fps)
     columns = [k for k, f in features.items() if f["dtype"] != "video"]
     schema = pa.schema([(k, fmt.arrow_type(features[k])) for k in columns])
 
@@ -389,7 +371,7 @@ def export_lerobot(
             T, e_idx = len(rows), report.episodes
             text = (ep.language or [ep.task])[0] or ep.task
             task_index = tasks.setdefault(text, len(tasks))
-            arrays = _episode_arrays(ep, rows, cam_names, opts, features, horizon)
+            arrays = _episode_arrays(ep, rows, cam_names, opts, optional, horizon)
             frame_index = np.arange(T)
             arrays.update(
                 {

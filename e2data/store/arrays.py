@@ -2,10 +2,12 @@
 
 ``e2data/schemas/<version>.json`` names every array of a segment (``segment``) and of a segment's camera
 (``camera``) with its dtype, symbolic shape (``N`` rows first, then fixed or named dims such as ``H``, ``J``,
-``Hpx``, ``Wpx``), chunks, codecs, fill value and, where it is not zarr's default '/', the separator of
-its chunk keys (depth: '.', one file per frame directly in the array's folder: a folder per chunk made
-the writer's depth files cost twice as much). The writer, the calibration overlay, the reader and
-``validate`` all go through :class:`ArraySpec`; nothing else hard-codes a dtype or a shape.
+``Hpx``, ``Wpx``), chunks, codec chain (with each codec's configuration, e.g. the zstd level), fill value
+and, where it is not zarr's default '/', the separator of its chunk keys (depth: '.', one file per frame
+directly in the array's folder, no folder per chunk). :class:`ArraySpec` is the schema's
+``schemas.ArrayField`` plus the storage side: creating a zarr array, checking a stored one, converting an
+episode's values to the stored dtype and back (``scale``). The writer, the calibration overlay, the reader
+and ``validate`` all go through it; nothing else hard-codes a dtype, a shape or a codec.
 
 Fill values are chosen so that a chunk that is missing reads back as something no writer stores (NaN for
 floats, -1 in ``frame_index``); ``crc32c`` in a codec chain makes zarr verify a checksum of every chunk it
@@ -15,7 +17,7 @@ reads, so flipped or truncated chunks raise instead of returning wrong numbers.
 from __future__ import annotations
 
 import asyncio
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from functools import cache
 
 import numpy as np
@@ -29,31 +31,16 @@ from zarr.core.metadata.v3 import ArrayV3Metadata
 from zarr.core.sync import sync
 from zarr.storage import MemoryStore
 
-from ..schemas import CURRENT, load
+from .. import schemas
+from ..schemas import CURRENT, ArrayField
 
-KINDS = ("segment", "camera")
-# zstd level of the arrays the schema compresses. The writer re-encodes an array's partly filled last chunk
-# with every episode. The targets (256 x H x 10 float32 chunks) take level -3, zstd's fast mode: 256 rows of
-# real bridge targets 0.28 ms (level 1: 0.49 ms, level 3: 1.04 ms) for 0.135 of the raw size (level 1: 0.123);
-# the DROID fixture's noisy poses 0.89 ms (level 1: 1.97 ms), 0.85 of the raw size either way
-# (benchmarks/bench_droid.py). Depth keeps level 1 (a rendered 256x256 depth frame in mm: 0.34 ms, 0.165 of the
-# raw size; level -1 0.23 ms for 0.185, -3 0.17 ms for 0.219: benchmarks/bench_rlds.py). Readers decode any level.
-ZSTD_LEVEL = {"targets": -3}
+CODECS = {"zstd": ZstdCodec, "crc32c": Crc32cCodec}  # the schema's codec names -> zarr's codecs
+_SATURATING = {"uint8": 0, "uint16": 2, "int16": 3}  # stored dtype -> OpenCV depth (CV_8U, CV_16U, CV_16S)
 
 
 @dataclass(frozen=True)
-class ArraySpec:
-    """One array of the schema. ``shape`` and ``chunks`` hold ints and symbolic dim names."""
-
-    kind: str
-    name: str
-    dtype: str
-    shape: tuple
-    chunks: tuple
-    codecs: tuple[str, ...]
-    optional: bool
-    fill_value: float | int
-    separator: str = "/"  # of the chunk keys ('.': every chunk file in the array's folder, no folder per chunk)
+class ArraySpec(ArrayField):
+    """One array of the schema (``schemas.ArrayField``) with what storing and reading it needs."""
 
     def _dims(self, spec: tuple, dims: dict[str, int]) -> tuple[int, ...]:
         try:
@@ -72,13 +59,13 @@ class ArraySpec:
         tail = self.tail(**dims)
         if tuple(shape[1:]) != tail:
             raise ValueError(f"{self.kind} array {self.name!r}: shape {shape}, the schema says (N,) + {tail}")
-        codecs = {"zstd": ZstdCodec(level=ZSTD_LEVEL.get(self.name, 1)), "crc32c": Crc32cCodec()}
+        codecs = [CODECS[name](**dict(config)) for name, config in self.codecs]
         keys = {} if self.separator == "/" else {"chunk_key_encoding": {"name": "default", "separator": self.separator}}
         return {
             "shape": shape,
             "chunks": self.chunk_shape(**dims),
             "dtype": self.dtype,
-            "compressors": [codecs[c] for c in self.codecs] or None,
+            "compressors": codecs or None,
             "fill_value": self.fill_value,
             **keys,
         }
@@ -109,6 +96,27 @@ class ArraySpec:
             return [f"{a.shape[0]} rows, the index needs {rows}"]
         return []
 
+    def stored(self, values: np.ndarray) -> np.ndarray:
+        """The episode's ``values`` (of ``episode_dtype``) as stored: C-contiguous ``dtype``; with a ``scale``,
+        values * scale rounded to the nearest and saturated to ``dtype``'s range, in one pass (OpenCV's
+        saturating multiply for 8- and 16-bit integers)."""
+        if self.scale is None:
+            return np.ascontiguousarray(values, dtype=self.dtype)
+        values = np.ascontiguousarray(values, dtype=self.episode_dtype)
+        if self.dtype in _SATURATING and values.dtype in (np.float32, np.float64) and values.ndim >= 2:
+            import cv2  # here: reading a store needs no OpenCV
+
+            flat = values.reshape(-1, values.shape[-1])  # 2-D: OpenCV would read a third dim as channels
+            return cv2.multiply(flat, self.scale, dtype=_SATURATING[self.dtype]).reshape(values.shape)
+        info = np.iinfo(self.dtype) if np.dtype(self.dtype).kind in "iu" else None
+        scaled = np.rint(values * self.scale)
+        return (scaled if info is None else np.clip(scaled, info.min, info.max)).astype(self.dtype)
+
+    def loaded(self, rows: np.ndarray) -> np.ndarray:
+        """Stored ``rows`` as the episode holds them: ``rows / scale`` in ``episode_dtype`` where a scale is
+        declared, else the stored rows as they are."""
+        return rows if self.scale is None else rows.astype(self.episode_dtype) / self.scale
+
     def is_fill(self, rows: np.ndarray) -> np.ndarray:
         """Per row: True where every value equals the fill value (a missing chunk, never written data)."""
         flat = rows.reshape(len(rows), -1)
@@ -121,15 +129,13 @@ def create_group(
     parent: zarr.Group, name: str, attributes: dict, arrays: dict[str, tuple[ArraySpec, dict[str, int]]]
 ) -> tuple[zarr.Group, dict[str, zarr.Array]]:
     """A new group ``name`` in ``parent`` (with ``attributes``) holding the ``arrays`` (path inside the group ->
-    (spec, dims); intermediate groups are made), each one chunk long and holding nothing (the room the
-    writer's first episodes fill without growing the array: rows past the committed end are invisible; one
-    metadata write per array spared, a fifth of writing a segment's first episode), with two batches of writes
-    (``append.store_writes``): the group's ``zarr.json``, then every other document. The documents are
-    zarr's own, built in memory (nothing is read back): an array's by zarr's ``create_array`` once per
-    process and (spec, dims), a group's from zarr's ``GroupMetadata``. (``Group.create_array`` would check
-    and write every parent group for each array: a dozen store round trips per array, 0.2 s for a DROID
-    segment; building a DROID segment's 25 documents with zarr at every segment took 35 ms of CPU, most of
-    it in zarr's event loop thread.)"""
+    (spec, dims); intermediate groups are made), each one chunk long and holding nothing: the room the writer's
+    first episodes fill without growing the array (rows past the committed end are invisible), so the first
+    commit writes no array metadata. Two batches of writes (``append.store_writes``): the group's
+    ``zarr.json`` first (nothing under it is orphaned), then every other document. The documents are zarr's
+    own, built in memory and never read back: an array's by zarr's ``create_array`` once per process and
+    (spec, dims), a group's from zarr's ``GroupMetadata``. (``Group.create_array`` would check and write every
+    parent group for each array: a dozen store round trips per array.)"""
     from .append import Put, store_writes  # the writer's; reading a store needs neither
 
     where = parent.store_path / name
@@ -187,22 +193,10 @@ def _array_documents(wanted: list[tuple[ArraySpec, dict[str, int]]]) -> list[tup
 
 @cache
 def specs(kind: str, schema: str = CURRENT) -> dict[str, ArraySpec]:
-    """name -> ArraySpec for ``kind`` 'segment' or 'camera'."""
-    if kind not in KINDS:
-        raise ValueError(f"kind must be one of {KINDS}")
+    """name -> ArraySpec for ``kind`` 'segment' or 'camera', in the schema's order."""
     return {
-        name: ArraySpec(
-            kind,
-            name,
-            s["dtype"],
-            tuple(s["shape"]),
-            tuple(s["chunks"]),
-            tuple(s.get("codecs", [])),
-            bool(s.get("optional", False)),
-            float(s["fill_value"]) if s["fill_value"] == "NaN" else s["fill_value"],
-            s.get("chunk_key_separator", "/"),
-        )
-        for name, s in load(schema)[kind]["arrays"].items()
+        name: ArraySpec(**{f.name: getattr(a, f.name) for f in fields(ArrayField)})
+        for name, a in schemas.array_fields(kind, schema).items()
     }
 
 

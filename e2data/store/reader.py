@@ -1,8 +1,8 @@
 """Reading a store: the episode index (store.index), lazy episode views, and a fast single-frame path.
 
 Opening a store reads its metadata documents only (``layout.LocalDocuments`` / ``remote.RemoteRoot``); the
-zarr root group (``Store.root``), zarr, numpy and the image codecs are imported when arrays or frames are read
-(together ~0.6 s of every new process that only lists or summarises a store: benchmarks/bench_index.py).
+zarr root group (``Store.root``), zarr, numpy and the image codecs are imported when arrays or frames are read,
+so a process that only lists or summarises a store never imports them.
 
 The per-call overhead of zarr (not I/O) dominates single-frame reads, so encoded frames of uncompressed
 local byte arrays are read with one ``os.pread`` at the offset that the zarr metadata implies, and on object
@@ -206,8 +206,27 @@ class _Segment:
         return self.check_frame(cam, row, data, episode)
 
 
+def _optional(view, kind: str, name: str):
+    """An optional array of the schema (``schemas.optional_fields``) read as the episode holds it (its
+    ``episode_field`` name, ``ArraySpec.loaded``: depth in metres), None where the segment does not record it;
+    cached on the view. Other names raise AttributeError."""
+    from ..schemas import optional_fields
+
+    found = None if name.startswith("_") else next((f for f in optional_fields(kind) if f.attribute == name), None)
+    if found is None:
+        raise AttributeError(f"{type(view).__name__!r} object has no attribute {name!r}")
+    from .arrays import spec as array_spec  # zarr: not when a store is opened
+
+    rows = view._rows(found.name)
+    value = None if rows is None else array_spec(kind, found.name).loaded(rows)
+    view.__dict__[name] = value
+    return value
+
+
 class CameraView:
-    """One camera of one episode. ``K`` (T,3,3) px, ``pose`` (T,4,4) T_base_cam in OpenCV axes."""
+    """One camera of one episode. ``K`` (T,3,3) px, ``pose`` (T,4,4) T_base_cam in OpenCV axes. The schema's
+    optional camera arrays are attributes of their name (``depth``: (T,H,W) float32 metres, 0 = invalid),
+    None where not recorded."""
 
     def __init__(self, ep: EpisodeView, name: str):
         self.episode, self.name = ep, name
@@ -254,11 +273,8 @@ class CameraView:
 
         return camera_mask(self.episode.targets_mask, self.calibrated)
 
-    @property
-    def depth(self) -> np.ndarray | None:
-        """(T,H,W) float32 metres, 0 = invalid; None if not recorded."""
-        d = self._rows("depth")
-        return None if d is None else d.astype("float32") / 1000.0
+    def __getattr__(self, name: str):
+        return _optional(self, "camera", name)
 
     def encoded(self, t: int) -> bytes:
         """The stored JPEG/PNG bytes of step t."""
@@ -289,7 +305,9 @@ class CameraView:
 
 
 class EpisodeView:
-    """A lazily loaded stored episode. Poses are T_base_ee (T,4,4), metres; gripper openness 0 closed..1 open."""
+    """A lazily loaded stored episode. Poses are T_base_ee (T,4,4), metres; gripper openness 0 closed..1 open.
+    The schema's optional segment arrays are attributes of their name (``gripper_cmd`` (T,) float32,
+    ``ee_pose_cmd`` (T,4,4), ``joints`` (T,J) rad, any other), None where not recorded."""
 
     def __init__(self, store: Store, entry: EpisodeEntry):
         self.store, self.entry, self.index = store, entry, entry.index
@@ -323,17 +341,14 @@ class EpisodeView:
     def gripper(self) -> np.ndarray:
         return self._rows("gripper")
 
-    @cached_property
-    def gripper_cmd(self) -> np.ndarray | None:
-        return self._rows("gripper_cmd")
+    def __getattr__(self, name: str):
+        return _optional(self, "segment", name)
 
-    @cached_property
-    def ee_pose_cmd(self) -> np.ndarray | None:
-        return self._rows("ee_pose_cmd")
-
-    @cached_property
-    def joints(self) -> np.ndarray | None:
-        return self._rows("joints")
+    def recorded(self, path: str) -> tuple[int, ...] | None:
+        """The per-step shape (after N) of the segment's array ``path`` (e.g. 'joints', 'cameras/front/depth'),
+        None where the segment does not hold it; reads the array's metadata only."""
+        a = self._seg.array(path)
+        return None if a is None else tuple(int(n) for n in a.shape[1:])
 
     @cached_property
     def timestamps(self) -> np.ndarray:

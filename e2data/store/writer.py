@@ -15,15 +15,16 @@ import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
-import cv2
 import numpy as np
 import zarr
 from isal.isal_zlib import crc32
 
 from .. import images as imgs
+from .. import profiling
 from .._version import __version__
 from ..episode import Episode
 from ..errors import E2DataError
+from ..schemas import optional_fields
 from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
 from .append import ByteAppender, ChunkAppender, Put, store_writes
 from .arrays import create_group
@@ -74,16 +75,26 @@ class RunInfo:
         }
 
 
+def _present(obj, kind: str) -> list[tuple[str, np.ndarray]]:
+    """(array name, values) of the schema's optional arrays that ``obj`` (an Episode or a Camera) records."""
+    return [(f.name, v) for f in optional_fields(kind) if (v := getattr(obj, f.attribute, None)) is not None]
+
+
 def _signature(ep: Episode, spec: TargetSpec, encoding: str) -> tuple:
-    cams = tuple(sorted((n, c.width, c.height, c.depth is not None) for n, c in ep.cameras.items()))
-    return (
-        cams,
-        ep.gripper_cmd is not None,
-        ep.ee_pose_cmd is not None,
-        None if ep.joints is None else ep.joints.shape[1:],
-        spec.horizon,
-        encoding,
+    """What a segment's arrays depend on: episodes with equal signatures share a segment."""
+    cams = tuple(
+        sorted(
+            (n, c.width, c.height, tuple((name, v.shape[1:]) for name, v in _present(c, "camera")))
+            for n, c in ep.cameras.items()
+        )
     )
+    return (cams, tuple((name, v.shape[1:]) for name, v in _present(ep, "segment")), spec.horizon, encoding)
+
+
+def _named_dims(spec, values: np.ndarray, dims: dict[str, int]) -> dict[str, int]:
+    """``dims`` plus the sizes of ``values`` at the spec's named dims that ``dims`` does not fix (joints' J)."""
+    free = {d: int(n) for d, n in zip(spec.shape[1:], values.shape[1:]) if isinstance(d, str) and d not in dims}
+    return {**dims, **free}
 
 
 class _Segment:
@@ -143,28 +154,30 @@ class StoreWriter:
         self.root = _io(path, "open", lambda: create_or_open(path))
         self._committed = StoreIndex.read(self.root).identities()  # identities already in the store
         self._seg: _Segment | None = None
-        self.cpu = PhaseClock()  # CPU seconds per phase of ``write`` (printed by the benchmarks)
 
     # ------------------------------------------------------------------ creation
     def _new_segment(self, ep: Episode, sig: tuple) -> _Segment:
         i, n = self.run.shard
         name = f"{self.run.key}-s{i:04d}of{n:04d}-{uuid.uuid4().hex[:8]}"
         H = self.spec.horizon
-        present = {
-            "gripper_cmd": ep.gripper_cmd is not None,
-            "ee_pose_cmd": ep.ee_pose_cmd is not None,
-            "joints": ep.joints is not None,
-        }
-        dims = {"H": H, "J": 0 if ep.joints is None else ep.joints.shape[1]}
         wanted = {}  # array path in the segment -> (spec, dims)
-        for array_name, spec in array_specs("segment").items():
-            if not spec.optional or present[array_name]:
+        seg_specs, present = array_specs("segment"), dict(_present(ep, "segment"))
+        dims = {"H": H}
+        for array_name, values in present.items():
+            dims = _named_dims(seg_specs[array_name], values, dims)
+        for array_name, spec in seg_specs.items():
+            if not spec.optional or array_name in present:
                 wanted[array_name] = (spec, dims)
         cams_attr = {}
+        cam_specs = array_specs("camera")
         for cname, cam in ep.cameras.items():
-            for array_name, spec in array_specs("camera").items():
-                if not spec.optional or (array_name == "depth" and cam.depth is not None):
-                    wanted[f"cameras/{cname}/{array_name}"] = (spec, {"H": H, "Hpx": cam.height, "Wpx": cam.width})
+            present = dict(_present(cam, "camera"))
+            cam_dims = {"H": H, "Hpx": cam.height, "Wpx": cam.width}
+            for array_name, values in present.items():
+                cam_dims = _named_dims(cam_specs[array_name], values, cam_dims)
+            for array_name, spec in cam_specs.items():
+                if not spec.optional or array_name in present:
+                    wanted[f"cameras/{cname}/{array_name}"] = (spec, cam_dims)
             cams_attr[cname] = {
                 "width": int(cam.width),
                 "height": int(cam.height),
@@ -199,42 +212,51 @@ class StoreWriter:
         episode with the same identity is already committed (nothing is written then).
 
         A full disk or a store that became read-only raises one E2DataError line; the store stays valid
-        (the rows written so far are past the committed end and invisible)."""
-        self.cpu.start()
+        (the rows written so far are past the committed end and invisible).
+
+        With profiling on (``e2data.profiling``) the thread's CPU time is charged to the phases normalise
+        (``Episode.normalise``), segment (a new segment's documents), rows (the arrays' rows in their stored
+        dtypes, the frames' sizes, crc32s and offsets, the content digest), targets, one phase per scaled array
+        (``depth``: metres -> uint16 mm), encode (chunks: zstd, crc32c), files (chunk files, frame bytes,
+        metadata growth) and commit (the record and the segment's ``zarr.json``)."""
+        clock = profiling.clock()  # CPU seconds per phase (a no-op unless profiling is on)
+        clock.start()
         ep.normalise()
-        self.cpu.lap("normalise")
+        clock.lap("normalise")
         identity = self.run.identity(ep.source, str(ep.source_id))
         if identity in self._committed:
             return None
-        record = _io(self.path, f"write episode {key}", lambda: self._append(ep, key, ordinal, identity))
+        record = _io(self.path, f"write episode {key}", lambda: self._append(ep, key, ordinal, identity, clock))
         self._committed.add(identity)
         return record
 
-    def _append(self, ep: Episode, key: str, ordinal: int, identity: str) -> dict:
-        clock = self.cpu
+    def _append(self, ep: Episode, key: str, ordinal: int, identity: str, clock) -> dict:
         seg = self._segment_for(ep)
         clock.lap("segment")
         T, start = len(ep), seg.rows
         rows: dict[str, np.ndarray] = {}  # array path -> the episode's rows, written at `start`
-        digest = 0  # the content digest (validate.content_digest): crc32 over the stored bytes
-        # crc32 is zlib's CRC-32 computed by ISA-L (same values, ~15x zlib 1.2's speed: the frames' crc32 was
-        # 20 % of the writer at 150 steps, benchmarks/bench_droid.py)
+        digest = 0  # the content digest (validate.content_digest): crc32 (ISA-L's, zlib's values) of the stored bytes
 
-        def put(path: str, data: np.ndarray, fold: bool = False) -> None:
+        def put(path: str, data: np.ndarray) -> None:  # a computed array's rows
+            rows[path] = np.ascontiguousarray(data, dtype=seg.arrays[path].dtype)
+
+        def put_fields(obj, kind: str, base: str = "") -> None:
+            """The rows of every array of ``kind`` that ``obj`` (the Episode, a Camera) holds, in the stored
+            dtype (``ArraySpec.stored``), folded into the digest where the schema says so."""
             nonlocal digest
-            rows[path] = data = np.ascontiguousarray(data, dtype=seg.arrays[path].dtype)
-            if fold:
-                digest = crc32(data, digest)
+            for name, spec in array_specs(kind).items():
+                values = None if spec.attribute is None else getattr(obj, spec.attribute, None)
+                if values is None:
+                    continue
+                if spec.scale is not None:
+                    clock.lap("rows")
+                rows[base + name] = data = spec.stored(values)
+                if spec.scale is not None:
+                    clock.lap(name)  # a scaled array's conversion (depth: metres -> uint16 mm)
+                if spec.digest:
+                    digest = crc32(data, digest)
 
-        put("timestamp", ep.timestamps, fold=True)
-        put("ee_pose", ep.ee_pose, fold=True)
-        put("gripper", ep.gripper, fold=True)
-        if ep.gripper_cmd is not None:
-            put("gripper_cmd", ep.gripper_cmd)
-        if ep.ee_pose_cmd is not None:
-            put("ee_pose_cmd", ep.ee_pose_cmd)
-        if ep.joints is not None:
-            put("joints", ep.joints)
+        put_fields(ep, "segment")
         _, mask = future_indices(T, self.spec)
         put("targets_mask", mask)
         g_target = gripper_for_targets(ep.gripper, ep.gripper_cmd)
@@ -247,13 +269,8 @@ class StoreWriter:
         clock.lap("targets")
         for cname, cam, cam_target in zip(ep.cameras, ep.cameras.values(), cam_targets):
             base = f"cameras/{cname}"
-            put(f"{base}/K", cam.K, fold=True)
-            put(f"{base}/pose", cam.T_base_cam, fold=True)
+            put_fields(cam, "camera", f"{base}/")
             put(f"{base}/targets", cam_target)
-            if cam.depth is not None:
-                clock.lap("rows")
-                put(f"{base}/depth", _depth_mm(cam.depth))
-                clock.lap("depth")
             frames = self._encoded_frames(cam)
             lengths = np.array([len(b) for b in frames], dtype=np.int64)
             crcs = np.array([crc32(b) for b in frames], dtype=np.int64)
@@ -302,51 +319,16 @@ class StoreWriter:
         return record
 
 
-def _depth_mm(depth_m: np.ndarray) -> np.ndarray:
-    """Metres (finite: ``Episode.normalise`` checked them) -> the stored uint16 millimetres, rounded to the
-    nearest and saturated to [0, 65535] (0 = invalid), in one pass (OpenCV's saturating multiply). numpy's
-    multiply, clip and cast took four passes over the (T, H, W) episode: 4x the time, a third of the writer on
-    ManiSkill's two 256x256 depth cameras (benchmarks/bench_rlds.py)."""
-    flat = depth_m.reshape(-1, depth_m.shape[-1])  # 2-D: OpenCV would read a third dim as channels
-    return cv2.multiply(flat, 1000.0, dtype=cv2.CV_16U).reshape(depth_m.shape)
-
-
-def _write_all(
-    writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]], clock: PhaseClock | None = None
-) -> None:
+def _write_all(writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]], clock) -> None:
     """Write each ``data`` at row (byte) ``at`` of its array, all arrays at once: the chunks are encoded here
     (nothing is read back) and stored together, with the metadata of the arrays that grow (``store_writes``).
     The appenders move on only once every write is stored."""
     staged = [appender.stage(at, data) for appender, at, data in writes]
-    if clock:
-        clock.lap("encode")
+    clock.lap("encode")
     store_writes([w for s in staged for w in s.writes])
-    if clock:
-        clock.lap("files")
+    clock.lap("files")
     for s in staged:
         s.appender.advance(s)
-
-
-class PhaseClock:
-    """CPU seconds of the calling thread (the writer's only thread) spent in each phase of ``StoreWriter.write``
-    over all episodes written (``seconds``): what the benchmarks print per episode.
-    Phases: normalise (``Episode.normalise``: the episode's checks, which a converter measured alone pays too),
-    segment (a new segment's documents), rows (the arrays' rows in their dtypes, the frames' sizes, crc32s and
-    offsets, the content digest), targets, depth (metres -> uint16 mm), encode (chunks: zstd, crc32c), files
-    (chunk files, frame bytes, metadata growth), commit (the record and the segment's ``zarr.json``)."""
-
-    def __init__(self):
-        self.seconds: dict[str, float] = {}
-        self._t = time.thread_time()
-
-    def start(self) -> None:
-        self._t = time.thread_time()
-
-    def lap(self, phase: str) -> None:
-        """Charge the CPU time since the last lap (or start) to ``phase``."""
-        now = time.thread_time()
-        self.seconds[phase] = self.seconds.get(phase, 0.0) + now - self._t
-        self._t = now
 
 
 def _io(path, what: str, fn):
