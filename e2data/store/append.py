@@ -5,7 +5,8 @@ the writer knows what every chunk holds without reading it back. :class:`ChunkAp
 last, partly filled chunk in memory; appending rows fills it (and any chunks after it) and returns the
 encoded chunks, which the writer stores all of an episode's at once (:func:`store_writes`). zarr's
 ``Array.__setitem__`` would instead read the partly filled chunk back, decode, merge, compare it with the
-fill value and re-encode it, once per array per episode: most of the writer's time (benchmarks/bench_droid.py).
+fill value and re-encode it, once per array per episode; here nothing is read back and each chunk is encoded
+once per append.
 
 The chunks are the ones zarr writes, byte for byte (``tests/test_store_append.py`` compares them): the
 regular chunk grid at full chunk shape (the rows past the end hold the fill value), the ``bytes`` codec
@@ -15,7 +16,7 @@ regular chunk grid at full chunk shape (the rows past the end hold the fill valu
 replaced atomically (temporary file + rename locally, one PUT on object stores), so committed rows never
 change under a reader; a chunk past every row appended before (a *fresh* chunk: no reader ever reads it
 before the commit that refers to its rows) is written at its key directly, without the temporary file and
-the rename (half of a chunk file's CPU on ext4; ManiSkill's depth is one fresh chunk per frame). A camera's
+the rename (an array chunked one frame per chunk, such as depth, writes only fresh chunks). A camera's
 frame bytes (no codec, no checksum) are written in place on a local store, past the committed bytes
 (:class:`ByteAppender`).
 """
@@ -236,8 +237,8 @@ def store_writes(writes: list[Put | Patch]) -> None:
     :class:`Put`, all concurrent through zarr's event loop (every one runs to its end; the first error is
     raised). A local store's files are written here, in the calling thread, the way zarr's LocalStore writes
     a chunk (a temporary file in the same folder, then an atomic rename over it), or patched in place: zarr's
-    LocalStore would make one thread hop per file, and the hops and the event loop cost more CPU than the
-    writes themselves (a page-cache copy; benchmarks/bench_droid.py)."""
+    LocalStore would make one thread hop per file, and for page-cache writes the hops and the event loop
+    are the larger cost."""
     remote = []
     for write in writes:
         if isinstance(write, Patch):

@@ -15,6 +15,8 @@ Episodes that are in two inputs — the same identity: source, source id and con
 options (``identity``) — are reported and kept once (the first input wins).
 ``--copy`` writes the episodes through the ordinary pipeline instead (``commands/merge.py``), byte for byte
 (frames are copied, never re-encoded; the calibration in force in the source is what is copied).
+Neither way names an array: a referenced segment is read as it is stored, and a copy goes through the store
+source (``converters/store.py``), which carries every array of the schema.
 """
 
 from __future__ import annotations
@@ -89,7 +91,8 @@ def open_references(root, own_path: str):
                 or fingerprint(attrs, [by_key[k] for k in keys]) != info["fingerprint"]
             ):
                 raise E2DataError(
-                    f"{own_path}: segment {seg} of {location} changed since the merge (fingerprint differs): run e2data merge again"
+                    f"{own_path}: segment {seg} of {location} changed since the merge (fingerprint differs): "
+                    "run e2data merge again"
                 )
             wanted[seg] = set(keys)
         out.append((src, wanted))

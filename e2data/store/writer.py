@@ -4,6 +4,12 @@ A worker writes rows past the committed end of its segment, then commits by rewr
 ``zarr.json`` attributes (an atomic replace on local disks, an atomic PUT on object stores) with the
 episode record appended. Killed workers leave only invisible rows; reruns skip committed keys, and an
 episode whose identity (source, source id, content options) is already committed is not written again.
+
+The arrays follow the schema (``store/arrays.py``): every array whose ``episode_field`` the episode (or a
+camera) holds is written from it in the stored dtype (``ArraySpec.stored``: depth metres -> uint16 mm), the
+optional ones only where recorded (a segment's episodes all record the same ones: ``_signature``), and those
+marked ``digest`` are folded into the record's content digest. The writer computes the rest: the targets
+and their mask, the encoded frames and their index.
 """
 
 from __future__ import annotations
