@@ -325,10 +325,12 @@ class StoreWriter:
         return record
 
 
-def _write_all(writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]], clock) -> None:
+def _write_all(writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]], clock=None) -> None:
     """Write each ``data`` at row (byte) ``at`` of its array, all arrays at once: the chunks are encoded here
     (nothing is read back) and stored together, with the metadata of the arrays that grow (``store_writes``).
-    The appenders move on only once every write is stored."""
+    The appenders move on only once every write is stored. ``clock`` (``profiling.clock()``) is charged the
+    phases encode and files."""
+    clock = clock or profiling.clock()
     staged = [appender.stage(at, data) for appender, at, data in writes]
     clock.lap("encode")
     store_writes([w for s in staged for w in s.writes])
