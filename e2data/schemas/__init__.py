@@ -3,7 +3,7 @@ the episode transforms and the exports all read them.
 
 :func:`array_fields` turns a schema's array entries into :class:`ArrayField` records (no zarr, no numpy: the
 in-memory ``Episode`` checks use them too); ``store/arrays.py`` adds the storage side (creating and checking
-zarr arrays). The keys of an array entry are described in the schema's own ``arrays`` text.
+zarr arrays). The keys of an array entry are described in the schema's own ``array_keys``.
 """
 
 from __future__ import annotations
