@@ -208,8 +208,9 @@ class _Segment:
 
 def _optional(view, kind: str, name: str):
     """An optional array of the schema (``schemas.optional_fields``) read as the episode holds it (its
-    ``episode_field`` name, ``ArraySpec.loaded``: depth in metres), None where the segment does not record it;
-    cached on the view. Other names raise AttributeError."""
+    ``episode_field`` name, ``ArraySpec.loaded``: depth in metres), None where the segment does not record it.
+    Cached on the view, except image-shaped arrays (depth: frames' worth of memory, read on every access).
+    Other names raise AttributeError."""
     from ..schemas import optional_fields
 
     found = None if name.startswith("_") else next((f for f in optional_fields(kind) if f.attribute == name), None)
@@ -219,7 +220,8 @@ def _optional(view, kind: str, name: str):
 
     rows = view._rows(found.name)
     value = None if rows is None else array_spec(kind, found.name).loaded(rows)
-    view.__dict__[name] = value
+    if found.image is None:
+        view.__dict__[name] = value
     return value
 
 
