@@ -28,6 +28,7 @@ from pathlib import Path
 
 from ..errors import E2DataError
 from .records import decode as decode_records
+from .remote import is_url
 
 GROUP = "references"
 ATTR = "references"
@@ -48,7 +49,7 @@ def fingerprint(segment_attrs: dict, records: list[dict]) -> str:
 
 
 def _location(path: str) -> str:
-    return path if "://" in path else str(Path(path).resolve())
+    return path if is_url(path) else str(Path(path).resolve())
 
 
 def read(root) -> list[dict]:
@@ -148,7 +149,7 @@ def merge(out: str, inputs: list[str], copy: bool = False, progress=None) -> Mer
 
     if len(inputs) < 1:
         raise E2DataError("merge needs at least one input store")
-    if "://" not in str(out) and (is_store(out) or (Path(out).exists() and any(Path(out).iterdir()))):
+    if not is_url(out) and (is_store(out) or (Path(out).exists() and any(Path(out).iterdir()))):
         raise E2DataError(f"--out {out} already exists; merge writes a new store")
     outs = _location(out)
     if outs in {_location(p) for p in inputs}:
