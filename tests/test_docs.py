@@ -116,7 +116,9 @@ def docs_store(tmp_path_factory) -> Path:
     from conftest import make_metaworld_store
 
     folder = tmp_path_factory.mktemp("docs")
-    report = make_metaworld_store(folder / "store.zarr", tasks=("pick-place-v3", "drawer-open-v3"), episodes=1, max_steps=30)
+    report = make_metaworld_store(
+        folder / "store.zarr", tasks=("pick-place-v3", "drawer-open-v3"), episodes=1, max_steps=30
+    )
     assert report.written == 2, report.failed
     return folder
 
