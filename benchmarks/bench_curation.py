@@ -1,20 +1,19 @@
 """`delete` and `merge` cost O(index), against LeRobot-style re-encoding of the kept frames (same run).
 
-    python benchmarks/bench_curation.py [--episodes 10000] [--steps 3] [--size 64]
-
 Builds a store with a synthesised index: one real segment written by the StoreWriter (one episode of
-250 x steps rows, one camera of size x size JPEG frames), whose committed record list is then split into
-250 episode records, and copied as --episodes / 250 segments (the real segment layout, tiny arrays).
-Measured, best of 3:
-  delete            : delete --where "index % 10 = 0" (open, episode table, SQL, one tombstone commit)
-  delete (commit)   : the tombstone commit alone for the same 1,000 episodes
-  undo              : the commit of delete --undo (restore all)
-  merge (reference) : merge of two halves of the store into a referencing store, then open it
-  merge --copy      : the same merge copying frames byte for byte (on a 1/20 sample, scaled)
-  re-encode kept    : LeRobot-style edit: decode and re-encode every kept frame (on a 1/20 sample, scaled);
-                      JPEG here, a lower bound for LeRobot's video re-encoding
-Finding (profile): delete is dominated by opening the store (reading every segment's zarr.json) and
-building the episode table for SQL; the commit itself is one JSON write of the tombstone set.
+250 x steps rows, one camera of size x size JPEG frames), whose committed record is then split into 250
+episode records and copied as --episodes / 250 segments (the real segment layout, tiny arrays). Measured,
+best of 3:
+
+* delete: ``delete --where "index % 10 = 0"`` as a whole (open, episode table, SQL, one tombstone commit);
+* delete (commit): the tombstone commit alone, for the same episodes;
+* undo: the commit of ``delete --undo``;
+* merge (reference): a merge of two halves of the store into a referencing store, then opening it;
+* merge --copy: the same merge copying frames byte for byte (on a 1/20 sample, scaled);
+* the baseline, re-encode kept: a LeRobot-style edit, decoding and re-encoding every kept frame (on a 1/20
+  sample, scaled); JPEG here, a lower bound for re-encoding video.
+
+    python benchmarks/bench_curation.py [--episodes 10000] [--steps 3] [--size 64] [--write-docs]
 """
 
 from __future__ import annotations
@@ -27,6 +26,7 @@ import sys
 import tempfile
 import time
 
+from report import add_argument, emit, table  # noqa: E402  (benchmarks/report.py)
 from timing import best  # noqa: E402  (benchmarks/timing.py)
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
@@ -89,6 +89,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=10_000)
     ap.add_argument("--steps", type=int, default=3)
     ap.add_argument("--size", type=int, default=64)
+    add_argument(ap)
     args = ap.parse_args()
     import e2data
     from e2data import images
@@ -102,8 +103,10 @@ def main() -> None:
         build(path, args.episodes, args.steps, args.size)
         build(a, args.episodes // 2, args.steps, args.size, source="a")
         build(b, args.episodes - args.episodes // 2, args.steps, args.size, source="b", first=args.episodes // 2)
+        built = time.perf_counter() - t0
         print(
-            f"built 3 stores ({args.episodes} + 2 x {args.episodes // 2} episodes of {args.steps} steps) in {time.perf_counter() - t0:.1f} s"
+            f"built 3 stores ({args.episodes} + 2 x {args.episodes // 2} episodes of {args.steps} steps) "
+            f"in {built:.1f} s"
         )
         s = e2data.open_store(path)
         assert len(s) == args.episodes
@@ -155,17 +158,29 @@ def main() -> None:
         t_reencode = (
             best(lambda: [images.encode(images.decode(f)) for f in frames[:kept]], repeat=1) * args.episodes / sample
         )
-        print(f"open_store ({args.episodes} episodes, {len(s.segments)} segments): {t_open * 1e3:8.1f} ms")
+        frames_kept = kept * args.episodes // sample
         rows = [
-            ("delete --where (open + SQL + commit)", t_delete),
-            ("delete: tombstone commit alone", t_commit),
-            ("delete --undo (commit)", t_undo),
-            ("merge (reference) + open", t_merge),
-            ("merge --copy (byte copy, scaled)", t_copy),
-            (f"re-encode kept frames (scaled, {kept * args.episodes // sample} frames)", t_reencode),
+            (f"`delete`: the tombstone commit ({len(ids):,} episodes)", t_commit),
+            ("`delete --undo`: the commit", t_undo),
+            ('`delete --where "index % 10 = 0"` whole (open, episode table, SQL, commit)', t_delete),
+            ("`merge` by reference + opening the merged store", t_merge),
+            (f"`merge --copy` (byte copies through the writer, scaled from {sample} episodes)", t_copy),
         ]
-        for name, t in rows:
-            print(f"{name:<56} {t * 1e3:10.1f} ms   {t_reencode / t:8.1f}x faster than re-encoding")
+
+        def faster(r: float) -> str:
+            return f"{r:.1f}x faster" if r >= 1 else f"{1 / r:.1f}x slower"
+
+        def seconds(t: float) -> str:
+            return f"{t * 1e3:.0f} ms" if t < 1 else f"{t:,.1f} s"
+
+        head = (
+            f"{args.episodes:,} synthesised episodes ({len(s.segments)} segments of {PER_SEGMENT} {args.steps}-step "
+            f"episodes, one {args.size}x{args.size} JPEG camera), best of 3"
+        )
+        versus = f"vs re-encoding the {frames_kept:,} kept frames ({seconds(t_reencode)})"
+        body = table([head, "time", versus], [[n, seconds(t), faster(t_reencode / t)] for n, t in rows])
+        body += f"\n\nopen_store alone: {seconds(t_open)}. Every cost but `--copy` is O(index): no frame is read.\n"
+        emit(args, "bench_curation", "`delete` and `merge` against re-encoding the kept frames", body)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

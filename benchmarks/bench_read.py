@@ -1,13 +1,17 @@
-"""Random single-frame reads from a store vs the bare JPEG decode of the same frames (same run).
+"""Random single-frame reads from a store against the bare JPEG decode of the same frames, in the same run.
 
-    python benchmarks/bench_read.py [--store PATH] [--samples 2000]
+Per frame, best of 3 interleaved rounds over the same random (episode, camera, step) picks:
 
-Without --store it builds a store of real 224x224 Meta-world renders (one rendered episode, its frames
-reused across 40 episodes x 3 cameras so the store spans many chunks). Prints per-frame times and ratios:
-  store read (bytes only)       : frame_index lookup + the byte range of 'frames'
-  store read + decode           : what a data loader pays per image (CameraView.frame)
-  plain zarr slice (bytes only) : the same bytes through zarr's own indexing (the baseline we beat)
-  bare decode                   : cv2 decode of bytes already in memory
+* bare JPEG decode (the baseline): ``cv2`` decode of the frame's bytes, already in memory;
+* store read, bytes only: the frame index lookup and one ``pread`` of the frame's byte range;
+* store read + decode: ``CameraView.frame``, what a data loader pays per image;
+* open episode + read + decode: the same through a new ``store.episode(i)`` per frame;
+* plain zarr slice, bytes only: the same bytes through zarr's own indexing.
+
+Without ``--store`` it builds a store of real 224x224 Meta-world renders (one rendered episode, its frames
+reused across 40 episodes x 3 cameras so that the store spans many chunks).
+
+    python benchmarks/bench_read.py [--store PATH] [--samples 2000] [--write-docs]
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
+
+from report import add_argument, emit, table  # noqa: E402  (benchmarks/report.py)
 
 
 def build_store(path: str) -> None:
@@ -66,6 +72,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--store")
     ap.add_argument("--samples", type=int, default=2000)
+    add_argument(ap)
     args = ap.parse_args()
     import e2data
     from e2data import images
@@ -116,19 +123,18 @@ def main() -> None:
         for k, fn in methods.items():
             best[k] = min(best[k], timeit(fn))
     t_decode, t_bytes, t_read, t_open_read, t_zarr = (best[k] for k in ("decode", "bytes", "read", "open_read", "zarr"))
-    print(
-        f"{len(picks)} random frames, {np.mean([len(b) for b in blobs.values()]) / 1024:.1f} KiB JPEG each (best of 3 interleaved rounds)"
-    )
+    kib = np.mean([len(b) for b in blobs.values()]) / 1024
     rows = [
-        ("bare JPEG decode (baseline)", t_decode),
+        ("bare JPEG decode (the baseline)", t_decode),
         ("store read, bytes only", t_bytes),
-        ("store read + decode (CameraView.frame)", t_read),
+        ("store read + decode (`CameraView.frame`)", t_read),
         ("open episode + read + decode", t_open_read),
         ("plain zarr slice, bytes only", t_zarr),
     ]
-    for name, t in rows:
-        print(f"  {name:40s} {t:7.3f} ms/frame   {t / t_decode:5.2f} x decode")
-    print(f"read+decode / bare decode = {t_read / t_decode:.2f}; plain-zarr bytes / our bytes = {t_zarr / t_bytes:.1f}")
+    head = f"{len(picks)} random frames, {kib:.0f} KiB JPEG, best of 3 interleaved rounds"
+    body = table([head, "ms/frame", "vs the bare decode"], [[n, f"{t:.3f}", f"{t / t_decode:.2f}x"] for n, t in rows])
+    body += f"\n\nA plain zarr slice of the same bytes takes {t_zarr / t_bytes:.0f}x the store's byte read.\n"
+    emit(args, "bench_read", "Random frame reads against the bare JPEG decode", body)
     if tmp:
         shutil.rmtree(tmp)
 
