@@ -1,25 +1,23 @@
 """Random frame reads from a store on S3: one ranged GET per frame against plain zarr slicing, same run.
 
 Everything runs against one moto S3 server (``tests/s3_server.py``, its own process on 127.0.0.1) and one
-store, written locally with the real StoreWriter and uploaded object for object; DROID-sized frames
-(320x180 JPEG, textured so they compress like camera images). Per frame, interleaved rounds, best of 3:
+store, written locally with the real StoreWriter and uploaded object for object; DROID-sized frames (320x180
+JPEG, textured so that they compress like camera images). Per frame, interleaved rounds, best of 3:
 
 * local pread: the local store's fast path (``CameraView.encoded``), the floor;
 * S3 ranged GET: ``CameraView.encoded`` on the s3:// store, one ``cat_file(path, start, end)`` of the frame's
   bytes inside its chunk object;
-* S3 zarr slice: ``frames[offset:offset + length]`` through zarr's FsspecStore, which GETs the whole 1 MiB
-  chunk to return the frame;
+* the baseline, S3 zarr slice: ``frames[offset:offset + length]`` through zarr's FsspecStore, which GETs the
+  whole 1 MiB chunk to return the frame;
 * S3 batched ranged: ``Store.encoded_frames`` of ``--batch`` frames at once (one ``cat_ranges``, the GETs
   concurrent on fsspec's event loop), per frame;
 * loader batch: ``StoreDataset.__getitems__`` (the batch's frames in one ranged-read round) against
   ``[dataset[i] for i in batch]`` (one GET after another), per sample, decode and resize included.
 
-Finding (profiled): on this server a GET costs about the same whatever its size up to a few hundred KiB
-(moto's per-request Python overhead dominates on localhost), so the zarr slice loses mostly by moving
-1 MiB per frame (70x the bytes); on a real object store, where a GET's first byte takes 10-50 ms, the
-concurrency of a batch matters most and the ranged GET also saves the bandwidth.
+moto answers one request at a time, so on this server a batch's concurrency cannot show; against a real
+object store, where a GET waits 10-50 ms for its first byte, a batch costs about one round trip.
 
-    .venv/bin/python benchmarks/bench_remote.py --frames 200 --batch 32
+    python benchmarks/bench_remote.py [--frames 200] [--batch 32] [--episodes 6 --steps 60] [--write-docs]
 """
 
 from __future__ import annotations
@@ -31,6 +29,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from report import add_argument, emit, table  # noqa: E402  (benchmarks/report.py)
 from timing import best  # noqa: E402  (benchmarks/timing.py)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -54,6 +53,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--frames", type=int, default=200, help="random frames read per method and round")
     ap.add_argument("--batch", type=int, default=32, help="frames per batched read / samples per loader batch")
+    add_argument(ap)
     args = ap.parse_args()
 
     from s3_server import S3Server
@@ -135,24 +135,33 @@ def main() -> None:
         }
 
         kib = np.mean(sizes) / 1024
-        print(
-            f"remote frame reads: {len(picks)} random frames of {len(here)} episodes, 320x180 JPEG, "
-            f"{kib:.1f} KiB/frame, {chunk // 1024} KiB chunks, moto S3 on 127.0.0.1"
-        )
-        print(f"{'method':38s} {'ms/frame':>9s} {'vs ranged':>10s} {'bytes moved/frame':>18s}")
         moved = {"local pread": kib, "S3 ranged GET": kib, "S3 zarr slice": chunk / 1024, batch_name: kib}
-        for name, ms in per.items():
-            print(f"{name:38s} {ms:9.3f} {ms / per['S3 ranged GET']:9.2f}x {moved[name]:14.1f} KiB")
-        print(
-            f"ranged GET vs zarr slice: {per['S3 zarr slice'] / per['S3 ranged GET']:.1f}x faster, "
-            f"{chunk / 1024 / kib:.0f}x fewer bytes; batching: {per['S3 ranged GET'] / per[batch_name]:.1f}x "
-            f"faster than one GET after another"
-        )
-        print(f"{'loader (2 cameras, decode + resize)':38s} {'ms/sample':>9s}")
-        for name, ms in loader.items():
-            print(f"{name:38s} {ms:9.3f}")
+        names = {
+            "local pread": "local `pread` (the floor)",
+            "S3 ranged GET": "S3 ranged GET (`CameraView.encoded`)",
+            "S3 zarr slice": "S3 plain zarr slice of the same bytes (the baseline)",
+            batch_name: f"S3 batched ranged GETs, {args.batch} per `cat_ranges`",
+        }
+        ranged = per["S3 ranged GET"]
+        rows = [
+            [
+                names[name],
+                f"{ms:.3f}",
+                "-" if name == "local pread" else f"{ms / ranged:.2f}x",
+                f"{moved[name]:.0f} KiB",
+            ]
+            for name, ms in per.items()
+        ]
+        head = f"{len(picks)} random frames, 320x180 JPEG at {kib:.0f} KiB, best of 3 interleaved rounds"
+        body = table([head, "ms/frame", "vs ranged GET", "bytes moved per frame"], rows)
         one, batch = loader["loader, one sample after another"], loader["loader, batch via __getitems__"]
-        print(f"loader batch vs one by one: {one / batch:.2f}x")
+        body += (
+            f"\n\nThe loader: a batch of {args.batch} samples via `__getitems__` {batch:.1f} ms/sample against "
+            f"{one:.1f} ms/sample one sample after another ({one / batch:.2f}x faster). The ranged GET is "
+            f"{per['S3 zarr slice'] / ranged:.1f}x faster than the zarr slice and moves {chunk / 1024 / kib:.0f}x "
+            f"fewer bytes ({chunk // 1024} KiB chunks, moto S3 on 127.0.0.1).\n"
+        )
+        emit(args, "bench_remote", "Frames from S3: one ranged GET against plain zarr slicing", body)
     finally:
         server.stop()
         S3Server.restore_env(old)
