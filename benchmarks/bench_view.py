@@ -1,17 +1,18 @@
-"""`e2data view` on a 500-step, 3-camera episode: how fast a recording is ready and how big it is,
-against a baseline recording of the same frames decoded to raw pixels (measured in the same run).
+"""`e2data view` on a 500-step, 3-camera episode: how fast a recording is ready and how big it is, against a
+recording of the same frames decoded to pixels (the baseline, measured in the same run).
 
-    python benchmarks/bench_view.py [--store PATH] [--steps 500] [--size 224] [--viewer]
+Without ``--store`` it converts one real Meta-world pick-place episode (MuJoCo renders, cameras corner,
+corner2, gripperPOV at ``--size`` px, JPEG q95) recorded for exactly ``--steps`` steps. Measured:
 
-Without --store it converts one real Meta-world pick-place episode (MuJoCo renders, cameras corner,
-corner2, gripperPOV at --size px, JPEG q95) recorded for exactly --steps steps. Prints:
-  store episode size        : the one-episode store on disk, and its JPEG bytes alone
-  e2data view --save        : wall time of the whole command in a fresh process (imports included)
-  recording built           : store read + log_episode + flush, in-process (what a viewer waits for)
-  .rrd size                 : and its ratio to the store's size for that episode
-  baseline (decoded images) : the same frames decoded and logged as rr.Image (what re-decoding costs):
-                              its time and size for the images alone, vs the encoded images alone
-  --viewer                  : also time a headless rerun viewer loading the .rrd (needs a Vulkan driver)
+* the store: the one-episode store on disk, and its JPEG bytes alone;
+* ``e2data view episode 0 --save``: wall time of the whole command in a fresh process (imports included);
+* the recording built in-process: store read + ``log_episode`` + flush (what a viewer waits for), and the
+  ``.rrd`` size against the store's;
+* the images alone, as the stored JPEG bytes (``EncodedImage``) and, the baseline, decoded and logged as
+  ``rr.Image`` (what re-decoding would cost): time and size;
+* with ``--viewer``: a headless rerun viewer spawned and loading the ``.rrd`` (needs a Vulkan driver).
+
+    python benchmarks/bench_view.py [--store PATH] [--steps 500] [--size 224] [--viewer] [--write-docs]
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+from report import add_argument, emit, table  # noqa: E402  (benchmarks/report.py)
 
 
 def build_store(path: str, steps: int, size: int) -> None:
@@ -80,6 +83,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--size", type=int, default=224)
     ap.add_argument("--viewer", action="store_true")
+    add_argument(ap)
     args = ap.parse_args()
 
     import rerun as rr
@@ -141,6 +145,22 @@ def main() -> None:
     print(f"images only, decoded      : {dec_t:8.2f} s, {dec_b / 1e6:8.2f} MB  (baseline)")
     print(f"ratio decoded / encoded   : {dec_t / enc_t:8.1f} x time, {dec_b / enc_b:.1f} x size")
 
+    store_size = f"{disk / 1e6:.1f} MB on disk ({jpeg / 1e6:.1f} MB JPEG)" if disk else f"{jpeg / 1e6:.1f} MB JPEG"
+    rows = [
+        ["the store, that episode", "", store_size],
+        [
+            "`e2data view episode 0 --save` (fresh process, imports included)",
+            f"{cli:.1f} s",
+            f"{rrd / 1e6:.1f} MB `.rrd` ({rrd / ref:.2f}x the store)",
+        ],
+        ["recording built in-process (store read, logging, flush)", f"{built:.2f} s", ""],
+        ["images alone as stored JPEG bytes", f"{enc_t:.2f} s", f"{enc_b / 1e6:.1f} MB"],
+        [
+            "images alone decoded to pixels (`rr.Image`, the baseline)",
+            f"{dec_t:.1f} s ({dec_t / enc_t:.0f}x)",
+            f"{dec_b / 1e6:.0f} MB ({dec_b / enc_b:.0f}x)",
+        ],
+    ]
     if args.viewer:
         from e2data.viewer.screenshot import open_headless, vulkan_available
 
@@ -149,10 +169,12 @@ def main() -> None:
         else:
             t0 = time.perf_counter()
             views = open_headless(out2, settle_s=0.0)
-            print(
-                f"headless viewer loaded    : {time.perf_counter() - t0:8.2f} s (spawn + load, {len(views)} views, "
-                f"{sum(len(v.reports) for v in views)} reports)"
-            )
+            seconds = time.perf_counter() - t0
+            rows.append(["headless rerun viewer, spawn + load of the `.rrd`", f"{seconds:.1f} s", ""])
+            print(f"headless viewer: {len(views)} views, {sum(len(v.reports) for v in views)} reports")
+    head = f"a {T}-step Meta-world episode, {len(cams)} cameras at {ep.cameras[cams[0]].width} px"
+    body = table([head, "time", "size"], rows) + "\n"
+    emit(args, "bench_view", "`e2data view`: start-up and recording size against a recording of decoded pixels", body)
 
 
 if __name__ == "__main__":
