@@ -3,34 +3,21 @@
 The floor of a simulated source is the simulator: stepping MuJoCo and rendering the cameras. The goal is a
 conversion at >= 0.9x the bare loop's steps/s with the same cameras, size and trajectories.
 
-* **Meta-world.** bare = ``MetaworldSim`` with the same task, seed, cameras and size: reset, the scripted
-  expert, ``step`` and ``render`` of every camera at every step, stopping at the converter's rule (success
-  + ``steps_after_success`` or ``max_steps``), so both runs step and render exactly the same frames.
-  conversion = ``run_conversion(MetaworldConverter(...))`` into a fresh local store: the same loop plus
-  camera poses, the end-effector pose, JPEG encoding, targets and the store writer.
+* **Meta-world.** The baseline is ``MetaworldSim`` with the same task, seed, cameras and size: reset, the
+  scripted expert, ``step`` and ``render`` of every camera at every step, stopping at the converter's rule
+  (success + ``steps_after_success``, or ``max_steps``), so both runs step and render exactly the same
+  frames. The conversion is ``run_conversion(MetaworldConverter(...))`` into a fresh local store: the same
+  loop plus camera poses, the end-effector pose, JPEG encoding, targets and the store writer.
 * **LIBERO.** The test fixture's LIBERO-format file (tests/libero_fixtures.py, written by LIBERO's own
-  environment, not timed) is replayed; bare = the converter's own replay core with the store's writer left
-  out (``LiberoConverter.episodes``, which resets, settles, steps and renders the same cameras), conversion =
+  environment, not timed) is replayed. The baseline is the converter's own replay core without the store
+  writer (``LiberoConverter.episodes``: reset, settle, step and render the same cameras); the conversion is
   ``run_conversion`` of the same converter. The difference is everything e2data adds after the simulator.
 
-Both are timed as wall time, best of ``--repeats`` alternating runs (the machine is shared: the load
-average is printed).
+Both are timed as wall time, best of ``--repeats`` alternating runs (the load average is printed).
 
-Findings (2 shared cores at a load average of 11-13 from other work, 128 px, 2 cameras):
-
-* Meta-world pick-place, 2 episodes, 136 steps: conversion 1.08x the bare loop (108 s vs 117 s; the two
-  are equal within the noise of the loaded machine). cProfile of one converted episode: ``mjr_render``
-  231 ms and ``mjr_readPixels`` 51 ms per frame (Mesa llvmpipe) = 81% of the run, building the MT1
-  benchmark and the environment 6.8 s (14%, paid by the bare loop too), MuJoCo stepping 2.3 s; everything
-  e2data adds (camera and EE poses, JPEG encoding, targets, the writer's commit) is under 0.5 s (~1%).
-  Nothing to optimise in e2data here; the renderer is the floor (its shadow map is already capped at
-  1024 px in ``sim.metaworld``).
-* LIBERO, the fixture's 2 demos (30 recorded steps): conversion 0.97x the bare replay (87 s vs 84 s).
-  The fixture's demos are short, so building LIBERO's environment (the BDDL scene, robosuite's hard reset)
-  dominates both; per step, rendering and robosuite's ``env.step`` dominate as for Meta-world.
-
-    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_sim.py --episodes 3 --size 128
-    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_sim.py --source libero --episodes 2
+    MUJOCO_GL=egl python benchmarks/bench_sim.py --episodes 3 --size 128 [--write-docs]
+    MUJOCO_GL=egl python benchmarks/bench_sim.py --source libero --episodes 2
+    MUJOCO_GL=egl python benchmarks/bench_sim.py --episodes 1 --max-steps 10 --repeats 1 --size 32   # smoke run
 """
 
 from __future__ import annotations
@@ -50,6 +37,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from e2data.pipeline import run_conversion  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report import add_argument, emit, table  # noqa: E402  (benchmarks/report.py)
 
 
 def metaworld_bare(task: str, episodes: int, cameras, size: int, seed: int, max_steps: int, after: int) -> int:
@@ -154,13 +144,23 @@ def report(source: str, args, steps: dict, best: dict) -> None:
     if steps["bare"] != steps["convert"]:
         print(f"warning: the bare loop ran {steps['bare']} steps, the conversion {steps['convert']}")
     rate = {k: steps[k] / best[k] for k in best}
-    print(
-        f"{source}: {args.episodes} episodes, {steps['convert']} steps, cameras {args.cameras}, {args.size} px, "
-        f"best of {args.repeats}; load average {os.getloadavg()[0]:.1f}"
+    print(f"{source}: load average {os.getloadavg()[0]:.1f}")
+    what = (
+        f"{args.task}, {args.episodes} episodes" if source == "metaworld" else f"{args.episodes} demos of the fixture"
     )
-    print(f"  bare simulator loop : {rate['bare']:8.1f} steps/s ({best['bare']:.2f} s)")
-    print(f"  e2data convert      : {rate['convert']:8.1f} steps/s ({best['convert']:.2f} s)")
-    print(f"  convert / bare      : {rate['convert'] / rate['bare']:.2f}x  (goal >= 0.9x)")
+    head = f"{what}, cameras {args.cameras} at {args.size} px"
+    bare = "bare simulator loop (the baseline)" if source == "metaworld" else "bare replay (the baseline)"
+    rows = [
+        [name, steps[k], f"{best[k]:.1f}", f"{rate[k]:.2f}", f"{rate[k] / rate['bare']:.2f}x"]
+        for name, k in ((bare, "bare"), ("e2data convert", "convert"))
+    ]
+    body = table([head, "steps", f"wall s (best of {args.repeats})", "steps/s", "vs the bare loop"], rows)
+    body += "\n\nGoal: >= 0.9x the bare loop.\n"
+    title = {
+        "metaworld": "Meta-world: `convert metaworld` against the bare simulator loop",
+        "libero": "LIBERO: `convert libero` against the bare replay",
+    }[source]
+    emit(args, f"bench_sim-{source}", title, body)
 
 
 def main() -> None:
@@ -176,6 +176,7 @@ def main() -> None:
     p.add_argument("--max-steps", type=int, default=200)
     p.add_argument("--after", type=int, default=16, help="steps recorded after the first success (metaworld)")
     p.add_argument("--repeats", type=int, default=2)
+    add_argument(p)
     args = p.parse_args()
     if args.cameras is None:
         args.cameras = "corner,gripperPOV" if args.source == "metaworld" else "agentview,robot0_eye_in_hand"
