@@ -1,15 +1,15 @@
 """Rotation accuracy of `e2data calibrate` against the rotation-only hand-eye solutions on the same reconstruction.
 
-    python benchmarks/bench_calibrate_rotation.py [--runs 3] [--frames 40] [--steps 60]
-
 The paper's stable target uses only the camera rotation, so the wrist mount's rotation is what matters most.
-Scene (not the one the tests use): the procedural MuJoCo scene of ``e2data.calibration.synthetic`` with other
-textures (seed 7) and other trajectories (seeds 11, 12, ...), a wrist camera on a rotating tool and ONE fixed
-camera (``front``); the store's wrist calibration is perturbed by 8 deg / 20 mm (a wrong mount; the solve does
-not use it, ``--compare`` reports it). For each run it prints the error of the recovered mount R_X, t_X and of the
-fixed camera against the truth, and the R_X error of cv2's rotation-only solutions (Park, Tsai, Horaud) computed
-on exactly the reconstruction e2data used (same SfM poses, same frames): the baseline of the same run, and the
-ratio e2data / best rotation-only. Accuracy, not time, is measured; wall times are printed for reference.
+The scene is not the one the tests use: the procedural MuJoCo scene of ``e2data.calibration.synthetic`` with
+other textures (seed 7) and other trajectories (seeds 11, 12, ...), a wrist camera on a rotating tool and ONE
+fixed camera (``front``). The store's wrist calibration is perturbed by 8 deg / 20 mm (a wrong mount; the
+solve does not use it). Per run: the error of the recovered mount R_X, t_X and of the fixed camera against
+the truth, and, the baseline, the R_X error of cv2's rotation-only solutions (Park, Tsai, Horaud) computed on
+exactly the reconstruction e2data used (the same SfM poses and frames), with the ratio e2data / best
+rotation-only. Accuracy, not time, is measured; wall times are printed for reference.
+
+    python benchmarks/bench_calibrate_rotation.py [--runs 3] [--frames 40] [--steps 60] [--write-docs]
 """
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ from scipy.spatial.transform import Rotation
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+from report import add_argument, emit, table  # noqa: E402  (benchmarks/report.py)
 
 
 def err(T, T_true) -> tuple[float, float]:
@@ -100,6 +102,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--steps", type=int, default=60)
+    add_argument(ap)
     args = ap.parse_args()
     from e2data.calibration import synthetic
 
@@ -111,21 +114,35 @@ def main() -> None:
                 rows.append(run_once(scene, 11 + k, args.steps, args.frames, tmp))
     finally:
         scene.close()
-    print(
-        f"{'traj':>4}  {'mount (deg / mm)':>18}  {'front (deg / mm)':>18}  {'Park':>6} {'Tsai':>6} {'Horaud':>6}  "
-        f"{'e2data/best':>11}  {'residual':>16}  {'time':>6}"
-    )
+    cells = []
     for r in rows:
         if "failed" in r:
-            print(f"{r['seed']:>4}  failed: {r['failed']}")
+            cells.append([r["seed"], f"failed: {r['failed']}", "", "", "", "", ""])
             continue
         ro = r["rotation_only_deg"]
-        fr = f"{r['front'][0]:.3f} / {r['front'][1]:.2f}" if r["front"] else "rejected"
-        print(
-            f"{r['seed']:>4}  {r['mount'][0]:>8.3f} / {r['mount'][1]:>6.2f}  {fr:>18}  {ro['park']:>6.3f} {ro['tsai']:>6.3f} "
-            f"{ro['horaud']:>6.3f}  {r['mount'][0] / min(ro.values()):>11.2f}  "
-            f"{r['residual'][0]:.3f} / {r['residual'][1]:.2f}  {r['seconds']:>5.1f}s"
+        cells.append(
+            [
+                r["seed"],
+                f"{r['mount'][0]:.3f} / {r['mount'][1]:.2f}",
+                f"{r['front'][0]:.3f} / {r['front'][1]:.1f}" if r["front"] else "rejected",
+                f"{ro['park']:.3f} / {ro['tsai']:.3f} / {ro['horaud']:.3f}",
+                f"{r['mount'][0] / min(ro.values()):.2f}",
+                f"{r['residual'][0]:.3f} / {r['residual'][1]:.2f}",
+                f"{r['seconds']:.0f} s",
+            ]
         )
+    header = [
+        "trajectory",
+        "mount (deg / mm)",
+        "fixed camera (deg / mm)",
+        "Park / Tsai / Horaud (deg)",
+        "e2data / best rotation-only",
+        "hand-eye residual (deg / mm)",
+        "wall time",
+    ]
+    body = table(header, cells) + f"\n\nErrors against the true poses; {args.frames} frames of {args.steps} steps.\n"
+    title = "`calibrate`: the wrist mount's rotation against the rotation-only hand-eye solutions"
+    emit(args, "bench_calibrate_rotation", title, body)
 
 
 if __name__ == "__main__":
