@@ -1,40 +1,22 @@
-"""`e2data export lerobot`: export throughput and size on disk vs the store, and LeRobot's own `LeRobotDataset`
-reading the export vs e2data's loader (`e2data.learning.StoreDataset`) reading the source store, same samples,
-same run.
+"""`e2data export lerobot`: export throughput and size on disk against the store, and LeRobot's own
+`LeRobotDataset` reading the export against e2data's loader (`StoreDataset`) reading the source store: the
+same samples, in the same run.
 
-    python benchmarks/bench_lerobot.py                   # generates a small Meta-world store in a temp dir
-    python benchmarks/bench_lerobot.py --store s.zarr --samples 300 --videos av1,none
+Without ``--store`` it converts ``--episodes`` real Meta-world episodes (MuJoCo renders, cameras corner,
+corner2, gripperPOV at ``--size`` px, JPEG q95). Per ``--videos`` mode (av1, h264: an MP4 per camera; none: the
+store's own JPEG bytes as image features):
 
-Without --store it converts --episodes real Meta-world episodes (MuJoCo renders, cameras corner, corner2,
-gripperPOV at --size px, JPEG q95). Prints, per --videos mode (av1, h264: MP4 per camera; none: the store's
-own JPEG bytes as image features):
-  export    steps/s (wall), steps per CPU-second of this process (all its threads: = per core), MB on disk
-            and the ratios export/store (every file under the store's folder) and export/the store's JPEG bytes;
-  loading   samples/s of LeRobotDataset[i] on the export (run by the lerobot venv's python, .venv-lerobot
-            or $E2DATA_LEROBOT_PYTHON, in a subprocess; skipped when there is none) and of StoreDataset[i] on
-            the store, for the same (episode, step) samples in the same random order, one process, one torch
-            thread, best of --rounds; the ratio e2data/LeRobot. One sample = every camera's full-size frame +
-            the state/pose/geometry features (LeRobot: float32 CHW tensors in [0, 1]; e2data: uint8 images at
-            the stored size, no resize, K, relative poses, its (16, 10) target chunk). The probe checks that
-            LeRobot's first sample has the store's end-effector pose (within float32).
+* export: steps/s (wall), steps per CPU-second of this process (all its threads), MB on disk, and the
+  ratios export / store (every file under the store's folder) and export / the store's JPEG bytes;
+* loading: samples/s of ``LeRobotDataset[i]`` on the export (run by the lerobot venv's python,
+  ``.venv-lerobot`` or ``$E2DATA_LEROBOT_PYTHON``, in a subprocess; skipped without one) and of
+  ``StoreDataset[i]`` on the store, for the same (episode, step) samples in the same random order, one
+  process, one torch thread, best of ``--rounds``, and the ratio e2data / LeRobot. One sample is every
+  camera's full-size frame plus the state, pose and geometry features. The probe checks that LeRobot's first
+  sample has the store's end-effector pose (within float32).
 
-Findings (profiled with cProfile; 2 cores shared with ~6 busy engineers, load ~18, so absolute rates are low and
-noisy, ratios within a run are what to read; 3 episodes x 60 steps x 3 cameras at 128x128, numbers in docs/sources/lerobot.md):
-- Export: with av1 the time goes to SVT-AV1's encoder (~25% of the main thread, more in its own threads),
-  e2data stats' sketches for meta/stats.json (~20%) and decoding the store's JPEGs (~8%); h264 encodes ~1.8x
-  more steps per core than av1 at these settings. With `--video none` the bytes are copied (no decode) and
-  75% of the time is the stats sketches (`curation/sketch.py` update), the next thing to speed up.
-- Size: AV1 (CRF 30) 0.25x and H.264 (CRF 18) 0.20x the store's JPEG bytes (with a keyframe every 2 frames,
-  as LeRobot's defaults ask for random access, H.264 files come out smaller than AV1's at this size); `none` 0.85x (the same JPEGs: parquet's snappy
-  squeezes the repeated JPEG headers). Against the whole store folder the ratios are ~2x smaller again,
-  because a small store is mostly padding of fixed-size chunks (1 MiB frame blobs, 128 KiB pose arrays) and
-  the store keeps targets the export leaves out by default.
-- Loading: LeRobotDataset[i] costs ~6 ms/sample on the AV1 export: 60% video decoding (per camera, torchcodec
-  seeks to the keyframe and decodes; and each camera looks up its episode's file through an HF datasets
-  row access, ~20%), the rest HF datasets' row formatting. On the image-feature export it is ~2.5 ms: half
-  HF datasets formatting, a quarter PIL decoding the JPEGs, a quarter to_tensor's float conversion. e2data's
-  StoreDataset decodes the same JPEGs with OpenCV from the store's frame chunks and builds its sample
-  (K, relative poses, target chunk) in ~1 ms: 5-7x LeRobot's rate on the video exports, ~3x on `none`.
+    python benchmarks/bench_lerobot.py [--store s.zarr] [--samples 200] [--videos av1,h264,none] [--write-docs]
+    python benchmarks/bench_lerobot.py --episodes 1 --steps 10 --size 32 --samples 10 --videos none   # smoke run
 """
 
 from __future__ import annotations
@@ -52,6 +34,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 import numpy as np  # noqa: E402
+from report import add_argument, emit, table  # noqa: E402  (benchmarks/report.py)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -160,6 +143,7 @@ def main() -> None:
     ap.add_argument(
         "--lerobot-python", help="python of a venv with lerobot (default: .venv-lerobot, $E2DATA_LEROBOT_PYTHON)"
     )
+    add_argument(ap)
     args = ap.parse_args()
 
     import torch
@@ -202,29 +186,44 @@ def main() -> None:
     steps = sum(len(store.episode(e)) for e in episodes)
     print(
         f"store {store_path}: {len(episodes)} episodes, {steps} steps, cameras {cameras} at {size}px, "
-        f"{store_bytes / 1e6:.2f} MB ({jpeg_bytes / 1e6:.2f} MB of it JPEG); {args.samples} samples, best of {args.rounds}; "
+        f"{store_bytes / 1e6:.2f} MB ({jpeg_bytes / 1e6:.2f} MB of it JPEG); {args.samples} samples, "
+        f"best of {args.rounds}; "
         f"lerobot: {python or 'no venv (make venv-lerobot): loading not measured'}"
     )
 
-    print(
-        f"{'video':>5} {'export st/s':>11} {'st/cpu-s':>9} {'MB':>7} {'/store':>7} {'/JPEG':>6} {'LeRobot s/s':>11} {'e2data s/s':>10} {'e2data/LeRobot':>14}"
-    )
+    rows = []
     for video in args.videos.split(","):
         out = tmp / f"export-{video}"
         e = export(store, out, video, episodes)
-        line = (
-            f"{video:>5} {e['steps_per_s']:>11.1f} {e['steps_per_cpu_s']:>9.1f} {e['bytes'] / 1e6:>7.2f} "
-            f"{e['bytes'] / store_bytes:>7.2f} {e['bytes'] / jpeg_bytes:>6.2f}"
-        )
+        row = [
+            video,
+            f"{e['steps_per_s']:.0f}",
+            f"{e['steps_per_cpu_s']:.0f}",
+            f"{e['bytes'] / 1e6:.2f}",
+            f"{e['bytes'] / store_bytes:.2f}",
+            f"{e['bytes'] / jpeg_bytes:.2f}",
+        ]
         if python:
             got = lerobot_rate(python, out, theirs, args.rounds, tmp)
             entry, t = dataset.locate(ours[0])
             want = store.episode(entry.episode).ee_pose[t].reshape(-1)
             assert got["len"] == steps and np.allclose(got["ee_pose"], want, atol=1e-6), "not the same samples"
             ours_rate = e2data_rate(dataset, ours, args.rounds)  # right after LeRobot's, on the same samples
-            line += f" {got['samples_per_s']:>11.1f} {ours_rate:>10.1f} {ours_rate / got['samples_per_s']:>14.2f}"
-            line += f"   (LeRobotDataset opened in {got['open_s']:.1f} s)"
-        print(line, flush=True)
+            row += [f"{got['samples_per_s']:.0f}", f"{ours_rate:.0f}", f"{ours_rate / got['samples_per_s']:.1f}"]
+            print(f"{video}: LeRobotDataset opened in {got['open_s']:.1f} s", file=sys.stderr)
+        else:
+            row += ["-", f"{e2data_rate(dataset, ours, args.rounds):.0f}", "-"]
+        rows.append(row)
+    header = ["`--video`", "export steps/s", "steps per CPU-s", "MB", "/ store", "/ store JPEG"]
+    header += ["LeRobotDataset samples/s", "e2data StoreDataset samples/s", "e2data / LeRobot"]
+    body = table(header, rows) + (
+        f"\n\n{len(episodes)} Meta-world episodes, {steps} steps, cameras {','.join(cameras)} at {size}x{size} "
+        f"({jpeg_bytes / 1e6:.2f} MB of JPEG frames, a {store_bytes / 1e6:.2f} MB store), {args.samples} random "
+        f"samples, one process, one torch thread"
+        + ("." if python else "; no lerobot venv (make venv-lerobot): LeRobot's loading not measured.")
+        + "\n"
+    )
+    emit(args, "bench_lerobot", "`export lerobot`: size and speed, and LeRobot's loader against e2data's", body)
 
 
 if __name__ == "__main__":
