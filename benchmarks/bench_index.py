@@ -9,57 +9,14 @@ that episode with its start, stop, key, source id, identity and commit time chan
 writer's own commit, once per segment instead of once per episode. 256 episodes per segment (the writer's
 default), 2 steps and one 32x24 camera per episode: what is measured is the index, not the data.
 
-    .venv/bin/python benchmarks/bench_index.py            # 100,000 episodes (~1 min to build), local disk
-    .venv/bin/python benchmarks/bench_index.py --s3       # also copied to a local S3 server (moto), same run
+"e2data info (new process)" is the command as a user runs it: a fresh interpreter, imports included; the
+other rows are timed inside one process, best of 3. With ``--s3`` both stores are also copied to a local S3
+server (moto, ``tests/s3_server.py``) and measured there in the same run, and the S3 requests of one open and
+one ``e2data info`` are counted by kind.
 
-"e2data info (new process)" is the command as a user runs it: a fresh interpreter, imports included (the
-other rows are timed inside one process, best of 3).
-
-Findings (profiled with cProfile; numbers in docs/scaling.md, "The index at DROID scale"):
-
-* open_store is linear in the episodes: one batch of concurrent ``zarr.json`` reads, their parse, and one
-  ``EpisodeEntry`` per record. Python's cyclic garbage collector made it superlinear (it re-walked the
-  millions of freshly parsed objects every few thousand allocations, and again in every later episode read
-  when it ran a full collection: 0.37 s per ``episode(i)`` at 100k); ``StoreIndex.read`` pauses it and
-  freezes what it built.
-* Schema v2 stored a segment's records as a list of JSON objects (~500 bytes each). cProfile of open_store
-  at 100k (load average ~5 on 2 cores): checking and building the entries from record dicts 5.6 s of 8.1 s
-  under the profiler, ``json.loads`` of the 50 MB of record dicts 1.7 s; the same fields as columns parse in
-  0.17 s instead of 1.6 s (same run, no profiler). Schema v3 stores them as one columnar table per segment
-  (``store/records.py``: a list per field, values that repeat stored once, metadata as JSON text decoded on
-  use), and the index checks each column in one C-level pass (``set(map(type, column))``), checks rows with
-  numpy and builds the entries with ``map`` over the columns. The global order is one sort with a C key
-  (``attrgetter``) and sessions ordered as runs; duplicates are looked for with one set of the identities.
-  At 100k: 13 MB of metadata; read + parse ~0.3-0.5 s, entries ~0.2-0.5 s, order ~0.2 s (load average 7-8).
-* ``e2data info`` reports the data size from the byte counts each record stores at commit (``bytes``), never
-  walks the files (``--disk-usage`` does), and counts cameras per (segment, camera, calibration) instead of
-  per episode (a ``Counter()`` made per episode as a ``setdefault`` default was 1/4 of it).
-* A new process paid for scipy (imported by the target code, through ``e2data.store``'s import of the
-  writer and through ``store.calibrations``) before reading anything: ``e2data.store`` now imports the
-  writer on first use, and the reader and the calibration overlay import ``targets`` only where needed.
-* ``python -X importtime -m e2data.cli info`` and cProfile of the command (load average 5-7 on 2 cores):
-  of ~1.6 s CPU, zarr's import was ~0.4 s and numpy's ~0.15 s, though opening a store reads nothing but
-  ``zarr.json`` documents; Typer built the parameters of all 27 commands and imported their 23 modules
-  (~0.1 s); OpenCV came with the reader (~0.05 s). Opening now reads the documents as raw JSON
-  (``layout.LocalDocuments``: plain file reads; ``remote.RemoteRoot``: concurrent GETs on fsspec's loop),
-  checks rows with builtins instead of numpy, and opens the zarr root, zarr, numpy and OpenCV when arrays or
-  frames are read; a command run as a new process registers only its own module (``cli.main``). What is
-  left of the command's fixed cost is Python, Typer (which builds a pydantic ``TypeAdapter`` per parameter:
-  ~0.3 s CPU for a one-command app under that load) and rich; of the open, ``json.loads`` of the 13 MB of
-  record tables is the largest part, then the 100,000 entries.
-* On S3, opening sends one GET of the root ``zarr.json``, one of ``references``, two (``segments``,
-  ``tombstones``) at once, one LIST of ``segments/`` and one batch of concurrent GETs of the segments'
-  ``zarr.json`` (391): 395 GETs and 1 LIST (``count_s3_requests`` below), the least the layout allows
-  without an index object that independent writers would have to rewrite. The wall time there is the CPU
-  that botocore spends per request in the client and moto per request in the server, both on the same two
-  cores.
-* The loader's start-up is open plus its own pass over the index. That pass was a Python loop per episode
-  (cameras, the calibration in force per camera, a SHA-1 split hash, an object per episode): 0.65 s of CPU
-  beyond open at 100k. ``learning/episodes.py`` decides per (segment, camera record) group, with overlays
-  per episode only where a version covers the camera, the filters as arrays and the hashes in one C-level
-  pass: 0.25 s of CPU (~0.1 s of it the SHA-1s); the start-up 1.10-1.13 -> 0.69-0.75 s of CPU locally,
-  2.28-2.48 -> 1.83-1.99 s on S3 (old and new code alternating on the same stores, load average 9-12).
-* A new process on S3 also pays ~1 s more imports (s3fs/aiobotocore/botocore).
+    python benchmarks/bench_index.py                       # 100,000 episodes (~1 min to build), local disk
+    python benchmarks/bench_index.py --s3 [--write-docs]   # also on a local S3 server, same run
+    python benchmarks/bench_index.py --episodes 2000 --baseline 200   # smoke run
 """
 
 from __future__ import annotations
@@ -79,6 +36,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
+
+from report import add_argument, emit, table  # noqa: E402  (benchmarks/report.py)
 
 PER_SEGMENT = 256
 
@@ -205,6 +164,7 @@ def main() -> None:
     ap.add_argument(
         "--s3", action="store_true", help="also copy both stores to a local S3 server (moto) and measure there"
     )
+    add_argument(ap)
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_index_"))
     try:
@@ -233,13 +193,17 @@ def main() -> None:
         shutil.rmtree(tmp)  # two stores of ~0.7 GB and 7 MB
     keys = list(results[args.episodes])
     cols = list(results)
-    print(f"{'seconds':24s}" + "".join(f"{str(c) + ' eps':>18s}" for c in cols) + f"{'ratio':>9s}")
-    for k in keys:
-        print(
-            f"{k:24s}"
-            + "".join(f"{results[c][k]:18.4f}" for c in cols)
-            + f"{results[args.episodes][k] / max(results[args.baseline][k], 1e-9):9.1f}"
-        )
+
+    def ratio(k: str) -> str:
+        return f"{results[args.episodes][k] / max(results[args.baseline][k], 1e-9):.1f}"
+
+    header = ["seconds"] + [f"{c:,} eps (local)" if isinstance(c, int) else f"{c} eps" for c in cols]
+    header += [f"{args.episodes:,} / {args.baseline:,}"]
+    rows = [[k] + [f"{results[c][k]:.3f}" for c in cols] + [ratio(k)] for k in keys]
+    body = table(header, rows) + (
+        f"\n\nGoals: every operation under 1 s locally and under 5 s on S3 at {args.episodes:,} episodes.\n"
+    )
+    emit(args, "bench_index", f"The store index at DROID scale: {args.episodes:,} episodes", body)
 
 
 if __name__ == "__main__":
