@@ -1,114 +1,27 @@
-"""Throughput of `e2data convert droid` against the bare cost of decoding and re-encoding its JPEG frames.
+"""Throughput of `e2data convert droid` against the converter alone and against decoding and re-encoding its
+JPEG frames, in the same run.
 
-Both are measured in this run on the same frames, in steps per CPU-second ("per core": process CPU time
-over all threads, so TF's parallel parsing is charged in full):
+Steps per CPU-second ("per core": process CPU time over all threads, so TF's parallel parsing is charged in
+full), each measured after a warm-up on one episode:
 
-* conversion: ``run_conversion`` with the DROID converter (tf.data read + parse, geometry, zarr writes of
-  the source JPEG bytes, targets), into a fresh store;
-* converter alone: ``DroidConverter.episodes`` into normalised Episodes, without the store writer;
+* conversion: ``run_conversion`` with the DROID converter (tf.data read + parse, geometry, the source JPEG
+  bytes kept, targets, the store writer), into a fresh store;
+* the baseline, converter alone: ``DroidConverter.episodes`` into normalised Episodes, without the store
+  writer. Conversion / converter alone is what the store writer costs (goal: >= 0.7x). The two alternate
+  for ``--rounds`` rounds; the median ratio is the figure, with the range and the ratio of the least CPU
+  each took over the rounds (contention on a shared machine only adds CPU time);
 * read only: iterating the converter's tf.data pipeline (records parsed to numpy, nothing else);
-* baseline: for every step, cv2-decode the three 320x180 JPEG frames and re-encode them at quality 95,
-  which is what a converter that did not keep the source bytes would at least have to do.
+* a second baseline: for every step, cv2-decode the three 320x180 JPEG frames and re-encode them at quality
+  95, which is what a converter that did not keep the source bytes would at least have to do.
 
-Without ``--input`` a DROID-format RLDS dataset is written first (tests/droid_fixtures.py, not timed).
+Each round also prints the writer's CPU per episode (the conversion's CPU minus the converter's) and its
+phases inside ``StoreWriter.write`` (``ConversionReport.writer_cpu``). Without ``--input`` a DROID-format
+RLDS dataset is written first (tests/droid_fixtures.py, not timed).
 
-Profile of the store writer (issue 15; cProfile of ``StoreWriter.write`` on 20-step synthetic episodes, then
-this benchmark): before, every episode made one zarr call per array (16-19 round trips through zarr's event
-loop thread, each a chunk read + decode + encode + atomic write), re-opened every array by path (a
-``zarr.json`` read each), read ``frame_index`` back to find where the frames end, and committed with
-``Group.update_attributes``, which re-encodes the segment's whole record list with Python's indenting JSON
-encoder (42 ms at 60 records, growing with the segment). Now the segment keeps its array handles and the
-frame end in memory, all of an episode's arrays are written in one batched zarr call, and the commit
-writes ``zarr.json`` itself with only the new record serialised (``writer._Segment.commit``): 3-camera
-synthetic episodes 122 -> 55 CPU ms each; here (12 x 30-step DROID episodes, same data, both runs on the
-same loaded machine) the writer's share fell from 144 to 81 CPU ms per episode and conversion / converter
-alone rose from 0.24x to 0.31x.
-
-Second profile (py-spy --threads on ``StoreWriter.write`` alone, 12 x 30-step episodes held in memory): what
-was left ran in zarr's event loop thread, in ``Array.__setitem__``'s read-modify-write of every array's
-partly filled last chunk: read it back, decode, merge, compare the whole chunk with the fill value
-(``NDBuffer.all_equal``, 26 % of the writer, most of it on the 1 MiB frame chunks) and re-encode; then
-zstd level 3 on the 256 x 32 x 10 targets chunks (3.7 ms each, level 1: 1.3 ms for 2.5 % more bytes), and
-creating a segment's 22 arrays (each ``create_array`` checks and writes every parent group: 190 ms per
-segment). Now the writer owns its segments' chunks (``store.append.ChunkAppender``): it keeps each array's
-last chunk in memory and stores whole encoded chunks, byte for byte what zarr writes, without reading any
-back; targets use zstd level 1; a segment's documents are built by zarr in memory and written in two
-batches (``arrays.create_group``); a local store's chunk files are written by a few threads (zarr's
-LocalStore makes one thread hop per file). 12 x 30 steps, 3 runs on the loaded machine (load average ~8):
-conversion / converter alone 0.63x, 0.70x, 0.63x (was 0.31x), the writer 19-29 CPU ms per episode (was 81).
-12 x 150 steps, 2 runs: 0.58x and 0.60x (writer 49-60 ms per episode): what is left grows with the steps
-(py-spy: the targets 27 % of the writer, the frames' crc32 20 %, chunk encoding 17 %, joining frame bytes
-10 %), so the 0.7x goal is met only for short episodes.
-
-Third profile (cProfile of ``StoreWriter.write`` on the 12 x 150-step episodes held in memory, 56.7 CPU ms
-per episode under the profiler): ``action_spaces.encode`` 16 ms per episode (three 3x3 products per camera, one
-on a transposed view, which numpy's matmul runs in a slow loop, and an einsum), the frames' ``zlib.crc32``
-9.6 ms (zlib 1.2.13: 1.3 GB/s), chunk encoding 14 ms, the frame join 4-6 ms. Now every camera's targets are
-one call (``targets.chunk`` on (C,T,4,4) poses: the world delta R*_be R_be^T, camera-independent, is
-multiplied once; factors made contiguous; translation as a matmul; 3.5x faster, within 1e-15 of before) and
-the crc32 is ISA-L's (``isal``, the same CRC-32, 22 GB/s in cache): under the profiler 31.5 ms per episode,
-encode 5.5 ms, crc32 3.6 ms. Without the profiler, writer alone, 2 interleaved runs each of 3 x 12 episodes:
-39-45 CPU ms per episode (was 44-57). This benchmark on the shared 2-core machine (load average 3-5, other
-engineers' work) spreads more than that gain: 12 x 150 steps, 4 runs: 0.63x, 0.58x, 0.75x, 0.57x (the
-writer 24-50 ms per episode); the previous writer in the same sessions 0.52x, 0.53x, 0.66x (35-57 ms);
-12 x 30 steps: 0.66x, 0.47x, 0.61x, 0.61x (20-38 ms). What is left at 150 steps: writing the chunk files
-(the worker threads, ~13 ms per episode: each episode rewrites the partly filled 1 MiB frame chunk and
-256-row targets chunk it ends in), zstd of the targets chunks (~5 ms), the frame join.
-
-Fourth profile (the writer alone on the 12 x 150-step episodes held in memory; per-phase thread CPU time
-and cProfile with a CPU clock; load average 7-12): 40-45 CPU ms per episode, of which writing chunk files
-~11 ms (zarr's event loop thread and the worker threads ~5 ms more), encoding chunks ~6.5 ms (zstd of the
-targets: the fixture's noisy targets take 2 ms per 256-row chunk at level 1), the targets ~5.5 ms, and a
-segment's first episode 105 ms (40 ms being the 22 arrays' first growth). Measured on the file system
-(ext4): a chunk file replaced by rename costs ~0.2 ms of CPU whatever its size (``auto_da_alloc`` allocates
-the new file's blocks at the rename), a new file ~0.5 ms per MiB, bytes written over a file in place
-~0.1 ms per MiB; the partly filled 1 MiB frame chunk replaced at every commit was 3 of the 14 MiB written
-per episode. Now a local store's frame bytes go into their chunk files in place (``store.append.ByteAppender``:
-one ``pwritev`` of the episode's JPEG buffers per chunk file, past the committed bytes, which are never
-rewritten; no join; a new chunk file is extended with zeros to the full chunk, what zarr stores), every
-local file and commit is written in the calling thread (no event loop, no thread hops), arrays are created
-one chunk long and grown by the writer's own metadata writes, the targets are one (6x9)@(9xH) product per
-camera and step (``action_spaces.encode_steps``, 4x faster) and zstd's fast mode (-3) on the targets (on real
-bridge targets 0.28 instead of 0.49 ms per chunk, 0.135 instead of 0.123 of the raw size). Writer alone:
-44-49 -> 26-32 CPU ms per episode (old and new interleaved, same process set-up). This benchmark, before
-(the writer of 3a8d490 on the same main) and after in the same session, load average 8-12: 12 x 150 steps
-0.64x, 0.60x -> 0.71x, 0.70x (writer 46, 49 -> 31, 34 CPU ms per episode); 12 x 30 steps 0.68x -> 0.73x
-(24 -> 17 ms). What is left at 150 steps: writing 11 MB of new frame pages (~5 ms, the bytes themselves),
-19 chunk files replaced per episode (the partly filled chunk of every other array, ~0.2 ms each), zstd of
-the targets (~2-3 ms), the frames' crc32 and Python glue.
-
-Fifth profile (issue 15, this session; the writer alone on 12 x 150-step episodes held in memory, per-phase
-thread CPU time and cProfile, load average 2-5): ~20 CPU ms per episode in ``write`` (2 of them
-``Episode.normalise``, which the converter measured alone pays too): rewriting ~20 chunk files per episode
-~5-6 ms (each a temporary file + rename, ~0.1-0.15 ms: the partly filled chunk of every small array, and
-every fresh chunk too), the frame bytes in place ~4 ms (11 MB of new page-cache pages), zstd + crc32c of the
-chunks ~3.5 ms (the fixture's noisy targets), the targets ~2 ms, the frames' crc32 ~1.5 ms, metadata growth
-~1 ms (a new zarr metadata object and Python's indenting JSON encoder per doubling), and a segment's
-documents ~35 ms of CPU (zarr's ``create_array`` x 25 in its event loop thread), ~3 ms per episode here.
-Now a *fresh* chunk (past every row appended before: a new targets chunk, every depth frame) is written at
-its key directly, without temporary file and rename (no reader reads it before its commit;
-``store.append``); chunk paths are plain strings; a growth puts the rows into JSON text made once; a
-segment's array documents are zarr's own, built once per process and (spec, dims) (``arrays.create_group``:
-35 -> 8 ms per segment); ``StoreWriter.cpu`` times the phases. Writer alone, old (222415f) and new
-interleaved, same episodes, load 3.3: 17.3, 16.1, 20.5, 18.4 -> 16.3, 13.1, 14.1, 13.5 CPU ms per episode
-(a segment's first episode 30-54 -> 20-34 ms). What is left at 150 steps (ms per episode, this benchmark's
-phases): files ~6-7 (frame bytes ~3.5, ~20 chunk files replaced by rename ~2.5, fresh chunks and the commit),
-encode ~3.5-4, rows ~2 (the frames' crc32 and digest), targets ~2, commit ~0.7: the bytes and the atomic
-replace of one partly filled chunk per array, not Python. This benchmark (``--rounds 5``, medians, two runs
-each, load average 2.8-3.6): 12 x 150 steps 0.82x, 0.73x (rounds 0.55-0.86x; 13-21 ms in ``write``), 12 x 30
-steps 0.70x, 0.72x, 0.74x (rounds 0.51-0.85x; 5-10 ms in ``write``, half of it the ~20 chunk files replaced
-per episode, the same number whatever the episode's length). The rounds spread because the converter alone
-does (47-68 CPU ms per 150-step episode in one run: TF's threads on cores shared with other work), while the
-phases in ``write`` stay put; the ratio of the least CPU of each over the rounds: 0.71x (150 steps), 0.67-0.69x
-(30 steps).
-
-Each round prints the ratio by CPU and by wall time, the writer's CPU per episode (the conversion's CPU minus
-the converter's) and its phases inside ``StoreWriter.write``; the median of the rounds is the figure.
-
-    .venv/bin/python benchmarks/bench_droid.py                      # 12 x 150 steps, 5 rounds
-    .venv/bin/python benchmarks/bench_droid.py --steps 30 --rounds 5
-    .venv/bin/python benchmarks/bench_droid.py --episodes 6 --steps 100
-    .venv/bin/python benchmarks/bench_droid.py --input ~/tensorflow_datasets/droid_100/1.0.0 --limit 20
+    python benchmarks/bench_droid.py [--write-docs]          # 12 x 150 steps, 5 rounds
+    python benchmarks/bench_droid.py --steps 30 --rounds 5
+    python benchmarks/bench_droid.py --input ~/tensorflow_datasets/droid_100/1.0.0 --limit 20
+    python benchmarks/bench_droid.py --episodes 2 --steps 10 --rounds 1   # smoke run
 """
 
 from __future__ import annotations
@@ -116,6 +29,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import statistics
 import sys
 import tempfile
 from pathlib import Path
@@ -127,7 +41,29 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
 
+from report import add_argument, emit, table  # noqa: E402  (benchmarks/report.py)
 from timing import load, print_rounds, timed  # noqa: E402
+
+
+def ratio_tables(rounds, rows) -> str:
+    """The rounds' conversion / converter alone ratios (median, range, least CPU of each) and the last round's
+    rates, as Markdown. ``rounds``: (converter alone (steps, wall, cpu), conversion (report, wall, cpu), load)."""
+    cpu = sorted((r.steps / c) / (n / ct) for (n, _, ct), (r, _, c), _ in rounds)
+    wall = sorted((r.steps / w) / (n / wt) for (n, wt, _), (r, w, _), _ in rounds)
+    least = (rounds[0][1][0].steps / min(c for _, (_, _, c), _ in rounds)) / (
+        rounds[0][0][0] / min(c for (_, _, c), _, _ in rounds)
+    )
+    ratios = [
+        [f"median of {len(rounds)} rounds", f"{statistics.median(cpu):.2f}x", f"{statistics.median(wall):.2f}x"],
+        ["range over the rounds", f"{cpu[0]:.2f}x-{cpu[-1]:.2f}x", f"{wall[0]:.2f}x-{wall[-1]:.2f}x"],
+        ["least CPU of each over the rounds", f"{least:.2f}x", ""],
+    ]
+    rates = [[name.strip(), f"{n / c:,.0f}", f"{n / w:,.0f}", f"{c:.2f}"] for name, n, w, c in rows]
+    return (
+        table(["conversion / converter alone", "steps per CPU-second", "steps per wall second"], ratios)
+        + "\n\n"
+        + table(["last round", "steps per CPU-second", "steps per wall second", "CPU s"], rates)
+    )
 
 
 def main() -> None:
@@ -138,6 +74,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=150, help="steps per fixture episode")
     ap.add_argument("--limit", type=int, default=None, help="convert only the first N episodes of --input")
     ap.add_argument("--rounds", type=int, default=5, help="rounds of converter alone + conversion, alternating")
+    add_argument(ap)
     args = ap.parse_args()
 
     from e2data.converters import make_converter
@@ -223,10 +160,13 @@ def main() -> None:
             print(f"{name:45s} {n / c:13.1f} {n / w:13.1f} {c:8.2f}")
         print_rounds(rounds, len(ordinals))
         ratio = (report.steps / c_conv) / (steps / c_base)
-        print(
-            f"ratio conversion / baseline (steps per core-second): {ratio:.2f}x "
-            f"({'faster' if ratio >= 1 else 'slower'} than only decoding + re-encoding the frames)"
+        body = ratio_tables(rounds, rows) + (
+            f"\n\n{len(ordinals)} DROID-format episodes, {steps} steps, 3 cameras of 320x180 JPEG ({kb:.1f} KiB per "
+            f"frame). The conversion is {ratio:.2f}x the bare decode + re-encode of the same frames (they are kept, "
+            "not re-encoded). Goal: >= 0.7x the converter alone.\n"
         )
+        title = "`convert droid` against the converter alone and a decode + re-encode of its frames"
+        emit(args, "bench_droid", title, body)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
