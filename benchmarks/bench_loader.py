@@ -1,109 +1,31 @@
-"""Loader throughput: e2data's StoreDataset vs (a) bare JPEG decoding of the same frames and (b) the
+"""Loader throughput: e2data's StoreDataset against (a) bare JPEG decoding of the same frames and (b) the
 storage of the paper's code (one HDF5 file per episode, JPEG rows in a vlen uint8 dataset, the file opened
 and the whole pose/gripper arrays read for every sample, targets computed at load time).
 
 All produce the same samples (same episodes, steps, cameras; the same resize to the model input), measured
 in the same run, rounds interleaved, with 0, 1 and 2 DataLoader workers, at the stored size and at a smaller
-model input. "bare decode" is only ``cv2.imdecode`` of the sample's frames, already in memory (the bound);
-"e2data" is the loader as ``e2data train`` uses it (``make_loader``), "full-size decode" the same with
-``reduced_decode=False``. Because the wall clock on a shared machine mostly measures the other processes,
-each size also prints what does not depend on the load: for the steady state the main process's CPU per
-batch and the workers' CPU per sample, the shared-memory segments and bytes per batch, and CPU time per
-sample in one process (``time.process_time``), the ratio the issue's goal is stated in. A closing summary
-has one line per size with what the goals are stated in: 2 workers / 1 in the steady state (e2data and the
-bare decode), CPU per sample against the bound, main-process CPU per batch.
+model input:
 
-    .venv/bin/python benchmarks/bench_loader.py                      # generates a small Meta-world store
-    .venv/bin/python benchmarks/bench_loader.py --store store.zarr --image-sizes stored,96,64 --samples 2000
+* bare decode (the baseline and the bound): ``cv2.imdecode`` of the sample's frames, already in memory;
+* e2data: the loader as ``e2data train`` uses it (``make_loader``); full-size decode: the same with
+  ``reduced_decode=False``;
+* HDF5 per episode: the paper's layout (``--no-h5`` skips it).
 
-Profile (cProfile with a CPU-time clock, 224 px store, 2 cameras; before the changes listed here a sample
-cost 2.0-2.4 ms of CPU against 0.9-1.0 ms for decoding its two frames, 0.42-0.48x the bound at both sizes):
-* JPEG decoding is the floor. At a 64 px input the area resize from 224 px cost as much as a third of a
-  decode (``cv2.INTER_AREA`` at a non-integer ratio: 250 us per frame; 85 us from 112 px). Decoding at DCT
-  scale 1/2 (``cv2.IMREAD_REDUCED_COLOR_2``) saves only ~16 % of the decode (entropy decoding dominates at
-  quality 95) but makes the resize 3x cheaper: together 1.5x less CPU per frame. It pays; it is used when
-  the input is at most half the stored size and the stored size divides by the factor (so K maps exactly);
-  images differ from the full-size path by ~0.7 grey levels on average.
-* The rest was ~1 ms of small numpy operations per sample, each cheap but many: fitting K and the mask per
-  camera, a strided HWC->CHW copy (130 us for 224 px; ``cv2.split`` into the output planes: 20 us), a rigid
-  inverse through ``einsum``, per-sample stacking of K and poses, a numpy ``Generator`` per sample for the
-  camera shuffle (25-100 us under load; a BLAKE2b hash of (seed, sample seed): 4 us). Now the image layouts
-  (mask, K maps) are computed once per camera geometry, an episode's K and poses are stacked once when it
-  enters the cache and gathered per sample with one indexing operation, and K and all poses are transformed
-  with one matrix product each.
-* Reading the bytes is one ``pread`` per frame (~25 us for two); a batch's frames are read together
-  (``StoreDataset.__getitems__``, which on object stores is one round of concurrent ranged GETs).
-After: 1.0-1.5 ms per sample, **0.70-0.76x the bound at 224 px and at 64 px** (CPU, same process, same
-run).
+Each loader runs two passes through the same persistent workers: the first pays the start-up (fork, opening
+the store, each worker loading the episodes it meets), the second is the steady state of a training run. As
+the wall clock of a shared machine mostly measures the other processes, each size also prints what does not
+depend on the load: the main process's CPU per batch and the workers' CPU per sample in the steady state,
+the shared-memory segments and bytes per batch, and CPU time per sample in one process (episodes cached, and
+a new dataset's first pass). The last line per size simulates a store much larger than the episode cache (a
+cache of one episode, batches of one) with independent draws and with ``--steps-per-episode 4``.
 
-Worker scaling (2 workers vs 1; the idle-machine run before this profile: e2data 1.50x at 224 px and 1.22x
-at 64 px, the bare decode 1.83x / 1.89x). Profiled per process (CPU clock of each worker stamped into its
-samples, the main process's ``process_time``, ``RUSAGE_CHILDREN`` for the workers, episode-cache misses
-counted per worker; the same 224 px store, 600 samples, batch 32, load average 10-12):
-* The per-sample work does not grow with a second worker beyond what it does for the bare decode (steady
-  CPU per sample in a worker 1.7-1.9 ms with one worker and 1.8-2.3 ms with two, the bare decode 1.2-1.4
-  / 1.2-1.5 ms, noisy at that load), and OpenCV's thread pool is not involved (``cv2.resize`` runs serially
-  below 65,536 output pixels; ``imdecode`` is serial), nor torch's (workers run one thread).
-* What a worker pays before its first sample and per new episode is the difference: every worker opens the
-  store itself (forked handles are never reused), opens the segment's zarr group and arrays, and loads each
-  episode it meets into its own cache (ee_pose, gripper, K and poses of the cameras, the reference camera's
-  targets: ~8 zarr reads): 33 ms of CPU for the first sample and 10-13 ms for each further episode, against
-  1.5 ms per steady sample; in wall time more (each zarr read waits on zarr's event-loop thread). With 2
-  workers each loads all 4 episodes (4 cache misses per worker), so the fixed cost is paid twice while the
-  samples are halved: on a 600-sample run (300 per worker, ~0.3 s of work at 1 ms a sample) a start-up of
-  0.1-0.2 s per worker caps the ratio near 1.5x, and lower at 64 px where samples are cheaper. The bare
-  decode has none of it (its bytes are in memory).
-* The main process unpickles each batch: e2data's has 15 tensors (each through its own shared-memory
-  segment and file descriptor) against the bare decode's one; 0.11-0.18 s of main-process CPU per 600
-  samples against 0.07 s, taken from the same 2 cores.
-So ``rate`` reports the first pass (start-up included, as before) and a second pass through the same
-persistent workers (the steady state of a training run: ``make_loader`` keeps its workers), and the ratio
-is printed for both.
+The table has one row per size with what the goals are stated in: 2 workers / 1 in the steady state (goal
+>= 1.8x; the bare decode's in the same run beside it), CPU per sample against the bound (goal >= 0.7x), and
+the main-process CPU per batch with 2 workers.
 
-The steady state, profiled per process (``/proc/PID/stat`` of each worker around the second pass, the main
-process's ``process_time`` and the time it blocks in ``next``, the 224 px store, 640 samples, batch 32, load
-average 0.8-4.9; the same quantities the benchmark now prints):
-* The workers are the bottleneck and never wait on the main process: it blocks 50-165 ms per batch waiting
-  for them and spends 2-6 ms of CPU per batch. But that CPU comes from the same 2 cores: with torch's
-  ``default_collate`` e2data's main process spent 5.1-6.2 ms per batch against the bare decode's 1.7-1.9 ms,
-  and its workers 2.1-2.4 ms per sample against 1.5 ms. The difference is the 15 tensors: torch sends each
-  through its own shared-memory segment, whose file descriptor the main process fetches over a new
-  authenticated connection to the worker (``multiprocessing.resource_sharer``, an HMAC handshake per
-  tensor), ~0.25 ms of main-process CPU per tensor and as much in the worker. With 2 workers on 2 cores the
-  main process's extra ~4 ms per batch (~0.12 ms per sample) is taken from the workers: ~9 % of the
-  throughput, what separated e2data's 1.67x from the bare decode's 1.82x.
-* Now ``make_loader`` collates with ``learning/collate.py``: the same keys, dtypes, shapes and values, all
-  15 tensors views of one buffer, one shared-memory segment per batch. Main-process CPU per batch 2.6-2.8 ms
-  at 224 px and 1.2-1.4 ms at 64 px (the bare decode's one 9.6 MB tensor: 1.7-2.1 ms; what remains grows with
-  the bytes: e2data's 224 px batch is 12.9 MB, the images plus their 3.2 MB pixel mask), workers 1.95-2.14 ms
-  per sample at 224 px and 1.14-1.31 ms at 64 px (bare 1.42-1.52 ms), at load average 4.2-4.9.
-* What collating costs in a worker is mostly writing 12.9 MB per 224 px batch into fresh shared pages
-  (0.36-0.38 ms per sample; ``default_collate`` into shared memory 0.40-0.44 ms), 0.06-0.07 ms at 64 px.
-* Smaller per-sample savings: a batch plans each sample once and hands its frame bytes to ``sample``
-  (the samples were planned twice and the bytes looked up in a dict), a local store's frames are read
-  without first building the ranged-GET plan that only object stores use (``Store.encoded_frames``, which
-  located every frame twice), and ``assemble`` gathers padded slots only when there are any.
-* Start-up (first pass, not the steady state): opening a store reads its metadata without zarr, so when
-  the training process had not read an array before ``make_loader`` (``e2data train`` has, for its target
-  statistics; the API example in docs/train.md has not) every forked worker imported zarr itself before its
-  first sample: 0.25 s of CPU per worker (first batch built in 0.25 s against 0.09-0.12 s). ``make_loader``
-  now imports it once before forking (``StoreDataset.before_fork``; ~0.13 s in the parent).
-* Two measurement artefacts, fixed here: a pass of 600 samples is 19 batches, 10 for one worker and 9 for
-  the other, which caps 2 workers at 1.9x before anything else (the default is now 1280 samples: 40
-  batches, 20 per worker); and "CPU per sample in one process" timed a new dataset's first pass, which
-  includes loading each of the 4 episodes (~70 ms over 300 samples, ~0.2 ms per sample at 224 px: the
-  0.67x at 224 px), while the bare decode has nothing to load. Both are printed now: episodes cached (the
-  steady state, the goal's measure) and the first pass.
-On a store much larger than the episode cache (128 episodes per worker) the episode load is paid per sample,
-not per worker: 8 zarr reads (ee_pose, gripper, K and poses of the cameras, the reference camera's targets,
-the target mask; each decodes a whole crc32c-checked 1024-row chunk), ~1.4 ms of CPU each, about half in
-zarr's event-loop thread: 11 ms for a sample with its episode load against ~1 ms (load average 6.7). Now a
-batch holds the episodes it loads (each once per batch, whatever the cache size), and
-``--steps-per-episode k`` (``DataConfig.steps_per_episode``, default 1) draws k consecutive samples from
-one episode, each step still equally likely, so a worker loads one episode per k samples. The last line
-of each size simulates such a store (a cache of one episode, batches of one sample): at load average 4.2,
-8.1 ms per sample with independent draws (0.74 episode loads per sample) against 4.0 ms with k = 4 (0.19)
-at 224 px.
+    python benchmarks/bench_loader.py [--write-docs]        # generates a small Meta-world store
+    python benchmarks/bench_loader.py --store store.zarr --image-sizes stored,96,64 --samples 2000
+    python benchmarks/bench_loader.py --episodes 1 --size 64 --samples 64 --rounds 1 --no-h5   # smoke run
 """
 
 from __future__ import annotations
@@ -131,6 +53,9 @@ from e2data.learning.dataset import DataConfig, StoreDataset  # noqa: E402
 from e2data.learning.observation import build_observation  # noqa: E402
 from e2data.learning.sampling import make_loader  # noqa: E402
 from e2data.store.reader import open_store  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report import add_argument, emit, table  # noqa: E402  (benchmarks/report.py)
 
 
 def make_store(path: Path, episodes: int, size: int) -> None:
@@ -310,6 +235,7 @@ def run(tmp: Path) -> None:
     ap.add_argument("--workers", default="0,1,2")
     ap.add_argument("--rounds", type=int, default=3, help="repeat (interleaved) and keep the best of each")
     ap.add_argument("--no-h5", action="store_true", help="skip the HDF5-per-episode baseline")
+    add_argument(ap)
     args = ap.parse_args()
     torch.set_num_threads(1)
     store = args.store or str(tmp / "store.zarr")
@@ -330,7 +256,7 @@ def run(tmp: Path) -> None:
         f"{'input':>6} {'workers':>7} {'bare decode':>11} {'e2data':>8} {'full-size decode':>16} {'h5/episode':>10} "
         f"{'e2data/bare':>11} {'full/bare':>9} {'e2data/h5':>9}"
     )
-    summary = []
+    summary, goal_rows = [], []
     for size in sizes:
 
         def config(reduced: bool) -> DataConfig:
@@ -429,8 +355,9 @@ def run(tmp: Path) -> None:
                 )
             )
         print(
-            f"{size:>6} per batch: e2data {transfer['ours'][0]} shared segment(s), {transfer['ours'][1] / 1e3:.0f} kB per "
-            f"sample; bare decode {transfer['bare'][0]}, {transfer['bare'][1] / 1e3:.0f} kB"
+            f"{size:>6} per batch: e2data {transfer['ours'][0]} shared segment(s), "
+            f"{transfer['ours'][1] / 1e3:.0f} kB per sample; bare decode {transfer['bare'][0]}, "
+            f"{transfer['bare'][1] / 1e3:.0f} kB"
         )
         if 1 in workers and 2 in workers:
             ratio = {k: (best[(k, 2)] / best[(k, 1)], steady[(k, 2)] / steady[(k, 1)]) for k in ("ours", "bare")}
@@ -438,6 +365,15 @@ def run(tmp: Path) -> None:
                 f"{size:>6} 2 workers / 1 worker, first pass (start-up included): e2data {ratio['ours'][0]:.2f}x, bare "
                 f"decode {ratio['bare'][0]:.2f}x; steady state: e2data {ratio['ours'][1]:.2f}x, bare decode "
                 f"{ratio['bare'][1]:.2f}x (load average {load:.1f})"
+            )
+            goal_rows.append(
+                [
+                    f"{size} px",
+                    f"{ratio['ours'][1]:.2f}x",
+                    f"{ratio['bare'][1]:.2f}x",
+                    f"{cpu['bare'] / cpu['ours']:.2f}x ({cpu_cold['bare'] / cpu_cold['ours']:.2f}x)",
+                    f"{main_cpu[('ours', 2)] * 1e3:.2f} / {main_cpu[('bare', 2)] * 1e3:.2f} ms",
+                ]
             )
             summary.append(
                 f"{size:>4} px: 2 workers / 1, steady state: e2data {ratio['ours'][1]:.2f}x (goal 1.8x), "
@@ -450,7 +386,8 @@ def run(tmp: Path) -> None:
             f"{size:>6} CPU per sample in one process, episodes cached: bare decode {cpu['bare'] * 1e3:.2f} ms, e2data "
             f"{cpu['ours'] * 1e3:.2f} ms ({cpu['bare'] / cpu['ours']:.2f}x the bound), full-size decode "
             f"{cpu['full'] * 1e3:.2f} ms ({cpu['bare'] / cpu['full']:.2f}x); first pass of a new dataset (its "
-            f"episode loads included): e2data {cpu_cold['ours'] * 1e3:.2f} ms ({cpu_cold['bare'] / cpu_cold['ours']:.2f}x); "
+            f"episode loads included): e2data {cpu_cold['ours'] * 1e3:.2f} ms "
+            f"({cpu_cold['bare'] / cpu_cold['ours']:.2f}x); "
             f"as batches (0 workers, collate included): bare {cpu_batched['bare'] * 1e3:.2f} ms, e2data "
             f"{cpu_batched['ours'] * 1e3:.2f} ms ({cpu_batched['bare'] / cpu_batched['ours']:.2f}x)"
         )
@@ -474,6 +411,21 @@ def run(tmp: Path) -> None:
             f"summary (load average {os.getloadavg()[0]:.1f}; on a shared machine read the CPU ratios, not the wall):"
         )
         print("\n".join(summary))
+    if goal_rows:
+        header = [
+            "input",
+            "2 workers / 1, steady state: e2data",
+            "bare decode, same run",
+            "CPU per sample vs the bound (episodes cached; first pass)",
+            "main-process CPU per batch, 2 workers: e2data / bare",
+        ]
+        body = table(header, goal_rows) + (
+            f"\n\n{len(s)} episodes, cameras {','.join(cameras)} at {w}x{h}, {args.samples} samples per pass, batch "
+            f"{args.batch_size}, horizon {args.horizon}, best of {args.rounds} interleaved rounds. Goals: 2 workers "
+            ">= 1.8x one worker, CPU per sample >= 0.7x the bound.\n"
+        )
+        title = "The training loader: 2 workers against 1, and CPU per sample against the bare decode"
+        emit(args, "bench_loader", title, body)
 
 
 if __name__ == "__main__":
