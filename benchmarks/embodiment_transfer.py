@@ -19,16 +19,18 @@ Paper (Table "Zero-shot and few-shot results on pick place task with a new embod
              --finetune-steps on the new arm's demonstrations, evaluated as in 4.
 
 --jobs N runs the generation shards and the action spaces in N processes (spawned; each with --threads torch
-threads); training starts as soon as the UR5e store is complete, fine-tuning waits for the new arm's store. Every phase's wall and CPU seconds are measured inside the process that ran it (CPU = process time of
-all its threads), so parallel phases overlap in wall time; the total wall time is reported apart.
+threads); training starts as soon as the UR5e store is complete, fine-tuning waits for the new arm's store.
+Every phase's wall and CPU seconds are measured inside the process that ran it (CPU = process time of all its
+threads), so parallel phases overlap in wall time; the total wall time is reported apart.
 
 Prints a markdown table with episode counts and the wall and CPU seconds of every phase, writes summary.json
-into --work and, with --write-docs, the table into docs/train.md between the markers
-``<!-- embodiment-transfer:start -->`` and ``<!-- embodiment-transfer:end -->``. Re-running with the same --work
-reuses finished phases (stores resume, finished checkpoints and evaluations are kept).
+into --work and, with --write-docs, the table into its section of docs/performance.md (benchmarks/report.py).
+Re-running with the same --work reuses finished phases (stores resume, finished checkpoints and evaluations
+are kept).
 
-    .venv/bin/python benchmarks/embodiment_transfer.py --work /tmp/et --spaces ours,be --jobs 2   # ~1 CPU-hour
-    .venv/bin/python benchmarks/embodiment_transfer.py --work /tmp/et-smoke --episodes 2 --fewshot-episodes 1 \\
+    python benchmarks/embodiment_transfer.py --work /tmp/et --jobs 2 [--write-docs]   # all four spaces, ~2 CPU-hours
+    python benchmarks/embodiment_transfer.py --work /tmp/et --spaces ours,be --jobs 2   # ~1 CPU-hour
+    python benchmarks/embodiment_transfer.py --work /tmp/et-smoke --episodes 2 --fewshot-episodes 1 \\
         --steps 20 --finetune-steps 10 --eval-episodes 1 --max-steps 20                  # smoke run
 """
 
@@ -45,8 +47,9 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
+from report import add_argument, emit  # noqa: E402  (benchmarks/report.py)
+
 SPACES = ("ours", "ee", "be", "ce")
-START, END = "<!-- embodiment-transfer:start -->", "<!-- embodiment-transfer:end -->"
 
 
 class Timer:
@@ -299,17 +302,22 @@ def table(summary: dict) -> str:
 
     for space in SPACES:
         rows.append(
-            f"| {space} | {cell('eval_source', space)} | {cell('eval_frames', space)} | {cell('eval_zero_shot', space)} "
-            f"| {cell('eval_few_shot', space)} |"
+            f"| {space} | {cell('eval_source', space)} | {cell('eval_frames', space)} "
+            f"| {cell('eval_zero_shot', space)} | {cell('eval_few_shot', space)} |"
         )
     phases = "; ".join(
         f"{name} {p['wall_s']:.0f} s wall / {p['cpu_s']:.0f} s CPU" for name, p in summary.get("phases", {}).items()
     )
     data = summary.get("data", {})
+    source = data.get("source", {})
+    reference = (
+        "random per sample"
+        if args.get("random_reference", True)
+        else args["cameras"].split(",")[0] + " (as in evaluation)"
+    )
     lines = [
-        f"Task {args['task']}; training data: {data.get('source', {}).get('episodes', '?')} successful UR5e episodes of "
-        f"{data.get('source', {}).get('asked', '?')} generated "
-        f"({data.get('source', {}).get('steps', '?')} steps), "
+        f"Task {args['task']}; training data: {source.get('episodes', '?')} successful UR5e episodes of "
+        f"{source.get('asked', '?')} generated ({source.get('steps', '?')} steps), "
         + (
             f"fine-tuning data: {data['target']['episodes']} of {data['target']['asked']} {args['target']} episodes "
             f"({data['target']['steps']} steps, recorded in the changed frames)"
@@ -319,10 +327,10 @@ def table(summary: dict) -> str:
         + f"; store seed 0, evaluation seed 1 (unseen scenes and camera draws), agentview randomised in both; "
         f"cameras {args['cameras']} rendered at {args['size']} px, model input {args['image_size']} px, horizon "
         f"{args['horizon']}, reference camera "
-        f"{'random per sample' if args.get('random_reference', True) else args['cameras'].split(',')[0] + ' (as in evaluation)'}; "
-        f"{args['steps']} training steps of batch {args['batch_size']} (lr {args['lr']}, "
-        f"{args.get('lr_schedule', 'constant')} schedule, training seed 0) per action space, then {args['finetune_steps']} fine-tuning steps; {args['eval_episodes']} evaluation "
-        f"episodes per cell (at most {args['max_steps']} steps, {args['execute']} executed per prediction); zero-shot "
+        f"{reference}; {args['steps']} training steps of batch {args['batch_size']} (lr {args['lr']}, "
+        f"{args.get('lr_schedule', 'constant')} schedule, training seed 0) per action space, then "
+        f"{args['finetune_steps']} fine-tuning steps; {args['eval_episodes']} evaluation episodes per cell (at most "
+        f"{args['max_steps']} steps, {args['execute']} executed per prediction); zero-shot "
         f"and few-shot frames: base shifted {args['base_shift']} m, rotated {args['base_rotate']} deg, EE rotated "
         f"{args['ee_rotate']} deg.",
         "",
@@ -335,18 +343,11 @@ def table(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def report(summary: dict, write_docs: bool, work: Path) -> None:
+def report(summary: dict, args: argparse.Namespace, work: Path) -> None:
     text = table(summary)
-    print(text)
     (work / "table.md").write_text(text + "\n")
-    if write_docs:
-        docs = Path(__file__).resolve().parents[1] / "docs" / "train.md"
-        content = docs.read_text()
-        if START in content and END in content:
-            head, rest = content.split(START, 1)
-            content = head + START + "\n" + text + "\n" + END + rest.split(END, 1)[1]
-            docs.write_text(content)
-            print(f"table written into {docs}")
+    title = "Embodiment transfer in robosuite (the paper's table in miniature)"
+    emit(args, "embodiment_transfer", title, text)
 
 
 def main() -> None:
@@ -388,7 +389,7 @@ def main() -> None:
         "without it adds them and reuses everything finished)",
     )
     ap.add_argument("--videos", type=int, default=0)
-    ap.add_argument("--write-docs", action="store_true", help="write the table into docs/train.md")
+    add_argument(ap)
     ap.add_argument(
         "--report-only", action="store_true", help="run nothing: print (and --write-docs) the table of --work"
     )
@@ -406,7 +407,7 @@ def main() -> None:
                 done = work / f"eval-{space}-{suffix}" / "results.json"
                 if space not in summary.get(key, {}) and done.exists():
                     summary.setdefault(key, {})[space] = json.loads(done.read_text())
-        report(summary, args.write_docs, work)
+        report(summary, args, work)
         return
 
     from e2data.learning.rollout import Embodiment
@@ -468,7 +469,7 @@ def main() -> None:
             save()
     summary["wall_s"] = round(time.time() - t0, 1)  # of this invocation (a resumed run reuses finished phases)
     save()
-    report(summary, args.write_docs, work)
+    report(summary, args, work)
     shutil.copy(path, work / "summary.final.json")
 
 

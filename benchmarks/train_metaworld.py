@@ -1,13 +1,14 @@
-"""End-to-end: expert demonstrations -> store -> `e2data train` -> closed-loop success in Meta-world.
+"""End to end: expert demonstrations -> store -> `e2data train` -> closed-loop success in Meta-world.
 
 Generates --episodes expert episodes of one easy task (default button-press-topdown-v3, 2 fixed cameras),
 trains the camera-relative diffusion policy on CPU, then evaluates it in closed loop on unseen task
 variations (simulator seed 1; the store uses seed 0) and again with a changed embodiment (base frame
-shifted and rotated, EE frame rotated), which for the 'ours' action space must give the same success
-rate. Prints the time of each phase and writes summary.json into --work.
+shifted and rotated, EE frame rotated). For the 'ours' action space the two success rates must be the same;
+for a base-frame baseline (``--action-space be``) the changed embodiment is the comparison the paper makes.
+Prints the time and result of each phase as a table and writes summary.json into --work.
 
-    .venv/bin/python benchmarks/train_metaworld.py --work /tmp/bench_mw      # ~40 min on 2 busy CPU cores
-    .venv/bin/python benchmarks/train_metaworld.py --steps 200 --episodes 10 --eval-episodes 4   # smoke run
+    python benchmarks/train_metaworld.py --work /tmp/bench_mw [--write-docs]     # ~40 min on 2 busy CPU cores
+    python benchmarks/train_metaworld.py --steps 200 --episodes 10 --eval-episodes 4   # smoke run
 
 Re-running with the same --work reuses the generated episodes (the conversion resumes) and, when the run
 directory holds a finished checkpoint, the trained policy.
@@ -24,6 +25,8 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+from report import add_argument, emit, table  # noqa: E402  (benchmarks/report.py)
 
 
 def main() -> None:
@@ -47,6 +50,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--skip-changed", action="store_true", help="skip the changed-embodiment evaluation")
     ap.add_argument("--phases", default="generate,train,eval", help="comma-separated subset to run")
+    add_argument(ap)
     args = ap.parse_args()
 
     import torch
@@ -150,6 +154,8 @@ def main() -> None:
         summary[f"eval_{name}"] = {
             **{k: v for k, v in res.to_dict().items() if k != "per_episode"},
             "successes_by_episode": [e.success for e in res.episodes],
+            "seconds": round(time.time() - t0, 1),
+            "embodiment": emb.describe(),
         }
         print(
             f"[eval {name}] success rate {res.success_rate:.1%} ({sum(e.success for e in res.episodes)}/"
@@ -158,6 +164,24 @@ def main() -> None:
         )
     (work / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))
+    emit(args, f"train_metaworld-{args.action_space}", f"Meta-world end to end, `{args.action_space}`", body(summary))
+
+
+def body(summary: dict) -> str:
+    """The phases' times and results as a Markdown table."""
+    rows = [
+        [f"generate {summary['episodes']} expert episodes", f"{summary['generate_s']:,.0f} s", ""],
+        [f"train {summary['train_steps']:,} steps", f"{summary['train_s']:,.0f} s", ""],
+    ]
+    for name in ("identity", "changed"):
+        r = summary.get(f"eval_{name}")
+        if r:
+            wins = sum(r["successes_by_episode"])
+            n = len(r["successes_by_episode"])
+            label = f"eval, {n} unseen variations" if name == "identity" else f"eval, the same, {r['embodiment']}"
+            rows.append([label, f"{r['seconds']:,.0f} s", f"{100 * wins / n:.0f} % success ({wins}/{n})"])
+    head = f"{summary['task']}, cameras {','.join(summary['cameras'])}, action space {summary['action_space']}"
+    return table([head, "time", "result"], rows) + "\n"
 
 
 if __name__ == "__main__":
