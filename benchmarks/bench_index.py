@@ -197,7 +197,9 @@ def main() -> None:
     def ratio(k: str) -> str:
         return f"{results[args.episodes][k] / max(results[args.baseline][k], 1e-9):.1f}"
 
-    header = ["seconds"] + [f"{c:,} eps (local)" if isinstance(c, int) else f"{c} eps" for c in cols]
+    header = ["seconds"] + [
+        f"{c:,} eps (local)" if isinstance(c, int) else f"{int(c.split()[0]):,} eps (S3)" for c in cols
+    ]
     header += [f"{args.episodes:,} / {args.baseline:,}"]
     rows = [[k] + [f"{results[c][k]:.3f}" for c in cols] + [ratio(k)] for k in keys]
     body = table(header, rows) + (
