@@ -15,8 +15,8 @@ full), each measured after a warm-up on one episode:
   95, which is what a converter that did not keep the source bytes would at least have to do.
 
 Each round also prints the writer's CPU per episode (the conversion's CPU minus the converter's) and its
-phases inside ``StoreWriter.write`` (``e2data.profiling``, which the benchmark enables). Without ``--input`` a DROID-format
-RLDS dataset is written first (tests/droid_fixtures.py, not timed).
+phases inside ``StoreWriter.write`` (``e2data.profiling``, which the benchmark enables). Without ``--input`` a
+DROID-format RLDS dataset is written first (tests/droid_fixtures.py, not timed).
 
     python benchmarks/bench_droid.py [--write-docs]          # 12 x 150 steps, 5 rounds
     python benchmarks/bench_droid.py --steps 30 --rounds 5
