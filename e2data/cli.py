@@ -2,9 +2,10 @@
 
 ``e2data.cli.app`` is the whole command line, every command registered. A new process (``main``) that runs
 one command registers only the module of that name where there is one (``e2data info`` imports and
-registers ``commands/info.py`` alone): building the other commands' modules and Typer's parameter objects
-for all of them was ~0.1 s of every ``e2data info`` (benchmarks/bench_index.py). ``e2data --help`` and any
-command that is not a module's name (``e2data query``, ``e2data eval``...) get the whole app.
+registers ``commands/info.py`` alone; ``e2data convert droid`` the convert sub-app, generated from the
+source declarations), so a command pays for building no other command's module and Typer parameters
+(benchmarks/bench_index.py). ``e2data --help`` and any command that is not a module's name
+(``e2data query``, ``e2data eval``...) get the whole app.
 """
 
 from __future__ import annotations
@@ -17,16 +18,10 @@ import typer
 
 from ._version import __version__
 
-# Modules that register commands on the app (or on the convert sub-app). Missing ones are skipped.
+# Modules that register commands on the app, by their ``register(app)``, in this order. Missing ones are
+# skipped. ``convert`` adds one command per source of ``e2data.converters`` (a new source needs no entry here).
 COMMAND_MODULES = [
-    "convert_metaworld",
-    "convert_droid",
-    "convert_maniskill",
-    "convert_libero",
-    "convert_robosuite",
-    "convert_custom",
-    "convert_rlds",
-    "convert_lerobot",
+    "convert",
     "info",
     "validate",
     "view",
@@ -55,20 +50,17 @@ def _main(version: bool = typer.Option(False, "--version", callback=_version, is
 
 
 def build_app(modules: list[str] | None = None) -> typer.Typer:
-    """The Typer app with the commands of ``modules`` (default: all of ``COMMAND_MODULES`` and ``convert``)."""
+    """The Typer app with the commands of ``modules`` (default: all of ``COMMAND_MODULES``)."""
     app = typer.Typer(
         name="e2data",
         help="Turn robot-manipulation datasets into one calibrated store for embodiment-equivariant VLA policies.\n\n"
-        "Example: e2data convert metaworld --tasks pick-place-v3 --episodes 5 --out store.zarr && e2data info --store store.zarr",
+        "Example: e2data convert metaworld --tasks pick-place-v3 --episodes 5 --out store.zarr && "
+        "e2data info --store store.zarr",
         no_args_is_help=True,
         rich_markup_mode="rich",
         context_settings={"help_option_names": ["-h", "--help"]},
     )
     app.callback()(_main)
-    if modules is None:
-        from .commands import convert
-
-        app.add_typer(convert.app, name="convert")
     for name in COMMAND_MODULES if modules is None else modules:
         mod = f"e2data.commands.{name}"
         if importlib.util.find_spec(mod) is None:

@@ -1,5 +1,6 @@
-"""Parsing of the selection options every conversion shares: ``--episodes a:b`` and ``--shard i/n``; and
-lists of store episode indices (``3,7,10:20``) for the commands that select stored episodes.
+"""Parsing of the selection options every conversion shares: ``--episodes a:b`` and ``--shard i/n``; lists
+of store episode indices (``3,7,10:20``) for the commands that select stored episodes; comma-separated names
+(``--cameras a,b``, ``--tasks a,b``).
 
 A leaf module (it imports only ``errors``), so converters and commands can use it without importing the
 pipeline.
@@ -8,6 +9,11 @@ pipeline.
 from __future__ import annotations
 
 from .errors import E2DataError
+
+
+def split_list(text: str | None) -> list[str]:
+    """'a, b,,c' -> ['a', 'b', 'c']: the comma-separated names of an option, blanks dropped; None or '' -> []."""
+    return [x.strip() for x in (text or "").split(",") if x.strip()]
 
 
 def parse_range(text: str | None) -> slice:

@@ -1,4 +1,4 @@
-"""Shared CLI pieces: the consoles, the --store option, and the one-line error handling.
+"""Shared CLI pieces: the consoles, the --store and --json options, and the one-line error handling.
 
 Everything e2data prints goes through the two consoles here, and both have rich markup **off**: paths,
 episode keys and messages come from users and data, and ``[/]`` or ``[bold]`` in them must print as written
@@ -17,15 +17,20 @@ from rich.console import Console
 from rich.text import Text
 
 from ..errors import E2DataError
+from ..selection import split_list  # noqa: F401  (the commands' comma lists, re-exported)
+from ..sim import MAX_RENDER_SIZE  # noqa: F401  (the --size bound of every renderer, re-exported)
 
 console = Console(stderr=True, markup=False, highlight=False)  # progress, warnings, errors
 out = Console(markup=False, highlight=False)  # results (stdout)
 
-# Largest --size a renderer is asked for: MuJoCo's offscreen framebuffer fails past the GL renderbuffer limit
-# (8192-16384 px on common drivers, less on some), per episode; refusing up front gives one line instead.
-MAX_RENDER_SIZE = 4096
 
-JsonOpt = Annotated[bool, typer.Option("--json", help="Print the summary as JSON on stdout (messages stay on stderr).")]
+def json_option(help: str = "Print the summary as JSON on stdout (messages stay on stderr)."):
+    """The ``--json`` flag of a command (a bool, default False: what it prints there is ``help``'s to say).
+    Every command's ``--json`` is this one; with it the command prints its summary with ``print_json``."""
+    return Annotated[bool, typer.Option("--json", help=help)]
+
+
+JsonOpt = json_option()
 StoreOpt = Annotated[
     str | None,
     typer.Option(
@@ -107,7 +112,3 @@ def progress_callback(description: str):
         yield progress
     finally:
         bar.stop()
-
-
-def split_list(text: str | None) -> list[str]:
-    return [x.strip() for x in (text or "").split(",") if x.strip()]

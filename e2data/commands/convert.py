@@ -1,24 +1,32 @@
-"""`e2data convert <source>`: the sub-app, the options every source shares, and the shared runner."""
+"""`e2data convert <source>`: the sub-app (one command per declared source), the options every source
+shares, and the shared runner.
+
+Each source's command is generated from its declaration (``e2data.converters.sources()``, a
+``converters.options.Source``): its flags, defaults and help from the fields of its options dataclass, then the
+shared options of ``Common`` that the source does not declare itself (metaworld's own ``--episodes`` replaces
+the shared one), its help text and its example. The command converts with ``run_common``; a source whose
+command does more (``rlds --inspect``, robosuite's replay or ``--generate``) has a module
+``commands/convert_<source>.py`` whose ``run(options, common)`` is called instead.
+"""
 
 from __future__ import annotations
 
-import functools
+import dataclasses
+import importlib
+import importlib.util
 import inspect
 import typing
 from dataclasses import asdict, dataclass, fields
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
+from ..converters.options import Source, flag_of
 from .common import JsonOpt, console, out, print_json, progress_bar, progress_callback, tagged, user_errors
 
 MAX_WARNINGS_SHOWN = 20  # per run; the rest are counted (every warning stays in its episode's metadata)
 
-app = typer.Typer(
-    help="Convert a source dataset into an e2data store (one sub-command per source).",
-    no_args_is_help=True,
-    rich_markup_mode="rich",
-)
+HELP = "Convert a source dataset into an e2data store (one sub-command per source)."
 
 OutOpt = Annotated[str, typer.Option("--out", "-o", help="Store to write or append to (created if missing).")]
 EpisodesOpt = Annotated[
@@ -71,33 +79,90 @@ class Common:
     as_json: JsonOpt = False
 
 
-def command(name: str, example: str, target: typer.Typer | None = None, exclude=()):
-    """Register ``fn(common: Common, **source_options)`` as a command whose options are the source's own
-    followed by the shared ones (minus ``exclude``), so flags, defaults and help are the same everywhere."""
+def _with_common(own: list[inspect.Parameter], call, exclude=()):
+    """A callback with the parameters ``own`` followed by the shared ones (``Common``'s fields but ``exclude``
+    and those ``own`` declares itself) that calls ``call(common, **own_values)``."""
+    hints = typing.get_type_hints(Common, include_extras=True)
+    own_names = {p.name for p in own}
+    shared = [
+        inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default, annotation=hints[f.name])
+        for f in fields(Common)
+        if f.name not in exclude and f.name not in own_names
+    ]
+    shared_names = [p.name for p in shared]
+
+    def callback(**kw):
+        common = Common(**{n: kw.pop(n) for n in shared_names})
+        return call(common, **kw)
+
+    params = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own] + shared
+    callback.__signature__ = inspect.Signature(params)
+    callback.__annotations__ = {p.name: p.annotation for p in params}
+    return callback
+
+
+def command(name: str, example: str, target: typer.Typer, exclude=()):
+    """Register ``fn(common: Common, **own_options)`` on ``target`` as a command whose options are its own
+    followed by the shared ones (minus ``exclude``), its docstring the help (``e2data curate`` is one)."""
 
     def deco(fn):
-        sig = inspect.signature(fn, eval_str=True)
-        hints = typing.get_type_hints(Common, include_extras=True)
-        own = [p for p in sig.parameters.values() if p.name != "common"]
-        shared = [
-            inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default, annotation=hints[f.name])
-            for f in fields(Common)
-            if f.name not in exclude and f.name not in sig.parameters
-        ]
-        shared_names = [p.name for p in shared]
-
-        @functools.wraps(fn)
-        def wrapper(**kw):
-            common = Common(**{n: kw.pop(n) for n in shared_names})
-            return fn(common, **kw)
-
-        params = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own] + shared
-        wrapper.__signature__ = sig.replace(parameters=params)
-        wrapper.__annotations__ = {p.name: p.annotation for p in params}
-        (target or app).command(name, epilog=f"Example: {example}")(user_errors(wrapper))
+        own = [p for p in inspect.signature(fn, eval_str=True).parameters.values() if p.name != "common"]
+        callback = _with_common(own, fn, exclude)
+        callback.__name__, callback.__doc__ = fn.__name__, fn.__doc__
+        target.command(name, epilog=f"Example: {example}")(user_errors(callback))
         return fn
 
     return deco
+
+
+def _parameter(field: dataclasses.Field, hint: Any) -> inspect.Parameter:
+    """The command-line parameter of one field of a source's options dataclass (its ``converters.options.Flag``):
+    a value parsed by the flag's ``parse`` is given as text (``str``, or ``str | None`` with no default)."""
+    flag = flag_of(field)
+    name = flag.name(field.name)
+    names = [f"{name}/--no-{name[2:]}" if flag.negatable else name, *([flag.short] if flag.short else [])]
+    default = flag.default(field)
+    if flag.parse is not None:
+        hint = str | None if default is None else str
+    spec = typer.Option(*names, help=flag.help, show_default=flag.show_default, min=flag.min, max=flag.max)
+    required = flag.required or default is dataclasses.MISSING
+    return inspect.Parameter(
+        field.name,
+        inspect.Parameter.KEYWORD_ONLY,
+        default=inspect.Parameter.empty if required else default,
+        annotation=Annotated[hint, spec],
+    )
+
+
+def source_command(target: typer.Typer, source: Source) -> None:
+    """Add ``<source.name>`` to ``target`` (the convert sub-app): the options of ``source.options`` (the fields
+    with a flag, in their order) followed by the shared ones, ``source.help`` and ``source.example``. It runs
+    ``commands/convert_<name>.py``'s ``run(options, common)`` where that module exists, else ``run_common``."""
+    cls = source.options
+    hints = typing.get_type_hints(cls)
+    own = [_parameter(f, hints[f.name]) for f in fields(cls) if flag_of(f).cli]
+
+    def call(common: Common, **values):
+        options = cls.from_command_line(values)
+        module = f"{__package__}.convert_{source.name}"
+        if importlib.util.find_spec(module) is not None:
+            return importlib.import_module(module).run(options, common)
+        return run_common(source.name, options.converter_options(), common)
+
+    callback = _with_common(own, call)
+    callback.__name__ = source.name
+    target.command(source.name, help=source.help, epilog=f"Example: {source.example}")(user_errors(callback))
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``convert`` with one command per declared source (``e2data.converters.sources()``)."""
+    from ..converters import sources
+
+    sub = typer.Typer(help=HELP, no_args_is_help=True, rich_markup_mode="rich")
+    for source in sources().values():
+        if source.options is not None:
+            source_command(sub, source)
+    app.add_typer(sub, name="convert")
 
 
 def run_common(source: str, options: dict, c: Common) -> None:

@@ -6,10 +6,10 @@ from typing import Annotated
 
 import typer
 
-from .common import StoreOpt, out, user_errors
+from .common import StoreOpt, json_option, out, user_errors
 from .selection import EpisodeListOpt, SplitOpt, WhereOpt
 
-JsonOpt = Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")]
+JsonOpt = json_option("Print the summary as JSON.")
 
 
 def register(app: typer.Typer) -> None:

@@ -6,11 +6,11 @@ from typing import Annotated
 
 import typer
 
-from .common import StoreOpt, out, user_errors
+from .common import StoreOpt, json_option, out, user_errors
 from .selection import TABLE_HELP, EpisodeListOpt, SplitOpt, WhereOpt
 
 LIST_COLUMNS = ("index", "source", "source_id", "task", "robot", "success", "length", "cameras", "calibrated", "split")
-JsonOpt = Annotated[bool, typer.Option("--json", help="Print the rows as JSON (every column).")]
+JsonOpt = json_option("Print the rows as JSON (every column).")
 CsvOpt = Annotated[bool, typer.Option("--csv", help="Print the rows as CSV (every column; lists and structs as JSON).")]
 
 

@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from .common import MAX_RENDER_SIZE, out, progress_callback, split_list, user_errors
+from .common import MAX_RENDER_SIZE, json_option, out, progress_callback, split_list, user_errors
 
 EXAMPLE = (
     "Example: e2data eval metaworld --checkpoint runs/reach --task reach-v3 --episodes 20 "
@@ -106,7 +106,7 @@ def metaworld(
     ] = None,
     device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
     threads: Annotated[int, typer.Option("--threads", min=0, help="Torch CPU threads (0 = torch's default).")] = 0,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the results (results.json) as JSON.")] = False,
+    as_json: json_option("Print the results (results.json) as JSON.") = False,
 ):
     """Run the policy in Meta-world: observe, predict a chunk, decode it to base-frame poses, execute the
     first --execute steps, repeat. Prints the success rate; writes results.json and videos (cameras side by

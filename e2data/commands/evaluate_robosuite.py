@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from .common import MAX_RENDER_SIZE, out, progress_bar, split_list, user_errors
+from .common import MAX_RENDER_SIZE, json_option, out, progress_bar, split_list, user_errors
 from .evaluate import _vec3, eval_app
 
 EXAMPLE = (
@@ -105,7 +105,7 @@ def robosuite(
     ] = None,
     device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
     threads: Annotated[int, typer.Option("--threads", min=0, help="Torch CPU threads (0 = torch's default).")] = 0,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+    as_json: json_option("Print the result as JSON.") = False,
 ):
     """Run the policy in robosuite on --robot: observe, predict a chunk, decode it to base-frame poses,
     execute the first --execute steps as OSC_POSE actions, repeat. Prints the success rate; writes

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from .common import StoreOpt, out, progress_bar, split_list, tagged, user_errors
+from .common import StoreOpt, json_option, out, progress_bar, split_list, tagged, user_errors
 from .selection import EpisodeListOpt, SplitOpt, WhereOpt
 
 app = typer.Typer(
@@ -88,7 +88,7 @@ def lerobot(
         ),
     ] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace --out if it exists.")] = False,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    as_json: json_option("Print the summary as JSON.") = False,
 ):
     """Write a store as a LeRobot v3.0 dataset that lerobot's LeRobotDataset loads, with the camera geometry
     LeRobot lacks as extra per-frame features: observation.cameras.<camera>.intrinsics (K, 3x3 at the exported

@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from .common import StoreOpt, out, user_errors
+from .common import StoreOpt, json_option, out, user_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -25,7 +25,7 @@ def _human(n: int | None) -> str:
 @user_errors
 def info(
     store: StoreOpt = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False,
+    as_json: json_option("Print machine-readable JSON.") = False,
     disk_usage: Annotated[
         bool, typer.Option("--disk-usage", help="Also add up the size of every file (slow on large or remote stores).")
     ] = False,

@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from .common import console, out, progress_bar, user_errors
+from .common import console, json_option, out, progress_bar, user_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -24,7 +24,7 @@ def merge(
             help="Copy the episodes (frames byte for byte, never re-encoded) instead of referencing the inputs' segments.",
         ),
     ] = False,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    as_json: json_option("Print the summary as JSON.") = False,
 ):
     """Create a store holding the episodes of the inputs. By default nothing is copied: the new store
     references the inputs' segments (recorded with a content fingerprint, so a changed input is detected)

@@ -42,9 +42,7 @@ TABLE_HELP = (
 )
 
 
-def selected(
-    store, where: str | None = None, episodes: str | None = None, split: str | None = None
-) -> list[int]:
+def selected(store, where: str | None = None, episodes: str | None = None, split: str | None = None) -> list[int]:
     """Indices of the episodes of an opened store that pass --where, --episodes and --split."""
     from ..curation.select import select_episodes
 

@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from .common import StoreOpt, out, user_errors
+from .common import StoreOpt, json_option, out, user_errors
 from .selection import WhereOpt
 
 
@@ -27,7 +27,7 @@ def split(
         str, typer.Option("--name", help="Name of the split (several can be stored; the last written is the default).")
     ] = "default",
     where: WhereOpt = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    as_json: json_option("Print the summary as JSON.") = False,
 ):
     """Store a train/val/test split: a hash of each episode's identity (or task / scene with --by) decides its
     part, so the split is deterministic and an episode never changes part when the store grows.

@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from .common import StoreOpt, out, progress_bar, split_list, user_errors
+from .common import StoreOpt, json_option, out, progress_bar, split_list, user_errors
 from .selection import EpisodeListOpt, SplitOpt, WhereOpt
 
 SHOWN = ("targets/pooled", "ee_translation", "gripper", "gripper_cmd", "image")
@@ -65,9 +65,7 @@ def stats(
     recompute: Annotated[
         bool, typer.Option("--recompute", help="Compute again even when stored statistics match.")
     ] = False,
-    as_json: Annotated[
-        bool, typer.Option("--json", help="Print the whole entry (every field, per-step targets included) as JSON.")
-    ] = False,
+    as_json: json_option("Print the whole entry (every field, per-step targets included) as JSON.") = False,
 ):
     """Per-dimension count, mean, std, min, max and q01/q10/q50/q90/q99 of the targets (per horizon step and
     pooled), the end-effector translation, the gripper, the joints and the image channels (on a sample).

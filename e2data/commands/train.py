@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from .common import out, progress_callback, split_list, user_errors
+from .common import json_option, out, progress_callback, split_list, user_errors
 from .selection import WhereOpt
 
 EXAMPLE = (
@@ -124,7 +124,7 @@ def train(
             show_default=False,
         ),
     ] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    as_json: json_option("Print the summary as JSON.") = False,
 ):
     """Train a small camera-relative diffusion policy (CNN + transformer, DDPM 100 / DDIM 20) on the store.
 

@@ -65,9 +65,7 @@ def _new_recording(name: str):
     return rr.RecordingStream("e2data", recording_id=f"{name}-{uuid.uuid4().hex[:8]}")
 
 
-def _output(
-    rec, blueprint, save: Path | None, serve: bool, web_port: int, grpc_port: int, bind: str
-) -> str | None:
+def _output(rec, blueprint, save: Path | None, serve: bool, web_port: int, grpc_port: int, bind: str) -> str | None:
     """Attach the sinks before anything is logged. Returns the web viewer URL when serving."""
     import rerun as rr
 

@@ -33,6 +33,7 @@ from ..episode import Camera, Episode, pose_problem
 from ..errors import E2DataError, EpisodeError
 from .base import Converter, Item
 from .camera_info import Calibration, load_calibration
+from .custom_options import CustomOptions
 from .custom_spec import Spec, load_spec
 from .spec_vocabulary import FLANGE_FRAMES, GRIPPER_SLACK, LENGTH_UNITS, GripperSpec, SpecError
 
@@ -146,27 +147,32 @@ def undistort_frames(frames: np.ndarray, mx, my, nearest: bool = False) -> np.nd
 
 # ----------------------------------------------------------------------------------------- the converter
 class CustomConverter(Converter):
-    """Episodes under ``input`` described by the spec file ``spec``. Option ``instruction`` overrides the language."""
+    """Episodes under ``input`` described by the spec file ``spec``; option ``instruction`` overrides the language
+    (options: ``CustomOptions``)."""
 
     name = "custom"
 
-    def __init__(self, input: str = "", spec: str = "", instruction: str | None = None, **kw):
-        if not spec:
+    def __init__(self, **options):
+        o = CustomOptions.of(options)
+        if not o.spec:
             raise E2DataError(
                 "--spec: expected a robot spec YAML (e.g. e2data/specs/ur5_robotiq.yaml; see docs/sources/custom.md)"
             )
-        if not input:
+        if not o.input:
             raise E2DataError("--input: expected the folder holding the episodes")
-        root = Path(input)
+        root = Path(o.input)
         if not root.is_dir():
-            raise E2DataError(f"--input {input}: expected a folder of episodes (not found or not a folder)")
-        spec_path = resolve_spec(spec)
+            raise E2DataError(f"--input {o.input}: expected a folder of episodes (not found or not a folder)")
+        spec_path = resolve_spec(o.spec)
         self.spec: Spec = load_spec(spec_path)
         # the parsed spec's content, not its text: a comment or a move of the file changes no episode
         content = {k: v for k, v in dataclasses.asdict(self.spec).items() if k != "path"}
         digest = hashlib.sha1(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()[:12]
         super().__init__(
-            input=str(root.resolve()), spec=str(spec_path.resolve()), spec_sha1=digest, instruction=instruction or None
+            input=str(root.resolve()),
+            spec=str(spec_path.resolve()),
+            spec_sha1=digest,
+            instruction=o.instruction or None,
         )
         self._calib: dict[str, Calibration] = {}
         self._roots = (Path(self.options["input"]), Path(self.options["spec"]).parent)

@@ -45,6 +45,7 @@ from .droid_calibration import (
     parse_pose6,
     relative_episode_path,
 )
+from .droid_options import DroidOptions
 from .rlds_reader import RldsDataset, camera_frames, python_value
 
 FPS = 15.0
@@ -66,38 +67,18 @@ EXAMPLE_DIR = "<data_dir>/droid/1.0.1 or gs://gresearch/robotics/droid_100/1.0.0
 
 
 class DroidConverter(Converter):
-    """Convert DROID RLDS episodes, joined with the calibration release when given.
-
-    Options: input (TFDS directory or URL), split, calibration_dir (release directory with the standard file
-    names), the individual release files (episode_paths_file, camera_serials_file, extrinsics_file,
-    superset_file, intrinsics_file, language_file, keep_ranges), tcp_offset (metres along flange +z).
-    """
+    """Convert DROID RLDS episodes, joined with the calibration release when given (options: ``DroidOptions``)."""
 
     name = "droid"
 
-    def __init__(
-        self,
-        input: str,
-        split: str = "train",
-        calibration_dir: str | None = None,
-        episode_paths_file: str | None = None,
-        camera_serials_file: str | None = None,
-        extrinsics_file: str | None = None,
-        superset_file: str | None = None,
-        intrinsics_file: str | None = None,
-        language_file: str | None = None,
-        keep_ranges: str | None = None,
-        tcp_offset: float = 0.0,
-        **kw,
-    ):
-        if kw:
-            raise E2DataError(f"unknown DROID converter options: {', '.join(sorted(kw))}")
-        if not input:
+    def __init__(self, **options):
+        o = DroidOptions.of(options, unknown="DROID")
+        if not o.input:
             raise E2DataError("--input: the DROID RLDS directory is required (e.g. <data_dir>/droid/1.0.1)")
-        tcp_offset = float(tcp_offset)
+        tcp_offset = float(o.tcp_offset)
         if not np.isfinite(tcp_offset) or abs(tcp_offset) > 1.0:
             raise E2DataError(f"--tcp-offset {tcp_offset}: expected metres along the flange z axis, |offset| <= 1")
-        self.rlds = RldsDataset(input, split, name="droid", example=EXAMPLE_DIR)
+        self.rlds = RldsDataset(o.input, o.split, name="droid", example=EXAMPLE_DIR)
         keys = set(self.rlds.leaves)
         missing = [k for k in REQUIRED if k not in keys]
         if missing:
@@ -108,32 +89,20 @@ class DroidConverter(Converter):
         self.has_joints = "steps/observation/joint_position" in keys
         self.language_keys = [k for k in LANGUAGE_KEYS if f"steps/{k}" in keys]
         self.release = Release.from_options(
-            calibration_dir,
-            episode_paths=episode_paths_file,
-            camera_serials=camera_serials_file,
-            extrinsics=extrinsics_file,
-            superset=superset_file,
-            intrinsics=intrinsics_file,
-            language=language_file,
-            keep_ranges=keep_ranges,
+            o.calibration_dir,
+            episode_paths=o.episode_paths_file,
+            camera_serials=o.camera_serials_file,
+            extrinsics=o.extrinsics_file,
+            superset=o.superset_file,
+            intrinsics=o.intrinsics_file,
+            language=o.language_file,
+            keep_ranges=o.keep_ranges,
         )
-        self.split = split
+        self.split = o.split
         self.version = self.rlds.version
         self.tcp_offset = tcp_offset
         self.T_flange_tcp = geometry.make_pose(np.eye(3), np.array([0.0, 0.0, tcp_offset]))
-        super().__init__(
-            input=str(input),
-            split=split,
-            tcp_offset=tcp_offset,
-            calibration_dir=calibration_dir,
-            episode_paths_file=episode_paths_file,
-            camera_serials_file=camera_serials_file,
-            extrinsics_file=extrinsics_file,
-            superset_file=superset_file,
-            intrinsics_file=intrinsics_file,
-            language_file=language_file,
-            keep_ranges=keep_ranges,
-        )
+        super().__init__(**{**o.converter_options(), "input": str(o.input), "tcp_offset": tcp_offset})
 
     # ------------------------------------------------------------------ identity
     def input_description(self) -> str:

@@ -36,6 +36,7 @@ from ..formats.video import decode_range
 from .base import Converter, Item
 from .camera_info import load_calibration
 from .custom import GRIPPER_SLACK, undistort_frames, undistort_maps
+from .lerobot_options import LerobotOptions
 from .lerobot_spec import WILDCARD, CameraSpec, Columns, LerobotSpec, ValueSource, load_spec, resolve_spec
 from .spec_vocabulary import SpecError
 
@@ -45,28 +46,31 @@ UNCALIBRATED_FOVY = (
 
 
 class LerobotConverter(Converter):
+    """The LeRobot dataset ``input`` read as the spec ``spec`` says (options: ``LerobotOptions``)."""
+
     name = "lerobot"
 
-    def __init__(self, input: str, spec: str, calibration: str | None = None, instruction: str | None = None):
-        path = resolve_spec(spec)
+    def __init__(self, **options):
+        o = LerobotOptions.of(options, unknown="LeRobot")
+        path = resolve_spec(o.spec)
         super().__init__(
-            input=str(input),
+            input=str(o.input),
             spec=str(path),
-            calibration=calibration,
-            instruction=instruction,
+            calibration=o.calibration,
+            instruction=o.instruction,
             spec_sha1=hashlib.sha1(path.read_bytes()).hexdigest()[:12],
         )
         self.spec: LerobotSpec = load_spec(path)
-        self.data = fmt.LeRobotDir(input)
+        self.data = fmt.LeRobotDir(o.input)
         sp = self.spec  # optional sources the dataset lacks are dropped once, here
         for name in ("ee_pose_cmd", "gripper_cmd", "joints"):
             src = getattr(sp, name)
             key = None if src is None else (src.key if isinstance(src, Columns) else src.columns.key)
             if src is not None and src.optional and key not in self.data.features:
                 setattr(sp, name, None)
-        self.calib_dir = Path(calibration) if calibration else None
+        self.calib_dir = Path(o.calibration) if o.calibration else None
         if self.calib_dir is not None and not self.calib_dir.is_dir():
-            raise E2DataError(f"--calibration {calibration}: not a folder (camera_info YAML files named by the spec)")
+            raise E2DataError(f"--calibration {o.calibration}: not a folder (camera_info YAML files named by the spec)")
         self.cameras = self._cameras()
         self._tasks: dict[int, str] | None = None
         self._calibs: dict[str, Any] = {}
@@ -315,7 +319,8 @@ class LerobotConverter(Converter):
             elif ex.frame == "base_first_step":
                 pose = ee @ geometry.inv(ee[0]) @ P[0]
                 prov["pose"] = (
-                    f"T_base_ee(t) @ inv(T_base_ee(0)) @ T_base_cam(0), T_base_cam(0) from {ex.pose.columns.key} (wrist)"
+                    "T_base_ee(t) @ inv(T_base_ee(0)) @ T_base_cam(0), "
+                    f"T_base_cam(0) from {ex.pose.columns.key} (wrist)"
                 )
             else:
                 pose, prov["pose"] = ee @ P, f"T_base_ee(t) @ T_ee_cam, T_ee_cam from {ex.pose.columns.key} (wrist)"

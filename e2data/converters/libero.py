@@ -38,9 +38,9 @@ from .base import Converter, Item
 from .libero_direct import OBS_KEYS as DIRECT_OBS_KEYS
 from .libero_direct import direct_episode
 from .libero_files import FileInfo, list_demo_files, read_file_info, task_name_of
+from .libero_options import LiberoOptions
 from .robosuite_hdf5 import demo_items, read_dataset
 
-DEFAULT_CAMERAS = ("agentview", "robot0_eye_in_hand")
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")
 MODES = ("sim", "direct")
 SETTLE_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float64)
@@ -57,58 +57,44 @@ def is_noop(action: np.ndarray, prev_kept: np.ndarray | None, threshold: float =
 
 
 class LiberoConverter(Converter):
-    """Options: input (file or folder), suite (None = search all), size (render px, square), cameras,
-    mode ('sim' | 'direct'), keep_noops, keep_failures, max_state_error (qpos, None = report only), seed,
-    settle_steps. ``step_hook(env, key, t)`` (API only) is called after step t of a replay is recorded."""
+    """Options: ``LiberoOptions``. ``step_hook(env, key, t)`` (API only) is called after step t of a replay is
+    recorded."""
 
     name = "libero"
 
-    def __init__(
-        self,
-        input: str = "",
-        suite: str | None = None,
-        size: int = 256,
-        cameras=DEFAULT_CAMERAS,
-        mode: str = "sim",
-        keep_noops: bool = False,
-        keep_failures: bool = False,
-        max_state_error: float | None = None,
-        seed: int = 0,
-        settle_steps: int = 10,
-        step_hook=None,
-        **kw,
-    ):
-        if not input:
+    def __init__(self, step_hook=None, **options):
+        o = LiberoOptions.of(options)
+        if not o.input:
             raise E2DataError("--input is required: a LIBERO *_demo.hdf5 file or a folder of them")
-        if mode not in MODES:
-            raise E2DataError(f"--mode {mode!r}: expected one of {', '.join(MODES)}")
-        if suite is not None and suite not in SUITES:
-            raise E2DataError(f"--suite {suite!r}: expected one of {', '.join(SUITES)}")
-        cameras = list(cameras)
+        if o.mode not in MODES:
+            raise E2DataError(f"--mode {o.mode!r}: expected one of {', '.join(MODES)}")
+        if o.suite is not None and o.suite not in SUITES:
+            raise E2DataError(f"--suite {o.suite!r}: expected one of {', '.join(SUITES)}")
+        cameras = list(o.cameras)
         if not cameras:
             raise E2DataError("--cameras: name at least one camera (agentview, robot0_eye_in_hand)")
-        if mode == "direct":
+        if o.mode == "direct":
             unknown = [c for c in cameras if c not in DIRECT_OBS_KEYS]
             if unknown:
                 raise E2DataError(f"--cameras {unknown[0]!r}: direct mode has only {', '.join(DIRECT_OBS_KEYS)}")
-        if int(size) < 16 or int(settle_steps) < 0:
+        if int(o.size) < 16 or int(o.settle_steps) < 0:
             raise E2DataError("--size must be >= 16 and --settle-steps >= 0")
-        if max_state_error is not None and not max_state_error > 0:
+        if o.max_state_error is not None and not o.max_state_error > 0:
             raise E2DataError("--max-state-error must be > 0")
         super().__init__(
-            input=str(input),
-            suite=suite,
-            size=int(size),
+            input=str(o.input),
+            suite=o.suite,
+            size=int(o.size),
             cameras=cameras,
-            mode=mode,
-            keep_noops=bool(keep_noops),
-            keep_failures=bool(keep_failures),
-            max_state_error=None if max_state_error is None else float(max_state_error),
-            seed=int(seed),
-            settle_steps=int(settle_steps),
+            mode=o.mode,
+            keep_noops=bool(o.keep_noops),
+            keep_failures=bool(o.keep_failures),
+            max_state_error=None if o.max_state_error is None else float(o.max_state_error),
+            seed=int(o.seed),
+            settle_steps=int(o.settle_steps),
         )
         self.step_hook = step_hook
-        self._files = list_demo_files(input)
+        self._files = list_demo_files(o.input)
         self._env = None  # (file path, env, context)
         self.stats = {
             "demos": 0,
@@ -372,8 +358,8 @@ class LiberoConverter(Converter):
             n = max(s["demos"], 1)
             parts[0] += (
                 f" = {s['reset_seconds'] / n:.1f} s/demo to reset, set and settle + replay at "
-                f"{s['replayed_steps'] / max(s['replay_seconds'], 1e-9):.1f} steps/s with {len(self.options['cameras'])} "
-                f"camera(s) at {self.options['size']} px"
+                f"{s['replayed_steps'] / max(s['replay_seconds'], 1e-9):.1f} steps/s with "
+                f"{len(self.options['cameras'])} camera(s) at {self.options['size']} px"
             )
             parts.append(f"{s['kept']} succeeded on replay")
             if s["failed_replay"]:
@@ -384,8 +370,8 @@ class LiberoConverter(Converter):
                 )
             if s["drifted"]:
                 parts.append(
-                    f"{len(s['drifted'])} dropped for drift (replayed qpos off by > {self.options['max_state_error']:g}): "
-                    + ", ".join(s["drifted"])
+                    f"{len(s['drifted'])} dropped for drift "
+                    f"(replayed qpos off by > {self.options['max_state_error']:g}): " + ", ".join(s["drifted"])
                 )
             parts.append(f"max replay qpos error {s['max_state_error']:.3g}")
         if s["errors"]:

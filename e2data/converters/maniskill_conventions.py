@@ -32,6 +32,7 @@ import numpy as np
 from .. import geometry
 from ..errors import E2DataError, EpisodeError
 from .base import Converter
+from .maniskill_options import ManiskillOptions
 from .spec_vocabulary import load_yaml, read_text
 
 DEFAULT_FPS = 20.0  # ManiSkill tabletop tasks control at 20 Hz
@@ -182,59 +183,40 @@ def load_instruction_table(path: str | None) -> dict[str, str]:
 
 # ----------------------------------------------------------------------------------------- options
 class ManiskillBase(Converter):
-    """The options and language rule both ManiSkill forms share (and so their run keys).
-
-    Options: cameras (names to keep; default all), instruction / instructions (language override), fps
-    (timestamps; default the JSON's control_freq or 20 Hz), pose_source ('check' | 'extrinsic_cv' |
-    'cam2world_gl'), pose_tol_m, pose_tol_rad, gripper_max (metres, both fingers open), gripper_cmd (bool),
-    depth (bool), split (RLDS split, 'train').
-    """
+    """The options and language rule both ManiSkill forms share (and so their run keys); options:
+    ``ManiskillOptions``."""
 
     name = "maniskill"
 
-    def __init__(
-        self,
-        input: str = "",
-        cameras=None,
-        instruction: str | None = None,
-        instructions: str | None = None,
-        fps: float | None = None,
-        pose_source: str = "check",
-        pose_tol_m: float = 1e-3,
-        pose_tol_rad: float = 1e-3,
-        gripper_max: float = 0.08,
-        gripper_cmd: bool = True,
-        depth: bool = True,
-        split: str = "train",
-        **kw,
-    ):
-        if not input:
+    def __init__(self, **options):
+        o = ManiskillOptions.of(options)
+        if not o.input:
             raise E2DataError(
                 "--input: expected a ManiSkill trajectory .h5, a folder of them, or the RLDS builder folder"
             )
-        path = Path(input)
+        path = Path(o.input)
         if not path.exists():
-            raise E2DataError(f"--input {input}: not found")
-        if pose_source not in POSE_SOURCES:
-            raise E2DataError(f"--pose-source {pose_source!r}: expected one of {', '.join(POSE_SOURCES)}")
-        if gripper_max <= 0 or (fps is not None and fps <= 0) or pose_tol_m < 0 or pose_tol_rad < 0:
+            raise E2DataError(f"--input {o.input}: not found")
+        if o.pose_source not in POSE_SOURCES:
+            raise E2DataError(f"--pose-source {o.pose_source!r}: expected one of {', '.join(POSE_SOURCES)}")
+        if o.gripper_max <= 0 or (o.fps is not None and o.fps <= 0) or o.pose_tol_m < 0 or o.pose_tol_rad < 0:
             raise E2DataError("--gripper-max and --fps must be > 0, tolerances >= 0")
-        cams = list(cameras) if cameras else None
+        cams = list(o.cameras) if o.cameras else None
         super().__init__(
             input=str(path.resolve()),
             cameras=cams,
-            instruction=instruction or None,
-            instructions=str(Path(instructions).resolve()) if instructions else None,
-            fps=None if fps is None else float(fps),
-            pose_source=pose_source,
-            pose_tol_m=float(pose_tol_m),
-            pose_tol_rad=float(pose_tol_rad),
-            gripper_max=float(gripper_max),
-            gripper_cmd=bool(gripper_cmd),
-            depth=bool(depth),
-            split=split,
+            instruction=o.instruction or None,
+            instructions=str(Path(o.instructions).resolve()) if o.instructions else None,
+            fps=None if o.fps is None else float(o.fps),
+            pose_source=o.pose_source,
+            pose_tol_m=float(o.pose_tol_m),
+            pose_tol_rad=float(o.pose_tol_rad),
+            gripper_max=float(o.gripper_max),
+            gripper_cmd=bool(o.gripper_cmd),
+            depth=bool(o.depth),
+            split=o.split,
         )
-        self._table = load_instruction_table(instructions)
+        self._table = load_instruction_table(o.instructions)
 
     def _language(self, env_id: str, source_text: str | None = None) -> tuple[list[str], str]:
         o = self.options

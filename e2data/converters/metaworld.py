@@ -34,6 +34,7 @@ from ..sim.metaworld import (
     openness_from_effort,
 )
 from .base import Converter, Item
+from .metaworld_options import MetaworldOptions
 
 # Camera names of Meta-world 3.x scenes (xyz_base.xml); always addressed by name, never by id.
 CAMERAS = ("topview", "corner", "corner2", "corner3", "corner4", "behindGripper", "gripperPOV")
@@ -42,50 +43,35 @@ __all__ = ["MetaworldConverter", "DEFAULT_CAMERAS", "TRACKING_CAMERAS", "INSTRUC
 
 
 class MetaworldConverter(Converter):
-    """Generate ``episodes`` expert demonstrations per task.
-
-    Options: tasks (list of names), episodes (per task), cameras, size (px, square), seed, max_steps,
-    steps_after_success (keep recording this many steps after the first success), upright (turn the
-    upside-down cameras; False keeps MuJoCo's raw view).
-    """
+    """Generate ``episodes`` expert demonstrations per task (options: ``MetaworldOptions``)."""
 
     name = "metaworld"
 
-    def __init__(
-        self,
-        tasks=("pick-place-v3",),
-        episodes: int | str = 10,
-        cameras=DEFAULT_CAMERAS,
-        size: int = 224,
-        seed: int = 0,
-        max_steps: int = 500,
-        steps_after_success: int = 16,
-        upright: bool = True,
-        **kw,
-    ):
-        tasks, cameras = list(tasks), list(cameras)
+    def __init__(self, **options):
+        o = MetaworldOptions.of(options)
+        tasks, cameras = list(o.tasks), list(o.cameras)
         check_tasks(tasks)
         unknown = [c for c in cameras if c not in CAMERAS]
         if unknown or not cameras:
             raise E2DataError(f"unknown Meta-world camera {(unknown or [''])[0]!r}; cameras: {', '.join(CAMERAS)}")
         from ..selection import parse_range
 
-        rng = parse_range(str(episodes))
+        rng = parse_range(str(o.episodes))
         start, stop = rng.start or 0, rng.stop
         if stop is None or stop <= start or start < 0:
-            raise E2DataError(f"--episodes {episodes!r}: expected a count N or a finite range a:b with a < b")
-        if size < 16 or max_steps < 2:
+            raise E2DataError(f"--episodes {o.episodes!r}: expected a count N or a finite range a:b with a < b")
+        if o.size < 16 or o.max_steps < 2:
             raise E2DataError("--size must be >= 16 and --max-steps >= 2")
         self.indices = range(start, stop)
         super().__init__(
             tasks=tasks,
             episodes=f"{start}:{stop}",
             cameras=cameras,
-            size=int(size),
-            seed=int(seed),
-            max_steps=int(max_steps),
-            steps_after_success=int(steps_after_success),
-            upright=bool(upright),
+            size=int(o.size),
+            seed=int(o.seed),
+            max_steps=int(o.max_steps),
+            steps_after_success=int(o.steps_after_success),
+            upright=bool(o.upright),
         )
         self._env = None
 

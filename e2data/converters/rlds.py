@@ -34,6 +34,7 @@ from ..episode import Camera, Episode, pose_problem
 from ..errors import E2DataError, EpisodeError
 from .base import Converter, Item, as_text
 from .camera_info import load_calibration
+from .rlds_options import RldsOptions
 from .rlds_reader import RldsDataset, camera_frames, python_value
 from .rlds_spec import FeatureRef, RldsCameraSpec, RldsSpec, load_spec, resolve_spec
 from .spec_vocabulary import SpecError
@@ -57,23 +58,23 @@ def _get(example: dict, path: str):
 
 class RldsConverter(Converter):
     """Episodes of the RLDS dataset at ``input`` (a TFDS version directory, its dataset directory, or a
-    ``data_dir`` holding one dataset; local or ``gs://``) described by ``spec`` (a YAML path or a shipped name)."""
+    ``data_dir`` holding one dataset; local or ``gs://``) described by ``spec`` (a YAML path or a shipped name);
+    options: ``RldsOptions``."""
 
     name = "rlds"
 
-    def __init__(self, input: str = "", spec: str = "", split: str = "train", **kw):
-        if kw:
-            raise E2DataError(f"unknown RLDS converter options: {', '.join(sorted(kw))}")
-        if not spec:
+    def __init__(self, **options):
+        o = RldsOptions.of(options, unknown="RLDS")
+        if not o.spec:
             raise E2DataError(
                 "--spec: expected an RLDS spec (a shipped name such as bridge, or a YAML file; "
                 "--inspect prints a skeleton)"
             )
-        if not input:
+        if not o.input:
             raise E2DataError("--input: expected the RLDS dataset directory (e.g. <data_dir>/bridge_dataset/1.0.0)")
-        spec_path = resolve_spec(spec)
+        spec_path = resolve_spec(o.spec)
         self.spec: RldsSpec = load_spec(spec_path)
-        self.rlds = RldsDataset(input, split, name=self.spec.dataset)
+        self.rlds = RldsDataset(o.input, o.split, name=self.spec.dataset)
         if self.spec.dataset and self.spec.dataset != self.rlds.name:
             raise SpecError(
                 f"{spec_path.name}: dataset: written for {self.spec.dataset}, the input is {self.rlds.name} "
@@ -81,7 +82,7 @@ class RldsConverter(Converter):
             )
         self._check_features()
         digest = hashlib.sha1(spec_path.read_bytes()).hexdigest()[:12]
-        super().__init__(input=str(input), spec=str(spec_path.resolve()), spec_sha1=digest, split=split)
+        super().__init__(input=str(o.input), spec=str(spec_path.resolve()), spec_sha1=digest, split=o.split)
         self._calib: dict[str, Any] = {}
 
     def input_description(self) -> str:

@@ -31,39 +31,21 @@ from ..sim.robosuite_control import gripper_cmd_openness
 from .base import Converter, Item
 from .robosuite_files import DemoFile, list_files, model_xml, read_demo_file
 from .robosuite_hdf5 import demo_items, read_dataset
-
-DEFAULT_CAMERAS = ("agentview", "robot0_eye_in_hand")
+from .robosuite_options import RobosuiteOptions
 
 
 class RobosuiteConverter(Converter):
-    """Options: input (file or folder) or generate=True with robot, task, episodes (count or a:b),
-    randomize_camera, seed, max_steps, steps_after_success, control_freq; both: cameras, size, instruction.
-    ``step_hook(env, key, t)`` (API only) is called after step t of an episode is recorded."""
+    """Options: ``RobosuiteOptions`` (a replay keeps input, cameras, size and instruction; ``generate`` the
+    generator's). ``step_hook(env, key, t)`` (API only) is called after step t of an episode is recorded."""
 
     name = "robosuite"
 
-    def __init__(
-        self,
-        input: str = "",
-        generate: bool = False,
-        robot: str = "Panda",
-        task: str = "Lift",
-        episodes: int | str = 10,
-        randomize_camera: bool = False,
-        cameras=DEFAULT_CAMERAS,
-        size: int = 128,
-        instruction: str | None = None,
-        seed: int = 0,
-        max_steps: int | None = None,
-        steps_after_success: int = 10,
-        control_freq: float = 20,
-        step_hook=None,
-        **kw,
-    ):
-        cameras = list(cameras)
+    def __init__(self, step_hook=None, **options):
+        o = RobosuiteOptions.of(options)
+        cameras = list(o.cameras)
         if not cameras:
             raise E2DataError("--cameras: name at least one camera (e.g. agentview,robot0_eye_in_hand)")
-        if int(size) < 16:
+        if int(o.size) < 16:
             raise E2DataError("--size must be >= 16")
         self.step_hook = step_hook
         self._env = None  # replay: (env key, env, context); generation: the RobosuiteSim
@@ -77,35 +59,35 @@ class RobosuiteConverter(Converter):
             "succeeded": 0,
             "per_demo": [],
         }
-        common = dict(cameras=cameras, size=int(size), instruction=instruction)
-        if generate:
+        common = dict(cameras=cameras, size=int(o.size), instruction=o.instruction)
+        if o.generate:
             from ..sim.robosuite_sim import check
             from .robosuite_generate import parse_episodes
 
-            if input:
+            if o.input:
                 raise E2DataError("--input and --generate are exclusive: replay files or generate episodes")
-            check(task, robot)
-            self.indices = parse_episodes(episodes)
+            check(o.task, o.robot)
+            self.indices = parse_episodes(o.episodes)
             super().__init__(
                 generate=True,
-                robot=robot,
-                task=task,
+                robot=o.robot,
+                task=o.task,
                 episodes=f"{self.indices.start}:{self.indices.stop}",
-                randomize_camera=bool(randomize_camera),
-                seed=int(seed),
-                max_steps=max_steps,
-                steps_after_success=int(steps_after_success),
-                control_freq=float(control_freq),
+                randomize_camera=bool(o.randomize_camera),
+                seed=int(o.seed),
+                max_steps=o.max_steps,
+                steps_after_success=int(o.steps_after_success),
+                control_freq=float(o.control_freq),
                 **common,
             )
             self._files = []
         else:
-            if not input:
+            if not o.input:
                 raise E2DataError(
                     "--input is required (a robosuite/robomimic demo.hdf5 or a folder of them), or --generate"
                 )
-            super().__init__(input=str(input), generate=False, **common)
-            self._files = list_files(input)
+            super().__init__(input=str(o.input), generate=False, **common)
+            self._files = list_files(o.input)
 
     # ------------------------------------------------------------------ listing
     def input_description(self) -> str:

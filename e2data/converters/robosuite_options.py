@@ -1,0 +1,77 @@
+"""The robosuite source (replayed demo files, or generated episodes): its options (read by
+``converters/robosuite.py``) and its ``e2data convert robosuite`` command (whose split between replay and
+``--generate`` is in ``commands/convert_robosuite.py``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..selection import split_list
+from ..sim import MAX_RENDER_SIZE
+from .options import Options, Source, option
+
+
+@dataclass(frozen=True)
+class RobosuiteOptions(Options):
+    """Options of the robosuite converter: input (file or folder) or generate=True with robot, task, episodes
+    (count or a:b), randomize_camera, seed, max_steps (None = the task's), steps_after_success, control_freq;
+    both: cameras, size, instruction (None = the file's, else the task's)."""
+
+    input: str = option(
+        "",
+        short="-i",
+        help="A robosuite or robomimic demo .hdf5 (1.0-era files: with models/ beside it) or a folder of them.",
+        show_default=False,
+    )
+    generate: bool = option(False, help="Generate scripted demonstrations instead of replaying files.")
+    robot: str = option("Panda", help="With --generate: Panda, UR5e, Kinova3, IIWA, Jaco or Sawyer.")
+    task: str = option("Lift", help="With --generate: Lift or PickPlaceCan.")
+    episodes: str | None = option(
+        "10",
+        cli_default=None,
+        help="Replay: demos by position (0:100); --generate: a count N (= 0:N) or a range a:b of episode indices "
+        "\\[default: all / 10].",
+        show_default=False,
+    )
+    randomize_camera: bool = option(
+        False,
+        help="With --generate: draw the agentview camera pose per episode (yaw +-30 deg about its look-at point, "
+        "pitch +-10 deg, distance +-10%, look-at +-3 cm, roll +-3 deg).",
+    )
+    cameras: tuple[str, ...] = option(
+        ("agentview", "robot0_eye_in_hand"),
+        parse=split_list,
+        help="Comma-separated camera names.",
+    )
+    size: int = option(128, min=16, max=MAX_RENDER_SIZE, help="Render size in pixels (square).")
+    instruction: str | None = option(
+        None, help="Instruction to store \\[default: the file's, else the task's].", show_default=False
+    )
+    seed: int = option(0, help="With --generate: seed of the scenes, camera draws and experts.")
+    max_steps: int | None = option(
+        None,
+        min=2,
+        help="With --generate: stop an episode after this many steps \\[default: Lift 150, PickPlaceCan 400].",
+        show_default=False,
+    )
+    steps_after_success: int = option(10, min=0, help="With --generate: steps recorded after the first success.")
+    control_freq: float = option(20, min=1, help="With --generate: control steps per second.")
+
+
+SOURCE = Source(
+    "robosuite",
+    converter="e2data.converters.robosuite:RobosuiteConverter",
+    options=RobosuiteOptions,
+    extra="robosuite",
+    example="e2data convert robosuite --input demo.hdf5 --cameras agentview,robot0_eye_in_hand --size 128 "
+    "--out s.zarr   |   e2data convert robosuite --generate --robot UR5e --task Lift --episodes 100 "
+    "--randomize-camera --out ur5e.zarr",
+    help="""Replay robosuite/robomimic demonstrations in the simulator, or generate scripted ones for any arm.
+
+    Replay: rebuild each demo's scene from its own model XML, set every recorded state, render the cameras
+    upright with K and poses (OpenCV axes, robot base frame), the grip-site pose, gripper openness from the
+    finger joints, the OSC_POSE command of every action, the env's success check, and the one-step replay
+    error of every demo. A demo the installed robosuite/MuJoCo cannot load is one line saying why.
+    --generate: seeded scripted experts (Lift, PickPlaceCan) for the chosen arm; resumable like any conversion.
+    """,
+)
