@@ -110,7 +110,8 @@ def run(
         str | None,
         typer.Option(
             "--fixed",
-            help="Fixed cameras, comma-separated: T_base_cam from the joint reconstruction with the wrist frames (or PnP of --detections).",
+            help="Fixed cameras, comma-separated: T_base_cam from the joint reconstruction with the wrist frames "
+            "(or PnP of --detections).",
             show_default=False,
         ),
     ] = None,
@@ -124,7 +125,8 @@ def run(
         str,
         typer.Option(
             "--wrist-mount",
-            help="estimate: solve the wrist mount; known: trust the stored wrist poses and calibrate only --fixed cameras.",
+            help="estimate: solve the wrist mount; known: trust the stored wrist poses and calibrate only "
+            "--fixed cameras.",
         ),
     ] = "estimate",
     frames: Annotated[
@@ -139,7 +141,8 @@ def run(
         str | None,
         typer.Option(
             "--detections",
-            help="An .npz of 2D end-effector tracks, arrays '<camera>' or '<episode>/<camera>' of shape (T,2) px (NaN = unseen), for PnP of fixed cameras.",
+            help="An .npz of 2D end-effector tracks, arrays '<camera>' or '<episode>/<camera>' of shape (T,2) px "
+            "(NaN = unseen), for PnP of fixed cameras.",
             show_default=False,
         ),
     ] = None,
@@ -391,7 +394,8 @@ def activate(
     version: Annotated[
         str,
         typer.Argument(
-            help="A version listed by `e2data calibrate list` (e.g. v001), or 'source' for the converter's calibration.",
+            help="A version listed by `e2data calibrate list` (e.g. v001), or 'source' for the converter's "
+            "calibration.",
             show_default=False,
         ),
     ],

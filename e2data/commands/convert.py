@@ -5,7 +5,7 @@ Each source's command is generated from its declaration (``e2data.converters.sou
 ``converters.options.Source``): its flags, defaults and help from the fields of its options dataclass, then the
 shared options of ``Common`` that the source does not declare itself (metaworld's own ``--episodes`` replaces
 the shared one), its help text and its example. The command converts with ``run_common``; a source whose
-command does more (``rlds --inspect``, robosuite's replay or ``--generate``) has a module
+command does more (``rlds --inspect``, robosuite's replay or ``--generate``, libero's ``--no-sim``) has a module
 ``commands/convert_<source>.py`` whose ``run(options, common)`` is called instead.
 """
 
@@ -63,7 +63,7 @@ StrideOpt = Annotated[int, typer.Option("--stride", min=1, help="Steps between c
 
 @dataclass
 class Common:
-    """The options every conversion shares (added to each source's command by ``command``)."""
+    """The options every conversion shares (added to each convert command, and to `curate`, by ``_with_common``)."""
 
     out: OutOpt = "store.zarr"
     episodes: EpisodesOpt = None

@@ -14,7 +14,8 @@ from .selection import EpisodeListOpt, SplitOpt, WhereOpt
 def register(app: typer.Typer) -> None:
     convert.command(
         "curate",
-        'e2data curate --store s.zarr --out small.zarr --where "success AND calibrated" --trim-idle --resize 128 --horizon 16',
+        'e2data curate --store s.zarr --out small.zarr --where "success AND calibrated" '
+        "--trim-idle --resize 128 --horizon 16",
         target=app,
         exclude=("episodes",),
     )(curate)
@@ -50,7 +51,8 @@ def curate(
         bool,
         typer.Option(
             "--trim-idle",
-            help="Drop idle steps (openpi's DROID rule: velocity change < 1e-3/s; idle runs >= 7 removed, kept runs >= 16; DROID's own keep ranges win).",
+            help="Drop idle steps (openpi's DROID rule: velocity change < 1e-3/s; idle runs >= 7 removed, "
+            "kept runs >= 16; DROID's own keep ranges win).",
         ),
     ] = False,
     resize: Annotated[
@@ -66,7 +68,8 @@ def curate(
         bool,
         typer.Option(
             "--upright",
-            help="Rotate upside-down cameras (image down = world up, e.g. Meta-world corner/corner2) by 180 deg about the optical axis, K and pose adjusted exactly.",
+            help="Rotate upside-down cameras (image down = world up, e.g. Meta-world corner/corner2) by 180 deg "
+            "about the optical axis, K and pose adjusted exactly.",
         ),
     ] = False,
 ):

@@ -29,7 +29,8 @@ def delete(
         bool,
         typer.Option(
             "--duplicates",
-            help="Delete the hidden duplicate copies that `e2data validate` reports (same identity as an earlier episode).",
+            help="Delete the hidden duplicate copies that `e2data validate` reports "
+            "(same identity as an earlier episode).",
         ),
     ] = False,
     undo: Annotated[
@@ -53,7 +54,8 @@ def delete(
     if undo:
         if episodes or split:
             raise E2DataError(
-                "--undo takes --where (over the deleted episodes) or nothing (restore all); deleted episodes have no index"
+                "--undo takes --where (over the deleted episodes) or nothing (restore all); "
+                "deleted episodes have no index"
             )
         deleted = list(s.index.deleted)
         if where:

@@ -22,8 +22,10 @@ def register(app: typer.Typer) -> None:
     )(episodes)
     app.command(
         "query",
-        help=f"Run one read-only SQL SELECT over the store's tables (DuckDB; no file or network access).\n\n{TABLE_HELP}",
-        epilog='Example: e2data query --store s.zarr "SELECT robot, task, count(*), avg(length) FROM episodes GROUP BY ALL"',
+        help="Run one read-only SQL SELECT over the store's tables (DuckDB; no file or network access)."
+        f"\n\n{TABLE_HELP}",
+        epilog="Example: e2data query --store s.zarr "
+        '"SELECT robot, task, count(*), avg(length) FROM episodes GROUP BY ALL"',
     )(query)
 
 

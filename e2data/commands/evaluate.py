@@ -49,7 +49,8 @@ def metaworld(
         int,
         typer.Option(
             "--seed",
-            help="Simulator seed (MT1 task variations and resets). 0 = the variations of a default `convert metaworld` store; others are unseen.",
+            help="Simulator seed (MT1 task variations and resets). 0 = the variations of a default "
+            "`convert metaworld` store; others are unseen.",
         ),
     ] = 1,
     start: Annotated[int, typer.Option("--start", min=0, help="First episode index.")] = 0,

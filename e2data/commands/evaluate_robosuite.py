@@ -35,7 +35,8 @@ def robosuite(
         int,
         typer.Option(
             "--seed",
-            help="Simulator seed (scenes, camera draws). 0 = those of a default `convert robosuite --generate` store; others are unseen.",
+            help="Simulator seed (scenes, camera draws). 0 = those of a default `convert robosuite --generate` "
+            "store; others are unseen.",
         ),
     ] = 1,
     start: Annotated[int, typer.Option("--start", min=0, help="First episode index.")] = 0,

@@ -23,7 +23,8 @@ def register(root: typer.Typer) -> None:
 
 @app.command(
     "lerobot",
-    epilog='Example: e2data export lerobot --store store.zarr --out lerobot/my_set --split train --where "success" --video av1 --fps 15',
+    epilog="Example: e2data export lerobot --store store.zarr --out lerobot/my_set --split train "
+    '--where "success" --video av1 --fps 15',
 )
 @user_errors
 def lerobot(
@@ -49,7 +50,8 @@ def lerobot(
         typer.Option(
             "--fps",
             min=1,
-            help="Frames per second; a whole fraction of the store's rate keeps every n-th step \\[default: the store's rate].",
+            help="Frames per second; a whole fraction of the store's rate keeps every n-th step "
+            "\\[default: the store's rate].",
             show_default=False,
         ),
     ] = None,

@@ -14,7 +14,8 @@ WhereOpt = Annotated[
     str | None,
     typer.Option(
         "--where",
-        help="SQL condition over the episode table (see `e2data episodes --help`), e.g. \"success AND length >= 40 AND task LIKE 'pick%'\".",
+        help="SQL condition over the episode table (see `e2data episodes --help`), "
+        "e.g. \"success AND length >= 40 AND task LIKE 'pick%'\".",
         show_default=False,
     ),
 ]

@@ -82,7 +82,9 @@ def train(
         typer.Option(
             "--steps-per-episode",
             min=1,
-            help="Draw this many consecutive training samples from one episode (each step stays equally likely; a loader worker reads one episode per that many samples: for stores much larger than its 128-episode cache).",
+            help="Draw this many consecutive training samples from one episode (each step stays equally likely; "
+            "a loader worker reads one episode per that many samples: for stores much larger than its "
+            "128-episode cache).",
         ),
     ] = 1,
     threads: Annotated[int, typer.Option("--threads", min=0, help="Torch CPU threads (0 = torch's default).")] = 0,
@@ -113,14 +115,16 @@ def train(
         bool,
         typer.Option(
             "--include-uncalibrated",
-            help="Also train on uncalibrated cameras, with their placeholder poses (the identity: targets in the base frame, not the camera frame) \\[default: skip them].",
+            help="Also train on uncalibrated cameras, with their placeholder poses (the identity: targets in the "
+            "base frame, not the camera frame) \\[default: skip them].",
         ),
     ] = False,
     split: Annotated[
         str | None,
         typer.Option(
             "--split",
-            help="Train on this part (train, val or test) of the store's named split (`e2data split`) and validate on its val part, instead of --val-fraction.",
+            help="Train on this part (train, val or test) of the store's named split (`e2data split`) and "
+            "validate on its val part, instead of --val-fraction.",
             show_default=False,
         ),
     ] = None,

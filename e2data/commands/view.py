@@ -161,7 +161,8 @@ def episode(
         Path | None,
         typer.Option(
             "--snapshot",
-            help="Also draw step --frame of every camera with the projections into this PNG (alone, it opens no viewer).",
+            help="Also draw step --frame of every camera with the projections into this PNG "
+            "(alone, it opens no viewer).",
             show_default=False,
             dir_okay=False,
         ),
@@ -173,10 +174,11 @@ def episode(
 ):
     """Show one episode in rerun (or save it as .rrd, serve it, or draw one step as a PNG).
 
-    A timeline in steps and one in seconds; in 3D (base frame) every camera as a pinhole with its image, the end-effector axes, its past and future path and the gripper opening; per camera the
-    image with the end-effector and the next H targets decoded from the stored targets (D_r), with markers
-    for projections off the image or behind the camera; plots of the gripper, the targets and the per-step
-    checks; the language, source, task, success and calibration provenance as text.
+    A timeline in steps and one in seconds; in 3D (base frame) every camera as a pinhole with its image, the
+    end-effector axes, its past and future path and the gripper opening; per camera the image with the
+    end-effector and the next H targets decoded from the stored targets (D_r), with markers for projections off
+    the image or behind the camera; plots of the gripper, the targets and the per-step checks; the language,
+    source, task, success and calibration provenance as text.
     """
     from ..errors import E2DataError
     from ..store.reader import open_store
@@ -234,8 +236,9 @@ def store_cmd(
 ):
     """Show a summary across the episodes of a store in rerun.
 
-    On an `episode` timeline: each episode's end-effector path, every camera's pose, intrinsics and first frame (calibration outliers jump out), all fixed-camera positions
-    at once, and per-episode steps, success and failed checks.
+    On an `episode` timeline: each episode's end-effector path, every camera's pose, intrinsics and first frame
+    (calibration outliers jump out), all fixed-camera positions at once, and per-episode steps, success and
+    failed checks.
     """
     from ..errors import E2DataError
     from ..store.reader import open_store
