@@ -61,7 +61,11 @@ def stops_the_run(exc: BaseException) -> bool:
 
 class Converter:
     """Base class. Subclasses set ``name``, implement ``items`` and ``convert`` (or ``episodes`` when
-    reading sequentially is cheaper than random access), and describe their input and options."""
+    reading sequentially is cheaper than random access), and describe their input and options.
+
+    A converter takes its source's options as keywords (the fields of its options dataclass, declared once in
+    ``converters/<source>_options.py``; ``Options.of`` reads them) and passes what changes its output, in a
+    normalised form, to ``Converter.__init__``: ``self.options``, the run key's part (``run_options``)."""
 
     name: ClassVar[str] = ""
 
