@@ -6,11 +6,11 @@ from typing import Annotated
 
 import typer
 
-from .common import StoreOpt, out, user_errors
+from .common import StoreOpt, json_option, out, user_errors
 from .selection import TABLE_HELP, EpisodeListOpt, SplitOpt, WhereOpt
 
 LIST_COLUMNS = ("index", "source", "source_id", "task", "robot", "success", "length", "cameras", "calibrated", "split")
-JsonOpt = Annotated[bool, typer.Option("--json", help="Print the rows as JSON (every column).")]
+JsonOpt = json_option("Print the rows as JSON (every column).")
 CsvOpt = Annotated[bool, typer.Option("--csv", help="Print the rows as CSV (every column; lists and structs as JSON).")]
 
 
@@ -22,8 +22,10 @@ def register(app: typer.Typer) -> None:
     )(episodes)
     app.command(
         "query",
-        help=f"Run one read-only SQL SELECT over the store's tables (DuckDB; no file or network access).\n\n{TABLE_HELP}",
-        epilog='Example: e2data query --store s.zarr "SELECT robot, task, count(*), avg(length) FROM episodes GROUP BY ALL"',
+        help="Run one read-only SQL SELECT over the store's tables (DuckDB; no file or network access)."
+        f"\n\n{TABLE_HELP}",
+        epilog="Example: e2data query --store s.zarr "
+        '"SELECT robot, task, count(*), avg(length) FROM episodes GROUP BY ALL"',
     )(query)
 
 

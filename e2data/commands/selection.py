@@ -14,7 +14,8 @@ WhereOpt = Annotated[
     str | None,
     typer.Option(
         "--where",
-        help="SQL condition over the episode table (see `e2data episodes --help`), e.g. \"success AND length >= 40 AND task LIKE 'pick%'\".",
+        help="SQL condition over the episode table (see `e2data episodes --help`), "
+        "e.g. \"success AND length >= 40 AND task LIKE 'pick%'\".",
         show_default=False,
     ),
 ]
@@ -42,9 +43,7 @@ TABLE_HELP = (
 )
 
 
-def selected(
-    store, where: str | None = None, episodes: str | None = None, split: str | None = None
-) -> list[int]:
+def selected(store, where: str | None = None, episodes: str | None = None, split: str | None = None) -> list[int]:
     """Indices of the episodes of an opened store that pass --where, --episodes and --split."""
     from ..curation.select import select_episodes
 
