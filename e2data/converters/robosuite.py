@@ -11,7 +11,10 @@ the recorded ``states[j]`` and record the observation (step j = the state before
 ``actions[j]`` from it and compare the result with ``states[j+1]``: the one-step replay error (max |qpos|,
 max |qvel|) says how exactly the installed simulator and controller reproduce the recording. Success is the
 environment's own check after the last action. Commands: the OSC_POSE goal of ``actions[j]`` from the
-measured pose with the file's controller config, gripper (1 - a[-1]) / 2.
+measured pose with the file's controller config, gripper (1 - a[-1]) / 2. Metadata ``replay: env``.
+Where the installed robosuite cannot take the file (``robosuite_env.CannotBind``: no such environment or
+robot, or element names it cannot bind) or the file is from robosuite 0.x, the demo replays from its own
+model instead (``robosuite_model``, metadata ``replay: model``), automatically.
 
 Generation (``--generate``, ``robosuite_generate``): seeded scripted experts for Lift and PickPlaceCan.
 Timestamps: step * control period.
@@ -152,7 +155,7 @@ class RobosuiteConverter(Converter):
             else:
                 self.stats["steps"] += len(ep)
                 self.stats["succeeded"] += bool(ep.success)
-                if not ep.success:
+                if ep.success is False:
                     self.stats["failed"].append(item.key)
                 yield item, ep
             finally:
@@ -218,8 +221,10 @@ class RobosuiteConverter(Converter):
             set_state,
             state_error,
         )
-        from ..sim.robosuite_env import fingers_of, installed_version, instruction, load_model
+        from ..sim.robosuite_env import CannotBind, fingers_of, installed_version, instruction, load_model
 
+        if demo_file.env_refused:
+            return self._replay_own_model(item, demo_file, demo)
         eid = f"robosuite:{item.key}"
         with h5py.File(demo_file.path, "r") as f:
             g = f["data"][demo]
@@ -228,10 +233,16 @@ class RobosuiteConverter(Converter):
             xml, xml_source = model_xml(demo_file, g, eid)
         if len(states) != len(actions):
             raise EpisodeError(eid, "states", f"one state per action ({len(actions)}), got {len(states)}")
-        env, ctx = self._env_for(demo_file)
         try:
+            env, ctx = self._env_for(demo_file)
             moved = load_model(env, xml)
+        except CannotBind as exc:  # the installed task cannot take it: replay the file's own model
+            self.close()
+            demo_file.env_refused = str(exc)
+            return self._replay_own_model(item, demo_file, demo)
         except E2DataError as exc:
+            if self._env is None:
+                raise  # the environment could not be made: a problem of the whole file
             self.close()  # the environment may be half rebuilt: make a fresh one for the next demo
             raise EpisodeError(
                 eid,
@@ -301,6 +312,7 @@ class RobosuiteConverter(Converter):
             joints=np.stack(rec.joints),
             metadata={
                 "mode": "replay",
+                "replay": "env",
                 "file": demo_file.path.name,
                 "demo": demo,
                 "layout": demo_file.layout,
@@ -323,6 +335,15 @@ class RobosuiteConverter(Converter):
             },
         )
 
+    def _replay_own_model(self, item: Item, demo_file: DemoFile, demo: str) -> Episode:
+        from .robosuite_model import replay_model
+
+        ep = replay_model(item, demo_file, demo, self.options, demo_file.env_refused)
+        err = ep.metadata["max_qpos_error"]
+        self.stats["max_state_error"] = max(self.stats["max_state_error"], err)
+        self.stats["per_demo"].append((item.key, err))
+        return ep
+
     # ------------------------------------------------------------------ report and teardown
     def summary(self) -> str:
         s = self.stats
@@ -337,6 +358,9 @@ class RobosuiteConverter(Converter):
         ]
         if s["failed"]:
             parts.append(f"{len(s['failed'])} not successful (stored with success=false): " + ", ".join(s["failed"]))
+        unknown = s["demos"] - s["errors"] - s["succeeded"] - len(s["failed"])
+        if unknown:
+            parts.append(f"{unknown} with no recorded success (stored with success=null)")
         if s["per_demo"]:
             parts.append("one-step replay qpos error " + ", ".join(f"{k} {e:.2g}" for k, e in s["per_demo"]))
         if s["errors"]:

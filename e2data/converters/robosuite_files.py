@@ -8,7 +8,9 @@ that wrote the file), ``date``, ``time``; robomimic files carry ``env_args`` (JS
 robosuite, ``env_kwargs``, optionally ``env_version``) instead. Per ``demo_<N>``: ``states`` (T, 1+nq+nv),
 ``actions`` (T, A) where ``states[k]`` is the state *before* ``actions[k]`` (the gatherer drops the state after
 the last action), and ``model_file``: the scene XML inline (robosuite >= 1.2, robomimic) or, in robosuite 1.0
-and 1.1 files, the name of ``models/<model_file>`` beside the HDF5. robosuite 0.x files have no ``env_info``.
+and 1.1 files, the name of ``models/<model_file>`` beside the HDF5. robosuite 0.x files have no ``env_info``
+(only ``env``, e.g. ``SawyerLift``) and no ``actions``; no installed environment exists for them
+(``DemoFile.env_refused``): ``robosuite_model`` replays them from their own model.
 """
 
 from __future__ import annotations
@@ -48,6 +50,9 @@ class DemoFile:
     version: str | None
     language: str | None
     layout: str  # "robosuite" | "robomimic"
+    # why the installed environment is not tried (a robosuite 0.x file, or an earlier demo of this file that
+    # the environment could not take); None: it is
+    env_refused: str | None = None
 
     @property
     def control_freq(self) -> float:
@@ -85,24 +90,29 @@ def read_demo_file(path: Path) -> DemoFile:
             name = kwargs.get("env_name") or as_text(attrs.get("env"))
         else:
             env = as_text(attrs.get("env"))
-            if env:
+            if not env:
                 raise E2DataError(
-                    f"{path}: a robosuite 0.x file (environment {env!r}, no env_info attribute); it needs "
-                    f"robosuite 0.x, the installed one is {_installed()}"
+                    f"{path}: no env_info or env_args attribute in 'data' (not a robosuite or robomimic demo file)"
                 )
-            raise E2DataError(
-                f"{path}: no env_info or env_args attribute in 'data' (not a robosuite or robomimic demo file)"
-            )
+            kwargs, name, layout = {}, env, "robosuite"
         if not name:
             raise E2DataError(f"{path}: the file does not name its environment (env_info.env_name / env)")
-        if version and version.split(".")[0] == "0":
-            raise E2DataError(
-                f"{path}: written by robosuite {version}; 0.x environments do not exist in the installed "
-                f"robosuite {_installed()}"
+        env_refused = None
+        if not (env_args or env_info) or (version and version.split(".")[0] == "0"):
+            written = f"written by robosuite {version}" if version else "no env_info attribute"
+            env_refused = (
+                f"a robosuite 0.x file ({written}, environment {name!r}): 0.x environments do not exist in "
+                f"the installed robosuite {_installed()}"
             )
         kwargs.pop("env_name", None)
         return DemoFile(
-            path=path, env_name=str(name), env_kwargs=kwargs, version=version, language=language, layout=layout
+            path=path,
+            env_name=str(name),
+            env_kwargs=kwargs,
+            version=version,
+            language=language,
+            layout=layout,
+            env_refused=env_refused,
         )
 
 

@@ -74,6 +74,12 @@ OWN_KWARGS = {
 SHADOW_SIZE = 1024
 
 
+class CannotBind(E2DataError):
+    """The installed robosuite cannot take a demo's environment or model: the environment or robot does not
+    exist in it, or its Python model cannot bind the file's model by element name. The file's own model may
+    still replay (``e2data.sim.mujoco_replay``)."""
+
+
 def installed_version() -> str:
     import robosuite
 
@@ -103,8 +109,9 @@ def arm_controller_config(config: dict | None) -> dict:
 
 
 def make_env(env_name: str, robots, controller_config: dict | None = None, control_freq: float = 20, **kwargs):
-    """A headless robosuite env that renders nothing itself, computes no observables, never ends an
-    episode and keeps its model across resets. ``kwargs`` (e.g. from a file's env_info) pass through, minus the ones e2data sets."""
+    """A headless robosuite env that renders nothing itself, computes no observables, never ends an episode and
+    keeps its model across resets. ``kwargs`` (e.g. from a file's env_info) pass through, minus the ones e2data
+    sets. An environment or robot the installed robosuite does not have raises ``CannotBind``."""
     import robosuite
 
     own = {
@@ -130,7 +137,7 @@ def make_env(env_name: str, robots, controller_config: dict | None = None, contr
             f"robosuite {installed_version()} cannot make {env_name!r} with these arguments: {exc}"
         ) from None
     except Exception as exc:  # robosuite raises bare Exceptions for unknown env/robot names
-        raise E2DataError(
+        raise CannotBind(
             f"robosuite {installed_version()} cannot make {env_name!r} with robots {robots}: "
             f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
         ) from None
@@ -181,7 +188,7 @@ def resolve_assets(xml: str) -> tuple[str, list[str]]:
 
 def load_model(env, xml: str) -> list[str]:
     """Rebuild ``env`` from a demo's model XML; returns the moved-asset notes. A model that MuJoCo rejects
-    or that the installed environment cannot bind raises E2DataError with the reason (one line)."""
+    or that the installed environment cannot bind (``CannotBind``) raises E2DataError with the reason (one line)."""
     import mujoco
 
     try:
@@ -194,7 +201,7 @@ def load_model(env, xml: str) -> list[str]:
         text = " ".join(str(exc).split())
         name = re.match(r'No "(\w+)" with name (\S+) exists', text)
         if name:
-            raise E2DataError(
+            raise CannotBind(
                 f"the installed robosuite {installed_version()} {type(env).__name__} cannot bind this model: "
                 f"it has no {name.group(1)} named {name.group(2)!r} (element names changed between "
                 "robosuite versions)"
