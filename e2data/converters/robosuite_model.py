@@ -82,7 +82,7 @@ def replay_model(item: Item, demo_file: DemoFile, demo: str, options: dict, env_
         raise refuse(str(exc)) from None
     dt = _period(demo_file, states, eid)
     try:
-        rec, cameras, T_base_world, warnings = _record(sim, arms[0], states, recorded, o, eid)
+        rec, cameras, T_base_world, warnings = _record(sim, arms, states, recorded, o, eid)
         err_q, err_step = kinematic_error(sim, states, dt)
     finally:
         sim.free()  # its render context goes now, while the GL display is alive
@@ -148,9 +148,9 @@ def replay_model(item: Item, demo_file: DemoFile, demo: str, options: dict, env_
     return ep
 
 
-def _record(sim, arm, states: np.ndarray, recorded: dict, o: dict, eid: str):
+def _record(sim, arms, states: np.ndarray, recorded: dict, o: dict, eid: str):
     """Set and read every recorded state: (recording, store cameras in the base frame, T_base_world, warnings)."""
-    from ..sim.mujoco_replay import ModelRecorder
+    from ..sim.mujoco_replay import ModelRecorder, wrist_cameras
     from ..sim.robosuite import camera_names, set_state
 
     nq, nv = sim.model.nq, sim.model.nv
@@ -163,7 +163,7 @@ def _record(sim, arm, states: np.ndarray, recorded: dict, o: dict, eid: str):
     missing = [c for c in o["cameras"] if c not in camera_names(sim)]
     if missing:
         raise E2DataError(f"--cameras {missing[0]!r}: unknown camera; this scene has {', '.join(camera_names(sim))}")
-    recorder = ModelRecorder(sim, o["cameras"], o["size"], arm)
+    recorder = ModelRecorder(sim, o["cameras"], o["size"], arms[0])
     set_state(sim, states[0])
     recorder.sync()
     T_base_world = geometry.inv(recorder.T_world_base())
@@ -173,7 +173,7 @@ def _record(sim, arm, states: np.ndarray, recorded: dict, o: dict, eid: str):
         set_state(sim, states[j])
         recorder.step = j
         recorder.record()
-    cameras = recorder.episode_cameras(T_base_world)
+    cameras = recorder.episode_cameras(T_base_world, wrist=wrist_cameras(sim.model._model, arms))
     for c, how in frames.items():
         cameras[c].calibration["image"] = how.note
     return recorder.recording, cameras, T_base_world, warnings

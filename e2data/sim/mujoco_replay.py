@@ -131,6 +131,14 @@ def _arm(model, base: str, site: str) -> Arm:
     return Arm(site, base, tuple(_name(model, "JOINT", j) for j in joints), _finger_ends(model, fingers, site_id))
 
 
+def wrist_cameras(model, arms: list[Arm]) -> set[str]:
+    """Cameras on a body that an arm joint moves (wrist cameras: their pose changes with the arm)."""
+    moved = {int(model.jnt_bodyid[_id(model, "JOINT", j)]) for a in arms for j in a.joints}
+    return {
+        _name(model, "CAMERA", c) for c in range(model.ncam) if moved & set(_chain(model, int(model.cam_bodyid[c])))
+    }
+
+
 def _finger_ends(model, fingers: list[int], site_id: int) -> FingerJoints:
     """Open and closed ends of each finger joint from its range: the open end puts the geoms the joint moves
     further from the grip site (the other joints at their reference positions)."""
