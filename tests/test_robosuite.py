@@ -73,22 +73,27 @@ def real_store(tmp_path_factory):
     return res, out
 
 
-def test_real_files_replay_or_say_why_in_one_line(real_store):
+def test_real_files_replay_from_the_env_or_their_own_model(real_store):
+    """The 1.4 file replays through the installed task environment; the 1.0 Lift/Stack files, whose models the
+    installed 1.4 tasks cannot bind, replay from their own model (``replay: model``), with the reason kept."""
     import e2data
 
     res, out = real_store
     text = " ".join(res.output.split())
-    assert res.exit_code == 3, text  # two demos cannot be converted: reported, the rest written
+    assert res.exit_code == 0, text
     assert "Traceback" not in res.output
-    for name, missing in (("lift_panda", "cube_g0_vis"), ("stack_panda", "cubeA_g0_vis")):
-        assert (
-            f"{name}/demo/demo_1: model_file: a model that the installed robosuite 1.4.0 loads (file from robosuite "
-            f"1.0.0): the installed robosuite 1.4.0"
-        ) in text and f"no geom named '{missing}'" in text
-    assert "3 episodes written" in text and "one-step replay qpos error lift_v14_2022/demo/demo_1" in text
+    assert "5 episodes written" in text and "one-step replay qpos error lift_v14_2022/demo/demo_1" in text
     eps = by_key(e2data.open_store(out))
-    assert sorted(eps) == [f"lift_v14_2022/demo/demo_{i}" for i in (1, 2, 3)]
-    for e in eps.values():
+    assert sorted(eps) == sorted(
+        [f"lift_v14_2022/demo/demo_{i}" for i in (1, 2, 3)] + ["lift_panda/demo/demo_1", "stack_panda/demo/demo_1"]
+    )
+    for name, missing in (("lift_panda", "cube_g0_vis"), ("stack_panda", "cubeA_g0_vis")):
+        e = eps[f"{name}/demo/demo_1"]
+        assert e.metadata["replay"] == "model" and e.success is None
+        assert f"no geom named '{missing}'" in e.metadata["replay_reason"]
+    for i in (1, 2, 3):
+        e = eps[f"lift_v14_2022/demo/demo_{i}"]
+        assert e.metadata["replay"] == "env"
         assert e.success is True and e.task == "Lift" and e.robot == "panda" and e.language == ["lift the cube"]
         assert e.metadata["file_robosuite_version"] == "1.4.0" and e.metadata["model_file"] == "inline"
         # the installed simulator reproduces the recorded human demo step by step (to < 1 cm, most steps far closer)
@@ -234,14 +239,22 @@ def test_data_collection_wrapper_file_replays(tmp_path):
 def test_version_mismatch_and_rejected_models_are_one_line(tmp_path):
     import h5py
 
+    import e2data
+
     old = tmp_path / "old.hdf5"
     shutil.copy(DATA / "lift_v14_2022" / "demo.hdf5", old)
     with h5py.File(old, "a") as f:
         f["data"].attrs["repository_version"] = "0.3.0"
-    res = cli("convert", "robosuite", "--input", old, "--out", tmp_path / "a.zarr")
+    res = cli(
+        "convert", "robosuite", "--input", old, "--out", tmp_path / "a.zarr", "--size", SIZE, "--cameras", "agentview"
+    )
     text = " ".join(res.output.split())
-    assert res.exit_code == 1 and "written by robosuite 0.3.0; 0.x environments do not exist" in text, text
+    # a 0.x file has no installed environment: it replays from its own model
+    assert res.exit_code == 0, text
     assert "Traceback" not in res.output
+    assert {e.metadata["replay"] for e in (e2data.open_store(tmp_path / "a.zarr").episode(i) for i in range(3))} == {
+        "model"
+    }
 
     legacy = tmp_path / "legacy.hdf5"
     shutil.copy(DATA / "lift_v14_2022" / "demo.hdf5", legacy)
@@ -266,8 +279,8 @@ def test_version_mismatch_and_rejected_models_are_one_line(tmp_path):
     text = " ".join(res.output.split())
     assert res.exit_code == 3, text
     assert (
-        "demo_1: model_file: a model that the installed robosuite 1.4.0 loads (file from robosuite 1.4.0): MuJoCo 3.3.0 rejects the model XML"
-        in text
+        "demo_1: model_file: a model that the installed robosuite 1.4.0 loads (file from robosuite 1.4.0): "
+        "MuJoCo 3.3.0 rejects the model XML" in text
     )
     assert "coordinate" in text and "Traceback" not in res.output
 
