@@ -7,10 +7,10 @@ knows where an episode came from.
 
 Every per-step array of the store comes from an attribute of ``Episode`` (segment arrays) or ``Camera``
 (camera arrays) that the schema names (``schemas/v3.json``: the array's name, or its ``episode_field``).
-The optional ones (``gripper_cmd``, ``ee_pose_cmd``, ``joints``, a camera's ``depth``) are generic: a new
-one is its schema entry plus its field here; ``normalise`` checks it from the schema (shape, finite floats,
-its declared check), the writer stores it, the reader, the store copy, the transforms and the exports
-carry it.
+The optional ones (``gripper_cmd``, ``ee_pose_cmd``, ``joints``, a camera's ``depth`` and ``robot_mask``) are
+generic: a new one is its schema entry plus its field here; ``normalise`` checks it from the schema (shape,
+finite floats, its declared check), the writer stores it, the reader, the store copy, the transforms and the
+exports carry it.
 """
 
 from __future__ import annotations
@@ -27,6 +27,9 @@ from .schemas import optional_fields
 
 # Positions beyond this are not a robot's workspace but a unit or parsing mistake (1e200 m would pass "finite").
 MAX_POSITION_M = 1000.0
+# Camera.robot_mask's labels (schemas/v3.json, camera array robot_mask): value -> name
+SCENE, ARM, GRIPPER = 0, 1, 2
+ROBOT_MASK_LABELS = {SCENE: "scene", ARM: "arm", GRIPPER: "gripper"}
 
 
 def _json_default(o):
@@ -47,6 +50,11 @@ def json_problem(value: Any) -> str | None:
     return None
 
 
+def describe_labels(labels: dict[int, str]) -> str:
+    """'{0 scene, 1 arm, 2 gripper}': a label array's allowed values, for error messages."""
+    return "{" + ", ".join(f"{v} {n}" for v, n in sorted(labels.items())) + "}"
+
+
 def pose_problem(T: np.ndarray) -> str | None:
     """None when (T,4,4) poses are rigid transforms with positions within MAX_POSITION_M, else what is wrong."""
     problem = geometry.rigid_problem(T)
@@ -65,6 +73,10 @@ class Camera:
     Exactly one of ``rgb`` (T,H,W,3 uint8, RGB, row 0 = top of the image) or ``jpeg`` (T encoded frames
     at the stored size, kept as-is) is given. ``K`` is (3,3) or (T,3,3); ``T_base_cam`` is (4,4) or
     (T,4,4), camera -> base, OpenCV axes.
+
+    ``robot_mask`` (T,H,W) uint8 labels the robot in each frame, pixel (row, col) of the mask for pixel
+    (row, col) of the frame of the same step (same size and orientation): ``ROBOT_MASK_LABELS``, 0 scene,
+    1 arm (links, mount, base), 2 gripper (hand, fingers); no other value.
     """
 
     K: np.ndarray
@@ -78,6 +90,7 @@ class Camera:
     calibration: dict[str, Any] = field(default_factory=dict)  # provenance: source of K and pose
     # optional per-step arrays: the schema's (schemas.optional_fields("camera")); None = not recorded
     depth: np.ndarray | None = None  # (T,H,W) float32 metres, 0 = invalid
+    robot_mask: np.ndarray | None = None  # (T,H,W) uint8 labels: 0 scene, 1 arm, 2 gripper
 
 
 @dataclass
@@ -131,9 +144,21 @@ class Episode:
                 raise EpisodeError(eid, name, problem)
             return value
 
+        def labels(name, value, allowed: dict[int, str]):
+            """Integer labels, every one a key of ``allowed`` (checked before the cast to the stored dtype)."""
+            a = np.asarray(value)
+            if a.dtype.kind not in "iu":
+                raise EpisodeError(eid, name, f"integer labels, got {a.dtype}")
+            bad = ~np.isin(a, list(allowed))
+            if bad.any():
+                step = int(np.argwhere(bad)[0][0])
+                raise EpisodeError(eid, name, f"labels in {describe_labels(allowed)}; step {step} holds {a[bad][0]}")
+            return a
+
         def optional(obj, kind: str, prefix: str = "", **dims: int) -> None:
             """The schema's optional arrays that ``obj`` (this episode, a camera) records: shape (symbolic dims
-            N = T, Hpx/Wpx = the camera's size, other names free), finite floats, their declared 'rigid' check."""
+            N = T, Hpx/Wpx = the camera's size, other names free), finite floats, their declared 'rigid' and
+            'labels' checks."""
             for f in optional_fields(kind):
                 value = getattr(obj, f.attribute, None)
                 if value is None:
@@ -143,6 +168,8 @@ class Episode:
                     known.get(d, got[i] if i < len(got) else d) if isinstance(d, str) else d
                     for i, d in enumerate(f.shape)
                 )
+                if f.check == "labels" and got == want:  # another shape: arr says so
+                    value = labels(name, value, f.labels)
                 value = arr(name, value, want, f.episode_dtype)
                 setattr(obj, f.attribute, rigid(name, value) if f.check == "rigid" else value)
 

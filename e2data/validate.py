@@ -1,5 +1,7 @@
-"""Store validation: schema, finite values, rigid rotations, sane intrinsics, targets that match the poses,
-and the end-effector projecting in front of and inside the fixed cameras.
+"""Store validation: schema (array dtypes and shapes, a camera's image-shaped arrays at its stored size), finite
+values, rigid rotations, sane intrinsics, targets that match the poses, label arrays holding only their labels
+(robot_mask: 0 scene, 1 arm, 2 gripper), and the end-effector projecting in front of and inside the fixed
+cameras.
 
 ``step_flags`` gives per-step booleans (used by `view`); ``validate_episode`` aggregates them into
 failures that name the episode, the check and what was expected.
@@ -14,6 +16,7 @@ import numpy as np
 from zarr.core.sync import sync
 
 from . import geometry
+from .episode import describe_labels
 from .errors import E2DataError
 from .schemas import optional_fields
 from .store.arrays import specs as array_specs
@@ -86,10 +89,17 @@ def step_flags(ep) -> dict[str, np.ndarray]:
 
 
 def _schema_failures(ep) -> list[str]:
+    """The arrays against the schema: dtype, dims, rows, the segment's horizon H and, for a camera's arrays,
+    its stored size (Hpx, Wpx)."""
     out = []
     seg = ep._seg
+    cameras = ep.entry.segment.cameras
     for kind, prefixes in (("segment", [""]), ("camera", [f"cameras/{c}/" for c in ep.cameras])):
         for prefix in prefixes:
+            size = {}
+            if prefix:
+                cam = cameras[prefix.split("/")[1]]
+                size = {"Hpx": cam.height, "Wpx": cam.width}
             for name, spec in array_specs(kind).items():
                 try:
                     a = seg.group[prefix + name]
@@ -101,7 +111,7 @@ def _schema_failures(ep) -> list[str]:
                     out.append(f"{prefix + name}: metadata cannot be read ({type(exc).__name__}: {exc})")
                     continue
                 rows = ep.entry.stop if spec.shape[0] == "N" else 0
-                out += [f"{prefix + name}: {p}" for p in spec.problems(a, rows, H=ep.entry.segment.horizon)]
+                out += [f"{prefix + name}: {p}" for p in spec.problems(a, rows, H=ep.entry.segment.horizon, **size)]
     return out
 
 
@@ -223,6 +233,8 @@ def _value_checks(ep, add, min_visible: float, decode_frames: str) -> None:
         elif len(bad):
             add(name, f"{len(bad)} of {len(ok)} steps fail (first at step {bad[0]})")
     for name, cam in ep.cameras.items():
+        for check, msg in label_failures(cam):
+            add(f"{name}: {check}", msg)
         steps = {"ends": sorted({0, len(cam) - 1}), "all": range(len(cam)), "none": []}[decode_frames]
         for t in steps:
             try:
@@ -235,6 +247,28 @@ def _value_checks(ep, add, min_visible: float, decode_frames: str) -> None:
             if img.shape != (cam.height, cam.width, 3):
                 add(f"{name}: frames", f"step {t}: {cam.width}x{cam.height} RGB, got shape {img.shape}")
                 break
+
+
+def label_failures(cam) -> list[tuple[str, str]]:
+    """(check, message) for each label array of camera view ``cam`` (the schema's 'labels' check: robot_mask)
+    holding a value that is not one of its labels; reads those arrays whole."""
+    out = []
+    for f in optional_fields("camera"):
+        values = getattr(cam, f.attribute) if f.check == "labels" else None
+        if values is None:
+            continue
+        bad = ~np.isin(values, list(f.labels))
+        steps = np.flatnonzero(bad.reshape(len(values), -1).any(axis=1))
+        if len(steps):
+            t = int(steps[0])
+            out.append(
+                (
+                    f"{f.name} labels",
+                    f"labels in {describe_labels(f.labels)}; {len(steps)} of {len(values)} steps hold others "
+                    f"(first: step {t}, value {values[t][bad[t]][0]})",
+                )
+            )
+    return out
 
 
 def index_failures(store) -> list[Failure]:

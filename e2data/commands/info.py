@@ -53,11 +53,20 @@ def info(
         groups = list(zip(map(attrgetter("segment.name"), eps), map(id, map(attrgetter("cameras"), eps))))
     one_of = dict(zip(groups, eps))  # an episode of each group
     seen = Counter()  # (segment, camera, calibration version) -> episodes
-    for group, n in Counter(groups).items():
+    counted = Counter(groups)
+    for group, n in counted.items():
         e = one_of[group]
         for c in e.cameras:
             calibrated, calibration = s.camera_calibrated(e, c)  # with the calibration in force
             seen[(e.segment.name, c, calibration.get("version", "source") if calibrated else "uncalibrated")] += n
+    # robot masks: the segments that hold a camera's robot_mask array (metadata documents only, no zarr)
+    pairs = sorted({(one_of[g].segment.name, c) for g in counted for c in one_of[g].cameras})
+    masked = {p for p, held in zip(pairs, s.holds_arrays([(g, f"cameras/{c}/robot_mask") for g, c in pairs])) if held}
+    mask_cams, mask_eps = Counter(), 0
+    for g, n in counted.items():
+        with_mask = [c for c in one_of[g].cameras if (one_of[g].segment.name, c) in masked]
+        mask_cams.update({c: n for c in with_mask})
+        mask_eps += n * bool(with_mask)
     for (segment, c, version), n in seen.items():
         m = s.index.segments[segment].cameras[c]
         cams.setdefault(c, Counter())[f"{m.width}x{m.height} {m.encoding}"] += n
@@ -74,6 +83,7 @@ def info(
         "calibration": {f"{c}: {v}": n for (c, v), n in calib.items()},
         "calibration_in_force": overlay.name if overlay else "source",  # e2data calibrate
         "uncalibrated": {c: n for (c, v), n in calib.items() if v == "uncalibrated"},  # episodes per camera
+        "robot_mask": {"episodes": mask_eps, "cameras": dict(mask_cams)},  # episodes with masks, in all / per camera
         "segments": len(s.index.segments),
         "duplicates_hidden": len(s.index.duplicates),
         "data_bytes": s.index.bytes,
@@ -100,6 +110,11 @@ def info(
         "; ".join(f"{c}: " + ", ".join(f"{k} ({n})" for k, n in v.items()) for c, v in summary["cameras"].items())
         or "-",
     )
+    if mask_eps:
+        t.add_row(
+            "robot masks",
+            f"{mask_eps} of {len(eps)} episodes: " + ", ".join(f"{c} ({n})" for c, n in mask_cams.items()),
+        )
     t.add_row("segments", str(summary["segments"]))
     if summary["duplicates_hidden"]:
         t.add_row("duplicates hidden", f"{summary['duplicates_hidden']} (see e2data validate)")

@@ -3,7 +3,8 @@
 
 ``episodes`` columns: index, key, run, uid (run/key), source, source_id, task, robot, language (list),
 instruction (the first one), success, length (steps), duration (s, last minus first timestamp), fps,
-cameras (list), calibrated (every camera calibrated), calibration (a struct per camera name:
+cameras (list), calibrated (every camera calibrated), has_robot_mask (at least one of its cameras records
+a ``robot_mask``: ``cameras.has_robot_mask`` says which), calibration (a struct per camera name:
 calibrated, version, pose_source, residual_rot_deg, residual_trans_mm, reproj_px, quality), split
 (from the store's default split, else NULL), deleted, segment, store, metadata (JSON text) and every
 metadata field flattened as ``meta_<path>`` (nested keys joined by ``_``; a field whose type differs
@@ -13,8 +14,12 @@ ee_visible_fraction / ee_in_front_fraction: over the fixed, calibrated cameras (
 the image / in front of the camera. ``validate`` fails an episode's check exactly when
 ee_visible_fraction < --min-visible; NULL when the episode has no fixed, calibrated camera.
 
-``cameras``: index, camera, width, height, encoding, wrist, calibrated, version, pose_source,
+``cameras``: index, camera, width, height, encoding, wrist, has_robot_mask (the camera records a
+``robot_mask``: per-pixel robot labels, schemas/v3.json), calibrated, version, pose_source,
 residual_rot_deg, residual_trans_mm, reproj_px, quality.
+
+``has_robot_mask`` comes from the segments' array metadata documents (``Store.holds_arrays``: one read per
+segment and camera, no array read).
 
 ``geometry`` (read from the pose and K arrays, built only when a query names it): index, camera, steps,
 ee_in_front and ee_visible = the fraction of steps where the end-effector is in front of the camera /
@@ -76,6 +81,13 @@ def entry_cameras(store, entry) -> dict[str, dict]:
             else calibration_fields(cam.calibrated, cam.calibration)
         )
     return out
+
+
+def robot_masks(store, entries) -> set[tuple[str, str]]:
+    """The (segment, camera) pairs of ``entries`` whose segment holds that camera's ``robot_mask``."""
+    pairs = sorted({(e.segment.name, c) for e in entries for c in e.cameras})
+    held = store.holds_arrays([(seg, f"cameras/{c}/robot_mask") for seg, c in pairs])
+    return {p for p, h in zip(pairs, held) if h}
 
 
 def optional_columns(sql: str) -> set[str]:
@@ -167,6 +179,7 @@ def episode_columns(
     overlays = any(store.segment(n).store.calibration_overlay is not None for n in {e.segment.name for e in entries})
     calib = [entry_cameras(store, e) for e in entries] if (overlays or "calibration" in columns) else None
     splits, deleted = splits or {}, deleted or set()
+    masked = robot_masks(store, entries)
     cols: dict[str, list] = {
         "index": [e.index if e.index >= 0 else None for e in entries],
         "key": [e.key for e in entries],
@@ -186,6 +199,7 @@ def episode_columns(
             if calib is not None
             else [all(c.calibrated for c in e.cameras.values()) for e in entries]
         ),
+        "has_robot_mask": [any((e.segment.name, c) in masked for c in e.cameras) for e in entries],
         "split": [splits.get(u) for u in uids],
         "deleted": [u in deleted for u in uids],
         "segment": [e.segment.name for e in entries],
@@ -250,6 +264,7 @@ def geometry_summary(ep) -> dict[str, float | None]:
 
 def camera_rows(store) -> list[dict]:
     rows = []
+    masked = robot_masks(store, store.index)
     for e in store.index:
         for name, fields in entry_cameras(store, e).items():
             cam = e.segment.cameras[name]
@@ -261,6 +276,7 @@ def camera_rows(store) -> list[dict]:
                     "height": cam.height,
                     "encoding": cam.encoding,
                     "wrist": bool(e.cameras[name].wrist),
+                    "has_robot_mask": (e.segment.name, name) in masked,
                     **fields,
                 }
             )

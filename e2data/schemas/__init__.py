@@ -35,7 +35,9 @@ class ArrayField:
     ``image`` (or None) marks a per-camera array shaped like the camera's frames, (N, Hpx, Wpx, ...): it turns
     with the frame and is resized with this interpolation ('nearest', 'linear' or 'area'). ``digest``: folded
     into the episode's content digest. ``check``: the value check of an optional array ('rigid' poses,
-    'openness' in [0, 1]). ``lerobot``: how ``export lerobot`` writes it (None: not exported)."""
+    'openness' in [0, 1], 'labels': every value a key of ``labels``). ``labels``: value -> name of a label
+    array (robot_mask: 0 scene, 1 arm, 2 gripper), None for other arrays. ``lerobot``: how ``export lerobot``
+    writes it (None: not exported)."""
 
     kind: str
     name: str
@@ -54,6 +56,7 @@ class ArrayField:
     check: str | None = None
     units: str = ""
     description: str = ""
+    labels: dict[int, str] | None = field(default=None, compare=False)
     lerobot: dict | None = field(default=None, compare=False)
 
     @property
@@ -63,7 +66,7 @@ class ArrayField:
 
 
 IMAGE_RESIZE = ("nearest", "linear", "area")
-CHECKS = ("rigid", "openness")
+CHECKS = ("rigid", "openness", "labels")
 
 
 def _field(kind: str, name: str, s: dict) -> ArrayField:
@@ -78,6 +81,9 @@ def _field(kind: str, name: str, s: dict) -> ArrayField:
         )
     if s.get("check") is not None and s["check"] not in CHECKS:
         raise ValueError(f"schema: {kind} array {name!r}: 'check' must be one of {CHECKS}")
+    labels = None if s.get("labels") is None else {int(value): str(n) for value, n in s["labels"].items()}
+    if (s.get("check") == "labels") != (labels is not None):
+        raise ValueError(f"schema: {kind} array {name!r}: 'labels' and check 'labels' go together")
     return ArrayField(
         kind,
         name,
@@ -96,6 +102,7 @@ def _field(kind: str, name: str, s: dict) -> ArrayField:
         check=s.get("check"),
         units=s.get("units", ""),
         description=s.get("description", ""),
+        labels=labels,
         lerobot=s.get("lerobot"),
     )
 

@@ -465,6 +465,27 @@ class Store:
     def committed_keys(self, run_key: str) -> set[str]:
         return self.index.committed_keys(run_key)
 
+    def holds_arrays(self, arrays: list[tuple[str, str]]) -> list[bool]:
+        """For each (segment, array path inside it, e.g. 'cameras/front/robot_mask'): whether the segment holds
+        that array (an optional one is there only where its episodes record it). From the arrays' metadata
+        documents alone, no zarr: one batch of reads per store the segments live in (a merged store's inputs)."""
+        out = [False] * len(arrays)
+        by_store: dict[int, tuple[Store, list[int]]] = {}
+        for i, (segment, _) in enumerate(arrays):
+            src = self._sources.get(segment, self)
+            by_store.setdefault(id(src), (src, []))[1].append(i)
+        for src, where in by_store.values():
+            wanted = [arrays[i] for i in where]
+            if src is not self:
+                found = src.holds_arrays(wanted)
+            else:
+                found = [
+                    d is not None for d in self.documents.get([f"{SEGMENTS}/{s}/{p}/zarr.json" for s, p in wanted])
+                ]
+            for i, held in zip(where, found):
+                out[i] = held
+        return out
+
     def size_bytes(self) -> int | None:
         """Bytes of every file under a local store (walks the tree; None for URLs). ``index.bytes`` is the
         cheap figure from the records."""

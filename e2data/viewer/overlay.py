@@ -37,8 +37,9 @@ class CameraOverlay:
     """Projections for one camera at the selected ``steps`` (n,). Pixels (OpenCV convention), depth z in metres.
 
     ``tgt_*`` are (n,H,...) for the H future targets; ``tgt_valid`` is the camera's targets_mask (False where
-    the horizon ran past the end of the episode and the target was clamped, everywhere while it is uncalibrated); ``tgt_open`` is the target
-    gripper openness (0 closed .. 1 open); ``tgt_pos`` the decoded positions in the base frame (metres).
+    the horizon ran past the end of the episode and the target was clamped, everywhere while it is
+    uncalibrated); ``tgt_open`` is the target gripper openness (0 closed .. 1 open); ``tgt_pos`` the decoded
+    positions in the base frame (metres).
     """
 
     name: str

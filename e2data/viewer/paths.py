@@ -37,6 +37,11 @@ def image(name: str) -> str:
     return f"{camera(name)}/image"
 
 
+def robot_mask(name: str) -> str:
+    """The camera's robot mask (a segmentation image over its frame)."""
+    return f"{camera(name)}/robot_mask"
+
+
 def overlay(name: str, what: str) -> str:
     """what: ee, targets, target_path, off_image."""
     return f"{camera(name)}/overlay/{what}"

@@ -8,7 +8,8 @@ Frames and conventions, converted here once:
   entity's transform. rerun puts pixel centres at (0.5, 0.5), e2data (OpenCV) at (0, 0): the principal
   point logged is the stored one + 0.5 px and every 2D position logged is the OpenCV pixel + 0.5 px.
   Focal lengths are the stored ones.
-* Frames are logged as ``EncodedImage`` with the stored JPEG/PNG bytes, never decoded or re-encoded.
+* Frames are logged as ``EncodedImage`` with the stored JPEG/PNG bytes, never decoded or re-encoded; a
+  camera's robot mask (where recorded) as a ``SegmentationImage`` over it, labels named (``masks``).
 * Timelines: ``step`` (sequence = step index in the episode) and ``time`` (duration, the stored timestamps
   in seconds). ``--every N`` logs every N-th step with its true step index and time.
 
@@ -28,6 +29,7 @@ from .. import targets
 from ..errors import E2DataError
 from ..validate import step_flags, validate_episode
 from . import paths
+from .masks import log_robot_mask
 from .overlay import EE_COLOR, OFF_COLOR, PATH_COLOR, camera_overlay, openness_colors
 
 MEDIA_TYPES = {"jpeg": "image/jpeg", "png": "image/png"}
@@ -195,6 +197,7 @@ def _log_camera(rec, ep, cam, steps, idx, pos) -> None:
         idx,
         rr.EncodedImage.columns(blob=[cam.encoded(int(t)) for t in steps], media_type=[media] * len(steps)),
     )
+    log_robot_mask(rec, cam, steps, idx)
 
     # 2D overlay: measured EE + D_r-decoded stored targets, markers for what falls outside
     ov = camera_overlay(ep, cam, steps)
@@ -315,13 +318,14 @@ def _episode_markdown(ep, cams, flags, every) -> str:
         f"| robot | {_md(ep.robot)} |",
         f"| success | {'unknown' if ep.success is None else str(ep.success).lower()} |",
         f"| steps | {T} ({dur:.2f} s){'' if every == 1 else f', every {every}th logged'} |",
-        f"| targets | horizon {spec.get('horizon')}, stride {spec.get('stride')}; 2D points decoded from the stored targets with D_r |",
+        f"| targets | horizon {spec.get('horizon')}, stride {spec.get('stride')}; "
+        "2D points decoded from the stored targets with D_r |",
         f"| store | `{_md(ep.store.path)}` segment `{ep.segment}` |",
         "",
         "### Cameras",
         "",
-        "| camera | size | frames | wrist | calibrated | calibration |",
-        "|---|---|---|---|---|---|",
+        "| camera | size | frames | wrist | robot mask | calibrated | calibration |",
+        "|---|---|---|---|---|---|---|",
     ]
     for c in cams:
         cam = ep.cameras[c]
@@ -329,6 +333,7 @@ def _episode_markdown(ep, cams, flags, every) -> str:
         cal = "; ".join(f"{k}: {v}" for k, v in (cam.calibration or {}).items()) or "-"
         lines.append(
             f"| {c} | {cam.width}x{cam.height} | {enc} | {'yes' if cam.wrist else 'no'} | "
+            f"{'no' if ep.recorded(f'cameras/{c}/robot_mask') is None else 'yes'} | "
             f"{'yes' if cam.calibrated else '**NO**'} | {_md(cal)} |"
         )
     lines += ["", "### Checks", ""]
