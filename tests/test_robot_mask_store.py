@@ -371,7 +371,9 @@ def test_view_shows_the_mask_as_a_segmentation_image(store_path, tmp_path):
     chunks: dict[str, list] = {}
     for ch in RrdReader(out).stream().collect().stream():
         chunks.setdefault(ch.entity_path.lstrip("/"), []).append(ch.to_record_batch())
+    (text,) = [rb.column("TextDocument:text").to_pylist()[0][0] for rb in chunks[paths.INFO]]
     for c in CAMERAS:
+        assert any(line.startswith(f"| {c} |") and line.endswith("| yes |") for line in text.splitlines()), text
         batches = chunks[paths.robot_mask(c)]
         names = {n for rb in batches for n in rb.schema.names}
         archetypes = {(f.metadata or {}).get(b"rerun:archetype", b"").decode() for rb in batches for f in rb.schema}

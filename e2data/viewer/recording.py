@@ -324,7 +324,7 @@ def _episode_markdown(ep, cams, flags, every) -> str:
         "",
         "### Cameras",
         "",
-        "| camera | size | frames | wrist | robot mask | calibrated | calibration |",
+        "| camera | size | frames | wrist | calibrated | calibration | robot mask |",
         "|---|---|---|---|---|---|---|",
     ]
     for c in cams:
@@ -333,8 +333,8 @@ def _episode_markdown(ep, cams, flags, every) -> str:
         cal = "; ".join(f"{k}: {v}" for k, v in (cam.calibration or {}).items()) or "-"
         lines.append(
             f"| {c} | {cam.width}x{cam.height} | {enc} | {'yes' if cam.wrist else 'no'} | "
-            f"{'no' if ep.recorded(f'cameras/{c}/robot_mask') is None else 'yes'} | "
-            f"{'yes' if cam.calibrated else '**NO**'} | {_md(cal)} |"
+            f"{'yes' if cam.calibrated else '**NO**'} | {_md(cal)} | "
+            f"{'no' if ep.recorded(f'cameras/{c}/robot_mask') is None else 'yes'} |"
         )
     lines += ["", "### Checks", ""]
     bad = {k: int((~np.asarray(v, dtype=bool)).sum()) for k, v in flags.items()}
