@@ -227,8 +227,8 @@ def _optional(view, kind: str, name: str):
 
 class CameraView:
     """One camera of one episode. ``K`` (T,3,3) px, ``pose`` (T,4,4) T_base_cam in OpenCV axes. The schema's
-    optional camera arrays are attributes of their name (``depth``: (T,H,W) float32 metres, 0 = invalid),
-    None where not recorded."""
+    optional camera arrays are attributes of their name (``depth``: (T,H,W) float32 metres, 0 = invalid;
+    ``robot_mask``: (T,H,W) uint8 labels, 0 scene, 1 arm, 2 gripper), None where not recorded."""
 
     def __init__(self, ep: EpisodeView, name: str):
         self.episode, self.name = ep, name
