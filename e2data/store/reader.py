@@ -227,8 +227,8 @@ def _optional(view, kind: str, name: str):
 
 class CameraView:
     """One camera of one episode. ``K`` (T,3,3) px, ``pose`` (T,4,4) T_base_cam in OpenCV axes. The schema's
-    optional camera arrays are attributes of their name (``depth``: (T,H,W) float32 metres, 0 = invalid),
-    None where not recorded."""
+    optional camera arrays are attributes of their name (``depth``: (T,H,W) float32 metres, 0 = invalid;
+    ``robot_mask``: (T,H,W) uint8 labels, 0 scene, 1 arm, 2 gripper), None where not recorded."""
 
     def __init__(self, ep: EpisodeView, name: str):
         self.episode, self.name = ep, name
@@ -464,6 +464,27 @@ class Store:
 
     def committed_keys(self, run_key: str) -> set[str]:
         return self.index.committed_keys(run_key)
+
+    def holds_arrays(self, arrays: list[tuple[str, str]]) -> list[bool]:
+        """For each (segment, array path inside it, e.g. 'cameras/front/robot_mask'): whether the segment holds
+        that array (an optional one is there only where its episodes record it). From the arrays' metadata
+        documents alone, no zarr: one batch of reads per store the segments live in (a merged store's inputs)."""
+        out = [False] * len(arrays)
+        by_store: dict[int, tuple[Store, list[int]]] = {}
+        for i, (segment, _) in enumerate(arrays):
+            src = self._sources.get(segment, self)
+            by_store.setdefault(id(src), (src, []))[1].append(i)
+        for src, where in by_store.values():
+            wanted = [arrays[i] for i in where]
+            if src is not self:
+                found = src.holds_arrays(wanted)
+            else:
+                found = [
+                    d is not None for d in self.documents.get([f"{SEGMENTS}/{s}/{p}/zarr.json" for s, p in wanted])
+                ]
+            for i, held in zip(where, found):
+                out[i] = held
+        return out
 
     def size_bytes(self) -> int | None:
         """Bytes of every file under a local store (walks the tree; None for URLs). ``index.bytes`` is the
