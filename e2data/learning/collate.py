@@ -6,10 +6,10 @@ strings as lists), but every tensor of the batch is a view of one uint8 buffer. 
 one shared-memory segment and the batch is sent as ``_Packed``, which unpickles in the main process to the
 plain dict of views.
 
-Why (``benchmarks/bench_loader.py``'s profile): torch passes each tensor of a batch through its own
-shared-memory segment whose file descriptor the main process fetches over a new authenticated connection to
-the worker (``multiprocessing.resource_sharer``); for the loader's 15 tensors that was ~5-6 ms of the main
-process's CPU per batch of 32 and as much again in the worker, taken from the same cores as the samples.
+Why: torch passes each tensor of a batch through its own shared-memory segment whose file descriptor the
+main process fetches over a new authenticated connection to the worker (``multiprocessing.resource_sharer``),
+a cost per tensor in both processes, on the cores that build the samples; one segment per batch pays it once
+(``benchmarks/bench_loader.py`` measures the difference).
 """
 
 from __future__ import annotations

@@ -13,11 +13,10 @@ order), whether the dataset keeps it and with which cameras, under these rules (
   hash split by episode identity (``curation.splits.split_value`` of ``<source>:<source_id>`` below
   ``val_fraction`` is val; at least one val and one train episode where there are two).
 
-At 100,000 episodes a Python pass per episode and camera (calibration lookups, a SHA-1, an object per
-episode) was ~1 s of the loader's start-up (benchmarks/bench_index.py); here the decisions are taken once
-per group of episodes that share a segment and a camera record (calibration overlays per episode only where
-a version covers that segment's camera), the filters are boolean arrays, the hashes one C-level pass, and
-the kept episodes are columns (``EpisodeIndex``), not objects.
+Cost: no Python pass per episode and camera. The decisions are taken once per group of episodes that share
+a segment and a camera record (calibration overlays per episode only where a version covers that segment's
+camera), the filters are boolean arrays, the hashes one C-level pass, and the kept episodes are columns
+(``EpisodeIndex``), not objects (``benchmarks/bench_index.py`` times it at 100,000 episodes).
 """
 
 from __future__ import annotations

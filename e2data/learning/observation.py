@@ -11,8 +11,8 @@ offset). Shrinking uses ``cv2.INTER_AREA``, enlarging ``cv2.INTER_LINEAR``. The 
 frames straight to a reduced size when the input is at most half the stored size (``decode_fitted``:
 libjpeg's DCT scaling by 1/2, 1/4 or 1/8, then the area resize; only when W and H divide by the factor, so
 the reduced pixel grid is exactly the stored one averaged and K maps the same way). The result differs from
-the full-size decode + area resize by about 0.7 grey levels on average (the test checks projections stay
-within 0.15 px); ``benchmarks/bench_loader.py`` measures what it saves.
+the full-size decode + area resize by the DCT scaling's rounding (the tests bound it at 1.5 grey levels on
+average, and projections at 0.15 px).
 """
 
 from __future__ import annotations
@@ -159,7 +159,7 @@ def assemble(
     for i, (img, fit) in enumerate(zip(images, fits)):
         region = (slice(fit.top, fit.top + fit.new_height), slice(fit.left, fit.left + fit.new_width))
         planes = [pixels[(i, c) + region] for c in range(3)]
-        # HWC -> CHW: cv2.split writes the planes in place (6x faster than a strided numpy copy)
+        # HWC -> CHW: cv2.split writes the planes in place (no strided numpy copy); a copy only where it did not
         if any(a is not b for a, b in zip(cv2.split(img, planes), planes)):
             pixels[(i, slice(None)) + region] = img.transpose(2, 0, 1)
     T_base_cam, K = np.asarray(T_base_cam, dtype=np.float64), np.asarray(K, dtype=np.float64)

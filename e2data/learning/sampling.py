@@ -29,8 +29,8 @@ class MixtureSampler:
     consecutive ones from one episode: a group picks the store as above and an episode with probability
     proportional to its samples (the episode of a uniformly drawn sample of that store), then k steps
     uniformly within it, so every step of a store is still equally likely; a worker then loads one episode
-    per k samples, not one per sample, when the store is much larger than its episode cache
-    (``benchmarks/bench_loader.py``: an episode load is ~10 ms of CPU against ~1 ms for a sample).
+    per k samples, not one per sample, when the store is much larger than its episode cache (an episode
+    load costs several samples' CPU).
     """
 
     BLOCK = 4096
