@@ -31,9 +31,9 @@ demo: install
 	$(E2DATA) validate --store $(STORE)
 	$(E2DATA) info --store $(STORE)
 
-# Everything the tests need, then all of them (LIBERO tests included).
-test: install-dev
-	$(VENV)/bin/pytest -q -n 2 --dist loadfile
+# Everything the tests need, then all of them (LIBERO tests and the real-lerobot check included).
+test: install-dev venv-lerobot
+	E2DATA_LEROBOT_PYTHON=$(LEROBOT_PY) $(VENV)/bin/pytest -q -n 2 --dist loadfile
 
 # The real lerobot package (0.4.4, the newest for Python 3.11) in its own venv: it cannot share .venv
 # (it pins torch < 2.11, torchvision < 0.26, rerun-sdk < 0.27). torchvision must match torch, and the only
@@ -41,6 +41,7 @@ test: install-dev
 # and its dataset dependencies are listed here; 0.29 has no video reader, so frames decode with torchcodec,
 # which needs FFmpeg's shared libraries (Debian packages). numpy < 2.3: lerobot 0.4.4 breaks on 2.4.
 LEROBOT_VENV ?= .venv-lerobot
+LEROBOT_PY    = $(abspath $(LEROBOT_VENV))/bin/python
 FFMPEG_LIBS = libavdevice59 libavfilter8 libavformat59 libavcodec59 libswscale6 libswresample4 libavutil57
 
 $(LEROBOT_VENV)/bin/python:
@@ -54,9 +55,10 @@ $(LEROBOT_VENV)/bin/python:
 venv-lerobot: $(LEROBOT_VENV)/bin/python
 	@ldconfig -p | grep -q libavformat.so.59 || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(FFMPEG_LIBS))
 
-# lerobot's LeRobotDataset loads our exports (tests/test_lerobot_real.py; skipped by `make test` without this venv).
+# lerobot's LeRobotDataset loads our exports (tests/test_lerobot_real.py alone; `make test` runs it too, and
+# pytest without E2DATA_LEROBOT_PYTHON skips it).
 test-lerobot: install-dev venv-lerobot
-	E2DATA_LEROBOT_PYTHON=$(abspath $(LEROBOT_VENV))/bin/python $(VENV)/bin/pytest -q tests/test_lerobot_real.py
+	E2DATA_LEROBOT_PYTHON=$(LEROBOT_PY) $(VENV)/bin/pytest -q tests/test_lerobot_real.py
 
 bench: install-dev
 	$(PY) benchmarks/bench_read.py

@@ -1,6 +1,6 @@
 """`e2data export lerobot` and the round trip through `convert lerobot --spec e2data_export`, on a real Meta-world
 store, checked with pyarrow and PyAV only (the real lerobot package reads the same exports in
-tests/test_lerobot_real.py, run by `make test-lerobot`)."""
+tests/test_lerobot_real.py, run by `make test` and `make test-lerobot`)."""
 
 from __future__ import annotations
 

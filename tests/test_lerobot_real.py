@@ -1,6 +1,7 @@
 """The real lerobot package reads what `e2data export lerobot` writes: LeRobotDataset(repo_id, root=DIR) in its own
-venv (`make test-lerobot` creates .venv-lerobot and sets E2DATA_LEROBOT_PYTHON). Without that venv these tests
-are skipped; the format itself is covered by tests/test_lerobot.py with pyarrow and PyAV."""
+venv (`make test` and `make test-lerobot` create .venv-lerobot and set E2DATA_LEROBOT_PYTHON). pytest run by hand
+without E2DATA_LEROBOT_PYTHON skips these tests; the format itself is covered by tests/test_lerobot.py with pyarrow
+and PyAV."""
 
 from __future__ import annotations
 
