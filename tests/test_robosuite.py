@@ -161,9 +161,32 @@ def robosuite_gatherer():
     return namespace["gather_demonstrations_as_hdf5"]
 
 
+def _replay_qpos_bound(env) -> float:
+    """How far a correct replay's qpos may be from the recorded one after one control step of ``env``.
+
+    The converter sets each recorded state (time, qpos, qvel) and steps the recorded action, but a file holds
+    no MuJoCo solver warm start (``qacc_warmstart``): each physics substep's constraint solve starts from
+    another point and stops within the model's tolerance, not at float64 rounding (restoring the warm start
+    too makes the replay bit-exact). The solver stops once scale * |grad| < ``opt.tolerance``, scale =
+    1 / (meaninertia * nv), and the cost's Hessian is at least the mass matrix M, so qacc is off by at most
+    tol * meaninertia * nv / lambda_min(M) (the cube's rotation, the lightest dof); n substeps of dt
+    (semi-implicit Euler) integrate that to dt^2 * n(n+1)/2 of qpos. Lift: 1.4e-5 (a correct replay gives
+    up to 2.4e-6, depending on the CPU); a replay fault moves qpos by about a step's motion (the converter
+    on this demo with its actions or its states shifted by one step: 1.7e-2; qpos in the wrong order: 1.6)."""
+    import mujoco
+
+    model, data = env.sim.model._model, env.sim.data._data
+    M = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, M, data.qM)
+    n = round(env.control_timestep / model.opt.timestep)
+    dqacc = model.opt.tolerance * model.stat.meaninertia * model.nv / np.linalg.eigvalsh(M).min()
+    return float(dqacc * model.opt.timestep**2 * n * (n + 1) / 2)
+
+
 def test_data_collection_wrapper_file_replays(tmp_path):
     """A Lift demo collected through robosuite's DataCollectionWrapper and gathered into demo.hdf5 by its own
     collect_human_demonstrations.gather_demonstrations_as_hdf5 (the scripted expert plays the human)."""
+    import h5py
     import robosuite
     from robosuite import load_controller_config
     from robosuite.wrappers import DataCollectionWrapper
@@ -202,6 +225,7 @@ def test_data_collection_wrapper_file_replays(tmp_path):
         env.step(expert.act(T))
         if env._check_success() and expert.done:
             break
+    replay_bound, nq = _replay_qpos_bound(env.env), env.sim.model.nq
     env.close()
     demo_dir = tmp_path / "demo"
     demo_dir.mkdir()
@@ -224,7 +248,11 @@ def test_data_collection_wrapper_file_replays(tmp_path):
     assert res.exit_code == 0, res.output
     (e,) = by_key(e2data.open_store(out)).values()
     assert e.success is True and e.language == ["pick the red cube up"] and e.metadata["layout"] == "robosuite"
-    assert e.metadata["max_qpos_error"] < 1e-6  # recorded and replayed by the same robosuite: step for step
+    # recorded and replayed by the same robosuite: step for step, within the constraint solver's stopping rule
+    assert e.metadata["max_qpos_error"] < replay_bound, (e.metadata["max_qpos_error"], replay_bound)
+    with h5py.File(demo_dir / "demo.hdf5", "r") as f:
+        qpos = f["data/demo_1/states"][:, 1 : 1 + nq]
+    assert replay_bound < 1e-2 * np.abs(np.diff(qpos, axis=0)).max()  # a step off by one would stand out
     assert e.cameras["robot0_eye_in_hand"].wrist and not e.cameras["agentview"].wrist
     closing = int(np.argmax(e.gripper_cmd < 0.5))  # the first close command
     assert e.gripper[:closing].max() > 0.9 and e.gripper[-1] < 0.7  # opens first, closed on the cube at the end
@@ -266,8 +294,8 @@ def test_version_mismatch_and_rejected_models_are_one_line(tmp_path):
     text = " ".join(res.output.split())
     assert res.exit_code == 3, text
     assert (
-        "demo_1: model_file: a model that the installed robosuite 1.4.0 loads (file from robosuite 1.4.0): MuJoCo 3.3.0 rejects the model XML"
-        in text
+        "demo_1: model_file: a model that the installed robosuite 1.4.0 loads (file from robosuite 1.4.0): "
+        "MuJoCo 3.3.0 rejects the model XML" in text
     )
     assert "coordinate" in text and "Traceback" not in res.output
 
