@@ -82,7 +82,8 @@ def test_command_conventions():
 
 def test_rest_of_e2data_does_not_import_libero():
     code = (
-        "import sys, e2data.cli, e2data.converters.libero, e2data.converters.libero_setup, e2data.commands.convert_libero\n"
+        "import sys, e2data.cli, e2data.converters.libero, e2data.converters.libero_setup\n"
+        "import e2data.commands.convert_libero\n"
         "import e2data.converters.libero_direct, e2data.sim.robosuite, e2data.sim.robosuite_control\n"
         "bad = [m for m in ('libero', 'robosuite', 'mujoco') if m in sys.modules]\n"
         "print(','.join(bad))"
@@ -261,7 +262,7 @@ def test_noops_are_skipped_and_commands_follow_the_osc_action(cli_store, demo_fi
     np.testing.assert_allclose(np.diff(e.timestamps), 0.05)
     with h5py.File(demo_file["path"], "r") as f:
         A = f["data/demo_0/actions"][()][kept]
-    np.testing.assert_allclose(e.gripper_cmd[:-1], (1 - A[:, 6]) / 2)
+    np.testing.assert_allclose(e.gripper_cmd[:-1], (1 - A[:, 6]) / 2, rtol=0, atol=2**-24)  # stored float32, in [0, 1]
     # commanded pose = measured + scaled delta (base frame has the world's axes here: rotate anyway)
     R_bw = geometry.inv(np.array(e.metadata["T_world_base"]))[:3, :3]
     dp = e.ee_pose_cmd[:-1, :3, 3] - e.ee_pose[:-1, :3, 3]
@@ -436,7 +437,8 @@ def test_setup_writes_a_config_and_never_prompts(tmp_path):
         "import os\n"
         "print(p.config_file)\n"
         "print(get_assets_path())\n"
-        "print(os.path.isdir(get_libero_path('bddl_files')), os.path.isdir(os.path.join(get_assets_path(), 'scenes')))\n"
+        "print(os.path.isdir(get_libero_path('bddl_files')),\n"
+        "      os.path.isdir(os.path.join(get_assets_path(), 'scenes')))\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, stdin=subprocess.DEVNULL)
     assert r.returncode == 0, r.stderr

@@ -130,12 +130,13 @@ def test_real_file_poses_match_robosuite_on_the_recorded_states(real_store):
         K_robosuite = camera_utils.get_camera_intrinsic_matrix(sim, "agentview", SIZE, SIZE)
         np.testing.assert_allclose(cam.K[t], K_robosuite - np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]]), atol=1e-9)
         q1, q2 = sim.data.qpos[fingers[0]], sim.data.qpos[fingers[1]]
-        np.testing.assert_allclose(e.gripper[t], np.clip((q1 - q2) / 0.08, 0, 1), atol=1e-9)
+        # gripper is stored float32: a number in [0, 1] within half a float32 ulp at 1 (2**-25)
+        np.testing.assert_allclose(e.gripper[t], np.clip((q1 - q2) / 0.08, 0, 1), rtol=0, atol=2**-24)
     # commanded pose: the OSC_POSE goal of the recorded action (0.05 m per unit, world axes = base axes here)
     R_base_world = np.linalg.inv(np.array(e.metadata["T_world_base"]))[:3, :3]
     dp = e.ee_pose_cmd[:, :3, 3] - e.ee_pose[:, :3, 3]
     np.testing.assert_allclose(dp, (np.clip(actions[:, :3], -1, 1) * 0.05) @ R_base_world.T, atol=1e-12)
-    np.testing.assert_allclose(e.gripper_cmd, (1 - np.clip(actions[:, 6], -1, 1)) / 2)
+    np.testing.assert_allclose(e.gripper_cmd, (1 - np.clip(actions[:, 6], -1, 1)) / 2, rtol=0, atol=2**-24)  # float32
 
 
 # --------------------------------------------------------------------------- a file written by robosuite itself
