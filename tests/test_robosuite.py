@@ -135,12 +135,13 @@ def test_real_file_poses_match_robosuite_on_the_recorded_states(real_store):
         K_robosuite = camera_utils.get_camera_intrinsic_matrix(sim, "agentview", SIZE, SIZE)
         np.testing.assert_allclose(cam.K[t], K_robosuite - np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]]), atol=1e-9)
         q1, q2 = sim.data.qpos[fingers[0]], sim.data.qpos[fingers[1]]
-        np.testing.assert_allclose(e.gripper[t], np.clip((q1 - q2) / 0.08, 0, 1), atol=1e-9)
+        # gripper is stored float32: a number in [0, 1] within half a float32 ulp at 1 (2**-25)
+        np.testing.assert_allclose(e.gripper[t], np.clip((q1 - q2) / 0.08, 0, 1), rtol=0, atol=2**-24)
     # commanded pose: the OSC_POSE goal of the recorded action (0.05 m per unit, world axes = base axes here)
     R_base_world = np.linalg.inv(np.array(e.metadata["T_world_base"]))[:3, :3]
     dp = e.ee_pose_cmd[:, :3, 3] - e.ee_pose[:, :3, 3]
     np.testing.assert_allclose(dp, (np.clip(actions[:, :3], -1, 1) * 0.05) @ R_base_world.T, atol=1e-12)
-    np.testing.assert_allclose(e.gripper_cmd, (1 - np.clip(actions[:, 6], -1, 1)) / 2)
+    np.testing.assert_allclose(e.gripper_cmd, (1 - np.clip(actions[:, 6], -1, 1)) / 2, rtol=0, atol=2**-24)  # float32
 
 
 # --------------------------------------------------------------------------- a file written by robosuite itself
@@ -166,9 +167,32 @@ def robosuite_gatherer():
     return namespace["gather_demonstrations_as_hdf5"]
 
 
+def _replay_qpos_bound(env) -> float:
+    """How far a correct replay's qpos may be from the recorded one after one control step of ``env``.
+
+    The converter sets each recorded state (time, qpos, qvel) and steps the recorded action, but a file holds
+    no MuJoCo solver warm start (``qacc_warmstart``): each physics substep's constraint solve starts from
+    another point and stops within the model's tolerance, not at float64 rounding (restoring the warm start
+    too makes the replay bit-exact). The solver stops once scale * |grad| < ``opt.tolerance``, scale =
+    1 / (meaninertia * nv), and the cost's Hessian is at least the mass matrix M, so qacc is off by at most
+    tol * meaninertia * nv / lambda_min(M) (the cube's rotation, the lightest dof); n substeps of dt
+    (semi-implicit Euler) integrate that to dt^2 * n(n+1)/2 of qpos. Lift: 1.4e-5 (a correct replay gives
+    up to 2.4e-6, depending on the CPU); a replay fault moves qpos by about a step's motion (the converter
+    on this demo with its actions or its states shifted by one step: 1.7e-2; qpos in the wrong order: 1.6)."""
+    import mujoco
+
+    model, data = env.sim.model._model, env.sim.data._data
+    M = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, M, data.qM)
+    n = round(env.control_timestep / model.opt.timestep)
+    dqacc = model.opt.tolerance * model.stat.meaninertia * model.nv / np.linalg.eigvalsh(M).min()
+    return float(dqacc * model.opt.timestep**2 * n * (n + 1) / 2)
+
+
 def test_data_collection_wrapper_file_replays(tmp_path):
     """A Lift demo collected through robosuite's DataCollectionWrapper and gathered into demo.hdf5 by its own
     collect_human_demonstrations.gather_demonstrations_as_hdf5 (the scripted expert plays the human)."""
+    import h5py
     import robosuite
     from robosuite import load_controller_config
     from robosuite.wrappers import DataCollectionWrapper
@@ -207,6 +231,7 @@ def test_data_collection_wrapper_file_replays(tmp_path):
         env.step(expert.act(T))
         if env._check_success() and expert.done:
             break
+    replay_bound, nq = _replay_qpos_bound(env.env), env.sim.model.nq
     env.close()
     demo_dir = tmp_path / "demo"
     demo_dir.mkdir()
@@ -229,7 +254,11 @@ def test_data_collection_wrapper_file_replays(tmp_path):
     assert res.exit_code == 0, res.output
     (e,) = by_key(e2data.open_store(out)).values()
     assert e.success is True and e.language == ["pick the red cube up"] and e.metadata["layout"] == "robosuite"
-    assert e.metadata["max_qpos_error"] < 1e-6  # recorded and replayed by the same robosuite: step for step
+    # recorded and replayed by the same robosuite: step for step, within the constraint solver's stopping rule
+    assert e.metadata["max_qpos_error"] < replay_bound, (e.metadata["max_qpos_error"], replay_bound)
+    with h5py.File(demo_dir / "demo.hdf5", "r") as f:
+        qpos = f["data/demo_1/states"][:, 1 : 1 + nq]
+    assert replay_bound < 1e-2 * np.abs(np.diff(qpos, axis=0)).max()  # a step off by one would stand out
     assert e.cameras["robot0_eye_in_hand"].wrist and not e.cameras["agentview"].wrist
     closing = int(np.argmax(e.gripper_cmd < 0.5))  # the first close command
     assert e.gripper[:closing].max() > 0.9 and e.gripper[-1] < 0.7  # opens first, closed on the cube at the end
