@@ -8,7 +8,7 @@ STORE  ?= store.zarr
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: demo test install install-dev venv clean bench venv-lerobot test-lerobot
+.PHONY: demo test lint install install-dev venv clean bench venv-lerobot test-lerobot
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -32,8 +32,13 @@ demo: install
 	$(E2DATA) info --store $(STORE)
 
 # Everything the tests need, then all of them (LIBERO tests and the real-lerobot check included).
-test: install-dev venv-lerobot
+test: install-dev venv-lerobot lint
 	E2DATA_LEROBOT_PYTHON=$(LEROBOT_PY) $(VENV)/bin/pytest -q -n 2 --dist loadfile
+
+# ruff (pinned in the dev extra; config in pyproject.toml): lint and format check, part of `make test`.
+lint: install-dev
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 # The real lerobot package (0.4.4, the newest for Python 3.11) in its own venv: it cannot share .venv
 # (it pins torch < 2.11, torchvision < 0.26, rerun-sdk < 0.27). torchvision must match torch, and the only

@@ -270,8 +270,13 @@ def droid_features(version: str):
     import tensorflow_datasets as tfds
 
     tfds_features = tfds.features
-    img = lambda doc: tfds_features.Image(shape=(H, W, 3), dtype=np.uint8, encoding_format="jpeg", doc=doc)
-    t64 = lambda n, doc: tfds_features.Tensor(shape=(n,), dtype=np.float64, doc=doc)
+
+    def img(doc):
+        return tfds_features.Image(shape=(H, W, 3), dtype=np.uint8, encoding_format="jpeg", doc=doc)
+
+    def t64(n, doc):
+        return tfds_features.Tensor(shape=(n,), dtype=np.float64, doc=doc)
+
     meta = {
         "file_path": tfds_features.Text(doc="Path to the original data file."),
         "recording_folderpath": tfds_features.Text(doc="Path to the folder of recordings."),

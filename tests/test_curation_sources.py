@@ -41,7 +41,8 @@ def test_table_on_meta_world(metaworld_store):
     assert select_episodes(mw, where="task = 'reach-v3' AND meta_seed IS NOT NULL") == list(range(len(mw)))
     cols, rows = sql.query(
         mw,
-        "SELECT camera, min(ee_visible) FROM geometry WHERE camera IN ('corner', 'corner2') GROUP BY ALL ORDER BY camera",
+        "SELECT camera, min(ee_visible) FROM geometry WHERE camera IN ('corner', 'corner2') "
+        "GROUP BY ALL ORDER BY camera",
     )
     assert [r[0] for r in rows] == ["corner", "corner2"] and all(r[1] > 0.9 for r in rows)
 
@@ -82,7 +83,8 @@ def test_mixture_worked_example(metaworld_store, droid, maniskill, tmp_path):
             "--store",
             str(mix),
             "--json",
-            "SELECT source, count(*) AS n, avg(length) AS steps, bool_and(calibrated) AS calibrated FROM episodes GROUP BY ALL ORDER BY source",
+            "SELECT source, count(*) AS n, avg(length) AS steps, bool_and(calibrated) AS calibrated "
+            "FROM episodes GROUP BY ALL ORDER BY source",
         ],
     )
     assert res.exit_code == 0, res.output

@@ -111,7 +111,8 @@ def test_info_as_a_command_reads_only_the_metadata(tmp_path):
         "sys.argv = ['e2data', 'info', '--store', sys.argv[1], '--json']\n"
         "from e2data import cli\n"
         "try:\n    cli.main()\nexcept SystemExit as exc:\n    assert not exc.code, exc.code\n"
-        "loaded = [m for m in sys.modules if m.split('.')[0] in ('zarr', 'numpy', 'cv2') or m.startswith('e2data.commands.')]\n"
+        "loaded = [m for m in sys.modules if m.split('.')[0] in ('zarr', 'numpy', 'cv2') "
+        "or m.startswith('e2data.commands.')]\n"
         "print('LOADED', json.dumps(sorted(loaded)))\n"
     )
     res = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, env=os.environ.copy())

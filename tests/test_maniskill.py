@@ -32,7 +32,7 @@ def convert(tmp_path, name="store.zarr", **options):
 def dot_errors(ep):
     """Max pixel error per check: fixed camera TCP (white), TCP approach axis (green), hand camera cube."""
     errs = {"tcp": 0.0, "axis": 0.0, "cube": 0.0}
-    for name, cam in ep.cameras.items():
+    for cam in ep.cameras.values():
         for t in range(len(ep)):
             img = cam.frame(t)
             if not cam.wrist:

@@ -159,7 +159,7 @@ def test_open_errors(tmp_path):
         e2data.open_store(tmp_path / "foreign")
     with pytest.raises(E2DataError, match="not an e2data store"):
         write(tmp_path / "foreign", [synthetic_episode(T=3)])
-    s = write(tmp_path / "ok.zarr", [synthetic_episode(T=3)])
+    write(tmp_path / "ok.zarr", [synthetic_episode(T=3)])
     with pytest.raises(E2DataError, match="has 1 episodes"):
         e2data.open_store(tmp_path / "ok.zarr").episode(5)
 
@@ -449,7 +449,8 @@ from e2data.errors import E2DataError
 from e2data.store import RunInfo, StoreWriter
 w = StoreWriter(sys.argv[1], RunInfo(source="synthetic", input="test"))
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG instead of killing us
-resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))  # no file may grow past 300 kB: the 1 MiB frame chunk fails
+# no file may grow past 300 kB: the 1 MiB frame chunk fails
+resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))
 try:
     w.write(synthetic_episode(T=4, seed=9, source_id="big"), key="big", ordinal=9)
 except E2DataError as exc:

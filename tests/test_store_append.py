@@ -27,7 +27,7 @@ def s3():
 def random_rows(spec, n, rng):
     shape = (n,) + spec.tail(**DIMS)
     dtype = np.dtype(spec.dtype)
-    if dtype == bool:
+    if dtype == np.dtype(bool):
         return rng.random(shape) < 0.5
     if dtype.kind in "iu":
         return rng.integers(0, min(np.iinfo(dtype).max, 1 << 20), size=shape).astype(dtype)

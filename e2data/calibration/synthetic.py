@@ -103,7 +103,8 @@ def scene_xml(tex_dir: str, width: int, height: int) -> str:
       <geom type="box" pos="0.025 0 0.09" size="0.005 0.01 0.025" rgba="0.85 0.85 0.9 1" contype="0" conaffinity="0"/>
       <geom type="box" pos="-0.025 0 0.09" size="0.005 0.01 0.025" rgba="0.85 0.85 0.9 1" contype="0" conaffinity="0"/>
       <site name="tcp" pos="0 0 0.10"/>
-      <camera name="wrist" pos="{" ".join(f"{v:.6f}" for v in cam_pos)}" quat="{" ".join(f"{v:.8f}" for v in q)}" fovy="{WRIST_FOVY}"/>
+      <camera name="wrist" pos="{" ".join(f"{v:.6f}" for v in cam_pos)}"
+              quat="{" ".join(f"{v:.8f}" for v in q)}" fovy="{WRIST_FOVY}"/>
     </body>
   </worldbody>
 </mujoco>"""

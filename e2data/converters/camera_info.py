@@ -220,14 +220,14 @@ def _extrinsic(d: dict, src: str, mount: str, frames: dict) -> tuple[str, np.nda
         raise spec_error(
             src,
             "extrinsics.parent_frame" if parent not in ("ee",) else "T_ee_cam",
-            f"a fixed camera's pose relative to the base ({', '.join(fixed_names)}); this one is relative to {parent!r} "
-            f"(set mount: wrist for a camera on the hand)",
+            f"a fixed camera's pose relative to the base ({', '.join(fixed_names)}); "
+            f"this one is relative to {parent!r} (set mount: wrist for a camera on the hand)",
         )
     if mount == "wrist" and parent not in wrist_names:
         raise spec_error(
             src,
             "T_base_cam" if parent == "base" else "extrinsics.parent_frame",
-            f"a wrist camera's pose relative to the hand ({', '.join(wrist_names)}); this one is relative to {parent!r} "
-            f"(set mount: fixed for a camera that does not move with the hand)",
+            f"a wrist camera's pose relative to the hand ({', '.join(wrist_names)}); "
+            f"this one is relative to {parent!r} (set mount: fixed for a camera that does not move with the hand)",
         )
     return parent, T

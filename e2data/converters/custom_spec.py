@@ -50,7 +50,8 @@ class ValueSpec:
 
 @dataclass
 class ImageSpec:
-    kind: str  # 'key' (array in the data file) | 'files' (glob in the episode folder) | 'video' (file in the episode folder)
+    # 'key' (array in the data file) | 'files' (glob in the episode folder) | 'video' (file in the episode folder)
+    kind: str
     source: str
     frame_index: str | None = None  # key of a (T,) int array: frame used at each step (files / video)
 

@@ -1,6 +1,7 @@
 """The spec of ``e2data convert lerobot``: which LeRobot features are the end-effector pose, the gripper, the
 joints, the cameras and their geometry. Written in the vocabulary of ``convert custom`` (pose formats, units,
-Euler orders, gripper ranges: ``spec_vocabulary``; camera_info calibration files: ``camera_info``), plus what LeRobot adds:
+Euler orders, gripper ranges: ``spec_vocabulary``; camera_info calibration files: ``camera_info``), plus what
+LeRobot adds:
 
 * ``columns: [a, b]`` picks elements ``a..b-1`` of a vector feature (LeRobot packs state into one vector);
 * per camera ``image`` (a video or image feature; ``{camera}`` is replaced by the camera name), ``transform``

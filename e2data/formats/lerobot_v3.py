@@ -236,8 +236,8 @@ class LeRobotDir:
         t = t.take(pc.sort_indices(t.column("frame_index")))
         if t.num_rows != ep.length:
             raise FormatError(
-                f"{ep.data_file.relative_to(self.root)}: episode {ep.index}: expected {ep.length} rows (its length in the "
-                f"episode table), got {t.num_rows}"
+                f"{ep.data_file.relative_to(self.root)}: episode {ep.index}: expected {ep.length} rows "
+                f"(its length in the episode table), got {t.num_rows}"
             )
         return {c: t.column(c) for c in columns}
 

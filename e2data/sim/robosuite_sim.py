@@ -1,10 +1,11 @@
 """One robosuite task for one arm, as the generator and the closed-loop evaluator see it.
 
 The model is built after seeding robosuite's global NumPy generator with ``s`` (Lift draws its cube size
-then). Episode ``idx`` of a simulator with seed ``s`` seeds it with ``s * 100003 + idx`` before ``reset()`` (robosuite draws object placements and the arm's initial joint noise
-from it) and draws the camera pose from ``numpy.random.default_rng([s, idx])``: the same idx always gives the
-same scene and the same camera. Observations come from the replay core (``e2data.sim.robosuite``) in the robot
-base frame; actions are robosuite's (7,) OSC_POSE delta + gripper.
+then). Episode ``idx`` of a simulator with seed ``s`` seeds it with ``s * 100003 + idx`` before ``reset()``
+(robosuite draws object placements and the arm's initial joint noise from it) and draws the camera pose from
+``numpy.random.default_rng([s, idx])``: the same idx always gives the same scene and the same camera.
+Observations come from the replay core (``e2data.sim.robosuite``) in the robot base frame; actions are
+robosuite's (7,) OSC_POSE delta + gripper.
 """
 
 from __future__ import annotations
