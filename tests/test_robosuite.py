@@ -82,7 +82,8 @@ def test_real_files_replay_from_the_env_or_their_own_model(real_store):
     text = " ".join(res.output.split())
     assert res.exit_code == 0, text
     assert "Traceback" not in res.output
-    assert "5 episodes written" in text and "one-step replay qpos error lift_v14_2022/demo/demo_1" in text
+    assert "5 episodes written" in text and "one-step replay qpos error " in text
+    assert "lift_v14_2022/demo/demo_1 " in text.split("one-step replay qpos error ", 1)[1]
     eps = by_key(e2data.open_store(out))
     assert sorted(eps) == sorted(
         [f"lift_v14_2022/demo/demo_{i}" for i in (1, 2, 3)] + ["lift_panda/demo/demo_1", "stack_panda/demo/demo_1"]
