@@ -80,9 +80,29 @@ class Camera:
     depth: np.ndarray | None = None  # (T,H,W) float32 metres, 0 = invalid
 
 
+@dataclass(frozen=True)
+class Parent:
+    """The stored episode an episode is a copy of (the store source: ``curate``, ``merge --copy``), and what
+    the copy changes.
+
+    ``identity``: the parent's record identity; ``horizon``, ``stride`` and ``encoding``: how the parent is
+    stored (its segment's target spec, its frames' encoding); ``changes``: the copy's content changes by name
+    (``trim_idle``, ``upright``, ``resize`` (px), ``cameras`` (the subset kept)), empty when it copies the
+    content unchanged. The writer keeps ``identity`` for a copy that changes nothing (no change, the same
+    horizon, stride and encoding), else gives the copy a new identity derived from it and records the parent's
+    id as ``metadata["parent"]`` (``store.writer.copy_identity``)."""
+
+    identity: str
+    horizon: int
+    stride: int
+    encoding: str
+    changes: dict[str, Any] = field(default_factory=dict)
+
+
 @dataclass
 class Episode:
-    """One demonstration: T steps, aligned across all fields."""
+    """One demonstration: T steps, aligned across all fields. ``parent`` is set by the store source only (the
+    stored episode this one copies, which decides its identity); other sources leave it None."""
 
     source: str
     source_id: str
@@ -99,6 +119,7 @@ class Episode:
     ee_pose_cmd: np.ndarray | None = None  # (T,4,4) commanded T_base_ee
     joints: np.ndarray | None = None  # (T,J) radians
     metadata: dict[str, Any] = field(default_factory=dict)  # source-specific extras (seed, file path, ...)
+    parent: Parent | None = None  # a copy's stored origin (curate, merge --copy)
 
     def __len__(self) -> int:
         return int(len(self.ee_pose))

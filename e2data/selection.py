@@ -1,6 +1,6 @@
 """Parsing of the selection options every conversion shares: ``--episodes a:b`` and ``--shard i/n``; lists
-of store episode indices (``3,7,10:20``) for the commands that select stored episodes; comma-separated names
-(``--cameras a,b``, ``--tasks a,b``).
+of store episodes (indices, 12-digit ids and ranges: ``3,6198378d6cf6,10:20``) for the commands that select
+stored episodes; comma-separated names (``--cameras a,b``, ``--tasks a,b``).
 
 A leaf module (it imports only ``errors``), so converters and commands can use it without importing the
 pipeline.
@@ -14,6 +14,15 @@ from .errors import E2DataError
 def split_list(text: str | None) -> list[str]:
     """'a, b,,c' -> ['a', 'b', 'c']: the comma-separated names of an option, blanks dropped; None or '' -> []."""
     return [x.strip() for x in (text or "").split(",") if x.strip()]
+
+
+def format_ids(ids: list[str], limit: int = 20, rest: str = "--json lists all") -> str:
+    """The ids a command acted on, for its text output: all of them up to ``limit``, else the first ``limit``,
+    how many more and where ``rest`` says the others are listed."""
+    ids = list(ids)
+    if len(ids) <= limit:
+        return ", ".join(ids) or "none"
+    return ", ".join(ids[:limit]) + f", ... ({len(ids) - limit} more; {rest})"
 
 
 def parse_range(text: str | None) -> slice:
@@ -50,16 +59,35 @@ def parse_shard(text: str | None) -> tuple[int, int]:
     return (i, n)
 
 
-def parse_indices(text: str | None, n: int) -> list[int] | None:
-    """'3,7,10:20' -> [3, 7, 10, ..., 19] (ranges half-open, ':5' and '5:' allowed, bounds non-negative with
-    start <= stop; a single negative index counts from the end: '-1' is the last episode).
+ID_LENGTH = 12  # hex digits of an episode's stable id (``store.index.EpisodeEntry.id``)
 
-    None for no selection. An index outside 0..n-1 is an error naming it."""
+
+def is_episode_id(text: str) -> bool:
+    """Whether ``text`` names an episode by its stable id: exactly 12 hex digits (any case). An index of 12
+    decimal digits would read as an id; no store holds that many episodes."""
+    t = text.strip().lower()
+    return len(t) == ID_LENGTH and all(c in "0123456789abcdef" for c in t)
+
+
+def parse_indices(text: str | None, n: int, lookup=None) -> list[int] | None:
+    """'3,6198378d6cf6,10:20' -> [3, 10, ..., 19] plus the index of episode 6198378d6cf6: store episode indices
+    (positions 0..n-1, which renumber after a delete), stable 12-digit ids and ranges of indices (half-open,
+    ':5' and '5:' allowed, bounds non-negative with start <= stop; a single negative index counts from the
+    end: '-1' is the last episode).
+
+    ``lookup(id) -> index`` resolves an id (``StoreIndex.find``; it raises the one line naming an id the store
+    does not hold); without it an id is an error. None for no selection. An index outside 0..n-1 is an error
+    naming it."""
     if text is None or not text.strip():
         return None
     out: list[int] = []
     for part in (p.strip() for p in text.split(",")):
         if not part:
+            continue
+        if is_episode_id(part):
+            if lookup is None:
+                raise E2DataError(f"--episodes {text!r}: {part!r} is an episode id; only indices are accepted here")
+            out.append(lookup(part.lower()))
             continue
         try:
             if ":" in part:
@@ -68,7 +96,10 @@ def parse_indices(text: str | None, n: int) -> list[int] | None:
             else:
                 i = int(part)
         except ValueError:
-            raise E2DataError(f"--episodes {text!r}: expected indices and ranges like 3,7,10:20") from None
+            raise E2DataError(
+                f"--episodes {text!r}: expected indices, {ID_LENGTH}-digit episode ids and ranges "
+                "like 3,6198378d6cf6,10:20"
+            ) from None
         if ":" in part:
             # Python's negative slice bounds (':-1' = all but the last) are refused rather than silently
             # meaning something else; a single negative index counts from the end, like `view episode -1`.

@@ -68,7 +68,7 @@ def step_flags(ep) -> dict[str, np.ndarray]:
     flags["timestamps increasing"] = np.concatenate([[True], np.diff(ts) >= 0]) & np.isfinite(ts)
     spec = TargetSpec(horizon=int(ep.target_spec.get("horizon", 32)), stride=int(ep.target_spec.get("stride", 1)))
     _, mask = future_indices(T, spec)
-    flags["targets_mask"] = (ep.targets_mask == mask).all(axis=1)
+    flags["targets_mask"] = (ep.horizon_mask == mask).all(axis=1)
     g = gripper_for_targets(
         ep.gripper.astype(np.float64), None if ep.gripper_cmd is None else ep.gripper_cmd.astype(np.float64)
     )

@@ -112,7 +112,7 @@ def test_loader_returns_exactly_the_stored_targets(metaworld_store):
     ep = s.episode(entry.episode)
     assert sample["ref_camera"] == "corner" and sample["t"] == t
     assert np.array_equal(sample["target"], ep.cameras["corner"].targets[t, :8])
-    assert np.array_equal(sample["target_mask"], ep.targets_mask[t, :8])
+    assert np.array_equal(sample["target_mask"], ep.targets_mask["corner"][t, :8])
     assert sample["language"] == ep.language[0]
     # training samples shuffle the cameras: the target is the stored one of whichever camera is the reference
     refs = set()
@@ -170,7 +170,7 @@ def test_targets_beyond_the_stored_horizon_come_from_the_same_function(metaworld
     g = targets.gripper_for_targets(ep.gripper, ep.gripper_cmd)
     y, mask = targets.chunk(ep.cameras["corner2"].pose, ep.ee_pose, g, spec)
     np.testing.assert_allclose(y, ep.cameras["corner2"].targets, atol=1e-6)
-    assert np.array_equal(mask, ep.targets_mask)
+    assert np.array_equal(mask, ep.horizon_mask) and np.array_equal(mask, ep.targets_mask["corner2"])
     poses, openness = targets.decode(y[5], ep.cameras["corner2"].pose[5], ep.ee_pose[5])
     future = np.minimum(5 + np.arange(1, 33), len(ep) - 1)
     np.testing.assert_allclose(poses[:, :3, 3], ep.ee_pose[future, :3, 3], atol=2e-6)

@@ -51,7 +51,7 @@ def test_roundtrip_api(tmp_path):
         )
         # JPEG is lossy but close on average; PNG is exact (below)
         assert np.abs(cam.rgb.astype(int) - r.cameras["front"].rgb).mean() < 4
-        assert ep.targets["front"].shape == (len(r), 32, 10) and ep.targets_mask.shape == (len(r), 32)
+        assert ep.targets["front"].shape == (len(r), 32, 10) and ep.targets_mask["front"].shape == (len(r), 32)
         assert validate_episode(ep) == []
 
 
@@ -82,7 +82,7 @@ def test_targets_clamp_and_mask(tmp_path):
     ep = synthetic_episode(T=6, cams=("front",))
     write(tmp_path / "s.zarr", [ep], targets=TargetSpec(horizon=4, stride=2))
     e = e2data.open_store(tmp_path / "s.zarr").episode(0)
-    y, m = e.targets["front"], e.targets_mask
+    y, m = e.targets["front"], e.targets_mask["front"]
     assert y.shape == (6, 4, 10)
     np.testing.assert_array_equal(m[0], [True, True, False, False])  # t=0: steps 2, 4 exist; 6, 8 clamp to 5
     np.testing.assert_array_equal(m[5], [False] * 4)

@@ -52,10 +52,11 @@ def test_uncalibrated_targets_are_masked_counted_and_not_failures(bridge_store):
     s = e2data.open_store(bridge_store)
     assert len(s) == N
     for ep in s:
-        assert ep.targets_mask.any()  # the horizon mask itself is the usual one
+        assert ep.horizon_mask.any()  # the horizon mask itself is the usual one
         for c in CAMERAS:
             cam = ep.cameras[c]
-            assert not cam.calibrated and cam.targets_mask.shape == ep.targets_mask.shape and not cam.targets_mask.any()
+            assert not cam.calibrated and cam.targets_mask.shape == ep.horizon_mask.shape and not cam.targets_mask.any()
+            assert not ep.targets_mask[c].any()  # the episode's mask is the cameras' (the README's Python example)
             assert (
                 not stats.target_chunks(ep, c, "ours", 8)[1].any() and not stats.target_chunks(ep, c, "be", 8)[1].any()
             )
@@ -87,7 +88,7 @@ def test_training_refuses_a_store_with_nothing_calibrated_unless_asked(bridge_st
     ep = e2data.open_store(bridge_store).episode(sample["episode"])
     # as stored: with the identity placeholder pose the camera frame is the base frame, so the translation
     # target is the end-effector's displacement in the base frame, p(t+k) - p(t)
-    assert np.array_equal(sample["target_mask"], ep.targets_mask[sample["t"], :4])
+    assert np.array_equal(sample["target_mask"], ep.horizon_mask[sample["t"], :4])
     t, future = sample["t"], targets.future_indices(len(ep), targets.TargetSpec(horizon=4), [sample["t"]])[0][0]
     np.testing.assert_allclose(
         sample["target"][:, targets.TRANSLATION], ep.ee_pose[future, :3, 3] - ep.ee_pose[t, :3, 3], atol=1e-5

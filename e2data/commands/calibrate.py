@@ -89,12 +89,18 @@ def _compare(ep, res) -> dict | None:
 def run(
     store: StoreOpt = None,
     episode: Annotated[
-        int | None, typer.Option("--episode", help="Calibrate this episode (one scene).", show_default=False)
+        str | None,
+        typer.Option(
+            "--episode", help="Calibrate this episode (one scene): its index or 12-digit id.", show_default=False
+        ),
     ] = None,
     episodes: Annotated[
         str | None,
         typer.Option(
-            "--episodes", help="Calibrate each episode of a range separately, e.g. 0:100.", show_default=False
+            "--episodes",
+            help="Calibrate each of these episodes separately: indices, ids and ranges, e.g. 0:100 or "
+            "3,6198378d6cf6 (an index is a position: indices renumber after a delete).",
+            show_default=False,
         ),
     ] = None,
     where: WhereOpt = None,
@@ -182,7 +188,6 @@ def run(
     from ..calibration.episode import Options, provenance
     from ..calibration.gates import Gates
     from ..errors import E2DataError
-    from ..selection import parse_range
     from ..store import calibrations
     from ..store.reader import default_store_path, open_store
 
@@ -197,9 +202,7 @@ def run(
     if wrist_mount not in ("known", "estimate"):
         raise E2DataError(f"--wrist-mount {wrist_mount!r}: expected known or estimate")
     s = open_store(path)
-    idx = [s.episode(episode).index] if episode is not None else list(range(len(s))[parse_range(episodes)])
-    if where:  # the shared selection (e2data episodes --where), within the range
-        idx = sorted(set(idx) & set(selected(s, where)))
+    idx = [s.episode(episode).index] if episode is not None else selected(s, where, episodes)
     if not idx:
         raise E2DataError(f"--episodes {episodes!r} / --where {where!r} selects no episode of the {len(s)} in {path}")
     base = Options(
@@ -314,6 +317,7 @@ def _report(results, compare: bool) -> list[dict]:
         report.append(
             {
                 "episode": ep.index,
+                "id": ep.id,
                 "source_id": ep.source_id,
                 "seconds": round(r.seconds, 2),
                 "scale_m_per_unit": r.scale,
@@ -342,7 +346,7 @@ def _table(path: str, report: list[dict]):
             cmp = d.get("compare")
             cmp_s = f"{cmp['rot_deg']:.2f} deg / {cmp['trans_mm']:.1f} mm vs {cmp['against']}" if cmp else "-"
             t.add_row(
-                str(rep["episode"]),
+                f"{rep['episode']} {rep['id']}",
                 c,
                 Text("ok") if d["ok"] else Text("rejected", style="red"),
                 d["method"] or "-",

@@ -9,7 +9,19 @@ import typer
 from .common import StoreOpt, json_option, out, user_errors
 from .selection import TABLE_HELP, EpisodeListOpt, SplitOpt, WhereOpt
 
-LIST_COLUMNS = ("index", "source", "source_id", "task", "robot", "success", "length", "cameras", "calibrated", "split")
+LIST_COLUMNS = (
+    "index",
+    "id",
+    "source",
+    "source_id",
+    "task",
+    "robot",
+    "success",
+    "length",
+    "cameras",
+    "calibrated",
+    "split",
+)
 JsonOpt = json_option("Print the rows as JSON (every column).")
 CsvOpt = Annotated[bool, typer.Option("--csv", help="Print the rows as CSV (every column; lists and structs as JSON).")]
 

@@ -101,6 +101,7 @@ def lerobot(
 
     from ..errors import E2DataError
     from ..export.lerobot import ExportOptions, export_lerobot
+    from ..selection import format_ids
     from ..store.reader import open_store
     from .selection import selected as select
 
@@ -143,6 +144,7 @@ def lerobot(
                     "bytes": report.bytes,
                     "store_bytes": store_bytes,
                     "seconds": round(report.seconds, 3),
+                    "ids": report.ids,
                     "skipped": [{"episode": i, "reason": r} for i, r in report.skipped],
                 }
             )
@@ -150,5 +152,6 @@ def lerobot(
     else:
         ratio = f", {report.bytes / store_bytes:.2f}x the store" if store_bytes else ""
         out.print(f"{out_dir}: {report.summary()}{ratio}", highlight=False, markup=False)
+        out.print(f"exported ids: {format_ids(report.ids)}", highlight=False, markup=False, soft_wrap=True)
     if report.skipped:
         raise typer.Exit(3)

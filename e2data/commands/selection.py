@@ -19,9 +19,11 @@ WhereOpt = Annotated[
         show_default=False,
     ),
 ]
-EpisodeListOpt = Annotated[
-    str | None, typer.Option("--episodes", help="Episode indices and ranges, e.g. 3,7,10:20.", show_default=False)
-]
+EPISODES_HELP = (
+    "Episodes by index, 12-digit id or index range, e.g. 3,6198378d6cf6,10:20. An index is a position: "
+    "indices renumber after a delete; ids never change (`e2data episodes` lists both)."
+)
+EpisodeListOpt = Annotated[str | None, typer.Option("--episodes", help=EPISODES_HELP, show_default=False)]
 SplitOpt = Annotated[
     str | None,
     typer.Option(
@@ -32,9 +34,10 @@ SplitOpt = Annotated[
 ]
 
 TABLE_HELP = (
-    "Columns of `episodes`: index, key, run, uid, source, source_id, task, robot, language (list), instruction, "
-    "success, length, duration, fps, cameras (list), calibrated, calibration (per camera: "
-    "calibration.<camera>.calibrated / version / residual_rot_deg / residual_trans_mm / reproj_px / quality), "
+    "Columns of `episodes`: index (the position; renumbers after a delete), id (the stable 12-digit id), key, "
+    "run, uid, source, source_id, task, robot, language (list), instruction, success, length, duration, fps, "
+    "cameras (list), calibrated, calibration (per camera: calibration.<camera>.calibrated / version / "
+    "residual_rot_deg / residual_trans_mm / reproj_px / quality), "
     "split, deleted, segment, store, metadata (JSON), meta_<field> for every metadata field, and "
     "ee_visible_fraction / ee_in_front_fraction (over the fixed, calibrated cameras, the smallest fraction of steps "
     "the end-effector projects inside the image / in front: validate --min-visible's check). "

@@ -1,4 +1,4 @@
-"""`e2data view episode N` and `e2data view store`: rerun recordings of stored episodes."""
+"""`e2data view episode N|ID` and `e2data view store`: rerun recordings of stored episodes."""
 
 from __future__ import annotations
 
@@ -141,13 +141,19 @@ def _finish(rec, url: str | None, save: Path | None, what: str, t0: float) -> No
 @app.command(
     "episode",
     epilog="Example: e2data view episode 12 --store store.zarr --save ep12.rrd   |   "
-    "e2data view episode 12 --snapshot frame.png --frame 40   |   e2data view episode -1 --serve",
+    "e2data view episode 12 --snapshot frame.png --frame 40   |   e2data view episode -1 --serve   |   "
+    "e2data view episode 6198378d6cf6 --save ep.rrd",
     context_settings={"ignore_unknown_options": True},
 )  # so that `episode -1` is an index, not an option
 @user_errors
 def episode(
     index: Annotated[
-        int, typer.Argument(help="Episode index in the store (see `e2data info`); negative counts from the end.")
+        str,
+        typer.Argument(
+            metavar="EPISODE",
+            help="Episode index (its position: indices renumber after a delete; negative counts from the end) "
+            "or its 12-digit id, which never changes (`e2data episodes` lists both).",
+        ),
     ],
     store: StoreOpt = None,
     save: SaveOpt = None,
@@ -210,7 +216,11 @@ def episode(
         task = bar.add_task(f"episode {ep.index}: {len(ep)} steps", total=1 + len(names))
         log_episode(rec, ep, names, every, progress=lambda n: bar.advance(task, n))
     _finish(
-        rec, url, save, f"episode {ep.index} ({ep.source}:{ep.source_id}, {len(ep)} steps, {len(names)} cameras)", t0
+        rec,
+        url,
+        save,
+        f"episode {ep.index} (id {ep.id}, {ep.source}:{ep.source_id}, {len(ep)} steps, {len(names)} cameras)",
+        t0,
     )
 
 

@@ -17,6 +17,10 @@ Conversions done here, once:
   ``T_ee_cam`` feature, or the calibration file; otherwise the camera is marked uncalibrated (identity
   placeholder pose) for ``e2data calibrate``. All-zero extrinsics (LeRobot's DROID port where DROID has no
   calibration) count as missing, with a warning.
+
+Source and source id are ``lerobot`` and ``episode_<index>``, except for a dataset written by ``e2data export
+lerobot``: its episode table's ``e2data/source`` and ``e2data/source_id`` are restored, and its ``e2data/id``
+(the stored episode it was exported from) becomes ``metadata["parent"]``.
 """
 
 from __future__ import annotations
@@ -415,9 +419,16 @@ class LerobotConverter(Converter):
         }
         if warnings:
             metadata["warnings"] = warnings
+        source, source_id = "lerobot", item.key
+        if ep.extra.get("e2data/source") and ep.extra.get("e2data/source_id") is not None:
+            # an e2data export: the episode keeps its source and source id, and names the stored episode it
+            # was exported from (its own identity is new: the frames went through the export's encoding)
+            source, source_id = str(ep.extra["e2data/source"]), str(ep.extra["e2data/source_id"])
+            if ep.extra.get("e2data/id"):
+                metadata["parent"] = str(ep.extra["e2data/id"])
         return Episode(
-            source="lerobot",
-            source_id=item.key,
+            source=source,
+            source_id=source_id,
             ee_pose=ee,
             ee_pose_cmd=ee_cmd,
             gripper=grip,

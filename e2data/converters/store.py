@@ -4,11 +4,17 @@ Frames are copied as stored bytes (no re-encoding when the output encoding match
 calibration provenance and every optional array of the schema (``schemas.optional_fields``: gripper_cmd,
 ee_pose_cmd, joints, depth, any other) are copied as the reader returns them; targets are recomputed by the
 writer, so a copy can change the horizon or stride.
+
+Identity: each copy names the stored episode it copies and what it changes (``episode.Parent``). A copy that
+changes nothing (no transform, every camera, the parent's horizon, stride and encoding) keeps the parent's
+identity and id, so a store and its curated subsets or byte copies hold the same episode once (``merge``
+deduplicates them); a transformed copy gets a new identity that records the parent's id
+(``metadata["parent"]``; ``store.writer.copy_identity``).
 """
 
 from __future__ import annotations
 
-from ..episode import Camera, Episode
+from ..episode import Camera, Episode, Parent
 from ..errors import E2DataError
 from ..schemas import optional_fields
 from .base import Converter, Item
@@ -78,6 +84,7 @@ class StoreConverter(Converter):
         ]
         if not self._items:
             raise E2DataError(f"no episode of {self.options['input']} matches the filters")
+        self._copied: list[str] = []  # ids of the stored episodes converted by this run (summary)
 
     def run_options(self) -> dict:
         """``select`` (the indices that --where/--split/--episodes resolved to) is not part of the run key:
@@ -130,7 +137,13 @@ class StoreConverter(Converter):
                 "camera",
             )
         meta = dict(ep.metadata)
-        meta["copied_from"] = {"store": self.options["input"], "episode": item.payload, "run": ep.entry.run}
+        meta["copied_from"] = {
+            "store": self.options["input"],
+            "episode": item.payload,
+            "id": ep.id,
+            "run": ep.entry.run,
+        }
+        self._copied.append(ep.id)
         out = Episode(
             source=ep.source,
             source_id=ep.source_id,
@@ -144,7 +157,32 @@ class StoreConverter(Converter):
             success=ep.success,
             metadata=meta,
         )
-        return self._transform(_with_optional(out, ep, "segment"))
+        out = self._transform(_with_optional(out, ep, "segment"))
+        out.parent = Parent(
+            identity=ep.entry.identity,
+            horizon=ep.entry.segment.horizon,
+            stride=int(ep.entry.segment.targets.get("stride", 1)),
+            encoding=ep.entry.segment.cameras[next(iter(ep.entry.cameras))].encoding if ep.entry.cameras else "",
+            changes=self._changes(list(ep.cameras), names),
+        )
+        return out
+
+    def _changes(self, stored: list[str], kept: list[str]) -> dict:
+        """The content changes of a copy (``Parent.changes``): the transforms asked for and a camera subset."""
+        o = self.options
+        changes = {k: o[k] for k in ("trim_idle", "upright", "resize") if o[k]}
+        if set(kept) != set(stored):
+            changes["cameras"] = sorted(kept)
+        return changes
+
+    def summary(self) -> str:
+        """The ids of the stored episodes this run copied (a copy that changes nothing keeps its id)."""
+        from ..selection import format_ids
+
+        if not self._copied:
+            return ""
+        ids = format_ids(self._copied, rest="e2data episodes lists every id")
+        return f"copied {len(self._copied)} episodes of {self.options['input']}: {ids}"
 
     def _transform(self, ep: Episode) -> Episode:
         """The transforms (converters/transforms.py) the options ask for: trim idle, upright, resize."""

@@ -1,5 +1,9 @@
 """The one episode-selection rule every command shares: ``--where`` (SQL over the episode table),
-``--episodes`` (indices and ranges) and ``--split`` (a named split's part), combined with AND."""
+``--episodes`` (indices, 12-digit ids and ranges) and ``--split`` (a named split's part), combined with AND.
+
+Indices are positions in the store's current order: a delete renumbers the episodes after it. Ids
+(``EpisodeEntry.id``) never change, so commands that act on a selection report the ids they acted on
+(``selection.format_ids``)."""
 
 from __future__ import annotations
 
@@ -18,6 +22,18 @@ def format_indices(indices: list[int]) -> str:
         parts.append(str(idx[i]) if j == i else f"{idx[i]}:{idx[j] + 1}")
         i = j + 1
     return ",".join(parts)
+
+
+def id_lookup(store):
+    """``parse_indices``' resolver of ids for ``store``: id -> its index, or one line naming the id."""
+
+    def lookup(ref: str) -> int:
+        try:
+            return store.index.find(ref).index
+        except E2DataError as exc:
+            raise E2DataError(f"{store.path}: --episodes: {exc}") from None
+
+    return lookup
 
 
 def selection_key(where: str | None = None, episodes: str | None = None) -> str | None:
@@ -47,7 +63,7 @@ def select_episodes(
     split_name: str | None = None,
 ) -> list[int]:
     """Indices (ascending) of the live episodes of ``store`` that pass every given selection."""
-    chosen = parse_indices(episodes, len(store))
+    chosen = parse_indices(episodes, len(store), id_lookup(store))
     conditions = [c for c in (where and where.strip() and f"({where})", split_condition(split)) if c]
     if not conditions:
         return list(range(len(store))) if chosen is None else chosen

@@ -36,6 +36,7 @@ def _empty_episodes():
 
     return {
         "index": pa.int64(),
+        "id": pa.string(),
         "key": pa.string(),
         "run": pa.string(),
         "uid": pa.string(),

@@ -1,16 +1,16 @@
 """The episode index as tables: one row per committed episode (``episodes``), per episode camera
 (``cameras``), and the per-camera geometry that ``validate`` checks (``geometry``).
 
-``episodes`` columns: index, key, run, uid (run/key), source, source_id, task, robot, language (list),
-instruction (the first one), success, length (steps), duration (s, last minus first timestamp), fps,
-cameras (list), calibrated (every camera calibrated), calibration (a struct per camera name:
-calibrated, version, pose_source, residual_rot_deg, residual_trans_mm, reproj_px, quality), split
-(from the store's default split, else NULL), deleted, segment, store, metadata (JSON text) and every
-metadata field flattened as ``meta_<path>`` (nested keys joined by ``_``; a field whose type differs
-between episodes becomes JSON text); and, read from the poses only when a query names them,
-ee_visible_fraction / ee_in_front_fraction: over the fixed, calibrated cameras (the ones ``validate``'s
---min-visible check applies to), the smallest fraction of steps where the end-effector projects inside
-the image / in front of the camera. ``validate`` fails an episode's check exactly when
+``episodes`` columns: index (the position, renumbered by a delete), id (the stable 12-digit id), key, run,
+uid (run/key), source, source_id, task, robot, language (list), instruction (the first one), success,
+length (steps), duration (s, last minus first timestamp), fps, cameras (list), calibrated (every camera
+calibrated), calibration (a struct per camera name: calibrated, version, pose_source, residual_rot_deg,
+residual_trans_mm, reproj_px, quality), split (from the store's default split, else NULL), deleted, segment,
+store, metadata (JSON text) and every metadata field flattened as ``meta_<path>`` (nested keys joined by
+``_``; a field whose type differs between episodes becomes JSON text); and, read from the poses only when a
+query names them, ee_visible_fraction / ee_in_front_fraction: over the fixed, calibrated cameras (the ones
+``validate``'s --min-visible check applies to), the smallest fraction of steps where the end-effector
+projects inside the image / in front of the camera. ``validate`` fails an episode's check exactly when
 ee_visible_fraction < --min-visible; NULL when the episode has no fixed, calibrated camera.
 
 ``cameras``: index, camera, width, height, encoding, wrist, calibrated, version, pose_source,
@@ -169,6 +169,7 @@ def episode_columns(
     splits, deleted = splits or {}, deleted or set()
     cols: dict[str, list] = {
         "index": [e.index if e.index >= 0 else None for e in entries],
+        "id": [e.id for e in entries],
         "key": [e.key for e in entries],
         "run": [e.run for e in entries],
         "uid": uids,

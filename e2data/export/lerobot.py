@@ -22,8 +22,11 @@ Features written (frames and units stated in each feature's ``description`` in `
   ``observation.joints`` float64 (J); a camera's as ``observation.cameras.<camera>.<name>``.
 
 Timestamps are ``frame_index / fps``. ``--fps`` lower than the store's rate keeps every n-th step (n must be
-a whole number). The episode table carries the store's identity of each episode (``e2data/source``,
-``e2data/source_id``, ``e2data/task``, ``e2data/robot``, ``e2data/success``, ``e2data/language``). The
+a whole number). The episode table carries the store's identity of each episode (``e2data/id``, the stable
+id, and ``e2data/identity``, the whole identity; ``e2data/store_episode``, its index at export time;
+``e2data/source``, ``e2data/source_id``, ``e2data/task``, ``e2data/robot``, ``e2data/success``,
+``e2data/language``): ``convert lerobot`` restores the source and source id from them and records the id as
+the imported episode's ``metadata["parent"]``. The
 dataset is written to ``<out>.partial`` and renamed when complete: a killed export leaves no dataset.
 """
 
@@ -83,6 +86,7 @@ class ExportReport:
     episodes: int = 0
     frames: int = 0
     skipped: list[tuple[int, str]] = field(default_factory=list)
+    ids: list[str] = field(default_factory=list)  # the stable ids of the exported episodes, in export order
     seconds: float = 0.0
     bytes: int = 0
     fps: int = 0
@@ -423,6 +427,8 @@ def export_lerobot(
                     "meta/episodes/chunk_index": 0,
                     "meta/episodes/file_index": 0,
                     "e2data/store_episode": int(ep.index),
+                    "e2data/id": ep.id,
+                    "e2data/identity": ep.entry.identity,
                     "e2data/source": ep.source,
                     "e2data/source_id": str(ep.source_id),
                     "e2data/task": ep.task,
@@ -432,6 +438,7 @@ def export_lerobot(
                 }
             )
             ep_rows.append(record)
+            report.ids.append(ep.id)
             report.episodes += 1
             report.frames += T
             if progress:

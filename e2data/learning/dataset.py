@@ -334,7 +334,7 @@ class StoreDataset(Dataset):
         horizon = self.config.horizon
         if self.config.action_space == "ours" and horizon <= loaded.stored_horizon:  # the stored cache
             target = np.asarray(views[order[0]].targets[t, :horizon], dtype=np.float32)
-            mask = self._camera_mask(views[order[0]], loaded.view.targets_mask[t, :horizon])
+            mask = self._camera_mask(views[order[0]], loaded.view.horizon_mask[t, :horizon])
         else:
             target, mask = self.target(loaded.view, t, cams[0])
         prompts = loaded.prompts
@@ -357,7 +357,7 @@ class StoreDataset(Dataset):
         cam = ep.cameras[ref]
         if space == "ours" and horizon <= targets.TargetSpec.from_attrs(ep.target_spec).horizon:  # the stored cache
             return np.asarray(cam.targets[t, :horizon], dtype=np.float32), self._camera_mask(
-                cam, ep.targets_mask[t, :horizon]
+                cam, ep.horizon_mask[t, :horizon]
             )
         spec = targets.TargetSpec.from_attrs(ep.target_spec, horizon=horizon)
         y, mask = targets.chunk(

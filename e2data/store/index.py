@@ -15,12 +15,14 @@ Order and visibility (schema v2):
   converted by N workers has the order of one process, and an episode's index does not change when later
   sessions commit: a store that grows by runs one after another only appends. While sessions write at the
   same time, the episodes of the later-started ones move as the earlier ones commit more; once nothing
-  writes, every index is final. ``EpisodeEntry.id`` (the first 12 hex digits of the identity) never
-  changes and is accepted wherever an index is.
+  writes, every index is final, until a delete renumbers the episodes after it (an index is a position).
+  ``EpisodeEntry.id`` (the first 12 hex digits of the identity) never changes and is accepted wherever an
+  index is (``find``, ``selection.parse_indices``).
 * **One copy per identity.** A record's ``identity`` hashes its source, source id and the options that
-  change its content. Of several records with one identity only the first in the global order is visible; the
-  others are :attr:`StoreIndex.duplicates` (``validate`` reports them, ``e2data delete
-  --duplicates`` removes them).
+  change its content; a copy that changes nothing (``curate`` without a transform, ``merge --copy``,
+  ``compact``) keeps its original's (``store.writer.copy_identity``). Of several records with one identity
+  only the first in the global order is visible; the others are :attr:`StoreIndex.duplicates` (``validate``
+  reports them, ``e2data delete --duplicates`` removes them).
 * :meth:`StoreIndex._visible` is the hook for layers that hide more (tombstones, named splits, stores
   referenced by a merge).
 
@@ -39,10 +41,9 @@ from itertools import chain, compress, groupby, repeat
 from operator import attrgetter, gt, itemgetter, le, lt, sub
 
 from ..errors import E2DataError
+from ..selection import ID_LENGTH, is_episode_id  # the identity's first 12 hex digits: an episode's stable id
 from . import records
 from .layout import SEGMENTS, documents_of
-
-ID_LENGTH = 12  # hex digits of the identity that make an episode's stable id
 
 
 @dataclass(frozen=True, slots=True)
@@ -431,15 +432,18 @@ class StoreIndex:
         return iter(self.episodes)
 
     def find(self, ref: int | str) -> EpisodeEntry:
-        """The episode with index ``ref`` (an int or its decimal text; negative counts from the end) or with the
-        stable id ``ref`` (12 hex digits)."""
+        """The episode with index ``ref`` (an int or its decimal text: its position, which renumbers after a
+        delete; negative counts from the end) or with the stable id ``ref`` (12 hex digits). A ref the store
+        does not hold is one error line naming it."""
         n = len(self.episodes)
         text = str(ref).strip().lower()
-        if len(text) == ID_LENGTH and all(c in "0123456789abcdef" for c in text):
+        if is_episode_id(text):
             if self._by_id is None:
                 self._by_id = {e.id: e for e in self.episodes}
             e = self._by_id.get(text)
             if e is None:
+                if any(d.id == text for d in self.deleted):
+                    raise E2DataError(f"episode {text} is deleted (e2data delete --undo --episodes {text} restores it)")
                 raise E2DataError(f"no episode with id {text!r} in the store ({n} episodes)")
             return e
         try:

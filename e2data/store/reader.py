@@ -225,6 +225,23 @@ def _optional(view, kind: str, name: str):
     return value
 
 
+class PerCamera(dict):
+    """camera name -> array (``EpisodeView.targets``, ``EpisodeView.targets_mask``). Indexing it by anything
+    but a camera name (``ep.targets_mask[t]``, as if it were one array) is one error line saying so."""
+
+    def __init__(self, what: str, values: dict):
+        super().__init__(values)
+        self.what = what
+
+    def __getitem__(self, key):
+        if not isinstance(key, str):
+            raise E2DataError(
+                f"episode.{self.what} is per camera: episode.{self.what}[camera][...] "
+                f"(cameras: {', '.join(self) or 'none'}; the horizon mask alone is episode.horizon_mask)"
+            )
+        return super().__getitem__(key)
+
+
 class CameraView:
     """One camera of one episode. ``K`` (T,3,3) px, ``pose`` (T,4,4) T_base_cam in OpenCV axes. The schema's
     optional camera arrays are attributes of their name (``depth``: (T,H,W) float32 metres, 0 = invalid),
@@ -263,17 +280,19 @@ class CameraView:
 
     @cached_property
     def targets(self) -> np.ndarray:
+        """(T,H,10) float32 targets as stored (under the calibration in force). An uncalibrated camera's are
+        computed from its placeholder pose and mean nothing: use them only where ``targets_mask`` is True."""
         if self._overlay is not None:  # calibration overlay
             return self._overlay.rows("targets", self._a, self._b)
         return self._rows("targets")
 
     @cached_property
     def targets_mask(self) -> np.ndarray:
-        """(T,H) bool validity of this camera's targets: the episode's ``targets_mask``, all False while the
+        """(T,H) bool validity of this camera's targets: the episode's ``horizon_mask``, all False while the
         camera is uncalibrated (``targets.camera_mask``; a calibration version in force makes them valid)."""
         from ..targets import camera_mask  # here, not at import: targets needs scipy, which opening a store does not
 
-        return camera_mask(self.episode.targets_mask, self.calibrated)
+        return camera_mask(self.episode.horizon_mask, self.calibrated)
 
     def __getattr__(self, name: str):
         return _optional(self, "camera", name)
@@ -357,7 +376,9 @@ class EpisodeView:
         return self._rows("timestamp")
 
     @cached_property
-    def targets_mask(self) -> np.ndarray:
+    def horizon_mask(self) -> np.ndarray:
+        """(T,H) bool: False where step t+k is past the episode's end (the stored ``targets_mask`` array).
+        Not the validity of any camera's targets: that is ``targets_mask[camera]``."""
         return self._rows("targets_mask")
 
     @cached_property
@@ -365,9 +386,17 @@ class EpisodeView:
         return {n: CameraView(self, n) for n in self.entry.cameras}
 
     @property
-    def targets(self) -> dict[str, np.ndarray]:
-        """camera name -> (T,H,10) float32 targets."""
-        return {n: c.targets for n, c in self.cameras.items()}
+    def targets(self) -> PerCamera:
+        """camera name -> (T,H,10) float32 targets (``CameraView.targets``); valid only where
+        ``targets_mask[camera]`` is True (never for an uncalibrated camera)."""
+        return PerCamera("targets", {n: c.targets for n, c in self.cameras.items()})
+
+    @property
+    def targets_mask(self) -> PerCamera:
+        """camera name -> (T,H) bool validity of that camera's targets (``CameraView.targets_mask``): False past
+        the end and everywhere while the camera is uncalibrated. Per camera, because one episode can have
+        calibrated and uncalibrated cameras; the horizon alone is ``horizon_mask``."""
+        return PerCamera("targets_mask", {n: c.targets_mask for n, c in self.cameras.items()})
 
     def __repr__(self) -> str:
         return (

@@ -3,7 +3,8 @@
 A worker writes rows past the committed end of its segment, then commits by rewriting the segment's
 ``zarr.json`` attributes (an atomic replace on local disks, an atomic PUT on object stores) with the
 episode record appended. Killed workers leave only invisible rows; reruns skip committed keys, and an
-episode whose identity (source, source id, content options) is already committed is not written again.
+episode whose identity (source, source id, content options; a copy's: ``copy_identity``) is already committed
+is not written again.
 
 The arrays follow the schema (``store/arrays.py``): every array whose ``episode_field`` the episode (or a
 camera) holds is written from it in the stored dtype (``ArraySpec.stored``: depth metres -> uint16 mm), the
@@ -28,9 +29,10 @@ from isal.isal_zlib import crc32
 from .. import images as imgs
 from .. import profiling
 from .._version import __version__
-from ..episode import Episode
+from ..episode import Episode, Parent
 from ..errors import E2DataError
 from ..schemas import optional_fields
+from ..selection import ID_LENGTH
 from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
 from .append import ByteAppender, ChunkAppender, Put, store_writes
 from .arrays import create_group
@@ -65,7 +67,8 @@ class RunInfo:
 
     def identity(self, source: str, source_id: str) -> str:
         """An episode's identity: its source, its source id and the options that change its content (not the
-        input's path or a hash of files, not selection options): equal wherever and whenever it is converted."""
+        input's path or a hash of files, not selection options): equal wherever and whenever it is converted.
+        A copy of a stored episode has its identity from ``copy_identity`` instead."""
         content = {k: v for k, v in self.options.items() if k not in SELECTION_OPTIONS}
         ident = json.dumps({"source": source, "source_id": source_id, "options": content}, sort_keys=True, default=str)
         return hashlib.sha1(ident.encode()).hexdigest()
@@ -79,6 +82,26 @@ class RunInfo:
             "options": jsonable(self.options),
             "shard": list(self.shard),
         }
+
+
+def copy_identity(parent: Parent, spec: TargetSpec, encoding: str, quality: int) -> str:
+    """The identity of a copy of the stored episode ``parent`` (the store source) written with target spec
+    ``spec`` and frame ``encoding``/``quality``: the parent's own where the copy changes no content (no
+    ``parent.changes``, the parent's horizon, stride and encoding), so every store holding it, its curated
+    subsets and byte copies agree on it (``merge`` keeps it once); else a new identity that hashes the parent's
+    with the changes and the stored form."""
+    same = (parent.horizon, parent.stride, parent.encoding) == (spec.horizon, spec.stride, encoding)
+    if same and not parent.changes:
+        return parent.identity
+    derived = {
+        "parent": parent.identity,
+        "changes": parent.changes,
+        "horizon": spec.horizon,
+        "stride": spec.stride,
+        "encoding": encoding,
+        "quality": quality,
+    }
+    return hashlib.sha1(json.dumps(derived, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def _present(obj, kind: str) -> list[tuple[str, np.ndarray]]:
@@ -229,7 +252,12 @@ class StoreWriter:
         clock.start()
         ep.normalise()
         clock.lap("normalise")
-        identity = self.run.identity(ep.source, str(ep.source_id))
+        if ep.parent is None:
+            identity = self.run.identity(ep.source, str(ep.source_id))
+        else:  # a copy of a stored episode: its identity, or one derived from it that records the parent
+            identity = copy_identity(ep.parent, self.spec, self.encoding, self.quality)
+            if identity != ep.parent.identity:
+                ep.metadata["parent"] = ep.parent.identity[:ID_LENGTH]
         if identity in self._committed:
             return None
         record = _io(self.path, f"write episode {key}", lambda: self._append(ep, key, ordinal, identity, clock))
