@@ -34,8 +34,8 @@ SplitOpt = Annotated[
 ]
 
 TABLE_HELP = (
-    "Columns of `episodes`: index (the position; renumbers after a delete), id (the stable 12-digit id), key, "
-    "run, uid, source, source_id, task, robot, language (list), instruction, success, length, duration, fps, "
+    "Columns of `episodes`: index (the position; renumbers after a delete), key, run, uid, source, source_id, "
+    "id (the stable 12-digit id), task, robot, language (list), instruction, success, length, duration, fps, "
     "cameras (list), calibrated, calibration (per camera: calibration.<camera>.calibrated / version / "
     "residual_rot_deg / residual_trans_mm / reproj_px / quality), "
     "split, deleted, segment, store, metadata (JSON), meta_<field> for every metadata field, and "

@@ -36,12 +36,12 @@ def _empty_episodes():
 
     return {
         "index": pa.int64(),
-        "id": pa.string(),
         "key": pa.string(),
         "run": pa.string(),
         "uid": pa.string(),
         "source": pa.string(),
         "source_id": pa.string(),
+        "id": pa.string(),
         "task": pa.string(),
         "robot": pa.string(),
         "language": pa.list_(pa.string()),

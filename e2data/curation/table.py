@@ -1,8 +1,8 @@
 """The episode index as tables: one row per committed episode (``episodes``), per episode camera
 (``cameras``), and the per-camera geometry that ``validate`` checks (``geometry``).
 
-``episodes`` columns: index (the position, renumbered by a delete), id (the stable 12-digit id), key, run,
-uid (run/key), source, source_id, task, robot, language (list), instruction (the first one), success,
+``episodes`` columns: index (the position, renumbered by a delete), key, run, uid (run/key), source,
+source_id, id (the stable 12-digit id), task, robot, language (list), instruction (the first one), success,
 length (steps), duration (s, last minus first timestamp), fps, cameras (list), calibrated (every camera
 calibrated), calibration (a struct per camera name: calibrated, version, pose_source, residual_rot_deg,
 residual_trans_mm, reproj_px, quality), split (from the store's default split, else NULL), deleted, segment,
@@ -169,12 +169,12 @@ def episode_columns(
     splits, deleted = splits or {}, deleted or set()
     cols: dict[str, list] = {
         "index": [e.index if e.index >= 0 else None for e in entries],
-        "id": [e.id for e in entries],
         "key": [e.key for e in entries],
         "run": [e.run for e in entries],
         "uid": uids,
         "source": [e.source for e in entries],
         "source_id": [e.source_id for e in entries],
+        "id": [e.id for e in entries],
         "task": [e.task for e in entries],
         "robot": [e.robot for e in entries],
         "language": [list(e.language) for e in entries],
