@@ -303,7 +303,7 @@ def _targets_became_valid_and_true(s, truth):
     g = targets.gripper_for_targets(e.gripper, e.gripper_cmd)
     spec = targets.TargetSpec.from_attrs(e.target_spec)
     for c, cam in e.cameras.items():
-        assert np.array_equal(cam.targets_mask, e.targets_mask) and cam.targets_mask.any()
+        assert np.array_equal(cam.targets_mask, e.horizon_mask) and cam.targets_mask.any()
         true = targets.compute_targets(truth[c], e.ee_pose, g, spec)
         got = np.asarray(cam.targets, dtype=np.float64)
         assert np.abs(got - true)[..., targets.ROTATION].max() < 0.02, c  # ~1 deg

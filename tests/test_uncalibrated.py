@@ -118,7 +118,7 @@ def test_a_calibration_version_in_force_makes_exactly_its_cameras_valid(bridge_s
     )
     s = e2data.open_store(path)
     cam = s.episode(0).cameras["image_0"]
-    assert cam.calibrated and np.array_equal(cam.targets_mask, s.episode(0).targets_mask)
+    assert cam.calibrated and np.array_equal(cam.targets_mask, s.episode(0).horizon_mask)
     ep0 = s.episode(0)
     want = targets.compute_targets(
         poses,
