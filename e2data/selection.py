@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from .errors import E2DataError
 
+ID_LENGTH = 12  # hex digits of an episode's stable id (``store.index.EpisodeEntry.id``)
+
 
 def split_list(text: str | None) -> list[str]:
     """'a, b,,c' -> ['a', 'b', 'c']: the comma-separated names of an option, blanks dropped; None or '' -> []."""
@@ -57,9 +59,6 @@ def parse_shard(text: str | None) -> tuple[int, int]:
     if n < 1 or not 0 <= i < n:
         raise E2DataError(f"--shard {text!r}: expected 0 <= i < n")
     return (i, n)
-
-
-ID_LENGTH = 12  # hex digits of an episode's stable id (``store.index.EpisodeEntry.id``)
 
 
 def is_episode_id(text: str) -> bool:

@@ -143,7 +143,6 @@ class StoreConverter(Converter):
             "id": ep.id,
             "run": ep.entry.run,
         }
-        self._copied.append(ep.id)
         out = Episode(
             source=ep.source,
             source_id=ep.source_id,
@@ -165,6 +164,7 @@ class StoreConverter(Converter):
             encoding=ep.entry.segment.cameras[next(iter(ep.entry.cameras))].encoding if ep.entry.cameras else "",
             changes=self._changes(list(ep.cameras), names),
         )
+        self._copied.append(ep.id)
         return out
 
     def _changes(self, stored: list[str], kept: list[str]) -> dict:
