@@ -41,6 +41,7 @@ def _empty_episodes():
         "uid": pa.string(),
         "source": pa.string(),
         "source_id": pa.string(),
+        "id": pa.string(),
         "task": pa.string(),
         "robot": pa.string(),
         "language": pa.list_(pa.string()),

@@ -370,7 +370,7 @@ class StoreDataset(Dataset):
         a longer H is ``targets.chunk`` of the stored poses (the function that wrote the cache)."""
         horizon, space = self.config.horizon, self.config.action_space
         if space == "ours" and horizon <= stored_horizon:
-            y, mask = np.asarray(cam.targets[t, :horizon], dtype=np.float32), ep.targets_mask[t, :horizon]
+            y, mask = np.asarray(cam.targets[t, :horizon], dtype=np.float32), ep.horizon_mask[t, :horizon]
             return y, self._camera_mask(cam, mask)
         spec = targets.TargetSpec.from_attrs(ep.target_spec, horizon=horizon)
         y, mask = targets.chunk(
