@@ -411,10 +411,36 @@ def test_train_takes_a_named_split_and_the_stores_own_statistics(metaworld_store
     r = CliRunner().invoke(app, common + ["--val-fraction", "0", "--out", str(tmp_path / "c")])
     assert r.exit_code == 0, r.output
     assert json.loads(r.stdout)["normalisation"].startswith("computed from")
+    assert json.loads(r.stdout)["val_skipped"] == "--val-fraction 0" and "no validation" not in r.stderr
     r = CliRunner().invoke(
         app, ["train", "--store", str(metaworld_store), "--split", "train", "--out", str(tmp_path / "d")]
     )
     assert r.exit_code == 1 and "has no split yet" in r.output
+
+
+def test_a_val_part_without_samples_is_said_and_recorded(metaworld_store, tmp_path):
+    """Validation is asked for (--val-fraction 0.5) but the one selected episode goes to training: the run
+    says so in one line on stderr, trains, and records why it has no validation (summary, config.json,
+    checkpoint, an empty val_loss column). A run that validates records nothing."""
+    from e2data.learning.checkpoint import load_checkpoint
+
+    args = ["train", "--store", str(metaworld_store), "--cameras", ",".join(CAMS), "--steps", "2", "--json"] + TINY
+    r = CliRunner().invoke(app, args + ["--val-fraction", "0.5", "--where", "index = 0", "--out", str(tmp_path / "a")])
+    assert r.exit_code == 0, r.output
+    notes = [line for line in r.stderr.splitlines() if "no validation" in line]
+    assert notes == [
+        f"no validation: no val samples in {metaworld_store} (episodes need >= 2 steps and the cameras {CAMS})"
+    ]
+    summary = json.loads(r.stdout)
+    assert summary["val_loss"] is None and summary["val_skipped"].startswith("no val samples in")
+    assert json.loads((tmp_path / "a" / "config.json").read_text())["val_skipped"] == summary["val_skipped"]
+    assert load_checkpoint(tmp_path / "a")["val_skipped"] == summary["val_skipped"]
+    assert [row["val_loss"] for row in _metrics(tmp_path / "a")] == [""]
+
+    r = CliRunner().invoke(app, args + ["--val-fraction", "0.5", "--out", str(tmp_path / "b")])
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    assert summary["val_skipped"] is None and summary["val_loss"] > 0 and "no validation" not in r.stderr
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -492,7 +518,7 @@ class _Replay:
         from e2data.learning.rollout import decode_chunk, policy_view
 
         self.ds, self.entry, self.execute, self.step = ds, ds.index[0], execute, 0
-        self.ep = ds._episode_view(self.entry.store, self.entry.episode)
+        self.ep = ds.episode_view(self.entry.store, self.entry.episode)
         self._view, self._decode = policy_view, decode_chunk
 
     def act(self, obs, language, embodiment, generator):

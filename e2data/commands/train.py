@@ -205,6 +205,7 @@ def train(
                     "step": r.step,
                     "loss": finite(r.loss),
                     "val_loss": finite(r.val_loss),
+                    "val_skipped": r.val_skipped,
                     "seconds": round(r.seconds, 2),
                     "out": r.out,
                     "checkpoint": checkpoint,
@@ -216,6 +217,7 @@ def train(
         )
         return
     val = "" if r.val_loss is None else f", val loss {r.val_loss:.4f}"
+    val += f", no validation ({r.val_skipped})" if r.val_skipped else ""
     out.print(
         f"trained to step {r.step}: loss {r.loss:.4f}{val} in {r.seconds:.0f} s -> {checkpoint}",
         highlight=False,

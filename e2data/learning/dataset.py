@@ -23,9 +23,9 @@ store/episode/t int              where the sample came from; ``ref_camera`` str:
 
 Only relative quantities (camera-to-camera poses, EE in the reference camera) reach the model, so
 everything it sees is unchanged when the base frame moves (``observation``, shared with closed-loop
-evaluation). Targets come from ``e2data.targets``: for ``action_space='ours'`` up to the
-stored horizon they are the stored cache of the reference camera; the baselines ``ee``/``be``/``ce``
-(and ``full``) and longer horizons are ``targets.chunk`` of the stored poses.
+evaluation). Targets come from ``e2data.targets`` (one rule, ``StoreDataset.target``): for
+``action_space='ours'`` up to the stored horizon they are the stored cache of the reference camera; the
+baselines ``ee``/``be``/``ce`` (and ``full``) and longer horizons are ``targets.chunk`` of the stored poses.
 
 Uncalibrated cameras (stored ``calibrated: false`` with a placeholder pose, under the calibration in force)
 are skipped: an episode keeps its calibrated cameras, one with none left gives no samples, and
@@ -53,6 +53,11 @@ from .. import targets
 from ..errors import E2DataError
 from .episodes import Episode, build_index
 from .observation import assemble, decode_fitted, image_fit
+
+
+class NoSamples(E2DataError):
+    """A split of the stores has no sample under the configuration (no episode in it, or none with two steps
+    and a usable camera). ``train`` skips validation on this error alone."""
 
 
 # --------------------------------------------------------------------------- configuration
@@ -92,7 +97,8 @@ class DataConfig:
             self.weights = [float(w) for w in self.weights]
             if len(self.weights) != len(self.stores) or any(w < 0 for w in self.weights) or sum(self.weights) <= 0:
                 raise E2DataError(
-                    f"--weights {self.weights}: expected {len(self.stores)} non-negative numbers (one per store) with a positive sum"
+                    f"--weights {self.weights}: expected {len(self.stores)} non-negative numbers (one per store) "
+                    "with a positive sum"
                 )
         if self.action_space not in targets.ACTION_SPACES:
             raise E2DataError(
@@ -118,9 +124,8 @@ class DataConfig:
 class _SampleDraws:
     """The random choices of one training sample, from (seed, sample_seed) alone: a camera order and a prompt.
 
-    Two 64-bit words of a BLAKE2b hash of the pair (about a microsecond; a numpy Generator per sample cost
-    as much as the rest of the sample's geometry): the first picks one of the n! camera orders (factorial
-    number system), the second the prompt."""
+    Two 64-bit words of a BLAKE2b hash of the pair (no generator state per sample): the first picks one of
+    the n! camera orders (factorial number system), the second the prompt."""
 
     def __init__(self, seed: int, sample_seed: int):
         digest = hashlib.blake2b(f"{seed}:{sample_seed}".encode(), digest_size=16).digest()
@@ -193,25 +198,32 @@ class StoreDataset(Dataset):
         )
         if len(self) == 0 and self.uncalibrated["episodes"]:
             cams = ", ".join(f"{n} ({k} episodes)" for n, k in self.uncalibrated["cameras"].items())
-            raise E2DataError(
+            raise NoSamples(
                 f"no calibrated camera in {', '.join(config.stores)}: {cams} uncalibrated (targets masked); "
                 "calibrate them first (e2data calibrate run --episodes A:B --wrist CAMERA and/or --fixed CAMERAS "
                 "--write; docs/calibrate.md) or pass --include-uncalibrated to train on their placeholder poses"
             )
         if len(self) == 0:
-            raise E2DataError(
-                f"no {split} samples in {', '.join(config.stores)} (episodes need >= 2 steps and the cameras {config.cameras})"
+            raise NoSamples(
+                f"no {split} samples in {', '.join(config.stores)} "
+                f"(episodes need >= 2 steps and the cameras {config.cameras})"
             )
 
     # ------------------------------------------------------------------ stores (opened once per process)
+    @property
+    def stores(self) -> list:
+        """The opened ``Store`` of each of ``config.stores``, in order (``Episode.store`` indexes it): this
+        process's handles, opened on first use and again in a forked worker."""
+        return self._open()
+
     def _open(self):
         from ..store.reader import open_store
 
         if self._stores is None or self._pid != os.getpid():
-            if self._pid != os.getpid():  # a forked worker: never reuse the parent's handles (object-store
-                self.open_count = self.episode_loads = (
-                    0  # clients hold event loops and connections that do not survive a fork)
-                )
+            if self._pid != os.getpid():
+                # a forked worker never reuses the parent's handles (object-store clients hold event loops
+                # and connections that do not survive a fork); its counters start at 0
+                self.open_count = self.episode_loads = 0
             self._stores = [open_store(p) for p in self.config.stores]
             self._pid = os.getpid()
             self._cache = OrderedDict()
@@ -220,9 +232,9 @@ class StoreDataset(Dataset):
 
     def before_fork(self) -> None:
         """Import here what every worker's first read needs, once, instead of in each forked worker: opening
-        a store reads its metadata without zarr, so a worker forked from a process that has not read an array
-        yet imported zarr itself (0.2-0.27 s of CPU and 0.3-0.5 s before its first sample, against ~40 ms
-        with zarr imported). No store handle is shared: each worker still opens its own (``_open``)."""
+        a store reads its metadata without zarr, so without this a worker forked before any array was read
+        imports zarr itself before its first sample. No store handle is shared: each worker still opens its
+        own (``stores``)."""
         import zarr  # noqa: F401
 
     def __getstate__(self):
@@ -245,7 +257,8 @@ class StoreDataset(Dataset):
             self._cache.move_to_end(key)
         return loaded
 
-    def _episode_view(self, d: int, e: int):
+    def episode_view(self, d: int, e: int):
+        """The ``EpisodeView`` of episode ``e`` of store ``d`` (this process's LRU episode cache)."""
         return self._loaded(d, e).view
 
     # ------------------------------------------------------------------ protocol
@@ -283,9 +296,8 @@ class StoreDataset(Dataset):
         """A batch (torch's batched fetch): the frames of all its samples are read first, together, one
         ``Store.encoded_frames`` call per store (one round of concurrent ranged GETs on object stores)."""
         plans = [self._plan(item) for item in items]
-        batch_episodes: dict[
-            tuple[int, int], _Loaded
-        ] = {}  # held for the batch: each loaded once, whatever the cache size
+        # the batch's episodes, held for the batch: each loaded once, whatever the cache size
+        batch_episodes: dict[tuple[int, int], _Loaded] = {}
         wanted: dict[int, list] = {}
         for k, (entry, t, cams, _, _) in enumerate(plans):
             key = (entry.store, entry.episode)
@@ -331,12 +343,7 @@ class StoreDataset(Dataset):
             float(loaded.gripper[t]),
             self.config.max_cameras,
         )
-        horizon = self.config.horizon
-        if self.config.action_space == "ours" and horizon <= loaded.stored_horizon:  # the stored cache
-            target = np.asarray(views[order[0]].targets[t, :horizon], dtype=np.float32)
-            mask = self._camera_mask(views[order[0]], loaded.view.targets_mask[t, :horizon])
-        else:
-            target, mask = self.target(loaded.view, t, cams[0])
+        target, mask = self._target(loaded.view, views[order[0]], t, loaded.stored_horizon)
         prompts = loaded.prompts
         lang = prompts[draws.choice(len(prompts))] if draws is not None else prompts[0]
         obs.update(
@@ -352,13 +359,19 @@ class StoreDataset(Dataset):
         return obs
 
     def target(self, ep, t: int, ref: str) -> tuple[np.ndarray, np.ndarray]:
-        """(H,10) float32 target of step t in camera ``ref`` and its (H,) mask."""
+        """(H,10) float32 target of step t of the episode view ``ep`` in camera ``ref`` and its (H,) mask:
+        what a sample with reference camera ``ref`` carries (``_target``)."""
+        return self._target(ep, ep.cameras[ref], t, targets.TargetSpec.from_attrs(ep.target_spec).horizon)
+
+    def _target(self, ep, cam, t: int, stored_horizon: int) -> tuple[np.ndarray, np.ndarray]:
+        """The one rule for a target: (H,10) float32 [t, rot6d, gripper] of step t in camera view ``cam`` of
+        ``ep`` (stored horizon ``stored_horizon``) and its (H,) mask. ``action_space='ours'`` with H at most
+        the stored horizon reads the stored cache (the first H steps of ``cam.targets``); any other space or
+        a longer H is ``targets.chunk`` of the stored poses (the function that wrote the cache)."""
         horizon, space = self.config.horizon, self.config.action_space
-        cam = ep.cameras[ref]
-        if space == "ours" and horizon <= targets.TargetSpec.from_attrs(ep.target_spec).horizon:  # the stored cache
-            return np.asarray(cam.targets[t, :horizon], dtype=np.float32), self._camera_mask(
-                cam, ep.targets_mask[t, :horizon]
-            )
+        if space == "ours" and horizon <= stored_horizon:
+            y, mask = np.asarray(cam.targets[t, :horizon], dtype=np.float32), ep.targets_mask[t, :horizon]
+            return y, self._camera_mask(cam, mask)
         spec = targets.TargetSpec.from_attrs(ep.target_spec, horizon=horizon)
         y, mask = targets.chunk(
             cam.pose, ep.ee_pose, targets.gripper_for_targets(ep.gripper, ep.gripper_cmd), spec, space, steps=[t]
@@ -378,4 +391,5 @@ class StoreDataset(Dataset):
         cams = list(entry.cameras)
         if sample_seed is not None and self.config.shuffle_cameras:
             cams = [cams[j] for j in _SampleDraws(self.config.seed, sample_seed).order(len(cams))]
-        return self.target(self._episode_view(entry.store, entry.episode), t, cams[0])[0]
+        loaded = self._loaded(entry.store, entry.episode)
+        return self._target(loaded.view, loaded.view.cameras[cams[0]], t, loaded.stored_horizon)[0]

@@ -1,9 +1,15 @@
-"""Training loop: AdamW with linear warm-up (then constant or cosine decay), mixed precision on CUDA, checkpoints, resume, metrics CSV.
+"""Training loop: AdamW with linear warm-up (then constant or cosine decay), mixed precision on CUDA,
+checkpoints, resume, metrics CSV.
 
 A run directory holds ``last.pt`` (the checkpoint ``e2data eval`` reads: model, optimiser, schedule,
 step, the data/policy/training configuration and the target normalisation), ``config.json`` and
 ``metrics.csv`` (step, loss, val_loss, lr, samples_per_s, elapsed_s). Everything random is derived from
 the seed and the step (sampler stream, diffusion noise), so ``resume`` continues the same run exactly.
+
+Validation runs on the val part of the stores (``--val-fraction``'s hash split, or the named split's val
+part with ``--split``). A run without one (``--val-fraction 0``, ``--split val``, or a val part with no
+sample: ``dataset.NoSamples``, then said in one line on stderr) has an empty ``val_loss`` column, and
+``val_skipped`` (config.json, the checkpoint, ``TrainResult``) says why; any other error stops the run.
 """
 
 from __future__ import annotations
@@ -11,6 +17,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -21,7 +28,7 @@ from torch.utils.data import default_collate
 
 from ..errors import E2DataError
 from .checkpoint import CHECKPOINT, FORMAT, load_checkpoint, load_encoder_weights, save_checkpoint
-from .dataset import DataConfig, StoreDataset
+from .dataset import DataConfig, NoSamples, StoreDataset
 from .policy import Policy, PolicyConfig
 from .sampling import MixtureSampler, make_loader
 
@@ -62,6 +69,7 @@ class TrainResult:
     loss: float
     val_loss: float | None
     seconds: float
+    val_skipped: str | None = None  # why the run has no validation (None: it validated)
     history: list[dict] = field(default_factory=list)
     normalisation: str = ""
     uncalibrated: dict = field(default_factory=dict)  # StoreDataset.uncalibrated of the training set
@@ -110,7 +118,7 @@ def stored_statistics(
     c = ds.config
     if len(c.stores) != 1 or c.success_only:
         return None
-    store = ds._open()[0]
+    store = ds.stores[0]
     if requested_cameras is None and any(len(e.cameras) != len(store.index[e.episode].cameras) for e in ds.index):
         return None  # the run uses a subset of some episodes' cameras: no stats entry describes that
     indices = sorted(ds.index.episode.tolist())
@@ -138,7 +146,7 @@ def turned_cameras(ds: StoreDataset) -> list[str]:
     default, ``curate --upright``), read from the first training episode of each segment. An evaluation has
     to render the same views: ``eval metaworld`` turns its upside-down cameras only when this list is not
     empty. One line when some training episodes have a camera turned and others the same camera raw."""
-    stores, seen, views = ds._open(), set(), {}
+    stores, seen, views = ds.stores, set(), {}
     for d, e in ds.episodes():
         entry = stores[d].index[e]
         if (d, entry.segment.name) in seen:
@@ -155,6 +163,21 @@ def turned_cameras(ds: StoreDataset) -> list[str]:
             "(converted with --no-upright); train on one kind or turn them all with e2data curate --upright"
         )
     return sorted(n for n, v in views.items() if True in v)
+
+
+def validation_set(data: DataConfig) -> tuple[StoreDataset | None, str | None]:
+    """(the val part of ``data``'s stores, None), or (None, why there is none): ``--val-fraction 0``,
+    ``--split val`` (the training part is the val part), or a val part without samples (``NoSamples``, also
+    said in one line on stderr, since the run asked for validation). Any other error propagates."""
+    if data.split == "val":
+        return None, "--split val: the val part is the training part"
+    if data.split is None and data.val_fraction == 0:
+        return None, "--val-fraction 0"
+    try:
+        return StoreDataset(data, "val"), None
+    except NoSamples as e:
+        print(f"no validation: {e}", file=sys.stderr)
+        return None, str(e)
 
 
 LR_SCHEDULES = ("constant", "cosine")
@@ -229,11 +252,7 @@ def train(
     requested_cameras = list(data.cameras) if data.cameras else None
     if data.cameras is None:  # freeze the camera list the model was trained with (eval renders these)
         data.cameras = train_ds.index[0].cameras
-    try:
-        wants_val = data.split not in (None, "val") if data.split else data.val_fraction > 0
-        val_ds = StoreDataset(data, "val") if wants_val else None
-    except E2DataError:
-        val_ds = None
+    val_ds, val_skipped = validation_set(data)
     policy_cfg.horizon, policy_cfg.image_size = data.horizon, data.image_size
     policy_cfg.max_cameras, policy_cfg.action_space = data.max_cameras, data.action_space
 
@@ -244,7 +263,8 @@ def train(
         mean, std, source = found
     else:
         mean, std = target_statistics(train_ds, cfg.stats_samples, cfg.seed)
-        source = f"computed from {min(cfg.stats_samples, len(train_ds) * 4)} training draws (no stored statistics match this run)"
+        draws = min(cfg.stats_samples, len(train_ds) * 4)
+        source = f"computed from {draws} training draws (no stored statistics match this run)"
     policy = Policy(policy_cfg, mean, std).to(device)
     if cfg.encoder_checkpoint and ck is None:
         load_encoder_weights(policy, cfg.encoder_checkpoint)
@@ -280,6 +300,7 @@ def train(
             "train_episodes": len(train_ds.episodes()),
             "val_episodes": len(val_ds.episodes()) if val_ds else 0,
         },
+        "val_skipped": val_skipped,
     }
     (out / "config.json").write_text(
         json.dumps({k: v for k, v in meta.items() if k not in ("normalisation",)}, indent=2)
@@ -382,6 +403,7 @@ def train(
         loss=final,
         val_loss=loss_val,
         seconds=time.time() - t0,
+        val_skipped=val_skipped,
         history=history,
         normalisation=source,
         uncalibrated=train_ds.uncalibrated,
