@@ -124,7 +124,8 @@ def compact(
         typer.Option(
             "--min-age",
             min=0,
-            help="Leave segments written in the last N seconds alone (a writer may still be appending).",
+            help="Leave segments written in the last N seconds alone (a writer may still be appending); "
+            "0 compacts right after a delete.",
         ),
     ] = 600.0,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Only say what would be rewritten.")] = False,
@@ -145,7 +146,7 @@ def compact(
         print(json.dumps({"store": default_store_path(store), **asdict(report), "dry_run": dry_run}, indent=2))
         return
     out.print(
-        f"{default_store_path(store)}: {'(dry run) ' if dry_run else ''}{report.summary()}",
+        f"{default_store_path(store)}: {report.summary()}",
         highlight=False,
         markup=False,
         soft_wrap=True,

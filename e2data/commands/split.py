@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from .common import StoreOpt, json_option, out, user_errors
+from .common import StoreOpt, json_option, out, tagged, user_errors
 from .selection import WhereOpt
 
 
@@ -27,6 +27,9 @@ def split(
         str, typer.Option("--name", help="Name of the split (several can be stored; the last written is the default).")
     ] = "default",
     where: WhereOpt = None,
+    replace: Annotated[
+        bool, typer.Option("--replace", help="Replace a different split already stored under --name.")
+    ] = False,
     as_json: json_option("Print the summary as JSON.") = False,
 ):
     """Store a train/val/test split: a hash of each episode's identity (or task / scene with --by) decides its
@@ -34,11 +37,14 @@ def split(
 
     `train`, `stats`, `episodes` and the other selecting commands take --split train|val|test; the `split`
     column of the episode table shows it. With --where only the matching episodes are in the split.
+
+    A part left empty (too few episodes, tasks or scenes for its fraction) or parts far from the asked
+    fractions are warned about on stderr, with the fraction that would fill an empty part. A different split
+    already stored under --name is kept unless --replace.
     """
     import json
-    from collections import Counter
 
-    from ..curation.splits import assignment, write_split
+    from ..curation.splits import balance, write_split
     from ..store.reader import open_store
 
     s = open_store(store)
@@ -46,14 +52,17 @@ def split(
         from ..curation.sql import EpisodeSQL
 
         EpisodeSQL(s, splits={}).where(where)
-    d = write_split(s.path, val, test, by=by, seed=seed, name=name, where=where)
-    counts = Counter(assignment(open_store(s.path), name).values())
+    d = write_split(s.path, val, test, by=by, seed=seed, name=name, where=where, replace=replace)
+    counts, warnings = balance(open_store(s.path), name)
     summary = {
         "store": s.path,
         "split": name,
         **{k: d[k] for k in ("val", "test", "by", "seed", "where")},
-        "episodes": {p: counts.get(p, 0) for p in ("train", "val", "test")},
+        "episodes": counts,
+        "warnings": warnings,
     }
+    for w in warnings:
+        tagged("warning:", "yellow", w)
     if as_json:
         print(json.dumps(summary, indent=2))
         return

@@ -7,6 +7,10 @@ copies and merges of an episode land in the same part), ``task:<task>`` (``--by 
 ``scene:<scene>`` (``--by scene``: the metadata field ``scene_id`` or ``scene``, else the source and task).
 Adding episodes never moves an existing one; nothing but the definition is stored.
 
+``balance`` says what a definition gives on a store's episodes: an empty part (with the smallest fraction
+that would put an episode there, under the same seed) or parts far from the asked fractions (small stores,
+few tasks or scenes with ``--by``); ``e2data split`` prints it.
+
 Layout: group ``splits`` with attribute ``splits = {"default": name, "definitions": {name: {val, test,
 by, seed, where, created}}}``, written in one atomic metadata replace.
 """
@@ -98,13 +102,8 @@ def _record_like(ep) -> dict:
     return {"source": ep.source, "source_id": ep.source_id, "task": ep.task, "metadata": ep.metadata}
 
 
-def assignment(store, name: str | None = None, episodes=None) -> dict[str, str] | None:
-    """uid (run/key) -> part for the live episodes under the split ``name`` (default split); None if the
-    store has no split. Episodes outside the split's ``where`` are absent."""
-    found = definition(store, name)
-    if found is None:
-        return None
-    _, d = found
+def members(store, d: dict, episodes=None) -> list:
+    """The live episodes of ``store`` (or ``episodes``) that the split definition ``d`` covers (its ``where``)."""
     eps = list(store) if episodes is None else list(episodes)
     if d.get("where"):
         from .sql import EpisodeSQL, referenced_tables
@@ -116,7 +115,67 @@ def assignment(store, name: str | None = None, episodes=None) -> dict[str, str] 
             ).where(d["where"])
         )
         eps = [ep for ep in eps if ep.index in inside]
-    return {f"{ep.entry.run}/{ep.entry.key}": part_of(_record_like(ep), d) for ep in eps}
+    return eps
+
+
+def assignment(store, name: str | None = None, episodes=None) -> dict[str, str] | None:
+    """uid (run/key) -> part for the live episodes under the split ``name`` (default split); None if the
+    store has no split. Episodes outside the split's ``where`` are absent."""
+    found = definition(store, name)
+    if found is None:
+        return None
+    _, d = found
+    return {f"{ep.entry.run}/{ep.entry.key}": part_of(_record_like(ep), d) for ep in members(store, d, episodes)}
+
+
+LOPSIDED = 0.1  # a part whose share of the episodes is this far (absolute) from its asked fraction is reported
+
+
+def _above(value: float) -> float:
+    """The smallest fraction with two decimals strictly above ``value``."""
+    return (np.floor(value * 100 + 1e-9) + 1) / 100
+
+
+def balance(store, name: str | None = None) -> tuple[dict[str, int], list[str]]:
+    """({part: episodes}, one-line warnings) of the split ``name`` on the store's live episodes: a part asked
+    for (fraction > 0) that holds no episode, with the smallest two-decimal fraction that would give it one
+    under this seed (the other fraction unchanged), and parts whose shares are more than ``LOPSIDED`` from the
+    asked fractions. Costs one hash per covered episode."""
+    _, d = definition(store, name)
+    val, test, by, seed = float(d["val"]), float(d.get("test", 0.0)), d.get("by", "episode"), int(d.get("seed", 0))
+    records = [_record_like(ep) for ep in members(store, d)]
+    groups = [group_key(r, by) for r in records]
+    values = split_values(seed, groups) if records else np.zeros(0)
+    parts = [part(float(u), val, test) for u in values]
+    counts = {p: parts.count(p) for p in PARTS}
+    n = len(records)
+    if n == 0:
+        return counts, ["the split covers no episode (check --where)"]
+    unit = "episodes" if by == "episode" else f"episodes in {len(set(groups))} {by}s"
+    asked = {"train": 1.0 - val - test, "val": val, "test": test}
+    messages, empty = [], set()
+    for p, lo, other in (("val", 0.0, test), ("test", val, val)):
+        if asked[p] == 0 or counts[p]:
+            continue
+        empty.add(p)
+        later = values[values >= lo]
+        need = _above(float(later.min()) - lo) if len(later) else None
+        hint = (
+            f"; --{p} {need:g} would put at least one there (--seed {seed})"
+            if need is not None and need + other < 1
+            else ""
+        )
+        messages.append(f"{p} is empty: --{p} {asked[p]:g} puts none of the {n} {unit} there{hint}")
+    if counts["train"] == 0:
+        empty.add("train")
+        messages.append(f"train is empty: --val {val:g} --test {test:g} put all {n} {unit} in val or test")
+    share = {p: counts[p] / n for p in PARTS}
+    if any(abs(share[p] - asked[p]) > LOPSIDED + 1e-9 for p in PARTS if p not in empty):
+        got = ", ".join(f"{p} {share[p]:.0%}" for p in PARTS)
+        want = "/".join(f"{asked[p]:.0%}" for p in PARTS)
+        why = "few episodes" if by == "episode" else f"each {by} goes to one part"
+        messages.append(f"lopsided split: {got} of {n} {unit} (asked {want} train/val/test; {why})")
+    return counts, messages
 
 
 def write_split(
@@ -128,8 +187,11 @@ def write_split(
     name: str = DEFAULT_NAME,
     where: str | None = None,
     make_default: bool = True,
+    replace: bool = True,
 ) -> dict:
-    """Store the split definition ``name`` (replacing one of that name); returns the definition."""
+    """Store the split definition ``name``; returns the definition. A different definition already stored
+    under ``name`` is replaced only with ``replace`` (else one line, nothing written); the same one is
+    written again."""
     from ..store.layout import open_root
 
     check_fractions(val, test)
@@ -147,6 +209,13 @@ def write_split(
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "rule": "sha1(seed:group) < val | < val+test",
     }
+    old = defs.get(name)
+    if old is not None and not replace and any(old.get(k) != d[k] for k in ("val", "test", "by", "seed", "where")):
+        raise E2DataError(
+            f"--name {name!r}: the store already has a split of that name (--val {old.get('val'):g} --test "
+            f"{old.get('test', 0.0):g} --by {old.get('by', 'episode')} --seed {old.get('seed', 0)}); pass "
+            "--replace to replace it, or choose another --name"
+        )
     defs[name] = d
     group.attrs["splits"] = {
         "default": name if make_default or default is None else default,

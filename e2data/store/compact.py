@@ -59,30 +59,50 @@ def superseded(segment_attrs: dict[str, dict]) -> set[str]:
     return hidden
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" + ("" if n == 1 else "s")
+
+
 @dataclass
 class CompactionReport:
-    rewritten: list[tuple[str, str]] = field(default_factory=list)  # (old, new)
+    rewritten: list[tuple[str, str]] = field(default_factory=list)  # (old, new); new is '?' in a dry run
     removed: list[str] = field(default_factory=list)  # segments (or leftovers) removed
     kept_calibrated: list[str] = field(default_factory=list)
     skipped_active: list[str] = field(default_factory=list)
     dead_episodes: int = 0
     bytes_before: int = 0
     bytes_after: int = 0
+    dry_run: bool = False
+    min_age: float = DEFAULT_MIN_AGE
 
     def summary(self) -> str:
-        parts = [
-            f"{len(self.rewritten)} segments rewritten",
-            f"{self.dead_episodes} deleted episodes dropped",
-            f"{len(self.removed)} old segments removed",
-        ]
-        if self.bytes_before:
-            parts.append(f"{(self.bytes_before - self.bytes_after) / 2**20:.1f} MiB reclaimed")
+        """One line: what was done (a dry run: what would be; the space it frees is known only after a real
+        run), and why segments that need a rewrite were left alone (younger than ``min_age``: how to force it)."""
+        if not (self.rewritten or self.removed or self.dead_episodes):
+            parts = ["nothing to rewrite" if self.skipped_active or self.kept_calibrated else "nothing to compact"]
+        elif self.dry_run:
+            parts = [
+                f"would rewrite {_count(len(self.rewritten), 'segment')} "
+                f"({_count(self.dead_episodes, 'deleted episode')} dropped; the space is known after the run)"
+            ] * bool(self.rewritten)
+            parts += [f"would remove {_count(len(self.removed), 'leftover segment')}"] * bool(self.removed)
+        else:
+            parts = [
+                f"{_count(len(self.rewritten), 'segment')} rewritten",
+                f"{_count(self.dead_episodes, 'deleted episode')} dropped",
+                f"{_count(len(self.removed), 'old segment')} removed",
+            ]
+            if self.bytes_before:
+                parts.append(f"{(self.bytes_before - self.bytes_after) / 2**20:.1f} MiB reclaimed")
+        left = "would be left alone" if self.dry_run else "left alone"
         if self.skipped_active:
             parts.append(
-                f"{len(self.skipped_active)} active segments left alone (written in the last --min-age seconds)"
+                f"{_count(len(self.skipped_active), 'segment')} with deleted episodes or unfinished writes {left}: "
+                f"written in the last {self.min_age:g} s (--min-age, in case a writer is still appending); run "
+                "again later, or pass --min-age 0 when no writer is running"
             )
         if self.kept_calibrated:
-            parts.append(f"{len(self.kept_calibrated)} kept: a calibration version refers to their rows")
+            parts.append(f"{len(self.kept_calibrated)} {left}: a calibration version refers to their rows")
         return "; ".join(parts)
 
 
@@ -278,7 +298,7 @@ def compact(path: str, min_age: float = DEFAULT_MIN_AGE, dry_run: bool = False, 
     is called at each stage: 'written', 'published', 'tombstones', 'removing', 'removed'."""
     root = open_root(path, mode="r+")
     files = _Files(path)
-    report = CompactionReport()
+    report = CompactionReport(dry_run=dry_run, min_age=min_age)
     report.bytes_before = files.size()
     segments = dict(root[SEGMENTS].groups())
     attrs = {n: g.attrs.asdict() for n, g in segments.items()}
@@ -287,7 +307,7 @@ def compact(path: str, min_age: float = DEFAULT_MIN_AGE, dry_run: bool = False, 
     calibrated = _calibrated_segments(root)
     now = time.time()
     # leftovers: superseded segments and directories without zarr.json (a removal that was interrupted)
-    leftovers = sorted(hidden) + files.unfinished()
+    leftovers = sorted(hidden & set(segments)) + files.unfinished()  # (a removed segment stays named in `replaces`)
     for name in dict.fromkeys(leftovers):
         if not dry_run:
             remove_segment(files, name, progress)
