@@ -31,6 +31,7 @@ class ConversionReport:
     warnings: list[tuple[str, str]] = field(default_factory=list)  # (key, message) from metadata["warnings"]
     dropped: list[tuple[str, str]] = field(default_factory=list)  # (key, reason): the source's own rules
     notes: list[str] = field(default_factory=list)  # the converters' one-line summaries
+    idle_steps_dropped: dict[str, int] = field(default_factory=dict)  # key -> steps trimmed (a trim_idle run)
     seconds: float = 0.0
 
     def merge(self, other: ConversionReport) -> ConversionReport:
@@ -43,6 +44,7 @@ class ConversionReport:
         self.warnings += other.warnings
         self.dropped += other.dropped
         self.notes += other.notes
+        self.idle_steps_dropped.update(other.idle_steps_dropped)
         self.seconds = max(self.seconds, other.seconds)
         return self
 
@@ -59,6 +61,12 @@ class ConversionReport:
             parts.append(f"{len(self.failed)} failed")
         if self.warnings:
             parts.append(f"{len(self.warnings)} warnings (kept in the episodes' metadata)")
+        if self.idle_steps_dropped:
+            removed = self.idle_steps_dropped.values()
+            trimmed = sum(1 for n in removed if n)
+            parts.append(
+                f"{sum(removed)} idle steps dropped by --trim-idle ({trimmed} of {len(removed)} episodes trimmed)"
+            )
         return "; ".join(parts)
 
 
@@ -155,6 +163,9 @@ def run_conversion(
                     else:
                         report.written += 1
                         report.steps += len(result)
+                        if converter.options.get("trim_idle"):  # what the transform just removed (metadata)
+                            trim = result.metadata.get("trim_idle") or {}
+                            report.idle_steps_dropped[item.key] = int(trim.get("removed", 0))
                         for w in result.metadata.get("warnings", []) or []:
                             report.warnings.append((item.key, str(w)))
                             if on_warning:

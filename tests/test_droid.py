@@ -269,7 +269,11 @@ def test_validate_passes_and_cli(droid101, tmp_path):
     s = open_store(out)
     assert [s.episode(i).source_id for i in range(len(s))] == [droid101.order[2].rel_path]  # 3 is a failure
     r = runner.invoke(app, ["convert", "droid", "--input", str(tmp_path / "nowhere"), "--out", str(out)])
-    assert r.exit_code == 1 and "not a prepared TFDS dataset" in r.output and "Traceback" not in r.output
+    assert (
+        r.exit_code == 1
+        and "no such file or folder (expected DROID RLDS directory" in r.output
+        and "Traceback" not in r.output
+    )
     r = runner.invoke(
         app,
         [

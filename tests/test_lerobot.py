@@ -144,7 +144,9 @@ def test_fps_subsamples_and_rejects_fractions(metaworld_store, tmp_path):
     mp4 = next((tmp_path / "x40" / "videos").rglob("*.mp4"))
     with av.open(str(mp4)) as c:
         assert c.streams.video[0].codec_context.name == "h264"
-    with pytest.raises(E2DataError, match="whole multiple of --fps 30"):
+    with pytest.raises(
+        E2DataError, match="--fps 30: the store runs at 80 Hz .* divides it: 80, 40, 20, 16, 10, 8, 5, 4, 2, 1"
+    ):
         export_lerobot(store, tmp_path / "x30", ExportOptions(video="none", fps=30))
     assert not (tmp_path / "x30").exists() and not (tmp_path / "x30.partial").exists()
     with pytest.raises(E2DataError, match="already exists"):

@@ -263,7 +263,11 @@ def test_cli_convert_and_validate(tmp_path, h5_data):
     r = CliRunner().invoke(app, ["validate", "--store", str(out)])
     assert r.exit_code == 0, r.output
     r = CliRunner().invoke(app, ["convert", "maniskill", "--input", str(tmp_path / "missing"), "--out", str(out)])
-    assert r.exit_code == 1 and "not found" in r.output and "Traceback" not in r.output
+    assert (
+        r.exit_code == 1
+        and "no such file or folder (expected a ManiSkill3 trajectory" in r.output
+        and "Traceback" not in r.output
+    )
     r = CliRunner().invoke(app, ["convert", "maniskill", "--help"])
     assert r.exit_code == 0 and "Example:" in r.output
 

@@ -6,8 +6,11 @@ CSV floats, help texts, the --inspect guess for xyz+rpy states."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
+import pytest
 from curation_fixtures import synthetic_store
 from typer.testing import CliRunner
 
@@ -98,3 +101,139 @@ def test_compact_says_when_segments_are_too_young_and_how_to_force_it(tmp_path):
     assert json.loads(res.stdout)["removed"] == []  # the replaced segment is gone: nothing left to remove
     res = runner.invoke(app, ["compact", "--store", str(path), "--min-age", "0"])
     assert res.stdout.strip().endswith("nothing to compact"), res.output
+
+
+# ------------------------------------------------------------------------------------------------ export
+def test_export_fps_is_checked_once_up_front_with_the_rates_that_divide(tmp_path):
+    path = synthetic_store(tmp_path / "s.zarr", n=4)  # 10 Hz
+    out = tmp_path / "lr"
+    res = runner.invoke(
+        app, ["export", "lerobot", "--store", str(path), "--out", str(out), "--video", "none", "--fps", "3"]
+    )
+    assert res.exit_code == 1 and len(res.output.strip().splitlines()) == 1, res.output  # no line per episode
+    assert "--fps 3: the store runs at 10 Hz" in res.output and "divides it: 10, 5, 2, 1" in res.output
+    assert not out.exists() and not Path(f"{out}.partial").exists()
+    res = runner.invoke(
+        app, ["export", "lerobot", "--store", str(path), "--out", str(out), "--video", "none", "--fps", "5"]
+    )
+    assert res.exit_code == 0, res.output
+
+
+def test_export_of_a_split_part_without_a_split_says_to_make_one(tmp_path):
+    path = synthetic_store(tmp_path / "s.zarr", n=2)
+    res = runner.invoke(
+        app, ["export", "lerobot", "--store", str(path), "--out", str(tmp_path / "lr"), "--split", "train"]
+    )
+    assert res.exit_code == 1 and "has no split yet (run e2data split first)" in res.output, res.output
+
+
+# ------------------------------------------------------------------------------------------------ curate
+def test_curate_trim_idle_reports_the_dropped_steps(tmp_path):
+    from synthetic import synthetic_episode
+
+    from e2data.store import RunInfo, StoreWriter
+
+    src = tmp_path / "s.zarr"
+    w = StoreWriter(str(src), RunInfo(source="synthetic", input="idle"))
+    for i, T in enumerate((40, 20)):
+        ep = synthetic_episode(T=T, seed=i, source_id=f"idle-{i}")
+        if i == 0:  # the arm stops: from step 27 on its velocity is unchanged, an idle run the rule removes
+            ep.joints[26:] = ep.joints[25]
+        w.write(ep, key=str(i), ordinal=i)
+    out = tmp_path / "trimmed.zarr"
+    res = runner.invoke(app, ["curate", "--store", str(src), "--out", str(out), "--trim-idle", "--json"])
+    assert res.exit_code == 0, res.output
+    report = json.loads(res.stdout)
+    dropped = report["idle_steps_dropped"]
+    assert sorted(dropped.values()) == [0, 13] and report["steps"] == 60 - 13, report
+    lengths = {ep.source_id: len(ep) for ep in e2data.open_store(out)}
+    assert lengths == {"idle-0": 27, "idle-1": 20}
+    res = runner.invoke(app, ["curate", "--store", str(src), "--out", str(tmp_path / "t2.zarr"), "--trim-idle"])
+    assert "13 idle steps dropped by --trim-idle (1 of 2 episodes trimmed)" in res.stdout, res.output
+    res = runner.invoke(app, ["curate", "--store", str(out), "--out", str(tmp_path / "copy.zarr"), "--json"])
+    assert json.loads(res.stdout)["idle_steps_dropped"] == {}  # a copy without --trim-idle drops nothing
+    assert sorted(len(ep) for ep in e2data.open_store(tmp_path / "copy.zarr")) == [20, 27]
+
+
+# ------------------------------------------------------------------------------------------------- train
+def test_train_says_when_the_val_part_is_empty(tmp_path):
+    pytest.importorskip("torch")
+    path = synthetic_store(tmp_path / "s.zarr", n=4)
+    seed = next(  # a seed that leaves the val part empty at 10 %
+        k
+        for k in range(200)
+        if all(
+            splits.part_of({"source": e.source, "source_id": e.source_id}, {"val": 0.1, "seed": k}) == "train"
+            for e in e2data.open_store(path)
+        )
+    )
+    args = ["split", "--store", str(path), "--val", "0.1", "--test", "0", "--seed", str(seed)]
+    assert runner.invoke(app, args).exit_code == 0
+    tiny = ["--hidden", "16", "--image-size", "16", "--horizon", "2", "--batch-size", "2", "--threads", "1"]
+    res = runner.invoke(
+        app,
+        ["train", "--store", str(path), "--split", "train", "--steps", "1", "--out", str(tmp_path / "run"), *tiny],
+    )
+    assert res.exit_code == 0, res.output
+    (said,) = [line for line in res.stderr.splitlines() if "no validation" in line]
+    assert said.startswith("no validation: no val samples in"), said
+    assert "no validation (no val samples" in res.stdout, res.stdout
+
+
+# ----------------------------------------------------------------------------------------- missing input
+def _missing_input_argv(source, missing: str, out: str) -> list[str]:
+    """``convert <source> --input MISSING`` with a placeholder for each other required option."""
+    import dataclasses
+
+    from e2data.converters.options import flag_of
+
+    argv = ["convert", source.name, "--input", missing, "--out", out]
+    for f in dataclasses.fields(source.options):
+        flag = flag_of(f)
+        if f.name != "input" and flag.cli and (flag.required or f.default is dataclasses.MISSING):
+            argv += [flag.name(f.name), "x"]
+    return argv
+
+
+def _sources_with_an_input():
+    import dataclasses
+
+    from e2data.converters import sources
+
+    return [
+        s
+        for s in sources().values()
+        if s.options is not None and "input" in {f.name for f in dataclasses.fields(s.options)}
+    ]
+
+
+@pytest.mark.parametrize("source", _sources_with_an_input(), ids=lambda s: s.name)
+def test_a_missing_input_is_said_the_same_way_by_every_source(source, tmp_path):
+    missing = str(tmp_path / "missing")
+    res = runner.invoke(app, _missing_input_argv(source, missing, str(tmp_path / "out.zarr")))
+    assert res.exit_code == 1, res.output
+    (line,) = res.output.strip().splitlines()
+    assert line.startswith(f"error: --input {missing}: no such file or folder (expected ") and line.endswith(")")
+    assert not (tmp_path / "out.zarr").exists()
+
+
+def test_convert_droid_with_a_missing_input_imports_no_tensorflow(tmp_path):
+    code = (
+        "import sys\n"
+        "from e2data.cli import main\n"
+        f"sys.argv = ['e2data', 'convert', 'droid', '--input', {str(tmp_path / 'missing')!r}, '--out', 'x.zarr']\n"
+        "try:\n    main()\nexcept SystemExit as e:\n    code = e.code\n"
+        "heavy = sorted(m for m in ('tensorflow', 'tensorflow_datasets', 'torch', 'zarr') if m in sys.modules)\n"
+        "print(code, heavy)\n"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=tmp_path, env=_env()
+    )
+    assert res.stdout.strip().splitlines()[-1] == "1 []", (res.stdout, res.stderr)
+    assert "no such file or folder" in res.stderr
+
+
+def _env() -> dict:
+    import os
+
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}

@@ -20,8 +20,10 @@ from ..errors import E2DataError
 from ..selection import split_list  # noqa: F401  (the commands' comma lists, re-exported)
 from ..sim import MAX_RENDER_SIZE  # noqa: F401  (the --size bound of every renderer, re-exported)
 
-console = Console(stderr=True, markup=False, highlight=False)  # progress, warnings, errors
-out = Console(markup=False, highlight=False)  # results (stdout)
+# Lines are never hard-wrapped (soft_wrap): a result or message is one line in a pipe or a log whatever its
+# length, and the terminal folds it; tables are laid out to the width all the same.
+console = Console(stderr=True, markup=False, highlight=False, soft_wrap=True)  # progress, warnings, errors
+out = Console(markup=False, highlight=False, soft_wrap=True)  # results (stdout)
 
 
 def json_option(help: str = "Print the summary as JSON on stdout (messages stay on stderr)."):

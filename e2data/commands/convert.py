@@ -144,6 +144,11 @@ def source_command(target: typer.Typer, source: Source) -> None:
 
     def call(common: Common, **values):
         options = cls.from_command_line(values)
+        missing = options.missing_input()  # before the source's libraries load (tensorflow: seconds)
+        if missing:
+            from ..errors import E2DataError
+
+            raise E2DataError(missing)
         module = f"{__package__}.convert_{source.name}"
         if importlib.util.find_spec(module) is not None:
             return importlib.import_module(module).run(options, common)

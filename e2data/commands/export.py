@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from .common import StoreOpt, json_option, out, progress_bar, split_list, tagged, user_errors
+from .common import StoreOpt, json_option, out, progress_callback, split_list, tagged, user_errors
 from .selection import EpisodeListOpt, SplitOpt, WhereOpt
 
 app = typer.Typer(
@@ -24,7 +24,7 @@ def register(root: typer.Typer) -> None:
 @app.command(
     "lerobot",
     epilog="Example: e2data export lerobot --store store.zarr --out lerobot/my_set --split train "
-    '--where "success" --video av1 --fps 15',
+    '--where "success" --video av1 --fps 10',
 )
 @user_errors
 def lerobot(
@@ -119,17 +119,11 @@ def lerobot(
         crf=crf,
         overwrite=overwrite,
     )
-    with progress_bar() as bar:
-        task = bar.add_task("export lerobot", total=None)
 
-        def progress(advance, description, total=None):
-            bar.update(
-                task, advance=advance, description=description, **({"total": total} if total is not None else {})
-            )
+    def on_skip(index, reason):
+        tagged("skipped", "yellow", f"episode {index}: {reason}")
 
-        def on_skip(index, reason):
-            tagged("skipped", "yellow", f"episode {index}: {reason}")
-
+    with progress_callback("export lerobot") as progress:  # the bar appears with the work: errors stay one line
         report = export_lerobot(s, out_dir, opts, selected, progress=progress, on_skip=on_skip)
     store_bytes = s.size_bytes()
     if as_json:
@@ -149,6 +143,6 @@ def lerobot(
         )
     else:
         ratio = f", {report.bytes / store_bytes:.2f}x the store" if store_bytes else ""
-        out.print(f"{out_dir}: {report.summary()}{ratio}", highlight=False, markup=False)
+        out.print(f"{out_dir}: {report.summary()}{ratio}", highlight=False, markup=False, soft_wrap=True)
     if report.skipped:
         raise typer.Exit(3)

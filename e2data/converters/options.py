@@ -16,6 +16,7 @@ simulator.
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, TypeVar
@@ -93,6 +94,21 @@ class Options:
                 parse = flag_of(f).parse
                 parsed[f.name] = parse(values[f.name]) if parse else values[f.name]
         return cls(**parsed)
+
+    def missing_input(self) -> str | None:
+        """The one-line error for a local ``input`` that does not exist, in the same words for every source:
+        ``--input PATH: no such file or folder (expected <the option's help>)``. None when it exists, is a URL
+        (``<scheme>://``: the source's own library reads it), is not given, or the source has no ``input``.
+        ``e2data convert`` asks before it builds the converter, so the answer costs no heavy import."""
+        field = next((f for f in dataclasses.fields(self) if f.name == "input"), None)
+        value = str(getattr(self, "input", "") or "")
+        if field is None or not value or "://" in value or os.path.exists(os.path.expanduser(value)):
+            return None
+        what = flag_of(field).help.rstrip(".")
+        first = what.split(" ", 1)[0]
+        if len(first) == 1 or first[1:].islower():  # "A file", "Folder ..." -> "a file", "folder ..."; "DROID" stays
+            what = what[0].lower() + what[1:]
+        return f"--input {value}: no such file or folder (expected {what})"
 
     def converter_options(self) -> dict[str, Any]:
         """The keyword options of the converter (what ``make_converter`` takes): every field but the

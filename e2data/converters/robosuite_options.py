@@ -57,6 +57,10 @@ class RobosuiteOptions(Options):
     steps_after_success: int = option(10, min=0, help="With --generate: steps recorded after the first success.")
     control_freq: float = option(20, min=1, help="With --generate: control steps per second.")
 
+    def missing_input(self) -> str | None:
+        """A generating run reads no input (``--input`` is ignored there)."""
+        return None if self.generate else super().missing_input()
+
 
 SOURCE = Source(
     "robosuite",

@@ -25,6 +25,9 @@ Timestamps are ``frame_index / fps``. ``--fps`` lower than the store's rate keep
 a whole number). The episode table carries the store's identity of each episode (``e2data/source``,
 ``e2data/source_id``, ``e2data/task``, ``e2data/robot``, ``e2data/success``, ``e2data/language``). The
 dataset is written to ``<out>.partial`` and renamed when complete: a killed export leaves no dataset.
+
+An ``--fps`` that does not divide the first episode's rate is refused before anything is written, with the
+rates that do (``fps_choices``); an episode recorded at another rate than the first is reported and skipped.
 """
 
 from __future__ import annotations
@@ -107,6 +110,34 @@ def _step(rate: float | None, fps: int) -> int:
     if n < 0.95 or abs(n - round(n)) > 0.05:
         raise ValueError(f"a recording rate that is a whole multiple of --fps {fps} (the store runs at {rate:.3g} Hz)")
     return max(1, int(round(n)))
+
+
+def fps_choices(rate: float) -> list[int]:
+    """The whole export rates (fastest first) that keep every n-th step of an episode recorded at ``rate`` Hz:
+    the divisors of the rounded rate that ``_step`` accepts."""
+
+    def fits(fps: int) -> bool:
+        try:
+            _step(rate, fps)
+        except ValueError:
+            return False
+        return True
+
+    whole = max(1, round(rate))
+    return [f for f in range(whole, 0, -1) if whole % f == 0 and fits(f)]
+
+
+def check_fps(rate: float | None, fps: int) -> None:
+    """One line (``E2DataError``) when ``--fps`` cannot be exported from a store recorded at ``rate`` Hz."""
+    if rate is None:
+        return
+    try:
+        _step(rate, fps)
+    except ValueError:
+        raise E2DataError(
+            f"--fps {fps}: the store runs at {rate:.3g} Hz and an export keeps every n-th step; use a rate that "
+            f"divides it: {', '.join(map(str, fps_choices(rate)))}"
+        ) from None
 
 
 class _Files:
@@ -318,6 +349,8 @@ def export_lerobot(
         for c in cam_names
     }
     store_rate = _rate(first.timestamps)
+    if opts.fps is not None:
+        check_fps(store_rate, opts.fps)  # once, before any work (an episode at another rate is skipped below)
     fps = int(opts.fps or (round(store_rate) if store_rate else 10))
     horizon = int(first.target_spec.get("horizon", 32))
     eps = [store.episode(i) for i in idx]
