@@ -45,8 +45,19 @@ def _version(value: bool):
         raise typer.Exit()
 
 
-def _main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Show the version.")):
-    pass
+def _main(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Show the version."),
+    verbose: bool = typer.Option(
+        False,
+        "--verbose",
+        help="Also show the libraries' own messages on stderr (encoder banners, TensorFlow and absl logs), "
+        "which are kept to errors by default. Before the command: e2data --verbose export lerobot ...",
+    ),
+):
+    if verbose:
+        from .commands.common import show_library_messages
+
+        show_library_messages()
 
 
 def build_app(modules: list[str] | None = None) -> typer.Typer:

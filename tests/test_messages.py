@@ -237,3 +237,101 @@ def _env() -> dict:
     import os
 
     return {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+
+
+# ------------------------------------------------------------------------------------------------- quiet
+def _e2data(*args, cwd) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in _env().items() if k not in ("SVT_LOG", "TF_CPP_MIN_LOG_LEVEL")}
+    return subprocess.run(
+        [sys.executable, "-m", "e2data.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=cwd,
+        env=env,
+    )
+
+
+def test_the_av1_encoder_banner_shows_only_with_verbose(tmp_path):
+    path = synthetic_store(tmp_path / "s.zarr", n=1)
+    export = ["export", "lerobot", "--store", path, "--video", "av1", "--cameras", "front"]
+    quiet = _e2data(*export, "--out", tmp_path / "a", cwd=tmp_path)
+    assert quiet.returncode == 0, quiet.stderr
+    assert "Svt[" not in quiet.stderr and not _lines(quiet.stderr, "warning"), quiet.stderr
+    loud = _e2data("--verbose", *export, "--out", tmp_path / "b", cwd=tmp_path)
+    assert loud.returncode == 0 and "Svt[info]: SVT [version]" in loud.stderr, loud.stderr
+
+
+def test_rlds_inspect_prints_no_library_warnings(tmp_path):
+    res = _e2data("convert", "rlds", "--input", ROOT / "tests/data/bridge_dataset/1.0.0", "--inspect", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert res.stderr.strip() == "", res.stderr  # tensorflow-datasets' deprecation lines (absl) included
+
+
+# ---------------------------------------------------------------------------------------------- inspect
+def test_inspect_guesses_xyz_rpy_gripper_for_bridge_state(tmp_path):
+    import yaml
+
+    bridge = ROOT / "tests/data/bridge_dataset/1.0.0"
+    res = runner.invoke(app, ["convert", "rlds", "--input", str(bridge), "--inspect"])
+    assert res.exit_code == 0, res.output
+    skeleton = yaml.safe_load(res.stdout)
+    shipped = yaml.safe_load((ROOT / "e2data/specs/rlds/bridge.yaml").read_text())
+    assert skeleton["ee_pose"]["key"] == shipped["ee_pose"]["key"] == "steps/observation/state[0:6]"
+    assert skeleton["ee_pose"]["format"] == shipped["ee_pose"]["format"] == "euler"
+    assert skeleton["ee_pose"]["angle_unit"] == "rad" and skeleton["ee_pose"]["euler_order"] == "TODO"
+    assert skeleton["gripper"]["key"] == shipped["gripper"]["key"] == "steps/observation/state[6]"
+
+
+def test_pose_layout_tells_quaternions_from_rpy_and_gripper():
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from e2data.converters.rlds_inspect import pose_layout
+
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(-0.5, 0.5, (20, 3))
+    quat = Rotation.random(20, random_state=1).as_quat()
+    rpy = Rotation.random(20, random_state=2).as_euler("xyz")
+    grip = rng.uniform(0, 1, (20, 1))
+    assert pose_layout(np.hstack([xyz, quat]), 7) == "quat"
+    assert pose_layout(np.hstack([xyz, quat, grip]), 8) == "quat"
+    assert pose_layout(np.hstack([xyz, rpy, grip]), 7) == "rpy_gripper"
+    assert pose_layout(np.hstack([xyz, rpy, grip + 2]), 7) is None  # the last value is not a gripper in [0, 1]
+    assert pose_layout(np.hstack([xyz, 5 * rpy, grip]), 7) is None  # 3:6 are not angles
+
+
+# ------------------------------------------------------------------------------------------------ tables
+def test_csv_floats_print_in_their_shortest_form(tmp_path):
+    path = synthetic_store(tmp_path / "s.zarr", n=2)  # 6 and 8 steps at 0.1 s: the float64 step sums
+    res = runner.invoke(app, ["episodes", "--store", str(path), "--columns", "index,duration,fps", "--csv"])
+    assert res.exit_code == 0, res.output
+    assert res.stdout.splitlines() == ["index,duration,fps", "0,0.5,10.0", "1,0.7,10.0"], res.stdout
+    exact = json.loads(runner.invoke(app, ["episodes", "--store", str(path), "--json"]).stdout)
+    assert exact[1]["duration"] == 0.7000000000000001  # --json keeps the value exactly
+
+
+def test_episode_tables_fit_the_terminal_and_go_whole_to_a_pipe(tmp_path, monkeypatch):
+    import io
+
+    from rich.console import Console
+
+    from e2data.commands import episodes
+
+    path = synthetic_store(tmp_path / "s.zarr", n=3)
+    res = runner.invoke(app, ["episodes", "--store", str(path)])  # stdout is not a terminal here
+    assert res.exit_code == 0 and "…" not in res.stdout, res.stdout
+    header = next(line for line in res.stdout.splitlines() if "index" in line)
+    assert all(c in header for c in episodes.LIST_COLUMNS) and len(header) > 80
+
+    screen, notes = io.StringIO(), io.StringIO()  # an 80-column terminal
+    monkeypatch.setattr(episodes, "out", Console(file=screen, width=80, force_terminal=True, color_system=None))
+    monkeypatch.setattr(episodes, "console", Console(file=notes, width=200, color_system=None))
+    assert runner.invoke(app, ["episodes", "--store", str(path)]).exit_code == 0
+    table = screen.getvalue().splitlines()
+    assert max(map(len, table)) <= 80 and "…" not in screen.getvalue(), screen.getvalue()
+    assert "source_id" in screen.getvalue() and "synthetic-0" in screen.getvalue()
+    assert notes.getvalue().startswith("left out to fit 80 columns: cameras") and "--columns" in notes.getvalue()
+    screen.truncate(0)
+    assert runner.invoke(app, ["episodes", "--store", str(path), "--columns", "index,robot"]).exit_code == 0
+    assert "robot" in screen.getvalue() and "synthetic-arm" in screen.getvalue()

@@ -26,6 +26,24 @@ console = Console(stderr=True, markup=False, highlight=False, soft_wrap=True)  #
 out = Console(markup=False, highlight=False, soft_wrap=True)  # results (stdout)
 
 
+VERBOSE_ENVIRONMENT = {"SVT_LOG": "3", "TF_CPP_MIN_LOG_LEVEL": "0"}  # the libraries' info levels
+
+
+def show_library_messages() -> None:
+    """``e2data --verbose``: the libraries' own messages on stderr, which e2data keeps to errors by default:
+    the SVT-AV1 encoder's banner and settings (``export lerobot --video av1``; ``formats/video.py``),
+    TensorFlow's C++ log (``converters/rlds_reader.py``) and Python logging at INFO (absl and tensorflow-
+    datasets, Dask). Set through the environment where the user has not set it, so worker processes inherit
+    it; call before the libraries load."""
+    import logging
+    import os
+    import sys
+
+    for key, value in VERBOSE_ENVIRONMENT.items():
+        os.environ.setdefault(key, value)
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
+
+
 def json_option(help: str = "Print the summary as JSON on stdout (messages stay on stderr)."):
     """The ``--json`` flag of a command (a bool, default False: what it prints there is ``help``'s to say).
     Every command's ``--json`` is this one; with it the command prints its summary with ``print_json``."""

@@ -6,12 +6,31 @@ from typing import Annotated
 
 import typer
 
-from .common import StoreOpt, json_option, out, user_errors
+from .common import StoreOpt, console, json_option, out, split_list, user_errors
 from .selection import TABLE_HELP, EpisodeListOpt, SplitOpt, WhereOpt
 
 LIST_COLUMNS = ("index", "source", "source_id", "task", "robot", "success", "length", "cameras", "calibrated", "split")
-JsonOpt = json_option("Print the rows as JSON (every column).")
-CsvOpt = Annotated[bool, typer.Option("--csv", help="Print the rows as CSV (every column; lists and structs as JSON).")]
+# In a terminal narrower than the table, the columns left out first (index and source_id always stay).
+DROP_FIRST = ("cameras", "robot", "source", "calibrated", "split", "length", "success", "task")
+JsonOpt = json_option("Print the rows as JSON (every column, or --columns).")
+CsvOpt = Annotated[
+    bool,
+    typer.Option(
+        "--csv",
+        help="Print the rows as CSV (every column, or --columns; lists and structs as JSON, floats to 15 "
+        "significant digits).",
+    ),
+]
+ColumnsOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--columns",
+        help="Comma-separated columns of the episode table to print \\[default: the table: index, source, "
+        "source_id, task, robot, success, length, cameras, calibrated, split, as many as fit a terminal; "
+        "--json/--csv: every column].",
+        show_default=False,
+    ),
+]
 
 
 def register(app: typer.Typer) -> None:
@@ -60,12 +79,55 @@ def _cell(v) -> str:
     return str(v)
 
 
+def csv_value(v):
+    """A CSV field: lists and structs as JSON, None empty, a float at 15 significant digits in its shortest
+    form (``1.275`` for the float64 sum ``1.2750000000000001``; 15 digits is what a float64 holds exactly)."""
+    import json
+
+    if isinstance(v, (list, dict)):
+        return json.dumps(_jsonable(v))
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return repr(float(f"{v:.15g}"))
+    return v
+
+
+def _natural_width(table) -> int:
+    """The width ``table`` takes with no column shrunk (whatever the console's width)."""
+    from rich.measure import Measurement
+
+    return Measurement.get(out, out.options.update_width(1 << 16), table).maximum
+
+
+def _table(columns: list[str], rows: list[tuple], title: str | None):
+    from rich.table import Table
+    from rich.text import Text
+
+    t = Table(title=None if title is None else Text(title))
+    for c in columns:
+        t.add_column(Text(c))
+    for r in rows:
+        t.add_row(*(Text(_cell(v)) for v in r))
+    return t
+
+
 def print_rows(
-    columns: list[str], rows: list[tuple], as_json: bool = False, as_csv: bool = False, title: str | None = None
+    columns: list[str],
+    rows: list[tuple],
+    as_json: bool = False,
+    as_csv: bool = False,
+    title: str | None = None,
+    drop_first: tuple[str, ...] = (),
 ) -> None:
+    """Print query rows as JSON, CSV or a table. A table goes to a pipe or file whole (as wide as it is); in
+    a terminal narrower than it, the columns of ``drop_first`` are left out in that order until it fits
+    (said in one line on stderr), and a table that still does not fit is shrunk by rich."""
     import csv
     import json
     import sys
+
+    from rich.console import Console
 
     from ..errors import E2DataError
 
@@ -77,19 +139,28 @@ def print_rows(
         w = csv.writer(sys.stdout)
         w.writerow(columns)
         for r in rows:
-            w.writerow(
-                [json.dumps(_jsonable(v)) if isinstance(v, (list, dict)) else ("" if v is None else v) for v in r]
-            )
+            w.writerow([csv_value(v) for v in r])
+    elif not out.is_terminal:
+        t = _table(columns, rows, title)
+        Console(markup=False, highlight=False, width=_natural_width(t)).print(t)
     else:
-        from rich.table import Table
-        from rich.text import Text
 
-        t = Table(title=None if title is None else Text(title))
-        for c in columns:
-            t.add_column(Text(c))
-        for r in rows:
-            t.add_row(*(Text(_cell(v)) for v in r))
-        out.print(t)
+        def only(names: list[str]) -> list[tuple]:
+            return [tuple(r[columns.index(k)] for k in names) for r in rows]
+
+        keep, left_out = list(columns), []
+        for c in drop_first:
+            if _natural_width(_table(keep, only(keep), None)) <= out.width:
+                break
+            if c in keep:
+                keep.remove(c)
+                left_out.append(c)
+        out.print(_table(keep, only(keep), title))
+        if left_out:
+            console.print(
+                f"left out to fit {out.width} columns: {', '.join(left_out)} (pick columns with --columns; a pipe "
+                "or --csv gets every column)"
+            )
 
 
 @user_errors
@@ -98,6 +169,7 @@ def episodes(
     where: WhereOpt = None,
     episode_list: EpisodeListOpt = None,
     split: SplitOpt = None,
+    columns: ColumnsOpt = None,
     as_json: JsonOpt = False,
     as_csv: CsvOpt = False,
 ):
@@ -108,13 +180,20 @@ def episodes(
 
     s = open_store(store)
     chosen = select_episodes(s, where=where, episodes=episode_list, split=split)
-    columns = "*" if (as_json or as_csv) else ", ".join(LIST_COLUMNS)
+    picked = split_list(columns)
+    if picked:
+        names = ", ".join('"' + c.replace('"', '""') + '"' for c in picked)
+    else:
+        names = "*" if (as_json or as_csv) else ", ".join(LIST_COLUMNS)
     rows = sql.tables.episode_columns(
-        s, [s.index[i] for i in chosen], splits=assignment(s), columns=sql.tables.optional_columns(columns)
+        s, [s.index[i] for i in chosen], splits=assignment(s), columns=sql.tables.optional_columns(names)
     )
     con = sql.EpisodeSQL(s, episode_table=rows)
-    cols, rows = con.query(f"SELECT {columns} FROM episodes ORDER BY index")
-    print_rows(cols, rows, as_json, as_csv, title=f"{len(rows)} of {len(s)} episodes in {s.path}")
+    cols, rows = con.query(
+        f"SELECT {names} FROM episodes ORDER BY index", what=f"--columns {columns}" if picked else "query"
+    )
+    title = f"{len(rows)} of {len(s)} episodes in {s.path}"
+    print_rows(cols, rows, as_json, as_csv, title=title, drop_first=() if picked else DROP_FIRST)
 
 
 @user_errors

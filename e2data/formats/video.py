@@ -11,10 +11,15 @@ seconds (time base ``1/fps``), so an episode appended at frame ``n`` starts at `
   presentation order).
 
 The colour conversion RGB <-> YUV 4:2:0 is FFmpeg's (swscale, BT.601), both ways.
+
+Encoders log: FFmpeg's own messages stay off (PyAV's default, ``av.logging``); SVT-AV1 prints its banner and
+settings (~25 lines per stream) on stderr itself, so unless ``SVT_LOG`` is set it logs errors only
+(``SVT_LOG=1``, read when an encoder opens; ``e2data --verbose`` sets 3, its info level).
 """
 
 from __future__ import annotations
 
+import os
 from fractions import Fraction
 from pathlib import Path
 
@@ -49,6 +54,7 @@ class VideoWriter:
             options["crf"] = str(int(crf))
         self.path, self.codec, self.fps, self.options = Path(path), codec, int(fps), options
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1: errors only (see the module docstring)
         self._container = av.open(str(self.path), "w")
         self._stream = self._container.add_stream(encoder, rate=self.fps, options=options)
         self._stream.width, self._stream.height, self._stream.pix_fmt = int(width), int(height), PIX_FMT
