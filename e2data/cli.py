@@ -79,6 +79,9 @@ def build_app(modules: list[str] | None = None) -> typer.Typer:
         m = importlib.import_module(mod)
         if hasattr(m, "register"):
             m.register(app)
+    from .commands.common import reflow_help
+
+    reflow_help(app)  # help paragraphs wrap at the terminal's width, not at the docstrings' line breaks
     return app
 
 

@@ -335,3 +335,48 @@ def test_episode_tables_fit_the_terminal_and_go_whole_to_a_pipe(tmp_path, monkey
     screen.truncate(0)
     assert runner.invoke(app, ["episodes", "--store", str(path), "--columns", "index,robot"]).exit_code == 0
     assert "robot" in screen.getvalue() and "synthetic-arm" in screen.getvalue()
+
+
+# -------------------------------------------------------------------------------------------------- help
+def _commands():
+    import typer.main
+
+    def walk(cmd, path):
+        if hasattr(cmd, "commands"):
+            for name, sub in cmd.commands.items():
+                yield from walk(sub, [*path, name])
+        else:
+            yield path, cmd
+
+    return list(walk(typer.main.get_command(app), []))
+
+
+def test_help_texts_have_no_text_lost_to_markup():
+    """A ``[word ...]`` in a help text is rich markup unless escaped (``\\[``): the text would vanish."""
+    import re
+
+    tag = re.compile(r"(?<!\\)\[[a-z#/@][^\[]*?\]")
+    lost = [
+        (" ".join(path), where, m)
+        for path, cmd in _commands()
+        for where, text in [("help", cmd.help), ("epilog", cmd.epilog)] + [(p.name, p.help) for p in cmd.params]
+        for m in tag.findall(text or "")
+    ]
+    assert lost == []
+
+
+def test_help_paragraphs_wrap_at_the_terminal_width_not_mid_sentence():
+    width = 80
+    broken = []
+    for path, _ in _commands():
+        res = runner.invoke(app, [*path, "--help"], env={"COLUMNS": str(width), "TERMINAL_WIDTH": str(width)})
+        assert res.exit_code == 0, (path, res.output)
+        lines = res.stdout.splitlines()
+        usage = next(i for i, line in enumerate(lines) if line.strip().startswith("Usage:"))
+        end = next(i for i, line in enumerate(lines) if line.startswith("╭"))
+        text = [line.strip() for line in lines[usage + 1 : end]]
+        for a, b in zip(text, text[1:]):
+            if a and b and not b.startswith(("- ", "* ")):  # b continues a's paragraph
+                if len(a) + 1 + len(b.split()[0]) <= width - 3:  # b's first word would have fitted on a
+                    broken.append((" ".join(path), a))
+    assert broken == []

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import inspect
+import re
 from typing import Annotated
 
 import typer
@@ -42,6 +44,40 @@ def show_library_messages() -> None:
     for key, value in VERBOSE_ENVIRONMENT.items():
         os.environ.setdefault(key, value)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
+
+
+_ROW = re.compile(r"^(?:[-*] |\d+\. )")  # a list item starts a line of its own
+
+
+def reflow(text: str | None) -> str | None:
+    """A help text with the line breaks inside each paragraph joined, so it wraps at the terminal's width and
+    not where the docstring was broken (rich keeps single line breaks). Paragraphs are separated by blank
+    lines; a list item (``- ``, ``* ``, ``1. ``) starts a new line, its continuation lines are joined to it; a
+    paragraph that opens with ``\\b`` is kept as written."""
+    if not text:
+        return text
+    paragraphs = []
+    for p in inspect.cleandoc(text).split("\n\n"):
+        if p.startswith("\b"):
+            paragraphs.append(p)
+            continue
+        rows: list[str] = []
+        for line in p.splitlines():
+            if rows and not _ROW.match(line.strip()):
+                rows[-1] += " " + line.strip()
+            else:
+                rows.append(line.strip())
+        paragraphs.append("\n".join(rows))
+    return "\n\n".join(paragraphs)
+
+
+def reflow_help(app: typer.Typer) -> None:
+    """``reflow`` the help of every command of ``app`` and of its sub-apps (their docstrings or ``help=``)."""
+    for info in app.registered_commands:
+        info.help = reflow(info.help if info.help is not None else inspect.getdoc(info.callback))
+    for group in app.registered_groups:
+        if group.typer_instance is not None:
+            reflow_help(group.typer_instance)
 
 
 def json_option(help: str = "Print the summary as JSON on stdout (messages stay on stderr)."):

@@ -132,7 +132,7 @@ def train(
 ):
     """Train a small camera-relative diffusion policy (CNN + transformer, DDPM 100 / DDIM 20) on the store.
 
-    Targets are the store's camera-frame chunks ([t, rot6d, gripper], reference camera random per sample);
+    Targets are the store's camera-frame chunks (\\[t, rot6d, gripper], reference camera random per sample);
     --action-space ee/be/ce trains the paper's baselines from the same poses. Uncalibrated cameras are
     skipped (the summary counts them) unless --include-uncalibrated. Targets are standardised with
     the store's stored statistics (`e2data stats`) when they describe exactly the training episodes and
