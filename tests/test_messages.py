@@ -6,10 +6,12 @@ CSV floats, help texts, the --inspect guess for xyz+rpy states."""
 from __future__ import annotations
 
 import json
+import runpy
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from curation_fixtures import synthetic_store
 from typer.testing import CliRunner
@@ -380,3 +382,46 @@ def test_help_paragraphs_wrap_at_the_terminal_width_not_mid_sentence():
                 if len(a) + 1 + len(b.split()[0]) <= width - 3:  # b's first word would have fitted on a
                     broken.append((" ".join(path), a))
     assert broken == []
+
+
+# ----------------------------------------------------------------------------------------------- screenshots
+def _best_match(image: np.ndarray, frame: np.ndarray, sizes) -> float:
+    """The best normalised correlation of ``frame`` (RGB), resized to each of ``sizes`` (square), in ``image``."""
+    import cv2
+
+    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    template = cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2GRAY)
+    return max(
+        float(cv2.matchTemplate(gray, cv2.resize(template, (s, s)).astype(np.float32), cv2.TM_CCOEFF_NORMED).max())
+        for s in sizes
+        if s <= min(gray.shape)
+    )
+
+
+def test_the_docs_screenshots_show_the_cameras_as_stored(tmp_path):
+    """docs/img/view.png and view_snapshot.png (docs/img/make_view.py) show the Meta-world corner cameras the
+    way the converter stores them now (upright): each fixed camera's stored frame at the screenshots' step is
+    found in both images as it is, and not turned by 180 degrees."""
+    pytest.importorskip("metaworld")
+    import cv2
+    from conftest import make_metaworld_store
+
+    spec = runpy.run_path(str(ROOT / "docs/img/make_view.py"))
+    frame = spec["FRAME"]
+    path = tmp_path / "s.zarr"
+    report = make_metaworld_store(
+        path, tasks=("pick-place-v3",), episodes=1, size=64, max_steps=frame + 1, cameras=spec["CAMERAS"]
+    )
+    assert report.written == 1, report.failed
+    ep = e2data.open_store(path).episode(0)
+    fixed = [c for c in ep.cameras if not ep.cameras[c].wrist]
+    assert {"corner", "corner2"} <= set(fixed) and ep.metadata["upright"] == ["corner", "corner2"]
+    for name in ("view_snapshot.png", "view.png"):
+        image = cv2.imread(str(ROOT / "docs/img" / name))
+        if image.shape[1] > 1000:  # the viewer's window: matched at half size
+            image = cv2.resize(image, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+        for camera in fixed:
+            stored = ep.cameras[camera].frame(frame)
+            upright = _best_match(image, stored, range(100, 260, 4))
+            turned = _best_match(image, stored[::-1, ::-1], range(100, 260, 4))
+            assert upright > 0.8 and upright > turned + 0.3, (name, camera, upright, turned)

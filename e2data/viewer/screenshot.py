@@ -24,6 +24,13 @@ class ViewState:
 
 
 def vulkan_available() -> bool:
+    """Whether a Vulkan driver (ICD) is installed, or named by the loader's ``VK_ICD_FILENAMES`` /
+    ``VK_DRIVER_FILES`` (e.g. Mesa's lavapipe unpacked outside the system folders)."""
+    import os
+
+    named = [p for k in ("VK_DRIVER_FILES", "VK_ICD_FILENAMES") for p in os.environ.get(k, "").split(os.pathsep) if p]
+    if any(os.path.isfile(p) for p in named):
+        return True
     return bool(glob.glob("/usr/share/vulkan/icd.d/*.json") or glob.glob("/etc/vulkan/icd.d/*.json"))
 
 
