@@ -22,9 +22,9 @@ from ..errors import E2DataError
 from ..selection import split_list  # noqa: F401  (the commands' comma lists, re-exported)
 from ..sim import MAX_RENDER_SIZE  # noqa: F401  (the --size bound of every renderer, re-exported)
 
-# Lines are never hard-wrapped (soft_wrap): a result or message is one line in a pipe or a log whatever its
-# length, and the terminal folds it; tables are laid out to the width all the same.
-console = Console(stderr=True, markup=False, highlight=False, soft_wrap=True)  # progress, warnings, errors
+console = Console(stderr=True, markup=False, highlight=False)  # progress, warnings, errors
+# Results are never hard-wrapped (soft_wrap): a result line stays one line in a pipe or a file whatever its
+# length, and a terminal folds it; tables are laid out to the width all the same.
 out = Console(markup=False, highlight=False, soft_wrap=True)  # results (stdout)
 
 

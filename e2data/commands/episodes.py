@@ -159,7 +159,8 @@ def print_rows(
         if left_out:
             console.print(
                 f"left out to fit {out.width} columns: {', '.join(left_out)} (pick columns with --columns; a pipe "
-                "or --csv gets every column)"
+                "or --csv gets every column)",
+                soft_wrap=True,
             )
 
 
