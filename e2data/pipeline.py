@@ -88,11 +88,13 @@ def run_conversion(
     on_warning=None,
     on_drop=None,
     session: str | None = None,
+    durable: bool = True,
 ) -> ConversionReport:
     """Convert the selected items of ``converter`` into the store at ``out``; resumable and shard-safe.
 
     ``progress(advance, description, total=None)``, ``on_error(key, message)``, ``on_warning(key, message)`` and
     ``on_drop(key, reason)`` are optional callbacks; each problem reaches exactly one of them, once.
+    ``durable``: each commit is flushed to the disk first (``StoreWriter``; False: ``--no-fsync``).
     Converters report non-fatal problems with ``episode.add_warning`` and deliberate drops by yielding
     ``errors.Dropped`` (see ``e2data.converters.base`` for the whole rule).
     """
@@ -113,7 +115,7 @@ def run_conversion(
     )
     if session:  # the shards of one distributed run share it: their episodes are ordered as one run's
         run.session = session
-    writer = StoreWriter(out, run, encoding=encoding, quality=quality, targets=targets)
+    writer = StoreWriter(out, run, encoding=encoding, quality=quality, targets=targets, durable=durable)
     done = Store(out).committed_keys(run.key) if is_store(out) else set()
     chosen = select(converter.items(), episodes, shard)
     report.selected = len(chosen)

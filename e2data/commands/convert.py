@@ -51,6 +51,9 @@ FormatOpt = Annotated[str, typer.Option("--image-format", help="jpeg (lossy, sma
 QualityOpt = Annotated[int, typer.Option("--jpeg-quality", min=1, max=100, help="JPEG quality when encoding frames.")]
 HorizonOpt = Annotated[int, typer.Option("--horizon", min=1, help="Target chunk length H (steps k = 1..H).")]
 StrideOpt = Annotated[int, typer.Option("--stride", min=1, help="Steps between consecutive targets.")]
+NoFsyncOpt = Annotated[
+    bool, typer.Option("--no-fsync", help="Do not flush commits to disk (scratch stores: faster, not power-safe).")
+]
 
 
 @dataclass
@@ -68,6 +71,7 @@ class Common:
     jpeg_quality: QualityOpt = 95
     horizon: HorizonOpt = 32
     stride: StrideOpt = 1
+    no_fsync: NoFsyncOpt = False
     as_json: JsonOpt = False
 
 
@@ -116,6 +120,7 @@ def run_common(source: str, options: dict, c: Common) -> None:
         c.horizon,
         c.stride,
         as_json=c.as_json,
+        no_fsync=c.no_fsync,
     )
 
 
@@ -134,6 +139,7 @@ def run(
     horizon,
     stride,
     as_json: bool = False,
+    no_fsync: bool = False,
 ) -> None:
     """Run one conversion from the CLI: build the converter, run (locally or on Dask), print the report
     (with ``as_json`` the report as JSON on stdout; the per-episode lines stay on stderr)."""
@@ -155,6 +161,7 @@ def run(
         encoding=image_format,
         quality=jpeg_quality,
         targets=TargetSpec(horizon=horizon, stride=stride),
+        durable=not no_fsync,
     )
     warnings_shown = 0
 

@@ -18,7 +18,8 @@ change under a reader; a chunk past every row appended before (a *fresh* chunk: 
 before the commit that refers to its rows) is written at its key directly, without the temporary file and
 the rename (an array chunked one frame per chunk, such as depth, writes only fresh chunks). A camera's
 frame bytes (no codec, no checksum) are written in place on a local store, past the committed bytes
-(:class:`ByteAppender`).
+(:class:`ByteAppender`). A durable writer passes a ``durable.Pending`` that records every local file written,
+for the commit to flush before it publishes the record (``store/durable.py``).
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ from zarr.codecs import BytesCodec, Crc32cCodec, ZstdCodec
 from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync
 from zarr.storage import LocalStore, StorePath
+
+from .durable import Pending
 
 
 @dataclass
@@ -232,19 +235,23 @@ class Growth:
 _ROWS = -7250319486  # the placeholder of the rows in a document's JSON text (Growth)
 
 
-def store_writes(writes: list[Put | Patch]) -> None:
+def store_writes(writes: list[Put | Patch], pending: Pending | None = None) -> None:
     """Store every write; returns once all are stored. On an object store (fsspec) one ``store.set`` per
     :class:`Put`, all concurrent through zarr's event loop (every one runs to its end; the first error is
     raised). A local store's files are written here, in the calling thread, the way zarr's LocalStore writes
     a chunk (a temporary file in the same folder, then an atomic rename over it), or patched in place: zarr's
     LocalStore would make one thread hop per file, and for page-cache writes the hops and the event loop
-    are the larger cost."""
+    are the larger cost.
+
+    With ``pending`` (a durable writer's, ``store/durable.py``) every local file written is recorded there
+    for the commit's flush, and a replaced file is left under its temporary name: the commit flushes it and
+    only then renames it over the chunk (its committed rows never depend on unflushed bytes)."""
     remote = []
     for write in writes:
         if isinstance(write, Patch):
-            _patch(write)
+            _patch(write, pending)
         elif isinstance(write.where, str):
-            (_create if write.fresh else _replace)(write.where, write.data)
+            (_create if write.fresh else _replace)(write.where, write.data, pending)
         else:
             remote.append(write)
     if remote:
@@ -259,11 +266,14 @@ def store_writes(writes: list[Put | Patch]) -> None:
         sync(put_all())
 
 
-def _open(path: str, flags: int) -> int:
+def _open(path: str, flags: int, pending: Pending | None = None) -> int:
     try:
         return os.open(path, flags, 0o666)
     except FileNotFoundError:  # the array's first chunk in a new folder
-        os.makedirs(os.path.dirname(path), exist_ok=True)
+        folder = os.path.dirname(path)
+        if pending is not None:
+            pending.folders(folder)
+        os.makedirs(folder, exist_ok=True)
         return os.open(path, flags, 0o666)
 
 
@@ -278,25 +288,30 @@ def _write(fd: int, buffers: list, offset: int, nbytes: int) -> None:
             rest, done = rest[n:], done + n
 
 
-def _patch(patch: Patch) -> None:
-    fd = _open(patch.path, os.O_WRONLY | os.O_CREAT)
+def _patch(patch: Patch, pending: Pending | None = None) -> None:
+    fd = _open(patch.path, os.O_WRONLY | os.O_CREAT, pending)
     try:
         _write(fd, patch.buffers, patch.offset, patch.nbytes)
         if os.fstat(fd).st_size < patch.size:
             os.ftruncate(fd, patch.size)  # the rest of a new chunk: zeros (a hole), zarr's fill value
     finally:
         os.close(fd)
+    if pending is not None:
+        pending.wrote(patch.path, new=patch.offset == 0)  # a patch at a chunk's start begins a new chunk file
 
 
-def _replace(path: str, data: bytes | memoryview) -> None:
+def _replace(path: str, data: bytes | memoryview, pending: Pending | None = None) -> None:
     tmp = f"{path}.{uuid.uuid4().hex}.partial"
     try:
-        fd = _open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL)
+        fd = _open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, pending)
         try:
             _write(fd, [data], 0, memoryview(data).nbytes)
         finally:
             os.close(fd)
-        os.replace(tmp, path)
+        if pending is None:
+            os.replace(tmp, path)
+        else:
+            pending.rename(tmp, path)  # renamed at the commit, once flushed
     except BaseException:
         try:
             os.unlink(tmp)
@@ -305,13 +320,15 @@ def _replace(path: str, data: bytes | memoryview) -> None:
         raise
 
 
-def _create(path: str, data: bytes | memoryview) -> None:
+def _create(path: str, data: bytes | memoryview, pending: Pending | None = None) -> None:
     """A fresh chunk: written at its path (over what a failed or killed append may have left there)."""
-    fd = _open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+    fd = _open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, pending)
     try:
         _write(fd, [data], 0, memoryview(data).nbytes)
     finally:
         os.close(fd)
+    if pending is not None:
+        pending.wrote(path, new=True)
 
 
 _IOV_MAX = os.sysconf("SC_IOV_MAX") if hasattr(os, "sysconf") else 1024

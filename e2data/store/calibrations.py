@@ -13,21 +13,25 @@ referring to the parent's arrays where nothing changed, plus the episodes it cal
 ``segments[segment][camera] = {"arrays": group path, "rows": N, "episodes": {record key: provenance}}``
 says which episodes' rows the overlay replaces; readers (``store.reader.CameraView``) use the overlay for
 exactly those episodes. Arrays are written first, then the version's attributes, then the root attribute
-(the commit), so an interrupted write leaves the previous calibration in force.
+(the commit), so an interrupted write leaves the previous calibration in force. On a local store the
+version's files are flushed to the disk before the commit, a durable replace (``store/durable.py``), so
+a power loss leaves the previous calibration or the whole new one in force.
 """
 
 from __future__ import annotations
 
 import copy
 import datetime as _dt
+import os
 import re
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from .._version import __version__
 from ..errors import E2DataError
+from .durable import local_dir, sync_tree
 from .index import EpisodeEntry
-from .layout import SEGMENTS, jsonable, open_root
+from .layout import SEGMENTS, jsonable, open_root, write_attributes
 
 GROUP = "calibrations"
 if TYPE_CHECKING:
@@ -149,7 +153,7 @@ def set_in_force(path: str, name: str | None) -> None:
     if name not in (None, SOURCE) and (GROUP not in root or name not in root[GROUP]):
         known = ", ".join(v["name"] for v in list_versions(root)) or "none"
         raise E2DataError(f"no calibration version {name!r} in {path}; versions: {known} (or 'source')")
-    root.attrs[IN_FORCE] = SOURCE if name in (None, SOURCE) else name
+    write_attributes(root, {**root.attrs.asdict(), IN_FORCE: SOURCE if name in (None, SOURCE) else name})
 
 
 def _next_name(root: zarr.Group) -> str:
@@ -177,7 +181,8 @@ def write_version(path: str, calibrated: list[tuple[object, dict[str, dict]]], p
     parent = in_force(root)
     parent_ov = Overlay(root, parent) if parent else None
     name = _next_name(root)
-    if GROUP not in root:
+    new_group = GROUP not in root
+    if new_group:
         root.create_group(GROUP)
     vg = root[GROUP].create_group(name)
     segments = copy.deepcopy(parent_ov.segments) if parent_ov else {}
@@ -234,5 +239,8 @@ def write_version(path: str, calibrated: list[tuple[object, dict[str, dict]]], p
         "segments": segments,
     }
     vg.attrs[IN_FORCE] = attrs
-    root.attrs[IN_FORCE] = name  # the commit
+    folder = local_dir(root)
+    if folder is not None:  # zarr wrote the version without flushing it: on the disk before the commit
+        sync_tree(os.path.join(folder, GROUP if new_group else f"{GROUP}/{name}"))
+    write_attributes(root, {**root.attrs.asdict(), IN_FORCE: name})  # the commit (a durable replace)
     return name

@@ -7,7 +7,8 @@ readers hide ``S`` (see ``superseded``); the tombstones of ``S`` are dropped, th
 (its ``zarr.json`` first). A kill -9 at any point leaves either ``S`` visible (before the commit), or
 ``S'`` visible and ``S`` hidden (after): the live episodes are the same at every instant, and the next
 ``compact`` finishes the removal. Episodes keep their run, ordinal and key, so their global order and
-index are unchanged.
+index are unchanged. On a local store every file of ``S'`` is flushed to the disk before the commit, and the
+commit itself is a durable replace (``store/durable.py``): after a power loss ``S'`` is whole or ``S`` is in force.
 
 Segments are only touched when they are idle: nothing in them was written for ``min_age`` seconds
 (a writer still appending keeps its segment). Segments that a calibration version refers to are kept
@@ -23,6 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from . import tombstones
+from .durable import local_dir, sync_tree
 from .layout import SEGMENTS, open_root, write_attributes
 from .records import count as record_count
 from .records import decode as decode_records
@@ -260,7 +262,10 @@ def rewrite(root: zarr.Group, name: str, live: list[dict], progress=None) -> str
     meta = {k: v for k, v in attrs.items() if k not in ("episodes", ATTR)}
     meta[ATTR] = {"replaces": [name], "at": time.time()}
     meta["episodes"] = encode_records(records)
-    write_attributes(dst, meta)  # the commit: the rewrite is visible and `name` hidden from now on
+    folder = local_dir(dst)
+    if folder is not None:  # zarr wrote the arrays without flushing them: they are on the disk before the record
+        sync_tree(folder)
+    write_attributes(dst, meta)  # the commit (durable): the rewrite is visible and `name` hidden from now on
     if progress:
         progress("published", new_name)
     return new_name

@@ -45,14 +45,20 @@ SEGMENTS = "segments"
 
 
 def write_attributes(group: zarr.Group, attributes: dict) -> None:
-    """Replace ``group``'s attributes with one write of its ``zarr.json`` (an atomic replace on local disks, one
-    PUT on object stores), as compact JSON: zarr's own attribute update indents the file, which puts every
-    value of a segment's record table on a line of its own."""
+    """Replace ``group``'s attributes with one write of its ``zarr.json`` (an atomic and durable replace on local
+    disks: ``durable.commit``; one PUT on object stores), as compact JSON: zarr's own attribute update indents
+    the file, which puts every value of a segment's record table on a line of its own."""
     from zarr.core.buffer import default_buffer_prototype
     from zarr.core.sync import sync
 
+    from .durable import commit, local_dir
+
     meta = {**group.metadata.to_dict(), "attributes": attributes}
     body = json.dumps(meta, allow_nan=False, separators=(",", ":")).encode()
+    folder = local_dir(group)
+    if folder is not None:
+        commit(os.path.join(folder, "zarr.json"), body)
+        return
     key = f"{group.path}/zarr.json" if group.path else "zarr.json"
     sync(group.store.set(key, default_buffer_prototype().buffer.from_bytes(body)))
 

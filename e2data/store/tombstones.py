@@ -7,7 +7,8 @@ Layout (top-level group ``tombstones``, attribute ``tombstones``)::
 An episode is named by its segment and record key, which is exact (two copies of an episode in different
 segments are told apart) and stays true until ``compact`` rewrites the segment without the dead rows (and
 drops their tombstones). The whole set is rewritten by one metadata replace (an atomic rename on local
-disks, one PUT on object stores): readers opening the store see every episode of a delete hidden, or none.
+disks, flushed to the disk with its directory: ``store/durable.py``; one PUT on object stores): readers
+opening the store see every episode of a delete hidden, or none.
 Concurrent deletes are last-writer-wins; run one delete at a time.
 """
 
@@ -48,10 +49,17 @@ def from_attributes(attributes: dict) -> dict[str, dict]:
 
 
 def _write(root: zarr.Group, episodes: dict, log_entry: dict) -> None:
+    from .durable import local_dir, sync_tree
+    from .layout import write_attributes
+
+    new = GROUP not in root
     group = root.require_group(GROUP)
+    if new and local_dir(group) is not None:  # the new group's folder and document, before the commit
+        sync_tree(local_dir(group))
     old = dict(group.attrs.get(ATTR, {}))
     log = (list(old.get("log", [])) + [log_entry])[-LOG_LIMIT:]
-    group.attrs[ATTR] = {"episodes": dict(sorted(episodes.items())), "log": log}  # the commit
+    body = {"episodes": dict(sorted(episodes.items())), "log": log}
+    write_attributes(group, {**group.attrs.asdict(), ATTR: body})  # the commit (a durable replace)
 
 
 def _now() -> str:

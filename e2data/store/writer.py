@@ -4,6 +4,8 @@ A worker writes rows past the committed end of its segment, then commits by rewr
 ``zarr.json`` attributes (an atomic replace on local disks, an atomic PUT on object stores) with the
 episode record appended. Killed workers leave only invisible rows; reruns skip committed keys, and an
 episode whose identity (source, source id, content options) is already committed is not written again.
+On a local store a commit is durable by default (``durable=True``, ``store/durable.py``): every file the
+episode wrote is flushed before the record that names it, and the record's directory after its rename.
 
 The arrays follow the schema (``store/arrays.py``): every array whose ``episode_field`` the episode (or a
 camera) holds is written from it in the stored dtype (``ArraySpec.stored``: depth metres -> uint16 mm), the
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -35,6 +38,8 @@ from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_t
 from .append import ByteAppender, ChunkAppender, Put, store_writes
 from .arrays import create_group
 from .arrays import specs as array_specs
+from .durable import Pending, local_dir
+from .durable import commit as durable_commit
 from .index import StoreIndex
 from .layout import SEGMENTS, create_or_open, jsonable
 from .records import RecordTable
@@ -109,8 +114,8 @@ class _Segment:
     committed records, the committed rows and, per camera, the end of the committed frame bytes (nothing is
     read back from the store while writing)."""
 
-    def __init__(self, group: zarr.Group, sig: tuple, arrays: dict[str, zarr.Array]):
-        self.group, self.sig, self.arrays = group, sig, arrays
+    def __init__(self, group: zarr.Group, sig: tuple, arrays: dict[str, zarr.Array], pending: Pending | None = None):
+        self.group, self.sig, self.arrays, self.pending = group, sig, arrays, pending
         self.appenders = {
             path: ByteAppender(a) if path.endswith("/frames") else ChunkAppender(a) for path, a in arrays.items()
         }
@@ -122,15 +127,23 @@ class _Segment:
         head["attributes"] = {**head.get("attributes", {}), "episodes": _RECORDS}
         self._head = json.dumps(head, allow_nan=False)
         self._where = group.store_path / "zarr.json"
+        if pending is not None:
+            pending.tree(local_dir(group))  # the new segment's documents, flushed at its first commit
+            self._where = os.path.join(local_dir(group), "zarr.json")
 
     def commit(self, record: dict) -> None:
         """Commit ``record``: one write of the segment's ``zarr.json`` with the record added (an atomic replace
         on local disks, one PUT on object stores). Only the new record is serialised; the others are
-        kept as JSON text, so a commit costs the file write, not re-encoding the whole list."""
+        kept as JSON text, so a commit costs the file write, not re-encoding the whole list. A durable
+        segment (``pending``) flushes every file written since its last commit first, then writes the
+        record durably (``durable.commit``)."""
         self.table.append(record)
         body = self._head.replace(f'"{_RECORDS}"', self.table.json(), 1)
         try:
-            store_writes([Put(self._where, body.encode())])
+            if self.pending is None:
+                store_writes([Put(self._where, body.encode())])
+            else:
+                durable_commit(self._where, body.encode(), self.pending)
         except BaseException:
             self.table.pop()
             raise
@@ -140,7 +153,10 @@ class StoreWriter:
     """Write normalised episodes into ``path`` (created if needed).
 
     ``encoding`` is 'jpeg' (``quality`` recorded) or 'png' (lossless). JPEG bytes that a source already
-    holds at the stored size are kept unchanged.
+    holds at the stored size are kept unchanged. ``durable`` (a local store): each commit first flushes every
+    file the episode wrote (``store/durable.py``: one ``fdatasync`` per file, one ``fsync`` per changed
+    directory), so a commit survives a power loss; False (``--no-fsync``) for scratch stores, whose last
+    commits may then name bytes lost with the page cache. On object stores a PUT is durable either way.
     """
 
     def __init__(
@@ -152,6 +168,7 @@ class StoreWriter:
         quality: int = 95,
         targets: TargetSpec = TargetSpec(),
         max_episodes_per_segment: int = 256,
+        durable: bool = True,
     ):
         if encoding not in imgs.ENCODINGS:
             raise ValueError(f"encoding must be one of {imgs.ENCODINGS}")
@@ -160,6 +177,12 @@ class StoreWriter:
         self.root = _io(path, "open", lambda: create_or_open(path))
         self._committed = StoreIndex.read(self.root).identities()  # identities already in the store
         self._seg: _Segment | None = None
+        folder = local_dir(self.root) if durable else None
+        self._pending = None if folder is None else Pending()  # what the next commit flushes
+        if self._pending is not None:  # the store may be new: its documents and folders, at the first commit
+            for doc in ("zarr.json", f"{SEGMENTS}/zarr.json"):
+                self._pending.wrote(os.path.join(folder, doc), new=True)
+            self._pending.dirs.add(os.path.dirname(os.path.abspath(folder)))
 
     # ------------------------------------------------------------------ creation
     def _new_segment(self, ep: Episode, sig: tuple) -> _Segment:
@@ -198,7 +221,7 @@ class StoreWriter:
             "episodes": record_table([]),
         }
         g, arrays = create_group(self.root[SEGMENTS], name, attrs, wanted)
-        return _Segment(g, sig, arrays)
+        return _Segment(g, sig, arrays, self._pending)
 
     def _segment_for(self, ep: Episode) -> _Segment:
         sig = _signature(ep, self.spec, self.encoding)
@@ -224,7 +247,7 @@ class StoreWriter:
         (``Episode.normalise``), segment (a new segment's documents), rows (the arrays' rows in their stored
         dtypes, the frames' sizes, crc32s and offsets, the content digest), targets, one phase per scaled array
         (``depth``: metres -> uint16 mm), encode (chunks: zstd, crc32c), files (chunk files, frame bytes,
-        metadata growth) and commit (the record and the segment's ``zarr.json``)."""
+        metadata growth) and commit (a durable writer's flushes, the record and the segment's ``zarr.json``)."""
         clock = profiling.clock()  # CPU seconds per phase (a no-op unless profiling is on)
         clock.start()
         ep.normalise()
@@ -294,7 +317,7 @@ class StoreWriter:
         clock.lap("rows")
         writes = [(seg.appenders[path], start, data) for path, data in rows.items()]
         writes += [(seg.appenders[f"cameras/{c}/frames"], byte0, data) for c, (byte0, data) in frame_bytes.items()]
-        _write_all(writes, clock)
+        _write_all(writes, clock, seg.pending)
         nbytes = sum(data.nbytes for data in rows.values()) + sum(
             frame_ends[c] - byte0 for c, (byte0, _) in frame_bytes.items()
         )
@@ -325,15 +348,25 @@ class StoreWriter:
         return record
 
 
-def _write_all(writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]], clock=None) -> None:
+def _write_all(
+    writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]],
+    clock=None,
+    pending: Pending | None = None,
+) -> None:
     """Write each ``data`` at row (byte) ``at`` of its array, all arrays at once: the chunks are encoded here
     (nothing is read back) and stored together, with the metadata of the arrays that grow (``store_writes``).
     The appenders move on only once every write is stored. ``clock`` (``profiling.clock()``) is charged the
-    phases encode and files."""
+    phases encode and files. ``pending`` (a durable writer's) records the files for the commit's flush; a
+    failed write drops the replacements it left for that flush."""
     clock = clock or profiling.clock()
     staged = [appender.stage(at, data) for appender, at, data in writes]
     clock.lap("encode")
-    store_writes([w for s in staged for w in s.writes])
+    try:
+        store_writes([w for s in staged for w in s.writes], pending)
+    except BaseException:
+        if pending is not None:
+            pending.discard()
+        raise
     clock.lap("files")
     for s in staged:
         s.appender.advance(s)
