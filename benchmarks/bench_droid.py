@@ -8,7 +8,9 @@ over all threads, so TF's parallel parsing is charged in full):
 * converter alone: ``DroidConverter.episodes`` into normalised Episodes, without the store writer;
 * read only: iterating the converter's tf.data pipeline (records parsed to numpy, nothing else);
 * baseline: for every step, cv2-decode the three 320x180 JPEG frames and re-encode them at quality 95,
-  which is what a converter that did not keep the source bytes would at least have to do.
+  which is what a converter that did not keep the source bytes would at least have to do;
+* durable commits: the same conversion with ``--no-fsync`` (``run_conversion(durable=False)``) in every round,
+  in alternating order: the durable conversion's throughput over it (wall and CPU) and the cost per episode.
 
 Without ``--input`` a DROID-format RLDS dataset is written first (tests/droid_fixtures.py, not timed).
 
@@ -190,16 +192,26 @@ def main() -> None:
                 n += len(ep.normalise())
             return n
 
+        def convert(name: str, durable: bool = True):  # (report, wall, cpu) of one conversion into a new store
+            out = timed(
+                lambda: run_conversion(make_converter("droid", **opts), str(tmp / name), episodes=sel, durable=durable)
+            )
+            assert out[0].written == len(ordinals), out[0].failed
+            shutil.rmtree(tmp / name)
+            return out
+
         rounds = []  # (converter alone (n, wall, cpu), conversion (report, wall, cpu), load, writer phases)
+        scratch = []  # per round: the same conversion with --no-fsync (durable=False)
         for r in range(args.rounds):
             alone = timed(translate)
+            if r % 2:  # the two conversions in alternating order
+                scratch.append(convert(f"scratch{r}.zarr", durable=False))
             profile = profiling.enable(children=False)  # the writer's phases of this conversion
-            converted = timed(
-                lambda: run_conversion(make_converter("droid", **opts), str(tmp / f"store{r}.zarr"), episodes=sel)
-            )
-            assert converted[0].written == len(ordinals), converted[0].failed
+            converted = convert(f"store{r}.zarr")
+            profiling.disable()
             rounds.append((alone, converted, load(), dict(profile.phases)))
-            shutil.rmtree(tmp / f"store{r}.zarr")
+            if not r % 2:
+                scratch.append(convert(f"scratch{r}.zarr", durable=False))
 
         def recode():
             for b in frames:
@@ -224,6 +236,7 @@ def main() -> None:
         for name, n, w, c in rows:
             print(f"{name:45s} {n / c:13.1f} {n / w:13.1f} {c:8.2f}")
         print_rounds(rounds, len(ordinals))
+        print_durable_cost([c for _, c, _, _ in rounds], scratch)
         ratio = (report.steps / c_conv) / (steps / c_base)
         print(
             f"ratio conversion / baseline (steps per core-second): {ratio:.2f}x "
@@ -231,6 +244,27 @@ def main() -> None:
         )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def print_durable_cost(durable: list[tuple], scratch: list[tuple]) -> None:
+    """Per round and as the median: the durable conversion's steps/s over the ``--no-fsync`` one's (wall time:
+    a flush waits for the disk; and CPU) and the wall ms per episode that durability adds (issue 29's goal:
+    durable commits cost <= 10 % of the throughput, a ratio >= 0.90 by wall time)."""
+    import statistics
+
+    wall, cpu, extra = [], [], []
+    for i, ((report, w_d, c_d), (_, w_s, c_s)) in enumerate(zip(durable, scratch)):
+        wall.append(w_s / w_d)
+        cpu.append(c_s / c_d)
+        extra.append((w_d - w_s) / max(report.written, 1) * 1000)
+        print(
+            f"round {i + 1}: durable / --no-fsync {wall[-1]:.2f}x by wall, {cpu[-1]:.2f}x by CPU; "
+            f"{extra[-1]:+.1f} wall ms per episode"
+        )
+    print(
+        f"durable commits: throughput durable / --no-fsync, median of {len(wall)}: {statistics.median(wall):.2f}x by "
+        f"wall time ({statistics.median(cpu):.2f}x by CPU), {statistics.median(extra):+.1f} wall ms per episode"
+    )
 
 
 if __name__ == "__main__":
