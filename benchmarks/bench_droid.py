@@ -202,6 +202,7 @@ def main() -> None:
 
         rounds = []  # (converter alone (n, wall, cpu), conversion (report, wall, cpu), load, writer phases)
         scratch = []  # per round: the same conversion with --no-fsync (durable=False)
+        waits = []  # per round: the durable conversion's commits (store/durable.py's durable-commit events)
         for r in range(args.rounds):
             alone = timed(translate)
             if r % 2:  # the two conversions in alternating order
@@ -210,6 +211,7 @@ def main() -> None:
             converted = convert(f"store{r}.zarr")
             profiling.disable()
             rounds.append((alone, converted, load(), dict(profile.phases)))
+            waits.append([e for e in profile.events if e["name"] == "durable-commit"])
             if not r % 2:
                 scratch.append(convert(f"scratch{r}.zarr", durable=False))
 
@@ -236,7 +238,7 @@ def main() -> None:
         for name, n, w, c in rows:
             print(f"{name:45s} {n / c:13.1f} {n / w:13.1f} {c:8.2f}")
         print_rounds(rounds, len(ordinals))
-        print_durable_cost([c for _, c, _, _ in rounds], scratch)
+        print_durable_cost([c for _, c, _, _ in rounds], scratch, waits)
         ratio = (report.steps / c_conv) / (steps / c_base)
         print(
             f"ratio conversion / baseline (steps per core-second): {ratio:.2f}x "
@@ -246,24 +248,31 @@ def main() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def print_durable_cost(durable: list[tuple], scratch: list[tuple]) -> None:
+def print_durable_cost(durable: list[tuple], scratch: list[tuple], waits: list[list[dict]]) -> None:
     """Per round and as the median: the durable conversion's steps/s over the ``--no-fsync`` one's (wall time:
-    a flush waits for the disk; and CPU) and the wall ms per episode that durability adds (issue 29's goal:
-    durable commits cost <= 10 % of the throughput, a ratio >= 0.90 by wall time)."""
+    a flush waits for the disk; and CPU), the wall ms per episode that durability adds, and the wall ms its
+    commits waited for the disk (``durable-commit`` events: flushes and record) with the files and folders
+    flushed per commit. Issue 29's goal: durable commits cost <= 10 % of the throughput (>= 0.90x by wall)."""
     import statistics
 
-    wall, cpu, extra = [], [], []
-    for i, ((report, w_d, c_d), (_, w_s, c_s)) in enumerate(zip(durable, scratch)):
+    wall, cpu, extra, waited = [], [], [], []
+    for i, ((report, w_d, c_d), (_, w_s, c_s), commits) in enumerate(zip(durable, scratch, waits)):
+        n = max(report.written, 1)
         wall.append(w_s / w_d)
         cpu.append(c_s / c_d)
-        extra.append((w_d - w_s) / max(report.written, 1) * 1000)
+        extra.append((w_d - w_s) / n * 1000)
+        waited.append(sum(e["seconds"] for e in commits) / n * 1000)
+        files = statistics.median(e["files"] for e in commits) if commits else 0
+        folders = statistics.median(e["folders"] for e in commits) if commits else 0
         print(
             f"round {i + 1}: durable / --no-fsync {wall[-1]:.2f}x by wall, {cpu[-1]:.2f}x by CPU; "
-            f"{extra[-1]:+.1f} wall ms per episode"
+            f"{extra[-1]:+.1f} wall ms per episode; commits waited {waited[-1]:.1f} ms per episode "
+            f"(median {files:.0f} files and {folders:.0f} folders flushed per commit)"
         )
     print(
         f"durable commits: throughput durable / --no-fsync, median of {len(wall)}: {statistics.median(wall):.2f}x by "
-        f"wall time ({statistics.median(cpu):.2f}x by CPU), {statistics.median(extra):+.1f} wall ms per episode"
+        f"wall time ({statistics.median(cpu):.2f}x by CPU), {statistics.median(extra):+.1f} wall ms per episode; "
+        f"the commits waited {statistics.median(waited):.1f} ms per episode for the disk"
     )
 
 

@@ -17,6 +17,8 @@ When step 3 returns the commit survives a power loss, and a record that is on th
 are on the disk. The flushes of steps 1 and 2 run a few at a time on threads (the file system joins
 concurrent flushes into fewer journal commits). Cost per commit: one flush per file written and per
 directory changed (an episode's chunk files and new folders, not its frames), plus two for the record.
+With profiling on (``e2data.profiling``) each commit records a ``durable-commit`` event: the wall seconds it
+waited for the disk, the files and the folders it flushed.
 
 Object stores acknowledge a PUT once it is durable: nothing is done there (:func:`local_dir` is None). A
 store named by a ``file://`` URL is written through fsspec, which flushes nothing: durability needs a path.
@@ -25,10 +27,13 @@ store named by a ``file://`` URL is written through fsspec, which flushes nothin
 from __future__ import annotations
 
 import os
+import time
 import uuid
 from concurrent.futures import ThreadPoolExecutor
 
-_THREADS = 4  # flushes in flight at once (I/O waits, not CPU)
+from .. import profiling
+
+_THREADS = 16  # flushes in flight at once (they wait for the disk, not the CPU)
 _pool: tuple[int, ThreadPoolExecutor] | None = None  # (pid, pool): a forked child makes its own
 
 
@@ -101,7 +106,11 @@ class Pending:
 def commit(path: str, data: bytes, pending: Pending | None = None) -> None:
     """Publish ``data`` as the document ``path`` durably: ``pending``'s files and directories first (steps 1
     and 2), then the document (step 3)."""
+    t0 = time.perf_counter()
+    files = folders = 1  # the document and its folder
     if pending is not None:
+        files += len(pending.files | set(pending.renames.values()))
+        folders += len(pending.dirs)
         pending.flush()
     tmp = f"{path}.{uuid.uuid4().hex}.partial"
     try:
@@ -118,6 +127,7 @@ def commit(path: str, data: bytes, pending: Pending | None = None) -> None:
         _unlink(tmp)
         raise
     _dirsync(os.path.dirname(path))
+    profiling.event("durable-commit", seconds=time.perf_counter() - t0, files=files, folders=folders)
 
 
 def sync_tree(top: str) -> None:
