@@ -144,7 +144,7 @@ def run_conversion(
                 report.skipped_unsuccessful += 1
             else:
                 try:
-                    record = writer.write(result, item.key, item.ordinal)
+                    record = writer.write(result, item.key, item.ordinal, wait=False)  # commits overlap the next
                 except EpisodeError as exc:
                     if strict:
                         raise E2DataError(f"{exc} (stopped: --strict)") from None
@@ -163,6 +163,7 @@ def run_conversion(
                                 on_warning(item.key, str(w))
             if progress:
                 progress(1, f"{converter.name}: {item.key}")
+        writer.wait()  # the last commit: every episode counted is committed
     finally:
         converter.close()
     note = converter.summary()

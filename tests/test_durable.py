@@ -144,6 +144,38 @@ def test_flushes_per_commit_follow_the_files_written_not_the_frames(tmp_path, mo
         assert files + folders < 60  # 2 cameras x 600 frames: their chunk files, not their frames
 
 
+def test_commits_on_a_thread_stay_in_order_and_their_errors_are_one_line(tmp_path, monkeypatch):
+    """``write(wait=False)`` (the pipeline's): the next episode is written while the commit before it flushes;
+    every file is still flushed before the record that names it, and a failed commit is one line at ``wait``."""
+    import errno
+
+    out = tmp_path / "s.zarr"
+    w = StoreWriter(str(out), RunInfo(source="synthetic", input="test"))
+    w.write(synthetic_episode(T=8, seed=0), key="ep0", ordinal=0)
+    log = FlushLog(monkeypatch)
+    before = snapshot(out)
+    for i in (1, 2, 3):
+        w.write(synthetic_episode(T=30 * i, seed=i), key=f"ep{i}", ordinal=i, wait=False)
+    w.wait()
+    assert_flushed_before(log, before, snapshot(out), segment_doc(out, w))
+    assert len([e for e in log.events if e[0] == "replace" and e[2] == str(segment_doc(out, w))]) == 3
+    assert [e.source_id for e in e2data.open_store(out)] == ["ep0", "ep1", "ep2", "ep3"]
+
+    def failing(fd):
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(os, "fdatasync", failing)
+    w.write(synthetic_episode(T=10, seed=4), key="ep4", ordinal=4, wait=False)
+    with pytest.raises(E2DataError, match=r"cannot write episode ep4: Input/output error \(errno 5\)"):
+        w.wait()
+    monkeypatch.undo()
+    assert len(e2data.open_store(out)) == 4
+    w.write(synthetic_episode(T=10, seed=5), key="ep5", ordinal=5)  # goes on, in a new segment
+    s = e2data.open_store(out)
+    assert [e.source_id for e in s] == ["ep0", "ep1", "ep2", "ep3", "ep5"] and len(s.segments) == 2
+    assert validate_store(s, decode_frames="all") == []
+
+
 def test_no_fsync_flushes_nothing(tmp_path, monkeypatch):
     """`--no-fsync` (here on `e2data curate`, which converts through the shared options) writes the same store
     without a single flush; without it the same command flushes."""
@@ -212,7 +244,7 @@ import os, signal, sys, time
 sys.path.insert(0, sys.argv[2])
 from synthetic import synthetic_episode
 from e2data.store import RunInfo, StoreWriter
-out, when, at = os.path.abspath(sys.argv[1]), sys.argv[3], int(sys.argv[4])
+out, when, at, wait = os.path.abspath(sys.argv[1]), sys.argv[3], int(sys.argv[4]), sys.argv[5] == "wait"
 segments, real, seen = os.path.join(out, "segments"), os.replace, []
 
 def replace(src, dst, *args, **kwargs):  # the segment's document: created once, then one rename per commit
@@ -228,18 +260,19 @@ def replace(src, dst, *args, **kwargs):  # the segment's document: created once,
 os.replace = replace
 w = StoreWriter(out, RunInfo(source="synthetic", input="test"))
 for i in range(6):
-    w.write(synthetic_episode(T=40 + 10 * i, seed=i), key=f"ep{i}", ordinal=i)
+    w.write(synthetic_episode(T=40 + 10 * i, seed=i), key=f"ep{i}", ordinal=i, wait=wait)
     time.sleep(0.1)
 """
 
 
-@pytest.mark.parametrize("when", ["before", "after"])
-def test_writer_killed_at_a_commit_leaves_only_whole_episodes(tmp_path, when):
-    """SIGKILL at the rename of the 4th commit (just before it, or just after it), while this process reads the
-    store over and over: every read sees whole episodes only; then a rerun completes the store."""
+@pytest.mark.parametrize("when, wait", [("before", "wait"), ("after", "wait"), ("after", "thread")])
+def test_writer_killed_at_a_commit_leaves_only_whole_episodes(tmp_path, when, wait):
+    """SIGKILL at the rename of the 4th commit (just before it, or just after it; the commit in the writer's
+    thread or on its own, ``write(wait=False)``), while this process reads the store over and over: every read
+    sees whole episodes only; then a rerun completes the store."""
     out = tmp_path / "s.zarr"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    args = [sys.executable, "-c", KILL_AT_COMMIT, str(out), str(ROOT / "tests"), when, "4"]
+    args = [sys.executable, "-c", KILL_AT_COMMIT, str(out), str(ROOT / "tests"), when, "4", wait]
     proc = subprocess.Popen(args, env=env)
     seen = 0
     while proc.poll() is None:

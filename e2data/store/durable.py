@@ -33,7 +33,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 from .. import profiling
 
-_THREADS = 16  # flushes in flight at once (they wait for the disk, not the CPU)
+_THREADS = 8  # flushes in flight at once (they wait for the disk, not the CPU)
 _pool: tuple[int, ThreadPoolExecutor] | None = None  # (pid, pool): a forked child makes its own
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import threading
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -115,7 +116,7 @@ class _Segment:
     read back from the store while writing)."""
 
     def __init__(self, group: zarr.Group, sig: tuple, arrays: dict[str, zarr.Array], pending: Pending | None = None):
-        self.group, self.sig, self.arrays, self.pending = group, sig, arrays, pending
+        self.group, self.sig, self.arrays = group, sig, arrays
         self.appenders = {
             path: ByteAppender(a) if path.endswith("/frames") else ChunkAppender(a) for path, a in arrays.items()
         }
@@ -127,26 +128,54 @@ class _Segment:
         head["attributes"] = {**head.get("attributes", {}), "episodes": _RECORDS}
         self._head = json.dumps(head, allow_nan=False)
         self._where = group.store_path / "zarr.json"
-        if pending is not None:
-            pending.tree(local_dir(group))  # the new segment's documents, flushed at its first commit
+        if pending is not None:  # a durable writer's segment: its documents are flushed at its first commit
+            pending.tree(local_dir(group))
             self._where = os.path.join(local_dir(group), "zarr.json")
 
-    def commit(self, record: dict) -> None:
-        """Commit ``record``: one write of the segment's ``zarr.json`` with the record added (an atomic replace
-        on local disks, one PUT on object stores). Only the new record is serialised; the others are
-        kept as JSON text, so a commit costs the file write, not re-encoding the whole list. A durable
-        segment (``pending``) flushes every file written since its last commit first, then writes the
-        record durably (``durable.commit``)."""
+    def stage(self, record: dict) -> bytes:
+        """The segment's ``zarr.json`` with ``record`` added to the records. Only the new record is serialised;
+        the others are kept as JSON text, so a commit costs the file write, not re-encoding the whole list."""
         self.table.append(record)
-        body = self._head.replace(f'"{_RECORDS}"', self.table.json(), 1)
+        return self._head.replace(f'"{_RECORDS}"', self.table.json(), 1).encode()
+
+    def publish(self, body: bytes, pending: Pending | None = None) -> None:
+        """One write of the segment's ``zarr.json`` (an atomic replace on local disks, one PUT on object
+        stores); with ``pending`` (a durable writer's) every file written since the last commit is flushed
+        first and the document is replaced durably (``durable.commit``)."""
+        if pending is None:
+            store_writes([Put(self._where, body)])
+        else:
+            durable_commit(self._where, body, pending)
+
+    def commit(self, record: dict, pending: Pending | None = None) -> None:
+        """Commit ``record`` (``stage``, then ``publish``); a failed write leaves the records as they were."""
+        body = self.stage(record)
         try:
-            if self.pending is None:
-                store_writes([Put(self._where, body.encode())])
-            else:
-                durable_commit(self._where, body.encode(), self.pending)
+            self.publish(body, pending)
         except BaseException:
             self.table.pop()
             raise
+
+
+class _Commit(threading.Thread):
+    """One durable commit published on a thread of its own (``StoreWriter.write(wait=False)``): its flushes
+    wait for the disk while the caller prepares the next episode. ``result`` joins it and raises its error."""
+
+    def __init__(self, segment: _Segment, body: bytes, pending: Pending, key: str):
+        super().__init__(name=f"e2data-commit-{key}")
+        self.segment, self.body, self.pending, self.key = segment, body, pending, key
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        try:
+            self.segment.publish(self.body, self.pending)
+        except BaseException as exc:  # raised in the writer's thread, by result()
+            self.error = exc
+
+    def result(self) -> None:
+        self.join()
+        if self.error is not None:
+            raise self.error
 
 
 class StoreWriter:
@@ -157,6 +186,11 @@ class StoreWriter:
     file the episode wrote (``store/durable.py``: one ``fdatasync`` per file, one ``fsync`` per changed
     directory), so a commit survives a power loss; False (``--no-fsync``) for scratch stores, whose last
     commits may then name bytes lost with the page cache. On object stores a PUT is durable either way.
+
+    ``write(..., wait=False)`` (the conversion pipeline's) returns once the episode's rows are written and
+    hands its durable commit to a thread: the flushes overlap the making of the next episode. Commits stay in
+    order (each waits for the one before); ``wait()`` waits for the last and raises its error. A process
+    killed meanwhile loses only that episode (its rows stay invisible; a rerun writes it).
     """
 
     def __init__(
@@ -177,6 +211,7 @@ class StoreWriter:
         self.root = _io(path, "open", lambda: create_or_open(path))
         self._committed = StoreIndex.read(self.root).identities()  # identities already in the store
         self._seg: _Segment | None = None
+        self._inflight: _Commit | None = None  # the commit of write(wait=False) not waited for yet
         folder = local_dir(self.root) if durable else None
         self._pending = None if folder is None else Pending()  # what the next commit flushes
         if self._pending is not None:  # the store may be new: its documents and folders, at the first commit
@@ -236,9 +271,10 @@ class StoreWriter:
         rgb = cam.rgb if cam.rgb is not None else np.stack([imgs.decode(b) for b in cam.jpeg])
         return imgs.encode_many(rgb, self.encoding, self.quality)
 
-    def write(self, ep: Episode, key: str, ordinal: int) -> dict | None:
+    def write(self, ep: Episode, key: str, ordinal: int, wait: bool = True) -> dict | None:
         """Normalise, compute targets, append and commit one episode; returns its record, or None when an
-        episode with the same identity is already committed (nothing is written then).
+        episode with the same identity is already committed (nothing is written then). With ``wait=False`` a
+        durable commit is published on a thread (see the class); ``wait()`` waits for it.
 
         A full disk or a store that became read-only raises one E2DataError line; the store stays valid
         (the rows written so far are past the committed end and invisible).
@@ -247,7 +283,8 @@ class StoreWriter:
         (``Episode.normalise``), segment (a new segment's documents), rows (the arrays' rows in their stored
         dtypes, the frames' sizes, crc32s and offsets, the content digest), targets, one phase per scaled array
         (``depth``: metres -> uint16 mm), encode (chunks: zstd, crc32c), files (chunk files, frame bytes,
-        metadata growth) and commit (a durable writer's flushes, the record and the segment's ``zarr.json``)."""
+        metadata growth) and commit (a durable writer's flushes, the record and the segment's ``zarr.json``; with
+        ``wait=False`` these run on the commit's thread, not charged)."""
         clock = profiling.clock()  # CPU seconds per phase (a no-op unless profiling is on)
         clock.start()
         ep.normalise()
@@ -255,11 +292,25 @@ class StoreWriter:
         identity = self.run.identity(ep.source, str(ep.source_id))
         if identity in self._committed:
             return None
-        record = _io(self.path, f"write episode {key}", lambda: self._append(ep, key, ordinal, identity, clock))
+        record = _io(self.path, f"write episode {key}", lambda: self._append(ep, key, ordinal, identity, clock, wait))
         self._committed.add(identity)
         return record
 
-    def _append(self, ep: Episode, key: str, ordinal: int, identity: str, clock) -> dict:
+    def wait(self) -> None:
+        """Return once the commit in flight (``write(wait=False)``) is published; a failure is raised here (one
+        line for a failing file system) and the writer goes on in a new segment."""
+        commit, self._inflight = self._inflight, None
+        if commit is None:
+            return
+        try:
+            _io(self.path, f"write episode {commit.key}", commit.result)
+        except BaseException:
+            commit.segment.table.pop()
+            if self._seg is commit.segment:  # rows past its records: the next episode starts a new segment
+                self._seg = None
+            raise
+
+    def _append(self, ep: Episode, key: str, ordinal: int, identity: str, clock, wait: bool = True) -> dict:
         seg = self._segment_for(ep)
         clock.lap("segment")
         T, start = len(ep), seg.rows
@@ -317,7 +368,7 @@ class StoreWriter:
         clock.lap("rows")
         writes = [(seg.appenders[path], start, data) for path, data in rows.items()]
         writes += [(seg.appenders[f"cameras/{c}/frames"], byte0, data) for c, (byte0, data) in frame_bytes.items()]
-        _write_all(writes, clock, seg.pending)
+        _write_all(writes, clock, self._pending)
         nbytes = sum(data.nbytes for data in rows.values()) + sum(
             frame_ends[c] - byte0 for c, (byte0, _) in frame_bytes.items()
         )
@@ -341,7 +392,17 @@ class StoreWriter:
             "committed": time.time(),
             "metadata": jsonable(ep.metadata),
         }
-        seg.commit(record)
+        self.wait()  # the commit before this one is published first
+        if wait or self._pending is None:
+            try:
+                seg.commit(record, self._pending)
+            except BaseException:
+                self._seg = None  # rows past its records: the next episode starts a new segment
+                raise
+        else:
+            pending, self._pending = self._pending, Pending()
+            self._inflight = _Commit(seg, seg.stage(record), pending, key)
+            self._inflight.start()
         seg.rows = start + T
         seg.frame_end.update(frame_ends)
         clock.lap("commit")
