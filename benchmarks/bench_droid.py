@@ -10,7 +10,8 @@ over all threads, so TF's parallel parsing is charged in full):
 * baseline: for every step, cv2-decode the three 320x180 JPEG frames and re-encode them at quality 95,
   which is what a converter that did not keep the source bytes would at least have to do;
 * durable commits: the same conversion with ``--no-fsync`` (``run_conversion(durable=False)``) in every round,
-  in alternating order: the durable conversion's throughput over it (wall and CPU) and the cost per episode.
+  in alternating order: the durable conversion's throughput over it (wall and CPU) and the cost per episode;
+  then the ``--no-fsync`` store flushed once (``store.durable.sync_tree``: its bytes on the disk, no order).
 
 Without ``--input`` a DROID-format RLDS dataset is written first (tests/droid_fixtures.py, not timed).
 
@@ -192,11 +193,17 @@ def main() -> None:
                 n += len(ep.normalise())
             return n
 
-        def convert(name: str, durable: bool = True):  # (report, wall, cpu) of one conversion into a new store
+        def convert(name: str, durable: bool = True):
+            """(report, wall, cpu) of one conversion into a new store; --no-fsync: (report, wall, cpu, the wall
+            seconds of flushing the whole store once afterwards)."""
+            from e2data.store.durable import sync_tree
+
             out = timed(
                 lambda: run_conversion(make_converter("droid", **opts), str(tmp / name), episodes=sel, durable=durable)
             )
             assert out[0].written == len(ordinals), out[0].failed
+            if not durable:
+                out = (*out, timed(lambda: sync_tree(str(tmp / name)))[1])
             shutil.rmtree(tmp / name)
             return out
 
@@ -250,29 +257,34 @@ def main() -> None:
 
 def print_durable_cost(durable: list[tuple], scratch: list[tuple], waits: list[list[dict]]) -> None:
     """Per round and as the median: the durable conversion's steps/s over the ``--no-fsync`` one's (wall time:
-    a flush waits for the disk; and CPU), the wall ms per episode that durability adds, and the wall ms its
-    commits waited for the disk (``durable-commit`` events: flushes and record) with the files and folders
-    flushed per commit. Issue 29's goal: durable commits cost <= 10 % of the throughput (>= 0.90x by wall)."""
+    a flush waits for the disk; and CPU), the wall ms per episode that durability adds, the wall ms its commits
+    spent on the disk (``durable-commit`` events, on the commit threads, overlapping the next episode) with the
+    files and folders flushed per commit, and the ``--no-fsync`` store's one flush at the end (the same bytes
+    on the disk without the per-commit order). Issue 29's goal: durable commits cost <= 10 % of the
+    throughput (>= 0.90x by wall)."""
     import statistics
 
-    wall, cpu, extra, waited = [], [], [], []
-    for i, ((report, w_d, c_d), (_, w_s, c_s), commits) in enumerate(zip(durable, scratch, waits)):
+    wall, cpu, extra, waited, once = [], [], [], [], []
+    for i, ((report, w_d, c_d), (_, w_s, c_s, w_sync), commits) in enumerate(zip(durable, scratch, waits)):
         n = max(report.written, 1)
         wall.append(w_s / w_d)
         cpu.append(c_s / c_d)
         extra.append((w_d - w_s) / n * 1000)
         waited.append(sum(e["seconds"] for e in commits) / n * 1000)
+        once.append(w_sync / n * 1000)
         files = statistics.median(e["files"] for e in commits) if commits else 0
         folders = statistics.median(e["folders"] for e in commits) if commits else 0
         print(
             f"round {i + 1}: durable / --no-fsync {wall[-1]:.2f}x by wall, {cpu[-1]:.2f}x by CPU; "
-            f"{extra[-1]:+.1f} wall ms per episode; commits waited {waited[-1]:.1f} ms per episode "
-            f"(median {files:.0f} files and {folders:.0f} folders flushed per commit)"
+            f"{extra[-1]:+.1f} wall ms per episode; commits on the disk {waited[-1]:.1f} ms per episode "
+            f"(median {files:.0f} files and {folders:.0f} folders flushed per commit); the --no-fsync store "
+            f"flushed once: {once[-1]:.1f} ms per episode"
         )
     print(
         f"durable commits: throughput durable / --no-fsync, median of {len(wall)}: {statistics.median(wall):.2f}x by "
         f"wall time ({statistics.median(cpu):.2f}x by CPU), {statistics.median(extra):+.1f} wall ms per episode; "
-        f"the commits waited {statistics.median(waited):.1f} ms per episode for the disk"
+        f"commits on the disk {statistics.median(waited):.1f} ms per episode; the --no-fsync store flushed once "
+        f"{statistics.median(once):.1f} ms per episode"
     )
 
 
