@@ -19,7 +19,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import threading
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -33,12 +32,13 @@ from .. import images as imgs
 from .. import profiling
 from .._version import __version__
 from ..episode import Episode
-from ..errors import E2DataError
 from ..schemas import optional_fields
 from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
 from .append import ByteAppender, ChunkAppender, Put, store_writes
 from .arrays import create_group
 from .arrays import specs as array_specs
+from .commits import Commits
+from .commits import io_errors as _io
 from .durable import Pending, local_dir
 from .durable import commit as durable_commit
 from .index import StoreIndex
@@ -128,54 +128,28 @@ class _Segment:
         head["attributes"] = {**head.get("attributes", {}), "episodes": _RECORDS}
         self._head = json.dumps(head, allow_nan=False)
         self._where = group.store_path / "zarr.json"
+        self.durable, self.abandoned = pending is not None, False  # abandoned: a commit of it failed
         if pending is not None:  # a durable writer's segment: its documents are flushed at its first commit
             pending.tree(local_dir(group))
             self._where = os.path.join(local_dir(group), "zarr.json")
 
-    def stage(self, record: dict) -> bytes:
-        """The segment's ``zarr.json`` with ``record`` added to the records. Only the new record is serialised;
-        the others are kept as JSON text, so a commit costs the file write, not re-encoding the whole list."""
+    def commit(self, record: dict) -> None:
+        """Add ``record`` to the segment's records: the writer's next commit publishes it (``store/commits.py``)."""
         self.table.append(record)
+
+    def body(self) -> bytes:
+        """The segment's ``zarr.json`` with every record of its table. Only records added since the last call
+        are serialised; the others are kept as JSON text, so a commit costs the file write, not re-encoding
+        the whole list."""
         return self._head.replace(f'"{_RECORDS}"', self.table.json(), 1).encode()
 
     def publish(self, body: bytes, pending: Pending | None = None) -> None:
-        """One write of the segment's ``zarr.json`` (an atomic replace on local disks, one PUT on object
-        stores); with ``pending`` (a durable writer's) every file written since the last commit is flushed
-        first and the document is replaced durably (``durable.commit``)."""
-        if pending is None:
-            store_writes([Put(self._where, body)])
-        else:
+        """One write of the segment's ``zarr.json``: on a durable writer's local segment a durable replace,
+        ``pending``'s files flushed first (``durable.commit``); else an atomic replace or one PUT."""
+        if self.durable:
             durable_commit(self._where, body, pending)
-
-    def commit(self, record: dict, pending: Pending | None = None) -> None:
-        """Commit ``record`` (``stage``, then ``publish``); a failed write leaves the records as they were."""
-        body = self.stage(record)
-        try:
-            self.publish(body, pending)
-        except BaseException:
-            self.table.pop()
-            raise
-
-
-class _Commit(threading.Thread):
-    """One durable commit published on a thread of its own (``StoreWriter.write(wait=False)``): its flushes
-    wait for the disk while the caller prepares the next episode. ``result`` joins it and raises its error."""
-
-    def __init__(self, segment: _Segment, body: bytes, pending: Pending, key: str):
-        super().__init__(name=f"e2data-commit-{key}")
-        self.segment, self.body, self.pending, self.key = segment, body, pending, key
-        self.error: BaseException | None = None
-
-    def run(self) -> None:
-        try:
-            self.segment.publish(self.body, self.pending)
-        except BaseException as exc:  # raised in the writer's thread, by result()
-            self.error = exc
-
-    def result(self) -> None:
-        self.join()
-        if self.error is not None:
-            raise self.error
+        else:
+            store_writes([Put(self._where, body)])
 
 
 class StoreWriter:
@@ -187,10 +161,10 @@ class StoreWriter:
     directory), so a commit survives a power loss; False (``--no-fsync``) for scratch stores, whose last
     commits may then name bytes lost with the page cache. On object stores a PUT is durable either way.
 
-    ``write(..., wait=False)`` (the conversion pipeline's) returns once the episode's rows are written and
-    hands its durable commit to a thread: the flushes overlap the making of the next episode. Commits stay in
-    order (each waits for the one before); ``wait()`` waits for the last and raises its error. A process
-    killed meanwhile loses only that episode (its rows stay invisible; a rerun writes it).
+    ``write(..., wait=False)`` (the conversion pipeline's) returns once the episode's rows are written; its
+    durable commit runs on a thread while the next episode is made (``store/commits.py``; the next write
+    waits for it before its own); ``wait()`` returns once every episode written is committed and raises the
+    error of a failed commit. A process killed meanwhile loses only the episode not committed yet.
     """
 
     def __init__(
@@ -211,13 +185,12 @@ class StoreWriter:
         self.root = _io(path, "open", lambda: create_or_open(path))
         self._committed = StoreIndex.read(self.root).identities()  # identities already in the store
         self._seg: _Segment | None = None
-        self._inflight: _Commit | None = None  # the commit of write(wait=False) not waited for yet
         folder = local_dir(self.root) if durable else None
-        self._pending = None if folder is None else Pending()  # what the next commit flushes
-        if self._pending is not None:  # the store may be new: its documents and folders, at the first commit
+        self._commits = Commits(path, None if folder is None else Pending())  # Pending: what the next flushes
+        if folder is not None:  # the store may be new: its documents and folders, at the first commit
             for doc in ("zarr.json", f"{SEGMENTS}/zarr.json"):
-                self._pending.wrote(os.path.join(folder, doc), new=True)
-            self._pending.dirs.add(os.path.dirname(os.path.abspath(folder)))
+                self._commits.pending.wrote(os.path.join(folder, doc), new=True)
+            self._commits.pending.dirs.add(os.path.dirname(os.path.abspath(folder)))
 
     # ------------------------------------------------------------------ creation
     def _new_segment(self, ep: Episode, sig: tuple) -> _Segment:
@@ -256,11 +229,12 @@ class StoreWriter:
             "episodes": record_table([]),
         }
         g, arrays = create_group(self.root[SEGMENTS], name, attrs, wanted)
-        return _Segment(g, sig, arrays, self._pending)
+        return _Segment(g, sig, arrays, self._commits.pending)
 
     def _segment_for(self, ep: Episode) -> _Segment:
         sig = _signature(ep, self.spec, self.encoding)
-        if self._seg is None or self._seg.sig != sig or len(self._seg.records) >= self.max_eps:
+        seg = self._seg
+        if seg is None or seg.abandoned or seg.sig != sig or len(seg.records) >= self.max_eps:
             self._seg = self._new_segment(ep, sig)
         return self._seg
 
@@ -273,8 +247,8 @@ class StoreWriter:
 
     def write(self, ep: Episode, key: str, ordinal: int, wait: bool = True) -> dict | None:
         """Normalise, compute targets, append and commit one episode; returns its record, or None when an
-        episode with the same identity is already committed (nothing is written then). With ``wait=False`` a
-        durable commit is published on a thread (see the class); ``wait()`` waits for it.
+        episode with the same identity is already committed (nothing is written then). With ``wait=False`` the
+        commit may still be running when it returns (see the class); ``wait()`` waits for it.
 
         A full disk or a store that became read-only raises one E2DataError line; the store stays valid
         (the rows written so far are past the committed end and invisible).
@@ -297,18 +271,9 @@ class StoreWriter:
         return record
 
     def wait(self) -> None:
-        """Return once the commit in flight (``write(wait=False)``) is published; a failure is raised here (one
-        line for a failing file system) and the writer goes on in a new segment."""
-        commit, self._inflight = self._inflight, None
-        if commit is None:
-            return
-        try:
-            _io(self.path, f"write episode {commit.key}", commit.result)
-        except BaseException:
-            commit.segment.table.pop()
-            if self._seg is commit.segment:  # rows past its records: the next episode starts a new segment
-                self._seg = None
-            raise
+        """Return once every episode written is committed (``write(wait=False)``); a failed commit is raised here
+        as one line, and the writer goes on in a new segment."""
+        self._commits.wait()
 
     def _append(self, ep: Episode, key: str, ordinal: int, identity: str, clock, wait: bool = True) -> dict:
         seg = self._segment_for(ep)
@@ -368,7 +333,7 @@ class StoreWriter:
         clock.lap("rows")
         writes = [(seg.appenders[path], start, data) for path, data in rows.items()]
         writes += [(seg.appenders[f"cameras/{c}/frames"], byte0, data) for c, (byte0, data) in frame_bytes.items()]
-        _write_all(writes, clock, self._pending)
+        _write_all(writes, clock, self._commits.pending)
         nbytes = sum(data.nbytes for data in rows.values()) + sum(
             frame_ends[c] - byte0 for c, (byte0, _) in frame_bytes.items()
         )
@@ -392,19 +357,12 @@ class StoreWriter:
             "committed": time.time(),
             "metadata": jsonable(ep.metadata),
         }
-        self.wait()  # the commit before this one is published first
-        if wait or self._pending is None:
-            try:
-                seg.commit(record, self._pending)
-            except BaseException:
-                self._seg = None  # rows past its records: the next episode starts a new segment
-                raise
-        else:
-            pending, self._pending = self._pending, Pending()
-            self._inflight = _Commit(seg, seg.stage(record), pending, key)
-            self._inflight.start()
+        self._commits.settle()  # the commit before this one is published first
+        seg.commit(record)
+        self._commits.stage(seg, key)
         seg.rows = start + T
         seg.frame_end.update(frame_ends)
+        self._commits.publish(wait)
         clock.lap("commit")
         return record
 
@@ -417,29 +375,12 @@ def _write_all(
     """Write each ``data`` at row (byte) ``at`` of its array, all arrays at once: the chunks are encoded here
     (nothing is read back) and stored together, with the metadata of the arrays that grow (``store_writes``).
     The appenders move on only once every write is stored. ``clock`` (``profiling.clock()``) is charged the
-    phases encode and files. ``pending`` (a durable writer's) records the files for the commit's flush; a
-    failed write drops the replacements it left for that flush."""
+    phases encode and files. ``pending`` (a durable writer's) records the files for the commit's flush (those
+    of a failed write too: every replacement recorded is whole, and rows past the committed end are invisible)."""
     clock = clock or profiling.clock()
     staged = [appender.stage(at, data) for appender, at, data in writes]
     clock.lap("encode")
-    try:
-        store_writes([w for s in staged for w in s.writes], pending)
-    except BaseException:
-        if pending is not None:
-            pending.discard()
-        raise
+    store_writes([w for s in staged for w in s.writes], pending)
     clock.lap("files")
     for s in staged:
         s.appender.advance(s)
-
-
-def _io(path, what: str, fn):
-    """Run ``fn``; a failing file system (full disk, read-only store, lost permission) becomes one line."""
-    try:
-        return fn()
-    except OSError as exc:
-        reason = exc.strerror or str(exc)
-        raise E2DataError(
-            f"store {path}: cannot {what}: {reason} (errno {exc.errno}); committed episodes are "
-            "intact, rerun the command to resume"
-        ) from None
