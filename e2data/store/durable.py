@@ -10,8 +10,8 @@ back as zeros, chunks missing). The order kept here is the one SQLite and LMDB k
    many frames or rows it took; a chunk that replaces one holding committed rows is flushed under its
    temporary name and only then renamed over it, so the committed rows are never at risk);
 2. every directory that gained or changed an entry (a new file or folder, a rename) is flushed (``os.fsync``);
-3. the record is written to a temporary file, flushed, renamed over its document, and the document's
-   directory is flushed.
+3. the record, written to a temporary file (flushed with the files of step 1), is renamed over its
+   document, and the document's directory is flushed.
 
 When step 3 returns the commit survives a power loss, and a record that is on the disk names only bytes that
 are on the disk. The flushes of steps 1 and 2 run a few at a time on threads (the file system joins
@@ -80,10 +80,11 @@ class Pending:
             self.files.update(os.path.join(folder, n) for n in names)
         self.dirs.add(os.path.dirname(top))
 
-    def flush(self) -> None:
-        """Steps 1 and 2: every pending file flushed (temporary files included), the renames done, every
-        changed directory flushed. A failure leaves the flushes pending (the next flush does them again)."""
-        _each(_datasync, sorted(self.files | set(self.renames.values())))
+    def flush(self, also: tuple[str, ...] = ()) -> None:
+        """Steps 1 and 2: every pending file flushed (temporary files included, and the files ``also``), the
+        renames done, every changed directory flushed. A failure leaves the flushes pending (the next flush
+        does them again)."""
+        _each(_datasync, sorted(self.files | set(self.renames.values()) | set(also)))
         renames, self.renames = self.renames, {}
         try:
             for path, tmp in renames.items():
@@ -108,10 +109,6 @@ def commit(path: str, data: bytes, pending: Pending | None = None) -> None:
     and 2), then the document (step 3)."""
     t0 = time.perf_counter()
     files = folders = 1  # the document and its folder
-    if pending is not None:
-        files += len(pending.files | set(pending.renames.values()))
-        folders += len(pending.dirs)
-        pending.flush()
     tmp = f"{path}.{uuid.uuid4().hex}.partial"
     try:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
@@ -119,9 +116,14 @@ def commit(path: str, data: bytes, pending: Pending | None = None) -> None:
             view = memoryview(data)
             while len(view):
                 view = view[os.write(fd, view) :]
-            _fdatasync(fd)
+            if pending is None:
+                _fdatasync(fd)
         finally:
             os.close(fd)
+        if pending is not None:  # the document's bytes are flushed with the others, its rename comes after
+            files += len(pending.files | set(pending.renames.values()))
+            folders += len(pending.dirs)
+            pending.flush(also=(tmp,))
         os.replace(tmp, path)
     except BaseException:
         _unlink(tmp)
