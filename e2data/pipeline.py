@@ -163,9 +163,11 @@ def run_conversion(
                                 on_warning(item.key, str(w))
             if progress:
                 progress(1, f"{converter.name}: {item.key}")
-        writer.wait()  # the last commit: every episode counted is committed
     finally:
-        converter.close()
+        try:
+            writer.wait()  # every episode written is committed, also when the run stops early
+        finally:
+            converter.close()
     note = converter.summary()
     if note:
         report.notes.append(note)
