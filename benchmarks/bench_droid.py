@@ -11,8 +11,11 @@ full), each measured after a warm-up on one episode:
   for ``--rounds`` rounds; the median ratio is the figure, with the range and the ratio of the least CPU
   each took over the rounds (contention on a shared machine only adds CPU time);
 * read only: iterating the converter's tf.data pipeline (records parsed to numpy, nothing else);
-* a second baseline: for every step, cv2-decode the three 320x180 JPEG frames and re-encode them at quality
-  95, which is what a converter that did not keep the source bytes would at least have to do.
+* a second baseline: for every step, cv2-decode the three 320x180 JPEG frames and re-encode them at quality 95,
+  which is what a converter that did not keep the source bytes would at least have to do;
+* durable commits: the same conversion with ``--no-fsync`` (``run_conversion(durable=False)``) in every round,
+  in alternating order: the durable conversion's throughput over it (wall and CPU) and the cost per episode;
+  then the ``--no-fsync`` store flushed once (``store.durable.sync_tree``: its bytes on the disk, no order).
 
 Each round also prints the writer's CPU per episode (the conversion's CPU minus the converter's) and its
 phases inside ``StoreWriter.write`` (``e2data.profiling``, which the benchmark enables). Without ``--input`` a
@@ -127,16 +130,34 @@ def main() -> None:
                 n += len(ep.normalise())
             return n
 
+        def convert(name: str, durable: bool = True):
+            """(report, wall, cpu) of one conversion into a new store; --no-fsync: (report, wall, cpu, the wall
+            seconds of flushing the whole store once afterwards)."""
+            from e2data.store.durable import sync_tree
+
+            out = timed(
+                lambda: run_conversion(make_converter("droid", **opts), str(tmp / name), episodes=sel, durable=durable)
+            )
+            assert out[0].written == len(ordinals), out[0].failed
+            if not durable:
+                out = (*out, timed(lambda: sync_tree(str(tmp / name)))[1])
+            shutil.rmtree(tmp / name)
+            return out
+
         rounds = []  # (converter alone (n, wall, cpu), conversion (report, wall, cpu), load, writer phases)
+        scratch = []  # per round: the same conversion with --no-fsync (durable=False)
+        waits = []  # per round: the durable conversion's commits (store/durable.py's durable-commit events)
         for r in range(args.rounds):
             alone = timed(translate)
+            if r % 2:  # the two conversions in alternating order
+                scratch.append(convert(f"scratch{r}.zarr", durable=False))
             profile = profiling.enable(children=False)  # the writer's phases of this conversion
-            converted = timed(
-                lambda: run_conversion(make_converter("droid", **opts), str(tmp / f"store{r}.zarr"), episodes=sel)
-            )
-            assert converted[0].written == len(ordinals), converted[0].failed
+            converted = convert(f"store{r}.zarr")
+            profiling.disable()
             rounds.append((alone, converted, load(), dict(profile.phases)))
-            shutil.rmtree(tmp / f"store{r}.zarr")
+            waits.append([e for e in profile.events if e["name"] == "durable-commit"])
+            if not r % 2:
+                scratch.append(convert(f"scratch{r}.zarr", durable=False))
 
         def recode():
             for b in frames:
@@ -161,6 +182,7 @@ def main() -> None:
         for name, n, w, c in rows:
             print(f"{name:45s} {n / c:13.1f} {n / w:13.1f} {c:8.2f}")
         print_rounds(rounds, len(ordinals))
+        print_durable_cost([c for _, c, _, _ in rounds], scratch, waits)
         ratio = (report.steps / c_conv) / (steps / c_base)
         body = ratio_tables(rounds, rows) + (
             f"\n\n{len(ordinals)} DROID-format episodes, {steps} steps, 3 cameras of 320x180 JPEG ({kb:.1f} KiB per "
@@ -171,6 +193,39 @@ def main() -> None:
         emit(args, "bench_droid", title, body)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def print_durable_cost(durable: list[tuple], scratch: list[tuple], waits: list[list[dict]]) -> None:
+    """Per round and as the median: the durable conversion's steps/s over the ``--no-fsync`` one's (wall time:
+    a flush waits for the disk; and CPU), the wall ms per episode that durability adds, the wall ms its commits
+    spent on the disk (``durable-commit`` events, on the commit threads, overlapping the next episode) with the
+    files and folders flushed per commit, and the ``--no-fsync`` store's one flush at the end (the same bytes
+    on the disk without the per-commit order). Issue 29's goal: durable commits cost <= 10 % of the
+    throughput (>= 0.90x by wall)."""
+    import statistics
+
+    wall, cpu, extra, waited, once = [], [], [], [], []
+    for i, ((report, w_d, c_d), (_, w_s, c_s, w_sync), commits) in enumerate(zip(durable, scratch, waits)):
+        n = max(report.written, 1)
+        wall.append(w_s / w_d)
+        cpu.append(c_s / c_d)
+        extra.append((w_d - w_s) / n * 1000)
+        waited.append(sum(e["seconds"] for e in commits) / n * 1000)
+        once.append(w_sync / n * 1000)
+        files = statistics.median(e["files"] for e in commits) if commits else 0
+        folders = statistics.median(e["folders"] for e in commits) if commits else 0
+        print(
+            f"round {i + 1}: durable / --no-fsync {wall[-1]:.2f}x by wall, {cpu[-1]:.2f}x by CPU; "
+            f"{extra[-1]:+.1f} wall ms per episode; commits on the disk {waited[-1]:.1f} ms per episode "
+            f"(median {files:.0f} files and {folders:.0f} folders flushed per commit); the --no-fsync store "
+            f"flushed once: {once[-1]:.1f} ms per episode"
+        )
+    print(
+        f"durable commits: throughput durable / --no-fsync, median of {len(wall)}: {statistics.median(wall):.2f}x by "
+        f"wall time ({statistics.median(cpu):.2f}x by CPU), {statistics.median(extra):+.1f} wall ms per episode; "
+        f"commits on the disk {statistics.median(waited):.1f} ms per episode; the --no-fsync store flushed once "
+        f"{statistics.median(once):.1f} ms per episode"
+    )
 
 
 if __name__ == "__main__":

@@ -5,6 +5,8 @@ A worker writes rows past the committed end of its segment, then commits by rewr
 episode record appended. Killed workers leave only invisible rows; reruns skip committed keys, and an
 episode whose identity (source, source id, content options; a copy's: ``copy_identity``) is already committed
 is not written again.
+On a local store a commit is durable by default (``durable=True``, ``store/durable.py``): every file the
+episode wrote is flushed before the record that names it, and the record's directory after its rename.
 
 The arrays follow the schema (``store/arrays.py``): every array whose ``episode_field`` the episode (or a
 camera) holds is written from it in the stored dtype (``ArraySpec.stored``: depth metres -> uint16 mm), the
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -30,13 +33,16 @@ from .. import images as imgs
 from .. import profiling
 from .._version import __version__
 from ..episode import Episode, Parent
-from ..errors import E2DataError
 from ..schemas import optional_fields
 from ..selection import ID_LENGTH
 from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
 from .append import ByteAppender, ChunkAppender, Put, store_writes
 from .arrays import create_group
 from .arrays import specs as array_specs
+from .commits import Commits
+from .commits import io_errors as _io
+from .durable import Pending, local_dir
+from .durable import commit as durable_commit
 from .index import StoreIndex
 from .layout import SEGMENTS, create_or_open, jsonable
 from .records import RecordTable
@@ -132,7 +138,7 @@ class _Segment:
     committed records, the committed rows and, per camera, the end of the committed frame bytes (nothing is
     read back from the store while writing)."""
 
-    def __init__(self, group: zarr.Group, sig: tuple, arrays: dict[str, zarr.Array]):
+    def __init__(self, group: zarr.Group, sig: tuple, arrays: dict[str, zarr.Array], pending: Pending | None = None):
         self.group, self.sig, self.arrays = group, sig, arrays
         self.appenders = {
             path: ByteAppender(a) if path.endswith("/frames") else ChunkAppender(a) for path, a in arrays.items()
@@ -145,25 +151,43 @@ class _Segment:
         head["attributes"] = {**head.get("attributes", {}), "episodes": _RECORDS}
         self._head = json.dumps(head, allow_nan=False)
         self._where = group.store_path / "zarr.json"
+        self.durable, self.abandoned = pending is not None, False  # abandoned: a commit of it failed
+        if pending is not None:  # a durable writer's segment: its documents are flushed at its first commit
+            pending.tree(local_dir(group))
+            self._where = os.path.join(local_dir(group), "zarr.json")
 
     def commit(self, record: dict) -> None:
-        """Commit ``record``: one write of the segment's ``zarr.json`` with the record added (an atomic replace
-        on local disks, one PUT on object stores). Only the new record is serialised; the others are
-        kept as JSON text, so a commit costs the file write, not re-encoding the whole list."""
+        """Add ``record`` to the segment's records: the writer's next commit publishes it (``store/commits.py``)."""
         self.table.append(record)
-        body = self._head.replace(f'"{_RECORDS}"', self.table.json(), 1)
-        try:
-            store_writes([Put(self._where, body.encode())])
-        except BaseException:
-            self.table.pop()
-            raise
+
+    def body(self) -> bytes:
+        """The segment's ``zarr.json`` with every record of its table. Only records added since the last call
+        are serialised; the others are kept as JSON text, so a commit costs the file write, not re-encoding
+        the whole list."""
+        return self._head.replace(f'"{_RECORDS}"', self.table.json(), 1).encode()
+
+    def publish(self, body: bytes, pending: Pending | None = None) -> None:
+        """One write of the segment's ``zarr.json``: on a durable writer's local segment a durable replace,
+        ``pending``'s files flushed first (``durable.commit``); else an atomic replace or one PUT."""
+        if self.durable:
+            durable_commit(self._where, body, pending)
+        else:
+            store_writes([Put(self._where, body)])
 
 
 class StoreWriter:
     """Write normalised episodes into ``path`` (created if needed).
 
     ``encoding`` is 'jpeg' (``quality`` recorded) or 'png' (lossless). JPEG bytes that a source already
-    holds at the stored size are kept unchanged.
+    holds at the stored size are kept unchanged. ``durable`` (a local store): each commit first flushes every
+    file the episode wrote (``store/durable.py``: one ``fdatasync`` per file, one ``fsync`` per changed
+    directory), so a commit survives a power loss; False (``--no-fsync``) for scratch stores, whose last
+    commits may then name bytes lost with the page cache. On object stores a PUT is durable either way.
+
+    ``write(..., wait=False)`` (the conversion pipeline's) returns once the episode's rows are written; its
+    durable commit runs on a thread while the next episode is made (``store/commits.py``; the next write
+    waits for it before its own); ``wait()`` returns once every episode written is committed and raises the
+    error of a failed commit. A process killed meanwhile loses only the episode not committed yet.
     """
 
     def __init__(
@@ -175,6 +199,7 @@ class StoreWriter:
         quality: int = 95,
         targets: TargetSpec = TargetSpec(),
         max_episodes_per_segment: int = 256,
+        durable: bool = True,
     ):
         if encoding not in imgs.ENCODINGS:
             raise ValueError(f"encoding must be one of {imgs.ENCODINGS}")
@@ -183,6 +208,12 @@ class StoreWriter:
         self.root = _io(path, "open", lambda: create_or_open(path))
         self._committed = StoreIndex.read(self.root).identities()  # identities already in the store
         self._seg: _Segment | None = None
+        folder = local_dir(self.root) if durable else None
+        self._commits = Commits(path, None if folder is None else Pending())  # Pending: what the next flushes
+        if folder is not None:  # the store may be new: its documents and folders, at the first commit
+            for doc in ("zarr.json", f"{SEGMENTS}/zarr.json"):
+                self._commits.pending.wrote(os.path.join(folder, doc), new=True)
+            self._commits.pending.dirs.add(os.path.dirname(os.path.abspath(folder)))
 
     # ------------------------------------------------------------------ creation
     def _new_segment(self, ep: Episode, sig: tuple) -> _Segment:
@@ -221,11 +252,12 @@ class StoreWriter:
             "episodes": record_table([]),
         }
         g, arrays = create_group(self.root[SEGMENTS], name, attrs, wanted)
-        return _Segment(g, sig, arrays)
+        return _Segment(g, sig, arrays, self._commits.pending)
 
     def _segment_for(self, ep: Episode) -> _Segment:
         sig = _signature(ep, self.spec, self.encoding)
-        if self._seg is None or self._seg.sig != sig or len(self._seg.records) >= self.max_eps:
+        seg = self._seg
+        if seg is None or seg.abandoned or seg.sig != sig or len(seg.records) >= self.max_eps:
             self._seg = self._new_segment(ep, sig)
         return self._seg
 
@@ -236,9 +268,10 @@ class StoreWriter:
         rgb = cam.rgb if cam.rgb is not None else np.stack([imgs.decode(b) for b in cam.jpeg])
         return imgs.encode_many(rgb, self.encoding, self.quality)
 
-    def write(self, ep: Episode, key: str, ordinal: int) -> dict | None:
+    def write(self, ep: Episode, key: str, ordinal: int, wait: bool = True) -> dict | None:
         """Normalise, compute targets, append and commit one episode; returns its record, or None when an
-        episode with the same identity is already committed (nothing is written then).
+        episode with the same identity is already committed (nothing is written then). With ``wait=False`` the
+        commit may still be running when it returns (see the class); ``wait()`` waits for it.
 
         A full disk or a store that became read-only raises one E2DataError line; the store stays valid
         (the rows written so far are past the committed end and invisible).
@@ -247,7 +280,8 @@ class StoreWriter:
         (``Episode.normalise``), segment (a new segment's documents), rows (the arrays' rows in their stored
         dtypes, the frames' sizes, crc32s and offsets, the content digest), targets, one phase per scaled array
         (``depth``: metres -> uint16 mm), encode (chunks: zstd, crc32c), files (chunk files, frame bytes,
-        metadata growth) and commit (the record and the segment's ``zarr.json``)."""
+        metadata growth) and commit (a durable writer's flushes, the record and the segment's ``zarr.json``; with
+        ``wait=False`` these run on the commit's thread, not charged)."""
         clock = profiling.clock()  # CPU seconds per phase (a no-op unless profiling is on)
         clock.start()
         ep.normalise()
@@ -260,11 +294,16 @@ class StoreWriter:
                 ep.metadata["parent"] = ep.parent.identity[:ID_LENGTH]
         if identity in self._committed:
             return None
-        record = _io(self.path, f"write episode {key}", lambda: self._append(ep, key, ordinal, identity, clock))
+        record = _io(self.path, f"write episode {key}", lambda: self._append(ep, key, ordinal, identity, clock, wait))
         self._committed.add(identity)
         return record
 
-    def _append(self, ep: Episode, key: str, ordinal: int, identity: str, clock) -> dict:
+    def wait(self) -> None:
+        """Return once every episode written is committed (``write(wait=False)``); a failed commit is raised here
+        as one line, and the writer goes on in a new segment."""
+        self._commits.wait()
+
+    def _append(self, ep: Episode, key: str, ordinal: int, identity: str, clock, wait: bool = True) -> dict:
         seg = self._segment_for(ep)
         clock.lap("segment")
         T, start = len(ep), seg.rows
@@ -322,7 +361,7 @@ class StoreWriter:
         clock.lap("rows")
         writes = [(seg.appenders[path], start, data) for path, data in rows.items()]
         writes += [(seg.appenders[f"cameras/{c}/frames"], byte0, data) for c, (byte0, data) in frame_bytes.items()]
-        _write_all(writes, clock)
+        _write_all(writes, clock, self._commits.pending)
         nbytes = sum(data.nbytes for data in rows.values()) + sum(
             frame_ends[c] - byte0 for c, (byte0, _) in frame_bytes.items()
         )
@@ -346,34 +385,30 @@ class StoreWriter:
             "committed": time.time(),
             "metadata": jsonable(ep.metadata),
         }
+        self._commits.settle()  # the commit before this one is published first
         seg.commit(record)
+        self._commits.stage(seg, key)
         seg.rows = start + T
         seg.frame_end.update(frame_ends)
+        self._commits.publish(wait)
         clock.lap("commit")
         return record
 
 
-def _write_all(writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]], clock=None) -> None:
+def _write_all(
+    writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]],
+    clock=None,
+    pending: Pending | None = None,
+) -> None:
     """Write each ``data`` at row (byte) ``at`` of its array, all arrays at once: the chunks are encoded here
     (nothing is read back) and stored together, with the metadata of the arrays that grow (``store_writes``).
     The appenders move on only once every write is stored. ``clock`` (``profiling.clock()``) is charged the
-    phases encode and files."""
+    phases encode and files. ``pending`` (a durable writer's) records the files for the commit's flush (those
+    of a failed write too: every replacement recorded is whole, and rows past the committed end are invisible)."""
     clock = clock or profiling.clock()
     staged = [appender.stage(at, data) for appender, at, data in writes]
     clock.lap("encode")
-    store_writes([w for s in staged for w in s.writes])
+    store_writes([w for s in staged for w in s.writes], pending)
     clock.lap("files")
     for s in staged:
         s.appender.advance(s)
-
-
-def _io(path, what: str, fn):
-    """Run ``fn``; a failing file system (full disk, read-only store, lost permission) becomes one line."""
-    try:
-        return fn()
-    except OSError as exc:
-        reason = exc.strerror or str(exc)
-        raise E2DataError(
-            f"store {path}: cannot {what}: {reason} (errno {exc.errno}); committed episodes are "
-            "intact, rerun the command to resume"
-        ) from None
