@@ -12,6 +12,9 @@ converted here once:
   image ``[::-1, ::-1]``, ``geometry.K_rotate_180``, ``T_base_cam`` times diag(-1,-1,1,1)
   (``geometry.rotate_image_180``): a rotation, never a mirror, so K and pose still project every point
   where the image shows it. ``turned`` names those cameras; ``upright=False`` keeps MuJoCo's raw view.
+* Robot masks (``robot_mask=True``, ``e2data.sim.masks``, ``METAWORLD_BODIES``): a segmentation
+  ``mujoco.Renderer`` of the same size, scene options and camera as the RGB one, same rows (top first), and
+  the same turn of a ``turned`` camera (``orient``), so mask and frame agree pixel for pixel.
 * End-effector ``T_base_ee``: position ``tcp_center`` (between the fingertips, metres), rotation of the
   ``hand`` body. The base frame is the MuJoCo world.
 * Gripper openness measured = obs[3] (finger distance / 0.1) clipped to [0, 1] (0 closed, 1 open).
@@ -33,6 +36,7 @@ import numpy as np
 
 from .. import geometry
 from ..errors import E2DataError
+from .masks import METAWORLD_BODIES, MaskRenderer
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
@@ -140,19 +144,30 @@ def action_towards(
 @dataclass
 class Observation:
     """What the store records at one step. ``rgb`` (H,W,3) uint8 row 0 = top; ``T_base_cam`` (4,4)
-    OpenCV axes; ``K`` (3,3) px; ``ee_pose`` T_base_ee (4,4) metres; ``gripper`` openness 0..1."""
+    OpenCV axes; ``K`` (3,3) px; ``ee_pose`` T_base_ee (4,4) metres; ``gripper`` openness 0..1;
+    ``robot_mask`` (H,W) uint8 labels (``e2data.sim.masks``) per camera when the simulator renders masks."""
 
     rgb: dict[str, np.ndarray]
     T_base_cam: dict[str, np.ndarray]
     K: dict[str, np.ndarray]
     ee_pose: np.ndarray
     gripper: float
+    robot_mask: dict[str, np.ndarray] | None = None
 
 
 class MetaworldSim:
-    """One Meta-world task with a headless renderer for ``cameras`` at ``size`` x ``size`` pixels."""
+    """One Meta-world task with a headless renderer for ``cameras`` at ``size`` x ``size`` pixels; with
+    ``robot_mask`` a second (segmentation) renderer gives each observation the robot masks."""
 
-    def __init__(self, task: str, cameras=DEFAULT_CAMERAS, size: int = 224, seed: int = 0, upright: bool = True):
+    def __init__(
+        self,
+        task: str,
+        cameras=DEFAULT_CAMERAS,
+        size: int = 224,
+        seed: int = 0,
+        upright: bool = True,
+        robot_mask: bool = False,
+    ):
         import metaworld
         import mujoco
 
@@ -179,6 +194,7 @@ class MetaworldSim:
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, s)
         model.vis.global_.offheight = max(model.vis.global_.offheight, s)
         self.renderer = mujoco.Renderer(model, height=s, width=s)
+        self.mask_renderer = MaskRenderer(model, METAWORLD_BODIES, s, s) if robot_mask else None
         mujoco.mj_forward(model, self.env.data)  # camera poses of the initial state
         # the cameras rendered upside down by their MJCF orientation, turned upright (module docstring)
         self.turned = sorted(c for c in self.camera_ids if self.upright and geometry.upside_down(self._mujoco_pose(c)))
@@ -224,11 +240,21 @@ class MetaworldSim:
         R = self.data.body("hand").xmat.reshape(3, 3).copy()
         return geometry.make_pose(R, np.array(self.env.tcp_center, dtype=np.float64))
 
+    def orient(self, cam: str, img: np.ndarray) -> np.ndarray:
+        """A fresh copy of a ``mujoco.Renderer`` image of ``cam`` (rows top first), rotated 180 degrees
+        (``[::-1, ::-1]``) when ``cam`` is ``turned``: the one orientation of frames and masks."""
+        return np.ascontiguousarray(img[::-1, ::-1]) if cam in self.turned else img.copy()
+
     def render(self, cam: str) -> np.ndarray:
         """(H,W,3) uint8, row 0 = top; a ``turned`` camera's render rotated 180 degrees."""
         self.renderer.update_scene(self.data, camera=self.camera_ids[cam])
-        rgb = self.renderer.render()
-        return np.ascontiguousarray(rgb[::-1, ::-1]) if cam in self.turned else rgb.copy()
+        return self.orient(cam, self.renderer.render())
+
+    def render_mask(self, cam: str) -> np.ndarray:
+        """(H,W) uint8 robot labels of ``cam`` at the current state, pixel for pixel with ``render``."""
+        if self.mask_renderer is None:
+            raise E2DataError("this Meta-world simulator renders no robot masks (robot_mask=False)")
+        return self.orient(cam, self.mask_renderer.render(self.data, self.camera_ids[cam]))
 
     def _mujoco_pose(self, cam: str) -> np.ndarray:
         i = self.camera_ids[cam]
@@ -244,13 +270,21 @@ class MetaworldSim:
         for c in self.camera_ids:
             rgb[c] = self.render(c)
             poses[c] = self.camera_pose(c)
+        masks = None if self.mask_renderer is None else {c: self.render_mask(c) for c in self.camera_ids}
         return Observation(
-            rgb=rgb, T_base_cam=poses, K=dict(self.K), ee_pose=self.ee_pose(), gripper=float(np.clip(obs[3], 0.0, 1.0))
+            rgb=rgb,
+            T_base_cam=poses,
+            K=dict(self.K),
+            ee_pose=self.ee_pose(),
+            gripper=float(np.clip(obs[3], 0.0, 1.0)),
+            robot_mask=masks,
         )
 
     def close(self) -> None:
         try:
             self.renderer.close()
+            if self.mask_renderer is not None:
+                self.mask_renderer.close()
             self.env.close()
         except Exception:
             pass

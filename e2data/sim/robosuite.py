@@ -18,6 +18,12 @@ and the gripper identically. robosuite and MuJoCo are imported lazily. Conventio
   ``get_camera_extrinsic_matrix``): camera -> world, OpenCV axes; read every step (wrist cameras move).
 * End-effector: site ``gripper0_grip_site`` (position and orientation), every robosuite gripper's grip point.
 * Gripper openness from the finger joints (``robosuite_control.finger_openness``), 0 closed, 1 open.
+* Robot masks (``robot_mask=True``, ``e2data.sim.masks``): MuJoCo's segmentation pass in the frame's render
+  context (robosuite's ``MjRenderContext``: its scene, camera and options, which hide collision geoms, group
+  0), its hidden sites (negative alpha) dropped, read back with ``mjr_readPixels`` like the frame and flipped
+  by the same ``upright``. robosuite 1.4's own ``render(segmentation=True)`` draws the hidden sites and
+  overflows uint8 under NumPy 2; a second ``mujoco.Renderer`` is not used either: robosuite renders without
+  making its GL context current, so another context would take its frames.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ import numpy as np
 
 from .. import geometry
 from ..episode import Camera
+from .masks import label_lookup, render_segment, robosuite_bodies
 from .robosuite_control import finger_openness, panda_finger_ends
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -65,6 +72,11 @@ def hide_camera_observables(env, cameras) -> None:
             env.modify_observable(name, "enabled", False)
 
 
+def upright(img: np.ndarray) -> np.ndarray:
+    """A robosuite render (bottom row first) with row 0 = top: the vertical flip of frames and masks alike."""
+    return np.ascontiguousarray(img[::-1])
+
+
 def camera_names(sim) -> list[str]:
     return [sim.model.camera_id2name(i) for i in range(sim.model.ncam)]
 
@@ -87,13 +99,15 @@ def state_error(sim, state: np.ndarray) -> tuple[float, float]:
 
 @dataclass
 class Recording:
-    """What the recorder collected, one entry per recorded instant, in the MuJoCo world frame."""
+    """What the recorder collected, one entry per recorded instant, in the MuJoCo world frame; ``masks``
+    per camera (size, size) uint8 robot labels when the recorder renders them, else empty."""
 
     frames: dict[str, list] = field(default_factory=dict)
     T_world_cam: dict[str, list] = field(default_factory=dict)
     ee_world: list = field(default_factory=list)
     gripper: list = field(default_factory=list)
     joints: list = field(default_factory=list)
+    masks: dict[str, list] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.ee_world)
@@ -101,10 +115,19 @@ class Recording:
 
 class SceneRecorder:
     """Reads a robosuite env's scene at the current instant: cameras rendered upright at ``size`` px, their
-    OpenCV poses, the grip-site pose, finger openness and arm joints. Build it after the env's (hard)
-    reset: it keeps ids of the current model."""
+    OpenCV poses, the grip-site pose, finger openness and arm joints, and with ``robot_mask`` each camera's
+    robot mask (``e2data.sim.masks`` labels) of the same instant. Build it after the env's (hard) reset: it
+    keeps ids of the current model."""
 
-    def __init__(self, env, cameras, size: int, fingers: FingerJoints | None = None, robot: int = 0):
+    def __init__(
+        self,
+        env,
+        cameras,
+        size: int,
+        fingers: FingerJoints | None = None,
+        robot: int = 0,
+        robot_mask: bool = False,
+    ):
         self.env, self.sim = env, env.sim
         model = self.sim.model
         self.cameras, self.size = list(cameras), int(size)
@@ -114,6 +137,8 @@ class SceneRecorder:
         self.fingers = fingers or FingerJoints.panda(model)
         self.finger_adr = [int(model.jnt_qposadr[model.joint_name2id(j)]) for j in self.fingers.names]
         self.arm = list(env.robots[robot]._ref_joint_pos_indexes)
+        self.robot_mask = bool(robot_mask)
+        self.lookup = None  # the labels of this model's geoms and sites, built by the first render_mask
         self.restart()
 
     def sync(self) -> None:
@@ -141,22 +166,50 @@ class SceneRecorder:
 
     def render(self, cam: str) -> np.ndarray:
         """(size, size, 3) uint8, row 0 = top."""
-        return np.ascontiguousarray(self.sim.render(camera_name=cam, height=self.size, width=self.size)[::-1])
+        return upright(self.sim.render(camera_name=cam, height=self.size, width=self.size))
+
+    def render_mask(self, cam: str) -> np.ndarray:
+        """(size, size) uint8 robot labels of ``cam``, row 0 = top, pixel for pixel with ``render``: the
+        segmentation pass of the frame's render context (module docstring)."""
+        import mujoco
+
+        if self.lookup is None:
+            self.lookup = label_lookup(self.sim.model, robosuite_bodies(len(self.env.robots)))
+        context, s = self.sim._render_context_offscreen, self.size
+        if s > context.con.offWidth or s > context.con.offHeight:  # as robosuite's render grows its buffer
+            model_vis = self.sim.model.vis.global_
+            context.update_offscreen_size(max(s, model_vis.offwidth), max(s, model_vis.offheight))
+        context.cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        context.cam.fixedcamid = self.cam_ids[cam]
+        mujoco.mjv_updateScene(
+            self.sim.model._model,
+            self.sim.data._data,
+            context.vopt,
+            context.pert,
+            context.cam,
+            mujoco.mjtCatBit.mjCAT_ALL,
+            context.scn,
+        )
+        return upright(render_segment(context.scn, context.con, s, s, self.lookup))
 
     def T_world_cam(self, cam: str) -> np.ndarray:
         i, data = self.cam_ids[cam], self.sim.data
         return geometry.mujoco_cam_to_opencv(data.cam_xpos[i].copy(), data.cam_xmat[i].copy())
 
     def snapshot(self) -> dict:
-        """Sync and read the current instant (world frame): rgb, T_world_cam per camera, ee_world, gripper, joints."""
+        """Sync and read the current instant (world frame): rgb, T_world_cam per camera, ee_world, gripper,
+        joints, and with ``robot_mask`` the masks per camera ("mask")."""
         self.sync()
-        return {
+        snap = {
             "rgb": {c: self.render(c) for c in self.cameras},
             "T_world_cam": {c: self.T_world_cam(c) for c in self.cameras},
             "ee_world": self.ee_world(),
             "gripper": self.openness(),
             "joints": np.array(self.sim.data.qpos[self.arm], dtype=np.float64),
         }
+        if self.robot_mask:
+            snap["mask"] = {c: self.render_mask(c) for c in self.cameras}
+        return snap
 
     def record(self) -> None:
         """Append the current instant to ``recording``."""
@@ -164,19 +217,29 @@ class SceneRecorder:
         for c in self.cameras:
             rec.frames[c].append(snap["rgb"][c])
             rec.T_world_cam[c].append(snap["T_world_cam"][c])
+            if self.robot_mask:
+                rec.masks[c].append(snap["mask"][c])
         rec.ee_world.append(snap["ee_world"])
         rec.gripper.append(snap["gripper"])
         rec.joints.append(snap["joints"])
 
     def restart(self) -> None:
         """Start a new, empty recording."""
-        self.recording = Recording(frames={c: [] for c in self.cameras}, T_world_cam={c: [] for c in self.cameras})
+        self.recording = Recording(
+            frames={c: [] for c in self.cameras},
+            T_world_cam={c: [] for c in self.cameras},
+            masks={c: [] for c in self.cameras} if self.robot_mask else {},
+        )
 
     def fovy(self, cam: str) -> float:
         return float(self.sim.model.cam_fovy[self.cam_ids[cam]])
 
     def K(self, cam: str) -> np.ndarray:
         return geometry.K_from_fovy(self.fovy(cam), self.size, self.size)
+
+    def episode_masks(self) -> dict[str, np.ndarray]:
+        """The recorded robot masks per camera, (T, size, size) uint8; empty without ``robot_mask``."""
+        return {c: np.stack(m) for c, m in self.recording.masks.items()}
 
     def episode_cameras(self, T_base_world: np.ndarray, wrist=WRIST_CAMERAS) -> dict[str, Camera]:
         """The recorded cameras as store cameras in the base frame."""
