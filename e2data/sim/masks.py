@@ -220,4 +220,10 @@ class MaskRenderer:
         return labels_of(self.renderer.render(), self.lookup)
 
     def close(self) -> None:
+        """Free the renderer. ``mujoco.Renderer.close`` destroys its GL context, then frees the GL objects of
+        its ``MjrContext`` in whichever context is current: its own is made current first (then none is), so
+        no other renderer's objects are deleted."""
+        gl = getattr(self.renderer, "_gl_context", None)
+        if gl is not None:
+            gl.make_current()
         self.renderer.close()
