@@ -34,9 +34,12 @@ and segmentation draw per camera, a pass over the scene's geoms and one gather o
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..errors import E2DataError
 
 SCENE, ARM, GRIPPER = 0, 1, 2
 LABELS = {SCENE: "scene", ARM: "arm", GRIPPER: "gripper"}
@@ -110,7 +113,12 @@ def label_lookup(model, bodies: RobotBodies) -> LabelLookup:
     )
 
 
-_GEOM_FIELDS: tuple[str, ...] = ()
+@functools.cache
+def _geom_fields() -> tuple[str, ...]:
+    """The fields of ``mujoco.MjvGeom`` (what moving a scene geom copies)."""
+    import mujoco
+
+    return tuple(n for n in dir(mujoco.MjvGeom) if not n.startswith("_"))
 
 
 def drop_invisible(scene) -> None:
@@ -118,11 +126,7 @@ def drop_invisible(scene) -> None:
     ``MjvScene`` after ``mjv_updateScene``), in place: the others move down in order and are renumbered
     (``segid`` = their new index, -1 stays -1), ``ngeom`` shrinks. The next ``mjv_updateScene`` rebuilds
     the scene in full."""
-    import mujoco
-
-    global _GEOM_FIELDS
-    if not _GEOM_FIELDS:
-        _GEOM_FIELDS = tuple(n for n in dir(mujoco.MjvGeom) if not n.startswith("_"))
+    fields = _geom_fields()
     kept = 0
     for i in range(scene.ngeom):
         g = scene.geoms[i]
@@ -130,7 +134,7 @@ def drop_invisible(scene) -> None:
             continue
         if kept != i:
             d = scene.geoms[kept]
-            for name in _GEOM_FIELDS:
+            for name in fields:
                 value = getattr(g, name)
                 if isinstance(value, np.ndarray):
                     getattr(d, name)[...] = value
@@ -156,9 +160,13 @@ def segment_table(scene, lookup: LabelLookup) -> np.ndarray:
 
 def decode_segment(rgb: np.ndarray, table: np.ndarray) -> np.ndarray:
     """(H,W) uint8 labels of a segmentation render ``rgb`` (H,W,3) uint8 (colour = r + 256 g + 65536 b), in
-    the row order of ``rgb``; colours beyond the table (none in a segmentation pass) are 0."""
+    the row order of ``rgb``. A colour beyond the table is no segmentation pass of that scene (E2DataError)."""
     ids = rgb[..., 0].astype(np.int64) | (rgb[..., 1].astype(np.int64) << 8) | (rgb[..., 2].astype(np.int64) << 16)
-    ids[ids >= len(table)] = 0
+    if ids.max(initial=0) >= len(table):
+        raise E2DataError(
+            f"robot mask: the segmentation render holds colour {int(ids.max())}, its scene has {len(table) - 1} "
+            "elements (the GL context that drew it is not the simulator's own)"
+        )
     return table[ids]
 
 
