@@ -282,9 +282,9 @@ class MetaworldSim:
 
     def close(self) -> None:
         try:
-            self.renderer.close()
-            if self.mask_renderer is not None:
+            if self.mask_renderer is not None:  # first: it leaves no GL context current (MaskRenderer.close)
                 self.mask_renderer.close()
+            self.renderer.close()
             self.env.close()
         except Exception:
             pass
