@@ -29,7 +29,7 @@ def encode(T_base_cam: np.ndarray, T_base_ee: np.ndarray, T_base_ee_future: np.n
     translation = R_{c<-e} t_{e<-e*}  = R_cb (p*_b - p_b)          (ee displacement in camera axes, metres)
     Only the camera *rotation* enters; camera translation errors cannot corrupt the target.
 
-    Speed (the writer's targets, benchmarks/bench_droid.py): the world delta R*_be R_be^T does not depend on
+    Cost (the writer computes every camera's targets in one call): the world delta R*_be R_be^T does not depend on
     the camera, so with cameras on a leading axis (C,T,1,4,4) against (T,1,4,4) / (T,H,4,4) it is
     multiplied once for all of them; the small per-step factors are made contiguous first (numpy's matmul
     takes a slow loop on transposed views), and the translation is a matmul, not an einsum.
@@ -50,10 +50,10 @@ def encode_steps(T_base_cam: np.ndarray, T_base_ee: np.ndarray, T_base_ee_future
     (n,H,4,4) its H future poses -> (...,n,H,9); equal (to rounding) to
     ``encode(T_base_cam[..., None, :, :], T_base_ee[:, None], T_base_ee_future)``.
 
-    Speed (the writer's targets, benchmarks/bench_droid.py): the rotation's two stored rows
+    Cost: the rotation's two stored rows
     R_cb[:2] D R_bc, with D = R*_be R_be^T the camera-independent world delta, are linear in D: with
     K[(i,l),(j,k)] = R_cb[i,j] R_bc[k,l] (6x9, one per camera and step) they are K vec(D), so a step's H deltas
-    take one (6x9)@(9xH) product instead of 2H 3x3 products (4x faster at 3 cameras x 150 steps x H = 32).
+    take one (6x9)@(9xH) product instead of 2H 3x3 products.
     """
     R_bc = np.asarray(T_base_cam, dtype=np.float64)[..., :3, :3]
     R_cb = np.swapaxes(R_bc, -1, -2)

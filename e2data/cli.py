@@ -3,8 +3,8 @@
 ``e2data.cli.app`` is the whole command line, every command registered. A new process (``main``) that runs
 one command registers only the module of that name where there is one (``e2data info`` imports and
 registers ``commands/info.py`` alone; ``e2data convert droid`` the convert sub-app, generated from the
-source declarations), so a command pays for building no other command's module and Typer parameters
-(benchmarks/bench_index.py). ``e2data --help`` and any command that is not a module's name
+source declarations), so a command pays for building no other command's module and Typer parameters.
+``e2data --help`` and any command that is not a module's name
 (``e2data query``, ``e2data eval``...) get the whole app.
 """
 

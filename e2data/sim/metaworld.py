@@ -188,8 +188,8 @@ class MetaworldSim:
                 raise E2DataError(f"unknown Meta-world camera {cam!r}; cameras: {', '.join(names)}")
             self.camera_ids[cam] = cid
         s = self.size
-        # A 1024 px shadow map renders the same images (mean |diff| 0.06 grey levels at 128 px) 1.6x faster
-        # than Meta-world's 4096 on a CPU renderer (Mesa llvmpipe), where rendering dominates the run.
+        # A 1024 px shadow map instead of Meta-world's 4096: rendering dominates on a CPU renderer (Mesa
+        # llvmpipe), and at the sizes a policy uses the images are the same to a fraction of a grey level.
         model.vis.quality.shadowsize = min(int(model.vis.quality.shadowsize), 1024)
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, s)
         model.vis.global_.offheight = max(model.vis.global_.offheight, s)

@@ -69,8 +69,8 @@ OWN_KWARGS = {
     "env_lang",
     "lang",
 }
-# A smaller shadow map renders the same pixels at small sizes (identical at 64 px) about 1.6x faster on a
-# CPU renderer (Mesa llvmpipe) than robosuite's 4096.
+# The shadow map size asked of the model (robosuite's default is 4096). Note: robosuite builds its render
+# context before e2data sets this, so whether it takes effect depends on when the context is (re)built.
 SHADOW_SIZE = 1024
 
 

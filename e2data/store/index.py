@@ -355,8 +355,7 @@ class StoreIndex:
         Python's cyclic garbage collector is paused meanwhile, and what was built is then moved out of its
         view (``gc.freeze``): parsing builds millions of small objects (JSON values, entries), none of them
         garbage, and the collector would otherwise walk them all again every few thousand allocations, here
-        and in every later read (at 100,000 episodes that was 2/3 of an open and ~0.1 s per episode read;
-        benchmarks/bench_index.py). The index holds no reference cycles, so it is still freed by reference
+        and in every later read. The index holds no reference cycles, so it is still freed by reference
         counting when the store is dropped."""
         paused = gc.isenabled()
         gc.disable()

@@ -2,8 +2,8 @@
 
 Opening a store for reading needs only its metadata documents (the ``zarr.json`` files of the root, of
 ``segments`` and of every segment), so they are read as raw JSON without zarr: :class:`LocalDocuments` with
-plain file reads, ``remote.RemoteRoot`` with one batch of concurrent GETs. zarr itself (an import of ~0.4 s)
-is loaded only when arrays are read or written.
+plain file reads, ``remote.RemoteRoot`` with one batch of concurrent GETs. zarr itself (a slow import) is
+loaded only when arrays are read or written.
 """
 
 from __future__ import annotations

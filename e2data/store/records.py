@@ -1,8 +1,8 @@
 """A segment's episode records as one columnar table (schema v3: the segment attribute ``episodes``).
 
 The records of a segment are stored column by column, not as a list of objects, so that opening a store
-parses a few long lists instead of one dict per episode (at 100,000 episodes: 9 MB of columns instead of
-50 MB of record objects; benchmarks/bench_index.py)::
+parses a few long lists instead of one dict per episode (benchmarks/bench_index.py measures an open at
+100,000 episodes)::
 
     {"count": n,
      "columns": {"key": [n values], ...,                              # 'plain' fields: one value per record
