@@ -277,6 +277,19 @@ def _progress_handler(progress, shards: int):
     return handle
 
 
+def _close_quietly(cluster) -> None:
+    """Close a local cluster. A worker that takes longer than its nanny's grace period to exit (a loaded
+    machine, a process that imported TensorFlow) is killed with a warning; every result is in by then, so
+    that warning stays off the terminal (the nanny's logger is raised to ERROR while closing)."""
+    nanny = logging.getLogger("distributed.nanny")
+    level = nanny.level
+    nanny.setLevel(logging.ERROR)
+    try:
+        cluster.close()
+    finally:
+        nanny.setLevel(level)
+
+
 def local_cluster(workers: int):
     """A quiet Dask ``LocalCluster`` of ``workers`` processes of one thread, with ``QUIET_MONITORS``; with one
     worker per core (``pins_workers``), each on a core of its own (``tuned_worker``).
@@ -383,4 +396,4 @@ def run_distributed(
             silence_workers(client)
         client.close()
         if cluster is not None:
-            cluster.close()
+            _close_quietly(cluster)
