@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+from . import images
 from .converters import Converter, Item
 from .converters.base import stops_the_run
 from .errors import Dropped, E2DataError, EpisodeError
@@ -82,6 +83,8 @@ def run_conversion(
     success_only: bool = False,
     encoding: str = "jpeg",
     quality: int = 95,
+    crf: int | None = None,
+    gop: int | None = None,
     targets: TargetSpec = TargetSpec(),
     progress=None,
     on_error=None,
@@ -94,10 +97,15 @@ def run_conversion(
     ``progress(advance, description, total=None)``, ``on_error(key, message)``, ``on_warning(key, message)`` and
     ``on_drop(key, reason)`` are optional callbacks; each problem reaches exactly one of them, once.
     Converters report non-fatal problems with ``episode.add_warning`` and deliberate drops by yielding
-    ``errors.Dropped`` (see ``e2data.converters.base`` for the whole rule).
+    ``errors.Dropped`` (see ``e2data.converters.base`` for the whole rule). ``crf``/``gop`` apply to a video
+    ``encoding`` (av1, h264; the codec's defaults where None) and are part of its run key.
     """
     t0 = time.perf_counter()
     report = ConversionReport()
+    try:
+        video = images.video_settings(encoding, crf, gop)
+    except ValueError as exc:
+        raise E2DataError(str(exc)) from None
     run = RunInfo(
         source=converter.name,
         input=converter.input_description(),
@@ -108,12 +116,13 @@ def run_conversion(
             "horizon": targets.horizon,
             "stride": targets.stride,
             "success_only": success_only,
+            **({} if video is None else {"crf": video[0], "gop": video[1]}),
         },
         shard=shard,
     )
     if session:  # the shards of one distributed run share it: their episodes are ordered as one run's
         run.session = session
-    writer = StoreWriter(out, run, encoding=encoding, quality=quality, targets=targets)
+    writer = StoreWriter(out, run, encoding=encoding, quality=quality, targets=targets, crf=crf, gop=gop)
     done = Store(out).committed_keys(run.key) if is_store(out) else set()
     chosen = select(converter.items(), episodes, shard)
     report.selected = len(chosen)

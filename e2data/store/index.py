@@ -47,7 +47,8 @@ ID_LENGTH = 12  # hex digits of the identity that make an episode's stable id
 
 @dataclass(frozen=True, slots=True)
 class SegmentCamera:
-    """A camera as a segment declares it: stored resolution (px) and encoding."""
+    """A camera as a segment declares it: stored resolution (px) and encoding (``crf`` and ``gop``, frames per
+    GOP, of a video encoding; None for JPEG/PNG)."""
 
     name: str
     width: int
@@ -55,6 +56,8 @@ class SegmentCamera:
     encoding: str
     quality: int | None
     wrist: bool
+    crf: int | None = None
+    gop: int | None = None
 
 
 @dataclass(slots=True)
@@ -172,6 +175,8 @@ def _segment_info(name: str, attrs: dict) -> SegmentInfo:
                 str(m["encoding"]),
                 None if m.get("quality") is None else int(m["quality"]),
                 bool(m.get("wrist", False)),
+                None if m.get("crf") is None else int(m["crf"]),
+                None if m.get("gop") is None else int(m["gop"]),
             )
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise _fail(name, f"camera {c!r}: needs width, height and encoding ({type(exc).__name__}: {exc})") from None

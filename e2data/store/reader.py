@@ -4,20 +4,20 @@ Opening a store reads its metadata documents only (``layout.LocalDocuments`` / `
 zarr root group (``Store.root``), zarr, numpy and the image codecs are imported when arrays or frames are read,
 so a process that only lists or summarises a store never imports them.
 
-The per-call overhead of zarr (not I/O) dominates single-frame reads, so encoded frames of uncompressed
-local byte arrays are read with one ``os.pread`` at the offset that the zarr metadata implies, and on object
-stores with one ranged GET (``store/remote.py``); compressed arrays go through zarr itself.
+Frames are read by byte offset (``store/frames.py``: one ``os.pread`` locally, one ranged GET on object
+stores, checked against their crc32); a video-coded camera (``store/video.py``) reads the packets of a
+frame's GOP up to the frame in one range and decodes them.
 """
 
 from __future__ import annotations
 
 import os
-import zlib
 from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import E2DataError
+from .frames import SegmentFrames, read_frames
 from .index import EpisodeEntry, SegmentInfo, StoreIndex
 from .layout import SEGMENTS, LocalDocuments, open_group, root_attributes
 from .remote import RangedBytes, RemoteRoot, is_url, read_ranges
@@ -34,50 +34,6 @@ def default_store_path(path=None) -> str:
     return str(path or os.environ.get("E2DATA_STORE") or DEFAULT_STORE)
 
 
-class _ByteArray:
-    """Random byte-range reads from a 1-D uint8 zarr array."""
-
-    def __init__(self, arr: zarr.Array, root: Path | None):
-        from zarr.codecs import BytesCodec
-
-        self.arr = arr
-        self.chunk = int(arr.chunks[0])
-        codecs = arr.metadata.codecs
-        plain = len(codecs) == 1 and isinstance(codecs[0], BytesCodec)
-        self.dir = (root / arr.path) if (root is not None and plain) else None
-        self._fds: dict[int, int] = {}
-
-    def _chunk_path(self, i: int) -> Path:
-        return self.dir / self.arr.metadata.encode_chunk_key((i,))
-
-    def read(self, offset: int, length: int) -> bytes:
-        if self.dir is None:
-            return self.arr[offset : offset + length].tobytes()
-        out, pos, end = [], offset, offset + length
-        while pos < end:
-            ci, within = divmod(pos, self.chunk)
-            n = min(end - pos, self.chunk - within)
-            fd = self._fds.get(ci)
-            if fd is None:
-                try:
-                    fd = os.open(self._chunk_path(ci), os.O_RDONLY)
-                except FileNotFoundError:  # a chunk of fill values is not written
-                    return self.arr[offset : offset + length].tobytes()
-                if len(self._fds) > 64:
-                    os.close(self._fds.pop(next(iter(self._fds))))
-                self._fds[ci] = fd
-            out.append(os.pread(fd, n, within))
-            pos += n
-        return b"".join(out)
-
-    def __del__(self):
-        for fd in self._fds.values():
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-
-
 def _spec_of(path: str):
     """The schema spec of a segment-relative array path, or None for arrays the schema does not name."""
     from .arrays import specs as array_specs  # zarr: not when a store is opened
@@ -88,7 +44,7 @@ def _spec_of(path: str):
     return array_specs("segment").get(path) if len(parts) == 1 else None
 
 
-class _Segment:
+class _Segment(SegmentFrames):
     """Array handles of one segment (opened on first use); its metadata is ``info`` (index.SegmentInfo).
 
     Every array is checked against the schema and the segment's committed rows when first opened, and every
@@ -99,8 +55,7 @@ class _Segment:
         self.store, self.info, self.name = store, info, info.name
         self._group: zarr.Group | None = None
         self._arrays: dict[str, zarr.Array | None] = {}
-        self._frame_index: dict[str, np.ndarray] = {}
-        self._bytes: dict[str, _ByteArray] = {}
+        self._init_frames()
 
     def _damaged(self, what: str) -> E2DataError:
         return E2DataError(f"damaged store: segment {self.name}: {what}")
@@ -154,56 +109,6 @@ class _Segment:
                     "value (a chunk is missing)"
                 )
         return data
-
-    def frame_index(self, cam: str) -> np.ndarray:
-        fi = self._frame_index.get(cam)
-        if fi is None:
-            import numpy as np
-
-            path = f"cameras/{cam}/frame_index"
-            fi = self._frame_index[cam] = (
-                self.rows(path, 0, self.info.rows, -1) if self.info.rows else np.zeros((0, 3), np.int64)
-            )
-        return fi
-
-    def frame_request(self, cam: str, row: int, episode: int = -1) -> tuple:
-        """(byte reader, offset, length) of the frame at ``row``, checked to lie inside 'frames'; object stores
-        read with ranged GETs."""
-        b = self._bytes.get(cam)
-        arr = self.array(f"cameras/{cam}/frames")
-        if b is None:
-            ranged = self.store.remote.byte_array(arr) if self.store.remote is not None else None  # store/remote.py
-            b = self._bytes[cam] = ranged or _ByteArray(arr, self.store.local_root)
-        off, n, _ = (int(v) for v in self.frame_index(cam)[row])
-        if off < 0 or n <= 0 or off + n > arr.shape[0]:
-            raise self._damaged(
-                f"episode {episode}: camera {cam}: frame_index row {row} = offset {off}, length {n} "
-                f"is outside the {arr.shape[0]} bytes of 'frames'"
-            )
-        return b, off, n
-
-    def check_frame(self, cam: str, row: int, data: bytes, episode: int = -1) -> bytes:
-        """``data`` if it has the length and crc32 that frame_index records for ``row``; else one error line."""
-        _, n, crc = (int(v) for v in self.frame_index(cam)[row])
-        if len(data) != n or zlib.crc32(data) != crc:
-            raise self._damaged(
-                f"episode {episode}: camera {cam}: frame at row {row} fails its crc32 check "
-                "(the bytes were changed or truncated)"
-            )
-        return data
-
-    def frame_bytes(self, cam: str, row: int, episode: int = -1) -> bytes:
-        """The stored bytes of the frame at ``row``, checked against the length and crc32 in frame_index."""
-        b, off, n = self.frame_request(cam, row, episode)
-        try:
-            data = b.read(off, n)
-        except E2DataError:
-            raise
-        except Exception as exc:
-            raise self._damaged(
-                f"episode {episode}: camera {cam}: frames bytes {off}..{off + n}: {type(exc).__name__}: {exc}"
-            ) from None
-        return self.check_frame(cam, row, data, episode)
 
 
 def _optional(view, kind: str, name: str):
@@ -278,8 +183,16 @@ class CameraView:
     def __getattr__(self, name: str):
         return _optional(self, "camera", name)
 
+    @cached_property
+    def video(self) -> bool:
+        """Whether the frames are video-coded (``store/video.py``): frame t decodes from its GOP's packets."""
+        from ..images import VIDEO_CODECS  # OpenCV: not when a store is opened
+
+        return self.encoding in VIDEO_CODECS
+
     def encoded(self, t: int) -> bytes:
-        """The stored JPEG/PNG bytes of step t."""
+        """The stored bytes of step t: its JPEG/PNG image, or its video packet (which decodes only after the
+        earlier packets of its GOP: ``frame``)."""
         return self._seg.frame_bytes(self.name, self._a + int(t), self.episode.index)
 
     def frame_request(self, t: int) -> tuple:
@@ -290,17 +203,25 @@ class CameraView:
         return self._seg.check_frame(self.name, self._a + int(t), data, self.episode.index)
 
     def frame(self, t: int) -> np.ndarray:
-        """(H,W,3) uint8 RGB at step t."""
+        """(H,W,3) uint8 RGB at step t (a video frame: its GOP decoded up to t, kept in ``video.CACHE``)."""
+        if self.video:
+            return self.episode.store.read_frames([(self, int(t))])[0]
         from ..images import decode  # OpenCV: not when a store is opened
 
         return decode(self.encoded(t))
 
+    def frames(self, steps) -> np.ndarray:
+        """(len(steps),H,W,3) uint8 RGB at ``steps``; video frames decode each GOP they need once (not cached)."""
+        import numpy as np
+
+        if not self.video:
+            return np.stack([self.frame(int(t)) for t in steps])
+        return np.stack(self.episode.store.read_frames([(self, int(t)) for t in steps], cache=False))
+
     @cached_property
     def rgb(self) -> np.ndarray:
         """(T,H,W,3) uint8 RGB, all frames decoded."""
-        import numpy as np
-
-        return np.stack([self.frame(t) for t in range(self._b - self._a)])
+        return self.frames(range(self._b - self._a))
 
     def __len__(self) -> int:
         return self._b - self._a
@@ -461,6 +382,11 @@ class Store:
         if requests and all(isinstance(r[0], RangedBytes) for r in requests):
             return [cam.check(t, data) for (cam, t), data in zip(frames, read_ranges(requests))]
         return [cam.encoded(t) for cam, t in frames]
+
+    def read_frames(self, frames: list[tuple[CameraView, int]], cache: bool = True) -> list:
+        """Many ``(camera, step)`` frames as a batch needs them (``frames.read_frames``): JPEG/PNG frames as
+        their stored bytes, video frames decoded (each GOP once; ``cache``: through ``video.CACHE``)."""
+        return read_frames(self, frames, cache)
 
     def committed_keys(self, run_key: str) -> set[str]:
         return self.index.committed_keys(run_key)

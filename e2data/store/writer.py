@@ -9,7 +9,8 @@ The arrays follow the schema (``store/arrays.py``): every array whose ``episode_
 camera) holds is written from it in the stored dtype (``ArraySpec.stored``: depth metres -> uint16 mm), the
 optional ones only where recorded (a segment's episodes all record the same ones: ``_signature``), and those
 marked ``digest`` are folded into the record's content digest. The writer computes the rest: the targets
-and their mask, the encoded frames and their index.
+and their mask, the encoded frames and their index (and, for a video encoding, each step's position in its
+GOP: ``store/video.py``).
 """
 
 from __future__ import annotations
@@ -139,8 +140,10 @@ class _Segment:
 class StoreWriter:
     """Write normalised episodes into ``path`` (created if needed).
 
-    ``encoding`` is 'jpeg' (``quality`` recorded) or 'png' (lossless). JPEG bytes that a source already
-    holds at the stored size are kept unchanged.
+    ``encoding`` is 'jpeg' (``quality`` recorded), 'png' (lossless) or a video codec, 'av1' or 'h264'
+    (``images.VIDEO_CODECS``: each episode-camera one stream of closed GOPs of ``gop`` frames at rate factor
+    ``crf``, the codec's defaults where None; ``store/video.py``). JPEG bytes that a source already holds at the
+    stored size are kept unchanged.
     """
 
     def __init__(
@@ -152,9 +155,10 @@ class StoreWriter:
         quality: int = 95,
         targets: TargetSpec = TargetSpec(),
         max_episodes_per_segment: int = 256,
+        crf: int | None = None,
+        gop: int | None = None,
     ):
-        if encoding not in imgs.ENCODINGS:
-            raise ValueError(f"encoding must be one of {imgs.ENCODINGS}")
+        self.video = imgs.video_settings(encoding, crf, gop)  # (crf, gop) of a video encoding, else None
         self.path, self.run, self.encoding, self.quality, self.spec = path, run, encoding, quality, targets
         self.max_eps = max_episodes_per_segment
         self.root = _io(path, "open", lambda: create_or_open(path))
@@ -182,7 +186,7 @@ class StoreWriter:
             for array_name, values in present.items():
                 cam_dims = _named_dims(cam_specs[array_name], values, cam_dims)
             for array_name, spec in cam_specs.items():
-                if not spec.optional or array_name in present:
+                if not spec.optional or array_name in present or (array_name == "gop_position" and self.video):
                     wanted[f"cameras/{cname}/{array_name}"] = (spec, cam_dims)
             cams_attr[cname] = {
                 "width": int(cam.width),
@@ -191,6 +195,10 @@ class StoreWriter:
                 "quality": int(self.quality) if self.encoding == "jpeg" else None,
                 "wrist": bool(cam.wrist),
             }
+            if self.video:
+                codec = imgs.VIDEO_CODECS[self.encoding]
+                crf, gop = self.video
+                cams_attr[cname].update(crf=crf, gop=gop, pix_fmt=codec.pix_fmt, encoder=codec.encoder)
         attrs = {
             "run": self.run.provenance(),
             "cameras": cams_attr,
@@ -207,11 +215,16 @@ class StoreWriter:
         return self._seg
 
     # ------------------------------------------------------------------ writing
-    def _encoded_frames(self, cam) -> list[bytes]:
+    def _encoded_frames(self, cam) -> tuple[list[bytes], np.ndarray | None]:
+        """(one stored byte string per step, the steps' GOP positions of a video encoding or None)."""
         if cam.jpeg is not None and self.encoding == "jpeg":
-            return [bytes(b) for b in cam.jpeg]  # keep the source's JPEG bytes
+            return [bytes(b) for b in cam.jpeg], None  # keep the source's JPEG bytes
         rgb = cam.rgb if cam.rgb is not None else np.stack([imgs.decode(b) for b in cam.jpeg])
-        return imgs.encode_many(rgb, self.encoding, self.quality)
+        if self.video:
+            from .video import encode
+
+            return encode(rgb, self.encoding, *self.video)
+        return imgs.encode_many(rgb, self.encoding, self.quality), None
 
     def write(self, ep: Episode, key: str, ordinal: int) -> dict | None:
         """Normalise, compute targets, append and commit one episode; returns its record, or None when an
@@ -277,7 +290,9 @@ class StoreWriter:
             base = f"cameras/{cname}"
             put_fields(cam, "camera", f"{base}/")
             put(f"{base}/targets", cam_target)
-            frames = self._encoded_frames(cam)
+            frames, positions = self._encoded_frames(cam)
+            if positions is not None:
+                put(f"{base}/gop_position", positions)
             lengths = np.array([len(b) for b in frames], dtype=np.int64)
             crcs = np.array([crc32(b) for b in frames], dtype=np.int64)
             digest = crc32(crcs.tobytes(), digest)

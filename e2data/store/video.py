@@ -1,0 +1,151 @@
+"""Video-coded frames in the store (``--image-format av1|h264``): one stream per episode-camera, cut into closed
+GOPs of ``gop`` frames, one packet per step; frame t is found by its row, decoded from its GOP's keyframe.
+
+Layout (schema v3; a segment camera whose ``encoding`` is a video codec, ``images.VIDEO_CODECS``):
+
+* ``frames``: every step's packet, back to back in step order, so a GOP is one contiguous byte range. The
+  bytes of a GOP are a raw elementary stream that FFmpeg reads as it is: AV1 temporal units in the
+  low-overhead OBU format (``ffmpeg -f obu``), H.264 Annex B with its SPS/PPS before every keyframe
+  (``ffmpeg -f h264``).
+* ``frame_index`` row r: ``[offset, length, crc32]`` of step r's packet (the rows tile ``frames``, as JPEG
+  frames do).
+* ``gop_position`` row r: r's position in its GOP, 0 at its keyframe; the GOP of row r starts at row
+  ``r - gop_position[r]``. Every episode starts a GOP; a GOP never spans two episodes.
+* the segment's ``cameras`` attribute: ``encoding``, ``crf``, ``gop``, ``pix_fmt``, ``encoder``.
+
+Reading step t (row r, GOP start g): one read of bytes ``[offset[g], offset[r] + length[r])`` (one ``pread``
+or one ranged GET), each packet checked against its crc32, then packets g..r decoded with a fresh decoder
+(the keyframe needs no earlier state): at most gop-1 decodes besides frame t's own. No timestamp is involved.
+Frames with an odd width or height are coded with one replicated column/row (4:2:0 needs even sizes) that
+decoding crops again.
+
+``CACHE`` keeps decoded GOPs (the decoded prefix, stored resolution) per process, least recently used first
+out, within ``E2DATA_GOP_CACHE_MB`` MiB (default 256): the loader's workers each hold their own.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections import OrderedDict
+from collections.abc import Sequence
+from fractions import Fraction
+
+import numpy as np
+
+from ..errors import E2DataError
+from ..images import VIDEO_CODECS
+
+_RATE = Fraction(
+    30
+)  # the encoders' nominal frame rate (their rate control's time unit); steps keep their own timestamps
+
+
+def _quiet_svt() -> None:
+    """SVT-AV1 prints its configuration on every encoder start unless SVT_LOG says otherwise (1: errors)."""
+    os.environ.setdefault("SVT_LOG", "1")
+
+
+def encode(rgb: np.ndarray, codec: str, crf: int, gop: int) -> tuple[list[bytes], np.ndarray]:
+    """(T,H,W,3) uint8 RGB -> (T packets, (T,) int16 GOP positions) of one stream of closed GOPs of ``gop``
+    frames (``images.VideoCodec.gop_options``). Checked: one packet per frame, in frame order, a keyframe at
+    every position 0."""
+    import av
+
+    spec = VIDEO_CODECS[codec]
+    T, H, W = rgb.shape[:3]
+    if T == 0:
+        return [], np.zeros(0, np.int16)
+    padded = np.pad(rgb, ((0, 0), (0, H % 2), (0, W % 2), (0, 0)), mode="edge") if (H % 2 or W % 2) else rgb
+    if spec.encoder == "libsvtav1":
+        _quiet_svt()
+    ctx = av.CodecContext.create(spec.encoder, "w")
+    ctx.width, ctx.height, ctx.pix_fmt = padded.shape[2], padded.shape[1], spec.pix_fmt
+    ctx.time_base, ctx.framerate = 1 / _RATE, _RATE
+    ctx.thread_count = 1
+    ctx.options = {**spec.options, "crf": str(int(crf)), **spec.gop_options(int(gop))}
+    packets = []
+    for i, frame in enumerate(padded):
+        vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24").reformat(format=spec.pix_fmt)
+        vf.pts = i
+        packets += ctx.encode(vf)
+    packets += ctx.encode(None)
+    positions = (np.arange(T) % int(gop)).astype(np.int16)
+    pts = [p.pts for p in packets]
+    if pts != list(range(T)):
+        raise E2DataError(f"{spec.encoder}: {len(packets)} packets for {T} frames, not one per frame in order")
+    not_key = [i for i in range(0, T, int(gop)) if not packets[i].is_keyframe]
+    if not_key:
+        raise E2DataError(f"{spec.encoder}: frame {not_key[0]} starts a GOP but is not a keyframe")
+    return [bytes(p) for p in packets], positions
+
+
+def decode(codec: str, packets: Sequence[bytes], width: int, height: int) -> list[np.ndarray]:
+    """The frames of ``packets`` (a GOP's packets from its keyframe on) as (height, width, 3) uint8 RGB, one
+    per packet. ValueError when the decoder gives another number of frames."""
+    import av
+
+    ctx = av.CodecContext.create(VIDEO_CODECS[codec].decoder, "r")
+    ctx.thread_count = 1  # one frame out per packet, at once (no frame threading delay)
+    frames = []
+    for data in packets:
+        frames += ctx.decode(av.Packet(data))
+    if len(frames) < len(packets):
+        frames += ctx.decode(None)
+    if len(frames) != len(packets):
+        raise ValueError(f"{len(packets)} packets decode to {len(frames)} frames")
+    out = [f.to_ndarray(format="rgb24") for f in frames]
+    if out and out[0].shape[:2] != (height, width):
+        out = [np.ascontiguousarray(f[:height, :width]) for f in out]
+    return out
+
+
+class GopCache:
+    """Decoded GOPs by key (store, segment, camera, first row): each the decoded frames from the keyframe to the
+    last position asked so far; least recently used out first, within ``limit`` bytes of frames. Thread-safe."""
+
+    def __init__(self, limit: int):
+        self.limit, self.bytes = int(limit), 0
+        self._gops: OrderedDict[tuple, list[np.ndarray]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key: tuple, position: int) -> np.ndarray | None:
+        """The frame at ``position`` of GOP ``key``, None unless that far is decoded here."""
+        with self._lock:
+            frames = self._gops.get(key)
+            if frames is None or len(frames) <= position:
+                return None
+            self._gops.move_to_end(key)
+            return frames[position]
+
+    def put(self, key: tuple, frames: list[np.ndarray]) -> None:
+        size = sum(f.nbytes for f in frames)
+        if size > self.limit:
+            return
+        with self._lock:
+            old = self._gops.pop(key, None)
+            if old is not None:
+                self.bytes -= sum(f.nbytes for f in old)
+                if len(old) > len(frames):
+                    frames, size = old, sum(f.nbytes for f in old)
+            self._gops[key] = frames
+            self.bytes += size
+            while self.bytes > self.limit:
+                _, dropped = self._gops.popitem(last=False)
+                self.bytes -= sum(f.nbytes for f in dropped)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._gops.clear()
+            self.bytes = 0
+
+
+def _cache_limit() -> int:
+    value = os.environ.get("E2DATA_GOP_CACHE_MB", "256")
+    try:
+        return int(float(value) * 2**20)
+    except ValueError:
+        raise E2DataError(f"E2DATA_GOP_CACHE_MB={value!r}: expected a number of MiB") from None
+
+
+CACHE = GopCache(_cache_limit())
