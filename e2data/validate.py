@@ -116,8 +116,9 @@ def _schema_failures(ep) -> list[str]:
 
 
 def _integrity_failures(ep, checksums: bool) -> list[tuple[str, str]]:
-    """(check, message) for missing chunks, a frame index that does not tile 'frames', and (``checksums``)
-    frames whose crc32 or an episode whose content digest disagrees with what the writer recorded."""
+    """(check, message) for missing chunks, a frame index that does not tile 'frames', a video camera's GOP
+    positions that are not closed GOPs of the episode, and (``checksums``) frames (video packets) whose crc32
+    or an episode whose content digest disagrees with what the writer recorded."""
     out = []
     try:  # the record's metadata is JSON text, decoded only when read (store/records.py)
         _ = ep.entry.metadata
@@ -143,6 +144,8 @@ def _integrity_failures(ep, checksums: bool) -> list[tuple[str, str]]:
                     f"the previous frame inside the {nbytes} bytes of 'frames'",
                 )
             )
+        elif ep.cameras[name].video:
+            out += _gop_failures(seg, name, a, b, ep)
     if checksums and not out:
         for name, cam in ep.cameras.items():
             for t in range(len(cam)):
@@ -154,6 +157,19 @@ def _integrity_failures(ep, checksums: bool) -> list[tuple[str, str]]:
         if not out and content_digest(ep) != ep.entry.digest:
             out.append(("checksums", "the episode's content digest differs from the one recorded at commit"))
     return out
+
+
+def _gop_failures(seg, name: str, a: int, b: int, ep) -> list[tuple[str, str]]:
+    """(check, message) where a video-coded camera's ``gop_position`` rows [a, b) are not GOPs of at most the
+    segment's ``gop`` steps, each starting at position 0 with the episode's first step (store/video.py)."""
+    pos = seg.rows(f"cameras/{name}/gop_position", a, b, ep.index).astype(np.int64)
+    gop = seg.info.cameras[name].gop or 0
+    prev = np.concatenate([[-1], pos[:-1]])
+    bad = np.flatnonzero(((pos != 0) & (pos != prev + 1)) | (pos >= gop))
+    if len(bad):
+        t = int(bad[0])
+        return [(f"{name}: gop_position", f"step {t}: position {pos[t]} does not follow {prev[t]} in GOPs of {gop}")]
+    return []
 
 
 def chunk_paths(ep) -> list[str]:
@@ -236,9 +252,10 @@ def _value_checks(ep, add, min_visible: float, decode_frames: str) -> None:
         for check, msg in label_failures(cam):
             add(f"{name}: {check}", msg)
         steps = {"ends": sorted({0, len(cam) - 1}), "all": range(len(cam)), "none": []}[decode_frames]
-        for t in steps:
+        decoded = cam.frames(steps) if cam.video and len(steps) else None  # each GOP decoded once
+        for k, t in enumerate(steps):
             try:
-                img = cam.frame(t)
+                img = cam.frame(t) if decoded is None else decoded[k]
             except E2DataError:
                 raise
             except Exception as exc:

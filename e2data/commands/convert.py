@@ -55,8 +55,30 @@ StrictOpt = Annotated[
     bool, typer.Option("--strict", help="Stop at the first bad episode instead of reporting and skipping it.")
 ]
 SuccessOnlyOpt = Annotated[bool, typer.Option("--success-only", help="Keep only successful episodes.")]
-FormatOpt = Annotated[str, typer.Option("--image-format", help="jpeg (lossy, small) or png (lossless).")]
+FormatOpt = Annotated[
+    str,
+    typer.Option(
+        "--image-format",
+        help="jpeg (lossy, one image per frame), png (lossless), or video: av1 or h264 (closed GOPs of --gop "
+        "frames, exact random access by step; docs/store.md).",
+    ),
+]
 QualityOpt = Annotated[int, typer.Option("--jpeg-quality", min=1, max=100, help="JPEG quality when encoding frames.")]
+CrfOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--crf", min=0, help="Video rate factor, lower = better (default 30 for av1, 23 for h264).", show_default=False
+    ),
+]
+GopOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--gop",
+        min=1,
+        help="Video frames per GOP: a random frame costs up to GOP decodes (default 8).",
+        show_default=False,
+    ),
+]
 HorizonOpt = Annotated[int, typer.Option("--horizon", min=1, help="Target chunk length H (steps k = 1..H).")]
 StrideOpt = Annotated[int, typer.Option("--stride", min=1, help="Steps between consecutive targets.")]
 
@@ -74,6 +96,8 @@ class Common:
     success_only: SuccessOnlyOpt = False
     image_format: FormatOpt = "jpeg"
     jpeg_quality: QualityOpt = 95
+    crf: CrfOpt = None
+    gop: GopOpt = None
     horizon: HorizonOpt = 32
     stride: StrideOpt = 1
     as_json: JsonOpt = False
@@ -181,6 +205,8 @@ def run_common(source: str, options: dict, c: Common) -> None:
         c.horizon,
         c.stride,
         as_json=c.as_json,
+        crf=c.crf,
+        gop=c.gop,
     )
 
 
@@ -199,17 +225,22 @@ def run(
     horizon,
     stride,
     as_json: bool = False,
+    crf: int | None = None,
+    gop: int | None = None,
 ) -> None:
     """Run one conversion from the CLI: build the converter, run (locally or on Dask), print the report
     (with ``as_json`` the report as JSON on stdout; the per-episode lines stay on stderr)."""
     from ..converters import make_converter
     from ..errors import E2DataError
+    from ..images import video_settings
     from ..pipeline import run_conversion
     from ..selection import parse_range, parse_shard
     from ..targets import TargetSpec
 
-    if image_format not in ("jpeg", "png"):
-        raise E2DataError(f"--image-format {image_format!r}: expected jpeg or png")
+    try:
+        video_settings(image_format, crf, gop)
+    except ValueError as exc:
+        raise E2DataError(str(exc)) from None
     if workers < 1:
         raise E2DataError(f"--workers {workers}: expected 1 (this process) or more worker processes")
     sel, shard_t = parse_range(episodes), parse_shard(shard)
@@ -219,6 +250,8 @@ def run(
         success_only=success_only,
         encoding=image_format,
         quality=jpeg_quality,
+        crf=crf,
+        gop=gop,
         targets=TargetSpec(horizon=horizon, stride=stride),
     )
     warnings_shown = 0

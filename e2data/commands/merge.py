@@ -70,7 +70,8 @@ def merge(
 
 def copy_episodes(out_path: str, chosen: list[tuple[str, list[int]]], progress=None) -> None:
     """Byte copies through the conversion pipeline: one run per input and target spec / encoding, so both
-    stay as stored (frames copied, never re-encoded)."""
+    stay as stored (JPEG frames copied, never re-encoded; video frames decoded and re-encoded with the
+    segment's codec, crf and gop)."""
     from ..converters.store import StoreConverter
     from ..curation.select import format_indices
     from ..pipeline import run_conversion
@@ -89,14 +90,18 @@ def copy_episodes(out_path: str, chosen: list[tuple[str, list[int]]], progress=N
                 int(seg.targets.get("stride", 1)),
                 cam.encoding if cam else "jpeg",
                 (cam.quality if cam else None) or 95,
+                cam.crf if cam else None,
+                cam.gop if cam else None,
             )
             groups.setdefault(key, []).append(i)
-        for (horizon, stride, encoding, quality), group in groups.items():
+        for (horizon, stride, encoding, quality, crf, gop), group in groups.items():
             run_conversion(
                 StoreConverter(path, select=format_indices(group)),
                 out_path,
                 encoding=encoding,
                 quality=quality,
+                crf=crf,
+                gop=gop,
                 targets=TargetSpec(horizon, stride),
             )
             if progress:

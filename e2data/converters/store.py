@@ -1,9 +1,9 @@
 """An e2data store as a source: copy a filtered subset into another store (curation, re-targeting).
 
-Frames are copied as stored bytes (no re-encoding when the output encoding matches); poses, K,
-calibration provenance and every optional array of the schema (``schemas.optional_fields``: gripper_cmd,
-ee_pose_cmd, joints, depth, any other) are copied as the reader returns them; targets are recomputed by the
-writer, so a copy can change the horizon or stride.
+JPEG frames are copied as stored bytes (no re-encoding when the output encoding is JPEG; PNG and video frames
+are decoded and encoded in the output's encoding); poses, K, calibration provenance and every optional array of
+the schema (``schemas.optional_fields``: gripper_cmd, ee_pose_cmd, joints, depth, any other) are copied as the
+reader returns them; targets are recomputed by the writer, so a copy can change the horizon or stride.
 """
 
 from __future__ import annotations
@@ -113,8 +113,7 @@ class StoreConverter(Converter):
         cams = {}
         for n in names:
             c = ep.cameras[n]
-            frames = [c.encoded(t) for t in range(len(c))]
-            kw = dict(jpeg=frames) if c.encoding == "jpeg" else dict(rgb=c.rgb)
+            kw = dict(jpeg=[c.encoded(t) for t in range(len(c))]) if c.encoding == "jpeg" else dict(rgb=c.rgb)
             cams[n] = _with_optional(
                 Camera(
                     K=c.K,

@@ -5,7 +5,8 @@ Features written (frames and units stated in each feature's ``description`` in `
 
 * ``observation.images.<camera>``: video (one MP4 per camera and file, episodes back to back, codec and GOP
   in ``e2data.formats.video``) or, with ``--video none``, an ``image`` feature holding the store's own
-  JPEG/PNG bytes unchanged.
+  JPEG/PNG bytes unchanged. A video-coded store's frames are decoded and re-encoded (MP4 at the export's
+  codec and GOP, or PNG images with ``--video none``): its GOPs are not copied.
 * ``observation.state`` float32 (10): end-effector position (m, base frame) + rot6d (first two rows of
   R_base_ee) + gripper openness (0 closed .. 1 open, measured).
 * ``action`` float32 (10 x horizon): for k = 1..horizon, the chosen action space's encoding of the future
@@ -394,11 +395,15 @@ def export_lerobot(
                 cv = ep.cameras[c]
                 calibrated[c] += bool(cv.calibrated)
                 if opts.video == "none":
-                    arrays[f"observation.images.{c}"] = [cv.encoded(int(r)) for r in rows]
+                    arrays[f"observation.images.{c}"] = (
+                        [imgs.encode(f, "png") for f in cv.frames(rows)]
+                        if cv.video
+                        else [cv.encoded(int(r)) for r in rows]
+                    )
                     for t in sample_at:
                         image_stats[c].add(imgs.decode(arrays[f"observation.images.{c}"][t]))
                 else:
-                    frames = np.stack([cv.frame(int(r)) for r in rows])
+                    frames = cv.frames(rows)
                     where, t_from, t_to = files.append_video(c, frames)
                     key = f"videos/observation.images.{c}"
                     record.update(

@@ -10,7 +10,8 @@ seconds (time base ``1/fps``), so an episode appended at frame ``n`` starts at `
 * ``h264``: ``libx264``, ``yuv420p``, CRF 18, preset veryfast, ``g=2``, no B-frames (decode order =
   presentation order).
 
-The colour conversion RGB <-> YUV 4:2:0 is FFmpeg's (swscale, BT.601), both ways.
+The encoders and the pixel format are the store's (``images.VIDEO_CODECS``); the options above are LeRobot's,
+for its MP4 files. The colour conversion RGB <-> YUV 4:2:0 is FFmpeg's (swscale, BT.601), both ways.
 """
 
 from __future__ import annotations
@@ -21,13 +22,14 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import E2DataError
+from ..images import VIDEO_CODECS
 
 CODECS = {
-    "av1": ("libsvtav1", {"crf": "30", "preset": "12", "g": "2"}),
-    "h264": ("libx264", {"crf": "18", "preset": "veryfast", "g": "2", "bf": "0"}),
+    "av1": (VIDEO_CODECS["av1"].encoder, {"crf": "30", "preset": "12", "g": "2"}),
+    "h264": (VIDEO_CODECS["h264"].encoder, {"crf": "18", "preset": "veryfast", "g": "2", "bf": "0"}),
 }
-CODEC_NAMES = {"libsvtav1": "av1", "libx264": "h264"}  # encoder -> the codec name LeRobot records (video.codec)
-PIX_FMT = "yuv420p"
+CODEC_NAMES = {c.encoder: name for name, c in VIDEO_CODECS.items()}  # encoder -> the name LeRobot records (video.codec)
+PIX_FMT = VIDEO_CODECS["av1"].pix_fmt
 
 
 class VideoWriter:

@@ -294,7 +294,8 @@ class StoreDataset(Dataset):
 
     def __getitems__(self, items: list) -> list[dict]:
         """A batch (torch's batched fetch): the frames of all its samples are read first, together, one
-        ``Store.encoded_frames`` call per store (one round of concurrent ranged GETs on object stores)."""
+        ``Store.read_frames`` call per store (one round of concurrent ranged GETs on object stores; a video
+        GOP read and decoded once for all the batch's frames in it)."""
         plans = [self._plan(item) for item in items]
         # the batch's episodes, held for the batch: each loaded once, whatever the cache size
         batch_episodes: dict[tuple[int, int], _Loaded] = {}
@@ -305,9 +306,9 @@ class StoreDataset(Dataset):
                 batch_episodes[key] = self._loaded(*key)
             views = batch_episodes[key].view.cameras
             wanted.setdefault(entry.store, []).extend((k, views[c], t) for c in cams)
-        encoded: list[list[bytes]] = [[] for _ in plans]
+        encoded: list[list] = [[] for _ in plans]
         for d, frames in wanted.items():
-            for (k, _, _), data in zip(frames, self._open()[d].encoded_frames([(view, t) for _, view, t in frames])):
+            for (k, _, _), data in zip(frames, self._open()[d].read_frames([(view, t) for _, view, t in frames])):
                 encoded[k].append(data)
         return [
             self.sample(
@@ -323,16 +324,17 @@ class StoreDataset(Dataset):
         cams: list[str],
         draws: _SampleDraws | None = None,
         index: int = -1,
-        encoded: list[bytes] | None = None,
+        encoded: list | None = None,
         loaded: _Loaded | None = None,
     ) -> dict:
         """Build the sample of step ``t`` with cameras ``cams`` (reference = cams[0]); ``encoded``: the
-        cameras' frame bytes and ``loaded`` the episode when already read (``__getitems__``)."""
+        cameras' frames as ``Store.read_frames`` gives them and ``loaded`` the episode when already read
+        (``__getitems__``)."""
         loaded = loaded or self._loaded(entry.store, entry.episode)
         views, fits, K, pose, slot = loaded.cameras(tuple(entry.cameras))
         order = [slot[c] for c in cams]
         if encoded is None:
-            encoded = self._open()[entry.store].encoded_frames([(views[j], t) for j in order])
+            encoded = self._open()[entry.store].read_frames([(views[j], t) for j in order])
         images = [decode_fitted(data, fits[j]) for data, j in zip(encoded, order)]
         obs = assemble(
             images,

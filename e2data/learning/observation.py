@@ -82,8 +82,11 @@ def fit_pixels(rgb: np.ndarray, fit: ImageFit) -> np.ndarray:
     return cv2.resize(rgb, (fit.new_width, fit.new_height), interpolation=interp)
 
 
-def decode_fitted(data: bytes, fit: ImageFit) -> np.ndarray:
-    """Encoded frame bytes -> (new_height, new_width, 3) RGB, decoded at 1/``fit.reduce`` scale when > 1."""
+def decode_fitted(data: bytes | np.ndarray, fit: ImageFit) -> np.ndarray:
+    """Encoded frame bytes -> (new_height, new_width, 3) RGB, decoded at 1/``fit.reduce`` scale when > 1; an
+    already decoded (height, width, 3) frame (a video frame, ``Store.read_frames``) is only fitted."""
+    if isinstance(data, np.ndarray) and data.ndim == 3:
+        return fit_pixels(data, fit)
     buf = np.frombuffer(data, dtype=np.uint8)
     rgb = cv2.imdecode(buf, _REDUCED_RGB[fit.reduce] if fit.reduce > 1 else cv2.IMREAD_COLOR_RGB)
     if rgb is None:

@@ -8,7 +8,8 @@ Frames and conventions, converted here once:
   entity's transform. rerun puts pixel centres at (0.5, 0.5), e2data (OpenCV) at (0, 0): the principal
   point logged is the stored one + 0.5 px and every 2D position logged is the OpenCV pixel + 0.5 px.
   Focal lengths are the stored ones.
-* Frames are logged as ``EncodedImage`` with the stored JPEG/PNG bytes, never decoded or re-encoded; a
+* Frames are logged as ``EncodedImage`` with the stored JPEG/PNG bytes, never decoded or re-encoded (a
+  video-coded camera's frames are decoded, each GOP once, and logged as JPEG at quality 95); a
   camera's robot mask (where recorded) as a ``SegmentationImage`` over it, labels named (``masks``).
 * Timelines: ``step`` (sequence = step index in the episode) and ``time`` (duration, the stored timestamps
   in seconds). ``--every N`` logs every N-th step with its true step index and time.
@@ -33,6 +34,18 @@ from .masks import log_robot_mask
 from .overlay import EE_COLOR, OFF_COLOR, PATH_COLOR, camera_overlay, openness_colors
 
 MEDIA_TYPES = {"jpeg": "image/jpeg", "png": "image/png"}
+
+
+def image_blobs(cam, steps) -> tuple[list[bytes], str]:
+    """(encoded images of ``steps``, their media type): the stored JPEG/PNG bytes, or a video-coded camera's
+    frames decoded and encoded as JPEG (quality 95)."""
+    if cam.video:
+        from ..images import encode
+
+        return [encode(f, "jpeg", 95) for f in cam.frames(steps)], "image/jpeg"
+    return [cam.encoded(int(t)) for t in steps], MEDIA_TYPES.get(cam.encoding, "image/jpeg")
+
+
 AXIS_LENGTH = 0.05  # m, end-effector axes
 CMD_AXIS_LENGTH = 0.03  # m, commanded end-effector axes
 TRAIL = 100  # steps of past trajectory drawn at each step (the full path is drawn faintly)
@@ -191,12 +204,8 @@ def _log_camera(rec, ep, cam, steps, idx, pos) -> None:
     else:
         rec.send_columns(path, idx, rr.Pinhole.columns(image_from_camera=K[steps], resolution=[res] * len(steps)))
 
-    media = MEDIA_TYPES.get(cam.encoding, "image/jpeg")
-    rec.send_columns(
-        paths.image(cam.name),
-        idx,
-        rr.EncodedImage.columns(blob=[cam.encoded(int(t)) for t in steps], media_type=[media] * len(steps)),
-    )
+    blobs, media = image_blobs(cam, steps)
+    rec.send_columns(paths.image(cam.name), idx, rr.EncodedImage.columns(blob=blobs, media_type=[media] * len(steps)))
     log_robot_mask(rec, cam, steps, idx)
 
     # 2D overlay: measured EE + D_r-decoded stored targets, markers for what falls outside
@@ -394,10 +403,8 @@ def log_store(rec: rr.RecordingStream, store, indices, checks: bool = True, prog
                     image_plane_distance=0.1,
                 ),
             )
-            rec.log(
-                paths.image(c),
-                rr.EncodedImage(contents=cam.encoded(0), media_type=MEDIA_TYPES.get(cam.encoding, "image/jpeg")),
-            )
+            (blob,), media = image_blobs(cam, [0])
+            rec.log(paths.image(c), rr.EncodedImage(contents=blob, media_type=media))
             if not cam.wrist:
                 cam_positions.setdefault(c, []).append((int(i), pose[:3, 3]))
         rec.log(f"{paths.STORE_PLOTS}/steps", rr.Scalars(float(T)))
