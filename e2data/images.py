@@ -36,7 +36,7 @@ class VideoCodec:
         no earlier frame (no scene-cut keyframes in between, no B-frames, no open GOPs), one thread (the same
         bytes on every machine)."""
         if self.encoder == "libsvtav1":
-            return {"svtav1-params": f"keyint={gop}:irefresh-type=2:scd=0:lp=1"}
+            return {"svtav1-params": f"keyint={gop}:irefresh-type=2:scd=0:enable-tf=0:lp=1"}
         return {"x264-params": f"keyint={gop}:min-keyint={gop}:scenecut=0:bframes=0:open-gop=0:threads=1"}
 
 

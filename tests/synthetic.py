@@ -46,3 +46,34 @@ def synthetic_episode(T=12, seed=0, cams=("front", "wrist"), size=(32, 24), sour
         joints=rng.normal(size=(T, 7)),
         **kw,
     )
+
+
+def bar_frames(T: int, size=(96, 72), phase: int = 0) -> np.ndarray:
+    """(T,H,W,3) uint8 frames that show their own index: a smooth background, a vertical bar moving 3 px per
+    step (from x = 8 + phase) and the bits of t as 8x8 blocks along the top edge (``frame_number`` reads them)."""
+    W, H = size
+    yy, xx = np.mgrid[0:H, 0:W]
+    base = np.stack([xx * 200 / W + 20, yy * 200 / H + 20, np.full_like(xx, 90.0)], axis=-1)
+    out = np.empty((T, H, W, 3), np.uint8)
+    for t in range(T):
+        f = base.copy()
+        x = 8 + (3 * t + phase) % (W - 12)
+        f[12:, x : x + 4] = 250
+        for b in range(W // 8 - 1):
+            f[:8, 8 * b : 8 * b + 8] = 250 if (t >> b) & 1 else 10
+        out[t] = f
+    return out
+
+
+def frame_number(rgb: np.ndarray) -> int:
+    """The index a ``bar_frames`` frame shows (its top blocks' bits, read at their centres)."""
+    W = rgb.shape[1]
+    return sum(1 << b for b in range(W // 8 - 1) if rgb[2:6, 8 * b + 2 : 8 * b + 6].mean() > 128)
+
+
+def bar_episode(T=21, seed=0, size=(96, 72), source_id=None) -> Episode:
+    """``synthetic_episode`` whose cameras show ``bar_frames`` (each camera its own phase)."""
+    ep = synthetic_episode(T=T, seed=seed, size=size, source_id=source_id)
+    for i, cam in enumerate(ep.cameras.values()):
+        cam.rgb = bar_frames(T, size, phase=7 * i + seed)
+    return ep

@@ -21,8 +21,8 @@ def merge(
         bool,
         typer.Option(
             "--copy",
-            help="Copy the episodes (frames byte for byte, never re-encoded) instead of referencing the inputs' "
-            "segments.",
+            help="Copy the episodes (JPEG frames byte for byte, never re-encoded; video frames re-encoded with "
+            "their codec, crf and gop) instead of referencing the inputs' segments.",
         ),
     ] = False,
     as_json: json_option("Print the summary as JSON.") = False,

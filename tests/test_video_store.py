@@ -1,0 +1,422 @@
+"""Video-coded stores (``--image-format av1|h264``, store/video.py): exact frames by index, GOP random access,
+quality against the source, damage, kill and resume, and every command that reads frames, on real encoders
+(SVT-AV1, x264) and decoders (dav1d, FFmpeg's H.264) through PyAV.
+
+The frames show their own index (``synthetic.bar_frames``: the bits of t as blocks, and a moving bar), so
+reading frame t+1 or t-1 instead of t fails.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import av
+import numpy as np
+import pytest
+import zarr
+from synthetic import bar_episode, bar_frames, frame_number
+from typer.testing import CliRunner
+
+import e2data
+from e2data.cli import app
+from e2data.errors import E2DataError
+from e2data.formats.video import psnr
+from e2data.images import VIDEO_CODECS
+from e2data.store import RunInfo, StoreWriter, video
+from e2data.validate import validate_episode, validate_store
+
+ROOT = Path(__file__).resolve().parents[1]
+runner = CliRunner()
+GOP = 5  # episodes of 21, 19 and 12 steps: full GOPs, a last GOP of 1, 4 and 2 frames
+LENGTHS = (21, 19, 12)
+RAW_FORMAT = {"av1": "obu", "h264": "h264"}  # FFmpeg's demuxer of a GOP's bytes (store/video.py)
+
+
+def _write(path, episodes, encoding, **kw):
+    w = StoreWriter(str(path), RunInfo(source="synthetic", input=f"video-{encoding}"), encoding=encoding, **kw)
+    for i, ep in enumerate(episodes):
+        w.write(ep, key=ep.source_id, ordinal=i)
+    return str(path)
+
+
+def _episodes(size=(96, 72)):
+    return [bar_episode(T=T, seed=i, size=size) for i, T in enumerate(LENGTHS)]
+
+
+@pytest.fixture(scope="module", params=["av1", "h264"])
+def store(request, tmp_path_factory):
+    """(codec, path) of a store of three bar episodes, two cameras, GOPs of 5; read-only."""
+    path = tmp_path_factory.mktemp(request.param) / "s.zarr"
+    return request.param, _write(path, _episodes(), request.param, gop=GOP)
+
+
+def _stream(cam) -> list[np.ndarray]:
+    """Every frame of one episode-camera decoded as one stream by FFmpeg's own demuxer and decoder: the
+    episode's bytes read with plain zarr, written to a file, opened as a raw elementary stream."""
+    seg = zarr.open_group(cam.episode.store.path, mode="r")[f"segments/{cam.episode.segment}/cameras/{cam.name}"]
+    fi = seg["frame_index"][cam._a : cam._b]
+    data = seg["frames"][int(fi[0, 0]) : int(fi[-1, 0] + fi[-1, 1])].tobytes()
+    path = Path(cam.episode.store.path).parent / f"stream-{cam.episode.index}-{cam.name}.{cam.encoding}"
+    path.write_bytes(data)
+    with av.open(str(path), format=RAW_FORMAT[cam.encoding]) as c:
+        return [f.to_ndarray(format="rgb24")[: cam.height, : cam.width] for f in c.decode(video=0)]
+
+
+def test_frame_t_is_frame_t_of_the_whole_stream(store):
+    codec, path = store
+    s = e2data.open_store(path)
+    rng = np.random.default_rng(0)
+    for ep, T in zip(s, LENGTHS):
+        for cam in ep.cameras.values():
+            assert cam.video and cam.encoding == codec and len(cam) == T
+            stream = _stream(cam)
+            assert len(stream) == T
+            assert [frame_number(f) for f in stream] == list(range(T))  # the stream itself is in step order
+            video.CACHE.clear()
+            for t in rng.permutation(T):  # random order: GOP starts, ends and middles, cached and not
+                frame = cam.frame(int(t))
+                np.testing.assert_array_equal(frame, stream[t])
+                assert frame.shape == (72, 96, 3) and frame_number(frame) == t
+            np.testing.assert_array_equal(cam.rgb, np.stack(stream))
+
+
+def test_the_store_records_gops_and_codec_settings(store):
+    codec, path = store
+    s = e2data.open_store(path)
+    ep = s.episode(0)
+    meta = zarr.open_group(path, mode="r")[f"segments/{ep.segment}"].attrs["cameras"]["front"]
+    spec = VIDEO_CODECS[codec]
+    assert meta == {
+        "width": 96,
+        "height": 72,
+        "encoding": codec,
+        "quality": None,
+        "wrist": False,
+        "crf": spec.crf,
+        "gop": GOP,
+        "pix_fmt": "yuv420p",
+        "encoder": spec.encoder,
+    }
+    seg = ep._seg
+    positions = seg.gop_position("front")
+    expected = np.concatenate([np.arange(T) % GOP for T in LENGTHS])
+    np.testing.assert_array_equal(positions, expected)  # every episode starts a GOP
+    fi = seg.frame_index("front")
+    np.testing.assert_array_equal(fi[1:, 0], fi[:-1, 0] + fi[:-1, 1])  # one packet per step, back to back
+    first_packets = [seg.frame_bytes("front", r) for r in np.flatnonzero(positions == 0)]
+    for data in first_packets:  # each GOP's first packet decodes on its own (a keyframe, closed GOP)
+        (frame,) = video.decode(codec, [data], 96, 72)
+        assert frame.shape == (72, 96, 3)
+
+
+def test_random_access_across_gop_boundaries_reads_and_decodes_each_gop_once(store, monkeypatch):
+    codec, path = store
+    s = e2data.open_store(path)
+    ep0, ep1 = s.episode(0), s.episode(1)
+    calls = []
+    real = video.decode
+
+    def counted(*args, **kw):  # the real decoder, counted
+        calls.append(len(args[1]))
+        return real(*args, **kw)
+
+    monkeypatch.setattr(video, "decode", counted)
+    video.CACHE.clear()
+    steps = [GOP - 1, GOP, GOP + 1, 2 * GOP - 1, 2 * GOP, 0, 20]  # both sides of two boundaries, the last GOP of one
+    wanted = [(ep0.cameras["front"], t) for t in steps] + [(ep1.cameras["wrist"], t) for t in (18, 4, 3)]
+    batch = s.read_frames(wanted)
+    assert [frame_number(f) for f in batch] == [t for _, t in wanted]
+    # GOPs read: ep0 front rows 0-4 (up to 4), 5-9 (up to 9), 10 (up to 10), 20; ep1 wrist 15-18, 0-4 (up to 4)
+    assert sorted(calls) == sorted([5, 5, 1, 1, 4, 5])
+    calls.clear()
+    again = s.read_frames(wanted)  # all in the cache now
+    assert calls == [] and all((a == b).all() for a, b in zip(batch, again))
+    video.CACHE.clear()
+    single = [cam.frame(t) for cam, t in wanted]
+    assert all((a == b).all() for a, b in zip(batch, single))
+    assert max(calls) <= GOP  # a frame costs at most its GOP's decodes
+
+
+def test_gop_cache_keeps_within_its_limit():
+    cache = video.GopCache(limit=3 * 100)
+    frames = [np.zeros(100, np.uint8)]
+    for k in range(5):
+        cache.put(("s", "seg", "c", k), frames)
+    assert cache.bytes == 300 and cache.get(("s", "seg", "c", 0), 0) is None
+    assert cache.get(("s", "seg", "c", 4), 0) is not None and cache.get(("s", "seg", "c", 4), 1) is None
+    cache.put(("s", "seg", "c", 4), frames * 2)  # a longer prefix replaces a shorter one, never the reverse
+    cache.put(("s", "seg", "c", 4), frames)
+    assert cache.get(("s", "seg", "c", 4), 1) is not None and cache.bytes == 300
+
+
+@pytest.mark.parametrize("codec", ["av1", "h264"])
+def test_psnr_against_the_source_is_above_the_crf_bound(codec, tmp_path):
+    """Bound: PSNR(stored, source) >= P420 - (1 + 4 (crf / crf0)^2) dB over all frames, where P420 is the PSNR
+    of the source's own RGB -> YUV 4:2:0 -> RGB round trip (the ceiling of any 4:2:0 codec, FFmpeg's swscale
+    as the store uses it) and crf0 the codec's default; a lower crf also costs more bytes and gives a higher
+    PSNR. Odd frame sizes (65x49: coded with one replicated column and row) included."""
+    crf0 = VIDEO_CODECS[codec].crf
+    for size in ((96, 72), (65, 49)):
+        W, H = size
+        src = bar_frames(21, size)
+        padded = np.pad(src, ((0, 0), (0, H % 2), (0, W % 2), (0, 0)), mode="edge")
+        ceiling = psnr(
+            np.stack(
+                [
+                    av.VideoFrame.from_ndarray(f, format="rgb24")
+                    .reformat(format="yuv420p")
+                    .to_ndarray(format="rgb24")[:H, :W]
+                    for f in padded
+                ]
+            ),
+            src,
+        )
+        results = {}
+        for crf in (crf0 // 3, crf0, min(crf0 * 5 // 3, VIDEO_CODECS[codec].crf_range[1])):
+            ep = bar_episode(T=21, size=size)
+            ep.cameras["front"].rgb = src
+            path = _write(tmp_path / f"{codec}-{W}-{crf}.zarr", [ep], codec, crf=crf, gop=8)
+            cam = e2data.open_store(path).episode(0).cameras["front"]
+            p = psnr(cam.rgb, src)
+            assert p >= ceiling - (1 + 4 * (crf / crf0) ** 2), (size, crf, p, ceiling)
+            results[crf] = (p, int(cam._seg.frame_index("front")[:, 1].sum()))
+        (p_lo, b_lo), _, (p_hi, b_hi) = results.values()
+        assert p_lo > p_hi + 2 and b_lo > b_hi, results
+
+
+def _flip_packet_byte(path, row: int):
+    """Flip a byte in the middle of row ``row``'s packet of camera front (in the frames chunk file)."""
+    s = e2data.open_store(path)
+    seg = s.segments[0]
+    off, n, _ = (int(v) for v in seg.frame_index("front")[row])
+    chunk = Path(path, "segments", seg.name, "cameras/front/frames/c/0")
+    data = bytearray(chunk.read_bytes())
+    data[off + n // 2] ^= 0xFF
+    chunk.write_bytes(bytes(data))
+
+
+def test_a_corrupted_gop_is_one_line_from_validate_and_from_a_read(store, tmp_path):
+    import shutil
+
+    codec, src = store
+    path = tmp_path / "damaged.zarr"
+    shutil.copytree(src, path)
+    _flip_packet_byte(path, 7)  # episode 0, GOP 5..9, position 2
+    video.CACHE.clear()
+    res = runner.invoke(app, ["validate", "--store", str(path), "--checksums"])
+    assert res.exit_code != 0
+    lines = [line for line in res.output.splitlines() if "crc32" in line]
+    assert len(lines) == 1 and "row 7" in lines[0] and "front" in lines[0], res.output
+    cam = e2data.open_store(path).episode(0).cameras["front"]
+    for t in (7, 9):  # frames that decode from the damaged packet
+        with pytest.raises(E2DataError) as err:
+            cam.frame(t)
+        assert "\n" not in str(err.value) and "frame at row 7 fails its crc32 check" in str(err.value)
+    assert [frame_number(cam.frame(t)) for t in (5, 6, 10, 4)] == [5, 6, 10, 4]  # before it, and other GOPs
+    assert validate_episode(e2data.open_store(path).episode(1), checksums=True) == []
+
+
+KILLED = """
+    import os, signal, sys
+    from synthetic import bar_episode
+    from e2data.store import RunInfo, StoreWriter, writer
+    original, calls = writer._Segment.commit, []
+    def commit_then_die(self, record):  # die at the 2nd commit, after its rows and packets were written
+        calls.append(1)
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return original(self, record)
+    writer._Segment.commit = commit_then_die
+    w = StoreWriter(sys.argv[1], RunInfo(source="synthetic", input="killed"), encoding=sys.argv[2], gop=5)
+    for i, T in enumerate((21, 19, 12)):
+        w.write(bar_episode(T=T, seed=i), key=f"ep{i}", ordinal=i)
+"""
+
+
+@pytest.mark.parametrize("codec", ["av1"])
+def test_killed_writer_leaves_invisible_rows_and_a_rerun_resumes(codec, tmp_path):
+    path = tmp_path / "killed.zarr"
+    env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{ROOT / 'tests'}"}
+    r = subprocess.run([sys.executable, "-c", textwrap.dedent(KILLED), str(path), codec], env=env)
+    assert r.returncode == -signal.SIGKILL
+    s = e2data.open_store(path)
+    assert len(s) == 1  # the second episode's rows and packets are written but not committed
+    seg = s.segments[0]
+    assert seg.group["cameras/front/frame_index"].shape[0] >= 21 + 19  # they are there, past the committed end
+    assert validate_store(s, checksums=True) == []
+    # a rerun of the same conversion skips the committed episode and writes the others after them
+    w = StoreWriter(str(path), RunInfo(source="synthetic", input="killed"), encoding=codec, gop=5)
+    for i, T in enumerate(LENGTHS):
+        w.write(bar_episode(T=T, seed=i), key=f"ep{i}", ordinal=i)
+    s = e2data.open_store(path)
+    assert [len(ep) for ep in s] == list(LENGTHS)
+    for ep in s:
+        assert [frame_number(f) for f in ep.cameras["wrist"].rgb] == list(range(len(ep)))
+    assert validate_store(s, checksums=True) == []
+
+
+# --------------------------------------------------------------------------- every command on a video store
+def _cli(*args):
+    res = runner.invoke(app, [str(a) for a in args])
+    assert res.exit_code == 0, res.output
+    return res
+
+
+def _numbers(cam) -> list[int]:
+    return [frame_number(f) for f in cam.rgb]
+
+
+def test_info_validate_and_curate_both_ways(store, tmp_path):
+    codec, path = store
+    info = json.loads(_cli("info", "--store", path, "--json").stdout)
+    assert info["episodes"] == 3
+    assert "crc32" not in _cli("validate", "--store", path, "--checksums").output
+    # video -> JPEG (decoded once, encoded as JPEG) and back to video with other settings
+    jpeg = tmp_path / "jpeg.zarr"
+    _cli("curate", "--store", path, "--out", jpeg)
+    back = tmp_path / "back.zarr"
+    _cli("curate", "--store", jpeg, "--out", back, "--image-format", codec, "--crf", 20, "--gop", 3)
+    for p, enc in ((jpeg, "jpeg"), (back, codec)):
+        s = e2data.open_store(p)
+        assert len(s) == 3 and validate_store(s, checksums=True) == []
+        for ep in s:
+            cam = ep.cameras["front"]
+            assert cam.encoding == enc and _numbers(cam) == list(range(len(ep)))
+    seg = e2data.open_store(back).segments[0]
+    assert (seg.info.cameras["front"].crf, seg.info.cameras["front"].gop) == (20, 3)
+    assert seg.gop_position("front").max() == 2
+    bad = runner.invoke(app, ["curate", "--store", path, "--out", tmp_path / "x.zarr", "--crf", "20"])
+    assert bad.exit_code != 0 and "--crf and --gop apply to video frames" in bad.output
+
+
+def test_delete_compact_and_merge(store, tmp_path):
+    import shutil
+
+    codec, src = store
+    path = tmp_path / "s.zarr"
+    shutil.copytree(src, path)
+    before = e2data.open_store(path)
+    packets = [before.episode(2).cameras["front"].encoded(t) for t in range(12)]
+    frames = before.episode(2).cameras["front"].rgb
+    _cli("delete", "--store", path, "--episodes", "0")
+    s = e2data.open_store(path)
+    assert [len(ep) for ep in s] == [19, 12]
+    _cli("compact", "--store", path, "--min-age", 0)
+    s = e2data.open_store(path)
+    cam = s.episode(1).cameras["front"]
+    assert s.episode(1).segment != before.episode(2).segment  # rewritten without episode 0's rows
+    assert [cam.encoded(t) for t in range(12)] == packets  # the packets moved, byte for byte
+    np.testing.assert_array_equal(cam.rgb, frames)
+    np.testing.assert_array_equal(cam._seg.gop_position("front"), np.concatenate([np.arange(19), np.arange(12)]) % 5)
+    assert validate_store(s, checksums=True) == []
+    # merge: referenced (nothing copied) and --copy (re-encoded with the segment's crf and gop)
+    for extra in ([], ["--copy"]):
+        out = tmp_path / f"merged{len(extra)}.zarr"
+        _cli("merge", "--out", out, src, *extra)
+        m = e2data.open_store(out)
+        assert len(m) == 3 and validate_store(m, checksums=True) == []
+        for ep, orig in zip(m, e2data.open_store(src)):
+            cam = ep.cameras["wrist"]
+            assert cam.encoding == codec and _numbers(cam) == list(range(len(ep)))
+            if not extra:
+                np.testing.assert_array_equal(cam.rgb, orig.cameras["wrist"].rgb)
+            else:
+                assert (cam._seg.info.cameras["wrist"].gop, cam._seg.info.cameras["wrist"].crf) == (
+                    GOP,
+                    VIDEO_CODECS[codec].crf,
+                )
+                assert psnr(cam.rgb, orig.cameras["wrist"].rgb) > 35
+
+
+def test_view_saves_the_frames(store, tmp_path):
+    from rerun.chunk import RrdReader  # noqa: F401  (the recording is read back in test_view.py's way)
+
+    from e2data import images
+    from e2data.viewer.recording import image_blobs
+
+    codec, path = store
+    out = tmp_path / "ep.rrd"
+    _cli("view", "episode", 1, "--store", path, "--save", out)
+    assert out.stat().st_size > 0
+    cam = e2data.open_store(path).episode(1).cameras["front"]
+    blobs, media = image_blobs(cam, [0, 7, 18])
+    assert media == "image/jpeg" and [frame_number(images.decode(b)) for b in blobs] == [0, 7, 18]
+
+
+def test_export_lerobot_round_trip(store, tmp_path):
+    from e2data.converters import make_converter
+    from e2data.export.lerobot import ExportOptions, export_lerobot
+    from e2data.pipeline import run_conversion
+
+    codec, path = store
+    s = e2data.open_store(path)
+    for kind in ("av1", "none"):
+        out = tmp_path / f"export-{kind}"
+        report = export_lerobot(s, out, ExportOptions(video=kind))
+        assert report.episodes == 3
+        back = tmp_path / f"back-{kind}.zarr"
+        r = run_conversion(make_converter("lerobot", input=str(out), spec="e2data_export"), str(back))
+        assert r.written == 3, r.failed
+        for ep, orig in zip(e2data.open_store(back), s):
+            got, want = ep.cameras["front"].rgb, orig.cameras["front"].rgb
+            assert [frame_number(f) for f in got] == list(range(len(ep)))
+            assert psnr(got, want) > (38 if kind == "none" else 30)  # back in a JPEG store (q95)
+
+
+def test_loader_samples_are_the_fitted_frames(store):
+    from e2data.learning.dataset import DataConfig, StoreDataset
+    from e2data.learning.observation import fit_image
+
+    codec, path = store
+    ds = StoreDataset(DataConfig(stores=[path], cameras=["front", "wrist"], image_size=48, horizon=4), split="all")
+    s = e2data.open_store(path)
+    items = [0, 1, 2, 7, 25, 30, len(ds) - 1]
+    video.CACHE.clear()
+    batch = ds.__getitems__(items)
+    for i, sample in zip(items, batch):
+        single = ds[i]
+        np.testing.assert_array_equal(sample["images"], single["images"])
+        ep = s.episode(sample["episode"])
+        cam = ep.cameras[sample["ref_camera"]]
+        want, _, _ = fit_image(cam.frame(sample["t"]), cam.K[sample["t"]], 48)
+        np.testing.assert_array_equal(sample["images"][0], want.transpose(2, 0, 1))
+
+
+def test_ranged_gets_on_an_object_store(tmp_path):
+    """On S3 (moto's real S3 API) a batch of video frames is one ``cat_ranges`` call and reads the same frames."""
+    pytest.importorskip("moto")
+    from s3_server import serving
+
+    from e2data.store import remote
+
+    with serving("e2data-video"):
+        url = "s3://e2data-video/s.zarr"
+        _write(url, _episodes()[:2], "av1", gop=GOP)
+        local = _write(tmp_path / "s.zarr", _episodes()[:2], "av1", gop=GOP)
+        s, here = e2data.open_store(url), e2data.open_store(local)
+        calls = []
+        real = remote.read_ranges
+
+        def counted(requests):
+            calls.append(len(requests))
+            return real(requests)
+
+        import e2data.store.frames as frames_module
+
+        original = frames_module.read_ranges
+        frames_module.read_ranges = counted  # the real function, counted (restored below)
+        try:
+            video.CACHE.clear()
+            wanted = [(ep.cameras[c], t) for ep in s for c in ("front", "wrist") for t in (3, 11, 12)]
+            got = s.read_frames(wanted)
+        finally:
+            frames_module.read_ranges = original
+        assert calls == [len(wanted) - 4]  # one call; frames 11 and 12 share a GOP per episode-camera
+        expected = [here.episode(cam.episode.index).cameras[cam.name].frame(t) for cam, t in wanted]
+        assert all((a == b).all() for a, b in zip(got, expected))
