@@ -65,7 +65,7 @@ def _stream(cam) -> list[np.ndarray]:
     path = Path(cam.episode.store.path).parent / f"stream-{cam.episode.index}-{cam.name}.{cam.encoding}"
     path.write_bytes(data)
     with av.open(str(path), format=RAW_FORMAT[cam.encoding]) as c:
-        return [f.to_ndarray(format="rgb24")[: cam.height, : cam.width] for f in c.decode(video=0)]
+        return [video.rgb(f, cam.width, cam.height) for f in c.decode(video=0)]
 
 
 def test_frame_t_is_frame_t_of_the_whole_stream(store):
@@ -111,8 +111,8 @@ def test_the_store_records_gops_and_codec_settings(store):
     np.testing.assert_array_equal(fi[1:, 0], fi[:-1, 0] + fi[:-1, 1])  # one packet per step, back to back
     first_packets = [seg.frame_bytes("front", r) for r in np.flatnonzero(positions == 0)]
     for data in first_packets:  # each GOP's first packet decodes on its own (a keyframe, closed GOP)
-        (frame,) = video.decode(codec, [data], 96, 72)
-        assert frame.shape == (72, 96, 3)
+        (frame,) = video.decode(codec, [data])
+        assert video.rgb(frame, 96, 72).shape == (72, 96, 3)
 
 
 def test_random_access_across_gop_boundaries_reads_and_decodes_each_gop_once(store, monkeypatch):
@@ -144,7 +144,7 @@ def test_random_access_across_gop_boundaries_reads_and_decodes_each_gop_once(sto
 
 
 def test_gop_cache_keeps_within_its_limit():
-    cache = video.GopCache(limit=3 * 100)
+    cache = video.GopCache(limit=3 * 100, nbytes=lambda frames: sum(f.nbytes for f in frames))
     frames = [np.zeros(100, np.uint8)]
     for k in range(5):
         cache.put(("s", "seg", "c", k), frames)

@@ -192,7 +192,7 @@ def read_frames(store: Store, frames: list[tuple[CameraView, int]], cache: bool 
     from . import video  # numpy, PyAV: only where video frames are read
 
     out: list = [None] * len(frames)
-    images, gops = [], {}  # frame i of a JPEG/PNG camera; GOP key -> [camera, first row, last row, frames]
+    images, gops = [], {}  # frames i of JPEG/PNG cameras; GOP key -> [camera, first row, last row, (i, position)s]
     for i, (cam, t) in enumerate(frames):
         if not cam.video:
             images.append(i)
@@ -202,7 +202,7 @@ def read_frames(store: Store, frames: list[tuple[CameraView, int]], cache: bool 
         key = (seg.store.path, seg.name, cam.name, first)
         hit = video.CACHE.get(key, row - first) if cache else None
         if hit is not None:
-            out[i] = hit
+            out[i] = video.rgb(hit, cam.width, cam.height)
             continue
         g = gops.setdefault(key, [cam, first, row, []])
         g[2] = max(g[2], row)
@@ -219,7 +219,7 @@ def read_frames(store: Store, frames: list[tuple[CameraView, int]], cache: bool 
     for (key, (cam, a, b, wanted)), d in zip(gops.items(), data[len(images) :]):
         packets = cam._seg.gop_packets(cam.name, a, b, d, cam.episode.index)
         try:
-            decoded = video.decode(cam.encoding, packets, cam.width, cam.height)
+            decoded = video.decode(cam.encoding, packets)
         except Exception as exc:  # bytes that pass their crc32 but do not decode: written wrong
             raise cam._seg._damaged(
                 f"episode {cam.episode.index}: camera {cam.name}: rows {a}..{b} do not decode as "
@@ -228,5 +228,5 @@ def read_frames(store: Store, frames: list[tuple[CameraView, int]], cache: bool 
         if cache:
             video.CACHE.put(key, decoded)
         for i, position in wanted:
-            out[i] = decoded[position]
+            out[i] = video.rgb(decoded[position], cam.width, cam.height)
     return out

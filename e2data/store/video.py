@@ -19,8 +19,11 @@ or one ranged GET), each packet checked against its crc32, then packets g..r dec
 Frames with an odd width or height are coded with one replicated column/row (4:2:0 needs even sizes) that
 decoding crops again.
 
-``CACHE`` keeps decoded GOPs (the decoded prefix, stored resolution) per process, least recently used first
-out, within ``E2DATA_GOP_CACHE_MB`` MiB (default 256): the loader's workers each hold their own.
+Decoded frames stay YUV 4:2:0 (1.5 bytes per pixel) until a caller asks for one (``rgb``: BT.601 limited
+range, as the encoder's conversion), so decoding the packets before frame t costs no colour conversion.
+``CACHE`` keeps decoded GOPs (the frames from the keyframe to the last one asked for, as YUV) per process,
+least recently used first out, within ``E2DATA_GOP_CACHE_MB`` MiB (default 256): the loader's workers each
+hold their own.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from collections import OrderedDict
 from collections.abc import Sequence
 from fractions import Fraction
 
+import cv2
 import numpy as np
 
 from ..errors import E2DataError
@@ -80,9 +84,10 @@ def encode(rgb: np.ndarray, codec: str, crf: int, gop: int) -> tuple[list[bytes]
     return [bytes(p) for p in packets], positions
 
 
-def decode(codec: str, packets: Sequence[bytes], width: int, height: int) -> list[np.ndarray]:
-    """The frames of ``packets`` (a GOP's packets from its keyframe on) as (height, width, 3) uint8 RGB, one
-    per packet. ValueError when the decoder gives another number of frames."""
+def decode(codec: str, packets: Sequence[bytes]) -> list:
+    """The frames (``av.VideoFrame``, YUV 4:2:0 at the coded size) of ``packets``, a GOP's packets from its
+    keyframe on, one per packet, with a new decoder (a keyframe needs no earlier state). ValueError when the
+    decoder gives another number of frames."""
     import av
 
     ctx = av.CodecContext.create(VIDEO_CODECS[codec].decoder, "r")
@@ -94,22 +99,42 @@ def decode(codec: str, packets: Sequence[bytes], width: int, height: int) -> lis
         frames += ctx.decode(None)
     if len(frames) != len(packets):
         raise ValueError(f"{len(packets)} packets decode to {len(frames)} frames")
-    out = [f.to_ndarray(format="rgb24") for f in frames]
-    if out and out[0].shape[:2] != (height, width):
-        out = [np.ascontiguousarray(f[:height, :width]) for f in out]
-    return out
+    return frames
+
+
+def rgb(frame, width: int, height: int) -> np.ndarray:
+    """(height, width, 3) uint8 RGB of a decoded frame, the padding of odd sizes cropped: BT.601 limited range
+    (the inverse of the encoder's swscale conversion), chroma repeated over its 2x2 pixels (OpenCV's I420
+    conversion, a tenth of swscale's cost); other pixel formats through swscale."""
+    if frame.format.name != "yuv420p":
+        out = frame.to_ndarray(format="rgb24")
+    else:
+        h, w = frame.height, frame.width  # even: the coded size
+        i420 = np.empty(h * w * 3 // 2, np.uint8)  # the Y plane, then U, then V, each without row padding
+        start = 0
+        for plane, (ph, pw) in zip(frame.planes, ((h, w), (h // 2, w // 2), (h // 2, w // 2))):
+            rows = np.frombuffer(plane, np.uint8).reshape(ph, plane.line_size)[:, :pw]
+            i420[start : start + ph * pw].reshape(ph, pw)[:] = rows
+            start += ph * pw
+        out = cv2.cvtColor(i420.reshape(h * 3 // 2, w), cv2.COLOR_YUV2RGB_I420)
+    return out if out.shape[:2] == (height, width) else np.ascontiguousarray(out[:height, :width])
+
+
+def _nbytes(frames: list) -> int:
+    return sum(p.buffer_size for f in frames for p in f.planes)
 
 
 class GopCache:
-    """Decoded GOPs by key (store, segment, camera, first row): each the decoded frames from the keyframe to the
-    last position asked so far; least recently used out first, within ``limit`` bytes of frames. Thread-safe."""
+    """Decoded GOPs by key (store, segment, camera, first row): each the decoded frames (``decode``) from the
+    keyframe to the last position asked so far; least recently used out first, within ``limit`` bytes of
+    frames. Thread-safe."""
 
-    def __init__(self, limit: int):
-        self.limit, self.bytes = int(limit), 0
-        self._gops: OrderedDict[tuple, list[np.ndarray]] = OrderedDict()
+    def __init__(self, limit: int, nbytes=_nbytes):
+        self.limit, self.bytes, self._nbytes = int(limit), 0, nbytes
+        self._gops: OrderedDict[tuple, list] = OrderedDict()
         self._lock = threading.Lock()
 
-    def get(self, key: tuple, position: int) -> np.ndarray | None:
+    def get(self, key: tuple, position: int):
         """The frame at ``position`` of GOP ``key``, None unless that far is decoded here."""
         with self._lock:
             frames = self._gops.get(key)
@@ -118,21 +143,21 @@ class GopCache:
             self._gops.move_to_end(key)
             return frames[position]
 
-    def put(self, key: tuple, frames: list[np.ndarray]) -> None:
-        size = sum(f.nbytes for f in frames)
+    def put(self, key: tuple, frames: list) -> None:
+        size = self._nbytes(frames)
         if size > self.limit:
             return
         with self._lock:
             old = self._gops.pop(key, None)
             if old is not None:
-                self.bytes -= sum(f.nbytes for f in old)
+                self.bytes -= self._nbytes(old)
                 if len(old) > len(frames):
-                    frames, size = old, sum(f.nbytes for f in old)
+                    frames, size = old, self._nbytes(old)
             self._gops[key] = frames
             self.bytes += size
             while self.bytes > self.limit:
                 _, dropped = self._gops.popitem(last=False)
-                self.bytes -= sum(f.nbytes for f in dropped)
+                self.bytes -= self._nbytes(dropped)
 
     def clear(self) -> None:
         with self._lock:
