@@ -21,8 +21,9 @@ Per store (one row each):
   emptied before each read (the uncached cost: one range read, crc32s, decodes from the keyframe), as CPU
   microseconds per frame, and its ratio to ``cv2`` decoding the same frames' JPEG bytes (in memory, JPEG
   store) in the same run;
-* loader: ``StoreDataset.__getitems__`` at ``--image-size`` px on the same random batches (one process, the
-  store's default GOP cache), as samples per CPU second, and its ratio to the JPEG store's.
+* loader: ``StoreDataset.__getitems__`` at ``--image-size`` px on the same random batches (one process), as
+  samples per CPU second and its ratio to the JPEG store's: with the default GOP cache, and with no GOP kept
+  from one batch to the next (the cost for a store much larger than the cache).
 
 CPU time (``time.process_time``) rather than wall time: the decoders run on one thread, and CPU seconds do not
 count the other processes of a shared machine. ``--sweep`` adds the measurement behind the defaults (crf and
@@ -210,13 +211,15 @@ def jpeg_decode_us(jpeg_store: Path, chosen, rounds: int) -> float:
     return best(decodes, rounds) / len(chosen) * 1e6
 
 
-def loader_rate(path: Path, args, cameras: list[str]) -> float:
+def loader_rate(path: Path, args, cameras: list[str], cache: bool) -> float:
     """Samples per CPU second of ``StoreDataset.__getitems__`` on ``args.batches`` seeded random batches (best
-    of ``args.rounds`` passes, after one that loads the episodes)."""
+    of ``args.rounds`` passes, after one that loads the episodes); without ``cache`` no decoded GOP is kept
+    from one batch to the next (a store much larger than the cache)."""
     from e2data.learning.dataset import DataConfig, StoreDataset
     from e2data.store import video
 
     video.CACHE.clear()
+    limit, video.CACHE.limit = video.CACHE.limit, (video.CACHE.limit if cache else 0)
     ds = StoreDataset(
         DataConfig(
             stores=[str(path)],
@@ -235,8 +238,11 @@ def loader_rate(path: Path, args, cameras: list[str]) -> float:
         for b in batches:
             ds.__getitems__(b)
 
-    epoch()  # the episodes' arrays loaded (not a frame cost)
-    return args.batches * args.batch_size / best(epoch, args.rounds)
+    try:
+        epoch()  # the episodes' arrays loaded (not a frame cost)
+        return args.batches * args.batch_size / best(epoch, args.rounds)
+    finally:
+        video.CACHE.limit = limit
 
 
 def measure(name: str, src: Path, jpeg: Path, tmp: Path, args, rows: list, sweep: list) -> None:
@@ -258,7 +264,7 @@ def measure(name: str, src: Path, jpeg: Path, tmp: Path, args, rows: list, sweep
         nbytes, frames = frame_bytes(path)
         p, q = quality(source_frames(str(path)), source)
         read = random_read_us(path, chosen, args.rounds)
-        rate = loader_rate(path, args, cams)
+        rate, cold = loader_rate(path, args, cams, cache=True), loader_rate(path, args, cams, cache=False)
         jpeg_rate = jpeg_rate or rate
         rows.append(
             [
@@ -273,13 +279,15 @@ def measure(name: str, src: Path, jpeg: Path, tmp: Path, args, rows: list, sweep
                 f"{read / base_us:.2f}",
                 f"{rate:.0f}",
                 f"{rate / jpeg_rate:.2f}",
+                f"{cold:.0f}",
+                f"{cold / jpeg_rate:.2f}",
             ]
         )
     mp4_bytes, exported = lerobot_export(src, tmp / f"{name}-lerobot")
     p, q = quality(exported, source)
     rows.append(
         [name, "LeRobot export", "av1 crf 30, g=2", f"{mp4_bytes / n:.0f}", f"{mp4_bytes / jpeg_bytes:.2f}"]
-        + [f"{p:.2f}", f"{q:.4f}", "", "", "", ""]
+        + [f"{p:.2f}", f"{q:.4f}", "", "", "", "", "", ""]
     )
     if not args.sweep:
         return
@@ -294,8 +302,10 @@ def measure(name: str, src: Path, jpeg: Path, tmp: Path, args, rows: list, sweep
             nbytes, frames = frame_bytes(out)
             p, _ = quality(source_frames(str(out)), source)
             read = random_read_us(out, chosen, args.rounds)
+            cold = loader_rate(out, args, cams, cache=False)
             sweep.append(
                 [name, codec, crf, gop, f"{nbytes / frames:.0f}", f"{p:.2f}", f"{read:.0f}", f"{read / base_us:.2f}"]
+                + [f"{cold:.0f}"]
             )
             shutil.rmtree(out)
 
@@ -341,6 +351,8 @@ def main() -> None:
         "x JPEG decode",
         f"loader samples/s (CPU, {args.image_size} px)",
         "x JPEG store",
+        "loader, no GOP cache",
+        "x JPEG store",
     ]
     body = table(header, rows)
     body += (
@@ -348,11 +360,15 @@ def main() -> None:
         "renders; bridge: 25 real BridgeData V2 episodes of 10 steps, 4 cameras at 64x64, against the decoded "
         "source JPEGs (its JPEG store holds those bytes, hence PSNR inf). Random read: the GOP cache emptied "
         "before every read; the JPEG decode is of the same frames' bytes in memory. Loader: 2 cameras, batches "
-        f"of {args.batch_size}, one process."
+        f"of {args.batch_size}, one process; with the store's GOP cache (these small stores end up wholly in it: "
+        "the figure for a store that fits the cache) and with none (each batch decodes the GOPs it needs: a "
+        "store much larger than the cache); the JPEG loader decodes at a reduced DCT scale."
     )
     if sweep:
         body += "\n\nThe defaults' measurement (gop at the default crf, crf at gop 8):\n\n" + table(
-            ["data", "codec", "crf", "gop", "bytes/frame", "PSNR dB", "random read us (CPU)", "x JPEG decode"], sweep
+            ["data", "codec", "crf", "gop", "bytes/frame", "PSNR dB", "random read us (CPU)", "x JPEG decode"]
+            + ["loader, no GOP cache"],
+            sweep,
         )
     emit(args, "video", "Video-coded frames (bench_video.py)", body)
 

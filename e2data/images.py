@@ -42,7 +42,7 @@ class VideoCodec:
 
 VIDEO_CODECS = {
     "av1": VideoCodec("av1", "libsvtav1", "libdav1d", crf=30, gop=8, crf_range=(0, 63), options={"preset": "12"}),
-    "h264": VideoCodec("h264", "libx264", "h264", crf=23, gop=8, crf_range=(0, 51), options={"preset": "veryfast"}),
+    "h264": VideoCodec("h264", "libx264", "h264", crf=18, gop=8, crf_range=(0, 51), options={"preset": "veryfast"}),
 }
 IMAGE_FORMATS = ENCODINGS + tuple(VIDEO_CODECS)  # --image-format
 

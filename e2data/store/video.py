@@ -84,19 +84,33 @@ def encode(rgb: np.ndarray, codec: str, crf: int, gop: int) -> tuple[list[bytes]
     return [bytes(p) for p in packets], positions
 
 
+_DECODERS = threading.local()  # this thread's decoder per codec
+
+
 def decode(codec: str, packets: Sequence[bytes]) -> list:
     """The frames (``av.VideoFrame``, YUV 4:2:0 at the coded size) of ``packets``, a GOP's packets from its
-    keyframe on, one per packet, with a new decoder (a keyframe needs no earlier state). ValueError when the
-    decoder gives another number of frames."""
+    keyframe on, one per packet. ValueError when the decoder gives another number of frames.
+
+    The thread's decoder of ``codec`` is kept from GOP to GOP: a closed GOP's keyframe resets its state, and
+    with one thread it hands out each frame at its packet, so it holds nothing between calls; a decoder that
+    had to be drained, or failed, is replaced."""
     import av
 
-    ctx = av.CodecContext.create(VIDEO_CODECS[codec].decoder, "r")
-    ctx.thread_count = 1  # one frame out per packet, at once (no frame threading delay)
+    ctx = getattr(_DECODERS, codec, None)
+    if ctx is None:
+        ctx = av.CodecContext.create(VIDEO_CODECS[codec].decoder, "r")
+        ctx.thread_count = 1  # one frame out per packet, at once (no frame threading delay)
+        setattr(_DECODERS, codec, ctx)
     frames = []
-    for data in packets:
-        frames += ctx.decode(av.Packet(data))
-    if len(frames) < len(packets):
-        frames += ctx.decode(None)
+    try:
+        for data in packets:
+            frames += ctx.decode(av.Packet(data))
+        if len(frames) < len(packets):
+            setattr(_DECODERS, codec, None)
+            frames += ctx.decode(None)
+    except BaseException:
+        setattr(_DECODERS, codec, None)
+        raise
     if len(frames) != len(packets):
         raise ValueError(f"{len(packets)} packets decode to {len(frames)} frames")
     return frames
