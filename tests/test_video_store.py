@@ -420,3 +420,36 @@ def test_ranged_gets_on_an_object_store(tmp_path):
         assert calls == [len(wanted) - 4]  # one call; frames 11 and 12 share a GOP per episode-camera
         expected = [here.episode(cam.episode.index).cameras[cam.name].frame(t) for cam, t in wanted]
         assert all((a == b).all() for a, b in zip(got, expected))
+
+
+def test_calibrate_recovers_the_cameras_from_video_frames(tmp_path):
+    """`calibrate run` on an av1 store of the textured MuJoCo scene (true poses known) recovers the wrist mount
+    and the fixed cameras within test_calibrate.py's tolerances for JPEG frames (0.5 deg, 10 mm)."""
+    from e2data import geometry
+    from e2data.calibration import synthetic as scene
+
+    sc = scene.make_scene(320, 240)
+    try:
+        ep, truth = scene.record(sc, scene.trajectory(30))
+    finally:
+        sc.close()
+    for cam in ep.cameras.values():
+        cam.calibrated, cam.T_base_cam, cam.calibration = False, np.eye(4), {"K": "cam_fovy", "pose": "unknown"}
+    path = _write(tmp_path / "scene.zarr", [ep], "av1")
+    res = runner.invoke(
+        app,
+        ["calibrate", "run", "--store", path, "--episodes", "0:1", "--wrist", "wrist", "--fixed", "front,side"]
+        + ["--frames", "30", "--write", "--json"],
+    )
+    assert res.exit_code == 0, res.output
+    cams = json.loads(res.stdout)["results"][0]["cameras"]
+    assert all(c["ok"] for c in cams.values()), cams
+
+    def err(T, T_true):
+        rot = float(np.degrees(geometry.rotation_angle(T[:3, :3], T_true[:3, :3])))
+        return rot, float(np.linalg.norm(T[:3, 3] - T_true[:3, 3]) * 1000.0)
+
+    results = [err(np.array(cams["wrist"]["T_ee_cam"]), scene.WRIST_MOUNT)]
+    results += [err(np.array(cams[c]["T_base_cam"]), truth[c][0]) for c in ("front", "side")]
+    assert all(rot < 0.5 and mm < 10.0 for rot, mm in results), results
+    assert e2data.open_store(path).episode(0).cameras["front"].calibrated
