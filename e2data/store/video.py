@@ -40,9 +40,8 @@ import numpy as np
 from ..errors import E2DataError
 from ..images import VIDEO_CODECS
 
-_RATE = Fraction(
-    30
-)  # the encoders' nominal frame rate (their rate control's time unit); steps keep their own timestamps
+# the encoders' nominal frame rate (the time unit of their rate control); the steps keep their own timestamps
+_RATE = Fraction(30)
 
 
 def _quiet_svt() -> None:
