@@ -12,7 +12,8 @@ The arrays follow the schema (``store/arrays.py``): every array whose ``episode_
 camera) holds is written from it in the stored dtype (``ArraySpec.stored``: depth metres -> uint16 mm), the
 optional ones only where recorded (a segment's episodes all record the same ones: ``_signature``), and those
 marked ``digest`` are folded into the record's content digest. The writer computes the rest: the targets
-and their mask, the encoded frames and their index.
+and their mask, the encoded frames and their index (and, for a video encoding, each step's position in its
+GOP: ``store/video.py``).
 """
 
 from __future__ import annotations
@@ -90,14 +91,17 @@ class RunInfo:
         }
 
 
-def copy_identity(parent: Parent, spec: TargetSpec, encoding: str, quality: int) -> str:
+def copy_identity(
+    parent: Parent, spec: TargetSpec, encoding: str, quality: int, video: tuple[int, int] | None = None
+) -> str:
     """The identity of a copy of the stored episode ``parent`` (the store source) written with target spec
-    ``spec`` and frame ``encoding``/``quality``: the parent's own where the copy changes no content (no
-    ``parent.changes``, the parent's horizon, stride and encoding), so every store holding it, its curated
-    subsets and byte copies agree on it (``merge`` keeps it once); else a new identity that hashes the parent's
-    with the changes and the stored form."""
+    ``spec`` and frame ``encoding``/``quality`` (``video``: the (crf, gop) of a video encoding): the parent's own
+    where the copy changes no content (no ``parent.changes``, the parent's horizon, stride and encoding, and not
+    a video encoding, whose copy is re-encoded and so not the same pixels), so every store holding it, its
+    curated subsets and byte copies agree on it (``merge`` keeps it once); else a new identity that hashes the
+    parent's with the changes and the stored form."""
     same = (parent.horizon, parent.stride, parent.encoding) == (spec.horizon, spec.stride, encoding)
-    if same and not parent.changes:
+    if same and not parent.changes and encoding not in imgs.VIDEO_CODECS:
         return parent.identity
     derived = {
         "parent": parent.identity,
@@ -106,6 +110,7 @@ def copy_identity(parent: Parent, spec: TargetSpec, encoding: str, quality: int)
         "stride": spec.stride,
         "encoding": encoding,
         "quality": quality,
+        **({"video": list(video)} if video else {}),
     }
     return hashlib.sha1(json.dumps(derived, sort_keys=True, default=str).encode()).hexdigest()
 
@@ -178,8 +183,10 @@ class _Segment:
 class StoreWriter:
     """Write normalised episodes into ``path`` (created if needed).
 
-    ``encoding`` is 'jpeg' (``quality`` recorded) or 'png' (lossless). JPEG bytes that a source already
-    holds at the stored size are kept unchanged. ``durable`` (a local store): each commit first flushes every
+    ``encoding`` is 'jpeg' (``quality`` recorded), 'png' (lossless) or a video codec, 'av1' or 'h264'
+    (``images.VIDEO_CODECS``: each episode-camera one stream of closed GOPs of ``gop`` frames at rate factor
+    ``crf``, the codec's defaults where None; ``store/video.py``). JPEG bytes that a source already holds at the
+    stored size are kept unchanged. ``durable`` (a local store): each commit first flushes every
     file the episode wrote (``store/durable.py``: one ``fdatasync`` per file, one ``fsync`` per changed
     directory), so a commit survives a power loss; False (``--no-fsync``) for scratch stores, whose last
     commits may then name bytes lost with the page cache. On object stores a PUT is durable either way.
@@ -200,9 +207,10 @@ class StoreWriter:
         targets: TargetSpec = TargetSpec(),
         max_episodes_per_segment: int = 256,
         durable: bool = True,
+        crf: int | None = None,
+        gop: int | None = None,
     ):
-        if encoding not in imgs.ENCODINGS:
-            raise ValueError(f"encoding must be one of {imgs.ENCODINGS}")
+        self.video = imgs.video_settings(encoding, crf, gop)  # (crf, gop) of a video encoding, else None
         self.path, self.run, self.encoding, self.quality, self.spec = path, run, encoding, quality, targets
         self.max_eps = max_episodes_per_segment
         self.root = _io(path, "open", lambda: create_or_open(path))
@@ -236,7 +244,7 @@ class StoreWriter:
             for array_name, values in present.items():
                 cam_dims = _named_dims(cam_specs[array_name], values, cam_dims)
             for array_name, spec in cam_specs.items():
-                if not spec.optional or array_name in present:
+                if not spec.optional or array_name in present or (array_name == "gop_position" and self.video):
                     wanted[f"cameras/{cname}/{array_name}"] = (spec, cam_dims)
             cams_attr[cname] = {
                 "width": int(cam.width),
@@ -245,6 +253,10 @@ class StoreWriter:
                 "quality": int(self.quality) if self.encoding == "jpeg" else None,
                 "wrist": bool(cam.wrist),
             }
+            if self.video:
+                codec = imgs.VIDEO_CODECS[self.encoding]
+                crf, gop = self.video
+                cams_attr[cname].update(crf=crf, gop=gop, pix_fmt=codec.pix_fmt, encoder=codec.encoder)
         attrs = {
             "run": self.run.provenance(),
             "cameras": cams_attr,
@@ -262,11 +274,16 @@ class StoreWriter:
         return self._seg
 
     # ------------------------------------------------------------------ writing
-    def _encoded_frames(self, cam) -> list[bytes]:
+    def _encoded_frames(self, cam) -> tuple[list[bytes], np.ndarray | None]:
+        """(one stored byte string per step, the steps' GOP positions of a video encoding or None)."""
         if cam.jpeg is not None and self.encoding == "jpeg":
-            return [bytes(b) for b in cam.jpeg]  # keep the source's JPEG bytes
+            return [bytes(b) for b in cam.jpeg], None  # keep the source's JPEG bytes
         rgb = cam.rgb if cam.rgb is not None else np.stack([imgs.decode(b) for b in cam.jpeg])
-        return imgs.encode_many(rgb, self.encoding, self.quality)
+        if self.video:
+            from .video import encode
+
+            return encode(rgb, self.encoding, *self.video)
+        return imgs.encode_many(rgb, self.encoding, self.quality), None
 
     def write(self, ep: Episode, key: str, ordinal: int, wait: bool = True) -> dict | None:
         """Normalise, compute targets, append and commit one episode; returns its record, or None when an
@@ -289,7 +306,7 @@ class StoreWriter:
         if ep.parent is None:
             identity = self.run.identity(ep.source, str(ep.source_id))
         else:  # a copy of a stored episode: its identity, or one derived from it that records the parent
-            identity = copy_identity(ep.parent, self.spec, self.encoding, self.quality)
+            identity = copy_identity(ep.parent, self.spec, self.encoding, self.quality, self.video)
             if identity != ep.parent.identity:
                 ep.metadata["parent"] = ep.parent.identity[:ID_LENGTH]
         if identity in self._committed:
@@ -344,7 +361,9 @@ class StoreWriter:
             base = f"cameras/{cname}"
             put_fields(cam, "camera", f"{base}/")
             put(f"{base}/targets", cam_target)
-            frames = self._encoded_frames(cam)
+            frames, positions = self._encoded_frames(cam)
+            if positions is not None:
+                put(f"{base}/gop_position", positions)
             lengths = np.array([len(b) for b in frames], dtype=np.int64)
             crcs = np.array([crc32(b) for b in frames], dtype=np.int64)
             digest = crc32(crcs.tobytes(), digest)
