@@ -1,4 +1,4 @@
-"""Parsing of the selection options every conversion shares: ``--episodes a:b`` and ``--shard i/n``; lists
+"""Parsing of the selection options every conversion shares: ``--items a:b`` and ``--shard i/n``; lists
 of store episode indices (``3,7,10:20``) for the commands that select stored episodes; comma-separated names
 (``--cameras a,b``, ``--tasks a,b``).
 
@@ -16,10 +16,10 @@ def split_list(text: str | None) -> list[str]:
     return [x.strip() for x in (text or "").split(",") if x.strip()]
 
 
-def parse_range(text: str | None) -> slice:
+def parse_range(text: str | None, flag: str = "--items") -> slice:
     """'0:100', ':10', '10:' -> slice over item ordinals; a bare 'N' means the first N (':N').
     Bounds are non-negative with start <= stop: Python's negative indices ('-2' = all but the last two)
-    are refused rather than silently meaning something else."""
+    are refused rather than silently meaning something else. ``flag`` names the option in the errors."""
     if text is None or text == "":
         return slice(None)
     try:
@@ -29,11 +29,11 @@ def parse_range(text: str | None) -> slice:
         else:
             sel = slice(0, int(text))
     except ValueError:
-        raise E2DataError(f"--episodes {text!r}: expected a range like 0:100, :10, 10: or a count N (= 0:N)") from None
+        raise E2DataError(f"{flag} {text!r}: expected a range like 0:100, :10, 10: or a count N (= 0:N)") from None
     if (sel.start or 0) < 0 or (sel.stop is not None and sel.stop < 0):
-        raise E2DataError(f"--episodes {text!r}: expected non-negative bounds (a range a:b, or a count N)")
+        raise E2DataError(f"{flag} {text!r}: expected non-negative bounds (a range a:b, or a count N)")
     if sel.stop is not None and (sel.start or 0) > sel.stop:
-        raise E2DataError(f"--episodes {text!r}: expected start <= stop")
+        raise E2DataError(f"{flag} {text!r}: expected start <= stop")
     return sel
 
 

@@ -316,7 +316,7 @@ def _targets_became_valid_and_true(s, truth):
 def test_wrong_focal_is_rejected_and_estimate_recovers_it(scene, tmp_path):
     ep, truth, _ = scene
     path = write_store(tmp_path / "wrongf.zarr", ep, focal_scale=0.85)
-    res = cli("--store", path, "--episode", 0, "--wrist", "wrist", "--fixed", "front,side", "--frames", 30, "--write")
+    res = cli("--store", path, "--episodes", 0, "--wrist", "wrist", "--fixed", "front,side", "--frames", 30, "--write")
     assert res.exit_code == 1
     assert "wrist: hand-eye residual" in res.output and "nothing written" in res.output
     assert calibrations.list_versions(e2data.open_store(path).root) == []
@@ -324,7 +324,7 @@ def test_wrong_focal_is_rejected_and_estimate_recovers_it(scene, tmp_path):
     res, r = cli_json(
         "--store",
         path,
-        "--episode",
+        "--episodes",
         0,
         "--wrist",
         "wrist",
@@ -359,7 +359,7 @@ def test_wrong_focal_is_rejected_and_estimate_recovers_it(scene, tmp_path):
 def test_pure_translation_is_rejected_and_not_written(scene, tmp_path):
     _, _, ep_t = scene
     path = write_store(tmp_path / "translation.zarr", ep_t)
-    res = cli("--store", path, "--episode", 0, "--wrist", "wrist", "--fixed", "front", "--write")
+    res = cli("--store", path, "--episodes", 0, "--wrist", "wrist", "--fixed", "front", "--write")
     assert res.exit_code == 1
     assert "wrist: degenerate trajectory" in res.output and "front: needs the wrist reconstruction" in res.output
     assert calibrations.list_versions(e2data.open_store(path).root) == []
@@ -369,11 +369,11 @@ def test_user_mistakes_are_one_line(scene, tmp_path):
     _, _, ep_t = scene
     path = write_store(tmp_path / "m.zarr", ep_t)
     for args, text in (
-        (["--episode", 0, "--wrist", "nope"], "no camera 'nope'"),
-        (["--episode", 0], "nothing to calibrate"),
-        (["--wrist", "wrist"], "exactly one of --episode"),
-        (["--episode", 0, "--wrist", "wrist", "--intrinsics", "guess"], "expected known or estimate"),
-        (["--episode", 5, "--wrist", "wrist"], "episode 5 does not exist"),
+        (["--episodes", 0, "--wrist", "nope"], "no camera 'nope'"),
+        (["--episodes", 0], "nothing to calibrate"),
+        (["--wrist", "wrist"], "give --episodes 12"),
+        (["--episodes", 0, "--wrist", "wrist", "--intrinsics", "guess"], "expected known or estimate"),
+        (["--episodes", 5, "--wrist", "wrist"], "episode 5 does not exist"),
     ):
         res = cli("--store", path, *args)
         assert res.exit_code == 1 and text in res.output and "Traceback" not in res.output, (args, res.output)
@@ -394,7 +394,7 @@ def test_metaworld_converted_store_is_rejected_with_reasons(metaworld_store, tmp
     res = cli(
         "--store",
         path,
-        "--episode",
+        "--episodes",
         0,
         "--wrist",
         "gripperPOV",
@@ -421,7 +421,7 @@ def test_metaworld_scene_wrist_perturbed_then_recovered(tmp_path):
     ep.cameras["gripperPOV"].T_base_cam = ep.ee_pose @ X_true @ dP  # a wrong mount
     path = str(tmp_path / "mwrot.zarr")
     StoreWriter(path, RunInfo("metaworld", "rotating-hand")).write(ep, "rot-0", 0)
-    res, r = cli_json("--store", path, "--episode", 0, "--wrist", "gripperPOV", "--compare", "--write")
+    res, r = cli_json("--store", path, "--episodes", 0, "--wrist", "gripperPOV", "--compare", "--write")
     assert res.exit_code == 0, res.output
     d = r["cameras"]["gripperPOV"]
     rot, tr = err(np.array(d["T_ee_cam"]), X_true)

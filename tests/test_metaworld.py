@@ -185,7 +185,7 @@ def test_bad_names_are_clear():
         make_converter("metaworld", tasks=["pick-plaec-v3"])
     with pytest.raises(E2DataError, match="unknown Meta-world camera 'nocam'"):
         make_converter("metaworld", tasks=["reach-v3"], cameras=["nocam"], size=32)
-    with pytest.raises(E2DataError, match="--episodes"):
+    with pytest.raises(E2DataError, match="episodes '5:2'"):
         make_converter("metaworld", tasks=["reach-v3"], episodes="5:2")
 
 

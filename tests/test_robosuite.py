@@ -266,8 +266,8 @@ def test_version_mismatch_and_rejected_models_are_one_line(tmp_path):
     text = " ".join(res.output.split())
     assert res.exit_code == 3, text
     assert (
-        "demo_1: model_file: a model that the installed robosuite 1.4.0 loads (file from robosuite 1.4.0): MuJoCo 3.3.0 rejects the model XML"
-        in text
+        "demo_1: model_file: a model that the installed robosuite 1.4.0 loads (file from robosuite 1.4.0): "
+        "MuJoCo 3.3.0 rejects the model XML" in text
     )
     assert "coordinate" in text and "Traceback" not in res.output
 
@@ -404,8 +404,10 @@ def test_camera_randomisation_is_seeded_within_its_range(generated, tmp_path):
         "Panda",
         "--task",
         "Lift",
-        "--episodes",
-        "1:2",
+        "--start",
+        "1",
+        "--count",
+        "1",
         "--randomize-camera",
         "--size",
         SIZE,
@@ -428,7 +430,7 @@ def test_camera_randomisation_is_seeded_within_its_range(generated, tmp_path):
         "Panda",
         "--task",
         "Lift",
-        "--episodes",
+        "--count",
         "2",
         "--randomize-camera",
         "--size",
@@ -455,7 +457,7 @@ def test_scripted_experts_succeed_on_other_arms(robot, task, tmp_path):
         robot,
         "--task",
         task,
-        "--episodes",
+        "--count",
         "1",
         "--cameras",
         "agentview",
@@ -557,7 +559,7 @@ def test_eval_robosuite_runs_a_trained_policy_on_another_arm(generated, tmp_path
         "UR5e",
         "--task",
         "Lift",
-        "--episodes",
+        "--count",
         1,
         "--max-steps",
         6,

@@ -8,13 +8,14 @@ from typing import Annotated
 import typer
 
 from .common import JsonOpt, StoreOpt, console, fail, out, print_json, progress_bar, split_list, tagged, user_errors
-from .selection import WhereOpt, selected
+from .flags import refusal
+from .selection import EpisodeListOpt, WhereOpt, selected
 
 app = typer.Typer(
     name="calibrate",
     help="Recover camera extrinsics (and focal lengths) from an episode's images and end-effector poses, and manage "
     "the calibration versions a store keeps.\n\n"
-    "Example: e2data calibrate run --store store.zarr --episode 12 --wrist wrist_cam --fixed front,side --write",
+    "Example: e2data calibrate run --store store.zarr --episodes 12 --wrist wrist_cam --fixed front,side --write",
     no_args_is_help=True,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
@@ -82,21 +83,13 @@ def _compare(ep, res) -> dict | None:
 
 @app.command(
     "run",
-    epilog="Example: e2data calibrate run --store store.zarr --episode 12 --wrist wrist_cam "
+    epilog="Example: e2data calibrate run --store store.zarr --episodes 12 --wrist wrist_cam "
     "--fixed front,side --write  (then `e2data info` shows the calibration in force and `e2data validate` checks it)",
 )
 @user_errors
 def run(
     store: StoreOpt = None,
-    episode: Annotated[
-        int | None, typer.Option("--episode", help="Calibrate this episode (one scene).", show_default=False)
-    ] = None,
-    episodes: Annotated[
-        str | None,
-        typer.Option(
-            "--episodes", help="Calibrate each episode of a range separately, e.g. 0:100.", show_default=False
-        ),
-    ] = None,
+    episodes: EpisodeListOpt = None,
     where: WhereOpt = None,
     wrist: Annotated[
         str | None,
@@ -166,9 +159,10 @@ def run(
         float, typer.Option("--max-residual-mm", min=0, help="Gate: hand-eye translation residual RMS (millimetres).")
     ] = 5.0,
     as_json: JsonOpt = False,
+    retired_episode: refusal("calibrate run", "--episode") = None,
 ):
     """Recover metric camera extrinsics from an episode's images and the end-effector poses: one COLMAP
-    reconstruction per episode (wrist frames plus a few frames of each fixed camera), then a scale-aware
+    reconstruction per selected episode (wrist frames plus a few frames of each fixed camera), then a scale-aware
     hand-eye solve for the wrist mount T_ee_cam, the SfM-to-base transform and the metric scale; fixed
     cameras follow as T_base_cam. Quality gates reject broken models, wrong focal lengths and degenerate
     (pure translation) trajectories; rejected cameras are reported and never written. With --write the
@@ -182,13 +176,12 @@ def run(
     from ..calibration.episode import Options, provenance
     from ..calibration.gates import Gates
     from ..errors import E2DataError
-    from ..selection import parse_range
     from ..store import calibrations
     from ..store.reader import default_store_path, open_store
 
     path = default_store_path(store)
-    if (episode is None) == (episodes is None and where is None):
-        raise E2DataError("give exactly one of --episode N or --episodes a:b / --where SQL")
+    if episodes is None and where is None:
+        raise E2DataError("give --episodes 12 (or 0:100: each episode is calibrated separately) and/or --where SQL")
     fixed_cams = tuple(split_list(fixed))
     if not wrist and not fixed_cams:
         raise E2DataError("nothing to calibrate: give --wrist <camera> and/or --fixed <camera,...>")
@@ -197,9 +190,7 @@ def run(
     if wrist_mount not in ("known", "estimate"):
         raise E2DataError(f"--wrist-mount {wrist_mount!r}: expected known or estimate")
     s = open_store(path)
-    idx = [s.episode(episode).index] if episode is not None else list(range(len(s))[parse_range(episodes)])
-    if where:  # the shared selection (e2data episodes --where), within the range
-        idx = sorted(set(idx) & set(selected(s, where)))
+    idx = selected(s, where, episodes)  # the shared selection (e2data episodes --where / --episodes)
     if not idx:
         raise E2DataError(f"--episodes {episodes!r} / --where {where!r} selects no episode of the {len(s)} in {path}")
     base = Options(

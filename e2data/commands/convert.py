@@ -3,10 +3,11 @@ shares, and the shared runner.
 
 Each source's command is generated from its declaration (``e2data.converters.sources()``, a
 ``converters.options.Source``): its flags, defaults and help from the fields of its options dataclass, then the
-shared options of ``Common`` that the source does not declare itself (metaworld's own ``--episodes`` replaces
-the shared one), its help text and its example. The command converts with ``run_common``; a source whose
-command does more (``rlds --inspect``, robosuite's replay or ``--generate``, libero's ``--no-sim``) has a module
-``commands/convert_<source>.py`` whose ``run(options, common)`` is called instead.
+shared options of ``Common`` that the source does not declare itself, the hidden refusals of its retired
+spellings (``commands/flags.py``), its help text and its example. The command converts with ``run_common``; a
+source whose command does more (``rlds --inspect``, robosuite's replay or ``--generate``, libero's
+``--no-sim``, metaworld's ``--count``/``--start``) has a module ``commands/convert_<source>.py`` whose
+``run(options, common)`` is called instead.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Annotated, Any
 import typer
 
 from ..converters.options import Source, flag_of
+from . import flags
 from .common import JsonOpt, console, out, print_json, progress_bar, progress_callback, tagged, user_errors
 
 MAX_WARNINGS_SHOWN = 20  # per run; the rest are counted (every warning stays in its episode's metadata)
@@ -29,8 +31,13 @@ MAX_WARNINGS_SHOWN = 20  # per run; the rest are counted (every warning stays in
 HELP = "Convert a source dataset into an e2data store (one sub-command per source)."
 
 OutOpt = Annotated[str, typer.Option("--out", "-o", help="Store to write or append to (created if missing).")]
-EpisodesOpt = Annotated[
-    str | None, typer.Option("--episodes", help="Select input items by position, e.g. 0:100.", show_default=False)
+ItemsOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--items",
+        help="Convert only the input items at these positions (the source's listing order), e.g. 0:100.",
+        show_default=False,
+    ),
 ]
 ShardOpt = Annotated[
     str | None,
@@ -66,7 +73,7 @@ class Common:
     """The options every conversion shares (added to each convert command, and to `curate`, by ``_with_common``)."""
 
     out: OutOpt = "store.zarr"
-    episodes: EpisodesOpt = None
+    items: ItemsOpt = None
     shard: ShardOpt = None
     workers: WorkersOpt = 1
     scheduler: SchedulerOpt = None
@@ -141,6 +148,7 @@ def source_command(target: typer.Typer, source: Source) -> None:
     cls = source.options
     hints = typing.get_type_hints(cls)
     own = [_parameter(f, hints[f.name]) for f in fields(cls) if flag_of(f).cli]
+    own += flags.retired_parameters(f"convert {source.name}")
 
     def call(common: Common, **values):
         options = cls.from_command_line(values)
@@ -170,7 +178,7 @@ def run_common(source: str, options: dict, c: Common) -> None:
         source,
         options,
         c.out,
-        c.episodes,
+        c.items,
         c.shard,
         c.workers,
         c.scheduler,
@@ -188,7 +196,7 @@ def run(
     source: str,
     options: dict,
     out_path: str,
-    episodes,
+    items,
     shard,
     workers,
     scheduler,
@@ -212,7 +220,7 @@ def run(
         raise E2DataError(f"--image-format {image_format!r}: expected jpeg or png")
     if workers < 1:
         raise E2DataError(f"--workers {workers}: expected 1 (this process) or more worker processes")
-    sel, shard_t = parse_range(episodes), parse_shard(shard)
+    sel, shard_t = parse_range(items), parse_shard(shard)
     kwargs = dict(
         episodes=sel,
         strict=strict,

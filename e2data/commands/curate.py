@@ -17,7 +17,7 @@ def register(app: typer.Typer) -> None:
         'e2data curate --store s.zarr --out small.zarr --where "success AND calibrated" '
         "--trim-idle --resize 128 --horizon 16",
         target=app,
-        exclude=("episodes",),
+        exclude=("items",),
     )(curate)
 
 

@@ -7,9 +7,10 @@ from typing import Annotated
 import typer
 
 from .common import MAX_RENDER_SIZE, json_option, out, progress_callback, split_list, user_errors
+from .flags import refusal
 
 EXAMPLE = (
-    "Example: e2data eval metaworld --checkpoint runs/reach --task reach-v3 --episodes 20 "
+    "Example: e2data eval metaworld --checkpoint runs/reach --task reach-v3 --count 20 "
     "--base-shift 0.3,0,0 --base-rotate 0,0,45 --ee-rotate 0,0,90"
 )
 
@@ -44,7 +45,7 @@ def metaworld(
         typer.Option("--checkpoint", "-c", help="Run directory of `e2data train` (its last.pt) or a checkpoint file."),
     ],
     task: Annotated[str, typer.Option("--task", help="Meta-world v3 task name.")] = "pick-place-v3",
-    episodes: Annotated[int, typer.Option("--episodes", min=1, help="Closed-loop episodes.")] = 20,
+    count: Annotated[int, typer.Option("--count", min=1, help="How many closed-loop episodes to run.")] = 20,
     seed: Annotated[
         int,
         typer.Option(
@@ -108,6 +109,7 @@ def metaworld(
     device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
     threads: Annotated[int, typer.Option("--threads", min=0, help="Torch CPU threads (0 = torch's default).")] = 0,
     as_json: json_option("Print the results (results.json) as JSON.") = False,
+    retired_episodes: refusal("eval metaworld", "--episodes") = None,
 ):
     """Run the policy in Meta-world: observe, predict a chunk, decode it to base-frame poses, execute the
     first --execute steps, repeat. Prints the success rate; writes results.json and videos (cameras side by
@@ -136,7 +138,7 @@ def metaworld(
         r = evaluate_metaworld(
             checkpoint,
             task,
-            episodes,
+            count,
             seed=seed,
             start=start,
             max_steps=max_steps,

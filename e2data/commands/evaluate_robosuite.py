@@ -9,9 +9,10 @@ import typer
 
 from .common import MAX_RENDER_SIZE, json_option, out, progress_bar, split_list, user_errors
 from .evaluate import _vec3, eval_app
+from .flags import refusal
 
 EXAMPLE = (
-    "Example: e2data eval robosuite --checkpoint runs/x --robot Panda --task Lift --episodes 50 "
+    "Example: e2data eval robosuite --checkpoint runs/x --robot Panda --task Lift --count 50 "
     "--base-shift 0.2,-0.1,0 --base-rotate 0,0,30 --ee-rotate 0,0,90 --randomize-camera"
 )
 
@@ -30,7 +31,7 @@ def robosuite(
         ),
     ] = "Panda",
     task: Annotated[str, typer.Option("--task", help="Lift or PickPlaceCan.")] = "Lift",
-    episodes: Annotated[int, typer.Option("--episodes", min=1, help="Closed-loop episodes.")] = 20,
+    count: Annotated[int, typer.Option("--count", min=1, help="How many closed-loop episodes to run.")] = 20,
     seed: Annotated[
         int,
         typer.Option(
@@ -107,6 +108,7 @@ def robosuite(
     device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
     threads: Annotated[int, typer.Option("--threads", min=0, help="Torch CPU threads (0 = torch's default).")] = 0,
     as_json: json_option("Print the result as JSON.") = False,
+    retired_episodes: refusal("eval robosuite", "--episodes") = None,
 ):
     """Run the policy in robosuite on --robot: observe, predict a chunk, decode it to base-frame poses,
     execute the first --execute steps as OSC_POSE actions, repeat. Prints the success rate; writes
@@ -133,7 +135,7 @@ def robosuite(
     path = Path(checkpoint)
     dest = Path(out_dir) if out_dir else (path if path.is_dir() else path.parent) / f"eval-robosuite-{task}-{robot}"
     with progress_bar() as bar:
-        bar_task = bar.add_task(f"eval {task} {robot}", total=episodes)
+        bar_task = bar.add_task(f"eval {task} {robot}", total=count)
 
         def progress(done, rate):
             bar.update(bar_task, completed=done, description=f"eval {task} {robot}  success {rate:.0%}")
@@ -142,7 +144,7 @@ def robosuite(
             checkpoint,
             robot,
             task,
-            episodes,
+            count,
             seed=seed,
             start=start,
             max_steps=max_steps,

@@ -59,9 +59,10 @@ def lerobot(
         str,
         typer.Option(
             "--action-space",
-            help="be (absolute pose in the base), ee, ours, full or ce (e2data.action_spaces.ACTION_SPACES).",
+            help="ours (camera-relative, as `train`), full, ee, be (absolute pose in the base) or ce "
+            "(e2data.action_spaces.ACTION_SPACES).",
         ),
-    ] = "be",
+    ] = "ours",
     action_horizon: Annotated[
         int,
         typer.Option("--action-horizon", min=1, help="Future steps in `action` (1 = the next step; N = a chunk of N)."),

@@ -7,11 +7,12 @@ from typing import Annotated
 import typer
 
 from .common import json_option, out, progress_callback, split_list, user_errors
+from .flags import refusal
 from .selection import WhereOpt
 
 EXAMPLE = (
     "Example: e2data train --store store.zarr --out runs/reach --steps 3000 --batch-size 32 "
-    "--cameras corner,corner2,gripperPOV --action-space ours --workers 2"
+    "--cameras corner,corner2,gripperPOV --action-space ours --loader-workers 2"
 )
 
 
@@ -76,7 +77,9 @@ def train(
         bool, typer.Option("--resume", help="Continue the run in --out from its last checkpoint.")
     ] = False,
     device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
-    workers: Annotated[int, typer.Option("--workers", min=0, help="Data-loading worker processes.")] = 0,
+    workers: Annotated[
+        int, typer.Option("--loader-workers", min=0, help="Data-loading worker processes (0 = in this process).")
+    ] = 0,
     steps_per_episode: Annotated[
         int,
         typer.Option(
@@ -129,6 +132,7 @@ def train(
         ),
     ] = None,
     as_json: json_option("Print the summary as JSON.") = False,
+    retired_workers: refusal("train", "--workers") = None,
 ):
     """Train a small camera-relative diffusion policy (CNN + transformer, DDPM 100 / DDIM 20) on the store.
 

@@ -23,7 +23,7 @@ class DroidOptions(Options):
         "local or a URL tensorflow-datasets reads (gs://...).",
         show_default=False,
     )
-    split: str = option("train", help="TFDS split to read.")
+    split: str = option("train", flag="--tfds-split", help="TFDS split of the dataset to read.")
     calibration_dir: str | None = option(
         None,
         help="Directory with (any of) the DROID calibration release files (HF KarlP/droid), standard names; "
@@ -50,7 +50,7 @@ SOURCE = Source(
     options=DroidOptions,
     extra="droid",
     example="e2data convert droid --input ~/tensorflow_datasets/droid/1.0.1 "
-    "--calibration-dir ~/droid_release --episodes 0:1000 --shard 0/4 --out droid.zarr",
+    "--calibration-dir ~/droid_release --items 0:1000 --shard 0/4 --out droid.zarr",
     help="Convert DROID (RLDS read with tensorflow-datasets) into the store, joined with the calibration release."
     "\n\n"
     "Per step: end-effector pose (xyz + extrinsic Euler xyz, base frame) observed and commanded; gripper openness "
@@ -59,6 +59,6 @@ SOURCE = Source(
     "Cameras: the source JPEG frames (320x180, byte-for-byte), K scaled from 1280x720, poses from the improved "
     "release, else the RLDS metadata, else uncalibrated; the wrist pose follows the hand. Provenance per camera."
     "\n\n"
-    "Episodes are items train/<index> of the split: --episodes a:b and --shard i/n select by index, reruns skip "
+    "Episodes are items train/<index> of the split: --items a:b and --shard i/n select by index, reruns skip "
     "what the store has.",
 )

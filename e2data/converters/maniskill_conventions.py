@@ -200,7 +200,7 @@ class ManiskillBase(Converter):
         if o.pose_source not in POSE_SOURCES:
             raise E2DataError(f"--pose-source {o.pose_source!r}: expected one of {', '.join(POSE_SOURCES)}")
         if o.gripper_max <= 0 or (o.fps is not None and o.fps <= 0) or o.pose_tol_m < 0 or o.pose_tol_rad < 0:
-            raise E2DataError("--gripper-max and --fps must be > 0, tolerances >= 0")
+            raise E2DataError("--gripper-max and --control-freq must be > 0, tolerances >= 0")
         cams = list(o.cameras) if o.cameras else None
         super().__init__(
             input=str(path.resolve()),

@@ -47,7 +47,10 @@ class ManiskillOptions(Options):
         show_default=False,
     )
     fps: float | None = option(
-        None, help="Control rate for timestamps \\[default: the JSON's control_freq, else 20 Hz].", show_default=False
+        None,
+        flag="--control-freq",
+        help="Control steps per second, for the timestamps \\[default: the JSON's control_freq, else 20 Hz].",
+        show_default=False,
     )
     pose_source: str = option(
         "check",
@@ -74,7 +77,7 @@ SOURCE = Source(
     example="e2data convert maniskill --input demos/PickCube-v1/motionplanning/"
     "trajectory.rgbd.pd_ee_delta_pose.physx_cpu.h5 --out store.zarr  |  "
     "e2data convert maniskill --input tensorflow_datasets/maniskill_dataset_converted_externally_to_rlds/0.1.0 "
-    "--episodes 0:100 --out store.zarr",
+    "--items 0:100 --out store.zarr",
     help="""Convert ManiSkill demonstrations: ManiSkill3 RecordEpisode trajectories (h5 + json) or the Open-X RLDS form.
 
     Poses are in the ManiSkill world frame: TCP from tcp_pose (wxyz quaternion), cameras from the inverse of

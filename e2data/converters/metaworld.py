@@ -56,10 +56,10 @@ class MetaworldConverter(Converter):
             raise E2DataError(f"unknown Meta-world camera {(unknown or [''])[0]!r}; cameras: {', '.join(CAMERAS)}")
         from ..selection import parse_range
 
-        rng = parse_range(str(o.episodes))
+        rng = parse_range(str(o.episodes), flag="episodes")
         start, stop = rng.start or 0, rng.stop
         if stop is None or stop <= start or start < 0:
-            raise E2DataError(f"--episodes {o.episodes!r}: expected a count N or a finite range a:b with a < b")
+            raise E2DataError(f"episodes {o.episodes!r}: expected a count N or a finite range a:b with a < b")
         if o.size < 16 or o.max_steps < 2:
             raise E2DataError("--size must be >= 16 and --max-steps >= 2")
         self.indices = range(start, stop)
@@ -80,7 +80,7 @@ class MetaworldConverter(Converter):
 
     def run_options(self) -> dict:
         # Episode i of a task is the same whatever range is asked for, so the range is not part of the run:
-        # `--episodes 20` after `--episodes 10` adds episodes 10..19 and skips the rest.
+        # `--count 20` after `--count 10` adds episodes 10..19 and skips the rest.
         return {k: v for k, v in self.options.items() if k not in ("episodes", "tasks")}
 
     def items(self) -> list[Item]:

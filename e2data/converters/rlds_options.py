@@ -27,7 +27,7 @@ class RldsOptions(Options):
         help="RLDS spec YAML, or a shipped spec: bridge, fractal, berkeley_autolab_ur5. See docs/sources/rlds.md.",
         show_default=False,
     )
-    split: str = option("train", help="TFDS split to read.")
+    split: str = option("train", flag="--tfds-split", help="TFDS split of the dataset to read.")
     inspect: bool = option(
         False,
         command_only=True,

@@ -165,7 +165,7 @@ class RldsDataset:
             raise E2DataError(f"--input {self.dataset_dir}: cannot open as a TFDS dataset ({exc})") from None
         info = self.builder.info
         if split not in info.splits:
-            raise E2DataError(f"--split {split!r}: the dataset has splits {', '.join(info.splits)}")
+            raise E2DataError(f"--tfds-split {split!r}: the dataset has splits {', '.join(info.splits)}")
         self.features = info.features
         self.leaves = flat_features(self.features)
         self.name, self.version, self.split = info.name, str(info.version), split

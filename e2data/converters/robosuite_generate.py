@@ -31,7 +31,7 @@ def parse_episodes(episodes) -> range:
     except ValueError:
         start, stop = 0, None
     if stop is None or stop <= start or start < 0:
-        raise E2DataError(f"--episodes {episodes!r}: expected a count N or a finite range a:b with 0 <= a < b")
+        raise E2DataError(f"episodes {episodes!r}: expected a count N or a finite range a:b with 0 <= a < b")
     return range(start, stop)
 
 

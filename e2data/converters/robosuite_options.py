@@ -15,7 +15,8 @@ from .options import Options, Source, option
 class RobosuiteOptions(Options):
     """Options of the robosuite converter: input (file or folder) or generate=True with robot, task, episodes
     (count or a:b), randomize_camera, seed, max_steps (None = the task's), steps_after_success, control_freq;
-    both: cameras, size, instruction (None = the file's, else the task's)."""
+    both: cameras, size, instruction (None = the file's, else the task's). ``count`` and ``start`` are the
+    command's spelling of ``episodes`` (``start:start+count``); a replay selects demos with ``--items``."""
 
     input: str = option(
         "",
@@ -26,12 +27,19 @@ class RobosuiteOptions(Options):
     generate: bool = option(False, help="Generate scripted demonstrations instead of replaying files.")
     robot: str = option("Panda", help="With --generate: Panda, UR5e, Kinova3, IIWA, Jaco or Sawyer.")
     task: str = option("Lift", help="With --generate: Lift or PickPlaceCan.")
-    episodes: str | None = option(
-        "10",
-        cli_default=None,
-        help="Replay: demos by position (0:100); --generate: a count N (= 0:N) or a range a:b of episode indices "
-        "\\[default: all / 10].",
+    episodes: str | None = "10"  # API only (--generate): the command line says --count N --start A (= A:A+N)
+    count: int | None = option(
+        None,
+        min=1,
+        command_only=True,
+        help="With --generate: how many episodes to generate \\[default: 10].",
         show_default=False,
+    )
+    start: int = option(
+        0,
+        min=0,
+        command_only=True,
+        help="With --generate: index of the first generated episode (episode i always uses the same seed).",
     )
     randomize_camera: bool = option(
         False,
@@ -64,7 +72,7 @@ SOURCE = Source(
     options=RobosuiteOptions,
     extra="robosuite",
     example="e2data convert robosuite --input demo.hdf5 --cameras agentview,robot0_eye_in_hand --size 128 "
-    "--out s.zarr   |   e2data convert robosuite --generate --robot UR5e --task Lift --episodes 100 "
+    "--out s.zarr   |   e2data convert robosuite --generate --robot UR5e --task Lift --count 100 "
     "--randomize-camera --out ur5e.zarr",
     help="""Replay robosuite/robomimic demonstrations in the simulator, or generate scripted ones for any arm.
 
