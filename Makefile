@@ -26,7 +26,7 @@ install-dev: venv
 
 # The main job end to end: real Meta-world demonstrations -> store -> validate -> info.
 demo: install
-	$(E2DATA) convert metaworld --tasks pick-place-v3,drawer-open-v3 --episodes 3 \
+	$(E2DATA) convert metaworld --tasks pick-place-v3,drawer-open-v3 --count 3 \
 	    --cameras corner,corner2,gripperPOV --size 128 --out $(STORE)
 	$(E2DATA) validate --store $(STORE)
 	$(E2DATA) info --store $(STORE)

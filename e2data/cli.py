@@ -54,7 +54,7 @@ def build_app(modules: list[str] | None = None) -> typer.Typer:
     app = typer.Typer(
         name="e2data",
         help="Turn robot-manipulation datasets into one calibrated store for embodiment-equivariant VLA policies.\n\n"
-        "Example: e2data convert metaworld --tasks pick-place-v3 --episodes 5 --out store.zarr && "
+        "Example: e2data convert metaworld --tasks pick-place-v3 --count 5 --out store.zarr && "
         "e2data info --store store.zarr",
         no_args_is_help=True,
         rich_markup_mode="rich",

@@ -257,7 +257,7 @@ def test_validate_passes_and_cli(droid101, tmp_path):
             str(droid101.data),
             "--calibration-dir",
             str(droid101.release),
-            "--episodes",
+            "--items",
             "2:4",
             "--success-only",
             "--out",
@@ -295,7 +295,7 @@ def test_validate_passes_and_cli(droid101, tmp_path):
             str(droid101.data),
             "--out",
             str(tmp_path / "big.zarr"),
-            "--episodes",
+            "--items",
             "100000000",
         ],
     )  # more than there are: all of them, no huge allocation

@@ -429,7 +429,7 @@ def test_eval_runs_a_rollout_end_to_end(trained_run, tmp_path):
             str(trained_run),
             "--task",
             "reach-v3",
-            "--episodes",
+            "--count",
             "1",
             "--max-steps",
             "10",
@@ -551,7 +551,7 @@ def test_a_crafted_checkpoint_is_refused_before_its_payload_runs(metaworld_store
     torch.save({"format": FORMAT, "step": 1, "x": _Payload(marker)}, run / CHECKPOINT)
     store = ["--store", str(metaworld_store), "--cameras", ",".join(CAMS), "--val-fraction", "0"]
     attempts = [
-        ["eval", "metaworld", "--checkpoint", str(evil), "--task", "reach-v3", "--episodes", "1"],
+        ["eval", "metaworld", "--checkpoint", str(evil), "--task", "reach-v3", "--count", "1"],
         ["train", *store, "--out", str(tmp_path / "ft"), "--encoder-checkpoint", str(evil), "--steps", "1"] + TINY,
         ["train", *store, "--out", str(run), "--resume", "--steps", "5"],
     ]
@@ -657,7 +657,7 @@ def test_eval_renders_the_views_the_policy_was_trained_on(upright, tmp_path):
             "reach-v3",
             "--seed",
             "0",
-            "--episodes",
+            "--count",
             "1",
             "--max-steps",
             "1",

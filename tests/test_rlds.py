@@ -275,7 +275,7 @@ def test_cli_inspect_convert_and_one_line_errors(tmp_path):
     assert skeleton["language"]["keys"] == ["steps/language_instruction"] and "steps/observation/state" in r.output
     out = tmp_path / "cli.zarr"
     r = runner.invoke(
-        app, ["convert", "rlds", "--input", str(BRIDGE), "--spec", "bridge", "--episodes", "0:3", "--out", str(out)]
+        app, ["convert", "rlds", "--input", str(BRIDGE), "--spec", "bridge", "--items", "0:3", "--out", str(out)]
     )
     assert r.exit_code == 0 and len(open_store(str(out))) == 3, r.output
     r = runner.invoke(app, ["convert", "rlds", "--input", str(BRIDGE), "--out", str(out)])

@@ -71,10 +71,10 @@ def test_each_command_is_its_declaration():
 
 
 def test_commands_that_do_more_than_convert_belong_to_a_source():
-    """commands/convert_<source>.py (rlds --inspect, robosuite's two modes, libero --no-sim) name a source and
-    define ``run(options, common)``."""
+    """commands/convert_<source>.py (rlds --inspect, robosuite's two modes, libero --no-sim, metaworld's
+    --count/--start) name a source and define ``run(options, common)``."""
     modules = sorted(p.stem.removeprefix("convert_") for p in (ROOT / "e2data/commands").glob("convert_*.py"))
-    assert modules == ["libero", "rlds", "robosuite"]
+    assert modules == ["libero", "metaworld", "rlds", "robosuite"]
     for name in modules:
         assert name in user_facing()
         assert callable(importlib.import_module(f"e2data.commands.convert_{name}").run)
@@ -258,4 +258,4 @@ def test_convert_builds_only_its_commands_from_light_declarations():
     assert res.returncode == 0, res.stderr
     help_text, loaded = res.stdout.rsplit("LOADED", 1)
     assert "Example: e2data convert droid" in help_text
-    assert json.loads(loaded) == ["e2data.commands.common", "e2data.commands.convert"]
+    assert json.loads(loaded) == ["e2data.commands.common", "e2data.commands.convert", "e2data.commands.flags"]

@@ -35,7 +35,7 @@ runner = CliRunner()
 def bridge_store(tmp_path_factory):
     path = tmp_path_factory.mktemp("uncalibrated") / "bridge.zarr"
     res = runner.invoke(
-        app, ["convert", "rlds", "--input", str(BRIDGE), "--spec", "bridge", "--episodes", f"0:{N}", "--out", str(path)]
+        app, ["convert", "rlds", "--input", str(BRIDGE), "--spec", "bridge", "--items", f"0:{N}", "--out", str(path)]
     )
     assert res.exit_code == 0, res.output
     return path
