@@ -70,6 +70,8 @@ SELECTING = "calibrate run, curate, delete, episodes, export lerobot, stats, val
 STORE = "calibrate *, compact, curate, delete, episodes, export lerobot, info, query, split, stats, train, validate"
 STORE += ", view *"
 SERVE = "view episode, view store"
+JSON = "calibrate *, compact, convert *, curate, delete, episodes, eval *, export lerobot, info, merge, query, split"
+JSON += ", stats, train, validate"
 
 MEANINGS: dict[str, Meaning] = {
     m.flag: m
@@ -89,7 +91,8 @@ MEANINGS: dict[str, Meaning] = {
         _m(
             "--cameras",
             "Cameras to use, comma-separated names.",
-            "convert *, curate, eval *, export lerobot, stats, train, view episode",
+            "convert libero, convert maniskill, convert metaworld, convert robosuite, curate, eval *, export lerobot, "
+            "stats, train, view episode",
             defaults="each source's own camera names; elsewhere none given = every camera (or the policy's)",
         ),
         _m("--checkpoint", "A run directory of `e2data train` or a checkpoint file.", "eval *", short="-c"),
@@ -152,17 +155,22 @@ MEANINGS: dict[str, Meaning] = {
         _m(
             "--input",
             "The source data to convert (a file, folder or dataset directory).",
-            "convert *",
+            "convert custom, convert droid, convert lerobot, convert libero, convert maniskill, convert rlds, "
+            "convert robosuite",
             short="-i",
         ),
         _m("--inspect", "Print the dataset's features and a spec skeleton, then exit.", "convert rlds"),
-        _m("--instruction", "Use this instruction for every episode.", "convert *, eval *"),
+        _m(
+            "--instruction",
+            "Use this instruction for every episode.",
+            "convert custom, convert lerobot, convert maniskill, convert robosuite, eval *",
+        ),
         _m("--instructions", "A file mapping env id to instruction.", "convert maniskill"),
         _m("--intrinsics", "Calibration intrinsics: known (the store's K) or estimate.", "calibrate run"),
         _m("--intrinsics-file", "DROID release file intrinsics.json.", "convert droid"),
         _m("--items", "Input items of a conversion by position in the source's order, e.g. 0:100.", "convert *"),
         _m("--jpeg-quality", "JPEG quality when encoding frames.", CONVERTING),
-        _m("--json", "Print the command's result as JSON on stdout (messages stay on stderr).", "*"),
+        _m("--json", "Print the command's result as JSON on stdout (messages stay on stderr).", JSON),
         _m("--keep-failures", "Keep demos whose replay does not succeed.", "convert libero"),
         _m("--keep-noops", "Keep no-op actions instead of skipping them.", "convert libero"),
         _m("--keep-ranges", "DROID release file keep_ranges_1_0_1.json.", "convert droid"),
@@ -215,7 +223,8 @@ MEANINGS: dict[str, Meaning] = {
             "--seed",
             "Seed of the command's randomness.",
             "calibrate run, convert metaworld, convert libero, convert robosuite, eval *, split, train",
-            defaults="eval uses 1, variations no default conversion (seed 0) trained on; 0 reproduces them",
+            defaults="eval's 1 draws variations a default conversion (seed 0) did not train on; --seed 0 "
+            "reproduces them",
         ),
         _m("--serve", "Serve rerun's web viewer on a local port and wait.", SERVE),
         _m("--settle-steps", "No-op steps after setting the initial state.", "convert libero"),
@@ -228,8 +237,16 @@ MEANINGS: dict[str, Meaning] = {
         ),
         _m("--snapshot", "Also draw step --frame of every camera into this PNG.", "view episode"),
         _m("--sources", "Keep these sources (comma-separated).", "curate"),
-        _m("--spec", "The spec mapping a dataset onto the store (a YAML file or a shipped name).", "convert *"),
-        _m("--split", "Only this part of the store's split (e2data split): train, val or test.", f"{SELECTING}, train"),
+        _m(
+            "--spec",
+            "The spec mapping a dataset onto the store (a YAML file or a shipped name).",
+            "convert custom, convert lerobot, convert rlds",
+        ),
+        _m(
+            "--split",
+            "Only this part of the store's split (e2data split): train, val or test.",
+            SELECTING.replace("calibrate run, ", "") + ", train",
+        ),
         _m(
             "--start",
             "Index of the first episode generated or evaluated.",
@@ -398,7 +415,7 @@ def markdown() -> str:
     lines = [INTRO, "## Every flag", "", "| flag | meaning | commands |", "|---|---|---|"]
     for m in sorted(MEANINGS.values(), key=lambda m: m.flag):
         name = f"`{m.flag}`" + (f", `{m.short}`" if m.short else "")
-        commands = "every command" if m.commands == ("*",) else ", ".join(f"`{c}`" for c in m.commands)
+        commands = ", ".join(f"`{c}`" for c in m.commands)
         lines.append(f"| {name} | {m.text} | {commands} |")
     lines += ["", "## Defaults that differ between commands, and why", "", "| flag | why |", "|---|---|"]
     lines += [f"| `{m.flag}` | {m.defaults} |" for m in sorted(MEANINGS.values(), key=lambda m: m.flag) if m.defaults]
@@ -406,12 +423,13 @@ def markdown() -> str:
         "",
         "## Retired spellings",
         "",
-        "Refused for one release with a one-line hint (exit status 2), then unknown options.",
+        "Refused for one release with this one-line hint (exit status 2), then unknown options. The first row",
+        "that matches a command applies (`convert *`: the other sources).",
         "",
-        "| commands | flag | what to write instead (for the value 3) |",
+        "| commands | flag | the hint, for `FLAG VALUE` |",
         "|---|---|---|",
     ]
-    lines += [f"| {', '.join(f'`{c}`' for c in r.commands)} | `{r.flag}` | {r.hint('3')} |" for r in RETIRED]
+    lines += [f"| {', '.join(f'`{c}`' for c in r.commands)} | `{r.flag}` | {r.hint('VALUE')} |" for r in RETIRED]
     return "\n".join(lines) + "\n"
 
 
