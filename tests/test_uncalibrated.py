@@ -170,6 +170,8 @@ def test_lerobot_export_never_passes_placeholder_targets_as_numbers(bridge_store
             "--video",
             "none",
             "--targets",
+            "--action-space",
+            "be",
             "--json",
         ],
     )
@@ -179,7 +181,7 @@ def test_lerobot_export_never_passes_placeholder_targets_as_numbers(bridge_store
         values = np.array(data.column(f"targets.{c}").to_pylist(), dtype=np.float64)
         assert values.size and np.isnan(values).all()
     action = np.array(data.column("action").to_pylist(), dtype=np.float64)
-    assert np.isfinite(action).all()  # 'be' (the default) needs no camera
+    assert np.isfinite(action).all()  # 'be' needs no camera
     meta = json.loads((out / "meta" / "stats.json").read_text())
     assert not any(k.startswith("targets.") for k in meta) and "action" in meta
     ours = runner.invoke(
@@ -193,10 +195,8 @@ def test_lerobot_export_never_passes_placeholder_targets_as_numbers(bridge_store
             str(tmp_path / "ours"),
             "--video",
             "none",
-            "--action-space",
-            "ours",
         ],
-    )
+    )  # the default action space is train's, ours: relative to a camera
     text = " ".join(ours.output.split())
     assert ours.exit_code != 0 and "camera image_0: uncalibrated" in text and "Traceback" not in ours.output
     assert not (tmp_path / "ours").exists()
