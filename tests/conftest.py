@@ -38,3 +38,17 @@ def metaworld_store(tmp_path_factory):
     report = make_metaworld_store(path)
     assert report.written == 2, report.failed
     return path
+
+
+@pytest.fixture(scope="session")
+def docs_store(tmp_path_factory):
+    """A folder holding ``store.zarr``: one small real Meta-world store (pick-place-v3 and drawer-open-v3, one
+    episode each, 30 steps, cameras corner, corner2 and gripperPOV at 64 px; the demo store of ``make demo`` in
+    miniature). The documentation's code blocks (tests/test_docs.py) and every ``--help`` example
+    (tests/test_help_examples.py) run against copies of it. Read-only: copy it before modifying."""
+    folder = tmp_path_factory.mktemp("docs")
+    report = make_metaworld_store(
+        folder / "store.zarr", tasks=("pick-place-v3", "drawer-open-v3"), episodes=1, max_steps=30
+    )
+    assert report.written == 2, report.failed
+    return folder

@@ -110,21 +110,9 @@ def commands(code: str) -> list[tuple[dict, list[str], str | None]]:
     return out
 
 
-@pytest.fixture(scope="session")
-def docs_store(tmp_path_factory) -> Path:
-    """The folder every block runs in a copy of (see the module docstring)."""
-    from conftest import make_metaworld_store
-
-    folder = tmp_path_factory.mktemp("docs")
-    report = make_metaworld_store(
-        folder / "store.zarr", tasks=("pick-place-v3", "drawer-open-v3"), episodes=1, max_steps=30
-    )
-    assert report.written == 2, report.failed
-    return folder
-
-
 @pytest.fixture
 def workdir(docs_store, tmp_path, monkeypatch) -> Path:
+    """A fresh copy of the folder every block runs in (``docs_store``, in conftest.py; see the module docstring)."""
     shutil.copytree(docs_store / "store.zarr", tmp_path / "store.zarr")
     shutil.copytree(docs_store / "store.zarr", tmp_path / "s.zarr")
     (tmp_path / "tests").symlink_to(ROOT / "tests")

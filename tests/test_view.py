@@ -474,7 +474,7 @@ def test_missing_store_and_no_screen(metaworld_store, tmp_path, monkeypatch):
     res = _cli("view", "episode", "0", "--store", metaworld_store)
     assert res.exit_code == 1 and "no screen here" in res.output and "--save FILE.rrd or --serve" in res.output
     assert _cli("view", "episode", "--help").exit_code == 0
-    assert "Example: e2data view episode 12" in _cli("view", "episode", "--help").output
+    assert "Example: e2data view episode 1" in _cli("view", "episode", "--help").output
 
 
 def _free_port() -> int:

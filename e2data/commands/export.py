@@ -24,7 +24,7 @@ def register(root: typer.Typer) -> None:
 @app.command(
     "lerobot",
     epilog="Example: e2data export lerobot --store store.zarr --out lerobot/my_set --split train "
-    '--where "success" --video av1 --fps 15',
+    '--where "success" --video av1 --fps 20',
 )
 @user_errors
 def lerobot(

@@ -15,7 +15,7 @@ app = typer.Typer(
     name="view",
     help="See stored episodes in rerun: cameras as frustums with their images in the base frame, the end-effector "
     "and its decoded targets projected into every camera, plots and checks.\n\n"
-    "Example: e2data view episode 12 --store store.zarr --save ep12.rrd",
+    "Example: e2data view episode 1 --store store.zarr --save ep1.rrd",
     no_args_is_help=True,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
@@ -140,8 +140,8 @@ def _finish(rec, url: str | None, save: Path | None, what: str, t0: float) -> No
 
 @app.command(
     "episode",
-    epilog="Example: e2data view episode 12 --store store.zarr --save ep12.rrd   |   "
-    "e2data view episode 12 --snapshot frame.png --frame 40   |   e2data view episode -1 --serve",
+    epilog="Example: e2data view episode 1 --store store.zarr --save ep1.rrd   |   "
+    "e2data view episode 1 --snapshot frame.png --frame 20   |   e2data view episode -1 --serve",
     context_settings={"ignore_unknown_options": True},
 )  # so that `episode -1` is an index, not an option
 @user_errors
@@ -217,7 +217,7 @@ def episode(
 @app.command(
     "store",
     epilog="Example: e2data view store --store store.zarr --episodes 0:50 --save store.rrd   |   "
-    'e2data view store --where "ee_visible_fraction < 0.5" --save doubtful.rrd',
+    'e2data view store --where "NOT success" --save failures.rrd',
 )
 @user_errors
 def store_cmd(
