@@ -62,7 +62,6 @@ INPUTS = {
     "~/tensorflow_datasets/bridge_dataset/1.0.0": str(ROOT / "tests/data/bridge_dataset/1.0.0"),
     "DIR": str(ROOT / "tests/data/bridge_dataset/1.0.0"),  # `convert rlds --input DIR --inspect`
     "~/.cache/huggingface/lerobot/HuggingFaceVLA/libero": str(ROOT / "tests/data/lerobot/libero_like"),
-    "demo.hdf5": str(ROOT / "tests/data/robosuite/lift_v14_2022/demo.hdf5"),  # one the installed robosuite loads
 }
 
 
@@ -77,6 +76,23 @@ def _maniskill_rlds(folder: Path) -> None:
     import maniskill_fixtures
 
     maniskill_fixtures.write_rlds(folder / "tensorflow_datasets", episodes=2, T=3)
+
+
+def _demo(folder: Path) -> None:
+    """demo.hdf5: the first 12 steps of demo_1 of tests/data/robosuite/lift_v14_2022 (a file the installed
+    robosuite loads; all 482 steps replay in minutes here)."""
+    import h5py
+
+    with (
+        h5py.File(ROOT / "tests/data/robosuite/lift_v14_2022/demo.hdf5") as src,
+        h5py.File(folder / "demo.hdf5", "w") as dst,
+    ):
+        for k, v in src["data"].attrs.items():
+            dst.require_group("data").attrs[k] = v
+        demo = dst.create_group("data/demo_1")
+        demo.attrs["model_file"] = src["data/demo_1"].attrs["model_file"]
+        for name in ("actions", "states"):
+            demo[name] = src["data/demo_1"][name][:12]
 
 
 def _recordings(folder: Path) -> None:
@@ -114,6 +130,7 @@ BEFORE = {
     "eval#0": [TRAIN],  # --checkpoint runs/reach: the run of the train example
     "merge#0": [_three_stores],
     "convert maniskill#0": [_h5],
+    "convert robosuite#0": [_demo],
     "convert maniskill#1": [_maniskill_rlds],
     "convert custom#0": [_recordings],
     "calibrate activate#0": [_calibration_version],
@@ -124,7 +141,7 @@ SMALL_RENDER = ["--size", "32", "--max-steps", "5"]
 BOUNDS = {
     "#0": ["--count", "2", *SMALL_RENDER],  # the app's example: 5 episodes of 224 px
     "convert metaworld#0": ["--count", "1", *SMALL_RENDER],
-    "convert robosuite#0": ["--items", "0:1", "--size", "16"],
+    "convert robosuite#0": ["--size", "16"],
     "convert robosuite#1": ["--count", "1", "--size", "16", "--max-steps", "3"],
     "convert maniskill#1": ["--items", "0:1"],
     "train#0": TRAIN[len(EXAMPLES["train#0"][0]) :],  # 3000 steps of batch 32
