@@ -49,7 +49,8 @@ def test_import_and_help_stay_light():
         "import sys, e2data, e2data.cli\n"
         "from typer.testing import CliRunner\n"
         "CliRunner().invoke(e2data.cli.app, ['--help'])\n"
-        "heavy = [m for m in ('tensorflow', 'torch', 'mujoco', 'metaworld', 'rerun', 'pycolmap', 'tensorflow_datasets') if m in sys.modules]\n"
+        "heavy = [m for m in ('tensorflow', 'torch', 'mujoco', 'metaworld', 'rerun', 'pycolmap', "
+        "'tensorflow_datasets') if m in sys.modules]\n"
         "print(','.join(heavy))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()

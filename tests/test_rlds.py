@@ -65,7 +65,7 @@ def bridge(tmp_path_factory):
 def test_real_bridge_episodes_convert_with_the_shipped_spec(bridge):
     report, store, source = bridge
     assert report.written == len(source) == 25 and not report.failed, report.failed
-    for i, ep in enumerate(store):
+    for ep in store:
         steps = source[ep.metadata["rlds"]["index"]]["steps"]
         state = np.stack([s["observation"]["state"] for s in steps]).astype(np.float64)
         # the spec's conventions: xyz metres + extrinsic 'xyz' Euler radians; gripper 1 open .. 0 closed

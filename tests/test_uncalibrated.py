@@ -1,9 +1,9 @@
 """Unknown camera geometry is first-class: the real BridgeData V2 copy (tests/data, no camera calibration
 published) converted with the shipped `bridge` spec. Its cameras' targets are masked, `info` and `validate`
 count them (not as failures), `view` draws none of their targets, `train` skips them (and says so) unless
---include-uncalibrated, and a calibration version in force makes exactly the cameras it covers valid. The SfM path (uncalibrated ->
-`e2data calibrate run` -> valid targets that match the true geometry -> a training step) runs on the
-rendered scene in test_calibrate.py."""
+--include-uncalibrated, and a calibration version in force makes exactly the cameras it covers valid. The SfM
+path (uncalibrated -> `e2data calibrate run` -> valid targets that match the true geometry -> a training step)
+runs on the rendered scene in test_calibrate.py."""
 
 from __future__ import annotations
 
