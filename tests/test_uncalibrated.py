@@ -35,7 +35,7 @@ runner = CliRunner()
 def bridge_store(tmp_path_factory):
     path = tmp_path_factory.mktemp("uncalibrated") / "bridge.zarr"
     res = runner.invoke(
-        app, ["convert", "rlds", "--input", str(BRIDGE), "--spec", "bridge", "--episodes", f"0:{N}", "--out", str(path)]
+        app, ["convert", "rlds", "--input", str(BRIDGE), "--spec", "bridge", "--items", f"0:{N}", "--out", str(path)]
     )
     assert res.exit_code == 0, res.output
     return path
@@ -171,6 +171,8 @@ def test_lerobot_export_never_passes_placeholder_targets_as_numbers(bridge_store
             "--video",
             "none",
             "--targets",
+            "--action-space",
+            "be",
             "--json",
         ],
     )
@@ -180,7 +182,7 @@ def test_lerobot_export_never_passes_placeholder_targets_as_numbers(bridge_store
         values = np.array(data.column(f"targets.{c}").to_pylist(), dtype=np.float64)
         assert values.size and np.isnan(values).all()
     action = np.array(data.column("action").to_pylist(), dtype=np.float64)
-    assert np.isfinite(action).all()  # 'be' (the default) needs no camera
+    assert np.isfinite(action).all()  # 'be' needs no camera
     meta = json.loads((out / "meta" / "stats.json").read_text())
     assert not any(k.startswith("targets.") for k in meta) and "action" in meta
     ours = runner.invoke(
@@ -194,10 +196,8 @@ def test_lerobot_export_never_passes_placeholder_targets_as_numbers(bridge_store
             str(tmp_path / "ours"),
             "--video",
             "none",
-            "--action-space",
-            "ours",
         ],
-    )
+    )  # the default action space is train's, ours: relative to a camera
     text = " ".join(ours.output.split())
     assert ours.exit_code != 0 and "camera image_0: uncalibrated" in text and "Traceback" not in ours.output
     assert not (tmp_path / "ours").exists()

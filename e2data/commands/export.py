@@ -24,7 +24,7 @@ def register(root: typer.Typer) -> None:
 @app.command(
     "lerobot",
     epilog="Example: e2data export lerobot --store store.zarr --out lerobot/my_set --split train "
-    '--where "success" --video av1 --fps 10',
+    '--where "success" --video av1 --fps 20',
 )
 @user_errors
 def lerobot(
@@ -59,9 +59,10 @@ def lerobot(
         str,
         typer.Option(
             "--action-space",
-            help="be (absolute pose in the base), ee, ours, full or ce (e2data.action_spaces.ACTION_SPACES).",
+            help="ours (camera-relative, as `train`), full, ee, be (absolute pose in the base) or ce "
+            "(e2data.action_spaces.ACTION_SPACES).",
         ),
-    ] = "be",
+    ] = "ours",
     action_horizon: Annotated[
         int,
         typer.Option("--action-horizon", min=1, help="Future steps in `action` (1 = the next step; N = a chunk of N)."),
