@@ -80,7 +80,6 @@ def test_ids_name_episodes_in_every_command(store, tmp_path):
         ("delete", "--store", store, "--episodes", unknown, "--dry-run"),
         ("curate", "--store", store, "--out", tmp_path / "c.zarr", "--episodes", unknown),
         ("export", "lerobot", "--store", store, "--out", tmp_path / "lr", "--episodes", unknown),
-        ("calibrate", "run", "--store", store, "--episode", unknown, "--fixed", "corner"),
         ("calibrate", "run", "--store", store, "--episodes", unknown, "--fixed", "corner"),
     ):
         res = _run(*args, code=1)
@@ -162,7 +161,7 @@ def test_lerobot_export_then_import_keeps_source_and_names_parent(store, tmp_pat
 def test_uncalibrated_targets_are_masked_on_every_episode_path(tmp_path):
     pytest.importorskip("tensorflow_datasets")
     path = tmp_path / "bridge.zarr"
-    _run("convert", "rlds", "--input", BRIDGE, "--spec", "bridge", "--episodes", "0:1", "--out", path)
+    _run("convert", "rlds", "--input", BRIDGE, "--spec", "bridge", "--items", "0:1", "--out", path)
     ep = e2data.open_store(path).episode(0)
     assert ep.cameras and not any(c.calibrated for c in ep.cameras.values())
     assert ep.horizon_mask.any()  # the end of the episode alone, not a validity of any camera's targets

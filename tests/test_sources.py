@@ -51,7 +51,8 @@ def test_each_command_is_its_declaration():
     for name, source in user_facing().items():
         cmd = cmds[name]
         assert cmd.epilog == f"Example: {source.example}" and source.example.startswith(f"e2data convert {name} ")
-        assert cmd.help.split("\n")[0] == source.help.split("\n")[0].strip()
+        # the first paragraph (the CLI reflows a docstring's lines to the terminal's width)
+        assert " ".join(cmd.help.split("\n\n")[0].split()) == " ".join(source.help.split("\n\n")[0].split())
         params = {p.name: p for p in cmd.params}
         for f in dataclasses.fields(source.options):
             flag = flag_of(f)
