@@ -404,7 +404,7 @@ def _fixed_from_pnp(c, cam, K_store, ee, uv, estimate, g: Gates, eid) -> CameraC
         return CameraCalibration(c, False, False, fail, method=METHOD_PNP)
     fail = gates.pnp(r.inliers, r.detections, r.rms_px, r.track_spread_m, g, r.std_deg, r.std_mm)
     if fail is None and estimate:
-        fail = _focal_sane(r.K, cam.width)
+        fail = gates.focal_estimated(float(r.K[0, 0]), cam.width, None, g)
     if fail is None:
         fail = gates.visible(visible_fraction(r.K, r.T_base_cam, ee[:, :3, 3], cam.width, cam.height), g)
     return CameraCalibration(
@@ -426,13 +426,6 @@ def _fixed_from_pnp(c, cam, K_store, ee, uv, estimate, g: Gates, eid) -> CameraC
             "std_mm": r.std_mm,
         },
     )
-
-
-def _focal_sane(K, width: int) -> str | None:
-    hfov = float(np.degrees(2 * np.arctan2(width / 2.0, K[0, 0])))
-    if not 10.0 <= hfov <= 160.0:
-        return f"the estimated focal length {K[0, 0]:.3g} px means a {hfov:.1f} deg field of view, expected 10-160 deg"
-    return None
 
 
 def provenance(opts: Options) -> dict:

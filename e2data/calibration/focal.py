@@ -10,8 +10,9 @@ instead: the hand-eye residual has a sharp minimum at the true focal length. So:
 2. a golden-section search of the hand-eye score on all wrist frames (focal held fixed) within +-8% of the
    minimum of a parabola (in log focal) through the best sweep point and its neighbours;
 3. on every image (fixed cameras too), a polish by bundle adjustment with the focal length free, kept
-   only when it lowers the hand-eye score (else the searched focal length is used): on a textured scene it lands within 0.1% of the truth, but on weak or repetitive texture
-   (Meta-world's wood) BA drifts by several percent while the hand-eye minimum stays put.
+   only when it lowers the hand-eye score (else the searched focal length is used): on a textured scene it
+   lands within 0.1% of the truth, but on weak or repetitive texture (Meta-world's wood) BA drifts by several
+   percent while the hand-eye minimum stays put.
 
 The principal point stays at the image centre (or where the store's K puts it); pixels are square.
 """

@@ -6,6 +6,10 @@ sees: the hand-eye residuals (degrees, millimetres), a positive scale, the fract
 registered, the observability of the mount (rotation about two axes), and for fixed cameras the
 agreement of their frames, the 3D points they see and whether the end-effector projects into them.
 
+Pooled PnP of a fixed camera over many episodes (``pool.py``) adds: every episode's detections agree with
+the group's pose (a camera that moved shows there), the estimated focal length is well determined, and a
+focal length taken as known is not contradicted by the detections.
+
 Each check returns ``None`` (pass) or one sentence saying what was measured and what was expected.
 """
 
@@ -35,6 +39,9 @@ class Gates:
     min_track_spread_m: float = 0.01  # second-axis RMS spread of the end-effector track for PnP
     max_pnp_std_deg: float = 0.5  # 1-sigma PnP uncertainty of the camera rotation
     max_pnp_std_mm: float = 10.0  # 1-sigma PnP uncertainty of the camera position
+    max_episode_px: float = 3.0  # pooled PnP: median reprojection error of one episode's detections
+    max_focal_std: float = 0.02  # estimated focal length: relative 1-sigma uncertainty
+    max_focal_disagree: float = 0.02  # known K: the focal length the detections prefer may differ this much
 
 
 def trajectory(rot_spread_deg: tuple[float, float], gates: Gates) -> str | None:
@@ -130,5 +137,41 @@ def pnp(
             f"PnP is poorly conditioned: 1-sigma uncertainty {std_deg:.2f} deg / {std_mm:.0f} mm, expected <= "
             f"{gates.max_pnp_std_deg:g} deg / {gates.max_pnp_std_mm:g} mm (the end-effector track covers too "
             "little of the image or of the depth range: use a longer, wider track or a higher image resolution)"
+        )
+    return None
+
+
+def episode_agrees(median_px: float, inlier_fraction: float, n: int, group: str, n_episodes: int, g: Gates):
+    """One episode of a pooled group: its detections must reproject close to the group's pose."""
+    if median_px <= g.max_episode_px and inlier_fraction >= 0.5:
+        return None
+    return (
+        f"its {n} detections reproject {median_px:.1f} px (median) from the pose of its group {group!r} "
+        f"({n_episodes} episodes), expected <= {g.max_episode_px:g} px: did the camera move? Left uncalibrated "
+        "(give it a group of its own with --group-by)"
+    )
+
+
+def focal_estimated(focal_px: float, width: int, std_rel: float | None, g: Gates) -> str | None:
+    """An estimated focal length: a plausible field of view, and determined to ``max_focal_std``."""
+    hfov = float(np.degrees(2 * np.arctan2(width / 2.0, focal_px)))
+    if not 10.0 <= hfov <= 160.0:
+        return f"the estimated focal length {focal_px:.3g} px means a {hfov:.1f} deg field of view, expected 10-160 deg"
+    if std_rel is not None and not std_rel <= g.max_focal_std:
+        return (
+            f"the focal length is poorly determined ({focal_px:.1f} px, 1-sigma {std_rel:.1%}, expected <= "
+            f"{g.max_focal_std:.0%}): the detections need a wider spread in depth"
+        )
+    return None
+
+
+def focal_agrees(f_store: float, f_free: float, std_rel: float, g: Gates) -> str | None:
+    """``--intrinsics known``: the focal length the detections prefer (``f_free``, 1-sigma ``std_rel``) must
+    not contradict the store's: a difference beyond ``max_focal_disagree`` and 3 sigma refuses the camera."""
+    dev = f_free / f_store - 1.0
+    if abs(dev) > g.max_focal_disagree and abs(dev) > 3.0 * std_rel:
+        return (
+            f"the detections contradict the store's focal length: they fit {f_free:.1f} px ({dev:+.1%}, 1-sigma "
+            f"{std_rel:.1%}) where K says {f_store:.1f} px (use --intrinsics estimate, or fix K)"
         )
     return None

@@ -162,3 +162,86 @@ def calibrate_fixed(
         std_deg=std_deg,
         std_mm=std_mm,
     )
+
+
+@dataclass
+class Refined:
+    """A robust refinement of a PnP pose (``refine``): ``rvec``/``tvec`` map base to camera (OpenCV), K px;
+    1-sigma uncertainties from the Jacobian with the pixel noise taken as ``rms_px`` (at least 0.1 px):
+    rotation (degrees), camera centre (mm) and, when the focal length was free, ``focal_std_rel`` (relative)."""
+
+    rvec: np.ndarray
+    tvec: np.ndarray
+    K: np.ndarray
+    rms_px: float
+    std_deg: float
+    std_mm: float
+    focal_std_rel: float | None
+
+
+def refine(obj, img, K, rvec, tvec, focal: bool = False, scale_px: float = 1.0) -> Refined:
+    """Soft-L1 least squares of the reprojection error of ``obj`` (N,3) base-frame points against ``img``
+    (N,2) px over the pose (and the focal length f = fx = fy when ``focal``; principal point held), from the
+    start ``rvec``/``tvec``; residuals beyond ``scale_px`` count linearly, so a few wrong detections cannot pull
+    it. Cost: a few dozen Jacobians of N points."""
+    import cv2
+    from scipy.optimize import least_squares
+
+    obj = np.asarray(obj, dtype=np.float64).reshape(-1, 3)
+    img = np.asarray(img, dtype=np.float64).reshape(-1, 2)
+    K0 = np.asarray(K, dtype=np.float64)
+    x0 = np.concatenate([np.ravel(rvec), np.ravel(tvec)] + ([[np.log(K0[0, 0])]] if focal else []))
+
+    def unpack(x):
+        Kx = K0.copy()
+        if focal:
+            Kx[0, 0] = Kx[1, 1] = np.exp(x[6])
+        return Kx
+
+    def project(x):
+        Kx = unpack(x)
+        proj, Jall = cv2.projectPoints(obj, x[:3], x[3:6], Kx, None)
+        J = Jall[:, : 6 + focal].copy()
+        if focal:  # d/d(log f) with fx = fy = f
+            J[:, 6] = (Jall[:, 6] + Jall[:, 7]) * Kx[0, 0]
+        return proj.reshape(-1), J
+
+    res = least_squares(
+        lambda x: project(x)[0] - img.ravel(),
+        x0,
+        jac=lambda x: project(x)[1],
+        loss="soft_l1",
+        f_scale=float(scale_px),
+        x_scale="jac",
+        max_nfev=200,
+    )
+    x = res.x
+    proj, J = project(x)
+    err = np.linalg.norm((proj - img.ravel()).reshape(-1, 2), axis=1)
+    rms = float(np.sqrt(np.mean(err**2))) if len(err) else float("inf")
+    try:
+        cov = np.linalg.inv(J.T @ J) * max(rms, 0.1) ** 2
+    except np.linalg.LinAlgError:
+        cov = np.full((len(x), len(x)), np.inf)
+
+    def centre(p):
+        R, _ = cv2.Rodrigues(p[:3])
+        return -R.T @ p[3:6]
+
+    Jc = np.zeros((3, len(x)))
+    for k in range(6):
+        dp = np.zeros(len(x))
+        dp[k] = 1e-6
+        Jc[:, k] = (centre(x + dp) - centre(x - dp)) / 2e-6
+    finite = np.isfinite(cov).all()
+    std_r = np.sqrt(max(np.linalg.eigvalsh(cov[:3, :3]).max(), 0.0)) if finite else float("inf")
+    std_c = np.sqrt(max(np.linalg.eigvalsh(Jc @ cov @ Jc.T).max(), 0.0)) if finite else float("inf")
+    return Refined(
+        rvec=x[:3].copy(),
+        tvec=x[3:6].copy(),
+        K=unpack(x),
+        rms_px=rms,
+        std_deg=float(np.degrees(std_r)),
+        std_mm=float(std_c * 1000.0),
+        focal_std_rel=(float(np.sqrt(max(cov[6, 6], 0.0))) if finite else float("inf")) if focal else None,
+    )

@@ -76,6 +76,7 @@ def scene_xml(tex_dir: str, width: int, height: int) -> str:
     q = Rotation.from_matrix(R_mj).as_quat(scalar_first=True)
     # the tcp site sits 0.1 m along the hand's z; the camera is given in the hand frame
     cam_pos = WRIST_MOUNT[:3, 3] + np.array([0.0, 0.0, 0.10])
+    pos, quat = " ".join(f"{v:.6f}" for v in cam_pos), " ".join(f"{v:.8f}" for v in q)
     fixed = "\n".join(
         f'<camera name="{n}" pos="{" ".join(map(str, p))}" xyaxes="{_look_at_xyaxes(p, t)}" fovy="{fov}"/>'
         for n, (p, t, fov) in FIXED_CAMERAS.items()
@@ -103,7 +104,7 @@ def scene_xml(tex_dir: str, width: int, height: int) -> str:
       <geom type="box" pos="0.025 0 0.09" size="0.005 0.01 0.025" rgba="0.85 0.85 0.9 1" contype="0" conaffinity="0"/>
       <geom type="box" pos="-0.025 0 0.09" size="0.005 0.01 0.025" rgba="0.85 0.85 0.9 1" contype="0" conaffinity="0"/>
       <site name="tcp" pos="0 0 0.10"/>
-      <camera name="wrist" pos="{" ".join(f"{v:.6f}" for v in cam_pos)}" quat="{" ".join(f"{v:.8f}" for v in q)}" fovy="{WRIST_FOVY}"/>
+      <camera name="wrist" pos="{pos}" quat="{quat}" fovy="{WRIST_FOVY}"/>
     </body>
   </worldbody>
 </mujoco>"""

@@ -1,0 +1,286 @@
+"""One fixed camera shared by a group of episodes, calibrated by PnP of all their end-effector detections.
+
+A camera that did not move between episodes (one scene, one lab setup) sees many end-effector tracks; one
+track is short and often nearly a line, the pooled tracks cover the workspace. Per group and camera:
+
+1. every episode's detections ``uv`` (T,2) px (NaN = none) are paired with the end-effector points (the origin
+   of ``T_base_ee``, base frame, metres) and pooled;
+2. RANSAC PnP (``pnp.calibrate_fixed``; with ``estimate`` a focal sweep first), then a soft-L1 refinement of
+   the inliers (``pnp.refine``; the focal length free with ``estimate``);
+3. each episode's detections are reprojected through the group's pose: an episode whose median error exceeds
+   ``Gates.max_episode_px`` (or with fewer than half its detections within the RANSAC threshold) does not
+   belong to the pose (the camera moved, or the detections are wrong) and is set aside; the group is solved
+   again without it until no episode changes side. The set-aside episodes are reported one line each and left
+   uncalibrated (they are not split into groups of their own: give them one with ``--group-by``);
+4. the gates of ``gates.py`` on the pooled result (count, track spread, inlier share, reprojection RMS, 1-sigma
+   uncertainty of rotation and position, the focal length: well determined when estimated, not contradicted
+   by the detections when taken as known), then per episode whether the end-effector projects into the image.
+
+Output: T_base_cam (camera -> base, OpenCV axes, metres) and K (px) per group, applied to every agreeing
+episode. Episodes are identified by their store index.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import geometry
+from . import gates, pnp
+from .gates import Gates
+
+METHOD_POOLED = "pooled pnp of end-effector detections"
+MAX_ROUNDS = 4
+
+
+@dataclass
+class Track:
+    """One episode's detections in the camera: ``p_base`` (T,3) m, ``uv`` (T,2) px (NaN = not detected)."""
+
+    episode: int
+    p_base: np.ndarray
+    uv: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        return np.isfinite(self.uv).all(axis=1) & np.isfinite(self.p_base).all(axis=1)
+
+
+@dataclass
+class EpisodeFit:
+    detections: int
+    median_px: float
+    inlier_fraction: float
+    agrees: bool
+
+
+@dataclass
+class GroupResult:
+    """The pooled calibration of one camera in one group. ``message`` says why it failed (``ok`` False);
+    ``fits`` has every episode with detections, ``outliers`` the ones set aside (not calibrated)."""
+
+    group: str
+    ok: bool
+    message: str = ""
+    T_base_cam: np.ndarray | None = None
+    K: np.ndarray | None = None
+    rms_px: float | None = None
+    std_deg: float | None = None
+    std_mm: float | None = None
+    focal_std_rel: float | None = None
+    focal_check: dict | None = None
+    inliers: int = 0
+    detections: int = 0
+    track_spread_m: float = 0.0
+    fits: dict[int, EpisodeFit] = field(default_factory=dict)
+    outliers: list[int] = field(default_factory=list)
+    rounds: int = 0
+
+    def record(self) -> dict:
+        """The group's part of each episode's provenance."""
+        return {
+            "group": self.group,
+            "group_episodes": len(self.fits) - len(self.outliers),
+            "set_aside": list(self.outliers),
+            "inliers": self.inliers,
+            "detections": self.detections,
+            "track_spread_m": self.track_spread_m,
+            "std_deg": self.std_deg,
+            "std_mm": self.std_mm,
+            "focal_std_rel": self.focal_std_rel,
+            "focal_check": self.focal_check,
+        }
+
+
+def _pooled(tracks: list[Track]):
+    obj = np.concatenate([t.p_base[t.ok] for t in tracks]) if tracks else np.zeros((0, 3))
+    img = np.concatenate([t.uv[t.ok] for t in tracks]) if tracks else np.zeros((0, 2))
+    return obj.astype(np.float64), img.astype(np.float64)
+
+
+def _solve(tracks: list[Track], K, width, height, estimate: bool, reproj_px: float):
+    """RANSAC PnP and the robust refinement of the pooled tracks: (Refined, inlier count) or None."""
+    import cv2
+
+    obj, img = _pooled(tracks)
+    r = pnp.calibrate_fixed(obj, img, None if estimate else K, width, height, reproj_px=reproj_px)
+    if r is None:
+        return None
+    T_cam_base = geometry.inv(r.T_base_cam)
+    rvec, _ = cv2.Rodrigues(T_cam_base[:3, :3])
+    err = _errors(obj, img, r.K, r.T_base_cam)
+    inl = err < reproj_px
+    if inl.sum() < 6:
+        return None
+    ref = pnp.refine(obj[inl], img[inl], r.K, rvec, T_cam_base[:3, 3], focal=estimate, scale_px=max(r.rms_px, 0.5))
+    return ref, int(inl.sum())
+
+
+def _errors(obj, img, K, T_base_cam) -> np.ndarray:
+    uv, z = geometry.project(K, T_base_cam, obj)
+    err = np.linalg.norm(uv - img, axis=1)
+    return np.where(z > 0, err, np.inf)
+
+
+def _pose(ref: pnp.Refined) -> np.ndarray:
+    import cv2
+
+    R, _ = cv2.Rodrigues(ref.rvec)
+    return geometry.inv(geometry.make_pose(R, ref.tvec))
+
+
+def calibrate_group(
+    tracks: list[Track], K: np.ndarray, width: int, height: int, estimate: bool, g: Gates, group: str
+) -> GroupResult:
+    """Pooled PnP of one camera over the ``tracks`` of one group (see the module docstring). ``K`` (3,3) px:
+    the store's (held with ``estimate`` False; its principal point is not used with ``estimate``, which puts
+    it at the image centre)."""
+    reproj_px = max(2.0, 2 * g.max_pnp_px)
+    out = GroupResult(group, False)
+    tracks = [t for t in tracks if t.ok.any()]
+    kept = [t.episode for t in tracks]
+    by_ep = {t.episode: t for t in tracks}
+    sol = None
+    for rnd in range(MAX_ROUNDS):
+        out.rounds = rnd + 1
+        obj, img = _pooled([by_ep[e] for e in kept])
+        spread = pnp.track_spread(obj)
+        sol = _solve([by_ep[e] for e in kept], K, width, height, estimate, reproj_px) if len(obj) >= 6 else None
+        if sol is None:
+            out.message = (
+                gates.pnp(0, len(obj), float("inf"), spread, g) or "PnP found no pose consistent with the detections"
+            )
+            out.detections, out.track_spread_m = len(obj), spread
+            return out
+        T = _pose(sol[0])
+        fits = {}
+        for t in tracks:
+            e = _errors(t.p_base[t.ok], t.uv[t.ok], sol[0].K, T)
+            fits[t.episode] = EpisodeFit(int(len(e)), float(np.median(e)), float(np.mean(e < reproj_px)), True)
+        n_kept = len(kept)
+        for f in fits.values():
+            f.agrees = gates.episode_agrees(f.median_px, f.inlier_fraction, f.detections, group, n_kept, g) is None
+        new = [e for e in kept if fits[e].agrees]
+        out.fits = fits
+        if new == kept or not new:
+            break
+        kept = new
+    out.outliers = [e for e in out.fits if e not in kept or not out.fits[e].agrees]
+    kept = [e for e in kept if e not in out.outliers]
+    if not kept:
+        out.message = f"no episode of group {group!r} agrees with a common camera pose (every one set aside)"
+        return out
+    ref, n_inl = sol
+    obj, _ = _pooled([by_ep[e] for e in kept])
+    out.T_base_cam, out.K, out.rms_px = _pose(ref), ref.K, ref.rms_px
+    out.std_deg, out.std_mm, out.focal_std_rel = ref.std_deg, ref.std_mm, ref.focal_std_rel
+    out.inliers, out.detections, out.track_spread_m = n_inl, len(obj), pnp.track_spread(obj)
+    fail = gates.pnp(n_inl, len(obj), ref.rms_px, out.track_spread_m, g, ref.std_deg, ref.std_mm)
+    if fail is None and estimate:
+        fail = gates.focal_estimated(float(ref.K[0, 0]), width, ref.focal_std_rel, g)
+    if fail is None and not estimate:
+        fail = _focal_check(out, [by_ep[e] for e in kept], ref, g)
+    out.ok, out.message = fail is None, fail or ""
+    return out
+
+
+def _focal_check(out: GroupResult, tracks: list[Track], ref: pnp.Refined, g: Gates) -> str | None:
+    """With K known: refine once more with the focal length free and compare (``gates.focal_agrees``)."""
+    obj, img = _pooled(tracks)
+    inl = _errors(obj, img, ref.K, out.T_base_cam) < max(2.0, 2 * g.max_pnp_px)
+    free = pnp.refine(obj[inl], img[inl], ref.K, ref.rvec, ref.tvec, focal=True, scale_px=max(ref.rms_px, 0.5))
+    f0, f1 = float(ref.K[0, 0]), float(free.K[0, 0])
+    out.focal_check = {"store_px": f0, "detections_px": f1, "std_rel": free.focal_std_rel}
+    return gates.focal_agrees(f0, f1, free.focal_std_rel, g)
+
+
+def calibrate_groups(episodes: dict, groups: dict[str, list[int]], opts, tracks_of, log=None) -> dict:
+    """Calibrate ``opts.fixed`` cameras (``episode.Options``) by pooled PnP per group. ``episodes``: store index
+    -> ``reader.EpisodeView``; ``groups``: name -> store indices; ``tracks_of(ep, camera)`` -> (T,2) px of
+    the end-effector point (NaN = not detected). Returns store index -> ``EpisodeCalibration``."""
+    import time
+
+    from ..errors import EpisodeError
+    from .episode import CameraCalibration, EpisodeCalibration, _constant_K, visible_fraction
+
+    say = log or (lambda msg: None)
+    estimate = opts.intrinsics == "estimate"
+    g = opts.gates
+    results = {i: EpisodeCalibration(i, episodes[i].source_id, {}) for idx in groups.values() for i in idx}
+
+    def failed(i, c, message):
+        results[i].cameras[c] = CameraCalibration(c, False, False, message, method=METHOD_POOLED)
+
+    for name, idx in groups.items():
+        for c in opts.fixed:
+            t0 = time.perf_counter()
+            tracks, Ks = [], {}
+            for i in idx:
+                ep = episodes[i]
+                ee = np.asarray(ep.ee_pose, dtype=np.float64)
+                try:
+                    Ks[i] = _constant_K(ep, c)
+                except EpisodeError as exc:
+                    failed(i, c, f"{exc.field}: {exc.expected}")
+                    continue
+                say(f"group {name}: {c}: detections of episode {i}")
+                uv = np.asarray(tracks_of(ep, c), dtype=np.float64)
+                if uv.shape != (len(ee), 2):
+                    del Ks[i]
+                    failed(i, c, f"detections/{c}: shape ({len(ee)}, 2) (one pixel per step), got {uv.shape}")
+                    continue
+                tracks.append(Track(i, ee[:, :3, 3], uv))
+            cams = {(episodes[i].cameras[c].width, episodes[i].cameras[c].height) for i in Ks}
+            ref = next(iter(Ks.values()), None)
+            if len(cams) > 1 or (
+                ref is not None and not estimate and any(not np.allclose(k, ref, rtol=1e-6) for k in Ks.values())
+            ):
+                for i in Ks:
+                    failed(
+                        i,
+                        c,
+                        f"the episodes of group {name!r} store different image sizes or K for it: "
+                        "group by camera setup",
+                    )
+                continue
+            if ref is None:
+                continue
+            W, H = cams.pop()
+            say(f"group {name}: {c}: pooled PnP of {len(tracks)} episodes")
+            res = calibrate_group(tracks, ref, W, H, estimate, g, name)
+            n_kept = len(res.fits) - len(res.outliers)
+            for t in tracks:
+                i, ep = t.episode, episodes[t.episode]
+                fit = res.fits.get(i)
+                if fit is None:
+                    failed(
+                        i,
+                        c,
+                        f"no end-effector detection in its frames: nothing shows it shares the pose of group {name!r}",
+                    )
+                    continue
+                if i in res.outliers:
+                    fail = gates.episode_agrees(fit.median_px, fit.inlier_fraction, fit.detections, name, n_kept, g)
+                elif not res.ok:
+                    fail = res.message
+                else:
+                    vis = visible_fraction(res.K, res.T_base_cam, t.p_base, W, H)
+                    fail = gates.visible(vis, g)
+                results[i].cameras[c] = CameraCalibration(
+                    c,
+                    False,
+                    fail is None,
+                    fail or "",
+                    T=res.T_base_cam,
+                    K=res.K,
+                    focal_estimated=estimate,
+                    method=METHOD_POOLED,
+                    reproj_px=res.rms_px,
+                    frames=[int(s) for s in np.flatnonzero(t.ok)],
+                    extra={**res.record(), "episode_median_px": fit.median_px, "episode_detections": fit.detections},
+                )
+            dt = time.perf_counter() - t0
+            for i in idx:
+                results[i].seconds += dt / max(len(idx), 1)
+    return results
