@@ -64,8 +64,13 @@ def build(cfg: DetectorConfig):
     w = cfg.width
     c1, c2, c3, c4 = w, 2 * w, 4 * w, 4 * w
 
-    def conv(a, b, stride=1):
-        return nn.Sequential(nn.Conv2d(a, b, 3, stride, 1, bias=False), nn.GroupNorm(8, b), nn.ReLU(inplace=True))
+    def conv(a, b, stride=1, k=3):
+        return nn.Sequential(
+            nn.Conv2d(a, b, k, stride, k // 2, bias=False), nn.GroupNorm(min(8, b // 2), b), nn.ReLU(inplace=True)
+        )
+
+    def merge(a, b):  # skip + upsampled features: a 1x1 mix, then one 3x3 (none at S/2, the costliest scale)
+        return nn.Sequential(conv(a, b, k=1), conv(b, b)) if b != c1 else conv(a, b, k=1)
 
     class HeatmapNet(nn.Module):
         def __init__(self):
@@ -74,7 +79,7 @@ def build(cfg: DetectorConfig):
             self.s2 = nn.Sequential(conv(c1, c2, 2), conv(c2, c2))  # S/4
             self.s3 = nn.Sequential(conv(c2, c3, 2), conv(c3, c3))  # S/8
             self.s4 = nn.Sequential(conv(c3, c4, 2), conv(c4, c4))  # S/16
-            self.u3, self.u2, self.u1 = conv(c4 + c3, c3), conv(c3 + c2, c2), conv(c2 + c1, c1)
+            self.u3, self.u2, self.u1 = merge(c4 + c3, c3), merge(c3 + c2, c2), merge(c2 + c1, c1)
             self.head = nn.Conv2d(c1, 1, 1)
             self.absent = nn.Linear(c4, 1)
 
@@ -156,6 +161,17 @@ class Detector:
                 u, c = decode(self.model(x), S)
                 uv[a : a + batch] = to_stored(u.double().numpy(), W, H, S)
                 conf[a : a + batch] = c.double().numpy()
+        return uv, conf
+
+    def track(self, cam, min_confidence: float, batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
+        """Detections in every frame of a stored camera (``reader.CameraView``): (uv (T,2) px, NaN where the
+        confidence is below ``min_confidence``; confidence (T,))."""
+        T = len(cam)
+        uv, conf = np.zeros((T, 2)), np.zeros(T)
+        for a in range(0, T, batch):
+            frames = np.stack([cam.frame(t) for t in range(a, min(T, a + batch))])
+            uv[a : a + len(frames)], conf[a : a + len(frames)] = self.detect(frames, batch)
+        uv[conf < min_confidence] = np.nan
         return uv, conf
 
 

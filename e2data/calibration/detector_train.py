@@ -58,7 +58,7 @@ def gather(opts: TrainOptions, progress: Callable[[str], None] | None = None) ->
     from ..store.reader import open_store
 
     S = opts.size
-    window = max(2, S // 32)
+    window = max(2, round(S / 48))  # label-check patch radius, input px
     imgs, uvs, vis, whs, units = [], [], [], [], []
     checks, n_units = [], 0
     for path in opts.stores:
@@ -103,8 +103,8 @@ def gather(opts: TrainOptions, progress: Callable[[str], None] | None = None) ->
             if not chk.ok:
                 raise E2DataError(
                     f"{path}: camera {c}: its stored calibration does not put the end-effector where the images "
-                    f"show it: {chk.describe()}; expected >= {labels.MIN_SCORE:.0%} (a wrong K or T_base_cam? "
-                    "calibrate it first or leave it out with --cameras)"
+                    f"show it: {chk.describe()} (a wrong K or T_base_cam? calibrate it first or leave it out "
+                    "with --cameras)"
                 )
     if not imgs or not np.concatenate(vis).any():
         raise E2DataError(
@@ -126,17 +126,17 @@ def gather(opts: TrainOptions, progress: Callable[[str], None] | None = None) ->
 
 
 def _moved_pairs(frames, uv, ok, min_px: float, per_episode: int = 12) -> list:
-    """(image a, image b, label a) for up to ``per_episode`` frames a with a label, b the next gathered frame
-    whose end-effector projection is at least ``min_px`` away (input px)."""
+    """(image a, image b, label a, label b) for up to ``per_episode`` frames a with a label, b the next
+    gathered frame with a label at least ``min_px`` away (input px)."""
     out = []
     for a in np.flatnonzero(ok):
         d = np.linalg.norm(uv[a + 1 :] - uv[a], axis=1)
-        far = np.flatnonzero(np.isfinite(d) & (d >= min_px))
+        far = np.flatnonzero(ok[a + 1 :] & (d >= min_px))
         if len(far):
             out.append((a, a + 1 + int(far[0])))
     keep = np.unique(np.linspace(0, len(out) - 1, min(len(out), per_episode)).round().astype(int)) if out else []
-    f = lambda i: frames[i].astype(np.float32) / 255.0  # noqa: E731
-    return [(f(out[k][0]), f(out[k][1]), uv[out[k][0]]) for k in keep]
+    im = frames.astype(np.float32) / 255.0
+    return [(im[out[k][0]], im[out[k][1]], uv[out[k][0]], uv[out[k][1]]) for k in keep]
 
 
 def heat_target(uv, visible, size: int):
@@ -222,7 +222,7 @@ def train(opts: TrainOptions, progress: Callable[[int, str], None] | None = None
         loss.backward()
         optim.step()
         sched.step()
-        losses.append(float(loss))
+        losses.append(loss.item())
         if progress:
             progress(1, f"training: loss {np.mean(losses[-50:]):.3f}")
     det = Detector(cfg, model)

@@ -32,7 +32,9 @@ class Options:
     """``wrist``: the wrist camera (its mount is estimated unless ``wrist_mount='known'``, then its stored
     poses are the reference); ``fixed``: fixed cameras; ``intrinsics``: 'known' (the store's K, held
     fixed) or 'estimate' (focal lengths estimated, principal point kept); ``frames``: wrist frames used;
-    ``detections``: camera -> (T,2) px of the end-effector point for the PnP fallback (NaN = unseen)."""
+    ``detections``: camera -> (T,2) px of the end-effector point for the PnP fallback (NaN = unseen);
+    ``group_by``, ``detector``, ``min_confidence``: how pooled fixed-camera runs grouped episodes and found
+    the end-effector (``pool.py``), kept for the provenance."""
 
     wrist: str | None = None
     fixed: tuple[str, ...] = ()
@@ -44,6 +46,9 @@ class Options:
     gates: Gates = field(default_factory=Gates)
     detections: dict[str, np.ndarray] = field(default_factory=dict)
     workdir: str | None = None
+    group_by: str | None = None
+    detector: str | None = None
+    min_confidence: float | None = None
 
     def as_dict(self) -> dict:
         return {
@@ -56,6 +61,8 @@ class Options:
             "seed": self.seed,
             "gates": dict(self.gates.__dict__),
             "detections": sorted(self.detections),
+            **({"group_by": self.group_by} if self.group_by else {}),
+            **({"detector": self.detector, "min_confidence": self.min_confidence} if self.detector else {}),
         }
 
 
@@ -250,7 +257,7 @@ def calibrate_episode(ep, opts: Options, log: Callable[[str], None] | None = Non
                 False,
                 False,
                 "a fixed camera needs --wrist (joint reconstruction) or "
-                "2D end-effector detections (--detections) to be calibrated",
+                "2D end-effector detections (--detections or --detector) to be calibrated",
             )
         out.cameras[c] = res
     out.seconds = time.perf_counter() - t_start

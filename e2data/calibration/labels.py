@@ -11,14 +11,17 @@ A store whose calibration is wrong (a K with its principal point or rows flipped
 inverted) teaches the detector the wrong place, so every (store, camera) is checked before training:
 
 * with a robot mask: the fraction of labels in view that fall on the gripper (``>= MIN_MASK_SCORE``);
-* without one: the robot moves and the background does not (the camera is fixed), so the pixels around the
-  point where the end-effector *was* change when it moves away. For pairs of frames whose labels are at least
-  ``2 * window`` apart, ``score`` is the fraction whose label window holds a changed pixel (mean absolute
-  RGB difference > ``CHANGE``), and ``chance`` the same fraction at the labels of *other* pairs (other steps,
-  the same image statistics). Right labels give ``score`` near 1; wrong ones give about ``chance``.
+* without one: the camera is fixed and the end-effector moves, so the patch at the label (``window`` px
+  around it) should follow it: for two frames a, b with labels at least ``2 * window`` apart, the patch at
+  a's label in a looks more like the patch at b's label in b than like what replaced either (the same place
+  in the other frame). ``score`` is the fraction of such moves where it does; ``chance`` the same fraction
+  for labels shifted by ``RING`` windows (the median of 8 directions: the arm beside the end-effector
+  follows it too, the background does not). Right labels score well above chance; a flipped K or a
+  transposed pose puts the labels on unrelated places, which score like chance (or have no label in view).
 
-``check`` passes when ``score >= MIN_SCORE`` and ``score >= chance + MIN_LIFT``. Cost: a few resized frames
-per episode, no network.
+``ok`` needs ``score >= MIN_SCORE`` and ``score >= chance + MIN_LIFT`` over ``MIN_PAIRS`` moves (the mask
+check: ``score >= MIN_MASK_SCORE``). It catches gross errors, not pixels. Cost: a few resized frames per
+episode, no network.
 """
 
 from __future__ import annotations
@@ -31,10 +34,11 @@ from .. import geometry
 
 GRIPPER = 2  # robot_mask label of the gripper
 MASK_RADIUS = 2  # px at the stored resolution
-CHANGE = 20.0 / 255.0  # mean absolute RGB difference of a changed pixel (images in [0, 1])
-MIN_SCORE = 0.6
+MIN_SCORE = 0.3
+MIN_LIFT = 0.2
+MIN_PAIRS = 10
+RING = 3.0  # windows: the offsets at which the chance level of the motion check is measured
 MIN_MASK_SCORE = 0.5  # the gripper may be occluded in some frames
-MIN_LIFT = 0.25
 
 
 def project_ee(K: np.ndarray, T_base_cam: np.ndarray, ee_pose: np.ndarray, width: int, height: int):
@@ -84,35 +88,46 @@ class LabelCheck:
     def ok(self) -> bool:
         if self.method == "mask":
             return self.pairs > 0 and self.score >= MIN_MASK_SCORE
-        return self.pairs > 0 and self.score >= MIN_SCORE and self.score >= self.chance + MIN_LIFT
+        return self.pairs >= MIN_PAIRS and self.score >= MIN_SCORE and self.score >= self.chance + MIN_LIFT
 
     def describe(self) -> str:
         if self.method == "mask":
             return f"{self.score:.0%} of {self.pairs} labels in view on the gripper (robot mask)"
         return (
-            f"the image changes around {self.score:.0%} of {self.pairs} labels as the end-effector moves away "
-            f"({self.chance:.0%} at other steps' labels)"
+            f"the image at the label follows the end-effector in {self.score:.0%} of {self.pairs} moves "
+            f"({self.chance:.0%} {RING:g} windows beside it)"
         )
 
 
-def _window_changed(diff: np.ndarray, uv: np.ndarray, r: int) -> bool:
-    H, W = diff.shape
-    u, v = int(round(uv[0])), int(round(uv[1]))
-    win = diff[max(0, v - r) : min(H, v + r + 1), max(0, u - r) : min(W, u + r + 1)]
-    return bool(win.size and (win > CHANGE).any())
+def _patch(img: np.ndarray, uv: np.ndarray, r: int) -> np.ndarray:
+    H, W = img.shape[:2]
+    u = min(max(int(round(uv[0])), 0), W - 1)
+    v = min(max(int(round(uv[1])), 0), H - 1)
+    return np.pad(img, ((r, r), (r, r), (0, 0)), mode="edge")[v : v + 2 * r + 1, u : u + 2 * r + 1]
 
 
-def motion_check(pairs: list[tuple[np.ndarray, np.ndarray, np.ndarray]], window: int) -> LabelCheck:
-    """``pairs``: (image_a, image_b, uv_a) with images (H,W,3) float in [0, 1] of one fixed camera and the
-    label of a; the end-effector moved at least ``2 * window`` px from a to b."""
+def follows(pairs, r: int, offset=(0.0, 0.0)) -> float:
+    """Fraction of ``pairs`` (image a, image b, label a, label b) where the patch at label a in a is closer to
+    the patch at label b in b than to what replaced either of them (label a in b, label b in a), every
+    label shifted by ``offset`` px."""
+    d = np.asarray(offset, dtype=np.float64)
+    hits = []
+    for fa, fb, ua, ub in pairs:
+        pa, pb = _patch(fa, ua + d, r), _patch(fb, ub + d, r)
+        replaced = min(np.abs(pa - _patch(fb, ua + d, r)).mean(), np.abs(pb - _patch(fa, ub + d, r)).mean())
+        hits.append(np.abs(pa - pb).mean() < replaced)
+    return float(np.mean(hits)) if hits else 0.0
+
+
+def motion_check(pairs, window: int) -> LabelCheck:
+    """``pairs``: (image a, image b, label a, label b): images (H,W,3) float in [0, 1] of one fixed camera,
+    labels in px, at least ``2 * window`` px apart. ``chance``: the median of ``follows`` at 8 offsets of
+    ``RING`` windows around the labels."""
     if not pairs:
         return LabelCheck("motion", 0.0, 0.0, 0)
-    diffs = [np.abs(a - b).mean(axis=2) for a, b, _ in pairs]
-    hits = [_window_changed(d, uv, window) for d, (_, _, uv) in zip(diffs, pairs)]
-    n = len(pairs)
-    shift = max(1, n // 2)  # another pair's label: same camera, same kind of place, wrong step
-    chance = [_window_changed(diffs[i], pairs[(i + shift) % n][2], window) for i in range(n)] if n > 1 else [0.0]
-    return LabelCheck("motion", float(np.mean(hits)), float(np.mean(chance)), n)
+    ring = [RING * window * np.array([np.cos(a), np.sin(a)]) for a in np.arange(8) * np.pi / 4]
+    chance = float(np.median([follows(pairs, window, d) for d in ring]))
+    return LabelCheck("motion", follows(pairs, window), chance, len(pairs))
 
 
 def mask_check(on_gripper: np.ndarray) -> LabelCheck:

@@ -20,6 +20,16 @@ app = typer.Typer(
 )
 
 
+detector_app = typer.Typer(
+    name="detector",
+    help="Train an end-effector detector on calibrated stores, for `calibrate run --fixed ... --detector`.\n\n"
+    "Example: e2data calibrate detector train --store sim.zarr --out det.pt",
+    no_args_is_help=True,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+app.add_typer(detector_app, name="detector")
+
+
 def register(root: typer.Typer) -> None:
     root.add_typer(app, name="calibrate")
 
@@ -50,8 +60,57 @@ def _brief(record: dict) -> dict:
         "residual_rot_deg",
         "residual_trans_mm",
         "reproj_px",
+        "std_deg",
+        "std_mm",
+        "focal_std_rel",
+        "group",
     )
     return {**{k: record[k] for k in keep if record.get(k) is not None}, "frames_used": len(record.get("frames", []))}
+
+
+def _detect(s, idx, cameras, det, min_confidence: float) -> dict:
+    """'<episode>/<camera>' -> (T,2) px detected by ``det`` (NaN below ``min_confidence``), as --detections."""
+    out = {}
+    with progress_bar() as bar:
+        task = bar.add_task("detecting the end-effector", total=len(idx) * len(cameras))
+        for i in idx:
+            ep = s.episode(i)
+            for c in cameras:
+                if c in ep.cameras:
+                    out[f"{i}/{c}"] = det.track(ep.cameras[c], min_confidence)[0]
+                bar.advance(task)
+    return out
+
+
+def _tracks(dets: dict, det, min_confidence: float):
+    """``tracks_of(ep, camera)`` for pooling: the detector's (NaN below ``min_confidence``), else the
+    --detections array '<episode>/<camera>' or '<camera>', else none (all NaN)."""
+    import numpy as np
+
+    def tracks_of(ep, c):
+        if det is not None:
+            return det.track(ep.cameras[c], min_confidence)[0]
+        found = dets.get(f"{ep.index}/{c}", dets.get(c))
+        return np.full((len(ep), 2), np.nan) if found is None else found
+
+    return tracks_of
+
+
+def _groups(s, idx: list[int], group_by: str | None) -> dict[str, list[int]]:
+    """Group name -> the selected episodes with that value of ``group_by`` (SQL over the episode table);
+    without it, each episode alone."""
+    if not group_by:
+        return {f"episode {i}": [i] for i in idx}
+    from ..curation import sql
+
+    expr = group_by.strip()
+    con = sql.EpisodeSQL(s, needed=sql.referenced_tables(expr), columns=sql.tables.optional_columns(expr))
+    _, rows = con.query(f"SELECT index, ({expr}) FROM episodes ORDER BY index", what=f"--group-by {group_by!r}")
+    chosen, groups = set(idx), {}
+    for i, value in rows:
+        if i in chosen:
+            groups.setdefault("null" if value is None else str(value), []).append(int(i))
+    return groups
 
 
 def _compare(ep, res) -> dict | None:
@@ -110,7 +169,8 @@ def run(
         str | None,
         typer.Option(
             "--fixed",
-            help="Fixed cameras, comma-separated: T_base_cam from the joint reconstruction with the wrist frames (or PnP of --detections).",
+            help="Fixed cameras, comma-separated: T_base_cam from the joint reconstruction with the wrist frames "
+            "(or PnP of --detections / --detector).",
             show_default=False,
         ),
     ] = None,
@@ -124,7 +184,8 @@ def run(
         str,
         typer.Option(
             "--wrist-mount",
-            help="estimate: solve the wrist mount; known: trust the stored wrist poses and calibrate only --fixed cameras.",
+            help="estimate: solve the wrist mount; known: trust the stored wrist poses and calibrate only --fixed "
+            "cameras.",
         ),
     ] = "estimate",
     frames: Annotated[
@@ -139,7 +200,33 @@ def run(
         str | None,
         typer.Option(
             "--detections",
-            help="An .npz of 2D end-effector tracks, arrays '<camera>' or '<episode>/<camera>' of shape (T,2) px (NaN = unseen), for PnP of fixed cameras.",
+            help="An .npz of 2D end-effector tracks, arrays '<camera>' or '<episode>/<camera>' of shape (T,2) px "
+            "(NaN = unseen), for PnP of fixed cameras.",
+            show_default=False,
+        ),
+    ] = None,
+    detector: Annotated[
+        str | None,
+        typer.Option(
+            "--detector",
+            help="An end-effector detector (e2data calibrate detector train) that finds the end-effector in every "
+            "frame of the --fixed cameras, for PnP.",
+            show_default=False,
+        ),
+    ] = None,
+    min_confidence: Annotated[
+        float,
+        typer.Option(
+            "--min-confidence", min=0.0, max=1.0, help="With --detector: drop detections less confident than this."
+        ),
+    ] = 0.5,
+    group_by: Annotated[
+        str | None,
+        typer.Option(
+            "--group-by",
+            help="SQL expression over the episode table (see `e2data episodes --help`), e.g. meta_scene: the "
+            "episodes with one value share each fixed camera, solved once from all their detections "
+            "\\[default: each episode alone].",
             show_default=False,
         ),
     ] = None,
@@ -172,6 +259,10 @@ def run(
     calibrated cameras' targets are recomputed from the new poses and become valid (an uncalibrated camera's
     targets are masked until then; `e2data validate` counts the cameras still uncalibrated).
 
+    Fixed cameras without --wrist are solved by PnP of end-effector detections (--detections, or --detector
+    on every frame) pooled over each --group-by group: RANSAC, a robust refinement, the gates; episodes whose
+    detections disagree with their group's pose (a camera that moved) are reported and left uncalibrated.
+
     Exit status: 0 all requested cameras calibrated; 3 some failed (the rest written with --write); 1 none.
     """
     from dataclasses import replace
@@ -193,6 +284,17 @@ def run(
         raise E2DataError(f"--intrinsics {intrinsics!r}: expected known or estimate")
     if wrist_mount not in ("known", "estimate"):
         raise E2DataError(f"--wrist-mount {wrist_mount!r}: expected known or estimate")
+    if detector and detections:
+        raise E2DataError("give --detections (given tracks) or --detector (detect them), not both")
+    if group_by and wrist:
+        raise E2DataError("--group-by pools fixed-camera detections; calibrate --wrist episodes one at a time")
+    if (detector or group_by) and not fixed_cams:
+        raise E2DataError("--detector and --group-by calibrate --fixed cameras: name them with --fixed")
+    det = None
+    if detector:
+        from ..calibration import detector as det_mod
+
+        det = det_mod.load(detector)
     s = open_store(path)
     idx = [s.episode(episode).index] if episode is not None else list(range(len(s))[parse_range(episodes)])
     if where:  # the shared selection (e2data episodes --where), within the range
@@ -208,14 +310,26 @@ def run(
         fixed_frames=fixed_frames,
         seed=seed,
         gates=replace(Gates(), max_rot_deg=max_residual_deg, max_trans_mm=max_residual_mm),
+        group_by=group_by,
+        detector=detector,
+        min_confidence=min_confidence if detector else None,
     )
-    results, to_write, failures, n_skipped = _calibrate_episodes(s, idx, base, _load_detections(detections))
+    if wrist:
+        dets = _load_detections(detections)
+        if det is not None:
+            dets.update(_detect(s, idx, fixed_cams, det, min_confidence))
+        results, to_write, failures, n_skipped = _calibrate_episodes(s, idx, base, dets)
+    else:
+        tracks = _tracks(_load_detections(detections), det, min_confidence)
+        results, to_write, failures, n_skipped = _calibrate_groups(s, idx, base, _groups(s, idx, group_by), tracks)
     report = _report(results, compare)
     version = None
     if write and to_write:
         prov = {
             **provenance(base),
-            "method": "e2data calibrate (COLMAP SfM + scale-aware hand-eye; PnP fallback)",
+            "method": "e2data calibrate (COLMAP SfM + scale-aware hand-eye; PnP fallback)"
+            if wrist
+            else "e2data calibrate (pooled PnP of end-effector detections)",
             "results": report,
         }
         version = calibrations.write_version(path, to_write, prov)
@@ -250,8 +364,6 @@ def _calibrate_episodes(s, idx: list[int], base, dets: dict):
     to_write [(episode, {camera: arrays})], failure lines, number of cameras of episodes that failed whole)."""
     from dataclasses import replace
 
-    import numpy as np
-
     from ..calibration.episode import calibrate_episode
     from ..errors import E2DataError, EpisodeError
 
@@ -283,19 +395,51 @@ def _calibrate_episodes(s, idx: list[int], base, dets: dict):
                 continue
             results.append((ep, r))
             failures += r.failures()
-            good = {
-                c: {
-                    "poses": res.poses(ep.ee_pose),
-                    "K": np.broadcast_to(res.K, (len(ep), 3, 3)).copy(),
-                    "record": _brief(res.record()),
-                }
-                for c, res in r.cameras.items()
-                if res.ok
-            }
+            good = _passed(ep, r)
             if good:
                 to_write.append((ep, good))
             bar.advance(task)
     return results, to_write, failures, n_skipped
+
+
+def _passed(ep, r) -> dict:
+    """{camera: arrays to write} of the cameras of one episode's result that passed."""
+    import numpy as np
+
+    return {
+        c: {
+            "poses": res.poses(ep.ee_pose),
+            "K": np.broadcast_to(res.K, (len(ep), 3, 3)).copy(),
+            "record": _brief(res.record()),
+        }
+        for c, res in r.cameras.items()
+        if res.ok
+    }
+
+
+def _calibrate_groups(s, idx: list[int], base, groups: dict[str, list[int]], tracks_of):
+    """Pooled PnP of the fixed cameras per group (``calibration.pool``); returns what ``_calibrate_episodes``
+    returns."""
+    from ..calibration.pool import calibrate_groups
+    from ..errors import E2DataError
+
+    episodes = {i: s.episode(i) for i in idx}
+    for i, ep in episodes.items():
+        for c in base.fixed:
+            if c not in ep.cameras:
+                raise E2DataError(f"episode {i} ({ep.source_id}): no camera {c!r}; cameras: {', '.join(ep.cameras)}")
+    with progress_bar() as bar:
+        task = bar.add_task("calibrating", total=None)
+        by_ep = calibrate_groups(episodes, groups, base, tracks_of, log=lambda msg: bar.update(task, description=msg))
+    results, to_write, failures = [], [], []
+    for i in idx:
+        ep, r = episodes[i], by_ep[i]
+        results.append((ep, r))
+        failures += r.failures()
+        good = _passed(ep, r)
+        if good:
+            to_write.append((ep, good))
+    return results, to_write, failures, 0
 
 
 def _report(results, compare: bool) -> list[dict]:
@@ -352,6 +496,93 @@ def _table(path: str, report: list[dict]):
     return t
 
 
+@detector_app.command(
+    "train",
+    epilog="Example: e2data calibrate detector train --store a.zarr --store b.zarr --out det.pt  (then e2data "
+    "calibrate run --store c.zarr --episodes 0:20 --fixed front --detector det.pt --group-by task --write)",
+)
+@user_errors
+def detector_train(
+    stores: Annotated[
+        list[str],
+        typer.Option(
+            "--store", "-s", help="A calibrated store to learn from (repeat for several).", show_default=False
+        ),
+    ],
+    out_path: Annotated[str, typer.Option("--out", "-o", help="Checkpoint to write (weights + JSON config).")],
+    cameras: Annotated[
+        str | None,
+        typer.Option(
+            "--cameras", help="Fixed cameras to learn from, comma-separated \\[default: every fixed, calibrated one]."
+        ),
+    ] = None,
+    size: Annotated[
+        int, typer.Option("--size", min=32, max=512, help="Network input size (px, a multiple of 16).")
+    ] = 96,
+    steps: Annotated[int, typer.Option("--steps", min=1, help="Training steps (batches).")] = 1500,
+    batch_size: Annotated[int, typer.Option("--batch-size", min=1, help="Frames per batch.")] = 32,
+    frames_per_episode: Annotated[
+        int, typer.Option("--frames-per-episode", min=1, help="Frames per episode and camera, evenly spaced.")
+    ] = 60,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the initialisation, batches and augmentation.")] = 0,
+    threads: Annotated[
+        int | None, typer.Option("--threads", min=1, help="torch CPU threads \\[default: torch's].", show_default=False)
+    ] = None,
+    as_json: JsonOpt = False,
+):
+    """Learn to find the end-effector point in fixed-camera images from calibrated stores: labels are the stored
+    end-effector position projected through each frame's stored K and T_base_cam (only where it is in front of
+    the camera, inside the image and, where a robot mask is stored, not occluded). A check refuses a camera whose
+    stored calibration puts the labels where the images do not show the end-effector. A small heatmap network
+    is trained with colour, blur, noise and framing augmentation; every 8th episode is held out and its pixel
+    error reported. The checkpoint holds weights and a JSON config only (loaded weights-only)."""
+    from ..calibration import detector as det_mod
+    from ..calibration.detector_train import TrainOptions, train
+    from ..errors import E2DataError
+    from ..store.reader import open_store
+
+    if size % 16:
+        raise E2DataError(f"--size {size}: expected a multiple of 16")
+    for p in stores:
+        open_store(p)  # a missing or unreadable store is one line before any work
+    opts = TrainOptions(
+        stores=list(stores),
+        cameras=split_list(cameras) or None,
+        size=size,
+        steps=steps,
+        batch=batch_size,
+        seed=seed,
+        frames_per_episode=frames_per_episode,
+        threads=threads,
+    )
+    with progress_bar() as bar:
+        task = bar.add_task("gathering labelled frames", total=steps)
+        det, summary = train(opts, lambda n, text: bar.update(task, advance=n, description=text))
+    det_mod.save(out_path, det.cfg, det.model)
+    summary["out"] = out_path
+    if as_json:
+        print_json(summary)
+        return
+    from rich.table import Table
+
+    t = Table(title=f"end-effector detector {out_path}")
+    for col in ("store", "camera", "episodes", "label check"):
+        t.add_column(col)
+    for c in summary["label_checks"]:
+        t.add_row(
+            c["store"], c["camera"], str(c["episodes"]), f"{c['method']}: {c['score']:.0%} (chance {c['chance']:.0%})"
+        )
+    out.print(t)
+    v = summary["validation"]
+    held = (
+        f"held-out episodes: median {v['median_px']:.2f} px, 90th percentile {v['p90_px']:.2f} px over "
+        f"{v['visible']} frames"
+        if v.get("median_px") is not None
+        else "no held-out episodes (fewer than 8)"
+    )
+    out.print(f"{out_path}: {summary['train_frames']} training frames, {steps} steps; {held}")
+
+
 @app.command("list", epilog="Example: e2data calibrate list --store store.zarr --json")
 @user_errors
 def list_versions(store: StoreOpt = None, as_json: JsonOpt = False):
@@ -391,7 +622,8 @@ def activate(
     version: Annotated[
         str,
         typer.Argument(
-            help="A version listed by `e2data calibrate list` (e.g. v001), or 'source' for the converter's calibration.",
+            help="A version listed by `e2data calibrate list` (e.g. v001), or 'source' for the converter's "
+            "calibration.",
             show_default=False,
         ),
     ],

@@ -1,0 +1,266 @@
+"""Fixed cameras without a wrist camera: the end-effector detector learned from calibrated stores (labels, their
+check, augmentation, the weights-only checkpoint) and pooled PnP over the episodes of a group (a moved camera,
+a wrong focal length), end to end on real Meta-world renders through the CLI.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from typer.testing import CliRunner
+
+import e2data
+from e2data import geometry
+from e2data.calibration import labels, pool, synthetic
+from e2data.calibration.gates import Gates
+from e2data.cli import app
+from e2data.errors import E2DataError
+from e2data.store import calibrations
+
+runner = CliRunner()
+
+
+def err(T, T_true):
+    """(rotation error deg, translation error mm) between two poses."""
+    return (
+        float(np.degrees(geometry.rotation_angle(T[:3, :3], T_true[:3, :3]))),
+        float(np.linalg.norm(T[:3, 3] - T_true[:3, 3]) * 1000.0),
+    )
+
+
+# ------------------------------------------------------------------ label geometry and its check
+def _with_calibration(src, dst, change):
+    """A copy of the store ``src`` whose calibration version in force gives camera ``corner`` the poses and K
+    ``change(K, pose, width, height)`` returns (a wrong calibration, as a real store could hold)."""
+    shutil.copytree(src, dst)
+    s = e2data.open_store(dst)
+    items = []
+    for ep in s:
+        cam = ep.cameras["corner"]
+        K, pose = change(np.array(cam.K, dtype=np.float64), np.array(cam.pose, dtype=np.float64), cam.width, cam.height)
+        items.append((ep, {"corner": {"poses": pose, "K": K, "record": {"method": "test"}}}))
+    calibrations.write_version(str(dst), items, {"method": "test"})
+    return str(dst)
+
+
+def rows_flipped(K, pose, W, H):  # K of the image upside down: v -> H-1-v
+    K = K.copy()
+    K[:, 1, 1] *= -1
+    K[:, 1, 2] = (H - 1) - K[:, 1, 2]
+    return K, pose
+
+
+def principal_point_at_origin(K, pose, W, H):  # c given as the top-left corner
+    K = K.copy()
+    K[:, 0, 2] = K[:, 1, 2] = 0.0
+    return K, pose
+
+
+def transposed(K, pose, W, H):  # R^T stored instead of R (the world-to-camera rotation, say)
+    pose = pose.copy()
+    pose[:, :3, :3] = np.swapaxes(pose[:, :3, :3], -1, -2)
+    return K, pose
+
+
+def inverted(K, pose, W, H):  # T_cam_base stored instead of T_base_cam
+    return K, geometry.inv(pose)
+
+
+def test_labels_are_the_stored_end_effector_projected():
+    K = geometry.K_from_fovy(45.0, 64, 48)
+    pos, target, _ = synthetic.FIXED_CAMERAS["front"]
+    T = _look_at(pos, target)
+    ee = synthetic.trajectory(20)
+    uv, vis = labels.project_ee(np.broadcast_to(K, (20, 3, 3)), np.broadcast_to(T, (20, 4, 4)), ee, 64, 48)
+    p_cam = geometry.transform_points(geometry.inv(T), ee[:, :3, 3])
+    assert np.allclose(uv[:, 0], K[0, 0] * p_cam[:, 0] / p_cam[:, 2] + K[0, 2])
+    assert np.allclose(uv[:, 1], K[1, 1] * p_cam[:, 1] / p_cam[:, 2] + K[1, 2])
+    assert vis.all()
+    behind = geometry.make_pose(T[:3, :3] @ np.diag([1.0, -1.0, -1.0]), T[:3, 3])  # looking away
+    assert not labels.project_ee(K, behind, ee, 64, 48)[1].any()
+    # a robot mask decides occlusion: the gripper (label 2) within MASK_RADIUS px of the label
+    mask = np.zeros((2, 48, 64), np.uint8)
+    mask[0, 20, 30] = labels.GRIPPER
+    mask[1, 20, 30] = 1  # another robot part
+    on = labels.unoccluded(mask, np.array([[31.0, 21.0], [31.0, 21.0]]), np.array([True, True]))
+    assert on.tolist() == [True, False]
+
+
+def _look_at(pos, target):
+    z = np.subtract(target, pos) / np.linalg.norm(np.subtract(target, pos))
+    x = np.cross(z, [0, 0, 1.0])
+    x /= np.linalg.norm(x)
+    return geometry.make_pose(np.stack([x, np.cross(z, x), z], axis=1), pos)
+
+
+def test_label_check_passes_the_true_calibration_and_refuses_wrong_ones(metaworld_store, tmp_path):
+    """Real Meta-world renders: the stored calibration puts the labels on the moving gripper; a K with its rows
+    flipped or its principal point misplaced, or a transposed or inverted pose, does not (or puts no label in
+    view), and training refuses the camera with one line."""
+    from e2data.calibration.detector_train import TrainOptions, gather
+
+    smp = gather(TrainOptions(stores=[str(metaworld_store)], cameras=["corner"], size=64, frames_per_episode=60))
+    (check,) = smp.checks
+    assert check["ok"] and check["method"] == "motion", check
+    assert check["score"] >= labels.MIN_SCORE and check["score"] >= check["chance"] + labels.MIN_LIFT
+    assert smp.visible.mean() > 0.9 and np.isfinite(smp.uv[smp.visible]).all()
+    for change in (rows_flipped, principal_point_at_origin, transposed, inverted):
+        path = _with_calibration(metaworld_store, tmp_path / f"{change.__name__}.zarr", change)
+        with pytest.raises(E2DataError, match="camera corner: its stored calibration does not put the end-effector"):
+            gather(TrainOptions(stores=[path], cameras=["corner"], size=64, frames_per_episode=60))
+
+
+def test_augmentation_moves_the_label_with_the_image():
+    import torch
+
+    from e2data.calibration import augment
+
+    S = 64
+    gen = torch.Generator().manual_seed(3)
+    uv = torch.tensor([[20.0, 41.0], [50.0, 9.0], [32.0, 32.0], [5.0, 60.0]])
+    x = torch.zeros(4, 3, S, S)
+    for b, (u, v) in enumerate(uv.tolist()):
+        yy, xx = torch.meshgrid(torch.arange(S), torch.arange(S), indexing="ij")
+        x[b] = torch.exp(-((xx - u) ** 2 + (yy - v) ** 2) / (2 * 1.5**2))  # a blob at the label
+    y, uv2, vis = augment.affine(x, uv, torch.ones(4, dtype=torch.bool), gen)
+    yy, xx = torch.meshgrid(torch.arange(S), torch.arange(S), indexing="ij")
+    for b in range(4):
+        if vis[b]:  # the blob is at the moved label: bright there, centred on it
+            heat = y[b, 0]
+            u, v = uv2[b]
+            near = ((xx - u) ** 2 + (yy - v) ** 2) <= 16
+            centre = torch.stack([(heat * near * xx).sum(), (heat * near * yy).sum()]) / (heat * near).sum()
+            assert torch.linalg.norm(centre - uv2[b]) < 0.35, (b, centre, uv2[b])
+            assert float(heat[int(round(float(v))), int(round(float(u)))]) > 0.5
+    assert not torch.equal(uv2, uv)  # it did move them
+    out, _, _ = augment.augment(x, uv, torch.ones(4, dtype=torch.bool), gen)
+    assert out.shape == x.shape and 0.0 <= float(out.min()) and float(out.max()) <= 1.0
+
+
+def test_decode_and_pixel_mapping_are_exact():
+    import torch
+
+    from e2data.calibration.detector import decode, to_input, to_stored
+
+    S = 64
+    logits = torch.full((1, (S // 2) ** 2 + 1), -30.0)
+    logits[0, 10 * (S // 2) + 7] = 10.0  # cell (x=7, y=10): input px centre (14.5, 20.5)
+    uv, conf = decode(logits, S)
+    assert torch.allclose(uv, torch.tensor([[14.5, 20.5]], dtype=uv.dtype)) and float(conf) > 0.99
+    logits[0, -1] = 20.0  # "not visible" wins: confidence ~0
+    assert float(decode(logits, S)[1]) < 1e-3
+    p = np.array([[0.0, 0.0], [127.0, 95.0], [40.3, 17.9]])
+    q = to_input(p, 128, 96, S)
+    assert np.allclose(q[0], [-0.25, (0.5 * S / 96) - 0.5]) and np.allclose(to_stored(q, 128, 96, S), p)
+
+
+# ------------------------------------------------------------------ the weights-only checkpoint
+class _Payload:
+    """Unpickling this creates a file: what a malicious checkpoint would do."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def test_detector_checkpoint_loads_weights_only_and_refuses_pickled_objects(tmp_path):
+    import torch
+
+    from e2data.calibration import detector
+
+    cfg = detector.DetectorConfig(size=32, width=8, cameras=["corner"])
+    model = detector.build(cfg)
+    path = str(tmp_path / "det.pt")
+    detector.save(path, cfg, model)
+    det = detector.load(path)
+    assert det.cfg.size == 32 and det.cfg.cameras == ["corner"]
+    uv, conf = det.detect(np.zeros((3, 48, 40, 3), np.uint8))
+    assert uv.shape == (3, 2) and conf.shape == (3,) and ((conf >= 0) & (conf <= 1)).all()
+    for k, v in model.state_dict().items():
+        assert torch.equal(det.model.state_dict()[k], v)
+    # a pickled object anywhere in the file is refused before it runs
+    touched = tmp_path / "ran"
+    bad = tmp_path / "bad.pt"
+    torch.save(
+        {"format": detector.FORMAT, "config": {"size": 32}, "model": model.state_dict(), "x": _Payload(str(touched))},
+        bad,
+    )
+    with pytest.raises(E2DataError, match="holds objects other than tensors and plain data"):
+        detector.load(str(bad))
+    assert not touched.exists()
+    res = runner.invoke(
+        app,
+        ["calibrate", "run", "--store", str(tmp_path), "--episode", "0", "--fixed", "corner", "--detector", str(bad)],
+    )
+    assert res.exit_code == 1 and "refused without loading them" in res.output and not touched.exists()
+    # other torch files and other files: one line each
+    torch.save({"model": model.state_dict()}, tmp_path / "policy.pt")
+    with pytest.raises(E2DataError, match="not an e2data end-effector detector"):
+        detector.load(str(tmp_path / "policy.pt"))
+    (tmp_path / "text.pt").write_text("hello")
+    with pytest.raises(E2DataError, match="not a readable torch file"):
+        detector.load(str(tmp_path / "text.pt"))
+    wrong = detector.DetectorConfig(size=32, width=16)
+    torch.save({"format": detector.FORMAT, "config": wrong.__dict__, "model": model.state_dict()}, tmp_path / "w.pt")
+    with pytest.raises(E2DataError, match="weights do not match its config"):
+        detector.load(str(tmp_path / "w.pt"))
+
+
+# ------------------------------------------------------------------ pooling (exact tracks + noise)
+K_FRONT = geometry.K_from_fovy(50.0, 320, 240)
+T_FRONT = _look_at(*synthetic.FIXED_CAMERAS["front"][:2])
+
+
+def _tracks(n, moved=None, K=K_FRONT, noise=0.5, seed=0):
+    """``n`` episodes of different end-effector tracks seen by the front camera, each projected with ``noise``
+    px; episode ``moved`` (if any) is seen by a camera turned 1.5 deg and shifted 2 cm."""
+    rng = np.random.default_rng(seed)
+    move = geometry.make_pose(Rotation.from_euler("xyz", [1.0, -1.0, 0.5], degrees=True).as_matrix(), [0.02, 0.0, 0.0])
+    out = []
+    for e in range(n):
+        ee = synthetic.trajectory(40, seed=e)
+        p = ee[:, :3, 3] + rng.uniform(-0.25, 0.25, 3) * [1, 1, 0.4]
+        T = T_FRONT @ move if e == moved else T_FRONT
+        uv, _ = geometry.project(K, T, p)
+        uv = uv + rng.normal(0, noise, uv.shape)
+        uv[rng.random(len(uv)) < 0.05] += 30.0  # a few wrong detections
+        out.append(pool.Track(e, p, uv))
+    return out
+
+
+def test_pooling_sets_aside_an_episode_whose_camera_moved():
+    res = pool.calibrate_group(_tracks(6, moved=3), K_FRONT, 320, 240, False, Gates(), "scene-a")
+    assert res.ok, res.message
+    assert res.outliers == [3] and not res.fits[3].agrees and res.fits[3].median_px > Gates().max_episode_px
+    rot, tr = err(res.T_base_cam, T_FRONT)
+    assert rot < 3 * res.std_deg + 0.05 and tr < 3 * res.std_mm + 1.0, (rot, tr, res.std_deg, res.std_mm)
+    single = pool.calibrate_group(_tracks(6)[:1], K_FRONT, 320, 240, False, Gates(), "one")
+    assert single.std_deg > 2 * res.std_deg and single.std_mm > 2 * res.std_mm  # pooling is what determines it
+    # the camera moved for most of the group: the majority's pose wins, the others are set aside
+    tracks = _tracks(2, moved=1) + [t for t in _tracks(6, moved=None, seed=1)[2:]]
+    for t in tracks[2:]:
+        t.uv = geometry.project(K_FRONT, T_FRONT @ geometry.make_pose(np.eye(3), [0.0, 0.05, 0.0]), t.p_base)[0]
+    res = pool.calibrate_group(tracks, K_FRONT, 320, 240, False, Gates(), "mixed")
+    assert res.ok and sorted(res.outliers) == [0, 1]  # the majority's camera; the other two reported
+
+
+def test_pooled_focal_length_wrong_is_refused_and_estimated_is_recovered():
+    tracks = _tracks(6)
+    K_wrong = K_FRONT.copy()
+    K_wrong[0, 0] *= 1.08
+    K_wrong[1, 1] *= 1.08
+    res = pool.calibrate_group(tracks, K_wrong, 320, 240, False, Gates(), "scene-a")
+    assert not res.ok and "contradict the store's focal length" in res.message, res.message
+    est = pool.calibrate_group(tracks, K_wrong, 320, 240, True, Gates(), "scene-a")
+    assert est.ok, est.message
+    assert est.K[0, 0] == pytest.approx(K_FRONT[0, 0], rel=0.01) and est.focal_std_rel < Gates().max_focal_std
+    rot, tr = err(est.T_base_cam, T_FRONT)
+    assert rot < 0.2 and tr < 5.0, (rot, tr)
+    good = pool.calibrate_group(tracks, K_FRONT, 320, 240, False, Gates(), "scene-a")
+    assert good.ok and abs(good.focal_check["detections_px"] / K_FRONT[0, 0] - 1) < 0.01
