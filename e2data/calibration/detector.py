@@ -69,8 +69,8 @@ def build(cfg: DetectorConfig):
             nn.Conv2d(a, b, k, stride, k // 2, bias=False), nn.GroupNorm(min(8, b // 2), b), nn.ReLU(inplace=True)
         )
 
-    def merge(a, b):  # skip + upsampled features: a 1x1 mix, then one 3x3 (none at S/2, the costliest scale)
-        return nn.Sequential(conv(a, b, k=1), conv(b, b)) if b != c1 else conv(a, b, k=1)
+    def merge(a, b):  # skip + upsampled features: a 1x1 mix to b channels, then one 3x3
+        return nn.Sequential(conv(a, b, k=1), conv(b, b))
 
     class HeatmapNet(nn.Module):
         def __init__(self):
@@ -162,6 +162,12 @@ class Detector:
                 uv[a : a + batch] = to_stored(u.double().numpy(), W, H, S)
                 conf[a : a + batch] = c.double().numpy()
         return uv, conf
+
+    def systematic_px(self, width: int) -> float | None:
+        """The error to assume shared by this detector's detections in an image ``width`` px wide: its
+        held-out median error (network-input px, scaled to that width); None when unmeasured."""
+        m = (self.cfg.validation or {}).get("median_input_px")
+        return None if m is None else float(m) * width / self.cfg.size
 
     def track(self, cam, min_confidence: float, batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
         """Detections in every frame of a stored camera (``reader.CameraView``): (uv (T,2) px, NaN where the

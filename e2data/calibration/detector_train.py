@@ -5,8 +5,10 @@ Frames: per episode and camera, up to ``frames_per_episode`` steps evenly spaced
 fixed (non-wrist), calibrated camera unless ``cameras`` names some. Every (store, camera) passes the label
 check of ``labels.py`` first, else training stops with one line naming it. Every ``VAL_EVERY``-th episode
 (of those with labels; none when fewer than ``VAL_EVERY``) is held out; the pixel errors reported are on
-those episodes' visible frames, in stored-image px. Cost: one decode and resize per gathered frame, then
-``steps`` batches of ``batch`` through a ~60 MMAC (at 96 px) network, forward and backward.
+those episodes' visible frames, in stored-image px (and, ``median_input_px``, in network-input px). The
+checkpoint keeps them (``validation``; the training frames' where nothing was held out): calibration assumes
+the median as the detector's systematic error (``Detector.systematic_px``). Cost: one decode and resize per
+gathered frame, then ``steps`` batches of ``batch`` through the network, forward and backward.
 """
 
 from __future__ import annotations
@@ -174,11 +176,13 @@ def evaluate(det: Detector, smp: Samples, which: np.ndarray, min_confidence: flo
     true = to_stored(smp.uv[idx], wh[:, 0], wh[:, 1], S)
     vis = smp.visible[idx]
     err = np.linalg.norm(pred - true, axis=1)[vis]
+    err_in = np.linalg.norm(uv_in - smp.uv[idx], axis=1)[vis]
     return {
         "frames": int(len(idx)),
         "visible": int(vis.sum()),
         "median_px": float(np.median(err)) if len(err) else None,
         "p90_px": float(np.percentile(err, 90)) if len(err) else None,
+        "median_input_px": float(np.median(err_in)) if len(err_in) else None,
         "detected": float(np.mean(conf[vis] >= min_confidence)) if vis.any() else None,
         "false_detections": float(np.mean(conf[~vis] >= min_confidence)) if (~vis).any() else None,
     }
@@ -227,7 +231,8 @@ def train(opts: TrainOptions, progress: Callable[[int, str], None] | None = None
             progress(1, f"training: loss {np.mean(losses[-50:]):.3f}")
     det = Detector(cfg, model)
     model.eval()
-    cfg.validation = evaluate(det, smp, smp.val)
+    fit = evaluate(det, smp, ~smp.val & (np.arange(len(smp.val)) % 4 == 0))
+    cfg.validation = evaluate(det, smp, smp.val) or {**fit, "episodes": "training (too few to hold out)"}
     summary = {
         "stores": list(opts.stores),
         "cameras": cameras,
@@ -239,7 +244,7 @@ def train(opts: TrainOptions, progress: Callable[[int, str], None] | None = None
         "visible_frames": int(smp.visible.sum()),
         "label_checks": smp.checks,
         "final_loss": float(np.mean(losses[-50:])) if losses else None,
-        "train_fit": evaluate(det, smp, ~smp.val & (np.arange(len(smp.val)) % 4 == 0)),
+        "train_fit": fit,
         "validation": cfg.validation,
         "seconds": {"gather": round(t_gather, 2), "total": round(time.perf_counter() - t0, 2)},
     }

@@ -6,9 +6,10 @@ sees: the hand-eye residuals (degrees, millimetres), a positive scale, the fract
 registered, the observability of the mount (rotation about two axes), and for fixed cameras the
 agreement of their frames, the 3D points they see and whether the end-effector projects into them.
 
-Pooled PnP of a fixed camera over many episodes (``pool.py``) adds: every episode's detections agree with
-the group's pose (a camera that moved shows there), the estimated focal length is well determined, and a
-focal length taken as known is not contradicted by the detections.
+Pooled PnP of a fixed camera over many episodes (``pool.py``) adds: a systematic error of the detections
+cannot move the camera much, every episode's detections agree with the group's pose (a camera that moved
+shows there), the estimated focal length is well determined, and a focal length taken as known is not
+contradicted by the detections.
 
 Each check returns ``None`` (pass) or one sentence saying what was measured and what was expected.
 """
@@ -39,6 +40,8 @@ class Gates:
     min_track_spread_m: float = 0.01  # second-axis RMS spread of the end-effector track for PnP
     max_pnp_std_deg: float = 0.5  # 1-sigma PnP uncertainty of the camera rotation
     max_pnp_std_mm: float = 10.0  # 1-sigma PnP uncertainty of the camera position
+    max_bias_deg: float = 1.0  # pooled PnP: camera rotation an affine distortion of the detections could cause
+    max_bias_mm: float = 20.0  # ... and camera shift
     max_episode_px: float = 3.0  # pooled PnP: median reprojection error of one episode's detections
     max_focal_std: float = 0.02  # estimated focal length: relative 1-sigma uncertainty
     max_focal_disagree: float = 0.02  # known K: the focal length the detections prefer may differ this much
@@ -139,6 +142,19 @@ def pnp(
             "little of the image or of the depth range: use a longer, wider track or a higher image resolution)"
         )
     return None
+
+
+def distortion(bias_deg: float, bias_mm: float, amplitude_px: float, g: Gates) -> str | None:
+    """Pooled PnP: a systematic (affine) error of ``amplitude_px`` in the detections must not move the camera
+    by more than ``max_bias_deg`` / ``max_bias_mm``."""
+    if bias_deg <= g.max_bias_deg and bias_mm <= g.max_bias_mm:
+        return None
+    return (
+        f"a systematic error of {amplitude_px:.2f} px in the detections (their RMS; a shift, scale or shear of the "
+        f"track) would move the camera by up to {bias_deg:.2f} deg / {bias_mm:.0f} mm, expected <= "
+        f"{g.max_bias_deg:g} deg / {g.max_bias_mm:g} mm (the pooled track covers too little of the image: more "
+        "or longer episodes, or a higher image resolution)"
+    )
 
 
 def episode_agrees(median_px: float, inlier_fraction: float, n: int, group: str, n_episodes: int, g: Gates):

@@ -245,3 +245,92 @@ def refine(obj, img, K, rvec, tvec, focal: bool = False, scale_px: float = 1.0) 
         std_mm=float(std_c * 1000.0),
         focal_std_rel=(float(np.sqrt(max(cov[6, 6], 0.0))) if finite else float("inf")) if focal else None,
     )
+
+
+def block_jackknife(obj, img, blocks, ref: Refined, focal: bool = False, scale_px: float = 1.0):
+    """1-sigma uncertainty of a refined pose (rotation deg, centre mm, focal relative or None) from a
+    delete-one-block jackknife: ``blocks`` (N,) labels points whose detection errors may be correlated
+    (one episode, a stretch of steps); each block is left out in turn and the pose refined again from
+    ``ref``. Unlike the Jacobian's, this spread holds a detector bias that is shared within a block (at
+    least 3 blocks; fewer give inf). Cost: one ``refine`` per block."""
+    import cv2
+
+    obj, img, blocks = np.asarray(obj), np.asarray(img), np.asarray(blocks)
+    labels = np.unique(blocks)
+    n = len(labels)
+    if n < 3:
+        return float("inf"), float("inf"), (float("inf") if focal else None)
+    R0, _ = cv2.Rodrigues(ref.rvec)
+    c0 = -R0.T @ ref.tvec
+    d_rot, d_c, d_f = [], [], []
+    for b in labels:
+        m = blocks != b
+        r = refine(obj[m], img[m], ref.K, ref.rvec, ref.tvec, focal=focal, scale_px=scale_px)
+        R, _ = cv2.Rodrigues(r.rvec)
+        d_rot.append(cv2.Rodrigues(R @ R0.T)[0].ravel())
+        d_c.append(-R.T @ r.tvec - c0)
+        d_f.append(np.log(r.K[0, 0] / ref.K[0, 0]))
+
+    def spread(d):
+        d = np.atleast_2d(np.asarray(d, dtype=np.float64).reshape(n, -1))
+        d = d - d.mean(axis=0)
+        cov = (n - 1) / n * d.T @ d
+        return float(np.sqrt(max(np.linalg.eigvalsh(cov).max(), 0.0)))
+
+    return (
+        float(np.degrees(spread(d_rot))),
+        spread(d_c) * 1000.0,
+        spread(d_f) if focal else None,
+    )
+
+
+def distortion_sensitivity(obj, K, rvec, tvec, amplitude_px: float, focal: bool = False) -> tuple[float, float]:
+    """How far a *systematic* error of the detections could move the camera: the largest rotation (degrees)
+    and centre shift (mm) of the least-squares pose (linearised at ``rvec``/``tvec``; focal length free with
+    ``focal``) under each affine image field (shift in u, in v, scale, rotation and two shears about the
+    detections' centre) whose largest displacement over the detections is ``amplitude_px``. A detector's
+    error is largely such a field (a bias shared by the frames), which the Jacobian's 1-sigma (independent
+    noise, shrinking with the number of detections) does not see: with a short or distant track a fraction of
+    a pixel of scale error is a large error in depth."""
+    import cv2
+
+    obj = np.asarray(obj, dtype=np.float64).reshape(-1, 3)
+    proj, Jall = cv2.projectPoints(obj, np.ravel(rvec), np.ravel(tvec), K, None)
+    J = Jall[:, :6].copy()
+    if focal:
+        J = np.concatenate([J, (Jall[:, 6] + Jall[:, 7])[:, None] * K[0, 0]], axis=1)
+    try:
+        A = np.linalg.solve(J.T @ J, J.T)
+    except np.linalg.LinAlgError:
+        return float("inf"), float("inf")
+    x0 = np.concatenate([np.ravel(rvec), np.ravel(tvec)])
+
+    def centre(p):
+        R, _ = cv2.Rodrigues(p[:3])
+        return -R.T @ p[3:6]
+
+    Jc = np.zeros((3, J.shape[1]))
+    for k in range(6):
+        dp = np.zeros(6)
+        dp[k] = 1e-6
+        Jc[:, k] = (centre(x0 + dp) - centre(x0 - dp)) / 2e-6
+    uv = proj.reshape(-1, 2)
+    d = uv - uv.mean(axis=0)
+    one, zero = np.ones(len(uv)), np.zeros(len(uv))
+    fields = [
+        np.stack([one, zero], 1),
+        np.stack([zero, one], 1),
+        d,
+        np.stack([-d[:, 1], d[:, 0]], 1),
+        np.stack([d[:, 0], -d[:, 1]], 1),
+        np.stack([d[:, 1], d[:, 0]], 1),
+    ]
+    worst_deg = worst_mm = 0.0
+    for f in fields:
+        size = np.linalg.norm(f, axis=1).max()
+        if size <= 0:
+            continue
+        dx = A @ (f * (amplitude_px / size)).ravel()
+        worst_deg = max(worst_deg, float(np.degrees(np.linalg.norm(dx[:3]))))
+        worst_mm = max(worst_mm, float(np.linalg.norm(Jc @ dx) * 1000.0))
+    return worst_deg, worst_mm

@@ -12,9 +12,18 @@ track is short and often nearly a line, the pooled tracks cover the workspace. P
    belong to the pose (the camera moved, or the detections are wrong) and is set aside; the group is solved
    again without it until no episode changes side. The set-aside episodes are reported one line each and left
    uncalibrated (they are not split into groups of their own: give them one with ``--group-by``);
-4. the gates of ``gates.py`` on the pooled result (count, track spread, inlier share, reprojection RMS, 1-sigma
-   uncertainty of rotation and position, the focal length: well determined when estimated, not contradicted
-   by the detections when taken as known), then per episode whether the end-effector projects into the image.
+4. the 1-sigma uncertainty: the larger of the Jacobian's (independent pixel noise of the residual RMS) and a
+   block jackknife's (``pnp.block_jackknife``: episodes left out in turn, or stretches of steps with fewer than
+   ``BLOCKS_MIN`` episodes), because a detector's error is shared within an episode and the Jacobian alone
+   then promises far more than the pooled detections hold;
+5. the sensitivity to a systematic error (``pnp.distortion_sensitivity``): how far an affine distortion of the
+   detections by the error they may share (a detector's held-out median error, at least ``BIAS_MIN_PX``)
+   would move the camera. The 1-sigma of 4. shrinks
+   with every detection added; a detector's bias does not, and on a short or distant track it dominates;
+6. the gates of ``gates.py`` on the pooled result (count, track spread, inlier share, reprojection RMS, 1-sigma
+   uncertainty of rotation and position, the distortion sensitivity, the focal length: well determined when
+   estimated, not contradicted by the detections when taken as known), then per episode whether the
+   end-effector projects into the image.
 
 Output: T_base_cam (camera -> base, OpenCV axes, metres) and K (px) per group, applied to every agreeing
 episode. Episodes are identified by their store index.
@@ -32,6 +41,8 @@ from .gates import Gates
 
 METHOD_POOLED = "pooled pnp of end-effector detections"
 MAX_ROUNDS = 4
+BIAS_MIN_PX = 0.25  # smallest systematic detection error assumed by the distortion gate
+BLOCKS_MIN = 8  # jackknife blocks: episodes when there are this many, else stretches of steps
 
 
 @dataclass
@@ -68,6 +79,9 @@ class GroupResult:
     rms_px: float | None = None
     std_deg: float | None = None
     std_mm: float | None = None
+    bias_deg: float | None = None
+    bias_mm: float | None = None
+    systematic_px: float | None = None
     focal_std_rel: float | None = None
     focal_check: dict | None = None
     inliers: int = 0
@@ -88,6 +102,9 @@ class GroupResult:
             "track_spread_m": self.track_spread_m,
             "std_deg": self.std_deg,
             "std_mm": self.std_mm,
+            "bias_deg": self.bias_deg,
+            "bias_mm": self.bias_mm,
+            "systematic_px": self.systematic_px,
             "focal_std_rel": self.focal_std_rel,
             "focal_check": self.focal_check,
         }
@@ -117,6 +134,20 @@ def _solve(tracks: list[Track], K, width, height, estimate: bool, reproj_px: flo
     return ref, int(inl.sum())
 
 
+def _blocks(tracks: list[Track]) -> np.ndarray:
+    """Jackknife blocks of the pooled detections (in ``_pooled`` order): each episode with ``BLOCKS_MIN`` or
+    more episodes (a detector's error is shared within an episode), else stretches of consecutive steps,
+    about ``BLOCKS_MIN`` in all."""
+    n = len(tracks)
+    out, k = [], 0
+    for t in tracks:
+        m = int(t.ok.sum())
+        parts = 1 if n >= BLOCKS_MIN else max(1, int(np.ceil(BLOCKS_MIN / n)))
+        out.append(k + (np.arange(m) * parts // max(m, 1)))
+        k += parts
+    return np.concatenate(out) if out else np.zeros(0, int)
+
+
 def _errors(obj, img, K, T_base_cam) -> np.ndarray:
     uv, z = geometry.project(K, T_base_cam, obj)
     err = np.linalg.norm(uv - img, axis=1)
@@ -131,11 +162,19 @@ def _pose(ref: pnp.Refined) -> np.ndarray:
 
 
 def calibrate_group(
-    tracks: list[Track], K: np.ndarray, width: int, height: int, estimate: bool, g: Gates, group: str
+    tracks: list[Track],
+    K: np.ndarray,
+    width: int,
+    height: int,
+    estimate: bool,
+    g: Gates,
+    group: str,
+    systematic_px: float | None = None,
 ) -> GroupResult:
     """Pooled PnP of one camera over the ``tracks`` of one group (see the module docstring). ``K`` (3,3) px:
     the store's (held with ``estimate`` False; its principal point is not used with ``estimate``, which puts
-    it at the image centre)."""
+    it at the image centre). ``systematic_px``: the error the detections may share (a detector's measured
+    median error), at least ``BIAS_MIN_PX``."""
     reproj_px = max(2.0, 2 * g.max_pnp_px)
     out = GroupResult(group, False)
     tracks = [t for t in tracks if t.ok.any()]
@@ -146,6 +185,7 @@ def calibrate_group(
         out.rounds = rnd + 1
         obj, img = _pooled([by_ep[e] for e in kept])
         spread = pnp.track_spread(obj)
+        solved = list(kept)
         sol = _solve([by_ep[e] for e in kept], K, width, height, estimate, reproj_px) if len(obj) >= 6 else None
         if sol is None:
             out.message = (
@@ -171,12 +211,26 @@ def calibrate_group(
     if not kept:
         out.message = f"no episode of group {group!r} agrees with a common camera pose (every one set aside)"
         return out
+    if kept != solved:  # the rounds ran out with the set still changing: solve the final set
+        sol = _solve([by_ep[e] for e in kept], K, width, height, estimate, reproj_px)
+        if sol is None:
+            out.message = "PnP found no pose consistent with the detections"
+            return out
     ref, n_inl = sol
-    obj, _ = _pooled([by_ep[e] for e in kept])
+    obj, img = _pooled([by_ep[e] for e in kept])
     out.T_base_cam, out.K, out.rms_px = _pose(ref), ref.K, ref.rms_px
-    out.std_deg, out.std_mm, out.focal_std_rel = ref.std_deg, ref.std_mm, ref.focal_std_rel
+    inl = _errors(obj, img, ref.K, out.T_base_cam) < reproj_px
+    jk = pnp.block_jackknife(
+        obj[inl], img[inl], _blocks([by_ep[e] for e in kept])[inl], ref, estimate, max(ref.rms_px, 0.5)
+    )
+    out.std_deg, out.std_mm = max(ref.std_deg, jk[0]), max(ref.std_mm, jk[1])
+    out.focal_std_rel = None if not estimate else max(ref.focal_std_rel, jk[2])
+    amp = out.systematic_px = max(systematic_px or 0.0, BIAS_MIN_PX)
+    out.bias_deg, out.bias_mm = pnp.distortion_sensitivity(obj[inl], ref.K, ref.rvec, ref.tvec, amp, estimate)
     out.inliers, out.detections, out.track_spread_m = n_inl, len(obj), pnp.track_spread(obj)
-    fail = gates.pnp(n_inl, len(obj), ref.rms_px, out.track_spread_m, g, ref.std_deg, ref.std_mm)
+    fail = gates.pnp(n_inl, len(obj), ref.rms_px, out.track_spread_m, g, out.std_deg, out.std_mm)
+    if fail is None:
+        fail = gates.distortion(out.bias_deg, out.bias_mm, amp, g)
     if fail is None and estimate:
         fail = gates.focal_estimated(float(ref.K[0, 0]), width, ref.focal_std_rel, g)
     if fail is None and not estimate:
@@ -195,10 +249,13 @@ def _focal_check(out: GroupResult, tracks: list[Track], ref: pnp.Refined, g: Gat
     return gates.focal_agrees(f0, f1, free.focal_std_rel, g)
 
 
-def calibrate_groups(episodes: dict, groups: dict[str, list[int]], opts, tracks_of, log=None) -> dict:
+def calibrate_groups(
+    episodes: dict, groups: dict[str, list[int]], opts, tracks_of, log=None, systematic_px=None
+) -> dict:
     """Calibrate ``opts.fixed`` cameras (``episode.Options``) by pooled PnP per group. ``episodes``: store index
     -> ``reader.EpisodeView``; ``groups``: name -> store indices; ``tracks_of(ep, camera)`` -> (T,2) px of
-    the end-effector point (NaN = not detected). Returns store index -> ``EpisodeCalibration``."""
+    the end-effector point (NaN = not detected); ``systematic_px(width)`` -> the error the detections in an
+    image that wide may share (None: ``BIAS_MIN_PX``). Returns store index -> ``EpisodeCalibration``."""
     import time
 
     from ..errors import EpisodeError
@@ -248,7 +305,8 @@ def calibrate_groups(episodes: dict, groups: dict[str, list[int]], opts, tracks_
                 continue
             W, H = cams.pop()
             say(f"group {name}: {c}: pooled PnP of {len(tracks)} episodes")
-            res = calibrate_group(tracks, ref, W, H, estimate, g, name)
+            bias = systematic_px(W) if systematic_px else None
+            res = calibrate_group(tracks, ref, W, H, estimate, g, name, bias)
             n_kept = len(res.fits) - len(res.outliers)
             for t in tracks:
                 i, ep = t.episode, episodes[t.episode]
@@ -284,3 +342,50 @@ def calibrate_groups(episodes: dict, groups: dict[str, list[int]], opts, tracks_
             for i in idx:
                 results[i].seconds += dt / max(len(idx), 1)
     return results
+
+
+def tracks_source(detections: dict, detector, min_confidence: float):
+    """``tracks_of(ep, camera)`` for ``calibrate_groups``: the detector's (``detector.Detector``, NaN below
+    ``min_confidence``) when given, else the array '<episode>/<camera>' or '<camera>' of ``detections`` (the
+    --detections .npz), else none (all NaN)."""
+
+    def tracks_of(ep, c):
+        if detector is not None:
+            return detector.track(ep.cameras[c], min_confidence)[0]
+        found = detections.get(f"{ep.index}/{c}", detections.get(c))
+        return np.full((len(ep), 2), np.nan) if found is None else found
+
+    return tracks_of
+
+
+def _ranges(indices: list[int]) -> str:
+    """[0, 1, 2, 5] -> '0:3,5'."""
+    parts, idx, k = [], sorted(indices), 0
+    while k < len(idx):
+        m = k
+        while m + 1 < len(idx) and idx[m + 1] == idx[m] + 1:
+            m += 1
+        parts.append(str(idx[k]) if m == k else f"{idx[k]}:{idx[m] + 1}")
+        k = m + 1
+    return ",".join(parts)
+
+
+def failure_lines(episodes: dict, groups: dict[str, list[int]], cameras, results: dict) -> list[str]:
+    """One line per rejected camera of an episode (``results`` of ``calibrate_groups``); a reason shared by
+    several episodes of a group (the group's pose failed a gate) is one line for the group."""
+    from collections import Counter
+
+    from ..errors import EpisodeError
+
+    lines = []
+    for name, members in groups.items():
+        for c in cameras:
+            msgs = {i: results[i].cameras[c].message for i in members if not results[i].cameras[c].ok}
+            counts = Counter(msgs.values())
+            for m, n in counts.items():
+                if n > 1:
+                    lines.append(f"group {name!r} (episodes {_ranges([i for i in msgs if msgs[i] == m])}): {c}: {m}")
+            lines += [
+                str(EpisodeError(f"{i} ({episodes[i].source_id})", c, m)) for i, m in msgs.items() if counts[m] == 1
+            ]
+    return lines

@@ -82,20 +82,6 @@ def _detect(s, idx, cameras, det, min_confidence: float) -> dict:
     return out
 
 
-def _tracks(dets: dict, det, min_confidence: float):
-    """``tracks_of(ep, camera)`` for pooling: the detector's (NaN below ``min_confidence``), else the
-    --detections array '<episode>/<camera>' or '<camera>', else none (all NaN)."""
-    import numpy as np
-
-    def tracks_of(ep, c):
-        if det is not None:
-            return det.track(ep.cameras[c], min_confidence)[0]
-        found = dets.get(f"{ep.index}/{c}", dets.get(c))
-        return np.full((len(ep), 2), np.nan) if found is None else found
-
-    return tracks_of
-
-
 def _groups(s, idx: list[int], group_by: str | None) -> dict[str, list[int]]:
     """Group name -> the selected episodes with that value of ``group_by`` (SQL over the episode table);
     without it, each episode alone."""
@@ -320,8 +306,12 @@ def run(
             dets.update(_detect(s, idx, fixed_cams, det, min_confidence))
         results, to_write, failures, n_skipped = _calibrate_episodes(s, idx, base, dets)
     else:
-        tracks = _tracks(_load_detections(detections), det, min_confidence)
-        results, to_write, failures, n_skipped = _calibrate_groups(s, idx, base, _groups(s, idx, group_by), tracks)
+        from ..calibration.pool import tracks_source
+
+        tracks = tracks_source(_load_detections(detections), det, min_confidence)
+        results, to_write, failures, n_skipped = _calibrate_groups(
+            s, idx, base, _groups(s, idx, group_by), tracks, det.systematic_px if det is not None else None
+        )
     report = _report(results, compare)
     version = None
     if write and to_write:
@@ -417,10 +407,10 @@ def _passed(ep, r) -> dict:
     }
 
 
-def _calibrate_groups(s, idx: list[int], base, groups: dict[str, list[int]], tracks_of):
+def _calibrate_groups(s, idx: list[int], base, groups: dict[str, list[int]], tracks_of, systematic_px=None):
     """Pooled PnP of the fixed cameras per group (``calibration.pool``); returns what ``_calibrate_episodes``
     returns."""
-    from ..calibration.pool import calibrate_groups
+    from ..calibration.pool import calibrate_groups, failure_lines
     from ..errors import E2DataError
 
     episodes = {i: s.episode(i) for i in idx}
@@ -431,15 +421,14 @@ def _calibrate_groups(s, idx: list[int], base, groups: dict[str, list[int]], tra
     with progress_bar() as bar:
         task = bar.add_task("calibrating", total=None)
         by_ep = calibrate_groups(episodes, groups, base, tracks_of, log=lambda msg: bar.update(task, description=msg))
-    results, to_write, failures = [], [], []
+    results, to_write = [], []
     for i in idx:
         ep, r = episodes[i], by_ep[i]
         results.append((ep, r))
-        failures += r.failures()
         good = _passed(ep, r)
         if good:
             to_write.append((ep, good))
-    return results, to_write, failures, 0
+    return results, to_write, failure_lines(episodes, groups, base.fixed, by_ep), 0
 
 
 def _report(results, compare: bool) -> list[dict]:
