@@ -32,6 +32,7 @@ COORD_WEIGHT = 0.05  # L1 of the refined peak (input px) against the label, next
 class TrainOptions:
     stores: list[str]
     cameras: list[str] | None = None  # None: every fixed, calibrated camera
+    where: str | None = None  # SQL over each store's episode table (``curation``); None: every episode
     size: int = 96
     width: int = 16
     steps: int = 1500
@@ -56,7 +57,9 @@ class Samples:
     checks: list[dict] = field(default_factory=list)
 
 
-def gather(opts: TrainOptions, progress: Callable[[str], None] | None = None) -> Samples:
+def gather(opts: TrainOptions, progress: Callable[[str], None] | None = None, selection=None) -> Samples:
+    """The labelled frames of ``opts.stores`` (``selection(store)`` -> episode indices; None: all), each
+    (store, camera) checked (``labels.py``)."""
     from ..store.reader import open_store
 
     S = opts.size
@@ -66,7 +69,7 @@ def gather(opts: TrainOptions, progress: Callable[[str], None] | None = None) ->
     for path in opts.stores:
         s = open_store(path)
         per_cam: dict[str, dict] = {}
-        for i in range(len(s)):
+        for i in range(len(s)) if selection is None else selection(s):
             ep = s.episode(i)
             ee = np.asarray(ep.ee_pose, dtype=np.float64)
             unit = n_units
@@ -93,7 +96,7 @@ def gather(opts: TrainOptions, progress: Callable[[str], None] | None = None) ->
                 whs.append(np.tile([cam.width, cam.height], (len(steps), 1)))
                 units.append(np.full(len(steps), unit))
             if progress:
-                progress(f"{path}: episode {i + 1}/{len(s)}")
+                progress(f"{path}: episode {i}")
         if opts.cameras:
             missing = sorted(set(opts.cameras) - set(per_cam))
             if missing:
@@ -188,14 +191,17 @@ def evaluate(det: Detector, smp: Samples, which: np.ndarray, min_confidence: flo
     }
 
 
-def train(opts: TrainOptions, progress: Callable[[int, str], None] | None = None) -> tuple[Detector, dict]:
-    """Gather, check, train and measure. ``progress(steps_done, text)``. Returns (detector, summary)."""
+def train(
+    opts: TrainOptions, progress: Callable[[int, str], None] | None = None, selection=None
+) -> tuple[Detector, dict]:
+    """Gather, check, train and measure. ``progress(steps_done, text)``; ``selection`` as in ``gather``.
+    Returns (detector, summary)."""
     import torch
 
     if opts.threads:
         torch.set_num_threads(int(opts.threads))
     t0 = time.perf_counter()
-    smp = gather(opts, (lambda text: progress(0, text)) if progress else None)
+    smp = gather(opts, (lambda text: progress(0, text)) if progress else None, selection)
     t_gather = time.perf_counter() - t0
     torch.manual_seed(opts.seed)
     gen = torch.Generator().manual_seed(opts.seed)
@@ -235,6 +241,7 @@ def train(opts: TrainOptions, progress: Callable[[int, str], None] | None = None
     cfg.validation = evaluate(det, smp, smp.val) or {**fit, "episodes": "training (too few to hold out)"}
     summary = {
         "stores": list(opts.stores),
+        "where": opts.where,
         "cameras": cameras,
         "size": opts.size,
         "steps": opts.steps,

@@ -420,7 +420,9 @@ def _calibrate_groups(s, idx: list[int], base, groups: dict[str, list[int]], tra
                 raise E2DataError(f"episode {i} ({ep.source_id}): no camera {c!r}; cameras: {', '.join(ep.cameras)}")
     with progress_bar() as bar:
         task = bar.add_task("calibrating", total=None)
-        by_ep = calibrate_groups(episodes, groups, base, tracks_of, log=lambda msg: bar.update(task, description=msg))
+        by_ep = calibrate_groups(
+            episodes, groups, base, tracks_of, lambda msg: bar.update(task, description=msg), systematic_px
+        )
     results, to_write = [], []
     for i in idx:
         ep, r = episodes[i], by_ep[i]
@@ -505,6 +507,7 @@ def detector_train(
             "--cameras", help="Fixed cameras to learn from, comma-separated \\[default: every fixed, calibrated one]."
         ),
     ] = None,
+    where: WhereOpt = None,
     size: Annotated[
         int, typer.Option("--size", min=32, max=512, help="Network input size (px, a multiple of 16).")
     ] = 96,
@@ -543,10 +546,15 @@ def detector_train(
         seed=seed,
         frames_per_episode=frames_per_episode,
         threads=threads,
+        where=where,
     )
     with progress_bar() as bar:
         task = bar.add_task("gathering labelled frames", total=steps)
-        det, summary = train(opts, lambda n, text: bar.update(task, advance=n, description=text))
+        det, summary = train(
+            opts,
+            lambda n, text: bar.update(task, advance=n, description=text),
+            (lambda st: selected(st, where)) if where else None,
+        )
     det_mod.save(out_path, det.cfg, det.model)
     summary["out"] = out_path
     if as_json:
