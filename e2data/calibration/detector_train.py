@@ -24,7 +24,7 @@ from . import labels
 from .augment import augment
 from .detector import SIGMA, Detector, DetectorConfig, build, decode, resize, to_input, to_stored
 
-VAL_EVERY = 8
+VAL_EVERY = 6
 COORD_WEIGHT = 0.05  # L1 of the refined peak (input px) against the label, next to the cross-entropy
 
 

@@ -40,8 +40,8 @@ class Gates:
     min_track_spread_m: float = 0.01  # second-axis RMS spread of the end-effector track for PnP
     max_pnp_std_deg: float = 0.5  # 1-sigma PnP uncertainty of the camera rotation
     max_pnp_std_mm: float = 10.0  # 1-sigma PnP uncertainty of the camera position
-    max_bias_deg: float = 1.0  # pooled PnP: camera rotation an affine distortion of the detections could cause
-    max_bias_mm: float = 20.0  # ... and camera shift
+    max_bias: float = 2.0  # pooled PnP: an affine distortion of the detections may move the camera this many
+    # times the 1-sigma allowed (max_pnp_std_deg / max_pnp_std_mm)
     max_episode_px: float = 3.0  # pooled PnP: median reprojection error of one episode's detections
     max_focal_std: float = 0.02  # estimated focal length: relative 1-sigma uncertainty
     max_focal_disagree: float = 0.02  # known K: the focal length the detections prefer may differ this much
@@ -146,14 +146,15 @@ def pnp(
 
 def distortion(bias_deg: float, bias_mm: float, amplitude_px: float, g: Gates) -> str | None:
     """Pooled PnP: a systematic (affine) error of ``amplitude_px`` in the detections must not move the camera
-    by more than ``max_bias_deg`` / ``max_bias_mm``."""
-    if bias_deg <= g.max_bias_deg and bias_mm <= g.max_bias_mm:
+    by more than ``max_bias`` times the 1-sigma gate."""
+    lim_deg, lim_mm = g.max_bias * g.max_pnp_std_deg, g.max_bias * g.max_pnp_std_mm
+    if bias_deg <= lim_deg and bias_mm <= lim_mm:
         return None
     return (
-        f"a systematic error of {amplitude_px:.2f} px in the detections (their RMS; a shift, scale or shear of the "
-        f"track) would move the camera by up to {bias_deg:.2f} deg / {bias_mm:.0f} mm, expected <= "
-        f"{g.max_bias_deg:g} deg / {g.max_bias_mm:g} mm (the pooled track covers too little of the image: more "
-        "or longer episodes, or a higher image resolution)"
+        f"a systematic error of {amplitude_px:.2f} px in the detections (a shift, scale or shear of the track, as "
+        f"large as the detector's measured error) would move the camera by up to {bias_deg:.2f} deg / "
+        f"{bias_mm:.0f} mm, expected <= {lim_deg:g} deg / {lim_mm:g} mm (the pooled track covers too little of "
+        "the image: more varied episodes, or a higher image resolution)"
     )
 
 

@@ -10,8 +10,9 @@ track is short and often nearly a line, the pooled tracks cover the workspace. P
 3. each episode's detections are reprojected through the group's pose: an episode whose median error exceeds
    ``Gates.max_episode_px`` (or with fewer than half its detections within the RANSAC threshold) does not
    belong to the pose (the camera moved, or the detections are wrong) and is set aside; the group is solved
-   again without it until no episode changes side. The set-aside episodes are reported one line each and left
-   uncalibrated (they are not split into groups of their own: give them one with ``--group-by``);
+   again from the episodes that agree until none changes side (at most ``MAX_ROUNDS`` times). The set-aside
+   episodes are reported one line each and left uncalibrated (they are not split into groups of their own:
+   give them one with ``--group-by``). When the group's pose fails a gate, no episode of it is calibrated;
 4. the 1-sigma uncertainty: the larger of the Jacobian's (independent pixel noise of the residual RMS) and a
    block jackknife's (``pnp.block_jackknife``: episodes left out in turn, or stretches of steps with fewer than
    ``BLOCKS_MIN`` episodes), because a detector's error is shared within an episode and the Jacobian alone
@@ -201,13 +202,13 @@ def calibrate_group(
         n_kept = len(kept)
         for f in fits.values():
             f.agrees = gates.episode_agrees(f.median_px, f.inlier_fraction, f.detections, group, n_kept, g) is None
-        new = [e for e in kept if fits[e].agrees]
+        new = [t.episode for t in tracks if fits[t.episode].agrees]  # set-aside episodes may come back
         out.fits = fits
         if new == kept or not new:
             break
         kept = new
-    out.outliers = [e for e in out.fits if e not in kept or not out.fits[e].agrees]
-    kept = [e for e in kept if e not in out.outliers]
+    kept = [e for e in kept if out.fits[e].agrees]
+    out.outliers = [e for e in out.fits if e not in kept]
     if not kept:
         out.message = f"no episode of group {group!r} agrees with a common camera pose (every one set aside)"
         return out
@@ -318,10 +319,13 @@ def calibrate_groups(
                         f"no end-effector detection in its frames: nothing shows it shares the pose of group {name!r}",
                     )
                     continue
-                if i in res.outliers:
-                    fail = gates.episode_agrees(fit.median_px, fit.inlier_fraction, fit.detections, name, n_kept, g)
-                elif not res.ok:
+                if not res.ok:  # the group's pose failed: no episode of it is calibrated
                     fail = res.message
+                elif i in res.outliers:
+                    fail = (
+                        gates.episode_agrees(fit.median_px, fit.inlier_fraction, fit.detections, name, n_kept, g)
+                        or f"set aside while solving group {name!r} (it disagreed with an earlier pose of the group)"
+                    )
                 else:
                     vis = visible_fraction(res.K, res.T_base_cam, t.p_base, W, H)
                     fail = gates.visible(vis, g)

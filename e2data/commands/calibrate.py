@@ -235,6 +235,21 @@ def run(
     max_residual_mm: Annotated[
         float, typer.Option("--max-residual-mm", min=0, help="Gate: hand-eye translation residual RMS (millimetres).")
     ] = 5.0,
+    max_std_deg: Annotated[
+        float,
+        typer.Option(
+            "--max-std-deg",
+            min=0,
+            help="Gate: 1-sigma uncertainty of a fixed camera's rotation from PnP (degrees); a systematic "
+            "detection error may move it twice as far.",
+        ),
+    ] = 0.5,
+    max_std_mm: Annotated[
+        float,
+        typer.Option(
+            "--max-std-mm", min=0, help="Gate: 1-sigma uncertainty of a fixed camera's position from PnP (mm)."
+        ),
+    ] = 10.0,
     as_json: JsonOpt = False,
 ):
     """Recover metric camera extrinsics from an episode's images and the end-effector poses: one COLMAP
@@ -295,7 +310,13 @@ def run(
         frames=frames,
         fixed_frames=fixed_frames,
         seed=seed,
-        gates=replace(Gates(), max_rot_deg=max_residual_deg, max_trans_mm=max_residual_mm),
+        gates=replace(
+            Gates(),
+            max_rot_deg=max_residual_deg,
+            max_trans_mm=max_residual_mm,
+            max_pnp_std_deg=max_std_deg,
+            max_pnp_std_mm=max_std_mm,
+        ),
         group_by=group_by,
         detector=detector,
         min_confidence=min_confidence if detector else None,
@@ -526,7 +547,7 @@ def detector_train(
     end-effector position projected through each frame's stored K and T_base_cam (only where it is in front of
     the camera, inside the image and, where a robot mask is stored, not occluded). A check refuses a camera whose
     stored calibration puts the labels where the images do not show the end-effector. A small heatmap network
-    is trained with colour, blur, noise and framing augmentation; every 8th episode is held out and its pixel
+    is trained with colour, blur, noise and framing augmentation; every 6th episode is held out and its pixel
     error reported. The checkpoint holds weights and a JSON config only (loaded weights-only)."""
     from ..calibration import detector as det_mod
     from ..calibration.detector_train import TrainOptions, train
@@ -575,7 +596,7 @@ def detector_train(
         f"held-out episodes: median {v['median_px']:.2f} px, 90th percentile {v['p90_px']:.2f} px over "
         f"{v['visible']} frames"
         if v.get("median_px") is not None
-        else "no held-out episodes (fewer than 8)"
+        else "no held-out episodes (fewer than 6)"
     )
     out.print(f"{out_path}: {summary['train_frames']} training frames, {steps} steps; {held}")
 
