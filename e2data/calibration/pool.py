@@ -123,8 +123,8 @@ def _solve(tracks: list[Track], K, width, height, estimate: bool, reproj_px: flo
 
     obj, img = _pooled(tracks)
     r = pnp.calibrate_fixed(obj, img, None if estimate else K, width, height, reproj_px=reproj_px)
-    if r is None:
-        return None
+    if r is None or not (np.isfinite(r.K).all() and r.K[0, 0] > 0 and np.isfinite(r.T_base_cam).all()):
+        return None  # no pose, or a focal estimate that is no focal length
     T_cam_base = geometry.inv(r.T_base_cam)
     rvec, _ = cv2.Rodrigues(T_cam_base[:3, :3])
     err = _errors(obj, img, r.K, r.T_base_cam)
@@ -307,7 +307,11 @@ def calibrate_groups(
             W, H = cams.pop()
             say(f"group {name}: {c}: pooled PnP of {len(tracks)} episodes")
             bias = systematic_px(W) if systematic_px else None
-            res = calibrate_group(tracks, ref, W, H, estimate, g, name, bias)
+            try:
+                res = calibrate_group(tracks, ref, W, H, estimate, g, name, bias)
+            except Exception as exc:  # one group's solve crashed: report it for its episodes and go on
+                res = GroupResult(name, False, f"pooled PnP crashed: {type(exc).__name__}: {exc}")
+                res.fits = {t.episode: EpisodeFit(int(t.ok.sum()), float("nan"), 0.0, False) for t in tracks}
             n_kept = len(res.fits) - len(res.outliers)
             for t in tracks:
                 i, ep = t.episode, episodes[t.episode]
