@@ -34,7 +34,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 import report  # noqa: E402
 
 from e2data import geometry, open_store  # noqa: E402
-from e2data.calibration import detector_train, labels, pool  # noqa: E402
+from e2data.calibration import detector, detector_train, labels, pool  # noqa: E402
 from e2data.calibration.gates import Gates  # noqa: E402
 
 TRAIN_TASKS = ("pick-place-v3", "push-v3", "drawer-open-v3", "button-press-v3")
@@ -102,18 +102,25 @@ def main():
     train = store(cache / f"train-{args.train_episodes}.zarr", TRAIN_TASKS, args.train_episodes, TRAIN_CAMERAS, args)
     test = store(cache / f"test-{args.test_episodes}.zarr", HELD_OUT_TASKS, args.test_episodes, TEST_CAMERAS, args)
 
+    ck = cache / f"det-{args.train_episodes}-{args.steps}.pt"
     t0 = time.perf_counter()
-    opts = detector_train.TrainOptions(
-        stores=[train], cameras=list(TRAIN_CAMERAS), size=args.size, steps=args.steps, threads=args.threads
-    )
-    det, summary = detector_train.train(opts)
+    if ck.exists():  # trained by an earlier run with these options
+        det = detector.load(str(ck))
+        summary = {"train_frames": "?", "validation": det.cfg.validation}
+    else:
+        opts = detector_train.TrainOptions(
+            stores=[train], cameras=list(TRAIN_CAMERAS), size=args.size, steps=args.steps, threads=args.threads
+        )
+        det, summary = detector_train.train(opts)
+        detector.save(str(ck), det.cfg, det.model)
     t_train = time.perf_counter() - t0
 
     s = open_store(test)
     order = interleaved(s)
     det_rows, cal_rows = [], []
+    rng = np.random.default_rng(0)
     for c in TEST_CAMERAS:
-        tracks, errs, hit, false, truth = {}, [], [], [], None
+        tracks, exact, errs, hit, false, truth = {}, {}, [], [], [], None
         for i in order:
             ep = s.episode(i)
             cam = ep.cameras[c]
@@ -124,6 +131,8 @@ def main():
             hit.append(ok[in_view])
             false.append(ok[~in_view])
             tracks[i] = pool.Track(i, ep.ee_pose[:, :3, 3], np.where(ok[:, None], uv, np.nan))
+            noisy = uv_true + rng.normal(0.0, 1.0, uv_true.shape)  # scaled below to the detector's median error
+            exact[i] = (ep.ee_pose[:, :3, 3], np.where(in_view[:, None], noisy, np.nan))
             truth, K, W, H = cam.pose[0], cam.K[0], cam.width, cam.height
         e = np.concatenate(errs)
         fa = np.concatenate(false)
@@ -139,13 +148,23 @@ def main():
             ]
         )
         bias = det.systematic_px(W)
+        sigma = float(np.median(e)) / np.sqrt(2 * np.log(2))  # Gaussian 2D noise with the detectors' median
+        oracle = {}
+        for i, (p, uv) in exact.items():
+            uv_true = geometry.project(K, truth, p)[0]
+            oracle[i] = pool.Track(i, p, np.where(np.isfinite(uv), uv_true + (uv - uv_true) * sigma, np.nan))
         for n in GROUPS:
             groups = [order[k : k + n] for k in range(0, len(order) - n + 1, n)]
             if not groups:
                 continue
             for estimate in (False, True):
-                rot, tr, foc, passed = [], [], [], 0
+                rot, tr, foc, passed, o_rot, o_tr = [], [], [], 0, [], []
                 for g in groups:
+                    o = pool.calibrate_group([oracle[i] for i in g], K, W, H, estimate, Gates(), "oracle", bias)
+                    if o.T_base_cam is not None:
+                        a, b = err(o.T_base_cam, truth)
+                        o_rot.append(a)
+                        o_tr.append(b)
                     r = pool.calibrate_group([tracks[i] for i in g], K, W, H, estimate, Gates(), f"{c}-{g[0]}", bias)
                     passed += r.ok
                     if r.T_base_cam is not None:
@@ -162,6 +181,7 @@ def main():
                         fmt(np.median(rot) if rot else None),
                         fmt(np.median(tr) if tr else None, ".1f"),
                         fmt(np.median(foc) if (foc and estimate) else None, ".1f"),
+                        f"{fmt(np.median(o_rot) if o_rot else None)} / {fmt(np.median(o_tr) if o_tr else None, '.1f')}",
                     ]
                 )
     val = summary["validation"]
@@ -181,10 +201,13 @@ def main():
                 "rotation error deg",
                 "translation error mm",
                 "focal error %",
+                "same groups, exact projections + noise: deg / mm",
             ],
             cal_rows,
         )
-        + "\n\nErrors are medians over every group that produced a pose (passed or refused by the gates).\n"
+        + "\n\nErrors are medians over every group that produced a pose (passed or refused by the gates). The "
+        "last column solves the same groups from the true projections with Gaussian noise of the detector's "
+        "median error: what the pooled geometry allows without the detector's systematic error.\n"
     )
     report.emit(args, "bench_calibrate_fixed", "`calibrate`: fixed cameras from a learned end-effector detector", body)
 

@@ -233,7 +233,7 @@ def calibrate_group(
     if fail is None:
         fail = gates.distortion(out.bias_deg, out.bias_mm, amp, g)
     if fail is None and estimate:
-        fail = gates.focal_estimated(float(ref.K[0, 0]), width, ref.focal_std_rel, g)
+        fail = gates.focal_estimated(float(ref.K[0, 0]), width, out.focal_std_rel, g)
     if fail is None and not estimate:
         fail = _focal_check(out, [by_ep[e] for e in kept], ref, g)
     out.ok, out.message = fail is None, fail or ""
