@@ -83,11 +83,12 @@ def test_labels_are_the_stored_end_effector_projected():
     behind = geometry.make_pose(T[:3, :3] @ np.diag([1.0, -1.0, -1.0]), T[:3, 3])  # looking away
     assert not labels.project_ee(K, behind, ee, 64, 48)[1].any()
     # a robot mask decides occlusion: the gripper (label 2) within MASK_RADIUS px of the label
-    mask = np.zeros((2, 48, 64), np.uint8)
+    mask = np.zeros((3, 48, 64), np.uint8)
     mask[0, 20, 30] = labels.GRIPPER
     mask[1, 20, 30] = 1  # another robot part
-    on = labels.unoccluded(mask, np.array([[31.0, 21.0], [31.0, 21.0]]), np.array([True, True]))
-    assert on.tolist() == [True, False]
+    mask[2] = labels.UNLABELLED  # a frame without a mask
+    on = labels.unoccluded(mask, np.array([[31.0, 21.0]] * 3), np.array([True, True, True]))
+    assert on.tolist() == [True, False, True]
 
 
 def _look_at(pos, target):

@@ -32,7 +32,8 @@ import numpy as np
 
 from .. import geometry
 
-GRIPPER = 2  # robot_mask label of the gripper
+GRIPPER = 2  # robot_mask label of the gripper (schemas/v3.json: 0 scene, 1 arm, 2 gripper)
+UNLABELLED = 255  # robot_mask's fill value: no label
 MASK_RADIUS = 2  # px at the stored resolution
 MIN_SCORE = 0.3
 MIN_LIFT = 0.2
@@ -50,13 +51,14 @@ def project_ee(K: np.ndarray, T_base_cam: np.ndarray, ee_pose: np.ndarray, width
 
 
 def unoccluded(mask: np.ndarray, uv: np.ndarray, visible: np.ndarray, radius: int = MASK_RADIUS) -> np.ndarray:
-    """(T,) True where a ``GRIPPER`` pixel of ``mask`` (T,H,W) lies within ``radius`` px of ``uv`` (T,2)."""
+    """(T,) True where a ``GRIPPER`` pixel of ``mask`` (T,H,W) lies within ``radius`` px of ``uv`` (T,2), or
+    where the window holds no label at all (``UNLABELLED``, a frame without a mask: nothing says occluded)."""
     T, H, W = mask.shape
     out = np.zeros(T, bool)
     for t in np.flatnonzero(visible):
         u, v = int(round(uv[t, 0])), int(round(uv[t, 1]))
         win = mask[t, max(0, v - radius) : v + radius + 1, max(0, u - radius) : u + radius + 1]
-        out[t] = bool((win == GRIPPER).any())
+        out[t] = bool((win == GRIPPER).any() or (win == UNLABELLED).all())
     return out
 
 
