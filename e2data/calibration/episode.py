@@ -32,7 +32,9 @@ class Options:
     """``wrist``: the wrist camera (its mount is estimated unless ``wrist_mount='known'``, then its stored
     poses are the reference); ``fixed``: fixed cameras; ``intrinsics``: 'known' (the store's K, held
     fixed) or 'estimate' (focal lengths estimated, principal point kept); ``frames``: wrist frames used;
-    ``detections``: camera -> (T,2) px of the end-effector point for the PnP fallback (NaN = unseen)."""
+    ``detections``: camera -> (T,2) px of the end-effector point for the PnP fallback (NaN = unseen);
+    ``group_by``, ``detector``, ``min_confidence``: how pooled fixed-camera runs grouped episodes and found
+    the end-effector (``pool.py``), kept for the provenance."""
 
     wrist: str | None = None
     fixed: tuple[str, ...] = ()
@@ -44,6 +46,9 @@ class Options:
     gates: Gates = field(default_factory=Gates)
     detections: dict[str, np.ndarray] = field(default_factory=dict)
     workdir: str | None = None
+    group_by: str | None = None
+    detector: str | None = None
+    min_confidence: float | None = None
 
     def as_dict(self) -> dict:
         return {
@@ -56,6 +61,8 @@ class Options:
             "seed": self.seed,
             "gates": dict(self.gates.__dict__),
             "detections": sorted(self.detections),
+            **({"group_by": self.group_by} if self.group_by else {}),
+            **({"detector": self.detector, "min_confidence": self.min_confidence} if self.detector else {}),
         }
 
 
@@ -250,7 +257,7 @@ def calibrate_episode(ep, opts: Options, log: Callable[[str], None] | None = Non
                 False,
                 False,
                 "a fixed camera needs --wrist (joint reconstruction) or "
-                "2D end-effector detections (--detections) to be calibrated",
+                "2D end-effector detections (--detections or --detector) to be calibrated",
             )
         out.cameras[c] = res
     out.seconds = time.perf_counter() - t_start
@@ -404,7 +411,7 @@ def _fixed_from_pnp(c, cam, K_store, ee, uv, estimate, g: Gates, eid) -> CameraC
         return CameraCalibration(c, False, False, fail, method=METHOD_PNP)
     fail = gates.pnp(r.inliers, r.detections, r.rms_px, r.track_spread_m, g, r.std_deg, r.std_mm)
     if fail is None and estimate:
-        fail = _focal_sane(r.K, cam.width)
+        fail = gates.focal_estimated(float(r.K[0, 0]), cam.width, None, g)
     if fail is None:
         fail = gates.visible(visible_fraction(r.K, r.T_base_cam, ee[:, :3, 3], cam.width, cam.height), g)
     return CameraCalibration(
@@ -426,13 +433,6 @@ def _fixed_from_pnp(c, cam, K_store, ee, uv, estimate, g: Gates, eid) -> CameraC
             "std_mm": r.std_mm,
         },
     )
-
-
-def _focal_sane(K, width: int) -> str | None:
-    hfov = float(np.degrees(2 * np.arctan2(width / 2.0, K[0, 0])))
-    if not 10.0 <= hfov <= 160.0:
-        return f"the estimated focal length {K[0, 0]:.3g} px means a {hfov:.1f} deg field of view, expected 10-160 deg"
-    return None
 
 
 def provenance(opts: Options) -> dict:

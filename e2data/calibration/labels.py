@@ -1,0 +1,138 @@
+"""Training labels of the end-effector detector, taken from calibrated stores, and the check that they are right.
+
+The label of a frame is the end-effector point (the origin of ``T_base_ee``, metres, base frame) projected
+through the frame's stored K (px, e2data's pixel-centre convention) and ``T_base_cam`` (camera -> base,
+OpenCV axes): ``uv = project(K, T_base_cam, p)``. It is *visible* where the point is in front of the camera,
+inside the image (``geometry.visible``) and, where the camera stores a ``robot_mask`` (per-pixel labels,
+``GRIPPER`` = the gripper), not occluded: some gripper pixel lies within ``MASK_RADIUS`` px of it (the point
+itself sits between the fingers, often on background). Frames where it is not visible are negatives.
+
+A store whose calibration is wrong (a K with its principal point or rows flipped, a pose transposed or
+inverted) teaches the detector the wrong place, so every (store, camera) is checked before training:
+
+* with a robot mask: the fraction of labels in view that fall on the gripper (``>= MIN_MASK_SCORE``);
+* without one: the camera is fixed and the end-effector moves, so the patch at the label (``window`` px
+  around it) should follow it: for two frames a, b with labels at least ``2 * window`` apart, the patch at
+  a's label in a looks more like the patch at b's label in b than like what replaced either (the same place
+  in the other frame). ``score`` is the fraction of such moves where it does; ``chance`` the same fraction
+  for labels shifted by ``RING`` windows (the median of 8 directions: the arm beside the end-effector
+  follows it too, the background does not). Right labels score well above chance; a flipped K or a
+  transposed pose puts the labels on unrelated places, which score like chance (or have no label in view).
+
+``ok`` needs ``score >= MIN_SCORE`` and ``score >= chance + MIN_LIFT`` over ``MIN_PAIRS`` moves (the mask
+check: ``score >= MIN_MASK_SCORE``). It catches gross errors, not pixels. Cost: a few resized frames per
+episode, no network.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import geometry
+
+GRIPPER = 2  # robot_mask label of the gripper (schemas/v3.json: 0 scene, 1 arm, 2 gripper)
+UNLABELLED = 255  # robot_mask's fill value: no label
+MASK_RADIUS = 2  # px at the stored resolution
+MIN_SCORE = 0.3
+MIN_LIFT = 0.2
+MIN_PAIRS = 10
+RING = 3.0  # windows: the offsets at which the chance level of the motion check is measured
+MIN_MASK_SCORE = 0.5  # the gripper may be occluded in some frames
+
+
+def project_ee(K: np.ndarray, T_base_cam: np.ndarray, ee_pose: np.ndarray, width: int, height: int):
+    """Per step: ``uv`` (T,2) px of the end-effector point and ``visible`` (T,) bool (in front, inside)."""
+    p = np.asarray(ee_pose, dtype=np.float64)[:, :3, 3]
+    uv, _ = geometry.project(np.asarray(K, dtype=np.float64), np.asarray(T_base_cam, dtype=np.float64), p)
+    vis = geometry.visible(np.asarray(K, dtype=np.float64), np.asarray(T_base_cam, dtype=np.float64), p, width, height)
+    return uv, vis
+
+
+def unoccluded(mask: np.ndarray, uv: np.ndarray, visible: np.ndarray, radius: int = MASK_RADIUS) -> np.ndarray:
+    """(T,) True where a ``GRIPPER`` pixel of ``mask`` (T,H,W) lies within ``radius`` px of ``uv`` (T,2), or
+    where the window holds no label at all (``UNLABELLED``, a frame without a mask: nothing says occluded)."""
+    T, H, W = mask.shape
+    out = np.zeros(T, bool)
+    for t in np.flatnonzero(visible):
+        u, v = int(round(uv[t, 0])), int(round(uv[t, 1]))
+        win = mask[t, max(0, v - radius) : v + radius + 1, max(0, u - radius) : u + radius + 1]
+        out[t] = bool((win == GRIPPER).any() or (win == UNLABELLED).all())
+    return out
+
+
+def camera_labels(cam, ee_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Labels of one stored camera (``reader.CameraView``) of an episode: ``uv`` (T,2) px, ``in_view`` (T,)
+    (in front and inside the image) and ``on_gripper`` (T,) (a gripper pixel of the robot mask near ``uv``;
+    None where the camera stores no mask). An uncalibrated camera has no labels (``in_view`` all False).
+    A frame's label is visible where ``in_view`` and, with a mask, ``on_gripper``."""
+    T = len(ee_pose)
+    if not cam.calibrated:
+        return np.full((T, 2), np.nan), np.zeros(T, bool), None
+    uv, in_view = project_ee(cam.K, cam.pose, ee_pose, cam.width, cam.height)
+    mask = getattr(cam, "robot_mask", None)  # an optional array of the schema; None where not recorded
+    if mask is None:
+        return uv, in_view, None
+    return uv, in_view, unoccluded(np.asarray(mask), uv, in_view)
+
+
+@dataclass
+class LabelCheck:
+    """Outcome of the label check of one (store, camera). ``method``: 'mask' or 'motion'."""
+
+    method: str
+    score: float
+    chance: float
+    pairs: int
+
+    @property
+    def ok(self) -> bool:
+        if self.method == "mask":
+            return self.pairs > 0 and self.score >= MIN_MASK_SCORE
+        return self.pairs >= MIN_PAIRS and self.score >= MIN_SCORE and self.score >= self.chance + MIN_LIFT
+
+    def describe(self) -> str:
+        if self.method == "mask":
+            return f"{self.score:.0%} of {self.pairs} labels in view on the gripper (robot mask)"
+        return (
+            f"the image at the label follows the end-effector in {self.score:.0%} of {self.pairs} moves "
+            f"({self.chance:.0%} {RING:g} windows beside it)"
+        )
+
+
+def _patch(img: np.ndarray, uv: np.ndarray, r: int) -> np.ndarray:
+    H, W = img.shape[:2]
+    u = min(max(int(round(uv[0])), 0), W - 1)
+    v = min(max(int(round(uv[1])), 0), H - 1)
+    return np.pad(img, ((r, r), (r, r), (0, 0)), mode="edge")[v : v + 2 * r + 1, u : u + 2 * r + 1]
+
+
+def follows(pairs, r: int, offset=(0.0, 0.0)) -> float:
+    """Fraction of ``pairs`` (image a, image b, label a, label b) where the patch at label a in a is closer to
+    the patch at label b in b than to what replaced either of them (label a in b, label b in a), every
+    label shifted by ``offset`` px."""
+    d = np.asarray(offset, dtype=np.float64)
+    hits = []
+    for fa, fb, ua, ub in pairs:
+        pa, pb = _patch(fa, ua + d, r), _patch(fb, ub + d, r)
+        replaced = min(np.abs(pa - _patch(fb, ua + d, r)).mean(), np.abs(pb - _patch(fa, ub + d, r)).mean())
+        hits.append(np.abs(pa - pb).mean() < replaced)
+    return float(np.mean(hits)) if hits else 0.0
+
+
+def motion_check(pairs, window: int) -> LabelCheck:
+    """``pairs``: (image a, image b, label a, label b): images (H,W,3) float in [0, 1] of one fixed camera,
+    labels in px, at least ``2 * window`` px apart. ``chance``: the median of ``follows`` at 8 offsets of
+    ``RING`` windows around the labels."""
+    if not pairs:
+        return LabelCheck("motion", 0.0, 0.0, 0)
+    ring = [RING * window * np.array([np.cos(a), np.sin(a)]) for a in np.arange(8) * np.pi / 4]
+    chance = float(np.median([follows(pairs, window, d) for d in ring]))
+    return LabelCheck("motion", follows(pairs, window), chance, len(pairs))
+
+
+def mask_check(on_gripper: np.ndarray) -> LabelCheck:
+    """``on_gripper``: per label in view, whether the robot mask puts the gripper within reach of it."""
+    n = int(len(on_gripper))
+    return LabelCheck("mask", float(np.mean(on_gripper)) if n else 0.0, 0.0, n)

@@ -1,0 +1,399 @@
+"""One fixed camera shared by a group of episodes, calibrated by PnP of all their end-effector detections.
+
+A camera that did not move between episodes (one scene, one lab setup) sees many end-effector tracks; one
+track is short and often nearly a line, the pooled tracks cover the workspace. Per group and camera:
+
+1. every episode's detections ``uv`` (T,2) px (NaN = none) are paired with the end-effector points (the origin
+   of ``T_base_ee``, base frame, metres) and pooled;
+2. RANSAC PnP (``pnp.calibrate_fixed``; with ``estimate`` a focal sweep first), then a soft-L1 refinement of
+   the inliers (``pnp.refine``; the focal length free with ``estimate``);
+3. each episode's detections are reprojected through the group's pose: an episode whose median error exceeds
+   ``Gates.max_episode_px`` (or with fewer than half its detections within the RANSAC threshold) does not
+   belong to the pose (the camera moved, or the detections are wrong) and is set aside; the group is solved
+   again from the episodes that agree until none changes side (at most ``MAX_ROUNDS`` times). The set-aside
+   episodes are reported one line each and left uncalibrated (they are not split into groups of their own:
+   give them one with ``--group-by``). When the group's pose fails a gate, no episode of it is calibrated;
+4. the 1-sigma uncertainty: the larger of the Jacobian's (independent pixel noise of the residual RMS) and a
+   block jackknife's (``pnp.block_jackknife``: episodes left out in turn, or stretches of steps with fewer than
+   ``BLOCKS_MIN`` episodes), because a detector's error is shared within an episode and the Jacobian alone
+   then promises far more than the pooled detections hold;
+5. the sensitivity to a systematic error (``pnp.distortion_sensitivity``): how far an affine distortion of the
+   detections by the error they may share (a detector's held-out median error, at least ``BIAS_MIN_PX``)
+   would move the camera. The 1-sigma of 4. shrinks
+   with every detection added; a detector's bias does not, and on a short or distant track it dominates;
+6. the gates of ``gates.py`` on the pooled result (count, track spread, inlier share, reprojection RMS, 1-sigma
+   uncertainty of rotation and position, the distortion sensitivity, the focal length: well determined when
+   estimated, not contradicted by the detections when taken as known), then per episode whether the
+   end-effector projects into the image.
+
+Output: T_base_cam (camera -> base, OpenCV axes, metres) and K (px) per group, applied to every agreeing
+episode. Episodes are identified by their store index.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import geometry
+from . import gates, pnp
+from .gates import Gates
+
+METHOD_POOLED = "pooled pnp of end-effector detections"
+MAX_ROUNDS = 4
+BIAS_MIN_PX = 0.25  # smallest systematic detection error assumed by the distortion gate
+BLOCKS_MIN = 8  # jackknife blocks: episodes when there are this many, else stretches of steps
+
+
+@dataclass
+class Track:
+    """One episode's detections in the camera: ``p_base`` (T,3) m, ``uv`` (T,2) px (NaN = not detected)."""
+
+    episode: int
+    p_base: np.ndarray
+    uv: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        return np.isfinite(self.uv).all(axis=1) & np.isfinite(self.p_base).all(axis=1)
+
+
+@dataclass
+class EpisodeFit:
+    detections: int
+    median_px: float
+    inlier_fraction: float
+    agrees: bool
+
+
+@dataclass
+class GroupResult:
+    """The pooled calibration of one camera in one group. ``message`` says why it failed (``ok`` False);
+    ``fits`` has every episode with detections, ``outliers`` the ones set aside (not calibrated)."""
+
+    group: str
+    ok: bool
+    message: str = ""
+    T_base_cam: np.ndarray | None = None
+    K: np.ndarray | None = None
+    rms_px: float | None = None
+    std_deg: float | None = None
+    std_mm: float | None = None
+    bias_deg: float | None = None
+    bias_mm: float | None = None
+    systematic_px: float | None = None
+    focal_std_rel: float | None = None
+    focal_check: dict | None = None
+    inliers: int = 0
+    detections: int = 0
+    track_spread_m: float = 0.0
+    fits: dict[int, EpisodeFit] = field(default_factory=dict)
+    outliers: list[int] = field(default_factory=list)
+    rounds: int = 0
+
+    def record(self) -> dict:
+        """The group's part of each episode's provenance."""
+        return {
+            "group": self.group,
+            "group_episodes": len(self.fits) - len(self.outliers),
+            "set_aside": list(self.outliers),
+            "inliers": self.inliers,
+            "detections": self.detections,
+            "track_spread_m": self.track_spread_m,
+            "std_deg": self.std_deg,
+            "std_mm": self.std_mm,
+            "bias_deg": self.bias_deg,
+            "bias_mm": self.bias_mm,
+            "systematic_px": self.systematic_px,
+            "focal_std_rel": self.focal_std_rel,
+            "focal_check": self.focal_check,
+        }
+
+
+def _pooled(tracks: list[Track]):
+    obj = np.concatenate([t.p_base[t.ok] for t in tracks]) if tracks else np.zeros((0, 3))
+    img = np.concatenate([t.uv[t.ok] for t in tracks]) if tracks else np.zeros((0, 2))
+    return obj.astype(np.float64), img.astype(np.float64)
+
+
+def _solve(tracks: list[Track], K, width, height, estimate: bool, reproj_px: float):
+    """RANSAC PnP and the robust refinement of the pooled tracks: (Refined, inlier count) or None."""
+    import cv2
+
+    obj, img = _pooled(tracks)
+    r = pnp.calibrate_fixed(obj, img, None if estimate else K, width, height, reproj_px=reproj_px)
+    if r is None or not (np.isfinite(r.K).all() and r.K[0, 0] > 0 and np.isfinite(r.T_base_cam).all()):
+        return None  # no pose, or a focal estimate that is no focal length
+    T_cam_base = geometry.inv(r.T_base_cam)
+    rvec, _ = cv2.Rodrigues(T_cam_base[:3, :3])
+    err = _errors(obj, img, r.K, r.T_base_cam)
+    inl = err < reproj_px
+    if inl.sum() < 6:
+        return None
+    ref = pnp.refine(obj[inl], img[inl], r.K, rvec, T_cam_base[:3, 3], focal=estimate, scale_px=max(r.rms_px, 0.5))
+    return ref, int(inl.sum())
+
+
+def _blocks(tracks: list[Track]) -> np.ndarray:
+    """Jackknife blocks of the pooled detections (in ``_pooled`` order): each episode with ``BLOCKS_MIN`` or
+    more episodes (a detector's error is shared within an episode), else stretches of consecutive steps,
+    about ``BLOCKS_MIN`` in all."""
+    n = len(tracks)
+    out, k = [], 0
+    for t in tracks:
+        m = int(t.ok.sum())
+        parts = 1 if n >= BLOCKS_MIN else max(1, int(np.ceil(BLOCKS_MIN / n)))
+        out.append(k + (np.arange(m) * parts // max(m, 1)))
+        k += parts
+    return np.concatenate(out) if out else np.zeros(0, int)
+
+
+def _errors(obj, img, K, T_base_cam) -> np.ndarray:
+    uv, z = geometry.project(K, T_base_cam, obj)
+    err = np.linalg.norm(uv - img, axis=1)
+    return np.where(z > 0, err, np.inf)
+
+
+def _pose(ref: pnp.Refined) -> np.ndarray:
+    import cv2
+
+    R, _ = cv2.Rodrigues(ref.rvec)
+    return geometry.inv(geometry.make_pose(R, ref.tvec))
+
+
+def calibrate_group(
+    tracks: list[Track],
+    K: np.ndarray,
+    width: int,
+    height: int,
+    estimate: bool,
+    g: Gates,
+    group: str,
+    systematic_px: float | None = None,
+) -> GroupResult:
+    """Pooled PnP of one camera over the ``tracks`` of one group (see the module docstring). ``K`` (3,3) px:
+    the store's (held with ``estimate`` False; its principal point is not used with ``estimate``, which puts
+    it at the image centre). ``systematic_px``: the error the detections may share (a detector's measured
+    median error), at least ``BIAS_MIN_PX``."""
+    reproj_px = max(2.0, 2 * g.max_pnp_px)
+    out = GroupResult(group, False)
+    tracks = [t for t in tracks if t.ok.any()]
+    kept = [t.episode for t in tracks]
+    by_ep = {t.episode: t for t in tracks}
+    sol = None
+    for rnd in range(MAX_ROUNDS):
+        out.rounds = rnd + 1
+        obj, img = _pooled([by_ep[e] for e in kept])
+        spread = pnp.track_spread(obj)
+        solved = list(kept)
+        sol = _solve([by_ep[e] for e in kept], K, width, height, estimate, reproj_px) if len(obj) >= 6 else None
+        if sol is None:
+            out.message = (
+                gates.pnp(0, len(obj), float("inf"), spread, g) or "PnP found no pose consistent with the detections"
+            )
+            out.detections, out.track_spread_m = len(obj), spread
+            return out
+        T = _pose(sol[0])
+        fits = {}
+        for t in tracks:
+            e = _errors(t.p_base[t.ok], t.uv[t.ok], sol[0].K, T)
+            fits[t.episode] = EpisodeFit(int(len(e)), float(np.median(e)), float(np.mean(e < reproj_px)), True)
+        n_kept = len(kept)
+        for f in fits.values():
+            f.agrees = gates.episode_agrees(f.median_px, f.inlier_fraction, f.detections, group, n_kept, g) is None
+        new = [t.episode for t in tracks if fits[t.episode].agrees]  # set-aside episodes may come back
+        out.fits = fits
+        if new == kept or not new:
+            break
+        kept = new
+    kept = [e for e in kept if out.fits[e].agrees]
+    out.outliers = [e for e in out.fits if e not in kept]
+    if not kept:
+        out.message = f"no episode of group {group!r} agrees with a common camera pose (every one set aside)"
+        return out
+    if kept != solved:  # the rounds ran out with the set still changing: solve the final set
+        sol = _solve([by_ep[e] for e in kept], K, width, height, estimate, reproj_px)
+        if sol is None:
+            out.message = "PnP found no pose consistent with the detections"
+            return out
+    ref, n_inl = sol
+    obj, img = _pooled([by_ep[e] for e in kept])
+    out.T_base_cam, out.K, out.rms_px = _pose(ref), ref.K, ref.rms_px
+    inl = _errors(obj, img, ref.K, out.T_base_cam) < reproj_px
+    jk = pnp.block_jackknife(
+        obj[inl], img[inl], _blocks([by_ep[e] for e in kept])[inl], ref, estimate, max(ref.rms_px, 0.5)
+    )
+    out.std_deg, out.std_mm = max(ref.std_deg, jk[0]), max(ref.std_mm, jk[1])
+    out.focal_std_rel = None if not estimate else max(ref.focal_std_rel, jk[2])
+    amp = out.systematic_px = max(systematic_px or 0.0, BIAS_MIN_PX)
+    out.bias_deg, out.bias_mm = pnp.distortion_sensitivity(obj[inl], ref.K, ref.rvec, ref.tvec, amp, estimate)
+    out.inliers, out.detections, out.track_spread_m = n_inl, len(obj), pnp.track_spread(obj)
+    fail = gates.pnp(n_inl, len(obj), ref.rms_px, out.track_spread_m, g, out.std_deg, out.std_mm)
+    if fail is None:
+        fail = gates.distortion(out.bias_deg, out.bias_mm, amp, g)
+    if fail is None and estimate:
+        fail = gates.focal_estimated(float(ref.K[0, 0]), width, out.focal_std_rel, g)
+    if fail is None and not estimate:
+        fail = _focal_check(out, [by_ep[e] for e in kept], ref, g)
+    out.ok, out.message = fail is None, fail or ""
+    return out
+
+
+def _focal_check(out: GroupResult, tracks: list[Track], ref: pnp.Refined, g: Gates) -> str | None:
+    """With K known: refine once more with the focal length free and compare (``gates.focal_agrees``)."""
+    obj, img = _pooled(tracks)
+    inl = _errors(obj, img, ref.K, out.T_base_cam) < max(2.0, 2 * g.max_pnp_px)
+    free = pnp.refine(obj[inl], img[inl], ref.K, ref.rvec, ref.tvec, focal=True, scale_px=max(ref.rms_px, 0.5))
+    f0, f1 = float(ref.K[0, 0]), float(free.K[0, 0])
+    out.focal_check = {"store_px": f0, "detections_px": f1, "std_rel": free.focal_std_rel}
+    return gates.focal_agrees(f0, f1, free.focal_std_rel, g)
+
+
+def calibrate_groups(
+    episodes: dict, groups: dict[str, list[int]], opts, tracks_of, log=None, systematic_px=None
+) -> dict:
+    """Calibrate ``opts.fixed`` cameras (``episode.Options``) by pooled PnP per group. ``episodes``: store index
+    -> ``reader.EpisodeView``; ``groups``: name -> store indices; ``tracks_of(ep, camera)`` -> (T,2) px of
+    the end-effector point (NaN = not detected); ``systematic_px(width)`` -> the error the detections in an
+    image that wide may share (None: ``BIAS_MIN_PX``). Returns store index -> ``EpisodeCalibration``."""
+    import time
+
+    from ..errors import EpisodeError
+    from .episode import CameraCalibration, EpisodeCalibration, _constant_K, visible_fraction
+
+    say = log or (lambda msg: None)
+    estimate = opts.intrinsics == "estimate"
+    g = opts.gates
+    results = {i: EpisodeCalibration(i, episodes[i].source_id, {}) for idx in groups.values() for i in idx}
+
+    def failed(i, c, message):
+        results[i].cameras[c] = CameraCalibration(c, False, False, message, method=METHOD_POOLED)
+
+    for name, idx in groups.items():
+        for c in opts.fixed:
+            t0 = time.perf_counter()
+            tracks, Ks = [], {}
+            for i in idx:
+                ep = episodes[i]
+                ee = np.asarray(ep.ee_pose, dtype=np.float64)
+                try:
+                    Ks[i] = _constant_K(ep, c)
+                except EpisodeError as exc:
+                    failed(i, c, f"{exc.field}: {exc.expected}")
+                    continue
+                say(f"group {name}: {c}: detections of episode {i}")
+                uv = np.asarray(tracks_of(ep, c), dtype=np.float64)
+                if uv.shape != (len(ee), 2):
+                    del Ks[i]
+                    failed(i, c, f"detections/{c}: shape ({len(ee)}, 2) (one pixel per step), got {uv.shape}")
+                    continue
+                tracks.append(Track(i, ee[:, :3, 3], uv))
+            cams = {(episodes[i].cameras[c].width, episodes[i].cameras[c].height) for i in Ks}
+            ref = next(iter(Ks.values()), None)
+            if len(cams) > 1 or (
+                ref is not None and not estimate and any(not np.allclose(k, ref, rtol=1e-6) for k in Ks.values())
+            ):
+                for i in Ks:
+                    failed(
+                        i,
+                        c,
+                        f"the episodes of group {name!r} store different image sizes or K for it: "
+                        "group by camera setup",
+                    )
+                continue
+            if ref is None:
+                continue
+            W, H = cams.pop()
+            say(f"group {name}: {c}: pooled PnP of {len(tracks)} episodes")
+            bias = systematic_px(W) if systematic_px else None
+            try:
+                res = calibrate_group(tracks, ref, W, H, estimate, g, name, bias)
+            except Exception as exc:  # one group's solve crashed: report it for its episodes and go on
+                res = GroupResult(name, False, f"pooled PnP crashed: {type(exc).__name__}: {exc}")
+                res.fits = {t.episode: EpisodeFit(int(t.ok.sum()), float("nan"), 0.0, False) for t in tracks}
+            n_kept = len(res.fits) - len(res.outliers)
+            for t in tracks:
+                i, ep = t.episode, episodes[t.episode]
+                fit = res.fits.get(i)
+                if fit is None:
+                    failed(
+                        i,
+                        c,
+                        f"no end-effector detection in its frames: nothing shows it shares the pose of group {name!r}",
+                    )
+                    continue
+                if not res.ok:  # the group's pose failed: no episode of it is calibrated
+                    fail = res.message
+                elif i in res.outliers:
+                    fail = (
+                        gates.episode_agrees(fit.median_px, fit.inlier_fraction, fit.detections, name, n_kept, g)
+                        or f"set aside while solving group {name!r} (it disagreed with an earlier pose of the group)"
+                    )
+                else:
+                    vis = visible_fraction(res.K, res.T_base_cam, t.p_base, W, H)
+                    fail = gates.visible(vis, g)
+                results[i].cameras[c] = CameraCalibration(
+                    c,
+                    False,
+                    fail is None,
+                    fail or "",
+                    T=res.T_base_cam,
+                    K=res.K,
+                    focal_estimated=estimate,
+                    method=METHOD_POOLED,
+                    reproj_px=res.rms_px,
+                    frames=[int(s) for s in np.flatnonzero(t.ok)],
+                    extra={**res.record(), "episode_median_px": fit.median_px, "episode_detections": fit.detections},
+                )
+            dt = time.perf_counter() - t0
+            for i in idx:
+                results[i].seconds += dt / max(len(idx), 1)
+    return results
+
+
+def tracks_source(detections: dict, detector, min_confidence: float):
+    """``tracks_of(ep, camera)`` for ``calibrate_groups``: the detector's (``detector.Detector``, NaN below
+    ``min_confidence``) when given, else the array '<episode>/<camera>' or '<camera>' of ``detections`` (the
+    --detections .npz), else none (all NaN)."""
+
+    def tracks_of(ep, c):
+        if detector is not None:
+            return detector.track(ep.cameras[c], min_confidence)[0]
+        found = detections.get(f"{ep.index}/{c}", detections.get(c))
+        return np.full((len(ep), 2), np.nan) if found is None else found
+
+    return tracks_of
+
+
+def _ranges(indices: list[int]) -> str:
+    """[0, 1, 2, 5] -> '0:3,5'."""
+    parts, idx, k = [], sorted(indices), 0
+    while k < len(idx):
+        m = k
+        while m + 1 < len(idx) and idx[m + 1] == idx[m] + 1:
+            m += 1
+        parts.append(str(idx[k]) if m == k else f"{idx[k]}:{idx[m] + 1}")
+        k = m + 1
+    return ",".join(parts)
+
+
+def failure_lines(episodes: dict, groups: dict[str, list[int]], cameras, results: dict) -> list[str]:
+    """One line per rejected camera of an episode (``results`` of ``calibrate_groups``); a reason shared by
+    several episodes of a group (the group's pose failed a gate) is one line for the group."""
+    from collections import Counter
+
+    from ..errors import EpisodeError
+
+    lines = []
+    for name, members in groups.items():
+        for c in cameras:
+            msgs = {i: results[i].cameras[c].message for i in members if not results[i].cameras[c].ok}
+            counts = Counter(msgs.values())
+            for m, n in counts.items():
+                if n > 1:
+                    lines.append(f"group {name!r} (episodes {_ranges([i for i in msgs if msgs[i] == m])}): {c}: {m}")
+            lines += [
+                str(EpisodeError(f"{i} ({episodes[i].source_id})", c, m)) for i, m in msgs.items() if counts[m] == 1
+            ]
+    return lines
