@@ -317,7 +317,7 @@ def test_fixed_camera_recovered_by_a_detector_learned_from_calibrated_episodes(f
     det = str(tmp_path / "det.pt")
     res = runner.invoke(
         app,
-        ["calibrate", "detector", "train", "--store", path, "--out", det, "--size", str(SIZE), "--steps", "200"]
+        ["calibrate", "detector", "train", "--store", path, "--out", det, "--image-size", str(SIZE), "--steps", "200"]
         + ["--batch-size", "16", "--threads", "1", "--json"],
     )
     assert res.exit_code == 0, res.output

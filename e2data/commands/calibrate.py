@@ -522,7 +522,7 @@ def detector_train(
     ] = None,
     where: WhereOpt = None,
     size: Annotated[
-        int, typer.Option("--size", min=32, max=512, help="Network input size (px, a multiple of 16).")
+        int, typer.Option("--image-size", min=32, max=512, help="Network input size (px, a multiple of 16).")
     ] = 96,
     steps: Annotated[int, typer.Option("--steps", min=1, help="Training steps (batches).")] = 1500,
     batch_size: Annotated[int, typer.Option("--batch-size", min=1, help="Frames per batch.")] = 32,
@@ -547,7 +547,7 @@ def detector_train(
     from ..store.reader import open_store
 
     if size % 16:
-        raise E2DataError(f"--size {size}: expected a multiple of 16")
+        raise E2DataError(f"--image-size {size}: expected a multiple of 16")
     for p in stores:
         open_store(p)  # a missing or unreadable store is one line before any work
     opts = TrainOptions(

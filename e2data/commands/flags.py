@@ -81,7 +81,7 @@ MEANINGS: dict[str, Meaning] = {
         _m("--action-space", "Action space of the targets: ours, full, ee, be or ce.", "export lerobot, stats, train"),
         _m("--base-rotate", "Rotate the robot's base frame by x,y,z degrees for the evaluation.", "eval *"),
         _m("--base-shift", "Shift the robot's base frame by x,y,z metres for the evaluation.", "eval *"),
-        _m("--batch-size", "Training samples per optimiser step.", "train"),
+        _m("--batch-size", "Training samples per optimiser step.", "train, calibrate detector train"),
         _m("--bind", "Address the viewer's data server listens on (with --serve).", SERVE),
         _m("--by", "Unit a split hashes: episode, task or scene.", "split"),
         _m("--calibrated-only", "Keep only episodes whose cameras are all calibrated.", "curate"),
@@ -92,7 +92,7 @@ MEANINGS: dict[str, Meaning] = {
             "--cameras",
             "Cameras to use, comma-separated names.",
             "convert libero, convert maniskill, convert metaworld, convert robosuite, curate, eval *, export lerobot, "
-            "stats, train, view episode",
+            "stats, train, view episode, calibrate detector train",
             defaults="each source's own camera names; elsewhere none given = every camera (or the policy's)",
         ),
         _m("--checkpoint", "A run directory of `e2data train` or a checkpoint file.", "eval *", short="-c"),
@@ -124,6 +124,7 @@ MEANINGS: dict[str, Meaning] = {
         _m("--csv", "Print the rows as CSV.", "episodes, query"),
         _m("--decode-frames", "Which frames validate decodes: ends, all or none.", "validate"),
         _m("--depth", "Store depth when the source has it.", "convert maniskill"),
+        _m("--detector", "An end-effector detector checkpoint (calibrate detector train) for PnP.", "calibrate run"),
         _m("--detections", "An .npz of 2D end-effector tracks for PnP of fixed cameras.", "calibrate run"),
         _m("--device", "Torch device: cpu or cuda.", "eval *, train"),
         _m("--disk-usage", "Also add up the size of every file of the store.", "info"),
@@ -157,7 +158,12 @@ MEANINGS: dict[str, Meaning] = {
         _m("--gop", "Frames per group of pictures of a video-coded store (one keyframe each).", CONVERTING),
         _m("--image-format", "Encoding of the stored frames: jpeg, png, av1 or h264.", CONVERTING),
         _m("--image-frames", "Frames per episode and camera sampled for image statistics.", "stats"),
-        _m("--image-size", "Square size the policy's images are resized to.", "train"),
+        _m("--image-size", "Square size a network's input images are resized to.", "train, calibrate detector train"),
+        _m("--frames-per-episode", "Frames sampled from each episode.", "calibrate detector train"),
+        _m("--group-by", "SQL expression whose value groups episodes sharing a fixed camera.", "calibrate run"),
+        _m("--max-std-deg", "Largest 1-sigma camera rotation a calibration may have, degrees.", "calibrate run"),
+        _m("--max-std-mm", "Largest 1-sigma camera position a calibration may have, mm.", "calibrate run"),
+        _m("--min-confidence", "Drop detections less confident than this.", "calibrate run"),
         _m("--include-uncalibrated", "Also train on uncalibrated cameras (placeholder poses).", "train"),
         _m(
             "--input",
@@ -210,7 +216,7 @@ MEANINGS: dict[str, Meaning] = {
         _m(
             "--out",
             "Where the command writes its result: a store, a run directory, a dataset folder.",
-            "convert *, curate, eval *, export lerobot, merge, train",
+            "convert *, curate, eval *, export lerobot, merge, train, calibrate detector train",
             short="-o",
             defaults="each command's own kind of result (store.zarr, runs/policy, beside the checkpoint, or required)",
         ),
@@ -231,7 +237,8 @@ MEANINGS: dict[str, Meaning] = {
         _m(
             "--seed",
             "Seed of the command's randomness.",
-            "calibrate run, convert metaworld, convert libero, convert robosuite, eval *, split, train",
+            "calibrate run, convert metaworld, convert libero, convert robosuite, eval *, split, train, "
+            "calibrate detector train",
             defaults="eval's 1 draws variations a default conversion (seed 0) did not train on; --seed 0 "
             "reproduces them",
         ),
@@ -261,7 +268,12 @@ MEANINGS: dict[str, Meaning] = {
             "Index of the first episode generated or evaluated.",
             "convert metaworld, convert robosuite, eval *",
         ),
-        _m("--steps", "Total optimiser steps.", "train"),
+        _m(
+            "--steps",
+            "Total optimiser steps.",
+            "train, calibrate detector train",
+            defaults="each network's own: the policy 2000, the end-effector detector 1500",
+        ),
         _m(
             "--steps-after-success",
             "Steps recorded after the first success.",
@@ -291,7 +303,12 @@ MEANINGS: dict[str, Meaning] = {
         _m("--tcp-offset", "Move the end-effector this many metres along the flange +z axis.", "convert droid"),
         _m("--test", "Fraction of the split's test part.", "split"),
         _m("--tfds-split", "The TFDS split of a source dataset to read.", "convert droid, convert rlds"),
-        _m("--threads", "Torch CPU threads (0 = torch's default).", "eval *, train"),
+        _m(
+            "--threads",
+            "Torch CPU threads (0 or none given = torch's default).",
+            "eval *, train, calibrate detector train",
+            defaults="the same default (torch's) spelled 0 or None",
+        ),
         _m("--trim-idle", "Drop idle steps.", "curate"),
         _m("--undo", "Restore deleted episodes instead.", "delete"),
         _m(
@@ -312,7 +329,7 @@ MEANINGS: dict[str, Meaning] = {
         _m(
             "--where",
             "SQL condition over the episode table (`e2data episodes --help`).",
-            f"{SELECTING}, split, train",
+            f"{SELECTING}, split, train, calibrate detector train",
         ),
         _m("--workers", "Dask worker processes (1 = in this process).", f"{CONVERTING}, stats"),
         _m("--wrist", "The wrist camera to calibrate (its mount T_ee_cam).", "calibrate run"),
