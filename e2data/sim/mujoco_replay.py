@@ -201,6 +201,7 @@ class ModelRecorder(SceneRecorder):
         self.finger_adr = [int(model.jnt_qposadr[_id(model, "JOINT", j)]) for j in arm.fingers.names]
         self.arm = [int(model.jnt_qposadr[_id(model, "JOINT", j)]) for j in arm.joints]
         self.recorded, self.step = dict(recorded or {}), 0
+        self.robot_mask, self.lookup = False, None  # no robot masks on this path (SceneRecorder's option)
         if sim._render_context_offscreen is None:  # robosuite's env: render_gpu_device_id -1, visual geoms only
             context = MjRenderContextOffscreen(sim, device_id=-1)
             context.vopt.geomgroup[0], context.vopt.geomgroup[1] = 0, 1
