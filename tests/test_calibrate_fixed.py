@@ -197,7 +197,7 @@ def test_detector_checkpoint_loads_weights_only_and_refuses_pickled_objects(tmp_
     assert not touched.exists()
     res = runner.invoke(
         app,
-        ["calibrate", "run", "--store", str(tmp_path), "--episode", "0", "--fixed", "corner", "--detector", str(bad)],
+        ["calibrate", "run", "--store", str(tmp_path), "--episodes", "0", "--fixed", "corner", "--detector", str(bad)],
     )
     assert res.exit_code == 1 and "refused without loading them" in res.output and not touched.exists()
     # other torch files and other files: one line each
@@ -286,7 +286,7 @@ def fixed_store(tmp_path_factory):
 
     path = str(tmp_path_factory.mktemp("fixed") / "mw.zarr")
     common = ["--cameras", "corner", "--size", SIZE, "--max-steps", STEPS, "--out", path]
-    res = runner.invoke(app, ["convert", "metaworld", "--tasks", ",".join(TASKS), "--episodes", "1", *map(str, common)])
+    res = runner.invoke(app, ["convert", "metaworld", "--tasks", ",".join(TASKS), "--count", "1", *map(str, common)])
     assert res.exit_code == 0, res.output
     conv = make_converter(
         "metaworld", tasks=list(TASKS), episodes="1:2", cameras=["corner"], size=SIZE, max_steps=STEPS

@@ -159,6 +159,10 @@ NOT_RUN = {
     "calibrate#0": "needs a scene whose wrist camera rotates and shares a view with fixed cameras (wrist_cam, front, "
     "side); Meta-world's experts never rotate the hand. tests/test_calibrate.py calibrates such a scene",
     "view episode#2": "--serve waits until Ctrl-C (tests/test_view.py serves and stops)",
+    "calibrate detector#0": "trains a network for 1500 steps on calibrated stores (tests/test_calibrate_fixed.py "
+    "trains one on a generated store and calibrates with it)",
+    "calibrate detector train#0": "trains for 1500 steps, then calibrates a store of fixed cameras "
+    "(tests/test_calibrate_fixed.py runs both on a generated store)",
 }
 
 
