@@ -310,10 +310,9 @@ def _shard_counts(url: str) -> dict[str, int]:
 def test_dask_cluster_with_a_killed_worker_converts_every_episode_once(s3, tmp_path_factory):
     from dask.distributed import Client
 
-    episodes, per_shard = (
-        24,
-        12,
-    )  # shards long enough that the kill lands mid-shard with the faster writer (16 raced it)
+    # shards long enough that the kill lands mid-shard on an idle machine (24 episodes raced it: the commits
+    # overlap the next episode's conversion)
+    episodes, per_shard = 48, 24
     lab = write_lab_recordings(tmp_path_factory.mktemp("lab10"), episodes=episodes, steps=24)
     url, port = f"s3://{BUCKET}/dask.zarr", free_port()
     address = f"tcp://127.0.0.1:{port}"
