@@ -50,8 +50,8 @@ def print_rounds(rounds, episodes: int) -> None:
     """``rounds``: (converter alone (n, wall, cpu), conversion (report, wall, cpu), load, the writer's CPU seconds
     per phase in that conversion). Per round: conversion / converter alone by CPU (steps per core-second) and by
     wall time, the writer's CPU per episode (the conversion's CPU minus the converter's, all of it: store set-up,
-    pipeline, writer) and its phases inside ``StoreWriter.write``; then the median ratios (issue 15's goal:
-    >= 0.7x) and the ratio of the least CPU each took in any round."""
+    pipeline, writer) and its phases inside ``StoreWriter.write``; then the median ratios (the writer's
+    contract: >= 0.7x) and the ratio of the least CPU each took in any round."""
     cpu_ratios, wall_ratios = [], []
     for i, ((n_tr, w_tr, c_tr), (report, w_conv, c_conv), at, phases) in enumerate(rounds):
         cpu_ratios.append((report.steps / c_conv) / (n_tr / c_tr))
