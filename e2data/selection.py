@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from .errors import E2DataError
 
-ID_LENGTH = 12  # hex digits of an episode's stable id (``store.index.EpisodeEntry.id``)
+ID_LENGTH = 12  # hex digits of an episode's stable id (``store.entries.EpisodeEntry.id``)
 
 
 def split_list(text: str | None) -> list[str]:

@@ -127,7 +127,7 @@ def test_info_as_a_command_reads_only_the_metadata(tmp_path):
 def test_row_check_finds_exactly_the_overlaps(seed):
     """The row check (builtins, with a fast path for records in row order) against a pairwise reference:
     records in any order, empty records anywhere, and overlaps named by the records involved."""
-    from e2data.store.index import _check_rows
+    from e2data.store.entries import _check_rows
 
     rng = random.Random(seed)
     spans, row = [], 0
