@@ -3,7 +3,9 @@ of CameraInfo with K/D/width/height (ROS 1) or k/d (ROS 2), or an OpenCV FileSto
 extrinsic (``T_base_cam``, ``T_ee_cam`` or ``extrinsics: {parent_frame, ...}``).
 
 Frames and units: K in pixels at the calibrated image size, camera axes OpenCV (x right, y down, z forward;
-the ROS optical frame), ``T_parent_cam`` camera -> parent in metres.
+the ROS optical frame), ``T_parent_cam`` camera -> parent in metres. ``undistort_maps``/``undistort_frames``
+take a calibrated camera's distorted frames to a pinhole image (OpenCV remap; the fisheye model for
+``equidistant``), for every source that reads these files.
 """
 
 from __future__ import annotations
@@ -231,3 +233,30 @@ def _extrinsic(d: dict, src: str, mount: str, frames: dict) -> tuple[str, np.nda
             f"this one is relative to {parent!r} (set mount: fixed for a camera that does not move with the hand)",
         )
     return parent, T
+
+
+def undistort_maps(calib: Calibration, size: tuple[int, int], K: np.ndarray, mode: str):
+    """Remap tables (map_x, map_y) that take a distorted image of ``size`` to a pinhole image with ``K_new``;
+    returns (map_x, map_y, K_new). ``K`` is the intrinsics at ``size``."""
+    import cv2
+
+    W, H = size
+    D = calib.D.astype(np.float64)
+    if calib.distortion_model in ("equidistant", "fisheye"):
+        newK = (
+            K.copy()
+            if mode == "same_K"
+            else cv2.fisheye.estimateNewCameraMatrixForUndistortRectify(K, D[:4], (W, H), np.eye(3), balance=0.0)
+        )
+        mx, my = cv2.fisheye.initUndistortRectifyMap(K, D[:4], np.eye(3), newK, (W, H), cv2.CV_32FC1)
+    else:
+        newK = K.copy() if mode == "same_K" else cv2.getOptimalNewCameraMatrix(K, D, (W, H), 0.0, (W, H))[0]
+        mx, my = cv2.initUndistortRectifyMap(K, D, None, newK, (W, H), cv2.CV_32FC1)
+    return mx, my, np.asarray(newK, dtype=np.float64)
+
+
+def undistort_frames(frames: np.ndarray, mx, my, nearest: bool = False) -> np.ndarray:
+    import cv2
+
+    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    return np.stack([cv2.remap(f, mx, my, interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0) for f in frames])

@@ -18,11 +18,9 @@ the data file, image files or a video. Conversions done here, once:
 from __future__ import annotations
 
 import dataclasses
-import glob as globlib
 import hashlib
 import json
 import os
-import re
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +30,8 @@ from .. import geometry
 from ..episode import Camera, Episode, pose_problem
 from ..errors import E2DataError, EpisodeError
 from .base import Converter, Item
-from .camera_info import Calibration, load_calibration
+from .camera_info import Calibration, load_calibration, undistort_frames, undistort_maps
+from .custom_files import DataFile, match, read_image_files, read_video
 from .custom_options import CustomOptions
 from .custom_spec import Spec, load_spec
 from .spec_vocabulary import FLANGE_FRAMES, GRIPPER_SLACK, LENGTH_UNITS, GripperSpec, SpecError
@@ -55,94 +54,6 @@ def resolve_spec(spec: str) -> Path:
         return SPECS_DIR / f"{p.stem}.yaml"
     hint = " (a LeRobot spec: use e2data convert lerobot)" if (SPECS_DIR / f"{p.stem}.yaml").is_file() else ""
     raise E2DataError(f"--spec {spec}: not a file, nor a shipped spec ({', '.join(shipped_specs())}){hint}")
-
-
-def _glob(pattern: Path, base: Path) -> list[str]:
-    """Paths matching ``pattern`` in natural order, the ``base`` folder part taken literally (a folder named
-    ``runs[1]`` or ``a*b`` is a name, not a pattern); only the spec's part is a glob."""
-    b, p = os.path.normpath(base), str(pattern)
-    if p == b or p.startswith(b + os.sep):
-        p = globlib.escape(b) + p[len(b) :]
-    return sorted(globlib.glob(p), key=_natural_key)
-
-
-def _natural_key(s: str):
-    return [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", s)]
-
-
-# ----------------------------------------------------------------------------------------- data files
-class DataFile:
-    """Uniform read access to an episode's HDF5 or NPZ file; missing keys raise EpisodeError naming them."""
-
-    def __init__(self, path: Path, eid: str):
-        self.path, self.eid = path, eid
-        if not path.is_file():
-            raise EpisodeError(eid, path.name, f"the episode data file {path} (spec episodes.data)")
-        if path.suffix.lower() == ".npz":
-            self._npz = np.load(path, allow_pickle=False)
-            self._h5 = None
-        else:
-            import h5py
-
-            try:
-                self._h5 = h5py.File(path, "r")
-            except OSError as exc:
-                raise EpisodeError(eid, path.name, f"a readable HDF5 file ({exc})") from None
-            self._npz = None
-
-    def has(self, key: str) -> bool:
-        return key in (self._npz.files if self._npz is not None else self._h5)
-
-    def get(self, key: str, expected: str) -> np.ndarray:
-        if not self.has(key):
-            raise EpisodeError(
-                self.eid, f"{self.path.name}:{key}", f"{expected} (key missing; keys: {', '.join(self.keys()[:12])})"
-            )
-        return np.asarray(self._npz[key] if self._npz is not None else self._h5[key][()])
-
-    def attr(self, name: str):
-        if self._h5 is None:
-            return self._npz[name].item() if name in self._npz.files else None
-        v = self._h5.attrs.get(name)
-        return v.decode() if isinstance(v, bytes) else v
-
-    def keys(self) -> list[str]:
-        if self._npz is not None:
-            return list(self._npz.files)
-        out = []
-        self._h5.visititems(lambda n, o: out.append(n) if hasattr(o, "shape") else None)
-        return out
-
-    def close(self):
-        (self._npz if self._npz is not None else self._h5).close()
-
-
-# ----------------------------------------------------------------------------------------- undistortion
-def undistort_maps(calib: Calibration, size: tuple[int, int], K: np.ndarray, mode: str):
-    """Remap tables (map_x, map_y) that take a distorted image of ``size`` to a pinhole image with ``K_new``;
-    returns (map_x, map_y, K_new). ``K`` is the intrinsics at ``size``."""
-    import cv2
-
-    W, H = size
-    D = calib.D.astype(np.float64)
-    if calib.distortion_model in ("equidistant", "fisheye"):
-        newK = (
-            K.copy()
-            if mode == "same_K"
-            else cv2.fisheye.estimateNewCameraMatrixForUndistortRectify(K, D[:4], (W, H), np.eye(3), balance=0.0)
-        )
-        mx, my = cv2.fisheye.initUndistortRectifyMap(K, D[:4], np.eye(3), newK, (W, H), cv2.CV_32FC1)
-    else:
-        newK = K.copy() if mode == "same_K" else cv2.getOptimalNewCameraMatrix(K, D, (W, H), 0.0, (W, H))[0]
-        mx, my = cv2.initUndistortRectifyMap(K, D, None, newK, (W, H), cv2.CV_32FC1)
-    return mx, my, np.asarray(newK, dtype=np.float64)
-
-
-def undistort_frames(frames: np.ndarray, mx, my, nearest: bool = False) -> np.ndarray:
-    import cv2
-
-    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
-    return np.stack([cv2.remap(f, mx, my, interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0) for f in frames])
 
 
 # ----------------------------------------------------------------------------------------- the converter
@@ -213,7 +124,7 @@ class CustomConverter(Converter):
     # ------------------------------------------------------------------ listing
     def items(self) -> list[Item]:
         root, s = Path(self.options["input"]), self.spec
-        found = _glob(self._inside(root, s.episode_glob, "episodes.glob", absolute_ok=False), root)
+        found = match(self._inside(root, s.episode_glob, "episodes.glob", absolute_ok=False), root)
         if s.data == "{episode}":
             found = [f for f in found if Path(f).is_file()]
         else:
@@ -273,15 +184,15 @@ class CustomConverter(Converter):
             frames = data.get(img.source, f"(T={T}, H, W, 3) uint8 images (spec {field}.key)")
         else:
             if img.kind == "files":
-                paths = _glob(self._inside(ep_dir, img.source, f"{field}.files"), ep_dir)
+                paths = match(self._inside(ep_dir, img.source, f"{field}.files"), ep_dir)
                 if not paths:
                     raise EpisodeError(eid, f"{ep_dir.name}/{img.source}", f"image files (spec {field}.files)")
-                frames = _read_image_files(paths, eid)
+                frames = read_image_files(paths, eid)
             else:
                 vp = self._inside(ep_dir, img.source, f"{field}.video")
                 if not vp.is_file():
                     raise EpisodeError(eid, f"{ep_dir.name}/{img.source}", f"a video file (spec {field}.video)")
-                frames = _read_video(vp, eid)
+                frames = read_video(vp, eid)
             if img.frame_index:
                 idx = (
                     data.get(img.frame_index, f"({T},) integer frame indices (spec {field}.frame_index)")
@@ -493,27 +404,3 @@ class CustomConverter(Converter):
             joints=joints,
             metadata=metadata,
         )
-
-
-def _read_image_files(paths: list[str], eid: str) -> np.ndarray:
-    import cv2
-
-    out = []
-    for p in paths:
-        img = cv2.imread(p, cv2.IMREAD_COLOR_RGB)
-        if img is None:
-            raise EpisodeError(eid, p, "a readable image file (PNG, JPEG, ...)")
-        out.append(img)
-    shapes = {im.shape for im in out}
-    if len(shapes) != 1:
-        raise EpisodeError(eid, str(Path(paths[0]).parent), f"image files of one size, got {sorted(shapes)}")
-    return np.stack(out)
-
-
-def _read_video(path: Path, eid: str) -> np.ndarray:
-    import imageio.v3 as iio
-
-    try:
-        return np.asarray(iio.imread(path, index=None))
-    except Exception as exc:  # codec / container errors
-        raise EpisodeError(eid, path.name, f"a readable video (imageio/ffmpeg: {exc})") from None

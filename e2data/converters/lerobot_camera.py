@@ -22,8 +22,7 @@ from ..episode import Camera
 from ..errors import EpisodeError
 from ..formats import lerobot_v3 as fmt
 from ..formats.video import decode_range
-from .camera_info import load_calibration
-from .custom import undistort_frames, undistort_maps
+from .camera_info import load_calibration, undistort_frames, undistort_maps
 from .lerobot_spec import WILDCARD, CameraSpec, Columns, LerobotSpec
 from .spec_vocabulary import SpecError
 
