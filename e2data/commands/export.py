@@ -90,6 +90,14 @@ def lerobot(
             show_default=False,
         ),
     ] = None,
+    reencode: Annotated[
+        bool,
+        typer.Option(
+            "--reencode",
+            help="Decode and encode a video store's frames even where its GOPs can be copied into the MP4s as "
+            "they are (same codec, every step kept).",
+        ),
+    ] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace --out if it exists.")] = False,
     as_json: json_option("Print the summary as JSON.") = False,
 ):
@@ -97,7 +105,9 @@ def lerobot(
     LeRobot lacks as extra per-frame features: observation.cameras.<camera>.intrinsics (K, 3x3 at the exported
     size), observation.cameras.<camera>.T_base_cam (4x4, OpenCV axes), observation.ee_pose (4x4), and
     observation.state = end-effector position + rot6d + gripper openness. Conventions are written into
-    meta/info.json; see docs/sources/lerobot.md.
+    meta/info.json; see docs/sources/lerobot.md. A video store (--image-format av1|h264) exported in its own
+    codec at its own rate has its GOPs copied into the MP4s packet for packet (no decode, no encode); the
+    summary says per camera whether frames were copied or encoded, and why.
     """
 
     from ..errors import E2DataError
@@ -119,6 +129,7 @@ def lerobot(
         targets=targets,
         cameras=split_list(cameras) or None,
         crf=crf,
+        reencode=reencode,
         overwrite=overwrite,
     )
 
@@ -140,6 +151,8 @@ def lerobot(
                     "store_bytes": store_bytes,
                     "seconds": round(report.seconds, 3),
                     "ids": report.ids,
+                    "video": report.cameras,
+                    "video_reasons": report.reasons,
                     "skipped": [{"episode": i, "reason": r} for i, r in report.skipped],
                 }
             )
@@ -148,5 +161,6 @@ def lerobot(
         ratio = f", {report.bytes / store_bytes:.2f}x the store" if store_bytes else ""
         out.print(f"{out_dir}: {report.summary()}{ratio}", highlight=False, markup=False, soft_wrap=True)
         out.print(f"exported ids: {format_ids(report.ids)}", highlight=False, markup=False, soft_wrap=True)
+        out.print(f"frames: {report.video_summary()}", highlight=False, markup=False, soft_wrap=True)
     if report.skipped:
         raise typer.Exit(3)

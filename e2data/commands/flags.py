@@ -226,6 +226,11 @@ MEANINGS: dict[str, Meaning] = {
         _m("--pose-tol-rad", "Agreement tolerance of the camera rotations, radians.", "convert maniskill"),
         _m("--precision", "Training precision: auto, fp32, bf16 or fp16.", "train"),
         _m("--randomize-camera", "Draw the agentview camera pose per episode.", "convert robosuite, eval robosuite"),
+        _m(
+            "--reencode",
+            "Decode and encode a video store's frames instead of copying its GOPs.",
+            "export lerobot",
+        ),
         _m("--recompute", "Compute the statistics again even when stored ones match.", "stats"),
         _m("--replace", "Replace a named split that already exists.", "split"),
         _m("--resize", "Re-encode frames to fit SxS pixels (K scaled exactly).", "curate"),

@@ -5,8 +5,11 @@ Features written (frames and units stated in each feature's ``description`` in `
 
 * ``observation.images.<camera>``: video (one MP4 per camera and file, episodes back to back, codec and GOP
   in ``e2data.formats.video``) or, with ``--video none``, an ``image`` feature holding the store's own
-  JPEG/PNG bytes unchanged. A video-coded store's frames are decoded and re-encoded (MP4 at the export's
-  codec and GOP, or PNG images with ``--video none``): its GOPs are not copied.
+  JPEG/PNG bytes unchanged. A video-coded store's GOPs are copied into the MP4s packet for packet where the
+  export keeps every step in the store's codec (``export/videos.py``: ``plan_cameras`` says when; the feature's
+  ``video.g``/``video.crf`` are then the store's, ``e2data.copied_gops`` true); otherwise its frames are
+  decoded and encoded (MP4 at the export's codec and GOP, or PNG images with ``--video none``).
+  ``ExportReport.cameras`` says which, per camera.
 * ``observation.state`` float32 (10): end-effector position (m, base frame) + rot6d (first two rows of
   R_base_ee) + gripper openness (0 closed .. 1 open, measured).
 * ``action`` float32 (10 x horizon): for k = 1..horizon, the chosen action space's encoding of the future
@@ -49,10 +52,11 @@ from .. import action_spaces, geometry
 from .. import images as imgs
 from ..errors import E2DataError
 from ..formats import lerobot_v3 as fmt
-from ..formats.video import CODEC_NAMES, CODECS, PIX_FMT, VideoWriter
+from ..formats.video import CODEC_NAMES, CODECS, PIX_FMT
 from ..targets import TargetSpec, chunk, compute_targets, gripper_for_targets
 from .extras import Extra, extras
 from .stats import FeatureStats, ImageStats
+from .videos import Files, episode_packets, plan_cameras
 
 STATE_NAMES = ["x", "y", "z", "r00", "r01", "r02", "r10", "r11", "r12", "gripper"]
 MATRIX_NAMES = [f"m{i}{j}" for i in range(4) for j in range(4)]
@@ -79,6 +83,7 @@ class ExportOptions:
     targets: bool = False
     cameras: list[str] | None = None
     crf: int | None = None
+    reencode: bool = False  # decode and encode a video store's frames even where its GOPs could be copied
     data_file_mb: int = 100
     video_file_mb: int = 200
     image_stats_per_episode: int = 8
@@ -94,11 +99,20 @@ class ExportReport:
     seconds: float = 0.0
     bytes: int = 0
     fps: int = 0
+    cameras: dict[str, str] = field(default_factory=dict)  # camera -> 'copied' (GOPs), 'encoded' or 'images'
+    reasons: dict[str, str] = field(default_factory=dict)  # camera -> why its video frames were not copied
 
     def summary(self) -> str:
         rate = f", {self.frames / self.seconds:.1f} frames/s" if self.seconds > 0 else ""
         s = f"{self.episodes} episodes, {self.frames} frames at {self.fps} fps ({self.bytes / 1e6:.1f} MB{rate})"
         return s + (f"; {len(self.skipped)} skipped" if self.skipped else "")
+
+    def video_summary(self) -> str:
+        """Per camera, whether its frames were copied (the store's GOPs) or encoded, and why not copied."""
+        return "; ".join(
+            f"{c}: {how}" + (f" ({self.reasons[c]})" if c in self.reasons and how == "encoded" else "")
+            for c, how in self.cameras.items()
+        )
 
 
 def _rate(ts: np.ndarray) -> float | None:
@@ -145,56 +159,9 @@ def check_fps(rate: float | None, fps: int) -> None:
         ) from None
 
 
-class _Files:
-    """The current data parquet and per-camera MP4 files, rolled over at their size limits."""
-
-    def __init__(self, root: Path, schema, cameras: dict[str, tuple[int, int]], opts: ExportOptions, fps: int):
-        self.root, self.schema, self.cameras, self.opts, self.fps = root, schema, cameras, opts, fps
-        self.data_index, self.writer, self.data_path = -1, None, None
-        self.video_index = {c: -1 for c in cameras}
-        self.videos: dict[str, VideoWriter] = {}
-        self.video_paths: list[Path] = []
-
-    @staticmethod
-    def _chunk_file(i: int) -> dict:
-        return {"chunk_index": i // fmt.CHUNKS_SIZE, "file_index": i % fmt.CHUNKS_SIZE}
-
-    def write_rows(self, table) -> dict:
-        import pyarrow.parquet as pq
-
-        if self.writer is None or self.data_path.stat().st_size > self.opts.data_file_mb * 1e6:
-            if self.writer is not None:
-                self.writer.close()
-            self.data_index += 1
-            self.data_path = self.root / fmt.DATA_PATH.format(**self._chunk_file(self.data_index))
-            self.data_path.parent.mkdir(parents=True, exist_ok=True)
-            self.writer = pq.ParquetWriter(self.data_path, self.schema)
-        self.writer.write_table(table)
-        return self._chunk_file(self.data_index)
-
-    def append_video(self, cam: str, frames: np.ndarray) -> tuple[dict, float, float]:
-        w = self.videos.get(cam)
-        if w is None or w.bytes_written() > self.opts.video_file_mb * 1e6:
-            if w is not None:
-                w.close()
-            self.video_index[cam] += 1
-            path = self.root / fmt.VIDEO_PATH.format(
-                video_key=f"observation.images.{cam}", **self._chunk_file(self.video_index[cam])
-            )
-            W, H = self.cameras[cam]
-            w = self.videos[cam] = VideoWriter(path, self.opts.video, self.fps, W, H, crf=self.opts.crf)
-            self.video_paths.append(path)
-        first = w.append(frames)
-        return self._chunk_file(self.video_index[cam]), first / self.fps, (first + len(frames)) / self.fps
-
-    def close(self) -> None:
-        if self.writer is not None:
-            self.writer.close()
-        for w in self.videos.values():
-            w.close()
-
-
-def _features(cams: dict[str, dict], opts: ExportOptions, extras: list[Extra], horizon: int, fps: int) -> dict:
+def _features(
+    cams: dict[str, dict], opts: ExportOptions, extras: list[Extra], horizon: int, fps: int, plans: dict
+) -> dict:
     f: dict[str, dict] = {}
     for c, meta in cams.items():
         W, H = meta["size"]
@@ -218,6 +185,8 @@ def _features(cams: dict[str, dict], opts: ExportOptions, extras: list[Extra], h
                 "video.g": int(CODECS[opts.video][1]["g"]),
                 "video.crf": int(opts.crf if opts.crf is not None else CODECS[opts.video][1]["crf"]),
             }
+            if plans[c].copy:  # the store's own GOPs (export/videos.py)
+                ft["info"].update({"video.g": plans[c].gop, "video.crf": plans[c].crf, "e2data.copied_gops": True})
         f[f"observation.images.{c}"] = ft
     f["observation.state"] = {
         "dtype": "float32",
@@ -313,6 +282,59 @@ def _episode_arrays(
     return out
 
 
+def _check(ep, cams: dict, opts: ExportOptions, fps: int) -> tuple[str | None, int]:
+    """(why episode ``ep`` is skipped or None, store steps per exported frame)."""
+    for c, meta in cams.items():
+        cv = ep.cameras.get(c)
+        if cv is None:
+            return f"camera {c}: missing (the export's cameras are {', '.join(cams)})", 1
+        if (cv.width, cv.height) != meta["size"]:
+            return f"camera {c}: {cv.width}x{cv.height} frames, expected {meta['size'][0]}x{meta['size'][1]}", 1
+    if opts.action_space in CAMERA_SPACES and not ep.cameras[opts.action_camera].calibrated:
+        return (
+            f"camera {opts.action_camera}: uncalibrated, so an action relative to it would be relative to a "
+            "placeholder pose (run e2data calibrate run --write, or export with --action-space ee)"
+        ), 1
+    try:
+        return None, _step(_rate(ep.timestamps), fps)
+    except ValueError as exc:
+        return f"timestamps: {exc}", 1
+
+
+def _export_images(cv, rows, sample_at, plan, opts: ExportOptions, files: Files, arrays, record, image_stats) -> None:
+    """One camera of one episode: its image column (``--video none``) or its MP4 frames (the store's GOPs
+    copied, or encoded) and the episode's video columns, and the frames sampled for the image stats."""
+    c = cv.name
+    if opts.video == "none":
+        arrays[f"observation.images.{c}"] = (
+            [imgs.encode(f, "png") for f in cv.frames(rows)] if cv.video else [cv.encoded(int(r)) for r in rows]
+        )
+        for t in sample_at:
+            image_stats.add(imgs.decode(arrays[f"observation.images.{c}"][t]))
+        return
+    if plan.copy:  # every step (rows = 0..T-1); the stats sample each GOP's keyframe, one decode each
+        packets, keyframes = episode_packets(cv)
+        where, t_from, t_to = files.append_packets(c, packets, keyframes)
+        starts = np.flatnonzero(keyframes)
+        sampled = sorted({int(starts[np.searchsorted(starts, t, "right") - 1]) for t in sample_at})
+        frames = dict(zip(sampled, cv.frames(sampled)))
+    else:
+        frames = cv.frames(rows)
+        where, t_from, t_to = files.append_video(c, frames)
+        sampled = sorted(sample_at)
+    for t in sampled:
+        image_stats.add(frames[t])
+    key = f"videos/observation.images.{c}"
+    record.update(
+        {
+            f"{key}/chunk_index": where["chunk_index"],
+            f"{key}/file_index": where["file_index"],
+            f"{key}/from_timestamp": t_from,
+            f"{key}/to_timestamp": t_to,
+        }
+    )
+
+
 def export_lerobot(
     store, out: str | Path, opts: ExportOptions, episodes: list[int] | None = None, progress=None, on_skip=None
 ) -> ExportReport:
@@ -324,6 +346,7 @@ def export_lerobot(
     import pyarrow as pa
 
     t0 = time.perf_counter()
+    report = ExportReport()
     out = Path(out)
     if out.exists() and not opts.overwrite:
         raise E2DataError(f"--out {out}: already exists (choose a new folder or pass --overwrite)")
@@ -356,19 +379,26 @@ def export_lerobot(
     store_rate = _rate(first.timestamps)
     if opts.fps is not None:
         check_fps(store_rate, opts.fps)  # once, before any work (an episode at another rate is skipped below)
-    fps = int(opts.fps or (round(store_rate) if store_rate else 10))
+    fps = report.fps = int(opts.fps or (round(store_rate) if store_rate else 10))
     horizon = int(first.target_spec.get("horizon", 32))
     eps = [store.episode(i) for i in idx]
+    checked = {ep.index: _check(ep, cams, opts, fps) for ep in eps}  # (reason to skip, steps per frame)
+    plans = plan_cameras(
+        eps, cam_names, opts.video, opts.crf, opts.reencode, {i: st for i, (r, st) in checked.items() if r is None}
+    )
+    report.cameras = {
+        c: "images" if opts.video == "none" else "copied" if p.copy else "encoded" for c, p in plans.items()
+    }
+    report.reasons = {c: p.reason for c, p in plans.items() if p.reason}
     optional = extras(eps, cam_names)  # the schema's optional arrays every episode records (export/extras.py)
-    features = _features(cams, opts, optional, horizon, fps)
+    features = _features(cams, opts, optional, horizon, fps, plans)
     columns = [k for k, f in features.items() if f["dtype"] != "video"]
     schema = pa.schema([(k, fmt.arrow_type(features[k])) for k in columns])
 
     tmp = Path(f"{out}.partial")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    files = _Files(tmp, schema, {c: m["size"] for c, m in cams.items()}, opts, fps)
-    report = ExportReport(fps=fps)
+    files = Files(tmp, schema, {c: m["size"] for c, m in cams.items()}, opts, fps)
     stats = {
         k: FeatureStats(tuple(features[k]["shape"])) for k in columns if features[k]["dtype"] not in ("image", "string")
     }
@@ -380,24 +410,7 @@ def export_lerobot(
         progress(0, f"export lerobot: {len(idx)} episodes", total=len(idx))
     try:
         for ep in eps:
-            reason = None
-            for c in cam_names:
-                cv = ep.cameras.get(c)
-                if cv is None:
-                    reason = f"camera {c}: missing (the export's cameras are {', '.join(cam_names)})"
-                elif (cv.width, cv.height) != cams[c]["size"]:
-                    reason = (
-                        f"camera {c}: {cv.width}x{cv.height} frames, expected {cams[c]['size'][0]}x{cams[c]['size'][1]}"
-                    )
-            if reason is None and opts.action_space in CAMERA_SPACES and not ep.cameras[opts.action_camera].calibrated:
-                reason = (
-                    f"camera {opts.action_camera}: uncalibrated, so an action relative to it would be relative to a "
-                    "placeholder pose (run e2data calibrate run --write, or export with --action-space ee)"
-                )
-            try:
-                step = _step(_rate(ep.timestamps), fps) if reason is None else 1
-            except ValueError as exc:
-                reason = f"timestamps: {exc}"
+            reason, step = checked[ep.index]
             if reason is not None:
                 report.skipped.append((ep.index, reason))
                 if on_skip:
@@ -429,30 +442,8 @@ def export_lerobot(
             }
             sample_at = set(np.linspace(0, T - 1, min(T, opts.image_stats_per_episode)).astype(int).tolist())
             for c in cam_names:
-                cv = ep.cameras[c]
-                calibrated[c] += bool(cv.calibrated)
-                if opts.video == "none":
-                    arrays[f"observation.images.{c}"] = (
-                        [imgs.encode(f, "png") for f in cv.frames(rows)]
-                        if cv.video
-                        else [cv.encoded(int(r)) for r in rows]
-                    )
-                    for t in sample_at:
-                        image_stats[c].add(imgs.decode(arrays[f"observation.images.{c}"][t]))
-                else:
-                    frames = cv.frames(rows)
-                    where, t_from, t_to = files.append_video(c, frames)
-                    key = f"videos/observation.images.{c}"
-                    record.update(
-                        {
-                            f"{key}/chunk_index": where["chunk_index"],
-                            f"{key}/file_index": where["file_index"],
-                            f"{key}/from_timestamp": t_from,
-                            f"{key}/to_timestamp": t_to,
-                        }
-                    )
-                    for t in sample_at:
-                        image_stats[c].add(frames[t])
+                calibrated[c] += bool(ep.cameras[c].calibrated)
+                _export_images(ep.cameras[c], rows, sample_at, plans[c], opts, files, arrays, record, image_stats[c])
             for k, s in stats.items():
                 if not (k.startswith("targets.") and np.isnan(arrays[k]).all()):  # an uncalibrated camera's
                     s.add(arrays[k])
