@@ -59,3 +59,35 @@ def test_lerobot_dataset_loads_the_export(metaworld_store, tmp_path, video, min_
             frame = np.round(np.transpose(got[f"{i}/observation.images.{c}"], (1, 2, 0)) * 255).astype(np.uint8)
             assert frame.shape == (cam.height, cam.width, 3)
             assert psnr(frame, cam.frame(t)) > min_psnr, (c, i)
+
+
+def test_lerobot_dataset_reads_copied_gops_as_the_stores_frames(tmp_path):
+    """An AV1 store exported with its GOPs copied (export/videos.py): LeRobotDataset (torchcodec) hands out, at
+    every index, the frame of that step decoded from the store's own packets. Its RGB is FFmpeg's conversion of
+    the decoded YUV (swscale, integer arithmetic: at most 1 grey level apart between its CPU code paths);
+    e2data's reader converts the same YUV with OpenCV (a few grey levels at colour edges, docs/store.md)."""
+    import av
+    from synthetic import bar_episode, frame_number
+
+    from e2data.store import RunInfo, StoreWriter, video
+
+    path = tmp_path / "av1.zarr"
+    w = StoreWriter(str(path), RunInfo(source="synthetic", input="copy"), encoding="av1", gop=5)
+    for i, T in enumerate((13, 9)):
+        w.write(bar_episode(T=T, seed=i, size=(64, 48)), key=f"ep{i}", ordinal=i)
+    store = e2data.open_store(path)
+    report = export_lerobot(store, tmp_path / "ds", ExportOptions(video="av1", action_space="ee"))
+    assert set(report.cameras.values()) == {"copied"}
+    flat = [(e, t) for e in range(len(store)) for t in range(len(store[e]))]
+    got = _load(tmp_path / "ds", tmp_path / "probe.npz", range(len(flat)))
+    for i, (e, t) in enumerate(flat):
+        for c, cam in store[e].cameras.items():
+            frame = np.round(np.transpose(got[f"{i}/observation.images.{c}"], (1, 2, 0)) * 255).astype(np.uint8)
+            row = cam._a + t
+            first = cam._seg.gop_first(c, row, cam._a)
+            yuv = video.decode("av1", [cam._seg.frame_bytes(c, r) for r in range(first, row + 1)])[-1]
+            swscale = yuv.to_ndarray(format="rgb24")
+            assert isinstance(yuv, av.VideoFrame) and frame_number(frame) == t, (c, i)
+            assert np.abs(frame.astype(int) - swscale).max() <= 1, (c, i)
+            assert psnr(frame, cam.frame(t)) > 40, (c, i)
+        assert abs(float(got[f"{i}/timestamp"]) - t / report.fps) < 1e-6
