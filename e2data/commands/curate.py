@@ -15,7 +15,8 @@ def register(app: typer.Typer) -> None:
     convert.command(
         "curate",
         'e2data curate --store s.zarr --out small.zarr --where "success AND calibrated" '
-        "--trim-idle --resize 128 --horizon 16",
+        "--trim-idle --resize 128 --horizon 16 | e2data curate --store s.zarr --out video.zarr --image-format av1 "
+        "--crf 30 --gop 8 --episodes 0:2 (a video copy of two episodes)",
         target=app,
         exclude=("items",),
     )(curate)
@@ -77,8 +78,10 @@ def curate(
 
     JPEG frames are copied byte for byte, poses and calibration as stored, unless --resize or --upright
     change them (then they are re-encoded, and the change is recorded per camera); targets are recomputed,
-    so --horizon/--stride re-target a copy and --trim-idle's cuts are respected. Resumable and shardable
-    like every conversion.
+    so --horizon/--stride re-target a copy and --trim-idle's cuts are respected. --image-format transcodes
+    the frames (jpeg, png, or video: av1/h264 with --crf and --gop, docs/store.md); a video store's frames
+    are decoded and encoded again, and a transcoded episode is a new copy (its own id, the parent's
+    recorded). Depth and robot masks are copied losslessly. Resumable and shardable like every conversion.
     """
     from ..curation.select import format_indices, select_episodes
     from ..store.reader import default_store_path, open_store
