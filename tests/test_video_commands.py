@@ -295,3 +295,43 @@ def test_export_encodes_where_the_gops_cannot_be_copied(format_store, tmp_path):
     assert same_crf.cameras["front"] == "copied"
     res = _cli("export", "lerobot", "--store", path, "--out", tmp_path / "cli", "--action-space", "ee")
     assert "frames: front: copied; wrist: copied; top: copied" in res.output
+
+
+def test_export_encodes_segments_of_other_gop_lengths(tmp_path):
+    """A merged store whose segments differ in GOP length is encoded (LeRobot's video feature has one ``g``)."""
+    from synthetic import bar_episode
+
+    from e2data.store import RunInfo, StoreWriter
+
+    paths = []
+    for gop in (5, 3):
+        path = tmp_path / f"gop{gop}.zarr"
+        w = StoreWriter(str(path), RunInfo(source="synthetic", input=f"gop{gop}"), encoding="av1", gop=gop)
+        w.write(bar_episode(T=9, seed=gop, size=(32, 24), source_id=f"g{gop}"), key=f"g{gop}", ordinal=0)
+        paths.append(path)
+    _cli("merge", "--out", tmp_path / "m.zarr", *paths)
+    report = export_lerobot(e2data.open_store(tmp_path / "m.zarr"), tmp_path / "x", ExportOptions(action_space="ee"))
+    assert (
+        report.cameras["front"] == "encoded" and report.reasons["front"] == "its segments differ in crf or GOP length"
+    )
+
+
+def test_an_episode_of_another_codec_configuration_starts_a_new_file(tmp_path):
+    """``Files.append_packets``: an episode whose keyframe declares another configuration (here another coded
+    size) goes to a file of its own, and each file decodes to its episode's frames."""
+    from synthetic import bar_frames
+
+    from e2data.export.videos import Files
+
+    opts = ExportOptions(video="av1")
+    files = Files(tmp_path, None, {"c": (64, 48)}, opts, fps=10)
+    spans = []
+    for size in ((64, 48), (64, 48), (32, 24)):
+        packets, positions = video.encode(bar_frames(7, size), "av1", 30, 4)
+        spans.append(files.append_packets("c", packets, positions == 0))
+    files.close()
+    assert [(w["file_index"], a, b) for w, a, b in spans] == [(0, 0.0, 0.7), (0, 0.7, 1.4), (1, 0.0, 0.7)]
+    for i, (W, H), n in ((0, (64, 48), 14), (1, (32, 24), 7)):
+        with av.open(str(tmp_path / f"videos/observation.images.c/chunk-000/file-00{i}.mp4")) as c:
+            frames = [video.rgb(f, W, H) for f in c.decode(video=0)]
+        assert [frame_number(f) for f in frames] == [t % 7 for t in range(n)]
