@@ -10,8 +10,12 @@ Prints the time and result of each phase as a table and writes summary.json into
     python benchmarks/train_metaworld.py --work /tmp/bench_mw [--write-docs]     # ~40 min on 2 busy CPU cores
     python benchmarks/train_metaworld.py --steps 200 --episodes 10 --eval-episodes 4   # smoke run
 
+    python benchmarks/train_metaworld.py --image-format av1   # the same, trained from an AV1 copy of the store
+
 Re-running with the same --work reuses the generated episodes (the conversion resumes) and, when the run
-directory holds a finished checkpoint, the trained policy.
+directory holds a finished checkpoint, the trained policy. ``--image-format av1|h264`` transcodes the store
+(``e2data curate --image-format``, ``--crf``/``--gop`` as there) into ``store-<format>.zarr`` and trains and
+evaluates from it with the same seeds, in its own run and eval folders: the JPEG store's run is its baseline.
 """
 
 from __future__ import annotations
@@ -50,6 +54,9 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--skip-changed", action="store_true", help="skip the changed-embodiment evaluation")
     ap.add_argument("--phases", default="generate,train,eval", help="comma-separated subset to run")
+    ap.add_argument("--image-format", default="jpeg", help="train from a copy of the store in this format")
+    ap.add_argument("--crf", type=int, default=None, help="video rate factor of that copy (the codec's default)")
+    ap.add_argument("--gop", type=int, default=None, help="frames per GOP of that copy (the codec's default)")
     add_argument(ap)
     args = ap.parse_args()
 
@@ -67,8 +74,12 @@ def main() -> None:
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     store, run = work / "store.zarr", work / f"run-{args.action_space}"
+    fmt = args.image_format
+    tag = "" if fmt == "jpeg" else f"-{fmt}"  # the run and eval folders of a transcoded copy
+    run = run.with_name(run.name + tag)
     cams = args.cameras.split(",")
     summary: dict = {"task": args.task, "episodes": args.episodes, "cameras": cams, "action_space": args.action_space}
+    summary["image_format"] = fmt
 
     phases = set(args.phases.split(","))
     t0 = time.time()
@@ -84,6 +95,16 @@ def main() -> None:
     rep = run_conversion(conv, str(store))
     summary["generate_s"] = round(time.time() - t0, 1)
     print(f"[generate] {rep.summary()} in {summary['generate_s']} s", flush=True)
+    if fmt != "jpeg":  # the same episodes, transcoded (curate --image-format)
+        t0 = time.time()
+        copy = work / f"store-{fmt}.zarr"
+        rep = run_conversion(
+            make_converter("store", input=str(store)), str(copy), encoding=fmt, crf=args.crf, gop=args.gop
+        )
+        summary["transcode_s"] = round(time.time() - t0, 1)
+        summary["store_bytes"] = {"jpeg": _bytes(store), fmt: _bytes(copy)}
+        print(f"[transcode] {rep.summary()} in {summary['transcode_s']} s; bytes {summary['store_bytes']}", flush=True)
+        store = copy
     if "train" not in phases:
         return
 
@@ -146,7 +167,7 @@ def main() -> None:
             max_steps=args.max_steps,
             execute=args.execute,
             embodiment=emb,
-            out=str(work / f"eval-{name}"),
+            out=str(work / f"eval-{name}{tag}"),
             videos=2 if name == "identity" else 0,
             runner=runner,
             size=args.size,
@@ -162,9 +183,14 @@ def main() -> None:
             f"{len(res.episodes)}) in {time.time() - t0:.0f} s; {emb.describe()}",
             flush=True,
         )
-    (work / "summary.json").write_text(json.dumps(summary, indent=2))
+    (work / f"summary{tag}.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))
-    emit(args, f"train_metaworld-{args.action_space}", f"Meta-world end to end, `{args.action_space}`", body(summary))
+    title = f"Meta-world end to end, `{args.action_space}`" + (f", trained from {fmt} frames" if tag else "")
+    emit(args, f"train_metaworld-{args.action_space}{tag}", title, body(summary))
+
+
+def _bytes(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
 
 def body(summary: dict) -> str:
@@ -181,6 +207,8 @@ def body(summary: dict) -> str:
             label = f"eval, {n} unseen variations" if name == "identity" else f"eval, the same, {r['embodiment']}"
             rows.append([label, f"{r['seconds']:,.0f} s", f"{100 * wins / n:.0f} % success ({wins}/{n})"])
     head = f"{summary['task']}, cameras {','.join(summary['cameras'])}, action space {summary['action_space']}"
+    if summary.get("image_format", "jpeg") != "jpeg":
+        head += f", {summary['image_format']} frames"
     return table([head, "time", "result"], rows) + "\n"
 
 
