@@ -102,8 +102,8 @@ def main() -> None:
             make_converter("store", input=str(store)), str(copy), encoding=fmt, crf=args.crf, gop=args.gop
         )
         summary["transcode_s"] = round(time.time() - t0, 1)
-        summary["store_bytes"] = {"jpeg": _bytes(store), fmt: _bytes(copy)}
-        print(f"[transcode] {rep.summary()} in {summary['transcode_s']} s; bytes {summary['store_bytes']}", flush=True)
+        summary["frame_bytes"] = {"jpeg": _frame_bytes(store), fmt: _frame_bytes(copy)}
+        print(f"[transcode] {rep.summary()} in {summary['transcode_s']} s; frames {summary['frame_bytes']}", flush=True)
         store = copy
     if "train" not in phases:
         return
@@ -189,8 +189,12 @@ def main() -> None:
     emit(args, f"train_metaworld-{args.action_space}{tag}", title, body(summary))
 
 
-def _bytes(path: Path) -> int:
-    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+def _frame_bytes(path: Path) -> int:
+    """The stored bytes of every committed frame (JPEG images or video packets) of a store."""
+    import e2data
+
+    s = e2data.open_store(str(path))
+    return int(sum(seg.frame_index(c)[:, 1].sum() for seg in s.segments for c in seg.info.cameras))
 
 
 def body(summary: dict) -> str:
