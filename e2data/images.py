@@ -42,7 +42,17 @@ class VideoCodec:
 
 VIDEO_CODECS = {
     "av1": VideoCodec("av1", "libsvtav1", "libdav1d", crf=30, gop=8, crf_range=(0, 63), options={"preset": "12"}),
-    "h264": VideoCodec("h264", "libx264", "h264", crf=18, gop=8, crf_range=(0, 51), options={"preset": "veryfast"}),
+    # tune=fastdecode: CAVLC entropy coding and no deblocking, about half FFmpeg's decode time of the same
+    # frames coded with CABAC, for ~10 % more bytes (docs/store.md, "Video-coded frames")
+    "h264": VideoCodec(
+        "h264",
+        "libx264",
+        "h264",
+        crf=18,
+        gop=4,
+        crf_range=(0, 51),
+        options={"preset": "veryfast", "tune": "fastdecode"},
+    ),
 }
 IMAGE_FORMATS = ENCODINGS + tuple(VIDEO_CODECS)  # --image-format
 

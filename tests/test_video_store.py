@@ -370,22 +370,38 @@ def test_export_lerobot_round_trip(store, tmp_path):
 
 
 def test_loader_samples_are_the_fitted_frames(store):
+    """With ``reduced_decode=False`` a sample's image is ``fit_image`` of ``frame(t)``; by default it is the
+    decoded frame scaled in its colour conversion (``video.rgb(..., size)``), within a few grey levels of it."""
     from e2data.learning.dataset import DataConfig, StoreDataset
     from e2data.learning.observation import fit_image
 
     codec, path = store
-    ds = StoreDataset(DataConfig(stores=[path], cameras=["front", "wrist"], image_size=48, horizon=4), split="all")
     s = e2data.open_store(path)
-    items = [0, 1, 2, 7, 25, 30, len(ds) - 1]
-    video.CACHE.clear()
-    batch = ds.__getitems__(items)
-    for i, sample in zip(items, batch):
-        single = ds[i]
-        np.testing.assert_array_equal(sample["images"], single["images"])
-        ep = s.episode(sample["episode"])
-        cam = ep.cameras[sample["ref_camera"]]
-        want, _, _ = fit_image(cam.frame(sample["t"]), cam.K[sample["t"]], 48)
-        np.testing.assert_array_equal(sample["images"][0], want.transpose(2, 0, 1))
+    items = [0, 1, 2, 7, 25, 30]
+    for reduced in (False, True):
+        config = DataConfig(stores=[path], cameras=["front", "wrist"], image_size=48, horizon=4, reduced_decode=reduced)
+        ds = StoreDataset(config, split="all")
+        items.append(len(ds) - 1)
+        video.CACHE.clear()
+        batch = ds.__getitems__(items)
+        for i, sample in zip(items, batch):
+            single = ds[i]
+            np.testing.assert_array_equal(sample["images"], single["images"])
+            ep = s.episode(sample["episode"])
+            cam = ep.cameras[sample["ref_camera"]]
+            want, mask, _ = fit_image(cam.frame(sample["t"]), cam.K[sample["t"]], 48)
+            got = sample["images"][0].transpose(1, 2, 0)
+            if not reduced:
+                np.testing.assert_array_equal(got, want)
+                continue
+            row = cam._a + sample["t"]
+            first = row - int(cam._seg.gop_position(cam.name)[row])
+            packets = [cam._seg.frame_bytes(cam.name, r) for r in range(first, row + 1)]
+            scaled = video.rgb(video.decode(codec, packets)[-1], 96, 72, (48, 36))
+            np.testing.assert_array_equal(got[6:42], scaled)  # 96x72 fits 48x36, 6 rows of padding above
+            # two resamplers of the same frame (swscale; OpenCV after its I420 conversion), equal up to their
+            # rounding and chroma filters: ~2.4 grey levels apart on average on these saturated, sharp bars
+            assert np.abs(got.astype(int) - want)[mask].mean() < 4.0
 
 
 def test_ranged_gets_on_an_object_store(tmp_path):

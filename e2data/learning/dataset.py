@@ -67,7 +67,8 @@ class DataConfig:
     ``cameras`` names in order (then ``max_cameras`` = their number; None = each episode's cameras in
     stored order, at most ``max_cameras``);
     images fit into ``image_size`` px squares (JPEG frames decoded at a reduced DCT scale when that is at most
-    half the stored size, unless ``reduced_decode`` is False: ``observation.decode_fitted``); ``horizon``
+    half the stored size, video frames scaled in their colour conversion, unless ``reduced_decode`` is False:
+    ``observation.decode_fitted``, ``store.video.rgb``); ``horizon``
     future steps (stride = the store's); ``steps_per_episode`` consecutive training draws share an episode
     (``sampling.MixtureSampler``; 1 = every draw independent)."""
 
@@ -304,11 +305,14 @@ class StoreDataset(Dataset):
             key = (entry.store, entry.episode)
             if key not in batch_episodes:
                 batch_episodes[key] = self._loaded(*key)
-            views = batch_episodes[key].view.cameras
-            wanted.setdefault(entry.store, []).extend((k, views[c], t) for c in cams)
+            views, fits, _, _, slot = batch_episodes[key].cameras(tuple(entry.cameras))
+            wanted.setdefault(entry.store, []).extend((k, views[slot[c]], t, fits[slot[c]]) for c in cams)
         encoded: list[list] = [[] for _ in plans]
         for d, frames in wanted.items():
-            for (k, _, _), data in zip(frames, self._open()[d].read_frames([(view, t) for _, view, t in frames])):
+            read = self._open()[d].read_frames(
+                [(v, t) for _, v, t, _ in frames], sizes=self._sizes(f[3] for f in frames)
+            )
+            for (k, _, _, _), data in zip(frames, read):
                 encoded[k].append(data)
         return [
             self.sample(
@@ -334,7 +338,9 @@ class StoreDataset(Dataset):
         views, fits, K, pose, slot = loaded.cameras(tuple(entry.cameras))
         order = [slot[c] for c in cams]
         if encoded is None:
-            encoded = self._open()[entry.store].read_frames([(views[j], t) for j in order])
+            encoded = self._open()[entry.store].read_frames(
+                [(views[j], t) for j in order], sizes=self._sizes(fits[j] for j in order)
+            )
         images = [decode_fitted(data, fits[j]) for data, j in zip(encoded, order)]
         obs = assemble(
             images,
@@ -359,6 +365,11 @@ class StoreDataset(Dataset):
             ref_camera=cams[0],
         )
         return obs
+
+    def _sizes(self, fits) -> list | None:
+        """(w, h) per frame for ``Store.read_frames``: video frames scaled in their colour conversion to their
+        fit (``video.rgb``), unless ``reduced_decode`` is False (then full size, resized like JPEG frames)."""
+        return [(f.new_width, f.new_height) for f in fits] if self.config.reduced_decode else None
 
     def target(self, ep, t: int, ref: str) -> tuple[np.ndarray, np.ndarray]:
         """(H,10) float32 target of step t of the episode view ``ep`` in camera ``ref`` and its (H,) mask:

@@ -183,12 +183,15 @@ class SegmentFrames:
         return self.check_frame(cam, row, self.read(cam, self.frame_request(cam, row, episode), episode), episode)
 
 
-def read_frames(store: Store, frames: list[tuple[CameraView, int]], cache: bool = True) -> list:
+def read_frames(
+    store: Store, frames: list[tuple[CameraView, int]], cache: bool = True, sizes: list | None = None
+) -> list:
     """Many ``(camera, step)`` frames as a batch needs them: a JPEG/PNG frame as its stored bytes (decoded
-    by the caller, at the size it wants), a video frame decoded, (H,W,3) uint8 RGB. Each GOP is read (its
-    packets up to the last frame wanted, one range) and decoded once per call; with ``cache`` decoded GOPs
-    are kept in and taken from ``video.CACHE``. On object stores every range is one batch of concurrent
-    ranged GETs (``remote.read_ranges``), locally one pread each."""
+    by the caller, at the size it wants), a video frame decoded, (H,W,3) uint8 RGB, or with ``sizes[i]`` =
+    (w, h) (None: the stored size) scaled to (h, w, 3) in its colour conversion (``video.rgb``). Each GOP is
+    read (its packets up to the last frame wanted, one range) and decoded once per call, whatever the order
+    of ``frames``; with ``cache`` decoded GOPs are kept in and taken from ``video.CACHE``. On object stores
+    every range is one batch of concurrent ranged GETs (``remote.read_ranges``), locally one pread each."""
     from . import video  # numpy, PyAV: only where video frames are read
 
     out: list = [None] * len(frames)
@@ -202,7 +205,7 @@ def read_frames(store: Store, frames: list[tuple[CameraView, int]], cache: bool 
         key = (seg.store.path, seg.name, cam.name, first)
         hit = video.CACHE.get(key, row - first) if cache else None
         if hit is not None:
-            out[i] = video.rgb(hit, cam.width, cam.height)
+            out[i] = video.rgb(hit, cam.width, cam.height, sizes[i] if sizes else None)
             continue
         g = gops.setdefault(key, [cam, first, row, []])
         g[2] = max(g[2], row)
@@ -228,5 +231,5 @@ def read_frames(store: Store, frames: list[tuple[CameraView, int]], cache: bool 
         if cache:
             video.CACHE.put(key, decoded)
         for i, position in wanted:
-            out[i] = video.rgb(decoded[position], cam.width, cam.height)
+            out[i] = video.rgb(decoded[position], cam.width, cam.height, sizes[i] if sizes else None)
     return out

@@ -20,6 +20,7 @@ from ..errors import E2DataError
 from .frames import SegmentFrames, read_frames
 from .index import EpisodeEntry, SegmentInfo, StoreIndex
 from .layout import SEGMENTS, LocalDocuments, open_group, root_attributes
+from .optional import PerCamera, optional
 from .remote import RangedBytes, RemoteRoot, is_url, read_ranges
 
 if TYPE_CHECKING:
@@ -111,42 +112,6 @@ class _Segment(SegmentFrames):
         return data
 
 
-def _optional(view, kind: str, name: str):
-    """An optional array of the schema (``schemas.optional_fields``) read as the episode holds it (its
-    ``episode_field`` name, ``ArraySpec.loaded``: depth in metres), None where the segment does not record it.
-    Cached on the view, except image-shaped arrays (depth: frames' worth of memory, read on every access).
-    Other names raise AttributeError."""
-    from ..schemas import optional_fields
-
-    found = None if name.startswith("_") else next((f for f in optional_fields(kind) if f.attribute == name), None)
-    if found is None:
-        raise AttributeError(f"{type(view).__name__!r} object has no attribute {name!r}")
-    from .arrays import spec as array_spec  # zarr: not when a store is opened
-
-    rows = view._rows(found.name)
-    value = None if rows is None else array_spec(kind, found.name).loaded(rows)
-    if found.image is None:
-        view.__dict__[name] = value
-    return value
-
-
-class PerCamera(dict):
-    """camera name -> array (``EpisodeView.targets``, ``EpisodeView.targets_mask``). Indexing it by anything
-    but a camera name (``ep.targets_mask[t]``, as if it were one array) is one error line saying so."""
-
-    def __init__(self, what: str, values: dict):
-        super().__init__(values)
-        self.what = what
-
-    def __getitem__(self, key):
-        if not isinstance(key, str):
-            raise E2DataError(
-                f"episode.{self.what} is per camera: episode.{self.what}[camera][...] "
-                f"(cameras: {', '.join(self) or 'none'}; the horizon mask alone is episode.horizon_mask)"
-            )
-        return super().__getitem__(key)
-
-
 class CameraView:
     """One camera of one episode. ``K`` (T,3,3) px, ``pose`` (T,4,4) T_base_cam in OpenCV axes. The schema's
     optional camera arrays are attributes of their name (``depth``: (T,H,W) float32 metres, 0 = invalid;
@@ -200,7 +165,7 @@ class CameraView:
         return camera_mask(self.episode.horizon_mask, self.calibrated)
 
     def __getattr__(self, name: str):
-        return _optional(self, "camera", name)
+        return optional(self, "camera", name)
 
     @cached_property
     def video(self) -> bool:
@@ -284,7 +249,7 @@ class EpisodeView:
         return self._rows("gripper")
 
     def __getattr__(self, name: str):
-        return _optional(self, "segment", name)
+        return optional(self, "segment", name)
 
     def recorded(self, path: str) -> tuple[int, ...] | None:
         """The per-step shape (after N) of the segment's array ``path`` (e.g. 'joints', 'cameras/front/depth'),
@@ -412,10 +377,11 @@ class Store:
             return [cam.check(t, data) for (cam, t), data in zip(frames, read_ranges(requests))]
         return [cam.encoded(t) for cam, t in frames]
 
-    def read_frames(self, frames: list[tuple[CameraView, int]], cache: bool = True) -> list:
+    def read_frames(self, frames: list[tuple[CameraView, int]], cache: bool = True, sizes: list | None = None) -> list:
         """Many ``(camera, step)`` frames as a batch needs them (``frames.read_frames``): JPEG/PNG frames as
-        their stored bytes, video frames decoded (each GOP once; ``cache``: through ``video.CACHE``)."""
-        return read_frames(self, frames, cache)
+        their stored bytes, video frames decoded (each GOP once; ``cache``: through ``video.CACHE``; ``sizes``:
+        (w, h) per frame, video frames scaled to it)."""
+        return read_frames(self, frames, cache, sizes)
 
     def committed_keys(self, run_key: str) -> set[str]:
         return self.index.committed_keys(run_key)

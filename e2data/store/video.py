@@ -20,7 +20,9 @@ Frames with an odd width or height are coded with one replicated column/row (4:2
 decoding crops again.
 
 Decoded frames stay YUV 4:2:0 (1.5 bytes per pixel) until a caller asks for one (``rgb``: BT.601 limited
-range, as the encoder's conversion), so decoding the packets before frame t costs no colour conversion.
+range, as the encoder's conversion), so decoding the packets before frame t costs no colour conversion; a
+caller that wants the frame smaller (the loader's model input) gets it scaled and converted in one swscale
+call. ``DECODES`` counts the GOP decodes and the packets they decoded (the cost a batch paid).
 ``CACHE`` keeps decoded GOPs (the frames from the keyframe to the last one asked for, as YUV) per process,
 least recently used first out, within ``E2DATA_GOP_CACHE_MB`` MiB (default 256): the loader's workers each
 hold their own.
@@ -86,6 +88,27 @@ def encode(rgb: np.ndarray, codec: str, crf: int, gop: int) -> tuple[list[bytes]
 _DECODERS = threading.local()  # this thread's decoder per codec
 
 
+class DecodeCounts:
+    """Running totals of ``decode``: ``gops`` calls (one GOP, from its keyframe) and ``packets`` decoded, over
+    all threads of the process. ``snapshot()`` -> (gops, packets)."""
+
+    def __init__(self):
+        self.gops = self.packets = 0
+        self._lock = threading.Lock()
+
+    def add(self, packets: int) -> None:
+        with self._lock:
+            self.gops += 1
+            self.packets += int(packets)
+
+    def snapshot(self) -> tuple[int, int]:
+        with self._lock:
+            return self.gops, self.packets
+
+
+DECODES = DecodeCounts()
+
+
 def decode(codec: str, packets: Sequence[bytes]) -> list:
     """The frames (``av.VideoFrame``, YUV 4:2:0 at the coded size) of ``packets``, a GOP's packets from its
     keyframe on, one per packet. ValueError when the decoder gives another number of frames.
@@ -112,13 +135,28 @@ def decode(codec: str, packets: Sequence[bytes]) -> list:
         raise
     if len(frames) != len(packets):
         raise ValueError(f"{len(packets)} packets decode to {len(frames)} frames")
+    DECODES.add(len(packets))
     return frames
 
 
-def rgb(frame, width: int, height: int) -> np.ndarray:
+def rgb(frame, width: int, height: int, size: tuple[int, int] | None = None) -> np.ndarray:
     """(height, width, 3) uint8 RGB of a decoded frame, the padding of odd sizes cropped: BT.601 limited range
     (the inverse of the encoder's swscale conversion), chroma repeated over its 2x2 pixels (OpenCV's I420
-    conversion, a tenth of swscale's cost); other pixel formats through swscale."""
+    conversion); other pixel formats through swscale.
+
+    ``size`` = (w, h) other than (width, height): the frame scaled to w x h, (h, w, 3): swscale scales the
+    YUV planes and converts them in one call (area averaging when shrinking, bilinear when growing: the
+    filters of the loader's ``fit_pixels``), so the full-size RGB image is never made. It differs from
+    ``cv2.resize`` of the full-size ``rgb`` by the two libraries' rounding and chroma filters (a few grey
+    levels, more at sharp colour edges). A frame with padding (an odd width or height) is converted, cropped,
+    then resized with OpenCV."""
+    if size is not None and tuple(size) != (width, height):
+        w, h = int(size[0]), int(size[1])
+        if (frame.width, frame.height) == (width, height):
+            interpolation = "AREA" if w < width else "BILINEAR"
+            return frame.reformat(width=w, height=h, format="rgb24", interpolation=interpolation).to_ndarray()
+        full = rgb(frame, width, height)
+        return cv2.resize(full, (w, h), interpolation=cv2.INTER_AREA if w < width else cv2.INTER_LINEAR)
     if frame.format.name != "yuv420p":
         out = frame.to_ndarray(format="rgb24")
     else:
