@@ -82,7 +82,7 @@ GopOpt = Annotated[
     typer.Option(
         "--gop",
         min=1,
-        help="Video frames per GOP: a random frame costs up to GOP decodes (default 8).",
+        help="Video frames per GOP: a random frame costs up to GOP decodes (default 8 for av1, 4 for h264).",
         show_default=False,
     ),
 ]
