@@ -48,7 +48,7 @@ VIDEO_CODECS = {
         "h264",
         "libx264",
         "h264",
-        crf=18,
+        crf=17,
         gop=4,
         crf_range=(0, 51),
         options={"preset": "veryfast", "tune": "fastdecode"},

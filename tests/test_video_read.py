@@ -110,3 +110,13 @@ def test_an_odd_sized_frame_is_cropped_before_it_is_scaled(tmp_path):
     import cv2
 
     np.testing.assert_array_equal(small, cv2.resize(full, (47, 35), interpolation=cv2.INTER_AREA))
+
+
+def test_a_frame_grown_to_its_size_is_resized_like_a_jpeg_frame(store):
+    import cv2
+
+    _, path = store
+    cam = e2data.open_store(path).episode(0).cameras["wrist"]
+    full = cam.frame(3)
+    (big,) = cam.episode.store.read_frames([(cam, 3)], sizes=[(128, 96)])
+    np.testing.assert_array_equal(big, cv2.resize(full, (128, 96), interpolation=cv2.INTER_LINEAR))

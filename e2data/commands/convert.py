@@ -74,7 +74,7 @@ QualityOpt = Annotated[int, typer.Option("--jpeg-quality", min=1, max=100, help=
 CrfOpt = Annotated[
     int | None,
     typer.Option(
-        "--crf", min=0, help="Video rate factor, lower = better (default 30 for av1, 18 for h264).", show_default=False
+        "--crf", min=0, help="Video rate factor, lower = better (default 30 for av1, 17 for h264).", show_default=False
     ),
 ]
 GopOpt = Annotated[

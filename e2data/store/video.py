@@ -144,17 +144,17 @@ def rgb(frame, width: int, height: int, size: tuple[int, int] | None = None) -> 
     (the inverse of the encoder's swscale conversion), chroma repeated over its 2x2 pixels (OpenCV's I420
     conversion); other pixel formats through swscale.
 
-    ``size`` = (w, h) other than (width, height): the frame scaled to w x h, (h, w, 3): swscale scales the
-    YUV planes and converts them in one call (area averaging when shrinking, bilinear when growing: the
-    filters of the loader's ``fit_pixels``), so the full-size RGB image is never made. It differs from
-    ``cv2.resize`` of the full-size ``rgb`` by the two libraries' rounding and chroma filters (a few grey
-    levels, more at sharp colour edges). A frame with padding (an odd width or height) is converted, cropped,
-    then resized with OpenCV."""
+    ``size`` = (w, h) other than (width, height): the frame scaled to w x h, (h, w, 3). Shrunk, swscale
+    scales the YUV planes (area averaging, the loader's ``fit_pixels`` filter) and converts them in one call,
+    so the full-size RGB image is never made (224 -> 64 px: about a third of the cost of converting, then
+    ``cv2.resize``); it differs from ``cv2.resize`` of the full-size ``rgb`` by the two libraries' rounding and
+    chroma filters (a few grey levels, more at sharp colour edges). Grown, or with padding (an odd width or
+    height), the frame is converted at full size, cropped, then resized with OpenCV (``fit_pixels`` exactly:
+    area when shrinking, bilinear when growing)."""
     if size is not None and tuple(size) != (width, height):
         w, h = int(size[0]), int(size[1])
-        if (frame.width, frame.height) == (width, height):
-            interpolation = "AREA" if w < width else "BILINEAR"
-            return frame.reformat(width=w, height=h, format="rgb24", interpolation=interpolation).to_ndarray()
+        if (frame.width, frame.height) == (width, height) and w <= width and h <= height:
+            return frame.reformat(width=w, height=h, format="rgb24", interpolation="AREA").to_ndarray()
         full = rgb(frame, width, height)
         return cv2.resize(full, (w, h), interpolation=cv2.INTER_AREA if w < width else cv2.INTER_LINEAR)
     if frame.format.name != "yuv420p":
