@@ -118,7 +118,7 @@ class SegmentFrames:
         """(byte reader, offset, length) of the frame at ``row``, checked to lie inside 'frames'; object stores
         read with ranged GETs."""
         b, arr = self._byte_reader(cam)
-        off, n, _ = (int(v) for v in self.frame_index(cam)[row])
+        off, n, _ = self.frame_index(cam)[row].tolist()
         if off < 0 or n <= 0 or off + n > arr.shape[0]:
             raise self._damaged(
                 f"episode {episode}: camera {cam}: frame_index row {row} = offset {off}, length {n} "
@@ -149,22 +149,27 @@ class SegmentFrames:
     def gop_packets(self, cam: str, first: int, last: int, data: bytes, episode: int = -1) -> list[bytes]:
         """The packets of rows ``first..last`` in ``data`` (read with ``gop_request``), each checked against the
         length and crc32 that frame_index records."""
-        fi = self.frame_index(cam)
-        base = int(fi[first, 0])
-        return [
-            self.check_frame(cam, r, data[int(fi[r, 0]) - base : int(fi[r, 0]) - base + int(fi[r, 1])], episode)
-            for r in range(first, last + 1)
-        ]
+        rows = self.frame_index(cam)[first : last + 1].tolist()
+        base, packets = rows[0][0], []
+        for row, (off, n, crc) in enumerate(rows, first):
+            packet = data[off - base : off - base + n]
+            if len(packet) != n or zlib.crc32(packet) != crc:
+                raise self._crc_failed(cam, row, episode)
+            packets.append(packet)
+        return packets
 
     def check_frame(self, cam: str, row: int, data: bytes, episode: int = -1) -> bytes:
         """``data`` if it has the length and crc32 that frame_index records for ``row``; else one error line."""
-        _, n, crc = (int(v) for v in self.frame_index(cam)[row])
+        _, n, crc = self.frame_index(cam)[row].tolist()
         if len(data) != n or zlib.crc32(data) != crc:
-            raise self._damaged(
-                f"episode {episode}: camera {cam}: frame at row {row} fails its crc32 check "
-                "(the bytes were changed or truncated)"
-            )
+            raise self._crc_failed(cam, row, episode)
         return data
+
+    def _crc_failed(self, cam: str, row: int, episode: int) -> E2DataError:
+        return self._damaged(
+            f"episode {episode}: camera {cam}: frame at row {row} fails its crc32 check "
+            "(the bytes were changed or truncated)"
+        )
 
     def read(self, cam: str, request: tuple, episode: int = -1) -> bytes:
         """The bytes of a ``frame_request``/``gop_request``; a failing read is one error line."""

@@ -172,7 +172,8 @@ def rgb(frame, width: int, height: int, size: tuple[int, int] | None = None) -> 
 
 
 def _nbytes(frames: list) -> int:
-    return sum(p.buffer_size for f in frames for p in f.planes)
+    """Bytes of a GOP's decoded frames (one stream: every frame has the first one's size and format)."""
+    return len(frames) * sum(p.buffer_size for p in frames[0].planes) if frames else 0
 
 
 class GopCache:
