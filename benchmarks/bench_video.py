@@ -487,6 +487,7 @@ def main() -> None:
     ap.add_argument("--no-bridge", action="store_true", help="skip the BridgeData V2 frames (needs tensorflow)")
     add_argument(ap)
     args = ap.parse_args()
+    args.load = [os.getloadavg()[0]]
     tmp = Path(tempfile.mkdtemp(prefix="bench_video_"))
     out = {"frames": [], "loader": [], "lerobot": [], "conversion": [], "sweep": []}
     try:
@@ -501,6 +502,7 @@ def main() -> None:
             measure("bridge", bridge, bridge, tmp, args, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    args.load.append(os.getloadavg()[0])
     report(args, out, lerobot_python())
 
 
@@ -565,7 +567,9 @@ def report(args, out: dict, python: str | None) -> None:
         )
     body += (
         "\n\nCPU time (`time.process_time`) rather than wall time: the decoders run on one thread, and CPU seconds "
-        "count less of the other processes of a shared machine (they still share its caches and cores)."
+        "count less of the other processes of a shared machine (they still share its caches and cores). Load "
+        f"average {args.load[0]:.1f} at the start, {args.load[1]:.1f} at the end, on {os.cpu_count()} cores: compare "
+        "ratios within this run."
     )
     emit(args, "video", "Video-coded frames (bench_video.py)", body)
 
