@@ -118,7 +118,7 @@ class SegmentFrames:
         """(byte reader, offset, length) of the frame at ``row``, checked to lie inside 'frames'; object stores
         read with ranged GETs."""
         b, arr = self._byte_reader(cam)
-        off, n, _ = (int(v) for v in self.frame_index(cam)[row])
+        off, n, _ = self.frame_index(cam)[row].tolist()
         if off < 0 or n <= 0 or off + n > arr.shape[0]:
             raise self._damaged(
                 f"episode {episode}: camera {cam}: frame_index row {row} = offset {off}, length {n} "
@@ -149,22 +149,27 @@ class SegmentFrames:
     def gop_packets(self, cam: str, first: int, last: int, data: bytes, episode: int = -1) -> list[bytes]:
         """The packets of rows ``first..last`` in ``data`` (read with ``gop_request``), each checked against the
         length and crc32 that frame_index records."""
-        fi = self.frame_index(cam)
-        base = int(fi[first, 0])
-        return [
-            self.check_frame(cam, r, data[int(fi[r, 0]) - base : int(fi[r, 0]) - base + int(fi[r, 1])], episode)
-            for r in range(first, last + 1)
-        ]
+        rows = self.frame_index(cam)[first : last + 1].tolist()
+        base, packets = rows[0][0], []
+        for row, (off, n, crc) in enumerate(rows, first):
+            packet = data[off - base : off - base + n]
+            if len(packet) != n or zlib.crc32(packet) != crc:
+                raise self._crc_failed(cam, row, episode)
+            packets.append(packet)
+        return packets
 
     def check_frame(self, cam: str, row: int, data: bytes, episode: int = -1) -> bytes:
         """``data`` if it has the length and crc32 that frame_index records for ``row``; else one error line."""
-        _, n, crc = (int(v) for v in self.frame_index(cam)[row])
+        _, n, crc = self.frame_index(cam)[row].tolist()
         if len(data) != n or zlib.crc32(data) != crc:
-            raise self._damaged(
-                f"episode {episode}: camera {cam}: frame at row {row} fails its crc32 check "
-                "(the bytes were changed or truncated)"
-            )
+            raise self._crc_failed(cam, row, episode)
         return data
+
+    def _crc_failed(self, cam: str, row: int, episode: int) -> E2DataError:
+        return self._damaged(
+            f"episode {episode}: camera {cam}: frame at row {row} fails its crc32 check "
+            "(the bytes were changed or truncated)"
+        )
 
     def read(self, cam: str, request: tuple, episode: int = -1) -> bytes:
         """The bytes of a ``frame_request``/``gop_request``; a failing read is one error line."""
@@ -183,12 +188,15 @@ class SegmentFrames:
         return self.check_frame(cam, row, self.read(cam, self.frame_request(cam, row, episode), episode), episode)
 
 
-def read_frames(store: Store, frames: list[tuple[CameraView, int]], cache: bool = True) -> list:
+def read_frames(
+    store: Store, frames: list[tuple[CameraView, int]], cache: bool = True, sizes: list | None = None
+) -> list:
     """Many ``(camera, step)`` frames as a batch needs them: a JPEG/PNG frame as its stored bytes (decoded
-    by the caller, at the size it wants), a video frame decoded, (H,W,3) uint8 RGB. Each GOP is read (its
-    packets up to the last frame wanted, one range) and decoded once per call; with ``cache`` decoded GOPs
-    are kept in and taken from ``video.CACHE``. On object stores every range is one batch of concurrent
-    ranged GETs (``remote.read_ranges``), locally one pread each."""
+    by the caller, at the size it wants), a video frame decoded, (H,W,3) uint8 RGB, or with ``sizes[i]`` =
+    (w, h) (None: the stored size) scaled to (h, w, 3) in its colour conversion (``video.rgb``). Each GOP is
+    read (its packets up to the last frame wanted, one range) and decoded once per call, whatever the order
+    of ``frames``; with ``cache`` decoded GOPs are kept in and taken from ``video.CACHE``. On object stores
+    every range is one batch of concurrent ranged GETs (``remote.read_ranges``), locally one pread each."""
     from . import video  # numpy, PyAV: only where video frames are read
 
     out: list = [None] * len(frames)
@@ -202,7 +210,7 @@ def read_frames(store: Store, frames: list[tuple[CameraView, int]], cache: bool 
         key = (seg.store.path, seg.name, cam.name, first)
         hit = video.CACHE.get(key, row - first) if cache else None
         if hit is not None:
-            out[i] = video.rgb(hit, cam.width, cam.height)
+            out[i] = video.rgb(hit, cam.width, cam.height, sizes[i] if sizes else None)
             continue
         g = gops.setdefault(key, [cam, first, row, []])
         g[2] = max(g[2], row)
@@ -228,5 +236,5 @@ def read_frames(store: Store, frames: list[tuple[CameraView, int]], cache: bool 
         if cache:
             video.CACHE.put(key, decoded)
         for i, position in wanted:
-            out[i] = video.rgb(decoded[position], cam.width, cam.height)
+            out[i] = video.rgb(decoded[position], cam.width, cam.height, sizes[i] if sizes else None)
     return out
