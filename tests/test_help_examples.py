@@ -128,6 +128,7 @@ BEFORE = {
     "stats#0": [SPLIT],  # --split train: the store's split must exist (the split example makes it)
     "export lerobot#0": [[("store.zarr" if a == "s.zarr" else a) for a in SPLIT]],
     "eval#0": [TRAIN],  # --checkpoint runs/reach: the run of the train example
+    "train#1": [TRAIN],  # --init runs/reach: the run of the first train example
     "merge#0": [_three_stores],
     "convert maniskill#0": [_h5],
     "convert robosuite#0": [_demo],
@@ -145,6 +146,7 @@ BOUNDS = {
     "convert robosuite#1": ["--count", "1", "--size", "16", "--max-steps", "3"],
     "convert maniskill#1": ["--items", "0:1"],
     "train#0": TRAIN[len(EXAMPLES["train#0"][0]) :],  # 3000 steps of batch 32
+    "train#1": ["--steps", "1", "--batch-size", "2", "--loader-workers", "0"],  # 500 steps of batch 32
     "eval#0": ["--count", "1", "--max-steps", "2", "--videos", "0"],
     "export lerobot#0": ["--video", "none"],  # the AV1 encoder, run by tests/test_lerobot.py, is slow here
     "curate#0": ["--resize", "32"],

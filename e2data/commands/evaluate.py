@@ -37,15 +37,80 @@ def _vec3(text: str | None, flag: str) -> tuple[float, float, float]:
     return v
 
 
+# the options every `eval <simulator>` takes, declared once
+CheckpointOpt = Annotated[
+    str, typer.Option("--checkpoint", "-c", help="Run directory of `e2data train` (its last.pt) or a checkpoint file.")
+]
+CountOpt = Annotated[int, typer.Option("--count", min=1, help="How many closed-loop episodes to run.")]
+MaxStepsOpt = Annotated[
+    int, typer.Option("--max-steps", min=1, help="Steps per episode before it counts as a failure.")
+]
+StartOpt = Annotated[int, typer.Option("--start", min=0, help="First episode index.")]
+ExecuteOpt = Annotated[
+    int, typer.Option("--execute", min=1, help="Steps of each predicted chunk executed before predicting again.")
+]
+BaseShiftOpt = Annotated[
+    str | None, typer.Option("--base-shift", help="Redefine the base frame: shift x,y,z in metres.", show_default=False)
+]
+BaseRotateOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--base-rotate", help="Redefine the base frame: rotate x,y,z degrees (extrinsic xyz).", show_default=False
+    ),
+]
+EeRotateOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--ee-rotate", help="Redefine the end-effector frame by a rotation: x,y,z degrees.", show_default=False
+    ),
+]
+VideosOpt = Annotated[int, typer.Option("--videos", min=0, help="Write an mp4 of the first N rollouts.")]
+SizeOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--size",
+        min=16,
+        max=MAX_RENDER_SIZE,
+        help="Render size in px \\[default: the training store's].",
+        show_default=False,
+    ),
+]
+CamerasOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--cameras", help="Cameras to render \\[default: those the policy was trained with].", show_default=False
+    ),
+]
+InstructionOpt = Annotated[
+    str | None,
+    typer.Option("--instruction", help="Instruction given to the policy \\[default: the task's].", show_default=False),
+]
+DeviceOpt = Annotated[str, typer.Option("--device", help="cpu or cuda.")]
+ThreadsOpt = Annotated[int, typer.Option("--threads", min=0, help="Torch CPU threads (0 = torch's default).")]
+
+
+def prepare(device: str, threads: int, base_shift: str | None, base_rotate: str | None, ee_rotate: str | None):
+    """What every `eval <simulator>` does first: check the device, set torch's threads, and parse the
+    embodiment change (``rollout.Embodiment``) from the frame options."""
+    import torch
+
+    from ..learning.rollout import Embodiment
+    from ..learning.train import resolve_device
+
+    resolve_device(device)
+    if threads > 0:
+        torch.set_num_threads(threads)
+    return Embodiment(
+        _vec3(base_shift, "--base-shift"), _vec3(base_rotate, "--base-rotate"), _vec3(ee_rotate, "--ee-rotate")
+    )
+
+
 @eval_app.command("metaworld", epilog=EXAMPLE)
 @user_errors
 def metaworld(
-    checkpoint: Annotated[
-        str,
-        typer.Option("--checkpoint", "-c", help="Run directory of `e2data train` (its last.pt) or a checkpoint file."),
-    ],
+    checkpoint: CheckpointOpt,
     task: Annotated[str, typer.Option("--task", help="Meta-world v3 task name.")] = "pick-place-v3",
-    count: Annotated[int, typer.Option("--count", min=1, help="How many closed-loop episodes to run.")] = 20,
+    count: CountOpt = 20,
     seed: Annotated[
         int,
         typer.Option(
@@ -54,27 +119,13 @@ def metaworld(
             "`convert metaworld` store; others are unseen.",
         ),
     ] = 1,
-    start: Annotated[int, typer.Option("--start", min=0, help="First episode index.")] = 0,
-    max_steps: Annotated[
-        int, typer.Option("--max-steps", min=1, help="Steps per episode before it counts as a failure.")
-    ] = 200,
-    execute: Annotated[
-        int, typer.Option("--execute", min=1, help="Steps of each predicted chunk executed before predicting again.")
-    ] = 8,
-    base_shift: Annotated[
-        str | None, typer.Option("--base-shift", help="Move the base frame: x,y,z in metres.", show_default=False)
-    ] = None,
-    base_rotate: Annotated[
-        str | None,
-        typer.Option("--base-rotate", help="Rotate the base frame: x,y,z degrees (extrinsic xyz).", show_default=False),
-    ] = None,
-    ee_rotate: Annotated[
-        str | None,
-        typer.Option(
-            "--ee-rotate", help="Redefine the end-effector frame by a rotation: x,y,z degrees.", show_default=False
-        ),
-    ] = None,
-    videos: Annotated[int, typer.Option("--videos", min=0, help="Write an mp4 of the first N rollouts.")] = 2,
+    start: StartOpt = 0,
+    max_steps: MaxStepsOpt = 200,
+    execute: ExecuteOpt = 8,
+    base_shift: BaseShiftOpt = None,
+    base_rotate: BaseRotateOpt = None,
+    ee_rotate: EeRotateOpt = None,
+    videos: VideosOpt = 2,
     out_dir: Annotated[
         str | None,
         typer.Option(
@@ -84,30 +135,11 @@ def metaworld(
             show_default=False,
         ),
     ] = None,
-    size: Annotated[
-        int | None,
-        typer.Option(
-            "--size",
-            min=16,
-            max=MAX_RENDER_SIZE,
-            help="Render size in px \\[default: the training store's].",
-            show_default=False,
-        ),
-    ] = None,
-    cameras: Annotated[
-        str | None,
-        typer.Option(
-            "--cameras", help="Cameras to render \\[default: those the policy was trained with].", show_default=False
-        ),
-    ] = None,
-    instruction: Annotated[
-        str | None,
-        typer.Option(
-            "--instruction", help="Instruction given to the policy \\[default: the task's].", show_default=False
-        ),
-    ] = None,
-    device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
-    threads: Annotated[int, typer.Option("--threads", min=0, help="Torch CPU threads (0 = torch's default).")] = 0,
+    size: SizeOpt = None,
+    cameras: CamerasOpt = None,
+    instruction: InstructionOpt = None,
+    device: DeviceOpt = "cpu",
+    threads: ThreadsOpt = 0,
     as_json: json_option("Print the results (results.json) as JSON.") = False,
     retired_episodes: refusal("eval metaworld", "--episodes") = None,
 ):
@@ -119,19 +151,11 @@ def metaworld(
     import json
     from pathlib import Path
 
-    import torch
-
-    from ..learning.rollout import Embodiment, evaluate_metaworld
-    from ..learning.train import resolve_device
+    from ..learning.rollout import evaluate_metaworld
     from ..sim.metaworld import check_tasks
 
     check_tasks([task])
-    resolve_device(device)
-    if threads > 0:
-        torch.set_num_threads(threads)
-    emb = Embodiment(
-        _vec3(base_shift, "--base-shift"), _vec3(base_rotate, "--base-rotate"), _vec3(ee_rotate, "--ee-rotate")
-    )
+    emb = prepare(device, threads, base_shift, base_rotate, ee_rotate)
     ck = Path(checkpoint)
     dest = Path(out_dir) if out_dir else (ck if ck.is_dir() else ck.parent) / f"eval-{task}"
     with progress_callback(f"eval {task}") as progress:

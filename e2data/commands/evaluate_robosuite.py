@@ -7,8 +7,25 @@ from typing import Annotated
 
 import typer
 
-from .common import MAX_RENDER_SIZE, json_option, out, progress_bar, split_list, user_errors
-from .evaluate import _vec3, eval_app
+from .common import json_option, out, progress_bar, split_list, user_errors
+from .evaluate import (
+    BaseRotateOpt,
+    BaseShiftOpt,
+    CamerasOpt,
+    CheckpointOpt,
+    CountOpt,
+    DeviceOpt,
+    EeRotateOpt,
+    ExecuteOpt,
+    InstructionOpt,
+    MaxStepsOpt,
+    SizeOpt,
+    StartOpt,
+    ThreadsOpt,
+    VideosOpt,
+    eval_app,
+    prepare,
+)
 from .flags import refusal
 
 EXAMPLE = (
@@ -20,10 +37,7 @@ EXAMPLE = (
 @eval_app.command("robosuite", epilog=EXAMPLE)
 @user_errors
 def robosuite(
-    checkpoint: Annotated[
-        str,
-        typer.Option("--checkpoint", "-c", help="Run directory of `e2data train` (its last.pt) or a checkpoint file."),
-    ],
+    checkpoint: CheckpointOpt,
     robot: Annotated[
         str,
         typer.Option(
@@ -31,7 +45,7 @@ def robosuite(
         ),
     ] = "Panda",
     task: Annotated[str, typer.Option("--task", help="Lift or PickPlaceCan.")] = "Lift",
-    count: Annotated[int, typer.Option("--count", min=1, help="How many closed-loop episodes to run.")] = 20,
+    count: CountOpt = 20,
     seed: Annotated[
         int,
         typer.Option(
@@ -40,29 +54,12 @@ def robosuite(
             "store; others are unseen.",
         ),
     ] = 1,
-    start: Annotated[int, typer.Option("--start", min=0, help="First episode index.")] = 0,
-    max_steps: Annotated[
-        int, typer.Option("--max-steps", min=1, help="Steps per episode before it counts as a failure.")
-    ] = 150,
-    execute: Annotated[
-        int, typer.Option("--execute", min=1, help="Steps of each predicted chunk executed before predicting again.")
-    ] = 8,
-    base_shift: Annotated[
-        str | None,
-        typer.Option("--base-shift", help="Redefine the base frame: shift x,y,z in metres.", show_default=False),
-    ] = None,
-    base_rotate: Annotated[
-        str | None,
-        typer.Option(
-            "--base-rotate", help="Redefine the base frame: rotate x,y,z degrees (extrinsic xyz).", show_default=False
-        ),
-    ] = None,
-    ee_rotate: Annotated[
-        str | None,
-        typer.Option(
-            "--ee-rotate", help="Redefine the end-effector frame by a rotation: x,y,z degrees.", show_default=False
-        ),
-    ] = None,
+    start: StartOpt = 0,
+    max_steps: MaxStepsOpt = 150,
+    execute: ExecuteOpt = 8,
+    base_shift: BaseShiftOpt = None,
+    base_rotate: BaseRotateOpt = None,
+    ee_rotate: EeRotateOpt = None,
     randomize_camera: Annotated[
         bool,
         typer.Option(
@@ -73,7 +70,7 @@ def robosuite(
     control_freq: Annotated[
         float, typer.Option("--control-freq", min=1, help="Control steps per second (as the training data).")
     ] = 20,
-    videos: Annotated[int, typer.Option("--videos", min=0, help="Write an mp4 of the first N rollouts.")] = 2,
+    videos: VideosOpt = 2,
     out_dir: Annotated[
         str | None,
         typer.Option(
@@ -83,30 +80,11 @@ def robosuite(
             show_default=False,
         ),
     ] = None,
-    size: Annotated[
-        int | None,
-        typer.Option(
-            "--size",
-            min=16,
-            max=MAX_RENDER_SIZE,
-            help="Render size in px \\[default: the training store's].",
-            show_default=False,
-        ),
-    ] = None,
-    cameras: Annotated[
-        str | None,
-        typer.Option(
-            "--cameras", help="Cameras to render \\[default: those the policy was trained with].", show_default=False
-        ),
-    ] = None,
-    instruction: Annotated[
-        str | None,
-        typer.Option(
-            "--instruction", help="Instruction given to the policy \\[default: the task's].", show_default=False
-        ),
-    ] = None,
-    device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
-    threads: Annotated[int, typer.Option("--threads", min=0, help="Torch CPU threads (0 = torch's default).")] = 0,
+    size: SizeOpt = None,
+    cameras: CamerasOpt = None,
+    instruction: InstructionOpt = None,
+    device: DeviceOpt = "cpu",
+    threads: ThreadsOpt = 0,
     as_json: json_option("Print the result as JSON.") = False,
     retired_episodes: refusal("eval robosuite", "--episodes") = None,
 ):
@@ -118,20 +96,11 @@ def robosuite(
     import json
     from pathlib import Path
 
-    import torch
-
-    from ..learning.rollout import Embodiment
     from ..learning.rollout_robosuite import evaluate_robosuite
-    from ..learning.train import resolve_device
     from ..sim.robosuite_sim import check
 
     check(task, robot)
-    resolve_device(device)
-    if threads > 0:
-        torch.set_num_threads(threads)
-    embodiment = Embodiment(
-        _vec3(base_shift, "--base-shift"), _vec3(base_rotate, "--base-rotate"), _vec3(ee_rotate, "--ee-rotate")
-    )
+    embodiment = prepare(device, threads, base_shift, base_rotate, ee_rotate)
     path = Path(checkpoint)
     dest = Path(out_dir) if out_dir else (path if path.is_dir() else path.parent) / f"eval-robosuite-{task}-{robot}"
     with progress_bar() as bar:

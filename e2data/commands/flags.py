@@ -166,6 +166,11 @@ MEANINGS: dict[str, Meaning] = {
         _m("--min-confidence", "Drop detections less confident than this.", "calibrate run"),
         _m("--include-uncalibrated", "Also train on uncalibrated cameras (placeholder poses).", "train"),
         _m(
+            "--init",
+            "Start a new training run from another run's weights and target normalisation (fresh optimiser).",
+            "train",
+        ),
+        _m(
             "--input",
             "The source data to convert (a file, folder or dataset directory).",
             "convert custom, convert droid, convert lerobot, convert libero, convert maniskill, convert rlds, "
@@ -191,6 +196,11 @@ MEANINGS: dict[str, Meaning] = {
         _m("--loader-workers", "Data-loading worker processes of the training loader.", "train"),
         _m("--lr", "Learning rate after warm-up.", "train"),
         _m("--lr-schedule", "Learning-rate schedule after warm-up: constant or cosine.", "train"),
+        _m(
+            "--mask-robot",
+            "Fill the robot's pixels (its stored robot_mask) of every training image: none, arm or robot.",
+            "train",
+        ),
         _m("--max-cameras", "Cameras per training sample when --cameras is not given.", "train"),
         _m("--max-residual-deg", "Calibration gate: hand-eye rotation residual RMS, degrees.", "calibrate run"),
         _m("--max-residual-mm", "Calibration gate: hand-eye translation residual RMS, millimetres.", "calibrate run"),

@@ -12,7 +12,10 @@ from .selection import WhereOpt
 
 EXAMPLE = (
     "Example: e2data train --store store.zarr --out runs/reach --steps 3000 --batch-size 32 "
-    "--cameras corner,corner2,gripperPOV --action-space ours --loader-workers 2"
+    "--cameras corner,corner2,gripperPOV --action-space ours --loader-workers 2 | "
+    "e2data train --store s.zarr --out runs/reach-tuned --init runs/reach --steps 500 "
+    "--cameras corner,corner2,gripperPOV "
+    "(fine-tune the first run on another store)"
 )
 
 
@@ -74,8 +77,30 @@ def train(
         ),
     ] = "ours",
     resume: Annotated[
-        bool, typer.Option("--resume", help="Continue the run in --out from its last checkpoint.")
+        bool,
+        typer.Option(
+            "--resume", help="Continue the run in --out from its last checkpoint (the same run, up to --steps)."
+        ),
     ] = False,
+    init: Annotated[
+        str | None,
+        typer.Option(
+            "--init",
+            help="Start a new run in --out from the weights of this run directory (or checkpoint), with a fresh "
+            "optimiser and schedule and that run's target normalisation; its image size, cameras per sample, "
+            "horizon, action space and --mask-robot must be this run's (fine-tuning a pretrained run).",
+            show_default=False,
+        ),
+    ] = None,
+    mask_robot: Annotated[
+        str,
+        typer.Option(
+            "--mask-robot",
+            help="Fill the robot's pixels of every image with mid grey, from each camera's stored robot_mask "
+            "(before any resize): none | arm (links, mount, base; the gripper stays visible) | robot (arm and "
+            "gripper). Every training camera needs masks (convert with --robot-mask); eval renders them live.",
+        ),
+    ] = "none",
     device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
     workers: Annotated[
         int, typer.Option("--loader-workers", min=0, help="Data-loading worker processes (0 = in this process).")
@@ -141,7 +166,9 @@ def train(
     skipped (the summary counts them) unless --include-uncalibrated. Targets are standardised with
     the store's stored statistics (`e2data stats`) when they describe exactly the training episodes and
     options (the summary says which), else with statistics computed from training draws. Writes runs/x/last.pt, which
-    `e2data eval metaworld --checkpoint runs/x` evaluates, and runs/x/metrics.csv for plots.
+    `e2data eval metaworld --checkpoint runs/x` evaluates, and runs/x/metrics.csv for plots. --init runs/pre
+    fine-tunes a pretrained run on new stores (a new run: fresh optimiser, the pretrained normalisation);
+    --resume continues the same run.
     """
     import json
     import math
@@ -176,6 +203,7 @@ def train(
         where=where,
         include_uncalibrated=include_uncalibrated,
         steps_per_episode=steps_per_episode,
+        mask_robot=mask_robot,
     )
     pol = PolicyConfig(hidden=hidden)
     cfg = TrainConfig(
@@ -194,6 +222,7 @@ def train(
         checkpoint_every=checkpoint_every,
         encoder_checkpoint=encoder_checkpoint,
         freeze_encoder=freeze_encoder,
+        init=init,
     )
     with progress_callback("training") as progress:
         r = run(data, pol, cfg, resume=resume, progress=progress)

@@ -64,6 +64,12 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     return ck
 
 
+def mask_of(ck: dict) -> dict:
+    """The robot fill a checkpoint's images were trained with: {"mode": none|arm|robot, "labels": the filled
+    robot_mask labels, "fill": RGB or None}; checkpoints written before masks existed: mode 'none'."""
+    return ck.get("robot_mask") or {"mode": "none", "labels": [], "fill": None}
+
+
 def policy_from_checkpoint(ck: dict, device: str | torch.device = "cpu") -> Policy:
     norm = ck["normalisation"]
     policy = Policy(PolicyConfig.from_dict(ck["policy"]), np.asarray(norm["mean"]), np.asarray(norm["std"]))

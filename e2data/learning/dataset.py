@@ -52,7 +52,7 @@ from torch.utils.data import Dataset
 from .. import targets
 from ..errors import E2DataError
 from .episodes import Episode, build_index
-from .observation import assemble, decode_fitted, image_fit
+from .observation import ROBOT_MASK_FILL, assemble, check_mask_mode, decode_fitted, image_fit, robot_pixels
 
 
 class NoSamples(E2DataError):
@@ -69,7 +69,9 @@ class DataConfig:
     images fit into ``image_size`` px squares (JPEG frames decoded at a reduced DCT scale when that is at most
     half the stored size, unless ``reduced_decode`` is False: ``observation.decode_fitted``); ``horizon``
     future steps (stride = the store's); ``steps_per_episode`` consecutive training draws share an episode
-    (``sampling.MixtureSampler``; 1 = every draw independent)."""
+    (``sampling.MixtureSampler``; 1 = every draw independent); ``mask_robot`` 'arm' or 'robot' fills the
+    robot's pixels of every camera with ``observation.ROBOT_MASK_FILL`` from its stored ``robot_mask``
+    (``observation.ROBOT_MASK_MODES``; every training camera must have masks), ``mask_fill`` RGB."""
 
     stores: list[str]
     weights: list[float] | None = None
@@ -88,6 +90,8 @@ class DataConfig:
     split: str | None = None  # a part (train/val/test) of each store's default named split (``e2data split``)
     where: str | None = None  # SQL over each store's episode table (``e2data episodes --where``)
     include_uncalibrated: bool = False  # use uncalibrated cameras with their placeholder poses (module docstring)
+    mask_robot: str = "none"  # none | arm | robot (observation.ROBOT_MASK_MODES)
+    mask_fill: tuple[int, int, int] = ROBOT_MASK_FILL  # RGB uint8 of the filled pixels
 
     def __post_init__(self):
         self.stores = [str(s) for s in self.stores]
@@ -112,6 +116,10 @@ class DataConfig:
             raise E2DataError(f"--split {self.split!r}: expected one of train, val, test")
         if not 0.0 <= self.val_fraction < 1.0:
             raise E2DataError(f"--val-fraction {self.val_fraction}: expected 0 <= f < 1")
+        check_mask_mode(self.mask_robot)
+        self.mask_fill = tuple(int(v) for v in self.mask_fill)
+        if len(self.mask_fill) != 3 or not all(0 <= v <= 255 for v in self.mask_fill):
+            raise E2DataError(f"mask_fill {self.mask_fill}: expected an RGB colour, three integers 0..255")
         if self.steps_per_episode < 1:
             raise E2DataError(f"--steps-per-episode {self.steps_per_episode}: expected an integer >= 1")
         if self.horizon < 1 or self.image_size < 16 or self.max_cameras < 1:
@@ -145,7 +153,12 @@ class _SampleDraws:
 class _Loaded:
     """One episode as samples read it, kept in the dataset's LRU cache (per process): the view, its prompts,
     the stored target horizon and, per camera list, the cameras' K (C,T,3,3) and poses (C,T,4,4) stacked so
-    that a sample gathers its cameras' geometry in one indexing operation, and their image fits."""
+    that a sample gathers its cameras' geometry in one indexing operation, and their image fits.
+
+    With ``config.mask_robot`` the cameras' fits decode at the stored size (``observation``: the fill comes
+    before any resize) and each camera's robot mask is read whole when the episode is loaded (its
+    ``robot_mask`` array, one read) and kept as the bits of the pixels to fill (``robot_pixels``, packed along
+    rows: T*H*W/8 bytes per camera, the cache's memory cost); a sample unpacks the bits of its step."""
 
     def __init__(self, view, config: DataConfig):
         self.view, self.config = view, config
@@ -153,13 +166,15 @@ class _Loaded:
         self.stored_horizon = targets.TargetSpec.from_attrs(view.target_spec).horizon
         self.ee_pose, self.gripper = view.ee_pose, view.gripper
         self._stacks: dict[tuple[str, ...], tuple] = {}
+        self._bits: dict[str, np.ndarray] = {}
 
     def cameras(self, names: tuple[str, ...]):
         """-> (camera views, image fits, K (C,T,3,3), poses (C,T,4,4), {name: slot}) for ``names``."""
         stack = self._stacks.get(names)
         if stack is None:
             views = [self.view.cameras[n] for n in names]
-            size, reduced = self.config.image_size, self.config.reduced_decode
+            size = self.config.image_size
+            reduced = self.config.reduced_decode and self.config.mask_robot == "none"
             fits = [image_fit(v.width, v.height, size, reduced and v.encoding == "jpeg") for v in views]
             stack = (
                 views,
@@ -170,6 +185,26 @@ class _Loaded:
             )
             self._stacks[names] = stack
         return stack
+
+    def fill_pixels(self, name: str, t: int) -> np.ndarray:
+        """(H,W) bool: the pixels of camera ``name`` at step ``t`` that ``config.mask_robot`` fills."""
+        bits = self._bits.get(name)
+        if bits is None:
+            cam = self.view.cameras[name]
+            labels = cam.robot_mask
+            if labels is None:  # StoreDataset checks every camera up front; a store changed since then
+                raise E2DataError(_no_mask(self.config.mask_robot, self.view.index, self.view, name))
+            bits = self._bits[name] = np.packbits(robot_pixels(labels, self.config.mask_robot), axis=-1)
+        width = self.view.cameras[name].width
+        return np.unpackbits(bits[t], axis=-1, count=width).view(bool)
+
+
+def _no_mask(mode: str, index: int, entry, camera: str) -> str:
+    """The one line for a training camera without masks under ``--mask-robot``."""
+    return (
+        f"--mask-robot {mode}: episode {index} ({entry.source}:{entry.source_id}) has no robot_mask for camera "
+        f"{camera!r}; convert its source with --robot-mask, or leave the camera out with --cameras"
+    )
 
 
 # --------------------------------------------------------------------------- dataset
@@ -208,6 +243,24 @@ class StoreDataset(Dataset):
                 f"no {split} samples in {', '.join(config.stores)} "
                 f"(episodes need >= 2 steps and the cameras {config.cameras})"
             )
+        if config.mask_robot != "none":
+            self._require_masks()
+
+    def _require_masks(self) -> None:
+        """One line naming the first kept episode and camera without a ``robot_mask`` array. From the arrays'
+        metadata alone (``Store.holds_arrays``), one check per segment and camera list: a segment's episodes
+        all have an optional array or none has it (the writer's segment signature)."""
+        for d, store in enumerate(self._open()):
+            rows = np.flatnonzero(self.index.store == d)
+            first: dict[tuple[str, int], int] = {}
+            for e, code in zip(self.index.episode[rows].tolist(), self.index.camera_code[rows].tolist()):
+                first.setdefault((store.index[e].segment.name, code), e)
+            wanted = [(segment, e, c) for (segment, code), e in first.items() for c in self.index.camera_lists[code]]
+            held = store.holds_arrays([(segment, f"cameras/{c}/robot_mask") for segment, _, c in wanted])
+            for (_, e, c), ok in zip(wanted, held):
+                if not ok:
+                    entry = store.index[e]
+                    raise E2DataError(f"{store.path}: " + _no_mask(self.config.mask_robot, e, entry, c))
 
     # ------------------------------------------------------------------ stores (opened once per process)
     @property
@@ -335,7 +388,13 @@ class StoreDataset(Dataset):
         order = [slot[c] for c in cams]
         if encoded is None:
             encoded = self._open()[entry.store].read_frames([(views[j], t) for j in order])
-        images = [decode_fitted(data, fits[j]) for data, j in zip(encoded, order)]
+        if self.config.mask_robot == "none":
+            images = [decode_fitted(data, fits[j]) for data, j in zip(encoded, order)]
+        else:
+            images = [
+                decode_fitted(data, fits[j], loaded.fill_pixels(views[j].name, t), self.config.mask_fill)
+                for data, j in zip(encoded, order)
+            ]
         obs = assemble(
             images,
             [fits[j] for j in order],

@@ -13,6 +13,14 @@ libjpeg's DCT scaling by 1/2, 1/4 or 1/8, then the area resize; only when W and 
 the reduced pixel grid is exactly the stored one averaged and K maps the same way). The result differs from
 the full-size decode + area resize by the DCT scaling's rounding (the tests bound it at 1.5 grey levels on
 average, and projections at 0.15 px).
+
+Robot masks (``train --mask-robot``, ``ROBOT_MASK_MODES``): the pixels a camera's stored ``robot_mask`` labels
+as the masked parts (``arm``: label 1 only, the gripper (2) stays visible; ``robot``: labels 1 and 2) are set to
+one constant colour (``ROBOT_MASK_FILL``, mid grey) on the frame at its stored (or rendered) resolution, before
+any resize, by ``fill_robot`` alone: the loader (``dataset``) and the closed-loop evaluators (``rollout``)
+both call it, so the area resize blends the fill into its neighbours the same way in training and evaluation.
+A masked camera is therefore decoded at full size (no reduced DCT decode: the reduced pixels would already
+average the robot's own colours into the mask's edge pixels).
 """
 
 from __future__ import annotations
@@ -25,6 +33,42 @@ import cv2
 import numpy as np
 
 from .. import geometry
+from ..episode import ARM, GRIPPER
+from ..errors import E2DataError
+
+# train --mask-robot: mode -> the robot_mask labels whose pixels are filled
+ROBOT_MASK_MODES = {"none": (), "arm": (ARM,), "robot": (ARM, GRIPPER)}
+# the fill, RGB uint8: mid grey, about 0 after the policy's x / 127.5 - 1 (recorded in each checkpoint)
+ROBOT_MASK_FILL = (128, 128, 128)
+
+
+def check_mask_mode(mode: str) -> str:
+    """``mode`` if it is one of ``ROBOT_MASK_MODES``, else one line naming the choices."""
+    if mode not in ROBOT_MASK_MODES:
+        raise E2DataError(f"--mask-robot {mode!r}: expected one of {', '.join(ROBOT_MASK_MODES)}")
+    return mode
+
+
+def robot_pixels(labels: np.ndarray, mode: str) -> np.ndarray:
+    """(..., H, W) uint8 ``robot_mask`` labels -> (..., H, W) bool, True on the pixels ``mode`` fills."""
+    which = ROBOT_MASK_MODES[mode]
+    labels = np.asarray(labels)
+    if which == (ARM,):
+        return labels == ARM
+    return (labels == ARM) | (labels == GRIPPER)
+
+
+def fill_robot(rgb: np.ndarray, pixels: np.ndarray, fill=ROBOT_MASK_FILL) -> np.ndarray:
+    """The one robot fill: (H,W,3) uint8 RGB with ``pixels`` ((H,W) bool, ``robot_pixels`` of the same
+    frame's mask: same size and orientation, row 0 = top) set to ``fill``. Writes into ``rgb`` when it is
+    writable, else into a copy; returns the filled frame. Cost: one masked assignment of the frame."""
+    if rgb.shape[:2] != pixels.shape:
+        raise ValueError(f"robot mask is {pixels.shape[1]}x{pixels.shape[0]}, frame {rgb.shape[1]}x{rgb.shape[0]}")
+    if not rgb.flags.writeable:
+        rgb = rgb.copy()
+    rgb[pixels] = np.asarray(fill, dtype=np.uint8)
+    return rgb
+
 
 # cv2's IMREAD_REDUCED_COLOR_k flags ask for BGR; the same DCT scaling with RGB output
 _REDUCED_RGB = {
@@ -82,18 +126,27 @@ def fit_pixels(rgb: np.ndarray, fit: ImageFit) -> np.ndarray:
     return cv2.resize(rgb, (fit.new_width, fit.new_height), interpolation=interp)
 
 
-def decode_fitted(data: bytes | np.ndarray, fit: ImageFit) -> np.ndarray:
+def decode_fitted(
+    data: bytes | np.ndarray, fit: ImageFit, pixels: np.ndarray | None = None, fill=ROBOT_MASK_FILL
+) -> np.ndarray:
     """Encoded frame bytes -> (new_height, new_width, 3) RGB, decoded at 1/``fit.reduce`` scale when > 1; an
-    already decoded (height, width, 3) frame (a video frame, ``Store.read_frames``) is only fitted."""
+    already decoded (height, width, 3) frame (a video frame, ``Store.read_frames``; never written to) is only
+    fitted. ``pixels`` ((height, width) bool, ``robot_pixels`` of the frame's mask): set to ``fill``
+    (``fill_robot``) at the stored resolution, before the fit; it needs ``fit.reduce`` 1."""
     if isinstance(data, np.ndarray) and data.ndim == 3:
-        return fit_pixels(data, fit)
-    buf = np.frombuffer(data, dtype=np.uint8)
-    rgb = cv2.imdecode(buf, _REDUCED_RGB[fit.reduce] if fit.reduce > 1 else cv2.IMREAD_COLOR_RGB)
-    if rgb is None:
-        raise ValueError("could not decode image bytes")
-    expected = (fit.height // fit.reduce, fit.width // fit.reduce)
-    if rgb.shape[:2] != expected:
-        raise ValueError(f"decoded image is {rgb.shape[1]}x{rgb.shape[0]}, expected {expected[1]}x{expected[0]}")
+        rgb = data if pixels is None else data.copy()  # a decoded frame may be a shared cache entry
+    else:
+        buf = np.frombuffer(data, dtype=np.uint8)
+        rgb = cv2.imdecode(buf, _REDUCED_RGB[fit.reduce] if fit.reduce > 1 else cv2.IMREAD_COLOR_RGB)
+        if rgb is None:
+            raise ValueError("could not decode image bytes")
+        expected = (fit.height // fit.reduce, fit.width // fit.reduce)
+        if rgb.shape[:2] != expected:
+            raise ValueError(f"decoded image is {rgb.shape[1]}x{rgb.shape[0]}, expected {expected[1]}x{expected[0]}")
+    if pixels is not None:
+        if fit.reduce != 1:
+            raise ValueError("a robot fill needs the frame at its stored size (an ImageFit with reduce 1)")
+        rgb = fill_robot(rgb, pixels, fill)
     return fit_pixels(rgb, fit)
 
 
@@ -195,15 +248,22 @@ def build_observation(
     gripper: float,
     size: int,
     max_cameras: int,
+    robot_masks: Sequence[np.ndarray] | None = None,
+    mask_mode: str = "none",
+    fill=ROBOT_MASK_FILL,
 ) -> dict:
     """The model's view of one step, from base-frame quantities. Camera 0 is the reference camera.
 
     ``frames`` (H,W,3) uint8 RGB at the stored resolution, ``K`` (3,3) for those frames, ``T_base_cam``
     (4,4) OpenCV axes, ``T_base_ee`` (4,4), ``gripper`` openness 0..1. Shared by the loader (which decodes
     straight to the fitted size, ``decode_fitted``, then calls ``assemble``) and the closed-loop evaluator.
+    With ``mask_mode`` other than 'none', ``robot_masks`` ((H,W) uint8 labels, one per frame, pixel for pixel)
+    say which pixels ``fill_robot`` sets to ``fill`` before the resize (the frames are not written to).
     """
     if not 1 <= len(frames) <= max_cameras:
         raise ValueError(f"expected 1..{max_cameras} cameras, got {len(frames)}")
+    if mask_mode != "none":
+        frames = [fill_robot(f.copy(), robot_pixels(m, mask_mode), fill) for f, m in zip(frames, robot_masks)]
     fits = [image_fit(f.shape[1], f.shape[0], size) for f in frames]
     return assemble(
         [fit_pixels(f, fit) for f, fit in zip(frames, fits)],

@@ -13,6 +13,11 @@ Embodiment changes (the paper's group G): a base-frame change ``g_b = T_b'_b`` (
 ``T_b'_e'*`` are mapped back with ``g_b^-1 T g_e^-1`` before execution. The 'ours' decoder is
 equivariant to both, so its success rate does not change; 'be' predicts absolute base-frame poses and
 collapses under a base change, 'ee' under an EE rotation.
+
+Robot masks: a checkpoint trained with ``--mask-robot arm|robot`` (its ``data.mask_robot``) is evaluated on
+observations that carry each camera's live robot mask (the simulators' ``robot_mask=True``), filled by the
+loader's own ``observation.fill_robot`` with the checkpoint's colour at the rendered size, before the resize;
+an observation without masks is refused in one line (``PolicyRunner.act``).
 """
 
 from __future__ import annotations
@@ -26,9 +31,10 @@ import torch
 from torch.utils.data import default_collate
 
 from .. import geometry, targets
+from ..errors import E2DataError
 from .checkpoint import load_checkpoint, policy_from_checkpoint
 from .dataset import DataConfig
-from .observation import build_observation
+from .observation import ROBOT_MASK_FILL, build_observation
 
 
 @dataclass
@@ -81,11 +87,34 @@ class PolicyRunner:
         # the cameras the training images had turned upright (train.turned_cameras); older checkpoints: all
         self.turned_cameras = ck.get("turned_cameras")
         self.action_space = self.data.action_space
+        self.mask_robot = self.data.mask_robot  # 'none', or the fill the images were trained with
+
+    @property
+    def needs_masks(self) -> bool:
+        """Whether observations must carry robot masks (the simulator's ``robot_mask=True``)."""
+        return self.mask_robot != "none"
 
     def act(self, obs, language: str, embodiment: Embodiment = Embodiment(), generator=None):
-        """``obs``: ``e2data.sim.metaworld.Observation`` (base frame). Returns (H,4,4) T_base_ee* in the
-        original base/EE frames, (H,) openness and the raw (H,10) prediction."""
-        o = policy_view(obs, self.cameras, embodiment, self.data.image_size, self.data.max_cameras)
+        """``obs``: ``e2data.sim.metaworld.Observation`` or ``sim.robosuite_sim.Observation`` (base frame; with
+        ``needs_masks`` its ``robot_mask`` of every camera). Returns (H,4,4) T_base_ee* in the original
+        base/EE frames, (H,) openness and the raw (H,10) prediction."""
+        if self.needs_masks:
+            masks = getattr(obs, "robot_mask", None) or {}
+            missing = [c for c in self.cameras if masks.get(c) is None]
+            if missing:
+                raise E2DataError(
+                    f"the policy was trained with --mask-robot {self.mask_robot}: this evaluation renders no robot "
+                    f"mask of camera {missing[0]!r} (a simulator built with robot_mask=True does)"
+                )
+        o = policy_view(
+            obs,
+            self.cameras,
+            embodiment,
+            self.data.image_size,
+            self.data.max_cameras,
+            mask_mode=self.mask_robot,
+            fill=self.data.mask_fill,
+        )
         keys = ("images", "image_mask", "camera_mask", "K", "T_ref_cam", "T_ref_ee", "gripper")
         batch = default_collate([{**{k: o[k] for k in keys}, "language": language}])
         y = self.policy.predict(batch, generator)[0].cpu().numpy().astype(np.float64)
@@ -93,9 +122,18 @@ class PolicyRunner:
         return fut, grip, y
 
 
-def policy_view(obs, cameras: list[str], embodiment: Embodiment, image_size: int, max_cameras: int) -> dict:
+def policy_view(
+    obs,
+    cameras: list[str],
+    embodiment: Embodiment,
+    image_size: int,
+    max_cameras: int,
+    mask_mode: str = "none",
+    fill=ROBOT_MASK_FILL,
+) -> dict:
     """What the policy sees of a simulator observation after the embodiment change (``build_observation``
-    of the transformed camera and EE poses; camera 0 = reference)."""
+    of the transformed camera and EE poses; camera 0 = reference); with ``mask_mode`` the robot's pixels of
+    each camera (``obs.robot_mask``) filled with ``fill`` before the resize."""
     T_cams = [embodiment.camera(obs.T_base_cam[c]) for c in cameras]
     return build_observation(
         [obs.rgb[c] for c in cameras],
@@ -105,6 +143,9 @@ def policy_view(obs, cameras: list[str], embodiment: Embodiment, image_size: int
         obs.gripper,
         image_size,
         max_cameras,
+        robot_masks=[obs.robot_mask[c] for c in cameras] if mask_mode != "none" else None,
+        mask_mode=mask_mode,
+        fill=fill,
     )
 
 
@@ -273,7 +314,9 @@ def evaluate_metaworld(
     if progress:
         progress(0, f"eval {task}", total=episodes)
     upright = runner.turned_cameras is None or bool(runner.turned_cameras)  # the training images' views
-    with MetaworldSim(task, cameras=runner.cameras, size=size, seed=seed, upright=upright) as sim:
+    with MetaworldSim(
+        task, cameras=runner.cameras, size=size, seed=seed, upright=upright, robot_mask=runner.needs_masks
+    ) as sim:
         for n in range(episodes):
             idx = start + n
             rec = out is not None and n < videos

@@ -103,6 +103,7 @@ def evaluate_robosuite(
         seed=seed,
         control_freq=control_freq,
         randomize=CameraRandomization() if randomize_camera else None,
+        robot_mask=runner.needs_masks,
     ) as sim:
         language = instruction if instruction is not None else sim.language
         for n in range(episodes):

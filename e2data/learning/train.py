@@ -5,6 +5,15 @@ A run directory holds ``last.pt`` (the checkpoint ``e2data eval`` reads: model, 
 step, the data/policy/training configuration and the target normalisation), ``config.json`` and
 ``metrics.csv`` (step, loss, val_loss, lr, samples_per_s, elapsed_s). Everything random is derived from
 the seed and the step (sampler stream, diffusion noise), so ``resume`` continues the same run exactly.
+A checkpoint's ``robot_mask`` ({mode, labels, fill}) is the fill its images were trained with
+(``DataConfig.mask_robot``, ``observation.fill_robot``); evaluations apply the same.
+
+``TrainConfig.init`` (``train --init RUN``) starts a new run from another run's weights (``init_from``):
+the model weights of its checkpoint (loaded weights-only), a fresh optimiser and schedule from step 0, and
+that run's target normalisation, so the network's outputs keep the meaning they were trained with (the new
+stores' own statistics would rescale every output the head learnt). The network must be the same: the
+policy configuration is the checkpoint's, and a run whose image size, cameras per sample, horizon, action
+space or robot-mask mode differs is refused in one line.
 
 Validation runs on the val part of the stores (``--val-fraction``'s hash split, or the named split's val
 part with ``--split``). A run without one (``--val-fraction 0``, ``--split val``, or a val part with no
@@ -29,6 +38,7 @@ from torch.utils.data import default_collate
 from ..errors import E2DataError
 from .checkpoint import CHECKPOINT, FORMAT, load_checkpoint, load_encoder_weights, save_checkpoint
 from .dataset import DataConfig, NoSamples, StoreDataset
+from .observation import ROBOT_MASK_MODES
 from .policy import Policy, PolicyConfig
 from .sampling import MixtureSampler, make_loader
 
@@ -57,9 +67,15 @@ class TrainConfig:
     stats_samples: int = 4096
     encoder_checkpoint: str | None = None
     freeze_encoder: bool = False
+    init: str | None = None  # a run directory or checkpoint whose weights and normalisation start this run
 
     def __post_init__(self):
         _lr_lambda(self.warmup, self.lr_schedule, self.steps)  # a bad schedule is refused before any work
+        if self.init and self.encoder_checkpoint:
+            raise E2DataError(
+                "--init and --encoder-checkpoint: --init loads every weight of its run, the encoder's included; "
+                "pass one of them"
+            )
 
 
 @dataclass
@@ -199,6 +215,39 @@ def _lr_lambda(warmup: int, schedule: str = "constant", steps: int = 0):
     return factor
 
 
+# the data settings that shape the network or the meaning of its inputs and outputs: an --init run keeps them
+_INIT_FIELDS = (
+    ("image_size", "--image-size", "the images' size"),
+    ("max_cameras", "--cameras/--max-cameras", "cameras per sample"),
+    ("horizon", "--horizon", "the chunk's length"),
+    ("action_space", "--action-space", "what the outputs mean"),
+    ("mask_robot", "--mask-robot", "what the images show"),
+    ("mask_fill", "DataConfig.mask_fill", "the colour of the masked pixels"),
+)
+
+
+def init_from(path: str, data: DataConfig) -> dict:
+    """The checkpoint of ``train --init PATH`` (a run directory or a checkpoint file, loaded weights-only)
+    after checking that a run on ``data`` can start from it: one line naming the first setting that differs
+    from the checkpoint's (``_INIT_FIELDS``: image size, cameras per sample, horizon, action space, robot
+    mask mode), else the checkpoint."""
+    ck = load_checkpoint(path)
+    before = DataConfig(**ck["data"])
+    for name, flag, what in _INIT_FIELDS:
+        mine, theirs = getattr(data, name), getattr(before, name)
+        if mine != theirs:
+            raise E2DataError(
+                f"--init {path}: {flag} gives {name} {mine!r}, the run was trained with {theirs!r} ({what}); "
+                f"its network needs {theirs!r}"
+            )
+    return ck
+
+
+def _init_record(path: str | None, init: dict | None) -> dict | None:
+    """What the checkpoint records of the run it started from (``--init``): its path and step."""
+    return None if init is None else {"from": str(path), "step": int(init["step"])}
+
+
 class _Metrics:
     def __init__(self, path: Path, resume_step: int | None):
         self.path = path
@@ -223,7 +272,12 @@ def train(
     are taken from ``data``. ``progress(advance, description, total=None)`` (like ``run_conversion``'s) is
     called once with the steps already done and the total, then after every step."""
     out = Path(cfg.out)
-    ck = None
+    ck = init = None
+    if resume and cfg.init:
+        raise E2DataError(
+            f"--resume and --init: --resume continues the run in {out} (which started from its own --init, if "
+            "any); --init starts a new run in a new --out"
+        )
     if resume:
         ck = load_checkpoint(out)
         data = DataConfig(**ck["data"])
@@ -232,7 +286,7 @@ def train(
             k: getattr(cfg, k)
             for k in ("steps", "device", "workers", "threads", "out", "log_every", "val_every", "checkpoint_every")
         }
-        cfg = TrainConfig(**{**ck["train"], **keep})
+        cfg = TrainConfig(**{**ck["train"], **keep})  # an --init run keeps its init: not loaded again
         if cfg.steps <= ck["step"]:
             raise E2DataError(
                 f"--resume: the run in {out} is already at step {ck['step']}; pass --steps > {ck['step']} to continue"
@@ -241,6 +295,10 @@ def train(
         raise E2DataError(
             f"--out {out} already holds a run (last.pt); pass --resume to continue it or choose another --out"
         )
+    else:
+        init = init_from(cfg.init, data) if cfg.init else None
+        if init is not None:  # the network is the checkpoint's (its width, layers, ...): the weights fit it
+            policy_cfg = PolicyConfig.from_dict(init["policy"])
     out.mkdir(parents=True, exist_ok=True)
     device = resolve_device(cfg.device)
     if cfg.threads > 0:
@@ -259,6 +317,9 @@ def train(
     if ck is not None:
         mean, std = np.asarray(ck["normalisation"]["mean"]), np.asarray(ck["normalisation"]["std"])
         source = ck["normalisation"].get("source", "the checkpoint's")
+    elif init is not None:  # the pretrained run's: its outputs keep their meaning (module docstring)
+        mean, std = np.asarray(init["normalisation"]["mean"]), np.asarray(init["normalisation"]["std"])
+        source = f"the --init run {cfg.init}'s (step {init['step']}): {init['normalisation'].get('source', '')}"
     elif (found := stored_statistics(train_ds, requested_cameras)) is not None:
         mean, std, source = found
     else:
@@ -268,6 +329,8 @@ def train(
     policy = Policy(policy_cfg, mean, std).to(device)
     if cfg.encoder_checkpoint and ck is None:
         load_encoder_weights(policy, cfg.encoder_checkpoint)
+    if init is not None:
+        policy.load_state_dict(init["model"])
     if cfg.freeze_encoder:
         policy.encoder.requires_grad_(False)
     params = [p for p in policy.parameters() if p.requires_grad]
@@ -301,6 +364,12 @@ def train(
             "val_episodes": len(val_ds.episodes()) if val_ds else 0,
         },
         "val_skipped": val_skipped,
+        "robot_mask": {
+            "mode": data.mask_robot,
+            "labels": list(ROBOT_MASK_MODES[data.mask_robot]),
+            "fill": list(data.mask_fill) if data.mask_robot != "none" else None,
+        },
+        "init": ck.get("init") if ck is not None else _init_record(cfg.init, init),
     }
     (out / "config.json").write_text(
         json.dumps({k: v for k, v in meta.items() if k not in ("normalisation",)}, indent=2)

@@ -37,7 +37,8 @@ DEFAULT_CAMERAS = ("agentview", "robot0_eye_in_hand")
 class Observation:
     """What the store records at one step (base frame): ``rgb`` (H,W,3) uint8 row 0 = top, ``T_base_cam``
     (4,4) OpenCV axes, ``K`` (3,3) px, ``ee_pose`` T_base_ee (4,4) metres at the grip site, ``gripper``
-    openness 0..1, ``joints`` arm joint positions (rad)."""
+    openness 0..1, ``joints`` arm joint positions (rad); ``robot_mask`` (H,W) uint8 labels (``e2data.sim.masks``)
+    per camera when the simulator renders masks, else None."""
 
     rgb: dict[str, np.ndarray]
     T_base_cam: dict[str, np.ndarray]
@@ -45,6 +46,7 @@ class Observation:
     ee_pose: np.ndarray
     gripper: float
     joints: np.ndarray
+    robot_mask: dict[str, np.ndarray] | None = None
 
 
 def check(task: str, robot: str) -> None:
@@ -56,7 +58,7 @@ def check(task: str, robot: str) -> None:
 
 class RobosuiteSim:
     """``task`` with ``robot``, rendering ``cameras`` at ``size`` px; ``randomize`` draws the third-person
-    camera per episode."""
+    camera per episode; ``robot_mask`` renders each camera's robot mask with its frame (``SceneRecorder``)."""
 
     def __init__(
         self,
@@ -67,6 +69,7 @@ class RobosuiteSim:
         seed: int = 0,
         randomize: CameraRandomization | None = None,
         control_freq: float = 20,
+        robot_mask: bool = False,
     ):
         check(task, robot)
         self.task, self.robot, self.seed, self.randomize = task, robot, int(seed), randomize
@@ -79,7 +82,7 @@ class RobosuiteSim:
             self.env.close()
             raise E2DataError(f"--cameras {missing[0]!r}: unknown camera; this scene has {', '.join(names)}")
         hide_camera_observables(self.env, cameras)
-        self.recorder = SceneRecorder(self.env, cameras, size, fingers=fingers_of(self.env))
+        self.recorder = SceneRecorder(self.env, cameras, size, fingers=fingers_of(self.env), robot_mask=robot_mask)
         i = sim.model.camera_name2id(RANDOMIZED_CAMERA) if RANDOMIZED_CAMERA in names else None
         self.nominal = None if i is None else (sim.model.cam_pos[i].copy(), sim.model.cam_quat[i].copy())
         self.table_z = float(getattr(self.env, "table_offset", np.array([0, 0, 0.8]))[2])
@@ -136,6 +139,7 @@ class RobosuiteSim:
             ee_pose=base @ snap["ee_world"],
             gripper=snap["gripper"],
             joints=snap["joints"],
+            robot_mask=snap.get("mask"),
         )
 
     def ee_pose(self) -> np.ndarray:

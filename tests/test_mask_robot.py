@@ -1,0 +1,310 @@
+"""Robot masks in training and evaluation (``train --mask-robot``), and ``train --init``.
+
+Stores with masks are written here by the real store writer: synthetic episodes whose masks are known
+rectangles that move with the step (PNG frames, lossless, so pixels compare exactly; JPEG where the decode
+path matters), and a few steps of real Meta-world recorded with ``MetaworldSim(robot_mask=True)``. Training
+runs real torch steps through the CLI; evaluation runs real MuJoCo on EGL.
+
+The properties that tie the fill to the frame: at the stored size the filled pixels are exactly the mask's
+(a mask flipped, transposed or taken from another step fails, the masks being asymmetric and moving), and
+below it the sample is the area resize of the frame filled at its stored size (a fill applied after the
+resize, or on a frame decoded at a reduced JPEG scale, differs at the mask's edges). A live Meta-world
+observation filled by the evaluator equals the training sample of the same frame and mask, stored.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from synthetic import synthetic_episode
+from typer.testing import CliRunner
+
+from e2data.cli import app
+from e2data.episode import ARM, GRIPPER
+from e2data.errors import E2DataError
+from e2data.learning.checkpoint import load_checkpoint
+from e2data.learning.dataset import DataConfig, StoreDataset
+from e2data.learning.observation import ROBOT_MASK_FILL, fill_robot, fit_pixels, image_fit, robot_pixels
+from e2data.store.writer import RunInfo, StoreWriter
+
+runner = CliRunner()
+SIZE = 40  # stored frames, px
+CAMS = ("front", "wrist")
+FILL = np.array(ROBOT_MASK_FILL, np.uint8)
+TINY = ["--hidden", "16", "--batch-size", "4", "--warmup", "1", "--threads", "1", "--val-fraction", "0"]
+
+
+def known_mask(T: int, camera: int) -> np.ndarray:
+    """(T,SIZE,SIZE) labels: an arm rectangle and a gripper rectangle beside it, off-centre, moving one pixel
+    per step (and per camera), so no flip, transpose or other step maps them onto themselves."""
+    m = np.zeros((T, SIZE, SIZE), np.uint8)
+    for t in range(T):
+        r, c = 3 + t + camera, 5 + 2 * t
+        m[t, r : r + 9, c : c + 15] = ARM
+        m[t, r + 9 : r + 14, c + 2 : c + 8] = GRIPPER
+    return m
+
+
+def masked_store(path, n=3, encoding="png", masked=CAMS, T=8):
+    """``n`` synthetic episodes at SIZE px; the cameras in ``masked`` have ``known_mask``."""
+    w = StoreWriter(str(path), RunInfo(source="synthetic", input="masks"), encoding=encoding)
+    for i in range(n):
+        ep = synthetic_episode(T=T, seed=i, cams=CAMS, size=(SIZE, SIZE), source_id=f"ep{i}")
+        for k, name in enumerate(CAMS):
+            if name in masked:
+                ep.cameras[name].robot_mask = known_mask(T, k)
+        w.write(ep, key=str(i), ordinal=i)
+    return path
+
+
+def _config(store, **kw):
+    base = dict(stores=[str(store)], cameras=list(CAMS), image_size=SIZE, horizon=4, val_fraction=0.0)
+    return DataConfig(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def png_store(tmp_path_factory):
+    return masked_store(tmp_path_factory.mktemp("masks") / "png.zarr")
+
+
+# --------------------------------------------------------------------------- the fill in the loader
+@pytest.mark.parametrize("mode", ["arm", "robot"])
+def test_the_fill_hits_exactly_the_masked_pixels_at_the_stored_size(png_store, mode):
+    plain = StoreDataset(_config(png_store), "all")
+    masked = StoreDataset(_config(png_store, mask_robot=mode), "all")
+    filled = {"arm": (ARM,), "robot": (ARM, GRIPPER)}[mode]
+    for i in (0, 5, len(plain) - 1):
+        a, b = plain[i], masked[i]
+        entry, t = plain.locate(i)
+        for slot, name in enumerate(CAMS):
+            labels = known_mask(8, CAMS.index(name))[t]
+            hit = np.isin(labels, filled)
+            frame, out = a["images"][slot].transpose(1, 2, 0), b["images"][slot].transpose(1, 2, 0)
+            assert (out[hit] == FILL).all()  # every masked pixel is the fill
+            assert np.array_equal(out[~hit], frame[~hit])  # every other pixel is the frame's
+            assert not (frame[hit] == FILL).all()  # (the frame itself is not grey there)
+            if mode == "arm":  # the gripper stays visible
+                grip = labels == GRIPPER
+                assert grip.any() and np.array_equal(out[grip], frame[grip])
+            # the same fill with the mask flipped, transposed or of the next step is another image
+            for wrong in (labels[::-1], labels[:, ::-1], labels.T, known_mask(8, CAMS.index(name))[min(t + 1, 7)]):
+                assert not np.array_equal(fill_robot(frame.copy(), np.isin(wrong, filled)), out)
+
+
+@pytest.mark.parametrize("encoding", ["png", "jpeg"])
+def test_the_fill_comes_before_the_resize(tmp_path, encoding):
+    """At half the stored size the sample is the area resize of the frame filled at full size; a fill after
+    the resize and (JPEG) a fill of the frame decoded at half scale are other images."""
+    store = masked_store(tmp_path / "s.zarr", n=1, encoding=encoding)
+    size = SIZE // 2
+    ds = StoreDataset(_config(store, image_size=size, mask_robot="robot"), "all")
+    view = ds.stores[0].episode(0)
+    fit = image_fit(SIZE, SIZE, size)
+    for t in (0, 3):
+        sample = ds[t]
+        for slot, name in enumerate(CAMS):
+            stored = cv2.imdecode(np.frombuffer(view.cameras[name].encoded(t), np.uint8), cv2.IMREAD_COLOR_RGB)
+            pixels = robot_pixels(view.cameras[name].robot_mask[t], "robot")
+            expected = fit_pixels(fill_robot(stored.copy(), pixels), fit)
+            got = sample["images"][slot].transpose(1, 2, 0)
+            assert np.array_equal(got, expected)
+            small = cv2.resize(pixels.astype(np.uint8), (size, size), interpolation=cv2.INTER_NEAREST) > 0
+            after = fill_robot(fit_pixels(stored, fit).copy(), small)
+            assert not np.array_equal(got, after)
+            if encoding == "jpeg":
+                half = cv2.imdecode(np.frombuffer(view.cameras[name].encoded(t), np.uint8), cv2.IMREAD_REDUCED_COLOR_2)
+                assert not np.array_equal(got, fill_robot(half[..., ::-1].copy(), small))
+
+
+def test_masks_off_reads_no_mask_and_decodes_as_before(png_store):
+    ds = StoreDataset(_config(png_store, image_size=SIZE // 2), "all")
+    sample = ds[2]
+    loaded = ds._loaded(0, 0)
+    assert loaded._bits == {}  # no mask read
+    assert all(f.reduce == 1 for f in loaded.cameras(CAMS)[1])  # PNG: no reduced decode anyway
+    assert not (sample["images"] == FILL[:, None, None]).all(axis=1).any()
+
+
+def test_a_camera_without_masks_is_refused_unless_left_out(tmp_path):
+    store = masked_store(tmp_path / "half.zarr", n=2, masked=("front",))
+    with pytest.raises(E2DataError) as e:
+        StoreDataset(_config(store, mask_robot="arm"), "all")
+    msg = str(e.value)
+    assert "\n" not in msg and "episode 0" in msg and "'wrist'" in msg and "--mask-robot arm" in msg
+    ds = StoreDataset(_config(store, mask_robot="arm", cameras=["front"]), "all")  # the camera left out
+    assert len(ds) > 0
+    with pytest.raises(E2DataError, match="--mask-robot 'gripper': expected one of none, arm, robot"):
+        _config(store, mask_robot="gripper")
+
+
+# --------------------------------------------------------------------------- checkpoints and --init
+def _train(store, out, *extra, steps=2):
+    args = ["train", "--store", str(store), "--out", str(out), "--steps", str(steps), "--cameras", ",".join(CAMS)]
+    args += ["--image-size", "32", "--horizon", "4", *TINY, *extra]
+    return runner.invoke(app, args)
+
+
+@pytest.fixture(scope="module")
+def masked_run(png_store, tmp_path_factory):
+    run = tmp_path_factory.mktemp("runs") / "masked"
+    r = _train(png_store, run, "--mask-robot", "arm")
+    assert r.exit_code == 0, r.output
+    return run
+
+
+def test_the_checkpoint_records_the_mode_and_the_fill(masked_run):
+    ck = load_checkpoint(masked_run)
+    assert ck["robot_mask"] == {"mode": "arm", "labels": [ARM], "fill": list(ROBOT_MASK_FILL)}
+    assert ck["data"]["mask_robot"] == "arm" and tuple(ck["data"]["mask_fill"]) == ROBOT_MASK_FILL
+    assert json.loads((masked_run / "config.json").read_text())["robot_mask"]["mode"] == "arm"
+
+
+def test_init_loads_the_weights_and_normalisation_with_a_fresh_optimiser(masked_run, tmp_path):
+    other = masked_store(tmp_path / "other.zarr", n=2)
+    out = tmp_path / "tuned"
+    r = _train(other, out, "--mask-robot", "arm", "--init", str(masked_run), "--lr", "0", steps=1)
+    assert r.exit_code == 0, r.output
+    pre, tuned = load_checkpoint(masked_run), load_checkpoint(out)
+    assert pre["model"].keys() == tuned["model"].keys()
+    for k, v in pre["model"].items():  # lr 0 for one step: the weights are the loaded ones, unchanged
+        assert torch.equal(v, tuned["model"][k]), k
+    assert tuned["normalisation"]["mean"] == pre["normalisation"]["mean"]
+    assert tuned["normalisation"]["std"] == pre["normalisation"]["std"]
+    assert "--init run" in tuned["normalisation"]["source"]
+    assert tuned["step"] == 1 and tuned["init"] == {"from": str(masked_run), "step": pre["step"]}
+    steps = {int(s["step"]) for s in tuned["optimizer"]["state"].values()}
+    assert steps == {1}  # a fresh optimiser: one step taken, not the pretrained run's
+    assert tuned["policy"] == pre["policy"] and tuned["data"]["stores"] == [str(other)]
+    # the same run without --init starts from other weights
+    fresh = tmp_path / "fresh"
+    assert _train(other, fresh, "--mask-robot", "arm", "--lr", "0", steps=1).exit_code == 0
+    assert not torch.equal(
+        load_checkpoint(fresh)["model"]["encoder.net.0.weight"], pre["model"]["encoder.net.0.weight"]
+    )
+
+
+@pytest.mark.parametrize(
+    "change, says",
+    [
+        (["--image-size", "48"], "--image-size gives image_size 48, the run was trained with 32"),
+        (["--horizon", "2"], "--horizon gives horizon 2, the run was trained with 4"),
+        (["--action-space", "be"], "--action-space gives action_space 'be'"),
+        (["--mask-robot", "none"], "--mask-robot gives mask_robot 'none', the run was trained with 'arm'"),
+    ],
+)
+def test_init_refuses_another_network_in_one_line(masked_run, png_store, tmp_path, change, says):
+    extra = ["--mask-robot", "arm", *change] if "--mask-robot" not in change else change
+    r = _train(png_store, tmp_path / "x", "--init", str(masked_run), *extra)
+    assert r.exit_code == 1 and says in r.output and len(r.output.strip().splitlines()) == 1, r.output
+    assert not (tmp_path / "x" / "last.pt").exists()
+
+
+def test_a_masked_run_refuses_a_store_without_masks(masked_run, tmp_path):
+    bare = masked_store(tmp_path / "bare.zarr", n=2, masked=())
+    r = _train(bare, tmp_path / "x", "--mask-robot", "arm", "--init", str(masked_run))
+    assert r.exit_code == 1 and "has no robot_mask for camera 'front'" in r.output, r.output
+    assert len(r.output.strip().splitlines()) == 1
+    r = _train(bare, tmp_path / "y", "--init", str(masked_run))  # --mask-robot none: the mode differs
+    assert r.exit_code == 1 and "trained with 'arm'" in r.output, r.output
+    r = _train(bare, tmp_path / "z", "--init", str(masked_run), "--resume")
+    assert r.exit_code == 1 and "--resume and --init" in r.output, r.output
+
+
+# --------------------------------------------------------------------------- live masks in evaluation
+MW_CAMS = ("corner", "gripperPOV")
+MW_SIZE = 32
+
+
+def _record_metaworld(path, episodes=2, steps=6):
+    """Meta-world reach-v3 recorded with live masks, written as PNG (the frames and masks exactly as rendered);
+    returns the store and the observations of episode 0."""
+    pytest.importorskip("metaworld")
+    from e2data.episode import Camera, Episode
+    from e2data.sim.metaworld import MetaworldSim
+
+    w = StoreWriter(str(path), RunInfo(source="metaworld", input="masks"), encoding="png")
+    seen = []
+    with MetaworldSim("reach-v3", cameras=MW_CAMS, size=MW_SIZE, robot_mask=True) as sim:
+        for idx in range(episodes):
+            obs_vec, policy, obs = sim.reset(idx), sim.expert(), []
+            for _ in range(steps):
+                obs.append(sim.observe(obs_vec))
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    obs_vec, _ = sim.step(np.clip(policy.get_action(obs_vec), -1, 1))
+            cams = {
+                c: Camera(
+                    K=sim.K[c],
+                    T_base_cam=np.stack([o.T_base_cam[c] for o in obs]),
+                    rgb=np.stack([o.rgb[c] for o in obs]),
+                    robot_mask=np.stack([o.robot_mask[c] for o in obs]),
+                    wrist=c == "gripperPOV",
+                    calibration={"pose": "simulator", **({"upright": "turned"} if c in sim.turned else {})},
+                )
+                for c in MW_CAMS
+            }
+            ep = Episode(
+                source="metaworld",
+                source_id=f"reach-v3/{idx}",
+                ee_pose=np.stack([o.ee_pose for o in obs]),
+                gripper=np.array([o.gripper for o in obs]),
+                timestamps=np.arange(steps) * sim.dt,
+                cameras=cams,
+                language=["reach"],
+            )
+            w.write(ep, key=str(idx), ordinal=idx)
+            seen.append(obs)
+    return path, seen[0]
+
+
+@pytest.fixture(scope="module")
+def metaworld_masked(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("mw-masks")
+    store, obs = _record_metaworld(folder / "store.zarr")
+    run = folder / "run"
+    args = ["train", "--store", str(store), "--out", str(run), "--steps", "2", "--cameras", ",".join(MW_CAMS)]
+    r = runner.invoke(app, args + ["--image-size", "16", "--horizon", "4", "--mask-robot", "robot", *TINY])
+    assert r.exit_code == 0, r.output
+    return store, obs, run
+
+
+def test_eval_fills_the_live_mask_exactly_as_the_loader_fills_the_stored_one(metaworld_masked):
+    from e2data.learning.rollout import Embodiment, PolicyRunner, policy_view
+
+    store, obs, run = metaworld_masked
+    policy = PolicyRunner(run)
+    assert policy.needs_masks and policy.cameras == list(MW_CAMS)
+    ds = StoreDataset(DataConfig(**load_checkpoint(run)["data"]), "all")
+    for t in (0, 4):
+        entry, step = ds.locate(t)
+        assert (entry.episode, step) == (0, t)
+        live = policy_view(obs[t], policy.cameras, Embodiment(), 16, 2, mask_mode="robot", fill=ROBOT_MASK_FILL)
+        assert np.array_equal(live["images"], ds[t]["images"])  # the same frame, mask, fill and resize
+        unmasked = policy_view(obs[t], policy.cameras, Embodiment(), 16, 2)
+        assert not np.array_equal(live["images"], unmasked["images"])
+        assert any(obs[t].robot_mask[c].any() for c in MW_CAMS)
+
+
+def test_eval_renders_masks_for_a_masked_checkpoint_and_refuses_without(metaworld_masked, tmp_path):
+    from e2data.learning.rollout import PolicyRunner, evaluate_metaworld
+    from e2data.sim.metaworld import MetaworldSim
+
+    _, _, run = metaworld_masked
+    r = runner.invoke(
+        app,
+        ["eval", "metaworld", "--checkpoint", str(run), "--task", "reach-v3", "--count", "1", "--max-steps", "3"]
+        + ["--execute", "2", "--videos", "0", "--out", str(tmp_path / "ev"), "--threads", "1", "--json"],
+    )
+    assert r.exit_code == 0, r.output  # the simulator rendered masks: act() refuses observations without
+    assert json.loads((tmp_path / "ev" / "results.json").read_text())["episodes"] == 1
+    policy = PolicyRunner(run)
+    with MetaworldSim("reach-v3", cameras=MW_CAMS, size=MW_SIZE) as sim:  # no masks rendered
+        obs = sim.observe(sim.reset(0))
+        with pytest.raises(E2DataError, match="trained with --mask-robot robot: this evaluation renders no robot mask"):
+            policy.act(obs, "reach")
+    assert evaluate_metaworld(run, "reach-v3", 1, max_steps=2, execute=2, size=MW_SIZE).episodes[0].steps == 2
