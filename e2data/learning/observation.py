@@ -60,14 +60,25 @@ def robot_pixels(labels: np.ndarray, mode: str) -> np.ndarray:
 
 def fill_robot(rgb: np.ndarray, pixels: np.ndarray, fill=ROBOT_MASK_FILL) -> np.ndarray:
     """The one robot fill: (H,W,3) uint8 RGB with ``pixels`` ((H,W) bool, ``robot_pixels`` of the same
-    frame's mask: same size and orientation, row 0 = top) set to ``fill``. Writes into ``rgb`` when it is
-    writable, else into a copy; returns the filled frame. Cost: one masked assignment of the frame."""
-    if rgb.shape[:2] != pixels.shape:
-        raise ValueError(f"robot mask is {pixels.shape[1]}x{pixels.shape[0]}, frame {rgb.shape[1]}x{rgb.shape[0]}")
-    if not rgb.flags.writeable:
-        rgb = rgb.copy()
-    rgb[pixels] = np.asarray(fill, dtype=np.uint8)
-    return rgb
+    frame's mask: same size and orientation, row 0 = top) set to ``fill``. Returns the filled frame: ``rgb``
+    itself when it is writable and C-contiguous, else a filled copy. Cost: one masked copy (``cv2.copyTo``, a few
+    microseconds at 224 px, where numpy's boolean assignment takes 50x that) from a cached frame of the fill."""
+    h, w = rgb.shape[:2]
+    if pixels.shape != (h, w):
+        raise ValueError(f"robot mask is {pixels.shape[1]}x{pixels.shape[0]}, frame {w}x{h}")
+    if not (rgb.flags.writeable and rgb.flags.c_contiguous):
+        rgb = np.ascontiguousarray(rgb).copy() if rgb.flags.c_contiguous else np.ascontiguousarray(rgb)
+    mask = np.ascontiguousarray(pixels).view(np.uint8)
+    return cv2.copyTo(_fill_frame(h, w, tuple(int(v) for v in fill)), mask, rgb)
+
+
+@functools.lru_cache(maxsize=32)
+def _fill_frame(h: int, w: int, fill: tuple[int, int, int]) -> np.ndarray:
+    """(h,w,3) uint8 of ``fill``, read-only, shared."""
+    frame = np.empty((h, w, 3), np.uint8)
+    frame[...] = fill
+    frame.setflags(write=False)
+    return frame
 
 
 # cv2's IMREAD_REDUCED_COLOR_k flags ask for BGR; the same DCT scaling with RGB output
