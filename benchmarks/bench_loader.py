@@ -19,6 +19,11 @@ the shared-memory segments and bytes per batch, and CPU time per sample in one p
 a new dataset's first pass). The last line per size simulates a store much larger than the episode cache (a
 cache of one episode, batches of one) with independent draws and with ``--steps-per-episode 4``.
 
+With ``--mask-robot arm|robot`` each size also prints the CPU per sample of the masked loader (``train
+--mask-robot``: full-size decode, the fill, then the resize) against the unmasked one and the full-size decode,
+as batches in one process (rounds interleaved with the rest); the store needs robot masks (a generated one is
+converted with the Meta-world source's ``robot_mask`` option).
+
 The table has one row per size with what the goals are stated in: 2 workers / 1 in the steady state (goal
 >= 1.8x; the bare decode's in the same run beside it), CPU per sample against the bound (goal >= 0.7x), and
 the main-process CPU per batch with 2 workers.
@@ -26,6 +31,7 @@ the main-process CPU per batch with 2 workers.
     python benchmarks/bench_loader.py [--write-docs]        # generates a small Meta-world store
     python benchmarks/bench_loader.py --store store.zarr --image-sizes stored,96,64 --samples 2000
     python benchmarks/bench_loader.py --episodes 1 --size 64 --samples 64 --rounds 1 --no-h5   # smoke run
+    python benchmarks/bench_loader.py --store masked.zarr --mask-robot arm --workers 0 --no-h5
 """
 
 from __future__ import annotations
@@ -58,7 +64,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report import add_argument, emit, table  # noqa: E402  (benchmarks/report.py)
 
 
-def make_store(path: Path, episodes: int, size: int) -> None:
+def make_store(path: Path, episodes: int, size: int, robot_mask: bool = False) -> None:
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
 
@@ -70,6 +76,7 @@ def make_store(path: Path, episodes: int, size: int) -> None:
         size=size,
         max_steps=80,
         steps_after_success=8,
+        **({"robot_mask": True} if robot_mask else {}),
     )
     r = run_conversion(conv, str(path))
     print(f"generated {path}: {r.summary()}", file=sys.stderr)
@@ -235,12 +242,13 @@ def run(tmp: Path) -> None:
     ap.add_argument("--workers", default="0,1,2")
     ap.add_argument("--rounds", type=int, default=3, help="repeat (interleaved) and keep the best of each")
     ap.add_argument("--no-h5", action="store_true", help="skip the HDF5-per-episode baseline")
+    ap.add_argument("--mask-robot", default="none", help="also time the masked loader: arm or robot")
     add_argument(ap)
     args = ap.parse_args()
     torch.set_num_threads(1)
     store = args.store or str(tmp / "store.zarr")
     if not args.store:
-        make_store(Path(store), args.episodes, args.size)
+        make_store(Path(store), args.episodes, args.size, robot_mask=args.mask_robot != "none")
     s = open_store(store)
     first = s.episode(0)
     cameras = [c for c in args.cameras.split(",") if c] or list(first.cameras)[:2]
@@ -308,7 +316,7 @@ def run(tmp: Path) -> None:
         steady, main_cpu, worker_cpu = dict(best), {key: 1e9 for key in best}, {key: float("inf") for key in best}
         transfer = {}
         cpu, cpu_cold = {k: 1e9 for k in makers}, {k: 1e9 for k in makers}
-        cpu_batched = {"bare": 1e9, "ours": 1e9}
+        cpu_batched = {"bare": 1e9, "ours": 1e9, "masked": 1e9, "full": 1e9}
         for _ in range(args.rounds):
             for wk in workers:
                 for k, (_, _, loader) in makers.items():
@@ -332,6 +340,11 @@ def run(tmp: Path) -> None:
             cpu_batched["bare"] = min(
                 cpu_batched["bare"], cpu_per_sample_batched(torch_loader(BareDecode(blobs[:n_cpu]), 0))
             )
+            if args.mask_robot != "none":
+                masked = dataclasses.replace(config(True), mask_robot=args.mask_robot)
+                for k, c in (("masked", masked), ("full", config(False))):
+                    loader = make_loader(StoreDataset(c, "all"), args.batch_size, indices=idx[:n_cpu])
+                    cpu_batched[k] = min(cpu_batched[k], cpu_per_sample_batched(loader))
         load = os.getloadavg()[0]
         for wk in workers:
             b = {k: best[(k, wk)] for k in makers}
@@ -391,6 +404,13 @@ def run(tmp: Path) -> None:
             f"as batches (0 workers, collate included): bare {cpu_batched['bare'] * 1e3:.2f} ms, e2data "
             f"{cpu_batched['ours'] * 1e3:.2f} ms ({cpu_batched['bare'] / cpu_batched['ours']:.2f}x)"
         )
+        if args.mask_robot != "none":
+            print(
+                f"{size:>6} --mask-robot {args.mask_robot}, CPU per sample as batches (0 workers, episodes cached): "
+                f"masked {cpu_batched['masked'] * 1e3:.2f} ms, unmasked {cpu_batched['ours'] * 1e3:.2f} ms "
+                f"({cpu_batched['masked'] / cpu_batched['ours']:.2f}x), full-size decode unmasked "
+                f"{cpu_batched['full'] * 1e3:.2f} ms ({cpu_batched['masked'] / cpu_batched['full']:.2f}x)"
+            )
         # a store much larger than the episode cache, simulated with a cache of one episode and batches of one
         # sample (a batch holds its episodes: each is loaded once per batch): the training stream
         # (MixtureSampler) with independent draws and with draws grouped by episode

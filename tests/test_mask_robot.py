@@ -308,3 +308,26 @@ def test_eval_renders_masks_for_a_masked_checkpoint_and_refuses_without(metaworl
         with pytest.raises(E2DataError, match="trained with --mask-robot robot: this evaluation renders no robot mask"):
             policy.act(obs, "reach")
     assert evaluate_metaworld(run, "reach-v3", 1, max_steps=2, execute=2, size=MW_SIZE).episodes[0].steps == 2
+
+
+def test_eval_robosuite_renders_masks_for_a_masked_checkpoint(metaworld_masked):
+    """The robosuite evaluator builds its simulator with live masks for a masked checkpoint (any two cameras
+    fill the policy's two slots: the network does not know camera names)."""
+    pytest.importorskip("robosuite")
+    from e2data.learning.rollout import PolicyRunner
+    from e2data.learning.rollout_robosuite import evaluate_robosuite
+    from e2data.sim.robosuite_sim import RobosuiteSim
+
+    _, _, run = metaworld_masked
+    cams = ["agentview", "robot0_eye_in_hand"]
+    result = evaluate_robosuite(run, "Panda", "Lift", 1, max_steps=2, execute=2, size=MW_SIZE, cameras=cams)
+    assert result.episodes[0].steps == 2
+    with RobosuiteSim("Lift", "Panda", cameras=cams, size=MW_SIZE, robot_mask=True) as sim:
+        sim.reset(0)
+        obs = sim.observe()
+        assert set(obs.robot_mask) == set(cams) and obs.robot_mask["agentview"].any()
+        assert obs.robot_mask["agentview"].shape == obs.rgb["agentview"].shape[:2]
+        PolicyRunner(run, cameras=cams).act(obs, "lift")  # masks there: accepted
+        obs.robot_mask = None
+        with pytest.raises(E2DataError, match="renders no robot mask of camera 'agentview'"):
+            PolicyRunner(run, cameras=cams).act(obs, "lift")
