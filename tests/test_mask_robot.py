@@ -121,13 +121,17 @@ def test_the_fill_comes_before_the_resize(tmp_path, encoding):
                 assert not np.array_equal(got, fill_robot(half[..., ::-1].copy(), small))
 
 
-def test_masks_off_reads_no_mask_and_decodes_as_before(png_store):
-    ds = StoreDataset(_config(png_store, image_size=SIZE // 2), "all")
-    sample = ds[2]
-    loaded = ds._loaded(0, 0)
+def test_masks_off_reads_no_mask_and_keeps_the_reduced_decode(tmp_path):
+    store = masked_store(tmp_path / "j.zarr", n=1, encoding="jpeg")
+    plain = StoreDataset(_config(store, image_size=SIZE // 2), "all")
+    plain[2]
+    loaded = plain._loaded(0, 0)
     assert loaded._bits == {}  # no mask read
-    assert all(f.reduce == 1 for f in loaded.cameras(CAMS)[1])  # PNG: no reduced decode anyway
-    assert not (sample["images"] == FILL[:, None, None]).all(axis=1).any()
+    assert [f.reduce for f in loaded.cameras(CAMS)[1]] == [2, 2]  # JPEG decoded at half scale, as without masks
+    masked = StoreDataset(_config(store, image_size=SIZE // 2, mask_robot="arm"), "all")
+    masked[2]
+    loaded = masked._loaded(0, 0)
+    assert set(loaded._bits) == set(CAMS) and [f.reduce for f in loaded.cameras(CAMS)[1]] == [1, 1]
 
 
 def test_a_camera_without_masks_is_refused_unless_left_out(tmp_path):
