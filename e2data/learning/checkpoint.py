@@ -6,6 +6,10 @@ target normalisation as lists). It is read with ``torch.load(weights_only=True)`
 accepts only those types: a file that holds any other object (a pickle payload that would create files or
 run a program) is refused with one line before any of it runs. ``save`` checks that the non-tensor part is
 JSON-able, so every checkpoint e2data writes stays loadable that way.
+
+``init_from`` reads the checkpoint a ``train --init`` run starts from and refuses one whose network or inputs
+differ from the new run's (``train`` documents what it takes from it); ``mask_of`` says which robot fill a
+checkpoint's images had.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import numpy as np
 import torch
 
 from ..errors import E2DataError
+from .dataset import DataConfig
 from .policy import Policy, PolicyConfig
 
 CHECKPOINT = "last.pt"
@@ -94,3 +99,36 @@ def load_encoder_weights(policy: Policy, path: str) -> int:
             f"--encoder-checkpoint {path}: does not match the image encoder ({str(exc).splitlines()[0]})"
         ) from None
     return len(encoder)
+
+
+# the data settings that shape the network or the meaning of its inputs and outputs: an --init run keeps them
+_INIT_FIELDS = (
+    ("image_size", "--image-size", "the images' size"),
+    ("max_cameras", "--cameras/--max-cameras", "cameras per sample"),
+    ("horizon", "--horizon", "the chunk's length"),
+    ("action_space", "--action-space", "what the outputs mean"),
+    ("mask_robot", "--mask-robot", "what the images show"),
+    ("mask_fill", "DataConfig.mask_fill", "the colour of the masked pixels"),
+)
+
+
+def init_from(path: str, data: DataConfig) -> dict:
+    """The checkpoint of ``train --init PATH`` (a run directory or a checkpoint file, loaded weights-only)
+    after checking that a run on ``data`` can start from it: one line naming the first setting that differs
+    from the checkpoint's (``_INIT_FIELDS``: image size, cameras per sample, horizon, action space, robot
+    mask mode), else the checkpoint."""
+    ck = load_checkpoint(path)
+    before = DataConfig(**ck["data"])
+    for name, flag, what in _INIT_FIELDS:
+        mine, theirs = getattr(data, name), getattr(before, name)
+        if mine != theirs:
+            raise E2DataError(
+                f"--init {path}: {flag} gives {name} {mine!r}, the run was trained with {theirs!r} ({what}); "
+                f"its network needs {theirs!r}"
+            )
+    return ck
+
+
+def init_record(path: str | None, init: dict | None) -> dict | None:
+    """What the checkpoint records of the run it started from (``--init``): its path and step."""
+    return None if init is None else {"from": str(path), "step": int(init["step"])}

@@ -51,7 +51,7 @@ from torch.utils.data import Dataset
 
 from .. import targets
 from ..errors import E2DataError
-from .episodes import Episode, build_index
+from .episodes import Episode, build_index, no_mask, require_masks
 from .observation import ROBOT_MASK_FILL, assemble, check_mask_mode, decode_fitted, image_fit, robot_pixels
 
 
@@ -193,18 +193,10 @@ class _Loaded:
             cam = self.view.cameras[name]
             labels = cam.robot_mask
             if labels is None:  # StoreDataset checks every camera up front; a store changed since then
-                raise E2DataError(_no_mask(self.config.mask_robot, self.view.index, self.view, name))
+                raise E2DataError(no_mask(self.config.mask_robot, self.view.index, self.view, name))
             bits = self._bits[name] = np.packbits(robot_pixels(labels, self.config.mask_robot), axis=-1)
         width = self.view.cameras[name].width
         return np.unpackbits(bits[t], axis=-1, count=width).view(bool)
-
-
-def _no_mask(mode: str, index: int, entry, camera: str) -> str:
-    """The one line for a training camera without masks under ``--mask-robot``."""
-    return (
-        f"--mask-robot {mode}: episode {index} ({entry.source}:{entry.source_id}) has no robot_mask for camera "
-        f"{camera!r}; convert its source with --robot-mask, or leave the camera out with --cameras"
-    )
 
 
 # --------------------------------------------------------------------------- dataset
@@ -244,23 +236,7 @@ class StoreDataset(Dataset):
                 f"(episodes need >= 2 steps and the cameras {config.cameras})"
             )
         if config.mask_robot != "none":
-            self._require_masks()
-
-    def _require_masks(self) -> None:
-        """One line naming the first kept episode and camera without a ``robot_mask`` array. From the arrays'
-        metadata alone (``Store.holds_arrays``), one check per segment and camera list: a segment's episodes
-        all have an optional array or none has it (the writer's segment signature)."""
-        for d, store in enumerate(self._open()):
-            rows = np.flatnonzero(self.index.store == d)
-            first: dict[tuple[str, int], int] = {}
-            for e, code in zip(self.index.episode[rows].tolist(), self.index.camera_code[rows].tolist()):
-                first.setdefault((store.index[e].segment.name, code), e)
-            wanted = [(segment, e, c) for (segment, code), e in first.items() for c in self.index.camera_lists[code]]
-            held = store.holds_arrays([(segment, f"cameras/{c}/robot_mask") for segment, _, c in wanted])
-            for (_, e, c), ok in zip(wanted, held):
-                if not ok:
-                    entry = store.index[e]
-                    raise E2DataError(f"{store.path}: " + _no_mask(self.config.mask_robot, e, entry, c))
+            require_masks(self._open(), self.index, config.mask_robot)
 
     # ------------------------------------------------------------------ stores (opened once per process)
     @property

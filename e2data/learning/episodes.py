@@ -13,6 +13,8 @@ order), whether the dataset keeps it and with which cameras, under these rules (
   hash split by episode identity (``curation.splits.split_value`` of ``<source>:<source_id>`` below
   ``val_fraction`` is val; at least one val and one train episode where there are two).
 
+With ``--mask-robot`` every kept camera must have robot masks (``require_masks``).
+
 Cost: no Python pass per episode and camera. The decisions are taken once per group of episodes that share
 a segment and a camera record (calibration overlays per episode only where a version covers that segment's
 camera), the filters are boolean arrays, the hashes one C-level pass, and the kept episodes are columns
@@ -218,3 +220,27 @@ def _split(entries, positions, config, parts, split: str) -> np.ndarray:
     if is_val.all():
         is_val[int(np.argmax(values))] = False
     return ~is_val if split == "train" else is_val
+
+
+def no_mask(mode: str, index: int, entry, camera: str) -> str:
+    """The one line for a training camera without masks under ``--mask-robot``."""
+    return (
+        f"--mask-robot {mode}: episode {index} ({entry.source}:{entry.source_id}) has no robot_mask for camera "
+        f"{camera!r}; convert its source with --robot-mask, or leave the camera out with --cameras"
+    )
+
+
+def require_masks(stores, index: EpisodeIndex, mode: str) -> None:
+    """One line (``no_mask``) naming the first kept episode and camera of ``index`` without a ``robot_mask``
+    array. From the arrays' metadata alone (``Store.holds_arrays``), one check per segment and camera list: a
+    segment's episodes all have an optional array or none has it (the writer's segment signature)."""
+    for d, store in enumerate(stores):
+        rows = np.flatnonzero(index.store == d)
+        first: dict[tuple[str, int], int] = {}
+        for e, code in zip(index.episode[rows].tolist(), index.camera_code[rows].tolist()):
+            first.setdefault((store.index[e].segment.name, code), e)
+        wanted = [(segment, e, c) for (segment, code), e in first.items() for c in index.camera_lists[code]]
+        held = store.holds_arrays([(segment, f"cameras/{c}/robot_mask") for segment, _, c in wanted])
+        for (_, e, c), ok in zip(wanted, held):
+            if not ok:
+                raise E2DataError(f"{store.path}: " + no_mask(mode, e, store.index[e], c))

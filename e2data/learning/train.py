@@ -36,7 +36,15 @@ import torch
 from torch.utils.data import default_collate
 
 from ..errors import E2DataError
-from .checkpoint import CHECKPOINT, FORMAT, load_checkpoint, load_encoder_weights, save_checkpoint
+from .checkpoint import (
+    CHECKPOINT,
+    FORMAT,
+    init_from,
+    init_record,
+    load_checkpoint,
+    load_encoder_weights,
+    save_checkpoint,
+)
 from .dataset import DataConfig, NoSamples, StoreDataset
 from .observation import ROBOT_MASK_MODES
 from .policy import Policy, PolicyConfig
@@ -215,39 +223,6 @@ def _lr_lambda(warmup: int, schedule: str = "constant", steps: int = 0):
     return factor
 
 
-# the data settings that shape the network or the meaning of its inputs and outputs: an --init run keeps them
-_INIT_FIELDS = (
-    ("image_size", "--image-size", "the images' size"),
-    ("max_cameras", "--cameras/--max-cameras", "cameras per sample"),
-    ("horizon", "--horizon", "the chunk's length"),
-    ("action_space", "--action-space", "what the outputs mean"),
-    ("mask_robot", "--mask-robot", "what the images show"),
-    ("mask_fill", "DataConfig.mask_fill", "the colour of the masked pixels"),
-)
-
-
-def init_from(path: str, data: DataConfig) -> dict:
-    """The checkpoint of ``train --init PATH`` (a run directory or a checkpoint file, loaded weights-only)
-    after checking that a run on ``data`` can start from it: one line naming the first setting that differs
-    from the checkpoint's (``_INIT_FIELDS``: image size, cameras per sample, horizon, action space, robot
-    mask mode), else the checkpoint."""
-    ck = load_checkpoint(path)
-    before = DataConfig(**ck["data"])
-    for name, flag, what in _INIT_FIELDS:
-        mine, theirs = getattr(data, name), getattr(before, name)
-        if mine != theirs:
-            raise E2DataError(
-                f"--init {path}: {flag} gives {name} {mine!r}, the run was trained with {theirs!r} ({what}); "
-                f"its network needs {theirs!r}"
-            )
-    return ck
-
-
-def _init_record(path: str | None, init: dict | None) -> dict | None:
-    """What the checkpoint records of the run it started from (``--init``): its path and step."""
-    return None if init is None else {"from": str(path), "step": int(init["step"])}
-
-
 class _Metrics:
     def __init__(self, path: Path, resume_step: int | None):
         self.path = path
@@ -369,7 +344,7 @@ def train(
             "labels": list(ROBOT_MASK_MODES[data.mask_robot]),
             "fill": list(data.mask_fill) if data.mask_robot != "none" else None,
         },
-        "init": ck.get("init") if ck is not None else _init_record(cfg.init, init),
+        "init": ck.get("init") if ck is not None else init_record(cfg.init, init),
     }
     (out / "config.json").write_text(
         json.dumps({k: v for k, v in meta.items() if k not in ("normalisation",)}, indent=2)
