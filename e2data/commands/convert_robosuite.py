@@ -24,5 +24,5 @@ def run(options: RobosuiteOptions, common: convert.Common) -> None:
         raise E2DataError("--randomize-camera needs --generate (a replay shows the cameras the file's scene has)")
     if o.count is not None or o.start:
         raise E2DataError("--count/--start need --generate (a replay selects the files' demos with --items a:b)")
-    replay = dict(input=o.input, cameras=o.cameras, size=o.size, instruction=o.instruction)
+    replay = dict(input=o.input, cameras=o.cameras, size=o.size, instruction=o.instruction, robot_mask=o.robot_mask)
     convert.run_common("robosuite", replay, common)

@@ -231,6 +231,11 @@ MEANINGS: dict[str, Meaning] = {
         _m("--resize", "Re-encode frames to fit SxS pixels (K scaled exactly).", "curate"),
         _m("--resume", "Continue the run in --out from its last checkpoint.", "train"),
         _m("--robot", "The robot arm to simulate.", "convert robosuite, eval robosuite"),
+        _m(
+            "--robot-mask",
+            "Also render and store each camera's robot mask (labels 0 scene, 1 arm, 2 gripper).",
+            "convert libero, convert metaworld, convert robosuite",
+        ),
         _m("--robots", "Keep these robots (comma-separated).", "curate"),
         _m("--save", "Write the recording to this .rrd file instead of opening a viewer.", SERVE),
         _m("--scheduler", "Dask scheduler address to shard the run across machines.", CONVERTING),

@@ -16,6 +16,10 @@ the metadata and ``max_state_error`` drops drifting demos.
 
 ``direct`` (no simulator, ``libero_direct``): the file's own ``obs/*``; cameras uncalibrated.
 
+Robot masks (``robot_mask``, sim mode only): each camera's mask rendered by the replay core in the same
+instant as its frame (``SceneRecorder(robot_mask=True)``); direct mode has no simulator to render them, so
+asking for them there is an E2DataError.
+
 Commands (OSC_POSE delta, robosuite 1.4): p* = p + s_p a[:3], R* = Exp(s_r a[3:6]) R with the env
 controller's scales; gripper command a[6] in [-1 open, +1 close] -> openness (1 - a[6]) / 2. The last step
 holds (p*, R* = p, R). Timestamps: step * control period (1/20 s). Files: ``libero_files``.
@@ -81,6 +85,11 @@ class LiberoConverter(Converter):
             raise E2DataError("--size must be >= 16 and --settle-steps >= 0")
         if o.max_state_error is not None and not o.max_state_error > 0:
             raise E2DataError("--max-state-error must be > 0")
+        if o.robot_mask and o.mode == "direct":
+            raise E2DataError(
+                "--robot-mask needs the simulator (--mode sim): direct mode stores the files' own frames, "
+                "which have no robot masks"
+            )
         super().__init__(
             input=str(o.input),
             suite=o.suite,
@@ -92,6 +101,7 @@ class LiberoConverter(Converter):
             max_state_error=None if o.max_state_error is None else float(o.max_state_error),
             seed=int(o.seed),
             settle_steps=int(o.settle_steps),
+            **({"robot_mask": True} if o.robot_mask else {}),  # only when asked: run keys stay as they were
         )
         self.step_hook = step_hook
         self._files = list_demo_files(o.input)
@@ -242,7 +252,7 @@ class LiberoConverter(Converter):
         env.reset()  # a hard reset rebuilds the model and the observables: take sim and ids only after it
         hide_camera_observables(scene, o["cameras"])
         env.set_init_state(states[0])
-        recorder = SceneRecorder(scene, o["cameras"], o["size"])
+        recorder = SceneRecorder(scene, o["cameras"], o["size"], robot_mask=o.get("robot_mask", False))
         for _ in range(o["settle_steps"]):
             env.step(SETTLE_ACTION)
         recorder.sync()

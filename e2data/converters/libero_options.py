@@ -14,7 +14,8 @@ from .options import Options, Source, option
 class LiberoOptions(Options):
     """Options of the LIBERO converter: input (file or folder), suite (None = search all), size (render px,
     square), cameras, keep_noops, keep_failures, mode ('sim' | 'direct'), max_state_error (qpos, None = report
-    only), seed, settle_steps. ``no_sim`` is the command's spelling of mode 'direct'."""
+    only), seed, settle_steps, robot_mask (sim mode: render and store the robot masks). ``no_sim`` is the
+    command's spelling of mode 'direct'."""
 
     input: str = option("", short="-i", help="A LIBERO <TASK>_demo.hdf5 file or a folder of them.", show_default=False)
     suite: str | None = option(
@@ -46,6 +47,11 @@ class LiberoOptions(Options):
     )
     seed: int = option(0, help="env.seed() before every reset (fixes the fixture placements).")
     settle_steps: int = option(10, min=0, help="No-op steps (gripper open) after setting the initial state.")
+    robot_mask: bool = option(
+        False,
+        help="Also render and store each camera's robot mask, pixel for pixel with its frame (labels 0 scene, "
+        "1 arm, 2 gripper; docs/robot_masks.md); sim mode only.",
+    )
 
 
 SOURCE = Source(

@@ -12,6 +12,8 @@ Conventions translated here (from Meta-world 3.x's source; ``sim.metaworld`` own
 * Gripper openness measured = obs[3] (finger distance / 0.1, clipped to [0,1]); commanded from the grip
   effort a[3] in [-1 open, +1 close]: openness = (1 - a[3]) / 2 (``sim.metaworld.openness_from_effort``).
 * The world frame is the base frame (MuJoCo world); timestamps = step * env.dt (s).
+* Robot masks (``robot_mask``): each camera's mask from ``MetaworldSim(robot_mask=True)``, rendered in the
+  same state as its frame and turned with it (``sim.metaworld``).
 """
 
 from __future__ import annotations
@@ -72,6 +74,7 @@ class MetaworldConverter(Converter):
             max_steps=int(o.max_steps),
             steps_after_success=int(o.steps_after_success),
             upright=bool(o.upright),
+            **({"robot_mask": True} if o.robot_mask else {}),  # only when asked: run keys stay as they were
         )
         self._env = None
 
@@ -98,7 +101,14 @@ class MetaworldConverter(Converter):
     # ------------------------------------------------------------------ simulation
     def _make_env(self, task: str) -> MetaworldSim:
         o = self.options
-        return MetaworldSim(task, cameras=o["cameras"], size=o["size"], seed=o["seed"], upright=o["upright"])
+        return MetaworldSim(
+            task,
+            cameras=o["cameras"],
+            size=o["size"],
+            seed=o["seed"],
+            upright=o["upright"],
+            robot_mask=o.get("robot_mask", False),
+        )
 
     def episodes(self, items: Iterable[Item]) -> Iterator[tuple[Item, Episode | Exception]]:
         current = None
@@ -122,6 +132,7 @@ class MetaworldConverter(Converter):
         ids = sim.camera_ids
         frames = {c: [] for c in ids}
         poses = {c: [] for c in ids}
+        masks = {c: [] for c in ids} if o.get("robot_mask") else None
         ee, grip, grip_cmd = [], [], []
         success, first_success, steps = False, None, 0
 
@@ -130,6 +141,8 @@ class MetaworldConverter(Converter):
             for c in ids:
                 frames[c].append(ob.rgb[c])
                 poses[c].append(ob.T_base_cam[c])
+                if masks is not None:
+                    masks[c].append(ob.robot_mask[c])
             ee.append(ob.ee_pose)
             grip.append(ob.gripper)
 
@@ -154,6 +167,7 @@ class MetaworldConverter(Converter):
                 K=sim.K[c],
                 T_base_cam=np.stack(poses[c]),
                 rgb=np.stack(frames[c]),
+                robot_mask=None if masks is None else np.stack(masks[c]),
                 wrist=c in TRACKING_CAMERAS,
                 calibration={**provenance, "upright": UPRIGHT_NOTE} if c in sim.turned else dict(provenance),
             )

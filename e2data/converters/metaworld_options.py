@@ -14,8 +14,9 @@ from .options import Options, Source, option
 class MetaworldOptions(Options):
     """Options of the Meta-world converter: tasks (names), episodes (per task: a count N or a range a:b),
     cameras, size (px, square), seed, max_steps, steps_after_success (keep recording this many steps after the
-    first success), upright (turn the upside-down cameras; False keeps MuJoCo's raw view). ``count`` and
-    ``start`` are the command's spelling of ``episodes`` (``start:start+count``)."""
+    first success), upright (turn the upside-down cameras; False keeps MuJoCo's raw view), robot_mask (render
+    and store the robot masks). ``count`` and ``start`` are the command's spelling of ``episodes``
+    (``start:start+count``)."""
 
     tasks: tuple[str, ...] = option(
         ("pick-place-v3",), parse=split_list, help="Comma-separated Meta-world v3 task names."
@@ -42,6 +43,11 @@ class MetaworldOptions(Options):
         negatable=True,
         help="Turn the cameras MuJoCo renders upside down (corner, corner2, ...) by 180 deg about the optical axis, "
         "K and pose adjusted exactly; --no-upright keeps the raw view.",
+    )
+    robot_mask: bool = option(
+        False,
+        help="Also render and store each camera's robot mask, pixel for pixel with its frame (labels 0 scene, "
+        "1 arm, 2 gripper; docs/robot_masks.md).",
     )
 
 

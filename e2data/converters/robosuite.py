@@ -18,6 +18,9 @@ model instead (``robosuite_model``, metadata ``replay: model``), automatically.
 
 Generation (``--generate``, ``robosuite_generate``): seeded scripted experts for Lift and PickPlaceCan.
 Timestamps: step * control period.
+
+Robot masks (``robot_mask``, all three paths): each camera's mask rendered by the replay core in the same
+instant as its frame (``SceneRecorder(robot_mask=True)``), at the render size, upright like the frame.
 """
 
 from __future__ import annotations
@@ -63,6 +66,8 @@ class RobosuiteConverter(Converter):
             "per_demo": [],
         }
         common = dict(cameras=cameras, size=int(o.size), instruction=o.instruction)
+        if o.robot_mask:  # only when asked: a run without masks keeps the run key and identities it had before
+            common["robot_mask"] = True
         if o.generate:
             from ..sim.robosuite_sim import check
             from .robosuite_generate import parse_episodes
@@ -158,6 +163,7 @@ class RobosuiteConverter(Converter):
                 seed=o["seed"],
                 randomize=CameraRandomization() if o["randomize_camera"] else None,
                 control_freq=o["control_freq"],
+                robot_mask=o.get("robot_mask", False),
             )
         return self._env
 
@@ -253,7 +259,9 @@ class RobosuiteConverter(Converter):
                 f"--cameras {missing[0]!r}: unknown camera; this scene has {', '.join(camera_names(sim))}"
             )
         hide_camera_observables(env, o["cameras"])
-        recorder = SceneRecorder(env, o["cameras"], o["size"], fingers=fingers_of(env))
+        recorder = SceneRecorder(
+            env, o["cameras"], o["size"], fingers=fingers_of(env), robot_mask=o.get("robot_mask", False)
+        )
         set_state(sim, states[0])
         recorder.sync()
         T_base_world = geometry.inv(recorder.T_world_base())

@@ -22,6 +22,10 @@ the demo and builds the Episode, in the same frames and with the same fields as 
   warning.
 * multi-arm models: the first robot's first (right) arm is the episode's end-effector and gripper; every arm's
   frames and joints are named in ``metadata["arms"]``.
+* robot masks (``robot_mask``): rendered from the model at every recorded state by the replay core
+  (``mujoco_replay.mask_bodies``), also for a camera whose frames are the file's (they match a render of the
+  same state); a model whose robot bodies are not named robot/mount/gripper{i}_* (robosuite 0.x) is an
+  EpisodeError on field ``robot_mask``.
 
 Timestamps: step * control period, the period ``1 / control_freq`` of the file's ``env_kwargs`` (robosuite's
 default 20 Hz for 1.x files without one); for 0.x files, which have no ``env_kwargs``, the median step of the
@@ -82,7 +86,7 @@ def replay_model(item: Item, demo_file: DemoFile, demo: str, options: dict, env_
         raise refuse(str(exc)) from None
     dt = _period(demo_file, states, eid)
     try:
-        rec, cameras, T_base_world, warnings = _record(sim, arms, states, recorded, o, eid)
+        rec, cameras, T_base_world, warnings = _record(sim, naming, arms, states, recorded, o, eid)
         err_q, err_step = kinematic_error(sim, states, dt)
     finally:
         sim.free()  # its render context goes now, while the GL display is alive
@@ -148,9 +152,10 @@ def replay_model(item: Item, demo_file: DemoFile, demo: str, options: dict, env_
     return ep
 
 
-def _record(sim, arms, states: np.ndarray, recorded: dict, o: dict, eid: str):
-    """Set and read every recorded state: (recording, store cameras in the base frame, T_base_world, warnings)."""
-    from ..sim.mujoco_replay import ModelRecorder, wrist_cameras
+def _record(sim, naming: str, arms, states: np.ndarray, recorded: dict, o: dict, eid: str):
+    """Set and read every recorded state: (recording, store cameras in the base frame, T_base_world, warnings);
+    with ``o["robot_mask"]`` the cameras hold their robot masks."""
+    from ..sim.mujoco_replay import ModelRecorder, mask_bodies, wrist_cameras
     from ..sim.robosuite import camera_names, set_state
 
     nq, nv = sim.model.nq, sim.model.nv
@@ -163,7 +168,11 @@ def _record(sim, arms, states: np.ndarray, recorded: dict, o: dict, eid: str):
     missing = [c for c in o["cameras"] if c not in camera_names(sim)]
     if missing:
         raise E2DataError(f"--cameras {missing[0]!r}: unknown camera; this scene has {', '.join(camera_names(sim))}")
-    recorder = ModelRecorder(sim, o["cameras"], o["size"], arms[0])
+    try:
+        bodies = mask_bodies(naming, arms) if o.get("robot_mask") else None
+        recorder = ModelRecorder(sim, o["cameras"], o["size"], arms[0], bodies=bodies)
+    except E2DataError as exc:  # a model whose robot cannot be masked: this demo's problem
+        raise EpisodeError(eid, "robot_mask", f"a model with robot bodies to mask (--robot-mask): {exc}") from None
     set_state(sim, states[0])
     recorder.sync()
     T_base_world = geometry.inv(recorder.T_world_base())

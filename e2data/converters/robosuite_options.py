@@ -15,8 +15,9 @@ from .options import Options, Source, option
 class RobosuiteOptions(Options):
     """Options of the robosuite converter: input (file or folder) or generate=True with robot, task, episodes
     (count or a:b), randomize_camera, seed, max_steps (None = the task's), steps_after_success, control_freq;
-    both: cameras, size, instruction (None = the file's, else the task's). ``count`` and ``start`` are the
-    command's spelling of ``episodes`` (``start:start+count``); a replay selects demos with ``--items``."""
+    both: cameras, size, instruction (None = the file's, else the task's), robot_mask (render and store the
+    robot masks). ``count`` and ``start`` are the command's spelling of ``episodes`` (``start:start+count``); a
+    replay selects demos with ``--items``."""
 
     input: str = option(
         "",
@@ -64,6 +65,11 @@ class RobosuiteOptions(Options):
     )
     steps_after_success: int = option(10, min=0, help="With --generate: steps recorded after the first success.")
     control_freq: float = option(20, min=1, help="With --generate: control steps per second.")
+    robot_mask: bool = option(
+        False,
+        help="Also render and store each camera's robot mask, pixel for pixel with its frame (labels 0 scene, "
+        "1 arm, 2 gripper; docs/robot_masks.md).",
+    )
 
     def missing_input(self) -> str | None:
         """A generating run reads no input (``--input`` is ignored there)."""

@@ -8,7 +8,8 @@ the model by name instead of through the environment's Python objects). The simu
 ``MjSim`` binding and its offscreen render context with the environment's render options (collision geoms,
 group 0, hidden; visual geoms, group 1, shown; sites hidden; the shadow map the model asks for), so frames, K, camera
 poses, the end-effector and the gripper follow the conventions of ``e2data.sim.robosuite`` and equal the
-environment path's on a model both can load.
+environment path's on a model both can load. Robot masks (``ModelRecorder(bodies=mask_bodies(...))``) are the
+replay core's too: the same segmentation pass in that render context.
 
 What is found by name (robosuite's naming of each version, robot i = 0, 1, ...):
 
@@ -31,7 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import E2DataError
-from .robosuite import FingerJoints, SceneRecorder
+from .masks import RobotBodies, robosuite_bodies
+from .robosuite import FingerJoints, SceneRecorder, robot_lookup
 
 # (robosuite versions, base body of robot i, its grip sites first arm first), in the order they are tried
 NAMINGS = (
@@ -184,12 +186,31 @@ def load_sim(xml: str):
     return sim, moved
 
 
+def mask_bodies(naming: str, arms: list[Arm]) -> RobotBodies:
+    """The robot bodies of a model of ``naming`` (``find_arms``) for its robot masks: robosuite 1.x names robot
+    i's bodies ``robot{i}_*``, ``mount{i}_*`` and ``gripper{i}_*`` (``masks.robosuite_bodies``, one per base
+    body of ``arms``). E2DataError (one line) for robosuite 0.x models, whose arm and gripper bodies share no
+    prefix (``base``, ``right_l0`` ..., ``right_hand``, ``r_gripper_l_finger``)."""
+    base_pattern = {label: base for label, base, _ in NAMINGS}.get(naming, "")
+    if "{i}" not in base_pattern:
+        raise E2DataError(
+            f"robot masks of a {naming} model: its robot bodies are not named by robot, mount and gripper "
+            "prefixes (robosuite 1.x: robot0_*, mount0_*, gripper0_*), so no pixel could be labelled"
+        )
+    return robosuite_bodies(len({a.base for a in arms}))
+
+
 class ModelRecorder(SceneRecorder):
     """The replay core's recorder on a bare ``MjSim``: ``arm`` gives the grip site, base body, arm joints and
     fingers that a robosuite environment would. ``recorded`` frames (camera -> (T,H,W,3) uint8, row 0 = top)
-    are returned as they are at step ``step`` instead of being rendered."""
+    are returned as they are at step ``step`` instead of being rendered. ``bodies`` (``mask_bodies``; None =
+    no masks) renders each camera's robot mask with its frame, through the same render context, also for a
+    camera whose frames are recorded (they match a render of the same state: ``robosuite_model``); the lookup
+    is built here, so a model without robot bodies is an E2DataError before any step."""
 
-    def __init__(self, sim, cameras, size: int, arm: Arm, recorded: dict | None = None):
+    def __init__(
+        self, sim, cameras, size: int, arm: Arm, recorded: dict | None = None, bodies: RobotBodies | None = None
+    ):
         from robosuite.utils.binding_utils import MjRenderContextOffscreen
 
         self.env, self.sim = None, sim
@@ -201,7 +222,8 @@ class ModelRecorder(SceneRecorder):
         self.finger_adr = [int(model.jnt_qposadr[_id(model, "JOINT", j)]) for j in arm.fingers.names]
         self.arm = [int(model.jnt_qposadr[_id(model, "JOINT", j)]) for j in arm.joints]
         self.recorded, self.step = dict(recorded or {}), 0
-        self.robot_mask, self.lookup = False, None  # no robot masks on this path (SceneRecorder's option)
+        self.robot_mask, self.bodies = bodies is not None, bodies
+        self.lookup = None if bodies is None else robot_lookup(sim.model, bodies)
         if sim._render_context_offscreen is None:  # robosuite's env: render_gpu_device_id -1, visual geoms only
             context = MjRenderContextOffscreen(sim, device_id=-1)
             context.vopt.geomgroup[0], context.vopt.geomgroup[1] = 0, 1

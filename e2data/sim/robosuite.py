@@ -35,7 +35,8 @@ import numpy as np
 
 from .. import geometry
 from ..episode import Camera
-from .masks import label_lookup, render_segment, robosuite_bodies
+from ..errors import E2DataError
+from .masks import ARM, GRIPPER, RobotBodies, label_lookup, render_segment, robosuite_bodies
 from .robosuite_control import finger_openness, panda_finger_ends
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -77,6 +78,17 @@ def upright(img: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(img[::-1])
 
 
+def robot_lookup(model, bodies: RobotBodies):
+    """``masks.label_lookup`` of ``model`` (robosuite's wrapper or a ``mujoco.MjModel``) by ``bodies``;
+    E2DataError (one line) when no body of the model is arm or gripper: such a model has no robot to mask
+    (its bodies are not named the way ``bodies`` expects, e.g. a robosuite 0.x model)."""
+    lookup = label_lookup(model, bodies)
+    if not np.isin(lookup.geom, (ARM, GRIPPER)).any():
+        rules = ", ".join(f"{p}*" for p, _ in bodies.prefixes) or ", ".join(n for n, _ in bodies.names)
+        raise E2DataError(f"robot mask: no geom of the model belongs to a robot body (bodies named {rules})")
+    return lookup
+
+
 def camera_names(sim) -> list[str]:
     return [sim.model.camera_id2name(i) for i in range(sim.model.ncam)]
 
@@ -116,8 +128,10 @@ class Recording:
 class SceneRecorder:
     """Reads a robosuite env's scene at the current instant: cameras rendered upright at ``size`` px, their
     OpenCV poses, the grip-site pose, finger openness and arm joints, and with ``robot_mask`` each camera's
-    robot mask (``e2data.sim.masks`` labels) of the same instant. Build it after the env's (hard) reset: it
-    keeps ids of the current model."""
+    robot mask (``e2data.sim.masks`` labels) of the same instant, its robot bodies named by ``bodies``
+    (default: the prefixes of the env's robots, ``masks.robosuite_bodies``). Build it after the env's (hard)
+    reset: it keeps ids of the current model. Without ``robot_mask`` nothing of the masks is built or
+    rendered."""
 
     def __init__(
         self,
@@ -127,6 +141,7 @@ class SceneRecorder:
         fingers: FingerJoints | None = None,
         robot: int = 0,
         robot_mask: bool = False,
+        bodies: RobotBodies | None = None,
     ):
         self.env, self.sim = env, env.sim
         model = self.sim.model
@@ -138,6 +153,7 @@ class SceneRecorder:
         self.finger_adr = [int(model.jnt_qposadr[model.joint_name2id(j)]) for j in self.fingers.names]
         self.arm = list(env.robots[robot]._ref_joint_pos_indexes)
         self.robot_mask = bool(robot_mask)
+        self.bodies = bodies if bodies is not None else robosuite_bodies(len(env.robots)) if robot_mask else None
         self.lookup = None  # the labels of this model's geoms and sites, built by the first render_mask
         self.restart()
 
@@ -174,7 +190,7 @@ class SceneRecorder:
         import mujoco
 
         if self.lookup is None:
-            self.lookup = label_lookup(self.sim.model, robosuite_bodies(len(self.env.robots)))
+            self.lookup = robot_lookup(self.sim.model, self.bodies)
         context, s = self.sim._render_context_offscreen, self.size
         if s > context.con.offWidth or s > context.con.offHeight:  # as robosuite's render grows its buffer
             model_vis = self.sim.model.vis.global_
@@ -242,13 +258,16 @@ class SceneRecorder:
         return {c: np.stack(m) for c, m in self.recording.masks.items()}
 
     def episode_cameras(self, T_base_world: np.ndarray, wrist=WRIST_CAMERAS) -> dict[str, Camera]:
-        """The recorded cameras as store cameras in the base frame."""
+        """The recorded cameras as store cameras in the base frame; with ``robot_mask`` each holds its masks
+        (``Camera.robot_mask``, (T, size, size), one per recorded frame)."""
         rec, size = self.recording, self.size
+        masks = self.episode_masks() if self.robot_mask else {}
         return {
             c: Camera(
                 K=self.K(c),
                 T_base_cam=T_base_world @ np.stack(rec.T_world_cam[c]),
                 rgb=np.stack(rec.frames[c]),
+                robot_mask=masks.get(c),
                 wrist=c in wrist,
                 calibration={
                     "K": f"cam_fovy {self.fovy(c):g} deg at {size}x{size}",

@@ -56,7 +56,8 @@ def check(task: str, robot: str) -> None:
 
 class RobosuiteSim:
     """``task`` with ``robot``, rendering ``cameras`` at ``size`` px; ``randomize`` draws the third-person
-    camera per episode."""
+    camera per episode; ``robot_mask``: its recorder also renders each camera's robot mask
+    (``SceneRecorder``)."""
 
     def __init__(
         self,
@@ -67,6 +68,7 @@ class RobosuiteSim:
         seed: int = 0,
         randomize: CameraRandomization | None = None,
         control_freq: float = 20,
+        robot_mask: bool = False,
     ):
         check(task, robot)
         self.task, self.robot, self.seed, self.randomize = task, robot, int(seed), randomize
@@ -79,7 +81,7 @@ class RobosuiteSim:
             self.env.close()
             raise E2DataError(f"--cameras {missing[0]!r}: unknown camera; this scene has {', '.join(names)}")
         hide_camera_observables(self.env, cameras)
-        self.recorder = SceneRecorder(self.env, cameras, size, fingers=fingers_of(self.env))
+        self.recorder = SceneRecorder(self.env, cameras, size, fingers=fingers_of(self.env), robot_mask=robot_mask)
         i = sim.model.camera_name2id(RANDOMIZED_CAMERA) if RANDOMIZED_CAMERA in names else None
         self.nominal = None if i is None else (sim.model.cam_pos[i].copy(), sim.model.cam_quat[i].copy())
         self.table_z = float(getattr(self.env, "table_offset", np.array([0, 0, 0.8]))[2])
