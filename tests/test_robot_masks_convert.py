@@ -220,6 +220,26 @@ def test_a_model_without_robot_prefixes_cannot_be_masked():
         mask_bodies("robosuite 0.x", [])
 
 
+@robosuite_test
+def test_a_model_without_robot_bodies_has_no_mask():
+    """The recorder's lookup refuses a model none of whose geoms is on a robot body (here a body named as
+    Meta-world's), instead of rendering masks of scene only."""
+    import mujoco
+
+    from e2data.errors import E2DataError
+    from e2data.sim.masks import robosuite_bodies
+    from e2data.sim.robosuite import robot_lookup
+
+    xml = "<mujoco><worldbody><body name='base'><geom size='0.1'/></body></worldbody></mujoco>"
+    with pytest.raises(
+        E2DataError,
+        match=r"no geom of the model belongs to a robot body \(bodies named gripper0_\*, robot0_\*, mount0_\*\)",
+    ):
+        robot_lookup(mujoco.MjModel.from_xml_string(xml), robosuite_bodies())
+    renamed = xml.replace("'base'", "'robot0_base'")
+    assert robot_lookup(mujoco.MjModel.from_xml_string(renamed), robosuite_bodies()).geom.tolist() == [ARM]
+
+
 # --------------------------------------------------------------------------- LIBERO
 @pytest.fixture(scope="module")
 def libero_demo(tmp_path_factory):

@@ -80,8 +80,8 @@ def upright(img: np.ndarray) -> np.ndarray:
 
 def robot_lookup(model, bodies: RobotBodies):
     """``masks.label_lookup`` of ``model`` (robosuite's wrapper or a ``mujoco.MjModel``) by ``bodies``;
-    E2DataError (one line) when no body of the model is arm or gripper: such a model has no robot to mask
-    (its bodies are not named the way ``bodies`` expects, e.g. a robosuite 0.x model)."""
+    E2DataError (one line) when no geom of the model belongs to an arm or gripper body: such a model has no
+    robot to mask (its bodies are not named the way ``bodies`` expects, e.g. a robosuite 0.x model)."""
     lookup = label_lookup(model, bodies)
     if not np.isin(lookup.geom, (ARM, GRIPPER)).any():
         rules = ", ".join(f"{p}*" for p, _ in bodies.prefixes) or ", ".join(n for n, _ in bodies.names)
