@@ -1,20 +1,29 @@
 """Fixed cameras without a wrist camera: the end-effector detector's pixel error and the pooled calibration's
 error against the simulator's truth (docs/calibrate.md, "Fixed cameras without a wrist camera").
 
-Meta-world renders with true poses. The detector is trained (``calibration.detector_train``) on the calibrated
-episodes of ``TRAIN_TASKS`` seen by corner and corner2, then tested on the episodes of ``HELD_OUT_TASKS``
-(other scenes) seen by corner (a view it trained on) and corner3 (a view it never saw):
+One detector (``calibration.detector_train``) is trained on calibrated, simulated stores of some arms and
+scenes and tested on others it never saw:
 
-* detector: pixel error (median, 90th percentile, stored px) over the held-out frames where the end-effector
-  is visible, and the share of those detected at ``--min-confidence``;
-* calibration: the held-out episodes (tasks interleaved) in disjoint groups of 1, 5 and 20, each solved by
-  ``calibration.pool.calibrate_group`` from the detections, K known and the focal length estimated: how many
-  groups passed the gates, and the median rotation / translation error against the simulator's pose (over
-  every group that produced a pose, passed or not) and focal error.
+* training: Meta-world ``TRAIN_TASKS`` seen by ``TRAIN_CAMERAS``, and robosuite Lift generated with each of
+  ``TRAIN_ROBOTS`` and the agentview camera drawn per episode (``--randomize-camera``'s ranges);
+* Meta-world: the episodes of ``HELD_OUT_TASKS`` (other scenes) seen by corner (a view trained on) and
+  corner3 (a view never seen), tasks interleaved;
+* robosuite: Lift with ``TEST_ROBOT`` (an arm never seen), the agentview camera drawn once per block of
+  ``BLOCK`` episodes (``SharedCameraSim``), so a block is one fixed camera shared by 20 scenes.
 
-Stores are generated once into ``--cache`` and reused. Run:
-``python benchmarks/bench_calibrate_fixed.py [--size 96 --max-steps 50 --train-episodes 3 --test-episodes 4
---steps 800] [--write-docs]``; the defaults are the reduced run of docs/calibrate.md.
+Reported: the detector's pixel error (median, 90th percentile and the mean error vector, stored px) over the
+test frames where the end-effector is in view, with and without the test-time flip, and the share detected at
+``--min-confidence``; then the test episodes in disjoint groups of 1, 5 and 20 (within one camera), each
+solved by ``calibration.pool.calibrate_group`` from the detections, K known and the focal length estimated:
+how many groups passed the gates (and the gate that refused most of the others), the median rotation /
+translation error against the simulator's pose (over every group that produced a pose, passed or not), the
+focal error, the error of the groups that passed, and the same groups solved from the true projections plus
+Gaussian noise of the detector's median error (what the pooled geometry allows without the detector's
+systematic error).
+
+Stores are generated once into ``--cache`` and reused, as is the detector. Run:
+``python benchmarks/bench_calibrate_fixed.py [--size 96 --max-steps 50 --train-episodes 2 --test-episodes 4
+--robosuite-train-episodes 4 --robosuite-blocks 1 --steps 1500] [--write-docs]``.
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ import argparse
 import os
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -37,28 +47,77 @@ from e2data import geometry, open_store  # noqa: E402
 from e2data.calibration import detector, detector_train, labels, pool  # noqa: E402
 from e2data.calibration.gates import Gates  # noqa: E402
 
-TRAIN_TASKS = ("pick-place-v3", "push-v3", "drawer-open-v3", "button-press-v3")
+TRAIN_TASKS = (
+    "pick-place-v3",
+    "push-v3",
+    "drawer-open-v3",
+    "button-press-v3",
+    "assembly-v3",
+    "coffee-push-v3",
+    "dial-turn-v3",
+    "faucet-open-v3",
+    "hammer-v3",
+    "lever-pull-v3",
+    "plate-slide-v3",
+    "shelf-place-v3",
+)
 HELD_OUT_TASKS = ("reach-v3", "door-open-v3", "window-open-v3", "basketball-v3", "sweep-into-v3")
-TRAIN_CAMERAS, TEST_CAMERAS = ("corner", "corner2"), ("corner", "corner3")
+TRAIN_CAMERAS, TEST_CAMERAS = ("corner", "corner2", "corner4"), ("corner", "corner3")
+TRAIN_ROBOTS, TEST_ROBOT = ("Panda", "IIWA", "UR5e", "Jaco"), "Kinova3"
+BLOCK = 20  # robosuite test episodes sharing one camera draw
 GROUPS = (1, 5, 20)
 
 
-def store(path: Path, tasks, episodes: int, cameras, args) -> str:
+def metaworld_store(path: Path, tasks, episodes: int, cameras, args) -> str:
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
 
     if not path.exists():
         conv = make_converter(
-            "metaworld",
-            tasks=list(tasks),
-            episodes=episodes,
-            cameras=list(cameras),
-            size=args.size,
+            "metaworld", tasks=list(tasks), episodes=episodes, cameras=list(cameras), size=args.size,
             max_steps=args.max_steps,
-        )
-        t0 = time.perf_counter()
+        )  # fmt: skip
+        t0 = time.process_time()
         rep = run_conversion(conv, str(path))
-        print(f"{path}: {rep.written} episodes in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+        print(f"{path}: {rep.written} episodes, {time.process_time() - t0:.0f} s CPU", file=sys.stderr)
+    return str(path)
+
+
+def shared_camera_sim(block: int):
+    """A ``RobosuiteSim`` whose randomised agentview camera is drawn once per ``block`` consecutive episodes
+    (episode i: the draw of block i // block), where ``--randomize-camera`` draws it per episode."""
+    from e2data.sim.robosuite_env import randomize_camera
+    from e2data.sim.robosuite_sim import RANDOMIZED_CAMERA, RobosuiteSim
+
+    class SharedCameraSim(RobosuiteSim):
+        def reset(self, idx: int) -> None:
+            super().reset(idx)
+            rng = np.random.default_rng([self.seed, 1_000_000 + int(idx) // block])
+            self.camera_draw = randomize_camera(
+                self.env.sim, RANDOMIZED_CAMERA, self.nominal, rng, self.randomize, self.table_z
+            )
+            self.recorder.sync()
+            self.T_base_world = geometry.inv(self.recorder.T_world_base())
+
+    return SharedCameraSim
+
+
+def robosuite_store(path: Path, robot: str, episodes: int, args, seed: int, block: int | None = None) -> str:
+    """Lift with ``robot``, the agentview camera drawn per episode (``block`` None) or per block."""
+    from e2data.converters import make_converter
+    from e2data.pipeline import run_conversion
+    from e2data.sim.robosuite_env import CameraRandomization
+
+    if not path.exists():
+        opts = dict(generate=True, robot=robot, task="Lift", episodes=str(episodes), cameras=["agentview"])
+        conv = make_converter("robosuite", **opts, size=args.size, randomize_camera=True, seed=seed)
+        if block:
+            conv._env = shared_camera_sim(block)(
+                "Lift", robot, cameras=["agentview"], size=args.size, seed=seed, randomize=CameraRandomization()
+            )
+        t0 = time.process_time()
+        rep = run_conversion(conv, str(path))
+        print(f"{path}: {rep.written} episodes, {time.process_time() - t0:.0f} s CPU", file=sys.stderr)
     return str(path)
 
 
@@ -85,13 +144,111 @@ def fmt(x, spec=".2f"):
     return "-" if x is None or not np.isfinite(x) else format(x, spec)
 
 
+def med(xs, spec=".2f"):
+    return fmt(float(np.median(xs)) if len(xs) else None, spec)
+
+
+def gate_name(message: str) -> str:
+    """A short name of the gate a refusal message comes from (its first words)."""
+    for key, name in (
+        ("1-sigma uncertainty", "1-sigma"),
+        ("systematic error", "distortion"),
+        ("contradict the store's focal", "focal vs K"),
+        ("focal length is poorly", "focal 1-sigma"),
+        ("nearly a line", "line"),
+        ("reprojection error", "reprojection"),
+        ("detections, expected", "count"),
+        ("agrees with a common", "no agreement"),
+        ("field of view", "focal range"),
+        ("inliers", "inliers"),
+        ("no pose", "no pose"),
+    ):
+        if key in message:
+            return name
+    return message[:30]
+
+
+def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
+    """Detector rows and calibration rows of one test set: ``blocks`` lists of episode indices sharing one
+    fixed camera."""
+    tracks, oracle_noise, truth_of, errs, vecs, errs_noflip, hit, K = {}, {}, {}, [], [], [], [], None
+    plain = detector.Detector(detector.DetectorConfig(**{**det.cfg.__dict__, "flip": False}), det.model)
+    for i in [i for b in blocks for i in b]:
+        ep = s.episode(i)
+        cam = ep.cameras[camera]
+        uv, conf = det.track(cam, 0.0)
+        uv0, conf0 = plain.track(cam, 0.0)
+        uv_true, in_view, _ = labels.camera_labels(cam, ep.ee_pose)
+        ok = conf >= args.min_confidence
+        errs.append(np.linalg.norm(uv - uv_true, axis=1)[in_view & ok])
+        vecs.append((uv - uv_true)[in_view & ok])
+        errs_noflip.append(np.linalg.norm(uv0 - uv_true, axis=1)[in_view & (conf0 >= args.min_confidence)])
+        hit.append(ok[in_view])
+        tracks[i] = pool.Track(i, ep.ee_pose[:, :3, 3], np.where(ok[:, None], uv, np.nan))
+        oracle_noise[i] = np.where(in_view[:, None], rng.normal(0.0, 1.0, uv_true.shape), np.nan)
+        truth_of[i], K, W, H = cam.pose[0], cam.K[0], cam.width, cam.height
+    e, v, e0 = np.concatenate(errs), np.concatenate(vecs), np.concatenate(errs_noflip)
+    det_rows.append(
+        [
+            name,
+            len(e),
+            f"{np.median(e):.2f} / {np.percentile(e, 90):.2f}",
+            f"{v[:, 0].mean():+.2f}, {v[:, 1].mean():+.2f}",
+        ]
+        + [f"{np.median(e0):.2f} / {np.percentile(e0, 90):.2f}", f"{np.concatenate(hit).mean():.0%}"]
+    )
+    bias = det.systematic_px(W)
+    sigma = float(np.median(e)) / np.sqrt(2 * np.log(2))  # 2D Gaussian noise with the detector's median error
+    oracle = {}
+    for i, t in tracks.items():
+        uv_true = geometry.project(K, truth_of[i], t.p_base)[0]
+        oracle[i] = pool.Track(i, t.p_base, uv_true + oracle_noise[i] * sigma)
+    for n in GROUPS:
+        groups = [b[k : k + n] for b in blocks for k in range(0, len(b) - n + 1, n)]
+        if not groups:
+            continue
+        for estimate in (False, True):
+            rot, tr, foc, ok_err, o_rot, o_tr, o_foc, refused = [], [], [], [], [], [], [], Counter()
+            for g in groups:
+                truth = truth_of[g[0]]
+                o = pool.calibrate_group([oracle[i] for i in g], K, W, H, estimate, Gates(), "oracle", bias)
+                if o.T_base_cam is not None:
+                    a, b = err(o.T_base_cam, truth)
+                    o_rot.append(a)
+                    o_tr.append(b)
+                    o_foc.append(abs(o.K[0, 0] / K[0, 0] - 1) * 100)
+                r = pool.calibrate_group([tracks[i] for i in g], K, W, H, estimate, Gates(), f"{name}-{g[0]}", bias)
+                if not r.ok:
+                    refused[gate_name(r.message)] += 1
+                if r.T_base_cam is not None:
+                    a, b = err(r.T_base_cam, truth)
+                    rot.append(a)
+                    tr.append(b)
+                    foc.append(abs(r.K[0, 0] / K[0, 0] - 1) * 100)
+                    if r.ok:
+                        ok_err.append((a, b, foc[-1]))
+            passed = len(groups) - sum(refused.values())
+            ok_s = "-"
+            if ok_err:
+                a = np.array(ok_err)
+                ok_s = f"{a[:, 0].max():.2f} / {a[:, 1].max():.1f}" + (f" / {a[:, 2].max():.1f} %" if estimate else "")
+            oracle_s = f"{med(o_rot)} / {med(o_tr, '.1f')}" + (f" / {med(o_foc, '.1f')} %" if estimate else "")
+            cal_rows.append(
+                [name, n, "estimated" if estimate else "known", f"{passed}/{len(groups)}"]
+                + [", ".join(f"{k} {m}" for k, m in refused.most_common(2)) or "-"]
+                + [med(rot), med(tr, ".1f"), med(foc, ".1f") if estimate else "-", ok_s, oracle_s]
+            )
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=96, help="Render and network size (px).")
-    ap.add_argument("--max-steps", type=int, default=50)
-    ap.add_argument("--train-episodes", type=int, default=3, help="Per training task.")
-    ap.add_argument("--test-episodes", type=int, default=4, help="Per held-out task.")
-    ap.add_argument("--steps", type=int, default=800, help="Detector training steps.")
+    ap.add_argument("--max-steps", type=int, default=50, help="Meta-world episode length.")
+    ap.add_argument("--train-episodes", type=int, default=2, help="Per Meta-world training task.")
+    ap.add_argument("--test-episodes", type=int, default=4, help="Per held-out Meta-world task.")
+    ap.add_argument("--robosuite-train-episodes", type=int, default=4, help="Per training robot.")
+    ap.add_argument("--robosuite-blocks", type=int, default=1, help="Test camera draws (20 episodes each).")
+    ap.add_argument("--steps", type=int, default=1500, help="Detector training steps.")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--min-confidence", type=float, default=0.5)
     ap.add_argument("--cache", default="/tmp/e2data-bench-calibrate-fixed")
@@ -99,115 +256,67 @@ def main():
     args = ap.parse_args()
     cache = Path(args.cache) / f"s{args.size}-m{args.max_steps}"
     cache.mkdir(parents=True, exist_ok=True)
-    train = store(cache / f"train-{args.train_episodes}.zarr", TRAIN_TASKS, args.train_episodes, TRAIN_CAMERAS, args)
-    test = store(cache / f"test-{args.test_episodes}.zarr", HELD_OUT_TASKS, args.test_episodes, TEST_CAMERAS, args)
+    mw = "".join(c[6:] or "0" for c in TRAIN_CAMERAS)
+    train = [metaworld_store(cache / f"mw-train-{args.train_episodes}-c{mw}.zarr", TRAIN_TASKS, args.train_episodes,
+                             TRAIN_CAMERAS, args)]  # fmt: skip
+    train += [
+        robosuite_store(cache / f"rs-train-{r}-{args.robosuite_train_episodes}.zarr", r, args.robosuite_train_episodes,
+                        args, seed=1)
+        for r in TRAIN_ROBOTS
+    ]  # fmt: skip
+    mw_test = metaworld_store(cache / f"test-{args.test_episodes}.zarr", HELD_OUT_TASKS, args.test_episodes,
+                              TEST_CAMERAS, args)  # fmt: skip
+    n_rs = BLOCK * args.robosuite_blocks
+    rs_test = robosuite_store(cache / f"rs-test-{TEST_ROBOT}-{n_rs}.zarr", TEST_ROBOT, n_rs, args, seed=2, block=BLOCK)
 
-    ck = cache / f"det-{args.train_episodes}-{args.steps}.pt"
-    t0 = time.perf_counter()
+    ck = cache / f"det-{args.train_episodes}-{args.robosuite_train_episodes}-{args.steps}.pt"
+    t0 = time.process_time()
     if ck.exists():  # trained by an earlier run with these options
         det = detector.load(str(ck))
-        summary = {"train_frames": "?", "validation": det.cfg.validation}
+        summary = {"train_frames": "?", "validation": det.cfg.validation, "cpu_s": None}
     else:
-        opts = detector_train.TrainOptions(
-            stores=[train], cameras=list(TRAIN_CAMERAS), size=args.size, steps=args.steps, threads=args.threads
-        )
+        opts = detector_train.TrainOptions(stores=train, size=args.size, steps=args.steps, threads=args.threads)
         det, summary = detector_train.train(opts)
+        summary["cpu_s"] = time.process_time() - t0
         detector.save(str(ck), det.cfg, det.model)
-    t_train = time.perf_counter() - t0
 
-    s = open_store(test)
-    order = interleaved(s)
     det_rows, cal_rows = [], []
     rng = np.random.default_rng(0)
+    s = open_store(mw_test)
+    order = interleaved(s)
     for c in TEST_CAMERAS:
-        tracks, exact, errs, hit, false, truth = {}, {}, [], [], [], None
-        for i in order:
-            ep = s.episode(i)
-            cam = ep.cameras[c]
-            uv, conf = det.track(cam, 0.0)
-            uv_true, in_view, _ = labels.camera_labels(cam, ep.ee_pose)
-            ok = conf >= args.min_confidence
-            errs.append(np.linalg.norm(uv - uv_true, axis=1)[in_view & ok])
-            hit.append(ok[in_view])
-            false.append(ok[~in_view])
-            tracks[i] = pool.Track(i, ep.ee_pose[:, :3, 3], np.where(ok[:, None], uv, np.nan))
-            noisy = uv_true + rng.normal(0.0, 1.0, uv_true.shape)  # scaled below to the detector's median error
-            exact[i] = (ep.ee_pose[:, :3, 3], np.where(in_view[:, None], noisy, np.nan))
-            truth, K, W, H = cam.pose[0], cam.K[0], cam.width, cam.height
-        e = np.concatenate(errs)
-        fa = np.concatenate(false)
-        det_rows.append(
-            [
-                c,
-                "trained on" if c in TRAIN_CAMERAS else "never seen",
-                len(e),
-                fmt(np.median(e)),
-                fmt(np.percentile(e, 90)),
-                f"{np.concatenate(hit).mean():.0%}",
-                f"{fa.mean():.0%}" if len(fa) else "-",
-            ]
-        )
-        bias = det.systematic_px(W)
-        sigma = float(np.median(e)) / np.sqrt(2 * np.log(2))  # Gaussian 2D noise with the detectors' median
-        oracle = {}
-        for i, (p, uv) in exact.items():
-            uv_true = geometry.project(K, truth, p)[0]
-            oracle[i] = pool.Track(i, p, np.where(np.isfinite(uv), uv_true + (uv - uv_true) * sigma, np.nan))
-        for n in GROUPS:
-            groups = [order[k : k + n] for k in range(0, len(order) - n + 1, n)]
-            if not groups:
-                continue
-            for estimate in (False, True):
-                rot, tr, foc, passed, o_rot, o_tr = [], [], [], 0, [], []
-                for g in groups:
-                    o = pool.calibrate_group([oracle[i] for i in g], K, W, H, estimate, Gates(), "oracle", bias)
-                    if o.T_base_cam is not None:
-                        a, b = err(o.T_base_cam, truth)
-                        o_rot.append(a)
-                        o_tr.append(b)
-                    r = pool.calibrate_group([tracks[i] for i in g], K, W, H, estimate, Gates(), f"{c}-{g[0]}", bias)
-                    passed += r.ok
-                    if r.T_base_cam is not None:
-                        a, b = err(r.T_base_cam, truth)
-                        rot.append(a)
-                        tr.append(b)
-                        foc.append(abs(r.K[0, 0] / K[0, 0] - 1) * 100)
-                cal_rows.append(
-                    [
-                        c,
-                        n,
-                        "estimated" if estimate else "known",
-                        f"{passed}/{len(groups)}",
-                        fmt(np.median(rot) if rot else None),
-                        fmt(np.median(tr) if tr else None, ".1f"),
-                        fmt(np.median(foc) if (foc and estimate) else None, ".1f"),
-                        f"{fmt(np.median(o_rot) if o_rot else None)} / {fmt(np.median(o_tr) if o_tr else None, '.1f')}",
-                    ]
-                )
+        view = "trained on" if c in TRAIN_CAMERAS else "never seen"
+        evaluate_set(f"Meta-world {c} ({view})", s, c, [order], det, args, det_rows, cal_rows, rng)
+    s = open_store(rs_test)
+    blocks = [list(range(k, min(k + BLOCK, len(s)))) for k in range(0, len(s), BLOCK)]
+    evaluate_set(f"robosuite {TEST_ROBOT} agentview", s, "agentview", blocks, det, args, det_rows, cal_rows, rng)
+
     val = summary["validation"]
+    cpu = f", {summary['cpu_s']:.0f} s CPU" if summary.get("cpu_s") else ""
     body = (
-        f"Detector: trained {args.steps} steps on {summary['train_frames']} frames ({', '.join(TRAIN_TASKS)}; "
-        f"cameras {', '.join(TRAIN_CAMERAS)}) at {args.size} px, {t_train:.0f} s on {args.threads} thread(s); "
-        f"held-out training episodes: median {fmt(val.get('median_px'))} px, p90 {fmt(val.get('p90_px'))} px. "
-        f"Tested on {len(order)} episodes of {', '.join(HELD_OUT_TASKS)} (max {args.max_steps} steps).\n\n"
-        + report.table(["camera", "view", "frames", "median px", "p90 px", "detected", "false detections"], det_rows)
+        f"Detector: trained {args.steps} steps on {summary['train_frames']} frames at {args.size} px{cpu} "
+        f"({args.threads} thread): Meta-world {', '.join(TRAIN_TASKS)} ({args.train_episodes} episodes each, "
+        f"cameras {', '.join(TRAIN_CAMERAS)}) and robosuite Lift with {', '.join(TRAIN_ROBOTS)} "
+        f"({args.robosuite_train_episodes} episodes each, agentview drawn per episode); held-out training "
+        f"episodes: median {fmt(val.get('median_px'))} px, p90 {fmt(val.get('p90_px'))} px. Tested on "
+        f"Meta-world {', '.join(HELD_OUT_TASKS)} ({args.test_episodes} episodes each, max {args.max_steps} "
+        f"steps) and robosuite Lift with {TEST_ROBOT} ({n_rs} episodes, one agentview draw per {BLOCK}).\n\n"
+        + report.table(
+            ["test set", "frames", "median / p90 px", "mean error (u, v) px", "without the flip: median / p90 px"]
+            + ["detected"],
+            det_rows,
+        )
         + "\n\n"
         + report.table(
-            [
-                "camera",
-                "episodes pooled",
-                "focal",
-                "groups passing the gates",
-                "rotation error deg",
-                "translation error mm",
-                "focal error %",
-                "same groups, exact projections + noise: deg / mm",
-            ],
+            ["test set", "episodes pooled", "focal", "groups passing the gates", "refused by"]
+            + ["rotation error deg", "translation error mm", "focal error %", "worst passed: deg / mm (/ focal)"]
+            + ["exact projections + noise: deg / mm (/ focal)"],
             cal_rows,
         )
-        + "\n\nErrors are medians over every group that produced a pose (passed or refused by the gates). The "
-        "last column solves the same groups from the true projections with Gaussian noise of the detector's "
-        "median error: what the pooled geometry allows without the detector's systematic error.\n"
+        + "\n\nErrors are medians over every group that produced a pose (passed or refused by the gates); "
+        "'worst passed' is the largest error among the groups the gates passed. The last column solves the same "
+        "groups from the true projections with Gaussian noise of the detector's median error: what the pooled "
+        "geometry allows without the detector's systematic error.\n"
     )
     report.emit(args, "bench_calibrate_fixed", "`calibrate`: fixed cameras from a learned end-effector detector", body)
 

@@ -127,17 +127,18 @@ def test_augmentation_moves_the_label_with_the_image():
     for b, (u, v) in enumerate(uv.tolist()):
         yy, xx = torch.meshgrid(torch.arange(S), torch.arange(S), indexing="ij")
         x[b] = torch.exp(-((xx - u) ** 2 + (yy - v) ** 2) / (2 * 1.5**2))  # a blob at the label
-    y, uv2, vis = augment.affine(x, uv, torch.ones(4, dtype=torch.bool), gen)
     yy, xx = torch.meshgrid(torch.arange(S), torch.arange(S), indexing="ij")
-    for b in range(4):
-        if vis[b]:  # the blob is at the moved label: bright there, centred on it
-            heat = y[b, 0]
-            u, v = uv2[b]
-            near = ((xx - u) ** 2 + (yy - v) ** 2) <= 16
-            centre = torch.stack([(heat * near * xx).sum(), (heat * near * yy).sum()]) / (heat * near).sum()
-            assert torch.linalg.norm(centre - uv2[b]) < 0.35, (b, centre, uv2[b])
-            assert float(heat[int(round(float(v))), int(round(float(u)))]) > 0.5
-    assert not torch.equal(uv2, uv)  # it did move them
+    for mirror in (0.0, 1.0):  # never / always mirrored left-right as well
+        y, uv2, vis = augment.affine(x, uv, torch.ones(4, dtype=torch.bool), gen, mirror=mirror)
+        for b in range(4):
+            if vis[b]:  # the blob is at the moved label: bright there, centred on it
+                heat = y[b, 0]
+                u, v = uv2[b]
+                near = ((xx - u) ** 2 + (yy - v) ** 2) <= 16
+                centre = torch.stack([(heat * near * xx).sum(), (heat * near * yy).sum()]) / (heat * near).sum()
+                assert torch.linalg.norm(centre - uv2[b]) < 0.35, (mirror, b, centre, uv2[b])
+                assert float(heat[int(round(float(v))), int(round(float(u)))]) > 0.5
+        assert not torch.equal(uv2, uv)  # it did move them
     out, _, _ = augment.augment(x, uv, torch.ones(4, dtype=torch.bool), gen)
     assert out.shape == x.shape and 0.0 <= float(out.min()) and float(out.max()) <= 1.0
 
@@ -157,6 +158,32 @@ def test_decode_and_pixel_mapping_are_exact():
     p = np.array([[0.0, 0.0], [127.0, 95.0], [40.3, 17.9]])
     q = to_input(p, 128, 96, S)
     assert np.allclose(q[0], [-0.25, (0.5 * S / 96) - 0.5]) and np.allclose(to_stored(q, 128, 96, S), p)
+
+
+def test_test_time_flip_maps_the_mirror_detection_back_exactly():
+    """``Detector.predict`` with ``flip``: a network that finds the bright 2x2 block of the image answers at its
+    centre on the image and on its mirror image; mapped back (u -> S-1-u) the two agree to float precision, so
+    their mean is that centre (a mapping half a pixel off, u -> S-u, would move it by 0.5 px)."""
+    import torch
+
+    from e2data.calibration import detector
+
+    S = 32
+
+    class Brightest(torch.nn.Module):  # heatmap logits: 40 x the mean intensity of each 2x2 cell
+        def forward(self, x):
+            cells = torch.nn.functional.avg_pool2d(x.mean(1, keepdim=True), 2).flatten(1) * 40.0
+            return torch.cat([cells, torch.full((len(x), 1), -50.0)], 1)
+
+    x = torch.zeros(2, 3, S, S)
+    x[0, :, 10:12, 4:6] = 1.0  # cell (x=2, y=5): centre (4.5, 10.5) input px
+    x[1, :, 20:22, 26:28] = 1.0  # cell (x=13, y=10): centre (26.5, 20.5)
+    cfg = detector.DetectorConfig(size=S, width=8, flip=True)
+    uv, conf = detector.Detector(cfg, Brightest()).predict(x)
+    assert torch.allclose(uv, torch.tensor([[4.5, 10.5], [26.5, 20.5]], dtype=uv.dtype), atol=1e-4), uv
+    assert (conf > 0.99).all()
+    mirrored = detector.Detector(cfg, Brightest()).predict(torch.flip(x, dims=[3]))[0]
+    assert torch.allclose(mirrored[:, 0], (S - 1) - uv[:, 0], atol=1e-4) and torch.allclose(mirrored[:, 1], uv[:, 1])
 
 
 # ------------------------------------------------------------------ the weights-only checkpoint

@@ -3,8 +3,10 @@
 ``augment(x, uv, visible, gen)``: ``x`` (B,3,S,S) float in [0, 1], ``uv`` (B,2) labels in input px
 (pixel-centre convention), ``visible`` (B,) bool. Per sample:
 
-* framing: a random affine (scale 0.8-1.25, shift +-10 % of S, rotation +-12 degrees) applied to the image
-  and to its label; a label that leaves the image becomes not visible;
+* framing: a random affine (scale 0.8-1.25, shift +-10 % of S, rotation +-12 degrees, and for half of the
+  samples a left-right mirror) applied to the image and to its label; a label that leaves the image becomes
+  not visible. The mirror makes the network's answer on an image and on its mirror image agree, so a
+  detector can average the two (``Detector.detect``'s test-time flip);
 * colour: brightness x0.6-1.4, contrast x0.6-1.4, saturation x0.4-1.6, per-channel gain x0.85-1.15;
 * blur: half of the samples, a Gaussian of sigma 0.3-1.5 px;
 * noise: Gaussian, sigma 0-0.04.
@@ -21,7 +23,8 @@ def _uniform(gen, n, lo, hi):
     return lo + (hi - lo) * torch.rand(n, generator=gen)
 
 
-def affine(x, uv, visible, gen):
+def affine(x, uv, visible, gen, mirror: float = 0.5):
+    """The framing part (see the module docstring); ``mirror``: the share of samples mirrored left-right."""
     import math
 
     import torch
@@ -32,7 +35,9 @@ def affine(x, uv, visible, gen):
     a = torch.deg2rad(_uniform(gen, B, -12.0, 12.0))
     t = _uniform(gen, (B, 2), -0.2, 0.2)  # normalised units (2 = the image): +-10 % of S
     # output (normalised) -> input (normalised): p_in = A p_out + t, A = R(a) / s
+    m = torch.where(torch.rand(B, generator=gen) < mirror, -1.0, 1.0)  # -1: x -> -x (u -> S-1-u)
     A = torch.stack([torch.cos(a), -torch.sin(a), torch.sin(a), torch.cos(a)], 1).reshape(B, 2, 2) / s[:, None, None]
+    A = A * torch.stack([m, torch.ones(B)], 1)[:, None, :]  # R(a) / s @ diag(m, 1)
     theta = torch.cat([A, t[:, :, None]], 2)
     grid = F.affine_grid(theta, list(x.shape), align_corners=False)
     x = F.grid_sample(x, grid, mode="bilinear", padding_mode="reflection", align_corners=False)

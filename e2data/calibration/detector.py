@@ -46,6 +46,7 @@ class DetectorConfig:
     steps: int = 0
     seed: int = 0
     validation: dict = field(default_factory=dict)  # held-out pixel error of the trained network
+    flip: bool = False  # trained with left-right mirrored samples: detect also on the mirror image and average
 
     @classmethod
     def from_dict(cls, d: dict) -> DetectorConfig:
@@ -158,10 +159,27 @@ class Detector:
         with torch.no_grad():
             for a in range(0, T, batch):
                 x = torch.from_numpy(resize(frames[a : a + batch], S)).permute(0, 3, 1, 2).float() / 255.0
-                u, c = decode(self.model(x), S)
+                u, c = self.predict(x)
                 uv[a : a + batch] = to_stored(u.double().numpy(), W, H, S)
                 conf[a : a + batch] = c.double().numpy()
         return uv, conf
+
+    def predict(self, x):
+        """(B,3,S,S) float in [0, 1] -> (uv (B,2) network-input px, confidence (B,)), torch. With ``cfg.flip``
+        the mean of the detection in the image and, mapped back (u -> S-1-u), in its mirror image, where both
+        are confident, and the lower of the two confidences: a network trained on mirrored samples errs on
+        the two in opposite directions wherever its error comes from the image's handedness."""
+        import torch
+
+        S = self.cfg.size
+        uv, conf = decode(self.model(x), S)
+        if not self.cfg.flip:
+            return uv, conf
+        uv_m, conf_m = decode(self.model(torch.flip(x, dims=[3])), S)
+        uv_m = torch.stack([(S - 1) - uv_m[:, 0], uv_m[:, 1]], 1)
+        both = (conf >= 0.5) & (conf_m >= 0.5)
+        mean = torch.where(both[:, None], (uv + uv_m) / 2, torch.where((conf >= conf_m)[:, None], uv, uv_m))
+        return mean, torch.minimum(conf, conf_m)
 
     def systematic_px(self, width: int) -> float | None:
         """The error to assume shared by this detector's detections in an image ``width`` px wide: its

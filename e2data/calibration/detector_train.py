@@ -172,7 +172,7 @@ def evaluate(det: Detector, smp: Samples, which: np.ndarray, min_confidence: flo
     with torch.no_grad():
         for a in range(0, len(idx), 128):
             x = torch.from_numpy(smp.images[idx[a : a + 128]]).permute(0, 3, 1, 2).float() / 255.0
-            u, c = decode(det.model(x), S)
+            u, c = det.predict(x)
             uv_in[a : a + 128], conf[a : a + 128] = u.double().numpy(), c.double().numpy()
     wh = smp.wh[idx]
     pred = to_stored(uv_in, wh[:, 0], wh[:, 1], S)
@@ -207,7 +207,13 @@ def train(
     gen = torch.Generator().manual_seed(opts.seed)
     cameras = sorted({c["camera"] for c in smp.checks})
     cfg = DetectorConfig(
-        size=opts.size, width=opts.width, cameras=cameras, stores=list(opts.stores), steps=opts.steps, seed=opts.seed
+        size=opts.size,
+        width=opts.width,
+        cameras=cameras,
+        stores=list(opts.stores),
+        steps=opts.steps,
+        seed=opts.seed,
+        flip=True,
     )
     model = build(cfg)
     optim = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=1e-4)
