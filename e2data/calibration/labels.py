@@ -15,9 +15,12 @@ inverted) teaches the detector the wrong place, so every (store, camera) is chec
   around it) should follow it: for two frames a, b with labels at least ``2 * window`` apart, the patch at
   a's label in a looks more like the patch at b's label in b than like what replaced either (the same place
   in the other frame). ``score`` is the fraction of such moves where it does; ``chance`` the same fraction
-  for labels shifted by ``RING`` windows (the median of 8 directions: the arm beside the end-effector
-  follows it too, the background does not). Right labels score well above chance; a flipped K or a
-  transposed pose puts the labels on unrelated places, which score like chance (or have no label in view).
+  with every pair given the labels of another pair of the same camera (the median over ``SHUFFLES`` such
+  reassignments): labels spread over the image as the end-effector's are, but not where it is at that time.
+  Right labels score well above chance; a flipped K or a transposed pose puts the labels on unrelated
+  places, which score like chance (or have no label in view). (Labels moved a few windows aside would not
+  do as chance: the arm and a large gripper beside the end-effector point follow it too, and the point
+  itself, between the fingers, often shows the background through them.)
 
 ``ok`` needs ``score >= MIN_SCORE`` and ``score >= chance + MIN_LIFT`` over ``MIN_PAIRS`` moves (the mask
 check: ``score >= MIN_MASK_SCORE``). It catches gross errors, not pixels. Cost: a few resized frames per
@@ -38,7 +41,7 @@ MASK_RADIUS = 2  # px at the stored resolution
 MIN_SCORE = 0.3
 MIN_LIFT = 0.2
 MIN_PAIRS = 10
-RING = 3.0  # windows: the offsets at which the chance level of the motion check is measured
+SHUFFLES = 8  # reassignments of the labels to other pairs at which the chance level of the motion check is measured
 MIN_MASK_SCORE = 0.5  # the gripper may be occluded in some frames
 
 
@@ -97,7 +100,7 @@ class LabelCheck:
             return f"{self.score:.0%} of {self.pairs} labels in view on the gripper (robot mask)"
         return (
             f"the image at the label follows the end-effector in {self.score:.0%} of {self.pairs} moves "
-            f"({self.chance:.0%} {RING:g} windows beside it)"
+            f"({self.chance:.0%} with the labels of other moves)"
         )
 
 
@@ -108,28 +111,31 @@ def _patch(img: np.ndarray, uv: np.ndarray, r: int) -> np.ndarray:
     return np.pad(img, ((r, r), (r, r), (0, 0)), mode="edge")[v : v + 2 * r + 1, u : u + 2 * r + 1]
 
 
-def follows(pairs, r: int, offset=(0.0, 0.0)) -> float:
+def follows(pairs, r: int, labels_of=None) -> float:
     """Fraction of ``pairs`` (image a, image b, label a, label b) where the patch at label a in a is closer to
-    the patch at label b in b than to what replaced either of them (label a in b, label b in a), every
-    label shifted by ``offset`` px."""
-    d = np.asarray(offset, dtype=np.float64)
+    the patch at label b in b than to what replaced it (label a in b, label b in a); with ``labels_of`` (a list
+    of (label a, label b)), pair k is given the labels ``labels_of[k]`` instead of its own."""
     hits = []
-    for fa, fb, ua, ub in pairs:
-        pa, pb = _patch(fa, ua + d, r), _patch(fb, ub + d, r)
-        replaced = min(np.abs(pa - _patch(fb, ua + d, r)).mean(), np.abs(pb - _patch(fa, ub + d, r)).mean())
+    for k, (fa, fb, ua, ub) in enumerate(pairs):
+        if labels_of is not None:
+            ua, ub = labels_of[k]
+        pa, pb = _patch(fa, ua, r), _patch(fb, ub, r)
+        replaced = min(np.abs(pa - _patch(fb, ua, r)).mean(), np.abs(pb - _patch(fa, ub, r)).mean())
         hits.append(np.abs(pa - pb).mean() < replaced)
     return float(np.mean(hits)) if hits else 0.0
 
 
 def motion_check(pairs, window: int) -> LabelCheck:
     """``pairs``: (image a, image b, label a, label b): images (H,W,3) float in [0, 1] of one fixed camera,
-    labels in px, at least ``2 * window`` px apart. ``chance``: the median of ``follows`` at 8 offsets of
-    ``RING`` windows around the labels."""
+    labels in px, at least ``2 * window`` px apart. ``chance``: the median of ``follows`` with the labels of
+    pair k + s given to pair k, for ``SHUFFLES`` shifts s spread over the pairs."""
     if not pairs:
         return LabelCheck("motion", 0.0, 0.0, 0)
-    ring = [RING * window * np.array([np.cos(a), np.sin(a)]) for a in np.arange(8) * np.pi / 4]
-    chance = float(np.median([follows(pairs, window, d) for d in ring]))
-    return LabelCheck("motion", follows(pairs, window), chance, len(pairs))
+    n = len(pairs)
+    shifts = sorted({max(1, round(j * n / (SHUFFLES + 1))) % n for j in range(1, SHUFFLES + 1)} - {0})
+    own = [(p[2], p[3]) for p in pairs]
+    chance = float(np.median([follows(pairs, window, own[s:] + own[:s]) for s in shifts])) if shifts else 1.0
+    return LabelCheck("motion", follows(pairs, window), chance, n)
 
 
 def mask_check(on_gripper: np.ndarray) -> LabelCheck:
