@@ -6,7 +6,9 @@ track is short and often nearly a line, the pooled tracks cover the workspace. P
 1. every episode's detections ``uv`` (T,2) px (NaN = none) are paired with the end-effector points (the origin
    of ``T_base_ee``, base frame, metres) and pooled;
 2. RANSAC PnP (``pnp.calibrate_fixed``; with ``estimate`` a focal sweep first), then a soft-L1 refinement of
-   the inliers (``pnp.refine``; the focal length free with ``estimate``);
+   the inliers (``pnp.refine``; the focal length free with ``estimate``), repeated on the detections within 3
+   robust sigmas of the refined pose (``_solve``): RANSAC's threshold lets through wrong detections a few px
+   off that a detector makes in some frames;
 3. each episode's detections are reprojected through the group's pose: an episode whose median error exceeds
    ``Gates.max_episode_px`` (or with fewer than half its detections within the RANSAC threshold) does not
    belong to the pose (the camera moved, or the detections are wrong) and is set aside; the group is solved
@@ -44,6 +46,10 @@ METHOD_POOLED = "pooled pnp of end-effector detections"
 MAX_ROUNDS = 4
 BIAS_MIN_PX = 0.25  # smallest systematic detection error assumed by the distortion gate
 BLOCKS_MIN = 8  # jackknife blocks: episodes when there are this many, else stretches of steps
+ROBUST_ROUNDS = 2  # refinements on the detections near the previous pose (``_solve``)
+INLIER_SIGMAS = 3.0  # their threshold, in robust sigmas of the reprojection error ...
+MIN_INLIER_PX = 1.0  # ... and at least this many px
+MEDIAN_PER_SIGMA = 1.1774  # median length of a 2D isotropic Gaussian error, in sigmas: sqrt(2 ln 2)
 
 
 @dataclass
@@ -118,7 +124,11 @@ def _pooled(tracks: list[Track]):
 
 
 def _solve(tracks: list[Track], K, width, height, estimate: bool, reproj_px: float):
-    """RANSAC PnP and the robust refinement of the pooled tracks: (Refined, inlier count) or None."""
+    """RANSAC PnP and the robust refinement of the pooled tracks: (Refined, inlier mask over ``_pooled``'s
+    points) or None. The refinement runs ``ROBUST_ROUNDS`` times, each on the detections within
+    ``INLIER_SIGMAS`` robust sigmas (at least ``MIN_INLIER_PX``) of the previous pose, with that sigma as the
+    soft-L1 scale: a detector's wrong detections (a few px off: another part of the arm, the object in the
+    hand) pass RANSAC's threshold, which must allow for the pose of a first, rough solve."""
     import cv2
 
     obj, img = _pooled(tracks)
@@ -132,7 +142,15 @@ def _solve(tracks: list[Track], K, width, height, estimate: bool, reproj_px: flo
     if inl.sum() < 6:
         return None
     ref = pnp.refine(obj[inl], img[inl], r.K, rvec, T_cam_base[:3, 3], focal=estimate, scale_px=max(r.rms_px, 0.5))
-    return ref, int(inl.sum())
+    for _ in range(ROBUST_ROUNDS):
+        err = _errors(obj, img, ref.K, _pose(ref))
+        sigma = max(float(np.median(err[inl])) / MEDIAN_PER_SIGMA, 0.05)
+        new = err < max(INLIER_SIGMAS * sigma, MIN_INLIER_PX)
+        if new.sum() < 6:
+            break
+        inl = new
+        ref = pnp.refine(obj[inl], img[inl], ref.K, ref.rvec, ref.tvec, focal=estimate, scale_px=sigma)
+    return ref, inl
 
 
 def _blocks(tracks: list[Track]) -> np.ndarray:
@@ -217,10 +235,10 @@ def calibrate_group(
         if sol is None:
             out.message = "PnP found no pose consistent with the detections"
             return out
-    ref, n_inl = sol
+    ref, inl = sol
+    n_inl = int(inl.sum())
     obj, img = _pooled([by_ep[e] for e in kept])
     out.T_base_cam, out.K, out.rms_px = _pose(ref), ref.K, ref.rms_px
-    inl = _errors(obj, img, ref.K, out.T_base_cam) < reproj_px
     jk = pnp.block_jackknife(
         obj[inl], img[inl], _blocks([by_ep[e] for e in kept])[inl], ref, estimate, max(ref.rms_px, 0.5)
     )
@@ -235,16 +253,15 @@ def calibrate_group(
     if fail is None and estimate:
         fail = gates.focal_estimated(float(ref.K[0, 0]), width, out.focal_std_rel, g)
     if fail is None and not estimate:
-        fail = _focal_check(out, [by_ep[e] for e in kept], ref, g)
+        fail = _focal_check(out, obj[inl], img[inl], ref, g)
     out.ok, out.message = fail is None, fail or ""
     return out
 
 
-def _focal_check(out: GroupResult, tracks: list[Track], ref: pnp.Refined, g: Gates) -> str | None:
-    """With K known: refine once more with the focal length free and compare (``gates.focal_agrees``)."""
-    obj, img = _pooled(tracks)
-    inl = _errors(obj, img, ref.K, out.T_base_cam) < max(2.0, 2 * g.max_pnp_px)
-    free = pnp.refine(obj[inl], img[inl], ref.K, ref.rvec, ref.tvec, focal=True, scale_px=max(ref.rms_px, 0.5))
+def _focal_check(out: GroupResult, obj, img, ref: pnp.Refined, g: Gates) -> str | None:
+    """With K known: refine the inliers ``obj``/``img`` once more with the focal length free and compare
+    (``gates.focal_agrees``)."""
+    free = pnp.refine(obj, img, ref.K, ref.rvec, ref.tvec, focal=True, scale_px=max(ref.rms_px, 0.5))
     f0, f1 = float(ref.K[0, 0]), float(free.K[0, 0])
     out.focal_check = {"store_px": f0, "detections_px": f1, "std_rel": free.focal_std_rel}
     return gates.focal_agrees(f0, f1, free.focal_std_rel, g)
