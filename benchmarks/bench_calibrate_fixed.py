@@ -273,7 +273,7 @@ def main():
     t0 = time.process_time()
     if ck.exists():  # trained by an earlier run with these options
         det = detector.load(str(ck))
-        summary = {"train_frames": "?", "validation": det.cfg.validation, "cpu_s": None}
+        summary = {"train_frames": f"the frames of {ck.name} (cached)", "validation": det.cfg.validation}
     else:
         opts = detector_train.TrainOptions(stores=train, size=args.size, steps=args.steps, threads=args.threads)
         det, summary = detector_train.train(opts)
