@@ -273,7 +273,7 @@ def main():
     t0 = time.process_time()
     if ck.exists():  # trained by an earlier run with these options
         det = detector.load(str(ck))
-        summary = {"train_frames": f"the frames of {ck.name} (cached)", "validation": det.cfg.validation}
+        summary = {"train_frames": None, "validation": det.cfg.validation}
     else:
         opts = detector_train.TrainOptions(stores=train, size=args.size, steps=args.steps, threads=args.threads)
         det, summary = detector_train.train(opts)
@@ -294,7 +294,7 @@ def main():
     val = summary["validation"]
     cpu = f", {summary['cpu_s']:.0f} s CPU" if summary.get("cpu_s") else ""
     body = (
-        f"Detector: trained {args.steps} steps on {summary['train_frames']} frames at {args.size} px{cpu} "
+        f"Detector: trained {args.steps} steps on {summary['train_frames'] or 'the'} frames at {args.size} px{cpu} "
         f"({args.threads} thread): Meta-world {', '.join(TRAIN_TASKS)} ({args.train_episodes} episodes each, "
         f"cameras {', '.join(TRAIN_CAMERAS)}) and robosuite Lift with {', '.join(TRAIN_ROBOTS)} "
         f"({args.robosuite_train_episodes} episodes each, agentview drawn per episode); held-out training "
