@@ -364,7 +364,8 @@ def test_fixed_camera_recovered_by_a_detector_learned_from_calibrated_episodes(f
     assert out["written"] == "v001" and [r["episode"] for r in out["results"]] == held
     rec = out["results"][0]["cameras"]["corner"]
     assert rec["ok"] and rec["group"] == "metaworld" and rec["group_episodes"] == len(held)
-    assert rec["systematic_px"] == pytest.approx(px)  # the detector's measured error, carried into the gates
+    # the detector's measured error carried into the gates (or the group's own residual, where larger)
+    assert rec["systematic_px"] >= px - 1e-9
     rot, tr = err(np.array(rec["T_base_cam"]), T_true)
     # Tolerance from the detector's measured pixel error: bias_deg / bias_mm is how far the camera moves when
     # every detection carries an error as large as the detector's held-out median error (a shift, scale or

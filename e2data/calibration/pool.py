@@ -20,8 +20,9 @@ track is short and often nearly a line, the pooled tracks cover the workspace. P
    ``BLOCKS_MIN`` episodes), because a detector's error is shared within an episode and the Jacobian alone
    then promises far more than the pooled detections hold;
 5. the sensitivity to a systematic error (``pnp.distortion_sensitivity``): how far an affine distortion of the
-   detections by the error they may share (a detector's held-out median error, at least ``BIAS_MIN_PX``)
-   would move the camera. The 1-sigma of 4. shrinks
+   detections by the error they may share (a detector's held-out median error, at least ``BIAS_MIN_PX``, and
+   at least the median reprojection error of the group's own inliers: a detector is often worse on a scene
+   it never saw than on its held-out episodes) would move the camera. The 1-sigma of 4. shrinks
    with every detection added; a detector's bias does not, and on a short or distant track it dominates;
 6. the gates of ``gates.py`` on the pooled result (count, track spread, inlier share, reprojection RMS, 1-sigma
    uncertainty of rotation and position, the distortion sensitivity, the focal length: well determined when
@@ -244,7 +245,8 @@ def calibrate_group(
     )
     out.std_deg, out.std_mm = max(ref.std_deg, jk[0]), max(ref.std_mm, jk[1])
     out.focal_std_rel = None if not estimate else max(ref.focal_std_rel, jk[2])
-    amp = out.systematic_px = max(systematic_px or 0.0, BIAS_MIN_PX)
+    resid = float(np.median(_errors(obj[inl], img[inl], ref.K, out.T_base_cam)))
+    amp = out.systematic_px = max(systematic_px or 0.0, BIAS_MIN_PX, resid)  # this group's error, if larger
     out.bias_deg, out.bias_mm = pnp.distortion_sensitivity(obj[inl], ref.K, ref.rvec, ref.tvec, amp, estimate)
     out.inliers, out.detections, out.track_spread_m = n_inl, len(obj), pnp.track_spread(obj)
     fail = gates.pnp(n_inl, len(obj), ref.rms_px, out.track_spread_m, g, out.std_deg, out.std_mm)
