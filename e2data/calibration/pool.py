@@ -255,18 +255,22 @@ def calibrate_group(
     if fail is None and estimate:
         fail = gates.focal_estimated(float(ref.K[0, 0]), width, out.focal_std_rel, g)
     if fail is None and not estimate:
-        fail = _focal_check(out, obj[inl], img[inl], ref, g)
+        fail = _focal_check(out, obj[inl], img[inl], _blocks([by_ep[e] for e in kept])[inl], ref, g)
     out.ok, out.message = fail is None, fail or ""
     return out
 
 
-def _focal_check(out: GroupResult, obj, img, ref: pnp.Refined, g: Gates) -> str | None:
+def _focal_check(out: GroupResult, obj, img, blocks, ref: pnp.Refined, g: Gates) -> str | None:
     """With K known: refine the inliers ``obj``/``img`` once more with the focal length free and compare
-    (``gates.focal_agrees``)."""
-    free = pnp.refine(obj, img, ref.K, ref.rvec, ref.tvec, focal=True, scale_px=max(ref.rms_px, 0.5))
+    (``gates.focal_agrees``), its 1-sigma the larger of the Jacobian's and the block jackknife's (``blocks``
+    as ``_blocks``): a detector's error shared within an episode moves the preferred focal length further
+    than independent noise would."""
+    scale = max(ref.rms_px, 0.5)
+    free = pnp.refine(obj, img, ref.K, ref.rvec, ref.tvec, focal=True, scale_px=scale)
+    std = max(free.focal_std_rel, pnp.block_jackknife(obj, img, blocks, free, True, scale)[2])
     f0, f1 = float(ref.K[0, 0]), float(free.K[0, 0])
-    out.focal_check = {"store_px": f0, "detections_px": f1, "std_rel": free.focal_std_rel}
-    return gates.focal_agrees(f0, f1, free.focal_std_rel, g)
+    out.focal_check = {"store_px": f0, "detections_px": f1, "std_rel": std}
+    return gates.focal_agrees(f0, f1, std, g)
 
 
 def calibrate_groups(
