@@ -1,55 +1,86 @@
-"""The seed paper's embodiment-transfer table in miniature, on robosuite, with e2data's own trainer.
+"""The seed paper's embodiment-transfer table in miniature, on robosuite, with e2data's own trainer: one arm's
+policy zero-shot and few-shot on an arm it never saw, with and without multi-arm pretraining and robot masks.
 
 Paper (Table "Zero-shot and few-shot results on pick place task with a new embodiment", UR5 -> Fanuc): Ours 98 ->
-94 zero-shot while every other action space falls to 0; few-shot 98 against 50-92. Here:
+94 zero-shot while every other action space falls to 0; few-shot 98 against 50-92. Here, on --task (Lift):
 
-1. generate  --episodes scripted UR5e demonstrations of --task with the agentview camera randomised per episode
-             (store seed 0), and --fewshot-episodes of the new arm (--target, default Kinova3), also randomised
-             and recorded in the new embodiment's frames (base shifted and rotated, EE frame redefined, as in 4:
-             the few-shot data and the few-shot evaluation see the same embodiment);
-2. train     one policy per action space (ours, ee, be, ce): same store, network, steps, batch and seed;
-3. eval      each on UR5e (simulator seed 1: unseen scenes and camera draws), once as trained and once with the
-             frames changed as in 4 (same arm: what the frame change alone does);
-4. zero-shot each on the new arm with the base frame shifted and rotated and the EE frame redefined
-             (--base-shift/--base-rotate/--ee-rotate, as `e2data eval robosuite`). The default EE redefinition
-             is 90 deg about y (a tool axis convention change, z-forward vs x-forward): a turn about the
-             approach axis z would be invisible to 'ce' on Lift, whose cube is square and whose gripper is a
-             parallel jaw, so it would not test the redefinition at all;
-5. few-shot  each fine-tuned (resumed with the same optimiser, normalisation and learning rate) for
-             --finetune-steps on the new arm's demonstrations, evaluated as in 4.
+1. generate  --episodes scripted demonstrations of UR5e and of each --pretrain-robots arm, and --fewshot-episodes
+             of the new arm (--target, default Kinova3; never UR5e nor a pool arm), the agentview camera
+             randomised per episode (store seed 0), robot masks recorded in every store when a masked row is asked
+             (so masked and unmasked rows share the stores); the target's episodes are recorded in the changed
+             frames of 4, as its few-shot evaluation sees them;
+2. train     every row (``embodiment_transfer_table.rows``): action spaces ours and be x {UR5e only, UR5e only +
+             mask, multi-arm pretrain, multi-arm pretrain + mask} (--mask-robot none,arm), then ee and ce for
+             the best variant of ours (most zero-shot successes, then few-shot, then UR5e; or --best). UR5e only:
+             --steps on the UR5e store (today's settings). Multi-arm pretrain: --pretrain-steps on the mixture
+             of the pool stores and the UR5e store (equal weights per store: UR5e is in the mixture, the target
+             never), then --pretrain-finetune-steps on the UR5e store from those weights with a fresh optimiser
+             (``TrainConfig.init``). Same network, batch, lr, schedule and training seed 0 everywhere;
+3. eval      on UR5e (simulator seed 1: unseen scenes and camera draws), then zero-shot on the target with the
+             base frame shifted and rotated and the EE frame redefined (--base-shift/--base-rotate/--ee-rotate,
+             as ``e2data eval robosuite``; 90 deg about y by default: a turn about the approach axis z would be
+             invisible to 'ce' on Lift's square cube), then UR5e with the frames changed (the frame change alone);
+4. few-shot  each row's run resumed (optimiser, normalisation, its base lr held constant) for --finetune-steps
+             on the target's demonstrations, evaluated as the zero-shot cell.
 
---jobs N runs the generation shards and the action spaces in N processes (spawned; each with --threads torch
-threads); training starts as soon as the UR5e store is complete, fine-tuning waits for the new arm's store.
-Every phase's wall and CPU seconds are measured inside the process that ran it (CPU = process time of all its
-threads), so parallel phases overlap in wall time; the total wall time is reported apart.
+Rows run in priority order (``embodiment_transfer_table.variants``): ours before be, ee/ce last; within a space the
+masked UR5e-only row, the masked pretrained row, the unmasked pretrained row, then today's unmasked UR5e-only row.
+--only runs part of the table (shell patterns over row keys: ``ours/*``, ``*/pretrain-arm``, ``ee/best``).
+Every phase is resumable: re-running with the same --work reuses finished stores (a generation resumes), training
+(resumed from its last checkpoint) and evaluation (results kept per episode, in chunks of --eval-chunk: an episode's
+outcome depends only on the seed and its index, so a cell grows from 20 to 50 episodes without redoing the first).
+--report-only rebuilds the table from --work (cells not measured yet say "not run"), --write-docs writes it into
+docs/performance.md and the table section of docs/train.md. --smoke is a minimal end-to-end configuration
+(every phase and row, a few CPU-minutes); --plan prints the phases in run order with their estimated CPU.
 
-Prints a markdown table with episode counts and the wall and CPU seconds of every phase, writes summary.json
-into --work and, with --write-docs, the table into its section of docs/performance.md (benchmarks/report.py).
-Re-running with the same --work reuses finished phases (stores resume, finished checkpoints and evaluations
-are kept).
+The real run's plan (chosen before any zero-shot number was seen; ~7.7 CPU-hours by --plan's estimates from the
+measured costs below): stores of 40 episodes (UR5e, Panda, Sawyer, IIWA, Jaco) and 10 of Kinova3; UR5e only 3,200
+steps (today's rows); pretraining 4,000 steps on the 5-store mixture (200 episodes: about 7 passes), then 800
+steps on UR5e; few-shot 300 steps; 50 evaluation episodes per cell; store seed 0, simulator seed 1, training seed 0.
 
-    python benchmarks/embodiment_transfer.py --work /tmp/et --jobs 2 [--write-docs]   # all four spaces, ~2 CPU-hours
-    python benchmarks/embodiment_transfer.py --work /tmp/et --spaces ours,be --jobs 2   # ~1 CPU-hour
-    python benchmarks/embodiment_transfer.py --work /tmp/et-smoke --episodes 2 --fewshot-episodes 1 \\
-        --steps 20 --finetune-steps 10 --eval-episodes 1 --max-steps 20                  # smoke run
+    python benchmarks/embodiment_transfer.py --work /work/et --jobs 1                 # the whole table
+    python benchmarks/embodiment_transfer.py --work /work/et --only 'ours/*'           # part of it
+    python benchmarks/embodiment_transfer.py --work /work/et --report-only --write-docs
+    python benchmarks/embodiment_transfer.py --work /tmp/et-smoke --smoke              # every phase, minutes
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import dataclasses
 import multiprocessing
 import os
-import shutil
+import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
-from report import add_argument, emit  # noqa: E402  (benchmarks/report.py)
+import embodiment_transfer_table as et  # noqa: E402  (benchmarks/, beside this file)
+from report import add_argument, write_docs  # noqa: E402  (benchmarks/report.py)
 
-SPACES = ("ours", "ee", "be", "ce")
+# Cost model of --plan (CPU seconds on the 2-core machine of docs/performance.md, one torch thread): a training step
+# at 64 px and batch 24, a closed-loop evaluation episode of at most 120 steps, a generated Lift episode at 64 px.
+TRAIN_CPU_S, EVAL_CPU_S, GENERATE_CPU_S = 0.26, 6.0, 18.0
+TRAIN_MD = Path(__file__).resolve().parents[1] / "docs" / "train.md"
+TITLE = "Embodiment transfer in robosuite (the paper's table in miniature)"
+SMOKE = dict(
+    episodes=2,
+    pool_episodes=1,
+    fewshot_episodes=1,
+    size=32,
+    image_size=32,
+    steps=3,
+    pretrain_steps=3,
+    pretrain_finetune_steps=2,
+    finetune_steps=2,
+    batch_size=4,
+    eval_episodes=1,
+    eval_chunk=1,
+    max_steps=10,
+)
 
 
 class Timer:
@@ -59,8 +90,11 @@ class Timer:
         self.wall, self.cpu = time.time(), time.process_time()
         return self
 
+    def elapsed(self) -> dict:
+        return {"wall_s": time.time() - self.wall, "cpu_s": time.process_time() - self.cpu}
+
     def __exit__(self, *exc):
-        self.seconds = {"wall_s": round(time.time() - self.wall, 1), "cpu_s": round(time.process_time() - self.cpu, 1)}
+        self.seconds = self.elapsed()
 
 
 def _init_worker(threads: int) -> None:
@@ -69,6 +103,28 @@ def _init_worker(threads: int) -> None:
     torch.set_num_threads(threads)
 
 
+def _vec(text: str) -> tuple[float, ...]:
+    return tuple(float(x) for x in text.split(","))
+
+
+def changed_frames(args):
+    from e2data.learning.rollout import Embodiment
+
+    return Embodiment(_vec(args.base_shift), _vec(args.base_rotate), _vec(args.ee_rotate))
+
+
+def masked(args) -> bool:
+    """Whether the stores record robot masks: when any row asks for a mask."""
+    return any(m != "none" for m in args.mask_robot.split(","))
+
+
+def episodes_of(args, robot: str) -> int:
+    if robot == et.SOURCE:
+        return args.episodes
+    return args.fewshot_episodes if robot == args.target else args.pool_episodes or args.episodes
+
+
+# --------------------------------------------------------------------------- phases (run in worker processes)
 def reframe(episode, frames):
     """The episode as the embodiment ``frames`` (a ``rollout.Embodiment``) records it: every camera pose
     g_b T_base_cam, every EE pose g_b T_base_ee g_e (the transforms ``e2data eval`` applies to what the policy
@@ -93,106 +149,126 @@ def generate_shard(job) -> dict:
     """One shard of one robot's store (``pipeline.run_conversion`` is shard-safe: shards write one store)."""
     from e2data.converters import make_converter
     from e2data.episode import Episode
+    from e2data.learning.rollout import Embodiment
     from e2data.pipeline import run_conversion
 
-    args, robot, episodes, store, shard, frames = job
+    args, robot, shard = job
+    store = et.store_path(Path(args.work), robot)
+    frames = changed_frames(args) if robot == args.target else Embodiment()
     with Timer() as timer:
         conv = make_converter(
             "robosuite",
             generate=True,
             robot=robot,
             task=args.task,
-            episodes=episodes,
+            episodes=episodes_of(args, robot),
             randomize_camera=True,
             cameras=args.cameras.split(","),
             size=args.size,
             seed=0,
             control_freq=args.control_freq,
+            **({"robot_mask": True} if masked(args) else {}),
         )
         if not frames.identity:
-            episodes_of, run_options = conv.episodes, conv.run_options
+            episodes, run_options = conv.episodes, conv.run_options
             conv.episodes = lambda items: (
-                (item, reframe(ep, frames) if isinstance(ep, Episode) else ep) for item, ep in episodes_of(items)
+                (item, reframe(ep, frames) if isinstance(ep, Episode) else ep) for item, ep in episodes(items)
             )
             conv.run_options = lambda: {**run_options(), "frames": frames.describe()}
         report = run_conversion(conv, str(store), shard=shard, success_only=True)
         conv.close()
-    done_marker(store, shard).write_text(report.summary() + "\n")
     print(f"[generate {robot} shard {shard[0]}/{shard[1]}] {report.summary()} {timer.seconds}", flush=True)
-    return {
-        "robot": robot,
-        "written": report.written,
-        "already_done": report.already_done,
-        "not_successful_skipped": report.skipped_unsuccessful,
-        "steps": report.steps,
-        **timer.seconds,
-    }
+    return {"written": report.written, "skipped_unsuccessful": report.skipped_unsuccessful, **timer.seconds}
 
 
-def done_marker(store: Path, shard: tuple[int, int]) -> Path:
-    """Written when a generation shard finished in this invocation (``main`` removes old ones first)."""
-    return Path(f"{store}.shard{shard[0]}of{shard[1]}.done")
+class _Progress:
+    """``train``'s progress callback: writes the run's bench.json (CPU and wall seconds so far, this invocation's
+    added to the earlier ones) every 25 steps, so a killed invocation's work is counted."""
+
+    def __init__(self, path: Path, record: dict):
+        self.path, self.record, self.timer, self.calls = path, record, Timer().__enter__(), 0
+
+    def seconds(self) -> dict:
+        now = self.timer.elapsed()
+        return {k: round(self.record.get(k, 0.0) + now[k], 1) for k in ("cpu_s", "wall_s")}
+
+    def __call__(self, advance, description, total=None):
+        self.calls += 1
+        if self.calls % 25 == 0:
+            et.write_json(self.path, {**self.record, **self.seconds()})
 
 
-def store_steps(store: Path) -> tuple[int, int]:
-    """(episodes, steps) in a store."""
-    from e2data.store.reader import Store
-
-    lengths = [len(episode) for episode in Store(str(store))]
-    return len(lengths), int(sum(lengths))
-
-
-def train_space(args, space: str, store: Path, run: Path) -> dict:
+def _data_config(args, space: str, mask: str, stores: list[Path]):
     from e2data.learning.dataset import DataConfig
-    from e2data.learning.policy import PolicyConfig
-    from e2data.learning.train import CHECKPOINT, TrainConfig, load_checkpoint, train
 
-    start = int(load_checkpoint(run)["step"]) if (run / CHECKPOINT).exists() else 0
-    if start >= args.steps:
-        return {"steps": start, "reused": True}
-    data = DataConfig(
-        stores=[str(store)],
+    episodes = len(stores) * max(args.episodes, args.pool_episodes)
+    return DataConfig(
+        stores=[str(s) for s in stores],
         cameras=args.cameras.split(","),
         image_size=args.image_size,
         horizon=args.horizon,
         action_space=space,
         val_fraction=0.1,
         shuffle_cameras=args.random_reference,
+        cache_episodes=max(128, episodes + 1),  # the mixture's episodes all stay cached (as one store's do)
+        **({"mask_robot": mask} if mask != "none" else {}),
     )
+
+
+def train_run(args, space: str, mask: str, stores: list[Path], run: Path, steps: int, init: Path | None = None):
+    """Train ``run`` to ``steps`` (resuming its checkpoint) on ``stores``; ``init``: start from that run's weights
+    with a fresh optimiser (``TrainConfig.init``). Writes bench.json (steps, loss, CPU and wall seconds)."""
+    from e2data.learning.policy import PolicyConfig
+    from e2data.learning.train import CHECKPOINT, TrainConfig, load_checkpoint, train
+
+    record = et.read_json(run / "bench.json") or {"steps": 0, "cpu_s": 0.0, "wall_s": 0.0}
+    start = int(load_checkpoint(run)["step"]) if (run / CHECKPOINT).exists() else 0
+    if start >= steps:
+        et.write_json(run / "bench.json", {**record, "steps": start})
+        return
     policy = PolicyConfig(hidden=96, channels=(16, 32, 64, 96), context_layers=2, head_layers=3)
     cfg = TrainConfig(
         out=str(run),
-        steps=args.steps,
+        steps=steps,
         batch_size=args.batch_size,
         lr=args.lr,
         warmup=100,
         lr_schedule=args.lr_schedule,
         threads=args.threads,
-        val_every=max(50, args.steps // 4),
-        checkpoint_every=max(50, args.steps // 4),
+        val_every=max(50, steps // 4),
+        checkpoint_every=max(50, min(500, steps // 4)),  # when results are saved, not what they are
+        **({"init": str(init)} if init is not None and start == 0 else {}),
     )
-    result = train(data, policy, cfg, resume=start > 0)
-    return {"steps": result.step, "resumed_from": start, "loss": round(result.loss, 4), "val_loss": result.val_loss}
+    progress = _Progress(run / "bench.json", {**record, "resumed_from": start})
+    result = train(_data_config(args, space, mask, stores), policy, cfg, resume=start > 0, progress=progress)
+    et.write_json(
+        run / "bench.json",
+        {**progress.record, "steps": result.step, "loss": round(result.loss, 4), "val_loss": result.val_loss}
+        | progress.seconds(),
+    )
 
 
-def finetune_space(args, source: Path, store: Path, run: Path) -> dict:
-    """Continue the source run on the new arm's store: same optimiser state and normalisation, at the source
-    run's base learning rate held constant (the source's cosine decay has reached 0 at its last step)."""
-    import torch
-
+def finetune_run(args, source: Path, store: Path, run: Path) -> None:
+    """Continue the source run on the new arm's store for --finetune-steps: same optimiser state and
+    normalisation, at the source run's base learning rate held constant (its cosine decay has reached 0)."""
+    from e2data.learning.checkpoint import save_checkpoint
     from e2data.learning.dataset import DataConfig
     from e2data.learning.policy import PolicyConfig
     from e2data.learning.train import CHECKPOINT, TrainConfig, load_checkpoint, train
 
-    ck = load_checkpoint(source)
-    total = int(ck["step"]) + args.finetune_steps
-    if (run / CHECKPOINT).exists() and load_checkpoint(run)["step"] >= total:
-        return {"steps": args.finetune_steps, "reused": True}
+    record = et.read_json(run / "bench.json") or {"steps": 0, "cpu_s": 0.0, "wall_s": 0.0}
     if not (run / CHECKPOINT).exists():
+        ck = load_checkpoint(source)
         run.mkdir(parents=True, exist_ok=True)
         ck["data"] = {**ck["data"], "stores": [str(store)], "weights": None}
         ck["train"] = {**ck["train"], "lr_schedule": "constant"}  # a decayed source run would fine-tune at lr 0
-        torch.save(ck, run / CHECKPOINT)
+        save_checkpoint(run / CHECKPOINT, ck)
+        record["source_steps"] = int(ck["step"])
+    ck = load_checkpoint(run)
+    total = record["source_steps"] + args.finetune_steps
+    if ck["step"] >= total:
+        et.write_json(run / "bench.json", {**record, "steps": args.finetune_steps})
+        return
     cfg = TrainConfig(
         out=str(run),
         steps=total,
@@ -200,172 +276,329 @@ def finetune_space(args, source: Path, store: Path, run: Path) -> dict:
         val_every=max(25, args.finetune_steps // 2),
         checkpoint_every=max(25, args.finetune_steps // 2),
     )
-    result = train(DataConfig(**ck["data"]), PolicyConfig.from_dict(ck["policy"]), cfg, resume=True)
-    return {"steps": args.finetune_steps, "loss": round(result.loss, 4), "val_loss": result.val_loss}
+    progress = _Progress(run / "bench.json", record)
+    result = train(DataConfig(**ck["data"]), PolicyConfig.from_dict(ck["policy"]), cfg, resume=True, progress=progress)
+    done = {"steps": args.finetune_steps, "loss": round(result.loss, 4), "val_loss": result.val_loss}
+    et.write_json(run / "bench.json", {**record, **done} | progress.seconds())
 
 
-def evaluate(args, run: Path, robot: str, embodiment, out: Path) -> dict:
+def evaluate(args, run: Path, robot: str, embodiment, out: Path) -> None:
+    """--eval-episodes closed-loop episodes of ``run`` on ``robot``, in chunks of --eval-chunk, each chunk's
+    outcomes appended to results.json (episode i is the same whichever chunk runs it)."""
+    from e2data.errors import E2DataError
     from e2data.learning.rollout_robosuite import evaluate_robosuite
 
-    done = out / "results.json"
-    if done.exists():
-        return {**json.loads(done.read_text()), "reused": True}
-    result = evaluate_robosuite(
-        str(run),
-        robot,
-        args.task,
-        args.eval_episodes,
-        seed=1,
-        max_steps=args.max_steps,
-        execute=args.execute,
-        embodiment=embodiment,
-        randomize_camera=True,
-        size=args.size,
-        control_freq=args.control_freq,
-        out=str(out),
-        videos=args.videos,
-    )
-    summary = {k: v for k, v in result.to_dict().items() if k != "per_episode"}
-    summary["successes_by_episode"] = [e.success for e in result.episodes]
-    out.mkdir(parents=True, exist_ok=True)
-    done.write_text(json.dumps(summary, indent=2))
-    print(f"[eval {run.name} on {robot}] {summary['successes']}/{summary['episodes']}; {result.embodiment}", flush=True)
-    return summary
+    trained = et.read_json(run / "bench.json")["steps"]
+    res = et.read_json(out / "results.json") or {
+        "robot": robot,
+        "embodiment": embodiment.describe(),
+        "trained_steps": trained,
+        "successes_by_episode": [],
+        "steps_by_episode": [],
+        "cpu_s": 0.0,
+        "wall_s": 0.0,
+    }
+    if res["trained_steps"] != trained:
+        raise E2DataError(
+            f"{out}: results of {run.name} at step {res['trained_steps']}, the run is now at step {trained}; "
+            "delete the folder to evaluate the new policy"
+        )
+    while (start := len(res["successes_by_episode"])) < args.eval_episodes:
+        count = min(args.eval_chunk, args.eval_episodes - start)
+        with Timer() as timer:
+            result = evaluate_robosuite(
+                str(run),
+                robot,
+                args.task,
+                count,
+                seed=1,
+                start=start,
+                max_steps=args.max_steps,
+                execute=args.execute,
+                embodiment=embodiment,
+                randomize_camera=True,
+                size=args.size,
+                control_freq=args.control_freq,
+                out=str(out),
+                videos=max(0, args.videos - start),
+            )
+        res["successes_by_episode"] += [bool(e.success) for e in result.episodes]
+        res["steps_by_episode"] += [int(e.steps) for e in result.episodes]
+        res["successes"], res["episodes"] = sum(res["successes_by_episode"]), len(res["successes_by_episode"])
+        for key, value in timer.seconds.items():
+            res[key] = round(res[key] + value, 1)
+        out.mkdir(parents=True, exist_ok=True)
+        et.write_json(out / "results.json", res)
+        print(f"[eval {out.name}] {res['successes']}/{res['episodes']}", flush=True)
 
 
-def wait_for(store: Path) -> Path:
-    """The new arm's store once its generation (running in another worker) has finished."""
-    while not done_marker(store, (0, 1)).exists():
-        time.sleep(5)
-    return store
-
-
-def run_space(job) -> dict:
-    """Train, evaluate, zero-shot, fine-tune and few-shot one action space; results and phase timings
-    (phases whose result was reused from an earlier run report no timing)."""
+def run_row(job) -> None:
+    """A row's training (pretraining and fine-tuning on UR5e, or training on UR5e) and its three evaluations of
+    that policy: UR5e, zero-shot on the target (frames changed), UR5e with the frames changed."""
     from e2data.learning.rollout import Embodiment
 
-    args, space, changed = job
+    args, space, name = job
+    work, variant = Path(args.work), et.Variant.parse(name)
+    run, ur5e = et.run_dir(work, space, variant), et.store_path(work, et.SOURCE)
+    if variant.pretrain:
+        pretrained = et.pretrain_dir(work, space, variant.mask)
+        mixture = [et.store_path(work, r) for r in et.pool_of(vars(args))] + [ur5e]
+        train_run(args, space, variant.mask, mixture, pretrained, args.pretrain_steps)
+        train_run(args, space, variant.mask, [ur5e], run, args.pretrain_finetune_steps, init=pretrained)
+    else:
+        train_run(args, space, variant.mask, [ur5e], run, args.steps)
+    changed = changed_frames(args)
+    evaluate(args, run, et.SOURCE, Embodiment(), et.eval_dir(work, space, variant, "eval_source"))
+    evaluate(args, run, args.target, changed, et.eval_dir(work, space, variant, "eval_zero_shot"))
+    evaluate(args, run, et.SOURCE, changed, et.eval_dir(work, space, variant, "eval_frames"))
+
+
+def run_few_shot(job) -> None:
+    """A row's few-shot fine-tuning on the target's store and its evaluation there (frames changed)."""
+    args, space, name = job
+    work, variant = Path(args.work), et.Variant.parse(name)
+    fine = et.fewshot_dir(work, space, variant)
+    finetune_run(args, et.run_dir(work, space, variant), et.store_path(work, args.target), fine)
+    evaluate(args, fine, args.target, changed_frames(args), et.eval_dir(work, space, variant, "eval_few_shot"))
+
+
+# --------------------------------------------------------------------------- the plan and its scheduling
+@dataclass
+class Task:
+    """One unit of work for a worker: ``fn(job)``; ``deps`` the keys of the tasks it needs; ``done`` whether its
+    artifacts already say it is finished; ``cpu`` --plan's estimate in CPU seconds."""
+
+    key: str
+    fn: object
+    job: object  # a tuple, or a function of nothing that makes it when the task starts (ee/ce: the best variant)
+    deps: list[str] = field(default_factory=list)
+    done: bool = False
+    cpu: float = 0.0
+    robot: str | None = None  # a generation task's robot
+
+
+def _trained(path: Path, steps: int) -> bool:
+    record = et.read_json(path / "bench.json")
+    return bool(record) and record["steps"] >= steps
+
+
+def _evaluated(args, run: Path, out: Path) -> bool:
+    res, record = et.read_json(out / "results.json"), et.read_json(run / "bench.json")
+    return bool(res and record) and res["episodes"] >= args.eval_episodes and res["trained_steps"] == record["steps"]
+
+
+def row_tasks(args, row: et.Row, variant: et.Variant | None, deps: list[str]) -> list[Task]:
+    """The two tasks of a row (the variant None: ee/ce before the best variant is known)."""
+    work, scale = Path(args.work), (args.image_size / 64) ** 2 * args.batch_size / 24 * TRAIN_CPU_S
+    evals = args.eval_episodes * EVAL_CPU_S * args.max_steps / 120
+    steps = args.pretrain_steps + args.pretrain_finetune_steps if (variant and variant.pretrain) else args.steps
+    done = main_done = few_done = False
+    if variant is not None:
+        run, fine = et.run_dir(work, row.space, variant), et.fewshot_dir(work, row.space, variant)
+        trained = _trained(run, args.pretrain_finetune_steps if variant.pretrain else args.steps)
+        if variant.pretrain:
+            trained = trained and _trained(et.pretrain_dir(work, row.space, variant.mask), args.pretrain_steps)
+        cells = ("eval_source", "eval_zero_shot", "eval_frames")
+        main_done = trained and all(_evaluated(args, run, et.eval_dir(work, row.space, variant, c)) for c in cells)
+        few_done = _trained(fine, args.finetune_steps) and _evaluated(
+            args, fine, et.eval_dir(work, row.space, variant, "eval_few_shot")
+        )
+        done = main_done
+    if variant is not None or row.space not in et.BEST_SPACES:
+        job = (args, row.space, variant.name)
+        few_job = job
+    else:
+        job = lambda: (args, row.space, resolve_best(args).name)  # noqa: E731  (when the ours rows are done)
+        few_job = lambda: (args, row.space, resolve_best(args).name)  # noqa: E731
+    tasks = [Task(row.key, run_row, job, deps, done, steps * scale + 3 * evals)]
+    if not args.no_few_shot:
+        few_deps = [row.key, f"generate {args.target}"]
+        tasks.append(
+            Task(f"{row.key} few-shot", run_few_shot, few_job, few_deps, few_done, args.finetune_steps * scale + evals)
+        )
+    return tasks
+
+
+def resolve_best(args) -> et.Variant:
+    """The variant of ee/ce: --best, else the one recorded in --work, else the best of ours (recorded)."""
+    from e2data.errors import E2DataError
+
     work = Path(args.work)
-    source_store, target_store = work / "ur5e.zarr", work / f"{args.target.lower()}.zarr"
-    run, fine = work / f"run-{space}", work / f"run-{space}-fewshot"
-    out: dict = {"phases": {}}
-    steps = [
-        ("train", f"train {space}", lambda: train_space(args, space, source_store, run)),
-        (
-            "eval_source",
-            f"eval {space} on UR5e",
-            lambda: evaluate(args, run, "UR5e", Embodiment(), work / f"eval-{space}-ur5e"),
-        ),
-        (
-            "eval_frames",
-            f"frames changed {space} on UR5e",
-            lambda: evaluate(args, run, "UR5e", changed, work / f"eval-{space}-frames"),
-        ),
-        (
-            "eval_zero_shot",
-            f"zero-shot {space} on {args.target}",
-            lambda: evaluate(args, run, args.target, changed, work / f"eval-{space}-zero-shot"),
-        ),
-        ("finetune", f"fine-tune {space}", lambda: finetune_space(args, run, wait_for(target_store), fine)),
-        (
-            "eval_few_shot",
-            f"few-shot {space} on {args.target}",
-            lambda: evaluate(args, fine, args.target, changed, work / f"eval-{space}-few-shot"),
-        ),
-    ]
-    if args.no_few_shot:
-        steps = steps[:4]
-    for key, phase, step in steps:
-        with Timer() as timer:
-            out[key] = step()
-        if not out[key].pop("reused", False):
-            out["phases"][phase] = timer.seconds
-            print(f"[{phase}] {timer.seconds}", flush=True)
-    return {"space": space, **out}
+    if args.best != "auto":
+        variant, why = et.Variant.parse(args.best), "chosen with --best"
+    elif (chosen := et.read_json(et.best_path(work))) is not None:
+        return et.Variant.parse(chosen["variant"])
+    else:
+        variant, why = et.best_variant(work, vars(args))
+        if variant is None:
+            raise E2DataError(
+                f"ee/ce run for the best variant of ours, but {why}: run the ours rows first or pass --best"
+            )
+    et.write_json(et.best_path(work), {"variant": variant.name, "why": why})
+    return variant
 
 
-def table(summary: dict) -> str:
-    args = summary["args"]
-    rows = [
-        "| action space | UR5e (own embodiment) | UR5e, frames changed | zero-shot: "
-        + args["target"]
-        + ", frames changed | few-shot: "
-        + args["target"]
-        + " after fine-tuning |",
-        "|---|---|---|---|---|",
-    ]
+def plan(args) -> list[Task]:
+    """Every task of this invocation in run order, marked done where --work's artifacts say so."""
+    work = Path(args.work)
+    pool, tasks, generated = et.pool_of(vars(args)), [], set()
 
-    def cell(key, space):
-        r = summary.get(key, {}).get(space)
-        return f"{100 * r['success_rate']:.0f} % ({r['successes']}/{r['episodes']})" if r else "not run"
+    def generation(robot: str) -> list[str]:
+        if robot in generated:
+            return [t.key for t in tasks if t.robot == robot]
+        generated.add(robot)
+        info, asked = et.read_json(et.store_info_path(work, robot)), episodes_of(args, robot)
+        done = bool(info) and info["asked"] == asked and (info["masks"] or not masked(args))
+        shards = max(1, args.jobs) if robot == et.SOURCE else 1
+        keys = [f"generate {robot}" + (f" {i + 1}/{shards}" if shards > 1 else "") for i in range(shards)]
+        for i, key in enumerate(keys):
+            job = (args, robot, (i, shards))
+            tasks.append(Task(key, generate_shard, job, [], done, asked * GENERATE_CPU_S / shards, robot))
+        return keys
 
-    for space in SPACES:
-        rows.append(
-            f"| {space} | {cell('eval_source', space)} | {cell('eval_frames', space)} "
-            f"| {cell('eval_zero_shot', space)} | {cell('eval_few_shot', space)} |"
-        )
-    phases = "; ".join(
-        f"{name} {p['wall_s']:.0f} s wall / {p['cpu_s']:.0f} s CPU" for name, p in summary.get("phases", {}).items()
+    generation(et.SOURCE)
+    if not args.no_few_shot:
+        generation(args.target)
+    ours = []
+    for row in et.rows(args.mask_robot.split(","), pool, args.only):
+        deps = list(generation(et.SOURCE))
+        if row.variant is not None and row.variant.pretrain:
+            deps += [k for robot in pool for k in generation(robot)]
+        if row.space in et.BEST_SPACES:
+            deps += ours
+            variant = et.Variant.parse(args.best) if args.best != "auto" else et.row_variant(work, row)
+        else:
+            variant = row.variant
+        new = row_tasks(args, row, variant, deps)
+        if row.space == "ours":
+            ours += [t.key for t in new]
+        tasks += new
+    return tasks
+
+
+def record_store(args, robot: str, reports: list[dict]) -> None:
+    """The store's generation record, its CPU and wall seconds added to an earlier invocation's."""
+    from e2data.store.reader import Store
+
+    path = et.store_info_path(Path(args.work), robot)
+    earlier = et.read_json(path) or {"cpu_s": 0.0, "wall_s": 0.0}
+    lengths = [len(episode) for episode in Store(str(et.store_path(Path(args.work), robot)))]
+    et.write_json(
+        path,
+        {
+            "robot": robot,
+            "asked": episodes_of(args, robot),
+            "episodes": len(lengths),
+            "steps": int(sum(lengths)),
+            "masks": masked(args),
+            "cpu_s": round(earlier["cpu_s"] + sum(r["cpu_s"] for r in reports), 1),
+            "wall_s": round(earlier["wall_s"] + max(r["wall_s"] for r in reports), 1),
+        },
     )
-    data = summary.get("data", {})
-    source = data.get("source", {})
-    reference = (
-        "random per sample"
-        if args.get("random_reference", True)
-        else args["cameras"].split(",")[0] + " (as in evaluation)"
-    )
-    lines = [
-        f"Task {args['task']}; training data: {source.get('episodes', '?')} successful UR5e episodes of "
-        f"{source.get('asked', '?')} generated ({source.get('steps', '?')} steps), "
-        + (
-            f"fine-tuning data: {data['target']['episodes']} of {data['target']['asked']} {args['target']} episodes "
-            f"({data['target']['steps']} steps, recorded in the changed frames)"
-            if "target" in data
-            else "no fine-tuning data"
-        )
-        + f"; store seed 0, evaluation seed 1 (unseen scenes and camera draws), agentview randomised in both; "
-        f"cameras {args['cameras']} rendered at {args['size']} px, model input {args['image_size']} px, horizon "
-        f"{args['horizon']}, reference camera "
-        f"{reference}; {args['steps']} training steps of batch {args['batch_size']} (lr {args['lr']}, "
-        f"{args.get('lr_schedule', 'constant')} schedule, training seed 0) per action space, then "
-        f"{args['finetune_steps']} fine-tuning steps; {args['eval_episodes']} evaluation episodes per cell (at most "
-        f"{args['max_steps']} steps, {args['execute']} executed per prediction); zero-shot "
-        f"and few-shot frames: base shifted {args['base_shift']} m, rotated {args['base_rotate']} deg, EE rotated "
-        f"{args['ee_rotate']} deg.",
-        "",
-        *rows,
-        "",
-        f"Time per phase ({args['jobs']} parallel jobs, {args['threads']} torch thread(s) each; wall times of parallel "
-        f"phases overlap): {phases}. "
-        + (f"Total wall time {summary['wall_s']:.0f} s." if "wall_s" in summary else "The run had not finished."),
-    ]
-    return "\n".join(lines)
 
 
-def report(summary: dict, args: argparse.Namespace, work: Path) -> None:
-    text = table(summary)
-    (work / "table.md").write_text(text + "\n")
-    title = "Embodiment transfer in robosuite (the paper's table in miniature)"
-    emit(args, "embodiment_transfer", title, text)
+def schedule(args, tasks: list[Task], save) -> None:
+    """Run the unfinished tasks on --jobs spawned workers, each task as soon as its dependencies are done, in
+    the order of ``tasks`` (one task per worker process: MuJoCo's EGL contexts and torch threads do not survive a
+    fork, and nothing one phase leaks reaches the next). ``save()`` after every finished task."""
+    finished = {t.key for t in tasks if t.done}
+    pending = [t for t in tasks if not t.done]
+    running: dict[str, tuple[Task, object]] = {}
+    reports: dict[str, list[dict]] = {}
+    jobs = max(1, args.jobs)
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(jobs, initializer=_init_worker, initargs=(args.threads,), maxtasksperchild=1) as pool:
+        while pending or running:
+            for task in list(pending):
+                if len(running) < jobs and all(d in finished for d in task.deps):
+                    pending.remove(task)
+                    job = task.job() if callable(task.job) else task.job
+                    print(f"[start {task.key}]", flush=True)
+                    running[task.key] = (task, pool.apply_async(task.fn, (job,)))
+            if not running:
+                raise RuntimeError(f"tasks waiting on nothing that runs: {[t.key for t in pending]}")
+            time.sleep(0.5)
+            for key, (task, result) in list(running.items()):
+                if not result.ready():
+                    continue
+                value = result.get()  # a worker's error stops the run here (every phase resumes)
+                del running[key]
+                finished.add(key)
+                if task.robot is not None:
+                    reports.setdefault(task.robot, []).append(value)
+                    if all(t.key in finished for t in tasks if t.robot == task.robot):
+                        record_store(args, task.robot, reports[task.robot])
+                save()
 
 
-def main() -> None:
+# --------------------------------------------------------------------------- command line
+def check(args) -> None:
+    """One line for what this configuration cannot run, before any work: arms, masks, the init API."""
+    from e2data.converters.robosuite_options import RobosuiteOptions
+    from e2data.errors import E2DataError
+    from e2data.sim.robosuite_env import ROBOTS
+
+    pool = et.pool_of(vars(args))
+    for robot in [*pool, args.target]:
+        if robot not in ROBOTS:
+            raise E2DataError(f"robot {robot!r}: expected one of {', '.join(ROBOTS)}")
+    if et.SOURCE in pool:
+        raise E2DataError("--pretrain-robots: UR5e is the arm every row is trained on (always in the mixture)")
+    if args.target == et.SOURCE or args.target in pool:
+        raise E2DataError(f"--target {args.target}: expected an arm that is neither UR5e nor in --pretrain-robots")
+    masks = args.mask_robot.split(",")
+    if not masks or any(m not in et.MASKS for m in masks):
+        raise E2DataError(f"--mask-robot {args.mask_robot!r}: expected a comma-separated list of none, arm, robot")
+    if args.best != "auto":
+        et.Variant.parse(args.best)
+    if not et.rows(masks, pool, args.only):
+        raise E2DataError(f"--only {args.only!r}: selects no row of {[r.key for r in et.rows(masks, pool)]}")
+    if masked(args):
+        from e2data.learning.dataset import DataConfig
+
+        if "robot_mask" not in {f.name for f in dataclasses.fields(RobosuiteOptions)}:
+            raise E2DataError("--mask-robot: this e2data's robosuite converter records no robot masks (robot_mask)")
+        if "mask_robot" not in {f.name for f in dataclasses.fields(DataConfig)}:
+            raise E2DataError("--mask-robot: this e2data's trainer has no DataConfig.mask_robot (train --mask-robot)")
+    if pool:
+        from e2data.learning.train import TrainConfig
+
+        if "init" not in {f.name for f in dataclasses.fields(TrainConfig)}:
+            raise E2DataError(
+                "--pretrain-robots: fine-tuning a pretrained run needs TrainConfig.init (train --init), which "
+                "this e2data lacks; pass --pretrain-robots '' for the UR5e-only rows"
+            )
+    work = Path(args.work)
+    for robot in [et.SOURCE, *pool, args.target]:
+        info = et.read_json(et.store_info_path(work, robot))
+        if info and masked(args) and not info["masks"]:
+            raise E2DataError(
+                f"{et.store_path(work, robot)}: generated without robot masks, which the masked rows need; delete "
+                "it and its .json to generate it again"
+            )
+
+
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--work", default="/tmp/bench_embodiment_transfer")
     ap.add_argument("--task", default="Lift")
-    ap.add_argument("--target", default="Kinova3", help="the new arm")
-    ap.add_argument("--episodes", type=int, default=40, help="UR5e training episodes")
+    ap.add_argument("--target", default="Kinova3", help="the new arm (neither UR5e nor a pretraining arm)")
+    ap.add_argument("--pretrain-robots", default="Panda,Sawyer,IIWA,Jaco", help="the pool ('' for none)")
+    ap.add_argument("--mask-robot", default="none,arm", help="the rows' masks: a list of none, arm, robot")
+    ap.add_argument("--episodes", type=int, default=40, help="UR5e training episodes (and each pool arm's)")
+    ap.add_argument("--pool-episodes", type=int, default=0, help="each pool arm's episodes (0: --episodes)")
     ap.add_argument("--fewshot-episodes", type=int, default=10)
     ap.add_argument("--cameras", default="agentview,robot0_eye_in_hand")
     ap.add_argument("--size", type=int, default=64, help="render size")
     ap.add_argument("--image-size", type=int, default=64, help="model input size")
     ap.add_argument("--control-freq", type=float, default=20)
-    ap.add_argument("--steps", type=int, default=3200)
-    ap.add_argument("--finetune-steps", type=int, default=300)
+    ap.add_argument("--steps", type=int, default=3200, help="UR5e-only training steps")
+    ap.add_argument("--pretrain-steps", type=int, default=4000, help="steps on the mixture")
+    ap.add_argument("--pretrain-finetune-steps", type=int, default=800, help="then steps on UR5e")
+    ap.add_argument("--finetune-steps", type=int, default=300, help="few-shot steps on the target")
     ap.add_argument("--batch-size", type=int, default=24)
     ap.add_argument("--lr", type=float, default=8e-4)
-    ap.add_argument("--lr-schedule", default="cosine", help="after warm-up: constant | cosine (to 0 at --steps)")
+    ap.add_argument("--lr-schedule", default="cosine", help="after warm-up: constant | cosine (to 0 at the last step)")
     ap.add_argument(
         "--random-reference",
         action="store_true",
@@ -373,104 +606,80 @@ def main() -> None:
         "camera, the one the evaluation uses as reference",
     )
     ap.add_argument("--horizon", type=int, default=16)
-    ap.add_argument("--eval-episodes", type=int, default=20)
+    ap.add_argument("--eval-episodes", type=int, default=50)
+    ap.add_argument("--eval-chunk", type=int, default=10, help="episodes evaluated between two saves")
     ap.add_argument("--max-steps", type=int, default=120)
     ap.add_argument("--execute", type=int, default=8)
     ap.add_argument("--base-shift", default="0.2,-0.1,0")
     ap.add_argument("--base-rotate", default="0,0,30")
     ap.add_argument("--ee-rotate", default="0,90,0")
-    ap.add_argument("--spaces", default=",".join(SPACES))
-    ap.add_argument("--jobs", type=int, default=1, help="processes for generation shards and action spaces")
+    ap.add_argument("--only", default="*", help="rows to run: shell patterns over ours/ur5e, be/pretrain-arm, ee/best")
+    ap.add_argument("--best", default="auto", help="the variant of ee/ce (auto: the best of ours)")
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes")
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process")
-    ap.add_argument(
-        "--no-few-shot",
-        action="store_true",
-        help="skip the new arm's demonstrations, fine-tuning and few-shot evaluation (a later run "
-        "without it adds them and reuses everything finished)",
-    )
-    ap.add_argument("--videos", type=int, default=0)
+    ap.add_argument("--no-few-shot", action="store_true", help="skip the target's store and the few-shot cells")
+    ap.add_argument("--videos", type=int, default=0, help="mp4s of the first N episodes of every cell")
+    ap.add_argument("--smoke", action="store_true", help="a minimal configuration of every phase and row")
+    ap.add_argument("--plan", action="store_true", help="print the phases in run order with estimated CPU; run none")
+    ap.add_argument("--report-only", action="store_true", help="run nothing: print (and --write-docs) --work's table")
     add_argument(ap)
-    ap.add_argument(
-        "--report-only", action="store_true", help="run nothing: print (and --write-docs) the table of --work"
-    )
-    args = ap.parse_args()
-    if args.report_only:
-        work = Path(args.work)
-        summary = json.loads((work / "summary.json").read_text())
-        for key, suffix in (
-            ("eval_source", "ur5e"),
-            ("eval_frames", "frames"),
-            ("eval_zero_shot", "zero-shot"),
-            ("eval_few_shot", "few-shot"),
-        ):
-            for space in SPACES:  # cells finished by a run still going (its summary has whole spaces only)
-                done = work / f"eval-{space}-{suffix}" / "results.json"
-                if space not in summary.get(key, {}) and done.exists():
-                    summary.setdefault(key, {})[space] = json.loads(done.read_text())
-        report(summary, args, work)
-        return
+    return ap
 
-    from e2data.learning.rollout import Embodiment
 
-    t0 = time.time()
+def command_line() -> str:
+    return "python benchmarks/embodiment_transfer.py " + " ".join(a for a in sys.argv[1:] if a != "--write-docs")
+
+
+def report(summary: dict, args) -> None:
+    """Print the table, write it to --work/table.md and, with --write-docs, into docs/performance.md and the table
+    section of docs/train.md (both naming the command of the run that measured it)."""
+    text = et.table(summary)
+    print(text)
+    Path(args.work, "table.md").write_text(text + "\n")
+    if args.write_docs:
+        command = summary.get("command", command_line())
+        print(f"wrote {write_docs('embodiment_transfer', TITLE, text, command)}")
+        et.write_train_md(TRAIN_MD, text, command)
+        print(f"wrote {TRAIN_MD}")
+
+
+def main() -> None:
+    from e2data.errors import E2DataError
+
+    args = parser().parse_args()
     work = Path(args.work)
-    work.mkdir(parents=True, exist_ok=True)
-    path = work / "summary.json"
-    summary = json.loads(path.read_text()) if path.exists() else {}
-    summary["args"] = vars(args)
-    spaces = [s for s in args.spaces.split(",") if s]
-    vec = lambda text: tuple(float(x) for x in text.split(","))  # noqa: E731
-    changed = Embodiment(vec(args.base_shift), vec(args.base_rotate), vec(args.ee_rotate))
-    source_store, target_store = work / "ur5e.zarr", work / f"{args.target.lower()}.zarr"
+    try:
+        if args.report_only:
+            summary = et.read_json(work / "summary.json")
+            if summary is None:
+                raise E2DataError(f"--report-only: no summary.json in {work} (run the benchmark there first)")
+            report({**summary, **et.collect(work, summary["args"])}, args)
+            return
+        if args.smoke:
+            vars(args).update(SMOKE, pretrain_robots=",".join(et.pool_of(vars(args))[:2]))
+        check(args)
+        tasks = plan(args)
+        if args.plan:
+            total = 0.0
+            for task in tasks:
+                total += 0 if task.done else task.cpu
+                state = "done" if task.done else f"~{task.cpu / 60:.0f} CPU-min, {total / 3600:.2f} h so far"
+                print(f"{task.key}: {state}")
+            return
+        t0 = time.time()
+        work.mkdir(parents=True, exist_ok=True)
+        run_args = {k: v for k, v in vars(args).items() if k not in ("plan", "report_only", "write_docs")}
 
-    def save():
-        path.write_text(json.dumps(summary, indent=2))
+        def save(**extra):
+            summary = {**et.collect(work, run_args), "command": command_line(), **extra}
+            et.write_json(work / "summary.json", summary)
+            return summary
 
-    jobs = max(1, args.jobs)
-    shards = [(args, "UR5e", args.episodes, source_store, (i, jobs), Embodiment()) for i in range(jobs)]
-    shards.append((args, args.target, args.fewshot_episodes, target_store, (0, 1), changed))
-    phases = summary.setdefault("phases", {})
-    for marker in work.glob("*.done"):
-        marker.unlink()
-
-    def record(robot: str, key: str, reports: list[dict], store: Path) -> None:
-        if any(r["written"] for r in reports):  # else the phase was reused: keep its earlier timing
-            phases[f"generate {robot}"] = {
-                "wall_s": max(r["wall_s"] for r in reports),
-                "cpu_s": round(sum(r["cpu_s"] for r in reports), 1),
-            }
-        episodes, steps = store_steps(store)
-        summary.setdefault("data", {})[key] = {
-            "robot": robot,
-            "episodes": episodes,
-            "steps": steps,
-            "asked": args.episodes if key == "source" else args.fewshot_episodes,
-        }
         save()
-
-    context = multiprocessing.get_context("spawn")  # MuJoCo's EGL context and torch threads do not survive fork
-    with context.Pool(jobs, initializer=_init_worker, initargs=(args.threads,), maxtasksperchild=1) as pool:
-        source_jobs = [pool.apply_async(generate_shard, (shard,)) for shard in shards[:-1]]
-        # the spaces wait for the new arm's store before fine-tuning
-        target_job = None if args.no_few_shot else pool.apply_async(generate_shard, (shards[-1],))
-        record("UR5e", "source", [job.get() for job in source_jobs], source_store)
-        results = pool.imap_unordered(run_space, [(args, space, changed) for space in spaces])
-        if target_job is not None:
-            record(args.target, "target", [target_job.get()], target_store)
-        for result in results:
-            space = result.pop("space")
-            for phase, seconds in result.pop("phases").items():
-                earlier = phases.get(phase)
-                if phase.startswith("train ") and result["train"].get("resumed_from") and earlier:
-                    seconds = {k: round(seconds[k] + earlier[k], 1) for k in seconds}  # a resumed run adds up
-                phases[phase] = seconds
-            for key, value in result.items():
-                summary.setdefault(key, {})[space] = value
-            save()
-    summary["wall_s"] = round(time.time() - t0, 1)  # of this invocation (a resumed run reuses finished phases)
-    save()
-    report(summary, args, work)
-    shutil.copy(path, work / "summary.final.json")
+        schedule(args, tasks, save)
+        report(save(wall_s=round(time.time() - t0, 1)), args)
+    except E2DataError as exc:
+        raise SystemExit(f"embodiment_transfer: {exc}") from None
 
 
 if __name__ == "__main__":
