@@ -14,14 +14,15 @@ Paper (Table "Zero-shot and few-shot results on pick place task with a new embod
              the best variant of ours (most zero-shot successes, then few-shot, then UR5e; or --best). UR5e only:
              --steps on the UR5e store (today's settings). Multi-arm pretrain: --pretrain-steps on the mixture
              of the pool stores and the UR5e store (equal weights per store: UR5e is in the mixture, the target
-             never), then --pretrain-finetune-steps on the UR5e store from those weights with a fresh optimiser
-             (``TrainConfig.init``). Same network, batch, lr, schedule and training seed 0 everywhere;
+             never), then --pretrain-finetune-steps on the UR5e store from those weights and normalisation with a
+             fresh optimiser at --pretrain-finetune-lr (``TrainConfig.init``). Same network, batch, schedule
+             and training seed 0 everywhere;
 3. eval      on UR5e (simulator seed 1: unseen scenes and camera draws), then zero-shot on the target with the
              base frame shifted and rotated and the EE frame redefined (--base-shift/--base-rotate/--ee-rotate,
              as ``e2data eval robosuite``; 90 deg about y by default: a turn about the approach axis z would be
              invisible to 'ce' on Lift's square cube), then UR5e with the frames changed (the frame change alone);
-4. few-shot  each row's run resumed (optimiser, normalisation, its base lr held constant) for --finetune-steps
-             on the target's demonstrations, evaluated as the zero-shot cell.
+4. few-shot  each row's run resumed (optimiser, normalisation; --lr held constant) for --finetune-steps on the
+             target's demonstrations, evaluated as the zero-shot cell.
 
 Rows run in priority order (``embodiment_transfer_table.variants``): ours before be, ee/ce last; within a space the
 masked UR5e-only row, the masked pretrained row, the unmasked pretrained row, then today's unmasked UR5e-only row.
@@ -33,10 +34,14 @@ outcome depends only on the seed and its index, so a cell grows from 20 to 50 ep
 docs/performance.md and the table section of docs/train.md. --smoke is a minimal end-to-end configuration
 (every phase and row, a few CPU-minutes); --plan prints the phases in run order with their estimated CPU.
 
-The real run's plan (chosen before any zero-shot number was seen; ~7.7 CPU-hours by --plan's estimates from the
-measured costs below): stores of 40 episodes (UR5e, Panda, Sawyer, IIWA, Jaco) and 10 of Kinova3; UR5e only 3,200
-steps (today's rows); pretraining 4,000 steps on the 5-store mixture (200 episodes: about 7 passes), then 800
-steps on UR5e; few-shot 300 steps; 50 evaluation episodes per cell; store seed 0, simulator seed 1, training seed 0.
+The real run's plan (fixed before any zero-shot number was seen; ~7.3 CPU-hours by --plan's cost model):
+stores of 40 episodes of UR5e, Panda, IIWA and Jaco and 10 of Kinova3 (Sawyer, in the issue's list, does not load
+in robosuite 1.4.0 with the installed MuJoCo: "mesh volume is too small: robot0_head_1"); masks none and arm
+(the arm hidden, the gripper kept: the gripper carries the task); UR5e only 3,200 steps (today's rows);
+pretraining 4,000 steps on the 4-store mixture (160 episodes, about 9 passes over its steps), then 800 steps on
+UR5e at lr 2e-4 (a quarter of the base rate: a fine-tune should not erase what the mixture taught); few-shot 300
+steps at 8e-4; 50 evaluation episodes per cell; store seed 0, simulator seed 1, training seed 0; one job, one
+torch thread.
 
     python benchmarks/embodiment_transfer.py --work /work/et --jobs 1                 # the whole table
     python benchmarks/embodiment_transfer.py --work /work/et --only 'ours/*'           # part of it
@@ -80,6 +85,7 @@ SMOKE = dict(
     eval_episodes=1,
     eval_chunk=1,
     max_steps=10,
+    tasks_per_worker=0,
 )
 
 
@@ -215,9 +221,12 @@ def _data_config(args, space: str, mask: str, stores: list[Path]):
     )
 
 
-def train_run(args, space: str, mask: str, stores: list[Path], run: Path, steps: int, init: Path | None = None):
-    """Train ``run`` to ``steps`` (resuming its checkpoint) on ``stores``; ``init``: start from that run's weights
-    with a fresh optimiser (``TrainConfig.init``). Writes bench.json (steps, loss, CPU and wall seconds)."""
+def train_run(
+    args, space: str, mask: str, stores: list[Path], run: Path, steps: int, lr: float, init: Path | None = None
+):
+    """Train ``run`` to ``steps`` at base learning rate ``lr`` (resuming its checkpoint) on ``stores``; ``init``:
+    start from that run's weights and normalisation with a fresh optimiser (``TrainConfig.init``). Writes
+    bench.json (steps, loss, CPU and wall seconds)."""
     from e2data.learning.policy import PolicyConfig
     from e2data.learning.train import CHECKPOINT, TrainConfig, load_checkpoint, train
 
@@ -231,7 +240,7 @@ def train_run(args, space: str, mask: str, stores: list[Path], run: Path, steps:
         out=str(run),
         steps=steps,
         batch_size=args.batch_size,
-        lr=args.lr,
+        lr=lr,
         warmup=100,
         lr_schedule=args.lr_schedule,
         threads=args.threads,
@@ -250,7 +259,8 @@ def train_run(args, space: str, mask: str, stores: list[Path], run: Path, steps:
 
 def finetune_run(args, source: Path, store: Path, run: Path) -> None:
     """Continue the source run on the new arm's store for --finetune-steps: same optimiser state and
-    normalisation, at the source run's base learning rate held constant (its cosine decay has reached 0)."""
+    normalisation, at --lr held constant for every row (the source's cosine decay has reached 0; a UR5e-only
+    source has --lr as its base rate already, a pretrained row's is set to it)."""
     from e2data.learning.checkpoint import save_checkpoint
     from e2data.learning.dataset import DataConfig
     from e2data.learning.policy import PolicyConfig
@@ -261,7 +271,8 @@ def finetune_run(args, source: Path, store: Path, run: Path) -> None:
         ck = load_checkpoint(source)
         run.mkdir(parents=True, exist_ok=True)
         ck["data"] = {**ck["data"], "stores": [str(store)], "weights": None}
-        ck["train"] = {**ck["train"], "lr_schedule": "constant"}  # a decayed source run would fine-tune at lr 0
+        ck["train"] = {**ck["train"], "lr_schedule": "constant", "lr": args.lr}  # a decayed one would stay at 0
+        ck["lr_scheduler"]["base_lrs"] = [args.lr] * len(ck["lr_scheduler"]["base_lrs"])  # what LambdaLR scales
         save_checkpoint(run / CHECKPOINT, ck)
         record["source_steps"] = int(ck["step"])
     ck = load_checkpoint(run)
@@ -343,10 +354,11 @@ def run_row(job) -> None:
     if variant.pretrain:
         pretrained = et.pretrain_dir(work, space, variant.mask)
         mixture = [et.store_path(work, r) for r in et.pool_of(vars(args))] + [ur5e]
-        train_run(args, space, variant.mask, mixture, pretrained, args.pretrain_steps)
-        train_run(args, space, variant.mask, [ur5e], run, args.pretrain_finetune_steps, init=pretrained)
+        train_run(args, space, variant.mask, mixture, pretrained, args.pretrain_steps, args.lr)
+        steps, lr = args.pretrain_finetune_steps, args.pretrain_finetune_lr
+        train_run(args, space, variant.mask, [ur5e], run, steps, lr, init=pretrained)
     else:
-        train_run(args, space, variant.mask, [ur5e], run, args.steps)
+        train_run(args, space, variant.mask, [ur5e], run, args.steps, args.lr)
     changed = changed_frames(args)
     evaluate(args, run, et.SOURCE, Embodiment(), et.eval_dir(work, space, variant, "eval_source"))
     evaluate(args, run, args.target, changed, et.eval_dir(work, space, variant, "eval_zero_shot"))
@@ -498,16 +510,18 @@ def record_store(args, robot: str, reports: list[dict]) -> None:
 
 
 def schedule(args, tasks: list[Task], save) -> None:
-    """Run the unfinished tasks on --jobs spawned workers, each task as soon as its dependencies are done, in
-    the order of ``tasks`` (one task per worker process: MuJoCo's EGL contexts and torch threads do not survive a
-    fork, and nothing one phase leaks reaches the next). ``save()`` after every finished task."""
+    """Run the unfinished tasks on --jobs spawned workers (MuJoCo's EGL contexts and torch threads do not survive
+    a fork), each task as soon as its dependencies are done, in the order of ``tasks``; a worker process is
+    replaced after --tasks-per-worker tasks (1: nothing one phase leaks reaches the next). ``save()`` after
+    every finished task."""
     finished = {t.key for t in tasks if t.done}
     pending = [t for t in tasks if not t.done]
     running: dict[str, tuple[Task, object]] = {}
     reports: dict[str, list[dict]] = {}
     jobs = max(1, args.jobs)
     context = multiprocessing.get_context("spawn")
-    with context.Pool(jobs, initializer=_init_worker, initargs=(args.threads,), maxtasksperchild=1) as pool:
+    limit = args.tasks_per_worker or None
+    with context.Pool(jobs, initializer=_init_worker, initargs=(args.threads,), maxtasksperchild=limit) as pool:
         while pending or running:
             for task in list(pending):
                 if len(running) < jobs and all(d in finished for d in task.deps):
@@ -550,7 +564,10 @@ def check(args) -> None:
     if not masks or any(m not in et.MASKS for m in masks):
         raise E2DataError(f"--mask-robot {args.mask_robot!r}: expected a comma-separated list of none, arm, robot")
     if args.best != "auto":
-        et.Variant.parse(args.best)
+        try:
+            et.Variant.parse(args.best)
+        except ValueError as exc:
+            raise E2DataError(f"--best: {exc}") from None
     if not et.rows(masks, pool, args.only):
         raise E2DataError(f"--only {args.only!r}: selects no row of {[r.key for r in et.rows(masks, pool)]}")
     if masked(args):
@@ -583,7 +600,11 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--work", default="/tmp/bench_embodiment_transfer")
     ap.add_argument("--task", default="Lift")
     ap.add_argument("--target", default="Kinova3", help="the new arm (neither UR5e nor a pretraining arm)")
-    ap.add_argument("--pretrain-robots", default="Panda,Sawyer,IIWA,Jaco", help="the pool ('' for none)")
+    ap.add_argument(
+        "--pretrain-robots",
+        default="Panda,IIWA,Jaco",
+        help="the pool ('' for none; Sawyer does not load in robosuite 1.4.0 here)",
+    )
     ap.add_argument("--mask-robot", default="none,arm", help="the rows' masks: a list of none, arm, robot")
     ap.add_argument("--episodes", type=int, default=40, help="UR5e training episodes (and each pool arm's)")
     ap.add_argument("--pool-episodes", type=int, default=0, help="each pool arm's episodes (0: --episodes)")
@@ -595,6 +616,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--steps", type=int, default=3200, help="UR5e-only training steps")
     ap.add_argument("--pretrain-steps", type=int, default=4000, help="steps on the mixture")
     ap.add_argument("--pretrain-finetune-steps", type=int, default=800, help="then steps on UR5e")
+    ap.add_argument("--pretrain-finetune-lr", type=float, default=2e-4, help="their base learning rate")
     ap.add_argument("--finetune-steps", type=int, default=300, help="few-shot steps on the target")
     ap.add_argument("--batch-size", type=int, default=24)
     ap.add_argument("--lr", type=float, default=8e-4)
@@ -617,6 +639,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--best", default="auto", help="the variant of ee/ce (auto: the best of ours)")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes")
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process")
+    ap.add_argument("--tasks-per-worker", type=int, default=1, help="tasks before a worker is replaced (0: never)")
     ap.add_argument("--no-few-shot", action="store_true", help="skip the target's store and the few-shot cells")
     ap.add_argument("--videos", type=int, default=0, help="mp4s of the first N episodes of every cell")
     ap.add_argument("--smoke", action="store_true", help="a minimal configuration of every phase and row")

@@ -242,6 +242,12 @@ def collect(work: Path, args: dict) -> dict:
 
 
 # --------------------------------------------------------------------------- Markdown
+def _display_key(entry: dict) -> tuple:
+    """A summary row's place in the table: by action space, then UR5e only before pretraining, unmasked first."""
+    variant = Variant.parse(entry["variant"]) if entry["variant"] else None
+    return SPACES.index(entry["space"]), (variant.pretrain, MASKS.index(variant.mask)) if variant else (2, 0)
+
+
 def _seconds(record: dict | None) -> str:
     return f"{record['cpu_s']:.0f}" if record else "not run"
 
@@ -257,7 +263,7 @@ def table(summary: dict) -> str:
         "|---|---|" + "---|" * len(CELLS),
     ]
     masks = args["mask_robot"].split(",")
-    entries = summary.get("rows", {})
+    entries = dict(sorted(summary.get("rows", {}).items(), key=lambda item: _display_key(item[1])))
     for space in SPACES:
         for key, entry in entries.items():
             if entry["space"] != space:
@@ -294,14 +300,16 @@ def table(summary: dict) -> str:
         f"{args['fewshot_episodes']} of {target} recorded in the changed frames; only successful episodes are kept. "
         f"UR5e only: {args['steps']} steps on the UR5e store. Multi-arm pretrain: {args['pretrain_steps']} steps "
         f"on the mixture of the {len(pool)} pool stores and the UR5e store (equal weights per store; the pool never "
-        f"holds {target}), then {args['pretrain_finetune_steps']} steps on the UR5e store from its weights with a "
-        f"fresh optimiser (TrainConfig.init). Every run: batch {args['batch_size']}, lr {args['lr']} after "
-        f"100 warm-up steps, {args['lr_schedule']} schedule, training seed 0, cameras {args['cameras']} at "
+        f"holds {target}), then {args['pretrain_finetune_steps']} steps on the UR5e store from its weights and "
+        f"normalisation with a fresh optimiser (TrainConfig.init) at lr {args['pretrain_finetune_lr']}. Every run: "
+        f"batch {args['batch_size']}, lr {args['lr']} (unless said), 100 warm-up steps, {args['lr_schedule']} "
+        f"schedule, training seed 0, cameras {args['cameras']} at "
         f"{args['size']} px, model input {args['image_size']} px, horizon {args['horizon']}, reference camera "
         + ("random per sample" if args["random_reference"] else args["cameras"].split(",")[0])
         + f". Masks: {', '.join(masks)} (arm: the arm's links, mount and base filled, the gripper kept; robot: "
         f"the gripper too), in training and, rendered live, in evaluation. Few-shot: {args['finetune_steps']} "
-        f"steps on the {target} store, resuming the row's run (optimiser, normalisation, its base lr held constant). "
+        f"steps on the {target} store, resuming the row's run (optimiser, normalisation) at lr {args['lr']} held "
+        "constant. "
         f"Evaluation: simulator seed 1 (unseen scenes and camera draws), {args['eval_episodes']} episodes per cell "
         f"(at most {args['max_steps']} steps, {args['execute']} executed per prediction); frames changed: base "
         f"shifted {args['base_shift']} m, rotated {args['base_rotate']} deg, EE rotated {args['ee_rotate']} deg. "
@@ -324,7 +332,8 @@ def table(summary: dict) -> str:
             "",
             *cpu,
             "",
-            f"Generation CPU seconds: {generated or 'not run'}. Total CPU so far: {total / 3600:.2f} h.",
+            f"Generation CPU seconds: {generated or 'not run'}. Total CPU of the phases so far: {total / 3600:.2f} h "
+            "(each worker process's start-up not counted).",
         ]
     )
 
