@@ -274,7 +274,8 @@ def finetune_run(args, source: Path, store: Path, run: Path) -> None:
         ck["train"] = {**ck["train"], "lr_schedule": "constant", "lr": args.lr}  # a decayed one would stay at 0
         ck["lr_scheduler"]["base_lrs"] = [args.lr] * len(ck["lr_scheduler"]["base_lrs"])  # what LambdaLR scales
         save_checkpoint(run / CHECKPOINT, ck)
-        record["source_steps"] = int(ck["step"])
+    if "source_steps" not in record:  # also when an invocation stopped before its first bench.json
+        record["source_steps"] = int(load_checkpoint(source)["step"])
     ck = load_checkpoint(run)
     total = record["source_steps"] + args.finetune_steps
     if ck["step"] >= total:
