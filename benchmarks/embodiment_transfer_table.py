@@ -18,7 +18,6 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-SPACES = ("ours", "ee", "be", "ce")
 MAIN_SPACES = ("ours", "be")  # every variant; "ee" and "ce" are run for the best variant of "ours" only
 BEST_SPACES = ("ee", "ce")
 MASKS = ("none", "arm", "robot")  # DataConfig.mask_robot: nothing, the arm's links (not the gripper), the robot
@@ -245,7 +244,10 @@ def collect(work: Path, args: dict) -> dict:
 def _display_key(entry: dict) -> tuple:
     """A summary row's place in the table: by action space, then UR5e only before pretraining, unmasked first."""
     variant = Variant.parse(entry["variant"]) if entry["variant"] else None
-    return SPACES.index(entry["space"]), (variant.pretrain, MASKS.index(variant.mask)) if variant else (2, 0)
+    return (MAIN_SPACES + BEST_SPACES).index(entry["space"]), (
+        variant.pretrain,
+        MASKS.index(variant.mask),
+    ) if variant else (2, 0)
 
 
 def _seconds(record: dict | None) -> str:
@@ -263,8 +265,9 @@ def table(summary: dict) -> str:
         "|---|---|" + "---|" * len(CELLS),
     ]
     masks = args["mask_robot"].split(",")
+    masked_rows = any(m != "none" for m in masks)
     entries = dict(sorted(summary.get("rows", {}).items(), key=lambda item: _display_key(item[1])))
-    for space in SPACES:
+    for space in MAIN_SPACES + BEST_SPACES:
         for key, entry in entries.items():
             if entry["space"] != space:
                 continue
@@ -294,8 +297,9 @@ def table(summary: dict) -> str:
     )
     best = summary.get("best")
     settings = (
-        f"Task {args['task']}. Stores (seed 0, agentview randomised per episode, masks of every arm recorded in "
-        f"every store so that masked and unmasked rows share them): {args['episodes']} scripted UR5e episodes, "
+        f"Task {args['task']}. Stores (seed 0, agentview randomised per episode"
+        + (", robot masks recorded in every store: masked and unmasked rows share them" if masked_rows else "")
+        + f"): {args['episodes']} scripted UR5e episodes, "
         f"{args.get('pool_episodes') or args['episodes']} of each pretraining arm ({', '.join(pool) or 'none'}), "
         f"{args['fewshot_episodes']} of {target} recorded in the changed frames; only successful episodes are kept. "
         f"UR5e only: {args['steps']} steps on the UR5e store. Multi-arm pretrain: {args['pretrain_steps']} steps "
