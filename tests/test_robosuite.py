@@ -517,6 +517,27 @@ def test_scripted_experts_succeed_on_other_arms(robot, task, tmp_path):
     assert e.gripper[closing + 10] < e.gripper[closing] - 0.05  # closes when commanded
 
 
+def test_sawyer_builds_under_mujoco_3():
+    """robosuite 1.4's Sawyer meshes fail MuJoCo 3's volume check unless ``shell_visual_meshes`` gives its
+    visual-only meshes shell inertia; the bodies' own inertials, and so the dynamics, are unchanged."""
+    from robosuite.models.robots.manipulators.sawyer_robot import Sawyer
+
+    from e2data.sim.robosuite_sim import RobosuiteSim
+
+    sim = RobosuiteSim("Lift", "Sawyer", ["agentview"], 16, seed=0)
+    try:
+        sim.reset(0)
+        model = sim.env.sim.model
+        head = model.body_name2id("robot0_head")
+        np.testing.assert_allclose(model.body_mass[head], 1.5795)  # robot.xml's <inertial mass="1.5795">
+        sim.step(np.zeros(sim.env.action_dim))
+        assert np.isfinite(sim.observe().ee_pose).all()
+    finally:
+        sim.close()
+    xml = Sawyer().asset
+    assert {m.get("inertia") for m in xml.iter("mesh")} == {"shell"}  # every Sawyer mesh is visual only
+
+
 # --------------------------------------------------------------------------- closed loop
 class PerfectPolicy:
     """Predicts what a perfect policy trained on the stored episode would: the stored commanded poses as

@@ -77,12 +77,14 @@ class Options:
     @classmethod
     def of(cls: type[OptionsT], options: Mapping[str, Any], unknown: str | None = None) -> OptionsT:
         """The options a converter was given as keywords. Names that are not converter options are an
-        ``E2DataError`` naming them when ``unknown`` (the source's label in that line) is given, else ignored;
-        a missing required option is a ``TypeError`` (a programming error, as for any missing argument)."""
+        ``E2DataError`` naming them (``unknown``: the source's label in that line, default the class name
+        without ``Options``), never ignored: a misspelt or newer option must not convert without it; a
+        missing required option is a ``TypeError`` (a programming error, as for any missing argument)."""
         names = {f.name for f in dataclasses.fields(cls) if not flag_of(f).command_only}
         extra = sorted(set(options) - names)
-        if extra and unknown:
-            raise E2DataError(f"unknown {unknown} converter options: {', '.join(extra)}")
+        if extra:
+            label = unknown or cls.__name__.removesuffix("Options")
+            raise E2DataError(f"unknown {label} converter options: {', '.join(extra)}")
         return cls(**{k: v for k, v in options.items() if k in names})
 
     @classmethod

@@ -12,6 +12,12 @@ Facts from robosuite 1.4's source (``environments/base.py``, ``robots/manipulato
   ``mid + half_range * u``; every robosuite gripper drives position actuators, so the controls robosuite
   converges to under a held -1 (open) and +1 (close) are the joint positions of "open" and "closed".
   Those ends define the measured openness (``FingerJoints.of_robot``).
+* robosuite 1.4's Sawyer (``models/assets/robots/sawyer/robot.xml``) draws its links with 50 meshes, all of them
+  on visual geoms (contype and conaffinity 0; collisions are primitives), in bodies that each declare their
+  ``<inertial>``. MuJoCo 3.x compiles a mesh's volume inertia even so and refuses the head's
+  (``mesh volume is too small: robot0_head_1 . Try setting inertia to shell``); ``shell_visual_meshes``
+  gives exactly those visual-only meshes MuJoCo's ``inertia="shell"`` (inertia from the surface). Nothing
+  simulated changes: a body with its own ``<inertial>`` ignores its geoms' inertia.
 * robosuite 1.5 controller configs are composite (``{"type": "BASIC", "body_parts": {"right": {...}}}``);
   the arm part is the 1.4 config of the same controller.
 """
@@ -108,12 +114,34 @@ def arm_controller_config(config: dict | None) -> dict:
     return dict(config)
 
 
+def shell_visual_meshes() -> None:
+    """Once per process: robosuite's Sawyer model gives its visual-only meshes ``inertia="shell"`` (the module
+    docstring says why; the other arms' models are untouched)."""
+    from robosuite.models.robots.manipulators.sawyer_robot import Sawyer
+
+    if getattr(Sawyer, "_e2data_shell_meshes", False):
+        return
+    init = Sawyer.__init__
+
+    def __init__(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        geoms = [g for g in self.worldbody.iter("geom") if g.get("mesh")]
+        solid = {g.get("mesh") for g in geoms if not (g.get("contype") == "0" and g.get("conaffinity") == "0")}
+        for mesh in self.asset.iter("mesh"):
+            if mesh.get("name") not in solid:
+                mesh.set("inertia", "shell")
+
+    Sawyer.__init__ = __init__
+    Sawyer._e2data_shell_meshes = True
+
+
 def make_env(env_name: str, robots, controller_config: dict | None = None, control_freq: float = 20, **kwargs):
     """A headless robosuite env that renders nothing itself, computes no observables, never ends an episode and
     keeps its model across resets. ``kwargs`` (e.g. from a file's env_info) pass through, minus the ones e2data
     sets. An environment or robot the installed robosuite does not have raises ``CannotBind``."""
     import robosuite
 
+    shell_visual_meshes()
     own = {
         k: v
         for k, v in kwargs.items()
