@@ -104,6 +104,10 @@ def test_unknown_options_are_named_where_a_converter_refuses_them():
     from e2data.converters.droid_options import DroidOptions
     from e2data.converters.rlds_options import RldsOptions
 
+    for name in set(converters.sources()) - {"store"}:  # a misspelt option is refused, never converted without
+        with pytest.raises(E2DataError, match=r"^unknown \S+ converter options: robot_masks$"):
+            converters.make_converter(name, robot_masks=True)
+
     with pytest.raises(E2DataError, match=r"^unknown DROID converter options: nope, zzz$"):
         DroidOptions.of({"input": "x", "zzz": 1, "nope": 2}, unknown="DROID")
     with pytest.raises(E2DataError, match="unknown RLDS converter options: inspect"):  # the command's switch
