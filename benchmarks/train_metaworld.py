@@ -80,6 +80,13 @@ def main() -> None:
     cams = args.cameras.split(",")
     summary: dict = {"task": args.task, "episodes": args.episodes, "cameras": cams, "action_space": args.action_space}
     summary["image_format"] = fmt
+    before = work / f"summary{tag}.json"  # a re-run reuses finished phases: their times are the first run's
+    earlier = json.loads(before.read_text()) if before.is_file() else {}
+    if tag and (work / "summary.json").is_file():  # a copy's episodes are the JPEG run's: its generation time
+        earlier["generate_s"] = json.loads((work / "summary.json").read_text()).get("generate_s")
+
+    def timed(key: str, seconds: float, reused: bool) -> None:
+        summary[key] = earlier[key] if reused and key in earlier else round(seconds, 1)
 
     phases = set(args.phases.split(","))
     t0 = time.time()
@@ -93,7 +100,7 @@ def main() -> None:
         steps_after_success=8,
     )
     rep = run_conversion(conv, str(store))
-    summary["generate_s"] = round(time.time() - t0, 1)
+    timed("generate_s", time.time() - t0, rep.written == 0)
     print(f"[generate] {rep.summary()} in {summary['generate_s']} s", flush=True)
     if fmt != "jpeg":  # the same episodes, transcoded (curate --image-format)
         t0 = time.time()
@@ -101,7 +108,7 @@ def main() -> None:
         rep = run_conversion(
             make_converter("store", input=str(store)), str(copy), encoding=fmt, crf=args.crf, gop=args.gop
         )
-        summary["transcode_s"] = round(time.time() - t0, 1)
+        timed("transcode_s", time.time() - t0, rep.written == 0)
         summary["frame_bytes"] = {"jpeg": _frame_bytes(store), fmt: _frame_bytes(copy)}
         print(f"[transcode] {rep.summary()} in {summary['transcode_s']} s; frames {summary['frame_bytes']}", flush=True)
         store = copy
@@ -141,7 +148,7 @@ def main() -> None:
         else:
             r = train(data, pol, cfg, resume=resume)
         print(f"[train] {r.step} steps, loss {r.loss:.4f}, val loss {r.val_loss}", flush=True)
-    summary["train_s"] = round(time.time() - t0, 1)
+    timed("train_s", time.time() - t0, done)
     ck = load_checkpoint(run)
     summary["train_steps"] = ck["step"]
     print(f"[train] {summary['train_s']} s", flush=True)
@@ -183,6 +190,11 @@ def main() -> None:
             f"{len(res.episodes)}) in {time.time() - t0:.0f} s; {emb.describe()}",
             flush=True,
         )
+    baseline = work / "summary.json"  # the JPEG store's run in this --work: the video copy's baseline
+    if tag and baseline.is_file():
+        jpeg = json.loads(baseline.read_text())
+        if jpeg.get("eval_identity") and jpeg.get("train_steps") == summary.get("train_steps"):
+            summary["jpeg_eval_identity"] = jpeg["eval_identity"]
     (work / f"summary{tag}.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))
     title = f"Meta-world end to end, `{args.action_space}`" + (f", trained from {fmt} frames" if tag else "")
@@ -203,17 +215,42 @@ def body(summary: dict) -> str:
         [f"generate {summary['episodes']} expert episodes", f"{summary['generate_s']:,.0f} s", ""],
         [f"train {summary['train_steps']:,} steps", f"{summary['train_s']:,.0f} s", ""],
     ]
-    for name in ("identity", "changed"):
-        r = summary.get(f"eval_{name}")
+    fmt = summary.get("image_format", "jpeg")
+    evals = [("eval_identity", None), ("eval_changed", None), ("jpeg_eval_identity", "baseline")]
+    for key, kind in evals:
+        r = summary.get(key)
         if r:
-            wins = sum(r["successes_by_episode"])
-            n = len(r["successes_by_episode"])
-            label = f"eval, {n} unseen variations" if name == "identity" else f"eval, the same, {r['embodiment']}"
-            rows.append([label, f"{r['seconds']:,.0f} s", f"{100 * wins / n:.0f} % success ({wins}/{n})"])
+            wins, n = sum(r["successes_by_episode"]), len(r["successes_by_episode"])
+            lo, hi = wilson(wins, n)
+            if kind == "baseline":
+                label = f"baseline: the JPEG store's policy (same seeds, steps and {n} variations)"
+            elif key == "eval_identity":
+                label = f"eval, {n} unseen variations"
+            else:
+                label = f"eval, the same, {r['embodiment']}"
+            result = f"{100 * wins / n:.0f} % success ({wins}/{n}; 95 % interval {100 * lo:.0f}-{100 * hi:.0f} %)"
+            rows.append([label, f"{r['seconds']:,.0f} s", result])
     head = f"{summary['task']}, cameras {','.join(summary['cameras'])}, action space {summary['action_space']}"
-    if summary.get("image_format", "jpeg") != "jpeg":
-        head += f", {summary['image_format']} frames"
-    return table([head, "time", "result"], rows) + "\n"
+    if fmt != "jpeg":
+        head += f", {fmt} frames"
+    out = table([head, "time", "result"], rows) + "\n"
+    sizes = summary.get("frame_bytes") or {}
+    if fmt != "jpeg" and sizes.get("jpeg") and sizes.get(fmt):
+        out += (
+            f"\nFrames: {sizes['jpeg'] / 1e6:.1f} MB as JPEG, {sizes[fmt] / 1e6:.1f} MB as {fmt} "
+            f"({sizes[fmt] / sizes['jpeg']:.2f}x), transcoded by `e2data curate --image-format {fmt}` in "
+            f"{summary.get('transcode_s', 0):.0f} s.\n"
+        )
+    return out
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The 95 % Wilson score interval of k successes in n trials."""
+    if n == 0:
+        return 0.0, 1.0
+    p, d = k / n, 1 + z * z / n
+    centre, half = (p + z * z / (2 * n)) / d, z * ((p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5) / d
+    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 if __name__ == "__main__":
