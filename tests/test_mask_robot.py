@@ -6,10 +6,13 @@ path matters), and a few steps of real Meta-world recorded with ``MetaworldSim(r
 runs real torch steps through the CLI; evaluation runs real MuJoCo on EGL.
 
 The properties that tie the fill to the frame: at the stored size the filled pixels are exactly the mask's
-(a mask flipped, transposed or taken from another step fails, the masks being asymmetric and moving), and
-below it the sample is the area resize of the frame filled at its stored size (a fill applied after the
-resize, or on a frame decoded at a reduced JPEG scale, differs at the mask's edges). A live Meta-world
-observation filled by the evaluator equals the training sample of the same frame and mask, stored.
+(a mask flipped, transposed or taken from another step fails, the masks being asymmetric and moving); below
+half of it the frame is filled at its decoded scale 1/r (``observation.mask_fit``) with the mask max-pooled
+over r x r blocks (``reduce_pixels``: a property on random masks, exact both ways), and the sample is that
+filled frame fitted (a fill at the stored size, or after the resize, is another image); with ``arm`` a gripper
+pixel is filled exactly when its block also holds arm. A live Meta-world observation filled by the evaluator
+equals the training sample of the same frame and mask, stored (exactly as PNG, within JPEG precision as JPEG),
+and a checkpoint that records no fill scale keeps the fill at the stored size it was trained with.
 """
 
 from __future__ import annotations
@@ -29,7 +32,16 @@ from e2data.episode import ARM, GRIPPER
 from e2data.errors import E2DataError
 from e2data.learning.checkpoint import load_checkpoint
 from e2data.learning.dataset import DataConfig, StoreDataset
-from e2data.learning.observation import ROBOT_MASK_FILL, fill_robot, fit_pixels, image_fit, robot_pixels
+from e2data.learning.observation import (
+    ROBOT_MASK_FILL,
+    fill_robot,
+    fit_pixels,
+    image_fit,
+    mask_fit,
+    reduce_frame,
+    reduce_pixels,
+    robot_pixels,
+)
 from e2data.store.writer import RunInfo, StoreWriter
 
 runner = CliRunner()
@@ -96,29 +108,80 @@ def test_the_fill_hits_exactly_the_masked_pixels_at_the_stored_size(png_store, m
                 assert not np.array_equal(fill_robot(frame.copy(), np.isin(wrong, filled)), out)
 
 
+@pytest.mark.parametrize("shape", [(24, 40), (40, 24), (64, 64)])
+@pytest.mark.parametrize("r", [2, 4, 8])
+def test_the_pooled_mask_covers_exactly_the_blocks_of_the_masked_pixels(shape, r):
+    """Random sparse masks, non-square frames: a reduced pixel is filled if and only if one of the r x r stored
+    pixels under it is (a pooling off by one pixel, transposed or averaged misses a masked pixel or fills an
+    empty block)."""
+    rng = np.random.default_rng(r * shape[0] + shape[1])
+    pixels = rng.random((3, *shape)) < 0.03
+    pooled = reduce_pixels(pixels, r)
+    assert pooled.shape == (3, shape[0] // r, shape[1] // r)
+    t, y, x = np.nonzero(pixels)
+    assert pooled[t, y // r, x // r].all()  # every masked stored pixel lies under a filled reduced pixel
+    for k, i, j in zip(*np.nonzero(pooled)):  # and every filled one covers a masked stored pixel
+        assert pixels[k, i * r : (i + 1) * r, j * r : (j + 1) * r].any()
+    assert pooled.sum() < pooled.size  # (not everything filled)
+
+
+def _stored(view, name, t):
+    return cv2.imdecode(np.frombuffer(view.cameras[name].encoded(t), np.uint8), cv2.IMREAD_COLOR_RGB)
+
+
 @pytest.mark.parametrize("encoding", ["png", "jpeg"])
-def test_the_fill_comes_before_the_resize(tmp_path, encoding):
-    """At half the stored size the sample is the area resize of the frame filled at full size; a fill after
-    the resize and (JPEG) a fill of the frame decoded at half scale are other images."""
+def test_the_fill_is_applied_at_the_decoded_scale(tmp_path, encoding):
+    """At half the stored size the sample is the frame decoded at 1/2 (JPEG: the DCT decode; PNG: the 2x2
+    area mean) filled with the pooled mask, then fitted; the fill at the stored size (``mask_scale='stored'``,
+    and ``reduced_decode`` off) gives the area resize of the frame filled at full size; both are other images
+    than a fill after the resize."""
     store = masked_store(tmp_path / "s.zarr", n=1, encoding=encoding)
     size = SIZE // 2
     ds = StoreDataset(_config(store, image_size=size, mask_robot="robot"), "all")
+    stored_rule = StoreDataset(_config(store, image_size=size, mask_robot="robot", mask_scale="stored"), "all")
+    full = StoreDataset(_config(store, image_size=size, mask_robot="robot", reduced_decode=False), "all")
     view = ds.stores[0].episode(0)
     fit = image_fit(SIZE, SIZE, size)
+    assert mask_fit(SIZE, SIZE, size).reduce == 2 and mask_fit(SIZE, SIZE, size, scale="stored").reduce == 1
     for t in (0, 3):
-        sample = ds[t]
+        sample, old, whole = ds[t], stored_rule[t], full[t]
         for slot, name in enumerate(CAMS):
-            stored = cv2.imdecode(np.frombuffer(view.cameras[name].encoded(t), np.uint8), cv2.IMREAD_COLOR_RGB)
+            stored = _stored(view, name, t)
             pixels = robot_pixels(view.cameras[name].robot_mask[t], "robot")
-            expected = fit_pixels(fill_robot(stored.copy(), pixels), fit)
-            got = sample["images"][slot].transpose(1, 2, 0)
-            assert np.array_equal(got, expected)
-            small = cv2.resize(pixels.astype(np.uint8), (size, size), interpolation=cv2.INTER_NEAREST) > 0
-            after = fill_robot(fit_pixels(stored, fit).copy(), small)
-            assert not np.array_equal(got, after)
             if encoding == "jpeg":
                 half = cv2.imdecode(np.frombuffer(view.cameras[name].encoded(t), np.uint8), cv2.IMREAD_REDUCED_COLOR_2)
-                assert not np.array_equal(got, fill_robot(half[..., ::-1].copy(), small))
+                half = half[..., ::-1].copy()
+            else:
+                half = reduce_frame(stored, 2)
+            expected = fit_pixels(fill_robot(half, reduce_pixels(pixels, 2)), fit)
+            got = sample["images"][slot].transpose(1, 2, 0)
+            assert np.array_equal(got, expected)
+            at_stored = fit_pixels(fill_robot(stored.copy(), pixels), fit)
+            assert np.array_equal(old["images"][slot].transpose(1, 2, 0), at_stored)
+            assert np.array_equal(whole["images"][slot].transpose(1, 2, 0), at_stored)
+            assert not np.array_equal(got, at_stored)
+            small = cv2.resize(pixels.astype(np.uint8), (size, size), interpolation=cv2.INTER_NEAREST) > 0
+            after = fill_robot(fit_pixels(stored, fit).copy(), small)
+            assert not np.array_equal(got, after) and not np.array_equal(at_stored, after)
+
+
+def test_arm_fills_a_gripper_pixel_only_where_its_block_holds_arm(png_store):
+    """``--mask-robot arm`` at half size: a reduced pixel over gripper and arm is filled, one over gripper
+    (and scene) only is the frame's (the 2x2 mean), whichever way the moving rectangles fall on the blocks."""
+    size = SIZE // 2
+    ds = StoreDataset(_config(png_store, image_size=size, mask_robot="arm"), "all")
+    view = ds.stores[0].episode(0)
+    shared_seen = only_seen = 0
+    for t in range(6):
+        sample = ds[t]
+        for slot, name in enumerate(CAMS):
+            labels = view.cameras[name].robot_mask[t]
+            arm, grip = reduce_pixels(labels == ARM, 2), reduce_pixels(labels == GRIPPER, 2)
+            out, frame = sample["images"][slot].transpose(1, 2, 0), reduce_frame(_stored(view, name, t), 2)
+            assert (out[arm] == FILL).all() and np.array_equal(out[~arm], frame[~arm])
+            shared_seen += int((grip & arm).sum())
+            only_seen += int((grip & ~arm).sum())
+    assert shared_seen and only_seen  # both cases met (the rectangles' rows fall on and across block edges)
 
 
 def test_masks_off_reads_no_mask_and_keeps_the_reduced_decode(tmp_path):
@@ -131,7 +194,9 @@ def test_masks_off_reads_no_mask_and_keeps_the_reduced_decode(tmp_path):
     masked = StoreDataset(_config(store, image_size=SIZE // 2, mask_robot="arm"), "all")
     masked[2]
     loaded = masked._loaded(0, 0)
-    assert set(loaded._bits) == set(CAMS) and [f.reduce for f in loaded.cameras(CAMS)[1]] == [1, 1]
+    assert [f.reduce for f in loaded.cameras(CAMS)[1]] == [2, 2]  # masked: the same reduced decode
+    assert set(loaded._bits) == set(CAMS)  # the pooled masks, cached per camera: T x 20 rows x 3 bytes
+    assert all(bits.shape == (8, SIZE // 2, 3) for bits in loaded._bits.values())
 
 
 def test_a_camera_without_masks_is_refused_unless_left_out(tmp_path):
@@ -163,7 +228,8 @@ def masked_run(png_store, tmp_path_factory):
 
 def test_the_checkpoint_records_the_mode_and_the_fill(masked_run):
     ck = load_checkpoint(masked_run)
-    assert ck["robot_mask"] == {"mode": "arm", "labels": [ARM], "fill": list(ROBOT_MASK_FILL)}
+    assert ck["robot_mask"] == {"mode": "arm", "labels": [ARM], "fill": list(ROBOT_MASK_FILL), "scale": "decoded"}
+    assert ck["data"]["mask_scale"] == "decoded"
     assert ck["data"]["mask_robot"] == "arm" and tuple(ck["data"]["mask_fill"]) == ROBOT_MASK_FILL
     assert json.loads((masked_run / "config.json").read_text())["robot_mask"]["mode"] == "arm"
 
@@ -224,14 +290,18 @@ MW_CAMS = ("corner", "gripperPOV")
 MW_SIZE = 32
 
 
-def _record_metaworld(path, episodes=2, steps=6):
-    """Meta-world reach-v3 recorded with live masks, written as PNG (the frames and masks exactly as rendered);
-    returns the store and the observations of episode 0."""
+def _record_metaworld(path, episodes=2, steps=6, jpeg=None):
+    """Meta-world reach-v3 recorded with live masks, written as PNG (the frames and masks exactly as rendered)
+    and, to ``jpeg``, as JPEG; returns the store and the observations of episode 0."""
     pytest.importorskip("metaworld")
     from e2data.episode import Camera, Episode
     from e2data.sim.metaworld import MetaworldSim
 
-    w = StoreWriter(str(path), RunInfo(source="metaworld", input="masks"), encoding="png")
+    writers = [
+        StoreWriter(str(p), RunInfo(source="metaworld", input="masks"), encoding=e)
+        for p, e in ((path, "png"), (jpeg, "jpeg"))
+        if p is not None
+    ]
     seen = []
     with MetaworldSim("reach-v3", cameras=MW_CAMS, size=MW_SIZE, robot_mask=True) as sim:
         for idx in range(episodes):
@@ -261,7 +331,8 @@ def _record_metaworld(path, episodes=2, steps=6):
                 cameras=cams,
                 language=["reach"],
             )
-            w.write(ep, key=str(idx), ordinal=idx)
+            for w in writers:
+                w.write(ep, key=str(idx), ordinal=idx)
             seen.append(obs)
     return path, seen[0]
 
@@ -269,7 +340,7 @@ def _record_metaworld(path, episodes=2, steps=6):
 @pytest.fixture(scope="module")
 def metaworld_masked(tmp_path_factory):
     folder = tmp_path_factory.mktemp("mw-masks")
-    store, obs = _record_metaworld(folder / "store.zarr")
+    store, obs = _record_metaworld(folder / "store.zarr", jpeg=folder / "jpeg.zarr")
     run = folder / "run"
     args = ["train", "--store", str(store), "--out", str(run), "--steps", "2", "--cameras", ",".join(MW_CAMS)]
     r = runner.invoke(app, args + ["--image-size", "16", "--horizon", "4", "--mask-robot", "robot", *TINY])
@@ -292,6 +363,58 @@ def test_eval_fills_the_live_mask_exactly_as_the_loader_fills_the_stored_one(met
         unmasked = policy_view(obs[t], policy.cameras, Embodiment(), 16, 2)
         assert not np.array_equal(live["images"], unmasked["images"])
         assert any(obs[t].robot_mask[c].any() for c in MW_CAMS)
+
+
+def test_eval_matches_the_jpeg_trained_sample_within_jpeg_precision(metaworld_masked):
+    """The same frames stored as JPEG: the loader decodes them at 1/2 by the DCT scaling, eval area-reduces the
+    rendered frame; the filled pixels are the same (both FILL, the same pooled mask) and the others differ by
+    the JPEG coding alone (quality 95, then the DCT scaling: a few grey levels on average, the repo's reduced
+    decode test bounds the latter at 1.5), far less than the fill itself changes."""
+    from e2data.learning.rollout import Embodiment, policy_view
+
+    store, obs, run = metaworld_masked
+    data = {**load_checkpoint(run)["data"], "stores": [str(store.parent / "jpeg.zarr")]}
+    ds = StoreDataset(DataConfig(**data), "all")
+    for t in (0, 4):
+        live = policy_view(obs[t], list(MW_CAMS), Embodiment(), 16, 2, mask_mode="robot", fill=ROBOT_MASK_FILL)
+        sample = ds[t]["images"]
+        filled = np.stack([reduce_pixels(robot_pixels(obs[t].robot_mask[c], "robot"), 2) for c in MW_CAMS])
+        assert filled.any()
+        grey = np.broadcast_to(FILL[:, None, None], (2, 3, 16, 16)).transpose(0, 2, 3, 1)
+        assert np.array_equal(sample.transpose(0, 2, 3, 1)[filled], grey[filled])
+        assert np.array_equal(live["images"].transpose(0, 2, 3, 1)[filled], grey[filled])
+        err = np.abs(live["images"].astype(int) - sample).mean()
+        unmasked = policy_view(obs[t], list(MW_CAMS), Embodiment(), 16, 2)
+        assert err < 4.0 and np.abs(unmasked["images"].astype(int) - sample).mean() > 3 * err, err
+
+
+def test_a_checkpoint_without_a_fill_scale_keeps_the_fill_at_the_stored_size(metaworld_masked, tmp_path):
+    """A masked checkpoint written before the scale was recorded loads as ``mask_scale='stored'``: its evaluation
+    fills the rendered frame at full size, as its loader did, which is another image than today's rule."""
+    from e2data.learning.rollout import Embodiment, PolicyRunner, policy_view
+
+    store, obs, run = metaworld_masked
+    ck = torch.load(run / "last.pt", weights_only=True)
+    del ck["robot_mask"]["scale"], ck["data"]["mask_scale"]
+    torch.save(ck, tmp_path / "old.pt")
+    old = load_checkpoint(tmp_path / "old.pt")
+    assert old["robot_mask"]["scale"] == "stored" and old["data"]["mask_scale"] == "stored"
+    policy = PolicyRunner(old)
+    assert policy.data.mask_scale == "stored"
+    ds = StoreDataset(policy.data, "all")
+    view = {"mask_mode": "robot", "fill": ROBOT_MASK_FILL}
+    for t in (0, 4):
+        live = policy_view(obs[t], policy.cameras, Embodiment(), 16, 2, mask_scale="stored", **view)
+        assert np.array_equal(live["images"], ds[t]["images"])
+        for i, c in enumerate(MW_CAMS):  # the fill at the rendered size, then the area resize
+            at_full = fit_pixels(
+                fill_robot(obs[t].rgb[c].copy(), robot_pixels(obs[t].robot_mask[c], "robot")),
+                image_fit(MW_SIZE, MW_SIZE, 16),
+            )
+            assert np.array_equal(live["images"][i].transpose(1, 2, 0), at_full)
+        assert not np.array_equal(
+            live["images"], policy_view(obs[t], policy.cameras, Embodiment(), 16, 2, **view)["images"]
+        )
 
 
 def test_eval_renders_masks_for_a_masked_checkpoint_and_refuses_without(metaworld_masked, tmp_path):

@@ -8,8 +8,13 @@ run a program) is refused with one line before any of it runs. ``save`` checks t
 JSON-able, so every checkpoint e2data writes stays loadable that way.
 
 ``init_from`` reads the checkpoint a ``train --init`` run starts from and refuses one whose network or inputs
-differ from the new run's (``train`` documents what it takes from it); ``mask_of`` says which robot fill a
-checkpoint's images had.
+differ from the new run's (``train`` documents what it takes from it); ``mask_record`` is what a checkpoint
+records of its images' robot fill and ``mask_of`` reads it back.
+
+A masked checkpoint written before the fill's scale was recorded (its ``robot_mask`` without ``scale``) was
+trained with the fill at the stored size: ``load_checkpoint`` gives it ``mask_scale`` 'stored' (in ``data``
+and in ``robot_mask``), so evaluating or resuming it keeps the rule it was trained with
+(``observation.MASK_SCALES``).
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import torch
 
 from ..errors import E2DataError
 from .dataset import DataConfig
+from .observation import ROBOT_MASK_MODES
 from .policy import Policy, PolicyConfig
 
 CHECKPOINT = "last.pt"
@@ -66,13 +72,30 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
         raise E2DataError(
             f"{p}: not an e2data policy checkpoint (format {ck.get('format') if isinstance(ck, dict) else None!r})"
         )
+    record = ck.get("robot_mask")
+    if record and record.get("mode", "none") != "none" and "scale" not in record:  # the rule before it was recorded
+        ck["robot_mask"] = {**record, "scale": "stored"}
+        ck["data"] = {**ck["data"], "mask_scale": "stored"}
     return ck
 
 
+def mask_record(data: DataConfig) -> dict:
+    """What a checkpoint records of its images' robot fill (``robot_mask``): {"mode": none|arm|robot, "labels":
+    the filled robot_mask labels, "fill": RGB or None, "scale": where the fill is applied (``observation.mask_fit``)
+    or None}; the loader's settings themselves are in its ``data``."""
+    masked = data.mask_robot != "none"
+    return {
+        "mode": data.mask_robot,
+        "labels": list(ROBOT_MASK_MODES[data.mask_robot]),
+        "fill": list(data.mask_fill) if masked else None,
+        "scale": data.mask_scale if masked else None,
+    }
+
+
 def mask_of(ck: dict) -> dict:
-    """The robot fill a checkpoint's images were trained with: {"mode": none|arm|robot, "labels": the filled
-    robot_mask labels, "fill": RGB or None}; checkpoints written before masks existed: mode 'none'."""
-    return ck.get("robot_mask") or {"mode": "none", "labels": [], "fill": None}
+    """The robot fill a checkpoint's images were trained with (``mask_record``); checkpoints written before
+    masks existed: mode 'none'."""
+    return ck.get("robot_mask") or {"mode": "none", "labels": [], "fill": None, "scale": None}
 
 
 def policy_from_checkpoint(ck: dict, device: str | torch.device = "cpu") -> Policy:

@@ -52,7 +52,7 @@ from torch.utils.data import Dataset
 from .. import targets
 from ..errors import E2DataError
 from .episodes import Episode, build_index, no_mask, require_masks
-from .observation import ROBOT_MASK_FILL, assemble, check_mask_mode, decode_fitted, image_fit, robot_pixels
+from .observation import ROBOT_MASK_FILL, assemble, check_mask_mode, decode_fitted, image_fit, mask_fit, packed_fill
 
 
 class NoSamples(E2DataError):
@@ -72,7 +72,8 @@ class DataConfig:
     future steps (stride = the store's); ``steps_per_episode`` consecutive training draws share an episode
     (``sampling.MixtureSampler``; 1 = every draw independent); ``mask_robot`` 'arm' or 'robot' fills the
     robot's pixels of every camera with ``observation.ROBOT_MASK_FILL`` from its stored ``robot_mask``
-    (``observation.ROBOT_MASK_MODES``; every training camera must have masks), ``mask_fill`` RGB."""
+    (``observation.ROBOT_MASK_MODES``; every training camera must have masks), ``mask_fill`` RGB, at the scale
+    ``mask_scale`` says (``observation.MASK_SCALES``: 'decoded', the frame's reduced decode, or 'stored')."""
 
     stores: list[str]
     weights: list[float] | None = None
@@ -93,6 +94,7 @@ class DataConfig:
     include_uncalibrated: bool = False  # use uncalibrated cameras with their placeholder poses (module docstring)
     mask_robot: str = "none"  # none | arm | robot (observation.ROBOT_MASK_MODES)
     mask_fill: tuple[int, int, int] = ROBOT_MASK_FILL  # RGB uint8 of the filled pixels
+    mask_scale: str = "decoded"  # where the fill is applied (observation.mask_fit); checkpoints record it
 
     def __post_init__(self):
         self.stores = [str(s) for s in self.stores]
@@ -117,7 +119,7 @@ class DataConfig:
             raise E2DataError(f"--split {self.split!r}: expected one of train, val, test")
         if not 0.0 <= self.val_fraction < 1.0:
             raise E2DataError(f"--val-fraction {self.val_fraction}: expected 0 <= f < 1")
-        check_mask_mode(self.mask_robot)
+        check_mask_mode(self.mask_robot, self.mask_scale)
         self.mask_fill = tuple(int(v) for v in self.mask_fill)
         if len(self.mask_fill) != 3 or not all(0 <= v <= 255 for v in self.mask_fill):
             raise E2DataError(f"mask_fill {self.mask_fill}: expected an RGB colour, three integers 0..255")
@@ -156,10 +158,10 @@ class _Loaded:
     the stored target horizon and, per camera list, the cameras' K (C,T,3,3) and poses (C,T,4,4) stacked so
     that a sample gathers its cameras' geometry in one indexing operation, and their image fits.
 
-    With ``config.mask_robot`` the cameras' fits decode at the stored size (``observation``: the fill comes
-    before any resize) and each camera's robot mask is read whole when the episode is loaded (its
-    ``robot_mask`` array, one read) and kept as the bits of the pixels to fill (``robot_pixels``, packed along
-    rows: T*H*W/8 bytes per camera, the cache's memory cost); a sample unpacks the bits of its step."""
+    With ``config.mask_robot`` the cameras' fits are ``observation.mask_fit``'s (the fill at the decoded scale
+    1/r) and each camera's robot mask is read whole when the episode is first sampled (its ``robot_mask``
+    array, one read) and kept as the bits of the pixels to fill at that scale (``observation.packed_fill``:
+    T*H*W/(8 r^2) bytes per camera, the cache's memory cost); a sample unpacks the bits of its step."""
 
     def __init__(self, view, config: DataConfig):
         self.view, self.config = view, config
@@ -174,9 +176,11 @@ class _Loaded:
         stack = self._stacks.get(names)
         if stack is None:
             views = [self.view.cameras[n] for n in names]
-            size = self.config.image_size
-            reduced = self.config.reduced_decode and self.config.mask_robot == "none"
-            fits = [image_fit(v.width, v.height, size, reduced and v.encoding == "jpeg") for v in views]
+            cfg, size = self.config, self.config.image_size
+            if cfg.mask_robot != "none":  # every camera (any encoding) decoded and filled at mask_fit's scale
+                fits = [mask_fit(v.width, v.height, size, cfg.reduced_decode, cfg.mask_scale) for v in views]
+            else:
+                fits = [image_fit(v.width, v.height, size, cfg.reduced_decode and v.encoding == "jpeg") for v in views]
             stack = (
                 views,
                 fits,
@@ -187,17 +191,17 @@ class _Loaded:
             self._stacks[names] = stack
         return stack
 
-    def fill_pixels(self, name: str, t: int) -> np.ndarray:
-        """(H,W) bool: the pixels of camera ``name`` at step ``t`` that ``config.mask_robot`` fills."""
+    def fill_pixels(self, name: str, t: int, fit) -> np.ndarray:
+        """(H/r,W/r) bool: the pixels of camera ``name`` at step ``t`` that ``config.mask_robot`` fills, at the
+        scale 1/r of its ``fit`` (``cameras``; r = ``fit.reduce``)."""
         bits = self._bits.get(name)
         if bits is None:
             cam = self.view.cameras[name]
             labels = cam.robot_mask
             if labels is None:  # StoreDataset checks every camera up front; a store changed since then
                 raise E2DataError(no_mask(self.config.mask_robot, self.view.index, self.view, name))
-            bits = self._bits[name] = np.packbits(robot_pixels(labels, self.config.mask_robot), axis=-1)
-        width = self.view.cameras[name].width
-        return np.unpackbits(bits[t], axis=-1, count=width).view(bool)
+            bits = self._bits[name] = packed_fill(labels, self.config.mask_robot, fit.reduce)
+        return np.unpackbits(bits[t], axis=-1, count=fit.width // fit.reduce).view(bool)
 
 
 # --------------------------------------------------------------------------- dataset
@@ -374,7 +378,7 @@ class StoreDataset(Dataset):
             images = [decode_fitted(data, fits[j]) for data, j in zip(encoded, order)]
         else:
             images = [
-                decode_fitted(data, fits[j], loaded.fill_pixels(views[j].name, t), self.config.mask_fill)
+                decode_fitted(data, fits[j], loaded.fill_pixels(views[j].name, t, fits[j]), self.config.mask_fill)
                 for data, j in zip(encoded, order)
             ]
         obs = assemble(
@@ -403,10 +407,13 @@ class StoreDataset(Dataset):
 
     def _sizes(self, fits) -> list | None:
         """(w, h) per frame for ``Store.read_frames``: video frames scaled in their colour conversion to their
-        fit (``video.rgb``), unless ``reduced_decode`` is False or ``mask_robot`` fills the robot at the stored
-        size (then full size, resized like JPEG frames)."""
-        reduced = self.config.reduced_decode and self.config.mask_robot == "none"
-        return [(f.new_width, f.new_height) for f in fits] if reduced else None
+        fit (``video.rgb``), or with ``mask_robot`` to the fill's scale 1/r (then filled and fitted), unless
+        ``reduced_decode`` is False (then full size, resized like JPEG frames)."""
+        if not self.config.reduced_decode:
+            return None
+        if self.config.mask_robot != "none":
+            return [(f.width // f.reduce, f.height // f.reduce) for f in fits]
+        return [(f.new_width, f.new_height) for f in fits]
 
     def target(self, ep, t: int, ref: str) -> tuple[np.ndarray, np.ndarray]:
         """(H,10) float32 target of step t of the episode view ``ep`` in camera ``ref`` and its (H,) mask:

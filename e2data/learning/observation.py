@@ -16,11 +16,22 @@ average, and projections at 0.15 px).
 
 Robot masks (``train --mask-robot``, ``ROBOT_MASK_MODES``): the pixels a camera's stored ``robot_mask`` labels
 as the masked parts (``arm``: label 1 only, the gripper (2) stays visible; ``robot``: labels 1 and 2) are set to
-one constant colour (``ROBOT_MASK_FILL``, mid grey) on the frame at its stored (or rendered) resolution, before
-any resize, by ``fill_robot`` alone: the loader (``dataset``) and the closed-loop evaluators (``rollout``)
-both call it, so the area resize blends the fill into its neighbours the same way in training and evaluation.
-A masked camera is therefore decoded at full size (no reduced DCT decode: the reduced pixels would already
-average the robot's own colours into the mask's edge pixels).
+one constant colour (``ROBOT_MASK_FILL``, mid grey) at the scale the frame is decoded at, before the fit
+(``fill_decoded``, the one rule, called by the loader (``dataset``) and the closed-loop evaluators (``rollout``)):
+
+* the fill scale 1/r is ``mask_fit``'s ``reduce``: the reduced-decode factor of the frame's geometry (8, 4 or 2
+  when W and H divide by it and W/r x H/r still covers the fitted size, as for the JPEG DCT decode), 1 when
+  none fits, when ``reduced_decode`` is off, or under the ``stored`` rule (``MASK_SCALES``; what checkpoints
+  written before the rule was recorded were trained with);
+* the frame at 1/r: a JPEG decoded by libjpeg's DCT scaling, any other frame (PNG, a video frame, a rendered
+  one in evaluation) area-averaged over r x r blocks (``reduce_frame``, what the DCT scaling approximates);
+* the pixels filled at 1/r: ``reduce_pixels``, a reduced pixel is filled when any of the r x r stored pixels
+  under it is (a max-pool, so every stored robot pixel lies under a filled one: no robot colour enters an
+  unfilled reduced pixel, up to the codec's own spread of colour); with ``arm`` a gripper pixel is filled
+  only when its block also holds an arm pixel;
+* then the fit (``fit_pixels``) blends the filled pixels into their neighbours alike in training and evaluation.
+
+Masks off, none of this runs (no mask is read, frames decode as above).
 """
 
 from __future__ import annotations
@@ -40,12 +51,18 @@ from ..errors import E2DataError
 ROBOT_MASK_MODES = {"none": (), "arm": (ARM,), "robot": (ARM, GRIPPER)}
 # the fill, RGB uint8: mid grey, about 0 after the policy's x / 127.5 - 1 (recorded in each checkpoint)
 ROBOT_MASK_FILL = (128, 128, 128)
+# where the fill is applied (``mask_fit``): at the decoded scale 1/r, or at the stored size (r = 1: the rule of
+# checkpoints that record no scale)
+MASK_SCALES = ("decoded", "stored")
 
 
-def check_mask_mode(mode: str) -> str:
-    """``mode`` if it is one of ``ROBOT_MASK_MODES``, else one line naming the choices."""
+def check_mask_mode(mode: str, scale: str = "decoded") -> str:
+    """``mode`` if it is one of ``ROBOT_MASK_MODES`` and ``scale`` one of ``MASK_SCALES``, else one line
+    naming the choices."""
     if mode not in ROBOT_MASK_MODES:
         raise E2DataError(f"--mask-robot {mode!r}: expected one of {', '.join(ROBOT_MASK_MODES)}")
+    if scale not in MASK_SCALES:
+        raise E2DataError(f"mask_scale {scale!r}: expected one of {', '.join(MASK_SCALES)}")
     return mode
 
 
@@ -140,25 +157,76 @@ def fit_pixels(rgb: np.ndarray, fit: ImageFit) -> np.ndarray:
 def decode_fitted(
     data: bytes | np.ndarray, fit: ImageFit, pixels: np.ndarray | None = None, fill=ROBOT_MASK_FILL
 ) -> np.ndarray:
-    """Encoded frame bytes -> (new_height, new_width, 3) RGB, decoded at 1/``fit.reduce`` scale when > 1; an
-    already decoded (height, width, 3) frame (a video frame, ``Store.read_frames``; never written to) is only
-    fitted. ``pixels`` ((height, width) bool, ``robot_pixels`` of the frame's mask): set to ``fill``
-    (``fill_robot``) at the stored resolution, before the fit; it needs ``fit.reduce`` 1."""
+    """Encoded frame bytes -> (new_height, new_width, 3) RGB, decoded at 1/``fit.reduce`` scale when > 1 (a JPEG
+    by its DCT scaling, other bytes decoded whole then ``reduce_frame``); an already decoded frame (a video
+    frame, ``Store.read_frames``; never written to) at the stored size or at 1/``fit.reduce`` is reduced likewise,
+    then fitted. ``pixels`` (bool, at 1/``fit.reduce``: ``reduce_pixels`` of the frame's ``robot_pixels``): set
+    to ``fill`` (``fill_robot``) on the decoded frame, before the fit (``fill_decoded``'s rule)."""
     if isinstance(data, np.ndarray) and data.ndim == 3:
-        rgb = data if pixels is None else data.copy()  # a decoded frame may be a shared cache entry
+        if fit.reduce > 1 and data.shape[:2] == (fit.height, fit.width):
+            rgb = reduce_frame(data, fit.reduce)
+        else:  # the fitted or the 1/reduce size (``read_frames``' sizes); a copy to fill: it may be a cache entry
+            rgb = data if pixels is None else data.copy()
     else:
         buf = np.frombuffer(data, dtype=np.uint8)
-        rgb = cv2.imdecode(buf, _REDUCED_RGB[fit.reduce] if fit.reduce > 1 else cv2.IMREAD_COLOR_RGB)
+        dct = fit.reduce > 1 and buf[:2].tobytes() == b"\xff\xd8"  # a JPEG (its SOI marker): the DCT decode
+        rgb = cv2.imdecode(buf, _REDUCED_RGB[fit.reduce] if dct else cv2.IMREAD_COLOR_RGB)
         if rgb is None:
             raise ValueError("could not decode image bytes")
+        if fit.reduce > 1 and not dct and rgb.shape[:2] == (fit.height, fit.width):
+            rgb = reduce_frame(rgb, fit.reduce)
         expected = (fit.height // fit.reduce, fit.width // fit.reduce)
         if rgb.shape[:2] != expected:
             raise ValueError(f"decoded image is {rgb.shape[1]}x{rgb.shape[0]}, expected {expected[1]}x{expected[0]}")
     if pixels is not None:
-        if fit.reduce != 1:
-            raise ValueError("a robot fill needs the frame at its stored size (an ImageFit with reduce 1)")
         rgb = fill_robot(rgb, pixels, fill)
     return fit_pixels(rgb, fit)
+
+
+def mask_fit(width: int, height: int, size: int, reduced_decode: bool = True, scale: str = "decoded") -> ImageFit:
+    """The fit of a masked camera's ``width`` x ``height`` frames into ``size`` px, whatever their encoding: its
+    ``reduce`` r is the scale 1/r the fill is applied at (``fill_decoded``; r = 1 when ``reduced_decode`` is off
+    or under the ``stored`` rule)."""
+    check_mask_mode("none", scale)
+    return image_fit(width, height, size, reduced_decode and scale == "decoded")
+
+
+def reduce_frame(rgb: np.ndarray, r: int) -> np.ndarray:
+    """(H,W,3) uint8 -> (H/r, W/r, 3): the mean of each r x r block (``cv2.INTER_AREA`` at an integer factor,
+    rounded), what libjpeg's DCT scaling by 1/r approximates; ``rgb`` itself when r is 1."""
+    if r == 1:
+        return rgb
+    h, w = rgb.shape[:2]
+    return cv2.resize(rgb, (w // r, h // r), interpolation=cv2.INTER_AREA)
+
+
+def reduce_pixels(pixels: np.ndarray, r: int) -> np.ndarray:
+    """(..., H, W) bool (``robot_pixels``; H and W divisible by r) -> (..., H/r, W/r) bool: True where any of
+    the r x r pixels under the reduced pixel is (a max-pool); ``pixels`` itself when r is 1."""
+    if r == 1:
+        return pixels
+    *lead, h, w = pixels.shape
+    if h % r or w % r:
+        raise ValueError(f"robot mask {w}x{h} does not divide by {r}")
+    return pixels.reshape(*lead, h // r, r, w // r, r).any(axis=(-3, -1))
+
+
+def packed_fill(labels: np.ndarray, mode: str, r: int) -> np.ndarray:
+    """(T,H,W) uint8 ``robot_mask`` labels -> (T, H/r, ceil(W/(8r))) uint8: the bits of the pixels to fill at
+    the scale 1/r (``reduce_pixels`` of ``robot_pixels``), packed along rows (``np.packbits``, big-endian);
+    ``np.unpackbits(bits[t], axis=-1, count=W // r).view(bool)`` gives step t's."""
+    return np.packbits(reduce_pixels(robot_pixels(labels, mode), r), axis=-1)
+
+
+def fill_decoded(rgb: np.ndarray, labels: np.ndarray, mode: str, fit: ImageFit, fill=ROBOT_MASK_FILL) -> np.ndarray:
+    """The robot fill of a decoded (H,W,3) uint8 frame at its stored (or rendered) size with its (H,W)
+    ``robot_mask`` labels (``mask_fit``'s ``fit``): reduced to 1/``fit.reduce`` (``reduce_frame``), filled where
+    ``reduce_pixels`` of ``robot_pixels(labels, mode)`` is True, then fitted -> (new_height, new_width, 3). The
+    loader does the same from the stored bytes (``decode_fitted`` with the pooled mask it caches); ``rgb`` is
+    not written to."""
+    small = reduce_frame(rgb, fit.reduce)
+    small = small.copy() if small is rgb else small
+    return fit_pixels(fill_robot(small, reduce_pixels(robot_pixels(labels, mode), fit.reduce), fill), fit)
 
 
 def fit_image(rgb: np.ndarray | None, K: np.ndarray, size: int, src_hw: tuple[int, int] | None = None):
@@ -262,6 +330,8 @@ def build_observation(
     robot_masks: Sequence[np.ndarray] | None = None,
     mask_mode: str = "none",
     fill=ROBOT_MASK_FILL,
+    mask_scale: str = "decoded",
+    reduced_decode: bool = True,
 ) -> dict:
     """The model's view of one step, from base-frame quantities. Camera 0 is the reference camera.
 
@@ -269,15 +339,19 @@ def build_observation(
     (4,4) OpenCV axes, ``T_base_ee`` (4,4), ``gripper`` openness 0..1. Shared by the loader (which decodes
     straight to the fitted size, ``decode_fitted``, then calls ``assemble``) and the closed-loop evaluator.
     With ``mask_mode`` other than 'none', ``robot_masks`` ((H,W) uint8 labels, one per frame, pixel for pixel)
-    say which pixels ``fill_robot`` sets to ``fill`` before the resize (the frames are not written to).
+    say which pixels are set to ``fill``, by the loader's rule (``fill_decoded`` at ``mask_fit``'s scale, from
+    the run's ``mask_scale`` and ``reduced_decode``); the frames are not written to.
     """
     if not 1 <= len(frames) <= max_cameras:
         raise ValueError(f"expected 1..{max_cameras} cameras, got {len(frames)}")
     if mask_mode != "none":
-        frames = [fill_robot(f.copy(), robot_pixels(m, mask_mode), fill) for f, m in zip(frames, robot_masks)]
-    fits = [image_fit(f.shape[1], f.shape[0], size) for f in frames]
+        fits = [mask_fit(f.shape[1], f.shape[0], size, reduced_decode, mask_scale) for f in frames]
+        images = [fill_decoded(f, m, mask_mode, fit, fill) for f, m, fit in zip(frames, robot_masks, fits)]
+    else:
+        fits = [image_fit(f.shape[1], f.shape[0], size) for f in frames]
+        images = [fit_pixels(f, fit) for f, fit in zip(frames, fits)]
     return assemble(
-        [fit_pixels(f, fit) for f, fit in zip(frames, fits)],
+        images,
         fits,
         np.stack(K),
         np.stack(T_base_cam),

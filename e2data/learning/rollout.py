@@ -16,7 +16,8 @@ collapses under a base change, 'ee' under an EE rotation.
 
 Robot masks: a checkpoint trained with ``--mask-robot arm|robot`` (its ``data.mask_robot``) is evaluated on
 observations that carry each camera's live robot mask (the simulators' ``robot_mask=True``), filled by the
-loader's own ``observation.fill_robot`` with the checkpoint's colour at the rendered size, before the resize;
+loader's own rule (``observation.fill_decoded``: at the scale ``observation.mask_fit`` gives the rendered size
+under the checkpoint's ``mask_scale`` and ``reduced_decode``) with the checkpoint's colour, before the resize;
 an observation without masks is refused in one line (``PolicyRunner.act``).
 """
 
@@ -114,6 +115,8 @@ class PolicyRunner:
             self.data.max_cameras,
             mask_mode=self.mask_robot,
             fill=self.data.mask_fill,
+            mask_scale=self.data.mask_scale,
+            reduced_decode=self.data.reduced_decode,
         )
         keys = ("images", "image_mask", "camera_mask", "K", "T_ref_cam", "T_ref_ee", "gripper")
         batch = default_collate([{**{k: o[k] for k in keys}, "language": language}])
@@ -130,10 +133,13 @@ def policy_view(
     max_cameras: int,
     mask_mode: str = "none",
     fill=ROBOT_MASK_FILL,
+    mask_scale: str = "decoded",
+    reduced_decode: bool = True,
 ) -> dict:
     """What the policy sees of a simulator observation after the embodiment change (``build_observation``
     of the transformed camera and EE poses; camera 0 = reference); with ``mask_mode`` the robot's pixels of
-    each camera (``obs.robot_mask``) filled with ``fill`` before the resize."""
+    each camera (``obs.robot_mask``) filled with ``fill`` by the loader's rule (the run's ``mask_scale`` and
+    ``reduced_decode``: ``observation.fill_decoded``)."""
     T_cams = [embodiment.camera(obs.T_base_cam[c]) for c in cameras]
     return build_observation(
         [obs.rgb[c] for c in cameras],
@@ -146,6 +152,8 @@ def policy_view(
         robot_masks=[obs.robot_mask[c] for c in cameras] if mask_mode != "none" else None,
         mask_mode=mask_mode,
         fill=fill,
+        mask_scale=mask_scale,
+        reduced_decode=reduced_decode,
     )
 
 

@@ -5,8 +5,8 @@ A run directory holds ``last.pt`` (the checkpoint ``e2data eval`` reads: model, 
 step, the data/policy/training configuration and the target normalisation), ``config.json`` and
 ``metrics.csv`` (step, loss, val_loss, lr, samples_per_s, elapsed_s). Everything random is derived from
 the seed and the step (sampler stream, diffusion noise), so ``resume`` continues the same run exactly.
-A checkpoint's ``robot_mask`` ({mode, labels, fill}) is the fill its images were trained with
-(``DataConfig.mask_robot``, ``observation.fill_robot``); evaluations apply the same.
+A checkpoint's ``robot_mask`` ({mode, labels, fill, scale}: ``checkpoint.mask_record``) is the fill its images
+were trained with (``DataConfig.mask_robot``, ``observation.fill_decoded``); evaluations apply the same.
 
 ``TrainConfig.init`` (``train --init RUN``) starts a new run from another run's weights (``init_from``):
 the model weights of its checkpoint (loaded weights-only), a fresh optimiser and schedule from step 0, and
@@ -43,10 +43,10 @@ from .checkpoint import (
     init_record,
     load_checkpoint,
     load_encoder_weights,
+    mask_record,
     save_checkpoint,
 )
 from .dataset import DataConfig, NoSamples, StoreDataset
-from .observation import ROBOT_MASK_MODES
 from .policy import Policy, PolicyConfig
 from .sampling import MixtureSampler, make_loader
 
@@ -339,11 +339,7 @@ def train(
             "val_episodes": len(val_ds.episodes()) if val_ds else 0,
         },
         "val_skipped": val_skipped,
-        "robot_mask": {
-            "mode": data.mask_robot,
-            "labels": list(ROBOT_MASK_MODES[data.mask_robot]),
-            "fill": list(data.mask_fill) if data.mask_robot != "none" else None,
-        },
+        "robot_mask": mask_record(data),
         "init": ck.get("init") if ck is not None else init_record(cfg.init, init),
     }
     (out / "config.json").write_text(
