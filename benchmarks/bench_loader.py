@@ -20,9 +20,11 @@ a new dataset's first pass). The last line per size simulates a store much large
 cache of one episode, batches of one) with independent draws and with ``--steps-per-episode 4``.
 
 With ``--mask-robot arm|robot`` each size also prints the CPU per sample of the masked loader (``train
---mask-robot``: full-size decode, the fill, then the resize) against the unmasked one and the full-size decode,
-as batches in one process (rounds interleaved with the rest); the store needs robot masks (a generated one is
-converted with the Meta-world source's ``robot_mask`` option).
+--mask-robot``: the frame decoded at its reduced scale, filled with the pooled mask, then resized;
+``observation.mask_fit``) against the unmasked one measured beside it in each round (the ratio's median and
+range over the rounds, the goal <= 1.10x at 64 px), the masked loader under the ``stored`` rule (the fill at the
+stored size, full-size decode) and the full-size decode, as batches in one process; the store needs robot masks
+(a generated one is converted with the Meta-world source's ``robot_mask`` option).
 
 The table has one row per size with what the goals are stated in: 2 workers / 1 in the steady state (goal
 >= 1.8x; the bare decode's in the same run beside it), CPU per sample against the bound (goal >= 0.7x), and
@@ -316,7 +318,8 @@ def run(tmp: Path) -> None:
         steady, main_cpu, worker_cpu = dict(best), {key: 1e9 for key in best}, {key: float("inf") for key in best}
         transfer = {}
         cpu, cpu_cold = {k: 1e9 for k in makers}, {k: 1e9 for k in makers}
-        cpu_batched = {"bare": 1e9, "ours": 1e9, "masked": 1e9, "full": 1e9}
+        cpu_batched = {"bare": 1e9, "ours": 1e9}
+        masks = {"unmasked": [], "masked": [], "stored rule": [], "full": []}  # CPU per sample, per round
         for _ in range(args.rounds):
             for wk in workers:
                 for k, (_, _, loader) in makers.items():
@@ -340,11 +343,12 @@ def run(tmp: Path) -> None:
             cpu_batched["bare"] = min(
                 cpu_batched["bare"], cpu_per_sample_batched(torch_loader(BareDecode(blobs[:n_cpu]), 0))
             )
-            if args.mask_robot != "none":
+            if args.mask_robot != "none":  # the masked loaders beside an unmasked one, in the same round
                 masked = dataclasses.replace(config(True), mask_robot=args.mask_robot)
-                for k, c in (("masked", masked), ("full", config(False))):
+                stored = dataclasses.replace(masked, mask_scale="stored")
+                for k, c in zip(masks, (config(True), masked, stored, config(False))):
                     loader = make_loader(StoreDataset(c, "all"), args.batch_size, indices=idx[:n_cpu])
-                    cpu_batched[k] = min(cpu_batched[k], cpu_per_sample_batched(loader))
+                    masks[k].append(cpu_per_sample_batched(loader))
         load = os.getloadavg()[0]
         for wk in workers:
             b = {k: best[(k, wk)] for k in makers}
@@ -405,26 +409,37 @@ def run(tmp: Path) -> None:
             f"{cpu_batched['ours'] * 1e3:.2f} ms ({cpu_batched['bare'] / cpu_batched['ours']:.2f}x)"
         )
         if args.mask_robot != "none":
+            best_ms = {k: min(v) * 1e3 for k, v in masks.items()}
+            ratio = {k: np.array(masks[k]) / np.array(masks["unmasked"]) for k in ("masked", "stored rule", "full")}
             print(
-                f"{size:>6} --mask-robot {args.mask_robot}, CPU per sample as batches (0 workers, episodes cached): "
-                f"masked {cpu_batched['masked'] * 1e3:.2f} ms, unmasked {cpu_batched['ours'] * 1e3:.2f} ms "
-                f"({cpu_batched['masked'] / cpu_batched['ours']:.2f}x), full-size decode unmasked "
-                f"{cpu_batched['full'] * 1e3:.2f} ms ({cpu_batched['masked'] / cpu_batched['full']:.2f}x)"
+                f"{size:>6} --mask-robot {args.mask_robot}, CPU per sample as batches (0 workers, episodes cached), "
+                f"best of {args.rounds} rounds: "
+                + ", ".join(f"{k} {v:.3f} ms" for k, v in best_ms.items())
+                + "; per round against the unmasked beside it, median [min, max]: "
+                + ", ".join(f"{k} {np.median(r):.3f}x [{r.min():.3f}, {r.max():.3f}]" for k, r in ratio.items())
+                + f" (goal: masked <= 1.10x; load average {os.getloadavg()[0]:.1f})"
             )
         # a store much larger than the episode cache, simulated with a cache of one episode and batches of one
         # sample (a batch holds its episodes: each is loaded once per batch): the training stream
         # (MixtureSampler) with independent draws and with draws grouped by episode
         grouped = {}
-        for k in (1, 4):
-            d = StoreDataset(dataclasses.replace(config(True), cache_episodes=1, steps_per_episode=k), "all")
-            grouped[k] = (
+        thrash = [(k, "none") for k in (1, 4)] + ([(4, args.mask_robot)] if args.mask_robot != "none" else [])
+        for k, mode in thrash:  # masked: each episode load also reads and pools its cameras' masks
+            c = dataclasses.replace(config(True), cache_episodes=1, steps_per_episode=k, mask_robot=mode)
+            d = StoreDataset(c, "all")
+            grouped[k, mode] = (
                 cpu_per_sample_batched(make_loader(d, 1, seed=0, num_samples=n_cpu)),
                 d.episode_loads / (2 * n_cpu),
             )
         print(
             f"{size:>6} episode cache of 1, batches of 1 (as on a store much larger than the cache), CPU per sample: "
-            f"independent draws {grouped[1][0] * 1e3:.2f} ms ({grouped[1][1]:.2f} episode loads per sample), "
-            f"--steps-per-episode 4 {grouped[4][0] * 1e3:.2f} ms ({grouped[4][1]:.2f})"
+            f"independent draws {grouped[1, 'none'][0] * 1e3:.2f} ms ({grouped[1, 'none'][1]:.2f} episode loads per "
+            f"sample), --steps-per-episode 4 {grouped[4, 'none'][0] * 1e3:.2f} ms ({grouped[4, 'none'][1]:.2f})"
+            + (
+                f", --steps-per-episode 4 --mask-robot {args.mask_robot} {grouped[4, args.mask_robot][0] * 1e3:.2f} ms"
+                if args.mask_robot != "none"
+                else ""
+            )
         )
     if summary:
         print(
