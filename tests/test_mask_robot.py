@@ -368,8 +368,8 @@ def test_eval_fills_the_live_mask_exactly_as_the_loader_fills_the_stored_one(met
 def test_eval_matches_the_jpeg_trained_sample_within_jpeg_precision(metaworld_masked):
     """The same frames stored as JPEG: the loader decodes them at 1/2 by the DCT scaling, eval area-reduces the
     rendered frame; the filled pixels are the same (both FILL, the same pooled mask) and the others differ by
-    the JPEG coding alone (quality 95, then the DCT scaling: a few grey levels on average, the repo's reduced
-    decode test bounds the latter at 1.5), far less than the fill itself changes."""
+    the JPEG coding alone: quality 95 (about 1 grey level on average) and the DCT scaling against the block
+    mean (bounded at 1.5 on average by test_learning's reduced-decode test), far less than the fill changes."""
     from e2data.learning.rollout import Embodiment, policy_view
 
     store, obs, run = metaworld_masked
@@ -385,7 +385,7 @@ def test_eval_matches_the_jpeg_trained_sample_within_jpeg_precision(metaworld_ma
         assert np.array_equal(live["images"].transpose(0, 2, 3, 1)[filled], grey[filled])
         err = np.abs(live["images"].astype(int) - sample).mean()
         unmasked = policy_view(obs[t], list(MW_CAMS), Embodiment(), 16, 2)
-        assert err < 4.0 and np.abs(unmasked["images"].astype(int) - sample).mean() > 3 * err, err
+        assert err < 1.0 + 1.5 and np.abs(unmasked["images"].astype(int) - sample).mean() > 3 * err, err
 
 
 def test_a_checkpoint_without_a_fill_scale_keeps_the_fill_at_the_stored_size(metaworld_masked, tmp_path):
@@ -404,7 +404,7 @@ def test_a_checkpoint_without_a_fill_scale_keeps_the_fill_at_the_stored_size(met
     ds = StoreDataset(policy.data, "all")
     view = {"mask_mode": "robot", "fill": ROBOT_MASK_FILL}
     for t in (0, 4):
-        live = policy_view(obs[t], policy.cameras, Embodiment(), 16, 2, mask_scale="stored", **view)
+        live = policy_view(obs[t], policy.cameras, Embodiment(), 16, 2, mask_scale=policy.data.mask_scale, **view)
         assert np.array_equal(live["images"], ds[t]["images"])
         for i, c in enumerate(MW_CAMS):  # the fill at the rendered size, then the area resize
             at_full = fit_pixels(
