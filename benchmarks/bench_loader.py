@@ -21,10 +21,10 @@ cache of one episode, batches of one) with independent draws and with ``--steps-
 
 With ``--mask-robot arm|robot`` each size also prints the CPU per sample of the masked loader (``train
 --mask-robot``: the frame decoded at its reduced scale, filled with the pooled mask, then resized;
-``observation.mask_fit``) against the unmasked one measured beside it in each round (the ratio's median and
-range over the rounds, the goal <= 1.10x at 64 px), the masked loader under the ``stored`` rule (the fill at the
-stored size, full-size decode) and the full-size decode, as batches in one process; the store needs robot masks
-(a generated one is converted with the Meta-world source's ``robot_mask`` option).
+``observation.mask_fit``) against the unmasked one, the masked loader under the ``stored`` rule (the fill at the
+stored size, full-size decode) and the full-size decode, as batches in one process, their batches taken in turn
+(the ratio per round, its median and range over the rounds; the goal: masked <= 1.10x at 64 px); the store needs
+robot masks (a generated one is converted with the Meta-world source's ``robot_mask`` option).
 
 The table has one row per size with what the goals are stated in: 2 workers / 1 in the steady state (goal
 >= 1.8x; the bare decode's in the same run beside it), CPU per sample against the bound (goal >= 0.7x), and
@@ -218,6 +218,22 @@ def cpu_per_sample_batched(loader) -> float:
     return (time.process_time() - t0) / n
 
 
+def cpu_per_sample_lockstep(loaders: dict) -> dict:
+    """CPU seconds per sample of 0-worker DataLoaders over the same samples, second pass (episodes cached), their
+    batches taken in turn (the order alternating per batch): on a shared machine the load changes less between
+    two batches than between two passes, so their ratio is steadier than that of ``cpu_per_sample_batched``."""
+    for _ in range(2):
+        spent, n = dict.fromkeys(loaders, 0.0), 0
+        iters = {k: iter(loader) for k, loader in loaders.items()}
+        for i in range(len(next(iter(loaders.values())))):
+            for k in list(iters) if i % 2 == 0 else list(iters)[::-1]:
+                t0 = time.process_time()
+                batch = next(iters[k])
+                spent[k] += time.process_time() - t0
+            n += len(batch["images"])
+    return {k: v / n for k, v in spent.items()}
+
+
 def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench_loader_"))
     try:
@@ -346,9 +362,12 @@ def run(tmp: Path) -> None:
             if args.mask_robot != "none":  # the masked loaders beside an unmasked one, in the same round
                 masked = dataclasses.replace(config(True), mask_robot=args.mask_robot)
                 stored = dataclasses.replace(masked, mask_scale="stored")
-                for k, c in zip(masks, (config(True), masked, stored, config(False))):
-                    loader = make_loader(StoreDataset(c, "all"), args.batch_size, indices=idx[:n_cpu])
-                    masks[k].append(cpu_per_sample_batched(loader))
+                loaders = {
+                    k: make_loader(StoreDataset(c, "all"), args.batch_size, indices=idx[:n_cpu])
+                    for k, c in zip(masks, (config(True), masked, stored, config(False)))
+                }
+                for k, v in cpu_per_sample_lockstep(loaders).items():
+                    masks[k].append(v)
         load = os.getloadavg()[0]
         for wk in workers:
             b = {k: best[(k, wk)] for k in makers}
@@ -415,7 +434,7 @@ def run(tmp: Path) -> None:
                 f"{size:>6} --mask-robot {args.mask_robot}, CPU per sample as batches (0 workers, episodes cached), "
                 f"best of {args.rounds} rounds: "
                 + ", ".join(f"{k} {v:.3f} ms" for k, v in best_ms.items())
-                + "; per round against the unmasked beside it, median [min, max]: "
+                + "; against the unmasked, batches in turn, per round: median [min, max] "
                 + ", ".join(f"{k} {np.median(r):.3f}x [{r.min():.3f}, {r.max():.3f}]" for k, r in ratio.items())
                 + f" (goal: masked <= 1.10x; load average {os.getloadavg()[0]:.1f})"
             )
