@@ -165,6 +165,24 @@ def test_the_fill_is_applied_at_the_decoded_scale(tmp_path, encoding):
             assert not np.array_equal(got, after) and not np.array_equal(at_stored, after)
 
 
+@pytest.mark.parametrize("encoding", ["jpeg", "h264"])
+def test_at_half_size_the_masked_sample_is_the_unmasked_one_filled(tmp_path, encoding):
+    """Into exactly half the stored size the unmasked loader decodes at 1/2 too (JPEG: the DCT decode; video:
+    scaled in its colour conversion), so the masked sample is the unmasked one with the pooled pixels filled,
+    pixel for pixel: the masks cost no other change to the image."""
+    store = masked_store(tmp_path / "v.zarr", n=1, encoding=encoding)
+    size = SIZE // 2
+    plain = StoreDataset(_config(store, image_size=size), "all")
+    masked = StoreDataset(_config(store, image_size=size, mask_robot="robot"), "all")
+    view = plain.stores[0].episode(0)
+    for t in (1, 4):
+        a, b = plain[t]["images"].transpose(0, 2, 3, 1), masked[t]["images"].transpose(0, 2, 3, 1)
+        for slot, name in enumerate(CAMS):
+            pooled = reduce_pixels(robot_pixels(view.cameras[name].robot_mask[t], "robot"), 2)
+            assert (b[slot][pooled] == FILL).all() and np.array_equal(b[slot][~pooled], a[slot][~pooled])
+            assert not (a[slot][pooled] == FILL).all()
+
+
 def test_arm_fills_a_gripper_pixel_only_where_its_block_holds_arm(png_store):
     """``--mask-robot arm`` at half size: a reduced pixel over gripper and arm is filled, one over gripper
     (and scene) only is the frame's (the 2x2 mean), whichever way the moving rectangles fall on the blocks."""

@@ -23,8 +23,9 @@ one constant colour (``ROBOT_MASK_FILL``, mid grey) at the scale the frame is de
   when W and H divide by it and W/r x H/r still covers the fitted size, as for the JPEG DCT decode), 1 when
   none fits, when ``reduced_decode`` is off, or under the ``stored`` rule (``MASK_SCALES``; what checkpoints
   written before the rule was recorded were trained with);
-* the frame at 1/r: a JPEG decoded by libjpeg's DCT scaling, any other frame (PNG, a video frame, a rendered
-  one in evaluation) area-averaged over r x r blocks (``reduce_frame``, what the DCT scaling approximates);
+* the frame at 1/r: a JPEG decoded by libjpeg's DCT scaling, a video frame scaled to it in its colour
+  conversion (swscale's area filter, ``store.video.rgb``), any other frame (PNG, a rendered one in evaluation)
+  area-averaged over r x r blocks (``reduce_frame``, what both approximate);
 * the pixels filled at 1/r: ``reduce_pixels``, a reduced pixel is filled when any of the r x r stored pixels
   under it is (a max-pool, so every stored robot pixel lies under a filled one: no robot colour enters an
   unfilled reduced pixel, up to the codec's own spread of colour); with ``arm`` a gripper pixel is filled
@@ -208,8 +209,10 @@ def reduce_pixels(pixels: np.ndarray, r: int) -> np.ndarray:
     h, w = pixels.shape[-2:]
     if h % r or w % r:
         raise ValueError(f"robot mask {w}x{h} does not divide by {r}")
-    rows = pixels[..., 0::r, :].copy()  # OR of the r rows of each block, then of its r columns: 2(r-1) strided
-    for k in range(1, r):  # ORs (about 1 ms for 80 steps at 224 px; reshape(..., r, ..., r).any() takes 20x that)
+    # the OR of each block's r rows, then of its r columns: 2(r-1) strided ORs (reshape(..., r, ..., r).any()
+    # costs about 20x as much)
+    rows = pixels[..., 0::r, :].copy()
+    for k in range(1, r):
         rows |= pixels[..., k::r, :]
     out = rows[..., 0::r].copy()
     for k in range(1, r):
