@@ -115,6 +115,44 @@ def test_label_check_passes_the_true_calibration_and_refuses_wrong_ones(metaworl
             gather(TrainOptions(stores=[path], cameras=["corner"], size=64, frames_per_episode=60))
 
 
+def test_metaworld_drawn_views_keep_the_end_effector_on_the_gripper():
+    """Meta-world with ``randomize_cameras``: each episode draws its own view of every fixed camera (the same
+    idx the same view), stored upright, and the stored K and pose still put the end-effector on the gripper
+    pixels of the robot mask rendered with the frame. A drawn view written without the turn of an upside-down
+    camera would show the gripper 180 deg away from its label, and this fails."""
+    from e2data.sim.metaworld import MetaworldSim
+    from e2data.sim.robosuite_env import CameraRandomization
+
+    ranges = CameraRandomization(yaw_deg=30.0, pitch_deg=20.0, distance_frac=0.15, target_m=0.05, roll_deg=5.0)
+    cams = ["corner", "corner2"]
+    with MetaworldSim("reach-v3", cameras=cams, size=64, robot_mask=True, randomize_cameras=ranges) as sim:
+        assert sim.turned == cams  # both upside down in the MJCF: the turn must survive the draw
+        views, hits = [], []
+        for idx in (0, 1, 0):
+            obs = sim.reset(idx)
+            policy = sim.expert()
+            views.append({c: sim.camera_pose(c) for c in cams})
+            for _ in range(12):
+                ob = sim.observe(obs)
+                for c in cams:
+                    assert ob.T_base_cam[c][2, 1] < 0  # image "down" points down in the world: upright
+                    assert np.allclose(ob.T_base_cam[c], sim.camera_draw[c]["T_world_cam"], atol=1e-6)
+                    uv, vis = labels.project_ee(ob.K[c][None], ob.T_base_cam[c][None], ob.ee_pose[None], 64, 64)
+                    if vis[0]:
+                        hits.append(labels.unoccluded(ob.robot_mask[c][None], uv, vis, radius=2)[0])
+                obs, _ = sim.step(np.clip(policy.get_action(obs), -1.0, 1.0))
+    # 0.8-0.9 of the frames (a drawn view can hide the fingers behind the hand); that turn left out: 0.0-0.4
+    assert len(hits) >= 48 and np.mean(hits) >= 0.7, (len(hits), np.mean(hits))
+    for c in cams:
+        assert np.allclose(views[0][c], views[2][c])  # the same idx draws the same view
+        angle = np.degrees(geometry.rotation_angle(views[0][c][:3, :3], views[1][c][:3, :3]))
+        assert angle > 0.5 or np.linalg.norm(views[0][c][:3, 3] - views[1][c][:3, 3]) > 0.01
+    with MetaworldSim("reach-v3", cameras=cams, size=32) as plain:  # off: the MJCF views
+        plain.reset(0)
+        for c in cams:
+            assert np.allclose(plain.camera_pose(c), geometry.rotate_image_180(plain.nominal[c]))
+
+
 def test_augmentation_moves_the_label_with_the_image():
     import torch
 

@@ -24,6 +24,15 @@ converted here once:
   ``a[3] = 1 - 2 * openness`` (``effort_from_openness``, its inverse) by ``action_towards``.
 * Episode ``idx`` of a simulator with seed ``s`` uses task variation ``idx % 50`` of ``MT1(task, seed=s)``
   and ``reset(seed=s * 100003 + idx)``: the same idx always gives the same initial state.
+* Drawn views (``randomize_cameras``, off by default; off, nothing below runs and the simulator is the one
+  above, bit for bit): at every ``reset(idx)`` each fixed camera (not in ``TRACKING_CAMERAS``) is moved to a
+  pose drawn around its MJCF pose by the ranges of ``sim.robosuite_env.CameraRandomization`` (yaw and pitch
+  about the point where its nominal optical axis meets the table plane z = ``TABLE_Z``, distance, look-at
+  shift, roll), from ``default_rng([seed, idx, CAMERA_STREAM])``, so the same idx always draws the same view.
+  The drawn pose is written to ``model.cam_pos``/``cam_quat`` (every Meta-world camera hangs on the world
+  body) and the stored ``T_base_cam`` is read back from ``cam_xpos``/``cam_xmat`` as for any camera. A
+  ``turned`` camera's draw is written upside down (``rotate_image_180`` of the drawn upright view), so the
+  turn of its images stays what it is at the nominal pose and every view is stored upright.
 """
 
 from __future__ import annotations
@@ -43,6 +52,8 @@ os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
 DEFAULT_CAMERAS = ("corner", "corner2", "gripperPOV")
 TRACKING_CAMERAS = {"gripperPOV", "behindGripper"}  # attached to the hand: wrist cameras
+TABLE_Z = 0.0  # m, world frame: the table top of Meta-world's scene (``tablebody`` top surface)
+CAMERA_STREAM = 7  # the third word of a drawn view's seed (``default_rng([seed, idx, CAMERA_STREAM])``)
 
 INSTRUCTIONS = {
     "assembly-v3": "put the ring on the peg",
@@ -96,6 +107,15 @@ INSTRUCTIONS = {
     "window-close-v3": "close the window",
     "window-open-v3": "open the window",
 }
+
+
+def _quat_to_xmat(quat) -> np.ndarray:
+    """MuJoCo quaternion (w, x, y, z) -> row-major rotation (9,), as ``cam_xmat``."""
+    import mujoco
+
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, np.asarray(quat, dtype=np.float64))
+    return m
 
 
 def instruction(task: str) -> str:
@@ -157,7 +177,9 @@ class Observation:
 
 class MetaworldSim:
     """One Meta-world task with a headless renderer for ``cameras`` at ``size`` x ``size`` pixels; with
-    ``robot_mask`` a second (segmentation) renderer gives each observation the robot masks."""
+    ``robot_mask`` a second (segmentation) renderer gives each observation the robot masks; with
+    ``randomize_cameras`` (a ``sim.robosuite_env.CameraRandomization``) each episode draws the fixed cameras'
+    views (module docstring)."""
 
     def __init__(
         self,
@@ -167,6 +189,7 @@ class MetaworldSim:
         seed: int = 0,
         upright: bool = True,
         robot_mask: bool = False,
+        randomize_cameras=None,
     ):
         import metaworld
         import mujoco
@@ -201,6 +224,13 @@ class MetaworldSim:
         self.K = {c: geometry.K_from_fovy(float(model.cam_fovy[i]), s, s) for c, i in self.camera_ids.items()}
         for c in self.turned:
             self.K[c] = geometry.K_rotate_180(self.K[c], s, s)
+        self.randomize_cameras = randomize_cameras
+        self.nominal = {  # the MJCF pose (OpenCV axes, world frame) each drawn view is drawn around
+            c: geometry.mujoco_cam_to_opencv(model.cam_pos[i].copy(), _quat_to_xmat(model.cam_quat[i]))
+            for c, i in self.camera_ids.items()
+            if c not in TRACKING_CAMERAS
+        }
+        self.camera_draw: dict[str, dict] | None = None  # the views drawn at the last reset
 
     # ------------------------------------------------------------------ properties
     model = property(lambda self: self.env.model)
@@ -220,7 +250,49 @@ class MetaworldSim:
         """Reset to episode ``idx`` (task variation idx % 50, reset seed from idx); returns the obs (39,)."""
         self.env.set_task(self.mt1.train_tasks[self.variation(idx)])
         obs, _ = self.env.reset(seed=self.episode_seed(idx))
+        if self.randomize_cameras is not None:
+            self.draw_views(idx)
         return obs
+
+    def draw_views(self, idx: int) -> None:
+        """Move every fixed camera to the view episode ``idx`` draws (module docstring); ``camera_draw`` keeps
+        the draws (degrees, metres) and each resulting ``T_world_cam`` (OpenCV axes, the upright view)."""
+        import mujoco
+
+        from .robosuite_env import look_at
+
+        r, rng = self.randomize_cameras, np.random.default_rng([self.seed, int(idx), CAMERA_STREAM])
+        self.camera_draw = {}
+        for c in sorted(self.nominal):
+            T0 = self.nominal[c]
+            if c in self.turned:
+                T0 = geometry.rotate_image_180(T0)  # the upright view of the nominal pose
+            pos, axis = T0[:3, 3], T0[:3, 2]
+            target = pos + axis * (TABLE_Z - pos[2]) / axis[2] if abs(axis[2]) > 1e-6 else pos + axis
+            draw = {
+                "yaw_deg": rng.uniform(-1, 1) * r.yaw_deg,
+                "pitch_deg": rng.uniform(-1, 1) * r.pitch_deg,
+                "distance_scale": 1.0 + rng.uniform(-1, 1) * r.distance_frac,
+                "target_shift_m": (rng.uniform(-1, 1, 2) * r.target_m).tolist(),
+                "roll_deg": rng.uniform(-1, 1) * r.roll_deg,
+            }
+            offset = pos - target
+            elevation = np.arctan2(offset[2], np.hypot(offset[0], offset[1])) + np.deg2rad(draw["pitch_deg"])
+            azimuth = np.arctan2(offset[1], offset[0]) + np.deg2rad(draw["yaw_deg"])
+            distance = np.linalg.norm(offset) * draw["distance_scale"]
+            new_target = target + np.r_[draw["target_shift_m"], 0.0]
+            eye = new_target + distance * np.array(
+                [np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)]
+            )
+            T = look_at(eye, new_target, np.deg2rad(draw["roll_deg"]))
+            T_mj = geometry.rotate_image_180(T) if c in self.turned else T  # the raw view of a turned camera
+            q = np.zeros(4)
+            mujoco.mju_mat2Quat(q, (T_mj[:3, :3] @ np.diag([1.0, -1.0, -1.0])).reshape(9))  # -> MuJoCo axes
+            i = self.camera_ids[c]
+            self.model.cam_pos[i], self.model.cam_quat[i] = eye, q
+            draw["T_world_cam"] = T.tolist()
+            self.camera_draw[c] = draw
+        mujoco.mj_forward(self.model, self.data)
 
     def expert(self):
         """A fresh scripted expert policy for the task (``get_action(obs)``)."""
