@@ -68,15 +68,30 @@ BLOCK = 20  # robosuite test episodes sharing one camera draw
 GROUPS = (1, 5, 20)
 
 
-def metaworld_store(path: Path, tasks, episodes: int, cameras, args) -> str:
+# Meta-world training views drawn per episode (``--mw-views drawn``) around corner, corner2 and corner4
+# (``MetaworldSim(randomize_cameras=...)``); pitch +-15 deg keeps corner (16 deg above the table) above it.
+MW_VIEWS = dict(yaw_deg=30.0, pitch_deg=15.0, distance_frac=0.15, target_m=0.05, roll_deg=5.0)
+
+
+def metaworld_store(path: Path, tasks, episodes: int, cameras, args, drawn=False, mask=False) -> str:
+    """Meta-world expert episodes of ``tasks``; ``drawn``: each fixed camera's view drawn per episode
+    (``MW_VIEWS``); ``mask``: robot masks stored."""
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
+    from e2data.sim.metaworld import MetaworldSim
+    from e2data.sim.robosuite_env import CameraRandomization
 
     if not path.exists():
         conv = make_converter(
             "metaworld", tasks=list(tasks), episodes=episodes, cameras=list(cameras), size=args.size,
-            max_steps=args.max_steps,
+            max_steps=args.max_steps, robot_mask=mask,
         )  # fmt: skip
+        if drawn:
+            o = conv.options
+            conv._make_env = lambda task: MetaworldSim(
+                task, cameras=o["cameras"], size=o["size"], seed=o["seed"], upright=o["upright"], robot_mask=mask,
+                randomize_cameras=CameraRandomization(**MW_VIEWS),
+            )  # fmt: skip
         t0 = time.process_time()
         rep = run_conversion(conv, str(path))
         print(f"{path}: {rep.written} episodes, {time.process_time() - t0:.0f} s CPU", file=sys.stderr)
@@ -102,14 +117,19 @@ def shared_camera_sim(block: int):
     return SharedCameraSim
 
 
-def robosuite_store(path: Path, robot: str, episodes: int, args, seed: int, block: int | None = None) -> str:
-    """Lift with ``robot``, the agentview camera drawn per episode (``block`` None) or per block."""
+def robosuite_store(
+    path: Path, robot: str, episodes: int, args, seed: int, block: int | None = None, mask: bool = False
+) -> str:
+    """Lift with ``robot``, the agentview camera drawn per episode (``block`` None) or per block; ``mask``:
+    robot masks stored."""
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
     from e2data.sim.robosuite_env import CameraRandomization
 
     if not path.exists():
         opts = dict(generate=True, robot=robot, task="Lift", episodes=str(episodes), cameras=["agentview"])
+        if mask:
+            opts["robot_mask"] = True
         conv = make_converter("robosuite", **opts, size=args.size, randomize_camera=True, seed=seed)
         if block:
             conv._env = shared_camera_sim(block)(
@@ -251,17 +271,32 @@ def main():
     ap.add_argument("--steps", type=int, default=1500, help="Detector training steps.")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--min-confidence", type=float, default=0.5)
+    ap.add_argument(
+        "--mw-views",
+        choices=("fixed", "drawn"),
+        default="fixed",
+        help="Meta-world training views: the MJCF's, or drawn per episode around them (MW_VIEWS).",
+    )
+    ap.add_argument("--robot-mask", action="store_true", help="Training stores with robot masks (labels, background).")
+    ap.add_argument(
+        "--background",
+        type=float,
+        default=0.0,
+        help="Share of the masked training samples whose scene is replaced by a texture.",
+    )
     ap.add_argument("--cache", default="/tmp/e2data-bench-calibrate-fixed")
     report.add_argument(ap)
     args = ap.parse_args()
     cache = Path(args.cache) / f"s{args.size}-m{args.max_steps}"
     cache.mkdir(parents=True, exist_ok=True)
     mw = "".join(c[6:] or "0" for c in TRAIN_CAMERAS)
-    train = [metaworld_store(cache / f"mw-train-{args.train_episodes}-c{mw}.zarr", TRAIN_TASKS, args.train_episodes,
-                             TRAIN_CAMERAS, args)]  # fmt: skip
+    drawn, mask = args.mw_views == "drawn", args.robot_mask
+    tag = ("-drawn" if drawn else "") + ("-mask" if mask else "")
+    train = [metaworld_store(cache / f"mw-train-{args.train_episodes}-c{mw}{tag}.zarr", TRAIN_TASKS,
+                             args.train_episodes, TRAIN_CAMERAS, args, drawn=drawn, mask=mask)]  # fmt: skip
     train += [
-        robosuite_store(cache / f"rs-train-{r}-{args.robosuite_train_episodes}.zarr", r, args.robosuite_train_episodes,
-                        args, seed=1)
+        robosuite_store(cache / f"rs-train-{r}-{args.robosuite_train_episodes}{'-mask' if mask else ''}.zarr", r,
+                        args.robosuite_train_episodes, args, seed=1, mask=mask)
         for r in TRAIN_ROBOTS
     ]  # fmt: skip
     mw_test = metaworld_store(cache / f"test-{args.test_episodes}.zarr", HELD_OUT_TASKS, args.test_episodes,
@@ -269,13 +304,16 @@ def main():
     n_rs = BLOCK * args.robosuite_blocks
     rs_test = robosuite_store(cache / f"rs-test-{TEST_ROBOT}-{n_rs}.zarr", TEST_ROBOT, n_rs, args, seed=2, block=BLOCK)
 
-    ck = cache / f"det-{args.train_episodes}-{args.robosuite_train_episodes}-{args.steps}.pt"
+    bg = f"-bg{args.background:g}" if args.background else ""
+    ck = cache / f"det-{args.train_episodes}-{args.robosuite_train_episodes}-{args.steps}{tag}{bg}.pt"
     t0 = time.process_time()
     if ck.exists():  # trained by an earlier run with these options
         det = detector.load(str(ck))
         summary = {"train_frames": None, "validation": det.cfg.validation}
     else:
-        opts = detector_train.TrainOptions(stores=train, size=args.size, steps=args.steps, threads=args.threads)
+        opts = detector_train.TrainOptions(
+            stores=train, size=args.size, steps=args.steps, threads=args.threads, background=args.background
+        )
         det, summary = detector_train.train(opts)
         summary["cpu_s"] = time.process_time() - t0
         detector.save(str(ck), det.cfg, det.model)
