@@ -277,7 +277,13 @@ def main():
         default="fixed",
         help="Meta-world training views: the MJCF's, or drawn per episode around them (MW_VIEWS).",
     )
-    ap.add_argument("--robot-mask", action="store_true", help="Training stores with robot masks (labels, background).")
+    ap.add_argument(
+        "--robot-mask",
+        action="store_true",
+        help="The Meta-world training store with robot masks (labels, background). robosuite's are not "
+        "used: at 96 px an open Robotiq gripper's grip site lies 4-9 px from its nearest finger pixel, "
+        "beyond the label check's MASK_RADIUS.",
+    )
     ap.add_argument(
         "--background",
         type=float,
@@ -295,8 +301,8 @@ def main():
     train = [metaworld_store(cache / f"mw-train-{args.train_episodes}-c{mw}{tag}.zarr", TRAIN_TASKS,
                              args.train_episodes, TRAIN_CAMERAS, args, drawn=drawn, mask=mask)]  # fmt: skip
     train += [
-        robosuite_store(cache / f"rs-train-{r}-{args.robosuite_train_episodes}{'-mask' if mask else ''}.zarr", r,
-                        args.robosuite_train_episodes, args, seed=1, mask=mask)
+        robosuite_store(cache / f"rs-train-{r}-{args.robosuite_train_episodes}.zarr", r,
+                        args.robosuite_train_episodes, args, seed=1)
         for r in TRAIN_ROBOTS
     ]  # fmt: skip
     mw_test = metaworld_store(cache / f"test-{args.test_episodes}.zarr", HELD_OUT_TASKS, args.test_episodes,

@@ -89,6 +89,16 @@ def test_labels_are_the_stored_end_effector_projected():
     mask[2] = labels.UNLABELLED  # a frame without a mask
     on = labels.unoccluded(mask, np.array([[31.0, 21.0]] * 3), np.array([True, True, True]))
     assert on.tolist() == [True, False, True]
+    # between the fingers: gripper pixels 4 px left and right of the label (the grip site of an open gripper),
+    # seen there; only on one side, or the label's own pixel an arm pixel, not
+    fingers = np.zeros((4, 48, 64), np.uint8)
+    fingers[:, 18:24, 26] = fingers[:, 18:24, 36] = labels.GRIPPER
+    fingers[1, 18:24, 36] = 0  # one finger only
+    fingers[2, 21, 31] = 1  # the arm in front of the grip site
+    fingers[3] = 0
+    fingers[3, 16, 29:34] = fingers[3, 26, 29:34] = labels.GRIPPER  # above and below it
+    on = labels.unoccluded(fingers, np.array([[31.0, 21.0]] * 4), np.ones(4, bool))
+    assert on.tolist() == [True, False, False, True]
 
 
 def _look_at(pos, target):

@@ -4,8 +4,11 @@ The label of a frame is the end-effector point (the origin of ``T_base_ee``, met
 through the frame's stored K (px, e2data's pixel-centre convention) and ``T_base_cam`` (camera -> base,
 OpenCV axes): ``uv = project(K, T_base_cam, p)``. It is *visible* where the point is in front of the camera,
 inside the image (``geometry.visible``) and, where the camera stores a ``robot_mask`` (per-pixel labels,
-``GRIPPER`` = the gripper), not occluded: some gripper pixel lies within ``MASK_RADIUS`` px of it (the point
-itself sits between the fingers, often on background). Frames where it is not visible are negatives.
+``GRIPPER`` = the gripper), not occluded: some gripper pixel lies within ``MASK_RADIUS`` px of it, or the
+point is seen between the fingers (its pixel is no robot part, and gripper pixels lie on both sides of it,
+left and right or above and below, within ``BETWEEN_FRACTION`` of the image's larger side: an open gripper
+seen from close by, robosuite's Robotiq at 96 px, holds its grip site 4-9 px from the nearest finger pixel).
+Frames where it is not visible are negatives.
 
 A store whose calibration is wrong (a K with its principal point or rows flipped, a pose transposed or
 inverted) teaches the detector the wrong place, so every (store, camera) is checked before training:
@@ -38,6 +41,7 @@ from .. import geometry
 GRIPPER = 2  # robot_mask label of the gripper (schemas/v3.json: 0 scene, 1 arm, 2 gripper)
 UNLABELLED = 255  # robot_mask's fill value: no label
 MASK_RADIUS = 2  # px at the stored resolution
+BETWEEN_FRACTION = 0.1  # reach of the "between the fingers" rule, a share of the image's larger side
 MIN_SCORE = 0.3
 MIN_LIFT = 0.2
 MIN_PAIRS = 10
@@ -54,15 +58,31 @@ def project_ee(K: np.ndarray, T_base_cam: np.ndarray, ee_pose: np.ndarray, width
 
 
 def unoccluded(mask: np.ndarray, uv: np.ndarray, visible: np.ndarray, radius: int = MASK_RADIUS) -> np.ndarray:
-    """(T,) True where a ``GRIPPER`` pixel of ``mask`` (T,H,W) lies within ``radius`` px of ``uv`` (T,2), or
-    where the window holds no label at all (``UNLABELLED``, a frame without a mask: nothing says occluded)."""
+    """(T,) True where a ``GRIPPER`` pixel of ``mask`` (T,H,W) lies within ``radius`` px of ``uv`` (T,2), where
+    the label is seen between the fingers (``between``), or where the window holds no label at all
+    (``UNLABELLED``, a frame without a mask: nothing says occluded)."""
     T, H, W = mask.shape
+    reach = max(radius, int(round(BETWEEN_FRACTION * max(H, W))))
     out = np.zeros(T, bool)
     for t in np.flatnonzero(visible):
         u, v = int(round(uv[t, 0])), int(round(uv[t, 1]))
         win = mask[t, max(0, v - radius) : v + radius + 1, max(0, u - radius) : u + radius + 1]
-        out[t] = bool((win == GRIPPER).any() or (win == UNLABELLED).all())
+        out[t] = bool((win == GRIPPER).any() or (win == UNLABELLED).all() or between(mask[t], u, v, radius, reach))
     return out
+
+
+def between(mask: np.ndarray, u: int, v: int, band: int, reach: int) -> bool:
+    """Whether pixel (u, v) of one mask (H,W) is no robot part and has ``GRIPPER`` pixels on both sides of it
+    within ``reach`` px, left and right (rows v +- ``band``) or above and below (columns u +- ``band``)."""
+    H, W = mask.shape
+    if not (0 <= u < W and 0 <= v < H) or mask[v, u] != 0:
+        return False
+    rows = mask[max(0, v - band) : v + band + 1] == GRIPPER
+    cols = mask[:, max(0, u - band) : u + band + 1] == GRIPPER
+    return bool(
+        (rows[:, max(0, u - reach) : u].any() and rows[:, u + 1 : u + reach + 1].any())
+        or (cols[max(0, v - reach) : v].any() and cols[v + 1 : v + reach + 1].any())
+    )
 
 
 def camera_labels(cam, ee_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
