@@ -73,9 +73,9 @@ GROUPS = (1, 5, 20)
 MW_VIEWS = dict(yaw_deg=30.0, pitch_deg=15.0, distance_frac=0.15, target_m=0.05, roll_deg=5.0)
 
 
-def metaworld_store(path: Path, tasks, episodes: int, cameras, args, drawn=False, mask=False) -> str:
+def metaworld_store(path: Path, tasks, episodes: int, cameras, args, drawn=False) -> str:
     """Meta-world expert episodes of ``tasks``; ``drawn``: each fixed camera's view drawn per episode
-    (``MW_VIEWS``); ``mask``: robot masks stored."""
+    (``MW_VIEWS``)."""
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
     from e2data.sim.metaworld import MetaworldSim
@@ -84,12 +84,12 @@ def metaworld_store(path: Path, tasks, episodes: int, cameras, args, drawn=False
     if not path.exists():
         conv = make_converter(
             "metaworld", tasks=list(tasks), episodes=episodes, cameras=list(cameras), size=args.size,
-            max_steps=args.max_steps, robot_mask=mask,
+            max_steps=args.max_steps,
         )  # fmt: skip
         if drawn:
             o = conv.options
             conv._make_env = lambda task: MetaworldSim(
-                task, cameras=o["cameras"], size=o["size"], seed=o["seed"], upright=o["upright"], robot_mask=mask,
+                task, cameras=o["cameras"], size=o["size"], seed=o["seed"], upright=o["upright"],
                 randomize_cameras=CameraRandomization(**MW_VIEWS),
             )  # fmt: skip
         t0 = time.process_time()
@@ -117,19 +117,14 @@ def shared_camera_sim(block: int):
     return SharedCameraSim
 
 
-def robosuite_store(
-    path: Path, robot: str, episodes: int, args, seed: int, block: int | None = None, mask: bool = False
-) -> str:
-    """Lift with ``robot``, the agentview camera drawn per episode (``block`` None) or per block; ``mask``:
-    robot masks stored."""
+def robosuite_store(path: Path, robot: str, episodes: int, args, seed: int, block: int | None = None) -> str:
+    """Lift with ``robot``, the agentview camera drawn per episode (``block`` None) or per block."""
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
     from e2data.sim.robosuite_env import CameraRandomization
 
     if not path.exists():
         opts = dict(generate=True, robot=robot, task="Lift", episodes=str(episodes), cameras=["agentview"])
-        if mask:
-            opts["robot_mask"] = True
         conv = make_converter("robosuite", **opts, size=args.size, randomize_camera=True, seed=seed)
         if block:
             conv._env = shared_camera_sim(block)(
@@ -277,29 +272,16 @@ def main():
         default="fixed",
         help="Meta-world training views: the MJCF's, or drawn per episode around them (MW_VIEWS).",
     )
-    ap.add_argument(
-        "--robot-mask",
-        action="store_true",
-        help="The Meta-world training store with robot masks (labels, background). robosuite's are not "
-        "used: at 96 px an open Robotiq gripper's grip site lies 4-9 px from its nearest finger pixel, "
-        "beyond the label check's MASK_RADIUS.",
-    )
-    ap.add_argument(
-        "--background",
-        type=float,
-        default=0.0,
-        help="Share of the masked training samples whose scene is replaced by a texture.",
-    )
     ap.add_argument("--cache", default="/tmp/e2data-bench-calibrate-fixed")
     report.add_argument(ap)
     args = ap.parse_args()
     cache = Path(args.cache) / f"s{args.size}-m{args.max_steps}"
     cache.mkdir(parents=True, exist_ok=True)
     mw = "".join(c[6:] or "0" for c in TRAIN_CAMERAS)
-    drawn, mask = args.mw_views == "drawn", args.robot_mask
-    tag = ("-drawn" if drawn else "") + ("-mask" if mask else "")
+    drawn = args.mw_views == "drawn"
+    tag = "-drawn" if drawn else ""
     train = [metaworld_store(cache / f"mw-train-{args.train_episodes}-c{mw}{tag}.zarr", TRAIN_TASKS,
-                             args.train_episodes, TRAIN_CAMERAS, args, drawn=drawn, mask=mask)]  # fmt: skip
+                             args.train_episodes, TRAIN_CAMERAS, args, drawn=drawn)]  # fmt: skip
     train += [
         robosuite_store(cache / f"rs-train-{r}-{args.robosuite_train_episodes}.zarr", r,
                         args.robosuite_train_episodes, args, seed=1)
@@ -310,16 +292,13 @@ def main():
     n_rs = BLOCK * args.robosuite_blocks
     rs_test = robosuite_store(cache / f"rs-test-{TEST_ROBOT}-{n_rs}.zarr", TEST_ROBOT, n_rs, args, seed=2, block=BLOCK)
 
-    bg = f"-bg{args.background:g}" if args.background else ""
-    ck = cache / f"det-{args.train_episodes}-{args.robosuite_train_episodes}-{args.steps}{tag}{bg}.pt"
+    ck = cache / f"det-{args.train_episodes}-{args.robosuite_train_episodes}-{args.steps}{tag}.pt"
     t0 = time.process_time()
     if ck.exists():  # trained by an earlier run with these options
         det = detector.load(str(ck))
         summary = {"train_frames": None, "validation": det.cfg.validation}
     else:
-        opts = detector_train.TrainOptions(
-            stores=train, size=args.size, steps=args.steps, threads=args.threads, background=args.background
-        )
+        opts = detector_train.TrainOptions(stores=train, size=args.size, steps=args.steps, threads=args.threads)
         det, summary = detector_train.train(opts)
         summary["cpu_s"] = time.process_time() - t0
         detector.save(str(ck), det.cfg, det.model)

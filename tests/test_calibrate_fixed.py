@@ -191,34 +191,6 @@ def test_augmentation_moves_the_label_with_the_image():
     assert out.shape == x.shape and 0.0 <= float(out.min()) and float(out.max()) <= 1.0
 
 
-def test_background_replaces_only_the_scene_of_masked_samples():
-    """The background augmentation changes the scene pixels (robot label 0) of the samples it picks and no robot
-    pixel, nor any pixel of a sample without a mask (all 255); ``augment`` applies it when given masks."""
-    import torch
-
-    from e2data.calibration import augment
-
-    S = 32
-    gen = torch.Generator().manual_seed(0)
-    x = torch.rand(6, 3, S, S, generator=torch.Generator().manual_seed(1))
-    mask = torch.zeros(6, S, S, dtype=torch.uint8)
-    mask[:, 10:20, 5:15] = 1  # arm
-    mask[:, 12:16, 14:18] = 2  # gripper
-    mask[5] = 255  # a camera without a mask
-    y = augment.background(x, mask, gen, p=1.0)
-    robot = (mask == 1) | (mask == 2)
-    for b in range(6):
-        assert torch.equal(y[b][:, robot[b]], x[b][:, robot[b]])
-    assert torch.equal(y[5], x[5])
-    scene = (mask[:5] == 0)[:, None].expand(-1, 3, -1, -1)
-    assert (y[:5][scene] != x[:5][scene]).float().mean() > 0.99
-    assert torch.equal(augment.background(x, mask, gen, p=0.0), x)
-    uv, vis = torch.full((6, 2), 16.0), torch.ones(6, dtype=torch.bool)
-    out, _, _ = augment.augment(x, uv, vis, torch.Generator().manual_seed(2), mask, 1.0)
-    ref, _, _ = augment.augment(x, uv, vis, torch.Generator().manual_seed(2))
-    assert out.shape == x.shape and not torch.equal(out, ref)
-
-
 def test_decode_and_pixel_mapping_are_exact():
     import torch
 

@@ -9,12 +9,7 @@
   detector can average the two (``Detector.detect``'s test-time flip);
 * colour: brightness x0.6-1.4, contrast x0.6-1.4, saturation x0.4-1.6, per-channel gain x0.85-1.15;
 * blur: half of the samples, a Gaussian of sigma 0.3-1.5 px;
-* noise: Gaussian, sigma 0-0.04;
-* background (``background``, before the framing; only where a robot mask is given): for a share of the
-  samples, every scene pixel (robot-mask label 0: neither arm nor gripper) is replaced by a random texture
-  (a smooth colour field of 2-8 cells across plus fine noise), so the scene around the robot tells the network
-  nothing about where the gripper is: a detector that learns the place of the gripper from the table, the
-  objects or the view carries one bias per scene into every unseen scene.
+* noise: Gaussian, sigma 0-0.04.
 
 Returns the augmented (x, uv, visible). Deterministic for a given ``gen`` (a ``torch.Generator``).
 """
@@ -90,32 +85,6 @@ def noise(x, gen):
     return (x + sigma * torch.randn(x.shape, generator=gen)).clamp(0.0, 1.0)
 
 
-def background(x, mask, gen, p: float):
-    """``x`` (B,3,S,S) with the scene pixels (``mask`` (B,S,S) uint8 robot labels == 0) of a share ``p`` of the
-    samples replaced by a random texture (module docstring); samples without a label anywhere (a camera
-    without a mask: all 255) are left as they are."""
-    import torch
-    from torch.nn import functional as F
-
-    B, _, S, _ = x.shape
-    labelled = (mask != 255).flatten(1).any(1)
-    pick = labelled & (torch.rand(B, generator=gen) < p)
-    if not pick.any():
-        return x
-    cells = int(torch.randint(2, 9, (1,), generator=gen))
-    field = F.interpolate(
-        torch.rand((B, 3, cells, cells), generator=gen), size=(S, S), mode="bicubic", align_corners=False
-    )
-    fine = _uniform(gen, B, 0.0, 0.15)[:, None, None, None] * (torch.rand((B, 3, S, S), generator=gen) - 0.5)
-    texture = (field + fine).clamp(0.0, 1.0)
-    scene = ((mask == 0) & pick[:, None, None])[:, None]
-    return torch.where(scene, texture, x)
-
-
-def augment(x, uv, visible, gen, mask=None, p_background: float = 0.0):
-    """The whole augmentation (module docstring); ``mask`` (B,S,S) uint8 robot labels (255 = none) for
-    ``background`` with share ``p_background``."""
-    if mask is not None and p_background > 0:
-        x = background(x, mask, gen, p_background)
+def augment(x, uv, visible, gen):
     x, uv, visible = affine(x, uv, visible, gen)
     return noise(blur(colour(x, gen), gen), gen), uv, visible

@@ -41,15 +41,12 @@ class TrainOptions:
     seed: int = 0
     frames_per_episode: int = 60
     threads: int | None = None
-    background: float = 0.0  # share of the samples with a robot mask whose scene is replaced (augment.background)
 
 
 @dataclass
 class Samples:
     """Gathered frames: ``images`` (N,S,S,3) uint8, ``uv`` (N,2) input px, ``visible`` (N,), ``wh`` (N,2)
-    stored width and height, ``unit`` (N,) the (store, episode) each frame comes from, ``val`` (N,) held out,
-    ``masks`` (N,S,S) uint8 robot labels resized (nearest) with the frames, ``labels.UNLABELLED`` where the
-    camera stores no mask."""
+    stored width and height, ``unit`` (N,) the (store, episode) each frame comes from, ``val`` (N,) held out."""
 
     images: np.ndarray
     uv: np.ndarray
@@ -58,7 +55,6 @@ class Samples:
     unit: np.ndarray
     val: np.ndarray
     checks: list[dict] = field(default_factory=list)
-    masks: np.ndarray | None = None
 
 
 def gather(opts: TrainOptions, progress: Callable[[str], None] | None = None, selection=None) -> Samples:
@@ -68,7 +64,7 @@ def gather(opts: TrainOptions, progress: Callable[[str], None] | None = None, se
 
     S = opts.size
     window = max(2, round(S / 48))  # label-check patch radius, input px
-    imgs, uvs, vis, whs, units, masks = [], [], [], [], [], []
+    imgs, uvs, vis, whs, units = [], [], [], [], []
     checks, n_units = [], 0
     for path in opts.stores:
         s = open_store(path)
@@ -95,7 +91,6 @@ def gather(opts: TrainOptions, progress: Callable[[str], None] | None = None, se
                 else:
                     st["pairs"] += _moved_pairs(frames, uv_in, ok, 2 * window)
                 imgs.append(frames)
-                masks.append(_masks(cam, steps, S))
                 uvs.append(np.where(ok[:, None], uv_in, np.nan))
                 vis.append(ok)
                 whs.append(np.tile([cam.width, cam.height], (len(steps), 1)))
@@ -132,22 +127,7 @@ def gather(opts: TrainOptions, progress: Callable[[str], None] | None = None, se
         unit=unit,
         val=np.isin(unit, sorted(held)),
         checks=checks,
-        masks=np.concatenate(masks),
     )
-
-
-def _masks(cam, steps, size: int) -> np.ndarray:
-    """(len(steps), size, size) uint8 robot labels of ``cam`` at ``steps`` (nearest resize, as the schema's
-    ``image: resize nearest``), ``labels.UNLABELLED`` where the camera has no mask."""
-    import cv2
-
-    mask = getattr(cam, "robot_mask", None)
-    if mask is None:
-        return np.full((len(steps), size, size), labels.UNLABELLED, np.uint8)
-    m = np.asarray(mask)[steps]
-    if m.shape[1:] == (size, size):
-        return m.astype(np.uint8)
-    return np.stack([cv2.resize(f, (size, size), interpolation=cv2.INTER_NEAREST) for f in m]).astype(np.uint8)
 
 
 def _moved_pairs(frames, uv, ok, min_px: float, per_episode: int = 12) -> list:
@@ -242,15 +222,12 @@ def train(
     images = torch.from_numpy(smp.images)
     uv_all = torch.from_numpy(np.nan_to_num(smp.uv, nan=-1.0)).float()
     vis_all = torch.from_numpy(smp.visible)
-    masks = torch.from_numpy(smp.masks) if opts.background > 0 and smp.masks is not None else None
     losses = []
     model.train()
     for _ in range(opts.steps):
         pick = train_idx[torch.randint(len(train_idx), (opts.batch,), generator=gen)]
         x = images[pick].permute(0, 3, 1, 2).float() / 255.0
-        x, uv, vis = augment(
-            x, uv_all[pick], vis_all[pick], gen, None if masks is None else masks[pick], opts.background
-        )
+        x, uv, vis = augment(x, uv_all[pick], vis_all[pick], gen)
         logits = model(x)
         target = heat_target(uv, vis, opts.size)
         loss = -(target * torch.log_softmax(logits, 1)).sum(1).mean()
@@ -275,7 +252,6 @@ def train(
         "size": opts.size,
         "steps": opts.steps,
         "seed": opts.seed,
-        "background": opts.background,
         "frames": int(len(smp.images)),
         "train_frames": int((~smp.val).sum()),
         "visible_frames": int(smp.visible.sum()),
