@@ -4,8 +4,10 @@ error against the simulator's truth (docs/calibrate.md, "Fixed cameras without a
 One detector (``calibration.detector_train``) is trained on calibrated, simulated stores of some arms and
 scenes and tested on others it never saw:
 
-* training: Meta-world ``TRAIN_TASKS`` seen by ``TRAIN_CAMERAS``, and robosuite Lift generated with each of
-  ``TRAIN_ROBOTS`` and the agentview camera drawn per episode (``--randomize-camera``'s ranges);
+* training: Meta-world ``TRAIN_TASKS`` seen by ``TRAIN_CAMERAS`` (``--mw-views drawn``, the default: each
+  camera's view drawn per episode around its MJCF pose, ``MW_VIEWS``; ``fixed``: the MJCF views), and
+  robosuite Lift generated with each of ``TRAIN_ROBOTS`` and the agentview camera drawn per episode
+  (``--randomize-camera``'s ranges);
 * Meta-world: the episodes of ``HELD_OUT_TASKS`` (other scenes) seen by corner (a view trained on) and
   corner3 (a view never seen), tasks interleaved;
 * robosuite: Lift with ``TEST_ROBOT`` (an arm never seen), the agentview camera drawn once per block of
@@ -22,8 +24,8 @@ Gaussian noise of the detector's median error (what the pooled geometry allows w
 systematic error).
 
 Stores are generated once into ``--cache`` and reused, as is the detector. Run:
-``python benchmarks/bench_calibrate_fixed.py [--size 96 --max-steps 50 --train-episodes 2 --test-episodes 4
---robosuite-train-episodes 4 --robosuite-blocks 1 --steps 1500] [--write-docs]``.
+``python benchmarks/bench_calibrate_fixed.py [--size 96 --max-steps 50 --train-episodes 3 --test-episodes 4
+--robosuite-train-episodes 4 --robosuite-blocks 1 --steps 1500 --mw-views drawn] [--write-docs]``.
 """
 
 from __future__ import annotations
@@ -259,7 +261,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=96, help="Render and network size (px).")
     ap.add_argument("--max-steps", type=int, default=50, help="Meta-world episode length.")
-    ap.add_argument("--train-episodes", type=int, default=2, help="Per Meta-world training task.")
+    ap.add_argument("--train-episodes", type=int, default=3, help="Per Meta-world training task.")
     ap.add_argument("--test-episodes", type=int, default=4, help="Per held-out Meta-world task.")
     ap.add_argument("--robosuite-train-episodes", type=int, default=4, help="Per training robot.")
     ap.add_argument("--robosuite-blocks", type=int, default=1, help="Test camera draws (20 episodes each).")
@@ -269,8 +271,8 @@ def main():
     ap.add_argument(
         "--mw-views",
         choices=("fixed", "drawn"),
-        default="fixed",
-        help="Meta-world training views: the MJCF's, or drawn per episode around them (MW_VIEWS).",
+        default="drawn",
+        help="Meta-world training views: drawn per episode around the MJCF's (MW_VIEWS), or the MJCF's.",
     )
     ap.add_argument("--cache", default="/tmp/e2data-bench-calibrate-fixed")
     report.add_argument(ap)
@@ -315,11 +317,12 @@ def main():
     evaluate_set(f"robosuite {TEST_ROBOT} agentview", s, "agentview", blocks, det, args, det_rows, cal_rows, rng)
 
     val = summary["validation"]
+    views = ", each view drawn per episode around them" if drawn else ""
     cpu = f", {summary['cpu_s']:.0f} s CPU" if summary.get("cpu_s") else ""
     body = (
         f"Detector: trained {args.steps} steps on {summary['train_frames'] or 'the'} frames at {args.size} px{cpu} "
         f"({args.threads} thread): Meta-world {', '.join(TRAIN_TASKS)} ({args.train_episodes} episodes each, "
-        f"cameras {', '.join(TRAIN_CAMERAS)}) and robosuite Lift with {', '.join(TRAIN_ROBOTS)} "
+        f"cameras {', '.join(TRAIN_CAMERAS)}{views}) and robosuite Lift with {', '.join(TRAIN_ROBOTS)} "
         f"({args.robosuite_train_episodes} episodes each, agentview drawn per episode); held-out training "
         f"episodes: median {fmt(val.get('median_px'))} px, p90 {fmt(val.get('p90_px'))} px. Tested on "
         f"Meta-world {', '.join(HELD_OUT_TASKS)} ({args.test_episodes} episodes each, max {args.max_steps} "
