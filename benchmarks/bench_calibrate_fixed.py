@@ -4,8 +4,10 @@ error against the simulator's truth (docs/calibrate.md, "Fixed cameras without a
 One detector (``calibration.detector_train``) is trained on calibrated, simulated stores of some arms and
 scenes and tested on others it never saw:
 
-* training: Meta-world ``TRAIN_TASKS`` seen by ``TRAIN_CAMERAS``, and robosuite Lift generated with each of
-  ``TRAIN_ROBOTS`` and the agentview camera drawn per episode (``--randomize-camera``'s ranges);
+* training: Meta-world ``TRAIN_TASKS`` seen by ``TRAIN_CAMERAS`` (``--mw-views drawn``, the default: each
+  camera's view drawn per episode around its MJCF pose, ``MW_VIEWS``; ``fixed``: the MJCF views), and
+  robosuite Lift generated with each of ``TRAIN_ROBOTS`` and the agentview camera drawn per episode
+  (``--randomize-camera``'s ranges);
 * Meta-world: the episodes of ``HELD_OUT_TASKS`` (other scenes) seen by corner (a view trained on) and
   corner3 (a view never seen), tasks interleaved;
 * robosuite: Lift with ``TEST_ROBOT`` (an arm never seen), the agentview camera drawn once per block of
@@ -22,8 +24,8 @@ Gaussian noise of the detector's median error (what the pooled geometry allows w
 systematic error).
 
 Stores are generated once into ``--cache`` and reused, as is the detector. Run:
-``python benchmarks/bench_calibrate_fixed.py [--size 96 --max-steps 50 --train-episodes 2 --test-episodes 4
---robosuite-train-episodes 4 --robosuite-blocks 1 --steps 1500] [--write-docs]``.
+``python benchmarks/bench_calibrate_fixed.py [--size 96 --max-steps 50 --train-episodes 3 --test-episodes 4
+--robosuite-train-episodes 4 --robosuite-blocks 1 --steps 1500 --mw-views drawn] [--write-docs]``.
 """
 
 from __future__ import annotations
@@ -73,9 +75,9 @@ GROUPS = (1, 5, 20)
 MW_VIEWS = dict(yaw_deg=30.0, pitch_deg=15.0, distance_frac=0.15, target_m=0.05, roll_deg=5.0)
 
 
-def metaworld_store(path: Path, tasks, episodes: int, cameras, args, drawn=False, mask=False) -> str:
+def metaworld_store(path: Path, tasks, episodes: int, cameras, args, drawn=False) -> str:
     """Meta-world expert episodes of ``tasks``; ``drawn``: each fixed camera's view drawn per episode
-    (``MW_VIEWS``); ``mask``: robot masks stored."""
+    (``MW_VIEWS``)."""
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
     from e2data.sim.metaworld import MetaworldSim
@@ -84,12 +86,12 @@ def metaworld_store(path: Path, tasks, episodes: int, cameras, args, drawn=False
     if not path.exists():
         conv = make_converter(
             "metaworld", tasks=list(tasks), episodes=episodes, cameras=list(cameras), size=args.size,
-            max_steps=args.max_steps, robot_mask=mask,
+            max_steps=args.max_steps,
         )  # fmt: skip
         if drawn:
             o = conv.options
             conv._make_env = lambda task: MetaworldSim(
-                task, cameras=o["cameras"], size=o["size"], seed=o["seed"], upright=o["upright"], robot_mask=mask,
+                task, cameras=o["cameras"], size=o["size"], seed=o["seed"], upright=o["upright"],
                 randomize_cameras=CameraRandomization(**MW_VIEWS),
             )  # fmt: skip
         t0 = time.process_time()
@@ -117,19 +119,14 @@ def shared_camera_sim(block: int):
     return SharedCameraSim
 
 
-def robosuite_store(
-    path: Path, robot: str, episodes: int, args, seed: int, block: int | None = None, mask: bool = False
-) -> str:
-    """Lift with ``robot``, the agentview camera drawn per episode (``block`` None) or per block; ``mask``:
-    robot masks stored."""
+def robosuite_store(path: Path, robot: str, episodes: int, args, seed: int, block: int | None = None) -> str:
+    """Lift with ``robot``, the agentview camera drawn per episode (``block`` None) or per block."""
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
     from e2data.sim.robosuite_env import CameraRandomization
 
     if not path.exists():
         opts = dict(generate=True, robot=robot, task="Lift", episodes=str(episodes), cameras=["agentview"])
-        if mask:
-            opts["robot_mask"] = True
         conv = make_converter("robosuite", **opts, size=args.size, randomize_camera=True, seed=seed)
         if block:
             conv._env = shared_camera_sim(block)(
@@ -264,7 +261,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=96, help="Render and network size (px).")
     ap.add_argument("--max-steps", type=int, default=50, help="Meta-world episode length.")
-    ap.add_argument("--train-episodes", type=int, default=2, help="Per Meta-world training task.")
+    ap.add_argument("--train-episodes", type=int, default=3, help="Per Meta-world training task.")
     ap.add_argument("--test-episodes", type=int, default=4, help="Per held-out Meta-world task.")
     ap.add_argument("--robosuite-train-episodes", type=int, default=4, help="Per training robot.")
     ap.add_argument("--robosuite-blocks", type=int, default=1, help="Test camera draws (20 episodes each).")
@@ -274,15 +271,8 @@ def main():
     ap.add_argument(
         "--mw-views",
         choices=("fixed", "drawn"),
-        default="fixed",
-        help="Meta-world training views: the MJCF's, or drawn per episode around them (MW_VIEWS).",
-    )
-    ap.add_argument("--robot-mask", action="store_true", help="Training stores with robot masks (labels, background).")
-    ap.add_argument(
-        "--background",
-        type=float,
-        default=0.0,
-        help="Share of the masked training samples whose scene is replaced by a texture.",
+        default="drawn",
+        help="Meta-world training views: drawn per episode around the MJCF's (MW_VIEWS), or the MJCF's.",
     )
     ap.add_argument("--cache", default="/tmp/e2data-bench-calibrate-fixed")
     report.add_argument(ap)
@@ -290,13 +280,13 @@ def main():
     cache = Path(args.cache) / f"s{args.size}-m{args.max_steps}"
     cache.mkdir(parents=True, exist_ok=True)
     mw = "".join(c[6:] or "0" for c in TRAIN_CAMERAS)
-    drawn, mask = args.mw_views == "drawn", args.robot_mask
-    tag = ("-drawn" if drawn else "") + ("-mask" if mask else "")
+    drawn = args.mw_views == "drawn"
+    tag = "-drawn" if drawn else ""
     train = [metaworld_store(cache / f"mw-train-{args.train_episodes}-c{mw}{tag}.zarr", TRAIN_TASKS,
-                             args.train_episodes, TRAIN_CAMERAS, args, drawn=drawn, mask=mask)]  # fmt: skip
+                             args.train_episodes, TRAIN_CAMERAS, args, drawn=drawn)]  # fmt: skip
     train += [
-        robosuite_store(cache / f"rs-train-{r}-{args.robosuite_train_episodes}{'-mask' if mask else ''}.zarr", r,
-                        args.robosuite_train_episodes, args, seed=1, mask=mask)
+        robosuite_store(cache / f"rs-train-{r}-{args.robosuite_train_episodes}.zarr", r,
+                        args.robosuite_train_episodes, args, seed=1)
         for r in TRAIN_ROBOTS
     ]  # fmt: skip
     mw_test = metaworld_store(cache / f"test-{args.test_episodes}.zarr", HELD_OUT_TASKS, args.test_episodes,
@@ -304,16 +294,13 @@ def main():
     n_rs = BLOCK * args.robosuite_blocks
     rs_test = robosuite_store(cache / f"rs-test-{TEST_ROBOT}-{n_rs}.zarr", TEST_ROBOT, n_rs, args, seed=2, block=BLOCK)
 
-    bg = f"-bg{args.background:g}" if args.background else ""
-    ck = cache / f"det-{args.train_episodes}-{args.robosuite_train_episodes}-{args.steps}{tag}{bg}.pt"
+    ck = cache / f"det-{args.train_episodes}-{args.robosuite_train_episodes}-{args.steps}{tag}.pt"
     t0 = time.process_time()
     if ck.exists():  # trained by an earlier run with these options
         det = detector.load(str(ck))
         summary = {"train_frames": None, "validation": det.cfg.validation}
     else:
-        opts = detector_train.TrainOptions(
-            stores=train, size=args.size, steps=args.steps, threads=args.threads, background=args.background
-        )
+        opts = detector_train.TrainOptions(stores=train, size=args.size, steps=args.steps, threads=args.threads)
         det, summary = detector_train.train(opts)
         summary["cpu_s"] = time.process_time() - t0
         detector.save(str(ck), det.cfg, det.model)
@@ -330,11 +317,12 @@ def main():
     evaluate_set(f"robosuite {TEST_ROBOT} agentview", s, "agentview", blocks, det, args, det_rows, cal_rows, rng)
 
     val = summary["validation"]
+    views = ", each view drawn per episode around them" if drawn else ""
     cpu = f", {summary['cpu_s']:.0f} s CPU" if summary.get("cpu_s") else ""
     body = (
         f"Detector: trained {args.steps} steps on {summary['train_frames'] or 'the'} frames at {args.size} px{cpu} "
         f"({args.threads} thread): Meta-world {', '.join(TRAIN_TASKS)} ({args.train_episodes} episodes each, "
-        f"cameras {', '.join(TRAIN_CAMERAS)}) and robosuite Lift with {', '.join(TRAIN_ROBOTS)} "
+        f"cameras {', '.join(TRAIN_CAMERAS)}{views}) and robosuite Lift with {', '.join(TRAIN_ROBOTS)} "
         f"({args.robosuite_train_episodes} episodes each, agentview drawn per episode); held-out training "
         f"episodes: median {fmt(val.get('median_px'))} px, p90 {fmt(val.get('p90_px'))} px. Tested on "
         f"Meta-world {', '.join(HELD_OUT_TASKS)} ({args.test_episodes} episodes each, max {args.max_steps} "
