@@ -21,8 +21,8 @@ Paper (Table "Zero-shot and few-shot results on pick place task with a new embod
              base frame shifted and rotated and the EE frame redefined (--base-shift/--base-rotate/--ee-rotate,
              as ``e2data eval robosuite``; 90 deg about y by default: a turn about the approach axis z would be
              invisible to 'ce' on Lift's square cube), then UR5e with the frames changed (the frame change alone);
-4. few-shot  each row's run resumed (optimiser, normalisation; --lr held constant) for --finetune-steps on the
-             target's demonstrations, evaluated as the zero-shot cell.
+4. few-shot  from each row's run's weights and normalisation with a fresh optimiser, --finetune-steps at
+             --finetune-lr on the target's demonstrations, evaluated as the zero-shot cell.
 
 Rows run in priority order (``embodiment_transfer_table.variants``): ours before be, ee/ce last; within a space the
 masked UR5e-only row, the masked pretrained row, the unmasked pretrained row, then today's unmasked UR5e-only row.
@@ -341,6 +341,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--pretrain-finetune-steps", type=int, default=800, help="then steps on UR5e")
     ap.add_argument("--pretrain-finetune-lr", type=float, default=2e-4, help="their base learning rate")
     ap.add_argument("--finetune-steps", type=int, default=300, help="few-shot steps on the target")
+    ap.add_argument("--finetune-lr", type=float, default=2e-4, help="their base learning rate")
     ap.add_argument("--batch-size", type=int, default=24)
     ap.add_argument("--lr", type=float, default=8e-4)
     ap.add_argument("--lr-schedule", default="cosine", help="after warm-up: constant | cosine (to 0 at the last step)")

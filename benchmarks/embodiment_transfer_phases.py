@@ -186,41 +186,12 @@ def train_run(
     )
 
 
-def finetune_run(args, source: Path, store: Path, run: Path) -> None:
-    """Continue the source run on the new arm's store for --finetune-steps: same optimiser state and
-    normalisation, at --lr held constant for every row (the source's cosine decay has reached 0; a UR5e-only
-    source has --lr as its base rate already, a pretrained row's is set to it)."""
-    from e2data.learning.checkpoint import save_checkpoint
-    from e2data.learning.dataset import DataConfig
-    from e2data.learning.policy import PolicyConfig
-    from e2data.learning.train import CHECKPOINT, TrainConfig, load_checkpoint, train
-
-    record = et.read_json(run / "bench.json") or {"steps": 0, "cpu_s": 0.0, "wall_s": 0.0}
-    if not (run / CHECKPOINT).exists():
-        ck = load_checkpoint(source)
-        run.mkdir(parents=True, exist_ok=True)
-        ck["data"] = {**ck["data"], "stores": [str(store)], "weights": None}
-        ck["train"] = {**ck["train"], "lr_schedule": "constant", "lr": args.lr}  # a decayed one would stay at 0
-        ck["lr_scheduler"]["base_lrs"] = [args.lr] * len(ck["lr_scheduler"]["base_lrs"])  # what LambdaLR scales
-        save_checkpoint(run / CHECKPOINT, ck)
-    if "source_steps" not in record:  # also when an invocation stopped before its first bench.json
-        record["source_steps"] = int(load_checkpoint(source)["step"])
-    ck = load_checkpoint(run)
-    total = record["source_steps"] + args.finetune_steps
-    if ck["step"] >= total:
-        et.write_json(run / "bench.json", {**record, "steps": args.finetune_steps})
-        return
-    cfg = TrainConfig(
-        out=str(run),
-        steps=total,
-        threads=args.threads,
-        val_every=max(25, args.finetune_steps // 2),
-        checkpoint_every=max(25, args.finetune_steps // 2),
-    )
-    progress = _Progress(run / "bench.json", record)
-    result = train(DataConfig(**ck["data"]), PolicyConfig.from_dict(ck["policy"]), cfg, resume=True, progress=progress)
-    done = {"steps": args.finetune_steps, "loss": round(result.loss, 4), "val_loss": result.val_loss}
-    et.write_json(run / "bench.json", {**record, **done} | progress.seconds())
+def finetune_run(args, space: str, mask: str, source: Path, store: Path, run: Path) -> None:
+    """Fine-tune the source run on the new arm's store for --finetune-steps: its weights and normalisation with a
+    fresh optimiser (``TrainConfig.init``) at --finetune-lr, with the usual warm-up and cosine decay, as the
+    pretrained rows' UR5e stage. (This phase's first recipe resumed the source at its peak --lr held constant:
+    that undid the source's annealing, 0/50 few-shot against 13/50 zero-shot on the first row.)"""
+    train_run(args, space, mask, [store], run, args.finetune_steps, args.finetune_lr, init=source)
 
 
 def evaluate(args, run: Path, robot: str, embodiment, out: Path) -> None:
@@ -300,5 +271,5 @@ def run_few_shot(job) -> None:
     args, space, name = job
     work, variant = Path(args.work), et.Variant.parse(name)
     fine = et.fewshot_dir(work, space, variant)
-    finetune_run(args, et.run_dir(work, space, variant), et.store_path(work, args.target), fine)
+    finetune_run(args, space, variant.mask, et.run_dir(work, space, variant), et.store_path(work, args.target), fine)
     evaluate(args, fine, args.target, changed_frames(args), et.eval_dir(work, space, variant, "eval_few_shot"))

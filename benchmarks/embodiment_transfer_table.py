@@ -312,8 +312,8 @@ def table(summary: dict) -> str:
         + ("random per sample" if args["random_reference"] else args["cameras"].split(",")[0])
         + f". Masks: {', '.join(masks)} (arm: the arm's links, mount and base filled, the gripper kept; robot: "
         f"the gripper too), in training and, rendered live, in evaluation. Few-shot: {args['finetune_steps']} "
-        f"steps on the {target} store, resuming the row's run (optimiser, normalisation) at lr {args['lr']} held "
-        "constant. "
+        f"steps on the {target} store from the row's run's weights and normalisation with a fresh optimiser at lr "
+        f"{args.get('finetune_lr', 2e-4)} (warm-up, cosine). "
         f"Evaluation: simulator seed 1 (unseen scenes and camera draws), {args['eval_episodes']} episodes per cell "
         f"(at most {args['max_steps']} steps, {args['execute']} executed per prediction); frames changed: base "
         f"shifted {args['base_shift']} m, rotated {args['base_rotate']} deg, EE rotated {args['ee_rotate']} deg. "
