@@ -120,3 +120,35 @@ def test_a_frame_grown_to_its_size_is_resized_like_a_jpeg_frame(store):
     full = cam.frame(3)
     (big,) = cam.episode.store.read_frames([(cam, 3)], sizes=[(128, 96)])
     np.testing.assert_array_equal(big, cv2.resize(full, (128, 96), interpolation=cv2.INTER_LINEAR))
+
+
+def _nal_types(data: bytes) -> list[int]:
+    """The NAL unit types of an H.264 Annex B byte string, in order."""
+    return [chunk[0] & 0x1F for chunk in data.split(b"\x00\x00\x01")[1:] if chunk]
+
+
+def test_an_h264_decoder_parses_a_keyframes_parameter_sets_only_when_they_change():
+    from synthetic import bar_frames
+
+    small = video.encode(bar_frames(6, (64, 48), phase=1), "h264", 20, 3)[0]  # its own SPS (another size)
+    large = video.encode(bar_frames(6, (96, 72), phase=2), "h264", 20, 3)[0]
+    other = video.encode(bar_frames(6, (96, 72), phase=3), "h264", 20, 3)[0]  # the same SPS/PPS as large's
+    for stream in (small, large):
+        for g in (0, 3):  # each keyframe opens with its SPS and PPS, then an SEI or the slice
+            n = video.parameter_sets(stream[g])
+            assert _nal_types(stream[g][:n]) == [7, 8] and _nal_types(stream[g][n:])[0] in (5, 6)
+        assert video.parameter_sets(stream[1]) == 0  # an inter frame: none
+    assert large[0][: video.parameter_sets(large[0])] == other[0][: video.parameter_sets(other[0])]
+    assert small[0][: video.parameter_sets(small[0])] != large[0][: video.parameter_sets(large[0])]
+    # GOPs of the three streams interleaved on the thread's decoder: parsed only where the parameter sets change
+    work = [(small, 0, 3), (large, 0, 1), (other, 3, 3), (large, 3, 2), (small, 3, 1), (small, 0, 2), (other, 0, 1)]
+    parsed = [0, 1, 0, 0, 1, 0, 1]
+    video.decode("h264", small[:1])  # the decoder holds small's parameter sets
+    for (stream, g, n), want_parsed in zip(work, parsed):
+        before = video.DECODES.parameter_sets
+        got = video.decode("h264", stream[g : g + n])
+        assert video.DECODES.parameter_sets - before == want_parsed
+        want = _fresh("h264", stream[g : g + n])
+        assert len(got) == len(want) == n
+        for a, b in zip(got, want):  # a fresh decoder's pixels, every position
+            np.testing.assert_array_equal(a.to_ndarray(), b.to_ndarray())

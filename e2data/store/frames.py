@@ -79,6 +79,7 @@ class SegmentFrames:
         self._frame_index: dict[str, np.ndarray] = {}
         self._gop_position: dict[str, np.ndarray] = {}
         self._bytes: dict[str, ByteArray] = {}
+        self._sizes: dict[str, int] = {}  # camera -> bytes in its 'frames' array (its metadata at opening)
 
     def frame_index(self, cam: str) -> np.ndarray:
         fi = self._frame_index.get(cam)
@@ -105,25 +106,32 @@ class SegmentFrames:
             )
         return pos
 
-    def _byte_reader(self, cam: str):
-        """The byte reader of camera ``cam``'s 'frames' and the array (object stores: ranged GETs)."""
+    def _byte_reader(self, cam: str) -> tuple:
+        """(byte reader, size in bytes) of camera ``cam``'s 'frames' (object stores: ranged GETs), both made once
+        per segment (the size is the array's as its metadata was read)."""
         b = self._bytes.get(cam)
-        arr = self.array(f"cameras/{cam}/frames")
         if b is None:
+            arr = self.array(f"cameras/{cam}/frames")
+            if arr is None:
+                raise self._damaged(f"camera {cam}: no array cameras/{cam}/frames")
             ranged = self.store.remote.byte_array(arr) if self.store.remote is not None else None  # store/remote.py
+            self._sizes[cam] = int(arr.shape[0])
             b = self._bytes[cam] = ranged or ByteArray(arr, self.store.local_root)
-        return b, arr
+        return b, self._sizes[cam]
+
+    def _check_inside(self, cam: str, row: int, off: int, n: int, size: int, episode: int) -> None:
+        if off < 0 or n <= 0 or off + n > size:
+            raise self._damaged(
+                f"episode {episode}: camera {cam}: frame_index row {row} = offset {off}, length {n} "
+                f"is outside the {size} bytes of 'frames'"
+            )
 
     def frame_request(self, cam: str, row: int, episode: int = -1) -> tuple:
         """(byte reader, offset, length) of the frame at ``row``, checked to lie inside 'frames'; object stores
         read with ranged GETs."""
-        b, arr = self._byte_reader(cam)
+        b, size = self._byte_reader(cam)
         off, n, _ = self.frame_index(cam)[row].tolist()
-        if off < 0 or n <= 0 or off + n > arr.shape[0]:
-            raise self._damaged(
-                f"episode {episode}: camera {cam}: frame_index row {row} = offset {off}, length {n} "
-                f"is outside the {arr.shape[0]} bytes of 'frames'"
-            )
+        self._check_inside(cam, row, off, n, size, episode)
         return b, off, n
 
     def gop_first(self, cam: str, row: int, start: int, episode: int = -1) -> int:
@@ -137,19 +145,32 @@ class SegmentFrames:
             )
         return first
 
+    def gop_rows(self, cam: str, first: int, last: int, episode: int = -1) -> tuple[tuple, list]:
+        """(``gop_request``, the frame_index rows ``[offset, length, crc32]`` of rows ``first..last`` as lists,
+        for ``gop_packets``): one slice of frame_index for both."""
+        rows = self.frame_index(cam)[first : last + 1].tolist()
+        if not rows or len(rows) != last - first + 1:
+            raise IndexError(f"camera {cam}: rows {first}..{last} are not rows of the segment")
+        b, size = self._byte_reader(cam)
+        (off, n, _), (end_off, end_n, _) = rows[0], rows[-1]
+        self._check_inside(cam, first, off, n, size, episode)
+        self._check_inside(cam, last, end_off, end_n, size, episode)
+        if end_off + end_n <= off:
+            raise self._damaged(f"episode {episode}: camera {cam}: frame_index rows {first}..{last} are not in order")
+        return (b, off, end_off + end_n - off), rows
+
     def gop_request(self, cam: str, first: int, last: int, episode: int = -1) -> tuple:
         """(byte reader, offset, length) of the packets of rows ``first..last`` (a GOP's start up to a frame of
         it): one range, checked like ``frame_request``."""
-        b, off, _ = self.frame_request(cam, first, episode)
-        _, end_off, end_n = self.frame_request(cam, last, episode)
-        if end_off + end_n <= off:
-            raise self._damaged(f"episode {episode}: camera {cam}: frame_index rows {first}..{last} are not in order")
-        return b, off, end_off + end_n - off
+        return self.gop_rows(cam, first, last, episode)[0]
 
-    def gop_packets(self, cam: str, first: int, last: int, data: bytes, episode: int = -1) -> list[bytes]:
+    def gop_packets(
+        self, cam: str, first: int, last: int, data: bytes, episode: int = -1, rows: list | None = None
+    ) -> list[bytes]:
         """The packets of rows ``first..last`` in ``data`` (read with ``gop_request``), each checked against the
-        length and crc32 that frame_index records."""
-        rows = self.frame_index(cam)[first : last + 1].tolist()
+        length and crc32 that frame_index records (``rows``: those rows from ``gop_rows``, else read here)."""
+        if rows is None:
+            rows = self.frame_index(cam)[first : last + 1].tolist()
         base, packets = rows[0][0], []
         for row, (off, n, crc) in enumerate(rows, first):
             packet = data[off - base : off - base + n]
@@ -216,7 +237,11 @@ def read_frames(
         g[2] = max(g[2], row)
         g[3].append((i, row - first))
     requests = [frames[i][0].frame_request(frames[i][1]) for i in images]
-    requests += [cam._seg.gop_request(cam.name, a, b, cam.episode.index) for cam, a, b, _ in gops.values()]
+    rows = []  # per GOP: its frame_index rows
+    for cam, a, b, _ in gops.values():
+        request, r = cam._seg.gop_rows(cam.name, a, b, cam.episode.index)
+        requests.append(request)
+        rows.append(r)
     if store.remote is not None and requests and all(isinstance(r[0], RangedBytes) for r in requests):
         data = read_ranges(requests)
     else:
@@ -224,8 +249,8 @@ def read_frames(
         data = [cam._seg.read(cam.name, r, cam.episode.index) for cam, r in zip(owners, requests)]
     for i, d in zip(images, data):
         out[i] = frames[i][0].check(frames[i][1], d)
-    for (key, (cam, a, b, wanted)), d in zip(gops.items(), data[len(images) :]):
-        packets = cam._seg.gop_packets(cam.name, a, b, d, cam.episode.index)
+    for (key, (cam, a, b, wanted)), d, r in zip(gops.items(), data[len(images) :], rows):
+        packets = cam._seg.gop_packets(cam.name, a, b, d, cam.episode.index, r)
         try:
             decoded = video.decode(cam.encoding, packets)
         except Exception as exc:  # bytes that pass their crc32 but do not decode: written wrong

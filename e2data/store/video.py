@@ -89,17 +89,20 @@ _DECODERS = threading.local()  # this thread's decoder per codec
 
 
 class DecodeCounts:
-    """Running totals of ``decode``: ``gops`` calls (one GOP, from its keyframe) and ``packets`` decoded, over
-    all threads of the process. ``snapshot()`` -> (gops, packets)."""
+    """Running totals of ``decode`` over all threads of the process: ``gops`` calls (one GOP, from its
+    keyframe), ``packets`` decoded, and ``parameter_sets``: the H.264 parameter sets (an SPS/PPS run at a
+    keyframe) a decoder parsed, not counting those it skipped as the ones it already holds.
+    ``snapshot()`` -> (gops, packets)."""
 
     def __init__(self):
-        self.gops = self.packets = 0
+        self.gops = self.packets = self.parameter_sets = 0
         self._lock = threading.Lock()
 
-    def add(self, packets: int) -> None:
+    def add(self, packets: int, parameter_sets: int = 0) -> None:
         with self._lock:
             self.gops += 1
             self.packets += int(packets)
+            self.parameter_sets += int(parameter_sets)
 
     def snapshot(self) -> tuple[int, int]:
         with self._lock:
@@ -109,34 +112,95 @@ class DecodeCounts:
 DECODES = DecodeCounts()
 
 
+def parameter_sets(packet: bytes) -> int:
+    """The length of the SPS/PPS NAL units (types 7, 8) that open an H.264 Annex B access unit, with their start
+    codes: 0 when it does not open with one. The run ends at the start code of the first other NAL unit (an
+    SEI or the keyframe's slice); a zero byte before a start code belongs to the NAL unit it starts."""
+    if not packet.startswith((b"\x00\x00\x01", b"\x00\x00\x00\x01")):
+        return 0
+    pos = packet.index(b"\x01") + 1  # the first NAL unit's header
+    while pos < len(packet) and packet[pos] & 0x1F in (7, 8):
+        nxt = packet.find(b"\x00\x00\x01", pos)
+        if nxt < 0:
+            return len(packet)  # parameter sets only
+        end = nxt - 1 if packet[nxt - 1] == 0 else nxt
+        pos = nxt + 3
+        if pos >= len(packet) or packet[pos] & 0x1F not in (7, 8):
+            return end
+    return 0
+
+
+class _Decoder:
+    """A thread's decoder of one codec and, for H.264, the parameter sets it last parsed (``parameter_sets``
+    bytes of a keyframe): a keyframe that opens with the same bytes is fed without them. Its SPS and PPS are
+    then those the decoder holds (x264 writes the same id, 0, every time), so it decodes the same pixels and
+    skips building the PPS's dequantisation tables (a fixed cost per keyframe, a third of a 64 px one's)."""
+
+    def __init__(self, codec: str):
+        import av
+
+        self.ctx = av.CodecContext.create(VIDEO_CODECS[codec].decoder, "r")
+        self.ctx.thread_count = 1  # one frame out per packet, at once (no frame threading delay)
+        self.h264 = codec == "h264"
+        self.headers = b""
+
+
 def decode(codec: str, packets: Sequence[bytes]) -> list:
     """The frames (``av.VideoFrame``, YUV 4:2:0 at the coded size) of ``packets``, a GOP's packets from its
     keyframe on, one per packet. ValueError when the decoder gives another number of frames.
 
     The thread's decoder of ``codec`` is kept from GOP to GOP: a closed GOP's keyframe resets its state, and
-    with one thread it hands out each frame at its packet, so it holds nothing between calls; a decoder that
-    had to be drained, or failed, is replaced."""
+    with one thread it hands out each frame at its packet (x264 writes no B-frames and a VUI without reorder
+    delay), so nothing is decoded past the last packet and it holds nothing between calls; a decoder that had
+    to be drained, or failed, is replaced. An H.264 keyframe's parameter sets are parsed only when they differ
+    from the ones the decoder holds (``_Decoder``)."""
     import av
 
-    ctx = getattr(_DECODERS, codec, None)
-    if ctx is None:
-        ctx = av.CodecContext.create(VIDEO_CODECS[codec].decoder, "r")
-        ctx.thread_count = 1  # one frame out per packet, at once (no frame threading delay)
-        setattr(_DECODERS, codec, ctx)
-    frames = []
+    dec = getattr(_DECODERS, codec, None)
+    if dec is None:
+        dec = _Decoder(codec)
+        setattr(_DECODERS, codec, dec)
+    frames, parsed = [], 0
     try:
         for data in packets:
-            frames += ctx.decode(av.Packet(data))
+            n = parameter_sets(data) if dec.h264 else 0
+            if n:
+                if data[:n] == dec.headers:
+                    data = data[n:]
+                else:
+                    dec.headers, parsed = data[:n], parsed + 1
+            frames += dec.ctx.decode(av.Packet(data))
         if len(frames) < len(packets):
             setattr(_DECODERS, codec, None)
-            frames += ctx.decode(None)
+            frames += dec.ctx.decode(None)
     except BaseException:
         setattr(_DECODERS, codec, None)
         raise
     if len(frames) != len(packets):
         raise ValueError(f"{len(packets)} packets decode to {len(frames)} frames")
-    DECODES.add(len(packets))
+    DECODES.add(len(packets), parsed)
     return frames
+
+
+_STAGING = threading.local()  # this thread's I420 buffers by frame size
+
+
+def _staging(w: int, h: int) -> tuple[np.ndarray, tuple]:
+    """This thread's (h * 3/2, w) uint8 I420 buffer for frames of coded size w x h (even) and its Y, U and V
+    views, (h, w), (h/2, w/2), (h/2, w/2): OpenCV's I420 layout, the planes back to back without padding. It
+    is overwritten by the thread's next conversion of that size (the RGB image is a new array)."""
+    buffers = getattr(_STAGING, "buffers", None)
+    if buffers is None:
+        buffers = _STAGING.buffers = {}
+    got = buffers.get((w, h))
+    if got is None:
+        flat = np.empty(h * w * 3 // 2, np.uint8)
+        y, c = h * w, (h // 2) * (w // 2)
+        views = (flat[:y].reshape(h, w), flat[y : y + c].reshape(h // 2, w // 2), flat[y + c :].reshape(h // 2, w // 2))
+        if len(buffers) >= 16:  # a few sizes per process in practice
+            buffers.clear()
+        got = buffers[w, h] = (flat.reshape(h * 3 // 2, w), views)
+    return got
 
 
 def rgb(frame, width: int, height: int, size: tuple[int, int] | None = None) -> np.ndarray:
@@ -160,20 +224,26 @@ def rgb(frame, width: int, height: int, size: tuple[int, int] | None = None) -> 
     if frame.format.name != "yuv420p":
         out = frame.to_ndarray(format="rgb24")
     else:
-        h, w = frame.height, frame.width  # even: the coded size
-        i420 = np.empty(h * w * 3 // 2, np.uint8)  # the Y plane, then U, then V, each without row padding
-        start = 0
-        for plane, (ph, pw) in zip(frame.planes, ((h, w), (h // 2, w // 2), (h // 2, w // 2))):
-            rows = np.frombuffer(plane, np.uint8).reshape(ph, plane.line_size)[:, :pw]
-            i420[start : start + ph * pw].reshape(ph, pw)[:] = rows
-            start += ph * pw
-        out = cv2.cvtColor(i420.reshape(h * 3 // 2, w), cv2.COLOR_YUV2RGB_I420)
+        i420, planes = _staging(frame.width, frame.height)
+        for plane, dst in zip(frame.planes, planes):  # each plane without its row padding
+            dst[...] = np.ndarray(dst.shape, np.uint8, plane, 0, (plane.line_size, 1))
+        out = cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
     return out if out.shape[:2] == (height, width) else np.ascontiguousarray(out[:height, :width])
+
+
+_FRAME_BYTES: dict[tuple, int] = {}  # (width, height, pixel format) -> bytes of a decoded frame's planes
 
 
 def _nbytes(frames: list) -> int:
     """Bytes of a GOP's decoded frames (one stream: every frame has the first one's size and format)."""
-    return len(frames) * sum(p.buffer_size for p in frames[0].planes) if frames else 0
+    if not frames:
+        return 0
+    f = frames[0]
+    key = (f.width, f.height, f.format.name)
+    size = _FRAME_BYTES.get(key)
+    if size is None:
+        size = _FRAME_BYTES[key] = sum(p.buffer_size for p in f.planes)
+    return len(frames) * size
 
 
 class GopCache:
