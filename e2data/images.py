@@ -42,16 +42,20 @@ class VideoCodec:
 
 VIDEO_CODECS = {
     "av1": VideoCodec("av1", "libsvtav1", "libdav1d", crf=30, gop=8, crf_range=(0, 63), options={"preset": "12"}),
-    # tune=fastdecode: CAVLC entropy coding and no deblocking, about half FFmpeg's decode time of the same
-    # frames coded with CABAC, for ~10 % more bytes (docs/store.md, "Video-coded frames")
+    # tune fastdecode: CAVLC entropy coding and no deblocking, about half FFmpeg's decode time of the same
+    # frames coded with CABAC, for ~10 % more bytes; psnr: no psychovisual rate-distortion or adaptive
+    # quantisation (bits spent on fidelity to the frame, not on how it looks); no 8x8 transform (4x4 only:
+    # a tenth less decode time at the same bytes and PSNR). Preset fast (trellis, RD mode decision) for the
+    # bytes. Measured (docs/store.md, "Video-coded frames"): crf 20, gop 2 stays within LeRobot's export's bytes
+    # and quality on both data sets, and a random read decodes a keyframe and at most one frame after it.
     "h264": VideoCodec(
         "h264",
         "libx264",
         "h264",
-        crf=17,
-        gop=4,
+        crf=20,
+        gop=2,
         crf_range=(0, 51),
-        options={"preset": "veryfast", "tune": "fastdecode"},
+        options={"preset": "fast", "tune": "fastdecode,psnr", "8x8dct": "0"},
     ),
 }
 IMAGE_FORMATS = ENCODINGS + tuple(VIDEO_CODECS)  # --image-format

@@ -152,3 +152,29 @@ def test_an_h264_decoder_parses_a_keyframes_parameter_sets_only_when_they_change
         assert len(got) == len(want) == n
         for a, b in zip(got, want):  # a fresh decoder's pixels, every position
             np.testing.assert_array_equal(a.to_ndarray(), b.to_ndarray())
+
+
+def test_h264_streams_are_stored_without_x264s_text_sei_and_decode_to_the_same_pixels():
+    from fractions import Fraction
+
+    from synthetic import bar_frames
+
+    rgb = bar_frames(5, (64, 48), phase=4)
+    spec = VIDEO_CODECS["h264"]
+    stored, _ = video.encode(rgb, "h264", spec.crf, spec.gop)
+    ctx = av.CodecContext.create(spec.encoder, "w")  # the same encoder and settings, its packets as they come
+    ctx.width, ctx.height, ctx.pix_fmt = 64, 48, spec.pix_fmt
+    ctx.time_base, ctx.framerate = Fraction(1, 30), Fraction(30)
+    ctx.thread_count = 1
+    ctx.options = {**spec.options, "crf": str(spec.crf), **spec.gop_options(spec.gop)}
+    raw = []
+    for i, frame in enumerate(rgb):
+        vf = av.VideoFrame.from_ndarray(frame, format="rgb24").reformat(format=spec.pix_fmt)
+        vf.pts = i
+        raw += [bytes(p) for p in ctx.encode(vf)]
+    raw += [bytes(p) for p in ctx.encode(None)]
+    assert b"x264 - core" in raw[0] and not any(b"x264 - core" in p for p in stored)
+    assert 6 in _nal_types(raw[0]) and 6 not in _nal_types(stored[0])
+    assert len(raw[0]) - len(stored[0]) > 300 and stored[1:] == raw[1:]
+    for a, b in zip(_fresh("h264", stored), _fresh("h264", raw)):
+        np.testing.assert_array_equal(a.to_ndarray(), b.to_ndarray())

@@ -74,7 +74,7 @@ QualityOpt = Annotated[int, typer.Option("--jpeg-quality", min=1, max=100, help=
 CrfOpt = Annotated[
     int | None,
     typer.Option(
-        "--crf", min=0, help="Video rate factor, lower = better (default 30 for av1, 17 for h264).", show_default=False
+        "--crf", min=0, help="Video rate factor, lower = better (default 30 for av1, 20 for h264).", show_default=False
     ),
 ]
 GopOpt = Annotated[
@@ -82,7 +82,7 @@ GopOpt = Annotated[
     typer.Option(
         "--gop",
         min=1,
-        help="Video frames per GOP: a random frame costs up to GOP decodes (default 8 for av1, 4 for h264).",
+        help="Video frames per GOP: a random frame costs up to GOP decodes (default 8 for av1, 2 for h264).",
         show_default=False,
     ),
 ]

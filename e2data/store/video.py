@@ -82,7 +82,36 @@ def encode(rgb: np.ndarray, codec: str, crf: int, gop: int) -> tuple[list[bytes]
     not_key = [i for i in range(0, T, int(gop)) if not packets[i].is_keyframe]
     if not_key:
         raise E2DataError(f"{spec.encoder}: frame {not_key[0]} starts a GOP but is not a keyframe")
-    return [bytes(p) for p in packets], positions
+    out = [bytes(p) for p in packets]
+    if spec.encoder == "libx264":
+        out = [_without_x264_info(p) for p in out]
+    return out, positions
+
+
+_X264_INFO = b"x264 - core"
+
+
+def _without_x264_info(packet: bytes) -> bytes:
+    """``packet`` without the SEI NAL unit (type 6, unregistered user data) in which x264 writes its version and
+    options as text, about 600 bytes in a stream's first keyframe (a 64 px episode of 10 steps: a tenth of its
+    bytes). The pixels do not depend on it: FFmpeg's decoder reads the x264 build from it only to work around
+    old builds' bugs (before 151 in lossless 4:4:4, before 34 in B-frame direct prediction, before 44 in the
+    frame rate), and a stream without it decodes as one of a current build (its source, ``h264_sei.c``,
+    ``h264_mb.c``, ``h264_direct.c``)."""
+    at = packet.find(_X264_INFO)
+    if at < 0:
+        return packet
+    start = packet.rfind(b"\x00\x00\x01", 0, at)
+    if start < 0 or packet[start + 3] & 0x1F != 6:
+        return packet
+    end = packet.find(b"\x00\x00\x01", at)
+    if end < 0:
+        return packet
+    if start > 0 and packet[start - 1] == 0:
+        start -= 1  # a 4-byte start code
+    if packet[end - 1] == 0:
+        end -= 1
+    return packet[:start] + packet[end:]
 
 
 _DECODERS = threading.local()  # this thread's decoder per codec
