@@ -60,8 +60,16 @@ from report import add_argument, emit, table  # noqa: E402  (benchmarks/report.p
 
 ROOT = Path(__file__).resolve().parents[1]
 BRIDGE = ROOT / "tests" / "data" / "bridge_dataset" / "1.0.0"
-SWEEP_CRF = {"av1": (20, 25, 30, 35, 40), "h264": (16, 18, 20, 23, 28)}
-SWEEP_GOP = (2, 4, 8, 16, 32)
+SWEEP_CRF = {"av1": (20, 25, 30, 35, 40), "h264": (18, 19, 20, 21, 23)}
+SWEEP_GOP = (2, 3, 4, 8, 16)
+# h264 encoder options other than the defaults' (each the defaults with one choice undone, and the previous
+# defaults): (crf, gop or None for the defaults', options)
+SWEEP_OPTIONS = (
+    (17, 4, {"preset": "veryfast", "tune": "fastdecode"}),
+    (None, None, {"preset": "fast", "tune": "fastdecode", "8x8dct": "0"}),
+    (None, None, {"preset": "fast", "tune": "fastdecode,psnr"}),
+    (None, None, {"preset": "veryfast", "tune": "fastdecode,psnr", "8x8dct": "0"}),
+)
 
 
 def ssim(a: np.ndarray, b: np.ndarray) -> float:
@@ -449,22 +457,37 @@ def measure(name: str, src: Path, jpeg: Path, tmp: Path, args, out: dict) -> Non
         sweep(name, src, source, chosen, base_us, cams, tmp, args, out["sweep"])
 
 
+def options_text(options: dict) -> str:
+    return ", ".join(f"{k} {v}" for k, v in options.items())
+
+
 def sweep(name, src, source, chosen, base_us, cams, tmp, args, rows) -> None:
-    from e2data.images import VIDEO_CODECS
+    """Rows of the defaults' measurement: each codec at the sweep's crf values (its default gop) and gop values
+    (its default crf), then h264 with the other encoder options of ``SWEEP_OPTIONS`` (the codec's entry in
+    ``images.VIDEO_CODECS`` replaced for the conversion, then restored)."""
+    from e2data import images
 
     for codec in ("av1", "h264"):
-        spec = VIDEO_CODECS[codec]
-        settings = [(c, spec.gop) for c in SWEEP_CRF[codec]] + [(spec.crf, g) for g in SWEEP_GOP if g != spec.gop]
-        for crf, gop in settings:
-            out = tmp / f"{name}-{codec}-{crf}-{gop}.zarr"
-            curate(src, out, codec, crf=crf, gop=gop)
+        spec = images.VIDEO_CODECS[codec]
+        settings = [(c, spec.gop, None) for c in SWEEP_CRF[codec]]
+        settings += [(spec.crf, g, None) for g in SWEEP_GOP if g != spec.gop]
+        if codec == "h264":
+            settings += [(crf or spec.crf, gop or spec.gop, options) for crf, gop, options in SWEEP_OPTIONS]
+        for k, (crf, gop, options) in enumerate(settings):
+            out = tmp / f"{name}-{codec}-{k}.zarr"
+            if options is not None:
+                images.VIDEO_CODECS[codec] = dataclasses.replace(spec, options=options)
+            try:
+                curate(src, out, codec, crf=crf, gop=gop)
+            finally:
+                images.VIDEO_CODECS[codec] = spec
             nbytes, frames = frame_bytes(out)
-            p, _ = quality(source_frames(str(out)), source)
+            p, q = quality(source_frames(str(out)), source)
             read = random_read_us(out, chosen, args.rounds)
             cold, _ = loader_rate(out, args, cams[:2], False, args.image_size[0])
             rows.append(
-                [name, codec, crf, gop, f"{nbytes / frames:.0f}", f"{p:.2f}", f"{read:.0f}", f"{read / base_us:.2f}"]
-                + [f"{cold:.0f}"]
+                [name, codec, crf, gop, options_text(options or spec.options), f"{nbytes / frames:.0f}"]
+                + [f"{p:.2f}", f"{q:.4f}", f"{read:.0f}", f"{read / base_us:.2f}", f"{cold:.0f}"]
             )
             shutil.rmtree(out)
 
@@ -514,7 +537,9 @@ def report(args, out: dict, python: str | None) -> None:
         f"\n\nMeta-world: {args.task}, {args.episodes} episodes, 3 cameras at {args.size} px, against the lossless "
         "renders; bridge: 25 real BridgeData V2 episodes of 10 steps, 4 cameras at 64x64, against the decoded "
         "source JPEGs (its JPEG store holds those bytes, hence PSNR inf). x LeRobot bytes: against `export "
-        "lerobot` at LeRobot's defaults (the MP4 files, libsvtav1 crf 30, g=2). Random read: `CameraView.frame(t)` "
+        "lerobot` at LeRobot's defaults (the MP4 files, libsvtav1 crf 30, g=2); av1 and h264 at the store's "
+        "defaults (`images.VIDEO_CODECS`: av1 preset 12; h264 preset fast, tune fastdecode+psnr, no 8x8 "
+        "transform). Random read: `CameraView.frame(t)` "
         f"at {args.reads} random (episode, camera, step) picks, the GOP cache emptied before every read (one range "
         "read, crc32s, the decodes from the keyframe up to t, the colour conversion of t alone); keyframe decode: "
         "the pick's GOP keyframe decoded alone (the floor of a read; for JPEG the JPEG decode); x JPEG decode: "
@@ -560,9 +585,13 @@ def report(args, out: dict, python: str | None) -> None:
             "frame), frames (steps x cameras) per CPU second of the process, all its threads."
         )
     if out["sweep"]:
-        body += "\n\nThe defaults' measurement (gop at the default crf, crf at the default gop):\n\n" + table(
-            ["data", "codec", "crf", "gop", "bytes/frame", "PSNR dB", "random read us (CPU)", "x JPEG decode"]
-            + [f"loader, no GOP cache ({args.image_size[0]} px)"],
+        body += (
+            "\n\nThe defaults' measurement (gop at the default crf, crf at the default gop, then h264 with each "
+            "of the defaults' encoder options undone, and the previous defaults):\n\n"
+        )
+        body += table(
+            ["data", "codec", "crf", "gop", "encoder options", "bytes/frame", "PSNR dB", "SSIM"]
+            + ["random read us (CPU)", "x JPEG decode", f"loader, no GOP cache ({args.image_size[0]} px)"],
             out["sweep"],
         )
     body += (
