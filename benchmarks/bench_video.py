@@ -19,7 +19,8 @@ Per store (one row each), all in one run on the same frames:
 * random read: ``CameraView.frame(t)`` at ``--reads`` random (episode, camera, step) picks, the GOP cache
   emptied before each read (the uncached cost: one range read, crc32s, decodes from the keyframe), as CPU
   microseconds per frame, and its ratio to ``cv2`` decoding the same frames' JPEG bytes (in memory, JPEG
-  store, full size); the keyframe of each pick's GOP decoded alone (the floor of a read);
+  store, full size) in rounds alternating with the reads; the keyframe of each pick's GOP decoded alone (the
+  floor of a read);
 * loader: ``StoreDataset.__getitems__`` at each ``--image-size`` on the same random batches (2 cameras, one
   process), as samples per CPU second and its ratio to the JPEG store's (which decodes JPEG at a reduced DCT
   scale): with the default GOP cache, and with no GOP kept from one batch to the next (the cost for a store
@@ -193,8 +194,11 @@ def best(fn, rounds: int) -> float:
     return min(times)
 
 
-def random_read_us(path: Path, chosen, rounds: int) -> float:
-    """CPU microseconds per ``CameraView.frame(t)``, the GOP cache emptied before each read (best round)."""
+def random_read_us(path: Path, jpeg_store: Path, chosen, rounds: int) -> tuple[float, float]:
+    """(CPU microseconds per ``CameraView.frame(t)``, the GOP cache emptied before each read; CPU microseconds
+    per ``cv2.imdecode`` of the same frames' JPEG bytes in memory): each the best of ``rounds`` rounds, a round of
+    JPEG decodes right before each round of reads, so that the ratio of the two compares CPU seconds spent under
+    the same load of a shared machine."""
     import e2data
     from e2data.store import video
 
@@ -202,26 +206,23 @@ def random_read_us(path: Path, chosen, rounds: int) -> float:
     cams = {(i, c): s.episode(i).cameras[c] for i, c, _ in chosen}
     for (i, c), cam in cams.items():  # the indexes read once (opening, not reading)
         cam.frame(0)
+    js = e2data.open_store(jpeg_store)
+    data = [np.frombuffer(js.episode(i).cameras[c].encoded(t), np.uint8) for i, c, t in chosen]
 
     def reads():
         for i, c, t in chosen:
             video.CACHE.clear()
             cams[i, c].frame(t)
 
-    return best(reads, rounds) / len(chosen) * 1e6
-
-
-def jpeg_decode_us(jpeg_store: Path, chosen, rounds: int) -> float:
-    import e2data
-
-    s = e2data.open_store(jpeg_store)
-    data = [s.episode(i).cameras[c].encoded(t) for i, c, t in chosen]
-
     def decodes():
         for d in data:
-            cv2.imdecode(np.frombuffer(d, np.uint8), cv2.IMREAD_COLOR_RGB)
+            cv2.imdecode(d, cv2.IMREAD_COLOR_RGB)
 
-    return best(decodes, rounds) / len(chosen) * 1e6
+    read = decode = float("inf")
+    for _ in range(rounds):
+        decode = min(decode, best(decodes, 1))
+        read = min(read, best(reads, 1))
+    return read / len(chosen) * 1e6, decode / len(chosen) * 1e6
 
 
 def loader_rate(path: Path, args, cameras: list[str], cache: bool, image_size: int) -> tuple[float, float]:
@@ -415,7 +416,6 @@ def measure(name: str, src: Path, jpeg: Path, tmp: Path, args, out: dict) -> Non
     source = source_frames(str(src))
     cams = list(source)
     chosen = picks(src, args.reads, seed=0)
-    base_us = jpeg_decode_us(jpeg, chosen, args.rounds)
     jpeg_bytes, n = frame_bytes(jpeg)
     mp4_bytes, exported = lerobot_export(src, tmp / f"{name}-lerobot")
     stores = [("jpeg", "q95", jpeg)]
@@ -427,7 +427,7 @@ def measure(name: str, src: Path, jpeg: Path, tmp: Path, args, out: dict) -> Non
     for fmt, settings, path in stores:
         nbytes, frames = frame_bytes(path)
         p, q = quality(source_frames(str(path)), source)
-        read = random_read_us(path, chosen, args.rounds)
+        read, base_us = random_read_us(path, jpeg, chosen, args.rounds)
         key = keyframe_us(path, chosen, args.rounds) if fmt != "jpeg" else base_us
         out["frames"].append(
             [name, fmt, settings, f"{nbytes / frames:.0f}", f"{nbytes / jpeg_bytes:.2f}", f"{nbytes / mp4_bytes:.2f}"]
@@ -454,14 +454,14 @@ def measure(name: str, src: Path, jpeg: Path, tmp: Path, args, out: dict) -> Non
     if args.conversion:
         out["conversion"] += [[name] + r for r in conversion_rates(src, tmp, source, args)]
     if args.sweep:
-        sweep(name, src, source, chosen, base_us, cams, tmp, args, out["sweep"])
+        sweep(name, src, jpeg, source, chosen, cams, tmp, args, out["sweep"])
 
 
 def options_text(options: dict) -> str:
     return ", ".join(f"{k} {v}" for k, v in options.items())
 
 
-def sweep(name, src, source, chosen, base_us, cams, tmp, args, rows) -> None:
+def sweep(name, src, jpeg, source, chosen, cams, tmp, args, rows) -> None:
     """Rows of the defaults' measurement: each codec at the sweep's crf values (its default gop) and gop values
     (its default crf), then h264 with the other encoder options of ``SWEEP_OPTIONS`` (the codec's entry in
     ``images.VIDEO_CODECS`` replaced for the conversion, then restored)."""
@@ -483,7 +483,7 @@ def sweep(name, src, source, chosen, base_us, cams, tmp, args, rows) -> None:
                 images.VIDEO_CODECS[codec] = spec
             nbytes, frames = frame_bytes(out)
             p, q = quality(source_frames(str(out)), source)
-            read = random_read_us(out, chosen, args.rounds)
+            read, base_us = random_read_us(out, jpeg, chosen, args.rounds)
             cold, _ = loader_rate(out, args, cams[:2], False, args.image_size[0])
             rows.append(
                 [name, codec, crf, gop, options_text(options or spec.options), f"{nbytes / frames:.0f}"]
@@ -543,7 +543,9 @@ def report(args, out: dict, python: str | None) -> None:
         f"at {args.reads} random (episode, camera, step) picks, the GOP cache emptied before every read (one range "
         "read, crc32s, the decodes from the keyframe up to t, the colour conversion of t alone); keyframe decode: "
         "the pick's GOP keyframe decoded alone (the floor of a read; for JPEG the JPEG decode); x JPEG decode: "
-        "against `cv2.imdecode` of the same frames' JPEG q95 bytes, full size, in memory (JPEG store).\n\n"
+        "against `cv2.imdecode` of the same frames' JPEG q95 bytes, full size, in memory (JPEG store), each "
+        f"store's reads and the JPEG decodes in alternate rounds, the best of {args.rounds} each (the ratio under "
+        "the same load; the sweep's rows alike).\n\n"
     )
     body += table(
         ["data", "frames", "input px", "loader samples/s (CPU)", "x JPEG store", "no GOP cache", "x JPEG store"]
