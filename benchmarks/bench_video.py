@@ -427,7 +427,7 @@ def measure(name: str, src: Path, jpeg: Path, tmp: Path, args, out: dict) -> Non
     for fmt, settings, path in stores:
         nbytes, frames = frame_bytes(path)
         p, q = quality(source_frames(str(path)), source)
-        read, base_us = random_read_us(path, jpeg, chosen, args.rounds)
+        read, base_us = random_read_us(path, jpeg, chosen, args.read_rounds)
         key = keyframe_us(path, chosen, args.rounds) if fmt != "jpeg" else base_us
         out["frames"].append(
             [name, fmt, settings, f"{nbytes / frames:.0f}", f"{nbytes / jpeg_bytes:.2f}", f"{nbytes / mp4_bytes:.2f}"]
@@ -483,7 +483,7 @@ def sweep(name, src, jpeg, source, chosen, cams, tmp, args, rows) -> None:
                 images.VIDEO_CODECS[codec] = spec
             nbytes, frames = frame_bytes(out)
             p, q = quality(source_frames(str(out)), source)
-            read, base_us = random_read_us(out, jpeg, chosen, args.rounds)
+            read, base_us = random_read_us(out, jpeg, chosen, args.read_rounds)
             cold, _ = loader_rate(out, args, cams[:2], False, args.image_size[0])
             rows.append(
                 [name, codec, crf, gop, options_text(options or spec.options), f"{nbytes / frames:.0f}"]
@@ -505,6 +505,12 @@ def main() -> None:
     ap.add_argument("--batches", type=int, default=16)
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--rounds", type=int, default=3, help="timed rounds; the best (least CPU) is reported")
+    ap.add_argument(
+        "--read-rounds",
+        type=int,
+        default=7,
+        help="rounds of random reads, each after a round of the JPEG decodes it is compared with (best of each)",
+    )
     ap.add_argument("--sweep", action="store_true", help="also measure the crf and gop settings behind the defaults")
     ap.add_argument("--no-conversion", dest="conversion", action="store_false", help="skip the conversion rates")
     ap.add_argument("--no-bridge", action="store_true", help="skip the BridgeData V2 frames (needs tensorflow)")
@@ -544,7 +550,7 @@ def report(args, out: dict, python: str | None) -> None:
         "read, crc32s, the decodes from the keyframe up to t, the colour conversion of t alone); keyframe decode: "
         "the pick's GOP keyframe decoded alone (the floor of a read; for JPEG the JPEG decode); x JPEG decode: "
         "against `cv2.imdecode` of the same frames' JPEG q95 bytes, full size, in memory (JPEG store), each "
-        f"store's reads and the JPEG decodes in alternate rounds, the best of {args.rounds} each (the ratio under "
+        f"store's reads and the JPEG decodes in alternate rounds, the best of {args.read_rounds} each (the ratio under "
         "the same load; the sweep's rows alike).\n\n"
     )
     body += table(
