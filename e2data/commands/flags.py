@@ -118,7 +118,7 @@ MEANINGS: dict[str, Meaning] = {
             "--crf",
             "Video rate factor of the frames written (lower = better quality, more bytes).",
             f"{CONVERTING}, export lerobot",
-            defaults="the store's default is the codec's (av1 30, h264 18); export lerobot's is LeRobot's",
+            defaults="the store's default is the codec's (av1 30, h264 20); export lerobot's is LeRobot's",
         ),
         _m("--columns", "Columns of the episode table to print.", "episodes"),
         _m("--csv", "Print the rows as CSV.", "episodes, query"),
