@@ -178,3 +178,17 @@ def test_h264_streams_are_stored_without_x264s_text_sei_and_decode_to_the_same_p
     assert len(raw[0]) - len(stored[0]) > 300 and stored[1:] == raw[1:]
     for a, b in zip(_fresh("h264", stored), _fresh("h264", raw)):
         np.testing.assert_array_equal(a.to_ndarray(), b.to_ndarray())
+
+
+@pytest.mark.parametrize("codec", ["av1", "h264"])
+def test_each_packet_gives_its_frame_at_once_so_nothing_past_the_target_is_decoded(codec):
+    from synthetic import bar_frames
+
+    spec = VIDEO_CODECS[codec]
+    packets, positions = video.encode(bar_frames(2 * spec.gop + 1, (64, 48)), codec, spec.crf, spec.gop)
+    dec = video._Decoder(codec)  # the decoder as video.decode configures it
+    for t, packet in enumerate(packets):  # every frame out at its own packet: no reorder delay, no drain
+        out = dec.ctx.decode(av.Packet(packet))
+        assert len(out) == 1, (codec, t, positions[t])
+        assert frame_number(video.rgb(out[0], 64, 48)) == t
+    assert list(dec.ctx.decode(None)) == []

@@ -22,7 +22,8 @@ decoding crops again.
 Decoded frames stay YUV 4:2:0 (1.5 bytes per pixel) until a caller asks for one (``rgb``: BT.601 limited
 range, as the encoder's conversion), so decoding the packets before frame t costs no colour conversion; a
 caller that wants the frame smaller (the loader's model input) gets it scaled and converted in one swscale
-call. ``DECODES`` counts the GOP decodes and the packets they decoded (the cost a batch paid).
+call. ``DECODES`` counts the GOP decodes, the packets they decoded (the cost a batch paid) and the H.264
+parameter sets parsed (a keyframe's, only where they differ from the decoder's).
 ``CACHE`` keeps decoded GOPs (the frames from the keyframe to the last one asked for, as YUV) per process,
 least recently used first out, within ``E2DATA_GOP_CACHE_MB`` MiB (default 256): the loader's workers each
 hold their own.
