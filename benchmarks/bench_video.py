@@ -595,7 +595,9 @@ def report(args, out: dict, python: str | None) -> None:
     if out["sweep"]:
         body += (
             "\n\nThe defaults' measurement (gop at the default crf, crf at the default gop, then h264 with each "
-            "of the defaults' encoder options undone, and the previous defaults):\n\n"
+            "of the defaults' encoder options undone, and the previous defaults; measured after the tables above, "
+            "under the load of its own minutes: its rows at the defaults repeat the first table's stores, and "
+            "their difference is this machine's noise):\n\n"
         )
         body += table(
             ["data", "codec", "crf", "gop", "encoder options", "bytes/frame", "PSNR dB", "SSIM"]
