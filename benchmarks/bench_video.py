@@ -194,11 +194,12 @@ def best(fn, rounds: int) -> float:
     return min(times)
 
 
-def random_read_us(path: Path, jpeg_store: Path, chosen, rounds: int) -> tuple[float, float]:
+def random_read_us(path: Path, jpeg_store: Path, chosen, rounds: int, seconds: float = 0.0) -> tuple[float, float]:
     """(CPU microseconds per ``CameraView.frame(t)``, the GOP cache emptied before each read; CPU microseconds
-    per ``cv2.imdecode`` of the same frames' JPEG bytes in memory): each the best of ``rounds`` rounds, a round of
-    JPEG decodes right before each round of reads, so that the ratio of the two compares CPU seconds spent under
-    the same load of a shared machine."""
+    per ``cv2.imdecode`` of the same frames' JPEG bytes in memory): each the best of at least ``rounds`` rounds,
+    more until ``seconds`` of wall time have passed, a round of JPEG decodes right before each round of reads, so
+    that the ratio of the two compares CPU seconds spent under the same load of a shared machine (and a burst
+    of the other processes' load, which lasts seconds, cannot cover every round of a small store's reads)."""
     import e2data
     from e2data.store import video
 
@@ -219,9 +220,11 @@ def random_read_us(path: Path, jpeg_store: Path, chosen, rounds: int) -> tuple[f
             cv2.imdecode(d, cv2.IMREAD_COLOR_RGB)
 
     read = decode = float("inf")
-    for _ in range(rounds):
+    start, done = time.perf_counter(), 0
+    while done < rounds or time.perf_counter() - start < seconds:
         decode = min(decode, best(decodes, 1))
         read = min(read, best(reads, 1))
+        done += 1
     return read / len(chosen) * 1e6, decode / len(chosen) * 1e6
 
 
@@ -427,7 +430,7 @@ def measure(name: str, src: Path, jpeg: Path, tmp: Path, args, out: dict) -> Non
     for fmt, settings, path in stores:
         nbytes, frames = frame_bytes(path)
         p, q = quality(source_frames(str(path)), source)
-        read, base_us = random_read_us(path, jpeg, chosen, args.read_rounds)
+        read, base_us = random_read_us(path, jpeg, chosen, args.read_rounds, args.read_seconds)
         key = keyframe_us(path, chosen, args.rounds) if fmt != "jpeg" else base_us
         out["frames"].append(
             [name, fmt, settings, f"{nbytes / frames:.0f}", f"{nbytes / jpeg_bytes:.2f}", f"{nbytes / mp4_bytes:.2f}"]
@@ -483,7 +486,7 @@ def sweep(name, src, jpeg, source, chosen, cams, tmp, args, rows) -> None:
                 images.VIDEO_CODECS[codec] = spec
             nbytes, frames = frame_bytes(out)
             p, q = quality(source_frames(str(out)), source)
-            read, base_us = random_read_us(out, jpeg, chosen, args.read_rounds)
+            read, base_us = random_read_us(out, jpeg, chosen, args.read_rounds, args.read_seconds)
             cold, _ = loader_rate(out, args, cams[:2], False, args.image_size[0])
             rows.append(
                 [name, codec, crf, gop, options_text(options or spec.options), f"{nbytes / frames:.0f}"]
@@ -510,6 +513,9 @@ def main() -> None:
         type=int,
         default=7,
         help="rounds of random reads, each after a round of the JPEG decodes it is compared with (best of each)",
+    )
+    ap.add_argument(
+        "--read-seconds", type=float, default=3.0, help="more such rounds until this much wall time has passed"
     )
     ap.add_argument("--sweep", action="store_true", help="also measure the crf and gop settings behind the defaults")
     ap.add_argument("--no-conversion", dest="conversion", action="store_false", help="skip the conversion rates")
@@ -550,8 +556,9 @@ def report(args, out: dict, python: str | None) -> None:
         "read, crc32s, the decodes from the keyframe up to t, the colour conversion of t alone); keyframe decode: "
         "the pick's GOP keyframe decoded alone (the floor of a read; for JPEG the JPEG decode); x JPEG decode: "
         "against `cv2.imdecode` of the same frames' JPEG q95 bytes, full size, in memory (JPEG store), each "
-        f"store's reads and the JPEG decodes in alternate rounds, the best of {args.read_rounds} each (the ratio under "
-        "the same load; the sweep's rows alike).\n\n"
+        f"store's reads and the JPEG decodes in alternate rounds, at least {args.read_rounds} and for at least "
+        f"{args.read_seconds:g} s, the best round of each (the ratio under the same load; the sweep's rows alike)."
+        "\n\n"
     )
     body += table(
         ["data", "frames", "input px", "loader samples/s (CPU)", "x JPEG store", "no GOP cache", "x JPEG store"]

@@ -164,7 +164,8 @@ class _Decoder:
     """A thread's decoder of one codec and, for H.264, the parameter sets it last parsed (``parameter_sets``
     bytes of a keyframe): a keyframe that opens with the same bytes is fed without them. Its SPS and PPS are
     then those the decoder holds (x264 writes the same id, 0, every time), so it decodes the same pixels and
-    skips building the PPS's dequantisation tables (a fixed cost per keyframe, a third of a 64 px one's)."""
+    skips zeroing and building the PPS's dequantisation tables (a fixed cost per keyframe: 3-6 % of its decode
+    time at 64-224 px)."""
 
     def __init__(self, codec: str):
         import av
