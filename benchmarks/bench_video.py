@@ -19,7 +19,8 @@ Per store (one row each), all in one run on the same frames:
 * random read: ``CameraView.frame(t)`` at ``--reads`` random (episode, camera, step) picks, the GOP cache
   emptied before each read (the uncached cost: one range read, crc32s, decodes from the keyframe), as CPU
   microseconds per frame, and its ratio to ``cv2`` decoding the same frames' JPEG bytes (in memory, JPEG
-  store, full size); the keyframe of each pick's GOP decoded alone (the floor of a read);
+  store, full size) in rounds alternating with the reads; the keyframe of each pick's GOP decoded alone (the
+  floor of a read);
 * loader: ``StoreDataset.__getitems__`` at each ``--image-size`` on the same random batches (2 cameras, one
   process), as samples per CPU second and its ratio to the JPEG store's (which decodes JPEG at a reduced DCT
   scale): with the default GOP cache, and with no GOP kept from one batch to the next (the cost for a store
@@ -60,8 +61,16 @@ from report import add_argument, emit, table  # noqa: E402  (benchmarks/report.p
 
 ROOT = Path(__file__).resolve().parents[1]
 BRIDGE = ROOT / "tests" / "data" / "bridge_dataset" / "1.0.0"
-SWEEP_CRF = {"av1": (20, 25, 30, 35, 40), "h264": (16, 18, 20, 23, 28)}
-SWEEP_GOP = (2, 4, 8, 16, 32)
+SWEEP_CRF = {"av1": (20, 25, 30, 35, 40), "h264": (18, 19, 20, 21, 23)}
+SWEEP_GOP = (2, 3, 4, 8, 16)
+# h264 encoder options other than the defaults' (each the defaults with one choice undone, and the previous
+# defaults): (crf, gop or None for the defaults', options)
+SWEEP_OPTIONS = (
+    (17, 4, {"preset": "veryfast", "tune": "fastdecode"}),
+    (None, None, {"preset": "fast", "tune": "fastdecode", "8x8dct": "0"}),
+    (None, None, {"preset": "fast", "tune": "fastdecode,psnr"}),
+    (None, None, {"preset": "veryfast", "tune": "fastdecode,psnr", "8x8dct": "0"}),
+)
 
 
 def ssim(a: np.ndarray, b: np.ndarray) -> float:
@@ -185,8 +194,12 @@ def best(fn, rounds: int) -> float:
     return min(times)
 
 
-def random_read_us(path: Path, chosen, rounds: int) -> float:
-    """CPU microseconds per ``CameraView.frame(t)``, the GOP cache emptied before each read (best round)."""
+def random_read_us(path: Path, jpeg_store: Path, chosen, rounds: int, seconds: float = 0.0) -> tuple[float, float]:
+    """(CPU microseconds per ``CameraView.frame(t)``, the GOP cache emptied before each read; CPU microseconds
+    per ``cv2.imdecode`` of the same frames' JPEG bytes in memory): each the best of at least ``rounds`` rounds,
+    more until ``seconds`` of wall time have passed, a round of JPEG decodes right before each round of reads, so
+    that the ratio of the two compares CPU seconds spent under the same load of a shared machine (and a burst
+    of the other processes' load, which lasts seconds, cannot cover every round of a small store's reads)."""
     import e2data
     from e2data.store import video
 
@@ -194,26 +207,25 @@ def random_read_us(path: Path, chosen, rounds: int) -> float:
     cams = {(i, c): s.episode(i).cameras[c] for i, c, _ in chosen}
     for (i, c), cam in cams.items():  # the indexes read once (opening, not reading)
         cam.frame(0)
+    js = e2data.open_store(jpeg_store)
+    data = [np.frombuffer(js.episode(i).cameras[c].encoded(t), np.uint8) for i, c, t in chosen]
 
     def reads():
         for i, c, t in chosen:
             video.CACHE.clear()
             cams[i, c].frame(t)
 
-    return best(reads, rounds) / len(chosen) * 1e6
-
-
-def jpeg_decode_us(jpeg_store: Path, chosen, rounds: int) -> float:
-    import e2data
-
-    s = e2data.open_store(jpeg_store)
-    data = [s.episode(i).cameras[c].encoded(t) for i, c, t in chosen]
-
     def decodes():
         for d in data:
-            cv2.imdecode(np.frombuffer(d, np.uint8), cv2.IMREAD_COLOR_RGB)
+            cv2.imdecode(d, cv2.IMREAD_COLOR_RGB)
 
-    return best(decodes, rounds) / len(chosen) * 1e6
+    read = decode = float("inf")
+    start, done = time.perf_counter(), 0
+    while done < rounds or time.perf_counter() - start < seconds:
+        decode = min(decode, best(decodes, 1))
+        read = min(read, best(reads, 1))
+        done += 1
+    return read / len(chosen) * 1e6, decode / len(chosen) * 1e6
 
 
 def loader_rate(path: Path, args, cameras: list[str], cache: bool, image_size: int) -> tuple[float, float]:
@@ -407,7 +419,6 @@ def measure(name: str, src: Path, jpeg: Path, tmp: Path, args, out: dict) -> Non
     source = source_frames(str(src))
     cams = list(source)
     chosen = picks(src, args.reads, seed=0)
-    base_us = jpeg_decode_us(jpeg, chosen, args.rounds)
     jpeg_bytes, n = frame_bytes(jpeg)
     mp4_bytes, exported = lerobot_export(src, tmp / f"{name}-lerobot")
     stores = [("jpeg", "q95", jpeg)]
@@ -419,7 +430,7 @@ def measure(name: str, src: Path, jpeg: Path, tmp: Path, args, out: dict) -> Non
     for fmt, settings, path in stores:
         nbytes, frames = frame_bytes(path)
         p, q = quality(source_frames(str(path)), source)
-        read = random_read_us(path, chosen, args.rounds)
+        read, base_us = random_read_us(path, jpeg, chosen, args.read_rounds, args.read_seconds)
         key = keyframe_us(path, chosen, args.rounds) if fmt != "jpeg" else base_us
         out["frames"].append(
             [name, fmt, settings, f"{nbytes / frames:.0f}", f"{nbytes / jpeg_bytes:.2f}", f"{nbytes / mp4_bytes:.2f}"]
@@ -446,25 +457,40 @@ def measure(name: str, src: Path, jpeg: Path, tmp: Path, args, out: dict) -> Non
     if args.conversion:
         out["conversion"] += [[name] + r for r in conversion_rates(src, tmp, source, args)]
     if args.sweep:
-        sweep(name, src, source, chosen, base_us, cams, tmp, args, out["sweep"])
+        sweep(name, src, jpeg, source, chosen, cams, tmp, args, out["sweep"])
 
 
-def sweep(name, src, source, chosen, base_us, cams, tmp, args, rows) -> None:
-    from e2data.images import VIDEO_CODECS
+def options_text(options: dict) -> str:
+    return ", ".join(f"{k} {v}" for k, v in options.items())
+
+
+def sweep(name, src, jpeg, source, chosen, cams, tmp, args, rows) -> None:
+    """Rows of the defaults' measurement: each codec at the sweep's crf values (its default gop) and gop values
+    (its default crf), then h264 with the other encoder options of ``SWEEP_OPTIONS`` (the codec's entry in
+    ``images.VIDEO_CODECS`` replaced for the conversion, then restored)."""
+    from e2data import images
 
     for codec in ("av1", "h264"):
-        spec = VIDEO_CODECS[codec]
-        settings = [(c, spec.gop) for c in SWEEP_CRF[codec]] + [(spec.crf, g) for g in SWEEP_GOP if g != spec.gop]
-        for crf, gop in settings:
-            out = tmp / f"{name}-{codec}-{crf}-{gop}.zarr"
-            curate(src, out, codec, crf=crf, gop=gop)
+        spec = images.VIDEO_CODECS[codec]
+        settings = [(c, spec.gop, None) for c in SWEEP_CRF[codec]]
+        settings += [(spec.crf, g, None) for g in SWEEP_GOP if g != spec.gop]
+        if codec == "h264":
+            settings += [(crf or spec.crf, gop or spec.gop, options) for crf, gop, options in SWEEP_OPTIONS]
+        for k, (crf, gop, options) in enumerate(settings):
+            out = tmp / f"{name}-{codec}-{k}.zarr"
+            if options is not None:
+                images.VIDEO_CODECS[codec] = dataclasses.replace(spec, options=options)
+            try:
+                curate(src, out, codec, crf=crf, gop=gop)
+            finally:
+                images.VIDEO_CODECS[codec] = spec
             nbytes, frames = frame_bytes(out)
-            p, _ = quality(source_frames(str(out)), source)
-            read = random_read_us(out, chosen, args.rounds)
+            p, q = quality(source_frames(str(out)), source)
+            read, base_us = random_read_us(out, jpeg, chosen, args.read_rounds, args.read_seconds)
             cold, _ = loader_rate(out, args, cams[:2], False, args.image_size[0])
             rows.append(
-                [name, codec, crf, gop, f"{nbytes / frames:.0f}", f"{p:.2f}", f"{read:.0f}", f"{read / base_us:.2f}"]
-                + [f"{cold:.0f}"]
+                [name, codec, crf, gop, options_text(options or spec.options), f"{nbytes / frames:.0f}"]
+                + [f"{p:.2f}", f"{q:.4f}", f"{read:.0f}", f"{read / base_us:.2f}", f"{cold:.0f}"]
             )
             shutil.rmtree(out)
 
@@ -482,6 +508,15 @@ def main() -> None:
     ap.add_argument("--batches", type=int, default=16)
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--rounds", type=int, default=3, help="timed rounds; the best (least CPU) is reported")
+    ap.add_argument(
+        "--read-rounds",
+        type=int,
+        default=7,
+        help="rounds of random reads, each after a round of the JPEG decodes it is compared with (best of each)",
+    )
+    ap.add_argument(
+        "--read-seconds", type=float, default=3.0, help="more such rounds until this much wall time has passed"
+    )
     ap.add_argument("--sweep", action="store_true", help="also measure the crf and gop settings behind the defaults")
     ap.add_argument("--no-conversion", dest="conversion", action="store_false", help="skip the conversion rates")
     ap.add_argument("--no-bridge", action="store_true", help="skip the BridgeData V2 frames (needs tensorflow)")
@@ -514,11 +549,16 @@ def report(args, out: dict, python: str | None) -> None:
         f"\n\nMeta-world: {args.task}, {args.episodes} episodes, 3 cameras at {args.size} px, against the lossless "
         "renders; bridge: 25 real BridgeData V2 episodes of 10 steps, 4 cameras at 64x64, against the decoded "
         "source JPEGs (its JPEG store holds those bytes, hence PSNR inf). x LeRobot bytes: against `export "
-        "lerobot` at LeRobot's defaults (the MP4 files, libsvtav1 crf 30, g=2). Random read: `CameraView.frame(t)` "
+        "lerobot` at LeRobot's defaults (the MP4 files, libsvtav1 crf 30, g=2); av1 and h264 at the store's "
+        "defaults (`images.VIDEO_CODECS`: av1 preset 12; h264 preset fast, tune fastdecode+psnr, no 8x8 "
+        "transform). Random read: `CameraView.frame(t)` "
         f"at {args.reads} random (episode, camera, step) picks, the GOP cache emptied before every read (one range "
         "read, crc32s, the decodes from the keyframe up to t, the colour conversion of t alone); keyframe decode: "
         "the pick's GOP keyframe decoded alone (the floor of a read; for JPEG the JPEG decode); x JPEG decode: "
-        "against `cv2.imdecode` of the same frames' JPEG q95 bytes, full size, in memory (JPEG store).\n\n"
+        "against `cv2.imdecode` of the same frames' JPEG q95 bytes, full size, in memory (JPEG store), each "
+        f"store's reads and the JPEG decodes in alternate rounds, at least {args.read_rounds} and for at least "
+        f"{args.read_seconds:g} s, the best round of each (the ratio under the same load; the sweep's rows alike)."
+        "\n\n"
     )
     body += table(
         ["data", "frames", "input px", "loader samples/s (CPU)", "x JPEG store", "no GOP cache", "x JPEG store"]
@@ -560,9 +600,15 @@ def report(args, out: dict, python: str | None) -> None:
             "frame), frames (steps x cameras) per CPU second of the process, all its threads."
         )
     if out["sweep"]:
-        body += "\n\nThe defaults' measurement (gop at the default crf, crf at the default gop):\n\n" + table(
-            ["data", "codec", "crf", "gop", "bytes/frame", "PSNR dB", "random read us (CPU)", "x JPEG decode"]
-            + [f"loader, no GOP cache ({args.image_size[0]} px)"],
+        body += (
+            "\n\nThe defaults' measurement (gop at the default crf, crf at the default gop, then h264 with each "
+            "of the defaults' encoder options undone, and the previous defaults; measured after the tables above, "
+            "under the load of its own minutes: its rows at the defaults repeat the first table's stores, and "
+            "their difference is this machine's noise):\n\n"
+        )
+        body += table(
+            ["data", "codec", "crf", "gop", "encoder options", "bytes/frame", "PSNR dB", "SSIM"]
+            + ["random read us (CPU)", "x JPEG decode", f"loader, no GOP cache ({args.image_size[0]} px)"],
             out["sweep"],
         )
     body += (

@@ -120,3 +120,75 @@ def test_a_frame_grown_to_its_size_is_resized_like_a_jpeg_frame(store):
     full = cam.frame(3)
     (big,) = cam.episode.store.read_frames([(cam, 3)], sizes=[(128, 96)])
     np.testing.assert_array_equal(big, cv2.resize(full, (128, 96), interpolation=cv2.INTER_LINEAR))
+
+
+def _nal_types(data: bytes) -> list[int]:
+    """The NAL unit types of an H.264 Annex B byte string, in order."""
+    return [chunk[0] & 0x1F for chunk in data.split(b"\x00\x00\x01")[1:] if chunk]
+
+
+def test_an_h264_decoder_parses_a_keyframes_parameter_sets_only_when_they_change():
+    from synthetic import bar_frames
+
+    small = video.encode(bar_frames(6, (64, 48), phase=1), "h264", 20, 3)[0]  # its own SPS (another size)
+    large = video.encode(bar_frames(6, (96, 72), phase=2), "h264", 20, 3)[0]
+    other = video.encode(bar_frames(6, (96, 72), phase=3), "h264", 20, 3)[0]  # the same SPS/PPS as large's
+    for stream in (small, large):
+        for g in (0, 3):  # each keyframe opens with its SPS and PPS, then an SEI or the slice
+            n = video.parameter_sets(stream[g])
+            assert _nal_types(stream[g][:n]) == [7, 8] and _nal_types(stream[g][n:])[0] in (5, 6)
+        assert video.parameter_sets(stream[1]) == 0  # an inter frame: none
+    assert large[0][: video.parameter_sets(large[0])] == other[0][: video.parameter_sets(other[0])]
+    assert small[0][: video.parameter_sets(small[0])] != large[0][: video.parameter_sets(large[0])]
+    # GOPs of the three streams interleaved on the thread's decoder: parsed only where the parameter sets change
+    work = [(small, 0, 3), (large, 0, 1), (other, 3, 3), (large, 3, 2), (small, 3, 1), (small, 0, 2), (other, 0, 1)]
+    parsed = [0, 1, 0, 0, 1, 0, 1]
+    video.decode("h264", small[:1])  # the decoder holds small's parameter sets
+    for (stream, g, n), want_parsed in zip(work, parsed):
+        before = video.DECODES.parameter_sets
+        got = video.decode("h264", stream[g : g + n])
+        assert video.DECODES.parameter_sets - before == want_parsed
+        want = _fresh("h264", stream[g : g + n])
+        assert len(got) == len(want) == n
+        for a, b in zip(got, want):  # a fresh decoder's pixels, every position
+            np.testing.assert_array_equal(a.to_ndarray(), b.to_ndarray())
+
+
+def test_h264_streams_are_stored_without_x264s_text_sei_and_decode_to_the_same_pixels():
+    from fractions import Fraction
+
+    from synthetic import bar_frames
+
+    rgb = bar_frames(5, (64, 48), phase=4)
+    spec = VIDEO_CODECS["h264"]
+    stored, _ = video.encode(rgb, "h264", spec.crf, spec.gop)
+    ctx = av.CodecContext.create(spec.encoder, "w")  # the same encoder and settings, its packets as they come
+    ctx.width, ctx.height, ctx.pix_fmt = 64, 48, spec.pix_fmt
+    ctx.time_base, ctx.framerate = Fraction(1, 30), Fraction(30)
+    ctx.thread_count = 1
+    ctx.options = {**spec.options, "crf": str(spec.crf), **spec.gop_options(spec.gop)}
+    raw = []
+    for i, frame in enumerate(rgb):
+        vf = av.VideoFrame.from_ndarray(frame, format="rgb24").reformat(format=spec.pix_fmt)
+        vf.pts = i
+        raw += [bytes(p) for p in ctx.encode(vf)]
+    raw += [bytes(p) for p in ctx.encode(None)]
+    assert b"x264 - core" in raw[0] and not any(b"x264 - core" in p for p in stored)
+    assert 6 in _nal_types(raw[0]) and 6 not in _nal_types(stored[0])
+    assert len(raw[0]) - len(stored[0]) > 300 and stored[1:] == raw[1:]
+    for a, b in zip(_fresh("h264", stored), _fresh("h264", raw)):
+        np.testing.assert_array_equal(a.to_ndarray(), b.to_ndarray())
+
+
+@pytest.mark.parametrize("codec", ["av1", "h264"])
+def test_each_packet_gives_its_frame_at_once_so_nothing_past_the_target_is_decoded(codec):
+    from synthetic import bar_frames
+
+    spec = VIDEO_CODECS[codec]
+    packets, positions = video.encode(bar_frames(2 * spec.gop + 1, (64, 48)), codec, spec.crf, spec.gop)
+    dec = video._Decoder(codec)  # the decoder as video.decode configures it
+    for t, packet in enumerate(packets):  # every frame out at its own packet: no reorder delay, no drain
+        out = dec.ctx.decode(av.Packet(packet))
+        assert len(out) == 1, (codec, t, positions[t])
+        assert frame_number(video.rgb(out[0], 64, 48)) == t
+    assert list(dec.ctx.decode(None)) == []
