@@ -176,9 +176,10 @@ def main(argv=None) -> None:
             results = [cell(j) for j in jobs]
         for r in results:
             err = np.array(r["settle_error"])
+            moved = np.median(np.linalg.norm(np.array(r["start_offset_m"]), axis=1)) * 1000
             print(
-                f"{r['cell']}: {r['successes']}/{r['episodes']}, settle error median {np.median(err[:, 0]) * 1000:.1f}"
-                f" mm / {np.median(err[:, 1]):.1f} deg, {r['cpu_s']} CPU-s"
+                f"{r['cell']}: {r['successes']}/{r['episodes']}, start moved by {moved:.0f} mm, settle error median "
+                f"{np.median(err[:, 0]) * 1000:.1f} mm / {np.median(err[:, 1]):.1f} deg, {r['cpu_s']} CPU-s"
             )
     print(table(args))
     print(json.dumps({"runs": args.runs, "episodes": args.episodes}))

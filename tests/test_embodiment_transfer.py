@@ -174,3 +174,29 @@ def test_smoke_runs_every_phase_of_every_row_and_resumes(smoke):
     assert shown.returncode == 0, shown.stderr
     row = next(line for line in shown.stdout.splitlines() if line.startswith("| be | UR5e only |"))
     assert row.endswith("| not run |") and row.count("not run") == 1
+
+
+@pytest.mark.slow
+@pytest.mark.robosuite
+@needs_robosuite
+def test_start_pose_swap_drives_each_arm_to_the_other_arms_start(smoke):
+    """benchmarks/embodiment_start_pose.py on the smoke run: each arm starts where the other arm starts at the
+    reset of the same episode (Kinova3's EE is about 10 cm from UR5e's), within the settle tolerance."""
+    work, _ = smoke
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run(
+        [sys.executable, str(BENCH / "embodiment_start_pose.py"), "--work", str(work), "--episodes", "1"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    for cell in ("ur5e-from-kinova3", "kinova3-from-ur5e"):
+        res = json.loads((work / f"startpose-ours-ur5e-arm-{cell}" / "results.json").read_text())
+        assert res["episodes"] == 1 and len(res["successes_by_episode"]) == 1
+        (moved_m,) = res["start_offset_m"]
+        (settle,) = res["settle_error"]
+        assert 0.05 < sum(x * x for x in moved_m) ** 0.5 < 0.2
+        assert settle[0] < 0.01 and settle[1] < 3.0  # metres, degrees after the OSC settle
+    assert "| ours-ur5e-arm | 1/1" in done.stdout or "| ours-ur5e-arm | 0/1" in done.stdout
