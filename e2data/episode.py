@@ -66,12 +66,59 @@ def pose_problem(T: np.ndarray) -> str | None:
     return None
 
 
+@dataclass(frozen=True)
+class VideoPackets:
+    """A camera's frames as a video-coded store holds them (``store/video.py``), handed on by the store source
+    so that a copy can store them as they are: one packet per step of one stream of closed GOPs coded as
+    ``codec`` ('av1', 'h264') at rate factor ``crf`` in GOPs of at most ``gop`` frames, at the camera's
+    ``width`` x ``height``; ``positions`` (T,) int16 each step's position in its GOP (0 at a keyframe, so the
+    first step's is 0). The writer stores them unchanged (no decode, no encode) when it writes that codec, crf
+    and gop (``store.writer``), else decodes them."""
+
+    codec: str
+    crf: int
+    gop: int
+    packets: tuple[bytes, ...]
+    positions: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.packets)
+
+    def problem(self) -> str | None:
+        """None when the packets and positions describe whole closed GOPs, else what is wrong."""
+        pos = np.asarray(self.positions, dtype=np.int64)
+        if pos.shape != (len(self.packets),):
+            return f"one GOP position per packet, got {pos.shape} for {len(self.packets)} packets"
+        prev = np.concatenate([[-1], pos[:-1]])
+        bad = np.flatnonzero(((pos != 0) & (pos != prev + 1)) | (pos >= self.gop))
+        if len(bad):
+            return f"GOPs of at most {self.gop} frames from a keyframe; step {bad[0]} is at position {pos[bad[0]]}"
+        return None
+
+    def take(self, steps: np.ndarray) -> VideoPackets | None:
+        """The packets of ``steps`` (increasing step numbers) when they keep whole GOPs only (each GOP all
+        kept or all dropped: the positions stay true and every GOP still starts at its keyframe), else None
+        (a GOP is cut: its kept frames must be decoded and encoded again)."""
+        steps = np.asarray(steps, dtype=np.int64)
+        if len(steps) == 0 or np.any(np.diff(steps) <= 0):
+            return None
+        gop_of = np.cumsum(np.asarray(self.positions) == 0) - 1  # each step's GOP number
+        sizes = np.bincount(gop_of)
+        kept = np.bincount(gop_of[steps], minlength=len(sizes))
+        if np.any((kept != 0) & (kept != sizes)):
+            return None
+        return VideoPackets(
+            self.codec, self.crf, self.gop, tuple(self.packets[i] for i in steps), np.asarray(self.positions)[steps]
+        )
+
+
 @dataclass
 class Camera:
     """One camera stream of an episode.
 
-    Exactly one of ``rgb`` (T,H,W,3 uint8, RGB, row 0 = top of the image) or ``jpeg`` (T encoded frames
-    at the stored size, kept as-is) is given. ``K`` is (3,3) or (T,3,3); ``T_base_cam`` is (4,4) or
+    Exactly one of ``rgb`` (T,H,W,3 uint8, RGB, row 0 = top of the image), ``jpeg`` (T encoded frames
+    at the stored size, kept as-is) or ``packets`` (a video store's coded frames at the stored size,
+    ``VideoPackets``; the store source only) is given. ``K`` is (3,3) or (T,3,3); ``T_base_cam`` is (4,4) or
     (T,4,4), camera -> base, OpenCV axes.
 
     ``robot_mask`` (T,H,W) uint8 labels the robot in each frame, pixel (row, col) of the mask for pixel
@@ -83,6 +130,7 @@ class Camera:
     T_base_cam: np.ndarray
     rgb: np.ndarray | None = None
     jpeg: list[bytes] | None = None
+    packets: VideoPackets | None = None
     width: int | None = None
     height: int | None = None
     wrist: bool = False
@@ -209,8 +257,8 @@ class Episode:
             raise EpisodeError(eid, "cameras", "at least one camera")
         for name, cam in self.cameras.items():
             f = f"cameras/{name}"
-            if (cam.rgb is None) == (cam.jpeg is None):
-                raise EpisodeError(eid, f, "exactly one of rgb frames or jpeg bytes")
+            if sum(v is not None for v in (cam.rgb, cam.jpeg, cam.packets)) != 1:
+                raise EpisodeError(eid, f, "exactly one of rgb frames, jpeg bytes or video packets")
             if cam.rgb is not None:
                 rgb = np.asarray(cam.rgb)
                 if rgb.dtype != np.uint8 or rgb.ndim != 4 or rgb.shape[0] != T or rgb.shape[3] != 3:
@@ -218,10 +266,14 @@ class Episode:
                 cam.rgb = rgb
                 cam.height, cam.width = rgb.shape[1:3]
             else:
-                if len(cam.jpeg) != T:
-                    raise EpisodeError(eid, f + "/jpeg", f"{T} frames, got {len(cam.jpeg)}")
+                kind, coded = ("jpeg", cam.jpeg) if cam.jpeg is not None else ("packets", cam.packets)
+                if len(coded) != T:
+                    raise EpisodeError(eid, f"{f}/{kind}", f"{T} frames, got {len(coded)}")
+                problem = cam.packets.problem() if cam.packets is not None else None
+                if problem:
+                    raise EpisodeError(eid, f + "/packets", problem)
                 if not cam.width or not cam.height:
-                    raise EpisodeError(eid, f + "/width,height", "the stored image size for JPEG frames")
+                    raise EpisodeError(eid, f + "/width,height", f"the stored image size for {kind} frames")
             K = np.asarray(cam.K, dtype=np.float64)
             cam.K = arr(f + "/K", np.broadcast_to(K, (T, 3, 3)) if K.shape == (3, 3) else K, (T, 3, 3)).copy()
             problem = geometry.pinhole_problem(cam.K, cam.width, cam.height)

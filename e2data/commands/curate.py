@@ -61,7 +61,7 @@ def curate(
         typer.Option(
             "--resize",
             min=8,
-            help="Re-encode frames to fit SxS px (aspect kept, K scaled exactly). The one place frames are re-encoded.",
+            help="Re-encode frames to fit SxS px (aspect kept, K scaled exactly).",
             show_default=False,
         ),
     ] = None,
@@ -73,15 +73,26 @@ def curate(
             "about the optical axis, K and pose adjusted exactly.",
         ),
     ] = False,
+    reencode: Annotated[
+        bool,
+        typer.Option(
+            "--reencode",
+            help="Decode and encode a video store's frames even where its GOPs could be copied (the same codec, "
+            "--crf and --gop, no change of pixels); the copies are new episodes (their own ids).",
+        ),
+    ] = False,
 ):
     """Copy the episodes of a store that pass the filters into another store.
 
     JPEG frames are copied byte for byte, poses and calibration as stored, unless --resize or --upright
     change them (then they are re-encoded, and the change is recorded per camera); targets are recomputed,
     so --horizon/--stride re-target a copy and --trim-idle's cuts are respected. --image-format transcodes
-    the frames (jpeg, png, or video: av1/h264 with --crf and --gop, docs/store.md); a video store's frames
-    are decoded and encoded again, and a transcoded episode is a new copy (its own id, the parent's
-    recorded). Depth and robot masks are copied losslessly. Resumable and shardable like every conversion.
+    the frames (jpeg, png, or video: av1/h264 with --crf and --gop, docs/store.md); a transcoded episode is
+    a new copy (its own id, the parent's recorded). A video store's GOPs are copied as they are, never
+    decoded, into the same --image-format, --crf and --gop where no option changes their pixels (a
+    --trim-idle that cuts a GOP re-encodes that episode); else, or with --reencode, its frames are decoded
+    and encoded again. Depth and robot masks are copied losslessly. Resumable and shardable like every
+    conversion.
     """
     from ..curation.select import format_indices, select_episodes
     from ..store.reader import default_store_path, open_store
@@ -109,6 +120,7 @@ def curate(
         trim_idle=trim_idle,
         resize=resize,
         upright=upright,
+        reencode=reencode,
     )
     common.out = out
     convert.run_common("store", options, common)

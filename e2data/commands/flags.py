@@ -239,7 +239,7 @@ MEANINGS: dict[str, Meaning] = {
         _m(
             "--reencode",
             "Decode and encode a video store's frames instead of copying its GOPs.",
-            "export lerobot",
+            "curate, export lerobot, merge",
         ),
         _m("--recompute", "Compute the statistics again even when stored ones match.", "stats"),
         _m("--replace", "Replace a named split that already exists.", "split"),

@@ -21,8 +21,16 @@ def merge(
         bool,
         typer.Option(
             "--copy",
-            help="Copy the episodes (JPEG frames byte for byte, never re-encoded; video frames re-encoded with "
-            "their codec, crf and gop) instead of referencing the inputs' segments.",
+            help="Copy the episodes (JPEG frames and video GOPs byte for byte, never re-encoded) instead of "
+            "referencing the inputs' segments.",
+        ),
+    ] = False,
+    reencode: Annotated[
+        bool,
+        typer.Option(
+            "--reencode",
+            help="With --copy: decode and encode a video store's frames (their codec, crf and gop) instead of "
+            "copying its GOPs; the copies are new episodes (their own ids).",
         ),
     ] = False,
     as_json: json_option("Print the summary as JSON.") = False,
@@ -35,13 +43,17 @@ def merge(
     """
     import json
 
+    from ..errors import E2DataError
     from ..store.merge import merge as run
+
+    if reencode and not copy:
+        raise E2DataError("--reencode applies to --copy: a merge by reference copies no frame")
 
     with progress_bar() as bar:
         task = bar.add_task("merge", total=None)
         report = run(out_path, inputs, copy=copy, progress=lambda n: bar.advance(task, n))
         if copy:
-            copy_episodes(out_path, report.chosen, progress=lambda n: bar.advance(task, n))
+            copy_episodes(out_path, report.chosen, progress=lambda n: bar.advance(task, n), reencode=reencode)
     if as_json:
         print(
             json.dumps(
@@ -68,10 +80,11 @@ def merge(
     )
 
 
-def copy_episodes(out_path: str, chosen: list[tuple[str, list[int]]], progress=None) -> None:
+def copy_episodes(out_path: str, chosen: list[tuple[str, list[int]]], progress=None, reencode: bool = False) -> None:
     """Byte copies through the conversion pipeline: one run per input and target spec / encoding, so both
-    stay as stored (JPEG frames copied, never re-encoded; video frames decoded and re-encoded with the
-    segment's codec, crf and gop)."""
+    stay as stored (JPEG frames copied, never re-encoded; video frames copied as their packets and GOP
+    positions, the writer set to their segment's codec, crf and gop). ``reencode``: video frames decoded and
+    encoded again with those settings."""
     from ..converters.store import StoreConverter
     from ..curation.select import format_indices
     from ..pipeline import run_conversion
@@ -96,7 +109,7 @@ def copy_episodes(out_path: str, chosen: list[tuple[str, list[int]]], progress=N
             groups.setdefault(key, []).append(i)
         for (horizon, stride, encoding, quality, crf, gop), group in groups.items():
             run_conversion(
-                StoreConverter(path, select=format_indices(group)),
+                StoreConverter(path, select=format_indices(group), reencode=reencode),
                 out_path,
                 encoding=encoding,
                 quality=quality,

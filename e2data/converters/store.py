@@ -1,20 +1,26 @@
 """An e2data store as a source: copy a filtered subset into another store (curation, re-targeting).
 
-JPEG frames are copied as stored bytes (no re-encoding when the output encoding is JPEG; PNG and video frames
-are decoded and encoded in the output's encoding); poses, K, calibration provenance and every optional array of
-the schema (``schemas.optional_fields``: gripper_cmd, ee_pose_cmd, joints, depth, any other) are copied as the
-reader returns them; targets are recomputed by the writer, so a copy can change the horizon or stride.
+JPEG frames are copied as stored bytes (no re-encoding when the output encoding is JPEG), and video frames as
+their stored packets and GOP positions (``episode.VideoPackets``), which the writer stores as they are when it
+writes their codec, crf and gop (``StoreWriter.copies``; else it decodes and encodes them). PNG frames are
+decoded and encoded in the output's encoding. ``reencode`` hands video frames on decoded instead, so they are
+always encoded again. A transform that changes a camera's pixels (``resize`` to another size, ``upright``
+turning it) decodes its frames; ``trim_idle`` keeps the packets of whole GOPs and decodes a camera's frames
+where it cuts a GOP (the summary names those episodes). Poses, K, calibration provenance and every optional
+array of the schema (``schemas.optional_fields``: gripper_cmd, ee_pose_cmd, joints, depth, any other) are
+copied as the reader returns them; targets are recomputed by the writer, so a copy can change the horizon or
+stride.
 
 Identity: each copy names the stored episode it copies and what it changes (``episode.Parent``). A copy that
-changes nothing (no transform, every camera, the parent's horizon, stride and encoding) keeps the parent's
-identity and id, so a store and its curated subsets or byte copies hold the same episode once (``merge``
-deduplicates them); a transformed copy gets a new identity that records the parent's id
-(``metadata["parent"]``; ``store.writer.copy_identity``).
+changes nothing (no transform, every camera, the parent's horizon, stride and encoding, and for video frames
+the packets copied, not re-encoded) keeps the parent's identity and id, so a store and its curated subsets or
+byte copies hold the same episode once (``merge`` deduplicates them); a transformed or re-encoded copy gets a
+new identity that records the parent's id (``metadata["parent"]``; ``store.writer.copy_identity``).
 """
 
 from __future__ import annotations
 
-from ..episode import Camera, Episode, Parent
+from ..episode import Camera, Episode, Parent, VideoPackets
 from ..errors import E2DataError
 from ..schemas import optional_fields
 from .base import Converter, Item
@@ -34,7 +40,8 @@ class StoreConverter(Converter):
     """Options: input (store path), sources, tasks, robots (lists; empty = all), min_steps, cameras (subset),
     calibrated_only (drop episodes with an uncalibrated camera among those kept), select (indices like
     3,7,10:20: what the command resolved --where/--split/--episodes to; ``where``/``split`` are kept as the
-    selection's text), trim_idle, resize (px) and upright (converters/transforms.py, in that order)."""
+    selection's text), trim_idle, resize (px) and upright (converters/transforms.py, in that order), reencode
+    (video frames decoded, never handed on as packets; in the run key only when set)."""
 
     name = "store"
 
@@ -54,6 +61,7 @@ class StoreConverter(Converter):
         trim_idle: bool = False,
         resize: int | None = None,
         upright: bool = False,
+        reencode: bool = False,
         **kw,
     ):
         from ..selection import parse_indices
@@ -74,6 +82,7 @@ class StoreConverter(Converter):
             trim_idle=bool(trim_idle),
             resize=None if resize is None else int(resize),
             upright=bool(upright),
+            **({"reencode": True} if reencode else {}),  # the run keys of copies without it stay
         )
         self.store = Store(str(input))
         chosen = None if select is None else set(parse_indices(select, len(self.store)) or ())
@@ -85,6 +94,7 @@ class StoreConverter(Converter):
         if not self._items:
             raise E2DataError(f"no episode of {self.options['input']} matches the filters")
         self._copied: list[str] = []  # ids of the stored episodes converted by this run (summary)
+        self._cut: list[str] = []  # ids of those whose video frames were decoded: --trim-idle cut a GOP
 
     def run_options(self) -> dict:
         """``select`` (the indices that --where/--split/--episodes resolved to) is not part of the run key:
@@ -120,7 +130,13 @@ class StoreConverter(Converter):
         cams = {}
         for n in names:
             c = ep.cameras[n]
-            kw = dict(jpeg=[c.encoded(t) for t in range(len(c))]) if c.encoding == "jpeg" else dict(rgb=c.rgb)
+            if c.encoding == "jpeg":
+                kw = dict(jpeg=[c.encoded(t) for t in range(len(c))])
+            elif c.video and not self.options.get("reencode"):
+                packets, positions = c.packets()
+                kw = dict(packets=VideoPackets(c.encoding, c.crf, c.gop, tuple(packets), positions))
+            else:
+                kw = dict(rgb=c.rgb)
             cams[n] = _with_optional(
                 Camera(
                     K=c.K,
@@ -164,6 +180,8 @@ class StoreConverter(Converter):
             changes=self._changes(list(ep.cameras), names),
         )
         self._copied.append(ep.id)
+        if out.metadata.get("trim_idle", {}).get("gops_cut"):
+            self._cut.append(ep.id)
         return out
 
     def _changes(self, stored: list[str], kept: list[str]) -> dict:
@@ -181,7 +199,11 @@ class StoreConverter(Converter):
         if not self._copied:
             return ""
         ids = format_ids(self._copied, rest="e2data episodes lists every id")
-        return f"copied {len(self._copied)} episodes of {self.options['input']}: {ids}"
+        note = f"copied {len(self._copied)} episodes of {self.options['input']}: {ids}"
+        if self._cut:
+            cut = format_ids(self._cut, rest="e2data episodes lists every id")
+            note += f"; {len(self._cut)} had a GOP cut by --trim-idle, so their video frames were decoded: {cut}"
+        return note
 
     def _transform(self, ep: Episode) -> Episode:
         """The transforms (converters/transforms.py) the options ask for: trim idle, upright, resize."""

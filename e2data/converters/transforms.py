@@ -13,9 +13,13 @@ interpolation and turned with the frame; the others are kept as they are.
   steps are removed, then kept runs shorter than ``min_kept`` (16) are removed too. openpi applies this to
   DROID's commanded joint velocities; the store keeps joint positions, so their differences stand in.
   Episodes whose metadata carries DROID's own ``keep_ranges`` (applied at conversion) are left as they are.
+  A video store's packets (``Camera.packets``) stay packets where the kept steps are whole GOPs; a camera
+  with a GOP cut has its kept frames decoded (the writer encodes them again), named in the metadata
+  (``trim_idle["gops_cut"]``).
 * ``resize``: frames scaled to fit ``size`` x ``size`` (aspect kept, INTER_AREA when shrinking) and
-  re-encoded: the one place e2data re-encodes frames. K is scaled exactly in the pixel-centre
-  convention (``geometry.K_scale``: c' = (c + 0.5) s - 0.5, the convention cv2.resize samples with);
+  re-encoded (a camera already of that size is left as it is, its JPEG bytes or video packets too). K is
+  scaled exactly in the pixel-centre convention (``geometry.K_scale``: c' = (c + 0.5) s - 0.5, the
+  convention cv2.resize samples with);
   image-shaped arrays with their schema's interpolation (depth: nearest neighbour, no mixed depths).
 * ``upright``: a camera whose image "down" axis (OpenCV +y) points up in the base frame
   (``geometry.upside_down``: mean z > 0.5; Meta-world's ``corner`` cameras converted with ``--no-upright``)
@@ -95,15 +99,24 @@ def _optional(obj, kind: str, fn, images_only: bool = False) -> dict:
     return out
 
 
-def _take(ep: Episode, idx: np.ndarray) -> Episode:
-    """The steps ``idx`` of ``ep``: every per-step array (the schema's first dim N) sliced on its step axis."""
+def _take(ep: Episode, idx: np.ndarray) -> tuple[Episode, list[str]]:
+    """(the steps ``idx`` of ``ep``: every per-step array (the schema's first dim N) sliced on its step axis,
+    the cameras whose video packets ``idx`` cuts inside a GOP). A camera's ``packets`` are kept where ``idx``
+    keeps whole GOPs (``VideoPackets.take``), else its kept frames are decoded (the writer encodes them)."""
 
     def rows(f, values):
         return np.asarray(values)[idx] if f.per_step else values
 
-    cams = {}
+    cams, cut = {}, []
     for n, c in ep.cameras.items():
-        kw = dict(jpeg=[c.jpeg[i] for i in idx]) if c.jpeg is not None else dict(rgb=c.rgb[idx])
+        if c.jpeg is not None:
+            kw = dict(jpeg=[c.jpeg[i] for i in idx])
+        elif c.packets is not None and (kept := c.packets.take(idx)) is not None:
+            kw = dict(packets=kept)
+        else:
+            if c.packets is not None:
+                cut.append(n)
+            kw = dict(rgb=_frames_rgb(c)[idx], packets=None)
         cams[n] = _replace(
             c,
             K=np.asarray(c.K)[idx] if np.ndim(c.K) == 3 else c.K,
@@ -119,7 +132,7 @@ def _take(ep: Episode, idx: np.ndarray) -> Episode:
         cameras=cams,
         metadata=dict(ep.metadata),
         **_optional(ep, "segment", rows),
-    )
+    ), cut
 
 
 def trim_idle(
@@ -138,19 +151,28 @@ def trim_idle(
         raise EpisodeError(
             ep.source_id, "trim-idle", f"no run of >= {min_kept} non-idle steps (all {len(ep)} steps idle or short)"
         )
-    out = _take(ep, np.flatnonzero(keep))
+    out, cut = _take(ep, np.flatnonzero(keep))
     out.metadata["trim_idle"] = {
         "rule": f"openpi DROID rule on {name} velocity change < {threshold:g}/s; idle runs >= {min_idle} "
         f"removed, kept runs >= {min_kept}",
         "kept_ranges": [list(r) for r in _runs(keep)],
         "removed": int((~keep).sum()),
         "steps_before": len(ep),
+        **({"gops_cut": cut} if cut else {}),
     }
     return out
 
 
 def _frames_rgb(c: Camera) -> np.ndarray:
-    return c.rgb if c.rgb is not None else np.stack([imgs.decode(b) for b in c.jpeg])
+    """(T,H,W,3) uint8 RGB of the camera's frames, decoded from its JPEG bytes or video packets if need be."""
+    if c.rgb is not None:
+        return c.rgb
+    if c.packets is not None:
+        from ..store.video import decode_stream
+
+        p = c.packets
+        return decode_stream(p.codec, p.packets, p.positions, c.width, c.height)
+    return np.stack([imgs.decode(b) for b in c.jpeg])
 
 
 def fitted_size(width: int, height: int, size: int) -> tuple[int, int]:
@@ -181,6 +203,7 @@ def resize(ep: Episode, size: int) -> Episode:
             c,
             rgb=small,
             jpeg=None,
+            packets=None,
             width=nw,
             height=nh,
             calibration=cal,
@@ -212,6 +235,7 @@ def rotate_camera_180(c: Camera) -> Camera:
         c,
         rgb=np.ascontiguousarray(rgb[:, ::-1, ::-1]),
         jpeg=None,
+        packets=None,
         calibration=cal,
         K=geom.K_rotate_180(c.K, W, H),
         T_base_cam=geom.rotate_image_180(c.T_base_cam),

@@ -93,10 +93,8 @@ def plan_cameras(eps, cameras: list[str], video: str, crf: int | None, reencode:
 def episode_packets(cv) -> tuple[list[bytes], np.ndarray]:
     """(the packets of every step, (T,) bool keyframe) of a video-coded store camera of one episode: one read
     of the episode's byte range, each packet checked against its crc32 (``store/frames.py``)."""
-    seg, name, a, b, index = cv._seg, cv.name, cv._a, cv._b, cv.episode.index
-    data = seg.read(name, seg.gop_request(name, a, b - 1, index), index)
-    packets = seg.gop_packets(name, a, b - 1, data, index)
-    return packets, np.asarray(seg.gop_position(name)[a:b]) == 0
+    packets, positions = cv.packets()
+    return packets, positions == 0
 
 
 def _template(codec: str, keyframe: bytes):

@@ -13,9 +13,10 @@ Deletes, splits and stats of the merged store are its own (tombstones name the r
 
 Episodes that are in two inputs — the same identity: source, source id and content-changing conversion
 options (``identity``) — are reported and kept once (the first input wins).
-``--copy`` writes the episodes through the ordinary pipeline instead (``commands/merge.py``), byte for byte
-(JPEG frames are copied, never re-encoded; video frames are decoded and re-encoded with the segment's codec,
-crf and gop; the calibration in force in the source is what is copied).
+``--copy`` writes the episodes through the ordinary pipeline instead (``commands/merge.py``), byte for byte:
+JPEG frames are copied, never re-encoded; video frames are copied as their packets and GOP positions, with
+their segment's codec, crf and gop, never decoded (``--reencode``: decoded and encoded again with those
+settings, a new copy with its own identity); the calibration in force in the source is what is copied.
 Neither way names an array: a referenced segment is read as it is stored, and a copy goes through the store
 source (``converters/store.py``), which carries every array of the schema.
 """

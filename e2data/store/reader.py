@@ -123,6 +123,7 @@ class CameraView:
         meta = self._seg.info.cameras[name]
         self.width, self.height = meta.width, meta.height
         self.encoding, self.quality, self.wrist = meta.encoding, meta.quality, meta.wrist
+        self.crf, self.gop = meta.crf, meta.gop  # a video encoding's rate factor and GOP length, else None
         rec = ep.entry.cameras[name]
         self.calibrated, self.calibration = rec.calibrated, rec.calibration
         # --- calibration overlay (e2data calibrate, see store/calibrations.py): the version in force
@@ -178,6 +179,15 @@ class CameraView:
         """The stored bytes of step t: its JPEG/PNG image, or its video packet (which decodes only after the
         earlier packets of its GOP: ``frame``)."""
         return self._seg.frame_bytes(self.name, self._a + int(t), self.episode.index)
+
+    def packets(self) -> tuple[list[bytes], np.ndarray]:
+        """(every step's stored packet, (T,) int16 GOP positions) of a video-coded camera: one read of the
+        episode's byte range, each packet checked against its crc32; nothing decoded."""
+        import numpy as np
+
+        seg, a, b, index = self._seg, self._a, self._b, self.episode.index
+        data = seg.read(self.name, seg.gop_request(self.name, a, b - 1, index), index)
+        return seg.gop_packets(self.name, a, b - 1, data, index), np.asarray(seg.gop_position(self.name)[a:b])
 
     def frame_request(self, t: int) -> tuple:
         return self._seg.frame_request(self.name, self._a + int(t), self.episode.index)

@@ -262,6 +262,18 @@ def rgb(frame, width: int, height: int, size: tuple[int, int] | None = None) -> 
     return out if out.shape[:2] == (height, width) else np.ascontiguousarray(out[:height, :width])
 
 
+def decode_stream(codec: str, packets: Sequence[bytes], positions: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(T, height, width, 3) uint8 RGB of one episode-camera's packets (``episode.VideoPackets``): each GOP
+    (from a position 0 to the next) decoded once, every frame converted by ``rgb``, so the pixels are the
+    reader's (``CameraView.rgb``). ValueError when a GOP decodes to another number of frames."""
+    starts = np.flatnonzero(np.asarray(positions) == 0).tolist() + [len(packets)]
+    out = np.empty((len(packets), height, width, 3), np.uint8)
+    for a, b in zip(starts[:-1], starts[1:]):
+        for t, frame in enumerate(decode(codec, packets[a:b]), a):
+            out[t] = rgb(frame, width, height)
+    return out
+
+
 _FRAME_BYTES: dict[tuple, int] = {}  # (width, height, pixel format) -> bytes of a decoded frame's planes
 
 

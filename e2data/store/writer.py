@@ -13,7 +13,8 @@ camera) holds is written from it in the stored dtype (``ArraySpec.stored``: dept
 optional ones only where recorded (a segment's episodes all record the same ones: ``_signature``), and those
 marked ``digest`` are folded into the record's content digest. The writer computes the rest: the targets
 and their mask, the encoded frames and their index (and, for a video encoding, each step's position in its
-GOP: ``store/video.py``).
+GOP: ``store/video.py``). A store copy's JPEG bytes, and its video packets where they are of the writer's
+codec, crf and gop (``StoreWriter.copies``), are stored as they are: no decode, no encode.
 """
 
 from __future__ import annotations
@@ -92,16 +93,25 @@ class RunInfo:
 
 
 def copy_identity(
-    parent: Parent, spec: TargetSpec, encoding: str, quality: int, video: tuple[int, int] | None = None
+    parent: Parent,
+    spec: TargetSpec,
+    encoding: str,
+    quality: int,
+    video: tuple[int, int] | None = None,
+    copied: bool = False,
 ) -> str:
     """The identity of a copy of the stored episode ``parent`` (the store source) written with target spec
-    ``spec`` and frame ``encoding``/``quality`` (``video``: the (crf, gop) of a video encoding): the parent's own
-    where the copy changes no content (no ``parent.changes``, the parent's horizon, stride and encoding, and not
-    a video encoding, whose copy is re-encoded and so not the same pixels), so every store holding it, its
-    curated subsets and byte copies agree on it (``merge`` keeps it once); else a new identity that hashes the
-    parent's with the changes and the stored form."""
+    ``spec`` and frame ``encoding``/``quality`` (``video``: the (crf, gop) of a video encoding; ``copied``:
+    every camera's frames are the parent's video packets, stored as they are: ``StoreWriter.copies``).
+
+    It is the parent's own where the copy holds the same content: no ``parent.changes``, the parent's horizon,
+    stride and encoding, and the same pixels, which a JPEG or PNG copy always has (JPEG bytes copied, PNG
+    lossless) and a video copy only when its packets are copied (a re-encoded video copy is another generation
+    of the lossy codec, so not the same pixels). Every store holding it, its curated subsets and byte copies
+    then agree on it (``merge`` keeps it once). Else it is a new identity that hashes the parent's with the
+    changes and the stored form."""
     same = (parent.horizon, parent.stride, parent.encoding) == (spec.horizon, spec.stride, encoding)
-    if same and not parent.changes and encoding not in imgs.VIDEO_CODECS:
+    if same and not parent.changes and (encoding not in imgs.VIDEO_CODECS or copied):
         return parent.identity
     derived = {
         "parent": parent.identity,
@@ -186,10 +196,14 @@ class StoreWriter:
     ``encoding`` is 'jpeg' (``quality`` recorded), 'png' (lossless) or a video codec, 'av1' or 'h264'
     (``images.VIDEO_CODECS``: each episode-camera one stream of closed GOPs of ``gop`` frames at rate factor
     ``crf``, the codec's defaults where None; ``store/video.py``). JPEG bytes that a source already holds at the
-    stored size are kept unchanged. ``durable`` (a local store): each commit first flushes every
-    file the episode wrote (``store/durable.py``: one ``fdatasync`` per file, one ``fsync`` per changed
-    directory), so a commit survives a power loss; False (``--no-fsync``) for scratch stores, whose last
-    commits may then name bytes lost with the page cache. On object stores a PUT is durable either way.
+    stored size are kept unchanged, and so are a video store's packets (``Camera.packets``, from the store
+    source) of this writer's codec, crf and gop: their GOPs and positions are stored as they are (``copies``),
+    so the copy decodes to the source's pixels exactly and keeps its identity (``copy_identity``).
+
+    ``durable`` (a local store): each commit first flushes every file the episode wrote (``store/durable.py``:
+    one ``fdatasync`` per file, one ``fsync`` per changed directory), so a commit survives a power loss; False
+    (``--no-fsync``) for scratch stores, whose last commits may then name bytes lost with the page cache. On
+    object stores a PUT is durable either way.
 
     ``write(..., wait=False)`` (the conversion pipeline's) returns once the episode's rows are written; its
     durable commit runs on a thread while the next episode is made (``store/commits.py``; the next write
@@ -274,11 +288,28 @@ class StoreWriter:
         return self._seg
 
     # ------------------------------------------------------------------ writing
+    def copies(self, cam) -> bool:
+        """Whether ``cam``'s frames are stored as its video packets (``Camera.packets``), unchanged: they are of
+        this writer's codec, crf and gop. Nothing is decoded or encoded then; the stored GOPs, their positions
+        and so every decoded pixel are the source's."""
+        p = cam.packets
+        return p is not None and self.video is not None and (p.codec, p.crf, p.gop) == (self.encoding, *self.video)
+
     def _encoded_frames(self, cam) -> tuple[list[bytes], np.ndarray | None]:
         """(one stored byte string per step, the steps' GOP positions of a video encoding or None)."""
         if cam.jpeg is not None and self.encoding == "jpeg":
             return [bytes(b) for b in cam.jpeg], None  # keep the source's JPEG bytes
-        rgb = cam.rgb if cam.rgb is not None else np.stack([imgs.decode(b) for b in cam.jpeg])
+        if self.copies(cam):
+            return [bytes(b) for b in cam.packets.packets], np.asarray(cam.packets.positions, np.int16)
+        if cam.rgb is not None:
+            rgb = cam.rgb
+        elif cam.jpeg is not None:
+            rgb = np.stack([imgs.decode(b) for b in cam.jpeg])
+        else:  # another codec, crf or gop: decoded here, encoded below
+            from .video import decode_stream
+
+            p = cam.packets
+            rgb = decode_stream(p.codec, p.packets, p.positions, cam.width, cam.height)
         if self.video:
             from .video import encode
 
@@ -306,7 +337,8 @@ class StoreWriter:
         if ep.parent is None:
             identity = self.run.identity(ep.source, str(ep.source_id))
         else:  # a copy of a stored episode: its identity, or one derived from it that records the parent
-            identity = copy_identity(ep.parent, self.spec, self.encoding, self.quality, self.video)
+            copied = all(self.copies(cam) for cam in ep.cameras.values())
+            identity = copy_identity(ep.parent, self.spec, self.encoding, self.quality, self.video, copied)
             if identity != ep.parent.identity:
                 ep.metadata["parent"] = ep.parent.identity[:ID_LENGTH]
         if identity in self._committed:
