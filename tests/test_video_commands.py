@@ -148,6 +148,56 @@ def test_curate_trims_resizes_and_turns_upright_reencoding(format_store, tmp_pat
         assert np.isin(ep.cameras["front"].robot_mask, [0, 1, 2]).all()
 
 
+def test_curate_trim_idle_copies_whole_gops_and_encodes_an_episode_whose_gop_it_cuts(format_store, tmp_path):
+    """``--trim-idle`` into the store's own codec and GOP length: the untrimmed episodes keep their packets and
+    GOP positions; the first, whose idle stretch ends inside a GOP, is decoded and encoded again (named in its
+    metadata and the run's summary), its frames those of the kept steps."""
+    fmt, src = format_store
+    if fmt == "jpeg":
+        pytest.skip("JPEG frames are always copied (test_curate_trims_resizes_and_turns_upright_reencoding)")
+    out = tmp_path / "trimmed.zarr"
+    res = _cli("curate", "--store", src, "--out", out, "--trim-idle", "--image-format", fmt, "--gop", FORMAT_GOP)
+    assert "1 had a GOP cut by --trim-idle" in " ".join(res.output.split())
+    s, orig = e2data.open_store(out), e2data.open_store(src)
+    assert validate_store(s, checksums=True) == []
+    keep = np.flatnonzero(idle_keep_mask(orig.episode(0).joints, orig.episode(0).timestamps))
+    assert any(keep[i] % FORMAT_GOP for i in np.flatnonzero(np.diff(keep) > 1) + 1)  # a cut inside a GOP
+    for ep, o in zip(s, orig):
+        assert ep.metadata["parent"] == o.id  # trimmed copies are new episodes
+        for c in CAMERAS:
+            cam, ocam = ep.cameras[c], o.cameras[c]
+            if ep.index == 0:
+                assert ep.metadata["trim_idle"]["gops_cut"] == list(CAMERAS)
+                assert len(cam) == len(keep)
+                if c != "top":  # top is upside down: its step blocks are turned
+                    assert [frame_number(f) for f in cam.rgb] == list(keep)
+                np.testing.assert_array_equal(
+                    cam._seg.gop_position(c)[cam._a : cam._b], np.arange(len(keep)) % FORMAT_GOP
+                )
+            else:
+                assert "gops_cut" not in ep.metadata["trim_idle"]
+                assert [cam.encoded(t) for t in range(len(cam))] == [ocam.encoded(t) for t in range(len(ocam))]
+                np.testing.assert_array_equal(cam.packets()[1], ocam.packets()[1])
+                np.testing.assert_array_equal(cam.rgb, ocam.rgb)
+
+
+def test_video_packets_keep_whole_gops_only():
+    """``VideoPackets.take`` keeps packets only where every GOP is kept whole or dropped whole, and ``problem``
+    refuses positions that do not start each GOP at a keyframe."""
+    from e2data.episode import VideoPackets
+
+    positions = np.array([0, 1, 2, 0, 1, 2, 0, 1], np.int16)  # GOPs of 3, 3 and 2 steps
+    p = VideoPackets("av1", 30, 3, tuple(bytes([i]) for i in range(8)), positions)
+    assert p.problem() is None
+    kept = p.take(np.array([0, 1, 2, 6, 7]))
+    assert kept.packets == (b"\x00", b"\x01", b"\x02", b"\x06", b"\x07")
+    np.testing.assert_array_equal(kept.positions, [0, 1, 2, 0, 1])
+    for cut in ([0, 1, 3, 4, 5], [1, 2], [0, 1, 2, 3, 4], [3, 4, 5, 7]):  # a GOP's tail, head, a partial GOP
+        assert p.take(np.array(cut)) is None, cut
+    assert "step 0" in VideoPackets("av1", 30, 3, p.packets, np.roll(positions, 1)).problem()  # shifted by one
+    assert "step 3" in VideoPackets("av1", 30, 3, p.packets, np.array([0, 1, 2, 3, 0, 1, 0, 1])).problem()
+
+
 def test_curate_transcodes_a_selection(format_store, tmp_path):
     """``curate --image-format`` into another format, of a selection: a new copy (its own identity, the parent
     recorded), the codec settings recorded, the frames of the right steps."""

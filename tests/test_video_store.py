@@ -315,8 +315,9 @@ def test_delete_compact_and_merge(store, tmp_path):
     np.testing.assert_array_equal(cam.rgb, frames)
     np.testing.assert_array_equal(cam._seg.gop_position("front"), np.concatenate([np.arange(19), np.arange(12)]) % 5)
     assert validate_store(s, checksums=True) == []
-    # merge: referenced (nothing copied) and --copy (re-encoded with the segment's crf and gop)
-    for extra in ([], ["--copy"]):
+    # merge: referenced (nothing copied), --copy (the GOPs copied) and --copy --reencode (encoded again with the
+    # segment's crf and gop)
+    for extra in ([], ["--copy"], ["--copy", "--reencode"]):
         out = tmp_path / f"merged{len(extra)}.zarr"
         _cli("merge", "--out", out, src, *extra)
         m = e2data.open_store(out)
@@ -324,14 +325,89 @@ def test_delete_compact_and_merge(store, tmp_path):
         for ep, orig in zip(m, e2data.open_store(src)):
             cam = ep.cameras["wrist"]
             assert cam.encoding == codec and _numbers(cam) == list(range(len(ep)))
-            if not extra:
+            assert (cam._seg.info.cameras["wrist"].gop, cam._seg.info.cameras["wrist"].crf) == (
+                GOP,
+                VIDEO_CODECS[codec].crf,
+            )
+            if len(extra) < 2:  # the same pixels: the same episode
+                assert ep.id == orig.id
                 np.testing.assert_array_equal(cam.rgb, orig.cameras["wrist"].rgb)
             else:
-                assert (cam._seg.info.cameras["wrist"].gop, cam._seg.info.cameras["wrist"].crf) == (
-                    GOP,
-                    VIDEO_CODECS[codec].crf,
-                )
+                assert ep.id != orig.id and ep.metadata["parent"] == orig.id
+                assert cam.packets()[0] != orig.cameras["wrist"].packets()[0]
                 assert psnr(cam.rgb, orig.cameras["wrist"].rgb) > 35
+    bad = runner.invoke(app, ["merge", "--out", tmp_path / "x.zarr", src, "--reencode"])
+    assert bad.exit_code != 0 and "--reencode applies to --copy" in bad.output
+
+
+# --------------------------------------------------------------------------- GOPs copied by merge --copy, curate
+def _coded(cam) -> tuple[list[bytes], np.ndarray]:
+    """(the stored packets, the GOP positions) of a stored episode-camera, read with plain zarr."""
+    seg = zarr.open_group(cam.episode.store.path, mode="r")[f"segments/{cam.episode.segment}/cameras/{cam.name}"]
+    fi, frames = seg["frame_index"][cam._a : cam._b], seg["frames"]
+    data = frames[int(fi[0, 0]) : int(fi[-1, 0] + fi[-1, 1])].tobytes()
+    return [data[o - fi[0, 0] : o - fi[0, 0] + n] for o, n, _ in fi.tolist()], seg["gop_position"][cam._a : cam._b]
+
+
+def _same_gops(copy_path, src_path, pairs) -> None:
+    """Each (copy episode, source episode) of ``pairs`` holds the source's packets and GOP positions exactly
+    and decodes to its pixels, read in a random order through the GOP cache (a position shifted by one
+    decodes frame k from the wrong keyframe: another frame, or none)."""
+    copy, src = e2data.open_store(copy_path), e2data.open_store(src_path)
+    rng = np.random.default_rng(1)
+    for i, j in pairs:
+        a, b = copy.episode(i), src.episode(j)
+        assert a.id == b.id and len(a) == len(b)
+        for name in b.cameras:
+            packets, positions = _coded(a.cameras[name])
+            want_packets, want_positions = _coded(b.cameras[name])
+            assert packets == want_packets
+            np.testing.assert_array_equal(positions, want_positions)
+            video.CACHE.clear()
+            for k in rng.permutation(len(b)):
+                np.testing.assert_array_equal(a.cameras[name].frame(int(k)), b.cameras[name].frame(int(k)))
+                assert frame_number(a.cameras[name].frame(int(k))) == k
+
+
+def test_merge_copy_and_curate_store_the_gops_as_they_are(store, tmp_path):
+    codec, src = store
+    merged = tmp_path / "merged.zarr"
+    _cli("merge", "--out", merged, "--copy", src)
+    _same_gops(merged, src, [(0, 0), (1, 1), (2, 2)])
+    curated = tmp_path / "curated.zarr"  # a selection, the store's codec, crf and gop
+    res = _cli("curate", "--store", src, "--out", curated, "--episodes", "2,0", "--image-format", codec,
+               "--gop", GOP, "--cameras", "front,wrist")  # fmt: skip
+    assert "GOP cut" not in res.output
+    _same_gops(curated, src, [(0, 0), (1, 2)])
+    for path in (merged, curated):
+        assert validate_store(e2data.open_store(path), checksums=True) == []
+    # the same episodes: a merge of the source and its copies keeps each once
+    both = json.loads(_cli("merge", "--out", tmp_path / "both.zarr", src, merged, curated, "--json").stdout)
+    assert both["episodes"] == 3 and len(both["duplicates"]) == 5
+
+
+def test_curate_encodes_again_where_the_pixels_or_the_settings_change(store, tmp_path):
+    codec, src = store
+    orig = e2data.open_store(src)
+    cases = {  # name -> (curate's options, the stored size)
+        "resize": (["--resize", 48, "--gop", GOP], (48, 36)),
+        "gop": (["--gop", 3], (96, 72)),
+        "reencode": (["--gop", GOP, "--reencode"], (96, 72)),
+    }
+    for name, (extra, size) in cases.items():
+        out = tmp_path / f"{name}.zarr"
+        _cli("curate", "--store", src, "--out", out, "--episodes", "1", "--image-format", codec, *extra)
+        (ep,) = e2data.open_store(out)
+        o = orig.episode(1)
+        assert ep.id != o.id and ep.metadata["parent"] == o.id, name  # another generation: a new copy
+        for c in ("front", "wrist"):
+            cam = ep.cameras[c]
+            assert (cam.width, cam.height, cam.encoding) == (*size, codec), name
+            assert _coded(cam)[0] != _coded(o.cameras[c])[0], name
+            frames = cam.rgb if size == (96, 72) else np.repeat(np.repeat(cam.rgb, 2, 1), 2, 2)
+            assert [frame_number(f) for f in frames] == list(range(len(o))), name
+        if size == (96, 72):
+            assert psnr(ep.cameras["front"].rgb, o.cameras["front"].rgb) > 35, name
 
 
 def test_view_saves_the_frames(store, tmp_path):
