@@ -11,9 +11,14 @@ best of 3:
 * merge (reference): a merge of two halves of the store into a referencing store, then opening it;
 * merge --copy: the same merge copying frames byte for byte (on a 1/20 sample, scaled);
 * the baseline, re-encode kept: a LeRobot-style edit, decoding and re-encoding every kept frame (on a 1/20
-  sample, scaled); JPEG here, a lower bound for re-encoding video.
+  sample, scaled); JPEG here, a lower bound for re-encoding video;
+* merge --copy of a video store: an h264 store (``--video-episodes`` episodes of ``--video-steps`` steps, two
+  cameras of ``--video-size`` px square, the codec's crf and gop) copied with its GOPs as they are, against
+  ``--reencode`` (every frame decoded and encoded again), CPU seconds of this process (the commit thread's
+  included), best of 3 alternating rounds; the copies' packets are checked to be the source's.
 
-    python benchmarks/bench_curation.py [--episodes 10000] [--steps 3] [--size 64] [--write-docs]
+    python benchmarks/bench_curation.py [--episodes 10000] [--steps 3] [--size 64] [--video-episodes 6]
+        [--video-steps 100] [--video-size 128] [--write-docs]
 """
 
 from __future__ import annotations
@@ -84,11 +89,40 @@ def build(path: str, episodes: int, steps: int, size: int, source: str = "bench"
     shutil.rmtree(src)
 
 
+def video_copy(tmp: str, episodes: int, steps: int, size: int) -> tuple[float, float, int]:
+    """(CPU s of ``merge --copy`` of an h264 store with its GOPs copied, CPU s with ``--reencode``, frames), best
+    of 3 alternating rounds (a burst of other load hits both)."""
+    from synthetic import bar_episode
+
+    import e2data
+    from e2data.commands.merge import copy_episodes
+    from e2data.store import RunInfo, StoreWriter, merge
+
+    src = os.path.join(tmp, "h264.zarr")
+    w = StoreWriter(src, RunInfo(source="bench", input="h264"), encoding="h264")
+    for i in range(episodes):
+        w.write(bar_episode(T=steps, seed=i, size=(size, size)), key=str(i), ordinal=i)
+    times: dict[bool, list[float]] = {False: [], True: []}
+    for r in range(3):
+        for reencode in (False, True):
+            out = os.path.join(tmp, f"v{r}{int(reencode)}.zarr")
+            c0 = time.process_time()
+            copy_episodes(out, merge.merge(out, [src], copy=True).chosen, reencode=reencode)
+            times[reencode].append(time.process_time() - c0)
+            a, b = e2data.open_store(src).episode(0), e2data.open_store(out).episode(0)
+            same = a.cameras["front"].packets()[0] == b.cameras["front"].packets()[0]
+            assert same != reencode, "the GOPs are copied exactly unless --reencode"
+    return min(times[False]), min(times[True]), episodes * steps * 2
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=10_000)
     ap.add_argument("--steps", type=int, default=3)
     ap.add_argument("--size", type=int, default=64)
+    ap.add_argument("--video-episodes", type=int, default=6)
+    ap.add_argument("--video-steps", type=int, default=100)
+    ap.add_argument("--video-size", type=int, default=128)
     add_argument(ap)
     args = ap.parse_args()
     import e2data
@@ -180,6 +214,13 @@ def main() -> None:
         versus = f"vs re-encoding the {frames_kept:,} kept frames ({seconds(t_reencode)})"
         body = table([head, "time", versus], [[n, seconds(t), faster(t_reencode / t)] for n, t in rows])
         body += f"\n\nopen_store alone: {seconds(t_open)}. Every cost but `--copy` is O(index): no frame is read.\n"
+        t_gops, t_encoded, n_frames = video_copy(tmp, args.video_episodes, args.video_steps, args.video_size)
+        body += (
+            f"\n`merge --copy` of an h264 store ({args.video_episodes} episodes x {args.video_steps} steps x 2 cameras "
+            f"at {args.video_size}x{args.video_size}, crf and gop the codec's: {n_frames} frames): its GOPs copied "
+            f"as they are {t_gops:.2f} CPU s, `--reencode` {t_encoded:.2f} CPU s: {t_encoded / t_gops:.1f}x less CPU "
+            "time to copy (best of 3 alternating rounds; the packets checked to be the source's).\n"
+        )
         emit(args, "bench_curation", "`delete` and `merge` against re-encoding the kept frames", body)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
