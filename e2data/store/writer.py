@@ -93,23 +93,16 @@ class RunInfo:
 
 
 def copy_identity(
-    parent: Parent,
-    spec: TargetSpec,
-    encoding: str,
-    quality: int,
-    video: tuple[int, int] | None = None,
-    copied: bool = False,
+    parent: Parent, spec: TargetSpec, encoding: str, quality: int, video: tuple | None = None, copied: bool = False
 ) -> str:
     """The identity of a copy of the stored episode ``parent`` (the store source) written with target spec
     ``spec`` and frame ``encoding``/``quality`` (``video``: the (crf, gop) of a video encoding; ``copied``:
     every camera's frames are the parent's video packets, stored as they are: ``StoreWriter.copies``).
-
-    It is the parent's own where the copy holds the same content: no ``parent.changes``, the parent's horizon,
+    It is the parent's own where the copy has the same content: no ``parent.changes``, the parent's horizon,
     stride and encoding, and the same pixels, which a JPEG or PNG copy always has (JPEG bytes copied, PNG
-    lossless) and a video copy only when its packets are copied (a re-encoded video copy is another generation
-    of the lossy codec, so not the same pixels). Every store holding it, its curated subsets and byte copies
-    then agree on it (``merge`` keeps it once). Else it is a new identity that hashes the parent's with the
-    changes and the stored form."""
+    lossless) and a video copy only when ``copied`` (re-encoded, it is another generation of a lossy codec).
+    Every store holding it, its curated subsets and byte copies then agree on it (``merge`` keeps it once).
+    Else it is a new identity that hashes the parent's with the changes and the stored form."""
     same = (parent.horizon, parent.stride, parent.encoding) == (spec.horizon, spec.stride, encoding)
     if same and not parent.changes and (encoding not in imgs.VIDEO_CODECS or copied):
         return parent.identity
