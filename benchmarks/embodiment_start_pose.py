@@ -3,9 +3,10 @@
 ``embodiment_transfer.py``'s policies lose about half their successes on Kinova3, and the two candidates the
 table's reading leaves are (a) Kinova3's end-effector starting elsewhere at reset (about 10 cm closer to the cube
 and 3 cm lower than UR5e's) and (b) its response to the same OSC commands. This benchmark separates them by
-swapping start poses: after each episode's reset, the arm is driven (OSC, gripper open, at most --settle-steps
-steps, not counted in the episode) to the world-frame end-effector pose the *other* arm has at the reset of the
-same episode index, and the policy runs from there. Cells, each --episodes episodes of a run of ``--work``
+swapping start poses: after each episode's reset, the arm is driven (``RobosuiteSim.move_to``, as ``convert
+robosuite --randomize-start`` does: OSC, gripper open, at most --settle-steps steps, not counted in the episode)
+to the world-frame end-effector pose the *other* arm has at the reset of the same episode index, and the policy
+runs from there. Cells, each --episodes episodes of a run of ``--work``
 (simulator seed 1, the agentview camera drawn per episode and the frames changed as in the table's zero-shot
 cell, so episode i is the table's episode i):
 
@@ -55,24 +56,6 @@ def start_poses(task: str, robot: str, cameras, size: int, indices) -> dict[int,
         return out
 
 
-def settle_to(sim, T_world_target: np.ndarray, steps: int) -> tuple[float, float]:
-    """Drive ``sim``'s end-effector to ``T_world_target`` with the gripper open; returns the final position (m)
-    and rotation (deg) error."""
-    from scipy.spatial.transform import Rotation
-
-    def error():
-        T = sim.ee_world()
-        dr = Rotation.from_matrix(T_world_target[:3, :3] @ T[:3, :3].T).magnitude()
-        return float(np.linalg.norm(T_world_target[:3, 3] - T[:3, 3])), float(np.rad2deg(dr))
-
-    for _ in range(steps):
-        dp, dr = error()
-        if dp < 0.003 and dr < 2.0:
-            break
-        sim.step(np.r_[sim.osc.action_towards(sim.ee_world(), T_world_target), -1.0])
-    return error()
-
-
 def cell(job) -> dict:
     """One cell: ``run`` on ``robot`` started from ``start``'s reset pose, episodes [0, episodes)."""
     import torch
@@ -111,7 +94,7 @@ def cell(job) -> dict:
                 reset(idx)
                 moved = targets[int(idx)][:3, 3] - sim.ee_world()[:3, 3]
                 res.setdefault("start_offset_m", []).append([round(float(x), 4) for x in moved])
-                res["settle_error"].append(settle_to(sim, targets[int(idx)], args.settle_steps))
+                res["settle_error"].append(sim.move_to(targets[int(idx)], args.settle_steps))
 
             sim.reset = reset_then_settle
             for idx in indices:

@@ -648,3 +648,31 @@ def test_eval_robosuite_runs_a_trained_policy_on_another_arm(generated, tmp_path
     assert Path(result["per_episode"][0]["video"]).is_file()
     res = cli("eval", "robosuite", "--checkpoint", run, "--robot", "Fanuc", "--out", out)
     assert res.exit_code == 1 and "--robot 'Fanuc'" in res.output
+
+
+def test_randomize_start_moves_the_first_pose_by_the_drawn_world_offset(tmp_path):
+    """``--randomize-start r``: each generated episode's first recorded EE pose is the default start moved by
+    the offset recorded in its metadata (the stored pose is in the base frame: mapped to the world through the
+    recorded T_world_base; an offset applied with the wrong sign or not at all fails), orientation kept; the draws
+    differ per episode and stay inside [-r, r]."""
+    import e2data
+
+    common = ["--generate", "--robot", "Panda", "--count", "2", "--cameras", "agentview", "--size", "16"]
+    common += ["--max-steps", "3", "--steps-after-success", "0"]
+    moved, still = tmp_path / "moved.zarr", tmp_path / "still.zarr"
+    assert cli("convert", "robosuite", *common, "--randomize-start", "0.08", "--out", moved).exit_code == 0
+    assert cli("convert", "robosuite", *common, "--out", still).exit_code == 0
+    a, b = by_key(e2data.open_store(moved)), by_key(e2data.open_store(still))
+    draws = []
+    for key, ep in a.items():
+        draw = np.array(ep.metadata["start_offset"]["draw_world_m"])
+        assert ep.metadata["start_offset"]["max_m"] == 0.08 and np.all(np.abs(draw) <= 0.08)
+        world = [np.array(e.metadata["T_world_base"]) @ e.ee_pose[0] for e in (ep, b[key])]
+        np.testing.assert_allclose(world[0][:3, 3] - world[1][:3, 3], draw, atol=0.005)  # the settle's 3 mm + noise
+        cos = (np.trace(world[0][:3, :3].T @ world[1][:3, :3]) - 1) / 2
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))) < 3.0
+        assert "start_offset" not in b[key].metadata
+        draws.append(draw)
+    assert np.linalg.norm(draws[0] - draws[1]) > 0.01
+    res = cli("convert", "robosuite", "--input", DATA, "--randomize-start", "0.05", "--out", tmp_path / "r.zarr")
+    assert res.exit_code != 0 and "--randomize-start needs --generate" in res.output

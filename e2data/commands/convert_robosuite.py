@@ -22,6 +22,8 @@ def run(options: RobosuiteOptions, common: convert.Common) -> None:
         raise E2DataError("--input is required (a robosuite/robomimic demo.hdf5 or a folder of them), or --generate")
     if o.randomize_camera:
         raise E2DataError("--randomize-camera needs --generate (a replay shows the cameras the file's scene has)")
+    if o.randomize_start:
+        raise E2DataError("--randomize-start needs --generate (a replay starts where the file's demo starts)")
     if o.count is not None or o.start:
         raise E2DataError("--count/--start need --generate (a replay selects the files' demos with --items a:b)")
     replay = dict(input=o.input, cameras=o.cameras, size=o.size, instruction=o.instruction, robot_mask=o.robot_mask)

@@ -236,6 +236,7 @@ MEANINGS: dict[str, Meaning] = {
         _m("--pose-tol-rad", "Agreement tolerance of the camera rotations, radians.", "convert maniskill"),
         _m("--precision", "Training precision: auto, fp32, bf16 or fp16.", "train"),
         _m("--randomize-camera", "Draw the agentview camera pose per episode.", "convert robosuite, eval robosuite"),
+        _m("--randomize-start", "Draw the end-effector's start per episode (metres per axis).", "convert robosuite"),
         _m(
             "--reencode",
             "Decode and encode a video store's frames instead of copying its GOPs.",

@@ -82,6 +82,8 @@ class RobosuiteConverter(Converter):
                 task=o.task,
                 episodes=f"{self.indices.start}:{self.indices.stop}",
                 randomize_camera=bool(o.randomize_camera),
+                # only when asked: a run from robosuite's own start keeps the run key and identities it had before
+                **({"randomize_start": float(o.randomize_start)} if o.randomize_start else {}),
                 seed=int(o.seed),
                 max_steps=o.max_steps,
                 steps_after_success=int(o.steps_after_success),
@@ -164,6 +166,7 @@ class RobosuiteConverter(Converter):
                 randomize=CameraRandomization() if o["randomize_camera"] else None,
                 control_freq=o["control_freq"],
                 robot_mask=o.get("robot_mask", False),
+                start_offset=o.get("randomize_start", 0.0),
             )
         return self._env
 

@@ -97,6 +97,8 @@ def generate_episode(sim, item: Item, options: dict, step_hook=None) -> Episode:
             "ranges": sim.randomize.as_dict(),
             "draw": {k: v for k, v in sim.camera_draw.items() if k != "T_world_cam"},
         }
+    if sim.start_draw is not None:
+        metadata["start_offset"] = {"max_m": sim.start_offset, "draw_world_m": sim.start_draw.tolist()}
     return Episode(
         source="robosuite",
         source_id=item.key,

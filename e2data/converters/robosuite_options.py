@@ -14,10 +14,10 @@ from .options import Options, Source, option
 @dataclass(frozen=True)
 class RobosuiteOptions(Options):
     """Options of the robosuite converter: input (file or folder) or generate=True with robot, task, episodes
-    (count or a:b), randomize_camera, seed, max_steps (None = the task's), steps_after_success, control_freq;
-    both: cameras, size, instruction (None = the file's, else the task's), robot_mask (render and store the
-    robot masks). ``count`` and ``start`` are the command's spelling of ``episodes`` (``start:start+count``); a
-    replay selects demos with ``--items``."""
+    (count or a:b), randomize_camera, randomize_start (metres), seed, max_steps (None = the task's),
+    steps_after_success, control_freq; both: cameras, size, instruction (None = the file's, else the task's),
+    robot_mask (render and store the robot masks). ``count`` and ``start`` are the command's spelling of
+    ``episodes`` (``start:start+count``); a replay selects demos with ``--items``."""
 
     input: str = option(
         "",
@@ -46,6 +46,13 @@ class RobosuiteOptions(Options):
         False,
         help="With --generate: draw the agentview camera pose per episode (yaw +-30 deg about its look-at point, "
         "pitch +-10 deg, distance +-10%, look-at +-3 cm, roll +-3 deg).",
+    )
+    randomize_start: float = option(
+        0.0,
+        min=0.0,
+        max=0.15,
+        help="With --generate: start the EE up to this many metres per axis from the arm's reset pose, drawn per "
+        "episode and reached with the OSC controller before the first step (0 = robosuite's own start).",
     )
     cameras: tuple[str, ...] = option(
         ("agentview", "robot0_eye_in_hand"),

@@ -3,7 +3,10 @@
 The model is built after seeding robosuite's global NumPy generator with ``s`` (Lift draws its cube size
 then). Episode ``idx`` of a simulator with seed ``s`` seeds it with ``s * 100003 + idx`` before ``reset()``
 (robosuite draws object placements and the arm's initial joint noise from it) and draws the camera pose from
-``numpy.random.default_rng([s, idx])``: the same idx always gives the same scene and the same camera.
+``numpy.random.default_rng([s, idx])``: the same idx always gives the same scene and the same camera. With a
+``start_offset`` r (metres) the end-effector then starts elsewhere: an offset uniform in [-r, r] per world axis,
+drawn from ``default_rng([s, idx, 2])``, is added to the reset pose's position (its orientation kept) and
+reached with the OSC controller, the gripper held open, before the episode's first step.
 Observations come from the replay core (``e2data.sim.robosuite``) in the robot base frame; actions are
 robosuite's (7,) OSC_POSE delta + gripper.
 """
@@ -30,6 +33,7 @@ from .robosuite_env import (
 
 TASKS = ("Lift", "PickPlaceCan")
 RANDOMIZED_CAMERA = "agentview"
+MAX_START_OFFSET = 0.15  # metres per axis: Lift's EE starts about 0.2 m above the table
 DEFAULT_CAMERAS = ("agentview", "robot0_eye_in_hand")
 
 
@@ -58,7 +62,9 @@ def check(task: str, robot: str) -> None:
 
 class RobosuiteSim:
     """``task`` with ``robot``, rendering ``cameras`` at ``size`` px; ``randomize`` draws the third-person
-    camera per episode; ``robot_mask`` renders each camera's robot mask with its frame (``SceneRecorder``)."""
+    camera per episode; ``start_offset`` (metres, 0 = robosuite's own start) moves the EE's start per episode
+    (``start_draw``: the world-frame offset drawn); ``robot_mask`` renders each camera's robot mask with its
+    frame (``SceneRecorder``)."""
 
     def __init__(
         self,
@@ -70,8 +76,12 @@ class RobosuiteSim:
         randomize: CameraRandomization | None = None,
         control_freq: float = 20,
         robot_mask: bool = False,
+        start_offset: float = 0.0,
     ):
         check(task, robot)
+        if not 0.0 <= start_offset <= MAX_START_OFFSET:
+            raise E2DataError(f"--randomize-start {start_offset}: expected 0 to {MAX_START_OFFSET} m")
+        self.start_offset = float(start_offset)
         self.task, self.robot, self.seed, self.randomize = task, robot, int(seed), randomize
         np.random.seed(self.seed)  # robosuite draws some model parameters (Lift's cube size) when it builds the model
         self.env = make_env(task, robot, control_freq=control_freq)
@@ -92,6 +102,7 @@ class RobosuiteSim:
         )
         self.controller = type(controller).__name__
         self.camera_draw: dict | None = None
+        self.start_draw: np.ndarray | None = None
 
     cameras = property(lambda self: self.recorder.cameras)
     size = property(lambda self: self.recorder.size)
@@ -113,6 +124,38 @@ class RobosuiteSim:
             )
         self.recorder.sync()
         self.T_base_world = geometry.inv(self.recorder.T_world_base())
+        self.start_draw = None
+        if self.start_offset > 0:
+            rng = np.random.default_rng([self.seed, int(idx), 2])
+            self.start_draw = rng.uniform(-self.start_offset, self.start_offset, 3)
+            target = self.ee_world().copy()
+            target[:3, 3] += self.start_draw
+            dp, dr = self.move_to(target)
+            if dp > 0.01 or dr > 3.0:
+                raise E2DataError(
+                    f"episode {idx}: the EE start drawn {np.round(self.start_draw, 3).tolist()} m from the reset pose "
+                    f"is not reachable ({dp * 1000:.0f} mm / {dr:.1f} deg off after the OSC settle); lower "
+                    "--randomize-start"
+                )
+            fresh_grippers(self.env)
+            self.recorder.sync()
+
+    def move_to(self, T_world_target: np.ndarray, max_steps: int = 60) -> tuple[float, float]:
+        """Drive the EE (grip site) to ``T_world_target`` (4,4) with OSC steps, the gripper open, until within
+        3 mm and 2 deg or after ``max_steps``; returns the remaining position (m) and rotation (deg) error."""
+        from scipy.spatial.transform import Rotation
+
+        def error() -> tuple[float, float]:
+            T = self.ee_world()
+            dr = Rotation.from_matrix(T_world_target[:3, :3] @ T[:3, :3].T).magnitude()
+            return float(np.linalg.norm(T_world_target[:3, 3] - T[:3, 3])), float(np.rad2deg(dr))
+
+        for _ in range(max_steps):
+            dp, dr = error()
+            if dp < 0.003 and dr < 2.0:
+                break
+            self.step(np.r_[self.osc.action_towards(self.ee_world(), T_world_target), -1.0])
+        return error()
 
     def expert(self, idx: int):
         from .robosuite_experts import EXPERTS
