@@ -334,6 +334,13 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--fewshot-episodes", type=int, default=10)
     ap.add_argument("--cameras", default="agentview,robot0_eye_in_hand")
     ap.add_argument("--size", type=int, default=64, help="render size")
+    ap.add_argument(
+        "--randomize-start",
+        type=float,
+        default=0.0,
+        help="every store's EE start drawn per episode within this many metres per axis (convert robosuite's "
+        "--randomize-start; the evaluations start where robosuite does)",
+    )
     ap.add_argument("--image-size", type=int, default=64, help="model input size")
     ap.add_argument("--control-freq", type=float, default=20)
     ap.add_argument("--steps", type=int, default=3200, help="UR5e-only training steps")

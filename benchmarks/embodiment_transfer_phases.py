@@ -103,6 +103,7 @@ def generate_shard(job) -> dict:
             seed=0,
             control_freq=args.control_freq,
             **({"robot_mask": True} if masked(args) else {}),
+            **({"randomize_start": args.randomize_start} if getattr(args, "randomize_start", 0) else {}),
         )
         if not frames.identity:
             episodes, run_options = conv.episodes, conv.run_options

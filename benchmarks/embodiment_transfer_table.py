@@ -298,6 +298,11 @@ def table(summary: dict) -> str:
     best = summary.get("best")
     settings = (
         f"Task {args['task']}. Stores (seed 0, agentview randomised per episode"
+        + (
+            f", the EE's start drawn per episode within {args['randomize_start']} m per axis of the arm's reset pose"
+            if args.get("randomize_start")
+            else ""
+        )
         + (", robot masks recorded in every store: masked and unmasked rows share them" if masked_rows else "")
         + f"): {args['episodes']} scripted UR5e episodes, "
         f"{args.get('pool_episodes') or args['episodes']} of each pretraining arm ({', '.join(pool) or 'none'}), "
