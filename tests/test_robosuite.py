@@ -676,3 +676,17 @@ def test_randomize_start_moves_the_first_pose_by_the_drawn_world_offset(tmp_path
     assert np.linalg.norm(draws[0] - draws[1]) > 0.01
     res = cli("convert", "robosuite", "--input", DATA, "--randomize-start", "0.05", "--out", tmp_path / "r.zarr")
     assert res.exit_code != 0 and "--randomize-start needs --generate" in res.output
+
+
+def test_an_unreachable_start_is_that_episodes_error_and_the_run_goes_on(tmp_path):
+    """Panda's episode 17 draws a start (seed 0, 0.1 m) that its OSC settle misses by 15 mm: that episode is
+    reported in one line and skipped; episode 16 is written."""
+    import e2data
+
+    out = tmp_path / "s.zarr"
+    res = cli(
+        "convert", "robosuite", "--generate", "--robot", "Panda", "--start", "16", "--count", "2",
+        "--randomize-start", "0.1", "--cameras", "agentview", "--size", "16", "--max-steps", "3", "--out", out,
+    )  # fmt: skip
+    assert "skipped episode Lift/Panda/00017: start_offset: a reachable EE start" in res.output
+    assert [e.source_id for e in e2data.open_store(out)] == ["Lift/Panda/00016"]

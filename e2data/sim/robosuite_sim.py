@@ -6,7 +6,8 @@ then). Episode ``idx`` of a simulator with seed ``s`` seeds it with ``s * 100003
 ``numpy.random.default_rng([s, idx])``: the same idx always gives the same scene and the same camera. With a
 ``start_offset`` r (metres) the end-effector then starts elsewhere: an offset uniform in [-r, r] per world axis,
 drawn from ``default_rng([s, idx, 2])``, is added to the reset pose's position (its orientation kept) and
-reached with the OSC controller, the gripper held open, before the episode's first step.
+reached with the OSC controller, the gripper held open, before the episode's first step (a start it cannot
+reach is that episode's ``EpisodeError``: reported and skipped).
 Observations come from the replay core (``e2data.sim.robosuite``) in the robot base frame; actions are
 robosuite's (7,) OSC_POSE delta + gripper.
 """
@@ -18,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import geometry
-from ..errors import E2DataError
+from ..errors import E2DataError, EpisodeError
 from .robosuite import WRIST_CAMERAS, SceneRecorder, camera_names, hide_camera_observables
 from .robosuite_control import OscMap
 from .robosuite_env import (
@@ -131,11 +132,13 @@ class RobosuiteSim:
             target = self.ee_world().copy()
             target[:3, 3] += self.start_draw
             dp, dr = self.move_to(target)
-            if dp > 0.01 or dr > 3.0:
-                raise E2DataError(
-                    f"episode {idx}: the EE start drawn {np.round(self.start_draw, 3).tolist()} m from the reset pose "
-                    f"is not reachable ({dp * 1000:.0f} mm / {dr:.1f} deg off after the OSC settle); lower "
-                    "--randomize-start"
+            if dp > 0.01 or dr > 3.0:  # this episode is reported and skipped, the run goes on
+                raise EpisodeError(
+                    f"{self.task}/{self.robot}/{int(idx):05d}",
+                    "start_offset",
+                    f"a reachable EE start; {np.round(self.start_draw, 3).tolist()} m from the reset pose is "
+                    f"{dp * 1000:.0f} mm / {dr:.1f} deg off after the OSC settle (a smaller --randomize-start "
+                    "draws fewer such starts)",
                 )
             fresh_grippers(self.env)
             self.recorder.sync()
