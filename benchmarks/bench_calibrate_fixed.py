@@ -75,9 +75,9 @@ GROUPS = (1, 5, 20)
 MW_VIEWS = dict(yaw_deg=30.0, pitch_deg=15.0, distance_frac=0.15, target_m=0.05, roll_deg=5.0)
 
 
-def metaworld_store(path: Path, tasks, episodes: int, cameras, args, drawn=False) -> str:
+def metaworld_store(path: Path, tasks, episodes: int, cameras, args, drawn=False, mask=False) -> str:
     """Meta-world expert episodes of ``tasks``; ``drawn``: each fixed camera's view drawn per episode
-    (``MW_VIEWS``)."""
+    (``MW_VIEWS``); ``mask``: robot masks stored too (the same episodes and frames: generation is seeded)."""
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
     from e2data.sim.metaworld import MetaworldSim
@@ -86,12 +86,12 @@ def metaworld_store(path: Path, tasks, episodes: int, cameras, args, drawn=False
     if not path.exists():
         conv = make_converter(
             "metaworld", tasks=list(tasks), episodes=episodes, cameras=list(cameras), size=args.size,
-            max_steps=args.max_steps,
+            max_steps=args.max_steps, robot_mask=mask,
         )  # fmt: skip
         if drawn:
             o = conv.options
             conv._make_env = lambda task: MetaworldSim(
-                task, cameras=o["cameras"], size=o["size"], seed=o["seed"], upright=o["upright"],
+                task, cameras=o["cameras"], size=o["size"], seed=o["seed"], upright=o["upright"], robot_mask=mask,
                 randomize_cameras=CameraRandomization(**MW_VIEWS),
             )  # fmt: skip
         t0 = time.process_time()
@@ -119,18 +119,29 @@ def shared_camera_sim(block: int):
     return SharedCameraSim
 
 
-def robosuite_store(path: Path, robot: str, episodes: int, args, seed: int, block: int | None = None) -> str:
-    """Lift with ``robot``, the agentview camera drawn per episode (``block`` None) or per block."""
+def robosuite_store(
+    path: Path, robot: str, episodes: int, args, seed: int, block: int | None = None, mask: bool = False
+) -> str:
+    """Lift with ``robot``, the agentview camera drawn per episode (``block`` None) or per block; ``mask``:
+    robot masks stored too (the same episodes and frames: generation is seeded)."""
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
     from e2data.sim.robosuite_env import CameraRandomization
 
     if not path.exists():
         opts = dict(generate=True, robot=robot, task="Lift", episodes=str(episodes), cameras=["agentview"])
+        if mask:
+            opts["robot_mask"] = True
         conv = make_converter("robosuite", **opts, size=args.size, randomize_camera=True, seed=seed)
         if block:
             conv._env = shared_camera_sim(block)(
-                "Lift", robot, cameras=["agentview"], size=args.size, seed=seed, randomize=CameraRandomization()
+                "Lift",
+                robot,
+                cameras=["agentview"],
+                size=args.size,
+                seed=seed,
+                randomize=CameraRandomization(),
+                robot_mask=mask,
             )
         t0 = time.process_time()
         rep = run_conversion(conv, str(path))
@@ -275,6 +286,9 @@ def main():
         help="Meta-world training views: drawn per episode around the MJCF's (MW_VIEWS), or the MJCF's.",
     )
     ap.add_argument("--cache", default="/tmp/e2data-bench-calibrate-fixed")
+    ap.add_argument(
+        "--checkpoint", help="The detector: read when it exists, else trained and saved there (default: in --cache)."
+    )
     report.add_argument(ap)
     args = ap.parse_args()
     cache = Path(args.cache) / f"s{args.size}-m{args.max_steps}"
@@ -294,7 +308,9 @@ def main():
     n_rs = BLOCK * args.robosuite_blocks
     rs_test = robosuite_store(cache / f"rs-test-{TEST_ROBOT}-{n_rs}.zarr", TEST_ROBOT, n_rs, args, seed=2, block=BLOCK)
 
-    ck = cache / f"det-{args.train_episodes}-{args.robosuite_train_episodes}-{args.steps}{tag}.pt"
+    ck = Path(
+        args.checkpoint or cache / f"det-{args.train_episodes}-{args.robosuite_train_episodes}-{args.steps}{tag}.pt"
+    )
     t0 = time.process_time()
     if ck.exists():  # trained by an earlier run with these options
         det = detector.load(str(ck))
