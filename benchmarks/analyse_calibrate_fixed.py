@@ -45,14 +45,21 @@ from e2data import geometry, open_store  # noqa: E402
 from e2data.calibration import detector, labels, pool  # noqa: E402
 from e2data.calibration.gates import Gates  # noqa: E402
 
+FEATURES = {  # name: what it is (per frame)
+    "c": "the visible gripper centroid - label (px)",
+    "R": "R_cam_ee, 9 entries",
+    "view": "the viewing ray (camera -> end-effector) in the end-effector frame, unit",
+    "uv": "the label's position in the image (px)",
+    "grip": "the gripper's openness (0 closed .. 1 open)",
+}
+
 
 def per_frame(s, camera: str, episodes: list[int], det, min_confidence: float) -> dict:
-    """The arrays of the module docstring over ``episodes`` of one camera, concatenated: ``e``, ``c`` (N,2)
-    px, ``R`` (N,3,3) ``R_cam_ee``, ``uv`` (N,2) label px, ``episode`` (N,); ``tracks``: per episode the
-    detector's (T,2) detections (NaN: none), ``label``/``centroid`` (T,2) (NaN: not in view / no gripper
-    pixel), ``p_base`` (T,3) m; ``K``, ``T`` (the truth), ``W``, ``H``."""
-    out = {k: [] for k in ("e", "c", "R", "uv", "episode")}
-    out["tracks"] = {}
+    """Per episode of one camera (``{episode: track}``): ``det`` (T,2) the detector's detections (NaN: below
+    ``min_confidence``), ``e`` (T,2) detection - label, ``ok`` (T,) the frames of the regressions (label in
+    view, detection confident, a gripper pixel in the mask), each of ``FEATURES`` (T,p), ``centroid`` (T,2)
+    (NaN: no gripper pixel), ``p_base`` (T,3) m; and ``K``, ``T`` (the truth), ``W``, ``H`` of the camera."""
+    tracks = {}
     for i in episodes:
         ep = s.episode(i)
         cam = ep.cameras[camera]
@@ -67,38 +74,29 @@ def per_frame(s, camera: str, episodes: list[int], det, min_confidence: float) -
         n = g.sum(axis=(1, 2))
         cen = np.stack([(g * xs).sum(axis=(1, 2)), (g * ys).sum(axis=(1, 2))], 1) / np.maximum(n, 1)[:, None]
         cen[n == 0] = np.nan
-        R_cam_ee = np.einsum("ji,tjk->tik", cam.pose[0][:3, :3], ep.ee_pose[:, :3, :3])
-        ok = in_view & (conf >= min_confidence) & (n > 0)
-        out["e"].append((uv - uv_true)[ok])
-        out["c"].append((cen - uv_true)[ok])
-        out["R"].append(R_cam_ee[ok])
-        out["uv"].append(uv_true[ok])
-        out["episode"].append(np.full(int(ok.sum()), i))
-        det_uv = np.where((conf >= min_confidence)[:, None], uv, np.nan)
-        out["tracks"][i] = dict(
-            det=det_uv, label=np.where(in_view[:, None], uv_true, np.nan), centroid=cen, p_base=ep.ee_pose[:, :3, 3]
+        T_cam_ee = geometry.inv(cam.pose[0]) @ ep.ee_pose
+        ray = T_cam_ee[:, :3, 3] / np.linalg.norm(T_cam_ee[:, :3, 3], axis=1, keepdims=True)
+        tracks[i] = dict(
+            det=np.where((conf >= min_confidence)[:, None], uv, np.nan),
+            e=uv - uv_true,
+            ok=in_view & (conf >= min_confidence) & (n > 0),
+            c=cen - uv_true,
+            R=T_cam_ee[:, :3, :3].reshape(-1, 9),
+            view=np.einsum("tji,tj->ti", T_cam_ee[:, :3, :3], ray),
+            uv=uv_true,
+            grip=np.asarray(ep.gripper, dtype=np.float64).reshape(-1, 1),
+            centroid=cen,
+            p_base=ep.ee_pose[:, :3, 3],
         )
-        out["K"], out["T"], out["W"], out["H"] = cam.K[0], cam.pose[0], cam.width, cam.height
-    for k in ("e", "c", "R", "uv", "episode"):
-        out[k] = np.concatenate(out[k])
-    return out
+        K, T, W, H = cam.K[0], cam.pose[0], cam.width, cam.height
+    return dict(tracks=tracks, K=K, T=T, W=W, H=H)
 
 
-def demean(x: np.ndarray, groups: np.ndarray) -> np.ndarray:
-    """``x`` (N,...) minus the mean of its group (``groups`` (N,))."""
-    x = np.array(x, dtype=np.float64)
-    for gid in np.unique(groups):
-        x[groups == gid] -= x[groups == gid].mean(axis=0)
-    return x
-
-
-def regress(X: np.ndarray, Y: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Least squares ``Y (N,2) ~ [X (N,p), 1] B``: (R^2 over both components of Y, B (p+1,2), fitted (N,2))."""
-    A = np.concatenate([X.reshape(len(X), -1), np.ones((len(X), 1))], 1)
+def regress(X: np.ndarray, Y: np.ndarray) -> tuple[float, np.ndarray]:
+    """Least squares ``Y (N,2) ~ [X (N,p), 1] B``: (R^2 over both components of Y, B (p+1,2))."""
+    A = np.concatenate([X, np.ones((len(X), 1))], 1)
     B = np.linalg.lstsq(A, Y, rcond=None)[0]
-    fit = A @ B
-    ss_tot = ((Y - Y.mean(axis=0)) ** 2).sum()
-    return float(1.0 - ((Y - fit) ** 2).sum() / ss_tot), B, fit
+    return float(1.0 - ((Y - A @ B) ** 2).sum() / ((Y - Y.mean(axis=0)) ** 2).sum()), B
 
 
 def slope(x: np.ndarray, y: np.ndarray) -> float:
@@ -109,7 +107,7 @@ def slope(x: np.ndarray, y: np.ndarray) -> float:
 
 def solve(d: dict, which) -> str:
     """The set's group solved from ``which(track)`` (T,2) per episode, K known: 'deg / mm' against the truth."""
-    tracks = [pool.Track(i, t["p_base"], which(i, t)) for i, t in d["tracks"].items()]
+    tracks = [pool.Track(i, t["p_base"], which(t)) for i, t in d["tracks"].items()]
     r = pool.calibrate_group(tracks, d["K"], d["W"], d["H"], False, Gates(), "analysis", None)
     if r.T_base_cam is None:
         return "no pose"
@@ -119,58 +117,50 @@ def solve(d: dict, which) -> str:
 
 def analyse(name: str, d: dict) -> tuple[list, list]:
     """The set's regression row and pose row (see the module docstring)."""
-    e, c, ep = d["e"], d["c"], d["episode"]
-    R = d["R"].reshape(len(e), 9)
-    pos = d["uv"]
-    ew, cw, Rw, pw = demean(e, ep), demean(c, ep), demean(R, ep), demean(pos, ep)
-    r2 = {
-        "c": regress(c, e)[0],
-        "R": regress(R, e)[0],
-        "uv": regress(pos, e)[0],
-        "c+R": regress(np.concatenate([c, R], 1), e)[0],
-    }
-    r2w_c, Bw, fit_w = regress(cw, ew)
-    r2w = {
-        "c": r2w_c,
-        "R": regress(Rw, ew)[0],
-        "uv": regress(pw, ew)[0],
-        "c+R": regress(np.concatenate([cw, Rw], 1), ew)[0],
-    }
-    A = Bw[:2].T  # e_w ~ A c_w
-    var_w = float((ew**2).sum() / ((e - e.mean(axis=0)) ** 2).sum())
+    tr = list(d["tracks"].values())
+
+    def stack(key, within=False):  # over the regression frames; within: minus each episode's mean
+        parts = [t[key][t["ok"]] for t in tr if t["ok"].any()]
+        return np.concatenate([p - p.mean(axis=0) if within else p for p in parts])
+
+    def X(names, within=False):
+        return np.concatenate([stack(k, within) for k in names], 1)
+
+    e, ew = stack("e"), stack("e", True)
+    combos = [("c",), ("R",), ("view",), ("uv",), ("grip",), tuple(FEATURES)]
+    r2 = {k: (regress(X(k), e)[0], regress(X(k, True), ew)[0]) for k in combos}
     reg_row = [
         name,
         len(e),
         f"{np.median(np.linalg.norm(e, axis=1)):.2f}",
-        f"{np.median(np.linalg.norm(c, axis=1)):.2f}",
-        f"{var_w:.0%}",
-        f"{r2['c']:.2f} / {r2w['c']:.2f}",
-        f"{slope(c, e):.2f} / {slope(cw, ew):.2f}",
-        f"{r2['R']:.2f} / {r2w['R']:.2f}",
-        f"{r2['uv']:.2f} / {r2w['uv']:.2f}",
-        f"{r2['c+R']:.2f} / {r2w['c+R']:.2f}",
-    ]
+        f"{np.median(np.linalg.norm(stack('c'), axis=1)):.2f}",
+        f"{(ew**2).sum() / ((e - e.mean(axis=0)) ** 2).sum():.0%}",
+        f"{slope(stack('c'), e):.2f} / {slope(stack('c', True), ew):.2f}",
+    ] + [f"{r2[k][0]:.2f} / {r2[k][1]:.2f}" for k in combos]
 
-    def predicted(i, t):  # A (c - c's episode mean) along the track: the within-episode centroid part
-        ok = np.isfinite(t["centroid"]).all(1) & np.isfinite(t["label"]).all(1)
-        c_t = t["centroid"] - t["label"]
-        c_t = c_t - np.nanmean(np.where(ok[:, None], c_t, np.nan), axis=0)
-        return np.where(ok[:, None], c_t @ A.T, 0.0)
+    def part(names):  # per track: the within-episode regression's prediction of e (0 outside its frames)
+        B = regress(X(names, True), ew)[1][:-1]
 
-    det_ok = {i: np.isfinite(t["det"]).all(1) for i, t in d["tracks"].items()}
+        def f(t):
+            ok = t["ok"]
+            x = np.concatenate([t[k] for k in names], 1)
+            if not ok.any():
+                return np.zeros((len(x), 2))
+            return np.where(ok[:, None], x - x[ok].mean(axis=0), 0.0) @ B
+
+        return f
 
     def truth(t):
         return geometry.project(d["K"], d["T"], t["p_base"])[0]
 
-    def masked(i, uv):  # the frames the detector detected in (the benchmark's tracks)
-        return np.where(det_ok[i][:, None], uv, np.nan)
-
-    pose_row = [
-        name,
-        solve(d, lambda i, t: masked(i, t["det"])),
-        solve(d, lambda i, t: masked(i, truth(t) + predicted(i, t))),
-        solve(d, lambda i, t: masked(i, t["det"] - predicted(i, t))),
-        solve(d, lambda i, t: np.where(np.isfinite(t["label"]).all(1)[:, None], t["centroid"], np.nan)),
+    parts = {k: part(k) for k in (("c",), ("R",), ("view",), tuple(FEATURES))}
+    pose_row = [name, solve(d, lambda t: t["det"])]
+    pose_row += [solve(d, lambda t, f=f: t["det"] - f(t)) for f in parts.values()]
+    pose_row += [
+        solve(
+            d, lambda t: np.where(np.isfinite(t["det"]).all(1)[:, None], truth(t) + parts[tuple(FEATURES)](t), np.nan)
+        ),
+        solve(d, lambda t: np.where(t["ok"][:, None], t["centroid"], np.nan)),
     ]
     return reg_row, pose_row
 
@@ -225,21 +215,24 @@ def main():
     body = (
         f"Detector `{Path(ck).name}` ({det.cfg.steps} steps, {det.cfg.size} px); {time.process_time() - t0:.0f} s "
         "CPU. Per detection in view and confident: e = detection - label, c = visible gripper centroid - label "
-        "(stored px). R^2 and slopes: pooled / within episodes (each quantity minus its episode's mean).\n\n"
+        "(stored px). Each pair: pooled / within episodes (each quantity minus its episode's mean). Features: "
+        + "; ".join(f"{k}: {v}" for k, v in FEATURES.items())
+        + ".\n\n"
         + report.table(
             ["test set", "detections", "median \\|e\\| px", "median \\|c\\| px", "variance of e within episodes"]
-            + ["R^2 of e on c", "slope k of e on c", "R^2 on R_cam_ee", "R^2 on the label's (u, v)"]
-            + ["R^2 on c and R_cam_ee"],
+            + ["slope k of e on c"]
+            + [f"R^2 of e on {k}" for k in ("c", "R", "view", "uv", "grip", "all")],
             reg_rows,
         )
         + "\n\n"
         + report.table(
-            ["test set (20 episodes, K known)", "label + e (the detector)", "label + the centroid-predicted part"]
-            + ["label + the rest (e minus that part)", "the gripper centroid as the detection"],
+            ["test set (20 episodes, K known)", "the detector"]
+            + [f"minus the part {k} predicts" for k in ("c", "R", "view", "all")]
+            + ["label + the part all predict", "the gripper centroid as the detection"],
             pose_rows,
         )
-        + "\n\nThe centroid-predicted part is the within-episode regression of e on c applied to each track's "
-        "centroid offsets (fitted on the truth: a diagnosis, not a detector).\n"
+        + "\n\nA part is the within-episode regression of e on those features, applied to each track's features "
+        "minus their episode mean (fitted on the truth: a diagnosis, not a detector).\n"
     )
     report.emit(args, "analyse_calibrate_fixed", "`calibrate`: what the fixed-camera detector's error follows", body)
 
