@@ -75,7 +75,17 @@ GROUPS = (1, 5, 20)
 MW_VIEWS = dict(yaw_deg=30.0, pitch_deg=15.0, distance_frac=0.15, target_m=0.05, roll_deg=5.0)
 
 
-def metaworld_store(path: Path, tasks, episodes: int, cameras, args, drawn=False, mask=False) -> str:
+MW_CHUNK, RS_CHUNK = 3, 4  # training episodes per store (per task, per robot): a larger count adds stores
+
+
+def chunks(n: int, k: int) -> list[tuple[str, int | str]]:
+    """(cache name, ``episodes`` option) of the stores holding episodes 0..n-1 in chunks of ``k``: ``"k"``, ``k``
+    for the first, then ``"a-b"``, ``"a:b"``; episode i is the same in any chunk (generation is seeded by
+    index), so a larger count reuses the smaller count's stores."""
+    return [(str(b), b) if a == 0 else (f"{a}-{b}", f"{a}:{b}") for a in range(0, n, k) for b in [min(a + k, n)]]
+
+
+def metaworld_store(path: Path, tasks, episodes: int | str, cameras, args, drawn=False, mask=False) -> str:
     """Meta-world expert episodes of ``tasks``; ``drawn``: each fixed camera's view drawn per episode
     (``MW_VIEWS``); ``mask``: robot masks stored too (the same episodes and frames: generation is seeded)."""
     from e2data.converters import make_converter
@@ -120,7 +130,7 @@ def shared_camera_sim(block: int):
 
 
 def robosuite_store(
-    path: Path, robot: str, episodes: int, args, seed: int, block: int | None = None, mask: bool = False
+    path: Path, robot: str, episodes: int | str, args, seed: int, block: int | None = None, mask: bool = False
 ) -> str:
     """Lift with ``robot``, the agentview camera drawn per episode (``block`` None) or per block; ``mask``:
     robot masks stored too (the same episodes and frames: generation is seeded)."""
@@ -296,13 +306,15 @@ def main():
     mw = "".join(c[6:] or "0" for c in TRAIN_CAMERAS)
     drawn = args.mw_views == "drawn"
     tag = "-drawn" if drawn else ""
-    train = [metaworld_store(cache / f"mw-train-{args.train_episodes}-c{mw}{tag}.zarr", TRAIN_TASKS,
-                             args.train_episodes, TRAIN_CAMERAS, args, drawn=drawn)]  # fmt: skip
+    train = [
+        metaworld_store(cache / f"mw-train-{name}-c{mw}{tag}.zarr", TRAIN_TASKS, arg, TRAIN_CAMERAS, args, drawn=drawn)
+        for name, arg in chunks(args.train_episodes, MW_CHUNK)
+    ]
     train += [
-        robosuite_store(cache / f"rs-train-{r}-{args.robosuite_train_episodes}.zarr", r,
-                        args.robosuite_train_episodes, args, seed=1)
+        robosuite_store(cache / f"rs-train-{r}-{name}.zarr", r, arg, args, seed=1)
         for r in TRAIN_ROBOTS
-    ]  # fmt: skip
+        for name, arg in chunks(args.robosuite_train_episodes, RS_CHUNK)
+    ]
     mw_test = metaworld_store(cache / f"test-{args.test_episodes}.zarr", HELD_OUT_TASKS, args.test_episodes,
                               TEST_CAMERAS, args)  # fmt: skip
     n_rs = BLOCK * args.robosuite_blocks
