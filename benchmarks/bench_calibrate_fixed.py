@@ -23,7 +23,9 @@ focal error, the error of the groups that passed, and the same groups solved fro
 Gaussian noise of the detector's median error (what the pooled geometry allows without the detector's
 systematic error).
 
-Stores are generated once into ``--cache`` and reused, as is the detector. Run:
+Stores are generated once into ``--cache`` and reused (training stores in chunks of ``MW_CHUNK`` episodes per
+task and ``RS_CHUNK`` per robot: a larger count adds stores), as is the detector (``--checkpoint``, with its
+training's frame count and CPU time in a JSON file beside it). Run:
 ``python benchmarks/bench_calibrate_fixed.py [--size 96 --max-steps 50 --train-episodes 3 --test-episodes 4
 --robosuite-train-episodes 4 --robosuite-blocks 1 --steps 1500 --mw-views drawn] [--write-docs]``.
 """
@@ -31,6 +33,7 @@ Stores are generated once into ``--cache`` and reused, as is the detector. Run:
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -324,14 +327,18 @@ def main():
         args.checkpoint or cache / f"det-{args.train_episodes}-{args.robosuite_train_episodes}-{args.steps}{tag}.pt"
     )
     t0 = time.process_time()
+    trained = ck.with_suffix(".json")  # beside the checkpoint: what its training cost (frames, CPU s)
     if ck.exists():  # trained by an earlier run with these options
         det = detector.load(str(ck))
         summary = {"train_frames": None, "validation": det.cfg.validation}
+        if trained.exists():
+            summary.update(json.loads(trained.read_text()))
     else:
         opts = detector_train.TrainOptions(stores=train, size=args.size, steps=args.steps, threads=args.threads)
         det, summary = detector_train.train(opts)
         summary["cpu_s"] = time.process_time() - t0
         detector.save(str(ck), det.cfg, det.model)
+        trained.write_text(json.dumps({"train_frames": summary["train_frames"], "cpu_s": summary["cpu_s"]}))
 
     det_rows, cal_rows = [], []
     rng = np.random.default_rng(0)
