@@ -2,23 +2,23 @@
 three test sets, the error against the label, set beside the visible gripper's pixel centroid and the
 end-effector's orientation relative to the camera (docs/calibrate.md, "Where the error comes from").
 
-Per frame where the label is in view and the detection confident (``--min-confidence``), all in stored px:
+Per frame where the label is in view, the detection confident (``--min-confidence``) and the robot mask shows
+a gripper pixel: ``e`` = detection - label (stored px; the label: the end-effector point projected through
+the stored K and ``T_base_cam``), beside the ``FEATURES``: ``c`` = centroid of the frame's ``GRIPPER``
+pixels - label (px); ``R`` = ``R_cam_ee`` = ``R_base_cam^T R_base_ee`` (the end-effector's axes in camera
+axes); ``view``, the unit ray camera -> end-effector in the end-effector frame; ``uv``, the label; ``grip``,
+the gripper's openness.
 
-* ``e`` = detection - label (the label: the end-effector point projected through the stored K, ``T_base_cam``);
-* ``c`` = centroid of the frame's ``GRIPPER`` pixels of the robot mask - label (frames with no gripper pixel
-  are left out);
-* ``R_cam_ee`` = ``R_base_cam^T R_base_ee`` (the end-effector frame's axes in camera axes), and the label's
-  position in the image.
-
-Each is regressed on ``e`` by least squares with an intercept, two ways: *pooled* (every detection of the set)
-and *within episodes* (each quantity minus its episode's mean: the error that varies along each track, which
-``bench_calibrate_fixed``'s decomposition found to be what limits the pose). ``R^2`` is the share of the
-variance of ``e`` (both components together) the regression explains; ``k`` is the scalar least-squares slope
-of ``e`` on ``c`` (1: the detection follows the centroid's offset one to one). Then the set's 20-episode group
-is solved as the benchmark does (``pool.calibrate_group``, K known) from the label plus: the detector's error
-(the benchmark's case), the part of it that the within-episode centroid regression predicts, and the rest
-(the error with that part taken out: what a detector free of the centroid's bias would give, an oracle since
-the regression is fitted on the truth); and from the gripper centroid itself as the detection.
+``e`` is regressed on each feature (and on all) by least squares with an intercept, two ways: *pooled* (every
+detection of the set) and *within episodes* (each quantity minus its episode's mean: the error that varies
+along each track, which ``bench_calibrate_fixed``'s decomposition found to be what limits the pose). ``R^2``
+is the share of the variance of ``e`` (both components together) the regression explains; the slope is the
+scalar least-squares ``k`` of ``e`` on ``c`` (1: the detection follows the centroid's offset one to one).
+Then the set's 20-episode group is solved as the benchmark does (``pool.calibrate_group``, K known) from:
+the detections (the benchmark's number); the detections minus the part a within-episode regression predicts
+(on ``c``, ``R``, ``view`` or all: what a detector free of that dependence would give, an oracle since the
+regression is fitted on the truth); the true projections plus the part all features predict; and the
+gripper centroid itself as the detection.
 
 The test stores are the benchmark's, generated once more with robot masks (``-mask`` in the cache name; the
 generation is seeded, so frames, poses and labels equal the benchmark's, which the script checks on the
