@@ -23,7 +23,9 @@ focal error, the error of the groups that passed, and the same groups solved fro
 Gaussian noise of the detector's median error (what the pooled geometry allows without the detector's
 systematic error).
 
-Stores are generated once into ``--cache`` and reused, as is the detector. Run:
+Stores are generated once into ``--cache`` and reused (training stores in chunks of ``MW_CHUNK`` episodes per
+task and ``RS_CHUNK`` per robot: a larger count adds stores), as is the detector (``--checkpoint``, with its
+training's frame count and CPU time in a JSON file beside it). Run:
 ``python benchmarks/bench_calibrate_fixed.py [--size 96 --max-steps 50 --train-episodes 3 --test-episodes 4
 --robosuite-train-episodes 4 --robosuite-blocks 1 --steps 1500 --mw-views drawn] [--write-docs]``.
 """
@@ -31,6 +33,7 @@ Stores are generated once into ``--cache`` and reused, as is the detector. Run:
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -75,9 +78,19 @@ GROUPS = (1, 5, 20)
 MW_VIEWS = dict(yaw_deg=30.0, pitch_deg=15.0, distance_frac=0.15, target_m=0.05, roll_deg=5.0)
 
 
-def metaworld_store(path: Path, tasks, episodes: int, cameras, args, drawn=False) -> str:
+MW_CHUNK, RS_CHUNK = 3, 4  # training episodes per store (per task, per robot): a larger count adds stores
+
+
+def chunks(n: int, k: int) -> list[tuple[str, int | str]]:
+    """(cache name, ``episodes`` option) of the stores holding episodes 0..n-1 in chunks of ``k``: ``"k"``, ``k``
+    for the first, then ``"a-b"``, ``"a:b"``; episode i is the same in any chunk (generation is seeded by
+    index), so a larger count reuses the smaller count's stores."""
+    return [(str(b), b) if a == 0 else (f"{a}-{b}", f"{a}:{b}") for a in range(0, n, k) for b in [min(a + k, n)]]
+
+
+def metaworld_store(path: Path, tasks, episodes: int | str, cameras, args, drawn=False, mask=False) -> str:
     """Meta-world expert episodes of ``tasks``; ``drawn``: each fixed camera's view drawn per episode
-    (``MW_VIEWS``)."""
+    (``MW_VIEWS``); ``mask``: robot masks stored too (the same episodes and frames: generation is seeded)."""
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
     from e2data.sim.metaworld import MetaworldSim
@@ -86,12 +99,12 @@ def metaworld_store(path: Path, tasks, episodes: int, cameras, args, drawn=False
     if not path.exists():
         conv = make_converter(
             "metaworld", tasks=list(tasks), episodes=episodes, cameras=list(cameras), size=args.size,
-            max_steps=args.max_steps,
+            max_steps=args.max_steps, robot_mask=mask,
         )  # fmt: skip
         if drawn:
             o = conv.options
             conv._make_env = lambda task: MetaworldSim(
-                task, cameras=o["cameras"], size=o["size"], seed=o["seed"], upright=o["upright"],
+                task, cameras=o["cameras"], size=o["size"], seed=o["seed"], upright=o["upright"], robot_mask=mask,
                 randomize_cameras=CameraRandomization(**MW_VIEWS),
             )  # fmt: skip
         t0 = time.process_time()
@@ -119,18 +132,29 @@ def shared_camera_sim(block: int):
     return SharedCameraSim
 
 
-def robosuite_store(path: Path, robot: str, episodes: int, args, seed: int, block: int | None = None) -> str:
-    """Lift with ``robot``, the agentview camera drawn per episode (``block`` None) or per block."""
+def robosuite_store(
+    path: Path, robot: str, episodes: int | str, args, seed: int, block: int | None = None, mask: bool = False
+) -> str:
+    """Lift with ``robot``, the agentview camera drawn per episode (``block`` None) or per block; ``mask``:
+    robot masks stored too (the same episodes and frames: generation is seeded)."""
     from e2data.converters import make_converter
     from e2data.pipeline import run_conversion
     from e2data.sim.robosuite_env import CameraRandomization
 
     if not path.exists():
         opts = dict(generate=True, robot=robot, task="Lift", episodes=str(episodes), cameras=["agentview"])
+        if mask:
+            opts["robot_mask"] = True
         conv = make_converter("robosuite", **opts, size=args.size, randomize_camera=True, seed=seed)
         if block:
             conv._env = shared_camera_sim(block)(
-                "Lift", robot, cameras=["agentview"], size=args.size, seed=seed, randomize=CameraRandomization()
+                "Lift",
+                robot,
+                cameras=["agentview"],
+                size=args.size,
+                seed=seed,
+                randomize=CameraRandomization(),
+                robot_mask=mask,
             )
         t0 = time.process_time()
         rep = run_conversion(conv, str(path))
@@ -275,6 +299,9 @@ def main():
         help="Meta-world training views: drawn per episode around the MJCF's (MW_VIEWS), or the MJCF's.",
     )
     ap.add_argument("--cache", default="/tmp/e2data-bench-calibrate-fixed")
+    ap.add_argument(
+        "--checkpoint", help="The detector: read when it exists, else trained and saved there (default: in --cache)."
+    )
     report.add_argument(ap)
     args = ap.parse_args()
     cache = Path(args.cache) / f"s{args.size}-m{args.max_steps}"
@@ -282,28 +309,36 @@ def main():
     mw = "".join(c[6:] or "0" for c in TRAIN_CAMERAS)
     drawn = args.mw_views == "drawn"
     tag = "-drawn" if drawn else ""
-    train = [metaworld_store(cache / f"mw-train-{args.train_episodes}-c{mw}{tag}.zarr", TRAIN_TASKS,
-                             args.train_episodes, TRAIN_CAMERAS, args, drawn=drawn)]  # fmt: skip
+    train = [
+        metaworld_store(cache / f"mw-train-{name}-c{mw}{tag}.zarr", TRAIN_TASKS, arg, TRAIN_CAMERAS, args, drawn=drawn)
+        for name, arg in chunks(args.train_episodes, MW_CHUNK)
+    ]
     train += [
-        robosuite_store(cache / f"rs-train-{r}-{args.robosuite_train_episodes}.zarr", r,
-                        args.robosuite_train_episodes, args, seed=1)
+        robosuite_store(cache / f"rs-train-{r}-{name}.zarr", r, arg, args, seed=1)
         for r in TRAIN_ROBOTS
-    ]  # fmt: skip
+        for name, arg in chunks(args.robosuite_train_episodes, RS_CHUNK)
+    ]
     mw_test = metaworld_store(cache / f"test-{args.test_episodes}.zarr", HELD_OUT_TASKS, args.test_episodes,
                               TEST_CAMERAS, args)  # fmt: skip
     n_rs = BLOCK * args.robosuite_blocks
     rs_test = robosuite_store(cache / f"rs-test-{TEST_ROBOT}-{n_rs}.zarr", TEST_ROBOT, n_rs, args, seed=2, block=BLOCK)
 
-    ck = cache / f"det-{args.train_episodes}-{args.robosuite_train_episodes}-{args.steps}{tag}.pt"
+    ck = Path(
+        args.checkpoint or cache / f"det-{args.train_episodes}-{args.robosuite_train_episodes}-{args.steps}{tag}.pt"
+    )
     t0 = time.process_time()
+    trained = ck.with_suffix(".json")  # beside the checkpoint: what its training cost (frames, CPU s)
     if ck.exists():  # trained by an earlier run with these options
         det = detector.load(str(ck))
         summary = {"train_frames": None, "validation": det.cfg.validation}
+        if trained.exists():
+            summary.update(json.loads(trained.read_text()))
     else:
         opts = detector_train.TrainOptions(stores=train, size=args.size, steps=args.steps, threads=args.threads)
         det, summary = detector_train.train(opts)
         summary["cpu_s"] = time.process_time() - t0
         detector.save(str(ck), det.cfg, det.model)
+        trained.write_text(json.dumps({"train_frames": summary["train_frames"], "cpu_s": summary["cpu_s"]}))
 
     det_rows, cal_rows = [], []
     rng = np.random.default_rng(0)
