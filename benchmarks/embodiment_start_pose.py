@@ -37,6 +37,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import embodiment_transfer_table as et  # noqa: E402
+from report import add_argument, emit  # noqa: E402  (benchmarks/report.py)
 
 SOURCE, TARGET = "UR5e", "Kinova3"
 CHUNK = 10
@@ -127,11 +128,7 @@ def table(args) -> str:
         work = Path(args.work)
 
         def count(path: Path) -> str:
-            r = et.read_json(path / "results.json")
-            if not r:
-                return "not run"
-            s = r["successes_by_episode"][: args.episodes]
-            return f"{sum(s)}/{len(s)}"
+            return et.cell_text(et.read_json(path / "results.json"), args.episodes)
 
         rows.append(
             f"| {name} | {count(work / f'eval-{name}-frames')} | {count(work / f'startpose-{name}-ur5e-from-kinova3')}"
@@ -148,6 +145,7 @@ def main(argv=None) -> None:
     ap.add_argument("--settle-steps", type=int, default=60, help="At most this many OSC steps to the start pose.")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--report-only", action="store_true")
+    add_argument(ap)
     args = ap.parse_args(argv)
     if not args.report_only:
         jobs = [(args, run, r, s) for run in args.runs.split(",") for r, s in ((SOURCE, TARGET), (TARGET, SOURCE))]
@@ -164,7 +162,12 @@ def main(argv=None) -> None:
                 f"{r['cell']}: {r['successes']}/{r['episodes']}, start moved by {moved:.0f} mm, settle error median "
                 f"{np.median(err[:, 0]) * 1000:.1f} mm / {np.median(err[:, 1]):.1f} deg, {r['cpu_s']} CPU-s"
             )
-    print(table(args))
+    note = (
+        f"Cells: successes/episodes (95 % Wilson interval), {args.episodes} episodes each, simulator seed 1, the "
+        "frames changed as in embodiment_transfer.py's zero-shot cell. The own-start columns are that table's cells "
+        "of the same runs (UR5e with the frames changed; zero-shot)."
+    )
+    emit(args, "embodiment_start_pose", "Embodiment transfer: start pose against arm", table(args) + "\n\n" + note)
     print(json.dumps({"runs": args.runs, "episodes": args.episodes}))
 
 
