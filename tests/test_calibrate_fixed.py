@@ -117,12 +117,25 @@ def test_label_check_passes_the_true_calibration_and_refuses_wrong_ones(metaworl
     smp = gather(TrainOptions(stores=[str(metaworld_store)], cameras=["corner"], size=64, frames_per_episode=60))
     (check,) = smp.checks
     assert check["ok"] and check["method"] == "motion", check
-    assert check["score"] >= labels.MIN_SCORE and check["score"] >= check["chance"] + labels.MIN_LIFT
+    assert check["score"] - check["chance"] >= labels.required_lift(check["chance"], check["pairs"])
     assert smp.visible.mean() > 0.9 and np.isfinite(smp.uv[smp.visible]).all()
     for change in (rows_flipped, principal_point_at_origin, transposed, inverted):
         path = _with_calibration(metaworld_store, tmp_path / f"{change.__name__}.zarr", change)
         with pytest.raises(E2DataError, match="camera corner: its stored calibration does not put the end-effector"):
             gather(TrainOptions(stores=[path], cameras=["corner"], size=64, frames_per_episode=60))
+
+
+def test_motion_check_measures_its_lift_against_chance():
+    """The motion check asks for a score clearly above its chance level, not for a fixed score: right labels
+    of a small hand seen from far away follow it in few moves, but far more often than chance; a lift that a
+    few moves could give by luck does not pass."""
+    check = labels.LabelCheck
+    assert check("motion", 0.23, 0.06, 422).ok  # Meta-world corner2, a drawn view at 128 px
+    assert check("motion", 0.81, 0.43, 21).ok  # the real renders of the test above
+    assert not check("motion", 0.45, 0.30, 12).ok  # 0.15 over chance in 12 moves: within 3 standard errors
+    assert not check("motion", 0.08, 0.01, 2000).ok  # significant, but under MIN_LIFT
+    assert not check("motion", 0.9, 0.1, labels.MIN_PAIRS - 1).ok  # too few moves
+    assert not check("motion", 0.0, 0.02, 21).ok  # the flipped K of the test above
 
 
 def test_metaworld_drawn_views_keep_the_end_effector_on_the_gripper():

@@ -25,9 +25,12 @@ inverted) teaches the detector the wrong place, so every (store, camera) is chec
   do as chance: the arm and a large gripper beside the end-effector point follow it too, and the point
   itself, between the fingers, often shows the background through them.)
 
-``ok`` needs ``score >= MIN_SCORE`` and ``score >= chance + MIN_LIFT`` over ``MIN_PAIRS`` moves (the mask
-check: ``score >= MIN_MASK_SCORE``). It catches gross errors, not pixels. Cost: a few resized frames per
-episode, no network.
+``ok`` needs ``MIN_PAIRS`` moves and a score above chance by ``MIN_LIFT`` and by ``MIN_Z`` binomial standard
+errors at the chance level (``required_lift``): the lift is measured against chance, because the score of right
+labels depends on how large the hand looks (Meta-world's small hand in a view drawn far away: 23 % against 6 %
+by chance over 422 moves), while wrong ones score at chance or below (0-2 % for the flipped and misplaced K of
+the tests; a transposed or inverted pose puts no label in view). The mask check needs ``score >=
+MIN_MASK_SCORE``. It catches gross errors, not pixels. Cost: a few resized frames per episode, no network.
 """
 
 from __future__ import annotations
@@ -42,8 +45,8 @@ GRIPPER = 2  # robot_mask label of the gripper (schemas/v3.json: 0 scene, 1 arm,
 UNLABELLED = 255  # robot_mask's fill value: no label
 MASK_RADIUS = 2  # px at the stored resolution
 BETWEEN_FRACTION = 0.1  # reach of the "between the fingers" rule, a share of the image's larger side
-MIN_SCORE = 0.3
-MIN_LIFT = 0.2
+MIN_LIFT = 0.1  # score - chance, at least
+MIN_Z = 3.0  # ... and at least this many standard errors of a binomial at the chance level over the moves
 MIN_PAIRS = 10
 SHUFFLES = 8  # reassignments of the labels to other pairs at which the chance level of the motion check is measured
 MIN_MASK_SCORE = 0.5  # the gripper may be occluded in some frames
@@ -113,7 +116,7 @@ class LabelCheck:
     def ok(self) -> bool:
         if self.method == "mask":
             return self.pairs > 0 and self.score >= MIN_MASK_SCORE
-        return self.pairs >= MIN_PAIRS and self.score >= MIN_SCORE and self.score >= self.chance + MIN_LIFT
+        return self.pairs >= MIN_PAIRS and self.score - self.chance >= required_lift(self.chance, self.pairs)
 
     def describe(self) -> str:
         if self.method == "mask":
@@ -122,6 +125,13 @@ class LabelCheck:
             f"the image at the label follows the end-effector in {self.score:.0%} of {self.pairs} moves "
             f"({self.chance:.0%} with the labels of other moves)"
         )
+
+
+def required_lift(chance: float, pairs: int) -> float:
+    """How far above ``chance`` the motion check's score must lie over ``pairs`` moves: ``MIN_LIFT``, or
+    ``MIN_Z`` standard errors of a binomial at the chance level (never below that of one move in ``pairs``)."""
+    p = min(max(chance, 1.0 / max(pairs, 1)), 1.0)
+    return max(MIN_LIFT, MIN_Z * float(np.sqrt(p * (1.0 - p) / max(pairs, 1))))
 
 
 def _patch(img: np.ndarray, uv: np.ndarray, r: int) -> np.ndarray:
