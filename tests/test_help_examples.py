@@ -130,6 +130,7 @@ BEFORE = {
     "eval#0": [TRAIN],  # --checkpoint runs/reach: the run of the train example
     "train#1": [TRAIN],  # --init runs/reach: the run of the first train example
     "merge#0": [_three_stores],
+    "merge#1": [_three_stores],
     "convert maniskill#0": [_h5],
     "convert robosuite#0": [_demo],
     "convert maniskill#1": [_maniskill_rlds],

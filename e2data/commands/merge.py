@@ -10,7 +10,11 @@ from .common import console, json_option, out, progress_bar, user_errors
 
 
 def register(app: typer.Typer) -> None:
-    app.command("merge", epilog="Example: e2data merge --out mix.zarr droid.zarr maniskill.zarr metaworld.zarr")(merge)
+    app.command(
+        "merge",
+        epilog="Example: e2data merge --out mix.zarr droid.zarr maniskill.zarr metaworld.zarr | e2data merge --copy "
+        "--out mix.zarr droid.zarr metaworld.zarr  (a self-contained store: frames and video GOPs copied as stored)",
+    )(merge)
 
 
 @user_errors

@@ -336,3 +336,22 @@ _IOV_MAX = os.sysconf("SC_IOV_MAX") if hasattr(os, "sysconf") else 1024
 
 def _with_crc32c(data) -> bytes:
     return b"".join((data, struct.pack("<I", google_crc32c.value(data))))  # one copy of the chunk, not two
+
+
+def write_all(
+    writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]],
+    clock,
+    pending: Pending | None = None,
+) -> None:
+    """Write each ``data`` at row (byte) ``at`` of its array, all arrays at once: the chunks are encoded here
+    (nothing is read back) and stored together, with the metadata of the arrays that grow (``store_writes``).
+    The appenders move on only once every write is stored. ``clock`` (the writer's ``profiling.clock()``) is
+    charged the phases encode and files. ``pending`` (a durable writer's) records the files for the commit's
+    flush (those of a failed write too: every replacement recorded is whole, and rows past the committed end are
+    invisible)."""
+    staged = [appender.stage(at, data) for appender, at, data in writes]
+    clock.lap("encode")
+    store_writes([w for s in staged for w in s.writes], pending)
+    clock.lap("files")
+    for s in staged:
+        s.appender.advance(s)

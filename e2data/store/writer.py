@@ -38,7 +38,7 @@ from ..episode import Episode, Parent
 from ..schemas import optional_fields
 from ..selection import ID_LENGTH
 from ..targets import TargetSpec, compute_targets, future_indices, gripper_for_targets
-from .append import ByteAppender, ChunkAppender, Put, store_writes
+from .append import ByteAppender, ChunkAppender, Put, store_writes, write_all
 from .arrays import create_group
 from .arrays import specs as array_specs
 from .commits import Commits
@@ -405,7 +405,7 @@ class StoreWriter:
         clock.lap("rows")
         writes = [(seg.appenders[path], start, data) for path, data in rows.items()]
         writes += [(seg.appenders[f"cameras/{c}/frames"], byte0, data) for c, (byte0, data) in frame_bytes.items()]
-        _write_all(writes, clock, self._commits.pending)
+        write_all(writes, clock, self._commits.pending)
         nbytes = sum(data.nbytes for data in rows.values()) + sum(
             frame_ends[c] - byte0 for c, (byte0, _) in frame_bytes.items()
         )
@@ -437,22 +437,3 @@ class StoreWriter:
         self._commits.publish(wait)
         clock.lap("commit")
         return record
-
-
-def _write_all(
-    writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]],
-    clock=None,
-    pending: Pending | None = None,
-) -> None:
-    """Write each ``data`` at row (byte) ``at`` of its array, all arrays at once: the chunks are encoded here
-    (nothing is read back) and stored together, with the metadata of the arrays that grow (``store_writes``).
-    The appenders move on only once every write is stored. ``clock`` (``profiling.clock()``) is charged the
-    phases encode and files. ``pending`` (a durable writer's) records the files for the commit's flush (those
-    of a failed write too: every replacement recorded is whole, and rows past the committed end are invisible)."""
-    clock = clock or profiling.clock()
-    staged = [appender.stage(at, data) for appender, at, data in writes]
-    clock.lap("encode")
-    store_writes([w for s in staged for w in s.writes], pending)
-    clock.lap("files")
-    for s in staged:
-        s.appender.advance(s)
