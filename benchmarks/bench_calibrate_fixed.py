@@ -290,6 +290,7 @@ def main():
     ap.add_argument("--robosuite-train-episodes", type=int, default=4, help="Per training robot.")
     ap.add_argument("--robosuite-blocks", type=int, default=1, help="Test camera draws (20 episodes each).")
     ap.add_argument("--steps", type=int, default=1500, help="Detector training steps.")
+    ap.add_argument("--seed", type=int, default=0, help="Detector training seed.")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--min-confidence", type=float, default=0.5)
     ap.add_argument(
@@ -323,9 +324,9 @@ def main():
     n_rs = BLOCK * args.robosuite_blocks
     rs_test = robosuite_store(cache / f"rs-test-{TEST_ROBOT}-{n_rs}.zarr", TEST_ROBOT, n_rs, args, seed=2, block=BLOCK)
 
-    ck = Path(
-        args.checkpoint or cache / f"det-{args.train_episodes}-{args.robosuite_train_episodes}-{args.steps}{tag}.pt"
-    )
+    seed = f"-seed{args.seed}" if args.seed else ""
+    name = f"det-{args.train_episodes}-{args.robosuite_train_episodes}-{args.steps}{tag}{seed}.pt"
+    ck = Path(args.checkpoint or cache / name)
     t0 = time.process_time()
     trained = ck.with_suffix(".json")  # beside the checkpoint: what its training cost (frames, CPU s)
     if ck.exists():  # trained by an earlier run with these options
@@ -334,7 +335,9 @@ def main():
         if trained.exists():
             summary.update(json.loads(trained.read_text()))
     else:
-        opts = detector_train.TrainOptions(stores=train, size=args.size, steps=args.steps, threads=args.threads)
+        opts = detector_train.TrainOptions(
+            stores=train, size=args.size, steps=args.steps, seed=args.seed, threads=args.threads
+        )
         det, summary = detector_train.train(opts)
         summary["cpu_s"] = time.process_time() - t0
         detector.save(str(ck), det.cfg, det.model)
