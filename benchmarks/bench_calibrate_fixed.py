@@ -291,6 +291,9 @@ def main():
     ap.add_argument("--robosuite-blocks", type=int, default=1, help="Test camera draws (20 episodes each).")
     ap.add_argument("--steps", type=int, default=1500, help="Detector training steps.")
     ap.add_argument("--seed", type=int, default=0, help="Detector training seed.")
+    ap.add_argument(
+        "--coord-weight", type=float, default=detector_train.COORD_WEIGHT, help="Weight of the L1 coordinate loss."
+    )
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--min-confidence", type=float, default=0.5)
     ap.add_argument(
@@ -336,7 +339,12 @@ def main():
             summary.update(json.loads(trained.read_text()))
     else:
         opts = detector_train.TrainOptions(
-            stores=train, size=args.size, steps=args.steps, seed=args.seed, threads=args.threads
+            stores=train,
+            size=args.size,
+            steps=args.steps,
+            seed=args.seed,
+            threads=args.threads,
+            coord_weight=args.coord_weight,
         )
         det, summary = detector_train.train(opts)
         summary["cpu_s"] = time.process_time() - t0

@@ -206,3 +206,49 @@ def test_gripper_effort_convention_round_trips_and_closes_the_fingers():
                 obs, _ = sim.step(action_towards(pose, openness, pose, sim.action_scale))
             measured[openness] = sim.observe(obs).gripper
     assert measured[0.0] < measured[1.0] - 0.3, measured
+
+
+@pytest.mark.parametrize("drawn", [False, True])
+def test_a_point_renders_where_its_projection_lies(drawn):
+    """Sub-pixel check of K (focal, principal point at the pixel centre) and T_base_cam (upright turn and drawn
+    views included): a small sphere drawn into MuJoCo's scene at points across the workspace renders with its
+    centroid where ``geometry.project`` puts it (no shadow or reflection, so only the sphere's own pixels
+    change). A half-pixel principal-point slip, a focal length 1 % off or a mirrored axis fails."""
+    import mujoco
+
+    from e2data.sim.robosuite_env import CameraRandomization
+
+    S, cams = 256, ["corner", "corner2", "corner3"]
+    ranges = CameraRandomization(yaw_deg=30.0, pitch_deg=15.0, distance_frac=0.15, target_m=0.05, roll_deg=5.0)
+    rng = np.random.default_rng(0)
+    with MetaworldSim("reach-v3", cameras=cams, size=S, randomize_cameras=ranges if drawn else None) as sim:
+        sim.reset(0)
+        r = sim.renderer
+        for cam in cams:
+            K, T = sim.K[cam], sim.camera_pose(cam)
+            errs, offsets = [], []
+            for _ in range(16):
+                p = np.array([rng.uniform(-0.3, 0.3), rng.uniform(0.45, 0.9), rng.uniform(0.1, 0.35)])
+                shots = []
+                for marker in (False, True):
+                    r.update_scene(sim.data, camera=sim.camera_ids[cam])
+                    r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = r.scene.flags[
+                        mujoco.mjtRndFlag.mjRND_REFLECTION
+                    ] = 0
+                    if marker:
+                        g = r.scene.geoms[r.scene.ngeom]
+                        size, rgba = np.array([0.02, 0.0, 0.0]), np.array([1.0, 0.0, 1.0, 1.0], np.float32)
+                        mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_SPHERE, size, p, np.eye(3).ravel(), rgba)
+                        r.scene.ngeom += 1
+                    shots.append(sim.orient(cam, r.render()).astype(int))
+                vs, us = np.nonzero(np.abs(shots[1] - shots[0]).sum(-1) > 30)
+                uv, z = geometry.project(K, T, p[None])
+                if len(us) < 10 or z[0] <= 0:
+                    continue  # hidden behind the arm or out of view
+                errs.append([us.mean() - uv[0, 0], vs.mean() - uv[0, 1]])
+                offsets.append(uv[0] - K[:2, 2])
+            errs, offsets = np.array(errs), np.array(offsets)
+            assert len(errs) >= 8, cam
+            assert np.median(np.linalg.norm(errs, axis=1)) < 0.25, (cam, errs)
+            scale = np.sum(errs * offsets) / np.sum(offsets**2)  # the renders' scale about the principal point - 1
+            assert abs(scale) < 0.004, (cam, scale)

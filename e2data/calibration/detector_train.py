@@ -41,6 +41,7 @@ class TrainOptions:
     seed: int = 0
     frames_per_episode: int = 60
     threads: int | None = None
+    coord_weight: float = COORD_WEIGHT
 
 
 @dataclass
@@ -233,7 +234,7 @@ def train(
         loss = -(target * torch.log_softmax(logits, 1)).sum(1).mean()
         if vis.any():
             pred, _ = decode(logits[vis], opts.size)
-            loss = loss + COORD_WEIGHT * (pred - uv[vis]).abs().sum(1).mean()
+            loss = loss + opts.coord_weight * (pred - uv[vis]).abs().sum(1).mean()
         optim.zero_grad(set_to_none=True)
         loss.backward()
         optim.step()
