@@ -209,10 +209,21 @@ def gate_name(message: str) -> str:
     return message[:30]
 
 
+def track_scale(spread) -> float:
+    """How much larger the detected tracks are than the true ones, within episodes: the least-squares ``k`` of
+    the error on the label, both minus their episode's mean (``e ~ k x``; < 0: the detections shrink each track
+    towards its middle)."""
+    if not spread:
+        return float("nan")
+    x, e = (np.concatenate(a) for a in zip(*spread))
+    return float((x * e).sum() / (x * x).sum())
+
+
 def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
     """Detector rows and calibration rows of one test set: ``blocks`` lists of episode indices sharing one
     fixed camera."""
     tracks, oracle_noise, truth_of, errs, vecs, errs_noflip, hit, K = {}, {}, {}, [], [], [], [], None
+    spread = []
     plain = detector.Detector(detector.DetectorConfig(**{**det.cfg.__dict__, "flip": False}), det.model)
     for i in [i for b in blocks for i in b]:
         ep = s.episode(i)
@@ -223,6 +234,9 @@ def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
         ok = conf >= args.min_confidence
         errs.append(np.linalg.norm(uv - uv_true, axis=1)[in_view & ok])
         vecs.append((uv - uv_true)[in_view & ok])
+        if (in_view & ok).sum() > 2:  # the track and its error, each minus its episode's mean
+            x, e_ep = uv_true[in_view & ok], (uv - uv_true)[in_view & ok]
+            spread.append((x - x.mean(axis=0), e_ep - e_ep.mean(axis=0)))
         errs_noflip.append(np.linalg.norm(uv0 - uv_true, axis=1)[in_view & (conf0 >= args.min_confidence)])
         hit.append(ok[in_view])
         tracks[i] = pool.Track(i, ep.ee_pose[:, :3, 3], np.where(ok[:, None], uv, np.nan))
@@ -237,6 +251,7 @@ def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
             f"{v[:, 0].mean():+.2f}, {v[:, 1].mean():+.2f}",
         ]
         + [f"{np.median(e0):.2f} / {np.percentile(e0, 90):.2f}", f"{np.concatenate(hit).mean():.0%}"]
+        + [f"{track_scale(spread):+.1%}"]
     )
     bias = det.systematic_px(W)
     sigma = float(np.median(e)) / np.sqrt(2 * np.log(2))  # 2D Gaussian noise with the detector's median error
@@ -250,6 +265,7 @@ def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
             continue
         for estimate in (False, True):
             rot, tr, foc, ok_err, o_rot, o_tr, o_foc, refused = [], [], [], [], [], [], [], Counter()
+            depth = []  # the camera centre's error along the true optical axis (mm; < 0: placed farther back)
             for g in groups:
                 truth = truth_of[g[0]]
                 o = pool.calibrate_group([oracle[i] for i in g], K, W, H, estimate, Gates(), "oracle", bias)
@@ -265,6 +281,7 @@ def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
                     a, b = err(r.T_base_cam, truth)
                     rot.append(a)
                     tr.append(b)
+                    depth.append(float(truth[:3, 2] @ (r.T_base_cam[:3, 3] - truth[:3, 3])) * 1000.0)
                     foc.append(abs(r.K[0, 0] / K[0, 0] - 1) * 100)
                     if r.ok:
                         ok_err.append((a, b, foc[-1]))
@@ -277,7 +294,7 @@ def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
             cal_rows.append(
                 [name, n, "estimated" if estimate else "known", f"{passed}/{len(groups)}"]
                 + [", ".join(f"{k} {m}" for k, m in refused.most_common(2)) or "-"]
-                + [med(rot), med(tr, ".1f"), med(foc, ".1f") if estimate else "-", ok_s, oracle_s]
+                + [med(rot), med(tr, ".1f"), med(depth, "+.1f"), med(foc, ".1f") if estimate else "-", ok_s, oracle_s]
             )
 
 
@@ -375,17 +392,21 @@ def main():
         f"steps) and robosuite Lift with {TEST_ROBOT} ({n_rs} episodes, one agentview draw per {BLOCK}).\n\n"
         + report.table(
             ["test set", "frames", "median / p90 px", "mean error (u, v) px", "without the flip: median / p90 px"]
-            + ["detected"],
+            + ["detected", "track scale error within episodes"],
             det_rows,
         )
         + "\n\n"
         + report.table(
             ["test set", "episodes pooled", "focal", "groups passing the gates", "refused by"]
-            + ["rotation error deg", "translation error mm", "focal error %", "worst passed: deg / mm (/ focal)"]
+            + ["rotation error deg", "translation error mm", "of it along the optical axis mm", "focal error %"]
+            + ["worst passed: deg / mm (/ focal)"]
             + ["exact projections + noise: deg / mm (/ focal)"],
             cal_rows,
         )
         + "\n\nErrors are medians over every group that produced a pose (passed or refused by the gates); "
+        "'Along the optical axis': the signed median of the camera centre's error along its true viewing direction "
+        "(< 0: placed farther back). 'Track scale error': the within-episode least-squares k of the detection error "
+        "on the label (each minus its episode's mean; < 0: the detected tracks are smaller than the true ones). "
         "'worst passed' is the largest error among the groups the gates passed. The last column solves the same "
         "groups from the true projections with Gaussian noise of the detector's median error: what the pooled "
         "geometry allows without the detector's systematic error.\n"
