@@ -46,7 +46,8 @@ def synthesise(path: str, episodes: int, steps: int = 2) -> None:
     """A store of ``episodes`` tiny episodes in the real layout (see the module docstring)."""
     from synthetic import synthetic_episode
 
-    from e2data.store.writer import RunInfo, StoreWriter, _signature, _write_all
+    from e2data.store.append import write_all as _write_all
+    from e2data.store.writer import RunInfo, StoreWriter, _signature
 
     template = synthetic_episode(T=steps, seed=0, cams=("front",), source_id="template")
     template.normalise()

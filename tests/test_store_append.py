@@ -8,8 +8,8 @@ import pytest
 import zarr
 
 from e2data.store.append import ByteAppender, ChunkAppender
+from e2data.store.append import write_all as _write_all
 from e2data.store.arrays import specs
-from e2data.store.writer import _write_all
 
 sys.path.insert(0, str(Path(__file__).parent))
 from s3_server import serving  # noqa: E402

@@ -40,6 +40,7 @@ from zarr.core.buffer import default_buffer_prototype
 from zarr.core.sync import sync
 from zarr.storage import LocalStore, StorePath
 
+from .. import profiling
 from .durable import Pending
 
 
@@ -340,7 +341,7 @@ def _with_crc32c(data) -> bytes:
 
 def write_all(
     writes: list[tuple[ChunkAppender | ByteAppender, int, np.ndarray | list]],
-    clock,
+    clock=None,
     pending: Pending | None = None,
 ) -> None:
     """Write each ``data`` at row (byte) ``at`` of its array, all arrays at once: the chunks are encoded here
@@ -349,6 +350,7 @@ def write_all(
     charged the phases encode and files. ``pending`` (a durable writer's) records the files for the commit's
     flush (those of a failed write too: every replacement recorded is whole, and rows past the committed end are
     invisible)."""
+    clock = clock or profiling.clock()
     staged = [appender.stage(at, data) for appender, at, data in writes]
     clock.lap("encode")
     store_writes([w for s in staged for w in s.writes], pending)
