@@ -25,9 +25,12 @@ systematic error).
 
 Stores are generated once into ``--cache`` and reused (training stores in chunks of ``MW_CHUNK`` episodes per
 task and ``RS_CHUNK`` per robot: a larger count adds stores), as is the detector (``--checkpoint``, with its
-training's frame count and CPU time in a JSON file beside it). Run:
-``python benchmarks/bench_calibrate_fixed.py [--size 96 --max-steps 50 --train-episodes 3 --test-episodes 4
---robosuite-train-episodes 4 --robosuite-blocks 1 --steps 1500 --mw-views drawn] [--write-docs]``.
+training's frame count and CPU time in a JSON file beside it). Run (the defaults; docs/calibrate.md's table:
+``--size 192 --train-episodes 6 --robosuite-train-episodes 8 --steps 3000 --coord-weight 0.5``, about 1.5
+CPU-hours):
+``python benchmarks/bench_calibrate_fixed.py [--size 96 --max-steps 50 --train-episodes 3 --test-episodes 12
+--robosuite-train-episodes 4 --robosuite-blocks 3 --steps 1500 --mw-views drawn --coord-weight 0.05 --seed 0]
+[--write-docs]``.
 """
 
 from __future__ import annotations
@@ -303,9 +306,9 @@ def main():
     ap.add_argument("--size", type=int, default=96, help="Render and network size (px).")
     ap.add_argument("--max-steps", type=int, default=50, help="Meta-world episode length.")
     ap.add_argument("--train-episodes", type=int, default=3, help="Per Meta-world training task.")
-    ap.add_argument("--test-episodes", type=int, default=4, help="Per held-out Meta-world task.")
+    ap.add_argument("--test-episodes", type=int, default=12, help="Per held-out Meta-world task.")
     ap.add_argument("--robosuite-train-episodes", type=int, default=4, help="Per training robot.")
-    ap.add_argument("--robosuite-blocks", type=int, default=1, help="Test camera draws (20 episodes each).")
+    ap.add_argument("--robosuite-blocks", type=int, default=3, help="Test camera draws (20 episodes each).")
     ap.add_argument("--steps", type=int, default=1500, help="Detector training steps.")
     ap.add_argument("--seed", type=int, default=0, help="Detector training seed.")
     ap.add_argument(
