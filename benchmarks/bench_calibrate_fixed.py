@@ -212,21 +212,11 @@ def gate_name(message: str) -> str:
     return message[:30]
 
 
-def track_scale(spread) -> float:
-    """How much larger the detected tracks are than the true ones, within episodes: the least-squares ``k`` of
-    the error on the label, both minus their episode's mean (``e ~ k x``; < 0: the detections shrink each track
-    towards its middle)."""
-    if not spread:
-        return float("nan")
-    x, e = (np.concatenate(a) for a in zip(*spread))
-    return float((x * e).sum() / (x * x).sum())
-
-
 def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
     """Detector rows and calibration rows of one test set: ``blocks`` lists of episode indices sharing one
     fixed camera."""
     tracks, oracle_noise, truth_of, errs, vecs, errs_noflip, hit, K = {}, {}, {}, [], [], [], [], None
-    spread = []
+    spread = ([], [], [])  # detected and true uv, episode, of the visible frames (track_scale)
     plain = detector.Detector(detector.DetectorConfig(**{**det.cfg.__dict__, "flip": False}), det.model)
     for i in [i for b in blocks for i in b]:
         ep = s.episode(i)
@@ -237,9 +227,8 @@ def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
         ok = conf >= args.min_confidence
         errs.append(np.linalg.norm(uv - uv_true, axis=1)[in_view & ok])
         vecs.append((uv - uv_true)[in_view & ok])
-        if (in_view & ok).sum() > 2:  # the track and its error, each minus its episode's mean
-            x, e_ep = uv_true[in_view & ok], (uv - uv_true)[in_view & ok]
-            spread.append((x - x.mean(axis=0), e_ep - e_ep.mean(axis=0)))
+        for part, a in zip(spread, (uv[in_view & ok], uv_true[in_view & ok], np.full((in_view & ok).sum(), i))):
+            part.append(a)
         errs_noflip.append(np.linalg.norm(uv0 - uv_true, axis=1)[in_view & (conf0 >= args.min_confidence)])
         hit.append(ok[in_view])
         tracks[i] = pool.Track(i, ep.ee_pose[:, :3, 3], np.where(ok[:, None], uv, np.nan))
@@ -254,9 +243,9 @@ def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
             f"{v[:, 0].mean():+.2f}, {v[:, 1].mean():+.2f}",
         ]
         + [f"{np.median(e0):.2f} / {np.percentile(e0, 90):.2f}", f"{np.concatenate(hit).mean():.0%}"]
-        + [f"{track_scale(spread):+.1%}"]
+        + [f"{detector_train.track_scale(*(np.concatenate(p) for p in spread))[0]:+.1%}"]
     )
-    bias = det.systematic_px(W)
+    bias, scale = det.systematic(W)
     sigma = float(np.median(e)) / np.sqrt(2 * np.log(2))  # 2D Gaussian noise with the detector's median error
     oracle = {}
     for i, t in tracks.items():
@@ -271,13 +260,15 @@ def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
             depth = []  # the camera centre's error along the true optical axis (mm; < 0: placed farther back)
             for g in groups:
                 truth = truth_of[g[0]]
-                o = pool.calibrate_group([oracle[i] for i in g], K, W, H, estimate, Gates(), "oracle", bias)
+                o = pool.calibrate_group([oracle[i] for i in g], K, W, H, estimate, Gates(), "oracle", bias, scale)
                 if o.T_base_cam is not None:
                     a, b = err(o.T_base_cam, truth)
                     o_rot.append(a)
                     o_tr.append(b)
                     o_foc.append(abs(o.K[0, 0] / K[0, 0] - 1) * 100)
-                r = pool.calibrate_group([tracks[i] for i in g], K, W, H, estimate, Gates(), f"{name}-{g[0]}", bias)
+                r = pool.calibrate_group(
+                    [tracks[i] for i in g], K, W, H, estimate, Gates(), f"{name}-{g[0]}", bias, scale
+                )
                 if not r.ok:
                     refused[gate_name(r.message)] += 1
                 if r.T_base_cam is not None:

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 import e2data
 from e2data import geometry
-from e2data.calibration import labels, pool, synthetic
+from e2data.calibration import labels, pnp, pool, synthetic
 from e2data.calibration.gates import Gates
 from e2data.cli import app
 from e2data.errors import E2DataError
@@ -353,6 +353,66 @@ def test_pooled_focal_length_wrong_is_refused_and_estimated_is_recovered():
     assert rot < 0.2 and tr < 5.0, (rot, tr)
     good = pool.calibrate_group(tracks, K_FRONT, 320, 240, False, Gates(), "scene-a")
     assert good.ok and abs(good.focal_check["detections_px"] / K_FRONT[0, 0] - 1) < 0.01
+
+
+def _shrunk(tracks, k):
+    """The exact projections of ``tracks``, each scaled by ``1 + k`` about its own mean (k < 0: shrunk), as a
+    detector that reads every track smaller than it is."""
+    out = []
+    for t in tracks:
+        uv = geometry.project(K_FRONT, T_FRONT, t.p_base)[0]
+        out.append(pool.Track(t.episode, t.p_base, uv + k * (uv - uv.mean(axis=0))))
+    return out
+
+
+def test_track_scale_is_the_within_track_least_squares_scale():
+    from e2data.calibration.detector_train import track_scale
+
+    rng = np.random.default_rng(0)
+    true = rng.uniform(0, 100, (60, 2))
+    track = np.repeat([0, 1, 2], 20)
+    offset = rng.normal(0, 3, (3, 2))[track]  # one bias per track: not a scale
+    pred = true + offset.copy()
+    for t in range(3):
+        m = track == t
+        pred[m] += -0.04 * (true[m] - true[m].mean(axis=0))
+    k, n = track_scale(pred, true, track)
+    assert n == 3 and k == pytest.approx(-0.04, abs=1e-12)
+    assert track_scale(true + offset, true, track)[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_distortion_gate_sizes_a_shared_track_shrink():
+    """Every track read 3 % smaller about its own middle (a detector's shrink, shared by every episode): the
+    pooled camera moves back along its axis, by what the within-track scale field predicts. The group's own
+    detections show the shrink (the track layout keeps its size), and the gate sizes its scale field by it;
+    a detector's held-out scale error sizes it where the detections show none."""
+    k = -0.03
+    exact = _tracks(20, noise=0.0)
+    tracks = _shrunk(exact, k)
+    obj = np.concatenate([t.p_base for t in tracks])
+    img = np.concatenate([t.uv for t in tracks])
+    ids = np.repeat([t.episode for t in tracks], [len(t.p_base) for t in tracks])
+    T_cam_base = geometry.inv(T_FRONT)
+    rvec, tvec = Rotation.from_matrix(T_cam_base[:3, :3]).as_rotvec(), T_cam_base[:3, 3]
+    T = pool._pose(pnp.refine(obj, img, K_FRONT, rvec, tvec, scale_px=0.5))
+    rot, tr = err(T, T_FRONT)
+    axis = T_FRONT[:3, 2] @ (T[:3, 3] - T_FRONT[:3, 3])
+    assert axis < 0 and abs(axis) * 1000 > 0.8 * tr  # placed farther back, mostly along the optical axis
+    pred_deg, pred_mm = pnp.distortion_sensitivity(obj, K_FRONT, rvec, tvec, 1e-9, scale_rel=abs(k), tracks=ids)
+    assert tr == pytest.approx(pred_mm, rel=0.15) and rot <= pred_deg * 1.15 + 1e-3, (rot, tr, pred_deg, pred_mm)
+    # the pose free beside k: the shrink is found, not absorbed by the camera's distance
+    fit, fit_std = pnp.track_scale_fit(obj, img, ids, K_FRONT, rvec, tvec, 0.5)
+    assert fit == pytest.approx(k, abs=1e-3) and fit_std < 1e-3, (fit, fit_std)
+    g = Gates(max_bias=0.75 * tr / Gates().max_pnp_std_mm, max_pnp_std_deg=5.0)  # the shrink exceeds its mm limit
+    res = pool.calibrate_group(tracks, K_FRONT, 320, 240, False, g, "s")
+    assert not res.ok and "scale error of each track" in res.message, res.message
+    assert res.bias_mm > 0.8 * tr and res.record()["track_scale"] == pytest.approx(k, abs=1e-3)
+    assert res.systematic_scale == pytest.approx(abs(k), abs=2e-3)
+    # exact tracks show no shrink and pass; a detector's measured scale error is assumed all the same
+    ok = pool.calibrate_group(exact, K_FRONT, 320, 240, False, g, "s")
+    assert ok.ok and abs(ok.track_scale) < 1e-3 and ok.systematic_scale is None, ok.message
+    prior = pool.calibrate_group(exact, K_FRONT, 320, 240, False, g, "s", systematic_scale=0.03)
+    assert not prior.ok and prior.record()["systematic_scale"] == pytest.approx(0.03), prior.message
 
 
 # ------------------------------------------------------------------ end to end: Meta-world, detector, pooled PnP

@@ -181,11 +181,14 @@ class Detector:
         mean = torch.where(both[:, None], (uv + uv_m) / 2, torch.where((conf >= conf_m)[:, None], uv, uv_m))
         return mean, torch.minimum(conf, conf_m)
 
-    def systematic_px(self, width: int) -> float | None:
-        """The error to assume shared by this detector's detections in an image ``width`` px wide: its
-        held-out median error (network-input px, scaled to that width); None when unmeasured."""
-        m = (self.cfg.validation or {}).get("median_input_px")
-        return None if m is None else float(m) * width / self.cfg.size
+    def systematic(self, width: int) -> tuple[float | None, float | None]:
+        """The error to assume shared by this detector's detections in an image ``width`` px wide: (its
+        held-out median error, network-input px scaled to that width; its held-out track scale error,
+        relative, ``detector_train.track_scale``), each None when unmeasured (checkpoints of older versions
+        lack the scale)."""
+        v = self.cfg.validation or {}
+        m, k = v.get("median_input_px"), v.get("track_scale")
+        return (None if m is None else float(m) * width / self.cfg.size), (None if k is None else abs(float(k)))
 
     def track(self, cam, min_confidence: float, batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
         """Detections in every frame of a stored camera (``reader.CameraView``): (uv (T,2) px, NaN where the

@@ -47,13 +47,15 @@ class TrainOptions:
 @dataclass
 class Samples:
     """Gathered frames: ``images`` (N,S,S,3) uint8, ``uv`` (N,2) input px, ``visible`` (N,), ``wh`` (N,2)
-    stored width and height, ``unit`` (N,) the (store, episode) each frame comes from, ``val`` (N,) held out."""
+    stored width and height, ``unit`` (N,) the (store, episode) each frame comes from, ``track`` (N,) its
+    (store, episode, camera), ``val`` (N,) held out."""
 
     images: np.ndarray
     uv: np.ndarray
     visible: np.ndarray
     wh: np.ndarray
     unit: np.ndarray
+    track: np.ndarray
     val: np.ndarray
     checks: list[dict] = field(default_factory=list)
 
@@ -65,7 +67,7 @@ def gather(opts: TrainOptions, progress: Callable[[str], None] | None = None, se
 
     S = opts.size
     window = max(2, round(S / 48))  # label-check patch radius, input px
-    imgs, uvs, vis, whs, units = [], [], [], [], []
+    imgs, uvs, vis, whs, units, tracks = [], [], [], [], [], []
     checks, n_units = [], 0
     for path in opts.stores:
         s = open_store(path)
@@ -96,6 +98,7 @@ def gather(opts: TrainOptions, progress: Callable[[str], None] | None = None, se
                 vis.append(ok)
                 whs.append(np.tile([cam.width, cam.height], (len(steps), 1)))
                 units.append(np.full(len(steps), unit))
+                tracks.append(np.full(len(steps), len(tracks)))
             if progress:
                 progress(f"{path}: episode {i}")
         if opts.cameras:
@@ -126,6 +129,7 @@ def gather(opts: TrainOptions, progress: Callable[[str], None] | None = None, se
         visible=np.concatenate(vis),
         wh=np.concatenate(whs).astype(np.float64),
         unit=unit,
+        track=np.concatenate(tracks),
         val=np.isin(unit, sorted(held)),
         checks=checks,
     )
@@ -161,6 +165,25 @@ def heat_target(uv, visible, size: int):
     return t
 
 
+def track_scale(pred, true, track) -> tuple[float, int]:
+    """How much larger detected tracks are than the true ones about their own middles: the least-squares ``k``
+    of the error on the label, both minus their track's mean (``pred - true ~ k (true - mean)``; < 0: the
+    detections shrink each track; the affine part a pooled PnP cannot tell from the camera's distance).
+    ``pred``/``true`` (N,2) px, ``track`` (N,) which track each row is of. Returns (k, tracks with >= 3 rows);
+    NaN when none."""
+    pred, true, track = np.asarray(pred, float), np.asarray(true, float), np.asarray(track)
+    num = den = 0.0
+    n = 0
+    for t in np.unique(track):
+        m = track == t
+        if m.sum() < 3:
+            continue
+        x = true[m] - true[m].mean(axis=0)
+        e = (pred[m] - true[m]) - (pred[m] - true[m]).mean(axis=0)
+        num, den, n = num + float((x * e).sum()), den + float((x * x).sum()), n + 1
+    return (num / den if den > 0 else float("nan")), n
+
+
 def evaluate(det: Detector, smp: Samples, which: np.ndarray, min_confidence: float = 0.5) -> dict:
     """Pixel error (stored px) of the visible frames of ``which`` and the confidence split at ``min_confidence``."""
     idx = np.flatnonzero(which)
@@ -181,12 +204,15 @@ def evaluate(det: Detector, smp: Samples, which: np.ndarray, min_confidence: flo
     vis = smp.visible[idx]
     err = np.linalg.norm(pred - true, axis=1)[vis]
     err_in = np.linalg.norm(uv_in - smp.uv[idx], axis=1)[vis]
+    k, n_tracks = track_scale(pred[vis], true[vis], smp.track[idx][vis])
     return {
         "frames": int(len(idx)),
         "visible": int(vis.sum()),
         "median_px": float(np.median(err)) if len(err) else None,
         "p90_px": float(np.percentile(err, 90)) if len(err) else None,
         "median_input_px": float(np.median(err_in)) if len(err_in) else None,
+        "track_scale": k if np.isfinite(k) else None,
+        "track_scale_tracks": n_tracks,
         "detected": float(np.mean(conf[vis] >= min_confidence)) if vis.any() else None,
         "false_detections": float(np.mean(conf[~vis] >= min_confidence)) if (~vis).any() else None,
     }

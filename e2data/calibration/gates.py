@@ -144,15 +144,19 @@ def pnp(
     return None
 
 
-def distortion(bias_deg: float, bias_mm: float, amplitude_px: float, g: Gates) -> str | None:
-    """Pooled PnP: a systematic (affine) error of ``amplitude_px`` in the detections must not move the camera
-    by more than ``max_bias`` times the 1-sigma gate."""
+def distortion(
+    bias_deg: float, bias_mm: float, amplitude_px: float, g: Gates, scale: float | None = None
+) -> str | None:
+    """Pooled PnP: a systematic (affine) error of ``amplitude_px`` in the detections (their scale about the
+    track's centre off by ``scale``, relative, where larger) must not move the camera by more than
+    ``max_bias`` times the 1-sigma gate."""
     lim_deg, lim_mm = g.max_bias * g.max_pnp_std_deg, g.max_bias * g.max_pnp_std_mm
     if bias_deg <= lim_deg and bias_mm <= lim_mm:
         return None
+    also = f", or a {scale:.1%} scale error of each track" if scale else ""
     return (
         f"a systematic error of {amplitude_px:.2f} px in the detections (a shift, scale or shear of the track, as "
-        f"large as the detector's measured error) would move the camera by up to {bias_deg:.2f} deg / "
+        f"large as the detector's measured error{also}) would move the camera by up to {bias_deg:.2f} deg / "
         f"{bias_mm:.0f} mm, expected <= {lim_deg:g} deg / {lim_mm:g} mm (the pooled track covers too little of "
         "the image: more varied episodes, or a higher image resolution)"
     )

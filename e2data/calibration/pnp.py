@@ -284,14 +284,19 @@ def block_jackknife(obj, img, blocks, ref: Refined, focal: bool = False, scale_p
     )
 
 
-def distortion_sensitivity(obj, K, rvec, tvec, amplitude_px: float, focal: bool = False) -> tuple[float, float]:
+def distortion_sensitivity(
+    obj, K, rvec, tvec, amplitude_px: float, focal: bool = False, scale_rel: float = 0.0, tracks=None
+) -> tuple[float, float]:
     """How far a *systematic* error of the detections could move the camera: the largest rotation (degrees)
     and centre shift (mm) of the least-squares pose (linearised at ``rvec``/``tvec``; focal length free with
     ``focal``) under each affine image field (shift in u, in v, scale, rotation and two shears about the
-    detections' centre) whose largest displacement over the detections is ``amplitude_px``. A detector's
-    error is largely such a field (a bias shared by the frames), which the Jacobian's 1-sigma (independent
-    noise, shrinking with the number of detections) does not see: with a short or distant track a fraction of
-    a pixel of scale error is a large error in depth."""
+    detections' centre) whose largest displacement over the detections is ``amplitude_px``, and, with
+    ``scale_rel`` (relative, 0.02 = 2 %), under each track scaled by ``scale_rel`` about its own mean
+    (``tracks`` (N,) which track each detection is of; None: one track). A detector's error is largely such
+    a field (a bias shared by the frames), which the Jacobian's 1-sigma (independent noise, shrinking with
+    the number of detections) does not see: with a short or distant track a fraction of a pixel of scale
+    error is a large error in depth, and a detector that shrinks every track by a few per cent moves the
+    camera along its optical axis."""
     import cv2
 
     obj = np.asarray(obj, dtype=np.float64).reshape(-1, 3)
@@ -325,12 +330,62 @@ def distortion_sensitivity(obj, K, rvec, tvec, amplitude_px: float, focal: bool 
         np.stack([d[:, 0], -d[:, 1]], 1),
         np.stack([d[:, 1], d[:, 0]], 1),
     ]
+    gains = [amplitude_px / max(float(np.linalg.norm(f, axis=1).max()), 1e-12) for f in fields]
+    if scale_rel:
+        ids = np.zeros(len(uv), int) if tracks is None else np.unique(np.asarray(tracks), return_inverse=True)[1]
+        means = np.stack([np.bincount(ids, uv[:, j]) / np.bincount(ids) for j in range(2)], 1)
+        fields.append(uv - means[ids])
+        gains.append(abs(scale_rel))
     worst_deg = worst_mm = 0.0
-    for f in fields:
-        size = np.linalg.norm(f, axis=1).max()
-        if size <= 0:
+    for f, gain in zip(fields, gains):
+        if not np.any(f):
             continue
-        dx = A @ (f * (amplitude_px / size)).ravel()
+        dx = A @ (f * gain).ravel()
         worst_deg = max(worst_deg, float(np.degrees(np.linalg.norm(dx[:3]))))
         worst_mm = max(worst_mm, float(np.linalg.norm(Jc @ dx) * 1000.0))
     return worst_deg, worst_mm
+
+
+def track_scale_fit(obj, img, tracks, K, rvec, tvec, scale_px: float = 1.0) -> tuple[float, float]:
+    """The scale error of the detections about each track's own mean that the pooled detections themselves
+    show: (k, its 1-sigma) of the soft-L1 fit ``img ~ proj + k (proj - mean_track(proj))`` with the pose
+    free, from ``rvec``/``tvec`` (``tracks`` (N,) which track each point is of). A shrink shared by every
+    track is not a pose: the camera's distance scales the tracks' layout with them, this scales each track
+    about its own mean and leaves the layout, so with tracks spread over the image the two part (one track
+    alone cannot tell them apart: its 1-sigma is then large). Cost: one ``refine``."""
+    import cv2
+    from scipy.optimize import least_squares
+
+    obj = np.asarray(obj, dtype=np.float64).reshape(-1, 3)
+    img = np.asarray(img, dtype=np.float64).reshape(-1, 2)
+    ids = np.unique(np.asarray(tracks), return_inverse=True)[1]
+    count = np.bincount(ids).astype(np.float64)
+
+    def model(x):
+        proj, J = cv2.projectPoints(obj, x[:3], x[3:6], K, None)
+        proj, J = proj.reshape(-1, 2), J[:, :6].reshape(-1, 2, 6)
+        mean = np.stack([np.bincount(ids, proj[:, j]) / count for j in range(2)], 1)[ids]
+        Jm = np.array([[np.bincount(ids, J[:, j, p]) / count for p in range(6)] for j in range(2)])
+        Jm = np.moveaxis(Jm, -1, 0)[ids]  # (2, 6, tracks) -> (N, 2, 6)
+        d = proj - mean
+        pred = proj + x[6] * d
+        Jx = np.concatenate([J + x[6] * (J - Jm), d[:, :, None]], axis=2).reshape(-1, 7)
+        return pred.ravel(), Jx
+
+    x0 = np.concatenate([np.ravel(rvec), np.ravel(tvec), [0.0]])
+    res = least_squares(
+        lambda x: model(x)[0] - img.ravel(),
+        x0,
+        jac=lambda x: model(x)[1],
+        loss="soft_l1",
+        f_scale=float(scale_px),
+        x_scale="jac",
+        max_nfev=200,
+    )
+    pred, J = model(res.x)
+    rms = float(np.sqrt(np.mean(np.sum((pred - img.ravel()).reshape(-1, 2) ** 2, axis=1))))
+    try:
+        var = float(np.linalg.inv(J.T @ J)[6, 6]) * max(rms, 0.1) ** 2
+    except np.linalg.LinAlgError:
+        var = float("inf")
+    return float(res.x[6]), float(np.sqrt(max(var, 0.0)))

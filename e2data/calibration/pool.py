@@ -22,8 +22,11 @@ track is short and often nearly a line, the pooled tracks cover the workspace. P
 5. the sensitivity to a systematic error (``pnp.distortion_sensitivity``): how far an affine distortion of the
    detections by the error they may share (a detector's held-out median error, at least ``BIAS_MIN_PX``, and
    at least the median reprojection error of the group's own inliers: a detector is often worse on a scene
-   it never saw than on its held-out episodes) would move the camera. The 1-sigma of 4. shrinks
-   with every detection added; a detector's bias does not, and on a short or distant track it dominates;
+   it never saw than on its held-out episodes) would move the camera, and how far every episode's track
+   scaled about its own middle would: by the detector's held-out track scale error, or by the one the
+   group's detections show (``pnp.track_scale_fit``, beyond ``SCALE_SIGMAS`` of its 1-sigma), where larger.
+   The 1-sigma of 4. shrinks with every detection added; a detector's bias does not, and on a short or
+   distant track it dominates;
 6. the gates of ``gates.py`` on the pooled result (count, track spread, inlier share, reprojection RMS, 1-sigma
    uncertainty of rotation and position, the distortion sensitivity, the focal length: well determined when
    estimated, not contradicted by the detections when taken as known), then per episode whether the
@@ -46,6 +49,7 @@ from .gates import Gates
 METHOD_POOLED = "pooled pnp of end-effector detections"
 MAX_ROUNDS = 4
 BIAS_MIN_PX = 0.25  # smallest systematic detection error assumed by the distortion gate
+SCALE_SIGMAS = 2.0  # the group's own track scale error counts beyond this many of its 1-sigma
 BLOCKS_MIN = 8  # jackknife blocks: episodes when there are this many, else stretches of steps
 ROBUST_ROUNDS = 2  # refinements on the detections near the previous pose (``_solve``)
 INLIER_SIGMAS = 3.0  # their threshold, in robust sigmas of the reprojection error ...
@@ -90,6 +94,9 @@ class GroupResult:
     bias_deg: float | None = None
     bias_mm: float | None = None
     systematic_px: float | None = None
+    systematic_scale: float | None = None
+    track_scale: float | None = None  # the within-track scale error the group's detections show ...
+    track_scale_std: float | None = None  # ... and its 1-sigma (``pnp.track_scale_fit``)
     focal_std_rel: float | None = None
     focal_check: dict | None = None
     inliers: int = 0
@@ -113,6 +120,9 @@ class GroupResult:
             "bias_deg": self.bias_deg,
             "bias_mm": self.bias_mm,
             "systematic_px": self.systematic_px,
+            "systematic_scale": self.systematic_scale,
+            "track_scale": self.track_scale,
+            "track_scale_std": self.track_scale_std,
             "focal_std_rel": self.focal_std_rel,
             "focal_check": self.focal_check,
         }
@@ -190,11 +200,14 @@ def calibrate_group(
     g: Gates,
     group: str,
     systematic_px: float | None = None,
+    systematic_scale: float | None = None,
 ) -> GroupResult:
     """Pooled PnP of one camera over the ``tracks`` of one group (see the module docstring). ``K`` (3,3) px:
     the store's (held with ``estimate`` False; its principal point is not used with ``estimate``, which puts
     it at the image centre). ``systematic_px``: the error the detections may share (a detector's measured
-    median error), at least ``BIAS_MIN_PX``."""
+    median error), at least ``BIAS_MIN_PX``; ``systematic_scale``: the relative scale error every episode's
+    track may share about its own middle (a detector's measured track scale error; at least what the group's
+    detections show beyond ``SCALE_SIGMAS`` of its noise, ``pnp.track_scale_fit``)."""
     reproj_px = max(2.0, 2 * g.max_pnp_px)
     out = GroupResult(group, False)
     tracks = [t for t in tracks if t.ok.any()]
@@ -247,11 +260,18 @@ def calibrate_group(
     out.focal_std_rel = None if not estimate else max(ref.focal_std_rel, jk[2])
     resid = float(np.median(_errors(obj[inl], img[inl], ref.K, out.T_base_cam)))
     amp = out.systematic_px = max(systematic_px or 0.0, BIAS_MIN_PX, resid)  # this group's error, if larger
-    out.bias_deg, out.bias_mm = pnp.distortion_sensitivity(obj[inl], ref.K, ref.rvec, ref.tvec, amp, estimate)
+    episode_of = np.concatenate([np.full(int(by_ep[e].ok.sum()), e) for e in kept])[inl]
+    k, k_std = pnp.track_scale_fit(obj[inl], img[inl], episode_of, ref.K, ref.rvec, ref.tvec, max(ref.rms_px, 0.5))
+    out.track_scale, out.track_scale_std = k, k_std
+    shown = abs(k) - SCALE_SIGMAS * k_std if np.isfinite(k_std) else 0.0  # the shrink the group shows, beyond noise
+    out.systematic_scale = max(abs(systematic_scale or 0.0), shown, 0.0) or None
+    out.bias_deg, out.bias_mm = pnp.distortion_sensitivity(
+        obj[inl], ref.K, ref.rvec, ref.tvec, amp, estimate, out.systematic_scale or 0.0, episode_of
+    )
     out.inliers, out.detections, out.track_spread_m = n_inl, len(obj), pnp.track_spread(obj)
     fail = gates.pnp(n_inl, len(obj), ref.rms_px, out.track_spread_m, g, out.std_deg, out.std_mm)
     if fail is None:
-        fail = gates.distortion(out.bias_deg, out.bias_mm, amp, g)
+        fail = gates.distortion(out.bias_deg, out.bias_mm, amp, g, out.systematic_scale)
     if fail is None and estimate:
         fail = gates.focal_estimated(float(ref.K[0, 0]), width, out.focal_std_rel, g)
     if fail is None and not estimate:
@@ -273,13 +293,12 @@ def _focal_check(out: GroupResult, obj, img, blocks, ref: pnp.Refined, g: Gates)
     return gates.focal_agrees(f0, f1, std, g)
 
 
-def calibrate_groups(
-    episodes: dict, groups: dict[str, list[int]], opts, tracks_of, log=None, systematic_px=None
-) -> dict:
+def calibrate_groups(episodes: dict, groups: dict[str, list[int]], opts, tracks_of, log=None, systematic=None) -> dict:
     """Calibrate ``opts.fixed`` cameras (``episode.Options``) by pooled PnP per group. ``episodes``: store index
     -> ``reader.EpisodeView``; ``groups``: name -> store indices; ``tracks_of(ep, camera)`` -> (T,2) px of
-    the end-effector point (NaN = not detected); ``systematic_px(width)`` -> the error the detections in an
-    image that wide may share (None: ``BIAS_MIN_PX``). Returns store index -> ``EpisodeCalibration``."""
+    the end-effector point (NaN = not detected); ``systematic(width)`` -> (px, relative scale): the error the
+    detections in an image that wide may share (``calibrate_group``'s ``systematic_px``/``systematic_scale``;
+    None: ``BIAS_MIN_PX`` and no scale). Returns store index -> ``EpisodeCalibration``."""
     import time
 
     from ..errors import EpisodeError
@@ -329,9 +348,9 @@ def calibrate_groups(
                 continue
             W, H = cams.pop()
             say(f"group {name}: {c}: pooled PnP of {len(tracks)} episodes")
-            bias = systematic_px(W) if systematic_px else None
+            bias, scale = systematic(W) if systematic else (None, None)
             try:
-                res = calibrate_group(tracks, ref, W, H, estimate, g, name, bias)
+                res = calibrate_group(tracks, ref, W, H, estimate, g, name, bias, scale)
             except Exception as exc:  # one group's solve crashed: report it for its episodes and go on
                 res = GroupResult(name, False, f"pooled PnP crashed: {type(exc).__name__}: {exc}")
                 res.fits = {t.episode: EpisodeFit(int(t.ok.sum()), float("nan"), 0.0, False) for t in tracks}

@@ -226,7 +226,7 @@ def run(
 
         tracks = tracks_source(runs.load_detections(detections), det, min_confidence)
         results, to_write, failures, n_skipped = runs.run_groups(
-            s, idx, base, runs.group_episodes(s, idx, group_by), tracks, det.systematic_px if det is not None else None
+            s, idx, base, runs.group_episodes(s, idx, group_by), tracks, det.systematic if det is not None else None
         )
     report = runs.report(results, compare)
     version = None

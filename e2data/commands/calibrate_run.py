@@ -156,7 +156,7 @@ def _passed(ep, r) -> dict:
     }
 
 
-def run_groups(s, idx: list[int], base, groups: dict[str, list[int]], tracks_of, systematic_px=None):
+def run_groups(s, idx: list[int], base, groups: dict[str, list[int]], tracks_of, systematic=None):
     """Pooled PnP of the fixed cameras per group (``calibration.pool``); returns what ``run_episodes``
     returns."""
     from ..calibration.pool import calibrate_groups, failure_lines
@@ -170,7 +170,7 @@ def run_groups(s, idx: list[int], base, groups: dict[str, list[int]], tracks_of,
     with progress_bar() as bar:
         task = bar.add_task("calibrating", total=None)
         by_ep = calibrate_groups(
-            episodes, groups, base, tracks_of, lambda msg: bar.update(task, description=msg), systematic_px
+            episodes, groups, base, tracks_of, lambda msg: bar.update(task, description=msg), systematic
         )
     results, to_write = [], []
     for i in idx:
