@@ -485,8 +485,13 @@ def test_fixed_camera_recovered_by_a_detector_learned_from_calibrated_episodes(f
     assert out["written"] == "v001" and [r["episode"] for r in out["results"]] == held
     rec = out["results"][0]["cameras"]["corner"]
     assert rec["ok"] and rec["group"] == "metaworld" and rec["group_episodes"] == len(held)
-    # the detector's measured error carried into the gates (or the group's own residual, where larger)
+    # the detector's measured error carried into the gates (or the group's own residual, where larger), and
+    # its held-out track scale error (or the group's own, beyond its noise)
     assert rec["systematic_px"] >= px - 1e-9
+    k = summary["validation"]["track_scale"]
+    assert np.isfinite(k) and summary["validation"]["track_scale_tracks"] >= 1
+    shown = abs(rec["track_scale"]) - pool.SCALE_SIGMAS * rec["track_scale_std"]
+    assert rec["systematic_scale"] == pytest.approx(max(abs(k), shown)), rec
     rot, tr = err(np.array(rec["T_base_cam"]), T_true)
     # Tolerance from the detector's measured pixel error: bias_deg / bias_mm is how far the camera moves when
     # every detection carries an error as large as the detector's held-out median error (a shift, scale or

@@ -106,6 +106,7 @@ def detector_train(
     held = (
         f"held-out episodes: median {v['median_px']:.2f} px, 90th percentile {v['p90_px']:.2f} px over "
         f"{v['visible']} frames"
+        + (f", track scale {v['track_scale']:+.1%}" if v.get("track_scale") is not None else "")
         if v.get("median_px") is not None
         else "no held-out episodes (fewer than 6)"
     )
