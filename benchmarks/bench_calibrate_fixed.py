@@ -231,7 +231,7 @@ def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
             part.append(a)
         errs_noflip.append(np.linalg.norm(uv0 - uv_true, axis=1)[in_view & (conf0 >= args.min_confidence)])
         hit.append(ok[in_view])
-        tracks[i] = pool.Track(i, ep.ee_pose[:, :3, 3], np.where(ok[:, None], uv, np.nan))
+        tracks[i] = pool.Track(i, ep.ee_pose[:, :3, 3], np.where(ok[:, None], uv, np.nan), ep.task)
         oracle_noise[i] = np.where(in_view[:, None], rng.normal(0.0, 1.0, uv_true.shape), np.nan)
         truth_of[i], K, W, H = cam.pose[0], cam.K[0], cam.width, cam.height
     e, v, e0 = np.concatenate(errs), np.concatenate(vecs), np.concatenate(errs_noflip)
@@ -250,7 +250,7 @@ def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
     oracle = {}
     for i, t in tracks.items():
         uv_true = geometry.project(K, truth_of[i], t.p_base)[0]
-        oracle[i] = pool.Track(i, t.p_base, uv_true + oracle_noise[i] * sigma)
+        oracle[i] = pool.Track(i, t.p_base, uv_true + oracle_noise[i] * sigma, t.task)
     for n in GROUPS:
         groups = [b[k : k + n] for b in blocks for k in range(0, len(b) - n + 1, n)]
         if not groups:

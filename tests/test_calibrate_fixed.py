@@ -415,6 +415,40 @@ def test_distortion_gate_sizes_a_shared_track_shrink():
     assert not prior.ok and prior.record()["systematic_scale"] == pytest.approx(0.03), prior.message
 
 
+def _task_tracks(seed, n_tasks=5, per=4, bias_px=1.0):
+    """``per`` episodes of each of ``n_tasks`` tasks, seen by the front camera: the episodes of a task move
+    alike (its trajectory, 1 cm apart) and their detections share the task's offset (``bias_px`` per axis,
+    a detector's error on how the hand looks there), each with 0.3 px noise."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n_tasks):
+        base = synthetic.trajectory(40, seed=k)[:, :3, 3] + rng.uniform(-0.25, 0.25, 3) * [1, 1, 0.4]
+        off = rng.normal(0, bias_px, 2)
+        for j in range(per):
+            p = base + rng.normal(0, 0.01, 3)
+            uv = geometry.project(K_FRONT, T_FRONT, p)[0] + off + rng.normal(0, 0.3, (len(p), 2))
+            out.append(pool.Track(k * per + j, p, uv, f"task-{k}"))
+    return out
+
+
+def test_the_uncertainty_holds_an_error_shared_by_the_episodes_of_a_task():
+    """A detector errs alike on every episode of one task: leaving out one episode at a time barely moves the
+    pose, so the 1-sigma of an episode jackknife promises several times less than the error; leaving out one
+    task at a time holds it."""
+    by_episode, by_task = [], []
+    for seed in range(8):
+        tracks = _task_tracks(seed)
+        res = pool.calibrate_group(tracks, K_FRONT, 320, 240, False, Gates(), "scene")
+        assert res.jackknife == ["episodes", "tasks"] and res.record()["jackknife"] == ["episodes", "tasks"]
+        by_task.append(err(res.T_base_cam, T_FRONT)[1] / res.std_mm)
+        for t in tracks:
+            t.task = ""  # no task named: episodes only
+        old = pool.calibrate_group(tracks, K_FRONT, 320, 240, False, Gates(), "scene")
+        assert old.jackknife == ["episodes"]
+        by_episode.append(err(old.T_base_cam, T_FRONT)[1] / old.std_mm)
+    assert np.median(by_episode) > 3.0 and max(by_task) < 2.5, (by_episode, by_task)
+
+
 # ------------------------------------------------------------------ end to end: Meta-world, detector, pooled PnP
 TASKS = ("reach-v3", "door-open-v3", "pick-place-v3", "push-v3", "drawer-open-v3", "button-press-v3")
 SIZE, STEPS = 96, 40

@@ -17,8 +17,10 @@ track is short and often nearly a line, the pooled tracks cover the workspace. P
    give them one with ``--group-by``). When the group's pose fails a gate, no episode of it is calibrated;
 4. the 1-sigma uncertainty: the larger of the Jacobian's (independent pixel noise of the residual RMS) and a
    block jackknife's (``pnp.block_jackknife``: episodes left out in turn, or stretches of steps with fewer than
-   ``BLOCKS_MIN`` episodes), because a detector's error is shared within an episode and the Jacobian alone
-   then promises far more than the pooled detections hold;
+   ``BLOCKS_MIN`` episodes; and tasks left out in turn where the group holds ``TASK_BLOCKS_MIN`` or more and
+   not one episode each),
+   because a detector's error is shared within an episode and within a task, and the Jacobian alone then
+   promises far more than the pooled detections hold;
 5. the sensitivity to a systematic error (``pnp.distortion_sensitivity``): how far an affine distortion of the
    detections by the error they may share (a detector's held-out median error, at least ``BIAS_MIN_PX``, and
    at least the median reprojection error of the group's own inliers: a detector is often worse on a scene
@@ -50,6 +52,7 @@ METHOD_POOLED = "pooled pnp of end-effector detections"
 MAX_ROUNDS = 4
 BIAS_MIN_PX = 0.25  # smallest systematic detection error assumed by the distortion gate
 SCALE_SIGMAS = 2.0  # the group's own track scale error counts beyond this many of its 1-sigma
+TASK_BLOCKS_MIN = 3  # tasks in a group for the jackknife to leave out one task at a time as well
 BLOCKS_MIN = 8  # jackknife blocks: episodes when there are this many, else stretches of steps
 ROBUST_ROUNDS = 2  # refinements on the detections near the previous pose (``_solve``)
 INLIER_SIGMAS = 3.0  # their threshold, in robust sigmas of the reprojection error ...
@@ -59,11 +62,13 @@ MEDIAN_PER_SIGMA = 1.1774  # median length of a 2D isotropic Gaussian error, in 
 
 @dataclass
 class Track:
-    """One episode's detections in the camera: ``p_base`` (T,3) m, ``uv`` (T,2) px (NaN = not detected)."""
+    """One episode's detections in the camera: ``p_base`` (T,3) m, ``uv`` (T,2) px (NaN = not detected);
+    ``task`` the episode's task (its instruction where the source names none)."""
 
     episode: int
     p_base: np.ndarray
     uv: np.ndarray
+    task: str = ""
 
     @property
     def ok(self) -> np.ndarray:
@@ -99,6 +104,7 @@ class GroupResult:
     track_scale_std: float | None = None  # ... and its 1-sigma (``pnp.track_scale_fit``)
     focal_std_rel: float | None = None
     focal_check: dict | None = None
+    jackknife: list[str] = field(default_factory=list)  # what its blocks left out in turn: episodes, tasks
     inliers: int = 0
     detections: int = 0
     track_spread_m: float = 0.0
@@ -125,6 +131,7 @@ class GroupResult:
             "track_scale_std": self.track_scale_std,
             "focal_std_rel": self.focal_std_rel,
             "focal_check": self.focal_check,
+            "jackknife": list(self.jackknife),
         }
 
 
@@ -176,6 +183,25 @@ def _blocks(tracks: list[Track]) -> np.ndarray:
         out.append(k + (np.arange(m) * parts // max(m, 1)))
         k += parts
     return np.concatenate(out) if out else np.zeros(0, int)
+
+
+def _block_sets(tracks: list[Track]) -> list[np.ndarray]:
+    """The jackknife's blockings of the pooled detections (``_pooled`` order): by episode (``_blocks``) and,
+    where the group holds ``TASK_BLOCKS_MIN`` or more tasks and some task more than one episode, by task. A
+    detector errs alike on the episodes of one task (the same motions, the hand seen alike in the same
+    place), which leaving out one episode at a time does not show."""
+    sets = [_blocks(tracks)]
+    names = sorted({t.task for t in tracks})
+    if TASK_BLOCKS_MIN <= len(names) < len(tracks):
+        sets.append(np.concatenate([np.full(int(t.ok.sum()), names.index(t.task)) for t in tracks]))
+    return sets
+
+
+def _jackknife(obj, img, sets: list[np.ndarray], ref: pnp.Refined, focal: bool, scale: float):
+    """The largest ``pnp.block_jackknife`` 1-sigma over the blockings ``sets`` (rotation deg, centre mm,
+    focal relative or None)."""
+    out = [pnp.block_jackknife(obj, img, b, ref, focal, scale) for b in sets]
+    return max(o[0] for o in out), max(o[1] for o in out), (max(o[2] for o in out) if focal else None)
 
 
 def _errors(obj, img, K, T_base_cam) -> np.ndarray:
@@ -253,9 +279,9 @@ def calibrate_group(
     n_inl = int(inl.sum())
     obj, img = _pooled([by_ep[e] for e in kept])
     out.T_base_cam, out.K, out.rms_px = _pose(ref), ref.K, ref.rms_px
-    jk = pnp.block_jackknife(
-        obj[inl], img[inl], _blocks([by_ep[e] for e in kept])[inl], ref, estimate, max(ref.rms_px, 0.5)
-    )
+    sets = [b[inl] for b in _block_sets([by_ep[e] for e in kept])]
+    out.jackknife = ["episodes", "tasks"][: len(sets)]
+    jk = _jackknife(obj[inl], img[inl], sets, ref, estimate, max(ref.rms_px, 0.5))
     out.std_deg, out.std_mm = max(ref.std_deg, jk[0]), max(ref.std_mm, jk[1])
     out.focal_std_rel = None if not estimate else max(ref.focal_std_rel, jk[2])
     resid = float(np.median(_errors(obj[inl], img[inl], ref.K, out.T_base_cam)))
@@ -275,167 +301,19 @@ def calibrate_group(
     if fail is None and estimate:
         fail = gates.focal_estimated(float(ref.K[0, 0]), width, out.focal_std_rel, g)
     if fail is None and not estimate:
-        fail = _focal_check(out, obj[inl], img[inl], _blocks([by_ep[e] for e in kept])[inl], ref, g)
+        fail = _focal_check(out, obj[inl], img[inl], sets, ref, g)
     out.ok, out.message = fail is None, fail or ""
     return out
 
 
-def _focal_check(out: GroupResult, obj, img, blocks, ref: pnp.Refined, g: Gates) -> str | None:
+def _focal_check(out: GroupResult, obj, img, sets, ref: pnp.Refined, g: Gates) -> str | None:
     """With K known: refine the inliers ``obj``/``img`` once more with the focal length free and compare
-    (``gates.focal_agrees``), its 1-sigma the larger of the Jacobian's and the block jackknife's (``blocks``
-    as ``_blocks``): a detector's error shared within an episode moves the preferred focal length further
-    than independent noise would."""
+    (``gates.focal_agrees``), its 1-sigma the larger of the Jacobian's and the block jackknife's (blockings
+    ``sets`` as ``_block_sets``): a detector's error shared within an episode or a task moves the preferred
+    focal length further than independent noise would."""
     scale = max(ref.rms_px, 0.5)
     free = pnp.refine(obj, img, ref.K, ref.rvec, ref.tvec, focal=True, scale_px=scale)
-    std = max(free.focal_std_rel, pnp.block_jackknife(obj, img, blocks, free, True, scale)[2])
+    std = max(free.focal_std_rel, _jackknife(obj, img, sets, free, True, scale)[2])
     f0, f1 = float(ref.K[0, 0]), float(free.K[0, 0])
     out.focal_check = {"store_px": f0, "detections_px": f1, "std_rel": std}
     return gates.focal_agrees(f0, f1, std, g)
-
-
-def calibrate_groups(episodes: dict, groups: dict[str, list[int]], opts, tracks_of, log=None, systematic=None) -> dict:
-    """Calibrate ``opts.fixed`` cameras (``episode.Options``) by pooled PnP per group. ``episodes``: store index
-    -> ``reader.EpisodeView``; ``groups``: name -> store indices; ``tracks_of(ep, camera)`` -> (T,2) px of
-    the end-effector point (NaN = not detected); ``systematic(width)`` -> (px, relative scale): the error the
-    detections in an image that wide may share (``calibrate_group``'s ``systematic_px``/``systematic_scale``;
-    None: ``BIAS_MIN_PX`` and no scale). Returns store index -> ``EpisodeCalibration``."""
-    import time
-
-    from ..errors import EpisodeError
-    from .episode import CameraCalibration, EpisodeCalibration, _constant_K, visible_fraction
-
-    say = log or (lambda msg: None)
-    estimate = opts.intrinsics == "estimate"
-    g = opts.gates
-    results = {i: EpisodeCalibration(i, episodes[i].source_id, {}) for idx in groups.values() for i in idx}
-
-    def failed(i, c, message):
-        results[i].cameras[c] = CameraCalibration(c, False, False, message, method=METHOD_POOLED)
-
-    for name, idx in groups.items():
-        for c in opts.fixed:
-            t0 = time.perf_counter()
-            tracks, Ks = [], {}
-            for i in idx:
-                ep = episodes[i]
-                ee = np.asarray(ep.ee_pose, dtype=np.float64)
-                try:
-                    Ks[i] = _constant_K(ep, c)
-                except EpisodeError as exc:
-                    failed(i, c, f"{exc.field}: {exc.expected}")
-                    continue
-                say(f"group {name}: {c}: detections of episode {i}")
-                uv = np.asarray(tracks_of(ep, c), dtype=np.float64)
-                if uv.shape != (len(ee), 2):
-                    del Ks[i]
-                    failed(i, c, f"detections/{c}: shape ({len(ee)}, 2) (one pixel per step), got {uv.shape}")
-                    continue
-                tracks.append(Track(i, ee[:, :3, 3], uv))
-            cams = {(episodes[i].cameras[c].width, episodes[i].cameras[c].height) for i in Ks}
-            ref = next(iter(Ks.values()), None)
-            if len(cams) > 1 or (
-                ref is not None and not estimate and any(not np.allclose(k, ref, rtol=1e-6) for k in Ks.values())
-            ):
-                for i in Ks:
-                    failed(
-                        i,
-                        c,
-                        f"the episodes of group {name!r} store different image sizes or K for it: "
-                        "group by camera setup",
-                    )
-                continue
-            if ref is None:
-                continue
-            W, H = cams.pop()
-            say(f"group {name}: {c}: pooled PnP of {len(tracks)} episodes")
-            bias, scale = systematic(W) if systematic else (None, None)
-            try:
-                res = calibrate_group(tracks, ref, W, H, estimate, g, name, bias, scale)
-            except Exception as exc:  # one group's solve crashed: report it for its episodes and go on
-                res = GroupResult(name, False, f"pooled PnP crashed: {type(exc).__name__}: {exc}")
-                res.fits = {t.episode: EpisodeFit(int(t.ok.sum()), float("nan"), 0.0, False) for t in tracks}
-            n_kept = len(res.fits) - len(res.outliers)
-            for t in tracks:
-                i, ep = t.episode, episodes[t.episode]
-                fit = res.fits.get(i)
-                if fit is None:
-                    failed(
-                        i,
-                        c,
-                        f"no end-effector detection in its frames: nothing shows it shares the pose of group {name!r}",
-                    )
-                    continue
-                if not res.ok:  # the group's pose failed: no episode of it is calibrated
-                    fail = res.message
-                elif i in res.outliers:
-                    fail = (
-                        gates.episode_agrees(fit.median_px, fit.inlier_fraction, fit.detections, name, n_kept, g)
-                        or f"set aside while solving group {name!r} (it disagreed with an earlier pose of the group)"
-                    )
-                else:
-                    vis = visible_fraction(res.K, res.T_base_cam, t.p_base, W, H)
-                    fail = gates.visible(vis, g)
-                results[i].cameras[c] = CameraCalibration(
-                    c,
-                    False,
-                    fail is None,
-                    fail or "",
-                    T=res.T_base_cam,
-                    K=res.K,
-                    focal_estimated=estimate,
-                    method=METHOD_POOLED,
-                    reproj_px=res.rms_px,
-                    frames=[int(s) for s in np.flatnonzero(t.ok)],
-                    extra={**res.record(), "episode_median_px": fit.median_px, "episode_detections": fit.detections},
-                )
-            dt = time.perf_counter() - t0
-            for i in idx:
-                results[i].seconds += dt / max(len(idx), 1)
-    return results
-
-
-def tracks_source(detections: dict, detector, min_confidence: float):
-    """``tracks_of(ep, camera)`` for ``calibrate_groups``: the detector's (``detector.Detector``, NaN below
-    ``min_confidence``) when given, else the array '<episode>/<camera>' or '<camera>' of ``detections`` (the
-    --detections .npz), else none (all NaN)."""
-
-    def tracks_of(ep, c):
-        if detector is not None:
-            return detector.track(ep.cameras[c], min_confidence)[0]
-        found = detections.get(f"{ep.index}/{c}", detections.get(c))
-        return np.full((len(ep), 2), np.nan) if found is None else found
-
-    return tracks_of
-
-
-def _ranges(indices: list[int]) -> str:
-    """[0, 1, 2, 5] -> '0:3,5'."""
-    parts, idx, k = [], sorted(indices), 0
-    while k < len(idx):
-        m = k
-        while m + 1 < len(idx) and idx[m + 1] == idx[m] + 1:
-            m += 1
-        parts.append(str(idx[k]) if m == k else f"{idx[k]}:{idx[m] + 1}")
-        k = m + 1
-    return ",".join(parts)
-
-
-def failure_lines(episodes: dict, groups: dict[str, list[int]], cameras, results: dict) -> list[str]:
-    """One line per rejected camera of an episode (``results`` of ``calibrate_groups``); a reason shared by
-    several episodes of a group (the group's pose failed a gate) is one line for the group."""
-    from collections import Counter
-
-    from ..errors import EpisodeError
-
-    lines = []
-    for name, members in groups.items():
-        for c in cameras:
-            msgs = {i: results[i].cameras[c].message for i in members if not results[i].cameras[c].ok}
-            counts = Counter(msgs.values())
-            for m, n in counts.items():
-                if n > 1:
-                    lines.append(f"group {name!r} (episodes {_ranges([i for i in msgs if msgs[i] == m])}): {c}: {m}")
-            lines += [
-                str(EpisodeError(f"{i} ({episodes[i].source_id})", c, m)) for i, m in msgs.items() if counts[m] == 1
-            ]
-    return lines

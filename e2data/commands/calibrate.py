@@ -222,7 +222,7 @@ def run(
             dets.update(runs.detect(s, idx, fixed_cams, det, min_confidence))
         results, to_write, failures, n_skipped = runs.run_episodes(s, idx, base, dets)
     else:
-        from ..calibration.pool import tracks_source
+        from ..calibration.groups import tracks_source
 
         tracks = tracks_source(runs.load_detections(detections), det, min_confidence)
         results, to_write, failures, n_skipped = runs.run_groups(

@@ -159,7 +159,7 @@ def _passed(ep, r) -> dict:
 def run_groups(s, idx: list[int], base, groups: dict[str, list[int]], tracks_of, systematic=None):
     """Pooled PnP of the fixed cameras per group (``calibration.pool``); returns what ``run_episodes``
     returns."""
-    from ..calibration.pool import calibrate_groups, failure_lines
+    from ..calibration.groups import calibrate_groups, failure_lines
     from ..errors import E2DataError
 
     episodes = {i: s.episode(i) for i in idx}
