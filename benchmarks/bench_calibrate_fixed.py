@@ -29,7 +29,8 @@ training's frame count and CPU time in a JSON file beside it). Run (the defaults
 ``--size 192 --train-episodes 6 --robosuite-train-episodes 8 --steps 3000 --coord-weight 0.5``, about 1.5
 CPU-hours):
 ``python benchmarks/bench_calibrate_fixed.py [--size 96 --max-steps 50 --train-episodes 3 --test-episodes 12
---robosuite-train-episodes 4 --robosuite-blocks 3 --steps 1500 --mw-views drawn --coord-weight 0.05 --seed 0]
+--robosuite-train-episodes 4 --robosuite-blocks 3 --steps 1500 --mw-views drawn --coord-weight 0.05 --seed 0
+--train-robots Panda,IIWA,UR5e,Jaco]
 [--write-docs]``.
 """
 
@@ -258,6 +259,7 @@ def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
         for estimate in (False, True):
             rot, tr, foc, ok_err, o_rot, o_tr, o_foc, refused = [], [], [], [], [], [], [], Counter()
             depth = []  # the camera centre's error along the true optical axis (mm; < 0: placed farther back)
+            f_rot, f_tr, f_foc, f_ok = [], [], [], 0  # the same groups with fit_scale (--fit-track-scale)
             for g in groups:
                 truth = truth_of[g[0]]
                 o = pool.calibrate_group([oracle[i] for i in g], K, W, H, estimate, Gates(), "oracle", bias, scale)
@@ -279,16 +281,27 @@ def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
                     foc.append(abs(r.K[0, 0] / K[0, 0] - 1) * 100)
                     if r.ok:
                         ok_err.append((a, b, foc[-1]))
+                f = pool.calibrate_group(
+                    [tracks[i] for i in g], K, W, H, estimate, Gates(), f"{name}-{g[0]}", bias, scale, fit_scale=True
+                )
+                f_ok += f.ok
+                if f.T_base_cam is not None:
+                    a, b = err(f.T_base_cam, truth)
+                    f_rot.append(a)
+                    f_tr.append(b)
+                    f_foc.append(abs(f.K[0, 0] / K[0, 0] - 1) * 100)
             passed = len(groups) - sum(refused.values())
             ok_s = "-"
             if ok_err:
                 a = np.array(ok_err)
                 ok_s = f"{a[:, 0].max():.2f} / {a[:, 1].max():.1f}" + (f" / {a[:, 2].max():.1f} %" if estimate else "")
             oracle_s = f"{med(o_rot)} / {med(o_tr, '.1f')}" + (f" / {med(o_foc, '.1f')} %" if estimate else "")
+            fit_s = f"{med(f_rot)} / {med(f_tr, '.1f')}" + (f" / {med(f_foc, '.1f')} %" if estimate else "")
             cal_rows.append(
                 [name, n, "estimated" if estimate else "known", f"{passed}/{len(groups)}"]
                 + [", ".join(f"{k} {m}" for k, m in refused.most_common(2)) or "-"]
-                + [med(rot), med(tr, ".1f"), med(depth, "+.1f"), med(foc, ".1f") if estimate else "-", ok_s, oracle_s]
+                + [med(rot), med(tr, ".1f"), med(depth, "+.1f"), med(foc, ".1f") if estimate else "-", ok_s]
+                + [f"{fit_s} ({f_ok}/{len(groups)})", oracle_s]
             )
 
 
@@ -305,6 +318,9 @@ def main():
     ap.add_argument(
         "--coord-weight", type=float, default=detector_train.COORD_WEIGHT, help="Weight of the L1 coordinate loss."
     )
+    ap.add_argument(
+        "--train-robots", default=",".join(TRAIN_ROBOTS), help=f"robosuite arms trained on (never {TEST_ROBOT})."
+    )
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--min-confidence", type=float, default=0.5)
     ap.add_argument(
@@ -319,6 +335,9 @@ def main():
     )
     report.add_argument(ap)
     args = ap.parse_args()
+    robots = [r for r in args.train_robots.split(",") if r]
+    if TEST_ROBOT in robots:
+        ap.error(f"--train-robots: {TEST_ROBOT} is the test arm")
     cache = Path(args.cache) / f"s{args.size}-m{args.max_steps}"
     cache.mkdir(parents=True, exist_ok=True)
     mw = "".join(c[6:] or "0" for c in TRAIN_CAMERAS)
@@ -330,7 +349,7 @@ def main():
     ]
     train += [
         robosuite_store(cache / f"rs-train-{r}-{name}.zarr", r, arg, args, seed=1)
-        for r in TRAIN_ROBOTS
+        for r in robots
         for name, arg in chunks(args.robosuite_train_episodes, RS_CHUNK)
     ]
     mw_test = metaworld_store(cache / f"test-{args.test_episodes}.zarr", HELD_OUT_TASKS, args.test_episodes,
@@ -379,7 +398,7 @@ def main():
     body = (
         f"Detector: trained {args.steps} steps on {summary['train_frames'] or 'the'} frames at {args.size} px{cpu} "
         f"({args.threads} thread): Meta-world {', '.join(TRAIN_TASKS)} ({args.train_episodes} episodes each, "
-        f"cameras {', '.join(TRAIN_CAMERAS)}{views}) and robosuite Lift with {', '.join(TRAIN_ROBOTS)} "
+        f"cameras {', '.join(TRAIN_CAMERAS)}{views}) and robosuite Lift with {', '.join(robots)} "
         f"({args.robosuite_train_episodes} episodes each, agentview drawn per episode); held-out training "
         f"episodes: median {fmt(val.get('median_px'))} px, p90 {fmt(val.get('p90_px'))} px. Tested on "
         f"Meta-world {', '.join(HELD_OUT_TASKS)} ({args.test_episodes} episodes each, max {args.max_steps} "
@@ -394,6 +413,7 @@ def main():
             ["test set", "episodes pooled", "focal", "groups passing the gates", "refused by"]
             + ["rotation error deg", "translation error mm", "of it along the optical axis mm", "focal error %"]
             + ["worst passed: deg / mm (/ focal)"]
+            + ["with the track scale fitted: deg / mm (/ focal) (passing)"]
             + ["exact projections + noise: deg / mm (/ focal)"],
             cal_rows,
         )
@@ -401,7 +421,9 @@ def main():
         "'Along the optical axis': the signed median of the camera centre's error along its true viewing direction "
         "(< 0: placed farther back). 'Track scale error': the within-episode least-squares k of the detection error "
         "on the label (each minus its episode's mean; < 0: the detected tracks are smaller than the true ones). "
-        "'worst passed' is the largest error among the groups the gates passed. The last column solves the same "
+        "'worst passed' is the largest error among the groups the gates passed. 'With the track scale fitted': the "
+        "same groups solved with the within-track scale error the group's detections show taken out "
+        "(`calibrate run --fit-track-scale`), and how many of them pass. The last column solves the same "
         "groups from the true projections with Gaussian noise of the detector's median error: what the pooled "
         "geometry allows without the detector's systematic error.\n"
     )

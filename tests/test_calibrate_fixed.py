@@ -415,6 +415,24 @@ def test_distortion_gate_sizes_a_shared_track_shrink():
     assert not prior.ok and prior.record()["systematic_scale"] == pytest.approx(0.03), prior.message
 
 
+def test_fit_track_scale_takes_a_shared_shrink_out():
+    """With ``fit_scale`` the group's within-track scale error is fitted beside the pose and taken out of every
+    track: the camera a 3 % shrink placed farther back comes back to the truth, and the record says what was
+    removed; a wrist run refuses the flag in one line."""
+    tracks = _shrunk(_tracks(20, noise=0.0), -0.03)
+    g = Gates(max_pnp_std_deg=5.0)
+    plain = pool.calibrate_group(tracks, K_FRONT, 320, 240, False, g, "s")
+    fitted = pool.calibrate_group(tracks, K_FRONT, 320, 240, False, g, "s", fit_scale=True)
+    before, after = err(plain.T_base_cam, T_FRONT)[1], err(fitted.T_base_cam, T_FRONT)[1]
+    assert before > 5.0 and after < 0.1 * before, (before, after)
+    assert fitted.record()["track_scale_removed"] == pytest.approx(-0.03, abs=1e-3)
+    assert abs(fitted.track_scale) < 1e-3 and plain.track_scale_removed is None
+    res = runner.invoke(
+        app, ["calibrate", "run", "--store", "x.zarr", "--episodes", "0", "--wrist", "w", "--fit-track-scale"]
+    )
+    assert res.exit_code != 0 and "name them with --fixed" in res.output, res.output
+
+
 def _task_tracks(seed, n_tasks=5, per=4, bias_px=1.0):
     """``per`` episodes of each of ``n_tasks`` tasks, seen by the front camera: the episodes of a task move
     alike (its trajectory, 1 cm apart) and their detections share the task's offset (``bias_px`` per axis,

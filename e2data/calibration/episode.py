@@ -34,7 +34,8 @@ class Options:
     fixed) or 'estimate' (focal lengths estimated, principal point kept); ``frames``: wrist frames used;
     ``detections``: camera -> (T,2) px of the end-effector point for the PnP fallback (NaN = unseen);
     ``group_by``, ``detector``, ``min_confidence``: how pooled fixed-camera runs grouped episodes and found
-    the end-effector (``pool.py``), kept for the provenance."""
+    the end-effector (``pool.py``), kept for the provenance; ``fit_track_scale``: pooled PnP takes the
+    group's within-track scale error out first (``pool.calibrate_group``'s ``fit_scale``)."""
 
     wrist: str | None = None
     fixed: tuple[str, ...] = ()
@@ -49,6 +50,7 @@ class Options:
     group_by: str | None = None
     detector: str | None = None
     min_confidence: float | None = None
+    fit_track_scale: bool = False
 
     def as_dict(self) -> dict:
         return {
@@ -63,6 +65,7 @@ class Options:
             "detections": sorted(self.detections),
             **({"group_by": self.group_by} if self.group_by else {}),
             **({"detector": self.detector, "min_confidence": self.min_confidence} if self.detector else {}),
+            **({"fit_track_scale": True} if self.fit_track_scale else {}),
         }
 
 

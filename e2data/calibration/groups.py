@@ -68,7 +68,7 @@ def calibrate_groups(episodes: dict, groups: dict[str, list[int]], opts, tracks_
             say(f"group {name}: {c}: pooled PnP of {len(tracks)} episodes")
             bias, scale = systematic(W) if systematic else (None, None)
             try:
-                res = calibrate_group(tracks, ref, W, H, estimate, g, name, bias, scale)
+                res = calibrate_group(tracks, ref, W, H, estimate, g, name, bias, scale, opts.fit_track_scale)
             except Exception as exc:  # one group's solve crashed: report it for its episodes and go on
                 res = GroupResult(name, False, f"pooled PnP crashed: {type(exc).__name__}: {exc}")
                 res.fits = {t.episode: EpisodeFit(int(t.ok.sum()), float("nan"), 0.0, False) for t in tracks}

@@ -102,6 +102,7 @@ class GroupResult:
     systematic_scale: float | None = None
     track_scale: float | None = None  # the within-track scale error the group's detections show ...
     track_scale_std: float | None = None  # ... and its 1-sigma (``pnp.track_scale_fit``)
+    track_scale_removed: float | None = None  # ``fit_scale``: the scale error taken out before that
     focal_std_rel: float | None = None
     focal_check: dict | None = None
     jackknife: list[str] = field(default_factory=list)  # what its blocks left out in turn: episodes, tasks
@@ -129,6 +130,7 @@ class GroupResult:
             "systematic_scale": self.systematic_scale,
             "track_scale": self.track_scale,
             "track_scale_std": self.track_scale_std,
+            "track_scale_removed": self.track_scale_removed,
             "focal_std_rel": self.focal_std_rel,
             "focal_check": self.focal_check,
             "jackknife": list(self.jackknife),
@@ -204,6 +206,12 @@ def _jackknife(obj, img, sets: list[np.ndarray], ref: pnp.Refined, focal: bool, 
     return max(o[0] for o in out), max(o[1] for o in out), (max(o[2] for o in out) if focal else None)
 
 
+def _rescaled(t: Track, factor: float) -> Track:
+    """``t`` with its detections scaled by ``factor`` about their mean."""
+    m = t.uv[t.ok].mean(axis=0)
+    return Track(t.episode, t.p_base, m + (t.uv - m) * factor, t.task)
+
+
 def _errors(obj, img, K, T_base_cam) -> np.ndarray:
     uv, z = geometry.project(K, T_base_cam, obj)
     err = np.linalg.norm(uv - img, axis=1)
@@ -227,13 +235,16 @@ def calibrate_group(
     group: str,
     systematic_px: float | None = None,
     systematic_scale: float | None = None,
+    fit_scale: bool = False,
 ) -> GroupResult:
     """Pooled PnP of one camera over the ``tracks`` of one group (see the module docstring). ``K`` (3,3) px:
     the store's (held with ``estimate`` False; its principal point is not used with ``estimate``, which puts
     it at the image centre). ``systematic_px``: the error the detections may share (a detector's measured
     median error), at least ``BIAS_MIN_PX``; ``systematic_scale``: the relative scale error every episode's
     track may share about its own middle (a detector's measured track scale error; at least what the group's
-    detections show beyond ``SCALE_SIGMAS`` of its noise, ``pnp.track_scale_fit``)."""
+    detections show beyond ``SCALE_SIGMAS`` of its noise, ``pnp.track_scale_fit``). ``fit_scale``: take
+    that shown scale error out of every track (each scaled back about its own mean) and solve again, before
+    the uncertainty and the gates (``track_scale_removed``)."""
     reproj_px = max(2.0, 2 * g.max_pnp_px)
     out = GroupResult(group, False)
     tracks = [t for t in tracks if t.ok.any()]
@@ -276,6 +287,18 @@ def calibrate_group(
             out.message = "PnP found no pose consistent with the detections"
             return out
     ref, inl = sol
+    if fit_scale:
+        obj, img = _pooled([by_ep[e] for e in kept])
+        ids = np.concatenate([np.full(int(by_ep[e].ok.sum()), e) for e in kept])
+        k0 = pnp.track_scale_fit(obj[inl], img[inl], ids[inl], ref.K, ref.rvec, ref.tvec, max(ref.rms_px, 0.5))[0]
+        for e in kept:
+            by_ep[e] = _rescaled(by_ep[e], 1.0 / (1.0 + k0))
+        sol = _solve([by_ep[e] for e in kept], K, width, height, estimate, reproj_px)
+        if sol is None:
+            out.message = "PnP found no pose consistent with the detections"
+            return out
+        ref, inl = sol
+        out.track_scale_removed = k0
     n_inl = int(inl.sum())
     obj, img = _pooled([by_ep[e] for e in kept])
     out.T_base_cam, out.K, out.rms_px = _pose(ref), ref.K, ref.rms_px

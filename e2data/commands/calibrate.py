@@ -113,6 +113,15 @@ def run(
             show_default=False,
         ),
     ] = None,
+    fit_track_scale: Annotated[
+        bool,
+        typer.Option(
+            "--fit-track-scale",
+            help="Pooled PnP: fit one scale of every episode's detected track about its own middle beside the pose "
+            "and take it out (a detector that reads an unseen arm's tracks a few per cent small places the "
+            "camera too far back; see docs/calibrate.md for where it helps).",
+        ),
+    ] = False,
     write: Annotated[
         bool,
         typer.Option(
@@ -186,8 +195,12 @@ def run(
         raise E2DataError("give --detections (given tracks) or --detector (detect them), not both")
     if group_by and wrist:
         raise E2DataError("--group-by pools fixed-camera detections; calibrate --wrist episodes one at a time")
-    if (detector or group_by) and not fixed_cams:
-        raise E2DataError("--detector and --group-by calibrate --fixed cameras: name them with --fixed")
+    if (detector or group_by or fit_track_scale) and not fixed_cams:
+        raise E2DataError(
+            "--detector, --group-by and --fit-track-scale calibrate --fixed cameras: name them with --fixed"
+        )
+    if fit_track_scale and wrist:
+        raise E2DataError("--fit-track-scale is for pooled fixed cameras; calibrate --wrist episodes without it")
     det = None
     if detector:
         from ..calibration import detector as det_mod
@@ -213,6 +226,7 @@ def run(
             max_pnp_std_mm=max_std_mm,
         ),
         group_by=group_by,
+        fit_track_scale=fit_track_scale,
         detector=detector,
         min_confidence=min_confidence if detector else None,
     )
