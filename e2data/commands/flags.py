@@ -161,6 +161,11 @@ MEANINGS: dict[str, Meaning] = {
         _m("--image-size", "Square size a network's input images are resized to.", "train, calibrate detector train"),
         _m("--frames-per-episode", "Frames sampled from each episode.", "calibrate detector train"),
         _m("--group-by", "SQL expression whose value groups episodes sharing a fixed camera.", "calibrate run"),
+        _m(
+            "--fit-track-scale",
+            "Take the scale error of every detected track about its own middle out of a pooled solve.",
+            "calibrate run",
+        ),
         _m("--max-std-deg", "Largest 1-sigma camera rotation a calibration may have, degrees.", "calibrate run"),
         _m("--max-std-mm", "Largest 1-sigma camera position a calibration may have, mm.", "calibrate run"),
         _m("--min-confidence", "Drop detections less confident than this.", "calibrate run"),
