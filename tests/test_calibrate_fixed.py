@@ -418,7 +418,7 @@ def test_distortion_gate_sizes_a_shared_track_shrink():
 def test_fit_track_scale_takes_a_shared_shrink_out():
     """With ``fit_scale`` the group's within-track scale error is fitted beside the pose and taken out of every
     track: the camera a 3 % shrink placed farther back comes back to the truth, and the record says what was
-    removed; a wrist run refuses the flag in one line."""
+    removed, unless one track alone leaves it undetermined; a wrist run refuses the flag in one line."""
     tracks = _shrunk(_tracks(20, noise=0.0), -0.03)
     g = Gates(max_pnp_std_deg=5.0)
     plain = pool.calibrate_group(tracks, K_FRONT, 320, 240, False, g, "s")
@@ -427,6 +427,9 @@ def test_fit_track_scale_takes_a_shared_shrink_out():
     assert before > 5.0 and after < 0.1 * before, (before, after)
     assert fitted.record()["track_scale_removed"] == pytest.approx(-0.03, abs=1e-3)
     assert abs(fitted.track_scale) < 1e-3 and plain.track_scale_removed is None
+    # one track cannot tell its scale about its own mean from the camera's distance: nothing is taken out
+    one = pool.calibrate_group(tracks[:1], K_FRONT, 320, 240, False, g, "one", fit_scale=True)
+    assert one.track_scale_removed is None and one.track_scale_std > pool.FIT_SCALE_MAX_STD
     res = runner.invoke(
         app, ["calibrate", "run", "--store", "x.zarr", "--episodes", "0", "--wrist", "w", "--fit-track-scale"]
     )

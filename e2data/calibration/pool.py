@@ -52,6 +52,7 @@ METHOD_POOLED = "pooled pnp of end-effector detections"
 MAX_ROUNDS = 4
 BIAS_MIN_PX = 0.25  # smallest systematic detection error assumed by the distortion gate
 SCALE_SIGMAS = 2.0  # the group's own track scale error counts beyond this many of its 1-sigma
+FIT_SCALE_MAX_STD = 0.01  # ``fit_scale`` takes the fitted scale out only when determined to this 1-sigma
 TASK_BLOCKS_MIN = 3  # tasks in a group for the jackknife to leave out one task at a time as well
 BLOCKS_MIN = 8  # jackknife blocks: episodes when there are this many, else stretches of steps
 ROBUST_ROUNDS = 2  # refinements on the detections near the previous pose (``_solve``)
@@ -244,7 +245,8 @@ def calibrate_group(
     track may share about its own middle (a detector's measured track scale error; at least what the group's
     detections show beyond ``SCALE_SIGMAS`` of its noise, ``pnp.track_scale_fit``). ``fit_scale``: take
     that shown scale error out of every track (each scaled back about its own mean) and solve again, before
-    the uncertainty and the gates (``track_scale_removed``)."""
+    the uncertainty and the gates (``track_scale_removed``), when it is determined to ``FIT_SCALE_MAX_STD``
+    (one short track is not: its scale about its own mean is its distance)."""
     reproj_px = max(2.0, 2 * g.max_pnp_px)
     out = GroupResult(group, False)
     tracks = [t for t in tracks if t.ok.any()]
@@ -290,7 +292,9 @@ def calibrate_group(
     if fit_scale:
         obj, img = _pooled([by_ep[e] for e in kept])
         ids = np.concatenate([np.full(int(by_ep[e].ok.sum()), e) for e in kept])
-        k0 = pnp.track_scale_fit(obj[inl], img[inl], ids[inl], ref.K, ref.rvec, ref.tvec, max(ref.rms_px, 0.5))[0]
+        k0, k0_std = pnp.track_scale_fit(obj[inl], img[inl], ids[inl], ref.K, ref.rvec, ref.tvec, max(ref.rms_px, 0.5))
+        fit_scale = k0_std <= FIT_SCALE_MAX_STD  # else the tracks cannot tell it from the camera's distance
+    if fit_scale:
         for e in kept:
             by_ep[e] = _rescaled(by_ep[e], 1.0 / (1.0 + k0))
         sol = _solve([by_ep[e] for e in kept], K, width, height, estimate, reproj_px)
