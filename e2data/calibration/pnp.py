@@ -179,13 +179,29 @@ class Refined:
     focal_std_rel: float | None
 
 
+def _soft_l1(model, x0, img, scale_px: float) -> np.ndarray:
+    """The parameters minimising the soft-L1 reprojection error of ``model(x)`` -> (predicted uv flattened,
+    its Jacobian) against ``img`` (N,2) px, residuals beyond ``scale_px`` counting linearly."""
+    from scipy.optimize import least_squares
+
+    res = least_squares(
+        lambda x: model(x)[0] - img.ravel(),
+        x0,
+        jac=lambda x: model(x)[1],
+        loss="soft_l1",
+        f_scale=float(scale_px),
+        x_scale="jac",
+        max_nfev=200,
+    )
+    return res.x
+
+
 def refine(obj, img, K, rvec, tvec, focal: bool = False, scale_px: float = 1.0) -> Refined:
     """Soft-L1 least squares of the reprojection error of ``obj`` (N,3) base-frame points against ``img``
     (N,2) px over the pose (and the focal length f = fx = fy when ``focal``; principal point held), from the
     start ``rvec``/``tvec``; residuals beyond ``scale_px`` count linearly, so a few wrong detections cannot pull
     it. Cost: a few dozen Jacobians of N points."""
     import cv2
-    from scipy.optimize import least_squares
 
     obj = np.asarray(obj, dtype=np.float64).reshape(-1, 3)
     img = np.asarray(img, dtype=np.float64).reshape(-1, 2)
@@ -206,16 +222,7 @@ def refine(obj, img, K, rvec, tvec, focal: bool = False, scale_px: float = 1.0) 
             J[:, 6] = (Jall[:, 6] + Jall[:, 7]) * Kx[0, 0]
         return proj.reshape(-1), J
 
-    res = least_squares(
-        lambda x: project(x)[0] - img.ravel(),
-        x0,
-        jac=lambda x: project(x)[1],
-        loss="soft_l1",
-        f_scale=float(scale_px),
-        x_scale="jac",
-        max_nfev=200,
-    )
-    x = res.x
+    x = _soft_l1(project, x0, img, scale_px)
     proj, J = project(x)
     err = np.linalg.norm((proj - img.ravel()).reshape(-1, 2), axis=1)
     rms = float(np.sqrt(np.mean(err**2))) if len(err) else float("inf")
@@ -354,7 +361,6 @@ def track_scale_fit(obj, img, tracks, K, rvec, tvec, scale_px: float = 1.0) -> t
     about its own mean and leaves the layout, so with tracks spread over the image the two part (one track
     alone cannot tell them apart: its 1-sigma is then large). Cost: one ``refine``."""
     import cv2
-    from scipy.optimize import least_squares
 
     obj = np.asarray(obj, dtype=np.float64).reshape(-1, 3)
     img = np.asarray(img, dtype=np.float64).reshape(-1, 2)
@@ -373,19 +379,11 @@ def track_scale_fit(obj, img, tracks, K, rvec, tvec, scale_px: float = 1.0) -> t
         return pred.ravel(), Jx
 
     x0 = np.concatenate([np.ravel(rvec), np.ravel(tvec), [0.0]])
-    res = least_squares(
-        lambda x: model(x)[0] - img.ravel(),
-        x0,
-        jac=lambda x: model(x)[1],
-        loss="soft_l1",
-        f_scale=float(scale_px),
-        x_scale="jac",
-        max_nfev=200,
-    )
-    pred, J = model(res.x)
+    x = _soft_l1(model, x0, img, scale_px)
+    pred, J = model(x)
     rms = float(np.sqrt(np.mean(np.sum((pred - img.ravel()).reshape(-1, 2) ** 2, axis=1))))
     try:
         var = float(np.linalg.inv(J.T @ J)[6, 6]) * max(rms, 0.1) ** 2
     except np.linalg.LinAlgError:
         var = float("inf")
-    return float(res.x[6]), float(np.sqrt(max(var, 0.0)))
+    return float(x[6]), float(np.sqrt(max(var, 0.0)))
