@@ -19,9 +19,10 @@ test frames where the end-effector is in view, with and without the test-time fl
 solved by ``calibration.pool.calibrate_group`` from the detections, K known and the focal length estimated:
 how many groups passed the gates (and the gate that refused most of the others), the median rotation /
 translation error against the simulator's pose (over every group that produced a pose, passed or not), the
-focal error, the error of the groups that passed, and the same groups solved from the true projections plus
-Gaussian noise of the detector's median error (what the pooled geometry allows without the detector's
-systematic error).
+focal error, the error of the groups that passed, the same groups with the within-track scale error their
+detections show taken out (``fit_scale``, ``calibrate run --fit-track-scale``), and the same groups solved
+from the true projections plus Gaussian noise of the detector's median error (what the pooled geometry
+allows without the detector's systematic error).
 
 Stores are generated once into ``--cache`` and reused (training stores in chunks of ``MW_CHUNK`` episodes per
 task and ``RS_CHUNK`` per robot: a larger count adds stores), as is the detector (``--checkpoint``, with its
