@@ -184,15 +184,16 @@ def _soft_l1(model, x0, img, scale_px: float) -> np.ndarray:
     its Jacobian) against ``img`` (N,2) px, residuals beyond ``scale_px`` counting linearly."""
     from scipy.optimize import least_squares
 
-    res = least_squares(
-        lambda x: model(x)[0] - img.ravel(),
-        x0,
-        jac=lambda x: model(x)[1],
-        loss="soft_l1",
-        f_scale=float(scale_px),
-        x_scale="jac",
-        max_nfev=200,
-    )
+    with np.errstate(over="ignore"):  # a far-off trial step squares huge residuals: harmless, rejected
+        res = least_squares(
+            lambda x: model(x)[0] - img.ravel(),
+            x0,
+            jac=lambda x: model(x)[1],
+            loss="soft_l1",
+            f_scale=float(scale_px),
+            x_scale="jac",
+            max_nfev=200,
+        )
     return res.x
 
 
