@@ -15,12 +15,13 @@ track is short and often nearly a line, the pooled tracks cover the workspace. P
    again from the episodes that agree until none changes side (at most ``MAX_ROUNDS`` times). The set-aside
    episodes are reported one line each and left uncalibrated (they are not split into groups of their own:
    give them one with ``--group-by``). When the group's pose fails a gate, no episode of it is calibrated;
+   with ``fit_scale`` (``--fit-track-scale``) the scale error of every track about its own mean that the
+   agreeing episodes' detections show (``pnp.track_scale_fit``) is then taken out and the group solved again;
 4. the 1-sigma uncertainty: the larger of the Jacobian's (independent pixel noise of the residual RMS) and a
    block jackknife's (``pnp.block_jackknife``: episodes left out in turn, or stretches of steps with fewer than
    ``BLOCKS_MIN`` episodes; and tasks left out in turn where the group holds ``TASK_BLOCKS_MIN`` or more and
-   not one episode each),
-   because a detector's error is shared within an episode and within a task, and the Jacobian alone then
-   promises far more than the pooled detections hold;
+   not one episode each), because a detector's error is shared within an episode and within a task, and the
+   Jacobian alone then promises far more than the pooled detections hold;
 5. the sensitivity to a systematic error (``pnp.distortion_sensitivity``): how far an affine distortion of the
    detections by the error they may share (a detector's held-out median error, at least ``BIAS_MIN_PX``, and
    at least the median reprojection error of the group's own inliers: a detector is often worse on a scene
