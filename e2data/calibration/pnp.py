@@ -340,9 +340,7 @@ def distortion_sensitivity(
     ]
     gains = [amplitude_px / max(float(np.linalg.norm(f, axis=1).max()), 1e-12) for f in fields]
     if scale_rel:
-        ids = np.zeros(len(uv), int) if tracks is None else np.unique(np.asarray(tracks), return_inverse=True)[1]
-        means = np.stack([np.bincount(ids, uv[:, j]) / np.bincount(ids) for j in range(2)], 1)
-        fields.append(uv - means[ids])
+        fields.append(uv - _track_means(uv, np.zeros(len(uv), int) if tracks is None else tracks))
         gains.append(abs(scale_rel))
     worst_deg = worst_mm = 0.0
     for f, gain in zip(fields, gains):
@@ -352,6 +350,13 @@ def distortion_sensitivity(
         worst_deg = max(worst_deg, float(np.degrees(np.linalg.norm(dx[:3]))))
         worst_mm = max(worst_mm, float(np.linalg.norm(Jc @ dx) * 1000.0))
     return worst_deg, worst_mm
+
+
+def _track_means(values, tracks) -> np.ndarray:
+    """(N, k) ``values`` replaced by the mean of their track's rows (``tracks`` (N,) which track each is of)."""
+    ids = np.unique(np.asarray(tracks), return_inverse=True)[1]
+    count = np.bincount(ids).astype(np.float64)
+    return np.stack([np.bincount(ids, values[:, j]) / count for j in range(values.shape[1])], 1)[ids]
 
 
 def track_scale_fit(obj, img, tracks, K, rvec, tvec, scale_px: float = 1.0) -> tuple[float, float]:
@@ -365,16 +370,12 @@ def track_scale_fit(obj, img, tracks, K, rvec, tvec, scale_px: float = 1.0) -> t
 
     obj = np.asarray(obj, dtype=np.float64).reshape(-1, 3)
     img = np.asarray(img, dtype=np.float64).reshape(-1, 2)
-    ids = np.unique(np.asarray(tracks), return_inverse=True)[1]
-    count = np.bincount(ids).astype(np.float64)
 
     def model(x):
         proj, J = cv2.projectPoints(obj, x[:3], x[3:6], K, None)
         proj, J = proj.reshape(-1, 2), J[:, :6].reshape(-1, 2, 6)
-        mean = np.stack([np.bincount(ids, proj[:, j]) / count for j in range(2)], 1)[ids]
-        Jm = np.array([[np.bincount(ids, J[:, j, p]) / count for p in range(6)] for j in range(2)])
-        Jm = np.moveaxis(Jm, -1, 0)[ids]  # (2, 6, tracks) -> (N, 2, 6)
-        d = proj - mean
+        Jm = _track_means(J.reshape(-1, 12), tracks).reshape(-1, 2, 6)
+        d = proj - _track_means(proj, tracks)
         pred = proj + x[6] * d
         Jx = np.concatenate([J + x[6] * (J - Jm), d[:, :, None]], axis=2).reshape(-1, 7)
         return pred.ravel(), Jx

@@ -290,20 +290,20 @@ def calibrate_group(
             out.message = "PnP found no pose consistent with the detections"
             return out
     ref, inl = sol
+    episode_of = np.concatenate([np.full(int(by_ep[e].ok.sum()), e) for e in kept])  # of each pooled detection
     if fit_scale:
         obj, img = _pooled([by_ep[e] for e in kept])
-        ids = np.concatenate([np.full(int(by_ep[e].ok.sum()), e) for e in kept])
-        k0, k0_std = pnp.track_scale_fit(obj[inl], img[inl], ids[inl], ref.K, ref.rvec, ref.tvec, max(ref.rms_px, 0.5))
-        fit_scale = k0_std <= FIT_SCALE_MAX_STD  # else the tracks cannot tell it from the camera's distance
-    if fit_scale:
-        for e in kept:
-            by_ep[e] = _rescaled(by_ep[e], 1.0 / (1.0 + k0))
-        sol = _solve([by_ep[e] for e in kept], K, width, height, estimate, reproj_px)
-        if sol is None:
-            out.message = "PnP found no pose consistent with the detections"
-            return out
-        ref, inl = sol
-        out.track_scale_removed = k0
+        args = (obj[inl], img[inl], episode_of[inl], ref.K, ref.rvec, ref.tvec, max(ref.rms_px, 0.5))
+        k0, k0_std = pnp.track_scale_fit(*args)
+        if k0_std <= FIT_SCALE_MAX_STD:  # else the tracks cannot tell it from the camera's distance
+            for e in kept:
+                by_ep[e] = _rescaled(by_ep[e], 1.0 / (1.0 + k0))  # NaN stays NaN: episode_of holds
+            sol = _solve([by_ep[e] for e in kept], K, width, height, estimate, reproj_px)
+            if sol is None:
+                out.message = "PnP found no pose consistent with the detections"
+                return out
+            ref, inl = sol
+            out.track_scale_removed = k0
     n_inl = int(inl.sum())
     obj, img = _pooled([by_ep[e] for e in kept])
     out.T_base_cam, out.K, out.rms_px = _pose(ref), ref.K, ref.rms_px
@@ -314,13 +314,12 @@ def calibrate_group(
     out.focal_std_rel = None if not estimate else max(ref.focal_std_rel, jk[2])
     resid = float(np.median(_errors(obj[inl], img[inl], ref.K, out.T_base_cam)))
     amp = out.systematic_px = max(systematic_px or 0.0, BIAS_MIN_PX, resid)  # this group's error, if larger
-    episode_of = np.concatenate([np.full(int(by_ep[e].ok.sum()), e) for e in kept])[inl]
-    k, k_std = pnp.track_scale_fit(obj[inl], img[inl], episode_of, ref.K, ref.rvec, ref.tvec, max(ref.rms_px, 0.5))
+    k, k_std = pnp.track_scale_fit(obj[inl], img[inl], episode_of[inl], ref.K, ref.rvec, ref.tvec, max(ref.rms_px, 0.5))
     out.track_scale, out.track_scale_std = k, k_std
     shown = abs(k) - SCALE_SIGMAS * k_std if np.isfinite(k_std) else 0.0  # the shrink the group shows, beyond noise
     out.systematic_scale = max(abs(systematic_scale or 0.0), shown, 0.0) or None
     out.bias_deg, out.bias_mm = pnp.distortion_sensitivity(
-        obj[inl], ref.K, ref.rvec, ref.tvec, amp, estimate, out.systematic_scale or 0.0, episode_of
+        obj[inl], ref.K, ref.rvec, ref.tvec, amp, estimate, out.systematic_scale or 0.0, episode_of[inl]
     )
     out.inliers, out.detections, out.track_spread_m = n_inl, len(obj), pnp.track_spread(obj)
     fail = gates.pnp(n_inl, len(obj), ref.rms_px, out.track_spread_m, g, out.std_deg, out.std_mm)
