@@ -11,11 +11,11 @@ scenes and tested on others it never saw:
 * Meta-world: the episodes of ``HELD_OUT_TASKS`` (other scenes) seen by corner (a view trained on) and
   corner3 (a view never seen), tasks interleaved;
 * robosuite: Lift with ``TEST_ROBOT`` (an arm never seen), the agentview camera drawn once per block of
-  ``BLOCK`` episodes (``SharedCameraSim``), so a block is one fixed camera shared by 20 scenes.
+  ``--robosuite-block`` episodes (``SharedCameraSim``), so a block is one fixed camera shared by its scenes.
 
 Reported: the detector's pixel error (median, 90th percentile and the mean error vector, stored px) over the
 test frames where the end-effector is in view, with and without the test-time flip, and the share detected at
-``--min-confidence``; then the test episodes in disjoint groups of 1, 5 and 20 (within one camera), each
+``--min-confidence``; then the test episodes in disjoint groups of 1, 5, 20 and 50 (within one camera), each
 solved by ``calibration.pool.calibrate_group`` from the detections, K known and the focal length estimated:
 how many groups passed the gates (and the gate that refused most of the others), the median rotation /
 translation error against the simulator's pose (over every group that produced a pose, passed or not), the
@@ -27,11 +27,11 @@ allows without the detector's systematic error).
 Stores are generated once into ``--cache`` and reused (training stores in chunks of ``MW_CHUNK`` episodes per
 task and ``RS_CHUNK`` per robot: a larger count adds stores), as is the detector (``--checkpoint``, with its
 training's frame count and CPU time in a JSON file beside it). Run (the defaults; docs/calibrate.md's table:
-``--size 192 --train-episodes 6 --robosuite-train-episodes 8 --steps 3000 --coord-weight 0.5``, about 1.5
-CPU-hours):
+``--size 192 --train-episodes 6 --robosuite-train-episodes 8 --steps 3000 --coord-weight 0.5
+--test-episodes 30 --robosuite-block 50``, about 2 CPU-hours):
 ``python benchmarks/bench_calibrate_fixed.py [--size 96 --max-steps 50 --train-episodes 3 --test-episodes 12
---robosuite-train-episodes 4 --robosuite-blocks 3 --steps 1500 --mw-views drawn --coord-weight 0.05 --seed 0
---train-robots Panda,IIWA,UR5e,Jaco]
+--robosuite-train-episodes 4 --robosuite-blocks 3 --robosuite-block 20 --steps 1500 --mw-views drawn
+--coord-weight 0.05 --seed 0 --train-robots Panda,IIWA,UR5e,Jaco]
 [--write-docs]``.
 """
 
@@ -74,8 +74,7 @@ TRAIN_TASKS = (
 HELD_OUT_TASKS = ("reach-v3", "door-open-v3", "window-open-v3", "basketball-v3", "sweep-into-v3")
 TRAIN_CAMERAS, TEST_CAMERAS = ("corner", "corner2", "corner4"), ("corner", "corner3")
 TRAIN_ROBOTS, TEST_ROBOT = ("Panda", "IIWA", "UR5e", "Jaco"), "Kinova3"
-BLOCK = 20  # robosuite test episodes sharing one camera draw
-GROUPS = (1, 5, 20)
+GROUPS = (1, 5, 20, 50)  # episodes pooled per group (a group size that no camera's episodes fill is left out)
 
 
 # Meta-world training views drawn per episode (``--mw-views drawn``) around corner, corner2 and corner4
@@ -313,7 +312,8 @@ def main():
     ap.add_argument("--train-episodes", type=int, default=3, help="Per Meta-world training task.")
     ap.add_argument("--test-episodes", type=int, default=12, help="Per held-out Meta-world task.")
     ap.add_argument("--robosuite-train-episodes", type=int, default=4, help="Per training robot.")
-    ap.add_argument("--robosuite-blocks", type=int, default=3, help="Test camera draws (20 episodes each).")
+    ap.add_argument("--robosuite-blocks", type=int, default=3, help="Test camera draws.")
+    ap.add_argument("--robosuite-block", type=int, default=20, help="Test episodes sharing one camera draw.")
     ap.add_argument("--steps", type=int, default=1500, help="Detector training steps.")
     ap.add_argument("--seed", type=int, default=0, help="Detector training seed.")
     ap.add_argument(
@@ -355,8 +355,9 @@ def main():
     ]
     mw_test = metaworld_store(cache / f"test-{args.test_episodes}.zarr", HELD_OUT_TASKS, args.test_episodes,
                               TEST_CAMERAS, args)  # fmt: skip
-    n_rs = BLOCK * args.robosuite_blocks
-    rs_test = robosuite_store(cache / f"rs-test-{TEST_ROBOT}-{n_rs}.zarr", TEST_ROBOT, n_rs, args, seed=2, block=BLOCK)
+    n_rs, block = args.robosuite_block * args.robosuite_blocks, args.robosuite_block
+    rs_name = f"rs-test-{TEST_ROBOT}-{n_rs}" + ("" if block == 20 else f"-b{block}")
+    rs_test = robosuite_store(cache / f"{rs_name}.zarr", TEST_ROBOT, n_rs, args, seed=2, block=block)
 
     seed = f"-seed{args.seed}" if args.seed else ""
     name = f"det-{args.train_episodes}-{args.robosuite_train_episodes}-{args.steps}{tag}{seed}.pt"
@@ -390,7 +391,7 @@ def main():
         view = "trained on" if c in TRAIN_CAMERAS else "never seen"
         evaluate_set(f"Meta-world {c} ({view})", s, c, [order], det, args, det_rows, cal_rows, rng)
     s = open_store(rs_test)
-    blocks = [list(range(k, min(k + BLOCK, len(s)))) for k in range(0, len(s), BLOCK)]
+    blocks = [list(range(k, min(k + block, len(s)))) for k in range(0, len(s), block)]
     evaluate_set(f"robosuite {TEST_ROBOT} agentview", s, "agentview", blocks, det, args, det_rows, cal_rows, rng)
 
     val = summary["validation"]
@@ -403,7 +404,7 @@ def main():
         f"({args.robosuite_train_episodes} episodes each, agentview drawn per episode); held-out training "
         f"episodes: median {fmt(val.get('median_px'))} px, p90 {fmt(val.get('p90_px'))} px. Tested on "
         f"Meta-world {', '.join(HELD_OUT_TASKS)} ({args.test_episodes} episodes each, max {args.max_steps} "
-        f"steps) and robosuite Lift with {TEST_ROBOT} ({n_rs} episodes, one agentview draw per {BLOCK}).\n\n"
+        f"steps) and robosuite Lift with {TEST_ROBOT} ({n_rs} episodes, one agentview draw per {block}).\n\n"
         + report.table(
             ["test set", "frames", "median / p90 px", "mean error (u, v) px", "without the flip: median / p90 px"]
             + ["detected", "track scale error within episodes"],
