@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 import e2data
 from e2data import geometry
-from e2data.calibration import labels, pnp, pool, synthetic
+from e2data.calibration import detector, labels, pnp, pool, synthetic
 from e2data.calibration.gates import Gates
 from e2data.cli import app
 from e2data.errors import E2DataError
@@ -227,8 +227,6 @@ def test_test_time_flip_maps_the_mirror_detection_back_exactly():
     their mean is that centre (a mapping half a pixel off, u -> S-u, would move it by 0.5 px)."""
     import torch
 
-    from e2data.calibration import detector
-
     S = 32
 
     class Brightest(torch.nn.Module):  # heatmap logits: 40 x the mean intensity of each 2x2 cell
@@ -260,8 +258,6 @@ class _Payload:
 
 def test_detector_checkpoint_loads_weights_only_and_refuses_pickled_objects(tmp_path):
     import torch
-
-    from e2data.calibration import detector
 
     cfg = detector.DetectorConfig(size=32, width=8, cameras=["corner"])
     model = detector.build(cfg)
@@ -510,6 +506,18 @@ def fixed_store(tmp_path_factory):
     assert report.written == len(TASKS), report.failed
     assert all(np.allclose(t, truth[0]) for t in truth)  # one fixed camera
     return path, truth[0]
+
+
+def test_detector_train_records_its_coordinate_weight(fixed_store, tmp_path):
+    path, _ = fixed_store
+    det = str(tmp_path / "det.pt")
+    base = ["calibrate", "detector", "train", "--store", path, "--out", det, "--image-size", str(SIZE)]
+    res = runner.invoke(app, base + ["--steps", "1", "--batch-size", "4", "--coord-weight", "0.7", "--json"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["coord_weight"] == 0.7
+    assert detector.load(det).cfg.coord_weight == 0.7  # the checkpoint says how it was trained
+    res = runner.invoke(app, base + ["--coord-weight", "-1"])
+    assert res.exit_code == 2 and "--coord-weight" in res.output
 
 
 def test_fixed_camera_recovered_by_a_detector_learned_from_calibrated_episodes(fixed_store, tmp_path):

@@ -47,6 +47,7 @@ class DetectorConfig:
     seed: int = 0
     validation: dict = field(default_factory=dict)  # held-out pixel error of the trained network
     flip: bool = False  # trained with left-right mirrored samples: detect also on the mirror image and average
+    coord_weight: float | None = None  # the training's weight of the coordinate loss (None: older checkpoints)
 
     @classmethod
     def from_dict(cls, d: dict) -> DetectorConfig:

@@ -241,6 +241,7 @@ def train(
         steps=opts.steps,
         seed=opts.seed,
         flip=True,
+        coord_weight=opts.coord_weight,
     )
     model = build(cfg)
     optim = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=1e-4)
@@ -279,6 +280,7 @@ def train(
         "size": opts.size,
         "steps": opts.steps,
         "seed": opts.seed,
+        "coord_weight": opts.coord_weight,
         "frames": int(len(smp.images)),
         "train_frames": int((~smp.val).sum()),
         "visible_frames": int(smp.visible.sum()),

@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from ..calibration.detector_train import COORD_WEIGHT
 from .common import JsonOpt, out, print_json, progress_bar, split_list, user_errors
 from .selection import WhereOpt, selected
 
@@ -49,6 +50,15 @@ def detector_train(
         int, typer.Option("--frames-per-episode", min=1, help="Frames per episode and camera, evenly spaced.")
     ] = 60,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the initialisation, batches and augmentation.")] = 0,
+    coord_weight: Annotated[
+        float,
+        typer.Option(
+            "--coord-weight",
+            min=0.0,
+            help="Weight of the L1 loss on the refined peak (input px) next to the heatmap's cross-entropy "
+            "(0.5 gave lower pose errors at 128 and 192 px on Meta-world: docs/calibrate.md).",
+        ),
+    ] = COORD_WEIGHT,
     threads: Annotated[
         int | None, typer.Option("--threads", min=1, help="torch CPU threads \\[default: torch's].", show_default=False)
     ] = None,
@@ -78,6 +88,7 @@ def detector_train(
         seed=seed,
         frames_per_episode=frames_per_episode,
         threads=threads,
+        coord_weight=coord_weight,
         where=where,
     )
     with progress_bar() as bar:

@@ -108,6 +108,11 @@ MEANINGS: dict[str, Meaning] = {
         ),
         _m("--copy", "Copy the episodes instead of referencing the inputs' segments.", "merge"),
         _m(
+            "--coord-weight",
+            "Weight of the detector's L1 loss on its refined peak, next to the heatmap's cross-entropy.",
+            "calibrate detector train",
+        ),
+        _m(
             "--count",
             "How many episodes to generate (per task) or evaluate.",
             "convert metaworld, convert robosuite, eval *",
