@@ -279,8 +279,9 @@ def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
                     tr.append(b)
                     depth.append(float(truth[:3, 2] @ (r.T_base_cam[:3, 3] - truth[:3, 3])) * 1000.0)
                     foc.append(abs(r.K[0, 0] / K[0, 0] - 1) * 100)
-                    if r.ok:
-                        ok_err.append((a, b, foc[-1]))
+                    if r.ok:  # and is it within what its record promises (1-sigma + distortion sensitivity)?
+                        beyond = a > r.std_deg + r.bias_deg or b > r.std_mm + r.bias_mm
+                        ok_err.append((a, b, foc[-1], beyond))
                 f = pool.calibrate_group(
                     [tracks[i] for i in g], K, W, H, estimate, Gates(), f"{name}-{g[0]}", bias, scale, fit_scale=True
                 )
@@ -290,11 +291,24 @@ def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
                     f_rot.append(a)
                     f_tr.append(b)
                     f_foc.append(abs(f.K[0, 0] / K[0, 0] - 1) * 100)
+                if n >= 20:  # one line per large group on stderr: its error beside its record, plain and fitted
+                    cells = [f"{name} | {n} | {'estimated' if estimate else 'known'} | episode {g[0]}"]
+                    for x in (r, f):
+                        e = err(x.T_base_cam, truth) if x.T_base_cam is not None else (np.nan, np.nan)
+                        cells.append(
+                            f"{'passed' if x.ok else 'refused'} {e[0]:.2f} deg / {e[1]:.1f} mm, 1-sigma "
+                            f"{fmt(x.std_deg)} / {fmt(x.std_mm, '.1f')}, distortion {fmt(x.bias_deg)} / "
+                            f"{fmt(x.bias_mm, '.1f')}, focal {abs(x.K[0, 0] / K[0, 0] - 1):.1%}"
+                            if x.T_base_cam is not None
+                            else "no pose"
+                        )
+                    print(" | ".join(cells), file=sys.stderr, flush=True)
             passed = len(groups) - sum(refused.values())
             ok_s = "-"
             if ok_err:
                 a = np.array(ok_err)
                 ok_s = f"{a[:, 0].max():.2f} / {a[:, 1].max():.1f}" + (f" / {a[:, 2].max():.1f} %" if estimate else "")
+                ok_s += f" ({int(a[:, 3].sum())} beyond)"
             oracle_s = f"{med(o_rot)} / {med(o_tr, '.1f')}" + (f" / {med(o_foc, '.1f')} %" if estimate else "")
             fit_s = f"{med(f_rot)} / {med(f_tr, '.1f')}" + (f" / {med(f_foc, '.1f')} %" if estimate else "")
             cal_rows.append(
@@ -414,7 +428,7 @@ def main():
         + report.table(
             ["test set", "episodes pooled", "focal", "groups passing the gates", "refused by"]
             + ["rotation error deg", "translation error mm", "of it along the optical axis mm", "focal error %"]
-            + ["worst passed: deg / mm (/ focal)"]
+            + ["worst passed: deg / mm (/ focal) (beyond the record)"]
             + ["with the track scale fitted: deg / mm (/ focal) (passing)"]
             + ["exact projections + noise: deg / mm (/ focal)"],
             cal_rows,
@@ -423,7 +437,9 @@ def main():
         "'Along the optical axis': the signed median of the camera centre's error along its true viewing direction "
         "(< 0: placed farther back). 'Track scale error': the within-episode least-squares k of the detection error "
         "on the label (each minus its episode's mean; < 0: the detected tracks are smaller than the true ones). "
-        "'worst passed' is the largest error among the groups the gates passed. 'With the track scale fitted': the "
+        "'worst passed' is the largest error among the groups the gates passed, and how many of them are beyond "
+        "their record (an error above the recorded 1-sigma plus distortion sensitivity, in degrees or mm). "
+        "'With the track scale fitted': the "
         "same groups solved with the within-track scale error the group's detections show taken out "
         "(`calibrate run --fit-track-scale`), and how many of them pass. The last column solves the same "
         "groups from the true projections with Gaussian noise of the detector's median error: what the pooled "
