@@ -26,7 +26,8 @@ allows without the detector's systematic error).
 
 Stores are generated once into ``--cache`` and reused (training stores in chunks of ``MW_CHUNK`` episodes per
 task and ``RS_CHUNK`` per robot: a larger count adds stores), as is the detector (``--checkpoint``, with its
-training's frame count and CPU time in a JSON file beside it). Run (the defaults; docs/calibrate.md's table:
+training's frame count and CPU time in a JSON file beside it) and its detections on each test set (``dets-*.npz``
+in the cache: a rerun pools again without detecting). Run (the defaults; docs/calibrate.md's table:
 ``--size 192 --train-episodes 6 --robosuite-train-episodes 8 --steps 3000 --coord-weight 0.5
 --test-episodes 30 --robosuite-block 50``, about 2 CPU-hours):
 ``python benchmarks/bench_calibrate_fixed.py [--size 96 --max-steps 50 --train-episodes 3 --test-episodes 12
@@ -213,17 +214,33 @@ def gate_name(message: str) -> str:
     return message[:30]
 
 
-def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng):
+def detections(det, s, camera, episodes, path: Path) -> dict:
+    """Episode -> (uv, confidence) with the test-time flip and (uv, confidence) without it, every frame of
+    ``camera``; kept in ``path`` (npz) so that a rerun with the same detector pools again without detecting."""
+    if path.exists():
+        z = np.load(path)
+        return {i: tuple(z[f"{i}/{k}"] for k in ("uv", "conf", "uv0", "conf0")) for i in episodes}
+    plain = detector.Detector(detector.DetectorConfig(**{**det.cfg.__dict__, "flip": False}), det.model)
+    out = {}
+    for i in episodes:
+        cam = s.episode(i).cameras[camera]
+        out[i] = (*det.track(cam, 0.0), *plain.track(cam, 0.0))
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **{f"{i}/{k}": a for i, v in out.items() for k, a in zip(("uv", "conf", "uv0", "conf0"), v)})
+    os.replace(tmp, path)
+    return out
+
+
+def evaluate_set(name, s, camera, blocks, det, args, det_rows, cal_rows, rng, dets_path: Path):
     """Detector rows and calibration rows of one test set: ``blocks`` lists of episode indices sharing one
-    fixed camera."""
+    fixed camera; the detections are kept in ``dets_path``."""
     tracks, oracle_noise, truth_of, errs, vecs, errs_noflip, hit, K = {}, {}, {}, [], [], [], [], None
     spread = ([], [], [])  # detected and true uv, episode, of the visible frames (track_scale)
-    plain = detector.Detector(detector.DetectorConfig(**{**det.cfg.__dict__, "flip": False}), det.model)
+    found = detections(det, s, camera, [i for b in blocks for i in b], dets_path)
     for i in [i for b in blocks for i in b]:
         ep = s.episode(i)
         cam = ep.cameras[camera]
-        uv, conf = det.track(cam, 0.0)
-        uv0, conf0 = plain.track(cam, 0.0)
+        uv, conf, uv0, conf0 = found[i]
         uv_true, in_view, _ = labels.camera_labels(cam, ep.ee_pose)
         ok = conf >= args.min_confidence
         errs.append(np.linalg.norm(uv - uv_true, axis=1)[in_view & ok])
@@ -403,10 +420,12 @@ def main():
     order = interleaved(s)
     for c in TEST_CAMERAS:
         view = "trained on" if c in TRAIN_CAMERAS else "never seen"
-        evaluate_set(f"Meta-world {c} ({view})", s, c, [order], det, args, det_rows, cal_rows, rng)
+        dets = cache / f"dets-{ck.stem}-{Path(mw_test).stem}-{c}.npz"
+        evaluate_set(f"Meta-world {c} ({view})", s, c, [order], det, args, det_rows, cal_rows, rng, dets)
     s = open_store(rs_test)
     blocks = [list(range(k, min(k + block, len(s)))) for k in range(0, len(s), block)]
-    evaluate_set(f"robosuite {TEST_ROBOT} agentview", s, "agentview", blocks, det, args, det_rows, cal_rows, rng)
+    dets = cache / f"dets-{ck.stem}-{rs_name}-agentview.npz"
+    evaluate_set(f"robosuite {TEST_ROBOT} agentview", s, "agentview", blocks, det, args, det_rows, cal_rows, rng, dets)
 
     val = summary["validation"]
     views = ", each view drawn per episode around them" if drawn else ""
