@@ -45,6 +45,7 @@ from e2data import geometry, open_store  # noqa: E402
 from e2data.calibration import detector, labels, pool  # noqa: E402
 from e2data.calibration.gates import Gates  # noqa: E402
 
+BLOCK = 20  # robosuite test episodes of one camera draw (bench_calibrate_fixed's default --robosuite-block)
 FEATURES = {  # name: what it is (per frame)
     "c": "the visible gripper centroid - label (px)",
     "R": "R_cam_ee, 9 entries",
@@ -186,8 +187,8 @@ def main():
     mw = bench.metaworld_store(
         cache / f"test-{n}-mask.zarr", bench.HELD_OUT_TASKS, n, bench.TEST_CAMERAS, args, mask=True
     )
-    rs = bench.robosuite_store(cache / f"rs-test-{bench.TEST_ROBOT}-{bench.BLOCK}-mask.zarr", bench.TEST_ROBOT,
-                               bench.BLOCK, args, seed=2, block=bench.BLOCK, mask=True)  # fmt: skip
+    rs = bench.robosuite_store(cache / f"rs-test-{bench.TEST_ROBOT}-{BLOCK}-mask.zarr", bench.TEST_ROBOT,
+                               BLOCK, args, seed=2, block=BLOCK, mask=True)  # fmt: skip
     for masked_path, plain, camera in (
         (mw, f"test-{n}.zarr", "corner"),
         (rs, f"rs-test-{bench.TEST_ROBOT}-20.zarr", "agentview"),
@@ -208,7 +209,7 @@ def main():
         reg_rows.append(rows[0])
         pose_rows.append(rows[1])
     s = open_store(rs)
-    rows = analyse(f"robosuite {bench.TEST_ROBOT}", per_frame(s, "agentview", list(range(bench.BLOCK)), det,
+    rows = analyse(f"robosuite {bench.TEST_ROBOT}", per_frame(s, "agentview", list(range(BLOCK)), det,
                                                               args.min_confidence))  # fmt: skip
     reg_rows.append(rows[0])
     pose_rows.append(rows[1])
