@@ -27,8 +27,8 @@ allows without the detector's systematic error).
 Stores are generated once into ``--cache`` and reused (training stores in chunks of ``MW_CHUNK`` episodes per
 task and ``RS_CHUNK`` per robot: a larger count adds stores), as is the detector (``--checkpoint``, with its
 training's frame count and CPU time in a JSON file beside it) and its detections on each test set (``dets-*.npz``
-in the cache: a rerun pools again without detecting). Run (the defaults; docs/calibrate.md's table:
-``--size 192 --train-episodes 6 --robosuite-train-episodes 8 --steps 3000 --coord-weight 0.5
+in the cache, named by the checkpoint's content: a rerun pools again without detecting). Run (the defaults;
+docs/calibrate.md's table: ``--size 192 --train-episodes 6 --robosuite-train-episodes 8 --steps 3000 --coord-weight 0.5
 --test-episodes 30 --robosuite-block 50``, about 2 CPU-hours):
 ``python benchmarks/bench_calibrate_fixed.py [--size 96 --max-steps 50 --train-episodes 3 --test-episodes 12
 --robosuite-train-episodes 4 --robosuite-blocks 3 --robosuite-block 20 --steps 1500 --mw-views drawn
@@ -39,6 +39,7 @@ in the cache: a rerun pools again without detecting). Run (the defaults; docs/ca
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import sys
@@ -416,15 +417,16 @@ def main():
 
     det_rows, cal_rows = [], []
     rng = np.random.default_rng(0)
+    key = f"{ck.stem}-{hashlib.sha1(ck.read_bytes()).hexdigest()[:8]}"  # a retrained checkpoint detects anew
     s = open_store(mw_test)
     order = interleaved(s)
     for c in TEST_CAMERAS:
         view = "trained on" if c in TRAIN_CAMERAS else "never seen"
-        dets = cache / f"dets-{ck.stem}-{Path(mw_test).stem}-{c}.npz"
+        dets = cache / f"dets-{key}-{Path(mw_test).stem}-{c}.npz"
         evaluate_set(f"Meta-world {c} ({view})", s, c, [order], det, args, det_rows, cal_rows, rng, dets)
     s = open_store(rs_test)
     blocks = [list(range(k, min(k + block, len(s)))) for k in range(0, len(s), block)]
-    dets = cache / f"dets-{ck.stem}-{rs_name}-agentview.npz"
+    dets = cache / f"dets-{key}-{rs_name}-agentview.npz"
     evaluate_set(f"robosuite {TEST_ROBOT} agentview", s, "agentview", blocks, det, args, det_rows, cal_rows, rng, dets)
 
     val = summary["validation"]
